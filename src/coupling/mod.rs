@@ -1,0 +1,9 @@
+//! The coupled model: which node is a PD point and which an FEM node, and the
+//! model's mass, internal force and stiffness (MODEL.md §3).
+
+mod model;
+
+pub use model::{
+    expansion_calibration, lattice_expansion_energy, BoundaryFace, FemLayout, Model, ModelSpec,
+    NodeKind, TimeStepReport,
+};

@@ -1,0 +1,559 @@
+//! Shared-node PD–FEM coupling (Galvanetto et al. 2016): PD points and FEM nodes on
+//! one lattice, no overlap, no blending. Each node's internal force is computed by its
+//! own method from the displacements of all its neighbours: bonds for PD points (FEM
+//! nodes inside the horizon act as full-volume virtual PD points), elements for FEM
+//! nodes.
+
+use crate::error::InputError;
+use crate::fem::FemSystem;
+use crate::geometry::{PreCrack, Shape};
+use crate::lattice::{stencil::halo_width, Grid, Stencil};
+use crate::material::{micromodulus, Kernel, Material, Setting};
+use crate::pd::{BondSystem, BondSystemSpec};
+
+/// What a lattice slot holds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u8)]
+pub enum NodeKind {
+    /// No node (halo, hole, outside the body).
+    Absent = 0,
+    /// A peridynamic point.
+    Pd = 1,
+    /// A finite-element node.
+    Fem = 2,
+}
+
+/// A face of the body's bounding box, for the FEM layer.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct BoundaryFace {
+    /// Axis (0 = x, 1 = y, 2 = z).
+    pub axis: usize,
+    /// `false` for the lower face, `true` for the upper one.
+    pub upper: bool,
+}
+
+impl BoundaryFace {
+    /// All 2D faces of a `dim`-dimensional box.
+    pub fn all(dim: usize) -> Vec<BoundaryFace> {
+        (0..dim)
+            .flat_map(|axis| [false, true].map(|upper| BoundaryFace { axis, upper }))
+            .collect()
+    }
+
+    /// Parses `x-`, `x+`, `y-`, `y+`, `z-`, `z+`.
+    pub fn parse(s: &str) -> Option<Self> {
+        let mut c = s.chars();
+        let axis = match c.next()? {
+            'x' => 0,
+            'y' => 1,
+            'z' => 2,
+            _ => return None,
+        };
+        let upper = match c.next()? {
+            '-' => false,
+            '+' => true,
+            _ => return None,
+        };
+        c.next().is_none().then_some(BoundaryFace { axis, upper })
+    }
+}
+
+/// Where the FEM nodes are.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct FemLayout {
+    /// Thickness of the FEM layer (m) along [`Self::faces`]: nodes whose centres lie
+    /// closer than this to one of those bounding-box faces are FEM nodes. 0: no layer.
+    pub layer: f64,
+    /// Which bounding-box faces carry the layer.
+    pub faces: Vec<BoundaryFace>,
+    /// Further FEM regions.
+    pub regions: Vec<Shape>,
+}
+
+/// Everything a model is built from.
+#[derive(Clone, Debug)]
+pub struct ModelSpec {
+    /// The body.
+    pub body: Shape,
+    /// Lattice spacing Δ (m).
+    pub spacing: f64,
+    /// Horizon δ (m).
+    pub horizon: f64,
+    /// Material.
+    pub material: Material,
+    /// Micromodulus kernel.
+    pub kernel: Kernel,
+    /// Kinematic setting (also fixes the dimension).
+    pub setting: Setting,
+    /// FEM layout.
+    pub fem: FemLayout,
+    /// Pre-cracks.
+    pub cracks: Vec<PreCrack>,
+    /// Regions whose bonds never fail (a bond with an end inside cannot break).
+    pub no_fail: Vec<Shape>,
+    /// Scale c0 so that the lattice sum of the strain energy density under uniform
+    /// expansion equals the classical value at a point with a complete horizon.
+    pub calibrate: bool,
+}
+
+/// The stable time step of a model (s), and where it comes from.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TimeStepReport {
+    /// PD limit, Silling & Askari (2005): min over PD points of `√(2m / Σ_k coef_k/|ξ_k|)`.
+    pub pd: f64,
+    /// FEM limit: `2/ω_max` with ω_max² bounded by the row sums of |K| over the lumped
+    /// mass (Gershgorin), min over FEM nodes.
+    pub fem: f64,
+}
+
+impl TimeStepReport {
+    /// The smaller of the two limits.
+    pub fn limit(&self) -> f64 {
+        self.pd.min(self.fem)
+    }
+}
+
+/// A coupled PD–FEM model on a `D`-dimensional lattice.
+#[derive(Clone, Debug)]
+pub struct Model<const D: usize> {
+    /// The lattice.
+    pub grid: Grid<D>,
+    /// Kinematic setting.
+    pub setting: Setting,
+    /// Material.
+    pub material: Material,
+    /// Kernel.
+    pub kernel: Kernel,
+    /// Horizon δ (m).
+    pub horizon: f64,
+    /// Per slot: what it holds.
+    pub kind: Vec<NodeKind>,
+    /// Node volume V (m³), the same for every node.
+    pub volume: f64,
+    /// Micromodulus constant actually used (N/m⁶, calibration included).
+    pub c0: f64,
+    /// Calibration factor applied to the table's c0 (1 when not calibrating).
+    pub calibration: f64,
+    /// Critical stretch s0 (–).
+    pub critical_stretch: f64,
+    /// The bonds of the PD points.
+    pub bonds: BondSystem<D>,
+    /// The FEM elements.
+    pub fem: FemSystem<D>,
+    /// Per slot: in a no-fail region.
+    pub no_fail: Vec<bool>,
+}
+
+impl<const D: usize> Model<D> {
+    /// Builds the model, or says which input is wrong.
+    pub fn build(spec: &ModelSpec) -> Result<Self, InputError> {
+        let dim = spec.setting.dim();
+        if dim != D {
+            return Err(InputError::new(
+                "setting",
+                format!("setting is {dim}D, lattice is {D}D"),
+                "internal dispatch error",
+            ));
+        }
+        let m = &spec.material;
+        check_positive(
+            "material.youngs_modulus",
+            m.youngs_modulus,
+            "Young's modulus in Pa, e.g. 200e9 for steel",
+        )?;
+        check_positive(
+            "material.density",
+            m.density,
+            "mass density in kg/m^3, e.g. 7850 for steel",
+        )?;
+        check_positive("lattice.spacing", spec.spacing, "the lattice spacing in m")?;
+        if !(spec.horizon >= spec.spacing) {
+            return Err(InputError::new(
+                "lattice.horizon",
+                format!(
+                    "horizon {} m is smaller than the spacing {} m",
+                    spec.horizon, spec.spacing
+                ),
+                "use a horizon of about 3 spacings (horizon = 3 in units of the spacing)",
+            ));
+        }
+        if let Some(nu) = spec.setting.poisson_ratio() {
+            if (m.poisson_ratio - nu).abs() > 1e-6 {
+                return Err(InputError::new(
+                    "material.poisson_ratio",
+                    format!("bond-based PD in {} represents only nu = {:.6}, not {}", spec.setting.name(), nu, m.poisson_ratio),
+                    format!("set poisson_ratio = {nu:.6} (plane stress: 1/3; plane strain and 3D: 1/4), or use another setting"),
+                ));
+            }
+        }
+        match m.fracture {
+            crate::material::Fracture::EnergyReleaseRate(g) if !(g > 0.0) => {
+                return Err(InputError::new(
+                    "material.energy_release_rate",
+                    "must be > 0 (J/m^2)",
+                    "e.g. 350 for PMMA",
+                ));
+            }
+            crate::material::Fracture::CriticalStretch(s) if !(s > 0.0) => {
+                return Err(InputError::new(
+                    "material.critical_stretch",
+                    "must be > 0",
+                    "e.g. 0.02",
+                ));
+            }
+            _ => {}
+        }
+        match spec.setting {
+            Setting::Bar { area } => {
+                check_positive("setting.area", area, "the bar's cross-section in m^2")?
+            }
+            Setting::PlaneStress { thickness } | Setting::PlaneStrain { thickness } => {
+                check_positive("setting.thickness", thickness, "the plate thickness in m")?
+            }
+            Setting::Solid => {}
+        }
+        spec.body.check(D).map_err(|e| {
+            InputError::new("geometry.body", e, "see docs/case-format.md, [geometry]")
+        })?;
+        let (lo, hi) = spec.body.bounds(D).ok_or_else(|| {
+            InputError::new(
+                "geometry.body",
+                "the body is unbounded",
+                "start the body from a box, ball or polygon",
+            )
+        })?;
+        let lo: [f64; D] = std::array::from_fn(|d| lo[d]);
+        let hi: [f64; D] = std::array::from_fn(|d| hi[d]);
+        let dx = spec.spacing;
+        let cells_f: f64 = (0..D).map(|d| (hi[d] - lo[d]) / dx).product();
+        if cells_f > 4.0e9 {
+            return Err(InputError::new(
+                "lattice.spacing",
+                format!("{cells_f:.3e} lattice cells is too many"),
+                "use a larger spacing",
+            ));
+        }
+        let grid = Grid::over_box(lo, hi, dx, halo_width(spec.horizon, dx));
+        let slots = grid.slots();
+        let tol = 1e-9 * dx;
+        let mut kind = vec![NodeKind::Absent; slots];
+        let mut no_fail = vec![false; slots];
+        for (i, k) in kind.iter_mut().enumerate() {
+            if grid.in_halo(i) {
+                continue;
+            }
+            let x = grid.position(i);
+            if !spec.body.contains(&x, tol) {
+                continue;
+            }
+            let in_layer = spec.fem.layer > 0.0
+                && spec.fem.faces.iter().any(|f| {
+                    let dist = if f.upper {
+                        hi[f.axis] - x[f.axis]
+                    } else {
+                        x[f.axis] - lo[f.axis]
+                    };
+                    dist < spec.fem.layer - tol
+                });
+            let in_region = spec.fem.regions.iter().any(|r| r.contains(&x, tol));
+            *k = if in_layer || in_region {
+                NodeKind::Fem
+            } else {
+                NodeKind::Pd
+            };
+            no_fail[i] = spec.no_fail.iter().any(|r| r.contains(&x, tol));
+        }
+        if kind.iter().all(|k| *k == NodeKind::Absent) {
+            return Err(InputError::new(
+                "geometry.body",
+                "the body holds no lattice node",
+                "make the body larger than the spacing, or the spacing smaller",
+            ));
+        }
+        let present: Vec<bool> = kind.iter().map(|k| *k != NodeKind::Absent).collect();
+        let is_pd: Vec<bool> = kind.iter().map(|k| *k == NodeKind::Pd).collect();
+        let is_fem: Vec<bool> = kind.iter().map(|k| *k == NodeKind::Fem).collect();
+        for (n, c) in spec.cracks.iter().enumerate() {
+            if c.dim() != D {
+                return Err(InputError::new(
+                    format!("cracks[{n}]"),
+                    format!("a {}D crack in a {D}D model", c.dim()),
+                    "2D models take segments (a, b); 3D models planar polygons; 1D models points",
+                ));
+            }
+        }
+        let volume = spec.setting.cell_volume(dx);
+        let stencil = Stencil::new(&grid, spec.horizon, spec.kernel);
+        let c_table = micromodulus(spec.kernel, spec.setting, m.youngs_modulus, spec.horizon);
+        let s0 = m.critical_stretch(spec.kernel, spec.setting, spec.horizon);
+        let calibration = if spec.calibrate {
+            expansion_calibration(&stencil, c_table, volume, spec.setting, m.youngs_modulus)
+        } else {
+            1.0
+        };
+        let c0 = c_table * calibration;
+        let bonds = BondSystem::new(BondSystemSpec {
+            grid: &grid,
+            stencil,
+            present: &present,
+            is_pd: &is_pd,
+            no_fail: &no_fail,
+            c0,
+            volume,
+            critical_stretch: s0,
+            cracks: &[],
+        });
+        let fem = FemSystem::new(
+            &grid,
+            spec.setting,
+            m.youngs_modulus,
+            m.poisson_ratio,
+            &present,
+            &is_fem,
+        );
+        let mut model = Self {
+            grid,
+            setting: spec.setting,
+            material: *m,
+            kernel: spec.kernel,
+            horizon: spec.horizon,
+            kind,
+            volume,
+            c0,
+            calibration,
+            critical_stretch: s0,
+            bonds,
+            fem,
+            no_fail,
+        };
+        model.apply_cracks(&spec.cracks)?;
+        Ok(model)
+    }
+
+    /// Cuts the pre-cracks, refusing any that would cut a bond to an FEM node or pass
+    /// through an FEM element: FEM elements never fail, so such a crack is a model error.
+    fn apply_cracks(&mut self, cracks: &[PreCrack]) -> Result<(), InputError> {
+        for (n, c) in cracks.iter().enumerate() {
+            let before = self.bonds.state.clone();
+            let cut = self.bonds.cut(&self.grid, std::slice::from_ref(c));
+            if cut == 0 {
+                return Err(InputError::new(
+                    format!("cracks[{n}]"),
+                    "the pre-crack cuts no bond: it lies outside the body or between no two nodes",
+                    "check its coordinates against the body (m)",
+                ));
+            }
+            for i in 0..self.grid.slots() {
+                for k in 0..self.bonds.stencil.len() {
+                    if before.intact(i, k) && !self.bonds.state.intact(i, k) {
+                        let j = (i as isize + self.bonds.stencil.offsets[k].delta) as usize;
+                        if self.kind[j] == NodeKind::Fem {
+                            return Err(self.crack_through_fem(n, j));
+                        }
+                    }
+                }
+            }
+            for p in c.sample_points(0.25 * self.grid.spacing) {
+                if let Some(j) = self.fem_node_near(&p) {
+                    return Err(self.crack_through_fem(n, j));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn crack_through_fem(&self, n: usize, j: usize) -> InputError {
+        let x = self.grid.position(j);
+        InputError::new(
+            format!("cracks[{n}]"),
+            format!("the pre-crack passes through the FEM region (FEM node at {x:?} m); FEM elements never fail"),
+            "shorten the crack, or make that region PD (thinner FEM layer, other faces, or remove the FEM region)",
+        )
+    }
+
+    /// An FEM node within Δ/2 (max-norm) of `p`, if an element there joins FEM nodes only.
+    fn fem_node_near(&self, p: &[f64]) -> Option<usize> {
+        let dx = self.grid.spacing;
+        let c: [f64; D] = std::array::from_fn(|d| (p[d] - self.grid.origin[d]) / dx - 0.5);
+        let base: [isize; D] =
+            std::array::from_fn(|d| c[d].floor() as isize + self.grid.pad as isize);
+        if (0..D).any(|d| base[d] < 0 || base[d] as usize + 1 >= self.grid.dims[d]) {
+            return None;
+        }
+        let b = self.grid.slot(std::array::from_fn(|d| base[d] as usize));
+        if !self.fem.has_element[b] {
+            return None;
+        }
+        let all_fem = self
+            .fem
+            .corner_delta
+            .iter()
+            .all(|&dd| self.kind[(b as isize + dd) as usize] == NodeKind::Fem);
+        all_fem.then_some(b)
+    }
+
+    /// Number of slots (halo included): the length of every per-slot array.
+    pub fn slots(&self) -> usize {
+        self.kind.len()
+    }
+
+    /// Mass of every node (kg): ρV, lumped, PD point or FEM node alike.
+    pub fn node_mass(&self) -> f64 {
+        self.material.density * self.volume
+    }
+
+    /// Slots that hold a node, in lattice order.
+    pub fn nodes(&self) -> impl Iterator<Item = usize> + '_ {
+        self.kind
+            .iter()
+            .enumerate()
+            .filter(|(_, k)| **k != NodeKind::Absent)
+            .map(|(i, _)| i)
+    }
+
+    /// Counts of (PD points, FEM nodes).
+    pub fn counts(&self) -> (usize, usize) {
+        let pd = self.kind.iter().filter(|k| **k == NodeKind::Pd).count();
+        let fem = self.kind.iter().filter(|k| **k == NodeKind::Fem).count();
+        (pd, fem)
+    }
+
+    /// Per slot: a node is present.
+    pub fn present(&self) -> Vec<bool> {
+        self.kind.iter().map(|k| *k != NodeKind::Absent).collect()
+    }
+
+    /// Per slot: a PD point.
+    pub fn is_pd(&self) -> Vec<bool> {
+        self.kind.iter().map(|k| *k == NodeKind::Pd).collect()
+    }
+
+    /// Internal nodal forces (N) for displacements `u` (m), written to `f` (every slot
+    /// overwritten); breaks the bonds past their critical stretch and returns how many.
+    pub fn internal_force(&mut self, u: &[Vec<f64>; D], f: &mut [Vec<f64>; D]) -> u64 {
+        for fd in f.iter_mut() {
+            fd.iter_mut().for_each(|x| *x = 0.0);
+        }
+        let broken = self.bonds.add_forces(u, f);
+        self.fem.add_forces(u, f);
+        broken
+    }
+
+    /// Linearised internal forces `−K u` (N) about the reference configuration, no
+    /// bond breaking. Exactly linear in `u`: the operator of the static solvers.
+    pub fn linear_force(&self, u: &[Vec<f64>; D], f: &mut [Vec<f64>; D]) {
+        for fd in f.iter_mut() {
+            fd.iter_mut().for_each(|x| *x = 0.0);
+        }
+        self.bonds.add_linear_forces(u, f);
+        self.fem.add_forces(u, f);
+    }
+
+    /// Per slot and axis: an upper bound of Σ_j |K_ij| (N/m), the row sums of the coupled
+    /// stiffness (PD rows from the intact bonds, FEM rows from the elements). ADR's
+    /// fictitious masses and the FEM stable step are built on it.
+    pub fn row_abs_sum(&self, i: usize) -> [f64; D] {
+        match self.kind[i] {
+            NodeKind::Absent => [0.0; D],
+            NodeKind::Fem => self.fem.row_abs_sum(i),
+            NodeKind::Pd => {
+                let mut out = [0.0; D];
+                for (k, o) in self.bonds.stencil.offsets.iter().enumerate() {
+                    if !self.bonds.state.intact(i, k) {
+                        continue;
+                    }
+                    let stiff = self.bonds.coef[k] * self.bonds.inv_len[k];
+                    let n: [f64; D] =
+                        std::array::from_fn(|d| (o.xi[d] * self.bonds.inv_len[k]).abs());
+                    let n1: f64 = n.iter().sum();
+                    for d in 0..D {
+                        // diagonal block and the neighbour's block, each |k n_d n_e|
+                        out[d] += 2.0 * stiff * n[d] * n1;
+                    }
+                }
+                out
+            }
+        }
+    }
+
+    /// The stable explicit time step (MODEL.md §4).
+    pub fn stable_time_step(&self) -> TimeStepReport {
+        let m = self.node_mass();
+        let mut pd = f64::INFINITY;
+        let mut fem = f64::INFINITY;
+        for i in self.nodes() {
+            match self.kind[i] {
+                NodeKind::Pd => {
+                    let s = self.bonds.stiffness_sum(i);
+                    if s > 0.0 {
+                        pd = pd.min((2.0 * m / s).sqrt());
+                    }
+                }
+                NodeKind::Fem => {
+                    let r = self.fem.row_abs_sum(i).into_iter().fold(0.0, f64::max);
+                    if r > 0.0 {
+                        fem = fem.min(2.0 / (r / m).sqrt());
+                    }
+                }
+                NodeKind::Absent => {}
+            }
+        }
+        TimeStepReport { pd, fem }
+    }
+
+    /// Damage φ per slot.
+    pub fn damage(&self) -> Vec<f64> {
+        self.bonds.damage(&self.present(), &self.is_pd())
+    }
+
+    /// Broken (node, offset) bonds: the bonds a PD point had to present neighbours at
+    /// build time, less those intact now.
+    pub fn broken_bonds(&self, initial_intact: u64) -> u64 {
+        initial_intact - self.bonds.state.count_intact()
+    }
+}
+
+fn check_positive(key: &str, v: f64, hint: &str) -> Result<(), InputError> {
+    if v > 0.0 && v.is_finite() {
+        Ok(())
+    } else {
+        Err(InputError::new(
+            key,
+            format!("must be a positive number, got {v}"),
+            hint,
+        ))
+    }
+}
+
+/// Factor that makes the lattice-sum strain energy density of a complete horizon under
+/// uniform expansion equal to the classical value.
+pub fn expansion_calibration<const D: usize>(
+    stencil: &Stencil<D>,
+    c0: f64,
+    volume: f64,
+    setting: Setting,
+    e: f64,
+) -> f64 {
+    let s = 1.0;
+    let w_lattice: f64 = stencil
+        .offsets
+        .iter()
+        .map(|o| 0.25 * c0 * o.shape * o.volume_factor * volume * s * s * o.length)
+        .sum();
+    setting.expansion_energy_density(e, s) / w_lattice
+}
+
+/// Lattice-sum strain energy density (J/m³) at a point with a complete horizon under a
+/// uniform expansion of strain `s`, for the table's c0: what the calibration corrects.
+pub fn lattice_expansion_energy<const D: usize>(
+    stencil: &Stencil<D>,
+    c0: f64,
+    volume: f64,
+    s: f64,
+) -> f64 {
+    stencil
+        .offsets
+        .iter()
+        .map(|o| 0.25 * c0 * o.shape * o.volume_factor * volume * s * s * o.length)
+        .sum()
+}

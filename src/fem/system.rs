@@ -1,0 +1,227 @@
+use super::LatticeElement;
+use crate::lattice::Grid;
+use crate::material::Setting;
+use crate::pd::force::row_slices;
+use rayon::prelude::*;
+
+/// The FEM part of a model: which lattice cells are elements, and the runs of FEM
+/// nodes that the element sweep visits.
+///
+/// An element exists on every cell whose 2^D corners are all present nodes and at
+/// least one of them is an FEM node (MODEL.md §3); it contributes force to its FEM
+/// nodes only.
+#[derive(Clone, Debug)]
+pub struct FemSystem<const D: usize> {
+    /// The element every cell shares.
+    pub element: LatticeElement<D>,
+    /// Per slot: an element exists whose lowest corner is this slot.
+    pub has_element: Vec<bool>,
+    /// Slot offset of each local corner from the element's lowest corner.
+    pub corner_delta: Vec<isize>,
+    /// Per lattice row: half-open slot ranges of consecutive FEM nodes.
+    pub runs: Vec<Vec<(usize, usize)>>,
+    /// Slots per row.
+    pub row_len: usize,
+    /// Number of elements.
+    pub count: usize,
+}
+
+impl<const D: usize> FemSystem<D> {
+    /// Elements and FEM-node runs for the node kinds given by `present` and `is_fem`.
+    pub fn new(
+        grid: &Grid<D>,
+        setting: Setting,
+        e: f64,
+        nu: f64,
+        present: &[bool],
+        is_fem: &[bool],
+    ) -> Self {
+        let element = LatticeElement::<D>::new(setting, e, nu, grid.spacing);
+        let corner_delta: Vec<isize> = element.corners.iter().map(|c| grid.delta(*c)).collect();
+        let slots = grid.slots();
+        let mut has_element = vec![false; slots];
+        let mut count = 0;
+        for (base, has) in has_element.iter_mut().enumerate() {
+            if !present[base] {
+                continue;
+            }
+            let nodes = corner_delta.iter().map(|&d| base as isize + d);
+            let mut all = true;
+            let mut any_fem = false;
+            for j in nodes {
+                if j < 0 || j as usize >= slots || !present[j as usize] {
+                    all = false;
+                    break;
+                }
+                any_fem |= is_fem[j as usize];
+            }
+            if all && any_fem {
+                *has = true;
+                count += 1;
+            }
+        }
+        let row_len = grid.row_len();
+        let runs = (0..slots / row_len)
+            .map(|r| {
+                let mut v = Vec::new();
+                let (mut i, end) = (r * row_len, (r + 1) * row_len);
+                while i < end {
+                    if is_fem[i] {
+                        let a = i;
+                        while i < end && is_fem[i] {
+                            i += 1;
+                        }
+                        v.push((a, i));
+                    } else {
+                        i += 1;
+                    }
+                }
+                v
+            })
+            .collect();
+        Self {
+            element,
+            has_element,
+            corner_delta,
+            runs,
+            row_len,
+            count,
+        }
+    }
+
+    /// Adds the element forces `−K u` (N) at every FEM node to `f`.
+    pub fn add_forces(&self, u: &[Vec<f64>; D], f: &mut [Vec<f64>; D]) {
+        if self.count == 0 {
+            return;
+        }
+        let mut fp: Vec<&mut [f64]> = f.iter_mut().map(|v| v.as_mut_slice()).collect();
+        let f_rows = row_slices(&mut fp, self.row_len);
+        f_rows
+            .into_par_iter()
+            .enumerate()
+            .filter(|(r, _)| !self.runs[*r].is_empty())
+            .for_each(|(r, mut fr)| {
+                let base_row = r * self.row_len;
+                for &(a, b) in &self.runs[r] {
+                    for i in a..b {
+                        let fi = self.node_force(i, u);
+                        for d in 0..D {
+                            fr[d][i - base_row] += fi[d];
+                        }
+                    }
+                }
+            });
+    }
+
+    /// Element force `−Σ_e (K_e u_e)_i` (N) on FEM node `i`.
+    #[inline]
+    pub fn node_force(&self, i: usize, u: &[Vec<f64>; D]) -> [f64; D] {
+        let k = &self.element.stiffness;
+        let n = self.element.dofs();
+        let mut out = [0.0; D];
+        for (a, &da) in self.corner_delta.iter().enumerate() {
+            let base = i as isize - da;
+            if base < 0 || !self.has_element[base as usize] {
+                continue;
+            }
+            for (b, &db) in self.corner_delta.iter().enumerate() {
+                let j = (base + db) as usize;
+                for (d, o) in out.iter_mut().enumerate() {
+                    let row = &k[(a * D + d) * n + b * D..(a * D + d) * n + b * D + D];
+                    let mut acc = 0.0;
+                    for (e, kv) in row.iter().enumerate() {
+                        acc += kv * u[e][j];
+                    }
+                    *o -= acc;
+                }
+            }
+        }
+        out
+    }
+
+    /// Per FEM node and axis: Σ_j |K_ij| (N/m), the row sums of the element stiffness.
+    pub fn row_abs_sum(&self, i: usize) -> [f64; D] {
+        let k = &self.element.stiffness;
+        let n = self.element.dofs();
+        let mut out = [0.0; D];
+        for (a, &da) in self.corner_delta.iter().enumerate() {
+            let base = i as isize - da;
+            if base < 0 || !self.has_element[base as usize] {
+                continue;
+            }
+            for (d, o) in out.iter_mut().enumerate() {
+                *o += k[(a * D + d) * n..(a * D + d + 1) * n]
+                    .iter()
+                    .map(|v| v.abs())
+                    .sum::<f64>();
+            }
+        }
+        out
+    }
+
+    /// Consistent nodal forces (N) of a uniform traction `t` (Pa) on every boundary face
+    /// of the element mesh whose corners all lie in `set`: each face shares
+    /// `t · area` equally among its 2^(D−1) corners, which is exact for a uniform
+    /// traction on linear elements. `face_area` is the face's area (m²): Δh in 2D,
+    /// Δ² in 3D, A in 1D.
+    pub fn traction_forces(
+        &self,
+        grid: &Grid<D>,
+        in_set: &[bool],
+        t: [f64; D],
+        face_area: f64,
+    ) -> Vec<(usize, [f64; D])> {
+        let mut out: std::collections::BTreeMap<usize, [f64; D]> = Default::default();
+        let nn = self.corner_delta.len();
+        let share = 1.0 / (nn / 2) as f64;
+        for base in (0..self.has_element.len()).filter(|&b| self.has_element[b]) {
+            for axis in 0..D {
+                for side in 0..2 {
+                    let neighbour = base as isize
+                        + if side == 0 {
+                            -(grid.strides[axis] as isize)
+                        } else {
+                            grid.strides[axis] as isize
+                        };
+                    if neighbour >= 0
+                        && (neighbour as usize) < self.has_element.len()
+                        && self.has_element[neighbour as usize]
+                    {
+                        continue;
+                    }
+                    let face: Vec<usize> = (0..nn)
+                        .filter(|a| (a >> axis) & 1 == side)
+                        .map(|a| (base as isize + self.corner_delta[a]) as usize)
+                        .collect();
+                    if face.iter().all(|&j| in_set[j]) {
+                        for j in face {
+                            let e = out.entry(j).or_insert([0.0; D]);
+                            for d in 0..D {
+                                e[d] += t[d] * face_area * share;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        out.into_iter().collect()
+    }
+
+    /// Strain at the centre of the element whose lowest corner is `base` (Voigt order).
+    pub fn element_strain(&self, base: usize, u: &[Vec<f64>; D]) -> Vec<f64> {
+        let n = self.element.dofs();
+        let nv = self.element.b_centre.len() / n;
+        (0..nv)
+            .map(|s| {
+                let mut v = 0.0;
+                for (b, &db) in self.corner_delta.iter().enumerate() {
+                    let j = (base as isize + db) as usize;
+                    for d in 0..D {
+                        v += self.element.b_centre[s * n + b * D + d] * u[d][j];
+                    }
+                }
+                v
+            })
+            .collect()
+    }
+}

@@ -1,0 +1,24 @@
+//! # pdfem
+//!
+//! Bond-based peridynamics (PD) coupled to the finite element method (FEM) on one
+//! uniform lattice, for brittle fracture. The physics is `MODEL.md` (shared with the
+//! project); the modules follow the data flow:
+//!
+//! case → [`geometry`] and [`lattice`] → [`pd`] bonds and [`fem`] elements →
+//! [`coupling`] model → [`solver`] → [`observe`] → [`io`].
+//!
+//! Units are SI throughout. The lattice is cell-centred (see [`lattice`]).
+
+pub mod bc;
+pub mod coupling;
+pub mod error;
+pub mod fem;
+pub mod geometry;
+pub mod lattice;
+pub mod material;
+pub mod observe;
+pub mod pd;
+pub mod quadrature;
+pub mod solver;
+
+pub use error::InputError;

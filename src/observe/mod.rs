@@ -1,0 +1,97 @@
+//! What a run measures: energies, external work, broken bonds, reactions, probes.
+
+use crate::coupling::Model;
+use crate::solver::State;
+use rayon::prelude::*;
+
+/// Kinetic energy Σ ½ m |v|² (J).
+pub fn kinetic_energy<const D: usize>(model: &Model<D>, s: &State<D>) -> f64 {
+    let m = model.node_mass();
+    let sum: f64 = (0..D)
+        .map(|d| s.v[d].par_iter().map(|v| v * v).sum::<f64>())
+        .sum();
+    0.5 * m * sum
+}
+
+/// Elastic energy (J): the intact bonds' energy plus ½ uᵀKu of every element.
+pub fn elastic_energy<const D: usize>(model: &Model<D>, s: &State<D>) -> f64 {
+    let pd = model.bonds.energy(&s.u);
+    let fem = &model.fem;
+    if fem.count == 0 {
+        return pd;
+    }
+    let k = &fem.element.stiffness;
+    let n = fem.element.dofs();
+    let fe: f64 = (0..fem.has_element.len())
+        .into_par_iter()
+        .filter(|&b| fem.has_element[b])
+        .map(|b| {
+            let ue: Vec<f64> = fem
+                .corner_delta
+                .iter()
+                .flat_map(|&dd| (0..D).map(move |d| s.u[d][(b as isize + dd) as usize]))
+                .collect();
+            let mut e = 0.0;
+            for i in 0..n {
+                for j in 0..n {
+                    e += ue[i] * k[i * n + j] * ue[j];
+                }
+            }
+            0.5 * e
+        })
+        .sum();
+    pd + fe
+}
+
+/// Power (W) delivered by the external loads and the supports: `Σ (f_ext + R)·v`, with
+/// the support reaction `R = m a − f_int − f_ext` on prescribed components.
+pub fn external_power<const D: usize>(
+    model: &Model<D>,
+    s: &State<D>,
+    constrained: &[Vec<bool>; D],
+) -> f64 {
+    let m = model.node_mass();
+    let mut p = 0.0;
+    for d in 0..D {
+        for i in 0..s.u[d].len() {
+            let r = if constrained[d][i] {
+                m * s.a[d][i] - s.f_int[d][i] - s.f_ext[d][i]
+            } else {
+                0.0
+            };
+            p += (s.f_ext[d][i] + r) * s.v[d][i];
+        }
+    }
+    p
+}
+
+/// Reaction force (N) on a node set: the force the supports and loads exert on it,
+/// `Σ (m a − f_int)` per axis. In equilibrium it balances the internal force.
+pub fn reaction<const D: usize>(model: &Model<D>, s: &State<D>, slots: &[usize]) -> [f64; D] {
+    let m = model.node_mass();
+    std::array::from_fn(|d| slots.iter().map(|&i| m * s.a[d][i] - s.f_int[d][i]).sum())
+}
+
+/// Integrates the external power over time with the trapezoid rule.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct WorkMeter {
+    /// Work done so far (J).
+    pub work: f64,
+    last_power: f64,
+}
+
+impl WorkMeter {
+    /// Starts from the power at the initial state.
+    pub fn start(power: f64) -> Self {
+        Self {
+            work: 0.0,
+            last_power: power,
+        }
+    }
+
+    /// Adds one step of length `dt` (s) ending at `power` (W).
+    pub fn advance(&mut self, power: f64, dt: f64) {
+        self.work += 0.5 * (self.last_power + power) * dt;
+        self.last_power = power;
+    }
+}

@@ -1,0 +1,271 @@
+//! Bond storage: one bit per (node, stencil offset), in word planes.
+//!
+//! Plane `w` holds bit `k − 64w` of every node's bonds for offsets `64w ≤ k < 64w+64`;
+//! a plane is one `u64` per slot in lattice order, so the force loop reads a node's
+//! bond word with the same stride as its displacement. A node whose bit `k` is set
+//! has an intact bond to slot `i + delta[k]`; absent neighbours, broken bonds and
+//! non-PD nodes have the bit clear.
+
+use crate::geometry::PreCrack;
+use crate::lattice::{Grid, Stencil};
+
+/// Bond bits of every slot.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BondState {
+    /// Number of slots.
+    pub slots: usize,
+    /// Word planes, `planes × slots` words.
+    pub words: Vec<u64>,
+    /// Number of word planes.
+    pub planes: usize,
+}
+
+impl BondState {
+    /// All bonds broken (every bit clear).
+    pub fn empty(slots: usize, offsets: usize) -> Self {
+        let planes = offsets.div_ceil(64).max(1);
+        Self {
+            slots,
+            words: vec![0; planes * slots],
+            planes,
+        }
+    }
+
+    /// Whether bond `k` of slot `i` is intact.
+    #[inline]
+    pub fn intact(&self, i: usize, k: usize) -> bool {
+        (self.words[(k / 64) * self.slots + i] >> (k % 64)) & 1 == 1
+    }
+
+    /// Set bond `k` of slot `i` intact or broken.
+    #[inline]
+    pub fn set(&mut self, i: usize, k: usize, intact: bool) {
+        let w = &mut self.words[(k / 64) * self.slots + i];
+        let bit = 1u64 << (k % 64);
+        if intact {
+            *w |= bit;
+        } else {
+            *w &= !bit;
+        }
+    }
+
+    /// Number of intact (node, offset) bonds: each PD–PD bond counts twice, once from
+    /// each end, as the force loop evaluates it.
+    pub fn count_intact(&self) -> u64 {
+        self.words.iter().map(|w| w.count_ones() as u64).sum()
+    }
+
+    /// Intact bonds of slot `i`.
+    pub fn node_intact(&self, i: usize) -> u32 {
+        (0..self.planes)
+            .map(|p| self.words[p * self.slots + i].count_ones())
+            .sum()
+    }
+
+    /// Bytes of bond state.
+    pub fn bytes(&self) -> usize {
+        self.words.len() * 8
+    }
+}
+
+/// What a bond system is built from.
+pub struct BondSystemSpec<'a, const D: usize> {
+    /// The lattice.
+    pub grid: &'a Grid<D>,
+    /// The stencil (horizon and kernel shape per offset).
+    pub stencil: Stencil<D>,
+    /// Per slot: is a node present (PD or FEM)?
+    pub present: &'a [bool],
+    /// Per slot: is it a PD point (its bonds are evaluated)?
+    pub is_pd: &'a [bool],
+    /// Per slot: does it lie in a no-fail region?
+    pub no_fail: &'a [bool],
+    /// Micromodulus constant c0 (N/m⁶, thickness or area folded in).
+    pub c0: f64,
+    /// Node volume V (m³).
+    pub volume: f64,
+    /// Critical stretch s0 (–); `f64::INFINITY` for no fracture.
+    pub critical_stretch: f64,
+    /// Pre-cracks.
+    pub cracks: &'a [PreCrack],
+}
+
+/// The bonds of a model: per-offset constants, per-slot critical stretch, bond bits,
+/// and the runs of PD points that the force loop sweeps.
+#[derive(Clone, Debug)]
+pub struct BondSystem<const D: usize> {
+    /// The stencil.
+    pub stencil: Stencil<D>,
+    /// Per offset: force per unit stretch, `c0 g β V_i V_j` (N).
+    pub coef: Vec<f64>,
+    /// Per offset: 1/|ξ| (1/m).
+    pub inv_len: Vec<f64>,
+    /// Per slot: the critical stretch a bond needs to exceed at both ends to break;
+    /// infinite in no-fail regions and outside the body.
+    pub s_crit: Vec<f64>,
+    /// Bond bits.
+    pub state: BondState,
+    /// Per lattice row: half-open slot ranges of consecutive PD points.
+    pub runs: Vec<Vec<(usize, usize)>>,
+    /// Slots per row.
+    pub row_len: usize,
+}
+
+impl<const D: usize> BondSystem<D> {
+    /// Builds bonds for every PD point to every present neighbour in its stencil, then
+    /// breaks those that cross a pre-crack.
+    pub fn new(spec: BondSystemSpec<'_, D>) -> Self {
+        let grid = spec.grid;
+        let st = spec.stencil;
+        let slots = grid.slots();
+        let vv = spec.volume * spec.volume;
+        let coef = st
+            .offsets
+            .iter()
+            .map(|o| spec.c0 * o.shape * o.volume_factor * vv)
+            .collect();
+        let inv_len = st.offsets.iter().map(|o| 1.0 / o.length).collect();
+        let s_crit = (0..slots)
+            .map(|i| {
+                if spec.no_fail[i] || !spec.present[i] {
+                    f64::INFINITY
+                } else {
+                    spec.critical_stretch
+                }
+            })
+            .collect();
+        let mut state = BondState::empty(slots, st.len());
+        let row_len = grid.row_len();
+        let mut runs = vec![Vec::new(); slots / row_len];
+        for (r, row_runs) in runs.iter_mut().enumerate() {
+            let mut i = r * row_len;
+            let end = i + row_len;
+            while i < end {
+                if spec.is_pd[i] {
+                    let a = i;
+                    while i < end && spec.is_pd[i] {
+                        i += 1;
+                    }
+                    row_runs.push((a, i));
+                } else {
+                    i += 1;
+                }
+            }
+        }
+        for i in (0..slots).filter(|&i| spec.is_pd[i]) {
+            for (k, o) in st.offsets.iter().enumerate() {
+                let j = (i as isize + o.delta) as usize;
+                if spec.present[j] {
+                    state.set(i, k, true);
+                }
+            }
+        }
+        let mut sys = Self {
+            stencil: st,
+            coef,
+            inv_len,
+            s_crit,
+            state,
+            runs,
+            row_len,
+        };
+        sys.cut(grid, spec.cracks);
+        sys
+    }
+
+    /// Breaks every intact bond that crosses one of `cracks`. Returns how many
+    /// (node, offset) bonds it broke.
+    pub fn cut(&mut self, grid: &Grid<D>, cracks: &[PreCrack]) -> usize {
+        let mut n = 0;
+        if cracks.is_empty() {
+            return 0;
+        }
+        for i in 0..self.state.slots {
+            if self.state.node_intact(i) == 0 {
+                continue;
+            }
+            let p = grid.position(i);
+            for (k, o) in self.stencil.offsets.iter().enumerate() {
+                if !self.state.intact(i, k) {
+                    continue;
+                }
+                let q: [f64; D] = std::array::from_fn(|d| p[d] + o.xi[d]);
+                if cracks.iter().any(|c| c.cuts(&p, &q)) {
+                    self.state.set(i, k, false);
+                    n += 1;
+                }
+            }
+        }
+        n
+    }
+
+    /// Damage φ of every slot (MODEL.md §2): the share of the family's partial volume
+    /// whose bonds are broken; 0 for nodes that are not PD points.
+    pub fn damage(&self, present: &[bool], is_pd: &[bool]) -> Vec<f64> {
+        (0..self.state.slots)
+            .map(|i| {
+                if !is_pd[i] {
+                    return 0.0;
+                }
+                let (mut fam, mut alive) = (0.0, 0.0);
+                for (k, o) in self.stencil.offsets.iter().enumerate() {
+                    let j = (i as isize + o.delta) as usize;
+                    if present[j] {
+                        fam += o.volume_factor;
+                        if self.state.intact(i, k) {
+                            alive += o.volume_factor;
+                        }
+                    }
+                }
+                if fam > 0.0 {
+                    1.0 - alive / fam
+                } else {
+                    0.0
+                }
+            })
+            .collect()
+    }
+
+    /// Elastic energy stored in the intact bonds (J) under displacement `u`: each
+    /// (node, offset) evaluation carries half of its bond's `½ c s² |ξ| β V_i V_j`,
+    /// so a PD–PD bond is counted once in all.
+    pub fn energy(&self, u: &[Vec<f64>; D]) -> f64 {
+        let mut total = 0.0;
+        for runs in &self.runs {
+            for &(a, b) in runs {
+                for i in a..b {
+                    for (k, o) in self.stencil.offsets.iter().enumerate() {
+                        if !self.state.intact(i, k) {
+                            continue;
+                        }
+                        let j = (i as isize + o.delta) as usize;
+                        let mut r2 = 0.0;
+                        for d in 0..D {
+                            let e = o.xi[d] + (u[d][j] - u[d][i]);
+                            r2 += e * e;
+                        }
+                        let s = r2.sqrt() * self.inv_len[k] - 1.0;
+                        total += 0.25 * self.coef[k] * s * s * o.length;
+                    }
+                }
+            }
+        }
+        total
+    }
+
+    /// Per slot: Σ_k coef_k/|ξ_k| over intact bonds (N/m), the bond stiffness that
+    /// sets the stable time step (MODEL.md §4).
+    pub fn stiffness_sum(&self, i: usize) -> f64 {
+        (0..self.stencil.len())
+            .filter(|&k| self.state.intact(i, k))
+            .map(|k| self.coef[k] * self.inv_len[k])
+            .sum()
+    }
+
+    /// Scales every bond's micromodulus by `factor` (the opt-in lattice calibration).
+    pub fn scale(&mut self, factor: f64) {
+        for c in &mut self.coef {
+            *c *= factor;
+        }
+    }
+}

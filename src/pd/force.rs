@@ -1,0 +1,270 @@
+//! The bond-force loop: where every PD bond force is computed.
+//!
+//! For PD point `i` and each stencil offset `k` with an intact bond to `j = i + δ_k`:
+//!
+//! ```text
+//! e = ξ_k + (u_j − u_i),   s = |e|/|ξ_k| − 1,   F_i += coef_k · s · e/|e|
+//! ```
+//!
+//! with `coef_k = c0 g(|ξ_k|) β_k V_i V_j` (N), so `F` is a nodal force (N). A bond
+//! whose stretch exceeds the larger critical stretch of its two ends breaks in the
+//! step it is found, and carries no force from then on. Both ends of a PD–PD bond
+//! compute the same stretch to the bit (IEEE arithmetic is symmetric under negation),
+//! so they break it in the same step without talking to each other.
+//!
+//! Layout and loop order are chosen for speed (docs/performance.md): it is a gather
+//! loop (each node sums its own bonds, so threads never write the same memory and the
+//! sum order is fixed: bitwise the same result for any thread count), parallel over
+//! lattice rows, and inside a row the offsets are the outer loop and consecutive nodes
+//! the inner one, so the inner loop streams contiguous memory and vectorises. It is
+//! compiled for AVX-512 and AVX2 as well as the baseline and picked at run time; no
+//! FMA contraction happens in any of them, so all three give identical bits.
+
+use super::BondSystem;
+use rayon::prelude::*;
+
+/// Nodes per block of the inner loop: the block's forces and bond words stay in L1.
+const BLOCK: usize = 256;
+
+/// Splits `planes` (each `slots` long) into rows of `row_len`: `out[r][p]`.
+pub(crate) fn row_slices<'a, T>(
+    planes: &mut [&'a mut [T]],
+    row_len: usize,
+) -> Vec<Vec<&'a mut [T]>> {
+    let rows = planes.first().map_or(0, |p| p.len() / row_len);
+    let mut out: Vec<Vec<&'a mut [T]>> = (0..rows)
+        .map(|_| Vec::with_capacity(planes.len()))
+        .collect();
+    for plane in planes.iter_mut() {
+        let plane: &'a mut [T] = std::mem::take(plane);
+        for (r, chunk) in plane.chunks_mut(row_len).enumerate() {
+            out[r].push(chunk);
+        }
+    }
+    out
+}
+
+impl<const D: usize> BondSystem<D> {
+    /// Adds the bond forces on every PD point to `f` (N), for displacements `u` (m),
+    /// breaking the bonds that exceed their critical stretch. Entries of `f` at slots
+    /// that are not PD points are left as they are. Returns the number of
+    /// (node, offset) bonds broken in this call.
+    pub fn add_forces(&mut self, u: &[Vec<f64>; D], f: &mut [Vec<f64>; D]) -> u64 {
+        let row_len = self.row_len;
+        let slots = self.state.slots;
+        let planes = self.state.planes;
+        let mut fp: Vec<&mut [f64]> = f.iter_mut().map(|v| v.as_mut_slice()).collect();
+        let f_rows = row_slices(&mut fp, row_len);
+        let mut wp: Vec<&mut [u64]> = self.state.words.chunks_mut(slots).collect();
+        let w_rows = row_slices(&mut wp, row_len);
+        let ctx = Ctx {
+            sys_coef: &self.coef,
+            inv_len: &self.inv_len,
+            offsets: &self.stencil.offsets,
+            s_crit: &self.s_crit,
+            u,
+            planes,
+        };
+        let runs = &self.runs;
+        f_rows
+            .into_par_iter()
+            .zip(w_rows.into_par_iter())
+            .enumerate()
+            .filter(|(r, _)| !runs[*r].is_empty())
+            .map(|(r, (mut fr, mut wr))| {
+                let base = r * row_len;
+                let mut broken = 0;
+                for &(a, b) in &runs[r] {
+                    let mut lo = a;
+                    while lo < b {
+                        let hi = (lo + BLOCK).min(b);
+                        broken += sweep(&ctx, lo, hi, base, &mut fr, &mut wr);
+                        lo = hi;
+                    }
+                }
+                broken
+            })
+            .sum()
+    }
+
+    /// Adds the *linearised* bond forces `−K u` (N) about the reference configuration,
+    /// for the intact bonds, breaking none: `F_i += Σ_k (coef_k/|ξ_k|) (n_k·(u_j−u_i)) n_k`.
+    /// This is the operator that the static solvers factor or iterate on.
+    pub fn add_linear_forces(&self, u: &[Vec<f64>; D], f: &mut [Vec<f64>; D]) {
+        let row_len = self.row_len;
+        let mut fp: Vec<&mut [f64]> = f.iter_mut().map(|v| v.as_mut_slice()).collect();
+        let f_rows = row_slices(&mut fp, row_len);
+        let runs = &self.runs;
+        let st = &self.state;
+        f_rows
+            .into_par_iter()
+            .enumerate()
+            .filter(|(r, _)| !runs[*r].is_empty())
+            .for_each(|(r, mut fr)| {
+                let base = r * row_len;
+                for &(a, b) in &runs[r] {
+                    for (k, o) in self.stencil.offsets.iter().enumerate() {
+                        let stiff = self.coef[k] * self.inv_len[k];
+                        let n: [f64; D] = std::array::from_fn(|d| o.xi[d] * self.inv_len[k]);
+                        let (plane, bit) = (k / 64, k % 64);
+                        let words = &st.words[plane * st.slots + a..plane * st.slots + b];
+                        for (i, w) in (a..b).zip(words) {
+                            if (w >> bit) & 1 == 0 {
+                                continue;
+                            }
+                            let j = (i as isize + o.delta) as usize;
+                            let mut proj = 0.0;
+                            for d in 0..D {
+                                proj += n[d] * (u[d][j] - u[d][i]);
+                            }
+                            for d in 0..D {
+                                fr[d][i - base] += stiff * proj * n[d];
+                            }
+                        }
+                    }
+                }
+            });
+    }
+}
+
+struct Ctx<'a, const D: usize> {
+    sys_coef: &'a [f64],
+    inv_len: &'a [f64],
+    offsets: &'a [crate::lattice::Offset<D>],
+    s_crit: &'a [f64],
+    u: &'a [Vec<f64>; D],
+    planes: usize,
+}
+
+fn sweep<const D: usize>(
+    ctx: &Ctx<'_, D>,
+    lo: usize,
+    hi: usize,
+    base: usize,
+    f: &mut [&mut [f64]],
+    w: &mut [&mut [u64]],
+) -> u64 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU supports the features the function was compiled for.
+            return unsafe { sweep_avx512(ctx, lo, hi, base, f, w) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: as above.
+            return unsafe { sweep_avx2(ctx, lo, hi, base, f, w) };
+        }
+    }
+    sweep_body(ctx, lo, hi, base, f, w)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512dq,avx512vl,avx2")]
+unsafe fn sweep_avx512<const D: usize>(
+    ctx: &Ctx<'_, D>,
+    lo: usize,
+    hi: usize,
+    base: usize,
+    f: &mut [&mut [f64]],
+    w: &mut [&mut [u64]],
+) -> u64 {
+    sweep_body(ctx, lo, hi, base, f, w)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn sweep_avx2<const D: usize>(
+    ctx: &Ctx<'_, D>,
+    lo: usize,
+    hi: usize,
+    base: usize,
+    f: &mut [&mut [f64]],
+    w: &mut [&mut [u64]],
+) -> u64 {
+    sweep_body(ctx, lo, hi, base, f, w)
+}
+
+/// One block `[lo, hi)` of consecutive PD points in one row.
+#[inline(always)]
+fn sweep_body<const D: usize>(
+    ctx: &Ctx<'_, D>,
+    lo: usize,
+    hi: usize,
+    base: usize,
+    f: &mut [&mut [f64]],
+    w: &mut [&mut [u64]],
+) -> u64 {
+    let n = hi - lo;
+    let (l0, l1) = (lo - base, hi - base);
+    let si = &ctx.s_crit[lo..hi];
+    let mut broken = 0u64;
+    let mut fb: [&mut [f64]; D] = {
+        let mut it = f.iter_mut();
+        std::array::from_fn(|_| &mut it.next().expect("one force plane per axis")[l0..l1])
+    };
+    let ui: [&[f64]; D] = std::array::from_fn(|d| &ctx.u[d][lo..hi]);
+    for plane in 0..ctx.planes {
+        let words = &mut w[plane][l0..l1];
+        let k0 = plane * 64;
+        let k1 = (k0 + 64).min(ctx.offsets.len());
+        for k in k0..k1 {
+            let o = &ctx.offsets[k];
+            let bit = (k - k0) as u32;
+            let coef = ctx.sys_coef[k];
+            let inv_len = ctx.inv_len[k];
+            let j0 = (lo as isize + o.delta) as usize;
+            let uj: [&[f64]; D] = std::array::from_fn(|d| &ctx.u[d][j0..j0 + n]);
+            let sj = &ctx.s_crit[j0..j0 + n];
+            broken += bond_loop::<D>(&o.xi, coef, inv_len, bit, &ui, &uj, si, sj, words, &mut fb);
+        }
+    }
+    broken
+}
+
+/// The innermost loop: one offset, `n` consecutive nodes. Branch-free so that it
+/// vectorises across nodes.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn bond_loop<const D: usize>(
+    xi: &[f64; D],
+    coef: f64,
+    inv_len: f64,
+    bit: u32,
+    ui: &[&[f64]; D],
+    uj: &[&[f64]; D],
+    si: &[f64],
+    sj: &[f64],
+    words: &mut [u64],
+    f: &mut [&mut [f64]; D],
+) -> u64 {
+    let n = words.len();
+    let si = &si[..n];
+    let sj = &sj[..n];
+    let ui: [&[f64]; D] = std::array::from_fn(|d| &ui[d][..n]);
+    let uj: [&[f64]; D] = std::array::from_fn(|d| &uj[d][..n]);
+    let mut broken = 0u64;
+    for d in 0..D {
+        assert!(f[d].len() >= n);
+    }
+    for i in 0..n {
+        let mut e = [0.0f64; D];
+        let mut r2 = 0.0;
+        for d in 0..D {
+            e[d] = xi[d] + (uj[d][i] - ui[d][i]);
+            r2 += e[d] * e[d];
+        }
+        let r = r2.sqrt();
+        let s = r * inv_len - 1.0;
+        let word = words[i];
+        let alive = (word >> bit) & 1 == 1;
+        let crit = if si[i] > sj[i] { si[i] } else { sj[i] };
+        let breaks = alive & (s > crit);
+        words[i] = word & !((breaks as u64) << bit);
+        broken += breaks as u64;
+        let c = if alive & !breaks { coef * s / r } else { 0.0 };
+        for d in 0..D {
+            f[d][i] += c * e[d];
+        }
+    }
+    broken
+}
