@@ -1,7 +1,7 @@
 //! What a run measures: energies, external work, broken bonds, reactions, probes.
 
 use crate::coupling::Model;
-use crate::solver::State;
+use crate::solver::{Explicit, State};
 use rayon::prelude::*;
 
 /// Kinetic energy Σ ½ m |v|² (J).
@@ -10,6 +10,34 @@ pub fn kinetic_energy<const D: usize>(model: &Model<D>, s: &State<D>) -> f64 {
     let sum: f64 = (0..D)
         .map(|d| s.v[d].par_iter().map(|v| v * v).sum::<f64>())
         .sum();
+    0.5 * m * sum
+}
+
+/// Kinetic energy of the leapfrog scheme (J): `½ m v_{n−½}·v_{n+½}`, computed as
+/// `½ m (|v_n|² − (Δt/2)² |a_n|²)` with `a = f/m` on the components listed free in
+/// `constrained`. With the elastic energy at `u_n` it is the quantity that
+/// central-difference time stepping conserves exactly for a linear system, so its
+/// sum shows the integrator's real drift, free of the O((ωΔt)²) oscillation that the
+/// full-step kinetic energy carries.
+pub fn kinetic_energy_leapfrog<const D: usize>(
+    model: &Model<D>,
+    s: &State<D>,
+    dt: f64,
+    constrained: &[Vec<bool>; D],
+) -> f64 {
+    let m = model.node_mass();
+    let h2 = 0.25 * dt * dt / (m * m);
+    let mut sum = 0.0;
+    for d in 0..D {
+        for i in 0..s.v[d].len() {
+            let f = if constrained[d][i] {
+                0.0
+            } else {
+                s.force(d, i)
+            };
+            sum += s.v[d][i] * s.v[d][i] - h2 * f * f;
+        }
+    }
     0.5 * m * sum
 }
 
@@ -45,31 +73,31 @@ pub fn elastic_energy<const D: usize>(model: &Model<D>, s: &State<D>) -> f64 {
 
 /// Power (W) delivered by the external loads and the supports: `Σ (f_ext + R)·v`, with
 /// the support reaction `R = m a − f_int − f_ext` on prescribed components.
-pub fn external_power<const D: usize>(
-    model: &Model<D>,
-    s: &State<D>,
-    constrained: &[Vec<bool>; D],
-) -> f64 {
+pub fn external_power<const D: usize>(solver: &Explicit<D>, model: &Model<D>, s: &State<D>) -> f64 {
     let m = model.node_mass();
     let mut p = 0.0;
     for d in 0..D {
+        let fe = &s.f_ext[d];
         for i in 0..s.u[d].len() {
-            let r = if constrained[d][i] {
-                m * s.a[d][i] - s.f_int[d][i] - s.f_ext[d][i]
+            let ext = fe.get(i).copied().unwrap_or(0.0);
+            let r = if solver.is_constrained(d, i) {
+                m * solver.acceleration(model, s, d, i) - s.f_int[d][i] - ext
             } else {
                 0.0
             };
-            p += (s.f_ext[d][i] + r) * s.v[d][i];
+            if ext != 0.0 || r != 0.0 {
+                p += (ext + r) * s.v[d][i];
+            }
         }
     }
     p
 }
 
-/// Reaction force (N) on a node set: the force the supports and loads exert on it,
-/// `Σ (m a − f_int)` per axis. In equilibrium it balances the internal force.
-pub fn reaction<const D: usize>(model: &Model<D>, s: &State<D>, slots: &[usize]) -> [f64; D] {
-    let m = model.node_mass();
-    std::array::from_fn(|d| slots.iter().map(|&i| m * s.a[d][i] - s.f_int[d][i]).sum())
+/// Reaction force (N) on a node set: the force the supports exert on it, `Σ −f_int`
+/// per axis (the inertia of the prescribed nodes left out: it vanishes for constant
+/// prescribed velocities and in equilibrium).
+pub fn reaction<const D: usize>(s: &State<D>, slots: &[usize]) -> [f64; D] {
+    std::array::from_fn(|d| -slots.iter().map(|&i| s.f_int[d][i]).sum::<f64>())
 }
 
 /// Integrates the external power over time with the trapezoid rule.

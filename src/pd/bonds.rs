@@ -189,7 +189,7 @@ impl<const D: usize> BondSystem<D> {
                 if !self.state.intact(i, k) {
                     continue;
                 }
-                let q: [f64; D] = std::array::from_fn(|d| p[d] + o.xi[d]);
+                let q = grid.position((i as isize + o.delta) as usize);
                 if cracks.iter().any(|c| c.cuts(&p, &q)) {
                     self.state.set(i, k, false);
                     n += 1;

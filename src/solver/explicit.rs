@@ -55,40 +55,58 @@ impl<const D: usize> Explicit<D> {
         }
     }
 
-    /// Forces and accelerations of the initial state (call once before stepping).
+    /// Forces of the initial state (call once before stepping).
     pub fn initialise(&self, model: &mut Model<D>, s: &mut State<D>) -> u64 {
         self.apply_constraints(s, s.time);
         let broken = model.internal_force(&s.u, &mut s.f_int);
-        self.loading.external_force(s.time, &mut s.f_ext);
-        self.accelerations(model, s);
+        if self.loading.has_loads() {
+            for f in s.f_ext.iter_mut() {
+                f.resize(model.slots(), 0.0);
+            }
+            self.loading.external_force(s.time, &mut s.f_ext);
+        }
         broken
+    }
+
+    /// Whether component `d` of slot `i` is prescribed.
+    pub fn is_constrained(&self, d: usize, i: usize) -> bool {
+        self.constrained[d][i]
+    }
+
+    /// Per axis and slot: whether the component is prescribed.
+    pub fn constrained(&self) -> &[Vec<bool>; D] {
+        &self.constrained
     }
 
     fn apply_constraints(&self, s: &mut State<D>, t: f64) {
         for c in &self.loading.constraints {
-            let (u, v, a) = c.at(t);
+            let (u, v, _) = c.at(t);
             for &i in &c.slots {
                 s.u[c.axis][i] = u;
                 s.v[c.axis][i] = v;
-                s.a[c.axis][i] = a;
             }
         }
     }
 
-    fn accelerations(&self, model: &Model<D>, s: &mut State<D>) {
+    /// Half a velocity kick `v += (Δt/2) a` on the free components, with
+    /// `a = f/m − α v` (mass-proportional damping, explicit in v).
+    fn kick(&self, model: &Model<D>, s: &mut State<D>) {
+        let h = 0.5 * self.dt;
         let inv_m = 1.0 / model.node_mass();
         let alpha = self.damping;
         for d in 0..D {
-            let (a, fi, fe, v, cm) = (
-                &mut s.a[d],
-                &s.f_int[d],
-                &s.f_ext[d],
-                &s.v[d],
-                &self.constrained[d],
-            );
-            for i in 0..a.len() {
-                if !cm[i] {
-                    a[i] = (fi[i] + fe[i]) * inv_m - alpha * v[i];
+            let (v, fi, fe, cm) = (&mut s.v[d], &s.f_int[d], &s.f_ext[d], &self.constrained[d]);
+            if fe.is_empty() {
+                for i in 0..v.len() {
+                    if !cm[i] {
+                        v[i] += h * (fi[i] * inv_m - alpha * v[i]);
+                    }
+                }
+            } else {
+                for i in 0..v.len() {
+                    if !cm[i] {
+                        v[i] += h * ((fi[i] + fe[i]) * inv_m - alpha * v[i]);
+                    }
                 }
             }
         }
@@ -97,11 +115,10 @@ impl<const D: usize> Explicit<D> {
     /// One velocity-Verlet step. Returns the bonds broken in it.
     pub fn step(&self, model: &mut Model<D>, s: &mut State<D>) -> Result<u64, StepError> {
         let dt = self.dt;
-        let h = 0.5 * dt;
+        self.kick(model, s);
         for d in 0..D {
-            let (u, v, a) = (&mut s.u[d], &mut s.v[d], &s.a[d]);
+            let (u, v) = (&mut s.u[d], &s.v[d]);
             for i in 0..u.len() {
-                v[i] += h * a[i];
                 u[i] += dt * v[i];
             }
         }
@@ -112,18 +129,23 @@ impl<const D: usize> Explicit<D> {
         if self.loading.has_loads() {
             self.loading.external_force(s.time, &mut s.f_ext);
         }
-        // Half-step velocity enters the damping term: explicit, first order in α.
-        self.accelerations(model, s);
-        for d in 0..D {
-            let (v, a, cm) = (&mut s.v[d], &s.a[d], &self.constrained[d]);
-            for i in 0..v.len() {
-                if !cm[i] {
-                    v[i] += h * a[i];
-                }
-            }
-        }
+        self.kick(model, s);
         self.check(model, s)?;
         Ok(broken)
+    }
+
+    /// Acceleration of component `d` of slot `i` (m/s²).
+    pub fn acceleration(&self, model: &Model<D>, s: &State<D>, d: usize, i: usize) -> f64 {
+        if self.constrained[d][i] {
+            self.loading
+                .constraints
+                .iter()
+                .rev()
+                .find(|c| c.axis == d && c.slots.contains(&i))
+                .map_or(0.0, |c| c.at(s.time).2)
+        } else {
+            s.force(d, i) / model.node_mass() - self.damping * s.v[d][i]
+        }
     }
 
     /// Stops the run on a non-finite displacement, naming the node and a likely cause.

@@ -1,15 +1,18 @@
 /// The evolving state of a run: everything a checkpoint must hold besides bond bits.
+///
+/// Accelerations are not stored: `a = (f_int + f_ext)/m` on free components and the
+/// prescribed acceleration on constrained ones, so memory per node stays at three
+/// vectors (four with external loads).
 #[derive(Clone, Debug, PartialEq)]
 pub struct State<const D: usize> {
     /// Displacement per axis and slot (m).
     pub u: [Vec<f64>; D],
     /// Velocity per axis and slot (m/s).
     pub v: [Vec<f64>; D],
-    /// Acceleration per axis and slot (m/s²).
-    pub a: [Vec<f64>; D],
     /// Internal force per axis and slot (N), at the current displacement.
     pub f_int: [Vec<f64>; D],
-    /// External force per axis and slot (N), at the current time.
+    /// External force per axis and slot (N), at the current time; empty vectors when
+    /// the run has no external loads.
     pub f_ext: [Vec<f64>; D],
     /// Time (s).
     pub time: f64,
@@ -24,11 +27,16 @@ impl<const D: usize> State<D> {
         Self {
             u: z(),
             v: z(),
-            a: z(),
             f_int: z(),
-            f_ext: z(),
+            f_ext: std::array::from_fn(|_| Vec::new()),
             time: 0.0,
             step: 0,
         }
+    }
+
+    /// Total force on component `d` of slot `i` (N).
+    #[inline]
+    pub fn force(&self, d: usize, i: usize) -> f64 {
+        self.f_int[d][i] + self.f_ext[d].get(i).copied().unwrap_or(0.0)
     }
 }

@@ -1,0 +1,62 @@
+//! Builders shared by the integration tests.
+#![allow(dead_code)]
+
+use pdfem::coupling::{FemLayout, Model, ModelSpec};
+use pdfem::geometry::{PreCrack, Shape};
+use pdfem::material::{Fracture, Kernel, Material, Setting};
+
+/// Steel-like values of the paper's example 1 (MODEL.md §5.1).
+pub const E: f64 = 200e9;
+pub const RHO: f64 = 7850.0;
+
+pub fn material(setting: Setting, fracture: Fracture) -> Material {
+    Material {
+        youngs_modulus: E,
+        poisson_ratio: setting.poisson_ratio().unwrap_or(0.0),
+        density: RHO,
+        fracture,
+    }
+}
+
+/// A pure-PD box of `n` nodes per side, spacing `dx`, horizon 3Δ.
+pub fn pd_box<const D: usize>(
+    n: [usize; D],
+    dx: f64,
+    kernel: Kernel,
+    setting: Setting,
+    fracture: Fracture,
+    cracks: Vec<PreCrack>,
+    calibrate: bool,
+) -> Model<D> {
+    let max: Vec<f64> = n.iter().map(|&k| k as f64 * dx).collect();
+    let spec = ModelSpec {
+        body: Shape::cuboid(&vec![0.0; D], &max),
+        spacing: dx,
+        horizon: 3.0 * dx,
+        material: material(setting, fracture),
+        kernel,
+        setting,
+        fem: FemLayout::default(),
+        cracks,
+        no_fail: vec![],
+        calibrate,
+    };
+    Model::<D>::build(&spec).expect("valid model")
+}
+
+pub fn setting_for(dim: usize) -> Setting {
+    match dim {
+        1 => Setting::Bar { area: 1e-4 },
+        2 => Setting::PlaneStress { thickness: 0.01 },
+        _ => Setting::Solid,
+    }
+}
+
+/// Whether every slot within `reach` lattice steps of slot `i` is a node (a complete horizon).
+pub fn complete_horizon<const D: usize>(m: &Model<D>, i: usize) -> bool {
+    m.bonds
+        .stencil
+        .offsets
+        .iter()
+        .all(|o| m.kind[(i as isize + o.delta) as usize] != pdfem::coupling::NodeKind::Absent)
+}
