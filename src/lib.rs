@@ -22,3 +22,7 @@ pub mod quadrature;
 pub mod solver;
 
 pub use error::InputError;
+pub mod case;
+pub mod io;
+pub mod simulation;
+pub mod bench;

@@ -1,1 +1,168 @@
-fn main() {}
+//! The `pdfem` command.
+
+use clap::{Parser, Subcommand};
+use pdfem::case::{apply_overrides, Case};
+use pdfem::simulation::{self, RunError, RunOptions};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(name = "pdfem", version, about = "Bond-based peridynamics coupled to FEM, for brittle fracture")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run a case and write its outputs.
+    Run {
+        /// The case file (TOML).
+        case: PathBuf,
+        /// Output folder.
+        #[arg(long, default_value = "out")]
+        out: PathBuf,
+        /// Override a key: --set lattice.spacing=0.002 (repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        sets: Vec<String>,
+        /// Threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// No progress output.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Check a case and print its size, time step and estimated cost, without running.
+    Check {
+        /// The case file (TOML).
+        case: PathBuf,
+        /// Override a key (repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        sets: Vec<String>,
+    },
+    /// List the shipped example cases.
+    Examples {
+        /// Folder to look in.
+        #[arg(long, default_value = "examples")]
+        dir: PathBuf,
+    },
+    /// Time the bond loop (explicit steps) on a square or cubic lattice.
+    Bench {
+        /// 2 or 3.
+        #[arg(long, default_value_t = 2)]
+        dim: usize,
+        /// About this many points.
+        #[arg(long, default_value_t = 160_000)]
+        points: usize,
+        /// Steps.
+        #[arg(long, default_value_t = 200)]
+        steps: u64,
+        /// Threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Kernel: constant or long-range.
+        #[arg(long, default_value = "constant")]
+        kernel: String,
+    },
+}
+
+fn load(case: &Path, sets: &[String]) -> Result<Case, String> {
+    let (c, text) = Case::read(case).map_err(|e| e.to_string())?;
+    if sets.is_empty() {
+        Ok(c)
+    } else {
+        apply_overrides(&text, &case.display().to_string(), sets).map_err(|e| e.to_string())
+    }
+}
+
+fn threads(n: Option<usize>) {
+    if let Some(n) = n {
+        let _ = rayon::ThreadPoolBuilder::new().num_threads(n.max(1)).build_global();
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Run { case, out, sets, threads: t, quiet } => {
+            threads(t);
+            let c = match load(&case, &sets) {
+                Ok(c) => c,
+                Err(e) => {
+                    eprintln!("{e}");
+                    return ExitCode::from(2);
+                }
+            };
+            match simulation::run(&c, &RunOptions { out: out.clone(), quiet }) {
+                Ok(_) => {
+                    println!("outputs written to {}", out.display());
+                    ExitCode::SUCCESS
+                }
+                Err(e @ RunError::Input(_)) => {
+                    eprintln!("error in {}: {e}", case.display());
+                    ExitCode::from(2)
+                }
+                Err(e) => {
+                    eprintln!("{e}");
+                    ExitCode::from(3)
+                }
+            }
+        }
+        Command::Check { case, sets } => {
+            let c = match load(&case, &sets) {
+                Ok(c) => c,
+                Err(e) => {
+                    eprintln!("{e}");
+                    return ExitCode::from(2);
+                }
+            };
+            match simulation::check(&c) {
+                Ok(j) => {
+                    println!("{}: ok", case.display());
+                    print!("{}", j.to_string_pretty());
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("error in {}: {e}", case.display());
+                    ExitCode::from(2)
+                }
+            }
+        }
+        Command::Examples { dir } => {
+            let mut files: Vec<PathBuf> = match std::fs::read_dir(&dir) {
+                Ok(r) => r.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|x| x == "toml")).collect(),
+                Err(e) => {
+                    eprintln!("cannot list {}: {e}", dir.display());
+                    return ExitCode::from(2);
+                }
+            };
+            files.sort();
+            for f in files {
+                let line = Case::read(&f).map(|(c, _)| c.description).unwrap_or_else(|e| format!("(unreadable: {e})"));
+                println!("{:<28} {}", f.display(), line);
+            }
+            ExitCode::SUCCESS
+        }
+        Command::Bench { dim, points, steps, threads: t, kernel } => {
+            threads(t);
+            let kernel = match kernel.as_str() {
+                "constant" => pdfem::material::Kernel::Constant,
+                "long-range" => pdfem::material::Kernel::LongRange,
+                k => {
+                    eprintln!("unknown kernel `{k}`: use constant or long-range");
+                    return ExitCode::from(2);
+                }
+            };
+            if !(1..=3).contains(&dim) {
+                eprintln!("--dim must be 1, 2 or 3");
+                return ExitCode::from(2);
+            }
+            let r = pdfem::bench::explicit(&pdfem::bench::BenchSpec { dim, points, steps, kernel });
+            println!(
+                "pdfem_bench dim={dim} points={} bonds_per_point={:.2} steps={} threads={} wall_s={:.3} bond_evals_per_s={:.4e} peak_rss_mib={:.1} broken={}",
+                r.points, r.bonds_per_point, r.steps, r.threads, r.wall_s, r.bond_evals_per_s, r.peak_rss_mib, r.broken
+            );
+            ExitCode::SUCCESS
+        }
+    }
+}

@@ -72,21 +72,29 @@ pub fn elastic_energy<const D: usize>(model: &Model<D>, s: &State<D>) -> f64 {
 }
 
 /// Power (W) delivered by the external loads and the supports: `Σ (f_ext + R)·v`, with
-/// the support reaction `R = m a − f_int − f_ext` on prescribed components.
+/// the support reaction `R = m a − f_int − f_ext` on prescribed components. Costs
+/// O(constrained + loaded nodes), not O(N).
 pub fn external_power<const D: usize>(solver: &Explicit<D>, model: &Model<D>, s: &State<D>) -> f64 {
     let m = model.node_mass();
     let mut p = 0.0;
-    for d in 0..D {
-        let fe = &s.f_ext[d];
-        for i in 0..s.u[d].len() {
-            let ext = fe.get(i).copied().unwrap_or(0.0);
-            let r = if solver.is_constrained(d, i) {
-                m * solver.acceleration(model, s, d, i) - s.f_int[d][i] - ext
-            } else {
-                0.0
-            };
-            if ext != 0.0 || r != 0.0 {
-                p += (ext + r) * s.v[d][i];
+    for c in &solver.loading.constraints {
+        let (_, vel, acc) = c.at(s.time);
+        if vel == 0.0 {
+            continue;
+        }
+        let d = c.axis;
+        // (f_ext + R)·v with R = m a − f_int − f_ext: the external force cancels.
+        for &i in &c.slots {
+            p += (m * acc - s.f_int[d][i]) * vel;
+        }
+    }
+    for l in &solver.loading.loads {
+        let r = l.ramp.value(s.time);
+        for &(i, f) in &l.forces {
+            for d in 0..D {
+                if !solver.is_constrained(d, i) {
+                    p += r * f[d] * s.v[d][i];
+                }
             }
         }
     }

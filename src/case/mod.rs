@@ -1,0 +1,357 @@
+//! The TOML case file: one readable file describes a whole run. Every key is listed,
+//! with its unit, default and allowed values, in `docs/case-format.md`.
+//!
+//! Reading goes in two steps: [`Case::from_toml`] checks the text against the schema
+//! (unknown keys and wrong types fail with TOML's line and column), then
+//! [`build`](crate::case::build) checks the physics (a negative modulus, a horizon
+//! below Δ, a Poisson ratio bond-based PD cannot represent, a crack through an FEM
+//! region) and names the key at fault.
+
+pub mod build;
+mod overrides;
+
+pub use overrides::apply_overrides;
+
+use crate::bc::{Prescribed, Ramp};
+use crate::geometry::{PreCrack, Shape};
+use crate::material::Kernel;
+use serde::Deserialize;
+use std::collections::BTreeMap;
+
+/// A whole case.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Case {
+    /// Name, reported in outputs.
+    pub name: String,
+    /// One line on what the case is (listed by `pdfem examples`).
+    #[serde(default)]
+    pub description: String,
+    /// Setting, kernel, calibration.
+    pub model: ModelSection,
+    /// Spacing and horizon.
+    pub lattice: LatticeSection,
+    /// Elastic and fracture constants.
+    pub material: MaterialSection,
+    /// Body and holes.
+    pub geometry: GeometrySection,
+    /// FEM layer and regions.
+    #[serde(default)]
+    pub fem: FemSection,
+    /// Pre-cracks.
+    #[serde(default, rename = "crack")]
+    pub cracks: Vec<PreCrack>,
+    /// Regions whose bonds cannot fail.
+    #[serde(default)]
+    pub no_fail: Vec<Shape>,
+    /// Named node sets: `name = shape`.
+    #[serde(default)]
+    pub sets: BTreeMap<String, Shape>,
+    /// Prescribed components.
+    #[serde(default, rename = "bc")]
+    pub bcs: Vec<BcEntry>,
+    /// Loads.
+    #[serde(default, rename = "load")]
+    pub loads: Vec<LoadEntry>,
+    /// Initial velocities.
+    #[serde(default)]
+    pub initial_velocity: Vec<InitialVelocity>,
+    /// Solver and its controls.
+    pub solver: SolverSection,
+    /// Observers.
+    #[serde(default, rename = "observer")]
+    pub observers: Vec<ObserverEntry>,
+    /// Outputs.
+    #[serde(default)]
+    pub output: OutputSection,
+}
+
+/// `[model]`.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ModelSection {
+    /// `"1d"`, `"plane-stress"`, `"plane-strain"` or `"3d"`.
+    pub setting: String,
+    /// Plate thickness h (m), 2D settings.
+    pub thickness: Option<f64>,
+    /// Bar cross-section A (m²), 1D.
+    pub area: Option<f64>,
+    /// Micromodulus kernel; default long-range (the paper's).
+    #[serde(default = "default_kernel")]
+    pub kernel: Kernel,
+    /// Calibrate c0 to the lattice sum (default false).
+    #[serde(default)]
+    pub calibrate: bool,
+}
+
+fn default_kernel() -> Kernel {
+    Kernel::LongRange
+}
+
+/// `[lattice]`.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct LatticeSection {
+    /// Spacing Δ (m).
+    pub spacing: f64,
+    /// Horizon in spacings (default 3).
+    pub horizon: Option<f64>,
+    /// Horizon in metres (instead of `horizon`).
+    pub horizon_m: Option<f64>,
+}
+
+/// `[material]`.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct MaterialSection {
+    /// Young's modulus E (Pa).
+    pub youngs_modulus: f64,
+    /// Poisson's ratio ν; default: the setting's own (1/3 plane stress, 1/4 otherwise).
+    pub poisson_ratio: Option<f64>,
+    /// Density ρ (kg/m³).
+    pub density: f64,
+    /// Critical energy release rate G0 (J/m²).
+    pub energy_release_rate: Option<f64>,
+    /// Critical stretch s0 (–), instead of G0.
+    pub critical_stretch: Option<f64>,
+}
+
+/// `[geometry]`.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct GeometrySection {
+    /// The body.
+    pub body: Shape,
+    /// Holes cut from it.
+    #[serde(default)]
+    pub holes: Vec<Shape>,
+}
+
+/// `[fem]`.
+#[derive(Clone, Debug, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct FemSection {
+    /// Layer thickness in spacings (0: none).
+    #[serde(default)]
+    pub layer: f64,
+    /// Faces that carry the layer (default all): `"x-"`, `"x+"`, `"y-"`, …
+    pub faces: Option<Vec<String>>,
+    /// Further FEM regions.
+    #[serde(default)]
+    pub regions: Vec<Shape>,
+}
+
+/// `[[bc]]`: one prescribed component on a node set.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct BcEntry {
+    /// Node set name.
+    pub set: String,
+    /// `"x"`, `"y"`, `"z"` or `"all"`.
+    pub axis: String,
+    /// `"displacement"` or `"velocity"`.
+    pub kind: Prescribed,
+    /// Amplitude (m or m/s; default 0).
+    #[serde(default)]
+    pub value: f64,
+    /// Time history (default constant).
+    #[serde(default)]
+    pub ramp: Ramp,
+}
+
+/// `[[load]]`: a load on a node set.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct LoadEntry {
+    /// Node set name.
+    pub set: String,
+    /// Uniform traction (Pa) on the set's FEM boundary faces (consistent nodal forces);
+    /// on PD points, the usual body force `t/Δ` over the set's nodes.
+    pub traction: Option<Vec<f64>>,
+    /// Body force density (N/m³) on every node of the set.
+    pub body_force: Option<Vec<f64>>,
+    /// Total force (N), shared equally among the set's nodes.
+    pub force: Option<Vec<f64>>,
+    /// Time history (default constant).
+    #[serde(default)]
+    pub ramp: Ramp,
+}
+
+/// `[[initial_velocity]]`.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct InitialVelocity {
+    /// Node set name (`"all"` for every node).
+    pub set: String,
+    /// Velocity (m/s).
+    pub value: Vec<f64>,
+}
+
+/// `[solver]`.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SolverSection {
+    /// `"explicit"` (more to come: `"adr"`, `"static"`, `"quasi-static"`).
+    #[serde(rename = "type")]
+    pub kind: String,
+    /// Steps to take (explicit).
+    pub steps: Option<u64>,
+    /// End time (s), instead of `steps`.
+    pub end_time: Option<f64>,
+    /// Time step (s); default `safety ×` the stable limit.
+    pub dt: Option<f64>,
+    /// Fraction of the stable step to use when `dt` is not given (default 0.8).
+    #[serde(default = "default_safety")]
+    pub safety: f64,
+    /// Mass-proportional damping (1/s), default 0.
+    #[serde(default)]
+    pub damping: f64,
+}
+
+fn default_safety() -> f64 {
+    0.8
+}
+
+/// `[[observer]]`.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(tag = "type", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum ObserverEntry {
+    /// Reaction force on a node set.
+    Reaction {
+        /// Column prefix in history.csv and key in summary.json.
+        name: String,
+        /// Node set.
+        set: String,
+    },
+    /// Displacement of the node nearest a point.
+    Probe {
+        /// Column prefix.
+        name: String,
+        /// Point (m).
+        point: Vec<f64>,
+    },
+}
+
+/// `[output]`.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct OutputSection {
+    /// Steps between history rows (default: 200 rows over the run).
+    pub history_every: Option<u64>,
+    /// Steps between ParaView snapshots (0: only the last; default 0).
+    #[serde(default)]
+    pub vtu_every: u64,
+}
+
+impl Default for OutputSection {
+    fn default() -> Self {
+        Self { history_every: None, vtu_every: 0 }
+    }
+}
+
+/// A case file that could not be read: where and why.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CaseError {
+    /// File name, if any.
+    pub file: String,
+    /// 1-based line and column, where TOML gives them.
+    pub position: Option<(usize, usize)>,
+    /// Dotted key path, where known.
+    pub key: String,
+    /// What was wrong and what was expected.
+    pub message: String,
+    /// How to fix it.
+    pub hint: String,
+}
+
+impl std::fmt::Display for CaseError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "error in {}", self.file)?;
+        if let Some((l, c)) = self.position {
+            write!(f, ":{l}:{c}")?;
+        }
+        if !self.key.is_empty() {
+            write!(f, ": `{}`", self.key)?;
+        }
+        write!(f, ": {}", self.message)?;
+        if !self.hint.is_empty() {
+            write!(f, "\n  hint: {}", self.hint)?;
+        }
+        Ok(())
+    }
+}
+
+impl std::error::Error for CaseError {}
+
+impl Case {
+    /// Parses and schema-checks `text` (from `file`, for messages).
+    pub fn from_toml(text: &str, file: &str) -> Result<Self, CaseError> {
+        toml::from_str::<Case>(text).map_err(|e| {
+            let position = e.span().map(|s| line_col(text, s.start));
+            let message = e.message().to_string();
+            let key = key_at(text, e.span().map_or(0, |s| s.start));
+            let hint = if message.contains("unknown field") {
+                "check the spelling against docs/case-format.md; the expected keys are listed above".to_string()
+            } else if message.contains("missing field") {
+                "add the key; docs/case-format.md lists what each section needs".to_string()
+            } else if message.contains("invalid type") {
+                "numbers are written without quotes, names with quotes, lists in [ ]".to_string()
+            } else {
+                String::new()
+            };
+            CaseError { file: file.to_string(), position, key, message, hint }
+        })
+    }
+
+    /// Reads a case file from disk.
+    pub fn read(path: &std::path::Path) -> Result<(Self, String), CaseError> {
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| CaseError {
+            file: file.clone(),
+            position: None,
+            key: String::new(),
+            message: format!("cannot read the file: {e}"),
+            hint: "check the path".into(),
+        })?;
+        Ok((Self::from_toml(&text, &file)?, text))
+    }
+
+    /// Spatial dimension from the setting (0 if the setting is unknown).
+    pub fn dim(&self) -> usize {
+        match self.model.setting.as_str() {
+            "1d" => 1,
+            "plane-stress" | "plane-strain" => 2,
+            "3d" => 3,
+            _ => 0,
+        }
+    }
+}
+
+fn line_col(text: &str, offset: usize) -> (usize, usize) {
+    let before = &text[..offset.min(text.len())];
+    let line = before.matches('\n').count() + 1;
+    let col = before.rfind('\n').map_or(before.len(), |p| before.len() - p - 1) + 1;
+    (line, col)
+}
+
+/// Best-effort key path at a byte offset: the section header above it and the key on
+/// its line.
+fn key_at(text: &str, offset: usize) -> String {
+    let before = &text[..offset.min(text.len())];
+    let section = before
+        .lines()
+        .rev()
+        .find_map(|l| {
+            let t = l.trim();
+            t.starts_with('[').then(|| t.trim_matches(|c| c == '[' || c == ']').to_string())
+        })
+        .unwrap_or_default();
+    let line_start = before.rfind('\n').map_or(0, |p| p + 1);
+    let line = text[line_start..].lines().next().unwrap_or("");
+    let key = line.split('=').next().unwrap_or("").trim();
+    match (section.is_empty(), key.is_empty() || key.starts_with('[')) {
+        (true, _) => key.to_string(),
+        (false, true) => section,
+        (false, false) => format!("{section}.{key}"),
+    }
+}

@@ -1,0 +1,310 @@
+//! The run loop: setup → solve → observe → write. One entry point, [`run`], dispatches
+//! on the case's dimension once, at the top; everything below is generic over `D`.
+
+use crate::case::build::{setup, Observer, Setup};
+use crate::case::Case;
+use crate::coupling::{Model, NodeKind};
+use crate::io::json::Json;
+use crate::io::{write_atomic, Table};
+use crate::observe::{elastic_energy, external_power, kinetic_energy, reaction, WorkMeter};
+use crate::solver::{Explicit, State};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// How to run.
+#[derive(Clone, Debug, Default)]
+pub struct RunOptions {
+    /// Output folder (created if missing).
+    pub out: PathBuf,
+    /// No progress output.
+    pub quiet: bool,
+}
+
+/// Why a run stopped early.
+#[derive(Debug)]
+pub enum RunError {
+    /// Bad input, found before any work was done.
+    Input(crate::InputError),
+    /// The run went unstable; outputs up to the last good step were written.
+    Unstable(crate::solver::StepError),
+    /// An output could not be written.
+    Io(PathBuf, std::io::Error),
+}
+
+impl std::fmt::Display for RunError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            RunError::Input(e) => write!(f, "{e}"),
+            RunError::Unstable(e) => write!(f, "run stopped: {e}"),
+            RunError::Io(p, e) => write!(f, "cannot write {}: {e}", p.display()),
+        }
+    }
+}
+
+impl std::error::Error for RunError {}
+
+impl From<crate::InputError> for RunError {
+    fn from(e: crate::InputError) -> Self {
+        RunError::Input(e)
+    }
+}
+
+/// Runs a case and writes its outputs; returns the summary.
+pub fn run(case: &Case, opts: &RunOptions) -> Result<Json, RunError> {
+    match case.dim() {
+        1 => run_dim::<1>(case, opts),
+        2 => run_dim::<2>(case, opts),
+        3 => run_dim::<3>(case, opts),
+        _ => Err(crate::InputError::new(
+            "model.setting",
+            format!("unknown setting `{}`", case.model.setting),
+            "use one of \"1d\", \"plane-stress\", \"plane-strain\", \"3d\"",
+        )
+        .into()),
+    }
+}
+
+/// What `pdfem check` prints: the model's size and cost, without running it.
+pub fn check(case: &Case) -> Result<Json, crate::InputError> {
+    match case.dim() {
+        1 => check_dim::<1>(case),
+        2 => check_dim::<2>(case),
+        3 => check_dim::<3>(case),
+        _ => Err(crate::InputError::new("model.setting", format!("unknown setting `{}`", case.model.setting), "use one of \"1d\", \"plane-stress\", \"plane-strain\", \"3d\"")),
+    }
+}
+
+/// Bond evaluations per second assumed for run-time estimates (2 cores, measured in
+/// docs/performance.md, rounded down).
+const ESTIMATE_BOND_EVALS_PER_S: f64 = 3.0e8;
+
+fn plan<const D: usize>(case: &Case, model: &Model<D>) -> Result<(f64, u64), crate::InputError> {
+    let limit = model.stable_time_step().limit();
+    let s = &case.solver;
+    if s.kind != "explicit" {
+        return Err(crate::InputError::new("solver.type", format!("solver `{}` is not available in this version", s.kind), "use \"explicit\""));
+    }
+    if !(s.safety > 0.0 && s.safety <= 1.0) {
+        return Err(crate::InputError::new("solver.safety", "must lie in (0, 1]", "0.8 is the usual choice"));
+    }
+    let dt = s.dt.unwrap_or(s.safety * limit);
+    if !(dt > 0.0) {
+        return Err(crate::InputError::new("solver.dt", "must be > 0 (s)", "leave it out to use 0.8 x the stable step"));
+    }
+    let steps = match (s.steps, s.end_time) {
+        (Some(n), None) => n,
+        (None, Some(t)) => (t / dt).ceil() as u64,
+        (Some(_), Some(_)) => return Err(crate::InputError::new("solver.steps", "give `steps` or `end_time`, not both", "")),
+        (None, None) => return Err(crate::InputError::new("solver.steps", "an explicit run needs `steps` or `end_time`", "e.g. steps = 2000")),
+    };
+    Ok((dt, steps))
+}
+
+/// The model's counts and constants; `bonds` is the number of intact (node, offset)
+/// bonds at the start, pre-cracks cut.
+fn model_summary<const D: usize>(case: &Case, model: &Model<D>, bonds: u64) -> Json {
+    let (pd, fem) = model.counts();
+    let ts = model.stable_time_step();
+    Json::obj()
+        .with("case", case.name.as_str())
+        .with("dimension", D)
+        .with("setting", model.setting.name())
+        .with("kernel", model.kernel.name())
+        .with("nodes", pd + fem)
+        .with("pd_points", pd)
+        .with("fem_nodes", fem)
+        .with("bonds", bonds)
+        .with("elements", model.fem.count)
+        .with("micromodulus_c0", model.c0)
+        .with("calibration_factor", model.calibration)
+        .with("critical_stretch", model.critical_stretch)
+        .with("stable_time_step_pd_s", ts.pd)
+        .with("stable_time_step_fem_s", ts.fem)
+}
+
+/// Bytes the explicit solver holds per slot: u, v, f (and f_ext with loads), bond
+/// words, critical stretch, kind and no-fail flags.
+fn memory_bytes<const D: usize>(model: &Model<D>, loads: bool) -> usize {
+    let slots = model.slots();
+    let vectors = if loads { 4 } else { 3 };
+    slots * (vectors * D * 8 + 8 + 2) + model.bonds.state.bytes()
+}
+
+fn check_dim<const D: usize>(case: &Case) -> Result<Json, crate::InputError> {
+    let su: Setup<D> = setup(case)?;
+    let (dt, steps) = plan(case, &su.model)?;
+    let evals = su.model.bonds.state.count_intact() as f64 * steps as f64;
+    let mut j = model_summary(case, &su.model, su.model.bonds.state.count_intact())
+        .with("time_step_s", dt)
+        .with("steps", steps)
+        .with("memory_mib", memory_bytes(&su.model, su.loading.has_loads()) as f64 / 1048576.0)
+        .with("estimated_run_s", evals / ESTIMATE_BOND_EVALS_PER_S);
+    let names: Vec<Json> = su.sets.iter().map(|(k, v)| Json::Str(format!("{k} ({} nodes)", v.len()))).collect();
+    j.set("node_sets", Json::Arr(names));
+    Ok(j)
+}
+
+fn write(path: &Path, bytes: &[u8]) -> Result<(), RunError> {
+    write_atomic(path, bytes).map_err(|e| RunError::Io(path.to_path_buf(), e))
+}
+
+const AXES: [&str; 3] = ["x", "y", "z"];
+
+fn history_columns(observers: &[Observer], dim: usize) -> Vec<String> {
+    let mut c: Vec<String> =
+        ["step", "time_s", "kinetic_J", "elastic_J", "external_work_J", "broken_bonds", "max_damage"].iter().map(|s| s.to_string()).collect();
+    for o in observers {
+        match o {
+            Observer::Reaction { name, .. } => c.extend((0..dim).map(|d| format!("{name}_f{}_N", AXES[d]))),
+            Observer::Probe { name, .. } => c.extend((0..dim).map(|d| format!("{name}_u{}_m", AXES[d]))),
+        }
+    }
+    c
+}
+
+/// `final.csv`: one row per node.
+pub fn final_table<const D: usize>(model: &Model<D>, s: &State<D>) -> String {
+    let damage = model.damage();
+    let mut out = String::from("id");
+    for a in AXES.iter().take(D) {
+        out.push_str(&format!(",{a}_m"));
+    }
+    out.push_str(",kind");
+    for a in AXES.iter().take(D) {
+        out.push_str(&format!(",u{a}_m"));
+    }
+    out.push_str(",damage\n");
+    for (id, i) in model.nodes().enumerate() {
+        let x = model.grid.position(i);
+        out.push_str(&id.to_string());
+        for xd in x.iter() {
+            out.push_str(&format!(",{xd:e}"));
+        }
+        out.push_str(if model.kind[i] == NodeKind::Fem { ",fem" } else { ",pd" });
+        for d in 0..D {
+            out.push_str(&format!(",{:e}", s.u[d][i]));
+        }
+        out.push_str(&format!(",{:e}\n", damage[i]));
+    }
+    out
+}
+
+fn run_dim<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Json, RunError> {
+    let t0 = Instant::now();
+    let su: Setup<D> = setup(case)?;
+    let Setup { mut model, loading, initial_velocity, observers, total_load, .. } = su;
+    let (dt, steps) = plan(case, &model)?;
+    std::fs::create_dir_all(&opts.out).map_err(|e| RunError::Io(opts.out.clone(), e))?;
+    let limit = model.stable_time_step().limit();
+    let say = |msg: String| {
+        if !opts.quiet {
+            eprintln!("{msg}");
+        }
+    };
+    if dt > limit {
+        say(format!("warning: time step {dt:.3e} s exceeds the stable limit {limit:.3e} s; the run may go unstable"));
+    }
+    let (pd, fem) = model.counts();
+    say(format!(
+        "pdfem: {} — {D}D {}, {} PD points, {} FEM nodes, {} bonds, {} elements; dt = {dt:.3e} s (stable limit {limit:.3e} s), {steps} steps",
+        case.name,
+        model.setting.name(),
+        pd,
+        fem,
+        model.bonds.state.count_intact(),
+        model.fem.count
+    ));
+    let mut s = State::<D>::at_rest(model.slots());
+    for (i, v) in &initial_velocity {
+        for d in 0..D {
+            s.v[d][*i] = v[d];
+        }
+    }
+    let mut solver = Explicit::new(&model, dt, loading);
+    solver.damping = case.solver.damping;
+    let initial_bonds = {
+        // Bonds present before the pre-cracks count as the family; pre-cracked ones are
+        // reported by damage, not as broken during the run.
+        model.bonds.state.count_intact()
+    };
+    solver.initialise(&mut model, &mut s);
+    let mut work = WorkMeter::start(external_power(&solver, &model, &s));
+    let every = case.output.history_every.unwrap_or((steps / 200).max(1)).max(1);
+    let mut history = Table::new(history_columns(&observers, D));
+    let record = |model: &Model<D>, s: &State<D>, work: f64, history: &mut Table| {
+        let dmg = model.damage().into_iter().fold(0.0, f64::max);
+        let mut row = vec![
+            s.step as f64,
+            s.time,
+            kinetic_energy(model, s),
+            elastic_energy(model, s),
+            work,
+            model.broken_bonds(initial_bonds) as f64,
+            dmg,
+        ];
+        for o in &observers {
+            match o {
+                Observer::Reaction { slots, .. } => row.extend(reaction(s, slots)),
+                Observer::Probe { slot, .. } => row.extend((0..D).map(|d| s.u[d][*slot])),
+            }
+        }
+        history.rows.push(row);
+    };
+    record(&model, &s, work.work, &mut history);
+    let mut last_print = Instant::now();
+    let mut failure = None;
+    for _ in 0..steps {
+        if let Err(e) = solver.step(&mut model, &mut s) {
+            failure = Some(e);
+            break;
+        }
+        work.advance(external_power(&solver, &model, &s), dt);
+        if s.step % every == 0 || s.step == steps {
+            record(&model, &s, work.work, &mut history);
+        }
+        if !opts.quiet && last_print.elapsed().as_secs_f64() > 2.0 {
+            last_print = Instant::now();
+            let done = s.step as f64 / steps as f64;
+            let el = t0.elapsed().as_secs_f64();
+            eprintln!(
+                "step {}/{steps} ({:.0} %), t = {:.4e} s, broken bonds {}, ETA {:.0} s",
+                s.step,
+                100.0 * done,
+                s.time,
+                model.broken_bonds(initial_bonds),
+                el / done * (1.0 - done)
+            );
+        }
+    }
+    let wall = t0.elapsed().as_secs_f64();
+    write(&opts.out.join("history.csv"), history.to_csv().as_bytes())?;
+    write(&opts.out.join("final.csv"), final_table(&model, &s).as_bytes())?;
+    let mut summary = model_summary(case, &model, initial_bonds)
+        .with("steps", s.step)
+        .with("time_step_s", dt)
+        .with("end_time_s", s.time)
+        .with("wall_s", wall)
+        .with("broken_bonds", model.broken_bonds(initial_bonds))
+        .with("max_damage", model.damage().into_iter().fold(0.0, f64::max))
+        .with("total_load_N", Json::Arr(total_load.iter().map(|&f| Json::Num(f)).collect()));
+    let mut obs = Json::obj();
+    for o in &observers {
+        if let Observer::Reaction { name, .. } = o {
+            let mut peak = 0.0f64;
+            let cols: Vec<usize> = (0..D).map(|d| history.columns.iter().position(|c| *c == format!("{name}_f{}_N", AXES[d])).unwrap()).collect();
+            for r in &history.rows {
+                let mag = cols.iter().map(|&k| r[k] * r[k]).sum::<f64>().sqrt();
+                peak = peak.max(mag);
+            }
+            obs.set(name, Json::obj().with("peak_N", peak));
+        }
+    }
+    summary.set("observers", obs);
+    summary.set("completed", failure.is_none());
+    write(&opts.out.join("summary.json"), summary.to_string_pretty().as_bytes())?;
+    say(format!("done in {wall:.2} s; outputs in {}", opts.out.display()));
+    match failure {
+        Some(e) => Err(RunError::Unstable(e)),
+        None => Ok(summary),
+    }
+}
