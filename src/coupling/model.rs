@@ -10,6 +10,7 @@ use crate::geometry::{PreCrack, Shape};
 use crate::lattice::{stencil::halo_width, Grid, Stencil};
 use crate::material::{micromodulus, Kernel, Material, Setting};
 use crate::pd::{BondSystem, BondSystemSpec};
+use rayon::prelude::*;
 
 /// What a lattice slot holds.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -432,7 +433,7 @@ impl<const D: usize> Model<D> {
     /// overwritten); breaks the bonds past their critical stretch and returns how many.
     pub fn internal_force(&mut self, u: &[Vec<f64>; D], f: &mut [Vec<f64>; D]) -> u64 {
         for fd in f.iter_mut() {
-            fd.iter_mut().for_each(|x| *x = 0.0);
+            fd.par_chunks_mut(1 << 14).for_each(|c| c.fill(0.0));
         }
         let broken = self.bonds.add_forces(u, f);
         self.fem.add_forces(u, f);

@@ -3,7 +3,11 @@
 use super::State;
 use crate::bc::Loading;
 use crate::coupling::{Model, NodeKind};
+use rayon::prelude::*;
 use std::fmt;
+
+/// Slots per parallel chunk of the element-wise updates.
+const CHUNK: usize = 8192;
 
 /// An explicit run's settings.
 #[derive(Clone, Debug)]
@@ -89,26 +93,24 @@ impl<const D: usize> Explicit<D> {
     }
 
     /// Half a velocity kick `v += (Δt/2) a` on the free components, with
-    /// `a = f/m − α v` (mass-proportional damping, explicit in v).
+    /// `a = f/m − α v` (mass-proportional damping, explicit in v). Element-wise, so
+    /// parallel chunks give the same bits as a serial loop.
     fn kick(&self, model: &Model<D>, s: &mut State<D>) {
         let h = 0.5 * self.dt;
         let inv_m = 1.0 / model.node_mass();
         let alpha = self.damping;
         for d in 0..D {
             let (v, fi, fe, cm) = (&mut s.v[d], &s.f_int[d], &s.f_ext[d], &self.constrained[d]);
-            if fe.is_empty() {
-                for i in 0..v.len() {
+            v.par_chunks_mut(CHUNK).enumerate().for_each(|(c, vc)| {
+                let o = c * CHUNK;
+                for (k, vk) in vc.iter_mut().enumerate() {
+                    let i = o + k;
                     if !cm[i] {
-                        v[i] += h * (fi[i] * inv_m - alpha * v[i]);
+                        let f = if fe.is_empty() { fi[i] } else { fi[i] + fe[i] };
+                        *vk += h * (f * inv_m - alpha * *vk);
                     }
                 }
-            } else {
-                for i in 0..v.len() {
-                    if !cm[i] {
-                        v[i] += h * ((fi[i] + fe[i]) * inv_m - alpha * v[i]);
-                    }
-                }
-            }
+            });
         }
     }
 
@@ -118,9 +120,11 @@ impl<const D: usize> Explicit<D> {
         self.kick(model, s);
         for d in 0..D {
             let (u, v) = (&mut s.u[d], &s.v[d]);
-            for i in 0..u.len() {
-                u[i] += dt * v[i];
-            }
+            u.par_chunks_mut(CHUNK).zip(v.par_chunks(CHUNK)).for_each(|(uc, vc)| {
+                for (x, y) in uc.iter_mut().zip(vc) {
+                    *x += dt * y;
+                }
+            });
         }
         s.time += dt;
         s.step += 1;
@@ -151,7 +155,9 @@ impl<const D: usize> Explicit<D> {
     /// Stops the run on a non-finite displacement, naming the node and a likely cause.
     fn check(&self, model: &Model<D>, s: &State<D>) -> Result<(), StepError> {
         for d in 0..D {
-            if let Some(i) = s.u[d].iter().position(|x| !x.is_finite()) {
+            let bad = s.u[d].par_chunks(CHUNK).any(|c| c.iter().fold(0.0, |a, x| a + x * 0.0) != 0.0);
+            // x·0 is 0 for finite x and NaN otherwise: one vectorised pass finds any.
+            if let Some(i) = bad.then(|| s.u[d].iter().position(|x| !x.is_finite())).flatten() {
                 let kind = match model.kind[i] {
                     NodeKind::Pd => "PD point",
                     NodeKind::Fem => "FEM node",
