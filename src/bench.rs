@@ -46,7 +46,11 @@ pub struct BenchResult {
 pub fn peak_rss_mib() -> f64 {
     std::fs::read_to_string("/proc/self/status")
         .ok()
-        .and_then(|s| s.lines().find(|l| l.starts_with("VmHWM:")).and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok()))
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmHWM:"))
+                .and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
+        })
         .map_or(0.0, |kb| kb / 1024.0)
 }
 
@@ -54,7 +58,11 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> BenchResult {
     let n = (spec.points as f64).powf(1.0 / D as f64).round().max(4.0) as usize;
     // LAMMPS's in.pmb_block: soda-lime glass, Δ = 0.5 mm, point volume Δ³.
     let dx = 5e-4;
-    let setting = if D == 2 { Setting::PlaneStress { thickness: dx } } else { Setting::Solid };
+    let setting = if D == 2 {
+        Setting::PlaneStress { thickness: dx }
+    } else {
+        Setting::Solid
+    };
     let e = 72e9;
     let g0 = 8.0;
     let material = Material {

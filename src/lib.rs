@@ -22,7 +22,7 @@ pub mod quadrature;
 pub mod solver;
 
 pub use error::InputError;
+pub mod bench;
 pub mod case;
 pub mod io;
 pub mod simulation;
-pub mod bench;

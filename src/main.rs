@@ -7,7 +7,11 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "pdfem", version, about = "Bond-based peridynamics coupled to FEM, for brittle fracture")]
+#[command(
+    name = "pdfem",
+    version,
+    about = "Bond-based peridynamics coupled to FEM, for brittle fracture"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -77,14 +81,22 @@ fn load(case: &Path, sets: &[String]) -> Result<Case, String> {
 
 fn threads(n: Option<usize>) {
     if let Some(n) = n {
-        let _ = rayon::ThreadPoolBuilder::new().num_threads(n.max(1)).build_global();
+        let _ = rayon::ThreadPoolBuilder::new()
+            .num_threads(n.max(1))
+            .build_global();
     }
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
-        Command::Run { case, out, sets, threads: t, quiet } => {
+        Command::Run {
+            case,
+            out,
+            sets,
+            threads: t,
+            quiet,
+        } => {
             threads(t);
             let c = match load(&case, &sets) {
                 Ok(c) => c,
@@ -93,7 +105,13 @@ fn main() -> ExitCode {
                     return ExitCode::from(2);
                 }
             };
-            match simulation::run(&c, &RunOptions { out: out.clone(), quiet }) {
+            match simulation::run(
+                &c,
+                &RunOptions {
+                    out: out.clone(),
+                    quiet,
+                },
+            ) {
                 Ok(_) => {
                     println!("outputs written to {}", out.display());
                     ExitCode::SUCCESS
@@ -130,7 +148,10 @@ fn main() -> ExitCode {
         }
         Command::Examples { dir } => {
             let mut files: Vec<PathBuf> = match std::fs::read_dir(&dir) {
-                Ok(r) => r.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|x| x == "toml")).collect(),
+                Ok(r) => r
+                    .filter_map(|e| e.ok().map(|e| e.path()))
+                    .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+                    .collect(),
                 Err(e) => {
                     eprintln!("cannot list {}: {e}", dir.display());
                     return ExitCode::from(2);
@@ -138,12 +159,20 @@ fn main() -> ExitCode {
             };
             files.sort();
             for f in files {
-                let line = Case::read(&f).map(|(c, _)| c.description).unwrap_or_else(|e| format!("(unreadable: {e})"));
+                let line = Case::read(&f)
+                    .map(|(c, _)| c.description)
+                    .unwrap_or_else(|e| format!("(unreadable: {e})"));
                 println!("{:<28} {}", f.display(), line);
             }
             ExitCode::SUCCESS
         }
-        Command::Bench { dim, points, steps, threads: t, kernel } => {
+        Command::Bench {
+            dim,
+            points,
+            steps,
+            threads: t,
+            kernel,
+        } => {
             threads(t);
             let kernel = match kernel.as_str() {
                 "constant" => pdfem::material::Kernel::Constant,
@@ -157,7 +186,12 @@ fn main() -> ExitCode {
                 eprintln!("--dim must be 1, 2 or 3");
                 return ExitCode::from(2);
             }
-            let r = pdfem::bench::explicit(&pdfem::bench::BenchSpec { dim, points, steps, kernel });
+            let r = pdfem::bench::explicit(&pdfem::bench::BenchSpec {
+                dim,
+                points,
+                steps,
+                kernel,
+            });
             println!(
                 "pdfem_bench dim={dim} points={} bonds_per_point={:.2} steps={} threads={} wall_s={:.3} bond_evals_per_s={:.4e} peak_rss_mib={:.1} broken={}",
                 r.points, r.bonds_per_point, r.steps, r.threads, r.wall_s, r.bond_evals_per_s, r.peak_rss_mib, r.broken

@@ -70,7 +70,11 @@ pub fn check(case: &Case) -> Result<Json, crate::InputError> {
         1 => check_dim::<1>(case),
         2 => check_dim::<2>(case),
         3 => check_dim::<3>(case),
-        _ => Err(crate::InputError::new("model.setting", format!("unknown setting `{}`", case.model.setting), "use one of \"1d\", \"plane-stress\", \"plane-strain\", \"3d\"")),
+        _ => Err(crate::InputError::new(
+            "model.setting",
+            format!("unknown setting `{}`", case.model.setting),
+            "use one of \"1d\", \"plane-stress\", \"plane-strain\", \"3d\"",
+        )),
     }
 }
 
@@ -81,21 +85,49 @@ const ESTIMATE_BOND_EVALS_PER_S: f64 = 3.0e8;
 fn plan<const D: usize>(case: &Case, model: &Model<D>) -> Result<(f64, u64), crate::InputError> {
     let limit = model.stable_time_step().limit();
     let s = &case.solver;
-    if s.kind != "explicit" {
-        return Err(crate::InputError::new("solver.type", format!("solver `{}` is not available in this version", s.kind), "use \"explicit\""));
+    match s.kind.as_str() {
+        "explicit" => {}
+        "static" | "adr" => return Ok((0.0, 0)),
+        other => {
+            return Err(crate::InputError::new(
+                "solver.type",
+                format!("unknown solver `{other}`"),
+                "use \"explicit\", \"static\" (direct or Krylov linear statics) or \"adr\" (adaptive dynamic relaxation)",
+            ))
+        }
     }
     if !(s.safety > 0.0 && s.safety <= 1.0) {
-        return Err(crate::InputError::new("solver.safety", "must lie in (0, 1]", "0.8 is the usual choice"));
+        return Err(crate::InputError::new(
+            "solver.safety",
+            "must lie in (0, 1]",
+            "0.8 is the usual choice",
+        ));
     }
     let dt = s.dt.unwrap_or(s.safety * limit);
     if !(dt > 0.0) {
-        return Err(crate::InputError::new("solver.dt", "must be > 0 (s)", "leave it out to use 0.8 x the stable step"));
+        return Err(crate::InputError::new(
+            "solver.dt",
+            "must be > 0 (s)",
+            "leave it out to use 0.8 x the stable step",
+        ));
     }
     let steps = match (s.steps, s.end_time) {
         (Some(n), None) => n,
         (None, Some(t)) => (t / dt).ceil() as u64,
-        (Some(_), Some(_)) => return Err(crate::InputError::new("solver.steps", "give `steps` or `end_time`, not both", "")),
-        (None, None) => return Err(crate::InputError::new("solver.steps", "an explicit run needs `steps` or `end_time`", "e.g. steps = 2000")),
+        (Some(_), Some(_)) => {
+            return Err(crate::InputError::new(
+                "solver.steps",
+                "give `steps` or `end_time`, not both",
+                "",
+            ))
+        }
+        (None, None) => {
+            return Err(crate::InputError::new(
+                "solver.steps",
+                "an explicit run needs `steps` or `end_time`",
+                "e.g. steps = 2000",
+            ))
+        }
     };
     Ok((dt, steps))
 }
@@ -137,9 +169,16 @@ fn check_dim<const D: usize>(case: &Case) -> Result<Json, crate::InputError> {
     let mut j = model_summary(case, &su.model, su.model.bonds.state.count_intact())
         .with("time_step_s", dt)
         .with("steps", steps)
-        .with("memory_mib", memory_bytes(&su.model, su.loading.has_loads()) as f64 / 1048576.0)
+        .with(
+            "memory_mib",
+            memory_bytes(&su.model, su.loading.has_loads()) as f64 / 1048576.0,
+        )
         .with("estimated_run_s", evals / ESTIMATE_BOND_EVALS_PER_S);
-    let names: Vec<Json> = su.sets.iter().map(|(k, v)| Json::Str(format!("{k} ({} nodes)", v.len()))).collect();
+    let names: Vec<Json> = su
+        .sets
+        .iter()
+        .map(|(k, v)| Json::Str(format!("{k} ({} nodes)", v.len())))
+        .collect();
     j.set("node_sets", Json::Arr(names));
     Ok(j)
 }
@@ -151,12 +190,26 @@ fn write(path: &Path, bytes: &[u8]) -> Result<(), RunError> {
 const AXES: [&str; 3] = ["x", "y", "z"];
 
 fn history_columns(observers: &[Observer], dim: usize) -> Vec<String> {
-    let mut c: Vec<String> =
-        ["step", "time_s", "kinetic_J", "elastic_J", "external_work_J", "broken_bonds", "max_damage"].iter().map(|s| s.to_string()).collect();
+    let mut c: Vec<String> = [
+        "step",
+        "time_s",
+        "kinetic_J",
+        "elastic_J",
+        "external_work_J",
+        "broken_bonds",
+        "max_damage",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
     for o in observers {
         match o {
-            Observer::Reaction { name, .. } => c.extend((0..dim).map(|d| format!("{name}_f{}_N", AXES[d]))),
-            Observer::Probe { name, .. } => c.extend((0..dim).map(|d| format!("{name}_u{}_m", AXES[d]))),
+            Observer::Reaction { name, .. } => {
+                c.extend((0..dim).map(|d| format!("{name}_f{}_N", AXES[d])))
+            }
+            Observer::Probe { name, .. } => {
+                c.extend((0..dim).map(|d| format!("{name}_u{}_m", AXES[d])))
+            }
         }
     }
     c
@@ -180,7 +233,11 @@ pub fn final_table<const D: usize>(model: &Model<D>, s: &State<D>) -> String {
         for xd in x.iter() {
             out.push_str(&format!(",{xd:e}"));
         }
-        out.push_str(if model.kind[i] == NodeKind::Fem { ",fem" } else { ",pd" });
+        out.push_str(if model.kind[i] == NodeKind::Fem {
+            ",fem"
+        } else {
+            ",pd"
+        });
         for d in 0..D {
             out.push_str(&format!(",{:e}", s.u[d][i]));
         }
@@ -190,9 +247,241 @@ pub fn final_table<const D: usize>(model: &Model<D>, s: &State<D>) -> String {
 }
 
 fn run_dim<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Json, RunError> {
+    match case.solver.kind.as_str() {
+        "static" | "adr" => run_static::<D>(case, opts),
+        _ => run_explicit::<D>(case, opts),
+    }
+}
+
+/// Largest point-wise relative errors per axis and the norm error against the case's
+/// analytical reference, if it has one.
+pub fn reference_errors<const D: usize>(
+    case: &Case,
+    model: &Model<D>,
+    u: &[Vec<f64>; D],
+) -> Result<Option<Json>, crate::InputError> {
+    let Some(r) = &case.reference else {
+        return Ok(None);
+    };
+    if r.kind != "uniaxial-tension" {
+        return Err(crate::InputError::new(
+            "reference.type",
+            format!("unknown reference `{}`", r.kind),
+            "use \"uniaxial-tension\"",
+        ));
+    }
+    let axis = match r.axis.as_str() {
+        "x" => 0,
+        "y" => 1,
+        "z" => 2,
+        _ => usize::MAX,
+    };
+    if axis >= D {
+        return Err(crate::InputError::new(
+            "reference.axis",
+            format!("axis `{}` does not exist in {D}D", r.axis),
+            "use \"x\", \"y\" or \"z\"",
+        ));
+    }
+    let o = r.origin.clone().unwrap_or(vec![0.0; D]);
+    if o.len() != D {
+        return Err(crate::InputError::new(
+            "reference.origin",
+            format!("needs {D} coordinates"),
+            "",
+        ));
+    }
+    let e = model.material.youngs_modulus;
+    let nu = model.material.poisson_ratio;
+    let exact = |x: &[f64; D]| -> [f64; D] {
+        std::array::from_fn(|d| {
+            if d == axis {
+                r.traction * (x[d] - o[d]) / e
+            } else {
+                -nu * r.traction * (x[d] - o[d]) / e
+            }
+        })
+    };
+    let mut max_rel = [0.0f64; D];
+    let mut at = vec![Json::Null; D];
+    let (mut max_diff, mut max_exact) = (0.0f64, 0.0f64);
+    let scale = model
+        .nodes()
+        .map(|i| {
+            exact(&model.grid.position(i))
+                .iter()
+                .fold(0.0f64, |a, v| a.max(v.abs()))
+        })
+        .fold(0.0, f64::max);
+    for i in model.nodes() {
+        let x = model.grid.position(i);
+        let ue = exact(&x);
+        let mut d2 = 0.0;
+        let mut e2 = 0.0;
+        for d in 0..D {
+            if ue[d].abs() > 1e-12 * scale {
+                let rel = ((u[d][i] - ue[d]) / ue[d]).abs();
+                if rel > max_rel[d] {
+                    max_rel[d] = rel;
+                    at[d] = Json::Arr(x.iter().map(|&c| Json::Num(c)).collect());
+                }
+            }
+            d2 += (u[d][i] - ue[d]).powi(2);
+            e2 += ue[d] * ue[d];
+        }
+        max_diff = max_diff.max(d2.sqrt());
+        max_exact = max_exact.max(e2.sqrt());
+    }
+    let mut j = Json::obj().with("type", "uniaxial-tension");
+    for d in 0..D {
+        j.set(&format!("max_rel_error_{}", AXES[d]), max_rel[d]);
+        j.set(&format!("max_rel_error_{}_at_m", AXES[d]), at[d].clone());
+    }
+    j.set("max_norm_error", max_diff / max_exact);
+    Ok(Some(j))
+}
+
+fn run_static<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Json, RunError> {
+    use crate::solver::adr::{Adr, AdrSettings};
+    use crate::solver::statics::{remove_rigid_motion, solve, Method};
+    let t0 = Instant::now();
+    let Setup {
+        mut model, loading, ..
+    } = setup::<D>(case)?;
+    std::fs::create_dir_all(&opts.out).map_err(|e| RunError::Io(opts.out.clone(), e))?;
+    let say = |msg: String| {
+        if !opts.quiet {
+            eprintln!("{msg}");
+        }
+    };
+    let bonds0 = model.bonds.state.count_intact();
+    let (pd, fem) = model.counts();
+    say(format!("pdfem: {} — {D}D {}, {pd} PD points, {fem} FEM nodes, {bonds0} bonds, {} elements; solver {}", case.name, model.setting.name(), model.fem.count, case.solver.kind));
+    let mut state = State::<D>::at_rest(model.slots());
+    let mut summary;
+    let mut history = Table::new(vec![
+        "iteration".into(),
+        "max_increment_m".into(),
+        "relative_residual".into(),
+    ]);
+    if case.solver.kind == "static" {
+        let method = match case.solver.method.as_deref().unwrap_or("auto") {
+            "direct" => Method::Direct,
+            "krylov" => Method::Krylov,
+            "auto" => Method::Auto,
+            m => {
+                return Err(crate::InputError::new(
+                    "solver.method",
+                    format!("unknown method `{m}`"),
+                    "use \"direct\", \"krylov\" or \"auto\"",
+                )
+                .into())
+            }
+        };
+        let tol = case.solver.tolerance.unwrap_or(1e-10);
+        let sol = solve(&model, &loading, method, tol)
+            .map_err(|e| RunError::Input(crate::InputError::new("solver", e.0, "")))?;
+        state.u = sol.u;
+        say(format!(
+            "{:?} solve: {} unknowns, {} iterations, relative residual {:.2e}, {:.3} s",
+            sol.method, sol.unknowns, sol.iterations, sol.relative_residual, sol.wall_s
+        ));
+        summary = model_summary(case, &model, bonds0)
+            .with("steps", 1u64)
+            .with(
+                "converged",
+                sol.relative_residual < 1e-6_f64.max(tol * 10.0),
+            )
+            .with("method", format!("{:?}", sol.method).to_lowercase())
+            .with("unknowns", sol.unknowns)
+            .with("nonzeros", sol.nonzeros)
+            .with("iterations", sol.iterations)
+            .with("relative_residual", sol.relative_residual)
+            .with("solve_wall_s", sol.wall_s)
+            .with("rigid_motion_removed", sol.rigid_modes_removed);
+    } else {
+        let settings = AdrSettings {
+            increment_tolerance: case.solver.tolerance.unwrap_or(1e-10),
+            residual_tolerance: case.solver.residual_tolerance,
+            max_iterations: case.solver.max_iterations.unwrap_or(1_000_000),
+            linear: case.solver.linear.unwrap_or(true),
+        };
+        let mut adr = Adr::new(&model, &loading, settings);
+        let every = case.output.history_every.unwrap_or(100).max(1);
+        let mut last = Instant::now();
+        let rep = adr.relax(&mut model, &loading, 1.0, &mut state, every, |it, inc, res| {
+            history.rows.push(vec![it as f64, inc, res]);
+            if !opts.quiet && last.elapsed().as_secs_f64() > 2.0 {
+                last = Instant::now();
+                eprintln!("ADR iteration {it}: max increment {inc:.3e} m, relative residual {res:.3e}");
+            }
+        });
+        history.rows.push(vec![
+            rep.iterations as f64,
+            rep.last_increment,
+            rep.relative_residual,
+        ]);
+        let free_body = loading.constraints.is_empty();
+        if free_body {
+            remove_rigid_motion(&model, &mut state.u);
+        }
+        say(format!("ADR: {} iterations, converged {}, last increment {:.2e} m, relative residual {:.2e}, {:.2} s", rep.iterations, rep.converged, rep.last_increment, rep.relative_residual, rep.wall_s));
+        summary = model_summary(case, &model, bonds0)
+            .with("steps", rep.iterations)
+            .with("converged", rep.converged)
+            .with("iterations", rep.iterations)
+            .with("last_increment_m", rep.last_increment)
+            .with("relative_residual", rep.relative_residual)
+            .with("solve_wall_s", rep.wall_s)
+            .with("rigid_motion_removed", free_body);
+    }
+    if let Some(r) = reference_errors(case, &model, &state.u)? {
+        summary.set("reference", r);
+    }
+    let total: [f64; D] = std::array::from_fn(|d| {
+        loading
+            .loads
+            .iter()
+            .flat_map(|l| l.forces.iter().map(move |f| f.1[d]))
+            .filter(|f| *f > 0.0)
+            .sum()
+    });
+    summary.set(
+        "applied_load_positive_N",
+        Json::Arr(total.iter().map(|&f| Json::Num(f)).collect()),
+    );
+    summary.set("time_step_s", Json::Null);
+    summary.set("broken_bonds", bonds0 - model.bonds.state.count_intact());
+    summary.set("max_damage", model.damage().into_iter().fold(0.0, f64::max));
+    summary.set("wall_s", t0.elapsed().as_secs_f64());
+    write(&opts.out.join("history.csv"), history.to_csv().as_bytes())?;
+    write(
+        &opts.out.join("final.csv"),
+        final_table(&model, &state).as_bytes(),
+    )?;
+    write(
+        &opts.out.join("summary.json"),
+        summary.to_string_pretty().as_bytes(),
+    )?;
+    say(format!(
+        "done in {:.2} s; outputs in {}",
+        t0.elapsed().as_secs_f64(),
+        opts.out.display()
+    ));
+    Ok(summary)
+}
+
+fn run_explicit<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Json, RunError> {
     let t0 = Instant::now();
     let su: Setup<D> = setup(case)?;
-    let Setup { mut model, loading, initial_velocity, observers, total_load, .. } = su;
+    let Setup {
+        mut model,
+        loading,
+        initial_velocity,
+        observers,
+        total_load,
+        ..
+    } = su;
     let (dt, steps) = plan(case, &model)?;
     std::fs::create_dir_all(&opts.out).map_err(|e| RunError::Io(opts.out.clone(), e))?;
     let limit = model.stable_time_step().limit();
@@ -229,7 +518,11 @@ fn run_dim<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Json, RunEr
     };
     solver.initialise(&mut model, &mut s);
     let mut work = WorkMeter::start(external_power(&solver, &model, &s));
-    let every = case.output.history_every.unwrap_or((steps / 200).max(1)).max(1);
+    let every = case
+        .output
+        .history_every
+        .unwrap_or((steps / 200).max(1))
+        .max(1);
     let mut history = Table::new(history_columns(&observers, D));
     let record = |model: &Model<D>, s: &State<D>, work: f64, history: &mut Table| {
         let dmg = model.damage().into_iter().fold(0.0, f64::max);
@@ -278,7 +571,10 @@ fn run_dim<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Json, RunEr
     }
     let wall = t0.elapsed().as_secs_f64();
     write(&opts.out.join("history.csv"), history.to_csv().as_bytes())?;
-    write(&opts.out.join("final.csv"), final_table(&model, &s).as_bytes())?;
+    write(
+        &opts.out.join("final.csv"),
+        final_table(&model, &s).as_bytes(),
+    )?;
     let mut summary = model_summary(case, &model, initial_bonds)
         .with("steps", s.step)
         .with("time_step_s", dt)
@@ -286,12 +582,23 @@ fn run_dim<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Json, RunEr
         .with("wall_s", wall)
         .with("broken_bonds", model.broken_bonds(initial_bonds))
         .with("max_damage", model.damage().into_iter().fold(0.0, f64::max))
-        .with("total_load_N", Json::Arr(total_load.iter().map(|&f| Json::Num(f)).collect()));
+        .with(
+            "total_load_N",
+            Json::Arr(total_load.iter().map(|&f| Json::Num(f)).collect()),
+        );
     let mut obs = Json::obj();
     for o in &observers {
         if let Observer::Reaction { name, .. } = o {
             let mut peak = 0.0f64;
-            let cols: Vec<usize> = (0..D).map(|d| history.columns.iter().position(|c| *c == format!("{name}_f{}_N", AXES[d])).unwrap()).collect();
+            let cols: Vec<usize> = (0..D)
+                .map(|d| {
+                    history
+                        .columns
+                        .iter()
+                        .position(|c| *c == format!("{name}_f{}_N", AXES[d]))
+                        .unwrap()
+                })
+                .collect();
             for r in &history.rows {
                 let mag = cols.iter().map(|&k| r[k] * r[k]).sum::<f64>().sqrt();
                 peak = peak.max(mag);
@@ -301,8 +608,14 @@ fn run_dim<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Json, RunEr
     }
     summary.set("observers", obs);
     summary.set("completed", failure.is_none());
-    write(&opts.out.join("summary.json"), summary.to_string_pretty().as_bytes())?;
-    say(format!("done in {wall:.2} s; outputs in {}", opts.out.display()));
+    write(
+        &opts.out.join("summary.json"),
+        summary.to_string_pretty().as_bytes(),
+    )?;
+    say(format!(
+        "done in {wall:.2} s; outputs in {}",
+        opts.out.display()
+    ));
     match failure {
         Some(e) => Err(RunError::Unstable(e)),
         None => Ok(summary),

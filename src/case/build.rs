@@ -47,12 +47,24 @@ pub enum Observer {
 pub fn setting(case: &Case) -> Result<Setting, InputError> {
     let m = &case.model;
     let need = |v: Option<f64>, key: &str, what: &str| {
-        v.ok_or_else(|| InputError::new(format!("model.{key}"), format!("the {} setting needs `{key}`", m.setting), what.to_string()))
+        v.ok_or_else(|| {
+            InputError::new(
+                format!("model.{key}"),
+                format!("the {} setting needs `{key}`", m.setting),
+                what.to_string(),
+            )
+        })
     };
     Ok(match m.setting.as_str() {
-        "1d" => Setting::Bar { area: need(m.area, "area", "the bar's cross-section in m^2")? },
-        "plane-stress" => Setting::PlaneStress { thickness: need(m.thickness, "thickness", "the plate thickness in m")? },
-        "plane-strain" => Setting::PlaneStrain { thickness: need(m.thickness, "thickness", "the slice thickness in m")? },
+        "1d" => Setting::Bar {
+            area: need(m.area, "area", "the bar's cross-section in m^2")?,
+        },
+        "plane-stress" => Setting::PlaneStress {
+            thickness: need(m.thickness, "thickness", "the plate thickness in m")?,
+        },
+        "plane-strain" => Setting::PlaneStrain {
+            thickness: need(m.thickness, "thickness", "the slice thickness in m")?,
+        },
         "3d" => Setting::Solid,
         other => {
             return Err(InputError::new(
@@ -71,7 +83,11 @@ pub fn model_spec(case: &Case) -> Result<ModelSpec, InputError> {
     let dx = case.lattice.spacing;
     let horizon = match (case.lattice.horizon, case.lattice.horizon_m) {
         (Some(_), Some(_)) => {
-            return Err(InputError::new("lattice.horizon", "give `horizon` (in spacings) or `horizon_m`, not both", ""))
+            return Err(InputError::new(
+                "lattice.horizon",
+                "give `horizon` (in spacings) or `horizon_m`, not both",
+                "",
+            ))
         }
         (Some(h), None) => h * dx,
         (None, Some(h)) => h,
@@ -100,29 +116,45 @@ pub fn model_spec(case: &Case) -> Result<ModelSpec, InputError> {
         case.geometry.body.clone()
     } else {
         for (n, h) in case.geometry.holes.iter().enumerate() {
-            h.check(dim).map_err(|e| InputError::new(format!("geometry.holes[{n}]"), e, ""))?;
+            h.check(dim)
+                .map_err(|e| InputError::new(format!("geometry.holes[{n}]"), e, ""))?;
         }
-        Shape::Difference { base: Box::new(case.geometry.body.clone()), minus: case.geometry.holes.clone() }
+        Shape::Difference {
+            base: Box::new(case.geometry.body.clone()),
+            minus: case.geometry.holes.clone(),
+        }
     };
     let faces = match &case.fem.faces {
         None => BoundaryFace::all(dim),
         Some(list) => list
             .iter()
             .map(|f| {
-                BoundaryFace::parse(f).filter(|b| b.axis < dim).ok_or_else(|| {
-                    InputError::new("fem.faces", format!("unknown face `{f}`"), "faces are \"x-\", \"x+\", \"y-\", \"y+\", \"z-\", \"z+\"")
-                })
+                BoundaryFace::parse(f)
+                    .filter(|b| b.axis < dim)
+                    .ok_or_else(|| {
+                        InputError::new(
+                            "fem.faces",
+                            format!("unknown face `{f}`"),
+                            "faces are \"x-\", \"x+\", \"y-\", \"y+\", \"z-\", \"z+\"",
+                        )
+                    })
             })
             .collect::<Result<_, _>>()?,
     };
     if case.fem.layer < 0.0 {
-        return Err(InputError::new("fem.layer", "must be >= 0 (in spacings)", "3 gives every PD point a complete horizon for horizon = 3"));
+        return Err(InputError::new(
+            "fem.layer",
+            "must be >= 0 (in spacings)",
+            "3 gives every PD point a complete horizon for horizon = 3",
+        ));
     }
     for (n, r) in case.fem.regions.iter().enumerate() {
-        r.check(dim).map_err(|e| InputError::new(format!("fem.regions[{n}]"), e, ""))?;
+        r.check(dim)
+            .map_err(|e| InputError::new(format!("fem.regions[{n}]"), e, ""))?;
     }
     for (n, r) in case.no_fail.iter().enumerate() {
-        r.check(dim).map_err(|e| InputError::new(format!("no_fail[{n}]"), e, ""))?;
+        r.check(dim)
+            .map_err(|e| InputError::new(format!("no_fail[{n}]"), e, ""))?;
     }
     Ok(ModelSpec {
         body,
@@ -131,7 +163,11 @@ pub fn model_spec(case: &Case) -> Result<ModelSpec, InputError> {
         material,
         kernel: case.model.kernel,
         setting,
-        fem: FemLayout { layer: case.fem.layer * dx, faces, regions: case.fem.regions.clone() },
+        fem: FemLayout {
+            layer: case.fem.layer * dx,
+            faces,
+            regions: case.fem.regions.clone(),
+        },
         cracks: case.cracks.clone(),
         no_fail: case.no_fail.clone(),
         calibrate: case.model.calibrate,
@@ -148,14 +184,22 @@ fn axis_of(s: &str, dim: usize, key: &str) -> Result<Vec<usize>, InputError> {
         _ => vec![usize::MAX],
     };
     if v.iter().any(|&a| a >= dim) {
-        return Err(InputError::new(key, format!("axis `{s}` does not exist in {dim}D"), "use \"x\", \"y\", \"z\" (up to the dimension) or \"all\""));
+        return Err(InputError::new(
+            key,
+            format!("axis `{s}` does not exist in {dim}D"),
+            "use \"x\", \"y\", \"z\" (up to the dimension) or \"all\"",
+        ));
     }
     Ok(v)
 }
 
 fn vector<const D: usize>(v: &[f64], key: &str) -> Result<[f64; D], InputError> {
     if v.len() != D {
-        return Err(InputError::new(key, format!("needs {D} components, got {}", v.len()), format!("write a list of {D} numbers")));
+        return Err(InputError::new(
+            key,
+            format!("needs {D} components, got {}", v.len()),
+            format!("write a list of {D} numbers"),
+        ));
     }
     Ok(std::array::from_fn(|d| v[d]))
 }
@@ -168,8 +212,13 @@ pub fn setup<const D: usize>(case: &Case) -> Result<Setup<D>, InputError> {
     let mut sets: BTreeMap<String, Vec<usize>> = BTreeMap::new();
     sets.insert("all".into(), model.nodes().collect());
     for (name, shape) in &case.sets {
-        shape.check(D).map_err(|e| InputError::new(format!("sets.{name}"), e, ""))?;
-        let slots: Vec<usize> = model.nodes().filter(|&i| shape.contains(&model.grid.position(i), tol)).collect();
+        shape
+            .check(D)
+            .map_err(|e| InputError::new(format!("sets.{name}"), e, ""))?;
+        let slots: Vec<usize> = model
+            .nodes()
+            .filter(|&i| shape.contains(&model.grid.position(i), tol))
+            .collect();
         if slots.is_empty() {
             return Err(InputError::new(
                 format!("sets.{name}"),
@@ -181,7 +230,14 @@ pub fn setup<const D: usize>(case: &Case) -> Result<Setup<D>, InputError> {
     }
     let get_set = |name: &str, key: &str| -> Result<Vec<usize>, InputError> {
         sets.get(name).cloned().ok_or_else(|| {
-            InputError::new(key, format!("no node set named `{name}`"), format!("define it under [sets], or use one of: {}", sets.keys().cloned().collect::<Vec<_>>().join(", ")))
+            InputError::new(
+                key,
+                format!("no node set named `{name}`"),
+                format!(
+                    "define it under [sets], or use one of: {}",
+                    sets.keys().cloned().collect::<Vec<_>>().join(", ")
+                ),
+            )
         })
     };
     let mut loading = Loading::<D>::default();
@@ -189,7 +245,13 @@ pub fn setup<const D: usize>(case: &Case) -> Result<Setup<D>, InputError> {
         let key = format!("bc[{n}]");
         let slots = get_set(&bc.set, &format!("{key}.set"))?;
         for axis in axis_of(&bc.axis, D, &format!("{key}.axis"))? {
-            loading.constraints.push(Constraint { slots: slots.clone(), axis, kind: bc.kind, value: bc.value, ramp: bc.ramp });
+            loading.constraints.push(Constraint {
+                slots: slots.clone(),
+                axis,
+                kind: bc.kind,
+                value: bc.value,
+                ramp: bc.ramp,
+            });
         }
     }
     let v = model.volume;
@@ -204,9 +266,20 @@ pub fn setup<const D: usize>(case: &Case) -> Result<Setup<D>, InputError> {
         let key = format!("load[{n}]");
         let slots = get_set(&l.set, &format!("{key}.set"))?;
         let mut forces: Vec<(usize, [f64; D])> = Vec::new();
-        let given = [l.traction.is_some(), l.body_force.is_some(), l.force.is_some()].iter().filter(|b| **b).count();
+        let given = [
+            l.traction.is_some(),
+            l.body_force.is_some(),
+            l.force.is_some(),
+        ]
+        .iter()
+        .filter(|b| **b)
+        .count();
         if given != 1 {
-            return Err(InputError::new(&key, "give exactly one of `traction`, `body_force`, `force`", ""));
+            return Err(InputError::new(
+                &key,
+                "give exactly one of `traction`, `body_force`, `force`",
+                "",
+            ));
         }
         if let Some(t) = &l.traction {
             let t: [f64; D] = vector(t, &format!("{key}.traction"))?;
@@ -214,30 +287,49 @@ pub fn setup<const D: usize>(case: &Case) -> Result<Setup<D>, InputError> {
             for &i in &slots {
                 in_set[i] = true;
             }
-            forces.extend(model.fem.traction_forces(&model.grid, &in_set, t, face_area));
+            forces.extend(
+                model
+                    .fem
+                    .traction_forces(&model.grid, &in_set, t, face_area),
+            );
             // PD points carry a traction as the body force t/Δ on the set's nodes.
             for &i in slots.iter().filter(|&&i| model.kind[i] == NodeKind::Pd) {
                 forces.push((i, std::array::from_fn(|d| t[d] / dx * v)));
             }
             if forces.is_empty() {
-                return Err(InputError::new(format!("{key}.set"), "the traction reaches no FEM boundary face and no PD point", "select the nodes of a boundary edge"));
+                return Err(InputError::new(
+                    format!("{key}.set"),
+                    "the traction reaches no FEM boundary face and no PD point",
+                    "select the nodes of a boundary edge",
+                ));
             }
         }
         if let Some(b) = &l.body_force {
             let b: [f64; D] = vector(b, &format!("{key}.body_force"))?;
-            forces.extend(slots.iter().map(|&i| (i, std::array::from_fn(|d| b[d] * v))));
+            forces.extend(
+                slots
+                    .iter()
+                    .map(|&i| (i, std::array::from_fn(|d| b[d] * v))),
+            );
         }
         if let Some(f) = &l.force {
             let f: [f64; D] = vector(f, &format!("{key}.force"))?;
             let share = 1.0 / slots.len() as f64;
-            forces.extend(slots.iter().map(|&i| (i, std::array::from_fn(|d| f[d] * share))));
+            forces.extend(
+                slots
+                    .iter()
+                    .map(|&i| (i, std::array::from_fn(|d| f[d] * share))),
+            );
         }
         for (_, f) in &forces {
             for d in 0..D {
                 total_load[d] += f[d];
             }
         }
-        loading.loads.push(NodalLoad { forces, ramp: l.ramp });
+        loading.loads.push(NodalLoad {
+            forces,
+            ramp: l.ramp,
+        });
     }
     let mut initial_velocity = Vec::new();
     for (n, iv) in case.initial_velocity.iter().enumerate() {
@@ -250,20 +342,37 @@ pub fn setup<const D: usize>(case: &Case) -> Result<Setup<D>, InputError> {
     for (n, o) in case.observers.iter().enumerate() {
         let key = format!("observer[{n}]");
         observers.push(match o {
-            ObserverEntry::Reaction { name, set } => Observer::Reaction { name: name.clone(), slots: get_set(set, &format!("{key}.set"))? },
+            ObserverEntry::Reaction { name, set } => Observer::Reaction {
+                name: name.clone(),
+                slots: get_set(set, &format!("{key}.set"))?,
+            },
             ObserverEntry::Probe { name, point } => {
                 let p: [f64; D] = vector(point, &format!("{key}.point"))?;
                 let slot = model
                     .nodes()
                     .min_by(|&a, &b| {
-                        let da: f64 = (0..D).map(|d| (model.grid.position(a)[d] - p[d]).powi(2)).sum();
-                        let db: f64 = (0..D).map(|d| (model.grid.position(b)[d] - p[d]).powi(2)).sum();
+                        let da: f64 = (0..D)
+                            .map(|d| (model.grid.position(a)[d] - p[d]).powi(2))
+                            .sum();
+                        let db: f64 = (0..D)
+                            .map(|d| (model.grid.position(b)[d] - p[d]).powi(2))
+                            .sum();
                         da.total_cmp(&db)
                     })
                     .expect("a model has nodes");
-                Observer::Probe { name: name.clone(), slot }
+                Observer::Probe {
+                    name: name.clone(),
+                    slot,
+                }
             }
         });
     }
-    Ok(Setup { model, loading, sets, initial_velocity, observers, total_load })
+    Ok(Setup {
+        model,
+        loading,
+        sets,
+        initial_velocity,
+        observers,
+        total_load,
+    })
 }

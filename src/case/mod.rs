@@ -64,6 +64,23 @@ pub struct Case {
     /// Outputs.
     #[serde(default)]
     pub output: OutputSection,
+    /// An analytical solution to compare the result with.
+    pub reference: Option<ReferenceSection>,
+}
+
+/// `[reference]`: an analytical solution written to the summary as errors.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ReferenceSection {
+    /// `"uniaxial-tension"`: `u_a = p x_a/E` along the loaded axis, `−ν p x_b/E` across.
+    #[serde(rename = "type")]
+    pub kind: String,
+    /// Traction p (Pa).
+    pub traction: f64,
+    /// Loaded axis, `"x"`, `"y"` or `"z"`.
+    pub axis: String,
+    /// Point of zero displacement (m); default the origin.
+    pub origin: Option<Vec<f64>>,
 }
 
 /// `[model]`.
@@ -206,6 +223,19 @@ pub struct SolverSection {
     /// Mass-proportional damping (1/s), default 0.
     #[serde(default)]
     pub damping: f64,
+    /// Linear solver of `"static"`: `"direct"`, `"krylov"` or `"auto"` (default).
+    pub method: Option<String>,
+    /// `"static"` with Krylov: relative residual target (default 1e-10).
+    /// `"adr"`: the largest displacement increment (m) that ends the relaxation
+    /// (default 1e-10, the paper's rule).
+    pub tolerance: Option<f64>,
+    /// `"adr"`: also stop when ‖f_ext + f_int‖/‖f_ext‖ falls below this (default: off).
+    pub residual_tolerance: Option<f64>,
+    /// `"adr"`: iteration cap (default 1,000,000).
+    pub max_iterations: Option<u64>,
+    /// `"adr"`: relax the linearised bond forces (true, default) or the full nonlinear
+    /// ones (false).
+    pub linear: Option<bool>,
 }
 
 fn default_safety() -> f64 {
@@ -245,7 +275,10 @@ pub struct OutputSection {
 
 impl Default for OutputSection {
     fn default() -> Self {
-        Self { history_every: None, vtu_every: 0 }
+        Self {
+            history_every: None,
+            vtu_every: 0,
+        }
     }
 }
 
@@ -291,7 +324,8 @@ impl Case {
             let message = e.message().to_string();
             let key = key_at(text, e.span().map_or(0, |s| s.start));
             let hint = if message.contains("unknown field") {
-                "check the spelling against docs/case-format.md; the expected keys are listed above".to_string()
+                "check the spelling against docs/case-format.md; the expected keys are listed above"
+                    .to_string()
             } else if message.contains("missing field") {
                 "add the key; docs/case-format.md lists what each section needs".to_string()
             } else if message.contains("invalid type") {
@@ -299,7 +333,13 @@ impl Case {
             } else {
                 String::new()
             };
-            CaseError { file: file.to_string(), position, key, message, hint }
+            CaseError {
+                file: file.to_string(),
+                position,
+                key,
+                message,
+                hint,
+            }
         })
     }
 
@@ -330,7 +370,10 @@ impl Case {
 fn line_col(text: &str, offset: usize) -> (usize, usize) {
     let before = &text[..offset.min(text.len())];
     let line = before.matches('\n').count() + 1;
-    let col = before.rfind('\n').map_or(before.len(), |p| before.len() - p - 1) + 1;
+    let col = before
+        .rfind('\n')
+        .map_or(before.len(), |p| before.len() - p - 1)
+        + 1;
     (line, col)
 }
 
@@ -343,7 +386,8 @@ fn key_at(text: &str, offset: usize) -> String {
         .rev()
         .find_map(|l| {
             let t = l.trim();
-            t.starts_with('[').then(|| t.trim_matches(|c| c == '[' || c == ']').to_string())
+            t.starts_with('[')
+                .then(|| t.trim_matches(|c| c == '[' || c == ']').to_string())
         })
         .unwrap_or_default();
     let line_start = before.rfind('\n').map_or(0, |p| p + 1);

@@ -13,11 +13,16 @@ pub fn apply_overrides(text: &str, file: &str, sets: &[String]) -> Result<Case, 
         message,
         hint: hint.to_string(),
     };
-    let mut root: toml::Value = toml::from_str(text).map_err(|e| err("", e.message().to_string(), ""))?;
+    let mut root: toml::Value =
+        toml::from_str(text).map_err(|e| err("", e.message().to_string(), ""))?;
     for s in sets {
-        let (path, raw) = s
-            .split_once('=')
-            .ok_or_else(|| err(s, "an override needs the form key.path=value".into(), "e.g. --set lattice.spacing=0.002"))?;
+        let (path, raw) = s.split_once('=').ok_or_else(|| {
+            err(
+                s,
+                "an override needs the form key.path=value".into(),
+                "e.g. --set lattice.spacing=0.002",
+            )
+        })?;
         let value: toml::Value = toml::from_str::<toml::Table>(&format!("v = {raw}"))
             .ok()
             .and_then(|mut t| t.remove("v"))
@@ -32,15 +37,24 @@ pub fn apply_overrides(text: &str, file: &str, sets: &[String]) -> Result<Case, 
                         t.insert(part.to_string(), value.clone());
                         break;
                     }
-                    t.entry(part.to_string()).or_insert_with(|| toml::Value::Table(Default::default()))
+                    t.entry(part.to_string())
+                        .or_insert_with(|| toml::Value::Table(Default::default()))
                 }
                 toml::Value::Array(a) => {
                     let idx: usize = part.parse().map_err(|_| {
-                        err(path, format!("`{part}` is not an index into a list"), "use a number: crack.0.a=[0, 0]")
+                        err(
+                            path,
+                            format!("`{part}` is not an index into a list"),
+                            "use a number: crack.0.a=[0, 0]",
+                        )
                     })?;
                     let len = a.len();
                     let slot = a.get_mut(idx).ok_or_else(|| {
-                        err(path, format!("index {idx} is past the end of a list of {len}"), "")
+                        err(
+                            path,
+                            format!("index {idx} is past the end of a list of {len}"),
+                            "",
+                        )
                     })?;
                     if last {
                         *slot = value.clone();
@@ -48,7 +62,13 @@ pub fn apply_overrides(text: &str, file: &str, sets: &[String]) -> Result<Case, 
                     }
                     slot
                 }
-                _ => return Err(err(path, format!("`{part}` is inside a value that is not a table"), "")),
+                _ => {
+                    return Err(err(
+                        path,
+                        format!("`{part}` is inside a value that is not a table"),
+                        "",
+                    ))
+                }
             };
         }
     }

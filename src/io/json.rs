@@ -153,7 +153,11 @@ mod tests {
 
     #[test]
     fn writes_nested_objects() {
-        let j = Json::obj().with("case", "a\"b").with("n", 3usize).with("x", 1.5e-3).with("o", Json::obj().with("ok", true));
+        let j = Json::obj()
+            .with("case", "a\"b")
+            .with("n", 3usize)
+            .with("x", 1.5e-3)
+            .with("o", Json::obj().with("ok", true));
         let s = j.to_string_pretty();
         assert!(s.contains("\"case\": \"a\\\"b\""));
         assert!(s.contains("\"n\": 3"));

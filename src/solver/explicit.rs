@@ -120,11 +120,13 @@ impl<const D: usize> Explicit<D> {
         self.kick(model, s);
         for d in 0..D {
             let (u, v) = (&mut s.u[d], &s.v[d]);
-            u.par_chunks_mut(CHUNK).zip(v.par_chunks(CHUNK)).for_each(|(uc, vc)| {
-                for (x, y) in uc.iter_mut().zip(vc) {
-                    *x += dt * y;
-                }
-            });
+            u.par_chunks_mut(CHUNK)
+                .zip(v.par_chunks(CHUNK))
+                .for_each(|(uc, vc)| {
+                    for (x, y) in uc.iter_mut().zip(vc) {
+                        *x += dt * y;
+                    }
+                });
         }
         s.time += dt;
         s.step += 1;
@@ -155,9 +157,14 @@ impl<const D: usize> Explicit<D> {
     /// Stops the run on a non-finite displacement, naming the node and a likely cause.
     fn check(&self, model: &Model<D>, s: &State<D>) -> Result<(), StepError> {
         for d in 0..D {
-            let bad = s.u[d].par_chunks(CHUNK).any(|c| c.iter().fold(0.0, |a, x| a + x * 0.0) != 0.0);
+            let bad = s.u[d]
+                .par_chunks(CHUNK)
+                .any(|c| c.iter().fold(0.0, |a, x| a + x * 0.0) != 0.0);
             // x·0 is 0 for finite x and NaN otherwise: one vectorised pass finds any.
-            if let Some(i) = bad.then(|| s.u[d].iter().position(|x| !x.is_finite())).flatten() {
+            if let Some(i) = bad
+                .then(|| s.u[d].iter().position(|x| !x.is_finite()))
+                .flatten()
+            {
                 let kind = match model.kind[i] {
                     NodeKind::Pd => "PD point",
                     NodeKind::Fem => "FEM node",

@@ -1,8 +1,11 @@
 //! Time integration and equilibrium: explicit dynamics (velocity Verlet), adaptive
 //! dynamic relaxation, direct and Krylov linear statics, quasi-static fracture.
 
+pub mod adr;
 pub mod explicit;
+pub mod linalg;
 pub mod state;
+pub mod statics;
 
 pub use explicit::{Explicit, StepError};
 pub use state::State;

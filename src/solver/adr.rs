@@ -1,0 +1,255 @@
+//! Adaptive dynamic relaxation (Kilic & Madenci 2010) over the coupled model.
+//!
+//! Fictitious time step 1, diagonal fictitious masses `λ_ii = ¼ Σ_j |K_ij|` from the
+//! row sums of the coupled stiffness (PD and FEM rows alike), damping
+//! `c = 2 √(uᵀ ¹K u / uᵀ u)` from the local diagonal stiffness
+//! `¹K_ii = −(F_iⁿ − F_iⁿ⁻¹)/(λ_ii u̇_iⁿ⁻½)`, reduced over the whole model with a fixed
+//! summation order (never per chunk or per thread: the result does not depend on the
+//! thread count), and `u̇ⁿ⁺½ = ((2 − c) u̇ⁿ⁻½ + 2 Fⁿ/λ)/(2 + c)`.
+
+use super::linalg::{max_by, sum_by};
+use super::State;
+use crate::bc::Loading;
+use crate::coupling::{Model, NodeKind};
+use rayon::prelude::*;
+use std::time::Instant;
+
+/// When relaxation stops.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AdrSettings {
+    /// Stop when the largest displacement increment of an iteration is below this (m);
+    /// the paper's rule, default 1e-10 m.
+    pub increment_tolerance: f64,
+    /// Also stop when ‖f_ext + f_int‖ / ‖f_ext‖ (free components) is below this.
+    pub residual_tolerance: Option<f64>,
+    /// Iteration cap.
+    pub max_iterations: u64,
+    /// Relax the linearised bond forces (linear statics) instead of the nonlinear ones.
+    pub linear: bool,
+}
+
+impl Default for AdrSettings {
+    fn default() -> Self {
+        Self {
+            increment_tolerance: 1e-10,
+            residual_tolerance: None,
+            max_iterations: 1_000_000,
+            linear: true,
+        }
+    }
+}
+
+/// How a relaxation ended.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AdrReport {
+    /// Iterations taken.
+    pub iterations: u64,
+    /// Whether a stopping rule was met (false: the cap was hit).
+    pub converged: bool,
+    /// Largest displacement increment of the last iteration (m).
+    pub last_increment: f64,
+    /// ‖f_ext + f_int‖ / ‖f_ext‖ at the end.
+    pub relative_residual: f64,
+    /// Bonds broken during the relaxation (nonlinear mode).
+    pub broken: u64,
+    /// Wall time (s).
+    pub wall_s: f64,
+}
+
+/// Relaxation state that persists between calls (quasi-static load steps reuse it).
+pub struct Adr<const D: usize> {
+    /// Settings.
+    pub settings: AdrSettings,
+    lambda: [Vec<f64>; D],
+    free: [Vec<bool>; D],
+    f_prev: [Vec<f64>; D],
+}
+
+impl<const D: usize> Adr<D> {
+    /// Fictitious masses for the model's current bonds and the loading's constraints.
+    pub fn new(model: &Model<D>, loading: &Loading<D>, settings: AdrSettings) -> Self {
+        let slots = model.slots();
+        let constrained = loading.constrained_mask(slots);
+        let mut lambda: [Vec<f64>; D] = std::array::from_fn(|_| vec![1.0; slots]);
+        let rows: Vec<[f64; D]> = (0..slots)
+            .into_par_iter()
+            .map(|i| model.row_abs_sum(i))
+            .collect();
+        for (i, r) in rows.iter().enumerate() {
+            for d in 0..D {
+                if r[d] > 0.0 {
+                    lambda[d][i] = 0.25 * r[d];
+                }
+            }
+        }
+        let free = std::array::from_fn(|d| {
+            (0..slots)
+                .map(|i| model.kind[i] != NodeKind::Absent && !constrained[d][i])
+                .collect()
+        });
+        Self {
+            settings,
+            lambda,
+            free,
+            f_prev: std::array::from_fn(|_| vec![0.0; slots]),
+        }
+    }
+
+    fn forces(&self, model: &mut Model<D>, s: &mut State<D>) -> u64 {
+        if self.settings.linear {
+            model.linear_force(&s.u, &mut s.f_int);
+            0
+        } else {
+            model.internal_force(&s.u, &mut s.f_int)
+        }
+    }
+
+    /// Relaxes `s` to equilibrium under `loading` at load factor `factor` (constraints
+    /// and loads scaled by it). `progress(iteration, increment, residual)` is called
+    /// every `every` iterations.
+    pub fn relax(
+        &mut self,
+        model: &mut Model<D>,
+        loading: &Loading<D>,
+        factor: f64,
+        s: &mut State<D>,
+        every: u64,
+        mut progress: impl FnMut(u64, f64, f64),
+    ) -> AdrReport {
+        let t0 = Instant::now();
+        let slots = model.slots();
+        for c in &loading.constraints {
+            for &i in &c.slots {
+                s.u[c.axis][i] = factor * c.value;
+            }
+        }
+        let mut fext: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; slots]);
+        for l in &loading.loads {
+            for &(i, f) in &l.forces {
+                for d in 0..D {
+                    fext[d][i] += factor * f[d];
+                }
+            }
+        }
+        let fnorm = (0..D)
+            .map(|d| {
+                sum_by(slots, |i| {
+                    if self.free[d][i] {
+                        fext[d][i] * fext[d][i]
+                    } else {
+                        0.0
+                    }
+                })
+            })
+            .sum::<f64>()
+            .sqrt();
+        let mut broken = self.forces(model, s);
+        // v^{1/2} = F⁰/(2λ), from rest.
+        for d in 0..D {
+            for i in 0..slots {
+                s.v[d][i] = if self.free[d][i] {
+                    0.5 * (s.f_int[d][i] + fext[d][i]) / self.lambda[d][i]
+                } else {
+                    0.0
+                };
+                self.f_prev[d][i] = s.f_int[d][i] + fext[d][i];
+            }
+        }
+        let mut it = 0u64;
+        let (mut inc, mut res) = (f64::INFINITY, f64::INFINITY);
+        let mut converged = false;
+        while it < self.settings.max_iterations {
+            it += 1;
+            for d in 0..D {
+                let (u, v, fr) = (&mut s.u[d], &s.v[d], &self.free[d]);
+                u.par_chunks_mut(4096).enumerate().for_each(|(c, uc)| {
+                    for (k, x) in uc.iter_mut().enumerate() {
+                        let i = c * 4096 + k;
+                        if fr[i] {
+                            *x += v[i];
+                        }
+                    }
+                });
+            }
+            inc = (0..D)
+                .map(|d| max_by(slots, |i| s.v[d][i].abs()))
+                .fold(0.0, f64::max);
+            broken += self.forces(model, s);
+            // Damping from the local diagonal stiffness, one global reduction.
+            let (mut num, mut den) = (0.0, 0.0);
+            for d in 0..D {
+                let (u, v, fi, fe, fp, lam, fr) = (
+                    &s.u[d],
+                    &s.v[d],
+                    &s.f_int[d],
+                    &fext[d],
+                    &self.f_prev[d],
+                    &self.lambda[d],
+                    &self.free[d],
+                );
+                num += sum_by(slots, |i| {
+                    if fr[i] && v[i] != 0.0 {
+                        let k1 = -((fi[i] + fe[i]) - fp[i]) / (lam[i] * v[i]);
+                        u[i] * k1 * u[i]
+                    } else {
+                        0.0
+                    }
+                });
+                den += sum_by(slots, |i| if fr[i] { u[i] * u[i] } else { 0.0 });
+            }
+            let c = if den > 0.0 && num > 0.0 {
+                (2.0 * (num / den).sqrt()).min(1.999)
+            } else {
+                0.0
+            };
+            let mut r2 = 0.0;
+            for d in 0..D {
+                let lam = &self.lambda[d];
+                let fr = &self.free[d];
+                let (v, fi, fe, fp) = (&mut s.v[d], &s.f_int[d], &fext[d], &mut self.f_prev[d]);
+                r2 += sum_by(slots, |i| {
+                    if fr[i] {
+                        (fi[i] + fe[i]) * (fi[i] + fe[i])
+                    } else {
+                        0.0
+                    }
+                });
+                v.par_chunks_mut(4096)
+                    .zip(fp.par_chunks_mut(4096))
+                    .enumerate()
+                    .for_each(|(ch, (vc, fc))| {
+                        for k in 0..vc.len() {
+                            let i = ch * 4096 + k;
+                            let f = fi[i] + fe[i];
+                            if fr[i] {
+                                vc[k] = ((2.0 - c) * vc[k] + 2.0 * f / lam[i]) / (2.0 + c);
+                            }
+                            fc[k] = f;
+                        }
+                    });
+            }
+            res = if fnorm > 0.0 {
+                r2.sqrt() / fnorm
+            } else {
+                r2.sqrt()
+            };
+            if every > 0 && it % every == 0 {
+                progress(it, inc, res);
+            }
+            let by_increment = inc < self.settings.increment_tolerance && it > 1;
+            let by_residual = self.settings.residual_tolerance.is_some_and(|t| res < t);
+            if by_increment || by_residual {
+                converged = true;
+                break;
+            }
+        }
+        AdrReport {
+            iterations: it,
+            converged,
+            last_increment: inc,
+            relative_residual: res,
+            broken,
+            wall_s: t0.elapsed().as_secs_f64(),
+        }
+    }
+}

@@ -1,0 +1,567 @@
+//! Linear statics, solved rather than relaxed: the coupled stiffness (bonds
+//! linearised about the reference configuration, FEM element matrices) assembled in
+//! CSR straight from the bond stencil and the element connectivity, Dirichlet
+//! components eliminated, then a sparse LU (faer) or a matrix-free BiCGSTAB.
+//!
+//! The matrix is not symmetric: a PD row sees FEM nodes through bonds, an FEM row sees
+//! only its elements. Pure-traction problems have rigid-body modes; they are removed by
+//! pinning D(D+1)/2 unknowns (which keeps the sparse factor free of dense rows) and
+//! then subtracting the least-squares rigid motion, so the answer has zero mean
+//! translation and rotation, as the exact solution of a free body has.
+
+use super::linalg::{dot, solve_dense};
+use crate::bc::{Loading, Prescribed};
+use crate::coupling::{Model, NodeKind};
+use rayon::prelude::*;
+use std::time::Instant;
+
+/// Which linear solver.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Method {
+    /// Sparse LU (faer): exact to round-off; up to a few hundred thousand unknowns.
+    Direct,
+    /// Matrix-free BiCGSTAB with a Jacobi preconditioner: for large models.
+    Krylov,
+    /// Direct up to [`AUTO_DIRECT_LIMIT`] unknowns, Krylov beyond.
+    Auto,
+}
+
+/// Unknowns up to which `Auto` picks the direct solver.
+pub const AUTO_DIRECT_LIMIT: usize = 300_000;
+
+/// A static solution.
+#[derive(Clone, Debug)]
+pub struct StaticSolution<const D: usize> {
+    /// Displacements per axis and slot (m).
+    pub u: [Vec<f64>; D],
+    /// The method actually used.
+    pub method: Method,
+    /// Unknowns after eliminating prescribed components.
+    pub unknowns: usize,
+    /// Non-zeros of the assembled matrix (0 for Krylov).
+    pub nonzeros: usize,
+    /// Krylov iterations (0 for direct).
+    pub iterations: usize,
+    /// ‖f − K u‖ / ‖f‖ over the free components, checked with the matrix-free operator.
+    pub relative_residual: f64,
+    /// Whether rigid-body modes were pinned and removed.
+    pub rigid_modes_removed: bool,
+    /// Wall time (s).
+    pub wall_s: f64,
+}
+
+/// Why a static solve failed.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StaticError(pub String);
+
+impl std::fmt::Display for StaticError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for StaticError {}
+
+/// Numbering of the free components: `index[slot·D + d]` is the unknown's number, or
+/// `u32::MAX` for absent slots and prescribed components.
+struct Dofs {
+    index: Vec<u32>,
+    n: usize,
+    /// Prescribed values (m) per `slot·D + d` (0 where free).
+    prescribed: Vec<f64>,
+}
+
+const FIXED: u32 = u32::MAX;
+
+fn number<const D: usize>(
+    model: &Model<D>,
+    loading: &Loading<D>,
+    pins: &[(usize, usize)],
+) -> Result<Dofs, StaticError> {
+    let slots = model.slots();
+    let mut fixed = vec![false; slots * D];
+    let mut prescribed = vec![0.0; slots * D];
+    for c in &loading.constraints {
+        if c.kind != Prescribed::Displacement {
+            return Err(StaticError(
+                "a static solve takes prescribed displacements only, not velocities".into(),
+            ));
+        }
+        // Statics sees the fully ramped value.
+        for &i in &c.slots {
+            fixed[i * D + c.axis] = true;
+            prescribed[i * D + c.axis] = c.value;
+        }
+    }
+    for &(i, d) in pins {
+        fixed[i * D + d] = true;
+    }
+    let mut index = vec![FIXED; slots * D];
+    let mut n = 0u32;
+    for i in 0..slots {
+        if model.kind[i] == NodeKind::Absent {
+            continue;
+        }
+        for d in 0..D {
+            if !fixed[i * D + d] {
+                index[i * D + d] = n;
+                n += 1;
+            }
+        }
+    }
+    Ok(Dofs {
+        index,
+        n: n as usize,
+        prescribed,
+    })
+}
+
+/// The block row of slot `i`: `(j, K_ij)` in slot order, `K_ij` a D×D block (N/m),
+/// such that the linearised internal force is `F_i = −Σ_j K_ij u_j`.
+fn block_row<const D: usize>(model: &Model<D>, i: usize) -> Vec<(usize, [[f64; D]; D])> {
+    let mut row: Vec<(usize, [[f64; D]; D])> = Vec::new();
+    match model.kind[i] {
+        NodeKind::Absent => {}
+        NodeKind::Pd => {
+            let b = &model.bonds;
+            let mut diag = [[0.0; D]; D];
+            for (k, o) in b.stencil.offsets.iter().enumerate() {
+                if !b.state.intact(i, k) {
+                    continue;
+                }
+                let s = b.coef[k] * b.inv_len[k];
+                let n: [f64; D] = std::array::from_fn(|d| o.xi[d] * b.inv_len[k]);
+                let blk: [[f64; D]; D] =
+                    std::array::from_fn(|p| std::array::from_fn(|q| s * n[p] * n[q]));
+                for p in 0..D {
+                    for q in 0..D {
+                        diag[p][q] += blk[p][q];
+                    }
+                }
+                let j = (i as isize + o.delta) as usize;
+                row.push((
+                    j,
+                    std::array::from_fn(|p| std::array::from_fn(|q| -blk[p][q])),
+                ));
+            }
+            row.push((i, diag));
+        }
+        NodeKind::Fem => {
+            let f = &model.fem;
+            let ke = &f.element.stiffness;
+            let n = f.element.dofs();
+            for (a, &da) in f.corner_delta.iter().enumerate() {
+                let base = i as isize - da;
+                if base < 0 || !f.has_element[base as usize] {
+                    continue;
+                }
+                for (bb, &db) in f.corner_delta.iter().enumerate() {
+                    let j = (base + db) as usize;
+                    let blk: [[f64; D]; D] = std::array::from_fn(|p| {
+                        std::array::from_fn(|q| ke[(a * D + p) * n + bb * D + q])
+                    });
+                    row.push((j, blk));
+                }
+            }
+        }
+    }
+    row.sort_by_key(|e| e.0);
+    // Merge entries of the same neighbour (FEM nodes shared by several elements).
+    let mut merged: Vec<(usize, [[f64; D]; D])> = Vec::with_capacity(row.len());
+    for (j, blk) in row {
+        match merged.last_mut() {
+            Some(last) if last.0 == j => {
+                for p in 0..D {
+                    for q in 0..D {
+                        last.1[p][q] += blk[p][q];
+                    }
+                }
+            }
+            _ => merged.push((j, blk)),
+        }
+    }
+    merged
+}
+
+/// The assembled free–free matrix in CSR and the right-hand side contribution of the
+/// prescribed components (`−K_fp u_p`).
+struct Csr {
+    row_ptr: Vec<usize>,
+    col: Vec<usize>,
+    val: Vec<f64>,
+    rhs_prescribed: Vec<f64>,
+}
+
+fn assemble<const D: usize>(model: &Model<D>, dofs: &Dofs) -> Csr {
+    let slots = model.slots();
+    // Per slot: its D rows as (cols, vals, rhs).
+    type Rows = Vec<(Vec<usize>, Vec<f64>, f64)>;
+    let per_slot: Vec<Rows> = (0..slots)
+        .into_par_iter()
+        .map(|i| {
+            if model.kind[i] == NodeKind::Absent {
+                return Vec::new();
+            }
+            let blocks = block_row(model, i);
+            (0..D)
+                .filter(|&p| dofs.index[i * D + p] != FIXED)
+                .map(|p| {
+                    let mut cols = Vec::with_capacity(blocks.len() * D);
+                    let mut vals = Vec::with_capacity(blocks.len() * D);
+                    let mut rhs = 0.0;
+                    for (j, blk) in &blocks {
+                        for (q, kv) in blk[p].iter().enumerate() {
+                            let c = dofs.index[j * D + q];
+                            if c == FIXED {
+                                rhs -= kv * dofs.prescribed[j * D + q];
+                            } else {
+                                cols.push(c as usize);
+                                vals.push(*kv);
+                            }
+                        }
+                    }
+                    (cols, vals, rhs)
+                })
+                .collect()
+        })
+        .collect();
+    let mut row_ptr = Vec::with_capacity(dofs.n + 1);
+    row_ptr.push(0);
+    let nnz: usize = per_slot
+        .iter()
+        .flat_map(|r| r.iter().map(|x| x.0.len()))
+        .sum();
+    let mut col = Vec::with_capacity(nnz);
+    let mut val = Vec::with_capacity(nnz);
+    let mut rhs_prescribed = Vec::with_capacity(dofs.n);
+    for rows in per_slot {
+        for (c, v, r) in rows {
+            col.extend(c);
+            val.extend(v);
+            row_ptr.push(col.len());
+            rhs_prescribed.push(r);
+        }
+    }
+    Csr {
+        row_ptr,
+        col,
+        val,
+        rhs_prescribed,
+    }
+}
+
+/// Unknowns to pin so that a pure-traction problem is nonsingular: all components of
+/// one node, then the components of further nodes along each axis that stop rotations.
+fn rigid_pins<const D: usize>(model: &Model<D>) -> Vec<(usize, usize)> {
+    let nodes: Vec<usize> = model.nodes().collect();
+    let a = nodes[0];
+    let pa = model.grid.position(a);
+    let mut pins: Vec<(usize, usize)> = (0..D).map(|d| (a, d)).collect();
+    // For axis e: the node farthest from a along e with the other coordinates equal.
+    for e in 0..D.saturating_sub(1) {
+        let far = nodes
+            .iter()
+            .copied()
+            .filter(|&j| {
+                let p = model.grid.position(j);
+                (0..D).all(|d| d == e || (p[d] - pa[d]).abs() < 1e-9 * model.grid.spacing)
+            })
+            .max_by(|&x, &y| model.grid.position(x)[e].total_cmp(&model.grid.position(y)[e]));
+        if let Some(j) = far {
+            for d in e + 1..D {
+                pins.push((j, d));
+            }
+        }
+    }
+    pins
+}
+
+/// Removes the least-squares rigid motion from `u` (zero mean translation and rotation
+/// about the centroid), by a (D + D(D−1)/2)-unknown normal-equation solve.
+pub fn remove_rigid_motion<const D: usize>(model: &Model<D>, u: &mut [Vec<f64>; D]) {
+    let nodes: Vec<usize> = model.nodes().collect();
+    let nn = nodes.len() as f64;
+    let mut c = [0.0; D];
+    for &i in &nodes {
+        let x = model.grid.position(i);
+        for d in 0..D {
+            c[d] += x[d] / nn;
+        }
+    }
+    // Modes: translations e_d, rotations in the (p, q) planes: (−r_q, r_p).
+    let planes: Vec<(usize, usize)> = (0..D)
+        .flat_map(|p| (p + 1..D).map(move |q| (p, q)))
+        .collect();
+    let nm = D + planes.len();
+    let mode = |x: &[f64; D], m: usize| -> [f64; D] {
+        let r: [f64; D] = std::array::from_fn(|d| x[d] - c[d]);
+        let mut v = [0.0; D];
+        if m < D {
+            v[m] = 1.0;
+        } else {
+            let (p, q) = planes[m - D];
+            v[p] = -r[q];
+            v[q] = r[p];
+        }
+        v
+    };
+    let mut g = vec![0.0; nm * nm];
+    let mut b = vec![0.0; nm];
+    for &i in &nodes {
+        let x = model.grid.position(i);
+        let ms: Vec<[f64; D]> = (0..nm).map(|m| mode(&x, m)).collect();
+        for a in 0..nm {
+            for bb in 0..nm {
+                g[a * nm + bb] += (0..D).map(|d| ms[a][d] * ms[bb][d]).sum::<f64>();
+            }
+            b[a] += (0..D).map(|d| ms[a][d] * u[d][i]).sum::<f64>();
+        }
+    }
+    if let Some(coef) = solve_dense(g, b) {
+        for &i in &nodes {
+            let x = model.grid.position(i);
+            for (m, cm) in coef.iter().enumerate() {
+                let v = mode(&x, m);
+                for d in 0..D {
+                    u[d][i] -= cm * v[d];
+                }
+            }
+        }
+    }
+}
+
+/// Full external force vector per `slot·D + d` at full load (N).
+fn external<const D: usize>(model: &Model<D>, loading: &Loading<D>) -> Vec<f64> {
+    let mut f = vec![0.0; model.slots() * D];
+    for l in &loading.loads {
+        for &(i, v) in &l.forces {
+            for d in 0..D {
+                f[i * D + d] += v[d];
+            }
+        }
+    }
+    f
+}
+
+/// `r = f − K u` on the free components, via the matrix-free linearised operator;
+/// returns (‖r‖, ‖f_free‖).
+fn residual<const D: usize>(
+    model: &Model<D>,
+    dofs: &Dofs,
+    fext: &[f64],
+    u: &[Vec<f64>; D],
+) -> (f64, f64) {
+    let mut fint: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; model.slots()]);
+    model.linear_force(u, &mut fint);
+    let (mut r2, mut f2) = (0.0, 0.0);
+    for i in 0..model.slots() {
+        for d in 0..D {
+            if dofs.index[i * D + d] != FIXED {
+                let r = fext[i * D + d] + fint[d][i];
+                r2 += r * r;
+                f2 += fext[i * D + d] * fext[i * D + d];
+            }
+        }
+    }
+    (r2.sqrt(), f2.sqrt())
+}
+
+fn scatter<const D: usize>(model: &Model<D>, dofs: &Dofs, x: &[f64]) -> [Vec<f64>; D] {
+    let mut u: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; model.slots()]);
+    for i in 0..model.slots() {
+        for d in 0..D {
+            let k = dofs.index[i * D + d];
+            u[d][i] = if k == FIXED {
+                dofs.prescribed[i * D + d]
+            } else {
+                x[k as usize]
+            };
+        }
+    }
+    u
+}
+
+/// Solves linear statics `K u = f` for the model under `loading` (displacement
+/// constraints at their full value, loads at full ramp). `tol` is the Krylov relative
+/// residual target.
+pub fn solve<const D: usize>(
+    model: &Model<D>,
+    loading: &Loading<D>,
+    method: Method,
+    tol: f64,
+) -> Result<StaticSolution<D>, StaticError> {
+    let t0 = Instant::now();
+    let free_body = loading.constraints.is_empty();
+    let pins = if free_body {
+        rigid_pins(model)
+    } else {
+        Vec::new()
+    };
+    let dofs = number(model, loading, &pins)?;
+    let fext = external(model, loading);
+    let method = match method {
+        Method::Auto if dofs.n <= AUTO_DIRECT_LIMIT => Method::Direct,
+        Method::Auto => Method::Krylov,
+        m => m,
+    };
+    let (x, nonzeros, iterations) = match method {
+        Method::Direct => {
+            let csr = assemble(model, &dofs);
+            let b: Vec<f64> = (0..model.slots() * D)
+                .filter(|&k| dofs.index[k] != FIXED)
+                .zip(&csr.rhs_prescribed)
+                .map(|(k, r)| fext[k] + r)
+                .collect();
+            (lu_solve(&csr, dofs.n, &b)?, csr.val.len(), 0)
+        }
+        _ => {
+            let (x, it) = bicgstab(model, &dofs, &fext, tol)?;
+            (x, 0, it)
+        }
+    };
+    let mut u = scatter(model, &dofs, &x);
+    let (r, f) = residual(model, &dofs, &fext, &u);
+    if free_body {
+        remove_rigid_motion(model, &mut u);
+    }
+    Ok(StaticSolution {
+        u,
+        method,
+        unknowns: dofs.n,
+        nonzeros,
+        iterations,
+        relative_residual: if f > 0.0 { r / f } else { r },
+        rigid_modes_removed: free_body,
+        wall_s: t0.elapsed().as_secs_f64(),
+    })
+}
+
+fn lu_solve(csr: &Csr, n: usize, b: &[f64]) -> Result<Vec<f64>, StaticError> {
+    use faer::linalg::solvers::Solve;
+    use faer::sparse::{SparseRowMatRef, SymbolicSparseRowMatRef};
+    let sym = SymbolicSparseRowMatRef::new_checked(n, n, &csr.row_ptr, None, &csr.col);
+    let a = SparseRowMatRef::new(sym, &csr.val);
+    let lu = a.sp_lu().map_err(|e| {
+        StaticError(format!(
+            "the stiffness matrix is singular ({e:?}): part of the body can move freely; add displacement constraints or remove floating pieces"
+        ))
+    })?;
+    let mut x = faer::Mat::<f64>::from_fn(n, 1, |i, _| b[i]);
+    lu.solve_in_place(x.as_mut());
+    let out: Vec<f64> = (0..n).map(|i| x[(i, 0)]).collect();
+    if out.iter().any(|v| !v.is_finite()) {
+        return Err(StaticError(
+            "the direct solve produced non-finite values: the stiffness is singular".into(),
+        ));
+    }
+    Ok(out)
+}
+
+/// Diagonal of K per `slot·D + d` (N/m), for the Jacobi preconditioner.
+fn diagonal<const D: usize>(model: &Model<D>) -> Vec<f64> {
+    let mut out = vec![0.0; model.slots() * D];
+    out.par_chunks_mut(D).enumerate().for_each(|(i, o)| {
+        for (j, blk) in block_row(model, i) {
+            if j == i {
+                for d in 0..D {
+                    o[d] = blk[d][d];
+                }
+            }
+        }
+    });
+    out
+}
+
+/// Matrix-free, Jacobi-preconditioned BiCGSTAB on the free components.
+fn bicgstab<const D: usize>(
+    model: &Model<D>,
+    dofs: &Dofs,
+    fext: &[f64],
+    tol: f64,
+) -> Result<(Vec<f64>, usize), StaticError> {
+    let n = dofs.n;
+    let slots = model.slots();
+    let free: Vec<usize> = (0..slots * D).filter(|&k| dofs.index[k] != FIXED).collect();
+    let diag = diagonal(model);
+    let inv_diag: Vec<f64> = free
+        .iter()
+        .map(|&k| if diag[k] != 0.0 { 1.0 / diag[k] } else { 1.0 })
+        .collect();
+    let mut full: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; slots]);
+    let mut fint: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; slots]);
+    // K x for a free vector x (prescribed components zero).
+    let mut apply = |x: &[f64], out: &mut [f64]| {
+        for (k, &g) in free.iter().enumerate() {
+            full[g % D][g / D] = x[k];
+        }
+        model.linear_force(&full, &mut fint);
+        for (k, &g) in free.iter().enumerate() {
+            out[k] = -fint[g % D][g / D];
+        }
+    };
+    // b = f_free + F_int(u_prescribed)
+    let mut up: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; slots]);
+    for k in 0..slots * D {
+        if dofs.index[k] == FIXED {
+            up[k % D][k / D] = dofs.prescribed[k];
+        }
+    }
+    let mut fp: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; slots]);
+    model.linear_force(&up, &mut fp);
+    let b: Vec<f64> = free.iter().map(|&g| fext[g] + fp[g % D][g / D]).collect();
+    let bnorm = dot(&b, &b).sqrt();
+    if bnorm == 0.0 {
+        return Ok((vec![0.0; n], 0));
+    }
+    let mut x = vec![0.0; n];
+    let mut r = b.clone();
+    let r0 = r.clone();
+    let (mut rho, mut alpha, mut omega) = (1.0, 1.0, 1.0);
+    let mut v = vec![0.0; n];
+    let mut p = vec![0.0; n];
+    let mut y = vec![0.0; n];
+    let mut s = vec![0.0; n];
+    let mut z = vec![0.0; n];
+    let mut t = vec![0.0; n];
+    let max_iter = 20 * n.max(100);
+    for it in 1..=max_iter {
+        let rho_new = dot(&r0, &r);
+        if rho_new == 0.0 {
+            return Err(StaticError(
+                "BiCGSTAB broke down (rho = 0); try the direct solver".into(),
+            ));
+        }
+        let beta = (rho_new / rho) * (alpha / omega);
+        rho = rho_new;
+        for k in 0..n {
+            p[k] = r[k] + beta * (p[k] - omega * v[k]);
+            y[k] = p[k] * inv_diag[k];
+        }
+        apply(&y, &mut v);
+        alpha = rho / dot(&r0, &v);
+        for k in 0..n {
+            s[k] = r[k] - alpha * v[k];
+        }
+        if dot(&s, &s).sqrt() / bnorm < tol {
+            for k in 0..n {
+                x[k] += alpha * y[k];
+            }
+            return Ok((x, it));
+        }
+        for k in 0..n {
+            z[k] = s[k] * inv_diag[k];
+        }
+        apply(&z, &mut t);
+        omega = dot(&t, &s) / dot(&t, &t);
+        for k in 0..n {
+            x[k] += alpha * y[k] + omega * z[k];
+            r[k] = s[k] - omega * t[k];
+        }
+        if dot(&r, &r).sqrt() / bnorm < tol {
+            return Ok((x, it));
+        }
+    }
+    Err(StaticError(format!(
+        "BiCGSTAB did not reach a relative residual of {tol:e} in {max_iter} iterations"
+    )))
+}
