@@ -83,6 +83,7 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> BenchResult {
         cracks: vec![],
         no_fail: vec![],
         calibrate: false,
+        surface_correction: false,
     };
     let mut model = Model::<D>::build(&spec_m).expect("bench model");
     let points = model.nodes().count();

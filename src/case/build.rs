@@ -171,6 +171,7 @@ pub fn model_spec(case: &Case) -> Result<ModelSpec, InputError> {
         cracks: case.cracks.clone(),
         no_fail: case.no_fail.clone(),
         calibrate: case.model.calibrate,
+        surface_correction: case.model.surface_correction,
     })
 }
 

@@ -99,6 +99,9 @@ pub struct ModelSection {
     /// Calibrate c0 to the lattice sum (default false).
     #[serde(default)]
     pub calibrate: bool,
+    /// Madenci & Oterkus (2014) energy-method surface correction (default false).
+    #[serde(default)]
+    pub surface_correction: bool,
 }
 
 fn default_kernel() -> Kernel {

@@ -95,6 +95,9 @@ pub struct ModelSpec {
     /// Scale c0 so that the lattice sum of the strain energy density under uniform
     /// expansion equals the classical value at a point with a complete horizon.
     pub calibrate: bool,
+    /// Apply the energy-method surface correction of Madenci & Oterkus (2014) to the
+    /// bonds (for pure-PD models, whose boundary points miss part of their horizon).
+    pub surface_correction: bool,
 }
 
 /// The stable time step of a model (s), and where it comes from.
@@ -327,6 +330,17 @@ impl<const D: usize> Model<D> {
             fem,
             no_fail,
         };
+        if spec.surface_correction {
+            let (e, nu) = (m.youngs_modulus, m.poisson_ratio);
+            let modulus = match spec.setting {
+                Setting::Bar { .. } => e,
+                Setting::PlaneStress { .. } => e / (1.0 - nu * nu),
+                Setting::PlaneStrain { .. } | Setting::Solid => {
+                    e * (1.0 - nu) / ((1.0 + nu) * (1.0 - 2.0 * nu))
+                }
+            };
+            model.bonds.apply_surface_correction(model.volume, modulus);
+        }
         model.apply_cracks(&spec.cracks)?;
         Ok(model)
     }
@@ -463,7 +477,7 @@ impl<const D: usize> Model<D> {
                     if !self.bonds.state.intact(i, k) {
                         continue;
                     }
-                    let stiff = self.bonds.coef[k] * self.bonds.inv_len[k];
+                    let stiff = self.bonds.coef_at(i, k) * self.bonds.inv_len[k];
                     let n: [f64; D] =
                         std::array::from_fn(|d| (o.xi[d] * self.bonds.inv_len[k]).abs());
                     let n1: f64 = n.iter().sum();

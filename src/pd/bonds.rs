@@ -109,6 +109,9 @@ pub struct BondSystem<const D: usize> {
     pub runs: Vec<Vec<(usize, usize)>>,
     /// Slots per row.
     pub row_len: usize,
+    /// Optional per-bond factor on `coef` (the surface correction of a pure-PD model),
+    /// offset-major: entry `k · slots + i`. `None` for the usual uniform bonds.
+    pub bond_scale: Option<Vec<f64>>,
 }
 
 impl<const D: usize> BondSystem<D> {
@@ -168,6 +171,7 @@ impl<const D: usize> BondSystem<D> {
             state,
             runs,
             row_len,
+            bond_scale: None,
         };
         sys.cut(grid, spec.cracks);
         sys
@@ -245,7 +249,7 @@ impl<const D: usize> BondSystem<D> {
                             r2 += e * e;
                         }
                         let s = r2.sqrt() * self.inv_len[k] - 1.0;
-                        total += 0.25 * self.coef[k] * s * s * o.length;
+                        total += 0.25 * self.coef_at(i, k) * s * s * o.length;
                     }
                 }
             }
@@ -258,8 +262,67 @@ impl<const D: usize> BondSystem<D> {
     pub fn stiffness_sum(&self, i: usize) -> f64 {
         (0..self.stencil.len())
             .filter(|&k| self.state.intact(i, k))
-            .map(|k| self.coef[k] * self.inv_len[k])
+            .map(|k| self.coef_at(i, k) * self.inv_len[k])
             .sum()
+    }
+
+    /// Force per unit stretch of bond `k` of slot `i` (N): the offset's `coef`, times the
+    /// bond's surface-correction factor if there is one.
+    #[inline]
+    pub fn coef_at(&self, i: usize, k: usize) -> f64 {
+        match &self.bond_scale {
+            None => self.coef[k],
+            Some(s) => self.coef[k] * s[k * self.state.slots + i],
+        }
+    }
+
+    /// The surface correction of Madenci & Oterkus (2014), energy method: for each
+    /// axis `d`, the factor `g_d(i) = W_classical / W_PD(i)` that makes point `i`'s
+    /// strain energy density under the uniaxial strain `u_d = ζ x_d` the classical one
+    /// (`reference_modulus · ζ²/2`, with `reference_modulus = C_dddd`); a bond along
+    /// unit vector `n` between `i` and `j` gets
+    /// `G = [Σ_d (n_d / Ḡ_d)²]^(−½)`, `Ḡ_d = (g_d(i) + g_d(j))/2`.
+    pub fn apply_surface_correction(&mut self, volume: f64, reference_modulus: f64) {
+        let slots = self.state.slots;
+        let nk = self.stencil.len();
+        let zeta = 1e-3;
+        let w_ref = 0.5 * reference_modulus * zeta * zeta;
+        let g: Vec<[f64; D]> = (0..slots)
+            .map(|i| {
+                std::array::from_fn(|d| {
+                    let mut w = 0.0;
+                    for (k, o) in self.stencil.offsets.iter().enumerate() {
+                        if self.state.intact(i, k) {
+                            let n = o.xi[d] * self.inv_len[k];
+                            let s = zeta * n * n;
+                            w += 0.25 * self.coef[k] * s * s * o.length / volume;
+                        }
+                    }
+                    if w > 0.0 {
+                        w_ref / w
+                    } else {
+                        1.0
+                    }
+                })
+            })
+            .collect();
+        let mut scale = vec![1.0; nk * slots];
+        for i in 0..slots {
+            for (k, o) in self.stencil.offsets.iter().enumerate() {
+                if !self.state.intact(i, k) {
+                    continue;
+                }
+                let j = (i as isize + o.delta) as usize;
+                let mut acc = 0.0;
+                for d in 0..D {
+                    let gbar = 0.5 * (g[i][d] + g[j][d]);
+                    let n = o.xi[d] * self.inv_len[k];
+                    acc += (n / gbar) * (n / gbar);
+                }
+                scale[k * slots + i] = 1.0 / acc.sqrt();
+            }
+        }
+        self.bond_scale = Some(scale);
     }
 
     /// Scales every bond's micromodulus by `factor` (the opt-in lattice calibration).

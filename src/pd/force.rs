@@ -64,6 +64,8 @@ impl<const D: usize> BondSystem<D> {
             s_crit: &self.s_crit,
             u,
             planes,
+            scale: self.bond_scale.as_deref(),
+            slots,
         };
         let runs = &self.runs;
         f_rows
@@ -104,6 +106,10 @@ impl<const D: usize> BondSystem<D> {
                 let base = r * row_len;
                 for &(a, b) in &runs[r] {
                     for (k, o) in self.stencil.offsets.iter().enumerate() {
+                        let scale = self
+                            .bond_scale
+                            .as_ref()
+                            .map(|s| &s[k * st.slots..(k + 1) * st.slots]);
                         let stiff = self.coef[k] * self.inv_len[k];
                         let n: [f64; D] = std::array::from_fn(|d| o.xi[d] * self.inv_len[k]);
                         let (plane, bit) = (k / 64, k % 64);
@@ -117,8 +123,9 @@ impl<const D: usize> BondSystem<D> {
                             for d in 0..D {
                                 proj += n[d] * (u[d][j] - u[d][i]);
                             }
+                            let g = scale.map_or(1.0, |s| s[i]);
                             for d in 0..D {
-                                fr[d][i - base] += stiff * proj * n[d];
+                                fr[d][i - base] += g * stiff * proj * n[d];
                             }
                         }
                     }
@@ -134,6 +141,8 @@ struct Ctx<'a, const D: usize> {
     s_crit: &'a [f64],
     u: &'a [Vec<f64>; D],
     planes: usize,
+    scale: Option<&'a [f64]>,
+    slots: usize,
 }
 
 fn sweep<const D: usize>(
@@ -215,17 +224,63 @@ fn sweep_body<const D: usize>(
             let j0 = (lo as isize + o.delta) as usize;
             let uj: [&[f64]; D] = std::array::from_fn(|d| &ctx.u[d][j0..j0 + n]);
             let sj = &ctx.s_crit[j0..j0 + n];
-            broken += bond_loop::<D>(&o.xi, coef, inv_len, bit, &ui, &uj, si, sj, words, &mut fb);
+            broken += match ctx.scale {
+                None => bond_loop::<D, _>(
+                    &o.xi, coef, inv_len, bit, &ui, &uj, si, sj, words, &mut fb, Uniform,
+                ),
+                Some(sc) => {
+                    let row = &sc[k * ctx.slots + lo..k * ctx.slots + hi];
+                    bond_loop::<D, _>(
+                        &o.xi,
+                        coef,
+                        inv_len,
+                        bit,
+                        &ui,
+                        &uj,
+                        si,
+                        sj,
+                        words,
+                        &mut fb,
+                        PerBond(row),
+                    )
+                }
+            };
         }
     }
     broken
+}
+
+/// Per-bond factor on the micromodulus, resolved at compile time so the uniform case
+/// costs nothing.
+trait BondScale: Copy {
+    fn at(&self, i: usize) -> f64;
+}
+
+#[derive(Clone, Copy)]
+struct Uniform;
+
+impl BondScale for Uniform {
+    #[inline(always)]
+    fn at(&self, _: usize) -> f64 {
+        1.0
+    }
+}
+
+#[derive(Clone, Copy)]
+struct PerBond<'a>(&'a [f64]);
+
+impl BondScale for PerBond<'_> {
+    #[inline(always)]
+    fn at(&self, i: usize) -> f64 {
+        self.0[i]
+    }
 }
 
 /// The innermost loop: one offset, `n` consecutive nodes. Branch-free so that it
 /// vectorises across nodes.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn bond_loop<const D: usize>(
+fn bond_loop<const D: usize, S: BondScale>(
     xi: &[f64; D],
     coef: f64,
     inv_len: f64,
@@ -236,6 +291,7 @@ fn bond_loop<const D: usize>(
     sj: &[f64],
     words: &mut [u64],
     f: &mut [&mut [f64]; D],
+    scale: S,
 ) -> u64 {
     let n = words.len();
     let si = &si[..n];
@@ -261,7 +317,11 @@ fn bond_loop<const D: usize>(
         let breaks = alive & (s > crit);
         words[i] = word & !((breaks as u64) << bit);
         broken += breaks as u64;
-        let c = if alive & !breaks { coef * s / r } else { 0.0 };
+        let c = if alive & !breaks {
+            coef * scale.at(i) * s / r
+        } else {
+            0.0
+        };
         for d in 0..D {
             f[d][i] += c * e[d];
         }

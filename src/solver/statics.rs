@@ -129,7 +129,7 @@ fn block_row<const D: usize>(model: &Model<D>, i: usize) -> Vec<(usize, [[f64; D
                 if !b.state.intact(i, k) {
                     continue;
                 }
-                let s = b.coef[k] * b.inv_len[k];
+                let s = b.coef_at(i, k) * b.inv_len[k];
                 let n: [f64; D] = std::array::from_fn(|d| o.xi[d] * b.inv_len[k]);
                 let blk: [[f64; D]; D] =
                     std::array::from_fn(|p| std::array::from_fn(|q| s * n[p] * n[q]));

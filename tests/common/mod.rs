@@ -40,6 +40,7 @@ pub fn pd_box<const D: usize>(
         cracks,
         no_fail: vec![],
         calibrate,
+        surface_correction: false,
     };
     Model::<D>::build(&spec).expect("valid model")
 }
