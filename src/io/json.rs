@@ -43,6 +43,14 @@ impl Json {
         }
     }
 
+    /// The value of `key` in an object.
+    pub fn get(&self, key: &str) -> Option<&Json> {
+        match self {
+            Json::Obj(m) => m.iter().find(|(k, _)| k == key).map(|(_, v)| v),
+            _ => None,
+        }
+    }
+
     /// Pretty JSON text.
     pub fn to_string_pretty(&self) -> String {
         let mut s = String::new();

@@ -4,6 +4,8 @@
 use pdfem::coupling::{FemLayout, Model, ModelSpec};
 use pdfem::geometry::{PreCrack, Shape};
 use pdfem::material::{Fracture, Kernel, Material, Setting};
+use pdfem::quadrature::gauss_legendre;
+use std::f64::consts::PI;
 
 /// Steel-like values of the paper's example 1 (MODEL.md §5.1).
 pub const E: f64 = 200e9;
@@ -60,4 +62,30 @@ pub fn complete_horizon<const D: usize>(m: &Model<D>, i: usize) -> bool {
         .offsets
         .iter()
         .all(|o| m.kind[(i as isize + o.delta) as usize] != pdfem::coupling::NodeKind::Absent)
+}
+
+/// Volume element of the horizon in each setting, as `(rule over |ξ|, weight(ξ))`:
+/// 1D `A dξ` on both sides, 2D `h ξ dξ dθ`, 3D `ξ² sinφ dξ dφ dθ`, the angles done
+/// by quadrature too.
+pub fn horizon_integral(setting: Setting, delta: f64, f: impl Fn(f64) -> f64) -> f64 {
+    let radial = gauss_legendre(24, 0.0, delta);
+    match setting {
+        Setting::Bar { area } => 2.0 * radial.iter().map(|&(r, w)| w * area * f(r)).sum::<f64>(),
+        Setting::PlaneStress { thickness: h } | Setting::PlaneStrain { thickness: h } => {
+            let theta = gauss_legendre(16, 0.0, 2.0 * PI);
+            theta
+                .iter()
+                .map(|&(_, wt)| wt * radial.iter().map(|&(r, w)| w * h * r * f(r)).sum::<f64>())
+                .sum()
+        }
+        Setting::Solid => {
+            let theta = gauss_legendre(16, 0.0, 2.0 * PI);
+            let phi = gauss_legendre(16, 0.0, PI);
+            let rad: f64 = radial.iter().map(|&(r, w)| w * r * r * f(r)).sum();
+            theta
+                .iter()
+                .map(|&(_, wt)| wt * phi.iter().map(|&(p, wp)| wp * p.sin() * rad).sum::<f64>())
+                .sum()
+        }
+    }
 }
