@@ -9,6 +9,12 @@
 //!
 //! Units are SI throughout. The lattice is cell-centred (see [`lattice`]).
 
+// Loops over the D components of a vector index several arrays at once; an index is
+// clearer there than zipped iterators.
+#![allow(clippy::needless_range_loop)]
+// `!(x > 0.0)` is meant: it also rejects NaN, which `x <= 0.0` would let through.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 pub mod bc;
 pub mod coupling;
 pub mod error;

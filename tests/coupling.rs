@@ -1,4 +1,5 @@
 //! Coupling: FEM elements, shared-node PD–FEM coupling, static solvers.
+#![allow(clippy::needless_range_loop)]
 
 mod common;
 

@@ -1,4 +1,5 @@
 //! Engine: kernels, bonds, fracture, explicit dynamics (the Engine issue's checks).
+#![allow(clippy::needless_range_loop)]
 
 mod common;
 

@@ -266,7 +266,7 @@ pub enum ObserverEntry {
 }
 
 /// `[output]`.
-#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[derive(Clone, Debug, Default, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct OutputSection {
     /// Steps between history rows (default: 200 rows over the run).
@@ -274,15 +274,6 @@ pub struct OutputSection {
     /// Steps between ParaView snapshots (0: only the last; default 0).
     #[serde(default)]
     pub vtu_every: u64,
-}
-
-impl Default for OutputSection {
-    fn default() -> Self {
-        Self {
-            history_every: None,
-            vtu_every: 0,
-        }
-    }
 }
 
 /// A case file that could not be read: where and why.

@@ -1,0 +1,309 @@
+//! The `pdfem` command: every shipped example checks and runs; every kind of input
+//! error fails with the key, the problem and a hint, never a panic.
+#![allow(clippy::needless_range_loop)]
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn pdfem() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_pdfem"))
+}
+
+fn examples() -> Vec<PathBuf> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir("examples")
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+        .collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn every_shipped_example_passes_check() {
+    let list = examples();
+    for name in ["quickstart", "plate_tension", "plate_tension_pd"] {
+        assert!(
+            list.iter().any(|p| p.file_stem().unwrap() == name),
+            "examples/{name}.toml is missing"
+        );
+    }
+    for ex in list {
+        let out = pdfem().arg("check").arg(&ex).output().unwrap();
+        assert!(
+            out.status.success(),
+            "{}: {}",
+            ex.display(),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let text = String::from_utf8_lossy(&out.stdout);
+        for key in [
+            "\"nodes\"",
+            "\"pd_points\"",
+            "\"fem_nodes\"",
+            "\"bonds\"",
+            "\"memory_mib\"",
+            "\"estimated_run_s\"",
+        ] {
+            assert!(
+                text.contains(key),
+                "{}: check output lacks {key}",
+                ex.display()
+            );
+        }
+    }
+}
+
+#[test]
+fn quickstart_runs_and_writes_its_outputs() {
+    let dir = std::env::temp_dir().join("pdfem-cli-quickstart");
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = pdfem()
+        .args([
+            "run",
+            "examples/quickstart.toml",
+            "--quiet",
+            "--set",
+            "lattice.spacing=1e-3",
+            "--set",
+            "solver.end_time=1e-4",
+            "--out",
+        ])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        String::from_utf8_lossy(&out.stdout).contains(dir.to_str().unwrap()),
+        "the command must say where its outputs went"
+    );
+    let summary = std::fs::read_to_string(dir.join("summary.json")).unwrap();
+    for key in [
+        "case",
+        "nodes",
+        "pd_points",
+        "fem_nodes",
+        "bonds",
+        "elements",
+        "steps",
+        "time_step_s",
+        "wall_s",
+        "broken_bonds",
+        "max_damage",
+    ] {
+        assert!(
+            summary.contains(&format!("\"{key}\"")),
+            "summary.json lacks `{key}`"
+        );
+    }
+    assert!(summary.contains("\"peak_N\""));
+    let history = std::fs::read_to_string(dir.join("history.csv")).unwrap();
+    assert!(history.lines().next().unwrap().contains("time_s"));
+    assert!(history.lines().count() > 10);
+    let fin = std::fs::read_to_string(dir.join("final.csv")).unwrap();
+    // One row per node: 50 x 50 at the coarse spacing, plus the header.
+    assert_eq!(fin.lines().count(), 2501);
+}
+
+fn write_case(name: &str, text: &str) -> PathBuf {
+    let p = std::env::temp_dir().join(format!("pdfem-bad-{name}.toml"));
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+fn quickstart_with(edit: impl Fn(String) -> String) -> String {
+    edit(std::fs::read_to_string("examples/quickstart.toml").unwrap())
+}
+
+/// Runs `check` on a broken case; returns stderr, asserting a clean failure (exit 2).
+fn check_fails(name: &str, text: &str) -> String {
+    let p = write_case(name, text);
+    let out = pdfem().arg("check").arg(&p).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "{name}: expected exit 2, got {:?}; stderr: {err}",
+        out.status.code()
+    );
+    assert!(!err.contains("panicked"), "{name}: panic: {err}");
+    err
+}
+
+#[test]
+fn case_rejects_unknown_key_with_line_and_column() {
+    let e = check_fails(
+        "unknown-key",
+        &quickstart_with(|s| s.replace("youngs_modulus = 2.94e9", "youngs_modulu = 2.94e9")),
+    );
+    assert!(e.contains("unknown field `youngs_modulu`"), "{e}");
+    assert!(e.contains("material"), "{e}");
+    let text = std::fs::read_to_string("examples/quickstart.toml").unwrap();
+    let line = text
+        .lines()
+        .position(|l| l.starts_with("youngs_modulus"))
+        .unwrap()
+        + 1;
+    assert!(
+        e.contains(&format!(":{line}:1:")),
+        "line {line} expected: {e}"
+    );
+    assert!(e.contains("hint"), "{e}");
+}
+
+#[test]
+fn case_rejects_wrong_type() {
+    let e = check_fails(
+        "wrong-type",
+        &quickstart_with(|s| s.replace("spacing = 5.0e-4", "spacing = \"fine\"")),
+    );
+    assert!(e.contains("invalid type") && e.contains("lattice"), "{e}");
+}
+
+#[test]
+fn case_rejects_missing_value() {
+    let e = check_fails(
+        "missing",
+        &quickstart_with(|s| s.replace("density = 1200.0           # kg/m^3\n", "")),
+    );
+    assert!(e.contains("missing field `density`"), "{e}");
+}
+
+#[test]
+fn case_rejects_negative_modulus() {
+    let e = check_fails(
+        "negative-e",
+        &quickstart_with(|s| s.replace("youngs_modulus = 2.94e9", "youngs_modulus = -2.94e9")),
+    );
+    assert!(
+        e.contains("material.youngs_modulus") && e.contains("positive"),
+        "{e}"
+    );
+}
+
+#[test]
+fn case_rejects_horizon_below_spacing() {
+    let e = check_fails(
+        "horizon",
+        &quickstart_with(|s| s.replace("horizon = 3.0", "horizon = 0.5")),
+    );
+    assert!(
+        e.contains("lattice.horizon") && e.contains("smaller than the spacing"),
+        "{e}"
+    );
+}
+
+#[test]
+fn case_rejects_poisson_ratio_bond_based_pd_cannot_represent() {
+    let e = check_fails(
+        "poisson",
+        &quickstart_with(|s| {
+            s.replace("density = 1200.0", "poisson_ratio = 0.3\ndensity = 1200.0")
+        }),
+    );
+    assert!(
+        e.contains("material.poisson_ratio") && e.contains("0.333333"),
+        "{e}"
+    );
+}
+
+#[test]
+fn case_rejects_pre_crack_through_fem_region() {
+    let e = check_fails(
+        "crack-fem",
+        &quickstart_with(|s| {
+            s.replace("a = [0.020, 0.02505]", "a = [0.0002, 0.02505]")
+                .replace("[solver]", "[fem]\nlayer = 3.0\n\n[solver]")
+        }),
+    );
+    assert!(e.contains("cracks[0]") && e.contains("FEM"), "{e}");
+}
+
+#[test]
+fn case_rejects_pre_crack_outside_the_body() {
+    let e = check_fails(
+        "crack-out",
+        &quickstart_with(|s| {
+            s.replace("a = [0.020, 0.02505]", "a = [0.2, 0.3]")
+                .replace("b = [0.030, 0.02505]", "b = [0.3, 0.3]")
+        }),
+    );
+    assert!(e.contains("cracks[0]") && e.contains("cuts no bond"), "{e}");
+}
+
+#[test]
+fn case_rejects_node_set_that_selects_nothing() {
+    let e = check_fails(
+        "empty-set",
+        &quickstart_with(|s| s.replace("min = [0.0, 0.0485]", "min = [0.0, 0.0499]")),
+    );
+    assert!(
+        e.contains("sets.top") && e.contains("selects no node"),
+        "{e}"
+    );
+}
+
+#[test]
+fn case_rejects_unknown_node_set_and_unknown_setting() {
+    let e = check_fails(
+        "no-set",
+        &quickstart_with(|s| s.replace("set = \"bottom\"", "set = \"botom\"")),
+    );
+    assert!(
+        e.contains("no node set named `botom`") && e.contains("bottom"),
+        "{e}"
+    );
+    let e = check_fails(
+        "setting",
+        &quickstart_with(|s| s.replace("setting = \"plane-stress\"", "setting = \"plane\"")),
+    );
+    assert!(e.contains("model.setting"), "{e}");
+}
+
+#[test]
+fn truncated_and_empty_files_fail_cleanly() {
+    let full = std::fs::read_to_string("examples/quickstart.toml").unwrap();
+    for cut in [0, 10, full.len() / 3, full.len() / 2, full.len() - 20] {
+        check_fails(&format!("truncated-{cut}"), &full[..cut]);
+    }
+}
+
+#[test]
+fn run_reports_an_unwritable_output_folder() {
+    let out = pdfem()
+        .args([
+            "run",
+            "examples/quickstart.toml",
+            "--quiet",
+            "--out",
+            "/proc/pdfem-cannot-write",
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("cannot write") && !err.contains("panicked"),
+        "{err}"
+    );
+}
+
+#[test]
+fn set_override_reports_a_bad_path() {
+    let out = pdfem()
+        .args([
+            "check",
+            "examples/quickstart.toml",
+            "--set",
+            "lattice.spacingg=1e-3",
+        ])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("spacingg"));
+    let _ = Path::new("examples");
+}
