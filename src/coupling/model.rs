@@ -10,7 +10,6 @@ use crate::geometry::{PreCrack, Shape};
 use crate::lattice::{stencil::halo_width, Grid, Stencil};
 use crate::material::{micromodulus, Kernel, Material, Setting};
 use crate::pd::{BondSystem, BondSystemSpec};
-use rayon::prelude::*;
 
 /// What a lattice slot holds.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -446,10 +445,7 @@ impl<const D: usize> Model<D> {
     /// Internal nodal forces (N) for displacements `u` (m), written to `f` (every slot
     /// overwritten); breaks the bonds past their critical stretch and returns how many.
     pub fn internal_force(&mut self, u: &[Vec<f64>; D], f: &mut [Vec<f64>; D]) -> u64 {
-        for fd in f.iter_mut() {
-            fd.par_chunks_mut(1 << 14).for_each(|c| c.fill(0.0));
-        }
-        let broken = self.bonds.add_forces(u, f);
+        let broken = self.bonds.set_forces(u, f);
         self.fem.add_forces(u, f);
         broken
     }

@@ -45,11 +45,11 @@ pub(crate) fn row_slices<'a, T>(
 }
 
 impl<const D: usize> BondSystem<D> {
-    /// Adds the bond forces on every PD point to `f` (N), for displacements `u` (m),
-    /// breaking the bonds that exceed their critical stretch. Entries of `f` at slots
-    /// that are not PD points are left as they are. Returns the number of
-    /// (node, offset) bonds broken in this call.
-    pub fn add_forces(&mut self, u: &[Vec<f64>; D], f: &mut [Vec<f64>; D]) -> u64 {
+    /// Writes the bond forces on every PD point to `f` (N), for displacements `u` (m),
+    /// breaking the bonds that exceed their critical stretch; every other entry of `f`
+    /// is set to zero (each row is cleared by the thread that sweeps it, which saves a
+    /// pass over memory). Returns the number of (node, offset) bonds broken.
+    pub fn set_forces(&mut self, u: &[Vec<f64>; D], f: &mut [Vec<f64>; D]) -> u64 {
         let row_len = self.row_len;
         let slots = self.state.slots;
         let planes = self.state.planes;
@@ -72,8 +72,10 @@ impl<const D: usize> BondSystem<D> {
             .into_par_iter()
             .zip(w_rows.into_par_iter())
             .enumerate()
-            .filter(|(r, _)| !runs[*r].is_empty())
             .map(|(r, (mut fr, mut wr))| {
+                for plane in fr.iter_mut() {
+                    plane.fill(0.0);
+                }
                 let base = r * row_len;
                 let mut broken = 0;
                 for &(a, b) in &runs[r] {
@@ -177,7 +179,127 @@ unsafe fn sweep_avx512<const D: usize>(
     f: &mut [&mut [f64]],
     w: &mut [&mut [u64]],
 ) -> u64 {
-    sweep_body(ctx, lo, hi, base, f, w)
+    let n = hi - lo;
+    let (l0, l1) = (lo - base, hi - base);
+    let mut broken = 0u64;
+    let mut fb: [&mut [f64]; D] = {
+        let mut it = f.iter_mut();
+        std::array::from_fn(|_| &mut it.next().expect("one force plane per axis")[l0..l1])
+    };
+    for plane in 0..ctx.planes {
+        let words = &mut w[plane][l0..l1];
+        let k0 = plane * 64;
+        let k1 = (k0 + 64).min(ctx.offsets.len());
+        for k in k0..k1 {
+            let o = &ctx.offsets[k];
+            let j0 = (lo as isize + o.delta) as usize;
+            let scale = ctx
+                .scale
+                .map(|sc| &sc[k * ctx.slots + lo..k * ctx.slots + hi]);
+            // SAFETY: every slice below is `n` long (j0 + n stays inside the padded
+            // grid: the halo is wider than the stencil); the CPU has AVX-512F.
+            broken += unsafe {
+                avx512::bond_loop::<D>(
+                    &o.xi,
+                    ctx.sys_coef[k],
+                    ctx.inv_len[k],
+                    (k - k0) as u32,
+                    std::array::from_fn(|d| &ctx.u[d][lo..hi]),
+                    std::array::from_fn(|d| &ctx.u[d][j0..j0 + n]),
+                    &ctx.s_crit[lo..hi],
+                    &ctx.s_crit[j0..j0 + n],
+                    scale,
+                    words,
+                    &mut fb,
+                )
+            };
+        }
+    }
+    broken
+}
+
+/// The AVX-512 inner loop. Instead of `sqrt` and a division it takes
+/// `y ≈ 1/√r²` from `vrsqrt14pd` and two Newton steps (relative error below one ulp),
+/// then `r = r² y`, `s = r/|ξ| − 1` and the force factor `coef · s · y`. The divider
+/// is the bottleneck of the portable loop; this one has none. Both ends of a bond
+/// still compute the same stretch to the bit (`r²` is the same for `e` and `−e`),
+/// and every thread runs the same instructions, so results stay independent of the
+/// thread count; they differ from the portable loop's in the last bits.
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use std::arch::x86_64::*;
+
+    #[target_feature(enable = "avx512f,avx512dq")]
+    #[allow(clippy::too_many_arguments)]
+    pub(super) unsafe fn bond_loop<const D: usize>(
+        xi: &[f64; D],
+        coef: f64,
+        inv_len: f64,
+        bit: u32,
+        ui: [&[f64]; D],
+        uj: [&[f64]; D],
+        si: &[f64],
+        sj: &[f64],
+        scale: Option<&[f64]>,
+        words: &mut [u64],
+        f: &mut [&mut [f64]; D],
+    ) -> u64 {
+        let n = words.len();
+        let vxi: [__m512d; D] = std::array::from_fn(|d| _mm512_set1_pd(xi[d]));
+        let vcoef = _mm512_set1_pd(coef);
+        let vinv = _mm512_set1_pd(inv_len);
+        let one = _mm512_set1_pd(1.0);
+        let half = _mm512_set1_pd(0.5);
+        let three_halves = _mm512_set1_pd(1.5);
+        let vbit = _mm512_set1_epi64((1u64 << bit) as i64);
+        let mut broken = 0u64;
+        let mut i = 0;
+        while i < n {
+            let m: __mmask8 = if n - i >= 8 {
+                0xff
+            } else {
+                ((1u32 << (n - i)) - 1) as __mmask8
+            };
+            let mut e: [__m512d; D] = [_mm512_setzero_pd(); D];
+            let mut r2 = _mm512_setzero_pd();
+            for d in 0..D {
+                let a = _mm512_maskz_loadu_pd(m, uj[d].as_ptr().add(i));
+                let b = _mm512_maskz_loadu_pd(m, ui[d].as_ptr().add(i));
+                e[d] = _mm512_add_pd(vxi[d], _mm512_sub_pd(a, b));
+                r2 = _mm512_add_pd(r2, _mm512_mul_pd(e[d], e[d]));
+            }
+            let mut y = _mm512_rsqrt14_pd(r2);
+            for _ in 0..2 {
+                // y ← y (3/2 − ½ r² y²)
+                let t = _mm512_mul_pd(_mm512_mul_pd(half, r2), _mm512_mul_pd(y, y));
+                y = _mm512_mul_pd(y, _mm512_sub_pd(three_halves, t));
+            }
+            let r = _mm512_mul_pd(r2, y);
+            let s = _mm512_sub_pd(_mm512_mul_pd(r, vinv), one);
+            let wv = _mm512_maskz_loadu_epi64(m, words.as_ptr().add(i) as *const i64);
+            let alive = _mm512_mask_test_epi64_mask(m, wv, vbit);
+            let crit = _mm512_max_pd(
+                _mm512_maskz_loadu_pd(m, si.as_ptr().add(i)),
+                _mm512_maskz_loadu_pd(m, sj.as_ptr().add(i)),
+            );
+            let breaks = _mm512_mask_cmp_pd_mask::<_CMP_GT_OQ>(alive, s, crit);
+            let wv = _mm512_mask_andnot_epi64(wv, breaks, vbit, wv);
+            _mm512_mask_storeu_epi64(words.as_mut_ptr().add(i) as *mut i64, m, wv);
+            broken += breaks.count_ones() as u64;
+            let keep = alive & !breaks;
+            let mut c = _mm512_maskz_mul_pd(keep, _mm512_mul_pd(vcoef, s), y);
+            if let Some(sc) = scale {
+                c = _mm512_mul_pd(c, _mm512_maskz_loadu_pd(m, sc.as_ptr().add(i)));
+            }
+            for d in 0..D {
+                let p = f[d].as_mut_ptr().add(i);
+                let acc = _mm512_add_pd(_mm512_maskz_loadu_pd(m, p), _mm512_mul_pd(c, e[d]));
+                _mm512_mask_storeu_pd(p, m, acc);
+            }
+            i += 8;
+        }
+        broken
+    }
 }
 
 #[cfg(target_arch = "x86_64")]

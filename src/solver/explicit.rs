@@ -93,41 +93,55 @@ impl<const D: usize> Explicit<D> {
     }
 
     /// Half a velocity kick `v += (Δt/2) a` on the free components, with
-    /// `a = f/m − α v` (mass-proportional damping, explicit in v). Element-wise, so
-    /// parallel chunks give the same bits as a serial loop.
-    fn kick(&self, model: &Model<D>, s: &mut State<D>) {
+    /// `a = f/m − α v` (mass-proportional damping, explicit in v), fused with the drift
+    /// `u += Δt v` when `drift` is set. Element-wise, so parallel chunks give the same
+    /// bits as a serial loop. Returns whether every new velocity is finite.
+    fn kick(&self, model: &Model<D>, s: &mut State<D>, drift: bool) -> bool {
         let h = 0.5 * self.dt;
+        let dt = self.dt;
         let inv_m = 1.0 / model.node_mass();
         let alpha = self.damping;
+        let mut finite = true;
         for d in 0..D {
-            let (v, fi, fe, cm) = (&mut s.v[d], &s.f_int[d], &s.f_ext[d], &self.constrained[d]);
-            v.par_chunks_mut(CHUNK).enumerate().for_each(|(c, vc)| {
-                let o = c * CHUNK;
-                for (k, vk) in vc.iter_mut().enumerate() {
-                    let i = o + k;
-                    if !cm[i] {
-                        let f = if fe.is_empty() { fi[i] } else { fi[i] + fe[i] };
-                        *vk += h * (f * inv_m - alpha * *vk);
+            let (u, v, fi, fe, cm) = (
+                &mut s.u[d],
+                &mut s.v[d],
+                &s.f_int[d],
+                &s.f_ext[d],
+                &self.constrained[d],
+            );
+            finite &= u
+                .par_chunks_mut(CHUNK)
+                .zip(v.par_chunks_mut(CHUNK))
+                .enumerate()
+                .map(|(c, (uc, vc))| {
+                    let o = c * CHUNK;
+                    // x·0 is 0 for finite x and NaN otherwise: one sum flags any.
+                    let mut probe = 0.0;
+                    for (k, vk) in vc.iter_mut().enumerate() {
+                        let i = o + k;
+                        if !cm[i] {
+                            let f = if fe.is_empty() { fi[i] } else { fi[i] + fe[i] };
+                            *vk += h * (f * inv_m - alpha * *vk);
+                        }
+                        probe += *vk * 0.0;
                     }
-                }
-            });
+                    if drift {
+                        for (x, y) in uc.iter_mut().zip(vc.iter()) {
+                            *x += dt * y;
+                        }
+                    }
+                    probe == 0.0
+                })
+                .reduce(|| true, |a, b| a & b);
         }
+        finite
     }
 
     /// One velocity-Verlet step. Returns the bonds broken in it.
     pub fn step(&self, model: &mut Model<D>, s: &mut State<D>) -> Result<u64, StepError> {
         let dt = self.dt;
-        self.kick(model, s);
-        for d in 0..D {
-            let (u, v) = (&mut s.u[d], &s.v[d]);
-            u.par_chunks_mut(CHUNK)
-                .zip(v.par_chunks(CHUNK))
-                .for_each(|(uc, vc)| {
-                    for (x, y) in uc.iter_mut().zip(vc) {
-                        *x += dt * y;
-                    }
-                });
-        }
+        self.kick(model, s, true);
         s.time += dt;
         s.step += 1;
         self.apply_constraints(s, s.time);
@@ -135,8 +149,9 @@ impl<const D: usize> Explicit<D> {
         if self.loading.has_loads() {
             self.loading.external_force(s.time, &mut s.f_ext);
         }
-        self.kick(model, s);
-        self.check(model, s)?;
+        if !self.kick(model, s, false) {
+            self.check(model, s)?;
+        }
         Ok(broken)
     }
 
@@ -157,14 +172,12 @@ impl<const D: usize> Explicit<D> {
     /// Stops the run on a non-finite displacement, naming the node and a likely cause.
     fn check(&self, model: &Model<D>, s: &State<D>) -> Result<(), StepError> {
         for d in 0..D {
+            // Called only once a kick has seen a non-finite velocity: find the node.
             let bad = s.u[d]
-                .par_chunks(CHUNK)
-                .any(|c| c.iter().fold(0.0, |a, x| a + x * 0.0) != 0.0);
-            // x·0 is 0 for finite x and NaN otherwise: one vectorised pass finds any.
-            if let Some(i) = bad
-                .then(|| s.u[d].iter().position(|x| !x.is_finite()))
-                .flatten()
-            {
+                .iter()
+                .zip(&s.v[d])
+                .position(|(u, v)| !u.is_finite() || !v.is_finite());
+            if let Some(i) = bad {
                 let kind = match model.kind[i] {
                     NodeKind::Pd => "PD point",
                     NodeKind::Fem => "FEM node",
@@ -184,7 +197,7 @@ impl<const D: usize> Explicit<D> {
                     slot: i,
                     position: model.grid.position(i).to_vec(),
                     message: format!(
-                        "displacement of this {kind} is not finite; likely cause: {cause}"
+                        "displacement or velocity of this {kind} is not finite; likely cause: {cause}"
                     ),
                 });
             }
