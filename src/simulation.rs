@@ -552,7 +552,7 @@ fn run_explicit<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Json, 
             break;
         }
         work.advance(external_power(&solver, &model, &s), dt);
-        if s.step % every == 0 || s.step == steps {
+        if s.step.is_multiple_of(every) || s.step == steps {
             record(&model, &s, work.work, &mut history);
         }
         if !opts.quiet && last_print.elapsed().as_secs_f64() > 2.0 {

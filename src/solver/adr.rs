@@ -233,7 +233,7 @@ impl<const D: usize> Adr<D> {
             } else {
                 r2.sqrt()
             };
-            if every > 0 && it % every == 0 {
+            if every > 0 && it.is_multiple_of(every) {
                 progress(it, inc, res);
             }
             let by_increment = inc < self.settings.increment_tolerance && it > 1;
