@@ -17,6 +17,8 @@ pub struct BenchSpec {
     pub points: usize,
     /// Explicit steps timed.
     pub steps: u64,
+    /// Timed repetitions (after one untimed warm-up); the best is reported.
+    pub repeat: usize,
     /// Kernel.
     pub kernel: Kernel,
 }
@@ -34,8 +36,10 @@ pub struct BenchResult {
     pub threads: usize,
     /// Wall time of the timed steps (s).
     pub wall_s: f64,
-    /// Bond evaluations per second.
+    /// Bond evaluations per second of the best repetition.
     pub bond_evals_per_s: f64,
+    /// Bond evaluations per second, median of the repetitions.
+    pub median_bond_evals_per_s: f64,
     /// Bonds broken during the run.
     pub broken: u64,
     /// Peak resident set size (MiB), from /proc.
@@ -85,7 +89,7 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> BenchResult {
         calibrate: false,
         surface_correction: false,
     };
-    let mut model = Model::<D>::build(&spec_m).expect("bench model");
+    let model = Model::<D>::build(&spec_m).expect("bench model");
     let points = model.nodes().count();
     let bonds = model.bonds.state.count_intact();
     let dt = 0.8 * model.stable_time_step().limit();
@@ -99,20 +103,41 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> BenchResult {
         s.v[D - 1][i] = rate * (x[D - 1] - 0.5 * side);
     }
     let solver = Explicit::new(&model, dt, Loading::default());
-    solver.initialise(&mut model, &mut s);
-    let t = Instant::now();
+    let mut walls = Vec::new();
     let mut broken = 0;
-    for _ in 0..spec.steps {
-        broken += solver.step(&mut model, &mut s).expect("bench step");
+    // `repeat = 0`: one timed run on the model itself, no copy, for memory figures.
+    // Otherwise one untimed warm-up (page faults, frequency ramp), then the timed
+    // repetitions, each from a copy of the same initial state.
+    let start = (spec.repeat > 0).then(|| (model.clone(), s.clone()));
+    let mut only = Some((model, s));
+    for rep in 0..=spec.repeat {
+        let (mut m, mut st) = match &start {
+            Some(st) => st.clone(),
+            None => only.take().expect("one run"),
+        };
+        solver.initialise(&mut m, &mut st);
+        let t = Instant::now();
+        let mut b = 0;
+        for _ in 0..spec.steps {
+            b += solver.step(&mut m, &mut st).expect("bench step");
+        }
+        if rep > 0 || spec.repeat == 0 {
+            walls.push(t.elapsed().as_secs_f64());
+            broken = b;
+        }
     }
-    let wall = t.elapsed().as_secs_f64();
+    walls.sort_by(f64::total_cmp);
+    let wall = walls[0];
+    let median = walls[walls.len() / 2];
+    let evals = bonds as f64 * spec.steps as f64;
     BenchResult {
         points,
         bonds_per_point: bonds as f64 / points as f64,
         steps: spec.steps,
         threads: rayon::current_num_threads(),
         wall_s: wall,
-        bond_evals_per_s: bonds as f64 * spec.steps as f64 / wall,
+        bond_evals_per_s: evals / wall,
+        median_bond_evals_per_s: evals / median,
         broken,
         peak_rss_mib: peak_rss_mib(),
     }
@@ -125,4 +150,67 @@ pub fn explicit(spec: &BenchSpec) -> BenchResult {
         3 => bench_dim::<3>(spec),
         _ => bench_dim::<1>(spec),
     }
+}
+
+/// A static benchmark result: the paper's example 1 (coupled) at `side × side` nodes.
+#[derive(Clone, Debug)]
+pub struct StaticBench {
+    /// Nodes per side.
+    pub side: usize,
+    /// Unknowns.
+    pub unknowns: usize,
+    /// Iterations (ADR or Krylov; 0 for direct).
+    pub iterations: u64,
+    /// Wall time of the solve (s), model building excluded.
+    pub wall_s: f64,
+    /// Relative residual reached.
+    pub relative_residual: f64,
+    /// Largest point-wise relative error of u_x against p x/E.
+    pub max_rel_error_x: f64,
+    /// Peak RSS (MiB).
+    pub peak_rss_mib: f64,
+}
+
+/// Solves example 1 (coupled plate in tension) with `mode` = `direct`, `krylov` or
+/// `adr` on a `side × side` lattice; Krylov and ADR run to relative residual `tol`.
+pub fn statics(mode: &str, side: usize, tol: f64) -> Result<StaticBench, String> {
+    use crate::case::{apply_overrides, Case};
+    use crate::solver::adr::{Adr, AdrSettings};
+    use crate::solver::statics::{remove_rigid_motion, solve, Method};
+    let text = include_str!("../examples/plate_tension.toml");
+    let dx = 1.0 / side as f64;
+    let sets = vec![
+        format!("lattice.spacing={dx:e}"),
+        format!("sets.left={{type=\"box\", min=[-0.5,-0.5], max=[{:e},0.5]}}", -0.5 + dx),
+        format!("sets.right={{type=\"box\", min=[{:e},-0.5], max=[0.5,0.5]}}", 0.5 - dx),
+    ];
+    let case: Case = apply_overrides(text, "plate_tension.toml", &sets).map_err(|e| e.to_string())?;
+    let su = crate::case::build::setup::<2>(&case).map_err(|e| e.to_string())?;
+    let mut model = su.model;
+    let (u, iterations, wall, res, unknowns) = match mode {
+        "direct" | "krylov" => {
+            let m = if mode == "direct" { Method::Direct } else { Method::Krylov };
+            let sol = solve(&model, &su.loading, m, tol).map_err(|e| e.0)?;
+            (sol.u, sol.iterations as u64, sol.wall_s, sol.relative_residual, sol.unknowns)
+        }
+        "adr" => {
+            let settings = AdrSettings { increment_tolerance: 0.0, residual_tolerance: Some(tol), max_iterations: 2_000_000, linear: true };
+            let mut adr = Adr::new(&model, &su.loading, settings);
+            let mut s = State::<2>::at_rest(model.slots());
+            let rep = adr.relax(&mut model, &su.loading, 1.0, &mut s, 0, |_, _, _| {});
+            remove_rigid_motion(&model, &mut s.u);
+            let n = model.nodes().count() * 2;
+            (s.u, rep.iterations, rep.wall_s, rep.relative_residual, n)
+        }
+        m => return Err(format!("unknown mode `{m}`: use explicit, direct, krylov or adr")),
+    };
+    let e = model.material.youngs_modulus;
+    let max_rel_error_x = model
+        .nodes()
+        .map(|i| {
+            let ex = 200e6 * model.grid.position(i)[0] / e;
+            ((u[0][i] - ex) / ex).abs()
+        })
+        .fold(0.0, f64::max);
+    Ok(StaticBench { side, unknowns, iterations, wall_s: wall, relative_residual: res, max_rel_error_x, peak_rss_mib: peak_rss_mib() })
 }

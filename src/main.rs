@@ -64,9 +64,22 @@ enum Command {
         /// Threads (default: all cores).
         #[arg(long)]
         threads: Option<usize>,
+        /// Timed repetitions after a warm-up; the best is reported, the median beside it.
+        #[arg(long, default_value_t = 3)]
+        repeat: usize,
         /// Kernel: constant or long-range.
         #[arg(long, default_value = "constant")]
         kernel: String,
+        /// explicit (bond loop), or a static solve of the paper's example 1 with
+        /// `--side` nodes per side: direct, krylov, adr.
+        #[arg(long, default_value = "explicit")]
+        mode: String,
+        /// Nodes per side of the static benchmark plate.
+        #[arg(long, default_value_t = 100)]
+        side: usize,
+        /// Relative residual target of the Krylov and ADR benchmarks.
+        #[arg(long, default_value_t = 1e-9)]
+        tol: f64,
     },
 }
 
@@ -166,14 +179,23 @@ fn main() -> ExitCode {
             }
             ExitCode::SUCCESS
         }
-        Command::Bench {
-            dim,
-            points,
-            steps,
-            threads: t,
-            kernel,
-        } => {
+        Command::Bench { dim, points, steps, threads: t, repeat, kernel, mode, side, tol } => {
             threads(t);
+            if mode != "explicit" {
+                return match pdfem::bench::statics(&mode, side, tol) {
+                    Ok(r) => {
+                        println!(
+                            "pdfem_bench mode={mode} side={} unknowns={} iterations={} threads={} wall_s={:.3} relative_residual={:.2e} max_rel_error_x={:.2e} peak_rss_mib={:.1}",
+                            r.side, r.unknowns, r.iterations, rayon::current_num_threads(), r.wall_s, r.relative_residual, r.max_rel_error_x, r.peak_rss_mib
+                        );
+                        ExitCode::SUCCESS
+                    }
+                    Err(e) => {
+                        eprintln!("{e}");
+                        ExitCode::from(2)
+                    }
+                };
+            }
             let kernel = match kernel.as_str() {
                 "constant" => pdfem::material::Kernel::Constant,
                 "long-range" => pdfem::material::Kernel::LongRange,
@@ -191,10 +213,11 @@ fn main() -> ExitCode {
                 points,
                 steps,
                 kernel,
+                repeat,
             });
             println!(
-                "pdfem_bench dim={dim} points={} bonds_per_point={:.2} steps={} threads={} wall_s={:.3} bond_evals_per_s={:.4e} peak_rss_mib={:.1} broken={}",
-                r.points, r.bonds_per_point, r.steps, r.threads, r.wall_s, r.bond_evals_per_s, r.peak_rss_mib, r.broken
+                "pdfem_bench dim={dim} points={} bonds_per_point={:.2} steps={} threads={} wall_s={:.3} bond_evals_per_s={:.4e} median_bond_evals_per_s={:.4e} peak_rss_mib={:.1} broken={}",
+                r.points, r.bonds_per_point, r.steps, r.threads, r.wall_s, r.bond_evals_per_s, r.median_bond_evals_per_s, r.peak_rss_mib, r.broken
             );
             ExitCode::SUCCESS
         }
