@@ -181,20 +181,42 @@ pub fn statics(mode: &str, side: usize, tol: f64) -> Result<StaticBench, String>
     let dx = 1.0 / side as f64;
     let sets = vec![
         format!("lattice.spacing={dx:e}"),
-        format!("sets.left={{type=\"box\", min=[-0.5,-0.5], max=[{:e},0.5]}}", -0.5 + dx),
-        format!("sets.right={{type=\"box\", min=[{:e},-0.5], max=[0.5,0.5]}}", 0.5 - dx),
+        format!(
+            "sets.left={{type=\"box\", min=[-0.5,-0.5], max=[{:e},0.5]}}",
+            -0.5 + dx
+        ),
+        format!(
+            "sets.right={{type=\"box\", min=[{:e},-0.5], max=[0.5,0.5]}}",
+            0.5 - dx
+        ),
     ];
-    let case: Case = apply_overrides(text, "plate_tension.toml", &sets).map_err(|e| e.to_string())?;
+    let case: Case =
+        apply_overrides(text, "plate_tension.toml", &sets).map_err(|e| e.to_string())?;
     let su = crate::case::build::setup::<2>(&case).map_err(|e| e.to_string())?;
     let mut model = su.model;
     let (u, iterations, wall, res, unknowns) = match mode {
         "direct" | "krylov" => {
-            let m = if mode == "direct" { Method::Direct } else { Method::Krylov };
+            let m = if mode == "direct" {
+                Method::Direct
+            } else {
+                Method::Krylov
+            };
             let sol = solve(&model, &su.loading, m, tol).map_err(|e| e.0)?;
-            (sol.u, sol.iterations as u64, sol.wall_s, sol.relative_residual, sol.unknowns)
+            (
+                sol.u,
+                sol.iterations as u64,
+                sol.wall_s,
+                sol.relative_residual,
+                sol.unknowns,
+            )
         }
         "adr" => {
-            let settings = AdrSettings { increment_tolerance: 0.0, residual_tolerance: Some(tol), max_iterations: 2_000_000, linear: true };
+            let settings = AdrSettings {
+                increment_tolerance: 0.0,
+                residual_tolerance: Some(tol),
+                max_iterations: 2_000_000,
+                linear: true,
+            };
             let mut adr = Adr::new(&model, &su.loading, settings);
             let mut s = State::<2>::at_rest(model.slots());
             let rep = adr.relax(&mut model, &su.loading, 1.0, &mut s, 0, |_, _, _| {});
@@ -202,7 +224,11 @@ pub fn statics(mode: &str, side: usize, tol: f64) -> Result<StaticBench, String>
             let n = model.nodes().count() * 2;
             (s.u, rep.iterations, rep.wall_s, rep.relative_residual, n)
         }
-        m => return Err(format!("unknown mode `{m}`: use explicit, direct, krylov or adr")),
+        m => {
+            return Err(format!(
+                "unknown mode `{m}`: use explicit, direct, krylov or adr"
+            ))
+        }
     };
     let e = model.material.youngs_modulus;
     let max_rel_error_x = model
@@ -212,5 +238,13 @@ pub fn statics(mode: &str, side: usize, tol: f64) -> Result<StaticBench, String>
             ((u[0][i] - ex) / ex).abs()
         })
         .fold(0.0, f64::max);
-    Ok(StaticBench { side, unknowns, iterations, wall_s: wall, relative_residual: res, max_rel_error_x, peak_rss_mib: peak_rss_mib() })
+    Ok(StaticBench {
+        side,
+        unknowns,
+        iterations,
+        wall_s: wall,
+        relative_residual: res,
+        max_rel_error_x,
+        peak_rss_mib: peak_rss_mib(),
+    })
 }

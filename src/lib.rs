@@ -31,4 +31,5 @@ pub use error::InputError;
 pub mod bench;
 pub mod case;
 pub mod io;
+pub mod plot;
 pub mod simulation;

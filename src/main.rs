@@ -179,7 +179,17 @@ fn main() -> ExitCode {
             }
             ExitCode::SUCCESS
         }
-        Command::Bench { dim, points, steps, threads: t, repeat, kernel, mode, side, tol } => {
+        Command::Bench {
+            dim,
+            points,
+            steps,
+            threads: t,
+            repeat,
+            kernel,
+            mode,
+            side,
+            tol,
+        } => {
             threads(t);
             if mode != "explicit" {
                 return match pdfem::bench::statics(&mode, side, tol) {

@@ -205,7 +205,8 @@ fn history_columns(observers: &[Observer], dim: usize) -> Vec<String> {
     for o in observers {
         match o {
             Observer::Reaction { name, .. } => {
-                c.extend((0..dim).map(|d| format!("{name}_f{}_N", AXES[d])))
+                c.extend((0..dim).map(|d| format!("{name}_f{}_N", AXES[d])));
+                c.extend((0..dim).map(|d| format!("{name}_u{}_m", AXES[d])));
             }
             Observer::Probe { name, .. } => {
                 c.extend((0..dim).map(|d| format!("{name}_u{}_m", AXES[d])))
@@ -213,6 +214,81 @@ fn history_columns(observers: &[Observer], dim: usize) -> Vec<String> {
         }
     }
     c
+}
+
+/// Per reaction observer: (|reaction| along the axis of its largest peak, mean
+/// displacement of its set along that axis) over the history.
+fn load_displacement_series(
+    observers: &[Observer],
+    history: &Table,
+) -> Vec<(String, Vec<(f64, f64)>)> {
+    let mut out = Vec::new();
+    for o in observers {
+        let Observer::Reaction { name, .. } = o else {
+            continue;
+        };
+        let mut best: Option<(f64, Vec<(f64, f64)>)> = None;
+        for a in AXES {
+            let (Some(f), Some(u)) = (
+                history.column(&format!("{name}_f{a}_N")),
+                history.column(&format!("{name}_u{a}_m")),
+            ) else {
+                continue;
+            };
+            let peak = f.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            if best.as_ref().is_none_or(|b| peak > b.0) {
+                best = Some((
+                    peak,
+                    u.iter().zip(&f).map(|(u, f)| (u.abs(), f.abs())).collect(),
+                ));
+            }
+        }
+        if let Some((_, pts)) = best {
+            out.push((name.clone(), pts));
+        }
+    }
+    out
+}
+
+/// The ParaView time series of a run: `DIR/vtu/step_NNNNNNNNN.vtu` and `DIR/series.pvd`.
+struct Snapshots {
+    dir: PathBuf,
+    list: Vec<(f64, String)>,
+}
+
+impl Snapshots {
+    fn new(out: &Path) -> Result<Self, RunError> {
+        let dir = out.join("vtu");
+        std::fs::create_dir_all(&dir).map_err(|e| RunError::Io(dir.clone(), e))?;
+        Ok(Self {
+            dir,
+            list: Vec::new(),
+        })
+    }
+
+    /// Writes one snapshot and rewrites the index, so both stay readable if the run
+    /// is killed.
+    fn write<const D: usize>(&mut self, model: &Model<D>, s: &State<D>) -> Result<(), RunError> {
+        let name = format!("step_{:09}.vtu", s.step);
+        if self
+            .list
+            .last()
+            .is_some_and(|l| l.1 == format!("vtu/{name}"))
+        {
+            return Ok(());
+        }
+        write(
+            &self.dir.join(&name),
+            crate::io::vtu::vtu(model, &s.u, &s.v).as_bytes(),
+        )?;
+        self.list.push((s.time, format!("vtu/{name}")));
+        let pvd = self
+            .dir
+            .parent()
+            .unwrap_or(Path::new("."))
+            .join("series.pvd");
+        write(&pvd, crate::io::vtu::pvd(&self.list).as_bytes())
+    }
 }
 
 /// `final.csv`: one row per node.
@@ -253,13 +329,12 @@ fn run_dim<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Json, RunEr
     }
 }
 
-/// Largest point-wise relative errors per axis and the norm error against the case's
-/// analytical reference, if it has one.
-pub fn reference_errors<const D: usize>(
+/// The analytical displacement field of the case's reference, if any.
+#[allow(clippy::type_complexity)]
+pub fn exact_field<const D: usize>(
     case: &Case,
     model: &Model<D>,
-    u: &[Vec<f64>; D],
-) -> Result<Option<Json>, crate::InputError> {
+) -> Result<Option<Box<dyn Fn(&[f64; D]) -> [f64; D]>>, crate::InputError> {
     let Some(r) = &case.reference else {
         return Ok(None);
     };
@@ -291,16 +366,31 @@ pub fn reference_errors<const D: usize>(
             "",
         ));
     }
-    let e = model.material.youngs_modulus;
-    let nu = model.material.poisson_ratio;
-    let exact = |x: &[f64; D]| -> [f64; D] {
+    let (p, e, nu) = (
+        r.traction,
+        model.material.youngs_modulus,
+        model.material.poisson_ratio,
+    );
+    Ok(Some(Box::new(move |x: &[f64; D]| {
         std::array::from_fn(|d| {
             if d == axis {
-                r.traction * (x[d] - o[d]) / e
+                p * (x[d] - o[d]) / e
             } else {
-                -nu * r.traction * (x[d] - o[d]) / e
+                -nu * p * (x[d] - o[d]) / e
             }
         })
+    })))
+}
+
+/// Largest point-wise relative errors per axis and the norm error against the case's
+/// analytical reference, if it has one.
+pub fn reference_errors<const D: usize>(
+    case: &Case,
+    model: &Model<D>,
+    u: &[Vec<f64>; D],
+) -> Result<Option<Json>, crate::InputError> {
+    let Some(exact) = exact_field::<D>(case, model)? else {
+        return Ok(None);
     };
     let mut max_rel = [0.0f64; D];
     let mut at = vec![Json::Null; D];
@@ -438,6 +528,14 @@ fn run_static<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Json, Ru
     if let Some(r) = reference_errors(case, &model, &state.u)? {
         summary.set("reference", r);
     }
+    let exact = exact_field::<D>(case, &model)?;
+    let pictures =
+        crate::io::pictures::fields(&opts.out, &case.name, &model, &state.u, exact.as_deref())
+            .map_err(|e| RunError::Io(opts.out.clone(), e))?;
+    summary.set(
+        "pictures",
+        Json::Arr(pictures.into_iter().map(Json::Str).collect()),
+    );
     let total: [f64; D] = std::array::from_fn(|d| {
         loading
             .loads
@@ -459,6 +557,7 @@ fn run_static<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Json, Ru
         &opts.out.join("final.csv"),
         final_table(&model, &state).as_bytes(),
     )?;
+    Snapshots::new(&opts.out)?.write(&model, &state)?;
     write(
         &opts.out.join("summary.json"),
         summary.to_string_pretty().as_bytes(),
@@ -537,13 +636,23 @@ fn run_explicit<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Json, 
         ];
         for o in &observers {
             match o {
-                Observer::Reaction { slots, .. } => row.extend(reaction(s, slots)),
+                Observer::Reaction { slots, .. } => {
+                    row.extend(reaction(s, slots));
+                    row.extend((0..D).map(|d| {
+                        slots.iter().map(|&i| s.u[d][i]).sum::<f64>() / slots.len() as f64
+                    }));
+                }
                 Observer::Probe { slot, .. } => row.extend((0..D).map(|d| s.u[d][*slot])),
             }
         }
         history.rows.push(row);
     };
     record(&model, &s, work.work, &mut history);
+    let mut snaps = Snapshots::new(&opts.out)?;
+    let vtu_every = case.output.vtu_every;
+    if vtu_every > 0 {
+        snaps.write(&model, &s)?;
+    }
     let mut last_print = Instant::now();
     let mut failure = None;
     for _ in 0..steps {
@@ -554,6 +663,9 @@ fn run_explicit<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Json, 
         work.advance(external_power(&solver, &model, &s), dt);
         if s.step.is_multiple_of(every) || s.step == steps {
             record(&model, &s, work.work, &mut history);
+        }
+        if vtu_every > 0 && s.step.is_multiple_of(vtu_every) {
+            snaps.write(&model, &s)?;
         }
         if !opts.quiet && last_print.elapsed().as_secs_f64() > 2.0 {
             last_print = Instant::now();
@@ -575,6 +687,7 @@ fn run_explicit<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Json, 
         &opts.out.join("final.csv"),
         final_table(&model, &s).as_bytes(),
     )?;
+    snaps.write(&model, &s)?;
     let mut summary = model_summary(case, &model, initial_bonds)
         .with("steps", s.step)
         .with("time_step_s", dt)
@@ -608,6 +721,18 @@ fn run_explicit<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Json, 
     }
     summary.set("observers", obs);
     summary.set("completed", failure.is_none());
+    let mut pictures = crate::io::pictures::fields(&opts.out, &case.name, &model, &s.u, None)
+        .map_err(|e| RunError::Io(opts.out.clone(), e))?;
+    let series = load_displacement_series(&observers, &history);
+    if !series.is_empty() {
+        crate::io::pictures::load_displacement(&opts.out, &case.name, series)
+            .map_err(|e| RunError::Io(opts.out.clone(), e))?;
+        pictures.push("load_displacement.png".into());
+    }
+    summary.set(
+        "pictures",
+        Json::Arr(pictures.into_iter().map(Json::Str).collect()),
+    );
     write(
         &opts.out.join("summary.json"),
         summary.to_string_pretty().as_bytes(),

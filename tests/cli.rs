@@ -307,3 +307,114 @@ fn set_override_reports_a_bad_path() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("spacingg"));
     let _ = Path::new("examples");
 }
+
+/// The `DataArray` named `name` of a VTU file, as numbers.
+fn vtu_array(text: &str, name: &str) -> Vec<f64> {
+    let tag = format!("Name=\"{name}\"");
+    let start = text.find(&tag).unwrap_or_else(|| panic!("no array {name}"));
+    let body = &text[start..];
+    let open = body.find('>').unwrap() + 1;
+    let close = body.find("</DataArray>").unwrap();
+    body[open..close]
+        .split_whitespace()
+        .map(|v| v.parse().unwrap())
+        .collect()
+}
+
+#[test]
+fn paraview_series_reads_back() {
+    let dir = std::env::temp_dir().join("pdfem-cli-vtu");
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = pdfem()
+        .args([
+            "run",
+            "examples/plate_tension.toml",
+            "--quiet",
+            "--set",
+            "lattice.spacing=0.05",
+            "--set",
+            "sets.left={type=\"box\", min=[-0.5,-0.5], max=[-0.45,0.5]}",
+            "--set",
+            "sets.right={type=\"box\", min=[0.45,-0.5], max=[0.5,0.5]}",
+            "--out",
+        ])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let pvd = std::fs::read_to_string(dir.join("series.pvd")).unwrap();
+    let file = pvd
+        .split("file=\"")
+        .nth(1)
+        .unwrap()
+        .split('"')
+        .next()
+        .unwrap();
+    let text = std::fs::read_to_string(dir.join(file)).unwrap();
+    let head = text.split("<Piece ").nth(1).unwrap();
+    let npts: usize = head
+        .split("NumberOfPoints=\"")
+        .nth(1)
+        .unwrap()
+        .split('"')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    let ncells: usize = head
+        .split("NumberOfCells=\"")
+        .nth(1)
+        .unwrap()
+        .split('"')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    let summary = std::fs::read_to_string(dir.join("summary.json")).unwrap();
+    let count = |key: &str| -> usize {
+        summary
+            .split(&format!("\"{key}\": "))
+            .nth(1)
+            .unwrap()
+            .split(|c: char| !c.is_ascii_digit())
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap()
+    };
+    assert_eq!(npts, count("nodes"));
+    assert_eq!(ncells, count("pd_points") + count("elements"));
+    let pts = vtu_array(&text, "Points");
+    let disp = vtu_array(&text, "displacement");
+    let kind = vtu_array(&text, "kind");
+    assert_eq!(pts.len(), 3 * npts);
+    assert_eq!(disp.len(), 3 * npts);
+    assert_eq!(
+        kind.iter().filter(|k| **k == 1.0).count(),
+        count("fem_nodes")
+    );
+    // The coupled plate in tension: u_x = p x / E at every point, to solver precision.
+    for k in 0..npts {
+        let ux = 200e6 * pts[3 * k] / 200e9;
+        assert!(
+            (disp[3 * k] - ux).abs() <= 1e-9 * 5e-4,
+            "point {k}: {} vs {ux}",
+            disp[3 * k]
+        );
+    }
+    let types = vtu_array(&text, "types");
+    assert_eq!(
+        types.iter().filter(|t| **t == 9.0).count(),
+        count("elements")
+    );
+    let conn = vtu_array(&text, "connectivity");
+    assert!(conn.iter().all(|&c| (c as usize) < npts));
+    for png in ["damage.png", "displacement.png", "error.png"] {
+        let bytes = std::fs::read(dir.join(png)).unwrap();
+        assert_eq!(&bytes[1..4], b"PNG", "{png}");
+    }
+}

@@ -3,6 +3,9 @@
 //! version readable.
 
 pub mod json;
+pub mod pictures;
+pub mod png;
+pub mod vtu;
 
 use std::io::Write;
 use std::path::Path;
