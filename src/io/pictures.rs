@@ -5,6 +5,9 @@ use crate::coupling::Model;
 use crate::plot::{FieldMap, LineChart};
 use std::path::Path;
 
+/// An analytical displacement field: position (m) → displacement (m).
+pub type ExactField<'a, const D: usize> = &'a dyn Fn(&[f64; D]) -> [f64; D];
+
 /// Points of the plotted plane (2D: all nodes; 3D: the layer nearest the middle of z;
 /// 1D: none) as (slot, x, y).
 fn plane<const D: usize>(model: &Model<D>) -> Vec<(usize, [f64; 2])> {
@@ -45,7 +48,7 @@ pub fn fields<const D: usize>(
     name: &str,
     model: &Model<D>,
     u: &[Vec<f64>; D],
-    exact: Option<&dyn Fn(&[f64; D]) -> [f64; D]>,
+    exact: Option<ExactField<'_, D>>,
 ) -> std::io::Result<Vec<String>> {
     let pts = plane(model);
     if pts.is_empty() {

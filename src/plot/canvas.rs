@@ -96,8 +96,8 @@ impl Canvas {
     }
 
     /// Text of pixel height `size` whose top edge is at `y`; `ax` ∈ [0, 1] anchors it
-    /// horizontally (0 left, 0.5 centre, 1 right) at `x`. `_ay` is reserved.
-    pub fn text(&mut self, x: f64, y: f64, s: &str, size: f32, c: Rgb, ax: f64, _ay: f64) {
+    /// horizontally (0 left, 0.5 centre, 1 right) at `x`.
+    pub fn text(&mut self, x: f64, y: f64, s: &str, size: f32, c: Rgb, ax: f64) {
         let f = font().as_scaled(PxScale::from(size));
         let mut pen = x - ax * Self::text_width(s, size);
         let base = y + f.ascent() as f64;
@@ -124,7 +124,7 @@ impl Canvas {
         let w = Self::text_width(s, size).ceil() as u32 + 4;
         let h = (size * 1.4).ceil() as u32;
         let mut tmp = Canvas::new(w, h);
-        tmp.text(2.0, 0.0, s, size, c, 0.0, 0.0);
+        tmp.text(2.0, 0.0, s, size, c, 0.0);
         for ty in 0..h {
             for tx in 0..w {
                 let k = ((ty * w + tx) * 3) as usize;

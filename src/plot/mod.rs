@@ -157,12 +157,12 @@ impl FieldMap<'_> {
         for t in ticks(x0, x1, 6) {
             let (px, _) = to_px(t, y0);
             c.line(px, fy1, px, fy1 + 6.0, frame);
-            c.text(px, fy1 + 10.0, &label(t), 15.0, frame, 0.5, 0.0);
+            c.text(px, fy1 + 10.0, &label(t), 15.0, frame, 0.5);
         }
         for t in ticks(y0, y1, 6) {
             let (_, py) = to_px(x0, t);
             c.line(fx0 - 6.0, py, fx0, py, frame);
-            c.text(fx0 - 10.0, py - 8.0, &label(t), 15.0, frame, 1.0, 0.0);
+            c.text(fx0 - 10.0, py - 8.0, &label(t), 15.0, frame, 1.0);
         }
         c.text(
             0.5 * (fx0 + fx1),
@@ -174,7 +174,7 @@ impl FieldMap<'_> {
             0.0,
         );
         c.text_vertical(22.0, 0.5 * (fy0 + fy1), self.axes.1, 17.0, frame);
-        c.text(0.5 * w as f64, 18.0, self.title, 20.0, frame, 0.5, 0.0);
+        c.text(0.5 * w as f64, 18.0, self.title, 20.0, frame, 0.5);
         // Colour bar.
         let (cb0, cb1, ct, cbm) = (840.0, 870.0, by0 + 40.0, by0 + bh - 40.0);
         for k in 0..(cbm - ct) as usize {
@@ -185,7 +185,7 @@ impl FieldMap<'_> {
         for t in ticks(lo, hi, 6) {
             let py = cbm - (t - lo) / (hi - lo) * (cbm - ct);
             c.line(cb1, py, cb1 + 5.0, py, frame);
-            c.text(cb1 + 8.0, py - 8.0, &label(t), 14.0, frame, 0.0, 0.0);
+            c.text(cb1 + 8.0, py - 8.0, &label(t), 14.0, frame, 0.0);
         }
         c.text(
             0.5 * (cb0 + cb1),
@@ -254,13 +254,13 @@ impl LineChart<'_> {
             let (px, _) = to_px(t, y0);
             c.line(px, by0, px, by1, grid);
             c.line(px, by1, px, by1 + 6.0, frame);
-            c.text(px, by1 + 10.0, &label(t), 15.0, frame, 0.5, 0.0);
+            c.text(px, by1 + 10.0, &label(t), 15.0, frame, 0.5);
         }
         for t in ticks(y0, y1, 8) {
             let (_, py) = to_px(x0, t);
             c.line(bx0, py, bx1, py, grid);
             c.line(bx0 - 6.0, py, bx0, py, frame);
-            c.text(bx0 - 10.0, py - 8.0, &label(t), 15.0, frame, 1.0, 0.0);
+            c.text(bx0 - 10.0, py - 8.0, &label(t), 15.0, frame, 1.0);
         }
         c.rect(bx0, by0, bx1, by1, frame);
         let colours = [
@@ -277,7 +277,7 @@ impl LineChart<'_> {
             }
             let ly = by0 + 14.0 + 22.0 * k as f64;
             c.thick_line(bx1 - 200.0, ly, bx1 - 170.0, ly, col);
-            c.text(bx1 - 162.0, ly - 9.0, name, 15.0, frame, 0.0, 0.0);
+            c.text(bx1 - 162.0, ly - 9.0, name, 15.0, frame, 0.0);
         }
         c.text(
             0.5 * (bx0 + bx1),
@@ -289,7 +289,7 @@ impl LineChart<'_> {
             0.0,
         );
         c.text_vertical(24.0, 0.5 * (by0 + by1), self.axes.1, 17.0, frame);
-        c.text(0.5 * w as f64, 16.0, self.title, 20.0, frame, 0.5, 0.0);
+        c.text(0.5 * w as f64, 16.0, self.title, 20.0, frame, 0.5);
         c
     }
 }
