@@ -164,15 +164,7 @@ impl FieldMap<'_> {
             c.line(fx0 - 6.0, py, fx0, py, frame);
             c.text(fx0 - 10.0, py - 8.0, &label(t), 15.0, frame, 1.0);
         }
-        c.text(
-            0.5 * (fx0 + fx1),
-            fy1 + 34.0,
-            self.axes.0,
-            17.0,
-            frame,
-            0.5,
-            0.0,
-        );
+        c.text(0.5 * (fx0 + fx1), fy1 + 34.0, self.axes.0, 17.0, frame, 0.5);
         c.text_vertical(22.0, 0.5 * (fy0 + fy1), self.axes.1, 17.0, frame);
         c.text(0.5 * w as f64, 18.0, self.title, 20.0, frame, 0.5);
         // Colour bar.
@@ -194,7 +186,6 @@ impl FieldMap<'_> {
             15.0,
             frame,
             0.5,
-            0.0,
         );
         c
     }
@@ -279,15 +270,7 @@ impl LineChart<'_> {
             c.thick_line(bx1 - 200.0, ly, bx1 - 170.0, ly, col);
             c.text(bx1 - 162.0, ly - 9.0, name, 15.0, frame, 0.0);
         }
-        c.text(
-            0.5 * (bx0 + bx1),
-            by1 + 36.0,
-            self.axes.0,
-            17.0,
-            frame,
-            0.5,
-            0.0,
-        );
+        c.text(0.5 * (bx0 + bx1), by1 + 36.0, self.axes.0, 17.0, frame, 0.5);
         c.text_vertical(24.0, 0.5 * (by0 + by1), self.axes.1, 17.0, frame);
         c.text(0.5 * w as f64, 16.0, self.title, 20.0, frame, 0.5);
         c
