@@ -144,7 +144,8 @@ impl FieldMap<'_> {
             by0 + 0.5 * (bh - s * (y1 - y0)),
         );
         let to_px = |x: f64, y: f64| (ox + s * (x - x0), oy + s * (y1 - y));
-        let half = (0.5 * self.cell * s).max(0.5);
+        // Half a pixel of overlap: on a deformed shape the squares must not round apart.
+        let half = 0.5 * self.cell * s + 0.5;
         for (p, v) in self.points.iter().zip(self.values) {
             let (px, py) = to_px(p[0], p[1]);
             let col = viridis((v - lo) / (hi - lo));
