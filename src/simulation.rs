@@ -250,6 +250,157 @@ fn load_displacement_series(
     out
 }
 
+/// Crack tracking for 2D runs with segment pre-cracks (observe::crack).
+struct CrackWatch {
+    tracker: Option<crate::observe::crack::CrackTracker>,
+    nodes: Vec<usize>,
+    xy: Vec<[f64; 2]>,
+    centre: [f64; 2],
+}
+
+impl CrackWatch {
+    fn new<const D: usize>(case: &Case, model: &Model<D>) -> Self {
+        let nodes: Vec<usize> = model.nodes().collect();
+        let segs: Vec<([f64; 2], [f64; 2])> =
+            case.cracks.iter().filter_map(|c| c.segment()).collect();
+        if D != 2 || segs.is_empty() {
+            return Self {
+                tracker: None,
+                nodes,
+                xy: Vec::new(),
+                centre: [0.0; 2],
+            };
+        }
+        let xy: Vec<[f64; 2]> = nodes
+            .iter()
+            .map(|&i| {
+                let p = model.grid.position(i);
+                [p[0], p[1]]
+            })
+            .collect();
+        let damage = model.damage();
+        let d0: Vec<f64> = nodes.iter().map(|&i| damage[i]).collect();
+        let (lo, hi) = xy
+            .iter()
+            .fold(([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]), |(l, h), p| {
+                (
+                    [l[0].min(p[0]), l[1].min(p[1])],
+                    [h[0].max(p[0]), h[1].max(p[1])],
+                )
+            });
+        let centre = [0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1])];
+        let tracker = crate::observe::crack::CrackTracker::new(&segs, &xy, &d0, model.grid.spacing);
+        Self {
+            tracker: Some(tracker),
+            nodes,
+            xy,
+            centre,
+        }
+    }
+
+    fn columns(&self) -> Vec<String> {
+        let n = self.tracker.as_ref().map_or(0, |t| t.tips.len());
+        (0..n)
+            .flat_map(|k| [format!("tip{k}_x_m"), format!("tip{k}_y_m")])
+            .collect()
+    }
+
+    fn update<const D: usize>(
+        &mut self,
+        model: &Model<D>,
+        step: u64,
+        t: f64,
+        broken: u64,
+    ) -> Vec<f64> {
+        let Some(tr) = self.tracker.as_mut() else {
+            return Vec::new();
+        };
+        let damage = model.damage();
+        let d: Vec<f64> = self.nodes.iter().map(|&i| damage[i]).collect();
+        tr.update(step, t, &self.xy, &d, broken);
+        tr.tips
+            .iter()
+            .flat_map(|tip| tip.path.last().map_or([f64::NAN, f64::NAN], |p| p.2))
+            .collect()
+    }
+
+    /// `crack.*` keys: initiation, tips with their angles, and how far the cracked set
+    /// is from point symmetry about the body's centre.
+    fn summary<const D: usize>(&self, model: &Model<D>) -> Option<Json> {
+        let tr = self.tracker.as_ref()?;
+        let damage = model.damage();
+        let d: Vec<f64> = self.nodes.iter().map(|&i| damage[i]).collect();
+        let mut j = Json::obj();
+        let opt = |v: Option<(u64, f64)>| {
+            (
+                v.map_or(Json::Null, |x| Json::Num(x.0 as f64)),
+                v.map_or(Json::Null, |x| Json::Num(x.1)),
+            )
+        };
+        let (s, t) = opt(tr.initiation);
+        j.set("initiation_step", s);
+        j.set("initiation_time_s", t);
+        let (s, t) = opt(tr.first_cracked);
+        j.set("first_cracked_step", s);
+        j.set("first_cracked_time_s", t);
+        let tips: Vec<Json> = tr
+            .tips
+            .iter()
+            .enumerate()
+            .map(|(k, tip)| {
+                let angle = tr.initiation_angle(k, &self.xy, &d);
+                Json::obj()
+                    .with(
+                        "origin_m",
+                        Json::Arr(tip.origin.iter().map(|&v| Json::Num(v)).collect()),
+                    )
+                    .with("initiation_angle_deg", angle.map_or(Json::Null, Json::Num))
+                    .with(
+                        "final_position_m",
+                        tip.path.last().map_or(Json::Null, |p| {
+                            Json::Arr(p.2.iter().map(|&v| Json::Num(v)).collect())
+                        }),
+                    )
+                    .with(
+                        "growth_start_step",
+                        tip.path
+                            .first()
+                            .map_or(Json::Null, |p| Json::Num(p.0 as f64)),
+                    )
+            })
+            .collect();
+        j.set("tips", Json::Arr(tips));
+        // Point symmetry: for every cracked point, the distance from its mirror image
+        // through the centre to the nearest cracked point.
+        let cracked: Vec<[f64; 2]> = self
+            .xy
+            .iter()
+            .zip(&d)
+            .filter(|(_, &v)| v >= tr.threshold)
+            .map(|(p, _)| *p)
+            .collect();
+        let mut worst = 0.0f64;
+        for p in &cracked {
+            let m = [2.0 * self.centre[0] - p[0], 2.0 * self.centre[1] - p[1]];
+            let near = cracked
+                .iter()
+                .map(|q| ((q[0] - m[0]).powi(2) + (q[1] - m[1]).powi(2)).sqrt())
+                .fold(f64::INFINITY, f64::min);
+            worst = worst.max(near);
+        }
+        j.set("cracked_points", cracked.len());
+        j.set(
+            "symmetry_max_distance_m",
+            if cracked.is_empty() {
+                Json::Null
+            } else {
+                Json::Num(worst)
+            },
+        );
+        Some(j)
+    }
+}
+
 /// The ParaView time series of a run: `DIR/vtu/step_NNNNNNNNN.vtu` and `DIR/series.pvd`.
 struct Snapshots {
     dir: PathBuf,
@@ -622,32 +773,37 @@ fn run_explicit<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Json, 
         .history_every
         .unwrap_or((steps / 200).max(1))
         .max(1);
-    let mut history = Table::new(history_columns(&observers, D));
-    let record = |model: &Model<D>, s: &State<D>, work: f64, history: &mut Table| {
-        let dmg = model.damage().into_iter().fold(0.0, f64::max);
-        let mut row = vec![
-            s.step as f64,
-            s.time,
-            kinetic_energy(model, s),
-            elastic_energy(model, s),
-            work,
-            model.broken_bonds(initial_bonds) as f64,
-            dmg,
-        ];
-        for o in &observers {
-            match o {
-                Observer::Reaction { slots, .. } => {
-                    row.extend(reaction(s, slots));
-                    row.extend((0..D).map(|d| {
-                        slots.iter().map(|&i| s.u[d][i]).sum::<f64>() / slots.len() as f64
-                    }));
+    let mut watch = CrackWatch::new(case, &model);
+    let mut columns = history_columns(&observers, D);
+    columns.extend(watch.columns());
+    let mut history = Table::new(columns);
+    let record =
+        |model: &Model<D>, s: &State<D>, work: f64, history: &mut Table, watch: &mut CrackWatch| {
+            let dmg = model.damage().into_iter().fold(0.0, f64::max);
+            let mut row = vec![
+                s.step as f64,
+                s.time,
+                kinetic_energy(model, s),
+                elastic_energy(model, s),
+                work,
+                model.broken_bonds(initial_bonds) as f64,
+                dmg,
+            ];
+            for o in &observers {
+                match o {
+                    Observer::Reaction { slots, .. } => {
+                        row.extend(reaction(s, slots));
+                        row.extend((0..D).map(|d| {
+                            slots.iter().map(|&i| s.u[d][i]).sum::<f64>() / slots.len() as f64
+                        }));
+                    }
+                    Observer::Probe { slot, .. } => row.extend((0..D).map(|d| s.u[d][*slot])),
                 }
-                Observer::Probe { slot, .. } => row.extend((0..D).map(|d| s.u[d][*slot])),
             }
-        }
-        history.rows.push(row);
-    };
-    record(&model, &s, work.work, &mut history);
+            row.extend(watch.update(model, s.step, s.time, model.broken_bonds(initial_bonds)));
+            history.rows.push(row);
+        };
+    record(&model, &s, work.work, &mut history, &mut watch);
     let mut snaps = Snapshots::new(&opts.out)?;
     let vtu_every = case.output.vtu_every;
     if vtu_every > 0 {
@@ -662,7 +818,7 @@ fn run_explicit<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Json, 
         }
         work.advance(external_power(&solver, &model, &s), dt);
         if s.step.is_multiple_of(every) || s.step == steps {
-            record(&model, &s, work.work, &mut history);
+            record(&model, &s, work.work, &mut history, &mut watch);
         }
         if vtu_every > 0 && s.step.is_multiple_of(vtu_every) {
             snaps.write(&model, &s)?;
@@ -720,6 +876,9 @@ fn run_explicit<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Json, 
         }
     }
     summary.set("observers", obs);
+    if let Some(c) = watch.summary(&model) {
+        summary.set("crack", c);
+    }
     summary.set("completed", failure.is_none());
     let mut pictures = crate::io::pictures::fields(&opts.out, &case.name, &model, &s.u, None)
         .map_err(|e| RunError::Io(opts.out.clone(), e))?;

@@ -22,6 +22,17 @@ pub enum PreCrack {
         /// The other end (m).
         b: [f64; 2],
     },
+    /// 2D: a segment of `length` (m) centred at `center`, at `angle_deg` degrees
+    /// counter-clockwise from the x axis; the form to sweep a crack's angle with
+    /// `--set crack.0.angle_deg=30`.
+    CenteredSegment {
+        /// Midpoint (m).
+        center: [f64; 2],
+        /// Length (m).
+        length: f64,
+        /// Direction, degrees from the x axis.
+        angle_deg: f64,
+    },
     /// 3D: a planar convex or simple polygon, vertices in order (m).
     Polygon {
         /// Vertices (m), all in one plane.
@@ -34,7 +45,10 @@ impl PreCrack {
     pub fn cuts(&self, p: &[f64], q: &[f64]) -> bool {
         match self {
             PreCrack::Point { x } => (p[0] - x) * (q[0] - x) < 0.0,
-            PreCrack::Segment { a, b } => segments_cross([p[0], p[1]], [q[0], q[1]], *a, *b),
+            PreCrack::Segment { .. } | PreCrack::CenteredSegment { .. } => {
+                let (a, b) = self.segment().expect("a 2D segment");
+                segments_cross([p[0], p[1]], [q[0], q[1]], a, b)
+            }
             PreCrack::Polygon { vertices } => {
                 segment_crosses_polygon([p[0], p[1], p[2]], [q[0], q[1], q[2]], vertices)
             }
@@ -45,8 +59,28 @@ impl PreCrack {
     pub fn dim(&self) -> usize {
         match self {
             PreCrack::Point { .. } => 1,
-            PreCrack::Segment { .. } => 2,
+            PreCrack::Segment { .. } | PreCrack::CenteredSegment { .. } => 2,
             PreCrack::Polygon { .. } => 3,
+        }
+    }
+
+    /// The two ends of a 2D segment crack (m).
+    pub fn segment(&self) -> Option<([f64; 2], [f64; 2])> {
+        match *self {
+            PreCrack::Segment { a, b } => Some((a, b)),
+            PreCrack::CenteredSegment {
+                center,
+                length,
+                angle_deg,
+            } => {
+                let (s, c) = angle_deg.to_radians().sin_cos();
+                let h = 0.5 * length;
+                Some((
+                    [center[0] - h * c, center[1] - h * s],
+                    [center[0] + h * c, center[1] + h * s],
+                ))
+            }
+            _ => None,
         }
     }
 
@@ -54,7 +88,8 @@ impl PreCrack {
     pub fn sample_points(&self, step: f64) -> Vec<Vec<f64>> {
         match self {
             PreCrack::Point { x } => vec![vec![*x]],
-            PreCrack::Segment { a, b } => {
+            PreCrack::Segment { .. } | PreCrack::CenteredSegment { .. } => {
+                let (a, b) = self.segment().expect("a 2D segment");
                 let len = ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)).sqrt();
                 let n = (len / step).ceil().max(1.0) as usize;
                 (0..=n)

@@ -85,20 +85,35 @@ fn literal(b: &mut Bits, sym: u32) {
     }
 }
 
-const LEN_BASE: [u32; 29] = [3, 4, 5, 6, 7, 8, 9, 10, 11, 13, 15, 17, 19, 23, 27, 31, 35, 43, 51, 59, 67, 83, 99, 115, 131, 163, 195, 227, 258];
-const LEN_EXTRA: [u32; 29] = [0, 0, 0, 0, 0, 0, 0, 0, 1, 1, 1, 1, 2, 2, 2, 2, 3, 3, 3, 3, 4, 4, 4, 4, 5, 5, 5, 5, 0];
-const DIST_BASE: [u32; 30] = [
-    1, 2, 3, 4, 5, 7, 9, 13, 17, 25, 33, 49, 65, 97, 129, 193, 257, 385, 513, 769, 1025, 1537, 2049, 3073, 4097, 6145, 8193, 12289, 16385, 24577,
+const LEN_BASE: [u32; 29] = [
+    3, 4, 5, 6, 7, 8, 9, 10, 11, 13, 15, 17, 19, 23, 27, 31, 35, 43, 51, 59, 67, 83, 99, 115, 131,
+    163, 195, 227, 258,
 ];
-const DIST_EXTRA: [u32; 30] = [0, 0, 0, 0, 1, 1, 2, 2, 3, 3, 4, 4, 5, 5, 6, 6, 7, 7, 8, 8, 9, 9, 10, 10, 11, 11, 12, 12, 13, 13];
+const LEN_EXTRA: [u32; 29] = [
+    0, 0, 0, 0, 0, 0, 0, 0, 1, 1, 1, 1, 2, 2, 2, 2, 3, 3, 3, 3, 4, 4, 4, 4, 5, 5, 5, 5, 0,
+];
+const DIST_BASE: [u32; 30] = [
+    1, 2, 3, 4, 5, 7, 9, 13, 17, 25, 33, 49, 65, 97, 129, 193, 257, 385, 513, 769, 1025, 1537,
+    2049, 3073, 4097, 6145, 8193, 12289, 16385, 24577,
+];
+const DIST_EXTRA: [u32; 30] = [
+    0, 0, 0, 0, 1, 1, 2, 2, 3, 3, 4, 4, 5, 5, 6, 6, 7, 7, 8, 8, 9, 9, 10, 10, 11, 11, 12, 12, 13,
+    13,
+];
 
 /// One fixed-Huffman deflate block with greedy LZ77 (3-byte hash, 32 KiB window).
 fn deflate(data: &[u8]) -> Vec<u8> {
-    let mut b = Bits { out: Vec::with_capacity(data.len() / 8), acc: 0, n: 0 };
+    let mut b = Bits {
+        out: Vec::with_capacity(data.len() / 8),
+        acc: 0,
+        n: 0,
+    };
     b.put(1, 1); // final block
     b.put(1, 2); // fixed Huffman
     let mut head = vec![usize::MAX; 1 << 15];
-    let hash = |i: usize| ((data[i] as usize) << 10 ^ (data[i + 1] as usize) << 5 ^ data[i + 2] as usize) & 0x7FFF;
+    let hash = |i: usize| {
+        ((data[i] as usize) << 10 ^ (data[i + 1] as usize) << 5 ^ data[i + 2] as usize) & 0x7FFF
+    };
     let mut i = 0;
     while i < data.len() {
         let mut best = (0usize, 0usize);
@@ -119,10 +134,16 @@ fn deflate(data: &[u8]) -> Vec<u8> {
         }
         if best.0 >= 3 {
             let (len, dist) = best;
-            let k = LEN_BASE.iter().rposition(|&v| v as usize <= len).expect("len >= 3");
+            let k = LEN_BASE
+                .iter()
+                .rposition(|&v| v as usize <= len)
+                .expect("len >= 3");
             literal(&mut b, 257 + k as u32);
             b.put(len as u32 - LEN_BASE[k], LEN_EXTRA[k]);
-            let d = DIST_BASE.iter().rposition(|&v| v as usize <= dist).expect("dist >= 1");
+            let d = DIST_BASE
+                .iter()
+                .rposition(|&v| v as usize <= dist)
+                .expect("dist >= 1");
             b.code(d as u32, 5);
             b.put(dist as u32 - DIST_BASE[d], DIST_EXTRA[d]);
             for j in i + 1..(i + len).min(data.len().saturating_sub(2)) {

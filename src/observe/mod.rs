@@ -1,5 +1,7 @@
 //! What a run measures: energies, external work, broken bonds, reactions, probes.
 
+pub mod crack;
+
 use crate::coupling::Model;
 use crate::solver::{Explicit, State};
 use rayon::prelude::*;

@@ -63,6 +63,20 @@ pub struct Adr<const D: usize> {
     lambda: [Vec<f64>; D],
     free: [Vec<bool>; D],
     f_prev: [Vec<f64>; D],
+    fext: [Vec<f64>; D],
+    fnorm: f64,
+}
+
+/// What one ADR iteration did.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AdrStep {
+    /// Largest displacement increment of the iteration (m).
+    pub increment: f64,
+    /// ‖f_ext + f_int‖ / ‖f_ext‖ over the free components after it (the absolute norm,
+    /// N, where there is no external load).
+    pub residual: f64,
+    /// Bonds broken in it.
+    pub broken: u64,
 }
 
 impl<const D: usize> Adr<D> {
@@ -87,11 +101,14 @@ impl<const D: usize> Adr<D> {
                 .map(|i| model.kind[i] != NodeKind::Absent && !constrained[d][i])
                 .collect()
         });
+        let z = || std::array::from_fn(|_| vec![0.0; slots]);
         Self {
             settings,
             lambda,
             free,
-            f_prev: std::array::from_fn(|_| vec![0.0; slots]),
+            f_prev: z(),
+            fext: z(),
+            fnorm: 0.0,
         }
     }
 
@@ -104,9 +121,136 @@ impl<const D: usize> Adr<D> {
         }
     }
 
+    /// Sets the prescribed displacements and external loads for load factor `factor`.
+    pub fn set_load(&mut self, loading: &Loading<D>, factor: f64, s: &mut State<D>) {
+        let slots = s.u[0].len();
+        for c in &loading.constraints {
+            for &i in &c.slots {
+                s.u[c.axis][i] = factor * c.value;
+            }
+        }
+        for f in self.fext.iter_mut() {
+            f.iter_mut().for_each(|x| *x = 0.0);
+        }
+        for l in &loading.loads {
+            for &(i, f) in &l.forces {
+                for d in 0..D {
+                    self.fext[d][i] += factor * f[d];
+                }
+            }
+        }
+        let (fe, fr) = (&self.fext, &self.free);
+        self.fnorm = (0..D)
+            .map(|d| sum_by(slots, |i| if fr[d][i] { fe[d][i] * fe[d][i] } else { 0.0 }))
+            .sum::<f64>()
+            .sqrt();
+    }
+
+    /// Starts a relaxation from rest at the current displacements: forces, and the
+    /// first half-step velocity `F⁰/(2λ)`. Returns the bonds broken.
+    pub fn begin(&mut self, model: &mut Model<D>, s: &mut State<D>) -> u64 {
+        let slots = s.u[0].len();
+        let broken = self.forces(model, s);
+        for d in 0..D {
+            for i in 0..slots {
+                let f = s.f_int[d][i] + self.fext[d][i];
+                s.v[d][i] = if self.free[d][i] {
+                    0.5 * f / self.lambda[d][i]
+                } else {
+                    0.0
+                };
+                self.f_prev[d][i] = f;
+            }
+        }
+        broken
+    }
+
+    /// One ADR iteration: drift, forces, damping from the local stiffness (one global
+    /// reduction, fixed order), velocity update.
+    pub fn iterate(&mut self, model: &mut Model<D>, s: &mut State<D>) -> AdrStep {
+        let slots = s.u[0].len();
+        for d in 0..D {
+            let (u, v, fr) = (&mut s.u[d], &s.v[d], &self.free[d]);
+            u.par_chunks_mut(4096).enumerate().for_each(|(c, uc)| {
+                for (k, x) in uc.iter_mut().enumerate() {
+                    let i = c * 4096 + k;
+                    if fr[i] {
+                        *x += v[i];
+                    }
+                }
+            });
+        }
+        let inc = (0..D)
+            .map(|d| max_by(slots, |i| s.v[d][i].abs()))
+            .fold(0.0, f64::max);
+        let broken = self.forces(model, s);
+        let (mut num, mut den) = (0.0, 0.0);
+        for d in 0..D {
+            let (u, v, fi, fe, fp, lam, fr) = (
+                &s.u[d],
+                &s.v[d],
+                &s.f_int[d],
+                &self.fext[d],
+                &self.f_prev[d],
+                &self.lambda[d],
+                &self.free[d],
+            );
+            num += sum_by(slots, |i| {
+                if fr[i] && v[i] != 0.0 {
+                    let k1 = -((fi[i] + fe[i]) - fp[i]) / (lam[i] * v[i]);
+                    u[i] * k1 * u[i]
+                } else {
+                    0.0
+                }
+            });
+            den += sum_by(slots, |i| if fr[i] { u[i] * u[i] } else { 0.0 });
+        }
+        let c = if den > 0.0 && num > 0.0 {
+            (2.0 * (num / den).sqrt()).min(1.999)
+        } else {
+            0.0
+        };
+        let mut r2 = 0.0;
+        for d in 0..D {
+            let lam = &self.lambda[d];
+            let fr = &self.free[d];
+            let (v, fi, fe, fp) = (&mut s.v[d], &s.f_int[d], &self.fext[d], &mut self.f_prev[d]);
+            r2 += sum_by(slots, |i| {
+                if fr[i] {
+                    (fi[i] + fe[i]) * (fi[i] + fe[i])
+                } else {
+                    0.0
+                }
+            });
+            v.par_chunks_mut(4096)
+                .zip(fp.par_chunks_mut(4096))
+                .enumerate()
+                .for_each(|(ch, (vc, fc))| {
+                    for k in 0..vc.len() {
+                        let i = ch * 4096 + k;
+                        let f = fi[i] + fe[i];
+                        if fr[i] {
+                            vc[k] = ((2.0 - c) * vc[k] + 2.0 * f / lam[i]) / (2.0 + c);
+                        }
+                        fc[k] = f;
+                    }
+                });
+        }
+        let residual = if self.fnorm > 0.0 {
+            r2.sqrt() / self.fnorm
+        } else {
+            r2.sqrt()
+        };
+        AdrStep {
+            increment: inc,
+            residual,
+            broken,
+        }
+    }
+
     /// Relaxes `s` to equilibrium under `loading` at load factor `factor` (constraints
-    /// and loads scaled by it). `progress(iteration, increment, residual)` is called
-    /// every `every` iterations.
+    /// and loads scaled by it), from rest. `progress(iteration, increment, residual)`
+    /// is called every `every` iterations.
     pub fn relax(
         &mut self,
         model: &mut Model<D>,
@@ -117,122 +261,17 @@ impl<const D: usize> Adr<D> {
         mut progress: impl FnMut(u64, f64, f64),
     ) -> AdrReport {
         let t0 = Instant::now();
-        let slots = model.slots();
-        for c in &loading.constraints {
-            for &i in &c.slots {
-                s.u[c.axis][i] = factor * c.value;
-            }
-        }
-        let mut fext: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; slots]);
-        for l in &loading.loads {
-            for &(i, f) in &l.forces {
-                for d in 0..D {
-                    fext[d][i] += factor * f[d];
-                }
-            }
-        }
-        let fnorm = (0..D)
-            .map(|d| {
-                sum_by(slots, |i| {
-                    if self.free[d][i] {
-                        fext[d][i] * fext[d][i]
-                    } else {
-                        0.0
-                    }
-                })
-            })
-            .sum::<f64>()
-            .sqrt();
-        let mut broken = self.forces(model, s);
-        // v^{1/2} = F⁰/(2λ), from rest.
-        for d in 0..D {
-            for i in 0..slots {
-                s.v[d][i] = if self.free[d][i] {
-                    0.5 * (s.f_int[d][i] + fext[d][i]) / self.lambda[d][i]
-                } else {
-                    0.0
-                };
-                self.f_prev[d][i] = s.f_int[d][i] + fext[d][i];
-            }
-        }
+        self.set_load(loading, factor, s);
+        let mut broken = self.begin(model, s);
         let mut it = 0u64;
         let (mut inc, mut res) = (f64::INFINITY, f64::INFINITY);
         let mut converged = false;
         while it < self.settings.max_iterations {
             it += 1;
-            for d in 0..D {
-                let (u, v, fr) = (&mut s.u[d], &s.v[d], &self.free[d]);
-                u.par_chunks_mut(4096).enumerate().for_each(|(c, uc)| {
-                    for (k, x) in uc.iter_mut().enumerate() {
-                        let i = c * 4096 + k;
-                        if fr[i] {
-                            *x += v[i];
-                        }
-                    }
-                });
-            }
-            inc = (0..D)
-                .map(|d| max_by(slots, |i| s.v[d][i].abs()))
-                .fold(0.0, f64::max);
-            broken += self.forces(model, s);
-            // Damping from the local diagonal stiffness, one global reduction.
-            let (mut num, mut den) = (0.0, 0.0);
-            for d in 0..D {
-                let (u, v, fi, fe, fp, lam, fr) = (
-                    &s.u[d],
-                    &s.v[d],
-                    &s.f_int[d],
-                    &fext[d],
-                    &self.f_prev[d],
-                    &self.lambda[d],
-                    &self.free[d],
-                );
-                num += sum_by(slots, |i| {
-                    if fr[i] && v[i] != 0.0 {
-                        let k1 = -((fi[i] + fe[i]) - fp[i]) / (lam[i] * v[i]);
-                        u[i] * k1 * u[i]
-                    } else {
-                        0.0
-                    }
-                });
-                den += sum_by(slots, |i| if fr[i] { u[i] * u[i] } else { 0.0 });
-            }
-            let c = if den > 0.0 && num > 0.0 {
-                (2.0 * (num / den).sqrt()).min(1.999)
-            } else {
-                0.0
-            };
-            let mut r2 = 0.0;
-            for d in 0..D {
-                let lam = &self.lambda[d];
-                let fr = &self.free[d];
-                let (v, fi, fe, fp) = (&mut s.v[d], &s.f_int[d], &fext[d], &mut self.f_prev[d]);
-                r2 += sum_by(slots, |i| {
-                    if fr[i] {
-                        (fi[i] + fe[i]) * (fi[i] + fe[i])
-                    } else {
-                        0.0
-                    }
-                });
-                v.par_chunks_mut(4096)
-                    .zip(fp.par_chunks_mut(4096))
-                    .enumerate()
-                    .for_each(|(ch, (vc, fc))| {
-                        for k in 0..vc.len() {
-                            let i = ch * 4096 + k;
-                            let f = fi[i] + fe[i];
-                            if fr[i] {
-                                vc[k] = ((2.0 - c) * vc[k] + 2.0 * f / lam[i]) / (2.0 + c);
-                            }
-                            fc[k] = f;
-                        }
-                    });
-            }
-            res = if fnorm > 0.0 {
-                r2.sqrt() / fnorm
-            } else {
-                r2.sqrt()
-            };
+            let st = self.iterate(model, s);
+            inc = st.increment;
+            res = st.residual;
+            broken += st.broken;
             if every > 0 && it.is_multiple_of(every) {
                 progress(it, inc, res);
             }
