@@ -10,14 +10,16 @@
 //! - a cracked point belongs to the nearer pre-crack tip; the tip's *position* is its
 //!   cracked point farthest from the tip;
 //! - the *initiation angle* at a tip is the direction of the total-least-squares line
-//!   of its cracked points between 2Δ and `radius` (default 10Δ) from it (the annulus:
-//!   both circles are centred on the tip, so a straight crack from the tip is cut
-//!   symmetrically, and the pre-crack's own points next to the tip stay out) (the principal axis of
-//!   their scatter about their centroid, oriented from the tip towards the centroid),
-//!   measured from the pre-crack's outward direction at that tip, counter-clockwise
-//!   positive, in degrees. The line is not forced through the tip: on a lattice a crack
-//!   runs along a row of points up to Δ/2 off the tip, which would tilt a line pinned
-//!   there by up to atan(Δ/(2·8Δ)) ≈ 3.6°.
+//!   (the principal axis of the points' scatter about their centroid, oriented from the
+//!   tip towards the centroid) of its cracked points between 2Δ and `radius` (default
+//!   10Δ) from the tip, measured from the pre-crack's outward direction at that tip,
+//!   counter-clockwise positive, in degrees. The annulus is centred on the tip, so a
+//!   straight crack from the tip is cut symmetrically and the pre-crack's own points
+//!   next to the tip stay out. The line is not forced through the tip: on a lattice a
+//!   crack runs along a row of points up to Δ/2 off the tip, which would tilt a pinned
+//!   line by up to atan(1/12) ≈ 5° at this radius. On synthetic fields (a band of
+//!   points within Δ of a ray) the measurement is within 1.6° for 0°, ±15°, ±30°,
+//!   45°, ±60° and ±90°.
 
 /// One pre-crack tip being followed.
 #[derive(Clone, Debug, PartialEq)]
