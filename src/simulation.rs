@@ -87,12 +87,12 @@ fn plan<const D: usize>(case: &Case, model: &Model<D>) -> Result<(f64, u64), cra
     let s = &case.solver;
     match s.kind.as_str() {
         "explicit" => {}
-        "static" | "adr" => return Ok((0.0, 0)),
+        "static" | "adr" | "quasi-static" => return Ok((0.0, 0)),
         other => {
             return Err(crate::InputError::new(
                 "solver.type",
                 format!("unknown solver `{other}`"),
-                "use \"explicit\", \"static\" (direct or Krylov linear statics) or \"adr\" (adaptive dynamic relaxation)",
+                "use \"explicit\", \"static\" (direct or Krylov linear statics), \"adr\" (adaptive dynamic relaxation) or \"quasi-static\" (fracture under slowly growing displacements)",
             ))
         }
     }
@@ -476,6 +476,7 @@ pub fn final_table<const D: usize>(model: &Model<D>, s: &State<D>) -> String {
 fn run_dim<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Json, RunError> {
     match case.solver.kind.as_str() {
         "static" | "adr" => run_static::<D>(case, opts),
+        "quasi-static" => run_quasi_static::<D>(case, opts),
         _ => run_explicit::<D>(case, opts),
     }
 }
@@ -716,6 +717,253 @@ fn run_static<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Json, Ru
     say(format!(
         "done in {:.2} s; outputs in {}",
         t0.elapsed().as_secs_f64(),
+        opts.out.display()
+    ));
+    Ok(summary)
+}
+
+/// Quasi-static fracture by ADR on the nonlinear bond forces: load steps with
+/// re-equilibration until no bond breaks, or the paper's per-iteration loading.
+fn run_quasi_static<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Json, RunError> {
+    use crate::solver::adr::{Adr, AdrSettings};
+    let t0 = Instant::now();
+    let Setup {
+        mut model,
+        loading,
+        observers,
+        ..
+    } = setup::<D>(case)?;
+    std::fs::create_dir_all(&opts.out).map_err(|e| RunError::Io(opts.out.clone(), e))?;
+    let sv = &case.solver;
+    let mode = sv.mode.as_deref().unwrap_or("stepped");
+    let (steps, per_iteration) = match mode {
+        "stepped" => (
+            sv.load_steps.ok_or_else(|| {
+                crate::InputError::new(
+                    "solver.load_steps",
+                    "a stepped quasi-static run needs `load_steps`",
+                    "e.g. load_steps = 100",
+                )
+            })?,
+            false,
+        ),
+        "per-iteration" => (
+            sv.iterations.ok_or_else(|| {
+                crate::InputError::new(
+                    "solver.iterations",
+                    "a per-iteration quasi-static run needs `iterations`",
+                    "e.g. iterations = 1500",
+                )
+            })?,
+            true,
+        ),
+        m => {
+            return Err(crate::InputError::new(
+                "solver.mode",
+                format!("unknown mode `{m}`"),
+                "use \"stepped\" or \"per-iteration\"",
+            )
+            .into())
+        }
+    };
+    if loading
+        .constraints
+        .iter()
+        .any(|c| c.kind != crate::bc::Prescribed::Displacement)
+    {
+        return Err(crate::InputError::new(
+            "bc",
+            "a quasi-static run takes prescribed displacements only",
+            "use kind = \"displacement\"",
+        )
+        .into());
+    }
+    let say = |msg: String| {
+        if !opts.quiet {
+            eprintln!("{msg}");
+        }
+    };
+    let bonds0 = model.bonds.state.count_intact();
+    let (pd, fem) = model.counts();
+    say(format!("pdfem: {} — {D}D {}, {pd} PD points, {fem} FEM nodes, {bonds0} bonds, {} elements; quasi-static ({mode}), {steps} steps", case.name, model.setting.name(), model.fem.count));
+    let settings = AdrSettings {
+        increment_tolerance: sv.tolerance.unwrap_or(1e-10),
+        residual_tolerance: sv.residual_tolerance,
+        max_iterations: sv.max_iterations.unwrap_or(100_000),
+        linear: false,
+    };
+    let mut adr = Adr::new(&model, &loading, settings);
+    let mut s = State::<D>::at_rest(model.slots());
+    let mut watch = CrackWatch::new(case, &model);
+    let mut columns: Vec<String> = [
+        "step",
+        "load_factor",
+        "adr_iterations",
+        "broken_bonds",
+        "max_damage",
+    ]
+    .iter()
+    .map(|c| c.to_string())
+    .collect();
+    columns.extend(history_columns(&observers, D).into_iter().skip(7));
+    columns.extend(watch.columns());
+    let mut history = Table::new(columns);
+    let every = case
+        .output
+        .history_every
+        .unwrap_or((steps / 200).max(1))
+        .max(1);
+    let mut total_iterations = 0u64;
+    let mut capped = 0u64;
+    let mut all_converged = true;
+    let mut last_print = Instant::now();
+    let record = |model: &Model<D>,
+                  s: &State<D>,
+                  step: u64,
+                  factor: f64,
+                  iters: u64,
+                  history: &mut Table,
+                  watch: &mut CrackWatch| {
+        let broken = bonds0 - model.bonds.state.count_intact();
+        let mut row = vec![
+            step as f64,
+            factor,
+            iters as f64,
+            broken as f64,
+            model.damage().into_iter().fold(0.0, f64::max),
+        ];
+        for o in &observers {
+            match o {
+                Observer::Reaction { slots, .. } => {
+                    row.extend(reaction(s, slots));
+                    row.extend((0..D).map(|d| {
+                        slots.iter().map(|&i| s.u[d][i]).sum::<f64>() / slots.len() as f64
+                    }));
+                }
+                Observer::Probe { slot, .. } => row.extend((0..D).map(|d| s.u[d][*slot])),
+            }
+        }
+        row.extend(watch.update(model, step, factor, broken));
+        history.rows.push(row);
+    };
+    if per_iteration {
+        adr.set_load(&loading, 0.0, &mut s);
+        adr.begin(&mut model, &mut s);
+        for it in 1..=steps {
+            adr.set_load(&loading, it as f64, &mut s);
+            adr.iterate(&mut model, &mut s);
+            total_iterations += 1;
+            if it.is_multiple_of(every) || it == steps {
+                record(
+                    &model,
+                    &s,
+                    it,
+                    it as f64,
+                    total_iterations,
+                    &mut history,
+                    &mut watch,
+                );
+            }
+            if !opts.quiet && last_print.elapsed().as_secs_f64() > 2.0 {
+                last_print = Instant::now();
+                eprintln!(
+                    "iteration {it}/{steps}, broken bonds {}",
+                    bonds0 - model.bonds.state.count_intact()
+                );
+            }
+        }
+    } else {
+        let cap = sv.max_relaxations.unwrap_or(50);
+        for k in 1..=steps {
+            let factor = k as f64 / steps as f64;
+            let mut rounds = 0;
+            loop {
+                let rep = adr.relax(&mut model, &loading, factor, &mut s, 0, |_, _, _| {});
+                total_iterations += rep.iterations;
+                all_converged &= rep.converged;
+                rounds += 1;
+                if rep.broken == 0 {
+                    break;
+                }
+                if rounds >= cap {
+                    capped += 1;
+                    say(format!("load step {k}: bonds still breaking after {cap} re-equilibrations; going on (raise solver.max_relaxations)"));
+                    break;
+                }
+            }
+            if k.is_multiple_of(every) || k == steps {
+                record(
+                    &model,
+                    &s,
+                    k,
+                    factor,
+                    total_iterations,
+                    &mut history,
+                    &mut watch,
+                );
+            }
+            if !opts.quiet && last_print.elapsed().as_secs_f64() > 2.0 {
+                last_print = Instant::now();
+                eprintln!(
+                    "load step {k}/{steps}, {total_iterations} ADR iterations, broken bonds {}",
+                    bonds0 - model.bonds.state.count_intact()
+                );
+            }
+        }
+    }
+    let wall = t0.elapsed().as_secs_f64();
+    write(&opts.out.join("history.csv"), history.to_csv().as_bytes())?;
+    write(
+        &opts.out.join("final.csv"),
+        final_table(&model, &s).as_bytes(),
+    )?;
+    Snapshots::new(&opts.out)?.write(&model, &s)?;
+    let mut summary = model_summary(case, &model, bonds0)
+        .with("steps", steps)
+        .with("mode", mode)
+        .with("adr_iterations", total_iterations)
+        .with("converged", all_converged)
+        .with("steps_at_relaxation_cap", capped)
+        .with("time_step_s", Json::Null)
+        .with("wall_s", wall)
+        .with("broken_bonds", bonds0 - model.bonds.state.count_intact())
+        .with("max_damage", model.damage().into_iter().fold(0.0, f64::max));
+    let mut obs = Json::obj();
+    for (name, pts) in load_displacement_series(&observers, &history) {
+        let peak = pts.iter().fold(0.0f64, |m, p| m.max(p.1));
+        let at = pts
+            .iter()
+            .find(|p| p.1 == peak)
+            .map_or(Json::Null, |p| Json::Num(p.0));
+        obs.set(
+            &name,
+            Json::obj()
+                .with("peak_N", peak)
+                .with("peak_displacement_m", at),
+        );
+    }
+    summary.set("observers", obs);
+    if let Some(c) = watch.summary(&model) {
+        summary.set("crack", c);
+    }
+    let mut pictures = crate::io::pictures::fields(&opts.out, &case.name, &model, &s.u, None)
+        .map_err(|e| RunError::Io(opts.out.clone(), e))?;
+    let series = load_displacement_series(&observers, &history);
+    if !series.is_empty() {
+        crate::io::pictures::load_displacement(&opts.out, &case.name, series)
+            .map_err(|e| RunError::Io(opts.out.clone(), e))?;
+        pictures.push("load_displacement.png".into());
+    }
+    summary.set(
+        "pictures",
+        Json::Arr(pictures.into_iter().map(Json::Str).collect()),
+    );
+    write(
+        &opts.out.join("summary.json"),
+        summary.to_string_pretty().as_bytes(),
+    )?;
+    say(format!(
+        "done in {wall:.2} s; outputs in {}",
         opts.out.display()
     ));
     Ok(summary)

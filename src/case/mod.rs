@@ -237,8 +237,18 @@ pub struct SolverSection {
     /// `"adr"`: iteration cap (default 1,000,000).
     pub max_iterations: Option<u64>,
     /// `"adr"`: relax the linearised bond forces (true, default) or the full nonlinear
-    /// ones (false).
+    /// ones (false). `"quasi-static"` always relaxes the nonlinear ones.
     pub linear: Option<bool>,
+    /// `"quasi-static"`: `"stepped"` (default: load steps, relax, re-equilibrate until
+    /// no bond breaks) or `"per-iteration"` (the paper's: the prescribed displacements
+    /// grow by their `value` every relaxation iteration).
+    pub mode: Option<String>,
+    /// `"quasi-static"`, stepped: number of equal load steps to the full `value`s.
+    pub load_steps: Option<u64>,
+    /// `"quasi-static"`, stepped: cap on re-equilibrations at one load (default 50).
+    pub max_relaxations: Option<u64>,
+    /// `"quasi-static"`, per-iteration: how many iterations.
+    pub iterations: Option<u64>,
 }
 
 fn default_safety() -> f64 {
