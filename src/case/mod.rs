@@ -384,7 +384,11 @@ fn line_col(text: &str, offset: usize) -> (usize, usize) {
 /// Best-effort key path at a byte offset: the section header above it and the key on
 /// its line.
 fn key_at(text: &str, offset: usize) -> String {
-    let before = &text[..offset.min(text.len())];
+    // Up to the end of the offending line: TOML may point at a table header itself.
+    let end = text[offset.min(text.len())..]
+        .find('\n')
+        .map_or(text.len(), |p| offset + p);
+    let before = &text[..end];
     let section = before
         .lines()
         .rev()
@@ -394,7 +398,9 @@ fn key_at(text: &str, offset: usize) -> String {
                 .then(|| t.trim_matches(|c| c == '[' || c == ']').to_string())
         })
         .unwrap_or_default();
-    let line_start = before.rfind('\n').map_or(0, |p| p + 1);
+    let line_start = text[..offset.min(text.len())]
+        .rfind('\n')
+        .map_or(0, |p| p + 1);
     let line = text[line_start..].lines().next().unwrap_or("");
     let key = line.split('=').next().unwrap_or("").trim();
     match (section.is_empty(), key.is_empty() || key.starts_with('[')) {

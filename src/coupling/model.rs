@@ -314,6 +314,23 @@ impl<const D: usize> Model<D> {
             &present,
             &is_fem,
         );
+        let mut bonds = bonds;
+        // Bonds at an FEM region never fail: an FEM node, and a PD point that is a
+        // corner of an FEM element, keep every bond. A PD corner feels no element force
+        // (elements act on their FEM nodes only), so a corner that lost its bonds would
+        // move freely while its elements drag their FEM nodes after it: a one-way
+        // coupling that pumps energy without bound. Cracks therefore stop one horizon
+        // short of an FEM region, which they could not cross anyway (MODEL.md §3).
+        for i in 0..slots {
+            if is_fem[i] {
+                bonds.s_crit[i] = f64::INFINITY;
+            }
+        }
+        for base in (0..slots).filter(|&b| fem.has_element[b]) {
+            for &d in &fem.corner_delta {
+                bonds.s_crit[(base as isize + d) as usize] = f64::INFINITY;
+            }
+        }
         let mut model = Self {
             grid,
             setting: spec.setting,
