@@ -32,4 +32,5 @@ pub mod bench;
 pub mod case;
 pub mod io;
 pub mod plot;
+pub mod progress;
 pub mod simulation;

@@ -816,7 +816,7 @@ fn run_quasi_static<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Js
     let mut total_iterations = 0u64;
     let mut capped = 0u64;
     let mut all_converged = true;
-    let mut last_print = Instant::now();
+    let mut progress = crate::progress::Progress::new(steps, opts.quiet);
     let record = |model: &Model<D>,
                   s: &State<D>,
                   step: u64,
@@ -864,13 +864,9 @@ fn run_quasi_static<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Js
                     &mut watch,
                 );
             }
-            if !opts.quiet && last_print.elapsed().as_secs_f64() > 2.0 {
-                last_print = Instant::now();
-                eprintln!(
-                    "iteration {it}/{steps}, broken bonds {}",
-                    bonds0 - model.bonds.state.count_intact()
-                );
-            }
+            progress.update(it, || {
+                format!("broken bonds {}", bonds0 - model.bonds.state.count_intact())
+            });
         }
     } else {
         let cap = sv.max_relaxations.unwrap_or(50);
@@ -902,15 +898,15 @@ fn run_quasi_static<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Js
                     &mut watch,
                 );
             }
-            if !opts.quiet && last_print.elapsed().as_secs_f64() > 2.0 {
-                last_print = Instant::now();
-                eprintln!(
-                    "load step {k}/{steps}, {total_iterations} ADR iterations, broken bonds {}",
+            progress.update(k, || {
+                format!(
+                    "{total_iterations} ADR iterations, broken bonds {}",
                     bonds0 - model.bonds.state.count_intact()
-                );
-            }
+                )
+            });
         }
     }
+    progress.finish();
     let wall = t0.elapsed().as_secs_f64();
     write(&opts.out.join("history.csv"), history.to_csv().as_bytes())?;
     write(
@@ -1057,7 +1053,7 @@ fn run_explicit<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Json, 
     if vtu_every > 0 {
         snaps.write(&model, &s)?;
     }
-    let mut last_print = Instant::now();
+    let mut progress = crate::progress::Progress::new(steps, opts.quiet);
     let mut failure = None;
     for _ in 0..steps {
         if let Err(e) = solver.step(&mut model, &mut s) {
@@ -1071,20 +1067,15 @@ fn run_explicit<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Json, 
         if vtu_every > 0 && s.step.is_multiple_of(vtu_every) {
             snaps.write(&model, &s)?;
         }
-        if !opts.quiet && last_print.elapsed().as_secs_f64() > 2.0 {
-            last_print = Instant::now();
-            let done = s.step as f64 / steps as f64;
-            let el = t0.elapsed().as_secs_f64();
-            eprintln!(
-                "step {}/{steps} ({:.0} %), t = {:.4e} s, broken bonds {}, ETA {:.0} s",
-                s.step,
-                100.0 * done,
+        progress.update(s.step, || {
+            format!(
+                "t = {:.4e} s, broken bonds {}",
                 s.time,
-                model.broken_bonds(initial_bonds),
-                el / done * (1.0 - done)
-            );
-        }
+                model.broken_bonds(initial_bonds)
+            )
+        });
     }
+    progress.finish();
     let wall = t0.elapsed().as_secs_f64();
     write(&opts.out.join("history.csv"), history.to_csv().as_bytes())?;
     write(

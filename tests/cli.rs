@@ -418,3 +418,59 @@ fn paraview_series_reads_back() {
         assert_eq!(&bytes[1..4], b"PNG", "{png}");
     }
 }
+
+#[test]
+fn every_shipped_example_runs_in_a_coarse_variant() {
+    // Coarse variants of the full cases (their full run times are in the README).
+    let coarse: &[(&str, &[&str])] = &[
+        (
+            "quickstart",
+            &["lattice.spacing=1e-3", "solver.end_time=5e-5"],
+        ),
+        (
+            "plate_tension",
+            &[
+                "lattice.spacing=0.05",
+                "sets.left={type=\"box\", min=[-0.5,-0.5], max=[-0.45,0.5]}",
+                "sets.right={type=\"box\", min=[0.45,-0.5], max=[0.5,0.5]}",
+            ],
+        ),
+        (
+            "plate_tension_pd",
+            &[
+                "lattice.spacing=0.05",
+                "sets.left={type=\"box\", min=[-0.5,-0.5], max=[-0.45,0.5]}",
+                "sets.right={type=\"box\", min=[0.45,-0.5], max=[0.5,0.5]}",
+            ],
+        ),
+        ("dlsp", &["lattice.spacing=0.005", "solver.end_time=2e-4"]),
+        ("hole_plate", &["solver.iterations=60"]),
+    ];
+    for ex in examples() {
+        let stem = ex.file_stem().unwrap().to_str().unwrap().to_string();
+        let sets = coarse
+            .iter()
+            .find(|c| c.0 == stem)
+            .unwrap_or_else(|| panic!("no coarse variant for {stem}"))
+            .1;
+        let dir = std::env::temp_dir().join(format!("pdfem-coarse-{stem}"));
+        let mut cmd = pdfem();
+        cmd.arg("run")
+            .arg(&ex)
+            .arg("--quiet")
+            .arg("--out")
+            .arg(&dir);
+        for s in sets {
+            cmd.arg("--set").arg(s);
+        }
+        let out = cmd.output().unwrap();
+        assert!(
+            out.status.success(),
+            "{stem}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let summary = std::fs::read_to_string(dir.join("summary.json")).unwrap();
+        assert!(summary.contains(&format!("\"case\": \"{stem}\"")));
+        assert!(dir.join("damage.png").exists() && dir.join("series.pvd").exists());
+    }
+}
