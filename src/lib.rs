@@ -33,4 +33,5 @@ pub mod case;
 pub mod io;
 pub mod plot;
 pub mod progress;
+pub mod signal;
 pub mod simulation;

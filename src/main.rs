@@ -1,7 +1,7 @@
 //! The `pdfem` command.
 
 use clap::{Parser, Subcommand};
-use pdfem::case::{apply_overrides, Case};
+use pdfem::case::Case;
 use pdfem::simulation::{self, RunError, RunOptions};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -35,6 +35,24 @@ enum Command {
         /// No progress output.
         #[arg(long)]
         quiet: bool,
+        /// Write a checkpoint every N steps, or every N seconds with a trailing `s`
+        /// (`--checkpoint-every 600s`); `pdfem resume DIR` continues from it.
+        #[arg(long, value_name = "N|Ns")]
+        checkpoint_every: Option<String>,
+    },
+    /// Continue an interrupted run from DIR/checkpoint.bin (its case is DIR/case.toml).
+    Resume {
+        /// The output folder of the interrupted run.
+        dir: PathBuf,
+        /// Threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// No progress output.
+        #[arg(long)]
+        quiet: bool,
+        /// Checkpoint interval for the rest of the run (N steps or Ns seconds).
+        #[arg(long, value_name = "N|Ns")]
+        checkpoint_every: Option<String>,
     },
     /// Check a case and print its size, time step and estimated cost, without running.
     Check {
@@ -84,11 +102,63 @@ enum Command {
 }
 
 fn load(case: &Path, sets: &[String]) -> Result<Case, String> {
+    load_text(case, sets).map(|(c, _)| c)
+}
+
+/// The case and the text it was read from (overrides merged in).
+fn load_text(case: &Path, sets: &[String]) -> Result<(Case, String), String> {
     let (c, text) = Case::read(case).map_err(|e| e.to_string())?;
     if sets.is_empty() {
-        Ok(c)
+        Ok((c, text))
     } else {
-        apply_overrides(&text, &case.display().to_string(), sets).map_err(|e| e.to_string())
+        pdfem::case::apply_overrides_text(&text, &case.display().to_string(), sets)
+            .map_err(|e| e.to_string())
+    }
+}
+
+fn checkpointing(s: Option<&str>) -> Result<Option<pdfem::simulation::Checkpointing>, String> {
+    use pdfem::simulation::Checkpointing;
+    let Some(s) = s else { return Ok(None) };
+    let bad =
+        || format!("--checkpoint-every: `{s}` is neither a step count (500) nor seconds (600s)");
+    if let Some(sec) = s.strip_suffix('s') {
+        let t: f64 = sec.parse().map_err(|_| bad())?;
+        (t > 0.0)
+            .then_some(Some(Checkpointing::Seconds(t)))
+            .ok_or_else(bad)
+    } else {
+        let n: u64 = s.parse().map_err(|_| bad())?;
+        (n > 0)
+            .then_some(Some(Checkpointing::Steps(n)))
+            .ok_or_else(bad)
+    }
+}
+
+/// Runs and maps the outcome to an exit code: 0 done, 2 bad input, 3 unstable or
+/// unwritable, 130 interrupted with a checkpoint.
+fn execute(c: &Case, opts: &RunOptions, case_label: &str) -> ExitCode {
+    pdfem::signal::install();
+    match simulation::run(c, opts) {
+        Ok(_) => {
+            println!("outputs written to {}", opts.out.display());
+            ExitCode::SUCCESS
+        }
+        Err(e @ RunError::Input(_)) => {
+            eprintln!("error in {case_label}: {e}");
+            ExitCode::from(2)
+        }
+        Err(e @ RunError::Interrupted(..)) => {
+            eprintln!("{e}");
+            ExitCode::from(pdfem::signal::INTERRUPTED_EXIT_CODE)
+        }
+        Err(e @ RunError::Checkpoint(_)) => {
+            eprintln!("{e}");
+            ExitCode::from(2)
+        }
+        Err(e) => {
+            eprintln!("{e}");
+            ExitCode::from(3)
+        }
     }
 }
 
@@ -109,35 +179,64 @@ fn main() -> ExitCode {
             sets,
             threads: t,
             quiet,
+            checkpoint_every,
         } => {
             threads(t);
-            let c = match load(&case, &sets) {
+            let (c, text) = match load_text(&case, &sets) {
                 Ok(c) => c,
                 Err(e) => {
                     eprintln!("{e}");
                     return ExitCode::from(2);
                 }
             };
-            match simulation::run(
-                &c,
-                &RunOptions {
-                    out: out.clone(),
-                    quiet,
-                },
-            ) {
-                Ok(_) => {
-                    println!("outputs written to {}", out.display());
-                    ExitCode::SUCCESS
-                }
-                Err(e @ RunError::Input(_)) => {
-                    eprintln!("error in {}: {e}", case.display());
-                    ExitCode::from(2)
-                }
+            let checkpoint = match checkpointing(checkpoint_every.as_deref()) {
+                Ok(c) => c,
                 Err(e) => {
                     eprintln!("{e}");
-                    ExitCode::from(3)
+                    return ExitCode::from(2);
                 }
-            }
+            };
+            let opts = RunOptions {
+                out,
+                quiet,
+                checkpoint,
+                case_text: text,
+                resume: false,
+                stop_after: None,
+            };
+            execute(&c, &opts, &case.display().to_string())
+        }
+        Command::Resume {
+            dir,
+            threads: t,
+            quiet,
+            checkpoint_every,
+        } => {
+            threads(t);
+            let case_path = dir.join("case.toml");
+            let (c, text) = match load_text(&case_path, &[]) {
+                Ok(c) => c,
+                Err(e) => {
+                    eprintln!("cannot resume from {}: {e}", dir.display());
+                    return ExitCode::from(2);
+                }
+            };
+            let checkpoint = match checkpointing(checkpoint_every.as_deref()) {
+                Ok(c) => c,
+                Err(e) => {
+                    eprintln!("{e}");
+                    return ExitCode::from(2);
+                }
+            };
+            let opts = RunOptions {
+                out: dir,
+                quiet,
+                checkpoint,
+                case_text: text,
+                resume: true,
+                stop_after: None,
+            };
+            execute(&c, &opts, &case_path.display().to_string())
         }
         Command::Check { case, sets } => {
             let c = match load(&case, &sets) {

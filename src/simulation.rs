@@ -18,6 +18,24 @@ pub struct RunOptions {
     pub out: PathBuf,
     /// No progress output.
     pub quiet: bool,
+    /// When to write checkpoints (explicit runs).
+    pub checkpoint: Option<Checkpointing>,
+    /// The case text (after overrides): saved as `DIR/case.toml` and hashed into
+    /// checkpoints. Empty: not saved, and checkpoints carry the hash of "".
+    pub case_text: String,
+    /// Continue from `DIR/checkpoint.bin`.
+    pub resume: bool,
+    /// Stop as if interrupted after this many steps (tests of the interruption path).
+    pub stop_after: Option<u64>,
+}
+
+/// When an explicit run writes its checkpoint.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Checkpointing {
+    /// Every this many steps.
+    Steps(u64),
+    /// Every this many seconds of wall time.
+    Seconds(f64),
 }
 
 /// Why a run stopped early.
@@ -29,6 +47,10 @@ pub enum RunError {
     Unstable(crate::solver::StepError),
     /// An output could not be written.
     Io(PathBuf, std::io::Error),
+    /// Stopped by a signal (or `stop_after`) after writing a checkpoint to the folder.
+    Interrupted(PathBuf, u64),
+    /// A checkpoint could not be used.
+    Checkpoint(String),
 }
 
 impl std::fmt::Display for RunError {
@@ -37,6 +59,13 @@ impl std::fmt::Display for RunError {
             RunError::Input(e) => write!(f, "{e}"),
             RunError::Unstable(e) => write!(f, "run stopped: {e}"),
             RunError::Io(p, e) => write!(f, "cannot write {}: {e}", p.display()),
+            RunError::Interrupted(p, step) => write!(
+                f,
+                "interrupted at step {step}; checkpoint and outputs so far written to {}\n  resume with: pdfem resume {}",
+                p.display(),
+                p.display()
+            ),
+            RunError::Checkpoint(m) => write!(f, "cannot resume: {m}"),
         }
     }
 }
@@ -474,6 +503,14 @@ pub fn final_table<const D: usize>(model: &Model<D>, s: &State<D>) -> String {
 }
 
 fn run_dim<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Json, RunError> {
+    if case.solver.kind != "explicit" && (opts.checkpoint.is_some() || opts.resume) {
+        return Err(crate::InputError::new(
+            "solver.type",
+            format!("checkpoints are written by explicit runs only, not `{}` (its runs take seconds to minutes here)", case.solver.kind),
+            "leave out --checkpoint-every",
+        )
+        .into());
+    }
     match case.solver.kind.as_str() {
         "static" | "adr" => run_static::<D>(case, opts),
         "quasi-static" => run_quasi_static::<D>(case, opts),
@@ -965,6 +1002,141 @@ fn run_quasi_static<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Js
     Ok(summary)
 }
 
+/// Everything an explicit run carries from step to step besides the model's bonds.
+struct ExplicitRun<const D: usize> {
+    s: State<D>,
+    work: WorkMeter,
+    history: Table,
+    watch: CrackWatch,
+    snaps: Snapshots,
+}
+
+fn encode_checkpoint<const D: usize>(hash: u64, model: &Model<D>, r: &ExplicitRun<D>) -> Vec<u8> {
+    use crate::io::checkpoint::Encoder;
+    let mut e = Encoder::new(hash);
+    e.u64(D as u64);
+    e.u64(r.s.step);
+    e.f64(r.s.time);
+    for d in 0..D {
+        e.f64s(&r.s.u[d]);
+        e.f64s(&r.s.v[d]);
+        e.f64s(&r.s.f_int[d]);
+        e.f64s(&r.s.f_ext[d]);
+    }
+    e.u64s(&model.bonds.state.words);
+    e.f64(r.work.work);
+    e.f64(r.work.last_power);
+    e.u64(r.history.rows.len() as u64);
+    for row in &r.history.rows {
+        e.f64s(row);
+    }
+    let opt = |e: &mut Encoder, v: Option<(u64, f64)>| match v {
+        None => e.u64(0),
+        Some((a, b)) => {
+            e.u64(1);
+            e.u64(a);
+            e.f64(b);
+        }
+    };
+    match &r.watch.tracker {
+        None => e.u64(0),
+        Some(t) => {
+            e.u64(1);
+            e.bools(&t.initial);
+            opt(&mut e, t.initiation);
+            opt(&mut e, t.first_cracked);
+            e.u64(t.tips.len() as u64);
+            for tip in &t.tips {
+                e.u64(tip.path.len() as u64);
+                for p in &tip.path {
+                    e.u64(p.0);
+                    e.f64(p.1);
+                    e.f64(p.2[0]);
+                    e.f64(p.2[1]);
+                }
+            }
+        }
+    }
+    e.u64(r.snaps.list.len() as u64);
+    for (t, name) in &r.snaps.list {
+        e.f64(*t);
+        e.str(name);
+    }
+    e.bytes
+}
+
+fn decode_checkpoint<const D: usize>(
+    bytes: &[u8],
+    hash: u64,
+    model: &mut Model<D>,
+    r: &mut ExplicitRun<D>,
+) -> Result<(), crate::io::checkpoint::CheckpointError> {
+    use crate::io::checkpoint::{CheckpointError, Decoder};
+    let mut d = Decoder::open(bytes, hash)?;
+    if d.u64()? != D as u64 {
+        return Err(CheckpointError(
+            "the checkpoint is for another dimension".into(),
+        ));
+    }
+    r.s.step = d.u64()?;
+    r.s.time = d.f64()?;
+    let slots = model.slots();
+    for k in 0..D {
+        r.s.u[k] = d.f64s()?;
+        r.s.v[k] = d.f64s()?;
+        r.s.f_int[k] = d.f64s()?;
+        r.s.f_ext[k] = d.f64s()?;
+        if r.s.u[k].len() != slots || r.s.v[k].len() != slots || r.s.f_int[k].len() != slots {
+            return Err(CheckpointError(
+                "the checkpoint's lattice differs from the case's".into(),
+            ));
+        }
+    }
+    let words = d.u64s()?;
+    if words.len() != model.bonds.state.words.len() {
+        return Err(CheckpointError(
+            "the checkpoint's bonds differ from the case's".into(),
+        ));
+    }
+    model.bonds.state.words = words;
+    r.work.work = d.f64()?;
+    r.work.last_power = d.f64()?;
+    let rows = d.u64()?;
+    r.history.rows = (0..rows).map(|_| d.f64s()).collect::<Result<_, _>>()?;
+    let opt = |d: &mut Decoder| -> Result<Option<(u64, f64)>, CheckpointError> {
+        Ok(if d.u64()? == 1 {
+            Some((d.u64()?, d.f64()?))
+        } else {
+            None
+        })
+    };
+    if d.u64()? == 1 {
+        let t = r
+            .watch
+            .tracker
+            .as_mut()
+            .ok_or_else(|| CheckpointError("crack tracking differs from the case's".into()))?;
+        t.initial = d.bools()?;
+        t.initiation = opt(&mut d)?;
+        t.first_cracked = opt(&mut d)?;
+        let n = d.u64()? as usize;
+        if n != t.tips.len() {
+            return Err(CheckpointError("crack tips differ from the case's".into()));
+        }
+        for tip in t.tips.iter_mut() {
+            let m = d.u64()?;
+            tip.path = (0..m)
+                .map(|_| Ok((d.u64()?, d.f64()?, [d.f64()?, d.f64()?])))
+                .collect::<Result<_, CheckpointError>>()?;
+        }
+    }
+    let n = d.u64()?;
+    r.snaps.list = (0..n)
+        .map(|_| Ok((d.f64()?, d.str()?)))
+        .collect::<Result<_, CheckpointError>>()?;
+    Ok(())
+}
+
 fn run_explicit<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Json, RunError> {
     let t0 = Instant::now();
     let su: Setup<D> = setup(case)?;
@@ -1005,84 +1177,128 @@ fn run_explicit<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Json, 
     }
     let mut solver = Explicit::new(&model, dt, loading);
     solver.damping = case.solver.damping;
-    let initial_bonds = {
-        // Bonds present before the pre-cracks count as the family; pre-cracked ones are
-        // reported by damage, not as broken during the run.
-        model.bonds.state.count_intact()
-    };
+    // Bonds present after the pre-cracks are the reference for "broken during the run".
+    let initial_bonds = model.bonds.state.count_intact();
     solver.initialise(&mut model, &mut s);
-    let mut work = WorkMeter::start(external_power(&solver, &model, &s));
     let every = case
         .output
         .history_every
         .unwrap_or((steps / 200).max(1))
         .max(1);
-    let mut watch = CrackWatch::new(case, &model);
+    let watch = CrackWatch::new(case, &model);
     let mut columns = history_columns(&observers, D);
     columns.extend(watch.columns());
-    let mut history = Table::new(columns);
-    let record =
-        |model: &Model<D>, s: &State<D>, work: f64, history: &mut Table, watch: &mut CrackWatch| {
-            let dmg = model.damage().into_iter().fold(0.0, f64::max);
-            let mut row = vec![
-                s.step as f64,
-                s.time,
-                kinetic_energy(model, s),
-                elastic_energy(model, s),
-                work,
-                model.broken_bonds(initial_bonds) as f64,
-                dmg,
-            ];
-            for o in &observers {
-                match o {
-                    Observer::Reaction { slots, .. } => {
-                        row.extend(reaction(s, slots));
-                        row.extend((0..D).map(|d| {
-                            slots.iter().map(|&i| s.u[d][i]).sum::<f64>() / slots.len() as f64
-                        }));
-                    }
-                    Observer::Probe { slot, .. } => row.extend((0..D).map(|d| s.u[d][*slot])),
+    let mut r = ExplicitRun {
+        work: WorkMeter::start(external_power(&solver, &model, &s)),
+        s,
+        history: Table::new(columns),
+        watch,
+        snaps: Snapshots::new(&opts.out)?,
+    };
+    let record = |model: &Model<D>, r: &mut ExplicitRun<D>| {
+        let s = &r.s;
+        let dmg = model.damage().into_iter().fold(0.0, f64::max);
+        let mut row = vec![
+            s.step as f64,
+            s.time,
+            kinetic_energy(model, s),
+            elastic_energy(model, s),
+            r.work.work,
+            model.broken_bonds(initial_bonds) as f64,
+            dmg,
+        ];
+        for o in &observers {
+            match o {
+                Observer::Reaction { slots, .. } => {
+                    row.extend(reaction(s, slots));
+                    row.extend((0..D).map(|d| {
+                        slots.iter().map(|&i| s.u[d][i]).sum::<f64>() / slots.len() as f64
+                    }));
                 }
+                Observer::Probe { slot, .. } => row.extend((0..D).map(|d| s.u[d][*slot])),
             }
-            row.extend(watch.update(model, s.step, s.time, model.broken_bonds(initial_bonds)));
-            history.rows.push(row);
-        };
-    record(&model, &s, work.work, &mut history, &mut watch);
-    let mut snaps = Snapshots::new(&opts.out)?;
+        }
+        row.extend(
+            r.watch
+                .update(model, s.step, s.time, model.broken_bonds(initial_bonds)),
+        );
+        r.history.rows.push(row);
+    };
+    let hash = crate::io::checkpoint::hash(opts.case_text.as_bytes());
+    let ck_path = opts.out.join("checkpoint.bin");
     let vtu_every = case.output.vtu_every;
-    if vtu_every > 0 {
-        snaps.write(&model, &s)?;
+    if opts.resume {
+        let bytes = std::fs::read(&ck_path)
+            .map_err(|e| RunError::Checkpoint(format!("cannot read {}: {e}", ck_path.display())))?;
+        decode_checkpoint(&bytes, hash, &mut model, &mut r)
+            .map_err(|e| RunError::Checkpoint(e.0))?;
+        say(format!("resuming at step {} of {steps}", r.s.step));
+    } else {
+        if !opts.case_text.is_empty() {
+            write(&opts.out.join("case.toml"), opts.case_text.as_bytes())?;
+        }
+        record(&model, &mut r);
+        if vtu_every > 0 {
+            r.snaps.write(&model, &r.s)?;
+        }
     }
     let mut progress = crate::progress::Progress::new(steps, opts.quiet);
     let mut failure = None;
-    for _ in 0..steps {
-        if let Err(e) = solver.step(&mut model, &mut s) {
+    let mut interrupted = false;
+    let mut last_ck = Instant::now();
+    let start_step = r.s.step;
+    while r.s.step < steps {
+        if let Err(e) = solver.step(&mut model, &mut r.s) {
             failure = Some(e);
             break;
         }
-        work.advance(external_power(&solver, &model, &s), dt);
-        if s.step.is_multiple_of(every) || s.step == steps {
-            record(&model, &s, work.work, &mut history, &mut watch);
+        r.work.advance(external_power(&solver, &model, &r.s), dt);
+        if r.s.step.is_multiple_of(every) || r.s.step == steps {
+            record(&model, &mut r);
         }
-        if vtu_every > 0 && s.step.is_multiple_of(vtu_every) {
-            snaps.write(&model, &s)?;
+        if vtu_every > 0 && r.s.step.is_multiple_of(vtu_every) {
+            r.snaps.write(&model, &r.s)?;
         }
-        progress.update(s.step, || {
+        let due = match opts.checkpoint {
+            Some(Checkpointing::Steps(n)) => n > 0 && r.s.step.is_multiple_of(n),
+            Some(Checkpointing::Seconds(t)) => last_ck.elapsed().as_secs_f64() >= t,
+            None => false,
+        };
+        let stop = crate::signal::requested()
+            || opts.stop_after.is_some_and(|n| r.s.step - start_step >= n);
+        if due || (stop && r.s.step < steps) {
+            write(&ck_path, &encode_checkpoint(hash, &model, &r))?;
+            last_ck = Instant::now();
+        }
+        if stop && r.s.step < steps {
+            interrupted = true;
+            break;
+        }
+        progress.update(r.s.step, || {
             format!(
                 "t = {:.4e} s, broken bonds {}",
-                s.time,
+                r.s.time,
                 model.broken_bonds(initial_bonds)
             )
         });
     }
     progress.finish();
     let wall = t0.elapsed().as_secs_f64();
+    let ExplicitRun {
+        s,
+        history,
+        watch,
+        mut snaps,
+        ..
+    } = r;
     write(&opts.out.join("history.csv"), history.to_csv().as_bytes())?;
     write(
         &opts.out.join("final.csv"),
         final_table(&model, &s).as_bytes(),
     )?;
-    snaps.write(&model, &s)?;
+    if !interrupted {
+        snaps.write(&model, &s)?;
+    }
     let mut summary = model_summary(case, &model, initial_bonds)
         .with("steps", s.step)
         .with("time_step_s", dt)
@@ -1118,7 +1334,8 @@ fn run_explicit<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Json, 
     if let Some(c) = watch.summary(&model) {
         summary.set("crack", c);
     }
-    summary.set("completed", failure.is_none());
+    summary.set("completed", failure.is_none() && !interrupted);
+    summary.set("interrupted", interrupted);
     let mut pictures = crate::io::pictures::fields(&opts.out, &case.name, &model, &s.u, None)
         .map_err(|e| RunError::Io(opts.out.clone(), e))?;
     let series = load_displacement_series(&observers, &history);
@@ -1139,6 +1356,9 @@ fn run_explicit<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Json, 
         "done in {wall:.2} s; outputs in {}",
         opts.out.display()
     ));
+    if interrupted {
+        return Err(RunError::Interrupted(opts.out.clone(), s.step));
+    }
     match failure {
         Some(e) => Err(RunError::Unstable(e)),
         None => Ok(summary),

@@ -515,7 +515,15 @@ fn coupled_block_in_3d_is_exact_under_uniaxial_tension() {
 fn run_example(path: &str, sets: &[&str]) -> pdfem::io::json::Json {
     let case = example(path, sets);
     let out = std::env::temp_dir().join(format!("pdfem-test-{}-{}", case.name, sets.len()));
-    pdfem::simulation::run(&case, &pdfem::simulation::RunOptions { out, quiet: true }).unwrap()
+    pdfem::simulation::run(
+        &case,
+        &pdfem::simulation::RunOptions {
+            out,
+            quiet: true,
+            ..Default::default()
+        },
+    )
+    .unwrap()
 }
 
 fn reference_figure(summary: &pdfem::io::json::Json, key: &str) -> f64 {

@@ -10,7 +10,7 @@
 pub mod build;
 mod overrides;
 
-pub use overrides::apply_overrides;
+pub use overrides::{apply_overrides, apply_overrides_text};
 
 use crate::bc::{Prescribed, Ramp};
 use crate::geometry::{PreCrack, Shape};

@@ -6,6 +6,16 @@ use super::{Case, CaseError};
 /// as TOML (`3`, `2.5e-3`, `"constant"`, `[0, 1]`, `true`), or as a string if it is not
 /// valid TOML. Array entries are addressed by index: `crack.0.b=[0.1, 0.2]`.
 pub fn apply_overrides(text: &str, file: &str, sets: &[String]) -> Result<Case, CaseError> {
+    apply_overrides_text(text, file, sets).map(|(c, _)| c)
+}
+
+/// [`apply_overrides`], also returning the merged case text (what a checkpoint
+/// records, so that `pdfem resume` runs exactly the same case).
+pub fn apply_overrides_text(
+    text: &str,
+    file: &str,
+    sets: &[String],
+) -> Result<(Case, String), CaseError> {
     let err = |key: &str, message: String, hint: &str| CaseError {
         file: file.to_string(),
         position: None,
@@ -79,5 +89,5 @@ pub fn apply_overrides(text: &str, file: &str, sets: &[String]) -> Result<Case, 
         e
     })?;
     case.description = case.description.trim().to_string();
-    Ok(case)
+    Ok((case, merged))
 }

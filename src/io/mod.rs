@@ -2,6 +2,7 @@
 //! (temporary file, fsync, rename), so a kill at any moment leaves the last complete
 //! version readable.
 
+pub mod checkpoint;
 pub mod json;
 pub mod pictures;
 pub mod png;

@@ -44,7 +44,7 @@ pub struct CrackTracker {
     /// Inner radius of the fit (m): points closer to the tip are left out.
     pub inner: f64,
     /// Per node: already past the threshold at the start.
-    initial: Vec<bool>,
+    pub initial: Vec<bool>,
     /// First step with a broken bond, and its time.
     pub initiation: Option<(u64, f64)>,
     /// First step with a cracked point, and its time.

@@ -4,13 +4,13 @@ pub mod crack;
 
 use crate::coupling::Model;
 use crate::solver::{Explicit, State};
-use rayon::prelude::*;
 
 /// Kinetic energy Σ ½ m |v|² (J).
 pub fn kinetic_energy<const D: usize>(model: &Model<D>, s: &State<D>) -> f64 {
     let m = model.node_mass();
+    // Fixed-order sums: the same bits on every run and for any thread count.
     let sum: f64 = (0..D)
-        .map(|d| s.v[d].par_iter().map(|v| v * v).sum::<f64>())
+        .map(|d| crate::solver::linalg::dot(&s.v[d], &s.v[d]))
         .sum();
     0.5 * m * sum
 }
@@ -52,24 +52,23 @@ pub fn elastic_energy<const D: usize>(model: &Model<D>, s: &State<D>) -> f64 {
     }
     let k = &fem.element.stiffness;
     let n = fem.element.dofs();
-    let fe: f64 = (0..fem.has_element.len())
-        .into_par_iter()
-        .filter(|&b| fem.has_element[b])
-        .map(|b| {
-            let ue: Vec<f64> = fem
-                .corner_delta
-                .iter()
-                .flat_map(|&dd| (0..D).map(move |d| s.u[d][(b as isize + dd) as usize]))
-                .collect();
-            let mut e = 0.0;
-            for i in 0..n {
-                for j in 0..n {
-                    e += ue[i] * k[i * n + j] * ue[j];
-                }
+    let fe: f64 = crate::solver::linalg::sum_by(fem.has_element.len(), |b| {
+        if !fem.has_element[b] {
+            return 0.0;
+        }
+        let ue: Vec<f64> = fem
+            .corner_delta
+            .iter()
+            .flat_map(|&dd| (0..D).map(move |d| s.u[d][(b as isize + dd) as usize]))
+            .collect();
+        let mut e = 0.0;
+        for i in 0..n {
+            for j in 0..n {
+                e += ue[i] * k[i * n + j] * ue[j];
             }
-            0.5 * e
-        })
-        .sum();
+        }
+        0.5 * e
+    });
     pd + fe
 }
 
@@ -115,7 +114,8 @@ pub fn reaction<const D: usize>(s: &State<D>, slots: &[usize]) -> [f64; D] {
 pub struct WorkMeter {
     /// Work done so far (J).
     pub work: f64,
-    last_power: f64,
+    /// Power at the last step (W).
+    pub last_power: f64,
 }
 
 impl WorkMeter {

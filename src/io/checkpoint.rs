@@ -1,0 +1,188 @@
+//! Checkpoints: the whole state of an explicit run in one binary file, written
+//! atomically, so that `pdfem resume DIR` continues it to bitwise the same result.
+//!
+//! Layout (little-endian): the magic `PDFEMCK1`, the program version, a 64-bit hash of
+//! the case text, then the sections in the order the run writes them; every vector is
+//! its length followed by its items.
+
+/// FNV-1a 64-bit hash of `bytes`: identifies the case a checkpoint belongs to.
+pub fn hash(bytes: &[u8]) -> u64 {
+    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    for &b in bytes {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    h
+}
+
+/// The file's first bytes.
+pub const MAGIC: &[u8; 8] = b"PDFEMCK1";
+
+/// Appends values to a checkpoint.
+#[derive(Default)]
+pub struct Encoder {
+    /// The bytes so far.
+    pub bytes: Vec<u8>,
+}
+
+impl Encoder {
+    /// A new checkpoint with its header.
+    pub fn new(case_hash: u64) -> Self {
+        let mut e = Self::default();
+        e.bytes.extend_from_slice(MAGIC);
+        e.str(env!("CARGO_PKG_VERSION"));
+        e.u64(case_hash);
+        e
+    }
+    /// A u64.
+    pub fn u64(&mut self, v: u64) {
+        self.bytes.extend_from_slice(&v.to_le_bytes());
+    }
+    /// An f64, bit for bit.
+    pub fn f64(&mut self, v: f64) {
+        self.u64(v.to_bits());
+    }
+    /// A string.
+    pub fn str(&mut self, s: &str) {
+        self.u64(s.len() as u64);
+        self.bytes.extend_from_slice(s.as_bytes());
+    }
+    /// A vector of f64.
+    pub fn f64s(&mut self, v: &[f64]) {
+        self.u64(v.len() as u64);
+        for &x in v {
+            self.f64(x);
+        }
+    }
+    /// A vector of u64.
+    pub fn u64s(&mut self, v: &[u64]) {
+        self.u64(v.len() as u64);
+        for &x in v {
+            self.u64(x);
+        }
+    }
+    /// A vector of bools.
+    pub fn bools(&mut self, v: &[bool]) {
+        self.u64(v.len() as u64);
+        self.bytes.extend(v.iter().map(|&b| b as u8));
+    }
+}
+
+/// Reads values back in the order they were written.
+#[derive(Debug)]
+pub struct Decoder<'a> {
+    bytes: &'a [u8],
+    at: usize,
+}
+
+/// Why a checkpoint cannot be used.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CheckpointError(pub String);
+
+impl std::fmt::Display for CheckpointError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl<'a> Decoder<'a> {
+    /// Checks the header against the program version and `case_hash`.
+    pub fn open(bytes: &'a [u8], case_hash: u64) -> Result<Self, CheckpointError> {
+        if bytes.len() < 8 || &bytes[..8] != MAGIC {
+            return Err(CheckpointError("not a pdfem checkpoint (bad magic)".into()));
+        }
+        let mut d = Self { bytes, at: 8 };
+        let version = d.str()?;
+        if version != env!("CARGO_PKG_VERSION") {
+            return Err(CheckpointError(format!(
+                "the checkpoint was written by pdfem {version}, this is {}: resume it with that version, or start the run again",
+                env!("CARGO_PKG_VERSION")
+            )));
+        }
+        let h = d.u64()?;
+        if h != case_hash {
+            return Err(CheckpointError(
+                "the case file changed since the checkpoint was written (hash mismatch): restore it, or start the run again".into(),
+            ));
+        }
+        Ok(d)
+    }
+    fn take(&mut self, n: usize) -> Result<&'a [u8], CheckpointError> {
+        let end = self
+            .at
+            .checked_add(n)
+            .filter(|&e| e <= self.bytes.len())
+            .ok_or_else(|| CheckpointError("the checkpoint is truncated".into()))?;
+        let s = &self.bytes[self.at..end];
+        self.at = end;
+        Ok(s)
+    }
+    /// A u64.
+    pub fn u64(&mut self) -> Result<u64, CheckpointError> {
+        Ok(u64::from_le_bytes(
+            self.take(8)?.try_into().expect("8 bytes"),
+        ))
+    }
+    /// An f64.
+    pub fn f64(&mut self) -> Result<f64, CheckpointError> {
+        Ok(f64::from_bits(self.u64()?))
+    }
+    fn len(&mut self, item: usize) -> Result<usize, CheckpointError> {
+        let n = self.u64()? as usize;
+        if n.saturating_mul(item) > self.bytes.len() - self.at {
+            return Err(CheckpointError("the checkpoint is truncated".into()));
+        }
+        Ok(n)
+    }
+    /// A string.
+    pub fn str(&mut self) -> Result<String, CheckpointError> {
+        let n = self.len(1)?;
+        String::from_utf8(self.take(n)?.to_vec())
+            .map_err(|_| CheckpointError("a checkpoint string is not UTF-8".into()))
+    }
+    /// A vector of f64.
+    pub fn f64s(&mut self) -> Result<Vec<f64>, CheckpointError> {
+        let n = self.len(8)?;
+        (0..n).map(|_| self.f64()).collect()
+    }
+    /// A vector of u64.
+    pub fn u64s(&mut self) -> Result<Vec<u64>, CheckpointError> {
+        let n = self.len(8)?;
+        (0..n).map(|_| self.u64()).collect()
+    }
+    /// A vector of bools.
+    pub fn bools(&mut self) -> Result<Vec<bool>, CheckpointError> {
+        let n = self.len(1)?;
+        Ok(self.take(n)?.iter().map(|&b| b != 0).collect())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn round_trip_and_refusals() {
+        let mut e = Encoder::new(42);
+        e.f64(-0.0);
+        e.f64s(&[1.5, f64::NAN]);
+        e.u64s(&[7]);
+        e.bools(&[true, false]);
+        let mut d = Decoder::open(&e.bytes, 42).unwrap();
+        assert_eq!(d.f64().unwrap().to_bits(), (-0.0f64).to_bits());
+        let v = d.f64s().unwrap();
+        assert!(v[0] == 1.5 && v[1].is_nan());
+        assert_eq!(d.u64s().unwrap(), vec![7]);
+        assert_eq!(d.bools().unwrap(), vec![true, false]);
+        assert!(Decoder::open(&e.bytes, 43)
+            .unwrap_err()
+            .0
+            .contains("case file changed"));
+        assert!(Decoder::open(&e.bytes[..5], 42).is_err());
+        let mut short = Decoder::open(&e.bytes[..e.bytes.len() - 3], 42).unwrap();
+        short.f64().unwrap();
+        short.f64s().unwrap();
+        short.u64s().unwrap();
+        assert!(short.bools().is_err());
+    }
+}

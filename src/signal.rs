@@ -1,0 +1,45 @@
+//! Ctrl-C and SIGTERM: the run finishes its current step, writes a checkpoint and the
+//! outputs so far, says how to resume, and exits with [`INTERRUPTED_EXIT_CODE`].
+
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// Exit code of a run stopped by a signal after writing its checkpoint (128 + SIGINT).
+pub const INTERRUPTED_EXIT_CODE: u8 = 130;
+
+static STOP: AtomicBool = AtomicBool::new(false);
+
+#[cfg(unix)]
+extern "C" fn on_signal(_: i32) {
+    // Only an atomic store: async-signal-safe.
+    STOP.store(true, Ordering::SeqCst);
+}
+
+#[cfg(unix)]
+extern "C" {
+    fn signal(signum: i32, handler: extern "C" fn(i32)) -> usize;
+}
+
+/// Installs the handler for SIGINT and SIGTERM.
+pub fn install() {
+    #[cfg(unix)]
+    // SAFETY: `signal` from the C library with a handler that only stores an atomic.
+    unsafe {
+        signal(2, on_signal);
+        signal(15, on_signal);
+    }
+}
+
+/// Whether a stop was asked for.
+pub fn requested() -> bool {
+    STOP.load(Ordering::SeqCst)
+}
+
+/// Asks for a stop from inside the process (what a signal does; tests use it).
+pub fn request() {
+    STOP.store(true, Ordering::SeqCst);
+}
+
+/// Clears a request (before a new run in the same process).
+pub fn clear() {
+    STOP.store(false, Ordering::SeqCst);
+}

@@ -1,0 +1,315 @@
+//! Reliability: interrupted runs resume to bitwise the same result; bad runs stop
+//! cleanly with the step, node and cause; outputs are never left half-written.
+#![allow(clippy::needless_range_loop)]
+
+use pdfem::case::{apply_overrides_text, Case};
+use pdfem::simulation::{run, Checkpointing, RunError, RunOptions};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+const QUICK: &[&str] = &["lattice.spacing=1e-3", "solver.end_time=4e-4"];
+
+fn case_and_text(sets: &[&str]) -> (Case, String) {
+    let path = "examples/quickstart.toml";
+    let text = std::fs::read_to_string(path).unwrap();
+    apply_overrides_text(
+        &text,
+        path,
+        &sets.iter().map(|s| s.to_string()).collect::<Vec<_>>(),
+    )
+    .unwrap()
+}
+
+fn fresh(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("pdfem-rel-{name}"));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn same_outputs(a: &Path, b: &Path) {
+    for f in ["final.csv", "history.csv"] {
+        let (x, y) = (
+            std::fs::read(a.join(f)).unwrap(),
+            std::fs::read(b.join(f)).unwrap(),
+        );
+        assert!(
+            x == y,
+            "{f} differs between the uninterrupted and the resumed run"
+        );
+    }
+    let strip = |p: &Path| -> String {
+        std::fs::read_to_string(p.join("summary.json"))
+            .unwrap()
+            .lines()
+            .filter(|l| !l.contains("wall_s"))
+            .collect::<Vec<_>>()
+            .join("\n")
+    };
+    assert_eq!(strip(a), strip(b));
+}
+
+#[test]
+fn interrupted_fracture_run_resumes_to_the_same_bits() {
+    let (case, text) = case_and_text(QUICK);
+    let whole = fresh("whole");
+    let s = run(
+        &case,
+        &RunOptions {
+            out: whole.clone(),
+            quiet: true,
+            case_text: text.clone(),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert!(
+        matches!(s.get("broken_bonds"), Some(pdfem::io::json::Json::Num(b)) if *b > 0.0),
+        "the case must fracture"
+    );
+    let parts = fresh("parts");
+    let opts = RunOptions {
+        out: parts.clone(),
+        quiet: true,
+        case_text: text.clone(),
+        checkpoint: Some(Checkpointing::Steps(97)),
+        stop_after: Some(400),
+        ..Default::default()
+    };
+    match run(&case, &opts) {
+        Err(RunError::Interrupted(_, step)) => assert_eq!(step, 400),
+        other => panic!("expected an interruption, got {other:?}"),
+    }
+    // A second interruption, from the resumed run, before it finishes.
+    let again = RunOptions {
+        resume: true,
+        stop_after: Some(300),
+        ..opts.clone()
+    };
+    assert!(matches!(
+        run(&case, &again),
+        Err(RunError::Interrupted(_, 700))
+    ));
+    let rest = RunOptions {
+        resume: true,
+        stop_after: None,
+        ..opts
+    };
+    run(&case, &rest).unwrap();
+    same_outputs(&whole, &parts);
+}
+
+#[cfg(unix)]
+#[test]
+fn sigint_on_the_binary_checkpoints_and_resume_finishes_identically() {
+    let sets = ["lattice.spacing=5e-4", "solver.end_time=1.5e-3"];
+    let bin = env!("CARGO_BIN_EXE_pdfem");
+    let whole = fresh("sig-whole");
+    let mut cmd = Command::new(bin);
+    cmd.args(["run", "examples/quickstart.toml", "--quiet", "--out"])
+        .arg(&whole);
+    for s in sets {
+        cmd.args(["--set", s]);
+    }
+    assert!(cmd.status().unwrap().success());
+    let parts = fresh("sig-parts");
+    let mut cmd = Command::new(bin);
+    cmd.args([
+        "run",
+        "examples/quickstart.toml",
+        "--quiet",
+        "--checkpoint-every",
+        "1000",
+        "--out",
+    ])
+    .arg(&parts);
+    for s in sets {
+        cmd.args(["--set", s]);
+    }
+    let mut child = cmd.spawn().unwrap();
+    // Interrupt once the run is under way (its first checkpoint exists).
+    let t0 = std::time::Instant::now();
+    while !parts.join("checkpoint.bin").exists() && t0.elapsed().as_secs() < 60 {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let killed = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+    let status = child.wait().unwrap();
+    if status.success() {
+        // The run finished before the signal arrived: nothing to resume, but it must
+        // still match.
+        same_outputs(&whole, &parts);
+        return;
+    }
+    assert_eq!(
+        status.code(),
+        Some(130),
+        "an interrupted run exits with 130"
+    );
+    let resumed = Command::new(bin)
+        .args(["resume", "--quiet"])
+        .arg(&parts)
+        .output()
+        .unwrap();
+    assert!(
+        resumed.status.success(),
+        "{}",
+        String::from_utf8_lossy(&resumed.stderr)
+    );
+    same_outputs(&whole, &parts);
+}
+
+#[test]
+fn resume_refuses_a_changed_case_and_another_version() {
+    let (case, text) = case_and_text(QUICK);
+    let dir = fresh("refuse");
+    let opts = RunOptions {
+        out: dir.clone(),
+        quiet: true,
+        case_text: text.clone(),
+        stop_after: Some(50),
+        ..Default::default()
+    };
+    assert!(matches!(run(&case, &opts), Err(RunError::Interrupted(..))));
+    // Another case text: the hash differs.
+    let (case2, text2) = case_and_text(&[
+        "lattice.spacing=1e-3",
+        "solver.end_time=4e-4",
+        "material.density=1300.0",
+    ]);
+    let e = run(
+        &case2,
+        &RunOptions {
+            case_text: text2,
+            resume: true,
+            ..opts.clone()
+        },
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("case file changed"), "{e}");
+    // Another program version: rewrite the version string in the header.
+    let ck = dir.join("checkpoint.bin");
+    let mut bytes = std::fs::read(&ck).unwrap();
+    let v = env!("CARGO_PKG_VERSION").as_bytes();
+    let at = 16; // magic (8) + length (8)
+    assert_eq!(&bytes[at..at + v.len()], v);
+    bytes[at] = b'9';
+    std::fs::write(&ck, &bytes).unwrap();
+    let e = run(
+        &case,
+        &RunOptions {
+            resume: true,
+            ..opts.clone()
+        },
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("written by pdfem 9"), "{e}");
+    // A truncated checkpoint.
+    std::fs::write(&ck, &bytes[..bytes.len() / 2]).unwrap();
+    bytes[at] = v[0];
+    std::fs::write(&ck, &bytes[..bytes.len() / 2]).unwrap();
+    let e = run(
+        &case,
+        &RunOptions {
+            resume: true,
+            ..opts
+        },
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("truncated"), "{e}");
+}
+
+#[test]
+fn unstable_run_stops_with_step_node_and_cause_and_keeps_its_outputs() {
+    // The plate of example 1 (no fracture, so nothing limits the blow-up) run
+    // explicitly at five times its stable step.
+    let path = "examples/plate_tension.toml";
+    let text = std::fs::read_to_string(path).unwrap();
+    let sets = [
+        "solver.type=\"explicit\"",
+        "solver.steps=400",
+        "solver.dt=5e-5",
+        "lattice.spacing=0.05",
+        "sets.left={type=\"box\", min=[-0.5,-0.5], max=[-0.45,0.5]}",
+        "sets.right={type=\"box\", min=[0.45,-0.5], max=[0.5,0.5]}",
+    ];
+    let (case, text) = apply_overrides_text(
+        &text,
+        path,
+        &sets.iter().map(|s| s.to_string()).collect::<Vec<_>>(),
+    )
+    .unwrap();
+    let dir = fresh("unstable");
+    let e = run(
+        &case,
+        &RunOptions {
+            out: dir.clone(),
+            quiet: true,
+            case_text: text,
+            ..Default::default()
+        },
+    )
+    .unwrap_err();
+    let msg = e.to_string();
+    assert!(matches!(e, RunError::Unstable(_)), "{msg}");
+    assert!(
+        msg.contains("step ")
+            && msg.contains("node ")
+            && msg.contains(" m: ")
+            && msg.contains("exceeds the stable limit"),
+        "{msg}"
+    );
+    let history = std::fs::read_to_string(dir.join("history.csv")).unwrap();
+    assert!(
+        history.lines().count() > 1,
+        "the history up to the failure is kept"
+    );
+    assert!(std::fs::read_to_string(dir.join("summary.json"))
+        .unwrap()
+        .contains("\"completed\": false"));
+}
+
+#[test]
+fn an_output_that_cannot_be_written_ends_the_run_cleanly() {
+    let (case, text) = case_and_text(QUICK);
+    let dir = fresh("blocked");
+    std::fs::create_dir_all(dir.join("history.csv")).unwrap();
+    let e = run(
+        &case,
+        &RunOptions {
+            out: dir.clone(),
+            quiet: true,
+            case_text: text.clone(),
+            ..Default::default()
+        },
+    )
+    .unwrap_err();
+    assert!(matches!(e, RunError::Io(..)), "{e}");
+    assert!(e.to_string().contains("history.csv"), "{e}");
+    // What was written before stays complete (atomic writes).
+    assert_eq!(
+        std::fs::read_to_string(dir.join("case.toml")).unwrap(),
+        text
+    );
+    assert!(!dir.join(".history.csv.tmp").exists() || dir.join(".history.csv.tmp").is_file());
+}
+
+#[test]
+fn checkpointing_a_non_explicit_run_is_an_input_error() {
+    let path = "examples/plate_tension.toml";
+    let text = std::fs::read_to_string(path).unwrap();
+    let case = Case::from_toml(&text, path).unwrap();
+    let e = run(
+        &case,
+        &RunOptions {
+            out: fresh("ck-static"),
+            quiet: true,
+            checkpoint: Some(Checkpointing::Steps(10)),
+            ..Default::default()
+        },
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("explicit runs only"), "{e}");
+}
