@@ -220,7 +220,7 @@ fn case_rejects_pre_crack_through_fem_region() {
                 .replace("[solver]", "[fem]\nlayer = 3.0\n\n[solver]")
         }),
     );
-    assert!(e.contains("cracks[0]") && e.contains("FEM"), "{e}");
+    assert!(e.contains("crack[0]") && e.contains("FEM"), "{e}");
 }
 
 #[test]
@@ -232,7 +232,7 @@ fn case_rejects_pre_crack_outside_the_body() {
                 .replace("b = [0.030, 0.02505]", "b = [0.3, 0.3]")
         }),
     );
-    assert!(e.contains("cracks[0]") && e.contains("cuts no bond"), "{e}");
+    assert!(e.contains("crack[0]") && e.contains("cuts no bond"), "{e}");
 }
 
 #[test]
@@ -473,4 +473,24 @@ fn every_shipped_example_runs_in_a_coarse_variant() {
         assert!(summary.contains(&format!("\"case\": \"{stem}\"")));
         assert!(dir.join("damage.png").exists() && dir.join("series.pvd").exists());
     }
+}
+
+#[test]
+fn case_rejects_a_horizon_too_large_and_an_empty_geometry() {
+    let e = check_fails(
+        "horizon-huge",
+        &quickstart_with(|s| s.replace("horizon = 3.0", "horizon = 1e300")),
+    );
+    assert!(
+        e.contains("lattice.horizon") && e.contains("too large"),
+        "{e}"
+    );
+    let e = check_fails(
+        "empty-body",
+        &quickstart_with(|s| s.replace("max = [0.05, 0.05]", "max = [0.0002, 0.0002]")),
+    );
+    assert!(
+        e.contains("geometry.body") && e.contains("no lattice node"),
+        "{e}"
+    );
 }

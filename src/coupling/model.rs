@@ -11,6 +11,9 @@ use crate::lattice::{stencil::halo_width, Grid, Stencil};
 use crate::material::{micromodulus, Kernel, Material, Setting};
 use crate::pd::{BondSystem, BondSystemSpec};
 
+/// Largest horizon, in lattice spacings, a model may have.
+pub const MAX_HORIZON_SPACINGS: f64 = 20.0;
+
 /// What a lattice slot holds.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[repr(u8)]
@@ -180,6 +183,13 @@ impl<const D: usize> Model<D> {
                 "use a horizon of about 3 spacings (horizon = 3 in units of the spacing)",
             ));
         }
+        if spec.horizon > MAX_HORIZON_SPACINGS * spec.spacing {
+            return Err(InputError::new(
+                "lattice.horizon",
+                format!("a horizon of {:.3e} spacings is too large (at most {MAX_HORIZON_SPACINGS}: the stencil grows as its square or cube)", spec.horizon / spec.spacing),
+                "δ = 3Δ is the usual choice; refine the spacing instead of widening the horizon",
+            ));
+        }
         if let Some(nu) = spec.setting.poisson_ratio() {
             if (m.poisson_ratio - nu).abs() > 1e-6 {
                 return Err(InputError::new(
@@ -279,7 +289,7 @@ impl<const D: usize> Model<D> {
         for (n, c) in spec.cracks.iter().enumerate() {
             if c.dim() != D {
                 return Err(InputError::new(
-                    format!("cracks[{n}]"),
+                    format!("crack[{n}]"),
                     format!("a {}D crack in a {D}D model", c.dim()),
                     "2D models take segments (a, b); 3D models planar polygons; 1D models points",
                 ));
@@ -369,7 +379,7 @@ impl<const D: usize> Model<D> {
             let cut = self.bonds.cut(&self.grid, std::slice::from_ref(c));
             if cut == 0 {
                 return Err(InputError::new(
-                    format!("cracks[{n}]"),
+                    format!("crack[{n}]"),
                     "the pre-crack cuts no bond: it lies outside the body or between no two nodes",
                     "check its coordinates against the body (m)",
                 ));
@@ -396,7 +406,7 @@ impl<const D: usize> Model<D> {
     fn crack_through_fem(&self, n: usize, j: usize) -> InputError {
         let x = self.grid.position(j);
         InputError::new(
-            format!("cracks[{n}]"),
+            format!("crack[{n}]"),
             format!("the pre-crack passes through the FEM region (FEM node at {x:?} m); FEM elements never fail"),
             "shorten the crack, or make that region PD (thinner FEM layer, other faces, or remove the FEM region)",
         )
