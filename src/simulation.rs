@@ -177,7 +177,10 @@ fn model_summary<const D: usize>(case: &Case, model: &Model<D>, bonds: u64) -> J
         .with("bonds", bonds)
         .with("elements", model.fem.count)
         .with("micromodulus_c0", model.c0)
-        .with("calibration_factor", model.calibration)
+        .with(
+            "calibration_factors",
+            Json::Arr(model.calibration.iter().map(|&f| Json::Num(f)).collect()),
+        )
         .with("critical_stretch", model.critical_stretch)
         .with("stable_time_step_pd_s", ts.pd)
         .with("stable_time_step_fem_s", ts.fem)
@@ -474,6 +477,7 @@ impl Snapshots {
 /// `final.csv`: one row per node.
 pub fn final_table<const D: usize>(model: &Model<D>, s: &State<D>) -> String {
     let damage = model.damage();
+    let stretch = model.bonds.max_stretch(&s.u);
     let mut out = String::from("id");
     for a in AXES.iter().take(D) {
         out.push_str(&format!(",{a}_m"));
@@ -482,7 +486,7 @@ pub fn final_table<const D: usize>(model: &Model<D>, s: &State<D>) -> String {
     for a in AXES.iter().take(D) {
         out.push_str(&format!(",u{a}_m"));
     }
-    out.push_str(",damage\n");
+    out.push_str(",max_stretch,damage\n");
     for (id, i) in model.nodes().enumerate() {
         let x = model.grid.position(i);
         out.push_str(&id.to_string());
@@ -497,7 +501,7 @@ pub fn final_table<const D: usize>(model: &Model<D>, s: &State<D>) -> String {
         for d in 0..D {
             out.push_str(&format!(",{:e}", s.u[d][i]));
         }
-        out.push_str(&format!(",{:e}\n", damage[i]));
+        out.push_str(&format!(",{:e},{:e}\n", stretch[i], damage[i]));
     }
     out
 }

@@ -406,6 +406,17 @@ fn paraview_series_reads_back() {
             disp[3 * k]
         );
     }
+    // Element stress in the FEM cells: σ_xx = p = 200 MPa, uniform.
+    let stress = vtu_array(&text, "stress_Pa");
+    let n_pd = count("pd_points");
+    for (k, c) in stress.chunks(3).enumerate().skip(n_pd) {
+        assert!(
+            (c[0] - 200e6).abs() < 1e-6 * 200e6
+                && c[1].abs() < 1e-3 * 200e6
+                && c[2].abs() < 1e-3 * 200e6,
+            "cell {k}: {c:?}"
+        );
+    }
     let types = vtu_array(&text, "types");
     assert_eq!(
         types.iter().filter(|t| **t == 9.0).count(),

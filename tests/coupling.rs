@@ -369,8 +369,11 @@ fn quadratic_field_force_matches_navier_cauchy() {
             // The continuum integral of either kernel is the Navier–Cauchy operator.
             assert!(c < 1e-10, "{kernel:?} {d}D continuum error {c:e}");
         }
-        // In 1D the calibration scales exactly the lattice moment the operator uses.
-        assert!(r1.2 < 1e-10, "{kernel:?} 1D calibrated error {}", r1.2);
+        // The two-factor calibration matches the lattice's fourth moment to the
+        // continuum's: the quadratic-field force becomes exact in every dimension.
+        for (d, r) in [(1, r1), (2, r2), (3, r3)] {
+            assert!(r.2 < 1e-10, "{kernel:?} {d}D calibrated error {}", r.2);
+        }
     }
 }
 
@@ -576,5 +579,35 @@ fn plate_tension_pure_pd_reproduces_the_papers_baseline() {
             100.0 * y
         );
         assert!((x - ex).abs() < 0.003 && (y - ey).abs() < 0.003);
+    }
+}
+
+#[test]
+fn calibrated_models_have_the_classical_expansion_energy() {
+    fn check<const D: usize>(kernel: Kernel) {
+        let setting = setting_for(D);
+        let m: Model<D> = pd_box([9; D], 0.01, kernel, setting, Fracture::None, vec![], true);
+        // ¼ Σ_k coef_k |ξ_k| s² / V at a complete-horizon point, s = 1.
+        let w: f64 = m
+            .bonds
+            .stencil
+            .offsets
+            .iter()
+            .enumerate()
+            .map(|(k, o)| 0.25 * m.bonds.coef[k] * o.length / m.volume)
+            .sum();
+        let exact = setting.expansion_energy_density(E, 1.0);
+        println!(
+            "{} {D}D: calibration factors {:?}, W / W_classical = {:.15}",
+            kernel.name(),
+            m.calibration,
+            w / exact
+        );
+        assert!((w / exact - 1.0).abs() < 1e-12);
+    }
+    for kernel in [Kernel::Constant, Kernel::LongRange] {
+        check::<1>(kernel);
+        check::<2>(kernel);
+        check::<3>(kernel);
     }
 }

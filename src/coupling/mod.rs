@@ -4,6 +4,6 @@
 mod model;
 
 pub use model::{
-    expansion_calibration, lattice_expansion_energy, BoundaryFace, FemLayout, Model, ModelSpec,
-    NodeKind, TimeStepReport,
+    expansion_calibration, lattice_calibration, lattice_expansion_energy, BoundaryFace, FemLayout,
+    Model, ModelSpec, NodeKind, TimeStepReport,
 };

@@ -138,8 +138,9 @@ pub struct Model<const D: usize> {
     pub volume: f64,
     /// Micromodulus constant actually used (N/m⁶, calibration included).
     pub c0: f64,
-    /// Calibration factor applied to the table's c0 (1 when not calibrating).
-    pub calibration: f64,
+    /// Calibration factors on the table's c0 (1 and 1 when not calibrating): for the
+    /// offsets along a lattice axis, and for all others ([`lattice_calibration`]).
+    pub calibration: [f64; 2],
     /// Critical stretch s0 (–).
     pub critical_stretch: f64,
     /// The bonds of the PD points.
@@ -287,6 +288,13 @@ impl<const D: usize> Model<D> {
         let is_pd: Vec<bool> = kind.iter().map(|k| *k == NodeKind::Pd).collect();
         let is_fem: Vec<bool> = kind.iter().map(|k| *k == NodeKind::Fem).collect();
         for (n, c) in spec.cracks.iter().enumerate() {
+            c.check().map_err(|e| {
+                InputError::new(
+                    format!("crack[{n}]"),
+                    e,
+                    "see docs/case-format.md, [[crack]]",
+                )
+            })?;
             if c.dim() != D {
                 return Err(InputError::new(
                     format!("crack[{n}]"),
@@ -300,11 +308,11 @@ impl<const D: usize> Model<D> {
         let c_table = micromodulus(spec.kernel, spec.setting, m.youngs_modulus, spec.horizon);
         let s0 = m.critical_stretch(spec.kernel, spec.setting, spec.horizon);
         let calibration = if spec.calibrate {
-            expansion_calibration(&stencil, c_table, volume, spec.setting, m.youngs_modulus)
+            lattice_calibration(&stencil, c_table, volume, spec.setting, m.youngs_modulus)
         } else {
-            1.0
+            [1.0, 1.0]
         };
-        let c0 = c_table * calibration;
+        let c0 = c_table;
         let bonds = BondSystem::new(BondSystemSpec {
             grid: &grid,
             stencil,
@@ -325,6 +333,13 @@ impl<const D: usize> Model<D> {
             &is_fem,
         );
         let mut bonds = bonds;
+        for (k, o) in bonds.stencil.offsets.iter().enumerate() {
+            bonds.coef[k] *= if is_axis_offset(&o.cell) {
+                calibration[0]
+            } else {
+                calibration[1]
+            };
+        }
         // Bonds at an FEM region never fail: an FEM node, and a PD point that is a
         // corner of an FEM element, keep every bond. A PD corner feels no element force
         // (elements act on their FEM nodes only), so a corner that lost its bonds would
@@ -561,6 +576,53 @@ fn check_positive(key: &str, v: f64, hint: &str) -> Result<(), InputError> {
             hint,
         ))
     }
+}
+
+fn is_axis_offset(cell: &[i32]) -> bool {
+    cell.iter().filter(|&&c| c != 0).count() == 1
+}
+
+/// The opt-in calibration: factors `[f_axis, f_other]` on the micromodulus of the
+/// offsets along a lattice axis and of all the others, chosen so that the lattice's
+/// fourth moment `M_abcd = Σ_k c g β V |ξ| n_a n_b n_c n_d` equals the continuum one,
+/// `m (δ_ab δ_cd + δ_ac δ_bd + δ_ad δ_bc)` with `m = ∫ c g |ξ| dV / (D² + 2D)`.
+///
+/// A square or cubic lattice's fourth moment has cubic symmetry: two independent
+/// values, `M_xxxx` and `M_xxyy`. Axis offsets contribute to `M_xxxx` only, so two
+/// factors match both. The moment is what the linearised bond force of a quadratic
+/// displacement field and the strain energy of a uniform expansion (its trace) are
+/// made of, so after calibration both equal the continuum values: the Navier–Cauchy
+/// force and the classical energy density (tests/coupling.rs). In 1D the two factors
+/// coincide with the energy calibration.
+pub fn lattice_calibration<const D: usize>(
+    stencil: &Stencil<D>,
+    c0: f64,
+    volume: f64,
+    setting: Setting,
+    e: f64,
+) -> [f64; 2] {
+    let (mut ax, mut ox, mut oxy) = (0.0, 0.0, 0.0);
+    for o in &stencil.offsets {
+        let w = o.shape * o.volume_factor * volume * o.length;
+        let nx = o.xi[0] / o.length;
+        if is_axis_offset(&o.cell) {
+            ax += w * nx.powi(4);
+        } else {
+            ox += w * nx.powi(4);
+            if D > 1 {
+                let ny = o.xi[1] / o.length;
+                oxy += w * nx * nx * ny * ny;
+            }
+        }
+    }
+    // ∫ g |ξ| dV from the classical energy density: W = ¼ c0 ∫ g |ξ| dV s².
+    let trace = 4.0 * setting.expansion_energy_density(e, 1.0) / c0;
+    let m = trace / (D * D + 2 * D) as f64;
+    if D == 1 || oxy == 0.0 {
+        return [3.0 * m / ax, 1.0];
+    }
+    let f_other = m / oxy;
+    [(3.0 * m - f_other * ox) / ax, f_other]
 }
 
 /// Factor that makes the lattice-sum strain energy density of a complete horizon under

@@ -64,6 +64,51 @@ impl PreCrack {
         }
     }
 
+    /// Checks that the crack is well formed (finite coordinates, a positive length, a
+    /// polygon of at least 3 vertices); the error says what is wrong.
+    pub fn check(&self) -> Result<(), String> {
+        let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+        match self {
+            PreCrack::Point { x } if !x.is_finite() => {
+                Err("`x` must be a finite number (m)".into())
+            }
+            PreCrack::Point { .. } => Ok(()),
+            PreCrack::Segment { a, b } => {
+                if !finite(a) || !finite(b) {
+                    Err("`a` and `b` must be finite coordinates (m)".into())
+                } else if a == b {
+                    Err("`a` and `b` are the same point: the crack has no length".into())
+                } else {
+                    Ok(())
+                }
+            }
+            PreCrack::CenteredSegment {
+                center,
+                length,
+                angle_deg,
+            } => {
+                if !finite(center) || !angle_deg.is_finite() {
+                    Err("`center` and `angle_deg` must be finite".into())
+                } else if !(*length > 0.0 && length.is_finite()) {
+                    Err(format!(
+                        "`length` must be a positive length (m), got {length:e}"
+                    ))
+                } else {
+                    Ok(())
+                }
+            }
+            PreCrack::Polygon { vertices } => {
+                if vertices.len() < 3 {
+                    Err("a polygon crack needs at least 3 vertices".into())
+                } else if !vertices.iter().all(|v| finite(v)) {
+                    Err("polygon vertices must be finite coordinates (m)".into())
+                } else {
+                    Ok(())
+                }
+            }
+        }
+    }
+
     /// The two ends of a 2D segment crack (m).
     pub fn segment(&self) -> Option<([f64; 2], [f64; 2])> {
         match *self {
@@ -91,7 +136,8 @@ impl PreCrack {
             PreCrack::Segment { .. } | PreCrack::CenteredSegment { .. } => {
                 let (a, b) = self.segment().expect("a 2D segment");
                 let len = ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)).sqrt();
-                let n = (len / step).ceil().max(1.0) as usize;
+                // At most 100,000 samples, whatever the length (the check keeps it finite).
+                let n = (len / step).ceil().clamp(1.0, 1e5) as usize;
                 (0..=n)
                     .map(|i| {
                         let t = i as f64 / n as f64;

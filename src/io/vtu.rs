@@ -1,7 +1,8 @@
 //! ParaView output: one VTK XML UnstructuredGrid (`.vtu`, ASCII) per snapshot, and a
 //! `.pvd` collection that indexes them by time. Every node is a point carrying
-//! displacement, velocity, damage and kind (0 = PD, 1 = FEM); PD points are vertex
-//! cells, FEM elements are line (1D), quad (2D) or hexahedron (3D) cells.
+//! displacement, velocity, damage, the largest bond stretch and kind (0 = PD, 1 = FEM); PD points are vertex
+//! cells, FEM elements are line (1D), quad (2D) or hexahedron (3D) cells carrying their
+//! centre strain and stress (Voigt order).
 
 use crate::coupling::{Model, NodeKind};
 use std::fmt::Write;
@@ -62,6 +63,15 @@ pub fn vtu<const D: usize>(model: &Model<D>, u: &[Vec<f64>; D], v: &[Vec<f64>; D
         let _ = writeln!(s, "{:e}", damage[i]);
     }
     let _ = writeln!(s, "</DataArray>");
+    let stretch = model.bonds.max_stretch(u);
+    let _ = writeln!(
+        s,
+        "<DataArray type=\"Float64\" Name=\"max_stretch\" format=\"ascii\">"
+    );
+    for &i in &nodes {
+        let _ = writeln!(s, "{:e}", stretch[i]);
+    }
+    let _ = writeln!(s, "</DataArray>");
     let _ = writeln!(
         s,
         "<DataArray type=\"Int32\" Name=\"kind\" format=\"ascii\">"
@@ -70,6 +80,29 @@ pub fn vtu<const D: usize>(model: &Model<D>, u: &[Vec<f64>; D], v: &[Vec<f64>; D
         let _ = writeln!(s, "{}", u8::from(model.kind[i] == NodeKind::Fem));
     }
     let _ = writeln!(s, "</DataArray>\n</PointData>");
+    // Element strain and stress at the centre (Voigt order: normal components, then
+    // engineering shears / shear stresses); zero on the PD vertex cells.
+    let nv = crate::fem::element::voigt(D);
+    let el = &model.fem.element;
+    let mut strains: Vec<Vec<f64>> = Vec::with_capacity(pd.len() + elems.len());
+    strains.extend(pd.iter().map(|_| vec![0.0; nv]));
+    strains.extend(elems.iter().map(|&b| model.fem.element_strain(b, u)));
+    let stress = |e: &[f64]| -> Vec<f64> {
+        (0..nv)
+            .map(|r| (0..nv).map(|c| el.elasticity[r * nv + c] * e[c]).sum())
+            .collect()
+    };
+    let _ = writeln!(s, "<CellData>");
+    for (name, f) in [("strain", 0), ("stress_Pa", 1)] {
+        let _ = writeln!(s, "<DataArray type=\"Float64\" Name=\"{name}\" NumberOfComponents=\"{nv}\" format=\"ascii\">");
+        for e in &strains {
+            let v = if f == 0 { e.clone() } else { stress(e) };
+            let line: Vec<String> = v.iter().map(|x| format!("{x:e}")).collect();
+            let _ = writeln!(s, "{}", line.join(" "));
+        }
+        let _ = writeln!(s, "</DataArray>");
+    }
+    let _ = writeln!(s, "</CellData>");
     let _ = writeln!(s, "<Points>");
     vec3(&mut s, "Points", &|d, i| model.grid.position(i)[d]);
     let _ = writeln!(s, "</Points>\n<Cells>");

@@ -257,6 +257,33 @@ impl<const D: usize> BondSystem<D> {
         total
     }
 
+    /// Per slot: the largest stretch (–) over its intact bonds under `u` (0 for slots
+    /// that are not PD points): where bonds will break first.
+    pub fn max_stretch(&self, u: &[Vec<f64>; D]) -> Vec<f64> {
+        let mut out = vec![0.0; self.state.slots];
+        for runs in &self.runs {
+            for &(a, b) in runs {
+                for i in a..b {
+                    let mut m = f64::NEG_INFINITY;
+                    for (k, o) in self.stencil.offsets.iter().enumerate() {
+                        if !self.state.intact(i, k) {
+                            continue;
+                        }
+                        let j = (i as isize + o.delta) as usize;
+                        let mut r2 = 0.0;
+                        for d in 0..D {
+                            let e = o.xi[d] + (u[d][j] - u[d][i]);
+                            r2 += e * e;
+                        }
+                        m = m.max(r2.sqrt() * self.inv_len[k] - 1.0);
+                    }
+                    out[i] = if m.is_finite() { m } else { 0.0 };
+                }
+            }
+        }
+        out
+    }
+
     /// Per slot: Σ_k coef_k/|ξ_k| over intact bonds (N/m), the bond stiffness that
     /// sets the stable time step (MODEL.md §4).
     pub fn stiffness_sum(&self, i: usize) -> f64 {
