@@ -10,10 +10,9 @@ out=${1:-out/dlsp}
 echo "| alpha (deg) | initiation step | initiation time (ms) | angle tip 0 (deg) | angle tip 1 (deg) | MTS, infinite plate (deg) | symmetry (mm) | wall (s) |"
 echo "|---|---|---|---|---|---|---|---|"
 for a in 0 15 30 45 62.5; do
-  ang=$(python3 -c "print(-45 + $a)")
   dir="$out/alpha_$a"
   t0=$(date +%s.%N)
-  ./target/release/pdfem run examples/dlsp.toml --quiet --out "$dir" --set "crack.0.angle_deg=$ang" >/dev/null
+  ./target/release/pdfem run examples/dlsp.toml --quiet --out "$dir" --set "crack.0.angle_deg=$a" >/dev/null
   t1=$(date +%s.%N)
   python3 - "$dir/summary.json" "$a" "$t0" "$t1" <<'P'
 import json, math, sys

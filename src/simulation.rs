@@ -507,10 +507,12 @@ pub fn final_table<const D: usize>(model: &Model<D>, s: &State<D>) -> String {
 }
 
 fn run_dim<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Json, RunError> {
-    if case.solver.kind != "explicit" && (opts.checkpoint.is_some() || opts.resume) {
+    if !matches!(case.solver.kind.as_str(), "explicit" | "quasi-static")
+        && (opts.checkpoint.is_some() || opts.resume)
+    {
         return Err(crate::InputError::new(
             "solver.type",
-            format!("checkpoints are written by explicit runs only, not `{}` (its runs take seconds to minutes here)", case.solver.kind),
+            format!("checkpoints are written by explicit and quasi-static runs only, not `{}` (a single solve of seconds)", case.solver.kind),
             "leave out --checkpoint-every",
         )
         .into());
@@ -887,32 +889,102 @@ fn run_quasi_static<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Js
         row.extend(watch.update(model, step, factor, broken));
         history.rows.push(row);
     };
-    if per_iteration {
-        adr.set_load(&loading, 0.0, &mut s);
-        adr.begin(&mut model, &mut s);
-        for it in 1..=steps {
-            adr.set_load(&loading, it as f64, &mut s);
+    // Checkpoints (and interruption) at the end of a load step or iteration.
+    let hash = crate::io::checkpoint::hash(opts.case_text.as_bytes());
+    let ck_path = opts.out.join("checkpoint.bin");
+    let save = |model: &Model<D>,
+                adr: &Adr<D>,
+                s: &State<D>,
+                done: u64,
+                totals: (u64, u64, bool),
+                history: &Table,
+                watch: &CrackWatch| {
+        let mut e = crate::io::checkpoint::Encoder::new(hash);
+        e.u64(D as u64);
+        e.u64(done);
+        e.u64(totals.0);
+        e.u64(totals.1);
+        e.u64(totals.2 as u64);
+        for d in 0..D {
+            e.f64s(&s.u[d]);
+            e.f64s(&s.v[d]);
+            e.f64s(&s.f_int[d]);
+        }
+        e.u64s(&model.bonds.state.words);
+        adr.save(&mut e);
+        put_rows(&mut e, history);
+        put_tracker(&mut e, watch);
+        e.bytes
+    };
+    let mut done = 0u64;
+    if opts.resume {
+        let bytes = std::fs::read(&ck_path)
+            .map_err(|e| RunError::Checkpoint(format!("cannot read {}: {e}", ck_path.display())))?;
+        let restore =
+            |d: &mut crate::io::checkpoint::Decoder,
+             model: &mut Model<D>,
+             adr: &mut Adr<D>,
+             s: &mut State<D>|
+             -> Result<(u64, u64, u64, bool), crate::io::checkpoint::CheckpointError> {
+                use crate::io::checkpoint::CheckpointError;
+                if d.u64()? != D as u64 {
+                    return Err(CheckpointError(
+                        "the checkpoint is for another dimension".into(),
+                    ));
+                }
+                let (done, iters, capped, conv) = (d.u64()?, d.u64()?, d.u64()?, d.u64()? == 1);
+                for k in 0..D {
+                    s.u[k] = d.f64s()?;
+                    s.v[k] = d.f64s()?;
+                    s.f_int[k] = d.f64s()?;
+                    if s.u[k].len() != model.slots() {
+                        return Err(CheckpointError(
+                            "the checkpoint's lattice differs from the case's".into(),
+                        ));
+                    }
+                }
+                let words = d.u64s()?;
+                if words.len() != model.bonds.state.words.len() {
+                    return Err(CheckpointError(
+                        "the checkpoint's bonds differ from the case's".into(),
+                    ));
+                }
+                model.bonds.state.words = words;
+                adr.restore(d)?;
+                Ok((done, iters, capped, conv))
+            };
+        let mut d = crate::io::checkpoint::Decoder::open(&bytes, hash)
+            .map_err(|e| RunError::Checkpoint(e.0))?;
+        let (dn, it, cp, cv) =
+            restore(&mut d, &mut model, &mut adr, &mut s).map_err(|e| RunError::Checkpoint(e.0))?;
+        get_rows(&mut d, &mut history).map_err(|e| RunError::Checkpoint(e.0))?;
+        get_tracker(&mut d, &mut watch).map_err(|e| RunError::Checkpoint(e.0))?;
+        (done, total_iterations, capped, all_converged) = (dn, it, cp, cv);
+        say(format!("resuming after step {done} of {steps}"));
+    } else {
+        if !opts.case_text.is_empty() {
+            write(&opts.out.join("case.toml"), opts.case_text.as_bytes())?;
+        }
+        if per_iteration {
+            adr.set_load(&loading, 0.0, &mut s);
+            adr.begin(&mut model, &mut s);
+        }
+    }
+    let start = done;
+    let mut last_ck = Instant::now();
+    let mut interrupted = false;
+    let cap = sv.max_relaxations.unwrap_or(50);
+    for k in done + 1..=steps {
+        let factor = if per_iteration {
+            k as f64
+        } else {
+            k as f64 / steps as f64
+        };
+        if per_iteration {
+            adr.set_load(&loading, factor, &mut s);
             adr.iterate(&mut model, &mut s);
             total_iterations += 1;
-            if it.is_multiple_of(every) || it == steps {
-                record(
-                    &model,
-                    &s,
-                    it,
-                    it as f64,
-                    total_iterations,
-                    &mut history,
-                    &mut watch,
-                );
-            }
-            progress.update(it, || {
-                format!("broken bonds {}", bonds0 - model.bonds.state.count_intact())
-            });
-        }
-    } else {
-        let cap = sv.max_relaxations.unwrap_or(50);
-        for k in 1..=steps {
-            let factor = k as f64 / steps as f64;
+        } else {
             let mut rounds = 0;
             loop {
                 let rep = adr.relax(&mut model, &loading, factor, &mut s, 0, |_, _, _| {});
@@ -928,24 +1000,51 @@ fn run_quasi_static<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Js
                     break;
                 }
             }
-            if k.is_multiple_of(every) || k == steps {
-                record(
-                    &model,
-                    &s,
-                    k,
-                    factor,
-                    total_iterations,
-                    &mut history,
-                    &mut watch,
-                );
-            }
-            progress.update(k, || {
-                format!(
-                    "{total_iterations} ADR iterations, broken bonds {}",
-                    bonds0 - model.bonds.state.count_intact()
-                )
-            });
         }
+        if k.is_multiple_of(every) || k == steps {
+            record(
+                &model,
+                &s,
+                k,
+                factor,
+                total_iterations,
+                &mut history,
+                &mut watch,
+            );
+        }
+        done = k;
+        let due = match opts.checkpoint {
+            Some(Checkpointing::Steps(n)) => n > 0 && k.is_multiple_of(n),
+            Some(Checkpointing::Seconds(t)) => last_ck.elapsed().as_secs_f64() >= t,
+            None => false,
+        };
+        let stop = (crate::signal::requested() || opts.stop_after.is_some_and(|n| k - start >= n))
+            && k < steps;
+        if due || stop {
+            write(
+                &ck_path,
+                &save(
+                    &model,
+                    &adr,
+                    &s,
+                    done,
+                    (total_iterations, capped, all_converged),
+                    &history,
+                    &watch,
+                ),
+            )?;
+            last_ck = Instant::now();
+        }
+        if stop {
+            interrupted = true;
+            break;
+        }
+        progress.update(k, || {
+            format!(
+                "{total_iterations} ADR iterations, broken bonds {}",
+                bonds0 - model.bonds.state.count_intact()
+            )
+        });
     }
     progress.finish();
     let wall = t0.elapsed().as_secs_f64();
@@ -995,6 +1094,8 @@ fn run_quasi_static<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Js
         "pictures",
         Json::Arr(pictures.into_iter().map(Json::Str).collect()),
     );
+    summary.set("completed", !interrupted);
+    summary.set("interrupted", interrupted);
     write(
         &opts.out.join("summary.json"),
         summary.to_string_pretty().as_bytes(),
@@ -1003,6 +1104,9 @@ fn run_quasi_static<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Js
         "done in {wall:.2} s; outputs in {}",
         opts.out.display()
     ));
+    if interrupted {
+        return Err(RunError::Interrupted(opts.out.clone(), done));
+    }
     Ok(summary)
 }
 
@@ -1013,6 +1117,87 @@ struct ExplicitRun<const D: usize> {
     history: Table,
     watch: CrackWatch,
     snaps: Snapshots,
+}
+
+fn put_rows(e: &mut crate::io::checkpoint::Encoder, t: &Table) {
+    e.u64(t.rows.len() as u64);
+    for row in &t.rows {
+        e.f64s(row);
+    }
+}
+
+fn get_rows(
+    d: &mut crate::io::checkpoint::Decoder,
+    t: &mut Table,
+) -> Result<(), crate::io::checkpoint::CheckpointError> {
+    let rows = d.u64()?;
+    t.rows = (0..rows).map(|_| d.f64s()).collect::<Result<_, _>>()?;
+    Ok(())
+}
+
+fn put_tracker(e: &mut crate::io::checkpoint::Encoder, w: &CrackWatch) {
+    use crate::io::checkpoint::Encoder;
+    let opt = |e: &mut Encoder, v: Option<(u64, f64)>| match v {
+        None => e.u64(0),
+        Some((a, b)) => {
+            e.u64(1);
+            e.u64(a);
+            e.f64(b);
+        }
+    };
+    match &w.tracker {
+        None => e.u64(0),
+        Some(t) => {
+            e.u64(1);
+            e.bools(&t.initial);
+            opt(e, t.initiation);
+            opt(e, t.first_cracked);
+            e.u64(t.tips.len() as u64);
+            for tip in &t.tips {
+                e.u64(tip.path.len() as u64);
+                for p in &tip.path {
+                    e.u64(p.0);
+                    e.f64(p.1);
+                    e.f64(p.2[0]);
+                    e.f64(p.2[1]);
+                }
+            }
+        }
+    }
+}
+
+fn get_tracker(
+    d: &mut crate::io::checkpoint::Decoder,
+    w: &mut CrackWatch,
+) -> Result<(), crate::io::checkpoint::CheckpointError> {
+    use crate::io::checkpoint::{CheckpointError, Decoder};
+    let opt = |d: &mut Decoder| -> Result<Option<(u64, f64)>, CheckpointError> {
+        Ok(if d.u64()? == 1 {
+            Some((d.u64()?, d.f64()?))
+        } else {
+            None
+        })
+    };
+    if d.u64()? == 1 {
+        let t = w
+            .tracker
+            .as_mut()
+            .ok_or_else(|| CheckpointError("crack tracking differs from the case's".into()))?;
+        t.initial = d.bools()?;
+        t.initiation = opt(d)?;
+        t.first_cracked = opt(d)?;
+        let n = d.u64()? as usize;
+        if n != t.tips.len() {
+            return Err(CheckpointError("crack tips differ from the case's".into()));
+        }
+        for tip in t.tips.iter_mut() {
+            let m = d.u64()?;
+            tip.path = (0..m)
+                .map(|_| Ok((d.u64()?, d.f64()?, [d.f64()?, d.f64()?])))
+                .collect::<Result<_, CheckpointError>>()?;
+        }
+    }
+    Ok(())
 }
 
 fn encode_checkpoint<const D: usize>(hash: u64, model: &Model<D>, r: &ExplicitRun<D>) -> Vec<u8> {
@@ -1030,37 +1215,8 @@ fn encode_checkpoint<const D: usize>(hash: u64, model: &Model<D>, r: &ExplicitRu
     e.u64s(&model.bonds.state.words);
     e.f64(r.work.work);
     e.f64(r.work.last_power);
-    e.u64(r.history.rows.len() as u64);
-    for row in &r.history.rows {
-        e.f64s(row);
-    }
-    let opt = |e: &mut Encoder, v: Option<(u64, f64)>| match v {
-        None => e.u64(0),
-        Some((a, b)) => {
-            e.u64(1);
-            e.u64(a);
-            e.f64(b);
-        }
-    };
-    match &r.watch.tracker {
-        None => e.u64(0),
-        Some(t) => {
-            e.u64(1);
-            e.bools(&t.initial);
-            opt(&mut e, t.initiation);
-            opt(&mut e, t.first_cracked);
-            e.u64(t.tips.len() as u64);
-            for tip in &t.tips {
-                e.u64(tip.path.len() as u64);
-                for p in &tip.path {
-                    e.u64(p.0);
-                    e.f64(p.1);
-                    e.f64(p.2[0]);
-                    e.f64(p.2[1]);
-                }
-            }
-        }
-    }
+    put_rows(&mut e, &r.history);
+    put_tracker(&mut e, &r.watch);
     e.u64(r.snaps.list.len() as u64);
     for (t, name) in &r.snaps.list {
         e.f64(*t);
@@ -1105,35 +1261,8 @@ fn decode_checkpoint<const D: usize>(
     model.bonds.state.words = words;
     r.work.work = d.f64()?;
     r.work.last_power = d.f64()?;
-    let rows = d.u64()?;
-    r.history.rows = (0..rows).map(|_| d.f64s()).collect::<Result<_, _>>()?;
-    let opt = |d: &mut Decoder| -> Result<Option<(u64, f64)>, CheckpointError> {
-        Ok(if d.u64()? == 1 {
-            Some((d.u64()?, d.f64()?))
-        } else {
-            None
-        })
-    };
-    if d.u64()? == 1 {
-        let t = r
-            .watch
-            .tracker
-            .as_mut()
-            .ok_or_else(|| CheckpointError("crack tracking differs from the case's".into()))?;
-        t.initial = d.bools()?;
-        t.initiation = opt(&mut d)?;
-        t.first_cracked = opt(&mut d)?;
-        let n = d.u64()? as usize;
-        if n != t.tips.len() {
-            return Err(CheckpointError("crack tips differ from the case's".into()));
-        }
-        for tip in t.tips.iter_mut() {
-            let m = d.u64()?;
-            tip.path = (0..m)
-                .map(|_| Ok((d.u64()?, d.f64()?, [d.f64()?, d.f64()?])))
-                .collect::<Result<_, CheckpointError>>()?;
-        }
-    }
+    get_rows(&mut d, &mut r.history)?;
+    get_tracker(&mut d, &mut r.watch)?;
     let n = d.u64()?;
     r.snaps.list = (0..n)
         .map(|_| Ok((d.f64()?, d.str()?)))

@@ -311,5 +311,55 @@ fn checkpointing_a_non_explicit_run_is_an_input_error() {
         },
     )
     .unwrap_err();
-    assert!(e.to_string().contains("explicit runs only"), "{e}");
+    assert!(
+        e.to_string()
+            .contains("explicit and quasi-static runs only"),
+        "{e}"
+    );
+}
+
+#[test]
+fn interrupted_quasi_static_run_resumes_to_the_same_bits() {
+    let path = "examples/hole_plate.toml";
+    let text = std::fs::read_to_string(path).unwrap();
+    let (case, text) =
+        apply_overrides_text(&text, path, &["solver.iterations=950".to_string()]).unwrap();
+    let whole = fresh("qs-whole");
+    let s = run(
+        &case,
+        &RunOptions {
+            out: whole.clone(),
+            quiet: true,
+            case_text: text.clone(),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert!(
+        matches!(s.get("broken_bonds"), Some(pdfem::io::json::Json::Num(b)) if *b > 0.0),
+        "the plate must crack within the run"
+    );
+    let parts = fresh("qs-parts");
+    let opts = RunOptions {
+        out: parts.clone(),
+        quiet: true,
+        case_text: text,
+        stop_after: Some(820),
+        checkpoint: Some(Checkpointing::Seconds(1e-3)),
+        ..Default::default()
+    };
+    assert!(matches!(
+        run(&case, &opts),
+        Err(RunError::Interrupted(_, 820))
+    ));
+    run(
+        &case,
+        &RunOptions {
+            resume: true,
+            stop_after: None,
+            ..opts
+        },
+    )
+    .unwrap();
+    same_outputs(&whole, &parts);
 }

@@ -22,16 +22,19 @@ pub enum PreCrack {
         /// The other end (m).
         b: [f64; 2],
     },
-    /// 2D: a segment of `length` (m) centred at `center`, at `angle_deg` degrees
-    /// counter-clockwise from the x axis; the form to sweep a crack's angle with
-    /// `--set crack.0.angle_deg=30`.
+    /// 2D: a segment of `length` (m) centred at `center`, at `reference_angle_deg +
+    /// angle_deg` degrees counter-clockwise from the x axis; the form to sweep a
+    /// crack's angle with `--set crack.0.angle_deg=30`.
     CenteredSegment {
         /// Midpoint (m).
         center: [f64; 2],
         /// Length (m).
         length: f64,
-        /// Direction, degrees from the x axis.
+        /// Direction, degrees from the reference direction.
         angle_deg: f64,
+        /// The reference direction, degrees from the x axis (default 0).
+        #[serde(default)]
+        reference_angle_deg: f64,
     },
     /// 3D: a planar convex or simple polygon, vertices in order (m).
     Polygon {
@@ -86,8 +89,9 @@ impl PreCrack {
                 center,
                 length,
                 angle_deg,
+                reference_angle_deg,
             } => {
-                if !finite(center) || !angle_deg.is_finite() {
+                if !finite(center) || !angle_deg.is_finite() || !reference_angle_deg.is_finite() {
                     Err("`center` and `angle_deg` must be finite".into())
                 } else if !(*length > 0.0 && length.is_finite()) {
                     Err(format!(
@@ -117,8 +121,9 @@ impl PreCrack {
                 center,
                 length,
                 angle_deg,
+                reference_angle_deg,
             } => {
-                let (s, c) = angle_deg.to_radians().sin_cos();
+                let (s, c) = (angle_deg + reference_angle_deg).to_radians().sin_cos();
                 let h = 0.5 * length;
                 Some((
                     [center[0] - h * c, center[1] - h * s],

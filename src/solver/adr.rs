@@ -292,3 +292,37 @@ impl<const D: usize> Adr<D> {
         }
     }
 }
+
+impl<const D: usize> Adr<D> {
+    /// Writes the relaxation state (fictitious masses, last forces, loads) to a
+    /// checkpoint. The masses must travel: they were built from the bonds intact when
+    /// the run started, not from those intact now.
+    pub fn save(&self, e: &mut crate::io::checkpoint::Encoder) {
+        for d in 0..D {
+            e.f64s(&self.lambda[d]);
+            e.f64s(&self.f_prev[d]);
+            e.f64s(&self.fext[d]);
+        }
+        e.f64(self.fnorm);
+    }
+
+    /// Reads what [`Self::save`] wrote.
+    pub fn restore(
+        &mut self,
+        d: &mut crate::io::checkpoint::Decoder,
+    ) -> Result<(), crate::io::checkpoint::CheckpointError> {
+        for k in 0..D {
+            let (l, f, x) = (d.f64s()?, d.f64s()?, d.f64s()?);
+            if l.len() != self.lambda[k].len() || f.len() != l.len() || x.len() != l.len() {
+                return Err(crate::io::checkpoint::CheckpointError(
+                    "the checkpoint's lattice differs from the case's".into(),
+                ));
+            }
+            self.lambda[k] = l;
+            self.f_prev[k] = f;
+            self.fext[k] = x;
+        }
+        self.fnorm = d.f64()?;
+        Ok(())
+    }
+}
