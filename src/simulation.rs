@@ -248,6 +248,46 @@ fn history_columns(observers: &[Observer], dim: usize) -> Vec<String> {
     c
 }
 
+/// The history columns of the observers at state `s`: per reaction observer the
+/// reaction (N) and the set's mean displacement (m) per axis, per probe its displacement.
+fn observer_values<const D: usize>(observers: &[Observer], s: &State<D>) -> Vec<f64> {
+    let mut row = Vec::new();
+    for o in observers {
+        match o {
+            Observer::Reaction { slots, .. } => {
+                row.extend(reaction(s, slots));
+                row.extend(
+                    (0..D).map(|d| {
+                        slots.iter().map(|&i| s.u[d][i]).sum::<f64>() / slots.len() as f64
+                    }),
+                );
+            }
+            Observer::Probe { slot, .. } => row.extend((0..D).map(|d| s.u[d][*slot])),
+        }
+    }
+    row
+}
+
+/// Writes the run's pictures and returns their names for the summary.
+fn pictures<const D: usize>(
+    opts: &RunOptions,
+    case: &Case,
+    model: &Model<D>,
+    u: &[Vec<f64>; D],
+    observers: &[Observer],
+    history: &Table,
+) -> Result<Json, RunError> {
+    let io = |e| RunError::Io(opts.out.clone(), e);
+    let mut names =
+        crate::io::pictures::fields(&opts.out, &case.name, model, u, None).map_err(io)?;
+    let series = load_displacement_series(observers, history);
+    if !series.is_empty() {
+        crate::io::pictures::load_displacement(&opts.out, &case.name, series).map_err(io)?;
+        names.push("load_displacement.png".into());
+    }
+    Ok(Json::Arr(names.into_iter().map(Json::Str).collect()))
+}
+
 /// Per reaction observer: (|reaction| along the axis of its largest peak, mean
 /// displacement of its set along that axis) over the history.
 fn load_displacement_series(
@@ -875,17 +915,7 @@ fn run_quasi_static<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Js
             broken as f64,
             model.damage().into_iter().fold(0.0, f64::max),
         ];
-        for o in &observers {
-            match o {
-                Observer::Reaction { slots, .. } => {
-                    row.extend(reaction(s, slots));
-                    row.extend((0..D).map(|d| {
-                        slots.iter().map(|&i| s.u[d][i]).sum::<f64>() / slots.len() as f64
-                    }));
-                }
-                Observer::Probe { slot, .. } => row.extend((0..D).map(|d| s.u[d][*slot])),
-            }
-        }
+        row.extend(observer_values(&observers, s));
         row.extend(watch.update(model, step, factor, broken));
         history.rows.push(row);
     };
@@ -1082,17 +1112,9 @@ fn run_quasi_static<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Js
     if let Some(c) = watch.summary(&model) {
         summary.set("crack", c);
     }
-    let mut pictures = crate::io::pictures::fields(&opts.out, &case.name, &model, &s.u, None)
-        .map_err(|e| RunError::Io(opts.out.clone(), e))?;
-    let series = load_displacement_series(&observers, &history);
-    if !series.is_empty() {
-        crate::io::pictures::load_displacement(&opts.out, &case.name, series)
-            .map_err(|e| RunError::Io(opts.out.clone(), e))?;
-        pictures.push("load_displacement.png".into());
-    }
     summary.set(
         "pictures",
-        Json::Arr(pictures.into_iter().map(Json::Str).collect()),
+        pictures(opts, case, &model, &s.u, &observers, &history)?,
     );
     summary.set("completed", !interrupted);
     summary.set("interrupted", interrupted);
@@ -1340,17 +1362,7 @@ fn run_explicit<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Json, 
             model.broken_bonds(initial_bonds) as f64,
             dmg,
         ];
-        for o in &observers {
-            match o {
-                Observer::Reaction { slots, .. } => {
-                    row.extend(reaction(s, slots));
-                    row.extend((0..D).map(|d| {
-                        slots.iter().map(|&i| s.u[d][i]).sum::<f64>() / slots.len() as f64
-                    }));
-                }
-                Observer::Probe { slot, .. } => row.extend((0..D).map(|d| s.u[d][*slot])),
-            }
-        }
+        row.extend(observer_values(&observers, s));
         row.extend(
             r.watch
                 .update(model, s.step, s.time, model.broken_bonds(initial_bonds)),
@@ -1469,17 +1481,9 @@ fn run_explicit<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Json, 
     }
     summary.set("completed", failure.is_none() && !interrupted);
     summary.set("interrupted", interrupted);
-    let mut pictures = crate::io::pictures::fields(&opts.out, &case.name, &model, &s.u, None)
-        .map_err(|e| RunError::Io(opts.out.clone(), e))?;
-    let series = load_displacement_series(&observers, &history);
-    if !series.is_empty() {
-        crate::io::pictures::load_displacement(&opts.out, &case.name, series)
-            .map_err(|e| RunError::Io(opts.out.clone(), e))?;
-        pictures.push("load_displacement.png".into());
-    }
     summary.set(
         "pictures",
-        Json::Arr(pictures.into_iter().map(Json::Str).collect()),
+        pictures(opts, case, &model, &s.u, &observers, &history)?,
     );
     write(
         &opts.out.join("summary.json"),

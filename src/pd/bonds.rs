@@ -235,51 +235,44 @@ impl<const D: usize> BondSystem<D> {
     /// so a PD–PD bond is counted once in all.
     pub fn energy(&self, u: &[Vec<f64>; D]) -> f64 {
         let mut total = 0.0;
-        for runs in &self.runs {
-            for &(a, b) in runs {
-                for i in a..b {
-                    for (k, o) in self.stencil.offsets.iter().enumerate() {
-                        if !self.state.intact(i, k) {
-                            continue;
-                        }
-                        let j = (i as isize + o.delta) as usize;
-                        let mut r2 = 0.0;
-                        for d in 0..D {
-                            let e = o.xi[d] + (u[d][j] - u[d][i]);
-                            r2 += e * e;
-                        }
-                        let s = r2.sqrt() * self.inv_len[k] - 1.0;
-                        total += 0.25 * self.coef_at(i, k) * s * s * o.length;
-                    }
+        for i in self.pd_slots() {
+            for (k, o) in self.stencil.offsets.iter().enumerate() {
+                if self.state.intact(i, k) {
+                    let s = self.stretch(u, i, k);
+                    total += 0.25 * self.coef_at(i, k) * s * s * o.length;
                 }
             }
         }
         total
     }
 
+    /// The PD points, in lattice order.
+    fn pd_slots(&self) -> impl Iterator<Item = usize> + '_ {
+        self.runs.iter().flatten().flat_map(|&(a, b)| a..b)
+    }
+
+    /// Stretch of bond `k` of slot `i` under `u` (the force loop computes the same
+    /// inline, vectorised).
+    #[inline]
+    fn stretch(&self, u: &[Vec<f64>; D], i: usize, k: usize) -> f64 {
+        let o = &self.stencil.offsets[k];
+        let j = (i as isize + o.delta) as usize;
+        let r2: f64 = (0..D)
+            .map(|d| (o.xi[d] + (u[d][j] - u[d][i])).powi(2))
+            .sum();
+        r2.sqrt() * self.inv_len[k] - 1.0
+    }
+
     /// Per slot: the largest stretch (–) over its intact bonds under `u` (0 for slots
     /// that are not PD points): where bonds will break first.
     pub fn max_stretch(&self, u: &[Vec<f64>; D]) -> Vec<f64> {
         let mut out = vec![0.0; self.state.slots];
-        for runs in &self.runs {
-            for &(a, b) in runs {
-                for i in a..b {
-                    let mut m = f64::NEG_INFINITY;
-                    for (k, o) in self.stencil.offsets.iter().enumerate() {
-                        if !self.state.intact(i, k) {
-                            continue;
-                        }
-                        let j = (i as isize + o.delta) as usize;
-                        let mut r2 = 0.0;
-                        for d in 0..D {
-                            let e = o.xi[d] + (u[d][j] - u[d][i]);
-                            r2 += e * e;
-                        }
-                        m = m.max(r2.sqrt() * self.inv_len[k] - 1.0);
-                    }
-                    out[i] = if m.is_finite() { m } else { 0.0 };
-                }
-            }
+        for i in self.pd_slots() {
+            let m = (0..self.stencil.len())
+                .filter(|&k| self.state.intact(i, k))
+                .map(|k| self.stretch(u, i, k))
+                .fold(f64::NEG_INFINITY, f64::max);
+            out[i] = if m.is_finite() { m } else { 0.0 };
         }
         out
     }
