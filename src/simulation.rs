@@ -107,9 +107,9 @@ pub fn check(case: &Case) -> Result<Json, crate::InputError> {
     }
 }
 
-/// Bond evaluations per second assumed for run-time estimates (2 cores, measured in
-/// docs/performance.md, rounded down).
-const ESTIMATE_BOND_EVALS_PER_S: f64 = 3.0e8;
+/// Bond evaluations per second assumed for run-time estimates: the 2D two-thread median
+/// of docs/performance.md (7e8) rounded down, since small models and 3D run slower.
+const ESTIMATE_BOND_EVALS_PER_S: f64 = 5.0e8;
 
 fn plan<const D: usize>(case: &Case, model: &Model<D>) -> Result<(f64, u64), crate::InputError> {
     let limit = model.stable_time_step().limit();
