@@ -31,7 +31,7 @@ pub(crate) fn row_slices<'a, T>(
     planes: &mut [&'a mut [T]],
     row_len: usize,
 ) -> Vec<Vec<&'a mut [T]>> {
-    let rows = planes.first().map_or(0, |p| p.len() / row_len);
+    let rows = planes.first().map_or(0, |p| p.len().div_ceil(row_len));
     let mut out: Vec<Vec<&'a mut [T]>> = (0..rows)
         .map(|_| Vec::with_capacity(planes.len()))
         .collect();
@@ -53,10 +53,16 @@ impl<const D: usize> BondSystem<D> {
         let row_len = self.row_len;
         let slots = self.state.slots;
         let planes = self.state.planes;
+        // Sweep groups of whole rows, at least one block long: in 3D a padded row is
+        // only ~60 slots, too short a loop to amortise each offset's set-up. Within a
+        // group the sweep covers its first to its last PD point; halo and FEM slots in
+        // between have no bond bits, so they add exact zeros.
+        let group = BLOCK.div_ceil(row_len).max(1);
+        let group_len = group * row_len;
         let mut fp: Vec<&mut [f64]> = f.iter_mut().map(|v| v.as_mut_slice()).collect();
-        let f_rows = row_slices(&mut fp, row_len);
+        let f_rows = row_slices(&mut fp, group_len);
         let mut wp: Vec<&mut [u64]> = self.state.words.chunks_mut(slots).collect();
-        let w_rows = row_slices(&mut wp, row_len);
+        let w_rows = row_slices(&mut wp, group_len);
         let ctx = Ctx {
             sys_coef: &self.coef,
             inv_len: &self.inv_len,
@@ -72,19 +78,24 @@ impl<const D: usize> BondSystem<D> {
             .into_par_iter()
             .zip(w_rows.into_par_iter())
             .enumerate()
-            .map(|(r, (mut fr, mut wr))| {
+            .map(|(g, (mut fr, mut wr))| {
                 for plane in fr.iter_mut() {
                     plane.fill(0.0);
                 }
-                let base = r * row_len;
+                let base = g * group_len;
+                let rows = &runs[g * group..((g + 1) * group).min(runs.len())];
+                let (Some(a), Some(b)) = (
+                    rows.iter().flatten().map(|r| r.0).min(),
+                    rows.iter().flatten().map(|r| r.1).max(),
+                ) else {
+                    return 0;
+                };
                 let mut broken = 0;
-                for &(a, b) in &runs[r] {
-                    let mut lo = a;
-                    while lo < b {
-                        let hi = (lo + BLOCK).min(b);
-                        broken += sweep(&ctx, lo, hi, base, &mut fr, &mut wr);
-                        lo = hi;
-                    }
+                let mut lo = a;
+                while lo < b {
+                    let hi = (lo + BLOCK).min(b);
+                    broken += sweep(&ctx, lo, hi, base, &mut fr, &mut wr);
+                    lo = hi;
                 }
                 broken
             })
