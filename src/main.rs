@@ -116,6 +116,17 @@ fn load_text(case: &Path, sets: &[String]) -> Result<(Case, String), String> {
     }
 }
 
+/// The case, its text (overrides merged) and the checkpoint interval of a run.
+#[allow(clippy::type_complexity)]
+fn prepare(
+    case: &Path,
+    sets: &[String],
+    every: Option<&str>,
+) -> Result<(Case, String, Option<pdfem::simulation::Checkpointing>), String> {
+    let (c, text) = load_text(case, sets)?;
+    Ok((c, text, checkpointing(every)?))
+}
+
 fn checkpointing(s: Option<&str>) -> Result<Option<pdfem::simulation::Checkpointing>, String> {
     use pdfem::simulation::Checkpointing;
     let Some(s) = s else { return Ok(None) };
@@ -182,15 +193,8 @@ fn main() -> ExitCode {
             checkpoint_every,
         } => {
             threads(t);
-            let (c, text) = match load_text(&case, &sets) {
-                Ok(c) => c,
-                Err(e) => {
-                    eprintln!("{e}");
-                    return ExitCode::from(2);
-                }
-            };
-            let checkpoint = match checkpointing(checkpoint_every.as_deref()) {
-                Ok(c) => c,
+            let (c, text, checkpoint) = match prepare(&case, &sets, checkpoint_every.as_deref()) {
+                Ok(p) => p,
                 Err(e) => {
                     eprintln!("{e}");
                     return ExitCode::from(2);
@@ -214,17 +218,11 @@ fn main() -> ExitCode {
         } => {
             threads(t);
             let case_path = dir.join("case.toml");
-            let (c, text) = match load_text(&case_path, &[]) {
-                Ok(c) => c,
+            let (c, text, checkpoint) = match prepare(&case_path, &[], checkpoint_every.as_deref())
+            {
+                Ok(p) => p,
                 Err(e) => {
                     eprintln!("cannot resume from {}: {e}", dir.display());
-                    return ExitCode::from(2);
-                }
-            };
-            let checkpoint = match checkpointing(checkpoint_every.as_deref()) {
-                Ok(c) => c,
-                Err(e) => {
-                    eprintln!("{e}");
                     return ExitCode::from(2);
                 }
             };

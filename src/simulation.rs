@@ -935,12 +935,7 @@ fn run_quasi_static<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Js
         e.u64(totals.0);
         e.u64(totals.1);
         e.u64(totals.2 as u64);
-        for d in 0..D {
-            e.f64s(&s.u[d]);
-            e.f64s(&s.v[d]);
-            e.f64s(&s.f_int[d]);
-        }
-        e.u64s(&model.bonds.state.words);
+        put_state(&mut e, model, s, false);
         adr.save(&mut e);
         put_rows(&mut e, history);
         put_tracker(&mut e, watch);
@@ -963,23 +958,7 @@ fn run_quasi_static<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Js
                     ));
                 }
                 let (done, iters, capped, conv) = (d.u64()?, d.u64()?, d.u64()?, d.u64()? == 1);
-                for k in 0..D {
-                    s.u[k] = d.f64s()?;
-                    s.v[k] = d.f64s()?;
-                    s.f_int[k] = d.f64s()?;
-                    if s.u[k].len() != model.slots() {
-                        return Err(CheckpointError(
-                            "the checkpoint's lattice differs from the case's".into(),
-                        ));
-                    }
-                }
-                let words = d.u64s()?;
-                if words.len() != model.bonds.state.words.len() {
-                    return Err(CheckpointError(
-                        "the checkpoint's bonds differ from the case's".into(),
-                    ));
-                }
-                model.bonds.state.words = words;
+                get_state(d, model, s, false)?;
                 adr.restore(d)?;
                 Ok((done, iters, capped, conv))
             };
@@ -1141,6 +1120,56 @@ struct ExplicitRun<const D: usize> {
     snaps: Snapshots,
 }
 
+/// The kinematic state (u, v, f_int and, for explicit runs, f_ext) and the bond words.
+fn put_state<const D: usize>(
+    e: &mut crate::io::checkpoint::Encoder,
+    model: &Model<D>,
+    s: &State<D>,
+    f_ext: bool,
+) {
+    for d in 0..D {
+        e.f64s(&s.u[d]);
+        e.f64s(&s.v[d]);
+        e.f64s(&s.f_int[d]);
+        if f_ext {
+            e.f64s(&s.f_ext[d]);
+        }
+    }
+    e.u64s(&model.bonds.state.words);
+}
+
+/// Reads what [`put_state`] wrote, checking it fits the case's lattice and bonds.
+fn get_state<const D: usize>(
+    d: &mut crate::io::checkpoint::Decoder,
+    model: &mut Model<D>,
+    s: &mut State<D>,
+    f_ext: bool,
+) -> Result<(), crate::io::checkpoint::CheckpointError> {
+    use crate::io::checkpoint::CheckpointError;
+    let slots = model.slots();
+    for k in 0..D {
+        s.u[k] = d.f64s()?;
+        s.v[k] = d.f64s()?;
+        s.f_int[k] = d.f64s()?;
+        if f_ext {
+            s.f_ext[k] = d.f64s()?;
+        }
+        if s.u[k].len() != slots || s.v[k].len() != slots || s.f_int[k].len() != slots {
+            return Err(CheckpointError(
+                "the checkpoint's lattice differs from the case's".into(),
+            ));
+        }
+    }
+    let words = d.u64s()?;
+    if words.len() != model.bonds.state.words.len() {
+        return Err(CheckpointError(
+            "the checkpoint's bonds differ from the case's".into(),
+        ));
+    }
+    model.bonds.state.words = words;
+    Ok(())
+}
+
 fn put_rows(e: &mut crate::io::checkpoint::Encoder, t: &Table) {
     e.u64(t.rows.len() as u64);
     for row in &t.rows {
@@ -1228,13 +1257,7 @@ fn encode_checkpoint<const D: usize>(hash: u64, model: &Model<D>, r: &ExplicitRu
     e.u64(D as u64);
     e.u64(r.s.step);
     e.f64(r.s.time);
-    for d in 0..D {
-        e.f64s(&r.s.u[d]);
-        e.f64s(&r.s.v[d]);
-        e.f64s(&r.s.f_int[d]);
-        e.f64s(&r.s.f_ext[d]);
-    }
-    e.u64s(&model.bonds.state.words);
+    put_state(&mut e, model, &r.s, true);
     e.f64(r.work.work);
     e.f64(r.work.last_power);
     put_rows(&mut e, &r.history);
@@ -1262,25 +1285,7 @@ fn decode_checkpoint<const D: usize>(
     }
     r.s.step = d.u64()?;
     r.s.time = d.f64()?;
-    let slots = model.slots();
-    for k in 0..D {
-        r.s.u[k] = d.f64s()?;
-        r.s.v[k] = d.f64s()?;
-        r.s.f_int[k] = d.f64s()?;
-        r.s.f_ext[k] = d.f64s()?;
-        if r.s.u[k].len() != slots || r.s.v[k].len() != slots || r.s.f_int[k].len() != slots {
-            return Err(CheckpointError(
-                "the checkpoint's lattice differs from the case's".into(),
-            ));
-        }
-    }
-    let words = d.u64s()?;
-    if words.len() != model.bonds.state.words.len() {
-        return Err(CheckpointError(
-            "the checkpoint's bonds differ from the case's".into(),
-        ));
-    }
-    model.bonds.state.words = words;
+    get_state(&mut d, model, &mut r.s, true)?;
     r.work.work = d.f64()?;
     r.work.last_power = d.f64()?;
     get_rows(&mut d, &mut r.history)?;
