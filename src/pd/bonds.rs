@@ -112,6 +112,8 @@ pub struct BondSystem<const D: usize> {
     /// Optional per-bond factor on `coef` (the surface correction of a pure-PD model),
     /// offset-major: entry `k · slots + i`. `None` for the usual uniform bonds.
     pub bond_scale: Option<Vec<f64>>,
+    /// How the force loop splits the stencil and the lattice (derived, not state).
+    pub(crate) plan: super::force::SweepPlan,
 }
 
 impl<const D: usize> BondSystem<D> {
@@ -163,7 +165,9 @@ impl<const D: usize> BondSystem<D> {
                 }
             }
         }
+        let plan = super::force::SweepPlan::new(grid, &st, spec.present, spec.is_pd);
         let mut sys = Self {
+            plan,
             stencil: st,
             coef,
             inv_len,

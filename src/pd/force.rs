@@ -12,19 +12,127 @@
 //! compute the same stretch to the bit (IEEE arithmetic is symmetric under negation),
 //! so they break it in the same step without talking to each other.
 //!
-//! Layout and loop order are chosen for speed (docs/performance.md): it is a gather
-//! loop (each node sums its own bonds, so threads never write the same memory and the
-//! sum order is fixed: bitwise the same result for any thread count), parallel over
-//! lattice rows, and inside a row the offsets are the outer loop and consecutive nodes
-//! the inner one, so the inner loop streams contiguous memory and vectorises. It is
-//! compiled for AVX-512 and AVX2 as well as the baseline and picked at run time; no
-//! FMA contraction happens in any of them, so all three give identical bits.
+//! Layout and loop order are chosen for speed (docs/performance.md). Each PD–PD bond
+//! across rows is evaluated once, at its earlier end in lattice order, and its force is
+//! applied to both ends (Newton's third law halves the arithmetic). Bonds along a row
+//! are evaluated from both ends instead: a vector of consecutive nodes would otherwise
+//! write the vector it reads. Threads never write the same memory and the sum order
+//! is fixed by the lattice alone, so the result is bitwise the same for any thread
+//! count: the lattice is cut into slabs of rows at least one horizon thick, the even
+//! slabs are swept in parallel, then the odd ones; a slab's bonds reach no further
+//! than the next slab. Inside a slab the offsets are the outer loop and consecutive
+//! nodes the inner one, so the inner loop streams contiguous memory and vectorises. It
+//! is compiled for AVX-512 and AVX2 as well as the baseline and picked at run time.
 
 use super::BondSystem;
+use crate::lattice::{Grid, Offset, Stencil};
 use rayon::prelude::*;
+
+/// Set to run the portable loop even where AVX-512 is there, process-wide: the tests
+/// compare the two loops with a reference sum.
+#[doc(hidden)]
+pub static PORTABLE_ONLY: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
 
 /// Nodes per block of the inner loop: the block's forces and bond words stay in L1.
 const BLOCK: usize = 256;
+
+/// Smallest slab (slots): enough work per parallel task to amortise its scheduling.
+const MIN_SLAB: usize = 4096;
+
+/// What the inner loop does with one offset: evaluate at the earlier end of each bond
+/// and apply to both ends, the later end written as the loop goes.
+const SCATTER: u8 = 1;
+/// The same, for an offset along the row: the later ends are written after the loop,
+/// because a vector of them overlaps the vector of earlier ends that the loop reads.
+const SCATTER_ROW: u8 = 3;
+/// Evaluate only the bonds whose other end is not a PD point.
+const BEHIND: u8 = 2;
+
+/// How the force loop splits the stencil and the lattice; derived from the lattice and
+/// the node kinds, which never change during a run.
+#[derive(Clone, Debug)]
+pub(crate) struct SweepPlan {
+    /// Forward offsets along the row: evaluated once, applied to both ends.
+    along: Vec<usize>,
+    /// Forward offsets into later rows: evaluated once, applied to both ends.
+    ahead: Vec<usize>,
+    /// Backward offsets: evaluated only where the earlier end is not a PD point (an
+    /// FEM node evaluates no bonds, so nobody else applies them).
+    behind: Vec<usize>,
+    /// Per offset: the opposite offset.
+    pub(crate) opposite: Vec<usize>,
+    /// Per slot: 1 for a PD point, else 0; 8 bytes of zeros at the end for vector loads.
+    pd: Vec<u8>,
+    /// Per row: whether a PD point in it has a bond to a non-PD node in an earlier row.
+    behind_rows: Vec<bool>,
+    /// Rows per group, the unit the sweep walks in.
+    group: usize,
+    /// Slots per slab: whole groups, at least the longest reach into later rows.
+    slab: usize,
+}
+
+impl SweepPlan {
+    /// The plan for `stencil` on `grid`, with `present` and `is_pd` per slot.
+    pub(crate) fn new<const D: usize>(
+        grid: &Grid<D>,
+        stencil: &Stencil<D>,
+        present: &[bool],
+        is_pd: &[bool],
+    ) -> Self {
+        let offsets = &stencil.offsets;
+        let row_len = grid.row_len();
+        let along_row = |o: &Offset<D>| o.cell[1..].iter().all(|&c| c == 0);
+        let opposite = offsets
+            .iter()
+            .map(|o| {
+                offsets
+                    .iter()
+                    .position(|p| (0..D).all(|d| p.cell[d] == -o.cell[d]))
+                    .expect("a stencil holds the opposite of each offset")
+            })
+            .collect();
+        let pick = |f: &dyn Fn(&Offset<D>) -> bool| -> Vec<usize> {
+            (0..offsets.len()).filter(|&k| f(&offsets[k])).collect()
+        };
+        let along = pick(&|o| along_row(o) && o.delta > 0);
+        let ahead = pick(&|o| !along_row(o) && o.delta > 0);
+        let behind = pick(&|o| o.delta < 0);
+        let mut pd: Vec<u8> = is_pd.iter().map(|&b| b as u8).collect();
+        pd.extend([0; 8]);
+        let rows = grid.slots() / row_len;
+        let any_other = present.iter().zip(is_pd).any(|(&p, &q)| p && !q);
+        let behind_rows = (0..rows)
+            .map(|r| {
+                any_other
+                    && (r * row_len..(r + 1) * row_len).any(|i| {
+                        is_pd[i]
+                            && behind.iter().any(|&k| {
+                                let j = (i as isize + offsets[k].delta) as usize;
+                                present[j] && !is_pd[j]
+                            })
+                    })
+            })
+            .collect();
+        let group = BLOCK.div_ceil(row_len).max(1);
+        let group_len = group * row_len;
+        let reach = ahead
+            .iter()
+            .map(|&k| offsets[k].delta as usize)
+            .max()
+            .unwrap_or(0);
+        let slab = reach.max(MIN_SLAB).div_ceil(group_len) * group_len;
+        Self {
+            along,
+            ahead,
+            behind,
+            opposite,
+            pd,
+            behind_rows,
+            group,
+            slab,
+        }
+    }
+}
 
 /// Splits `planes` (each `slots` long) into rows of `row_len`: `out[r][p]`.
 pub(crate) fn row_slices<'a, T>(
@@ -47,59 +155,92 @@ pub(crate) fn row_slices<'a, T>(
 impl<const D: usize> BondSystem<D> {
     /// Writes the bond forces on every PD point to `f` (N), for displacements `u` (m),
     /// breaking the bonds that exceed their critical stretch; every other entry of `f`
-    /// is set to zero (each row is cleared by the thread that sweeps it, which saves a
-    /// pass over memory). Returns the number of (node, offset) bonds broken.
+    /// is set to zero (each slab is cleared by the thread that sweeps it first, which
+    /// saves a pass over memory). Returns the number of (node, offset) bonds broken.
     pub fn set_forces(&mut self, u: &[Vec<f64>; D], f: &mut [Vec<f64>; D]) -> u64 {
-        let row_len = self.row_len;
         let slots = self.state.slots;
-        let planes = self.state.planes;
-        // Sweep groups of whole rows, at least one block long: in 3D a padded row is
-        // only ~60 slots, too short a loop to amortise each offset's set-up. Within a
-        // group the sweep covers its first to its last PD point; halo and FEM slots in
-        // between have no bond bits, so they add exact zeros.
-        let group = BLOCK.div_ceil(row_len).max(1);
-        let group_len = group * row_len;
-        let mut fp: Vec<&mut [f64]> = f.iter_mut().map(|v| v.as_mut_slice()).collect();
-        let f_rows = row_slices(&mut fp, group_len);
-        let mut wp: Vec<&mut [u64]> = self.state.words.chunks_mut(slots).collect();
-        let w_rows = row_slices(&mut wp, group_len);
+        let plan = &self.plan;
+        let (slab, group) = (plan.slab, plan.group);
+        let group_len = group * self.row_len;
         let ctx = Ctx {
             sys_coef: &self.coef,
             inv_len: &self.inv_len,
             offsets: &self.stencil.offsets,
             s_crit: &self.s_crit,
             u,
-            planes,
+            plan,
             scale: self.bond_scale.as_deref(),
             slots,
         };
         let runs = &self.runs;
-        f_rows
-            .into_par_iter()
-            .zip(w_rows.into_par_iter())
-            .enumerate()
-            .map(|(g, (mut fr, mut wr))| {
-                for plane in fr.iter_mut() {
-                    plane.fill(0.0);
-                }
-                let base = g * group_len;
-                let rows = &runs[g * group..((g + 1) * group).min(runs.len())];
-                let (Some(a), Some(b)) = (
-                    rows.iter().flatten().map(|r| r.0).min(),
-                    rows.iter().flatten().map(|r| r.1).max(),
-                ) else {
-                    return 0;
-                };
-                let mut broken = 0;
-                let mut lo = a;
-                while lo < b {
-                    let hi = (lo + BLOCK).min(b);
-                    broken += sweep(&ctx, lo, hi, base, &mut fr, &mut wr);
-                    lo = hi;
-                }
-                broken
-            })
-            .sum()
+        let mut broken = 0;
+        let mut ahead_breaks = Vec::new();
+        // Phase 0 sweeps the even slabs, phase 1 the odd ones; a task owns its slab and
+        // the next one, which is all its bonds reach.
+        for phase in 0..2 {
+            let off = (phase * slab).min(slots);
+            let mut fp: Vec<&mut [f64]> = f.iter_mut().map(|v| &mut v[off..]).collect();
+            let f_pairs = row_slices(&mut fp, 2 * slab);
+            let mut wp: Vec<&mut [u64]> = self
+                .state
+                .words
+                .chunks_mut(slots)
+                .map(|p| &mut p[off..])
+                .collect();
+            let w_pairs = row_slices(&mut wp, 2 * slab);
+            let out: Vec<(u64, Vec<(usize, usize)>)> = f_pairs
+                .into_par_iter()
+                .zip(w_pairs.into_par_iter())
+                .enumerate()
+                .map(|(c, (mut fr, mut wr))| {
+                    if phase == 0 {
+                        for plane in fr.iter_mut() {
+                            plane.fill(0.0);
+                        }
+                    }
+                    let base = off + c * 2 * slab;
+                    let end = (base + slab).min(slots);
+                    let (mut n, mut rec) = (0, Vec::new());
+                    for g in (base / group_len)..end.div_ceil(group_len) {
+                        let rows = g * group..((g + 1) * group).min(runs.len());
+                        let (Some(a), Some(b)) = (
+                            runs[rows.clone()].iter().flatten().map(|r| r.0).min(),
+                            runs[rows.clone()].iter().flatten().map(|r| r.1).max(),
+                        ) else {
+                            continue;
+                        };
+                        let behind = plan.behind_rows[rows].iter().any(|&x| x);
+                        let mut lo = a;
+                        while lo < b {
+                            let hi = (lo + BLOCK).min(b);
+                            let blk = Block {
+                                lo,
+                                hi,
+                                base,
+                                behind,
+                            };
+                            n += sweep(&ctx, blk, &mut fr, &mut wr, &mut rec);
+                            lo = hi;
+                        }
+                    }
+                    (n, rec)
+                })
+                .collect();
+            for (n, rec) in out {
+                broken += n;
+                ahead_breaks.extend(rec);
+            }
+        }
+        // A bond broken at its earlier end: clear it at the later end too.
+        for (i, k) in ahead_breaks {
+            let j = (i as isize + self.stencil.offsets[k].delta) as usize;
+            let kb = self.plan.opposite[k];
+            if self.state.intact(j, kb) {
+                self.state.set(j, kb, false);
+                broken += 1;
+            }
+        }
+        broken
     }
 
     /// Adds the *linearised* bond forces `−K u` (N) about the reference configuration,
@@ -150,119 +291,192 @@ impl<const D: usize> BondSystem<D> {
 struct Ctx<'a, const D: usize> {
     sys_coef: &'a [f64],
     inv_len: &'a [f64],
-    offsets: &'a [crate::lattice::Offset<D>],
+    offsets: &'a [Offset<D>],
     s_crit: &'a [f64],
     u: &'a [Vec<f64>; D],
-    planes: usize,
+    plan: &'a SweepPlan,
     scale: Option<&'a [f64]>,
     slots: usize,
 }
 
-fn sweep<const D: usize>(
-    ctx: &Ctx<'_, D>,
+/// A block `[lo, hi)` of slots within one group of rows; `base` is the first slot of
+/// the force and word chunks the block's task owns; `behind` says whether the group
+/// has bonds to non-PD nodes in earlier rows.
+#[derive(Clone, Copy)]
+struct Block {
     lo: usize,
     hi: usize,
     base: usize,
+    behind: bool,
+}
+
+/// Breaks found at the earlier end of a bond: (slot, offset).
+type Breaks = Vec<(usize, usize)>;
+
+fn sweep<const D: usize>(
+    ctx: &Ctx<'_, D>,
+    b: Block,
     f: &mut [&mut [f64]],
     w: &mut [&mut [u64]],
+    rec: &mut Breaks,
 ) -> u64 {
     #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx512f") {
+    if !PORTABLE_ONLY.load(std::sync::atomic::Ordering::Relaxed) {
+        if std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx512bw")
+            && std::arch::is_x86_feature_detected!("avx512vl")
+            && std::arch::is_x86_feature_detected!("fma")
+        {
             // SAFETY: the CPU supports the features the function was compiled for.
-            return unsafe { sweep_avx512(ctx, lo, hi, base, f, w) };
+            return unsafe { sweep_avx512(ctx, b, f, w, rec) };
         }
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: as above.
-            return unsafe { sweep_avx2(ctx, lo, hi, base, f, w) };
+            return unsafe { sweep_avx2(ctx, b, f, w, rec) };
         }
     }
-    sweep_body(ctx, lo, hi, base, f, w)
+    sweep_body(ctx, b, f, w, rec)
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx512dq,avx512vl,avx2")]
+#[target_feature(enable = "avx512f,avx512dq,avx512bw,avx512vl,avx2,fma,popcnt")]
 unsafe fn sweep_avx512<const D: usize>(
     ctx: &Ctx<'_, D>,
-    lo: usize,
-    hi: usize,
-    base: usize,
+    b: Block,
     f: &mut [&mut [f64]],
     w: &mut [&mut [u64]],
+    rec: &mut Breaks,
 ) -> u64 {
-    let n = hi - lo;
-    let (l0, l1) = (lo - base, hi - base);
-    let mut broken = 0u64;
-    let mut fb: [&mut [f64]; D] = {
-        let mut it = f.iter_mut();
-        std::array::from_fn(|_| &mut it.next().expect("one force plane per axis")[l0..l1])
-    };
-    for plane in 0..ctx.planes {
-        let words = &mut w[plane][l0..l1];
-        let k0 = plane * 64;
-        let k1 = (k0 + 64).min(ctx.offsets.len());
-        for k in k0..k1 {
-            let o = &ctx.offsets[k];
-            let j0 = (lo as isize + o.delta) as usize;
-            let scale = ctx
-                .scale
-                .map(|sc| &sc[k * ctx.slots + lo..k * ctx.slots + hi]);
-            // SAFETY: every slice below is `n` long (j0 + n stays inside the padded
-            // grid: the halo is wider than the stencil); the CPU has AVX-512F.
-            broken += unsafe {
-                avx512::bond_loop::<D>(
-                    &o.xi,
-                    ctx.sys_coef[k],
-                    ctx.inv_len[k],
-                    (k - k0) as u32,
-                    std::array::from_fn(|d| &ctx.u[d][lo..hi]),
-                    std::array::from_fn(|d| &ctx.u[d][j0..j0 + n]),
-                    &ctx.s_crit[lo..hi],
-                    &ctx.s_crit[j0..j0 + n],
-                    scale,
-                    words,
-                    &mut fb,
-                )
-            };
+    let fp: [*mut f64; D] = std::array::from_fn(|d| f[d].as_mut_ptr());
+    let flen = f.iter().map(|p| p.len()).min().unwrap_or(0);
+    let mut broken = 0;
+    let plan = ctx.plan;
+    // SAFETY (all three loops): see `offset_avx512`.
+    for &k in &plan.along {
+        broken += unsafe { offset_avx512::<D, SCATTER_ROW>(ctx, k, b, fp, flen, w, rec) };
+    }
+    for &k in &plan.ahead {
+        broken += unsafe { offset_avx512::<D, SCATTER>(ctx, k, b, fp, flen, w, rec) };
+    }
+    if b.behind {
+        for &k in &plan.behind {
+            broken += unsafe { offset_avx512::<D, BEHIND>(ctx, k, b, fp, flen, w, rec) };
         }
     }
     broken
 }
 
+/// One offset `k` over block `b`.
+///
+/// # Safety
+/// The CPU has AVX-512 F/DQ/BW/VL. `fp[d]` points at `flen` forces starting at slot
+/// `b.base`; the block and, for a scatter, its neighbours `b.lo + δ_k .. b.hi + δ_k`
+/// lie inside them (a slab is at least as thick as the longest reach, and a task owns
+/// two slabs). The neighbours of every block slot lie inside the padded grid.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512dq,avx512bw,avx512vl,avx2,fma,popcnt")]
+unsafe fn offset_avx512<const D: usize, const MODE: u8>(
+    ctx: &Ctx<'_, D>,
+    k: usize,
+    b: Block,
+    fp: [*mut f64; D],
+    flen: usize,
+    w: &mut [&mut [u64]],
+    rec: &mut Breaks,
+) -> u64 {
+    let n = b.hi - b.lo;
+    let o = &ctx.offsets[k];
+    let j0 = (b.lo as isize + o.delta) as usize;
+    let li = b.lo - b.base;
+    let words = &mut w[k / 64][li..li + n];
+    let scale = ctx
+        .scale
+        .map(|sc| sc[k * ctx.slots + b.lo..k * ctx.slots + b.hi].as_ptr());
+    let fj: [*mut f64; D] = if MODE != BEHIND {
+        assert!(j0 - b.base + n <= flen, "a slab reaches past its neighbour");
+        std::array::from_fn(|d| unsafe { fp[d].add(j0 - b.base) })
+    } else {
+        [std::ptr::null_mut(); D]
+    };
+    let lane = avx512::Lane {
+        xi: o.xi,
+        coef: ctx.sys_coef[k],
+        inv_len: ctx.inv_len[k],
+        bit: (k % 64) as u32,
+        ui: std::array::from_fn(|d| ctx.u[d][b.lo..b.hi].as_ptr()),
+        uj: std::array::from_fn(|d| ctx.u[d][j0..j0 + n].as_ptr()),
+        si: ctx.s_crit[b.lo..b.hi].as_ptr(),
+        sj: ctx.s_crit[j0..j0 + n].as_ptr(),
+        pdj: ctx.plan.pd[j0..j0 + n + 8].as_ptr(),
+        scale,
+        fi: std::array::from_fn(|d| unsafe { fp[d].add(li) }),
+        fj,
+    };
+    if MODE == SCATTER_ROW {
+        let mut ce = [[0.0f64; BLOCK]; D];
+        let tmp: [*mut f64; D] = std::array::from_fn(|d| ce[d].as_mut_ptr());
+        let lane = avx512::Lane { fj: tmp, ..lane };
+        // SAFETY: every pointer above covers `n` entries (`pdj` n + 8); `ce` was
+        // zeroed, so the loop's `ce −= c e` leaves `−c e` there.
+        let broken = unsafe { avx512::bond_loop::<D, SCATTER>(&lane, words, rec, b.lo, k) };
+        for d in 0..D {
+            // SAFETY: the later ends `j0 .. j0 + n` lie in the task's chunk (asserted).
+            let fjd = unsafe { std::slice::from_raw_parts_mut(fj[d], n) };
+            for (x, c) in fjd.iter_mut().zip(&ce[d][..n]) {
+                *x += c;
+            }
+        }
+        return broken;
+    }
+    // SAFETY: every pointer above covers `n` entries (`pdj` n + 8).
+    unsafe { avx512::bond_loop::<D, MODE>(&lane, words, rec, b.lo, k) }
+}
+
 /// The AVX-512 inner loop. Instead of `sqrt` and a division it takes
 /// `y ≈ 1/√r²` from `vrsqrt14pd` and two Newton steps (relative error below one ulp),
 /// then `r = r² y`, `s = r/|ξ| − 1` and the force factor `coef · s · y`. The divider
-/// is the bottleneck of the portable loop; this one has none. Both ends of a bond
-/// still compute the same stretch to the bit (`r²` is the same for `e` and `−e`),
-/// and every thread runs the same instructions, so results stay independent of the
-/// thread count; they differ from the portable loop's in the last bits.
+/// is the bottleneck of the portable loop; this one has none. Every thread runs the
+/// same instructions, so results stay independent of the thread count; they differ
+/// from the portable loop's in the last bits.
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
+    use super::{Breaks, BEHIND, SCATTER};
     use std::arch::x86_64::*;
 
-    #[target_feature(enable = "avx512f,avx512dq")]
-    #[allow(clippy::too_many_arguments)]
-    pub(super) unsafe fn bond_loop<const D: usize>(
-        xi: &[f64; D],
-        coef: f64,
-        inv_len: f64,
-        bit: u32,
-        ui: [&[f64]; D],
-        uj: [&[f64]; D],
-        si: &[f64],
-        sj: &[f64],
-        scale: Option<&[f64]>,
+    /// One offset's constants and the block's pointers (each `n` entries long).
+    pub(super) struct Lane<const D: usize> {
+        pub xi: [f64; D],
+        pub coef: f64,
+        pub inv_len: f64,
+        pub bit: u32,
+        pub ui: [*const f64; D],
+        pub uj: [*const f64; D],
+        pub si: *const f64,
+        pub sj: *const f64,
+        pub pdj: *const u8,
+        pub scale: Option<*const f64>,
+        pub fi: [*mut f64; D],
+        pub fj: [*mut f64; D],
+    }
+
+    /// # Safety
+    /// AVX-512 F/DQ/BW/VL; the pointers of `l` are valid for `words.len()` entries.
+    #[target_feature(enable = "avx512f,avx512dq,avx512bw,avx512vl,fma,popcnt")]
+    pub(super) unsafe fn bond_loop<const D: usize, const MODE: u8>(
+        l: &Lane<D>,
         words: &mut [u64],
-        f: &mut [&mut [f64]; D],
+        rec: &mut Breaks,
+        lo: usize,
+        k: usize,
     ) -> u64 {
         let n = words.len();
-        let vxi: [__m512d; D] = std::array::from_fn(|d| _mm512_set1_pd(xi[d]));
-        let vcoef = _mm512_set1_pd(coef);
-        let vinv = _mm512_set1_pd(inv_len);
+        let vxi: [__m512d; D] = std::array::from_fn(|d| _mm512_set1_pd(l.xi[d]));
+        let vcoef = _mm512_set1_pd(l.coef);
+        let vinv = _mm512_set1_pd(l.inv_len);
         let one = _mm512_set1_pd(1.0);
         let half = _mm512_set1_pd(0.5);
         let three_halves = _mm512_set1_pd(1.5);
-        let vbit = _mm512_set1_epi64((1u64 << bit) as i64);
+        let vbit = _mm512_set1_epi64((1u64 << l.bit) as i64);
         let mut broken = 0u64;
         let mut i = 0;
         while i < n {
@@ -271,41 +485,75 @@ mod avx512 {
             } else {
                 ((1u32 << (n - i)) - 1) as __mmask8
             };
+            let wp = unsafe { words.as_mut_ptr().add(i) } as *mut i64;
+            let wv = unsafe { _mm512_maskz_loadu_epi64(m, wp) };
+            let mut alive = _mm512_mask_test_epi64_mask(m, wv, vbit);
+            let pj: __mmask8 = {
+                let b = unsafe { _mm_loadl_epi64(l.pdj.add(i) as *const __m128i) };
+                (_mm_test_epi8_mask(b, b) as u8) & m
+            };
+            if MODE == BEHIND {
+                alive &= !pj;
+            }
+            if alive == 0 {
+                i += 8;
+                continue;
+            }
             let mut e: [__m512d; D] = [_mm512_setzero_pd(); D];
             let mut r2 = _mm512_setzero_pd();
             for d in 0..D {
-                let a = _mm512_maskz_loadu_pd(m, uj[d].as_ptr().add(i));
-                let b = _mm512_maskz_loadu_pd(m, ui[d].as_ptr().add(i));
+                let a = unsafe { _mm512_maskz_loadu_pd(m, l.uj[d].add(i)) };
+                let b = unsafe { _mm512_maskz_loadu_pd(m, l.ui[d].add(i)) };
                 e[d] = _mm512_add_pd(vxi[d], _mm512_sub_pd(a, b));
-                r2 = _mm512_add_pd(r2, _mm512_mul_pd(e[d], e[d]));
+                r2 = _mm512_fmadd_pd(e[d], e[d], r2);
             }
-            let mut y = _mm512_rsqrt14_pd(r2);
+            let mut y = _mm512_maskz_rsqrt14_pd(alive, r2);
+            let hr2 = _mm512_mul_pd(half, r2);
             for _ in 0..2 {
                 // y ← y (3/2 − ½ r² y²)
-                let t = _mm512_mul_pd(_mm512_mul_pd(half, r2), _mm512_mul_pd(y, y));
-                y = _mm512_mul_pd(y, _mm512_sub_pd(three_halves, t));
+                let t = _mm512_fnmadd_pd(hr2, _mm512_mul_pd(y, y), three_halves);
+                y = _mm512_mul_pd(y, t);
             }
             let r = _mm512_mul_pd(r2, y);
-            let s = _mm512_sub_pd(_mm512_mul_pd(r, vinv), one);
-            let wv = _mm512_maskz_loadu_epi64(m, words.as_ptr().add(i) as *const i64);
-            let alive = _mm512_mask_test_epi64_mask(m, wv, vbit);
-            let crit = _mm512_max_pd(
-                _mm512_maskz_loadu_pd(m, si.as_ptr().add(i)),
-                _mm512_maskz_loadu_pd(m, sj.as_ptr().add(i)),
-            );
+            let s = _mm512_fmsub_pd(r, vinv, one);
+            let crit = unsafe {
+                _mm512_max_pd(
+                    _mm512_maskz_loadu_pd(m, l.si.add(i)),
+                    _mm512_maskz_loadu_pd(m, l.sj.add(i)),
+                )
+            };
             let breaks = _mm512_mask_cmp_pd_mask::<_CMP_GT_OQ>(alive, s, crit);
-            let wv = _mm512_mask_andnot_epi64(wv, breaks, vbit, wv);
-            _mm512_mask_storeu_epi64(words.as_mut_ptr().add(i) as *mut i64, m, wv);
-            broken += breaks.count_ones() as u64;
+            if breaks != 0 {
+                let wv = _mm512_mask_andnot_epi64(wv, breaks, vbit, wv);
+                unsafe { _mm512_mask_storeu_epi64(wp, m, wv) };
+                broken += breaks.count_ones() as u64;
+                if MODE == SCATTER {
+                    let mut bits = breaks;
+                    while bits != 0 {
+                        rec.push((lo + i + bits.trailing_zeros() as usize, k));
+                        bits &= bits - 1;
+                    }
+                }
+            }
             let keep = alive & !breaks;
             let mut c = _mm512_maskz_mul_pd(keep, _mm512_mul_pd(vcoef, s), y);
-            if let Some(sc) = scale {
-                c = _mm512_mul_pd(c, _mm512_maskz_loadu_pd(m, sc.as_ptr().add(i)));
+            if let Some(sc) = l.scale {
+                c = _mm512_mul_pd(c, unsafe { _mm512_maskz_loadu_pd(keep, sc.add(i)) });
             }
             for d in 0..D {
-                let p = f[d].as_mut_ptr().add(i);
-                let acc = _mm512_add_pd(_mm512_maskz_loadu_pd(m, p), _mm512_mul_pd(c, e[d]));
-                _mm512_mask_storeu_pd(p, m, acc);
+                unsafe {
+                    let p = l.fi[d].add(i);
+                    let acc = _mm512_fmadd_pd(c, e[d], _mm512_maskz_loadu_pd(keep, p));
+                    _mm512_mask_storeu_pd(p, keep, acc);
+                }
+                if MODE == SCATTER {
+                    let sm = keep & pj;
+                    unsafe {
+                        let p = l.fj[d].add(i);
+                        let acc = _mm512_fnmadd_pd(c, e[d], _mm512_maskz_loadu_pd(sm, p));
+                        _mm512_mask_storeu_pd(p, sm, acc);
+                    }
+                }
             }
             i += 8;
         }
@@ -317,70 +565,106 @@ mod avx512 {
 #[target_feature(enable = "avx2")]
 unsafe fn sweep_avx2<const D: usize>(
     ctx: &Ctx<'_, D>,
-    lo: usize,
-    hi: usize,
-    base: usize,
+    b: Block,
     f: &mut [&mut [f64]],
     w: &mut [&mut [u64]],
+    rec: &mut Breaks,
 ) -> u64 {
-    sweep_body(ctx, lo, hi, base, f, w)
+    sweep_body(ctx, b, f, w, rec)
 }
 
-/// One block `[lo, hi)` of consecutive PD points in one row.
+/// The portable sweep of one block: the same three passes as the AVX-512 one.
 #[inline(always)]
 fn sweep_body<const D: usize>(
     ctx: &Ctx<'_, D>,
-    lo: usize,
-    hi: usize,
-    base: usize,
+    b: Block,
     f: &mut [&mut [f64]],
     w: &mut [&mut [u64]],
+    rec: &mut Breaks,
 ) -> u64 {
-    let n = hi - lo;
-    let (l0, l1) = (lo - base, hi - base);
-    let si = &ctx.s_crit[lo..hi];
-    let mut broken = 0u64;
-    let mut fb: [&mut [f64]; D] = {
-        let mut it = f.iter_mut();
-        std::array::from_fn(|_| &mut it.next().expect("one force plane per axis")[l0..l1])
-    };
-    let ui: [&[f64]; D] = std::array::from_fn(|d| &ctx.u[d][lo..hi]);
-    for plane in 0..ctx.planes {
-        let words = &mut w[plane][l0..l1];
-        let k0 = plane * 64;
-        let k1 = (k0 + 64).min(ctx.offsets.len());
-        for k in k0..k1 {
-            let o = &ctx.offsets[k];
-            let bit = (k - k0) as u32;
-            let coef = ctx.sys_coef[k];
-            let inv_len = ctx.inv_len[k];
-            let j0 = (lo as isize + o.delta) as usize;
-            let uj: [&[f64]; D] = std::array::from_fn(|d| &ctx.u[d][j0..j0 + n]);
-            let sj = &ctx.s_crit[j0..j0 + n];
-            broken += match ctx.scale {
-                None => bond_loop::<D, _>(
-                    &o.xi, coef, inv_len, bit, &ui, &uj, si, sj, words, &mut fb, Uniform,
-                ),
-                Some(sc) => {
-                    let row = &sc[k * ctx.slots + lo..k * ctx.slots + hi];
-                    bond_loop::<D, _>(
-                        &o.xi,
-                        coef,
-                        inv_len,
-                        bit,
-                        &ui,
-                        &uj,
-                        si,
-                        sj,
-                        words,
-                        &mut fb,
-                        PerBond(row),
-                    )
-                }
-            };
+    let plan = ctx.plan;
+    let mut broken = 0;
+    for &k in &plan.along {
+        broken += offset_portable::<D, SCATTER_ROW>(ctx, k, b, f, w, rec);
+    }
+    for &k in &plan.ahead {
+        broken += offset_portable::<D, SCATTER>(ctx, k, b, f, w, rec);
+    }
+    if b.behind {
+        for &k in &plan.behind {
+            broken += offset_portable::<D, BEHIND>(ctx, k, b, f, w, rec);
         }
     }
     broken
+}
+
+#[inline(always)]
+fn offset_portable<const D: usize, const MODE: u8>(
+    ctx: &Ctx<'_, D>,
+    k: usize,
+    b: Block,
+    f: &mut [&mut [f64]],
+    w: &mut [&mut [u64]],
+    rec: &mut Breaks,
+) -> u64 {
+    let n = b.hi - b.lo;
+    let o = &ctx.offsets[k];
+    let j0 = (b.lo as isize + o.delta) as usize;
+    let li = b.lo - b.base;
+    let words = &mut w[k / 64][li..li + n];
+    let ui: [&[f64]; D] = std::array::from_fn(|d| &ctx.u[d][b.lo..b.hi]);
+    let uj: [&[f64]; D] = std::array::from_fn(|d| &ctx.u[d][j0..j0 + n]);
+    let lane = Portable {
+        xi: &o.xi,
+        coef: ctx.sys_coef[k],
+        inv_len: ctx.inv_len[k],
+        bit: (k % 64) as u32,
+        ui: &ui,
+        uj: &uj,
+        si: &ctx.s_crit[b.lo..b.hi],
+        sj: &ctx.s_crit[j0..j0 + n],
+        pdj: &ctx.plan.pd[j0..j0 + n],
+    };
+    // Forces of the kept bonds, for the scatter to the later ends.
+    let mut ce = [[0.0f64; BLOCK]; D];
+    let broken = {
+        let mut fi: [&mut [f64]; D] = {
+            let mut it = f.iter_mut();
+            std::array::from_fn(|_| &mut it.next().expect("one force plane per axis")[li..li + n])
+        };
+        let at = (b.lo, k);
+        match ctx.scale {
+            None => bond_loop::<D, _, MODE>(&lane, words, &mut fi, &mut ce, rec, at, Uniform),
+            Some(sc) => {
+                let row = &sc[k * ctx.slots + b.lo..k * ctx.slots + b.hi];
+                bond_loop::<D, _, MODE>(&lane, words, &mut fi, &mut ce, rec, at, PerBond(row))
+            }
+        }
+    };
+    if MODE != BEHIND {
+        let lj = j0 - b.base;
+        for (d, fd) in f.iter_mut().enumerate().take(D) {
+            for ((x, &c), &p) in fd[lj..lj + n].iter_mut().zip(&ce[d][..n]).zip(lane.pdj) {
+                if p != 0 {
+                    *x -= c;
+                }
+            }
+        }
+    }
+    broken
+}
+
+/// One offset's constants and the block's slices (each `n` long).
+struct Portable<'a, const D: usize> {
+    xi: &'a [f64; D],
+    coef: f64,
+    inv_len: f64,
+    bit: u32,
+    ui: &'a [&'a [f64]; D],
+    uj: &'a [&'a [f64]; D],
+    si: &'a [f64],
+    sj: &'a [f64],
+    pdj: &'a [u8],
 }
 
 /// Per-bond factor on the micromodulus, resolved at compile time so the uniform case
@@ -409,54 +693,60 @@ impl BondScale for PerBond<'_> {
     }
 }
 
-/// The innermost loop: one offset, `n` consecutive nodes. Branch-free so that it
-/// vectorises across nodes.
+/// The portable innermost loop: one offset, `n` consecutive nodes; adds the kept
+/// bonds' forces to `f` and, for a scatter, leaves them in `ce` for the later ends.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn bond_loop<const D: usize, S: BondScale>(
-    xi: &[f64; D],
-    coef: f64,
-    inv_len: f64,
-    bit: u32,
-    ui: &[&[f64]; D],
-    uj: &[&[f64]; D],
-    si: &[f64],
-    sj: &[f64],
+fn bond_loop<const D: usize, S: BondScale, const MODE: u8>(
+    l: &Portable<'_, D>,
     words: &mut [u64],
     f: &mut [&mut [f64]; D],
+    ce: &mut [[f64; BLOCK]; D],
+    rec: &mut Breaks,
+    (lo, k): (usize, usize),
     scale: S,
 ) -> u64 {
     let n = words.len();
-    let si = &si[..n];
-    let sj = &sj[..n];
-    let ui: [&[f64]; D] = std::array::from_fn(|d| &ui[d][..n]);
-    let uj: [&[f64]; D] = std::array::from_fn(|d| &uj[d][..n]);
+    let si = &l.si[..n];
+    let sj = &l.sj[..n];
+    let pdj = &l.pdj[..n];
+    let ui: [&[f64]; D] = std::array::from_fn(|d| &l.ui[d][..n]);
+    let uj: [&[f64]; D] = std::array::from_fn(|d| &l.uj[d][..n]);
     let mut broken = 0u64;
     for d in 0..D {
-        assert!(f[d].len() >= n);
+        assert!(f[d].len() >= n && ce[d].len() >= n);
     }
     for i in 0..n {
         let mut e = [0.0f64; D];
         let mut r2 = 0.0;
         for d in 0..D {
-            e[d] = xi[d] + (uj[d][i] - ui[d][i]);
+            e[d] = l.xi[d] + (uj[d][i] - ui[d][i]);
             r2 += e[d] * e[d];
         }
         let r = r2.sqrt();
-        let s = r * inv_len - 1.0;
+        let s = r * l.inv_len - 1.0;
         let word = words[i];
-        let alive = (word >> bit) & 1 == 1;
+        let mut alive = (word >> l.bit) & 1 == 1;
+        if MODE == BEHIND {
+            alive &= pdj[i] == 0;
+        }
         let crit = if si[i] > sj[i] { si[i] } else { sj[i] };
         let breaks = alive & (s > crit);
-        words[i] = word & !((breaks as u64) << bit);
+        words[i] = word & !((breaks as u64) << l.bit);
         broken += breaks as u64;
+        if MODE != BEHIND && breaks {
+            rec.push((lo + i, k));
+        }
         let c = if alive & !breaks {
-            coef * scale.at(i) * s / r
+            l.coef * scale.at(i) * s / r
         } else {
             0.0
         };
         for d in 0..D {
-            f[d][i] += c * e[d];
+            let x = c * e[d];
+            f[d][i] += x;
+            if MODE != BEHIND {
+                ce[d][i] = x;
+            }
         }
     }
     broken

@@ -116,22 +116,31 @@ impl<const D: usize> Explicit<D> {
                 .enumerate()
                 .map(|(c, (uc, vc))| {
                     let o = c * CHUNK;
-                    // x·0 is 0 for finite x and NaN otherwise: one sum flags any.
-                    let mut probe = 0.0;
-                    for (k, vk) in vc.iter_mut().enumerate() {
-                        let i = o + k;
-                        if !cm[i] {
-                            let f = if fe.is_empty() { fi[i] } else { fi[i] + fe[i] };
-                            *vk += h * (f * inv_m - alpha * *vk);
+                    let n = vc.len();
+                    let (fi, cm) = (&fi[o..o + n], &cm[o..o + n]);
+                    // Branch-free (a select, not a skip) so that it vectorises; the
+                    // finiteness flag is an AND, which needs no reassociation.
+                    let mut finite = true;
+                    if fe.is_empty() {
+                        for ((vk, &f), &fixed) in vc.iter_mut().zip(fi).zip(cm) {
+                            let kicked = *vk + h * (f * inv_m - alpha * *vk);
+                            *vk = if fixed { *vk } else { kicked };
+                            finite &= vk.is_finite();
                         }
-                        probe += *vk * 0.0;
+                    } else {
+                        let fe = &fe[o..o + n];
+                        for (((vk, &f), &g), &fixed) in vc.iter_mut().zip(fi).zip(fe).zip(cm) {
+                            let kicked = *vk + h * ((f + g) * inv_m - alpha * *vk);
+                            *vk = if fixed { *vk } else { kicked };
+                            finite &= vk.is_finite();
+                        }
                     }
                     if drift {
                         for (x, y) in uc.iter_mut().zip(vc.iter()) {
                             *x += dt * y;
                         }
                     }
-                    probe == 0.0
+                    finite
                 })
                 .reduce(|| true, |a, b| a & b);
         }
