@@ -418,7 +418,7 @@ unsafe fn offset_avx512<const D: usize, const MODE: u8>(
         let lane = avx512::Lane { fj: tmp, ..lane };
         // SAFETY: every pointer above covers `n` entries (`pdj` n + 8); `ce` was
         // zeroed, so the loop's `ce −= c e` leaves `−c e` there.
-        let broken = unsafe { avx512::bond_loop::<D, SCATTER>(&lane, words, rec, b.lo, k) };
+        let broken = unsafe { avx512::bond_loop::<D, SCATTER>(&lane, words) };
         for d in 0..D {
             // SAFETY: the later ends `j0 .. j0 + n` lie in the task's chunk (asserted).
             let fjd = unsafe { std::slice::from_raw_parts_mut(fj[d], n) };
@@ -426,10 +426,45 @@ unsafe fn offset_avx512<const D: usize, const MODE: u8>(
                 *x += c;
             }
         }
+        if broken > 0 {
+            record_breaks(ctx, k, b, w, rec);
+        }
         return broken;
     }
     // SAFETY: every pointer above covers `n` entries (`pdj` n + 8).
-    unsafe { avx512::bond_loop::<D, MODE>(&lane, words, rec, b.lo, k) }
+    let broken = unsafe { avx512::bond_loop::<D, MODE>(&lane, words) };
+    if MODE == SCATTER && broken > 0 {
+        record_breaks(ctx, k, b, w, rec);
+    }
+    broken
+}
+
+/// Records the bonds of offset `k` in block `b` that the loop has just broken at their
+/// earlier end: those still intact at their later end. Called only when the
+/// loop broke some, so that the vector loop itself makes no calls (every vector
+/// register would be spilled around one).
+#[cold]
+fn record_breaks<const D: usize>(
+    ctx: &Ctx<'_, D>,
+    k: usize,
+    b: Block,
+    w: &[&mut [u64]],
+    rec: &mut Breaks,
+) {
+    let delta = ctx.offsets[k].delta;
+    let kb = ctx.plan.opposite[k];
+    for i in b.lo..b.hi {
+        let j = (i as isize + delta) as usize;
+        // Both ends PD points: the block also spans FEM and halo slots, which have no
+        // bits of their own.
+        if ctx.plan.pd[i] != 0
+            && ctx.plan.pd[j] != 0
+            && (w[k / 64][i - b.base] >> (k % 64)) & 1 == 0
+            && (w[kb / 64][j - b.base] >> (kb % 64)) & 1 == 1
+        {
+            rec.push((i, k));
+        }
+    }
 }
 
 /// The AVX-512 inner loop. Instead of `sqrt` and a division it takes
@@ -440,7 +475,7 @@ unsafe fn offset_avx512<const D: usize, const MODE: u8>(
 /// from the portable loop's in the last bits.
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
-    use super::{Breaks, BEHIND, SCATTER};
+    use super::{BEHIND, SCATTER};
     use std::arch::x86_64::*;
 
     /// One offset's constants and the block's pointers (each `n` entries long).
@@ -465,11 +500,9 @@ mod avx512 {
     pub(super) unsafe fn bond_loop<const D: usize, const MODE: u8>(
         l: &Lane<D>,
         words: &mut [u64],
-        rec: &mut Breaks,
-        lo: usize,
-        k: usize,
     ) -> u64 {
         let n = words.len();
+        let (ui, uj, si, sj, pdj, fi, fj) = (l.ui, l.uj, l.si, l.sj, l.pdj, l.fi, l.fj);
         let vxi: [__m512d; D] = std::array::from_fn(|d| _mm512_set1_pd(l.xi[d]));
         let vcoef = _mm512_set1_pd(l.coef);
         let vinv = _mm512_set1_pd(l.inv_len);
@@ -489,7 +522,7 @@ mod avx512 {
             let wv = unsafe { _mm512_maskz_loadu_epi64(m, wp) };
             let mut alive = _mm512_mask_test_epi64_mask(m, wv, vbit);
             let pj: __mmask8 = {
-                let b = unsafe { _mm_loadl_epi64(l.pdj.add(i) as *const __m128i) };
+                let b = unsafe { _mm_loadl_epi64(pdj.add(i) as *const __m128i) };
                 (_mm_test_epi8_mask(b, b) as u8) & m
             };
             if MODE == BEHIND {
@@ -502,8 +535,8 @@ mod avx512 {
             let mut e: [__m512d; D] = [_mm512_setzero_pd(); D];
             let mut r2 = _mm512_setzero_pd();
             for d in 0..D {
-                let a = unsafe { _mm512_maskz_loadu_pd(m, l.uj[d].add(i)) };
-                let b = unsafe { _mm512_maskz_loadu_pd(m, l.ui[d].add(i)) };
+                let a = unsafe { _mm512_maskz_loadu_pd(m, uj[d].add(i)) };
+                let b = unsafe { _mm512_maskz_loadu_pd(m, ui[d].add(i)) };
                 e[d] = _mm512_add_pd(vxi[d], _mm512_sub_pd(a, b));
                 r2 = _mm512_fmadd_pd(e[d], e[d], r2);
             }
@@ -518,8 +551,8 @@ mod avx512 {
             let s = _mm512_fmsub_pd(r, vinv, one);
             let crit = unsafe {
                 _mm512_max_pd(
-                    _mm512_maskz_loadu_pd(m, l.si.add(i)),
-                    _mm512_maskz_loadu_pd(m, l.sj.add(i)),
+                    _mm512_maskz_loadu_pd(m, si.add(i)),
+                    _mm512_maskz_loadu_pd(m, sj.add(i)),
                 )
             };
             let breaks = _mm512_mask_cmp_pd_mask::<_CMP_GT_OQ>(alive, s, crit);
@@ -527,13 +560,6 @@ mod avx512 {
                 let wv = _mm512_mask_andnot_epi64(wv, breaks, vbit, wv);
                 unsafe { _mm512_mask_storeu_epi64(wp, m, wv) };
                 broken += breaks.count_ones() as u64;
-                if MODE == SCATTER {
-                    let mut bits = breaks;
-                    while bits != 0 {
-                        rec.push((lo + i + bits.trailing_zeros() as usize, k));
-                        bits &= bits - 1;
-                    }
-                }
             }
             let keep = alive & !breaks;
             let mut c = _mm512_maskz_mul_pd(keep, _mm512_mul_pd(vcoef, s), y);
@@ -542,14 +568,14 @@ mod avx512 {
             }
             for d in 0..D {
                 unsafe {
-                    let p = l.fi[d].add(i);
+                    let p = fi[d].add(i);
                     let acc = _mm512_fmadd_pd(c, e[d], _mm512_maskz_loadu_pd(keep, p));
                     _mm512_mask_storeu_pd(p, keep, acc);
                 }
                 if MODE == SCATTER {
                     let sm = keep & pj;
                     unsafe {
-                        let p = l.fj[d].add(i);
+                        let p = fj[d].add(i);
                         let acc = _mm512_fnmadd_pd(c, e[d], _mm512_maskz_loadu_pd(sm, p));
                         _mm512_mask_storeu_pd(p, sm, acc);
                     }
@@ -632,15 +658,17 @@ fn offset_portable<const D: usize, const MODE: u8>(
             let mut it = f.iter_mut();
             std::array::from_fn(|_| &mut it.next().expect("one force plane per axis")[li..li + n])
         };
-        let at = (b.lo, k);
         match ctx.scale {
-            None => bond_loop::<D, _, MODE>(&lane, words, &mut fi, &mut ce, rec, at, Uniform),
+            None => bond_loop::<D, _, MODE>(&lane, words, &mut fi, &mut ce, Uniform),
             Some(sc) => {
                 let row = &sc[k * ctx.slots + b.lo..k * ctx.slots + b.hi];
-                bond_loop::<D, _, MODE>(&lane, words, &mut fi, &mut ce, rec, at, PerBond(row))
+                bond_loop::<D, _, MODE>(&lane, words, &mut fi, &mut ce, PerBond(row))
             }
         }
     };
+    if MODE != BEHIND && broken > 0 {
+        record_breaks(ctx, k, b, w, rec);
+    }
     if MODE != BEHIND {
         let lj = j0 - b.base;
         for (d, fd) in f.iter_mut().enumerate().take(D) {
@@ -701,8 +729,6 @@ fn bond_loop<const D: usize, S: BondScale, const MODE: u8>(
     words: &mut [u64],
     f: &mut [&mut [f64]; D],
     ce: &mut [[f64; BLOCK]; D],
-    rec: &mut Breaks,
-    (lo, k): (usize, usize),
     scale: S,
 ) -> u64 {
     let n = words.len();
@@ -733,9 +759,6 @@ fn bond_loop<const D: usize, S: BondScale, const MODE: u8>(
         let breaks = alive & (s > crit);
         words[i] = word & !((breaks as u64) << l.bit);
         broken += breaks as u64;
-        if MODE != BEHIND && breaks {
-            rec.push((lo + i, k));
-        }
         let c = if alive & !breaks {
             l.coef * scale.at(i) * s / r
         } else {
