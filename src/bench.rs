@@ -1,7 +1,7 @@
 //! `pdfem bench`: the bond loop on a square or cubic lattice, counted the way LAMMPS
 //! counts it (points × bonds per point × steps / wall time).
 
-use crate::bc::Loading;
+use crate::bc::{Constraint, Loading, Prescribed, Ramp};
 use crate::coupling::{FemLayout, Model, ModelSpec};
 use crate::geometry::Shape;
 use crate::material::{Fracture, Kernel, Material, Setting};
@@ -95,14 +95,39 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> BenchResult {
     let dt = 0.8 * model.stable_time_step().limit();
     let mut s = State::<D>::at_rest(model.slots());
     // A uniform stretching along the last axis (LAMMPS's load=stretch): strain grows
-    // at `rate` until bonds near s0 start to fail within the timed steps.
+    // at `rate` until bonds near s0 start to fail within the timed steps. The end
+    // layers (one horizon thick) are grips that keep their velocity, so that release
+    // waves from free ends do not unload the block before it breaks.
     let s0 = model.critical_stretch;
     let rate = 1.2 * s0 / (dt * spec.steps as f64);
+    let (mut low, mut high) = (Vec::new(), Vec::new());
     for i in model.nodes().collect::<Vec<_>>() {
-        let x = model.grid.position(i);
-        s.v[D - 1][i] = rate * (x[D - 1] - 0.5 * side);
+        let z = model.grid.position(i)[D - 1];
+        s.v[D - 1][i] = rate * (z - 0.5 * side);
+        if z < 3.0 * dx {
+            low.push(i);
+        } else if z > side - 3.0 * dx {
+            high.push(i);
+        }
     }
-    let solver = Explicit::new(&model, dt, Loading::default());
+    let grip = |slots: Vec<usize>, sign: f64| Constraint {
+        slots,
+        axis: D - 1,
+        kind: Prescribed::Velocity,
+        value: sign * rate * 0.5 * side,
+        ramp: Ramp::Constant,
+    };
+    for &i in &low {
+        s.v[D - 1][i] = -rate * 0.5 * side;
+    }
+    for &i in &high {
+        s.v[D - 1][i] = rate * 0.5 * side;
+    }
+    let loading = Loading {
+        constraints: vec![grip(low, -1.0), grip(high, 1.0)],
+        loads: vec![],
+    };
+    let solver = Explicit::new(&model, dt, loading);
     let mut walls = Vec::new();
     let mut broken = 0;
     // `repeat = 0`: one timed run on the model itself, no copy, for memory figures.
