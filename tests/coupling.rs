@@ -611,3 +611,150 @@ fn calibrated_models_have_the_classical_expansion_energy() {
         check::<3>(kernel);
     }
 }
+
+/// Largest |a − b| over the nodes, relative to the largest |b|.
+fn max_rel_diff<const D: usize>(m: &Model<D>, a: &[Vec<f64>; D], b: &[Vec<f64>; D]) -> f64 {
+    let (mut num, mut den) = (0.0f64, 0.0f64);
+    for i in m.nodes() {
+        for d in 0..D {
+            num = num.max((a[d][i] - b[d][i]).abs());
+            den = den.max(b[d][i].abs());
+        }
+    }
+    num / den
+}
+
+/// The Krylov path (BiCGSTAB with the multigrid V-cycle) against the direct solve, on
+/// the coupled plate at three sizes, the pure-PD plate, the plate with a hole under
+/// prescribed edge displacements, and the coupled 3D block. Multigrid's point is that
+/// its iteration count does not grow with the lattice: 50² to 200² may add at most 5.
+/// At a relative residual of 1e-11 the solutions must agree to 1e-8 (the condition
+/// number of these stiffness matrices is below 1e3 per decade of residual here; the
+/// measured differences are ~1e-10).
+#[test]
+fn krylov_multigrid_matches_direct_with_size_independent_iterations() {
+    let mut its = Vec::new();
+    for (side, dx) in [(50, "0.02"), (100, "0.01"), (200, "0.005")] {
+        let case = example(
+            "examples/plate_tension.toml",
+            &[
+                &format!("lattice.spacing={dx}"),
+                &format!(
+                    "sets.left={{type=\"box\", min=[-0.5,-0.5], max=[{},0.5]}}",
+                    -0.5 + 1.0 / side as f64
+                ),
+                &format!(
+                    "sets.right={{type=\"box\", min=[{},-0.5], max=[0.5,0.5]}}",
+                    0.5 - 1.0 / side as f64
+                ),
+            ],
+        );
+        let su = setup::<2>(&case).unwrap();
+        let k = solve(&su.model, &su.loading, Method::Krylov, 1e-11).unwrap();
+        // The coupled plate reproduces uniaxial tension exactly (direct solve: 1e-10),
+        // so the exact field stands in for the direct solution at every size.
+        let (p, e, nu) = (200e6, 200e9, 1.0 / 3.0);
+        let exact: [Vec<f64>; 2] = std::array::from_fn(|d| {
+            (0..su.model.slots())
+                .map(|i| {
+                    let x = su.model.grid.position(i);
+                    if d == 0 {
+                        p * x[0] / e
+                    } else {
+                        -nu * p * x[1] / e
+                    }
+                })
+                .collect()
+        });
+        let diff = max_rel_diff(&su.model, &k.u, &exact);
+        println!(
+            "coupled plate {side}²: {} unknowns, {} iterations, {:.3} s, residual {:.1e}, |u − u_exact|/|u| {diff:.1e}",
+            k.unknowns, k.iterations, k.wall_s, k.relative_residual
+        );
+        assert!(
+            k.relative_residual < 1e-10 && diff < 1e-8,
+            "{side}²: {diff:e}"
+        );
+        its.push(k.iterations);
+    }
+    assert!(
+        its[2] <= its[0] + 5 && its[2] <= 30,
+        "iterations grow with the lattice: {its:?}"
+    );
+    // The hole plate, held in x at the bottom so that it cannot slide.
+    let hole = std::fs::read_to_string("examples/hole_plate.toml").unwrap()
+        + "\n[[bc]]\nset = \"bottom\"\naxis = \"x\"\nkind = \"displacement\"\nvalue = 0.0\n";
+    let sets = [
+        "bc.0.value=1e-5".to_string(),
+        "bc.1.value=-1e-5".to_string(),
+    ];
+    for (path, case) in [
+        (
+            "examples/plate_tension_pd.toml",
+            example("examples/plate_tension_pd.toml", &[]),
+        ),
+        (
+            "hole plate",
+            pdfem::case::apply_overrides(&hole, "hole_plate.toml", &sets).unwrap(),
+        ),
+    ] {
+        let su = setup::<2>(&case).unwrap();
+        let k = solve(&su.model, &su.loading, Method::Krylov, 1e-11).unwrap();
+        let d = solve(&su.model, &su.loading, Method::Direct, 1e-12).unwrap();
+        let diff = max_rel_diff(&su.model, &k.u, &d.u);
+        println!("{path}: {} iterations, |Δu|/|u| {diff:.1e}", k.iterations);
+        assert!(k.iterations <= 30 && diff < 1e-8, "{path}: {diff:e}");
+    }
+    let case = example(
+        "examples/plate_tension.toml",
+        &[
+            "model.setting=\"3d\"",
+            "lattice.spacing=0.01",
+            "geometry.body={type=\"box\", min=[-0.1,-0.1,-0.1], max=[0.1,0.1,0.1]}",
+            "sets.left={type=\"box\", min=[-0.1,-0.1,-0.1], max=[-0.09,0.1,0.1]}",
+            "sets.right={type=\"box\", min=[0.09,-0.1,-0.1], max=[0.1,0.1,0.1]}",
+            "load.0.traction=[-200.0e6, 0.0, 0.0]",
+            "load.1.traction=[200.0e6, 0.0, 0.0]",
+            "reference.origin=[0.0, 0.0, 0.0]",
+            "material.poisson_ratio=0.25",
+        ],
+    );
+    let su = setup::<3>(&case).unwrap();
+    let k = solve(&su.model, &su.loading, Method::Krylov, 1e-11).unwrap();
+    let d = solve(&su.model, &su.loading, Method::Direct, 1e-12).unwrap();
+    let diff = max_rel_diff(&su.model, &k.u, &d.u);
+    println!(
+        "3D block: {} unknowns, {} iterations, |Δu|/|u| {diff:.1e}",
+        k.unknowns, k.iterations
+    );
+    assert!(k.iterations <= 30 && diff < 1e-8, "3D: {diff:e}");
+}
+
+/// A plate pulled in y and held in y only can still slide in x: the solver pins that
+/// one free rigid motion (and no more), and both solvers then agree.
+#[test]
+fn static_solve_pins_exactly_the_rigid_motions_the_constraints_leave_free() {
+    let case = example(
+        "examples/hole_plate.toml",
+        &["bc.0.value=1e-5", "bc.1.value=-1e-5"],
+    );
+    let su = setup::<2>(&case).unwrap();
+    let d = solve(&su.model, &su.loading, Method::Direct, 1e-12).unwrap();
+    let k = solve(&su.model, &su.loading, Method::Krylov, 1e-11).unwrap();
+    assert_eq!((d.pinned, k.pinned), (1, 1));
+    assert!(!d.rigid_modes_removed);
+    let diff = max_rel_diff(&su.model, &k.u, &d.u);
+    println!(
+        "held in y only: 1 pin, residuals {:.1e} / {:.1e}, |Δu|/|u| {diff:.1e}",
+        d.relative_residual, k.relative_residual
+    );
+    assert!(diff < 1e-8);
+    // The free-body plate of example 1 needs all three.
+    let su = setup::<2>(&example("examples/plate_tension.toml", &[])).unwrap();
+    assert_eq!(
+        solve(&su.model, &su.loading, Method::Krylov, 1e-10)
+            .unwrap()
+            .pinned,
+        3
+    );
+}

@@ -4,6 +4,7 @@
 pub mod adr;
 pub mod explicit;
 pub mod linalg;
+pub mod multigrid;
 pub mod state;
 pub mod statics;
 

@@ -10,6 +10,7 @@
 //! translation and rotation, as the exact solution of a free body has.
 
 use super::linalg::{dot, solve_dense};
+use super::multigrid::{Multigrid, Operator};
 use crate::bc::{Loading, Prescribed};
 use crate::coupling::{Model, NodeKind};
 use rayon::prelude::*;
@@ -46,6 +47,9 @@ pub struct StaticSolution<const D: usize> {
     pub relative_residual: f64,
     /// Whether rigid-body modes were pinned and removed.
     pub rigid_modes_removed: bool,
+    /// Components pinned to zero because the constraints leave rigid motions free
+    /// (all of them for a pure-traction problem; e.g. one for a plate held in y only).
+    pub pinned: usize,
     /// Wall time (s).
     pub wall_s: f64,
 }
@@ -276,6 +280,141 @@ fn rigid_pins<const D: usize>(model: &Model<D>) -> Vec<(usize, usize)> {
     pins
 }
 
+/// The pins that stop the rigid motions which `loading`'s displacement constraints leave
+/// free: from the candidates of [`rigid_pins`], each one that constrains a still-free
+/// combination of rigid modes (the rank of the constrained modes' Gram matrix grows).
+/// Empty when the constraints already hold the body.
+fn unconstrained_pins<const D: usize>(
+    model: &Model<D>,
+    loading: &Loading<D>,
+) -> Vec<(usize, usize)> {
+    let modes = RigidModes::new(model);
+    let nm = modes.count();
+    let mut g = vec![0.0; nm * nm];
+    let add = |g: &mut Vec<f64>, i: usize, d: usize| {
+        let x = model.grid.position(i);
+        let row: Vec<f64> = (0..nm).map(|m| modes.eval(&x, m)[d]).collect();
+        for a in 0..nm {
+            for b in 0..nm {
+                g[a * nm + b] += row[a] * row[b];
+            }
+        }
+    };
+    for c in &loading.constraints {
+        for &i in &c.slots {
+            add(&mut g, i, c.axis);
+        }
+    }
+    let mut rank = gram_rank(&g, nm);
+    let mut pins = Vec::new();
+    for (i, d) in rigid_pins(model) {
+        if rank == nm {
+            break;
+        }
+        let mut trial = g.clone();
+        add(&mut trial, i, d);
+        let r = gram_rank(&trial, nm);
+        if r > rank {
+            g = trial;
+            rank = r;
+            pins.push((i, d));
+        }
+    }
+    pins
+}
+
+/// Rank of a symmetric positive semidefinite `n × n` matrix by pivoted Cholesky, with
+/// pivots below 1e-9 of the largest diagonal counted as zero.
+fn gram_rank(g: &[f64], n: usize) -> usize {
+    let mut a = g.to_vec();
+    let scale = (0..n).map(|i| a[i * n + i]).fold(0.0f64, f64::max);
+    if scale == 0.0 {
+        return 0;
+    }
+    let mut used = vec![false; n];
+    let mut rank = 0;
+    loop {
+        let Some(p) = (0..n)
+            .filter(|&i| !used[i])
+            .max_by(|&i, &j| a[i * n + i].total_cmp(&a[j * n + j]))
+        else {
+            return rank;
+        };
+        let piv = a[p * n + p];
+        if piv <= 1e-9 * scale {
+            return rank;
+        }
+        used[p] = true;
+        rank += 1;
+        let col: Vec<f64> = (0..n).map(|i| a[i * n + p]).collect();
+        for i in 0..n {
+            for j in 0..n {
+                a[i * n + j] -= col[i] * col[j] / piv;
+            }
+        }
+    }
+}
+
+/// The rigid motions of a model: translations along each axis and rotations in each
+/// coordinate plane about the centroid, the rotations scaled by the body's size so that
+/// all are of order one.
+struct RigidModes<const D: usize> {
+    centre: [f64; D],
+    size: f64,
+    planes: Vec<(usize, usize)>,
+}
+
+impl<const D: usize> RigidModes<D> {
+    fn new(model: &Model<D>) -> Self {
+        let nodes: Vec<usize> = model.nodes().collect();
+        let nn = nodes.len().max(1) as f64;
+        let mut centre = [0.0; D];
+        for &i in &nodes {
+            let x = model.grid.position(i);
+            for d in 0..D {
+                centre[d] += x[d] / nn;
+            }
+        }
+        let size = nodes
+            .iter()
+            .map(|&i| {
+                let x = model.grid.position(i);
+                (0..D)
+                    .map(|d| (x[d] - centre[d]).powi(2))
+                    .sum::<f64>()
+                    .sqrt()
+            })
+            .fold(0.0f64, f64::max)
+            .max(f64::MIN_POSITIVE);
+        let planes = (0..D)
+            .flat_map(|p| (p + 1..D).map(move |q| (p, q)))
+            .collect();
+        Self {
+            centre,
+            size,
+            planes,
+        }
+    }
+
+    fn count(&self) -> usize {
+        D + self.planes.len()
+    }
+
+    /// Mode `m` at position `x`: `e_m` for a translation, `(−r_q, r_p)/size` for a
+    /// rotation in the (p, q) plane.
+    fn eval(&self, x: &[f64; D], m: usize) -> [f64; D] {
+        let mut v = [0.0; D];
+        if m < D {
+            v[m] = 1.0;
+        } else {
+            let (p, q) = self.planes[m - D];
+            v[p] = -(x[q] - self.centre[q]) / self.size;
+            v[q] = (x[p] - self.centre[p]) / self.size;
+        }
+        v
+    }
+}
+
 /// Removes the least-squares rigid motion from `u` (zero mean translation and rotation
 /// about the centroid), by a (D + D(D−1)/2)-unknown normal-equation solve.
 pub fn remove_rigid_motion<const D: usize>(model: &Model<D>, u: &mut [Vec<f64>; D]) {
@@ -344,7 +483,8 @@ fn external<const D: usize>(model: &Model<D>, loading: &Loading<D>) -> Vec<f64> 
 }
 
 /// `r = f − K u` on the free components, via the matrix-free linearised operator;
-/// returns (‖r‖, ‖f_free‖).
+/// returns (‖r‖, ‖load‖): applied forces at the free components, reactions at the
+/// prescribed ones.
 fn residual<const D: usize>(
     model: &Model<D>,
     dofs: &Dofs,
@@ -353,13 +493,20 @@ fn residual<const D: usize>(
 ) -> (f64, f64) {
     let mut fint: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; model.slots()]);
     model.linear_force(u, &mut fint);
+    // The scale is the load: applied forces at the free components and reactions at
+    // the prescribed ones, so that displacement-driven problems have one too.
     let (mut r2, mut f2) = (0.0, 0.0);
     for i in 0..model.slots() {
+        if model.kind[i] == NodeKind::Absent {
+            continue;
+        }
         for d in 0..D {
             if dofs.index[i * D + d] != FIXED {
                 let r = fext[i * D + d] + fint[d][i];
                 r2 += r * r;
                 f2 += fext[i * D + d] * fext[i * D + d];
+            } else {
+                f2 += fint[d][i] * fint[d][i];
             }
         }
     }
@@ -392,11 +539,7 @@ pub fn solve<const D: usize>(
 ) -> Result<StaticSolution<D>, StaticError> {
     let t0 = Instant::now();
     let free_body = loading.constraints.is_empty();
-    let pins = if free_body {
-        rigid_pins(model)
-    } else {
-        Vec::new()
-    };
+    let pins = unconstrained_pins(model, loading);
     let dofs = number(model, loading, &pins)?;
     let fext = external(model, loading);
     let method = match method {
@@ -421,6 +564,18 @@ pub fn solve<const D: usize>(
     };
     let mut u = scatter(model, &dofs, &x);
     let (r, f) = residual(model, &dofs, &fext, &u);
+    let rel = if f > 0.0 { r / f } else { r };
+    // The iteration's own residual can drift from the true one; a direct solve of a
+    // nearly singular matrix returns garbage with a small pivot. Either way: say so.
+    let limit = match method {
+        Method::Direct => 1e-6,
+        _ => (1e3 * tol).max(1e-8),
+    };
+    if !(rel <= limit) {
+        return Err(StaticError(format!(
+            "the {method:?} solve ended with a true relative residual of {rel:.2e} (limit {limit:.0e}): the stiffness is singular or nearly so; look for parts that can move freely (a region cut off by a crack or hole, or too few displacement constraints)"
+        )));
+    }
     if free_body {
         remove_rigid_motion(model, &mut u);
     }
@@ -430,8 +585,9 @@ pub fn solve<const D: usize>(
         unknowns: dofs.n,
         nonzeros,
         iterations,
-        relative_residual: if f > 0.0 { r / f } else { r },
+        relative_residual: rel,
         rigid_modes_removed: free_body,
+        pinned: pins.len(),
         wall_s: t0.elapsed().as_secs_f64(),
     })
 }
@@ -472,7 +628,28 @@ fn diagonal<const D: usize>(model: &Model<D>) -> Vec<f64> {
     out
 }
 
-/// Matrix-free, Jacobi-preconditioned BiCGSTAB on the free components.
+/// The model's linearised operator on the free components, matrix-free.
+struct FreeOperator<'a, const D: usize> {
+    model: &'a Model<D>,
+    free: Vec<usize>,
+    full: [Vec<f64>; D],
+    fint: [Vec<f64>; D],
+}
+
+impl<const D: usize> Operator for FreeOperator<'_, D> {
+    fn apply(&mut self, x: &[f64], out: &mut [f64]) {
+        for (k, &g) in self.free.iter().enumerate() {
+            self.full[g % D][g / D] = x[k];
+        }
+        self.model.linear_force(&self.full, &mut self.fint);
+        for (k, &g) in self.free.iter().enumerate() {
+            out[k] = -self.fint[g % D][g / D];
+        }
+    }
+}
+
+/// Matrix-free BiCGSTAB on the free components, preconditioned by a multigrid V-cycle
+/// (solver::multigrid), or by Jacobi where the lattice is too small to coarsen.
 fn bicgstab<const D: usize>(
     model: &Model<D>,
     dofs: &Dofs,
@@ -483,22 +660,21 @@ fn bicgstab<const D: usize>(
     let slots = model.slots();
     let free: Vec<usize> = (0..slots * D).filter(|&k| dofs.index[k] != FIXED).collect();
     let diag = diagonal(model);
-    let inv_diag: Vec<f64> = free
-        .iter()
-        .map(|&k| if diag[k] != 0.0 { 1.0 / diag[k] } else { 1.0 })
+    let diag_free: Vec<f64> = free.iter().map(|&k| diag[k]).collect();
+    let fixed: Vec<bool> = (0..slots * D)
+        .map(|k| dofs.index[k] == FIXED && model.kind[k / D] != NodeKind::Absent)
         .collect();
-    let mut full: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; slots]);
-    let mut fint: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; slots]);
-    // K x for a free vector x (prescribed components zero).
-    let mut apply = |x: &[f64], out: &mut [f64]| {
-        for (k, &g) in free.iter().enumerate() {
-            full[g % D][g / D] = x[k];
-        }
-        model.linear_force(&full, &mut fint);
-        for (k, &g) in free.iter().enumerate() {
-            out[k] = -fint[g % D][g / D];
-        }
+    let mut op = FreeOperator {
+        model,
+        free: free.clone(),
+        full: std::array::from_fn(|_| vec![0.0; slots]),
+        fint: std::array::from_fn(|_| vec![0.0; slots]),
     };
+    let mg = Multigrid::new(model, &dofs.index, &fixed, &diag_free, &mut op);
+    let precond = |op: &mut FreeOperator<'_, D>, x: &[f64], y: &mut [f64]| {
+        mg.apply(op, x, y);
+    };
+    let apply = |op: &mut FreeOperator<'_, D>, x: &[f64], y: &mut [f64]| op.apply(x, y);
     // b = f_free + F_int(u_prescribed)
     let mut up: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; slots]);
     for k in 0..slots * D {
@@ -535,9 +711,9 @@ fn bicgstab<const D: usize>(
         rho = rho_new;
         for k in 0..n {
             p[k] = r[k] + beta * (p[k] - omega * v[k]);
-            y[k] = p[k] * inv_diag[k];
         }
-        apply(&y, &mut v);
+        precond(&mut op, &p, &mut y);
+        apply(&mut op, &y, &mut v);
         alpha = rho / dot(&r0, &v);
         for k in 0..n {
             s[k] = r[k] - alpha * v[k];
@@ -548,10 +724,8 @@ fn bicgstab<const D: usize>(
             }
             return Ok((x, it));
         }
-        for k in 0..n {
-            z[k] = s[k] * inv_diag[k];
-        }
-        apply(&z, &mut t);
+        precond(&mut op, &s, &mut z);
+        apply(&mut op, &z, &mut t);
         omega = dot(&t, &s) / dot(&t, &t);
         for k in 0..n {
             x[k] += alpha * y[k] + omega * z[k];

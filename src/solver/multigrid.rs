@@ -1,0 +1,509 @@
+//! Geometric multigrid: the preconditioner of the Krylov static solve.
+//!
+//! Level 0 is the model's own operator (bonds and elements, applied matrix-free).
+//! Levels 1, 2, … are Q1 elasticity on lattices of spacing 2Δ, 4Δ, … with the model's
+//! E and ν: at wavelengths long against the horizon the bond-based operator is the
+//! Navier–Cauchy one with those constants (MODEL.md §1), and nested Q1 grids are
+//! Galerkin-consistent with linear interpolation, so each coarse level corrects the
+//! smooth error that its finer level's Jacobi sweeps leave. The short wavelengths that
+//! differ (the nonlocal and the lattice terms) are just those the sweeps remove: at high
+//! wavenumber a PD row is dominated by its diagonal.
+//!
+//! Transfers are (bi/tri)linear interpolation `P` and its transpose. Each node of a
+//! level belongs to the coarse cell at `⌊m/2⌋` along every axis; a coarse node is a
+//! corner of a cell that holds a finer node. A finer node's prescribed or pinned
+//! component fixes the nearest coarse one, so the coarse problems are constrained like
+//! the fine one. The coarsest level (at most [`BOTTOM_DOFS`] unknowns) is solved by a
+//! sparse LU.
+
+use crate::coupling::Model;
+use crate::fem::LatticeElement;
+use crate::material::Setting;
+use rayon::prelude::*;
+
+/// Unknowns at which coarsening stops and the level is factored.
+pub const BOTTOM_DOFS: usize = 2000;
+
+/// Jacobi sweeps before and after each coarse correction.
+const SWEEPS: usize = 2;
+
+/// A CSR matrix (`rows × cols`).
+#[derive(Clone, Debug, Default)]
+struct Sparse {
+    rows: usize,
+    cols: usize,
+    ptr: Vec<usize>,
+    idx: Vec<u32>,
+    val: Vec<f64>,
+}
+
+impl Sparse {
+    /// From per-row (column, value) lists; entries of one column are summed.
+    fn from_rows(mut rows: Vec<Vec<(u32, f64)>>, cols: usize) -> Self {
+        let mut ptr = Vec::with_capacity(rows.len() + 1);
+        ptr.push(0);
+        let (mut idx, mut val) = (Vec::new(), Vec::new());
+        for row in rows.iter_mut() {
+            row.sort_by_key(|e| e.0);
+            let start = idx.len();
+            for &(c, v) in row.iter() {
+                if idx.len() > start && *idx.last().expect("non-empty") == c {
+                    *val.last_mut().expect("non-empty") += v;
+                } else {
+                    idx.push(c);
+                    val.push(v);
+                }
+            }
+            ptr.push(idx.len());
+        }
+        Self {
+            rows: rows.len(),
+            cols,
+            ptr,
+            idx,
+            val,
+        }
+    }
+
+    /// `y = A x`.
+    fn apply(&self, x: &[f64], y: &mut [f64]) {
+        y.par_iter_mut().enumerate().for_each(|(r, yr)| {
+            let mut s = 0.0;
+            for k in self.ptr[r]..self.ptr[r + 1] {
+                s += self.val[k] * x[self.idx[k] as usize];
+            }
+            *yr = s;
+        });
+    }
+
+    /// `y += A x`.
+    fn add_apply(&self, x: &[f64], y: &mut [f64]) {
+        y.par_iter_mut().enumerate().for_each(|(r, yr)| {
+            for k in self.ptr[r]..self.ptr[r + 1] {
+                *yr += self.val[k] * x[self.idx[k] as usize];
+            }
+        });
+    }
+
+    fn transpose(&self) -> Self {
+        let mut rows: Vec<Vec<(u32, f64)>> = vec![Vec::new(); self.cols];
+        for r in 0..self.rows {
+            for k in self.ptr[r]..self.ptr[r + 1] {
+                rows[self.idx[k] as usize].push((r as u32, self.val[k]));
+            }
+        }
+        Self::from_rows(rows, self.rows)
+    }
+
+    fn diagonal(&self) -> Vec<f64> {
+        (0..self.rows)
+            .map(|r| {
+                (self.ptr[r]..self.ptr[r + 1])
+                    .find(|&k| self.idx[k] as usize == r)
+                    .map_or(0.0, |k| self.val[k])
+            })
+            .collect()
+    }
+}
+
+/// The nodes of one level: which are there, and the number of each unknown.
+struct Geometry<const D: usize> {
+    dims: [usize; D],
+    /// Per node: there is one.
+    active: Vec<bool>,
+    /// Per `node·D + d`: the unknown's number, or `FREE_NONE` if fixed or absent.
+    dof: Vec<u32>,
+    /// Per `node·D + d`: prescribed or pinned.
+    fixed: Vec<bool>,
+}
+
+const FREE_NONE: u32 = u32::MAX;
+
+fn node_of<const D: usize>(dims: &[usize; D], m: [usize; D]) -> usize {
+    let mut s = 0;
+    for d in (0..D).rev() {
+        s = s * dims[d] + m[d];
+    }
+    s
+}
+
+fn index_of<const D: usize>(dims: &[usize; D], mut node: usize) -> [usize; D] {
+    let mut m = [0; D];
+    for d in 0..D {
+        m[d] = node % dims[d];
+        node /= dims[d];
+    }
+    m
+}
+
+impl<const D: usize> Geometry<D> {
+    fn numbered(dims: [usize; D], active: Vec<bool>, fixed: Vec<bool>) -> Self {
+        let mut dof = vec![FREE_NONE; active.len() * D];
+        let mut n = 0u32;
+        for (i, &a) in active.iter().enumerate() {
+            for d in 0..D {
+                if a && !fixed[i * D + d] {
+                    dof[i * D + d] = n;
+                    n += 1;
+                }
+            }
+        }
+        Self {
+            dims,
+            active,
+            dof,
+            fixed,
+        }
+    }
+
+    fn unknowns(&self) -> usize {
+        self.dof.iter().filter(|&&k| k != FREE_NONE).count()
+    }
+
+    /// The next coarser level, its cells, and the interpolation from it to this one.
+    fn coarsen(&self) -> (Geometry<D>, Vec<usize>, Sparse) {
+        let dims_c: [usize; D] = std::array::from_fn(|d| self.dims[d] / 2 + 1);
+        let cells_per: [usize; D] = std::array::from_fn(|d| dims_c[d] - 1);
+        let nodes_c: usize = dims_c.iter().product();
+        let mut cell_on = vec![false; cells_per.iter().product()];
+        let mut fixed_c = vec![false; nodes_c * D];
+        for (i, _) in self.active.iter().enumerate().filter(|(_, &a)| a) {
+            let m = index_of(&self.dims, i);
+            let cell: [usize; D] = std::array::from_fn(|d| (m[d] / 2).min(cells_per[d] - 1));
+            cell_on[node_of(&cells_per, cell)] = true;
+            let near: [usize; D] = std::array::from_fn(|d| m[d] / 2);
+            for d in 0..D {
+                if self.fixed[i * D + d] {
+                    fixed_c[node_of(&dims_c, near) * D + d] = true;
+                }
+            }
+        }
+        let mut active_c = vec![false; nodes_c];
+        let cells: Vec<usize> = (0..cell_on.len()).filter(|&c| cell_on[c]).collect();
+        for &c in &cells {
+            let m = index_of(&cells_per, c);
+            for corner in 0..(1usize << D) {
+                let n: [usize; D] = std::array::from_fn(|d| m[d] + ((corner >> d) & 1));
+                active_c[node_of(&dims_c, n)] = true;
+            }
+        }
+        let coarse = Geometry::numbered(dims_c, active_c, fixed_c);
+        // Interpolation: rows are this level's unknowns.
+        let mut rows: Vec<Vec<(u32, f64)>> = Vec::with_capacity(self.unknowns());
+        for i in 0..self.active.len() {
+            let m = index_of(&self.dims, i);
+            for d in 0..D {
+                if self.dof[i * D + d] == FREE_NONE {
+                    continue;
+                }
+                let mut row = Vec::new();
+                for corner in 0..(1usize << D) {
+                    let mut w = 1.0;
+                    let mut n = [0usize; D];
+                    for a in 0..D {
+                        let up = (corner >> a) & 1;
+                        if m[a] % 2 == 0 {
+                            if up == 1 {
+                                w = 0.0;
+                            }
+                            n[a] = m[a] / 2;
+                        } else {
+                            w *= 0.5;
+                            n[a] = (m[a] - 1) / 2 + up;
+                        }
+                    }
+                    if w == 0.0 {
+                        continue;
+                    }
+                    let k = coarse.dof[node_of(&dims_c, n) * D + d];
+                    if k != FREE_NONE {
+                        row.push((k, w));
+                    }
+                }
+                rows.push(row);
+            }
+        }
+        let p = Sparse::from_rows(rows, coarse.unknowns());
+        (coarse, cells, p)
+    }
+
+    /// Q1 elasticity on this level's `cells` (indices into the cell grid), for
+    /// elements of size `h`.
+    fn elasticity(&self, cells: &[usize], setting: Setting, e: f64, nu: f64, h: f64) -> Sparse {
+        let el = LatticeElement::<D>::new(setting, e, nu, h);
+        let nd = el.dofs();
+        let cells_per: [usize; D] = std::array::from_fn(|d| self.dims[d] - 1);
+        let mut rows: Vec<Vec<(u32, f64)>> = vec![Vec::new(); self.unknowns()];
+        for &c in cells {
+            let m = index_of(&cells_per, c);
+            let dofs: Vec<u32> = el
+                .corners
+                .iter()
+                .flat_map(|corner| {
+                    let n: [usize; D] = std::array::from_fn(|d| m[d] + corner[d] as usize);
+                    let node = node_of(&self.dims, n);
+                    (0..D).map(move |d| node * D + d)
+                })
+                .map(|g| self.dof[g])
+                .collect();
+            for (a, &ra) in dofs.iter().enumerate() {
+                if ra == FREE_NONE {
+                    continue;
+                }
+                for (b, &cb) in dofs.iter().enumerate() {
+                    if cb != FREE_NONE {
+                        rows[ra as usize].push((cb, el.stiffness[a * nd + b]));
+                    }
+                }
+            }
+        }
+        Sparse::from_rows(rows, self.unknowns())
+    }
+}
+
+/// One coarse level: its operator, Jacobi data, and the transfers to the level above.
+struct Level {
+    a: Sparse,
+    inv_diag: Vec<f64>,
+    omega: f64,
+    /// From this level to the one above.
+    p: Sparse,
+    /// From the level above to this one (`pᵀ`).
+    r: Sparse,
+}
+
+/// The factored coarsest level, or Jacobi sweeps where it cannot be factored.
+enum Bottom {
+    Lu(Box<faer::sparse::linalg::solvers::Lu<usize, f64>>),
+    Sweeps(usize),
+}
+
+/// The model's operator on the free unknowns, `y = K x` (N for m).
+pub trait Operator {
+    /// `y = K x`.
+    fn apply(&mut self, x: &[f64], y: &mut [f64]);
+}
+
+/// A V-cycle preconditioner (see the module docs).
+pub struct Multigrid {
+    fine_inv_diag: Vec<f64>,
+    fine_omega: f64,
+    levels: Vec<Level>,
+    bottom: Bottom,
+}
+
+/// Largest eigenvalue of `D⁻¹ A` by power iteration from a fixed start (deterministic).
+fn lambda_max(n: usize, inv_diag: &[f64], mut apply: impl FnMut(&[f64], &mut [f64])) -> f64 {
+    let mut x: Vec<f64> = (0..n)
+        .map(|i| 1.0 + 0.5 * ((i * 7919) % 13) as f64)
+        .collect();
+    let mut y = vec![0.0; n];
+    let mut lam = 1.0;
+    for _ in 0..12 {
+        let norm = super::linalg::dot(&x, &x).sqrt();
+        x.iter_mut().for_each(|v| *v /= norm);
+        apply(&x, &mut y);
+        y.iter_mut().zip(inv_diag).for_each(|(v, d)| *v *= d);
+        lam = super::linalg::dot(&x, &y);
+        std::mem::swap(&mut x, &mut y);
+    }
+    lam
+}
+
+impl Multigrid {
+    /// Builds the hierarchy for `model`, whose free unknowns are numbered by
+    /// `dof[slot·D + d]` (`u32::MAX` for fixed or absent), with `fixed[slot·D + d]`
+    /// for prescribed and pinned components and the fine diagonal `diag` (per free
+    /// unknown, N/m).
+    pub fn new<const D: usize>(
+        model: &Model<D>,
+        dof: &[u32],
+        fixed: &[bool],
+        diag: &[f64],
+        fine: &mut dyn Operator,
+    ) -> Self {
+        let grid = &model.grid;
+        // The fine level in our node numbering (axis 0 fastest), which is the slot order.
+        let dims = grid.dims;
+        let slots = grid.slots();
+        let active: Vec<bool> = (0..slots)
+            .map(|i| {
+                (0..D).any(|d| dof[i * D + d] != FREE_NONE)
+                    || model.kind[i] != crate::coupling::NodeKind::Absent
+            })
+            .collect();
+        let mut geo = Geometry {
+            dims,
+            active,
+            dof: dof.to_vec(),
+            fixed: fixed.to_vec(),
+        };
+        debug_assert!((0..slots).all(|i| node_of(&dims, grid.multi_index(i)) == i));
+        let fine_inv_diag: Vec<f64> = diag
+            .iter()
+            .map(|&d| if d > 0.0 { 1.0 / d } else { 0.0 })
+            .collect();
+        let n0 = diag.len();
+        let lam = lambda_max(n0, &fine_inv_diag, |x, y| fine.apply(x, y));
+        let fine_omega = 4.0 / (3.0 * lam);
+        let (e, nu) = (model.material.youngs_modulus, model.material.poisson_ratio);
+        let mut h = grid.spacing;
+        let mut levels = Vec::new();
+        let mut n = n0;
+        while n > BOTTOM_DOFS && geo.dims.iter().all(|&d| d > 4) {
+            let (coarse, cells, p) = geo.coarsen();
+            h *= 2.0;
+            let a = coarse.elasticity(&cells, model.setting, e, nu, h);
+            let inv_diag: Vec<f64> = a
+                .diagonal()
+                .iter()
+                .map(|&d| if d > 0.0 { 1.0 / d } else { 0.0 })
+                .collect();
+            let lam = lambda_max(a.rows, &inv_diag, |x, y| a.apply(x, y));
+            let r = p.transpose();
+            n = a.rows;
+            levels.push(Level {
+                a,
+                inv_diag,
+                omega: 4.0 / (3.0 * lam),
+                p,
+                r,
+            });
+            geo = coarse;
+        }
+        let bottom = match levels.last() {
+            Some(l) => factor(&l.a).map_or(Bottom::Sweeps(20), |lu| Bottom::Lu(Box::new(lu))),
+            None => Bottom::Sweeps(0),
+        };
+        Self {
+            fine_inv_diag,
+            fine_omega,
+            levels,
+            bottom,
+        }
+    }
+
+    /// Number of coarse levels.
+    pub fn depth(&self) -> usize {
+        self.levels.len()
+    }
+
+    /// `x ≈ K⁻¹ b` by one V-cycle.
+    pub fn apply(&self, fine: &mut dyn Operator, b: &[f64], x: &mut [f64]) {
+        let n = b.len();
+        let mut r = vec![0.0; n];
+        jacobi(
+            b,
+            x,
+            &mut r,
+            &self.fine_inv_diag,
+            self.fine_omega,
+            SWEEPS,
+            |x, y| fine.apply(x, y),
+        );
+        if let Some(first) = self.levels.first() {
+            fine.apply(x, &mut r);
+            r.iter_mut().zip(b).for_each(|(ri, bi)| *ri = bi - *ri);
+            let mut bc = vec![0.0; first.a.rows];
+            first.r.apply(&r, &mut bc);
+            let mut xc = vec![0.0; first.a.rows];
+            self.coarse_cycle(0, &bc, &mut xc);
+            first.p.add_apply(&xc, x);
+        }
+        post_jacobi(
+            b,
+            x,
+            &mut r,
+            &self.fine_inv_diag,
+            self.fine_omega,
+            SWEEPS,
+            |x, y| fine.apply(x, y),
+        );
+    }
+
+    fn coarse_cycle(&self, l: usize, b: &[f64], x: &mut [f64]) {
+        let lev = &self.levels[l];
+        let mut r = vec![0.0; b.len()];
+        if l + 1 == self.levels.len() {
+            match &self.bottom {
+                Bottom::Lu(lu) => {
+                    use faer::linalg::solvers::Solve;
+                    let mut m = faer::Mat::<f64>::from_fn(b.len(), 1, |i, _| b[i]);
+                    lu.solve_in_place(m.as_mut());
+                    for (i, xi) in x.iter_mut().enumerate() {
+                        *xi = m[(i, 0)];
+                    }
+                }
+                Bottom::Sweeps(s) => jacobi(b, x, &mut r, &lev.inv_diag, lev.omega, *s, |x, y| {
+                    lev.a.apply(x, y)
+                }),
+            }
+            return;
+        }
+        jacobi(b, x, &mut r, &lev.inv_diag, lev.omega, SWEEPS, |x, y| {
+            lev.a.apply(x, y)
+        });
+        let next = &self.levels[l + 1];
+        lev.a.apply(x, &mut r);
+        r.iter_mut().zip(b).for_each(|(ri, bi)| *ri = bi - *ri);
+        let mut bc = vec![0.0; next.a.rows];
+        next.r.apply(&r, &mut bc);
+        let mut xc = vec![0.0; next.a.rows];
+        self.coarse_cycle(l + 1, &bc, &mut xc);
+        next.p.add_apply(&xc, x);
+        post_jacobi(b, x, &mut r, &lev.inv_diag, lev.omega, SWEEPS, |x, y| {
+            lev.a.apply(x, y)
+        });
+    }
+}
+
+fn factor(a: &Sparse) -> Option<faer::sparse::linalg::solvers::Lu<usize, f64>> {
+    use faer::sparse::{SparseRowMatRef, SymbolicSparseRowMatRef};
+    let idx: Vec<usize> = a.idx.iter().map(|&c| c as usize).collect();
+    let sym = SymbolicSparseRowMatRef::new_checked(a.rows, a.cols, &a.ptr, None, &idx);
+    SparseRowMatRef::new(sym, &a.val).sp_lu().ok()
+}
+
+/// `sweeps` damped Jacobi sweeps from `x = 0`: `x ← x + ω D⁻¹ (b − A x)`.
+fn jacobi(
+    b: &[f64],
+    x: &mut [f64],
+    r: &mut [f64],
+    inv_diag: &[f64],
+    omega: f64,
+    sweeps: usize,
+    mut apply: impl FnMut(&[f64], &mut [f64]),
+) {
+    x.par_iter_mut()
+        .zip(b)
+        .zip(inv_diag)
+        .for_each(|((xi, bi), di)| *xi = omega * di * bi);
+    for _ in 1..sweeps {
+        apply(x, r);
+        x.par_iter_mut()
+            .zip(r.par_iter())
+            .zip(b)
+            .zip(inv_diag)
+            .for_each(|(((xi, ri), bi), di)| *xi += omega * di * (bi - ri));
+    }
+}
+
+/// `sweeps` damped Jacobi sweeps from the current `x`.
+fn post_jacobi(
+    b: &[f64],
+    x: &mut [f64],
+    r: &mut [f64],
+    inv_diag: &[f64],
+    omega: f64,
+    sweeps: usize,
+    mut apply: impl FnMut(&[f64], &mut [f64]),
+) {
+    for _ in 0..sweeps {
+        apply(x, r);
+        x.par_iter_mut()
+            .zip(r.par_iter())
+            .zip(b)
+            .zip(inv_diag)
+            .for_each(|(((xi, ri), bi), di)| *xi += omega * di * (bi - ri));
+    }
+}
