@@ -21,6 +21,8 @@ pub struct BenchSpec {
     pub repeat: usize,
     /// Kernel.
     pub kernel: Kernel,
+    /// Final stretch of the block in units of the critical stretch s0 (–).
+    pub stretch: f64,
 }
 
 /// A benchmark result.
@@ -99,7 +101,7 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> BenchResult {
     // layers (one horizon thick) are grips that keep their velocity, so that release
     // waves from free ends do not unload the block before it breaks.
     let s0 = model.critical_stretch;
-    let rate = 1.2 * s0 / (dt * spec.steps as f64);
+    let rate = spec.stretch * s0 / (dt * spec.steps as f64);
     let (mut low, mut high) = (Vec::new(), Vec::new());
     for i in model.nodes().collect::<Vec<_>>() {
         let z = model.grid.position(i)[D - 1];

@@ -88,6 +88,11 @@ enum Command {
         /// Kernel: constant or long-range.
         #[arg(long, default_value = "constant")]
         kernel: String,
+        /// Final stretch of the block, in units of the critical stretch: at 0.9 the
+        /// bonds at the grips' edges start to break near the end of the run (about 1 %
+        /// of them); at 1.05 a crack crosses the block and ~15 % break.
+        #[arg(long, default_value_t = 0.9)]
+        stretch: f64,
         /// explicit (bond loop), or a static solve of the paper's example 1 with
         /// `--side` nodes per side: direct, krylov, adr.
         #[arg(long, default_value = "explicit")]
@@ -283,6 +288,7 @@ fn main() -> ExitCode {
             threads: t,
             repeat,
             kernel,
+            stretch,
             mode,
             side,
             tol,
@@ -321,6 +327,7 @@ fn main() -> ExitCode {
                 steps,
                 kernel,
                 repeat,
+                stretch,
             });
             println!(
                 "pdfem_bench dim={dim} points={} bonds_per_point={:.2} steps={} threads={} wall_s={:.3} bond_evals_per_s={:.4e} median_bond_evals_per_s={:.4e} peak_rss_mib={:.1} broken={}",

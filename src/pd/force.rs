@@ -398,27 +398,38 @@ unsafe fn offset_avx512<const D: usize, const MODE: u8>(
     } else {
         [std::ptr::null_mut(); D]
     };
+    // Both ends through one base pointer per array and the offset `delta`: fewer
+    // live pointers than registers, so the loop spills none.
+    let _ = (
+        &ctx.u[0][j0..j0 + n],
+        &ctx.s_crit[j0..j0 + n],
+        &ctx.plan.pd[j0..j0 + n + 8],
+    );
     let lane = avx512::Lane {
         xi: o.xi,
         coef: ctx.sys_coef[k],
         inv_len: ctx.inv_len[k],
         bit: (k % 64) as u32,
-        ui: std::array::from_fn(|d| ctx.u[d][b.lo..b.hi].as_ptr()),
-        uj: std::array::from_fn(|d| ctx.u[d][j0..j0 + n].as_ptr()),
-        si: ctx.s_crit[b.lo..b.hi].as_ptr(),
-        sj: ctx.s_crit[j0..j0 + n].as_ptr(),
-        pdj: ctx.plan.pd[j0..j0 + n + 8].as_ptr(),
+        delta: o.delta,
+        u: std::array::from_fn(|d| ctx.u[d][b.lo..b.hi].as_ptr()),
+        s: ctx.s_crit[b.lo..b.hi].as_ptr(),
+        pd: ctx.plan.pd[b.lo..b.hi].as_ptr(),
         scale,
-        fi: std::array::from_fn(|d| unsafe { fp[d].add(li) }),
-        fj,
+        f: std::array::from_fn(|d| unsafe { fp[d].add(li) }),
+        tmp: None,
     };
     if MODE == SCATTER_ROW {
         let mut ce = [[0.0f64; BLOCK]; D];
-        let tmp: [*mut f64; D] = std::array::from_fn(|d| ce[d].as_mut_ptr());
-        let lane = avx512::Lane { fj: tmp, ..lane };
+        // `tmp[d] + delta + i` is `ce[d][i]`.
+        let tmp: [*mut f64; D] =
+            std::array::from_fn(|d| ce[d].as_mut_ptr().wrapping_offset(-o.delta));
+        let lane = avx512::Lane {
+            tmp: Some(tmp),
+            ..lane
+        };
         // SAFETY: every pointer above covers `n` entries (`pdj` n + 8); `ce` was
         // zeroed, so the loop's `ce −= c e` leaves `−c e` there.
-        let broken = unsafe { avx512::bond_loop::<D, SCATTER>(&lane, words) };
+        let broken = unsafe { dispatch_scaled::<D, SCATTER_ROW>(&lane, words) };
         for d in 0..D {
             // SAFETY: the later ends `j0 .. j0 + n` lie in the task's chunk (asserted).
             let fjd = unsafe { std::slice::from_raw_parts_mut(fj[d], n) };
@@ -432,11 +443,32 @@ unsafe fn offset_avx512<const D: usize, const MODE: u8>(
         return broken;
     }
     // SAFETY: every pointer above covers `n` entries (`pdj` n + 8).
-    let broken = unsafe { avx512::bond_loop::<D, MODE>(&lane, words) };
+    let broken = unsafe { dispatch_scaled::<D, MODE>(&lane, words) };
     if MODE == SCATTER && broken > 0 {
         record_breaks(ctx, k, b, w, rec);
     }
     broken
+}
+
+/// The loop compiled with or without per-bond factors, so that the common uniform
+/// case carries no test of them in its body.
+///
+/// # Safety
+/// As [`avx512::bond_loop`].
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512dq,avx512bw,avx512vl,avx2,fma,popcnt")]
+unsafe fn dispatch_scaled<const D: usize, const MODE: u8>(
+    lane: &avx512::Lane<D>,
+    words: &mut [u64],
+) -> u64 {
+    // SAFETY: forwarded.
+    unsafe {
+        if lane.scale.is_some() {
+            avx512::bond_loop::<D, MODE, true>(lane, words)
+        } else {
+            avx512::bond_loop::<D, MODE, false>(lane, words)
+        }
+    }
 }
 
 /// Records the bonds of offset `k` in block `b` that the loop has just broken at their
@@ -475,34 +507,44 @@ fn record_breaks<const D: usize>(
 /// from the portable loop's in the last bits.
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
-    use super::{BEHIND, SCATTER};
+    use super::{BEHIND, SCATTER, SCATTER_ROW};
     use std::arch::x86_64::*;
 
-    /// One offset's constants and the block's pointers (each `n` entries long).
+    /// One offset's constants and the block's pointers: entry `i` of the block's
+    /// earlier ends at `p + i`, of their later ends at `p + delta + i`.
     pub(super) struct Lane<const D: usize> {
         pub xi: [f64; D],
         pub coef: f64,
         pub inv_len: f64,
         pub bit: u32,
-        pub ui: [*const f64; D],
-        pub uj: [*const f64; D],
-        pub si: *const f64,
-        pub sj: *const f64,
-        pub pdj: *const u8,
+        pub delta: isize,
+        pub u: [*const f64; D],
+        pub s: *const f64,
+        pub pd: *const u8,
         pub scale: Option<*const f64>,
-        pub fi: [*mut f64; D],
-        pub fj: [*mut f64; D],
+        pub f: [*mut f64; D],
+        /// Where the later ends' forces go instead of `f + delta` (a row offset).
+        pub tmp: Option<[*mut f64; D]>,
     }
 
     /// # Safety
     /// AVX-512 F/DQ/BW/VL; the pointers of `l` are valid for `words.len()` entries.
     #[target_feature(enable = "avx512f,avx512dq,avx512bw,avx512vl,fma,popcnt")]
-    pub(super) unsafe fn bond_loop<const D: usize, const MODE: u8>(
+    pub(super) unsafe fn bond_loop<const D: usize, const MODE: u8, const SCALED: bool>(
         l: &Lane<D>,
         words: &mut [u64],
     ) -> u64 {
         let n = words.len();
-        let (ui, uj, si, sj, pdj, fi, fj) = (l.ui, l.uj, l.si, l.sj, l.pdj, l.fi, l.fj);
+        let (u, s_crit, pd, f, delta) = (l.u, l.s, l.pd, l.f, l.delta);
+        let fj: [*mut f64; D] = match (MODE, l.tmp) {
+            (SCATTER_ROW, Some(t)) => t,
+            _ => f,
+        };
+        let scale = if SCALED {
+            l.scale.unwrap_or(std::ptr::null())
+        } else {
+            std::ptr::null()
+        };
         let vxi: [__m512d; D] = std::array::from_fn(|d| _mm512_set1_pd(l.xi[d]));
         let vcoef = _mm512_set1_pd(l.coef);
         let vinv = _mm512_set1_pd(l.inv_len);
@@ -518,11 +560,12 @@ mod avx512 {
             } else {
                 ((1u32 << (n - i)) - 1) as __mmask8
             };
+            let j = i as isize + delta;
             let wp = unsafe { words.as_mut_ptr().add(i) } as *mut i64;
             let wv = unsafe { _mm512_maskz_loadu_epi64(m, wp) };
             let mut alive = _mm512_mask_test_epi64_mask(m, wv, vbit);
             let pj: __mmask8 = {
-                let b = unsafe { _mm_loadl_epi64(pdj.add(i) as *const __m128i) };
+                let b = unsafe { _mm_loadl_epi64(pd.offset(j) as *const __m128i) };
                 (_mm_test_epi8_mask(b, b) as u8) & m
             };
             if MODE == BEHIND {
@@ -535,8 +578,8 @@ mod avx512 {
             let mut e: [__m512d; D] = [_mm512_setzero_pd(); D];
             let mut r2 = _mm512_setzero_pd();
             for d in 0..D {
-                let a = unsafe { _mm512_maskz_loadu_pd(m, uj[d].add(i)) };
-                let b = unsafe { _mm512_maskz_loadu_pd(m, ui[d].add(i)) };
+                let a = unsafe { _mm512_maskz_loadu_pd(m, u[d].offset(j)) };
+                let b = unsafe { _mm512_maskz_loadu_pd(m, u[d].add(i)) };
                 e[d] = _mm512_add_pd(vxi[d], _mm512_sub_pd(a, b));
                 r2 = _mm512_fmadd_pd(e[d], e[d], r2);
             }
@@ -551,8 +594,8 @@ mod avx512 {
             let s = _mm512_fmsub_pd(r, vinv, one);
             let crit = unsafe {
                 _mm512_max_pd(
-                    _mm512_maskz_loadu_pd(m, si.add(i)),
-                    _mm512_maskz_loadu_pd(m, sj.add(i)),
+                    _mm512_maskz_loadu_pd(m, s_crit.add(i)),
+                    _mm512_maskz_loadu_pd(m, s_crit.offset(j)),
                 )
             };
             let breaks = _mm512_mask_cmp_pd_mask::<_CMP_GT_OQ>(alive, s, crit);
@@ -563,19 +606,19 @@ mod avx512 {
             }
             let keep = alive & !breaks;
             let mut c = _mm512_maskz_mul_pd(keep, _mm512_mul_pd(vcoef, s), y);
-            if let Some(sc) = l.scale {
-                c = _mm512_mul_pd(c, unsafe { _mm512_maskz_loadu_pd(keep, sc.add(i)) });
+            if SCALED {
+                c = _mm512_mul_pd(c, unsafe { _mm512_maskz_loadu_pd(keep, scale.add(i)) });
             }
             for d in 0..D {
                 unsafe {
-                    let p = fi[d].add(i);
+                    let p = f[d].add(i);
                     let acc = _mm512_fmadd_pd(c, e[d], _mm512_maskz_loadu_pd(keep, p));
                     _mm512_mask_storeu_pd(p, keep, acc);
                 }
-                if MODE == SCATTER {
+                if MODE == SCATTER || MODE == SCATTER_ROW {
                     let sm = keep & pj;
                     unsafe {
-                        let p = fj[d].add(i);
+                        let p = fj[d].wrapping_offset(j);
                         let acc = _mm512_fnmadd_pd(c, e[d], _mm512_maskz_loadu_pd(sm, p));
                         _mm512_mask_storeu_pd(p, sm, acc);
                     }
