@@ -80,6 +80,7 @@ impl SweepPlan {
         is_pd: &[bool],
     ) -> Self {
         let offsets = &stencil.offsets;
+        assert!(offsets.len() <= 1 << 16, "a stencil of more than 65,536 offsets");
         let row_len = grid.row_len();
         let along_row = |o: &Offset<D>| o.cell[1..].iter().all(|&c| c == 0);
         let opposite = offsets
@@ -188,7 +189,7 @@ impl<const D: usize> BondSystem<D> {
                 .map(|p| &mut p[off..])
                 .collect();
             let w_pairs = row_slices(&mut wp, 2 * slab);
-            let out: Vec<(u64, Vec<(usize, usize)>)> = f_pairs
+            let out: Vec<(u64, Breaks)> = f_pairs
                 .into_par_iter()
                 .zip(w_pairs.into_par_iter())
                 .enumerate()
@@ -232,7 +233,8 @@ impl<const D: usize> BondSystem<D> {
             }
         }
         // A bond broken at its earlier end: clear it at the later end too.
-        for (i, k) in ahead_breaks {
+        for code in ahead_breaks {
+            let (i, k) = ((code >> 16) as usize, (code & 0xffff) as usize);
             let j = (i as isize + self.stencil.offsets[k].delta) as usize;
             let kb = self.plan.opposite[k];
             if self.state.intact(j, kb) {
@@ -310,8 +312,9 @@ struct Block {
     behind: bool,
 }
 
-/// Breaks found at the earlier end of a bond: (slot, offset).
-type Breaks = Vec<(usize, usize)>;
+/// Breaks found at the earlier end of a bond: `slot << 16 | offset`, 8 bytes each, since
+/// a fragmenting body can break millions in one step.
+type Breaks = Vec<u64>;
 
 fn sweep<const D: usize>(
     ctx: &Ctx<'_, D>,
@@ -494,7 +497,7 @@ fn record_breaks<const D: usize>(
             && (w[k / 64][i - b.base] >> (k % 64)) & 1 == 0
             && (w[kb / 64][j - b.base] >> (kb % 64)) & 1 == 1
         {
-            rec.push((i, k));
+            rec.push(((i as u64) << 16) | k as u64);
         }
     }
 }
