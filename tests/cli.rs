@@ -456,6 +456,10 @@ fn every_shipped_example_runs_in_a_coarse_variant() {
         ),
         ("dlsp", &["lattice.spacing=0.005", "solver.end_time=2e-4"]),
         ("hole_plate", &["solver.iterations=60"]),
+        (
+            "hole_plate_stepped",
+            &["solver.load_steps=3", "bc.0.value=3e-5", "bc.1.value=-3e-5"],
+        ),
     ];
     for ex in examples() {
         let stem = ex.file_stem().unwrap().to_str().unwrap().to_string();

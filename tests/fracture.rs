@@ -4,8 +4,16 @@
 use std::path::PathBuf;
 
 fn run(name: &str, sets: &[&str]) -> PathBuf {
+    run_example("examples/hole_plate.toml", name, sets)
+}
+
+fn run_example(path: &str, name: &str, sets: &[&str]) -> PathBuf {
+    run_summary(path, name, sets).0
+}
+
+/// Runs an example with overrides; returns its output folder and summary.
+fn run_summary(path: &str, name: &str, sets: &[&str]) -> (PathBuf, pdfem::io::json::Json) {
     let dir = std::env::temp_dir().join(format!("pdfem-fracture-{name}"));
-    let path = "examples/hole_plate.toml";
     let text = std::fs::read_to_string(path).unwrap();
     let case = pdfem::case::apply_overrides(
         &text,
@@ -13,7 +21,7 @@ fn run(name: &str, sets: &[&str]) -> PathBuf {
         &sets.iter().map(|s| s.to_string()).collect::<Vec<_>>(),
     )
     .unwrap();
-    pdfem::simulation::run(
+    let summary = pdfem::simulation::run(
         &case,
         &pdfem::simulation::RunOptions {
             out: dir.clone(),
@@ -22,7 +30,7 @@ fn run(name: &str, sets: &[&str]) -> PathBuf {
         },
     )
     .unwrap();
-    dir
+    (dir, summary)
 }
 
 /// (x, y, damage) of every node from final.csv.
@@ -91,5 +99,151 @@ fn hole_plate_cracks_start_at_the_hole_and_run_horizontally() {
             // The FEM layer (3Δ) and the unbreakable bonds next to it stop them.
             assert!(left > -0.025 + 3.0 * dx && right < 0.025 - 3.0 * dx);
         }
+    }
+}
+
+/// (top displacement, reaction, broken bonds) per history row.
+fn load_history(dir: &std::path::Path) -> Vec<(f64, f64, f64)> {
+    let text = std::fs::read_to_string(dir.join("history.csv")).unwrap();
+    let mut lines = text.lines();
+    let head: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| head.iter().position(|h| *h == name).unwrap();
+    let (cu, cf, cb) = (col("top_uy_m"), col("top_fy_N"), col("broken_bonds"));
+    lines
+        .map(|l| {
+            let c: Vec<f64> = l.split(',').map(|x| x.parse().unwrap()).collect();
+            (c[cu], c[cf], c[cb])
+        })
+        .collect()
+}
+
+/// The hole plate loaded in equilibrium steps (examples/hole_plate_stepped.toml,
+/// coarser here: 40 steps of 6 µm, 1 kN of force each, 3 % of the peak): linear up to
+/// the first break, the peak within 15 % of the paper's 33.1 kN (the elastic estimate,
+/// Kirsch's hole-edge strain reaching s0, is 34 kN), then a drop once the cracks run,
+/// to the FEM ligaments' share with the layer on all edges, to nothing with it on the
+/// loaded edges only.
+#[test]
+fn hole_plate_in_equilibrium_steps_peaks_at_the_papers_force() {
+    for (name, sets, end_below) in [
+        ("stepped-all-edges", vec![], 0.4),
+        (
+            "stepped-loaded-edges",
+            vec!["fem.faces=[\"y-\", \"y+\"]"],
+            0.01,
+        ),
+    ] {
+        let mut sets = sets;
+        sets.extend([
+            "solver.load_steps=40",
+            "bc.0.value=2.4e-4",
+            "bc.1.value=-2.4e-4",
+        ]);
+        let dir = run_example("examples/hole_plate_stepped.toml", name, &sets);
+        let h = load_history(&dir);
+        let (ip, peak) = h
+            .iter()
+            .enumerate()
+            .map(|(i, r)| (i, r.1))
+            .fold((0, 0.0), |a, b| if b.1 > a.1 { b } else { a });
+        let first_break = h
+            .iter()
+            .position(|r| r.2 > 0.0)
+            .expect("the plate must crack");
+        // Linear before the first break: the secant stiffness is the same at a quarter
+        // and at the peak load.
+        let k_quarter = h[ip / 4].1 / h[ip / 4].0;
+        let k_peak = h[ip].1 / h[ip].0;
+        let end = h.last().unwrap().1;
+        println!(
+            "{name}: peak {:.2} kN at {:.3e} m (paper 33.1 kN), first break in step {}, end {:.2} kN",
+            peak / 1e3,
+            h[ip].0,
+            first_break + 1,
+            end / 1e3
+        );
+        assert!((peak / 33.1e3 - 1.0).abs() <= 0.15, "{name}: peak {peak}");
+        assert_eq!(
+            first_break,
+            ip + 1,
+            "{name}: the peak is the last load before a break"
+        );
+        assert!(
+            (k_peak / k_quarter - 1.0).abs() < 1e-3,
+            "{name}: not linear before the peak"
+        );
+        assert!(
+            end < end_below * peak,
+            "{name}: the force must drop, to {end}"
+        );
+        // The cracks run horizontally: every damaged point within 3Δ of y = 0.
+        assert!(damage(&dir)
+            .iter()
+            .filter(|p| p.2 >= 0.1)
+            .all(|p| p.1.abs() <= 1.5e-3 + 1e-12));
+    }
+}
+
+/// Runs the DLSP example at crack angle `alpha` (deg) and returns its crack summary:
+/// (initiation angle at each tip in degrees, point-symmetry distance in m).
+fn dlsp(alpha: f64) -> (Vec<f64>, f64) {
+    let path = "examples/dlsp.toml";
+    let (_, json) = run_summary(
+        path,
+        &format!("dlsp-{alpha}"),
+        &[&format!("crack.0.angle_deg={alpha}")],
+    );
+    let crack = json.get("crack").unwrap();
+    let angles = match crack.get("tips") {
+        Some(pdfem::io::json::Json::Arr(tips)) => tips
+            .iter()
+            .map(|t| match t.get("initiation_angle_deg") {
+                Some(pdfem::io::json::Json::Num(v)) => *v,
+                other => panic!("no angle at a tip: {other:?}"),
+            })
+            .collect(),
+        other => panic!("no tips: {other:?}"),
+    };
+    let Some(pdfem::io::json::Json::Num(sym)) = crack.get("symmetry_max_distance_m") else {
+        panic!("no symmetry figure")
+    };
+    (angles, *sym)
+}
+
+/// The DLSP (MODEL.md §5.2) at α = 0° and 45°, the full example (Δ = 1 mm): mode I
+/// grows straight along the pre-crack (|angle| ≤ 5°), the mixed mode kinks by about the
+/// paper's 54° (MTS for the infinite-plate mode mix: 53.1°; within 10°), and both
+/// paths are point-symmetric about the plate centre to within a lattice spacing (the
+/// computation is symmetric to the bit, so the distance is round-off).
+#[test]
+fn dlsp_cracks_are_point_symmetric_straight_in_mode_one_and_kinked_in_mixed_mode() {
+    let dx = 1e-3;
+    let (a0, s0) = dlsp(0.0);
+    println!("α = 0°: angles {a0:?}, symmetry {s0:e} m");
+    assert_eq!(a0.len(), 2);
+    assert!(a0.iter().all(|a| a.abs() <= 5.0), "α = 0°: {a0:?}");
+    assert!(s0 <= dx, "α = 0°: paths differ by {s0} m");
+    let (a45, s45) = dlsp(45.0);
+    println!("α = 45°: angles {a45:?}, symmetry {s45:e} m");
+    assert!(
+        a45.iter().all(|a| (a.abs() - 54.0).abs() <= 10.0),
+        "α = 45°: {a45:?}"
+    );
+    assert!(s45 <= dx, "α = 45°: paths differ by {s45} m");
+}
+
+/// The whole α sweep of docs/validation.md (about a minute): the kink angle grows
+/// monotonically with α, and every case is point-symmetric.
+#[test]
+#[ignore = "validation run, about 60 s: cargo test --release -- --ignored"]
+fn dlsp_kink_angle_grows_monotonically_with_alpha() {
+    let mut last = -1.0;
+    for alpha in [0.0, 15.0, 30.0, 45.0, 62.5] {
+        let (a, sym) = dlsp(alpha);
+        let kink = a.iter().map(|x| x.abs()).fold(0.0, f64::max);
+        println!("α = {alpha}°: angles {a:?}, symmetry {sym:e} m");
+        assert!(kink > last, "α = {alpha}°: {kink} after {last}");
+        assert!(sym <= 1e-3);
+        last = kink;
     }
 }

@@ -208,7 +208,8 @@ fn vector<const D: usize>(v: &[f64], key: &str) -> Result<[f64; D], InputError> 
 /// Builds everything a run needs from a case.
 pub fn setup<const D: usize>(case: &Case) -> Result<Setup<D>, InputError> {
     let spec = model_spec(case)?;
-    let model = Model::<D>::build(&spec)?;
+    let mut model = Model::<D>::build(&spec)?;
+    model.bonds.symmetric_sums = case.model.symmetric_sums;
     let tol = 1e-9 * model.grid.spacing;
     let mut sets: BTreeMap<String, Vec<usize>> = BTreeMap::new();
     sets.insert("all".into(), model.nodes().collect());

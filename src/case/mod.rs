@@ -102,6 +102,10 @@ pub struct ModelSection {
     /// Madenci & Oterkus (2014) energy-method surface correction (default false).
     #[serde(default)]
     pub surface_correction: bool,
+    /// Sum each point's bonds in opposite pairs, so that a point-symmetric problem
+    /// stays point-symmetric to the last bit (default false: half the speed).
+    #[serde(default)]
+    pub symmetric_sums: bool,
 }
 
 fn default_kernel() -> Kernel {

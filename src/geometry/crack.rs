@@ -159,13 +159,33 @@ fn orient(a: [f64; 2], b: [f64; 2], c: [f64; 2]) -> f64 {
     (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
 }
 
-/// Proper intersection of segments pq and ab (endpoints strictly on opposite sides).
+/// Whether segments pq (a bond) and ab (the crack) cross, touching included.
+///
+/// A point within 1e-9 of a bond length of the other segment's line counts as on it.
+/// On-the-line cases are common, not rare: a crack along a lattice diagonal passes
+/// through nodes, and a crack tip can sit exactly on a bond. Deciding them by the sign
+/// of a rounding error would cut a bond at one tip and keep its mirror image at the
+/// other, and a point-symmetric problem would crack asymmetrically (the DLSP at α = 0°
+/// did, by 6 mm). Touching counts as crossing, the only rule that the 180° rotation
+/// (which swaps the sides) leaves unchanged and that still separates the faces: a node
+/// on the crack line keeps only its bonds along the line. A bond lying along the crack
+/// line is not cut.
 fn segments_cross(p: [f64; 2], q: [f64; 2], a: [f64; 2], b: [f64; 2]) -> bool {
-    let d1 = orient(a, b, p);
-    let d2 = orient(a, b, q);
-    let d3 = orient(p, q, a);
-    let d4 = orient(p, q, b);
-    d1 * d2 < 0.0 && d3 * d4 < 0.0
+    let len = |u: [f64; 2], v: [f64; 2]| ((v[0] - u[0]).powi(2) + (v[1] - u[1]).powi(2)).sqrt();
+    let tol = 1e-9 * len(p, q) * len(a, b);
+    let sign = |d: f64| {
+        if d > tol {
+            1
+        } else if d < -tol {
+            -1
+        } else {
+            0
+        }
+    };
+    let (s1, s2) = (sign(orient(a, b, p)), sign(orient(a, b, q)));
+    let (s3, s4) = (sign(orient(p, q, a)), sign(orient(p, q, b)));
+    let collinear = s1 == 0 && s2 == 0;
+    !collinear && s1 * s2 <= 0 && s3 * s4 <= 0
 }
 
 fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {

@@ -114,6 +114,9 @@ pub struct BondSystem<const D: usize> {
     pub bond_scale: Option<Vec<f64>>,
     /// How the force loop splits the stencil and the lattice (derived, not state).
     pub(crate) plan: super::force::SweepPlan,
+    /// Sum each node's bonds in opposite pairs (see [`BondSystem::set_forces`]): a
+    /// point-symmetric problem then stays point-symmetric to the last bit.
+    pub symmetric_sums: bool,
 }
 
 impl<const D: usize> BondSystem<D> {
@@ -176,6 +179,7 @@ impl<const D: usize> BondSystem<D> {
             runs,
             row_len,
             bond_scale: None,
+            symmetric_sums: false,
         };
         sys.cut(grid, spec.cracks);
         sys

@@ -53,9 +53,9 @@ const BEHIND: u8 = 2;
 #[derive(Clone, Debug)]
 pub(crate) struct SweepPlan {
     /// Forward offsets along the row: evaluated once, applied to both ends.
-    along: Vec<usize>,
+    pub(crate) along: Vec<usize>,
     /// Forward offsets into later rows: evaluated once, applied to both ends.
-    ahead: Vec<usize>,
+    pub(crate) ahead: Vec<usize>,
     /// Backward offsets: evaluated only where the earlier end is not a PD point (an
     /// FEM node evaluates no bonds, so nobody else applies them).
     behind: Vec<usize>,
@@ -80,7 +80,10 @@ impl SweepPlan {
         is_pd: &[bool],
     ) -> Self {
         let offsets = &stencil.offsets;
-        assert!(offsets.len() <= 1 << 16, "a stencil of more than 65,536 offsets");
+        assert!(
+            offsets.len() <= 1 << 16,
+            "a stencil of more than 65,536 offsets"
+        );
         let row_len = grid.row_len();
         let along_row = |o: &Offset<D>| o.cell[1..].iter().all(|&c| c == 0);
         let opposite = offsets
@@ -158,7 +161,13 @@ impl<const D: usize> BondSystem<D> {
     /// breaking the bonds that exceed their critical stretch; every other entry of `f`
     /// is set to zero (each slab is cleared by the thread that sweeps it first, which
     /// saves a pass over memory). Returns the number of (node, offset) bonds broken.
+    ///
+    /// With [`BondSystem::symmetric_sums`] set it takes the paired gather instead
+    /// ([`BondSystem::set_forces_paired`]): slower, and exactly point-symmetric.
     pub fn set_forces(&mut self, u: &[Vec<f64>; D], f: &mut [Vec<f64>; D]) -> u64 {
+        if self.symmetric_sums {
+            return self.set_forces_paired(u, f);
+        }
         let slots = self.state.slots;
         let plan = &self.plan;
         let (slab, group) = (plan.slab, plan.group);
@@ -243,6 +252,95 @@ impl<const D: usize> BondSystem<D> {
             }
         }
         broken
+    }
+
+    /// The same forces as [`BondSystem::set_forces`], summed so that the 180° rotation
+    /// of the lattice about its centre maps the result onto itself bit for bit.
+    ///
+    /// Floating-point addition is commutative but not associative. The scatter loop
+    /// adds a node's bonds in lattice order, so a node and its mirror image add the same
+    /// bond forces in opposite orders and round differently; in a fracture run that
+    /// branches, such last-bit differences grow until the two crack tips of a symmetric
+    /// problem take visibly different paths (6 mm in the DLSP at α = 0° and 45°,
+    /// docs/validation.md). Here every node gathers its bonds in opposite pairs
+    /// `(k, −k)`: it adds the two forces of a pair first (`a + b` at a node is `−(b + a)`
+    /// at its mirror, exactly) and then the pair sums in one fixed order of `k`, so the
+    /// mirror node's force is the exact negative. Each bond is evaluated from both
+    /// ends (half the speed of the scatter loop), and with the surface correction the
+    /// per-bond factors are not symmetric to the bit, so neither is the result.
+    pub fn set_forces_paired(&mut self, u: &[Vec<f64>; D], f: &mut [Vec<f64>; D]) -> u64 {
+        let row_len = self.row_len;
+        let slots = self.state.slots;
+        let plan = &self.plan;
+        let pairs: Vec<(usize, usize)> = plan
+            .along
+            .iter()
+            .chain(&plan.ahead)
+            .map(|&k| (k, plan.opposite[k]))
+            .collect();
+        let mut fp: Vec<&mut [f64]> = f.iter_mut().map(|v| v.as_mut_slice()).collect();
+        let f_rows = row_slices(&mut fp, row_len);
+        let mut wp: Vec<&mut [u64]> = self.state.words.chunks_mut(slots).collect();
+        let w_rows = row_slices(&mut wp, row_len);
+        let (runs, offsets, coef, inv_len, s_crit) = (
+            &self.runs,
+            &self.stencil.offsets,
+            &self.coef,
+            &self.inv_len,
+            &self.s_crit,
+        );
+        let scale = self.bond_scale.as_deref();
+        f_rows
+            .into_par_iter()
+            .zip(w_rows.into_par_iter())
+            .enumerate()
+            .map(|(r, (mut fr, mut wr))| {
+                for plane in fr.iter_mut() {
+                    plane.fill(0.0);
+                }
+                let base = r * row_len;
+                let mut broken = 0;
+                for &(a, b) in &runs[r] {
+                    for &(k, kb) in &pairs {
+                        let (oa, ob) = (&offsets[k], &offsets[kb]);
+                        for i in a..b {
+                            let li = i - base;
+                            let bond = |o: &crate::lattice::Offset<D>, kk: usize, w: u64| {
+                                let j = (i as isize + o.delta) as usize;
+                                let e: [f64; D] =
+                                    std::array::from_fn(|d| o.xi[d] + (u[d][j] - u[d][i]));
+                                let r2: f64 = e.iter().map(|x| x * x).sum();
+                                let rr = r2.sqrt();
+                                let s = rr * inv_len[kk] - 1.0;
+                                let alive = (w >> (kk % 64)) & 1 == 1;
+                                let breaks = alive && s > s_crit[i].max(s_crit[j]);
+                                let g = scale.map_or(1.0, |sc| sc[kk * slots + i]);
+                                let c = if alive && !breaks {
+                                    coef[kk] * g * s / rr
+                                } else {
+                                    0.0
+                                };
+                                (e, c, breaks)
+                            };
+                            let (ea, ca, ba) = bond(oa, k, wr[k / 64][li]);
+                            let (eb, cb, bb) = bond(ob, kb, wr[kb / 64][li]);
+                            if ba {
+                                wr[k / 64][li] &= !(1u64 << (k % 64));
+                                broken += 1;
+                            }
+                            if bb {
+                                wr[kb / 64][li] &= !(1u64 << (kb % 64));
+                                broken += 1;
+                            }
+                            for d in 0..D {
+                                fr[d][li] += ca * ea[d] + cb * eb[d];
+                            }
+                        }
+                    }
+                }
+                broken
+            })
+            .sum()
     }
 
     /// Adds the *linearised* bond forces `−K u` (N) about the reference configuration,
