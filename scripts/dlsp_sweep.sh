@@ -1,18 +1,21 @@
 #!/usr/bin/env bash
-# The DLSP crack-angle sweep of docs/validation.md: alpha = 0, 15, 30, 45, 62.5 deg,
-# pure PD (fem.layer = 0), spacing 1 mm, s0 from K_IC at delta = 3 mm.
+# The DLSP crack-angle sweep of docs/validation.md: alpha = 0, 15, 30, 45, 62.5 deg.
+# usage: scripts/dlsp_sweep.sh [OUT] [EXAMPLE]; EXAMPLE = dlsp (default: pure PD at
+# 1 mm, s0 from K_IC at delta = 3 mm) or dlsp_coupled (the paper's layout: 2 mm with
+# an FEM layer, s0 from K_IC at delta = 6 mm).
 # Prints one table row per alpha: initiation step, time, angle at both tips, the MTS
 # angle for the infinite-plate mode mix K_II/K_I = tan(alpha), and the wall time.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo build --release -q
 out=${1:-out/dlsp}
+example=${2:-dlsp}
 echo "| alpha (deg) | initiation step | initiation time (ms) | angle tip 0 (deg) | angle tip 1 (deg) | MTS, infinite plate (deg) | symmetry (mm) | wall (s) |"
 echo "|---|---|---|---|---|---|---|---|"
 for a in 0 15 30 45 62.5; do
   dir="$out/alpha_$a"
   t0=$(date +%s.%N)
-  ./target/release/pdfem run examples/dlsp.toml --quiet --out "$dir" --set "crack.0.angle_deg=$a" >/dev/null
+  ./target/release/pdfem run "examples/$example.toml" --quiet --out "$dir" --set "crack.0.angle_deg=$a" >/dev/null
   t1=$(date +%s.%N)
   python3 - "$dir/summary.json" "$a" "$t0" "$t1" <<'P'
 import json, math, sys
