@@ -615,7 +615,15 @@ fn lu_solve(csr: &Csr, n: usize, b: &[f64]) -> Result<Vec<f64>, StaticError> {
         ..Default::default()
     };
     let symbolic = factorize_symbolic_lu(a.symbolic(), params).map_err(|e| singular(&e))?;
-    let par = faer::get_global_parallelism();
+    // faer's parallel supernodal LU loses to its sequential one up to this size on
+    // the 2-core machine (example 1: 0.86 s against 0.96 s, mean of 6 alternating
+    // runs; 80,000 unknowns: 6.0 s against 7.9 s): the supernodes of a 2D stencil
+    // matrix are too small for the synchronisation to pay. Larger systems go parallel.
+    let par = if n <= AUTO_DIRECT_LIMIT {
+        faer::Par::Seq
+    } else {
+        faer::get_global_parallelism()
+    };
     let mut mem = MemBuffer::new(
         symbolic
             .factorize_numeric_lu_scratch::<f64>(par, Default::default())
