@@ -455,7 +455,10 @@ fn every_shipped_example_runs_in_a_coarse_variant() {
             ],
         ),
         ("dlsp", &["lattice.spacing=0.005", "solver.end_time=2e-4"]),
-        ("dlsp_coupled", &["lattice.spacing=0.005", "solver.end_time=2e-4"]),
+        (
+            "dlsp_coupled",
+            &["lattice.spacing=0.005", "solver.end_time=2e-4"],
+        ),
         ("hole_plate", &["solver.iterations=60"]),
         (
             "hole_plate_stepped",

@@ -392,15 +392,8 @@ impl Multigrid {
     pub fn apply(&self, fine: &mut dyn Operator, b: &[f64], x: &mut [f64]) {
         let n = b.len();
         let mut r = vec![0.0; n];
-        jacobi(
-            b,
-            x,
-            &mut r,
-            &self.fine_inv_diag,
-            self.fine_omega,
-            SWEEPS,
-            |x, y| fine.apply(x, y),
-        );
+        let (d, w) = (&self.fine_inv_diag, self.fine_omega);
+        jacobi(b, x, &mut r, d, w, SWEEPS, true, |x, y| fine.apply(x, y));
         if let Some(first) = self.levels.first() {
             fine.apply(x, &mut r);
             r.iter_mut().zip(b).for_each(|(ri, bi)| *ri = bi - *ri);
@@ -410,15 +403,7 @@ impl Multigrid {
             self.coarse_cycle(0, &bc, &mut xc);
             first.p.add_apply(&xc, x);
         }
-        post_jacobi(
-            b,
-            x,
-            &mut r,
-            &self.fine_inv_diag,
-            self.fine_omega,
-            SWEEPS,
-            |x, y| fine.apply(x, y),
-        );
+        jacobi(b, x, &mut r, d, w, SWEEPS, false, |x, y| fine.apply(x, y));
     }
 
     fn coarse_cycle(&self, l: usize, b: &[f64], x: &mut [f64]) {
@@ -434,15 +419,24 @@ impl Multigrid {
                         *xi = m[(i, 0)];
                     }
                 }
-                Bottom::Sweeps(s) => jacobi(b, x, &mut r, &lev.inv_diag, lev.omega, *s, |x, y| {
-                    lev.a.apply(x, y)
-                }),
+                Bottom::Sweeps(s) => {
+                    jacobi(b, x, &mut r, &lev.inv_diag, lev.omega, *s, true, |x, y| {
+                        lev.a.apply(x, y)
+                    })
+                }
             }
             return;
         }
-        jacobi(b, x, &mut r, &lev.inv_diag, lev.omega, SWEEPS, |x, y| {
-            lev.a.apply(x, y)
-        });
+        jacobi(
+            b,
+            x,
+            &mut r,
+            &lev.inv_diag,
+            lev.omega,
+            SWEEPS,
+            true,
+            |x, y| lev.a.apply(x, y),
+        );
         let next = &self.levels[l + 1];
         lev.a.apply(x, &mut r);
         r.iter_mut().zip(b).for_each(|(ri, bi)| *ri = bi - *ri);
@@ -451,9 +445,16 @@ impl Multigrid {
         let mut xc = vec![0.0; next.a.rows];
         self.coarse_cycle(l + 1, &bc, &mut xc);
         next.p.add_apply(&xc, x);
-        post_jacobi(b, x, &mut r, &lev.inv_diag, lev.omega, SWEEPS, |x, y| {
-            lev.a.apply(x, y)
-        });
+        jacobi(
+            b,
+            x,
+            &mut r,
+            &lev.inv_diag,
+            lev.omega,
+            SWEEPS,
+            false,
+            |x, y| lev.a.apply(x, y),
+        );
     }
 }
 
@@ -464,7 +465,9 @@ fn factor(a: &Sparse) -> Option<faer::sparse::linalg::solvers::Lu<usize, f64>> {
     SparseRowMatRef::new(sym, &a.val).sp_lu().ok()
 }
 
-/// `sweeps` damped Jacobi sweeps from `x = 0`: `x ← x + ω D⁻¹ (b − A x)`.
+/// `sweeps` damped Jacobi sweeps `x ← x + ω D⁻¹ (b − A x)`; from `x = 0` when
+/// `from_zero` (the first sweep then needs no product), else from the current `x`.
+#[allow(clippy::too_many_arguments)]
 fn jacobi(
     b: &[f64],
     x: &mut [f64],
@@ -472,33 +475,18 @@ fn jacobi(
     inv_diag: &[f64],
     omega: f64,
     sweeps: usize,
+    from_zero: bool,
     mut apply: impl FnMut(&[f64], &mut [f64]),
 ) {
-    x.par_iter_mut()
-        .zip(b)
-        .zip(inv_diag)
-        .for_each(|((xi, bi), di)| *xi = omega * di * bi);
-    for _ in 1..sweeps {
-        apply(x, r);
+    let mut left = sweeps;
+    if from_zero && sweeps > 0 {
         x.par_iter_mut()
-            .zip(r.par_iter())
             .zip(b)
             .zip(inv_diag)
-            .for_each(|(((xi, ri), bi), di)| *xi += omega * di * (bi - ri));
+            .for_each(|((xi, bi), di)| *xi = omega * di * bi);
+        left -= 1;
     }
-}
-
-/// `sweeps` damped Jacobi sweeps from the current `x`.
-fn post_jacobi(
-    b: &[f64],
-    x: &mut [f64],
-    r: &mut [f64],
-    inv_diag: &[f64],
-    omega: f64,
-    sweeps: usize,
-    mut apply: impl FnMut(&[f64], &mut [f64]),
-) {
-    for _ in 0..sweeps {
+    for _ in 0..left {
         apply(x, r);
         x.par_iter_mut()
             .zip(r.par_iter())
