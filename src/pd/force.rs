@@ -499,8 +499,9 @@ unsafe fn offset_avx512<const D: usize, const MODE: u8>(
     } else {
         [std::ptr::null_mut(); D]
     };
-    // Both ends through one base pointer per array and the offset `delta`: fewer
-    // live pointers than registers, so the loop spills none.
+    // Both ends through one base pointer per array and the offset `delta`: fewer live
+    // pointers, fewer spills in the loop. The later ends' ranges are bounds-checked
+    // here, once, since the loop reaches them only by that offset.
     let _ = (
         &ctx.u[0][j0..j0 + n],
         &ctx.s_crit[j0..j0 + n],
