@@ -23,6 +23,8 @@ pub struct BenchSpec {
     pub kernel: Kernel,
     /// Final stretch of the block in units of the critical stretch s0 (–).
     pub stretch: f64,
+    /// Thickness of an FEM layer on every face, in lattice spacings (0: pure PD).
+    pub fem_layer: f64,
 }
 
 /// A benchmark result.
@@ -46,6 +48,8 @@ pub struct BenchResult {
     pub broken: u64,
     /// Peak resident set size (MiB), from /proc.
     pub peak_rss_mib: f64,
+    /// FEM nodes among the points.
+    pub fem_nodes: usize,
 }
 
 /// Peak resident set size of this process (MiB), 0 where /proc is missing.
@@ -85,7 +89,11 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> BenchResult {
         material,
         kernel: spec.kernel,
         setting,
-        fem: FemLayout::default(),
+        fem: FemLayout {
+            layer: spec.fem_layer * dx,
+            faces: crate::coupling::BoundaryFace::all(D),
+            regions: vec![],
+        },
         cracks: vec![],
         no_fail: vec![],
         calibrate: false,
@@ -93,6 +101,7 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> BenchResult {
     };
     let model = Model::<D>::build(&spec_m).expect("bench model");
     let points = model.nodes().count();
+    let fem_nodes = model.counts().1;
     let bonds = model.bonds.state.count_intact();
     let dt = 0.8 * model.stable_time_step().limit();
     let mut s = State::<D>::at_rest(model.slots());
@@ -167,6 +176,7 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> BenchResult {
         median_bond_evals_per_s: evals / median,
         broken,
         peak_rss_mib: peak_rss_mib(),
+        fem_nodes,
     }
 }
 

@@ -93,6 +93,10 @@ enum Command {
         /// of them); at 1.05 a crack crosses the block and ~15 % break.
         #[arg(long, default_value_t = 0.9)]
         stretch: f64,
+        /// FEM layer on every face, in lattice spacings (0: pure PD): a coupled model
+        /// costs an element sweep per FEM node instead of a bond sweep.
+        #[arg(long, default_value_t = 0.0)]
+        fem_layer: f64,
         /// explicit (bond loop), or a static solve of the paper's example 1 with
         /// `--side` nodes per side: direct, krylov, adr.
         #[arg(long, default_value = "explicit")]
@@ -289,6 +293,7 @@ fn main() -> ExitCode {
             repeat,
             kernel,
             stretch,
+            fem_layer,
             mode,
             side,
             tol,
@@ -328,10 +333,11 @@ fn main() -> ExitCode {
                 kernel,
                 repeat,
                 stretch,
+                fem_layer,
             });
             println!(
-                "pdfem_bench dim={dim} points={} bonds_per_point={:.2} steps={} threads={} wall_s={:.3} bond_evals_per_s={:.4e} median_bond_evals_per_s={:.4e} peak_rss_mib={:.1} broken={}",
-                r.points, r.bonds_per_point, r.steps, r.threads, r.wall_s, r.bond_evals_per_s, r.median_bond_evals_per_s, r.peak_rss_mib, r.broken
+                "pdfem_bench dim={dim} points={} bonds_per_point={:.2} steps={} threads={} wall_s={:.3} bond_evals_per_s={:.4e} median_bond_evals_per_s={:.4e} peak_rss_mib={:.1} broken={} fem_nodes={}",
+                r.points, r.bonds_per_point, r.steps, r.threads, r.wall_s, r.bond_evals_per_s, r.median_bond_evals_per_s, r.peak_rss_mib, r.broken, r.fem_nodes
             );
             ExitCode::SUCCESS
         }

@@ -24,6 +24,16 @@ pub struct FemSystem<const D: usize> {
     pub row_len: usize,
     /// Number of elements.
     pub count: usize,
+    /// The assembled stiffness of a node whose 2^D elements all exist: `(δ, K_δ)` for
+    /// each neighbour offset in the 3^D block around it (N/m), so that its force is
+    /// `−Σ_δ K_δ u_{i+δ}`. One stencil for the whole lattice, like the bonds'.
+    pub stencil: Vec<(isize, [[f64; D]; D])>,
+    /// Per lattice row: runs of FEM nodes with all their elements, swept with
+    /// [`Self::stencil`] in vectorised passes.
+    pub full_runs: Vec<Vec<(usize, usize)>>,
+    /// Per lattice row: the other FEM nodes (an element missing: a hole, the body's
+    /// edge, a PD region), summed element by element.
+    pub partial: Vec<Vec<usize>>,
 }
 
 impl<const D: usize> FemSystem<D> {
@@ -61,7 +71,7 @@ impl<const D: usize> FemSystem<D> {
             }
         }
         let row_len = grid.row_len();
-        let runs = (0..slots / row_len)
+        let runs: Vec<Vec<(usize, usize)>> = (0..slots / row_len)
             .map(|r| {
                 let mut v = Vec::new();
                 let (mut i, end) = (r * row_len, (r + 1) * row_len);
@@ -79,6 +89,56 @@ impl<const D: usize> FemSystem<D> {
                 v
             })
             .collect();
+        // The stencil of a node with every element: element `base = i − δ_a` adds its
+        // block (a, b) at offset δ_b − δ_a.
+        let nd = element.dofs();
+        let mut stencil: Vec<(isize, [[f64; D]; D])> = Vec::new();
+        for (a, &da) in corner_delta.iter().enumerate() {
+            for (b, &db) in corner_delta.iter().enumerate() {
+                let off = db - da;
+                let pos = match stencil.iter().position(|e| e.0 == off) {
+                    Some(p) => p,
+                    None => {
+                        stencil.push((off, [[0.0; D]; D]));
+                        stencil.len() - 1
+                    }
+                };
+                for p in 0..D {
+                    for q in 0..D {
+                        stencil[pos].1[p][q] += element.stiffness[(a * D + p) * nd + b * D + q];
+                    }
+                }
+            }
+        }
+        stencil.sort_by_key(|e| e.0);
+        let full = |i: usize| {
+            corner_delta.iter().all(|&da| {
+                let base = i as isize - da;
+                base >= 0 && has_element[base as usize]
+            })
+        };
+        let mut full_runs = Vec::with_capacity(runs.len());
+        let mut partial = Vec::with_capacity(runs.len());
+        for row in &runs {
+            let (mut fr, mut pr) = (Vec::new(), Vec::new());
+            for &(a, b) in row {
+                let mut i = a;
+                while i < b {
+                    if full(i) {
+                        let start = i;
+                        while i < b && full(i) {
+                            i += 1;
+                        }
+                        fr.push((start, i));
+                    } else {
+                        pr.push(i);
+                        i += 1;
+                    }
+                }
+            }
+            full_runs.push(fr);
+            partial.push(pr);
+        }
         Self {
             element,
             has_element,
@@ -86,6 +146,9 @@ impl<const D: usize> FemSystem<D> {
             runs,
             row_len,
             count,
+            stencil,
+            full_runs,
+            partial,
         }
     }
 
@@ -102,12 +165,13 @@ impl<const D: usize> FemSystem<D> {
             .filter(|(r, _)| !self.runs[*r].is_empty())
             .for_each(|(r, mut fr)| {
                 let base_row = r * self.row_len;
-                for &(a, b) in &self.runs[r] {
-                    for i in a..b {
-                        let fi = self.node_force(i, u);
-                        for d in 0..D {
-                            fr[d][i - base_row] += fi[d];
-                        }
+                // Nodes with every element: the assembled stencil, one vectorised pass
+                // per (offset, component pair) over the run.
+                stencil_runs(&self.stencil, &self.full_runs[r], base_row, u, &mut fr);
+                for &i in &self.partial[r] {
+                    let fi = self.node_force(i, u);
+                    for d in 0..D {
+                        fr[d][i - base_row] += fi[d];
                     }
                 }
             });
@@ -223,5 +287,79 @@ impl<const D: usize> FemSystem<D> {
                 v
             })
             .collect()
+    }
+}
+
+/// `f −= Σ_δ K_δ u_{·+δ}` over `runs` (slots; `f` holds the row from `base`), one
+/// pass per (offset, component pair). Compiled for AVX2 where the CPU has it (the
+/// baseline's two lanes made it cost as much per node as the bond sweep); no FMA
+/// contraction either way, so both give the same bits.
+fn stencil_runs<const D: usize>(
+    stencil: &[(isize, [[f64; D]; D])],
+    runs: &[(usize, usize)],
+    base: usize,
+    u: &[Vec<f64>; D],
+    f: &mut [&mut [f64]],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2.
+        return unsafe { stencil_runs_avx2(stencil, runs, base, u, f) };
+    }
+    stencil_runs_body(stencil, runs, base, u, f)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn stencil_runs_avx2<const D: usize>(
+    stencil: &[(isize, [[f64; D]; D])],
+    runs: &[(usize, usize)],
+    base: usize,
+    u: &[Vec<f64>; D],
+    f: &mut [&mut [f64]],
+) {
+    stencil_runs_body(stencil, runs, base, u, f)
+}
+
+#[inline(always)]
+fn stencil_runs_body<const D: usize>(
+    stencil: &[(isize, [[f64; D]; D])],
+    runs: &[(usize, usize)],
+    base: usize,
+    u: &[Vec<f64>; D],
+    f: &mut [&mut [f64]],
+) {
+    // Eight nodes at a time, the whole stencil summed in registers before one store:
+    // a pass per stencil term through memory cost as much as the bond sweep.
+    const W: usize = 8;
+    for &(a, b) in runs {
+        let mut i = a;
+        while i < b {
+            let w = W.min(b - i);
+            for (p, fp) in f.iter_mut().enumerate().take(D) {
+                let mut acc = [0.0f64; W];
+                for (off, blk) in stencil {
+                    let j = (i as isize + off) as usize;
+                    for (q, uq) in u.iter().enumerate() {
+                        let k = blk[p][q];
+                        if w == W {
+                            let src: &[f64; W] = uq[j..j + W].try_into().expect("eight");
+                            for l in 0..W {
+                                acc[l] += k * src[l];
+                            }
+                        } else {
+                            for l in 0..w {
+                                acc[l] += k * uq[j + l];
+                            }
+                        }
+                    }
+                }
+                let out = &mut fp[i - base..i - base + w];
+                for (o, x) in out.iter_mut().zip(&acc) {
+                    *o -= x;
+                }
+            }
+            i += w;
+        }
     }
 }

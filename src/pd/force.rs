@@ -63,8 +63,9 @@ pub(crate) struct SweepPlan {
     pub(crate) opposite: Vec<usize>,
     /// Per slot: 1 for a PD point, else 0; 8 bytes of zeros at the end for vector loads.
     pd: Vec<u8>,
-    /// Per row: whether a PD point in it has a bond to a non-PD node in an earlier row.
-    behind_rows: Vec<bool>,
+    /// Per row: the runs of PD points in it that have a bond to an earlier non-PD node
+    /// (next to an FEM region), the only ones the backward pass visits.
+    behind_runs: Vec<Vec<(usize, usize)>>,
     /// Rows per group, the unit the sweep walks in.
     group: usize,
     /// Slots per slab: whole groups, at least the longest reach into later rows.
@@ -105,16 +106,27 @@ impl SweepPlan {
         pd.extend([0; 8]);
         let rows = grid.slots() / row_len;
         let any_other = present.iter().zip(is_pd).any(|(&p, &q)| p && !q);
-        let behind_rows = (0..rows)
+        let needs_behind = |i: usize| {
+            is_pd[i]
+                && behind.iter().any(|&k| {
+                    let j = (i as isize + offsets[k].delta) as usize;
+                    present[j] && !is_pd[j]
+                })
+        };
+        let behind_runs = (0..rows)
             .map(|r| {
-                any_other
-                    && (r * row_len..(r + 1) * row_len).any(|i| {
-                        is_pd[i]
-                            && behind.iter().any(|&k| {
-                                let j = (i as isize + offsets[k].delta) as usize;
-                                present[j] && !is_pd[j]
-                            })
-                    })
+                let mut v: Vec<(usize, usize)> = Vec::new();
+                if any_other {
+                    for i in r * row_len..(r + 1) * row_len {
+                        if needs_behind(i) {
+                            match v.last_mut() {
+                                Some(last) if last.1 == i => last.1 = i + 1,
+                                _ => v.push((i, i + 1)),
+                            }
+                        }
+                    }
+                }
+                v
             })
             .collect();
         let group = BLOCK.div_ceil(row_len).max(1);
@@ -131,7 +143,7 @@ impl SweepPlan {
             behind,
             opposite,
             pd,
-            behind_rows,
+            behind_runs,
             group,
             slab,
         }
@@ -219,7 +231,6 @@ impl<const D: usize> BondSystem<D> {
                         ) else {
                             continue;
                         };
-                        let behind = plan.behind_rows[rows].iter().any(|&x| x);
                         let mut lo = a;
                         while lo < b {
                             let hi = (lo + BLOCK).min(b);
@@ -227,10 +238,24 @@ impl<const D: usize> BondSystem<D> {
                                 lo,
                                 hi,
                                 base,
-                                behind,
+                                behind: false,
                             };
                             n += sweep(&ctx, blk, &mut fr, &mut wr, &mut rec);
                             lo = hi;
+                        }
+                        for &(ra, rb) in plan.behind_runs[rows].iter().flatten() {
+                            let mut lo = ra;
+                            while lo < rb {
+                                let hi = (lo + BLOCK).min(rb);
+                                let blk = Block {
+                                    lo,
+                                    hi,
+                                    base,
+                                    behind: true,
+                                };
+                                n += sweep(&ctx, blk, &mut fr, &mut wr, &mut rec);
+                                lo = hi;
+                            }
                         }
                     }
                     (n, rec)
@@ -400,8 +425,9 @@ struct Ctx<'a, const D: usize> {
 }
 
 /// A block `[lo, hi)` of slots within one group of rows; `base` is the first slot of
-/// the force and word chunks the block's task owns; `behind` says whether the group
-/// has bonds to non-PD nodes in earlier rows.
+/// the force and word chunks the block's task owns; `behind` marks a block of the
+/// backward pass (PD points next to an earlier non-PD node), which runs only the
+/// backward offsets.
 #[derive(Clone, Copy)]
 struct Block {
     lo: usize,
@@ -453,16 +479,17 @@ unsafe fn sweep_avx512<const D: usize>(
     let mut broken = 0;
     let plan = ctx.plan;
     // SAFETY (all three loops): see `offset_avx512`.
+    if b.behind {
+        for &k in &plan.behind {
+            broken += unsafe { offset_avx512::<D, BEHIND>(ctx, k, b, fp, flen, w, rec) };
+        }
+        return broken;
+    }
     for &k in &plan.along {
         broken += unsafe { offset_avx512::<D, SCATTER_ROW>(ctx, k, b, fp, flen, w, rec) };
     }
     for &k in &plan.ahead {
         broken += unsafe { offset_avx512::<D, SCATTER>(ctx, k, b, fp, flen, w, rec) };
-    }
-    if b.behind {
-        for &k in &plan.behind {
-            broken += unsafe { offset_avx512::<D, BEHIND>(ctx, k, b, fp, flen, w, rec) };
-        }
     }
     broken
 }
@@ -755,16 +782,17 @@ fn sweep_body<const D: usize>(
 ) -> u64 {
     let plan = ctx.plan;
     let mut broken = 0;
+    if b.behind {
+        for &k in &plan.behind {
+            broken += offset_portable::<D, BEHIND>(ctx, k, b, f, w, rec);
+        }
+        return broken;
+    }
     for &k in &plan.along {
         broken += offset_portable::<D, SCATTER_ROW>(ctx, k, b, f, w, rec);
     }
     for &k in &plan.ahead {
         broken += offset_portable::<D, SCATTER>(ctx, k, b, f, w, rec);
-    }
-    if b.behind {
-        for &k in &plan.behind {
-            broken += offset_portable::<D, BEHIND>(ctx, k, b, f, w, rec);
-        }
     }
     broken
 }
