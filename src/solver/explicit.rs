@@ -117,30 +117,15 @@ impl<const D: usize> Explicit<D> {
                 .map(|(c, (uc, vc))| {
                     let o = c * CHUNK;
                     let n = vc.len();
-                    let (fi, cm) = (&fi[o..o + n], &cm[o..o + n]);
-                    // Branch-free (a select, not a skip) so that it vectorises; the
-                    // finiteness flag is an AND, which needs no reassociation.
-                    let mut finite = true;
-                    if fe.is_empty() {
-                        for ((vk, &f), &fixed) in vc.iter_mut().zip(fi).zip(cm) {
-                            let kicked = *vk + h * (f * inv_m - alpha * *vk);
-                            *vk = if fixed { *vk } else { kicked };
-                            finite &= vk.is_finite();
-                        }
-                    } else {
-                        let fe = &fe[o..o + n];
-                        for (((vk, &f), &g), &fixed) in vc.iter_mut().zip(fi).zip(fe).zip(cm) {
-                            let kicked = *vk + h * ((f + g) * inv_m - alpha * *vk);
-                            *vk = if fixed { *vk } else { kicked };
-                            finite &= vk.is_finite();
-                        }
-                    }
-                    if drift {
-                        for (x, y) in uc.iter_mut().zip(vc.iter()) {
-                            *x += dt * y;
-                        }
-                    }
-                    finite
+                    let fe = (!fe.is_empty()).then(|| &fe[o..o + n]);
+                    let k = Kick {
+                        h,
+                        dt,
+                        inv_m,
+                        alpha,
+                        drift,
+                    };
+                    k.chunk(uc, vc, &fi[o..o + n], fe, &cm[o..o + n])
                 })
                 .reduce(|| true, |a, b| a & b);
         }
@@ -212,5 +197,96 @@ impl<const D: usize> Explicit<D> {
             }
         }
         Ok(())
+    }
+}
+
+/// The constants of one half kick (see [`Explicit::kick`]).
+#[derive(Clone, Copy)]
+struct Kick {
+    h: f64,
+    dt: f64,
+    inv_m: f64,
+    alpha: f64,
+    drift: bool,
+}
+
+impl Kick {
+    /// One chunk, compiled for AVX2 where the CPU has it (the baseline's two lanes made
+    /// the kicks a sixth of a 2D step); no FMA contraction either way, so the bits are
+    /// the same. Returns whether every new velocity is finite.
+    fn chunk(
+        self,
+        u: &mut [f64],
+        v: &mut [f64],
+        fi: &[f64],
+        fe: Option<&[f64]>,
+        fixed: &[bool],
+    ) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2.
+            return unsafe { self.chunk_avx2(u, v, fi, fe, fixed) };
+        }
+        self.chunk_body(u, v, fi, fe, fixed)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn chunk_avx2(
+        self,
+        u: &mut [f64],
+        v: &mut [f64],
+        fi: &[f64],
+        fe: Option<&[f64]>,
+        fixed: &[bool],
+    ) -> bool {
+        self.chunk_body(u, v, fi, fe, fixed)
+    }
+
+    /// Branch-free (a select, not a skip) so that it vectorises; the finiteness flag is
+    /// an AND, which needs no reassociation; the drift rides in the same pass.
+    #[inline(always)]
+    fn chunk_body(
+        self,
+        u: &mut [f64],
+        v: &mut [f64],
+        fi: &[f64],
+        fe: Option<&[f64]>,
+        fixed: &[bool],
+    ) -> bool {
+        let Kick {
+            h,
+            dt,
+            inv_m,
+            alpha,
+            drift,
+        } = self;
+        let n = v.len();
+        let (u, fi, fixed) = (&mut u[..n], &fi[..n], &fixed[..n]);
+        let mut finite = true;
+        match fe {
+            None => {
+                for i in 0..n {
+                    let kicked = v[i] + h * (fi[i] * inv_m - alpha * v[i]);
+                    v[i] = if fixed[i] { v[i] } else { kicked };
+                    finite &= v[i].is_finite();
+                    if drift {
+                        u[i] += dt * v[i];
+                    }
+                }
+            }
+            Some(fe) => {
+                let fe = &fe[..n];
+                for i in 0..n {
+                    let kicked = v[i] + h * ((fi[i] + fe[i]) * inv_m - alpha * v[i]);
+                    v[i] = if fixed[i] { v[i] } else { kicked };
+                    finite &= v[i].is_finite();
+                    if drift {
+                        u[i] += dt * v[i];
+                    }
+                }
+            }
+        }
+        finite
     }
 }
