@@ -32,8 +32,11 @@ pub struct FemSystem<const D: usize> {
     /// [`Self::stencil`] in vectorised passes.
     pub full_runs: Vec<Vec<(usize, usize)>>,
     /// Per lattice row: the other FEM nodes (an element missing: a hole, the body's
-    /// edge, a PD region), summed element by element.
-    pub partial: Vec<Vec<usize>>,
+    /// edge), each with the index of its stencil in [`Self::partial_stencils`].
+    pub partial: Vec<Vec<(usize, usize)>>,
+    /// The assembled stencils of the element layouts that partial nodes have, one per
+    /// layout that occurs (at most 2^(2^D) − 1).
+    pub partial_stencils: Vec<Vec<(isize, [[f64; D]; D])>>,
 }
 
 impl<const D: usize> FemSystem<D> {
@@ -89,34 +92,48 @@ impl<const D: usize> FemSystem<D> {
                 v
             })
             .collect();
-        // The stencil of a node with every element: element `base = i − δ_a` adds its
-        // block (a, b) at offset δ_b − δ_a.
+        // The stencil of a node whose elements are those of `mask` (bit a: the element
+        // whose corner a the node is): element `base = i − δ_a` adds its block (a, b)
+        // at offset δ_b − δ_a.
         let nd = element.dofs();
-        let mut stencil: Vec<(isize, [[f64; D]; D])> = Vec::new();
-        for (a, &da) in corner_delta.iter().enumerate() {
-            for (b, &db) in corner_delta.iter().enumerate() {
-                let off = db - da;
-                let pos = match stencil.iter().position(|e| e.0 == off) {
-                    Some(p) => p,
-                    None => {
-                        stencil.push((off, [[0.0; D]; D]));
-                        stencil.len() - 1
-                    }
-                };
-                for p in 0..D {
-                    for q in 0..D {
-                        stencil[pos].1[p][q] += element.stiffness[(a * D + p) * nd + b * D + q];
+        let assemble = |mask: usize| {
+            let mut st: Vec<(isize, [[f64; D]; D])> = Vec::new();
+            for (a, &da) in corner_delta.iter().enumerate() {
+                if (mask >> a) & 1 == 0 {
+                    continue;
+                }
+                for (b, &db) in corner_delta.iter().enumerate() {
+                    let off = db - da;
+                    let pos = match st.iter().position(|e| e.0 == off) {
+                        Some(p) => p,
+                        None => {
+                            st.push((off, [[0.0; D]; D]));
+                            st.len() - 1
+                        }
+                    };
+                    for p in 0..D {
+                        for q in 0..D {
+                            st[pos].1[p][q] += element.stiffness[(a * D + p) * nd + b * D + q];
+                        }
                     }
                 }
             }
-        }
-        stencil.sort_by_key(|e| e.0);
-        let full = |i: usize| {
-            corner_delta.iter().all(|&da| {
-                let base = i as isize - da;
-                base >= 0 && has_element[base as usize]
-            })
+            st.sort_by_key(|e| e.0);
+            st
         };
+        let all = (1usize << corner_delta.len()) - 1;
+        let stencil = assemble(all);
+        let mask_of = |i: usize| {
+            corner_delta
+                .iter()
+                .enumerate()
+                .filter(|(_, &da)| {
+                    let base = i as isize - da;
+                    base >= 0 && has_element[base as usize]
+                })
+                .fold(0usize, |m, (a, _)| m | (1 << a))
+        };
+        let mut layouts: Vec<usize> = Vec::new();
         let mut full_runs = Vec::with_capacity(runs.len());
         let mut partial = Vec::with_capacity(runs.len());
         for row in &runs {
@@ -124,14 +141,19 @@ impl<const D: usize> FemSystem<D> {
             for &(a, b) in row {
                 let mut i = a;
                 while i < b {
-                    if full(i) {
+                    if mask_of(i) == all {
                         let start = i;
-                        while i < b && full(i) {
+                        while i < b && mask_of(i) == all {
                             i += 1;
                         }
                         fr.push((start, i));
                     } else {
-                        pr.push(i);
+                        let m = mask_of(i);
+                        let k = layouts.iter().position(|&x| x == m).unwrap_or_else(|| {
+                            layouts.push(m);
+                            layouts.len() - 1
+                        });
+                        pr.push((i, k));
                         i += 1;
                     }
                 }
@@ -139,6 +161,7 @@ impl<const D: usize> FemSystem<D> {
             full_runs.push(fr);
             partial.push(pr);
         }
+        let partial_stencils = layouts.iter().map(|&m| assemble(m)).collect();
         Self {
             element,
             has_element,
@@ -149,6 +172,7 @@ impl<const D: usize> FemSystem<D> {
             stencil,
             full_runs,
             partial,
+            partial_stencils,
         }
     }
 
@@ -168,10 +192,16 @@ impl<const D: usize> FemSystem<D> {
                 // Nodes with every element: the assembled stencil, one vectorised pass
                 // per (offset, component pair) over the run.
                 stencil_runs(&self.stencil, &self.full_runs[r], base_row, u, &mut fr);
-                for &i in &self.partial[r] {
-                    let fi = self.node_force(i, u);
-                    for d in 0..D {
-                        fr[d][i - base_row] += fi[d];
+                for &(i, k) in &self.partial[r] {
+                    for (off, blk) in &self.partial_stencils[k] {
+                        let j = (i as isize + off) as usize;
+                        for (p, fp) in fr.iter_mut().enumerate().take(D) {
+                            let mut acc = 0.0;
+                            for q in 0..D {
+                                acc += blk[p][q] * u[q][j];
+                            }
+                            fp[i - base_row] -= acc;
+                        }
                     }
                 }
             });
