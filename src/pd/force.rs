@@ -231,27 +231,18 @@ impl<const D: usize> BondSystem<D> {
                         ) else {
                             continue;
                         };
-                        let mut lo = a;
-                        while lo < b {
-                            let hi = (lo + BLOCK).min(b);
-                            let blk = Block {
-                                lo,
-                                hi,
-                                base,
-                                behind: false,
-                            };
-                            n += sweep(&ctx, blk, &mut fr, &mut wr, &mut rec);
-                            lo = hi;
-                        }
-                        for &(ra, rb) in plan.behind_runs[rows].iter().flatten() {
-                            let mut lo = ra;
-                            while lo < rb {
-                                let hi = (lo + BLOCK).min(rb);
+                        // The group's span, then the backward pass's runs, in blocks.
+                        let spans = std::iter::once(((a, b), false))
+                            .chain(plan.behind_runs[rows].iter().flatten().map(|&r| (r, true)));
+                        for ((start, end), behind) in spans {
+                            let mut lo = start;
+                            while lo < end {
+                                let hi = (lo + BLOCK).min(end);
                                 let blk = Block {
                                     lo,
                                     hi,
                                     base,
-                                    behind: true,
+                                    behind,
                                 };
                                 n += sweep(&ctx, blk, &mut fr, &mut wr, &mut rec);
                                 lo = hi;
