@@ -1,7 +1,8 @@
 //! Linear statics, solved rather than relaxed: the coupled stiffness (bonds
 //! linearised about the reference configuration, FEM element matrices) assembled in
 //! CSR straight from the bond stencil and the element connectivity, Dirichlet
-//! components eliminated, then a sparse LU (faer) or a matrix-free BiCGSTAB.
+//! components eliminated, then a sparse LU (faer) or a matrix-free BiCGSTAB with a
+//! multigrid preconditioner.
 //!
 //! The matrix is not symmetric: a PD row sees FEM nodes through bonds, an FEM row sees
 //! only its elements. Pure-traction problems have rigid-body modes; they are removed by
@@ -21,7 +22,9 @@ use std::time::Instant;
 pub enum Method {
     /// Sparse LU (faer): exact to round-off; up to a few hundred thousand unknowns.
     Direct,
-    /// Matrix-free BiCGSTAB with a Jacobi preconditioner: for large models.
+    /// Matrix-free BiCGSTAB preconditioned by a geometric multigrid V-cycle
+    /// (solver::multigrid): for large models; 10–25 iterations, independent of the
+    /// lattice size.
     Krylov,
     /// Direct up to [`AUTO_DIRECT_LIMIT`] unknowns, Krylov beyond.
     Auto,
@@ -650,7 +653,7 @@ fn lu_solve(csr: &Csr, n: usize, b: &[f64]) -> Result<Vec<f64>, StaticError> {
     Ok(out)
 }
 
-/// Diagonal of K per `slot·D + d` (N/m), for the Jacobi preconditioner.
+/// Diagonal of K per `slot·D + d` (N/m), for the multigrid's fine-level Jacobi sweeps.
 fn diagonal<const D: usize>(model: &Model<D>) -> Vec<f64> {
     let mut out = vec![0.0; model.slots() * D];
     out.par_chunks_mut(D).enumerate().for_each(|(i, o)| {
