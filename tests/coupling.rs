@@ -758,3 +758,37 @@ fn static_solve_pins_exactly_the_rigid_motions_the_constraints_leave_free() {
         3
     );
 }
+
+/// The Krylov path in 1D too (the multigrid's coarse levels are bar elements): the Fig. 1
+/// bar of 2000 nodes under an end load, against the exact linear field.
+#[test]
+fn krylov_multigrid_solves_the_coupled_bar() {
+    let m = coupled_bar(2000, 3, Kernel::LongRange, false);
+    let mut loading = fix_first_node(&m);
+    let last = m.nodes().last().unwrap();
+    let force = 1.0e4;
+    loading.loads.push(NodalLoad {
+        forces: vec![(last, [force])],
+        ramp: Ramp::Constant,
+    });
+    let sol = solve(&m, &loading, Method::Krylov, 1e-12).unwrap();
+    let x1 = m.grid.position(m.nodes().next().unwrap())[0];
+    let ea = E * 1e-4;
+    let worst = m
+        .nodes()
+        .skip(1)
+        .map(|i| {
+            let exact = force * (m.grid.position(i)[0] - x1) / ea;
+            ((sol.u[0][i] - exact) / exact).abs()
+        })
+        .fold(0.0f64, f64::max);
+    println!(
+        "1D bar, Krylov: {} iterations, max relative error {worst:.2e}",
+        sol.iterations
+    );
+    assert!(
+        sol.iterations <= 30 && worst < 1e-8,
+        "{} iterations, {worst:e}",
+        sol.iterations
+    );
+}

@@ -350,7 +350,9 @@ impl Multigrid {
         let mut h = grid.spacing;
         let mut levels = Vec::new();
         let mut n = n0;
-        while n > BOTTOM_DOFS && geo.dims.iter().all(|&d| d > 4) {
+        // At least one coarse level, so that a small model still gets its smooth error
+        // corrected (by the factored level) rather than by Jacobi alone.
+        while (n > BOTTOM_DOFS || levels.is_empty()) && geo.dims.iter().all(|&d| d > 4) {
             let (coarse, cells, p) = geo.coarsen();
             h *= 2.0;
             let a = coarse.elasticity(&cells, model.setting, e, nu, h);
