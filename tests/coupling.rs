@@ -415,6 +415,35 @@ fn fix_first_node(m: &Model<1>) -> Loading<1> {
     }
 }
 
+/// The Fig. 1 bar held at its first node and pulled by 10 kN at its last, solved by
+/// `method`; returns the solution and the largest relative error against the exact
+/// `u = F (x − x₁)/(EA)`.
+fn end_loaded_bar(
+    m: &Model<1>,
+    method: Method,
+    tol: f64,
+) -> (pdfem::solver::statics::StaticSolution<1>, f64) {
+    let mut loading = fix_first_node(m);
+    let last = m.nodes().last().unwrap();
+    let force = 1.0e4;
+    loading.loads.push(NodalLoad {
+        forces: vec![(last, [force])],
+        ramp: Ramp::Constant,
+    });
+    let sol = solve(m, &loading, method, tol).unwrap();
+    let x1 = m.grid.position(m.nodes().next().unwrap())[0];
+    let ea = E * 1e-4;
+    let worst = m
+        .nodes()
+        .skip(1)
+        .map(|i| {
+            let exact = force * (m.grid.position(i)[0] - x1) / ea;
+            ((sol.u[0][i] - exact) / exact).abs()
+        })
+        .fold(0.0f64, f64::max);
+    (sol, worst)
+}
+
 #[test]
 fn coupled_bar_of_fig_1_is_exact_under_an_end_load() {
     // PD in the middle, FEM at both ends, end force F: u = F (x − x₁)/(EA) at every
@@ -423,21 +452,7 @@ fn coupled_bar_of_fig_1_is_exact_under_an_end_load() {
         let m = coupled_bar(60, 3, kernel, false);
         let (pd, fem) = m.counts();
         assert!(pd > 0 && fem > 0);
-        let mut loading = fix_first_node(&m);
-        let last = m.nodes().last().unwrap();
-        let force = 1.0e4;
-        loading.loads.push(NodalLoad {
-            forces: vec![(last, [force])],
-            ramp: Ramp::Constant,
-        });
-        let sol = solve(&m, &loading, Method::Direct, 1e-14).unwrap();
-        let x1 = m.grid.position(m.nodes().next().unwrap())[0];
-        let ea = E * 1e-4;
-        let mut worst = 0.0f64;
-        for i in m.nodes().skip(1) {
-            let exact = force * (m.grid.position(i)[0] - x1) / ea;
-            worst = worst.max(((sol.u[0][i] - exact) / exact).abs());
-        }
+        let (_, worst) = end_loaded_bar(&m, Method::Direct, 1e-14);
         println!(
             "Fig. 1 bar, {}: max relative error {worst:.2e}",
             kernel.name()
@@ -764,24 +779,7 @@ fn static_solve_pins_exactly_the_rigid_motions_the_constraints_leave_free() {
 #[test]
 fn krylov_multigrid_solves_the_coupled_bar() {
     let m = coupled_bar(2000, 3, Kernel::LongRange, false);
-    let mut loading = fix_first_node(&m);
-    let last = m.nodes().last().unwrap();
-    let force = 1.0e4;
-    loading.loads.push(NodalLoad {
-        forces: vec![(last, [force])],
-        ramp: Ramp::Constant,
-    });
-    let sol = solve(&m, &loading, Method::Krylov, 1e-12).unwrap();
-    let x1 = m.grid.position(m.nodes().next().unwrap())[0];
-    let ea = E * 1e-4;
-    let worst = m
-        .nodes()
-        .skip(1)
-        .map(|i| {
-            let exact = force * (m.grid.position(i)[0] - x1) / ea;
-            ((sol.u[0][i] - exact) / exact).abs()
-        })
-        .fold(0.0f64, f64::max);
+    let (sol, worst) = end_loaded_bar(&m, Method::Krylov, 1e-12);
     println!(
         "1D bar, Krylov: {} iterations, max relative error {worst:.2e}",
         sol.iterations
