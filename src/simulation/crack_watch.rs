@@ -1,0 +1,157 @@
+//! Crack tracking for 2D runs with segment pre-cracks (observe::crack), as the run
+//! loops see it: the tracker, the node positions it needs, its summary section.
+
+use crate::case::Case;
+use crate::coupling::Model;
+use crate::io::json::Json;
+
+/// Crack tracking for 2D runs with segment pre-cracks (observe::crack).
+pub(super) struct CrackWatch {
+    pub(super) tracker: Option<crate::observe::crack::CrackTracker>,
+    nodes: Vec<usize>,
+    xy: Vec<[f64; 2]>,
+    centre: [f64; 2],
+}
+
+impl CrackWatch {
+    pub(super) fn new<const D: usize>(case: &Case, model: &Model<D>) -> Self {
+        let nodes: Vec<usize> = model.nodes().collect();
+        let segs: Vec<([f64; 2], [f64; 2])> =
+            case.cracks.iter().filter_map(|c| c.segment()).collect();
+        if D != 2 || segs.is_empty() {
+            return Self {
+                tracker: None,
+                nodes,
+                xy: Vec::new(),
+                centre: [0.0; 2],
+            };
+        }
+        let xy: Vec<[f64; 2]> = nodes
+            .iter()
+            .map(|&i| {
+                let p = model.grid.position(i);
+                [p[0], p[1]]
+            })
+            .collect();
+        let damage = model.damage();
+        let d0: Vec<f64> = nodes.iter().map(|&i| damage[i]).collect();
+        let (lo, hi) = xy
+            .iter()
+            .fold(([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]), |(l, h), p| {
+                (
+                    [l[0].min(p[0]), l[1].min(p[1])],
+                    [h[0].max(p[0]), h[1].max(p[1])],
+                )
+            });
+        let centre = [0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1])];
+        let tracker = crate::observe::crack::CrackTracker::new(&segs, &xy, &d0, model.grid.spacing);
+        Self {
+            tracker: Some(tracker),
+            nodes,
+            xy,
+            centre,
+        }
+    }
+
+    pub(super) fn columns(&self) -> Vec<String> {
+        let n = self.tracker.as_ref().map_or(0, |t| t.tips.len());
+        (0..n)
+            .flat_map(|k| [format!("tip{k}_x_m"), format!("tip{k}_y_m")])
+            .collect()
+    }
+
+    pub(super) fn update<const D: usize>(
+        &mut self,
+        model: &Model<D>,
+        step: u64,
+        t: f64,
+        broken: u64,
+    ) -> Vec<f64> {
+        let Some(tr) = self.tracker.as_mut() else {
+            return Vec::new();
+        };
+        let damage = model.damage();
+        let d: Vec<f64> = self.nodes.iter().map(|&i| damage[i]).collect();
+        tr.update(step, t, &self.xy, &d, broken);
+        tr.tips
+            .iter()
+            .flat_map(|tip| tip.path.last().map_or([f64::NAN, f64::NAN], |p| p.2))
+            .collect()
+    }
+
+    /// `crack.*` keys: initiation, tips with their angles, and how far the cracked set
+    /// is from point symmetry about the body's centre.
+    pub(super) fn summary<const D: usize>(&self, model: &Model<D>) -> Option<Json> {
+        let tr = self.tracker.as_ref()?;
+        let damage = model.damage();
+        let d: Vec<f64> = self.nodes.iter().map(|&i| damage[i]).collect();
+        let mut j = Json::obj();
+        let opt = |v: Option<(u64, f64)>| {
+            (
+                v.map_or(Json::Null, |x| Json::Num(x.0 as f64)),
+                v.map_or(Json::Null, |x| Json::Num(x.1)),
+            )
+        };
+        let (s, t) = opt(tr.initiation);
+        j.set("initiation_step", s);
+        j.set("initiation_time_s", t);
+        let (s, t) = opt(tr.first_cracked);
+        j.set("first_cracked_step", s);
+        j.set("first_cracked_time_s", t);
+        let tips: Vec<Json> = tr
+            .tips
+            .iter()
+            .enumerate()
+            .map(|(k, tip)| {
+                let angle = tr.initiation_angle(k, &self.xy, &d);
+                Json::obj()
+                    .with(
+                        "origin_m",
+                        Json::Arr(tip.origin.iter().map(|&v| Json::Num(v)).collect()),
+                    )
+                    .with("initiation_angle_deg", angle.map_or(Json::Null, Json::Num))
+                    .with(
+                        "final_position_m",
+                        tip.path.last().map_or(Json::Null, |p| {
+                            Json::Arr(p.2.iter().map(|&v| Json::Num(v)).collect())
+                        }),
+                    )
+                    .with(
+                        "growth_start_step",
+                        tip.path
+                            .first()
+                            .map_or(Json::Null, |p| Json::Num(p.0 as f64)),
+                    )
+            })
+            .collect();
+        j.set("tips", Json::Arr(tips));
+        // Point symmetry: for every cracked point, the distance from its mirror image
+        // through the centre to the nearest cracked point.
+        let cracked: Vec<[f64; 2]> = self
+            .xy
+            .iter()
+            .zip(&d)
+            .filter(|(_, &v)| v >= tr.threshold)
+            .map(|(p, _)| *p)
+            .collect();
+        let mut worst = 0.0f64;
+        for p in &cracked {
+            let m = [2.0 * self.centre[0] - p[0], 2.0 * self.centre[1] - p[1]];
+            let near = cracked
+                .iter()
+                .map(|q| ((q[0] - m[0]).powi(2) + (q[1] - m[1]).powi(2)).sqrt())
+                .fold(f64::INFINITY, f64::min);
+            worst = worst.max(near);
+        }
+        j.set("cracked_points", cracked.len());
+        j.set(
+            "symmetry_max_distance_m",
+            if cracked.is_empty() {
+                Json::Null
+            } else {
+                Json::Num(worst)
+            },
+        );
+        Some(j)
+    }
+}

@@ -1,0 +1,294 @@
+//! What every run writes: history columns, observer values, pictures, the ParaView
+//! series, `final.csv`, and the errors against an analytical reference.
+
+use super::{write, RunError, RunOptions};
+use crate::case::build::Observer;
+use crate::case::Case;
+use crate::coupling::{Model, NodeKind};
+use crate::io::json::Json;
+use crate::io::Table;
+use crate::observe::reaction;
+use crate::solver::State;
+use std::path::{Path, PathBuf};
+
+pub(super) const AXES: [&str; 3] = ["x", "y", "z"];
+
+pub(super) fn history_columns(observers: &[Observer], dim: usize) -> Vec<String> {
+    let mut c: Vec<String> = [
+        "step",
+        "time_s",
+        "kinetic_J",
+        "elastic_J",
+        "external_work_J",
+        "broken_bonds",
+        "max_damage",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    for o in observers {
+        match o {
+            Observer::Reaction { name, .. } => {
+                c.extend((0..dim).map(|d| format!("{name}_f{}_N", AXES[d])));
+                c.extend((0..dim).map(|d| format!("{name}_u{}_m", AXES[d])));
+            }
+            Observer::Probe { name, .. } => {
+                c.extend((0..dim).map(|d| format!("{name}_u{}_m", AXES[d])))
+            }
+        }
+    }
+    c
+}
+
+/// The history columns of the observers at state `s`: per reaction observer the
+/// reaction (N) and the set's mean displacement (m) per axis, per probe its displacement.
+pub(super) fn observer_values<const D: usize>(observers: &[Observer], s: &State<D>) -> Vec<f64> {
+    let mut row = Vec::new();
+    for o in observers {
+        match o {
+            Observer::Reaction { slots, .. } => {
+                row.extend(reaction(s, slots));
+                row.extend(
+                    (0..D).map(|d| {
+                        slots.iter().map(|&i| s.u[d][i]).sum::<f64>() / slots.len() as f64
+                    }),
+                );
+            }
+            Observer::Probe { slot, .. } => row.extend((0..D).map(|d| s.u[d][*slot])),
+        }
+    }
+    row
+}
+
+/// Writes the run's pictures and returns their names for the summary.
+pub(super) fn pictures<const D: usize>(
+    opts: &RunOptions,
+    case: &Case,
+    model: &Model<D>,
+    u: &[Vec<f64>; D],
+    observers: &[Observer],
+    history: &Table,
+) -> Result<Json, RunError> {
+    let io = |e| RunError::Io(opts.out.clone(), e);
+    let mut names =
+        crate::io::pictures::fields(&opts.out, &case.name, model, u, None).map_err(io)?;
+    let series = load_displacement_series(observers, history);
+    if !series.is_empty() {
+        crate::io::pictures::load_displacement(&opts.out, &case.name, series).map_err(io)?;
+        names.push("load_displacement.png".into());
+    }
+    Ok(Json::Arr(names.into_iter().map(Json::Str).collect()))
+}
+
+/// Per reaction observer: (|reaction| along the axis of its largest peak, mean
+/// displacement of its set along that axis) over the history.
+pub(super) fn load_displacement_series(
+    observers: &[Observer],
+    history: &Table,
+) -> Vec<(String, Vec<(f64, f64)>)> {
+    let mut out = Vec::new();
+    for o in observers {
+        let Observer::Reaction { name, .. } = o else {
+            continue;
+        };
+        let mut best: Option<(f64, Vec<(f64, f64)>)> = None;
+        for a in AXES {
+            let (Some(f), Some(u)) = (
+                history.column(&format!("{name}_f{a}_N")),
+                history.column(&format!("{name}_u{a}_m")),
+            ) else {
+                continue;
+            };
+            let peak = f.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            if best.as_ref().is_none_or(|b| peak > b.0) {
+                best = Some((
+                    peak,
+                    u.iter().zip(&f).map(|(u, f)| (u.abs(), f.abs())).collect(),
+                ));
+            }
+        }
+        if let Some((_, pts)) = best {
+            out.push((name.clone(), pts));
+        }
+    }
+    out
+}
+
+/// The ParaView time series of a run: `DIR/vtu/step_NNNNNNNNN.vtu` and `DIR/series.pvd`.
+pub(super) struct Snapshots {
+    dir: PathBuf,
+    pub(super) list: Vec<(f64, String)>,
+}
+
+impl Snapshots {
+    pub(super) fn new(out: &Path) -> Result<Self, RunError> {
+        let dir = out.join("vtu");
+        std::fs::create_dir_all(&dir).map_err(|e| RunError::Io(dir.clone(), e))?;
+        Ok(Self {
+            dir,
+            list: Vec::new(),
+        })
+    }
+
+    /// Writes one snapshot and rewrites the index, so both stay readable if the run
+    /// is killed.
+    pub(super) fn write<const D: usize>(
+        &mut self,
+        model: &Model<D>,
+        s: &State<D>,
+    ) -> Result<(), RunError> {
+        let name = format!("step_{:09}.vtu", s.step);
+        if self
+            .list
+            .last()
+            .is_some_and(|l| l.1 == format!("vtu/{name}"))
+        {
+            return Ok(());
+        }
+        write(
+            &self.dir.join(&name),
+            crate::io::vtu::vtu(model, &s.u, &s.v).as_bytes(),
+        )?;
+        self.list.push((s.time, format!("vtu/{name}")));
+        let pvd = self
+            .dir
+            .parent()
+            .unwrap_or(Path::new("."))
+            .join("series.pvd");
+        write(&pvd, crate::io::vtu::pvd(&self.list).as_bytes())
+    }
+}
+
+/// `final.csv`: one row per node.
+pub fn final_table<const D: usize>(model: &Model<D>, s: &State<D>) -> String {
+    let damage = model.damage();
+    let stretch = model.bonds.max_stretch(&s.u);
+    let mut out = String::from("id");
+    for a in AXES.iter().take(D) {
+        out.push_str(&format!(",{a}_m"));
+    }
+    out.push_str(",kind");
+    for a in AXES.iter().take(D) {
+        out.push_str(&format!(",u{a}_m"));
+    }
+    out.push_str(",max_stretch,damage\n");
+    for (id, i) in model.nodes().enumerate() {
+        let x = model.grid.position(i);
+        out.push_str(&id.to_string());
+        for xd in x.iter() {
+            out.push_str(&format!(",{xd:e}"));
+        }
+        out.push_str(if model.kind[i] == NodeKind::Fem {
+            ",fem"
+        } else {
+            ",pd"
+        });
+        for d in 0..D {
+            out.push_str(&format!(",{:e}", s.u[d][i]));
+        }
+        out.push_str(&format!(",{:e},{:e}\n", stretch[i], damage[i]));
+    }
+    out
+}
+
+/// The analytical displacement field of the case's reference, if any.
+#[allow(clippy::type_complexity)]
+pub fn exact_field<const D: usize>(
+    case: &Case,
+    model: &Model<D>,
+) -> Result<Option<Box<dyn Fn(&[f64; D]) -> [f64; D]>>, crate::InputError> {
+    let Some(r) = &case.reference else {
+        return Ok(None);
+    };
+    if r.kind != "uniaxial-tension" {
+        return Err(crate::InputError::new(
+            "reference.type",
+            format!("unknown reference `{}`", r.kind),
+            "use \"uniaxial-tension\"",
+        ));
+    }
+    let axis = match r.axis.as_str() {
+        "x" => 0,
+        "y" => 1,
+        "z" => 2,
+        _ => usize::MAX,
+    };
+    if axis >= D {
+        return Err(crate::InputError::new(
+            "reference.axis",
+            format!("axis `{}` does not exist in {D}D", r.axis),
+            "use \"x\", \"y\" or \"z\"",
+        ));
+    }
+    let o = r.origin.clone().unwrap_or(vec![0.0; D]);
+    if o.len() != D {
+        return Err(crate::InputError::new(
+            "reference.origin",
+            format!("needs {D} coordinates"),
+            "",
+        ));
+    }
+    let (p, e, nu) = (
+        r.traction,
+        model.material.youngs_modulus,
+        model.material.poisson_ratio,
+    );
+    Ok(Some(Box::new(move |x: &[f64; D]| {
+        std::array::from_fn(|d| {
+            if d == axis {
+                p * (x[d] - o[d]) / e
+            } else {
+                -nu * p * (x[d] - o[d]) / e
+            }
+        })
+    })))
+}
+
+/// Largest point-wise relative errors per axis and the norm error against the case's
+/// analytical reference, if it has one.
+pub fn reference_errors<const D: usize>(
+    case: &Case,
+    model: &Model<D>,
+    u: &[Vec<f64>; D],
+) -> Result<Option<Json>, crate::InputError> {
+    let Some(exact) = exact_field::<D>(case, model)? else {
+        return Ok(None);
+    };
+    let mut max_rel = [0.0f64; D];
+    let mut at = vec![Json::Null; D];
+    let (mut max_diff, mut max_exact) = (0.0f64, 0.0f64);
+    let scale = model
+        .nodes()
+        .map(|i| {
+            exact(&model.grid.position(i))
+                .iter()
+                .fold(0.0f64, |a, v| a.max(v.abs()))
+        })
+        .fold(0.0, f64::max);
+    for i in model.nodes() {
+        let x = model.grid.position(i);
+        let ue = exact(&x);
+        let mut d2 = 0.0;
+        let mut e2 = 0.0;
+        for d in 0..D {
+            if ue[d].abs() > 1e-12 * scale {
+                let rel = ((u[d][i] - ue[d]) / ue[d]).abs();
+                if rel > max_rel[d] {
+                    max_rel[d] = rel;
+                    at[d] = Json::Arr(x.iter().map(|&c| Json::Num(c)).collect());
+                }
+            }
+            d2 += (u[d][i] - ue[d]).powi(2);
+            e2 += ue[d] * ue[d];
+        }
+        max_diff = max_diff.max(d2.sqrt());
+        max_exact = max_exact.max(e2.sqrt());
+    }
+    let mut j = Json::obj().with("type", "uniaxial-tension");
+    for d in 0..D {
+        j.set(&format!("max_rel_error_{}", AXES[d]), max_rel[d]);
+        j.set(&format!("max_rel_error_{}_at_m", AXES[d]), at[d].clone());
+    }
+    j.set("max_norm_error", max_diff / max_exact);
+    Ok(Some(j))
+}

@@ -1,0 +1,325 @@
+//! Quasi-static fracture: load steps with re-equilibration, or the paper's
+//! per-iteration loading.
+
+use super::checkpoint::{get_rows, get_state, get_tracker, put_rows, put_state, put_tracker};
+use super::crack_watch::CrackWatch;
+use super::outputs::{
+    final_table, history_columns, load_displacement_series, observer_values, pictures, Snapshots,
+};
+use super::{model_summary, write, Checkpointing, RunError, RunOptions};
+use crate::case::build::{setup, Setup};
+use crate::case::Case;
+use crate::coupling::Model;
+use crate::io::json::Json;
+use crate::io::Table;
+use crate::solver::State;
+use std::time::Instant;
+
+/// Quasi-static fracture by ADR on the nonlinear bond forces: load steps with
+/// re-equilibration until no bond breaks, or the paper's per-iteration loading.
+pub(super) fn run_quasi_static<const D: usize>(
+    case: &Case,
+    opts: &RunOptions,
+) -> Result<Json, RunError> {
+    use crate::solver::adr::{Adr, AdrSettings};
+    let t0 = Instant::now();
+    let Setup {
+        mut model,
+        loading,
+        observers,
+        ..
+    } = setup::<D>(case)?;
+    std::fs::create_dir_all(&opts.out).map_err(|e| RunError::Io(opts.out.clone(), e))?;
+    let sv = &case.solver;
+    let mode = sv.mode.as_deref().unwrap_or("stepped");
+    let (steps, per_iteration) = match mode {
+        "stepped" => (
+            sv.load_steps.ok_or_else(|| {
+                crate::InputError::new(
+                    "solver.load_steps",
+                    "a stepped quasi-static run needs `load_steps`",
+                    "e.g. load_steps = 100",
+                )
+            })?,
+            false,
+        ),
+        "per-iteration" => (
+            sv.iterations.ok_or_else(|| {
+                crate::InputError::new(
+                    "solver.iterations",
+                    "a per-iteration quasi-static run needs `iterations`",
+                    "e.g. iterations = 1500",
+                )
+            })?,
+            true,
+        ),
+        m => {
+            return Err(crate::InputError::new(
+                "solver.mode",
+                format!("unknown mode `{m}`"),
+                "use \"stepped\" or \"per-iteration\"",
+            )
+            .into())
+        }
+    };
+    if loading
+        .constraints
+        .iter()
+        .any(|c| c.kind != crate::bc::Prescribed::Displacement)
+    {
+        return Err(crate::InputError::new(
+            "bc",
+            "a quasi-static run takes prescribed displacements only",
+            "use kind = \"displacement\"",
+        )
+        .into());
+    }
+    let say = |msg: String| {
+        if !opts.quiet {
+            eprintln!("{msg}");
+        }
+    };
+    let bonds0 = model.bonds.state.count_intact();
+    let (pd, fem) = model.counts();
+    say(format!("pdfem: {} — {D}D {}, {pd} PD points, {fem} FEM nodes, {bonds0} bonds, {} elements; quasi-static ({mode}), {steps} steps", case.name, model.setting.name(), model.fem.count));
+    let settings = AdrSettings {
+        increment_tolerance: sv.tolerance.unwrap_or(1e-10),
+        residual_tolerance: sv.residual_tolerance,
+        max_iterations: sv.max_iterations.unwrap_or(100_000),
+        linear: false,
+    };
+    let mut adr = Adr::new(&model, &loading, settings);
+    let mut s = State::<D>::at_rest(model.slots());
+    let mut watch = CrackWatch::new(case, &model);
+    let mut columns: Vec<String> = [
+        "step",
+        "load_factor",
+        "adr_iterations",
+        "broken_bonds",
+        "max_damage",
+    ]
+    .iter()
+    .map(|c| c.to_string())
+    .collect();
+    columns.extend(history_columns(&observers, D).into_iter().skip(7));
+    columns.extend(watch.columns());
+    let mut history = Table::new(columns);
+    let every = case
+        .output
+        .history_every
+        .unwrap_or((steps / 200).max(1))
+        .max(1);
+    let mut total_iterations = 0u64;
+    let mut capped = 0u64;
+    let mut all_converged = true;
+    let mut progress = crate::progress::Progress::new(steps, opts.quiet);
+    let record = |model: &Model<D>,
+                  s: &State<D>,
+                  step: u64,
+                  factor: f64,
+                  iters: u64,
+                  history: &mut Table,
+                  watch: &mut CrackWatch| {
+        let broken = bonds0 - model.bonds.state.count_intact();
+        let mut row = vec![
+            step as f64,
+            factor,
+            iters as f64,
+            broken as f64,
+            model.damage().into_iter().fold(0.0, f64::max),
+        ];
+        row.extend(observer_values(&observers, s));
+        row.extend(watch.update(model, step, factor, broken));
+        history.rows.push(row);
+    };
+    // Checkpoints (and interruption) at the end of a load step or iteration.
+    let hash = crate::io::checkpoint::hash(opts.case_text.as_bytes());
+    let ck_path = opts.out.join("checkpoint.bin");
+    let save = |model: &Model<D>,
+                adr: &Adr<D>,
+                s: &State<D>,
+                done: u64,
+                totals: (u64, u64, bool),
+                history: &Table,
+                watch: &CrackWatch| {
+        let mut e = crate::io::checkpoint::Encoder::new(hash);
+        e.u64(D as u64);
+        e.u64(done);
+        e.u64(totals.0);
+        e.u64(totals.1);
+        e.u64(totals.2 as u64);
+        put_state(&mut e, model, s, false);
+        adr.save(&mut e);
+        put_rows(&mut e, history);
+        put_tracker(&mut e, watch);
+        e.bytes
+    };
+    let mut done = 0u64;
+    if opts.resume {
+        let bytes = std::fs::read(&ck_path)
+            .map_err(|e| RunError::Checkpoint(format!("cannot read {}: {e}", ck_path.display())))?;
+        let restore =
+            |d: &mut crate::io::checkpoint::Decoder,
+             model: &mut Model<D>,
+             adr: &mut Adr<D>,
+             s: &mut State<D>|
+             -> Result<(u64, u64, u64, bool), crate::io::checkpoint::CheckpointError> {
+                use crate::io::checkpoint::CheckpointError;
+                if d.u64()? != D as u64 {
+                    return Err(CheckpointError(
+                        "the checkpoint is for another dimension".into(),
+                    ));
+                }
+                let (done, iters, capped, conv) = (d.u64()?, d.u64()?, d.u64()?, d.u64()? == 1);
+                get_state(d, model, s, false)?;
+                adr.restore(d)?;
+                Ok((done, iters, capped, conv))
+            };
+        let mut d = crate::io::checkpoint::Decoder::open(&bytes, hash)
+            .map_err(|e| RunError::Checkpoint(e.0))?;
+        let (dn, it, cp, cv) =
+            restore(&mut d, &mut model, &mut adr, &mut s).map_err(|e| RunError::Checkpoint(e.0))?;
+        get_rows(&mut d, &mut history).map_err(|e| RunError::Checkpoint(e.0))?;
+        get_tracker(&mut d, &mut watch).map_err(|e| RunError::Checkpoint(e.0))?;
+        (done, total_iterations, capped, all_converged) = (dn, it, cp, cv);
+        say(format!("resuming after step {done} of {steps}"));
+    } else {
+        if !opts.case_text.is_empty() {
+            write(&opts.out.join("case.toml"), opts.case_text.as_bytes())?;
+        }
+        if per_iteration {
+            adr.set_load(&loading, 0.0, &mut s);
+            adr.begin(&mut model, &mut s);
+        }
+    }
+    let start = done;
+    let mut last_ck = Instant::now();
+    let mut interrupted = false;
+    let cap = sv.max_relaxations.unwrap_or(50);
+    for k in done + 1..=steps {
+        let factor = if per_iteration {
+            k as f64
+        } else {
+            k as f64 / steps as f64
+        };
+        if per_iteration {
+            adr.set_load(&loading, factor, &mut s);
+            adr.iterate(&mut model, &mut s);
+            total_iterations += 1;
+        } else {
+            let mut rounds = 0;
+            loop {
+                let rep = adr.relax(&mut model, &loading, factor, &mut s, 0, |_, _, _| {});
+                total_iterations += rep.iterations;
+                all_converged &= rep.converged;
+                rounds += 1;
+                if rep.broken == 0 {
+                    break;
+                }
+                if rounds >= cap {
+                    capped += 1;
+                    say(format!("load step {k}: bonds still breaking after {cap} re-equilibrations; going on (raise solver.max_relaxations)"));
+                    break;
+                }
+            }
+        }
+        if k.is_multiple_of(every) || k == steps {
+            record(
+                &model,
+                &s,
+                k,
+                factor,
+                total_iterations,
+                &mut history,
+                &mut watch,
+            );
+        }
+        done = k;
+        let due = match opts.checkpoint {
+            Some(Checkpointing::Steps(n)) => n > 0 && k.is_multiple_of(n),
+            Some(Checkpointing::Seconds(t)) => last_ck.elapsed().as_secs_f64() >= t,
+            None => false,
+        };
+        let stop = (crate::signal::requested() || opts.stop_after.is_some_and(|n| k - start >= n))
+            && k < steps;
+        if due || stop {
+            write(
+                &ck_path,
+                &save(
+                    &model,
+                    &adr,
+                    &s,
+                    done,
+                    (total_iterations, capped, all_converged),
+                    &history,
+                    &watch,
+                ),
+            )?;
+            last_ck = Instant::now();
+        }
+        if stop {
+            interrupted = true;
+            break;
+        }
+        progress.update(k, || {
+            format!(
+                "{total_iterations} ADR iterations, broken bonds {}",
+                bonds0 - model.bonds.state.count_intact()
+            )
+        });
+    }
+    progress.finish();
+    let wall = t0.elapsed().as_secs_f64();
+    write(&opts.out.join("history.csv"), history.to_csv().as_bytes())?;
+    write(
+        &opts.out.join("final.csv"),
+        final_table(&model, &s).as_bytes(),
+    )?;
+    Snapshots::new(&opts.out)?.write(&model, &s)?;
+    let mut summary = model_summary(case, &model, bonds0)
+        .with("steps", steps)
+        .with("mode", mode)
+        .with("adr_iterations", total_iterations)
+        .with("converged", all_converged)
+        .with("steps_at_relaxation_cap", capped)
+        .with("time_step_s", Json::Null)
+        .with("wall_s", wall)
+        .with("broken_bonds", bonds0 - model.bonds.state.count_intact())
+        .with("max_damage", model.damage().into_iter().fold(0.0, f64::max));
+    let mut obs = Json::obj();
+    for (name, pts) in load_displacement_series(&observers, &history) {
+        let peak = pts.iter().fold(0.0f64, |m, p| m.max(p.1));
+        let at = pts
+            .iter()
+            .find(|p| p.1 == peak)
+            .map_or(Json::Null, |p| Json::Num(p.0));
+        obs.set(
+            &name,
+            Json::obj()
+                .with("peak_N", peak)
+                .with("peak_displacement_m", at),
+        );
+    }
+    summary.set("observers", obs);
+    if let Some(c) = watch.summary(&model) {
+        summary.set("crack", c);
+    }
+    summary.set(
+        "pictures",
+        pictures(opts, case, &model, &s.u, &observers, &history)?,
+    );
+    summary.set("completed", !interrupted);
+    summary.set("interrupted", interrupted);
+    write(
+        &opts.out.join("summary.json"),
+        summary.to_string_pretty().as_bytes(),
+    )?;
+    say(format!(
+        "done in {wall:.2} s; outputs in {}",
+        opts.out.display()
+    ));
+    if interrupted {
+        return Err(RunError::Interrupted(opts.out.clone(), done));
+    }
+    Ok(summary)
+}

@@ -1,0 +1,149 @@
+//! Linear statics (direct or Krylov) and adaptive dynamic relaxation: one solve.
+
+use super::outputs::{exact_field, final_table, reference_errors, Snapshots};
+use super::{model_summary, write, RunError, RunOptions};
+use crate::case::build::{setup, Setup};
+use crate::case::Case;
+use crate::io::json::Json;
+use crate::io::Table;
+use crate::solver::State;
+use std::time::Instant;
+
+pub(super) fn run_static<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Json, RunError> {
+    use crate::solver::adr::{Adr, AdrSettings};
+    use crate::solver::statics::{remove_rigid_motion, solve, Method};
+    let t0 = Instant::now();
+    let Setup {
+        mut model, loading, ..
+    } = setup::<D>(case)?;
+    std::fs::create_dir_all(&opts.out).map_err(|e| RunError::Io(opts.out.clone(), e))?;
+    let say = |msg: String| {
+        if !opts.quiet {
+            eprintln!("{msg}");
+        }
+    };
+    let bonds0 = model.bonds.state.count_intact();
+    let (pd, fem) = model.counts();
+    say(format!("pdfem: {} — {D}D {}, {pd} PD points, {fem} FEM nodes, {bonds0} bonds, {} elements; solver {}", case.name, model.setting.name(), model.fem.count, case.solver.kind));
+    let mut state = State::<D>::at_rest(model.slots());
+    let mut summary;
+    let mut history = Table::new(vec![
+        "iteration".into(),
+        "max_increment_m".into(),
+        "relative_residual".into(),
+    ]);
+    if case.solver.kind == "static" {
+        let method = match case.solver.method.as_deref().unwrap_or("auto") {
+            "direct" => Method::Direct,
+            "krylov" => Method::Krylov,
+            "auto" => Method::Auto,
+            m => {
+                return Err(crate::InputError::new(
+                    "solver.method",
+                    format!("unknown method `{m}`"),
+                    "use \"direct\", \"krylov\" or \"auto\"",
+                )
+                .into())
+            }
+        };
+        let tol = case.solver.tolerance.unwrap_or(1e-10);
+        let sol = solve(&model, &loading, method, tol)
+            .map_err(|e| RunError::Input(crate::InputError::new("solver", e.0, "")))?;
+        state.u = sol.u;
+        say(format!(
+            "{:?} solve: {} unknowns, {} iterations, relative residual {:.2e}, {:.3} s",
+            sol.method, sol.unknowns, sol.iterations, sol.relative_residual, sol.wall_s
+        ));
+        summary = model_summary(case, &model, bonds0)
+            .with("steps", 1u64)
+            .with(
+                "converged",
+                sol.relative_residual < 1e-6_f64.max(tol * 10.0),
+            )
+            .with("method", format!("{:?}", sol.method).to_lowercase())
+            .with("unknowns", sol.unknowns)
+            .with("nonzeros", sol.nonzeros)
+            .with("iterations", sol.iterations)
+            .with("relative_residual", sol.relative_residual)
+            .with("solve_wall_s", sol.wall_s)
+            .with("rigid_motion_removed", sol.rigid_modes_removed);
+    } else {
+        let settings = AdrSettings {
+            increment_tolerance: case.solver.tolerance.unwrap_or(1e-10),
+            residual_tolerance: case.solver.residual_tolerance,
+            max_iterations: case.solver.max_iterations.unwrap_or(1_000_000),
+            linear: case.solver.linear.unwrap_or(true),
+        };
+        let mut adr = Adr::new(&model, &loading, settings);
+        let every = case.output.history_every.unwrap_or(100).max(1);
+        let mut last = Instant::now();
+        let rep = adr.relax(&mut model, &loading, 1.0, &mut state, every, |it, inc, res| {
+            history.rows.push(vec![it as f64, inc, res]);
+            if !opts.quiet && last.elapsed().as_secs_f64() > 2.0 {
+                last = Instant::now();
+                eprintln!("ADR iteration {it}: max increment {inc:.3e} m, relative residual {res:.3e}");
+            }
+        });
+        history.rows.push(vec![
+            rep.iterations as f64,
+            rep.last_increment,
+            rep.relative_residual,
+        ]);
+        let free_body = loading.constraints.is_empty();
+        if free_body {
+            remove_rigid_motion(&model, &mut state.u);
+        }
+        say(format!("ADR: {} iterations, converged {}, last increment {:.2e} m, relative residual {:.2e}, {:.2} s", rep.iterations, rep.converged, rep.last_increment, rep.relative_residual, rep.wall_s));
+        summary = model_summary(case, &model, bonds0)
+            .with("steps", rep.iterations)
+            .with("converged", rep.converged)
+            .with("iterations", rep.iterations)
+            .with("last_increment_m", rep.last_increment)
+            .with("relative_residual", rep.relative_residual)
+            .with("solve_wall_s", rep.wall_s)
+            .with("rigid_motion_removed", free_body);
+    }
+    if let Some(r) = reference_errors(case, &model, &state.u)? {
+        summary.set("reference", r);
+    }
+    let exact = exact_field::<D>(case, &model)?;
+    let pictures =
+        crate::io::pictures::fields(&opts.out, &case.name, &model, &state.u, exact.as_deref())
+            .map_err(|e| RunError::Io(opts.out.clone(), e))?;
+    summary.set(
+        "pictures",
+        Json::Arr(pictures.into_iter().map(Json::Str).collect()),
+    );
+    let total: [f64; D] = std::array::from_fn(|d| {
+        loading
+            .loads
+            .iter()
+            .flat_map(|l| l.forces.iter().map(move |f| f.1[d]))
+            .filter(|f| *f > 0.0)
+            .sum()
+    });
+    summary.set(
+        "applied_load_positive_N",
+        Json::Arr(total.iter().map(|&f| Json::Num(f)).collect()),
+    );
+    summary.set("time_step_s", Json::Null);
+    summary.set("broken_bonds", bonds0 - model.bonds.state.count_intact());
+    summary.set("max_damage", model.damage().into_iter().fold(0.0, f64::max));
+    summary.set("wall_s", t0.elapsed().as_secs_f64());
+    write(&opts.out.join("history.csv"), history.to_csv().as_bytes())?;
+    write(
+        &opts.out.join("final.csv"),
+        final_table(&model, &state).as_bytes(),
+    )?;
+    Snapshots::new(&opts.out)?.write(&model, &state)?;
+    write(
+        &opts.out.join("summary.json"),
+        summary.to_string_pretty().as_bytes(),
+    )?;
+    say(format!(
+        "done in {:.2} s; outputs in {}",
+        t0.elapsed().as_secs_f64(),
+        opts.out.display()
+    ));
+    Ok(summary)
+}
