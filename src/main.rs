@@ -2,6 +2,7 @@
 
 use clap::{Parser, Subcommand};
 use pdfem::case::Case;
+use pdfem::io::json::JsonExt;
 use pdfem::simulation::{self, RunError, RunOptions};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -191,6 +192,7 @@ fn threads(n: Option<usize>) {
 }
 
 fn main() -> ExitCode {
+    pdfem::signal::default_sigpipe();
     let cli = Cli::parse();
     match cli.command {
         Command::Run {

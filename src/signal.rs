@@ -16,7 +16,8 @@ extern "C" fn on_signal(_: i32) {
 
 #[cfg(unix)]
 extern "C" {
-    fn signal(signum: i32, handler: extern "C" fn(i32)) -> usize;
+    // The handler as a word: a function address, or SIG_DFL (0).
+    fn signal(signum: i32, handler: usize) -> usize;
 }
 
 /// Installs the handler for SIGINT and SIGTERM.
@@ -24,8 +25,19 @@ pub fn install() {
     #[cfg(unix)]
     // SAFETY: `signal` from the C library with a handler that only stores an atomic.
     unsafe {
-        signal(2, on_signal);
-        signal(15, on_signal);
+        signal(2, on_signal as extern "C" fn(i32) as usize);
+        signal(15, on_signal as extern "C" fn(i32) as usize);
+    }
+}
+
+/// Restores the default action of SIGPIPE (end the process quietly), as command-line
+/// tools do: Rust ignores it, so `pdfem check X | head -1` would otherwise panic on the
+/// closed pipe.
+pub fn default_sigpipe() {
+    #[cfg(unix)]
+    // SAFETY: SIG_DFL (0) for SIGPIPE (13); `signal` takes the handler as a word.
+    unsafe {
+        signal(13, 0);
     }
 }
 

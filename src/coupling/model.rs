@@ -219,10 +219,10 @@ impl<const D: usize> Model<D> {
         }
         match spec.setting {
             Setting::Bar { area } => {
-                check_positive("setting.area", area, "the bar's cross-section in m^2")?
+                check_positive("model.area", area, "the bar's cross-section in m^2")?
             }
             Setting::PlaneStress { thickness } | Setting::PlaneStrain { thickness } => {
-                check_positive("setting.thickness", thickness, "the plate thickness in m")?
+                check_positive("model.thickness", thickness, "the plate thickness in m")?
             }
             Setting::Solid => {}
         }

@@ -166,6 +166,14 @@ impl Shape {
                 if vertices.len() < 3 {
                     return Err("a polygon needs at least 3 vertices".into());
                 }
+                if vertices.iter().flatten().any(|c| !c.is_finite()) {
+                    return Err("a polygon's vertices must be finite numbers".into());
+                }
+                if let Some((a, b)) = self_intersection(vertices) {
+                    return Err(format!(
+                        "the polygon crosses itself: edge {a} (from vertex {a}) meets edge {b}; list the vertices in order around the outline"
+                    ));
+                }
                 Ok(())
             }
             Shape::Union { parts } | Shape::Intersection { parts } => {
@@ -219,6 +227,44 @@ fn near_polygon_edge(v: &[[f64; 2]], p: [f64; 2], tol: f64) -> bool {
     })
 }
 
+/// The first pair of non-adjacent edges (edge k runs from vertex k to k+1) that touch
+/// or cross, if any: the inside of such an outline is not defined. O(n²), for the
+/// few vertices a case file lists.
+fn self_intersection(v: &[[f64; 2]]) -> Option<(usize, usize)> {
+    let n = v.len();
+    let orient = |a: [f64; 2], b: [f64; 2], c: [f64; 2]| {
+        let x = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
+        (x > 0.0) as i8 - (x < 0.0) as i8
+    };
+    let on = |a: [f64; 2], b: [f64; 2], c: [f64; 2]| {
+        c[0] >= a[0].min(b[0])
+            && c[0] <= a[0].max(b[0])
+            && c[1] >= a[1].min(b[1])
+            && c[1] <= a[1].max(b[1])
+    };
+    for i in 0..n {
+        let (p1, p2) = (v[i], v[(i + 1) % n]);
+        for j in i + 1..n {
+            // Neighbouring edges share a vertex by construction.
+            if j == i + 1 || (i == 0 && j == n - 1) {
+                continue;
+            }
+            let (q1, q2) = (v[j], v[(j + 1) % n]);
+            let (o1, o2) = (orient(p1, p2, q1), orient(p1, p2, q2));
+            let (o3, o4) = (orient(q1, q2, p1), orient(q1, q2, p2));
+            let crosses = o1 != o2 && o3 != o4;
+            let touches = (o1 == 0 && on(p1, p2, q1))
+                || (o2 == 0 && on(p1, p2, q2))
+                || (o3 == 0 && on(q1, q2, p1))
+                || (o4 == 0 && on(q1, q2, p2));
+            if crosses || touches {
+                return Some((i, j));
+            }
+        }
+    }
+    None
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -259,5 +305,14 @@ mod tests {
         assert!(e.contains("radius"));
         let e = Shape::cuboid(&[0.0], &[1.0]).check(2).unwrap_err();
         assert!(e.contains("2 coordinates"));
+        // A bow tie crosses itself; the same four corners in order do not.
+        let bow = Shape::Polygon {
+            vertices: vec![[0.0, 0.0], [1.0, 1.0], [1.0, 0.0], [0.0, 1.0]],
+        };
+        assert!(bow.check(2).unwrap_err().contains("crosses itself"));
+        let square = Shape::Polygon {
+            vertices: vec![[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]],
+        };
+        assert!(square.check(2).is_ok());
     }
 }

@@ -1,9 +1,11 @@
 //! Checkpoints: the whole state of an explicit run in one binary file, written
 //! atomically, so that `pdfem resume DIR` continues it to bitwise the same result.
 //!
-//! Layout (little-endian): the magic `PDFEMCK1`, the program version, a 64-bit hash of
-//! the case text, then the sections in the order the run writes them; every vector is
-//! its length followed by its items.
+//! Layout (little-endian): the magic `PDFEMCK2`, the program version, a 64-bit hash of
+//! the case text, then the sections in the order the run writes them (every vector is
+//! its length followed by its items), and last the CRC-32 of everything before it. A
+//! flipped bit anywhere is refused like a truncated file: a resumed run must be the
+//! run that was interrupted, or nothing.
 
 /// FNV-1a 64-bit hash of `bytes`: identifies the case a checkpoint belongs to.
 pub fn hash(bytes: &[u8]) -> u64 {
@@ -16,13 +18,12 @@ pub fn hash(bytes: &[u8]) -> u64 {
 }
 
 /// The file's first bytes.
-pub const MAGIC: &[u8; 8] = b"PDFEMCK1";
+pub const MAGIC: &[u8; 8] = b"PDFEMCK2";
 
-/// Appends values to a checkpoint.
+/// Appends values to a checkpoint; [`Encoder::finish`] seals it with its checksum.
 #[derive(Default)]
 pub struct Encoder {
-    /// The bytes so far.
-    pub bytes: Vec<u8>,
+    bytes: Vec<u8>,
 }
 
 impl Encoder {
@@ -33,6 +34,12 @@ impl Encoder {
         e.str(env!("CARGO_PKG_VERSION"));
         e.u64(case_hash);
         e
+    }
+    /// The finished file: the bytes so far and their CRC-32.
+    pub fn finish(mut self) -> Vec<u8> {
+        let crc = crc32fast::hash(&self.bytes);
+        self.bytes.extend_from_slice(&crc.to_le_bytes());
+        self.bytes
     }
     /// A u64.
     pub fn u64(&mut self, v: u64) {
@@ -86,12 +93,24 @@ impl std::fmt::Display for CheckpointError {
 }
 
 impl<'a> Decoder<'a> {
-    /// Checks the header against the program version and `case_hash`.
+    /// Checks the magic, the checksum, then the header against the program version and
+    /// `case_hash`.
     pub fn open(bytes: &'a [u8], case_hash: u64) -> Result<Self, CheckpointError> {
         if bytes.len() < 8 || &bytes[..8] != MAGIC {
             return Err(CheckpointError("not a pdfem checkpoint (bad magic)".into()));
         }
-        let mut d = Self { bytes, at: 8 };
+        let Some(body_len) = bytes.len().checked_sub(4).filter(|&n| n >= 8) else {
+            return Err(CheckpointError("the checkpoint is truncated".into()));
+        };
+        let (body, tail) = bytes.split_at(body_len);
+        let stored = u32::from_le_bytes(tail.try_into().expect("4 bytes"));
+        let actual = crc32fast::hash(body);
+        if stored != actual {
+            return Err(CheckpointError(format!(
+                "the checkpoint is damaged or truncated (CRC-32 {actual:08x}, recorded {stored:08x}): start the run again, or resume from a good copy"
+            )));
+        }
+        let mut d = Self { bytes: body, at: 8 };
         let version = d.str()?;
         if version != env!("CARGO_PKG_VERSION") {
             return Err(CheckpointError(format!(
@@ -168,21 +187,26 @@ mod tests {
         e.f64s(&[1.5, f64::NAN]);
         e.u64s(&[7]);
         e.bools(&[true, false]);
-        let mut d = Decoder::open(&e.bytes, 42).unwrap();
+        let bytes = e.finish();
+        let mut d = Decoder::open(&bytes, 42).unwrap();
         assert_eq!(d.f64().unwrap().to_bits(), (-0.0f64).to_bits());
         let v = d.f64s().unwrap();
         assert!(v[0] == 1.5 && v[1].is_nan());
         assert_eq!(d.u64s().unwrap(), vec![7]);
         assert_eq!(d.bools().unwrap(), vec![true, false]);
-        assert!(Decoder::open(&e.bytes, 43)
+        assert!(Decoder::open(&bytes, 43)
             .unwrap_err()
             .0
             .contains("case file changed"));
-        assert!(Decoder::open(&e.bytes[..5], 42).is_err());
-        let mut short = Decoder::open(&e.bytes[..e.bytes.len() - 3], 42).unwrap();
-        short.f64().unwrap();
-        short.f64s().unwrap();
-        short.u64s().unwrap();
-        assert!(short.bools().is_err());
+        assert!(Decoder::open(&bytes[..5], 42).is_err());
+        // Every cut and every single flipped bit is refused.
+        for cut in 0..bytes.len() {
+            assert!(Decoder::open(&bytes[..cut], 42).is_err(), "cut at {cut}");
+        }
+        for bit in 0..bytes.len() * 8 {
+            let mut b = bytes.clone();
+            b[bit / 8] ^= 1 << (bit % 8);
+            assert!(Decoder::open(&b, 42).is_err(), "bit {bit}");
+        }
     }
 }

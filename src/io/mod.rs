@@ -19,14 +19,21 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
         .map(|n| n.to_string_lossy().to_string())
         .unwrap_or_default();
     let tmp = dir.join(format!(".{name}.tmp"));
-    {
+    let written = (|| {
         let mut f = std::fs::File::create(&tmp)?;
         f.write_all(bytes)?;
         f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    // A full disk fails in write_all or sync_all: leave no half-written temporary.
+    if written.is_err() {
+        let _ = std::fs::remove_file(&tmp);
     }
-    std::fs::rename(&tmp, path)?;
-    Ok(())
+    written
 }
+
+/// Columns that count things (steps, iterations, bonds): written as integers.
+pub const INTEGER_COLUMNS: &[&str] = &["step", "iteration", "broken_bonds", "adr_iterations"];
 
 /// A table of numbers with named columns (units in the names), written as CSV.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -46,12 +53,28 @@ impl Table {
         }
     }
 
-    /// CSV text: a header line, then one line per row, numbers in shortest round-trip form.
+    /// CSV text: a header line, then one line per row, counts ([`INTEGER_COLUMNS`]) as
+    /// integers, other numbers in shortest round-trip form.
     pub fn to_csv(&self) -> String {
         let mut s = self.columns.join(",");
         s.push('\n');
+        let integer: Vec<bool> = self
+            .columns
+            .iter()
+            .map(|c| INTEGER_COLUMNS.contains(&c.as_str()))
+            .collect();
         for r in &self.rows {
-            let line: Vec<String> = r.iter().map(|v| format!("{v:e}")).collect();
+            let line: Vec<String> = r
+                .iter()
+                .zip(&integer)
+                .map(|(v, &int)| {
+                    if int && v.fract() == 0.0 && v.abs() < 9e15 {
+                        format!("{}", *v as i64)
+                    } else {
+                        format!("{v:e}")
+                    }
+                })
+                .collect();
             s.push_str(&line.join(","));
             s.push('\n');
         }

@@ -3,7 +3,7 @@
 
 use crate::case::Case;
 use crate::coupling::Model;
-use crate::io::json::Json;
+use crate::io::json::{num, Json, JsonExt};
 
 /// Crack tracking for 2D runs with segment pre-cracks (observe::crack).
 pub(super) struct CrackWatch {
@@ -88,8 +88,8 @@ impl CrackWatch {
         let mut j = Json::obj();
         let opt = |v: Option<(u64, f64)>| {
             (
-                v.map_or(Json::Null, |x| Json::Num(x.0 as f64)),
-                v.map_or(Json::Null, |x| Json::Num(x.1)),
+                v.map_or(Json::Null, |x| num(x.0 as f64)),
+                v.map_or(Json::Null, |x| num(x.1)),
             )
         };
         let (s, t) = opt(tr.initiation);
@@ -107,24 +107,24 @@ impl CrackWatch {
                 Json::obj()
                     .with(
                         "origin_m",
-                        Json::Arr(tip.origin.iter().map(|&v| Json::Num(v)).collect()),
+                        Json::Array(tip.origin.iter().map(|&v| num(v)).collect()),
                     )
-                    .with("initiation_angle_deg", angle.map_or(Json::Null, Json::Num))
+                    .with("initiation_angle_deg", angle.map_or(Json::Null, num))
                     .with(
                         "final_position_m",
                         tip.path.last().map_or(Json::Null, |p| {
-                            Json::Arr(p.2.iter().map(|&v| Json::Num(v)).collect())
+                            Json::Array(p.2.iter().map(|&v| num(v)).collect())
                         }),
                     )
                     .with(
                         "growth_start_step",
                         tip.path
                             .first()
-                            .map_or(Json::Null, |p| Json::Num(p.0 as f64)),
+                            .map_or(Json::Null, |p| num(p.0 as f64)),
                     )
             })
             .collect();
-        j.set("tips", Json::Arr(tips));
+        j.set("tips", Json::Array(tips));
         // Point symmetry: for every cracked point, the distance from its mirror image
         // through the centre to the nearest cracked point.
         let cracked: Vec<[f64; 2]> = self
@@ -149,7 +149,7 @@ impl CrackWatch {
             if cracked.is_empty() {
                 Json::Null
             } else {
-                Json::Num(worst)
+                num(worst)
             },
         );
         Some(j)

@@ -7,7 +7,7 @@ use super::{model_summary, plan, write, Checkpointing, RunError, RunOptions};
 use crate::case::build::{setup, Observer, Setup};
 use crate::case::Case;
 use crate::coupling::Model;
-use crate::io::json::Json;
+use crate::io::json::{num, Json, JsonExt};
 use crate::io::Table;
 use crate::observe::{elastic_energy, external_power, kinetic_energy, WorkMeter};
 use crate::solver::{Explicit, State};
@@ -42,7 +42,7 @@ pub(super) fn encode_checkpoint<const D: usize>(
         e.f64(*t);
         e.str(name);
     }
-    e.bytes
+    e.finish()
 }
 
 pub(super) fn decode_checkpoint<const D: usize>(
@@ -236,7 +236,7 @@ pub(super) fn run_explicit<const D: usize>(
         .with("max_damage", model.damage().into_iter().fold(0.0, f64::max))
         .with(
             "total_load_N",
-            Json::Arr(total_load.iter().map(|&f| Json::Num(f)).collect()),
+            Json::Array(total_load.iter().map(|&f| num(f)).collect()),
         );
     let mut obs = Json::obj();
     for o in &observers {

@@ -16,7 +16,7 @@ pub use outputs::{exact_field, final_table, reference_errors};
 use crate::case::build::{setup, Setup};
 use crate::case::Case;
 use crate::coupling::Model;
-use crate::io::json::Json;
+use crate::io::json::{num, Json, JsonExt};
 use crate::io::write_atomic;
 use std::path::{Path, PathBuf};
 
@@ -191,7 +191,7 @@ pub(super) fn model_summary<const D: usize>(case: &Case, model: &Model<D>, bonds
         .with("micromodulus_c0", model.c0)
         .with(
             "calibration_factors",
-            Json::Arr(model.calibration.iter().map(|&f| Json::Num(f)).collect()),
+            Json::Array(model.calibration.iter().map(|&f| num(f)).collect()),
         )
         .with("critical_stretch", model.critical_stretch)
         .with("stable_time_step_pd_s", ts.pd)
@@ -221,9 +221,9 @@ fn check_dim<const D: usize>(case: &Case) -> Result<Json, crate::InputError> {
     let names: Vec<Json> = su
         .sets
         .iter()
-        .map(|(k, v)| Json::Str(format!("{k} ({} nodes)", v.len())))
+        .map(|(k, v)| Json::String(format!("{k} ({} nodes)", v.len())))
         .collect();
-    j.set("node_sets", Json::Arr(names));
+    j.set("node_sets", Json::Array(names));
     Ok(j)
 }
 

@@ -5,7 +5,7 @@ use super::{write, RunError, RunOptions};
 use crate::case::build::Observer;
 use crate::case::Case;
 use crate::coupling::{Model, NodeKind};
-use crate::io::json::Json;
+use crate::io::json::{num, Json, JsonExt};
 use crate::io::Table;
 use crate::observe::reaction;
 use crate::solver::State;
@@ -77,7 +77,7 @@ pub(super) fn pictures<const D: usize>(
         crate::io::pictures::load_displacement(&opts.out, &case.name, series).map_err(io)?;
         names.push("load_displacement.png".into());
     }
-    Ok(Json::Arr(names.into_iter().map(Json::Str).collect()))
+    Ok(Json::Array(names.into_iter().map(Json::String).collect()))
 }
 
 /// Per reaction observer: (|reaction| along the axis of its largest peak, mean
@@ -275,7 +275,7 @@ pub fn reference_errors<const D: usize>(
                 let rel = ((u[d][i] - ue[d]) / ue[d]).abs();
                 if rel > max_rel[d] {
                     max_rel[d] = rel;
-                    at[d] = Json::Arr(x.iter().map(|&c| Json::Num(c)).collect());
+                    at[d] = Json::Array(x.iter().map(|&c| num(c)).collect());
                 }
             }
             d2 += (u[d][i] - ue[d]).powi(2);

@@ -10,7 +10,7 @@ use super::{model_summary, write, Checkpointing, RunError, RunOptions};
 use crate::case::build::{setup, Setup};
 use crate::case::Case;
 use crate::coupling::Model;
-use crate::io::json::Json;
+use crate::io::json::{num, Json, JsonExt};
 use crate::io::Table;
 use crate::solver::State;
 use std::time::Instant;
@@ -152,7 +152,7 @@ pub(super) fn run_quasi_static<const D: usize>(
         adr.save(&mut e);
         put_rows(&mut e, history);
         put_tracker(&mut e, watch);
-        e.bytes
+        e.finish()
     };
     let mut done = 0u64;
     if opts.resume {
@@ -292,7 +292,7 @@ pub(super) fn run_quasi_static<const D: usize>(
         let at = pts
             .iter()
             .find(|p| p.1 == peak)
-            .map_or(Json::Null, |p| Json::Num(p.0));
+            .map_or(Json::Null, |p| num(p.0));
         obs.set(
             &name,
             Json::obj()

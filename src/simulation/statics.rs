@@ -4,7 +4,7 @@ use super::outputs::{exact_field, final_table, reference_errors, Snapshots};
 use super::{model_summary, write, RunError, RunOptions};
 use crate::case::build::{setup, Setup};
 use crate::case::Case;
-use crate::io::json::Json;
+use crate::io::json::{num, Json, JsonExt};
 use crate::io::Table;
 use crate::solver::State;
 use std::time::Instant;
@@ -112,7 +112,7 @@ pub(super) fn run_static<const D: usize>(case: &Case, opts: &RunOptions) -> Resu
             .map_err(|e| RunError::Io(opts.out.clone(), e))?;
     summary.set(
         "pictures",
-        Json::Arr(pictures.into_iter().map(Json::Str).collect()),
+        Json::Array(pictures.into_iter().map(Json::String).collect()),
     );
     let total: [f64; D] = std::array::from_fn(|d| {
         loading
@@ -124,7 +124,7 @@ pub(super) fn run_static<const D: usize>(case: &Case, opts: &RunOptions) -> Resu
     });
     summary.set(
         "applied_load_positive_N",
-        Json::Arr(total.iter().map(|&f| Json::Num(f)).collect()),
+        Json::Array(total.iter().map(|&f| num(f)).collect()),
     );
     summary.set("time_step_s", Json::Null);
     summary.set("broken_bonds", bonds0 - model.bonds.state.count_intact());
