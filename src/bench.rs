@@ -253,6 +253,7 @@ pub fn statics(mode: &str, side: usize, tol: f64) -> Result<StaticBench, String>
                 residual_tolerance: Some(tol),
                 max_iterations: 2_000_000,
                 linear: true,
+                stop_on_signal: false,
             };
             let mut adr = Adr::new(&model, &su.loading, settings);
             let mut s = State::<2>::at_rest(model.slots());

@@ -40,6 +40,10 @@ enum Command {
         /// (`--checkpoint-every 600s`); `pdfem resume DIR` continues from it.
         #[arg(long, value_name = "N|Ns")]
         checkpoint_every: Option<String>,
+        /// Clear the outputs of an earlier run in the output folder first (without it,
+        /// such a folder is refused).
+        #[arg(long)]
+        overwrite: bool,
     },
     /// Continue an interrupted run from DIR/checkpoint.bin (its case is DIR/case.toml).
     Resume {
@@ -156,7 +160,7 @@ fn checkpointing(s: Option<&str>) -> Result<Option<pdfem::simulation::Checkpoint
 }
 
 /// Runs and maps the outcome to an exit code: 0 done, 2 bad input, 3 unstable or
-/// unwritable, 130 interrupted with a checkpoint.
+/// unwritable, 4 a relaxation that did not converge, 130 interrupted.
 fn execute(c: &Case, opts: &RunOptions, case_label: &str) -> ExitCode {
     pdfem::signal::install();
     match simulation::run(c, opts) {
@@ -172,6 +176,14 @@ fn execute(c: &Case, opts: &RunOptions, case_label: &str) -> ExitCode {
             eprintln!("{e}");
             ExitCode::from(pdfem::signal::INTERRUPTED_EXIT_CODE)
         }
+        Err(e @ RunError::NotConverged(..)) => {
+            eprintln!("{e}");
+            ExitCode::from(simulation::NOT_CONVERGED_EXIT_CODE)
+        }
+        Err(e @ RunError::Stopped(_)) => {
+            eprintln!("{e}");
+            ExitCode::from(pdfem::signal::INTERRUPTED_EXIT_CODE)
+        }
         Err(e @ RunError::Checkpoint(_)) => {
             eprintln!("{e}");
             ExitCode::from(2)
@@ -183,11 +195,18 @@ fn execute(c: &Case, opts: &RunOptions, case_label: &str) -> ExitCode {
     }
 }
 
-fn threads(n: Option<usize>) {
-    if let Some(n) = n {
-        let _ = rayon::ThreadPoolBuilder::new()
-            .num_threads(n.max(1))
-            .build_global();
+/// Sets the thread count; 0 is refused (rayon would read it as "all cores", which is
+/// not what a user who typed 0 meant).
+fn threads(n: Option<usize>) -> Result<(), String> {
+    match n {
+        Some(0) => Err("--threads: must be at least 1 (leave it out to use all cores)".into()),
+        Some(n) => {
+            let _ = rayon::ThreadPoolBuilder::new()
+                .num_threads(n)
+                .build_global();
+            Ok(())
+        }
+        None => Ok(()),
     }
 }
 
@@ -202,8 +221,12 @@ fn main() -> ExitCode {
             threads: t,
             quiet,
             checkpoint_every,
+            overwrite,
         } => {
-            threads(t);
+            if let Err(e) = threads(t) {
+                eprintln!("{e}");
+                return ExitCode::from(2);
+            }
             let (c, text, checkpoint) = match prepare(&case, &sets, checkpoint_every.as_deref()) {
                 Ok(p) => p,
                 Err(e) => {
@@ -218,6 +241,7 @@ fn main() -> ExitCode {
                 case_text: text,
                 resume: false,
                 stop_after: None,
+                overwrite,
             };
             execute(&c, &opts, &case.display().to_string())
         }
@@ -227,7 +251,10 @@ fn main() -> ExitCode {
             quiet,
             checkpoint_every,
         } => {
-            threads(t);
+            if let Err(e) = threads(t) {
+                eprintln!("{e}");
+                return ExitCode::from(2);
+            }
             let case_path = dir.join("case.toml");
             let (c, text, checkpoint) = match prepare(&case_path, &[], checkpoint_every.as_deref())
             {
@@ -244,6 +271,7 @@ fn main() -> ExitCode {
                 case_text: text,
                 resume: true,
                 stop_after: None,
+                overwrite: false,
             };
             execute(&c, &opts, &case_path.display().to_string())
         }
@@ -300,7 +328,10 @@ fn main() -> ExitCode {
             side,
             tol,
         } => {
-            threads(t);
+            if let Err(e) = threads(t) {
+                eprintln!("{e}");
+                return ExitCode::from(2);
+            }
             if mode != "explicit" {
                 return match pdfem::bench::statics(&mode, side, tol) {
                     Ok(r) => {

@@ -243,10 +243,30 @@ pub fn setup<const D: usize>(case: &Case) -> Result<Setup<D>, InputError> {
         })
     };
     let mut loading = Loading::<D>::default();
+    // Which bc prescribes each (slot, axis): two that prescribe the same component
+    // differently leave the answer to the order of the list, so that is an error.
+    let mut owner: BTreeMap<(usize, usize), usize> = BTreeMap::new();
     for (n, bc) in case.bcs.iter().enumerate() {
         let key = format!("bc[{n}]");
         let slots = get_set(&bc.set, &format!("{key}.set"))?;
         for axis in axis_of(&bc.axis, D, &format!("{key}.axis"))? {
+            for &i in &slots {
+                if let Some(&m) = owner.get(&(i, axis)) {
+                    let other = &case.bcs[m];
+                    if (other.kind, other.value, other.ramp) != (bc.kind, bc.value, bc.ramp) {
+                        let x = model.grid.position(i);
+                        return Err(InputError::new(
+                            &key,
+                            format!(
+                                "prescribes {} of the node at {:?} m (set `{}`), which bc[{m}] (set `{}`) already prescribes with another value, kind or ramp",
+                                ["x", "y", "z"][axis], x, bc.set, other.set
+                            ),
+                            "make the node sets disjoint, or give both the same value",
+                        ));
+                    }
+                }
+                owner.insert((i, axis), n);
+            }
             loading.constraints.push(Constraint {
                 slots: slots.clone(),
                 axis,
@@ -377,4 +397,36 @@ pub fn setup<const D: usize>(case: &Case) -> Result<Setup<D>, InputError> {
         observers,
         total_load,
     })
+}
+
+/// Refuses prescribed and initial velocities at or above the material's bar-wave speed
+/// √(E/ρ): small-strain PD and FEM mean nothing there (a bond would stretch by more than
+/// its length per wave transit), so such a value is a typing error.
+pub fn check_velocities<const D: usize>(case: &Case, su: &Setup<D>) -> Result<(), InputError> {
+    let m = &su.model.material;
+    let c = (m.youngs_modulus / m.density).sqrt();
+    let too_fast = |v: f64| !(v.abs() < c);
+    for (n, bc) in case.bcs.iter().enumerate() {
+        if bc.kind == crate::bc::Prescribed::Velocity && too_fast(bc.value) {
+            return Err(InputError::new(
+                format!("bc[{n}].value"),
+                format!(
+                    "a prescribed velocity of {} m/s is not below the bar-wave speed sqrt(E/rho) = {c:.4e} m/s",
+                    bc.value
+                ),
+                "quasi-static loading uses well under 1 % of the wave speed; check the units (m/s)",
+            ));
+        }
+    }
+    for (n, iv) in case.initial_velocity.iter().enumerate() {
+        let norm = iv.value.iter().map(|v| v * v).sum::<f64>().sqrt();
+        if too_fast(norm) {
+            return Err(InputError::new(
+                format!("initial_velocity[{n}].value"),
+                format!("a speed of {norm} m/s is not below the bar-wave speed sqrt(E/rho) = {c:.4e} m/s"),
+                "check the units (m/s)",
+            ));
+        }
+    }
+    Ok(())
 }

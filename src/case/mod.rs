@@ -215,7 +215,8 @@ pub struct InitialVelocity {
 #[derive(Clone, Debug, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct SolverSection {
-    /// `"explicit"` (more to come: `"adr"`, `"static"`, `"quasi-static"`).
+    /// `"explicit"`, `"static"`, `"adr"` or `"quasi-static"`; each reads only its own
+    /// keys below (simulation::plan lists them), and any other given key is an error.
     #[serde(rename = "type")]
     pub kind: String,
     /// Steps to take (explicit).
@@ -225,11 +226,11 @@ pub struct SolverSection {
     /// Time step (s); default `safety ×` the stable limit.
     pub dt: Option<f64>,
     /// Fraction of the stable step to use when `dt` is not given (default 0.8).
-    #[serde(default = "default_safety")]
-    pub safety: f64,
+    pub safety: Option<f64>,
     /// Mass-proportional damping (1/s), default 0.
-    #[serde(default)]
-    pub damping: f64,
+    pub damping: Option<f64>,
+    /// Run with a `dt` above the stable limit (default false: that is an input error).
+    pub allow_unstable_time_step: Option<bool>,
     /// Linear solver of `"static"`: `"direct"`, `"krylov"` or `"auto"` (default).
     pub method: Option<String>,
     /// `"static"` with Krylov: relative residual target (default 1e-10).
@@ -253,10 +254,6 @@ pub struct SolverSection {
     pub max_relaxations: Option<u64>,
     /// `"quasi-static"`, per-iteration: how many iterations.
     pub iterations: Option<u64>,
-}
-
-fn default_safety() -> f64 {
-    0.8
 }
 
 /// `[[observer]]`.

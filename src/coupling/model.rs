@@ -239,12 +239,23 @@ impl<const D: usize> Model<D> {
         let lo: [f64; D] = std::array::from_fn(|d| lo[d]);
         let hi: [f64; D] = std::array::from_fn(|d| hi[d]);
         let dx = spec.spacing;
-        let cells_f: f64 = (0..D).map(|d| (hi[d] - lo[d]) / dx).product();
-        if cells_f > 4.0e9 {
+        // Refuse before allocating: the lattice's own arrays (24 bytes a slot of flags,
+        // critical stretch and element data, one bit a stencil offset) must fit in the
+        // memory the machine has; the solver's share is checked later, from the model.
+        let pad = halo_width(spec.horizon, dx) as f64;
+        let slots_f: f64 = (0..D).map(|d| (hi[d] - lo[d]) / dx + 2.0 * pad).product();
+        let offsets_f = (2.0 * pad + 1.0).powi(D as i32);
+        let need = slots_f * (24.0 + offsets_f / 8.0);
+        let avail = crate::simulation::plan::available_memory().unwrap_or(f64::INFINITY);
+        if !(need <= 0.9 * avail) || slots_f > 1e15 {
             return Err(InputError::new(
                 "lattice.spacing",
-                format!("{cells_f:.3e} lattice cells is too many"),
-                "use a larger spacing",
+                format!(
+                    "{slots_f:.3e} lattice slots need about {:.1} GiB for the lattice alone, and this machine has {:.1} GiB available",
+                    need / 1073741824.0,
+                    avail / 1073741824.0
+                ),
+                "use a larger spacing (memory falls as spacing^-dimension), or a smaller body",
             ));
         }
         let grid = Grid::over_box(lo, hi, dx, halo_width(spec.horizon, dx));

@@ -109,6 +109,67 @@ pub fn reaction<const D: usize>(s: &State<D>, slots: &[usize]) -> [f64; D] {
     std::array::from_fn(|d| -slots.iter().map(|&i| s.f_int[d][i]).sum::<f64>())
 }
 
+/// Power (W) the internal forces take out of the motion, `−Σ f_int·v` over every node:
+/// its integral is the energy stored in and dissipated by the body (strain energy plus
+/// fracture), for any coupling, conservative or not.
+pub fn internal_power<const D: usize>(s: &State<D>) -> f64 {
+    -(0..D)
+        .map(|d| crate::solver::linalg::dot(&s.f_int[d], &s.v[d]))
+        .sum::<f64>()
+}
+
+/// Power (W) dissipated by mass-proportional damping, `α m Σ |v|²` over the free
+/// components (the kick applies no damping to prescribed ones).
+pub fn damping_power<const D: usize>(solver: &Explicit<D>, model: &Model<D>, s: &State<D>) -> f64 {
+    if solver.damping == 0.0 {
+        return 0.0;
+    }
+    let all: f64 = (0..D)
+        .map(|d| crate::solver::linalg::dot(&s.v[d], &s.v[d]))
+        .sum();
+    let mut fixed = 0.0;
+    for d in 0..D {
+        for (i, &c) in solver.constrained()[d].iter().enumerate() {
+            if c {
+                fixed += s.v[d][i] * s.v[d][i];
+            }
+        }
+    }
+    solver.damping * model.node_mass() * (all - fixed)
+}
+
+/// The energy ledger of an explicit run: external work, the energy the body took in
+/// (internal work), and what damping dissipated, each integrated step by step.
+/// `W_ext = KE + W_int + D_damp` holds for every force field to the integrator's
+/// O(Δt²) error, so its relative error measures the run's numerical health: a time
+/// step above the stable limit, or a blow-up, breaks it by orders of magnitude.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct EnergyLedger {
+    /// External work (J).
+    pub external: WorkMeter,
+    /// Internal work (J): strain energy plus fracture dissipation.
+    pub internal: WorkMeter,
+    /// Damping dissipation (J).
+    pub damping: WorkMeter,
+    /// Largest of `|W_ext|`, `KE + |W_int| + D` seen so far (J): the scale of the
+    /// relative error, so that the quiet start of a run does not divide by zero.
+    pub scale: f64,
+}
+
+impl EnergyLedger {
+    /// The relative balance error `|W_ext − KE − W_int − D| / scale` with kinetic energy
+    /// `ke` (J); 0 while nothing has moved.
+    pub fn relative_error(&mut self, ke: f64) -> f64 {
+        let held = ke + self.internal.work.abs() + self.damping.work;
+        self.scale = self.scale.max(self.external.work.abs()).max(held);
+        if self.scale > 0.0 {
+            (self.external.work - ke - self.internal.work - self.damping.work).abs() / self.scale
+        } else {
+            0.0
+        }
+    }
+}
+
 /// Integrates the external power over time with the trapezoid rule.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct WorkMeter {

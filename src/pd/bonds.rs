@@ -254,6 +254,26 @@ impl<const D: usize> BondSystem<D> {
         total
     }
 
+    /// Energy the bonds broken since `initial` held when they broke (J), taken at
+    /// their critical stretch (a bond breaks in the first step its stretch exceeds it,
+    /// so this is the energy at breaking to within one step's stretch increment): the
+    /// fracture energy the run has dissipated, counted like [`Self::energy`].
+    pub fn broken_energy(&self, initial: &BondState) -> f64 {
+        let mut total = 0.0;
+        for i in self.pd_slots() {
+            for (k, o) in self.stencil.offsets.iter().enumerate() {
+                if initial.intact(i, k) && !self.state.intact(i, k) {
+                    let j = (i as isize + o.delta) as usize;
+                    let sc = self.s_crit[i].max(self.s_crit[j]);
+                    if sc.is_finite() {
+                        total += 0.25 * self.coef_at(i, k) * sc * sc * o.length;
+                    }
+                }
+            }
+        }
+        total
+    }
+
     /// The PD points, in lattice order.
     fn pd_slots(&self) -> impl Iterator<Item = usize> + '_ {
         self.runs.iter().flatten().flat_map(|&(a, b)| a..b)

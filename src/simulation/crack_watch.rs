@@ -118,9 +118,7 @@ impl CrackWatch {
                     )
                     .with(
                         "growth_start_step",
-                        tip.path
-                            .first()
-                            .map_or(Json::Null, |p| num(p.0 as f64)),
+                        tip.path.first().map_or(Json::Null, |p| num(p.0 as f64)),
                     )
             })
             .collect();

@@ -3,23 +3,74 @@
 use super::checkpoint::{get_rows, get_state, get_tracker, put_rows, put_state, put_tracker};
 use super::crack_watch::CrackWatch;
 use super::outputs::{final_table, history_columns, observer_values, pictures, Snapshots, AXES};
-use super::{model_summary, plan, write, Checkpointing, RunError, RunOptions};
-use crate::case::build::{setup, Observer, Setup};
+use super::{model_summary, write, Checkpointing, RunError, RunOptions};
+use super::{setup_checked, Checked};
+use crate::case::build::{Observer, Setup};
 use crate::case::Case;
 use crate::coupling::Model;
 use crate::io::json::{num, Json, JsonExt};
 use crate::io::Table;
-use crate::observe::{elastic_energy, external_power, kinetic_energy, WorkMeter};
+use crate::observe::{
+    damping_power, elastic_energy, external_power, internal_power, kinetic_energy, EnergyLedger,
+    WorkMeter,
+};
+use crate::solver::StepError;
 use crate::solver::{Explicit, State};
 use std::time::Instant;
 
 /// Everything an explicit run carries from step to step besides the model's bonds.
 pub(super) struct ExplicitRun<const D: usize> {
     s: State<D>,
-    work: WorkMeter,
+    energy: EnergyLedger,
     history: Table,
     watch: CrackWatch,
     snaps: Snapshots,
+}
+
+/// The energy columns of an explicit run's history, after the first seven.
+pub(super) const ENERGY_COLUMNS: [&str; 4] =
+    ["damping_J", "fracture_J", "internal_work_J", "energy_error"];
+
+/// Largest relative energy balance error a healthy run shows. Velocity Verlet at the
+/// default 0.8 of the stable step keeps it below 1e-2 on every shipped example and
+/// test case (docs/reliability.md lists the measured figures); a time step above the
+/// limit or a blow-up breaks it by orders of magnitude within a few rows.
+pub const ENERGY_TOLERANCE: f64 = 0.05;
+
+/// The failure report of a broken energy balance: the step, the fastest node, the
+/// ledger's figures and the likely cause.
+fn energy_failure<const D: usize>(
+    model: &Model<D>,
+    s: &State<D>,
+    e: &EnergyLedger,
+    ke: f64,
+    error: f64,
+    dt: f64,
+    limit: f64,
+) -> StepError {
+    let speed = |i: usize| (0..D).map(|d| s.v[d][i] * s.v[d][i]).sum::<f64>();
+    let slot = model
+        .nodes()
+        .max_by(|&a, &b| speed(a).total_cmp(&speed(b)))
+        .unwrap_or(0);
+    let cause = if dt > limit {
+        format!("the time step {dt:.3e} s is above the stable limit {limit:.3e} s")
+    } else {
+        "an unstable mode (a free node or a coupling mode: add light damping), or loads far beyond the material's strength".to_string()
+    };
+    StepError {
+        step: s.step,
+        slot,
+        position: model.grid.position(slot).to_vec(),
+        message: format!(
+            "energy balance broken by {:.1} % (tolerance {:.0} %): external work {:.4e} J against kinetic {ke:.4e} J + internal work {:.4e} J + damping {:.4e} J (the fastest node is here); likely cause: {cause}",
+            100.0 * error,
+            100.0 * ENERGY_TOLERANCE,
+            e.external.work,
+            e.internal.work,
+            e.damping.work
+        ),
+    }
 }
 
 pub(super) fn encode_checkpoint<const D: usize>(
@@ -33,8 +84,11 @@ pub(super) fn encode_checkpoint<const D: usize>(
     e.u64(r.s.step);
     e.f64(r.s.time);
     put_state(&mut e, model, &r.s, true);
-    e.f64(r.work.work);
-    e.f64(r.work.last_power);
+    for m in [&r.energy.external, &r.energy.internal, &r.energy.damping] {
+        e.f64(m.work);
+        e.f64(m.last_power);
+    }
+    e.f64(r.energy.scale);
     put_rows(&mut e, &r.history);
     put_tracker(&mut e, &r.watch);
     e.u64(r.snaps.list.len() as u64);
@@ -61,8 +115,15 @@ pub(super) fn decode_checkpoint<const D: usize>(
     r.s.step = d.u64()?;
     r.s.time = d.f64()?;
     get_state(&mut d, model, &mut r.s, true)?;
-    r.work.work = d.f64()?;
-    r.work.last_power = d.f64()?;
+    for m in [
+        &mut r.energy.external,
+        &mut r.energy.internal,
+        &mut r.energy.damping,
+    ] {
+        m.work = d.f64()?;
+        m.last_power = d.f64()?;
+    }
+    r.energy.scale = d.f64()?;
     get_rows(&mut d, &mut r.history)?;
     get_tracker(&mut d, &mut r.watch)?;
     let n = d.u64()?;
@@ -77,16 +138,20 @@ pub(super) fn run_explicit<const D: usize>(
     opts: &RunOptions,
 ) -> Result<Json, RunError> {
     let t0 = Instant::now();
-    let su: Setup<D> = setup(case)?;
-    let Setup {
-        mut model,
-        loading,
-        initial_velocity,
-        observers,
-        total_load,
+    let Checked {
+        setup:
+            Setup {
+                mut model,
+                loading,
+                initial_velocity,
+                observers,
+                total_load,
+                ..
+            },
+        dt,
+        steps,
         ..
-    } = su;
-    let (dt, steps) = plan(case, &model)?;
+    } = setup_checked::<D>(case)?;
     std::fs::create_dir_all(&opts.out).map_err(|e| RunError::Io(opts.out.clone(), e))?;
     let limit = model.stable_time_step().limit();
     let say = |msg: String| {
@@ -94,9 +159,6 @@ pub(super) fn run_explicit<const D: usize>(
             eprintln!("{msg}");
         }
     };
-    if dt > limit {
-        say(format!("warning: time step {dt:.3e} s exceeds the stable limit {limit:.3e} s; the run may go unstable"));
-    }
     let (pd, fem) = model.counts();
     say(format!(
         "pdfem: {} — {D}D {}, {} PD points, {} FEM nodes, {} bonds, {} elements; dt = {dt:.3e} s (stable limit {limit:.3e} s), {steps} steps",
@@ -114,9 +176,10 @@ pub(super) fn run_explicit<const D: usize>(
         }
     }
     let mut solver = Explicit::new(&model, dt, loading);
-    solver.damping = case.solver.damping;
+    solver.damping = case.solver.damping.unwrap_or(0.0);
     // Bonds present after the pre-cracks are the reference for "broken during the run".
     let initial_bonds = model.bonds.state.count_intact();
+    let initial_state = model.bonds.state.clone();
     solver.initialise(&mut model, &mut s);
     let every = case
         .output
@@ -125,25 +188,42 @@ pub(super) fn run_explicit<const D: usize>(
         .max(1);
     let watch = CrackWatch::new(case, &model);
     let mut columns = history_columns(&observers, D);
+    let energy_at = columns.len().min(7);
+    for (k, c) in ENERGY_COLUMNS.iter().enumerate() {
+        columns.insert(energy_at + k, c.to_string());
+    }
     columns.extend(watch.columns());
     let mut r = ExplicitRun {
-        work: WorkMeter::start(external_power(&solver, &model, &s)),
+        energy: EnergyLedger {
+            external: WorkMeter::start(external_power(&solver, &model, &s)),
+            internal: WorkMeter::start(internal_power(&s)),
+            damping: WorkMeter::start(damping_power(&solver, &model, &s)),
+            scale: 0.0,
+        },
         s,
         history: Table::new(columns),
         watch,
         snaps: Snapshots::new(&opts.out)?,
     };
-    let record = |model: &Model<D>, r: &mut ExplicitRun<D>| {
+    // One history row; the energy balance is checked on every row, and a broken
+    // balance ends the run like a non-finite displacement does.
+    let record = |model: &Model<D>, r: &mut ExplicitRun<D>| -> Option<StepError> {
         let s = &r.s;
         let dmg = model.damage().into_iter().fold(0.0, f64::max);
+        let ke = kinetic_energy(model, s);
+        let error = r.energy.relative_error(ke);
         let mut row = vec![
             s.step as f64,
             s.time,
-            kinetic_energy(model, s),
+            ke,
             elastic_energy(model, s),
-            r.work.work,
+            r.energy.external.work,
             model.broken_bonds(initial_bonds) as f64,
             dmg,
+            r.energy.damping.work,
+            model.bonds.broken_energy(&initial_state),
+            r.energy.internal.work,
+            error,
         ];
         row.extend(observer_values(&observers, s));
         row.extend(
@@ -151,6 +231,8 @@ pub(super) fn run_explicit<const D: usize>(
                 .update(model, s.step, s.time, model.broken_bonds(initial_bonds)),
         );
         r.history.rows.push(row);
+        (!(error <= ENERGY_TOLERANCE))
+            .then(|| energy_failure(model, &r.s, &r.energy, ke, error, dt, limit))
     };
     let hash = crate::io::checkpoint::hash(opts.case_text.as_bytes());
     let ck_path = opts.out.join("checkpoint.bin");
@@ -165,7 +247,7 @@ pub(super) fn run_explicit<const D: usize>(
         if !opts.case_text.is_empty() {
             write(&opts.out.join("case.toml"), opts.case_text.as_bytes())?;
         }
-        record(&model, &mut r);
+        let _ = record(&model, &mut r);
         if vtu_every > 0 {
             r.snaps.write(&model, &r.s)?;
         }
@@ -180,9 +262,18 @@ pub(super) fn run_explicit<const D: usize>(
             failure = Some(e);
             break;
         }
-        r.work.advance(external_power(&solver, &model, &r.s), dt);
+        r.energy
+            .external
+            .advance(external_power(&solver, &model, &r.s), dt);
+        r.energy.internal.advance(internal_power(&r.s), dt);
+        r.energy
+            .damping
+            .advance(damping_power(&solver, &model, &r.s), dt);
         if r.s.step.is_multiple_of(every) || r.s.step == steps {
-            record(&model, &mut r);
+            if let Some(e) = record(&model, &mut r) {
+                failure = Some(e);
+                break;
+            }
         }
         if vtu_every > 0 && r.s.step.is_multiple_of(vtu_every) {
             r.snaps.write(&model, &r.s)?;
@@ -259,6 +350,17 @@ pub(super) fn run_explicit<const D: usize>(
         }
     }
     summary.set("observers", obs);
+    let worst = history
+        .column("energy_error")
+        .unwrap_or_default()
+        .into_iter()
+        .fold(0.0f64, f64::max);
+    summary.set(
+        "energy_balance",
+        Json::obj()
+            .with("max_relative_error", worst)
+            .with("tolerance", ENERGY_TOLERANCE),
+    );
     if let Some(c) = watch.summary(&model) {
         summary.set("crack", c);
     }

@@ -8,6 +8,7 @@ mod checkpoint;
 mod crack_watch;
 mod explicit;
 mod outputs;
+pub mod plan;
 mod quasi_static;
 mod statics;
 
@@ -36,6 +37,72 @@ pub struct RunOptions {
     pub resume: bool,
     /// Stop as if interrupted after this many steps (tests of the interruption path).
     pub stop_after: Option<u64>,
+    /// Clear pdfem's own outputs of an earlier run in `out` first; without it, a folder
+    /// holding another run is refused (old snapshots would mix with the new ones).
+    pub overwrite: bool,
+}
+
+/// The files and folders a run writes into its output folder.
+pub const OUTPUT_FILES: &[&str] = &[
+    "summary.json",
+    "history.csv",
+    "final.csv",
+    "case.toml",
+    "checkpoint.bin",
+    "series.pvd",
+    "damage.png",
+    "displacement.png",
+    "error.png",
+    "load_displacement.png",
+    "vtu",
+];
+
+/// Makes `out` ready for a new run: refuses a folder holding an earlier run unless
+/// `overwrite`, which removes that run's files (and only pdfem's own: other files stay).
+fn prepare_output(out: &Path, overwrite: bool) -> Result<(), RunError> {
+    let earlier: Vec<&str> = OUTPUT_FILES
+        .iter()
+        .copied()
+        .filter(|f| out.join(f).exists())
+        .collect();
+    if earlier.is_empty() {
+        return Ok(());
+    }
+    if !overwrite {
+        return Err(crate::InputError::new(
+            "--out",
+            format!(
+                "{} holds the outputs of an earlier run ({})",
+                out.display(),
+                earlier.join(", ")
+            ),
+            "pass --overwrite to clear them first, choose another folder, or `pdfem resume` it",
+        )
+        .into());
+    }
+    for f in earlier {
+        let p = out.join(f);
+        let gone = if f == "vtu" {
+            // Only the snapshots pdfem names; the folder goes if that empties it.
+            std::fs::read_dir(&p)
+                .map_err(|e| RunError::Io(p.clone(), e))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|q| {
+                    q.file_name()
+                        .and_then(|n| n.to_str())
+                        .is_some_and(|n| n.starts_with("step_") && n.ends_with(".vtu"))
+                })
+                .try_for_each(std::fs::remove_file)
+                .and_then(|_| match std::fs::remove_dir(&p) {
+                    Err(e) if e.kind() != std::io::ErrorKind::DirectoryNotEmpty => Err(e),
+                    _ => Ok(()),
+                })
+        } else {
+            std::fs::remove_file(&p)
+        };
+        gone.map_err(|e| RunError::Io(p, e))?;
+    }
+    Ok(())
 }
 
 /// When an explicit run writes its checkpoint.
@@ -60,7 +127,16 @@ pub enum RunError {
     Interrupted(PathBuf, u64),
     /// A checkpoint could not be used.
     Checkpoint(String),
+    /// A relaxation hit its iteration cap before its stopping rule; the outputs were
+    /// written, with `"converged": false` in summary.json.
+    NotConverged(PathBuf, String),
+    /// Stopped by a signal during a solve that keeps no checkpoint (static, ADR);
+    /// nothing was written.
+    Stopped(String),
 }
+
+/// Exit code of a relaxation that did not converge (its outputs are written).
+pub const NOT_CONVERGED_EXIT_CODE: u8 = 4;
 
 impl std::fmt::Display for RunError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -75,6 +151,12 @@ impl std::fmt::Display for RunError {
                 p.display()
             ),
             RunError::Checkpoint(m) => write!(f, "cannot resume: {m}"),
+            RunError::NotConverged(p, m) => write!(
+                f,
+                "not converged: {m}; outputs (summary.json says \"converged\": false) in {}",
+                p.display()
+            ),
+            RunError::Stopped(m) => write!(f, "stopped by a signal {m}; no outputs written"),
         }
     }
 }
@@ -89,6 +171,9 @@ impl From<crate::InputError> for RunError {
 
 /// Runs a case and writes its outputs; returns the summary.
 pub fn run(case: &Case, opts: &RunOptions) -> Result<Json, RunError> {
+    if !opts.resume {
+        prepare_output(&opts.out, opts.overwrite)?;
+    }
     match case.dim() {
         1 => run_dim::<1>(case, opts),
         2 => run_dim::<2>(case, opts),
@@ -116,61 +201,42 @@ pub fn check(case: &Case) -> Result<Json, crate::InputError> {
     }
 }
 
-/// Bond evaluations per second assumed for run-time estimates: the 2D two-thread median
-/// of docs/performance.md (7e8) rounded down, since small models and 3D run slower.
-const ESTIMATE_BOND_EVALS_PER_S: f64 = 5.0e8;
+/// A case's model and loading with everything `run` will check before it starts: the
+/// solver's keys, the time step, the memory and time the run needs.
+pub(super) struct Checked<const D: usize> {
+    /// The model, loading, sets and observers.
+    pub setup: Setup<D>,
+    /// The solver family.
+    pub kind: plan::SolverKind,
+    /// Time step (s) and steps of an explicit run; (0, 0) otherwise.
+    pub dt: f64,
+    /// Steps of an explicit run.
+    pub steps: u64,
+    /// The run's cost.
+    pub estimate: plan::Estimate,
+}
 
-pub(super) fn plan<const D: usize>(
-    case: &Case,
-    model: &Model<D>,
-) -> Result<(f64, u64), crate::InputError> {
-    let limit = model.stable_time_step().limit();
-    let s = &case.solver;
-    match s.kind.as_str() {
-        "explicit" => {}
-        "static" | "adr" | "quasi-static" => return Ok((0.0, 0)),
-        other => {
-            return Err(crate::InputError::new(
-                "solver.type",
-                format!("unknown solver `{other}`"),
-                "use \"explicit\", \"static\" (direct or Krylov linear statics), \"adr\" (adaptive dynamic relaxation) or \"quasi-static\" (fracture under slowly growing displacements)",
-            ))
-        }
-    }
-    if !(s.safety > 0.0 && s.safety <= 1.0) {
-        return Err(crate::InputError::new(
-            "solver.safety",
-            "must lie in (0, 1]",
-            "0.8 is the usual choice",
-        ));
-    }
-    let dt = s.dt.unwrap_or(s.safety * limit);
-    if !(dt > 0.0) {
-        return Err(crate::InputError::new(
-            "solver.dt",
-            "must be > 0 (s)",
-            "leave it out to use 0.8 x the stable step",
-        ));
-    }
-    let steps = match (s.steps, s.end_time) {
-        (Some(n), None) => n,
-        (None, Some(t)) => (t / dt).ceil() as u64,
-        (Some(_), Some(_)) => {
-            return Err(crate::InputError::new(
-                "solver.steps",
-                "give `steps` or `end_time`, not both",
-                "",
-            ))
-        }
-        (None, None) => {
-            return Err(crate::InputError::new(
-                "solver.steps",
-                "an explicit run needs `steps` or `end_time`",
-                "e.g. steps = 2000",
-            ))
-        }
+/// The one validation path of `check` and `run`: solver keys and values, then the
+/// model (refused before allocation if the lattice cannot fit), then the time step
+/// and the memory the solver will need.
+pub(super) fn setup_checked<const D: usize>(case: &Case) -> Result<Checked<D>, crate::InputError> {
+    let kind = plan::validate(case)?;
+    let setup: Setup<D> = setup(case)?;
+    let (dt, steps) = if kind == plan::SolverKind::Explicit {
+        plan::time_steps(case, &setup.model)?
+    } else {
+        (0.0, 0)
     };
-    Ok((dt, steps))
+    crate::case::build::check_velocities(case, &setup)?;
+    let estimate = plan::estimate(case, &setup.model, kind, steps, setup.loading.has_loads());
+    plan::fits(case, &setup.model, kind, &estimate)?;
+    Ok(Checked {
+        setup,
+        kind,
+        dt,
+        steps,
+        estimate,
+    })
 }
 
 /// The model's counts and constants; `bonds` is the number of intact (node, offset)
@@ -194,30 +260,27 @@ pub(super) fn model_summary<const D: usize>(case: &Case, model: &Model<D>, bonds
             Json::Array(model.calibration.iter().map(|&f| num(f)).collect()),
         )
         .with("critical_stretch", model.critical_stretch)
+        .with("stable_time_step_s", ts.limit())
         .with("stable_time_step_pd_s", ts.pd)
         .with("stable_time_step_fem_s", ts.fem)
 }
 
-/// Bytes the explicit solver holds per slot: u, v, f (and f_ext with loads), bond
-/// words, critical stretch, kind and no-fail flags.
-fn memory_bytes<const D: usize>(model: &Model<D>, loads: bool) -> usize {
-    let slots = model.slots();
-    let vectors = if loads { 4 } else { 3 };
-    slots * (vectors * D * 8 + 8 + 2) + model.bonds.state.bytes()
-}
-
 fn check_dim<const D: usize>(case: &Case) -> Result<Json, crate::InputError> {
-    let su: Setup<D> = setup(case)?;
-    let (dt, steps) = plan(case, &su.model)?;
-    let evals = su.model.bonds.state.count_intact() as f64 * steps as f64;
+    let c: Checked<D> = setup_checked(case)?;
+    let su = &c.setup;
     let mut j = model_summary(case, &su.model, su.model.bonds.state.count_intact())
-        .with("time_step_s", dt)
-        .with("steps", steps)
+        .with("solver", c.kind.name())
         .with(
-            "memory_mib",
-            memory_bytes(&su.model, su.loading.has_loads()) as f64 / 1048576.0,
+            "time_step_s",
+            if c.dt > 0.0 { num(c.dt) } else { Json::Null },
         )
-        .with("estimated_run_s", evals / ESTIMATE_BOND_EVALS_PER_S);
+        .with("steps", c.steps)
+        .with("memory_mib", c.estimate.memory_bytes / 1048576.0)
+        .with("estimated_run_s", c.estimate.run_s)
+        .with("estimate_basis", c.estimate.basis.as_str());
+    if let Some(a) = plan::available_memory() {
+        j.set("available_memory_mib", a / 1048576.0);
+    }
     let names: Vec<Json> = su
         .sets
         .iter()

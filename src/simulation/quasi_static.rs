@@ -7,7 +7,8 @@ use super::outputs::{
     final_table, history_columns, load_displacement_series, observer_values, pictures, Snapshots,
 };
 use super::{model_summary, write, Checkpointing, RunError, RunOptions};
-use crate::case::build::{setup, Setup};
+use super::{setup_checked, Checked};
+use crate::case::build::Setup;
 use crate::case::Case;
 use crate::coupling::Model;
 use crate::io::json::{num, Json, JsonExt};
@@ -23,12 +24,16 @@ pub(super) fn run_quasi_static<const D: usize>(
 ) -> Result<Json, RunError> {
     use crate::solver::adr::{Adr, AdrSettings};
     let t0 = Instant::now();
-    let Setup {
-        mut model,
-        loading,
-        observers,
+    let Checked {
+        setup:
+            Setup {
+                mut model,
+                loading,
+                observers,
+                ..
+            },
         ..
-    } = setup::<D>(case)?;
+    } = setup_checked::<D>(case)?;
     std::fs::create_dir_all(&opts.out).map_err(|e| RunError::Io(opts.out.clone(), e))?;
     let sv = &case.solver;
     let mode = sv.mode.as_deref().unwrap_or("stepped");
@@ -87,6 +92,7 @@ pub(super) fn run_quasi_static<const D: usize>(
         residual_tolerance: sv.residual_tolerance,
         max_iterations: sv.max_iterations.unwrap_or(100_000),
         linear: false,
+        stop_on_signal: false,
     };
     let mut adr = Adr::new(&model, &loading, settings);
     let mut s = State::<D>::at_rest(model.slots());
@@ -320,6 +326,15 @@ pub(super) fn run_quasi_static<const D: usize>(
     ));
     if interrupted {
         return Err(RunError::Interrupted(opts.out.clone(), done));
+    }
+    if !all_converged {
+        return Err(RunError::NotConverged(
+            opts.out.clone(),
+            format!(
+                "at least one load step's relaxation hit its cap of {} iterations; raise solver.max_iterations",
+                sv.max_iterations.unwrap_or(100_000)
+            ),
+        ));
     }
     Ok(summary)
 }

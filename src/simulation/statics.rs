@@ -2,7 +2,8 @@
 
 use super::outputs::{exact_field, final_table, reference_errors, Snapshots};
 use super::{model_summary, write, RunError, RunOptions};
-use crate::case::build::{setup, Setup};
+use super::{setup_checked, Checked};
+use crate::case::build::Setup;
 use crate::case::Case;
 use crate::io::json::{num, Json, JsonExt};
 use crate::io::Table;
@@ -13,9 +14,12 @@ pub(super) fn run_static<const D: usize>(case: &Case, opts: &RunOptions) -> Resu
     use crate::solver::adr::{Adr, AdrSettings};
     use crate::solver::statics::{remove_rigid_motion, solve, Method};
     let t0 = Instant::now();
-    let Setup {
-        mut model, loading, ..
-    } = setup::<D>(case)?;
+    let Checked {
+        setup: Setup {
+            mut model, loading, ..
+        },
+        ..
+    } = setup_checked::<D>(case)?;
     std::fs::create_dir_all(&opts.out).map_err(|e| RunError::Io(opts.out.clone(), e))?;
     let say = |msg: String| {
         if !opts.quiet {
@@ -27,6 +31,7 @@ pub(super) fn run_static<const D: usize>(case: &Case, opts: &RunOptions) -> Resu
     say(format!("pdfem: {} — {D}D {}, {pd} PD points, {fem} FEM nodes, {bonds0} bonds, {} elements; solver {}", case.name, model.setting.name(), model.fem.count, case.solver.kind));
     let mut state = State::<D>::at_rest(model.slots());
     let mut summary;
+    let mut not_converged = None;
     let mut history = Table::new(vec![
         "iteration".into(),
         "max_increment_m".into(),
@@ -47,8 +52,17 @@ pub(super) fn run_static<const D: usize>(case: &Case, opts: &RunOptions) -> Resu
             }
         };
         let tol = case.solver.tolerance.unwrap_or(1e-10);
-        let sol = solve(&model, &loading, method, tol)
-            .map_err(|e| RunError::Input(crate::InputError::new("solver", e.0, "")))?;
+        let sol = solve(&model, &loading, method, tol).map_err(|e| {
+            if e.0.starts_with(crate::solver::statics::INTERRUPTED) {
+                RunError::Stopped(
+                    e.0.trim_start_matches(crate::solver::statics::INTERRUPTED)
+                        .trim()
+                        .to_string(),
+                )
+            } else {
+                RunError::Input(crate::InputError::new("solver", e.0, ""))
+            }
+        })?;
         state.u = sol.u;
         say(format!(
             "{:?} solve: {} unknowns, {} iterations, relative residual {:.2e}, {:.3} s",
@@ -73,6 +87,7 @@ pub(super) fn run_static<const D: usize>(case: &Case, opts: &RunOptions) -> Resu
             residual_tolerance: case.solver.residual_tolerance,
             max_iterations: case.solver.max_iterations.unwrap_or(1_000_000),
             linear: case.solver.linear.unwrap_or(true),
+            stop_on_signal: true,
         };
         let mut adr = Adr::new(&model, &loading, settings);
         let every = case.output.history_every.unwrap_or(100).max(1);
@@ -89,6 +104,18 @@ pub(super) fn run_static<const D: usize>(case: &Case, opts: &RunOptions) -> Resu
             rep.last_increment,
             rep.relative_residual,
         ]);
+        if !rep.converged && crate::signal::requested() {
+            return Err(RunError::Stopped(format!(
+                "during ADR iteration {}",
+                rep.iterations
+            )));
+        }
+        not_converged = (!rep.converged).then(|| {
+            format!(
+                "ADR stopped at its cap of {} iterations with a largest increment of {:.3e} m (tolerance {:.1e} m); raise solver.max_iterations, or use solver.type = \"static\"",
+                rep.iterations, rep.last_increment, adr.settings.increment_tolerance
+            )
+        });
         let free_body = loading.constraints.is_empty();
         if free_body {
             remove_rigid_motion(&model, &mut state.u);
@@ -145,5 +172,8 @@ pub(super) fn run_static<const D: usize>(case: &Case, opts: &RunOptions) -> Resu
         t0.elapsed().as_secs_f64(),
         opts.out.display()
     ));
-    Ok(summary)
+    match not_converged {
+        Some(m) => Err(RunError::NotConverged(opts.out.clone(), m)),
+        None => Ok(summary),
+    }
 }

@@ -26,6 +26,10 @@ pub struct AdrSettings {
     pub max_iterations: u64,
     /// Relax the linearised bond forces (linear statics) instead of the nonlinear ones.
     pub linear: bool,
+    /// End the relaxation, unconverged, within a few hundred iterations of SIGINT or
+    /// SIGTERM (a single static relaxation, which keeps no checkpoint). Off for
+    /// quasi-static load steps: they stop between steps, at a resumable state.
+    pub stop_on_signal: bool,
 }
 
 impl Default for AdrSettings {
@@ -35,6 +39,7 @@ impl Default for AdrSettings {
             residual_tolerance: None,
             max_iterations: 1_000_000,
             linear: true,
+            stop_on_signal: false,
         }
     }
 }
@@ -274,6 +279,10 @@ impl<const D: usize> Adr<D> {
             broken += st.broken;
             if every > 0 && it.is_multiple_of(every) {
                 progress(it, inc, res);
+            }
+            if self.settings.stop_on_signal && it.is_multiple_of(256) && crate::signal::requested()
+            {
+                break;
             }
             let by_increment = inc < self.settings.increment_tolerance && it > 1;
             let by_residual = self.settings.residual_tolerance.is_some_and(|t| res < t);

@@ -46,7 +46,9 @@ pub struct StaticSolution<const D: usize> {
     pub nonzeros: usize,
     /// Krylov iterations (0 for direct).
     pub iterations: usize,
-    /// ‖f − K u‖ / ‖f‖ over the free components, checked with the matrix-free operator.
+    /// `‖b − K_ff x‖ / ‖b‖` over the free components (`b`: the loads and the forces of
+    /// the prescribed displacements), recomputed with the matrix-free operator after
+    /// the solve: the quantity the Krylov tolerance bounds.
     pub relative_residual: f64,
     /// Whether rigid-body modes were pinned and removed.
     pub rigid_modes_removed: bool,
@@ -60,6 +62,44 @@ pub struct StaticSolution<const D: usize> {
 /// Why a static solve failed.
 #[derive(Clone, Debug, PartialEq)]
 pub struct StaticError(pub String);
+
+/// The start of a [`StaticError`]'s message when SIGINT or SIGTERM stopped the solve.
+pub const INTERRUPTED: &str = "interrupted by a signal";
+
+fn interrupted(during: &str) -> StaticError {
+    StaticError(format!("{INTERRUPTED} during the {during}"))
+}
+
+/// Runs `work` (a factorisation that cannot poll for signals itself) on its own thread
+/// and returns its result, or an interruption within 50 ms of SIGINT or SIGTERM. An
+/// abandoned factorisation runs on detached until it ends; the CLI exits at once.
+fn interruptible<T: Send + 'static>(
+    during: &str,
+    work: impl FnOnce() -> Result<T, StaticError> + Send + 'static,
+) -> Result<T, StaticError> {
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::Builder::new()
+        .name("pdfem-lu".into())
+        .spawn(move || {
+            let _ = tx.send(work());
+        })
+        .map_err(|e| StaticError(format!("cannot start the {during}: {e}")))?;
+    loop {
+        match rx.recv_timeout(std::time::Duration::from_millis(50)) {
+            Ok(r) => return r,
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {
+                if crate::signal::requested() {
+                    return Err(interrupted(during));
+                }
+            }
+            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {
+                return Err(StaticError(format!(
+                    "the {during} failed (its thread ended without a result)"
+                )))
+            }
+        }
+    }
+}
 
 impl std::fmt::Display for StaticError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -485,35 +525,42 @@ fn external<const D: usize>(model: &Model<D>, loading: &Loading<D>) -> Vec<f64> 
     f
 }
 
-/// `r = f − K u` on the free components, via the matrix-free linearised operator;
-/// returns (‖r‖, ‖load‖): applied forces at the free components, reactions at the
-/// prescribed ones.
-fn residual<const D: usize>(
-    model: &Model<D>,
-    dofs: &Dofs,
-    fext: &[f64],
-    u: &[Vec<f64>; D],
-) -> (f64, f64) {
-    let mut fint: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; model.slots()]);
+/// The relative residual `‖b − K_ff x‖ / ‖b‖` over the free components, with
+/// `b = f_free − K_fp u_p` (the applied loads and the forces of the prescribed
+/// displacements): the quantity both solvers are asked to make small, so what is
+/// reported is what was asked for. Computed with the matrix-free linearised operator,
+/// independently of the solver.
+fn residual<const D: usize>(model: &Model<D>, dofs: &Dofs, fext: &[f64], u: &[Vec<f64>; D]) -> f64 {
+    let slots = model.slots();
+    let mut fint: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; slots]);
     model.linear_force(u, &mut fint);
-    // The scale is the load: applied forces at the free components and reactions at
-    // the prescribed ones, so that displacement-driven problems have one too.
-    let (mut r2, mut f2) = (0.0, 0.0);
-    for i in 0..model.slots() {
+    let mut up: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; slots]);
+    for k in 0..slots * D {
+        if dofs.index[k] == FIXED {
+            up[k % D][k / D] = dofs.prescribed[k];
+        }
+    }
+    let mut fp: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; slots]);
+    model.linear_force(&up, &mut fp);
+    let (mut r2, mut b2) = (0.0, 0.0);
+    for i in 0..slots {
         if model.kind[i] == NodeKind::Absent {
             continue;
         }
         for d in 0..D {
             if dofs.index[i * D + d] != FIXED {
                 let r = fext[i * D + d] + fint[d][i];
+                let b = fext[i * D + d] + fp[d][i];
                 r2 += r * r;
-                f2 += fext[i * D + d] * fext[i * D + d];
-            } else {
-                f2 += fint[d][i] * fint[d][i];
+                b2 += b * b;
             }
         }
     }
-    (r2.sqrt(), f2.sqrt())
+    if b2 > 0.0 {
+        (r2 / b2).sqrt()
+    } else {
+        r2.sqrt()
+    }
 }
 
 fn scatter<const D: usize>(model: &Model<D>, dofs: &Dofs, x: &[f64]) -> [Vec<f64>; D] {
@@ -553,12 +600,17 @@ pub fn solve<const D: usize>(
     let (x, nonzeros, iterations) = match method {
         Method::Direct => {
             let csr = assemble(model, &dofs);
+            if crate::signal::requested() {
+                return Err(interrupted("assembly"));
+            }
             let b: Vec<f64> = (0..model.slots() * D)
                 .filter(|&k| dofs.index[k] != FIXED)
                 .zip(&csr.rhs_prescribed)
                 .map(|(k, r)| fext[k] + r)
                 .collect();
-            (lu_solve(&csr, dofs.n, &b)?, csr.val.len(), 0)
+            let (n, nnz) = (dofs.n, csr.val.len());
+            let x = interruptible("direct factorisation", move || lu_solve(&csr, n, &b))?;
+            (x, nnz, 0)
         }
         _ => {
             let (x, it) = bicgstab(model, &dofs, &fext, tol)?;
@@ -566,8 +618,7 @@ pub fn solve<const D: usize>(
         }
     };
     let mut u = scatter(model, &dofs, &x);
-    let (r, f) = residual(model, &dofs, &fext, &u);
-    let rel = if f > 0.0 { r / f } else { r };
+    let rel = residual(model, &dofs, &fext, &u);
     // The iteration's own residual can drift from the true one; a direct solve of a
     // nearly singular matrix returns garbage with a small pivot. Either way: say so.
     let limit = match method {
@@ -741,6 +792,9 @@ fn bicgstab<const D: usize>(
     let mut t = vec![0.0; n];
     let max_iter = 20 * n.max(100);
     for it in 1..=max_iter {
+        if crate::signal::requested() {
+            return Err(interrupted("Krylov iterations"));
+        }
         let rho_new = dot(&r0, &r);
         if rho_new == 0.0 {
             return Err(StaticError(

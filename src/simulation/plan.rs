@@ -1,0 +1,495 @@
+//! What a run will do, decided once for `pdfem check` and `pdfem run` alike: the
+//! solver's keys and values, the time step and step count, and the memory and time the
+//! run will take. `check` passes exactly the cases that `run` starts.
+
+use crate::case::Case;
+use crate::coupling::Model;
+use crate::error::InputError;
+
+/// The solver families a case can name.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SolverKind {
+    /// Explicit dynamics (velocity Verlet).
+    Explicit,
+    /// Linear statics, direct or Krylov.
+    Static,
+    /// Adaptive dynamic relaxation to a static equilibrium.
+    Adr,
+    /// Quasi-static fracture: load steps with re-equilibration, or per-iteration loading.
+    QuasiStatic,
+}
+
+impl SolverKind {
+    /// The `solver.type` of a case.
+    pub fn of(case: &Case) -> Result<Self, InputError> {
+        Ok(match case.solver.kind.as_str() {
+            "explicit" => SolverKind::Explicit,
+            "static" => SolverKind::Static,
+            "adr" => SolverKind::Adr,
+            "quasi-static" => SolverKind::QuasiStatic,
+            other => {
+                return Err(InputError::new(
+                    "solver.type",
+                    format!("unknown solver `{other}`"),
+                    "use \"explicit\", \"static\" (direct or Krylov linear statics), \"adr\" (adaptive dynamic relaxation) or \"quasi-static\" (fracture under slowly growing displacements)",
+                ))
+            }
+        })
+    }
+
+    /// The name a case gives it.
+    pub fn name(self) -> &'static str {
+        match self {
+            SolverKind::Explicit => "explicit",
+            SolverKind::Static => "static",
+            SolverKind::Adr => "adr",
+            SolverKind::QuasiStatic => "quasi-static",
+        }
+    }
+}
+
+/// The `[solver]` keys each solver reads; any other given key is an error, so that a
+/// key meant for another solver is never silently ignored.
+fn allowed_keys(kind: SolverKind, mode: Option<&str>) -> &'static [&'static str] {
+    match (kind, mode) {
+        (SolverKind::Explicit, _) => &[
+            "steps",
+            "end_time",
+            "dt",
+            "safety",
+            "damping",
+            "allow_unstable_time_step",
+        ],
+        (SolverKind::Static, _) => &["method", "tolerance"],
+        (SolverKind::Adr, _) => &[
+            "tolerance",
+            "residual_tolerance",
+            "max_iterations",
+            "linear",
+        ],
+        (SolverKind::QuasiStatic, Some("per-iteration")) => &["mode", "iterations"],
+        (SolverKind::QuasiStatic, _) => &[
+            "mode",
+            "load_steps",
+            "max_relaxations",
+            "tolerance",
+            "residual_tolerance",
+            "max_iterations",
+        ],
+    }
+}
+
+/// Checks everything about the solver and the loading that needs no model: unknown or
+/// foreign keys, ranges, finite values, velocity conditions where only displacements
+/// make sense.
+pub fn validate(case: &Case) -> Result<SolverKind, InputError> {
+    let kind = SolverKind::of(case)?;
+    let s = &case.solver;
+    let given: [(&str, bool); 15] = [
+        ("steps", s.steps.is_some()),
+        ("end_time", s.end_time.is_some()),
+        ("dt", s.dt.is_some()),
+        ("safety", s.safety.is_some()),
+        ("damping", s.damping.is_some()),
+        (
+            "allow_unstable_time_step",
+            s.allow_unstable_time_step.is_some(),
+        ),
+        ("method", s.method.is_some()),
+        ("tolerance", s.tolerance.is_some()),
+        ("residual_tolerance", s.residual_tolerance.is_some()),
+        ("max_iterations", s.max_iterations.is_some()),
+        ("linear", s.linear.is_some()),
+        ("mode", s.mode.is_some()),
+        ("load_steps", s.load_steps.is_some()),
+        ("max_relaxations", s.max_relaxations.is_some()),
+        ("iterations", s.iterations.is_some()),
+    ];
+    let mode = s.mode.as_deref();
+    let allowed = allowed_keys(kind, mode);
+    for (key, present) in given {
+        if present && !allowed.contains(&key) {
+            let what = match (kind, mode) {
+                (SolverKind::QuasiStatic, Some(m)) => format!("a {m} quasi-static run"),
+                _ => format!("the {} solver", kind.name()),
+            };
+            return Err(InputError::new(
+                format!("solver.{key}"),
+                format!("`{key}` does not apply to {what}, which would ignore it"),
+                format!("remove it; {what} reads: {}", allowed.join(", ")),
+            ));
+        }
+    }
+    let positive = |key: &str, v: Option<f64>, hint: &str| match v {
+        Some(x) if !(x > 0.0 && x.is_finite()) => Err(InputError::new(
+            format!("solver.{key}"),
+            format!("must be a positive finite number, got {x}"),
+            hint.to_string(),
+        )),
+        _ => Ok(()),
+    };
+    let at_least_one = |key: &str, v: Option<u64>| match v {
+        Some(0) => Err(InputError::new(
+            format!("solver.{key}"),
+            "must be at least 1",
+            "",
+        )),
+        _ => Ok(()),
+    };
+    if let Some(m) = s.method.as_deref() {
+        if !matches!(m, "direct" | "krylov" | "auto") {
+            return Err(InputError::new(
+                "solver.method",
+                format!("unknown method `{m}`"),
+                "use \"direct\", \"krylov\" or \"auto\"",
+            ));
+        }
+    }
+    if kind == SolverKind::QuasiStatic {
+        match mode.unwrap_or("stepped") {
+            "stepped" if s.load_steps.is_none() => {
+                return Err(InputError::new(
+                    "solver.load_steps",
+                    "a stepped quasi-static run needs `load_steps`",
+                    "e.g. load_steps = 100",
+                ))
+            }
+            "per-iteration" if s.iterations.is_none() => {
+                return Err(InputError::new(
+                    "solver.iterations",
+                    "a per-iteration quasi-static run needs `iterations`",
+                    "e.g. iterations = 1500",
+                ))
+            }
+            "stepped" | "per-iteration" => {}
+            m => {
+                return Err(InputError::new(
+                    "solver.mode",
+                    format!("unknown mode `{m}`"),
+                    "use \"stepped\" or \"per-iteration\"",
+                ))
+            }
+        }
+    }
+    positive("end_time", s.end_time, "the simulated time in s, e.g. 1e-4")?;
+    positive("dt", s.dt, "leave it out to use 0.8 x the stable step")?;
+    positive(
+        "tolerance",
+        s.tolerance,
+        "the default, 1e-10, is the paper's",
+    )?;
+    positive("residual_tolerance", s.residual_tolerance, "e.g. 1e-8")?;
+    at_least_one("steps", s.steps)?;
+    at_least_one("max_iterations", s.max_iterations)?;
+    at_least_one("load_steps", s.load_steps)?;
+    at_least_one("max_relaxations", s.max_relaxations)?;
+    at_least_one("iterations", s.iterations)?;
+    if let Some(a) = s.safety {
+        if !(a > 0.0 && a <= 1.0) {
+            return Err(InputError::new(
+                "solver.safety",
+                format!("must lie in (0, 1], got {a}"),
+                "0.8 is the usual choice",
+            ));
+        }
+    }
+    if let Some(c) = s.damping {
+        if !(c >= 0.0 && c.is_finite()) {
+            return Err(InputError::new(
+                "solver.damping",
+                format!("must be >= 0 (1/s), got {c}: negative damping feeds energy in"),
+                "0 for undamped runs; a light value such as 1e3 tames slowly growing modes",
+            ));
+        }
+    }
+    for (n, bc) in case.bcs.iter().enumerate() {
+        if !bc.value.is_finite() {
+            return Err(InputError::new(
+                format!("bc[{n}].value"),
+                format!("must be a finite number, got {}", bc.value),
+                "in m (displacement) or m/s (velocity)",
+            ));
+        }
+        if bc.kind == crate::bc::Prescribed::Velocity && kind != SolverKind::Explicit {
+            return Err(InputError::new(
+                format!("bc[{n}].kind"),
+                format!(
+                    "a prescribed velocity has no meaning in a {} solve, which has no time",
+                    kind.name()
+                ),
+                "use kind = \"displacement\" with the final value",
+            ));
+        }
+        ramp_ok(&bc.ramp, &format!("bc[{n}].ramp"))?;
+    }
+    for (n, l) in case.loads.iter().enumerate() {
+        for (name, v) in [
+            ("traction", &l.traction),
+            ("body_force", &l.body_force),
+            ("force", &l.force),
+        ] {
+            if let Some(v) = v {
+                if v.iter().any(|x| !x.is_finite()) {
+                    return Err(InputError::new(
+                        format!("load[{n}].{name}"),
+                        "every component must be a finite number",
+                        "",
+                    ));
+                }
+            }
+        }
+        ramp_ok(&l.ramp, &format!("load[{n}].ramp"))?;
+    }
+    for (n, iv) in case.initial_velocity.iter().enumerate() {
+        if iv.value.iter().any(|x| !x.is_finite()) {
+            return Err(InputError::new(
+                format!("initial_velocity[{n}].value"),
+                "every component must be a finite number (m/s)",
+                "",
+            ));
+        }
+        if kind != SolverKind::Explicit {
+            return Err(InputError::new(
+                format!("initial_velocity[{n}]"),
+                format!("a {} solve has no time, so no velocity", kind.name()),
+                "remove it, or use solver.type = \"explicit\"",
+            ));
+        }
+    }
+    Ok(kind)
+}
+
+fn ramp_ok(r: &crate::bc::Ramp, key: &str) -> Result<(), InputError> {
+    use crate::bc::Ramp;
+    match *r {
+        Ramp::Linear { duration } | Ramp::Smooth { duration }
+            if !(duration > 0.0 && duration.is_finite()) =>
+        {
+            Err(InputError::new(
+                format!("{key}.duration"),
+                format!("must be a positive finite time (s), got {duration}"),
+                "",
+            ))
+        }
+        _ => Ok(()),
+    }
+}
+
+/// The time step (s) and step count of an explicit run.
+pub fn time_steps<const D: usize>(case: &Case, model: &Model<D>) -> Result<(f64, u64), InputError> {
+    let limit = model.stable_time_step().limit();
+    let s = &case.solver;
+    let safety = s.safety.unwrap_or(0.8);
+    let dt = s.dt.unwrap_or(safety * limit);
+    if dt > limit && !s.allow_unstable_time_step.unwrap_or(false) {
+        return Err(InputError::new(
+            "solver.dt",
+            format!(
+                "the time step {dt:.4e} s exceeds the stable limit {limit:.4e} s of this model (PD {:.4e} s, FEM {:.4e} s): velocity Verlet would blow up",
+                model.stable_time_step().pd,
+                model.stable_time_step().fem,
+            ),
+            format!(
+                "leave `dt` out (0.8 x the limit is {:.4e} s), or set allow_unstable_time_step = true to run it anyway (the energy check will still stop a blow-up)",
+                0.8 * limit
+            ),
+        ));
+    }
+    let steps = match (s.steps, s.end_time) {
+        (Some(n), None) => n,
+        (None, Some(t)) => (t / dt).ceil() as u64,
+        (Some(_), Some(_)) => {
+            return Err(InputError::new(
+                "solver.steps",
+                "give `steps` or `end_time`, not both",
+                "",
+            ))
+        }
+        (None, None) => {
+            return Err(InputError::new(
+                "solver.steps",
+                "an explicit run needs `steps` or `end_time`",
+                "e.g. steps = 2000",
+            ))
+        }
+    };
+    Ok((dt, steps))
+}
+
+/// What a run will cost, estimated from the model before the solver allocates.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Estimate {
+    /// Peak memory of the run (bytes).
+    pub memory_bytes: f64,
+    /// Wall time on the 2-core reference machine (s); good to a factor of about 3.
+    pub run_s: f64,
+    /// How the estimate was made, for the user.
+    pub basis: String,
+}
+
+/// Bond evaluations per second assumed for run-time estimates: the 2D two-thread median
+/// of docs/performance.md (7e8) rounded down, since small models and 3D run slower.
+const BOND_EVALS_PER_S: f64 = 5.0e8;
+
+/// Memory of the model itself per slot (bytes): kind, no-fail and FEM flags, the
+/// critical stretch, the element flags and the bond bits, plus the process's fixed cost.
+fn model_bytes<const D: usize>(model: &Model<D>) -> f64 {
+    model.slots() as f64 * 24.0 + model.bonds.state.bytes() as f64 + 16.0 * 1048576.0
+}
+
+/// The run's memory and time, from the model and the solver's measured costs
+/// (docs/performance.md, "Estimates").
+pub fn estimate<const D: usize>(
+    case: &Case,
+    model: &Model<D>,
+    kind: SolverKind,
+    steps: u64,
+    loads: bool,
+) -> Estimate {
+    let slots = model.slots() as f64;
+    let (pd, fem) = model.counts();
+    let nodes = (pd + fem) as f64;
+    let unknowns = nodes * D as f64;
+    let bonds = model.bonds.state.count_intact() as f64;
+    let base = model_bytes(model);
+    let vectors = |n: f64| n * D as f64 * 8.0 * slots;
+    let longest = model.grid.cells.iter().copied().max().unwrap_or(1) as f64;
+    match kind {
+        SolverKind::Explicit => Estimate {
+            memory_bytes: base + vectors(if loads { 4.0 } else { 3.0 }),
+            run_s: bonds * steps as f64 / BOND_EVALS_PER_S,
+            basis: format!(
+                "{steps} steps x {bonds:.0} bonds at {BOND_EVALS_PER_S:.0e} bond evaluations/s"
+            ),
+        },
+        SolverKind::Adr | SolverKind::QuasiStatic => {
+            // ADR needs about 18 iterations per lattice cell along the longest side to
+            // converge from rest (5,288 at 300 cells), and about a third of that per
+            // later load step (the stepped hole plate: ~570 per step at 100 cells).
+            let iterations = match (kind, case.solver.mode.as_deref()) {
+                (SolverKind::Adr, _) => 18.0 * longest,
+                (_, Some("per-iteration")) => case.solver.iterations.unwrap_or(0) as f64,
+                _ => 12.0 * longest + 6.0 * longest * case.solver.load_steps.unwrap_or(1) as f64,
+            };
+            Estimate {
+                memory_bytes: base + vectors(8.0),
+                run_s: iterations * bonds / BOND_EVALS_PER_S,
+                basis: format!(
+                    "about {iterations:.0} ADR iterations x {bonds:.0} bonds at {BOND_EVALS_PER_S:.0e} bond evaluations/s"
+                ),
+            }
+        }
+        SolverKind::Static => {
+            let direct = match case.solver.method.as_deref() {
+                Some("direct") => true,
+                Some("krylov") => false,
+                _ => unknowns <= crate::solver::statics::AUTO_DIRECT_LIMIT as f64,
+            };
+            if direct {
+                let (m, t) = direct_cost(unknowns, D);
+                Estimate {
+                    memory_bytes: base + vectors(3.0) + m,
+                    run_s: t,
+                    basis: format!(
+                        "sparse LU of {unknowns:.0} unknowns (fill fitted to measured solves)"
+                    ),
+                }
+            } else {
+                let (m, t) = krylov_cost(unknowns);
+                Estimate {
+                    memory_bytes: base + vectors(3.0) + m,
+                    run_s: t,
+                    basis: format!(
+                        "multigrid BiCGSTAB on {unknowns:.0} unknowns (fitted to measured solves)"
+                    ),
+                }
+            }
+        }
+    }
+}
+
+/// Memory (bytes) and time (s) of the direct solve of `n` unknowns: the assembled
+/// matrix and its LU factors. Fitted to `pdfem bench --mode direct --side 50…200`
+/// (5,000–80,000 unknowns, 2D, 2 threads: 44–1,986 MiB, 0.16–10.4 s), within 10 % of
+/// those figures above 20,000 unknowns. 3D fill grows faster (n^(4/3) against n log n
+/// for nested dissection); the 3D exponents here are that argument's, not a fit.
+pub fn direct_cost(n: f64, dim: usize) -> (f64, f64) {
+    let n = n.max(1.0);
+    match dim {
+        1 => (400.0 * n, 1e-6 * n),
+        2 => (410.0 * n.powf(1.37), 1.56e-8 * n.powf(1.8)),
+        _ => (410.0 * n.powf(1.5), 1.56e-8 * n.powf(2.1)),
+    }
+}
+
+/// Memory (bytes) and time (s) of a multigrid-preconditioned Krylov solve of `n`
+/// unknowns, from `pdfem bench --mode krylov`.
+pub fn krylov_cost(n: f64) -> (f64, f64) {
+    (KRYLOV_BYTES * n, KRYLOV_S * n)
+}
+
+/// Bytes per unknown of a Krylov solve: 396 MiB for 980,000 unknowns, 135 MiB for
+/// 320,000 (peak RSS, model included).
+const KRYLOV_BYTES: f64 = 420.0;
+/// Seconds per unknown of a Krylov solve: 0.66 s for 80,000 unknowns, 10.1 s for
+/// 980,000 (12–18 iterations at 1e-9).
+const KRYLOV_S: f64 = 1.0e-5;
+
+/// Memory the machine can give this run now (bytes), from /proc/meminfo's MemAvailable;
+/// `None` where it cannot be read.
+pub fn available_memory() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let kb: f64 = s
+        .lines()
+        .find(|l| l.starts_with("MemAvailable:"))?
+        .split_whitespace()
+        .nth(1)?
+        .parse()
+        .ok()?;
+    Some(kb * 1024.0)
+}
+
+/// Refuses a run whose estimated memory exceeds what the machine has, naming the
+/// cheaper option.
+pub fn fits<const D: usize>(
+    case: &Case,
+    model: &Model<D>,
+    kind: SolverKind,
+    e: &Estimate,
+) -> Result<(), InputError> {
+    let Some(avail) = available_memory() else {
+        return Ok(());
+    };
+    if e.memory_bytes <= 0.9 * avail {
+        return Ok(());
+    }
+    let gib = |b: f64| b / 1073741824.0;
+    let (pd, fem) = model.counts();
+    let unknowns = ((pd + fem) * D) as f64;
+    let cheaper =
+        if kind == SolverKind::Static && !matches!(case.solver.method.as_deref(), Some("krylov")) {
+            let (m, _) = krylov_cost(unknowns);
+            format!(
+                "use method = \"krylov\" (about {:.1} GiB), or a coarser lattice.spacing",
+                gib(m + model_bytes(model))
+            )
+        } else {
+            "use a coarser lattice.spacing (memory falls as spacing^-dimension), or a smaller body"
+                .to_string()
+        };
+    let key = if kind == SolverKind::Static {
+        "solver.method"
+    } else {
+        "lattice.spacing"
+    };
+    Err(InputError::new(
+        key,
+        format!(
+            "the run needs about {:.1} GiB ({}), but this machine has {:.1} GiB available",
+            gib(e.memory_bytes),
+            e.basis,
+            gib(avail)
+        ),
+        cheaper,
+    ))
+}
