@@ -1,8 +1,8 @@
 //! # pdfem
 //!
 //! Bond-based peridynamics (PD) coupled to the finite element method (FEM) on one
-//! uniform lattice, for brittle fracture. The physics is `MODEL.md` (shared with the
-//! project); the modules follow the data flow:
+//! uniform lattice, for brittle fracture. The physics is `docs/model.md` in the
+//! repository; the modules follow the data flow:
 //!
 //! case → [`geometry`] and [`lattice`] → [`pd`] bonds and [`fem`] elements →
 //! [`coupling`] model → [`solver`] → [`observe`] → [`io`].

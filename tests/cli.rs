@@ -308,17 +308,44 @@ fn set_override_reports_a_bad_path() {
     let _ = Path::new("examples");
 }
 
-/// The `DataArray` named `name` of a VTU file, as numbers.
+/// The binary `DataArray` named `name` of a VTU file (base64 of a u64 byte count and
+/// the little-endian values), as numbers.
 fn vtu_array(text: &str, name: &str) -> Vec<f64> {
+    use base64::Engine;
     let tag = format!("Name=\"{name}\"");
     let start = text.find(&tag).unwrap_or_else(|| panic!("no array {name}"));
+    let open_tag = text[..start].rfind("<DataArray").unwrap();
+    let ty = text[open_tag..]
+        .split("type=\"")
+        .nth(1)
+        .unwrap()
+        .split('"')
+        .next()
+        .unwrap();
     let body = &text[start..];
     let open = body.find('>').unwrap() + 1;
     let close = body.find("</DataArray>").unwrap();
-    body[open..close]
-        .split_whitespace()
-        .map(|v| v.parse().unwrap())
-        .collect()
+    let raw = base64::engine::general_purpose::STANDARD
+        .decode(body[open..close].trim())
+        .unwrap();
+    let n = u64::from_le_bytes(raw[..8].try_into().unwrap()) as usize;
+    let data = &raw[8..8 + n];
+    match ty {
+        "Float64" => data
+            .chunks(8)
+            .map(|c| f64::from_le_bytes(c.try_into().unwrap()))
+            .collect(),
+        "Int64" => data
+            .chunks(8)
+            .map(|c| i64::from_le_bytes(c.try_into().unwrap()) as f64)
+            .collect(),
+        "Int32" => data
+            .chunks(4)
+            .map(|c| i32::from_le_bytes(c.try_into().unwrap()) as f64)
+            .collect(),
+        "UInt8" => data.iter().map(|&b| b as f64).collect(),
+        t => panic!("unknown VTK type {t}"),
+    }
 }
 
 #[test]
@@ -424,10 +451,12 @@ fn paraview_series_reads_back() {
     );
     let conn = vtu_array(&text, "connectivity");
     assert!(conn.iter().all(|&c| (c as usize) < npts));
-    for png in ["damage.png", "displacement.png", "error.png"] {
+    for png in ["displacement.png", "error.png"] {
         let bytes = std::fs::read(dir.join(png)).unwrap();
         assert_eq!(&bytes[1..4], b"PNG", "{png}");
     }
+    // No fracture and no pre-crack: no blank damage map.
+    assert!(!dir.join("damage.png").exists());
 }
 
 #[test]
@@ -473,6 +502,7 @@ fn every_shipped_example_runs_in_a_coarse_variant() {
             .unwrap_or_else(|| panic!("no coarse variant for {stem}"))
             .1;
         let dir = std::env::temp_dir().join(format!("pdfem-coarse-{stem}"));
+        let _ = std::fs::remove_dir_all(&dir);
         let mut cmd = pdfem();
         cmd.arg("run")
             .arg(&ex)

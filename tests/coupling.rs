@@ -515,7 +515,7 @@ fn coupled_block_in_3d_is_exact_under_uniaxial_tension() {
     let errs = pdfem::simulation::reference_errors(&case, &su.model, &sol.u)
         .unwrap()
         .unwrap();
-    let text = errs.to_string_pretty();
+    let text = pdfem::io::json::JsonExt::to_string_pretty(&errs);
     println!("3D block ({pd} PD points, {fem} FEM nodes): {text}");
     for key in [
         "max_rel_error_x",
@@ -523,16 +523,17 @@ fn coupled_block_in_3d_is_exact_under_uniaxial_tension() {
         "max_rel_error_z",
         "max_norm_error",
     ] {
-        let Some(pdfem::io::json::Json::Num(v)) = errs.get(key) else {
+        let Some(v) = errs.get(key).and_then(|v| v.as_f64()) else {
             panic!("{key} missing")
         };
-        assert!(*v < 1e-9, "{key} = {v:e}");
+        assert!(v < 1e-9, "{key} = {v:e}");
     }
 }
 
 fn run_example(path: &str, sets: &[&str]) -> pdfem::io::json::Json {
     let case = example(path, sets);
     let out = std::env::temp_dir().join(format!("pdfem-test-{}-{}", case.name, sets.len()));
+    let _ = std::fs::remove_dir_all(&out);
     pdfem::simulation::run(
         &case,
         &pdfem::simulation::RunOptions {
@@ -545,15 +546,19 @@ fn run_example(path: &str, sets: &[&str]) -> pdfem::io::json::Json {
 }
 
 fn reference_figure(summary: &pdfem::io::json::Json, key: &str) -> f64 {
-    match summary.get("reference").and_then(|r| r.get(key)) {
-        Some(pdfem::io::json::Json::Num(v)) => *v,
+    match summary
+        .get("reference")
+        .and_then(|r| r.get(key))
+        .and_then(|v| v.as_f64())
+    {
+        Some(v) => v,
         other => panic!("{key}: {other:?}"),
     }
 }
 
 #[test]
 fn plate_tension_coupled_adr_beats_the_papers_figures() {
-    let s = run_example("examples/plate_tension.toml", &["solver.type=\"adr\""]);
+    let s = run_example("examples/plate_tension.toml", &["solver={type=\"adr\"}"]);
     let (x, y) = (
         reference_figure(&s, "max_rel_error_x"),
         reference_figure(&s, "max_rel_error_y"),
@@ -566,7 +571,7 @@ fn plate_tension_coupled_adr_beats_the_papers_figures() {
 #[test]
 fn plate_tension_pure_pd_reproduces_the_papers_baseline() {
     // Paper: 3.38 % (x), 9.82 % (y); an independent implementation: 3.37 %, 9.83 %
-    // (MODEL.md §5.1). Within a few tenths of a percent, largest at corners and edges.
+    // (docs/model.md §5.1). Within a few tenths of a percent, largest at corners and edges.
     let s = run_example("examples/plate_tension_pd.toml", &[]);
     let (x, y) = (
         reference_figure(&s, "max_rel_error_x"),

@@ -1,5 +1,5 @@
 //! Explicit dynamics of the coupled model: the slowly growing modes of the
-//! force-based coupling (MODEL.md §3), and the damping that tames them.
+//! force-based coupling (docs/model.md §3), and the damping that tames them.
 #![allow(clippy::needless_range_loop)]
 
 mod common;

@@ -25,7 +25,7 @@ const SETTINGS: [Setting; 4] = [
 #[test]
 fn kernel_constants_recover_classical_expansion_energy() {
     // W = ¼ ∫_H c(ξ) s² |ξ| dV under uniform expansion s must equal the classical
-    // strain energy density (MODEL.md §1), for all eight (kernel × setting) pairs.
+    // strain energy density (docs/model.md §1), for all eight (kernel × setting) pairs.
     let (e, delta, s) = (72e9, 1.5e-3, 1e-3);
     for kernel in KERNELS {
         for setting in SETTINGS {
@@ -272,7 +272,7 @@ fn pulse_travels_at_the_bar_wave_speed() {
     assert!((constant - 1.0).abs() < 0.02);
     assert!((long_cal - 1.0).abs() < 0.02);
     // Without calibration the long-range lattice sum is 2.593/3 of the continuum one
-    // (MODEL.md §1 and the Engine issue): the speed is √0.864 = 0.930 of the bar's.
+    // (docs/model.md §1 and the Engine issue): the speed is √0.864 = 0.930 of the bar's.
     assert!((long - (2.5926f64 / 3.0).sqrt()).abs() < 0.02);
 }
 

@@ -1,4 +1,4 @@
-//! Fracture: the paper's plate with a hole (MODEL.md §5.3).
+//! Fracture: the paper's plate with a hole (docs/model.md §5.3).
 #![allow(clippy::needless_range_loop)]
 
 use std::path::PathBuf;
@@ -14,6 +14,7 @@ fn run_example(path: &str, name: &str, sets: &[&str]) -> PathBuf {
 /// Runs an example with overrides; returns its output folder and summary.
 fn run_summary(path: &str, name: &str, sets: &[&str]) -> (PathBuf, pdfem::io::json::Json) {
     let dir = std::env::temp_dir().join(format!("pdfem-fracture-{name}"));
+    let _ = std::fs::remove_dir_all(&dir);
     let text = std::fs::read_to_string(path).unwrap();
     let case = pdfem::case::apply_overrides(
         &text,
@@ -195,22 +196,27 @@ fn dlsp(alpha: f64) -> (Vec<f64>, f64) {
     );
     let crack = json.get("crack").unwrap();
     let angles = match crack.get("tips") {
-        Some(pdfem::io::json::Json::Arr(tips)) => tips
+        Some(pdfem::io::json::Json::Array(tips)) => tips
             .iter()
-            .map(|t| match t.get("initiation_angle_deg") {
-                Some(pdfem::io::json::Json::Num(v)) => *v,
-                other => panic!("no angle at a tip: {other:?}"),
-            })
+            .map(
+                |t| match t.get("initiation_angle_deg").and_then(|v| v.as_f64()) {
+                    Some(v) => v,
+                    other => panic!("no angle at a tip: {other:?}"),
+                },
+            )
             .collect(),
         other => panic!("no tips: {other:?}"),
     };
-    let Some(pdfem::io::json::Json::Num(sym)) = crack.get("symmetry_max_distance_m") else {
+    let Some(sym) = crack
+        .get("symmetry_max_distance_m")
+        .and_then(|v| v.as_f64())
+    else {
         panic!("no symmetry figure")
     };
-    (angles, *sym)
+    (angles, sym)
 }
 
-/// The DLSP (MODEL.md §5.2) at α = 0° and 45°, the full example (Δ = 1 mm): mode I
+/// The DLSP (docs/model.md §5.2) at α = 0° and 45°, the full example (Δ = 1 mm): mode I
 /// grows straight along the pre-crack (|angle| ≤ 5°), the mixed mode kinks by about the
 /// paper's 54° (MTS for the infinite-plate mode mix: 53.1°; within 10°), and both
 /// paths are point-symmetric about the plate centre to within a lattice spacing (the

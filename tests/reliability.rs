@@ -63,7 +63,7 @@ fn interrupted_fracture_run_resumes_to_the_same_bits() {
     )
     .unwrap();
     assert!(
-        matches!(s.get("broken_bonds"), Some(pdfem::io::json::Json::Num(b)) if *b > 0.0),
+        s["broken_bonds"].as_f64().is_some_and(|b| b > 0.0),
         "the case must fracture"
     );
     let parts = fresh("parts");
@@ -196,6 +196,10 @@ fn resume_refuses_a_changed_case_and_another_version() {
     let at = 16; // magic (8) + length (8)
     assert_eq!(&bytes[at..at + v.len()], v);
     bytes[at] = b'9';
+    // Re-seal the checksum, so that the version check is what refuses it.
+    let body = bytes.len() - 4;
+    let crc = crc32fast::hash(&bytes[..body]);
+    bytes[body..].copy_from_slice(&crc.to_le_bytes());
     std::fs::write(&ck, &bytes).unwrap();
     let e = run(
         &case,
@@ -228,9 +232,8 @@ fn unstable_run_stops_with_step_node_and_cause_and_keeps_its_outputs() {
     let path = "examples/plate_tension.toml";
     let text = std::fs::read_to_string(path).unwrap();
     let sets = [
-        "solver.type=\"explicit\"",
-        "solver.steps=400",
-        "solver.dt=5e-5",
+        // A whole new [solver] table: the static case's `method` is no explicit key.
+        "solver={type=\"explicit\", steps=400, dt=5e-5, allow_unstable_time_step=true}",
         "lattice.spacing=0.05",
         "sets.left={type=\"box\", min=[-0.5,-0.5], max=[-0.45,0.5]}",
         "sets.right={type=\"box\", min=[0.45,-0.5], max=[0.5,0.5]}",
@@ -275,13 +278,16 @@ fn unstable_run_stops_with_step_node_and_cause_and_keeps_its_outputs() {
 fn an_output_that_cannot_be_written_ends_the_run_cleanly() {
     let (case, text) = case_and_text(QUICK);
     let dir = fresh("blocked");
-    std::fs::create_dir_all(dir.join("history.csv")).unwrap();
+    // A folder where history.csv belongs: neither an earlier run's file to clear nor
+    // one to write over.
+    std::fs::create_dir_all(dir.join("history.csv").join("x")).unwrap();
     let e = run(
         &case,
         &RunOptions {
             out: dir.clone(),
             quiet: true,
             case_text: text.clone(),
+            overwrite: true,
             ..Default::default()
         },
     )
@@ -336,7 +342,7 @@ fn interrupted_quasi_static_run_resumes_to_the_same_bits() {
     )
     .unwrap();
     assert!(
-        matches!(s.get("broken_bonds"), Some(pdfem::io::json::Json::Num(b)) if *b > 0.0),
+        s["broken_bonds"].as_f64().is_some_and(|b| b > 0.0),
         "the plate must crack within the run"
     );
     let parts = fresh("qs-parts");

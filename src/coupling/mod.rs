@@ -1,5 +1,5 @@
 //! The coupled model: which node is a PD point and which an FEM node, and the
-//! model's mass, internal force and stiffness (MODEL.md §3).
+//! model's mass, internal force and stiffness (docs/model.md §3).
 
 mod model;
 

@@ -356,7 +356,7 @@ impl<const D: usize> Model<D> {
         // (elements act on their FEM nodes only), so a corner that lost its bonds would
         // move freely while its elements drag their FEM nodes after it: a one-way
         // coupling that pumps energy without bound. Cracks therefore stop one horizon
-        // short of an FEM region, which they could not cross anyway (MODEL.md §3).
+        // short of an FEM region, which they could not cross anyway (docs/model.md §3).
         for i in 0..slots {
             if is_fem[i] {
                 bonds.s_crit[i] = f64::INFINITY;
@@ -540,7 +540,7 @@ impl<const D: usize> Model<D> {
         }
     }
 
-    /// The stable explicit time step (MODEL.md §4).
+    /// The stable explicit time step (docs/model.md §4).
     pub fn stable_time_step(&self) -> TimeStepReport {
         let m = self.node_mass();
         let mut pd = f64::INFINITY;

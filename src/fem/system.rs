@@ -8,7 +8,7 @@ use rayon::prelude::*;
 /// nodes that the element sweep visits.
 ///
 /// An element exists on every cell whose 2^D corners are all present nodes and at
-/// least one of them is an FEM node (MODEL.md §3); it contributes force to its FEM
+/// least one of them is an FEM node (docs/model.md §3); it contributes force to its FEM
 /// nodes only.
 #[derive(Clone, Debug)]
 pub struct FemSystem<const D: usize> {

@@ -57,6 +57,8 @@ pub fn fields<const D: usize>(
     let mut written = Vec::new();
     let slice = if D == 3 { " (mid-plane z slice)" } else { "" };
     let damage = model.damage();
+    let interface = |shift: &dyn Fn(usize) -> [f64; 2]| pd_fem_interface(model, &pts, shift);
+    let outline = interface(&|_| [0.0, 0.0]);
     let xy: Vec<[f64; 2]> = pts.iter().map(|p| p.1).collect();
     let dv: Vec<f64> = pts.iter().map(|p| damage[p.0]).collect();
     let title = format!("{name}: damage{slice}");
@@ -68,33 +70,59 @@ pub fn fields<const D: usize>(
         cell: model.grid.spacing,
         range: Some((0.0, 1.0)),
         axes: ("x (m)", "y (m)"),
+        outline: &outline,
     };
-    save(&dir.join("damage.png"), map.draw().to_png())?;
-    written.push("damage.png".into());
+    // A model that cannot break and has no pre-crack has nothing to show here.
+    if model.critical_stretch.is_finite() || dv.iter().any(|&d| d > 0.0) {
+        save(&dir.join("damage.png"), map.draw().to_png())?;
+        written.push("damage.png".into());
+    }
     // Displacement magnitude on the deformed shape, magnified so the largest
     // displacement is 5 % of the body's size.
     let mag: Vec<f64> = pts
         .iter()
         .map(|p| (0..D).map(|d| u[d][p.0] * u[d][p.0]).sum::<f64>().sqrt())
         .collect();
-    let umax = mag.iter().fold(0.0f64, |a, &b| a.max(b));
+    // The colour range and the magnification come from the 1st and 99th percentiles:
+    // a few flying fragments of a broken body would otherwise set the whole range, and
+    // the rest of the map would be one colour. Values beyond are drawn at the ends.
+    let (lo, hi) = percentiles(&mag, 0.01, 0.99);
     let size = xy
         .iter()
         .fold(0.0f64, |a, p| a.max(p[0].abs()).max(p[1].abs()));
-    let factor = if umax > 0.0 { 0.05 * size / umax } else { 0.0 };
+    let factor = if hi > 0.0 { 0.05 * size / hi } else { 0.0 };
+    let clipped: Vec<[f64; D]> = pts
+        .iter()
+        .zip(&mag)
+        .map(|(p, &m)| {
+            let k = if m > hi && m > 0.0 { hi / m } else { 1.0 };
+            std::array::from_fn(|d| k * u[d][p.0])
+        })
+        .collect();
     let deformed: Vec<[f64; 2]> = pts
         .iter()
-        .map(|p| [p.1[0] + factor * u[0][p.0], p.1[1] + factor * u[1][p.0]])
+        .zip(&clipped)
+        .map(|(p, c)| [p.1[0] + factor * c[0], p.1[1] + factor * c[1]])
         .collect();
-    let title = format!("{name}: |u| on the deformed shape{slice}, displacements x {factor:.3e}");
+    let moved = |i: usize| [factor * u[0][i], factor * u[1][i]];
+    let outline_deformed = interface(&moved);
+    let title = format!("{name}: |u| on the deformed shape{slice}, displacements x {factor:.3e}; colours 1st-99th percentile");
     let map = FieldMap {
         title: &title,
         bar_label: "|u| (m)",
         points: &deformed,
         values: &mag,
         cell: model.grid.spacing,
-        range: None,
+        range: Some((
+            lo,
+            if hi > lo {
+                hi
+            } else {
+                lo + f64::MIN_POSITIVE.max(hi.abs() * 1e-12)
+            },
+        )),
         axes: ("x (m)", "y (m)"),
+        outline: &outline_deformed,
     };
     save(&dir.join("displacement.png"), map.draw().to_png())?;
     written.push("displacement.png".into());
@@ -124,11 +152,59 @@ pub fn fields<const D: usize>(
             cell: model.grid.spacing,
             range: None,
             axes: ("x (m)", "y (m)"),
+            outline: &outline,
         };
         save(&dir.join("error.png"), map.draw().to_png())?;
         written.push("error.png".into());
     }
     Ok(written)
+}
+
+/// The `q` and `p` quantiles of `v` (nearest rank).
+fn percentiles(v: &[f64], q: f64, p: f64) -> (f64, f64) {
+    let mut s: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+    if s.is_empty() {
+        return (0.0, 0.0);
+    }
+    s.sort_by(f64::total_cmp);
+    let at = |f: f64| s[((f * (s.len() - 1) as f64).round() as usize).min(s.len() - 1)];
+    (at(q), at(p))
+}
+
+/// The PD/FEM interface in the picture's plane: for every FEM node, the cell edge it
+/// shares with each PD neighbour along x or y, moved by `shift` (m) of the two nodes'
+/// mean (for the deformed map).
+fn pd_fem_interface<const D: usize>(
+    model: &Model<D>,
+    pts: &[(usize, [f64; 2])],
+    shift: &dyn Fn(usize) -> [f64; 2],
+) -> Vec<([f64; 2], [f64; 2])> {
+    use crate::coupling::NodeKind;
+    let h = 0.5 * model.grid.spacing;
+    let mut out = Vec::new();
+    for &(i, x) in pts {
+        if model.kind[i] != NodeKind::Fem {
+            continue;
+        }
+        for axis in 0..2 {
+            let st = model.grid.strides[axis];
+            for j in [i.wrapping_sub(st), i + st] {
+                if j < model.kind.len() && model.kind[j] == NodeKind::Pd {
+                    let (a, b) = (shift(i), shift(j));
+                    let m = [0.5 * (a[0] + b[0]), 0.5 * (a[1] + b[1])];
+                    let sign = if j > i { 1.0 } else { -1.0 };
+                    let mut c = [x[0] + m[0], x[1] + m[1]];
+                    c[axis] += sign * h;
+                    let other = 1 - axis;
+                    let (mut p, mut q) = (c, c);
+                    p[other] -= h;
+                    q[other] += h;
+                    out.push((p, q));
+                }
+            }
+        }
+    }
+    out
 }
 
 /// Writes `load_displacement.png` from (legend, (displacement m, force N)) series.
@@ -140,7 +216,10 @@ pub fn load_displacement(
     let title = format!("{name}: load–displacement");
     let chart = LineChart {
         title: &title,
-        axes: ("displacement of the loaded set (m)", "reaction force (N)"),
+        axes: (
+            "mean displacement of the loaded set (m)",
+            "reaction force on the set (N, signed)",
+        ),
         series,
     };
     save(&dir.join("load_displacement.png"), chart.draw().to_png())

@@ -1,10 +1,15 @@
-//! ParaView output: one VTK XML UnstructuredGrid (`.vtu`, ASCII) per snapshot, and a
-//! `.pvd` collection that indexes them by time. Every node is a point carrying
-//! displacement, velocity, damage, the largest bond stretch and kind (0 = PD, 1 = FEM); PD points are vertex
-//! cells, FEM elements are line (1D), quad (2D) or hexahedron (3D) cells carrying their
-//! centre strain and stress (Voigt order).
+//! ParaView output: one VTK XML UnstructuredGrid (`.vtu`) per snapshot, its arrays in
+//! VTK's inline binary form (base64 of a 64-bit byte count and the little-endian
+//! values: a 10⁶-point snapshot is a fifth of its ASCII size and exact to the bit), and
+//! a `.pvd` collection that indexes them by time. Every node is a point carrying
+//! displacement, velocity, damage, the largest bond stretch and kind (0 = PD, 1 = FEM);
+//! PD points are vertex cells, FEM elements are line (1D), quad (2D) or hexahedron (3D)
+//! cells carrying their centre strain and stress (Voigt order). A PD point has no
+//! element strain, so its strain and stress are NaN (ParaView shows them as "no
+//! value"), never a stress-free zero.
 
 use crate::coupling::{Model, NodeKind};
+use base64::Engine;
 use std::fmt::Write;
 
 /// VTK's node order of a lattice element's corners (our corner `a` has axis-d offset
@@ -15,6 +20,24 @@ fn vtk_order(dim: usize) -> (&'static [usize], u8) {
         2 => (&[0, 1, 3, 2], 9),
         _ => (&[0, 1, 3, 2, 4, 5, 7, 6], 12),
     }
+}
+
+/// Appends one binary `DataArray`: `bytes` are the values, little-endian, of VTK type
+/// `ty`, `comps` to a tuple.
+fn array(s: &mut String, ty: &str, name: &str, comps: usize, bytes: &[u8]) {
+    let mut block = Vec::with_capacity(8 + bytes.len());
+    block.extend_from_slice(&(bytes.len() as u64).to_le_bytes());
+    block.extend_from_slice(bytes);
+    let _ = writeln!(
+        s,
+        "<DataArray type=\"{ty}\" Name=\"{name}\" NumberOfComponents=\"{comps}\" format=\"binary\">"
+    );
+    s.push_str(&base64::engine::general_purpose::STANDARD.encode(&block));
+    s.push_str("\n</DataArray>\n");
+}
+
+fn f64s(v: impl Iterator<Item = f64>) -> Vec<u8> {
+    v.flat_map(|x| x.to_le_bytes()).collect()
 }
 
 /// The `.vtu` text of one snapshot.
@@ -44,109 +67,89 @@ pub fn vtu<const D: usize>(model: &Model<D>, u: &[Vec<f64>; D], v: &[Vec<f64>; D
         nodes.len(),
         pd.len() + elems.len()
     );
-    let vec3 = |s: &mut String, name: &str, f: &dyn Fn(usize, usize) -> f64| {
-        let _ = writeln!(s, "<DataArray type=\"Float64\" Name=\"{name}\" NumberOfComponents=\"3\" format=\"ascii\">");
-        for &i in &nodes {
-            let c: [f64; 3] = std::array::from_fn(|d| if d < D { f(d, i) } else { 0.0 });
-            let _ = writeln!(s, "{:e} {:e} {:e}", c[0], c[1], c[2]);
-        }
-        let _ = writeln!(s, "</DataArray>");
+    let vec3 = |f: &dyn Fn(usize, usize) -> f64| {
+        f64s(
+            nodes
+                .iter()
+                .flat_map(|&i| (0..3).map(move |d| if d < D { f(d, i) } else { 0.0 })),
+        )
     };
     let _ = writeln!(s, "<PointData Vectors=\"displacement\" Scalars=\"damage\">");
-    vec3(&mut s, "displacement", &|d, i| u[d][i]);
-    vec3(&mut s, "velocity", &|d, i| v[d][i]);
-    let _ = writeln!(
-        s,
-        "<DataArray type=\"Float64\" Name=\"damage\" format=\"ascii\">"
+    array(&mut s, "Float64", "displacement", 3, &vec3(&|d, i| u[d][i]));
+    array(&mut s, "Float64", "velocity", 3, &vec3(&|d, i| v[d][i]));
+    array(
+        &mut s,
+        "Float64",
+        "damage",
+        1,
+        &f64s(nodes.iter().map(|&i| damage[i])),
     );
-    for &i in &nodes {
-        let _ = writeln!(s, "{:e}", damage[i]);
-    }
-    let _ = writeln!(s, "</DataArray>");
     let stretch = model.bonds.max_stretch(u);
-    let _ = writeln!(
-        s,
-        "<DataArray type=\"Float64\" Name=\"max_stretch\" format=\"ascii\">"
+    array(
+        &mut s,
+        "Float64",
+        "max_stretch",
+        1,
+        &f64s(nodes.iter().map(|&i| stretch[i])),
     );
-    for &i in &nodes {
-        let _ = writeln!(s, "{:e}", stretch[i]);
-    }
-    let _ = writeln!(s, "</DataArray>");
-    let _ = writeln!(
-        s,
-        "<DataArray type=\"Int32\" Name=\"kind\" format=\"ascii\">"
-    );
-    for &i in &nodes {
-        let _ = writeln!(s, "{}", u8::from(model.kind[i] == NodeKind::Fem));
-    }
-    let _ = writeln!(s, "</DataArray>\n</PointData>");
+    let kind: Vec<u8> = nodes
+        .iter()
+        .flat_map(|&i| i32::from(model.kind[i] == NodeKind::Fem).to_le_bytes())
+        .collect();
+    array(&mut s, "Int32", "kind", 1, &kind);
+    let _ = writeln!(s, "</PointData>");
     // Element strain and stress at the centre (Voigt order: normal components, then
-    // engineering shears / shear stresses); zero on the PD vertex cells.
+    // engineering shears / shear stresses); NaN on the PD vertex cells.
     let nv = crate::fem::element::voigt(D);
     let el = &model.fem.element;
-    let mut strains: Vec<Vec<f64>> = Vec::with_capacity(pd.len() + elems.len());
-    strains.extend(pd.iter().map(|_| vec![0.0; nv]));
-    strains.extend(elems.iter().map(|&b| model.fem.element_strain(b, u)));
+    let strains: Vec<Vec<f64>> = elems
+        .iter()
+        .map(|&b| model.fem.element_strain(b, u))
+        .collect();
     let stress = |e: &[f64]| -> Vec<f64> {
         (0..nv)
             .map(|r| (0..nv).map(|c| el.elasticity[r * nv + c] * e[c]).sum())
             .collect()
     };
     let _ = writeln!(s, "<CellData>");
-    for (name, f) in [("strain", 0), ("stress_Pa", 1)] {
-        let _ = writeln!(s, "<DataArray type=\"Float64\" Name=\"{name}\" NumberOfComponents=\"{nv}\" format=\"ascii\">");
-        for e in &strains {
-            let v = if f == 0 { e.clone() } else { stress(e) };
-            let line: Vec<String> = v.iter().map(|x| format!("{x:e}")).collect();
-            let _ = writeln!(s, "{}", line.join(" "));
-        }
-        let _ = writeln!(s, "</DataArray>");
+    for (name, of_stress) in [("strain", false), ("stress_Pa", true)] {
+        let pd_part = std::iter::repeat_n(f64::NAN, pd.len() * nv);
+        let fem_part = strains
+            .iter()
+            .flat_map(|e| if of_stress { stress(e) } else { e.clone() });
+        array(&mut s, "Float64", name, nv, &f64s(pd_part.chain(fem_part)));
     }
     let _ = writeln!(s, "</CellData>");
     let _ = writeln!(s, "<Points>");
-    vec3(&mut s, "Points", &|d, i| model.grid.position(i)[d]);
+    array(
+        &mut s,
+        "Float64",
+        "Points",
+        3,
+        &vec3(&|d, i| model.grid.position(i)[d]),
+    );
     let _ = writeln!(s, "</Points>\n<Cells>");
-    let _ = writeln!(
-        s,
-        "<DataArray type=\"Int64\" Name=\"connectivity\" format=\"ascii\">"
-    );
-    for &i in &pd {
-        let _ = writeln!(s, "{}", id[i]);
-    }
+    let mut conn: Vec<u8> = pd
+        .iter()
+        .flat_map(|&i| (id[i] as i64).to_le_bytes())
+        .collect();
     for &b in &elems {
-        let ids: Vec<String> = order
-            .iter()
-            .map(|&a| id[(b as isize + model.fem.corner_delta[a]) as usize].to_string())
-            .collect();
-        let _ = writeln!(s, "{}", ids.join(" "));
+        for &a in order {
+            let c = id[(b as isize + model.fem.corner_delta[a]) as usize] as i64;
+            conn.extend_from_slice(&c.to_le_bytes());
+        }
     }
-    let _ = writeln!(
-        s,
-        "</DataArray>\n<DataArray type=\"Int64\" Name=\"offsets\" format=\"ascii\">"
-    );
-    let mut off = 0usize;
-    for _ in &pd {
-        off += 1;
-        let _ = writeln!(s, "{off}");
-    }
-    for _ in &elems {
-        off += order.len();
-        let _ = writeln!(s, "{off}");
-    }
-    let _ = writeln!(
-        s,
-        "</DataArray>\n<DataArray type=\"UInt8\" Name=\"types\" format=\"ascii\">"
-    );
-    for _ in &pd {
-        let _ = writeln!(s, "1");
-    }
-    for _ in &elems {
-        let _ = writeln!(s, "{vtk_type}");
-    }
-    let _ = writeln!(
-        s,
-        "</DataArray>\n</Cells>\n</Piece>\n</UnstructuredGrid>\n</VTKFile>"
-    );
+    array(&mut s, "Int64", "connectivity", 1, &conn);
+    let offsets: Vec<u8> = (1..=pd.len() as i64)
+        .chain((1..=elems.len() as i64).map(|k| pd.len() as i64 + k * order.len() as i64))
+        .flat_map(|o| o.to_le_bytes())
+        .collect();
+    array(&mut s, "Int64", "offsets", 1, &offsets);
+    let types: Vec<u8> = std::iter::repeat_n(1u8, pd.len())
+        .chain(std::iter::repeat_n(vtk_type, elems.len()))
+        .collect();
+    array(&mut s, "UInt8", "types", 1, &types);
+    let _ = writeln!(s, "</Cells>\n</Piece>\n</UnstructuredGrid>\n</VTKFile>");
     s
 }
 

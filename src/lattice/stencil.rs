@@ -14,7 +14,7 @@ pub struct Offset<const D: usize> {
     pub xi: [f64; D],
     /// Reference bond length |ξ| (m).
     pub length: f64,
-    /// Partial-volume factor β (MODEL.md §1): the share of the neighbour's cell inside
+    /// Partial-volume factor β (docs/model.md §1): the share of the neighbour's cell inside
     /// the horizon.
     pub volume_factor: f64,
     /// Kernel shape g(|ξ|), clamped at zero.
@@ -32,7 +32,7 @@ pub struct Stencil<const D: usize> {
     pub horizon: f64,
 }
 
-/// Partial-volume factor of the standard rule (MODEL.md §1): 1 up to δ − Δ/2, then a
+/// Partial-volume factor of the standard rule (docs/model.md §1): 1 up to δ − Δ/2, then a
 /// linear fall to 0 at δ + Δ/2.
 pub fn volume_factor(length: f64, horizon: f64, spacing: f64) -> f64 {
     if length <= horizon - 0.5 * spacing {

@@ -1,6 +1,6 @@
 //! Elastic constants, the two micromodulus kernels, and the critical stretch.
 //!
-//! Every constant here is MODEL.md's tables §1 and §2 (the paper's misprint in the
+//! Every constant here is docs/model.md's tables §1 and §2 (the paper's misprint in the
 //! plane-strain c0 corrected). `tests/kernels.rs` re-derives each one by quadrature
 //! of the continuum integrals, so a wrong entry cannot hide.
 
@@ -31,7 +31,7 @@ pub struct Material {
 pub enum Fracture {
     /// Bonds never break.
     None,
-    /// Critical energy release rate G0 (J/m²); s0 follows from MODEL.md §2.
+    /// Critical energy release rate G0 (J/m²); s0 follows from docs/model.md §2.
     EnergyReleaseRate(f64),
     /// Critical stretch s0 (–).
     CriticalStretch(f64),
@@ -53,7 +53,7 @@ impl Material {
 
 /// Micromodulus constant c0 (N/m⁶ in 3D; N/m⁶ per unit h in 2D, per unit A in 1D:
 /// the table's `h` and `A` are applied here) for Young's modulus `e` (Pa) and horizon
-/// `delta` (m). MODEL.md §1, Table 1 corrected.
+/// `delta` (m). docs/model.md §1, Table 1 corrected.
 pub fn micromodulus(kernel: Kernel, setting: Setting, e: f64, delta: f64) -> f64 {
     use std::f64::consts::PI;
     let d = delta;
@@ -76,7 +76,7 @@ pub fn micromodulus(kernel: Kernel, setting: Setting, e: f64, delta: f64) -> f64
 }
 
 /// Critical stretch s0 (–) from the critical energy release rate `g0` (J/m²),
-/// Young's modulus `e` (Pa) and horizon `delta` (m). MODEL.md §2.
+/// Young's modulus `e` (Pa) and horizon `delta` (m). docs/model.md §2.
 pub fn critical_stretch(kernel: Kernel, setting: Setting, e: f64, delta: f64, g0: f64) -> f64 {
     use std::f64::consts::PI;
     let q = g0 / (e * delta);

@@ -140,7 +140,7 @@ pub fn damping_power<const D: usize>(solver: &Explicit<D>, model: &Model<D>, s: 
 
 /// The energy ledger of an explicit run: external work, the energy the body took in
 /// (internal work), and what damping dissipated, each integrated step by step.
-/// `W_ext = KE + W_int + D_damp` holds for every force field to the integrator's
+/// `KE₀ + W_ext = KE + W_int + D_damp` holds for every force field to the integrator's
 /// O(Δt²) error, so its relative error measures the run's numerical health: a time
 /// step above the stable limit, or a blow-up, breaks it by orders of magnitude.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -151,19 +151,25 @@ pub struct EnergyLedger {
     pub internal: WorkMeter,
     /// Damping dissipation (J).
     pub damping: WorkMeter,
+    /// Kinetic energy at the start (J): prescribed and initial velocities start at
+    /// once, so the body may move before any work is done.
+    pub initial_kinetic: f64,
     /// Largest of `|W_ext|`, `KE + |W_int| + D` seen so far (J): the scale of the
     /// relative error, so that the quiet start of a run does not divide by zero.
     pub scale: f64,
 }
 
 impl EnergyLedger {
-    /// The relative balance error `|W_ext − KE − W_int − D| / scale` with kinetic energy
-    /// `ke` (J); 0 while nothing has moved.
+    /// The relative balance error `|KE₀ + W_ext − KE − W_int − D| / scale` with kinetic
+    /// energy `ke` (J); 0 while nothing has moved.
     pub fn relative_error(&mut self, ke: f64) -> f64 {
         let held = ke + self.internal.work.abs() + self.damping.work;
-        self.scale = self.scale.max(self.external.work.abs()).max(held);
+        let given = self.initial_kinetic + self.external.work.abs();
+        self.scale = self.scale.max(given).max(held);
         if self.scale > 0.0 {
-            (self.external.work - ke - self.internal.work - self.damping.work).abs() / self.scale
+            (self.initial_kinetic + self.external.work - ke - self.internal.work - self.damping.work)
+                .abs()
+                / self.scale
         } else {
             0.0
         }

@@ -211,7 +211,7 @@ impl<const D: usize> BondSystem<D> {
         n
     }
 
-    /// Damage φ of every slot (MODEL.md §2): the share of the family's partial volume
+    /// Damage φ of every slot (docs/model.md §2): the share of the family's partial volume
     /// whose bonds are broken; 0 for nodes that are not PD points.
     pub fn damage(&self, present: &[bool], is_pd: &[bool]) -> Vec<f64> {
         (0..self.state.slots)
@@ -306,7 +306,7 @@ impl<const D: usize> BondSystem<D> {
     }
 
     /// Per slot: Σ_k coef_k/|ξ_k| over intact bonds (N/m), the bond stiffness that
-    /// sets the stable time step (MODEL.md §4).
+    /// sets the stable time step (docs/model.md §4).
     pub fn stiffness_sum(&self, i: usize) -> f64 {
         (0..self.stencil.len())
             .filter(|&k| self.state.intact(i, k))

@@ -95,6 +95,8 @@ pub struct FieldMap<'a> {
     pub range: Option<(f64, f64)>,
     /// Axis labels.
     pub axes: (&'a str, &'a str),
+    /// Line segments drawn over the map (m): the PD/FEM interface.
+    pub outline: &'a [([f64; 2], [f64; 2])],
 }
 
 impl FieldMap<'_> {
@@ -150,6 +152,11 @@ impl FieldMap<'_> {
             let (px, py) = to_px(p[0], p[1]);
             let col = viridis((v - lo) / (hi - lo));
             c.fill_rect(px - half, py - half, px + half, py + half, col);
+        }
+        for (a, b) in self.outline {
+            let (ax, ay) = to_px(a[0], a[1]);
+            let (bx, by) = to_px(b[0], b[1]);
+            c.line(ax, ay, bx, by, Rgb(255, 255, 255));
         }
         let frame = Rgb(40, 40, 40);
         let (fx0, fy0) = to_px(x0, y1);

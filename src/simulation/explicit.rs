@@ -89,6 +89,7 @@ pub(super) fn encode_checkpoint<const D: usize>(
         e.f64(m.last_power);
     }
     e.f64(r.energy.scale);
+    e.f64(r.energy.initial_kinetic);
     put_rows(&mut e, &r.history);
     put_tracker(&mut e, &r.watch);
     e.u64(r.snaps.list.len() as u64);
@@ -124,6 +125,7 @@ pub(super) fn decode_checkpoint<const D: usize>(
         m.last_power = d.f64()?;
     }
     r.energy.scale = d.f64()?;
+    r.energy.initial_kinetic = d.f64()?;
     get_rows(&mut d, &mut r.history)?;
     get_tracker(&mut d, &mut r.watch)?;
     let n = d.u64()?;
@@ -198,6 +200,7 @@ pub(super) fn run_explicit<const D: usize>(
             external: WorkMeter::start(external_power(&solver, &model, &s)),
             internal: WorkMeter::start(internal_power(&s)),
             damping: WorkMeter::start(damping_power(&solver, &model, &s)),
+            initial_kinetic: kinetic_energy(&model, &s),
             scale: 0.0,
         },
         s,

@@ -80,8 +80,8 @@ pub(super) fn pictures<const D: usize>(
     Ok(Json::Array(names.into_iter().map(Json::String).collect()))
 }
 
-/// Per reaction observer: (|reaction| along the axis of its largest peak, mean
-/// displacement of its set along that axis) over the history.
+/// Per reaction observer: (mean displacement of its set, reaction) along the axis of
+/// its largest |reaction|, signed, over the history.
 pub(super) fn load_displacement_series(
     observers: &[Observer],
     history: &Table,
@@ -101,10 +101,7 @@ pub(super) fn load_displacement_series(
             };
             let peak = f.iter().fold(0.0f64, |m, v| m.max(v.abs()));
             if best.as_ref().is_none_or(|b| peak > b.0) {
-                best = Some((
-                    peak,
-                    u.iter().zip(&f).map(|(u, f)| (u.abs(), f.abs())).collect(),
-                ));
+                best = Some((peak, u.iter().zip(&f).map(|(u, f)| (*u, *f)).collect()));
             }
         }
         if let Some((_, pts)) = best {

@@ -294,11 +294,11 @@ pub(super) fn run_quasi_static<const D: usize>(
         .with("max_damage", model.damage().into_iter().fold(0.0, f64::max));
     let mut obs = Json::obj();
     for (name, pts) in load_displacement_series(&observers, &history) {
-        let peak = pts.iter().fold(0.0f64, |m, p| m.max(p.1));
+        let peak = pts.iter().fold(0.0f64, |m, p| m.max(p.1.abs()));
         let at = pts
             .iter()
-            .find(|p| p.1 == peak)
-            .map_or(Json::Null, |p| num(p.0));
+            .find(|p| p.1.abs() == peak)
+            .map_or(Json::Null, |p| num(p.0.abs()));
         obs.set(
             &name,
             Json::obj()

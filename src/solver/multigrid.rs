@@ -3,7 +3,7 @@
 //! Level 0 is the model's own operator (bonds and elements, applied matrix-free).
 //! Levels 1, 2, … are Q1 elasticity on lattices of spacing 2Δ, 4Δ, … with the model's
 //! E and ν: at wavelengths long against the horizon the bond-based operator is the
-//! Navier–Cauchy one with those constants (MODEL.md §1), and nested Q1 grids are
+//! Navier–Cauchy one with those constants (docs/model.md §1), and nested Q1 grids are
 //! Galerkin-consistent with linear interpolation, so each coarse level corrects the
 //! smooth error that its finer level's Jacobi sweeps leave. The short wavelengths that
 //! differ (the nonlocal and the lattice terms) are just those the sweeps remove: at high

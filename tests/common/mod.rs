@@ -7,7 +7,7 @@ use pdfem::material::{Fracture, Kernel, Material, Setting};
 use pdfem::quadrature::gauss_legendre;
 use std::f64::consts::PI;
 
-/// Steel-like values of the paper's example 1 (MODEL.md §5.1).
+/// Steel-like values of the paper's example 1 (docs/model.md §5.1).
 pub const E: f64 = 200e9;
 pub const RHO: f64 = 7850.0;
 
