@@ -72,21 +72,24 @@ pub fn elastic_energy<const D: usize>(model: &Model<D>, s: &State<D>) -> f64 {
     pd + fe
 }
 
-/// Power (W) delivered by the external loads and the supports: `Σ (f_ext + R)·v`, with
-/// the support reaction `R = m a − f_int − f_ext` on prescribed components. Costs
-/// O(constrained + loaded nodes), not O(N).
+/// Power (W) delivered by the external loads and the supports, less the part that
+/// accelerates the prescribed components themselves: `Σ f_ext·v` on the free
+/// components plus `Σ −f_int·v` on the prescribed ones. The support reaction is
+/// `R = m a − f_int − f_ext`; its `m a·v` part is exactly the rate of change of the
+/// prescribed components' kinetic energy ([`prescribed_kinetic_energy`]), which the
+/// run adds back exactly instead of integrating it (a trapezoid doubles it in the
+/// first step of a smooth ramp). Costs O(constrained + loaded nodes), not O(N).
 pub fn external_power<const D: usize>(solver: &Explicit<D>, model: &Model<D>, s: &State<D>) -> f64 {
-    let m = model.node_mass();
+    let _ = model;
     let mut p = 0.0;
     for c in &solver.loading.constraints {
-        let (_, vel, acc) = c.at(s.time);
+        let (_, vel, _) = c.at(s.time);
         if vel == 0.0 {
             continue;
         }
         let d = c.axis;
-        // (f_ext + R)·v with R = m a − f_int − f_ext: the external force cancels.
         for &i in &c.slots {
-            p += (m * acc - s.f_int[d][i]) * vel;
+            p -= s.f_int[d][i] * vel;
         }
     }
     for l in &solver.loading.loads {
@@ -100,6 +103,23 @@ pub fn external_power<const D: usize>(solver: &Explicit<D>, model: &Model<D>, s:
         }
     }
     p
+}
+
+/// Kinetic energy (J) of the prescribed components, `½ m Σ v²` over them.
+pub fn prescribed_kinetic_energy<const D: usize>(
+    solver: &Explicit<D>,
+    model: &Model<D>,
+    s: &State<D>,
+) -> f64 {
+    let mut sum = 0.0;
+    for d in 0..D {
+        for (i, &c) in solver.constrained()[d].iter().enumerate() {
+            if c {
+                sum += s.v[d][i] * s.v[d][i];
+            }
+        }
+    }
+    0.5 * model.node_mass() * sum
 }
 
 /// Reaction force (N) on a node set: the force the supports exert on it, `Σ −f_int`
@@ -154,21 +174,31 @@ pub struct EnergyLedger {
     /// Kinetic energy at the start (J): prescribed and initial velocities start at
     /// once, so the body may move before any work is done.
     pub initial_kinetic: f64,
+    /// Kinetic energy of the prescribed components at the start (J).
+    pub initial_prescribed_kinetic: f64,
     /// Largest of `|W_ext|`, `KE + |W_int| + D` seen so far (J): the scale of the
     /// relative error, so that the quiet start of a run does not divide by zero.
     pub scale: f64,
 }
 
 impl EnergyLedger {
+    /// External work done so far (J), given the prescribed components' kinetic energy
+    /// `ke_prescribed` (J) now: the integrated power plus the exact work that went into
+    /// accelerating the prescribed components.
+    pub fn external_work(&self, ke_prescribed: f64) -> f64 {
+        self.external.work + ke_prescribed - self.initial_prescribed_kinetic
+    }
+
     /// The relative balance error `|KE₀ + W_ext − KE − W_int − D| / scale` with kinetic
-    /// energy `ke` (J); 0 while nothing has moved.
-    pub fn relative_error(&mut self, ke: f64) -> f64 {
+    /// energy `ke` and that of the prescribed components `ke_prescribed` (J); 0 while
+    /// nothing has moved.
+    pub fn relative_error(&mut self, ke: f64, ke_prescribed: f64) -> f64 {
+        let w = self.external_work(ke_prescribed);
         let held = ke + self.internal.work.abs() + self.damping.work;
-        let given = self.initial_kinetic + self.external.work.abs();
+        let given = self.initial_kinetic + w.abs();
         self.scale = self.scale.max(given).max(held);
         if self.scale > 0.0 {
-            (self.initial_kinetic + self.external.work - ke - self.internal.work - self.damping.work)
-                .abs()
+            (self.initial_kinetic + w - ke - self.internal.work - self.damping.work).abs()
                 / self.scale
         } else {
             0.0

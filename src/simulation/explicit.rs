@@ -11,8 +11,8 @@ use crate::coupling::Model;
 use crate::io::json::{num, Json, JsonExt};
 use crate::io::Table;
 use crate::observe::{
-    damping_power, elastic_energy, external_power, internal_power, kinetic_energy, EnergyLedger,
-    WorkMeter,
+    damping_power, elastic_energy, external_power, internal_power, kinetic_energy,
+    prescribed_kinetic_energy, EnergyLedger, WorkMeter,
 };
 use crate::solver::StepError;
 use crate::solver::{Explicit, State};
@@ -39,11 +39,13 @@ pub const ENERGY_TOLERANCE: f64 = 0.05;
 
 /// The failure report of a broken energy balance: the step, the fastest node, the
 /// ledger's figures and the likely cause.
+#[allow(clippy::too_many_arguments)]
 fn energy_failure<const D: usize>(
     model: &Model<D>,
     s: &State<D>,
     e: &EnergyLedger,
     ke: f64,
+    external: f64,
     error: f64,
     dt: f64,
     limit: f64,
@@ -63,10 +65,10 @@ fn energy_failure<const D: usize>(
         slot,
         position: model.grid.position(slot).to_vec(),
         message: format!(
-            "energy balance broken by {:.1} % (tolerance {:.0} %): external work {:.4e} J against kinetic {ke:.4e} J + internal work {:.4e} J + damping {:.4e} J (the fastest node is here); likely cause: {cause}",
+            "energy balance broken by {:.1} % (tolerance {:.0} %): initial kinetic {:.4e} J + external work {external:.4e} J against kinetic {ke:.4e} J + internal work {:.4e} J + damping {:.4e} J (the fastest node is here); likely cause: {cause}",
             100.0 * error,
             100.0 * ENERGY_TOLERANCE,
-            e.external.work,
+            e.initial_kinetic,
             e.internal.work,
             e.damping.work
         ),
@@ -90,6 +92,7 @@ pub(super) fn encode_checkpoint<const D: usize>(
     }
     e.f64(r.energy.scale);
     e.f64(r.energy.initial_kinetic);
+    e.f64(r.energy.initial_prescribed_kinetic);
     put_rows(&mut e, &r.history);
     put_tracker(&mut e, &r.watch);
     e.u64(r.snaps.list.len() as u64);
@@ -126,6 +129,7 @@ pub(super) fn decode_checkpoint<const D: usize>(
     }
     r.energy.scale = d.f64()?;
     r.energy.initial_kinetic = d.f64()?;
+    r.energy.initial_prescribed_kinetic = d.f64()?;
     get_rows(&mut d, &mut r.history)?;
     get_tracker(&mut d, &mut r.watch)?;
     let n = d.u64()?;
@@ -201,6 +205,7 @@ pub(super) fn run_explicit<const D: usize>(
             internal: WorkMeter::start(internal_power(&s)),
             damping: WorkMeter::start(damping_power(&solver, &model, &s)),
             initial_kinetic: kinetic_energy(&model, &s),
+            initial_prescribed_kinetic: prescribed_kinetic_energy(&solver, &model, &s),
             scale: 0.0,
         },
         s,
@@ -214,13 +219,14 @@ pub(super) fn run_explicit<const D: usize>(
         let s = &r.s;
         let dmg = model.damage().into_iter().fold(0.0, f64::max);
         let ke = kinetic_energy(model, s);
-        let error = r.energy.relative_error(ke);
+        let ke_prescribed = prescribed_kinetic_energy(&solver, model, s);
+        let error = r.energy.relative_error(ke, ke_prescribed);
         let mut row = vec![
             s.step as f64,
             s.time,
             ke,
             elastic_energy(model, s),
-            r.energy.external.work,
+            r.energy.external_work(ke_prescribed),
             model.broken_bonds(initial_bonds) as f64,
             dmg,
             r.energy.damping.work,
@@ -234,8 +240,18 @@ pub(super) fn run_explicit<const D: usize>(
                 .update(model, s.step, s.time, model.broken_bonds(initial_bonds)),
         );
         r.history.rows.push(row);
-        (!(error <= ENERGY_TOLERANCE))
-            .then(|| energy_failure(model, &r.s, &r.energy, ke, error, dt, limit))
+        (!(error <= ENERGY_TOLERANCE)).then(|| {
+            energy_failure(
+                model,
+                &r.s,
+                &r.energy,
+                ke,
+                r.energy.external_work(ke_prescribed),
+                error,
+                dt,
+                limit,
+            )
+        })
     };
     let hash = crate::io::checkpoint::hash(opts.case_text.as_bytes());
     let ck_path = opts.out.join("checkpoint.bin");

@@ -1,0 +1,130 @@
+#!/usr/bin/env bash
+# Fault campaign: bad inputs and injected faults against the pdfem binary.
+#
+#   scripts/fault_campaign.sh [BIN] [WORKDIR]
+#
+# Every input below is wrong on purpose (a bad value, a key of another solver, a run
+# that cannot fit, a damaged checkpoint, a signal in the middle of a run), so the only
+# acceptable outcomes are a clear refusal (exit 2), a stopped run (3), a relaxation that
+# did not converge (4) or an interruption (130). Counted as failures: a panic (101) or
+# abort (134, 139), a hang (no answer within the time limit, exit 124), and a silent
+# wrong result (exit 0). Prints one line per input and a closing tally; exits non-zero
+# if any failure was seen. docs/reliability.md has the last campaign's figures.
+set -u
+bin=${1:-target/release/pdfem}
+work=${2:-$(mktemp -d)}
+limit=${LIMIT:-60}
+mkdir -p "$work"
+total=0 panics=0 hangs=0 silent=0 refused=0
+declare -A codes=()
+
+classify() { # name, exit code
+    total=$((total + 1))
+    codes[$2]=$((${codes[$2]:-0} + 1))
+    case $2 in
+        2 | 3 | 4 | 130) refused=$((refused + 1)); verdict=ok ;;
+        0) silent=$((silent + 1)); verdict="SILENT (exit 0 on a bad input)" ;;
+        124) hangs=$((hangs + 1)); verdict="HANG (no answer in ${limit} s)" ;;
+        *) panics=$((panics + 1)); verdict="PANIC/ABORT (exit $2)" ;;
+    esac
+    printf '%-70s exit %-4s %s\n' "$1" "$2" "$verdict"
+}
+
+run_case() { # name, args...
+    local name=$1
+    shift
+    timeout -s KILL "$limit" "$bin" "$@" >"$work/out.txt" 2>"$work/err.txt" </dev/null
+    local rc=$?
+    [ $rc -eq 137 ] && rc=124
+    classify "$name" $rc
+}
+
+# 1. Mutated keys, each wrong for every example.
+mutations=(
+    'material.youngs_modulus=-1'
+    'material.youngs_modulus=0'
+    'material.youngs_modulus=nan'
+    'material.density=0'
+    'material.density=inf'
+    'material.poisson_ratio=0.45'
+    'lattice.spacing=0'
+    'lattice.spacing=-1e-3'
+    'lattice.spacing=1e-9'
+    'lattice.horizon=0.5'
+    'lattice.horizon=1e300'
+    'model.setting="4d"'
+    'model.kernel="quadratic"'
+    'fem.layer=-1'
+    'output.vtu_every=-1'
+    'solver.type="implicit-magic"'
+    'solver.bogus=1'
+    'solver.safety=2'
+    'solver.damping=-1'
+    'solver.tolerance=-1'
+    'solver.end_time=-1'
+    'solver.load_steps=0'
+    'solver.max_iterations=0'
+    'solver.method="lu"'
+    'solver.dt=1.0'
+    'bc.0.value=nan'
+)
+for ex in examples/*.toml; do
+    stem=$(basename "$ex" .toml)
+    for m in "${mutations[@]}"; do
+        run_case "$stem --set $m" check "$ex" --set "$m"
+    done
+done
+
+# 2. Damaged checkpoints: flipped bits and truncations of a real one.
+ck="$work/ck"
+rm -rf "$ck"
+"$bin" run examples/quickstart.toml --out "$ck" --quiet --checkpoint-every 200 \
+    --set lattice.spacing=1e-3 --set solver.end_time=1e-4 >/dev/null 2>&1
+if [ -f "$ck/checkpoint.bin" ]; then
+    cp "$ck/checkpoint.bin" "$work/good.bin"
+    size=$(stat -c %s "$work/good.bin")
+    for k in $(seq 1 20); do
+        cp "$work/good.bin" "$ck/checkpoint.bin"
+        off=$(((k * 7919) % size))
+        byte=$(od -An -tu1 -j "$off" -N1 "$ck/checkpoint.bin" | tr -d ' ')
+        printf "$(printf '\\%03o' $((byte ^ (1 << (k % 8)))))" |
+            dd of="$ck/checkpoint.bin" bs=1 seek="$off" conv=notrunc status=none
+        run_case "checkpoint bit $((k % 8)) flipped at byte $off" resume "$ck" --quiet
+    done
+    for frac in 0 1 2 3 5 7 9; do
+        head -c $((size * frac / 10)) "$work/good.bin" >"$ck/checkpoint.bin"
+        run_case "checkpoint truncated to ${frac}0 %" resume "$ck" --quiet
+    done
+    echo 'garbage' >"$ck/checkpoint.bin"
+    run_case "checkpoint replaced by text" resume "$ck" --quiet
+fi
+
+# 3. Misuse of the command line.
+run_case "--threads 0" run examples/quickstart.toml --threads 0 --out "$work/t0"
+run_case "--out over an earlier run" run examples/quickstart.toml --out "$ck" --quiet
+run_case "missing case file" check "$work/no-such-case.toml"
+run_case "--set without =" check examples/quickstart.toml --set lattice.spacing
+run_case "--set of an unknown key" check examples/quickstart.toml --set lattice.spacingg=1
+run_case "--checkpoint-every 0" run examples/quickstart.toml --checkpoint-every 0 --out "$work/c0"
+run_case "resume without a checkpoint" resume "$work/nothing-here"
+
+# 4. Signals in the middle of runs: each must stop with 130, never hang or exit 0.
+for sig in INT TERM; do
+    for ex in examples/quickstart.toml examples/hole_plate_stepped.toml; do
+        d="$work/sig-$sig-$(basename "$ex" .toml)"
+        rm -rf "$d"
+        timeout -s KILL "$limit" "$bin" run "$ex" --out "$d" --quiet </dev/null >/dev/null 2>&1 &
+        pid=$!
+        sleep 1
+        kill -s "$sig" $pid 2>/dev/null
+        wait $pid
+        rc=$?
+        [ $rc -eq 137 ] && rc=124
+        classify "SIG$sig during $(basename "$ex")" $rc
+    done
+done
+
+echo
+echo "inputs: $total  refused or stopped cleanly: $refused  panics: $panics  hangs: $hangs  silent wrong results: $silent"
+for c in "${!codes[@]}"; do echo "  exit $c: ${codes[$c]}"; done | sort
+[ $((panics + hangs + silent)) -eq 0 ]
