@@ -69,9 +69,10 @@ enum Command {
     },
     /// List the shipped example cases.
     Examples {
-        /// Folder to look in.
-        #[arg(long, default_value = "examples")]
-        dir: PathBuf,
+        /// Folder to look in (default: ./examples, else the repository's examples
+        /// beside the binary, as `cargo build` and `cargo install --path .` leave it).
+        #[arg(long)]
+        dir: Option<PathBuf>,
     },
     /// Time the bond loop (explicit steps) on a square or cubic lattice.
     Bench {
@@ -210,6 +211,16 @@ fn threads(n: Option<usize>) -> Result<(), String> {
     }
 }
 
+/// The examples folder: `./examples` when run from the repository, else the one the
+/// binary was built from (its path is compiled in), so the list works from anywhere.
+fn examples_dir() -> PathBuf {
+    let here = PathBuf::from("examples");
+    if here.is_dir() {
+        return here;
+    }
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("examples")
+}
+
 fn main() -> ExitCode {
     pdfem::signal::default_sigpipe();
     let cli = Cli::parse();
@@ -296,6 +307,7 @@ fn main() -> ExitCode {
             }
         }
         Command::Examples { dir } => {
+            let dir = dir.unwrap_or_else(examples_dir);
             let mut files: Vec<PathBuf> = match std::fs::read_dir(&dir) {
                 Ok(r) => r
                     .filter_map(|e| e.ok().map(|e| e.path()))

@@ -520,7 +520,7 @@ fn every_shipped_example_runs_in_a_coarse_variant() {
         );
         let summary = std::fs::read_to_string(dir.join("summary.json")).unwrap();
         assert!(summary.contains(&format!("\"case\": \"{stem}\"")));
-        assert!(dir.join("damage.png").exists() && dir.join("series.pvd").exists());
+        assert!(dir.join("displacement.png").exists() && dir.join("series.pvd").exists());
     }
 }
 

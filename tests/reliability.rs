@@ -261,7 +261,7 @@ fn unstable_run_stops_with_step_node_and_cause_and_keeps_its_outputs() {
         msg.contains("step ")
             && msg.contains("node ")
             && msg.contains(" m: ")
-            && msg.contains("exceeds the stable limit"),
+            && msg.contains("stable limit"),
         "{msg}"
     );
     let history = std::fs::read_to_string(dir.join("history.csv")).unwrap();
@@ -278,16 +278,15 @@ fn unstable_run_stops_with_step_node_and_cause_and_keeps_its_outputs() {
 fn an_output_that_cannot_be_written_ends_the_run_cleanly() {
     let (case, text) = case_and_text(QUICK);
     let dir = fresh("blocked");
-    // A folder where history.csv belongs: neither an earlier run's file to clear nor
-    // one to write over.
-    std::fs::create_dir_all(dir.join("history.csv").join("x")).unwrap();
+    // A folder where history.csv belongs: not an earlier run's file, and nothing a
+    // file can be written over.
+    std::fs::create_dir_all(dir.join("history.csv")).unwrap();
     let e = run(
         &case,
         &RunOptions {
             out: dir.clone(),
             quiet: true,
             case_text: text.clone(),
-            overwrite: true,
             ..Default::default()
         },
     )

@@ -233,7 +233,7 @@ pub struct SolverSection {
     pub allow_unstable_time_step: Option<bool>,
     /// Linear solver of `"static"`: `"direct"`, `"krylov"` or `"auto"` (default).
     pub method: Option<String>,
-    /// `"static"` with Krylov: relative residual target (default 1e-10).
+    /// `"static"` with Krylov: relative residual target `‖b − K x‖/‖b‖` (default 1e-12).
     /// `"adr"`: the largest displacement increment (m) that ends the relaxation
     /// (default 1e-10, the paper's rule).
     pub tolerance: Option<f64>,

@@ -63,7 +63,14 @@ fn prepare_output(out: &Path, overwrite: bool) -> Result<(), RunError> {
     let earlier: Vec<&str> = OUTPUT_FILES
         .iter()
         .copied()
-        .filter(|f| out.join(f).exists())
+        .filter(|f| {
+            let p = out.join(f);
+            if *f == "vtu" {
+                p.is_dir()
+            } else {
+                p.is_file()
+            }
+        })
         .collect();
     if earlier.is_empty() {
         return Ok(());

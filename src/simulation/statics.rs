@@ -51,7 +51,10 @@ pub(super) fn run_static<const D: usize>(case: &Case, opts: &RunOptions) -> Resu
                 .into())
             }
         };
-        let tol = case.solver.tolerance.unwrap_or(1e-10);
+        // 1e-12: the field then lies within 1e-10 of the direct solve on the coupled hole
+        // plate (tests/faults.rs); at 1e-10 it was 3.5e-9 off (the error is about 35
+        // times the residual there), for three more iterations.
+        let tol = case.solver.tolerance.unwrap_or(1e-12);
         let sol = solve(&model, &loading, method, tol).map_err(|e| {
             if e.0.starts_with(crate::solver::statics::INTERRUPTED) {
                 RunError::Stopped(

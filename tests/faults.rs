@@ -1,0 +1,363 @@
+//! The reliability cases of docs/reliability.md ("No silent wrong answer"), each as the
+//! user meets it: a command, its exit code, and the words its message must contain.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+fn pdfem() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_pdfem"))
+}
+
+fn fresh(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("pdfem-fault-{name}"));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+/// Runs `pdfem ARGS`; returns (exit code, stderr).
+fn outcome(args: &[&str]) -> (i32, String) {
+    let out = pdfem().args(args).output().unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stderr).to_string(),
+    )
+}
+
+fn expect(args: &[&str], code: i32, words: &[&str]) {
+    let (c, err) = outcome(args);
+    assert_eq!(c, code, "pdfem {args:?}: exit {c}\n{err}");
+    for w in words {
+        assert!(err.contains(w), "pdfem {args:?}: no `{w}` in\n{err}");
+    }
+    assert!(!err.contains("panicked"), "{err}");
+}
+
+const Q: &str = "examples/quickstart.toml";
+const PLATE: &str = "examples/plate_tension.toml";
+
+#[test]
+fn a_time_step_above_the_stable_limit_is_refused_by_check_and_run() {
+    for cmd in ["check", "run"] {
+        let out = fresh(&format!("dt-{cmd}"));
+        let mut args = vec![cmd, Q, "--set", "solver.dt=3.2e-6"];
+        if cmd == "run" {
+            args.extend(["--quiet", "--out", out.to_str().unwrap()]);
+        }
+        expect(
+            &args,
+            2,
+            &["solver.dt", "stable limit", "allow_unstable_time_step"],
+        );
+    }
+}
+
+#[test]
+fn an_opted_in_unstable_step_is_stopped_by_the_energy_balance() {
+    let out = fresh("energy");
+    let o = out.to_str().unwrap();
+    expect(
+        &[
+            "run",
+            Q,
+            "--quiet",
+            "--out",
+            o,
+            "--set",
+            "solver.dt=3.2e-6",
+            "--set",
+            "solver.allow_unstable_time_step=true",
+        ],
+        3,
+        &["energy balance broken", "step ", "stable limit"],
+    );
+    // It keeps what it wrote, and says it did not complete.
+    let summary = std::fs::read_to_string(out.join("summary.json")).unwrap();
+    let j: serde_json::Value = serde_json::from_str(&summary).unwrap();
+    assert_eq!(j["completed"], serde_json::Value::Bool(false));
+    assert!(std::fs::read_to_string(out.join("history.csv"))
+        .unwrap()
+        .contains("energy_error"));
+}
+
+#[test]
+fn a_healthy_run_keeps_its_energy_balance_and_writes_integer_counts() {
+    let out = fresh("healthy");
+    let o = out.to_str().unwrap();
+    let sets = ["lattice.spacing=1e-3", "solver.end_time=5e-5"];
+    let mut args = vec!["run", Q, "--quiet", "--out", o];
+    for s in &sets {
+        args.extend(["--set", s]);
+    }
+    expect(&args, 0, &[]);
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let err = j["energy_balance"]["max_relative_error"].as_f64().unwrap();
+    // Velocity Verlet at 0.8 of the stable step: the ledger closes to about 1 %.
+    assert!(err < 0.02, "energy balance error {err}");
+    let csv = std::fs::read_to_string(out.join("history.csv")).unwrap();
+    let second = csv.lines().nth(2).unwrap();
+    let step = second.split(',').next().unwrap();
+    assert!(
+        step.parse::<u64>().is_ok(),
+        "step column `{step}` is not an integer"
+    );
+}
+
+#[test]
+fn a_damaged_checkpoint_is_refused() {
+    let out = fresh("bitflip");
+    let o = out.to_str().unwrap();
+    let (c, e) = outcome(&[
+        "run",
+        Q,
+        "--quiet",
+        "--out",
+        o,
+        "--checkpoint-every",
+        "20",
+        "--set",
+        "lattice.spacing=1e-3",
+        "--set",
+        "solver.end_time=5e-5",
+    ]);
+    assert_eq!(c, 0, "{e}");
+    let ck = out.join("checkpoint.bin");
+    let good = std::fs::read(&ck).unwrap();
+    for at in [0usize, 20, good.len() / 3, good.len() / 2, good.len() - 1] {
+        let mut bad = good.clone();
+        bad[at] ^= 0x10;
+        std::fs::write(&ck, &bad).unwrap();
+        let (c, e) = outcome(&["resume", o, "--quiet"]);
+        assert_eq!(c, 2, "bit at byte {at}: {e}");
+        assert!(
+            e.contains("damaged") || e.contains("magic"),
+            "byte {at}: {e}"
+        );
+    }
+}
+
+#[test]
+fn keys_of_another_solver_and_bad_solver_values_are_refused_by_check() {
+    let cases: &[(&str, &str, &str)] = &[
+        (Q, "solver.load_steps=10", "solver.load_steps"),
+        (Q, "solver.method=\"direct\"", "solver.method"),
+        (PLATE, "solver.steps=10", "solver.steps"),
+        (Q, "solver.end_time=-1", "solver.end_time"),
+        (Q, "solver.end_time=nan", "solver.end_time"),
+        (Q, "solver.damping=-5", "solver.damping"),
+        (Q, "solver.steps=0", "solver.steps"),
+        (
+            PLATE,
+            "solver={type=\"adr\", tolerance=-1}",
+            "solver.tolerance",
+        ),
+        (
+            PLATE,
+            "solver={type=\"adr\", method=\"direct\"}",
+            "solver.method",
+        ),
+        (
+            "examples/hole_plate_stepped.toml",
+            "solver.method=\"direct\"",
+            "solver.method",
+        ),
+        (Q, "bc.0.value=nan", "bc[0].value"),
+        (Q, "bc.0.value=1e12", "wave speed"),
+    ];
+    for (case, set, key) in cases {
+        expect(&["check", case, "--set", set], 2, &[key]);
+    }
+}
+
+#[test]
+fn a_velocity_condition_in_a_static_solve_is_refused() {
+    let hole = "examples/hole_plate_stepped.toml";
+    for solver in ["solver={type=\"static\"}", "solver.load_steps=10"] {
+        expect(
+            &[
+                "check",
+                hole,
+                "--set",
+                solver,
+                "--set",
+                "bc.0.kind=\"velocity\"",
+            ],
+            2,
+            &["bc[0].kind", "velocity"],
+        );
+    }
+}
+
+#[test]
+fn overlapping_conditions_with_different_values_are_refused() {
+    // Both grip the same left edge in x, with different displacements.
+    expect(
+        &[
+            "check",
+            PLATE,
+            "--set",
+            "bc=[{set=\"left\", axis=\"x\", kind=\"displacement\", value=0.0}, {set=\"left\", axis=\"x\", kind=\"displacement\", value=1e-3}]",
+        ],
+        2,
+        &["bc[1]", "already prescribes"],
+    );
+}
+
+#[test]
+fn a_self_intersecting_polygon_is_refused() {
+    expect(
+        &[
+            "check",
+            Q,
+            "--set",
+            "geometry.body={type=\"polygon\", vertices=[[0,0],[0.05,0.05],[0.05,0],[0,0.05]]}",
+        ],
+        2,
+        &["crosses itself"],
+    );
+}
+
+#[test]
+fn a_run_too_large_for_the_machine_is_refused_before_allocating() {
+    // About 1e13 lattice slots: refused from the estimate, at once.
+    expect(
+        &["check", PLATE, "--set", "lattice.spacing=1e-6"],
+        2,
+        &["lattice.spacing", "GiB", "available"],
+    );
+}
+
+#[test]
+fn an_unconverged_relaxation_exits_4_with_converged_false() {
+    let out = fresh("adr-cap");
+    let o = out.to_str().unwrap();
+    expect(
+        &[
+            "run",
+            PLATE,
+            "--quiet",
+            "--out",
+            o,
+            "--set",
+            "solver={type=\"adr\", max_iterations=50}",
+        ],
+        4,
+        &["not converged", "max_iterations"],
+    );
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(j["converged"], serde_json::Value::Bool(false));
+}
+
+#[test]
+fn an_earlier_run_in_the_output_folder_is_refused_unless_overwrite() {
+    let out = fresh("overwrite");
+    let o = out.to_str().unwrap();
+    let args = [
+        "run",
+        Q,
+        "--quiet",
+        "--out",
+        o,
+        "--set",
+        "lattice.spacing=1e-3",
+        "--set",
+        "solver.end_time=2e-5",
+        "--set",
+        "output.vtu_every=20",
+    ];
+    expect(&args, 0, &[]);
+    std::fs::write(out.join("notes.txt"), "mine").unwrap();
+    expect(&args, 2, &["--out", "earlier run", "--overwrite"]);
+    // A shorter run with --overwrite: no snapshot of the first run survives, and the
+    // user's own file does.
+    let mut again = args.to_vec();
+    again[10] = "output.vtu_every=0";
+    again.push("--overwrite");
+    expect(&again, 0, &[]);
+    let snaps = std::fs::read_dir(out.join("vtu")).unwrap().count();
+    assert_eq!(snaps, 1, "only the final snapshot of the second run");
+    assert!(out.join("notes.txt").exists());
+}
+
+#[test]
+fn zero_threads_is_refused() {
+    expect(&["run", Q, "--threads", "0"], 2, &["--threads"]);
+}
+
+#[test]
+fn check_into_a_closed_pipe_does_not_panic() {
+    use std::process::Stdio;
+    let mut child = pdfem()
+        .args(["check", Q])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("panicked"));
+}
+
+#[test]
+fn the_thickness_error_names_the_model_key() {
+    expect(
+        &["check", Q, "--set", "model.thickness=-1"],
+        2,
+        &["model.thickness"],
+    );
+}
+
+#[test]
+fn krylov_at_its_default_tolerance_matches_the_direct_solve_on_the_coupled_hole_plate() {
+    let field = |method: &str| -> Vec<f64> {
+        let out = fresh(&format!("hole-{method}"));
+        let o = out.to_str().unwrap();
+        let solver = format!("solver={{type=\"static\", method=\"{method}\"}}");
+        expect(
+            &[
+                "run",
+                "examples/hole_plate_stepped.toml",
+                "--quiet",
+                "--out",
+                o,
+                "--set",
+                &solver,
+                "--set",
+                "bc.0.value=1e-5",
+                "--set",
+                "bc.1.value=-1e-5",
+                "--set",
+                "material.critical_stretch=1e9",
+            ],
+            0,
+            &[],
+        );
+        let csv = std::fs::read_to_string(out.join("final.csv")).unwrap();
+        let head: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+        let cols: Vec<usize> = ["ux_m", "uy_m"]
+            .iter()
+            .map(|c| head.iter().position(|h| h == c).unwrap())
+            .collect();
+        csv.lines()
+            .skip(1)
+            .flat_map(|l| {
+                let v: Vec<&str> = l.split(',').collect();
+                cols.iter()
+                    .map(|&k| v[k].parse::<f64>().unwrap())
+                    .collect::<Vec<_>>()
+            })
+            .collect()
+    };
+    let (d, k) = (field("direct"), field("krylov"));
+    let scale = d.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    let diff = d
+        .iter()
+        .zip(&k)
+        .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+    assert!(
+        diff <= 1e-10 * scale,
+        "Krylov differs from direct by {:.3e} of the largest displacement",
+        diff / scale
+    );
+}
