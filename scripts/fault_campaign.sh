@@ -67,6 +67,10 @@ mutations=(
     'solver.method="lu"'
     'solver.dt=1.0'
     'bc.0.value=nan'
+    'material.energy_release_rate=-1'
+    'fem.faces=["w+"]'
+    'geometry.body.type="blob"'
+    'solver.residual_tolerance=0'
 )
 for ex in examples/*.toml; do
     stem=$(basename "$ex" .toml)
@@ -78,7 +82,7 @@ done
 # 2. Damaged checkpoints: flipped bits and truncations of a real one.
 ck="$work/ck"
 rm -rf "$ck"
-"$bin" run examples/quickstart.toml --out "$ck" --quiet --checkpoint-every 200 \
+"$bin" run examples/quickstart.toml --out "$ck" --quiet --checkpoint-every 50 \
     --set lattice.spacing=1e-3 --set solver.end_time=1e-4 >/dev/null 2>&1
 if [ -f "$ck/checkpoint.bin" ]; then
     cp "$ck/checkpoint.bin" "$work/good.bin"
