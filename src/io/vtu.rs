@@ -1,6 +1,6 @@
 //! ParaView output: one VTK XML UnstructuredGrid (`.vtu`) per snapshot, its arrays in
 //! VTK's inline binary form (base64 of a 64-bit byte count and the little-endian
-//! values: a 10⁶-point snapshot is a fifth of its ASCII size and exact to the bit), and
+//! values: 10.7 characters a number against about 22 in ASCII, and exact to the bit), and
 //! a `.pvd` collection that indexes them by time. Every node is a point carrying
 //! displacement, velocity, damage, the largest bond stretch and kind (0 = PD, 1 = FEM);
 //! PD points are vertex cells, FEM elements are line (1D), quad (2D) or hexahedron (3D)
