@@ -534,14 +534,7 @@ fn residual<const D: usize>(model: &Model<D>, dofs: &Dofs, fext: &[f64], u: &[Ve
     let slots = model.slots();
     let mut fint: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; slots]);
     model.linear_force(u, &mut fint);
-    let mut up: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; slots]);
-    for k in 0..slots * D {
-        if dofs.index[k] == FIXED {
-            up[k % D][k / D] = dofs.prescribed[k];
-        }
-    }
-    let mut fp: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; slots]);
-    model.linear_force(&up, &mut fp);
+    let fp = prescribed_forces(model, dofs);
     let (mut r2, mut b2) = (0.0, 0.0);
     for i in 0..slots {
         if model.kind[i] == NodeKind::Absent {
@@ -561,6 +554,21 @@ fn residual<const D: usize>(model: &Model<D>, dofs: &Dofs, fext: &[f64], u: &[Ve
     } else {
         r2.sqrt()
     }
+}
+
+/// The linearised internal forces (N) of the prescribed displacements alone, per axis
+/// and slot: `−K_fp u_p` on the free rows, the part of `b` they contribute.
+fn prescribed_forces<const D: usize>(model: &Model<D>, dofs: &Dofs) -> [Vec<f64>; D] {
+    let slots = model.slots();
+    let mut up: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; slots]);
+    for k in 0..slots * D {
+        if dofs.index[k] == FIXED {
+            up[k % D][k / D] = dofs.prescribed[k];
+        }
+    }
+    let mut fp: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; slots]);
+    model.linear_force(&up, &mut fp);
+    fp
 }
 
 fn scatter<const D: usize>(model: &Model<D>, dofs: &Dofs, x: &[f64]) -> [Vec<f64>; D] {
@@ -767,14 +775,7 @@ fn bicgstab<const D: usize>(
     };
     let apply = |op: &mut FreeOperator<'_, D>, x: &[f64], y: &mut [f64]| op.apply(x, y);
     // b = f_free + F_int(u_prescribed)
-    let mut up: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; slots]);
-    for k in 0..slots * D {
-        if dofs.index[k] == FIXED {
-            up[k % D][k / D] = dofs.prescribed[k];
-        }
-    }
-    let mut fp: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; slots]);
-    model.linear_force(&up, &mut fp);
+    let fp = prescribed_forces(model, dofs);
     let b: Vec<f64> = free.iter().map(|&g| fext[g] + fp[g % D][g / D]).collect();
     let bnorm = dot(&b, &b).sqrt();
     if bnorm == 0.0 {
