@@ -2,7 +2,6 @@
 
 use clap::{Parser, Subcommand};
 use pdfem::case::Case;
-use pdfem::io::json::JsonExt;
 use pdfem::simulation::{self, RunError, RunOptions};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -297,7 +296,7 @@ fn main() -> ExitCode {
             match simulation::check(&c) {
                 Ok(j) => {
                     println!("{}: ok", case.display());
-                    print!("{}", j.to_string_pretty());
+                    print!("{}", j.to_json_text());
                     ExitCode::SUCCESS
                 }
                 Err(e) => {

@@ -515,22 +515,19 @@ fn coupled_block_in_3d_is_exact_under_uniaxial_tension() {
     let errs = pdfem::simulation::reference_errors(&case, &su.model, &sol.u)
         .unwrap()
         .unwrap();
-    let text = pdfem::io::json::JsonExt::to_string_pretty(&errs);
-    println!("3D block ({pd} PD points, {fem} FEM nodes): {text}");
-    for key in [
-        "max_rel_error_x",
-        "max_rel_error_y",
-        "max_rel_error_z",
-        "max_norm_error",
+    println!("3D block ({pd} PD points, {fem} FEM nodes): {errs:?}");
+    for (key, v) in [
+        ("max_rel_error_x", errs.max_rel_error_x),
+        ("max_rel_error_y", errs.max_rel_error_y),
+        ("max_rel_error_z", errs.max_rel_error_z),
+        ("max_norm_error", Some(errs.max_norm_error)),
     ] {
-        let Some(v) = errs.get(key).and_then(|v| v.as_f64()) else {
-            panic!("{key} missing")
-        };
+        let v = v.unwrap_or_else(|| panic!("{key} missing"));
         assert!(v < 1e-9, "{key} = {v:e}");
     }
 }
 
-fn run_example(path: &str, sets: &[&str]) -> pdfem::io::json::Json {
+fn run_example(path: &str, sets: &[&str]) -> pdfem::simulation::Summary {
     let case = example(path, sets);
     let out = std::env::temp_dir().join(format!("pdfem-test-{}-{}", case.name, sets.len()));
     let _ = std::fs::remove_dir_all(&out);
@@ -545,15 +542,16 @@ fn run_example(path: &str, sets: &[&str]) -> pdfem::io::json::Json {
     .unwrap()
 }
 
-fn reference_figure(summary: &pdfem::io::json::Json, key: &str) -> f64 {
-    match summary
-        .get("reference")
-        .and_then(|r| r.get(key))
-        .and_then(|v| v.as_f64())
-    {
-        Some(v) => v,
-        other => panic!("{key}: {other:?}"),
+fn reference_figure(summary: &pdfem::simulation::Summary, key: &str) -> f64 {
+    let r = summary.reference.as_ref().expect("a reference section");
+    match key {
+        "max_rel_error_x" => r.max_rel_error_x,
+        "max_rel_error_y" => r.max_rel_error_y,
+        "max_rel_error_z" => r.max_rel_error_z,
+        "max_norm_error" => Some(r.max_norm_error),
+        _ => None,
     }
+    .unwrap_or_else(|| panic!("{key} missing"))
 }
 
 #[test]

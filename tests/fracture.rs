@@ -12,7 +12,7 @@ fn run_example(path: &str, name: &str, sets: &[&str]) -> PathBuf {
 }
 
 /// Runs an example with overrides; returns its output folder and summary.
-fn run_summary(path: &str, name: &str, sets: &[&str]) -> (PathBuf, pdfem::io::json::Json) {
+fn run_summary(path: &str, name: &str, sets: &[&str]) -> (PathBuf, pdfem::simulation::Summary) {
     let dir = std::env::temp_dir().join(format!("pdfem-fracture-{name}"));
     let _ = std::fs::remove_dir_all(&dir);
     let text = std::fs::read_to_string(path).unwrap();
@@ -194,25 +194,13 @@ fn dlsp(alpha: f64) -> (Vec<f64>, f64) {
         &format!("dlsp-{alpha}"),
         &[&format!("crack.0.angle_deg={alpha}")],
     );
-    let crack = json.get("crack").unwrap();
-    let angles = match crack.get("tips") {
-        Some(pdfem::io::json::Json::Array(tips)) => tips
-            .iter()
-            .map(
-                |t| match t.get("initiation_angle_deg").and_then(|v| v.as_f64()) {
-                    Some(v) => v,
-                    other => panic!("no angle at a tip: {other:?}"),
-                },
-            )
-            .collect(),
-        other => panic!("no tips: {other:?}"),
-    };
-    let Some(sym) = crack
-        .get("symmetry_max_distance_m")
-        .and_then(|v| v.as_f64())
-    else {
-        panic!("no symmetry figure")
-    };
+    let crack = json.crack.expect("a crack summary");
+    let angles = crack
+        .tips
+        .iter()
+        .map(|t| t.initiation_angle_deg.expect("an angle at every tip"))
+        .collect();
+    let sym = crack.symmetry_max_distance_m.expect("a symmetry figure");
     (angles, sym)
 }
 

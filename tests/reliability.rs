@@ -62,10 +62,7 @@ fn interrupted_fracture_run_resumes_to_the_same_bits() {
         },
     )
     .unwrap();
-    assert!(
-        s["broken_bonds"].as_f64().is_some_and(|b| b > 0.0),
-        "the case must fracture"
-    );
+    assert!(s.broken_bonds > 0, "the case must fracture");
     let parts = fresh("parts");
     let opts = RunOptions {
         out: parts.clone(),
@@ -340,10 +337,7 @@ fn interrupted_quasi_static_run_resumes_to_the_same_bits() {
         },
     )
     .unwrap();
-    assert!(
-        s["broken_bonds"].as_f64().is_some_and(|b| b > 0.0),
-        "the plate must crack within the run"
-    );
+    assert!(s.broken_bonds > 0, "the plate must crack within the run");
     let parts = fresh("qs-parts");
     let opts = RunOptions {
         out: parts.clone(),

@@ -1,9 +1,8 @@
-//! Files a run writes: CSV tables, the JSON summary. Every file is written atomically
-//! (temporary file, fsync, rename), so a kill at any moment leaves the last complete
-//! version readable.
+//! Files a run writes: CSV tables, snapshots, pictures, checkpoints (the JSON summary
+//! is `simulation::summary`). Every file is written atomically (temporary file, fsync,
+//! rename), so a kill at any moment leaves the last complete version readable.
 
 pub mod checkpoint;
-pub mod json;
 pub mod pictures;
 pub mod png;
 pub mod vtu;

@@ -1,9 +1,9 @@
 //! Crack tracking for 2D runs with segment pre-cracks (observe::crack), as the run
 //! loops see it: the tracker, the node positions it needs, its summary section.
 
+use super::summary::{CrackSummary, TipSummary};
 use crate::case::Case;
 use crate::coupling::Model;
-use crate::io::json::{num, Json, JsonExt};
 
 /// Crack tracking for 2D runs with segment pre-cracks (observe::crack).
 pub(super) struct CrackWatch {
@@ -81,48 +81,21 @@ impl CrackWatch {
 
     /// `crack.*` keys: initiation, tips with their angles, and how far the cracked set
     /// is from point symmetry about the body's centre.
-    pub(super) fn summary<const D: usize>(&self, model: &Model<D>) -> Option<Json> {
+    pub(super) fn summary<const D: usize>(&self, model: &Model<D>) -> Option<CrackSummary> {
         let tr = self.tracker.as_ref()?;
         let damage = model.damage();
         let d: Vec<f64> = self.nodes.iter().map(|&i| damage[i]).collect();
-        let mut j = Json::obj();
-        let opt = |v: Option<(u64, f64)>| {
-            (
-                v.map_or(Json::Null, |x| num(x.0 as f64)),
-                v.map_or(Json::Null, |x| num(x.1)),
-            )
-        };
-        let (s, t) = opt(tr.initiation);
-        j.set("initiation_step", s);
-        j.set("initiation_time_s", t);
-        let (s, t) = opt(tr.first_cracked);
-        j.set("first_cracked_step", s);
-        j.set("first_cracked_time_s", t);
-        let tips: Vec<Json> = tr
+        let tips: Vec<TipSummary> = tr
             .tips
             .iter()
             .enumerate()
-            .map(|(k, tip)| {
-                let angle = tr.initiation_angle(k, &self.xy, &d);
-                Json::obj()
-                    .with(
-                        "origin_m",
-                        Json::Array(tip.origin.iter().map(|&v| num(v)).collect()),
-                    )
-                    .with("initiation_angle_deg", angle.map_or(Json::Null, num))
-                    .with(
-                        "final_position_m",
-                        tip.path.last().map_or(Json::Null, |p| {
-                            Json::Array(p.2.iter().map(|&v| num(v)).collect())
-                        }),
-                    )
-                    .with(
-                        "growth_start_step",
-                        tip.path.first().map_or(Json::Null, |p| num(p.0 as f64)),
-                    )
+            .map(|(k, tip)| TipSummary {
+                origin_m: tip.origin.to_vec(),
+                initiation_angle_deg: tr.initiation_angle(k, &self.xy, &d),
+                final_position_m: tip.path.last().map(|p| p.2.to_vec()),
+                growth_start_step: tip.path.first().map(|p| p.0),
             })
             .collect();
-        j.set("tips", Json::Array(tips));
         // Point symmetry: for every cracked point, the distance from its mirror image
         // through the centre to the nearest cracked point.
         let cracked: Vec<[f64; 2]> = self
@@ -141,15 +114,14 @@ impl CrackWatch {
                 .fold(f64::INFINITY, f64::min);
             worst = worst.max(near);
         }
-        j.set("cracked_points", cracked.len());
-        j.set(
-            "symmetry_max_distance_m",
-            if cracked.is_empty() {
-                Json::Null
-            } else {
-                num(worst)
-            },
-        );
-        Some(j)
+        Some(CrackSummary {
+            initiation_step: tr.initiation.map(|x| x.0),
+            initiation_time_s: tr.initiation.map(|x| x.1),
+            first_cracked_step: tr.first_cracked.map(|x| x.0),
+            first_cracked_time_s: tr.first_cracked.map(|x| x.1),
+            tips,
+            cracked_points: cracked.len(),
+            symmetry_max_distance_m: (!cracked.is_empty()).then_some(worst),
+        })
     }
 }

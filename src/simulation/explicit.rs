@@ -2,13 +2,15 @@
 
 use super::checkpoint::{get_rows, get_state, get_tracker, put_rows, put_state, put_tracker};
 use super::crack_watch::CrackWatch;
-use super::outputs::{final_table, history_columns, observer_values, pictures, Snapshots, AXES};
-use super::{model_summary, write, Checkpointing, RunError, RunOptions};
+use super::outputs::{
+    history_columns, observer_values, pictures, write_summary, write_tables, Snapshots, AXES,
+};
+use super::summary::{EnergyBalance, ObserverSummary, SolverDetails, Summary};
 use super::{setup_checked, Checked};
+use super::{write, Checkpointing, RunError, RunOptions};
 use crate::case::build::{Observer, Setup};
 use crate::case::Case;
 use crate::coupling::Model;
-use crate::io::json::{num, Json, JsonExt};
 use crate::io::Table;
 use crate::observe::{
     damping_power, elastic_energy, external_power, internal_power, kinetic_energy,
@@ -16,6 +18,7 @@ use crate::observe::{
 };
 use crate::solver::StepError;
 use crate::solver::{Explicit, State};
+use std::collections::BTreeMap;
 use std::time::Instant;
 
 /// Everything an explicit run carries from step to step besides the model's bonds.
@@ -142,7 +145,7 @@ pub(super) fn decode_checkpoint<const D: usize>(
 pub(super) fn run_explicit<const D: usize>(
     case: &Case,
     opts: &RunOptions,
-) -> Result<Json, RunError> {
+) -> Result<Summary, RunError> {
     let t0 = Instant::now();
     let Checked {
         setup:
@@ -329,26 +332,11 @@ pub(super) fn run_explicit<const D: usize>(
         mut snaps,
         ..
     } = r;
-    write(&opts.out.join("history.csv"), history.to_csv().as_bytes())?;
-    write(
-        &opts.out.join("final.csv"),
-        final_table(&model, &s).as_bytes(),
-    )?;
+    write_tables(&opts.out, &model, &s, &history)?;
     if !interrupted {
         snaps.write(&model, &s)?;
     }
-    let mut summary = model_summary(case, &model, initial_bonds)
-        .with("steps", s.step)
-        .with("time_step_s", dt)
-        .with("end_time_s", s.time)
-        .with("wall_s", wall)
-        .with("broken_bonds", model.broken_bonds(initial_bonds))
-        .with("max_damage", model.damage().into_iter().fold(0.0, f64::max))
-        .with(
-            "total_load_N",
-            Json::Array(total_load.iter().map(|&f| num(f)).collect()),
-        );
-    let mut obs = Json::obj();
+    let mut obs = BTreeMap::new();
     for o in &observers {
         if let Observer::Reaction { name, .. } = o {
             let mut peak = 0.0f64;
@@ -365,38 +353,41 @@ pub(super) fn run_explicit<const D: usize>(
                 let mag = cols.iter().map(|&k| r[k] * r[k]).sum::<f64>().sqrt();
                 peak = peak.max(mag);
             }
-            obs.set(name, Json::obj().with("peak_N", peak));
+            obs.insert(
+                name.clone(),
+                ObserverSummary {
+                    peak_n: peak,
+                    peak_displacement_m: None,
+                },
+            );
         }
     }
-    summary.set("observers", obs);
     let worst = history
         .column("energy_error")
         .unwrap_or_default()
         .into_iter()
         .fold(0.0f64, f64::max);
-    summary.set(
-        "energy_balance",
-        Json::obj()
-            .with("max_relative_error", worst)
-            .with("tolerance", ENERGY_TOLERANCE),
-    );
-    if let Some(c) = watch.summary(&model) {
-        summary.set("crack", c);
-    }
-    summary.set("completed", failure.is_none() && !interrupted);
-    summary.set("interrupted", interrupted);
-    summary.set(
-        "pictures",
-        pictures(opts, case, &model, &s.u, &observers, &history)?,
-    );
-    write(
-        &opts.out.join("summary.json"),
-        summary.to_string_pretty().as_bytes(),
-    )?;
-    say(format!(
-        "done in {wall:.2} s; outputs in {}",
-        opts.out.display()
-    ));
+    let summary = Summary {
+        steps: s.step,
+        time_step_s: Some(dt),
+        wall_s: wall,
+        completed: failure.is_none() && !interrupted,
+        interrupted,
+        observers: Some(obs),
+        energy_balance: Some(EnergyBalance {
+            max_relative_error: worst,
+            tolerance: ENERGY_TOLERANCE,
+        }),
+        crack: watch.summary(&model),
+        pictures: pictures(opts, case, &model, &s.u, &observers, &history)?,
+        details: SolverDetails {
+            end_time_s: Some(s.time),
+            total_load_n: Some(total_load.to_vec()),
+            ..Default::default()
+        },
+        ..Summary::new(case, &model, initial_bonds)
+    };
+    write_summary(opts, &summary, wall)?;
     if interrupted {
         return Err(RunError::Interrupted(opts.out.clone(), s.step));
     }

@@ -11,13 +11,16 @@ mod outputs;
 pub mod plan;
 mod quasi_static;
 mod statics;
+pub mod summary;
 
 pub use outputs::{exact_field, final_table, reference_errors};
+pub use summary::{
+    CheckReport, CrackSummary, EnergyBalance, ModelSummary, ObserverSummary, ReferenceErrors,
+    SolverDetails, Summary, TipSummary,
+};
 
 use crate::case::build::{setup, Setup};
 use crate::case::Case;
-use crate::coupling::Model;
-use crate::io::json::{num, Json, JsonExt};
 use crate::io::write_atomic;
 use std::path::{Path, PathBuf};
 
@@ -177,7 +180,7 @@ impl From<crate::InputError> for RunError {
 }
 
 /// Runs a case and writes its outputs; returns the summary.
-pub fn run(case: &Case, opts: &RunOptions) -> Result<Json, RunError> {
+pub fn run(case: &Case, opts: &RunOptions) -> Result<Summary, RunError> {
     if !opts.resume {
         prepare_output(&opts.out, opts.overwrite)?;
     }
@@ -195,7 +198,7 @@ pub fn run(case: &Case, opts: &RunOptions) -> Result<Json, RunError> {
 }
 
 /// What `pdfem check` prints: the model's size and cost, without running it.
-pub fn check(case: &Case) -> Result<Json, crate::InputError> {
+pub fn check(case: &Case) -> Result<CheckReport, crate::InputError> {
     match case.dim() {
         1 => check_dim::<1>(case),
         2 => check_dim::<2>(case),
@@ -215,10 +218,12 @@ pub(super) struct Checked<const D: usize> {
     pub setup: Setup<D>,
     /// The solver family.
     pub kind: plan::SolverKind,
-    /// Time step (s) and steps of an explicit run; (0, 0) otherwise.
+    /// Time step (s) of an explicit run; 0 otherwise.
     pub dt: f64,
-    /// Steps of an explicit run.
+    /// Steps of an explicit run, load steps or iterations of a quasi-static one.
     pub steps: u64,
+    /// A quasi-static run whose loading grows every ADR iteration.
+    pub per_iteration: bool,
     /// The run's cost.
     pub estimate: plan::Estimate,
 }
@@ -229,10 +234,16 @@ pub(super) struct Checked<const D: usize> {
 pub(super) fn setup_checked<const D: usize>(case: &Case) -> Result<Checked<D>, crate::InputError> {
     let kind = plan::validate(case)?;
     let setup: Setup<D> = setup(case)?;
-    let (dt, steps) = if kind == plan::SolverKind::Explicit {
-        plan::time_steps(case, &setup.model)?
-    } else {
-        (0.0, 0)
+    let (dt, steps, per_iteration) = match kind {
+        plan::SolverKind::Explicit => {
+            let (dt, n) = plan::time_steps(case, &setup.model)?;
+            (dt, n, false)
+        }
+        plan::SolverKind::QuasiStatic => {
+            let (n, per_iteration) = plan::load_steps(case);
+            (0.0, n, per_iteration)
+        }
+        _ => (0.0, 0, false),
     };
     crate::case::build::check_velocities(case, &setup)?;
     let estimate = plan::estimate(case, &setup.model, kind, steps, setup.loading.has_loads());
@@ -242,66 +253,36 @@ pub(super) fn setup_checked<const D: usize>(case: &Case) -> Result<Checked<D>, c
         kind,
         dt,
         steps,
+        per_iteration,
         estimate,
     })
 }
 
-/// The model's counts and constants; `bonds` is the number of intact (node, offset)
-/// bonds at the start, pre-cracks cut.
-pub(super) fn model_summary<const D: usize>(case: &Case, model: &Model<D>, bonds: u64) -> Json {
-    let (pd, fem) = model.counts();
-    let ts = model.stable_time_step();
-    Json::obj()
-        .with("case", case.name.as_str())
-        .with("dimension", D)
-        .with("setting", model.setting.name())
-        .with("kernel", model.kernel.name())
-        .with("nodes", pd + fem)
-        .with("pd_points", pd)
-        .with("fem_nodes", fem)
-        .with("bonds", bonds)
-        .with("elements", model.fem.count)
-        .with("micromodulus_c0", model.c0)
-        .with(
-            "calibration_factors",
-            Json::Array(model.calibration.iter().map(|&f| num(f)).collect()),
-        )
-        .with("critical_stretch", model.critical_stretch)
-        .with("stable_time_step_s", ts.limit())
-        .with("stable_time_step_pd_s", ts.pd)
-        .with("stable_time_step_fem_s", ts.fem)
-}
-
-fn check_dim<const D: usize>(case: &Case) -> Result<Json, crate::InputError> {
+fn check_dim<const D: usize>(case: &Case) -> Result<CheckReport, crate::InputError> {
     let c: Checked<D> = setup_checked(case)?;
     let su = &c.setup;
-    let mut j = model_summary(case, &su.model, su.model.bonds.state.count_intact())
-        .with("solver", c.kind.name())
-        .with(
-            "time_step_s",
-            if c.dt > 0.0 { num(c.dt) } else { Json::Null },
-        )
-        .with("steps", c.steps)
-        .with("memory_mib", c.estimate.memory_bytes / 1048576.0)
-        .with("estimated_run_s", c.estimate.run_s)
-        .with("estimate_basis", c.estimate.basis.as_str());
-    if let Some(a) = plan::available_memory() {
-        j.set("available_memory_mib", a / 1048576.0);
-    }
-    let names: Vec<Json> = su
-        .sets
-        .iter()
-        .map(|(k, v)| Json::String(format!("{k} ({} nodes)", v.len())))
-        .collect();
-    j.set("node_sets", Json::Array(names));
-    Ok(j)
+    Ok(CheckReport {
+        model: ModelSummary::of(case, &su.model, su.model.bonds.state.count_intact()),
+        solver: c.kind.name().to_string(),
+        time_step_s: (c.dt > 0.0).then_some(c.dt),
+        steps: c.steps,
+        memory_mib: c.estimate.memory_bytes / 1048576.0,
+        estimated_run_s: c.estimate.run_s,
+        estimate_basis: c.estimate.basis.clone(),
+        available_memory_mib: plan::available_memory().map(|a| a / 1048576.0),
+        node_sets: su
+            .sets
+            .iter()
+            .map(|(k, v)| format!("{k} ({} nodes)", v.len()))
+            .collect(),
+    })
 }
 
 pub(super) fn write(path: &Path, bytes: &[u8]) -> Result<(), RunError> {
     write_atomic(path, bytes).map_err(|e| RunError::Io(path.to_path_buf(), e))
 }
 
-fn run_dim<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Json, RunError> {
+fn run_dim<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Summary, RunError> {
     if !matches!(case.solver.kind.as_str(), "explicit" | "quasi-static")
         && (opts.checkpoint.is_some() || opts.resume)
     {

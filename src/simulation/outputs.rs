@@ -1,11 +1,11 @@
 //! What every run writes: history columns, observer values, pictures, the ParaView
 //! series, `final.csv`, and the errors against an analytical reference.
 
+use super::summary::{ReferenceErrors, Summary};
 use super::{write, RunError, RunOptions};
 use crate::case::build::Observer;
 use crate::case::Case;
 use crate::coupling::{Model, NodeKind};
-use crate::io::json::{num, Json, JsonExt};
 use crate::io::Table;
 use crate::observe::reaction;
 use crate::solver::State;
@@ -68,7 +68,7 @@ pub(super) fn pictures<const D: usize>(
     u: &[Vec<f64>; D],
     observers: &[Observer],
     history: &Table,
-) -> Result<Json, RunError> {
+) -> Result<Vec<String>, RunError> {
     let io = |e| RunError::Io(opts.out.clone(), e);
     let mut names =
         crate::io::pictures::fields(&opts.out, &case.name, model, u, None).map_err(io)?;
@@ -77,7 +77,7 @@ pub(super) fn pictures<const D: usize>(
         crate::io::pictures::load_displacement(&opts.out, &case.name, series).map_err(io)?;
         names.push("load_displacement.png".into());
     }
-    Ok(Json::Array(names.into_iter().map(Json::String).collect()))
+    Ok(names)
 }
 
 /// Per reaction observer: (mean displacement of its set, reaction) along the axis of
@@ -154,6 +154,34 @@ impl Snapshots {
             .join("series.pvd");
         write(&pvd, crate::io::vtu::pvd(&self.list).as_bytes())
     }
+}
+
+/// Writes `history.csv` and `final.csv`: what every run leaves, whatever its solver.
+pub(super) fn write_tables<const D: usize>(
+    out: &Path,
+    model: &Model<D>,
+    s: &State<D>,
+    history: &Table,
+) -> Result<(), RunError> {
+    write(&out.join("history.csv"), history.to_csv().as_bytes())?;
+    write(&out.join("final.csv"), final_table(model, s).as_bytes())
+}
+
+/// Writes `summary.json`, last of a run's files (a reader that finds it finds the rest
+/// complete), and says where the outputs are.
+pub(super) fn write_summary(
+    opts: &RunOptions,
+    summary: &Summary,
+    wall: f64,
+) -> Result<(), RunError> {
+    write(
+        &opts.out.join("summary.json"),
+        summary.to_json_text().as_bytes(),
+    )?;
+    if !opts.quiet {
+        eprintln!("done in {wall:.2} s; outputs in {}", opts.out.display());
+    }
+    Ok(())
 }
 
 /// `final.csv`: one row per node.
@@ -247,12 +275,12 @@ pub fn reference_errors<const D: usize>(
     case: &Case,
     model: &Model<D>,
     u: &[Vec<f64>; D],
-) -> Result<Option<Json>, crate::InputError> {
+) -> Result<Option<ReferenceErrors>, crate::InputError> {
     let Some(exact) = exact_field::<D>(case, model)? else {
         return Ok(None);
     };
     let mut max_rel = [0.0f64; D];
-    let mut at = vec![Json::Null; D];
+    let mut at: Vec<Option<Vec<f64>>> = vec![None; D];
     let (mut max_diff, mut max_exact) = (0.0f64, 0.0f64);
     let scale = model
         .nodes()
@@ -272,7 +300,7 @@ pub fn reference_errors<const D: usize>(
                 let rel = ((u[d][i] - ue[d]) / ue[d]).abs();
                 if rel > max_rel[d] {
                     max_rel[d] = rel;
-                    at[d] = Json::Array(x.iter().map(|&c| num(c)).collect());
+                    at[d] = Some(x.to_vec());
                 }
             }
             d2 += (u[d][i] - ue[d]).powi(2);
@@ -281,11 +309,19 @@ pub fn reference_errors<const D: usize>(
         max_diff = max_diff.max(d2.sqrt());
         max_exact = max_exact.max(e2.sqrt());
     }
-    let mut j = Json::obj().with("type", "uniaxial-tension");
-    for d in 0..D {
-        j.set(&format!("max_rel_error_{}", AXES[d]), max_rel[d]);
-        j.set(&format!("max_rel_error_{}_at_m", AXES[d]), at[d].clone());
+    let mut r = ReferenceErrors {
+        kind: "uniaxial-tension".into(),
+        max_norm_error: max_diff / max_exact,
+        ..Default::default()
+    };
+    let slots = [
+        (&mut r.max_rel_error_x, &mut r.max_rel_error_x_at_m),
+        (&mut r.max_rel_error_y, &mut r.max_rel_error_y_at_m),
+        (&mut r.max_rel_error_z, &mut r.max_rel_error_z_at_m),
+    ];
+    for (d, (err, place)) in slots.into_iter().take(D).enumerate() {
+        *err = Some(max_rel[d]);
+        *place = at[d].clone();
     }
-    j.set("max_norm_error", max_diff / max_exact);
-    Ok(Some(j))
+    Ok(Some(r))
 }

@@ -316,6 +316,17 @@ pub fn time_steps<const D: usize>(case: &Case, model: &Model<D>) -> Result<(f64,
     Ok((dt, steps))
 }
 
+/// The load steps of a quasi-static run and whether the loading grows every ADR
+/// iteration (the paper's scheme) rather than in equilibrium steps. [`validate`] has
+/// already checked that the mode's count is given.
+pub fn load_steps(case: &Case) -> (u64, bool) {
+    let s = &case.solver;
+    match s.mode.as_deref() {
+        Some("per-iteration") => (s.iterations.unwrap_or(0), true),
+        _ => (s.load_steps.unwrap_or(0), false),
+    }
+}
+
 /// What a run will cost, estimated from the model before the solver allocates.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Estimate {

@@ -4,16 +4,18 @@
 use super::checkpoint::{get_rows, get_state, get_tracker, put_rows, put_state, put_tracker};
 use super::crack_watch::CrackWatch;
 use super::outputs::{
-    final_table, history_columns, load_displacement_series, observer_values, pictures, Snapshots,
+    history_columns, load_displacement_series, observer_values, pictures, write_summary,
+    write_tables, Snapshots,
 };
-use super::{model_summary, write, Checkpointing, RunError, RunOptions};
+use super::summary::{ObserverSummary, SolverDetails, Summary};
 use super::{setup_checked, Checked};
+use super::{write, Checkpointing, RunError, RunOptions};
 use crate::case::build::Setup;
 use crate::case::Case;
 use crate::coupling::Model;
-use crate::io::json::{num, Json, JsonExt};
 use crate::io::Table;
 use crate::solver::State;
+use std::collections::BTreeMap;
 use std::time::Instant;
 
 /// Quasi-static fracture by ADR on the nonlinear bond forces: load steps with
@@ -21,7 +23,7 @@ use std::time::Instant;
 pub(super) fn run_quasi_static<const D: usize>(
     case: &Case,
     opts: &RunOptions,
-) -> Result<Json, RunError> {
+) -> Result<Summary, RunError> {
     use crate::solver::adr::{Adr, AdrSettings};
     let t0 = Instant::now();
     let Checked {
@@ -32,53 +34,17 @@ pub(super) fn run_quasi_static<const D: usize>(
                 observers,
                 ..
             },
+        steps,
+        per_iteration,
         ..
     } = setup_checked::<D>(case)?;
     std::fs::create_dir_all(&opts.out).map_err(|e| RunError::Io(opts.out.clone(), e))?;
     let sv = &case.solver;
-    let mode = sv.mode.as_deref().unwrap_or("stepped");
-    let (steps, per_iteration) = match mode {
-        "stepped" => (
-            sv.load_steps.ok_or_else(|| {
-                crate::InputError::new(
-                    "solver.load_steps",
-                    "a stepped quasi-static run needs `load_steps`",
-                    "e.g. load_steps = 100",
-                )
-            })?,
-            false,
-        ),
-        "per-iteration" => (
-            sv.iterations.ok_or_else(|| {
-                crate::InputError::new(
-                    "solver.iterations",
-                    "a per-iteration quasi-static run needs `iterations`",
-                    "e.g. iterations = 1500",
-                )
-            })?,
-            true,
-        ),
-        m => {
-            return Err(crate::InputError::new(
-                "solver.mode",
-                format!("unknown mode `{m}`"),
-                "use \"stepped\" or \"per-iteration\"",
-            )
-            .into())
-        }
+    let mode = if per_iteration {
+        "per-iteration"
+    } else {
+        "stepped"
     };
-    if loading
-        .constraints
-        .iter()
-        .any(|c| c.kind != crate::bc::Prescribed::Displacement)
-    {
-        return Err(crate::InputError::new(
-            "bc",
-            "a quasi-static run takes prescribed displacements only",
-            "use kind = \"displacement\"",
-        )
-        .into());
-    }
     let say = |msg: String| {
         if !opts.quiet {
             eprintln!("{msg}");
@@ -276,54 +242,38 @@ pub(super) fn run_quasi_static<const D: usize>(
     }
     progress.finish();
     let wall = t0.elapsed().as_secs_f64();
-    write(&opts.out.join("history.csv"), history.to_csv().as_bytes())?;
-    write(
-        &opts.out.join("final.csv"),
-        final_table(&model, &s).as_bytes(),
-    )?;
+    write_tables(&opts.out, &model, &s, &history)?;
     Snapshots::new(&opts.out)?.write(&model, &s)?;
-    let mut summary = model_summary(case, &model, bonds0)
-        .with("steps", steps)
-        .with("mode", mode)
-        .with("adr_iterations", total_iterations)
-        .with("converged", all_converged)
-        .with("steps_at_relaxation_cap", capped)
-        .with("time_step_s", Json::Null)
-        .with("wall_s", wall)
-        .with("broken_bonds", bonds0 - model.bonds.state.count_intact())
-        .with("max_damage", model.damage().into_iter().fold(0.0, f64::max));
-    let mut obs = Json::obj();
+    let mut obs = BTreeMap::new();
     for (name, pts) in load_displacement_series(&observers, &history) {
         let peak = pts.iter().fold(0.0f64, |m, p| m.max(p.1.abs()));
-        let at = pts
-            .iter()
-            .find(|p| p.1.abs() == peak)
-            .map_or(Json::Null, |p| num(p.0.abs()));
-        obs.set(
-            &name,
-            Json::obj()
-                .with("peak_N", peak)
-                .with("peak_displacement_m", at),
+        let at = pts.iter().find(|p| p.1.abs() == peak).map(|p| p.0.abs());
+        obs.insert(
+            name,
+            ObserverSummary {
+                peak_n: peak,
+                peak_displacement_m: at,
+            },
         );
     }
-    summary.set("observers", obs);
-    if let Some(c) = watch.summary(&model) {
-        summary.set("crack", c);
-    }
-    summary.set(
-        "pictures",
-        pictures(opts, case, &model, &s.u, &observers, &history)?,
-    );
-    summary.set("completed", !interrupted);
-    summary.set("interrupted", interrupted);
-    write(
-        &opts.out.join("summary.json"),
-        summary.to_string_pretty().as_bytes(),
-    )?;
-    say(format!(
-        "done in {wall:.2} s; outputs in {}",
-        opts.out.display()
-    ));
+    let summary = Summary {
+        steps,
+        wall_s: wall,
+        converged: Some(all_converged),
+        completed: !interrupted,
+        interrupted,
+        observers: Some(obs),
+        crack: watch.summary(&model),
+        pictures: pictures(opts, case, &model, &s.u, &observers, &history)?,
+        details: SolverDetails {
+            mode: Some(mode.to_string()),
+            adr_iterations: Some(total_iterations),
+            steps_at_relaxation_cap: Some(capped),
+            ..Default::default()
+        },
+        ..Summary::new(case, &model, bonds0)
+    };
+    write_summary(opts, &summary, wall)?;
     if interrupted {
         return Err(RunError::Interrupted(opts.out.clone(), done));
     }

@@ -1,16 +1,19 @@
 //! Linear statics (direct or Krylov) and adaptive dynamic relaxation: one solve.
 
-use super::outputs::{exact_field, final_table, reference_errors, Snapshots};
-use super::{model_summary, write, RunError, RunOptions};
+use super::outputs::{exact_field, reference_errors, write_summary, write_tables, Snapshots};
+use super::summary::{SolverDetails, Summary};
 use super::{setup_checked, Checked};
+use super::{RunError, RunOptions};
 use crate::case::build::Setup;
 use crate::case::Case;
-use crate::io::json::{num, Json, JsonExt};
 use crate::io::Table;
 use crate::solver::State;
 use std::time::Instant;
 
-pub(super) fn run_static<const D: usize>(case: &Case, opts: &RunOptions) -> Result<Json, RunError> {
+pub(super) fn run_static<const D: usize>(
+    case: &Case,
+    opts: &RunOptions,
+) -> Result<Summary, RunError> {
     use crate::solver::adr::{Adr, AdrSettings};
     use crate::solver::statics::{remove_rigid_motion, solve, Method};
     let t0 = Instant::now();
@@ -71,19 +74,21 @@ pub(super) fn run_static<const D: usize>(case: &Case, opts: &RunOptions) -> Resu
             "{:?} solve: {} unknowns, {} iterations, relative residual {:.2e}, {:.3} s",
             sol.method, sol.unknowns, sol.iterations, sol.relative_residual, sol.wall_s
         ));
-        summary = model_summary(case, &model, bonds0)
-            .with("steps", 1u64)
-            .with(
-                "converged",
-                sol.relative_residual < 1e-6_f64.max(tol * 10.0),
-            )
-            .with("method", format!("{:?}", sol.method).to_lowercase())
-            .with("unknowns", sol.unknowns)
-            .with("nonzeros", sol.nonzeros)
-            .with("iterations", sol.iterations)
-            .with("relative_residual", sol.relative_residual)
-            .with("solve_wall_s", sol.wall_s)
-            .with("rigid_motion_removed", sol.rigid_modes_removed);
+        summary = Summary {
+            steps: 1,
+            converged: Some(sol.relative_residual < 1e-6_f64.max(tol * 10.0)),
+            details: SolverDetails {
+                method: Some(format!("{:?}", sol.method).to_lowercase()),
+                unknowns: Some(sol.unknowns),
+                nonzeros: Some(sol.nonzeros),
+                iterations: Some(sol.iterations as u64),
+                relative_residual: Some(sol.relative_residual),
+                solve_wall_s: Some(sol.wall_s),
+                rigid_motion_removed: Some(sol.rigid_modes_removed),
+                ..Default::default()
+            },
+            ..Summary::new(case, &model, bonds0)
+        };
     } else {
         let settings = AdrSettings {
             increment_tolerance: case.solver.tolerance.unwrap_or(1e-10),
@@ -124,26 +129,25 @@ pub(super) fn run_static<const D: usize>(case: &Case, opts: &RunOptions) -> Resu
             remove_rigid_motion(&model, &mut state.u);
         }
         say(format!("ADR: {} iterations, converged {}, last increment {:.2e} m, relative residual {:.2e}, {:.2} s", rep.iterations, rep.converged, rep.last_increment, rep.relative_residual, rep.wall_s));
-        summary = model_summary(case, &model, bonds0)
-            .with("steps", rep.iterations)
-            .with("converged", rep.converged)
-            .with("iterations", rep.iterations)
-            .with("last_increment_m", rep.last_increment)
-            .with("relative_residual", rep.relative_residual)
-            .with("solve_wall_s", rep.wall_s)
-            .with("rigid_motion_removed", free_body);
+        summary = Summary {
+            steps: rep.iterations,
+            converged: Some(rep.converged),
+            details: SolverDetails {
+                iterations: Some(rep.iterations),
+                last_increment_m: Some(rep.last_increment),
+                relative_residual: Some(rep.relative_residual),
+                solve_wall_s: Some(rep.wall_s),
+                rigid_motion_removed: Some(free_body),
+                ..Default::default()
+            },
+            ..Summary::new(case, &model, bonds0)
+        };
     }
-    if let Some(r) = reference_errors(case, &model, &state.u)? {
-        summary.set("reference", r);
-    }
+    summary.reference = reference_errors(case, &model, &state.u)?;
     let exact = exact_field::<D>(case, &model)?;
-    let pictures =
+    summary.pictures =
         crate::io::pictures::fields(&opts.out, &case.name, &model, &state.u, exact.as_deref())
             .map_err(|e| RunError::Io(opts.out.clone(), e))?;
-    summary.set(
-        "pictures",
-        Json::Array(pictures.into_iter().map(Json::String).collect()),
-    );
     let total: [f64; D] = std::array::from_fn(|d| {
         loading
             .loads
@@ -152,29 +156,12 @@ pub(super) fn run_static<const D: usize>(case: &Case, opts: &RunOptions) -> Resu
             .filter(|f| *f > 0.0)
             .sum()
     });
-    summary.set(
-        "applied_load_positive_N",
-        Json::Array(total.iter().map(|&f| num(f)).collect()),
-    );
-    summary.set("time_step_s", Json::Null);
-    summary.set("broken_bonds", bonds0 - model.bonds.state.count_intact());
-    summary.set("max_damage", model.damage().into_iter().fold(0.0, f64::max));
-    summary.set("wall_s", t0.elapsed().as_secs_f64());
-    write(&opts.out.join("history.csv"), history.to_csv().as_bytes())?;
-    write(
-        &opts.out.join("final.csv"),
-        final_table(&model, &state).as_bytes(),
-    )?;
+    summary.details.applied_load_positive_n = Some(total.to_vec());
+    let wall = t0.elapsed().as_secs_f64();
+    summary.wall_s = wall;
+    write_tables(&opts.out, &model, &state, &history)?;
     Snapshots::new(&opts.out)?.write(&model, &state)?;
-    write(
-        &opts.out.join("summary.json"),
-        summary.to_string_pretty().as_bytes(),
-    )?;
-    say(format!(
-        "done in {:.2} s; outputs in {}",
-        t0.elapsed().as_secs_f64(),
-        opts.out.display()
-    ));
+    write_summary(opts, &summary, wall)?;
     match not_converged {
         Some(m) => Err(RunError::NotConverged(opts.out.clone(), m)),
         None => Ok(summary),

@@ -1,0 +1,319 @@
+//! What a run reports: `summary.json` and `pdfem check`'s report as typed structs,
+//! which the library returns and serde_json writes. Keys are the file's keys; a
+//! quantity a run does not have (a static solve's time step, an explicit run's Krylov
+//! iterations) is left out of the file, or written `null` where scripts expect the key.
+//! Non-finite numbers (an infinite critical stretch: no fracture) are `null`.
+
+use crate::case::Case;
+use crate::coupling::Model;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// A finite number, or `None` (written `null`).
+pub fn finite(x: f64) -> Option<f64> {
+    x.is_finite().then_some(x)
+}
+
+/// The model's counts and constants, the head of every summary and check report.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ModelSummary {
+    /// The case's name.
+    pub case: String,
+    /// 1, 2 or 3.
+    pub dimension: usize,
+    /// `"1d"`, `"plane-stress"`, `"plane-strain"` or `"3d"`.
+    pub setting: String,
+    /// `"constant"` or `"long-range"`.
+    pub kernel: String,
+    /// Nodes, PD points and FEM nodes together.
+    pub nodes: usize,
+    /// PD points.
+    pub pd_points: usize,
+    /// FEM nodes.
+    pub fem_nodes: usize,
+    /// Intact (node, offset) bonds at the start, pre-cracks cut.
+    pub bonds: u64,
+    /// FEM elements.
+    pub elements: usize,
+    /// Micromodulus constant c0 (N/m⁶ with the thickness or area folded in).
+    pub micromodulus_c0: f64,
+    /// Lattice calibration factors on c0 (1 when not calibrated).
+    pub calibration_factors: Vec<f64>,
+    /// Critical stretch s0 (–); `null` when bonds cannot break.
+    pub critical_stretch: Option<f64>,
+    /// The stable time step the explicit solver obeys: the smaller of the two below (s).
+    pub stable_time_step_s: Option<f64>,
+    /// PD stable step (s); `null` without PD points.
+    pub stable_time_step_pd_s: Option<f64>,
+    /// FEM stable step (s); `null` without elements.
+    pub stable_time_step_fem_s: Option<f64>,
+}
+
+impl ModelSummary {
+    /// The summary of `model`, with `bonds` intact bonds at the start.
+    pub fn of<const D: usize>(case: &Case, model: &Model<D>, bonds: u64) -> Self {
+        let (pd, fem) = model.counts();
+        let ts = model.stable_time_step();
+        Self {
+            case: case.name.clone(),
+            dimension: D,
+            setting: model.setting.name().to_string(),
+            kernel: model.kernel.name().to_string(),
+            nodes: pd + fem,
+            pd_points: pd,
+            fem_nodes: fem,
+            bonds,
+            elements: model.fem.count,
+            micromodulus_c0: model.c0,
+            calibration_factors: model.calibration.to_vec(),
+            critical_stretch: finite(model.critical_stretch),
+            stable_time_step_s: finite(ts.limit()),
+            stable_time_step_pd_s: finite(ts.pd),
+            stable_time_step_fem_s: finite(ts.fem),
+        }
+    }
+}
+
+/// A reaction observer's peak.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ObserverSummary {
+    /// Largest reaction over the history (N).
+    #[serde(rename = "peak_N")]
+    pub peak_n: f64,
+    /// Mean displacement of the set at the peak (m), quasi-static runs.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub peak_displacement_m: Option<f64>,
+}
+
+/// How well an explicit run kept its energy balance (observe::EnergyLedger).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EnergyBalance {
+    /// Largest `energy_error` of the history (–).
+    pub max_relative_error: f64,
+    /// The error at which a run is stopped (–).
+    pub tolerance: f64,
+}
+
+/// One crack tip followed by the crack tracker.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TipSummary {
+    /// The pre-crack end it grows from (m).
+    pub origin_m: Vec<f64>,
+    /// Direction of growth where it starts, from the pre-crack (degrees).
+    pub initiation_angle_deg: Option<f64>,
+    /// Where the tip ended (m).
+    pub final_position_m: Option<Vec<f64>>,
+    /// The step at which it started to grow.
+    pub growth_start_step: Option<u64>,
+}
+
+/// `crack`: initiation, tips, and how far the cracked set is from point symmetry.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CrackSummary {
+    /// Step at which the crack started to grow from a pre-crack tip.
+    pub initiation_step: Option<u64>,
+    /// Time (s) or load factor (quasi-static) of initiation.
+    pub initiation_time_s: Option<f64>,
+    /// Step of the first newly cracked point anywhere.
+    pub first_cracked_step: Option<u64>,
+    /// Its time (s) or load factor.
+    pub first_cracked_time_s: Option<f64>,
+    /// The tips.
+    pub tips: Vec<TipSummary>,
+    /// Points whose damage reached the tracker's threshold.
+    pub cracked_points: usize,
+    /// Largest distance from a cracked point's mirror image (through the body's
+    /// centre) to the nearest cracked point (m).
+    pub symmetry_max_distance_m: Option<f64>,
+}
+
+/// `reference`: errors against the analytical solution (uniaxial tension).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ReferenceErrors {
+    /// The reference's type.
+    #[serde(rename = "type")]
+    pub kind: String,
+    /// Largest pointwise relative error of u_x (–).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub max_rel_error_x: Option<f64>,
+    /// Where it is (m).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub max_rel_error_x_at_m: Option<Vec<f64>>,
+    /// Largest pointwise relative error of u_y (–).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub max_rel_error_y: Option<f64>,
+    /// Where it is (m).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub max_rel_error_y_at_m: Option<Vec<f64>>,
+    /// Largest pointwise relative error of u_z (–).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub max_rel_error_z: Option<f64>,
+    /// Where it is (m).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub max_rel_error_z_at_m: Option<Vec<f64>>,
+    /// max |u − u_exact| / max |u_exact| (–).
+    pub max_norm_error: f64,
+}
+
+/// What one solver family adds to the summary; unset fields are left out.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct SolverDetails {
+    /// Explicit: the simulated time reached (s).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub end_time_s: Option<f64>,
+    /// Explicit: total applied load per axis at full ramp (N).
+    #[serde(
+        rename = "total_load_N",
+        skip_serializing_if = "Option::is_none",
+        default
+    )]
+    pub total_load_n: Option<Vec<f64>>,
+    /// Static: `"direct"` or `"krylov"`.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub method: Option<String>,
+    /// Static: unknowns after the prescribed components are eliminated.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub unknowns: Option<usize>,
+    /// Static direct: non-zeros of the assembled matrix.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub nonzeros: Option<usize>,
+    /// Static Krylov and ADR: iterations.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub iterations: Option<u64>,
+    /// Static: `‖b − K x‖/‖b‖`; ADR: `‖f_ext + f_int‖/‖f_ext‖` at the end (–).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub relative_residual: Option<f64>,
+    /// ADR: the largest displacement increment of the last iteration (m).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub last_increment_m: Option<f64>,
+    /// Static and ADR: wall time of the solve alone (s).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub solve_wall_s: Option<f64>,
+    /// Static and ADR: whether rigid-body motion was removed (a free body).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub rigid_motion_removed: Option<bool>,
+    /// Static and ADR: the sum of the positive applied loads per axis (N).
+    #[serde(
+        rename = "applied_load_positive_N",
+        skip_serializing_if = "Option::is_none",
+        default
+    )]
+    pub applied_load_positive_n: Option<Vec<f64>>,
+    /// Quasi-static: `"stepped"` or `"per-iteration"`.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub mode: Option<String>,
+    /// Quasi-static: ADR iterations over all load steps.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub adr_iterations: Option<u64>,
+    /// Quasi-static: load steps whose re-equilibrations hit `max_relaxations`.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub steps_at_relaxation_cap: Option<u64>,
+}
+
+/// `summary.json`: what a run did and found.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    /// The model.
+    #[serde(flatten)]
+    pub model: ModelSummary,
+    /// `"explicit"`, `"static"`, `"adr"` or `"quasi-static"`.
+    pub solver: String,
+    /// Steps, iterations or load steps taken.
+    pub steps: u64,
+    /// Explicit: the time step (s); `null` for the others.
+    pub time_step_s: Option<f64>,
+    /// Wall time of the whole run (s).
+    pub wall_s: f64,
+    /// Bonds broken during the run.
+    pub broken_bonds: u64,
+    /// Largest damage of any point (–).
+    pub max_damage: f64,
+    /// The run reached its end (not stopped by a failure or a signal).
+    pub completed: bool,
+    /// Stopped by a signal (a checkpoint was written).
+    pub interrupted: bool,
+    /// Static, ADR and quasi-static: whether every solve met its stopping rule.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub converged: Option<bool>,
+    /// Reaction observers, by name.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub observers: Option<BTreeMap<String, ObserverSummary>>,
+    /// Explicit runs: the energy balance.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub energy_balance: Option<EnergyBalance>,
+    /// 2D runs with segment pre-cracks: the crack tracker's findings.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub crack: Option<CrackSummary>,
+    /// Errors against the case's analytical reference.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub reference: Option<ReferenceErrors>,
+    /// The pictures written.
+    pub pictures: Vec<String>,
+    /// The solver family's own figures.
+    #[serde(flatten)]
+    pub details: SolverDetails,
+}
+
+impl Summary {
+    /// A summary of a run of `model` that has not reported anything yet.
+    pub fn new<const D: usize>(case: &Case, model: &Model<D>, bonds: u64) -> Self {
+        Self {
+            model: ModelSummary::of(case, model, bonds),
+            solver: case.solver.kind.clone(),
+            steps: 0,
+            time_step_s: None,
+            wall_s: 0.0,
+            broken_bonds: bonds - model.bonds.state.count_intact(),
+            max_damage: model.damage().into_iter().fold(0.0, f64::max),
+            completed: true,
+            interrupted: false,
+            converged: None,
+            observers: None,
+            energy_balance: None,
+            crack: None,
+            reference: None,
+            pictures: Vec::new(),
+            details: SolverDetails::default(),
+        }
+    }
+
+    /// Pretty JSON text with a final newline.
+    pub fn to_json_text(&self) -> String {
+        let mut s = serde_json::to_string_pretty(self).expect("a summary always serialises");
+        s.push('\n');
+        s
+    }
+}
+
+/// What `pdfem check` prints: the model, the solver's plan and its cost.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CheckReport {
+    /// The model.
+    #[serde(flatten)]
+    pub model: ModelSummary,
+    /// The solver family.
+    pub solver: String,
+    /// Explicit: the time step (s).
+    pub time_step_s: Option<f64>,
+    /// Explicit: steps; quasi-static: load steps or iterations.
+    pub steps: u64,
+    /// Estimated peak memory (MiB).
+    pub memory_mib: f64,
+    /// Estimated wall time on 2 cores (s), good to a factor of about 3.
+    pub estimated_run_s: f64,
+    /// How the estimate was made.
+    pub estimate_basis: String,
+    /// Memory this machine has available now (MiB).
+    pub available_memory_mib: Option<f64>,
+    /// The node sets, with their sizes.
+    pub node_sets: Vec<String>,
+}
+
+impl CheckReport {
+    /// Pretty JSON text with a final newline.
+    pub fn to_json_text(&self) -> String {
+        let mut s = serde_json::to_string_pretty(self).expect("a report always serialises");
+        s.push('\n');
+        s
+    }
+}
