@@ -221,7 +221,7 @@ fn examples_dir() -> PathBuf {
 }
 
 fn main() -> ExitCode {
-    pdfem::signal::default_sigpipe();
+    pdfem::signal::cli_dispositions();
     let cli = Cli::parse();
     match cli.command {
         Command::Run {

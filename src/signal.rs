@@ -30,14 +30,17 @@ pub fn install() {
     }
 }
 
-/// Restores the default action of SIGPIPE (end the process quietly), as command-line
-/// tools do: Rust ignores it, so `pdfem check X | head -1` would otherwise panic on the
-/// closed pipe.
-pub fn default_sigpipe() {
+/// The signal dispositions a command-line tool wants: SIGPIPE back to its default (end
+/// quietly: Rust ignores it, so `pdfem check X | head -1` would panic on the closed
+/// pipe), and SIGXFSZ ignored, so that a file-size limit turns into a write error that
+/// the run reports and cleans up after, as a full disk does, instead of killing it.
+pub fn cli_dispositions() {
     #[cfg(unix)]
-    // SAFETY: SIG_DFL (0) for SIGPIPE (13); `signal` takes the handler as a word.
+    // SAFETY: SIG_DFL (0) for SIGPIPE (13), SIG_IGN (1) for SIGXFSZ (25 on Linux).
     unsafe {
         signal(13, 0);
+        #[cfg(target_os = "linux")]
+        signal(25, 1);
     }
 }
 

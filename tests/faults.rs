@@ -361,3 +361,86 @@ fn krylov_at_its_default_tolerance_matches_the_direct_solve_on_the_coupled_hole_
         diff / scale
     );
 }
+
+#[test]
+fn a_write_that_fails_midway_leaves_no_temporary_and_ends_the_run() {
+    // A file-size limit of 64 KiB makes the writes fail part-way, as a full disk does:
+    // the run must stop with exit 3 naming the file, and leave no `.NAME.tmp` behind.
+    let out = fresh("full");
+    let o = out.to_str().unwrap();
+    let script = format!(
+        "ulimit -f 64; exec {} run {Q} --quiet --out {o} --set lattice.spacing=5e-4 --set solver.end_time=2e-5",
+        env!("CARGO_BIN_EXE_pdfem")
+    );
+    let run = Command::new("bash").args(["-c", &script]).output().unwrap();
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert_eq!(run.status.code(), Some(3), "{err}");
+    assert!(err.contains("cannot write"), "{err}");
+    let mut left = Vec::new();
+    for dir in [out.clone(), out.join("vtu")] {
+        if let Ok(rd) = std::fs::read_dir(&dir) {
+            for e in rd.flatten() {
+                let name = e.file_name().to_string_lossy().to_string();
+                if name.ends_with(".tmp") {
+                    left.push(name);
+                }
+            }
+        }
+    }
+    assert!(left.is_empty(), "temporaries left: {left:?}");
+}
+
+/// Starts `pdfem ARGS`, sends SIGINT after `after` seconds, and returns (exit code,
+/// stderr, seconds from the signal to the exit).
+fn interrupt(args: &[&str], after: f64) -> (i32, String, f64) {
+    use std::process::Stdio;
+    let mut child = pdfem()
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_secs_f64(after));
+    let sent = std::time::Instant::now();
+    let ok = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap()
+        .success();
+    assert!(ok, "kill failed");
+    let out = child.wait_with_output().unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stderr).to_string(),
+        sent.elapsed().as_secs_f64(),
+    )
+}
+
+#[test]
+fn sigint_stops_a_direct_and_a_krylov_solve_within_a_second() {
+    // Example 1 refined until each solve takes several seconds here (direct: 45,000
+    // unknowns, about 5 s; Krylov: 500,000 unknowns, about 5 s), interrupted after 1.5 s.
+    for (method, spacing) in [("direct", "0.006667"), ("krylov", "0.002")] {
+        let solver = format!("solver={{type=\"static\", method=\"{method}\"}}");
+        let spacing = format!("lattice.spacing={spacing}");
+        let out = fresh(&format!("sig-{method}"));
+        let (code, err, took) = interrupt(
+            &[
+                "run",
+                PLATE,
+                "--quiet",
+                "--out",
+                out.to_str().unwrap(),
+                "--set",
+                &solver,
+                "--set",
+                &spacing,
+            ],
+            1.5,
+        );
+        assert_eq!(code, 130, "{method}: {err}");
+        assert!(err.contains("stopped by a signal"), "{method}: {err}");
+        assert!(took < 1.0, "{method}: stopped {took:.2} s after the signal");
+        assert!(!out.join("summary.json").exists(), "{method}: no outputs");
+    }
+}
