@@ -394,7 +394,7 @@ fn a_write_that_fails_midway_leaves_no_temporary_and_ends_the_run() {
 /// stderr, seconds from the signal to the exit).
 fn interrupt(args: &[&str], after: f64) -> (i32, String, f64) {
     use std::process::Stdio;
-    let mut child = pdfem()
+    let child = pdfem()
         .args(args)
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
