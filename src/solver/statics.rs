@@ -595,63 +595,138 @@ pub fn solve<const D: usize>(
     method: Method,
     tol: f64,
 ) -> Result<StaticSolution<D>, StaticError> {
-    let t0 = Instant::now();
-    let free_body = loading.constraints.is_empty();
-    let pins = unconstrained_pins(model, loading);
-    let dofs = number(model, loading, &pins)?;
-    let fext = external(model, loading);
-    let method = match method {
-        Method::Auto if dofs.n <= AUTO_DIRECT_LIMIT => Method::Direct,
-        Method::Auto => Method::Krylov,
-        m => m,
-    };
-    let (x, nonzeros, iterations) = match method {
-        Method::Direct => {
-            let csr = assemble(model, &dofs);
-            if crate::signal::requested() {
-                return Err(interrupted("assembly"));
-            }
-            let b: Vec<f64> = (0..model.slots() * D)
-                .filter(|&k| dofs.index[k] != FIXED)
-                .zip(&csr.rhs_prescribed)
-                .map(|(k, r)| fext[k] + r)
+    StaticSolver::new(model, loading, method, tol)?.solve(model)
+}
+
+/// A linear static solve that can be repeated on the same model as its bonds break
+/// (quasi-static fracture): the unknowns' numbering, the loads and, for Krylov, the
+/// multigrid hierarchy are built once, and each Krylov solve starts from the last
+/// solution. The coarse levels are Q1 elasticity of the uncracked body and the fine
+/// smoother's diagonal is the one at construction: both only precondition, so broken
+/// bonds cost iterations, never accuracy (the true residual is checked every time).
+pub struct StaticSolver<const D: usize> {
+    dofs: Dofs,
+    fext: Vec<f64>,
+    pins: usize,
+    free_body: bool,
+    method: Method,
+    tol: f64,
+    krylov: Option<KrylovState>,
+}
+
+/// What Krylov solves keep between calls.
+struct KrylovState {
+    free: Vec<usize>,
+    mg: Multigrid,
+    x: Vec<f64>,
+}
+
+impl<const D: usize> StaticSolver<D> {
+    /// Numbers the unknowns of `model` under `loading` and, for Krylov, builds the
+    /// preconditioner. `Method::Auto` is resolved here, by the unknown count.
+    pub fn new(
+        model: &Model<D>,
+        loading: &Loading<D>,
+        method: Method,
+        tol: f64,
+    ) -> Result<Self, StaticError> {
+        let pins = unconstrained_pins(model, loading);
+        let dofs = number(model, loading, &pins)?;
+        let fext = external(model, loading);
+        let method = match method {
+            Method::Auto if dofs.n <= AUTO_DIRECT_LIMIT => Method::Direct,
+            Method::Auto => Method::Krylov,
+            m => m,
+        };
+        let krylov = (method == Method::Krylov).then(|| {
+            let slots = model.slots();
+            let free: Vec<usize> = (0..slots * D).filter(|&k| dofs.index[k] != FIXED).collect();
+            let diag = diagonal(model);
+            let diag_free: Vec<f64> = free.iter().map(|&k| diag[k]).collect();
+            let fixed: Vec<bool> = (0..slots * D)
+                .map(|k| dofs.index[k] == FIXED && model.kind[k / D] != NodeKind::Absent)
                 .collect();
-            let (n, nnz) = (dofs.n, csr.val.len());
-            let x = interruptible("direct factorisation", move || lu_solve(&csr, n, &b))?;
-            (x, nnz, 0)
-        }
-        _ => {
-            let (x, it) = bicgstab(model, &dofs, &fext, tol)?;
-            (x, 0, it)
-        }
-    };
-    let mut u = scatter(model, &dofs, &x);
-    let rel = residual(model, &dofs, &fext, &u);
-    // The iteration's own residual can drift from the true one; a direct solve of a
-    // nearly singular matrix returns garbage with a small pivot. Either way: say so.
-    let limit = match method {
-        Method::Direct => 1e-6,
-        _ => (1e3 * tol).max(1e-8),
-    };
-    if !(rel <= limit) {
-        return Err(StaticError(format!(
-            "the {method:?} solve ended with a true relative residual of {rel:.2e} (limit {limit:.0e}): the stiffness is singular or nearly so; look for parts that can move freely (a region cut off by a crack or hole, or too few displacement constraints)"
-        )));
+            let mut op = FreeOperator::new(model, free.clone());
+            let mg = Multigrid::new(model, &dofs.index, &fixed, &diag_free, &mut op);
+            KrylovState {
+                x: vec![0.0; dofs.n],
+                free,
+                mg,
+            }
+        });
+        Ok(Self {
+            pins: pins.len(),
+            free_body: loading.constraints.is_empty(),
+            dofs,
+            fext,
+            method,
+            tol,
+            krylov,
+        })
     }
-    if free_body {
-        remove_rigid_motion(model, &mut u);
+
+    /// The method in use (never `Auto`).
+    pub fn method(&self) -> Method {
+        self.method
     }
-    Ok(StaticSolution {
-        u,
-        method,
-        unknowns: dofs.n,
-        nonzeros,
-        iterations,
-        relative_residual: rel,
-        rigid_modes_removed: free_body,
-        pinned: pins.len(),
-        wall_s: t0.elapsed().as_secs_f64(),
-    })
+
+    /// Unknowns after eliminating prescribed components.
+    pub fn unknowns(&self) -> usize {
+        self.dofs.n
+    }
+
+    /// Solves with the model's bonds as they are now.
+    pub fn solve(&mut self, model: &Model<D>) -> Result<StaticSolution<D>, StaticError> {
+        let t0 = Instant::now();
+        let (dofs, fext, method, tol) = (&self.dofs, &self.fext, self.method, self.tol);
+        let (x, nonzeros, iterations) = match &mut self.krylov {
+            None => {
+                let csr = assemble(model, dofs);
+                if crate::signal::requested() {
+                    return Err(interrupted("assembly"));
+                }
+                let b: Vec<f64> = (0..model.slots() * D)
+                    .filter(|&k| dofs.index[k] != FIXED)
+                    .zip(&csr.rhs_prescribed)
+                    .map(|(k, r)| fext[k] + r)
+                    .collect();
+                let (n, nnz) = (dofs.n, csr.val.len());
+                let x = interruptible("direct factorisation", move || lu_solve(&csr, n, &b))?;
+                (x, nnz, 0)
+            }
+            Some(k) => {
+                let it = bicgstab(model, dofs, fext, tol, &k.mg, &k.free, &mut k.x)?;
+                (k.x.clone(), 0, it)
+            }
+        };
+        let mut u = scatter(model, dofs, &x);
+        let rel = residual(model, dofs, fext, &u);
+        // The iteration's own residual can drift from the true one; a direct solve of a
+        // nearly singular matrix returns garbage with a small pivot. Either way: say so.
+        let limit = match method {
+            Method::Direct => 1e-6,
+            _ => (1e3 * tol).max(1e-8),
+        };
+        if !(rel <= limit) {
+            return Err(StaticError(format!(
+                "the {method:?} solve ended with a true relative residual of {rel:.2e} (limit {limit:.0e}): the stiffness is singular or nearly so; look for parts that can move freely (a region cut off by a crack or hole, or too few displacement constraints)"
+            )));
+        }
+        if self.free_body {
+            remove_rigid_motion(model, &mut u);
+        }
+        Ok(StaticSolution {
+            u,
+            method,
+            unknowns: dofs.n,
+            nonzeros,
+            iterations,
+            relative_residual: rel,
+            rigid_modes_removed: self.free_body,
+            pinned: self.pins,
+            wall_s: t0.elapsed().as_secs_f64(),
+        })
+    }
 }
 
 fn lu_solve(csr: &Csr, n: usize, b: &[f64]) -> Result<Vec<f64>, StaticError> {
@@ -735,6 +810,18 @@ struct FreeOperator<'a, const D: usize> {
     fint: [Vec<f64>; D],
 }
 
+impl<'a, const D: usize> FreeOperator<'a, D> {
+    fn new(model: &'a Model<D>, free: Vec<usize>) -> Self {
+        let slots = model.slots();
+        Self {
+            model,
+            free,
+            full: std::array::from_fn(|_| vec![0.0; slots]),
+            fint: std::array::from_fn(|_| vec![0.0; slots]),
+        }
+    }
+}
+
 impl<const D: usize> Operator for FreeOperator<'_, D> {
     fn apply(&mut self, x: &[f64], out: &mut [f64]) {
         for (k, &g) in self.free.iter().enumerate() {
@@ -754,22 +841,12 @@ fn bicgstab<const D: usize>(
     dofs: &Dofs,
     fext: &[f64],
     tol: f64,
-) -> Result<(Vec<f64>, usize), StaticError> {
+    mg: &Multigrid,
+    free: &[usize],
+    x: &mut [f64],
+) -> Result<usize, StaticError> {
     let n = dofs.n;
-    let slots = model.slots();
-    let free: Vec<usize> = (0..slots * D).filter(|&k| dofs.index[k] != FIXED).collect();
-    let diag = diagonal(model);
-    let diag_free: Vec<f64> = free.iter().map(|&k| diag[k]).collect();
-    let fixed: Vec<bool> = (0..slots * D)
-        .map(|k| dofs.index[k] == FIXED && model.kind[k / D] != NodeKind::Absent)
-        .collect();
-    let mut op = FreeOperator {
-        model,
-        free: free.clone(),
-        full: std::array::from_fn(|_| vec![0.0; slots]),
-        fint: std::array::from_fn(|_| vec![0.0; slots]),
-    };
-    let mg = Multigrid::new(model, &dofs.index, &fixed, &diag_free, &mut op);
+    let mut op = FreeOperator::new(model, free.to_vec());
     let precond = |op: &mut FreeOperator<'_, D>, x: &[f64], y: &mut [f64]| {
         mg.apply(op, x, y);
     };
@@ -779,10 +856,18 @@ fn bicgstab<const D: usize>(
     let b: Vec<f64> = free.iter().map(|&g| fext[g] + fp[g % D][g / D]).collect();
     let bnorm = dot(&b, &b).sqrt();
     if bnorm == 0.0 {
-        return Ok((vec![0.0; n], 0));
+        x.iter_mut().for_each(|v| *v = 0.0);
+        return Ok(0);
     }
-    let mut x = vec![0.0; n];
-    let mut r = b.clone();
+    // Start from the given x (the last solution, when bonds have broken since).
+    let mut r = vec![0.0; n];
+    apply(&mut op, x, &mut r);
+    for k in 0..n {
+        r[k] = b[k] - r[k];
+    }
+    if dot(&r, &r).sqrt() / bnorm < tol {
+        return Ok(0);
+    }
     let r0 = r.clone();
     let (mut rho, mut alpha, mut omega) = (1.0, 1.0, 1.0);
     let mut v = vec![0.0; n];
@@ -817,7 +902,7 @@ fn bicgstab<const D: usize>(
             for k in 0..n {
                 x[k] += alpha * y[k];
             }
-            return Ok((x, it));
+            return Ok(it);
         }
         precond(&mut op, &s, &mut z);
         apply(&mut op, &z, &mut t);
@@ -827,7 +912,7 @@ fn bicgstab<const D: usize>(
             r[k] = s[k] - omega * t[k];
         }
         if dot(&r, &r).sqrt() / bnorm < tol {
-            return Ok((x, it));
+            return Ok(it);
         }
     }
     Err(StaticError(format!(
