@@ -245,13 +245,18 @@ pub struct SolverSection {
     /// ones (false). `"quasi-static"` always relaxes the nonlinear ones.
     pub linear: Option<bool>,
     /// `"quasi-static"`: `"stepped"` (default: load steps, relax, re-equilibrate until
-    /// no bond breaks) or `"per-iteration"` (the paper's: the prescribed displacements
-    /// grow by their `value` every relaxation iteration).
+    /// no bond breaks), `"implicit"` (the same load steps, each equilibrium one linear
+    /// solve, from bond break to bond break) or `"per-iteration"` (the paper's: the
+    /// prescribed displacements grow by their `value` every relaxation iteration).
     pub mode: Option<String>,
     /// `"quasi-static"`, stepped: number of equal load steps to the full `value`s.
     pub load_steps: Option<u64>,
     /// `"quasi-static"`, stepped: cap on re-equilibrations at one load (default 50).
     pub max_relaxations: Option<u64>,
+    /// `"quasi-static"`, implicit: which bonds break at a load where several are past
+    /// their critical stretch: `"all"` (default) or `"worst"` (the most overstressed
+    /// one, then a re-solve).
+    pub break_rule: Option<String>,
     /// `"quasi-static"`, per-iteration: how many iterations.
     pub iterations: Option<u64>,
 }

@@ -274,6 +274,42 @@ impl<const D: usize> BondSystem<D> {
         total
     }
 
+    /// The intact bonds that can break, with the load factor at which each reaches its
+    /// critical stretch under the displacement `u1` scaled by it: `λ = s_c / s(u1)` with
+    /// the small-strain stretch `s = ξ·(u_j − u_i)/|ξ|²`, exact for a linear model.
+    /// Only bonds in tension under `u1` are listed, each once per evaluating end.
+    pub fn critical_factors(&self, u1: &[Vec<f64>; D]) -> Vec<(usize, usize, f64)> {
+        let mut out = Vec::new();
+        for i in self.pd_slots() {
+            for (k, o) in self.stencil.offsets.iter().enumerate() {
+                if !self.state.intact(i, k) {
+                    continue;
+                }
+                let j = (i as isize + o.delta) as usize;
+                let sc = self.s_crit[i].max(self.s_crit[j]);
+                if !sc.is_finite() {
+                    continue;
+                }
+                let proj: f64 = (0..D).map(|d| o.xi[d] * (u1[d][j] - u1[d][i])).sum();
+                let s = proj * self.inv_len[k] * self.inv_len[k];
+                if s > 0.0 {
+                    out.push((i, k, sc / s));
+                }
+            }
+        }
+        out
+    }
+
+    /// Breaks bond `k` of slot `i`, at both ends when the other end is a PD point too
+    /// (the force loop keeps the two bits of a PD–PD bond equal).
+    pub fn break_bond(&mut self, i: usize, k: usize, is_pd: &[bool]) {
+        self.state.set(i, k, false);
+        let j = (i as isize + self.stencil.offsets[k].delta) as usize;
+        if is_pd[j] {
+            self.state.set(j, self.stencil.opposite(k), false);
+        }
+    }
+
     /// The PD points, in lattice order.
     fn pd_slots(&self) -> impl Iterator<Item = usize> + '_ {
         self.runs.iter().flatten().flat_map(|&(a, b)| a..b)

@@ -3,12 +3,13 @@
 use super::checkpoint::{get_rows, get_state, get_tracker, put_rows, put_state, put_tracker};
 use super::crack_watch::CrackWatch;
 use super::outputs::{
-    history_columns, observer_values, pictures, write_summary, write_tables, Snapshots, AXES,
+    history_columns, observer_values, pictures, reaction_peaks, write_summary, write_tables,
+    Snapshots,
 };
-use super::summary::{EnergyBalance, ObserverSummary, SolverDetails, Summary};
+use super::summary::{EnergyBalance, SolverDetails, Summary};
 use super::{setup_checked, Checked};
 use super::{write, Checkpointing, RunError, RunOptions};
-use crate::case::build::{Observer, Setup};
+use crate::case::build::Setup;
 use crate::case::Case;
 use crate::coupling::Model;
 use crate::io::Table;
@@ -18,7 +19,6 @@ use crate::observe::{
 };
 use crate::solver::StepError;
 use crate::solver::{Explicit, State};
-use std::collections::BTreeMap;
 use std::time::Instant;
 
 /// Everything an explicit run carries from step to step besides the model's bonds.
@@ -336,32 +336,6 @@ pub(super) fn run_explicit<const D: usize>(
     if !interrupted {
         snaps.write(&model, &s)?;
     }
-    let mut obs = BTreeMap::new();
-    for o in &observers {
-        if let Observer::Reaction { name, .. } = o {
-            let mut peak = 0.0f64;
-            let cols: Vec<usize> = (0..D)
-                .map(|d| {
-                    history
-                        .columns
-                        .iter()
-                        .position(|c| *c == format!("{name}_f{}_N", AXES[d]))
-                        .unwrap()
-                })
-                .collect();
-            for r in &history.rows {
-                let mag = cols.iter().map(|&k| r[k] * r[k]).sum::<f64>().sqrt();
-                peak = peak.max(mag);
-            }
-            obs.insert(
-                name.clone(),
-                ObserverSummary {
-                    peak_n: peak,
-                    peak_displacement_m: None,
-                },
-            );
-        }
-    }
     let worst = history
         .column("energy_error")
         .unwrap_or_default()
@@ -373,7 +347,7 @@ pub(super) fn run_explicit<const D: usize>(
         wall_s: wall,
         completed: failure.is_none() && !interrupted,
         interrupted,
-        observers: Some(obs),
+        observers: Some(reaction_peaks(&observers, &history, D)),
         energy_balance: Some(EnergyBalance {
             max_relative_error: worst,
             tolerance: ENERGY_TOLERANCE,

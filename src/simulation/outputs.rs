@@ -1,7 +1,7 @@
 //! What every run writes: history columns, observer values, pictures, the ParaView
 //! series, `final.csv`, and the errors against an analytical reference.
 
-use super::summary::{ReferenceErrors, Summary};
+use super::summary::{ObserverSummary, ReferenceErrors, Summary};
 use super::{write, RunError, RunOptions};
 use crate::case::build::Observer;
 use crate::case::Case;
@@ -9,6 +9,7 @@ use crate::coupling::{Model, NodeKind};
 use crate::io::Table;
 use crate::observe::reaction;
 use crate::solver::State;
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 pub(super) const AXES: [&str; 3] = ["x", "y", "z"];
@@ -78,6 +79,35 @@ pub(super) fn pictures<const D: usize>(
         names.push("load_displacement.png".into());
     }
     Ok(names)
+}
+
+/// Per reaction observer: the largest |reaction| (N, the magnitude over the axes) of
+/// the history's rows; rows without observer values (NaN) are passed over.
+pub(super) fn reaction_peaks(
+    observers: &[Observer],
+    history: &Table,
+    dim: usize,
+) -> BTreeMap<String, ObserverSummary> {
+    let mut out = BTreeMap::new();
+    for o in observers {
+        let Observer::Reaction { name, .. } = o else {
+            continue;
+        };
+        let cols: Vec<Vec<f64>> = (0..dim)
+            .filter_map(|d| history.column(&format!("{name}_f{}_N", AXES[d])))
+            .collect();
+        let peak = (0..history.rows.len())
+            .map(|r| cols.iter().map(|c| c[r] * c[r]).sum::<f64>().sqrt())
+            .fold(0.0f64, f64::max);
+        out.insert(
+            name.clone(),
+            ObserverSummary {
+                peak_n: peak,
+                peak_displacement_m: None,
+            },
+        );
+    }
+    out
 }
 
 /// Per reaction observer: (mean displacement of its set, reaction) along the axis of

@@ -68,6 +68,14 @@ fn allowed_keys(kind: SolverKind, mode: Option<&str>) -> &'static [&'static str]
             "linear",
         ],
         (SolverKind::QuasiStatic, Some("per-iteration")) => &["mode", "iterations"],
+        (SolverKind::QuasiStatic, Some("implicit")) => &[
+            "mode",
+            "load_steps",
+            "max_relaxations",
+            "method",
+            "tolerance",
+            "break_rule",
+        ],
         (SolverKind::QuasiStatic, _) => &[
             "mode",
             "load_steps",
@@ -85,7 +93,7 @@ fn allowed_keys(kind: SolverKind, mode: Option<&str>) -> &'static [&'static str]
 pub fn validate(case: &Case) -> Result<SolverKind, InputError> {
     let kind = SolverKind::of(case)?;
     let s = &case.solver;
-    let given: [(&str, bool); 15] = [
+    let given: [(&str, bool); 16] = [
         ("steps", s.steps.is_some()),
         ("end_time", s.end_time.is_some()),
         ("dt", s.dt.is_some()),
@@ -104,6 +112,7 @@ pub fn validate(case: &Case) -> Result<SolverKind, InputError> {
         ("load_steps", s.load_steps.is_some()),
         ("max_relaxations", s.max_relaxations.is_some()),
         ("iterations", s.iterations.is_some()),
+        ("break_rule", s.break_rule.is_some()),
     ];
     let mode = s.mode.as_deref();
     let allowed = allowed_keys(kind, mode);
@@ -147,10 +156,10 @@ pub fn validate(case: &Case) -> Result<SolverKind, InputError> {
     }
     if kind == SolverKind::QuasiStatic {
         match mode.unwrap_or("stepped") {
-            "stepped" if s.load_steps.is_none() => {
+            "stepped" | "implicit" if s.load_steps.is_none() => {
                 return Err(InputError::new(
                     "solver.load_steps",
-                    "a stepped quasi-static run needs `load_steps`",
+                    "a stepped or implicit quasi-static run needs `load_steps`",
                     "e.g. load_steps = 100",
                 ))
             }
@@ -161,14 +170,23 @@ pub fn validate(case: &Case) -> Result<SolverKind, InputError> {
                     "e.g. iterations = 1500",
                 ))
             }
-            "stepped" | "per-iteration" => {}
+            "stepped" | "per-iteration" | "implicit" => {}
             m => {
                 return Err(InputError::new(
                     "solver.mode",
                     format!("unknown mode `{m}`"),
-                    "use \"stepped\" or \"per-iteration\"",
+                    "use \"stepped\", \"implicit\" or \"per-iteration\"",
                 ))
             }
+        }
+    }
+    if let Some(r) = s.break_rule.as_deref() {
+        if !matches!(r, "all" | "worst") {
+            return Err(InputError::new(
+                "solver.break_rule",
+                format!("unknown rule `{r}`"),
+                "use \"all\" (every bond past its critical stretch) or \"worst\" (the most overstressed one)",
+            ));
         }
     }
     positive("end_time", s.end_time, "the simulated time in s, e.g. 1e-4")?;

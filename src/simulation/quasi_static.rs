@@ -25,6 +25,8 @@ pub(super) fn run_quasi_static<const D: usize>(
     opts: &RunOptions,
 ) -> Result<Summary, RunError> {
     use crate::solver::adr::{Adr, AdrSettings};
+    use crate::solver::implicit::{BreakRule, ImplicitSteps};
+    use crate::solver::statics::Method;
     let t0 = Instant::now();
     let Checked {
         setup:
@@ -40,8 +42,11 @@ pub(super) fn run_quasi_static<const D: usize>(
     } = setup_checked::<D>(case)?;
     std::fs::create_dir_all(&opts.out).map_err(|e| RunError::Io(opts.out.clone(), e))?;
     let sv = &case.solver;
+    let implicit = sv.mode.as_deref() == Some("implicit");
     let mode = if per_iteration {
         "per-iteration"
+    } else if implicit {
+        "implicit"
     } else {
         "stepped"
     };
@@ -60,13 +65,43 @@ pub(super) fn run_quasi_static<const D: usize>(
         linear: false,
         stop_on_signal: false,
     };
-    let mut adr = Adr::new(&model, &loading, settings);
+    let mut eq = if implicit {
+        // Auto is Krylov here: a direct solve refactors after every break, while Krylov
+        // restarts from the last solution (hole plate: 40.6 s direct, 10.1 s Krylov).
+        let method = match sv.method.as_deref() {
+            Some("direct") => Method::Direct,
+            _ => Method::Krylov,
+        };
+        let rule = match sv.break_rule.as_deref() {
+            Some("worst") => BreakRule::Worst,
+            _ => BreakRule::All,
+        };
+        let steps = ImplicitSteps::new(
+            &model,
+            &loading,
+            method,
+            // 1e-8: on the hole plate the same bonds break as at 1e-12 and the peak moves
+            // by 1e-6 relative, in half the iterations (docs/performance.md).
+            sv.tolerance.unwrap_or(1e-8),
+            rule,
+            sv.max_relaxations.unwrap_or(1000),
+        )
+        .map_err(|e| RunError::Input(crate::InputError::new("solver", e.0, "")))?;
+        say(format!(
+            "implicit load steps: {:?} solves of {} unknowns",
+            steps.solver().method(),
+            steps.solver().unknowns()
+        ));
+        Equilibrium::Implicit(Box::new(steps))
+    } else {
+        Equilibrium::Adr(Box::new(Adr::new(&model, &loading, settings)))
+    };
     let mut s = State::<D>::at_rest(model.slots());
     let mut watch = CrackWatch::new(case, &model);
     let mut columns: Vec<String> = [
         "step",
         "load_factor",
-        "adr_iterations",
+        if implicit { "solves" } else { "adr_iterations" },
         "broken_bonds",
         "max_damage",
     ]
@@ -108,7 +143,7 @@ pub(super) fn run_quasi_static<const D: usize>(
     let hash = crate::io::checkpoint::hash(opts.case_text.as_bytes());
     let ck_path = opts.out.join("checkpoint.bin");
     let save = |model: &Model<D>,
-                adr: &Adr<D>,
+                eq: &Equilibrium<D>,
                 s: &State<D>,
                 done: u64,
                 totals: (u64, u64, bool),
@@ -121,7 +156,7 @@ pub(super) fn run_quasi_static<const D: usize>(
         e.u64(totals.1);
         e.u64(totals.2 as u64);
         put_state(&mut e, model, s, false);
-        adr.save(&mut e);
+        eq.save(&mut e);
         put_rows(&mut e, history);
         put_tracker(&mut e, watch);
         e.finish()
@@ -133,7 +168,7 @@ pub(super) fn run_quasi_static<const D: usize>(
         let restore =
             |d: &mut crate::io::checkpoint::Decoder,
              model: &mut Model<D>,
-             adr: &mut Adr<D>,
+             eq: &mut Equilibrium<D>,
              s: &mut State<D>|
              -> Result<(u64, u64, u64, bool), crate::io::checkpoint::CheckpointError> {
                 use crate::io::checkpoint::CheckpointError;
@@ -144,13 +179,13 @@ pub(super) fn run_quasi_static<const D: usize>(
                 }
                 let (done, iters, capped, conv) = (d.u64()?, d.u64()?, d.u64()?, d.u64()? == 1);
                 get_state(d, model, s, false)?;
-                adr.restore(d)?;
+                eq.restore(d)?;
                 Ok((done, iters, capped, conv))
             };
         let mut d = crate::io::checkpoint::Decoder::open(&bytes, hash)
             .map_err(|e| RunError::Checkpoint(e.0))?;
         let (dn, it, cp, cv) =
-            restore(&mut d, &mut model, &mut adr, &mut s).map_err(|e| RunError::Checkpoint(e.0))?;
+            restore(&mut d, &mut model, &mut eq, &mut s).map_err(|e| RunError::Checkpoint(e.0))?;
         get_rows(&mut d, &mut history).map_err(|e| RunError::Checkpoint(e.0))?;
         get_tracker(&mut d, &mut watch).map_err(|e| RunError::Checkpoint(e.0))?;
         (done, total_iterations, capped, all_converged) = (dn, it, cp, cv);
@@ -159,7 +194,7 @@ pub(super) fn run_quasi_static<const D: usize>(
         if !opts.case_text.is_empty() {
             write(&opts.out.join("case.toml"), opts.case_text.as_bytes())?;
         }
-        if per_iteration {
+        if let (true, Equilibrium::Adr(adr)) = (per_iteration, &mut eq) {
             adr.set_load(&loading, 0.0, &mut s);
             adr.begin(&mut model, &mut s);
         }
@@ -174,24 +209,42 @@ pub(super) fn run_quasi_static<const D: usize>(
         } else {
             k as f64 / steps as f64
         };
-        if per_iteration {
-            adr.set_load(&loading, factor, &mut s);
-            adr.iterate(&mut model, &mut s);
-            total_iterations += 1;
-        } else {
-            let mut rounds = 0;
-            loop {
-                let rep = adr.relax(&mut model, &loading, factor, &mut s, 0, |_, _, _| {});
-                total_iterations += rep.iterations;
-                all_converged &= rep.converged;
-                rounds += 1;
-                if rep.broken == 0 {
-                    break;
+        match &mut eq {
+            Equilibrium::Adr(adr) if per_iteration => {
+                adr.set_load(&loading, factor, &mut s);
+                adr.iterate(&mut model, &mut s);
+                total_iterations += 1;
+            }
+            Equilibrium::Adr(adr) => {
+                let mut rounds = 0;
+                loop {
+                    let rep = adr.relax(&mut model, &loading, factor, &mut s, 0, |_, _, _| {});
+                    total_iterations += rep.iterations;
+                    all_converged &= rep.converged;
+                    rounds += 1;
+                    if rep.broken == 0 {
+                        break;
+                    }
+                    if rounds >= cap {
+                        capped += 1;
+                        say(format!("load step {k}: bonds still breaking after {cap} re-equilibrations; going on (raise solver.max_relaxations)"));
+                        break;
+                    }
                 }
-                if rounds >= cap {
+            }
+            Equilibrium::Implicit(imp) => {
+                // Every new break load is a point of the load-displacement curve: the
+                // peak lies among them, found exactly rather than between steps.
+                let solves = total_iterations;
+                let rep = imp
+                    .advance(&mut model, factor, &mut s, |m, st, lam| {
+                        record(m, st, k, lam, solves, &mut history, &mut watch)
+                    })
+                    .map_err(|e| RunError::Input(crate::InputError::new("solver", e.0, "")))?;
+                total_iterations += rep.solves;
+                if rep.capped {
                     capped += 1;
-                    say(format!("load step {k}: bonds still breaking after {cap} re-equilibrations; going on (raise solver.max_relaxations)"));
-                    break;
+                    say(format!("load step {k}: bonds still past their critical stretch after {} re-solves at one load; going on (raise solver.max_relaxations)", sv.max_relaxations.unwrap_or(1000)));
                 }
             }
         }
@@ -219,7 +272,7 @@ pub(super) fn run_quasi_static<const D: usize>(
                 &ck_path,
                 &save(
                     &model,
-                    &adr,
+                    &eq,
                     &s,
                     done,
                     (total_iterations, capped, all_converged),
@@ -235,7 +288,8 @@ pub(super) fn run_quasi_static<const D: usize>(
         }
         progress.update(k, || {
             format!(
-                "{total_iterations} ADR iterations, broken bonds {}",
+                "{total_iterations} {}, broken bonds {}",
+                if implicit { "solves" } else { "ADR iterations" },
                 bonds0 - model.bonds.state.count_intact()
             )
         });
@@ -267,7 +321,8 @@ pub(super) fn run_quasi_static<const D: usize>(
         pictures: pictures(opts, case, &model, &s.u, &observers, &history)?,
         details: SolverDetails {
             mode: Some(mode.to_string()),
-            adr_iterations: Some(total_iterations),
+            adr_iterations: (!implicit).then_some(total_iterations),
+            solves: implicit.then_some(total_iterations),
             steps_at_relaxation_cap: Some(capped),
             ..Default::default()
         },
@@ -287,4 +342,40 @@ pub(super) fn run_quasi_static<const D: usize>(
         ));
     }
     Ok(summary)
+}
+
+/// How a quasi-static run reaches each load step's equilibrium.
+enum Equilibrium<const D: usize> {
+    /// Adaptive dynamic relaxation of the nonlinear bond forces.
+    Adr(Box<crate::solver::adr::Adr<D>>),
+    /// One linear solve per break event (solver::implicit).
+    Implicit(Box<crate::solver::implicit::ImplicitSteps<D>>),
+}
+
+impl<const D: usize> Equilibrium<D> {
+    fn save(&self, e: &mut crate::io::checkpoint::Encoder) {
+        match self {
+            Equilibrium::Adr(a) => a.save(e),
+            Equilibrium::Implicit(i) => {
+                e.f64(i.factor);
+                e.f64s(i.solver().warm_start());
+            }
+        }
+    }
+
+    fn restore(
+        &mut self,
+        d: &mut crate::io::checkpoint::Decoder,
+    ) -> Result<(), crate::io::checkpoint::CheckpointError> {
+        match self {
+            Equilibrium::Adr(a) => a.restore(d),
+            Equilibrium::Implicit(i) => {
+                i.factor = d.f64()?;
+                let x = d.f64s()?;
+                i.solver_mut()
+                    .set_warm_start(x)
+                    .map_err(|e| crate::io::checkpoint::CheckpointError(e.0))
+            }
+        }
+    }
 }

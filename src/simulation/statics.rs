@@ -1,6 +1,9 @@
 //! Linear statics (direct or Krylov) and adaptive dynamic relaxation: one solve.
 
-use super::outputs::{exact_field, reference_errors, write_summary, write_tables, Snapshots};
+use super::outputs::{
+    exact_field, history_columns, observer_values, reaction_peaks, reference_errors, write_summary,
+    write_tables, Snapshots,
+};
 use super::summary::{SolverDetails, Summary};
 use super::{setup_checked, Checked};
 use super::{RunError, RunOptions};
@@ -18,9 +21,13 @@ pub(super) fn run_static<const D: usize>(
     use crate::solver::statics::{remove_rigid_motion, solve, Method};
     let t0 = Instant::now();
     let Checked {
-        setup: Setup {
-            mut model, loading, ..
-        },
+        setup:
+            Setup {
+                mut model,
+                loading,
+                observers,
+                ..
+            },
         ..
     } = setup_checked::<D>(case)?;
     std::fs::create_dir_all(&opts.out).map_err(|e| RunError::Io(opts.out.clone(), e))?;
@@ -35,11 +42,16 @@ pub(super) fn run_static<const D: usize>(
     let mut state = State::<D>::at_rest(model.slots());
     let mut summary;
     let mut not_converged = None;
-    let mut history = Table::new(vec![
+    // One row per reported ADR iteration, the last at equilibrium; a static solve has
+    // only that one. Observer columns hold values at equilibrium (NaN before it).
+    let mut columns: Vec<String> = vec![
         "iteration".into(),
         "max_increment_m".into(),
         "relative_residual".into(),
-    ]);
+    ];
+    columns.extend(history_columns(&observers, D).into_iter().skip(7));
+    let n_obs = columns.len() - 3;
+    let mut history = Table::new(columns);
     if case.solver.kind == "static" {
         let method = match case.solver.method.as_deref().unwrap_or("auto") {
             "direct" => Method::Direct,
@@ -70,6 +82,10 @@ pub(super) fn run_static<const D: usize>(
             }
         })?;
         state.u = sol.u;
+        model.linear_force(&state.u, &mut state.f_int);
+        let mut row = vec![sol.iterations as f64, f64::NAN, sol.relative_residual];
+        row.extend(observer_values(&observers, &state));
+        history.rows.push(row);
         say(format!(
             "{:?} solve: {} unknowns, {} iterations, relative residual {:.2e}, {:.3} s",
             sol.method, sol.unknowns, sol.iterations, sol.relative_residual, sol.wall_s
@@ -101,17 +117,25 @@ pub(super) fn run_static<const D: usize>(
         let every = case.output.history_every.unwrap_or(100).max(1);
         let mut last = Instant::now();
         let rep = adr.relax(&mut model, &loading, 1.0, &mut state, every, |it, inc, res| {
-            history.rows.push(vec![it as f64, inc, res]);
+            let mut row = vec![it as f64, inc, res];
+            row.extend(std::iter::repeat_n(f64::NAN, n_obs));
+            history.rows.push(row);
             if !opts.quiet && last.elapsed().as_secs_f64() > 2.0 {
                 last = Instant::now();
                 eprintln!("ADR iteration {it}: max increment {inc:.3e} m, relative residual {res:.3e}");
             }
         });
-        history.rows.push(vec![
+        if adr.settings.linear {
+            // ADR's last forces lag one increment behind its last displacement.
+            model.linear_force(&state.u, &mut state.f_int);
+        }
+        let mut row = vec![
             rep.iterations as f64,
             rep.last_increment,
             rep.relative_residual,
-        ]);
+        ];
+        row.extend(observer_values(&observers, &state));
+        history.rows.push(row);
         if !rep.converged && crate::signal::requested() {
             return Err(RunError::Stopped(format!(
                 "during ADR iteration {}",
@@ -144,6 +168,7 @@ pub(super) fn run_static<const D: usize>(
         };
     }
     summary.reference = reference_errors(case, &model, &state.u)?;
+    summary.observers = Some(reaction_peaks(&observers, &history, D));
     let exact = exact_field::<D>(case, &model)?;
     summary.pictures =
         crate::io::pictures::fields(&opts.out, &case.name, &model, &state.u, exact.as_deref())

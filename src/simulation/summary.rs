@@ -205,6 +205,9 @@ pub struct SolverDetails {
     /// Quasi-static: ADR iterations over all load steps.
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub adr_iterations: Option<u64>,
+    /// Quasi-static, implicit: linear solves over all load steps.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub solves: Option<u64>,
     /// Quasi-static: load steps whose re-equilibrations hit `max_relaxations`.
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub steps_at_relaxation_cap: Option<u64>,

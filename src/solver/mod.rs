@@ -3,6 +3,7 @@
 
 pub mod adr;
 pub mod explicit;
+pub mod implicit;
 pub mod linalg;
 pub mod multigrid;
 pub mod state;

@@ -239,7 +239,9 @@ struct Csr {
     rhs_prescribed: Vec<f64>,
 }
 
-fn assemble<const D: usize>(model: &Model<D>, dofs: &Dofs) -> Csr {
+/// Assembles the free rows of K; `shift[k]`, where given, is added to the diagonal of
+/// free unknown `k` (inserted if the row has none: a PD point whose bonds all broke).
+fn assemble<const D: usize>(model: &Model<D>, dofs: &Dofs, shift: Option<&[f64]>) -> Csr {
     let slots = model.slots();
     // Per slot: its D rows as (cols, vals, rhs).
     type Rows = Vec<(Vec<usize>, Vec<f64>, f64)>;
@@ -264,6 +266,20 @@ fn assemble<const D: usize>(model: &Model<D>, dofs: &Dofs) -> Csr {
                             } else {
                                 cols.push(c as usize);
                                 vals.push(*kv);
+                            }
+                        }
+                    }
+                    if let Some(sh) = shift {
+                        let row = dofs.index[i * D + p] as usize;
+                        match cols.iter().position(|&c| c >= row) {
+                            Some(at) if cols[at] == row => vals[at] += sh[row],
+                            Some(at) => {
+                                cols.insert(at, row);
+                                vals.insert(at, sh[row]);
+                            }
+                            None => {
+                                cols.push(row);
+                                vals.push(sh[row]);
                             }
                         }
                     }
@@ -612,6 +628,10 @@ pub struct StaticSolver<const D: usize> {
     method: Method,
     tol: f64,
     krylov: Option<KrylovState>,
+    shift: Option<Vec<f64>>,
+    /// Stop a solve on SIGINT/SIGTERM (a single static solve); off where the caller
+    /// stops between solves instead, at a state it can checkpoint.
+    pub poll_signals: bool,
 }
 
 /// What Krylov solves keep between calls.
@@ -662,7 +682,46 @@ impl<const D: usize> StaticSolver<D> {
             method,
             tol,
             krylov,
+            shift: None,
+            poll_signals: true,
         })
+    }
+
+    /// Adds `eps` times the intact model's diagonal stiffness to every PD point's
+    /// unknowns, so that the system stays nonsingular as bonds break: a PD point whose
+    /// bonds all broke (or whose remaining bonds are collinear), or a fragment cut off
+    /// from every support, would otherwise make K singular. They carry no load, so the
+    /// shift holds them in place; elsewhere it changes the solution by about `eps`
+    /// relative. For quasi-static fracture; plain linear statics use none.
+    pub fn stabilise(&mut self, model: &Model<D>, eps: f64) {
+        let diag = diagonal(model);
+        let mut shift = vec![0.0; self.dofs.n];
+        for (g, &k) in self.dofs.index.iter().enumerate() {
+            if k != FIXED && model.kind[g / D] == NodeKind::Pd {
+                shift[k as usize] = eps * diag[g];
+            }
+        }
+        self.shift = Some(shift);
+    }
+
+    /// The last Krylov solution (the next solve's start), for checkpoints; empty for
+    /// the direct method.
+    pub fn warm_start(&self) -> &[f64] {
+        self.krylov.as_ref().map_or(&[], |k| &k.x)
+    }
+
+    /// Restores [`Self::warm_start`] from a checkpoint.
+    pub fn set_warm_start(&mut self, x: Vec<f64>) -> Result<(), StaticError> {
+        match &mut self.krylov {
+            Some(k) if x.len() == k.x.len() => {
+                k.x = x;
+                Ok(())
+            }
+            None if x.is_empty() => Ok(()),
+            _ => Err(StaticError(
+                "the checkpoint's solver state differs from the case's".into(),
+            )),
+        }
     }
 
     /// The method in use (never `Auto`).
@@ -679,10 +738,11 @@ impl<const D: usize> StaticSolver<D> {
     pub fn solve(&mut self, model: &Model<D>) -> Result<StaticSolution<D>, StaticError> {
         let t0 = Instant::now();
         let (dofs, fext, method, tol) = (&self.dofs, &self.fext, self.method, self.tol);
+        let shift = self.shift.as_deref();
         let (x, nonzeros, iterations) = match &mut self.krylov {
             None => {
-                let csr = assemble(model, dofs);
-                if crate::signal::requested() {
+                let csr = assemble(model, dofs, shift);
+                if self.poll_signals && crate::signal::requested() {
                     return Err(interrupted("assembly"));
                 }
                 let b: Vec<f64> = (0..model.slots() * D)
@@ -691,11 +751,23 @@ impl<const D: usize> StaticSolver<D> {
                     .map(|(k, r)| fext[k] + r)
                     .collect();
                 let (n, nnz) = (dofs.n, csr.val.len());
-                let x = interruptible("direct factorisation", move || lu_solve(&csr, n, &b))?;
+                let x = if self.poll_signals {
+                    interruptible("direct factorisation", move || lu_solve(&csr, n, &b))?
+                } else {
+                    lu_solve(&csr, n, &b)?
+                };
                 (x, nnz, 0)
             }
             Some(k) => {
-                let it = bicgstab(model, dofs, fext, tol, &k.mg, &k.free, &mut k.x)?;
+                let it = bicgstab(
+                    model,
+                    dofs,
+                    fext,
+                    tol,
+                    (&k.mg, &k.free, shift),
+                    self.poll_signals,
+                    &mut k.x,
+                )?;
                 (k.x.clone(), 0, it)
             }
         };
@@ -808,6 +880,8 @@ struct FreeOperator<'a, const D: usize> {
     free: Vec<usize>,
     full: [Vec<f64>; D],
     fint: [Vec<f64>; D],
+    /// Per free unknown: a diagonal stabilisation (StaticSolver::stabilise).
+    shift: Option<Vec<f64>>,
 }
 
 impl<'a, const D: usize> FreeOperator<'a, D> {
@@ -818,6 +892,7 @@ impl<'a, const D: usize> FreeOperator<'a, D> {
             free,
             full: std::array::from_fn(|_| vec![0.0; slots]),
             fint: std::array::from_fn(|_| vec![0.0; slots]),
+            shift: None,
         }
     }
 }
@@ -831,6 +906,11 @@ impl<const D: usize> Operator for FreeOperator<'_, D> {
         for (k, &g) in self.free.iter().enumerate() {
             out[k] = -self.fint[g % D][g / D];
         }
+        if let Some(sh) = &self.shift {
+            for k in 0..out.len() {
+                out[k] += sh[k] * x[k];
+            }
+        }
     }
 }
 
@@ -841,12 +921,13 @@ fn bicgstab<const D: usize>(
     dofs: &Dofs,
     fext: &[f64],
     tol: f64,
-    mg: &Multigrid,
-    free: &[usize],
+    (mg, free, shift): (&Multigrid, &[usize], Option<&[f64]>),
+    poll_signals: bool,
     x: &mut [f64],
 ) -> Result<usize, StaticError> {
     let n = dofs.n;
     let mut op = FreeOperator::new(model, free.to_vec());
+    op.shift = shift.map(|s| s.to_vec());
     let precond = |op: &mut FreeOperator<'_, D>, x: &[f64], y: &mut [f64]| {
         mg.apply(op, x, y);
     };
@@ -878,7 +959,7 @@ fn bicgstab<const D: usize>(
     let mut t = vec![0.0; n];
     let max_iter = 20 * n.max(100);
     for it in 1..=max_iter {
-        if crate::signal::requested() {
+        if poll_signals && crate::signal::requested() {
             return Err(interrupted("Krylov iterations"));
         }
         let rho_new = dot(&r0, &r);
