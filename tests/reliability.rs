@@ -362,3 +362,54 @@ fn interrupted_quasi_static_run_resumes_to_the_same_bits() {
     .unwrap();
     same_outputs(&whole, &parts);
 }
+
+#[test]
+fn interrupted_implicit_quasi_static_run_resumes_to_the_same_bits() {
+    // The implicit hole plate at Δ = 1 mm breaks its first bonds at step 20 of 25 and
+    // grows the cracks stably after: stopped after step 21, in the middle of the
+    // fracture, and resumed.
+    let path = "examples/hole_plate_implicit.toml";
+    let text = std::fs::read_to_string(path).unwrap();
+    let (case, text) =
+        apply_overrides_text(&text, path, &["lattice.spacing=1e-3".to_string()]).unwrap();
+    let whole = fresh("imp-whole");
+    let s = run(
+        &case,
+        &RunOptions {
+            out: whole.clone(),
+            quiet: true,
+            case_text: text.clone(),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert!(s.broken_bonds > 0, "the plate must crack within the run");
+    let parts = fresh("imp-parts");
+    let opts = RunOptions {
+        out: parts.clone(),
+        quiet: true,
+        case_text: text,
+        stop_after: Some(21),
+        checkpoint: Some(Checkpointing::Seconds(1e-3)),
+        ..Default::default()
+    };
+    assert!(matches!(
+        run(&case, &opts),
+        Err(RunError::Interrupted(_, 21))
+    ));
+    let broken_at_stop = std::fs::read_to_string(parts.join("history.csv")).unwrap();
+    assert!(
+        broken_at_stop.lines().last().unwrap().split(',').nth(3) != Some("0"),
+        "stopped after the first break"
+    );
+    run(
+        &case,
+        &RunOptions {
+            resume: true,
+            stop_after: None,
+            ..opts
+        },
+    )
+    .unwrap();
+    same_outputs(&whole, &parts);
+}

@@ -391,6 +391,21 @@ pub fn estimate<const D: usize>(
                 "{steps} steps x {bonds:.0} bonds at {BOND_EVALS_PER_S:.0e} bond evaluations/s"
             ),
         },
+        SolverKind::QuasiStatic if case.solver.mode.as_deref() == Some("implicit") => {
+            // One solve per break event, about 0.65 per lattice cell along the longest
+            // side (the hole plate: 64 solves at 100 cells), each costing about what one
+            // solve from rest does at 1e-9 (warm starts make up for the coarse levels
+            // not seeing the cracks): 10.1 s measured against 12.6 s estimated.
+            let solves = 1.0 + 0.65 * longest;
+            let (m, t) = krylov_cost(unknowns);
+            Estimate {
+                memory_bytes: base + vectors(6.0) + m,
+                run_s: solves * t,
+                basis: format!(
+                    "about {solves:.0} warm-started Krylov solves of {unknowns:.0} unknowns"
+                ),
+            }
+        }
         SolverKind::Adr | SolverKind::QuasiStatic => {
             // ADR needs about 18 iterations per lattice cell along the longest side to
             // converge from rest (5,288 at 300 cells), and about a third of that per

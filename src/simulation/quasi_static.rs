@@ -356,10 +356,7 @@ impl<const D: usize> Equilibrium<D> {
     fn save(&self, e: &mut crate::io::checkpoint::Encoder) {
         match self {
             Equilibrium::Adr(a) => a.save(e),
-            Equilibrium::Implicit(i) => {
-                e.f64(i.factor);
-                e.f64s(i.solver().warm_start());
-            }
+            Equilibrium::Implicit(i) => i.save(e),
         }
     }
 
@@ -369,13 +366,7 @@ impl<const D: usize> Equilibrium<D> {
     ) -> Result<(), crate::io::checkpoint::CheckpointError> {
         match self {
             Equilibrium::Adr(a) => a.restore(d),
-            Equilibrium::Implicit(i) => {
-                i.factor = d.f64()?;
-                let x = d.f64s()?;
-                i.solver_mut()
-                    .set_warm_start(x)
-                    .map_err(|e| crate::io::checkpoint::CheckpointError(e.0))
-            }
+            Equilibrium::Implicit(i) => i.restore(d),
         }
     }
 }

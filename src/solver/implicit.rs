@@ -82,9 +82,44 @@ impl<const D: usize> ImplicitSteps<D> {
         &self.solver
     }
 
-    /// Mutable access to the linear solver (checkpoints restore its warm start).
-    pub fn solver_mut(&mut self) -> &mut StaticSolver<D> {
-        &mut self.solver
+    /// Writes the stepper's state (load reached, the last unit-load solution, the
+    /// solver's warm start) to a checkpoint, so that a resumed run repeats no solve.
+    pub fn save(&self, e: &mut crate::io::checkpoint::Encoder) {
+        e.f64(self.factor);
+        e.f64s(self.solver.warm_start());
+        match &self.last {
+            None => e.u64(0),
+            Some((n, u1)) => {
+                e.u64(1);
+                e.u64(*n);
+                for v in u1 {
+                    e.f64s(v);
+                }
+            }
+        }
+    }
+
+    /// Reads what [`Self::save`] wrote.
+    pub fn restore(
+        &mut self,
+        d: &mut crate::io::checkpoint::Decoder,
+    ) -> Result<(), crate::io::checkpoint::CheckpointError> {
+        use crate::io::checkpoint::CheckpointError;
+        self.factor = d.f64()?;
+        self.solver
+            .set_warm_start(d.f64s()?)
+            .map_err(|e| CheckpointError(e.0))?;
+        self.last = if d.u64()? == 1 {
+            let n = d.u64()?;
+            let mut u1: [Vec<f64>; D] = std::array::from_fn(|_| Vec::new());
+            for v in u1.iter_mut() {
+                *v = d.f64s()?;
+            }
+            Some((n, u1))
+        } else {
+            None
+        };
+        Ok(())
     }
 
     /// Raises the load to `target`, breaking bonds on the way and re-solving at each
