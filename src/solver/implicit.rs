@@ -23,9 +23,13 @@ pub enum BreakRule {
     Worst,
 }
 
-/// Relative margin within which a bond counts as at its critical stretch (round-off of
-/// `s_c / s` against the load factor it was computed for).
-const AT_CRITICAL: f64 = 1e-12;
+/// Relative margin within which bonds count as reaching their critical stretch at the
+/// same load. It must exceed the linear solve's own error: mirror-image bonds of a
+/// point-symmetric problem reach s0 at loads that differ only by that error, and
+/// breaking one before the other lets the two cracks part ways (the DLSP at 2 mm: the
+/// paths 34 mm from point symmetry with 1e-12, exactly symmetric with 1e-5, at α = 0
+/// and 45). A load resolved to 1e-5 is far inside any fracture figure.
+const AT_CRITICAL: f64 = 1e-5;
 
 /// Stabilisation of PD unknowns against broken-off points (StaticSolver::stabilise).
 const STABILISE: f64 = 1e-9;

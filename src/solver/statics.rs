@@ -541,12 +541,19 @@ fn external<const D: usize>(model: &Model<D>, loading: &Loading<D>) -> Vec<f64> 
     f
 }
 
-/// The relative residual `‖b − K_ff x‖ / ‖b‖` over the free components, with
+/// The relative residual `‖b − (K_ff + S) x‖ / ‖b‖` over the free components (S the
+/// optional stabilisation shift, StaticSolver::stabilise), with
 /// `b = f_free − K_fp u_p` (the applied loads and the forces of the prescribed
 /// displacements): the quantity both solvers are asked to make small, so what is
 /// reported is what was asked for. Computed with the matrix-free linearised operator,
 /// independently of the solver.
-fn residual<const D: usize>(model: &Model<D>, dofs: &Dofs, fext: &[f64], u: &[Vec<f64>; D]) -> f64 {
+fn residual<const D: usize>(
+    model: &Model<D>,
+    dofs: &Dofs,
+    fext: &[f64],
+    u: &[Vec<f64>; D],
+    shift: Option<&[f64]>,
+) -> f64 {
     let slots = model.slots();
     let mut fint: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; slots]);
     model.linear_force(u, &mut fint);
@@ -557,8 +564,9 @@ fn residual<const D: usize>(model: &Model<D>, dofs: &Dofs, fext: &[f64], u: &[Ve
             continue;
         }
         for d in 0..D {
-            if dofs.index[i * D + d] != FIXED {
-                let r = fext[i * D + d] + fint[d][i];
+            let k = dofs.index[i * D + d];
+            if k != FIXED {
+                let r = fext[i * D + d] + fint[d][i] - shift.map_or(0.0, |sh| sh[k as usize] * u[d][i]);
                 let b = fext[i * D + d] + fp[d][i];
                 r2 += r * r;
                 b2 += b * b;
@@ -772,7 +780,8 @@ impl<const D: usize> StaticSolver<D> {
             }
         };
         let mut u = scatter(model, dofs, &x);
-        let rel = residual(model, dofs, fext, &u);
+        // Of the system solved: with the stabilisation shift where there is one.
+        let rel = residual(model, dofs, fext, &u, shift);
         // The iteration's own residual can drift from the true one; a direct solve of a
         // nearly singular matrix returns garbage with a small pivot. Either way: say so.
         let limit = match method {
