@@ -117,9 +117,8 @@ fn the_first_break_is_the_linear_models_exact_critical_load() {
 #[test]
 fn implicit_steps_agree_with_adr_steps_on_peak_and_crack_path() {
     // The shipped hole plate (Δ = 0.5 mm) against its ADR-stepped twin (125 steps,
-    // about 45 s here). At Δ = 1 mm they differ by 4 %: there the static path grows the
-    // crack stably past the first break, while ADR's relaxation overshoots and runs it
-    // at once (docs/validation.md).
+    // 25–45 s here). At Δ = 1 mm they differ by 11 %: there the static path grows the
+    // cracks stably past the first break, while ADR runs them at once (docs/validation.md).
     let dx = 5e-4;
     let imp = case(HOLE, &[]);
     let adr = case("examples/hole_plate_stepped.toml", &[]);

@@ -566,7 +566,8 @@ fn residual<const D: usize>(
         for d in 0..D {
             let k = dofs.index[i * D + d];
             if k != FIXED {
-                let r = fext[i * D + d] + fint[d][i] - shift.map_or(0.0, |sh| sh[k as usize] * u[d][i]);
+                let r =
+                    fext[i * D + d] + fint[d][i] - shift.map_or(0.0, |sh| sh[k as usize] * u[d][i]);
                 let b = fext[i * D + d] + fp[d][i];
                 r2 += r * r;
                 b2 += b * b;
