@@ -320,15 +320,13 @@ fn checkpointing_a_non_explicit_run_is_an_input_error() {
     );
 }
 
-#[test]
-fn interrupted_quasi_static_run_resumes_to_the_same_bits() {
-    let path = "examples/hole_plate.toml";
-    let text = std::fs::read_to_string(path).unwrap();
-    let (case, text) =
-        apply_overrides_text(&text, path, &["solver.iterations=950".to_string()]).unwrap();
-    let whole = fresh("qs-whole");
+/// Runs `case` whole, then stopped after `stop` load steps (or iterations) with a
+/// checkpoint and resumed, and asserts that the stop fell in the middle of the fracture
+/// and that both runs leave the same bits.
+fn quasi_static_resumes_to_the_same_bits(case: &Case, text: String, stop: u64, name: &str) {
+    let whole = fresh(&format!("{name}-whole"));
     let s = run(
-        &case,
+        case,
         &RunOptions {
             out: whole.clone(),
             quiet: true,
@@ -338,21 +336,33 @@ fn interrupted_quasi_static_run_resumes_to_the_same_bits() {
     )
     .unwrap();
     assert!(s.broken_bonds > 0, "the plate must crack within the run");
-    let parts = fresh("qs-parts");
+    let parts = fresh(&format!("{name}-parts"));
     let opts = RunOptions {
         out: parts.clone(),
         quiet: true,
         case_text: text,
-        stop_after: Some(820),
+        stop_after: Some(stop),
         checkpoint: Some(Checkpointing::Seconds(1e-3)),
         ..Default::default()
     };
     assert!(matches!(
-        run(&case, &opts),
-        Err(RunError::Interrupted(_, 820))
+        run(case, &opts),
+        Err(RunError::Interrupted(_, n)) if n == stop
     ));
+    let at_stop = std::fs::read_to_string(parts.join("history.csv")).unwrap();
+    let broken_col = at_stop
+        .lines()
+        .next()
+        .unwrap()
+        .split(',')
+        .position(|c| c == "broken_bonds")
+        .unwrap();
+    assert!(
+        at_stop.lines().last().unwrap().split(',').nth(broken_col) != Some("0"),
+        "stopped after the first break, in the middle of the fracture"
+    );
     run(
-        &case,
+        case,
         &RunOptions {
             resume: true,
             stop_after: None,
@@ -364,6 +374,15 @@ fn interrupted_quasi_static_run_resumes_to_the_same_bits() {
 }
 
 #[test]
+fn interrupted_quasi_static_run_resumes_to_the_same_bits() {
+    let path = "examples/hole_plate.toml";
+    let text = std::fs::read_to_string(path).unwrap();
+    let (case, text) =
+        apply_overrides_text(&text, path, &["solver.iterations=950".to_string()]).unwrap();
+    quasi_static_resumes_to_the_same_bits(&case, text, 820, "qs");
+}
+
+#[test]
 fn interrupted_implicit_quasi_static_run_resumes_to_the_same_bits() {
     // The implicit hole plate at Δ = 1 mm breaks its first bonds at step 20 of 25 and
     // grows the cracks stably after: stopped after step 21, in the middle of the
@@ -372,44 +391,5 @@ fn interrupted_implicit_quasi_static_run_resumes_to_the_same_bits() {
     let text = std::fs::read_to_string(path).unwrap();
     let (case, text) =
         apply_overrides_text(&text, path, &["lattice.spacing=1e-3".to_string()]).unwrap();
-    let whole = fresh("imp-whole");
-    let s = run(
-        &case,
-        &RunOptions {
-            out: whole.clone(),
-            quiet: true,
-            case_text: text.clone(),
-            ..Default::default()
-        },
-    )
-    .unwrap();
-    assert!(s.broken_bonds > 0, "the plate must crack within the run");
-    let parts = fresh("imp-parts");
-    let opts = RunOptions {
-        out: parts.clone(),
-        quiet: true,
-        case_text: text,
-        stop_after: Some(21),
-        checkpoint: Some(Checkpointing::Seconds(1e-3)),
-        ..Default::default()
-    };
-    assert!(matches!(
-        run(&case, &opts),
-        Err(RunError::Interrupted(_, 21))
-    ));
-    let broken_at_stop = std::fs::read_to_string(parts.join("history.csv")).unwrap();
-    assert!(
-        broken_at_stop.lines().last().unwrap().split(',').nth(3) != Some("0"),
-        "stopped after the first break"
-    );
-    run(
-        &case,
-        &RunOptions {
-            resume: true,
-            stop_after: None,
-            ..opts
-        },
-    )
-    .unwrap();
-    same_outputs(&whole, &parts);
+    quasi_static_resumes_to_the_same_bits(&case, text, 21, "imp");
 }
