@@ -261,6 +261,15 @@ pub struct SolverSection {
     /// their critical stretch: `"all"` (default) or `"worst"` (the most overstressed
     /// one, then a re-solve).
     pub break_rule: Option<String>,
+    /// `"quasi-static"`, implicit: relative residual of the whole-model Krylov solves
+    /// inside a cascade, the re-solves at one load of a running crack (default 1e-5;
+    /// never tighter than `tolerance`). Every load that is kept or recorded comes from
+    /// a solve to `tolerance` (docs/solvers.md).
+    pub cascade_tolerance: Option<f64>,
+    /// `"quasi-static"`, implicit: half-width, in horizons, of the patches of PD points
+    /// around the bonds just broken that a cascade relaxes locally before it solves the
+    /// whole model again (default 3.5; 0: whole-model re-solves only).
+    pub cascade_patch: Option<f64>,
     /// `"quasi-static"`, per-iteration: how many iterations.
     pub iterations: Option<u64>,
 }

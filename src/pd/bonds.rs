@@ -9,6 +9,10 @@
 use crate::geometry::PreCrack;
 use crate::lattice::{Grid, Stencil};
 
+/// A bond that can break: its slot, its offset, and the load factor at which it
+/// reaches its critical stretch ([`BondSystem::critical_factors`]).
+pub type CriticalBond = (usize, usize, f64);
+
 /// Bond bits of every slot.
 #[derive(Clone, Debug, PartialEq)]
 pub struct BondState {
@@ -279,25 +283,60 @@ impl<const D: usize> BondSystem<D> {
     /// the small-strain stretch `s = ξ·(u_j − u_i)/|ξ|²`, exact for a linear model.
     /// Only bonds in tension under `u1` are listed, each once per evaluating end.
     pub fn critical_factors(&self, u1: &[Vec<f64>; D]) -> Vec<(usize, usize, f64)> {
-        let mut out = Vec::new();
-        for i in self.pd_slots() {
-            for (k, o) in self.stencil.offsets.iter().enumerate() {
-                if !self.state.intact(i, k) {
-                    continue;
+        self.critical_factors_below(u1, f64::INFINITY, None).1
+    }
+
+    /// The smallest load factor of [`Self::critical_factors`] (infinite if no bond is in
+    /// tension) and the bonds whose factor is at most `cap`, in lattice order. A
+    /// quasi-static stepper needs only the bonds that can break before its target load,
+    /// a few hundred of the millions in tension. Rows are scanned in parallel and joined
+    /// in order, so the list does not depend on the thread count. With `spans` (slot
+    /// ranges, each inside one row) only the bonds of the PD points in them are seen.
+    pub fn critical_factors_below(
+        &self,
+        u1: &[Vec<f64>; D],
+        cap: f64,
+        spans: Option<&[(usize, usize)]>,
+    ) -> (f64, Vec<CriticalBond>) {
+        use rayon::prelude::*;
+        let rows: Vec<Vec<(usize, usize)>> = match spans {
+            None => self.runs.clone(),
+            Some(sp) => sp
+                .iter()
+                .map(|s| self.runs_in(std::slice::from_ref(s)).collect())
+                .collect(),
+        };
+        let per_row: Vec<(f64, Vec<CriticalBond>)> = rows
+            .par_iter()
+            .map(|runs| {
+                let mut min = f64::INFINITY;
+                let mut out = Vec::new();
+                for i in runs.iter().flat_map(|&(a, b)| a..b) {
+                    for (k, o) in self.stencil.offsets.iter().enumerate() {
+                        if !self.state.intact(i, k) {
+                            continue;
+                        }
+                        let j = (i as isize + o.delta) as usize;
+                        let sc = self.s_crit[i].max(self.s_crit[j]);
+                        if !sc.is_finite() {
+                            continue;
+                        }
+                        let proj: f64 = (0..D).map(|d| o.xi[d] * (u1[d][j] - u1[d][i])).sum();
+                        let s = proj * self.inv_len[k] * self.inv_len[k];
+                        if s > 0.0 {
+                            let l = sc / s;
+                            min = min.min(l);
+                            if l <= cap {
+                                out.push((i, k, l));
+                            }
+                        }
+                    }
                 }
-                let j = (i as isize + o.delta) as usize;
-                let sc = self.s_crit[i].max(self.s_crit[j]);
-                if !sc.is_finite() {
-                    continue;
-                }
-                let proj: f64 = (0..D).map(|d| o.xi[d] * (u1[d][j] - u1[d][i])).sum();
-                let s = proj * self.inv_len[k] * self.inv_len[k];
-                if s > 0.0 {
-                    out.push((i, k, sc / s));
-                }
-            }
-        }
-        out
+                (min, out)
+            })
+            .collect();
+        let min = per_row.iter().map(|r| r.0).fold(f64::INFINITY, f64::min);
+        (min, per_row.into_iter().flat_map(|r| r.1).collect())
     }
 
     /// Breaks bond `k` of slot `i`, at both ends when the other end is a PD point too

@@ -361,46 +361,184 @@ impl<const D: usize> BondSystem<D> {
 
     /// Adds the *linearised* bond forces `−K u` (N) about the reference configuration,
     /// for the intact bonds, breaking none: `F_i += Σ_k (coef_k/|ξ_k|) (n_k·(u_j−u_i)) n_k`.
-    /// This is the operator that the static solvers factor or iterate on.
+    /// This is the operator that the static solvers factor or iterate on, and the one a
+    /// Krylov solve applies ten times an iteration, so it is written for speed: each
+    /// task takes whole rows (at least [`MIN_SLAB`] slots, so that a small model is not
+    /// all scheduling), and the inner loop over the consecutive nodes of a run is free
+    /// of branches (a broken bond is multiplied by 0), so it vectorises. It is a gather
+    /// (each point sums its own bonds in offset order), so the result does not depend on
+    /// the thread count.
     pub fn add_linear_forces(&self, u: &[Vec<f64>; D], f: &mut [Vec<f64>; D]) {
         let row_len = self.row_len;
+        let rows_per_task = MIN_SLAB.div_ceil(row_len).max(1);
+        let task_len = rows_per_task * row_len;
         let mut fp: Vec<&mut [f64]> = f.iter_mut().map(|v| v.as_mut_slice()).collect();
-        let f_rows = row_slices(&mut fp, row_len);
-        let runs = &self.runs;
-        let st = &self.state;
-        f_rows
-            .into_par_iter()
-            .enumerate()
-            .filter(|(r, _)| !runs[*r].is_empty())
-            .for_each(|(r, mut fr)| {
-                let base = r * row_len;
-                for &(a, b) in &runs[r] {
-                    for (k, o) in self.stencil.offsets.iter().enumerate() {
-                        let scale = self
-                            .bond_scale
-                            .as_ref()
-                            .map(|s| &s[k * st.slots..(k + 1) * st.slots]);
-                        let stiff = self.coef[k] * self.inv_len[k];
-                        let n: [f64; D] = std::array::from_fn(|d| o.xi[d] * self.inv_len[k]);
-                        let (plane, bit) = (k / 64, k % 64);
-                        let words = &st.words[plane * st.slots + a..plane * st.slots + b];
-                        for (i, w) in (a..b).zip(words) {
-                            if (w >> bit) & 1 == 0 {
-                                continue;
-                            }
-                            let j = (i as isize + o.delta) as usize;
-                            let mut proj = 0.0;
-                            for d in 0..D {
-                                proj += n[d] * (u[d][j] - u[d][i]);
-                            }
-                            let g = scale.map_or(1.0, |s| s[i]);
-                            for d in 0..D {
-                                fr[d][i - base] += g * stiff * proj * n[d];
-                            }
-                        }
+        let tasks = row_slices(&mut fp, task_len);
+        tasks.into_par_iter().enumerate().for_each(|(t, mut ft)| {
+            let base = t * task_len;
+            let rows = t * rows_per_task..((t + 1) * rows_per_task).min(self.runs.len());
+            for r in rows {
+                for &(a, b) in &self.runs[r] {
+                    self.linear_run(a, b, base, u, &mut ft);
+                }
+            }
+        });
+    }
+
+    /// [`Self::add_linear_forces`] on the PD points of `spans` only (slot ranges, each
+    /// inside one row), added to `f`; the rest of `f` is left as it is. The operator of
+    /// a local relaxation around a crack tip (solver::patch).
+    pub fn add_linear_forces_in(
+        &self,
+        spans: &[(usize, usize)],
+        u: &[Vec<f64>; D],
+        f: &mut [Vec<f64>; D],
+    ) {
+        let mut fp: Vec<&mut [f64]> = f.iter_mut().map(|v| v.as_mut_slice()).collect();
+        for (a, b) in self.runs_in(spans) {
+            self.linear_run(a, b, 0, u, &mut fp);
+        }
+    }
+
+    /// The runs of PD points clipped to `spans` (slot ranges, each inside one row).
+    pub fn runs_in<'a>(
+        &'a self,
+        spans: &'a [(usize, usize)],
+    ) -> impl Iterator<Item = (usize, usize)> + 'a {
+        spans.iter().flat_map(move |&(a, b)| {
+            self.runs[a / self.row_len]
+                .iter()
+                .map(move |&(ra, rb)| (ra.max(a), rb.min(b)))
+                .filter(|(lo, hi)| lo < hi)
+        })
+    }
+
+    /// The diagonal of the linearised stiffness at PD point `i` (N/m per axis), from
+    /// its intact bonds.
+    pub fn linear_diagonal(&self, i: usize) -> [f64; D] {
+        let mut out = [0.0; D];
+        for (k, o) in self.stencil.offsets.iter().enumerate() {
+            if !self.state.intact(i, k) {
+                continue;
+            }
+            let s = self.coef_at(i, k) * self.inv_len[k] * self.inv_len[k] * self.inv_len[k];
+            for d in 0..D {
+                out[d] += s * o.xi[d] * o.xi[d];
+            }
+        }
+        out
+    }
+
+    /// The linearised forces of all offsets on the run `[a, b)` of PD points, added to
+    /// `f` (whose slices start at slot `base`).
+    fn linear_run(&self, a: usize, b: usize, base: usize, u: &[Vec<f64>; D], f: &mut [&mut [f64]]) {
+        #[cfg(target_arch = "x86_64")]
+        if !PORTABLE_ONLY.load(std::sync::atomic::Ordering::Relaxed) {
+            if std::arch::is_x86_feature_detected!("avx512f")
+                && std::arch::is_x86_feature_detected!("avx512vl")
+            {
+                // SAFETY: the CPU supports the features the function was compiled for.
+                unsafe { linear_run_avx512(self, a, b, base, u, f) };
+                return;
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: as above.
+                unsafe { linear_run_avx2(self, a, b, base, u, f) };
+                return;
+            }
+        }
+        linear_run_body(self, a, b, base, u, f);
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl,avx2")]
+unsafe fn linear_run_avx512<const D: usize>(
+    bs: &BondSystem<D>,
+    a: usize,
+    b: usize,
+    base: usize,
+    u: &[Vec<f64>; D],
+    f: &mut [&mut [f64]],
+) {
+    linear_run_body(bs, a, b, base, u, f)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn linear_run_avx2<const D: usize>(
+    bs: &BondSystem<D>,
+    a: usize,
+    b: usize,
+    base: usize,
+    u: &[Vec<f64>; D],
+    f: &mut [&mut [f64]],
+) {
+    linear_run_body(bs, a, b, base, u, f)
+}
+
+/// See [`BondSystem::linear_run`]. Multiplication order is the same with and without
+/// AVX2 (no contraction into FMA), so both give the same bits.
+#[inline(always)]
+fn linear_run_body<const D: usize>(
+    bs: &BondSystem<D>,
+    a: usize,
+    b: usize,
+    base: usize,
+    u: &[Vec<f64>; D],
+    f: &mut [&mut [f64]],
+) {
+    let st = &bs.state;
+    let len = b - a;
+    let out: [&mut [f64]; D] = {
+        let mut it = f.iter_mut();
+        std::array::from_fn(|_| {
+            let p = it.next().expect("one force plane per axis");
+            &mut p[a - base..b - base]
+        })
+    };
+    let ui: [&[f64]; D] = std::array::from_fn(|d| &u[d][a..b]);
+    for (k, o) in bs.stencil.offsets.iter().enumerate() {
+        let stiff = bs.coef[k] * bs.inv_len[k];
+        let n: [f64; D] = std::array::from_fn(|d| o.xi[d] * bs.inv_len[k]);
+        let (plane, bit) = (k / 64, (k % 64) as u32);
+        let words = &st.words[plane * st.slots + a..plane * st.slots + b];
+        let ja = (a as isize + o.delta) as usize;
+        let uj: [&[f64]; D] = std::array::from_fn(|d| &u[d][ja..ja + len]);
+        let scale = bs
+            .bond_scale
+            .as_ref()
+            .map(|s| &s[k * st.slots + a..k * st.slots + b]);
+        match scale {
+            Some(g) => {
+                for t in 0..len {
+                    let m = if (words[t] >> bit) & 1 != 0 {
+                        g[t]
+                    } else {
+                        0.0
+                    };
+                    let mut proj = 0.0;
+                    for d in 0..D {
+                        proj += n[d] * (uj[d][t] - ui[d][t]);
+                    }
+                    for d in 0..D {
+                        out[d][t] += m * stiff * proj * n[d];
                     }
                 }
-            });
+            }
+            None => {
+                for t in 0..len {
+                    let m = if (words[t] >> bit) & 1 != 0 { 1.0 } else { 0.0 };
+                    let mut proj = 0.0;
+                    for d in 0..D {
+                        proj += n[d] * (uj[d][t] - ui[d][t]);
+                    }
+                    for d in 0..D {
+                        out[d][t] += m * stiff * proj * n[d];
+                    }
+                }
+            }
+        }
     }
 }
 

@@ -198,7 +198,10 @@ pub struct RunResult {
 /// Runs a case and writes its outputs into `opts.out`; returns what they hold.
 pub fn run(case: &CaseSpec, opts: &RunOptions) -> Result<RunResult, RunError> {
     match opts.threads {
-        None => run_here(case, opts),
+        // On a worker of the pool, so that the solvers' many small parallel loops start
+        // without waking a thread and blocking this one each time (a Krylov solve of
+        // 20,000 unknowns ran a third of its time in the kernel's futex calls).
+        None => rayon::scope(|_| run_here(case, opts)),
         Some(0) => Err(crate::InputError::new(
             "threads",
             "0 worker threads cannot run anything",

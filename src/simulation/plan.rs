@@ -75,6 +75,8 @@ fn allowed_keys(kind: SolverKind, mode: Option<&str>) -> &'static [&'static str]
             "method",
             "tolerance",
             "break_rule",
+            "cascade_tolerance",
+            "cascade_patch",
         ],
         (SolverKind::QuasiStatic, _) => &[
             "mode",
@@ -93,7 +95,7 @@ fn allowed_keys(kind: SolverKind, mode: Option<&str>) -> &'static [&'static str]
 pub fn validate(case: &CaseSpec) -> Result<SolverKind, InputError> {
     let kind = SolverKind::of(case)?;
     let s = &case.solver;
-    let given: [(&str, bool); 16] = [
+    let given: [(&str, bool); 18] = [
         ("steps", s.steps.is_some()),
         ("end_time", s.end_time.is_some()),
         ("dt", s.dt.is_some()),
@@ -113,6 +115,8 @@ pub fn validate(case: &CaseSpec) -> Result<SolverKind, InputError> {
         ("max_relaxations", s.max_relaxations.is_some()),
         ("iterations", s.iterations.is_some()),
         ("break_rule", s.break_rule.is_some()),
+        ("cascade_tolerance", s.cascade_tolerance.is_some()),
+        ("cascade_patch", s.cascade_patch.is_some()),
     ];
     let mode = s.mode.as_deref();
     let allowed = allowed_keys(kind, mode);
@@ -197,6 +201,20 @@ pub fn validate(case: &CaseSpec) -> Result<SolverKind, InputError> {
         "the default, 1e-10, is the paper's",
     )?;
     positive("residual_tolerance", s.residual_tolerance, "e.g. 1e-8")?;
+    positive(
+        "cascade_tolerance",
+        s.cascade_tolerance,
+        "the default is 1e-5; give the same as `tolerance` to solve every re-solve fully",
+    )?;
+    if let Some(r) = s.cascade_patch {
+        if !(r >= 0.0 && r.is_finite()) {
+            return Err(InputError::new(
+                "solver.cascade_patch",
+                format!("must be a finite number of horizons ≥ 0, got {r}"),
+                "the default is 3.5; 0 turns the local relaxations off",
+            ));
+        }
+    }
     at_least_one("steps", s.steps)?;
     at_least_one("max_iterations", s.max_iterations)?;
     at_least_one("load_steps", s.load_steps)?;

@@ -19,6 +19,9 @@ use crate::solver::State;
 use std::collections::BTreeMap;
 use std::time::Instant;
 
+/// Default `solver.cascade_patch` (horizons).
+const DEFAULT_PATCH: f64 = 3.5;
+
 /// Quasi-static fracture by ADR on the nonlinear bond forces: load steps with
 /// re-equilibration until no bond breaks, or the paper's per-iteration loading.
 pub(super) fn run_quasi_static<const D: usize>(
@@ -77,17 +80,27 @@ pub(super) fn run_quasi_static<const D: usize>(
             Some("worst") => BreakRule::Worst,
             _ => BreakRule::All,
         };
-        let steps = ImplicitSteps::new(
+        let mut steps = ImplicitSteps::new(
             &model,
             &loading,
             method,
             // 1e-8: on the hole plate the same bonds break as at 1e-12 and the peak moves
             // by 1e-6 relative, in half the iterations (docs/performance.md).
-            sv.tolerance.unwrap_or(1e-8),
+            (
+                sv.tolerance.unwrap_or(1e-8),
+                // 1e-5: on the hole plate and the 200 mm centre-cracked plate the peak is
+                // the one of full re-solves to 1e-7 relative (docs/solvers.md), at 1e-4
+                // the second moved by 2 %.
+                sv.cascade_tolerance.unwrap_or(1e-5),
+            ),
             rule,
             sv.max_relaxations.unwrap_or(1000),
         )
         .map_err(|e| RunError::Input(crate::InputError::new("solver", e.0, "")))?;
+        // Cells, from horizons: 3.5 horizons is 11 cells at δ = 3Δ.
+        steps.patch_radius = (sv.cascade_patch.unwrap_or(DEFAULT_PATCH) * model.horizon
+            / model.grid.spacing)
+            .ceil() as usize;
         say(format!(
             "implicit load steps: {:?} solves of {} unknowns",
             steps.solver().method(),
@@ -324,6 +337,10 @@ pub(super) fn run_quasi_static<const D: usize>(
             mode: Some(mode.to_string()),
             adr_iterations: (!implicit).then_some(total_iterations),
             solves: implicit.then_some(total_iterations),
+            local_relaxations: match &eq {
+                Equilibrium::Implicit(imp) => Some(imp.relaxations),
+                _ => None,
+            },
             steps_at_relaxation_cap: Some(capped),
             ..Default::default()
         },

@@ -241,6 +241,10 @@ pub struct SolverDetails {
     /// Quasi-static, implicit: linear solves over all load steps.
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub solves: Option<u64>,
+    /// Quasi-static, implicit: local relaxations around running cracks (the cheap
+    /// re-solves of a cascade, solver::patch).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub local_relaxations: Option<u64>,
     /// Quasi-static: load steps whose re-equilibrations hit `max_relaxations`.
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub steps_at_relaxation_cap: Option<u64>,

@@ -34,6 +34,22 @@ const AT_CRITICAL: f64 = 1e-5;
 /// Stabilisation of PD unknowns against broken-off points (StaticSolver::stabilise).
 const STABILISE: f64 = 1e-9;
 
+/// Relative fall of a patch's residual at which its relaxation stops: the patch's own
+/// truncation (everything outside held) is a larger error, and on the hole plate 1e-3
+/// and 1e-5 broke the same bonds.
+const PATCH_TOL: f64 = 1e-5;
+
+/// The next round's solve in [`ImplicitSteps::advance`].
+#[derive(Clone, Debug, PartialEq)]
+enum Next {
+    /// The whole model, to the full tolerance.
+    Full,
+    /// The whole model, to the cascade tolerance.
+    Loose,
+    /// Patches around these slots (the ends of the bonds just broken).
+    Patches(Vec<usize>),
+}
+
 /// What one call of [`ImplicitSteps::advance`] did.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Advance {
@@ -43,6 +59,10 @@ pub struct Advance {
     pub broken: u64,
     /// Whether the re-solve cap stopped bonds still past their critical stretch.
     pub capped: bool,
+    /// Local relaxations (solver::patch) made, and their CG iterations.
+    pub patches: u64,
+    /// See `patches`.
+    pub patch_iterations: u64,
 }
 
 /// The implicit quasi-static stepper: a reusable static solver and the load reached.
@@ -52,6 +72,13 @@ pub struct ImplicitSteps<const D: usize> {
     pub factor: f64,
     rule: BreakRule,
     max_rounds: u64,
+    /// Relative residual of the solves inside a cascade (see [`Self::advance`]).
+    cascade_tol: f64,
+    /// Cells around the bonds just broken that a cascade's local relaxation covers
+    /// (0: none, whole-model solves only).
+    pub patch_radius: usize,
+    /// Local relaxations made so far, over all calls of [`Self::advance`].
+    pub relaxations: u64,
     /// The unit-load solution and the intact-bond count it was solved with: while no
     /// bond breaks, the next load step needs no new solve (u scales with the load).
     last: Option<(u64, [Vec<f64>; D])>,
@@ -59,12 +86,15 @@ pub struct ImplicitSteps<const D: usize> {
 
 impl<const D: usize> ImplicitSteps<D> {
     /// A stepper for `model` under `loading` (proportional: every prescribed value and
-    /// load scales with one factor).
+    /// load scales with one factor). `tol` is the Krylov relative residual of every
+    /// solve whose result is kept or sets a load; `cascade_tol` (≥ `tol`) that of the
+    /// re-solves in between, which only decide which further bonds break at a load
+    /// already reached (see [`Self::advance`]).
     pub fn new(
         model: &Model<D>,
         loading: &Loading<D>,
         method: Method,
-        tol: f64,
+        (tol, cascade_tol): (f64, f64),
         rule: BreakRule,
         max_rounds: u64,
     ) -> Result<Self, StaticError> {
@@ -72,11 +102,15 @@ impl<const D: usize> ImplicitSteps<D> {
         solver.stabilise(model, STABILISE);
         // Signals stop the run between load steps, where it checkpoints.
         solver.poll_signals = false;
+        solver.damage_aware = true;
         Ok(Self {
             solver,
             factor: 0.0,
             rule,
             max_rounds,
+            cascade_tol: cascade_tol.max(tol),
+            patch_radius: 0,
+            relaxations: 0,
             last: None,
         })
     }
@@ -90,6 +124,7 @@ impl<const D: usize> ImplicitSteps<D> {
     /// solver's warm start) to a checkpoint, so that a resumed run repeats no solve.
     pub fn save(&self, e: &mut crate::io::checkpoint::Encoder) {
         e.f64(self.factor);
+        e.u64(self.relaxations);
         e.f64s(self.solver.warm_start());
         match &self.last {
             None => e.u64(0),
@@ -110,6 +145,7 @@ impl<const D: usize> ImplicitSteps<D> {
     ) -> Result<(), crate::io::checkpoint::CheckpointError> {
         use crate::io::checkpoint::CheckpointError;
         self.factor = d.f64()?;
+        self.relaxations = d.u64()?;
         self.solver
             .set_warm_start(d.f64s()?)
             .map_err(|e| CheckpointError(e.0))?;
@@ -131,6 +167,16 @@ impl<const D: usize> ImplicitSteps<D> {
     /// re-solves at one load). `s.u` and `s.f_int` end in equilibrium at `target`.
     /// `at_break` sees the state just before bonds break at each new, higher break load
     /// (the points of the load–displacement curve between steps, the peak among them).
+    ///
+    /// A running crack breaks bonds at one load round after round (a cascade: about one
+    /// lattice cell a round), and most of the solves are those re-solves. They only
+    /// decide which bonds are past their critical stretch at a load already reached, so
+    /// they are solved to the looser `cascade_tol`: a bond whose stretch that error
+    /// could move across s0 is within the same relative margin of it, and the tie window
+    /// ([`AT_CRITICAL`]) already counts such bonds as breaking together. Whenever a
+    /// loose solution finds no bond past at the current load, it is refined to the full
+    /// tolerance before anything is decided from it: the next break load (so the peak),
+    /// the state returned and every history row come from full solves.
     pub fn advance(
         &mut self,
         model: &mut Model<D>,
@@ -142,17 +188,75 @@ impl<const D: usize> ImplicitSteps<D> {
         let is_pd = model.is_pd();
         let intact0 = model.bonds.state.count_intact();
         let mut rounds_here = 0u64;
+        let full_tol = self.solver.tolerance();
+        let reach = model
+            .bonds
+            .stencil
+            .offsets
+            .iter()
+            .flat_map(|o| o.cell.iter().map(|c| c.unsigned_abs() as usize))
+            .max()
+            .unwrap_or(0);
+        // What the next round solves: the whole model to the full tolerance, the whole
+        // model to the cascade's, or patches around the bonds the last round broke.
+        let mut next = Next::Full;
+        // The approximation a cascade carries from round to round.
+        let mut current: Option<[Vec<f64>; D]> = None;
         loop {
             let intact = model.bonds.state.count_intact();
-            let u1 = match self.last.take() {
-                Some((n, u1)) if n == intact => u1,
-                _ => {
+            let (u1, scan) = match (self.last.take(), &next) {
+                (Some((n, u1)), _) if n == intact => (u1, None),
+                (_, Next::Patches(ends)) => {
+                    let mut u1 = current.take().expect("a cascade carries its solution");
+                    let spans = super::patch::spans_around(
+                        &model.grid,
+                        ends.iter().copied(),
+                        self.patch_radius,
+                    );
+                    rep.patch_iterations +=
+                        self.solver.relax_patch(model, &mut u1, &spans, PATCH_TOL) as u64;
+                    rep.patches += 1;
+                    self.relaxations += 1;
+                    let scan = super::patch::spans_around(
+                        &model.grid,
+                        ends.iter().copied(),
+                        self.patch_radius + reach,
+                    );
+                    (u1, Some(scan))
+                }
+                (_, n) => {
+                    if let Some(u) = current.take() {
+                        self.solver.start_from(&u);
+                    }
                     rep.solves += 1;
-                    self.solver.solve(model)?.u
+                    let tol = if *n == Next::Loose {
+                        self.cascade_tol
+                    } else {
+                        full_tol
+                    };
+                    let sol = self.solver.solve_to(model, tol)?;
+                    (sol.u, None)
                 }
             };
-            let bonds = model.bonds.critical_factors(&u1);
-            let lam_min = bonds.iter().map(|b| b.2).fold(f64::INFINITY, f64::min);
+            // Every bond that can break in this call has λ ≤ max(target, λ reached)·(1 + AT_CRITICAL).
+            let cap = target.max(self.factor) * (1.0 + AT_CRITICAL);
+            let (lam_min, bonds) = model
+                .bonds
+                .critical_factors_below(&u1, cap, scan.as_deref());
+            let approximate =
+                scan.is_some() || (next == Next::Loose && self.cascade_tol > full_tol);
+            if approximate && lam_min >= self.factor {
+                // This approximation breaks nothing more at the load reached: go on
+                // with a better one (patches → whole model, loose → full tolerance),
+                // starting from it.
+                next = if scan.is_some() && self.cascade_tol > full_tol {
+                    Next::Loose
+                } else {
+                    Next::Full
+                };
+                current = Some(u1);
+                continue;
+            }
             if lam_min > target {
                 self.set(model, s, &u1, target);
                 rep.broken = intact0 - model.bonds.state.count_intact();
@@ -175,12 +279,27 @@ impl<const D: usize> ImplicitSteps<D> {
                 BreakRule::All => lam,
                 BreakRule::Worst => lam_min,
             } * (1.0 + AT_CRITICAL);
+            let mut ends = Vec::new();
             for &(i, k, l) in &bonds {
                 if l <= limit && model.bonds.state.intact(i, k) {
                     model.bonds.break_bond(i, k, &is_pd);
+                    ends.push(i);
+                    ends.push((i as isize + model.bonds.stencil.offsets[k].delta) as usize);
                 }
             }
-            rounds_here += 1;
+            if scan.is_none() {
+                rounds_here += 1;
+            }
+            // Patches need every bond past s0 broken each round (they look nowhere
+            // else), which the `worst` rule does not do.
+            next = if self.patch_radius > 0 && self.rule == BreakRule::All {
+                Next::Patches(ends)
+            } else if self.cascade_tol > full_tol {
+                Next::Loose
+            } else {
+                Next::Full
+            };
+            current = Some(u1);
         }
     }
 

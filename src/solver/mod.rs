@@ -6,6 +6,7 @@ pub mod explicit;
 pub mod implicit;
 pub mod linalg;
 pub mod multigrid;
+pub mod patch;
 pub mod state;
 pub mod statics;
 

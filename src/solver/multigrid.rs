@@ -35,6 +35,9 @@ struct Sparse {
     ptr: Vec<usize>,
     idx: Vec<u32>,
     val: Vec<f64>,
+    /// `val` rounded to single precision, which products use: a coarse level only
+    /// preconditions, and its products are bound by memory traffic (a third less).
+    val32: Vec<f32>,
 }
 
 impl Sparse {
@@ -56,12 +59,14 @@ impl Sparse {
             }
             ptr.push(idx.len());
         }
+        let val32 = val.iter().map(|&v| v as f32).collect();
         Self {
             rows: rows.len(),
             cols,
             ptr,
             idx,
             val,
+            val32,
         }
     }
 
@@ -70,7 +75,7 @@ impl Sparse {
         y.par_iter_mut().enumerate().for_each(|(r, yr)| {
             let mut s = 0.0;
             for k in self.ptr[r]..self.ptr[r + 1] {
-                s += self.val[k] * x[self.idx[k] as usize];
+                s += f64::from(self.val32[k]) * x[self.idx[k] as usize];
             }
             *yr = s;
         });
@@ -80,7 +85,7 @@ impl Sparse {
     fn add_apply(&self, x: &[f64], y: &mut [f64]) {
         y.par_iter_mut().enumerate().for_each(|(r, yr)| {
             for k in self.ptr[r]..self.ptr[r + 1] {
-                *yr += self.val[k] * x[self.idx[k] as usize];
+                *yr += f64::from(self.val32[k]) * x[self.idx[k] as usize];
             }
         });
     }
@@ -382,6 +387,21 @@ impl Multigrid {
             fine_omega,
             levels,
             bottom,
+        }
+    }
+
+    /// Replaces the fine level's Jacobi diagonal (N/m per free unknown; entries ≤ 0
+    /// keep the old one): as bonds break, the diagonal of a point on a crack face falls
+    /// to about half, and sweeps with the intact one under-relax just where the error
+    /// is. (Softening the coarse Q1 cells along a crack as well was tried and made it
+    /// worse: the hole plate took 84 iterations with neither, 71 with the new diagonal,
+    /// 95 with both. A soft coarse band, interpolated back, strains the intact fine
+    /// bonds beside the crack.)
+    pub fn set_fine_diagonal(&mut self, diag: &[f64]) {
+        for (inv, &d) in self.fine_inv_diag.iter_mut().zip(diag) {
+            if d > 0.0 {
+                *inv = 1.0 / d;
+            }
         }
     }
 

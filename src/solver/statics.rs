@@ -641,6 +641,9 @@ pub struct StaticSolver<const D: usize> {
     /// Stop a solve on SIGINT/SIGTERM (a single static solve); off where the caller
     /// stops between solves instead, at a state it can checkpoint.
     pub poll_signals: bool,
+    /// Give the multigrid's fine smoother the diagonal of the bonds still intact before
+    /// each Krylov solve (Multigrid::set_fine_diagonal): for quasi-static fracture.
+    pub damage_aware: bool,
 }
 
 /// What Krylov solves keep between calls.
@@ -648,6 +651,9 @@ struct KrylovState {
     free: Vec<usize>,
     mg: Multigrid,
     x: Vec<f64>,
+    /// The intact-bond count of the multigrid's fine diagonal
+    /// (Multigrid::set_fine_diagonal).
+    softened_at: Option<u64>,
 }
 
 impl<const D: usize> StaticSolver<D> {
@@ -681,6 +687,7 @@ impl<const D: usize> StaticSolver<D> {
                 x: vec![0.0; dofs.n],
                 free,
                 mg,
+                softened_at: None,
             }
         });
         Ok(Self {
@@ -693,6 +700,7 @@ impl<const D: usize> StaticSolver<D> {
             krylov,
             shift: None,
             poll_signals: true,
+            damage_aware: false,
         })
     }
 
@@ -733,6 +741,11 @@ impl<const D: usize> StaticSolver<D> {
         }
     }
 
+    /// The relative residual that [`Self::solve`] asks of the Krylov method.
+    pub fn tolerance(&self) -> f64 {
+        self.tol
+    }
+
     /// The method in use (never `Auto`).
     pub fn method(&self) -> Method {
         self.method
@@ -745,8 +758,130 @@ impl<const D: usize> StaticSolver<D> {
 
     /// Solves with the model's bonds as they are now.
     pub fn solve(&mut self, model: &Model<D>) -> Result<StaticSolution<D>, StaticError> {
+        self.solve_to(model, self.tol)
+    }
+
+    /// Starts the next Krylov solve from `u` (m, per axis and slot) rather than from
+    /// the last solution: after a local relaxation (solver::patch) it is the better
+    /// guess. Nothing to do for the direct method.
+    pub fn start_from(&mut self, u: &[Vec<f64>; D]) {
+        if let Some(k) = &mut self.krylov {
+            for (x, &g) in k.x.iter_mut().zip(&k.free) {
+                *x = u[g % D][g / D];
+            }
+        }
+    }
+
+    /// Relaxes `u` (the displacement, m, per axis and slot) on the free components of
+    /// the PD points in `spans` (slot ranges, each inside one row), everything else
+    /// held: conjugate gradients with a Jacobi preconditioner on that block of the
+    /// (stabilised) stiffness, which is symmetric and positive definite since it holds
+    /// PD points only, until the block's residual has fallen by `tol`. Returns the
+    /// iterations.
+    pub fn relax_patch(
+        &self,
+        model: &Model<D>,
+        u: &mut [Vec<f64>; D],
+        spans: &[(usize, usize)],
+        tol: f64,
+    ) -> usize {
+        let bonds = &model.bonds;
+        let slots = model.slots();
+        // The patch's unknowns: (slot, axis, free index).
+        let mut dof: Vec<(usize, usize, usize)> = Vec::new();
+        for (a, b) in bonds.runs_in(spans) {
+            for i in a..b {
+                for d in 0..D {
+                    let k = self.dofs.index[i * D + d];
+                    if k != FIXED {
+                        dof.push((i, d, k as usize));
+                    }
+                }
+            }
+        }
+        let n = dof.len();
+        if n == 0 {
+            return 0;
+        }
+        let shift = |k: usize| self.shift.as_ref().map_or(0.0, |s| s[k]);
+        let inv_diag: Vec<f64> = dof
+            .iter()
+            .map(|&(i, d, k)| {
+                let dg = bonds.linear_diagonal(i)[d] + shift(k);
+                if dg > 0.0 {
+                    1.0 / dg
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let mut full: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; slots]);
+        let mut f: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; slots]);
+        // The residual b − K u on the patch, with u as it is everywhere.
+        let mut r = vec![0.0; n];
+        bonds.add_linear_forces_in(spans, u, &mut f);
+        for (rk, &(i, d, k)) in r.iter_mut().zip(&dof) {
+            *rk = self.fext[i * D + d] + f[d][i] - shift(k) * u[d][i];
+        }
+        // y = K_pp x on the patch (x held in `full`, zero elsewhere).
+        let mut apply = |x: &[f64], y: &mut [f64]| {
+            for (&(i, d, _), &v) in dof.iter().zip(x) {
+                full[d][i] = v;
+            }
+            for &(i, d, _) in &dof {
+                f[d][i] = 0.0;
+            }
+            bonds.add_linear_forces_in(spans, &full, &mut f);
+            for ((yk, &(i, d, k)), &xk) in y.iter_mut().zip(&dof).zip(x) {
+                *yk = -f[d][i] + shift(k) * xk;
+            }
+        };
+        let r0 = dot(&r, &r).sqrt();
+        if r0 == 0.0 {
+            return 0;
+        }
+        let mut x = vec![0.0; n];
+        let mut z: Vec<f64> = r.iter().zip(&inv_diag).map(|(a, b)| a * b).collect();
+        let mut p = z.clone();
+        let mut q = vec![0.0; n];
+        let mut rz = dot(&r, &z);
+        let mut it = 0;
+        while it < 10 * n {
+            it += 1;
+            apply(&p, &mut q);
+            let alpha = rz / dot(&p, &q);
+            for k in 0..n {
+                x[k] += alpha * p[k];
+                r[k] -= alpha * q[k];
+            }
+            if dot(&r, &r).sqrt() <= tol * r0 {
+                break;
+            }
+            for k in 0..n {
+                z[k] = r[k] * inv_diag[k];
+            }
+            let rz_new = dot(&r, &z);
+            let beta = rz_new / rz;
+            rz = rz_new;
+            for k in 0..n {
+                p[k] = z[k] + beta * p[k];
+            }
+        }
+        for (&(i, d, _), &v) in dof.iter().zip(&x) {
+            u[d][i] += v;
+        }
+        it
+    }
+
+    /// [`Self::solve`] to the relative residual `tol` instead of the solver's own (the
+    /// direct method is exact whatever `tol` is).
+    pub fn solve_to(
+        &mut self,
+        model: &Model<D>,
+        tol: f64,
+    ) -> Result<StaticSolution<D>, StaticError> {
         let t0 = Instant::now();
-        let (dofs, fext, method, tol) = (&self.dofs, &self.fext, self.method, self.tol);
+        let (dofs, fext, method) = (&self.dofs, &self.fext, self.method);
         let shift = self.shift.as_deref();
         let (x, nonzeros, iterations) = match &mut self.krylov {
             None => {
@@ -768,6 +903,19 @@ impl<const D: usize> StaticSolver<D> {
                 (x, nnz, 0)
             }
             Some(k) => {
+                let intact = model.bonds.state.count_intact();
+                if self.damage_aware && k.softened_at != Some(intact) {
+                    let diag: Vec<f64> = k
+                        .free
+                        .iter()
+                        .map(|&g| match model.kind[g / D] {
+                            NodeKind::Pd => model.bonds.linear_diagonal(g / D)[g % D],
+                            _ => 0.0,
+                        })
+                        .collect();
+                    k.mg.set_fine_diagonal(&diag);
+                    k.softened_at = Some(intact);
+                }
                 let it = bicgstab(
                     model,
                     dofs,
@@ -892,6 +1040,8 @@ struct FreeOperator<'a, const D: usize> {
     fint: [Vec<f64>; D],
     /// Per free unknown: a diagonal stabilisation (StaticSolver::stabilise).
     shift: Option<Vec<f64>>,
+    /// See [`free_chunks`].
+    chunks: Vec<(usize, usize)>,
 }
 
 impl<'a, const D: usize> FreeOperator<'a, D> {
@@ -899,6 +1049,7 @@ impl<'a, const D: usize> FreeOperator<'a, D> {
         let slots = model.slots();
         Self {
             model,
+            chunks: free_chunks(&free, D),
             free,
             full: std::array::from_fn(|_| vec![0.0; slots]),
             fint: std::array::from_fn(|_| vec![0.0; slots]),
@@ -909,19 +1060,83 @@ impl<'a, const D: usize> FreeOperator<'a, D> {
 
 impl<const D: usize> Operator for FreeOperator<'_, D> {
     fn apply(&mut self, x: &[f64], out: &mut [f64]) {
-        for (k, &g) in self.free.iter().enumerate() {
-            self.full[g % D][g / D] = x[k];
+        // Scatter and gather in parallel, by chunks of whole slots: `free` is sorted, so
+        // chunks own disjoint slot ranges of the full arrays.
+        let free = &self.free;
+        let chunks = &self.chunks;
+        {
+            let full = &mut self.full;
+            let mut planes: Vec<&mut [f64]> = full.iter_mut().map(|v| v.as_mut_slice()).collect();
+            let parts = split_planes(&mut planes, chunks, free);
+            parts.into_par_iter().for_each(|(lo, hi, slot0, mut pl)| {
+                for k in lo..hi {
+                    let g = free[k];
+                    pl[g % D][g / D - slot0] = x[k];
+                }
+            });
         }
         self.model.linear_force(&self.full, &mut self.fint);
-        for (k, &g) in self.free.iter().enumerate() {
-            out[k] = -self.fint[g % D][g / D];
-        }
-        if let Some(sh) = &self.shift {
-            for k in 0..out.len() {
-                out[k] += sh[k] * x[k];
+        let fint = &self.fint;
+        out.par_chunks_mut(CHUNK).enumerate().for_each(|(c, o)| {
+            for (t, ok) in o.iter_mut().enumerate() {
+                let g = free[c * CHUNK + t];
+                *ok = -fint[g % D][g / D];
             }
+        });
+        if let Some(sh) = &self.shift {
+            out.par_iter_mut()
+                .zip(sh.par_iter().zip(x.par_iter()))
+                .for_each(|(o, (s, xk))| *o += s * xk);
         }
     }
+}
+
+/// Free unknowns per parallel chunk of [`FreeOperator`]'s scatter and gather.
+const CHUNK: usize = 16384;
+
+/// Splits the full planes into the slot ranges of the free-unknown chunks `chunks`
+/// (`[lo, hi)` ranges of `free`, cut at slot boundaries): `(lo, hi, first slot, its
+/// slices)`.
+fn split_planes<'a>(
+    planes: &mut [&'a mut [f64]],
+    chunks: &[(usize, usize)],
+    free: &[usize],
+) -> Vec<(usize, usize, usize, Vec<&'a mut [f64]>)> {
+    let d = planes.len();
+    let mut rest: Vec<&'a mut [f64]> = planes.iter_mut().map(std::mem::take).collect();
+    let mut start = 0usize;
+    let mut out = Vec::with_capacity(chunks.len());
+    for &(lo, hi) in chunks {
+        let end = if hi < free.len() {
+            free[hi] / d
+        } else {
+            start + rest[0].len()
+        };
+        let mut mine = Vec::with_capacity(d);
+        for r in rest.iter_mut() {
+            let (a, b) = std::mem::take(r).split_at_mut(end - start);
+            mine.push(a);
+            *r = b;
+        }
+        out.push((lo, hi, start, mine));
+        start = end;
+    }
+    out
+}
+
+/// Chunks of about [`CHUNK`] free unknowns, cut where a new slot begins.
+fn free_chunks(free: &[usize], d: usize) -> Vec<(usize, usize)> {
+    let mut out = Vec::new();
+    let mut lo = 0;
+    while lo < free.len() {
+        let mut hi = (lo + CHUNK).min(free.len());
+        while hi < free.len() && free[hi] / d == free[hi - 1] / d {
+            hi += 1;
+        }
+        out.push((lo, hi));
+        lo = hi;
+    }
+    out
 }
 
 /// Matrix-free BiCGSTAB on the free components, preconditioned by a multigrid V-cycle
