@@ -5,7 +5,8 @@
 use pdfem::case::build::setup;
 use pdfem::case::CaseSpec;
 use pdfem::simulation::{run, RunOptions, Summary};
-use pdfem::solver::statics::{solve, Method};
+use pdfem::solver::patch::spans_around;
+use pdfem::solver::statics::{remove_rigid_motion, solve, Method, StaticSolver};
 use std::path::PathBuf;
 use std::process::Command;
 
@@ -193,10 +194,130 @@ fn implicit_keys_are_checked() {
             "solver.residual_tolerance",
         ),
         (&["bc.0.kind=\"velocity\""][..], "bc[0].kind"),
+        (&["solver.cascade_patch=-1.0"][..], "solver.cascade_patch"),
+        (
+            &["solver.cascade_tolerance=0.0"][..],
+            "solver.cascade_tolerance",
+        ),
+        (
+            &["solver={type=\"quasi-static\", mode=\"stepped\", load_steps=5, cascade_patch=2.0}"]
+                [..],
+            "solver.cascade_patch",
+        ),
     ] {
         let (code, err) = check(sets);
         assert_eq!(code, Some(2), "{sets:?}: {err}");
         assert!(err.contains(key), "{sets:?}: no `{key}` in {err}");
     }
     assert_eq!(check(&[]).0, Some(0));
+}
+
+#[test]
+fn a_patch_over_the_whole_body_relaxes_to_the_static_solution() {
+    // relax_patch is conjugate gradients on the block of the stiffness that its patch
+    // holds, everything else held. With the whole of a pure-PD body in the patch that
+    // block is the static problem itself, so from u = 0 it must reach the direct
+    // solution (both then freed of rigid motion, which the pins leave undetermined).
+    let c = case(
+        "examples/plate_tension_pd.toml",
+        &[
+            "lattice.spacing=0.025",
+            "sets.left={type=\"box\", min=[-0.5, -0.5], max=[-0.475, 0.5]}",
+            "sets.right={type=\"box\", min=[0.475, -0.5], max=[0.5, 0.5]}",
+        ],
+    );
+    let su = setup::<2>(&c).unwrap();
+    let m = &su.model;
+    let mut solver = StaticSolver::new(m, &su.loading, Method::Direct, 1e-12).unwrap();
+    let exact = solver.solve(m).unwrap().u;
+    let g = &m.grid;
+    let centre = g.slot(std::array::from_fn(|d| g.dims[d] / 2));
+    let all = spans_around(g, std::iter::once(centre), g.dims[0].max(g.dims[1]));
+    let mut u = [vec![0.0; m.slots()], vec![0.0; m.slots()]];
+    let iterations = solver.relax_patch(m, &mut u, &all, 1e-13);
+    remove_rigid_motion(m, &mut u);
+    let scale = exact[0].iter().fold(0.0f64, |a, v| a.max(v.abs()));
+    let err = (0..2)
+        .flat_map(|d| exact[d].iter().zip(&u[d]).map(|(a, b)| (a - b).abs()))
+        .fold(0.0f64, f64::max);
+    assert!(iterations > 10, "{iterations} iterations");
+    assert!(
+        err <= 1e-9 * scale,
+        "max |u − u_direct| = {err:e} of {scale:e}"
+    );
+
+    // A patch around one point moves nothing outside it, and lowers the residual of
+    // what it holds: from the exact solution disturbed at that point, it takes the
+    // disturbance back out.
+    let small = spans_around(g, std::iter::once(centre), 4);
+    let mut v = exact.clone();
+    v[0][centre] += 0.1 * scale;
+    let before = v.clone();
+    solver.relax_patch(m, &mut v, &small, 1e-10);
+    let inside = |i: usize| small.iter().any(|&(a, b)| a <= i && i < b);
+    for i in 0..m.slots() {
+        if !inside(i) {
+            assert_eq!((v[0][i], v[1][i]), (before[0][i], before[1][i]));
+        }
+    }
+    assert!(
+        (v[0][centre] - exact[0][centre]).abs() < 1e-2 * scale,
+        "the disturbance stays: {:e} of {scale:e}",
+        v[0][centre] - exact[0][centre]
+    );
+}
+
+#[test]
+fn cascade_approximations_leave_the_peak_where_full_solves_put_it() {
+    // Coarse hole plate: past the first break its cracks grow stably over several break
+    // loads (docs/validation.md), so the peak comes after cascades. Local relaxations
+    // and loose re-solves only decide which bonds break at a load already reached; the
+    // loads themselves come from full solves. Against full re-solves only (no patches,
+    // the cascade at the full tolerance): the same peak to 1e-5 (measured: 5e-7), and
+    // the cracked points within 2Δ.
+    let coarse = [
+        "lattice.spacing=1e-3",
+        "sets.top={type=\"box\", min=[-0.025, 0.024], max=[0.025, 0.025]}",
+        "sets.bottom={type=\"box\", min=[-0.025, -0.025], max=[0.025, -0.024]}",
+    ];
+    let (out_d, sd) = run_case(&case(HOLE, &coarse), "cascade-default");
+    let mut full = coarse.to_vec();
+    full.extend(["solver.cascade_patch=0.0", "solver.cascade_tolerance=1e-8"]);
+    let (out_f, sf) = run_case(&case(HOLE, &full), "cascade-full");
+    let (pd, pf) = (
+        sd.observers.unwrap()["top"].peak_n,
+        sf.observers.unwrap()["top"].peak_n,
+    );
+    assert!((pd - pf).abs() <= 1e-5 * pf, "{pd} N against {pf} N");
+    assert!(sd.details.local_relaxations.unwrap() > 0);
+    assert_eq!(sf.details.local_relaxations, Some(0));
+    assert!(sd.details.solves.unwrap() < sf.details.solves.unwrap());
+    let (a, b) = (cracked(&out_d), cracked(&out_f));
+    let (d1, d2) = (farthest(&a, &b), farthest(&b, &a));
+    assert!(d1 <= 2e-3 + 1e-9 && d2 <= 2e-3 + 1e-9, "{d1:e} / {d2:e} m");
+}
+
+#[test]
+fn a_point_symmetric_problem_stays_point_symmetric_through_its_cascades() {
+    // The DLSP at 1 mm and α = 45° (pure PD, implicit; 10 s): mirror-image bonds reach
+    // s0 at loads that differ by the approximate solutions' error, and the tie margins
+    // must keep them together (with the full solves' margin in the loose rounds too, it
+    // ended one diagonal cell, 1.4 mm, from point symmetry).
+    let c = case(
+        "examples/dlsp.toml",
+        &[
+            "crack.0.angle_deg=45.0",
+            "bc=[{set=\"upper_corner\", axis=\"all\", kind=\"displacement\", value=3e-4}, {set=\"lower_corner\", axis=\"all\", kind=\"displacement\", value=-3e-4}]",
+            "solver={type=\"quasi-static\", mode=\"implicit\", load_steps=10}",
+        ],
+    );
+    let (_, s) = run_case(&c, "dlsp-symmetry");
+    let crack = s.crack.unwrap();
+    assert!(
+        crack.cracked_points > 20,
+        "{} cracked",
+        crack.cracked_points
+    );
+    let off = crack.symmetry_max_distance_m.expect("a symmetry figure");
+    assert!(off < 1e-9, "{off} m from point symmetry");
 }

@@ -31,6 +31,25 @@ pub enum BreakRule {
 /// and 45). A load resolved to 1e-5 is far inside any fracture figure.
 const AT_CRITICAL: f64 = 1e-5;
 
+/// The largest load factor that still breaks at `base`: `base (1 + AT_CRITICAL)`,
+/// carried on through every chain of factors each within the tie margin of the last, so
+/// that the cut falls in a gap of at least that margin. Mirror-image bonds whose
+/// factors differ by round-off then never fall on two sides of it, however close to
+/// the margin's edge they lie (a DLSP at 45° lost its point symmetry by 1.4 mm to one
+/// such split).
+fn tie_limit(base: f64, bonds: &[crate::pd::bonds::CriticalBond], margin: f64) -> f64 {
+    let mut limit = base * (1.0 + margin);
+    let mut above: Vec<f64> = bonds.iter().map(|b| b.2).filter(|&l| l > limit).collect();
+    above.sort_by(f64::total_cmp);
+    for l in above {
+        if l > limit * (1.0 + margin) {
+            break;
+        }
+        limit = l;
+    }
+    limit
+}
+
 /// Stabilisation of PD unknowns against broken-off points (StaticSolver::stabilise).
 const STABILISE: f64 = 1e-9;
 
@@ -275,10 +294,22 @@ impl<const D: usize> ImplicitSteps<D> {
                 rep.broken = intact0 - model.bonds.state.count_intact();
                 return Ok(rep);
             }
-            let limit = match self.rule {
-                BreakRule::All => lam,
-                BreakRule::Worst => lam_min,
-            } * (1.0 + AT_CRITICAL);
+            let limit = tie_limit(
+                match self.rule {
+                    BreakRule::All => lam,
+                    BreakRule::Worst => lam_min,
+                },
+                &bonds,
+                // A cascade's approximate solutions set stretches to about the cascade
+                // tolerance: ties are counted to ten times that, so that its error
+                // cannot split mirror-image bonds (the 45° DLSP: 1.4 mm from point
+                // symmetry with the full solves' margin, exactly symmetric with this).
+                if approximate {
+                    AT_CRITICAL.max(10.0 * self.cascade_tol)
+                } else {
+                    AT_CRITICAL
+                },
+            );
             let mut ends = Vec::new();
             for &(i, k, l) in &bonds {
                 if l <= limit && model.bonds.state.intact(i, k) {
