@@ -1,16 +1,16 @@
 #!/usr/bin/env bash
 # Cost of implicit quasi-static fracture against the lattice size (docs/performance.md):
-# the hole plate of examples/hole_plate_implicit.toml to failure at Δ = 1, 0.7, 0.5,
-# 0.35 and 0.25 mm (2,500 to 40,000 nodes; its 0.5 mm grips hold no node at 2 mm),
-# Krylov at every size and direct up to 0.5 mm (a factorisation per solve grows too
-# fast beyond), then ADR steps at 0.5 mm beside them.
+# the hole plate of examples/hole_plate_implicit.toml to failure at Δ = 1 mm down to
+# 0.1 mm (2,400 to 240,000 nodes: two decades; its 0.5 mm grips hold no node at 2 mm),
+# Krylov at every size and direct up to 0.2 mm (62,500 nodes; a factorisation per
+# whole-model solve grows too fast beyond), then ADR steps at 0.5 mm beside them.
 # usage: scripts/implicit_scaling.sh [OUT]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo build --release -q
 out=${1:-out/implicit_scaling}
-echo "| spacing (mm) | nodes | solver | solves | broken bonds | peak (N) | wall (s) |"
-echo "|---|---|---|---|---|---|---|"
+echo "| spacing (mm) | nodes | solver | solves | local relaxations | broken bonds | peak (N) | wall (s) |"
+echo "|---|---|---|---|---|---|---|---|"
 row() { # spacing, label, case, sets...
   local dx=$1 label=$2 case=$3
   shift 3
@@ -25,11 +25,12 @@ row() { # spacing, label, case, sets...
 import json, sys
 s = json.load(open(sys.argv[1]))
 solves = s.get("solves", s.get("adr_iterations", "–"))
-print(f"| {sys.argv[2]} | {s['nodes']} | {sys.argv[3]} | {solves} | {s['broken_bonds']} | {s['observers']['top']['peak_N']:.1f} | {s['wall_s']:.2f} |")
+local = s.get("local_relaxations", "–")
+print(f"| {sys.argv[2]} | {s['nodes']} | {sys.argv[3]} | {solves} | {local} | {s['broken_bonds']} | {s['observers']['top']['peak_N']:.1f} | {s['wall_s']:.2f} |")
 P
 }
-for dx in 1 0.7 0.5 0.35 0.25; do
+for dx in 1 0.5 0.3125 0.25 0.2 0.125 0.1; do
   row $dx krylov examples/hole_plate_implicit.toml
-  case $dx in 0.35 | 0.25) ;; *) row $dx direct examples/hole_plate_implicit.toml --set 'solver.method="direct"' ;; esac
+  case $dx in 0.125 | 0.1) ;; *) row $dx direct examples/hole_plate_implicit.toml --set 'solver.method="direct"' ;; esac
 done
 row 0.5 adr-stepped examples/hole_plate_stepped.toml

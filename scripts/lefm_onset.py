@@ -62,6 +62,10 @@ def run(out: Path, geom: str, x: float, kernel: str, layout: str, basis: str, dx
         f"bc.0.value={u}",
         f"bc.1.value={-u}",
         f'material.s0_calibration="{basis}"',
+        # The tables of docs/validation.md were measured with full re-solves in every
+        # cascade (the implicit mode's only procedure then); kept so that they reproduce.
+        "solver.cascade_patch=0.0",
+        "solver.cascade_tolerance=1e-8",
     ]
     if layout == "coupled":
         sets.append("fem.layer=3.0")

@@ -67,7 +67,9 @@ def main() -> None:
                 if a.implicit:
                     sets += [
                         'bc=[{set="top", axis="y", kind="displacement", value=2e-4}, {set="bottom", axis="y", kind="displacement", value=-2e-4}]',
-                        'solver={type="quasi-static", mode="implicit", load_steps=20}',
+                        # Full re-solves in every cascade, as when docs/validation.md's
+                        # table was measured.
+                        'solver={type="quasi-static", mode="implicit", load_steps=20, cascade_patch=0.0, cascade_tolerance=1e-8}',
                         "output.history_every=1",
                     ]
                     name += "_implicit"

@@ -264,7 +264,7 @@ pub struct SolverSection {
     /// `"quasi-static"`, implicit: relative residual of the whole-model Krylov solves
     /// inside a cascade, the re-solves at one load of a running crack (default 1e-5;
     /// never tighter than `tolerance`). Every load that is kept or recorded comes from
-    /// a solve to `tolerance` (docs/solvers.md).
+    /// a solve to `tolerance` (docs/model.md §4).
     pub cascade_tolerance: Option<f64>,
     /// `"quasi-static"`, implicit: half-width, in horizons, of the patches of PD points
     /// around the bonds just broken that a cascade relaxes locally before it solves the

@@ -88,9 +88,9 @@ pub(super) fn run_quasi_static<const D: usize>(
             // by 1e-6 relative, in half the iterations (docs/performance.md).
             (
                 sv.tolerance.unwrap_or(1e-8),
-                // 1e-5: on the hole plate and the 200 mm centre-cracked plate the peak is
-                // the one of full re-solves to 1e-7 relative (docs/solvers.md), at 1e-4
-                // the second moved by 2 %.
+                // 1e-5: with whole-model re-solves only, the 200 mm centre-cracked plate
+                // of docs/validation.md reaches the same peak at 1e-5 as at 1e-8
+                // (901.2 N) in 370 against 361 solves, at 40 % of the time.
                 sv.cascade_tolerance.unwrap_or(1e-5),
             ),
             rule,

@@ -58,6 +58,12 @@ const STABILISE: f64 = 1e-9;
 /// and 1e-5 broke the same bonds.
 const PATCH_TOL: f64 = 1e-5;
 
+/// How much wider a cascade's second patch is than its first, tried before a
+/// whole-model solve when the first finds nothing: the crack's recent path has opened
+/// further than one patch sees, and a wider patch still costs a small fraction of a
+/// solve (the 200 mm plate of docs/performance.md: 53 whole-model solves without it, 28 with it).
+const WIDEN: usize = 3;
+
 /// The next round's solve in [`ImplicitSteps::advance`].
 #[derive(Clone, Debug, PartialEq)]
 enum Next {
@@ -65,8 +71,9 @@ enum Next {
     Full,
     /// The whole model, to the cascade tolerance.
     Loose,
-    /// Patches around these slots (the ends of the bonds just broken).
-    Patches(Vec<usize>),
+    /// Patches around these slots (the ends of the bonds just broken), the patch
+    /// radius widened by [`WIDEN`] this many times.
+    Patches(Vec<usize>, u32),
 }
 
 /// What one call of [`ImplicitSteps::advance`] did.
@@ -225,13 +232,11 @@ impl<const D: usize> ImplicitSteps<D> {
             let intact = model.bonds.state.count_intact();
             let (u1, scan) = match (self.last.take(), &next) {
                 (Some((n, u1)), _) if n == intact => (u1, None),
-                (_, Next::Patches(ends)) => {
+                (_, Next::Patches(ends, widened)) => {
                     let mut u1 = current.take().expect("a cascade carries its solution");
-                    let spans = super::patch::spans_around(
-                        &model.grid,
-                        ends.iter().copied(),
-                        self.patch_radius,
-                    );
+                    let radius = self.patch_radius * WIDEN.pow(*widened);
+                    let spans =
+                        super::patch::spans_around(&model.grid, ends.iter().copied(), radius);
                     rep.patch_iterations +=
                         self.solver.relax_patch(model, &mut u1, &spans, PATCH_TOL) as u64;
                     rep.patches += 1;
@@ -239,7 +244,7 @@ impl<const D: usize> ImplicitSteps<D> {
                     let scan = super::patch::spans_around(
                         &model.grid,
                         ends.iter().copied(),
-                        self.patch_radius + reach,
+                        radius + reach,
                     );
                     (u1, Some(scan))
                 }
@@ -268,10 +273,10 @@ impl<const D: usize> ImplicitSteps<D> {
                 // This approximation breaks nothing more at the load reached: go on
                 // with a better one (patches → whole model, loose → full tolerance),
                 // starting from it.
-                next = if scan.is_some() && self.cascade_tol > full_tol {
-                    Next::Loose
-                } else {
-                    Next::Full
+                next = match (&next, scan.is_some()) {
+                    (Next::Patches(ends, 0), true) => Next::Patches(ends.clone(), 1),
+                    (_, true) if self.cascade_tol > full_tol => Next::Loose,
+                    _ => Next::Full,
                 };
                 current = Some(u1);
                 continue;
@@ -324,7 +329,7 @@ impl<const D: usize> ImplicitSteps<D> {
             // Patches need every bond past s0 broken each round (they look nowhere
             // else), which the `worst` rule does not do.
             next = if self.patch_radius > 0 && self.rule == BreakRule::All {
-                Next::Patches(ends)
+                Next::Patches(ends, 0)
             } else if self.cascade_tol > full_tol {
                 Next::Loose
             } else {
