@@ -54,9 +54,10 @@ fn tie_limit(base: f64, bonds: &[crate::pd::bonds::CriticalBond], margin: f64) -
 const STABILISE: f64 = 1e-9;
 
 /// Relative fall of a patch's residual at which its relaxation stops: the patch's own
-/// truncation (everything outside held) is a larger error, and on the hole plate 1e-3
-/// and 1e-5 broke the same bonds.
-const PATCH_TOL: f64 = 1e-5;
+/// truncation (everything outside held) is the larger error. On the hole plate 1e-3 and
+/// 1e-5 break the same 2,560 bonds in the same 5 whole-model solves, the 200 mm plate
+/// reaches the same peak; 1e-3 takes 40 % less time.
+const PATCH_TOL: f64 = 1e-3;
 
 /// How much wider a cascade's second patch is than its first, tried before a
 /// whole-model solve when the first finds nothing: the crack's recent path has opened

@@ -644,7 +644,11 @@ pub struct StaticSolver<const D: usize> {
     /// Give the multigrid's fine smoother the diagonal of the bonds still intact before
     /// each Krylov solve (Multigrid::set_fine_diagonal): for quasi-static fracture.
     pub damage_aware: bool,
+    /// [`Self::relax_patch`]'s whole-lattice scratch (displacements, forces).
+    patch_scratch: Option<PatchScratch<D>>,
 }
+
+type PatchScratch<const D: usize> = ([Vec<f64>; D], [Vec<f64>; D]);
 
 /// What Krylov solves keep between calls.
 struct KrylovState {
@@ -701,6 +705,7 @@ impl<const D: usize> StaticSolver<D> {
             shift: None,
             poll_signals: true,
             damage_aware: false,
+            patch_scratch: None,
         })
     }
 
@@ -779,7 +784,7 @@ impl<const D: usize> StaticSolver<D> {
     /// PD points only, until the block's residual has fallen by `tol`. Returns the
     /// iterations.
     pub fn relax_patch(
-        &self,
+        &mut self,
         model: &Model<D>,
         u: &mut [Vec<f64>; D],
         spans: &[(usize, usize)],
@@ -787,14 +792,20 @@ impl<const D: usize> StaticSolver<D> {
     ) -> usize {
         let bonds = &model.bonds;
         let slots = model.slots();
-        // The patch's unknowns: (slot, axis, free index).
-        let mut dof: Vec<(usize, usize, usize)> = Vec::new();
+        // The patch's unknowns: (slot, axis), their shift and inverse diagonal.
+        let mut dof: Vec<(usize, usize)> = Vec::new();
+        let mut sh: Vec<f64> = Vec::new();
+        let mut inv_diag: Vec<f64> = Vec::new();
         for (a, b) in bonds.runs_in(spans) {
             for i in a..b {
-                for d in 0..D {
+                let diag = bonds.linear_diagonal(i);
+                for (d, &dg) in diag.iter().enumerate() {
                     let k = self.dofs.index[i * D + d];
                     if k != FIXED {
-                        dof.push((i, d, k as usize));
+                        let s = self.shift.as_ref().map_or(0.0, |s| s[k as usize]);
+                        dof.push((i, d));
+                        sh.push(s);
+                        inv_diag.push(if dg + s > 0.0 { 1.0 / (dg + s) } else { 0.0 });
                     }
                 }
             }
@@ -803,72 +814,71 @@ impl<const D: usize> StaticSolver<D> {
         if n == 0 {
             return 0;
         }
-        let shift = |k: usize| self.shift.as_ref().map_or(0.0, |s| s[k]);
-        let inv_diag: Vec<f64> = dof
-            .iter()
-            .map(|&(i, d, k)| {
-                let dg = bonds.linear_diagonal(i)[d] + shift(k);
-                if dg > 0.0 {
-                    1.0 / dg
-                } else {
-                    0.0
-                }
-            })
-            .collect();
-        let mut full: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; slots]);
-        let mut f: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; slots]);
+        // Whole-lattice scratch, kept between calls (a patch is small, the lattice is
+        // not) and left all zero again on return.
+        let (full, f) = self.patch_scratch.get_or_insert_with(|| {
+            (
+                std::array::from_fn(|_| vec![0.0; slots]),
+                std::array::from_fn(|_| vec![0.0; slots]),
+            )
+        });
+        // Sequential sums: a patch is too small to share, and their order is fixed.
+        let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
         // The residual b − K u on the patch, with u as it is everywhere.
         let mut r = vec![0.0; n];
-        bonds.add_linear_forces_in(spans, u, &mut f);
-        for (rk, &(i, d, k)) in r.iter_mut().zip(&dof) {
-            *rk = self.fext[i * D + d] + f[d][i] - shift(k) * u[d][i];
+        bonds.add_linear_forces_in(spans, u, f);
+        for (k, (rk, &(i, d))) in r.iter_mut().zip(&dof).enumerate() {
+            *rk = self.fext[i * D + d] + f[d][i] - sh[k] * u[d][i];
         }
         // y = K_pp x on the patch (x held in `full`, zero elsewhere).
-        let mut apply = |x: &[f64], y: &mut [f64]| {
-            for (&(i, d, _), &v) in dof.iter().zip(x) {
+        let apply = |x: &[f64], y: &mut [f64], full: &mut [Vec<f64>; D], f: &mut [Vec<f64>; D]| {
+            for (&(i, d), &v) in dof.iter().zip(x) {
                 full[d][i] = v;
-            }
-            for &(i, d, _) in &dof {
                 f[d][i] = 0.0;
             }
-            bonds.add_linear_forces_in(spans, &full, &mut f);
-            for ((yk, &(i, d, k)), &xk) in y.iter_mut().zip(&dof).zip(x) {
-                *yk = -f[d][i] + shift(k) * xk;
+            bonds.add_linear_forces_in(spans, full, f);
+            for (k, (yk, &(i, d))) in y.iter_mut().zip(&dof).enumerate() {
+                *yk = -f[d][i] + sh[k] * x[k];
             }
         };
         let r0 = dot(&r, &r).sqrt();
-        if r0 == 0.0 {
-            return 0;
-        }
         let mut x = vec![0.0; n];
-        let mut z: Vec<f64> = r.iter().zip(&inv_diag).map(|(a, b)| a * b).collect();
-        let mut p = z.clone();
-        let mut q = vec![0.0; n];
-        let mut rz = dot(&r, &z);
         let mut it = 0;
-        while it < 10 * n {
-            it += 1;
-            apply(&p, &mut q);
-            let alpha = rz / dot(&p, &q);
-            for k in 0..n {
-                x[k] += alpha * p[k];
-                r[k] -= alpha * q[k];
-            }
-            if dot(&r, &r).sqrt() <= tol * r0 {
-                break;
-            }
-            for k in 0..n {
-                z[k] = r[k] * inv_diag[k];
-            }
-            let rz_new = dot(&r, &z);
-            let beta = rz_new / rz;
-            rz = rz_new;
-            for k in 0..n {
-                p[k] = z[k] + beta * p[k];
+        if r0 > 0.0 {
+            let mut z: Vec<f64> = r.iter().zip(&inv_diag).map(|(a, b)| a * b).collect();
+            let mut p = z.clone();
+            let mut q = vec![0.0; n];
+            let mut rz = dot(&r, &z);
+            while it < 10 * n {
+                it += 1;
+                apply(&p, &mut q, full, f);
+                let alpha = rz / dot(&p, &q);
+                for k in 0..n {
+                    x[k] += alpha * p[k];
+                    r[k] -= alpha * q[k];
+                }
+                if dot(&r, &r).sqrt() <= tol * r0 {
+                    break;
+                }
+                for k in 0..n {
+                    z[k] = r[k] * inv_diag[k];
+                }
+                let rz_new = dot(&r, &z);
+                let beta = rz_new / rz;
+                rz = rz_new;
+                for k in 0..n {
+                    p[k] = z[k] + beta * p[k];
+                }
             }
         }
-        for (&(i, d, _), &v) in dof.iter().zip(&x) {
+        for (&(i, d), &v) in dof.iter().zip(&x) {
             u[d][i] += v;
+            full[d][i] = 0.0;
+        }
+        for (a, b) in bonds.runs_in(spans) {
+            for fd in f.iter_mut() {
+                fd[a..b].iter_mut().for_each(|v| *v = 0.0);
+            }
         }
         it
     }
