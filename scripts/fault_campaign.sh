@@ -117,7 +117,11 @@ for sig in INT TERM; do
     for ex in examples/quickstart.toml examples/hole_plate_stepped.toml; do
         d="$work/sig-$sig-$(basename "$ex" .toml)"
         rm -rf "$d"
-        timeout -s KILL "$limit" "$bin" run "$ex" --out "$d" --quiet </dev/null >/dev/null 2>&1 &
+        # The quickstart ends in about 1 s now, as early as the signal: five times as
+        # long, so that the signal always lands mid-run.
+        extra=()
+        [ "$ex" = examples/quickstart.toml ] && extra=(--set solver.end_time=3e-3)
+        timeout -s KILL "$limit" "$bin" run "$ex" --out "$d" --quiet "${extra[@]}" </dev/null >/dev/null 2>&1 &
         pid=$!
         sleep 1
         kill -s "$sig" $pid 2>/dev/null
