@@ -451,31 +451,25 @@ impl<const D: usize> BondSystem<D> {
     }
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx512vl,avx2")]
-unsafe fn linear_run_avx512<const D: usize>(
-    bs: &BondSystem<D>,
-    a: usize,
-    b: usize,
-    base: usize,
-    u: &[Vec<f64>; D],
-    f: &mut [&mut [f64]],
-) {
-    linear_run_body(bs, a, b, base, u, f)
+/// The same loop compiled for a wider instruction set, picked at run time.
+macro_rules! linear_run_with {
+    ($name:ident, $features:literal) => {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = $features)]
+        unsafe fn $name<const D: usize>(
+            bs: &BondSystem<D>,
+            a: usize,
+            b: usize,
+            base: usize,
+            u: &[Vec<f64>; D],
+            f: &mut [&mut [f64]],
+        ) {
+            linear_run_body(bs, a, b, base, u, f)
+        }
+    };
 }
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn linear_run_avx2<const D: usize>(
-    bs: &BondSystem<D>,
-    a: usize,
-    b: usize,
-    base: usize,
-    u: &[Vec<f64>; D],
-    f: &mut [&mut [f64]],
-) {
-    linear_run_body(bs, a, b, base, u, f)
-}
+linear_run_with!(linear_run_avx512, "avx512f,avx512vl,avx2");
+linear_run_with!(linear_run_avx2, "avx2");
 
 /// See [`BondSystem::linear_run`]. Multiplication order is the same with and without
 /// AVX2 (no contraction into FMA), so both give the same bits.
@@ -490,7 +484,7 @@ fn linear_run_body<const D: usize>(
 ) {
     let st = &bs.state;
     let len = b - a;
-    let out: [&mut [f64]; D] = {
+    let mut out: [&mut [f64]; D] = {
         let mut it = f.iter_mut();
         std::array::from_fn(|_| {
             let p = it.next().expect("one force plane per axis");
@@ -510,34 +504,41 @@ fn linear_run_body<const D: usize>(
             .as_ref()
             .map(|s| &s[k * st.slots + a..k * st.slots + b]);
         match scale {
-            Some(g) => {
-                for t in 0..len {
-                    let m = if (words[t] >> bit) & 1 != 0 {
-                        g[t]
-                    } else {
-                        0.0
-                    };
-                    let mut proj = 0.0;
-                    for d in 0..D {
-                        proj += n[d] * (uj[d][t] - ui[d][t]);
-                    }
-                    for d in 0..D {
-                        out[d][t] += m * stiff * proj * n[d];
-                    }
-                }
-            }
-            None => {
-                for t in 0..len {
-                    let m = if (words[t] >> bit) & 1 != 0 { 1.0 } else { 0.0 };
-                    let mut proj = 0.0;
-                    for d in 0..D {
-                        proj += n[d] * (uj[d][t] - ui[d][t]);
-                    }
-                    for d in 0..D {
-                        out[d][t] += m * stiff * proj * n[d];
-                    }
-                }
-            }
+            Some(g) => offset_run(n, stiff, bit, words, &ui, &uj, &mut out, |t| g[t]),
+            None => offset_run(n, stiff, bit, words, &ui, &uj, &mut out, |_| 1.0),
+        }
+    }
+}
+
+/// One offset over a run: `out[d][t] += g(t) stiff (n·(u_j − u_i)) n_d` for the intact
+/// bonds (bit set in `words[t]`), in that order of multiplication. `g` is the bond's
+/// calibration factor (1 without one: `1.0 · stiff` is exact, so both forms give the
+/// bits of the loop they replace). Generic in `g`, so each form compiles to its own
+/// branch-free loop.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn offset_run<const D: usize>(
+    n: [f64; D],
+    stiff: f64,
+    bit: u32,
+    words: &[u64],
+    ui: &[&[f64]; D],
+    uj: &[&[f64]; D],
+    out: &mut [&mut [f64]; D],
+    g: impl Fn(usize) -> f64,
+) {
+    for t in 0..words.len() {
+        let m = if (words[t] >> bit) & 1 != 0 {
+            g(t)
+        } else {
+            0.0
+        };
+        let mut proj = 0.0;
+        for d in 0..D {
+            proj += n[d] * (uj[d][t] - ui[d][t]);
+        }
+        for d in 0..D {
+            out[d][t] += m * stiff * proj * n[d];
         }
     }
 }
