@@ -31,12 +31,12 @@ pub enum BreakRule {
 /// and 45). A load resolved to 1e-5 is far inside any fracture figure.
 const AT_CRITICAL: f64 = 1e-5;
 
-/// The largest load factor that still breaks at `base`: `base (1 + AT_CRITICAL)`,
-/// carried on through every chain of factors each within the tie margin of the last, so
-/// that the cut falls in a gap of at least that margin. Mirror-image bonds whose
-/// factors differ by round-off then never fall on two sides of it, however close to
-/// the margin's edge they lie (a DLSP at 45° lost its point symmetry by 1.4 mm to one
-/// such split).
+/// The largest load factor that still breaks at `base`: `base (1 + margin)`, carried
+/// on through every chain of factors each within the margin of the last, so that the
+/// cut falls in a gap of at least that margin. Mirror-image bonds whose factors differ
+/// by less than the margin then never fall on two sides of it, however close to its
+/// edge they lie. (The margin itself must exceed the solution's error: see where it is
+/// chosen in [`ImplicitSteps::advance`].)
 fn tie_limit(base: f64, bonds: &[crate::pd::bonds::CriticalBond], margin: f64) -> f64 {
     let mut limit = base * (1.0 + margin);
     let mut above: Vec<f64> = bonds.iter().map(|b| b.2).filter(|&l| l > limit).collect();
@@ -198,11 +198,12 @@ impl<const D: usize> ImplicitSteps<D> {
     /// A running crack breaks bonds at one load round after round (a cascade: about one
     /// lattice cell a round), and most of the solves are those re-solves. They only
     /// decide which bonds are past their critical stretch at a load already reached, so
-    /// they are solved to the looser `cascade_tol`: a bond whose stretch that error
-    /// could move across s0 is within the same relative margin of it, and the tie window
-    /// ([`AT_CRITICAL`]) already counts such bonds as breaking together. Whenever a
-    /// loose solution finds no bond past at the current load, it is refined to the full
-    /// tolerance before anything is decided from it: the next break load (so the peak),
+    /// they are approximate, in grades (docs/model.md §4): a patch around the bonds just
+    /// broken ([`Self::patch_radius`], solver::patch), then one [`WIDEN`] times as wide,
+    /// then the whole model to `cascade_tol`, each tried only when the one before finds
+    /// nothing more; bonds within ten times `cascade_tol` of the same load break
+    /// together in those rounds. Whenever they all find no bond past at the current
+    /// load, a solve to the full tolerance decides: the next break load (so the peak),
     /// the state returned and every history row come from full solves.
     pub fn advance(
         &mut self,
