@@ -363,7 +363,7 @@ impl<const D: usize> BondSystem<D> {
     /// for the intact bonds, breaking none: `F_i += Σ_k (coef_k/|ξ_k|) (n_k·(u_j−u_i)) n_k`.
     /// This is the operator that the static solvers factor or iterate on, and the one a
     /// Krylov solve applies ten times an iteration, so it is written for speed: each
-    /// task takes whole rows (at least [`MIN_SLAB`] slots, so that a small model is not
+    /// task takes whole rows (at least `MIN_SLAB` slots, so that a small model is not
     /// all scheduling), and the inner loop over the consecutive nodes of a run is free
     /// of branches (a broken bond is multiplied by 0), so it vectorises. It is a gather
     /// (each point sums its own bonds in offset order), so the result does not depend on

@@ -199,7 +199,7 @@ impl<const D: usize> ImplicitSteps<D> {
     /// lattice cell a round), and most of the solves are those re-solves. They only
     /// decide which bonds are past their critical stretch at a load already reached, so
     /// they are approximate, in grades (docs/model.md §4): a patch around the bonds just
-    /// broken ([`Self::patch_radius`], solver::patch), then one [`WIDEN`] times as wide,
+    /// broken ([`Self::patch_radius`], solver::patch), then one `WIDEN` (3) times as wide,
     /// then the whole model to `cascade_tol`, each tried only when the one before finds
     /// nothing more; bonds within ten times `cascade_tol` of the same load break
     /// together in those rounds. Whenever they all find no bond past at the current
