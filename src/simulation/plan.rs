@@ -413,15 +413,18 @@ pub fn estimate<const D: usize>(
             ),
         },
         SolverKind::QuasiStatic if case.solver.mode.as_deref() == Some("implicit") => {
-            // One solve per break event, about 0.65 per lattice cell along the longest
-            // side (the hole plate: 64 solves at 100 cells), each costing about what one
-            // solve from rest does at 1e-9 (warm starts make up for the coarse levels
-            // not seeing the cracks): 10.1 s measured against 12.6 s estimated.
-            let solves = 1.0 + 0.65 * longest;
+            // Whole-model solves: the cascades' patches leave a few per arrest and
+            // restart, irregularly: 5 at 100 cells along the longest side (the hole
+            // plate), 27 at 400 (the 200 mm plate), 16–205 over the hole plate from 160
+            // to 500 cells (docs/performance.md). 0.15 a cell is their middle. Each
+            // warm-started solve costs about a quarter of a solve from rest, patches
+            // included: hole plate 0.53 s against 0.8 s estimated, 200 mm plate 20 s
+            // against 49 s, the hole plate at 500 cells 382 s against 91 s.
+            let solves = 1.0 + 0.15 * longest;
             let (m, t) = krylov_cost(unknowns);
             Estimate {
                 memory_bytes: base + vectors(6.0) + m,
-                run_s: solves * t,
+                run_s: solves * t / 4.0,
                 basis: format!(
                     "about {solves:.0} warm-started Krylov solves of {unknowns:.0} unknowns"
                 ),
