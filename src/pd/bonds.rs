@@ -299,12 +299,16 @@ impl<const D: usize> BondSystem<D> {
         spans: Option<&[(usize, usize)]>,
     ) -> (f64, Vec<CriticalBond>) {
         use rayon::prelude::*;
-        let rows: Vec<Vec<(usize, usize)>> = match spans {
-            None => self.runs.clone(),
-            Some(sp) => sp
-                .iter()
+        // Only a patch's spans need clipped runs; the whole lattice scans its own.
+        let clipped: Vec<Vec<(usize, usize)>> = spans.map_or_else(Vec::new, |sp| {
+            sp.iter()
                 .map(|s| self.runs_in(std::slice::from_ref(s)).collect())
-                .collect(),
+                .collect()
+        });
+        let rows: &[Vec<(usize, usize)>] = if spans.is_some() {
+            &clipped
+        } else {
+            &self.runs
         };
         let per_row: Vec<(f64, Vec<CriticalBond>)> = rows
             .par_iter()

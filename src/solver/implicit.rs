@@ -86,10 +86,6 @@ pub struct Advance {
     pub broken: u64,
     /// Whether the re-solve cap stopped bonds still past their critical stretch.
     pub capped: bool,
-    /// Local relaxations (solver::patch) made, and their CG iterations.
-    pub patches: u64,
-    /// See `patches`.
-    pub patch_iterations: u64,
 }
 
 /// The implicit quasi-static stepper: a reusable static solver and the load reached.
@@ -239,9 +235,7 @@ impl<const D: usize> ImplicitSteps<D> {
                     let radius = self.patch_radius * WIDEN.pow(*widened);
                     let spans =
                         super::patch::spans_around(&model.grid, ends.iter().copied(), radius);
-                    rep.patch_iterations +=
-                        self.solver.relax_patch(model, &mut u1, &spans, PATCH_TOL) as u64;
-                    rep.patches += 1;
+                    self.solver.relax_patch(model, &mut u1, &spans, PATCH_TOL);
                     self.relaxations += 1;
                     let scan = super::patch::spans_around(
                         &model.grid,
