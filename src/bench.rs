@@ -98,6 +98,7 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> BenchResult {
         no_fail: vec![],
         calibrate: false,
         surface_correction: false,
+        formulation: Default::default(),
     };
     let model = Model::<D>::build(&spec_m).expect("bench model");
     let points = model.nodes().count();

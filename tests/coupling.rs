@@ -174,6 +174,7 @@ fn fem_box<const D: usize>(n: usize, layer: usize, kernel: Kernel, calibrate: bo
         no_fail: vec![],
         calibrate,
         surface_correction: false,
+        formulation: Default::default(),
     };
     Model::build(&spec).unwrap()
 }
@@ -397,6 +398,7 @@ fn coupled_bar(n: usize, layer: usize, kernel: Kernel, calibrate: bool) -> Model
         no_fail: vec![],
         calibrate,
         surface_correction: false,
+        formulation: Default::default(),
     };
     Model::build(&spec).unwrap()
 }

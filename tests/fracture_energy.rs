@@ -27,6 +27,7 @@ fn ratios<const D: usize>(kernel: Kernel, setting: Setting, m: f64, calibrate: b
         no_fail: vec![],
         calibrate,
         surface_correction: false,
+        formulation: Default::default(),
     };
     let r = Model::<D>::build(&spec).unwrap().fracture_energy_ratios();
     [r.axis, r.diagonal, r.mean]

@@ -149,6 +149,7 @@ fn spec(
         no_fail: vec![],
         calibrate: false,
         surface_correction: false,
+        formulation: Default::default(),
     }
 }
 

@@ -189,6 +189,7 @@ pub fn model_spec(case: &CaseSpec) -> Result<ModelSpec, InputError> {
         no_fail: case.no_fail.clone(),
         calibrate: case.model.calibrate,
         surface_correction: case.model.surface_correction,
+        formulation: case.model.formulation,
     })
 }
 

@@ -93,7 +93,11 @@ pub struct ModelSection {
     pub thickness: Option<f64>,
     /// Bar cross-section A (m²), 1D.
     pub area: Option<f64>,
-    /// Micromodulus kernel; default long-range (the paper's).
+    /// `"bond-based"` (default) or `"lps"`, the state-based linear peridynamic solid.
+    #[serde(default)]
+    pub formulation: crate::material::Formulation,
+    /// Micromodulus kernel (for LPS: the influence function ω); default long-range
+    /// (the paper's).
     #[serde(default = "default_kernel")]
     pub kernel: Kernel,
     /// Calibrate c0 to the lattice sum (default false).

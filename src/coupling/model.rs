@@ -8,8 +8,9 @@ use crate::error::InputError;
 use crate::fem::FemSystem;
 use crate::geometry::{PreCrack, Shape};
 use crate::lattice::{stencil::halo_width, Grid, Stencil};
-use crate::material::{micromodulus, Kernel, Material, Setting};
-use crate::pd::{BondSystem, BondSystemSpec};
+use crate::material::state_based::{lps_poisson_range, Formulation};
+use crate::material::{lps_critical_stretch, lps_moduli, micromodulus, Kernel, Material, Setting};
+use crate::pd::{BondSystem, BondSystemSpec, Dilatation};
 
 /// Largest horizon, in lattice spacings, a model may have.
 pub const MAX_HORIZON_SPACINGS: f64 = 20.0;
@@ -100,6 +101,8 @@ pub struct ModelSpec {
     /// Apply the energy-method surface correction of Madenci & Oterkus (2014) to the
     /// bonds (for pure-PD models, whose boundary points miss part of their horizon).
     pub surface_correction: bool,
+    /// Bond-based or state-based (LPS) PD points.
+    pub formulation: Formulation,
 }
 
 /// The stable time step of a model (s), and where it comes from.
@@ -149,6 +152,10 @@ pub struct Model<const D: usize> {
     pub fem: FemSystem<D>,
     /// Per slot: in a no-fail region.
     pub no_fail: Vec<bool>,
+    /// Bond-based or state-based (LPS) PD points.
+    pub formulation: Formulation,
+    /// The dilatation part of an LPS model (`None` for bond-based PD).
+    pub lps: Option<Dilatation<D>>,
 }
 
 impl<const D: usize> Model<D> {
@@ -191,12 +198,47 @@ impl<const D: usize> Model<D> {
                 "δ = 3Δ is the usual choice; refine the spacing instead of widening the horizon",
             ));
         }
-        if let Some(nu) = spec.setting.poisson_ratio() {
+        let lps = spec.formulation == Formulation::Lps;
+        if lps {
+            if let Setting::Bar { .. } = spec.setting {
+                return Err(InputError::new(
+                    "model.formulation",
+                    "the state-based (LPS) formulation needs a 2D or 3D setting",
+                    "use formulation = \"bond-based\" in 1D: a bond-based bar is exact for any Poisson ratio",
+                ));
+            }
+            let (lo, hi) = lps_poisson_range(spec.setting);
+            if !(m.poisson_ratio > lo && m.poisson_ratio < hi) {
+                return Err(InputError::new(
+                    "material.poisson_ratio",
+                    format!(
+                        "the LPS in {} takes {lo} < nu < {hi}, not {}",
+                        spec.setting.name(),
+                        m.poisson_ratio
+                    ),
+                    "give the material's Poisson ratio, e.g. 0.3 for steel, 0.2 for concrete",
+                ));
+            }
+            if spec.surface_correction {
+                return Err(InputError::new(
+                    "model.surface_correction",
+                    "the energy-method surface correction is for bond-based models",
+                    "leave it out with formulation = \"lps\": each LPS point is normalised by its own weighted volume",
+                ));
+            }
+            if let crate::material::Fracture::LatticeEnergyReleaseRate(_) = m.fracture {
+                return Err(InputError::new(
+                    "material.s0_calibration",
+                    "the lattice s0 is derived for bond-based models only",
+                    "leave it out with formulation = \"lps\" (its s0 comes from the LPS continuum integral, docs/model.md §6)",
+                ));
+            }
+        } else if let Some(nu) = spec.setting.poisson_ratio() {
             if (m.poisson_ratio - nu).abs() > 1e-6 {
                 return Err(InputError::new(
                     "material.poisson_ratio",
                     format!("bond-based PD in {} represents only nu = {:.6}, not {}", spec.setting.name(), nu, m.poisson_ratio),
-                    format!("set poisson_ratio = {nu:.6} (plane stress: 1/3; plane strain and 3D: 1/4), or use another setting"),
+                    format!("set poisson_ratio = {nu:.6} (plane stress: 1/3; plane strain and 3D: 1/4), or model.formulation = \"lps\" for any Poisson ratio"),
                 ));
             }
         }
@@ -320,8 +362,24 @@ impl<const D: usize> Model<D> {
         let volume = spec.setting.cell_volume(dx);
         let stencil = Stencil::new(&grid, spec.horizon, spec.kernel);
         let c_table = micromodulus(spec.kernel, spec.setting, m.youngs_modulus, spec.horizon);
-        let s0 = m.critical_stretch(spec.kernel, spec.setting, spec.horizon);
-        let calibration = if spec.calibrate {
+        let s0 = match (lps, m.fracture) {
+            (true, crate::material::Fracture::EnergyReleaseRate(g0)) => lps_critical_stretch(
+                spec.kernel,
+                spec.setting,
+                m.youngs_modulus,
+                m.poisson_ratio,
+                spec.horizon,
+                g0,
+            ),
+            _ => m.critical_stretch(spec.kernel, spec.setting, spec.horizon),
+        };
+        let calibration = if lps {
+            if spec.calibrate {
+                lps_calibration(&stencil, volume)
+            } else {
+                [1.0, 1.0]
+            }
+        } else if spec.calibrate {
             lattice_calibration(&stencil, c_table, volume, spec.setting, m.youngs_modulus)
         } else {
             [1.0, 1.0]
@@ -347,6 +405,14 @@ impl<const D: usize> Model<D> {
             &is_fem,
         );
         let mut bonds = bonds;
+        if lps {
+            // The LPS pair term as a bond-based bond: micromodulus 4bω|ξ|/m₀ (pd::lps).
+            let b = lps_moduli(spec.setting, m.youngs_modulus, m.poisson_ratio).pair;
+            let m0 = weighted_volume(&bonds.stencil, volume);
+            for (c, o) in bonds.coef.iter_mut().zip(&bonds.stencil.offsets) {
+                *c = 4.0 * b * o.shape * o.volume_factor * volume * volume * o.length / m0;
+            }
+        }
         for (k, o) in bonds.stencil.offsets.iter().enumerate() {
             bonds.coef[k] *= if is_axis_offset(&o.cell) {
                 calibration[0]
@@ -396,6 +462,8 @@ impl<const D: usize> Model<D> {
             bonds,
             fem,
             no_fail,
+            formulation: spec.formulation,
+            lps: None,
         };
         if spec.surface_correction {
             let (e, nu) = (m.youngs_modulus, m.poisson_ratio);
@@ -409,6 +477,32 @@ impl<const D: usize> Model<D> {
             model.bonds.apply_surface_correction(model.volume, modulus);
         }
         model.apply_cracks(&spec.cracks)?;
+        if lps {
+            let b = lps_moduli(spec.setting, m.youngs_modulus, m.poisson_ratio);
+            let dil = Dilatation::new(&model.bonds, &model.fem, &is_fem, b.dilatation, volume);
+            // The pair term's 1/m_i + 1/m_j as a per-bond factor on 2/m₀, where a point
+            // misses part of its horizon (free surfaces, pre-cracks).
+            if model
+                .bonds
+                .runs
+                .iter()
+                .flatten()
+                .any(|&(a, b)| (a..b).any(|i| (dil.inv_m[i] * dil.m0 - 1.0).abs() > 1e-12))
+            {
+                let bs = &model.bonds;
+                let mut scale = vec![1.0; bs.stencil.len() * slots];
+                for i in bs.runs.iter().flatten().flat_map(|&(a, b)| a..b) {
+                    for (k, o) in bs.stencil.offsets.iter().enumerate() {
+                        let j = (i as isize + o.delta) as usize;
+                        if bs.state.intact(i, k) {
+                            scale[k * slots + i] = 0.5 * dil.m0 * (dil.inv_m[i] + dil.inv_m[j]);
+                        }
+                    }
+                }
+                model.bonds.bond_scale = Some(scale);
+            }
+            model.lps = Some(dil);
+        }
         Ok(model)
     }
 
@@ -514,8 +608,22 @@ impl<const D: usize> Model<D> {
     /// overwritten); breaks the bonds past their critical stretch and returns how many.
     pub fn internal_force(&mut self, u: &[Vec<f64>; D], f: &mut [Vec<f64>; D]) -> u64 {
         let broken = self.bonds.set_forces(u, f);
+        if let Some(dil) = &self.lps {
+            let q = dil.dilatations(&self.bonds, &self.fem, u, false);
+            dil.add_forces(&self.bonds, u, &q, false, f);
+        }
         self.fem.add_forces(u, f);
         broken
+    }
+
+    /// The strain energy of the PD points' bonds (J) under `u`: the bond energies, and
+    /// for an LPS model its dilatation energy too.
+    pub fn pd_energy(&self, u: &[Vec<f64>; D]) -> f64 {
+        let dil = self
+            .lps
+            .as_ref()
+            .map_or(0.0, |d| d.energy(&self.bonds, &self.fem, u));
+        self.bonds.energy(u) + dil
     }
 
     /// Linearised internal forces `−K u` (N) about the reference configuration, no
@@ -525,6 +633,10 @@ impl<const D: usize> Model<D> {
             fd.iter_mut().for_each(|x| *x = 0.0);
         }
         self.bonds.add_linear_forces(u, f);
+        if let Some(dil) = &self.lps {
+            let q = dil.dilatations(&self.bonds, &self.fem, u, true);
+            dil.add_forces(&self.bonds, u, &q, true, f);
+        }
         self.fem.add_forces(u, f);
     }
 
@@ -550,6 +662,12 @@ impl<const D: usize> Model<D> {
                         out[d] += 2.0 * stiff * n[d] * n1;
                     }
                 }
+                if let Some(dil) = &self.lps {
+                    let r = dil.row_bound(&self.bonds, i);
+                    for o in &mut out {
+                        *o += r;
+                    }
+                }
                 out
             }
         }
@@ -563,7 +681,11 @@ impl<const D: usize> Model<D> {
         for i in self.nodes() {
             match self.kind[i] {
                 NodeKind::Pd => {
-                    let s = self.bonds.stiffness_sum(i);
+                    let s = self.bonds.stiffness_sum(i)
+                        + self
+                            .lps
+                            .as_ref()
+                            .map_or(0.0, |d| d.row_bound(&self.bonds, i));
                     if s > 0.0 {
                         pd = pd.min((2.0 * m / s).sqrt());
                     }
@@ -591,6 +713,9 @@ impl<const D: usize> Model<D> {
     /// over `G0/s0²` of docs/model.md §2. For cracks along a lattice axis, along the
     /// (face) diagonal, and averaged over orientations. 1 would be exact.
     pub fn fracture_energy_ratios(&self) -> FractureEnergyRatios {
+        if let Some(dil) = &self.lps {
+            return self.lps_fracture_energy_ratios(dil);
+        }
         let continuum = crate::material::fracture_energy_coefficient(
             self.kernel,
             self.setting,
@@ -611,6 +736,63 @@ impl<const D: usize> Model<D> {
             axis: self.bonds.crack_energy_coefficient(axis, self.volume) / continuum,
             diagonal: self.bonds.crack_energy_coefficient(diagonal, self.volume) / continuum,
             mean: self.bonds.crack_energy_coefficient_mean(self.volume) / continuum,
+        }
+    }
+
+    /// [`Self::fracture_energy_ratios`] of an LPS model. The lattice is cut between two
+    /// planes of points normal to the integer vector `a` (a lattice axis, or the first
+    /// two axes' diagonal), `Δ/|a|` apart; a point `p + ½` planes from the crack has the
+    /// crossing bonds `k` with `cell_k·a ≥ p + 1`, and with those at stretch 1 and all
+    /// others at rest its energy density is `(B D²/2)(m_c/m₀)² + Σ_cross ¼ coef_k |ξ_k|/V`
+    /// (the pair term with any calibration). Both faces' planes together give
+    /// `G/s0² = 2 Σ_p W_p Δ/|a|`, the discrete form of
+    /// [`crate::material::state_based::lps_fracture_energy_coefficient`]. The `mean`
+    /// of an LPS model is the mean of the axis and diagonal values.
+    fn lps_fracture_energy_ratios(&self, dil: &Dilatation<D>) -> FractureEnergyRatios {
+        let m = &self.material;
+        let continuum = crate::material::state_based::lps_fracture_energy_coefficient(
+            self.kernel,
+            self.setting,
+            m.youngs_modulus,
+            m.poisson_ratio,
+            self.horizon,
+        );
+        let d = D as f64;
+        let st = &self.bonds.stencil;
+        let ratio = |a: [i32; D]| -> f64 {
+            let norm = a.iter().map(|&x| (x * x) as f64).sum::<f64>().sqrt();
+            let level: Vec<i32> = st
+                .offsets
+                .iter()
+                .map(|o| (0..D).map(|e| o.cell[e] * a[e]).sum())
+                .collect();
+            let top = level.iter().copied().max().unwrap_or(0);
+            let mut g = 0.0;
+            for p in 0..top {
+                let (mut mc, mut pair) = (0.0, 0.0);
+                for (k, o) in st.offsets.iter().enumerate() {
+                    if level[k] > p {
+                        mc += dil.theta_coef[k] * o.length / d;
+                        pair += 0.25 * self.bonds.coef[k] * o.length / self.volume;
+                    }
+                }
+                let q = mc / dil.m0;
+                g += 0.5 * dil.modulus * d * d * q * q + pair;
+            }
+            2.0 * g * self.grid.spacing / norm / continuum
+        };
+        let mut axis = [0; D];
+        axis[D - 1] = 1;
+        let mut diagonal = [0; D];
+        diagonal[0] = 1;
+        if D > 1 {
+            diagonal[1] = 1;
+        }
+        let (ax, dg) = (ratio(axis), ratio(diagonal));
+        FractureEnergyRatios {
+            axis: ax,
+            diagonal: dg,
+            mean: 0.5 * (ax + dg),
         }
     }
 
@@ -685,6 +867,44 @@ pub fn lattice_calibration<const D: usize>(
     // ∫ g |ξ| dV from the classical energy density: W = ¼ c0 ∫ g |ξ| dV s².
     let trace = 4.0 * setting.expansion_energy_density(e, 1.0) / c0;
     let m = trace / (D * D + 2 * D) as f64;
+    if D == 1 || oxy == 0.0 {
+        return [3.0 * m / ax, 1.0];
+    }
+    let f_other = m / oxy;
+    [(3.0 * m - f_other * ox) / ax, f_other]
+}
+
+/// The weighted volume `m₀ = Σ_k ω_k |ξ_k|² β_k V` of a complete horizon (LPS).
+pub fn weighted_volume<const D: usize>(stencil: &Stencil<D>, volume: f64) -> f64 {
+    stencil
+        .offsets
+        .iter()
+        .map(|o| o.shape * o.volume_factor * volume * o.length * o.length)
+        .sum()
+}
+
+/// The LPS form of [`lattice_calibration`]: factors `[f_axis, f_other]` on the pair
+/// term that make its fourth moment `Σ f ω |ξ|² β V n_a n_b n_c n_d` the isotropic
+/// `m₀ (δ_ab δ_cd + δ_ac δ_bd + δ_ad δ_bc)/(D(D + 2))`, with the lattice's own m₀.
+/// The dilatation needs none: a square or cubic lattice's second moment is isotropic,
+/// so θ of a linear field is its trace exactly. After this the uniform-strain energy
+/// and the force of a quadratic field are the continuum's (tests/lps.rs).
+pub fn lps_calibration<const D: usize>(stencil: &Stencil<D>, volume: f64) -> [f64; 2] {
+    let (mut ax, mut ox, mut oxy) = (0.0, 0.0, 0.0);
+    for o in &stencil.offsets {
+        let w = o.shape * o.volume_factor * volume * o.length * o.length;
+        let nx = o.xi[0] / o.length;
+        if is_axis_offset(&o.cell) {
+            ax += w * nx.powi(4);
+        } else {
+            ox += w * nx.powi(4);
+            if D > 1 {
+                let ny = o.xi[1] / o.length;
+                oxy += w * nx * nx * ny * ny;
+            }
+        }
+    }
+    let m = weighted_volume(stencil, volume) / (D * D + 2 * D) as f64;
     if D == 1 || oxy == 0.0 {
         return [3.0 * m / ax, 1.0];
     }

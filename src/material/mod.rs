@@ -6,9 +6,11 @@
 
 mod kernel;
 mod setting;
+pub mod state_based;
 
 pub use kernel::Kernel;
 pub use setting::Setting;
+pub use state_based::{lps_critical_stretch, lps_moduli, Formulation, LpsModuli};
 
 use serde::{Deserialize, Serialize};
 

@@ -1,9 +1,12 @@
 //! Bond-based peridynamics on the lattice stencil: bond state, the bond-force loop,
 //! damage and bond energy.
 //!
-//! Where a bond force is computed: [`force`]. How bonds are stored: [`bonds`].
+//! Where a bond force is computed: [`force`]. How bonds are stored: [`bonds`]. The
+//! state-based (LPS) dilatation and its forces: [`lps`].
 
 pub mod bonds;
 pub mod force;
+pub mod lps;
 
 pub use bonds::{BondState, BondSystem, BondSystemSpec};
+pub use lps::Dilatation;

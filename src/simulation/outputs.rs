@@ -391,6 +391,12 @@ pub fn exact_field<const D: usize>(
         model.material.youngs_modulus,
         model.material.poisson_ratio,
     );
+    // Plane strain holds ε_zz = 0: the in-plane response is plane stress's with
+    // E' = E/(1 − ν²) and ν' = ν/(1 − ν).
+    let (e, nu) = match model.setting {
+        crate::material::Setting::PlaneStrain { .. } => (e / (1.0 - nu * nu), nu / (1.0 - nu)),
+        _ => (e, nu),
+    };
     Ok(Some(Box::new(move |x: &[f64; D]| {
         std::array::from_fn(|d| {
             if d == axis {

@@ -98,9 +98,22 @@ pub(super) fn run_quasi_static<const D: usize>(
         )
         .map_err(|e| RunError::Input(crate::InputError::new("solver", e.0, "")))?;
         // Cells, from horizons: 3.5 horizons is 11 cells at δ = 3Δ.
-        steps.patch_radius = (sv.cascade_patch.unwrap_or(DEFAULT_PATCH) * model.horizon
-            / model.grid.spacing)
-            .ceil() as usize;
+        // An LPS point's force reads its neighbours' dilatations, two horizons out, which
+        // the local relaxation (solver::patch) does not hold; its cascades re-solve the
+        // whole model.
+        if model.lps.is_some() && sv.cascade_patch.is_some_and(|r| r > 0.0) {
+            return Err(RunError::Input(crate::InputError::new(
+                "solver.cascade_patch",
+                "the local relaxations are for bond-based models",
+                "leave it out (or 0) with model.formulation = \"lps\": its cascades re-solve the whole model",
+            )));
+        }
+        let patch = if model.lps.is_some() {
+            0.0
+        } else {
+            sv.cascade_patch.unwrap_or(DEFAULT_PATCH)
+        };
+        steps.patch_radius = (patch * model.horizon / model.grid.spacing).ceil() as usize;
         say(format!(
             "implicit load steps: {:?} solves of {} unknowns",
             steps.solver().method(),

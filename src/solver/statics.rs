@@ -192,6 +192,10 @@ fn block_row<const D: usize>(model: &Model<D>, i: usize) -> Vec<(usize, [[f64; D
                 ));
             }
             row.push((i, diag));
+            if let Some(dil) = &model.lps {
+                let is_pd = |j: usize| model.kind[j] == NodeKind::Pd;
+                row.extend(dil.block_row(b, &model.fem, is_pd, i));
+            }
         }
         NodeKind::Fem => {
             let f = &model.fem;

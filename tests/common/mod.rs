@@ -43,6 +43,7 @@ pub fn pd_box<const D: usize>(
         no_fail: vec![],
         calibrate,
         surface_correction: false,
+        formulation: Default::default(),
     };
     Model::<D>::build(&spec).expect("valid model")
 }

@@ -1,0 +1,511 @@
+//! The state-based linear peridynamic solid (docs/model.md §6): the coupled patch test
+//! at any Poisson ratio, the Navier–Cauchy operator on quadratic fields, wave speeds,
+//! the bond-based limit, its critical stretch, and the input checks.
+#![allow(clippy::needless_range_loop)]
+
+mod common;
+
+use common::complete_horizon;
+use pdfem::case::build::setup;
+use pdfem::case::CaseSpec;
+use pdfem::coupling::{FemLayout, Model, ModelSpec};
+use pdfem::geometry::Shape;
+use pdfem::material::state_based::{continuum_weighted_volume, Formulation};
+use pdfem::material::{lps_moduli, Fracture, Kernel, Material, Setting};
+use pdfem::solver::statics::{solve, Method};
+
+const E: f64 = 200e9;
+const RHO: f64 = 7850.0;
+
+fn case(path: &str, sets: &[&str]) -> CaseSpec {
+    let text = std::fs::read_to_string(path).unwrap();
+    pdfem::case::apply_overrides(
+        &text,
+        path,
+        &sets.iter().map(|s| s.to_string()).collect::<Vec<_>>(),
+    )
+    .unwrap()
+}
+
+fn lame(setting: Setting, nu: f64) -> (f64, f64) {
+    let mu = E / (2.0 * (1.0 + nu));
+    let lambda = match setting {
+        Setting::PlaneStress { .. } => E * nu / (1.0 - nu * nu),
+        _ => E * nu / ((1.0 + nu) * (1.0 - 2.0 * nu)),
+    };
+    (lambda, mu)
+}
+
+/// A pure-PD LPS box of `n + 1` nodes per side, spacing `dx`, horizon 3Δ.
+fn lps_box<const D: usize>(
+    n: usize,
+    kernel: Kernel,
+    setting: Setting,
+    nu: f64,
+    calibrate: bool,
+) -> Model<D> {
+    let dx = 0.01;
+    let spec = ModelSpec {
+        body: Shape::cuboid(&vec![0.0; D], &vec![n as f64 * dx; D]),
+        spacing: dx,
+        horizon: 3.0 * dx,
+        material: Material {
+            youngs_modulus: E,
+            poisson_ratio: nu,
+            density: RHO,
+            fracture: Fracture::None,
+        },
+        kernel,
+        setting,
+        fem: FemLayout::default(),
+        cracks: vec![],
+        no_fail: vec![],
+        calibrate,
+        surface_correction: false,
+        formulation: Formulation::Lps,
+    };
+    Model::<D>::build(&spec).expect("valid model")
+}
+
+#[test]
+fn coupled_plate_is_exact_in_uniform_tension_at_any_poisson_ratio() {
+    for setting in ["plane-stress", "plane-strain"] {
+        for nu in [0.2, 0.3] {
+            for method in ["direct", "krylov"] {
+                let c = case(
+                    "examples/plate_tension_lps.toml",
+                    &[
+                        &format!("model.setting=\"{setting}\""),
+                        &format!("material.poisson_ratio={nu}"),
+                        &format!("solver.method=\"{method}\""),
+                        "lattice.spacing=0.025",
+                        "sets.left={type=\"box\", min=[-0.5,-0.5], max=[-0.475,0.5]}",
+                        "sets.right={type=\"box\", min=[0.475,-0.5], max=[0.5,0.5]}",
+                    ],
+                );
+                let su = setup::<2>(&c).unwrap();
+                let method = if method == "direct" {
+                    Method::Direct
+                } else {
+                    Method::Krylov
+                };
+                let sol = solve(&su.model, &su.loading, method, 1e-13).unwrap();
+                let errs = pdfem::simulation::reference_errors(&c, &su.model, &sol.u)
+                    .unwrap()
+                    .unwrap();
+                let (ex, ey) = (errs.max_rel_error_x.unwrap(), errs.max_rel_error_y.unwrap());
+                println!("{setting} nu = {nu} {method:?}: max rel error x {ex:.2e}, y {ey:.2e}");
+                assert!(
+                    ex < 1e-9 && ey < 1e-9,
+                    "{setting} {nu} {method:?}: {ex:e} {ey:e}"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn coupled_block_in_3d_is_exact_in_uniform_tension() {
+    let c = case(
+        "examples/plate_tension_lps.toml",
+        &[
+            "model.setting=\"3d\"",
+            "lattice.spacing=0.01",
+            "geometry.body={type=\"box\", min=[-0.07,-0.07,-0.07], max=[0.07,0.07,0.07]}",
+            "sets.left={type=\"box\", min=[-0.07,-0.07,-0.07], max=[-0.06,0.07,0.07]}",
+            "sets.right={type=\"box\", min=[0.06,-0.07,-0.07], max=[0.07,0.07,0.07]}",
+            "load.0.traction=[-200.0e6, 0.0, 0.0]",
+            "load.1.traction=[200.0e6, 0.0, 0.0]",
+            "reference.origin=[0.0, 0.0, 0.0]",
+            "solver.method=\"krylov\"",
+        ],
+    );
+    let su = setup::<3>(&c).unwrap();
+    let sol = solve(&su.model, &su.loading, Method::Krylov, 1e-13).unwrap();
+    let errs = pdfem::simulation::reference_errors(&c, &su.model, &sol.u)
+        .unwrap()
+        .unwrap();
+    println!("3D LPS block, nu = 0.3: {errs:?}");
+    for v in [
+        errs.max_rel_error_x,
+        errs.max_rel_error_y,
+        errs.max_rel_error_z,
+    ] {
+        assert!(v.unwrap() < 1e-9, "{v:?}");
+    }
+}
+
+/// The quadratic field `u_a = ½ H_abc x_b x_c` of tests/coupling.rs.
+fn h(a: usize, b: usize, c: usize) -> f64 {
+    1e-2 * (1.0 + a as f64 + 0.5 * b as f64 * c as f64 + 0.25 * (b + c) as f64)
+}
+
+fn quadratic<const D: usize>(x: &[f64]) -> [f64; D] {
+    std::array::from_fn(|a| {
+        0.5 * (0..D)
+            .flat_map(|b| (0..D).map(move |c| (b, c)))
+            .map(|(b, c)| h(a, b, c) * x[b] * x[c])
+            .sum::<f64>()
+    })
+}
+
+fn navier<const D: usize>(setting: Setting, nu: f64) -> [f64; D] {
+    let (lambda, mu) = lame(setting, nu);
+    std::array::from_fn(|d| {
+        (lambda + mu) * (0..D).map(|a| h(a, a, d)).sum::<f64>()
+            + mu * (0..D).map(|b| h(d, b, b)).sum::<f64>()
+    })
+}
+
+/// Directions and weights of a product rule over the unit circle or sphere, and a
+/// radial rule on (0, δ): `∫_H f dV ≈ Σ w f(r n)`.
+fn horizon_rule<const D: usize>(delta: f64, nr: usize, na: usize) -> Vec<([f64; D], f64)> {
+    use pdfem::quadrature::gauss_legendre;
+    use std::f64::consts::PI;
+    let radial = gauss_legendre(nr, 0.0, delta);
+    let th = gauss_legendre(na, 0.0, 2.0 * PI);
+    let mut out = Vec::new();
+    if D == 2 {
+        for &(t, wt) in &th {
+            for &(r, w) in &radial {
+                let mut x = [0.0; D];
+                x[0] = r * t.cos();
+                x[1] = r * t.sin();
+                out.push((x, wt * w * r));
+            }
+        }
+    } else {
+        for &(p, wp) in &gauss_legendre(na, 0.0, PI) {
+            for &(t, wt) in &th {
+                for &(r, w) in &radial {
+                    let mut x = [0.0; D];
+                    x[0] = r * p.sin() * t.cos();
+                    x[1] = r * p.sin() * t.sin();
+                    x[2] = r * p.cos();
+                    out.push((x, wp * wt * w * r * r * p.sin()));
+                }
+            }
+        }
+    }
+    out
+}
+
+/// The continuum LPS force density (N/m³) at the origin for the quadratic field, per
+/// unit thickness, by quadrature of the model's own definitions (θ at each neighbour
+/// by its own integral, not by assuming it is the trace).
+fn continuum_force<const D: usize>(kernel: Kernel, setting: Setting, nu: f64) -> [f64; D] {
+    let delta = 0.03;
+    let k = lps_moduli(setting, E, nu);
+    let m = continuum_weighted_volume(kernel, D, delta);
+    let d = D as f64;
+    let (nr, na_out, na_in) = if D == 2 { (16, 32, 32) } else { (8, 20, 16) };
+    let outer = horizon_rule::<D>(delta, nr, na_out);
+    let inner = horizon_rule::<D>(delta, nr, na_in);
+    let ext = |x: &[f64; D], xi: &[f64; D]| -> (f64, f64) {
+        let r = xi.iter().map(|v| v * v).sum::<f64>().sqrt();
+        let y: Vec<f64> = (0..D).map(|a| x[a] + xi[a]).collect();
+        let (ua, ub) = (quadratic::<D>(x), quadratic::<D>(&y));
+        let e: f64 = (0..D).map(|a| xi[a] / r * (ub[a] - ua[a])).sum();
+        (r, e)
+    };
+    let theta = |x: &[f64; D]| -> f64 {
+        d / m
+            * inner
+                .iter()
+                .map(|(xi, w)| {
+                    let (r, e) = ext(x, xi);
+                    w * kernel.shape(r, delta) * r * e
+                })
+                .sum::<f64>()
+    };
+    let t0 = theta(&[0.0; D]);
+    let mut f = [0.0; D];
+    for (xi, w) in &outer {
+        let (r, e) = ext(&[0.0; D], xi);
+        let om = kernel.shape(r, delta);
+        let s = d * k.dilatation * om * r * (t0 + theta(xi)) / m + 4.0 * k.pair / m * om * e;
+        for a in 0..D {
+            f[a] += w * s * xi[a] / r;
+        }
+    }
+    f
+}
+
+#[test]
+fn quadratic_field_force_matches_navier_cauchy() {
+    for kernel in [Kernel::Constant, Kernel::LongRange] {
+        for nu in [0.2, 0.3] {
+            for setting in [
+                Setting::PlaneStress { thickness: 1.0 },
+                Setting::PlaneStrain { thickness: 1.0 },
+            ] {
+                check_quadratic::<2>(kernel, setting, nu);
+            }
+            check_quadratic::<3>(kernel, Setting::Solid, nu);
+        }
+    }
+}
+
+fn check_quadratic<const D: usize>(kernel: Kernel, setting: Setting, nu: f64) {
+    let exact = navier::<D>(setting, nu);
+    let norm = |v: [f64; D]| {
+        (0..D)
+            .map(|a| (v[a] - exact[a]).powi(2))
+            .sum::<f64>()
+            .sqrt()
+            / exact.iter().map(|x| x * x).sum::<f64>().sqrt()
+    };
+    let cont = norm(continuum_force::<D>(kernel, setting, nu));
+    let lattice = |calibrate: bool| {
+        let n = 13;
+        let m: Model<D> = lps_box(n, kernel, setting, nu, calibrate);
+        let mut u: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; m.slots()]);
+        for i in m.nodes() {
+            let v = quadratic::<D>(&m.grid.position(i));
+            for a in 0..D {
+                u[a][i] = v[a];
+            }
+        }
+        let mut f: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; m.slots()]);
+        m.linear_force(&u, &mut f);
+        let centre = m.grid.slot_of_cell([n / 2; D]);
+        assert!(complete_horizon(&m, centre));
+        norm(std::array::from_fn(|a| f[a][centre] / m.volume))
+    };
+    let (raw, cal) = (lattice(false), lattice(true));
+    println!(
+        "{:>10} {} nu = {nu}: continuum error {cont:.1e}, lattice sum {:.2} %, calibrated {cal:.1e}",
+        kernel.name(),
+        setting.name(),
+        100.0 * raw
+    );
+    // Both integrals are polynomial in the radius and trigonometric in the angle: the
+    // rules above are exact to round-off.
+    assert!(cont < 1e-10, "continuum {cont:e}");
+    // The calibrated fourth moment and the lattice's isotropic second moment make the
+    // lattice operator the continuum one on quadratic fields.
+    assert!(cal < 1e-10, "calibrated {cal:e}");
+}
+
+/// The phase speed (m/s) of a plane wave of wavelength `lambda` (m) along x in a
+/// calibrated 3D LPS lattice: the linear operator applied to `u = a cos(k(x − x_c))`
+/// returns `−ρV ω² u` at an interior point of a translation-invariant lattice.
+fn phase_speed(m: &Model<3>, lambda: f64, polarisation: usize) -> f64 {
+    let k = 2.0 * std::f64::consts::PI / lambda;
+    let n = 13;
+    let centre = m.grid.slot_of_cell([n / 2; 3]);
+    let xc = m.grid.position(centre)[0];
+    let mut u: [Vec<f64>; 3] = std::array::from_fn(|_| vec![0.0; m.slots()]);
+    for i in m.nodes() {
+        u[polarisation][i] = 1e-6 * (k * (m.grid.position(i)[0] - xc)).cos();
+    }
+    let mut f: [Vec<f64>; 3] = std::array::from_fn(|_| vec![0.0; m.slots()]);
+    m.linear_force(&u, &mut f);
+    let omega2 = -f[polarisation][centre] / (RHO * m.volume * u[polarisation][centre]);
+    omega2.sqrt() / k
+}
+
+#[test]
+fn wave_speeds_in_3d_match_the_continuum() {
+    let nu = 0.3;
+    let (lambda, mu) = lame(Setting::Solid, nu);
+    let (cp, cs) = (((lambda + 2.0 * mu) / RHO).sqrt(), (mu / RHO).sqrt());
+    for kernel in [Kernel::Constant, Kernel::LongRange] {
+        let m: Model<3> = lps_box(13, kernel, Setting::Solid, nu, true);
+        let delta = m.horizon;
+        for waves in [10.0, 20.0, 40.0] {
+            let (p, s) = (
+                phase_speed(&m, waves * delta, 0),
+                phase_speed(&m, waves * delta, 1),
+            );
+            println!(
+                "{:>10} wavelength {waves} δ: c_P {p:.1} m/s ({:+.3} %), c_S {s:.1} m/s ({:+.3} %)",
+                kernel.name(),
+                100.0 * (p / cp - 1.0),
+                100.0 * (s / cs - 1.0)
+            );
+            // Long waves (20 horizons and more): within 1 % of the continuum.
+            if waves >= 20.0 {
+                assert!((p / cp - 1.0).abs() < 0.01 && (s / cs - 1.0).abs() < 0.01);
+            }
+        }
+    }
+}
+
+/// A 3D cantilever (left face held, shear traction on the right face), coupled, an
+/// FEM layer all round: every PD point has a complete horizon, so the difference
+/// between two formulations is that of their operators, not of surface effects.
+fn cantilever(formulation: &str, kernel: &str, dx: f64) -> (Model<3>, Vec<[f64; 3]>) {
+    let text = format!(
+        r#"
+name = "cantilever"
+[model]
+setting = "3d"
+formulation = "{formulation}"
+kernel = "{kernel}"
+calibrate = true
+[lattice]
+spacing = {dx}
+horizon = 3.0
+[material]
+youngs_modulus = 200e9
+poisson_ratio = 0.25
+density = 7850
+[geometry]
+body = {{ type = "box", min = [0.0, 0.0, 0.0], max = [0.3, 0.12, 0.12] }}
+[fem]
+layer = 3.0
+[sets]
+left = {{ type = "box", min = [0.0, 0.0, 0.0], max = [{dx}, 0.12, 0.12] }}
+right = {{ type = "box", min = [{right}, 0.0, 0.0], max = [0.3, 0.12, 0.12] }}
+[[bc]]
+set = "left"
+axis = "all"
+kind = "displacement"
+value = 0.0
+[[load]]
+set = "right"
+traction = [0.0, 1.0e7, 0.0]
+[solver]
+type = "static"
+method = "krylov"
+"#,
+        right = 0.3 - dx
+    );
+    let c = CaseSpec::from_toml(&text, "cantilever.toml").unwrap();
+    let su = setup::<3>(&c).unwrap();
+    let sol = solve(&su.model, &su.loading, Method::Krylov, 1e-12).unwrap();
+    let u = su
+        .model
+        .nodes()
+        .map(|i| std::array::from_fn(|d| sol.u[d][i]))
+        .collect();
+    (su.model, u)
+}
+
+#[test]
+fn lps_at_the_bond_based_poisson_ratio_gives_the_bond_based_field() {
+    // At ν = 1/4 in 3D the dilatation modulus B vanishes and the LPS is a bond-based
+    // model with micromodulus 4bω|ξ|/m: the same continuum as bond-based PD with its
+    // own kernel, so the two static fields differ by the discretisation error of the
+    // two nonlocal operators (both exact on quadratic fields once calibrated).
+    for kernel in ["constant", "long-range"] {
+        let (m, lps) = cantilever("lps", kernel, 0.01);
+        let (_, bb) = cantilever("bond-based", kernel, 0.01);
+        let scale = bb.iter().map(|v| v[1].abs()).fold(0.0, f64::max);
+        let diff = lps
+            .iter()
+            .zip(&bb)
+            .map(|(a, b)| (0..3).map(|d| (a[d] - b[d]).abs()).fold(0.0, f64::max))
+            .fold(0.0, f64::max);
+        let (pd, fem) = m.counts();
+        println!(
+            "{kernel}: {pd} PD points, {fem} FEM nodes; max |u_lps − u_bb| / max |u_y| = {:.2e}",
+            diff / scale
+        );
+        // The tip deflection is set by the FEM layer and the PD core's moduli, which
+        // are the same continuum's: a few parts in a thousand at δ = 3 cm here.
+        assert!(diff / scale < 5e-3, "{kernel}: {:.3e}", diff / scale);
+        assert!(m.lps.is_some());
+    }
+}
+
+#[test]
+fn lps_critical_stretch_matches_the_lattice_crack_energy() {
+    // The lattice's own crack energy (pd::lps) against the continuum G0 at the same s0:
+    // it converges as m = δ/Δ grows at fixed δ, as the bond-based one does.
+    for (kernel, setting) in [
+        (Kernel::Constant, Setting::PlaneStress { thickness: 1.0 }),
+        (Kernel::LongRange, Setting::PlaneStress { thickness: 1.0 }),
+        (Kernel::LongRange, Setting::PlaneStrain { thickness: 1.0 }),
+    ] {
+        let mut last = f64::INFINITY;
+        for m_ratio in [3.0, 6.0, 12.0] {
+            let dx = 0.012 / m_ratio;
+            let spec = ModelSpec {
+                body: Shape::cuboid(&[0.0, 0.0], &[0.06, 0.06]),
+                spacing: dx,
+                horizon: 0.012,
+                material: Material {
+                    youngs_modulus: E,
+                    poisson_ratio: 0.3,
+                    density: RHO,
+                    fracture: Fracture::EnergyReleaseRate(1000.0),
+                },
+                kernel,
+                setting,
+                fem: FemLayout::default(),
+                cracks: vec![],
+                no_fail: vec![],
+                calibrate: false,
+                surface_correction: false,
+                formulation: Formulation::Lps,
+            };
+            let m = Model::<2>::build(&spec).unwrap();
+            let r = m.fracture_energy_ratios();
+            println!(
+                "{:>10} {} m = {m_ratio}: G_lattice/G0 axis {:.4}, diagonal {:.4}",
+                kernel.name(),
+                setting.name(),
+                r.axis,
+                r.diagonal
+            );
+            let err = (r.axis - 1.0).abs().max((r.diagonal - 1.0).abs());
+            assert!(err < last, "m = {m_ratio}: no convergence");
+            last = err;
+        }
+        assert!(last < 0.03, "{kernel:?}: {last}");
+    }
+}
+
+#[test]
+fn bad_lps_input_is_refused_naming_the_key() {
+    let base = "examples/plate_tension_lps.toml";
+    for (sets, key) in [
+        (
+            vec![
+                "material.poisson_ratio=0.5",
+                "model.setting=\"plane-strain\"",
+            ],
+            "material.poisson_ratio",
+        ),
+        (vec!["material.poisson_ratio=1.0"], "material.poisson_ratio"),
+        (
+            vec!["material.poisson_ratio=-1.0"],
+            "material.poisson_ratio",
+        ),
+        (
+            vec!["model.surface_correction=true"],
+            "model.surface_correction",
+        ),
+    ] {
+        let c = case(base, &sets.to_vec());
+        let err = setup::<2>(&c).err().expect("refused").to_string();
+        assert!(err.contains(key), "{sets:?}: {err}");
+    }
+    // bond-based limits still hold for bond-based models
+    let c = case(base, &["model.formulation=\"bond-based\""]);
+    let err = setup::<2>(&c).err().expect("refused").to_string();
+    assert!(
+        err.contains("material.poisson_ratio") && err.contains("lps"),
+        "{err}"
+    );
+    // LPS in 1D
+    let text = std::fs::read_to_string("examples/plate_tension_lps.toml").unwrap();
+    let c = pdfem::case::apply_overrides(
+        &text,
+        base,
+        &["model.setting=\"1d\"".into(), "model.area=1e-4".into()],
+    );
+    let msg = match c {
+        Err(e) => e.to_string(),
+        Ok(c) => setup::<1>(&c).err().expect("refused").to_string(),
+    };
+    assert!(msg.contains("model.formulation"), "{msg}");
+    // an unknown formulation
+    let bad = pdfem::case::apply_overrides(&text, base, &["model.formulation=\"psi\"".into()])
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(bad.contains("formulation"), "{bad}");
+}
