@@ -403,9 +403,10 @@ fn lps_at_the_bond_based_poisson_ratio_gives_the_bond_based_field() {
             "{kernel}: {pd} PD points, {fem} FEM nodes; max |u_lps − u_bb| / max |u_y| = {:.2e}",
             diff / scale
         );
-        // The tip deflection is set by the FEM layer and the PD core's moduli, which
-        // are the same continuum's: a few parts in a thousand at δ = 3 cm here.
-        assert!(diff / scale < 5e-3, "{kernel}: {:.3e}", diff / scale);
+        // Measured 8.8e-5 (constant) and 2.5e-5 (long-range) of the tip deflection at
+        // δ = 3 cm on a 12 cm section; 0.1 % is the bound at which a user would no
+        // longer call two static fields the same.
+        assert!(diff / scale < 1e-3, "{kernel}: {:.3e}", diff / scale);
         assert!(m.lps.is_some());
     }
 }
