@@ -25,6 +25,8 @@ pub struct BenchSpec {
     pub stretch: f64,
     /// Thickness of an FEM layer on every face, in lattice spacings (0: pure PD).
     pub fem_layer: f64,
+    /// Bond-based or LPS (the latter at ν = 0.3).
+    pub formulation: crate::material::Formulation,
 }
 
 /// A benchmark result.
@@ -77,7 +79,10 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> BenchResult {
     let g0 = 8.0;
     let material = Material {
         youngs_modulus: e,
-        poisson_ratio: setting.poisson_ratio().unwrap_or(0.0),
+        poisson_ratio: match spec.formulation {
+            crate::material::Formulation::Lps => 0.3,
+            _ => setting.poisson_ratio().unwrap_or(0.0),
+        },
         density: 2440.0,
         fracture: Fracture::EnergyReleaseRate(g0),
     };
@@ -98,7 +103,7 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> BenchResult {
         no_fail: vec![],
         calibrate: false,
         surface_correction: false,
-        formulation: Default::default(),
+        formulation: spec.formulation,
     };
     let model = Model::<D>::build(&spec_m).expect("bench model");
     let points = model.nodes().count();

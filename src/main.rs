@@ -102,6 +102,10 @@ enum Command {
         /// costs an element sweep per FEM node instead of a bond sweep.
         #[arg(long, default_value_t = 0.0)]
         fem_layer: f64,
+        /// Formulation: bond-based, or lps (the state-based linear peridynamic solid,
+        /// at ν = 0.3).
+        #[arg(long, default_value = "bond-based")]
+        formulation: String,
         /// explicit (bond loop), or a static solve of the paper's example 1 with
         /// `--side` nodes per side: direct, krylov, adr.
         #[arg(long, default_value = "explicit")]
@@ -340,6 +344,7 @@ fn main() -> ExitCode {
             mode,
             side,
             tol,
+            formulation,
         } => {
             if let Err(e) = threads(t) {
                 eprintln!("{e}");
@@ -368,6 +373,14 @@ fn main() -> ExitCode {
                     return ExitCode::from(2);
                 }
             };
+            let formulation = match formulation.as_str() {
+                "bond-based" => pdfem::material::Formulation::BondBased,
+                "lps" if dim >= 2 => pdfem::material::Formulation::Lps,
+                f => {
+                    eprintln!("unknown formulation `{f}` for --dim {dim}: use bond-based, or lps in 2D and 3D");
+                    return ExitCode::from(2);
+                }
+            };
             if !(1..=3).contains(&dim) {
                 eprintln!("--dim must be 1, 2 or 3");
                 return ExitCode::from(2);
@@ -380,10 +393,11 @@ fn main() -> ExitCode {
                 repeat,
                 stretch,
                 fem_layer,
+                formulation,
             });
             println!(
-                "pdfem_bench dim={dim} points={} bonds_per_point={:.2} steps={} threads={} wall_s={:.3} bond_evals_per_s={:.4e} median_bond_evals_per_s={:.4e} peak_rss_mib={:.1} broken={} fem_nodes={}",
-                r.points, r.bonds_per_point, r.steps, r.threads, r.wall_s, r.bond_evals_per_s, r.median_bond_evals_per_s, r.peak_rss_mib, r.broken, r.fem_nodes
+                "pdfem_bench dim={dim} formulation={} points={} bonds_per_point={:.2} steps={} threads={} wall_s={:.3} bond_evals_per_s={:.4e} median_bond_evals_per_s={:.4e} peak_rss_mib={:.1} broken={} fem_nodes={}",
+                formulation.name(), r.points, r.bonds_per_point, r.steps, r.threads, r.wall_s, r.bond_evals_per_s, r.median_bond_evals_per_s, r.peak_rss_mib, r.broken, r.fem_nodes
             );
             ExitCode::SUCCESS
         }

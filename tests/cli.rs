@@ -476,6 +476,14 @@ fn every_shipped_example_runs_in_a_coarse_variant() {
             ],
         ),
         (
+            "plate_tension_lps",
+            &[
+                "lattice.spacing=0.05",
+                "sets.left={type=\"box\", min=[-0.5,-0.5], max=[-0.45,0.5]}",
+                "sets.right={type=\"box\", min=[0.45,-0.5], max=[0.5,0.5]}",
+            ],
+        ),
+        (
             "plate_tension_pd",
             &[
                 "lattice.spacing=0.05",

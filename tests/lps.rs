@@ -505,8 +505,7 @@ fn bad_lps_input_is_refused_naming_the_key() {
     assert!(msg.contains("model.formulation"), "{msg}");
     // an unknown formulation
     let bad = pdfem::case::apply_overrides(&text, base, &["model.formulation=\"psi\"".into()])
-        .err()
-        .expect("refused")
+        .expect_err("refused")
         .to_string();
     assert!(bad.contains("formulation"), "{bad}");
 }

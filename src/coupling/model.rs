@@ -480,27 +480,9 @@ impl<const D: usize> Model<D> {
         if lps {
             let b = lps_moduli(spec.setting, m.youngs_modulus, m.poisson_ratio);
             let dil = Dilatation::new(&model.bonds, &model.fem, &is_fem, b.dilatation, volume);
-            // The pair term's 1/m_i + 1/m_j as a per-bond factor on 2/m₀, where a point
-            // misses part of its horizon (free surfaces, pre-cracks).
-            if model
-                .bonds
-                .runs
-                .iter()
-                .flatten()
-                .any(|&(a, b)| (a..b).any(|i| (dil.inv_m[i] * dil.m0 - 1.0).abs() > 1e-12))
-            {
-                let bs = &model.bonds;
-                let mut scale = vec![1.0; bs.stencil.len() * slots];
-                for i in bs.runs.iter().flatten().flat_map(|&(a, b)| a..b) {
-                    for (k, o) in bs.stencil.offsets.iter().enumerate() {
-                        let j = (i as isize + o.delta) as usize;
-                        if bs.state.intact(i, k) {
-                            scale[k * slots + i] = 0.5 * dil.m0 * (dil.inv_m[i] + dil.inv_m[j]);
-                        }
-                    }
-                }
-                model.bonds.bond_scale = Some(scale);
-            }
+            // The pair term's 1/m_i + 1/m_j, on the micromodulus's 2/m₀: a point that
+            // misses part of its horizon (free surfaces, pre-cracks) has m_i < m₀.
+            model.bonds.pair_factor = Some(dil.inv_m.iter().map(|im| 0.5 * dil.m0 * im).collect());
             model.lps = Some(dil);
         }
         Ok(model)
@@ -607,11 +589,13 @@ impl<const D: usize> Model<D> {
     /// Internal nodal forces (N) for displacements `u` (m), written to `f` (every slot
     /// overwritten); breaks the bonds past their critical stretch and returns how many.
     pub fn internal_force(&mut self, u: &[Vec<f64>; D], f: &mut [Vec<f64>; D]) -> u64 {
-        let broken = self.bonds.set_forces(u, f);
-        if let Some(dil) = &self.lps {
-            let q = dil.dilatations(&self.bonds, &self.fem, u, false);
-            dil.add_forces(&self.bonds, u, &q, false, f);
-        }
+        let broken = match &mut self.lps {
+            None => self.bonds.set_forces(u, f),
+            Some(dil) => {
+                let broken = dil.dilatations_breaking(&mut self.bonds, &self.fem, u);
+                broken + self.bonds.set_forces_lps(u, f, dil.last(), &dil.force_coef)
+            }
+        };
         self.fem.add_forces(u, f);
         broken
     }
@@ -635,7 +619,7 @@ impl<const D: usize> Model<D> {
         self.bonds.add_linear_forces(u, f);
         if let Some(dil) = &self.lps {
             let q = dil.dilatations(&self.bonds, &self.fem, u, true);
-            dil.add_forces(&self.bonds, u, &q, true, f);
+            dil.add_linear_forces(&self.bonds, &q, f);
         }
         self.fem.add_forces(u, f);
     }

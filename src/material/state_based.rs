@@ -186,7 +186,7 @@ mod tests {
     fn crossing_volume_integrates_to_its_closed_forms() {
         // ∫_0^δ m_c dz = ∫ ω r^(D+1) ∫_0^r (fraction crossing) dz dr: π∫ω r⁵ dr in 3D,
         // 2∫ω r⁴ dr in 2D (∫_0^1 acos x dx = 1); for ω = 1: πδ⁶/6 and 2δ⁵/5.
-        let delta = 0.003;
+        let delta: f64 = 0.003;
         for (dim, exact) in [
             (3, std::f64::consts::PI * delta.powi(6) / 6.0),
             (2, 2.0 * delta.powi(5) / 5.0),

@@ -116,6 +116,10 @@ pub struct BondSystem<const D: usize> {
     /// Optional per-bond factor on `coef` (the surface correction of a pure-PD model),
     /// offset-major: entry `k · slots + i`. `None` for the usual uniform bonds.
     pub bond_scale: Option<Vec<f64>>,
+    /// Per slot: the LPS pair factor `g_i = m₀/(2 m_i)` (pd::lps), the bond `i → j`'s
+    /// factor on `coef` being `g_i + g_j`; `None` for bond-based models. Per slot
+    /// rather than per bond: the factor is separable, and this costs one vector.
+    pub pair_factor: Option<Vec<f64>>,
     /// How the force loop splits the stencil and the lattice (derived, not state).
     pub(crate) plan: super::force::SweepPlan,
     /// Sum each node's bonds in opposite pairs (see [`BondSystem::set_forces`]): a
@@ -183,6 +187,7 @@ impl<const D: usize> BondSystem<D> {
             runs,
             row_len,
             bond_scale: None,
+            pair_factor: None,
             symmetric_sums: false,
         };
         sys.cut(grid, spec.cracks);
@@ -450,12 +455,19 @@ impl<const D: usize> BondSystem<D> {
     }
 
     /// Force per unit stretch of bond `k` of slot `i` (N): the offset's `coef`, times the
-    /// bond's surface-correction factor if there is one.
+    /// bond's surface-correction factor or LPS pair factor if there is one.
     #[inline]
     pub fn coef_at(&self, i: usize, k: usize) -> f64 {
-        match &self.bond_scale {
+        let c = match &self.bond_scale {
             None => self.coef[k],
             Some(s) => self.coef[k] * s[k * self.state.slots + i],
+        };
+        match &self.pair_factor {
+            None => c,
+            Some(g) => {
+                let j = (i as isize + self.stencil.offsets[k].delta) as usize;
+                c * (g[i] + g[j])
+            }
         }
     }
 

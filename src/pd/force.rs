@@ -58,18 +58,18 @@ pub(crate) struct SweepPlan {
     pub(crate) ahead: Vec<usize>,
     /// Backward offsets: evaluated only where the earlier end is not a PD point (an
     /// FEM node evaluates no bonds, so nobody else applies them).
-    behind: Vec<usize>,
+    pub(crate) behind: Vec<usize>,
     /// Per offset: the opposite offset.
     pub(crate) opposite: Vec<usize>,
     /// Per slot: 1 for a PD point, else 0; 8 bytes of zeros at the end for vector loads.
-    pd: Vec<u8>,
+    pub(crate) pd: Vec<u8>,
     /// Per row: the runs of PD points in it that have a bond to an earlier non-PD node
     /// (next to an FEM region), the only ones the backward pass visits.
-    behind_runs: Vec<Vec<(usize, usize)>>,
+    pub(crate) behind_runs: Vec<Vec<(usize, usize)>>,
     /// Rows per group, the unit the sweep walks in.
     group: usize,
     /// Slots per slab: whole groups, at least the longest reach into later rows.
-    slab: usize,
+    pub(crate) slab: usize,
 }
 
 impl SweepPlan {
@@ -177,8 +177,32 @@ impl<const D: usize> BondSystem<D> {
     /// With [`BondSystem::symmetric_sums`] set it takes the paired gather instead
     /// ([`BondSystem::set_forces_paired`]): slower, and exactly point-symmetric.
     pub fn set_forces(&mut self, u: &[Vec<f64>; D], f: &mut [Vec<f64>; D]) -> u64 {
+        self.set_forces_with(u, f, None)
+    }
+
+    /// [`Self::set_forces`] for an LPS model (pd::lps): each bond's force gains the
+    /// dilatation term `force_coef_k (q_i + q_j)` (N) along the deformed bond, with `q`
+    /// the points' dilatations over their weighted volumes, and its pair term the
+    /// factor `g_i + g_j` of [`BondSystem::pair_factor`]. The same loop, the same
+    /// slabs and order: the extra term costs four loads and two multiply-adds a bond.
+    pub fn set_forces_lps(
+        &mut self,
+        u: &[Vec<f64>; D],
+        f: &mut [Vec<f64>; D],
+        q: &[f64],
+        force_coef: &[f64],
+    ) -> u64 {
+        self.set_forces_with(u, f, Some((q, force_coef)))
+    }
+
+    fn set_forces_with(
+        &mut self,
+        u: &[Vec<f64>; D],
+        f: &mut [Vec<f64>; D],
+        lps: Option<(&[f64], &[f64])>,
+    ) -> u64 {
         if self.symmetric_sums {
-            return self.set_forces_paired(u, f);
+            return self.set_forces_paired(u, f, lps);
         }
         let slots = self.state.slots;
         let plan = &self.plan;
@@ -192,6 +216,13 @@ impl<const D: usize> BondSystem<D> {
             u,
             plan,
             scale: self.bond_scale.as_deref(),
+            lps: lps.map(|(q, fc)| {
+                let g = self
+                    .pair_factor
+                    .as_deref()
+                    .expect("an LPS model has pair factors");
+                (g, q, fc)
+            }),
             slots,
         };
         let runs = &self.runs;
@@ -284,7 +315,12 @@ impl<const D: usize> BondSystem<D> {
     /// mirror node's force is the exact negative. Each bond is evaluated from both
     /// ends (half the speed of the scatter loop), and with the surface correction the
     /// per-bond factors are not symmetric to the bit, so neither is the result.
-    pub fn set_forces_paired(&mut self, u: &[Vec<f64>; D], f: &mut [Vec<f64>; D]) -> u64 {
+    pub fn set_forces_paired(
+        &mut self,
+        u: &[Vec<f64>; D],
+        f: &mut [Vec<f64>; D],
+        lps: Option<(&[f64], &[f64])>,
+    ) -> u64 {
         let row_len = self.row_len;
         let slots = self.state.slots;
         let plan = &self.plan;
@@ -306,6 +342,7 @@ impl<const D: usize> BondSystem<D> {
             &self.s_crit,
         );
         let scale = self.bond_scale.as_deref();
+        let pair = self.pair_factor.as_deref();
         f_rows
             .into_par_iter()
             .zip(w_rows.into_par_iter())
@@ -331,8 +368,10 @@ impl<const D: usize> BondSystem<D> {
                                 let alive = (w >> (kk % 64)) & 1 == 1;
                                 let breaks = alive && s > s_crit[i].max(s_crit[j]);
                                 let g = scale.map_or(1.0, |sc| sc[kk * slots + i]);
+                                let g = pair.map_or(g, |p| g * (p[i] + p[j]));
+                                let dil = lps.map_or(0.0, |(q, fc)| fc[kk] * (q[i] + q[j]));
                                 let c = if alive && !breaks {
-                                    coef[kk] * g * s / rr
+                                    (coef[kk] * g * s + dil) / rr
                                 } else {
                                     0.0
                                 };
@@ -503,9 +542,13 @@ fn linear_run_body<const D: usize>(
             .bond_scale
             .as_ref()
             .map(|s| &s[k * st.slots + a..k * st.slots + b]);
-        match scale {
-            Some(g) => offset_run(n, stiff, bit, words, &ui, &uj, &mut out, |t| g[t]),
-            None => offset_run(n, stiff, bit, words, &ui, &uj, &mut out, |_| 1.0),
+        match (scale, &bs.pair_factor) {
+            (Some(g), _) => offset_run(n, stiff, bit, words, &ui, &uj, &mut out, |t| g[t]),
+            (None, Some(p)) => {
+                let (gi, gj) = (&p[a..b], &p[ja..ja + len]);
+                offset_run(n, stiff, bit, words, &ui, &uj, &mut out, |t| gi[t] + gj[t])
+            }
+            (None, None) => offset_run(n, stiff, bit, words, &ui, &uj, &mut out, |_| 1.0),
         }
     }
 }
@@ -551,6 +594,8 @@ struct Ctx<'a, const D: usize> {
     u: &'a [Vec<f64>; D],
     plan: &'a SweepPlan,
     scale: Option<&'a [f64]>,
+    /// LPS: per-slot pair factors, per-slot dilatations q, per-offset force coefficients.
+    lps: Option<(&'a [f64], &'a [f64], &'a [f64])>,
     slots: usize,
 }
 
@@ -664,6 +709,10 @@ unsafe fn offset_avx512<const D: usize, const MODE: u8>(
         &ctx.s_crit[j0..j0 + n],
         &ctx.plan.pd[j0..j0 + n + 8],
     );
+    let lps = ctx.lps.map(|(g, q, fc)| {
+        let _ = (&g[j0..j0 + n], &q[j0..j0 + n]);
+        (g[b.lo..b.hi].as_ptr(), q[b.lo..b.hi].as_ptr(), fc[k])
+    });
     let lane = avx512::Lane {
         xi: o.xi,
         coef: ctx.sys_coef[k],
@@ -674,6 +723,7 @@ unsafe fn offset_avx512<const D: usize, const MODE: u8>(
         s: ctx.s_crit[b.lo..b.hi].as_ptr(),
         pd: ctx.plan.pd[b.lo..b.hi].as_ptr(),
         scale,
+        lps,
         f: std::array::from_fn(|d| unsafe { fp[d].add(li) }),
         tmp: None,
     };
@@ -722,10 +772,12 @@ unsafe fn dispatch_scaled<const D: usize, const MODE: u8>(
 ) -> u64 {
     // SAFETY: forwarded.
     unsafe {
-        if lane.scale.is_some() {
-            avx512::bond_loop::<D, MODE, true>(lane, words)
+        if lane.lps.is_some() {
+            avx512::bond_loop::<D, MODE, false, true>(lane, words)
+        } else if lane.scale.is_some() {
+            avx512::bond_loop::<D, MODE, true, false>(lane, words)
         } else {
-            avx512::bond_loop::<D, MODE, false>(lane, words)
+            avx512::bond_loop::<D, MODE, false, false>(lane, words)
         }
     }
 }
@@ -781,6 +833,9 @@ mod avx512 {
         pub s: *const f64,
         pub pd: *const u8,
         pub scale: Option<*const f64>,
+        /// LPS: the pair factors and dilatations at the block's first slot, and the
+        /// offset's dilatation force coefficient.
+        pub lps: Option<(*const f64, *const f64, f64)>,
         pub f: [*mut f64; D],
         /// Where the later ends' forces go instead of `f + delta` (a row offset).
         pub tmp: Option<[*mut f64; D]>,
@@ -789,7 +844,12 @@ mod avx512 {
     /// # Safety
     /// AVX-512 F/DQ/BW/VL; the pointers of `l` are valid for `words.len()` entries.
     #[target_feature(enable = "avx512f,avx512dq,avx512bw,avx512vl,fma,popcnt")]
-    pub(super) unsafe fn bond_loop<const D: usize, const MODE: u8, const SCALED: bool>(
+    pub(super) unsafe fn bond_loop<
+        const D: usize,
+        const MODE: u8,
+        const SCALED: bool,
+        const LPS: bool,
+    >(
         l: &Lane<D>,
         words: &mut [u64],
     ) -> u64 {
@@ -803,6 +863,10 @@ mod avx512 {
             l.scale.unwrap_or(std::ptr::null())
         } else {
             std::ptr::null()
+        };
+        let (gp, qp, vfc) = match (LPS, l.lps) {
+            (true, Some((g, q, fc))) => (g, q, _mm512_set1_pd(fc)),
+            _ => (std::ptr::null(), std::ptr::null(), _mm512_setzero_pd()),
         };
         let vxi: [__m512d; D] = std::array::from_fn(|d| _mm512_set1_pd(l.xi[d]));
         let vcoef = _mm512_set1_pd(l.coef);
@@ -851,20 +915,44 @@ mod avx512 {
             }
             let r = _mm512_mul_pd(r2, y);
             let s = _mm512_fmsub_pd(r, vinv, one);
-            let crit = unsafe {
-                _mm512_max_pd(
-                    _mm512_maskz_loadu_pd(m, s_crit.add(i)),
-                    _mm512_maskz_loadu_pd(m, s_crit.offset(j)),
-                )
+            // An LPS model's dilatation pass has broken, with these same instructions,
+            // every bond this stretch would break (pd::lps): nothing to test here.
+            let breaks = if LPS {
+                0
+            } else {
+                let crit = unsafe {
+                    _mm512_max_pd(
+                        _mm512_maskz_loadu_pd(m, s_crit.add(i)),
+                        _mm512_maskz_loadu_pd(m, s_crit.offset(j)),
+                    )
+                };
+                _mm512_mask_cmp_pd_mask::<_CMP_GT_OQ>(alive, s, crit)
             };
-            let breaks = _mm512_mask_cmp_pd_mask::<_CMP_GT_OQ>(alive, s, crit);
             if breaks != 0 {
                 let wv = _mm512_mask_andnot_epi64(wv, breaks, vbit, wv);
                 unsafe { _mm512_mask_storeu_epi64(wp, m, wv) };
                 broken += breaks.count_ones() as u64;
             }
             let keep = alive & !breaks;
-            let mut c = _mm512_maskz_mul_pd(keep, _mm512_mul_pd(vcoef, s), y);
+            let mut c = if LPS {
+                // (coef s (g_i + g_j) + fc (q_i + q_j)) / r
+                let (gs, qs) = unsafe {
+                    (
+                        _mm512_add_pd(
+                            _mm512_maskz_loadu_pd(keep, gp.add(i)),
+                            _mm512_maskz_loadu_pd(keep, gp.offset(j)),
+                        ),
+                        _mm512_add_pd(
+                            _mm512_maskz_loadu_pd(keep, qp.add(i)),
+                            _mm512_maskz_loadu_pd(keep, qp.offset(j)),
+                        ),
+                    )
+                };
+                let num = _mm512_fmadd_pd(_mm512_mul_pd(vcoef, s), gs, _mm512_mul_pd(vfc, qs));
+                _mm512_maskz_mul_pd(keep, num, y)
+            } else {
+                _mm512_maskz_mul_pd(keep, _mm512_mul_pd(vcoef, s), y)
+            };
             if SCALED {
                 c = _mm512_mul_pd(c, unsafe { _mm512_maskz_loadu_pd(keep, scale.add(i)) });
             }
@@ -954,6 +1042,13 @@ fn offset_portable<const D: usize, const MODE: u8>(
         sj: &ctx.s_crit[j0..j0 + n],
         pdj: &ctx.plan.pd[j0..j0 + n],
     };
+    let lps = ctx.lps.map(|(g, q, fc)| LpsScale {
+        gi: &g[b.lo..b.hi],
+        gj: &g[j0..j0 + n],
+        qi: &q[b.lo..b.hi],
+        qj: &q[j0..j0 + n],
+        fc: fc[k],
+    });
     // Forces of the kept bonds, for the scatter to the later ends.
     let mut ce = [[0.0f64; BLOCK]; D];
     let broken = {
@@ -961,9 +1056,10 @@ fn offset_portable<const D: usize, const MODE: u8>(
             let mut it = f.iter_mut();
             std::array::from_fn(|_| &mut it.next().expect("one force plane per axis")[li..li + n])
         };
-        match ctx.scale {
-            None => bond_loop::<D, _, MODE>(&lane, words, &mut fi, &mut ce, Uniform),
-            Some(sc) => {
+        match (ctx.scale, lps) {
+            (_, Some(ls)) => bond_loop::<D, _, MODE>(&lane, words, &mut fi, &mut ce, ls),
+            (None, None) => bond_loop::<D, _, MODE>(&lane, words, &mut fi, &mut ce, Uniform),
+            (Some(sc), None) => {
                 let row = &sc[k * ctx.slots + b.lo..k * ctx.slots + b.hi];
                 bond_loop::<D, _, MODE>(&lane, words, &mut fi, &mut ce, PerBond(row))
             }
@@ -1001,7 +1097,36 @@ struct Portable<'a, const D: usize> {
 /// Per-bond factor on the micromodulus, resolved at compile time so the uniform case
 /// costs nothing.
 trait BondScale: Copy {
+    /// Whether [`Self::extra`] is there at all (resolved at compile time).
+    const EXTRA: bool = false;
     fn at(&self, i: usize) -> f64;
+    /// A force (N) added to `coef · at(i) · s` before the division by `|ξ + η|`.
+    fn extra(&self, _i: usize) -> f64 {
+        0.0
+    }
+}
+
+/// The LPS terms of the bonds of one offset over a block (see
+/// [`BondSystem::set_forces_lps`]).
+#[derive(Clone, Copy)]
+struct LpsScale<'a> {
+    gi: &'a [f64],
+    gj: &'a [f64],
+    qi: &'a [f64],
+    qj: &'a [f64],
+    fc: f64,
+}
+
+impl BondScale for LpsScale<'_> {
+    const EXTRA: bool = true;
+    #[inline(always)]
+    fn at(&self, i: usize) -> f64 {
+        self.gi[i] + self.gj[i]
+    }
+    #[inline(always)]
+    fn extra(&self, i: usize) -> f64 {
+        self.fc * (self.qi[i] + self.qj[i])
+    }
 }
 
 #[derive(Clone, Copy)]
@@ -1063,7 +1188,11 @@ fn bond_loop<const D: usize, S: BondScale, const MODE: u8>(
         words[i] = word & !((breaks as u64) << l.bit);
         broken += breaks as u64;
         let c = if alive & !breaks {
-            l.coef * scale.at(i) * s / r
+            if S::EXTRA {
+                (l.coef * scale.at(i) * s + scale.extra(i)) / r
+            } else {
+                l.coef * scale.at(i) * s / r
+            }
         } else {
             0.0
         };

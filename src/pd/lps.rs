@@ -52,6 +52,9 @@ pub struct Dilatation<const D: usize> {
     /// Per element corner: the coefficients of its displacement in the trace of the
     /// element's centre strain (1/m).
     trace: Vec<[f64; D]>,
+    /// The last step's `q`, kept so that each step reuses its memory (a fresh vector
+    /// every step costs a page fault per 4 KiB).
+    scratch: Vec<f64>,
 }
 
 impl<const D: usize> Dilatation<D> {
@@ -122,6 +125,7 @@ impl<const D: usize> Dilatation<D> {
             volume,
             fem_near: (0..slots).filter(|&j| near[j]).collect(),
             trace,
+            scratch: Vec::new(),
         }
     }
 
@@ -155,6 +159,104 @@ impl<const D: usize> Dilatation<D> {
         q
     }
 
+    /// The nonlinear [`Self::dilatations`] of an explicit or ADR step, which also breaks
+    /// the bonds past their critical stretch, at each end (both ends of a PD–PD bond
+    /// compute its stretch to the same bits, from either side, and with the same
+    /// instructions as the bond loop, which then finds nothing more to break). Leaves
+    /// `q` in [`Self::last`] and returns the number of (node, offset) bonds broken.
+    pub fn dilatations_breaking(
+        &mut self,
+        bonds: &mut BondSystem<D>,
+        fem: &FemSystem<D>,
+        u: &[Vec<f64>; D],
+    ) -> u64 {
+        let slots = bonds.state.slots;
+        let plan = &bonds.plan;
+        let slab = plan.slab;
+        let row_len = bonds.row_len;
+        let mut q = std::mem::take(&mut self.scratch);
+        q.resize(slots, 0.0);
+        let ctx = BreakCtx {
+            offsets: &bonds.stencil.offsets,
+            inv_len: &bonds.inv_len,
+            s_crit: &bonds.s_crit,
+            theta_coef: &self.theta_coef,
+            opposite: &plan.opposite,
+            pd: &plan.pd,
+            u,
+        };
+        let runs = &bonds.runs;
+        let mut broken = 0;
+        // The bond loop's slabs (pd::force): phase 0 the even ones, phase 1 the odd; a
+        // task owns its slab and the next, which is all its bonds reach, evaluates each
+        // bond once at its earlier end and adds its extension to both ends' sums.
+        for phase in 0..2 {
+            let off = (phase * slab).min(slots);
+            let mut wp: Vec<&mut [u64]> = bonds
+                .state
+                .words
+                .chunks_mut(slots)
+                .map(|p| &mut p[off..])
+                .collect();
+            let w_pairs = row_slices(&mut wp, 2 * slab);
+            broken += q[off..]
+                .par_chunks_mut(2 * slab)
+                .zip(w_pairs.into_par_iter())
+                .enumerate()
+                .map(|(c, (qc, mut wc))| {
+                    if phase == 0 {
+                        qc.fill(0.0);
+                    }
+                    let base = off + c * 2 * slab;
+                    let end = (base + slab).min(slots);
+                    let mut n = 0;
+                    for r in base / row_len..end.div_ceil(row_len) {
+                        for &(a, b) in &runs[r] {
+                            let mut lo = a;
+                            while lo < b {
+                                let hi = (lo + BLOCK).min(b);
+                                for &k in plan.along.iter().chain(&plan.ahead) {
+                                    n +=
+                                        theta_block::<D, false>(&ctx, k, lo, hi, base, &mut wc, qc);
+                                }
+                                lo = hi;
+                            }
+                        }
+                        for &(a, b) in &plan.behind_runs[r] {
+                            for &k in &plan.behind {
+                                n += theta_block::<D, true>(&ctx, k, a, b, base, &mut wc, qc);
+                            }
+                        }
+                    }
+                    n
+                })
+                .sum::<u64>();
+        }
+        let inv_m = &self.inv_m;
+        q.par_chunks_mut(TASK_SLOTS)
+            .zip(inv_m.par_chunks(TASK_SLOTS))
+            .for_each(|(qc, im)| {
+                for (x, m) in qc.iter_mut().zip(im) {
+                    *x *= m * m;
+                }
+            });
+        let fem_q: Vec<f64> = self
+            .fem_near
+            .par_iter()
+            .map(|&j| self.fem_trace(fem, j, u) * self.inv_m[j])
+            .collect();
+        for (&j, v) in self.fem_near.iter().zip(fem_q) {
+            q[j] = v;
+        }
+        self.scratch = q;
+        broken
+    }
+
+    /// The `q` of the last [`Self::dilatations_breaking`].
+    pub fn last(&self) -> &[f64] {
+        &self.scratch
+    }
+
     /// The trace of the FEM strain at FEM node `j` (–): the mean over its elements of
     /// the element's centre strain.
     fn fem_trace(&self, fem: &FemSystem<D>, j: usize, u: &[Vec<f64>; D]) -> f64 {
@@ -179,16 +281,11 @@ impl<const D: usize> Dilatation<D> {
         }
     }
 
-    /// Adds the dilatation forces (N) of every PD point to `f`, for `u` (m) and its
-    /// dilatations `q` ([`Self::dilatations`], with the same `linear`).
-    pub fn add_forces(
-        &self,
-        bonds: &BondSystem<D>,
-        u: &[Vec<f64>; D],
-        q: &[f64],
-        linear: bool,
-        f: &mut [Vec<f64>; D],
-    ) {
+    /// Adds the linearised dilatation forces (N) of every PD point to `f`, for the
+    /// linear dilatations `q` ([`Self::dilatations`] with `linear`): the bonds'
+    /// reference directions in place of the deformed ones. (The nonlinear forces are
+    /// the bond loop's, [`BondSystem::set_forces_lps`].)
+    pub fn add_linear_forces(&self, bonds: &BondSystem<D>, q: &[f64], f: &mut [Vec<f64>; D]) {
         let row_len = bonds.row_len;
         let rows_per_task = TASK_SLOTS.div_ceil(row_len).max(1);
         let task_len = rows_per_task * row_len;
@@ -201,7 +298,7 @@ impl<const D: usize> Dilatation<D> {
                 let rows = t * rows_per_task..((t + 1) * rows_per_task).min(bonds.runs.len());
                 for r in rows {
                     for &(a, b) in &bonds.runs[r] {
-                        force_run(self, bonds, a, b, base, u, q, linear, &mut ft);
+                        force_run(self, bonds, a, b, base, q, &mut ft);
                     }
                 }
             });
@@ -402,47 +499,40 @@ fn theta_run_body<const D: usize>(
     }
 }
 
-/// The dilatation forces of the PD points `[a, b)`, added to `f` (whose slices start at
-/// slot `base`).
-#[allow(clippy::too_many_arguments)]
+/// The linearised dilatation forces of the PD points `[a, b)`, added to `f` (whose
+/// slices start at slot `base`).
 fn force_run<const D: usize>(
     dil: &Dilatation<D>,
     bonds: &BondSystem<D>,
     a: usize,
     b: usize,
     base: usize,
-    u: &[Vec<f64>; D],
     q: &[f64],
-    linear: bool,
     f: &mut [&mut [f64]],
 ) {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU has AVX2.
-        return unsafe { force_run_avx2(dil, bonds, a, b, base, u, q, linear, f) };
+        return unsafe { force_run_avx2(dil, bonds, a, b, base, q, f) };
     }
-    force_run_body(dil, bonds, a, b, base, u, q, linear, f)
+    force_run_body(dil, bonds, a, b, base, q, f)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-#[allow(clippy::too_many_arguments)]
 unsafe fn force_run_avx2<const D: usize>(
     dil: &Dilatation<D>,
     bonds: &BondSystem<D>,
     a: usize,
     b: usize,
     base: usize,
-    u: &[Vec<f64>; D],
     q: &[f64],
-    linear: bool,
     f: &mut [&mut [f64]],
 ) {
-    force_run_body(dil, bonds, a, b, base, u, q, linear, f)
+    force_run_body(dil, bonds, a, b, base, q, f)
 }
 
 /// See [`force_run`]; built like [`theta_run_body`].
-#[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn force_run_body<const D: usize>(
     dil: &Dilatation<D>,
@@ -450,9 +540,7 @@ fn force_run_body<const D: usize>(
     a: usize,
     b: usize,
     base: usize,
-    u: &[Vec<f64>; D],
     q: &[f64],
-    linear: bool,
     f: &mut [&mut [f64]],
 ) {
     let st = &bonds.state;
@@ -464,38 +552,248 @@ fn force_run_body<const D: usize>(
             &mut p[a - base..b - base]
         })
     };
-    let ui: [&[f64]; D] = std::array::from_fn(|d| &u[d][a..b]);
     let qi = &q[a..b];
     for (k, o) in bonds.stencil.offsets.iter().enumerate() {
         let (plane, bit) = (k / 64, (k % 64) as u32);
         let words = &st.words[plane * st.slots + a..plane * st.slots + b];
         let ja = (a as isize + o.delta) as usize;
-        let uj: [&[f64]; D] = std::array::from_fn(|d| &u[d][ja..ja + len]);
         let qj = &q[ja..ja + len];
         let c = dil.force_coef[k];
-        if linear {
-            let n: [f64; D] = std::array::from_fn(|d| o.xi[d] * bonds.inv_len[k]);
-            for t in 0..len {
-                let m = ((words[t] >> bit) & 1) as f64;
-                let s = m * c * (qi[t] + qj[t]);
-                for d in 0..D {
-                    out[d][t] += s * n[d];
-                }
-            }
-        } else {
-            for t in 0..len {
-                let m = ((words[t] >> bit) & 1) as f64;
-                let mut y = [0.0; D];
-                let mut r2 = 0.0;
-                for d in 0..D {
-                    y[d] = o.xi[d] + (uj[d][t] - ui[d][t]);
-                    r2 += y[d] * y[d];
-                }
-                let s = m * c * (qi[t] + qj[t]) / r2.sqrt();
-                for d in 0..D {
-                    out[d][t] += s * y[d];
-                }
+        let n: [f64; D] = std::array::from_fn(|d| o.xi[d] * bonds.inv_len[k]);
+        for t in 0..len {
+            let m = ((words[t] >> bit) & 1) as f64;
+            let s = m * c * (qi[t] + qj[t]);
+            for d in 0..D {
+                out[d][t] += s * n[d];
             }
         }
     }
+}
+
+/// What the breaking dilatation pass reads.
+struct BreakCtx<'a, const D: usize> {
+    offsets: &'a [crate::lattice::Offset<D>],
+    inv_len: &'a [f64],
+    s_crit: &'a [f64],
+    theta_coef: &'a [f64],
+    opposite: &'a [usize],
+    pd: &'a [u8],
+    u: &'a [Vec<f64>; D],
+}
+
+/// Slots per block of the breaking pass: a block's sums and words stay in L1.
+const BLOCK: usize = 256;
+
+/// Offset `k` over the PD points `[lo, hi)`: the bond's extension times `theta_coef`
+/// added to the sums `θ m` of both ends (of the earlier end only with `BEHIND`, the
+/// bonds to earlier FEM nodes), breaking the bonds past their critical stretch at both
+/// ends. `w` and `q` are the task's chunks, from slot `base`. The bond loop's choice
+/// of instructions (pd::force::sweep), so that both compute each stretch to the same
+/// bits and the bond loop finds nothing more to break.
+fn theta_block<const D: usize, const BEHIND: bool>(
+    ctx: &BreakCtx<'_, D>,
+    k: usize,
+    lo: usize,
+    hi: usize,
+    base: usize,
+    w: &mut [&mut [u64]],
+    q: &mut [f64],
+) -> u64 {
+    let o = &ctx.offsets[k];
+    let j0 = (lo as isize + o.delta) as usize;
+    let n = hi - lo;
+    if !BEHIND {
+        assert!(
+            j0 + n - base <= q.len(),
+            "a slab reaches past its neighbour"
+        );
+    }
+    let _ = (
+        &ctx.u[0][j0..j0 + n],
+        &ctx.s_crit[j0..j0 + n],
+        &ctx.pd[j0..j0 + n + 8],
+    );
+    #[cfg(target_arch = "x86_64")]
+    if !super::force::PORTABLE_ONLY.load(std::sync::atomic::Ordering::Relaxed)
+        && std::arch::is_x86_feature_detected!("avx512f")
+        && std::arch::is_x86_feature_detected!("avx512bw")
+        && std::arch::is_x86_feature_detected!("avx512vl")
+        && std::arch::is_x86_feature_detected!("fma")
+    {
+        // SAFETY: the CPU has the features; the ranges were checked above.
+        return unsafe { theta_block_avx512::<D, BEHIND>(ctx, k, lo, hi, base, w, q) };
+    }
+    let (bit, inv, len, tc) = ((k % 64) as u32, ctx.inv_len[k], o.length, ctx.theta_coef[k]);
+    let kb = ctx.opposite[k];
+    let mut broken = 0;
+    for i in lo..hi {
+        let j = (i as isize + o.delta) as usize;
+        let mut r2 = 0.0;
+        for d in 0..D {
+            let e = o.xi[d] + (ctx.u[d][j] - ctx.u[d][i]);
+            r2 += e * e;
+        }
+        let r = r2.sqrt();
+        let s = r * inv - 1.0;
+        let word = w[k / 64][i - base];
+        let pdj = ctx.pd[j] != 0;
+        let alive = (word >> bit) & 1 == 1 && !(BEHIND && pdj);
+        let crit = ctx.s_crit[i].max(ctx.s_crit[j]);
+        let breaks = alive & (s > crit);
+        if breaks {
+            w[k / 64][i - base] = word & !(1u64 << bit);
+            broken += 1;
+            if !BEHIND && pdj {
+                w[kb / 64][j - base] &= !(1u64 << (kb % 64));
+                broken += 1;
+            }
+        } else if alive {
+            let v = tc * (r - len);
+            q[i - base] += v;
+            if !BEHIND && pdj {
+                q[j - base] += v;
+            }
+        }
+    }
+    broken
+}
+
+/// [`theta_block`] with AVX-512: `1/r` from `vrsqrt14pd` and the bond loop's two
+/// Newton steps.
+///
+/// # Safety
+/// AVX-512 F/DQ/BW/VL and FMA; the ranges [`theta_block`] checks.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512dq,avx512bw,avx512vl,avx2,fma,popcnt")]
+unsafe fn theta_block_avx512<const D: usize, const BEHIND: bool>(
+    ctx: &BreakCtx<'_, D>,
+    k: usize,
+    lo: usize,
+    hi: usize,
+    base: usize,
+    w: &mut [&mut [u64]],
+    q: &mut [f64],
+) -> u64 {
+    use std::arch::x86_64::*;
+    let o = &ctx.offsets[k];
+    let n = hi - lo;
+    let delta = o.delta;
+    let ui: [*const f64; D] = std::array::from_fn(|d| ctx.u[d][lo..hi].as_ptr());
+    let si = ctx.s_crit[lo..hi].as_ptr();
+    let pd = ctx.pd[lo..hi].as_ptr();
+    let kb = ctx.opposite[k];
+    let vxi: [__m512d; D] = std::array::from_fn(|d| _mm512_set1_pd(o.xi[d]));
+    let vinv = _mm512_set1_pd(ctx.inv_len[k]);
+    let vlen = _mm512_set1_pd(o.length);
+    let vtc = _mm512_set1_pd(ctx.theta_coef[k]);
+    let one = _mm512_set1_pd(1.0);
+    let half = _mm512_set1_pd(0.5);
+    let three_halves = _mm512_set1_pd(1.5);
+    let vbit = _mm512_set1_epi64((1u64 << (k % 64)) as i64);
+    // Raw pointers from the whole chunks, since a bond's two ends are written through
+    // the same planes: entry t of the block at `lo − base + t`, its later end at
+    // `lo − base + delta + t`, inside the task's chunk for forward offsets (asserted by
+    // the caller).
+    let own_plane = w[k / 64].as_mut_ptr();
+    let later_words = if kb / 64 == k / 64 {
+        own_plane
+    } else {
+        w[kb / 64].as_mut_ptr()
+    };
+    let words = unsafe { own_plane.add(lo - base) };
+    let qi = unsafe { q.as_mut_ptr().add(lo - base) };
+    // Along the row (|δ| < 8) the later ends' vector overlaps the one just stored, and a
+    // load that straddles a pending store stalls; those sums go through `later` first.
+    let along = delta.unsigned_abs() < 8;
+    let mut later = [0.0f64; BLOCK];
+    let qj = if along {
+        later.as_mut_ptr()
+    } else {
+        qi.wrapping_offset(delta)
+    };
+    let mut broken = 0u64;
+    let mut t = 0;
+    while t < n {
+        let m: __mmask8 = if n - t >= 8 {
+            0xff
+        } else {
+            ((1u32 << (n - t)) - 1) as __mmask8
+        };
+        let j = t as isize + delta;
+        // SAFETY (all loads and stores): lanes past `n` are masked off; `j` indexes the
+        // neighbours the caller checked.
+        let wp = unsafe { words.add(t) } as *mut i64;
+        let wv = unsafe { _mm512_maskz_loadu_epi64(m, wp) };
+        let mut alive = _mm512_mask_test_epi64_mask(m, wv, vbit);
+        let pj: __mmask8 = {
+            let b = unsafe { _mm_loadl_epi64(pd.offset(j) as *const __m128i) };
+            (_mm_test_epi8_mask(b, b) as u8) & m
+        };
+        if BEHIND {
+            alive &= !pj;
+        }
+        if alive == 0 {
+            t += 8;
+            continue;
+        }
+        let mut r2 = _mm512_setzero_pd();
+        for d in 0..D {
+            let a = unsafe { _mm512_maskz_loadu_pd(m, ui[d].offset(j)) };
+            let b = unsafe { _mm512_maskz_loadu_pd(m, ui[d].add(t)) };
+            let e = _mm512_add_pd(vxi[d], _mm512_sub_pd(a, b));
+            r2 = _mm512_fmadd_pd(e, e, r2);
+        }
+        let mut y = _mm512_maskz_rsqrt14_pd(alive, r2);
+        let hr2 = _mm512_mul_pd(half, r2);
+        for _ in 0..2 {
+            let h = _mm512_fnmadd_pd(hr2, _mm512_mul_pd(y, y), three_halves);
+            y = _mm512_mul_pd(y, h);
+        }
+        let r = _mm512_mul_pd(r2, y);
+        let s = _mm512_fmsub_pd(r, vinv, one);
+        let crit = unsafe {
+            _mm512_max_pd(
+                _mm512_maskz_loadu_pd(m, si.add(t)),
+                _mm512_maskz_loadu_pd(m, si.offset(j)),
+            )
+        };
+        let breaks = _mm512_mask_cmp_pd_mask::<_CMP_GT_OQ>(alive, s, crit);
+        if breaks != 0 {
+            let wv = _mm512_mask_andnot_epi64(wv, breaks, vbit, wv);
+            unsafe { _mm512_mask_storeu_epi64(wp, m, wv) };
+            broken += breaks.count_ones() as u64;
+            if !BEHIND {
+                let mut later = breaks & pj;
+                while later != 0 {
+                    let lane = later.trailing_zeros() as usize;
+                    later &= later - 1;
+                    let jj = (lo + t + lane) as isize + delta;
+                    unsafe { *later_words.add(jj as usize - base) &= !(1u64 << (kb % 64)) };
+                    broken += 1;
+                }
+            }
+        }
+        let keep = alive & !breaks;
+        let v = _mm512_mul_pd(vtc, _mm512_sub_pd(r, vlen));
+        unsafe {
+            let p = qi.add(t);
+            _mm512_mask_storeu_pd(p, keep, _mm512_add_pd(_mm512_maskz_loadu_pd(keep, p), v));
+        }
+        if !BEHIND {
+            let sm = keep & pj;
+            unsafe {
+                let p = qj.add(t);
+                _mm512_mask_storeu_pd(p, sm, _mm512_add_pd(_mm512_maskz_loadu_pd(sm, p), v));
+            }
+        }
+        t += 8;
+    }
+    if !BEHIND && along {
+        // SAFETY: the later ends `lo + δ .. hi + δ` lie in the task's chunk (asserted).
+        let dst = unsafe { std::slice::from_raw_parts_mut(qi.wrapping_offset(delta), n) };
+        for (x, v) in dst.iter_mut().zip(&later[..n]) {
+            *x += v;
+        }
+    }
+    broken
 }
