@@ -13,6 +13,10 @@ DENT
 the grips hold it; the double-edge strip is symmetric.)
 
     python3 scripts/lefm_onset.py [--out out/lefm] [--quick] [--only cct|dent]
+    python3 scripts/lefm_onset.py --lps 0.2,0.3 ...   # the state-based LPS at these Poisson ratios
+
+(In plane stress G = K^2/E for any Poisson ratio, and the strips' factors do not depend
+on it, so the LEFM load is the same for every nu.)
 
 Prints one markdown row per run: geometry, a/b, kernel, layout, s0 basis, spacing,
 m = delta/spacing, nodes, peak reaction, LEFM load, their ratio, solves, wall time.
@@ -42,7 +46,7 @@ def y_factor(geom: str, x: float) -> float:
     return (1.122 - 0.561 * x - 0.205 * x**2 + 0.471 * x**3 - 0.190 * x**4) / math.sqrt(1 - x)
 
 
-def run(out: Path, geom: str, x: float, kernel: str, layout: str, basis: str, dx: float, m: float) -> dict:
+def run(out: Path, geom: str, x: float, kernel: str, layout: str, basis: str, dx: float, m: float, nu: float | None = None) -> dict:
     a = x * B
     sc = KC / (y_factor(geom, x) * math.sqrt(math.pi * a))
     f_lefm = sc * 2 * B * H_T
@@ -61,7 +65,7 @@ def run(out: Path, geom: str, x: float, kernel: str, layout: str, basis: str, dx
         f"sets.bottom.max=[{B}, {-HALF_H + 0.6 * dx}]",
         f"bc.0.value={u}",
         f"bc.1.value={-u}",
-        f'material.s0_calibration="{basis}"',
+        *([f'material.s0_calibration="{basis}"'] if nu is None else ['model.formulation="lps"', f"material.poisson_ratio={nu}"]),
         # The tables of docs/validation.md were measured with full re-solves in every
         # cascade (the implicit mode's only procedure then); kept so that they reproduce.
         "solver.cascade_patch=0.0",
@@ -71,7 +75,7 @@ def run(out: Path, geom: str, x: float, kernel: str, layout: str, basis: str, dx
         sets.append("fem.layer=3.0")
         if geom == "dent":
             sets.append('fem.faces=["y-", "y+"]')
-    name = f"{geom}_{x:g}_{kernel}_{layout}_{basis}_{dx:g}_{m:g}"
+    name = f"{geom}_{x:g}_{kernel}_{layout}_{basis if nu is None else f'lps{nu:g}'}_{dx:g}_{m:g}"
     d = out / name
     args = [str(BIN), "run", str(REPO / "scripts" / "lefm" / "cct.toml"), "--quiet", "--overwrite", "--out", str(d)]
     for s in sets:
@@ -105,6 +109,9 @@ def main() -> None:
     p.add_argument("--reuse", action="store_true", help="read runs already in --out instead of rerunning them")
     p.add_argument("--m5", action="store_true", help="also m = 5 in the m study (slow: minutes per coupled run)")
     p.add_argument("--coarse-at", default="0.5", help="a/b values run at 1 and 0.5 mm only")
+    p.add_argument("--lps", default="", help="Poisson ratios: run the state-based LPS at each instead of bond-based PD's s0 bases")
+    p.add_argument("--kernels", default="constant,long-range")
+    p.add_argument("--layouts", default="pd,coupled")
     a = p.parse_args()
     a.finest = {float(v): 5e-4 for v in a.coarse_at.split(",") if v}
     global REUSE
@@ -115,20 +122,22 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for geom in ["cct", "dent"] if a.only is None else [a.only]:
         for x in [0.3, 0.5]:
-            for kernel in ["constant", "long-range"]:
-                for layout in ["pd", "coupled"]:
-                    for basis in a.basis.split(","):
+            for kernel in a.kernels.split(","):
+                for layout in a.layouts.split(","):
+                    variants = [(b, None) for b in a.basis.split(",")] if not a.lps else [("continuum", float(v)) for v in a.lps.split(",")]
+                    for basis, nu in variants:
                         # Refinement at fixed m = 3, then m = 4, 5 at fixed delta = 1.5 mm.
                         plan = [(dx, 3.0) for dx in spacings if dx >= a.finest.get(x, 0.0)]
                         if f"{geom}:{x:g}" in a.m_study.split(","):
                             plan += [(1.5e-3 / 4, 4.0)] + ([(1.5e-3 / 5, 5.0)] if a.m5 else [])
                         for dx, m in plan:
-                            r = run(a.out, geom, x, kernel, layout, basis, dx, m)
+                            r = run(a.out, geom, x, kernel, layout, basis, dx, m, nu)
                             rows.append(r)
                             if "error" in r:
                                 print(f"| {r['name']} | error: {r['error']} |")
                             else:
-                                print(f"| {geom.upper()} | {x:g} | {kernel} | {layout} | {basis} | {dx * 1e3:g} | {m:g} | {r['nodes']} | {r['peak']:.1f} | {r['lefm']:.1f} | {r['ratio']:.3f} | {r['first']:.3f} | {r['broken']} | {r['wall']:.1f} |")
+                                label = basis if nu is None else f"LPS ν = {nu:g}"
+                                print(f"| {geom.upper()} | {x:g} | {kernel} | {layout} | {label} | {dx * 1e3:g} | {m:g} | {r['nodes']} | {r['peak']:.1f} | {r['lefm']:.1f} | {r['ratio']:.3f} | {r['first']:.3f} | {r['broken']} | {r['wall']:.1f} |")
                             sys.stdout.flush()
     if a.json:
         a.json.write_text(json.dumps(rows, indent=1))

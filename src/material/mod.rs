@@ -109,16 +109,15 @@ pub fn critical_stretch(kernel: Kernel, setting: Setting, e: f64, delta: f64, g0
 }
 
 /// The Rayleigh surface-wave speed (m/s) of an elastic material with Young's modulus
-/// `e` (Pa) and density `rho` (kg/m³) in `setting`, with the setting's own Poisson
-/// ratio (bond-based PD fixes it): the root ξ = c_R/c_s in (0, 1) of
+/// `e` (Pa), Poisson ratio `nu` and density `rho` (kg/m³) in `setting`: the root ξ = c_R/c_s in (0, 1) of
 /// `(2 − ξ²)² = 4 √(1 − ξ² c_s²/c_p²) √(1 − ξ²)`, with the in-plane wave speeds of the
 /// setting (plane stress: `c_p² = E/(ρ(1 − ν²))`; plane strain and 3D:
 /// `c_p² = E(1 − ν)/(ρ(1 + ν)(1 − 2ν))`; `c_s² = E/(2ρ(1 + ν))`). A bar has no
 /// surface wave: its bar speed `√(E/ρ)` is returned.
-pub fn rayleigh_speed(setting: Setting, e: f64, rho: f64) -> f64 {
-    let Some(nu) = setting.poisson_ratio() else {
+pub fn rayleigh_speed(setting: Setting, e: f64, nu: f64, rho: f64) -> f64 {
+    if let Setting::Bar { .. } = setting {
         return (e / rho).sqrt();
-    };
+    }
     let cs2 = e / (2.0 * rho * (1.0 + nu));
     let cp2 = match setting {
         Setting::PlaneStress { .. } => e / (rho * (1.0 - nu * nu)),
@@ -164,7 +163,7 @@ mod rayleigh_tests {
                 _ => nu,
             };
             let approx = cs * (0.862 + 1.14 * nu_eff) / (1.0 + nu_eff);
-            let got = rayleigh_speed(setting, e, rho);
+            let got = rayleigh_speed(setting, e, nu, rho);
             assert!(
                 (got / approx - 1.0).abs() < 5e-3,
                 "{setting:?}: {got} vs {approx}"

@@ -705,9 +705,14 @@ unsafe fn theta_block_avx512<const D: usize, const BEHIND: bool>(
     // Along the row (|δ| < 8) the later ends' vector overlaps the one just stored, and a
     // load that straddles a pending store stalls; those sums go through `later` first.
     let along = delta.unsigned_abs() < 8;
-    let mut later = [0.0f64; BLOCK];
+    // Zeroed only where it is used: a 2 KiB memset per call would cost more than
+    // the stall it avoids.
+    let mut later = std::mem::MaybeUninit::<[f64; BLOCK]>::uninit();
     let qj = if along {
-        later.as_mut_ptr()
+        let p = later.as_mut_ptr() as *mut f64;
+        // SAFETY: n ≤ BLOCK entries of the buffer.
+        unsafe { std::ptr::write_bytes(p, 0, n) };
+        p
     } else {
         qi.wrapping_offset(delta)
     };
@@ -791,7 +796,9 @@ unsafe fn theta_block_avx512<const D: usize, const BEHIND: bool>(
     if !BEHIND && along {
         // SAFETY: the later ends `lo + δ .. hi + δ` lie in the task's chunk (asserted).
         let dst = unsafe { std::slice::from_raw_parts_mut(qi.wrapping_offset(delta), n) };
-        for (x, v) in dst.iter_mut().zip(&later[..n]) {
+        // SAFETY: the first n entries were zeroed above and only added to since.
+        let src = unsafe { std::slice::from_raw_parts(later.as_ptr() as *const f64, n) };
+        for (x, v) in dst.iter_mut().zip(src) {
             *x += v;
         }
     }

@@ -164,6 +164,7 @@ impl CrackWatch {
                 crate::material::rayleigh_speed(
                     model.setting,
                     model.material.youngs_modulus,
+                    model.material.poisson_ratio,
                     model.material.density,
                 )
             }),

@@ -97,6 +97,7 @@ pub(super) fn pictures<const D: usize>(
         let c_r = crate::material::rayleigh_speed(
             model.setting,
             model.material.youngs_modulus,
+            model.material.poisson_ratio,
             model.material.density,
         );
         let (t0, t1) = (
