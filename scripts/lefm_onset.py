@@ -27,13 +27,14 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-BIN = REPO / "target" / "release" / "pdfem"
+BIN = Path(os.environ.get("PDFEM_BIN", REPO / "target" / "release" / "pdfem"))
 E, G0, H_T = 2.94e9, 352.5, 0.001
 B, HALF_H = 0.018, 0.036
 KC = math.sqrt(E * G0)

@@ -21,13 +21,14 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-BIN = REPO / "target" / "release" / "pdfem"
+BIN = Path(os.environ.get("PDFEM_BIN", REPO / "target" / "release" / "pdfem"))
 
 
 def mts(beta: float) -> float:

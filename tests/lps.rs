@@ -1,4 +1,4 @@
-//! The state-based linear peridynamic solid (docs/model.md §6): the coupled patch test
+//! The state-based linear peridynamic solid (docs/model.md §8): the coupled patch test
 //! at any Poisson ratio, the Navier–Cauchy operator on quadratic fields, wave speeds,
 //! the bond-based limit, its critical stretch, and the input checks.
 #![allow(clippy::needless_range_loop)]
@@ -508,4 +508,92 @@ fn bad_lps_input_is_refused_naming_the_key() {
         .expect_err("refused")
         .to_string();
     assert!(bad.contains("formulation"), "{bad}");
+}
+
+fn run_case(
+    path: &str,
+    sets: &[&str],
+    threads: usize,
+    tag: &str,
+) -> (pdfem::simulation::Summary, std::path::PathBuf) {
+    let c = case(path, sets);
+    let out = std::env::temp_dir().join(format!("pdfem-lps-{}-{tag}-{threads}", c.name));
+    let _ = std::fs::remove_dir_all(&out);
+    let r = pdfem::simulation::run(
+        &c,
+        &pdfem::simulation::RunOptions {
+            out: out.clone(),
+            quiet: true,
+            threads: Some(threads),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    (r.summary, out)
+}
+
+#[test]
+fn explicit_lps_fracture_is_thread_independent_and_keeps_its_energy_balance() {
+    // The quickstart (pure PD, running cracks) and the coupled DLSP (FEM dilatations
+    // read by PD points) at ν = 0.3: the same bits on one and two threads, and the
+    // energy ledger (kinetic + internal work = external work) closed as well as the
+    // bond-based model closes it on the same lattice (coarse lattices: about 1 %,
+    // docs/reliability.md).
+    for (path, sets) in [
+        (
+            "examples/quickstart.toml",
+            vec!["lattice.spacing=1e-3", "solver.end_time=4e-4"],
+        ),
+        (
+            "examples/dlsp_coupled.toml",
+            vec!["lattice.spacing=0.005", "solver.end_time=2e-3"],
+        ),
+    ] {
+        let (bb, _) = run_case(path, &sets, 2, "bond-based");
+        let e_bb = bb
+            .energy_balance
+            .as_ref()
+            .expect("an energy ledger")
+            .max_relative_error;
+        let mut sets = sets.clone();
+        sets.extend(["model.formulation=\"lps\"", "material.poisson_ratio=0.3"]);
+        let (s1, d1) = run_case(path, &sets, 1, "explicit");
+        let (s2, d2) = run_case(path, &sets, 2, "explicit");
+        for f in ["final.csv", "history.csv"] {
+            assert!(
+                std::fs::read(d1.join(f)).unwrap() == std::fs::read(d2.join(f)).unwrap(),
+                "{path}: {f} differs between 1 and 2 threads"
+            );
+        }
+        let e = s2
+            .energy_balance
+            .as_ref()
+            .expect("an energy ledger")
+            .max_relative_error;
+        println!(
+            "{path}: {} bonds broken, energy error {e:.2e} (bond-based {e_bb:.2e})",
+            s2.broken_bonds
+        );
+        assert!(s1.broken_bonds > 0, "{path}: nothing broke");
+        assert!(
+            e < 1.25 * e_bb + 1e-3,
+            "{path}: energy error {e} against {e_bb}"
+        );
+    }
+}
+
+#[test]
+fn adr_on_the_coupled_lps_plate_matches_the_exact_solution() {
+    // The paper's stopping rule (largest increment 1e-10 m) left the bond-based plate
+    // within 3.7e-5 (x) and 1e-4 (y) of the exact field; the LPS plate must do as well.
+    let (s, _) = run_case(
+        "examples/plate_tension_lps.toml",
+        &["solver={type=\"adr\"}"],
+        2,
+        "adr",
+    );
+    let r = s.reference.expect("a reference section");
+    let (x, y) = (r.max_rel_error_x.unwrap(), r.max_rel_error_y.unwrap());
+    println!("coupled LPS ADR: x {x:.2e}, y {y:.2e}");
+    assert!(x <= 3.7e-5 && y <= 1.0e-4);
 }

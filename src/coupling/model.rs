@@ -230,7 +230,7 @@ impl<const D: usize> Model<D> {
                 return Err(InputError::new(
                     "material.s0_calibration",
                     "the lattice s0 is derived for bond-based models only",
-                    "leave it out with formulation = \"lps\" (its s0 comes from the LPS continuum integral, docs/model.md §6)",
+                    "leave it out with formulation = \"lps\" (its s0 comes from the LPS continuum integral, docs/model.md §8)",
                 ));
             }
         } else if let Some(nu) = spec.setting.poisson_ratio() {

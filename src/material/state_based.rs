@@ -1,5 +1,5 @@
 //! The linear peridynamic solid (LPS): the elastic constants of its force state, the
-//! Poisson ratios it accepts, and its critical stretch (docs/model.md §6).
+//! Poisson ratios it accepts, and its critical stretch (docs/model.md §8).
 //!
 //! With influence function ω (the stencil's kernel shape), weighted volume
 //! `m = Σ ω |ξ|² V` and dilatation `θ = (D/m) Σ ω |ξ| e V` (e the bond's extension, D

@@ -1,5 +1,5 @@
 //! The state-based half of the linear peridynamic solid (LPS): each point's dilatation,
-//! then the force it puts on the bonds (docs/model.md §6).
+//! then the force it puts on the bonds (docs/model.md §8).
 //!
 //! The LPS force of bond `i → j` splits into a pair term and a dilatation term
 //! (crate::material::state_based):
