@@ -597,3 +597,65 @@ fn adr_on_the_coupled_lps_plate_matches_the_exact_solution() {
     println!("coupled LPS ADR: x {x:.2e}, y {y:.2e}");
     assert!(x <= 3.7e-5 && y <= 1.0e-4);
 }
+
+/// The LEFM onset load (N) of the centre-cracked strip of scripts/lefm/cct.toml at
+/// a/b = `x`: `σ_c = K_c/(Y √(πa))` over the section 2b h, Tada's factor (0.1 %).
+fn cct_lefm_load(x: f64) -> f64 {
+    let (e, g0, h, b): (f64, f64, f64, f64) = (2.94e9, 352.5, 0.001, 0.018);
+    let kc = (e * g0).sqrt();
+    let y = (1.0 - 0.025 * x * x + 0.06 * x.powi(4))
+        * (1.0 / (std::f64::consts::PI * x / 2.0).cos()).sqrt();
+    kc / (y * (std::f64::consts::PI * x * b).sqrt()) * 2.0 * b * h
+}
+
+#[test]
+#[ignore = "minutes: four implicit fracture runs of 28,800 nodes (docs/validation.md)"]
+fn lps_mode_i_onset_converges_to_lefm() {
+    // CCT a/b = 0.3 in pure PD at δ = 1.5 mm, m = δ/Δ = 5 (scripts/lefm_onset.py
+    // --lps 0.2,0.3 --m5): the peak within 5 % of LEFM for both influence functions and
+    // ν = 0.2 and 0.3 (measured 1.036–1.040; at m = 3 it reads 1.09–1.21, and the
+    // excess falls with m, docs/validation.md).
+    let (x, b, half_h, dx, m) = (0.3, 0.018, 0.036, 0.3e-3, 5.0);
+    let f_lefm = cct_lefm_load(x);
+    let sc = f_lefm / (2.0 * b * 0.001);
+    let u = 2.0 * sc / 2.94e9 * half_h * 1.2;
+    let a = x * b;
+    for kernel in ["constant", "long-range"] {
+        for nu in [0.2, 0.3] {
+            let sets = [
+                format!("lattice.spacing={dx}"),
+                format!("lattice.horizon={m}"),
+                format!("model.kernel=\"{kernel}\""),
+                "model.formulation=\"lps\"".to_string(),
+                format!("material.poisson_ratio={nu}"),
+                format!(
+                    "crack=[{{type=\"segment\", a=[{}, 0.0], b=[{a}, 0.0]}}]",
+                    -a
+                ),
+                format!("sets.top.min=[{}, {}]", -b, half_h - 0.6 * dx),
+                format!("sets.bottom.max=[{b}, {}]", -half_h + 0.6 * dx),
+                format!("bc.0.value={u}"),
+                format!("bc.1.value={}", -u),
+                "solver.cascade_patch=0.0".to_string(),
+                "solver.cascade_tolerance=1e-8".to_string(),
+            ];
+            let refs: Vec<&str> = sets.iter().map(|s| s.as_str()).collect();
+            let (s, _) = run_case(
+                "scripts/lefm/cct.toml",
+                &refs,
+                2,
+                &format!("lefm-{kernel}-{nu}"),
+            );
+            let peak = s.observers.as_ref().expect("observers")["top"].peak_n;
+            println!(
+                "{kernel} nu = {nu}: peak {peak:.1} N, LEFM {f_lefm:.1} N, ratio {:.3}",
+                peak / f_lefm
+            );
+            assert!(
+                (peak / f_lefm - 1.0).abs() < 0.05,
+                "{kernel} {nu}: {}",
+                peak / f_lefm
+            );
+        }
+    }
+}
