@@ -46,7 +46,7 @@ mutations=(
     'material.youngs_modulus=nan'
     'material.density=0'
     'material.density=inf'
-    'material.poisson_ratio=0.45'
+    'material.poisson_ratio=1.5'
     'lattice.spacing=0'
     'lattice.spacing=-1e-3'
     'lattice.spacing=1e-9'
@@ -78,6 +78,18 @@ for ex in examples/*.toml; do
         run_case "$stem --set $m" check "$ex" --set "$m"
     done
 done
+
+# 1b. Inputs wrong only for one formulation: a Poisson ratio bond-based PD cannot
+# represent, and the state-based model's own limits.
+run_case "bond-based with nu = 0.3" check examples/quickstart.toml --set material.poisson_ratio=0.3
+for m in 'material.poisson_ratio=0.5 --set model.setting="plane-strain"' \
+    'material.poisson_ratio=-1' 'material.poisson_ratio=1' 'model.surface_correction=true' \
+    'model.setting="1d" --set model.area=1e-4' 'model.formulation="psi"' \
+    'material.energy_release_rate=100 --set material.s0_calibration="lattice"'; do
+    eval run_case "'plate_tension_lps --set $m'" check examples/plate_tension_lps.toml --set $m
+done
+run_case "lps with solver.cascade_patch" run scripts/lefm/cct.toml --quiet --out "$work/lps-patch" \
+    --set 'model.formulation="lps"' --set material.poisson_ratio=0.3 --set solver.cascade_patch=3.5
 
 # 2. Damaged checkpoints: flipped bits and truncations of a real one.
 ck="$work/ck"

@@ -503,6 +503,28 @@ fn bad_lps_input_is_refused_naming_the_key() {
         Ok(c) => setup::<1>(&c).err().expect("refused").to_string(),
     };
     assert!(msg.contains("model.formulation"), "{msg}");
+    // local relaxations in an LPS cascade
+    let c = case(
+        "scripts/lefm/cct.toml",
+        &[
+            "model.formulation=\"lps\"",
+            "material.poisson_ratio=0.3",
+            "solver.cascade_patch=3.5",
+        ],
+    );
+    let out = std::env::temp_dir().join("pdfem-lps-bad-patch");
+    let _ = std::fs::remove_dir_all(&out);
+    let err = pdfem::simulation::run(
+        &c,
+        &pdfem::simulation::RunOptions {
+            out,
+            quiet: true,
+            ..Default::default()
+        },
+    )
+    .expect_err("refused")
+    .to_string();
+    assert!(err.contains("solver.cascade_patch"), "{err}");
     // an unknown formulation
     let bad = pdfem::case::apply_overrides(&text, base, &["model.formulation=\"psi\"".into()])
         .expect_err("refused")

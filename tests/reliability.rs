@@ -396,3 +396,47 @@ fn interrupted_implicit_quasi_static_run_resumes_to_the_same_bits() {
         apply_overrides_text(&text, path, &["lattice.spacing=1e-3".to_string()]).unwrap();
     quasi_static_resumes_to_the_same_bits(&case, text, 21, "imp");
 }
+
+#[test]
+fn interrupted_lps_fracture_run_resumes_to_the_same_bits() {
+    // The state-based model keeps no state beyond the bond bits and the fields (its
+    // dilatations are recomputed each step), so a checkpoint restores it exactly.
+    let sets = [
+        QUICK,
+        &["model.formulation=\"lps\"", "material.poisson_ratio=0.3"],
+    ]
+    .concat();
+    let (case, text) = case_and_text(&sets);
+    let whole = fresh("lps-whole");
+    let s = run(
+        &case,
+        &RunOptions {
+            out: whole.clone(),
+            quiet: true,
+            case_text: text.clone(),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert!(s.summary.broken_bonds > 0, "the case must fracture");
+    let parts = fresh("lps-parts");
+    let opts = RunOptions {
+        out: parts.clone(),
+        quiet: true,
+        case_text: text,
+        checkpoint: Some(Checkpointing::Steps(97)),
+        stop_after: Some(400),
+        ..Default::default()
+    };
+    assert!(matches!(
+        run(&case, &opts),
+        Err(RunError::Interrupted(_, 400))
+    ));
+    let rest = RunOptions {
+        resume: true,
+        stop_after: None,
+        ..opts
+    };
+    run(&case, &rest).unwrap();
+    same_outputs(&whole, &parts);
+}

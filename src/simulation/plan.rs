@@ -404,12 +404,23 @@ pub fn estimate<const D: usize>(
     let base = model_bytes(model);
     let vectors = |n: f64| n * D as f64 * 8.0 * slots;
     let longest = model.grid.cells.iter().copied().max().unwrap_or(1) as f64;
+    // An LPS step costs 1.84–1.92 bond-based ones (docs/performance.md), a Krylov
+    // iteration about 2 (two more passes in the operator); its assembled rows reach 2δ,
+    // ((4m + 1)/(2m + 1))^D times the blocks at m = δ/Δ (the paper's plate: 3.1× the
+    // nonzeros, 4.3× the LU time).
+    let (step_cost, krylov_factor, fill) = if model.lps.is_some() {
+        let m = model.horizon / model.grid.spacing;
+        (1.9, 2.0, ((4.0 * m + 1.0) / (2.0 * m + 1.0)).powi(D as i32))
+    } else {
+        (1.0, 1.0, 1.0)
+    };
+    let evals_per_s = BOND_EVALS_PER_S / step_cost;
     match kind {
         SolverKind::Explicit => Estimate {
             memory_bytes: base + vectors(if loads { 4.0 } else { 3.0 }),
-            run_s: bonds * steps as f64 / BOND_EVALS_PER_S,
+            run_s: bonds * steps as f64 / evals_per_s,
             basis: format!(
-                "{steps} steps x {bonds:.0} bonds at {BOND_EVALS_PER_S:.0e} bond evaluations/s"
+                "{steps} steps x {bonds:.0} bonds at {evals_per_s:.0e} bond evaluations/s"
             ),
         },
         SolverKind::QuasiStatic if case.solver.mode.as_deref() == Some("implicit") => {
@@ -424,7 +435,7 @@ pub fn estimate<const D: usize>(
             let (m, t) = krylov_cost(unknowns);
             Estimate {
                 memory_bytes: base + vectors(6.0) + m,
-                run_s: solves * t / 4.0,
+                run_s: solves * t * krylov_factor / 4.0,
                 basis: format!(
                     "about {solves:.0} warm-started Krylov solves of {unknowns:.0} unknowns"
                 ),
@@ -441,9 +452,9 @@ pub fn estimate<const D: usize>(
             };
             Estimate {
                 memory_bytes: base + vectors(8.0),
-                run_s: iterations * bonds / BOND_EVALS_PER_S,
+                run_s: iterations * bonds / evals_per_s,
                 basis: format!(
-                    "about {iterations:.0} ADR iterations x {bonds:.0} bonds at {BOND_EVALS_PER_S:.0e} bond evaluations/s"
+                    "about {iterations:.0} ADR iterations x {bonds:.0} bonds at {evals_per_s:.0e} bond evaluations/s"
                 ),
             }
         }
@@ -456,8 +467,8 @@ pub fn estimate<const D: usize>(
             if direct {
                 let (m, t) = direct_cost(unknowns, D);
                 Estimate {
-                    memory_bytes: base + vectors(3.0) + m,
-                    run_s: t,
+                    memory_bytes: base + vectors(3.0) + m * fill,
+                    run_s: t * fill.powf(1.3),
                     basis: format!(
                         "sparse LU of {unknowns:.0} unknowns (fill fitted to measured solves)"
                     ),
@@ -466,7 +477,7 @@ pub fn estimate<const D: usize>(
                 let (m, t) = krylov_cost(unknowns);
                 Estimate {
                     memory_bytes: base + vectors(3.0) + m,
-                    run_s: t,
+                    run_s: t * krylov_factor,
                     basis: format!(
                         "multigrid BiCGSTAB on {unknowns:.0} unknowns (fitted to measured solves)"
                     ),

@@ -23,7 +23,10 @@ pub struct ModelSummary {
     pub dimension: usize,
     /// `"1d"`, `"plane-stress"`, `"plane-strain"` or `"3d"`.
     pub setting: String,
-    /// `"constant"` or `"long-range"`.
+    /// `"bond-based"` or `"lps"`.
+    #[serde(default = "bond_based")]
+    pub formulation: String,
+    /// `"constant"` or `"long-range"` (for LPS: the influence function).
     pub kernel: String,
     /// Nodes, PD points and FEM nodes together.
     pub nodes: usize,
@@ -54,6 +57,10 @@ pub struct ModelSummary {
     pub stable_time_step_fem_s: Option<f64>,
 }
 
+fn bond_based() -> String {
+    "bond-based".to_string()
+}
+
 impl ModelSummary {
     /// The summary of `model`, with `bonds` intact bonds at the start.
     pub fn of<const D: usize>(case: &CaseSpec, model: &Model<D>, bonds: u64) -> Self {
@@ -63,6 +70,7 @@ impl ModelSummary {
             case: case.name.clone(),
             dimension: D,
             setting: model.setting.name().to_string(),
+            formulation: model.formulation.name().to_string(),
             kernel: model.kernel.name().to_string(),
             nodes: pd + fem,
             pd_points: pd,
