@@ -28,6 +28,18 @@ const U: f64 = 1.0e-6;
 /// The plate with `grip_rows` rows gripped at top and bottom, an FEM layer of `layer`
 /// spacings on every edge, and `crack` extra TOML (a pre-crack).
 fn plate(grip_rows: usize, layer: f64, kernel: &str, crack: &str) -> String {
+    plate_with(grip_rows, layer, kernel, crack, "")
+}
+
+/// [`plate`] with extra `[model]` and `[material]` lines (`model_extra`, before
+/// `[lattice]`; a `[material]` key goes after the table's name with `\n`).
+fn plate_with(
+    grip_rows: usize,
+    layer: f64,
+    kernel: &str,
+    crack: &str,
+    model_extra: &str,
+) -> String {
     let l = N * H;
     let b = grip_rows as f64 * H;
     format!(
@@ -38,6 +50,7 @@ setting = "plane-stress"
 thickness = 0.001
 kernel = "{kernel}"
 calibrate = true
+{model_extra}
 [lattice]
 spacing = {H}
 horizon = 3.0
@@ -216,6 +229,52 @@ fn cracked_plate_reaction_is_the_work_conjugate_of_the_grip_displacement() {
             // The crack softens the plate: less than the uncracked reaction.
             let whole = solved(&plate(rows, 3.0, kernel, ""));
             assert!(r < whole.reaction(&whole.top));
+        }
+    }
+}
+
+/// The same checks for the state-based LPS at ν = 0.3: a PD point's force is the sum of
+/// its bonds' LPS forces (pair and dilatation terms), so the transmitted force, the
+/// work and the strain energy (pair and dilatation energies) keep agreeing.
+#[test]
+fn lps_reaction_matches_the_section_force_and_the_work_wherever_the_grip_sits() {
+    for kernel in ["long-range", "constant"] {
+        for (rows, label) in [(1, "outer FEM row"), (3, "whole FEM layer")] {
+            let s = solved(
+                &plate_with(rows, 3.0, kernel, "", "formulation = \"lps\"")
+                    .replace("[material]\n", "[material]\npoisson_ratio = 0.3\n"),
+            );
+            assert!(s.model.lps.is_some());
+            let free = (N - 2.0 * rows as f64 + 1.0) * H;
+            let exact = 1.0e9 * 2.0 * U / free * (N - 1.0) * H * 0.001;
+            let rt = s.reaction(&s.top);
+            let e = owned_energy(&s.model, &s.state.u);
+            println!(
+                "LPS {kernel} {label}: reaction {rt:.5} N, exact {exact:.5}, cut {:.5}, energy {e:.5e} J, work {:.5e} J",
+                s.cut_force(),
+                s.work()
+            );
+            // The outer-row grip is exact (measured to 1e-6). A grip over the whole
+            // layer holds three rows at one u_y, and the field next to it is not the
+            // uniform one `exact` assumes; the LPS, whose PD points also read the
+            // grip's FEM dilatations, departs further there than bond-based PD:
+            // measured −0.25 % (long-range) and −0.67 % (constant), against −0.04 % and
+            // −0.41 %. The bound is 1 %; cut force and energy stay within 0.5 %.
+            let tol = if rows == 1 { 1e-5 } else { 1e-2 };
+            assert!(
+                rel(rt, exact) < tol,
+                "{kernel} {label}: {rt} vs exact {exact}"
+            );
+            assert!(
+                rel(s.cut_force(), rt) < 5e-3,
+                "{kernel} {label}: cut {}",
+                s.cut_force()
+            );
+            assert!(
+                rel(e, s.work()) < 5e-3,
+                "{kernel} {label}: energy {e} vs work {}",
+                s.work()
+            );
         }
     }
 }

@@ -600,6 +600,28 @@ impl<const D: usize> Model<D> {
         broken
     }
 
+    /// The force (N) on PD point `i` from its bond `k` under `u`, whether or not the
+    /// neighbour feels the opposite: the bond-based force, and for an LPS model its
+    /// dilatation term too, from the dilatations `q` of `u`
+    /// ([`crate::pd::Dilatation::dilatations`], nonlinear). The LPS force on a point is
+    /// the sum of these over its bonds.
+    pub fn bond_force(&self, u: &[Vec<f64>; D], q: Option<&[f64]>, i: usize, k: usize) -> [f64; D] {
+        let mut f = self.bonds.bond_force(u, i, k);
+        if let (Some(dil), Some(q)) = (&self.lps, q) {
+            if self.bonds.state.intact(i, k) {
+                let o = &self.bonds.stencil.offsets[k];
+                let j = (i as isize + o.delta) as usize;
+                let y: [f64; D] = std::array::from_fn(|d| o.xi[d] + (u[d][j] - u[d][i]));
+                let r = y.iter().map(|v| v * v).sum::<f64>().sqrt();
+                let t = dil.force_coef[k] * (q[i] + q[j]) / r;
+                for d in 0..D {
+                    f[d] += t * y[d];
+                }
+            }
+        }
+        f
+    }
+
     /// The strain energy of the PD points' bonds (J) under `u`: the bond energies, and
     /// for an LPS model its dilatation energy too.
     pub fn pd_energy(&self, u: &[Vec<f64>; D]) -> f64 {

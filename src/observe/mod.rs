@@ -169,6 +169,10 @@ pub fn transmitted_force<const D: usize>(
     }
     around.sort_unstable();
     around.dedup();
+    let q = model
+        .lps
+        .as_ref()
+        .map(|d| d.dilatations(&model.bonds, &model.fem, u, false));
     let mut total = [0.0; D];
     for &i in &around {
         let f = match model.kind[i] {
@@ -177,7 +181,7 @@ pub fn transmitted_force<const D: usize>(
                 for (k, o) in model.bonds.stencil.offsets.iter().enumerate() {
                     let j = i as isize + o.delta;
                     if j >= 0 && j < slots && inside(j as usize) {
-                        let b = model.bonds.bond_force(u, i, k);
+                        let b = model.bond_force(u, q.as_deref(), i, k);
                         for d in 0..D {
                             f[d] += b[d];
                         }
