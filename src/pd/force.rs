@@ -817,7 +817,7 @@ fn record_breaks<const D: usize>(
 /// same instructions, so results stay independent of the thread count; they differ
 /// from the portable loop's in the last bits.
 #[cfg(target_arch = "x86_64")]
-mod avx512 {
+pub(crate) mod avx512 {
     use super::{BEHIND, SCATTER, SCATTER_ROW};
     use std::arch::x86_64::*;
 
@@ -839,6 +839,48 @@ mod avx512 {
         pub f: [*mut f64; D],
         /// Where the later ends' forces go instead of `f + delta` (a row offset).
         pub tmp: Option<[*mut f64; D]>,
+    }
+
+    /// The geometry of eight bonds of one offset: `e = ξ + u_j − u_i` (lanes in `m`),
+    /// `y ≈ 1/|e|` from `vrsqrt14pd` and two Newton steps (lanes in `alive`, 0
+    /// elsewhere), `r = |e|` and the stretch `s = r/|ξ| − 1`. The bond loop and the LPS
+    /// dilatation pass (pd::lps) both take it from here, so that they compute every
+    /// stretch to the same bits and break the same bonds.
+    ///
+    /// # Safety
+    /// AVX-512 F/DQ/BW/VL and FMA; `u[d] + i` and `u[d] + j` are valid for the lanes
+    /// in `m`.
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512dq,avx512bw,avx512vl,fma")]
+    pub(crate) unsafe fn bond_geometry<const D: usize>(
+        vxi: &[__m512d; D],
+        vinv: __m512d,
+        u: [*const f64; D],
+        i: usize,
+        j: isize,
+        m: __mmask8,
+        alive: __mmask8,
+    ) -> ([__m512d; D], __m512d, __m512d, __m512d) {
+        let mut e: [__m512d; D] = [_mm512_setzero_pd(); D];
+        let mut r2 = _mm512_setzero_pd();
+        for d in 0..D {
+            // SAFETY: the caller's.
+            let a = unsafe { _mm512_maskz_loadu_pd(m, u[d].offset(j)) };
+            let b = unsafe { _mm512_maskz_loadu_pd(m, u[d].add(i)) };
+            e[d] = _mm512_add_pd(vxi[d], _mm512_sub_pd(a, b));
+            r2 = _mm512_fmadd_pd(e[d], e[d], r2);
+        }
+        let mut y = _mm512_maskz_rsqrt14_pd(alive, r2);
+        let hr2 = _mm512_mul_pd(_mm512_set1_pd(0.5), r2);
+        for _ in 0..2 {
+            // y ← y (3/2 − ½ r² y²)
+            let t = _mm512_fnmadd_pd(hr2, _mm512_mul_pd(y, y), _mm512_set1_pd(1.5));
+            y = _mm512_mul_pd(y, t);
+        }
+        let r = _mm512_mul_pd(r2, y);
+        let s = _mm512_fmsub_pd(r, vinv, _mm512_set1_pd(1.0));
+        (e, y, r, s)
     }
 
     /// # Safety
@@ -871,9 +913,6 @@ mod avx512 {
         let vxi: [__m512d; D] = std::array::from_fn(|d| _mm512_set1_pd(l.xi[d]));
         let vcoef = _mm512_set1_pd(l.coef);
         let vinv = _mm512_set1_pd(l.inv_len);
-        let one = _mm512_set1_pd(1.0);
-        let half = _mm512_set1_pd(0.5);
-        let three_halves = _mm512_set1_pd(1.5);
         let vbit = _mm512_set1_epi64((1u64 << l.bit) as i64);
         let mut broken = 0u64;
         let mut i = 0;
@@ -898,23 +937,8 @@ mod avx512 {
                 i += 8;
                 continue;
             }
-            let mut e: [__m512d; D] = [_mm512_setzero_pd(); D];
-            let mut r2 = _mm512_setzero_pd();
-            for d in 0..D {
-                let a = unsafe { _mm512_maskz_loadu_pd(m, u[d].offset(j)) };
-                let b = unsafe { _mm512_maskz_loadu_pd(m, u[d].add(i)) };
-                e[d] = _mm512_add_pd(vxi[d], _mm512_sub_pd(a, b));
-                r2 = _mm512_fmadd_pd(e[d], e[d], r2);
-            }
-            let mut y = _mm512_maskz_rsqrt14_pd(alive, r2);
-            let hr2 = _mm512_mul_pd(half, r2);
-            for _ in 0..2 {
-                // y ← y (3/2 − ½ r² y²)
-                let t = _mm512_fnmadd_pd(hr2, _mm512_mul_pd(y, y), three_halves);
-                y = _mm512_mul_pd(y, t);
-            }
-            let r = _mm512_mul_pd(r2, y);
-            let s = _mm512_fmsub_pd(r, vinv, one);
+            // SAFETY: as for the loads below.
+            let (e, y, _, s) = unsafe { bond_geometry(&vxi, vinv, u, i, j, m, alive) };
             // An LPS model's dilatation pass has broken, with these same instructions,
             // every bond this stretch would break (pd::lps): nothing to test here.
             let breaks = if LPS {

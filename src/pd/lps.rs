@@ -686,9 +686,6 @@ unsafe fn theta_block_avx512<const D: usize, const BEHIND: bool>(
     let vinv = _mm512_set1_pd(ctx.inv_len[k]);
     let vlen = _mm512_set1_pd(o.length);
     let vtc = _mm512_set1_pd(ctx.theta_coef[k]);
-    let one = _mm512_set1_pd(1.0);
-    let half = _mm512_set1_pd(0.5);
-    let three_halves = _mm512_set1_pd(1.5);
     let vbit = _mm512_set1_epi64((1u64 << (k % 64)) as i64);
     // Raw pointers from the whole chunks, since a bond's two ends are written through
     // the same planes: entry t of the block at `lo − base + t`, its later end at
@@ -741,21 +738,8 @@ unsafe fn theta_block_avx512<const D: usize, const BEHIND: bool>(
             t += 8;
             continue;
         }
-        let mut r2 = _mm512_setzero_pd();
-        for d in 0..D {
-            let a = unsafe { _mm512_maskz_loadu_pd(m, ui[d].offset(j)) };
-            let b = unsafe { _mm512_maskz_loadu_pd(m, ui[d].add(t)) };
-            let e = _mm512_add_pd(vxi[d], _mm512_sub_pd(a, b));
-            r2 = _mm512_fmadd_pd(e, e, r2);
-        }
-        let mut y = _mm512_maskz_rsqrt14_pd(alive, r2);
-        let hr2 = _mm512_mul_pd(half, r2);
-        for _ in 0..2 {
-            let h = _mm512_fnmadd_pd(hr2, _mm512_mul_pd(y, y), three_halves);
-            y = _mm512_mul_pd(y, h);
-        }
-        let r = _mm512_mul_pd(r2, y);
-        let s = _mm512_fmsub_pd(r, vinv, one);
+        let (_, _, r, s) =
+            unsafe { super::force::avx512::bond_geometry(&vxi, vinv, ui, t, j, m, alive) };
         let crit = unsafe {
             _mm512_max_pd(
                 _mm512_maskz_loadu_pd(m, si.add(t)),
