@@ -681,3 +681,110 @@ fn lps_mode_i_onset_converges_to_lefm() {
         }
     }
 }
+
+#[test]
+fn nonlinear_lps_forces_linearise_to_the_static_operator() {
+    // The step's forces (the breaking dilatation pass and the bond loop) against the
+    // static solvers' linear operator (pd::lps linear passes, assembled rows): at
+    // displacements of 1e-7 of a bond the two differ by the geometric nonlinearity,
+    // of that order. A coupled plate with a pre-crack and a hole: free surfaces,
+    // cracked families, FEM dilatations, both ω, 2D and 3D. The assembled matrix
+    // (direct solves) is checked against the matrix-free operator too.
+    // Bond-based models too: the pre-crack's bonds must be cut alike at both ends
+    // (a 3D polygon's edge halfway between lattice planes once cut 48 bonds at one end
+    // only, and the step's scatter and the static gather then disagreed by 11 %).
+    use pdfem::solver::statics::assembled_force;
+    for (kernel, formulation) in [
+        ("constant", "lps"),
+        ("long-range", "lps"),
+        ("long-range", "bond-based"),
+    ] {
+        for setting in ["plane-stress", "3d"] {
+            let nu = match (formulation, setting) {
+                ("lps", _) => 0.3,
+                (_, "3d") => 0.25,
+                _ => 1.0 / 3.0,
+            };
+            let mut sets = vec![
+                format!("model.formulation=\"{formulation}\""),
+                format!("material.poisson_ratio={nu}"),
+                format!("model.kernel=\"{kernel}\""),
+                format!("model.setting=\"{setting}\""),
+                "lattice.spacing=0.05".to_string(),
+                "crack=[{type=\"segment\", a=[-0.2, 0.05], b=[0.1, 0.05]}]".to_string(),
+                "sets.left={type=\"box\", min=[-0.5,-0.5], max=[-0.45,0.5]}".to_string(),
+                "sets.right={type=\"box\", min=[0.45,-0.5], max=[0.5,0.5]}".to_string(),
+                "geometry.holes=[{type=\"ball\", center=[0.2,-0.2], radius=0.12}]".to_string(),
+                "fem.faces=[\"x-\", \"x+\"]".to_string(),
+            ];
+            if setting == "3d" {
+                sets.extend([
+                    "geometry.body={type=\"box\", min=[-0.5,-0.5,-0.15], max=[0.5,0.5,0.15]}".to_string(),
+                    "sets.left={type=\"box\", min=[-0.5,-0.5,-0.15], max=[-0.45,0.5,0.15]}".to_string(),
+                    "sets.right={type=\"box\", min=[0.45,-0.5,-0.15], max=[0.5,0.5,0.15]}".to_string(),
+                    "crack=[{type=\"polygon\", vertices=[[-0.2,0.05,-0.2],[0.1,0.05,-0.2],[0.1,0.05,0.2],[-0.2,0.05,0.2]]}]".to_string(),
+                    "geometry.holes=[{type=\"ball\", center=[0.2,-0.2,0.0], radius=0.12}]".to_string(),
+                    "load.0.traction=[-1.0, 0.0, 0.0]".to_string(),
+                    "load.1.traction=[1.0, 0.0, 0.0]".to_string(),
+                    "reference.origin=[0.0, 0.0, 0.0]".to_string(),
+                    "fem.faces=[\"x-\", \"x+\"]".to_string(),
+                ]);
+            }
+            let refs: Vec<&str> = sets.iter().map(|s| s.as_str()).collect();
+            let c = case("examples/plate_tension_lps.toml", &refs);
+            if setting == "3d" {
+                check_linearisation::<3>(&c, formulation, kernel, assembled_force::<3>);
+            } else {
+                check_linearisation::<2>(&c, formulation, kernel, assembled_force::<2>);
+            }
+        }
+    }
+}
+
+fn check_linearisation<const D: usize>(
+    c: &CaseSpec,
+    formulation: &str,
+    kernel: &str,
+    assembled: fn(&Model<D>, &[Vec<f64>; D]) -> [Vec<f64>; D],
+) {
+    let su = setup::<D>(c).unwrap();
+    let mut m = su.model;
+    assert!(m.lps.is_some() == (formulation == "lps") && m.counts().1 > 0);
+    let amp = 1e-7 * m.grid.spacing;
+    let mut u: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; m.slots()]);
+    // a smooth field with every gradient component, plus a rough part
+    for i in m.nodes() {
+        let x = m.grid.position(i);
+        for d in 0..D {
+            let rough = (((i * 2654435761 + d * 40503) % 1000) as f64 / 1000.0) - 0.5;
+            u[d][i] = amp * ((3.0 * x[0] + d as f64).sin() + (2.0 * x[1]).cos() + 0.3 * rough);
+        }
+    }
+    let mut fl: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; m.slots()]);
+    m.linear_force(&u, &mut fl);
+    let fa = assembled(&m, &u);
+    let mut fn_: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; m.slots()]);
+    let broken = m.internal_force(&u, &mut fn_);
+    assert_eq!(broken, 0);
+    let scale = (0..D)
+        .flat_map(|d| fl[d].iter().map(|v| v.abs()))
+        .fold(0.0, f64::max);
+    let (mut dn, mut da) = (0.0f64, 0.0f64);
+    for d in 0..D {
+        for i in m.nodes() {
+            dn = dn.max((fn_[d][i] - fl[d][i]).abs());
+            da = da.max((fa[d][i] - fl[d][i]).abs());
+        }
+    }
+    println!("{formulation} {kernel} {D}D: nonlinear − linear {:.2e}, assembled − matrix-free {:.2e} of max |f|", dn / scale, da / scale);
+    assert!(
+        dn / scale < 1e-5,
+        "{kernel} {D}D nonlinear: {:e}",
+        dn / scale
+    );
+    assert!(
+        da / scale < 1e-10,
+        "{kernel} {D}D assembled: {:e}",
+        da / scale
+    );
+}

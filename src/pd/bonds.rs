@@ -196,6 +196,12 @@ impl<const D: usize> BondSystem<D> {
 
     /// Breaks every intact bond that crosses one of `cracks`. Returns how many
     /// (node, offset) bonds it broke.
+    ///
+    /// Each bond is decided once, from its lower slot to its higher one, and both
+    /// ends' bits follow: a bond whose crossing point lies on a crack's edge would
+    /// otherwise round one way from one end and the other way from the other (in 3D a
+    /// polygon's edge halfway between two lattice planes does), and the two ends would
+    /// disagree on whether it exists.
     pub fn cut(&mut self, grid: &Grid<D>, cracks: &[PreCrack]) -> usize {
         let mut n = 0;
         if cracks.is_empty() {
@@ -205,15 +211,25 @@ impl<const D: usize> BondSystem<D> {
             if self.state.node_intact(i) == 0 {
                 continue;
             }
-            let p = grid.position(i);
             for (k, o) in self.stencil.offsets.iter().enumerate() {
                 if !self.state.intact(i, k) {
                     continue;
                 }
-                let q = grid.position((i as isize + o.delta) as usize);
-                if cracks.iter().any(|c| c.cuts(&p, &q)) {
+                let j = (i as isize + o.delta) as usize;
+                let j_has_bits = self.plan.pd[j] != 0;
+                // From a PD neighbour's side the bond is its own forward one.
+                if j_has_bits && o.delta < 0 {
+                    continue;
+                }
+                let (a, b) = (grid.position(i.min(j)), grid.position(i.max(j)));
+                if cracks.iter().any(|c| c.cuts(&a, &b)) {
                     self.state.set(i, k, false);
                     n += 1;
+                    let kb = self.stencil.opposite(k);
+                    if j_has_bits && self.state.intact(j, kb) {
+                        self.state.set(j, kb, false);
+                        n += 1;
+                    }
                 }
             }
         }

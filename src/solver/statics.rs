@@ -234,6 +234,23 @@ fn block_row<const D: usize>(model: &Model<D>, i: usize) -> Vec<(usize, [[f64; D
     merged
 }
 
+/// The linearised internal forces (N) from the assembled block rows,
+/// `F_i = −Σ_j K_ij u_j`: the matrix the direct solver factors, applied to `u` (m), so
+/// that it can be checked against the matrix-free [`Model::linear_force`].
+pub fn assembled_force<const D: usize>(model: &Model<D>, u: &[Vec<f64>; D]) -> [Vec<f64>; D] {
+    let mut f: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; model.slots()]);
+    for i in model.nodes() {
+        for (j, blk) in block_row(model, i) {
+            for p in 0..D {
+                for q in 0..D {
+                    f[p][i] -= blk[p][q] * u[q][j];
+                }
+            }
+        }
+    }
+    f
+}
+
 /// The assembled free–free matrix in CSR and the right-hand side contribution of the
 /// prescribed components (`−K_fp u_p`).
 struct Csr {
