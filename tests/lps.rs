@@ -687,7 +687,7 @@ fn nonlinear_lps_forces_linearise_to_the_static_operator() {
     // The step's forces (the breaking dilatation pass and the bond loop) against the
     // static solvers' linear operator (pd::lps linear passes, assembled rows): at
     // displacements of 1e-7 of a bond the two differ by the geometric nonlinearity,
-    // of that order. A coupled plate with a pre-crack and a hole: free surfaces,
+    // of that order. A plate with a pre-crack, a hole and FEM layers on two faces: free surfaces,
     // cracked families, FEM dilatations, both ω, 2D and 3D. The assembled matrix
     // (direct solves) is checked against the matrix-free operator too.
     // Bond-based models too: the pre-crack's bonds must be cut alike at both ends
@@ -777,8 +777,10 @@ fn check_linearisation<const D: usize>(
         }
     }
     println!("{formulation} {kernel} {D}D: nonlinear − linear {:.2e}, assembled − matrix-free {:.2e} of max |f|", dn / scale, da / scale);
+    // The relative size of the displacements is 1e-7 (measured differences 7e-9 to
+    // 1.5e-8): the nonlinear terms are of that order or below.
     assert!(
-        dn / scale < 1e-5,
+        dn / scale < 1e-7,
         "{kernel} {D}D nonlinear: {:e}",
         dn / scale
     );
