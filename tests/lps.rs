@@ -693,7 +693,6 @@ fn nonlinear_lps_forces_linearise_to_the_static_operator() {
     // Bond-based models too: the pre-crack's bonds must be cut alike at both ends
     // (a 3D polygon's edge halfway between lattice planes once cut 48 bonds at one end
     // only, and the step's scatter and the static gather then disagreed by 11 %).
-    use pdfem::solver::statics::assembled_force;
     for (kernel, formulation) in [
         ("constant", "lps"),
         ("long-range", "lps"),
@@ -733,20 +732,15 @@ fn nonlinear_lps_forces_linearise_to_the_static_operator() {
             let refs: Vec<&str> = sets.iter().map(|s| s.as_str()).collect();
             let c = case("examples/plate_tension_lps.toml", &refs);
             if setting == "3d" {
-                check_linearisation::<3>(&c, formulation, kernel, assembled_force::<3>);
+                check_linearisation::<3>(&c, formulation, kernel);
             } else {
-                check_linearisation::<2>(&c, formulation, kernel, assembled_force::<2>);
+                check_linearisation::<2>(&c, formulation, kernel);
             }
         }
     }
 }
 
-fn check_linearisation<const D: usize>(
-    c: &CaseSpec,
-    formulation: &str,
-    kernel: &str,
-    assembled: fn(&Model<D>, &[Vec<f64>; D]) -> [Vec<f64>; D],
-) {
+fn check_linearisation<const D: usize>(c: &CaseSpec, formulation: &str, kernel: &str) {
     let su = setup::<D>(c).unwrap();
     let mut m = su.model;
     assert!(m.lps.is_some() == (formulation == "lps") && m.counts().1 > 0);
@@ -762,7 +756,7 @@ fn check_linearisation<const D: usize>(
     }
     let mut fl: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; m.slots()]);
     m.linear_force(&u, &mut fl);
-    let fa = assembled(&m, &u);
+    let fa = pdfem::solver::statics::assembled_force::<D>(&m, &u);
     let mut fn_: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; m.slots()]);
     let broken = m.internal_force(&u, &mut fn_);
     assert_eq!(broken, 0);

@@ -92,6 +92,18 @@ pub fn vtu<const D: usize>(model: &Model<D>, u: &[Vec<f64>; D], v: &[Vec<f64>; D
         1,
         &f64s(nodes.iter().map(|&i| stretch[i])),
     );
+    if let Some(dil) = &model.lps {
+        // The state-based model's dilatation (trace of the strain), PD points and FEM
+        // nodes alike.
+        let theta = dil.theta(&model.bonds, &model.fem, u);
+        array(
+            &mut s,
+            "Float64",
+            "dilatation",
+            1,
+            &f64s(nodes.iter().map(|&i| theta[i])),
+        );
+    }
     let kind: Vec<u8> = nodes
         .iter()
         .flat_map(|&i| i32::from(model.kind[i] == NodeKind::Fem).to_le_bytes())

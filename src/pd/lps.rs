@@ -252,6 +252,29 @@ impl<const D: usize> Dilatation<D> {
         broken
     }
 
+    /// The dilatation θ (–) of every node under `u` (m): the PD points' own (nonlinear
+    /// extensions, intact bonds), the FEM nodes' the trace of their FEM strain; 0
+    /// elsewhere. For output.
+    pub fn theta(&self, bonds: &BondSystem<D>, fem: &FemSystem<D>, u: &[Vec<f64>; D]) -> Vec<f64> {
+        let mut t = self.dilatations(bonds, fem, u, false);
+        for (i, x) in t.iter_mut().enumerate() {
+            *x = if self.inv_m[i] > 0.0 {
+                *x / self.inv_m[i]
+            } else {
+                0.0
+            };
+        }
+        for base in (0..fem.has_element.len()).filter(|&b| fem.has_element[b]) {
+            for &d in &fem.corner_delta {
+                let j = (base as isize + d) as usize;
+                if bonds.plan.pd[j] == 0 {
+                    t[j] = self.fem_trace(fem, j, u);
+                }
+            }
+        }
+        t
+    }
+
     /// The `q` of the last [`Self::dilatations_breaking`].
     pub fn last(&self) -> &[f64] {
         &self.scratch
