@@ -106,8 +106,8 @@ fn reference<const D: usize>(
     }
     // q = θ/m of PD points over their intact bonds; FEM nodes' from their elements
     let mut q = dil.theta(b, &m.fem, u);
-    for i in 0..slots {
-        q[i] *= dil.inv_m[i];
+    for (qi, im) in q.iter_mut().zip(&dil.inv_m) {
+        *qi *= im;
     }
     for i in (0..slots).filter(|&i| m.kind[i] == NodeKind::Pd) {
         let mut t = 0.0;
