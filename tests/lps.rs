@@ -94,6 +94,22 @@ fn coupled_plate_is_exact_in_uniform_tension_at_any_poisson_ratio() {
                     .unwrap()
                     .unwrap();
                 let (ex, ey) = (errs.max_rel_error_x.unwrap(), errs.max_rel_error_y.unwrap());
+                // The dilatation the ParaView series shows: the trace of the exact
+                // strain at every node, PD points and FEM nodes alike (linear field,
+                // nonlinear extensions: to the strain's square, 1e-3 relative here).
+                let dil = su.model.lps.as_ref().unwrap();
+                let theta = dil.theta(&su.model.bonds, &su.model.fem, &sol.u);
+                let (e, p) = (200e9, 200e6);
+                let trace = match setting {
+                    "plane-stress" => p / e * (1.0 - nu),
+                    _ => p / e * (1.0 + nu) * (1.0 - 2.0 * nu),
+                };
+                let worst = su
+                    .model
+                    .nodes()
+                    .map(|i| (theta[i] / trace - 1.0).abs())
+                    .fold(0.0, f64::max);
+                assert!(worst < 2e-3, "{setting} {nu}: dilatation off by {worst:e}");
                 println!("{setting} nu = {nu} {method:?}: max rel error x {ex:.2e}, y {ey:.2e}");
                 assert!(
                     ex < 1e-9 && ey < 1e-9,
