@@ -83,7 +83,7 @@ done
 # represent, and the state-based model's own limits.
 run_case "bond-based with nu = 0.3" check examples/quickstart.toml --set material.poisson_ratio=0.3
 for m in 'material.poisson_ratio=0.5 --set model.setting="plane-strain"' \
-    'material.poisson_ratio=-1' 'material.poisson_ratio=1' 'model.surface_correction=true' \
+    'material.poisson_ratio=-1' 'material.poisson_ratio=1' \
     'model.setting="1d" --set model.area=1e-4' 'model.formulation="psi"' \
     'material.energy_release_rate=100 --set material.s0_calibration="lattice"'; do
     eval run_case "'plate_tension_lps --set $m'" check examples/plate_tension_lps.toml --set $m

@@ -491,10 +491,6 @@ fn bad_lps_input_is_refused_naming_the_key() {
             vec!["material.poisson_ratio=-1.0"],
             "material.poisson_ratio",
         ),
-        (
-            vec!["model.surface_correction=true"],
-            "model.surface_correction",
-        ),
     ] {
         let c = case(base, &sets.to_vec());
         let err = setup::<2>(&c).err().expect("refused").to_string();
@@ -709,10 +705,11 @@ fn nonlinear_lps_forces_linearise_to_the_static_operator() {
     // Bond-based models too: the pre-crack's bonds must be cut alike at both ends
     // (a 3D polygon's edge halfway between lattice planes once cut 48 bonds at one end
     // only, and the step's scatter and the static gather then disagreed by 11 %).
-    for (kernel, formulation) in [
-        ("constant", "lps"),
-        ("long-range", "lps"),
-        ("long-range", "bond-based"),
+    for (kernel, formulation, corrected) in [
+        ("constant", "lps", false),
+        ("long-range", "lps", false),
+        ("long-range", "lps", true),
+        ("long-range", "bond-based", false),
     ] {
         for setting in ["plane-stress", "3d"] {
             let nu = match (formulation, setting) {
@@ -721,6 +718,7 @@ fn nonlinear_lps_forces_linearise_to_the_static_operator() {
                 _ => 1.0 / 3.0,
             };
             let mut sets = vec![
+                format!("model.surface_correction={corrected}"),
                 format!("model.formulation=\"{formulation}\""),
                 format!("material.poisson_ratio={nu}"),
                 format!("model.kernel=\"{kernel}\""),
@@ -799,4 +797,37 @@ fn check_linearisation<const D: usize>(c: &CaseSpec, formulation: &str, kernel: 
         "{kernel} {D}D assembled: {:e}",
         da / scale
     );
+}
+
+#[test]
+fn the_surface_correction_reduces_the_pure_pd_surface_effect() {
+    // The paper's plate in pure PD at ν = 0.3 (plate_tension_pd.toml): the energy
+    // method's factors on both LPS terms bring every error down (docs/validation.md:
+    // long-range 4.43 / 15.8 / 4.04 % to 2.19 / 11.6 / 3.08 % in x, y and norm).
+    let errors = |corrected: bool| {
+        let c = case(
+            "examples/plate_tension_pd.toml",
+            &[
+                "model.formulation=\"lps\"",
+                "material.poisson_ratio=0.3",
+                &format!("model.surface_correction={corrected}"),
+            ],
+        );
+        let su = setup::<2>(&c).unwrap();
+        let mut sol = solve(&su.model, &su.loading, Method::Direct, 1e-12).unwrap();
+        pdfem::solver::statics::remove_rigid_motion(&su.model, &mut sol.u);
+        let e = pdfem::simulation::reference_errors(&c, &su.model, &sol.u)
+            .unwrap()
+            .unwrap();
+        [
+            e.max_rel_error_x.unwrap(),
+            e.max_rel_error_y.unwrap(),
+            e.max_norm_error,
+        ]
+    };
+    let (raw, cor) = (errors(false), errors(true));
+    println!("uncorrected {raw:?}, corrected {cor:?}");
+    for k in 0..3 {
+        assert!(cor[k] < raw[k], "error {k}: {} against {}", cor[k], raw[k]);
+    }
 }

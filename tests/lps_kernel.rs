@@ -26,7 +26,13 @@ fn noise(i: usize, d: usize) -> f64 {
     (x >> 11) as f64 / (1u64 << 52) as f64 - 1.0
 }
 
-fn model<const D: usize>(kernel: Kernel, setting: Setting, n: usize, s0: f64) -> Model<D> {
+fn model<const D: usize>(
+    kernel: Kernel,
+    setting: Setting,
+    n: usize,
+    s0: f64,
+    corrected: bool,
+) -> Model<D> {
     let dx = 1e-3;
     let max = vec![n as f64 * dx; D];
     let mid = 0.5 * n as f64 * dx + 0.3 * dx;
@@ -69,7 +75,7 @@ fn model<const D: usize>(kernel: Kernel, setting: Setting, n: usize, s0: f64) ->
         cracks: vec![crack],
         no_fail: vec![],
         calibrate: true,
-        surface_correction: false,
+        surface_correction: corrected,
         formulation: Formulation::Lps,
     };
     Model::<D>::build(&spec).expect("valid model")
@@ -124,7 +130,9 @@ fn reference<const D: usize>(
         for k in 0..b.stencil.len() {
             if state.intact(i, k) {
                 let (j, y, r, s) = geom(i, k);
-                let c = (b.coef[k] * (g[i] + g[j]) * s + dil.force_coef[k] * (q[i] + q[j])) / r;
+                let sc = b.bond_scale.as_ref().map_or(1.0, |v| v[k * slots + i]);
+                let c =
+                    sc * (b.coef[k] * (g[i] + g[j]) * s + dil.force_coef[k] * (q[i] + q[j])) / r;
                 for d in 0..D {
                     f[d][i] += c * y[d];
                 }
@@ -185,10 +193,15 @@ fn check<const D: usize>(name: &str, m: &Model<D>, amplitude: f64) {
 fn lps_step_matches_a_plain_per_bond_sum() {
     // Displacements of 1e-3 Δ: stretches up to about 2e-3 against s0 = 8e-4, so a share
     // of the bonds breaks.
+    // With and without the surface correction's per-bond factors.
     for kernel in [Kernel::Constant, Kernel::LongRange] {
-        let m2: Model<2> = model(kernel, Setting::PlaneStress { thickness: 1e-3 }, 40, 8e-4);
-        check(&format!("2D {}", kernel.name()), &m2, 1e-3);
-        let m3: Model<3> = model(kernel, Setting::Solid, 16, 8e-4);
-        check(&format!("3D {}", kernel.name()), &m3, 1e-3);
+        for corrected in [false, true] {
+            let name = |d: usize| format!("{d}D {} corrected {corrected}", kernel.name());
+            let ps = Setting::PlaneStress { thickness: 1e-3 };
+            let m2: Model<2> = model(kernel, ps, 40, 8e-4, corrected);
+            check(&name(2), &m2, 1e-3);
+            let m3: Model<3> = model(kernel, Setting::Solid, 16, 8e-4, corrected);
+            check(&name(3), &m3, 1e-3);
+        }
     }
 }

@@ -219,13 +219,6 @@ impl<const D: usize> Model<D> {
                     "give the material's Poisson ratio, e.g. 0.3 for steel, 0.2 for concrete",
                 ));
             }
-            if spec.surface_correction {
-                return Err(InputError::new(
-                    "model.surface_correction",
-                    "the energy-method surface correction is for bond-based models",
-                    "leave it out with formulation = \"lps\": each LPS point is normalised by its own weighted volume",
-                ));
-            }
             if let crate::material::Fracture::LatticeEnergyReleaseRate(_) = m.fracture {
                 return Err(InputError::new(
                     "material.s0_calibration",
@@ -465,7 +458,14 @@ impl<const D: usize> Model<D> {
             formulation: spec.formulation,
             lps: None,
         };
-        if spec.surface_correction {
+        // The energy method's per-point, per-axis factors, from the families before the
+        // pre-cracks are cut: crack faces are not surfaces to correct.
+        let lps_surface = (lps && spec.surface_correction).then(|| {
+            let b = lps_moduli(spec.setting, m.youngs_modulus, m.poisson_ratio);
+            let modulus = reference_modulus(spec.setting, m.youngs_modulus, m.poisson_ratio);
+            crate::pd::lps::surface_factors(&model.bonds, b, modulus, volume)
+        });
+        if spec.surface_correction && !lps {
             let (e, nu) = (m.youngs_modulus, m.poisson_ratio);
             let modulus = match spec.setting {
                 Setting::Bar { .. } => e,
@@ -483,6 +483,9 @@ impl<const D: usize> Model<D> {
             // The pair term's 1/m_i + 1/m_j, on the micromodulus's 2/m₀: a point that
             // misses part of its horizon (free surfaces, pre-cracks) has m_i < m₀.
             model.bonds.pair_factor = Some(dil.inv_m.iter().map(|im| 0.5 * dil.m0 * im).collect());
+            if let Some(g) = &lps_surface {
+                model.bonds.bond_scale = Some(crate::pd::lps::bond_factors(&model.bonds, g));
+            }
             model.lps = Some(dil);
         }
         Ok(model)
@@ -613,7 +616,12 @@ impl<const D: usize> Model<D> {
                 let j = (i as isize + o.delta) as usize;
                 let y: [f64; D] = std::array::from_fn(|d| o.xi[d] + (u[d][j] - u[d][i]));
                 let r = y.iter().map(|v| v * v).sum::<f64>().sqrt();
-                let t = dil.force_coef[k] * (q[i] + q[j]) / r;
+                let g = self
+                    .bonds
+                    .bond_scale
+                    .as_ref()
+                    .map_or(1.0, |s| s[k * self.slots() + i]);
+                let t = g * dil.force_coef[k] * (q[i] + q[j]) / r;
                 for d in 0..D {
                     f[d] += t * y[d];
                 }
@@ -819,6 +827,17 @@ pub struct FractureEnergyRatios {
     pub diagonal: f64,
     /// Averaged over crack orientations.
     pub mean: f64,
+}
+
+/// `C_dddd` (Pa): the stress along an axis per unit uniaxial strain along it.
+fn reference_modulus(setting: Setting, e: f64, nu: f64) -> f64 {
+    match setting {
+        Setting::Bar { .. } => e,
+        Setting::PlaneStress { .. } => e / (1.0 - nu * nu),
+        Setting::PlaneStrain { .. } | Setting::Solid => {
+            e * (1.0 - nu) / ((1.0 + nu) * (1.0 - 2.0 * nu))
+        }
+    }
 }
 
 fn check_positive(key: &str, v: f64, hint: &str) -> Result<(), InputError> {

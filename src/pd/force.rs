@@ -369,7 +369,11 @@ impl<const D: usize> BondSystem<D> {
                                 let breaks = alive && s > s_crit[i].max(s_crit[j]);
                                 let g = scale.map_or(1.0, |sc| sc[kk * slots + i]);
                                 let g = pair.map_or(g, |p| g * (p[i] + p[j]));
-                                let dil = lps.map_or(0.0, |(q, fc)| fc[kk] * (q[i] + q[j]));
+                                let dil = lps.map_or(0.0, |(q, fc)| {
+                                    scale.map_or(1.0, |sc| sc[kk * slots + i])
+                                        * fc[kk]
+                                        * (q[i] + q[j])
+                                });
                                 let c = if alive && !breaks {
                                     (coef[kk] * g * s + dil) / rr
                                 } else {
@@ -543,7 +547,13 @@ fn linear_run_body<const D: usize>(
             .as_ref()
             .map(|s| &s[k * st.slots + a..k * st.slots + b]);
         match (scale, &bs.pair_factor) {
-            (Some(g), _) => offset_run(n, stiff, bit, words, &ui, &uj, &mut out, |t| g[t]),
+            (Some(g), Some(p)) => {
+                let (gi, gj) = (&p[a..b], &p[ja..ja + len]);
+                offset_run(n, stiff, bit, words, &ui, &uj, &mut out, |t| {
+                    g[t] * (gi[t] + gj[t])
+                })
+            }
+            (Some(g), None) => offset_run(n, stiff, bit, words, &ui, &uj, &mut out, |t| g[t]),
             (None, Some(p)) => {
                 let (gi, gj) = (&p[a..b], &p[ja..ja + len]);
                 offset_run(n, stiff, bit, words, &ui, &uj, &mut out, |t| gi[t] + gj[t])
@@ -772,7 +782,9 @@ unsafe fn dispatch_scaled<const D: usize, const MODE: u8>(
 ) -> u64 {
     // SAFETY: forwarded.
     unsafe {
-        if lane.lps.is_some() {
+        if lane.lps.is_some() && lane.scale.is_some() {
+            avx512::bond_loop::<D, MODE, true, true>(lane, words)
+        } else if lane.lps.is_some() {
             avx512::bond_loop::<D, MODE, false, true>(lane, words)
         } else if lane.scale.is_some() {
             avx512::bond_loop::<D, MODE, true, false>(lane, words)
@@ -1072,6 +1084,9 @@ fn offset_portable<const D: usize, const MODE: u8>(
         qi: &q[b.lo..b.hi],
         qj: &q[j0..j0 + n],
         fc: fc[k],
+        sc: ctx
+            .scale
+            .map(|sc| &sc[k * ctx.slots + b.lo..k * ctx.slots + b.hi]),
     });
     // Forces of the kept bonds, for the scatter to the later ends.
     let mut ce = [[0.0f64; BLOCK]; D];
@@ -1139,17 +1154,21 @@ struct LpsScale<'a> {
     qi: &'a [f64],
     qj: &'a [f64],
     fc: f64,
+    /// The surface correction's per-bond factors, on both terms.
+    sc: Option<&'a [f64]>,
 }
 
 impl BondScale for LpsScale<'_> {
     const EXTRA: bool = true;
     #[inline(always)]
     fn at(&self, i: usize) -> f64 {
-        self.gi[i] + self.gj[i]
+        let g = self.gi[i] + self.gj[i];
+        self.sc.map_or(g, |s| g * s[i])
     }
     #[inline(always)]
     fn extra(&self, i: usize) -> f64 {
-        self.fc * (self.qi[i] + self.qj[i])
+        let x = self.fc * (self.qi[i] + self.qj[i]);
+        self.sc.map_or(x, |s| x * s[i])
     }
 }
 

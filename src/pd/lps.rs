@@ -392,8 +392,12 @@ impl<const D: usize> Dilatation<D> {
             if !bonds.state.intact(i, k) {
                 continue;
             }
+            let g = bonds
+                .bond_scale
+                .as_ref()
+                .map_or(1.0, |s| s[k * bonds.state.slots + i]);
             let fcn: [f64; D] =
-                std::array::from_fn(|d| self.force_coef[k] * o.xi[d] * bonds.inv_len[k]);
+                std::array::from_fn(|d| g * self.force_coef[k] * o.xi[d] * bonds.inv_len[k]);
             for d in 0..D {
                 own_dir[d] += fcn[d];
             }
@@ -425,12 +429,98 @@ impl<const D: usize> Dilatation<D> {
         let mut fsum = 0.0;
         for k in 0..bonds.stencil.len() {
             if bonds.state.intact(i, k) {
-                fsum += self.force_coef[k].abs();
+                let g = bonds
+                    .bond_scale
+                    .as_ref()
+                    .map_or(1.0, |s| s[k * bonds.state.slots + i]);
+                fsum += g * self.force_coef[k].abs();
             }
         }
         let inv_m = self.inv_m[i].max(1.0 / self.m0);
         2.0 * fsum * 2.0 * inv_m * tsum
     }
+}
+
+/// The energy method of Madenci & Oterkus (2014) for the LPS: per point and axis `d`,
+/// `g_d = (½ C_dddd) / W_d`, with `W_d` the point's LPS energy density under a unit
+/// uniaxial strain along d, `(B/2) θ² + Σ_k ¼ coef_k (g_i + g_j) n_d⁴ |ξ_k| / V`
+/// (`θ = D Σ ω|ξ|² n_d² β V / m`), over the bonds of `bonds` as they are now (call it
+/// before the pre-cracks are cut). 1 at a complete, calibrated horizon.
+pub fn surface_factors<const D: usize>(
+    bonds: &BondSystem<D>,
+    moduli: crate::material::LpsModuli,
+    reference_modulus: f64,
+    volume: f64,
+) -> Vec<[f64; D]> {
+    let st = &bonds.stencil;
+    let slots = bonds.state.slots;
+    let w: Vec<f64> = st
+        .offsets
+        .iter()
+        .map(|o| o.shape * o.volume_factor * volume * o.length * o.length)
+        .collect();
+    let m0: f64 = w.iter().sum();
+    let m: Vec<f64> = (0..slots)
+        .map(|i| {
+            (0..st.len())
+                .filter(|&k| bonds.state.intact(i, k))
+                .map(|k| w[k])
+                .sum()
+        })
+        .collect();
+    // FEM neighbours are complete virtual points (m₀), as in the model
+    let g_half = |i: usize| if m[i] > 0.0 { 0.5 * m0 / m[i] } else { 0.5 };
+    (0..slots)
+        .map(|i| {
+            std::array::from_fn(|d| {
+                if m[i] == 0.0 {
+                    return 1.0;
+                }
+                let (mut m2, mut pair) = (0.0, 0.0);
+                for (k, o) in st.offsets.iter().enumerate() {
+                    if bonds.state.intact(i, k) {
+                        let n = o.xi[d] / o.length;
+                        let j = (i as isize + o.delta) as usize;
+                        m2 += w[k] * n * n;
+                        pair +=
+                            0.25 * bonds.coef[k] * (g_half(i) + g_half(j)) * n.powi(4) * o.length
+                                / volume;
+                    }
+                }
+                let theta = D as f64 * m2 / m[i];
+                let energy = 0.5 * moduli.dilatation * theta * theta + pair;
+                if energy > 0.0 {
+                    0.5 * reference_modulus / energy
+                } else {
+                    1.0
+                }
+            })
+        })
+        .collect()
+}
+
+/// Per-bond factors from [`surface_factors`] `g`, offset-major (entry `k · slots + i`),
+/// for the intact bonds of `bonds`: `G = [Σ_d (n_d / Ḡ_d)²]^(−½)`, `Ḡ_d` the mean of
+/// the two ends' `g_d`, as for bond-based models ([`BondSystem::apply_surface_correction`]).
+pub fn bond_factors<const D: usize>(bonds: &BondSystem<D>, g: &[[f64; D]]) -> Vec<f64> {
+    let slots = bonds.state.slots;
+    let mut scale = vec![1.0; bonds.stencil.len() * slots];
+    for i in bonds.runs.iter().flatten().flat_map(|&(a, b)| a..b) {
+        for (k, o) in bonds.stencil.offsets.iter().enumerate() {
+            if !bonds.state.intact(i, k) {
+                continue;
+            }
+            let j = (i as isize + o.delta) as usize;
+            let mut acc = 0.0;
+            for d in 0..D {
+                let gbar = 0.5 * (g[i][d] + g[j][d]);
+                let n = o.xi[d] * bonds.inv_len[k];
+                acc += (n / gbar) * (n / gbar);
+            }
+            scale[k * slots + i] = 1.0 / acc.sqrt();
+        }
+    }
+    scale
 }
 
 fn outer_neg<const D: usize>(a: [f64; D], b: [f64; D]) -> [[f64; D]; D] {
@@ -583,8 +673,13 @@ fn force_run_body<const D: usize>(
         let qj = &q[ja..ja + len];
         let c = dil.force_coef[k];
         let n: [f64; D] = std::array::from_fn(|d| o.xi[d] * bonds.inv_len[k]);
+        let scale = bonds
+            .bond_scale
+            .as_ref()
+            .map(|s| &s[k * st.slots + a..k * st.slots + b]);
         for t in 0..len {
             let m = ((words[t] >> bit) & 1) as f64;
+            let m = scale.map_or(m, |g| m * g[t]);
             let s = m * c * (qi[t] + qj[t]);
             for d in 0..D {
                 out[d][t] += s * n[d];
