@@ -466,14 +466,7 @@ impl<const D: usize> Model<D> {
             crate::pd::lps::surface_factors(&model.bonds, b, modulus, volume)
         });
         if spec.surface_correction && !lps {
-            let (e, nu) = (m.youngs_modulus, m.poisson_ratio);
-            let modulus = match spec.setting {
-                Setting::Bar { .. } => e,
-                Setting::PlaneStress { .. } => e / (1.0 - nu * nu),
-                Setting::PlaneStrain { .. } | Setting::Solid => {
-                    e * (1.0 - nu) / ((1.0 + nu) * (1.0 - 2.0 * nu))
-                }
-            };
+            let modulus = reference_modulus(spec.setting, m.youngs_modulus, m.poisson_ratio);
             model.bonds.apply_surface_correction(model.volume, modulus);
         }
         model.apply_cracks(&spec.cracks)?;
@@ -484,7 +477,7 @@ impl<const D: usize> Model<D> {
             // misses part of its horizon (free surfaces, pre-cracks) has m_i < m₀.
             model.bonds.pair_factor = Some(dil.inv_m.iter().map(|im| 0.5 * dil.m0 * im).collect());
             if let Some(g) = &lps_surface {
-                model.bonds.bond_scale = Some(crate::pd::lps::bond_factors(&model.bonds, g));
+                model.bonds.bond_scale = Some(model.bonds.surface_bond_factors(g));
             }
             model.lps = Some(dil);
         }
@@ -875,9 +868,27 @@ pub fn lattice_calibration<const D: usize>(
     setting: Setting,
     e: f64,
 ) -> [f64; 2] {
+    // ∫ g |ξ| dV from the classical energy density: W = ¼ c0 ∫ g |ξ| dV s².
+    let trace = 4.0 * setting.expansion_energy_density(e, 1.0) / c0;
+    isotropic_fourth_moment(
+        stencil,
+        |o| o.shape * o.volume_factor * volume * o.length,
+        trace,
+    )
+}
+
+/// Factors `[f_axis, f_other]` on the axis offsets and all the others that make the
+/// fourth moment `Σ w_k n_a n_b n_c n_d` of weights `w` isotropic with trace `trace`
+/// (`Σ_ab M_aabb`): `M_xxxx = 3m`, `M_xxyy = m`, `m = trace/(D² + 2D)`. A square or
+/// cubic lattice has those two independent values; axis offsets add to `M_xxxx` only.
+fn isotropic_fourth_moment<const D: usize>(
+    stencil: &Stencil<D>,
+    w: impl Fn(&crate::lattice::Offset<D>) -> f64,
+    trace: f64,
+) -> [f64; 2] {
     let (mut ax, mut ox, mut oxy) = (0.0, 0.0, 0.0);
     for o in &stencil.offsets {
-        let w = o.shape * o.volume_factor * volume * o.length;
+        let w = w(o);
         let nx = o.xi[0] / o.length;
         if is_axis_offset(&o.cell) {
             ax += w * nx.powi(4);
@@ -889,8 +900,6 @@ pub fn lattice_calibration<const D: usize>(
             }
         }
     }
-    // ∫ g |ξ| dV from the classical energy density: W = ¼ c0 ∫ g |ξ| dV s².
-    let trace = 4.0 * setting.expansion_energy_density(e, 1.0) / c0;
     let m = trace / (D * D + 2 * D) as f64;
     if D == 1 || oxy == 0.0 {
         return [3.0 * m / ax, 1.0];
@@ -915,26 +924,10 @@ pub fn weighted_volume<const D: usize>(stencil: &Stencil<D>, volume: f64) -> f64
 /// so θ of a linear field is its trace exactly. After this the uniform-strain energy
 /// and the force of a quadratic field are the continuum's (tests/lps.rs).
 pub fn lps_calibration<const D: usize>(stencil: &Stencil<D>, volume: f64) -> [f64; 2] {
-    let (mut ax, mut ox, mut oxy) = (0.0, 0.0, 0.0);
-    for o in &stencil.offsets {
-        let w = o.shape * o.volume_factor * volume * o.length * o.length;
-        let nx = o.xi[0] / o.length;
-        if is_axis_offset(&o.cell) {
-            ax += w * nx.powi(4);
-        } else {
-            ox += w * nx.powi(4);
-            if D > 1 {
-                let ny = o.xi[1] / o.length;
-                oxy += w * nx * nx * ny * ny;
-            }
-        }
-    }
-    let m = weighted_volume(stencil, volume) / (D * D + 2 * D) as f64;
-    if D == 1 || oxy == 0.0 {
-        return [3.0 * m / ax, 1.0];
-    }
-    let f_other = m / oxy;
-    [(3.0 * m - f_other * ox) / ax, f_other]
+    let w =
+        |o: &crate::lattice::Offset<D>| o.shape * o.volume_factor * volume * o.length * o.length;
+    // the trace of the isotropic target m₀ (δδ + δδ + δδ)/(D(D + 2)) is m₀ itself
+    isotropic_fourth_moment(stencil, w, weighted_volume(stencil, volume))
 }
 
 /// Factor that makes the lattice-sum strain energy density of a complete horizon under

@@ -495,7 +495,6 @@ impl<const D: usize> BondSystem<D> {
     /// `G = [Σ_d (n_d / Ḡ_d)²]^(−½)`, `Ḡ_d = (g_d(i) + g_d(j))/2`.
     pub fn apply_surface_correction(&mut self, volume: f64, reference_modulus: f64) {
         let slots = self.state.slots;
-        let nk = self.stencil.len();
         let zeta = 1e-3;
         let w_ref = 0.5 * reference_modulus * zeta * zeta;
         let g: Vec<[f64; D]> = (0..slots)
@@ -517,7 +516,16 @@ impl<const D: usize> BondSystem<D> {
                 })
             })
             .collect();
-        let mut scale = vec![1.0; nk * slots];
+        self.bond_scale = Some(self.surface_bond_factors(&g));
+    }
+
+    /// The energy method's per-bond factors from per-point, per-axis ones `g`,
+    /// offset-major (entry `k · slots + i`, 1 for bonds not intact):
+    /// `G = [Σ_d (n_d / Ḡ_d)²]^(−½)`, `Ḡ_d = (g_d(i) + g_d(j))/2`. Shared by the
+    /// bond-based correction and the LPS one (pd::lps::surface_factors).
+    pub fn surface_bond_factors(&self, g: &[[f64; D]]) -> Vec<f64> {
+        let slots = self.state.slots;
+        let mut scale = vec![1.0; self.stencil.len() * slots];
         for i in 0..slots {
             for (k, o) in self.stencil.offsets.iter().enumerate() {
                 if !self.state.intact(i, k) {
@@ -533,7 +541,7 @@ impl<const D: usize> BondSystem<D> {
                 scale[k * slots + i] = 1.0 / acc.sqrt();
             }
         }
-        self.bond_scale = Some(scale);
+        scale
     }
 
     /// Scales every bond's micromodulus by `factor` (the opt-in lattice calibration).

@@ -445,7 +445,8 @@ impl<const D: usize> Dilatation<D> {
 /// `g_d = (½ C_dddd) / W_d`, with `W_d` the point's LPS energy density under a unit
 /// uniaxial strain along d, `(B/2) θ² + Σ_k ¼ coef_k (g_i + g_j) n_d⁴ |ξ_k| / V`
 /// (`θ = D Σ ω|ξ|² n_d² β V / m`), over the bonds of `bonds` as they are now (call it
-/// before the pre-cracks are cut). 1 at a complete, calibrated horizon.
+/// before the pre-cracks are cut). 1 at a complete, calibrated horizon. The bonds'
+/// factors follow from these by [`BondSystem::surface_bond_factors`].
 pub fn surface_factors<const D: usize>(
     bonds: &BondSystem<D>,
     moduli: crate::material::LpsModuli,
@@ -497,30 +498,6 @@ pub fn surface_factors<const D: usize>(
             })
         })
         .collect()
-}
-
-/// Per-bond factors from [`surface_factors`] `g`, offset-major (entry `k · slots + i`),
-/// for the intact bonds of `bonds`: `G = [Σ_d (n_d / Ḡ_d)²]^(−½)`, `Ḡ_d` the mean of
-/// the two ends' `g_d`, as for bond-based models ([`BondSystem::apply_surface_correction`]).
-pub fn bond_factors<const D: usize>(bonds: &BondSystem<D>, g: &[[f64; D]]) -> Vec<f64> {
-    let slots = bonds.state.slots;
-    let mut scale = vec![1.0; bonds.stencil.len() * slots];
-    for i in bonds.runs.iter().flatten().flat_map(|&(a, b)| a..b) {
-        for (k, o) in bonds.stencil.offsets.iter().enumerate() {
-            if !bonds.state.intact(i, k) {
-                continue;
-            }
-            let j = (i as isize + o.delta) as usize;
-            let mut acc = 0.0;
-            for d in 0..D {
-                let gbar = 0.5 * (g[i][d] + g[j][d]);
-                let n = o.xi[d] * bonds.inv_len[k];
-                acc += (n / gbar) * (n / gbar);
-            }
-            scale[k * slots + i] = 1.0 / acc.sqrt();
-        }
-    }
-    scale
 }
 
 fn outer_neg<const D: usize>(a: [f64; D], b: [f64; D]) -> [[f64; D]; D] {
