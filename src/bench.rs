@@ -104,6 +104,7 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> BenchResult {
         calibrate: false,
         surface_correction: false,
         formulation: spec.formulation,
+        adaptive: None,
     };
     let model = Model::<D>::build(&spec_m).expect("bench model");
     let points = model.nodes().count();

@@ -175,6 +175,7 @@ fn fem_box<const D: usize>(n: usize, layer: usize, kernel: Kernel, calibrate: bo
         calibrate,
         surface_correction: false,
         formulation: Default::default(),
+        adaptive: None,
     };
     Model::build(&spec).unwrap()
 }
@@ -399,6 +400,7 @@ fn coupled_bar(n: usize, layer: usize, kernel: Kernel, calibrate: bool) -> Model
         calibrate,
         surface_correction: false,
         formulation: Default::default(),
+        adaptive: None,
     };
     Model::build(&spec).unwrap()
 }

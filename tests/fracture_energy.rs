@@ -28,6 +28,7 @@ fn ratios<const D: usize>(kernel: Kernel, setting: Setting, m: f64, calibrate: b
         calibrate,
         surface_correction: false,
         formulation: Default::default(),
+        adaptive: None,
     };
     let r = Model::<D>::build(&spec).unwrap().fracture_energy_ratios();
     [r.axis, r.diagonal, r.mean]

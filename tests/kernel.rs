@@ -150,6 +150,7 @@ fn spec(
         calibrate: false,
         surface_correction: false,
         formulation: Default::default(),
+        adaptive: None,
     }
 }
 

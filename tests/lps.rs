@@ -63,6 +63,7 @@ fn lps_box<const D: usize>(
         calibrate,
         surface_correction: false,
         formulation: Formulation::Lps,
+        adaptive: None,
     };
     Model::<D>::build(&spec).expect("valid model")
 }
@@ -457,6 +458,8 @@ fn lps_critical_stretch_matches_the_lattice_crack_energy() {
                 calibrate: false,
                 surface_correction: false,
                 formulation: Formulation::Lps,
+                adaptive: None,
+                adaptive: None,
             };
             let m = Model::<2>::build(&spec).unwrap();
             let r = m.fracture_energy_ratios();

@@ -77,6 +77,7 @@ fn model<const D: usize>(
         calibrate: true,
         surface_correction: corrected,
         formulation: Formulation::Lps,
+        adaptive: None,
     };
     Model::<D>::build(&spec).expect("valid model")
 }

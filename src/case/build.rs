@@ -173,7 +173,9 @@ pub fn model_spec(case: &CaseSpec) -> Result<ModelSpec, InputError> {
         r.check(dim)
             .map_err(|e| InputError::new(format!("no_fail[{n}]"), e, ""))?;
     }
+    let adaptive = adaptive_spec(case, dim, horizon)?;
     Ok(ModelSpec {
+        adaptive,
         body,
         spacing: dx,
         horizon,
@@ -191,6 +193,74 @@ pub fn model_spec(case: &CaseSpec) -> Result<ModelSpec, InputError> {
         surface_correction: case.model.surface_correction,
         formulation: case.model.formulation,
     })
+}
+
+/// The checked `[adaptive]` section, with its defaults.
+fn adaptive_spec(
+    case: &CaseSpec,
+    dim: usize,
+    horizon: f64,
+) -> Result<Option<crate::coupling::AdaptiveSpec>, InputError> {
+    use crate::coupling::adaptive::{DEFAULT_KAPPA, DEFAULT_MARGIN_HORIZONS};
+    let Some(a) = &case.adaptive else {
+        return Ok(None);
+    };
+    if let Some(i) = a.indicator.as_deref() {
+        if i != "stretch" {
+            return Err(InputError::new(
+                "adaptive.indicator",
+                format!("unknown indicator `{i}`"),
+                "use \"stretch\" (the largest would-be bond stretch against kappa x s0)",
+            ));
+        }
+    }
+    let kappa = a.kappa.unwrap_or(DEFAULT_KAPPA);
+    if !(kappa > 0.0 && kappa < 1.0) {
+        return Err(InputError::new(
+            "adaptive.kappa",
+            format!("must lie strictly between 0 and 1, got {kappa}"),
+            "0.5 switches a node when its bonds carry half the critical stretch; at 1 or more the bonds would break before their node turns PD",
+        ));
+    }
+    let margin = a.margin.unwrap_or(DEFAULT_MARGIN_HORIZONS);
+    if !(margin >= 1.0 && margin.is_finite()) {
+        return Err(InputError::new(
+            "adaptive.margin",
+            format!("must be at least 1 horizon, got {margin}"),
+            "2 (the default) keeps the PD zone two horizons ahead of any damage; below one horizon a damaged point could have bonds to FEM nodes, which never fail",
+        ));
+    }
+    if a.every == Some(0) {
+        return Err(InputError::new(
+            "adaptive.every",
+            "must be at least 1",
+            "the default, 10, evaluates the stretch rule every 10 steps",
+        ));
+    }
+    if case.model.formulation == crate::material::Formulation::Lps {
+        return Err(InputError::new(
+            "model.formulation",
+            "adaptive coupling switches bond-based PD points only, for now",
+            "use formulation = \"bond-based\" with [adaptive], or remove [adaptive]",
+        ));
+    }
+    if case.model.surface_correction {
+        return Err(InputError::new(
+            "model.surface_correction",
+            "the surface correction's per-bond factors are fixed at the start, and an adaptive model's PD surface moves",
+            "remove it: an adaptive model's PD zone is bordered by FEM, which has no surface effect",
+        ));
+    }
+    for (n, r) in a.initial_pd.iter().enumerate() {
+        r.check(dim)
+            .map_err(|e| InputError::new(format!("adaptive.initial_pd[{n}]"), e, ""))?;
+    }
+    Ok(Some(crate::coupling::AdaptiveSpec {
+        kappa,
+        margin: margin * horizon,
+        every: a.every.unwrap_or(10),
+        initial_pd: a.initial_pd.clone(),
+    }))
 }
 
 fn axis_of(s: &str, dim: usize, key: &str) -> Result<Vec<usize>, InputError> {

@@ -38,6 +38,8 @@ pub struct CaseSpec {
     /// FEM layer and regions.
     #[serde(default)]
     pub fem: FemSection,
+    /// Adaptive coupling: FEM nodes that turn into PD points where a crack is coming.
+    pub adaptive: Option<AdaptiveSection>,
     /// Pre-cracks.
     #[serde(default, rename = "crack")]
     pub cracks: Vec<PreCrack>,
@@ -171,6 +173,27 @@ pub struct FemSection {
     /// Further FEM regions.
     #[serde(default)]
     pub regions: Vec<Shape>,
+}
+
+/// `[adaptive]`: start FEM outside `initial_pd` and switch FEM nodes to PD points where
+/// a crack is coming (docs/model.md §9).
+#[derive(Clone, Debug, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct AdaptiveSection {
+    /// The switching indicator: `"stretch"` (the largest would-be bond stretch).
+    pub indicator: Option<String>,
+    /// κ: a node switches when its would-be bonds reach κ·s0 (0 < κ < 1, default 0.5).
+    pub kappa: Option<f64>,
+    /// Margin in horizons (default 2, at least 1): nodes within it of a damaged point
+    /// or of a trigger switch too.
+    pub margin: Option<f64>,
+    /// Steps (explicit) or ADR iterations (per-iteration scheme) between evaluations of
+    /// the stretch rule (default 10; quasi-static load steps evaluate it after every
+    /// relaxation).
+    pub every: Option<u64>,
+    /// Regions that start as PD points.
+    #[serde(default)]
+    pub initial_pd: Vec<Shape>,
 }
 
 /// `[[bc]]`: one prescribed component on a node set.

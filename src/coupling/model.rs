@@ -4,6 +4,7 @@
 //! nodes inside the horizon act as full-volume virtual PD points), elements for FEM
 //! nodes.
 
+use super::adaptive::{AdaptiveSpec, Adaptivity};
 use crate::error::InputError;
 use crate::fem::FemSystem;
 use crate::geometry::{PreCrack, Shape};
@@ -103,6 +104,9 @@ pub struct ModelSpec {
     pub surface_correction: bool,
     /// Bond-based or state-based (LPS) PD points.
     pub formulation: Formulation,
+    /// Adaptive coupling: start FEM outside [`AdaptiveSpec::initial_pd`] and switch to
+    /// PD where a crack is coming (`None`: the layout stays as built).
+    pub adaptive: Option<AdaptiveSpec>,
 }
 
 /// The stable time step of a model (s), and where it comes from.
@@ -156,6 +160,8 @@ pub struct Model<const D: usize> {
     pub formulation: Formulation,
     /// The dilatation part of an LPS model (`None` for bond-based PD).
     pub lps: Option<Dilatation<D>>,
+    /// The switching state of an adaptive model (`None`: a fixed layout).
+    pub adaptive: Option<Adaptivity<D>>,
 }
 
 impl<const D: usize> Model<D> {
@@ -333,9 +339,6 @@ impl<const D: usize> Model<D> {
                 "make the body larger than the spacing, or the spacing smaller",
             ));
         }
-        let present: Vec<bool> = kind.iter().map(|k| *k != NodeKind::Absent).collect();
-        let is_pd: Vec<bool> = kind.iter().map(|k| *k == NodeKind::Pd).collect();
-        let is_fem: Vec<bool> = kind.iter().map(|k| *k == NodeKind::Fem).collect();
         for (n, c) in spec.cracks.iter().enumerate() {
             c.check().map_err(|e| {
                 InputError::new(
@@ -352,6 +355,13 @@ impl<const D: usize> Model<D> {
                 ));
             }
         }
+        let adaptivity = spec
+            .adaptive
+            .as_ref()
+            .map(|a| initial_adaptive_layout(a, &grid, &mut kind, &spec.cracks, tol));
+        let present: Vec<bool> = kind.iter().map(|k| *k != NodeKind::Absent).collect();
+        let is_pd: Vec<bool> = kind.iter().map(|k| *k == NodeKind::Pd).collect();
+        let is_fem: Vec<bool> = kind.iter().map(|k| *k == NodeKind::Fem).collect();
         let volume = spec.setting.cell_volume(dx);
         let stencil = Stencil::new(&grid, spec.horizon, spec.kernel);
         let c_table = micromodulus(spec.kernel, spec.setting, m.youngs_modulus, spec.horizon);
@@ -425,22 +435,6 @@ impl<const D: usize> Model<D> {
             }
             _ => s0,
         };
-        // Bonds at an FEM region never fail: an FEM node, and a PD point that is a
-        // corner of an FEM element, keep every bond. A PD corner feels no element force
-        // (elements act on their FEM nodes only), so a corner that lost its bonds would
-        // move freely while its elements drag their FEM nodes after it: a one-way
-        // coupling that pumps energy without bound. Cracks therefore stop one horizon
-        // short of an FEM region, which they could not cross anyway (docs/model.md §3).
-        for i in 0..slots {
-            if is_fem[i] {
-                bonds.s_crit[i] = f64::INFINITY;
-            }
-        }
-        for base in (0..slots).filter(|&b| fem.has_element[b]) {
-            for &d in &fem.corner_delta {
-                bonds.s_crit[(base as isize + d) as usize] = f64::INFINITY;
-            }
-        }
         let mut model = Self {
             grid,
             setting: spec.setting,
@@ -457,7 +451,15 @@ impl<const D: usize> Model<D> {
             no_fail,
             formulation: spec.formulation,
             lps: None,
+            adaptive: adaptivity,
         };
+        // Bonds at an FEM region never fail: an FEM node, and a PD point that is a
+        // corner of an FEM element, keep every bond. A PD corner feels no element force
+        // (elements act on their FEM nodes only), so a corner that lost its bonds would
+        // move freely while its elements drag their FEM nodes after it: a one-way
+        // coupling that pumps energy without bound. Cracks therefore stop one horizon
+        // short of an FEM region, which they could not cross anyway (docs/model.md §3).
+        model.set_critical_stretches();
         // The energy method's per-point, per-axis factors, from the families before the
         // pre-cracks are cut: crack faces are not surfaces to correct.
         let lps_surface = (lps && spec.surface_correction).then(|| {
@@ -470,6 +472,14 @@ impl<const D: usize> Model<D> {
             model.bonds.apply_surface_correction(model.volume, modulus);
         }
         model.apply_cracks(&spec.cracks)?;
+        if model.adaptive.is_some() {
+            let pd = model.counts().0;
+            model.note_intact();
+            if let Some(ad) = model.adaptive.as_mut() {
+                ad.cracks = spec.cracks.clone();
+                ad.initial_pd = pd;
+            }
+        }
         if lps {
             let b = lps_moduli(spec.setting, m.youngs_modulus, m.poisson_ratio);
             let dil = Dilatation::new(&model.bonds, &model.fem, &is_fem, b.dilatation, volume);
@@ -706,6 +716,16 @@ impl<const D: usize> Model<D> {
                 NodeKind::Absent => {}
             }
         }
+        // FEM nodes that may turn PD bring a PD point's limit with them: an interior
+        // point's whole stencil, the stiffest a PD point gets.
+        if self.can_switch() {
+            let s: f64 = (0..self.bonds.stencil.len())
+                .map(|k| self.bonds.coef[k] * self.bonds.inv_len[k])
+                .sum();
+            if s > 0.0 {
+                pd = pd.min((2.0 * m / s).sqrt());
+            }
+        }
         TimeStepReport { pd, fem }
     }
 
@@ -804,9 +824,11 @@ impl<const D: usize> Model<D> {
     }
 
     /// Broken (node, offset) bonds: the bonds a PD point had to present neighbours at
-    /// build time, less those intact now.
+    /// build time, and those an adaptive model's switches opened since, less those
+    /// intact now.
     pub fn broken_bonds(&self, initial_intact: u64) -> u64 {
-        initial_intact - self.bonds.state.count_intact()
+        let opened = self.adaptive.as_ref().map_or(0, |a| a.opened);
+        (initial_intact + opened).saturating_sub(self.bonds.state.count_intact())
     }
 }
 
@@ -961,4 +983,47 @@ pub fn lattice_expansion_energy<const D: usize>(
         .iter()
         .map(|o| 0.25 * c0 * o.shape * o.volume_factor * volume * s * s * o.length)
         .sum()
+}
+
+/// The starting layout of an adaptive model: nodes that `[fem]` left PD become
+/// switchable FEM nodes, except inside the initial PD regions and within the margin of
+/// a pre-crack (whose bonds must exist from the start).
+fn initial_adaptive_layout<const D: usize>(
+    spec: &AdaptiveSpec,
+    grid: &Grid<D>,
+    kind: &mut [NodeKind],
+    cracks: &[PreCrack],
+    tol: f64,
+) -> Adaptivity<D> {
+    let mut switchable = vec![false; kind.len()];
+    for (i, k) in kind.iter_mut().enumerate() {
+        if *k == NodeKind::Pd {
+            let x = grid.position(i);
+            if !spec.initial_pd.iter().any(|r| r.contains(&x, tol)) {
+                *k = NodeKind::Fem;
+                switchable[i] = true;
+            }
+        }
+    }
+    let mut ad = Adaptivity::new(spec, grid.spacing, switchable);
+    let dx = grid.spacing;
+    for c in cracks {
+        for p in c.sample_points(0.25 * dx) {
+            let m: Option<[usize; D]> = (0..D)
+                .map(|d| {
+                    let v = ((p[d] - grid.origin[d]) / dx - 0.5).round() as i64 + grid.pad as i64;
+                    (v >= 0 && (v as usize) < grid.dims[d]).then_some(v as usize)
+                })
+                .collect::<Option<Vec<_>>>()
+                .map(|v| std::array::from_fn(|d| v[d]));
+            let Some(m) = m else { continue };
+            for j in ad.around(grid, grid.slot(m)) {
+                if ad.switchable[j] {
+                    ad.switchable[j] = false;
+                    kind[j] = NodeKind::Pd;
+                }
+            }
+        }
+    }
+    ad
 }

@@ -152,22 +152,7 @@ impl<const D: usize> BondSystem<D> {
             .collect();
         let mut state = BondState::empty(slots, st.len());
         let row_len = grid.row_len();
-        let mut runs = vec![Vec::new(); slots / row_len];
-        for (r, row_runs) in runs.iter_mut().enumerate() {
-            let mut i = r * row_len;
-            let end = i + row_len;
-            while i < end {
-                if spec.is_pd[i] {
-                    let a = i;
-                    while i < end && spec.is_pd[i] {
-                        i += 1;
-                    }
-                    row_runs.push((a, i));
-                } else {
-                    i += 1;
-                }
-            }
-        }
+        let runs = pd_runs(spec.is_pd, row_len);
         for i in (0..slots).filter(|&i| spec.is_pd[i]) {
             for (k, o) in st.offsets.iter().enumerate() {
                 let j = (i as isize + o.delta) as usize;
@@ -192,6 +177,14 @@ impl<const D: usize> BondSystem<D> {
         };
         sys.cut(grid, spec.cracks);
         sys
+    }
+
+    /// Re-plans the sweeps for new node kinds (an adaptive model's FEM nodes turned
+    /// PD): the runs of PD points and the force loop's plan. The bond bits are the
+    /// caller's.
+    pub fn relayout(&mut self, grid: &Grid<D>, present: &[bool], is_pd: &[bool]) {
+        self.runs = pd_runs(is_pd, self.row_len);
+        self.plan = super::force::SweepPlan::new(grid, &self.stencil, present, is_pd);
     }
 
     /// Breaks every intact bond that crosses one of `cracks`. Returns how many
@@ -550,4 +543,27 @@ impl<const D: usize> BondSystem<D> {
             *c *= factor;
         }
     }
+}
+
+/// Per lattice row: the half-open slot ranges of consecutive PD points.
+fn pd_runs(is_pd: &[bool], row_len: usize) -> Vec<Vec<(usize, usize)>> {
+    (0..is_pd.len() / row_len)
+        .map(|r| {
+            let mut row_runs = Vec::new();
+            let mut i = r * row_len;
+            let end = i + row_len;
+            while i < end {
+                if is_pd[i] {
+                    let a = i;
+                    while i < end && is_pd[i] {
+                        i += 1;
+                    }
+                    row_runs.push((a, i));
+                } else {
+                    i += 1;
+                }
+            }
+            row_runs
+        })
+        .collect()
 }

@@ -21,6 +21,27 @@ pub(super) fn put_state<const D: usize>(
             e.f64s(&s.f_ext[d]);
         }
     }
+    // An adaptive model's layout before its bond words: restoring must switch the
+    // same nodes first, or their bits would be reopened over the saved ones.
+    if let Some(a) = &model.adaptive {
+        let switched: Vec<u64> = (0..model.slots())
+            .filter(|&i| a.switched_mask[i])
+            .map(|i| i as u64)
+            .collect();
+        e.u64s(&switched);
+        for x in [
+            a.switched,
+            a.events,
+            a.opened,
+            a.breaks_at_switch,
+            a.evaluations,
+        ] {
+            e.u64(x);
+        }
+        for x in [a.max_force_jump, a.max_trigger_ratio, a.min_fem_distance] {
+            e.f64(x);
+        }
+    }
     e.u64s(&model.bonds.state.words);
 }
 
@@ -46,6 +67,37 @@ pub(super) fn get_state<const D: usize>(
             ));
         }
     }
+    if model.adaptive.is_some() {
+        let switched = d.u64s()?;
+        let nodes: Vec<usize> = switched.iter().map(|&i| i as usize).collect();
+        let ok = model.adaptive.as_ref().is_some_and(|a| {
+            nodes
+                .iter()
+                .all(|&i| i < slots && (a.switchable[i] || a.switched_mask[i]))
+        });
+        if !ok {
+            return Err(CheckpointError(
+                "the checkpoint's switched nodes are not the case's FEM nodes".into(),
+            ));
+        }
+        let fresh: Vec<usize> = nodes
+            .into_iter()
+            .filter(|&i| model.kind[i] == crate::coupling::NodeKind::Fem)
+            .collect();
+        model.switch_to_pd(&fresh);
+        let counts = [d.u64()?, d.u64()?, d.u64()?, d.u64()?, d.u64()?];
+        let figures = [d.f64()?, d.f64()?, d.f64()?];
+        if let Some(a) = model.adaptive.as_mut() {
+            [
+                a.switched,
+                a.events,
+                a.opened,
+                a.breaks_at_switch,
+                a.evaluations,
+            ] = counts;
+            [a.max_force_jump, a.max_trigger_ratio, a.min_fem_distance] = figures;
+        }
+    }
     let words = d.u64s()?;
     if words.len() != model.bonds.state.words.len() {
         return Err(CheckpointError(
@@ -53,6 +105,7 @@ pub(super) fn get_state<const D: usize>(
         ));
     }
     model.bonds.state.words = words;
+    model.note_intact();
     Ok(())
 }
 

@@ -189,7 +189,7 @@ pub(super) fn run_explicit<const D: usize>(
     solver.damping = case.solver.damping.unwrap_or(0.0);
     // Bonds present after the pre-cracks are the reference for "broken during the run".
     let initial_bonds = model.bonds.state.count_intact();
-    let initial_state = model.bonds.state.clone();
+    let mut initial_state = model.bonds.state.clone();
     solver.initialise(&mut model, &mut s);
     let every = case
         .output
@@ -203,6 +203,10 @@ pub(super) fn run_explicit<const D: usize>(
         columns.insert(energy_at + k, c.to_string());
     }
     columns.extend(watch.columns());
+    let adaptive = model.adaptive.as_ref().map(|a| a.every);
+    if adaptive.is_some() {
+        columns.push("pd_share".into());
+    }
     let mut r = ExplicitRun {
         energy: EnergyLedger {
             external: WorkMeter::start(external_power(&solver, &model, &s)),
@@ -219,7 +223,10 @@ pub(super) fn run_explicit<const D: usize>(
     };
     // One history row; the energy balance is checked on every row, and a broken
     // balance ends the run like a non-finite displacement does.
-    let record = |model: &Model<D>, r: &mut ExplicitRun<D>| -> Option<StepError> {
+    let record = |model: &Model<D>,
+                  r: &mut ExplicitRun<D>,
+                  reference: &crate::pd::BondState|
+     -> Option<StepError> {
         let s = &r.s;
         let dmg = model.damage().into_iter().fold(0.0, f64::max);
         let ke = kinetic_energy(model, s);
@@ -234,7 +241,7 @@ pub(super) fn run_explicit<const D: usize>(
             model.broken_bonds(initial_bonds) as f64,
             dmg,
             r.energy.damping.work,
-            model.bonds.broken_energy(&initial_state),
+            model.bonds.broken_energy(reference),
             r.energy.internal.work,
             error,
         ];
@@ -243,6 +250,9 @@ pub(super) fn run_explicit<const D: usize>(
             r.watch
                 .update(model, s.step, s.time, model.broken_bonds(initial_bonds)),
         );
+        if adaptive.is_some() {
+            row.push(model.pd_share());
+        }
         r.history.rows.push(row);
         (!(error <= ENERGY_TOLERANCE)).then(|| {
             energy_failure(
@@ -265,12 +275,13 @@ pub(super) fn run_explicit<const D: usize>(
             .map_err(|e| RunError::Checkpoint(format!("cannot read {}: {e}", ck_path.display())))?;
         decode_checkpoint(&bytes, hash, &mut model, &mut r)
             .map_err(|e| RunError::Checkpoint(e.0))?;
+        model.reference_bonds(&mut initial_state);
         say(format!("resuming at step {} of {steps}", r.s.step));
     } else {
         if !opts.case_text.is_empty() {
             write(&opts.out.join("case.toml"), opts.case_text.as_bytes())?;
         }
-        let _ = record(&model, &mut r);
+        let _ = record(&model, &mut r, &initial_state);
         if vtu_every > 0 {
             r.snaps.write(&model, &r.s)?;
         }
@@ -285,6 +296,16 @@ pub(super) fn run_explicit<const D: usize>(
             failure = Some(e);
             break;
         }
+        if let Some(every) = adaptive {
+            // The new layout's forces at the same displacements: the work meter's last
+            // power restarts from them (the switch itself does no work).
+            let s = &mut r.s;
+            if let Some(sw) = model.adapt(&s.u, &mut s.f_int, s.step.is_multiple_of(every)) {
+                let _ = sw;
+                model.reference_bonds(&mut initial_state);
+                r.energy.internal.last_power = internal_power(s);
+            }
+        }
         r.energy
             .external
             .advance(external_power(&solver, &model, &r.s), dt);
@@ -293,7 +314,7 @@ pub(super) fn run_explicit<const D: usize>(
             .damping
             .advance(damping_power(&solver, &model, &r.s), dt);
         if r.s.step.is_multiple_of(every) || r.s.step == steps {
-            if let Some(e) = record(&model, &mut r) {
+            if let Some(e) = record(&model, &mut r, &initial_state) {
                 failure = Some(e);
                 break;
             }

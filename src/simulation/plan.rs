@@ -193,6 +193,35 @@ pub fn validate(case: &CaseSpec) -> Result<SolverKind, InputError> {
             ));
         }
     }
+    if case.adaptive.is_some() {
+        let can = match kind {
+            SolverKind::Explicit => true,
+            SolverKind::QuasiStatic => mode != Some("implicit"),
+            _ => false,
+        };
+        if !can {
+            let what = match (kind, mode) {
+                (SolverKind::QuasiStatic, Some(m)) => format!("a {m} quasi-static run"),
+                _ => format!("the {} solver", kind.name()),
+            };
+            let (key, hint) = if kind == SolverKind::QuasiStatic {
+                (
+                    "solver.mode",
+                    "use mode = \"stepped\" or \"per-iteration\" (ADR load steps switch nodes between relaxations), or remove [adaptive]",
+                )
+            } else {
+                (
+                    "solver.type",
+                    "use type = \"explicit\" or \"quasi-static\", or remove [adaptive]: a linear static solve breaks no bond, so nothing would switch",
+                )
+            };
+            return Err(InputError::new(
+                key,
+                format!("{what} cannot switch FEM nodes to PD yet"),
+                hint,
+            ));
+        }
+    }
     positive("end_time", s.end_time, "the simulated time in s, e.g. 1e-4")?;
     positive("dt", s.dt, "leave it out to use 0.8 x the stable step")?;
     positive(

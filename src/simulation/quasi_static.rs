@@ -125,6 +125,7 @@ pub(super) fn run_quasi_static<const D: usize>(
     };
     let mut s = State::<D>::at_rest(model.slots());
     let mut watch = CrackWatch::new(case, &model);
+    let adaptive_every = model.adaptive.as_ref().map(|a| a.every);
     let mut columns: Vec<String> = [
         "step",
         "load_factor",
@@ -137,6 +138,9 @@ pub(super) fn run_quasi_static<const D: usize>(
     .collect();
     columns.extend(history_columns(&observers, D).into_iter().skip(7));
     columns.extend(watch.columns());
+    if adaptive_every.is_some() {
+        columns.push("pd_share".into());
+    }
     let mut history = Table::new(columns);
     let every = case
         .output
@@ -154,7 +158,7 @@ pub(super) fn run_quasi_static<const D: usize>(
                   iters: u64,
                   history: &mut Table,
                   watch: &mut CrackWatch| {
-        let broken = bonds0 - model.bonds.state.count_intact();
+        let broken = model.broken_bonds(bonds0);
         let mut row = vec![
             step as f64,
             factor,
@@ -164,6 +168,9 @@ pub(super) fn run_quasi_static<const D: usize>(
         ];
         row.extend(observer_values(&observers, model, s));
         row.extend(watch.update(model, step, factor, broken));
+        if adaptive_every.is_some() {
+            row.push(model.pd_share());
+        }
         history.rows.push(row);
     };
     // Checkpoints (and interruption) at the end of a load step or iteration.
@@ -241,6 +248,14 @@ pub(super) fn run_quasi_static<const D: usize>(
                 adr.set_load(&loading, factor, &mut s);
                 adr.iterate(&mut model, &mut s);
                 total_iterations += 1;
+                if let Some(every) = adaptive_every {
+                    if model
+                        .adapt(&s.u, &mut s.f_int, k.is_multiple_of(every))
+                        .is_some()
+                    {
+                        adr.after_switch(&model, &s);
+                    }
+                }
             }
             Equilibrium::Adr(adr) => {
                 let mut rounds = 0;
@@ -249,7 +264,14 @@ pub(super) fn run_quasi_static<const D: usize>(
                     total_iterations += rep.iterations;
                     all_converged &= rep.converged;
                     rounds += 1;
-                    if rep.broken == 0 {
+                    // Switched nodes change the equilibrium: relax again at this load,
+                    // as after a break. The stretch rule runs after every relaxation.
+                    let switched =
+                        adaptive_every.is_some() && model.adapt(&s.u, &mut s.f_int, true).is_some();
+                    if switched {
+                        adr.after_switch(&model, &s);
+                    }
+                    if rep.broken == 0 && !switched {
                         break;
                     }
                     if rounds >= cap {
@@ -317,7 +339,7 @@ pub(super) fn run_quasi_static<const D: usize>(
             format!(
                 "{total_iterations} {}, broken bonds {}",
                 if implicit { "solves" } else { "ADR iterations" },
-                bonds0 - model.bonds.state.count_intact()
+                model.broken_bonds(bonds0)
             )
         });
     }

@@ -258,6 +258,72 @@ pub struct SolverDetails {
     pub steps_at_relaxation_cap: Option<u64>,
 }
 
+/// `summary.json` → `adaptive`: the growth of an adaptive model's PD zone.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AdaptiveSummary {
+    /// κ (–).
+    pub kappa: f64,
+    /// Margin (m).
+    pub margin_m: f64,
+    /// Share of the lattice's nodes that were PD points at the start (–).
+    pub pd_share_initial: f64,
+    /// Share at the end (–).
+    pub pd_share_final: f64,
+    /// FEM nodes turned into PD points.
+    pub switched_nodes: u64,
+    /// Switching events.
+    pub events: u64,
+    /// Bonds that broke in the first evaluation after a switch (0: every zone switched
+    /// before its bonds reached s0).
+    pub breaks_at_switch: u64,
+    /// Largest change of a nodal force at a switch, same displacements (N).
+    pub max_force_jump_n: f64,
+    /// The same over the force a node carries at the trigger strain, `E κ s0 V/Δ` (–).
+    pub max_force_jump_relative: f64,
+    /// Largest stretch over s0 at a node the stretch rule switched (–).
+    pub max_trigger_stretch_ratio: f64,
+    /// Smallest distance from a newly damaged point to a node still FEM, before the
+    /// margin rule answered (m); `null` if no damage ever came within the margin.
+    pub min_fem_distance_m: Option<f64>,
+    /// Evaluations of the stretch rule, and their wall time (s).
+    pub indicator_evaluations: u64,
+    /// Wall time of the stretch rule (s).
+    pub indicator_wall_s: f64,
+    /// Wall time of the switches (s).
+    pub switch_wall_s: f64,
+}
+
+impl AdaptiveSummary {
+    /// The summary of `model`'s switching so far (`None`: not adaptive).
+    pub fn of<const D: usize>(model: &Model<D>) -> Option<Self> {
+        let a = model.adaptive.as_ref()?;
+        let (pd, fem) = model.counts();
+        let n = (pd + fem).max(1) as f64;
+        let scale = model.material.youngs_modulus * a.kappa * model.critical_stretch * model.volume
+            / model.grid.spacing;
+        Some(Self {
+            kappa: a.kappa,
+            margin_m: a.margin,
+            pd_share_initial: a.initial_pd as f64 / n,
+            pd_share_final: model.pd_share(),
+            switched_nodes: a.switched,
+            events: a.events,
+            breaks_at_switch: a.breaks_at_switch,
+            max_force_jump_n: a.max_force_jump,
+            max_force_jump_relative: if scale.is_finite() && scale > 0.0 {
+                a.max_force_jump / scale
+            } else {
+                0.0
+            },
+            max_trigger_stretch_ratio: a.max_trigger_ratio,
+            min_fem_distance_m: a.min_fem_distance.is_finite().then_some(a.min_fem_distance),
+            indicator_evaluations: a.evaluations,
+            indicator_wall_s: a.indicator_s,
+            switch_wall_s: a.rebuild_s,
+        })
+    }
+}
+
 /// `summary.json`: what a run did and found.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
@@ -295,6 +361,9 @@ pub struct Summary {
     /// Errors against the case's analytical reference.
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub reference: Option<ReferenceErrors>,
+    /// Adaptive runs: how the PD zone grew.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub adaptive: Option<AdaptiveSummary>,
     /// The pictures written.
     pub pictures: Vec<String>,
     /// The solver family's own figures.
@@ -311,7 +380,7 @@ impl Summary {
             steps: 0,
             time_step_s: None,
             wall_s: 0.0,
-            broken_bonds: bonds - model.bonds.state.count_intact(),
+            broken_bonds: model.broken_bonds(bonds),
             max_damage: model.damage().into_iter().fold(0.0, f64::max),
             completed: true,
             interrupted: false,
@@ -320,6 +389,7 @@ impl Summary {
             energy_balance: None,
             crack: None,
             reference: None,
+            adaptive: AdaptiveSummary::of(model),
             pictures: Vec::new(),
             details: SolverDetails::default(),
         }

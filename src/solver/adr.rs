@@ -151,6 +151,26 @@ impl<const D: usize> Adr<D> {
             .sqrt();
     }
 
+    /// Follows a change of the model's layout (an adaptive model's FEM nodes turned
+    /// PD) at the current displacements, whose forces `s.f_int` the caller recomputed:
+    /// a fictitious mass grows where the new row sum needs it (never shrinks: the
+    /// masses of rows that lost bonds or elements stay those the run started with, as
+    /// for broken bonds), and the last forces become the new ones, so the next damping
+    /// estimate sees no jump.
+    pub fn after_switch(&mut self, model: &Model<D>, s: &State<D>) {
+        let slots = model.slots();
+        let rows: Vec<[f64; D]> = (0..slots)
+            .into_par_iter()
+            .map(|i| model.row_abs_sum(i))
+            .collect();
+        for (i, r) in rows.iter().enumerate() {
+            for d in 0..D {
+                self.lambda[d][i] = self.lambda[d][i].max(0.25 * r[d]);
+                self.f_prev[d][i] = s.f_int[d][i] + self.fext[d][i];
+            }
+        }
+    }
+
     /// Starts a relaxation from rest at the current displacements: forces, and the
     /// first half-step velocity `F⁰/(2λ)`. Returns the bonds broken.
     pub fn begin(&mut self, model: &mut Model<D>, s: &mut State<D>) -> u64 {
@@ -274,6 +294,13 @@ impl<const D: usize> Adr<D> {
         while it < self.settings.max_iterations {
             it += 1;
             let st = self.iterate(model, s);
+            // An adaptive model's PD zone must keep ahead of a crack that runs within
+            // one relaxation: the margin rule after every iteration that broke a bond.
+            // The stretch rule waits for equilibrium (the caller's, between relaxations):
+            // an unconverged field's stretches say little, and it costs a sweep.
+            if model.adaptive.is_some() && model.adapt(&s.u, &mut s.f_int, false).is_some() {
+                self.after_switch(model, s);
+            }
             inc = st.increment;
             res = st.residual;
             broken += st.broken;

@@ -44,6 +44,7 @@ pub fn pd_box<const D: usize>(
         calibrate,
         surface_correction: false,
         formulation: Default::default(),
+        adaptive: None,
     };
     Model::<D>::build(&spec).expect("valid model")
 }

@@ -1,0 +1,454 @@
+//! Adaptive coupling: FEM nodes that turn into PD points where a crack is coming
+//! (docs/model.md §9).
+//!
+//! An adaptive model starts with PD points only where the case asks (around holes,
+//! notches, pre-cracks) and FEM nodes everywhere else. During the run two rules turn
+//! FEM nodes into PD points, never back:
+//!
+//! - **stretch**: an FEM node whose would-be bonds (its stencil to every present
+//!   neighbour) carry a stretch of at least κ·s0 under the current displacements;
+//! - **margin**: every FEM node within `margin` of a damaged point, so that the PD zone
+//!   stays that far ahead of the crack.
+//!
+//! Either way every switchable FEM node within `margin` of the trigger switches with it.
+//! A switched node gets its bonds intact at the current deformation, the elements left
+//! with no FEM corner disappear, and the bond and element sweeps are re-planned. The
+//! FEM layer and regions of `[fem]` are permanent: only the nodes the adaptive rules
+//! made FEM can switch.
+
+use super::{Model, NodeKind};
+use crate::geometry::{PreCrack, Shape};
+use rayon::prelude::*;
+use std::time::Instant;
+
+/// Default κ: a node switches when its bonds reach half the critical stretch. Under a
+/// stress concentration the stretch of the most loaded bond grows in proportion to the
+/// load, so at κ = ½ the node turns PD when the load is half the load that would break
+/// it: early enough for the margin rule to take over before the first break, late
+/// enough that only the loaded zone switches. `docs/validation.md` shows the peak force
+/// of the hole plate does not move between κ = 0.3 and 0.7.
+pub const DEFAULT_KAPPA: f64 = 0.5;
+
+/// Default margin, in horizons: two horizons, the requirement; a crack moving
+/// at the Rayleigh speed crosses less than half a spacing a step, so the margin rule,
+/// checked every step, keeps the PD zone at least `2δ − Δ` ahead of the damage.
+pub const DEFAULT_MARGIN_HORIZONS: f64 = 2.0;
+
+/// What an adaptive model is built from (`[adaptive]` of the case file).
+#[derive(Clone, Debug, PartialEq)]
+pub struct AdaptiveSpec {
+    /// κ (–): the stretch rule's threshold as a share of s0, 0 < κ < 1.
+    pub kappa: f64,
+    /// Margin (m): how far ahead of damage, and around a trigger, nodes switch.
+    pub margin: f64,
+    /// Steps (explicit, ADR iterations of the per-iteration scheme) between
+    /// evaluations of the stretch rule; the margin rule runs whenever a bond broke.
+    pub every: u64,
+    /// Regions that start as PD points (nodes not in `[fem]` and not in these start as
+    /// FEM nodes that may switch). Points within the margin of a pre-crack start PD too.
+    pub initial_pd: Vec<Shape>,
+}
+
+/// One switching event: what it changed and what it cost.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct SwitchReport {
+    /// The FEM nodes turned into PD points, in lattice order.
+    pub nodes: Vec<usize>,
+    /// Bonds that broke in the first force evaluation after the switch (spurious
+    /// breaks: bonds of the new points, or of points no longer at an element, already
+    /// past s0). Zero when the indicator switched in time.
+    pub breaks: u64,
+    /// Largest change of a nodal force (N) between the old and the new model at the
+    /// same displacements.
+    pub force_jump: f64,
+}
+
+/// Per-run switching state of an adaptive model.
+#[derive(Clone, Debug)]
+pub struct Adaptivity<const D: usize> {
+    /// κ (–).
+    pub kappa: f64,
+    /// Margin (m).
+    pub margin: f64,
+    /// Evaluation period of the stretch rule (steps).
+    pub every: u64,
+    /// Per slot: an FEM node that may still switch.
+    pub switchable: Vec<bool>,
+    /// Per slot: a node that has switched.
+    pub switched_mask: Vec<bool>,
+    /// The pre-cracks: bonds of new PD points that cross one start broken.
+    pub cracks: Vec<PreCrack>,
+    /// PD points when the model was built.
+    pub initial_pd: usize,
+    /// Nodes switched so far.
+    pub switched: u64,
+    /// Switching events so far.
+    pub events: u64,
+    /// (node, offset) bonds the switches opened.
+    pub opened: u64,
+    /// Smallest distance (m) from a newly damaged point to a node still FEM, taken
+    /// when the damage is first seen, before the margin rule answers it: how close the
+    /// crack came to outrunning the PD zone (infinite: never within the margin).
+    pub min_fem_distance: f64,
+    /// Spurious breaks so far ([`SwitchReport::breaks`]).
+    pub breaks_at_switch: u64,
+    /// Largest nodal force jump of any event (N).
+    pub max_force_jump: f64,
+    /// Largest stretch over s0 among the nodes a stretch rule switched (–): how close
+    /// to breaking the zone was when it turned PD.
+    pub max_trigger_ratio: f64,
+    /// Times the stretch rule was evaluated, and their wall time (s).
+    pub evaluations: u64,
+    /// Wall time of the stretch rule (s).
+    pub indicator_s: f64,
+    /// Wall time of the switches: bonds, elements, sweep plans (s).
+    pub rebuild_s: f64,
+    /// Cell offsets within the margin.
+    ball: Vec<[i32; D]>,
+    /// Per slot: intact bonds at the last check (the margin rule's "newly damaged").
+    intact: Vec<u32>,
+    /// Σ intact at the last check.
+    intact_total: u64,
+}
+
+impl<const D: usize> Adaptivity<D> {
+    pub(super) fn new(spec: &AdaptiveSpec, spacing: f64, switchable: Vec<bool>) -> Self {
+        let r = (spec.margin / spacing).floor() as i32;
+        let side = (2 * r + 1) as usize;
+        let ball = (0..side.pow(D as u32))
+            .filter_map(|n| {
+                let mut rest = n;
+                let c: [i32; D] = std::array::from_fn(|_| {
+                    let v = (rest % side) as i32 - r;
+                    rest /= side;
+                    v
+                });
+                let len2: i32 = c.iter().map(|v| v * v).sum();
+                ((len2 as f64).sqrt() * spacing <= spec.margin + 1e-9 * spacing).then_some(c)
+            })
+            .collect();
+        Self {
+            switched_mask: vec![false; switchable.len()],
+            kappa: spec.kappa,
+            margin: spec.margin,
+            every: spec.every.max(1),
+            switchable,
+            cracks: Vec::new(),
+            initial_pd: 0,
+            switched: 0,
+            events: 0,
+            opened: 0,
+            min_fem_distance: f64::INFINITY,
+            breaks_at_switch: 0,
+            max_force_jump: 0.0,
+            max_trigger_ratio: 0.0,
+            evaluations: 0,
+            indicator_s: 0.0,
+            rebuild_s: 0.0,
+            ball,
+            intact: Vec::new(),
+            intact_total: 0,
+        }
+    }
+
+    /// Slots of the cells within the margin of slot `i` (those inside the lattice).
+    pub(super) fn around(&self, grid: &crate::lattice::Grid<D>, i: usize) -> Vec<usize> {
+        let m = grid.multi_index(i);
+        self.ball
+            .iter()
+            .filter_map(|c| {
+                let mut n = [0usize; D];
+                for d in 0..D {
+                    let v = m[d] as i64 + c[d] as i64;
+                    if v < 0 || v as usize >= grid.dims[d] {
+                        return None;
+                    }
+                    n[d] = v as usize;
+                }
+                Some(grid.slot(n))
+            })
+            .collect()
+    }
+}
+
+impl<const D: usize> Model<D> {
+    /// Whether some FEM node may still turn into a PD point.
+    pub fn can_switch(&self) -> bool {
+        self.adaptive
+            .as_ref()
+            .is_some_and(|a| a.switchable.iter().any(|&s| s))
+    }
+
+    /// Share of the lattice's nodes that are PD points (–).
+    pub fn pd_share(&self) -> f64 {
+        let (pd, fem) = self.counts();
+        if pd + fem == 0 {
+            0.0
+        } else {
+            pd as f64 / (pd + fem) as f64
+        }
+    }
+
+    /// The stretch rule: the switchable FEM nodes whose largest would-be bond stretch
+    /// under `u` is at least κ·s0, in lattice order, with that stretch over s0. A
+    /// would-be bond is one of the stencil's offsets to a present neighbour; it is
+    /// evaluated like a real one (`|ξ + η|/|ξ| − 1`). Rows are scanned in parallel and
+    /// joined in order, so the list does not depend on the thread count.
+    pub fn stretch_triggers(&self, u: &[Vec<f64>; D]) -> Vec<(usize, f64)> {
+        let Some(ad) = &self.adaptive else {
+            return Vec::new();
+        };
+        let s0 = self.critical_stretch;
+        let threshold = ad.kappa * s0;
+        let offsets = &self.bonds.stencil.offsets;
+        let inv_len = &self.bonds.inv_len;
+        let row = self.grid.row_len();
+        let kind = &self.kind;
+        let sw = &ad.switchable;
+        (0..self.slots() / row)
+            .into_par_iter()
+            .flat_map_iter(|r| {
+                (r * row..(r + 1) * row).filter_map(move |i| {
+                    if !sw[i] {
+                        return None;
+                    }
+                    let mut worst = f64::NEG_INFINITY;
+                    for (k, o) in offsets.iter().enumerate() {
+                        let j = (i as isize + o.delta) as usize;
+                        if kind[j] == NodeKind::Absent {
+                            continue;
+                        }
+                        let mut r2 = 0.0;
+                        for d in 0..D {
+                            let y = o.xi[d] + (u[d][j] - u[d][i]);
+                            r2 += y * y;
+                        }
+                        worst = worst.max(r2.sqrt() * inv_len[k] - 1.0);
+                    }
+                    (worst >= threshold).then_some((i, worst / s0))
+                })
+            })
+            .collect()
+    }
+
+    /// Applies the adaptive rules at displacements `u`, whose internal forces `f` the
+    /// caller last computed: the margin rule always, the stretch rule when `indicator`
+    /// is set. When nodes switch, `f` is recomputed for the new model at the same `u`
+    /// (which breaks any bond already past its critical stretch: counted as spurious).
+    /// Returns `None` when nothing switched, and always for a model that is not
+    /// adaptive.
+    pub fn adapt(
+        &mut self,
+        u: &[Vec<f64>; D],
+        f: &mut [Vec<f64>; D],
+        indicator: bool,
+    ) -> Option<SwitchReport> {
+        let ad = self.adaptive.as_ref()?;
+        if !ad.switchable.iter().any(|&s| s) {
+            return None;
+        }
+        let mut triggers: Vec<usize> = Vec::new();
+        let total = self.bonds.state.count_intact();
+        if total != ad.intact_total {
+            triggers.extend(self.newly_damaged());
+            let ad = self.adaptive.as_ref()?;
+            let grid = &self.grid;
+            let near = triggers
+                .iter()
+                .flat_map(|&t| {
+                    let xt = grid.position(t);
+                    ad.around(grid, t)
+                        .into_iter()
+                        .filter(|&j| ad.switchable[j])
+                        .map(move |j| {
+                            let xj = grid.position(j);
+                            (0..D).map(|d| (xj[d] - xt[d]).powi(2)).sum::<f64>().sqrt()
+                        })
+                })
+                .fold(f64::INFINITY, f64::min);
+            let ad = self.adaptive.as_mut()?;
+            ad.min_fem_distance = ad.min_fem_distance.min(near);
+        }
+        let mut worst = 0.0f64;
+        if indicator {
+            let t0 = Instant::now();
+            let hit = self.stretch_triggers(u);
+            let ad = self.adaptive.as_mut()?;
+            ad.evaluations += 1;
+            ad.indicator_s += t0.elapsed().as_secs_f64();
+            for (i, r) in hit {
+                worst = worst.max(r);
+                triggers.push(i);
+            }
+        }
+        if triggers.is_empty() {
+            return None;
+        }
+        let t0 = Instant::now();
+        let ad = self.adaptive.as_ref()?;
+        let mut mark = vec![false; self.slots()];
+        for &t in &triggers {
+            for j in ad.around(&self.grid, t) {
+                if ad.switchable[j] {
+                    mark[j] = true;
+                }
+            }
+        }
+        let nodes: Vec<usize> = (0..self.slots()).filter(|&i| mark[i]).collect();
+        if nodes.is_empty() {
+            return None;
+        }
+        self.switch_to_pd(&nodes);
+        // The jump is the layout's alone: measured with every bond kept, then the
+        // forces are evaluated again with the break test, which counts (and makes) the
+        // spurious breaks.
+        let before = f.clone();
+        let s_crit =
+            std::mem::replace(&mut self.bonds.s_crit, vec![f64::INFINITY; before[0].len()]);
+        self.internal_force(u, f);
+        self.bonds.s_crit = s_crit;
+        let jump = (0..D)
+            .flat_map(|d| f[d].iter().zip(&before[d]).map(|(a, b)| (a - b).abs()))
+            .fold(0.0, f64::max);
+        let breaks = self.internal_force(u, f);
+        self.note_intact();
+        let ad = self.adaptive.as_mut()?;
+        ad.events += 1;
+        ad.switched += nodes.len() as u64;
+        ad.breaks_at_switch += breaks;
+        ad.max_force_jump = ad.max_force_jump.max(jump);
+        ad.max_trigger_ratio = ad.max_trigger_ratio.max(worst);
+        ad.rebuild_s += t0.elapsed().as_secs_f64();
+        Some(SwitchReport {
+            nodes,
+            breaks,
+            force_jump: jump,
+        })
+    }
+
+    /// PD points that lost a bond since the last check, and a fresh record of the
+    /// intact counts.
+    fn newly_damaged(&mut self) -> Vec<usize> {
+        let slots = self.slots();
+        let st = &self.bonds.state;
+        let now: Vec<u32> = (0..slots)
+            .into_par_iter()
+            .map(|i| st.node_intact(i))
+            .collect();
+        let Some(ad) = self.adaptive.as_mut() else {
+            return Vec::new();
+        };
+        let out = (0..slots)
+            .filter(|&i| self.kind[i] == NodeKind::Pd && now[i] < ad.intact[i])
+            .collect();
+        ad.intact = now;
+        ad.intact_total = st.count_intact();
+        out
+    }
+
+    /// Records the intact counts the margin rule compares with.
+    pub fn note_intact(&mut self) {
+        if self.adaptive.is_none() {
+            return;
+        }
+        let st = &self.bonds.state;
+        let now: Vec<u32> = (0..self.slots())
+            .into_par_iter()
+            .map(|i| st.node_intact(i))
+            .collect();
+        let total = st.count_intact();
+        if let Some(ad) = self.adaptive.as_mut() {
+            ad.intact = now;
+            ad.intact_total = total;
+        }
+    }
+
+    /// Turns the FEM nodes `nodes` (switchable ones, in any order) into PD points: their
+    /// bonds to every present neighbour start intact (except across a pre-crack), the
+    /// elements left without an FEM corner disappear, and the critical stretches and
+    /// the sweep plans follow the new layout.
+    pub fn switch_to_pd(&mut self, nodes: &[usize]) {
+        let Some(ad) = self.adaptive.as_mut() else {
+            return;
+        };
+        for &i in nodes {
+            debug_assert!(self.kind[i] == NodeKind::Fem && ad.switchable[i]);
+            self.kind[i] = NodeKind::Pd;
+            ad.switchable[i] = false;
+            ad.switched_mask[i] = true;
+        }
+        let kind = &self.kind;
+        let present: Vec<bool> = kind.iter().map(|k| *k != NodeKind::Absent).collect();
+        let is_pd: Vec<bool> = kind.iter().map(|k| *k == NodeKind::Pd).collect();
+        let is_fem: Vec<bool> = kind.iter().map(|k| *k == NodeKind::Fem).collect();
+        for &i in nodes {
+            for k in 0..self.bonds.stencil.len() {
+                let open = fresh_bond(&self.grid, &self.bonds, &present, &ad.cracks, i, k);
+                self.bonds.state.set(i, k, open);
+                ad.opened += open as u64;
+            }
+        }
+        self.fem = crate::fem::FemSystem::new(
+            &self.grid,
+            self.setting,
+            self.material.youngs_modulus,
+            self.material.poisson_ratio,
+            &present,
+            &is_fem,
+        );
+        self.bonds.relayout(&self.grid, &present, &is_pd);
+        self.set_critical_stretches();
+    }
+
+    /// Sets in `reference` the bonds every switched node had when it switched: the
+    /// reference that "broken during the run" (bond counts, fracture energy) is taken
+    /// against. The same after a resume as in the run that wrote the checkpoint.
+    pub fn reference_bonds(&self, reference: &mut crate::pd::BondState) {
+        let Some(ad) = &self.adaptive else { return };
+        let present = self.present();
+        for i in (0..self.slots()).filter(|&i| ad.switched_mask[i]) {
+            for k in 0..self.bonds.stencil.len() {
+                let open = fresh_bond(&self.grid, &self.bonds, &present, &ad.cracks, i, k);
+                reference.set(i, k, open);
+            }
+        }
+    }
+
+    /// Per slot critical stretch: s0 at PD points, infinite in no-fail regions, at FEM
+    /// nodes and at the corners of FEM elements (docs/model.md §3: cracks stop short of
+    /// FEM).
+    pub(super) fn set_critical_stretches(&mut self) {
+        let s0 = self.critical_stretch;
+        for i in 0..self.slots() {
+            self.bonds.s_crit[i] =
+                if self.kind[i] != NodeKind::Pd || self.no_fail[i] || !s0.is_finite() {
+                    f64::INFINITY
+                } else {
+                    s0
+                };
+        }
+        for base in (0..self.slots()).filter(|&b| self.fem.has_element[b]) {
+            for &d in &self.fem.corner_delta {
+                self.bonds.s_crit[(base as isize + d) as usize] = f64::INFINITY;
+            }
+        }
+    }
+}
+
+/// Whether a node that switches gets bond `k`: to a present neighbour, unless the bond
+/// crosses a pre-crack (decided from the lower slot to the higher, as
+/// [`crate::pd::BondSystem::cut`] does, so both ends agree).
+fn fresh_bond<const D: usize>(
+    grid: &crate::lattice::Grid<D>,
+    bonds: &crate::pd::BondSystem<D>,
+    present: &[bool],
+    cracks: &[PreCrack],
+    i: usize,
+    k: usize,
+) -> bool {
+    let j = (i as isize + bonds.stencil.offsets[k].delta) as usize;
+    present[j] && {
+        let (a, b) = (grid.position(i.min(j)), grid.position(i.max(j)));
+        !cracks.iter().any(|c| c.cuts(&a, &b))
+    }
+}
