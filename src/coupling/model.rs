@@ -358,7 +358,7 @@ impl<const D: usize> Model<D> {
         let adaptivity = spec
             .adaptive
             .as_ref()
-            .map(|a| initial_adaptive_layout(a, &grid, &mut kind, &spec.cracks, tol));
+            .map(|a| initial_adaptive_layout(a, &grid, &mut kind, &no_fail, &spec.cracks, tol));
         let present: Vec<bool> = kind.iter().map(|k| *k != NodeKind::Absent).collect();
         let is_pd: Vec<bool> = kind.iter().map(|k| *k == NodeKind::Pd).collect();
         let is_fem: Vec<bool> = kind.iter().map(|k| *k == NodeKind::Fem).collect();
@@ -987,11 +987,14 @@ pub fn lattice_expansion_energy<const D: usize>(
 
 /// The starting layout of an adaptive model: nodes that `[fem]` left PD become
 /// switchable FEM nodes, except inside the initial PD regions and within the margin of
-/// a pre-crack (whose bonds must exist from the start).
+/// a pre-crack (whose bonds must exist from the start). Nodes in a no-fail region
+/// become FEM nodes for good: their bonds could never break, so PD there would cost
+/// without changing anything a crack can do.
 fn initial_adaptive_layout<const D: usize>(
     spec: &AdaptiveSpec,
     grid: &Grid<D>,
     kind: &mut [NodeKind],
+    no_fail: &[bool],
     cracks: &[PreCrack],
     tol: f64,
 ) -> Adaptivity<D> {
@@ -1001,7 +1004,7 @@ fn initial_adaptive_layout<const D: usize>(
             let x = grid.position(i);
             if !spec.initial_pd.iter().any(|r| r.contains(&x, tol)) {
                 *k = NodeKind::Fem;
-                switchable[i] = true;
+                switchable[i] = !no_fail[i];
             }
         }
     }

@@ -296,16 +296,6 @@ pub(super) fn run_explicit<const D: usize>(
             failure = Some(e);
             break;
         }
-        if let Some(every) = adaptive {
-            // The new layout's forces at the same displacements: the work meter's last
-            // power restarts from them (the switch itself does no work).
-            let s = &mut r.s;
-            if let Some(sw) = model.adapt(&s.u, &mut s.f_int, s.step.is_multiple_of(every)) {
-                let _ = sw;
-                model.reference_bonds(&mut initial_state);
-                r.energy.internal.last_power = internal_power(s);
-            }
-        }
         r.energy
             .external
             .advance(external_power(&solver, &model, &r.s), dt);
@@ -313,6 +303,19 @@ pub(super) fn run_explicit<const D: usize>(
         r.energy
             .damping
             .advance(damping_power(&solver, &model, &r.s), dt);
+        if let Some(every) = adaptive {
+            // After this step's work: the new layout's forces at the same
+            // displacements start the next step's trapezoid (the switch does no work).
+            let s = &mut r.s;
+            if model
+                .adapt(&s.u, &mut s.f_int, s.step.is_multiple_of(every))
+                .is_some()
+            {
+                model.reference_bonds(&mut initial_state);
+                r.energy.internal.last_power = internal_power(s);
+                r.energy.external.last_power = external_power(&solver, &model, s);
+            }
+        }
         if r.s.step.is_multiple_of(every) || r.s.step == steps {
             if let Some(e) = record(&model, &mut r, &initial_state) {
                 failure = Some(e);
