@@ -502,6 +502,14 @@ fn every_shipped_example_runs_in_a_coarse_variant() {
             &["solver.load_steps=3", "bc.0.value=3e-5", "bc.1.value=-3e-5"],
         ),
         ("hole_plate_implicit", &["lattice.spacing=1e-3"]),
+        (
+            "hole_plate_adaptive",
+            &[
+                "solver.load_steps=3",
+                "bc.0.value=1.5e-4",
+                "bc.1.value=-1.5e-4",
+            ],
+        ),
         ("glass_branching", &["solver.end_time=5e-6"]),
     ];
     for ex in examples() {

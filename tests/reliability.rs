@@ -386,6 +386,80 @@ fn interrupted_quasi_static_run_resumes_to_the_same_bits() {
 }
 
 #[test]
+fn interrupted_adaptive_quasi_static_run_resumes_to_the_same_bits() {
+    // The adaptive hole plate at Δ = 1 mm switches its first nodes at load step 100 and
+    // breaks its first bonds at step 101 of 125, where more nodes switch: stopped after
+    // step 101, with the cracks running, and resumed.
+    let path = "examples/hole_plate_adaptive.toml";
+    let text = std::fs::read_to_string(path).unwrap();
+    let (case, text) =
+        apply_overrides_text(&text, path, &["lattice.spacing=1e-3".to_string()]).unwrap();
+    quasi_static_resumes_to_the_same_bits(&case, text, 101, "adaptive-qs");
+}
+
+#[test]
+fn interrupted_adaptive_explicit_run_resumes_to_the_same_bits() {
+    // The coupled DLSP started mostly FEM: stopped at step 1000, after the first
+    // switches (from step ~800) and the first breaks (~970), and resumed twice.
+    let path = "examples/dlsp_coupled.toml";
+    let text = std::fs::read_to_string(path).unwrap();
+    let sets = [
+        "model.calibrate=true".to_string(),
+        "adaptive={kappa=0.5}".to_string(),
+    ];
+    let (case, text) = apply_overrides_text(&text, path, &sets).unwrap();
+    let whole = fresh("adaptive-x-whole");
+    let s = run(
+        &case,
+        &RunOptions {
+            out: whole.clone(),
+            quiet: true,
+            case_text: text.clone(),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert!(s.summary.adaptive.as_ref().unwrap().switched_nodes > 0);
+    let parts = fresh("adaptive-x-parts");
+    let opts = RunOptions {
+        out: parts.clone(),
+        quiet: true,
+        case_text: text,
+        checkpoint: Some(Checkpointing::Steps(1000)),
+        stop_after: Some(1000),
+        ..Default::default()
+    };
+    assert!(matches!(
+        run(&case, &opts),
+        Err(RunError::Interrupted(_, 1000))
+    ));
+    let mid = std::fs::read_to_string(parts.join("summary.json")).unwrap();
+    assert!(
+        !mid.contains("\"switched_nodes\": 0,"),
+        "stopped after switches"
+    );
+    let again = RunOptions {
+        resume: true,
+        stop_after: Some(150),
+        ..opts.clone()
+    };
+    assert!(matches!(
+        run(&case, &again),
+        Err(RunError::Interrupted(_, 1150))
+    ));
+    run(
+        &case,
+        &RunOptions {
+            resume: true,
+            stop_after: None,
+            ..opts
+        },
+    )
+    .unwrap();
+    same_outputs(&whole, &parts);
+}
+
+#[test]
 fn interrupted_implicit_quasi_static_run_resumes_to_the_same_bits() {
     // The implicit hole plate at Δ = 1 mm breaks its first bonds at step 20 of 25 and
     // grows the cracks stably after: stopped after step 21, in the middle of the

@@ -1,0 +1,352 @@
+//! Adaptive coupling (docs/model.md §9): FEM nodes that turn into PD points keep the
+//! patch test exact, a run started mostly FEM finds the fixed layout's peak force and
+//! crack path, the crack never outruns the PD zone, and bad `[adaptive]` input is
+//! refused with the key named.
+
+use pdfem::case::{apply_overrides_text, CaseSpec};
+use pdfem::coupling::{AdaptiveSpec, BoundaryFace, FemLayout, Model, ModelSpec, NodeKind};
+use pdfem::geometry::Shape;
+use pdfem::material::{Fracture, Kernel, Material, Setting};
+use pdfem::simulation::{run, RunOptions, RunResult};
+use std::path::PathBuf;
+
+const E: f64 = 200e9;
+
+/// A coupled box of `n` nodes a side (FEM layer 3Δ on every face) that starts PD only
+/// in a ball at its centre.
+fn adaptive_box<const D: usize>(n: usize, setting: Setting, kernel: Kernel) -> Model<D> {
+    let dx = 1e-3;
+    let side = n as f64 * dx;
+    let centre = vec![0.5 * side; D];
+    let spec = ModelSpec {
+        body: Shape::cuboid(&vec![0.0; D], &vec![side; D]),
+        spacing: dx,
+        horizon: 3.0 * dx,
+        material: Material {
+            youngs_modulus: E,
+            poisson_ratio: setting.poisson_ratio().unwrap_or(0.0),
+            density: 7850.0,
+            fracture: Fracture::CriticalStretch(0.01),
+        },
+        kernel,
+        setting,
+        fem: FemLayout {
+            layer: 3.0 * dx,
+            faces: BoundaryFace::all(D),
+            regions: vec![],
+        },
+        cracks: vec![],
+        no_fail: vec![],
+        calibrate: false,
+        surface_correction: false,
+        formulation: Default::default(),
+        adaptive: Some(AdaptiveSpec {
+            kappa: 0.5,
+            margin: 6.0 * dx,
+            every: 1,
+            initial_pd: vec![Shape::Ball {
+                center: centre,
+                radius: 4.0 * dx,
+            }],
+        }),
+    };
+    Model::<D>::build(&spec).expect("valid adaptive model")
+}
+
+/// Uniaxial stress along x at strain `eps`: `u_x = ε x`, the others `−ν ε x_d`.
+fn uniform_tension<const D: usize>(m: &Model<D>, eps: f64, nu: f64) -> [Vec<f64>; D] {
+    let mut u: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; m.slots()]);
+    for i in m.nodes() {
+        let x = m.grid.position(i);
+        u[0][i] = eps * x[0];
+        for d in 1..D {
+            u[d][i] = -nu * eps * x[d];
+        }
+    }
+    u
+}
+
+/// Largest nodal force (N) at nodes more than one spacing inside the bounding box
+/// (the outer rows carry the traction that the uniform field needs), both for the
+/// nonlinear forces and for the static operator.
+fn interior_residual<const D: usize>(m: &mut Model<D>, u: &[Vec<f64>; D]) -> f64 {
+    let mut f: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; m.slots()]);
+    let mut g = f.clone();
+    m.internal_force(u, &mut f);
+    m.linear_force(u, &mut g);
+    let (pad, cells) = (m.grid.pad, m.grid.cells);
+    m.nodes()
+        .filter(|&i| {
+            let c = m.grid.multi_index(i);
+            (0..D).all(|d| c[d] > pad && c[d] + 2 < pad + cells[d])
+        })
+        .flat_map(|i| (0..D).map(move |d| (i, d)))
+        .map(|(i, d)| f[d][i].abs().max(g[d][i].abs()))
+        .fold(0.0, f64::max)
+}
+
+/// Switches an irregular set: a second ball, a stripe one node wide, and every 7th
+/// switchable node (single PD points inside FEM), the worst layouts a run could make.
+fn switch_irregular<const D: usize>(m: &mut Model<D>) -> usize {
+    let ad = m.adaptive.as_ref().unwrap();
+    let side = m.grid.cells[0] as f64 * m.grid.spacing;
+    let nodes: Vec<usize> = (0..m.slots())
+        .filter(|&i| ad.switchable[i])
+        .filter(|&i| {
+            let x = m.grid.position(i);
+            let r2: f64 = (0..D).map(|d| (x[d] - 0.3 * side).powi(2)).sum();
+            r2 < (5e-3f64).powi(2) || (x[1] - 0.7 * side).abs() < 4e-4 || i % 7 == 0
+        })
+        .collect();
+    m.switch_to_pd(&nodes);
+    nodes.len()
+}
+
+#[test]
+fn uniform_tension_stays_exact_whatever_switches() {
+    // Patch test: under a linear field every interior node is in equilibrium, PD point
+    // (its horizon complete, FEM nodes as virtual points) and FEM node alike, and so it
+    // must stay after any switch. 1e-9 of the force one node carries, E ε V/Δ, is
+    // rounding: the sums are of a few hundred terms of that size.
+    let eps = 1e-4;
+    for kernel in [Kernel::Constant, Kernel::LongRange] {
+        let mut m = adaptive_box::<2>(40, Setting::PlaneStress { thickness: 1e-3 }, kernel);
+        let scale = E * eps * m.volume / m.grid.spacing;
+        let u = uniform_tension(&m, eps, 1.0 / 3.0);
+        let (pd0, _) = m.counts();
+        let before = interior_residual(&mut m, &u);
+        assert!(before <= 1e-9 * scale, "{kernel:?}: {before:e} N before");
+        let n = switch_irregular(&mut m);
+        assert!(n > 100 && m.counts().0 == pd0 + n);
+        let after = interior_residual(&mut m, &u);
+        assert!(
+            after <= 1e-9 * scale,
+            "{kernel:?}: {after:e} N after {n} switches"
+        );
+    }
+    let mut m = adaptive_box::<3>(16, Setting::Solid, Kernel::LongRange);
+    let scale = E * eps * m.volume / m.grid.spacing;
+    let u = uniform_tension(&m, eps, 0.25);
+    switch_irregular(&mut m);
+    let r = interior_residual(&mut m, &u);
+    assert!(r <= 1e-9 * scale, "3D: {r:e} N");
+}
+
+#[test]
+fn a_switched_node_gets_every_bond_and_elements_follow() {
+    let mut m = adaptive_box::<2>(
+        30,
+        Setting::PlaneStress { thickness: 1e-3 },
+        Kernel::LongRange,
+    );
+    let intact0 = m.bonds.state.count_intact();
+    let elements0 = m.fem.count;
+    let n = switch_irregular(&mut m);
+    assert!(n > 0);
+    let ad = m.adaptive.as_ref().unwrap();
+    for i in (0..m.slots()).filter(|&i| ad.switched_mask[i]) {
+        assert_eq!(m.kind[i], NodeKind::Pd);
+        for (k, o) in m.bonds.stencil.offsets.iter().enumerate() {
+            let j = (i as isize + o.delta) as usize;
+            assert_eq!(m.bonds.state.intact(i, k), m.kind[j] != NodeKind::Absent);
+        }
+    }
+    // No bond broke: the model counts the opened ones against the start.
+    assert_eq!(m.broken_bonds(intact0), 0);
+    assert!(m.bonds.state.count_intact() > intact0);
+    // An element survives exactly where a corner is still FEM.
+    let mut expect = 0;
+    for base in 0..m.slots() {
+        let corners: Vec<usize> = m
+            .fem
+            .corner_delta
+            .iter()
+            .map(|&d| (base as isize + d) as usize)
+            .filter(|&j| j < m.slots())
+            .collect();
+        let all = corners.len() == m.fem.corner_delta.len()
+            && corners.iter().all(|&j| m.kind[j] != NodeKind::Absent);
+        let has = all && corners.iter().any(|&j| m.kind[j] == NodeKind::Fem);
+        assert_eq!(m.fem.has_element[base], has, "slot {base}");
+        expect += has as usize;
+    }
+    assert_eq!(m.fem.count, expect);
+    assert!(m.fem.count < elements0);
+    // Critical stretch: finite exactly at PD points that are no element's corner.
+    let mut corner = vec![false; m.slots()];
+    for base in (0..m.slots()).filter(|&b| m.fem.has_element[b]) {
+        for &d in &m.fem.corner_delta {
+            corner[(base as isize + d) as usize] = true;
+        }
+    }
+    for i in m.nodes() {
+        let finite = m.bonds.s_crit[i].is_finite();
+        assert_eq!(finite, m.kind[i] == NodeKind::Pd && !corner[i], "slot {i}");
+    }
+}
+
+fn case_with(path: &str, sets: &[&str]) -> (CaseSpec, String) {
+    let text = std::fs::read_to_string(path).unwrap();
+    let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+    apply_overrides_text(&text, path, &sets).unwrap()
+}
+
+fn run_case(path: &str, sets: &[&str], name: &str, threads: Option<usize>) -> (RunResult, PathBuf) {
+    let (case, text) = case_with(path, sets);
+    let out = std::env::temp_dir().join(format!("pdfem-adaptive-{name}"));
+    let _ = std::fs::remove_dir_all(&out);
+    let r = run(
+        &case,
+        &RunOptions {
+            out: out.clone(),
+            quiet: true,
+            case_text: text,
+            threads,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    (r, out)
+}
+
+/// Damaged points (position) of a run.
+fn damaged(r: &RunResult) -> Vec<Vec<f64>> {
+    let n = &r.nodes;
+    (0..n.damage.len())
+        .filter(|&k| n.damage[k] > 0.0)
+        .map(|k| n.position[k * n.dim..(k + 1) * n.dim].to_vec())
+        .collect()
+}
+
+/// The largest distance from a point of `a` to the nearest point of `b` (m).
+fn farthest(a: &[Vec<f64>], b: &[Vec<f64>]) -> f64 {
+    a.iter()
+        .map(|p| {
+            b.iter()
+                .map(|q| {
+                    p.iter()
+                        .zip(q)
+                        .map(|(x, y)| (x - y) * (x - y))
+                        .sum::<f64>()
+                        .sqrt()
+                })
+                .fold(f64::INFINITY, f64::min)
+        })
+        .fold(0.0, f64::max)
+}
+
+fn peak(r: &RunResult, name: &str) -> f64 {
+    r.summary.observers.as_ref().unwrap()[name].peak_n
+}
+
+/// The adaptive run against the fixed layout: peak force within 1 %, every damaged
+/// point within 2Δ of the fixed run's, no spurious break at a switch, and the crack
+/// never within a horizon of a node still FEM (the margin rule checks on every step
+/// and every ADR iteration, before it answers, so the recorded minimum covers all).
+fn compare(adaptive: &RunResult, fixed: &RunResult, observer: &str, dx: f64, horizon: f64) {
+    let (pa, pf) = (peak(adaptive, observer), peak(fixed, observer));
+    assert!(
+        (pa / pf - 1.0).abs() < 0.01,
+        "peak {pa:.1} N adaptive against {pf:.1} N fixed"
+    );
+    let (da, df) = (damaged(adaptive), damaged(fixed));
+    assert!(da.len() > 50 && df.len() > 50, "both runs must crack");
+    let far = farthest(&da, &df);
+    assert!(
+        far <= 2.0 * dx + 1e-12,
+        "a damaged point {far:e} m from the fixed run's"
+    );
+    let a = adaptive.summary.adaptive.as_ref().unwrap();
+    assert_eq!(a.breaks_at_switch, 0);
+    assert!(a.switched_nodes > 0 && a.pd_share_final > a.pd_share_initial);
+    let near = a.min_fem_distance_m.expect("damage came within the margin");
+    assert!(near > horizon, "damage {near:e} m from an FEM node");
+    let share = adaptive.history.column("pd_share").unwrap();
+    assert!(
+        share.windows(2).all(|w| w[1] >= w[0]),
+        "the PD share never falls"
+    );
+}
+
+#[test]
+fn hole_plate_started_mostly_fem_finds_the_fixed_layout_peak_and_path() {
+    // Δ = 1 mm (the shipped examples use 0.5 mm: docs/validation.md has both).
+    let coarse = ["lattice.spacing=1e-3"];
+    let (a, _) = run_case("examples/hole_plate_adaptive.toml", &coarse, "hole-a", None);
+    let (f, _) = run_case("examples/hole_plate_stepped.toml", &coarse, "hole-f", None);
+    compare(&a, &f, "top", 1e-3, 3e-3);
+    assert!(a.summary.adaptive.as_ref().unwrap().pd_share_final < 0.4);
+}
+
+#[test]
+fn dlsp_started_mostly_fem_finds_the_fixed_layout_peak_and_path() {
+    // Explicit dynamics, calibrated (an uncalibrated long-range lattice is 8 % softer
+    // than the FEM it replaces, and the dynamic crack feels that stiffness step:
+    // docs/validation.md), at Δ = 1 mm.
+    let sets = ["model.calibrate=true", "lattice.spacing=1e-3"];
+    let mut with = sets.to_vec();
+    with.push("adaptive={kappa=0.5}");
+    let (a, _) = run_case("examples/dlsp_coupled.toml", &with, "dlsp-a", None);
+    let (f, _) = run_case("examples/dlsp_coupled.toml", &sets, "dlsp-f", None);
+    compare(&a, &f, "upper", 1e-3, 3e-3);
+    let e = a
+        .summary
+        .energy_balance
+        .as_ref()
+        .unwrap()
+        .max_relative_error;
+    assert!(e < 0.01, "energy balance {e}");
+}
+
+#[test]
+fn adaptive_runs_do_not_depend_on_the_thread_count() {
+    let sets = ["model.calibrate=true", "adaptive={kappa=0.5}"];
+    let (_, one) = run_case("examples/dlsp_coupled.toml", &sets, "t1", Some(1));
+    let (_, two) = run_case("examples/dlsp_coupled.toml", &sets, "t2", Some(2));
+    for f in ["final.csv", "history.csv"] {
+        assert!(
+            std::fs::read(one.join(f)).unwrap() == std::fs::read(two.join(f)).unwrap(),
+            "{f} differs between 1 and 2 threads"
+        );
+    }
+}
+
+fn check_error(path: &str, sets: &[&str]) -> String {
+    let (case, _) = case_with(path, sets);
+    match pdfem::simulation::check(&case) {
+        Err(e) => e.to_string(),
+        Ok(_) => panic!("{sets:?} should be refused"),
+    }
+}
+
+#[test]
+fn bad_adaptive_input_names_the_key() {
+    let hole = "examples/hole_plate_adaptive.toml";
+    for (set, key) in [
+        ("adaptive.kappa=0.0", "adaptive.kappa"),
+        ("adaptive.kappa=1.0", "adaptive.kappa"),
+        ("adaptive.kappa=-0.5", "adaptive.kappa"),
+        ("adaptive.margin=0.5", "adaptive.margin"),
+        ("adaptive.every=0", "adaptive.every"),
+        ("adaptive.indicator=\"damage\"", "adaptive.indicator"),
+        ("model.surface_correction=true", "model.surface_correction"),
+        (
+            "solver={type=\"quasi-static\", mode=\"implicit\", load_steps=10}",
+            "solver.mode",
+        ),
+        ("solver={type=\"static\"}", "solver.type"),
+    ] {
+        let msg = check_error(hole, &[set]);
+        assert!(msg.contains(key), "{set}: {msg}");
+    }
+    let lps = check_error(
+        hole,
+        &["model.formulation=\"lps\"", "material.poisson_ratio=0.3"],
+    );
+    assert!(lps.contains("model.formulation"), "{lps}");
+    let bad_shape = check_error(
+        hole,
+        &["adaptive.initial_pd=[{type=\"ball\", center=[0.0], radius=1.0}]"],
+    );
+    assert!(bad_shape.contains("adaptive.initial_pd[0]"), "{bad_shape}");
+}
