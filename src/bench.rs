@@ -105,6 +105,7 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> BenchResult {
         surface_correction: false,
         formulation: spec.formulation,
         adaptive: None,
+        coarsen: None,
     };
     let model = Model::<D>::build(&spec_m).expect("bench model");
     let points = model.nodes().count();

@@ -4,7 +4,9 @@
 //! refused with the key named.
 
 use pdfem::case::{apply_overrides_text, CaseSpec};
-use pdfem::coupling::{AdaptiveSpec, BoundaryFace, FemLayout, Model, ModelSpec, NodeKind};
+use pdfem::coupling::{
+    AdaptiveSpec, BoundaryFace, Coarsening, FemLayout, Model, ModelSpec, NodeKind,
+};
 use pdfem::geometry::Shape;
 use pdfem::material::{Fracture, Kernel, Material, Setting};
 use pdfem::simulation::{run, RunOptions, RunResult};
@@ -15,6 +17,15 @@ const E: f64 = 200e9;
 /// A coupled box of `n` nodes a side (FEM layer 3Δ on every face) that starts PD only
 /// in a ball at its centre.
 fn adaptive_box<const D: usize>(n: usize, setting: Setting, kernel: Kernel) -> Model<D> {
+    adaptive_box_graded(n, setting, kernel, None)
+}
+
+fn adaptive_box_graded<const D: usize>(
+    n: usize,
+    setting: Setting,
+    kernel: Kernel,
+    coarsen: Option<Coarsening>,
+) -> Model<D> {
     let dx = 1e-3;
     let side = n as f64 * dx;
     let centre = vec![0.5 * side; D];
@@ -49,6 +60,7 @@ fn adaptive_box<const D: usize>(n: usize, setting: Setting, kernel: Kernel) -> M
                 radius: 4.0 * dx,
             }],
         }),
+        coarsen,
     };
     Model::<D>::build(&spec).expect("valid adaptive model")
 }
@@ -130,6 +142,77 @@ fn uniform_tension_stays_exact_whatever_switches() {
     switch_irregular(&mut m);
     let r = interior_residual(&mut m, &u);
     assert!(r <= 1e-9 * scale, "3D: {r:e} N");
+}
+
+#[test]
+fn uniform_tension_stays_exact_on_graded_fem() {
+    // The same patch test on graded FEM: coarse elements of 2Δ to 16Δ, fine cells with
+    // hanging corners between them, before and after a refinement and a switch. The
+    // unknowns are only the present nodes; covered ones take the coarse field.
+    let eps = 1e-4;
+    let coarsen = Some(Coarsening {
+        max_level: 4,
+        keep_fine: vec![],
+    });
+    let mut m = adaptive_box_graded::<2>(
+        160,
+        Setting::PlaneStress { thickness: 1e-3 },
+        Kernel::LongRange,
+        coarsen.clone(),
+    );
+    let g = m.graded.as_ref().unwrap();
+    assert!(g.leaves_per_level[1..].iter().sum::<usize>() > 0);
+    assert!(
+        *g.leaves_per_level.last().unwrap() > 0,
+        "{:?}",
+        g.leaves_per_level
+    );
+    let (pd, fem) = m.counts();
+    assert!(
+        (pd + fem) * 4 < m.lattice_nodes(),
+        "{} of {}",
+        pd + fem,
+        m.lattice_nodes()
+    );
+    let scale = E * eps * m.volume / m.grid.spacing;
+    let mut u = uniform_tension(&m, eps, 1.0 / 3.0);
+    let r = interior_residual(&mut m, &u);
+    assert!(r <= 1e-9 * scale, "graded: {r:e} N");
+    // Switch a ring beyond the first band: the mesh refines around it first, and the
+    // nodes it brings in start on the (exact) coarse field.
+    let side = 0.16;
+    let ring: Vec<usize> = (0..m.slots())
+        .filter(|&i| m.adaptive.as_ref().unwrap().switchable[i])
+        .filter(|&i| {
+            let x = m.grid.position(i);
+            let r = ((x[0] - 0.5 * side).powi(2) + (x[1] - 0.5 * side).powi(2)).sqrt();
+            (0.03..0.032).contains(&r)
+        })
+        .collect();
+    let mut v = u.clone();
+    assert!(m.regrade(&ring, &mut u, &mut v));
+    let exact = uniform_tension(&m, eps, 1.0 / 3.0);
+    for i in m.nodes() {
+        for d in 0..2 {
+            assert!(
+                (u[d][i] - exact[d][i]).abs() <= 1e-15,
+                "node {i} starts off the field"
+            );
+        }
+    }
+    let ring: Vec<usize> = ring
+        .into_iter()
+        .filter(|&i| m.kind[i] == NodeKind::Fem)
+        .collect();
+    m.switch_to_pd(&ring);
+    let r = interior_residual(&mut m, &u);
+    assert!(r <= 1e-9 * scale, "graded after a switch: {r:e} N");
+    let mut m3 = adaptive_box_graded::<3>(48, Setting::Solid, Kernel::LongRange, coarsen);
+    let scale = E * eps * m3.volume / m3.grid.spacing;
+    assert!(m3.graded.as_ref().unwrap().leaves_per_level[1] > 0);
+    let u3 = uniform_tension(&m3, eps, 0.25);
+    let r = interior_residual(&mut m3, &u3);
+    assert!(r <= 1e-9 * scale, "graded 3D: {r:e} N");
 }
 
 #[test]

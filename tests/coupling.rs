@@ -176,6 +176,7 @@ fn fem_box<const D: usize>(n: usize, layer: usize, kernel: Kernel, calibrate: bo
         surface_correction: false,
         formulation: Default::default(),
         adaptive: None,
+        coarsen: None,
     };
     Model::build(&spec).unwrap()
 }
@@ -401,6 +402,7 @@ fn coupled_bar(n: usize, layer: usize, kernel: Kernel, calibrate: bool) -> Model
         surface_correction: false,
         formulation: Default::default(),
         adaptive: None,
+        coarsen: None,
     };
     Model::build(&spec).unwrap()
 }

@@ -35,6 +35,7 @@ fn coupled_energy(kernel: Kernel, damping: f64, steps: usize, safety: f64) -> (V
         surface_correction: false,
         formulation: Default::default(),
         adaptive: None,
+        coarsen: None,
     };
     let mut m = Model::<2>::build(&spec).unwrap();
     let bottom: Vec<usize> = m.nodes().filter(|&i| m.grid.position(i)[1] < dx).collect();

@@ -29,6 +29,7 @@ fn ratios<const D: usize>(kernel: Kernel, setting: Setting, m: f64, calibrate: b
         surface_correction: false,
         formulation: Default::default(),
         adaptive: None,
+        coarsen: None,
     };
     let r = Model::<D>::build(&spec).unwrap().fracture_energy_ratios();
     [r.axis, r.diagonal, r.mean]

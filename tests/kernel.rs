@@ -151,6 +151,7 @@ fn spec(
         surface_correction: false,
         formulation: Default::default(),
         adaptive: None,
+        coarsen: None,
     }
 }
 

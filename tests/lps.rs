@@ -64,6 +64,7 @@ fn lps_box<const D: usize>(
         surface_correction: false,
         formulation: Formulation::Lps,
         adaptive: None,
+        coarsen: None,
     };
     Model::<D>::build(&spec).expect("valid model")
 }
@@ -459,7 +460,7 @@ fn lps_critical_stretch_matches_the_lattice_crack_energy() {
                 surface_correction: false,
                 formulation: Formulation::Lps,
                 adaptive: None,
-                adaptive: None,
+                coarsen: None,
             };
             let m = Model::<2>::build(&spec).unwrap();
             let r = m.fracture_energy_ratios();

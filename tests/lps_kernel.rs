@@ -78,6 +78,7 @@ fn model<const D: usize>(
         surface_correction: corrected,
         formulation: Formulation::Lps,
         adaptive: None,
+        coarsen: None,
     };
     Model::<D>::build(&spec).expect("valid model")
 }

@@ -174,8 +174,10 @@ pub fn model_spec(case: &CaseSpec) -> Result<ModelSpec, InputError> {
             .map_err(|e| InputError::new(format!("no_fail[{n}]"), e, ""))?;
     }
     let adaptive = adaptive_spec(case, dim, horizon)?;
+    let coarsen = coarsening(case)?;
     Ok(ModelSpec {
         adaptive,
+        coarsen,
         body,
         spacing: dx,
         horizon,
@@ -193,6 +195,73 @@ pub fn model_spec(case: &CaseSpec) -> Result<ModelSpec, InputError> {
         surface_correction: case.model.surface_correction,
         formulation: case.model.formulation,
     })
+}
+
+/// Default coarsest level of graded FEM: elements of 64 cells, where a 1 m plate at
+/// Δ = 1 mm is 16 elements across.
+const DEFAULT_COARSEN_LEVELS: u8 = 6;
+
+/// The checked graded-FEM keys of `[fem]`: the levels, and the node sets that must stay
+/// fine (every set a support, a load, an initial velocity or an observer uses).
+fn coarsening(case: &CaseSpec) -> Result<Option<crate::coupling::Coarsening>, InputError> {
+    let f = &case.fem;
+    if !f.coarsen {
+        if f.coarsen_levels.is_some() {
+            return Err(InputError::new(
+                "fem.coarsen_levels",
+                "sets the coarsest level of graded FEM, which this case does not ask for",
+                "add fem.coarsen = true, or remove coarsen_levels",
+            ));
+        }
+        return Ok(None);
+    }
+    let levels = f.coarsen_levels.unwrap_or(DEFAULT_COARSEN_LEVELS);
+    if !(1..=12).contains(&levels) {
+        return Err(InputError::new(
+            "fem.coarsen_levels",
+            format!("must lie in 1..=12, got {levels}"),
+            "6 (the default) allows elements of 64 spacings",
+        ));
+    }
+    let kind = case.solver.kind.as_str();
+    let mode = case.solver.mode.as_deref();
+    if kind != "quasi-static" || mode == Some("implicit") {
+        return Err(InputError::new(
+            "fem.coarsen",
+            format!(
+                "graded FEM runs with the ADR quasi-static solver for now, not {}",
+                match mode {
+                    Some(m) if kind == "quasi-static" => format!("the {m} quasi-static one"),
+                    _ => format!("solver.type = \"{kind}\""),
+                }
+            ),
+            "use solver.type = \"quasi-static\" with mode \"stepped\" or \"per-iteration\" (explicit dynamics needs per-node masses, the static solvers a graded operator: neither is built yet), or remove fem.coarsen",
+        ));
+    }
+    if case.model.formulation == crate::material::Formulation::Lps {
+        return Err(InputError::new(
+            "fem.coarsen",
+            "graded FEM is built for bond-based PD zones only, for now",
+            "use model.formulation = \"bond-based\", or remove fem.coarsen",
+        ));
+    }
+    let mut used: Vec<&str> = Vec::new();
+    used.extend(case.bcs.iter().map(|b| b.set.as_str()));
+    used.extend(case.loads.iter().map(|l| l.set.as_str()));
+    used.extend(case.initial_velocity.iter().map(|v| v.set.as_str()));
+    for o in &case.observers {
+        if let crate::case::ObserverEntry::Reaction { set, .. } = o {
+            used.push(set.as_str());
+        }
+    }
+    let keep_fine = used
+        .iter()
+        .filter_map(|name| case.sets.get(*name).cloned())
+        .collect();
+    Ok(Some(crate::coupling::Coarsening {
+        max_level: levels,
+        keep_fine,
+    }))
 }
 
 /// The checked `[adaptive]` section, with its defaults.

@@ -173,6 +173,12 @@ pub struct FemSection {
     /// Further FEM regions.
     #[serde(default)]
     pub regions: Vec<Shape>,
+    /// Graded FEM: elements of 2Δ, 4Δ, 8Δ… away from the PD zone and the node sets
+    /// (docs/model.md §9).
+    #[serde(default)]
+    pub coarsen: bool,
+    /// Coarsest level with `coarsen` (elements of 2^level cells; default 6).
+    pub coarsen_levels: Option<u8>,
 }
 
 /// `[adaptive]`: start FEM outside `initial_pd` and switch FEM nodes to PD points where

@@ -103,6 +103,12 @@ pub struct Adaptivity<const D: usize> {
     pub indicator_s: f64,
     /// Wall time of the switches: bonds, elements, sweep plans (s).
     pub rebuild_s: f64,
+    /// Rebuilds of the graded mesh (refinements ahead of the PD zone).
+    pub refinements: u64,
+    /// Unknown nodes (present: PD points and FEM nodes) at the start.
+    pub unknowns_initial: usize,
+    /// Unknown nodes when the first bond broke (`None`: none broke yet).
+    pub unknowns_at_onset: Option<usize>,
     /// Cell offsets within the margin.
     ball: Vec<[i32; D]>,
     /// Per slot: intact bonds at the last check (the margin rule's "newly damaged").
@@ -145,6 +151,9 @@ impl<const D: usize> Adaptivity<D> {
             evaluations: 0,
             indicator_s: 0.0,
             rebuild_s: 0.0,
+            refinements: 0,
+            unknowns_initial: 0,
+            unknowns_at_onset: None,
             ball,
             intact: Vec::new(),
             intact_total: 0,
@@ -179,13 +188,26 @@ impl<const D: usize> Model<D> {
             .is_some_and(|a| a.switchable.iter().any(|&s| s))
     }
 
-    /// Share of the lattice's nodes that are PD points (–).
+    /// Share of the lattice's nodes that are PD points (–): of the body's lattice
+    /// nodes, unknowns or not (graded FEM leaves most of them out).
     pub fn pd_share(&self) -> f64 {
-        let (pd, fem) = self.counts();
-        if pd + fem == 0 {
+        let (pd, _) = self.counts();
+        let n = self.lattice_nodes();
+        if n == 0 {
             0.0
         } else {
-            pd as f64 / (pd + fem) as f64
+            pd as f64 / n as f64
+        }
+    }
+
+    /// The body's lattice nodes, unknowns or covered by coarse elements.
+    pub fn lattice_nodes(&self) -> usize {
+        match &self.graded {
+            Some(g) => g.in_body.iter().filter(|&&b| b).count(),
+            None => {
+                let (pd, fem) = self.counts();
+                pd + fem
+            }
         }
     }
 
@@ -209,7 +231,7 @@ impl<const D: usize> Model<D> {
             .into_par_iter()
             .flat_map_iter(|r| {
                 (r * row..(r + 1) * row).filter_map(move |i| {
-                    if !sw[i] {
+                    if !sw[i] || kind[i] != NodeKind::Fem {
                         return None;
                     }
                     let mut worst = f64::NEG_INFINITY;
@@ -237,9 +259,15 @@ impl<const D: usize> Model<D> {
     /// (which breaks any bond already past its critical stretch: counted as spurious).
     /// Returns `None` when nothing switched, and always for a model that is not
     /// adaptive.
+    ///
+    /// With graded FEM, coarse elements whose strain reaches κ·s0 are refined (their
+    /// nodes kept fine from then on), and so are the coarse elements near the nodes
+    /// about to switch; the nodes a refinement brings in start on the coarse field of
+    /// `u` and `v`.
     pub fn adapt(
         &mut self,
-        u: &[Vec<f64>; D],
+        u: &mut [Vec<f64>; D],
+        v: &mut [Vec<f64>; D],
         f: &mut [Vec<f64>; D],
         indicator: bool,
     ) -> Option<SwitchReport> {
@@ -250,6 +278,12 @@ impl<const D: usize> Model<D> {
         let mut triggers: Vec<usize> = Vec::new();
         let total = self.bonds.state.count_intact();
         if total != ad.intact_total {
+            if ad.unknowns_at_onset.is_none() {
+                let (pd, fem) = self.counts();
+                if let Some(a) = self.adaptive.as_mut() {
+                    a.unknowns_at_onset = Some(pd + fem);
+                }
+            }
             triggers.extend(self.newly_damaged());
             let ad = self.adaptive.as_ref()?;
             let grid = &self.grid;
@@ -259,7 +293,7 @@ impl<const D: usize> Model<D> {
                     let xt = grid.position(t);
                     ad.around(grid, t)
                         .into_iter()
-                        .filter(|&j| ad.switchable[j])
+                        .filter(|&j| ad.switchable[j] && self.kind[j] != NodeKind::Pd)
                         .map(move |j| {
                             let xj = grid.position(j);
                             (0..D).map(|d| (xj[d] - xt[d]).powi(2)).sum::<f64>().sqrt()
@@ -270,9 +304,11 @@ impl<const D: usize> Model<D> {
             ad.min_fem_distance = ad.min_fem_distance.min(near);
         }
         let mut worst = 0.0f64;
+        let mut refine = false;
         if indicator {
             let t0 = Instant::now();
             let hit = self.stretch_triggers(u);
+            let coarse = self.coarse_strain_triggers(u);
             let ad = self.adaptive.as_mut()?;
             ad.evaluations += 1;
             ad.indicator_s += t0.elapsed().as_secs_f64();
@@ -280,8 +316,16 @@ impl<const D: usize> Model<D> {
                 worst = worst.max(r);
                 triggers.push(i);
             }
+            if let Some(g) = self.graded.as_mut() {
+                for (base, level) in coarse {
+                    refine = true;
+                    for n in crate::fem::GradedMesh::<D>::leaf_nodes(&self.grid, base, level) {
+                        g.keep[n] = true;
+                    }
+                }
+            }
         }
-        if triggers.is_empty() {
+        if triggers.is_empty() && !refine {
             return None;
         }
         let t0 = Instant::now();
@@ -289,13 +333,28 @@ impl<const D: usize> Model<D> {
         let mut mark = vec![false; self.slots()];
         for &t in &triggers {
             for j in ad.around(&self.grid, t) {
-                if ad.switchable[j] {
+                if ad.switchable[j] && self.kind[j] != NodeKind::Pd {
                     mark[j] = true;
                 }
             }
         }
         let nodes: Vec<usize> = (0..self.slots()).filter(|&i| mark[i]).collect();
+        // Coarse elements give way first: the nodes about to switch, and the band around
+        // them, must be fine FEM nodes.
+        let regraded = self.regrade(&nodes, u, v);
+        if regraded {
+            if let Some(a) = self.adaptive.as_mut() {
+                a.refinements += 1;
+            }
+        }
         if nodes.is_empty() {
+            if regraded {
+                self.internal_force(u, f);
+                self.note_intact();
+                let ad = self.adaptive.as_mut()?;
+                ad.rebuild_s += t0.elapsed().as_secs_f64();
+                return Some(SwitchReport::default());
+            }
             return None;
         }
         self.switch_to_pd(&nodes);
@@ -388,6 +447,16 @@ impl<const D: usize> Model<D> {
                 ad.opened += open as u64;
             }
         }
+        let _ = (&is_pd, &is_fem);
+        self.refresh_layout();
+    }
+
+    /// Rebuilds what follows from the node kinds: the one-cell elements, the bond and
+    /// element sweep plans, the critical stretches.
+    fn refresh_layout(&mut self) {
+        let present: Vec<bool> = self.kind.iter().map(|k| *k != NodeKind::Absent).collect();
+        let is_pd: Vec<bool> = self.kind.iter().map(|k| *k == NodeKind::Pd).collect();
+        let is_fem: Vec<bool> = self.kind.iter().map(|k| *k == NodeKind::Fem).collect();
         self.fem = crate::fem::FemSystem::new(
             &self.grid,
             self.setting,
@@ -398,6 +467,78 @@ impl<const D: usize> Model<D> {
         );
         self.bonds.relayout(&self.grid, &present, &is_pd);
         self.set_critical_stretches();
+    }
+
+    /// Coarse elements whose strain along a bond direction reaches κ·s0, as (base
+    /// slot, level).
+    fn coarse_strain_triggers(&self, u: &[Vec<f64>; D]) -> Vec<(usize, u8)> {
+        let (Some(g), Some(ad)) = (&self.graded, &self.adaptive) else {
+            return Vec::new();
+        };
+        let dirs: Vec<[f64; D]> = self
+            .bonds
+            .stencil
+            .offsets
+            .iter()
+            .map(|o| std::array::from_fn(|d| o.xi[d] / o.length))
+            .collect();
+        let bases = g.strain_triggers(u, &dirs, ad.kappa * self.critical_stretch);
+        g.elements
+            .iter()
+            .filter(|e| e.level > 0 && bases.contains(&e.base))
+            .map(|e| (e.base, e.level))
+            .collect()
+    }
+
+    /// Rebuilds the graded mesh when a coarse element lies too close to the PD points,
+    /// the kept regions or `extra` (nodes about to switch). The nodes it brings in
+    /// start on the coarse field of `u` and `v`. Returns whether it rebuilt.
+    pub fn regrade(
+        &mut self,
+        extra: &[usize],
+        u: &mut [Vec<f64>; D],
+        v: &mut [Vec<f64>; D],
+    ) -> bool {
+        let Some(g) = &self.graded else { return false };
+        let mut fine: Vec<bool> = (0..self.slots())
+            .map(|i| g.keep[i] || self.kind[i] == NodeKind::Pd)
+            .collect();
+        for &i in extra {
+            fine[i] = true;
+        }
+        if !g.violated_by(&self.grid, &fine) {
+            return false;
+        }
+        g.fill_covered(&self.grid, u);
+        g.fill_covered(&self.grid, v);
+        self.rebuild_graded(&fine);
+        true
+    }
+
+    /// Builds the graded mesh from the must-be-fine slots `fine` and sets the node
+    /// kinds to follow it (covered slots absent, uncovered body slots FEM unless PD).
+    pub fn rebuild_graded(&mut self, fine: &[bool]) {
+        let Some(g) = &self.graded else { return };
+        let mut new = crate::fem::GradedMesh::build(
+            &self.grid,
+            self.setting,
+            self.material.youngs_modulus,
+            self.material.poisson_ratio,
+            g.in_body.clone(),
+            fine,
+            g.max_level,
+            g.band,
+        );
+        new.keep = g.keep.clone();
+        for i in 0..self.slots() {
+            if new.covered[i] {
+                self.kind[i] = NodeKind::Absent;
+            } else if new.in_body[i] && self.kind[i] == NodeKind::Absent {
+                self.kind[i] = NodeKind::Fem;
+            }
+        }
+        self.graded = Some(new);
+        self.refresh_layout();
     }
 
     /// Sets in `reference` the bonds every switched node had when it switched: the

@@ -6,6 +6,6 @@ mod model;
 
 pub use adaptive::{AdaptiveSpec, Adaptivity, SwitchReport};
 pub use model::{
-    expansion_calibration, lattice_calibration, lattice_expansion_energy, BoundaryFace, FemLayout,
-    FractureEnergyRatios, Model, ModelSpec, NodeKind, TimeStepReport,
+    expansion_calibration, lattice_calibration, lattice_expansion_energy, BoundaryFace, Coarsening,
+    FemLayout, FractureEnergyRatios, Model, ModelSpec, NodeKind, TimeStepReport,
 };

@@ -107,6 +107,17 @@ pub struct ModelSpec {
     /// Adaptive coupling: start FEM outside [`AdaptiveSpec::initial_pd`] and switch to
     /// PD where a crack is coming (`None`: the layout stays as built).
     pub adaptive: Option<AdaptiveSpec>,
+    /// Graded FEM away from the PD zone (`None`: every element is one cell).
+    pub coarsen: Option<Coarsening>,
+}
+
+/// Graded FEM: how coarse the elements away from the PD zone may get.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Coarsening {
+    /// Coarsest element level: 2^level cells a side.
+    pub max_level: u8,
+    /// Regions that stay fine (the node sets that carry loads, supports, observers).
+    pub keep_fine: Vec<Shape>,
 }
 
 /// The stable time step of a model (s), and where it comes from.
@@ -162,6 +173,8 @@ pub struct Model<const D: usize> {
     pub lps: Option<Dilatation<D>>,
     /// The switching state of an adaptive model (`None`: a fixed layout).
     pub adaptive: Option<Adaptivity<D>>,
+    /// The graded (coarse and transition) elements (`None`: one-cell elements only).
+    pub graded: Option<crate::fem::GradedMesh<D>>,
 }
 
 impl<const D: usize> Model<D> {
@@ -359,6 +372,45 @@ impl<const D: usize> Model<D> {
             .adaptive
             .as_ref()
             .map(|a| initial_adaptive_layout(a, &grid, &mut kind, &no_fail, &spec.cracks, tol));
+        let graded = match &spec.coarsen {
+            None => None,
+            Some(c) => {
+                let reach = halo_width(spec.horizon, dx);
+                let margin = spec.adaptive.as_ref().map_or(0.0, |a| a.margin);
+                // Fine around every PD point: its horizon, the margin that may switch,
+                // and two cells more.
+                let band = (margin / dx).ceil() as usize + reach + 2;
+                let in_body: Vec<bool> = kind.iter().map(|k| *k != NodeKind::Absent).collect();
+                let keep: Vec<bool> = (0..slots)
+                    .map(|i| {
+                        in_body[i] && {
+                            let x = grid.position(i);
+                            c.keep_fine.iter().any(|r| r.contains(&x, tol))
+                        }
+                    })
+                    .collect();
+                let fine: Vec<bool> = (0..slots)
+                    .map(|i| keep[i] || kind[i] == NodeKind::Pd)
+                    .collect();
+                let mut mesh = crate::fem::GradedMesh::build(
+                    &grid,
+                    spec.setting,
+                    m.youngs_modulus,
+                    m.poisson_ratio,
+                    in_body,
+                    &fine,
+                    c.max_level,
+                    band,
+                );
+                mesh.keep = keep;
+                for (k, &cov) in kind.iter_mut().zip(&mesh.covered) {
+                    if cov {
+                        *k = NodeKind::Absent;
+                    }
+                }
+                Some(mesh)
+            }
+        };
         let present: Vec<bool> = kind.iter().map(|k| *k != NodeKind::Absent).collect();
         let is_pd: Vec<bool> = kind.iter().map(|k| *k == NodeKind::Pd).collect();
         let is_fem: Vec<bool> = kind.iter().map(|k| *k == NodeKind::Fem).collect();
@@ -452,6 +504,7 @@ impl<const D: usize> Model<D> {
             formulation: spec.formulation,
             lps: None,
             adaptive: adaptivity,
+            graded,
         };
         // Bonds at an FEM region never fail: an FEM node, and a PD point that is a
         // corner of an FEM element, keep every bond. A PD corner feels no element force
@@ -475,9 +528,11 @@ impl<const D: usize> Model<D> {
         if model.adaptive.is_some() {
             let pd = model.counts().0;
             model.note_intact();
+            let unknowns = model.counts();
             if let Some(ad) = model.adaptive.as_mut() {
                 ad.cracks = spec.cracks.clone();
                 ad.initial_pd = pd;
+                ad.unknowns_initial = unknowns.0 + unknowns.1;
             }
         }
         if lps {
@@ -603,7 +658,19 @@ impl<const D: usize> Model<D> {
             }
         };
         self.fem.add_forces(u, f);
+        self.add_graded_forces(u, f);
         broken
+    }
+
+    fn add_graded_forces(&self, u: &[Vec<f64>; D], f: &mut [Vec<f64>; D]) {
+        if let Some(g) = &self.graded {
+            g.add_forces(u, f, |s| self.kind[s] == NodeKind::Fem);
+        }
+    }
+
+    /// Strain energy of the graded elements (J) under `u` (0 without coarsening).
+    pub fn graded_energy(&self, u: &[Vec<f64>; D]) -> f64 {
+        self.graded.as_ref().map_or(0.0, |g| g.energy(u, |_| 1.0))
     }
 
     /// The force (N) on PD point `i` from its bond `k` under `u`, whether or not the
@@ -655,6 +722,7 @@ impl<const D: usize> Model<D> {
             dil.add_linear_forces(&self.bonds, &q, f);
         }
         self.fem.add_forces(u, f);
+        self.add_graded_forces(u, f);
     }
 
     /// Per slot and axis: an upper bound of Σ_j |K_ij| (N/m), the row sums of the coupled
@@ -663,7 +731,15 @@ impl<const D: usize> Model<D> {
     pub fn row_abs_sum(&self, i: usize) -> [f64; D] {
         match self.kind[i] {
             NodeKind::Absent => [0.0; D],
-            NodeKind::Fem => self.fem.row_abs_sum(i),
+            NodeKind::Fem => {
+                let mut r = self.fem.row_abs_sum(i);
+                if let Some(g) = &self.graded {
+                    for d in 0..D {
+                        r[d] += g.row_sum[i][d];
+                    }
+                }
+                r
+            }
             NodeKind::Pd => {
                 let mut out = [0.0; D];
                 for (k, o) in self.bonds.stencil.offsets.iter().enumerate() {
@@ -708,7 +784,7 @@ impl<const D: usize> Model<D> {
                     }
                 }
                 NodeKind::Fem => {
-                    let r = self.fem.row_abs_sum(i).into_iter().fold(0.0, f64::max);
+                    let r = self.row_abs_sum(i).into_iter().fold(0.0, f64::max);
                     if r > 0.0 {
                         fem = fem.min(2.0 / (r / m).sqrt());
                     }

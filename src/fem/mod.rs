@@ -6,7 +6,9 @@
 //! computed once, and the FEM force sweep is a gather over each FEM node's 2^D cells.
 
 pub mod element;
+pub mod graded;
 pub mod system;
 
 pub use element::LatticeElement;
+pub use graded::GradedMesh;
 pub use system::FemSystem;

@@ -45,7 +45,7 @@ pub fn kinetic_energy_leapfrog<const D: usize>(
 
 /// Elastic energy (J): the intact bonds' energy plus ½ uᵀKu of every element.
 pub fn elastic_energy<const D: usize>(model: &Model<D>, s: &State<D>) -> f64 {
-    model.pd_energy(&s.u) + element_energy(model, &s.u, |_| 1.0)
+    model.pd_energy(&s.u) + element_energy(model, &s.u, |_| 1.0) + model.graded_energy(&s.u)
 }
 
 /// `Σ_e w(e) ½ u_eᵀ K u_e` (J) over the elements, `e` an element's lowest-corner slot.
@@ -253,7 +253,8 @@ pub fn owned_energy<const D: usize>(model: &Model<D>, u: &[Vec<f64>; D]) -> f64 
             .count() as f64
             / corners
     };
-    model.pd_energy(u) + element_energy(model, u, fem_share)
+    // A graded element's corners are all FEM nodes: the band keeps PD points away.
+    model.pd_energy(u) + element_energy(model, u, fem_share) + model.graded_energy(u)
 }
 
 /// Power (W) the internal forces take out of the motion, `−Σ f_int·v` over every node:

@@ -29,6 +29,14 @@ pub(super) fn put_state<const D: usize>(
             .map(|i| i as u64)
             .collect();
         e.u64s(&switched);
+        if let Some(g) = &model.graded {
+            let keep: Vec<u64> = (0..model.slots())
+                .filter(|&i| g.keep[i])
+                .map(|i| i as u64)
+                .collect();
+            e.u64s(&keep);
+            e.u64s(&g.built_from.iter().map(|&i| i as u64).collect::<Vec<_>>());
+        }
         for x in [
             a.switched,
             a.events,
@@ -79,6 +87,26 @@ pub(super) fn get_state<const D: usize>(
             return Err(CheckpointError(
                 "the checkpoint's switched nodes are not the case's FEM nodes".into(),
             ));
+        }
+        if model.graded.is_some() {
+            let keep = d.u64s()?;
+            let built = d.u64s()?;
+            if keep.iter().chain(&built).any(|&i| i as usize >= slots) {
+                return Err(CheckpointError(
+                    "the checkpoint's graded mesh is not the case's lattice".into(),
+                ));
+            }
+            if let Some(g) = model.graded.as_mut() {
+                g.keep = vec![false; slots];
+                for &i in &keep {
+                    g.keep[i as usize] = true;
+                }
+            }
+            let mut fine = vec![false; slots];
+            for &i in &built {
+                fine[i as usize] = true;
+            }
+            model.rebuild_graded(&fine);
         }
         let fresh: Vec<usize> = nodes
             .into_iter()

@@ -308,7 +308,12 @@ pub(super) fn run_explicit<const D: usize>(
             // displacements start the next step's trapezoid (the switch does no work).
             let s = &mut r.s;
             if model
-                .adapt(&s.u, &mut s.f_int, s.step.is_multiple_of(every))
+                .adapt(
+                    &mut s.u,
+                    &mut s.v,
+                    &mut s.f_int,
+                    s.step.is_multiple_of(every),
+                )
                 .is_some()
             {
                 model.reference_bonds(&mut initial_state);

@@ -214,6 +214,9 @@ pub(super) fn run_quasi_static<const D: usize>(
                 let (done, iters, capped, conv) = (d.u64()?, d.u64()?, d.u64()?, d.u64()? == 1);
                 get_state(d, model, s, false)?;
                 eq.restore(d)?;
+                if let Equilibrium::Adr(adr) = eq {
+                    adr.refresh_free(model);
+                }
                 Ok((done, iters, capped, conv))
             };
         let mut d = crate::io::checkpoint::Decoder::open(&bytes, hash)
@@ -250,7 +253,7 @@ pub(super) fn run_quasi_static<const D: usize>(
                 total_iterations += 1;
                 if let Some(every) = adaptive_every {
                     if model
-                        .adapt(&s.u, &mut s.f_int, k.is_multiple_of(every))
+                        .adapt(&mut s.u, &mut s.v, &mut s.f_int, k.is_multiple_of(every))
                         .is_some()
                     {
                         adr.after_switch(&model, &s);
@@ -266,8 +269,10 @@ pub(super) fn run_quasi_static<const D: usize>(
                     rounds += 1;
                     // Switched nodes change the equilibrium: relax again at this load,
                     // as after a break. The stretch rule runs after every relaxation.
-                    let switched =
-                        adaptive_every.is_some() && model.adapt(&s.u, &mut s.f_int, true).is_some();
+                    let switched = adaptive_every.is_some()
+                        && model
+                            .adapt(&mut s.u, &mut s.v, &mut s.f_int, true)
+                            .is_some();
                     if switched {
                         adr.after_switch(&model, &s);
                     }

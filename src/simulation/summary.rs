@@ -291,6 +291,46 @@ pub struct AdaptiveSummary {
     pub indicator_wall_s: f64,
     /// Wall time of the switches (s).
     pub switch_wall_s: f64,
+    /// Rebuilds of the graded mesh ahead of the PD zone.
+    pub refinements: u64,
+    /// The body's lattice nodes (unknowns or covered by coarse elements).
+    pub lattice_nodes: usize,
+    /// Unknown nodes (PD points and FEM nodes) at the start.
+    pub unknowns_initial: usize,
+    /// Unknown nodes when the first bond broke; `null` if none broke.
+    pub unknowns_at_onset: Option<usize>,
+    /// Unknown nodes at the end.
+    pub unknowns_final: usize,
+}
+
+/// `summary.json` → `graded`: the graded FEM at the end of the run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GradedSummary {
+    /// Coarsest level allowed (elements of 2^level cells).
+    pub max_level: u8,
+    /// Cells around PD points and kept regions that stay fine.
+    pub band_cells: usize,
+    /// Leaves (elements) per level, finest first.
+    pub elements_per_level: Vec<usize>,
+    /// The body's lattice nodes.
+    pub lattice_nodes: usize,
+    /// Unknown nodes (PD points and FEM nodes).
+    pub unknowns: usize,
+}
+
+impl GradedSummary {
+    /// The graded mesh of `model` (`None` without coarsening).
+    pub fn of<const D: usize>(model: &Model<D>) -> Option<Self> {
+        let g = model.graded.as_ref()?;
+        let (pd, fem) = model.counts();
+        Some(Self {
+            max_level: g.max_level,
+            band_cells: g.band,
+            elements_per_level: g.leaves_per_level.clone(),
+            lattice_nodes: model.lattice_nodes(),
+            unknowns: pd + fem,
+        })
+    }
 }
 
 impl AdaptiveSummary {
@@ -298,7 +338,7 @@ impl AdaptiveSummary {
     pub fn of<const D: usize>(model: &Model<D>) -> Option<Self> {
         let a = model.adaptive.as_ref()?;
         let (pd, fem) = model.counts();
-        let n = (pd + fem).max(1) as f64;
+        let n = model.lattice_nodes().max(1) as f64;
         let scale = model.material.youngs_modulus * a.kappa * model.critical_stretch * model.volume
             / model.grid.spacing;
         Some(Self {
@@ -320,6 +360,11 @@ impl AdaptiveSummary {
             indicator_evaluations: a.evaluations,
             indicator_wall_s: a.indicator_s,
             switch_wall_s: a.rebuild_s,
+            refinements: a.refinements,
+            lattice_nodes: model.lattice_nodes(),
+            unknowns_initial: a.unknowns_initial,
+            unknowns_at_onset: a.unknowns_at_onset,
+            unknowns_final: pd + fem,
         })
     }
 }
@@ -364,6 +409,9 @@ pub struct Summary {
     /// Adaptive runs: how the PD zone grew.
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub adaptive: Option<AdaptiveSummary>,
+    /// Graded FEM: the element levels at the end.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub graded: Option<GradedSummary>,
     /// The pictures written.
     pub pictures: Vec<String>,
     /// The solver family's own figures.
@@ -390,6 +438,7 @@ impl Summary {
             crack: None,
             reference: None,
             adaptive: AdaptiveSummary::of(model),
+            graded: GradedSummary::of(model),
             pictures: Vec::new(),
             details: SolverDetails::default(),
         }

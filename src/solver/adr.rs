@@ -67,6 +67,7 @@ pub struct Adr<const D: usize> {
     pub settings: AdrSettings,
     lambda: [Vec<f64>; D],
     free: [Vec<bool>; D],
+    constrained: [Vec<bool>; D],
     f_prev: [Vec<f64>; D],
     fext: [Vec<f64>; D],
     fnorm: f64,
@@ -111,6 +112,7 @@ impl<const D: usize> Adr<D> {
             settings,
             lambda,
             free,
+            constrained,
             f_prev: z(),
             fext: z(),
             fnorm: 0.0,
@@ -167,6 +169,17 @@ impl<const D: usize> Adr<D> {
             for d in 0..D {
                 self.lambda[d][i] = self.lambda[d][i].max(0.25 * r[d]);
                 self.f_prev[d][i] = s.f_int[d][i] + self.fext[d][i];
+            }
+        }
+        self.refresh_free(model);
+    }
+
+    /// The free components for the model's current nodes: graded FEM brings nodes in
+    /// and takes them out.
+    pub fn refresh_free(&mut self, model: &Model<D>) {
+        for d in 0..D {
+            for i in 0..model.slots() {
+                self.free[d][i] = model.kind[i] != NodeKind::Absent && !self.constrained[d][i];
             }
         }
     }
@@ -298,7 +311,11 @@ impl<const D: usize> Adr<D> {
             // one relaxation: the margin rule after every iteration that broke a bond.
             // The stretch rule waits for equilibrium (the caller's, between relaxations):
             // an unconverged field's stretches say little, and it costs a sweep.
-            if model.adaptive.is_some() && model.adapt(&s.u, &mut s.f_int, false).is_some() {
+            if model.adaptive.is_some()
+                && model
+                    .adapt(&mut s.u, &mut s.v, &mut s.f_int, false)
+                    .is_some()
+            {
                 self.after_switch(model, s);
             }
             inc = st.increment;

@@ -45,6 +45,7 @@ pub fn pd_box<const D: usize>(
         surface_correction: false,
         formulation: Default::default(),
         adaptive: None,
+        coarsen: None,
     };
     Model::<D>::build(&spec).expect("valid model")
 }

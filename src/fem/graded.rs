@@ -1,0 +1,481 @@
+//! Graded FEM on the lattice (docs/model.md §9): away from the PD zone, elements of
+//! 2Δ, 4Δ, 8Δ… whose corners are lattice nodes, so that a structure's unknowns are set
+//! by its PD zone and its grips, not by its size.
+//!
+//! The elements are the leaves of a quadtree (octree in 3D) over the lattice's node
+//! indices: a leaf of level L spans 2^L cells and starts at a multiple of 2^L. A leaf
+//! is kept coarse only where every node it covers lies in the body and the Chebyshev
+//! distance from the nodes that must stay fine (PD points, node sets, whatever the
+//! run refined) is at least `band + 2·2^L` cells; that rule keeps neighbouring leaves
+//! within a factor 2 of each other. The lattice nodes a coarse leaf covers, other than
+//! its corners, are not unknowns: their displacement is the leaf's bilinear field.
+//! Where a finer leaf has a corner on a coarser leaf's edge or face (a hanging node),
+//! that corner is the coarser leaf's interpolation of its own corners, applied inside
+//! the element: the mesh is conforming, so the patch test stays exact.
+//!
+//! The fine leaves whose corners are all unknowns go through the lattice sweep of
+//! [`super::FemSystem`]; this module holds the rest (coarse leaves and fine leaves with
+//! a hanging corner), swept serially in a fixed order, so the forces do not depend on
+//! the thread count.
+
+use super::LatticeElement;
+use crate::lattice::Grid;
+use crate::material::Setting;
+
+/// A corner of a graded element: the lattice nodes (slots) its displacement is
+/// interpolated from, with their weights (one node of weight 1 for an ordinary corner).
+pub type Corner = Vec<(usize, f64)>;
+
+/// One element of the graded mesh.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GradedElement {
+    /// Level L: the element spans 2^L lattice cells along each axis.
+    pub level: u8,
+    /// Lowest-corner slot.
+    pub base: usize,
+    /// Its 2^D corners, in [`LatticeElement`] order.
+    pub corners: Vec<Corner>,
+}
+
+/// The graded part of a model's FEM.
+#[derive(Clone, Debug)]
+pub struct GradedMesh<const D: usize> {
+    /// Coarsest level allowed.
+    pub max_level: u8,
+    /// Cells around the must-be-fine nodes that stay fine.
+    pub band: usize,
+    /// Per slot: a lattice node of the body (present or covered by a coarse leaf).
+    pub in_body: Vec<bool>,
+    /// Per slot: covered by a coarse leaf without being one of its unknowns.
+    pub covered: Vec<bool>,
+    /// Lattice spacing Δ (m).
+    spacing: f64,
+    /// Per slot: the coarsest level of the leaves the node is a corner of (VTU).
+    pub level: Vec<u8>,
+    /// The elements not in the lattice sweep.
+    pub elements: Vec<GradedElement>,
+    /// Per level: the element stiffness (N/m), as [`LatticeElement::stiffness`].
+    stiffness: Vec<LatticeElement<D>>,
+    /// Per slot: Σ_j |K_ij| bound of the graded elements' rows (N/m).
+    pub row_sum: Vec<[f64; D]>,
+    /// Leaves per level (for the summary).
+    pub leaves_per_level: Vec<usize>,
+    /// Per slot: must stay fine whatever the PD zone (node sets, refined zones).
+    pub keep: Vec<bool>,
+    /// The must-be-fine slots this mesh was built from (checkpoints rebuild it).
+    pub built_from: Vec<usize>,
+}
+
+impl<const D: usize> GradedMesh<D> {
+    /// The mesh over `in_body` that keeps `band` cells (plus twice each leaf's size)
+    /// of fine cells around every `fine` node.
+    #[allow(clippy::too_many_arguments)]
+    pub fn build(
+        grid: &Grid<D>,
+        setting: Setting,
+        e: f64,
+        nu: f64,
+        in_body: Vec<bool>,
+        fine: &[bool],
+        max_level: u8,
+        band: usize,
+    ) -> Self {
+        let slots = grid.slots();
+        let dist = chebyshev_distance(grid, fine);
+        let stiffness: Vec<LatticeElement<D>> = (0..=max_level)
+            .map(|l| LatticeElement::<D>::new(setting, e, nu, grid.spacing * (1u64 << l) as f64))
+            .collect();
+        let mut leaves: Vec<([usize; D], u8)> = Vec::new();
+        let top = 1usize << max_level;
+        let blocks: [usize; D] = std::array::from_fn(|d| grid.cells[d].div_ceil(top).max(1));
+        let nblocks: usize = blocks.iter().product();
+        for n in 0..nblocks {
+            let mut rest = n;
+            let b: [usize; D] = std::array::from_fn(|d| {
+                let v = rest % blocks[d];
+                rest /= blocks[d];
+                v * top
+            });
+            split(grid, &in_body, &dist, band, b, max_level, &mut leaves);
+        }
+        leaves.sort_by_key(|(b, l)| (std::cmp::Reverse(*l), grid.slot_of_cell(*b)));
+        let mut covered = vec![false; slots];
+        let mut interpolation: Vec<Corner> = vec![Vec::new(); slots];
+        let mut level = vec![0u8; slots];
+        let mut leaves_per_level = vec![0usize; max_level as usize + 1];
+        let corners0 = &stiffness[0].corners;
+        // Coarsest first: a node on the edge of two leaves takes the larger one's
+        // interpolation, whose corners are the fewest steps from real nodes.
+        for &(b, l) in &leaves {
+            leaves_per_level[l as usize] += 1;
+            let s = 1usize << l;
+            for c in corners0 {
+                let slot = grid.slot_of_cell(std::array::from_fn(|d| b[d] + c[d] as usize * s));
+                level[slot] = level[slot].max(l);
+            }
+            if l == 0 {
+                continue;
+            }
+            let corner_slots: Vec<usize> = corners0
+                .iter()
+                .map(|c| grid.slot_of_cell(std::array::from_fn(|d| b[d] + c[d] as usize * s)))
+                .collect();
+            for_box(s + 1, |o: [usize; D]| {
+                if (0..D).all(|d| o[d] == 0 || o[d] == s) {
+                    return;
+                }
+                let slot = grid.slot_of_cell(std::array::from_fn(|d| b[d] + o[d]));
+                if covered[slot] {
+                    return;
+                }
+                covered[slot] = true;
+                let t: [f64; D] = std::array::from_fn(|d| o[d] as f64 / s as f64);
+                interpolation[slot] = corners0
+                    .iter()
+                    .zip(&corner_slots)
+                    .filter_map(|(c, &cs)| {
+                        let w: f64 = (0..D)
+                            .map(|d| if c[d] == 1 { t[d] } else { 1.0 - t[d] })
+                            .product();
+                        (w > 0.0).then_some((cs, w))
+                    })
+                    .collect();
+            });
+        }
+        // Expand chained interpolations (a coarse corner on a coarser leaf's edge).
+        let expand = |slot: usize| -> Corner {
+            let mut out: Corner = Vec::new();
+            let mut stack = vec![(slot, 1.0)];
+            while let Some((s, w)) = stack.pop() {
+                if covered[s] {
+                    stack.extend(interpolation[s].iter().map(|&(m, v)| (m, v * w)));
+                } else if let Some(e) = out.iter_mut().find(|e| e.0 == s) {
+                    e.1 += w;
+                } else {
+                    out.push((s, w));
+                }
+            }
+            out.sort_by_key(|e| e.0);
+            out
+        };
+        let mut elements = Vec::new();
+        for &(b, l) in &leaves {
+            let s = 1usize << l;
+            let slots_c: Vec<usize> = corners0
+                .iter()
+                .map(|c| grid.slot_of_cell(std::array::from_fn(|d| b[d] + c[d] as usize * s)))
+                .collect();
+            if l == 0 && slots_c.iter().all(|&c| !covered[c]) {
+                continue;
+            }
+            elements.push(GradedElement {
+                level: l,
+                base: grid.slot_of_cell(b),
+                corners: slots_c.iter().map(|&c| expand(c)).collect(),
+            });
+        }
+        elements.sort_by_key(|e| (e.base, e.level));
+        let mut mesh = Self {
+            max_level,
+            band,
+            in_body,
+            covered,
+            spacing: grid.spacing,
+            level,
+            elements,
+            stiffness,
+            row_sum: vec![[0.0; D]; slots],
+            leaves_per_level,
+            keep: Vec::new(),
+            built_from: (0..fine.len()).filter(|&i| fine[i]).collect(),
+        };
+        mesh.row_sum = mesh.row_sums(slots);
+        mesh
+    }
+
+    fn row_sums(&self, slots: usize) -> Vec<[f64; D]> {
+        let mut out = vec![[0.0; D]; slots];
+        for e in &self.elements {
+            let el = &self.stiffness[e.level as usize];
+            let n = el.dofs();
+            for (a, ca) in e.corners.iter().enumerate() {
+                for p in 0..D {
+                    let row: f64 = (0..n)
+                        .map(|j| el.stiffness[(a * D + p) * n + j].abs())
+                        .sum();
+                    for &(s, w) in ca {
+                        out[s][p] += w * row;
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// The corner displacements of element `e`, dof-major as the stiffness wants.
+    fn gather(&self, e: &GradedElement, u: &[Vec<f64>; D]) -> Vec<f64> {
+        e.corners
+            .iter()
+            .flat_map(|c| (0..D).map(move |d| c.iter().map(|&(s, w)| w * u[d][s]).sum::<f64>()))
+            .collect()
+    }
+
+    /// Adds the graded elements' forces `−K u` (N) to `f` at the FEM nodes
+    /// (`is_fem`), each corner's share spread over the nodes it is interpolated from.
+    pub fn add_forces(
+        &self,
+        u: &[Vec<f64>; D],
+        f: &mut [Vec<f64>; D],
+        is_fem: impl Fn(usize) -> bool,
+    ) {
+        for e in &self.elements {
+            let el = &self.stiffness[e.level as usize];
+            let n = el.dofs();
+            let ue = self.gather(e, u);
+            for (a, ca) in e.corners.iter().enumerate() {
+                for p in 0..D {
+                    let row = &el.stiffness[(a * D + p) * n..(a * D + p + 1) * n];
+                    let fa: f64 = -row.iter().zip(&ue).map(|(k, x)| k * x).sum::<f64>();
+                    for &(s, w) in ca {
+                        if is_fem(s) {
+                            f[p][s] += w * fa;
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// Strain energy of the graded elements (J), each weighted by `share(element)`.
+    pub fn energy(&self, u: &[Vec<f64>; D], share: impl Fn(&GradedElement) -> f64) -> f64 {
+        self.elements
+            .iter()
+            .map(|e| {
+                let el = &self.stiffness[e.level as usize];
+                let n = el.dofs();
+                let ue = self.gather(e, u);
+                let mut x = 0.0;
+                for i in 0..n {
+                    for j in 0..n {
+                        x += ue[i] * el.stiffness[i * n + j] * ue[j];
+                    }
+                }
+                0.5 * x * share(e)
+            })
+            .sum()
+    }
+
+    /// Writes each coarse leaf's bilinear field into the covered slots of `u`, so that a
+    /// slot that a refinement makes an unknown starts on the field it was part of (a
+    /// slot on the edge of two leaves gets the same value from either: the mesh is
+    /// conforming).
+    pub fn fill_covered(&self, grid: &Grid<D>, u: &mut [Vec<f64>; D]) {
+        let corners0 = &self.stiffness[0].corners;
+        for e in self.elements.iter().filter(|e| e.level > 0) {
+            let s = 1usize << e.level;
+            let b = grid.multi_index(e.base);
+            let uc: Vec<[f64; D]> = e
+                .corners
+                .iter()
+                .map(|c| std::array::from_fn(|d| c.iter().map(|&(m, w)| w * u[d][m]).sum()))
+                .collect();
+            for_box(s + 1, |o: [usize; D]| {
+                let slot = grid.slot(std::array::from_fn(|d| b[d] + o[d]));
+                if !self.covered[slot] {
+                    return;
+                }
+                let t: [f64; D] = std::array::from_fn(|d| o[d] as f64 / s as f64);
+                for (d, ud) in u.iter_mut().enumerate() {
+                    ud[slot] = corners0
+                        .iter()
+                        .zip(&uc)
+                        .map(|(c, x)| {
+                            let w: f64 = (0..D)
+                                .map(|q| if c[q] == 1 { t[q] } else { 1.0 - t[q] })
+                                .product();
+                            w * x[d]
+                        })
+                        .sum();
+                }
+            });
+        }
+    }
+
+    /// Whether a coarse leaf breaks the grading rule for the must-be-fine nodes
+    /// `fine`: the mesh must be rebuilt before those nodes are used.
+    pub fn violated_by(&self, grid: &Grid<D>, fine: &[bool]) -> bool {
+        let dist = chebyshev_distance(grid, fine);
+        self.elements.iter().any(|e| {
+            e.level > 0 && {
+                let s = 1usize << e.level;
+                let b = grid.multi_index(e.base);
+                let mut ok = true;
+                for_box(s + 1, |o: [usize; D]| {
+                    let slot = grid.slot(std::array::from_fn(|d| b[d] + o[d]));
+                    ok &= dist[slot] >= self.band + 2 * s;
+                });
+                !ok
+            }
+        })
+    }
+
+    /// Coarse leaves whose largest normal strain along a stencil direction `dirs`
+    /// (unit vectors) at the centre is at least `threshold`: where a crack may come,
+    /// to be refined before its nodes can turn PD. Returns their base slots.
+    pub fn strain_triggers(
+        &self,
+        u: &[Vec<f64>; D],
+        dirs: &[[f64; D]],
+        threshold: f64,
+    ) -> Vec<usize> {
+        self.elements
+            .iter()
+            .filter(|e| e.level > 0)
+            .filter(|e| {
+                let el = &self.stiffness[e.level as usize];
+                let h = self.spacing * (1u64 << e.level) as f64;
+                let ue = self.gather(e, u);
+                // ∂u_p/∂x_q at the centre: ±1/h × ½^(D−1) per corner.
+                let mut g = [[0.0; D]; D];
+                for (a, c) in el.corners.iter().enumerate() {
+                    for q in 0..D {
+                        let sign = if c[q] == 1 { 1.0 } else { -1.0 };
+                        let dn = sign / h * 0.5f64.powi(D as i32 - 1);
+                        for (p, gp) in g.iter_mut().enumerate() {
+                            gp[q] += dn * ue[a * D + p];
+                        }
+                    }
+                }
+                dirs.iter().any(|n| {
+                    let mut s = 0.0;
+                    for p in 0..D {
+                        for q in 0..D {
+                            s += n[p] * g[p][q] * n[q];
+                        }
+                    }
+                    s >= threshold
+                })
+            })
+            .map(|e| e.base)
+            .collect()
+    }
+
+    /// The slots a coarse leaf with base `base` and `level` covers, corners included.
+    pub fn leaf_nodes(grid: &Grid<D>, base: usize, level: u8) -> Vec<usize> {
+        let s = 1usize << level;
+        let b = grid.multi_index(base);
+        let mut out = Vec::new();
+        for_box(s + 1, |o: [usize; D]| {
+            out.push(grid.slot(std::array::from_fn(|d| b[d] + o[d])))
+        });
+        out
+    }
+}
+
+/// Calls `f` for every offset in `[0, n)^D`.
+fn for_box<const D: usize>(n: usize, mut f: impl FnMut([usize; D])) {
+    let total = n.pow(D as u32);
+    for k in 0..total {
+        let mut rest = k;
+        let o: [usize; D] = std::array::from_fn(|_| {
+            let v = rest % n;
+            rest /= n;
+            v
+        });
+        f(o);
+    }
+}
+
+/// Splits the candidate leaf at cell `b` of `level` until its pieces may stay whole.
+fn split<const D: usize>(
+    grid: &Grid<D>,
+    in_body: &[bool],
+    dist: &[usize],
+    band: usize,
+    b: [usize; D],
+    level: u8,
+    out: &mut Vec<([usize; D], u8)>,
+) {
+    let s = 1usize << level;
+    // Node indices inside the box: 0 ..= cells − 1 per axis.
+    if (0..D).any(|d| b[d] >= grid.cells[d]) {
+        return;
+    }
+    let fits = (0..D).all(|d| b[d] + s < grid.cells[d]);
+    if level == 0 {
+        if fits {
+            let mut all = true;
+            for_box(2, |o: [usize; D]| {
+                all &= in_body[grid.slot_of_cell(std::array::from_fn(|d| b[d] + o[d]))];
+            });
+            if all {
+                out.push((b, 0));
+            }
+        }
+        return;
+    }
+    if fits {
+        let mut ok = true;
+        for_box(s + 1, |o: [usize; D]| {
+            if ok {
+                let slot = grid.slot_of_cell(std::array::from_fn(|d| b[d] + o[d]));
+                ok = in_body[slot] && dist[slot] >= band + 2 * s;
+            }
+        });
+        if ok {
+            out.push((b, level));
+            return;
+        }
+    }
+    let h = s / 2;
+    for_box(2, |o: [usize; D]| {
+        let c: [usize; D] = std::array::from_fn(|d| b[d] + o[d] * h);
+        split(grid, in_body, dist, band, c, level - 1, out);
+    });
+}
+
+/// Per slot: the Chebyshev distance in cells to the nearest `fine` slot (saturating at
+/// a large value where there is none), by two sweeps over the 3^D neighbourhood.
+pub fn chebyshev_distance<const D: usize>(grid: &Grid<D>, fine: &[bool]) -> Vec<usize> {
+    let slots = grid.slots();
+    let big = usize::MAX / 4;
+    let mut dist: Vec<usize> = fine.iter().map(|&f| if f { 0 } else { big }).collect();
+    let offs: Vec<isize> = (0..3usize.pow(D as u32))
+        .filter_map(|k| {
+            let mut rest = k;
+            let c: [i32; D] = std::array::from_fn(|_| {
+                let v = (rest % 3) as i32 - 1;
+                rest /= 3;
+                v
+            });
+            let dl = grid.delta(c);
+            (dl != 0).then_some(dl)
+        })
+        .collect();
+    let inside = |i: usize| !grid.in_halo(i);
+    let back: Vec<isize> = offs.iter().copied().filter(|&o| o < 0).collect();
+    let fwd: Vec<isize> = offs.iter().copied().filter(|&o| o > 0).collect();
+    for i in 0..slots {
+        if !inside(i) {
+            continue;
+        }
+        for &o in &back {
+            let j = (i as isize + o) as usize;
+            if inside(j) {
+                dist[i] = dist[i].min(dist[j] + 1);
+            }
+        }
+    }
+    for i in (0..slots).rev() {
+        if !inside(i) {
+            continue;
+        }
+        for &o in &fwd {
+            let j = (i as isize + o) as usize;
+            if inside(j) {
+                dist[i] = dist[i].min(dist[j] + 1);
+            }
+        }
+    }
+    dist
+}
