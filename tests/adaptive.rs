@@ -190,7 +190,7 @@ fn uniform_tension_stays_exact_on_graded_fem() {
         })
         .collect();
     let mut v = u.clone();
-    assert!(m.regrade(&ring, &mut u, &mut v));
+    assert!(m.regrade(&ring, &[], &mut u, &mut v));
     let exact = uniform_tension(&m, eps, 1.0 / 3.0);
     for i in m.nodes() {
         for d in 0..2 {
@@ -207,7 +207,7 @@ fn uniform_tension_stays_exact_on_graded_fem() {
     m.switch_to_pd(&ring);
     let r = interior_residual(&mut m, &u);
     assert!(r <= 1e-9 * scale, "graded after a switch: {r:e} N");
-    let mut m3 = adaptive_box_graded::<3>(48, Setting::Solid, Kernel::LongRange, coarsen);
+    let mut m3 = adaptive_box_graded::<3>(64, Setting::Solid, Kernel::LongRange, coarsen);
     let scale = E * eps * m3.volume / m3.grid.spacing;
     assert!(m3.graded.as_ref().unwrap().leaves_per_level[1] > 0);
     let u3 = uniform_tension(&m3, eps, 0.25);
@@ -353,11 +353,12 @@ fn compare(adaptive: &RunResult, fixed: &RunResult, observer: &str, dx: f64, hor
 
 #[test]
 fn hole_plate_started_mostly_fem_finds_the_fixed_layout_peak_and_path() {
-    // Δ = 1 mm (the shipped examples use 0.5 mm: docs/validation.md has both).
-    let coarse = ["lattice.spacing=1e-3"];
-    let (a, _) = run_case("examples/hole_plate_adaptive.toml", &coarse, "hole-a", None);
-    let (f, _) = run_case("examples/hole_plate_stepped.toml", &coarse, "hole-f", None);
-    compare(&a, &f, "top", 1e-3, 3e-3);
+    // At the shipped Δ = 0.5 mm. At 1 mm the first crack arrests after a few bonds in
+    // some layouts and runs in others, and the peak is that of the second growth:
+    // docs/validation.md shows both.
+    let (a, _) = run_case("examples/hole_plate_adaptive.toml", &[], "hole-a", None);
+    let (f, _) = run_case("examples/hole_plate_stepped.toml", &[], "hole-f", None);
+    compare(&a, &f, "top", 5e-4, 1.5e-3);
     assert!(a.summary.adaptive.as_ref().unwrap().pd_share_final < 0.4);
 }
 

@@ -34,6 +34,10 @@ pub const DEFAULT_KAPPA: f64 = 0.5;
 /// checked every step, keeps the PD zone at least `2δ − Δ` ahead of the damage.
 pub const DEFAULT_MARGIN_HORIZONS: f64 = 2.0;
 
+/// The ball a trigger switches, in margins: 1.5, so that a crack advances half a
+/// margin between two switches instead of one spacing.
+pub const WIDE: f64 = 1.5;
+
 /// What an adaptive model is built from (`[adaptive]` of the case file).
 #[derive(Clone, Debug, PartialEq)]
 pub struct AdaptiveSpec {
@@ -111,6 +115,10 @@ pub struct Adaptivity<const D: usize> {
     pub unknowns_at_onset: Option<usize>,
     /// Cell offsets within the margin.
     ball: Vec<[i32; D]>,
+    /// Cell offsets within 1.5 margins: the ball a trigger switches, so that the zone
+    /// grows in steps of half a margin rather than node by node (each switch re-plans
+    /// the sweeps, O(lattice)).
+    wide: Vec<[i32; D]>,
     /// Per slot: intact bonds at the last check (the margin rule's "newly damaged").
     intact: Vec<u32>,
     /// Σ intact at the last check.
@@ -119,20 +127,24 @@ pub struct Adaptivity<const D: usize> {
 
 impl<const D: usize> Adaptivity<D> {
     pub(super) fn new(spec: &AdaptiveSpec, spacing: f64, switchable: Vec<bool>) -> Self {
-        let r = (spec.margin / spacing).floor() as i32;
-        let side = (2 * r + 1) as usize;
-        let ball = (0..side.pow(D as u32))
-            .filter_map(|n| {
-                let mut rest = n;
-                let c: [i32; D] = std::array::from_fn(|_| {
-                    let v = (rest % side) as i32 - r;
-                    rest /= side;
-                    v
-                });
-                let len2: i32 = c.iter().map(|v| v * v).sum();
-                ((len2 as f64).sqrt() * spacing <= spec.margin + 1e-9 * spacing).then_some(c)
-            })
-            .collect();
+        let ball_of = |radius: f64| -> Vec<[i32; D]> {
+            let r = (radius / spacing).floor() as i32;
+            let side = (2 * r + 1) as usize;
+            (0..side.pow(D as u32))
+                .filter_map(|n| {
+                    let mut rest = n;
+                    let c: [i32; D] = std::array::from_fn(|_| {
+                        let v = (rest % side) as i32 - r;
+                        rest /= side;
+                        v
+                    });
+                    let len2: i32 = c.iter().map(|v| v * v).sum();
+                    ((len2 as f64).sqrt() * spacing <= radius + 1e-9 * spacing).then_some(c)
+                })
+                .collect()
+        };
+        let ball = ball_of(spec.margin);
+        let wide = ball_of(WIDE * spec.margin);
         Self {
             switched_mask: vec![false; switchable.len()],
             kappa: spec.kappa,
@@ -155,6 +167,7 @@ impl<const D: usize> Adaptivity<D> {
             unknowns_initial: 0,
             unknowns_at_onset: None,
             ball,
+            wide,
             intact: Vec::new(),
             intact_total: 0,
         }
@@ -162,9 +175,17 @@ impl<const D: usize> Adaptivity<D> {
 
     /// Slots of the cells within the margin of slot `i` (those inside the lattice).
     pub(super) fn around(&self, grid: &crate::lattice::Grid<D>, i: usize) -> Vec<usize> {
+        Self::within(&self.ball, grid, i)
+    }
+
+    /// Slots of the cells within [`WIDE`] margins of slot `i`.
+    pub(super) fn around_wide(&self, grid: &crate::lattice::Grid<D>, i: usize) -> Vec<usize> {
+        Self::within(&self.wide, grid, i)
+    }
+
+    fn within(ball: &[[i32; D]], grid: &crate::lattice::Grid<D>, i: usize) -> Vec<usize> {
         let m = grid.multi_index(i);
-        self.ball
-            .iter()
+        ball.iter()
             .filter_map(|c| {
                 let mut n = [0usize; D];
                 for d in 0..D {
@@ -305,6 +326,7 @@ impl<const D: usize> Model<D> {
         }
         let mut worst = 0.0f64;
         let mut refine = false;
+        let mut refined: Vec<usize> = Vec::new();
         if indicator {
             let t0 = Instant::now();
             let hit = self.stretch_triggers(u);
@@ -321,6 +343,7 @@ impl<const D: usize> Model<D> {
                     refine = true;
                     for n in crate::fem::GradedMesh::<D>::leaf_nodes(&self.grid, base, level) {
                         g.keep[n] = true;
+                        refined.push(n);
                     }
                 }
             }
@@ -331,17 +354,18 @@ impl<const D: usize> Model<D> {
         let t0 = Instant::now();
         let ad = self.adaptive.as_ref()?;
         let mut mark = vec![false; self.slots()];
+        let open = |j: usize| ad.switchable[j] && self.kind[j] != NodeKind::Pd;
         for &t in &triggers {
-            for j in ad.around(&self.grid, t) {
-                if ad.switchable[j] && self.kind[j] != NodeKind::Pd {
-                    mark[j] = true;
+            if ad.around(&self.grid, t).into_iter().any(open) {
+                for j in ad.around_wide(&self.grid, t) {
+                    mark[j] |= open(j);
                 }
             }
         }
         let nodes: Vec<usize> = (0..self.slots()).filter(|&i| mark[i]).collect();
         // Coarse elements give way first: the nodes about to switch, and the band around
         // them, must be fine FEM nodes.
-        let regraded = self.regrade(&nodes, u, v);
+        let regraded = self.regrade(&nodes, &refined, u, v);
         if regraded {
             if let Some(a) = self.adaptive.as_mut() {
                 a.refinements += 1;
@@ -490,24 +514,25 @@ impl<const D: usize> Model<D> {
             .collect()
     }
 
-    /// Rebuilds the graded mesh when a coarse element lies too close to the PD points,
-    /// the kept regions or `extra` (nodes about to switch). The nodes it brings in
-    /// start on the coarse field of `u` and `v`. Returns whether it rebuilt.
+    /// Rebuilds the graded mesh when a coarse element lies too close to `extra` (nodes
+    /// about to switch) or `refined` (nodes just added to the kept regions); the PD
+    /// points and kept regions of the current mesh already satisfy the rule. The
+    /// nodes it brings in start on the coarse field of `u` and `v`. Returns whether it
+    /// rebuilt.
     pub fn regrade(
         &mut self,
         extra: &[usize],
+        refined: &[usize],
         u: &mut [Vec<f64>; D],
         v: &mut [Vec<f64>; D],
     ) -> bool {
         let Some(g) = &self.graded else { return false };
-        let mut fine: Vec<bool> = (0..self.slots())
-            .map(|i| g.keep[i] || self.kind[i] == NodeKind::Pd)
-            .collect();
+        if !g.violated_near(&self.grid, extra, refined) {
+            return false;
+        }
+        let mut fine: Vec<bool> = self.kind.iter().map(|k| *k == NodeKind::Pd).collect();
         for &i in extra {
             fine[i] = true;
-        }
-        if !g.violated_by(&self.grid, &fine) {
-            return false;
         }
         g.fill_covered(&self.grid, u);
         g.fill_covered(&self.grid, v);
@@ -519,17 +544,17 @@ impl<const D: usize> Model<D> {
     /// kinds to follow it (covered slots absent, uncovered body slots FEM unless PD).
     pub fn rebuild_graded(&mut self, fine: &[bool]) {
         let Some(g) = &self.graded else { return };
-        let mut new = crate::fem::GradedMesh::build(
+        let new = crate::fem::GradedMesh::build(
             &self.grid,
             self.setting,
             self.material.youngs_modulus,
             self.material.poisson_ratio,
             g.in_body.clone(),
             fine,
+            g.keep.clone(),
             g.max_level,
             g.band,
         );
-        new.keep = g.keep.clone();
         for i in 0..self.slots() {
             if new.covered[i] {
                 self.kind[i] = NodeKind::Absent;

@@ -389,20 +389,18 @@ impl<const D: usize> Model<D> {
                         }
                     })
                     .collect();
-                let fine: Vec<bool> = (0..slots)
-                    .map(|i| keep[i] || kind[i] == NodeKind::Pd)
-                    .collect();
-                let mut mesh = crate::fem::GradedMesh::build(
+                let fine: Vec<bool> = kind.iter().map(|k| *k == NodeKind::Pd).collect();
+                let mesh = crate::fem::GradedMesh::build(
                     &grid,
                     spec.setting,
                     m.youngs_modulus,
                     m.poisson_ratio,
                     in_body,
                     &fine,
+                    keep,
                     c.max_level,
                     band,
                 );
-                mesh.keep = keep;
                 for (k, &cov) in kind.iter_mut().zip(&mesh.covered) {
                     if cov {
                         *k = NodeKind::Absent;
@@ -628,6 +626,11 @@ impl<const D: usize> Model<D> {
             .enumerate()
             .filter(|(_, k)| **k != NodeKind::Absent)
             .map(|(i, _)| i)
+    }
+
+    /// Elements: the one-cell ones and, with graded FEM, the coarse and transition ones.
+    pub fn element_count(&self) -> usize {
+        self.fem.count + self.graded.as_ref().map_or(0, |g| g.elements.len())
     }
 
     /// Counts of (PD points, FEM nodes).

@@ -4,9 +4,10 @@
 //!
 //! The elements are the leaves of a quadtree (octree in 3D) over the lattice's node
 //! indices: a leaf of level L spans 2^L cells and starts at a multiple of 2^L. A leaf
-//! is kept coarse only where every node it covers lies in the body and the Chebyshev
-//! distance from the nodes that must stay fine (PD points, node sets, whatever the
-//! run refined) is at least `band + 2·2^L` cells; that rule keeps neighbouring leaves
+//! is kept coarse only where every node it covers lies in the body, its Chebyshev
+//! distance from the PD points (and the nodes about to switch) is at least
+//! `band + 2·2^L` cells, and its distance from the nodes kept fine for other reasons
+//! (node sets, refined zones) at least `2·2^L`; that rule keeps neighbouring leaves
 //! within a factor 2 of each other. The lattice nodes a coarse leaf covers, other than
 //! its corners, are not unknowns: their displacement is the leaf's bilinear field.
 //! Where a finer leaf has a corner on a coarser leaf's edge or face (a hanging node),
@@ -64,11 +65,14 @@ pub struct GradedMesh<const D: usize> {
     pub keep: Vec<bool>,
     /// The must-be-fine slots this mesh was built from (checkpoints rebuild it).
     pub built_from: Vec<usize>,
+    /// Per slot: level + 1 of the coarse leaf whose lowest corner it is (0: none).
+    leaf_at: Vec<u8>,
 }
 
 impl<const D: usize> GradedMesh<D> {
     /// The mesh over `in_body` that keeps `band` cells (plus twice each leaf's size)
-    /// of fine cells around every `fine` node.
+    /// of fine cells around every `fine` node, and twice each leaf's size around every
+    /// `keep` node.
     #[allow(clippy::too_many_arguments)]
     pub fn build(
         grid: &Grid<D>,
@@ -77,11 +81,14 @@ impl<const D: usize> GradedMesh<D> {
         nu: f64,
         in_body: Vec<bool>,
         fine: &[bool],
+        keep: Vec<bool>,
         max_level: u8,
         band: usize,
     ) -> Self {
         let slots = grid.slots();
-        let dist = chebyshev_distance(grid, fine);
+        // Built with half a band more than the rule checks: the PD zone can then grow
+        // that far before the next rebuild.
+        let dist = combined_distance(grid, fine, &keep, band + band / 2);
         let stiffness: Vec<LatticeElement<D>> = (0..=max_level)
             .map(|l| LatticeElement::<D>::new(setting, e, nu, grid.spacing * (1u64 << l) as f64))
             .collect();
@@ -96,7 +103,15 @@ impl<const D: usize> GradedMesh<D> {
                 rest /= blocks[d];
                 v * top
             });
-            split(grid, &in_body, &dist, band, b, max_level, &mut leaves);
+            split(
+                grid,
+                &in_body,
+                &dist,
+                band + band / 2,
+                b,
+                max_level,
+                &mut leaves,
+            );
         }
         leaves.sort_by_key(|(b, l)| (std::cmp::Reverse(*l), grid.slot_of_cell(*b)));
         let mut covered = vec![false; slots];
@@ -175,7 +190,12 @@ impl<const D: usize> GradedMesh<D> {
             });
         }
         elements.sort_by_key(|e| (e.base, e.level));
+        let mut leaf_at = vec![0u8; slots];
+        for e in elements.iter().filter(|e| e.level > 0) {
+            leaf_at[e.base] = e.level + 1;
+        }
         let mut mesh = Self {
+            leaf_at,
             max_level,
             band,
             in_body,
@@ -186,7 +206,7 @@ impl<const D: usize> GradedMesh<D> {
             stiffness,
             row_sum: vec![[0.0; D]; slots],
             leaves_per_level,
-            keep: Vec::new(),
+            keep,
             built_from: (0..fine.len()).filter(|&i| fine[i]).collect(),
         };
         mesh.row_sum = mesh.row_sums(slots);
@@ -301,22 +321,43 @@ impl<const D: usize> GradedMesh<D> {
         }
     }
 
-    /// Whether a coarse leaf breaks the grading rule for the must-be-fine nodes
-    /// `fine`: the mesh must be rebuilt before those nodes are used.
-    pub fn violated_by(&self, grid: &Grid<D>, fine: &[bool]) -> bool {
-        let dist = chebyshev_distance(grid, fine);
-        self.elements.iter().any(|e| {
-            e.level > 0 && {
-                let s = 1usize << e.level;
-                let b = grid.multi_index(e.base);
-                let mut ok = true;
-                for_box(s + 1, |o: [usize; D]| {
-                    let slot = grid.slot(std::array::from_fn(|d| b[d] + o[d]));
-                    ok &= dist[slot] >= self.band + 2 * s;
+    /// Whether a coarse leaf lies closer than the grading rule allows to one of the
+    /// new must-be-fine nodes `fine` (`band + 2·2^L` cells) or `keep` (`2·2^L`): the
+    /// mesh must be rebuilt before they are used. Looks only at the leaves around
+    /// them, a few hundred candidate positions a node.
+    pub fn violated_near(&self, grid: &Grid<D>, fine: &[usize], keep: &[usize]) -> bool {
+        let near = |p: usize, band: usize| -> bool {
+            let m = grid.multi_index(p);
+            (1..=self.max_level).any(|l| {
+                let s = 1usize << l;
+                let r = band + 2 * s;
+                // Leaf bases b (multiples of s, padded index) with the box [b, b + s]
+                // closer than r to m along every axis.
+                let lo: [usize; D] = std::array::from_fn(|d| {
+                    let a = m[d].saturating_sub(r + s - 1).max(grid.pad);
+                    (a - grid.pad).div_ceil(s) * s + grid.pad
                 });
-                !ok
-            }
-        })
+                let n: [usize; D] = std::array::from_fn(|d| {
+                    let hi = (m[d] + r).min(grid.dims[d] - 1);
+                    if hi < lo[d] {
+                        0
+                    } else {
+                        (hi - lo[d]) / s + 1
+                    }
+                });
+                let total: usize = n.iter().product();
+                (0..total).any(|k| {
+                    let mut rest = k;
+                    let b: [usize; D] = std::array::from_fn(|d| {
+                        let v = rest % n[d];
+                        rest /= n[d];
+                        lo[d] + v * s
+                    });
+                    self.leaf_at[grid.slot(b)] == l + 1
+                })
+            })
+        };
+        fine.iter().any(|&p| near(p, self.band)) || keep.iter().any(|&p| near(p, 0))
     }
 
     /// Coarse leaves whose largest normal strain along a stencil direction `dirs`
@@ -432,6 +473,26 @@ fn split<const D: usize>(
         let c: [usize; D] = std::array::from_fn(|d| b[d] + o[d] * h);
         split(grid, in_body, dist, band, c, level - 1, out);
     });
+}
+
+/// Per slot: the distance the grading rule compares with `band + 2·2^L`: the
+/// Chebyshev distance to the nearest `fine` node, or `band` more than the distance to
+/// the nearest `keep` node, whichever is smaller.
+fn combined_distance<const D: usize>(
+    grid: &Grid<D>,
+    fine: &[bool],
+    keep: &[bool],
+    band: usize,
+) -> Vec<usize> {
+    let a = chebyshev_distance(grid, fine);
+    if !keep.iter().any(|&k| k) {
+        return a;
+    }
+    let b = chebyshev_distance(grid, keep);
+    a.into_iter()
+        .zip(b)
+        .map(|(x, y)| x.min(y.saturating_add(band)))
+        .collect()
 }
 
 /// Per slot: the Chebyshev distance in cells to the nearest `fine` slot (saturating at

@@ -174,6 +174,59 @@ fn percentiles(v: &[f64], q: f64, p: f64) -> (f64, f64) {
 /// The PD/FEM interface in the picture's plane: for every FEM node, the cell edge it
 /// shares with each PD neighbour along x or y, moved by `shift` (m) of the two nodes'
 /// mean (for the deformed map).
+/// Writes `zone.png` (2D models): the PD points and the FEM element levels over the
+/// whole body, for an adaptive or graded model at the end of its run: every lattice
+/// node of the body is drawn, a node that coarse elements cover with their level.
+pub fn zone<const D: usize>(
+    dir: &Path,
+    name: &str,
+    model: &Model<D>,
+) -> std::io::Result<Option<String>> {
+    use crate::coupling::NodeKind;
+    if D != 2 {
+        return Ok(None);
+    }
+    let mut value = vec![f64::NAN; model.slots()];
+    for i in model.nodes() {
+        value[i] = match model.kind[i] {
+            NodeKind::Pd => -1.0,
+            _ => model.graded.as_ref().map_or(0.0, |g| g.level[i] as f64),
+        };
+    }
+    let mut top = 0u8;
+    if let Some(g) = &model.graded {
+        top = g.max_level;
+        for e in g.elements.iter().filter(|e| e.level > 0) {
+            for s in crate::fem::GradedMesh::<D>::leaf_nodes(&model.grid, e.base, e.level) {
+                if g.covered[s] {
+                    value[s] = e.level as f64;
+                }
+            }
+        }
+    }
+    let (xy, v): (Vec<[f64; 2]>, Vec<f64>) = (0..model.slots())
+        .filter(|&i| value[i].is_finite())
+        .map(|i| {
+            let x = model.grid.position(i);
+            ([x[0], x[1]], value[i])
+        })
+        .unzip();
+    let title =
+        format!("{name}: PD points (-1) and FEM element levels (0: one cell, L: 2^L cells)");
+    let map = FieldMap {
+        title: &title,
+        bar_label: "level",
+        points: &xy,
+        values: &v,
+        cell: model.grid.spacing,
+        range: Some((-1.0, top.max(1) as f64)),
+        axes: ("x (m)", "y (m)"),
+        outline: &[],
+    };
+    save(&dir.join("zone.png"), map.draw().to_png())?;
+    Ok(Some("zone.png".into()))
+}
+
 fn pd_fem_interface<const D: usize>(
     model: &Model<D>,
     pts: &[(usize, [f64; 2])],

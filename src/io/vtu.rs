@@ -56,6 +56,15 @@ pub fn vtu<const D: usize>(model: &Model<D>, u: &[Vec<f64>; D], v: &[Vec<f64>; D
     let elems: Vec<usize> = (0..model.slots())
         .filter(|&b| model.fem.has_element[b])
         .collect();
+    // Graded elements whose corners are all nodes (a corner on a coarser element's
+    // edge is not a node: its cell is left out, its nodes still show).
+    let graded: Vec<(u8, Vec<usize>)> = model.graded.as_ref().map_or_else(Vec::new, |g| {
+        g.elements
+            .iter()
+            .filter(|e| e.corners.iter().all(|c| c.len() == 1))
+            .map(|e| (e.level, e.corners.iter().map(|c| c[0].0).collect()))
+            .collect()
+    });
     let (order, vtk_type) = vtk_order(D);
     let mut s = String::new();
     let _ = writeln!(s, "<?xml version=\"1.0\"?>");
@@ -65,7 +74,7 @@ pub fn vtu<const D: usize>(model: &Model<D>, u: &[Vec<f64>; D], v: &[Vec<f64>; D
         s,
         "<Piece NumberOfPoints=\"{}\" NumberOfCells=\"{}\">",
         nodes.len(),
-        pd.len() + elems.len()
+        pd.len() + elems.len() + graded.len()
     );
     let vec3 = |f: &dyn Fn(usize, usize) -> f64| {
         f64s(
@@ -109,6 +118,12 @@ pub fn vtu<const D: usize>(model: &Model<D>, u: &[Vec<f64>; D], v: &[Vec<f64>; D
         .flat_map(|&i| i32::from(model.kind[i] == NodeKind::Fem).to_le_bytes())
         .collect();
     array(&mut s, "Int32", "kind", 1, &kind);
+    // Graded FEM: the coarsest element level a node is a corner of (0: one-cell).
+    let level: Vec<u8> = nodes
+        .iter()
+        .flat_map(|&i| i32::from(model.graded.as_ref().map_or(0, |g| g.level[i])).to_le_bytes())
+        .collect();
+    array(&mut s, "Int32", "level", 1, &level);
     let _ = writeln!(s, "</PointData>");
     // Element strain and stress at the centre (Voigt order: normal components, then
     // engineering shears / shear stresses); NaN on the PD vertex cells.
@@ -129,8 +144,20 @@ pub fn vtu<const D: usize>(model: &Model<D>, u: &[Vec<f64>; D], v: &[Vec<f64>; D
         let fem_part = strains
             .iter()
             .flat_map(|e| if of_stress { stress(e) } else { e.clone() });
-        array(&mut s, "Float64", name, nv, &f64s(pd_part.chain(fem_part)));
+        let graded_part = std::iter::repeat_n(f64::NAN, graded.len() * nv);
+        array(
+            &mut s,
+            "Float64",
+            name,
+            nv,
+            &f64s(pd_part.chain(fem_part).chain(graded_part)),
+        );
     }
+    let cell_level: Vec<u8> = std::iter::repeat_n(0i32, pd.len() + elems.len())
+        .chain(graded.iter().map(|g| i32::from(g.0)))
+        .flat_map(|l| l.to_le_bytes())
+        .collect();
+    array(&mut s, "Int32", "level", 1, &cell_level);
     let _ = writeln!(s, "</CellData>");
     let _ = writeln!(s, "<Points>");
     array(
@@ -151,14 +178,20 @@ pub fn vtu<const D: usize>(model: &Model<D>, u: &[Vec<f64>; D], v: &[Vec<f64>; D
             conn.extend_from_slice(&c.to_le_bytes());
         }
     }
+    for (_, corners) in &graded {
+        for &a in order {
+            conn.extend_from_slice(&(id[corners[a]] as i64).to_le_bytes());
+        }
+    }
     array(&mut s, "Int64", "connectivity", 1, &conn);
+    let cells = (elems.len() + graded.len()) as i64;
     let offsets: Vec<u8> = (1..=pd.len() as i64)
-        .chain((1..=elems.len() as i64).map(|k| pd.len() as i64 + k * order.len() as i64))
+        .chain((1..=cells).map(|k| pd.len() as i64 + k * order.len() as i64))
         .flat_map(|o| o.to_le_bytes())
         .collect();
     array(&mut s, "Int64", "offsets", 1, &offsets);
     let types: Vec<u8> = std::iter::repeat_n(1u8, pd.len())
-        .chain(std::iter::repeat_n(vtk_type, elems.len()))
+        .chain(std::iter::repeat_n(vtk_type, cells as usize))
         .collect();
     array(&mut s, "UInt8", "types", 1, &types);
     let _ = writeln!(s, "</Cells>\n</Piece>\n</UnstructuredGrid>\n</VTKFile>");

@@ -177,7 +177,7 @@ pub(super) fn run_explicit<const D: usize>(
         pd,
         fem,
         model.bonds.state.count_intact(),
-        model.fem.count
+        model.element_count()
     ));
     let mut s = State::<D>::at_rest(model.slots());
     for (i, v) in &initial_velocity {

@@ -78,6 +78,11 @@ pub(super) fn pictures<const D: usize>(
     let io = |e| RunError::Io(opts.out.clone(), e);
     let mut names =
         crate::io::pictures::fields(&opts.out, &case.name, model, u, None).map_err(io)?;
+    if model.adaptive.is_some() || model.graded.is_some() {
+        if let Some(n) = crate::io::pictures::zone(&opts.out, &case.name, model).map_err(io)? {
+            names.push(n);
+        }
+    }
     let series = load_displacement_series(observers, history);
     if !series.is_empty() {
         crate::io::pictures::load_displacement(&opts.out, &case.name, series).map_err(io)?;

@@ -61,7 +61,7 @@ pub(super) fn run_quasi_static<const D: usize>(
     };
     let bonds0 = model.bonds.state.count_intact();
     let (pd, fem) = model.counts();
-    say(format!("pdfem: {} — {D}D {}, {pd} PD points, {fem} FEM nodes, {bonds0} bonds, {} elements; quasi-static ({mode}), {steps} steps", case.name, model.setting.name(), model.fem.count));
+    say(format!("pdfem: {} — {D}D {}, {pd} PD points, {fem} FEM nodes, {bonds0} bonds, {} elements; quasi-static ({mode}), {steps} steps", case.name, model.setting.name(), model.element_count()));
     let settings = AdrSettings {
         increment_tolerance: sv.tolerance.unwrap_or(1e-10),
         residual_tolerance: sv.residual_tolerance,

@@ -76,7 +76,7 @@ impl ModelSummary {
             pd_points: pd,
             fem_nodes: fem,
             bonds,
-            elements: model.fem.count,
+            elements: model.element_count(),
             micromodulus_c0: model.c0,
             calibration_factors: model.calibration.to_vec(),
             critical_stretch: finite(model.critical_stretch),

@@ -68,6 +68,9 @@ pub struct Adr<const D: usize> {
     lambda: [Vec<f64>; D],
     free: [Vec<bool>; D],
     constrained: [Vec<bool>; D],
+    /// The present nodes, when they are a small part of the lattice (graded FEM
+    /// leaves most slots empty): the iteration then visits them only.
+    active: Option<Vec<usize>>,
     f_prev: [Vec<f64>; D],
     fext: [Vec<f64>; D],
     fnorm: f64,
@@ -109,6 +112,7 @@ impl<const D: usize> Adr<D> {
         });
         let z = || std::array::from_fn(|_| vec![0.0; slots]);
         Self {
+            active: sparse_nodes(model),
             settings,
             lambda,
             free,
@@ -177,6 +181,7 @@ impl<const D: usize> Adr<D> {
     /// The free components for the model's current nodes: graded FEM brings nodes in
     /// and takes them out.
     pub fn refresh_free(&mut self, model: &Model<D>) {
+        self.active = sparse_nodes(model);
         for d in 0..D {
             for i in 0..model.slots() {
                 self.free[d][i] = model.kind[i] != NodeKind::Absent && !self.constrained[d][i];
@@ -206,6 +211,11 @@ impl<const D: usize> Adr<D> {
     /// One ADR iteration: drift, forces, damping from the local stiffness (one global
     /// reduction, fixed order), velocity update.
     pub fn iterate(&mut self, model: &mut Model<D>, s: &mut State<D>) -> AdrStep {
+        if let Some(active) = self.active.take() {
+            let step = self.iterate_on(&active, model, s);
+            self.active = Some(active);
+            return step;
+        }
         let slots = s.u[0].len();
         for d in 0..D {
             let (u, v, fr) = (&mut s.u[d], &s.v[d], &self.free[d]);
@@ -273,6 +283,89 @@ impl<const D: usize> Adr<D> {
                         fc[k] = f;
                     }
                 });
+        }
+        let residual = if self.fnorm > 0.0 {
+            r2.sqrt() / self.fnorm
+        } else {
+            r2.sqrt()
+        };
+        AdrStep {
+            increment: inc,
+            residual,
+            broken,
+        }
+    }
+
+    /// [`Self::iterate`] over the nodes `act` only (the others are absent): the same
+    /// update, the reductions in the order of `act`.
+    fn iterate_on(&mut self, act: &[usize], model: &mut Model<D>, s: &mut State<D>) -> AdrStep {
+        let n = act.len();
+        for d in 0..D {
+            let (u, v, fr) = (&mut s.u[d], &s.v[d], &self.free[d]);
+            for &i in act {
+                if fr[i] {
+                    u[i] += v[i];
+                }
+            }
+        }
+        let inc = (0..D)
+            .map(|d| max_by(n, |k| s.v[d][act[k]].abs()))
+            .fold(0.0, f64::max);
+        let broken = self.forces(model, s);
+        let (mut num, mut den) = (0.0, 0.0);
+        for d in 0..D {
+            let (u, v, fi, fe, fp, lam, fr) = (
+                &s.u[d],
+                &s.v[d],
+                &s.f_int[d],
+                &self.fext[d],
+                &self.f_prev[d],
+                &self.lambda[d],
+                &self.free[d],
+            );
+            num += sum_by(n, |k| {
+                let i = act[k];
+                if fr[i] && v[i] != 0.0 {
+                    let k1 = -((fi[i] + fe[i]) - fp[i]) / (lam[i] * v[i]);
+                    u[i] * k1 * u[i]
+                } else {
+                    0.0
+                }
+            });
+            den += sum_by(n, |k| {
+                let i = act[k];
+                if fr[i] {
+                    u[i] * u[i]
+                } else {
+                    0.0
+                }
+            });
+        }
+        let c = if den > 0.0 && num > 0.0 {
+            (2.0 * (num / den).sqrt()).min(1.999)
+        } else {
+            0.0
+        };
+        let mut r2 = 0.0;
+        for d in 0..D {
+            let lam = &self.lambda[d];
+            let fr = &self.free[d];
+            let (v, fi, fe, fp) = (&mut s.v[d], &s.f_int[d], &self.fext[d], &mut self.f_prev[d]);
+            r2 += sum_by(n, |k| {
+                let i = act[k];
+                if fr[i] {
+                    (fi[i] + fe[i]) * (fi[i] + fe[i])
+                } else {
+                    0.0
+                }
+            });
+            for &i in act {
+                let f = fi[i] + fe[i];
+                if fr[i] {
+                    v[i] = ((2.0 - c) * v[i] + 2.0 * f / lam[i]) / (2.0 + c);
+                }
+                fp[i] = f;
+            }
         }
         let residual = if self.fnorm > 0.0 {
             r2.sqrt() / self.fnorm
@@ -378,4 +471,11 @@ impl<const D: usize> Adr<D> {
         self.fnorm = d.f64()?;
         Ok(())
     }
+}
+
+/// The present nodes in lattice order, when fewer than a third of the slots hold one
+/// (graded FEM); `None` otherwise, where sweeping every slot is as fast.
+fn sparse_nodes<const D: usize>(model: &Model<D>) -> Option<Vec<usize>> {
+    let nodes: Vec<usize> = model.nodes().collect();
+    (nodes.len() * 3 < model.slots()).then_some(nodes)
 }
