@@ -8,7 +8,8 @@ everywhere else. Prints the first-break load step, the peak reaction, the crack 
 distance between the runs, the unknowns and the wall times.
 
     PDFEM_BIN=target/release/pdfem scripts/large_plate_compare.py \\
-        [--size 0.5] [--strip 0.015] [--steps 130] [--top 1.3e-5] [--only adaptive|fixed]
+        [--size 0.5] [--strip 0.015] [--steps 130] [--top 1.3e-5] [--only adaptive|fixed] \\
+        [--set KEY=VALUE ...]
 """
 import argparse
 import csv
@@ -45,14 +46,16 @@ def case_text(size, strip, steps, top, adaptive):
     return text
 
 
-def run(name, text, out):
+def run(name, text, out, sets=()):
     os.makedirs(out, exist_ok=True)
     path = os.path.join(out, f"{name}.toml")
     open(path, "w").write(text)
     binary = os.environ.get("PDFEM_BIN", os.path.join(ROOT, "target/release/pdfem"))
     t0 = time.time()
-    subprocess.run([binary, "run", path, "--out", os.path.join(out, name), "--overwrite", "--quiet"],
-                   check=True)
+    cmd = [binary, "run", path, "--out", os.path.join(out, name), "--overwrite", "--quiet"]
+    for kv in sets:
+        cmd += ["--set", kv]
+    subprocess.run(cmd, check=True)
     wall = time.time() - t0
     s = json.load(open(os.path.join(out, name, "summary.json")))
     rows = list(csv.DictReader(open(os.path.join(out, name, "history.csv"))))
@@ -68,13 +71,14 @@ def main():
     ap.add_argument("--top", type=float, default=1.3e-5)
     ap.add_argument("--out", default="/tmp/pdfem-large-plate")
     ap.add_argument("--only", choices=["adaptive", "fixed"])
+    ap.add_argument("--set", action="append", default=[], help="KEY=VALUE for both runs")
     a = ap.parse_args()
     res = {}
     for kind in ("adaptive", "fixed"):
         if a.only and a.only != kind:
             continue
         s, rows, first, wall = run(kind, case_text(a.size, a.strip, a.steps, a.top, kind == "adaptive"),
-                                   a.out)
+                                   a.out, a.set)
         peak = s["observers"]["top"]["peak_N"]
         onset = (int(float(first["step"])), float(first["load_factor"])) if first else None
         unknowns = s["nodes"]

@@ -503,6 +503,26 @@ fn every_shipped_example_runs_in_a_coarse_variant() {
         ),
         ("hole_plate_implicit", &["lattice.spacing=1e-3"]),
         (
+            "large_plate_adaptive",
+            &[
+                "lattice.spacing=4e-3",
+                "solver.load_steps=2",
+                "sets.top={type=\"box\", min=[-0.5,0.496], max=[0.5,0.5]}",
+                "sets.bottom={type=\"box\", min=[-0.5,-0.5], max=[0.5,-0.496]}",
+            ],
+        ),
+        (
+            "hole_block_adaptive_3d",
+            &[
+                "lattice.spacing=2e-3",
+                "solver.load_steps=2",
+                "bc.0.value=1e-5",
+                "bc.1.value=-1e-5",
+                "sets.top={type=\"box\", min=[-0.06,0.058,0.0], max=[0.06,0.06,0.012]}",
+                "sets.bottom={type=\"box\", min=[-0.06,-0.06,0.0], max=[0.06,-0.058,0.012]}",
+            ],
+        ),
+        (
             "hole_plate_adaptive",
             &[
                 "solver.load_steps=3",

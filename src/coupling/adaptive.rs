@@ -121,8 +121,9 @@ pub struct Adaptivity<const D: usize> {
     wide: Vec<[i32; D]>,
     /// Per slot: intact bonds at the last check (the margin rule's "newly damaged").
     intact: Vec<u32>,
-    /// Σ intact at the last check.
-    intact_total: u64,
+    /// Bonds the force evaluations broke since the last check: the margin rule looks
+    /// for new damage only when some did.
+    pub(super) pending_breaks: u64,
 }
 
 impl<const D: usize> Adaptivity<D> {
@@ -169,7 +170,7 @@ impl<const D: usize> Adaptivity<D> {
             ball,
             wide,
             intact: Vec::new(),
-            intact_total: 0,
+            pending_breaks: 0,
         }
     }
 
@@ -297,8 +298,7 @@ impl<const D: usize> Model<D> {
             return None;
         }
         let mut triggers: Vec<usize> = Vec::new();
-        let total = self.bonds.state.count_intact();
-        if total != ad.intact_total {
+        if ad.pending_breaks > 0 {
             if ad.unknowns_at_onset.is_none() {
                 let (pd, fem) = self.counts();
                 if let Some(a) = self.adaptive.as_mut() {
@@ -421,11 +421,11 @@ impl<const D: usize> Model<D> {
         let Some(ad) = self.adaptive.as_mut() else {
             return Vec::new();
         };
+        ad.pending_breaks = 0;
         let out = (0..slots)
             .filter(|&i| self.kind[i] == NodeKind::Pd && now[i] < ad.intact[i])
             .collect();
         ad.intact = now;
-        ad.intact_total = st.count_intact();
         out
     }
 
@@ -439,10 +439,9 @@ impl<const D: usize> Model<D> {
             .into_par_iter()
             .map(|i| st.node_intact(i))
             .collect();
-        let total = st.count_intact();
         if let Some(ad) = self.adaptive.as_mut() {
             ad.intact = now;
-            ad.intact_total = total;
+            ad.pending_breaks = 0;
         }
     }
 

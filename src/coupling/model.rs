@@ -662,6 +662,9 @@ impl<const D: usize> Model<D> {
         };
         self.fem.add_forces(u, f);
         self.add_graded_forces(u, f);
+        if let Some(ad) = self.adaptive.as_mut() {
+            ad.pending_breaks += broken;
+        }
         broken
     }
 

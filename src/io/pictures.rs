@@ -8,14 +8,25 @@ use std::path::Path;
 /// An analytical displacement field: position (m) → displacement (m).
 pub type ExactField<'a, const D: usize> = &'a dyn Fn(&[f64; D]) -> [f64; D];
 
+/// The slots a picture shows: the nodes, and with graded FEM also the lattice nodes
+/// that coarse elements cover (drawn with the coarse field), so that the maps have no
+/// holes where the elements are large.
+fn shown<const D: usize>(model: &Model<D>) -> Vec<usize> {
+    match &model.graded {
+        Some(g) => (0..model.slots()).filter(|&i| g.in_body[i]).collect(),
+        None => model.nodes().collect(),
+    }
+}
+
 /// Points of the plotted plane (2D: all nodes; 3D: the layer nearest the middle of z;
 /// 1D: none) as (slot, x, y).
 fn plane<const D: usize>(model: &Model<D>) -> Vec<(usize, [f64; 2])> {
     if D < 2 {
         return Vec::new();
     }
+    let slots = shown(model);
     let zmid = if D == 3 {
-        let zs: Vec<f64> = model.nodes().map(|i| model.grid.position(i)[2]).collect();
+        let zs: Vec<f64> = slots.iter().map(|&i| model.grid.position(i)[2]).collect();
         let (lo, hi) = zs.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |a, &z| {
             (a.0.min(z), a.1.max(z))
         });
@@ -27,8 +38,8 @@ fn plane<const D: usize>(model: &Model<D>) -> Vec<(usize, [f64; 2])> {
     } else {
         0.0
     };
-    model
-        .nodes()
+    slots
+        .into_iter()
         .filter(|&i| D == 2 || (model.grid.position(i)[2] - zmid).abs() < 0.25 * model.grid.spacing)
         .map(|i| {
             let x = model.grid.position(i);
@@ -54,6 +65,16 @@ pub fn fields<const D: usize>(
     if pts.is_empty() {
         return Ok(Vec::new());
     }
+    let filled;
+    let u = match &model.graded {
+        Some(g) => {
+            let mut c = u.clone();
+            g.fill_covered(&model.grid, &mut c);
+            filled = c;
+            &filled
+        }
+        None => u,
+    };
     let mut written = Vec::new();
     let slice = if D == 3 { " (mid-plane z slice)" } else { "" };
     let damage = model.damage();
