@@ -211,105 +211,40 @@ impl<const D: usize> Adr<D> {
     /// One ADR iteration: drift, forces, damping from the local stiffness (one global
     /// reduction, fixed order), velocity update.
     pub fn iterate(&mut self, model: &mut Model<D>, s: &mut State<D>) -> AdrStep {
-        if let Some(active) = self.active.take() {
-            let step = self.iterate_on(&active, model, s);
-            self.active = Some(active);
-            return step;
-        }
-        let slots = s.u[0].len();
-        for d in 0..D {
-            let (u, v, fr) = (&mut s.u[d], &s.v[d], &self.free[d]);
-            u.par_chunks_mut(4096).enumerate().for_each(|(c, uc)| {
-                for (k, x) in uc.iter_mut().enumerate() {
-                    let i = c * 4096 + k;
-                    if fr[i] {
-                        *x += v[i];
-                    }
-                }
-            });
-        }
-        let inc = (0..D)
-            .map(|d| max_by(slots, |i| s.v[d][i].abs()))
-            .fold(0.0, f64::max);
-        let broken = self.forces(model, s);
-        let (mut num, mut den) = (0.0, 0.0);
-        for d in 0..D {
-            let (u, v, fi, fe, fp, lam, fr) = (
-                &s.u[d],
-                &s.v[d],
-                &s.f_int[d],
-                &self.fext[d],
-                &self.f_prev[d],
-                &self.lambda[d],
-                &self.free[d],
-            );
-            num += sum_by(slots, |i| {
-                if fr[i] && v[i] != 0.0 {
-                    let k1 = -((fi[i] + fe[i]) - fp[i]) / (lam[i] * v[i]);
-                    u[i] * k1 * u[i]
-                } else {
-                    0.0
-                }
-            });
-            den += sum_by(slots, |i| if fr[i] { u[i] * u[i] } else { 0.0 });
-        }
-        let c = if den > 0.0 && num > 0.0 {
-            (2.0 * (num / den).sqrt()).min(1.999)
-        } else {
-            0.0
-        };
-        let mut r2 = 0.0;
-        for d in 0..D {
-            let lam = &self.lambda[d];
-            let fr = &self.free[d];
-            let (v, fi, fe, fp) = (&mut s.v[d], &s.f_int[d], &self.fext[d], &mut self.f_prev[d]);
-            r2 += sum_by(slots, |i| {
-                if fr[i] {
-                    (fi[i] + fe[i]) * (fi[i] + fe[i])
-                } else {
-                    0.0
-                }
-            });
-            v.par_chunks_mut(4096)
-                .zip(fp.par_chunks_mut(4096))
-                .enumerate()
-                .for_each(|(ch, (vc, fc))| {
-                    for k in 0..vc.len() {
-                        let i = ch * 4096 + k;
-                        let f = fi[i] + fe[i];
-                        if fr[i] {
-                            vc[k] = ((2.0 - c) * vc[k] + 2.0 * f / lam[i]) / (2.0 + c);
-                        }
-                        fc[k] = f;
-                    }
-                });
-        }
-        let residual = if self.fnorm > 0.0 {
-            r2.sqrt() / self.fnorm
-        } else {
-            r2.sqrt()
-        };
-        AdrStep {
-            increment: inc,
-            residual,
-            broken,
-        }
+        let active = self.active.take();
+        let step = self.iterate_on(active.as_deref(), model, s);
+        self.active = active;
+        step
     }
 
-    /// [`Self::iterate`] over the nodes `act` only (the others are absent): the same
-    /// update, the reductions in the order of `act`.
-    fn iterate_on(&mut self, act: &[usize], model: &mut Model<D>, s: &mut State<D>) -> AdrStep {
-        let n = act.len();
+    /// [`Self::iterate`] over the nodes `act` (`None`: every slot, swept in parallel
+    /// chunks). The reductions run over the list in its order, so with `None` they are
+    /// the sums over `0..slots` and a graded model's are over its nodes alone.
+    fn iterate_on(
+        &mut self,
+        act: Option<&[usize]>,
+        model: &mut Model<D>,
+        s: &mut State<D>,
+    ) -> AdrStep {
+        let slots = s.u[0].len();
+        let n = act.map_or(slots, |a| a.len());
+        let at = |k: usize| act.map_or(k, |a| a[k]);
         for d in 0..D {
             let (u, v, fr) = (&mut s.u[d], &s.v[d], &self.free[d]);
-            for &i in act {
-                if fr[i] {
-                    u[i] += v[i];
-                }
+            match act {
+                Some(a) => a.iter().filter(|&&i| fr[i]).for_each(|&i| u[i] += v[i]),
+                None => u.par_chunks_mut(4096).enumerate().for_each(|(c, uc)| {
+                    for (k, x) in uc.iter_mut().enumerate() {
+                        let i = c * 4096 + k;
+                        if fr[i] {
+                            *x += v[i];
+                        }
+                    }
+                }),
             }
         }
         let inc = (0..D)
-            .map(|d| max_by(n, |k| s.v[d][act[k]].abs()))
+            .map(|d| max_by(n, |k| s.v[d][at(k)].abs()))
             .fold(0.0, f64::max);
         let broken = self.forces(model, s);
         let (mut num, mut den) = (0.0, 0.0);
@@ -324,7 +259,7 @@ impl<const D: usize> Adr<D> {
                 &self.free[d],
             );
             num += sum_by(n, |k| {
-                let i = act[k];
+                let i = at(k);
                 if fr[i] && v[i] != 0.0 {
                     let k1 = -((fi[i] + fe[i]) - fp[i]) / (lam[i] * v[i]);
                     u[i] * k1 * u[i]
@@ -333,7 +268,7 @@ impl<const D: usize> Adr<D> {
                 }
             });
             den += sum_by(n, |k| {
-                let i = act[k];
+                let i = at(k);
                 if fr[i] {
                     u[i] * u[i]
                 } else {
@@ -352,19 +287,35 @@ impl<const D: usize> Adr<D> {
             let fr = &self.free[d];
             let (v, fi, fe, fp) = (&mut s.v[d], &s.f_int[d], &self.fext[d], &mut self.f_prev[d]);
             r2 += sum_by(n, |k| {
-                let i = act[k];
+                let i = at(k);
                 if fr[i] {
                     (fi[i] + fe[i]) * (fi[i] + fe[i])
                 } else {
                     0.0
                 }
             });
-            for &i in act {
+            let update = |i: usize, v: &mut f64, fp: &mut f64| {
                 let f = fi[i] + fe[i];
                 if fr[i] {
-                    v[i] = ((2.0 - c) * v[i] + 2.0 * f / lam[i]) / (2.0 + c);
+                    *v = ((2.0 - c) * *v + 2.0 * f / lam[i]) / (2.0 + c);
                 }
-                fp[i] = f;
+                *fp = f;
+            };
+            match act {
+                Some(a) => {
+                    for &i in a {
+                        update(i, &mut v[i], &mut fp[i]);
+                    }
+                }
+                None => v
+                    .par_chunks_mut(4096)
+                    .zip(fp.par_chunks_mut(4096))
+                    .enumerate()
+                    .for_each(|(ch, (vc, fc))| {
+                        for k in 0..vc.len() {
+                            update(ch * 4096 + k, &mut vc[k], &mut fc[k]);
+                        }
+                    }),
             }
         }
         let residual = if self.fnorm > 0.0 {
