@@ -1,7 +1,7 @@
 use super::LatticeElement;
 use crate::lattice::Grid;
 use crate::material::Setting;
-use crate::pd::force::row_slices;
+use crate::pd::force::{row_slices, runs_of};
 use rayon::prelude::*;
 
 /// The FEM part of a model: which lattice cells are elements, and the runs of FEM
@@ -74,24 +74,7 @@ impl<const D: usize> FemSystem<D> {
             }
         }
         let row_len = grid.row_len();
-        let runs: Vec<Vec<(usize, usize)>> = (0..slots / row_len)
-            .map(|r| {
-                let mut v = Vec::new();
-                let (mut i, end) = (r * row_len, (r + 1) * row_len);
-                while i < end {
-                    if is_fem[i] {
-                        let a = i;
-                        while i < end && is_fem[i] {
-                            i += 1;
-                        }
-                        v.push((a, i));
-                    } else {
-                        i += 1;
-                    }
-                }
-                v
-            })
-            .collect();
+        let runs = runs_of(is_fem, row_len);
         // The stencil of a node whose elements are those of `mask` (bit a: the element
         // whose corner a the node is): element `base = i − δ_a` adds its block (a, b)
         // at offset δ_b − δ_a.

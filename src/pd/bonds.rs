@@ -152,7 +152,7 @@ impl<const D: usize> BondSystem<D> {
             .collect();
         let mut state = BondState::empty(slots, st.len());
         let row_len = grid.row_len();
-        let runs = pd_runs(spec.is_pd, row_len);
+        let runs = super::force::runs_of(spec.is_pd, row_len);
         for i in (0..slots).filter(|&i| spec.is_pd[i]) {
             for (k, o) in st.offsets.iter().enumerate() {
                 let j = (i as isize + o.delta) as usize;
@@ -183,7 +183,7 @@ impl<const D: usize> BondSystem<D> {
     /// PD): the runs of PD points and the force loop's plan. The bond bits are the
     /// caller's.
     pub fn relayout(&mut self, grid: &Grid<D>, present: &[bool], is_pd: &[bool]) {
-        self.runs = pd_runs(is_pd, self.row_len);
+        self.runs = super::force::runs_of(is_pd, self.row_len);
         self.plan = super::force::SweepPlan::new(grid, &self.stencil, present, is_pd);
     }
 
@@ -543,27 +543,4 @@ impl<const D: usize> BondSystem<D> {
             *c *= factor;
         }
     }
-}
-
-/// Per lattice row: the half-open slot ranges of consecutive PD points.
-fn pd_runs(is_pd: &[bool], row_len: usize) -> Vec<Vec<(usize, usize)>> {
-    (0..is_pd.len() / row_len)
-        .map(|r| {
-            let mut row_runs = Vec::new();
-            let mut i = r * row_len;
-            let end = i + row_len;
-            while i < end {
-                if is_pd[i] {
-                    let a = i;
-                    while i < end && is_pd[i] {
-                        i += 1;
-                    }
-                    row_runs.push((a, i));
-                } else {
-                    i += 1;
-                }
-            }
-            row_runs
-        })
-        .collect()
 }

@@ -150,6 +150,29 @@ impl SweepPlan {
     }
 }
 
+/// Per lattice row of `row_len` slots: the half-open slot ranges where `mask` holds
+/// (the runs of PD points or of FEM nodes that the sweeps visit).
+pub(crate) fn runs_of(mask: &[bool], row_len: usize) -> Vec<Vec<(usize, usize)>> {
+    (0..mask.len() / row_len)
+        .map(|r| {
+            let mut v = Vec::new();
+            let (mut i, end) = (r * row_len, (r + 1) * row_len);
+            while i < end {
+                if mask[i] {
+                    let a = i;
+                    while i < end && mask[i] {
+                        i += 1;
+                    }
+                    v.push((a, i));
+                } else {
+                    i += 1;
+                }
+            }
+            v
+        })
+        .collect()
+}
+
 /// Splits `planes` (each `slots` long) into rows of `row_len`: `out[r][p]`.
 pub(crate) fn row_slices<'a, T>(
     planes: &mut [&'a mut [T]],

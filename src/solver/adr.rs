@@ -94,10 +94,7 @@ impl<const D: usize> Adr<D> {
         let slots = model.slots();
         let constrained = loading.constrained_mask(slots);
         let mut lambda: [Vec<f64>; D] = std::array::from_fn(|_| vec![1.0; slots]);
-        let rows: Vec<[f64; D]> = (0..slots)
-            .into_par_iter()
-            .map(|i| model.row_abs_sum(i))
-            .collect();
+        let rows = row_sums(model);
         for (i, r) in rows.iter().enumerate() {
             for d in 0..D {
                 if r[d] > 0.0 {
@@ -164,11 +161,7 @@ impl<const D: usize> Adr<D> {
     /// for broken bonds), and the last forces become the new ones, so the next damping
     /// estimate sees no jump.
     pub fn after_switch(&mut self, model: &Model<D>, s: &State<D>) {
-        let slots = model.slots();
-        let rows: Vec<[f64; D]> = (0..slots)
-            .into_par_iter()
-            .map(|i| model.row_abs_sum(i))
-            .collect();
+        let rows = row_sums(model);
         for (i, r) in rows.iter().enumerate() {
             for d in 0..D {
                 self.lambda[d][i] = self.lambda[d][i].max(0.25 * r[d]);
@@ -429,4 +422,13 @@ impl<const D: usize> Adr<D> {
 fn sparse_nodes<const D: usize>(model: &Model<D>) -> Option<Vec<usize>> {
     let nodes: Vec<usize> = model.nodes().collect();
     (nodes.len() * 3 < model.slots()).then_some(nodes)
+}
+
+/// Per slot: the coupled stiffness's row sums `Σ_j |K_ij|` (N/m), the fictitious
+/// masses' basis.
+fn row_sums<const D: usize>(model: &Model<D>) -> Vec<[f64; D]> {
+    (0..model.slots())
+        .into_par_iter()
+        .map(|i| model.row_abs_sum(i))
+        .collect()
 }
