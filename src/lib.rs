@@ -29,6 +29,7 @@
 
 pub mod bc;
 pub mod coupling;
+pub mod distributed;
 pub mod error;
 pub mod fem;
 pub mod geometry;

@@ -167,7 +167,20 @@ fn checkpointing(s: Option<&str>) -> Result<Option<pdfem::simulation::Checkpoint
 /// unwritable, 4 a relaxation that did not converge, 130 interrupted.
 fn execute(c: &CaseSpec, opts: &RunOptions, case_label: &str) -> ExitCode {
     pdfem::signal::install();
-    match simulation::run(c, opts) {
+    let outcome = simulation::run(c, opts);
+    if pdfem::distributed::world().is_some_and(|(rank, _)| rank > 0) {
+        // Rank 0 reports for the job; the others only share its exit code.
+        return match outcome {
+            Ok(_) => ExitCode::SUCCESS,
+            Err(RunError::Input(_) | RunError::Checkpoint(_)) => ExitCode::from(2),
+            Err(RunError::Interrupted(..) | RunError::Stopped(_)) => {
+                ExitCode::from(pdfem::signal::INTERRUPTED_EXIT_CODE)
+            }
+            Err(RunError::NotConverged(..)) => ExitCode::from(simulation::NOT_CONVERGED_EXIT_CODE),
+            Err(_) => ExitCode::from(3),
+        };
+    }
+    match outcome {
         Ok(_) => {
             println!("outputs written to {}", opts.out.display());
             ExitCode::SUCCESS
@@ -225,6 +238,9 @@ fn examples_dir() -> PathBuf {
 }
 
 fn main() -> ExitCode {
+    // Under mpirun (built with `--features mpi`): MPI stays open until main returns.
+    #[cfg(feature = "mpi")]
+    let _mpi = pdfem::distributed::start();
     pdfem::signal::cli_dispositions();
     let cli = Cli::parse();
     match cli.command {

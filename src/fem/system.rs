@@ -37,6 +37,9 @@ pub struct FemSystem<const D: usize> {
     /// The assembled stencils of the element layouts that partial nodes have, one per
     /// layout that occurs (at most 2^(2^D) − 1).
     pub partial_stencils: Vec<Vec<(isize, [[f64; D]; D])>>,
+    /// In a distributed run, the rows `start..end` whose forces this process computes;
+    /// `None`: every row.
+    pub row_window: Option<(usize, usize)>,
 }
 
 impl<const D: usize> FemSystem<D> {
@@ -156,6 +159,7 @@ impl<const D: usize> FemSystem<D> {
             full_runs,
             partial,
             partial_stencils,
+            row_window: None,
         }
     }
 
@@ -166,10 +170,11 @@ impl<const D: usize> FemSystem<D> {
         }
         let mut fp: Vec<&mut [f64]> = f.iter_mut().map(|v| v.as_mut_slice()).collect();
         let f_rows = row_slices(&mut fp, self.row_len);
+        let (first, end) = self.row_window.unwrap_or((0, self.runs.len()));
         f_rows
             .into_par_iter()
             .enumerate()
-            .filter(|(r, _)| !self.runs[*r].is_empty())
+            .filter(|(r, _)| (first..end).contains(r) && !self.runs[*r].is_empty())
             .for_each(|(r, mut fr)| {
                 let base_row = r * self.row_len;
                 // Nodes with every element: the assembled stencil, one vectorised pass

@@ -88,15 +88,53 @@ fn element_energy<const D: usize>(
 /// first step of a smooth ramp). Costs O(constrained + loaded nodes), not O(N).
 pub fn external_power<const D: usize>(solver: &Explicit<D>, model: &Model<D>, s: &State<D>) -> f64 {
     let _ = model;
-    let mut p = 0.0;
+    external_power_of(solver, s, &boundary_values(solver, s, |_| true))
+}
+
+/// The per-node values [`external_power`] reads, in the order it reads them: `f_int`
+/// of each moving prescribed component, then `v` of each free loaded one; 0 where
+/// `keep(slot)` is false. A distributed run sums these over the ranks (each value
+/// comes from the rank that owns its node, so the sum is exact).
+pub fn boundary_values<const D: usize>(
+    solver: &Explicit<D>,
+    s: &State<D>,
+    keep: impl Fn(usize) -> bool,
+) -> Vec<f64> {
+    let mut out = Vec::new();
     for c in &solver.loading.constraints {
         let (_, vel, _) = c.at(s.time);
         if vel == 0.0 {
             continue;
         }
-        let d = c.axis;
-        for &i in &c.slots {
-            p -= s.f_int[d][i] * vel;
+        out.extend(
+            c.slots
+                .iter()
+                .map(|&i| if keep(i) { s.f_int[c.axis][i] } else { 0.0 }),
+        );
+    }
+    for l in &solver.loading.loads {
+        for &(i, _) in &l.forces {
+            for d in 0..D {
+                if !solver.is_constrained(d, i) {
+                    out.push(if keep(i) { s.v[d][i] } else { 0.0 });
+                }
+            }
+        }
+    }
+    out
+}
+
+/// [`external_power`] from the [`boundary_values`] `vals`.
+pub fn external_power_of<const D: usize>(solver: &Explicit<D>, s: &State<D>, vals: &[f64]) -> f64 {
+    let mut p = 0.0;
+    let mut next = vals.iter();
+    for c in &solver.loading.constraints {
+        let (_, vel, _) = c.at(s.time);
+        if vel == 0.0 {
+            continue;
+        }
+        for _ in &c.slots {
+            p -= next.next().expect("one value per prescribed node") * vel;
         }
     }
     for l in &solver.loading.loads {
@@ -104,7 +142,7 @@ pub fn external_power<const D: usize>(solver: &Explicit<D>, model: &Model<D>, s:
         for &(i, f) in &l.forces {
             for d in 0..D {
                 if !solver.is_constrained(d, i) {
-                    p += r * f[d] * s.v[d][i];
+                    p += r * f[d] * next.next().expect("one value per loaded node");
                 }
             }
         }
@@ -259,11 +297,33 @@ pub fn owned_energy<const D: usize>(model: &Model<D>, u: &[Vec<f64>; D]) -> f64 
 
 /// Power (W) the internal forces take out of the motion, `−Σ f_int·v` over every node:
 /// its integral is the energy stored in and dissipated by the body (strain energy plus
-/// fracture), for any coupling, conservative or not.
-pub fn internal_power<const D: usize>(s: &State<D>) -> f64 {
-    -(0..D)
-        .map(|d| crate::solver::linalg::dot(&s.f_int[d], &s.v[d]))
-        .sum::<f64>()
+/// fracture), for any coupling, conservative or not. Summed per sweep slab, then in
+/// slab order ([`crate::distributed::slab_sum`]): the same bits on any rank count.
+pub fn internal_power<const D: usize>(model: &Model<D>, s: &State<D>) -> f64 {
+    let slabs = 0..model.slots().div_ceil(model.bonds.plan.slab_len());
+    -internal_power_partials(model, s, slabs).iter().sum::<f64>()
+}
+
+/// Per slab in `slabs`: `Σ f_int·v` over its slots (the sum [`internal_power`] negates).
+pub fn internal_power_partials<const D: usize>(
+    model: &Model<D>,
+    s: &State<D>,
+    slabs: std::ops::Range<usize>,
+) -> Vec<f64> {
+    crate::distributed::slab_partials(model.bonds.plan.slab_len(), model.slots(), slabs, |i| {
+        (0..D).map(|d| s.f_int[d][i] * s.v[d][i]).sum()
+    })
+}
+
+/// Per slab in `slabs`: `Σ |v|²` over its slots (the sum [`damping_power`] scales).
+pub fn speed_partials<const D: usize>(
+    model: &Model<D>,
+    s: &State<D>,
+    slabs: std::ops::Range<usize>,
+) -> Vec<f64> {
+    crate::distributed::slab_partials(model.bonds.plan.slab_len(), model.slots(), slabs, |i| {
+        (0..D).map(|d| s.v[d][i] * s.v[d][i]).sum()
+    })
 }
 
 /// Power (W) dissipated by mass-proportional damping, `α m Σ |v|²` over the free
@@ -272,15 +332,31 @@ pub fn damping_power<const D: usize>(solver: &Explicit<D>, model: &Model<D>, s: 
     if solver.damping == 0.0 {
         return 0.0;
     }
-    let all: f64 = (0..D)
-        .map(|d| crate::solver::linalg::dot(&s.v[d], &s.v[d]))
-        .sum();
+    let slabs = 0..model.slots().div_ceil(model.bonds.plan.slab_len());
+    damping_power_of(
+        solver,
+        model,
+        s,
+        speed_partials(model, s, slabs).iter().sum(),
+    )
+}
+
+/// [`damping_power`] from `Σ |v|²` over every node (`all`, m²/s²): the prescribed
+/// components' part comes off here. Their velocities are set on every rank alike, so
+/// this needs no communication.
+pub fn damping_power_of<const D: usize>(
+    solver: &Explicit<D>,
+    model: &Model<D>,
+    s: &State<D>,
+    all: f64,
+) -> f64 {
+    if solver.damping == 0.0 {
+        return 0.0;
+    }
     let mut fixed = 0.0;
     for d in 0..D {
-        for (i, &c) in solver.constrained()[d].iter().enumerate() {
-            if c {
-                fixed += s.v[d][i] * s.v[d][i];
-            }
+        for &i in &solver.constrained_slots()[d] {
+            fixed += s.v[d][i] * s.v[d][i];
         }
     }
     solver.damping * model.node_mass() * (all - fixed)

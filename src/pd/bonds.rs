@@ -125,6 +125,8 @@ pub struct BondSystem<const D: usize> {
     /// Sum each node's bonds in opposite pairs (see [`BondSystem::set_forces`]): a
     /// point-symmetric problem then stays point-symmetric to the last bit.
     pub symmetric_sums: bool,
+    /// In a distributed run, the slabs this process sweeps; `None`: all of them.
+    pub window: Option<super::force::SweepWindow>,
 }
 
 impl<const D: usize> BondSystem<D> {
@@ -174,6 +176,7 @@ impl<const D: usize> BondSystem<D> {
             bond_scale: None,
             pair_factor: None,
             symmetric_sums: false,
+            window: None,
         };
         sys.cut(grid, spec.cracks);
         sys

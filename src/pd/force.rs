@@ -150,6 +150,43 @@ impl SweepPlan {
     }
 }
 
+/// The part of the lattice one process sweeps in a distributed run (crate::distributed):
+/// its own slabs `first_slab..end_slab`, and from the slab before them only the groups
+/// from slot `from_slot` on, whose bonds reach into the first own slab. Sweeping those
+/// again here, rather than receiving their forces, keeps every node's sum in the order
+/// of the one-process sweep, so the forces are the same bits on any rank count.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SweepWindow {
+    /// The first slab this process owns.
+    pub first_slab: usize,
+    /// One past the last slab it owns.
+    pub end_slab: usize,
+    /// The first slot of the previous slab to sweep again (a group boundary).
+    pub from_slot: usize,
+}
+
+impl SweepPlan {
+    /// Slots per slab: the unit a distributed run splits the lattice in.
+    pub fn slab_len(&self) -> usize {
+        self.slab
+    }
+
+    /// Slots per group of rows: the unit the sweep walks in.
+    pub fn group_len(&self, row_len: usize) -> usize {
+        self.group * row_len
+    }
+
+    /// The longest forward reach of a bond (slots).
+    pub fn reach<const D: usize>(&self, stencil: &Stencil<D>) -> usize {
+        self.ahead
+            .iter()
+            .chain(&self.along)
+            .map(|&k| stencil.offsets[k].delta as usize)
+            .max()
+            .unwrap_or(0)
+    }
+}
+
 /// Per lattice row of `row_len` slots: the half-open slot ranges where `mask` holds
 /// (the runs of PD points or of FEM nodes that the sweeps visit).
 pub(crate) fn runs_of(mask: &[bool], row_len: usize) -> Vec<Vec<(usize, usize)>> {
@@ -249,6 +286,7 @@ impl<const D: usize> BondSystem<D> {
             slots,
         };
         let runs = &self.runs;
+        let window = self.window;
         let mut broken = 0;
         let mut ahead_breaks = Vec::new();
         // Phase 0 sweeps the even slabs, phase 1 the odd ones; a task owns its slab and
@@ -269,6 +307,16 @@ impl<const D: usize> BondSystem<D> {
                 .zip(w_pairs.into_par_iter())
                 .enumerate()
                 .map(|(c, (mut fr, mut wr))| {
+                    let index = 2 * c + phase;
+                    let mut from = 0;
+                    if let Some(w) = window {
+                        if index + 1 < w.first_slab || index >= w.end_slab {
+                            return (0, Vec::new());
+                        }
+                        if index + 1 == w.first_slab {
+                            from = w.from_slot;
+                        }
+                    }
                     if phase == 0 {
                         for plane in fr.iter_mut() {
                             plane.fill(0.0);
@@ -277,7 +325,7 @@ impl<const D: usize> BondSystem<D> {
                     let base = off + c * 2 * slab;
                     let end = (base + slab).min(slots);
                     let (mut n, mut rec) = (0, Vec::new());
-                    for g in (base / group_len)..end.div_ceil(group_len) {
+                    for g in (base.max(from) / group_len)..end.div_ceil(group_len) {
                         let rows = g * group..((g + 1) * group).min(runs.len());
                         let (Some(a), Some(b)) = (
                             runs[rows.clone()].iter().flatten().map(|r| r.0).min(),
@@ -366,10 +414,15 @@ impl<const D: usize> BondSystem<D> {
         );
         let scale = self.bond_scale.as_deref();
         let pair = self.pair_factor.as_deref();
+        // A distributed run gathers its own rows only (every node sums its own bonds).
+        let own = self.window.map_or(0..slots, |w| {
+            (w.first_slab * plan.slab).min(slots)..(w.end_slab * plan.slab).min(slots)
+        });
         f_rows
             .into_par_iter()
             .zip(w_rows.into_par_iter())
             .enumerate()
+            .filter(|(r, _)| own.contains(&(r * row_len)))
             .map(|(r, (mut fr, mut wr))| {
                 for plane in fr.iter_mut() {
                     plane.fill(0.0);

@@ -6,6 +6,7 @@ use super::outputs::{
     history_columns, observer_values, pictures, reaction_peaks, write_summary, write_tables,
     Snapshots,
 };
+use super::ranks;
 use super::summary::{EnergyBalance, SolverDetails, Summary};
 use super::RunResult;
 use super::{setup_checked, Checked};
@@ -15,8 +16,7 @@ use crate::case::CaseSpec;
 use crate::coupling::Model;
 use crate::io::Table;
 use crate::observe::{
-    damping_power, external_power, internal_power, kinetic_energy, owned_energy,
-    prescribed_kinetic_energy, EnergyLedger, WorkMeter,
+    kinetic_energy, owned_energy, prescribed_kinetic_energy, EnergyLedger, WorkMeter,
 };
 use crate::solver::StepError;
 use crate::solver::{Explicit, State};
@@ -143,6 +143,18 @@ pub(super) fn decode_checkpoint<const D: usize>(
     Ok(())
 }
 
+/// What a rank other than 0 reports when the run stops for a reason rank 0 found and
+/// printed.
+fn follower_stop<const D: usize>(model: &Model<D>, s: &crate::solver::State<D>) -> StepError {
+    let _ = model;
+    StepError {
+        step: s.step,
+        slot: 0,
+        position: Vec::new(),
+        message: "stopped with rank 0, which names the cause".into(),
+    }
+}
+
 pub(super) fn run_explicit<const D: usize>(
     case: &CaseSpec,
     opts: &RunOptions,
@@ -163,9 +175,14 @@ pub(super) fn run_explicit<const D: usize>(
         ..
     } = setup_checked::<D>(case)?;
     std::fs::create_dir_all(&opts.out).map_err(|e| RunError::Io(opts.out.clone(), e))?;
+    // On several ranks: each sweeps and moves its own slabs; rank 0 observes and writes.
+    let part = ranks::part_for(case, &mut model)?;
+    let part = part.as_ref();
+    let root = part.is_none_or(|p| p.is_root());
+    let quiet = opts.quiet || !root;
     let limit = model.stable_time_step().limit();
     let say = |msg: String| {
-        if !opts.quiet {
+        if !quiet {
             eprintln!("{msg}");
         }
     };
@@ -187,6 +204,16 @@ pub(super) fn run_explicit<const D: usize>(
     }
     let mut solver = Explicit::new(&model, dt, loading);
     solver.damping = case.solver.damping.unwrap_or(0.0);
+    solver.part = part.cloned();
+    if let Some(p) = part {
+        say(format!(
+            "pdfem: {} ranks, slabs of {} slots; rank 0 owns {} slots and receives {} halo bytes a step",
+            p.dec.ranks,
+            p.dec.slab,
+            p.dec.owned(0).len(),
+            p.dec.halo_bytes(0, D)
+        ));
+    }
     // Bonds present after the pre-cracks are the reference for "broken during the run".
     let initial_bonds = model.bonds.state.count_intact();
     let mut initial_state = model.bonds.state.clone();
@@ -207,11 +234,12 @@ pub(super) fn run_explicit<const D: usize>(
     if adaptive.is_some() {
         columns.push("pd_share".into());
     }
+    let ([p_ext, p_int, p_damp], _) = ranks::powers(&solver, &model, &s, part, [false; 2]);
     let mut r = ExplicitRun {
         energy: EnergyLedger {
-            external: WorkMeter::start(external_power(&solver, &model, &s)),
-            internal: WorkMeter::start(internal_power(&s)),
-            damping: WorkMeter::start(damping_power(&solver, &model, &s)),
+            external: WorkMeter::start(p_ext),
+            internal: WorkMeter::start(p_int),
+            damping: WorkMeter::start(p_damp),
             initial_kinetic: kinetic_energy(&model, &s),
             initial_prescribed_kinetic: prescribed_kinetic_energy(&solver, &model, &s),
             scale: 0.0,
@@ -267,6 +295,21 @@ pub(super) fn run_explicit<const D: usize>(
             )
         })
     };
+    // On several ranks the row is rank 0's, from the gathered state; all ranks stop
+    // together when its energy balance breaks.
+    let observe_row = |model: &mut Model<D>,
+                       r: &mut ExplicitRun<D>,
+                       reference: &crate::pd::BondState|
+     -> Option<StepError> {
+        ranks::gather(part, model, &mut r.s);
+        let failed = if root {
+            record(model, r, reference)
+        } else {
+            None
+        };
+        let stop = ranks::from_root(part, failed.is_some());
+        stop.then(|| failed.unwrap_or_else(|| follower_stop(model, &r.s)))
+    };
     let hash = crate::io::checkpoint::hash(opts.case_text.as_bytes());
     let ck_path = opts.out.join("checkpoint.bin");
     let vtu_every = case.output.vtu_every;
@@ -278,31 +321,38 @@ pub(super) fn run_explicit<const D: usize>(
         model.reference_bonds(&mut initial_state);
         say(format!("resuming at step {} of {steps}", r.s.step));
     } else {
-        if !opts.case_text.is_empty() {
+        if !opts.case_text.is_empty() && root {
             write(&opts.out.join("case.toml"), opts.case_text.as_bytes())?;
         }
-        let _ = record(&model, &mut r, &initial_state);
-        if vtu_every > 0 {
+        let _ = observe_row(&mut model, &mut r, &initial_state);
+        if vtu_every > 0 && root {
             r.snaps.write(&model, &r.s)?;
         }
     }
-    let mut progress = crate::progress::Progress::new(steps, opts.quiet);
+    let mut progress = crate::progress::Progress::new(steps, quiet);
     let mut failure = None;
     let mut interrupted = false;
     let mut last_ck = Instant::now();
     let start_step = r.s.step;
     while r.s.step < steps {
-        if let Err(e) = solver.step(&mut model, &mut r.s) {
-            failure = Some(e);
+        let (_, finite) = solver.step_flagged(&mut model, &mut r.s);
+        let asked = crate::signal::requested();
+        let ([p_ext, p_int, p_damp], any) =
+            ranks::powers(&solver, &model, &r.s, part, [asked, !finite]);
+        if any[1] {
+            // A non-finite velocity on some rank: rank 0 finds the node in the whole state.
+            ranks::gather(part, &mut model, &mut r.s);
+            let found = if root {
+                solver.check(&model, &r.s).err()
+            } else {
+                None
+            };
+            failure = Some(found.unwrap_or_else(|| follower_stop(&model, &r.s)));
             break;
         }
-        r.energy
-            .external
-            .advance(external_power(&solver, &model, &r.s), dt);
-        r.energy.internal.advance(internal_power(&r.s), dt);
-        r.energy
-            .damping
-            .advance(damping_power(&solver, &model, &r.s), dt);
+        r.energy.external.advance(p_ext, dt);
+        r.energy.internal.advance(p_int, dt);
+        r.energy.damping.advance(p_damp, dt);
         if let Some(every) = adaptive {
             // After this step's work: the new layout's forces at the same
             // displacements start the next step's trapezoid (the switch does no work).
@@ -317,28 +367,37 @@ pub(super) fn run_explicit<const D: usize>(
                 .is_some()
             {
                 model.reference_bonds(&mut initial_state);
-                r.energy.internal.last_power = internal_power(s);
-                r.energy.external.last_power = external_power(&solver, &model, s);
+                let ([p_ext, p_int, _], _) = ranks::powers(&solver, &model, s, part, [false; 2]);
+                r.energy.internal.last_power = p_int;
+                r.energy.external.last_power = p_ext;
             }
         }
         if r.s.step.is_multiple_of(every) || r.s.step == steps {
-            if let Some(e) = record(&model, &mut r, &initial_state) {
+            if let Some(e) = observe_row(&mut model, &mut r, &initial_state) {
                 failure = Some(e);
                 break;
             }
         }
         if vtu_every > 0 && r.s.step.is_multiple_of(vtu_every) {
-            r.snaps.write(&model, &r.s)?;
+            ranks::gather(part, &mut model, &mut r.s);
+            if root {
+                r.snaps.write(&model, &r.s)?;
+            }
         }
         let due = match opts.checkpoint {
             Some(Checkpointing::Steps(n)) => n > 0 && r.s.step.is_multiple_of(n),
             Some(Checkpointing::Seconds(t)) => last_ck.elapsed().as_secs_f64() >= t,
             None => false,
         };
-        let stop = crate::signal::requested()
-            || opts.stop_after.is_some_and(|n| r.s.step - start_step >= n);
+        // A signal on any rank stops every rank at this step; the time-based schedule
+        // is rank 0's, so that all ranks take part in the same gathers.
+        let stop = any[0] || opts.stop_after.is_some_and(|n| r.s.step - start_step >= n);
+        let due = ranks::from_root(part, due);
         if due || (stop && r.s.step < steps) {
-            write(&ck_path, &encode_checkpoint(hash, &model, &r))?;
+            ranks::gather(part, &mut model, &mut r.s);
+            if root {
+                write(&ck_path, &encode_checkpoint(hash, &model, &r))?;
+            }
             last_ck = Instant::now();
         }
         if stop && r.s.step < steps {
@@ -354,6 +413,7 @@ pub(super) fn run_explicit<const D: usize>(
         });
     }
     progress.finish();
+    ranks::gather(part, &mut model, &mut r.s);
     let wall = t0.elapsed().as_secs_f64();
     let ExplicitRun {
         s,
@@ -362,6 +422,20 @@ pub(super) fn run_explicit<const D: usize>(
         mut snaps,
         ..
     } = r;
+    if !root {
+        // Rank 0 writes everything; the others end with the same outcome.
+        if interrupted {
+            return Err(RunError::Interrupted(opts.out.clone(), s.step));
+        }
+        return match failure {
+            Some(e) => Err(RunError::Unstable(e)),
+            None => Ok(RunResult {
+                summary: Summary::new(case, &model, initial_bonds),
+                history,
+                nodes: Default::default(),
+            }),
+        };
+    }
     let nodes = write_tables(&opts.out, &model, &s, &history)?;
     if !interrupted {
         snaps.write(&model, &s)?;

@@ -10,6 +10,7 @@ mod explicit;
 mod outputs;
 pub mod plan;
 mod quasi_static;
+mod ranks;
 mod statics;
 pub mod summary;
 
@@ -217,8 +218,22 @@ pub fn run(case: &CaseSpec, opts: &RunOptions) -> Result<RunResult, RunError> {
 }
 
 fn run_here(case: &CaseSpec, opts: &RunOptions) -> Result<RunResult, RunError> {
-    if !opts.resume {
-        prepare_output(&opts.out, opts.overwrite)?;
+    ranks::check_solver(case)?;
+    // On several ranks only rank 0 touches the output folder; all agree before going on.
+    let root = crate::distributed::world().is_none_or(|(r, _)| r == 0);
+    let prepared = if !opts.resume && root {
+        prepare_output(&opts.out, opts.overwrite)
+    } else {
+        Ok(())
+    };
+    if !crate::distributed::ops::agree(prepared.is_ok()) {
+        prepared?;
+        return Err(crate::InputError::new(
+            "--out",
+            "rank 0 refused the output folder",
+            "see rank 0's message",
+        )
+        .into());
     }
     match case.dim() {
         1 => run_dim::<1>(case, opts),

@@ -19,7 +19,11 @@ pub struct Explicit<const D: usize> {
     /// Mass-proportional damping coefficient (1/s): adds `−α m v` to every node. 0 for
     /// undamped runs; a light value tames the coupling's slowly growing modes.
     pub damping: f64,
+    /// In a distributed run, this process's part: it moves only its own nodes and
+    /// receives its neighbours' displacements before each force evaluation.
+    pub part: Option<crate::distributed::Part>,
     constrained: [Vec<bool>; D],
+    constrained_slots: [Vec<usize>; D],
 }
 
 /// A run that went wrong.
@@ -51,17 +55,22 @@ impl<const D: usize> Explicit<D> {
     /// A solver with time step `dt` (s) for `model` under `loading`.
     pub fn new(model: &Model<D>, dt: f64, loading: Loading<D>) -> Self {
         let constrained = loading.constrained_mask(model.slots());
+        let constrained_slots =
+            std::array::from_fn(|d| (0..model.slots()).filter(|&i| constrained[d][i]).collect());
         Self {
             dt,
             loading,
             damping: 0.0,
+            part: None,
             constrained,
+            constrained_slots,
         }
     }
 
     /// Forces of the initial state (call once before stepping).
     pub fn initialise(&self, model: &mut Model<D>, s: &mut State<D>) -> u64 {
         self.apply_constraints(s, s.time);
+        self.exchange(s);
         let broken = model.internal_force(&s.u, &mut s.f_int);
         if self.loading.has_loads() {
             for f in s.f_ext.iter_mut() {
@@ -80,6 +89,19 @@ impl<const D: usize> Explicit<D> {
     /// Per axis and slot: whether the component is prescribed.
     pub fn constrained(&self) -> &[Vec<bool>; D] {
         &self.constrained
+    }
+
+    /// Receives the neighbour ranks' displacements (distributed runs only).
+    fn exchange(&self, s: &mut State<D>) {
+        if let Some(p) = &self.part {
+            let mut planes: Vec<&mut [f64]> = s.u.iter_mut().map(|v| v.as_mut_slice()).collect();
+            crate::distributed::ops::exchange(p, &mut planes);
+        }
+    }
+
+    /// Per axis: the prescribed slots, ascending.
+    pub fn constrained_slots(&self) -> &[Vec<usize>; D] {
+        &self.constrained_slots
     }
 
     fn apply_constraints(&self, s: &mut State<D>, t: f64) {
@@ -102,13 +124,20 @@ impl<const D: usize> Explicit<D> {
         let inv_m = 1.0 / model.node_mass();
         let alpha = self.damping;
         let mut finite = true;
+        // A distributed run moves only its own nodes; element-wise, so the same bits.
+        let own = self.part.as_ref().map_or(0..model.slots(), |p| p.owned());
         for d in 0..D {
+            let fe = &s.f_ext[d];
             let (u, v, fi, fe, cm) = (
-                &mut s.u[d],
-                &mut s.v[d],
-                &s.f_int[d],
-                &s.f_ext[d],
-                &self.constrained[d],
+                &mut s.u[d][own.clone()],
+                &mut s.v[d][own.clone()],
+                &s.f_int[d][own.clone()],
+                if fe.is_empty() {
+                    &fe[..]
+                } else {
+                    &fe[own.clone()]
+                },
+                &self.constrained[d][own.clone()],
             );
             finite &= u
                 .par_chunks_mut(CHUNK)
@@ -134,19 +163,28 @@ impl<const D: usize> Explicit<D> {
 
     /// One velocity-Verlet step. Returns the bonds broken in it.
     pub fn step(&self, model: &mut Model<D>, s: &mut State<D>) -> Result<u64, StepError> {
+        let (broken, finite) = self.step_flagged(model, s);
+        if !finite {
+            self.check(model, s)?;
+        }
+        Ok(broken)
+    }
+
+    /// [`Self::step`] without the search for the bad node: returns the bonds broken and
+    /// whether every new velocity (of this process's nodes) is finite. A distributed run
+    /// agrees on the flag across ranks before any of them stops.
+    pub fn step_flagged(&self, model: &mut Model<D>, s: &mut State<D>) -> (u64, bool) {
         let dt = self.dt;
         self.kick(model, s, true);
         s.time += dt;
         s.step += 1;
         self.apply_constraints(s, s.time);
+        self.exchange(s);
         let broken = model.internal_force(&s.u, &mut s.f_int);
         if self.loading.has_loads() {
             self.loading.external_force(s.time, &mut s.f_ext);
         }
-        if !self.kick(model, s, false) {
-            self.check(model, s)?;
-        }
-        Ok(broken)
+        (broken, self.kick(model, s, false))
     }
 
     /// Acceleration of component `d` of slot `i` (m/s²).
@@ -164,7 +202,7 @@ impl<const D: usize> Explicit<D> {
     }
 
     /// Stops the run on a non-finite displacement, naming the node and a likely cause.
-    fn check(&self, model: &Model<D>, s: &State<D>) -> Result<(), StepError> {
+    pub fn check(&self, model: &Model<D>, s: &State<D>) -> Result<(), StepError> {
         for d in 0..D {
             // Called only once a kick has seen a non-finite velocity: find the node.
             let bad = s.u[d]

@@ -1,0 +1,255 @@
+//! The MPI side of a distributed run (cargo feature `mpi`): start-up, the halo
+//! exchange, reductions and gathers, every wait with a deadline.
+//!
+//! The drivers call these from one thread at a time and never from inside a parallel
+//! loop, so MPI is started with `MPI_THREAD_SERIALIZED`.
+
+use super::Part;
+use mpi::datatype::PartitionMut;
+use mpi::request::{Request, Scope};
+use mpi::topology::SimpleCommunicator;
+use mpi::traits::*;
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+static WORLD: OnceLock<(usize, usize)> = OnceLock::new();
+
+/// Tags of the messages: displacements going to the next rank, to the previous one,
+/// and the owned parts going to rank 0.
+const UP: i32 = 11;
+const DOWN: i32 = 12;
+const GATHER: i32 = 13;
+
+/// Holds MPI open: finalised when dropped, at the end of `main`.
+pub struct Universe(#[allow(dead_code)] mpi::environment::Universe);
+
+/// Starts MPI when this process was launched by `mpirun`/`mpiexec` (their environment
+/// says so); `None` otherwise, and the run is one process as without the feature.
+pub fn start() -> Option<Universe> {
+    let launched = ["OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "PMIX_RANK"]
+        .iter()
+        .any(|v| std::env::var_os(v).is_some());
+    if !launched {
+        return None;
+    }
+    let (u, provided) = mpi::initialize_with_threading(mpi::Threading::Serialized)?;
+    if matches!(provided, mpi::Threading::Single | mpi::Threading::Funneled) {
+        eprintln!(
+            "pdfem: this MPI library offers only {provided:?} threading; runs call MPI from a worker thread and may misbehave (use Open MPI or MPICH built with thread support)"
+        );
+    }
+    let w = u.world();
+    let _ = WORLD.set((w.rank() as usize, w.size() as usize));
+    Some(Universe(u))
+}
+
+/// `(rank, ranks)` once [`start`] ran under `mpirun`.
+pub fn world() -> Option<(usize, usize)> {
+    WORLD.get().copied()
+}
+
+fn comm() -> SimpleCommunicator {
+    SimpleCommunicator::world()
+}
+
+fn timeout() -> Duration {
+    let s = std::env::var("PDFEM_MPI_TIMEOUT")
+        .ok()
+        .and_then(|v| v.parse::<f64>().ok())
+        .filter(|v| *v > 0.0)
+        .unwrap_or(600.0);
+    Duration::from_secs_f64(s)
+}
+
+/// Waits for `req`, stopping the whole job with a message after the deadline: a rank
+/// that was killed or hangs must not leave the others waiting forever. Spins briefly,
+/// then yields and sleeps, so that waiting ranks leave the cores to working ones
+/// (oversubscribed runs).
+fn settle<'a, D: ?Sized, S: Scope<'a>>(mut req: Request<'a, D, S>, what: &str) {
+    let start = Instant::now();
+    let limit = timeout();
+    let mut spins = 0u32;
+    loop {
+        match req.test() {
+            Ok(_) => return,
+            Err(r) => {
+                req = r;
+                spins = spins.saturating_add(1);
+                if spins < 2000 {
+                    std::hint::spin_loop();
+                } else if spins < 4000 {
+                    std::thread::yield_now();
+                } else {
+                    std::thread::sleep(Duration::from_micros(50));
+                }
+                if spins.is_multiple_of(1024) && start.elapsed() > limit {
+                    let rank = world().map_or(0, |w| w.0);
+                    eprintln!(
+                        "pdfem: rank {rank}: {what} had no answer within {:.0} s (PDFEM_MPI_TIMEOUT): another rank stopped or hangs; stopping the job",
+                        limit.as_secs_f64()
+                    );
+                    comm().abort(75);
+                }
+            }
+        }
+    }
+}
+
+/// Whether every rank reports `ok`.
+pub fn agree(ok: bool) -> bool {
+    let mut v = [if ok { 0.0 } else { 1.0 }];
+    all_max(&mut v);
+    v[0] == 0.0
+}
+
+/// Element-wise sum over the ranks, in place. Exact where each entry is nonzero on at
+/// most one rank (the assembly of per-node values).
+pub fn all_sum(buf: &mut [f64]) {
+    reduce(
+        buf,
+        mpi::collective::SystemOperation::sum(),
+        "a sum over the ranks",
+    );
+}
+
+/// Element-wise maximum over the ranks, in place.
+pub fn all_max(buf: &mut [f64]) {
+    reduce(
+        buf,
+        mpi::collective::SystemOperation::max(),
+        "a maximum over the ranks",
+    );
+}
+
+fn reduce(buf: &mut [f64], op: mpi::collective::SystemOperation, what: &str) {
+    let send = buf.to_vec();
+    mpi::request::scope(|sc| {
+        let req = comm().immediate_all_reduce_into(sc, &send[..], buf, op);
+        settle(req, what);
+    });
+}
+
+/// Every rank's `local`, concatenated in rank order, on every rank.
+pub fn gather_vec(local: &[f64]) -> Vec<f64> {
+    let (_, ranks) = world().unwrap_or((0, 1));
+    let n = [local.len() as i32];
+    let mut counts = vec![0i32; ranks];
+    mpi::request::scope(|sc| {
+        let req = comm().immediate_all_gather_into(sc, &n[..], &mut counts[..]);
+        settle(req, "the gather of the partial sums");
+    });
+    let displs: Vec<i32> = counts
+        .iter()
+        .scan(0, |acc, &c| {
+            let d = *acc;
+            *acc += c;
+            Some(d)
+        })
+        .collect();
+    let mut out = vec![0.0; counts.iter().sum::<i32>() as usize];
+    {
+        let mut p = PartitionMut::new(&mut out[..], &counts[..], &displs[..]);
+        mpi::request::scope(|sc| {
+            let req = comm().immediate_all_gather_varcount_into(sc, local, &mut p);
+            settle(req, "the gather of the partial sums");
+        });
+    }
+    out
+}
+
+/// The halo exchange: sends this rank's owned slots that its neighbours need and
+/// receives theirs into `planes` (each a per-slot array).
+pub fn exchange(part: &Part, planes: &mut [&mut [f64]]) {
+    let (r, d) = (part.rank, &part.dec);
+    let n = planes.len();
+    let pack = |range: std::ops::Range<usize>, planes: &[&mut [f64]]| -> Vec<f64> {
+        let mut v = Vec::with_capacity(range.len() * n);
+        for p in planes {
+            v.extend_from_slice(&p[range.clone()]);
+        }
+        v
+    };
+    let to_prev = (r > 0).then(|| pack(d.halo_after(r - 1), planes));
+    let to_next = (r + 1 < d.ranks).then(|| pack(d.halo_before(r + 1), planes));
+    let before = d.halo_before(r);
+    let after = d.halo_after(r);
+    let mut from_prev = vec![0.0; before.len() * n];
+    let mut from_next = vec![0.0; after.len() * n];
+    let w = comm();
+    mpi::request::scope(|sc| {
+        let mut recvs = Vec::new();
+        if r > 0 {
+            recvs.push(
+                w.process_at_rank(r as i32 - 1)
+                    .immediate_receive_into_with_tag(sc, &mut from_prev[..], UP),
+            );
+        }
+        if r + 1 < d.ranks {
+            recvs.push(
+                w.process_at_rank(r as i32 + 1)
+                    .immediate_receive_into_with_tag(sc, &mut from_next[..], DOWN),
+            );
+        }
+        let mut sends = Vec::new();
+        if let Some(v) = &to_prev {
+            sends.push(
+                w.process_at_rank(r as i32 - 1)
+                    .immediate_send_with_tag(sc, &v[..], DOWN),
+            );
+        }
+        if let Some(v) = &to_next {
+            sends.push(
+                w.process_at_rank(r as i32 + 1)
+                    .immediate_send_with_tag(sc, &v[..], UP),
+            );
+        }
+        for q in recvs {
+            settle(q, "the halo exchange");
+        }
+        for q in sends {
+            settle(q, "the halo exchange");
+        }
+    });
+    for (p, plane) in planes.iter_mut().enumerate() {
+        plane[before.clone()].copy_from_slice(&from_prev[p * before.len()..(p + 1) * before.len()]);
+        plane[after.clone()].copy_from_slice(&from_next[p * after.len()..(p + 1) * after.len()]);
+    }
+}
+
+fn gather<T: Equivalence>(part: &Part, planes: &mut [&mut [T]]) {
+    let d = &part.dec;
+    let w = comm();
+    for plane in planes.iter_mut() {
+        if part.is_root() {
+            for r in 1..d.ranks {
+                let o = d.owned(r);
+                mpi::request::scope(|sc| {
+                    let req = w.process_at_rank(r as i32).immediate_receive_into_with_tag(
+                        sc,
+                        &mut plane[o],
+                        GATHER,
+                    );
+                    settle(req, "the gather on rank 0");
+                });
+            }
+        } else {
+            let o = part.owned();
+            mpi::request::scope(|sc| {
+                let req = w
+                    .process_at_rank(0)
+                    .immediate_send_with_tag(sc, &plane[o], GATHER);
+                settle(req, "the gather on rank 0");
+            });
+        }
+    }
+}
+
+/// Gathers every rank's owned part of `planes` on rank 0.
+pub fn gather_f64(part: &Part, planes: &mut [&mut [f64]]) {
+    gather(part, planes)
+}
+
+/// Gathers every rank's owned part of `planes` on rank 0.
+pub fn gather_u64(part: &Part, planes: &mut [&mut [u64]]) {
+    gather(part, planes)
+}

@@ -1,0 +1,345 @@
+//! Distributed runs: one case split across processes (MPI ranks) in slabs of the
+//! lattice, with the same bits as one process.
+//!
+//! The unit of the split is the bond sweep's slab (crate::pd::force): whole groups of
+//! lattice rows along the last axis, at least one bond reach thick. Rank `r` owns a
+//! contiguous run of slabs; every step it
+//!
+//! 1. moves its own nodes (the kicks and the drift of velocity Verlet),
+//! 2. exchanges displacements with its two neighbours: it receives the end of the
+//!    previous rank's last slab (the groups whose bonds reach into its own first slab)
+//!    and one reach of the next rank's first slab,
+//! 3. sweeps its own slabs' bonds and, again, those end groups of the previous slab,
+//!    and its own rows' elements.
+//!
+//! Step 3 is why the result does not depend on the rank count: a node's force is the
+//! sum of its bond forces in the order the one-process sweep adds them, and that order
+//! takes the previous slab's contributions before or after the node's own slab's (the
+//! sweep's even/odd phases). Receiving those contributions as one partial sum would
+//! round differently; sweeping them again costs one reach of bonds per rank and step.
+//! A bond on a rank boundary is evaluated by both ranks from the same displacements,
+//! so both break it in the same step without a message.
+//!
+//! Global quantities are reduced in a fixed order: the work meters' powers are summed
+//! per slab and the slab sums added in slab order, on one process or many; the
+//! prescribed and loaded components' values are assembled by an exact sum (each entry
+//! comes from one rank, the others add zeros). History rows, snapshots, checkpoints
+//! and the final outputs gather the owned parts of the fields on rank 0, which then
+//! runs the one-process code on them (docs/distributed.md gives the costs).
+//!
+//! This module is always built; without the `mpi` cargo feature [`world`] is `None`
+//! and every run is one process.
+
+#[cfg(feature = "mpi")]
+mod comm;
+
+use crate::coupling::Model;
+use crate::error::InputError;
+use crate::pd::force::SweepWindow;
+use std::ops::Range;
+
+#[cfg(feature = "mpi")]
+pub use comm::{start, Universe};
+
+/// How the lattice's slots are split among the ranks.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Decomposition {
+    /// Number of ranks.
+    pub ranks: usize,
+    /// Slots per slab (the sweep's unit).
+    pub slab: usize,
+    /// Slots in the lattice.
+    pub slots: usize,
+    /// Slots per group of rows (the sweep walks whole groups).
+    pub group_len: usize,
+    /// Slots per lattice row.
+    pub row_len: usize,
+    /// Slots a node's forward bonds or elements reach.
+    pub reach: usize,
+    /// Rank `r` owns slabs `bounds[r]..bounds[r + 1]`.
+    pub bounds: Vec<usize>,
+}
+
+impl Decomposition {
+    /// The split of `model` across `ranks`, balancing the present nodes per rank.
+    /// Refused (naming the fix) when a rank would get no slab.
+    pub fn new<const D: usize>(model: &Model<D>, ranks: usize) -> Result<Self, InputError> {
+        let plan = &model.bonds.plan;
+        let row_len = model.grid.row_len();
+        let slab = plan.slab_len();
+        let slots = model.slots();
+        let slabs = slots.div_ceil(slab);
+        // An element's corners reach one cell along every axis.
+        let element_reach: usize = model.grid.strides.iter().sum();
+        let reach = plan.reach(&model.bonds.stencil).max(element_reach);
+        if D == 1 && ranks > 1 {
+            return Err(InputError::new(
+                "mpirun -np",
+                format!("a 1D lattice is one row, which the slab split cannot cut ({ranks} ranks asked)"),
+                "run 1D cases on one process (they take seconds)",
+            ));
+        }
+        if ranks > slabs {
+            let rows = slab / row_len;
+            return Err(InputError::new(
+                "mpirun -np",
+                format!(
+                    "{ranks} ranks for a lattice of {slabs} slabs ({rows} rows of {row_len} slots each, at least one bond reach thick along the last axis)"
+                ),
+                format!("use at most {slabs} ranks, or a finer lattice"),
+            ));
+        }
+        let weight: Vec<usize> = (0..slabs)
+            .map(|s| {
+                let r = s * slab..((s + 1) * slab).min(slots);
+                model.kind[r]
+                    .iter()
+                    .filter(|k| **k != crate::coupling::NodeKind::Absent)
+                    .count()
+                    .max(1)
+            })
+            .collect();
+        let total: usize = weight.iter().sum();
+        // Rank r starts at the first slab where the prefix holds r/P of the nodes,
+        // keeping at least one slab for every rank on either side.
+        let mut bounds = vec![0];
+        let mut prefix = 0;
+        let mut s = 0;
+        for r in 1..ranks {
+            let lo = bounds[r - 1] + 1;
+            let hi = slabs - (ranks - r);
+            while s < lo || (s < hi && prefix * ranks < r * total) {
+                prefix += weight[s];
+                s += 1;
+            }
+            bounds.push(s);
+        }
+        bounds.push(slabs);
+        Ok(Self {
+            ranks,
+            slab,
+            slots,
+            group_len: plan.group_len(row_len),
+            row_len,
+            reach,
+            bounds,
+        })
+    }
+
+    /// The slots rank `r` owns.
+    pub fn owned(&self, r: usize) -> Range<usize> {
+        (self.bounds[r] * self.slab).min(self.slots)
+            ..(self.bounds[r + 1] * self.slab).min(self.slots)
+    }
+
+    /// The slots rank `r` receives from rank `r − 1` every step: the end groups of the
+    /// previous slab, far enough back for its bonds into `r`'s first slab and for the
+    /// elements and backward bonds of `r`'s first rows. Empty for rank 0.
+    pub fn halo_before(&self, r: usize) -> Range<usize> {
+        let start = self.owned(r).start;
+        if r == 0 {
+            return start..start;
+        }
+        let prev = (self.bounds[r] - 1) * self.slab;
+        let back =
+            start.saturating_sub(self.reach + self.group_len) / self.group_len * self.group_len;
+        back.max(prev)..start
+    }
+
+    /// The slots rank `r` receives from rank `r + 1`: one reach of its first slab.
+    /// Empty for the last rank.
+    pub fn halo_after(&self, r: usize) -> Range<usize> {
+        let end = self.owned(r).end;
+        if r + 1 == self.ranks {
+            return end..end;
+        }
+        end..(end + self.reach).min(self.owned(r + 1).end)
+    }
+
+    /// What rank `r` sweeps of the bonds.
+    pub fn window(&self, r: usize) -> SweepWindow {
+        SweepWindow {
+            first_slab: self.bounds[r],
+            end_slab: self.bounds[r + 1],
+            from_slot: self.halo_before(r).start,
+        }
+    }
+
+    /// The lattice rows rank `r` owns.
+    pub fn rows(&self, r: usize) -> (usize, usize) {
+        let o = self.owned(r);
+        (o.start / self.row_len, o.end.div_ceil(self.row_len))
+    }
+
+    /// The slabs rank `r` owns.
+    pub fn slabs(&self, r: usize) -> Range<usize> {
+        self.bounds[r]..self.bounds[r + 1]
+    }
+
+    /// Bytes of displacements rank `r` receives per step (`D` components).
+    pub fn halo_bytes(&self, r: usize, dim: usize) -> usize {
+        (self.halo_before(r).len() + self.halo_after(r).len()) * dim * 8
+    }
+}
+
+/// Sums `f(i)` over each slab's slots, `slabs` the slab indices: one partial per slab,
+/// each summed in slot order. The whole sum is the partials added in slab order, on one
+/// process ([`slab_sum`]) or across ranks.
+pub fn slab_partials(
+    slab: usize,
+    slots: usize,
+    slabs: Range<usize>,
+    f: impl Fn(usize) -> f64 + Sync + Send,
+) -> Vec<f64> {
+    use rayon::prelude::*;
+    slabs
+        .into_par_iter()
+        .map(|s| (s * slab..((s + 1) * slab).min(slots)).map(&f).sum())
+        .collect()
+}
+
+/// `Σ f(i)` over every slot, summed per slab and then in slab order: the same bits for
+/// any thread count and any rank count.
+pub fn slab_sum(slab: usize, slots: usize, f: impl Fn(usize) -> f64 + Sync + Send) -> f64 {
+    slab_partials(slab, slots, 0..slots.div_ceil(slab), f)
+        .iter()
+        .sum()
+}
+
+/// This process's part in a distributed run: the split and its rank.
+#[derive(Clone, Debug)]
+pub struct Part {
+    /// The split.
+    pub dec: Decomposition,
+    /// This process's rank.
+    pub rank: usize,
+}
+
+impl Part {
+    /// Whether this is rank 0, the one that writes the outputs.
+    pub fn is_root(&self) -> bool {
+        self.rank == 0
+    }
+
+    /// The slots this rank owns.
+    pub fn owned(&self) -> Range<usize> {
+        self.dec.owned(self.rank)
+    }
+}
+
+/// The world this process runs in, when it was started under `mpirun` with more than
+/// one rank (and built with the `mpi` feature): `(rank, ranks)`.
+pub fn world() -> Option<(usize, usize)> {
+    #[cfg(feature = "mpi")]
+    {
+        comm::world()
+    }
+    #[cfg(not(feature = "mpi"))]
+    {
+        None
+    }
+}
+
+/// The collective operations a distributed run needs, each a no-op on one process.
+/// On MPI every wait has a deadline (`PDFEM_MPI_TIMEOUT` seconds, default 600): a rank
+/// that died or hangs stops the job with a message instead of leaving it waiting.
+pub mod ops {
+    #[cfg(feature = "mpi")]
+    pub use super::comm::{agree, all_max, all_sum, exchange, gather_f64, gather_u64, gather_vec};
+
+    #[cfg(not(feature = "mpi"))]
+    mod single {
+        use super::super::Part;
+        /// Whether every rank reports `ok`.
+        pub fn agree(ok: bool) -> bool {
+            ok
+        }
+        /// Element-wise sum over the ranks, in place.
+        pub fn all_sum(_: &mut [f64]) {}
+        /// Element-wise maximum over the ranks, in place.
+        pub fn all_max(_: &mut [f64]) {}
+        /// Every rank's `local`, concatenated in rank order.
+        pub fn gather_vec(local: &[f64]) -> Vec<f64> {
+            local.to_vec()
+        }
+        /// The halo exchange of `planes`.
+        pub fn exchange(_: &Part, _: &mut [&mut [f64]]) {}
+        /// Gathers every rank's owned part of `planes` on rank 0.
+        pub fn gather_f64(_: &Part, _: &mut [&mut [f64]]) {}
+        /// Gathers every rank's owned part of `planes` on rank 0.
+        pub fn gather_u64(_: &Part, _: &mut [&mut [u64]]) {}
+    }
+    #[cfg(not(feature = "mpi"))]
+    pub use single::*;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn dec(slabs: usize, ranks: usize) -> Decomposition {
+        let slab = 400;
+        let mut bounds: Vec<usize> = (0..ranks).map(|r| r * slabs / ranks).collect();
+        bounds.push(slabs);
+        Decomposition {
+            ranks,
+            slab,
+            slots: slabs * slab - 37,
+            group_len: 100,
+            row_len: 50,
+            reach: 160,
+            bounds,
+        }
+    }
+
+    #[test]
+    fn owned_ranges_tile_the_lattice_and_halos_come_from_the_neighbours() {
+        for ranks in 1..=5 {
+            let d = dec(7, ranks);
+            let mut next = 0;
+            for r in 0..ranks {
+                let o = d.owned(r);
+                assert_eq!(o.start, next);
+                assert!(!o.is_empty());
+                next = o.end;
+                if r > 0 {
+                    let h = d.halo_before(r);
+                    let p = d.owned(r - 1);
+                    assert!(
+                        h.start >= p.start && h.end == p.end,
+                        "rank {r}: {h:?} in {p:?}"
+                    );
+                    // Far enough back for one reach and the group the reach starts in.
+                    assert!(h.len() >= d.reach.min(p.len()));
+                    assert_eq!(h.start % d.group_len, 0);
+                }
+                if r + 1 < ranks {
+                    let h = d.halo_after(r);
+                    assert!(h.start == o.end && h.end <= d.owned(r + 1).end);
+                }
+            }
+            assert_eq!(next, d.slots);
+        }
+    }
+
+    #[test]
+    fn slab_sums_do_not_depend_on_the_split() {
+        let x: Vec<f64> = (0..10_007)
+            .map(|i| ((i * 7919) % 1000) as f64 * 1e-3 + 1e-9)
+            .collect();
+        let whole = slab_sum(1000, x.len(), |i| x[i] * x[i]);
+        for ranks in 1..=4 {
+            let slabs = x.len().div_ceil(1000);
+            let mut parts = Vec::new();
+            for r in 0..ranks {
+                parts.extend(slab_partials(
+                    1000,
+                    x.len(),
+                    r * slabs / ranks..(r + 1) * slabs / ranks,
+                    |i| x[i] * x[i],
+                ));
+            }
+            assert_eq!(parts.iter().sum::<f64>().to_bits(), whole.to_bits());
+        }
+    }
+}

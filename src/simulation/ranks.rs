@@ -1,0 +1,170 @@
+//! What the run driver does differently on several ranks (crate::distributed): the
+//! checks at start, the per-step reductions, and the gathers on rank 0 before
+//! anything is observed or written. On one process every function here is the plain
+//! computation.
+
+use super::RunError;
+use crate::case::CaseSpec;
+use crate::coupling::Model;
+use crate::distributed::{ops, Decomposition, Part};
+use crate::error::InputError;
+use crate::observe::{
+    boundary_values, damping_power_of, external_power_of, internal_power_partials, speed_partials,
+};
+use crate::solver::{Explicit, State};
+
+/// This process's part when the run spans several ranks, after checking that the
+/// case can run distributed; the model then sweeps only its part. `None` on one
+/// process.
+pub(super) fn part_for<const D: usize>(
+    case: &CaseSpec,
+    model: &mut Model<D>,
+) -> Result<Option<Part>, RunError> {
+    let Some((rank, ranks)) = crate::distributed::world() else {
+        return Ok(None);
+    };
+    if ranks == 1 {
+        return Ok(None);
+    }
+    let refuse = |key: &str, what: &str, fix: &str| -> Result<Option<Part>, RunError> {
+        Err(InputError::new(
+            key,
+            format!("{what} is not available on {ranks} ranks yet"),
+            fix,
+        )
+        .into())
+    };
+    if case.adaptive.is_some() {
+        return refuse(
+            "adaptive",
+            "FEM→PD switching",
+            "run adaptive cases on one process (without mpirun)",
+        );
+    }
+    if model.lps.is_some() {
+        return refuse(
+            "model.formulation",
+            "the LPS (state-based) formulation",
+            "run LPS cases on one process, or use formulation = \"bond\"",
+        );
+    }
+    if model.graded.is_some() {
+        return refuse(
+            "fem.coarsen",
+            "graded FEM",
+            "leave out coarsen, or run on one process",
+        );
+    }
+    let dec = Decomposition::new(model, ranks)?;
+    model.bonds.window = Some(dec.window(rank));
+    model.fem.row_window = Some(dec.rows(rank));
+    Ok(Some(Part { dec, rank }))
+}
+
+/// The solver families that run on several ranks; the others are refused at start
+/// with the way out.
+pub(super) fn check_solver(case: &CaseSpec) -> Result<(), RunError> {
+    let Some((_, ranks)) = crate::distributed::world() else {
+        return Ok(());
+    };
+    if ranks == 1 || case.solver.kind == "explicit" {
+        return Ok(());
+    }
+    let fix = match case.solver.kind.as_str() {
+        "static" => "linear statics run on one process for now (without mpirun); explicit dynamics runs on any rank count",
+        _ => "ADR and quasi-static runs are one process for now (without mpirun); explicit dynamics runs on any rank count",
+    };
+    Err(InputError::new(
+        "solver.type",
+        format!(
+            "solver `{}` is not available on {ranks} ranks yet",
+            case.solver.kind
+        ),
+        fix,
+    )
+    .into())
+}
+
+/// The three powers of the explicit energy ledger (W): external, internal, damping,
+/// and whether any rank raised `flags` (0: a stop was asked for, 1: a non-finite
+/// velocity). One collective for the slab partials and flags, one exact sum for the
+/// boundary values; the sums are the one-process ones to the bit.
+pub(super) fn powers<const D: usize>(
+    solver: &Explicit<D>,
+    model: &Model<D>,
+    s: &State<D>,
+    part: Option<&Part>,
+    flags: [bool; 2],
+) -> ([f64; 3], [bool; 2]) {
+    let Some(p) = part else {
+        let slabs = 0..model.slots().div_ceil(model.bonds.plan.slab_len());
+        let int = -internal_power_partials(model, s, slabs.clone())
+            .iter()
+            .sum::<f64>();
+        let all: f64 = if solver.damping == 0.0 {
+            0.0
+        } else {
+            speed_partials(model, s, slabs).iter().sum()
+        };
+        let ext = external_power_of(solver, s, &boundary_values(solver, s, |_| true));
+        return ([ext, int, damping_power_of(solver, model, s, all)], flags);
+    };
+    let own = p.owned();
+    let mine = p.dec.slabs(p.rank);
+    let mut local = internal_power_partials(model, s, mine.clone());
+    if solver.damping != 0.0 {
+        local.extend(speed_partials(model, s, mine));
+    }
+    local.extend(flags.map(|f| f as u8 as f64));
+    let all = ops::gather_vec(&local);
+    let (mut int, mut speed, mut any) = (Vec::new(), Vec::new(), [false; 2]);
+    let mut at = 0;
+    for r in 0..p.dec.ranks {
+        let n = p.dec.slabs(r).len();
+        int.extend_from_slice(&all[at..at + n]);
+        at += n;
+        if solver.damping != 0.0 {
+            speed.extend_from_slice(&all[at..at + n]);
+            at += n;
+        }
+        any[0] |= all[at] != 0.0;
+        any[1] |= all[at + 1] != 0.0;
+        at += 2;
+    }
+    let mut vals = boundary_values(solver, s, |i| own.contains(&i));
+    ops::all_sum(&mut vals);
+    let ext = external_power_of(solver, s, &vals);
+    let int = -int.iter().sum::<f64>();
+    let damp = damping_power_of(solver, model, s, speed.iter().sum());
+    ([ext, int, damp], any)
+}
+
+/// Brings every rank's own nodes (displacements, velocities, internal forces, bond
+/// bits) to rank 0, which then holds the whole state as one process would.
+pub(super) fn gather<const D: usize>(part: Option<&Part>, model: &mut Model<D>, s: &mut State<D>) {
+    let Some(p) = part else { return };
+    let mut planes: Vec<&mut [f64]> =
+        s.u.iter_mut()
+            .chain(s.v.iter_mut())
+            .chain(s.f_int.iter_mut())
+            .map(|v| v.as_mut_slice())
+            .collect();
+    ops::gather_f64(p, &mut planes);
+    let slots = model.slots();
+    let mut words: Vec<&mut [u64]> = model.bonds.state.words.chunks_mut(slots).collect();
+    ops::gather_u64(p, &mut words);
+}
+
+/// Whether rank 0 says so: every rank gets rank 0's `flag`.
+pub(super) fn from_root(part: Option<&Part>, flag: bool) -> bool {
+    if part.is_none() {
+        return flag;
+    }
+    let mut v = [if part.is_some_and(|p| p.is_root()) && flag {
+        1.0
+    } else {
+        0.0
+    }];
+    ops::all_max(&mut v);
+    v[0] != 0.0
+}
