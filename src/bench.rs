@@ -52,6 +52,15 @@ pub struct BenchResult {
     pub peak_rss_mib: f64,
     /// FEM nodes among the points.
     pub fem_nodes: usize,
+    /// Ranks the lattice was split across (1: one process).
+    pub ranks: usize,
+    /// Bytes of displacements rank 0 receives from its neighbours per step.
+    pub halo_bytes_per_step: usize,
+    /// Rank 0's time in the halo exchange (s) in the best repetition, waiting for the
+    /// neighbours included.
+    pub exchange_s: f64,
+    /// The largest peak resident set size over the ranks (MiB).
+    pub max_rank_rss_mib: f64,
 }
 
 /// Peak resident set size of this process (MiB), 0 where /proc is missing.
@@ -107,7 +116,17 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> BenchResult {
         adaptive: None,
         coarsen: None,
     };
-    let model = Model::<D>::build(&spec_m).expect("bench model");
+    let mut model = Model::<D>::build(&spec_m).expect("bench model");
+    // Under mpirun: each rank sweeps and moves its slabs (crate::distributed).
+    let part = crate::distributed::world()
+        .filter(|w| w.1 > 1)
+        .map(|(rank, ranks)| {
+            let dec = crate::distributed::Decomposition::new(&model, ranks)
+                .unwrap_or_else(|e| panic!("{e}"));
+            model.bonds.window = Some(dec.window(rank));
+            model.fem.row_window = Some(dec.rows(rank));
+            crate::distributed::Part { dec, rank }
+        });
     let points = model.nodes().count();
     let fem_nodes = model.counts().1;
     let bonds = model.bonds.state.count_intact();
@@ -146,8 +165,10 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> BenchResult {
         constraints: vec![grip(low, -1.0), grip(high, 1.0)],
         loads: vec![],
     };
-    let solver = Explicit::new(&model, dt, loading);
+    let mut solver = Explicit::new(&model, dt, loading);
+    solver.part = part.clone();
     let mut walls = Vec::new();
+    let mut exchange = Vec::new();
     let mut broken = 0;
     // `repeat = 0`: one timed run on the model itself, no copy, for memory figures.
     // Otherwise one untimed warm-up (page faults, frequency ramp), then the timed
@@ -160,18 +181,40 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> BenchResult {
             None => only.take().expect("one run"),
         };
         solver.initialise(&mut m, &mut st);
+        // Every rank starts and ends the clock together.
+        crate::distributed::ops::agree(true);
+        crate::distributed::ops::take_exchange_seconds();
         let t = Instant::now();
         let mut b = 0;
         for _ in 0..spec.steps {
-            b += solver.step(&mut m, &mut st).expect("bench step");
+            b += match &part {
+                None => solver.step(&mut m, &mut st).expect("bench step"),
+                Some(_) => solver.step_flagged(&mut m, &mut st).0,
+            };
         }
+        crate::distributed::ops::agree(true);
         if rep > 0 || spec.repeat == 0 {
             walls.push(t.elapsed().as_secs_f64());
+            exchange.push(crate::distributed::ops::take_exchange_seconds());
             broken = b;
+            if let Some(p) = &part {
+                // A rank's count includes the boundary bonds it sweeps again: count
+                // the whole lattice's bits on rank 0 instead.
+                let slots = m.slots();
+                let mut words: Vec<&mut [u64]> = m.bonds.state.words.chunks_mut(slots).collect();
+                crate::distributed::ops::gather_u64(p, &mut words);
+                broken = bonds - m.bonds.state.count_intact();
+            }
         }
     }
+    let best = (0..walls.len())
+        .min_by(|&a, &b| walls[a].total_cmp(&walls[b]))
+        .unwrap_or(0);
+    let exchange_s = exchange.get(best).copied().unwrap_or(0.0);
     walls.sort_by(f64::total_cmp);
     let wall = walls[0];
+    let mut rss = [peak_rss_mib()];
+    crate::distributed::ops::all_max(&mut rss);
     let median = walls[walls.len() / 2];
     let evals = bonds as f64 * spec.steps as f64;
     BenchResult {
@@ -185,6 +228,10 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> BenchResult {
         broken,
         peak_rss_mib: peak_rss_mib(),
         fem_nodes,
+        ranks: part.as_ref().map_or(1, |p| p.dec.ranks),
+        halo_bytes_per_step: part.as_ref().map_or(0, |p| p.dec.halo_bytes(0, D)),
+        exchange_s,
+        max_rank_rss_mib: rss[0],
     }
 }
 

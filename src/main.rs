@@ -401,6 +401,12 @@ fn main() -> ExitCode {
                 eprintln!("--dim must be 1, 2 or 3");
                 return ExitCode::from(2);
             }
+            if pdfem::distributed::world().is_some_and(|(_, n)| n > 1)
+                && (formulation == pdfem::material::Formulation::Lps || dim == 1)
+            {
+                eprintln!("--formulation lps and --dim 1 run on one process only (without mpirun)");
+                return ExitCode::from(2);
+            }
             let r = pdfem::bench::explicit(&pdfem::bench::BenchSpec {
                 dim,
                 points,
@@ -411,8 +417,19 @@ fn main() -> ExitCode {
                 fem_layer,
                 formulation,
             });
+            if pdfem::distributed::world().is_some_and(|(rank, _)| rank > 0) {
+                return ExitCode::SUCCESS; // rank 0 prints the job's line
+            }
+            let ranks = if r.ranks > 1 {
+                format!(
+                    " ranks={} halo_bytes_per_step={} exchange_s={:.3} max_rank_rss_mib={:.1}",
+                    r.ranks, r.halo_bytes_per_step, r.exchange_s, r.max_rank_rss_mib
+                )
+            } else {
+                " ranks=1".to_string()
+            };
             println!(
-                "pdfem_bench dim={dim} formulation={} points={} bonds_per_point={:.2} steps={} threads={} wall_s={:.3} bond_evals_per_s={:.4e} median_bond_evals_per_s={:.4e} peak_rss_mib={:.1} broken={} fem_nodes={}",
+                "pdfem_bench dim={dim} formulation={} points={} bonds_per_point={:.2} steps={} threads={} wall_s={:.3} bond_evals_per_s={:.4e} median_bond_evals_per_s={:.4e} peak_rss_mib={:.1} broken={} fem_nodes={}{ranks}",
                 formulation.name(), r.points, r.bonds_per_point, r.steps, r.threads, r.wall_s, r.bond_evals_per_s, r.median_bond_evals_per_s, r.peak_rss_mib, r.broken, r.fem_nodes
             );
             ExitCode::SUCCESS

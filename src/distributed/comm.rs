@@ -14,6 +14,15 @@ use std::time::{Duration, Instant};
 
 static WORLD: OnceLock<(usize, usize)> = OnceLock::new();
 
+/// Nanoseconds spent in [`exchange`] since [`take_exchange_seconds`] last read them.
+static EXCHANGE_NS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
+/// Seconds this rank spent in halo exchanges (waiting for its neighbours included)
+/// since the last call.
+pub fn take_exchange_seconds() -> f64 {
+    EXCHANGE_NS.swap(0, std::sync::atomic::Ordering::Relaxed) as f64 * 1e-9
+}
+
 /// Tags of the messages: displacements going to the next rank, to the previous one,
 /// and the owned parts going to rank 0.
 const UP: i32 = 11;
@@ -46,6 +55,12 @@ pub fn start() -> Option<Universe> {
 /// `(rank, ranks)` once [`start`] ran under `mpirun`.
 pub fn world() -> Option<(usize, usize)> {
     WORLD.get().copied()
+}
+
+/// Whether MPI runs with more than one rank: otherwise every operation is local
+/// (the feature build started without mpirun never initialises MPI).
+fn several() -> bool {
+    world().is_some_and(|w| w.1 > 1)
 }
 
 fn comm() -> SimpleCommunicator {
@@ -122,6 +137,9 @@ pub fn all_max(buf: &mut [f64]) {
 }
 
 fn reduce(buf: &mut [f64], op: mpi::collective::SystemOperation, what: &str) {
+    if !several() {
+        return;
+    }
     let send = buf.to_vec();
     mpi::request::scope(|sc| {
         let req = comm().immediate_all_reduce_into(sc, &send[..], buf, op);
@@ -131,6 +149,9 @@ fn reduce(buf: &mut [f64], op: mpi::collective::SystemOperation, what: &str) {
 
 /// Every rank's `local`, concatenated in rank order, on every rank.
 pub fn gather_vec(local: &[f64]) -> Vec<f64> {
+    if !several() {
+        return local.to_vec();
+    }
     let (_, ranks) = world().unwrap_or((0, 1));
     let n = [local.len() as i32];
     let mut counts = vec![0i32; ranks];
@@ -160,6 +181,10 @@ pub fn gather_vec(local: &[f64]) -> Vec<f64> {
 /// The halo exchange: sends this rank's owned slots that its neighbours need and
 /// receives theirs into `planes` (each a per-slot array).
 pub fn exchange(part: &Part, planes: &mut [&mut [f64]]) {
+    if !several() {
+        return;
+    }
+    let t0 = Instant::now();
     let (r, d) = (part.rank, &part.dec);
     let n = planes.len();
     let pack = |range: std::ops::Range<usize>, planes: &[&mut [f64]]| -> Vec<f64> {
@@ -214,9 +239,16 @@ pub fn exchange(part: &Part, planes: &mut [&mut [f64]]) {
         plane[before.clone()].copy_from_slice(&from_prev[p * before.len()..(p + 1) * before.len()]);
         plane[after.clone()].copy_from_slice(&from_next[p * after.len()..(p + 1) * after.len()]);
     }
+    EXCHANGE_NS.fetch_add(
+        t0.elapsed().as_nanos() as u64,
+        std::sync::atomic::Ordering::Relaxed,
+    );
 }
 
 fn gather<T: Equivalence>(part: &Part, planes: &mut [&mut [T]]) {
+    if !several() {
+        return;
+    }
     let d = &part.dec;
     let w = comm();
     for plane in planes.iter_mut() {

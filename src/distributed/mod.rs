@@ -245,7 +245,10 @@ pub fn world() -> Option<(usize, usize)> {
 /// that died or hangs stops the job with a message instead of leaving it waiting.
 pub mod ops {
     #[cfg(feature = "mpi")]
-    pub use super::comm::{agree, all_max, all_sum, exchange, gather_f64, gather_u64, gather_vec};
+    pub use super::comm::{
+        agree, all_max, all_sum, exchange, gather_f64, gather_u64, gather_vec,
+        take_exchange_seconds,
+    };
 
     #[cfg(not(feature = "mpi"))]
     mod single {
@@ -268,6 +271,10 @@ pub mod ops {
         pub fn gather_f64(_: &Part, _: &mut [&mut [f64]]) {}
         /// Gathers every rank's owned part of `planes` on rank 0.
         pub fn gather_u64(_: &Part, _: &mut [&mut [u64]]) {}
+        /// Seconds spent in halo exchanges since the last call (s).
+        pub fn take_exchange_seconds() -> f64 {
+            0.0
+        }
     }
     #[cfg(not(feature = "mpi"))]
     pub use single::*;

@@ -1,0 +1,281 @@
+//! Distributed runs (`--features mpi`, Open MPI's `mpirun`): the same bits as one
+//! process on 1, 2 and 3 ranks, restarts across rank counts, and the clear stops
+//! (too many ranks, a solver that does not run distributed, a rank that hangs).
+//! `.ci/run` builds with the feature and runs these; without it this file is empty.
+#![cfg(feature = "mpi")]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// One job at a time: the ranks of two jobs would share the two cores.
+static ONE_JOB: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn one_job() -> std::sync::MutexGuard<'static, ()> {
+    ONE_JOB.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn bin() -> &'static str {
+    env!("CARGO_BIN_EXE_pdfem")
+}
+
+fn example(name: &str) -> String {
+    format!("{}/examples/{name}.toml", env!("CARGO_MANIFEST_DIR"))
+}
+
+fn fresh(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("pdfem-mpi-{tag}"));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+/// `mpirun -np n pdfem ARGS` with one worker thread per rank (the machine has 2 cores;
+/// `--oversubscribe` lets 3 ranks share them).
+fn mpirun(n: usize, args: &[&str]) -> Command {
+    let mut c = Command::new("mpirun");
+    c.args([
+        "--allow-run-as-root",
+        "--oversubscribe",
+        "-np",
+        &n.to_string(),
+        bin(),
+    ])
+    .args(args)
+    .args(["--threads", "1"]);
+    c
+}
+
+fn ok(out: Output, what: &str) {
+    assert!(
+        out.status.success(),
+        "{what}: {:?}\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+fn plain(case: &str, dir: &Path, sets: &[&str]) {
+    let mut c = Command::new(bin());
+    c.args(["run", case, "--out", dir.to_str().unwrap(), "--quiet"]);
+    for s in sets {
+        c.args(["--set", s]);
+    }
+    ok(c.output().unwrap(), "plain run");
+}
+
+fn same_files(a: &Path, b: &Path) {
+    for f in ["final.csv", "history.csv"] {
+        let (x, y) = (
+            std::fs::read(a.join(f)).unwrap(),
+            std::fs::read(b.join(f)).unwrap(),
+        );
+        assert!(
+            x == y,
+            "{f} differs between {} and {}",
+            a.display(),
+            b.display()
+        );
+    }
+}
+
+/// The one-process run against 1, 2 and 3 ranks: final.csv and history.csv bitwise.
+fn bitwise_on_ranks(name: &str, sets: &[&str], ranks: &[usize]) {
+    let case = example(name);
+    let base = fresh(&format!("{name}-plain"));
+    plain(&case, &base, sets);
+    let broken: f64 = std::fs::read_to_string(base.join("summary.json"))
+        .unwrap()
+        .split("\"broken_bonds\":")
+        .nth(1)
+        .and_then(|t| t.split([',', '}']).next())
+        .and_then(|t| t.trim().parse().ok())
+        .expect("summary.json has broken_bonds");
+    assert!(broken > 0.0, "{name}: the comparison must include fracture");
+    for &n in ranks {
+        let dir = fresh(&format!("{name}-np{n}"));
+        let mut c = mpirun(
+            n,
+            &["run", &case, "--out", dir.to_str().unwrap(), "--quiet"],
+        );
+        for s in sets {
+            c.args(["--set", s]);
+        }
+        ok(c.output().unwrap(), &format!("{name} on {n} ranks"));
+        same_files(&base, &dir);
+    }
+}
+
+#[test]
+fn quickstart_is_the_same_bits_on_one_two_and_three_ranks() {
+    let _one = one_job();
+    bitwise_on_ranks("quickstart", &[], &[1, 2, 3]);
+}
+
+#[test]
+fn coupled_3d_fracture_is_the_same_bits_on_one_two_and_three_ranks() {
+    let _one = one_job();
+    bitwise_on_ranks("notched_bar_3d", &[], &[1, 2, 3]);
+}
+
+#[test]
+fn coupled_dlsp_with_paired_sums_is_the_same_bits_on_two_ranks() {
+    let _one = one_job();
+    bitwise_on_ranks("dlsp_coupled", &[], &[2]);
+}
+
+#[test]
+fn a_signal_to_one_rank_checkpoints_all_and_another_rank_count_resumes_bitwise() {
+    let _one = one_job();
+    let case = example("notched_bar_3d");
+    let sets = ["solver.end_time=4e-4"];
+    let base = fresh("resume-plain");
+    plain(&case, &base, &sets);
+    let dir = fresh("resume-np2");
+    let mut job = mpirun(
+        2,
+        &[
+            "run",
+            &case,
+            "--out",
+            dir.to_str().unwrap(),
+            "--quiet",
+            "--set",
+            sets[0],
+        ],
+    )
+    .stderr(std::process::Stdio::null())
+    .spawn()
+    .unwrap();
+    // Wait for the ranks to be stepping, then stop one of them.
+    let ranks = loop {
+        std::thread::sleep(std::time::Duration::from_millis(200));
+        let kids = Command::new("pgrep")
+            .args(["-P", &job.id().to_string()])
+            .output()
+            .unwrap();
+        let pids: Vec<String> = String::from_utf8_lossy(&kids.stdout)
+            .split_whitespace()
+            .map(String::from)
+            .collect();
+        if pids.len() == 2 && dir.join("case.toml").exists() {
+            break pids;
+        }
+        assert!(
+            job.try_wait().unwrap().is_none(),
+            "the job ended before the signal"
+        );
+    };
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    assert!(Command::new("kill")
+        .args(["-TERM", &ranks[1]])
+        .status()
+        .unwrap()
+        .success());
+    let status = job.wait().unwrap();
+    assert_eq!(status.code(), Some(130), "an interrupted job exits 130");
+    assert!(dir.join("checkpoint.bin").is_file());
+    ok(
+        mpirun(3, &["resume", dir.to_str().unwrap(), "--quiet"])
+            .output()
+            .unwrap(),
+        "resume on 3 ranks",
+    );
+    same_files(&base, &dir);
+}
+
+#[test]
+fn too_many_ranks_and_solvers_not_distributed_yet_are_clear_errors() {
+    let _one = one_job();
+    let dir = fresh("refusals");
+    let out = mpirun(
+        3,
+        &[
+            "run",
+            &example("dlsp_coupled"),
+            "--out",
+            dir.to_str().unwrap(),
+        ],
+    )
+    .output()
+    .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("mpirun -np") && err.contains("use at most 2 ranks"),
+        "{err}"
+    );
+    let out = mpirun(
+        2,
+        &[
+            "run",
+            &example("hole_plate_stepped"),
+            "--out",
+            dir.to_str().unwrap(),
+        ],
+    )
+    .output()
+    .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("solver.type") && err.contains("not available on 2 ranks"),
+        "{err}"
+    );
+    // Exactly one report, from rank 0.
+    assert_eq!(err.matches("not available on 2 ranks").count(), 1, "{err}");
+}
+
+#[test]
+fn a_rank_that_hangs_stops_the_job_with_a_message() {
+    let _one = one_job();
+    let dir = fresh("hang");
+    // `-x` passes the deadline to the ranks; it goes before the program.
+    let mut c = Command::new("mpirun");
+    c.args([
+        "--allow-run-as-root",
+        "--oversubscribe",
+        "-x",
+        "PDFEM_MPI_TIMEOUT",
+        "-np",
+        "2",
+        bin(),
+        "run",
+        &example("notched_bar_3d"),
+        "--out",
+        dir.to_str().unwrap(),
+        "--quiet",
+        "--threads",
+        "1",
+        "--set",
+        "solver.end_time=5e-3",
+    ])
+    .env("PDFEM_MPI_TIMEOUT", "2")
+    .stderr(std::process::Stdio::piped());
+    let mut job = c.spawn().unwrap();
+    let ranks = loop {
+        std::thread::sleep(std::time::Duration::from_millis(200));
+        let kids = Command::new("pgrep")
+            .args(["-P", &job.id().to_string()])
+            .output()
+            .unwrap();
+        let pids: Vec<String> = String::from_utf8_lossy(&kids.stdout)
+            .split_whitespace()
+            .map(String::from)
+            .collect();
+        if pids.len() == 2 && dir.join("case.toml").exists() {
+            break pids;
+        }
+        assert!(job.try_wait().unwrap().is_none(), "the job ended early");
+    };
+    std::thread::sleep(std::time::Duration::from_millis(1000));
+    // A stopped (not killed) rank: the launcher sees nothing wrong, the deadline must.
+    assert!(Command::new("kill")
+        .args(["-STOP", &ranks[1]])
+        .status()
+        .unwrap()
+        .success());
+    let out = job.wait_with_output().unwrap();
+    let _ = Command::new("kill").args(["-KILL", &ranks[1]]).status();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(err.contains("had no answer within 2 s"), "{err}");
+}
