@@ -123,6 +123,19 @@ fn coupled_dlsp_with_paired_sums_is_the_same_bits_on_two_ranks() {
 }
 
 #[test]
+fn quasi_static_hole_plate_in_adr_load_steps_is_the_same_bits_on_two_and_three_ranks() {
+    let _one = one_job();
+    // The shipped case at 10 µm a step instead of 2 (the same end load; 7 s here).
+    bitwise_on_ranks("hole_plate_stepped", &["solver.load_steps=25"], &[2, 3]);
+}
+
+#[test]
+fn per_iteration_hole_plate_is_the_same_bits_on_one_two_and_three_ranks() {
+    let _one = one_job();
+    bitwise_on_ranks("hole_plate", &[], &[1, 2, 3]);
+}
+
+#[test]
 fn a_signal_to_one_rank_checkpoints_all_and_another_rank_count_resumes_bitwise() {
     let _one = one_job();
     let case = example("notched_bar_3d");
@@ -203,25 +216,23 @@ fn too_many_ranks_and_solvers_not_distributed_yet_are_clear_errors() {
         err.contains("mpirun -np") && err.contains("use at most 2 ranks"),
         "{err}"
     );
-    let out = mpirun(
-        2,
-        &[
-            "run",
-            &example("hole_plate_stepped"),
-            "--out",
-            dir.to_str().unwrap(),
-        ],
-    )
-    .output()
-    .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(2), "{err}");
-    assert!(
-        err.contains("solver.type") && err.contains("not available on 2 ranks"),
-        "{err}"
-    );
-    // Exactly one report, from rank 0.
-    assert_eq!(err.matches("not available on 2 ranks").count(), 1, "{err}");
+    for (case, key) in [
+        ("plate_tension", "solver.type"),
+        ("hole_plate_implicit", "solver.mode"),
+        ("hole_plate_adaptive", "adaptive"),
+    ] {
+        let out = mpirun(2, &["run", &example(case), "--out", dir.to_str().unwrap()])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{case}: {err}");
+        assert!(
+            err.contains(key) && err.contains("not available on 2 ranks"),
+            "{case}: {err}"
+        );
+        // Exactly one report, from rank 0.
+        assert_eq!(err.matches("not available on 2 ranks").count(), 1, "{err}");
+    }
 }
 
 #[test]

@@ -206,6 +206,30 @@ pub fn slab_sum(slab: usize, slots: usize, f: impl Fn(usize) -> f64 + Sync + Sen
         .sum()
 }
 
+/// Totals of `groups` sums from their per-slab partials: `local` holds, group after
+/// group, the partials of this rank's slabs (or, on one process, of every slab or of
+/// one list). On several ranks the partials travel to every rank and each total is
+/// added in slab order, so it is the one-process sum to the bit.
+pub fn sum_partials(part: Option<&Part>, groups: usize, local: &[f64]) -> Vec<f64> {
+    let Some(p) = part else {
+        let n = local.len() / groups.max(1);
+        return (0..groups)
+            .map(|g| local[g * n..(g + 1) * n].iter().sum())
+            .collect();
+    };
+    let all = ops::gather_vec(local);
+    let mut ordered: Vec<Vec<f64>> = vec![Vec::new(); groups];
+    let mut at = 0;
+    for r in 0..p.dec.ranks {
+        let n = p.dec.slabs(r).len();
+        for list in ordered.iter_mut() {
+            list.extend_from_slice(&all[at..at + n]);
+            at += n;
+        }
+    }
+    ordered.iter().map(|l| l.iter().sum()).collect()
+}
+
 /// This process's part in a distributed run: the split and its rank.
 #[derive(Clone, Debug)]
 pub struct Part {

@@ -308,13 +308,14 @@ impl<const D: usize> BondSystem<D> {
                 .enumerate()
                 .map(|(c, (mut fr, mut wr))| {
                     let index = 2 * c + phase;
-                    let mut from = 0;
+                    let (mut from, mut needed_from) = (0, 0);
                     if let Some(w) = window {
                         if index + 1 < w.first_slab || index >= w.end_slab {
                             return (0, Vec::new());
                         }
                         if index + 1 == w.first_slab {
                             from = w.from_slot;
+                            needed_from = w.first_slab * slab;
                         }
                     }
                     if phase == 0 {
@@ -334,8 +335,15 @@ impl<const D: usize> BondSystem<D> {
                             continue;
                         };
                         // The group's span, then the backward pass's runs, in blocks.
+                        // Backward bonds add to their own end only: none of the
+                        // previous slab's are needed again.
+                        let behind = if needed_from == 0 {
+                            &plan.behind_runs[rows]
+                        } else {
+                            &plan.behind_runs[0..0]
+                        };
                         let spans = std::iter::once(((a, b), false))
-                            .chain(plan.behind_runs[rows].iter().flatten().map(|&r| (r, true)));
+                            .chain(behind.iter().flatten().map(|&r| (r, true)));
                         for ((start, end), behind) in spans {
                             let mut lo = start;
                             while lo < end {
@@ -345,6 +353,7 @@ impl<const D: usize> BondSystem<D> {
                                     hi,
                                     base,
                                     behind,
+                                    needed_from,
                                 };
                                 n += sweep(&ctx, blk, &mut fr, &mut wr, &mut rec);
                                 lo = hi;
@@ -695,6 +704,18 @@ struct Block {
     hi: usize,
     base: usize,
     behind: bool,
+    /// In the previous slab's groups that a distributed run sweeps again: the first
+    /// slot of its own slabs. Only the offsets that reach it from the block matter
+    /// there (the others add to no force it owns); 0 everywhere else.
+    needed_from: usize,
+}
+
+impl Block {
+    /// Whether offset `delta` (slots) from this block reaches a slot the sweep needs.
+    #[inline(always)]
+    fn needs(&self, delta: isize) -> bool {
+        self.needed_from == 0 || (self.hi as isize - 1 + delta) >= self.needed_from as isize
+    }
 }
 
 /// Breaks found at the earlier end of a bond: `slot << 16 | offset`, 8 bytes each, since
@@ -747,10 +768,14 @@ unsafe fn sweep_avx512<const D: usize>(
         return broken;
     }
     for &k in &plan.along {
-        broken += unsafe { offset_avx512::<D, SCATTER_ROW>(ctx, k, b, fp, flen, w, rec) };
+        if b.needs(ctx.offsets[k].delta) {
+            broken += unsafe { offset_avx512::<D, SCATTER_ROW>(ctx, k, b, fp, flen, w, rec) };
+        }
     }
     for &k in &plan.ahead {
-        broken += unsafe { offset_avx512::<D, SCATTER>(ctx, k, b, fp, flen, w, rec) };
+        if b.needs(ctx.offsets[k].delta) {
+            broken += unsafe { offset_avx512::<D, SCATTER>(ctx, k, b, fp, flen, w, rec) };
+        }
     }
     broken
 }
@@ -1119,10 +1144,14 @@ fn sweep_body<const D: usize>(
         return broken;
     }
     for &k in &plan.along {
-        broken += offset_portable::<D, SCATTER_ROW>(ctx, k, b, f, w, rec);
+        if b.needs(ctx.offsets[k].delta) {
+            broken += offset_portable::<D, SCATTER_ROW>(ctx, k, b, f, w, rec);
+        }
     }
     for &k in &plan.ahead {
-        broken += offset_portable::<D, SCATTER>(ctx, k, b, f, w, rec);
+        if b.needs(ctx.offsets[k].delta) {
+            broken += offset_portable::<D, SCATTER>(ctx, k, b, f, w, rec);
+        }
     }
     broken
 }

@@ -45,6 +45,12 @@ pub(super) fn run_quasi_static<const D: usize>(
         ..
     } = setup_checked::<D>(case)?;
     std::fs::create_dir_all(&opts.out).map_err(|e| RunError::Io(opts.out.clone(), e))?;
+    // On several ranks (ADR load steps only): each relaxes its own slabs, rank 0
+    // observes and writes from the gathered state.
+    let part = super::ranks::part_for(case, &mut model)?;
+    let part = part.as_ref();
+    let root = part.is_none_or(|p| p.is_root());
+    let quiet = opts.quiet || !root;
     let sv = &case.solver;
     let implicit = sv.mode.as_deref() == Some("implicit");
     let mode = if per_iteration {
@@ -55,7 +61,7 @@ pub(super) fn run_quasi_static<const D: usize>(
         "stepped"
     };
     let say = |msg: String| {
-        if !opts.quiet {
+        if !quiet {
             eprintln!("{msg}");
         }
     };
@@ -121,7 +127,9 @@ pub(super) fn run_quasi_static<const D: usize>(
         ));
         Equilibrium::Implicit(Box::new(steps))
     } else {
-        Equilibrium::Adr(Box::new(Adr::new(&model, &loading, settings)))
+        let mut adr = Adr::new(&model, &loading, settings);
+        adr.part = part.cloned();
+        Equilibrium::Adr(Box::new(adr))
     };
     let mut s = State::<D>::at_rest(model.slots());
     let mut watch = CrackWatch::new(case, &model);
@@ -150,7 +158,7 @@ pub(super) fn run_quasi_static<const D: usize>(
     let mut total_iterations = 0u64;
     let mut capped = 0u64;
     let mut all_converged = true;
-    let mut progress = crate::progress::Progress::new(steps, opts.quiet);
+    let mut progress = crate::progress::Progress::new(steps, quiet);
     let record = |model: &Model<D>,
                   s: &State<D>,
                   step: u64,
@@ -172,6 +180,19 @@ pub(super) fn run_quasi_static<const D: usize>(
             row.push(model.pd_share());
         }
         history.rows.push(row);
+    };
+    // A row on several ranks: rank 0's, from the gathered state.
+    let observe = |model: &mut Model<D>,
+                   s: &mut State<D>,
+                   step: u64,
+                   factor: f64,
+                   iters: u64,
+                   history: &mut Table,
+                   watch: &mut CrackWatch| {
+        super::ranks::gather(part, model, s);
+        if root {
+            record(model, s, step, factor, iters, history, watch);
+        }
     };
     // Checkpoints (and interruption) at the end of a load step or iteration.
     let hash = crate::io::checkpoint::hash(opts.case_text.as_bytes());
@@ -228,7 +249,7 @@ pub(super) fn run_quasi_static<const D: usize>(
         (done, total_iterations, capped, all_converged) = (dn, it, cp, cv);
         say(format!("resuming after step {done} of {steps}"));
     } else {
-        if !opts.case_text.is_empty() {
+        if !opts.case_text.is_empty() && root {
             write(&opts.out.join("case.toml"), opts.case_text.as_bytes())?;
         }
         if let (true, Equilibrium::Adr(adr)) = (per_iteration, &mut eq) {
@@ -303,9 +324,9 @@ pub(super) fn run_quasi_static<const D: usize>(
             }
         }
         if k.is_multiple_of(every) || k == steps {
-            record(
-                &model,
-                &s,
+            observe(
+                &mut model,
+                &mut s,
                 k,
                 factor,
                 total_iterations,
@@ -319,9 +340,22 @@ pub(super) fn run_quasi_static<const D: usize>(
             Some(Checkpointing::Seconds(t)) => last_ck.elapsed().as_secs_f64() >= t,
             None => false,
         };
-        let stop = (crate::signal::requested() || opts.stop_after.is_some_and(|n| k - start >= n))
-            && k < steps;
+        // A signal on any rank stops all after this step; rank 0's clock decides.
+        let asked = !crate::distributed::ops::agree(!crate::signal::requested());
+        let stop = (asked || opts.stop_after.is_some_and(|n| k - start >= n)) && k < steps;
+        let due = super::ranks::from_root(part, due);
         if due || stop {
+            super::ranks::gather(part, &mut model, &mut s);
+            if let (Some(p), Equilibrium::Adr(adr)) = (part, &mut eq) {
+                let mut planes: Vec<&mut [f64]> = adr
+                    .last_forces_mut()
+                    .iter_mut()
+                    .map(|v| v.as_mut_slice())
+                    .collect();
+                crate::distributed::ops::gather_f64(p, &mut planes);
+            }
+        }
+        if (due || stop) && root {
             write(
                 &ck_path,
                 &save(
@@ -349,7 +383,22 @@ pub(super) fn run_quasi_static<const D: usize>(
         });
     }
     progress.finish();
+    super::ranks::gather(part, &mut model, &mut s);
     let wall = t0.elapsed().as_secs_f64();
+    if !root {
+        // Rank 0 writes everything; the others end with the same outcome.
+        if interrupted {
+            return Err(RunError::Interrupted(opts.out.clone(), done));
+        }
+        if !all_converged {
+            return Err(RunError::NotConverged(opts.out.clone(), String::new()));
+        }
+        return Ok(RunResult {
+            summary: Summary::new(case, &model, bonds0),
+            history,
+            nodes: Default::default(),
+        });
+    }
     let nodes = write_tables(&opts.out, &model, &s, &history)?;
     Snapshots::new(&opts.out)?.write(&model, &s)?;
     let mut obs = BTreeMap::new();

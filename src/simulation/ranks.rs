@@ -67,19 +67,26 @@ pub(super) fn check_solver(case: &CaseSpec) -> Result<(), RunError> {
     let Some((_, ranks)) = crate::distributed::world() else {
         return Ok(());
     };
-    if ranks == 1 || case.solver.kind == "explicit" {
+    let kind = case.solver.kind.as_str();
+    let implicit = case.solver.mode.as_deref() == Some("implicit");
+    if ranks == 1 || kind == "explicit" || (kind == "quasi-static" && !implicit) {
         return Ok(());
     }
-    let fix = match case.solver.kind.as_str() {
-        "static" => "linear statics run on one process for now (without mpirun); explicit dynamics runs on any rank count",
-        _ => "ADR and quasi-static runs are one process for now (without mpirun); explicit dynamics runs on any rank count",
+    if implicit {
+        return Err(InputError::new(
+            "solver.mode",
+            format!("implicit load steps are not available on {ranks} ranks yet"),
+            "use mode = \"stepped\" or \"per-iteration\" (ADR, distributed), or run on one process",
+        )
+        .into());
+    }
+    let fix = match kind {
+        "static" => "linear statics run on one process for now (without mpirun); explicit dynamics and quasi-static ADR load steps run on any rank count",
+        _ => "a single ADR relaxation runs on one process for now (without mpirun); quasi-static ADR load steps and explicit dynamics run on any rank count",
     };
     Err(InputError::new(
         "solver.type",
-        format!(
-            "solver `{}` is not available on {ranks} ranks yet",
-            case.solver.kind
-        ),
+        format!("solver `{kind}` is not available on {ranks} ranks yet"),
         fix,
     )
     .into())

@@ -74,6 +74,10 @@ pub struct Adr<const D: usize> {
     f_prev: [Vec<f64>; D],
     fext: [Vec<f64>; D],
     fnorm: f64,
+    /// In a distributed run, this process's part: it moves its own nodes, receives its
+    /// neighbours' displacements before each force evaluation, and the reductions run
+    /// over the ranks in slab order (crate::distributed).
+    pub part: Option<crate::distributed::Part>,
 }
 
 /// What one ADR iteration did.
@@ -117,6 +121,7 @@ impl<const D: usize> Adr<D> {
             f_prev: z(),
             fext: z(),
             fnorm: 0.0,
+            part: None,
         }
     }
 
@@ -220,27 +225,49 @@ impl<const D: usize> Adr<D> {
         s: &mut State<D>,
     ) -> AdrStep {
         let slots = s.u[0].len();
+        // Every slot, or this rank's own in a distributed run (element-wise: the
+        // same bits).
+        let own = self.part.as_ref().map_or(0..slots, |p| p.owned());
         let n = act.map_or(slots, |a| a.len());
         let at = |k: usize| act.map_or(k, |a| a[k]);
         for d in 0..D {
             let (u, v, fr) = (&mut s.u[d], &s.v[d], &self.free[d]);
             match act {
                 Some(a) => a.iter().filter(|&&i| fr[i]).for_each(|&i| u[i] += v[i]),
-                None => u.par_chunks_mut(4096).enumerate().for_each(|(c, uc)| {
-                    for (k, x) in uc.iter_mut().enumerate() {
-                        let i = c * 4096 + k;
-                        if fr[i] {
-                            *x += v[i];
+                None => u[own.clone()]
+                    .par_chunks_mut(4096)
+                    .enumerate()
+                    .for_each(|(c, uc)| {
+                        for (k, x) in uc.iter_mut().enumerate() {
+                            let i = own.start + c * 4096 + k;
+                            if fr[i] {
+                                *x += v[i];
+                            }
                         }
-                    }
-                }),
+                    }),
             }
         }
-        let inc = (0..D)
-            .map(|d| max_by(n, |k| s.v[d][at(k)].abs()))
-            .fold(0.0, f64::max);
+        let mut inc = [(0..D)
+            .map(|d| match act {
+                Some(_) => max_by(n, |k| s.v[d][at(k)].abs()),
+                None => max_by(own.len(), |k| s.v[d][own.start + k].abs()),
+            })
+            .fold(0.0, f64::max)];
+        crate::distributed::ops::all_max(&mut inc);
+        let inc = inc[0];
+        if let Some(p) = &self.part {
+            let mut planes: Vec<&mut [f64]> = s.u.iter_mut().map(|v| v.as_mut_slice()).collect();
+            crate::distributed::ops::exchange(p, &mut planes);
+        }
         let broken = self.forces(model, s);
-        let (mut num, mut den) = (0.0, 0.0);
+        // Per axis: Σ uᵀ¹Ku, Σ uᵀu and the squared residual, summed over the node list,
+        // or per sweep slab and then in slab order (any thread or rank count alike).
+        let slab = model.bonds.plan.slab_len();
+        let slabs = self
+            .part
+            .as_ref()
+            .map_or(0..slots.div_ceil(slab), |p| p.dec.slabs(p.rank));
+        let mut local = Vec::with_capacity(3 * D * slabs.len());
         for d in 0..D {
             let (u, v, fi, fe, fp, lam, fr) = (
                 &s.u[d],
@@ -251,42 +278,52 @@ impl<const D: usize> Adr<D> {
                 &self.lambda[d],
                 &self.free[d],
             );
-            num += sum_by(n, |k| {
-                let i = at(k);
+            let num = |i: usize| {
                 if fr[i] && v[i] != 0.0 {
                     let k1 = -((fi[i] + fe[i]) - fp[i]) / (lam[i] * v[i]);
                     u[i] * k1 * u[i]
                 } else {
                     0.0
                 }
-            });
-            den += sum_by(n, |k| {
-                let i = at(k);
+            };
+            let den = |i: usize| if fr[i] { u[i] * u[i] } else { 0.0 };
+            let r2 = |i: usize| {
                 if fr[i] {
-                    u[i] * u[i]
+                    (fi[i] + fe[i]) * (fi[i] + fe[i])
                 } else {
                     0.0
                 }
-            });
+            };
+            match act {
+                Some(_) => {
+                    local.push(sum_by(n, |k| num(at(k))));
+                    local.push(sum_by(n, |k| den(at(k))));
+                    local.push(sum_by(n, |k| r2(at(k))));
+                }
+                None => {
+                    use crate::distributed::slab_partials;
+                    local.extend(slab_partials(slab, slots, slabs.clone(), num));
+                    local.extend(slab_partials(slab, slots, slabs.clone(), den));
+                    local.extend(slab_partials(slab, slots, slabs.clone(), r2));
+                }
+            }
+        }
+        let sums = crate::distributed::sum_partials(self.part.as_ref(), 3 * D, &local);
+        let (mut num, mut den, mut r2) = (0.0, 0.0, 0.0);
+        for d in 0..D {
+            num += sums[3 * d];
+            den += sums[3 * d + 1];
+            r2 += sums[3 * d + 2];
         }
         let c = if den > 0.0 && num > 0.0 {
             (2.0 * (num / den).sqrt()).min(1.999)
         } else {
             0.0
         };
-        let mut r2 = 0.0;
         for d in 0..D {
             let lam = &self.lambda[d];
             let fr = &self.free[d];
             let (v, fi, fe, fp) = (&mut s.v[d], &s.f_int[d], &self.fext[d], &mut self.f_prev[d]);
-            r2 += sum_by(n, |k| {
-                let i = at(k);
-                if fr[i] {
-                    (fi[i] + fe[i]) * (fi[i] + fe[i])
-                } else {
-                    0.0
-                }
-            });
             let update = |i: usize, v: &mut f64, fp: &mut f64| {
                 let f = fi[i] + fe[i];
                 if fr[i] {
@@ -300,13 +337,13 @@ impl<const D: usize> Adr<D> {
                         update(i, &mut v[i], &mut fp[i]);
                     }
                 }
-                None => v
+                None => v[own.clone()]
                     .par_chunks_mut(4096)
-                    .zip(fp.par_chunks_mut(4096))
+                    .zip(fp[own.clone()].par_chunks_mut(4096))
                     .enumerate()
                     .for_each(|(ch, (vc, fc))| {
                         for k in 0..vc.len() {
-                            update(ch * 4096 + k, &mut vc[k], &mut fc[k]);
+                            update(own.start + ch * 4096 + k, &mut vc[k], &mut fc[k]);
                         }
                     }),
             }
@@ -361,7 +398,9 @@ impl<const D: usize> Adr<D> {
             if every > 0 && it.is_multiple_of(every) {
                 progress(it, inc, res);
             }
-            if self.settings.stop_on_signal && it.is_multiple_of(256) && crate::signal::requested()
+            if self.settings.stop_on_signal
+                && it.is_multiple_of(256)
+                && !crate::distributed::ops::agree(!crate::signal::requested())
             {
                 break;
             }
@@ -372,6 +411,11 @@ impl<const D: usize> Adr<D> {
                 break;
             }
         }
+        // A bond on a rank boundary breaks on both of its ranks: what all agree on is
+        // whether any broke (the caller re-relaxes on it), counted as the largest.
+        let mut most = [broken as f64];
+        crate::distributed::ops::all_max(&mut most);
+        let broken = most[0] as u64;
         AdrReport {
             iterations: it,
             converged,
@@ -394,6 +438,12 @@ impl<const D: usize> Adr<D> {
             e.f64s(&self.fext[d]);
         }
         e.f64(self.fnorm);
+    }
+
+    /// The last iteration's forces, per axis and slot (N): a distributed run gathers
+    /// them with the state before a checkpoint.
+    pub fn last_forces_mut(&mut self) -> &mut [Vec<f64>; D] {
+        &mut self.f_prev
     }
 
     /// Reads what [`Self::save`] wrote.
