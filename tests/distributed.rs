@@ -4,6 +4,7 @@
 //! `.ci/run` builds with the feature and runs these; without it this file is empty.
 #![cfg(feature = "mpi")]
 
+mod common;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -133,6 +134,77 @@ fn quasi_static_hole_plate_in_adr_load_steps_is_the_same_bits_on_two_and_three_r
 fn per_iteration_hole_plate_is_the_same_bits_on_one_two_and_three_ranks() {
     let _one = one_job();
     bitwise_on_ranks("hole_plate", &[], &[1, 2, 3]);
+}
+
+#[test]
+fn each_rank_writes_its_piece_of_the_paraview_series() {
+    let _one = one_job();
+    // The bar's rank boundaries cross PD points only, the coupled DLSP's also cross its
+    // FEM columns, whose elements then span two pieces.
+    for (name, ranks) in [("notched_bar_3d", 3), ("dlsp_coupled", 2)] {
+        pieces_match(name, ranks);
+    }
+}
+
+fn pieces_match(name: &str, ranks: usize) {
+    let case = example(name);
+    let sets = ["output.vtu_every=400"];
+    let base = fresh(&format!("pvtu-{name}"));
+    plain(&case, &base, &sets);
+    let dir = fresh(&format!("pvtu-{name}-np{ranks}"));
+    ok(
+        mpirun(
+            ranks,
+            &[
+                "run",
+                &case,
+                "--out",
+                dir.to_str().unwrap(),
+                "--quiet",
+                "--set",
+                sets[0],
+            ],
+        )
+        .output()
+        .unwrap(),
+        "pieces",
+    );
+    same_files(&base, &dir);
+    let pvd = std::fs::read_to_string(dir.join("series.pvd")).unwrap();
+    let one = std::fs::read_to_string(base.join("vtu/step_000000400.vtu")).unwrap();
+    assert!(pvd.contains("vtu/step_000000400.pvtu"), "{pvd}");
+    let pvtu = std::fs::read_to_string(dir.join("vtu/step_000000400.pvtu")).unwrap();
+    // The pieces hold every cell once, and each point with the one-process values.
+    let (mut cells, mut points) = (0.0, std::collections::BTreeMap::new());
+    for r in 0..ranks {
+        let name = format!("step_000000400_r{r}.vtu");
+        assert!(pvtu.contains(&format!("Source=\"{name}\"")), "{pvtu}");
+        let piece = std::fs::read_to_string(dir.join("vtu").join(&name)).unwrap();
+        cells += common::vtu_array(&piece, "types").len() as f64;
+        let xyz = common::vtu_array(&piece, "Points");
+        let (u, dmg) = (
+            common::vtu_array(&piece, "displacement"),
+            common::vtu_array(&piece, "damage"),
+        );
+        for k in 0..dmg.len() {
+            let key: Vec<u64> = xyz[3 * k..3 * k + 3].iter().map(|x| x.to_bits()).collect();
+            let val = (u[3 * k..3 * k + 3].to_vec(), dmg[k]);
+            if let Some(prev) = points.insert(key, val.clone()) {
+                assert_eq!(prev, val, "a point two pieces share differs");
+            }
+        }
+    }
+    assert_eq!(cells, common::vtu_array(&one, "types").len() as f64);
+    let xyz = common::vtu_array(&one, "Points");
+    let (u, dmg) = (
+        common::vtu_array(&one, "displacement"),
+        common::vtu_array(&one, "damage"),
+    );
+    assert_eq!(points.len(), dmg.len());
+    for k in 0..dmg.len() {
+        let key: Vec<u64> = xyz[3 * k..3 * k + 3].iter().map(|x| x.to_bits()).collect();
+        assert_eq!(points[&key], (u[3 * k..3 * k + 3].to_vec(), dmg[k]));
+    }
 }
 
 #[test]

@@ -28,6 +28,7 @@ pub fn take_exchange_seconds() -> f64 {
 const UP: i32 = 11;
 const DOWN: i32 = 12;
 const GATHER: i32 = 13;
+const TAIL: i32 = 14;
 
 /// Holds MPI open: finalised when dropped, at the end of `main`.
 pub struct Universe(#[allow(dead_code)] mpi::environment::Universe);
@@ -243,6 +244,34 @@ pub fn exchange(part: &Part, planes: &mut [&mut [f64]]) {
         t0.elapsed().as_nanos() as u64,
         std::sync::atomic::Ordering::Relaxed,
     );
+}
+
+/// Sends `up` to the previous rank and returns the `n` values the next rank sends
+/// (zero-length messages where a rank has nothing to send).
+pub fn pass_down(part: &Part, up: &[f64], n: usize) -> Vec<f64> {
+    let mut got = vec![0.0; n];
+    if !several() {
+        return got;
+    }
+    let (r, ranks) = (part.rank, part.dec.ranks);
+    let w = comm();
+    mpi::request::scope(|sc| {
+        let recv = (r + 1 < ranks).then(|| {
+            w.process_at_rank(r as i32 + 1)
+                .immediate_receive_into_with_tag(sc, &mut got[..], TAIL)
+        });
+        let send = (r > 0).then(|| {
+            w.process_at_rank(r as i32 - 1)
+                .immediate_send_with_tag(sc, up, TAIL)
+        });
+        if let Some(q) = recv {
+            settle(q, "the chunk-sum exchange");
+        }
+        if let Some(q) = send {
+            settle(q, "the chunk-sum exchange");
+        }
+    });
+    got
 }
 
 fn gather<T: Equivalence>(part: &Part, planes: &mut [&mut [T]]) {

@@ -206,22 +206,58 @@ pub fn slab_sum(slab: usize, slots: usize, f: impl Fn(usize) -> f64 + Sync + Sen
         .sum()
 }
 
-/// Totals of `groups` sums from their per-slab partials: `local` holds, group after
-/// group, the partials of this rank's slabs (or, on one process, of every slab or of
-/// one list). On several ranks the partials travel to every rank and each total is
-/// added in slab order, so it is the one-process sum to the bit.
-pub fn sum_partials(part: Option<&Part>, groups: usize, local: &[f64]) -> Vec<f64> {
+/// `Σ_i f(q, i)` over every slot, for each quantity `q < nq`, with the summation tree of
+/// [`crate::solver::linalg::sum_by`]: chunks of 4,096 slots, each summed in slot
+/// order, then the chunk sums in order. On several ranks each chunk is summed by the
+/// rank its first slot belongs to; a chunk that runs into the next rank's slots gets
+/// their terms from that rank (one message of at most 4,095 × `nq` values), so the
+/// result is the one-process sum to the bit. ADR's damping estimate is sensitive
+/// enough to its rounding that a different tree changes where it stops (the coupled
+/// plate in tension took 405 instead of 517 iterations and ended 4× less accurate), so
+/// this keeps the tree the solver was validated with.
+pub fn chunk_sums(
+    part: Option<&Part>,
+    slots: usize,
+    nq: usize,
+    f: impl Fn(usize, usize) -> f64 + Sync + Send,
+) -> Vec<f64> {
+    use crate::solver::linalg::{sum_by, CHUNK};
+    use rayon::prelude::*;
     let Some(p) = part else {
-        let n = local.len() / groups.max(1);
-        return (0..groups)
-            .map(|g| local[g * n..(g + 1) * n].iter().sum())
-            .collect();
+        return (0..nq).map(|q| sum_by(slots, |i| f(q, i))).collect();
     };
-    let all = ops::gather_vec(local);
-    let mut ordered: Vec<Vec<f64>> = vec![Vec::new(); groups];
+    let own = p.owned();
+    // The terms of the previous rank's last chunk that lie here.
+    let head = own.start..(own.start.div_ceil(CHUNK) * CHUNK).min(own.end);
+    let first = own.start.div_ceil(CHUNK);
+    let end = own.end.div_ceil(CHUNK);
+    let tail_len = (end * CHUNK).min(slots).saturating_sub(own.end);
+    let sent: Vec<f64> = (0..nq)
+        .flat_map(|q| head.clone().map(move |i| (q, i)))
+        .map(|(q, i)| f(q, i))
+        .collect();
+    let tail = ops::pass_down(p, &sent, nq * tail_len);
+    let local: Vec<f64> = (0..nq)
+        .flat_map(|q| (first..end).map(move |c| (q, c)))
+        .collect::<Vec<_>>()
+        .into_par_iter()
+        .map(|(q, c)| {
+            let (lo, hi) = (c * CHUNK, ((c + 1) * CHUNK).min(slots));
+            let mine = (lo..hi.min(own.end)).map(|i| f(q, i));
+            let theirs = if hi > own.end {
+                &tail[q * tail_len..(q + 1) * tail_len]
+            } else {
+                &tail[0..0]
+            };
+            mine.chain(theirs.iter().copied()).sum()
+        })
+        .collect();
+    let all = ops::gather_vec(&local);
+    let mut ordered: Vec<Vec<f64>> = vec![Vec::new(); nq];
     let mut at = 0;
     for r in 0..p.dec.ranks {
-        let n = p.dec.slabs(r).len();
+        let o = p.dec.owned(r);
+        let n = o.end.div_ceil(CHUNK) - o.start.div_ceil(CHUNK);
         for list in ordered.iter_mut() {
             list.extend_from_slice(&all[at..at + n]);
             at += n;
@@ -270,7 +306,7 @@ pub fn world() -> Option<(usize, usize)> {
 pub mod ops {
     #[cfg(feature = "mpi")]
     pub use super::comm::{
-        agree, all_max, all_sum, exchange, gather_f64, gather_u64, gather_vec,
+        agree, all_max, all_sum, exchange, gather_f64, gather_u64, gather_vec, pass_down,
         take_exchange_seconds,
     };
 
@@ -295,6 +331,10 @@ pub mod ops {
         pub fn gather_f64(_: &Part, _: &mut [&mut [f64]]) {}
         /// Gathers every rank's owned part of `planes` on rank 0.
         pub fn gather_u64(_: &Part, _: &mut [&mut [u64]]) {}
+        /// What the next rank sent down (`n` values); nothing on one process.
+        pub fn pass_down(_: &Part, _: &[f64], n: usize) -> Vec<f64> {
+            vec![0.0; n]
+        }
         /// Seconds spent in halo exchanges since the last call (s).
         pub fn take_exchange_seconds() -> f64 {
             0.0

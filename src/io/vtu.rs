@@ -42,19 +42,50 @@ fn f64s(v: impl Iterator<Item = f64>) -> Vec<u8> {
 
 /// The `.vtu` text of one snapshot.
 pub fn vtu<const D: usize>(model: &Model<D>, u: &[Vec<f64>; D], v: &[Vec<f64>; D]) -> String {
-    let nodes: Vec<usize> = model.nodes().collect();
-    let mut id = vec![u32::MAX; model.slots()];
+    vtu_piece(
+        model,
+        u,
+        v,
+        &model.damage(),
+        &model.bonds.max_stretch(u),
+        None,
+    )
+}
+
+/// The `.vtu` text of one snapshot, or with `own` of one rank's piece of it: the PD
+/// points and the elements (by lowest corner) in those slots, and as points the nodes
+/// there and the corners of those elements (a piece's boundary points repeat in the
+/// next piece, as ParaView expects). `damage` and `stretch` are per slot, valid on
+/// every point written.
+pub fn vtu_piece<const D: usize>(
+    model: &Model<D>,
+    u: &[Vec<f64>; D],
+    v: &[Vec<f64>; D],
+    damage: &[f64],
+    stretch: &[f64],
+    own: Option<std::ops::Range<usize>>,
+) -> String {
+    let slots = model.slots();
+    let own = own.unwrap_or(0..slots);
+    let elems: Vec<usize> = own.clone().filter(|&b| model.fem.has_element[b]).collect();
+    let mut keep = vec![false; slots];
+    for i in own.clone() {
+        keep[i] = model.kind[i] != NodeKind::Absent;
+    }
+    for &b in &elems {
+        for &dd in &model.fem.corner_delta {
+            keep[(b as isize + dd) as usize] = true;
+        }
+    }
+    let nodes: Vec<usize> = (0..slots).filter(|&i| keep[i]).collect();
+    let mut id = vec![u32::MAX; slots];
     for (k, &i) in nodes.iter().enumerate() {
         id[i] = k as u32;
     }
-    let damage = model.damage();
     let pd: Vec<usize> = nodes
         .iter()
         .copied()
-        .filter(|&i| model.kind[i] == NodeKind::Pd)
-        .collect();
-    let elems: Vec<usize> = (0..model.slots())
-        .filter(|&b| model.fem.has_element[b])
+        .filter(|&i| own.contains(&i) && model.kind[i] == NodeKind::Pd)
         .collect();
     // Graded elements whose corners are all nodes (a corner on a coarser element's
     // edge is not a node: its cell is left out, its nodes still show).
@@ -93,7 +124,6 @@ pub fn vtu<const D: usize>(model: &Model<D>, u: &[Vec<f64>; D], v: &[Vec<f64>; D
         1,
         &f64s(nodes.iter().map(|&i| damage[i])),
     );
-    let stretch = model.bonds.max_stretch(u);
     array(
         &mut s,
         "Float64",
@@ -195,6 +225,46 @@ pub fn vtu<const D: usize>(model: &Model<D>, u: &[Vec<f64>; D], v: &[Vec<f64>; D
         .collect();
     array(&mut s, "UInt8", "types", 1, &types);
     let _ = writeln!(s, "</Cells>\n</Piece>\n</UnstructuredGrid>\n</VTKFile>");
+    s
+}
+
+/// The `.pvtu` text that joins one snapshot's `pieces` (file names beside it), with the
+/// arrays [`vtu_piece`] writes for a `dim`-dimensional model.
+pub fn pvtu(dim: usize, lps: bool, pieces: &[String]) -> String {
+    let nv = crate::fem::element::voigt(dim);
+    let mut s = String::from("<?xml version=\"1.0\"?>\n<VTKFile type=\"PUnstructuredGrid\" version=\"1.0\" byte_order=\"LittleEndian\" header_type=\"UInt64\">\n<PUnstructuredGrid GhostLevel=\"0\">\n<PPointData Vectors=\"displacement\" Scalars=\"damage\">\n");
+    let mut point = vec![
+        ("Float64", "displacement", 3),
+        ("Float64", "velocity", 3),
+        ("Float64", "damage", 1),
+        ("Float64", "max_stretch", 1),
+    ];
+    if lps {
+        point.push(("Float64", "dilatation", 1));
+    }
+    point.extend([("Int32", "kind", 1), ("Int32", "level", 1)]);
+    for (ty, name, comps) in point {
+        let _ = writeln!(
+            s,
+            "<PDataArray type=\"{ty}\" Name=\"{name}\" NumberOfComponents=\"{comps}\"/>"
+        );
+    }
+    s.push_str("</PPointData>\n<PCellData>\n");
+    for (ty, name, comps) in [
+        ("Float64", "strain", nv),
+        ("Float64", "stress_Pa", nv),
+        ("Int32", "level", 1),
+    ] {
+        let _ = writeln!(
+            s,
+            "<PDataArray type=\"{ty}\" Name=\"{name}\" NumberOfComponents=\"{comps}\"/>"
+        );
+    }
+    s.push_str("</PCellData>\n<PPoints>\n<PDataArray type=\"Float64\" Name=\"Points\" NumberOfComponents=\"3\"/>\n</PPoints>\n");
+    for p in pieces {
+        let _ = writeln!(s, "<Piece Source=\"{p}\"/>");
+    }
+    s.push_str("</PUnstructuredGrid>\n</VTKFile>\n");
     s
 }
 

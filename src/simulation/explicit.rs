@@ -325,8 +325,8 @@ pub(super) fn run_explicit<const D: usize>(
             write(&opts.out.join("case.toml"), opts.case_text.as_bytes())?;
         }
         let _ = observe_row(&mut model, &mut r, &initial_state);
-        if vtu_every > 0 && root {
-            r.snaps.write(&model, &r.s)?;
+        if vtu_every > 0 {
+            r.snaps.write_ranked(&model, &mut r.s, part)?;
         }
     }
     let mut progress = crate::progress::Progress::new(steps, quiet);
@@ -379,10 +379,7 @@ pub(super) fn run_explicit<const D: usize>(
             }
         }
         if vtu_every > 0 && r.s.step.is_multiple_of(vtu_every) {
-            ranks::gather(part, &mut model, &mut r.s);
-            if root {
-                r.snaps.write(&model, &r.s)?;
-            }
+            r.snaps.write_ranked(&model, &mut r.s, part)?;
         }
         let due = match opts.checkpoint {
             Some(Checkpointing::Steps(n)) => n > 0 && r.s.step.is_multiple_of(n),
@@ -413,14 +410,13 @@ pub(super) fn run_explicit<const D: usize>(
         });
     }
     progress.finish();
+    if !interrupted {
+        r.snaps.write_ranked(&model, &mut r.s, part)?;
+    }
     ranks::gather(part, &mut model, &mut r.s);
     let wall = t0.elapsed().as_secs_f64();
     let ExplicitRun {
-        s,
-        history,
-        watch,
-        mut snaps,
-        ..
+        s, history, watch, ..
     } = r;
     if !root {
         // Rank 0 writes everything; the others end with the same outcome.
@@ -437,9 +433,6 @@ pub(super) fn run_explicit<const D: usize>(
         };
     }
     let nodes = write_tables(&opts.out, &model, &s, &history)?;
-    if !interrupted {
-        snaps.write(&model, &s)?;
-    }
     let worst = history
         .column("energy_error")
         .unwrap_or_default()

@@ -103,9 +103,9 @@ fn prepare_output(out: &Path, overwrite: bool) -> Result<(), RunError> {
                 .map_err(|e| RunError::Io(p.clone(), e))?
                 .filter_map(|e| e.ok().map(|e| e.path()))
                 .filter(|q| {
-                    q.file_name()
-                        .and_then(|n| n.to_str())
-                        .is_some_and(|n| n.starts_with("step_") && n.ends_with(".vtu"))
+                    q.file_name().and_then(|n| n.to_str()).is_some_and(|n| {
+                        n.starts_with("step_") && (n.ends_with(".vtu") || n.ends_with(".pvtu"))
+                    })
                 })
                 .try_for_each(std::fs::remove_file)
                 .and_then(|_| match std::fs::remove_dir(&p) {

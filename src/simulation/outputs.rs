@@ -195,6 +195,59 @@ impl Snapshots {
         })
     }
 
+    /// [`Self::write`] on several ranks: each writes its piece
+    /// (`vtu/step_N_rR.vtu`, its own nodes and elements) and rank 0 the `.pvtu` that
+    /// joins them and the index; no rank gathers the field. The velocities, damage and
+    /// largest stretches of the points a piece shares with the next rank come from
+    /// that rank first (a halo exchange). One process: [`Self::write`].
+    pub(super) fn write_ranked<const D: usize>(
+        &mut self,
+        model: &Model<D>,
+        s: &mut State<D>,
+        part: Option<&crate::distributed::Part>,
+    ) -> Result<(), RunError> {
+        let Some(p) = part else {
+            return self.write(model, s);
+        };
+        let stem = format!("step_{:09}", s.step);
+        if self
+            .list
+            .last()
+            .is_some_and(|l| l.1 == format!("vtu/{stem}.pvtu"))
+        {
+            return Ok(());
+        }
+        let mut damage = model.damage();
+        let mut stretch = model.bonds.max_stretch(&s.u);
+        {
+            let mut planes: Vec<&mut [f64]> = s.v.iter_mut().map(|v| v.as_mut_slice()).collect();
+            planes.push(&mut damage);
+            planes.push(&mut stretch);
+            crate::distributed::ops::exchange(p, &mut planes);
+        }
+        let piece = |r: usize| format!("{stem}_r{r}.vtu");
+        write(
+            &self.dir.join(piece(p.rank)),
+            crate::io::vtu::vtu_piece(model, &s.u, &s.v, &damage, &stretch, Some(p.owned()))
+                .as_bytes(),
+        )?;
+        self.list.push((s.time, format!("vtu/{stem}.pvtu")));
+        if p.is_root() {
+            let pieces: Vec<String> = (0..p.dec.ranks).map(piece).collect();
+            write(
+                &self.dir.join(format!("{stem}.pvtu")),
+                crate::io::vtu::pvtu(D, model.lps.is_some(), &pieces).as_bytes(),
+            )?;
+            let pvd = self
+                .dir
+                .parent()
+                .unwrap_or(Path::new("."))
+                .join("series.pvd");
+            write(&pvd, crate::io::vtu::pvd(&self.list).as_bytes())?;
+        }
+        Ok(())
+    }
+
     /// Writes one snapshot and rewrites the index, so both stay readable if the run
     /// is killed.
     pub(super) fn write<const D: usize>(

@@ -383,6 +383,7 @@ pub(super) fn run_quasi_static<const D: usize>(
         });
     }
     progress.finish();
+    Snapshots::new(&opts.out)?.write_ranked(&model, &mut s, part)?;
     super::ranks::gather(part, &mut model, &mut s);
     let wall = t0.elapsed().as_secs_f64();
     if !root {
@@ -400,7 +401,6 @@ pub(super) fn run_quasi_static<const D: usize>(
         });
     }
     let nodes = write_tables(&opts.out, &model, &s, &history)?;
-    Snapshots::new(&opts.out)?.write(&model, &s)?;
     let mut obs = BTreeMap::new();
     for (name, pts) in load_displacement_series(&observers, &history) {
         let peak = pts.iter().fold(0.0f64, |m, p| m.max(p.1.abs()));

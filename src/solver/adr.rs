@@ -260,55 +260,37 @@ impl<const D: usize> Adr<D> {
             crate::distributed::ops::exchange(p, &mut planes);
         }
         let broken = self.forces(model, s);
-        // Per axis: Σ uᵀ¹Ku, Σ uᵀu and the squared residual, summed over the node list,
-        // or per sweep slab and then in slab order (any thread or rank count alike).
-        let slab = model.bonds.plan.slab_len();
-        let slabs = self
-            .part
-            .as_ref()
-            .map_or(0..slots.div_ceil(slab), |p| p.dec.slabs(p.rank));
-        let mut local = Vec::with_capacity(3 * D * slabs.len());
-        for d in 0..D {
-            let (u, v, fi, fe, fp, lam, fr) = (
-                &s.u[d],
-                &s.v[d],
-                &s.f_int[d],
-                &self.fext[d],
-                &self.f_prev[d],
-                &self.lambda[d],
-                &self.free[d],
-            );
-            let num = |i: usize| {
-                if fr[i] && v[i] != 0.0 {
-                    let k1 = -((fi[i] + fe[i]) - fp[i]) / (lam[i] * v[i]);
-                    u[i] * k1 * u[i]
-                } else {
-                    0.0
-                }
-            };
-            let den = |i: usize| if fr[i] { u[i] * u[i] } else { 0.0 };
-            let r2 = |i: usize| {
-                if fr[i] {
-                    (fi[i] + fe[i]) * (fi[i] + fe[i])
-                } else {
-                    0.0
-                }
-            };
-            match act {
-                Some(_) => {
-                    local.push(sum_by(n, |k| num(at(k))));
-                    local.push(sum_by(n, |k| den(at(k))));
-                    local.push(sum_by(n, |k| r2(at(k))));
-                }
-                None => {
-                    use crate::distributed::slab_partials;
-                    local.extend(slab_partials(slab, slots, slabs.clone(), num));
-                    local.extend(slab_partials(slab, slots, slabs.clone(), den));
-                    local.extend(slab_partials(slab, slots, slabs.clone(), r2));
-                }
+        // Per axis: Σ uᵀ¹Ku, Σ uᵀu and the squared residual, over the node list or
+        // over every slot in the one-process summation tree (any thread or rank count
+        // alike: crate::distributed::chunk_sums).
+        let (u, v, fi, fe, fp, lam, fr) = (
+            &s.u,
+            &s.v,
+            &s.f_int,
+            &self.fext,
+            &self.f_prev,
+            &self.lambda,
+            &self.free,
+        );
+        let term = |q: usize, i: usize| -> f64 {
+            let d = q / 3;
+            if !fr[d][i] {
+                return 0.0;
             }
-        }
-        let sums = crate::distributed::sum_partials(self.part.as_ref(), 3 * D, &local);
+            match q % 3 {
+                0 if v[d][i] != 0.0 => {
+                    let k1 = -((fi[d][i] + fe[d][i]) - fp[d][i]) / (lam[d][i] * v[d][i]);
+                    u[d][i] * k1 * u[d][i]
+                }
+                0 => 0.0,
+                1 => u[d][i] * u[d][i],
+                _ => (fi[d][i] + fe[d][i]) * (fi[d][i] + fe[d][i]),
+            }
+        };
+        let sums: Vec<f64> = match act {
+            Some(_) => (0..3 * D).map(|q| sum_by(n, |k| term(q, at(k)))).collect(),
+            None => crate::distributed::chunk_sums(self.part.as_ref(), slots, 3 * D, term),
+        };
         let (mut num, mut den, mut r2) = (0.0, 0.0, 0.0);
         for d in 0..D {
             num += sums[3 * d];

@@ -5,7 +5,7 @@
 use rayon::prelude::*;
 
 /// Elements per partial sum: the summation tree is fixed by this, not by the threads.
-const CHUNK: usize = 4096;
+pub(crate) const CHUNK: usize = 4096;
 
 /// `Σ a_i b_i`, the same bits for any number of threads.
 pub fn dot(a: &[f64], b: &[f64]) -> f64 {

@@ -92,3 +92,43 @@ pub fn horizon_integral(setting: Setting, delta: f64, f: impl Fn(f64) -> f64) ->
         }
     }
 }
+
+/// The binary `DataArray` named `name` of a VTU file (base64 of a u64 byte count and
+/// the little-endian values), as numbers.
+pub fn vtu_array(text: &str, name: &str) -> Vec<f64> {
+    use base64::Engine;
+    let tag = format!("Name=\"{name}\"");
+    let start = text.find(&tag).unwrap_or_else(|| panic!("no array {name}"));
+    let open_tag = text[..start].rfind("<DataArray").unwrap();
+    let ty = text[open_tag..]
+        .split("type=\"")
+        .nth(1)
+        .unwrap()
+        .split('"')
+        .next()
+        .unwrap();
+    let body = &text[start..];
+    let open = body.find('>').unwrap() + 1;
+    let close = body.find("</DataArray>").unwrap();
+    let raw = base64::engine::general_purpose::STANDARD
+        .decode(body[open..close].trim())
+        .unwrap();
+    let n = u64::from_le_bytes(raw[..8].try_into().unwrap()) as usize;
+    let data = &raw[8..8 + n];
+    match ty {
+        "Float64" => data
+            .chunks(8)
+            .map(|c| f64::from_le_bytes(c.try_into().unwrap()))
+            .collect(),
+        "Int64" => data
+            .chunks(8)
+            .map(|c| i64::from_le_bytes(c.try_into().unwrap()) as f64)
+            .collect(),
+        "Int32" => data
+            .chunks(4)
+            .map(|c| i32::from_le_bytes(c.try_into().unwrap()) as f64)
+            .collect(),
+        "UInt8" => data.iter().map(|&b| b as f64).collect(),
+        t => panic!("unknown VTK type {t}"),
+    }
+}
