@@ -90,7 +90,10 @@ fn bitwise_on_ranks(name: &str, sets: &[&str], ranks: &[usize]) {
         .and_then(|t| t.split([',', '}']).next())
         .and_then(|t| t.trim().parse().ok())
         .expect("summary.json has broken_bonds");
-    assert!(broken > 0.0, "{name}: the comparison must include fracture");
+    assert!(
+        broken > 0.0 || name == "plate_tension",
+        "{name}: the comparison must include fracture"
+    );
     for &n in ranks {
         let dir = fresh(&format!("{name}-np{n}"));
         let mut c = mpirun(
@@ -128,6 +131,14 @@ fn quasi_static_hole_plate_in_adr_load_steps_is_the_same_bits_on_two_and_three_r
     let _one = one_job();
     // The shipped case at 10 µm a step instead of 2 (the same end load; 7 s here).
     bitwise_on_ranks("hole_plate_stepped", &["solver.load_steps=25"], &[2, 3]);
+}
+
+#[test]
+fn a_static_adr_relaxation_is_the_same_bits_on_two_and_three_ranks() {
+    let _one = one_job();
+    // The paper's example 1 (coupled, linear ADR, no fracture): 517 iterations and the
+    // validated error, whatever the rank count.
+    bitwise_on_ranks("plate_tension", &["solver={type=\"adr\"}"], &[2, 3]);
 }
 
 #[test]

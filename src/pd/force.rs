@@ -502,10 +502,15 @@ impl<const D: usize> BondSystem<D> {
         let task_len = rows_per_task * row_len;
         let mut fp: Vec<&mut [f64]> = f.iter_mut().map(|v| v.as_mut_slice()).collect();
         let tasks = row_slices(&mut fp, task_len);
+        // A distributed run computes its own rows only (a gather: the same bits).
+        let own = self.window.map_or(0..self.runs.len(), |w| {
+            let slab = self.plan.slab;
+            (w.first_slab * slab / row_len)..(w.end_slab * slab).div_ceil(row_len)
+        });
         tasks.into_par_iter().enumerate().for_each(|(t, mut ft)| {
             let base = t * task_len;
             let rows = t * rows_per_task..((t + 1) * rows_per_task).min(self.runs.len());
-            for r in rows {
+            for r in rows.filter(|r| own.contains(r)) {
                 for &(a, b) in &self.runs[r] {
                     self.linear_run(a, b, base, u, &mut ft);
                 }

@@ -69,7 +69,7 @@ pub(super) fn check_solver(case: &CaseSpec) -> Result<(), RunError> {
     };
     let kind = case.solver.kind.as_str();
     let implicit = case.solver.mode.as_deref() == Some("implicit");
-    if ranks == 1 || kind == "explicit" || (kind == "quasi-static" && !implicit) {
+    if ranks == 1 || matches!(kind, "explicit" | "adr") || (kind == "quasi-static" && !implicit) {
         return Ok(());
     }
     if implicit {
@@ -81,8 +81,7 @@ pub(super) fn check_solver(case: &CaseSpec) -> Result<(), RunError> {
         .into());
     }
     let fix = match kind {
-        "static" => "linear statics run on one process for now (without mpirun); explicit dynamics and quasi-static ADR load steps run on any rank count",
-        _ => "a single ADR relaxation runs on one process for now (without mpirun); quasi-static ADR load steps and explicit dynamics run on any rank count",
+        _ => "linear statics (direct or Krylov) run on one process for now (without mpirun); use solver.type = \"adr\" for a distributed static solution",
     };
     Err(InputError::new(
         "solver.type",

@@ -32,8 +32,9 @@ pub(super) fn run_static<const D: usize>(
         ..
     } = setup_checked::<D>(case)?;
     std::fs::create_dir_all(&opts.out).map_err(|e| RunError::Io(opts.out.clone(), e))?;
+    let quiet = opts.quiet || crate::distributed::world().is_some_and(|w| w.0 > 0);
     let say = |msg: String| {
-        if !opts.quiet {
+        if !quiet {
             eprintln!("{msg}");
         }
     };
@@ -114,14 +115,18 @@ pub(super) fn run_static<const D: usize>(
             linear: case.solver.linear.unwrap_or(true),
             stop_on_signal: true,
         };
+        // On several ranks: each relaxes its own slabs; rank 0 writes from the
+        // gathered state.
+        let part = super::ranks::part_for(case, &mut model)?;
         let mut adr = Adr::new(&model, &loading, settings);
+        adr.part = part.clone();
         let every = case.output.history_every.unwrap_or(100).max(1);
         let mut last = Instant::now();
         let rep = adr.relax(&mut model, &loading, 1.0, &mut state, every, |it, inc, res| {
             let mut row = vec![it as f64, inc, res];
             row.extend(std::iter::repeat_n(f64::NAN, n_obs));
             history.rows.push(row);
-            if !opts.quiet && last.elapsed().as_secs_f64() > 2.0 {
+            if !quiet && last.elapsed().as_secs_f64() > 2.0 {
                 last = Instant::now();
                 eprintln!("ADR iteration {it}: max increment {inc:.3e} m, relative residual {res:.3e}");
             }
@@ -130,6 +135,21 @@ pub(super) fn run_static<const D: usize>(
             // ADR's last forces lag one increment behind its last displacement.
             model.linear_force(&state.u, &mut state.f_int);
         }
+        super::ranks::gather(part.as_ref(), &mut model, &mut state);
+        if part.as_ref().is_some_and(|p| !p.is_root()) {
+            // Rank 0 writes everything; the others end with the same outcome.
+            if !rep.converged && !crate::distributed::ops::agree(!crate::signal::requested()) {
+                return Err(RunError::Stopped(String::new()));
+            }
+            return match rep.converged {
+                true => Ok(RunResult {
+                    summary: Summary::new(case, &model, bonds0),
+                    history,
+                    nodes: Default::default(),
+                }),
+                false => Err(RunError::NotConverged(opts.out.clone(), String::new())),
+            };
+        }
         let mut row = vec![
             rep.iterations as f64,
             rep.last_increment,
@@ -137,7 +157,7 @@ pub(super) fn run_static<const D: usize>(
         ];
         row.extend(observer_values(&observers, &model, &state));
         history.rows.push(row);
-        if !rep.converged && crate::signal::requested() {
+        if !rep.converged && !crate::distributed::ops::agree(!crate::signal::requested()) {
             return Err(RunError::Stopped(format!(
                 "during ADR iteration {}",
                 rep.iterations
