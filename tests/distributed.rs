@@ -63,18 +63,23 @@ fn plain(case: &str, dir: &Path, sets: &[&str]) {
     ok(c.output().unwrap(), "plain run");
 }
 
-fn same_files(a: &Path, b: &Path) {
-    for f in ["final.csv", "history.csv"] {
-        let (x, y) = (
-            std::fs::read(a.join(f)).unwrap(),
-            std::fs::read(b.join(f)).unwrap(),
-        );
-        assert!(
-            x == y,
-            "{f} differs between {} and {}",
-            a.display(),
-            b.display()
-        );
+/// The process ids of `n` ranks of `job` once they are stepping (rank 0 has written
+/// `dir/case.toml`).
+fn rank_pids(job: &mut std::process::Child, dir: &Path, n: usize) -> Vec<String> {
+    loop {
+        std::thread::sleep(std::time::Duration::from_millis(200));
+        let kids = Command::new("pgrep")
+            .args(["-P", &job.id().to_string()])
+            .output()
+            .unwrap();
+        let pids: Vec<String> = String::from_utf8_lossy(&kids.stdout)
+            .split_whitespace()
+            .map(String::from)
+            .collect();
+        if pids.len() == n && dir.join("case.toml").exists() {
+            return pids;
+        }
+        assert!(job.try_wait().unwrap().is_none(), "the job ended early");
     }
 }
 
@@ -104,7 +109,7 @@ fn bitwise_on_ranks(name: &str, sets: &[&str], ranks: &[usize]) {
             c.args(["--set", s]);
         }
         ok(c.output().unwrap(), &format!("{name} on {n} ranks"));
-        same_files(&base, &dir);
+        common::same_tables(&base, &dir);
     }
 }
 
@@ -180,7 +185,7 @@ fn pieces_match(name: &str, ranks: usize) {
         .unwrap(),
         "pieces",
     );
-    same_files(&base, &dir);
+    common::same_tables(&base, &dir);
     let pvd = std::fs::read_to_string(dir.join("series.pvd")).unwrap();
     let one = std::fs::read_to_string(base.join("vtu/step_000000400.vtu")).unwrap();
     assert!(pvd.contains("vtu/step_000000400.pvtu"), "{pvd}");
@@ -242,24 +247,7 @@ fn a_signal_to_one_rank_checkpoints_all_and_another_rank_count_resumes_bitwise()
     .spawn()
     .unwrap();
     // Wait for the ranks to be stepping, then stop one of them.
-    let ranks = loop {
-        std::thread::sleep(std::time::Duration::from_millis(200));
-        let kids = Command::new("pgrep")
-            .args(["-P", &job.id().to_string()])
-            .output()
-            .unwrap();
-        let pids: Vec<String> = String::from_utf8_lossy(&kids.stdout)
-            .split_whitespace()
-            .map(String::from)
-            .collect();
-        if pids.len() == 2 && dir.join("case.toml").exists() {
-            break pids;
-        }
-        assert!(
-            job.try_wait().unwrap().is_none(),
-            "the job ended before the signal"
-        );
-    };
+    let ranks = rank_pids(&mut job, &dir, 2);
     std::thread::sleep(std::time::Duration::from_millis(1500));
     assert!(Command::new("kill")
         .args(["-TERM", &ranks[1]])
@@ -275,7 +263,7 @@ fn a_signal_to_one_rank_checkpoints_all_and_another_rank_count_resumes_bitwise()
             .unwrap(),
         "resume on 3 ranks",
     );
-    same_files(&base, &dir);
+    common::same_tables(&base, &dir);
 }
 
 #[test]
@@ -345,21 +333,7 @@ fn a_rank_that_hangs_stops_the_job_with_a_message() {
     .env("PDFEM_MPI_TIMEOUT", "2")
     .stderr(std::process::Stdio::piped());
     let mut job = c.spawn().unwrap();
-    let ranks = loop {
-        std::thread::sleep(std::time::Duration::from_millis(200));
-        let kids = Command::new("pgrep")
-            .args(["-P", &job.id().to_string()])
-            .output()
-            .unwrap();
-        let pids: Vec<String> = String::from_utf8_lossy(&kids.stdout)
-            .split_whitespace()
-            .map(String::from)
-            .collect();
-        if pids.len() == 2 && dir.join("case.toml").exists() {
-            break pids;
-        }
-        assert!(job.try_wait().unwrap().is_none(), "the job ended early");
-    };
+    let ranks = rank_pids(&mut job, &dir, 2);
     std::thread::sleep(std::time::Duration::from_millis(1000));
     // A stopped (not killed) rank: the launcher sees nothing wrong, the deadline must.
     assert!(Command::new("kill")

@@ -2,6 +2,7 @@
 //! cleanly with the step, node and cause; outputs are never left half-written.
 #![allow(clippy::needless_range_loop)]
 
+mod common;
 use pdfem::case::{apply_overrides_text, CaseSpec};
 use pdfem::simulation::{run, Checkpointing, RunError, RunOptions};
 use std::path::{Path, PathBuf};
@@ -27,16 +28,7 @@ fn fresh(name: &str) -> PathBuf {
 }
 
 fn same_outputs(a: &Path, b: &Path) {
-    for f in ["final.csv", "history.csv"] {
-        let (x, y) = (
-            std::fs::read(a.join(f)).unwrap(),
-            std::fs::read(b.join(f)).unwrap(),
-        );
-        assert!(
-            x == y,
-            "{f} differs between the uninterrupted and the resumed run"
-        );
-    }
+    common::same_tables(a, b);
     let strip = |p: &Path| -> String {
         std::fs::read_to_string(p.join("summary.json"))
             .unwrap()

@@ -80,9 +80,7 @@ pub(super) fn check_solver(case: &CaseSpec) -> Result<(), RunError> {
         )
         .into());
     }
-    let fix = match kind {
-        _ => "linear statics (direct or Krylov) run on one process for now (without mpirun); use solver.type = \"adr\" for a distributed static solution",
-    };
+    let fix = "linear statics (direct or Krylov) run on one process for now (without mpirun); use solver.type = \"adr\" for a distributed static solution";
     Err(InputError::new(
         "solver.type",
         format!("solver `{kind}` is not available on {ranks} ranks yet"),

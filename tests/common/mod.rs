@@ -132,3 +132,19 @@ pub fn vtu_array(text: &str, name: &str) -> Vec<f64> {
         t => panic!("unknown VTK type {t}"),
     }
 }
+
+/// Asserts that two runs' `final.csv` and `history.csv` are the same bytes.
+pub fn same_tables(a: &std::path::Path, b: &std::path::Path) {
+    for f in ["final.csv", "history.csv"] {
+        let (x, y) = (
+            std::fs::read(a.join(f)).unwrap(),
+            std::fs::read(b.join(f)).unwrap(),
+        );
+        assert!(
+            x == y,
+            "{f} differs between {} and {}",
+            a.display(),
+            b.display()
+        );
+    }
+}
