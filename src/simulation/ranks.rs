@@ -9,7 +9,8 @@ use crate::coupling::Model;
 use crate::distributed::{ops, Decomposition, Part};
 use crate::error::InputError;
 use crate::observe::{
-    boundary_values, damping_power_of, external_power_of, internal_power_partials, speed_partials,
+    boundary_values, damping_power, damping_power_of, external_power, external_power_of,
+    internal_power, internal_power_partials, speed_partials,
 };
 use crate::solver::{Explicit, State};
 
@@ -101,17 +102,12 @@ pub(super) fn powers<const D: usize>(
     flags: [bool; 2],
 ) -> ([f64; 3], [bool; 2]) {
     let Some(p) = part else {
-        let slabs = 0..model.slots().div_ceil(model.bonds.plan.slab_len());
-        let int = -internal_power_partials(model, s, slabs.clone())
-            .iter()
-            .sum::<f64>();
-        let all: f64 = if solver.damping == 0.0 {
-            0.0
-        } else {
-            speed_partials(model, s, slabs).iter().sum()
-        };
-        let ext = external_power_of(solver, s, &boundary_values(solver, s, |_| true));
-        return ([ext, int, damping_power_of(solver, model, s, all)], flags);
+        let power = [
+            external_power(solver, model, s),
+            internal_power(model, s),
+            damping_power(solver, model, s),
+        ];
+        return (power, flags);
     };
     let own = p.owned();
     let mine = p.dec.slabs(p.rank);
