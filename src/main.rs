@@ -315,7 +315,12 @@ fn main() -> ExitCode {
                     return ExitCode::from(2);
                 }
             };
-            match simulation::check(&c) {
+            let outcome = simulation::check(&c);
+            if pdfem::distributed::world().is_some_and(|(rank, _)| rank > 0) {
+                // Rank 0 reports for the job.
+                return ExitCode::from(if outcome.is_ok() { 0 } else { 2 });
+            }
+            match outcome {
                 Ok(j) => {
                     println!("{}: ok", case.display());
                     print!("{}", j.to_json_text());

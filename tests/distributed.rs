@@ -287,6 +287,22 @@ fn too_many_ranks_and_solvers_not_distributed_yet_are_clear_errors() {
         err.contains("mpirun -np") && err.contains("use at most 2 ranks"),
         "{err}"
     );
+    // `check` under mpirun refuses what `run` would, before any long run starts.
+    let out = Command::new("mpirun")
+        .args([
+            "--allow-run-as-root",
+            "--oversubscribe",
+            "-np",
+            "3",
+            bin(),
+            "check",
+        ])
+        .arg(example("dlsp_coupled"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("use at most 2 ranks"), "{err}");
     for (case, key) in [
         ("plate_tension", "solver.type"),
         ("hole_plate_implicit", "solver.mode"),

@@ -312,7 +312,14 @@ pub(super) fn setup_checked<const D: usize>(
 }
 
 fn check_dim<const D: usize>(case: &CaseSpec) -> Result<CheckReport, crate::InputError> {
-    let c: Checked<D> = setup_checked(case)?;
+    let mut c: Checked<D> = setup_checked(case)?;
+    // Under mpirun: what `run` would refuse on this rank count, refused here too.
+    ranks::check_solver(case)
+        .and_then(|_| ranks::part_for(case, &mut c.setup.model).map(|_| ()))
+        .map_err(|e| match e {
+            RunError::Input(i) => i,
+            other => crate::InputError::new("mpirun -np", other.to_string(), ""),
+        })?;
     let su = &c.setup;
     Ok(CheckReport {
         model: ModelSummary::of(case, &su.model, su.model.bonds.state.count_intact()),
