@@ -121,11 +121,8 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> BenchResult {
     let part = crate::distributed::world()
         .filter(|w| w.1 > 1)
         .map(|(rank, ranks)| {
-            let dec = crate::distributed::Decomposition::new(&model, ranks)
-                .unwrap_or_else(|e| panic!("{e}"));
-            model.bonds.window = Some(dec.window(rank));
-            model.fem.row_window = Some(dec.rows(rank));
-            crate::distributed::Part { dec, rank }
+            crate::distributed::Part::split(&mut model, rank, ranks)
+                .unwrap_or_else(|e| panic!("{e}"))
         });
     let points = model.nodes().count();
     let fem_nodes = model.counts().1;

@@ -148,18 +148,14 @@ fn reduce(buf: &mut [f64], op: mpi::collective::SystemOperation, what: &str) {
     });
 }
 
-/// Every rank's `local`, concatenated in rank order, on every rank.
-pub fn gather_vec(local: &[f64]) -> Vec<f64> {
+/// Every rank's `local`, concatenated in rank order, on every rank; `counts[r]` is
+/// rank r's length (each rank derives them from the split, so they need no message).
+pub fn gather_vec(local: &[f64], counts: &[usize]) -> Vec<f64> {
     if !several() {
         return local.to_vec();
     }
-    let (_, ranks) = world().unwrap_or((0, 1));
-    let n = [local.len() as i32];
-    let mut counts = vec![0i32; ranks];
-    mpi::request::scope(|sc| {
-        let req = comm().immediate_all_gather_into(sc, &n[..], &mut counts[..]);
-        settle(req, "the gather of the partial sums");
-    });
+    debug_assert_eq!(counts.len(), world().map_or(1, |w| w.1));
+    let counts: Vec<i32> = counts.iter().map(|&c| c as i32).collect();
     let displs: Vec<i32> = counts
         .iter()
         .scan(0, |acc, &c| {

@@ -252,12 +252,16 @@ pub fn chunk_sums(
             mine.chain(theirs.iter().copied()).sum()
         })
         .collect();
-    let all = ops::gather_vec(&local);
+    let chunks = |r: usize| {
+        let o = p.dec.owned(r);
+        o.end.div_ceil(CHUNK) - o.start.div_ceil(CHUNK)
+    };
+    let counts: Vec<usize> = (0..p.dec.ranks).map(|r| nq * chunks(r)).collect();
+    let all = ops::gather_vec(&local, &counts);
     let mut ordered: Vec<Vec<f64>> = vec![Vec::new(); nq];
     let mut at = 0;
     for r in 0..p.dec.ranks {
-        let o = p.dec.owned(r);
-        let n = o.end.div_ceil(CHUNK) - o.start.div_ceil(CHUNK);
+        let n = chunks(r);
         for list in ordered.iter_mut() {
             list.extend_from_slice(&all[at..at + n]);
             at += n;
@@ -276,6 +280,19 @@ pub struct Part {
 }
 
 impl Part {
+    /// Rank `rank`'s part of `model` split across `ranks`; the model then sweeps only
+    /// that part's bonds and elements.
+    pub fn split<const D: usize>(
+        model: &mut Model<D>,
+        rank: usize,
+        ranks: usize,
+    ) -> Result<Self, InputError> {
+        let dec = Decomposition::new(model, ranks)?;
+        model.bonds.window = Some(dec.window(rank));
+        model.fem.row_window = Some(dec.rows(rank));
+        Ok(Self { dec, rank })
+    }
+
     /// Whether this is rank 0, the one that writes the outputs.
     pub fn is_root(&self) -> bool {
         self.rank == 0
@@ -322,7 +339,7 @@ pub mod ops {
         /// Element-wise maximum over the ranks, in place.
         pub fn all_max(_: &mut [f64]) {}
         /// Every rank's `local`, concatenated in rank order.
-        pub fn gather_vec(local: &[f64]) -> Vec<f64> {
+        pub fn gather_vec(local: &[f64], _counts: &[usize]) -> Vec<f64> {
             local.to_vec()
         }
         /// The halo exchange of `planes`.

@@ -145,8 +145,7 @@ pub(super) fn decode_checkpoint<const D: usize>(
 
 /// What a rank other than 0 reports when the run stops for a reason rank 0 found and
 /// printed.
-fn follower_stop<const D: usize>(model: &Model<D>, s: &crate::solver::State<D>) -> StepError {
-    let _ = model;
+fn follower_stop<const D: usize>(s: &crate::solver::State<D>) -> StepError {
     StepError {
         step: s.step,
         slot: 0,
@@ -308,7 +307,7 @@ pub(super) fn run_explicit<const D: usize>(
             None
         };
         let stop = ranks::from_root(part, failed.is_some());
-        stop.then(|| failed.unwrap_or_else(|| follower_stop(model, &r.s)))
+        stop.then(|| failed.unwrap_or_else(|| follower_stop(&r.s)))
     };
     let hash = crate::io::checkpoint::hash(opts.case_text.as_bytes());
     let ck_path = opts.out.join("checkpoint.bin");
@@ -347,7 +346,7 @@ pub(super) fn run_explicit<const D: usize>(
             } else {
                 None
             };
-            failure = Some(found.unwrap_or_else(|| follower_stop(&model, &r.s)));
+            failure = Some(found.unwrap_or_else(|| follower_stop(&r.s)));
             break;
         }
         r.energy.external.advance(p_ext, dt);

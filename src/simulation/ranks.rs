@@ -6,7 +6,7 @@
 use super::RunError;
 use crate::case::CaseSpec;
 use crate::coupling::Model;
-use crate::distributed::{ops, Decomposition, Part};
+use crate::distributed::{ops, Part};
 use crate::error::InputError;
 use crate::observe::{
     boundary_values, damping_power, damping_power_of, external_power, external_power_of,
@@ -56,10 +56,7 @@ pub(super) fn part_for<const D: usize>(
             "leave out coarsen, or run on one process",
         );
     }
-    let dec = Decomposition::new(model, ranks)?;
-    model.bonds.window = Some(dec.window(rank));
-    model.fem.row_window = Some(dec.rows(rank));
-    Ok(Some(Part { dec, rank }))
+    Ok(Some(Part::split(model, rank, ranks)?))
 }
 
 /// The solver families that run on several ranks; the others are refused at start
@@ -116,7 +113,11 @@ pub(super) fn powers<const D: usize>(
         local.extend(speed_partials(model, s, mine));
     }
     local.extend(flags.map(|f| f as u8 as f64));
-    let all = ops::gather_vec(&local);
+    let per_slab = if solver.damping != 0.0 { 2 } else { 1 };
+    let counts: Vec<usize> = (0..p.dec.ranks)
+        .map(|r| per_slab * p.dec.slabs(r).len() + 2)
+        .collect();
+    let all = ops::gather_vec(&local, &counts);
     let (mut int, mut speed, mut any) = (Vec::new(), Vec::new(), [false; 2]);
     let mut at = 0;
     for r in 0..p.dec.ranks {
