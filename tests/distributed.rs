@@ -96,7 +96,7 @@ fn bitwise_on_ranks(name: &str, sets: &[&str], ranks: &[usize]) {
         .and_then(|t| t.trim().parse().ok())
         .expect("summary.json has broken_bonds");
     assert!(
-        broken > 0.0 || name == "plate_tension",
+        broken > 0.0 || ["plate_tension", "block_tension_3d"].contains(&name),
         "{name}: the comparison must include fracture"
     );
     for &n in ranks {
@@ -144,6 +144,16 @@ fn a_static_adr_relaxation_is_the_same_bits_on_two_and_three_ranks() {
     // The paper's example 1 (coupled, linear ADR, no fracture): 517 iterations and the
     // validated error, whatever the rank count.
     bitwise_on_ranks("plate_tension", &["solver={type=\"adr\"}"], &[2, 3]);
+}
+
+#[test]
+fn krylov_statics_are_the_same_bits_on_one_two_and_three_ranks() {
+    let _one = one_job();
+    // The paper's example 1 at 80,000 unknowns (three multigrid levels), and a free 3D
+    // block in tension (its rigid motion removed after the gather).
+    let fine = ["solver.method=\"krylov\"", "lattice.spacing=0.005"];
+    bitwise_on_ranks("plate_tension", &fine, &[1, 2, 3]);
+    bitwise_on_ranks("block_tension_3d", &[], &[2, 3]);
 }
 
 #[test]
@@ -304,7 +314,7 @@ fn too_many_ranks_and_solvers_not_distributed_yet_are_clear_errors() {
     assert_eq!(out.status.code(), Some(2), "{err}");
     assert!(err.contains("use at most 2 ranks"), "{err}");
     for (case, key) in [
-        ("plate_tension", "solver.type"),
+        ("plate_tension", "solver.method"),
         ("hole_plate_implicit", "solver.mode"),
         ("hole_plate_adaptive", "adaptive"),
     ] {

@@ -221,17 +221,35 @@ pub fn chunk_sums(
     nq: usize,
     f: impl Fn(usize, usize) -> f64 + Sync + Send,
 ) -> Vec<f64> {
+    match part {
+        None => range_chunk_sums(None, slots, |_| 0..slots, nq, f),
+        Some(p) => range_chunk_sums(Some(p), slots, |r| p.dec.owned(r), nq, f),
+    }
+}
+
+/// [`chunk_sums`] over any index space `0..n` split in contiguous ranges, rank `r`
+/// holding the terms of `owned(r)` (the free unknowns of a distributed static solve,
+/// say). A chunk may cross into the next rank but no further: every rank that has a
+/// next one must own the rest of the chunk its range starts in
+/// ([`chunk_tree_fits`]).
+pub fn range_chunk_sums(
+    part: Option<&Part>,
+    n: usize,
+    owned: impl Fn(usize) -> Range<usize>,
+    nq: usize,
+    f: impl Fn(usize, usize) -> f64 + Sync + Send,
+) -> Vec<f64> {
     use crate::solver::linalg::{sum_by, CHUNK};
     use rayon::prelude::*;
     let Some(p) = part else {
-        return (0..nq).map(|q| sum_by(slots, |i| f(q, i))).collect();
+        return (0..nq).map(|q| sum_by(n, |i| f(q, i))).collect();
     };
-    let own = p.owned();
+    let own = owned(p.rank);
     // The terms of the previous rank's last chunk that lie here.
     let head = own.start..(own.start.div_ceil(CHUNK) * CHUNK).min(own.end);
     let first = own.start.div_ceil(CHUNK);
     let end = own.end.div_ceil(CHUNK);
-    let tail_len = (end * CHUNK).min(slots).saturating_sub(own.end);
+    let tail_len = (end * CHUNK).min(n).saturating_sub(own.end);
     let sent: Vec<f64> = (0..nq)
         .flat_map(|q| head.clone().map(move |i| (q, i)))
         .map(|(q, i)| f(q, i))
@@ -242,7 +260,7 @@ pub fn chunk_sums(
         .collect::<Vec<_>>()
         .into_par_iter()
         .map(|(q, c)| {
-            let (lo, hi) = (c * CHUNK, ((c + 1) * CHUNK).min(slots));
+            let (lo, hi) = (c * CHUNK, ((c + 1) * CHUNK).min(n));
             let mine = (lo..hi.min(own.end)).map(|i| f(q, i));
             let theirs = if hi > own.end {
                 &tail[q * tail_len..(q + 1) * tail_len]
@@ -253,7 +271,7 @@ pub fn chunk_sums(
         })
         .collect();
     let chunks = |r: usize| {
-        let o = p.dec.owned(r);
+        let o = owned(r);
         o.end.div_ceil(CHUNK) - o.start.div_ceil(CHUNK)
     };
     let counts: Vec<usize> = (0..p.dec.ranks).map(|r| nq * chunks(r)).collect();
@@ -268,6 +286,18 @@ pub fn chunk_sums(
         }
     }
     ordered.iter().map(|l| l.iter().sum()).collect()
+}
+
+/// Whether contiguous ranges `owned` (in rank order) suit [`range_chunk_sums`]: no
+/// 4,096-term chunk spans more than two ranks. The bond sweep's slabs hold at least
+/// that many slots, so a slot split always fits; a split of the free unknowns can
+/// fail only where a rank owns almost none.
+pub fn chunk_tree_fits(owned: &[Range<usize>]) -> bool {
+    use crate::solver::linalg::CHUNK;
+    owned
+        .iter()
+        .take(owned.len().saturating_sub(1))
+        .all(|o| o.end >= o.start.div_ceil(CHUNK) * CHUNK)
 }
 
 /// This process's part in a distributed run: the split and its rank.

@@ -70,6 +70,18 @@ pub(super) fn check_solver(case: &CaseSpec) -> Result<(), RunError> {
     if ranks == 1 || matches!(kind, "explicit" | "adr") || (kind == "quasi-static" && !implicit) {
         return Ok(());
     }
+    if kind == "static" {
+        // Krylov is distributed, the sparse factorisation is not.
+        if case.solver.method.as_deref() == Some("direct") {
+            return Err(InputError::new(
+                "solver.method",
+                format!("static method direct is not available on {ranks} ranks"),
+                "use method = \"krylov\" (or \"auto\", which picks it on several ranks)",
+            )
+            .into());
+        }
+        return Ok(());
+    }
     if implicit {
         return Err(InputError::new(
             "solver.mode",
@@ -78,7 +90,7 @@ pub(super) fn check_solver(case: &CaseSpec) -> Result<(), RunError> {
         )
         .into());
     }
-    let fix = "linear statics (direct or Krylov) run on one process for now (without mpirun); use solver.type = \"adr\" for a distributed static solution";
+    let fix = "use solver.type = \"static\" (Krylov), \"adr\", \"explicit\" or \"quasi-static\" on several ranks, or run on one process";
     Err(InputError::new(
         "solver.type",
         format!("solver `{kind}` is not available on {ranks} ranks yet"),

@@ -19,7 +19,7 @@ pub(super) fn run_static<const D: usize>(
     opts: &RunOptions,
 ) -> Result<RunResult, RunError> {
     use crate::solver::adr::{Adr, AdrSettings};
-    use crate::solver::statics::{remove_rigid_motion, solve, Method};
+    use crate::solver::statics::{remove_rigid_motion, Method, StaticSolver};
     let t0 = Instant::now();
     let Checked {
         setup:
@@ -72,19 +72,36 @@ pub(super) fn run_static<const D: usize>(
         // plate (tests/faults.rs); at 1e-10 it was 3.5e-9 off (the error is about 35
         // times the residual there), for three more iterations.
         let tol = case.solver.tolerance.unwrap_or(1e-12);
-        let sol = solve(&model, &loading, method, tol).map_err(|e| {
-            if e.0.starts_with(crate::solver::statics::INTERRUPTED) {
-                RunError::Stopped(
-                    e.0.trim_start_matches(crate::solver::statics::INTERRUPTED)
-                        .trim()
-                        .to_string(),
-                )
-            } else {
-                RunError::Input(crate::InputError::new("solver", e.0, ""))
-            }
-        })?;
+        // On several ranks (Krylov only) each solves for its own slabs' unknowns.
+        let part = super::ranks::part_for(case, &mut model)?;
+        let sol = StaticSolver::new_on(&model, &loading, method, tol, part.as_ref())
+            .and_then(|mut s| s.solve(&model))
+            .map_err(|e| {
+                if e.0.starts_with(crate::solver::statics::INTERRUPTED) {
+                    RunError::Stopped(
+                        e.0.trim_start_matches(crate::solver::statics::INTERRUPTED)
+                            .trim()
+                            .to_string(),
+                    )
+                } else {
+                    RunError::Input(crate::InputError::new("solver", e.0, ""))
+                }
+            })?;
         state.u = sol.u;
         model.linear_force(&state.u, &mut state.f_int);
+        super::ranks::gather(part.as_ref(), &mut model, &mut state);
+        if let Some(p) = &part {
+            if !p.is_root() {
+                return Ok(RunResult {
+                    summary: Summary::new(case, &model, bonds0),
+                    history,
+                    nodes: Default::default(),
+                });
+            }
+            if sol.rigid_modes_removed {
+                remove_rigid_motion(&model, &mut state.u);
+            }
+        }
         let mut row = vec![sol.iterations as f64, f64::NAN, sol.relative_residual];
         row.extend(observer_values(&observers, &model, &state));
         history.rows.push(row);

@@ -15,11 +15,20 @@
 //! component fixes the nearest coarse one, so the coarse problems are constrained like
 //! the fine one. The coarsest level (at most [`BOTTOM_DOFS`] unknowns) is solved by a
 //! sparse LU.
+//!
+//! On several processes (crate::distributed) each computes its own rows of the fine
+//! level: its Jacobi sweeps, its residual, its rows of the restriction (which read one
+//! coarse cell into its neighbours' rows, shared by [`Operator::share`]) and of the
+//! prolongation. The restricted residual is gathered and every process runs the coarse
+//! levels, which hold a quarter (2D) or an eighth (3D) of the unknowns and a fraction
+//! of the fine level's nonzeros, on the whole vector; the result is the one-process
+//! one to the bit.
 
 use crate::coupling::Model;
 use crate::fem::LatticeElement;
 use crate::material::Setting;
 use rayon::prelude::*;
+use std::ops::Range;
 
 /// Unknowns at which coarsening stops and the level is factored.
 pub const BOTTOM_DOFS: usize = 2000;
@@ -72,7 +81,13 @@ impl Sparse {
 
     /// `y = A x`.
     fn apply(&self, x: &[f64], y: &mut [f64]) {
-        y.par_iter_mut().enumerate().for_each(|(r, yr)| {
+        self.apply_rows(0..self.rows, x, y);
+    }
+
+    /// Rows `rows` of `A x` into `y` (`rows.len()` long).
+    fn apply_rows(&self, rows: Range<usize>, x: &[f64], y: &mut [f64]) {
+        y.par_iter_mut().enumerate().for_each(|(t, yr)| {
+            let r = rows.start + t;
             let mut s = 0.0;
             for k in self.ptr[r]..self.ptr[r + 1] {
                 s += f64::from(self.val32[k]) * x[self.idx[k] as usize];
@@ -81,9 +96,11 @@ impl Sparse {
         });
     }
 
-    /// `y += A x`.
-    fn add_apply(&self, x: &[f64], y: &mut [f64]) {
-        y.par_iter_mut().enumerate().for_each(|(r, yr)| {
+    /// `y += A x` on rows `rows` of `y`.
+    fn add_apply(&self, rows: Range<usize>, x: &[f64], y: &mut [f64]) {
+        let start = rows.start;
+        y[rows].par_iter_mut().enumerate().for_each(|(t, yr)| {
+            let r = start + t;
             for k in self.ptr[r]..self.ptr[r + 1] {
                 *yr += f64::from(self.val32[k]) * x[self.idx[k] as usize];
             }
@@ -283,36 +300,114 @@ enum Bottom {
     Sweeps(usize),
 }
 
+/// How the fine unknowns are split across processes.
+#[derive(Clone, Debug)]
+pub struct RowSplit {
+    /// This process's rank.
+    pub rank: usize,
+    /// Per rank, in rank order: the fine unknowns it computes (contiguous).
+    pub owned: Vec<Range<usize>>,
+    /// The fine unknowns this process reads after [`Operator::share`]: its own and
+    /// its neighbours' next to them.
+    pub readable: Range<usize>,
+}
+
 /// The model's operator on the free unknowns, `y = K x` (N for m).
 pub trait Operator {
-    /// `y = K x`.
+    /// `y = K x`; on several processes the rows this one owns, from `x` on those.
     fn apply(&mut self, x: &[f64], y: &mut [f64]);
+
+    /// How the unknowns are split across processes; `None` on one process.
+    fn split(&self) -> Option<&RowSplit> {
+        None
+    }
+
+    /// `Σ a_i b_i` over every process's rows, summed in the one-process order.
+    fn dot(&mut self, a: &[f64], b: &[f64]) -> f64 {
+        super::linalg::dot(a, b)
+    }
+
+    /// Fills the entries of `v` in [`RowSplit::readable`] that other processes own.
+    fn share(&mut self, _v: &mut [f64]) {}
+}
+
+/// A coarse level's own operator.
+struct Coarse<'a>(&'a Sparse);
+
+impl Operator for Coarse<'_> {
+    fn apply(&mut self, x: &[f64], y: &mut [f64]) {
+        self.0.apply(x, y);
+    }
+}
+
+/// How the first coarse level's right-hand side is made on several processes.
+enum Restrict {
+    /// One process: the whole restriction.
+    Whole,
+    /// Each rank its rows `mine` of the restriction (whose columns it can read), then a
+    /// gather of `counts[r]` rows from each rank.
+    Rows {
+        mine: Range<usize>,
+        counts: Vec<usize>,
+    },
+    /// Where some rank could not read its rows' columns (a horizon of about one
+    /// spacing): the whole fine residual is gathered (`counts[r]` from each rank).
+    Gathered { counts: Vec<usize> },
 }
 
 /// A V-cycle preconditioner (see the module docs).
 pub struct Multigrid {
     fine_inv_diag: Vec<f64>,
     fine_omega: f64,
+    /// The fine unknowns this process computes.
+    rows: Range<usize>,
+    restrict: Restrict,
     levels: Vec<Level>,
     bottom: Bottom,
 }
 
-/// Largest eigenvalue of `D⁻¹ A` by power iteration from a fixed start (deterministic).
-fn lambda_max(n: usize, inv_diag: &[f64], mut apply: impl FnMut(&[f64], &mut [f64])) -> f64 {
+/// Largest eigenvalue of `D⁻¹ A` by power iteration from a fixed start (deterministic),
+/// on the rows `rows` that this process computes.
+fn lambda_max(n: usize, rows: Range<usize>, inv_diag: &[f64], op: &mut dyn Operator) -> f64 {
     let mut x: Vec<f64> = (0..n)
         .map(|i| 1.0 + 0.5 * ((i * 7919) % 13) as f64)
         .collect();
     let mut y = vec![0.0; n];
     let mut lam = 1.0;
     for _ in 0..12 {
-        let norm = super::linalg::dot(&x, &x).sqrt();
-        x.iter_mut().for_each(|v| *v /= norm);
-        apply(&x, &mut y);
-        y.iter_mut().zip(inv_diag).for_each(|(v, d)| *v *= d);
-        lam = super::linalg::dot(&x, &y);
+        let norm = op.dot(&x, &x).sqrt();
+        x[rows.clone()].iter_mut().for_each(|v| *v /= norm);
+        op.apply(&x, &mut y);
+        y[rows.clone()]
+            .iter_mut()
+            .zip(&inv_diag[rows.clone()])
+            .for_each(|(v, d)| *v *= d);
+        lam = op.dot(&x, &y);
         std::mem::swap(&mut x, &mut y);
     }
     lam
+}
+
+/// The rows of the restriction `r` each rank computes, where every rank can read its
+/// rows' columns; `None` where one cannot. A row goes to the rank that owns its median
+/// column (kept in rank order), so it reads about one coarse cell on either side.
+fn restriction_rows(r: &Sparse, split: &RowSplit) -> Option<Vec<usize>> {
+    let ranks = split.owned.len();
+    let owner_of = |k: usize| split.owned.partition_point(|o| o.end <= k).min(ranks - 1);
+    let mut counts = vec![0usize; ranks];
+    let mut last = 0;
+    let mut fits = true;
+    for c in 0..r.rows {
+        let cols = &r.idx[r.ptr[c]..r.ptr[c + 1]];
+        if let Some(&mid) = cols.get(cols.len() / 2) {
+            last = last.max(owner_of(mid as usize));
+        }
+        counts[last] += 1;
+        if last == split.rank {
+            fits &= cols.iter().all(|&k| split.readable.contains(&(k as usize)));
+        }
+    }
+    crate::distributed::ops::agree(fits).then_some(counts)
 }
 
 impl Multigrid {
@@ -349,7 +444,8 @@ impl Multigrid {
             .map(|&d| if d > 0.0 { 1.0 / d } else { 0.0 })
             .collect();
         let n0 = diag.len();
-        let lam = lambda_max(n0, &fine_inv_diag, |x, y| fine.apply(x, y));
+        let rows = fine.split().map_or(0..n0, |s| s.owned[s.rank].clone());
+        let lam = lambda_max(n0, rows.clone(), &fine_inv_diag, fine);
         let fine_omega = 4.0 / (3.0 * lam);
         let (e, nu) = (model.material.youngs_modulus, model.material.poisson_ratio);
         let mut h = grid.spacing;
@@ -366,7 +462,7 @@ impl Multigrid {
                 .iter()
                 .map(|&d| if d > 0.0 { 1.0 / d } else { 0.0 })
                 .collect();
-            let lam = lambda_max(a.rows, &inv_diag, |x, y| a.apply(x, y));
+            let lam = lambda_max(a.rows, 0..a.rows, &inv_diag, &mut Coarse(&a));
             let r = p.transpose();
             n = a.rows;
             levels.push(Level {
@@ -382,9 +478,26 @@ impl Multigrid {
             Some(l) => factor(&l.a).map_or(Bottom::Sweeps(20), |lu| Bottom::Lu(Box::new(lu))),
             None => Bottom::Sweeps(0),
         };
+        let restrict = match (fine.split(), levels.first()) {
+            (Some(split), Some(first)) => match restriction_rows(&first.r, split) {
+                Some(counts) => {
+                    let start: usize = counts[..split.rank].iter().sum();
+                    Restrict::Rows {
+                        mine: start..start + counts[split.rank],
+                        counts,
+                    }
+                }
+                None => Restrict::Gathered {
+                    counts: split.owned.iter().map(|o| o.len()).collect(),
+                },
+            },
+            _ => Restrict::Whole,
+        };
         Self {
             fine_inv_diag,
             fine_omega,
+            rows,
+            restrict,
             levels,
             bottom,
         }
@@ -412,20 +525,40 @@ impl Multigrid {
 
     /// `x ≈ K⁻¹ b` by one V-cycle.
     pub fn apply(&self, fine: &mut dyn Operator, b: &[f64], x: &mut [f64]) {
+        use crate::distributed::ops::gather_vec;
         let n = b.len();
         let mut r = vec![0.0; n];
-        let (d, w) = (&self.fine_inv_diag, self.fine_omega);
-        jacobi(b, x, &mut r, d, w, SWEEPS, true, |x, y| fine.apply(x, y));
+        let (d, w, rows) = (&self.fine_inv_diag, self.fine_omega, &self.rows);
+        jacobi(b, x, &mut r, d, w, SWEEPS, (true, rows), |x, y| {
+            fine.apply(x, y)
+        });
         if let Some(first) = self.levels.first() {
             fine.apply(x, &mut r);
-            r.iter_mut().zip(b).for_each(|(ri, bi)| *ri = bi - *ri);
+            r[rows.clone()]
+                .iter_mut()
+                .zip(&b[rows.clone()])
+                .for_each(|(ri, bi)| *ri = bi - *ri);
             let mut bc = vec![0.0; first.a.rows];
-            first.r.apply(&r, &mut bc);
+            match &self.restrict {
+                Restrict::Whole => first.r.apply(&r, &mut bc),
+                Restrict::Rows { mine, counts } => {
+                    fine.share(&mut r);
+                    let mut local = vec![0.0; mine.len()];
+                    first.r.apply_rows(mine.clone(), &r, &mut local);
+                    bc = gather_vec(&local, counts);
+                }
+                Restrict::Gathered { counts } => {
+                    let whole = gather_vec(&r[rows.clone()], counts);
+                    first.r.apply(&whole, &mut bc);
+                }
+            }
             let mut xc = vec![0.0; first.a.rows];
             self.coarse_cycle(0, &bc, &mut xc);
-            first.p.add_apply(&xc, x);
+            first.p.add_apply(rows.clone(), &xc, x);
         }
-        jacobi(b, x, &mut r, d, w, SWEEPS, false, |x, y| fine.apply(x, y));
+        jacobi(b, x, &mut r, d, w, SWEEPS, (false, rows), |x, y| {
+            fine.apply(x, y)
+        });
     }
 
     fn coarse_cycle(&self, l: usize, b: &[f64], x: &mut [f64]) {
@@ -441,11 +574,16 @@ impl Multigrid {
                         *xi = m[(i, 0)];
                     }
                 }
-                Bottom::Sweeps(s) => {
-                    jacobi(b, x, &mut r, &lev.inv_diag, lev.omega, *s, true, |x, y| {
-                        lev.a.apply(x, y)
-                    })
-                }
+                Bottom::Sweeps(s) => jacobi(
+                    b,
+                    x,
+                    &mut r,
+                    &lev.inv_diag,
+                    lev.omega,
+                    *s,
+                    (true, &(0..b.len())),
+                    |x, y| lev.a.apply(x, y),
+                ),
             }
             return;
         }
@@ -456,7 +594,7 @@ impl Multigrid {
             &lev.inv_diag,
             lev.omega,
             SWEEPS,
-            true,
+            (true, &(0..b.len())),
             |x, y| lev.a.apply(x, y),
         );
         let next = &self.levels[l + 1];
@@ -466,7 +604,7 @@ impl Multigrid {
         next.r.apply(&r, &mut bc);
         let mut xc = vec![0.0; next.a.rows];
         self.coarse_cycle(l + 1, &bc, &mut xc);
-        next.p.add_apply(&xc, x);
+        next.p.add_apply(0..x.len(), &xc, x);
         jacobi(
             b,
             x,
@@ -474,7 +612,7 @@ impl Multigrid {
             &lev.inv_diag,
             lev.omega,
             SWEEPS,
-            false,
+            (false, &(0..b.len())),
             |x, y| lev.a.apply(x, y),
         );
     }
@@ -487,8 +625,9 @@ fn factor(a: &Sparse) -> Option<faer::sparse::linalg::solvers::Lu<usize, f64>> {
     SparseRowMatRef::new(sym, &a.val).sp_lu().ok()
 }
 
-/// `sweeps` damped Jacobi sweeps `x ← x + ω D⁻¹ (b − A x)`; from `x = 0` when
-/// `from_zero` (the first sweep then needs no product), else from the current `x`.
+/// `sweeps` damped Jacobi sweeps `x ← x + ω D⁻¹ (b − A x)` on the rows `rows` this
+/// process computes; from `x = 0` when `from_zero` (the first sweep then needs no
+/// product), else from the current `x`.
 #[allow(clippy::too_many_arguments)]
 fn jacobi(
     b: &[f64],
@@ -497,23 +636,26 @@ fn jacobi(
     inv_diag: &[f64],
     omega: f64,
     sweeps: usize,
-    from_zero: bool,
+    (from_zero, rows): (bool, &Range<usize>),
     mut apply: impl FnMut(&[f64], &mut [f64]),
 ) {
     let mut left = sweeps;
+    let (b, d) = (&b[rows.clone()], &inv_diag[rows.clone()]);
     if from_zero && sweeps > 0 {
-        x.par_iter_mut()
+        x[rows.clone()]
+            .par_iter_mut()
             .zip(b)
-            .zip(inv_diag)
+            .zip(d)
             .for_each(|((xi, bi), di)| *xi = omega * di * bi);
         left -= 1;
     }
     for _ in 0..left {
         apply(x, r);
-        x.par_iter_mut()
-            .zip(r.par_iter())
+        x[rows.clone()]
+            .par_iter_mut()
+            .zip(r[rows.clone()].par_iter())
             .zip(b)
-            .zip(inv_diag)
+            .zip(d)
             .for_each(|(((xi, ri), bi), di)| *xi += omega * di * (bi - ri));
     }
 }

@@ -9,12 +9,19 @@
 //! pinning D(D+1)/2 unknowns (which keeps the sparse factor free of dense rows) and
 //! then subtracting the least-squares rigid motion, so the answer has zero mean
 //! translation and rotation, as the exact solution of a free body has.
+//!
+//! The Krylov path also runs on several processes (crate::distributed): each owns the
+//! free unknowns of its slabs, applies the operator to them after a halo exchange,
+//! and sums the inner products in the one-process order, so the iterations and the
+//! solution are those of one process to the bit. The direct method does not.
 
 use super::linalg::{dot, solve_dense};
-use super::multigrid::{Multigrid, Operator};
+use super::multigrid::{Multigrid, Operator, RowSplit};
 use crate::bc::{Loading, Prescribed};
 use crate::coupling::{Model, NodeKind};
+use crate::distributed::{ops, Part};
 use rayon::prelude::*;
+use std::ops::Range;
 use std::time::Instant;
 
 /// Which linear solver.
@@ -568,33 +575,41 @@ fn external<const D: usize>(model: &Model<D>, loading: &Loading<D>) -> Vec<f64> 
 /// displacements): the quantity both solvers are asked to make small, so what is
 /// reported is what was asked for. Computed with the matrix-free linearised operator,
 /// independently of the solver.
+///
+/// On several processes (`part`) `u` must hold the halo too; the sums run in the
+/// one-process order.
 fn residual<const D: usize>(
     model: &Model<D>,
     dofs: &Dofs,
     fext: &[f64],
     u: &[Vec<f64>; D],
-    shift: Option<&[f64]>,
+    (shift, part): (Option<&[f64]>, Option<&Part>),
 ) -> f64 {
     let slots = model.slots();
     let mut fint: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; slots]);
     model.linear_force(u, &mut fint);
     let fp = prescribed_forces(model, dofs);
-    let (mut r2, mut b2) = (0.0, 0.0);
-    for i in 0..slots {
-        if model.kind[i] == NodeKind::Absent {
-            continue;
-        }
-        for d in 0..D {
-            let k = dofs.index[i * D + d];
-            if k != FIXED {
-                let r =
-                    fext[i * D + d] + fint[d][i] - shift.map_or(0.0, |sh| sh[k as usize] * u[d][i]);
-                let b = fext[i * D + d] + fp[d][i];
-                r2 += r * r;
-                b2 += b * b;
+    // Per slot: [Σ_d r², Σ_d b²] over its free components.
+    let term = |q: usize, i: usize| {
+        let mut s = 0.0;
+        if model.kind[i] != NodeKind::Absent {
+            for d in 0..D {
+                let k = dofs.index[i * D + d];
+                if k != FIXED {
+                    let v = if q == 0 {
+                        fext[i * D + d] + fint[d][i]
+                            - shift.map_or(0.0, |sh| sh[k as usize] * u[d][i])
+                    } else {
+                        fext[i * D + d] + fp[d][i]
+                    };
+                    s += v * v;
+                }
             }
         }
-    }
+        s
+    };
+    let sums = crate::distributed::chunk_sums(part, slots, 2, term);
+    let (r2, b2) = (sums[0], sums[1]);
     if b2 > 0.0 {
         (r2 / b2).sqrt()
     } else {
@@ -667,6 +682,42 @@ pub struct StaticSolver<const D: usize> {
     pub damage_aware: bool,
     /// [`Self::relax_patch`]'s whole-lattice scratch (displacements, forces).
     patch_scratch: Option<PatchScratch<D>>,
+    /// On several processes: this one's share of the unknowns.
+    split: Option<FreeSplit>,
+}
+
+/// A distributed Krylov solve's split of the free unknowns: rank `r` owns those of
+/// its slabs' slots (crate::distributed::Decomposition).
+struct FreeSplit {
+    part: Part,
+    rows: RowSplit,
+}
+
+impl FreeSplit {
+    fn new<const D: usize>(part: &Part, free: &[usize]) -> Result<Self, StaticError> {
+        let of = |slots: Range<usize>| {
+            free.partition_point(|&g| g < slots.start * D)
+                ..free.partition_point(|&g| g < slots.end * D)
+        };
+        let dec = &part.dec;
+        let owned: Vec<Range<usize>> = (0..dec.ranks).map(|r| of(dec.owned(r))).collect();
+        if !crate::distributed::chunk_tree_fits(&owned) {
+            let least = owned.iter().map(|o| o.len()).min().unwrap_or(0);
+            return Err(StaticError(format!(
+                "a rank of the {} owns only {least} free unknowns, too few for the inner products' fixed summation order; use fewer ranks",
+                dec.ranks
+            )));
+        }
+        let r = part.rank;
+        Ok(Self {
+            part: part.clone(),
+            rows: RowSplit {
+                rank: r,
+                readable: of(dec.halo_before(r).start..dec.halo_after(r).end),
+                owned,
+            },
+        })
+    }
 }
 
 type PatchScratch<const D: usize> = ([Vec<f64>; D], [Vec<f64>; D]);
@@ -690,23 +741,44 @@ impl<const D: usize> StaticSolver<D> {
         method: Method,
         tol: f64,
     ) -> Result<Self, StaticError> {
+        Self::new_on(model, loading, method, tol, None)
+    }
+
+    /// [`Self::new`] for this process's `part` of a distributed solve (every rank
+    /// calls it; `None` on one process). Krylov only: `Auto` picks it, `Direct` is
+    /// refused. The model must sweep that part only (Part::split).
+    pub fn new_on(
+        model: &Model<D>,
+        loading: &Loading<D>,
+        method: Method,
+        tol: f64,
+        part: Option<&Part>,
+    ) -> Result<Self, StaticError> {
         let pins = unconstrained_pins(model, loading);
         let dofs = number(model, loading, &pins)?;
         let fext = external(model, loading);
-        let method = match method {
-            Method::Auto if dofs.n <= AUTO_DIRECT_LIMIT => Method::Direct,
-            Method::Auto => Method::Krylov,
-            m => m,
+        let method = match (method, part) {
+            (Method::Direct, Some(p)) => {
+                return Err(StaticError(format!(
+                    "static method direct is not available on {} ranks: use method = \"krylov\"",
+                    p.dec.ranks
+                )))
+            }
+            (Method::Auto, Some(_)) => Method::Krylov,
+            (Method::Auto, None) if dofs.n <= AUTO_DIRECT_LIMIT => Method::Direct,
+            (Method::Auto, None) => Method::Krylov,
+            (m, _) => m,
         };
+        let slots = model.slots();
+        let free: Vec<usize> = (0..slots * D).filter(|&k| dofs.index[k] != FIXED).collect();
+        let split = part.map(|p| FreeSplit::new::<D>(p, &free)).transpose()?;
         let krylov = (method == Method::Krylov).then(|| {
-            let slots = model.slots();
-            let free: Vec<usize> = (0..slots * D).filter(|&k| dofs.index[k] != FIXED).collect();
             let diag = diagonal(model);
             let diag_free: Vec<f64> = free.iter().map(|&k| diag[k]).collect();
             let fixed: Vec<bool> = (0..slots * D)
                 .map(|k| dofs.index[k] == FIXED && model.kind[k / D] != NodeKind::Absent)
                 .collect();
-            let mut op = FreeOperator::new(model, free.clone());
+            let mut op = FreeOperator::new(model, free.clone(), split.as_ref());
             let mg = Multigrid::new(model, &dofs.index, &fixed, &diag_free, &mut op);
             KrylovState {
                 x: vec![0.0; dofs.n],
@@ -727,6 +799,7 @@ impl<const D: usize> StaticSolver<D> {
             poll_signals: true,
             damage_aware: false,
             patch_scratch: None,
+            split,
         })
     }
 
@@ -952,7 +1025,7 @@ impl<const D: usize> StaticSolver<D> {
                     dofs,
                     fext,
                     tol,
-                    (&k.mg, &k.free, shift),
+                    (&k.mg, &k.free, shift, self.split.as_ref()),
                     self.poll_signals,
                     &mut k.x,
                 )?;
@@ -960,8 +1033,13 @@ impl<const D: usize> StaticSolver<D> {
             }
         };
         let mut u = scatter(model, dofs, &x);
+        let part = self.split.as_ref().map(|s| &s.part);
+        if let Some(p) = part {
+            let mut planes: Vec<&mut [f64]> = u.iter_mut().map(|v| v.as_mut_slice()).collect();
+            ops::exchange(p, &mut planes);
+        }
         // Of the system solved: with the stabilisation shift where there is one.
-        let rel = residual(model, dofs, fext, &u, shift);
+        let rel = residual(model, dofs, fext, &u, (shift, part));
         // The iteration's own residual can drift from the true one; a direct solve of a
         // nearly singular matrix returns garbage with a small pivot. Either way: say so.
         let limit = match method {
@@ -973,7 +1051,9 @@ impl<const D: usize> StaticSolver<D> {
                 "the {method:?} solve ended with a true relative residual of {rel:.2e} (limit {limit:.0e}): the stiffness is singular or nearly so; look for parts that can move freely (a region cut off by a crack or hole, or too few displacement constraints)"
             )));
         }
-        if self.free_body {
+        // On several processes `u` holds this one's slabs only: the caller removes the
+        // rigid motion once the field is gathered.
+        if self.free_body && part.is_none() {
             remove_rigid_motion(model, &mut u);
         }
         Ok(StaticSolution {
@@ -1067,6 +1147,9 @@ fn diagonal<const D: usize>(model: &Model<D>) -> Vec<f64> {
 struct FreeOperator<'a, const D: usize> {
     model: &'a Model<D>,
     free: Vec<usize>,
+    /// The free unknowns this process computes: all of them on one process.
+    rows: Range<usize>,
+    split: Option<&'a FreeSplit>,
     full: [Vec<f64>; D],
     fint: [Vec<f64>; D],
     /// Per free unknown: a diagonal stabilisation (StaticSolver::stabilise).
@@ -1076,29 +1159,35 @@ struct FreeOperator<'a, const D: usize> {
 }
 
 impl<'a, const D: usize> FreeOperator<'a, D> {
-    fn new(model: &'a Model<D>, free: Vec<usize>) -> Self {
+    fn new(model: &'a Model<D>, free: Vec<usize>, split: Option<&'a FreeSplit>) -> Self {
         let slots = model.slots();
+        let rows = split.map_or(0..free.len(), |s| s.rows.owned[s.rows.rank].clone());
         Self {
             model,
-            chunks: free_chunks(&free, D),
+            chunks: free_chunks(&free[rows.clone()], D)
+                .into_iter()
+                .map(|(lo, hi)| (lo + rows.start, hi + rows.start))
+                .collect(),
             free,
+            rows,
+            split,
             full: std::array::from_fn(|_| vec![0.0; slots]),
             fint: std::array::from_fn(|_| vec![0.0; slots]),
             shift: None,
         }
     }
-}
 
-impl<const D: usize> Operator for FreeOperator<'_, D> {
-    fn apply(&mut self, x: &[f64], out: &mut [f64]) {
-        // Scatter and gather in parallel, by chunks of whole slots: `free` is sorted, so
-        // chunks own disjoint slot ranges of the full arrays.
+    /// Writes this process's entries of `x` into the full planes, then (on several
+    /// processes) receives the halo's from the neighbours.
+    fn scatter(&mut self, x: &[f64]) {
+        // In parallel, by chunks of whole slots: `free` is sorted, so chunks own
+        // disjoint slot ranges of the full arrays.
         let free = &self.free;
-        let chunks = &self.chunks;
+        let base = free.get(self.rows.start).map_or(0, |&g| g / D);
         {
-            let full = &mut self.full;
-            let mut planes: Vec<&mut [f64]> = full.iter_mut().map(|v| v.as_mut_slice()).collect();
-            let parts = split_planes(&mut planes, chunks, free);
+            let mut planes: Vec<&mut [f64]> =
+                self.full.iter_mut().map(|v| &mut v[base..]).collect();
+            let parts = split_planes(&mut planes, &self.chunks, free, base);
             parts.into_par_iter().for_each(|(lo, hi, slot0, mut pl)| {
                 for k in lo..hi {
                     let g = free[k];
@@ -1106,18 +1195,59 @@ impl<const D: usize> Operator for FreeOperator<'_, D> {
                 }
             });
         }
+        if let Some(s) = self.split {
+            let mut planes: Vec<&mut [f64]> =
+                self.full.iter_mut().map(|v| v.as_mut_slice()).collect();
+            ops::exchange(&s.part, &mut planes);
+        }
+    }
+}
+
+impl<const D: usize> Operator for FreeOperator<'_, D> {
+    fn apply(&mut self, x: &[f64], out: &mut [f64]) {
+        self.scatter(x);
         self.model.linear_force(&self.full, &mut self.fint);
-        let fint = &self.fint;
-        out.par_chunks_mut(CHUNK).enumerate().for_each(|(c, o)| {
-            for (t, ok) in o.iter_mut().enumerate() {
-                let g = free[c * CHUNK + t];
-                *ok = -fint[g % D][g / D];
-            }
-        });
+        let (free, fint, start) = (&self.free, &self.fint, self.rows.start);
+        out[self.rows.clone()]
+            .par_chunks_mut(CHUNK)
+            .enumerate()
+            .for_each(|(c, o)| {
+                for (t, ok) in o.iter_mut().enumerate() {
+                    let g = free[start + c * CHUNK + t];
+                    *ok = -fint[g % D][g / D];
+                }
+            });
         if let Some(sh) = &self.shift {
-            out.par_iter_mut()
-                .zip(sh.par_iter().zip(x.par_iter()))
+            let r = self.rows.clone();
+            out[r.clone()]
+                .par_iter_mut()
+                .zip(sh[r.clone()].par_iter().zip(x[r].par_iter()))
                 .for_each(|(o, (s, xk))| *o += s * xk);
+        }
+    }
+
+    fn split(&self) -> Option<&RowSplit> {
+        self.split.map(|s| &s.rows)
+    }
+
+    fn dot(&mut self, a: &[f64], b: &[f64]) -> f64 {
+        match self.split {
+            None => dot(a, b),
+            Some(s) => {
+                let owned = |r: usize| s.rows.owned[r].clone();
+                let f = |_: usize, i: usize| a[i] * b[i];
+                crate::distributed::range_chunk_sums(Some(&s.part), a.len(), owned, 1, f)[0]
+            }
+        }
+    }
+
+    fn share(&mut self, v: &mut [f64]) {
+        let Some(s) = self.split else { return };
+        self.scatter(v);
+        let readable = s.rows.readable.clone();
+        for k in readable.filter(|k| !self.rows.contains(k)) {
+            let g = self.free[k];
+            v[k] = self.full[g % D][g / D];
         }
     }
 }
@@ -1125,17 +1255,18 @@ impl<const D: usize> Operator for FreeOperator<'_, D> {
 /// Free unknowns per parallel chunk of [`FreeOperator`]'s scatter and gather.
 const CHUNK: usize = 16384;
 
-/// Splits the full planes into the slot ranges of the free-unknown chunks `chunks`
-/// (`[lo, hi)` ranges of `free`, cut at slot boundaries): `(lo, hi, first slot, its
-/// slices)`.
+/// Splits the full planes from slot `base` on into the slot ranges of the free-unknown
+/// chunks `chunks` (`[lo, hi)` ranges of `free`, cut at slot boundaries): `(lo, hi,
+/// first slot, its slices)`.
 fn split_planes<'a>(
     planes: &mut [&'a mut [f64]],
     chunks: &[(usize, usize)],
     free: &[usize],
+    base: usize,
 ) -> Vec<(usize, usize, usize, Vec<&'a mut [f64]>)> {
     let d = planes.len();
     let mut rest: Vec<&'a mut [f64]> = planes.iter_mut().map(std::mem::take).collect();
-    let mut start = 0usize;
+    let mut start = base;
     let mut out = Vec::with_capacity(chunks.len());
     for &(lo, hi) in chunks {
         let end = if hi < free.len() {
@@ -1177,12 +1308,14 @@ fn bicgstab<const D: usize>(
     dofs: &Dofs,
     fext: &[f64],
     tol: f64,
-    (mg, free, shift): (&Multigrid, &[usize], Option<&[f64]>),
+    (mg, free, shift, split): (&Multigrid, &[usize], Option<&[f64]>, Option<&FreeSplit>),
     poll_signals: bool,
     x: &mut [f64],
 ) -> Result<usize, StaticError> {
     let n = dofs.n;
-    let mut op = FreeOperator::new(model, free.to_vec());
+    let mut op = FreeOperator::new(model, free.to_vec(), split);
+    // The unknowns this process updates: all of them on one process.
+    let rows = op.rows.clone();
     op.shift = shift.map(|s| s.to_vec());
     let precond = |op: &mut FreeOperator<'_, D>, x: &[f64], y: &mut [f64]| {
         mg.apply(op, x, y);
@@ -1191,7 +1324,7 @@ fn bicgstab<const D: usize>(
     // b = f_free + F_int(u_prescribed)
     let fp = prescribed_forces(model, dofs);
     let b: Vec<f64> = free.iter().map(|&g| fext[g] + fp[g % D][g / D]).collect();
-    let bnorm = dot(&b, &b).sqrt();
+    let bnorm = op.dot(&b, &b).sqrt();
     if bnorm == 0.0 {
         x.iter_mut().for_each(|v| *v = 0.0);
         return Ok(0);
@@ -1199,10 +1332,10 @@ fn bicgstab<const D: usize>(
     // Start from the given x (the last solution, when bonds have broken since).
     let mut r = vec![0.0; n];
     apply(&mut op, x, &mut r);
-    for k in 0..n {
+    for k in rows.clone() {
         r[k] = b[k] - r[k];
     }
-    if dot(&r, &r).sqrt() / bnorm < tol {
+    if op.dot(&r, &r).sqrt() / bnorm < tol {
         return Ok(0);
     }
     let r0 = r.clone();
@@ -1215,10 +1348,11 @@ fn bicgstab<const D: usize>(
     let mut t = vec![0.0; n];
     let max_iter = 20 * n.max(100);
     for it in 1..=max_iter {
-        if poll_signals && crate::signal::requested() {
+        // On several processes they all stop together, whichever got the signal.
+        if poll_signals && !ops::agree(!crate::signal::requested()) {
             return Err(interrupted("Krylov iterations"));
         }
-        let rho_new = dot(&r0, &r);
+        let rho_new = op.dot(&r0, &r);
         if rho_new == 0.0 {
             return Err(StaticError(
                 "BiCGSTAB broke down (rho = 0); try the direct solver".into(),
@@ -1226,29 +1360,29 @@ fn bicgstab<const D: usize>(
         }
         let beta = (rho_new / rho) * (alpha / omega);
         rho = rho_new;
-        for k in 0..n {
+        for k in rows.clone() {
             p[k] = r[k] + beta * (p[k] - omega * v[k]);
         }
         precond(&mut op, &p, &mut y);
         apply(&mut op, &y, &mut v);
-        alpha = rho / dot(&r0, &v);
-        for k in 0..n {
+        alpha = rho / op.dot(&r0, &v);
+        for k in rows.clone() {
             s[k] = r[k] - alpha * v[k];
         }
-        if dot(&s, &s).sqrt() / bnorm < tol {
-            for k in 0..n {
+        if op.dot(&s, &s).sqrt() / bnorm < tol {
+            for k in rows.clone() {
                 x[k] += alpha * y[k];
             }
             return Ok(it);
         }
         precond(&mut op, &s, &mut z);
         apply(&mut op, &z, &mut t);
-        omega = dot(&t, &s) / dot(&t, &t);
-        for k in 0..n {
+        omega = op.dot(&t, &s) / op.dot(&t, &t);
+        for k in rows.clone() {
             x[k] += alpha * y[k] + omega * z[k];
             r[k] = s[k] - omega * t[k];
         }
-        if dot(&r, &r).sqrt() / bnorm < tol {
+        if op.dot(&r, &r).sqrt() / bnorm < tol {
             return Ok(it);
         }
     }
