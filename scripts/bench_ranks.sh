@@ -1,8 +1,31 @@
 #!/bin/bash
-# Build first: cargo build --release --features mpi. Prints six pdfem_bench lines a round, two rounds.
-# Side by side: 1 rank x 1 thread, 1 rank x 2 threads, 2 ranks x 1 thread; 2D 400^2 and 3D 50^3.
+# Build first: cargo build --release --features mpi. Side by side, two rounds: 1 rank x 1 thread,
+# 1 rank x 2 threads, 2 ranks x 1 thread.
+#   scripts/bench_ranks.sh          the bond sweep: six pdfem_bench lines a round (2D 400^2, 3D 50^3)
+#   scripts/bench_ranks.sh statics  Krylov statics: the solve's wall time, iterations and residual of
+#                                   the 2D plate at 320,000 unknowns and the 3D block at 400,000
 B=${PDFEM_BIN:-target/release/pdfem}
 M="mpirun --allow-run-as-root --oversubscribe --bind-to none"
+if [ "$1" = statics ]; then
+  out=$(mktemp -d)
+  solve() { # layout-name command...
+    local name=$1; shift
+    rm -rf "$out/r"
+    "$@" --out "$out/r" --quiet >/dev/null 2>&1 || { echo "$name: failed"; return; }
+    python3 -c "import json,sys; d=json.load(open('$out/r/summary.json')); print('$name', 'solve_wall_s=%.3f' % d['solve_wall_s'], 'iterations=%d' % d['iterations'], 'relative_residual=%.2e' % d['relative_residual'])"
+  }
+  for round in 1 2; do
+    for cfg in "plate_tension lattice.spacing=0.0025" "block_tension_3d lattice.spacing=5e-4"; do
+      set -- $cfg
+      args="run examples/$1.toml --set solver.method=\"krylov\" --set $2"
+      solve "$1 1x1" $B $args --threads 1
+      solve "$1 1x2" $B $args --threads 2
+      solve "$1 2x1" $M -np 2 $B $args --threads 1
+    done
+  done
+  rm -rf "$out"
+  exit 0
+fi
 for round in 1 2; do
 for cfg in "2 160000 200" "3 125000 100"; do
   set -- $cfg

@@ -84,7 +84,8 @@ fn rank_pids(job: &mut std::process::Child, dir: &Path, n: usize) -> Vec<String>
 }
 
 /// The one-process run against 1, 2 and 3 ranks: final.csv and history.csv bitwise.
-fn bitwise_on_ranks(name: &str, sets: &[&str], ranks: &[usize]) {
+/// Returns the one-process run's folder.
+fn bitwise_on_ranks(name: &str, sets: &[&str], ranks: &[usize]) -> PathBuf {
     let case = example(name);
     let base = fresh(&format!("{name}-plain"));
     plain(&case, &base, sets);
@@ -111,6 +112,7 @@ fn bitwise_on_ranks(name: &str, sets: &[&str], ranks: &[usize]) {
         ok(c.output().unwrap(), &format!("{name} on {n} ranks"));
         common::same_tables(&base, &dir);
     }
+    base
 }
 
 #[test]
@@ -132,10 +134,24 @@ fn coupled_dlsp_with_paired_sums_is_the_same_bits_on_two_ranks() {
 }
 
 #[test]
-fn quasi_static_hole_plate_in_adr_load_steps_is_the_same_bits_on_two_and_three_ranks() {
+fn quasi_static_hole_plate_in_adr_load_steps_is_the_same_bits_on_two_ranks_and_resumed_on_three() {
     let _one = one_job();
     // The shipped case at 10 µm a step instead of 2 (the same end load; 7 s here).
-    bitwise_on_ranks("hole_plate_stepped", &["solver.load_steps=25"], &[2, 3]);
+    let case = example("hole_plate_stepped");
+    let sets = ["solver.load_steps=25"];
+    let base = bitwise_on_ranks("hole_plate_stepped", &sets, &[2]);
+    // Interrupted on 2 ranks in its elastic steps, resumed on 3 through the cracking:
+    // the pieces carry the ADR state (masses, last forces, loads) with the fields.
+    let dir = fresh("qs-resume-np2");
+    interrupt_on_two_ranks(&case, &sets, &dir, 2500);
+    assert!(dir.join("checkpoint").is_dir());
+    ok(
+        mpirun(3, &["resume", dir.to_str().unwrap(), "--quiet"])
+            .output()
+            .unwrap(),
+        "resume on 3 ranks",
+    );
+    common::same_tables(&base, &dir);
 }
 
 #[test]
@@ -233,32 +249,17 @@ fn pieces_match(name: &str, ranks: usize) {
     }
 }
 
-#[test]
-fn a_signal_to_one_rank_checkpoints_all_and_another_rank_count_resumes_bitwise() {
-    let _one = one_job();
-    let case = example("notched_bar_3d");
-    let sets = ["solver.end_time=4e-4"];
-    let base = fresh("resume-plain");
-    plain(&case, &base, &sets);
-    let dir = fresh("resume-np2");
-    let mut job = mpirun(
-        2,
-        &[
-            "run",
-            &case,
-            "--out",
-            dir.to_str().unwrap(),
-            "--quiet",
-            "--set",
-            sets[0],
-        ],
-    )
-    .stderr(std::process::Stdio::null())
-    .spawn()
-    .unwrap();
+/// Runs `case` on 2 ranks into `dir` and stops it by SIGTERM to rank 1 once it has
+/// stepped for `ms` milliseconds.
+fn interrupt_on_two_ranks(case: &str, sets: &[&str], dir: &Path, ms: u64) {
+    let mut c = mpirun(2, &["run", case, "--out", dir.to_str().unwrap(), "--quiet"]);
+    for s in sets {
+        c.args(["--set", s]);
+    }
+    let mut job = c.stderr(std::process::Stdio::null()).spawn().unwrap();
     // Wait for the ranks to be stepping, then stop one of them.
-    let ranks = rank_pids(&mut job, &dir, 2);
-    std::thread::sleep(std::time::Duration::from_millis(1500));
+    let ranks = rank_pids(&mut job, dir, 2);
+    std::thread::sleep(std::time::Duration::from_millis(ms));
     assert!(Command::new("kill")
         .args(["-TERM", &ranks[1]])
         .status()
@@ -266,14 +267,63 @@ fn a_signal_to_one_rank_checkpoints_all_and_another_rank_count_resumes_bitwise()
         .success());
     let status = job.wait().unwrap();
     assert_eq!(status.code(), Some(130), "an interrupted job exits 130");
+}
+
+#[test]
+fn a_signal_to_one_rank_checkpoints_every_rank_piece_and_any_rank_count_resumes_bitwise() {
+    let _one = one_job();
+    let case = example("notched_bar_3d");
+    let sets = ["solver.end_time=4e-4"];
+    let base = fresh("resume-plain");
+    plain(&case, &base, &sets);
+    let dir = fresh("resume-np2");
+    interrupt_on_two_ranks(&case, &sets, &dir, 1500);
+    // Rank 0's checkpoint.bin (the manifest) and one piece per rank, the earlier
+    // checkpoints' pieces removed.
     assert!(dir.join("checkpoint.bin").is_file());
+    let mut pieces: Vec<String> = std::fs::read_dir(dir.join("checkpoint"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    pieces.sort();
+    assert!(
+        pieces.len() == 2 && pieces[0].ends_with("_r0.bin") && pieces[1].ends_with("_r1.bin"),
+        "{pieces:?}"
+    );
+    let copy = |tag: &str| {
+        let to = fresh(tag);
+        let st = Command::new("cp").arg("-r").arg(&dir).arg(&to).status();
+        assert!(st.unwrap().success());
+        to
+    };
+    let (on3, damaged) = (copy("resume-np3"), copy("resume-damaged"));
+    // The same rank count, then another, each continue to the same bits.
     ok(
-        mpirun(3, &["resume", dir.to_str().unwrap(), "--quiet"])
+        mpirun(2, &["resume", dir.to_str().unwrap(), "--quiet"])
+            .output()
+            .unwrap(),
+        "resume on 2 ranks",
+    );
+    common::same_tables(&base, &dir);
+    ok(
+        mpirun(3, &["resume", on3.to_str().unwrap(), "--quiet"])
             .output()
             .unwrap(),
         "resume on 3 ranks",
     );
-    common::same_tables(&base, &dir);
+    common::same_tables(&base, &on3);
+    // A piece that is not the one the manifest lists is refused, not half-used.
+    let piece = damaged.join("checkpoint").join(&pieces[1]);
+    let mut bytes = std::fs::read(&piece).unwrap();
+    let mid = bytes.len() / 2;
+    bytes[mid] ^= 1;
+    std::fs::write(&piece, bytes).unwrap();
+    let out = mpirun(2, &["resume", damaged.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("is not the one checkpoint.bin lists"), "{err}");
 }
 
 #[test]

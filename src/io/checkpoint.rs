@@ -1,7 +1,7 @@
 //! Checkpoints: the whole state of an explicit run in one binary file, written
 //! atomically, so that `pdfem resume DIR` continues it to bitwise the same result.
 //!
-//! Layout (little-endian): the magic `PDFEMCK2`, the program version, a 64-bit hash of
+//! Layout (little-endian): the magic `PDFEMCK3`, the program version, a 64-bit hash of
 //! the case text, then the sections in the order the run writes them (every vector is
 //! its length followed by its items), and last the CRC-32 of everything before it. A
 //! flipped bit anywhere is refused like a truncated file: a resumed run must be the
@@ -18,7 +18,7 @@ pub fn hash(bytes: &[u8]) -> u64 {
 }
 
 /// The file's first bytes.
-pub const MAGIC: &[u8; 8] = b"PDFEMCK2";
+pub const MAGIC: &[u8; 8] = b"PDFEMCK3";
 
 /// Appends values to a checkpoint; [`Encoder::finish`] seals it with its checksum.
 #[derive(Default)]

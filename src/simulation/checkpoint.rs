@@ -1,26 +1,256 @@
 //! The checkpoint sections the explicit and quasi-static runs share: the kinematic
-//! state and bond bits, the history rows, the crack tracker.
+//! state and bond bits, the history rows, the crack tracker; and the pieces of a
+//! distributed run's checkpoint.
+//!
+//! On one process the per-slot fields are in `checkpoint.bin` itself. On several
+//! ranks each rank writes the fields of its own slots to its piece,
+//! `checkpoint/step_N_rR.bin` (a checkpoint file of its own: header, CRC-32), and
+//! rank 0 writes `checkpoint.bin` with everything else and a manifest in place of the
+//! fields: the step, each piece's slot range, length and CRC-32. A piece is written
+//! before the manifest that names it and removed only after a newer manifest is in
+//! place, so a run killed while writing leaves the previous checkpoint whole. Resuming
+//! reads every piece, so any rank count (one process included) continues the run.
 
 use super::crack_watch::CrackWatch;
+use super::RunError;
 use crate::coupling::Model;
+use crate::distributed::{ops, Part};
+use crate::io::checkpoint::{CheckpointError, Decoder, Encoder};
 use crate::io::Table;
 use crate::solver::State;
+use std::ops::Range;
+use std::path::{Path, PathBuf};
 
-/// The kinematic state (u, v, f_int and, for explicit runs, f_ext) and the bond words.
-pub(super) fn put_state<const D: usize>(
-    e: &mut crate::io::checkpoint::Encoder,
+/// The folder of a distributed checkpoint's pieces, in the output folder.
+pub const PIECES: &str = "checkpoint";
+
+/// One rank's piece, as the manifest records it.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub(super) struct Piece {
+    /// The slots it holds.
+    pub slots: Range<usize>,
+    /// The file's length (bytes) and CRC-32.
+    pub len: u64,
+    pub crc: u32,
+}
+
+/// Where a distributed checkpoint's fields are: one piece per rank.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub(super) struct Manifest {
+    /// The step (or load step) the pieces were written at; it names their files.
+    pub tag: u64,
+    pub pieces: Vec<Piece>,
+}
+
+impl Manifest {
+    /// The file of rank `rank`'s piece at `tag`.
+    pub fn path(dir: &Path, tag: u64, rank: usize) -> PathBuf {
+        dir.join(PIECES).join(format!("step_{tag:09}_r{rank}.bin"))
+    }
+
+    /// Every piece's file.
+    pub fn files(&self, dir: &Path) -> Vec<PathBuf> {
+        (0..self.pieces.len())
+            .map(|r| Self::path(dir, self.tag, r))
+            .collect()
+    }
+
+    fn put(&self, e: &mut Encoder) {
+        e.u64(self.tag);
+        e.u64(self.pieces.len() as u64);
+        for p in &self.pieces {
+            e.u64(p.slots.start as u64);
+            e.u64(p.slots.end as u64);
+            e.u64(p.len);
+            e.u64(p.crc as u64);
+        }
+    }
+
+    fn get(d: &mut Decoder, slots: usize) -> Result<Self, CheckpointError> {
+        let tag = d.u64()?;
+        let n = d.u64()? as usize;
+        let mut pieces = Vec::new();
+        let mut next = 0;
+        for _ in 0..n {
+            let (a, b) = (d.u64()? as usize, d.u64()? as usize);
+            if a != next || b < a || b > slots {
+                return Err(CheckpointError(
+                    "the checkpoint's pieces do not cover the case's lattice".into(),
+                ));
+            }
+            next = b;
+            pieces.push(Piece {
+                slots: a..b,
+                len: d.u64()?,
+                crc: d.u64()? as u32,
+            });
+        }
+        if next != slots {
+            return Err(CheckpointError(
+                "the checkpoint's pieces do not cover the case's lattice".into(),
+            ));
+        }
+        Ok(Self { tag, pieces })
+    }
+}
+
+/// Every rank writes its piece at `tag`: a header naming it, then what `fields`
+/// writes of its own slots. Returns the manifest (on every rank), or the first
+/// failure (on every rank: they agree before going on).
+pub(super) fn write_pieces(
+    dir: &Path,
+    hash: u64,
+    part: &Part,
+    tag: u64,
+    fields: impl FnOnce(&mut Encoder, Range<usize>),
+) -> Result<Manifest, RunError> {
+    let own = part.owned();
+    let mut e = Encoder::new(hash);
+    for v in [tag, part.rank as u64, part.dec.ranks as u64] {
+        e.u64(v);
+    }
+    e.u64(own.start as u64);
+    e.u64(own.end as u64);
+    fields(&mut e, own);
+    let bytes = e.finish();
+    let path = Manifest::path(dir, tag, part.rank);
+    let written = std::fs::create_dir_all(dir.join(PIECES))
+        .map_err(|e| RunError::Io(dir.join(PIECES), e))
+        .and_then(|_| super::write(&path, &bytes));
+    if !ops::agree(written.is_ok()) {
+        written?;
+        return Err(RunError::Checkpoint(format!(
+            "another rank could not write its checkpoint piece in {}",
+            dir.join(PIECES).display()
+        )));
+    }
+    let mine = [bytes.len() as f64, crc32fast::hash(&bytes) as f64];
+    let all = ops::gather_vec(&mine, &vec![2; part.dec.ranks]);
+    Ok(Manifest {
+        tag,
+        pieces: (0..part.dec.ranks)
+            .map(|r| Piece {
+                slots: part.dec.owned(r),
+                len: all[2 * r] as u64,
+                crc: all[2 * r + 1] as u32,
+            })
+            .collect(),
+    })
+}
+
+/// Reads every piece `m` lists, checking each against it, and hands `fields` the
+/// decoder at its fields and its slot range.
+pub(super) fn read_pieces(
+    dir: &Path,
+    hash: u64,
+    m: &Manifest,
+    mut fields: impl FnMut(&mut Decoder, Range<usize>) -> Result<(), CheckpointError>,
+) -> Result<(), CheckpointError> {
+    let ranks = m.pieces.len() as u64;
+    for (r, p) in m.pieces.iter().enumerate() {
+        let path = Manifest::path(dir, m.tag, r);
+        let bytes = std::fs::read(&path).map_err(|e| {
+            CheckpointError(format!("cannot read the piece {}: {e}", path.display()))
+        })?;
+        if bytes.len() as u64 != p.len || crc32fast::hash(&bytes) != p.crc {
+            return Err(CheckpointError(format!(
+                "the piece {} is not the one checkpoint.bin lists (damaged, or from another checkpoint): start the run again, or resume from a good copy of the folder",
+                path.display()
+            )));
+        }
+        let mut d = Decoder::open(&bytes, hash)
+            .map_err(|e| CheckpointError(format!("{}: {e}", path.display())))?;
+        let head = [d.u64()?, d.u64()?, d.u64()?, d.u64()?, d.u64()?];
+        let want = [
+            m.tag,
+            r as u64,
+            ranks,
+            p.slots.start as u64,
+            p.slots.end as u64,
+        ];
+        if head != want {
+            return Err(CheckpointError(format!(
+                "the piece {} belongs to another checkpoint",
+                path.display()
+            )));
+        }
+        fields(&mut d, p.slots.clone())?;
+    }
+    Ok(())
+}
+
+/// The kinematic state (u, v, f_int and, for explicit runs, f_ext) and the bond words
+/// of the slots `range`.
+pub(super) fn put_fields<const D: usize>(
+    e: &mut Encoder,
     model: &Model<D>,
     s: &State<D>,
     f_ext: bool,
+    range: Range<usize>,
 ) {
     for d in 0..D {
-        e.f64s(&s.u[d]);
-        e.f64s(&s.v[d]);
-        e.f64s(&s.f_int[d]);
+        e.f64s(&s.u[d][range.clone()]);
+        e.f64s(&s.v[d][range.clone()]);
+        e.f64s(&s.f_int[d][range.clone()]);
+        // Empty where no load needs it.
         if f_ext {
-            e.f64s(&s.f_ext[d]);
+            e.f64s(s.f_ext[d].get(range.clone()).unwrap_or_default());
         }
     }
+    for plane in model.bonds.state.words.chunks(model.slots()) {
+        e.u64s(&plane[range.clone()]);
+    }
+}
+
+/// Reads what [`put_fields`] wrote into the slots `range`.
+pub(super) fn get_fields<const D: usize>(
+    d: &mut Decoder,
+    model: &mut Model<D>,
+    s: &mut State<D>,
+    f_ext: bool,
+    range: Range<usize>,
+) -> Result<(), CheckpointError> {
+    let lattice = || CheckpointError("the checkpoint's lattice differs from the case's".into());
+    let into = |v: &mut Vec<f64>, d: &mut Decoder| -> Result<(), CheckpointError> {
+        let got = d.f64s()?;
+        if v.is_empty() && got.is_empty() {
+            return Ok(());
+        }
+        v.get_mut(range.clone())
+            .filter(|t| t.len() == got.len())
+            .ok_or_else(lattice)?
+            .copy_from_slice(&got);
+        Ok(())
+    };
+    for k in 0..D {
+        into(&mut s.u[k], d)?;
+        into(&mut s.v[k], d)?;
+        into(&mut s.f_int[k], d)?;
+        if f_ext {
+            into(&mut s.f_ext[k], d)?;
+        }
+    }
+    let slots = model.slots();
+    for plane in model.bonds.state.words.chunks_mut(slots) {
+        let got = d.u64s()?;
+        plane
+            .get_mut(range.clone())
+            .filter(|t| t.len() == got.len())
+            .ok_or_else(|| CheckpointError("the checkpoint's bonds differ from the case's".into()))?
+            .copy_from_slice(&got);
+    }
+    Ok(())
+}
+
+/// The model's layout (an adaptive model's switched nodes and graded mesh), then the
+/// fields: inline on one process, a manifest of the ranks' pieces on several.
+pub(super) fn put_state<const D: usize>(
+    e: &mut Encoder,
+    model: &Model<D>,
+    s: &State<D>,
+    f_ext: bool,
+    pieces: Option<&Manifest>,
+) {
     // An adaptive model's layout before its bond words: restoring must switch the
     // same nodes first, or their bits would be reopened over the saved ones.
     if let Some(a) = &model.adaptive {
@@ -50,31 +280,28 @@ pub(super) fn put_state<const D: usize>(
             e.f64(x);
         }
     }
-    e.u64s(&model.bonds.state.words);
+    match pieces {
+        None => {
+            e.u64(0);
+            put_fields(e, model, s, f_ext, 0..model.slots());
+        }
+        Some(m) => {
+            e.u64(1);
+            m.put(e);
+        }
+    }
 }
 
-/// Reads what [`put_state`] wrote, checking it fits the case's lattice and bonds.
+/// Reads what [`put_state`] wrote, checking it fits the case's lattice and bonds:
+/// the fields themselves, or the manifest of the pieces that hold them (the caller
+/// reads those with [`read_pieces`], then calls `Model::note_intact`).
 pub(super) fn get_state<const D: usize>(
-    d: &mut crate::io::checkpoint::Decoder,
+    d: &mut Decoder,
     model: &mut Model<D>,
     s: &mut State<D>,
     f_ext: bool,
-) -> Result<(), crate::io::checkpoint::CheckpointError> {
-    use crate::io::checkpoint::CheckpointError;
+) -> Result<Option<Manifest>, CheckpointError> {
     let slots = model.slots();
-    for k in 0..D {
-        s.u[k] = d.f64s()?;
-        s.v[k] = d.f64s()?;
-        s.f_int[k] = d.f64s()?;
-        if f_ext {
-            s.f_ext[k] = d.f64s()?;
-        }
-        if s.u[k].len() != slots || s.v[k].len() != slots || s.f_int[k].len() != slots {
-            return Err(CheckpointError(
-                "the checkpoint's lattice differs from the case's".into(),
-            ));
-        }
-    }
     if model.adaptive.is_some() {
         let switched = d.u64s()?;
         let nodes: Vec<usize> = switched.iter().map(|&i| i as usize).collect();
@@ -126,15 +353,12 @@ pub(super) fn get_state<const D: usize>(
             [a.max_force_jump, a.max_trigger_ratio, a.min_fem_distance] = figures;
         }
     }
-    let words = d.u64s()?;
-    if words.len() != model.bonds.state.words.len() {
-        return Err(CheckpointError(
-            "the checkpoint's bonds differ from the case's".into(),
-        ));
+    if d.u64()? == 1 {
+        return Manifest::get(d, slots).map(Some);
     }
-    model.bonds.state.words = words;
+    get_fields(d, model, s, f_ext, 0..slots)?;
     model.note_intact();
-    Ok(())
+    Ok(None)
 }
 
 pub(super) fn put_rows(e: &mut crate::io::checkpoint::Encoder, t: &Table) {
@@ -216,4 +440,37 @@ pub(super) fn get_tracker(
         }
     }
     Ok(())
+}
+
+/// After rank 0 wrote (`written`) the checkpoint.bin that lists `m`: every rank learns
+/// the outcome, and rank 0 removes the pieces of older checkpoints.
+pub(super) fn commit_pieces(
+    dir: &Path,
+    part: &Part,
+    m: &Manifest,
+    written: Result<(), RunError>,
+) -> Result<(), RunError> {
+    if !ops::agree(written.is_ok()) {
+        written?;
+        return Err(RunError::Checkpoint(format!(
+            "rank 0 could not write {}",
+            dir.join("checkpoint.bin").display()
+        )));
+    }
+    if part.is_root() {
+        let keep = m.files(dir);
+        let old = std::fs::read_dir(dir.join(PIECES)).into_iter().flatten();
+        for f in old.flatten().map(|e| e.path()) {
+            if !keep.contains(&f) {
+                let _ = std::fs::remove_file(f);
+            }
+        }
+    }
+    Ok(())
+}
+
+/// After a one-process run wrote an inline checkpoint: the pieces of a distributed one
+/// it resumed from are no longer needed.
+pub(super) fn drop_pieces(dir: &Path) {
+    let _ = std::fs::remove_dir_all(dir.join(PIECES));
 }

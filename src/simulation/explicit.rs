@@ -1,6 +1,9 @@
 //! Explicit dynamics: velocity Verlet steps with observers, snapshots and checkpoints.
 
-use super::checkpoint::{get_rows, get_state, get_tracker, put_rows, put_state, put_tracker};
+use super::checkpoint::{
+    commit_pieces, drop_pieces, get_fields, get_rows, get_state, get_tracker, put_fields, put_rows,
+    put_state, put_tracker, read_pieces, write_pieces, Manifest,
+};
 use super::crack_watch::CrackWatch;
 use super::outputs::{
     history_columns, observer_values, pictures, reaction_peaks, write_summary, write_tables,
@@ -79,17 +82,19 @@ fn energy_failure<const D: usize>(
     }
 }
 
+/// The checkpoint file; on several ranks `pieces` lists the ranks' fields.
 pub(super) fn encode_checkpoint<const D: usize>(
     hash: u64,
     model: &Model<D>,
     r: &ExplicitRun<D>,
+    pieces: Option<&Manifest>,
 ) -> Vec<u8> {
     use crate::io::checkpoint::Encoder;
     let mut e = Encoder::new(hash);
     e.u64(D as u64);
     e.u64(r.s.step);
     e.f64(r.s.time);
-    put_state(&mut e, model, &r.s, true);
+    put_state(&mut e, model, &r.s, true, pieces);
     for m in [&r.energy.external, &r.energy.internal, &r.energy.damping] {
         e.f64(m.work);
         e.f64(m.last_power);
@@ -107,9 +112,10 @@ pub(super) fn encode_checkpoint<const D: usize>(
     e.finish()
 }
 
+/// Restores what [`encode_checkpoint`] wrote, the pieces (in `dir`) included.
 pub(super) fn decode_checkpoint<const D: usize>(
     bytes: &[u8],
-    hash: u64,
+    (hash, dir): (u64, &std::path::Path),
     model: &mut Model<D>,
     r: &mut ExplicitRun<D>,
 ) -> Result<(), crate::io::checkpoint::CheckpointError> {
@@ -122,7 +128,12 @@ pub(super) fn decode_checkpoint<const D: usize>(
     }
     r.s.step = d.u64()?;
     r.s.time = d.f64()?;
-    get_state(&mut d, model, &mut r.s, true)?;
+    if let Some(m) = get_state(&mut d, model, &mut r.s, true)? {
+        read_pieces(dir, hash, &m, |d, range| {
+            get_fields(d, model, &mut r.s, true, range)
+        })?;
+        model.note_intact();
+    }
     for m in [
         &mut r.energy.external,
         &mut r.energy.internal,
@@ -315,7 +326,7 @@ pub(super) fn run_explicit<const D: usize>(
     if opts.resume {
         let bytes = std::fs::read(&ck_path)
             .map_err(|e| RunError::Checkpoint(format!("cannot read {}: {e}", ck_path.display())))?;
-        decode_checkpoint(&bytes, hash, &mut model, &mut r)
+        decode_checkpoint(&bytes, (hash, &opts.out), &mut model, &mut r)
             .map_err(|e| RunError::Checkpoint(e.0))?;
         model.reference_bonds(&mut initial_state);
         say(format!("resuming at step {} of {steps}", r.s.step));
@@ -390,9 +401,22 @@ pub(super) fn run_explicit<const D: usize>(
         let stop = any[0] || opts.stop_after.is_some_and(|n| r.s.step - start_step >= n);
         let due = ranks::from_root(part, due);
         if due || (stop && r.s.step < steps) {
-            ranks::gather(part, &mut model, &mut r.s);
-            if root {
-                write(&ck_path, &encode_checkpoint(hash, &model, &r))?;
+            match part {
+                None => {
+                    write(&ck_path, &encode_checkpoint(hash, &model, &r, None))?;
+                    drop_pieces(&opts.out);
+                }
+                Some(p) => {
+                    // Each rank its own slots; rank 0 the rest and the manifest.
+                    let m = write_pieces(&opts.out, hash, p, r.s.step, |e, own| {
+                        put_fields(e, &model, &r.s, true, own)
+                    })?;
+                    let written = match root {
+                        true => write(&ck_path, &encode_checkpoint(hash, &model, &r, Some(&m))),
+                        false => Ok(()),
+                    };
+                    commit_pieces(&opts.out, p, &m, written)?;
+                }
             }
             last_ck = Instant::now();
         }

@@ -56,6 +56,7 @@ pub const OUTPUT_FILES: &[&str] = &[
     "final.csv",
     "case.toml",
     "checkpoint.bin",
+    "checkpoint",
     "series.pvd",
     "damage.png",
     "displacement.png",

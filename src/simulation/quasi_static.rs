@@ -1,7 +1,10 @@
 //! Quasi-static fracture: load steps with re-equilibration, or the paper's
 //! per-iteration loading.
 
-use super::checkpoint::{get_rows, get_state, get_tracker, put_rows, put_state, put_tracker};
+use super::checkpoint::{
+    commit_pieces, drop_pieces, get_fields, get_rows, get_state, get_tracker, put_fields, put_rows,
+    put_state, put_tracker, read_pieces, write_pieces, Manifest,
+};
 use super::crack_watch::CrackWatch;
 use super::outputs::{
     history_columns, load_displacement_series, observer_values, pictures, write_summary,
@@ -197,21 +200,24 @@ pub(super) fn run_quasi_static<const D: usize>(
     // Checkpoints (and interruption) at the end of a load step or iteration.
     let hash = crate::io::checkpoint::hash(opts.case_text.as_bytes());
     let ck_path = opts.out.join("checkpoint.bin");
+    // On several ranks the fields and the relaxation state are in the ranks' pieces
+    // (`pieces`), the rest in rank 0's file.
     let save = |model: &Model<D>,
                 eq: &Equilibrium<D>,
                 s: &State<D>,
-                done: u64,
-                totals: (u64, u64, bool),
-                history: &Table,
-                watch: &CrackWatch| {
+                (done, totals): (u64, (u64, u64, bool)),
+                (history, watch): (&Table, &CrackWatch),
+                pieces: Option<&Manifest>| {
         let mut e = crate::io::checkpoint::Encoder::new(hash);
         e.u64(D as u64);
         e.u64(done);
         e.u64(totals.0);
         e.u64(totals.1);
         e.u64(totals.2 as u64);
-        put_state(&mut e, model, s, false);
-        eq.save(&mut e);
+        put_state(&mut e, model, s, false, pieces);
+        if pieces.is_none() {
+            eq.save(&mut e, 0..model.slots());
+        }
         put_rows(&mut e, history);
         put_tracker(&mut e, watch);
         e.finish()
@@ -233,8 +239,16 @@ pub(super) fn run_quasi_static<const D: usize>(
                     ));
                 }
                 let (done, iters, capped, conv) = (d.u64()?, d.u64()?, d.u64()?, d.u64()? == 1);
-                get_state(d, model, s, false)?;
-                eq.restore(d)?;
+                match get_state(d, model, s, false)? {
+                    None => eq.restore(d, 0..model.slots())?,
+                    Some(m) => {
+                        read_pieces(&opts.out, hash, &m, |d, range| {
+                            get_fields(d, model, s, false, range.clone())?;
+                            eq.restore(d, range)
+                        })?;
+                        model.note_intact();
+                    }
+                }
                 if let Equilibrium::Adr(adr) = eq {
                     adr.refresh_free(model);
                 }
@@ -344,30 +358,31 @@ pub(super) fn run_quasi_static<const D: usize>(
         let asked = !crate::distributed::ops::agree(!crate::signal::requested());
         let stop = (asked || opts.stop_after.is_some_and(|n| k - start >= n)) && k < steps;
         let due = super::ranks::from_root(part, due);
-        if due || stop {
-            super::ranks::gather(part, &mut model, &mut s);
-            if let (Some(p), Equilibrium::Adr(adr)) = (part, &mut eq) {
-                let mut planes: Vec<&mut [f64]> = adr
-                    .last_forces_mut()
-                    .iter_mut()
-                    .map(|v| v.as_mut_slice())
-                    .collect();
-                crate::distributed::ops::gather_f64(p, &mut planes);
+        let progress_of = (done, (total_iterations, capped, all_converged));
+        match (due || stop, part) {
+            (false, _) => {}
+            (true, None) => {
+                let bytes = save(&model, &eq, &s, progress_of, (&history, &watch), None);
+                write(&ck_path, &bytes)?;
+                drop_pieces(&opts.out);
+            }
+            (true, Some(p)) => {
+                // Each rank its own slots; rank 0 the rest and the manifest.
+                let m = write_pieces(&opts.out, hash, p, done, |e, own| {
+                    put_fields(e, &model, &s, false, own.clone());
+                    eq.save(e, own);
+                })?;
+                let written = match root {
+                    true => write(
+                        &ck_path,
+                        &save(&model, &eq, &s, progress_of, (&history, &watch), Some(&m)),
+                    ),
+                    false => Ok(()),
+                };
+                commit_pieces(&opts.out, p, &m, written)?;
             }
         }
-        if (due || stop) && root {
-            write(
-                &ck_path,
-                &save(
-                    &model,
-                    &eq,
-                    &s,
-                    done,
-                    (total_iterations, capped, all_converged),
-                    &history,
-                    &watch,
-                ),
-            )?;
+        if due || stop {
             last_ck = Instant::now();
         }
         if stop {
@@ -464,9 +479,10 @@ enum Equilibrium<const D: usize> {
 }
 
 impl<const D: usize> Equilibrium<D> {
-    fn save(&self, e: &mut crate::io::checkpoint::Encoder) {
+    /// The state of the slots `range` (implicit steps run on one process: all).
+    fn save(&self, e: &mut crate::io::checkpoint::Encoder, range: std::ops::Range<usize>) {
         match self {
-            Equilibrium::Adr(a) => a.save(e),
+            Equilibrium::Adr(a) => a.save(e, range),
             Equilibrium::Implicit(i) => i.save(e),
         }
     }
@@ -474,9 +490,10 @@ impl<const D: usize> Equilibrium<D> {
     fn restore(
         &mut self,
         d: &mut crate::io::checkpoint::Decoder,
+        range: std::ops::Range<usize>,
     ) -> Result<(), crate::io::checkpoint::CheckpointError> {
         match self {
-            Equilibrium::Adr(a) => a.restore(d),
+            Equilibrium::Adr(a) => a.restore(d, range),
             Equilibrium::Implicit(i) => i.restore(d),
         }
     }

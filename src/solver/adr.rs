@@ -410,39 +410,37 @@ impl<const D: usize> Adr<D> {
 }
 
 impl<const D: usize> Adr<D> {
-    /// Writes the relaxation state (fictitious masses, last forces, loads) to a
-    /// checkpoint. The masses must travel: they were built from the bonds intact when
-    /// the run started, not from those intact now.
-    pub fn save(&self, e: &mut crate::io::checkpoint::Encoder) {
+    /// Writes the relaxation state of the slots `range` (fictitious masses, last
+    /// forces, loads) to a checkpoint: all of them on one process, its own on a rank.
+    /// The masses must travel: they were built from the bonds intact when the run
+    /// started, not from those intact now.
+    pub fn save(&self, e: &mut crate::io::checkpoint::Encoder, range: std::ops::Range<usize>) {
         for d in 0..D {
-            e.f64s(&self.lambda[d]);
-            e.f64s(&self.f_prev[d]);
-            e.f64s(&self.fext[d]);
+            e.f64s(&self.lambda[d][range.clone()]);
+            e.f64s(&self.f_prev[d][range.clone()]);
+            e.f64s(&self.fext[d][range.clone()]);
         }
         e.f64(self.fnorm);
     }
 
-    /// The last iteration's forces, per axis and slot (N): a distributed run gathers
-    /// them with the state before a checkpoint.
-    pub fn last_forces_mut(&mut self) -> &mut [Vec<f64>; D] {
-        &mut self.f_prev
-    }
-
-    /// Reads what [`Self::save`] wrote.
+    /// Reads what [`Self::save`] wrote into the slots `range`.
     pub fn restore(
         &mut self,
         d: &mut crate::io::checkpoint::Decoder,
+        range: std::ops::Range<usize>,
     ) -> Result<(), crate::io::checkpoint::CheckpointError> {
         for k in 0..D {
-            let (l, f, x) = (d.f64s()?, d.f64s()?, d.f64s()?);
-            if l.len() != self.lambda[k].len() || f.len() != l.len() || x.len() != l.len() {
-                return Err(crate::io::checkpoint::CheckpointError(
-                    "the checkpoint's lattice differs from the case's".into(),
-                ));
+            for v in [&mut self.lambda[k], &mut self.f_prev[k], &mut self.fext[k]] {
+                let got = d.f64s()?;
+                v.get_mut(range.clone())
+                    .filter(|t| t.len() == got.len())
+                    .ok_or_else(|| {
+                        crate::io::checkpoint::CheckpointError(
+                            "the checkpoint's lattice differs from the case's".into(),
+                        )
+                    })?
+                    .copy_from_slice(&got);
             }
-            self.lambda[k] = l;
-            self.f_prev[k] = f;
-            self.fext[k] = x;
         }
         self.fnorm = d.f64()?;
         Ok(())
