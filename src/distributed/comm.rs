@@ -9,6 +9,7 @@ use mpi::datatype::PartitionMut;
 use mpi::request::{Request, Scope};
 use mpi::topology::SimpleCommunicator;
 use mpi::traits::*;
+use std::ops::Range;
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
@@ -183,18 +184,71 @@ pub fn exchange(part: &Part, planes: &mut [&mut [f64]]) {
     }
     let t0 = Instant::now();
     let (r, d) = (part.rank, &part.dec);
+    let to_prev = if r > 0 { d.halo_after(r - 1) } else { 0..0 };
+    let to_next = if r + 1 < d.ranks {
+        d.halo_before(r + 1)
+    } else {
+        0..0
+    };
+    swap_with_neighbours(
+        (r, d.ranks),
+        planes,
+        [to_prev, to_next],
+        [d.halo_before(r), d.halo_after(r)],
+    );
+    EXCHANGE_NS.fetch_add(
+        t0.elapsed().as_nanos() as u64,
+        std::sync::atomic::Ordering::Relaxed,
+    );
+}
+
+/// The halo exchange of a vector split by rows: rank `q` computes `own[q]` and reads
+/// `readable[q]`, which reaches no further than its neighbours' rows. Receives this
+/// rank's halo into `v` and sends the neighbours theirs.
+pub fn share_rows(part: &Part, v: &mut [f64], own: &[Range<usize>], readable: &[Range<usize>]) {
+    if !several() {
+        return;
+    }
+    let t0 = Instant::now();
+    let (r, ranks) = (part.rank, part.dec.ranks);
+    let mine = &own[r];
+    let to_prev = match r {
+        0 => 0..0,
+        _ => mine.start..readable[r - 1].end.max(mine.start),
+    };
+    let to_next = match r + 1 < ranks {
+        true => readable[r + 1].start.min(mine.end)..mine.end,
+        false => 0..0,
+    };
+    let before = readable[r].start.min(mine.start)..mine.start;
+    let after = mine.end..readable[r].end.max(mine.end);
+    swap_with_neighbours((r, ranks), &mut [v], [to_prev, to_next], [before, after]);
+    EXCHANGE_NS.fetch_add(
+        t0.elapsed().as_nanos() as u64,
+        std::sync::atomic::Ordering::Relaxed,
+    );
+}
+
+/// Sends `send[0]` of every plane to the previous rank and `send[1]` to the next, and
+/// receives into `recv[0]` from the previous and `recv[1]` from the next (non-blocking,
+/// every wait with the deadline).
+fn swap_with_neighbours(
+    (r, ranks): (usize, usize),
+    planes: &mut [&mut [f64]],
+    send: [Range<usize>; 2],
+    recv: [Range<usize>; 2],
+) {
     let n = planes.len();
-    let pack = |range: std::ops::Range<usize>, planes: &[&mut [f64]]| -> Vec<f64> {
+    let pack = |range: &Range<usize>, planes: &[&mut [f64]]| -> Vec<f64> {
         let mut v = Vec::with_capacity(range.len() * n);
         for p in planes {
             v.extend_from_slice(&p[range.clone()]);
         }
         v
     };
-    let to_prev = (r > 0).then(|| pack(d.halo_after(r - 1), planes));
-    let to_next = (r + 1 < d.ranks).then(|| pack(d.halo_before(r + 1), planes));
-    let before = d.halo_before(r);
-    let after = d.halo_after(r);
+    let to_prev = (r > 0).then(|| pack(&send[0], planes));
+    let to_next = (r + 1 < ranks).then(|| pack(&send[1], planes));
+    let [before, after] = recv;
     let mut from_prev = vec![0.0; before.len() * n];
     let mut from_next = vec![0.0; after.len() * n];
     let w = comm();
@@ -206,7 +260,7 @@ pub fn exchange(part: &Part, planes: &mut [&mut [f64]]) {
                     .immediate_receive_into_with_tag(sc, &mut from_prev[..], UP),
             );
         }
-        if r + 1 < d.ranks {
+        if r + 1 < ranks {
             recvs.push(
                 w.process_at_rank(r as i32 + 1)
                     .immediate_receive_into_with_tag(sc, &mut from_next[..], DOWN),
@@ -236,10 +290,6 @@ pub fn exchange(part: &Part, planes: &mut [&mut [f64]]) {
         plane[before.clone()].copy_from_slice(&from_prev[p * before.len()..(p + 1) * before.len()]);
         plane[after.clone()].copy_from_slice(&from_next[p * after.len()..(p + 1) * after.len()]);
     }
-    EXCHANGE_NS.fetch_add(
-        t0.elapsed().as_nanos() as u64,
-        std::sync::atomic::Ordering::Relaxed,
-    );
 }
 
 /// Sends `up` to the previous rank and returns the `n` values the next rank sends

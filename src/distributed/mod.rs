@@ -354,7 +354,7 @@ pub mod ops {
     #[cfg(feature = "mpi")]
     pub use super::comm::{
         agree, all_max, all_sum, exchange, gather_f64, gather_u64, gather_vec, pass_down,
-        take_exchange_seconds,
+        share_rows, take_exchange_seconds,
     };
 
     #[cfg(not(feature = "mpi"))]
@@ -374,6 +374,14 @@ pub mod ops {
         }
         /// The halo exchange of `planes`.
         pub fn exchange(_: &Part, _: &mut [&mut [f64]]) {}
+        /// The halo exchange of a vector split by rows.
+        pub fn share_rows(
+            _: &Part,
+            _: &mut [f64],
+            _: &[std::ops::Range<usize>],
+            _: &[std::ops::Range<usize>],
+        ) {
+        }
         /// Gathers every rank's owned part of `planes` on rank 0.
         pub fn gather_f64(_: &Part, _: &mut [&mut [f64]]) {}
         /// Gathers every rank's owned part of `planes` on rank 0.

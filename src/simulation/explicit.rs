@@ -442,18 +442,13 @@ pub(super) fn run_explicit<const D: usize>(
         s, history, watch, ..
     } = r;
     if !root {
-        // Rank 0 writes everything; the others end with the same outcome.
-        if interrupted {
-            return Err(RunError::Interrupted(opts.out.clone(), s.step));
-        }
-        return match failure {
-            Some(e) => Err(RunError::Unstable(e)),
-            None => Ok(RunResult {
-                summary: Summary::new(case, &model, initial_bonds),
-                history,
-                nodes: Default::default(),
-            }),
+        let ending = match (interrupted, failure) {
+            (true, _) => ranks::Ending::Interrupted(s.step),
+            (false, Some(e)) => ranks::Ending::Unstable(e),
+            (false, None) => ranks::Ending::Done,
         };
+        let whose = (case, &model, initial_bonds);
+        return ranks::follower_end(whose, history, &opts.out, ending);
     }
     let nodes = write_tables(&opts.out, &model, &s, &history)?;
     let worst = history

@@ -402,18 +402,13 @@ pub(super) fn run_quasi_static<const D: usize>(
     super::ranks::gather(part, &mut model, &mut s);
     let wall = t0.elapsed().as_secs_f64();
     if !root {
-        // Rank 0 writes everything; the others end with the same outcome.
-        if interrupted {
-            return Err(RunError::Interrupted(opts.out.clone(), done));
-        }
-        if !all_converged {
-            return Err(RunError::NotConverged(opts.out.clone(), String::new()));
-        }
-        return Ok(RunResult {
-            summary: Summary::new(case, &model, bonds0),
-            history,
-            nodes: Default::default(),
-        });
+        let ending = match (interrupted, all_converged) {
+            (true, _) => super::ranks::Ending::Interrupted(done),
+            (false, false) => super::ranks::Ending::NotConverged,
+            (false, true) => super::ranks::Ending::Done,
+        };
+        let whose = (case, &model, bonds0);
+        return super::ranks::follower_end(whose, history, &opts.out, ending);
     }
     let nodes = write_tables(&opts.out, &model, &s, &history)?;
     let mut obs = BTreeMap::new();

@@ -181,3 +181,36 @@ pub(super) fn from_root(part: Option<&Part>, flag: bool) -> bool {
     ops::all_max(&mut v);
     v[0] != 0.0
 }
+
+/// How a run ended, as a rank other than 0 reports it.
+pub(super) enum Ending {
+    Done,
+    /// Stopped by a signal at this step, checkpoint written.
+    Interrupted(u64),
+    /// Stopped by a signal during a solve that keeps no checkpoint.
+    Stopped,
+    NotConverged,
+    Unstable(crate::solver::StepError),
+}
+
+/// A rank other than 0 at the end of a run: rank 0 writes every output and prints the
+/// messages; the others return the same outcome, with no message of their own (main
+/// gives every rank rank 0's exit code).
+pub(super) fn follower_end<const D: usize>(
+    (case, model, bonds0): (&CaseSpec, &Model<D>, u64),
+    history: crate::io::Table,
+    out: &std::path::Path,
+    ending: Ending,
+) -> Result<super::RunResult, RunError> {
+    match ending {
+        Ending::Done => Ok(super::RunResult {
+            summary: super::summary::Summary::new(case, model, bonds0),
+            history,
+            nodes: Default::default(),
+        }),
+        Ending::Interrupted(step) => Err(RunError::Interrupted(out.to_path_buf(), step)),
+        Ending::Stopped => Err(RunError::Stopped(String::new())),
+        Ending::NotConverged => Err(RunError::NotConverged(out.to_path_buf(), String::new())),
+        Ending::Unstable(e) => Err(RunError::Unstable(e)),
+    }
+}

@@ -4,6 +4,7 @@ use super::outputs::{
     exact_field, history_columns, observer_values, reaction_peaks, reference_errors, write_summary,
     write_tables, Snapshots,
 };
+use super::ranks::{follower_end, Ending};
 use super::summary::{SolverDetails, Summary};
 use super::RunResult;
 use super::{setup_checked, Checked};
@@ -92,11 +93,8 @@ pub(super) fn run_static<const D: usize>(
         super::ranks::gather(part.as_ref(), &mut model, &mut state);
         if let Some(p) = &part {
             if !p.is_root() {
-                return Ok(RunResult {
-                    summary: Summary::new(case, &model, bonds0),
-                    history,
-                    nodes: Default::default(),
-                });
+                let whose = (case, &model, bonds0);
+                return follower_end(whose, history, &opts.out, Ending::Done);
             }
             if sol.rigid_modes_removed {
                 remove_rigid_motion(&model, &mut state.u);
@@ -154,18 +152,15 @@ pub(super) fn run_static<const D: usize>(
         }
         super::ranks::gather(part.as_ref(), &mut model, &mut state);
         if part.as_ref().is_some_and(|p| !p.is_root()) {
-            // Rank 0 writes everything; the others end with the same outcome.
-            if !rep.converged && !crate::distributed::ops::agree(!crate::signal::requested()) {
-                return Err(RunError::Stopped(String::new()));
-            }
-            return match rep.converged {
-                true => Ok(RunResult {
-                    summary: Summary::new(case, &model, bonds0),
-                    history,
-                    nodes: Default::default(),
-                }),
-                false => Err(RunError::NotConverged(opts.out.clone(), String::new())),
+            let ending = match rep.converged {
+                true => Ending::Done,
+                false if !crate::distributed::ops::agree(!crate::signal::requested()) => {
+                    Ending::Stopped
+                }
+                false => Ending::NotConverged,
             };
+            let whose = (case, &model, bonds0);
+            return follower_end(whose, history, &opts.out, ending);
         }
         let mut row = vec![
             rep.iterations as f64,

@@ -329,6 +329,10 @@ pub trait Operator {
 
     /// Fills the entries of `v` in [`RowSplit::readable`] that other processes own.
     fn share(&mut self, _v: &mut [f64]) {}
+
+    /// The same for a coarse level's vector `v`, rank `q` owning `own[q]` and reading
+    /// `readable[q]`.
+    fn share_rows(&mut self, _v: &mut [f64], _own: &[Range<usize>], _readable: &[Range<usize>]) {}
 }
 
 /// A coarse level's own operator.
@@ -340,18 +344,21 @@ impl Operator for Coarse<'_> {
     }
 }
 
-/// How the first coarse level's right-hand side is made on several processes.
-enum Restrict {
-    /// One process: the whole restriction.
-    Whole,
-    /// Each rank its rows `mine` of the restriction (whose columns it can read), then a
-    /// gather of `counts[r]` rows from each rank.
+/// How the V-cycle is split across processes.
+enum Split {
+    /// The first `whole` coarse levels are split like the fine one: `own[l][q]` are the
+    /// rows of `levels[l]` that rank `q` computes and `readable[l][q]` those it reads
+    /// (its own and a halo from each neighbour). The right-hand side of
+    /// `levels[whole]` is gathered (each rank its `own[whole]` rows); it and the levels
+    /// below run whole on every rank.
     Rows {
-        mine: Range<usize>,
-        counts: Vec<usize>,
+        rank: usize,
+        own: Vec<Vec<Range<usize>>>,
+        readable: Vec<Vec<Range<usize>>>,
+        whole: usize,
     },
     /// Where some rank could not read its rows' columns (a horizon of about one
-    /// spacing): the whole fine residual is gathered (`counts[r]` from each rank).
+    /// spacing): the whole fine residual is gathered (`counts[q]` from each rank).
     Gathered { counts: Vec<usize> },
 }
 
@@ -361,7 +368,8 @@ pub struct Multigrid {
     fine_omega: f64,
     /// The fine unknowns this process computes.
     rows: Range<usize>,
-    restrict: Restrict,
+    /// `None` on one process.
+    split: Option<Split>,
     levels: Vec<Level>,
     bottom: Bottom,
 }
@@ -388,29 +396,108 @@ fn lambda_max(n: usize, rows: Range<usize>, inv_diag: &[f64], op: &mut dyn Opera
     lam
 }
 
-/// The rows of the restriction `r` each rank computes, where every rank can read its
-/// rows' columns; `None` where one cannot. A row goes to the rank that owns its median
-/// column (kept in rank order), so it reads about one coarse cell on either side.
-fn restriction_rows(r: &Sparse, split: &RowSplit) -> Option<Vec<usize>> {
-    let ranks = split.owned.len();
-    let owner_of = |k: usize| split.owned.partition_point(|o| o.end <= k).min(ranks - 1);
+/// The rows of the restriction `r` (into the next coarser level) each rank computes,
+/// given the rows `own` of the finer level: a row goes to the rank that owns its
+/// median column (kept in rank order), so it reads about one coarse cell on either
+/// side.
+fn restriction_rows(r: &Sparse, own: &[Range<usize>]) -> Vec<Range<usize>> {
+    let ranks = own.len();
+    let owner_of = |k: usize| own.partition_point(|o| o.end <= k).min(ranks - 1);
     let mut counts = vec![0usize; ranks];
     let mut last = 0;
-    let mut fits = true;
     for c in 0..r.rows {
         let cols = &r.idx[r.ptr[c]..r.ptr[c + 1]];
         if let Some(&mid) = cols.get(cols.len() / 2) {
             last = last.max(owner_of(mid as usize));
         }
         counts[last] += 1;
-        if last == split.rank {
-            fits &= cols.iter().all(|&k| split.readable.contains(&(k as usize)));
+    }
+    let mut at = 0;
+    counts
+        .iter()
+        .map(|&n| {
+            at += n;
+            at - n..at
+        })
+        .collect()
+}
+
+/// The columns rows `rows` of `a` read, with `rows` themselves where `a` is square.
+fn reach(a: &Sparse, rows: &Range<usize>, into: &mut Range<usize>) {
+    for c in rows.clone() {
+        for &k in &a.idx[a.ptr[c]..a.ptr[c + 1]] {
+            into.start = into.start.min(k as usize);
+            into.end = into.end.max(k as usize + 1);
         }
     }
-    crate::distributed::ops::agree(fits).then_some(counts)
+}
+
+/// Whether every rank reads only its own rows and its neighbours'.
+fn neighbours_only(own: &[Range<usize>], readable: &[Range<usize>]) -> bool {
+    (0..own.len()).all(|q| {
+        let lo = if q > 0 {
+            own[q - 1].start
+        } else {
+            own[q].start
+        };
+        let hi = own.get(q + 1).map_or(own[q].end, |o| o.end);
+        readable[q].is_empty() || (readable[q].start >= lo && readable[q].end <= hi)
+    })
 }
 
 impl Multigrid {
+    /// The split of the coarse levels (see [`Split`]), or the fallback where the
+    /// first restriction reaches beyond a rank's halo.
+    fn split_levels(levels: &[Level], fine: &RowSplit) -> Split {
+        let ranks = fine.owned.len();
+        let mut own = vec![restriction_rows(&levels[0].r, &fine.owned)];
+        // Every rank's rows of the first restriction must lie in its fine halo.
+        let mut fits = true;
+        for c in own[0][fine.rank].clone() {
+            let cols = &levels[0].r.idx[levels[0].r.ptr[c]..levels[0].r.ptr[c + 1]];
+            fits &= cols.iter().all(|&k| fine.readable.contains(&(k as usize)));
+        }
+        if !crate::distributed::ops::agree(fits) {
+            return Split::Gathered {
+                counts: fine.owned.iter().map(|o| o.len()).collect(),
+            };
+        }
+        // Split level l while it is not the bottom, its reads stay with the
+        // neighbours, and every rank has rows of it; every rank decides alike.
+        let mut readable: Vec<Vec<Range<usize>>> = Vec::new();
+        let mut l = 0;
+        while l + 1 < levels.len() {
+            let next = restriction_rows(&levels[l + 1].r, &own[l]);
+            let read: Vec<Range<usize>> = (0..ranks)
+                .map(|q| {
+                    let mut h = own[l][q].clone();
+                    // Its smoothing, the restriction from it, the prolongation to the
+                    // level above (`levels[l].p`: rows of that level, columns of this).
+                    reach(&levels[l].a, &own[l][q], &mut h);
+                    let above = if l == 0 {
+                        &fine.owned[q]
+                    } else {
+                        &own[l - 1][q]
+                    };
+                    reach(&levels[l].p, above, &mut h);
+                    reach(&levels[l + 1].r, &next[q], &mut h);
+                    h
+                })
+                .collect();
+            if own[l].iter().any(|o| o.is_empty()) || !neighbours_only(&own[l], &read) {
+                break;
+            }
+            readable.push(read);
+            own.push(next);
+            l += 1;
+        }
+        Split::Rows {
+            rank: fine.rank,
+            whole: readable.len(),
+            own,
+            readable,
+        }
+    }
     /// Builds the hierarchy for `model`, whose free unknowns are numbered by
     /// `dof[slot·D + d]` (`u32::MAX` for fixed or absent), with `fixed[slot·D + d]`
     /// for prescribed and pinned components and the fine diagonal `diag` (per free
@@ -478,26 +565,15 @@ impl Multigrid {
             Some(l) => factor(&l.a).map_or(Bottom::Sweeps(20), |lu| Bottom::Lu(Box::new(lu))),
             None => Bottom::Sweeps(0),
         };
-        let restrict = match (fine.split(), levels.first()) {
-            (Some(split), Some(first)) => match restriction_rows(&first.r, split) {
-                Some(counts) => {
-                    let start: usize = counts[..split.rank].iter().sum();
-                    Restrict::Rows {
-                        mine: start..start + counts[split.rank],
-                        counts,
-                    }
-                }
-                None => Restrict::Gathered {
-                    counts: split.owned.iter().map(|o| o.len()).collect(),
-                },
-            },
-            _ => Restrict::Whole,
+        let split = match (fine.split(), levels.first()) {
+            (Some(f), Some(_)) => Some(Self::split_levels(&levels, f)),
+            _ => None,
         };
         Self {
             fine_inv_diag,
             fine_omega,
             rows,
-            restrict,
+            split,
             levels,
             bottom,
         }
@@ -525,7 +601,6 @@ impl Multigrid {
 
     /// `x ≈ K⁻¹ b` by one V-cycle.
     pub fn apply(&self, fine: &mut dyn Operator, b: &[f64], x: &mut [f64]) {
-        use crate::distributed::ops::gather_vec;
         let n = b.len();
         let mut r = vec![0.0; n];
         let (d, w, rows) = (&self.fine_inv_diag, self.fine_omega, &self.rows);
@@ -538,22 +613,26 @@ impl Multigrid {
                 .iter_mut()
                 .zip(&b[rows.clone()])
                 .for_each(|(ri, bi)| *ri = bi - *ri);
-            let mut bc = vec![0.0; first.a.rows];
-            match &self.restrict {
-                Restrict::Whole => first.r.apply(&r, &mut bc),
-                Restrict::Rows { mine, counts } => {
-                    fine.share(&mut r);
-                    let mut local = vec![0.0; mine.len()];
-                    first.r.apply_rows(mine.clone(), &r, &mut local);
-                    bc = gather_vec(&local, counts);
+            let bc = match &self.split {
+                None => {
+                    let mut bc = vec![0.0; first.a.rows];
+                    first.r.apply(&r, &mut bc);
+                    bc
                 }
-                Restrict::Gathered { counts } => {
-                    let whole = gather_vec(&r[rows.clone()], counts);
+                Some(Split::Gathered { counts }) => {
+                    let whole = crate::distributed::ops::gather_vec(&r[rows.clone()], counts);
+                    let mut bc = vec![0.0; first.a.rows];
                     first.r.apply(&whole, &mut bc);
+                    bc
                 }
-            }
+                Some(Split::Rows { .. }) => {
+                    fine.share(&mut r);
+                    self.restrict(0, &r)
+                }
+            };
             let mut xc = vec![0.0; first.a.rows];
-            self.coarse_cycle(0, &bc, &mut xc);
+            self.coarse_cycle(fine, 0, &bc, &mut xc);
+            self.share_level(fine, 0, &mut xc);
             first.p.add_apply(rows.clone(), &xc, x);
         }
         jacobi(b, x, &mut r, d, w, SWEEPS, (false, rows), |x, y| {
@@ -561,7 +640,57 @@ impl Multigrid {
         });
     }
 
-    fn coarse_cycle(&self, l: usize, b: &[f64], x: &mut [f64]) {
+    /// The rows of `levels[l]` this process computes: all unless that level is split.
+    fn level_rows(&self, l: usize) -> Range<usize> {
+        match &self.split {
+            Some(Split::Rows {
+                rank, own, whole, ..
+            }) if l < *whole => own[l][*rank].clone(),
+            _ => 0..self.levels[l].a.rows,
+        }
+    }
+
+    /// Brings the halo of a split level's vector `v` from the neighbours.
+    fn share_level(&self, fine: &mut dyn Operator, l: usize, v: &mut [f64]) {
+        if let Some(Split::Rows {
+            own,
+            readable,
+            whole,
+            ..
+        }) = &self.split
+        {
+            if l < *whole {
+                fine.share_rows(v, &own[l], &readable[l]);
+            }
+        }
+    }
+
+    /// The right-hand side of `levels[l]` from the residual `r` of the level above:
+    /// this process's rows where `levels[l]` is split, the whole vector (each rank's
+    /// rows, gathered) where it is the first level run whole, the whole product below.
+    fn restrict(&self, l: usize, r: &[f64]) -> Vec<f64> {
+        let lev = &self.levels[l];
+        let mut bc = vec![0.0; lev.a.rows];
+        match &self.split {
+            Some(Split::Rows {
+                rank, own, whole, ..
+            }) if l <= *whole => {
+                let mine = own[l][*rank].clone();
+                let mut local = vec![0.0; mine.len()];
+                lev.r.apply_rows(mine.clone(), r, &mut local);
+                if l < *whole {
+                    bc[mine].copy_from_slice(&local);
+                } else {
+                    let counts: Vec<usize> = own[l].iter().map(|o| o.len()).collect();
+                    bc = crate::distributed::ops::gather_vec(&local, &counts);
+                }
+            }
+            _ => lev.r.apply(r, &mut bc),
+        }
+        bc
+    }
+
+    fn coarse_cycle(&self, fine: &mut dyn Operator, l: usize, b: &[f64], x: &mut [f64]) {
         let lev = &self.levels[l];
         let mut r = vec![0.0; b.len()];
         if l + 1 == self.levels.len() {
@@ -587,34 +716,33 @@ impl Multigrid {
             }
             return;
         }
-        jacobi(
-            b,
-            x,
-            &mut r,
-            &lev.inv_diag,
-            lev.omega,
-            SWEEPS,
-            (true, &(0..b.len())),
-            |x, y| lev.a.apply(x, y),
-        );
+        let rows = self.level_rows(l);
+        let (d, w) = (&lev.inv_diag, lev.omega);
+        jacobi(b, x, &mut r, d, w, SWEEPS, (true, &rows), |x, y| {
+            self.product(fine, l, x, y)
+        });
+        self.product(fine, l, x, &mut r);
+        r[rows.clone()]
+            .iter_mut()
+            .zip(&b[rows.clone()])
+            .for_each(|(ri, bi)| *ri = bi - *ri);
+        self.share_level(fine, l, &mut r);
         let next = &self.levels[l + 1];
-        lev.a.apply(x, &mut r);
-        r.iter_mut().zip(b).for_each(|(ri, bi)| *ri = bi - *ri);
-        let mut bc = vec![0.0; next.a.rows];
-        next.r.apply(&r, &mut bc);
+        let bc = self.restrict(l + 1, &r);
         let mut xc = vec![0.0; next.a.rows];
-        self.coarse_cycle(l + 1, &bc, &mut xc);
-        next.p.add_apply(0..x.len(), &xc, x);
-        jacobi(
-            b,
-            x,
-            &mut r,
-            &lev.inv_diag,
-            lev.omega,
-            SWEEPS,
-            (false, &(0..b.len())),
-            |x, y| lev.a.apply(x, y),
-        );
+        self.coarse_cycle(fine, l + 1, &bc, &mut xc);
+        self.share_level(fine, l + 1, &mut xc);
+        next.p.add_apply(rows.clone(), &xc, x);
+        jacobi(b, x, &mut r, d, w, SWEEPS, (false, &rows), |x, y| {
+            self.product(fine, l, x, y)
+        });
+    }
+
+    /// `y = A x` of `levels[l]` on this process's rows, after the halo of `x` came in.
+    fn product(&self, fine: &mut dyn Operator, l: usize, x: &mut [f64], y: &mut [f64]) {
+        self.share_level(fine, l, x);
+        let rows = self.level_rows(l);
+        self.levels[l].a.apply_rows(rows.clone(), x, &mut y[rows]);
     }
 }
 
@@ -637,7 +765,7 @@ fn jacobi(
     omega: f64,
     sweeps: usize,
     (from_zero, rows): (bool, &Range<usize>),
-    mut apply: impl FnMut(&[f64], &mut [f64]),
+    mut apply: impl FnMut(&mut [f64], &mut [f64]),
 ) {
     let mut left = sweeps;
     let (b, d) = (&b[rows.clone()], &inv_diag[rows.clone()]);

@@ -1241,6 +1241,12 @@ impl<const D: usize> Operator for FreeOperator<'_, D> {
         }
     }
 
+    fn share_rows(&mut self, v: &mut [f64], own: &[Range<usize>], readable: &[Range<usize>]) {
+        if let Some(s) = self.split {
+            ops::share_rows(&s.part, v, own, readable);
+        }
+    }
+
     fn share(&mut self, v: &mut [f64]) {
         let Some(s) = self.split else { return };
         self.scatter(v);
