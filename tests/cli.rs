@@ -467,8 +467,12 @@ fn every_shipped_example_runs_in_a_coarse_variant() {
         (
             "large_plate_adaptive",
             &[
+                // Past onset at this spacing (switches and fracture, 25 s); the shipped
+                // 26 µm took 42 s for nothing more.
                 "lattice.spacing=4e-3",
                 "solver.load_steps=2",
+                "bc.0.value=2.3e-5",
+                "bc.1.value=-2.3e-5",
                 "sets.top={type=\"box\", min=[-0.5,0.496], max=[0.5,0.5]}",
                 "sets.bottom={type=\"box\", min=[-0.5,-0.5], max=[0.5,-0.496]}",
             ],
