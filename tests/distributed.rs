@@ -270,7 +270,7 @@ fn interrupt_on_two_ranks(case: &str, sets: &[&str], dir: &Path, ms: u64) {
 }
 
 #[test]
-fn a_signal_to_one_rank_checkpoints_every_rank_piece_and_any_rank_count_resumes_bitwise() {
+fn a_signal_to_one_rank_checkpoints_every_rank_piece_and_the_same_rank_count_resumes_bitwise() {
     let _one = one_job();
     let case = example("notched_bar_3d");
     let sets = ["solver.end_time=4e-4"];
@@ -296,8 +296,9 @@ fn a_signal_to_one_rank_checkpoints_every_rank_piece_and_any_rank_count_resumes_
         assert!(st.unwrap().success());
         to
     };
-    let (on3, damaged) = (copy("resume-np3"), copy("resume-damaged"));
-    // The same rank count, then another, each continue to the same bits.
+    let damaged = copy("resume-damaged");
+    // The same rank count continues to the same bits (another rank count: the
+    // quasi-static test resumes on 3).
     ok(
         mpirun(2, &["resume", dir.to_str().unwrap(), "--quiet"])
             .output()
@@ -305,13 +306,6 @@ fn a_signal_to_one_rank_checkpoints_every_rank_piece_and_any_rank_count_resumes_
         "resume on 2 ranks",
     );
     common::same_tables(&base, &dir);
-    ok(
-        mpirun(3, &["resume", on3.to_str().unwrap(), "--quiet"])
-            .output()
-            .unwrap(),
-        "resume on 3 ranks",
-    );
-    common::same_tables(&base, &on3);
     // A piece that is not the one the manifest lists is refused, not half-used.
     let piece = damaged.join("checkpoint").join(&pieces[1]);
     let mut bytes = std::fs::read(&piece).unwrap();
