@@ -96,8 +96,13 @@ fn bitwise_on_ranks(name: &str, sets: &[&str], ranks: &[usize]) -> PathBuf {
         .and_then(|t| t.split([',', '}']).next())
         .and_then(|t| t.trim().parse().ok())
         .expect("summary.json has broken_bonds");
+    // A fracture case must break bonds; a linear static solve or relaxation has none.
+    let summary = std::fs::read_to_string(base.join("summary.json")).unwrap();
+    let linear = ["\"solver\": \"static\"", "\"solver\": \"adr\""]
+        .iter()
+        .any(|s| summary.contains(s));
     assert!(
-        broken > 0.0 || ["plate_tension", "block_tension_3d"].contains(&name),
+        broken > 0.0 || linear,
         "{name}: the comparison must include fracture"
     );
     for &n in ranks {
@@ -165,11 +170,14 @@ fn a_static_adr_relaxation_is_the_same_bits_on_two_and_three_ranks() {
 #[test]
 fn krylov_statics_are_the_same_bits_on_one_two_and_three_ranks() {
     let _one = one_job();
-    // The paper's example 1 at 80,000 unknowns (three multigrid levels), and a free 3D
-    // block in tension (its rigid motion removed after the gather).
+    // The paper's example 1 at 80,000 unknowns (three multigrid levels), a free 3D
+    // block in tension (its rigid motion removed after the gather), and example 3.
     let fine = ["solver.method=\"krylov\"", "lattice.spacing=0.005"];
     bitwise_on_ranks("plate_tension", &fine, &[1, 2, 3]);
     bitwise_on_ranks("block_tension_3d", &[], &[2, 3]);
+    // Prescribed displacements, holes (absent slots) and an FEM layer.
+    let hole = ["solver={type=\"static\",method=\"krylov\"}"];
+    bitwise_on_ranks("hole_plate_stepped", &hole, &[2]);
 }
 
 #[test]
