@@ -527,6 +527,15 @@ fn every_shipped_example_runs_in_a_coarse_variant() {
         let summary = std::fs::read_to_string(dir.join("summary.json")).unwrap();
         assert!(summary.contains(&format!("\"case\": \"{stem}\"")));
         assert!(dir.join("displacement.png").exists() && dir.join("series.pvd").exists());
+        if stem == "large_plate_adaptive" {
+            // The central crack runs to both edges of the 1 m plate, through lattice
+            // nodes the graded mesh brought in on the way: the tracker follows both.
+            let v: serde_json::Value = serde_json::from_str(&summary).unwrap();
+            for tip in v["crack"]["tips"].as_array().unwrap() {
+                let x = tip["final_position_m"][0].as_f64().unwrap();
+                assert!(x.abs() > 0.45, "a tip stopped at x = {x} m: {tip}");
+            }
+        }
     }
 }
 

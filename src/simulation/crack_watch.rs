@@ -17,7 +17,12 @@ pub(super) struct CrackWatch {
 
 impl CrackWatch {
     pub(super) fn new<const D: usize>(case: &CaseSpec, model: &Model<D>) -> Self {
-        let nodes: Vec<usize> = model.nodes().collect();
+        // Graded FEM brings lattice nodes in as it refines ahead of a crack: watch every
+        // slot of the body, so that the tracker sees the points a crack reaches later.
+        let nodes: Vec<usize> = match &model.graded {
+            Some(g) => (0..model.slots()).filter(|&i| g.in_body[i]).collect(),
+            None => model.nodes().collect(),
+        };
         let segs: Vec<([f64; 2], [f64; 2])> =
             case.cracks.iter().filter_map(|c| c.segment()).collect();
         if D != 2 || segs.is_empty() {
