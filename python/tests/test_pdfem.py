@@ -174,6 +174,9 @@ def test_threads_give_the_same_bits():
 def test_keyboard_interrupt_leaves_a_resumable_checkpoint(cli_quickstart, tmp_path):
     out = tmp_path / "interrupted"
     case = pdfem.Case.from_file(EXAMPLES / "quickstart.toml")
+    # Python's own handler, or SIG_IGN where the interpreter started with SIGINT
+    # ignored (a background job of a non-interactive shell).
+    before = signal.getsignal(signal.SIGINT)
     timer = threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGINT))
     timer.start()
     try:
@@ -183,8 +186,8 @@ def test_keyboard_interrupt_leaves_a_resumable_checkpoint(cli_quickstart, tmp_pa
         timer.cancel()
     assert (out / "checkpoint.bin").is_file()
     assert not (out / "history.csv").read_text().count("\n") > 10_000
-    # Python's own Ctrl-C handler is back after the run.
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    # Python's own Ctrl-C handling is back after the run.
+    assert signal.getsignal(signal.SIGINT) is before
     resumed = pdfem.resume(out, progress=False)
     final = read_final(cli_quickstart / "final.csv")
     for key in ("displacement", "damage", "max_stretch"):
