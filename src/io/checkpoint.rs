@@ -164,6 +164,25 @@ impl<'a> Decoder<'a> {
         let n = self.len(8)?;
         (0..n).map(|_| self.f64()).collect()
     }
+    /// A vector of f64 into `dst`, the part of an array it was written from; a vector
+    /// of another length is refused with `differs` (what the mismatch means).
+    pub fn f64s_into(&mut self, dst: &mut [f64], differs: &str) -> Result<(), CheckpointError> {
+        let got = self.f64s()?;
+        if got.len() != dst.len() {
+            return Err(CheckpointError(differs.into()));
+        }
+        dst.copy_from_slice(&got);
+        Ok(())
+    }
+    /// [`Self::f64s_into`] for u64.
+    pub fn u64s_into(&mut self, dst: &mut [u64], differs: &str) -> Result<(), CheckpointError> {
+        let got = self.u64s()?;
+        if got.len() != dst.len() {
+            return Err(CheckpointError(differs.into()));
+        }
+        dst.copy_from_slice(&got);
+        Ok(())
+    }
     /// A vector of u64.
     pub fn u64s(&mut self) -> Result<Vec<u64>, CheckpointError> {
         let n = self.len(8)?;

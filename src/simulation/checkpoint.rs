@@ -210,17 +210,15 @@ pub(super) fn get_fields<const D: usize>(
     f_ext: bool,
     range: Range<usize>,
 ) -> Result<(), CheckpointError> {
-    let lattice = || CheckpointError("the checkpoint's lattice differs from the case's".into());
+    const LATTICE: &str = "the checkpoint's lattice differs from the case's";
+    // An empty array (f_ext where no load needs it) was written empty.
     let into = |v: &mut Vec<f64>, d: &mut Decoder| -> Result<(), CheckpointError> {
-        let got = d.f64s()?;
-        if v.is_empty() && got.is_empty() {
-            return Ok(());
+        let empty = v.is_empty();
+        match v.get_mut(range.clone()) {
+            _ if empty => d.f64s_into(&mut [], LATTICE),
+            Some(dst) => d.f64s_into(dst, LATTICE),
+            None => Err(CheckpointError(LATTICE.into())),
         }
-        v.get_mut(range.clone())
-            .filter(|t| t.len() == got.len())
-            .ok_or_else(lattice)?
-            .copy_from_slice(&got);
-        Ok(())
     };
     for k in 0..D {
         into(&mut s.u[k], d)?;
@@ -231,13 +229,12 @@ pub(super) fn get_fields<const D: usize>(
         }
     }
     let slots = model.slots();
+    const BONDS: &str = "the checkpoint's bonds differ from the case's";
     for plane in model.bonds.state.words.chunks_mut(slots) {
-        let got = d.u64s()?;
-        plane
-            .get_mut(range.clone())
-            .filter(|t| t.len() == got.len())
-            .ok_or_else(|| CheckpointError("the checkpoint's bonds differ from the case's".into()))?
-            .copy_from_slice(&got);
+        match plane.get_mut(range.clone()) {
+            Some(dst) => d.u64s_into(dst, BONDS)?,
+            None => return Err(CheckpointError(BONDS.into())),
+        }
     }
     Ok(())
 }

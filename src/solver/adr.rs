@@ -429,17 +429,13 @@ impl<const D: usize> Adr<D> {
         d: &mut crate::io::checkpoint::Decoder,
         range: std::ops::Range<usize>,
     ) -> Result<(), crate::io::checkpoint::CheckpointError> {
+        const LATTICE: &str = "the checkpoint's lattice differs from the case's";
         for k in 0..D {
             for v in [&mut self.lambda[k], &mut self.f_prev[k], &mut self.fext[k]] {
-                let got = d.f64s()?;
-                v.get_mut(range.clone())
-                    .filter(|t| t.len() == got.len())
-                    .ok_or_else(|| {
-                        crate::io::checkpoint::CheckpointError(
-                            "the checkpoint's lattice differs from the case's".into(),
-                        )
-                    })?
-                    .copy_from_slice(&got);
+                match v.get_mut(range.clone()) {
+                    Some(dst) => d.f64s_into(dst, LATTICE)?,
+                    None => return Err(crate::io::checkpoint::CheckpointError(LATTICE.into())),
+                }
             }
         }
         self.fnorm = d.f64()?;
