@@ -167,21 +167,11 @@ impl<'a> Decoder<'a> {
     /// A vector of f64 into `dst`, the part of an array it was written from; a vector
     /// of another length is refused with `differs` (what the mismatch means).
     pub fn f64s_into(&mut self, dst: &mut [f64], differs: &str) -> Result<(), CheckpointError> {
-        let got = self.f64s()?;
-        if got.len() != dst.len() {
-            return Err(CheckpointError(differs.into()));
-        }
-        dst.copy_from_slice(&got);
-        Ok(())
+        fill(dst, self.f64s()?, differs)
     }
     /// [`Self::f64s_into`] for u64.
     pub fn u64s_into(&mut self, dst: &mut [u64], differs: &str) -> Result<(), CheckpointError> {
-        let got = self.u64s()?;
-        if got.len() != dst.len() {
-            return Err(CheckpointError(differs.into()));
-        }
-        dst.copy_from_slice(&got);
-        Ok(())
+        fill(dst, self.u64s()?, differs)
     }
     /// A vector of u64.
     pub fn u64s(&mut self) -> Result<Vec<u64>, CheckpointError> {
@@ -193,6 +183,15 @@ impl<'a> Decoder<'a> {
         let n = self.len(1)?;
         Ok(self.take(n)?.iter().map(|&b| b != 0).collect())
     }
+}
+
+/// `got` into `dst`, refused with `differs` where the lengths differ.
+fn fill<T: Copy>(dst: &mut [T], got: Vec<T>, differs: &str) -> Result<(), CheckpointError> {
+    if got.len() != dst.len() {
+        return Err(CheckpointError(differs.into()));
+    }
+    dst.copy_from_slice(&got);
+    Ok(())
 }
 
 #[cfg(test)]
