@@ -357,8 +357,8 @@ fn hole_plate_started_mostly_fem_finds_the_fixed_layout_peak_and_path() {
     // some layouts and runs in others, and the peak is that of the second growth:
     // docs/validation.md shows both.
     let (a, _) = run_case("examples/hole_plate_adaptive.toml", &[], "hole-a", None);
-    let (f, _) = run_case("examples/hole_plate_stepped.toml", &[], "hole-f", None);
-    compare(&a, &f, "top", 5e-4, 1.5e-3);
+    let (f, _) = crate::common::hole_plate_stepped();
+    compare(&a, f, "top", 5e-4, 1.5e-3);
     assert!(a.summary.adaptive.as_ref().unwrap().pd_share_final < 0.4);
 }
 

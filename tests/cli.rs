@@ -2,7 +2,7 @@
 //! error fails with the key, the problem and a hint, never a panic.
 #![allow(clippy::needless_range_loop)]
 
-mod common;
+use crate::common;
 use common::vtu_array;
 use std::path::{Path, PathBuf};
 use std::process::Command;

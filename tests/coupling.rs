@@ -1,7 +1,7 @@
 //! Coupling: FEM elements, shared-node PD–FEM coupling, static solvers.
 #![allow(clippy::needless_range_loop)]
 
-mod common;
+use crate::common;
 
 use pdfem::case::build::setup;
 use pdfem::case::CaseSpec;

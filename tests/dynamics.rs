@@ -2,7 +2,7 @@
 //! force-based coupling (docs/model.md §3), and the damping that tames them.
 #![allow(clippy::needless_range_loop)]
 
-mod common;
+use crate::common;
 
 use common::*;
 use pdfem::bc::{Constraint, Loading, Prescribed, Ramp};

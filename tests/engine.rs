@@ -1,7 +1,7 @@
 //! Engine: kernels, bonds, fracture, explicit dynamics (the Engine issue's checks).
 #![allow(clippy::needless_range_loop)]
 
-mod common;
+use crate::common;
 
 use common::*;
 use pdfem::bc::Loading;

@@ -3,7 +3,7 @@
 //! the continuum's s0. The sum is a quadrature of the continuum integral, so as the
 //! horizon holds more lattice spacings (m = δ/Δ) at fixed δ it must converge to G0.
 
-mod common;
+use crate::common;
 
 use common::material;
 use pdfem::coupling::{FemLayout, Model, ModelSpec};

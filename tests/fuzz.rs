@@ -2,8 +2,8 @@
 //! duplicated or truncated, keys renamed, values replaced by other types and by
 //! extreme numbers, random bytes) must give an error or a model, never a panic.
 //!
-//! CI runs `CI_INPUTS` inputs from fixed seeds; `cargo test --release --test fuzz --
-//! --ignored` runs the long campaign whose figures are in docs/reliability.md. Inputs
+//! CI runs `CI_INPUTS` inputs from fixed seeds; `cargo test --release --test suite
+//! fuzz:: -- --ignored` runs the long campaign whose figures are in docs/reliability.md. Inputs
 //! that once panicked are kept in tests/fuzz/ and replayed every time.
 
 use pdfem::case::{build::model_spec, CaseSpec};

@@ -122,12 +122,11 @@ fn implicit_steps_agree_with_adr_steps_on_peak_and_crack_path() {
     // cracks stably past the first break, while ADR runs them at once (docs/validation.md).
     let dx = 5e-4;
     let imp = case(HOLE, &[]);
-    let adr = case("examples/hole_plate_stepped.toml", &[]);
     let (out_i, si) = run_case(&imp, "agree-implicit");
-    let (out_a, sa) = run_case(&adr, "agree-adr");
+    let (adr, out_a) = crate::common::hole_plate_stepped();
     let (pi, pa) = (
         si.observers.unwrap()["top"].peak_n,
-        sa.observers.unwrap()["top"].peak_n,
+        adr.summary.observers.as_ref().unwrap()["top"].peak_n,
     );
     // The figure: the peaks agree within 0.5 % (ADR relaxes the nonlinear bond
     // forces and resolves the peak to one load step).
@@ -136,7 +135,7 @@ fn implicit_steps_agree_with_adr_steps_on_peak_and_crack_path() {
         "implicit {pi} N against ADR {pa} N"
     );
     // The same path: every cracked point of either run within 2Δ of the other's.
-    let (ci, ca) = (cracked(&out_i), cracked(&out_a));
+    let (ci, ca) = (cracked(&out_i), cracked(out_a));
     assert!(!ci.is_empty() && !ca.is_empty());
     let (d1, d2) = (farthest(&ci, &ca), farthest(&ca, &ci));
     assert!(

@@ -10,7 +10,7 @@
 //! stretches are of order a, and the bound is 50 ε/a of the largest force (a missing
 //! or doubled bond would be of order 1).
 
-mod common;
+use crate::common;
 
 use common::{material, E};
 use pdfem::coupling::{BoundaryFace, FemLayout, Model, ModelSpec, NodeKind};

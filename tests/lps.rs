@@ -3,7 +3,7 @@
 //! the bond-based limit, its critical stretch, and the input checks.
 #![allow(clippy::needless_range_loop)]
 
-mod common;
+use crate::common;
 
 use common::complete_horizon;
 use pdfem::case::build::setup;

@@ -2,7 +2,7 @@
 //! cleanly with the step, node and cause; outputs are never left half-written.
 #![allow(clippy::needless_range_loop)]
 
-mod common;
+use crate::common;
 use pdfem::case::{apply_overrides_text, CaseSpec};
 use pdfem::simulation::{run, Checkpointing, RunError, RunOptions};
 use std::path::{Path, PathBuf};

@@ -148,3 +148,26 @@ pub fn same_tables(a: &std::path::Path, b: &std::path::Path) {
         );
     }
 }
+
+/// The shipped examples/hole_plate_stepped.toml as it is, run once for the whole test
+/// binary (25–45 s): the adaptive and the implicit fracture tests both compare against
+/// it, and a second run would give the same bits (runs are deterministic). Returns the
+/// result and the output folder.
+pub fn hole_plate_stepped() -> &'static (pdfem::simulation::RunResult, std::path::PathBuf) {
+    static RUN: std::sync::OnceLock<(pdfem::simulation::RunResult, std::path::PathBuf)> =
+        std::sync::OnceLock::new();
+    RUN.get_or_init(|| {
+        let path = "examples/hole_plate_stepped.toml";
+        let text = std::fs::read_to_string(path).unwrap();
+        let (case, text) = pdfem::case::apply_overrides_text(&text, path, &[]).unwrap();
+        let out = std::env::temp_dir().join("pdfem-shared-hole-plate-stepped");
+        let _ = std::fs::remove_dir_all(&out);
+        let options = pdfem::simulation::RunOptions {
+            out: out.clone(),
+            quiet: true,
+            case_text: text,
+            ..Default::default()
+        };
+        (pdfem::simulation::run(&case, &options).unwrap(), out)
+    })
+}
