@@ -144,6 +144,67 @@ fn uniform_tension_stays_exact_whatever_switches() {
     assert!(r <= 1e-9 * scale, "3D: {r:e} N");
 }
 
+/// The stretch rule's screen skips the nodes whose bound of every would-be bond's
+/// stretch lies below κ·s0; the bound is rigorous, so the triggers are exactly those of
+/// evaluating every node's bonds. Checked on fields whose largest stretch crosses the
+/// threshold inside the body: a stretch concentration (a Gaussian bump of u_x) on a
+/// uniform tension, with a rotation, at amplitudes from nothing triggered to all.
+#[test]
+fn the_screened_stretch_rule_triggers_exactly_the_exhaustive_one() {
+    fn field<const D: usize>(m: &Model<D>, eps: f64, bump: f64, rot: f64) -> [Vec<f64>; D] {
+        let side = m.grid.cells[0] as f64 * m.grid.spacing;
+        let mut u: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; m.slots()]);
+        for i in 0..m.slots() {
+            let x = m.grid.position(i);
+            let r2: f64 = (0..D).map(|d| (x[d] - 0.3 * side).powi(2)).sum();
+            let w = 0.15 * side;
+            u[0][i] = eps * x[0] + bump * w * (-r2 / (w * w)).exp() - rot * x[1];
+            u[1][i] = -0.3 * eps * x[1] + rot * x[0];
+        }
+        u
+    }
+    fn check<const D: usize>(m: &Model<D>) -> (usize, usize) {
+        let (mut hit, mut missed) = (0, 0);
+        let cases = [
+            (0.0, 0.0, 0.0),
+            (1e-3, 1e-3, 2e-3),
+            (2e-3, 4e-3, 2e-3),
+            (4e-3, 8e-3, 2e-3),
+            (6e-3, 0.0, 0.0),
+            // A rotation of 0.07 rad: the linearised field stretches every bond by
+            // about θ²/2 = 2.4e-3, which only the bound's squared term accounts for.
+            (2.0e-3, 1e-3, 0.07),
+        ];
+        for (eps, bump, rot) in cases {
+            let u = field(m, eps, bump, rot);
+            let (screened, all) = (m.stretch_triggers(&u), m.stretch_triggers_exhaustive(&u));
+            assert_eq!(
+                screened, all,
+                "D = {D}, ε = {eps}, bump {bump}, rotation {rot}"
+            );
+            hit += all.len();
+            missed += m.counts().1 - all.len();
+        }
+        (hit, missed)
+    }
+    let m = adaptive_box::<2>(
+        40,
+        Setting::PlaneStress { thickness: 1e-3 },
+        Kernel::LongRange,
+    );
+    let (hit, missed) = check(&m);
+    assert!(
+        hit > 100 && missed > 100,
+        "2D: {hit} triggered, {missed} not"
+    );
+    let m = adaptive_box::<3>(16, Setting::Solid, Kernel::Constant);
+    let (hit, missed) = check(&m);
+    assert!(
+        hit > 100 && missed > 100,
+        "3D: {hit} triggered, {missed} not"
+    );
+}
+
 #[test]
 fn uniform_tension_stays_exact_on_graded_fem() {
     // The same patch test on graded FEM: coarse elements of 2Δ to 16Δ, fine cells with

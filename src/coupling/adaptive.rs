@@ -238,7 +238,144 @@ impl<const D: usize> Model<D> {
     /// would-be bond is one of the stencil's offsets to a present neighbour; it is
     /// evaluated like a real one (`|ξ + η|/|ξ| − 1`). Rows are scanned in parallel and
     /// joined in order, so the list does not depend on the thread count.
+    ///
+    /// Nodes whose [`Self::stretch_bound`] is below the threshold are skipped
+    /// without evaluating their bonds: the bound is rigorous, so the list is the one
+    /// [`Self::stretch_triggers_exhaustive`] gives, at a fraction of the cost where
+    /// the strain is low (most of an adaptive model).
     pub fn stretch_triggers(&self, u: &[Vec<f64>; D]) -> Vec<(usize, f64)> {
+        let Some(ad) = &self.adaptive else {
+            return Vec::new();
+        };
+        // 1e-12 below the threshold: the rounding of a stretch near 1e-4 is 1e-16.
+        let cut = ad.kappa * self.critical_stretch - 1e-12;
+        let bound = self.stretch_bound(u);
+        self.triggers_where(u, |i| bound[i] >= cut)
+    }
+
+    /// [`Self::stretch_triggers`] evaluating every switchable FEM node's bonds: the
+    /// reference the screened version is tested against.
+    #[doc(hidden)]
+    pub fn stretch_triggers_exhaustive(&self, u: &[Vec<f64>; D]) -> Vec<(usize, f64)> {
+        self.triggers_where(u, |_| true)
+    }
+
+    /// An upper bound, per slot, of the stretch of every would-be bond from it (+∞
+    /// where the bound does not apply).
+    ///
+    /// Why it bounds: interpolate the nodal displacements multilinearly over the
+    /// lattice cells. Along a bond ξ = |ξ| n from node i to j, η = u_j − u_i = Ḡ ξ with
+    /// Ḡ the mean of G = ∇u over the segment, so the stretch
+    /// |n + Ḡn| − 1 = √(1 + 2 n·Ḡn + |Ḡn|²) − 1 ≤ n·Ḡn + |Ḡn|²/2
+    /// ≤ max λ(G) + max ‖G‖²/2 over the segment, with λ(G) the largest eigenvalue of
+    /// G's symmetric part (bounded by Gershgorin's discs) and ‖·‖ Frobenius's norm: the
+    /// rotation a plain norm would count enters only squared. In a cell, n·G(x)n and
+    /// ⟨A, G(x)⟩ are multi-affine in x for every n and A, so both maxima are taken at
+    /// a corner, where G's columns are the cell's edge differences over Δ. Every
+    /// segment from i lies in the cells whose lowest corner is within `reach` of i on
+    /// each axis, so windowed maxima of the cell values bound all of i's bonds at once.
+    /// A cell with a corner that is not a present node (a hole, the padding, a coarse
+    /// element's interior) has no interpolant: +∞, and its neighbours' bonds are
+    /// evaluated exactly.
+    fn stretch_bound(&self, u: &[Vec<f64>; D]) -> Vec<f64> {
+        let grid = &self.grid;
+        let n = grid.slots();
+        let row = grid.row_len();
+        let kind = &self.kind;
+        let corner: Vec<usize> = (0..1usize << D)
+            .map(|b| {
+                (0..D)
+                    .filter(|&d| b >> d & 1 == 1)
+                    .map(|d| grid.strides[d])
+                    .sum()
+            })
+            .collect();
+        let inv_dx = 1.0 / grid.spacing;
+        // Per cell (its lowest corner's slot): (max λ, max ‖G‖²/2) over its corners.
+        let mut cell = vec![(f64::INFINITY, f64::INFINITY); n];
+        cell.par_chunks_mut(row).enumerate().for_each(|(r, out)| {
+            let base = r * row;
+            let m = grid.multi_index(base);
+            if (1..D).any(|d| m[d] + 1 >= grid.dims[d]) {
+                return;
+            }
+            for (k, c) in out.iter_mut().enumerate().take(row - 1) {
+                let s = base + k;
+                if corner.iter().any(|&o| kind[s + o] == NodeKind::Absent) {
+                    continue;
+                }
+                // In displacement differences; scaled by 1/Δ and 1/Δ² below.
+                let (mut lam, mut half) = (f64::NEG_INFINITY, 0.0f64);
+                for b in 0..corner.len() {
+                    let mut g = [[0.0; D]; D];
+                    for q in 0..D {
+                        let (lo, hi) = (s + corner[b & !(1 << q)], s + corner[b | 1 << q]);
+                        for (gp, up) in g.iter_mut().zip(u) {
+                            gp[q] = up[hi] - up[lo];
+                        }
+                    }
+                    let mut norm2 = 0.0;
+                    for p in 0..D {
+                        let mut disc = g[p][p];
+                        for q in 0..D {
+                            norm2 += g[p][q] * g[p][q];
+                            if q != p {
+                                disc += 0.5 * (g[p][q] + g[q][p]).abs();
+                            }
+                        }
+                        lam = lam.max(disc);
+                    }
+                    half = half.max(norm2);
+                }
+                let (lam, half) = (lam * inv_dx, 0.5 * half * inv_dx * inv_dx);
+                // A NaN (a run gone unstable) must not lower the bound.
+                *c = if lam.is_nan() || half.is_nan() {
+                    (f64::INFINITY, f64::INFINITY)
+                } else {
+                    (lam, half)
+                };
+            }
+        });
+        let reach = self
+            .bonds
+            .stencil
+            .offsets
+            .iter()
+            .flat_map(|o| o.cell)
+            .map(|c| c.unsigned_abs() as usize)
+            .max()
+            .unwrap_or(0);
+        for d in 0..D {
+            let (stride, dim) = (grid.strides[d], grid.dims[d]);
+            let src = cell;
+            let mut out = vec![(f64::INFINITY, f64::INFINITY); n];
+            out.par_chunks_mut(row).enumerate().for_each(|(r, o)| {
+                // The index along axis d: k on axis 0, the row's own on the others.
+                let row_m = grid.multi_index(r * row)[d];
+                for (k, v) in o.iter_mut().enumerate() {
+                    let s = r * row + k;
+                    let m = if d == 0 { k } else { row_m };
+                    if m < reach || m + reach > dim {
+                        continue;
+                    }
+                    let lo = s - reach * stride;
+                    *v = (0..2 * reach).fold((f64::NEG_INFINITY, 0.0f64), |w, t| {
+                        let c = src[lo + t * stride];
+                        (w.0.max(c.0), w.1.max(c.1))
+                    });
+                }
+            });
+            cell = out;
+        }
+        cell.into_iter().map(|(lam, half)| lam + half).collect()
+    }
+
+    /// The stretch rule over the switchable FEM nodes that `candidate` admits.
+    fn triggers_where(
+        &self,
+        u: &[Vec<f64>; D],
+        candidate: impl Fn(usize) -> bool + Sync,
+    ) -> Vec<(usize, f64)> {
         let Some(ad) = &self.adaptive else {
             return Vec::new();
         };
@@ -249,11 +386,12 @@ impl<const D: usize> Model<D> {
         let row = self.grid.row_len();
         let kind = &self.kind;
         let sw = &ad.switchable;
+        let candidate = &candidate;
         (0..self.slots() / row)
             .into_par_iter()
             .flat_map_iter(|r| {
                 (r * row..(r + 1) * row).filter_map(move |i| {
-                    if !sw[i] || kind[i] != NodeKind::Fem {
+                    if !sw[i] || kind[i] != NodeKind::Fem || !candidate(i) {
                         return None;
                     }
                     let mut worst = f64::NEG_INFINITY;
