@@ -153,14 +153,20 @@ fn uniform_tension_stays_exact_whatever_switches() {
 fn the_screened_stretch_rule_triggers_exactly_the_exhaustive_one() {
     fn field<const D: usize>(m: &Model<D>, eps: f64, bump: f64, rot: f64) -> [Vec<f64>; D] {
         let side = m.grid.cells[0] as f64 * m.grid.spacing;
+        let w = 0.15 * side;
+        let (ux, uy): (Vec<f64>, Vec<f64>) = (0..m.slots())
+            .map(|i| {
+                let x = m.grid.position(i);
+                let r2: f64 = (0..D).map(|d| (x[d] - 0.3 * side).powi(2)).sum();
+                (
+                    eps * x[0] + bump * w * (-r2 / (w * w)).exp() - rot * x[1],
+                    -0.3 * eps * x[1] + rot * x[0],
+                )
+            })
+            .unzip();
         let mut u: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; m.slots()]);
-        for i in 0..m.slots() {
-            let x = m.grid.position(i);
-            let r2: f64 = (0..D).map(|d| (x[d] - 0.3 * side).powi(2)).sum();
-            let w = 0.15 * side;
-            u[0][i] = eps * x[0] + bump * w * (-r2 / (w * w)).exp() - rot * x[1];
-            u[1][i] = -0.3 * eps * x[1] + rot * x[0];
-        }
+        u[0] = ux;
+        u[1] = uy;
         u
     }
     fn check<const D: usize>(m: &Model<D>) -> (usize, usize) {
