@@ -336,15 +336,7 @@ impl<const D: usize> Model<D> {
                 };
             }
         });
-        let reach = self
-            .bonds
-            .stencil
-            .offsets
-            .iter()
-            .flat_map(|o| o.cell)
-            .map(|c| c.unsigned_abs() as usize)
-            .max()
-            .unwrap_or(0);
+        let reach = self.bonds.stencil.reach();
         for d in 0..D {
             let (stride, dim) = (grid.strides[d], grid.dims[d]);
             let src = cell;

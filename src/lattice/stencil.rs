@@ -51,6 +51,15 @@ pub fn halo_width(horizon: f64, spacing: f64) -> usize {
 }
 
 impl<const D: usize> Stencil<D> {
+    /// The farthest a bond reaches along any one axis, in lattice steps.
+    pub fn reach(&self) -> usize {
+        self.offsets
+            .iter()
+            .flat_map(|o| o.cell.iter().map(|c| c.unsigned_abs() as usize))
+            .max()
+            .unwrap_or(0)
+    }
+
     /// The stencil of `horizon` on `grid` for `kernel`.
     pub fn new(grid: &Grid<D>, horizon: f64, kernel: Kernel) -> Self {
         let dx = grid.spacing;

@@ -213,14 +213,7 @@ impl<const D: usize> ImplicitSteps<D> {
         let intact0 = model.bonds.state.count_intact();
         let mut rounds_here = 0u64;
         let full_tol = self.solver.tolerance();
-        let reach = model
-            .bonds
-            .stencil
-            .offsets
-            .iter()
-            .flat_map(|o| o.cell.iter().map(|c| c.unsigned_abs() as usize))
-            .max()
-            .unwrap_or(0);
+        let reach = model.bonds.stencil.reach();
         // What the next round solves: the whole model to the full tolerance, the whole
         // model to the cascade's, or patches around the bonds the last round broke.
         let mut next = Next::Full;
