@@ -419,6 +419,7 @@ fn compare(adaptive: &RunResult, fixed: &RunResult, observer: &str, dx: f64, hor
 }
 
 #[test]
+#[ignore = "validation run, about 100 s: cargo test --release --test suite -- --ignored"]
 fn hole_plate_started_mostly_fem_finds_the_fixed_layout_peak_and_path() {
     // At the shipped Δ = 0.5 mm. At 1 mm the first crack arrests after a few bonds in
     // some layouts and runs in others, and the peak is that of the second growth:
@@ -430,6 +431,7 @@ fn hole_plate_started_mostly_fem_finds_the_fixed_layout_peak_and_path() {
 }
 
 #[test]
+#[ignore = "validation run, about 60 s: cargo test --release --test suite -- --ignored"]
 fn dlsp_started_mostly_fem_finds_the_fixed_layout_peak_and_path() {
     // Explicit dynamics, calibrated (an uncalibrated long-range lattice is 8 % softer
     // than the FEM it replaces, and the dynamic crack feels that stiffness step:
@@ -449,11 +451,31 @@ fn dlsp_started_mostly_fem_finds_the_fixed_layout_peak_and_path() {
     assert!(e < 0.01, "energy balance {e}");
 }
 
+/// The adaptive DLSP at the shipped Δ = 2 mm: the same bits on 1 and 2 threads, and the
+/// rules that hold at any resolution (the peak-and-path comparison with the fixed
+/// layout needs 1 mm: the ignored test above): no break at a switch, the PD share
+/// never falls, the crack stays more than a horizon (6 mm) from every FEM node, and
+/// the energy balance closes within 1 %.
 #[test]
 fn adaptive_runs_do_not_depend_on_the_thread_count() {
     let sets = ["model.calibrate=true", "adaptive={kappa=0.5}"];
     let (_, one) = run_case("examples/dlsp_coupled.toml", &sets, "t1", Some(1));
-    let (_, two) = run_case("examples/dlsp_coupled.toml", &sets, "t2", Some(2));
+    let (r, two) = run_case("examples/dlsp_coupled.toml", &sets, "t2", Some(2));
+    assert!(r.summary.broken_bonds > 1000, "the plate must crack");
+    let a = r.summary.adaptive.as_ref().unwrap();
+    assert_eq!(a.breaks_at_switch, 0);
+    assert!(a.switched_nodes > 0 && a.pd_share_final > a.pd_share_initial);
+    let near = a.min_fem_distance_m.expect("damage came within the margin");
+    assert!(near > 6e-3, "damage {near:e} m from an FEM node");
+    let share = r.history.column("pd_share").unwrap();
+    assert!(share.windows(2).all(|w| w[1] >= w[0]), "the PD share fell");
+    let e = r
+        .summary
+        .energy_balance
+        .as_ref()
+        .unwrap()
+        .max_relative_error;
+    assert!(e < 0.01, "energy balance {e}");
     for f in ["final.csv", "history.csv"] {
         assert!(
             std::fs::read(one.join(f)).unwrap() == std::fs::read(two.join(f)).unwrap(),

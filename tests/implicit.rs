@@ -116,6 +116,7 @@ fn the_first_break_is_the_linear_models_exact_critical_load() {
 }
 
 #[test]
+#[ignore = "validation run, about 80 s: cargo test --release --test suite -- --ignored"]
 fn implicit_steps_agree_with_adr_steps_on_peak_and_crack_path() {
     // The shipped hole plate (Δ = 0.5 mm) against its ADR-stepped twin (125 steps,
     // 25–45 s here). At Δ = 1 mm they differ by 11 %: there the static path grows the

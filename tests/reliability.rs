@@ -4,7 +4,7 @@
 
 use crate::common;
 use pdfem::case::{apply_overrides_text, CaseSpec};
-use pdfem::simulation::{run, Checkpointing, RunError, RunOptions};
+use pdfem::simulation::{run, Checkpointing, RunError, RunOptions, RunResult};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -315,7 +315,14 @@ fn checkpointing_a_non_explicit_run_is_an_input_error() {
 /// Runs `case` whole, then stopped after `stop` load steps (or iterations) with a
 /// checkpoint and resumed, and asserts that the stop fell in the middle of the fracture
 /// and that both runs leave the same bits.
-fn quasi_static_resumes_to_the_same_bits(case: &CaseSpec, text: String, stop: u64, name: &str) {
+/// Runs `case` whole, then stopped after load step `stop` and resumed, and asserts the
+/// same outputs; returns the whole run.
+fn quasi_static_resumes_to_the_same_bits(
+    case: &CaseSpec,
+    text: String,
+    stop: u64,
+    name: &str,
+) -> RunResult {
     let whole = fresh(&format!("{name}-whole"));
     let s = run(
         case,
@@ -366,6 +373,7 @@ fn quasi_static_resumes_to_the_same_bits(case: &CaseSpec, text: String, stop: u6
     )
     .unwrap();
     same_outputs(&whole, &parts);
+    s
 }
 
 #[test]
@@ -386,7 +394,13 @@ fn interrupted_adaptive_quasi_static_run_resumes_to_the_same_bits() {
     let text = std::fs::read_to_string(path).unwrap();
     let (case, text) =
         apply_overrides_text(&text, path, &["lattice.spacing=1e-3".to_string()]).unwrap();
-    quasi_static_resumes_to_the_same_bits(&case, text, 101, "adaptive-qs");
+    let s = quasi_static_resumes_to_the_same_bits(&case, text, 101, "adaptive-qs");
+    // The margin held on every step and ADR iteration: the cracks stayed more than a
+    // horizon (3 mm) from every node still FEM, and no bond broke at a switch.
+    let a = s.summary.adaptive.as_ref().unwrap();
+    assert_eq!(a.breaks_at_switch, 0);
+    let near = a.min_fem_distance_m.expect("damage came within the margin");
+    assert!(near > 3e-3, "damage {near:e} m from an FEM node");
 }
 
 #[test]
