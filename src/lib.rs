@@ -20,34 +20,13 @@
 //! println!("{damaged} damaged nodes, {} bonds broken", result.summary.broken_bonds);
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
+//!
+//! The engine is the crate `pdfem-core` (folder `core/`), re-exported here whole. This
+//! crate adds the message layer of distributed runs with the cargo feature `mpi`
+//! ([`mpi`]): keeping it out of the engine means that building with and without MPI
+//! compiles the engine once.
 
-// Loops over the D components of a vector index several arrays at once; an index is
-// clearer there than zipped iterators.
-#![allow(clippy::needless_range_loop)]
-// `!(x > 0.0)` is meant: it also rejects NaN, which `x <= 0.0` would let through.
-#![allow(clippy::neg_cmp_op_on_partial_ord)]
+pub use pdfem_core::*;
 
-pub mod bc;
-pub mod coupling;
-pub mod distributed;
-pub mod error;
-pub mod fem;
-pub mod geometry;
-pub mod lattice;
-pub mod material;
-pub mod observe;
-pub mod pd;
-pub mod quadrature;
-pub mod solver;
-
-pub use api::{resume, run, Case};
-pub use error::InputError;
-pub use simulation::{NodeFields, RunError, RunOptions, RunResult};
-pub mod api;
-pub mod bench;
-pub mod case;
-pub mod io;
-pub mod plot;
-pub mod progress;
-pub mod signal;
-pub mod simulation;
+#[cfg(feature = "mpi")]
+pub mod mpi;

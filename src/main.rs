@@ -240,7 +240,7 @@ fn examples_dir() -> PathBuf {
 fn main() -> ExitCode {
     // Under mpirun (built with `--features mpi`): MPI stays open until main returns.
     #[cfg(feature = "mpi")]
-    let _mpi = pdfem::distributed::start();
+    let _mpi = pdfem::mpi::start();
     pdfem::signal::cli_dispositions();
     let cli = Cli::parse();
     match cli.command {

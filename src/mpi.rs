@@ -1,14 +1,16 @@
 //! The MPI side of a distributed run (cargo feature `mpi`): start-up, the halo
-//! exchange, reductions and gathers, every wait with a deadline.
+//! exchange, reductions and gathers, every wait with a deadline. [`start`] installs
+//! them as the engine's [`Transport`]; the engine's drivers call them through
+//! `pdfem::distributed::ops`.
 //!
 //! The drivers call these from one thread at a time and never from inside a parallel
 //! loop, so MPI is started with `MPI_THREAD_SERIALIZED`.
 
-use super::Part;
 use mpi::datatype::PartitionMut;
 use mpi::request::{Request, Scope};
 use mpi::topology::SimpleCommunicator;
 use mpi::traits::*;
+use pdfem_core::distributed::{Part, Transport};
 use std::ops::Range;
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
@@ -20,7 +22,7 @@ static EXCHANGE_NS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64:
 
 /// Seconds this rank spent in halo exchanges (waiting for its neighbours included)
 /// since the last call.
-pub fn take_exchange_seconds() -> f64 {
+fn take_exchange_seconds() -> f64 {
     EXCHANGE_NS.swap(0, std::sync::atomic::Ordering::Relaxed) as f64 * 1e-9
 }
 
@@ -51,11 +53,57 @@ pub fn start() -> Option<Universe> {
     }
     let w = u.world();
     let _ = WORLD.set((w.rank() as usize, w.size() as usize));
+    pdfem_core::distributed::install(Box::new(Mpi));
     Some(Universe(u))
 }
 
+/// The engine's message layer on MPI.
+struct Mpi;
+
+impl Transport for Mpi {
+    fn world(&self) -> (usize, usize) {
+        world().unwrap_or((0, 1))
+    }
+    fn agree(&self, ok: bool) -> bool {
+        agree(ok)
+    }
+    fn all_sum(&self, buf: &mut [f64]) {
+        all_sum(buf)
+    }
+    fn all_max(&self, buf: &mut [f64]) {
+        all_max(buf)
+    }
+    fn gather_vec(&self, local: &[f64], counts: &[usize]) -> Vec<f64> {
+        gather_vec(local, counts)
+    }
+    fn exchange(&self, part: &Part, planes: &mut [&mut [f64]]) {
+        exchange(part, planes)
+    }
+    fn share_rows(
+        &self,
+        part: &Part,
+        v: &mut [f64],
+        own: &[Range<usize>],
+        readable: &[Range<usize>],
+    ) {
+        share_rows(part, v, own, readable)
+    }
+    fn gather_f64(&self, part: &Part, planes: &mut [&mut [f64]]) {
+        gather(part, planes)
+    }
+    fn gather_u64(&self, part: &Part, planes: &mut [&mut [u64]]) {
+        gather(part, planes)
+    }
+    fn pass_down(&self, part: &Part, up: &[f64], n: usize) -> Vec<f64> {
+        pass_down(part, up, n)
+    }
+    fn take_exchange_seconds(&self) -> f64 {
+        take_exchange_seconds()
+    }
+}
+
 /// `(rank, ranks)` once [`start`] ran under `mpirun`.
-pub fn world() -> Option<(usize, usize)> {
+fn world() -> Option<(usize, usize)> {
     WORLD.get().copied()
 }
 
@@ -113,7 +161,7 @@ fn settle<'a, D: ?Sized, S: Scope<'a>>(mut req: Request<'a, D, S>, what: &str) {
 }
 
 /// Whether every rank reports `ok`.
-pub fn agree(ok: bool) -> bool {
+fn agree(ok: bool) -> bool {
     let mut v = [if ok { 0.0 } else { 1.0 }];
     all_max(&mut v);
     v[0] == 0.0
@@ -121,7 +169,7 @@ pub fn agree(ok: bool) -> bool {
 
 /// Element-wise sum over the ranks, in place. Exact where each entry is nonzero on at
 /// most one rank (the assembly of per-node values).
-pub fn all_sum(buf: &mut [f64]) {
+fn all_sum(buf: &mut [f64]) {
     reduce(
         buf,
         mpi::collective::SystemOperation::sum(),
@@ -130,7 +178,7 @@ pub fn all_sum(buf: &mut [f64]) {
 }
 
 /// Element-wise maximum over the ranks, in place.
-pub fn all_max(buf: &mut [f64]) {
+fn all_max(buf: &mut [f64]) {
     reduce(
         buf,
         mpi::collective::SystemOperation::max(),
@@ -151,7 +199,7 @@ fn reduce(buf: &mut [f64], op: mpi::collective::SystemOperation, what: &str) {
 
 /// Every rank's `local`, concatenated in rank order, on every rank; `counts[r]` is
 /// rank r's length (each rank derives them from the split, so they need no message).
-pub fn gather_vec(local: &[f64], counts: &[usize]) -> Vec<f64> {
+fn gather_vec(local: &[f64], counts: &[usize]) -> Vec<f64> {
     if !several() {
         return local.to_vec();
     }
@@ -178,7 +226,7 @@ pub fn gather_vec(local: &[f64], counts: &[usize]) -> Vec<f64> {
 
 /// The halo exchange: sends this rank's owned slots that its neighbours need and
 /// receives theirs into `planes` (each a per-slot array).
-pub fn exchange(part: &Part, planes: &mut [&mut [f64]]) {
+fn exchange(part: &Part, planes: &mut [&mut [f64]]) {
     if !several() {
         return;
     }
@@ -205,7 +253,7 @@ pub fn exchange(part: &Part, planes: &mut [&mut [f64]]) {
 /// The halo exchange of a vector split by rows: rank `q` computes `own[q]` and reads
 /// `readable[q]`, which reaches no further than its neighbours' rows. Receives this
 /// rank's halo into `v` and sends the neighbours theirs.
-pub fn share_rows(part: &Part, v: &mut [f64], own: &[Range<usize>], readable: &[Range<usize>]) {
+fn share_rows(part: &Part, v: &mut [f64], own: &[Range<usize>], readable: &[Range<usize>]) {
     if !several() {
         return;
     }
@@ -294,7 +342,7 @@ fn swap_with_neighbours(
 
 /// Sends `up` to the previous rank and returns the `n` values the next rank sends
 /// (zero-length messages where a rank has nothing to send).
-pub fn pass_down(part: &Part, up: &[f64], n: usize) -> Vec<f64> {
+fn pass_down(part: &Part, up: &[f64], n: usize) -> Vec<f64> {
     let mut got = vec![0.0; n];
     if !several() {
         return got;
@@ -349,14 +397,4 @@ fn gather<T: Equivalence>(part: &Part, planes: &mut [&mut [T]]) {
             });
         }
     }
-}
-
-/// Gathers every rank's owned part of `planes` on rank 0.
-pub fn gather_f64(part: &Part, planes: &mut [&mut [f64]]) {
-    gather(part, planes)
-}
-
-/// Gathers every rank's owned part of `planes` on rank 0.
-pub fn gather_u64(part: &Part, planes: &mut [&mut [u64]]) {
-    gather(part, planes)
 }

@@ -3,6 +3,7 @@
 //! numbers as the files the run writes.
 //!
 //! ```no_run
+//! # extern crate pdfem_core as pdfem;
 //! let mut case = pdfem::Case::from_file("examples/dlsp.toml")?;
 //! case.set("crack.0.angle_deg", 30.0)?;
 //! let report = case.check()?;
@@ -26,6 +27,7 @@ use std::path::{Path, PathBuf};
 /// 10 µm: the coupling has no surface effect, so the field is the exact linear one.
 ///
 /// ```
+/// # extern crate pdfem_core as pdfem;
 /// let text = r#"
 /// name = "bar"
 /// [model]

@@ -266,7 +266,7 @@ pub fn statics(mode: &str, side: usize, tol: f64) -> Result<StaticBench, String>
     use crate::case::{apply_overrides, CaseSpec};
     use crate::solver::adr::{Adr, AdrSettings};
     use crate::solver::statics::{remove_rigid_motion, solve, Method};
-    let text = include_str!("../examples/plate_tension.toml");
+    let text = include_str!("../../examples/plate_tension.toml");
     let dx = 1.0 / side as f64;
     let sets = vec![
         format!("lattice.spacing={dx:e}"),
