@@ -8,6 +8,7 @@
 
 use crate::geometry::PreCrack;
 use crate::lattice::{Grid, Stencil};
+use rayon::prelude::*;
 
 /// A bond that can break: its slot, its offset, and the load factor at which it
 /// reaches its critical stretch ([`BondSystem::critical_factors`]).
@@ -236,6 +237,8 @@ impl<const D: usize> BondSystem<D> {
     /// whose bonds are broken; 0 for nodes that are not PD points.
     pub fn damage(&self, present: &[bool], is_pd: &[bool]) -> Vec<f64> {
         (0..self.state.slots)
+            .into_par_iter()
+            .with_min_len(4096)
             .map(|i| {
                 if !is_pd[i] {
                     return 0.0;
@@ -262,17 +265,38 @@ impl<const D: usize> BondSystem<D> {
     /// Elastic energy stored in the intact bonds (J) under displacement `u`: each
     /// (node, offset) evaluation carries half of its bond's `½ c s² |ξ| β V_i V_j`,
     /// so a PD–PD bond is counted once in all.
+    ///
+    /// Summed per lattice row, then the rows in order: the same bits on any thread count.
     pub fn energy(&self, u: &[Vec<f64>; D]) -> f64 {
-        let mut total = 0.0;
-        for i in self.pd_slots() {
+        self.per_row_sum(|i, total| {
             for (k, o) in self.stencil.offsets.iter().enumerate() {
                 if self.state.intact(i, k) {
                     let s = self.stretch(u, i, k);
-                    total += 0.25 * self.coef_at(i, k) * s * s * o.length;
+                    *total += 0.25 * self.coef_at(i, k) * s * s * o.length;
                 }
             }
-        }
-        total
+        })
+    }
+
+    /// `Σ` over the PD points of what `add(i, &mut row_total)` adds: each lattice row
+    /// summed in lattice order on one thread, the row totals then added in row order, so
+    /// that the result does not depend on the thread count (the diagnostics that history
+    /// rows carry are serial sweeps otherwise, as costly as several steps).
+    fn per_row_sum(&self, add: impl Fn(usize, &mut f64) + Sync) -> f64 {
+        let rows: Vec<f64> = self
+            .runs
+            .par_iter()
+            .map(|runs| {
+                let mut total = 0.0;
+                for &(a, b) in runs {
+                    for i in a..b {
+                        add(i, &mut total);
+                    }
+                }
+                total
+            })
+            .collect();
+        rows.iter().sum()
     }
 
     /// Energy the bonds broken since `initial` held when they broke (J), taken at
@@ -280,19 +304,17 @@ impl<const D: usize> BondSystem<D> {
     /// so this is the energy at breaking to within one step's stretch increment): the
     /// fracture energy the run has dissipated, counted like [`Self::energy`].
     pub fn broken_energy(&self, initial: &BondState) -> f64 {
-        let mut total = 0.0;
-        for i in self.pd_slots() {
+        self.per_row_sum(|i, total| {
             for (k, o) in self.stencil.offsets.iter().enumerate() {
                 if initial.intact(i, k) && !self.state.intact(i, k) {
                     let j = (i as isize + o.delta) as usize;
                     let sc = self.s_crit[i].max(self.s_crit[j]);
                     if sc.is_finite() {
-                        total += 0.25 * self.coef_at(i, k) * sc * sc * o.length;
+                        *total += 0.25 * self.coef_at(i, k) * sc * sc * o.length;
                     }
                 }
             }
-        }
-        total
+        })
     }
 
     /// The intact bonds that can break, with the load factor at which each reaches its
