@@ -73,17 +73,12 @@ impl CrackWatch {
         c
     }
 
-    pub(super) fn update<const D: usize>(
-        &mut self,
-        model: &Model<D>,
-        step: u64,
-        t: f64,
-        broken: u64,
-    ) -> Vec<f64> {
+    /// The history row's tip columns after step `step` at time or load factor `t`;
+    /// `damage` is the model's per-slot damage (the row's caller has it already).
+    pub(super) fn update(&mut self, damage: &[f64], step: u64, t: f64, broken: u64) -> Vec<f64> {
         let Some(tr) = self.tracker.as_mut() else {
             return Vec::new();
         };
-        let damage = model.damage();
         let d: Vec<f64> = self.nodes.iter().map(|&i| damage[i]).collect();
         tr.update(step, t, &self.xy, &d, broken);
         let mut row: Vec<f64> = tr

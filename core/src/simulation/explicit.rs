@@ -266,7 +266,8 @@ pub(super) fn run_explicit<const D: usize>(
                   reference: &crate::pd::BondState|
      -> Option<StepError> {
         let s = &r.s;
-        let dmg = model.damage().into_iter().fold(0.0, f64::max);
+        let damage = model.damage();
+        let dmg = damage.iter().copied().fold(0.0, f64::max);
         let ke = kinetic_energy(model, s);
         let ke_prescribed = prescribed_kinetic_energy(&solver, model, s);
         let error = r.energy.relative_error(ke, ke_prescribed);
@@ -286,7 +287,7 @@ pub(super) fn run_explicit<const D: usize>(
         row.extend(observer_values(&observers, model, s));
         row.extend(
             r.watch
-                .update(model, s.step, s.time, model.broken_bonds(initial_bonds)),
+                .update(&damage, s.step, s.time, model.broken_bonds(initial_bonds)),
         );
         if adaptive.is_some() {
             row.push(model.pd_share());

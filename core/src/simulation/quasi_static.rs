@@ -170,15 +170,16 @@ pub(super) fn run_quasi_static<const D: usize>(
                   history: &mut Table,
                   watch: &mut CrackWatch| {
         let broken = model.broken_bonds(bonds0);
+        let damage = model.damage();
         let mut row = vec![
             step as f64,
             factor,
             iters as f64,
             broken as f64,
-            model.damage().into_iter().fold(0.0, f64::max),
+            damage.iter().copied().fold(0.0, f64::max),
         ];
         row.extend(observer_values(&observers, model, s));
-        row.extend(watch.update(model, step, factor, broken));
+        row.extend(watch.update(&damage, step, factor, broken));
         if adaptive_every.is_some() {
             row.push(model.pd_share());
         }
