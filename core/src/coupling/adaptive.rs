@@ -636,7 +636,7 @@ impl<const D: usize> Model<D> {
             .map(|o| std::array::from_fn(|d| o.xi[d] / o.length))
             .collect();
         let bases = g.strain_triggers(u, &dirs, ad.kappa * self.critical_stretch);
-        g.elements
+        g.elements()
             .iter()
             .filter(|e| e.level > 0 && bases.contains(&e.base))
             .map(|e| (e.base, e.level))

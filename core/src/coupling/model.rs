@@ -630,7 +630,7 @@ impl<const D: usize> Model<D> {
 
     /// Elements: the one-cell ones and, with graded FEM, the coarse and transition ones.
     pub fn element_count(&self) -> usize {
-        self.fem.count + self.graded.as_ref().map_or(0, |g| g.elements.len())
+        self.fem.count + self.graded.as_ref().map_or(0, |g| g.elements().len())
     }
 
     /// Counts of (PD points, FEM nodes).
@@ -653,9 +653,27 @@ impl<const D: usize> Model<D> {
     /// Internal nodal forces (N) for displacements `u` (m), written to `f` (every slot
     /// overwritten); breaks the bonds past their critical stretch and returns how many.
     pub fn internal_force(&mut self, u: &[Vec<f64>; D], f: &mut [Vec<f64>; D]) -> u64 {
-        let broken = match &mut self.lps {
-            None => self.bonds.set_forces(u, f),
-            Some(dil) => {
+        self.internal_force_on(u, f, None)
+    }
+
+    /// [`Self::internal_force`] for a caller that knows the model's nodes (`nodes`:
+    /// every slot that holds one, e.g. ADR's list on a graded model): `f` is zeroed
+    /// there only instead of at every slot, which on a graded model's lattice costs
+    /// more than the nodes' forces. The forces at the nodes are the same bits; empty
+    /// slots keep what they held. `None`: every slot, as `internal_force`.
+    pub fn internal_force_on(
+        &mut self,
+        u: &[Vec<f64>; D],
+        f: &mut [Vec<f64>; D],
+        nodes: Option<&[usize]>,
+    ) -> u64 {
+        let broken = match (&mut self.lps, nodes) {
+            (None, None) => self.bonds.set_forces(u, f),
+            (None, Some(nodes)) => {
+                zero_at(f, nodes);
+                self.bonds.set_forces_zeroed(u, f)
+            }
+            (Some(dil), _) => {
                 let broken = dil.dilatations_breaking(&mut self.bonds, &self.fem, u);
                 broken + self.bonds.set_forces_lps(u, f, dil.last(), &dil.force_coef)
             }
@@ -719,8 +737,24 @@ impl<const D: usize> Model<D> {
     /// Linearised internal forces `−K u` (N) about the reference configuration, no
     /// bond breaking. Exactly linear in `u`: the operator of the static solvers.
     pub fn linear_force(&self, u: &[Vec<f64>; D], f: &mut [Vec<f64>; D]) {
-        for fd in f.iter_mut() {
-            fd.iter_mut().for_each(|x| *x = 0.0);
+        self.linear_force_on(u, f, None)
+    }
+
+    /// [`Self::linear_force`] with `f` zeroed at `nodes` only (every node of the model;
+    /// `None`: every slot), as [`Self::internal_force_on`].
+    pub fn linear_force_on(
+        &self,
+        u: &[Vec<f64>; D],
+        f: &mut [Vec<f64>; D],
+        nodes: Option<&[usize]>,
+    ) {
+        match nodes {
+            Some(nodes) => zero_at(f, nodes),
+            None => {
+                for fd in f.iter_mut() {
+                    fd.iter_mut().for_each(|x| *x = 0.0);
+                }
+            }
         }
         self.bonds.add_linear_forces(u, f);
         if let Some(dil) = &self.lps {
@@ -1111,4 +1145,13 @@ fn initial_adaptive_layout<const D: usize>(
         }
     }
     ad
+}
+
+/// Zeroes every axis of `f` at the slots `nodes`.
+fn zero_at<const D: usize>(f: &mut [Vec<f64>; D], nodes: &[usize]) {
+    for fd in f.iter_mut() {
+        for &i in nodes {
+            fd[i] = 0.0;
+        }
+    }
 }

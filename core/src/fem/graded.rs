@@ -22,6 +22,14 @@
 use super::LatticeElement;
 use crate::lattice::Grid;
 use crate::material::Setting;
+use rayon::prelude::*;
+use std::sync::Mutex;
+
+/// Most dofs of an element: 2³ corners × 3 axes.
+const MAX_DOFS: usize = 24;
+
+/// Elements per parallel task of the force sweep.
+const ELEMENTS_PER_TASK: usize = 512;
 
 /// A corner of a graded element: the lattice nodes (slots) its displacement is
 /// interpolated from, with their weights (one node of weight 1 for an ordinary corner).
@@ -54,7 +62,11 @@ pub struct GradedMesh<const D: usize> {
     /// Per slot: the coarsest level of the leaves the node is a corner of (VTU).
     pub level: Vec<u8>,
     /// The elements not in the lattice sweep.
-    pub elements: Vec<GradedElement>,
+    elements: Vec<GradedElement>,
+    /// The same elements' corner terms in one array, for the sweeps.
+    flat: FlatCorners,
+    /// Per-element corner forces of the last sweep, reused between calls.
+    scratch: Scratch,
     /// Per level: the element stiffness (N/m), as [`LatticeElement::stiffness`].
     stiffness: Vec<LatticeElement<D>>,
     /// Per slot: Σ_j |K_ij| bound of the graded elements' rows (N/m).
@@ -202,7 +214,9 @@ impl<const D: usize> GradedMesh<D> {
             covered,
             spacing: grid.spacing,
             level,
+            flat: FlatCorners::new(&elements),
             elements,
+            scratch: Scratch::default(),
             stiffness,
             row_sum: vec![[0.0; D]; slots],
             leaves_per_level,
@@ -232,33 +246,60 @@ impl<const D: usize> GradedMesh<D> {
         out
     }
 
-    /// The corner displacements of element `e`, dof-major as the stiffness wants.
-    fn gather(&self, e: &GradedElement, u: &[Vec<f64>; D]) -> Vec<f64> {
-        e.corners
-            .iter()
-            .flat_map(|c| (0..D).map(move |d| c.iter().map(|&(s, w)| w * u[d][s]).sum::<f64>()))
-            .collect()
+    /// The elements not in the lattice sweep: coarse leaves, and fine leaves with a
+    /// hanging corner.
+    pub fn elements(&self) -> &[GradedElement] {
+        &self.elements
+    }
+
+    /// The corner displacements of element `e`, dof-major as the stiffness wants
+    /// (the first `2^D · D` entries).
+    fn gather(&self, e: usize, u: &[Vec<f64>; D]) -> [f64; MAX_DOFS] {
+        let mut ue = [0.0; MAX_DOFS];
+        for a in 0..1 << D {
+            let terms = self.flat.corner::<D>(e, a);
+            for (d, ud) in u.iter().enumerate() {
+                ue[a * D + d] = terms.iter().map(|&(s, w)| w * ud[s]).sum::<f64>();
+            }
+        }
+        ue
     }
 
     /// Adds the graded elements' forces `−K u` (N) to `f` at the FEM nodes
     /// (`is_fem`), each corner's share spread over the nodes it is interpolated from.
+    ///
+    /// The element forces are computed in parallel, then added in element order by one
+    /// thread: the sums at a node are the same whatever the thread count.
     pub fn add_forces(
         &self,
         u: &[Vec<f64>; D],
         f: &mut [Vec<f64>; D],
         is_fem: impl Fn(usize) -> bool,
     ) {
-        for e in &self.elements {
-            let el = &self.stiffness[e.level as usize];
-            let n = el.dofs();
-            let ue = self.gather(e, u);
-            for (a, ca) in e.corners.iter().enumerate() {
-                for p in 0..D {
-                    let row = &el.stiffness[(a * D + p) * n..(a * D + p + 1) * n];
-                    let fa: f64 = -row.iter().zip(&ue).map(|(k, x)| k * x).sum::<f64>();
-                    for &(s, w) in ca {
+        let n = (1 << D) * D;
+        let mut buf = self.scratch.0.lock().unwrap_or_else(|e| e.into_inner());
+        buf.resize(self.elements.len() * n, 0.0);
+        buf.par_chunks_mut(n * ELEMENTS_PER_TASK)
+            .enumerate()
+            .for_each(|(t, chunk)| {
+                for (k, out) in chunk.chunks_mut(n).enumerate() {
+                    let e = t * ELEMENTS_PER_TASK + k;
+                    let el = &self.stiffness[self.elements[e].level as usize];
+                    let ue = self.gather(e, u);
+                    for (r, o) in out.iter_mut().enumerate() {
+                        let row = &el.stiffness[r * n..(r + 1) * n];
+                        *o = -row.iter().zip(&ue[..n]).map(|(k, x)| k * x).sum::<f64>();
+                    }
+                }
+            });
+        for (e, fe) in buf.chunks(n).enumerate() {
+            for a in 0..1 << D {
+                let terms = self.flat.corner::<D>(e, a);
+                for (p, fp) in f.iter_mut().enumerate() {
+                    let fa = fe[a * D + p];
+                    for &(s, w) in terms {
                         if is_fem(s) {
-                            f[p][s] += w * fa;
+                            fp[s] += w * fa;
                         }
                     }
                 }
@@ -270,10 +311,11 @@ impl<const D: usize> GradedMesh<D> {
     pub fn energy(&self, u: &[Vec<f64>; D], share: impl Fn(&GradedElement) -> f64) -> f64 {
         self.elements
             .iter()
-            .map(|e| {
+            .enumerate()
+            .map(|(k, e)| {
                 let el = &self.stiffness[e.level as usize];
                 let n = el.dofs();
-                let ue = self.gather(e, u);
+                let ue = self.gather(k, u);
                 let mut x = 0.0;
                 for i in 0..n {
                     for j in 0..n {
@@ -371,11 +413,12 @@ impl<const D: usize> GradedMesh<D> {
     ) -> Vec<usize> {
         self.elements
             .iter()
-            .filter(|e| e.level > 0)
-            .filter(|e| {
+            .enumerate()
+            .filter(|(_, e)| e.level > 0)
+            .filter(|&(k, e)| {
                 let el = &self.stiffness[e.level as usize];
                 let h = self.spacing * (1u64 << e.level) as f64;
-                let ue = self.gather(e, u);
+                let ue = self.gather(k, u);
                 // ∂u_p/∂x_q at the centre: ±1/h × ½^(D−1) per corner.
                 let mut g = [[0.0; D]; D];
                 for (a, c) in el.corners.iter().enumerate() {
@@ -397,7 +440,7 @@ impl<const D: usize> GradedMesh<D> {
                     s >= threshold
                 })
             })
-            .map(|e| e.base)
+            .map(|(_, e)| e.base)
             .collect()
     }
 
@@ -539,4 +582,40 @@ pub fn chebyshev_distance<const D: usize>(grid: &Grid<D>, fine: &[bool]) -> Vec<
         }
     }
     dist
+}
+
+/// The corners of a list of elements as one array of `(slot, weight)` terms: corner
+/// `a` of element `e` is `terms[start[e·2^D + a]..start[e·2^D + a + 1]]`, the terms of
+/// `elements[e].corners[a]` in their order (so that sums over them round alike).
+#[derive(Clone, Debug, Default)]
+struct FlatCorners {
+    start: Vec<usize>,
+    terms: Vec<(usize, f64)>,
+}
+
+impl FlatCorners {
+    fn new(elements: &[GradedElement]) -> Self {
+        let mut start = vec![0];
+        let mut terms = Vec::new();
+        for c in elements.iter().flat_map(|e| &e.corners) {
+            terms.extend_from_slice(c);
+            start.push(terms.len());
+        }
+        Self { start, terms }
+    }
+
+    fn corner<const D: usize>(&self, e: usize, a: usize) -> &[(usize, f64)] {
+        let k = (e << D) + a;
+        &self.terms[self.start[k]..self.start[k + 1]]
+    }
+}
+
+/// A buffer the force sweep reuses; a clone starts empty.
+#[derive(Debug, Default)]
+struct Scratch(Mutex<Vec<f64>>);
+
+impl Clone for Scratch {
+    fn clone(&self) -> Self {
+        Self::default()
+    }
 }

@@ -217,7 +217,7 @@ pub fn zone<const D: usize>(
     let mut top = 0u8;
     if let Some(g) = &model.graded {
         top = g.max_level;
-        for e in g.elements.iter().filter(|e| e.level > 0) {
+        for e in g.elements().iter().filter(|e| e.level > 0) {
             for s in crate::fem::GradedMesh::<D>::leaf_nodes(&model.grid, e.base, e.level) {
                 if g.covered[s] {
                     value[s] = e.level as f64;

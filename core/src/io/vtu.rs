@@ -90,7 +90,7 @@ pub fn vtu_piece<const D: usize>(
     // Graded elements whose corners are all nodes (a corner on a coarser element's
     // edge is not a node: its cell is left out, its nodes still show).
     let graded: Vec<(u8, Vec<usize>)> = model.graded.as_ref().map_or_else(Vec::new, |g| {
-        g.elements
+        g.elements()
             .iter()
             .filter(|e| e.corners.iter().all(|c| c.len() == 1))
             .map(|e| (e.level, e.corners.iter().map(|c| c[0].0).collect()))

@@ -239,6 +239,8 @@ struct PairedRows<'a, const D: usize> {
     s_crit: &'a [f64],
     u: &'a [Vec<f64>; D],
     row_len: usize,
+    /// Zero the row's forces first (false: the caller has).
+    clear: bool,
 }
 
 impl<const D: usize> PairedRows<'_, D> {
@@ -255,8 +257,10 @@ impl<const D: usize> PairedRows<'_, D> {
     ) -> u64 {
         let (u, offsets, coef, inv_len, s_crit) =
             (self.u, self.offsets, self.coef, self.inv_len, self.s_crit);
-        for plane in fr.iter_mut() {
-            plane.fill(0.0);
+        if self.clear {
+            for plane in fr.iter_mut() {
+                plane.fill(0.0);
+            }
         }
         let base = r * self.row_len;
         let mut broken = 0;
@@ -305,7 +309,15 @@ impl<const D: usize> BondSystem<D> {
     /// With [`BondSystem::symmetric_sums`] set it takes the paired gather instead
     /// ([`BondSystem::set_forces_paired`]): slower, and exactly point-symmetric.
     pub fn set_forces(&mut self, u: &[Vec<f64>; D], f: &mut [Vec<f64>; D]) -> u64 {
-        self.set_forces_with(u, f, None)
+        self.set_forces_with(u, f, None, true)
+    }
+
+    /// [`Self::set_forces`] into planes that the caller has zeroed at every node (PD
+    /// point or FEM node): the sweep skips clearing the rest, the empty slots of a
+    /// graded model that would otherwise cost more than its few nodes. The forces at
+    /// the nodes are the same bits; empty slots keep what they held.
+    pub fn set_forces_zeroed(&mut self, u: &[Vec<f64>; D], f: &mut [Vec<f64>; D]) -> u64 {
+        self.set_forces_with(u, f, None, false)
     }
 
     /// [`Self::set_forces`] for an LPS model (pd::lps): each bond's force gains the
@@ -320,17 +332,20 @@ impl<const D: usize> BondSystem<D> {
         q: &[f64],
         force_coef: &[f64],
     ) -> u64 {
-        self.set_forces_with(u, f, Some((q, force_coef)))
+        self.set_forces_with(u, f, Some((q, force_coef)), true)
     }
 
+    /// The sweep; `clear`: zero the planes first (false: the caller zeroed them at
+    /// every node).
     fn set_forces_with(
         &mut self,
         u: &[Vec<f64>; D],
         f: &mut [Vec<f64>; D],
         lps: Option<(&[f64], &[f64])>,
+        clear: bool,
     ) -> u64 {
         if self.symmetric_sums {
-            return self.set_forces_paired(u, f, lps);
+            return self.paired(u, f, lps, clear);
         }
         let slots = self.state.slots;
         let plan = &self.plan;
@@ -386,7 +401,7 @@ impl<const D: usize> BondSystem<D> {
                             needed_from = w.first_slab * slab;
                         }
                     }
-                    if phase == 0 {
+                    if phase == 0 && clear {
                         for plane in fr.iter_mut() {
                             plane.fill(0.0);
                         }
@@ -469,6 +484,16 @@ impl<const D: usize> BondSystem<D> {
         f: &mut [Vec<f64>; D],
         lps: Option<(&[f64], &[f64])>,
     ) -> u64 {
+        self.paired(u, f, lps, true)
+    }
+
+    fn paired(
+        &mut self,
+        u: &[Vec<f64>; D],
+        f: &mut [Vec<f64>; D],
+        lps: Option<(&[f64], &[f64])>,
+        clear: bool,
+    ) -> u64 {
         let row_len = self.row_len;
         let slots = self.state.slots;
         let plan = &self.plan;
@@ -517,6 +542,7 @@ impl<const D: usize> BondSystem<D> {
             s_crit,
             u,
             row_len,
+            clear,
         };
         f_rows
             .into_par_iter()

@@ -7,7 +7,7 @@
 //! summation order (never per chunk or per thread: the result does not depend on the
 //! thread count), and `u̇ⁿ⁺½ = ((2 − c) u̇ⁿ⁻½ + 2 Fⁿ/λ)/(2 + c)`.
 
-use super::linalg::{max_by, sum_by};
+use super::linalg::{max_by, sum_by, CHUNK};
 use super::State;
 use crate::bc::Loading;
 use crate::coupling::{Model, NodeKind};
@@ -71,6 +71,11 @@ pub struct Adr<const D: usize> {
     /// The present nodes, when they are a small part of the lattice (graded FEM
     /// leaves most slots empty): the iteration then visits them only.
     active: Option<Vec<usize>>,
+    /// The node list's masses, loads, last forces and free flags in list order, while
+    /// it stands (built by the first iteration after a change): the loops over
+    /// scattered nodes then read them in sequence and only u, v and f at the slots.
+    /// The last forces live here, not in `f_prev`, until [`Self::unpack`].
+    packed: Option<Packed<D>>,
     f_prev: [Vec<f64>; D],
     fext: [Vec<f64>; D],
     fnorm: f64,
@@ -114,6 +119,7 @@ impl<const D: usize> Adr<D> {
         let z = || std::array::from_fn(|_| vec![0.0; slots]);
         Self {
             active: sparse_nodes(model),
+            packed: None,
             settings,
             lambda,
             free,
@@ -125,12 +131,13 @@ impl<const D: usize> Adr<D> {
         }
     }
 
-    fn forces(&self, model: &mut Model<D>, s: &mut State<D>) -> u64 {
+    /// Forces at `s.u`; `act`: the node list, where only those slots need zeroing.
+    fn forces(&self, model: &mut Model<D>, s: &mut State<D>, act: Option<&[usize]>) -> u64 {
         if self.settings.linear {
-            model.linear_force(&s.u, &mut s.f_int);
+            model.linear_force_on(&s.u, &mut s.f_int, act);
             0
         } else {
-            model.internal_force(&s.u, &mut s.f_int)
+            model.internal_force_on(&s.u, &mut s.f_int, act)
         }
     }
 
@@ -152,6 +159,11 @@ impl<const D: usize> Adr<D> {
                 }
             }
         }
+        if let (Some(p), Some(a)) = (&mut self.packed, &self.active) {
+            for (k, &i) in a.iter().enumerate() {
+                p.fe[k] = std::array::from_fn(|d| self.fext[d][i]);
+            }
+        }
         let (fe, fr) = (&self.fext, &self.free);
         self.fnorm = (0..D)
             .map(|d| sum_by(slots, |i| if fr[d][i] { fe[d][i] * fe[d][i] } else { 0.0 }))
@@ -166,6 +178,7 @@ impl<const D: usize> Adr<D> {
     /// for broken bonds), and the last forces become the new ones, so the next damping
     /// estimate sees no jump.
     pub fn after_switch(&mut self, model: &Model<D>, s: &State<D>) {
+        self.unpack();
         let rows = row_sums(model);
         for (i, r) in rows.iter().enumerate() {
             for d in 0..D {
@@ -179,6 +192,7 @@ impl<const D: usize> Adr<D> {
     /// The free components for the model's current nodes: graded FEM brings nodes in
     /// and takes them out.
     pub fn refresh_free(&mut self, model: &Model<D>) {
+        self.unpack();
         self.active = sparse_nodes(model);
         for d in 0..D {
             for i in 0..model.slots() {
@@ -190,8 +204,9 @@ impl<const D: usize> Adr<D> {
     /// Starts a relaxation from rest at the current displacements: forces, and the
     /// first half-step velocity `F⁰/(2λ)`. Returns the bonds broken.
     pub fn begin(&mut self, model: &mut Model<D>, s: &mut State<D>) -> u64 {
+        self.packed = None;
         let slots = s.u[0].len();
-        let broken = self.forces(model, s);
+        let broken = self.forces(model, s, None);
         for d in 0..D {
             for i in 0..slots {
                 let f = s.f_int[d][i] + self.fext[d][i];
@@ -209,18 +224,56 @@ impl<const D: usize> Adr<D> {
     /// One ADR iteration: drift, forces, damping from the local stiffness (one global
     /// reduction, fixed order), velocity update.
     pub fn iterate(&mut self, model: &mut Model<D>, s: &mut State<D>) -> AdrStep {
+        if let (None, Some(a)) = (&self.packed, &self.active) {
+            self.packed = Some(Packed {
+                lam: a
+                    .iter()
+                    .map(|&i| std::array::from_fn(|d| self.lambda[d][i]))
+                    .collect(),
+                fe: a
+                    .iter()
+                    .map(|&i| std::array::from_fn(|d| self.fext[d][i]))
+                    .collect(),
+                fp: a
+                    .iter()
+                    .map(|&i| std::array::from_fn(|d| self.f_prev[d][i]))
+                    .collect(),
+                free: a
+                    .iter()
+                    .map(|&i| std::array::from_fn(|d| self.free[d][i]))
+                    .collect(),
+            });
+        }
         let active = self.active.take();
-        let step = self.iterate_on(active.as_deref(), model, s);
+        let mut packed = self.packed.take();
+        let list = match (&active, &mut packed) {
+            (Some(a), Some(p)) => Some((a.as_slice(), p)),
+            _ => None,
+        };
+        let step = self.iterate_on(list, model, s);
         self.active = active;
+        self.packed = packed;
         step
     }
 
-    /// [`Self::iterate`] over the nodes `act` (`None`: every slot, swept in parallel
-    /// chunks). The reductions run over the list in its order, so with `None` they are
+    /// Writes the packed last forces back to `f_prev` and drops the packing (before
+    /// the node list, the masses or the last forces change).
+    fn unpack(&mut self) {
+        if let (Some(p), Some(a)) = (self.packed.take(), &self.active) {
+            for (k, &i) in a.iter().enumerate() {
+                for d in 0..D {
+                    self.f_prev[d][i] = p.fp[k][d];
+                }
+            }
+        }
+    }
+
+    /// [`Self::iterate`] over the nodes `act` with their packed data (`None`: every
+    /// slot, swept in parallel chunks). The reductions run over the list in its order, so with `None` they are
     /// the sums over `0..slots` and a graded model's are over its nodes alone.
     fn iterate_on(
         &mut self,
-        act: Option<&[usize]>,
+        mut act: Option<(&[usize], &mut Packed<D>)>,
         model: &mut Model<D>,
         s: &mut State<D>,
     ) -> AdrStep {
@@ -228,38 +281,50 @@ impl<const D: usize> Adr<D> {
         // Every slot, or this rank's own in a distributed run (element-wise: the
         // same bits).
         let own = self.part.as_ref().map_or(0..slots, |p| p.owned());
-        let n = act.map_or(slots, |a| a.len());
-        let at = |k: usize| act.map_or(k, |a| a[k]);
-        for d in 0..D {
-            let (u, v, fr) = (&mut s.u[d], &s.v[d], &self.free[d]);
-            match act {
-                Some(a) => a.iter().filter(|&&i| fr[i]).for_each(|&i| u[i] += v[i]),
-                None => u[own.clone()]
-                    .par_chunks_mut(4096)
-                    .enumerate()
-                    .for_each(|(c, uc)| {
-                        for (k, x) in uc.iter_mut().enumerate() {
-                            let i = own.start + c * 4096 + k;
-                            if fr[i] {
-                                *x += v[i];
-                            }
+        let mut inc = [match act {
+            // One pass over the node list (scattered over the lattice: each node's
+            // lines are loaded once): the drift and the largest increment, exact in
+            // any order.
+            Some((a, ref p)) => {
+                let mut m = 0.0f64;
+                for (&i, fr) in a.iter().zip(&p.free) {
+                    for d in 0..D {
+                        let vi = s.v[d][i];
+                        if fr[d] {
+                            s.u[d][i] += vi;
                         }
-                    }),
+                        m = m.max(vi.abs());
+                    }
+                }
+                m
             }
-        }
-        let mut inc = [(0..D)
-            .map(|d| match act {
-                Some(_) => max_by(n, |k| s.v[d][at(k)].abs()),
-                None => max_by(own.len(), |k| s.v[d][own.start + k].abs()),
-            })
-            .fold(0.0, f64::max)];
+            None => {
+                for d in 0..D {
+                    let (u, v, fr) = (&mut s.u[d], &s.v[d], &self.free[d]);
+                    u[own.clone()]
+                        .par_chunks_mut(4096)
+                        .enumerate()
+                        .for_each(|(c, uc)| {
+                            for (k, x) in uc.iter_mut().enumerate() {
+                                let i = own.start + c * 4096 + k;
+                                if fr[i] {
+                                    *x += v[i];
+                                }
+                            }
+                        });
+                }
+                (0..D)
+                    .map(|d| max_by(own.len(), |k| s.v[d][own.start + k].abs()))
+                    .fold(0.0, f64::max)
+            }
+        }];
         crate::distributed::ops::all_max(&mut inc);
         let inc = inc[0];
         if let Some(p) = &self.part {
             let mut planes: Vec<&mut [f64]> = s.u.iter_mut().map(|v| v.as_mut_slice()).collect();
             crate::distributed::ops::exchange(p, &mut planes);
         }
-        let broken = self.forces(model, s);
+        let broken = self.forces(model, s, act.as_ref().map(|(a, _)| *a));
         // Per axis: Σ uᵀ¹Ku, Σ uᵀu and the squared residual, over the node list or
         // over every slot in the one-process summation tree (any thread or rank count
         // alike: crate::distributed::chunk_sums).
@@ -288,7 +353,41 @@ impl<const D: usize> Adr<D> {
             }
         };
         let sums: Vec<f64> = match act {
-            Some(_) => (0..3 * D).map(|q| sum_by(n, |k| term(q, at(k)))).collect(),
+            // All 3D sums in one pass over the list, each in the order and chunks of
+            // sum_by: the same bits as one sum_by per term, with each node's data read
+            // once instead of 3D times (the nodes lie scattered over the lattice).
+            Some((a, ref p)) => {
+                let parts: Vec<[f64; 9]> = (0..a.len().div_ceil(CHUNK))
+                    .into_par_iter()
+                    .map(|c| {
+                        let mut acc = [-0.0; 9];
+                        for k in c * CHUNK..((c + 1) * CHUNK).min(a.len()) {
+                            let i = a[k];
+                            for d in 0..D {
+                                let (k1, uu, rr) = if p.free[k][d] {
+                                    let (ui, vi) = (u[d][i], v[d][i]);
+                                    let f = fi[d][i] + p.fe[k][d];
+                                    let k1 = if vi != 0.0 {
+                                        ui * (-(f - p.fp[k][d]) / (p.lam[k][d] * vi)) * ui
+                                    } else {
+                                        0.0
+                                    };
+                                    (k1, ui * ui, f * f)
+                                } else {
+                                    (0.0, 0.0, 0.0)
+                                };
+                                acc[3 * d] += k1;
+                                acc[3 * d + 1] += uu;
+                                acc[3 * d + 2] += rr;
+                            }
+                        }
+                        acc
+                    })
+                    .collect();
+                (0..3 * D)
+                    .map(|q| parts.iter().map(|p| p[q]).sum())
+                    .collect()
+            }
             None => crate::distributed::chunk_sums(self.part.as_ref(), slots, 3 * D, term),
         };
         let (mut num, mut den, mut r2) = (0.0, 0.0, 0.0);
@@ -297,37 +396,49 @@ impl<const D: usize> Adr<D> {
             den += sums[3 * d + 1];
             r2 += sums[3 * d + 2];
         }
-        let c = if den > 0.0 && num > 0.0 {
+        let c_damp = if den > 0.0 && num > 0.0 {
             (2.0 * (num / den).sqrt()).min(1.999)
         } else {
             0.0
         };
-        for d in 0..D {
-            let lam = &self.lambda[d];
-            let fr = &self.free[d];
-            let (v, fi, fe, fp) = (&mut s.v[d], &s.f_int[d], &self.fext[d], &mut self.f_prev[d]);
-            let update = |i: usize, v: &mut f64, fp: &mut f64| {
-                let f = fi[i] + fe[i];
-                if fr[i] {
-                    *v = ((2.0 - c) * *v + 2.0 * f / lam[i]) / (2.0 + c);
-                }
-                *fp = f;
-            };
-            match act {
-                Some(a) => {
-                    for &i in a {
-                        update(i, &mut v[i], &mut fp[i]);
+        match act {
+            // One pass over the scattered nodes, all axes of a node together.
+            Some((a, ref mut p)) => {
+                let (v, fi) = (&mut s.v, &s.f_int);
+                for (k, &i) in a.iter().enumerate() {
+                    for d in 0..D {
+                        let f = fi[d][i] + p.fe[k][d];
+                        if p.free[k][d] {
+                            v[d][i] =
+                                ((2.0 - c_damp) * v[d][i] + 2.0 * f / p.lam[k][d]) / (2.0 + c_damp);
+                        }
+                        p.fp[k][d] = f;
                     }
                 }
-                None => v[own.clone()]
-                    .par_chunks_mut(4096)
-                    .zip(fp[own.clone()].par_chunks_mut(4096))
-                    .enumerate()
-                    .for_each(|(ch, (vc, fc))| {
-                        for k in 0..vc.len() {
-                            update(own.start + ch * 4096 + k, &mut vc[k], &mut fc[k]);
+            }
+            None => {
+                for d in 0..D {
+                    let lam = &self.lambda[d];
+                    let fr = &self.free[d];
+                    let (v, fi, fe, fp) =
+                        (&mut s.v[d], &s.f_int[d], &self.fext[d], &mut self.f_prev[d]);
+                    let update = |i: usize, v: &mut f64, fp: &mut f64| {
+                        let f = fi[i] + fe[i];
+                        if fr[i] {
+                            *v = ((2.0 - c_damp) * *v + 2.0 * f / lam[i]) / (2.0 + c_damp);
                         }
-                    }),
+                        *fp = f;
+                    };
+                    v[own.clone()]
+                        .par_chunks_mut(4096)
+                        .zip(fp[own.clone()].par_chunks_mut(4096))
+                        .enumerate()
+                        .for_each(|(ch, (vc, fc))| {
+                            for k in 0..vc.len() {
+                                update(own.start + ch * 4096 + k, &mut vc[k], &mut fc[k]);
+                            }
+                        });
+                }
             }
         }
         let residual = if self.fnorm > 0.0 {
@@ -417,7 +528,18 @@ impl<const D: usize> Adr<D> {
     pub fn save(&self, e: &mut crate::io::checkpoint::Encoder, range: std::ops::Range<usize>) {
         for d in 0..D {
             e.f64s(&self.lambda[d][range.clone()]);
-            e.f64s(&self.f_prev[d][range.clone()]);
+            match (&self.packed, &self.active) {
+                (Some(p), Some(a)) => {
+                    let mut fp = self.f_prev[d][range.clone()].to_vec();
+                    for (k, &i) in a.iter().enumerate() {
+                        if range.contains(&i) {
+                            fp[i - range.start] = p.fp[k][d];
+                        }
+                    }
+                    e.f64s(&fp);
+                }
+                _ => e.f64s(&self.f_prev[d][range.clone()]),
+            }
             e.f64s(&self.fext[d][range.clone()]);
         }
         e.f64(self.fnorm);
@@ -430,6 +552,7 @@ impl<const D: usize> Adr<D> {
         range: std::ops::Range<usize>,
     ) -> Result<(), crate::io::checkpoint::CheckpointError> {
         const LATTICE: &str = "the checkpoint's lattice differs from the case's";
+        self.packed = None;
         for k in 0..D {
             for v in [&mut self.lambda[k], &mut self.f_prev[k], &mut self.fext[k]] {
                 match v.get_mut(range.clone()) {
@@ -441,6 +564,14 @@ impl<const D: usize> Adr<D> {
         self.fnorm = d.f64()?;
         Ok(())
     }
+}
+
+/// What [`Adr::packed`] holds, per node of the list, in its order.
+struct Packed<const D: usize> {
+    lam: Vec<[f64; D]>,
+    fe: Vec<[f64; D]>,
+    fp: Vec<[f64; D]>,
+    free: Vec<[bool; D]>,
 }
 
 /// The present nodes in lattice order, when fewer than a third of the slots hold one
