@@ -353,41 +353,31 @@ impl<const D: usize> Adr<D> {
             }
         };
         let sums: Vec<f64> = match act {
-            // All 3D sums in one pass over the list, each in the order and chunks of
-            // sum_by: the same bits as one sum_by per term, with each node's data read
-            // once instead of 3D times (the nodes lie scattered over the lattice).
-            Some((a, ref p)) => {
-                let parts: Vec<[f64; 9]> = (0..a.len().div_ceil(CHUNK))
-                    .into_par_iter()
-                    .map(|c| {
-                        let mut acc = [-0.0; 9];
-                        for k in c * CHUNK..((c + 1) * CHUNK).min(a.len()) {
-                            let i = a[k];
-                            for d in 0..D {
-                                let (k1, uu, rr) = if p.free[k][d] {
-                                    let (ui, vi) = (u[d][i], v[d][i]);
-                                    let f = fi[d][i] + p.fe[k][d];
-                                    let k1 = if vi != 0.0 {
-                                        ui * (-(f - p.fp[k][d]) / (p.lam[k][d] * vi)) * ui
-                                    } else {
-                                        0.0
-                                    };
-                                    (k1, ui * ui, f * f)
-                                } else {
-                                    (0.0, 0.0, 0.0)
-                                };
-                                acc[3 * d] += k1;
-                                acc[3 * d + 1] += uu;
-                                acc[3 * d + 2] += rr;
-                            }
-                        }
-                        acc
-                    })
-                    .collect();
-                (0..3 * D)
-                    .map(|q| parts.iter().map(|p| p[q]).sum())
-                    .collect()
-            }
+            // All 3D sums in one pass, over the list or every slot, in sum_by's chunks
+            // and order: the same bits as one sum_by per term, each entry's data read
+            // once instead of 3D times. A distributed run keeps chunk_sums, whose chunks
+            // cross ranks.
+            Some((a, ref p)) => fused_sums::<D>(a.len(), |k, d| {
+                let i = a[k];
+                damping_terms(
+                    p.free[k][d],
+                    u[d][i],
+                    v[d][i],
+                    fi[d][i] + p.fe[k][d],
+                    p.fp[k][d],
+                    p.lam[k][d],
+                )
+            }),
+            None if self.part.is_none() => fused_sums::<D>(slots, |i, d| {
+                damping_terms(
+                    fr[d][i],
+                    u[d][i],
+                    v[d][i],
+                    fi[d][i] + fe[d][i],
+                    fp[d][i],
+                    lam[d][i],
+                )
+            }),
             None => crate::distributed::chunk_sums(self.part.as_ref(), slots, 3 * D, term),
         };
         let (mut num, mut den, mut r2) = (0.0, 0.0, 0.0);
@@ -564,6 +554,49 @@ impl<const D: usize> Adr<D> {
         self.fnorm = d.f64()?;
         Ok(())
     }
+}
+
+/// ADR's three damping and residual terms of one free component (`uᵀ¹Ku`, `uᵀu`, the
+/// squared residual; zeros for a fixed one), as the term closure of
+/// [`Adr::iterate`] writes them, to the bit.
+#[inline(always)]
+fn damping_terms(free: bool, u: f64, v: f64, f: f64, fp: f64, lam: f64) -> [f64; 3] {
+    if !free {
+        return [0.0; 3];
+    }
+    let k1 = if v != 0.0 {
+        u * (-(f - fp) / (lam * v)) * u
+    } else {
+        0.0
+    };
+    [k1, u * u, f * f]
+}
+
+/// The 3D sums of `terms(k, d)` (each axis' three [`damping_terms`]) over `0..n` in one
+/// pass, each in the chunks and order of [`sum_by`]: the same bits as one `sum_by` per
+/// term, with each entry's data read once instead of 3D times.
+fn fused_sums<const D: usize>(
+    n: usize,
+    terms: impl Fn(usize, usize) -> [f64; 3] + Sync + Send,
+) -> Vec<f64> {
+    let parts: Vec<[f64; 9]> = (0..n.div_ceil(CHUNK))
+        .into_par_iter()
+        .map(|c| {
+            let mut acc = [-0.0; 9];
+            for k in c * CHUNK..((c + 1) * CHUNK).min(n) {
+                for d in 0..D {
+                    let t = terms(k, d);
+                    acc[3 * d] += t[0];
+                    acc[3 * d + 1] += t[1];
+                    acc[3 * d + 2] += t[2];
+                }
+            }
+            acc
+        })
+        .collect();
+    (0..3 * D)
+        .map(|q| parts.iter().map(|p| p[q]).sum())
+        .collect()
 }
 
 /// What [`Adr::packed`] holds, per node of the list, in its order.
