@@ -160,9 +160,7 @@ impl<const D: usize> Adr<D> {
             }
         }
         if let (Some(p), Some(a)) = (&mut self.packed, &self.active) {
-            for (k, &i) in a.iter().enumerate() {
-                p.fe[k] = std::array::from_fn(|d| self.fext[d][i]);
-            }
+            p.fe = pick(a, &self.fext);
         }
         let (fe, fr) = (&self.fext, &self.free);
         self.fnorm = (0..D)
@@ -226,22 +224,10 @@ impl<const D: usize> Adr<D> {
     pub fn iterate(&mut self, model: &mut Model<D>, s: &mut State<D>) -> AdrStep {
         if let (None, Some(a)) = (&self.packed, &self.active) {
             self.packed = Some(Packed {
-                lam: a
-                    .iter()
-                    .map(|&i| std::array::from_fn(|d| self.lambda[d][i]))
-                    .collect(),
-                fe: a
-                    .iter()
-                    .map(|&i| std::array::from_fn(|d| self.fext[d][i]))
-                    .collect(),
-                fp: a
-                    .iter()
-                    .map(|&i| std::array::from_fn(|d| self.f_prev[d][i]))
-                    .collect(),
-                free: a
-                    .iter()
-                    .map(|&i| std::array::from_fn(|d| self.free[d][i]))
-                    .collect(),
+                lam: pick(a, &self.lambda),
+                fe: pick(a, &self.fext),
+                fp: pick(a, &self.f_prev),
+                free: pick(a, &self.free),
             });
         }
         let active = self.active.take();
@@ -596,6 +582,13 @@ fn fused_sums<const D: usize>(
         .collect();
     (0..3 * D)
         .map(|q| parts.iter().map(|p| p[q]).sum())
+        .collect()
+}
+
+/// The values of the planes at the slots `a`, per slot all axes together, in `a`'s order.
+fn pick<T: Copy, const D: usize>(a: &[usize], planes: &[Vec<T>; D]) -> Vec<[T; D]> {
+    a.iter()
+        .map(|&i| std::array::from_fn(|d| planes[d][i]))
         .collect()
 }
 
