@@ -3,6 +3,7 @@
 //! crack path, the crack never outruns the PD zone, and bad `[adaptive]` input is
 //! refused with the key named.
 
+use pdfem::bc::{Constraint, Loading, Prescribed, Ramp};
 use pdfem::case::{apply_overrides_text, CaseSpec};
 use pdfem::coupling::{
     AdaptiveSpec, BoundaryFace, Coarsening, FemLayout, Model, ModelSpec, NodeKind,
@@ -10,6 +11,7 @@ use pdfem::coupling::{
 use pdfem::geometry::Shape;
 use pdfem::material::{Fracture, Kernel, Material, Setting};
 use pdfem::simulation::{run, RunOptions, RunResult};
+use pdfem::solver::statics::{solve, Method};
 use std::path::PathBuf;
 
 const E: f64 = 200e9;
@@ -282,6 +284,159 @@ fn uniform_tension_stays_exact_on_graded_fem() {
     assert!(r <= 1e-9 * scale, "graded 3D: {r:e} N");
 }
 
+/// The exact uniform-tension field prescribed on the outer rows (every node that
+/// [`interior_residual`] leaves out), one constraint per node and axis.
+fn outer_rows_held<const D: usize>(m: &Model<D>, u: &[Vec<f64>; D]) -> Loading<D> {
+    let (pad, cells) = (m.grid.pad, m.grid.cells);
+    let mut constraints = Vec::new();
+    for i in m.nodes() {
+        let c = m.grid.multi_index(i);
+        if (0..D).all(|d| c[d] > pad && c[d] + 2 < pad + cells[d]) {
+            continue;
+        }
+        for (d, ud) in u.iter().enumerate() {
+            constraints.push(Constraint {
+                slots: vec![i],
+                axis: d,
+                kind: Prescribed::Displacement,
+                value: ud[i],
+                ramp: Ramp::Constant,
+            });
+        }
+    }
+    Loading {
+        constraints,
+        loads: vec![],
+    }
+}
+
+#[test]
+fn direct_statics_on_graded_fem_pass_the_patch_test() {
+    // The assembled rows of graded elements (hanging corners included) are the same
+    // operator as the matrix-free sweep, and a direct solve with the uniform field held
+    // on the outer rows returns that field everywhere: the interior equations hold it
+    // exactly (uniform_tension_stays_exact_on_graded_fem) and their solution is unique.
+    let eps = 1e-4;
+    let coarsen = Some(Coarsening {
+        max_level: 4,
+        keep_fine: vec![],
+    });
+    let m2 = adaptive_box_graded::<2>(
+        160,
+        Setting::PlaneStress { thickness: 1e-3 },
+        Kernel::LongRange,
+        coarsen.clone(),
+    );
+    let m3 = adaptive_box_graded::<3>(64, Setting::Solid, Kernel::Constant, coarsen);
+    assert!(m3.graded.as_ref().unwrap().leaves_per_level[1] > 0);
+    // 3D: the operator only. A 3D direct solve of this box (its PD ball's 122-bond
+    // rows among some 10^5 unknowns) fills beyond this machine's 24 GiB.
+    fn check<const D: usize>(m: &Model<D>, eps: f64, nu: f64, solve_it: bool) {
+        let exact = uniform_tension(m, eps, nu);
+        // An arbitrary smooth field for the operator comparison.
+        let mut w = exact.clone();
+        for i in m.nodes() {
+            let x = m.grid.position(i);
+            for (d, wd) in w.iter_mut().enumerate() {
+                wd[i] = 1e-6 * (37.0 * x[0] + 11.0 * (d as f64 + 1.0) * x[D - 1]).sin();
+            }
+        }
+        let mut f: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; m.slots()]);
+        m.linear_force(&w, &mut f);
+        let g = pdfem::solver::statics::assembled_force(m, &w);
+        let scale = f.iter().flatten().fold(0.0f64, |a, x| a.max(x.abs()));
+        for i in m.nodes() {
+            for d in 0..D {
+                assert!(
+                    (f[d][i] - g[d][i]).abs() <= 1e-12 * scale,
+                    "{D}D node {i} axis {d}: sweep {} against assembled {}",
+                    f[d][i],
+                    g[d][i]
+                );
+            }
+        }
+        if !solve_it {
+            return;
+        }
+        let loading = outer_rows_held(m, &exact);
+        let sol = solve(m, &loading, Method::Auto, 1e-12).expect("graded direct solve");
+        assert_eq!(sol.method, Method::Direct);
+        let (pd, fem) = m.counts();
+        assert!(sol.unknowns < (pd + fem) * D);
+        let umax = exact.iter().flatten().fold(0.0f64, |a, x| a.max(x.abs()));
+        for i in m.nodes() {
+            for (d, (ud, xd)) in sol.u.iter().zip(&exact).enumerate() {
+                assert!(
+                    (ud[i] - xd[i]).abs() <= 1e-9 * umax,
+                    "{D}D node {i} axis {d}: {} against {}",
+                    ud[i],
+                    xd[i]
+                );
+            }
+        }
+        assert!(
+            matches!(solve(m, &loading, Method::Krylov, 1e-12), Err(e) if e.0.contains("graded"))
+        );
+    }
+    check(&m2, eps, 1.0 / 3.0, true);
+    check(&m3, eps, 0.25, false);
+}
+
+#[test]
+fn graded_statics_match_the_uniform_lattice() {
+    // The shipped 1 m plate with a 20 mm hole at Δ = 2 mm, one linear solve on graded
+    // FEM (direct) and on every lattice node (Krylov). The graded field differs from
+    // the uniform one only by the coarse elements' interpolation error: the hole
+    // perturbs the uniform field by about σa²/(E r) with second derivative 2σa²/(E r³),
+    // and the grading rule keeps an element of side h at least 2h from the PD square
+    // (r ≥ 30 mm), so the bilinear error h²|u''|/8 ≤ σa²/(16 E r), against the largest
+    // displacement σL/(2E): a²/(8 r L) = 4.2e-4 of it. The reaction, stationary in the
+    // energy, errs by the square of that.
+    let ex = "examples/large_plate_static.toml";
+    let coarse = [
+        "lattice.spacing=2e-3",
+        "sets.top={type=\"box\", min=[-0.5,0.499], max=[0.5,0.5]}",
+        "sets.bottom={type=\"box\", min=[-0.5,-0.5], max=[0.5,-0.499]}",
+    ];
+    let (g, _) = run_case(ex, &coarse, "static-graded", None);
+    let mut full_sets = coarse.to_vec();
+    full_sets.extend(["fem.coarsen=false", "solver.method=\"krylov\""]);
+    let (f, _) = run_case(ex, &full_sets, "static-full", None);
+    assert_eq!(g.summary.details.method.as_deref(), Some("direct"));
+    let (ng, nf) = (g.nodes.kind.len(), f.nodes.kind.len());
+    assert!(ng * 20 < nf, "{ng} graded nodes against {nf}");
+    let key = |n: &pdfem::NodeFields, k: usize| {
+        let p = &n.position[2 * k..2 * k + 2];
+        ((p[0] * 1e6).round() as i64, (p[1] * 1e6).round() as i64)
+    };
+    let at: std::collections::HashMap<(i64, i64), usize> =
+        (0..nf).map(|k| (key(&f.nodes, k), k)).collect();
+    let umax = f
+        .nodes
+        .displacement
+        .iter()
+        .fold(0.0f64, |a, x| a.max(x.abs()));
+    let mut worst = 0.0f64;
+    for k in 0..ng {
+        let j = at[&key(&g.nodes, k)];
+        for d in 0..2 {
+            worst = worst
+                .max((g.nodes.displacement[2 * k + d] - f.nodes.displacement[2 * j + d]).abs());
+        }
+    }
+    assert!(
+        worst <= 1e-3 * umax,
+        "graded field off by {:.2e} of the largest displacement",
+        worst / umax
+    );
+    let peak = |r: &RunResult| r.history.column("top_fy_N").unwrap()[0];
+    let (pg, pf) = (peak(&g), peak(&f));
+    assert!(
+        (pg - pf).abs() <= 1e-5 * pf,
+        "reaction {pg} N against {pf} N"
+    );
+}
+
 #[test]
 fn a_switched_node_gets_every_bond_and_elements_follow() {
     let mut m = adaptive_box::<2>(
@@ -522,4 +677,20 @@ fn bad_adaptive_input_names_the_key() {
         &["adaptive.initial_pd=[{type=\"ball\", center=[0.0], radius=1.0}]"],
     );
     assert!(bad_shape.contains("adaptive.initial_pd[0]"), "{bad_shape}");
+}
+
+#[test]
+fn graded_fem_refuses_the_solvers_it_cannot_run_naming_the_key() {
+    let ex = "examples/large_plate_static.toml";
+    for (set, key) in [
+        ("solver.method=\"krylov\"", "solver.method"),
+        ("solver={type=\"explicit\", end_time=1e-6}", "fem.coarsen"),
+        (
+            "solver={type=\"quasi-static\", mode=\"implicit\", load_steps=10}",
+            "fem.coarsen",
+        ),
+    ] {
+        let msg = check_error(ex, &[set]);
+        assert!(msg.contains(key), "{set}: {msg}");
+    }
 }

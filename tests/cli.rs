@@ -496,6 +496,14 @@ fn every_shipped_example_runs_in_a_coarse_variant() {
                 "bc.1.value=-1.5e-4",
             ],
         ),
+        (
+            "large_plate_static",
+            &[
+                "lattice.spacing=4e-3",
+                "sets.top={type=\"box\", min=[-0.5,0.498], max=[0.5,0.5]}",
+                "sets.bottom={type=\"box\", min=[-0.5,-0.5], max=[0.5,-0.498]}",
+            ],
+        ),
         ("glass_branching", &["solver.end_time=5e-6"]),
         ("notched_bar_3d", &["solver.end_time=2e-5"]),
         ("block_tension_3d", &[]),

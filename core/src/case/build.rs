@@ -225,17 +225,29 @@ fn coarsening(case: &CaseSpec) -> Result<Option<crate::coupling::Coarsening>, In
     }
     let kind = case.solver.kind.as_str();
     let mode = case.solver.mode.as_deref();
-    if kind != "quasi-static" || mode == Some("implicit") {
+    let supported = match kind {
+        "quasi-static" => mode != Some("implicit"),
+        "static" | "adr" => true,
+        _ => false,
+    };
+    if !supported {
         return Err(InputError::new(
             "fem.coarsen",
             format!(
-                "graded FEM runs with the ADR quasi-static solver for now, not {}",
+                "graded FEM runs with linear statics, ADR and ADR load steps for now, not {}",
                 match mode {
                     Some(m) if kind == "quasi-static" => format!("the {m} quasi-static one"),
                     _ => format!("solver.type = \"{kind}\""),
                 }
             ),
-            "use solver.type = \"quasi-static\" with mode \"stepped\" or \"per-iteration\" (explicit dynamics needs per-node masses, the static solvers a graded operator: neither is built yet), or remove fem.coarsen",
+            "use solver.type = \"static\", \"adr\" or \"quasi-static\" with mode \"stepped\" or \"per-iteration\" (explicit dynamics needs per-node masses, and implicit load steps are not checked on graded FEM yet), or remove fem.coarsen",
+        ));
+    }
+    if kind == "static" && case.solver.method.as_deref() == Some("krylov") {
+        return Err(InputError::new(
+            "solver.method",
+            "the Krylov solver's multigrid works on the uniform lattice, not on graded FEM (fem.coarsen)",
+            "use method = \"direct\" or \"auto\" (direct with graded FEM), or remove fem.coarsen",
         ));
     }
     if case.model.formulation == crate::material::Formulation::Lps {

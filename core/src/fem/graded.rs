@@ -307,6 +307,57 @@ impl<const D: usize> GradedMesh<D> {
         }
     }
 
+    /// Per slot: the element corners it is a term of, for assembling the stiffness
+    /// row by row (the direct static solver). Built on demand: a force sweep never
+    /// needs it.
+    pub fn incidence(&self, slots: usize) -> Incidence {
+        let mut count = vec![0usize; slots + 1];
+        for &(s, _) in &self.flat.terms {
+            count[s + 1] += 1;
+        }
+        for k in 0..slots {
+            count[k + 1] += count[k];
+        }
+        let mut next = count.clone();
+        let mut entries = vec![(0u32, 0u8, 0.0); self.flat.terms.len()];
+        for e in 0..self.elements.len() {
+            for a in 0..1 << D {
+                for &(s, w) in self.flat.corner::<D>(e, a) {
+                    entries[next[s]] = (e as u32, a as u8, w);
+                    next[s] += 1;
+                }
+            }
+        }
+        Incidence {
+            start: count,
+            entries,
+        }
+    }
+
+    /// Appends slot `i`'s blocks of the graded elements' stiffness (N/m) to `row`, one
+    /// `(column slot, D × D block)` per corner term (the caller merges repeats): the
+    /// rows of `−∂f/∂u` for the forces [`Self::add_forces`] adds, so the assembled
+    /// matrix and the matrix-free sweep are one operator.
+    pub fn add_block_row(&self, inc: &Incidence, i: usize, row: &mut Vec<(usize, [[f64; D]; D])>) {
+        for &(e, a, wi) in &inc.entries[inc.start[i]..inc.start[i + 1]] {
+            let e = e as usize;
+            let a = a as usize;
+            let el = &self.stiffness[self.elements[e].level as usize];
+            let n = el.dofs();
+            for b in 0..1 << D {
+                for &(j, wj) in self.flat.corner::<D>(e, b) {
+                    let w = wi * wj;
+                    row.push((
+                        j,
+                        std::array::from_fn(|p| {
+                            std::array::from_fn(|q| w * el.stiffness[(a * D + p) * n + b * D + q])
+                        }),
+                    ));
+                }
+            }
+        }
+    }
+
     /// Strain energy of the graded elements (J), each weighted by `share(element)`.
     pub fn energy(&self, u: &[Vec<f64>; D], share: impl Fn(&GradedElement) -> f64) -> f64 {
         self.elements
@@ -608,6 +659,13 @@ impl FlatCorners {
         let k = (e << D) + a;
         &self.terms[self.start[k]..self.start[k + 1]]
     }
+}
+
+/// Per slot, the graded element corners the slot is a term of: `(element, corner,
+/// weight)`, as [`GradedMesh::incidence`] builds it.
+pub struct Incidence {
+    start: Vec<usize>,
+    entries: Vec<(u32, u8, f64)>,
 }
 
 /// A buffer the force sweep reuses; a clone starts empty.

@@ -20,6 +20,7 @@ use super::multigrid::{Multigrid, Operator, RowSplit};
 use crate::bc::{Loading, Prescribed};
 use crate::coupling::{Model, NodeKind};
 use crate::distributed::{ops, Part};
+use crate::fem::graded::Incidence;
 use rayon::prelude::*;
 use std::ops::Range;
 use std::time::Instant;
@@ -33,7 +34,8 @@ pub enum Method {
     /// (solver::multigrid): for large models; 10–25 iterations, independent of the
     /// lattice size.
     Krylov,
-    /// Direct up to [`AUTO_DIRECT_LIMIT`] unknowns, Krylov beyond.
+    /// Direct up to [`AUTO_DIRECT_LIMIT`] unknowns, Krylov beyond; direct whatever the
+    /// size with graded FEM, which the multigrid does not cover.
     Auto,
 }
 
@@ -170,9 +172,18 @@ fn number<const D: usize>(
     })
 }
 
+/// The graded elements' incidence for [`block_row`] (`None` without graded FEM).
+fn incidence<const D: usize>(model: &Model<D>) -> Option<Incidence> {
+    model.graded.as_ref().map(|g| g.incidence(model.slots()))
+}
+
 /// The block row of slot `i`: `(j, K_ij)` in slot order, `K_ij` a D×D block (N/m),
 /// such that the linearised internal force is `F_i = −Σ_j K_ij u_j`.
-fn block_row<const D: usize>(model: &Model<D>, i: usize) -> Vec<(usize, [[f64; D]; D])> {
+fn block_row<const D: usize>(
+    model: &Model<D>,
+    graded: Option<&Incidence>,
+    i: usize,
+) -> Vec<(usize, [[f64; D]; D])> {
     let mut row: Vec<(usize, [[f64; D]; D])> = Vec::new();
     match model.kind[i] {
         NodeKind::Absent => {}
@@ -221,6 +232,9 @@ fn block_row<const D: usize>(model: &Model<D>, i: usize) -> Vec<(usize, [[f64; D
                     row.push((j, blk));
                 }
             }
+            if let (Some(g), Some(inc)) = (&model.graded, graded) {
+                g.add_block_row(inc, i, &mut row);
+            }
         }
     }
     row.sort_by_key(|e| e.0);
@@ -246,8 +260,9 @@ fn block_row<const D: usize>(model: &Model<D>, i: usize) -> Vec<(usize, [[f64; D
 /// that it can be checked against the matrix-free [`Model::linear_force`].
 pub fn assembled_force<const D: usize>(model: &Model<D>, u: &[Vec<f64>; D]) -> [Vec<f64>; D] {
     let mut f: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; model.slots()]);
+    let inc = incidence(model);
     for i in model.nodes() {
-        for (j, blk) in block_row(model, i) {
+        for (j, blk) in block_row(model, inc.as_ref(), i) {
             for p in 0..D {
                 for q in 0..D {
                     f[p][i] -= blk[p][q] * u[q][j];
@@ -271,6 +286,7 @@ struct Csr {
 /// free unknown `k` (inserted if the row has none: a PD point whose bonds all broke).
 fn assemble<const D: usize>(model: &Model<D>, dofs: &Dofs, shift: Option<&[f64]>) -> Csr {
     let slots = model.slots();
+    let inc = incidence(model);
     // Per slot: its D rows as (cols, vals, rhs).
     type Rows = Vec<(Vec<usize>, Vec<f64>, f64)>;
     let per_slot: Vec<Rows> = (0..slots)
@@ -279,7 +295,7 @@ fn assemble<const D: usize>(model: &Model<D>, dofs: &Dofs, shift: Option<&[f64]>
             if model.kind[i] == NodeKind::Absent {
                 return Vec::new();
             }
-            let blocks = block_row(model, i);
+            let blocks = block_row(model, inc.as_ref(), i);
             (0..D)
                 .filter(|&p| dofs.index[i * D + p] != FIXED)
                 .map(|p| {
@@ -757,7 +773,14 @@ impl<const D: usize> StaticSolver<D> {
         let pins = unconstrained_pins(model, loading);
         let dofs = number(model, loading, &pins)?;
         let fext = external(model, loading);
+        let graded = model.graded.is_some();
         let method = match (method, part) {
+            (Method::Krylov, _) if graded => {
+                return Err(StaticError(
+                    "static method krylov is not available with graded FEM (fem.coarsen): its multigrid works on the uniform lattice; use method = \"direct\" or \"auto\"".into(),
+                ))
+            }
+            (Method::Auto, None) if graded => Method::Direct,
             (Method::Direct, Some(p)) => {
                 return Err(StaticError(format!(
                     "static method direct is not available on {} ranks: use method = \"krylov\"",
@@ -1131,8 +1154,9 @@ fn lu_solve(csr: &Csr, n: usize, b: &[f64]) -> Result<Vec<f64>, StaticError> {
 /// Diagonal of K per `slot·D + d` (N/m), for the multigrid's fine-level Jacobi sweeps.
 fn diagonal<const D: usize>(model: &Model<D>) -> Vec<f64> {
     let mut out = vec![0.0; model.slots() * D];
+    let inc = incidence(model);
     out.par_chunks_mut(D).enumerate().for_each(|(i, o)| {
-        for (j, blk) in block_row(model, i) {
+        for (j, blk) in block_row(model, inc.as_ref(), i) {
             if j == i {
                 for d in 0..D {
                     o[d] = blk[d][d];
