@@ -438,6 +438,95 @@ fn graded_statics_match_the_uniform_lattice() {
 }
 
 #[test]
+fn graded_lumped_masses_keep_the_body_mass_and_its_first_moments() {
+    // Each covered lattice node hands its mass to the unknowns it is interpolated from,
+    // by weights that sum to 1 and reproduce linear fields: the total mass and the
+    // centre of mass are the lattice's, to round-off, in 2D and 3D.
+    let coarsen = Some(Coarsening {
+        max_level: 4,
+        keep_fine: vec![],
+    });
+    fn check<const D: usize>(m: &Model<D>) {
+        let g = m.graded.as_ref().unwrap();
+        let w = m.mass_factors().unwrap();
+        let body: Vec<usize> = (0..m.slots()).filter(|&i| g.in_body[i]).collect();
+        let total: f64 = w.iter().sum();
+        assert!(
+            (total - body.len() as f64).abs() <= 1e-9 * body.len() as f64,
+            "{D}D: {total} node masses for {} lattice nodes",
+            body.len()
+        );
+        assert!(g.unknowns().len() < body.len(), "{D}D: nothing coarsened");
+        for d in 0..D {
+            let lumped: f64 = g
+                .unknowns()
+                .iter()
+                .map(|&i| w[i] * m.grid.position(i)[d])
+                .sum();
+            let lattice: f64 = body.iter().map(|&i| m.grid.position(i)[d]).sum();
+            assert!(
+                (lumped - lattice).abs() <= 1e-12 * lattice.abs().max(1.0),
+                "{D}D axis {d}: first moment {lumped} against {lattice}"
+            );
+        }
+        assert!(m.nodes().all(|i| w[i] >= 1.0 - 1e-12));
+        assert!(m.node_mass_at(g.unknowns()[0]) >= m.node_mass());
+    }
+    check(&adaptive_box_graded::<2>(
+        160,
+        Setting::PlaneStress { thickness: 1e-3 },
+        Kernel::LongRange,
+        coarsen.clone(),
+    ));
+    check(&adaptive_box_graded::<3>(
+        64,
+        Setting::Solid,
+        Kernel::Constant,
+        coarsen,
+    ));
+}
+
+#[test]
+fn graded_explicit_dynamics_match_the_uniform_lattice() {
+    // The shipped plate at Δ = 4 mm pulled by a smooth 400 µs ramp, 600 µs of
+    // undamped explicit dynamics, on graded FEM (elements up to 256 mm) and on the
+    // uniform lattice. Both ledgers balance to the trapezoid rule's O(Δt²) (1.4e-4 of
+    // the work, measured on either). The work differs by the coarse elements'
+    // dispersion: the lowest axial mode (λ = 2 m) is slowed by (kh)²/24 = 2.7 % in the
+    // coarsest elements, which hold part of the plate and act on the dynamic part of
+    // the work only, so 1 % bounds it (measured: 0.04 %).
+    let ex = "examples/large_plate_static.toml";
+    let sets = [
+        "lattice.spacing=4e-3",
+        "sets.top={type=\"box\", min=[-0.5,0.498], max=[0.5,0.5]}",
+        "sets.bottom={type=\"box\", min=[-0.5,-0.5], max=[0.5,-0.498]}",
+        "solver={type=\"explicit\", end_time=6e-4}",
+        "bc.0.ramp={type=\"smooth\", duration=4e-4}",
+        "bc.1.ramp={type=\"smooth\", duration=4e-4}",
+        "output.history_every=50",
+    ];
+    let (g, _) = run_case(ex, &sets, "explicit-graded", None);
+    let mut full = sets.to_vec();
+    full.push("fem.coarsen=false");
+    let (f, _) = run_case(ex, &full, "explicit-full", None);
+    let (ng, nf) = (g.nodes.kind.len(), f.nodes.kind.len());
+    assert!(ng * 5 < nf, "{ng} graded nodes against {nf}");
+    let last = |r: &RunResult, c: &str| *r.history.column(c).unwrap().last().unwrap();
+    for r in [&g, &f] {
+        let err = r.history.column("energy_error").unwrap();
+        let worst = err.iter().fold(0.0f64, |a, x| a.max(x.abs()));
+        assert!(worst < 1e-3, "energy balance off by {worst:e}");
+    }
+    let (wg, wf) = (last(&g, "external_work_J"), last(&f, "external_work_J"));
+    assert!((wg - wf).abs() <= 0.01 * wf, "work {wg} J against {wf} J");
+    let (kg, kf) = (
+        last(&g, "kinetic_J") + last(&g, "elastic_J"),
+        last(&f, "kinetic_J") + last(&f, "elastic_J"),
+    );
+    assert!((kg - kf).abs() <= 0.01 * kf, "energy {kg} J against {kf} J");
+}
+
+#[test]
 fn a_switched_node_gets_every_bond_and_elements_follow() {
     let mut m = adaptive_box::<2>(
         30,
@@ -684,7 +773,6 @@ fn graded_fem_refuses_the_solvers_it_cannot_run_naming_the_key() {
     let ex = "examples/large_plate_static.toml";
     for (set, key) in [
         ("solver.method=\"krylov\"", "solver.method"),
-        ("solver={type=\"explicit\", end_time=1e-6}", "fem.coarsen"),
         (
             "solver={type=\"quasi-static\", mode=\"implicit\", load_steps=10}",
             "fem.coarsen",

@@ -227,20 +227,20 @@ fn coarsening(case: &CaseSpec) -> Result<Option<crate::coupling::Coarsening>, In
     let mode = case.solver.mode.as_deref();
     let supported = match kind {
         "quasi-static" => mode != Some("implicit"),
-        "static" | "adr" => true,
+        "static" | "adr" | "explicit" => true,
         _ => false,
     };
     if !supported {
         return Err(InputError::new(
             "fem.coarsen",
             format!(
-                "graded FEM runs with linear statics, ADR and ADR load steps for now, not {}",
+                "graded FEM runs with explicit dynamics, linear statics, ADR and ADR load steps for now, not {}",
                 match mode {
                     Some(m) if kind == "quasi-static" => format!("the {m} quasi-static one"),
                     _ => format!("solver.type = \"{kind}\""),
                 }
             ),
-            "use solver.type = \"static\", \"adr\" or \"quasi-static\" with mode \"stepped\" or \"per-iteration\" (explicit dynamics needs per-node masses, and implicit load steps are not checked on graded FEM yet), or remove fem.coarsen",
+            "use mode = \"stepped\" or \"per-iteration\" (implicit load steps, their cascade of re-solves and patch relaxations, are not checked on graded FEM yet), or remove fem.coarsen",
         ));
     }
     if kind == "static" && case.solver.method.as_deref() == Some("krylov") {

@@ -619,6 +619,18 @@ impl<const D: usize> Model<D> {
         self.material.density * self.volume
     }
 
+    /// Per slot: the node's lumped mass in multiples of [`Self::node_mass`]: `None`
+    /// where every node has that mass, on graded FEM the share of the covered cells a
+    /// coarse corner carries (fem::GradedMesh::mass_factors; 0 where covered).
+    pub fn mass_factors(&self) -> Option<&[f64]> {
+        self.graded.as_ref().map(|g| g.mass_factors())
+    }
+
+    /// Mass of the node at slot `i` (kg).
+    pub fn node_mass_at(&self, i: usize) -> f64 {
+        self.node_mass() * self.mass_factors().map_or(1.0, |m| m[i])
+    }
+
     /// Slots that hold a node, in lattice order.
     pub fn nodes(&self) -> impl Iterator<Item = usize> + '_ {
         self.kind
@@ -808,10 +820,11 @@ impl<const D: usize> Model<D> {
 
     /// The stable explicit time step (docs/model.md §4).
     pub fn stable_time_step(&self) -> TimeStepReport {
-        let m = self.node_mass();
+        let m0 = self.node_mass();
         let mut pd = f64::INFINITY;
         let mut fem = f64::INFINITY;
         for i in self.nodes() {
+            let m = self.node_mass_at(i);
             match self.kind[i] {
                 NodeKind::Pd => {
                     let s = self.bonds.stiffness_sum(i)
@@ -839,7 +852,7 @@ impl<const D: usize> Model<D> {
                 .map(|k| self.bonds.coef[k] * self.bonds.inv_len[k])
                 .sum();
             if s > 0.0 {
-                pd = pd.min((2.0 * m / s).sqrt());
+                pd = pd.min((2.0 * m0 / s).sqrt());
             }
         }
         TimeStepReport { pd, fem }

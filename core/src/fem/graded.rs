@@ -79,6 +79,14 @@ pub struct GradedMesh<const D: usize> {
     pub built_from: Vec<usize>,
     /// Per slot: level + 1 of the coarse leaf whose lowest corner it is (0: none).
     leaf_at: Vec<u8>,
+    /// Per slot: the node's lumped mass in lattice-node masses ρV (1 for a node no
+    /// coarse leaf leans on, more for a coarse leaf's corner, 0 where covered).
+    mass: Vec<f64>,
+    /// Per slot: 1 / [`Self::mass`] (0 where that is 0).
+    inv_mass: Vec<f64>,
+    /// The slots of the body's nodes that are unknowns (not covered), ascending;
+    /// shared, so that a force evaluation can hold it while it borrows the model.
+    unknowns: std::sync::Arc<[usize]>,
 }
 
 impl<const D: usize> GradedMesh<D> {
@@ -185,6 +193,24 @@ impl<const D: usize> GradedMesh<D> {
             out.sort_by_key(|e| e.0);
             out
         };
+        // Lumped masses: each lattice node of the body keeps its own cell's mass where
+        // it is an unknown and hands it to the unknowns it is interpolated from where
+        // it is covered, by the same weights (the row sums of PᵀMP, M the lattice's
+        // lumped mass and P the interpolation). The weights of a node sum to 1 and
+        // reproduce linear fields, so the body's mass and its first moments are kept.
+        let mut mass: Vec<f64> = (0..slots)
+            .map(|i| if in_body[i] && !covered[i] { 1.0 } else { 0.0 })
+            .collect();
+        for c in (0..slots).filter(|&c| covered[c] && in_body[c]) {
+            for (m, w) in expand(c) {
+                mass[m] += w;
+            }
+        }
+        let inv_mass = mass
+            .iter()
+            .map(|&m| if m > 0.0 { 1.0 / m } else { 0.0 })
+            .collect();
+        let unknowns: std::sync::Arc<[usize]> = (0..slots).filter(|&i| mass[i] > 0.0).collect();
         let mut elements = Vec::new();
         for &(b, l) in &leaves {
             let s = 1usize << l;
@@ -222,6 +248,9 @@ impl<const D: usize> GradedMesh<D> {
             leaves_per_level,
             keep,
             built_from: (0..fine.len()).filter(|&i| fine[i]).collect(),
+            mass,
+            inv_mass,
+            unknowns,
         };
         mesh.row_sum = mesh.row_sums(slots);
         mesh
@@ -244,6 +273,27 @@ impl<const D: usize> GradedMesh<D> {
             }
         }
         out
+    }
+
+    /// Per slot: the lumped mass in lattice-node masses ρV (see the field).
+    pub fn mass_factors(&self) -> &[f64] {
+        &self.mass
+    }
+
+    /// Per slot: the inverse of [`Self::mass_factors`], 0 where there is no mass.
+    pub fn inverse_mass_factors(&self) -> &[f64] {
+        &self.inv_mass
+    }
+
+    /// The slots of the body's nodes that are unknowns (every node not covered by a
+    /// coarse element), ascending.
+    pub fn unknowns(&self) -> &[usize] {
+        &self.unknowns
+    }
+
+    /// [`Self::unknowns`], shared.
+    pub fn unknowns_shared(&self) -> std::sync::Arc<[usize]> {
+        self.unknowns.clone()
     }
 
     /// The elements not in the lattice sweep: coarse leaves, and fine leaves with a

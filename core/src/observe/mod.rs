@@ -8,6 +8,15 @@ use crate::solver::{Explicit, State};
 /// Kinetic energy Σ ½ m |v|² (J).
 pub fn kinetic_energy<const D: usize>(model: &Model<D>, s: &State<D>) -> f64 {
     let m = model.node_mass();
+    if let Some(g) = &model.graded {
+        let w = g.mass_factors();
+        let sum: f64 = g
+            .unknowns()
+            .iter()
+            .map(|&i| w[i] * (0..D).map(|d| s.v[d][i] * s.v[d][i]).sum::<f64>())
+            .sum();
+        return 0.5 * m * sum;
+    }
     // Fixed-order sums: the same bits on every run and for any thread count.
     let sum: f64 = (0..D)
         .map(|d| crate::solver::linalg::dot(&s.v[d], &s.v[d]))
@@ -29,6 +38,7 @@ pub fn kinetic_energy_leapfrog<const D: usize>(
 ) -> f64 {
     let m = model.node_mass();
     let h2 = 0.25 * dt * dt / (m * m);
+    let w = model.mass_factors();
     let mut sum = 0.0;
     for d in 0..D {
         for i in 0..s.v[d].len() {
@@ -37,7 +47,11 @@ pub fn kinetic_energy_leapfrog<const D: usize>(
             } else {
                 s.force(d, i)
             };
-            sum += s.v[d][i] * s.v[d][i] - h2 * f * f;
+            sum += match w {
+                None => s.v[d][i] * s.v[d][i] - h2 * f * f,
+                Some(w) if w[i] > 0.0 => w[i] * s.v[d][i] * s.v[d][i] - h2 * f * f / w[i],
+                Some(_) => 0.0,
+            };
         }
     }
     0.5 * m * sum
@@ -156,11 +170,12 @@ pub fn prescribed_kinetic_energy<const D: usize>(
     model: &Model<D>,
     s: &State<D>,
 ) -> f64 {
+    let w = model.mass_factors();
     let mut sum = 0.0;
     for d in 0..D {
         for (i, &c) in solver.constrained()[d].iter().enumerate() {
             if c {
-                sum += s.v[d][i] * s.v[d][i];
+                sum += w.map_or(1.0, |w| w[i]) * s.v[d][i] * s.v[d][i];
             }
         }
     }
@@ -300,6 +315,16 @@ pub fn owned_energy<const D: usize>(model: &Model<D>, u: &[Vec<f64>; D]) -> f64 
 /// fracture), for any coupling, conservative or not. Summed per sweep slab, then in
 /// slab order ([`crate::distributed::slab_sum`]): the same bits on any rank count.
 pub fn internal_power<const D: usize>(model: &Model<D>, s: &State<D>) -> f64 {
+    if let Some(g) = &model.graded {
+        // Over the unknowns only, in slot order (graded FEM runs on one process): the
+        // covered slots, most of the lattice, carry no force.
+        let sum: f64 = g
+            .unknowns()
+            .iter()
+            .map(|&i| (0..D).map(|d| s.f_int[d][i] * s.v[d][i]).sum::<f64>())
+            .sum();
+        return -sum;
+    }
     let slabs = 0..model.slots().div_ceil(model.bonds.plan.slab_len());
     -internal_power_partials(model, s, slabs).iter().sum::<f64>()
 }
@@ -315,14 +340,17 @@ pub fn internal_power_partials<const D: usize>(
     })
 }
 
-/// Per slab in `slabs`: `Σ |v|²` over its slots (the sum [`damping_power`] scales).
+/// Per slab in `slabs`: `Σ m_i/m |v_i|²` over its slots, m the lattice node's mass (just
+/// `Σ |v|²` off graded FEM): the sum [`damping_power`] scales.
 pub fn speed_partials<const D: usize>(
     model: &Model<D>,
     s: &State<D>,
     slabs: std::ops::Range<usize>,
 ) -> Vec<f64> {
+    let w = model.mass_factors();
     crate::distributed::slab_partials(model.bonds.plan.slab_len(), model.slots(), slabs, |i| {
-        (0..D).map(|d| s.v[d][i] * s.v[d][i]).sum()
+        let v2: f64 = (0..D).map(|d| s.v[d][i] * s.v[d][i]).sum();
+        w.map_or(v2, |w| w[i] * v2)
     })
 }
 
@@ -331,6 +359,15 @@ pub fn speed_partials<const D: usize>(
 pub fn damping_power<const D: usize>(solver: &Explicit<D>, model: &Model<D>, s: &State<D>) -> f64 {
     if solver.damping == 0.0 {
         return 0.0;
+    }
+    if let Some(g) = &model.graded {
+        let w = g.mass_factors();
+        let all: f64 = g
+            .unknowns()
+            .iter()
+            .map(|&i| w[i] * (0..D).map(|d| s.v[d][i] * s.v[d][i]).sum::<f64>())
+            .sum();
+        return damping_power_of(solver, model, s, all);
     }
     let slabs = 0..model.slots().div_ceil(model.bonds.plan.slab_len());
     damping_power_of(
@@ -353,10 +390,11 @@ pub fn damping_power_of<const D: usize>(
     if solver.damping == 0.0 {
         return 0.0;
     }
+    let w = model.mass_factors();
     let mut fixed = 0.0;
     for d in 0..D {
         for &i in &solver.constrained_slots()[d] {
-            fixed += s.v[d][i] * s.v[d][i];
+            fixed += w.map_or(1.0, |w| w[i]) * s.v[d][i] * s.v[d][i];
         }
     }
     solver.damping * model.node_mass() * (all - fixed)

@@ -126,6 +126,9 @@ impl<const D: usize> Explicit<D> {
         let mut finite = true;
         // A distributed run moves only its own nodes; element-wise, so the same bits.
         let own = self.part.as_ref().map_or(0..model.slots(), |p| p.owned());
+        if let Some(g) = &model.graded {
+            return self.kick_graded(s, inv_m, g, drift);
+        }
         for d in 0..D {
             let fe = &s.f_ext[d];
             let (u, v, fi, fe, cm) = (
@@ -161,6 +164,44 @@ impl<const D: usize> Explicit<D> {
         finite
     }
 
+    /// [`Self::kick`] with per-node masses (graded FEM, one process), over the
+    /// mesh's unknowns only: `inv_f` is each slot's inverse mass in lattice-node
+    /// masses. Serial: the list is a few per cent of the lattice's slots, scattered,
+    /// and waking a second thread costs more than it saves (as in ADR's node lists).
+    /// A covered slot is left as it is: its displacement is the element's field, which
+    /// a refinement writes in (Model::regrade) before it becomes an unknown.
+    fn kick_graded(
+        &self,
+        s: &mut State<D>,
+        inv_m: f64,
+        g: &crate::fem::GradedMesh<D>,
+        drift: bool,
+    ) -> bool {
+        let (h, dt, alpha) = (0.5 * self.dt, self.dt, self.damping);
+        let inv_f = g.inverse_mass_factors();
+        let mut finite = true;
+        for d in 0..D {
+            let (u, v, fi, fe, cm) = (
+                &mut s.u[d],
+                &mut s.v[d],
+                &s.f_int[d],
+                &s.f_ext[d],
+                &self.constrained[d],
+            );
+            for &i in g.unknowns() {
+                if !cm[i] {
+                    let f = fi[i] + if fe.is_empty() { 0.0 } else { fe[i] };
+                    v[i] += h * (f * (inv_m * inv_f[i]) - alpha * v[i]);
+                    finite &= v[i].is_finite();
+                }
+                if drift {
+                    u[i] += dt * v[i];
+                }
+            }
+        }
+        finite
+    }
+
     /// One velocity-Verlet step. Returns the bonds broken in it.
     pub fn step(&self, model: &mut Model<D>, s: &mut State<D>) -> Result<u64, StepError> {
         let (broken, finite) = self.step_flagged(model, s);
@@ -180,7 +221,10 @@ impl<const D: usize> Explicit<D> {
         s.step += 1;
         self.apply_constraints(s, s.time);
         self.exchange(s);
-        let broken = model.internal_force(&s.u, &mut s.f_int);
+        // On graded FEM the forces are zeroed at the unknowns only: the covered slots,
+        // most of the lattice, hold zeros from the start (initialise).
+        let unknowns = model.graded.as_ref().map(|g| g.unknowns_shared());
+        let broken = model.internal_force_on(&s.u, &mut s.f_int, unknowns.as_deref());
         if self.loading.has_loads() {
             self.loading.external_force(s.time, &mut s.f_ext);
         }
@@ -197,7 +241,7 @@ impl<const D: usize> Explicit<D> {
                 .find(|c| c.axis == d && c.slots.contains(&i))
                 .map_or(0.0, |c| c.at(s.time).2)
         } else {
-            s.force(d, i) / model.node_mass() - self.damping * s.v[d][i]
+            s.force(d, i) / model.node_mass_at(i) - self.damping * s.v[d][i]
         }
     }
 
