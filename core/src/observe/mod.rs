@@ -9,19 +9,24 @@ use crate::solver::{Explicit, State};
 pub fn kinetic_energy<const D: usize>(model: &Model<D>, s: &State<D>) -> f64 {
     let m = model.node_mass();
     if let Some(g) = &model.graded {
-        let w = g.mass_factors();
-        let sum: f64 = g
-            .unknowns()
-            .iter()
-            .map(|&i| w[i] * (0..D).map(|d| s.v[d][i] * s.v[d][i]).sum::<f64>())
-            .sum();
-        return 0.5 * m * sum;
+        return 0.5 * m * weighted_speeds(g, s);
     }
     // Fixed-order sums: the same bits on every run and for any thread count.
     let sum: f64 = (0..D)
         .map(|d| crate::solver::linalg::dot(&s.v[d], &s.v[d]))
         .sum();
     0.5 * m * sum
+}
+
+/// `Σ m_i/m |v_i|²` over a graded mesh's unknowns, in slot order (m²/s²; m the
+/// lattice node's mass): graded FEM runs on one process, and the covered slots, most
+/// of the lattice, carry no mass.
+fn weighted_speeds<const D: usize>(g: &crate::fem::GradedMesh<D>, s: &State<D>) -> f64 {
+    let w = g.mass_factors();
+    g.unknowns()
+        .iter()
+        .map(|&i| w[i] * (0..D).map(|d| s.v[d][i] * s.v[d][i]).sum::<f64>())
+        .sum()
 }
 
 /// Kinetic energy of the leapfrog scheme (J): `½ m v_{n−½}·v_{n+½}`, computed as
@@ -361,13 +366,7 @@ pub fn damping_power<const D: usize>(solver: &Explicit<D>, model: &Model<D>, s: 
         return 0.0;
     }
     if let Some(g) = &model.graded {
-        let w = g.mass_factors();
-        let all: f64 = g
-            .unknowns()
-            .iter()
-            .map(|&i| w[i] * (0..D).map(|d| s.v[d][i] * s.v[d][i]).sum::<f64>())
-            .sum();
-        return damping_power_of(solver, model, s, all);
+        return damping_power_of(solver, model, s, weighted_speeds(g, s));
     }
     let slabs = 0..model.slots().div_ceil(model.bonds.plan.slab_len());
     damping_power_of(
