@@ -9,7 +9,12 @@ distance between the runs, the unknowns and the wall times.
 
     PDFEM_BIN=target/release/pdfem scripts/large_plate_compare.py \\
         [--size 0.5] [--strip 0.015] [--steps 130] [--top 1.3e-5] [--only adaptive|fixed] \\
-        [--set KEY=VALUE ...]
+        [--side-by-side] [--set KEY=VALUE ...]
+
+With --side-by-side the two runs share the machine for the whole measurement, one
+thread each: the fixed layout once, the adaptive run again and again while it lasts,
+so that the adaptive samples tile the same minutes and a drift of the machine's speed
+slows both alike. The wall ratio is the fixed run's wall over the adaptive runs' mean.
 """
 import argparse
 import csv
@@ -63,6 +68,36 @@ def run(name, text, out, sets=()):
     return s, rows, first, wall
 
 
+def side_by_side(a):
+    binary = os.environ.get("PDFEM_BIN", os.path.join(ROOT, "target/release/pdfem"))
+    os.makedirs(a.out, exist_ok=True)
+    cmds = {}
+    for kind in ("adaptive", "fixed"):
+        path = os.path.join(a.out, f"{kind}.toml")
+        open(path, "w").write(case_text(a.size, a.strip, a.steps, a.top, kind == "adaptive"))
+        cmds[kind] = [binary, "run", path, "--out", os.path.join(a.out, kind), "--overwrite",
+                      "--quiet", "--threads", "1"] + [x for kv in a.set for x in ("--set", kv)]
+    t0 = time.time()
+    fixed = subprocess.Popen(cmds["fixed"])
+    walls = []
+    while fixed.poll() is None:
+        t = time.time()
+        subprocess.run(cmds["adaptive"], check=True)
+        if fixed.poll() is None:  # a sample that ends after the fixed run is not side by side
+            walls.append(time.time() - t)
+            print(f"adaptive run {len(walls)}: {walls[-1]:.1f} s", flush=True)
+    if fixed.returncode != 0:
+        raise SystemExit(f"the fixed run failed ({fixed.returncode})")
+    wall = time.time() - t0
+    if not walls:
+        print(f"fixed: {wall:.1f} s, shorter than one adaptive run: nothing to compare side by side")
+        return 1
+    mean = sum(walls) / len(walls)
+    print(f"fixed: {wall:.1f} s; adaptive: mean {mean:.1f} s over {len(walls)} runs "
+          f"({min(walls):.1f}-{max(walls):.1f} s); wall ratio {wall / mean:.2f}")
+    return 0
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", type=float, default=0.5)
@@ -72,7 +107,11 @@ def main():
     ap.add_argument("--out", default="/tmp/pdfem-large-plate")
     ap.add_argument("--only", choices=["adaptive", "fixed"])
     ap.add_argument("--set", action="append", default=[], help="KEY=VALUE for both runs")
+    ap.add_argument("--side-by-side", action="store_true",
+                    help="one thread each, the adaptive run repeated while the fixed one lasts")
     a = ap.parse_args()
+    if a.side_by_side:
+        return side_by_side(a)
     res = {}
     for kind in ("adaptive", "fixed"):
         if a.only and a.only != kind:
