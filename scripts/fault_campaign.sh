@@ -92,16 +92,18 @@ run_case "lps with solver.cascade_patch" run scripts/lefm/cct.toml --quiet --out
     --set 'model.formulation="lps"' --set material.poisson_ratio=0.3 --set solver.cascade_patch=3.5
 
 # 1c. Adaptive coupling and graded FEM: a threshold at which bonds would break before
-# their node turns PD, a margin under one horizon, levels out of range, and solvers that
-# cannot switch or run graded FEM yet.
+# their node turns PD, a margin under one horizon, levels out of range, solvers that
+# cannot switch, and the Krylov solver (uniform-lattice multigrid) on graded FEM.
 for m in 'adaptive.kappa=1.5' 'adaptive.kappa=0' 'adaptive.margin=0.2' 'adaptive.every=0' \
     'fem.coarsen_levels=20' 'solver={type="static"}'; do
     run_case "large_plate_adaptive --set $m" check examples/large_plate_adaptive.toml --set "$m"
 done
 run_case "hole_plate_adaptive implicit" check examples/hole_plate_adaptive.toml \
     --set 'solver={type="quasi-static", mode="implicit", load_steps=10}'
-run_case "hole_block_adaptive_3d explicit" check examples/hole_block_adaptive_3d.toml \
-    --set 'solver={type="explicit", end_time=1e-6}'
+for m in 'solver.method="krylov"' \
+    'solver={type="quasi-static", mode="implicit", load_steps=10, method="krylov"}'; do
+    run_case "large_plate_static --set $m" check examples/large_plate_static.toml --set "$m"
+done
 
 # 2. Damaged checkpoints: flipped bits and truncations of a real one.
 ck="$work/ck"

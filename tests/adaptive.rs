@@ -438,6 +438,55 @@ fn graded_statics_match_the_uniform_lattice() {
 }
 
 #[test]
+fn graded_implicit_steps_break_the_bonds_of_the_uniform_lattice() {
+    // Implicit load steps (one direct solve per round of breaks) of the shipped plate at
+    // Δ = 4 mm pulled until cracks leave the hole, on graded FEM and on every lattice
+    // node. Which bonds break is decided by stretches in the PD square, where the two
+    // fields differ by less than 1e-3 of the largest displacement
+    // (graded_statics_match_the_uniform_lattice), far less than the load step's 2 %:
+    // the same bonds break in the same steps, and the peak reaction agrees to 1e-5.
+    let ex = "examples/large_plate_static.toml";
+    let sets = [
+        "lattice.spacing=4e-3",
+        "sets.top={type=\"box\", min=[-0.5,0.498], max=[0.5,0.5]}",
+        "sets.bottom={type=\"box\", min=[-0.5,-0.5], max=[0.5,-0.498]}",
+        "solver={type=\"quasi-static\", mode=\"implicit\", load_steps=50, method=\"direct\"}",
+        "bc.0.value=2.5e-3",
+        "bc.1.value=-2.5e-3",
+        "output.history_every=1",
+    ];
+    let (g, _) = run_case(ex, &sets, "implicit-graded", None);
+    let mut full = sets.to_vec();
+    full.push("fem.coarsen=false");
+    let (f, _) = run_case(ex, &full, "implicit-full", None);
+    let broken = |r: &RunResult| r.history.column("broken_bonds").unwrap();
+    assert!(*broken(&f).last().unwrap() > 0.0, "no bond broke");
+    assert_eq!(broken(&g), broken(&f), "broken bonds per load step");
+    let damaged = |r: &RunResult| -> Vec<(i64, i64)> {
+        let n = &r.nodes;
+        let mut v: Vec<(i64, i64)> = (0..n.damage.len())
+            .filter(|&k| n.damage[k] > 0.0)
+            .map(|k| {
+                let p = &n.position[2 * k..2 * k + 2];
+                ((p[0] * 1e6).round() as i64, (p[1] * 1e6).round() as i64)
+            })
+            .collect();
+        v.sort_unstable();
+        v
+    };
+    assert_eq!(damaged(&g), damaged(&f));
+    let peak = |r: &RunResult| {
+        r.history
+            .column("top_fy_N")
+            .unwrap()
+            .into_iter()
+            .fold(0.0f64, f64::max)
+    };
+    let (pg, pf) = (peak(&g), peak(&f));
+    assert!((pg - pf).abs() <= 1e-5 * pf, "peak {pg} N against {pf} N");
+}
+
+#[test]
 fn graded_lumped_masses_keep_the_body_mass_and_its_first_moments() {
     // Each covered lattice node hands its mass to the unknowns it is interpolated from,
     // by weights that sum to 1 and reproduce linear fields: the total mass and the
@@ -769,13 +818,13 @@ fn bad_adaptive_input_names_the_key() {
 }
 
 #[test]
-fn graded_fem_refuses_the_solvers_it_cannot_run_naming_the_key() {
+fn graded_fem_refuses_the_krylov_solver_naming_the_key() {
     let ex = "examples/large_plate_static.toml";
     for (set, key) in [
         ("solver.method=\"krylov\"", "solver.method"),
         (
-            "solver={type=\"quasi-static\", mode=\"implicit\", load_steps=10}",
-            "fem.coarsen",
+            "solver={type=\"quasi-static\", mode=\"implicit\", load_steps=10, method=\"krylov\"}",
+            "solver.method",
         ),
     ] {
         let msg = check_error(ex, &[set]);

@@ -225,25 +225,8 @@ fn coarsening(case: &CaseSpec) -> Result<Option<crate::coupling::Coarsening>, In
     }
     let kind = case.solver.kind.as_str();
     let mode = case.solver.mode.as_deref();
-    let supported = match kind {
-        "quasi-static" => mode != Some("implicit"),
-        "static" | "adr" | "explicit" => true,
-        _ => false,
-    };
-    if !supported {
-        return Err(InputError::new(
-            "fem.coarsen",
-            format!(
-                "graded FEM runs with explicit dynamics, linear statics, ADR and ADR load steps for now, not {}",
-                match mode {
-                    Some(m) if kind == "quasi-static" => format!("the {m} quasi-static one"),
-                    _ => format!("solver.type = \"{kind}\""),
-                }
-            ),
-            "use mode = \"stepped\" or \"per-iteration\" (implicit load steps, their cascade of re-solves and patch relaxations, are not checked on graded FEM yet), or remove fem.coarsen",
-        ));
-    }
-    if kind == "static" && case.solver.method.as_deref() == Some("krylov") {
+    let linear_solves = kind == "static" || (kind == "quasi-static" && mode == Some("implicit"));
+    if linear_solves && case.solver.method.as_deref() == Some("krylov") {
         return Err(InputError::new(
             "solver.method",
             "the Krylov solver's multigrid works on the uniform lattice, not on graded FEM (fem.coarsen)",

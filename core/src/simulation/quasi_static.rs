@@ -81,8 +81,10 @@ pub(super) fn run_quasi_static<const D: usize>(
     let mut eq = if implicit {
         // Auto is Krylov here: a direct solve refactors after every break, while Krylov
         // restarts from the last solution (hole plate: 40.6 s direct, 10.1 s Krylov).
+        // On graded FEM only the direct solver applies (the case check refuses Krylov).
         let method = match sv.method.as_deref() {
             Some("direct") => Method::Direct,
+            _ if model.graded.is_some() => Method::Direct,
             _ => Method::Krylov,
         };
         let rule = match sv.break_rule.as_deref() {
