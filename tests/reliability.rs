@@ -466,6 +466,85 @@ fn interrupted_adaptive_explicit_run_resumes_to_the_same_bits() {
 }
 
 #[test]
+fn interrupted_graded_runs_resume_to_the_same_bits() {
+    // Graded FEM: the coarse large plate pulled dynamically (explicit, adaptive), stopped
+    // after its first switches and refinements with the cracks running; and the plate
+    // with a hole in implicit load steps on graded FEM, stopped after its first break.
+    // A resume rebuilds the graded mesh, its masses and unknowns, from the checkpoint.
+    let path = "examples/large_plate_adaptive.toml";
+    let text = std::fs::read_to_string(path).unwrap();
+    let sets: Vec<String> = [
+        "lattice.spacing=4e-3",
+        "sets.top={type=\"box\", min=[-0.5,0.496], max=[0.5,0.5]}",
+        "sets.bottom={type=\"box\", min=[-0.5,-0.5], max=[0.5,-0.496]}",
+        "solver={type=\"explicit\", end_time=5e-4}",
+        "bc.0.value=3e-5",
+        "bc.1.value=-3e-5",
+        "bc.0.ramp={type=\"smooth\", duration=6e-4}",
+        "bc.1.ramp={type=\"smooth\", duration=6e-4}",
+        "output.history_every=50",
+    ]
+    .map(String::from)
+    .to_vec();
+    let (case, text) = apply_overrides_text(&text, path, &sets).unwrap();
+    let whole = fresh("graded-x-whole");
+    run(
+        &case,
+        &RunOptions {
+            out: whole.clone(),
+            quiet: true,
+            case_text: text.clone(),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let parts = fresh("graded-x-parts");
+    let opts = RunOptions {
+        out: parts.clone(),
+        quiet: true,
+        case_text: text,
+        checkpoint: Some(Checkpointing::Steps(800)),
+        stop_after: Some(800),
+        ..Default::default()
+    };
+    assert!(matches!(
+        run(&case, &opts),
+        Err(RunError::Interrupted(_, 800))
+    ));
+    let mid = std::fs::read_to_string(parts.join("summary.json")).unwrap();
+    assert!(
+        !mid.contains("\"switched_nodes\": 0,") && !mid.contains("\"refinements\": 0,"),
+        "stopped after switches and refinements: {mid}"
+    );
+    run(
+        &case,
+        &RunOptions {
+            resume: true,
+            stop_after: None,
+            ..opts
+        },
+    )
+    .unwrap();
+    same_outputs(&whole, &parts);
+
+    let path = "examples/large_plate_static.toml";
+    let text = std::fs::read_to_string(path).unwrap();
+    let sets: Vec<String> = [
+        "lattice.spacing=4e-3",
+        "sets.top={type=\"box\", min=[-0.5,0.498], max=[0.5,0.5]}",
+        "sets.bottom={type=\"box\", min=[-0.5,-0.5], max=[0.5,-0.498]}",
+        "solver={type=\"quasi-static\", mode=\"implicit\", load_steps=50}",
+        "bc.0.value=2.5e-3",
+        "bc.1.value=-2.5e-3",
+        "output.history_every=1",
+    ]
+    .map(String::from)
+    .to_vec();
+    let (case, text) = apply_overrides_text(&text, path, &sets).unwrap();
+    quasi_static_resumes_to_the_same_bits(&case, text, 47, "graded-imp");
+}
+
+#[test]
 fn interrupted_implicit_quasi_static_run_resumes_to_the_same_bits() {
     // The implicit hole plate at Δ = 1 mm breaks its first bonds at step 20 of 25 and
     // grows the cracks stably after: stopped after step 21, in the middle of the

@@ -1,7 +1,7 @@
 //! Checkpoints: the whole state of an explicit run in one binary file, written
 //! atomically, so that `pdfem resume DIR` continues it to bitwise the same result.
 //!
-//! Layout (little-endian): the magic `PDFEMCK3`, the program version, a 64-bit hash of
+//! Layout (little-endian): the magic `PDFEMCK4`, the program version, a 64-bit hash of
 //! the case text, then the sections in the order the run writes them (every vector is
 //! its length followed by its items), and last the CRC-32 of everything before it. A
 //! flipped bit anywhere is refused like a truncated file: a resumed run must be the
@@ -18,7 +18,7 @@ pub fn hash(bytes: &[u8]) -> u64 {
 }
 
 /// The file's first bytes.
-pub const MAGIC: &[u8; 8] = b"PDFEMCK3";
+pub const MAGIC: &[u8; 8] = b"PDFEMCK4";
 
 /// Appends values to a checkpoint; [`Encoder::finish`] seals it with its checksum.
 #[derive(Default)]
@@ -96,6 +96,11 @@ impl<'a> Decoder<'a> {
     /// Checks the magic, the checksum, then the header against the program version and
     /// `case_hash`.
     pub fn open(bytes: &'a [u8], case_hash: u64) -> Result<Self, CheckpointError> {
+        if bytes.len() >= 8 && bytes[..7] == MAGIC[..7] && bytes[..8] != MAGIC[..] {
+            return Err(CheckpointError(
+                "the checkpoint is in another format than this pdfem writes (an earlier build's): start the run again".into(),
+            ));
+        }
         if bytes.len() < 8 || &bytes[..8] != MAGIC {
             return Err(CheckpointError("not a pdfem checkpoint (bad magic)".into()));
         }

@@ -264,12 +264,16 @@ pub(super) fn put_state<const D: usize>(
             e.u64s(&keep);
             e.u64s(&g.built_from.iter().map(|&i| i as u64).collect::<Vec<_>>());
         }
+        // The summary's counters too: a resumed run reports the whole run's.
+        let onset = a.unknowns_at_onset.map_or(u64::MAX, |n| n as u64);
         for x in [
             a.switched,
             a.events,
             a.opened,
             a.breaks_at_switch,
             a.evaluations,
+            a.refinements,
+            onset,
         ] {
             e.u64(x);
         }
@@ -337,7 +341,8 @@ pub(super) fn get_state<const D: usize>(
             .filter(|&i| model.kind[i] == crate::coupling::NodeKind::Fem)
             .collect();
         model.switch_to_pd(&fresh);
-        let counts = [d.u64()?, d.u64()?, d.u64()?, d.u64()?, d.u64()?];
+        let counts = [d.u64()?, d.u64()?, d.u64()?, d.u64()?, d.u64()?, d.u64()?];
+        let onset = d.u64()?;
         let figures = [d.f64()?, d.f64()?, d.f64()?];
         if let Some(a) = model.adaptive.as_mut() {
             [
@@ -346,7 +351,9 @@ pub(super) fn get_state<const D: usize>(
                 a.opened,
                 a.breaks_at_switch,
                 a.evaluations,
+                a.refinements,
             ] = counts;
+            a.unknowns_at_onset = (onset != u64::MAX).then_some(onset as usize);
             [a.max_force_jump, a.max_trigger_ratio, a.min_fem_distance] = figures;
         }
     }
