@@ -414,9 +414,26 @@ fn interrupted_adaptive_explicit_run_resumes_to_the_same_bits() {
         "adaptive={kappa=0.5}".to_string(),
     ];
     let (case, text) = apply_overrides_text(&text, path, &sets).unwrap();
-    let whole = fresh("adaptive-x-whole");
+    let (s, mid) = explicit_resumes_to_the_same_bits(&case, text, &[1000, 1150], "adaptive-x");
+    assert!(s.summary.adaptive.as_ref().unwrap().switched_nodes > 0);
+    assert!(
+        !mid.contains("\"switched_nodes\": 0,"),
+        "stopped after switches"
+    );
+}
+
+/// Runs `case` whole, then again stopped at each of the (cumulative) steps `stops`,
+/// checkpointing at the first and resuming after each, to the end; the outputs must be
+/// the same bits. Returns the whole run and summary.json as it stood at the first stop.
+fn explicit_resumes_to_the_same_bits(
+    case: &CaseSpec,
+    text: String,
+    stops: &[u64],
+    name: &str,
+) -> (RunResult, String) {
+    let whole = fresh(&format!("{name}-whole"));
     let s = run(
-        &case,
+        case,
         &RunOptions {
             out: whole.clone(),
             quiet: true,
@@ -425,36 +442,33 @@ fn interrupted_adaptive_explicit_run_resumes_to_the_same_bits() {
         },
     )
     .unwrap();
-    assert!(s.summary.adaptive.as_ref().unwrap().switched_nodes > 0);
-    let parts = fresh("adaptive-x-parts");
+    let parts = fresh(&format!("{name}-parts"));
     let opts = RunOptions {
         out: parts.clone(),
         quiet: true,
         case_text: text,
-        checkpoint: Some(Checkpointing::Steps(1000)),
-        stop_after: Some(1000),
+        checkpoint: Some(Checkpointing::Steps(stops[0])),
+        stop_after: Some(stops[0]),
         ..Default::default()
     };
     assert!(matches!(
-        run(&case, &opts),
-        Err(RunError::Interrupted(_, 1000))
+        run(case, &opts),
+        Err(RunError::Interrupted(_, n)) if n == stops[0]
     ));
     let mid = std::fs::read_to_string(parts.join("summary.json")).unwrap();
-    assert!(
-        !mid.contains("\"switched_nodes\": 0,"),
-        "stopped after switches"
-    );
-    let again = RunOptions {
-        resume: true,
-        stop_after: Some(150),
-        ..opts.clone()
-    };
-    assert!(matches!(
-        run(&case, &again),
-        Err(RunError::Interrupted(_, 1150))
-    ));
+    for w in stops.windows(2) {
+        let again = RunOptions {
+            resume: true,
+            stop_after: Some(w[1] - w[0]),
+            ..opts.clone()
+        };
+        assert!(matches!(
+            run(case, &again),
+            Err(RunError::Interrupted(_, n)) if n == w[1]
+        ));
+    }
     run(
-        &case,
+        case,
         &RunOptions {
             resume: true,
             stop_after: None,
@@ -463,6 +477,7 @@ fn interrupted_adaptive_explicit_run_resumes_to_the_same_bits() {
     )
     .unwrap();
     same_outputs(&whole, &parts);
+    (s, mid)
 }
 
 #[test]
@@ -487,45 +502,11 @@ fn interrupted_graded_runs_resume_to_the_same_bits() {
     .map(String::from)
     .to_vec();
     let (case, text) = apply_overrides_text(&text, path, &sets).unwrap();
-    let whole = fresh("graded-x-whole");
-    run(
-        &case,
-        &RunOptions {
-            out: whole.clone(),
-            quiet: true,
-            case_text: text.clone(),
-            ..Default::default()
-        },
-    )
-    .unwrap();
-    let parts = fresh("graded-x-parts");
-    let opts = RunOptions {
-        out: parts.clone(),
-        quiet: true,
-        case_text: text,
-        checkpoint: Some(Checkpointing::Steps(800)),
-        stop_after: Some(800),
-        ..Default::default()
-    };
-    assert!(matches!(
-        run(&case, &opts),
-        Err(RunError::Interrupted(_, 800))
-    ));
-    let mid = std::fs::read_to_string(parts.join("summary.json")).unwrap();
+    let (_, mid) = explicit_resumes_to_the_same_bits(&case, text, &[800], "graded-x");
     assert!(
         !mid.contains("\"switched_nodes\": 0,") && !mid.contains("\"refinements\": 0,"),
         "stopped after switches and refinements: {mid}"
     );
-    run(
-        &case,
-        &RunOptions {
-            resume: true,
-            stop_after: None,
-            ..opts
-        },
-    )
-    .unwrap();
-    same_outputs(&whole, &parts);
 
     let path = "examples/large_plate_static.toml";
     let text = std::fs::read_to_string(path).unwrap();

@@ -345,17 +345,15 @@ pub fn internal_power_partials<const D: usize>(
     })
 }
 
-/// Per slab in `slabs`: `Σ m_i/m |v_i|²` over its slots, m the lattice node's mass (just
-/// `Σ |v|²` off graded FEM): the sum [`damping_power`] scales.
+/// Per slab in `slabs`: `Σ |v|²` over its slots (the sum [`damping_power`] scales).
+/// Uniform masses only: a graded model (one process) sums over its unknowns instead.
 pub fn speed_partials<const D: usize>(
     model: &Model<D>,
     s: &State<D>,
     slabs: std::ops::Range<usize>,
 ) -> Vec<f64> {
-    let w = model.mass_factors();
     crate::distributed::slab_partials(model.bonds.plan.slab_len(), model.slots(), slabs, |i| {
-        let v2: f64 = (0..D).map(|d| s.v[d][i] * s.v[d][i]).sum();
-        w.map_or(v2, |w| w[i] * v2)
+        (0..D).map(|d| s.v[d][i] * s.v[d][i]).sum()
     })
 }
 
