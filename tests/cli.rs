@@ -200,6 +200,45 @@ fn case_rejects_horizon_below_spacing() {
 }
 
 #[test]
+fn case_rejects_an_fem_layer_thinner_than_the_bonds_reach() {
+    // δ = 5Δ with a 3Δ layer (constant kernel): the PD points beside it miss the bonds
+    // past its outer row, and a grip on it read 42.0 N against 29.3 N with a 5Δ layer
+    // (docs/model.md §3). The long-range kernel at δ = 3Δ reaches 2 rows (it vanishes
+    // at δ), so a 2Δ layer is complete there, while the constant kernel needs 3.
+    let layered = |s: &str, horizon: &str, layer: &str, kernel: &str| {
+        s.replace("horizon = 3.0", &format!("horizon = {horizon}"))
+            .replace("kernel = \"long-range\"", &format!("kernel = \"{kernel}\""))
+            .replace("[solver]", &format!("[fem]\nlayer = {layer}\n\n[solver]"))
+    };
+    let e = check_fails(
+        "thin-layer",
+        &quickstart_with(|s| layered(&s, "5.0", "3.0", "constant")),
+    );
+    assert!(
+        e.contains("fem.layer") && e.contains("reach (5 spacings") && e.contains("fem.layer = 5"),
+        "{e}"
+    );
+    let e = check_fails(
+        "thin-layer-constant",
+        &quickstart_with(|s| layered(&s, "3.0", "2.0", "constant")),
+    );
+    assert!(
+        e.contains("fem.layer") && e.contains("reach (3 spacings"),
+        "{e}"
+    );
+    let p = write_case(
+        "thin-layer-long-range",
+        &quickstart_with(|s| layered(&s, "3.0", "2.0", "long-range")),
+    );
+    let out = pdfem().arg("check").arg(&p).output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+#[test]
 fn case_rejects_poisson_ratio_bond_based_pd_cannot_represent() {
     let e = check_fails(
         "poisson",

@@ -165,6 +165,30 @@ pub fn model_spec(case: &CaseSpec) -> Result<ModelSpec, InputError> {
             "3 gives every PD point a complete horizon for horizon = 3",
         ));
     }
+    // A PD point next to a thinner layer has bonds that would reach past the layer's
+    // outer row, out of the body: the surface effect the layer is there to remove comes
+    // back, and the coupling's two views of the links no longer agree. A grip on the
+    // layer then reports a reaction far from the force in the body (+43 % with a 3Δ
+    // layer at δ = 5Δ, docs/model.md §3).
+    // (A horizon above the model's limit is refused, naming it, when the model is built.)
+    let sane = horizon <= crate::coupling::MAX_HORIZON_SPACINGS * dx;
+    let reach = if sane {
+        crate::lattice::stencil::axis_reach(horizon, dx, case.model.kernel)
+    } else {
+        0
+    };
+    if case.fem.layer > 0.0 && case.fem.layer < reach as f64 {
+        return Err(InputError::new(
+            "fem.layer",
+            format!(
+                "a layer of {} spacings is thinner than the bonds reach ({reach} spacings at lattice.horizon = {} with the {} kernel): the PD points next to it would miss the bonds beyond its outer row",
+                case.fem.layer,
+                horizon / dx,
+                case.model.kernel.name()
+            ),
+            format!("set fem.layer = {reach} or more (the bonds' reach), or 0 for pure PD"),
+        ));
+    }
     for (n, r) in case.fem.regions.iter().enumerate() {
         r.check(dim)
             .map_err(|e| InputError::new(format!("fem.regions[{n}]"), e, ""))?;

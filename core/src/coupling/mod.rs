@@ -8,4 +8,5 @@ pub use adaptive::{AdaptiveSpec, Adaptivity, SwitchReport};
 pub use model::{
     expansion_calibration, lattice_calibration, lattice_expansion_energy, BoundaryFace, Coarsening,
     FemLayout, FractureEnergyRatios, Model, ModelSpec, NodeKind, TimeStepReport,
+    MAX_HORIZON_SPACINGS,
 };

@@ -44,6 +44,21 @@ pub fn volume_factor(length: f64, horizon: f64, spacing: f64) -> f64 {
     }
 }
 
+/// The farthest a bond of `kernel` reaches along one lattice axis, in lattice steps
+/// ([`Stencil::reach`] without building the stencil): the largest r whose axis offset
+/// r·Δ carries force (β > 0 and g > 0). An offset with an axis component r is at least
+/// r·Δ long, and β and g only fall with length, so no other offset reaches farther.
+pub fn axis_reach(horizon: f64, spacing: f64, kernel: Kernel) -> usize {
+    let most = ((horizon / spacing) + 0.5).floor() as usize;
+    (1..=most)
+        .rev()
+        .find(|&r| {
+            let length = r as f64 * spacing;
+            volume_factor(length, horizon, spacing) > 0.0 && kernel.shape(length, horizon) > 0.0
+        })
+        .unwrap_or(0)
+}
+
 /// Halo width (slots) that a horizon needs: every offset of the stencil must stay
 /// inside the padded grid.
 pub fn halo_width(horizon: f64, spacing: f64) -> usize {
@@ -125,6 +140,32 @@ impl<const D: usize> Stencil<D> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn axis_reach_is_the_built_stencils_reach() {
+        for m in [1.0, 2.0, 2.5, 3.0, 3.015, 4.0, 5.0, 6.2] {
+            for kernel in [Kernel::Constant, Kernel::LongRange] {
+                let pad = halo_width(m, 1.0);
+                let g2 = Grid::<2>::new([0.0; 2], [16, 16], 1.0, pad);
+                let g3 = Grid::<3>::new([0.0; 3], [16, 16, 16], 1.0, pad);
+                let r = axis_reach(m, 1.0, kernel);
+                assert_eq!(
+                    Stencil::new(&g2, m, kernel).reach(),
+                    r,
+                    "2D, m = {m}, {kernel:?}"
+                );
+                assert_eq!(
+                    Stencil::new(&g3, m, kernel).reach(),
+                    r,
+                    "3D, m = {m}, {kernel:?}"
+                );
+            }
+        }
+        // δ = 3Δ: the constant kernel keeps the axis offset 3Δ, the long-range kernel
+        // vanishes there.
+        assert_eq!(axis_reach(3.0, 1.0, Kernel::Constant), 3);
+        assert_eq!(axis_reach(3.0, 1.0, Kernel::LongRange), 2);
+    }
 
     #[test]
     fn stencil_sizes_for_three_spacings() {
