@@ -47,6 +47,11 @@ def main() -> None:
     p.add_argument("--kernel", default="long-range")
     p.add_argument("--extra", action="append", default=[], help="more --set overrides")
     p.add_argument("--implicit", action="store_true", help="quasi-static: displacement grips (0.2 mm each) in implicit load steps instead of the explicit ramp")
+    p.add_argument("--graded", metavar="HX,HY", help="PD only in the box of half-widths HX, HY (m) around the crack's centre, graded FEM outside (fem.coarsen, model.calibrate): finer lattices at the cost of the crack's neighbourhood")
+    p.add_argument("--rotate", type=float, default=None, metavar="PHI", help="implicit: turn the whole specimen (plate, crack, grips, PD box) by PHI degrees against the lattice; the grips then hold both components (clamped), so compare with --rotate 0")
+    p.add_argument("--tip-zones", type=float, metavar="R", help="PD only in discs of R spacings about the two tips, graded FEM elsewhere; the crack behind them is a notch δ + 2Δ wide cut from the body, ending 3δ behind each tip, whose last 3δ are the pre-crack (so a/δ can be large at the cost of the tips' neighbourhoods)")
+    p.add_argument("--threads", type=int, help="threads per run (default: all cores)")
+    p.add_argument("--cascade", choices=["full", "default"], default="full", help="implicit: full re-solves in every cascade (as the tables were measured) or the default local patches")
     a = p.parse_args()
     print("| beta (deg) | kernel | Δ (mm) | m | nodes | tip 0 (deg) | tip 1 (deg) | MTS (deg) | tip 0 − MTS | wall (s) |")
     print("|---|---|---|---|---|---|---|---|---|---|")
@@ -54,7 +59,6 @@ def main() -> None:
         for dx in [float(x) for x in a.spacings.split(",")]:
             for beta in [float(x) for x in a.angles.split(",")]:
                 name = f"beta_{beta:g}_{a.kernel}_{dx:g}_{m:g}"
-                d = a.out / name
                 sets = [
                     f"lattice.spacing={dx}",
                     f"lattice.horizon={m}",
@@ -65,17 +69,88 @@ def main() -> None:
                     "observer=[]",
                     *a.extra,
                 ]
-                if a.implicit:
+                phi = math.radians(a.rotate or 0.0)
+
+                def turned(x0: float, y0: float, x1: float, y1: float) -> str:
+                    """The box [x0, x1] x [y0, y1] about the plate's centre, turned by phi."""
+                    pts = []
+                    for x, y in [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]:
+                        pts.append(f"[{0.025 + x * math.cos(phi) - y * math.sin(phi)!r}, {0.025 + x * math.sin(phi) + y * math.cos(phi)!r}]")
+                    return f'{{type="polygon", vertices=[{", ".join(pts)}]}}'
+
+                if a.rotate is not None:
+                    h = 0.025
                     sets += [
-                        'bc=[{set="top", axis="y", kind="displacement", value=2e-4}, {set="bottom", axis="y", kind="displacement", value=-2e-4}]',
-                        # Full re-solves in every cascade, as when docs/validation.md's
-                        # table was measured.
-                        'solver={type="quasi-static", mode="implicit", load_steps=20, cascade_patch=0.0, cascade_tolerance=1e-8}',
+                        f"geometry.body={turned(-h, -h, h, h)}",
+                        f"crack.0.reference_angle_deg={a.rotate}",
+                        # One spacing past the edge: the turned edge is a staircase.
+                        f"sets={{top={turned(-h - dx, h - 3 * dx, h + dx, h + dx)}, bottom={turned(-h - dx, -h - dx, h + dx, -h + 3 * dx)}}}",
+                    ]
+                    name += f"_turned_{a.rotate:g}"
+                if a.tip_zones:
+                    # The notch: wider than the horizon, so no bond crosses it and the
+                    # FEM around it needs no crack; it stops 3δ short of each tip, where
+                    # the pre-crack carries on sharp inside the tip's PD disc.
+                    delta = m * dx
+                    half_crack, tail = 0.005, 3 * delta
+                    w = delta + 2 * dx
+                    r_pd = a.tip_zones * dx
+                    if r_pd < tail + 2 * delta or r_pd < 10 * dx + 2 * delta:
+                        sys.exit(f"--tip-zones {a.tip_zones}: the discs must reach 2δ past the notch's end and 10Δ + 2δ ahead of the tips")
+                    b = math.radians(beta)
+                    ct, st = math.cos(b), math.sin(b)
+
+                    def along(x0: float, y0: float, x1: float, y1: float) -> str:
+                        """The box [x0, x1] x [y0, y1] in the crack's frame, in the plate's."""
+                        pts = [(x * ct - y * st, x * st + y * ct) for x, y in [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]]
+                        pts = [(x * math.cos(phi) - y * math.sin(phi), x * math.sin(phi) + y * math.cos(phi)) for x, y in pts]
+                        return "{type=\"polygon\", vertices=[" + ", ".join(f"[{0.025 + x!r}, {0.025 + y!r}]" for x, y in pts) + "]}"
+
+                    notch = along(-(half_crack - tail), -w / 2, half_crack - tail, w / 2)
+                    body = turned(-0.025, -0.025, 0.025, 0.025) if a.rotate is not None else '{type="box", min=[0.0, 0.0], max=[0.05, 0.05]}'
+                    g = b + phi
+                    discs = ", ".join(
+                        f'{{type="ball", center=[{0.025 + sgn * half_crack * math.cos(g)!r}, {0.025 + sgn * half_crack * math.sin(g)!r}], radius={r_pd!r}}}'
+                        for sgn in (1.0, -1.0)
+                    )
+                    sets += [
+                        f'geometry.body={{type="difference", base={body}, minus=[{notch}]}}',
+                        f'fem.regions=[{{type="difference", base={{type="box", min=[-1.0, -1.0], max=[1.0, 1.0]}}, minus=[{discs}]}}]',
+                        "fem.coarsen=true",
+                        "model.calibrate=true",
+                    ]
+                    name += f"_tips_{a.tip_zones:g}"
+                if a.graded:
+                    hx, hy = (float(v) for v in a.graded.split(","))
+                    pd_box = turned(-hx, -hy, hx, hy)
+                    sets += [
+                        f'fem.regions=[{{type="difference", base={{type="box", min=[-1.0, -1.0], max=[1.0, 1.0]}}, minus=[{pd_box}]}}]',
+                        "fem.coarsen=true",
+                        "model.calibrate=true",
+                    ]
+                    name += "_graded"
+                if a.implicit:
+                    # Full re-solves in every cascade, as when docs/validation.md's
+                    # table was measured, or the default local patches.
+                    cascade = ", cascade_patch=0.0, cascade_tolerance=1e-8" if a.cascade == "full" else ""
+                    grip = 'bc=[{set="top", axis="y", kind="displacement", value=2e-4}, {set="bottom", axis="y", kind="displacement", value=-2e-4}]'
+                    if a.rotate is not None:
+                        ux, uy = -2e-4 * math.sin(phi), 2e-4 * math.cos(phi)
+                        grip = "bc=[" + ", ".join(
+                            f'{{set="{g}", axis="{ax}", kind="displacement", value={sign * v!r}}}'
+                            for g, sign in [("top", 1.0), ("bottom", -1.0)]
+                            for ax, v in [("x", ux), ("y", uy)]
+                        ) + "]"
+                    sets += [
+                        grip,
+                        f'solver={{type="quasi-static", mode="implicit", load_steps=20{cascade}}}',
                         "output.history_every=1",
                     ]
-                    name += "_implicit"
-                    d = a.out / name
+                    name += "_implicit" + ("" if a.cascade == "full" else "_patch")
+                d = a.out / name
                 args = [str(BIN), "run", str(REPO / "examples" / "quickstart.toml"), "--quiet", "--overwrite", "--out", str(d)]
+                if a.threads:
+                    args += ["--threads", str(a.threads)]
                 for s in sets:
                     args += ["--set", s]
                 t0 = time.perf_counter()
