@@ -3,8 +3,9 @@
 A centre-cracked strip (CCT) and a double-edge-cracked strip (DENT), 2b = 36 mm wide
 and 72 mm high, PMMA in plane stress (E = 2.94 GPa, G0 = 352.5 J/m^2, so
 K_c = sqrt(E G0) = 1.018 MPa m^0.5), pulled apart by displacement grips on the top and
-bottom rows in implicit quasi-static steps. The onset load is the peak reaction of the
-top grip; the LEFM load is sigma_c = K_c / (Y sqrt(pi a)) over the section 2b h, with
+bottom rows in implicit quasi-static steps. The onset load is the top grip's reaction
+when the crack runs: its first peak (`first_peak`), which is the overall peak unless an
+FEM layer holds the last ligament; the LEFM load is sigma_c = K_c / (Y sqrt(pi a)) over the section 2b h, with
 Tada's factors for the infinite strip: CCT
   Y = (1 - 0.025 x^2 + 0.06 x^4) sqrt(sec(pi x / 2)),            x = a/b (0.1 %),
 DENT
@@ -47,7 +48,26 @@ def y_factor(geom: str, x: float) -> float:
     return (1.122 - 0.561 * x - 0.205 * x**2 + 0.471 * x**3 - 0.190 * x**4) / math.sqrt(1 - x)
 
 
-def run(out: Path, geom: str, x: float, kernel: str, layout: str, basis: str, dx: float, m: float, nu: float | None = None) -> dict:
+def first_peak(history: Path, drop: float = 0.9) -> float:
+    """The highest reaction before it first falls below `drop` of the highest so far (N).
+
+    The load at which the crack runs. In a coupled layout the crack stops one horizon
+    short of the FEM layer (bonds that touch FEM never fail), and the ligament left
+    there can then carry more than the onset load: the overall peak is the ligament's.
+    Where the crack runs through, the two are the same.
+    """
+    rows = history.read_text().splitlines()
+    col = rows[0].split(",").index("top_fy_N")
+    best = 0.0
+    for line in rows[1:]:
+        f = float(line.split(",")[col])
+        if f < drop * best:
+            break
+        best = max(best, f)
+    return best
+
+
+def run(out: Path, geom: str, x: float, kernel: str, layout: str, basis: str, dx: float, m: float, nu: float | None = None, calibrate: bool = False) -> dict:
     a = x * B
     sc = KC / (y_factor(geom, x) * math.sqrt(math.pi * a))
     f_lefm = sc * 2 * B * H_T
@@ -72,11 +92,15 @@ def run(out: Path, geom: str, x: float, kernel: str, layout: str, basis: str, dx
         "solver.cascade_patch=0.0",
         "solver.cascade_tolerance=1e-8",
     ]
+    if calibrate:
+        sets.append("model.calibrate=true")
     if layout == "coupled":
-        sets.append("fem.layer=3.0")
+        # One horizon thick, so that every PD point has a complete horizon (a thinner
+        # layer is refused: docs/case-format.md, [fem]).
+        sets.append(f"fem.layer={max(3.0, m)}")
         if geom == "dent":
             sets.append('fem.faces=["y-", "y+"]')
-    name = f"{geom}_{x:g}_{kernel}_{layout}_{basis if nu is None else f'lps{nu:g}'}_{dx:g}_{m:g}"
+    name = f"{geom}_{x:g}_{kernel}_{layout}_{basis if nu is None else f'lps{nu:g}'}_{dx:g}_{m:g}" + ("_cal" if calibrate else "")
     d = out / name
     args = [str(BIN), "run", str(REPO / "scripts" / "lefm" / "cct.toml"), "--quiet", "--overwrite", "--out", str(d)]
     for s in sets:
@@ -91,10 +115,11 @@ def run(out: Path, geom: str, x: float, kernel: str, layout: str, basis: str, dx
             return {"name": name, "error": r.stderr.strip().splitlines()[-1] if r.stderr else r.returncode}
     s = json.loads((d / "summary.json").read_text())
     peak = s["observers"]["top"]["peak_N"]
+    onset = first_peak(d / "history.csv")
     first = float((d / "history.csv").read_text().splitlines()[1].split(",")[6])
     return {
         "name": name, "geom": geom, "x": x, "kernel": kernel, "layout": layout, "basis": basis,
-        "dx": dx, "m": m, "nodes": s["nodes"], "peak": peak, "lefm": f_lefm, "ratio": peak / f_lefm, "first": first / f_lefm,
+        "dx": dx, "m": m, "nodes": s["nodes"], "peak": peak, "lefm": f_lefm, "ratio": peak / f_lefm, "onset": onset / f_lefm, "first": first / f_lefm,
         "solves": s.get("solves"), "broken": s["broken_bonds"], "wall": wall,
     }
 
@@ -106,9 +131,12 @@ def main() -> None:
     p.add_argument("--only", choices=["cct", "dent"])
     p.add_argument("--basis", default="continuum,lattice")
     p.add_argument("--json", type=Path)
-    p.add_argument("--m-study", default="cct:0.3", help="geometry:a/b combinations that also run m = 4, 5 at delta = 1.5 mm")
+    p.add_argument("--m-study", default="cct:0.3", help="geometry:a/b combinations that also run m = 4, 5, 6 at delta = 1.5 mm (\"all\": every one)")
+    p.add_argument("--m-only", action="store_true", help="only the m study's runs (m = 4, 5), not the refinement at m = 3")
+    p.add_argument("--calibrate", action="store_true", help="model.calibrate = true: the PD points' modulus is E (the FEM layer's), as docs/case-format.md advises for coupled layouts")
     p.add_argument("--reuse", action="store_true", help="read runs already in --out instead of rerunning them")
     p.add_argument("--m5", action="store_true", help="also m = 5 in the m study (slow: minutes per coupled run)")
+    p.add_argument("--m6", action="store_true", help="also m = 6 in the m study (slower still)")
     p.add_argument("--coarse-at", default="0.5", help="a/b values run at 1 and 0.5 mm only")
     p.add_argument("--lps", default="", help="Poisson ratios: run the state-based LPS at each instead of bond-based PD's s0 bases")
     p.add_argument("--kernels", default="constant,long-range")
@@ -119,8 +147,8 @@ def main() -> None:
     REUSE = a.reuse
     spacings = [1e-3, 5e-4] if a.quick else [1e-3, 5e-4, 2.5e-4]
     rows = []
-    print("| geometry | a/b | kernel | layout | s0 | Δ (mm) | m | nodes | peak (N) | LEFM (N) | peak/LEFM | first break/LEFM | broken | wall (s) |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| geometry | a/b | kernel | layout | s0 | Δ (mm) | m | nodes | peak (N) | LEFM (N) | peak/LEFM | onset/LEFM | first break/LEFM | broken | wall (s) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for geom in ["cct", "dent"] if a.only is None else [a.only]:
         for x in [0.3, 0.5]:
             for kernel in a.kernels.split(","):
@@ -128,17 +156,17 @@ def main() -> None:
                     variants = [(b, None) for b in a.basis.split(",")] if not a.lps else [("continuum", float(v)) for v in a.lps.split(",")]
                     for basis, nu in variants:
                         # Refinement at fixed m = 3, then m = 4, 5 at fixed delta = 1.5 mm.
-                        plan = [(dx, 3.0) for dx in spacings if dx >= a.finest.get(x, 0.0)]
-                        if f"{geom}:{x:g}" in a.m_study.split(","):
-                            plan += [(1.5e-3 / 4, 4.0)] + ([(1.5e-3 / 5, 5.0)] if a.m5 else [])
+                        plan = [] if a.m_only else [(dx, 3.0) for dx in spacings if dx >= a.finest.get(x, 0.0)]
+                        if a.m_study == "all" or f"{geom}:{x:g}" in a.m_study.split(","):
+                            plan += [(1.5e-3 / 4, 4.0)] + ([(1.5e-3 / 5, 5.0)] if a.m5 else []) + ([(1.5e-3 / 6, 6.0)] if a.m6 else [])
                         for dx, m in plan:
-                            r = run(a.out, geom, x, kernel, layout, basis, dx, m, nu)
+                            r = run(a.out, geom, x, kernel, layout, basis, dx, m, nu, a.calibrate)
                             rows.append(r)
                             if "error" in r:
                                 print(f"| {r['name']} | error: {r['error']} |")
                             else:
-                                label = basis if nu is None else f"LPS ν = {nu:g}"
-                                print(f"| {geom.upper()} | {x:g} | {kernel} | {layout} | {label} | {dx * 1e3:g} | {m:g} | {r['nodes']} | {r['peak']:.1f} | {r['lefm']:.1f} | {r['ratio']:.3f} | {r['first']:.3f} | {r['broken']} | {r['wall']:.1f} |")
+                                label = (basis if nu is None else f"LPS ν = {nu:g}") + (", calibrated" if a.calibrate else "")
+                                print(f"| {geom.upper()} | {x:g} | {kernel} | {layout} | {label} | {dx * 1e3:g} | {m:g} | {r['nodes']} | {r['peak']:.1f} | {r['lefm']:.1f} | {r['ratio']:.3f} | {r['onset']:.3f} | {r['first']:.3f} | {r['broken']} | {r['wall']:.1f} |")
                             sys.stdout.flush()
     if a.json:
         a.json.write_text(json.dumps(rows, indent=1))
