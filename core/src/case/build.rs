@@ -181,7 +181,7 @@ pub fn model_spec(case: &CaseSpec) -> Result<ModelSpec, InputError> {
         return Err(InputError::new(
             "fem.layer",
             format!(
-                "a layer of {} spacings is thinner than the bonds reach ({reach} spacings at lattice.horizon = {} with the {} kernel): the PD points next to it would miss the bonds beyond its outer row",
+                "a layer of {} spacings is thinner than the bonds' reach ({reach} spacings at lattice.horizon = {} with the {} kernel): the PD points next to it would miss the bonds beyond its outer row",
                 case.fem.layer,
                 horizon / dx,
                 case.model.kernel.name()
