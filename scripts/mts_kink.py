@@ -38,6 +38,22 @@ def mts(beta: float) -> float:
     return math.degrees(2 * math.atan((1 - math.sqrt(1 + 8 * r * r)) / (4 * r)))
 
 
+def polygon(x0: float, y0: float, x1: float, y1: float, angle: float) -> str:
+    """The box [x0, x1] x [y0, y1] about the plate's centre, turned by `angle` (rad)."""
+    c, s = math.cos(angle), math.sin(angle)
+    pts = [(0.025 + x * c - y * s, 0.025 + x * s + y * c) for x, y in [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]]
+    return "{type=\"polygon\", vertices=[" + ", ".join(f"[{x!r}, {y!r}]" for x, y in pts) + "]}"
+
+
+def pd_only_in(shapes: str) -> list[str]:
+    """Overrides that make everything but `shapes` graded FEM, calibrated to match."""
+    return [
+        f'fem.regions=[{{type="difference", base={{type="box", min=[-1.0, -1.0], max=[1.0, 1.0]}}, minus=[{shapes}]}}]',
+        "fem.coarsen=true",
+        "model.calibrate=true",
+    ]
+
+
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--out", type=Path, default=REPO / "out" / "mts")
@@ -72,11 +88,7 @@ def main() -> None:
                 phi = math.radians(a.rotate or 0.0)
 
                 def turned(x0: float, y0: float, x1: float, y1: float) -> str:
-                    """The box [x0, x1] x [y0, y1] about the plate's centre, turned by phi."""
-                    pts = []
-                    for x, y in [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]:
-                        pts.append(f"[{0.025 + x * math.cos(phi) - y * math.sin(phi)!r}, {0.025 + x * math.sin(phi) + y * math.cos(phi)!r}]")
-                    return f'{{type="polygon", vertices=[{", ".join(pts)}]}}'
+                    return polygon(x0, y0, x1, y1, phi)
 
                 if a.rotate is not None:
                     h = 0.025
@@ -97,37 +109,18 @@ def main() -> None:
                     r_pd = a.tip_zones * dx
                     if r_pd < tail + 2 * delta or r_pd < 10 * dx + 2 * delta:
                         sys.exit(f"--tip-zones {a.tip_zones}: the discs must reach 2δ past the notch's end and 10Δ + 2δ ahead of the tips")
-                    b = math.radians(beta)
-                    ct, st = math.cos(b), math.sin(b)
-
-                    def along(x0: float, y0: float, x1: float, y1: float) -> str:
-                        """The box [x0, x1] x [y0, y1] in the crack's frame, in the plate's."""
-                        pts = [(x * ct - y * st, x * st + y * ct) for x, y in [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]]
-                        pts = [(x * math.cos(phi) - y * math.sin(phi), x * math.sin(phi) + y * math.cos(phi)) for x, y in pts]
-                        return "{type=\"polygon\", vertices=[" + ", ".join(f"[{0.025 + x!r}, {0.025 + y!r}]" for x, y in pts) + "]}"
-
-                    notch = along(-(half_crack - tail), -w / 2, half_crack - tail, w / 2)
+                    g = math.radians(beta) + phi
+                    notch = polygon(-(half_crack - tail), -w / 2, half_crack - tail, w / 2, g)
                     body = turned(-0.025, -0.025, 0.025, 0.025) if a.rotate is not None else '{type="box", min=[0.0, 0.0], max=[0.05, 0.05]}'
-                    g = b + phi
                     discs = ", ".join(
                         f'{{type="ball", center=[{0.025 + sgn * half_crack * math.cos(g)!r}, {0.025 + sgn * half_crack * math.sin(g)!r}], radius={r_pd!r}}}'
                         for sgn in (1.0, -1.0)
                     )
-                    sets += [
-                        f'geometry.body={{type="difference", base={body}, minus=[{notch}]}}',
-                        f'fem.regions=[{{type="difference", base={{type="box", min=[-1.0, -1.0], max=[1.0, 1.0]}}, minus=[{discs}]}}]',
-                        "fem.coarsen=true",
-                        "model.calibrate=true",
-                    ]
+                    sets += [f'geometry.body={{type="difference", base={body}, minus=[{notch}]}}', *pd_only_in(discs)]
                     name += f"_tips_{a.tip_zones:g}"
                 if a.graded:
                     hx, hy = (float(v) for v in a.graded.split(","))
-                    pd_box = turned(-hx, -hy, hx, hy)
-                    sets += [
-                        f'fem.regions=[{{type="difference", base={{type="box", min=[-1.0, -1.0], max=[1.0, 1.0]}}, minus=[{pd_box}]}}]',
-                        "fem.coarsen=true",
-                        "model.calibrate=true",
-                    ]
+                    sets += pd_only_in(turned(-hx, -hy, hx, hy))
                     name += "_graded"
                 if a.implicit:
                     # Full re-solves in every cascade, as when docs/validation.md's

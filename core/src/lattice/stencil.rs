@@ -49,7 +49,8 @@ pub fn volume_factor(length: f64, horizon: f64, spacing: f64) -> f64 {
 /// r·Δ carries force (β > 0 and g > 0). An offset with an axis component r is at least
 /// r·Δ long, and β and g only fall with length, so no other offset reaches farther.
 pub fn axis_reach(horizon: f64, spacing: f64, kernel: Kernel) -> usize {
-    let most = ((horizon / spacing) + 0.5).floor() as usize;
+    // The farthest offset the stencil's loop looks at: the halo is one step wider.
+    let most = halo_width(horizon, spacing) - 1;
     (1..=most)
         .rev()
         .find(|&r| {
