@@ -426,16 +426,27 @@ fn main() -> ExitCode {
                 return ExitCode::SUCCESS; // rank 0 prints the job's line
             }
             let ranks = if r.ranks > 1 {
+                let list = |v: &[f64], p: usize| {
+                    v.iter()
+                        .map(|x| format!("{x:.p$}"))
+                        .collect::<Vec<_>>()
+                        .join("/")
+                };
                 format!(
-                    " ranks={} halo_bytes_per_step={} exchange_s={:.3} max_rank_rss_mib={:.1}",
-                    r.ranks, r.halo_bytes_per_step, r.exchange_s, r.max_rank_rss_mib
+                    " ranks={} halo_bytes_per_step={} exchange_s={:.3} max_rank_rss_mib={:.1} rank_rss_mib={} rank_node_share={}",
+                    r.ranks,
+                    r.halo_bytes_per_step,
+                    r.exchange_s,
+                    r.max_rank_rss_mib,
+                    list(&r.rank_rss_mib, 1),
+                    list(&r.rank_node_share, 4)
                 )
             } else {
                 " ranks=1".to_string()
             };
             println!(
-                "pdfem_bench dim={dim} formulation={} points={} bonds_per_point={:.2} steps={} threads={} wall_s={:.3} bond_evals_per_s={:.4e} median_bond_evals_per_s={:.4e} peak_rss_mib={:.1} broken={} fem_nodes={}{ranks}",
-                formulation.name(), r.points, r.bonds_per_point, r.steps, r.threads, r.wall_s, r.bond_evals_per_s, r.median_bond_evals_per_s, r.peak_rss_mib, r.broken, r.fem_nodes
+                "pdfem_bench dim={dim} formulation={} points={} bonds_per_point={:.2} steps={} threads={} wall_s={:.3} bond_evals_per_s={:.4e} median_bond_evals_per_s={:.4e} peak_rss_mib={:.1} broken={} fem_nodes={} u_crc32={:08x}{ranks}",
+                formulation.name(), r.points, r.bonds_per_point, r.steps, r.threads, r.wall_s, r.bond_evals_per_s, r.median_bond_evals_per_s, r.peak_rss_mib, r.broken, r.fem_nodes, r.u_crc32
             );
             ExitCode::SUCCESS
         }

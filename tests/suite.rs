@@ -17,5 +17,6 @@ mod implicit;
 mod kernel;
 mod lps;
 mod lps_kernel;
+mod parts;
 mod reactions;
 mod reliability;

@@ -61,6 +61,14 @@ pub struct BenchResult {
     pub exchange_s: f64,
     /// The largest peak resident set size over the ranks (MiB).
     pub max_rank_rss_mib: f64,
+    /// Every rank's peak resident set size (MiB), in rank order.
+    pub rank_rss_mib: Vec<f64>,
+    /// Every rank's share of the nodes (–), in rank order: what its memory should
+    /// follow.
+    pub rank_node_share: Vec<f64>,
+    /// CRC-32 of the final displacements, every plane in slot order (the lattice's
+    /// bytes as one process holds them): equal on any rank and thread count.
+    pub u_crc32: u32,
 }
 
 /// Peak resident set size of this process (MiB), 0 where /proc is missing.
@@ -116,17 +124,42 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> BenchResult {
         adaptive: None,
         coarsen: None,
     };
-    let mut model = Model::<D>::build(&spec_m).expect("bench model");
-    // Under mpirun: each rank sweeps and moves its slabs (crate::distributed).
-    let part = crate::distributed::world()
-        .filter(|w| w.1 > 1)
-        .map(|(rank, ranks)| {
-            crate::distributed::Part::split(&mut model, rank, ranks)
-                .unwrap_or_else(|e| panic!("{e}"))
-        });
-    let points = model.nodes().count();
-    let fem_nodes = model.counts().1;
-    let bonds = model.bonds.state.count_intact();
+    // Under mpirun: each rank builds, sweeps and moves its slabs only
+    // (crate::distributed); the counts and the stable step are reduced over the ranks.
+    let (model, part) = match crate::distributed::world().filter(|w| w.1 > 1) {
+        None => (Model::<D>::build(&spec_m).expect("bench model"), None),
+        Some((rank, ranks)) => {
+            let (mut m, p) =
+                Model::<D>::build_part(&spec_m, rank, ranks).unwrap_or_else(|e| panic!("{e}"));
+            let own = p.owned();
+            let ts = m.stable_time_step_in(own.clone());
+            let mut v = [-ts.pd, -ts.fem];
+            crate::distributed::ops::all_max(&mut v);
+            m.stable_step = Some(crate::coupling::TimeStepReport {
+                pd: -v[0],
+                fem: -v[1],
+            });
+            (m, Some(p))
+        }
+    };
+    let own = part.as_ref().map_or(0..model.slots(), |p| p.owned());
+    let intact_in = |m: &Model<D>| -> u64 {
+        let st = &m.bonds.state;
+        own.clone().map(|i| st.node_intact(i) as u64).sum()
+    };
+    let mut counts = [
+        model.nodes().filter(|i| own.contains(i)).count() as f64,
+        model.kind[own.clone()]
+            .iter()
+            .filter(|k| **k == crate::coupling::NodeKind::Fem)
+            .count() as f64,
+        intact_in(&model) as f64,
+    ];
+    // Exact: integers below 2^53.
+    let model_nodes_own = counts[0] as usize;
+    crate::distributed::ops::all_sum(&mut counts);
+    let [points, fem_nodes, bonds] = counts.map(|c| c as usize);
+    let bonds = bonds as u64;
     let dt = 0.8 * model.stable_time_step().limit();
     let mut s = State::<D>::at_rest(model.slots());
     // A uniform stretching along the last axis (LAMMPS's load=stretch): strain grows
@@ -136,7 +169,12 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> BenchResult {
     let s0 = model.critical_stretch;
     let rate = spec.stretch * s0 / (dt * spec.steps as f64);
     let (mut low, mut high) = (Vec::new(), Vec::new());
-    for i in model.nodes().collect::<Vec<_>>() {
+    // Each rank sets up its own nodes only: the others' pages stay unwritten.
+    for i in model
+        .nodes()
+        .filter(|i| own.contains(i))
+        .collect::<Vec<_>>()
+    {
         let z = model.grid.position(i)[D - 1];
         s.v[D - 1][i] = rate * (z - 0.5 * side);
         if z < 3.0 * dx {
@@ -164,6 +202,7 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> BenchResult {
     };
     let mut solver = Explicit::new(&model, dt, loading);
     solver.part = part.clone();
+    let mut u_crc32 = 0;
     let mut walls = Vec::new();
     let mut exchange = Vec::new();
     let mut broken = 0;
@@ -194,13 +233,13 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> BenchResult {
             walls.push(t.elapsed().as_secs_f64());
             exchange.push(crate::distributed::ops::take_exchange_seconds());
             broken = b;
-            if let Some(p) = &part {
+            u_crc32 = displacement_crc(part.as_ref(), &st.u, own.clone());
+            if part.is_some() {
                 // A rank's count includes the boundary bonds it sweeps again: count
-                // the whole lattice's bits on rank 0 instead.
-                let slots = m.slots();
-                let mut words: Vec<&mut [u64]> = m.bonds.state.words.chunks_mut(slots).collect();
-                crate::distributed::ops::gather_u64(p, &mut words);
-                broken = bonds - m.bonds.state.count_intact();
+                // the bits of the own slots instead, summed over the ranks.
+                let mut left = [intact_in(&m) as f64];
+                crate::distributed::ops::all_sum(&mut left);
+                broken = bonds - left[0] as u64;
             }
         }
     }
@@ -210,8 +249,18 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> BenchResult {
     let exchange_s = exchange.get(best).copied().unwrap_or(0.0);
     walls.sort_by(f64::total_cmp);
     let wall = walls[0];
-    let mut rss = [peak_rss_mib()];
-    crate::distributed::ops::all_max(&mut rss);
+    let ranks = part.as_ref().map_or(1, |p| p.dec.ranks);
+    let own_nodes = model_nodes_own as f64;
+    let per_rank =
+        crate::distributed::ops::gather_vec(&[peak_rss_mib(), own_nodes], &vec![2; ranks]);
+    let rank_rss_mib: Vec<f64> = per_rank.iter().step_by(2).copied().collect();
+    let rank_node_share = per_rank
+        .iter()
+        .skip(1)
+        .step_by(2)
+        .map(|n| n / points as f64)
+        .collect();
+    let rss = [rank_rss_mib.iter().copied().fold(0.0, f64::max)];
     let median = walls[walls.len() / 2];
     let evals = bonds as f64 * spec.steps as f64;
     BenchResult {
@@ -229,7 +278,41 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> BenchResult {
         halo_bytes_per_step: part.as_ref().map_or(0, |p| p.dec.halo_bytes(0, D)),
         exchange_s,
         max_rank_rss_mib: rss[0],
+        rank_rss_mib,
+        rank_node_share,
+        u_crc32,
     }
+}
+
+/// CRC-32 of `u`'s planes, each in slot order, as if one process hashed them whole:
+/// each rank hashes its own slots `own`, and rank 0 joins the pieces in rank order.
+fn displacement_crc<const D: usize>(
+    part: Option<&crate::distributed::Part>,
+    u: &[Vec<f64>; D],
+    own: std::ops::Range<usize>,
+) -> u32 {
+    let piece = |d: usize| {
+        let mut h = crc32fast::Hasher::new();
+        for x in &u[d][own.clone()] {
+            h.update(&x.to_le_bytes());
+        }
+        h.finalize()
+    };
+    let mine: Vec<f64> = (0..D).map(|d| piece(d) as f64).collect();
+    let ranks = part.map_or(1, |p| p.dec.ranks);
+    let all = crate::distributed::ops::gather_vec(&mine, &vec![D; ranks]);
+    let mut whole = crc32fast::Hasher::new();
+    for d in 0..D {
+        for r in 0..ranks {
+            let len = part.map_or(own.len(), |p| p.dec.owned(r).len());
+            let crc = all[r * D + d] as u32;
+            whole.combine(&crc32fast::Hasher::new_with_initial_len(
+                crc,
+                8 * len as u64,
+            ));
+        }
+    }
+    whole.finalize()
 }
 
 /// Runs the explicit benchmark.

@@ -383,8 +383,21 @@ fn vector<const D: usize>(v: &[f64], key: &str) -> Result<[f64; D], InputError> 
 
 /// Builds everything a run needs from a case.
 pub fn setup<const D: usize>(case: &CaseSpec) -> Result<Setup<D>, InputError> {
+    setup_part(case, None)
+}
+
+/// [`setup`] on one rank of a run split across processes: with `Some((rank, ranks))`
+/// the model is that rank's part (crate::coupling::Model::build_part); the node sets,
+/// loads and observers are the whole case's, the same on every rank.
+pub fn setup_part<const D: usize>(
+    case: &CaseSpec,
+    split: Option<(usize, usize)>,
+) -> Result<Setup<D>, InputError> {
     let spec = model_spec(case)?;
-    let mut model = Model::<D>::build(&spec)?;
+    let mut model = match split {
+        None => Model::<D>::build(&spec)?,
+        Some((rank, ranks)) => Model::<D>::build_part(&spec, rank, ranks)?.0,
+    };
     model.bonds.symmetric_sums = case.model.symmetric_sums;
     let tol = 1e-9 * model.grid.spacing;
     let mut sets: BTreeMap<String, Vec<usize>> = BTreeMap::new();

@@ -714,7 +714,8 @@ impl<const D: usize> Model<D> {
     /// FEM).
     pub(super) fn set_critical_stretches(&mut self) {
         let s0 = self.critical_stretch;
-        for i in 0..self.slots() {
+        let held = self.bonds.held.clone();
+        for i in held.clone() {
             self.bonds.s_crit[i] =
                 if self.kind[i] != NodeKind::Pd || self.no_fail[i] || !s0.is_finite() {
                     f64::INFINITY
@@ -724,7 +725,10 @@ impl<const D: usize> Model<D> {
         }
         for base in (0..self.slots()).filter(|&b| self.fem.has_element[b]) {
             for &d in &self.fem.corner_delta {
-                self.bonds.s_crit[(base as isize + d) as usize] = f64::INFINITY;
+                let j = (base as isize + d) as usize;
+                if held.contains(&j) {
+                    self.bonds.s_crit[j] = f64::INFINITY;
+                }
             }
         }
     }

@@ -5,6 +5,7 @@
 //! nodes.
 
 use super::adaptive::{AdaptiveSpec, Adaptivity};
+use crate::distributed::{Decomposition, Part};
 use crate::error::InputError;
 use crate::fem::FemSystem;
 use crate::geometry::{PreCrack, Shape};
@@ -175,11 +176,40 @@ pub struct Model<const D: usize> {
     pub adaptive: Option<Adaptivity<D>>,
     /// The graded (coarse and transition) elements (`None`: one-cell elements only).
     pub graded: Option<crate::fem::GradedMesh<D>>,
+    /// On a rank of a run split across processes: the whole model's stable time step
+    /// (s), which the rank's part alone does not give (crate::simulation sets it from
+    /// a reduction); `None`: computed from the model.
+    pub stable_step: Option<TimeStepReport>,
 }
 
 impl<const D: usize> Model<D> {
     /// Builds the model, or says which input is wrong.
     pub fn build(spec: &ModelSpec) -> Result<Self, InputError> {
+        Self::build_with(spec, None).map(|(m, _)| m)
+    }
+
+    /// Rank `rank`'s part of the model of a run split across `ranks` processes
+    /// (crate::distributed): the node kinds of the whole lattice (a byte a slot, which
+    /// the split is computed from), and the bonds, critical stretches, surface factors
+    /// and elements of the slots the rank reads in a step and those their derived data
+    /// reads ([`Decomposition::held`]) only. Every other per-slot array is allocated
+    /// but never written, so the memory it takes is the part's. The part sweeps the
+    /// same bits there as the whole model; what it cannot know alone, the stable time
+    /// step, the caller reduces over the ranks. Adaptive coupling, graded FEM and LPS
+    /// are refused, as on several ranks anyway.
+    pub fn build_part(
+        spec: &ModelSpec,
+        rank: usize,
+        ranks: usize,
+    ) -> Result<(Self, Part), InputError> {
+        let (model, part) = Self::build_with(spec, Some((rank, ranks)))?;
+        Ok((model, part.expect("a split build returns its part")))
+    }
+
+    fn build_with(
+        spec: &ModelSpec,
+        split: Option<(usize, usize)>,
+    ) -> Result<(Self, Option<Part>), InputError> {
         let dim = spec.setting.dim();
         if dim != D {
             return Err(InputError::new(
@@ -409,11 +439,54 @@ impl<const D: usize> Model<D> {
                 Some(mesh)
             }
         };
-        let present: Vec<bool> = kind.iter().map(|k| *k != NodeKind::Absent).collect();
-        let is_pd: Vec<bool> = kind.iter().map(|k| *k == NodeKind::Pd).collect();
-        let is_fem: Vec<bool> = kind.iter().map(|k| *k == NodeKind::Fem).collect();
-        let volume = spec.setting.cell_volume(dx);
         let stencil = Stencil::new(&grid, spec.horizon, spec.kernel);
+        // A rank of a split run builds the slots it holds only.
+        let split = match split {
+            None => None,
+            Some((rank, ranks)) => {
+                let refused = |key: &str, what: &str| {
+                    Err(InputError::new(
+                        key,
+                        format!("{what} is not available on {ranks} ranks yet"),
+                        "run it on one process (without mpirun)",
+                    ))
+                };
+                if spec.adaptive.is_some() {
+                    return refused("adaptive", "FEM→PD switching");
+                }
+                if spec.coarsen.is_some() {
+                    return refused("fem.coarsen", "graded FEM");
+                }
+                if lps {
+                    return refused("model.formulation", "the LPS (state-based) formulation");
+                }
+                let layout = crate::pd::force::layout_of(&grid, &stencil);
+                let dec = Decomposition::of_kinds(&grid, &kind, layout, ranks)?;
+                // A PD corner's critical stretch reads the elements one cell on; a
+                // bond's surface factor reads its partner's (one reach on), whose
+                // family reaches one further.
+                let fem = kind.contains(&NodeKind::Fem);
+                let margin = match (spec.surface_correction, fem) {
+                    (true, _) => 2 * dec.reach,
+                    (false, true) => dec.reach,
+                    (false, false) => 0,
+                };
+                let held = dec.held(rank, margin);
+                Some((Part { dec, rank }, held))
+            }
+        };
+        let held = split.as_ref().map(|(_, h)| h.clone());
+        let holds = |i: usize| held.as_ref().is_none_or(|h| h.contains(&i));
+        let present: Vec<bool> = (0..slots)
+            .map(|i| kind[i] != NodeKind::Absent && holds(i))
+            .collect();
+        let is_pd: Vec<bool> = (0..slots)
+            .map(|i| kind[i] == NodeKind::Pd && holds(i))
+            .collect();
+        let is_fem: Vec<bool> = (0..slots)
+            .map(|i| kind[i] == NodeKind::Fem && holds(i))
+            .collect();
+        let volume = spec.setting.cell_volume(dx);
         let c_table = micromodulus(spec.kernel, spec.setting, m.youngs_modulus, spec.horizon);
         let s0 = match (lps, m.fracture) {
             (true, crate::material::Fracture::EnergyReleaseRate(g0)) => lps_critical_stretch(
@@ -448,6 +521,7 @@ impl<const D: usize> Model<D> {
             volume,
             critical_stretch: s0,
             cracks: &[],
+            held: held.clone(),
         });
         let fem = FemSystem::new(
             &grid,
@@ -478,7 +552,8 @@ impl<const D: usize> Model<D> {
         let s0 = match m.fracture {
             crate::material::Fracture::LatticeEnergyReleaseRate(g0) => {
                 let s0 = (g0 / bonds.crack_energy_coefficient_mean(volume)).sqrt();
-                for s in bonds.s_crit.iter_mut().filter(|s| s.is_finite()) {
+                let h = bonds.held.clone();
+                for s in bonds.s_crit[h].iter_mut().filter(|s| s.is_finite()) {
                     *s = s0;
                 }
                 s0
@@ -503,6 +578,7 @@ impl<const D: usize> Model<D> {
             lps: None,
             adaptive: adaptivity,
             graded,
+            stable_step: None,
         };
         // Bonds at an FEM region never fail: an FEM node, and a PD point that is a
         // corner of an FEM element, keep every bond. A PD corner feels no element force
@@ -522,7 +598,7 @@ impl<const D: usize> Model<D> {
             let modulus = reference_modulus(spec.setting, m.youngs_modulus, m.poisson_ratio);
             model.bonds.apply_surface_correction(model.volume, modulus);
         }
-        model.apply_cracks(&spec.cracks)?;
+        model.apply_cracks(&spec.cracks, held.is_none())?;
         if model.adaptive.is_some() {
             let pd = model.counts().0;
             model.note_intact();
@@ -544,30 +620,33 @@ impl<const D: usize> Model<D> {
             }
             model.lps = Some(dil);
         }
-        Ok(model)
+        let part = split.map(|(p, _)| {
+            p.apply(&mut model);
+            p
+        });
+        Ok((model, part))
     }
 
     /// Cuts the pre-cracks, refusing any that would cut a bond to an FEM node or pass
     /// through an FEM element: FEM elements never fail, so such a crack is a model error.
-    fn apply_cracks(&mut self, cracks: &[PreCrack]) -> Result<(), InputError> {
+    /// `whole`: the model holds every slot, so a crack that cuts none of its bonds cuts
+    /// none at all (a rank's part may simply not reach it).
+    fn apply_cracks(&mut self, cracks: &[PreCrack], whole: bool) -> Result<(), InputError> {
         for (n, c) in cracks.iter().enumerate() {
-            let before = self.bonds.state.clone();
-            let cut = self.bonds.cut(&self.grid, std::slice::from_ref(c));
-            if cut == 0 {
+            let mut cut = self.bonds.cut_listed(&self.grid, std::slice::from_ref(c));
+            if cut.is_empty() && whole {
                 return Err(InputError::new(
                     format!("crack[{n}]"),
                     "the pre-crack cuts no bond: it lies outside the body or between no two nodes",
                     "check its coordinates against the body (m)",
                 ));
             }
-            for i in 0..self.grid.slots() {
-                for k in 0..self.bonds.stencil.len() {
-                    if before.intact(i, k) && !self.bonds.state.intact(i, k) {
-                        let j = (i as isize + self.bonds.stencil.offsets[k].delta) as usize;
-                        if self.kind[j] == NodeKind::Fem {
-                            return Err(self.crack_through_fem(n, j));
-                        }
-                    }
+            // In lattice order, so that the node named is the first one, as before.
+            cut.sort_unstable();
+            for (i, k) in cut {
+                let j = (i as isize + self.bonds.stencil.offsets[k].delta) as usize;
+                if self.kind[j] == NodeKind::Fem {
+                    return Err(self.crack_through_fem(n, j));
                 }
             }
             for p in c.sample_points(0.25 * self.grid.spacing) {
@@ -820,10 +899,23 @@ impl<const D: usize> Model<D> {
 
     /// The stable explicit time step (docs/model.md §4).
     pub fn stable_time_step(&self) -> TimeStepReport {
+        if let Some(ts) = self.stable_step {
+            return ts;
+        }
+        self.stable_time_step_in(0..self.slots())
+    }
+
+    /// [`Self::stable_time_step`] over the nodes in `slots` only (a rank's own nodes,
+    /// whose bonds and elements its part holds whole).
+    pub fn stable_time_step_in(&self, slots: std::ops::Range<usize>) -> TimeStepReport {
         let m0 = self.node_mass();
         let mut pd = f64::INFINITY;
         let mut fem = f64::INFINITY;
-        for i in self.nodes() {
+        for i in self
+            .nodes()
+            .skip_while(|i| *i < slots.start)
+            .take_while(|i| *i < slots.end)
+        {
             let m = self.node_mass_at(i);
             match self.kind[i] {
                 NodeKind::Pd => {

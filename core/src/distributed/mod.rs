@@ -38,6 +38,19 @@ use crate::pd::force::SweepWindow;
 use std::ops::Range;
 use std::sync::OnceLock;
 
+/// The sweep's units that a split follows (crate::pd::force).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Layout {
+    /// Slots per slab.
+    pub slab: usize,
+    /// Slots per group of rows.
+    pub group_len: usize,
+    /// Slots per lattice row.
+    pub row_len: usize,
+    /// The longest forward reach of a bond (slots).
+    pub reach: usize,
+}
+
 /// How the lattice's slots are split among the ranks.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Decomposition {
@@ -63,12 +76,35 @@ impl Decomposition {
     pub fn new<const D: usize>(model: &Model<D>, ranks: usize) -> Result<Self, InputError> {
         let plan = &model.bonds.plan;
         let row_len = model.grid.row_len();
-        let slab = plan.slab_len();
-        let slots = model.slots();
+        let layout = Layout {
+            slab: plan.slab_len(),
+            group_len: plan.group_len(row_len),
+            row_len,
+            reach: plan.reach(&model.bonds.stencil),
+        };
+        Self::of_kinds::<D>(&model.grid, &model.kind, layout, ranks)
+    }
+
+    /// The split of a lattice whose slots hold `kind`, swept in `layout`'s slabs: what
+    /// [`Self::new`] computes, known before the bonds are built (a rank builds only the
+    /// part the split gives it, crate::coupling::Model::build_part).
+    pub fn of_kinds<const D: usize>(
+        grid: &crate::lattice::Grid<D>,
+        kind: &[crate::coupling::NodeKind],
+        layout: Layout,
+        ranks: usize,
+    ) -> Result<Self, InputError> {
+        let Layout {
+            slab,
+            group_len,
+            row_len,
+            reach,
+        } = layout;
+        let slots = kind.len();
         let slabs = slots.div_ceil(slab);
         // An element's corners reach one cell along every axis.
-        let element_reach: usize = model.grid.strides.iter().sum();
-        let reach = plan.reach(&model.bonds.stencil).max(element_reach);
+        let element_reach: usize = grid.strides.iter().sum();
+        let reach = reach.max(element_reach);
         if D == 1 && ranks > 1 {
             return Err(InputError::new(
                 "mpirun -np",
@@ -89,7 +125,7 @@ impl Decomposition {
         let weight: Vec<usize> = (0..slabs)
             .map(|s| {
                 let r = s * slab..((s + 1) * slab).min(slots);
-                model.kind[r]
+                kind[r]
                     .iter()
                     .filter(|k| **k != crate::coupling::NodeKind::Absent)
                     .count()
@@ -116,11 +152,26 @@ impl Decomposition {
             ranks,
             slab,
             slots,
-            group_len: plan.group_len(row_len),
+            group_len,
             row_len,
             reach,
             bounds,
         })
+    }
+
+    /// The slots rank `r` reads or writes in a step: its own, and the halos it
+    /// receives from its neighbours.
+    pub fn used(&self, r: usize) -> Range<usize> {
+        self.halo_before(r).start..self.halo_after(r).end
+    }
+
+    /// The slots whose bonds and elements rank `r` builds: [`Self::used`] widened by
+    /// `margin` slots on either side (what a node's derived data reads beyond itself:
+    /// the elements that make a PD corner unbreakable, the family that sets a surface
+    /// factor), within the lattice.
+    pub fn held(&self, r: usize, margin: usize) -> Range<usize> {
+        let u = self.used(r);
+        u.start.saturating_sub(margin)..(u.end + margin).min(self.slots)
     }
 
     /// The slots rank `r` owns.
@@ -314,10 +365,18 @@ impl Part {
         rank: usize,
         ranks: usize,
     ) -> Result<Self, InputError> {
-        let dec = Decomposition::new(model, ranks)?;
-        model.bonds.window = Some(dec.window(rank));
-        model.fem.row_window = Some(dec.rows(rank));
-        Ok(Self { dec, rank })
+        let part = Self {
+            dec: Decomposition::new(model, ranks)?,
+            rank,
+        };
+        part.apply(model);
+        Ok(part)
+    }
+
+    /// Makes `model` sweep only this part's bonds and elements.
+    pub fn apply<const D: usize>(&self, model: &mut Model<D>) {
+        model.bonds.window = Some(self.dec.window(self.rank));
+        model.fem.row_window = Some(self.dec.rows(self.rank));
     }
 
     /// Whether this is rank 0, the one that writes the outputs.

@@ -93,6 +93,10 @@ pub struct BondSystemSpec<'a, const D: usize> {
     pub critical_stretch: f64,
     /// Pre-cracks.
     pub cracks: &'a [PreCrack],
+    /// The slots whose bonds and critical stretches are built (`None`: all). A rank of
+    /// a distributed run builds its part only; the rest of every per-slot array is
+    /// left as allocated (zeros the system never writes, so never resident memory).
+    pub held: Option<std::ops::Range<usize>>,
 }
 
 /// The bonds of a model: per-offset constants, per-slot critical stretch, bond bits,
@@ -128,6 +132,11 @@ pub struct BondSystem<const D: usize> {
     pub symmetric_sums: bool,
     /// In a distributed run, the slabs this process sweeps; `None`: all of them.
     pub window: Option<super::force::SweepWindow>,
+    /// The slots whose bonds, critical stretches and surface factors this system
+    /// holds: every slot on one process, a rank's part of the lattice in a run split
+    /// across ranks (crate::coupling::Model::build_part). Outside it the arrays are
+    /// zeros that nothing reads.
+    pub held: std::ops::Range<usize>,
 }
 
 impl<const D: usize> BondSystem<D> {
@@ -144,19 +153,20 @@ impl<const D: usize> BondSystem<D> {
             .map(|o| spec.c0 * o.shape * o.volume_factor * vv)
             .collect();
         let inv_len = st.offsets.iter().map(|o| 1.0 / o.length).collect();
-        let s_crit = (0..slots)
-            .map(|i| {
-                if spec.no_fail[i] || !spec.present[i] {
-                    f64::INFINITY
-                } else {
-                    spec.critical_stretch
-                }
-            })
-            .collect();
+        let held = spec.held.clone().unwrap_or(0..slots);
+        // Zeros first, written in the held slots only: pages never written take no memory.
+        let mut s_crit = vec![0.0; slots];
+        for i in held.clone() {
+            s_crit[i] = if spec.no_fail[i] || !spec.present[i] {
+                f64::INFINITY
+            } else {
+                spec.critical_stretch
+            };
+        }
         let mut state = BondState::empty(slots, st.len());
         let row_len = grid.row_len();
         let runs = super::force::runs_of(spec.is_pd, row_len);
-        for i in (0..slots).filter(|&i| spec.is_pd[i]) {
+        for i in held.clone().filter(|&i| spec.is_pd[i]) {
             for (k, o) in st.offsets.iter().enumerate() {
                 let j = (i as isize + o.delta) as usize;
                 if spec.present[j] {
@@ -178,6 +188,7 @@ impl<const D: usize> BondSystem<D> {
             pair_factor: None,
             symmetric_sums: false,
             window: None,
+            held,
         };
         sys.cut(grid, spec.cracks);
         sys
@@ -200,9 +211,14 @@ impl<const D: usize> BondSystem<D> {
     /// polygon's edge halfway between two lattice planes does), and the two ends would
     /// disagree on whether it exists.
     pub fn cut(&mut self, grid: &Grid<D>, cracks: &[PreCrack]) -> usize {
-        let mut n = 0;
+        self.cut_listed(grid, cracks).len()
+    }
+
+    /// [`Self::cut`], returning the (node, offset) bonds it broke.
+    pub fn cut_listed(&mut self, grid: &Grid<D>, cracks: &[PreCrack]) -> Vec<(usize, usize)> {
+        let mut n = Vec::new();
         if cracks.is_empty() {
-            return 0;
+            return n;
         }
         for i in 0..self.state.slots {
             if self.state.node_intact(i) == 0 {
@@ -221,11 +237,11 @@ impl<const D: usize> BondSystem<D> {
                 let (a, b) = (grid.position(i.min(j)), grid.position(i.max(j)));
                 if cracks.iter().any(|c| c.cuts(&a, &b)) {
                     self.state.set(i, k, false);
-                    n += 1;
+                    n.push((i, k));
                     let kb = self.stencil.opposite(k);
                     if j_has_bits && self.state.intact(j, kb) {
                         self.state.set(j, kb, false);
-                        n += 1;
+                        n.push((j, kb));
                     }
                 }
             }
@@ -515,8 +531,14 @@ impl<const D: usize> BondSystem<D> {
         let slots = self.state.slots;
         let zeta = 1e-3;
         let w_ref = 0.5 * reference_modulus * zeta * zeta;
-        let g: Vec<[f64; D]> = (0..slots)
-            .map(|i| {
+        let mut g = vec![[0.0; D]; slots];
+        for (i, gi) in g
+            .iter_mut()
+            .enumerate()
+            .take(self.held.end)
+            .skip(self.held.start)
+        {
+            *gi = {
                 std::array::from_fn(|d| {
                     let mut w = 0.0;
                     for (k, o) in self.stencil.offsets.iter().enumerate() {
@@ -532,8 +554,8 @@ impl<const D: usize> BondSystem<D> {
                         1.0
                     }
                 })
-            })
-            .collect();
+            };
+        }
         self.bond_scale = Some(self.surface_bond_factors(&g));
     }
 
@@ -543,8 +565,11 @@ impl<const D: usize> BondSystem<D> {
     /// bond-based correction and the LPS one (pd::lps::surface_factors).
     pub fn surface_bond_factors(&self, g: &[[f64; D]]) -> Vec<f64> {
         let slots = self.state.slots;
-        let mut scale = vec![1.0; self.stencil.len() * slots];
-        for i in 0..slots {
+        let mut scale = vec![0.0; self.stencil.len() * slots];
+        for k in 0..self.stencil.len() {
+            scale[k * slots + self.held.start..k * slots + self.held.end].fill(1.0);
+        }
+        for i in self.held.clone() {
             for (k, o) in self.stencil.offsets.iter().enumerate() {
                 if !self.state.intact(i, k) {
                     continue;

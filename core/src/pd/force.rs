@@ -129,14 +129,9 @@ impl SweepPlan {
                 v
             })
             .collect();
-        let group = BLOCK.div_ceil(row_len).max(1);
-        let group_len = group * row_len;
-        let reach = ahead
-            .iter()
-            .map(|&k| offsets[k].delta as usize)
-            .max()
-            .unwrap_or(0);
-        let slab = reach.max(MIN_SLAB).div_ceil(group_len) * group_len;
+        let layout = layout_of(grid, stencil);
+        let group = layout.group_len / row_len;
+        let slab = layout.slab;
         Self {
             along,
             ahead,
@@ -147,6 +142,32 @@ impl SweepPlan {
             group,
             slab,
         }
+    }
+}
+
+/// The units the sweep of `stencil` on `grid` walks in (groups of rows, slabs), known
+/// from the lattice alone: a distributed run splits the slots by them before any bond
+/// exists.
+pub(crate) fn layout_of<const D: usize>(
+    grid: &Grid<D>,
+    stencil: &Stencil<D>,
+) -> crate::distributed::Layout {
+    let row_len = grid.row_len();
+    let along_row = |o: &Offset<D>| o.cell[1..].iter().all(|&c| c == 0);
+    let forward = |ahead: bool| {
+        stencil
+            .offsets
+            .iter()
+            .filter(move |o| o.delta > 0 && along_row(o) != ahead)
+            .map(|o| o.delta as usize)
+    };
+    let group_len = BLOCK.div_ceil(row_len).max(1) * row_len;
+    let ahead = forward(true).max().unwrap_or(0);
+    crate::distributed::Layout {
+        slab: ahead.max(MIN_SLAB).div_ceil(group_len) * group_len,
+        group_len,
+        row_len,
+        reach: forward(true).chain(forward(false)).max().unwrap_or(0),
     }
 }
 

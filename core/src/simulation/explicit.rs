@@ -207,7 +207,12 @@ pub(super) fn run_explicit<const D: usize>(
         model.element_count()
     ));
     let mut s = State::<D>::at_rest(model.slots());
-    for (i, v) in &initial_velocity {
+    // A rank moves its own nodes only: the rest of its planes stay unwritten.
+    let own = part.map_or(0..model.slots(), |p| p.owned());
+    for (i, v) in initial_velocity
+        .iter()
+        .filter(|(i, _)| root || own.contains(i))
+    {
         for d in 0..D {
             s.v[d][*i] = v[d];
         }
@@ -226,7 +231,11 @@ pub(super) fn run_explicit<const D: usize>(
     }
     // Bonds present after the pre-cracks are the reference for "broken during the run".
     let initial_bonds = model.bonds.state.count_intact();
-    let mut initial_state = model.bonds.state.clone();
+    // Rank 0's alone: it observes the whole lattice; the others need none.
+    let mut initial_state = match root {
+        true => model.bonds.state.clone(),
+        false => crate::pd::BondState::empty(0, 0),
+    };
     solver.initialise(&mut model, &mut s);
     let every = case
         .output

@@ -20,7 +20,7 @@ pub use summary::{
     SolverDetails, Summary, TipSummary,
 };
 
-use crate::case::build::{setup, Setup};
+use crate::case::build::Setup;
 use crate::case::CaseSpec;
 use crate::io::write_atomic;
 use std::path::{Path, PathBuf};
@@ -287,7 +287,44 @@ pub(super) fn setup_checked<const D: usize>(
     case: &CaseSpec,
 ) -> Result<Checked<D>, crate::InputError> {
     let kind = plan::validate(case)?;
-    let setup: Setup<D> = setup(case)?;
+    let split = ranks::part_build(case, kind);
+    let mut setup = crate::case::build::setup_part::<D>(case, split);
+    if let Some((rank, ranks)) = crate::distributed::world().filter(|w| w.1 > 1) {
+        // A rank that builds its part only misses some errors that rank 0 finds on the
+        // whole model, and the split's own refusal (too many ranks) comes from its
+        // build: rank 0 checks the split too, all stop together, rank 0 names the cause.
+        if let Ok(su) = &setup {
+            if rank == 0 && split.is_none() && ranks::part_build_for(case, kind, 1, ranks) {
+                if let Err(e) = crate::distributed::Decomposition::new(&su.model, ranks) {
+                    setup = Err(e);
+                }
+            }
+        }
+        if !crate::distributed::ops::agree(setup.is_ok()) {
+            setup?;
+            return Err(ranks::see_rank_0(rank));
+        }
+        if let Ok(su) = &mut setup {
+            ranks::share_stable_step(&mut su.model, rank);
+        }
+    }
+    let checked = checked_from(case, kind, setup?);
+    if crate::distributed::world().is_some_and(|w| w.1 > 1)
+        && !crate::distributed::ops::agree(checked.is_ok())
+    {
+        checked?;
+        return Err(ranks::see_rank_0(
+            crate::distributed::world().map_or(0, |w| w.0),
+        ));
+    }
+    checked
+}
+
+fn checked_from<const D: usize>(
+    case: &CaseSpec,
+    kind: plan::SolverKind,
+    setup: Setup<D>,
+) -> Result<Checked<D>, crate::InputError> {
     let (dt, steps, per_iteration) = match kind {
         plan::SolverKind::Explicit => {
             let (dt, n) = plan::time_steps(case, &setup.model)?;

@@ -59,6 +59,59 @@ pub(super) fn part_for<const D: usize>(
     Ok(Some(Part::split(model, rank, ranks)?))
 }
 
+/// Whether this rank builds only its part of the model (`Some((rank, ranks))`): on a
+/// rank other than 0 of an explicit run that can run distributed. Rank 0 builds the
+/// whole model, because it gathers the fields for the history rows and the outputs;
+/// the static and relaxation solvers still read the whole model on every rank.
+pub(super) fn part_build(case: &CaseSpec, kind: super::plan::SolverKind) -> Option<(usize, usize)> {
+    let (rank, ranks) = crate::distributed::world()?;
+    part_build_for(case, kind, rank, ranks).then_some((rank, ranks))
+}
+
+/// Whether rank `rank` of `ranks` builds only its part of `case`'s model.
+pub(super) fn part_build_for(
+    case: &CaseSpec,
+    kind: super::plan::SolverKind,
+    rank: usize,
+    ranks: usize,
+) -> bool {
+    let plain = case.adaptive.is_none()
+        && !case.fem.coarsen
+        && case.model.formulation != crate::material::Formulation::Lps;
+    rank > 0 && ranks > 1 && kind == super::plan::SolverKind::Explicit && plain
+}
+
+/// The error a rank returns when another refused the case: rank 0's message names the
+/// cause.
+pub(super) fn see_rank_0(rank: usize) -> crate::InputError {
+    match rank {
+        0 => InputError::new(
+            "case",
+            "another rank could not build its part of the model",
+            "run `pdfem check` on the case without mpirun, then on fewer ranks",
+        ),
+        _ => InputError::new("case", "rank 0 refused the case", "see rank 0's message"),
+    }
+}
+
+/// Gives every rank rank 0's stable time step: rank 0 holds the whole model, a part
+/// does not know the stiffest node outside it. Collective.
+pub(super) fn share_stable_step<const D: usize>(model: &mut Model<D>, rank: usize) {
+    let ts = model.stable_time_step();
+    let mut v = if rank == 0 {
+        [ts.pd, ts.fem]
+    } else {
+        [f64::NEG_INFINITY; 2]
+    };
+    ops::all_max(&mut v);
+    if rank > 0 {
+        model.stable_step = Some(crate::coupling::TimeStepReport {
+            pd: v[0],
+            fem: v[1],
+        });
+    }
+}
+
 /// The solver families that run on several ranks; the others are refused at start
 /// with the way out.
 pub(super) fn check_solver(case: &CaseSpec) -> Result<(), RunError> {
