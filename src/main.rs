@@ -422,6 +422,16 @@ fn main() -> ExitCode {
                 fem_layer,
                 formulation,
             });
+            let r = match r {
+                Ok(r) => r,
+                Err(e) => {
+                    // Every rank finds the same refusal; rank 0 says it.
+                    if pdfem::distributed::world().is_none_or(|(rank, _)| rank == 0) {
+                        eprintln!("error in pdfem bench: {e}");
+                    }
+                    return ExitCode::from(2);
+                }
+            };
             if pdfem::distributed::world().is_some_and(|(rank, _)| rank > 0) {
                 return ExitCode::SUCCESS; // rank 0 prints the job's line
             }
@@ -433,13 +443,14 @@ fn main() -> ExitCode {
                         .join("/")
                 };
                 format!(
-                    " ranks={} halo_bytes_per_step={} exchange_s={:.3} max_rank_rss_mib={:.1} rank_rss_mib={} rank_node_share={}",
+                    " ranks={} halo_bytes_per_step={} exchange_s={:.3} max_rank_rss_mib={:.1} rank_rss_mib={} rank_node_share={} rank_halo_share={}",
                     r.ranks,
                     r.halo_bytes_per_step,
                     r.exchange_s,
                     r.max_rank_rss_mib,
                     list(&r.rank_rss_mib, 1),
-                    list(&r.rank_node_share, 4)
+                    list(&r.rank_node_share, 4),
+                    list(&r.rank_halo_share, 4)
                 )
             } else {
                 " ranks=1".to_string()

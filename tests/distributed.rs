@@ -425,3 +425,49 @@ fn a_rank_that_hangs_stops_the_job_with_a_message() {
     assert!(!out.status.success());
     assert!(err.contains("had no answer within 2 s"), "{err}");
 }
+
+/// The `key=value` fields of a `pdfem_bench` line.
+fn bench_fields(out: &Output) -> std::collections::BTreeMap<String, String> {
+    let text = String::from_utf8_lossy(&out.stdout);
+    let line = text
+        .lines()
+        .find(|l| l.starts_with("pdfem_bench"))
+        .unwrap_or_else(|| panic!("no pdfem_bench line in {text}"));
+    line.split_whitespace()
+        .filter_map(|f| f.split_once('='))
+        .map(|(k, v)| (k.to_string(), v.to_string()))
+        .collect()
+}
+
+#[test]
+fn bench_builds_a_part_on_every_rank_and_steps_to_the_same_bits() {
+    let _one = one_job();
+    let args = [
+        "bench", "--dim", "3", "--points", "27000", "--steps", "20", "--repeat", "0",
+    ];
+    let one = Command::new(bin()).args(args).output().unwrap();
+    let whole = bench_fields(&one);
+    assert!(
+        whole["broken"].parse::<u64>().unwrap() > 0,
+        "the bench breaks bonds"
+    );
+    for n in [2, 3] {
+        let out = mpirun(n, &args).output().unwrap();
+        let f = bench_fields(&out);
+        assert_eq!(f["ranks"], n.to_string());
+        // Every rank built and swept only its part; the field and the counts are the
+        // one-process ones.
+        for key in ["u_crc32", "broken", "points", "bonds_per_point"] {
+            assert_eq!(f[key], whole[key], "{n} ranks: {key}");
+        }
+        let share: f64 = f["rank_node_share"]
+            .split('/')
+            .map(|x| x.parse::<f64>().unwrap())
+            .sum();
+        assert!(
+            (share - 1.0).abs() < 1e-3,
+            "{n} ranks: node shares sum to {share}"
+        );
+        assert_eq!(f["rank_rss_mib"].split('/').count(), n);
+    }
+}

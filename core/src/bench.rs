@@ -66,6 +66,9 @@ pub struct BenchResult {
     /// Every rank's share of the nodes (–), in rank order: what its memory should
     /// follow.
     pub rank_node_share: Vec<f64>,
+    /// Every rank's halo (the slots it reads but does not own) over the lattice's slots
+    /// (–), in rank order: the memory a rank holds beyond its share.
+    pub rank_halo_share: Vec<f64>,
     /// CRC-32 of the final displacements, every plane in slot order (the lattice's
     /// bytes as one process holds them): equal on any rank and thread count.
     pub u_crc32: u32,
@@ -83,7 +86,7 @@ pub fn peak_rss_mib() -> f64 {
         .map_or(0.0, |kb| kb / 1024.0)
 }
 
-fn bench_dim<const D: usize>(spec: &BenchSpec) -> BenchResult {
+fn bench_dim<const D: usize>(spec: &BenchSpec) -> Result<BenchResult, crate::InputError> {
     let n = (spec.points as f64).powf(1.0 / D as f64).round().max(4.0) as usize;
     // LAMMPS's in.pmb_block: soda-lime glass, Δ = 0.5 mm, point volume Δ³.
     let dx = 5e-4;
@@ -127,10 +130,9 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> BenchResult {
     // Under mpirun: each rank builds, sweeps and moves its slabs only
     // (crate::distributed); the counts and the stable step are reduced over the ranks.
     let (model, part) = match crate::distributed::world().filter(|w| w.1 > 1) {
-        None => (Model::<D>::build(&spec_m).expect("bench model"), None),
+        None => (Model::<D>::build(&spec_m)?, None),
         Some((rank, ranks)) => {
-            let (mut m, p) =
-                Model::<D>::build_part(&spec_m, rank, ranks).unwrap_or_else(|e| panic!("{e}"));
+            let (mut m, p) = Model::<D>::build_part(&spec_m, rank, ranks)?;
             let own = p.owned();
             let ts = m.stable_time_step_in(own.clone());
             let mut v = [-ts.pd, -ts.fem];
@@ -260,10 +262,19 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> BenchResult {
         .step_by(2)
         .map(|n| n / points as f64)
         .collect();
+    let rank_halo_share = (0..ranks)
+        .map(|r| match &part {
+            None => 0.0,
+            Some(p) => {
+                let halo = p.dec.used(r).len() - p.dec.owned(r).len();
+                halo as f64 / p.dec.slots as f64
+            }
+        })
+        .collect();
     let rss = [rank_rss_mib.iter().copied().fold(0.0, f64::max)];
     let median = walls[walls.len() / 2];
     let evals = bonds as f64 * spec.steps as f64;
-    BenchResult {
+    Ok(BenchResult {
         points,
         bonds_per_point: bonds as f64 / points as f64,
         steps: spec.steps,
@@ -280,8 +291,9 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> BenchResult {
         max_rank_rss_mib: rss[0],
         rank_rss_mib,
         rank_node_share,
+        rank_halo_share,
         u_crc32,
-    }
+    })
 }
 
 /// CRC-32 of `u`'s planes, each in slot order, as if one process hashed them whole:
@@ -316,7 +328,10 @@ fn displacement_crc<const D: usize>(
 }
 
 /// Runs the explicit benchmark.
-pub fn explicit(spec: &BenchSpec) -> BenchResult {
+///
+/// Refused (naming the fix) where the lattice does not fit the machine or, under
+/// `mpirun`, cannot be split across the ranks.
+pub fn explicit(spec: &BenchSpec) -> Result<BenchResult, crate::InputError> {
     match spec.dim {
         2 => bench_dim::<2>(spec),
         3 => bench_dim::<3>(spec),

@@ -373,7 +373,11 @@ impl<const D: usize> Model<D> {
             } else {
                 NodeKind::Pd
             };
-            no_fail[i] = spec.no_fail.iter().any(|r| r.contains(&x, tol));
+            // Written where true only: a page of `false` is never touched (a rank of a
+            // split run holds only its part of every per-slot array).
+            if spec.no_fail.iter().any(|r| r.contains(&x, tol)) {
+                no_fail[i] = true;
+            }
         }
         if kind.iter().all(|k| *k == NodeKind::Absent) {
             return Err(InputError::new(
@@ -476,16 +480,14 @@ impl<const D: usize> Model<D> {
             }
         };
         let held = split.as_ref().map(|(_, h)| h.clone());
-        let holds = |i: usize| held.as_ref().is_none_or(|h| h.contains(&i));
-        let present: Vec<bool> = (0..slots)
-            .map(|i| kind[i] != NodeKind::Absent && holds(i))
-            .collect();
-        let is_pd: Vec<bool> = (0..slots)
-            .map(|i| kind[i] == NodeKind::Pd && holds(i))
-            .collect();
-        let is_fem: Vec<bool> = (0..slots)
-            .map(|i| kind[i] == NodeKind::Fem && holds(i))
-            .collect();
+        // Zeros, written in the held slots only.
+        let (mut present, mut is_pd, mut is_fem) =
+            (vec![false; slots], vec![false; slots], vec![false; slots]);
+        for i in held.clone().unwrap_or(0..slots) {
+            present[i] = kind[i] != NodeKind::Absent;
+            is_pd[i] = kind[i] == NodeKind::Pd;
+            is_fem[i] = kind[i] == NodeKind::Fem;
+        }
         let volume = spec.setting.cell_volume(dx);
         let c_table = micromodulus(spec.kernel, spec.setting, m.youngs_modulus, spec.horizon);
         let s0 = match (lps, m.fracture) {

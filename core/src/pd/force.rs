@@ -102,8 +102,11 @@ impl SweepPlan {
         let along = pick(&|o| along_row(o) && o.delta > 0);
         let ahead = pick(&|o| !along_row(o) && o.delta > 0);
         let behind = pick(&|o| o.delta < 0);
-        let mut pd: Vec<u8> = is_pd.iter().map(|&b| b as u8).collect();
-        pd.extend([0; 8]);
+        // Zeros, written at the PD points only (a rank's part holds few of them).
+        let mut pd = vec![0u8; is_pd.len() + 8];
+        for (p, _) in pd.iter_mut().zip(is_pd).filter(|(_, &b)| b) {
+            *p = 1;
+        }
         let rows = grid.slots() / row_len;
         let any_other = present.iter().zip(is_pd).any(|(&p, &q)| p && !q);
         let needs_behind = |i: usize| {
