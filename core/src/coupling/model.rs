@@ -844,8 +844,11 @@ impl<const D: usize> Model<D> {
         match nodes {
             Some(nodes) => zero_at(f, nodes),
             None => {
+                // The sweeps below write the slots this process owns (all of them on
+                // one process): the rest of a rank's planes stay unwritten.
+                let own = self.bonds.own_slots();
                 for fd in f.iter_mut() {
-                    fd.iter_mut().for_each(|x| *x = 0.0);
+                    fd[own.clone()].iter_mut().for_each(|x| *x = 0.0);
                 }
             }
         }

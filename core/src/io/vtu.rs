@@ -77,11 +77,16 @@ pub fn vtu_piece<const D: usize>(
             keep[(b as isize + dd) as usize] = true;
         }
     }
-    let nodes: Vec<usize> = (0..slots).filter(|&i| keep[i]).collect();
-    let mut id = vec![u32::MAX; slots];
+    // The kept slots lie in `own` and one element reach past it: scan and number
+    // those only, so that a rank's piece touches its part of the lattice alone.
+    let reach: usize = model.grid.strides.iter().sum();
+    let span = own.start.saturating_sub(reach)..(own.end + reach).min(slots);
+    let nodes: Vec<usize> = span.clone().filter(|&i| keep[i]).collect();
+    let mut id_in_span = vec![u32::MAX; span.len()];
     for (k, &i) in nodes.iter().enumerate() {
-        id[i] = k as u32;
+        id_in_span[i - span.start] = k as u32;
     }
+    let id = |i: usize| id_in_span[i - span.start];
     let pd: Vec<usize> = nodes
         .iter()
         .copied()
@@ -200,17 +205,17 @@ pub fn vtu_piece<const D: usize>(
     let _ = writeln!(s, "</Points>\n<Cells>");
     let mut conn: Vec<u8> = pd
         .iter()
-        .flat_map(|&i| (id[i] as i64).to_le_bytes())
+        .flat_map(|&i| (id(i) as i64).to_le_bytes())
         .collect();
     for &b in &elems {
         for &a in order {
-            let c = id[(b as isize + model.fem.corner_delta[a]) as usize] as i64;
+            let c = id((b as isize + model.fem.corner_delta[a]) as usize) as i64;
             conn.extend_from_slice(&c.to_le_bytes());
         }
     }
     for (_, corners) in &graded {
         for &a in order {
-            conn.extend_from_slice(&(id[corners[a]] as i64).to_le_bytes());
+            conn.extend_from_slice(&(id(corners[a]) as i64).to_le_bytes());
         }
     }
     array(&mut s, "Int64", "connectivity", 1, &conn);

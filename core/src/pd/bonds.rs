@@ -250,32 +250,38 @@ impl<const D: usize> BondSystem<D> {
     }
 
     /// Damage φ of every slot (docs/model.md §2): the share of the family's partial volume
-    /// whose bonds are broken; 0 for nodes that are not PD points.
+    /// whose bonds are broken; 0 for nodes that are not PD points. A rank's part gives
+    /// the slots it holds, and zeros (unwritten) elsewhere.
     pub fn damage(&self, present: &[bool], is_pd: &[bool]) -> Vec<f64> {
-        (0..self.state.slots)
-            .into_par_iter()
+        let mut out = vec![0.0; self.state.slots];
+        let held = self.held.clone();
+        out[held.clone()]
+            .par_iter_mut()
             .with_min_len(4096)
-            .map(|i| {
-                if !is_pd[i] {
-                    return 0.0;
+            .enumerate()
+            .for_each(|(k, out)| *out = self.damage_at(held.start + k, present, is_pd));
+        out
+    }
+
+    fn damage_at(&self, i: usize, present: &[bool], is_pd: &[bool]) -> f64 {
+        if !is_pd[i] {
+            return 0.0;
+        }
+        let (mut fam, mut alive) = (0.0, 0.0);
+        for (k, o) in self.stencil.offsets.iter().enumerate() {
+            let j = (i as isize + o.delta) as usize;
+            if present[j] {
+                fam += o.volume_factor;
+                if self.state.intact(i, k) {
+                    alive += o.volume_factor;
                 }
-                let (mut fam, mut alive) = (0.0, 0.0);
-                for (k, o) in self.stencil.offsets.iter().enumerate() {
-                    let j = (i as isize + o.delta) as usize;
-                    if present[j] {
-                        fam += o.volume_factor;
-                        if self.state.intact(i, k) {
-                            alive += o.volume_factor;
-                        }
-                    }
-                }
-                if fam > 0.0 {
-                    1.0 - alive / fam
-                } else {
-                    0.0
-                }
-            })
-            .collect()
+            }
+        }
+        if fam > 0.0 {
+            1.0 - alive / fam
+        } else {
+            0.0
+        }
     }
 
     /// Elastic energy stored in the intact bonds (J) under displacement `u`: each

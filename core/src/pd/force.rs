@@ -583,6 +583,15 @@ impl<const D: usize> BondSystem<D> {
             .sum()
     }
 
+    /// The slots whose forces this system computes: its own slabs' in a distributed
+    /// run ([`SweepWindow`]), every slot otherwise.
+    pub fn own_slots(&self) -> std::ops::Range<usize> {
+        let slots = self.state.slots;
+        self.window.map_or(0..slots, |w| {
+            (w.first_slab * self.plan.slab).min(slots)..(w.end_slab * self.plan.slab).min(slots)
+        })
+    }
+
     /// Adds the *linearised* bond forces `−K u` (N) about the reference configuration,
     /// for the intact bonds, breaking none: `F_i += Σ_k (coef_k/|ξ_k|) (n_k·(u_j−u_i)) n_k`.
     /// This is the operator that the static solvers factor or iterate on, and the one a

@@ -287,7 +287,9 @@ pub(super) fn write_tables<const D: usize>(
 ) -> Result<NodeFields, RunError> {
     write(&out.join("history.csv"), history.to_csv().as_bytes())?;
     let nodes = NodeFields::of(model, s);
-    write(&out.join("final.csv"), nodes.to_csv().as_bytes())?;
+    let path = out.join("final.csv");
+    crate::io::write_atomic_with(&path, |w| nodes.write_csv(w))
+        .map_err(|e| RunError::Io(path.clone(), e))?;
     Ok(nodes)
 }
 
@@ -377,34 +379,39 @@ impl NodeFields {
     /// The `final.csv` text: `id, x_m.., kind, ux_m.., max_stretch, damage`, numbers in
     /// shortest round-trip form (reading them back gives the same bits).
     pub fn to_csv(&self) -> String {
-        use std::fmt::Write;
+        let mut out = Vec::with_capacity(self.len() * (24 * (2 * self.dim + 2) + 12));
+        self.write_csv(&mut out).expect("writing to memory");
+        String::from_utf8(out).expect("the table is ASCII")
+    }
+
+    /// [`Self::to_csv`] into `w`, a row at a time.
+    pub fn write_csv(&self, w: &mut dyn std::io::Write) -> std::io::Result<()> {
         let dim = self.dim;
-        let mut out = String::from("id");
+        write!(w, "id")?;
         for a in AXES.iter().take(dim) {
-            out.push_str(&format!(",{a}_m"));
+            write!(w, ",{a}_m")?;
         }
-        out.push_str(",kind");
+        write!(w, ",kind")?;
         for a in AXES.iter().take(dim) {
-            out.push_str(&format!(",u{a}_m"));
+            write!(w, ",u{a}_m")?;
         }
-        out.push_str(",max_stretch,damage\n");
-        out.reserve(self.len() * (24 * (2 * dim + 2) + 12));
+        writeln!(w, ",max_stretch,damage")?;
         for k in 0..self.len() {
-            let _ = write!(out, "{k}");
+            write!(w, "{k}")?;
             for x in &self.position[k * dim..(k + 1) * dim] {
-                let _ = write!(out, ",{x:e}");
+                write!(w, ",{x:e}")?;
             }
-            out.push_str(if self.kind[k] == Self::FEM {
-                ",fem"
+            w.write_all(if self.kind[k] == Self::FEM {
+                b",fem"
             } else {
-                ",pd"
-            });
+                b",pd"
+            })?;
             for u in &self.displacement[k * dim..(k + 1) * dim] {
-                let _ = write!(out, ",{u:e}");
+                write!(w, ",{u:e}")?;
             }
-            let _ = writeln!(out, ",{:e},{:e}", self.max_stretch[k], self.damage[k]);
+            writeln!(w, ",{:e},{:e}", self.max_stretch[k], self.damage[k])?;
         }
-        out
+        Ok(())
     }
 }
 

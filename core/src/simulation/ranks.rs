@@ -60,9 +60,10 @@ pub(super) fn part_for<const D: usize>(
 }
 
 /// Whether this rank builds only its part of the model (`Some((rank, ranks))`): on a
-/// rank other than 0 of an explicit run that can run distributed. Rank 0 builds the
-/// whole model, because it gathers the fields for the history rows and the outputs;
-/// the static and relaxation solvers still read the whole model on every rank.
+/// rank other than 0 of an explicit, ADR or quasi-static (ADR load steps) run that can
+/// run distributed. Rank 0 builds the whole model, because it gathers the fields for
+/// the history rows and the outputs; Krylov statics read the whole model on every
+/// rank (the multigrid's coarse levels run whole).
 pub(super) fn part_build(case: &CaseSpec, kind: super::plan::SolverKind) -> Option<(usize, usize)> {
     let (rank, ranks) = crate::distributed::world()?;
     part_build_for(case, kind, rank, ranks).then_some((rank, ranks))
@@ -78,7 +79,13 @@ pub(super) fn part_build_for(
     let plain = case.adaptive.is_none()
         && !case.fem.coarsen
         && case.model.formulation != crate::material::Formulation::Lps;
-    rank > 0 && ranks > 1 && kind == super::plan::SolverKind::Explicit && plain
+    let implicit = case.solver.mode.as_deref() == Some("implicit");
+    let family = match kind {
+        super::plan::SolverKind::Explicit | super::plan::SolverKind::Adr => true,
+        super::plan::SolverKind::QuasiStatic => !implicit,
+        _ => false,
+    };
+    rank > 0 && ranks > 1 && family && plain
 }
 
 /// The error a rank returns when another refused the case: rank 0's message names the

@@ -102,20 +102,26 @@ impl<const D: usize> Adr<D> {
     pub fn new(model: &Model<D>, loading: &Loading<D>, settings: AdrSettings) -> Self {
         let slots = model.slots();
         let constrained = loading.constrained_mask(slots);
-        let mut lambda: [Vec<f64>; D] = std::array::from_fn(|_| vec![1.0; slots]);
-        let rows = row_sums(model);
-        for (i, r) in rows.iter().enumerate() {
+        // The slots the model holds (all of them, or a rank's part of a distributed
+        // run); the rest of each array stays unwritten.
+        let held = model.bonds.held.clone();
+        let mut lambda: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; slots]);
+        let rows: Vec<[f64; D]> = held
+            .clone()
+            .into_par_iter()
+            .map(|i| model.row_abs_sum(i))
+            .collect();
+        for (i, r) in held.clone().zip(&rows) {
             for d in 0..D {
-                if r[d] > 0.0 {
-                    lambda[d][i] = 0.25 * r[d];
-                }
+                lambda[d][i] = if r[d] > 0.0 { 0.25 * r[d] } else { 1.0 };
             }
         }
-        let free = std::array::from_fn(|d| {
-            (0..slots)
-                .map(|i| model.kind[i] != NodeKind::Absent && !constrained[d][i])
-                .collect()
-        });
+        let mut free: [Vec<bool>; D] = std::array::from_fn(|_| vec![false; slots]);
+        for d in 0..D {
+            for i in held.clone() {
+                free[d][i] = model.kind[i] != NodeKind::Absent && !constrained[d][i];
+            }
+        }
         let z = || std::array::from_fn(|_| vec![0.0; slots]);
         Self {
             active: sparse_nodes(model),
@@ -149,8 +155,13 @@ impl<const D: usize> Adr<D> {
                 s.u[c.axis][i] = factor * c.value;
             }
         }
-        for f in self.fext.iter_mut() {
-            f.iter_mut().for_each(|x| *x = 0.0);
+        // Only the loaded nodes ever hold a load: clearing them clears every entry.
+        for l in &loading.loads {
+            for &(i, _) in &l.forces {
+                for f in self.fext.iter_mut() {
+                    f[i] = 0.0;
+                }
+            }
         }
         for l in &loading.loads {
             for &(i, f) in &l.forces {
@@ -162,9 +173,20 @@ impl<const D: usize> Adr<D> {
         if let (Some(p), Some(a)) = (&mut self.packed, &self.active) {
             p.fe = pick(a, &self.fext);
         }
-        let (fe, fr) = (&self.fext, &self.free);
+        // Over every slot, on every rank alike: the loads are the whole case's, and a
+        // component is free where a node is and no constraint holds it, which is what
+        // `free` holds where it is written.
+        let (fe, cm) = (&self.fext, &self.constrained);
         self.fnorm = (0..D)
-            .map(|d| sum_by(slots, |i| if fr[d][i] { fe[d][i] * fe[d][i] } else { 0.0 }))
+            .map(|d| {
+                sum_by(slots, |i| {
+                    if fe[d][i] != 0.0 && !cm[d][i] {
+                        fe[d][i] * fe[d][i]
+                    } else {
+                        0.0
+                    }
+                })
+            })
             .sum::<f64>()
             .sqrt();
     }
@@ -205,8 +227,10 @@ impl<const D: usize> Adr<D> {
         self.packed = None;
         let slots = s.u[0].len();
         let broken = self.forces(model, s, None);
+        // A distributed run's rank starts its own nodes only.
+        let own = self.part.as_ref().map_or(0..slots, |p| p.owned());
         for d in 0..D {
-            for i in 0..slots {
+            for i in own.clone() {
                 let f = s.f_int[d][i] + self.fext[d][i];
                 s.v[d][i] = if self.free[d][i] {
                     0.5 * f / self.lambda[d][i]
@@ -222,6 +246,12 @@ impl<const D: usize> Adr<D> {
     /// One ADR iteration: drift, forces, damping from the local stiffness (one global
     /// reduction, fixed order), velocity update.
     pub fn iterate(&mut self, model: &mut Model<D>, s: &mut State<D>) -> AdrStep {
+        // A distributed run sweeps its own slots: the node list is the whole model's,
+        // and its sums are not the ranks' chunk sums.
+        if self.part.is_some() && self.active.is_some() {
+            self.unpack();
+            self.active = None;
+        }
         if let (None, Some(a)) = (&self.packed, &self.active) {
             self.packed = Some(Packed {
                 lam: pick(a, &self.lambda),
@@ -603,8 +633,8 @@ struct Packed<const D: usize> {
 /// The present nodes in lattice order, when fewer than a third of the slots hold one
 /// (graded FEM); `None` otherwise, where sweeping every slot is as fast.
 fn sparse_nodes<const D: usize>(model: &Model<D>) -> Option<Vec<usize>> {
-    let nodes: Vec<usize> = model.nodes().collect();
-    (nodes.len() * 3 < model.slots()).then_some(nodes)
+    // Counted before listed: a dense model (most of them) never builds the list.
+    (model.nodes().count() * 3 < model.slots()).then(|| model.nodes().collect())
 }
 
 /// Per slot: the coupled stiffness's row sums `Σ_j |K_ij|` (N/m), the fictitious
