@@ -168,6 +168,36 @@ fn a_static_adr_relaxation_is_the_same_bits_on_two_and_three_ranks() {
 }
 
 #[test]
+fn an_adr_relaxation_of_a_sparse_body_is_refused_on_several_ranks() {
+    let _one = one_job();
+    // A square frame fills less than a third of its lattice's slots: one process relaxes
+    // it over its node list, in list order, which the ranks' sums do not follow. A
+    // clear stop at start, not another answer.
+    let dir = fresh("sparse-adr");
+    let out = mpirun(
+        2,
+        &[
+            "run",
+            &example("hole_plate_stepped"),
+            "--set",
+            "solver={type=\"adr\"}",
+            "--set",
+            "geometry.holes=[{type=\"box\",min=[-0.02,-0.02],max=[0.02,0.02]}]",
+            "--out",
+            dir.to_str().unwrap(),
+        ],
+    )
+    .output()
+    .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("geometry.body") && err.contains("run it on one process"),
+        "{err}"
+    );
+}
+
+#[test]
 fn krylov_statics_are_the_same_bits_on_one_two_and_three_ranks() {
     let _one = one_job();
     // The paper's example 1 at 80,000 unknowns (three multigrid levels), a free 3D

@@ -56,6 +56,18 @@ pub(super) fn part_for<const D: usize>(
             "leave out coarsen, or run on one process",
         );
     }
+    // A body that fills less than a third of its lattice relaxes over its node list,
+    // whose sums run in list order: on several ranks they would be summed in another
+    // order, and the relaxation would stop elsewhere.
+    let relaxes = case.solver.kind == "adr"
+        || (case.solver.kind == "quasi-static" && case.solver.mode.as_deref() != Some("implicit"));
+    if relaxes && crate::solver::adr::sparse_nodes(model).is_some() {
+        return refuse(
+            "geometry.body",
+            "ADR on a body that fills less than a third of its bounding lattice (it relaxes over its node list)",
+            "run it on one process, or use solver.type = \"explicit\" or \"static\" (Krylov) on several ranks",
+        );
+    }
     Ok(Some(Part::split(model, rank, ranks)?))
 }
 

@@ -246,12 +246,6 @@ impl<const D: usize> Adr<D> {
     /// One ADR iteration: drift, forces, damping from the local stiffness (one global
     /// reduction, fixed order), velocity update.
     pub fn iterate(&mut self, model: &mut Model<D>, s: &mut State<D>) -> AdrStep {
-        // A distributed run sweeps its own slots: the node list is the whole model's,
-        // and its sums are not the ranks' chunk sums.
-        if self.part.is_some() && self.active.is_some() {
-            self.unpack();
-            self.active = None;
-        }
         if let (None, Some(a)) = (&self.packed, &self.active) {
             self.packed = Some(Packed {
                 lam: pick(a, &self.lambda),
@@ -632,7 +626,7 @@ struct Packed<const D: usize> {
 
 /// The present nodes in lattice order, when fewer than a third of the slots hold one
 /// (graded FEM); `None` otherwise, where sweeping every slot is as fast.
-fn sparse_nodes<const D: usize>(model: &Model<D>) -> Option<Vec<usize>> {
+pub(crate) fn sparse_nodes<const D: usize>(model: &Model<D>) -> Option<Vec<usize>> {
     // Counted before listed: a dense model (most of them) never builds the list.
     (model.nodes().count() * 3 < model.slots()).then(|| model.nodes().collect())
 }
