@@ -168,36 +168,6 @@ fn a_static_adr_relaxation_is_the_same_bits_on_two_and_three_ranks() {
 }
 
 #[test]
-fn an_adr_relaxation_of_a_sparse_body_is_refused_on_several_ranks() {
-    let _one = one_job();
-    // A square frame fills less than a third of its lattice's slots: one process relaxes
-    // it over its node list, in list order, which the ranks' sums do not follow. A
-    // clear stop at start, not another answer.
-    let dir = fresh("sparse-adr");
-    let out = mpirun(
-        2,
-        &[
-            "run",
-            &example("hole_plate_stepped"),
-            "--set",
-            "solver={type=\"adr\"}",
-            "--set",
-            "geometry.holes=[{type=\"box\",min=[-0.02,-0.02],max=[0.02,0.02]}]",
-            "--out",
-            dir.to_str().unwrap(),
-        ],
-    )
-    .output()
-    .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(2), "{err}");
-    assert!(
-        err.contains("geometry.body") && err.contains("run it on one process"),
-        "{err}"
-    );
-}
-
-#[test]
 fn krylov_statics_are_the_same_bits_on_one_two_and_three_ranks() {
     let _one = one_job();
     // The paper's example 1 at 80,000 unknowns (three multigrid levels), a free 3D
@@ -358,25 +328,37 @@ fn a_signal_to_one_rank_checkpoints_every_rank_piece_and_the_same_rank_count_res
     assert!(err.contains("is not the one checkpoint.bin lists"), "{err}");
 }
 
+/// `mpirun -np n pdfem run ARGS --out DIR`, which must stop at start with exit code 2;
+/// returns what it printed.
+fn refused_run(n: usize, args: &[&str]) -> String {
+    let dir = fresh("refusals");
+    let mut all = vec!["run"];
+    all.extend_from_slice(args);
+    all.extend(["--out", dir.to_str().unwrap()]);
+    let out = mpirun(n, &all).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    err
+}
+
 #[test]
 fn too_many_ranks_and_solvers_not_distributed_yet_are_clear_errors() {
     let _one = one_job();
-    let dir = fresh("refusals");
-    let out = mpirun(
-        3,
-        &[
-            "run",
-            &example("dlsp_coupled"),
-            "--out",
-            dir.to_str().unwrap(),
-        ],
-    )
-    .output()
-    .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(2), "{err}");
+    let err = refused_run(3, &[&example("dlsp_coupled")]);
     assert!(
         err.contains("mpirun -np") && err.contains("use at most 2 ranks"),
+        "{err}"
+    );
+    // A square frame fills less than a third of its lattice's slots: one process relaxes
+    // it over its node list, in list order, which the ranks' sums do not follow.
+    let frame = "geometry.holes=[{type=\"box\",min=[-0.02,-0.02],max=[0.02,0.02]}]";
+    let case = example("hole_plate_stepped");
+    let err = refused_run(
+        2,
+        &[&case, "--set", "solver={type=\"adr\"}", "--set", frame],
+    );
+    assert!(
+        err.contains("geometry.body") && err.contains("run it on one process"),
         "{err}"
     );
     // `check` under mpirun refuses what `run` would, before any long run starts.
@@ -400,11 +382,7 @@ fn too_many_ranks_and_solvers_not_distributed_yet_are_clear_errors() {
         ("hole_plate_implicit", "solver.mode"),
         ("hole_plate_adaptive", "adaptive"),
     ] {
-        let out = mpirun(2, &["run", &example(case), "--out", dir.to_str().unwrap()])
-            .output()
-            .unwrap();
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(out.status.code(), Some(2), "{case}: {err}");
+        let err = refused_run(2, &[&example(case)]);
         assert!(
             err.contains(key) && err.contains("not available on 2 ranks"),
             "{case}: {err}"
