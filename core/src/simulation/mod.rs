@@ -287,14 +287,14 @@ pub(super) fn setup_checked<const D: usize>(
     case: &CaseSpec,
 ) -> Result<Checked<D>, crate::InputError> {
     let kind = plan::validate(case)?;
-    let split = ranks::part_build(case, kind);
+    let split = ranks::part_build(case);
     let mut setup = crate::case::build::setup_part::<D>(case, split);
     if let Some((rank, ranks)) = crate::distributed::world().filter(|w| w.1 > 1) {
         // A rank that builds its part only misses some errors that rank 0 finds on the
         // whole model, and the split's own refusal (too many ranks) comes from its
         // build: rank 0 checks the split too, all stop together, rank 0 names the cause.
         if let Ok(su) = &setup {
-            if rank == 0 && split.is_none() && ranks::part_build_for(case, kind, 1, ranks) {
+            if rank == 0 && ranks::builds_parts(case) {
                 if let Err(e) = crate::distributed::Decomposition::new(&su.model, ranks) {
                     setup = Err(e);
                 }

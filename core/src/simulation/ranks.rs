@@ -59,9 +59,7 @@ pub(super) fn part_for<const D: usize>(
     // A body that fills less than a third of its lattice relaxes over its node list,
     // whose sums run in list order: on several ranks they would be summed in another
     // order, and the relaxation would stop elsewhere.
-    let relaxes = case.solver.kind == "adr"
-        || (case.solver.kind == "quasi-static" && case.solver.mode.as_deref() != Some("implicit"));
-    if relaxes && crate::solver::adr::sparse_nodes(model).is_some() {
+    if relaxes(case) && crate::solver::adr::is_sparse(model) {
         return refuse(
             "geometry.body",
             "ADR on a body that fills less than a third of its bounding lattice (it relaxes over its node list)",
@@ -71,33 +69,29 @@ pub(super) fn part_for<const D: usize>(
     Ok(Some(Part::split(model, rank, ranks)?))
 }
 
-/// Whether this rank builds only its part of the model (`Some((rank, ranks))`): on a
-/// rank other than 0 of an explicit, ADR or quasi-static (ADR load steps) run that can
-/// run distributed. Rank 0 builds the whole model, because it gathers the fields for
-/// the history rows and the outputs; Krylov statics read the whole model on every
-/// rank (the multigrid's coarse levels run whole).
-pub(super) fn part_build(case: &CaseSpec, kind: super::plan::SolverKind) -> Option<(usize, usize)> {
-    let (rank, ranks) = crate::distributed::world()?;
-    part_build_for(case, kind, rank, ranks).then_some((rank, ranks))
+/// Whether the case relaxes by ADR: a single relaxation, or ADR load steps.
+fn relaxes(case: &CaseSpec) -> bool {
+    case.solver.kind == "adr"
+        || (case.solver.kind == "quasi-static" && case.solver.mode.as_deref() != Some("implicit"))
 }
 
-/// Whether rank `rank` of `ranks` builds only its part of `case`'s model.
-pub(super) fn part_build_for(
-    case: &CaseSpec,
-    kind: super::plan::SolverKind,
-    rank: usize,
-    ranks: usize,
-) -> bool {
+/// Whether the ranks other than 0 build only their part of `case`'s model: in an
+/// explicit, ADR or quasi-static (ADR load steps) run that can run distributed. Rank 0
+/// builds the whole model, because it gathers the fields for the history rows and the
+/// outputs; Krylov statics read the whole model on every rank (the multigrid's coarse
+/// levels run whole).
+pub(super) fn builds_parts(case: &CaseSpec) -> bool {
     let plain = case.adaptive.is_none()
         && !case.fem.coarsen
         && case.model.formulation != crate::material::Formulation::Lps;
-    let implicit = case.solver.mode.as_deref() == Some("implicit");
-    let family = match kind {
-        super::plan::SolverKind::Explicit | super::plan::SolverKind::Adr => true,
-        super::plan::SolverKind::QuasiStatic => !implicit,
-        _ => false,
-    };
-    rank > 0 && ranks > 1 && family && plain
+    plain && (case.solver.kind == "explicit" || relaxes(case))
+}
+
+/// `Some((rank, ranks))` where this process builds only its part of the model
+/// ([`builds_parts`], on a rank other than 0).
+pub(super) fn part_build(case: &CaseSpec) -> Option<(usize, usize)> {
+    let (rank, ranks) = crate::distributed::world()?;
+    (rank > 0 && ranks > 1 && builds_parts(case)).then_some((rank, ranks))
 }
 
 /// The error a rank returns when another refused the case: rank 0's message names the

@@ -106,11 +106,7 @@ impl<const D: usize> Adr<D> {
         // run); the rest of each array stays unwritten.
         let held = model.bonds.held.clone();
         let mut lambda: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; slots]);
-        let rows: Vec<[f64; D]> = held
-            .clone()
-            .into_par_iter()
-            .map(|i| model.row_abs_sum(i))
-            .collect();
+        let rows = row_sums(model, held.clone());
         for (i, r) in held.clone().zip(&rows) {
             for d in 0..D {
                 lambda[d][i] = if r[d] > 0.0 { 0.25 * r[d] } else { 1.0 };
@@ -199,7 +195,7 @@ impl<const D: usize> Adr<D> {
     /// estimate sees no jump.
     pub fn after_switch(&mut self, model: &Model<D>, s: &State<D>) {
         self.unpack();
-        let rows = row_sums(model);
+        let rows = row_sums(model, 0..model.slots());
         for (i, r) in rows.iter().enumerate() {
             for d in 0..D {
                 self.lambda[d][i] = self.lambda[d][i].max(0.25 * r[d]);
@@ -626,15 +622,20 @@ struct Packed<const D: usize> {
 
 /// The present nodes in lattice order, when fewer than a third of the slots hold one
 /// (graded FEM); `None` otherwise, where sweeping every slot is as fast.
-pub(crate) fn sparse_nodes<const D: usize>(model: &Model<D>) -> Option<Vec<usize>> {
-    // Counted before listed: a dense model (most of them) never builds the list.
-    (model.nodes().count() * 3 < model.slots()).then(|| model.nodes().collect())
+fn sparse_nodes<const D: usize>(model: &Model<D>) -> Option<Vec<usize>> {
+    is_sparse(model).then(|| model.nodes().collect())
 }
 
-/// Per slot: the coupled stiffness's row sums `Σ_j |K_ij|` (N/m), the fictitious
-/// masses' basis.
-fn row_sums<const D: usize>(model: &Model<D>) -> Vec<[f64; D]> {
-    (0..model.slots())
+/// Whether fewer than a third of the model's slots hold a node: ADR then relaxes over
+/// the node list ([`sparse_nodes`]), counted without building it.
+pub(crate) fn is_sparse<const D: usize>(model: &Model<D>) -> bool {
+    model.nodes().count() * 3 < model.slots()
+}
+
+/// For the slots `range`: the coupled stiffness's row sums `Σ_j |K_ij|` (N/m), the
+/// fictitious masses' basis.
+fn row_sums<const D: usize>(model: &Model<D>, range: std::ops::Range<usize>) -> Vec<[f64; D]> {
+    range
         .into_par_iter()
         .map(|i| model.row_abs_sum(i))
         .collect()
