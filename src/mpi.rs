@@ -76,6 +76,9 @@ impl Transport for Mpi {
     fn gather_vec(&self, local: &[f64], counts: &[usize]) -> Vec<f64> {
         gather_vec(local, counts)
     }
+    fn gather_root(&self, local: &[f64], counts: &[usize]) -> Vec<f64> {
+        gather_root(local, counts)
+    }
     fn exchange(&self, part: &Part, planes: &mut [&mut [f64]]) {
         exchange(part, planes)
     }
@@ -366,6 +369,39 @@ fn pass_down(part: &Part, up: &[f64], n: usize) -> Vec<f64> {
         }
     });
     got
+}
+
+/// Every rank's `local` (`counts[r]` values from rank r), concatenated in rank order on
+/// rank 0; empty on the others.
+fn gather_root(local: &[f64], counts: &[usize]) -> Vec<f64> {
+    let Some((rank, ranks)) = world().filter(|w| w.1 > 1) else {
+        return local.to_vec();
+    };
+    let w = comm();
+    if rank > 0 {
+        mpi::request::scope(|sc| {
+            let req = w
+                .process_at_rank(0)
+                .immediate_send_with_tag(sc, local, GATHER);
+            settle(req, "the gather on rank 0");
+        });
+        return Vec::new();
+    }
+    let mut out = vec![0.0; counts.iter().sum()];
+    out[..local.len()].copy_from_slice(local);
+    let mut at = counts[0];
+    for (r, &n) in counts.iter().enumerate().take(ranks).skip(1) {
+        mpi::request::scope(|sc| {
+            let req = w.process_at_rank(r as i32).immediate_receive_into_with_tag(
+                sc,
+                &mut out[at..at + n],
+                GATHER,
+            );
+            settle(req, "the gather on rank 0");
+        });
+        at += n;
+    }
+    out
 }
 
 fn gather<T: Equivalence>(part: &Part, planes: &mut [&mut [T]]) {

@@ -116,8 +116,41 @@ fn bitwise_on_ranks(name: &str, sets: &[&str], ranks: &[usize]) -> PathBuf {
         }
         ok(c.output().unwrap(), &format!("{name} on {n} ranks"));
         common::same_tables(&base, &dir);
+        same_summary_and_pictures(&base, &dir);
     }
     base
+}
+
+/// summary.json equal but for its wall-clock times, and every picture equal to the
+/// byte: in explicit runs every rank holds only its part, and the counts, maxima, crack
+/// tips and pictures are measured over the ranks.
+fn same_summary_and_pictures(base: &Path, dir: &Path) {
+    let timeless = |d: &Path| -> Vec<String> {
+        std::fs::read_to_string(d.join("summary.json"))
+            .unwrap()
+            .lines()
+            .filter(|l| !l.contains("wall_s"))
+            .map(String::from)
+            .collect()
+    };
+    assert_eq!(
+        timeless(base),
+        timeless(dir),
+        "summary.json of {}",
+        dir.display()
+    );
+    for entry in std::fs::read_dir(base).unwrap() {
+        let name = entry.unwrap().file_name();
+        if name.to_string_lossy().ends_with(".png") {
+            let (a, b) = (base.join(&name), dir.join(&name));
+            assert!(
+                std::fs::read(&a).unwrap() == std::fs::read(&b).unwrap(),
+                "{} differs from {}",
+                b.display(),
+                a.display()
+            );
+        }
+    }
 }
 
 #[test]
@@ -389,6 +422,41 @@ fn too_many_ranks_and_solvers_not_distributed_yet_are_clear_errors() {
         );
         // Exactly one report, from rank 0.
         assert_eq!(err.matches("not available on 2 ranks").count(), 1, "{err}");
+    }
+}
+
+#[test]
+fn a_pre_crack_that_only_another_rank_holds_is_refused_as_on_one_process() {
+    let _one = one_job();
+    // Every rank of an explicit run builds only its part, rank 0 included. A pre-crack
+    // whose bonds reach into the upper FEM grip lies in the last rank's part; a
+    // pre-crack outside the body cuts a bond in no part. Both are refused with the
+    // one-process message, node and all.
+    let bar = example("notched_bar_3d");
+    let into_grip = "crack=[{type=\"polygon\",vertices=[[-0.001,-0.001,0.022],[0.0025,-0.001,0.022],[0.0025,0.005,0.022],[-0.001,0.005,0.022]]}]";
+    let outside = "crack=[{type=\"polygon\",vertices=[[0.02,0.02,0.012],[0.03,0.02,0.012],[0.03,0.03,0.012],[0.02,0.03,0.012]]}]";
+    for (set, said) in [
+        (into_grip, "passes through the FEM region"),
+        (outside, "cuts no bond"),
+    ] {
+        let dir = fresh("one-refusal");
+        let out = Command::new(bin())
+            .args(["run", &bar, "--set", set, "--out", dir.to_str().unwrap()])
+            .output()
+            .unwrap();
+        let one = String::from_utf8_lossy(&out.stderr).to_string();
+        assert_eq!(out.status.code(), Some(2), "{one}");
+        assert!(one.contains("crack[0]") && one.contains(said), "{one}");
+        let first = |t: &str| t.lines().next().unwrap_or_default().to_string();
+        for n in [2, 3] {
+            let err = refused_run(n, &[&bar, "--set", set]);
+            assert_eq!(first(&err), first(&one), "{n} ranks: {err}");
+            assert_eq!(
+                err.matches(said).count(),
+                1,
+                "one report, from rank 0: {err}"
+            );
+        }
     }
 }
 

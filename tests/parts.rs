@@ -37,8 +37,11 @@ fn parts_match_the_whole<const D: usize>(case: &CaseSpec, max_ranks: usize) {
     let reference = whole.clone();
     let broke = whole.internal_force(&u, &mut f_whole);
     assert!(broke > 0, "the field breaks bonds");
+    let row_len = whole.grid.row_len();
     for ranks in 2..=max_ranks {
         let mut fastest = [f64::INFINITY; 2];
+        // What the history rows sum, per row or per slot, in rank order.
+        let (mut energy_rows, mut broken_rows, mut intact) = (Vec::new(), Vec::new(), 0);
         for rank in 0..ranks {
             let (mut part, p) = Model::<D>::build_part(&spec, rank, ranks).unwrap();
             assert_eq!(
@@ -74,7 +77,12 @@ fn parts_match_the_whole<const D: usize>(case: &CaseSpec, max_ranks: usize) {
             fastest = [fastest[0].min(ts.pd), fastest[1].min(ts.fem)];
             // Its forces and breaks at its own nodes are the whole model's, bit for bit.
             let mut f: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; slots]);
+            let initial = part.bonds.state.copy_of(own.clone());
             part.internal_force(&u, &mut f);
+            let rows = own.start / row_len..own.end.div_ceil(row_len);
+            energy_rows.extend(part.bonds.energy_rows(&u, rows.clone()));
+            broken_rows.extend(part.bonds.broken_energy_rows(&initial, rows));
+            intact += part.bonds.state.count_intact_in(own.clone());
             for i in own.clone().filter(|&i| part.kind[i] != NodeKind::Absent) {
                 for d in 0..D {
                     assert_eq!(
@@ -96,6 +104,14 @@ fn parts_match_the_whole<const D: usize>(case: &CaseSpec, max_ranks: usize) {
             assert!(held.start <= used.start && held.end >= used.end);
         }
         assert_eq!(fastest, [whole_ts.pd, whole_ts.fem], "{ranks} ranks");
+        // The parts' row totals, added in row order, are the whole model's sums to the
+        // bit; their own slots' bonds count the whole model's.
+        let sum = |v: &[f64]| v.iter().sum::<f64>().to_bits();
+        assert_eq!(sum(&energy_rows), whole.bonds.energy(&u).to_bits());
+        let broken = whole.bonds.broken_energy(&reference.bonds.state);
+        assert!(broken > 0.0);
+        assert_eq!(sum(&broken_rows), broken.to_bits());
+        assert_eq!(intact, whole.bonds.state.count_intact());
     }
 }
 

@@ -401,7 +401,12 @@ pub fn setup_part<const D: usize>(
     model.bonds.symmetric_sums = case.model.symmetric_sums;
     let tol = 1e-9 * model.grid.spacing;
     let mut sets: BTreeMap<String, Vec<usize>> = BTreeMap::new();
-    sets.insert("all".into(), model.nodes().collect());
+    // A part lists `all` only where a key names it: 8 bytes a node of the whole
+    // lattice is a share of a part's memory that no split divides.
+    let whole = split.is_none();
+    if whole {
+        sets.insert("all".into(), model.nodes().collect());
+    }
     for (name, shape) in &case.sets {
         shape
             .check(D)
@@ -420,14 +425,21 @@ pub fn setup_part<const D: usize>(
         sets.insert(name.clone(), slots);
     }
     let get_set = |name: &str, key: &str| -> Result<Vec<usize>, InputError> {
+        if name == "all" && !whole {
+            return Ok(model.nodes().collect());
+        }
         sets.get(name).cloned().ok_or_else(|| {
             InputError::new(
                 key,
                 format!("no node set named `{name}`"),
-                format!(
-                    "define it under [sets], or use one of: {}",
-                    sets.keys().cloned().collect::<Vec<_>>().join(", ")
-                ),
+                format!("define it under [sets], or use one of: {}", {
+                    let mut names: Vec<&str> = sets.keys().map(|k| k.as_str()).collect();
+                    if !whole {
+                        names.push("all");
+                        names.sort_unstable();
+                    }
+                    names.join(", ")
+                }),
             )
         })
     };

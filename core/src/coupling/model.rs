@@ -180,6 +180,10 @@ pub struct Model<const D: usize> {
     /// (s), which the rank's part alone does not give (crate::simulation sets it from
     /// a reduction); `None`: computed from the model.
     pub stable_step: Option<TimeStepReport>,
+    /// Per pre-crack: the bonds it cut in this model's slots. A part's count covers
+    /// the slots it holds only, so a run split across ranks refuses a crack that cut
+    /// none on every rank (the whole model refuses it while building).
+    pub pre_crack_cuts: Vec<usize>,
 }
 
 impl<const D: usize> Model<D> {
@@ -581,6 +585,7 @@ impl<const D: usize> Model<D> {
             adaptive: adaptivity,
             graded,
             stable_step: None,
+            pre_crack_cuts: Vec::new(),
         };
         // Bonds at an FEM region never fail: an FEM node, and a PD point that is a
         // corner of an FEM element, keep every bond. A PD corner feels no element force
@@ -636,6 +641,7 @@ impl<const D: usize> Model<D> {
     fn apply_cracks(&mut self, cracks: &[PreCrack], whole: bool) -> Result<(), InputError> {
         for (n, c) in cracks.iter().enumerate() {
             let mut cut = self.bonds.cut_listed(&self.grid, std::slice::from_ref(c));
+            self.pre_crack_cuts.push(cut.len());
             if cut.is_empty() && whole {
                 return Err(InputError::new(
                     format!("crack[{n}]"),

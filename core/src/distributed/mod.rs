@@ -174,6 +174,12 @@ impl Decomposition {
         u.start.saturating_sub(margin)..(u.end + margin).min(self.slots)
     }
 
+    /// The rank that owns slot `i` (`i` below the slot count).
+    pub fn owner(&self, i: usize) -> usize {
+        let slab = i / self.slab;
+        (self.bounds.partition_point(|&b| b <= slab) - 1).min(self.ranks - 1)
+    }
+
     /// The slots rank `r` owns.
     pub fn owned(&self, r: usize) -> Range<usize> {
         (self.bounds[r] * self.slab).min(self.slots)
@@ -336,6 +342,27 @@ pub fn range_chunk_sums(
     ordered.iter().map(|l| l.iter().sum()).collect()
 }
 
+/// `Σ` of per-row totals in row order, for rows of `row_len` slots: `totals(rows)`
+/// gives the totals of the rows in `rows`, each summed on its own. On several ranks each
+/// rank gives its own rows' (slabs are whole rows), and every rank adds all of them in
+/// row order: the one-process sum to the bit.
+pub fn row_sum(
+    part: Option<&Part>,
+    slots: usize,
+    row_len: usize,
+    totals: impl FnOnce(Range<usize>) -> Vec<f64>,
+) -> f64 {
+    let rows_of = |o: Range<usize>| o.start / row_len..o.end.div_ceil(row_len);
+    let Some(p) = part else {
+        return totals(rows_of(0..slots)).iter().sum();
+    };
+    let local = totals(rows_of(p.owned()));
+    let counts: Vec<usize> = (0..p.dec.ranks)
+        .map(|r| rows_of(p.dec.owned(r)).len())
+        .collect();
+    ops::gather_vec(&local, &counts).iter().sum()
+}
+
 /// Whether contiguous ranges `owned` (in rank order) suit [`range_chunk_sums`]: no
 /// 4,096-term chunk spans more than two ranks. The bond sweep's slabs hold at least
 /// that many slots, so a slot split always fits; a split of the free unknowns can
@@ -408,6 +435,8 @@ pub trait Transport: Send + Sync {
     fn all_max(&self, buf: &mut [f64]);
     /// Every rank's `local`, concatenated in rank order, on every rank.
     fn gather_vec(&self, local: &[f64], counts: &[usize]) -> Vec<f64>;
+    /// Every rank's `local`, concatenated in rank order, on rank 0 only.
+    fn gather_root(&self, local: &[f64], counts: &[usize]) -> Vec<f64>;
     /// The halo exchange of `planes` (per-slot arrays).
     fn exchange(&self, part: &Part, planes: &mut [&mut [f64]]);
     /// The halo exchange of a vector split by rows.
@@ -473,6 +502,14 @@ pub mod ops {
     pub fn gather_vec(local: &[f64], counts: &[usize]) -> Vec<f64> {
         match transport() {
             Some(t) => t.gather_vec(local, counts),
+            None => local.to_vec(),
+        }
+    }
+    /// Every rank's `local`, concatenated in rank order, on rank 0 (empty elsewhere):
+    /// for what only rank 0 reads, such as the fields of a picture.
+    pub fn gather_root(local: &[f64], counts: &[usize]) -> Vec<f64> {
+        match transport() {
+            Some(t) => t.gather_root(local, counts),
             None => local.to_vec(),
         }
     }
@@ -561,6 +598,12 @@ mod tests {
                 }
             }
             assert_eq!(next, d.slots);
+            for i in (0..d.slots).step_by(97) {
+                assert!(
+                    d.owned(d.owner(i)).contains(&i),
+                    "slot {i} on {ranks} ranks"
+                );
+            }
         }
     }
 

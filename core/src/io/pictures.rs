@@ -61,6 +61,25 @@ pub fn fields<const D: usize>(
     u: &[Vec<f64>; D],
     exact: Option<ExactField<'_, D>>,
 ) -> std::io::Result<Vec<String>> {
+    fields_with(dir, name, model, u, &model.damage(), exact)
+}
+
+/// The slots the field pictures read, in slot order: every node in 2D, the middle
+/// layer in 3D. A run split across ranks gathers their values only.
+pub fn plane_slots<const D: usize>(model: &Model<D>) -> Vec<usize> {
+    plane(model).into_iter().map(|p| p.0).collect()
+}
+
+/// [`fields`] with the per-slot `damage` given: `u` and `damage` are read at
+/// [`plane_slots`] only.
+pub fn fields_with<const D: usize>(
+    dir: &Path,
+    name: &str,
+    model: &Model<D>,
+    u: &[Vec<f64>; D],
+    damage: &[f64],
+    exact: Option<ExactField<'_, D>>,
+) -> std::io::Result<Vec<String>> {
     let pts = plane(model);
     if pts.is_empty() {
         return Ok(Vec::new());
@@ -77,7 +96,6 @@ pub fn fields<const D: usize>(
     };
     let mut written = Vec::new();
     let slice = if D == 3 { " (mid-plane z slice)" } else { "" };
-    let damage = model.damage();
     let interface = |shift: &dyn Fn(usize) -> [f64; 2]| pd_fem_interface(model, &pts, shift);
     let outline = interface(&|_| [0.0, 0.0]);
     let xy: Vec<[f64; 2]> = pts.iter().map(|p| p.1).collect();

@@ -29,6 +29,9 @@
 //!   5 successive rings farther than 2δ from the tip; the *branch point* is the centroid of
 //!   the last single-cluster ring before that run.
 
+/// Damage at which a point counts as cracked ([`CrackTracker::threshold`]).
+pub const THRESHOLD: f64 = 0.4;
+
 /// One pre-crack tip being followed.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Tip {
@@ -51,7 +54,8 @@ pub struct CrackTracker {
     pub radius: f64,
     /// Inner radius of the fit (m): points closer to the tip are left out.
     pub inner: f64,
-    /// Per node: already past the threshold at the start.
+    /// Per node: already past the threshold at the start. Empty: the caller passes only
+    /// points that were not (a run split across ranks sends rank 0 only those).
     pub initial: Vec<bool>,
     /// First step with a broken bond, and its time.
     pub initiation: Option<(u64, f64)>,
@@ -72,7 +76,7 @@ impl CrackTracker {
         damage0: &[f64],
         spacing: f64,
     ) -> Self {
-        let threshold = 0.4;
+        let threshold = THRESHOLD;
         let mut tips = Vec::new();
         for &(a, b) in segments {
             let l = ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)).sqrt();
@@ -137,7 +141,7 @@ impl CrackTracker {
         let h = self.spacing;
         let mut rings: Vec<Vec<[f64; 2]>> = Vec::new();
         for (i, p) in xy.iter().enumerate() {
-            if self.initial[i] || damage[i] < self.threshold || self.owner(*p) != Some(k) {
+            if self.was_cracked(i) || damage[i] < self.threshold || self.owner(*p) != Some(k) {
                 continue;
             }
             let r = dist(tip.origin, *p);
@@ -182,6 +186,11 @@ impl CrackTracker {
         None
     }
 
+    /// Whether point `i` was past the threshold at the start.
+    fn was_cracked(&self, i: usize) -> bool {
+        self.initial.get(i).copied().unwrap_or(false)
+    }
+
     fn owner(&self, p: [f64; 2]) -> Option<usize> {
         (0..self.tips.len())
             .min_by(|&i, &j| dist(self.tips[i].origin, p).total_cmp(&dist(self.tips[j].origin, p)))
@@ -195,7 +204,7 @@ impl CrackTracker {
         }
         let mut far: Vec<Option<(f64, [f64; 2])>> = vec![None; self.tips.len()];
         for (k, p) in xy.iter().enumerate() {
-            if self.initial[k] || damage[k] < self.threshold {
+            if self.was_cracked(k) || damage[k] < self.threshold {
                 continue;
             }
             if self.first_cracked.is_none() {
@@ -226,7 +235,7 @@ impl CrackTracker {
             .enumerate()
             .filter(|(i, p)| {
                 let r = dist(tip.origin, **p);
-                !self.initial[*i]
+                !self.was_cracked(*i)
                     && damage[*i] >= self.threshold
                     && r >= self.inner
                     && r <= self.radius

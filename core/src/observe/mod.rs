@@ -3,6 +3,7 @@
 pub mod crack;
 
 use crate::coupling::{Model, NodeKind};
+use crate::distributed::Part;
 use crate::solver::{Explicit, State};
 
 /// Kinetic energy Σ ½ m |v|² (J).
@@ -16,6 +17,17 @@ pub fn kinetic_energy<const D: usize>(model: &Model<D>, s: &State<D>) -> f64 {
         .map(|d| crate::solver::linalg::dot(&s.v[d], &s.v[d]))
         .sum();
     0.5 * m * sum
+}
+
+/// [`kinetic_energy`] (J) of a model split across ranks, each holding `part`: the
+/// same summation tree, so the same bits as one process ([`chunk_sums`]). Collective;
+/// uniform masses only (graded FEM runs on one process).
+///
+/// [`chunk_sums`]: crate::distributed::chunk_sums
+pub fn kinetic_energy_in<const D: usize>(model: &Model<D>, s: &State<D>, part: &Part) -> f64 {
+    let per_axis =
+        crate::distributed::chunk_sums(Some(part), model.slots(), D, |d, i| s.v[d][i] * s.v[d][i]);
+    0.5 * model.node_mass() * per_axis.iter().sum::<f64>()
 }
 
 /// `Σ m_i/m |v_i|²` over a graded mesh's unknowns, in slot order (m²/s²; m the
@@ -73,13 +85,24 @@ fn element_energy<const D: usize>(
     u: &[Vec<f64>; D],
     w: impl Fn(usize) -> f64 + Sync,
 ) -> f64 {
-    let fem = &model.fem;
-    if fem.count == 0 {
+    if model.fem.count == 0 {
         return 0.0;
     }
+    element_energy_by(model, u, w, |n, f| crate::solver::linalg::sum_by(n, f))
+}
+
+/// [`element_energy`] with the sum over the slots left to `sum(n, term)`: the
+/// one-process tree, or its distributed copy.
+fn element_energy_by<const D: usize, W: Fn(usize) -> f64 + Sync>(
+    model: &Model<D>,
+    u: &[Vec<f64>; D],
+    w: W,
+    sum: impl FnOnce(usize, &(dyn Fn(usize) -> f64 + Sync + Send)) -> f64,
+) -> f64 {
+    let fem = &model.fem;
     let k = &fem.element.stiffness;
     let n = fem.element.dofs();
-    crate::solver::linalg::sum_by(fem.has_element.len(), |b| {
+    sum(fem.has_element.len(), &|b| {
         if !fem.has_element[b] {
             return 0.0;
         }
@@ -205,6 +228,24 @@ pub fn transmitted_force<const D: usize>(
     u: &[Vec<f64>; D],
     set: &[usize],
 ) -> [f64; D] {
+    let (members, around) = transmission(model, set);
+    let q = model
+        .lps
+        .as_ref()
+        .map(|d| d.dilatations(&model.bonds, &model.fem, u, false));
+    let mut total = [0.0; D];
+    for &i in &around {
+        let f = pull_of_set(model, u, q.as_deref(), &members, i);
+        for d in 0..D {
+            total[d] += f[d];
+        }
+    }
+    total
+}
+
+/// The sorted, deduplicated members of `set`, and the nodes outside it that a bond or
+/// an element joins to a member, in slot order: the terms of [`transmitted_force`].
+pub fn transmission<const D: usize>(model: &Model<D>, set: &[usize]) -> (Vec<usize>, Vec<usize>) {
     let mut members: Vec<usize> = set.to_vec();
     members.sort_unstable();
     members.dedup();
@@ -227,45 +268,59 @@ pub fn transmitted_force<const D: usize>(
     }
     around.sort_unstable();
     around.dedup();
-    let q = model
-        .lps
-        .as_ref()
-        .map(|d| d.dilatations(&model.bonds, &model.fem, u, false));
-    let mut total = [0.0; D];
-    for &i in &around {
-        let f = match model.kind[i] {
-            NodeKind::Pd => {
-                let mut f = [0.0; D];
-                for (k, o) in model.bonds.stencil.offsets.iter().enumerate() {
-                    let j = i as isize + o.delta;
-                    if j >= 0 && j < slots && inside(j as usize) {
-                        let b = model.bond_force(u, q.as_deref(), i, k);
-                        for d in 0..D {
-                            f[d] += b[d];
-                        }
+    (members, around)
+}
+
+/// The force (N) on node `i`, outside the set, from the set's sorted `members`: its
+/// bonds to them (a PD point, with the dilatations `q` of an LPS model) or its elements'
+/// pulls from corners among them (an FEM node). One term of [`transmitted_force`].
+pub fn pull_of_set<const D: usize>(
+    model: &Model<D>,
+    u: &[Vec<f64>; D],
+    q: Option<&[f64]>,
+    members: &[usize],
+    i: usize,
+) -> [f64; D] {
+    let inside = |j: usize| members.binary_search(&j).is_ok();
+    let slots = model.slots() as isize;
+    match model.kind[i] {
+        NodeKind::Pd => {
+            let mut f = [0.0; D];
+            for (k, o) in model.bonds.stencil.offsets.iter().enumerate() {
+                let j = i as isize + o.delta;
+                if j >= 0 && j < slots && inside(j as usize) {
+                    let b = model.bond_force(u, q, i, k);
+                    for d in 0..D {
+                        f[d] += b[d];
                     }
                 }
-                f
             }
-            NodeKind::Fem => model.fem.force_from(i, u, inside),
-            NodeKind::Absent => [0.0; D],
-        };
-        for d in 0..D {
-            total[d] += f[d];
+            f
         }
+        NodeKind::Fem => model.fem.force_from(i, u, inside),
+        NodeKind::Absent => [0.0; D],
     }
-    total
 }
 
 /// Whether an element joins a member of `set` to a PD point outside it: the grip then
 /// meets the PD region directly, through links that the coupling represents twice
 /// (an element pulling the FEM corner, a bond pulling the PD point) and differently.
 pub fn borders_pd_through_elements<const D: usize>(model: &Model<D>, set: &[usize]) -> bool {
+    borders_pd_through_elements_at(model, set, |_| true)
+}
+
+/// [`borders_pd_through_elements`], looking at the members `at` takes only: on a rank,
+/// those it owns (whose elements its part holds); the answer is then any rank's.
+pub fn borders_pd_through_elements_at<const D: usize>(
+    model: &Model<D>,
+    set: &[usize],
+    at: impl Fn(usize) -> bool,
+) -> bool {
     let fem = &model.fem;
     let mut members: Vec<usize> = set.to_vec();
     members.sort_unstable();
     let inside = |j: usize| members.binary_search(&j).is_ok();
-    set.iter().any(|&a| {
+    set.iter().filter(|&&a| at(a)).any(|&a| {
         fem.corner_delta.iter().any(|&da| {
             let base = a as isize - da;
             base >= 0
@@ -313,6 +368,40 @@ pub fn owned_energy<const D: usize>(model: &Model<D>, u: &[Vec<f64>; D]) -> f64 
     };
     // A graded element's corners are all FEM nodes: the band keeps PD points away.
     model.pd_energy(u) + element_energy(model, u, fem_share) + model.graded_energy(u)
+}
+
+/// [`owned_energy`] (J) of a model split across ranks, each holding `part`; `elements`:
+/// whether the whole model has FEM elements (a part may hold none). The same sums in
+/// the same order as one process, so the same bits. Collective; bond-based models
+/// without graded FEM (what runs distributed).
+pub fn owned_energy_in<const D: usize>(
+    model: &Model<D>,
+    u: &[Vec<f64>; D],
+    part: &Part,
+    elements: bool,
+) -> f64 {
+    let fem = &model.fem;
+    let corners = fem.corner_delta.len() as f64;
+    let fem_share = |b: usize| {
+        fem.corner_delta
+            .iter()
+            .filter(|&&dd| model.kind[(b as isize + dd) as usize] == NodeKind::Fem)
+            .count() as f64
+            / corners
+    };
+    let bonds =
+        crate::distributed::row_sum(Some(part), model.slots(), model.grid.row_len(), |rows| {
+            model.bonds.energy_rows(u, rows)
+        });
+    // As Model::pd_energy adds a bond-based model's (zero) dilatation energy.
+    let pd = bonds + 0.0;
+    let el = match elements {
+        false => 0.0,
+        true => element_energy_by(model, u, fem_share, |n, f| {
+            crate::distributed::chunk_sums(Some(part), n, 1, |_, i| f(i))[0]
+        }),
+    };
+    pd + el + model.graded_energy(u)
 }
 
 /// Power (W) the internal forces take out of the motion, `−Σ f_int·v` over every node:

@@ -36,6 +36,29 @@ impl BondState {
         }
     }
 
+    /// A copy of the words of the slots in `range` only, the rest all broken and never
+    /// written: a part's reference state, which takes the part's memory, not the
+    /// lattice's.
+    pub fn copy_of(&self, range: std::ops::Range<usize>) -> Self {
+        let mut c = Self {
+            slots: self.slots,
+            words: vec![0; self.words.len()],
+            planes: self.planes,
+        };
+        for p in 0..self.planes {
+            let at = p * self.slots;
+            c.words[at + range.start..at + range.end]
+                .copy_from_slice(&self.words[at + range.start..at + range.end]);
+        }
+        c
+    }
+
+    /// Intact (node, offset) bonds of the slots in `range`, counted as
+    /// [`Self::count_intact`] counts them.
+    pub fn count_intact_in(&self, range: std::ops::Range<usize>) -> u64 {
+        range.map(|i| self.node_intact(i) as u64).sum()
+    }
+
     /// Whether bond `k` of slot `i` is intact.
     #[inline]
     pub fn intact(&self, i: usize, k: usize) -> bool {
@@ -290,7 +313,13 @@ impl<const D: usize> BondSystem<D> {
     ///
     /// Summed per lattice row, then the rows in order: the same bits on any thread count.
     pub fn energy(&self, u: &[Vec<f64>; D]) -> f64 {
-        self.per_row_sum(|i, total| {
+        self.energy_rows(u, 0..self.runs.len()).iter().sum()
+    }
+
+    /// [`Self::energy`] per lattice row of `rows`, each summed in lattice order: the
+    /// whole sum is these added in row order, on one process or across ranks.
+    pub fn energy_rows(&self, u: &[Vec<f64>; D], rows: std::ops::Range<usize>) -> Vec<f64> {
+        self.row_totals(rows, |i, total| {
             for (k, o) in self.stencil.offsets.iter().enumerate() {
                 if self.state.intact(i, k) {
                     let s = self.stretch(u, i, k);
@@ -304,9 +333,12 @@ impl<const D: usize> BondSystem<D> {
     /// summed in lattice order on one thread, the row totals then added in row order, so
     /// that the result does not depend on the thread count (the diagnostics that history
     /// rows carry are serial sweeps otherwise, as costly as several steps).
-    fn per_row_sum(&self, add: impl Fn(usize, &mut f64) + Sync) -> f64 {
-        let rows: Vec<f64> = self
-            .runs
+    fn row_totals(
+        &self,
+        rows: std::ops::Range<usize>,
+        add: impl Fn(usize, &mut f64) + Sync,
+    ) -> Vec<f64> {
+        self.runs[rows]
             .par_iter()
             .map(|runs| {
                 let mut total = 0.0;
@@ -317,8 +349,7 @@ impl<const D: usize> BondSystem<D> {
                 }
                 total
             })
-            .collect();
-        rows.iter().sum()
+            .collect()
     }
 
     /// Energy the bonds broken since `initial` held when they broke (J), taken at
@@ -326,7 +357,18 @@ impl<const D: usize> BondSystem<D> {
     /// so this is the energy at breaking to within one step's stretch increment): the
     /// fracture energy the run has dissipated, counted like [`Self::energy`].
     pub fn broken_energy(&self, initial: &BondState) -> f64 {
-        self.per_row_sum(|i, total| {
+        self.broken_energy_rows(initial, 0..self.runs.len())
+            .iter()
+            .sum()
+    }
+
+    /// [`Self::broken_energy`] per lattice row of `rows` (as [`Self::energy_rows`]).
+    pub fn broken_energy_rows(
+        &self,
+        initial: &BondState,
+        rows: std::ops::Range<usize>,
+    ) -> Vec<f64> {
+        self.row_totals(rows, |i, total| {
             for (k, o) in self.stencil.offsets.iter().enumerate() {
                 if initial.intact(i, k) && !self.state.intact(i, k) {
                     let j = (i as isize + o.delta) as usize;

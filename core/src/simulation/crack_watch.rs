@@ -4,6 +4,7 @@
 use super::summary::{CrackSummary, TipSummary};
 use crate::case::CaseSpec;
 use crate::coupling::Model;
+use crate::distributed::{ops, Part};
 
 /// Crack tracking for 2D runs with segment pre-cracks (observe::crack).
 pub(super) struct CrackWatch {
@@ -13,27 +14,44 @@ pub(super) struct CrackWatch {
     centre: [f64; 2],
     /// An explicit run: time is physical, so the tips' speeds are measured.
     dynamic: bool,
+    /// On several ranks, each holding its part: the own slots cracked at the start.
+    /// Every rank then sends rank 0 only its points cracked since, and rank 0's
+    /// tracker holds no per-node list.
+    spread: Option<(Part, Vec<usize>)>,
 }
 
 impl CrackWatch {
     pub(super) fn new<const D: usize>(case: &CaseSpec, model: &Model<D>) -> Self {
+        Self::new_with(case, model, |nodes| {
+            let damage = model.damage();
+            nodes.iter().map(|&i| damage[i]).collect()
+        })
+    }
+
+    /// Whether a run of `case` in `D` dimensions tracks crack tips (2D, segment
+    /// pre-cracks): its rows then need the damage of every node.
+    pub(super) fn wanted<const D: usize>(case: &CaseSpec) -> bool {
+        D == 2 && case.cracks.iter().any(|c| c.segment().is_some())
+    }
+
+    /// [`Self::new`], `node_damage(nodes)` giving the damage of the watched nodes in
+    /// their order (on several ranks, gathered from the ranks that own them).
+    fn new_with<const D: usize>(
+        case: &CaseSpec,
+        model: &Model<D>,
+        node_damage: impl FnOnce(&[usize]) -> Vec<f64>,
+    ) -> Self {
+        let segs: Vec<([f64; 2], [f64; 2])> =
+            case.cracks.iter().filter_map(|c| c.segment()).collect();
+        if !Self::wanted::<D>(case) {
+            return Self::none();
+        }
         // Graded FEM brings lattice nodes in as it refines ahead of a crack: watch every
         // slot of the body, so that the tracker sees the points a crack reaches later.
         let nodes: Vec<usize> = match &model.graded {
             Some(g) => (0..model.slots()).filter(|&i| g.in_body[i]).collect(),
             None => model.nodes().collect(),
         };
-        let segs: Vec<([f64; 2], [f64; 2])> =
-            case.cracks.iter().filter_map(|c| c.segment()).collect();
-        if D != 2 || segs.is_empty() {
-            return Self {
-                tracker: None,
-                nodes,
-                xy: Vec::new(),
-                centre: [0.0; 2],
-                dynamic: false,
-            };
-        }
         let xy: Vec<[f64; 2]> = nodes
             .iter()
             .map(|&i| {
@@ -41,8 +59,7 @@ impl CrackWatch {
                 [p[0], p[1]]
             })
             .collect();
-        let damage = model.damage();
-        let d0: Vec<f64> = nodes.iter().map(|&i| damage[i]).collect();
+        let d0 = node_damage(&nodes);
         let (lo, hi) = xy
             .iter()
             .fold(([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]), |(l, h), p| {
@@ -59,6 +76,129 @@ impl CrackWatch {
             xy,
             centre,
             dynamic: case.solver.kind == "explicit",
+            spread: None,
+        }
+    }
+
+    /// The tracker of a run split across ranks, each holding its part: rank 0 tracks,
+    /// from the points each rank sends it (its own nodes cracked since the start, in
+    /// slot order), which are the points the one-process tracker looks at, in the same
+    /// order: the same tips, angles and speeds. Collective; `None` tracker on a case
+    /// with nothing to track.
+    pub(super) fn spread<const D: usize>(case: &CaseSpec, model: &Model<D>, part: &Part) -> Self {
+        if !Self::wanted::<D>(case) {
+            return Self::none();
+        }
+        let segs: Vec<([f64; 2], [f64; 2])> =
+            case.cracks.iter().filter_map(|c| c.segment()).collect();
+        let tracker = crate::observe::crack::CrackTracker::new(&segs, &[], &[], model.grid.spacing);
+        let own = part.owned();
+        let damage = model.damage();
+        let own_nodes = || model.nodes().filter(|i| own.contains(i));
+        let initial: Vec<usize> = own_nodes()
+            .filter(|&i| damage[i] >= tracker.threshold)
+            .collect();
+        // The body's centre, from the bounds of every rank's nodes.
+        let mut bounds = [f64::NEG_INFINITY; 4];
+        for i in own_nodes() {
+            let p = model.grid.position(i);
+            bounds = [
+                bounds[0].max(-p[0]),
+                bounds[1].max(-p[1]),
+                bounds[2].max(p[0]),
+                bounds[3].max(p[1]),
+            ];
+        }
+        ops::all_max(&mut bounds);
+        let centre = [
+            0.5 * (-bounds[0] + bounds[2]),
+            0.5 * (-bounds[1] + bounds[3]),
+        ];
+        Self {
+            tracker: part.is_root().then_some(tracker),
+            nodes: Vec::new(),
+            xy: Vec::new(),
+            centre,
+            dynamic: case.solver.kind == "explicit",
+            spread: Some((part.clone(), initial)),
+        }
+    }
+
+    /// Whether this is a [`Self::spread`] tracker: its rows and summary are collective.
+    pub(super) fn is_spread(&self) -> bool {
+        self.spread.is_some()
+    }
+
+    /// The positions of this rank's own nodes past the threshold in `damage` (per
+    /// slot), those cracked at the start included or not, gathered on rank 0 in slot
+    /// order.
+    fn gather_cracked<const D: usize>(
+        &self,
+        model: &Model<D>,
+        damage: &[f64],
+        with_initial: bool,
+    ) -> Vec<[f64; 2]> {
+        let Some((part, initial)) = &self.spread else {
+            return Vec::new();
+        };
+        let own = part.owned();
+        let threshold = crate::observe::crack::THRESHOLD;
+        let mut local = Vec::new();
+        for i in model.nodes().filter(|i| own.contains(i)) {
+            if damage[i] >= threshold && (with_initial || initial.binary_search(&i).is_err()) {
+                let p = model.grid.position(i);
+                local.extend([p[0], p[1]]);
+            }
+        }
+        let counts: Vec<usize> = ops::gather_vec(&[local.len() as f64], &vec![1; part.dec.ranks])
+            .iter()
+            .map(|&n| n as usize)
+            .collect();
+        ops::gather_root(&local, &counts)
+            .chunks(2)
+            .map(|p| [p[0], p[1]])
+            .collect()
+    }
+
+    /// [`Self::update`] of a [`Self::spread`] tracker, `damage` per slot. Collective;
+    /// the row's columns on rank 0.
+    pub(super) fn update_spread<const D: usize>(
+        &mut self,
+        model: &Model<D>,
+        damage: &[f64],
+        (step, t, broken): (u64, f64, u64),
+    ) -> Vec<f64> {
+        let xy = self.gather_cracked(model, damage, false);
+        let Some(tr) = self.tracker.as_mut() else {
+            return Vec::new();
+        };
+        tr.update(step, t, &xy, &vec![1.0; xy.len()], broken);
+        self.tip_columns()
+    }
+
+    /// [`Self::summary`] of a [`Self::spread`] tracker, `damage` per slot. Collective;
+    /// `Some` on rank 0.
+    pub(super) fn summary_spread<const D: usize>(
+        &self,
+        model: &Model<D>,
+        history: &crate::io::Table,
+        damage: &[f64],
+    ) -> Option<CrackSummary> {
+        let fresh = self.gather_cracked(model, damage, false);
+        let cracked = self.gather_cracked(model, damage, true);
+        let ones = vec![1.0; fresh.len()];
+        self.summary_of(model, history, (&fresh, &ones), cracked)
+    }
+
+    /// No tracking: the case has nothing to track, or this rank leaves it to rank 0.
+    pub(super) fn none() -> Self {
+        Self {
+            tracker: None,
+            nodes: Vec::new(),
+            xy: Vec::new(),
+            centre: [0.0; 2],
+            dynamic: false,
+            spread: None,
         }
     }
 
@@ -76,11 +216,27 @@ impl CrackWatch {
     /// The history row's tip columns after step `step` at time or load factor `t`;
     /// `damage` is the model's per-slot damage (the row's caller has it already).
     pub(super) fn update(&mut self, damage: &[f64], step: u64, t: f64, broken: u64) -> Vec<f64> {
+        if self.tracker.is_none() {
+            return Vec::new();
+        }
+        let d: Vec<f64> = self.nodes.iter().map(|&i| damage[i]).collect();
+        self.update_nodes(&d, step, t, broken)
+    }
+
+    /// [`Self::update`] from the damage `d` of the watched nodes, in their order.
+    fn update_nodes(&mut self, d: &[f64], step: u64, t: f64, broken: u64) -> Vec<f64> {
         let Some(tr) = self.tracker.as_mut() else {
             return Vec::new();
         };
-        let d: Vec<f64> = self.nodes.iter().map(|&i| damage[i]).collect();
-        tr.update(step, t, &self.xy, &d, broken);
+        tr.update(step, t, &self.xy, d, broken);
+        self.tip_columns()
+    }
+
+    /// The tip columns of a history row, from the tracker's latest state.
+    fn tip_columns(&self) -> Vec<f64> {
+        let Some(tr) = self.tracker.as_ref() else {
+            return Vec::new();
+        };
         let mut row: Vec<f64> = tr
             .tips
             .iter()
@@ -101,21 +257,50 @@ impl CrackWatch {
         model: &Model<D>,
         history: &crate::io::Table,
     ) -> Option<CrackSummary> {
-        let tr = self.tracker.as_ref()?;
+        self.tracker.as_ref()?;
         let damage = model.damage();
         let d: Vec<f64> = self.nodes.iter().map(|&i| damage[i]).collect();
+        self.summary_nodes(model, history, &d)
+    }
+
+    /// [`Self::summary`] from the damage `d` of the watched nodes, in their order.
+    fn summary_nodes<const D: usize>(
+        &self,
+        model: &Model<D>,
+        history: &crate::io::Table,
+        d: &[f64],
+    ) -> Option<CrackSummary> {
+        let tr = self.tracker.as_ref()?;
+        let cracked: Vec<[f64; 2]> = self
+            .xy
+            .iter()
+            .zip(d)
+            .filter(|(_, &v)| v >= tr.threshold)
+            .map(|(p, _)| *p)
+            .collect();
+        self.summary_of(model, history, (&self.xy, d), cracked)
+    }
+
+    /// The summary from the points `xy` with damage `d` that the tracker reads, and
+    /// every cracked point (cracked at the start or since), in node order.
+    fn summary_of<const D: usize>(
+        &self,
+        model: &Model<D>,
+        history: &crate::io::Table,
+        (xy, d): (&[[f64; 2]], &[f64]),
+        cracked: Vec<[f64; 2]>,
+    ) -> Option<CrackSummary> {
+        let tr = self.tracker.as_ref()?;
         let tips: Vec<TipSummary> = tr
             .tips
             .iter()
             .enumerate()
             .map(|(k, tip)| TipSummary {
                 origin_m: tip.origin.to_vec(),
-                initiation_angle_deg: tr.initiation_angle(k, &self.xy, &d),
+                initiation_angle_deg: tr.initiation_angle(k, xy, d),
                 final_position_m: tip.path.last().map(|p| p.2.to_vec()),
                 growth_start_step: tip.path.first().map(|p| p.0),
-                branch_point_m: tr
-                    .branch_point(k, &self.xy, &d, model.horizon)
-                    .map(|p| p.to_vec()),
+                branch_point_m: tr.branch_point(k, xy, d, model.horizon).map(|p| p.to_vec()),
                 max_speed_m_s: self.dynamic.then(|| {
                     history
                         .column(&format!("tip{k}_speed_m_s"))
@@ -133,13 +318,6 @@ impl CrackWatch {
         });
         // Point symmetry: for every cracked point, the distance from its mirror image
         // through the centre to the nearest cracked point.
-        let cracked: Vec<[f64; 2]> = self
-            .xy
-            .iter()
-            .zip(&d)
-            .filter(|(_, &v)| v >= tr.threshold)
-            .map(|(p, _)| *p)
-            .collect();
         let mut worst = 0.0f64;
         for p in &cracked {
             let m = [2.0 * self.centre[0] - p[0], 2.0 * self.centre[1] - p[1]];

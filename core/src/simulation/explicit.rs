@@ -5,9 +5,9 @@ use super::checkpoint::{
     put_state, put_tracker, read_pieces, write_pieces, Manifest,
 };
 use super::crack_watch::CrackWatch;
+use super::measure::Measure;
 use super::outputs::{
-    history_columns, observer_values, pictures, reaction_peaks, write_summary, write_tables,
-    Snapshots,
+    history_columns, pictures, reaction_peaks, write_summary, write_tables, Snapshots,
 };
 use super::ranks;
 use super::summary::{EnergyBalance, SolverDetails, Summary};
@@ -18,9 +18,7 @@ use crate::case::build::Setup;
 use crate::case::CaseSpec;
 use crate::coupling::Model;
 use crate::io::Table;
-use crate::observe::{
-    kinetic_energy, owned_energy, prescribed_kinetic_energy, EnergyLedger, WorkMeter,
-};
+use crate::observe::{EnergyLedger, WorkMeter};
 use crate::solver::StepError;
 use crate::solver::{Explicit, State};
 use std::time::Instant;
@@ -49,7 +47,7 @@ pub const ENERGY_TOLERANCE: f64 = 0.05;
 #[allow(clippy::too_many_arguments)]
 fn energy_failure<const D: usize>(
     model: &Model<D>,
-    s: &State<D>,
+    (s, slot): (&State<D>, usize),
     e: &EnergyLedger,
     ke: f64,
     external: f64,
@@ -57,11 +55,6 @@ fn energy_failure<const D: usize>(
     dt: f64,
     limit: f64,
 ) -> StepError {
-    let speed = |i: usize| (0..D).map(|d| s.v[d][i] * s.v[d][i]).sum::<f64>();
-    let slot = model
-        .nodes()
-        .max_by(|&a, &b| speed(a).total_cmp(&speed(b)))
-        .unwrap_or(0);
     let cause = if dt > limit {
         format!("the time step {dt:.3e} s is above the stable limit {limit:.3e} s")
     } else {
@@ -196,6 +189,11 @@ pub(super) fn run_explicit<const D: usize>(
             eprintln!("{msg}");
         }
     };
+    // On several ranks every rank holds only its part: what a row measures comes from
+    // the ranks' own nodes (simulation::measure).
+    let m = Measure::new(&model, part, &observers);
+    // Bonds present after the pre-cracks are the reference for "broken during the run".
+    let initial_bonds = m.intact(&model);
     let (pd, fem) = model.counts();
     say(format!(
         "pdfem: {} — {D}D {}, {} PD points, {} FEM nodes, {} bonds, {} elements; dt = {dt:.3e} s (stable limit {limit:.3e} s), {steps} steps",
@@ -203,16 +201,13 @@ pub(super) fn run_explicit<const D: usize>(
         model.setting.name(),
         pd,
         fem,
-        model.bonds.state.count_intact(),
-        model.element_count()
+        initial_bonds,
+        m.element_count
     ));
     let mut s = State::<D>::at_rest(model.slots());
     // A rank moves its own nodes only: the rest of its planes stay unwritten.
     let own = part.map_or(0..model.slots(), |p| p.owned());
-    for (i, v) in initial_velocity
-        .iter()
-        .filter(|(i, _)| root || own.contains(i))
-    {
+    for (i, v) in initial_velocity.iter().filter(|(i, _)| own.contains(i)) {
         for d in 0..D {
             s.v[d][*i] = v[d];
         }
@@ -221,28 +216,37 @@ pub(super) fn run_explicit<const D: usize>(
     solver.damping = case.solver.damping.unwrap_or(0.0);
     solver.part = part.cloned();
     if let Some(p) = part {
+        // What each rank holds, as shares of the lattice's slots: its memory follows
+        // them (docs/distributed.md, "Memory per rank").
+        let share = |n: usize| format!("{:.3}", n as f64 / model.slots() as f64);
+        let per_rank = |f: &dyn Fn(usize) -> usize| {
+            (0..p.dec.ranks)
+                .map(|r| share(f(r)))
+                .collect::<Vec<_>>()
+                .join("/")
+        };
         say(format!(
-            "pdfem: {} ranks, slabs of {} slots; rank 0 owns {} slots and receives {} halo bytes a step",
+            "pdfem: {} ranks, slabs of {} slots; per rank, owned share {} and halo share {} of the slots; rank 0 receives {} halo bytes a step",
             p.dec.ranks,
             p.dec.slab,
-            p.dec.owned(0).len(),
+            per_rank(&|r| p.dec.owned(r).len()),
+            per_rank(&|r| p.dec.halo_before(r).len() + p.dec.halo_after(r).len()),
             p.dec.halo_bytes(0, D)
         ));
     }
-    // Bonds present after the pre-cracks are the reference for "broken during the run".
-    let initial_bonds = model.bonds.state.count_intact();
-    // Rank 0's alone: it observes the whole lattice; the others need none.
-    let mut initial_state = match root {
-        true => model.bonds.state.clone(),
-        false => crate::pd::BondState::empty(0, 0),
-    };
+    // The bonds at the start, of the own slots (whose rows a rank measures).
+    let mut initial_state = model.bonds.state.copy_of(own.clone());
     solver.initialise(&mut model, &mut s);
     let every = case
         .output
         .history_every
         .unwrap_or((steps / 200).max(1))
         .max(1);
-    let watch = CrackWatch::new(case, &model);
+    // On several ranks the tracker is rank 0's, fed by every rank's cracked points.
+    let watch = match part {
+        None => CrackWatch::new(case, &model),
+        Some(p) => CrackWatch::spread(case, &model, p),
+    };
     let mut columns = history_columns(&observers, D);
     let energy_at = columns.len().min(7);
     for (k, c) in ENERGY_COLUMNS.iter().enumerate() {
@@ -259,8 +263,8 @@ pub(super) fn run_explicit<const D: usize>(
             external: WorkMeter::start(p_ext),
             internal: WorkMeter::start(p_int),
             damping: WorkMeter::start(p_damp),
-            initial_kinetic: kinetic_energy(&model, &s),
-            initial_prescribed_kinetic: prescribed_kinetic_energy(&solver, &model, &s),
+            initial_kinetic: m.kinetic(&model, &s),
+            initial_prescribed_kinetic: m.prescribed_kinetic(&solver, &model, &s),
             scale: 0.0,
         },
         s,
@@ -269,66 +273,69 @@ pub(super) fn run_explicit<const D: usize>(
         snaps: Snapshots::new(&opts.out)?,
     };
     // One history row; the energy balance is checked on every row, and a broken
-    // balance ends the run like a non-finite displacement does.
-    let record = |model: &Model<D>,
-                  r: &mut ExplicitRun<D>,
-                  reference: &crate::pd::BondState|
-     -> Option<StepError> {
-        let s = &r.s;
-        let damage = model.damage();
-        let dmg = damage.iter().copied().fold(0.0, f64::max);
-        let ke = kinetic_energy(model, s);
-        let ke_prescribed = prescribed_kinetic_energy(&solver, model, s);
-        let error = r.energy.relative_error(ke, ke_prescribed);
-        let mut row = vec![
-            s.step as f64,
-            s.time,
-            ke,
-            owned_energy(model, &s.u),
-            r.energy.external_work(ke_prescribed),
-            model.broken_bonds(initial_bonds) as f64,
-            dmg,
-            r.energy.damping.work,
-            model.bonds.broken_energy(reference),
-            r.energy.internal.work,
-            error,
-        ];
-        row.extend(observer_values(&observers, model, s));
-        row.extend(
-            r.watch
-                .update(&damage, s.step, s.time, model.broken_bonds(initial_bonds)),
-        );
-        if adaptive.is_some() {
-            row.push(model.pd_share());
-        }
-        r.history.rows.push(row);
-        (!(error <= ENERGY_TOLERANCE)).then(|| {
-            energy_failure(
-                model,
-                &r.s,
-                &r.energy,
-                ke,
-                r.energy.external_work(ke_prescribed),
-                error,
-                dt,
-                limit,
-            )
-        })
-    };
-    // On several ranks the row is rank 0's, from the gathered state; all ranks stop
-    // together when its energy balance breaks.
+    // balance ends the run like a non-finite displacement does. On several ranks the
+    // row is rank 0's, from every rank's measures; all stop together when it breaks.
     let observe_row = |model: &mut Model<D>,
                        r: &mut ExplicitRun<D>,
                        reference: &crate::pd::BondState|
      -> Option<StepError> {
-        ranks::gather(part, model, &mut r.s);
-        let failed = if root {
-            record(model, r, reference)
-        } else {
-            None
+        let model = &*model;
+        let s = &r.s;
+        let damage = model.damage();
+        let dmg = m.max_damage(model, &damage);
+        let ke = m.kinetic(model, s);
+        let ke_prescribed = m.prescribed_kinetic(&solver, model, s);
+        let owned = m.owned_energy(model, &s.u);
+        let broken = m.broken(model, initial_bonds);
+        let fracture = m.broken_energy(model, reference);
+        let observed = m.observer_values(&observers, model, s);
+        let tips = match r.watch.is_spread() {
+            false => r.watch.update(&damage, s.step, s.time, broken),
+            true => r
+                .watch
+                .update_spread(model, &damage, (s.step, s.time, broken)),
         };
-        let stop = ranks::from_root(part, failed.is_some());
-        stop.then(|| failed.unwrap_or_else(|| follower_stop(&r.s)))
+        let (mut failed, mut error) = (false, 0.0);
+        if root {
+            error = r.energy.relative_error(ke, ke_prescribed);
+            let mut row = vec![
+                s.step as f64,
+                s.time,
+                ke,
+                owned,
+                r.energy.external_work(ke_prescribed),
+                broken as f64,
+                dmg,
+                r.energy.damping.work,
+                fracture,
+                r.energy.internal.work,
+                error,
+            ];
+            row.extend(observed);
+            row.extend(tips);
+            if adaptive.is_some() {
+                row.push(model.pd_share());
+            }
+            r.history.rows.push(row);
+            failed = !(error <= ENERGY_TOLERANCE);
+        }
+        if !ranks::from_root(part, failed) {
+            return None;
+        }
+        let slot = m.fastest(model, s);
+        if !root {
+            return Some(follower_stop(s));
+        }
+        Some(energy_failure(
+            model,
+            (s, slot),
+            &r.energy,
+            ke,
+            r.energy.external_work(ke_prescribed),
+            error,
+            dt,
+            limit,
+        ))
     };
     let hash = crate::io::checkpoint::hash(opts.case_text.as_bytes());
     let ck_path = opts.out.join("checkpoint.bin");
@@ -360,14 +367,12 @@ pub(super) fn run_explicit<const D: usize>(
         let ([p_ext, p_int, p_damp], any) =
             ranks::powers(&solver, &model, &r.s, part, [asked, !finite]);
         if any[1] {
-            // A non-finite velocity on some rank: rank 0 finds the node in the whole state.
-            ranks::gather(part, &mut model, &mut r.s);
-            let found = if root {
-                solver.check(&model, &r.s).err()
-            } else {
-                None
-            };
-            failure = Some(found.unwrap_or_else(|| follower_stop(&r.s)));
+            // A non-finite velocity on some rank: the first such node over the ranks.
+            let found = m.first_non_finite(&model, &r.s);
+            failure = Some(match (root, found) {
+                (true, Some(i)) => solver.non_finite_at(&model, r.s.step, i),
+                _ => follower_stop(&r.s),
+            });
             break;
         }
         r.energy.external.advance(p_ext, dt);
@@ -435,22 +440,38 @@ pub(super) fn run_explicit<const D: usize>(
             break;
         }
         progress.update(r.s.step, || {
-            format!(
-                "t = {:.4e} s, broken bonds {}",
-                r.s.time,
-                model.broken_bonds(initial_bonds)
-            )
+            // A part counts its own bonds only: on several ranks, the last row's count.
+            let broken = match part {
+                None => model.broken_bonds(initial_bonds),
+                Some(_) => r.history.rows.last().map_or(0, |row| row[5] as u64),
+            };
+            format!("t = {:.4e} s, broken bonds {broken}", r.s.time)
         });
     }
     progress.finish();
     if !interrupted {
         r.snaps.write_ranked(&model, &mut r.s, part)?;
     }
-    ranks::gather(part, &mut model, &mut r.s);
     let wall = t0.elapsed().as_secs_f64();
     let ExplicitRun {
         s, history, watch, ..
     } = r;
+    // What the end of the run measures over the ranks, before rank 0 writes alone.
+    let damage = model.damage();
+    let broken = m.broken(&model, initial_bonds);
+    let max_damage = m.max_damage(&model, &damage);
+    let crack = match watch.is_spread() {
+        true => watch.summary_spread(&model, &history, &damage),
+        false => None,
+    };
+    let picture_fields = part.map(|_| m.picture_fields(&model, &s, &damage));
+    let nodes = match part {
+        None => None,
+        Some(_) => {
+            m.write_final(&opts.out, &model, &s)?;
+            Some(super::NodeFields::default())
+        }
+    };
     if !root {
         let ending = match (interrupted, failure) {
             (true, _) => ranks::Ending::Interrupted(s.step),
@@ -460,13 +481,27 @@ pub(super) fn run_explicit<const D: usize>(
         let whose = (case, &model, initial_bonds);
         return ranks::follower_end(whose, history, &opts.out, ending);
     }
-    let nodes = write_tables(&opts.out, &model, &s, &history)?;
+    let nodes = match nodes {
+        Some(n) => {
+            write(&opts.out.join("history.csv"), history.to_csv().as_bytes())?;
+            n
+        }
+        None => write_tables(&opts.out, &model, &s, &history)?,
+    };
     let worst = history
         .column("energy_error")
         .unwrap_or_default()
         .into_iter()
         .fold(0.0f64, f64::max);
-    let summary = Summary {
+    let crack = match watch.is_spread() {
+        true => crack,
+        false => watch.summary(&model, &history),
+    };
+    let fields = match &picture_fields {
+        Some((u, d)) => (&model, u, Some(d.as_slice())),
+        None => (&model, &s.u, None),
+    };
+    let mut summary = Summary {
         steps: s.step,
         time_step_s: Some(dt),
         wall_s: wall,
@@ -477,8 +512,8 @@ pub(super) fn run_explicit<const D: usize>(
             max_relative_error: worst,
             tolerance: ENERGY_TOLERANCE,
         }),
-        crack: watch.summary(&model, &history),
-        pictures: pictures(opts, case, &model, &s.u, &observers, &history)?,
+        crack,
+        pictures: pictures(opts, case, fields, &observers, &history)?,
         details: SolverDetails {
             end_time_s: Some(s.time),
             total_load_n: Some(total_load.to_vec()),
@@ -486,6 +521,10 @@ pub(super) fn run_explicit<const D: usize>(
         },
         ..Summary::new(case, &model, initial_bonds)
     };
+    // A part's own counts are not the model's: the measured ones are.
+    summary.broken_bonds = broken;
+    summary.max_damage = max_damage;
+    summary.model.elements = m.element_count;
     write_summary(opts, &summary, wall)?;
     if interrupted {
         return Err(RunError::Interrupted(opts.out.clone(), s.step));

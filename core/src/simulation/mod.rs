@@ -7,6 +7,7 @@
 mod checkpoint;
 mod crack_watch;
 mod explicit;
+mod measure;
 mod outputs;
 pub mod plan;
 mod quasi_static;
@@ -290,32 +291,28 @@ pub(super) fn setup_checked<const D: usize>(
     let split = ranks::part_build(case);
     let mut setup = crate::case::build::setup_part::<D>(case, split);
     if let Some((rank, ranks)) = crate::distributed::world().filter(|w| w.1 > 1) {
-        // A rank that builds its part only misses some errors that rank 0 finds on the
-        // whole model, and the split's own refusal (too many ranks) comes from its
-        // build: rank 0 checks the split too, all stop together, rank 0 names the cause.
-        if let Ok(su) = &setup {
-            if rank == 0 && ranks::builds_parts(case) {
-                if let Err(e) = crate::distributed::Decomposition::new(&su.model, ranks) {
-                    setup = Err(e);
-                }
+        // A rank that builds only its part misses some errors that another rank, or the
+        // whole model, finds; the split's own refusal (too many ranks) comes from the
+        // build. Each check is followed by one that all ranks take together, so all stop
+        // on the first rank's error, which rank 0 prints.
+        if let Some(e) = ranks::first_error(ranks, setup.as_ref().err()) {
+            return Err(e);
+        }
+        if let (true, Ok(su)) = (ranks::builds_parts(case), &mut setup) {
+            // Where rank 0 holds the whole model, its split is checked here.
+            let split = crate::distributed::Decomposition::new(&su.model, ranks).err();
+            if let Some(e) = ranks::first_error(ranks, split.as_ref()) {
+                return Err(e);
             }
-        }
-        if !crate::distributed::ops::agree(setup.is_ok()) {
-            setup?;
-            return Err(ranks::see_rank_0(rank));
-        }
-        if let Ok(su) = &mut setup {
-            ranks::share_stable_step(&mut su.model, rank);
+            ranks::check_pre_cracks(&su.model)?;
+            ranks::share_stable_step(&mut su.model, (rank, ranks))?;
         }
     }
     let checked = checked_from(case, kind, setup?);
-    if crate::distributed::world().is_some_and(|w| w.1 > 1)
-        && !crate::distributed::ops::agree(checked.is_ok())
-    {
-        checked?;
-        return Err(ranks::see_rank_0(
-            crate::distributed::world().map_or(0, |w| w.0),
-        ));
+    if let Some((_, ranks)) = crate::distributed::world().filter(|w| w.1 > 1) {
+        if let Some(e) = ranks::first_error(ranks, checked.as_ref().err()) {
+            return Err(e);
+        }
     }
     checked
 }
@@ -368,11 +365,14 @@ fn check_dim<const D: usize>(case: &CaseSpec) -> Result<CheckReport, crate::Inpu
         estimated_run_s: c.estimate.run_s,
         estimate_basis: c.estimate.basis.clone(),
         available_memory_mib: plan::available_memory().map(|a| a / 1048576.0),
-        node_sets: su
-            .sets
-            .iter()
-            .map(|(k, v)| format!("{k} ({} nodes)", v.len()))
-            .collect(),
+        node_sets: {
+            // A rank's part lists `all` only where a key names it.
+            let all = (!su.sets.contains_key("all")).then(|| ("all", su.model.nodes().count()));
+            all.into_iter()
+                .chain(su.sets.iter().map(|(k, v)| (k.as_str(), v.len())))
+                .map(|(k, n)| format!("{k} ({n} nodes)"))
+                .collect()
+        },
     })
 }
 

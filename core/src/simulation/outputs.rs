@@ -66,18 +66,22 @@ pub(super) fn observer_values<const D: usize>(
     row
 }
 
-/// Writes the run's pictures and returns their names for the summary.
+/// Writes the run's pictures and returns their names for the summary. `damage`: the
+/// per-slot damage where the caller has it (a run split across ranks gathers the fields
+/// the pictures read); `None`: Model::damage.
 pub(super) fn pictures<const D: usize>(
     opts: &RunOptions,
     case: &CaseSpec,
-    model: &Model<D>,
-    u: &[Vec<f64>; D],
+    (model, u, damage): (&Model<D>, &[Vec<f64>; D], Option<&[f64]>),
     observers: &[Observer],
     history: &Table,
 ) -> Result<Vec<String>, RunError> {
     let io = |e| RunError::Io(opts.out.clone(), e);
-    let mut names =
-        crate::io::pictures::fields(&opts.out, &case.name, model, u, None).map_err(io)?;
+    let mut names = match damage {
+        None => crate::io::pictures::fields(&opts.out, &case.name, model, u, None),
+        Some(d) => crate::io::pictures::fields_with(&opts.out, &case.name, model, u, d, None),
+    }
+    .map_err(io)?;
     if model.adaptive.is_some() || model.graded.is_some() {
         if let Some(n) = crate::io::pictures::zone(&opts.out, &case.name, model).map_err(io)? {
             names.push(n);
@@ -341,9 +345,19 @@ impl NodeFields {
 
     /// The fields of `model` at state `s`.
     pub fn of<const D: usize>(model: &Model<D>, s: &State<D>) -> Self {
+        Self::of_slots(model, s, 0..model.slots())
+    }
+
+    /// The fields of the nodes in `slots` (a rank's own, whose values its part holds).
+    pub fn of_slots<const D: usize>(
+        model: &Model<D>,
+        s: &State<D>,
+        slots: std::ops::Range<usize>,
+    ) -> Self {
         let damage = model.damage();
         let stretch = model.bonds.max_stretch(&s.u);
-        let n = model.nodes().count();
+        let nodes = || model.nodes().filter(|i| slots.contains(i));
+        let n = nodes().count();
         let mut f = NodeFields {
             dim: D,
             position: Vec::with_capacity(n * D),
@@ -352,7 +366,7 @@ impl NodeFields {
             max_stretch: Vec::with_capacity(n),
             damage: Vec::with_capacity(n),
         };
-        for i in model.nodes() {
+        for i in nodes() {
             f.position.extend(model.grid.position(i));
             f.kind.push(if model.kind[i] == NodeKind::Fem {
                 Self::FEM
@@ -386,7 +400,12 @@ impl NodeFields {
 
     /// [`Self::to_csv`] into `w`, a row at a time.
     pub fn write_csv(&self, w: &mut dyn std::io::Write) -> std::io::Result<()> {
-        let dim = self.dim;
+        Self::write_header(self.dim, w)?;
+        self.write_rows(0, w)
+    }
+
+    /// The header line of `final.csv` for `dim` dimensions.
+    pub fn write_header(dim: usize, w: &mut dyn std::io::Write) -> std::io::Result<()> {
         write!(w, "id")?;
         for a in AXES.iter().take(dim) {
             write!(w, ",{a}_m")?;
@@ -395,9 +414,14 @@ impl NodeFields {
         for a in AXES.iter().take(dim) {
             write!(w, ",u{a}_m")?;
         }
-        writeln!(w, ",max_stretch,damage")?;
+        writeln!(w, ",max_stretch,damage")
+    }
+
+    /// The rows of `final.csv` for these nodes, the first with id `first`.
+    pub fn write_rows(&self, first: usize, w: &mut dyn std::io::Write) -> std::io::Result<()> {
+        let dim = self.dim;
         for k in 0..self.len() {
-            write!(w, "{k}")?;
+            write!(w, "{}", first + k)?;
             for x in &self.position[k * dim..(k + 1) * dim] {
                 write!(w, ",{x:e}")?;
             }

@@ -434,7 +434,7 @@ pub(super) fn run_quasi_static<const D: usize>(
         interrupted,
         observers: Some(obs),
         crack: watch.summary(&model, &history),
-        pictures: pictures(opts, case, &model, &s.u, &observers, &history)?,
+        pictures: pictures(opts, case, (&model, &s.u, None), &observers, &history)?,
         details: SolverDetails {
             mode: Some(mode.to_string()),
             adr_iterations: (!implicit).then_some(total_iterations),

@@ -87,42 +87,78 @@ pub(super) fn builds_parts(case: &CaseSpec) -> bool {
     plain && (case.solver.kind == "explicit" || relaxes(case))
 }
 
+/// Whether rank 0 builds only its part too: in explicit runs, whose history rows and
+/// outputs are measured over the ranks (simulation::measure). ADR relaxations and load
+/// steps still observe on rank 0 from gathered fields, so rank 0 holds the whole model
+/// there.
+pub(super) fn root_builds_part(case: &CaseSpec) -> bool {
+    builds_parts(case) && case.solver.kind == "explicit"
+}
+
 /// `Some((rank, ranks))` where this process builds only its part of the model
-/// ([`builds_parts`], on a rank other than 0).
+/// ([`builds_parts`]; on rank 0 where [`root_builds_part`]).
 pub(super) fn part_build(case: &CaseSpec) -> Option<(usize, usize)> {
     let (rank, ranks) = crate::distributed::world()?;
-    (rank > 0 && ranks > 1 && builds_parts(case)).then_some((rank, ranks))
+    let mine = rank > 0 || root_builds_part(case);
+    (ranks > 1 && builds_parts(case) && mine).then_some((rank, ranks))
 }
 
-/// The error a rank returns when another refused the case: rank 0's message names the
-/// cause.
-pub(super) fn see_rank_0(rank: usize) -> crate::InputError {
-    match rank {
-        0 => InputError::new(
-            "case",
-            "another rank could not build its part of the model",
-            "run `pdfem check` on the case without mpirun, then on fewer ranks",
-        ),
-        _ => InputError::new("case", "rank 0 refused the case", "see rank 0's message"),
+/// The first error over the ranks (in rank order), on every rank: a rank that builds
+/// only its part finds some errors that no other rank sees (a pre-crack through an FEM
+/// region it holds, say), and rank 0 prints it. `None` when no rank has one.
+/// Collective.
+pub(super) fn first_error(ranks: usize, mine: Option<&InputError>) -> Option<InputError> {
+    let text = mine.map_or(String::new(), |e| {
+        [e.key.as_str(), &e.problem, &e.hint].join("\u{0}")
+    });
+    let lens = ops::gather_vec(&[text.len() as f64], &vec![1; ranks]);
+    let counts: Vec<usize> = lens.iter().map(|&l| l as usize).collect();
+    let bytes: Vec<f64> = text.bytes().map(f64::from).collect();
+    let all = ops::gather_vec(&bytes, &counts);
+    let r = counts.iter().position(|&n| n > 0)?;
+    let at: usize = counts[..r].iter().sum();
+    let raw: Vec<u8> = all[at..at + counts[r]].iter().map(|&b| b as u8).collect();
+    let text = String::from_utf8_lossy(&raw).into_owned();
+    let mut f = text.split('\u{0}');
+    let (key, problem, hint) = (f.next(), f.next(), f.next());
+    Some(InputError::new(
+        key.unwrap_or("case"),
+        problem.unwrap_or_default(),
+        hint.unwrap_or_default(),
+    ))
+}
+
+/// Refuses a pre-crack that cut no bond on any rank: each part sees only its slots'.
+/// Collective.
+pub(super) fn check_pre_cracks<const D: usize>(model: &Model<D>) -> Result<(), InputError> {
+    let mut cuts: Vec<f64> = model.pre_crack_cuts.iter().map(|&c| c as f64).collect();
+    ops::all_max(&mut cuts);
+    match cuts.iter().position(|&c| c == 0.0) {
+        None => Ok(()),
+        Some(n) => Err(InputError::new(
+            format!("crack[{n}]"),
+            "the pre-crack cuts no bond: it lies outside the body or between no two nodes",
+            "check its coordinates against the body (m)",
+        )),
     }
 }
 
-/// Gives every rank rank 0's stable time step: rank 0 holds the whole model, a part
-/// does not know the stiffest node outside it. Collective.
-pub(super) fn share_stable_step<const D: usize>(model: &mut Model<D>, rank: usize) {
-    let ts = model.stable_time_step();
-    let mut v = if rank == 0 {
-        [ts.pd, ts.fem]
-    } else {
-        [f64::NEG_INFINITY; 2]
-    };
+/// Gives every rank the whole model's stable time step: the minimum over the ranks
+/// of their own nodes' steps (a part does not know the stiffest node outside it; the
+/// minimum of the parts' is the whole model's, tests/parts.rs). Collective.
+pub(super) fn share_stable_step<const D: usize>(
+    model: &mut Model<D>,
+    (rank, ranks): (usize, usize),
+) -> Result<(), InputError> {
+    let dec = crate::distributed::Decomposition::new(model, ranks)?;
+    let ts = model.stable_time_step_in(dec.owned(rank));
+    let mut v = [-ts.pd, -ts.fem];
     ops::all_max(&mut v);
-    if rank > 0 {
-        model.stable_step = Some(crate::coupling::TimeStepReport {
-            pd: v[0],
-            fem: v[1],
-        });
-    }
+    model.stable_step = Some(crate::coupling::TimeStepReport {
+        pd: -v[0],
+        fem: -v[1],
+    });
+    Ok(())
 }
 
 /// The solver families that run on several ranks; the others are refused at start

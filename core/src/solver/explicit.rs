@@ -254,31 +254,37 @@ impl<const D: usize> Explicit<D> {
                 .zip(&s.v[d])
                 .position(|(u, v)| !u.is_finite() || !v.is_finite());
             if let Some(i) = bad {
-                let kind = match model.kind[i] {
-                    NodeKind::Pd => "PD point",
-                    NodeKind::Fem => "FEM node",
-                    NodeKind::Absent => "absent slot",
-                };
-                let limit = model.stable_time_step().limit();
-                let cause = if self.dt > limit {
-                    format!(
-                        "the time step {:.3e} s exceeds the stable limit {:.3e} s; lower it",
-                        self.dt, limit
-                    )
-                } else {
-                    "a free node, a load far beyond the material's strength, or a wrong material value".to_string()
-                };
-                return Err(StepError {
-                    step: s.step,
-                    slot: i,
-                    position: model.grid.position(i).to_vec(),
-                    message: format!(
-                        "displacement or velocity of this {kind} is not finite; likely cause: {cause}"
-                    ),
-                });
+                return Err(self.non_finite_at(model, s.step, i));
             }
         }
         Ok(())
+    }
+
+    /// The report of a non-finite displacement or velocity at slot `i` after `step`.
+    pub fn non_finite_at(&self, model: &Model<D>, step: u64, i: usize) -> StepError {
+        let kind = match model.kind[i] {
+            NodeKind::Pd => "PD point",
+            NodeKind::Fem => "FEM node",
+            NodeKind::Absent => "absent slot",
+        };
+        let limit = model.stable_time_step().limit();
+        let cause = if self.dt > limit {
+            format!(
+                "the time step {:.3e} s exceeds the stable limit {:.3e} s; lower it",
+                self.dt, limit
+            )
+        } else {
+            "a free node, a load far beyond the material's strength, or a wrong material value"
+                .to_string()
+        };
+        StepError {
+            step,
+            slot: i,
+            position: model.grid.position(i).to_vec(),
+            message: format!(
+                "displacement or velocity of this {kind} is not finite; likely cause: {cause}"
+            ),
+        }
     }
 }
 

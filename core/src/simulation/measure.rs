@@ -1,0 +1,401 @@
+//! What an explicit run's history rows and end of run measure, on one process or
+//! across ranks that each hold only their part of the model
+//! (crate::coupling::Model::build_part). On one process every method is the plain
+//! computation of crate::observe. On several ranks each rank measures its own nodes,
+//! and the pieces are put together in the one-process order: sums keep their
+//! summation trees (chunks, lattice rows, node lists), counts and maxima are exact in
+//! any order, and what only rank 0 reads (the node-set values, the pictures' fields)
+//! is gathered there alone; the crack tracker gathers its cracked points itself
+//! (simulation::crack_watch). So a row is the same
+//! bits on any rank count, and no rank holds the whole model.
+//!
+//! Every method is collective on several ranks: all ranks call it, in the same order.
+//! A value marked "on rank 0" is meaningless elsewhere.
+
+use crate::case::build::Observer;
+use crate::coupling::{Model, NodeKind};
+use crate::distributed::{ops, Part};
+use crate::observe;
+use crate::solver::{Explicit, State};
+use std::ops::Range;
+
+/// The measuring side of a run, built once at its start.
+pub(super) struct Measure<'a> {
+    part: Option<&'a Part>,
+    /// Whether the whole model has FEM elements (a part may hold none).
+    elements: bool,
+    /// Elements of the whole model.
+    pub element_count: usize,
+    /// Per observer: a reaction taken as the set's transmitted force
+    /// (crate::observe::reaction_force), decided over the whole model.
+    transmits: Vec<bool>,
+    /// Nodes each rank owns.
+    nodes_per_rank: Vec<usize>,
+}
+
+impl<'a> Measure<'a> {
+    /// Collective.
+    pub(super) fn new<const D: usize>(
+        model: &Model<D>,
+        part: Option<&'a Part>,
+        observers: &[Observer],
+    ) -> Self {
+        let own = own_slots(model, part);
+        let mut counts = [model.fem.has_element[own.clone()]
+            .iter()
+            .filter(|&&h| h)
+            .count() as f64];
+        if part.is_some() {
+            // Exact: integers below 2^53.
+            ops::all_sum(&mut counts);
+        }
+        let element_count = match part {
+            None => model.element_count(),
+            Some(_) => counts[0] as usize,
+        };
+        let elements = match part {
+            None => model.fem.count > 0,
+            Some(_) => element_count > 0,
+        };
+        let mut transmits: Vec<f64> = observers
+            .iter()
+            .map(|o| match o {
+                Observer::Reaction { slots, .. } if elements => {
+                    let at = |i: usize| own.contains(&i);
+                    observe::borders_pd_through_elements_at(model, slots, at) as u8 as f64
+                }
+                _ => 0.0,
+            })
+            .collect();
+        if part.is_some() {
+            ops::all_max(&mut transmits);
+        }
+        let nodes_per_rank = match part {
+            None => vec![model.nodes().count()],
+            Some(p) => (0..p.dec.ranks)
+                .map(|r| nodes_in(model, p.dec.owned(r)))
+                .collect(),
+        };
+        Self {
+            part,
+            elements,
+            element_count,
+            transmits: transmits.iter().map(|&t| t != 0.0).collect(),
+            nodes_per_rank,
+        }
+    }
+
+    fn own<const D: usize>(&self, model: &Model<D>) -> Range<usize> {
+        own_slots(model, self.part)
+    }
+
+    /// Intact (node, offset) bonds of the whole model.
+    pub(super) fn intact<const D: usize>(&self, model: &Model<D>) -> u64 {
+        match self.part {
+            None => model.bonds.state.count_intact(),
+            Some(_) => {
+                let mut v = [model.bonds.state.count_intact_in(self.own(model)) as f64];
+                ops::all_sum(&mut v);
+                v[0] as u64
+            }
+        }
+    }
+
+    /// Bonds broken since the start, `initial` intact then (Model::broken_bonds).
+    pub(super) fn broken<const D: usize>(&self, model: &Model<D>, initial: u64) -> u64 {
+        match self.part {
+            None => model.broken_bonds(initial),
+            Some(_) => initial.saturating_sub(self.intact(model)),
+        }
+    }
+
+    /// The largest damage over the model; `damage` is Model::damage.
+    pub(super) fn max_damage<const D: usize>(&self, model: &Model<D>, damage: &[f64]) -> f64 {
+        let own = self.own(model);
+        let mut v = [damage[own].iter().copied().fold(0.0, f64::max)];
+        if self.part.is_some() {
+            ops::all_max(&mut v);
+        }
+        v[0]
+    }
+
+    /// Kinetic energy (J).
+    pub(super) fn kinetic<const D: usize>(&self, model: &Model<D>, s: &State<D>) -> f64 {
+        match self.part {
+            None => observe::kinetic_energy(model, s),
+            Some(p) => observe::kinetic_energy_in(model, s, p),
+        }
+    }
+
+    /// Strain energy with each node owning its share (J), crate::observe::owned_energy.
+    pub(super) fn owned_energy<const D: usize>(&self, model: &Model<D>, u: &[Vec<f64>; D]) -> f64 {
+        match self.part {
+            None => observe::owned_energy(model, u),
+            Some(p) => observe::owned_energy_in(model, u, p, self.elements),
+        }
+    }
+
+    /// Energy of the bonds broken since `reference` (J), BondSystem::broken_energy.
+    pub(super) fn broken_energy<const D: usize>(
+        &self,
+        model: &Model<D>,
+        reference: &crate::pd::BondState,
+    ) -> f64 {
+        let b = &model.bonds;
+        match self.part {
+            None => b.broken_energy(reference),
+            Some(p) => {
+                crate::distributed::row_sum(Some(p), model.slots(), model.grid.row_len(), |rows| {
+                    b.broken_energy_rows(reference, rows)
+                })
+            }
+        }
+    }
+
+    /// Kinetic energy of the prescribed components (J), on rank 0: the one-process
+    /// loop (axis by axis, slots in order) over the terms gathered there.
+    pub(super) fn prescribed_kinetic<const D: usize>(
+        &self,
+        solver: &Explicit<D>,
+        model: &Model<D>,
+        s: &State<D>,
+    ) -> f64 {
+        if self.part.is_none() {
+            return observe::prescribed_kinetic_energy(solver, model, s);
+        }
+        let mut sum = 0.0;
+        for d in 0..D {
+            let slots = &solver.constrained_slots()[d];
+            for v in self.values_at(model, slots, 1, |i, out| out.push(s.v[d][i] * s.v[d][i])) {
+                sum += v;
+            }
+        }
+        0.5 * model.node_mass() * sum
+    }
+
+    /// The observers' columns of a history row (outputs::observer_values), on rank 0.
+    pub(super) fn observer_values<const D: usize>(
+        &self,
+        observers: &[Observer],
+        model: &Model<D>,
+        s: &State<D>,
+    ) -> Vec<f64> {
+        if self.part.is_none() {
+            return super::outputs::observer_values(observers, model, s);
+        }
+        let mut row = Vec::new();
+        for (o, &transmits) in observers.iter().zip(&self.transmits) {
+            match o {
+                Observer::Reaction { slots, .. } => {
+                    let force: [f64; D] = if transmits {
+                        let (members, around) = observe::transmission(model, slots);
+                        let terms = self.values_at(model, &around, D, |i, out| {
+                            out.extend(observe::pull_of_set(model, &s.u, None, &members, i))
+                        });
+                        let mut total = [0.0; D];
+                        for f in terms.chunks(D) {
+                            for d in 0..D {
+                                total[d] += f[d];
+                            }
+                        }
+                        total
+                    } else {
+                        let f = self.values_at(model, slots, D, |i, out| {
+                            out.extend((0..D).map(|d| s.f_int[d][i]))
+                        });
+                        std::array::from_fn(|d| -f.iter().skip(d).step_by(D).copied().sum::<f64>())
+                    };
+                    row.extend(force);
+                    let u = self.values_at(model, slots, D, |i, out| {
+                        out.extend((0..D).map(|d| s.u[d][i]))
+                    });
+                    row.extend((0..D).map(|d| {
+                        u.iter().skip(d).step_by(D).copied().sum::<f64>() / slots.len() as f64
+                    }));
+                }
+                Observer::Probe { slot, .. } => {
+                    row.extend(self.values_at(model, &[*slot], D, |i, out| {
+                        out.extend((0..D).map(|d| s.u[d][i]))
+                    }))
+                }
+            }
+        }
+        row
+    }
+
+    /// The fastest node's slot (the last of equals in slot order, as `max_by` picks),
+    /// on rank 0.
+    pub(super) fn fastest<const D: usize>(&self, model: &Model<D>, s: &State<D>) -> usize {
+        let speed = |i: usize| (0..D).map(|d| s.v[d][i] * s.v[d][i]).sum::<f64>();
+        let own = self.own(model);
+        let best = model
+            .nodes()
+            .filter(|i| own.contains(i))
+            .max_by(|&a, &b| speed(a).total_cmp(&speed(b)));
+        let Some(p) = self.part else {
+            return best.unwrap_or(0);
+        };
+        let mine = match best {
+            Some(i) => [1.0, speed(i), i as f64],
+            None => [0.0, 0.0, 0.0],
+        };
+        let all = ops::gather_vec(&mine, &vec![3; p.dec.ranks]);
+        all.chunks(3)
+            .filter(|c| c[0] != 0.0)
+            .max_by(|a, b| a[1].total_cmp(&b[1]))
+            .map_or(0, |c| c[2] as usize)
+    }
+
+    /// The first slot (axis by axis, as Explicit::check looks) whose displacement or
+    /// velocity is not finite, on every rank.
+    pub(super) fn first_non_finite<const D: usize>(
+        &self,
+        model: &Model<D>,
+        s: &State<D>,
+    ) -> Option<usize> {
+        let own = self.own(model);
+        // Per axis the smallest bad slot, negated so that a maximum finds it.
+        let mut worst: Vec<f64> = (0..D)
+            .map(|d| {
+                own.clone()
+                    .find(|&i| !s.u[d][i].is_finite() || !s.v[d][i].is_finite())
+                    .map_or(f64::NEG_INFINITY, |i| -(i as f64))
+            })
+            .collect();
+        if self.part.is_some() {
+            ops::all_max(&mut worst);
+        }
+        worst.iter().find(|w| w.is_finite()).map(|w| (-w) as usize)
+    }
+
+    /// `k` values per slot of `slots` (`f(i, out)` pushes slot `i`'s), in the list's
+    /// order, on rank 0: each rank gives those of the slots it owns.
+    pub(super) fn values_at<const D: usize>(
+        &self,
+        model: &Model<D>,
+        slots: &[usize],
+        k: usize,
+        f: impl Fn(usize, &mut Vec<f64>),
+    ) -> Vec<f64> {
+        let own = self.own(model);
+        let mut local = Vec::new();
+        for &i in slots.iter().filter(|i| own.contains(i)) {
+            f(i, &mut local);
+        }
+        let Some(p) = self.part else {
+            return local;
+        };
+        let mut counts = vec![0; p.dec.ranks];
+        for &i in slots {
+            counts[p.dec.owner(i)] += k;
+        }
+        let all = ops::gather_root(&local, &counts);
+        if !p.is_root() {
+            return Vec::new();
+        }
+        // Each rank's values in list order: walk the list, taking from each owner's run.
+        let mut next: Vec<usize> = counts
+            .iter()
+            .scan(0, |at, &c| {
+                let start = *at;
+                *at += c;
+                Some(start)
+            })
+            .collect();
+        let mut out = Vec::with_capacity(k * slots.len());
+        for &i in slots {
+            let r = p.dec.owner(i);
+            out.extend_from_slice(&all[next[r]..next[r] + k]);
+            next[r] += k;
+        }
+        out
+    }
+
+    /// Writes `final.csv` (outputs::NodeFields), the ranks' rows in turn into one file in
+    /// global node order, so that no rank holds the whole table. `Ok` on every rank
+    /// only when every rank wrote its rows.
+    pub(super) fn write_final<const D: usize>(
+        &self,
+        out: &std::path::Path,
+        model: &Model<D>,
+        s: &State<D>,
+    ) -> Result<(), super::RunError> {
+        use std::io::Write;
+        let path = out.join("final.csv");
+        let Some(p) = self.part else {
+            let nodes = super::NodeFields::of(model, s);
+            return crate::io::write_atomic_with(&path, |w| nodes.write_csv(w))
+                .map_err(|e| super::RunError::Io(path.clone(), e));
+        };
+        let tmp = out.join(".final.csv.parts");
+        let first: usize = self.nodes_per_rank[..p.rank].iter().sum();
+        let mut result = Ok(());
+        for r in 0..p.dec.ranks {
+            if r == p.rank {
+                let nodes = super::NodeFields::of_slots(model, s, p.owned());
+                let wrote = (|| -> std::io::Result<()> {
+                    let file = match r {
+                        0 => std::fs::File::create(&tmp)?,
+                        _ => std::fs::OpenOptions::new().append(true).open(&tmp)?,
+                    };
+                    let mut w = std::io::BufWriter::new(file);
+                    if r == 0 {
+                        super::NodeFields::write_header(D, &mut w)?;
+                    }
+                    nodes.write_rows(first, &mut w)?;
+                    w.flush()?;
+                    w.get_ref().sync_all()
+                })();
+                result = wrote.map_err(|e| super::RunError::Io(tmp.clone(), e));
+            }
+            // The next rank appends only once this one's rows are on disk.
+            if !ops::agree(result.is_ok()) {
+                return result.and(Err(super::RunError::Io(
+                    path,
+                    std::io::Error::other("another rank could not write its rows"),
+                )));
+            }
+        }
+        if p.is_root() {
+            std::fs::rename(&tmp, &path).map_err(|e| super::RunError::Io(path.clone(), e))?;
+        }
+        Ok(())
+    }
+
+    /// The fields the pictures read (crate::io::pictures::plane_slots), on rank 0:
+    /// displacements and damage as per-slot arrays written at those slots only.
+    pub(super) fn picture_fields<const D: usize>(
+        &self,
+        model: &Model<D>,
+        s: &State<D>,
+        damage: &[f64],
+    ) -> ([Vec<f64>; D], Vec<f64>) {
+        let slots = crate::io::pictures::plane_slots(model);
+        let vals = self.values_at(model, &slots, D + 1, |i, out| {
+            out.extend((0..D).map(|d| s.u[d][i]));
+            out.push(damage[i]);
+        });
+        let n = model.slots();
+        let mut u: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; n]);
+        let mut dmg = vec![0.0; n];
+        for (&i, v) in slots.iter().zip(vals.chunks(D + 1)) {
+            for d in 0..D {
+                u[d][i] = v[d];
+            }
+            dmg[i] = v[D];
+        }
+        (u, dmg)
+    }
+}
+
+/// The slots this process measures: its own on several ranks, all on one.
+fn own_slots<const D: usize>(model: &Model<D>, part: Option<&Part>) -> Range<usize> {
+    part.map_or(0..model.slots(), |p| p.owned())
+}
+
+fn nodes_in<const D: usize>(model: &Model<D>, slots: Range<usize>) -> usize {
+    model.kind[slots]
+        .iter()
+        .filter(|k| **k != NodeKind::Absent)
+        .count()
+}
