@@ -361,6 +361,41 @@ fn a_signal_to_one_rank_checkpoints_every_rank_piece_and_the_same_rank_count_res
     assert!(err.contains("is not the one checkpoint.bin lists"), "{err}");
 }
 
+#[test]
+fn a_crack_tracked_run_checkpointed_on_two_ranks_resumes_on_one_process_and_on_three() {
+    let _one = one_job();
+    // The quickstart at a finer spacing, so that it runs long enough to be stopped; its
+    // crack tracker is rank 0's on several ranks and one list per node on one process.
+    let case = example("quickstart");
+    let sets = ["lattice.spacing=2.5e-4", "solver.end_time=4e-4"];
+    let base = fresh("tracked-plain");
+    plain(&case, &base, &sets);
+    let dir = fresh("tracked-np2");
+    interrupt_on_two_ranks(&case, &sets, &dir, 2500);
+    let on_three = fresh("tracked-np3");
+    let st = Command::new("cp")
+        .arg("-r")
+        .arg(&dir)
+        .arg(&on_three)
+        .status();
+    assert!(st.unwrap().success());
+    let resumed = Command::new(bin())
+        .args(["resume", dir.to_str().unwrap(), "--quiet"])
+        .output()
+        .unwrap();
+    ok(resumed, "resume on one process");
+    common::same_tables(&base, &dir);
+    same_summary_and_pictures(&base, &dir);
+    ok(
+        mpirun(3, &["resume", on_three.to_str().unwrap(), "--quiet"])
+            .output()
+            .unwrap(),
+        "resume on 3 ranks",
+    );
+    common::same_tables(&base, &on_three);
+    same_summary_and_pictures(&base, &on_three);
+}
+
 /// `mpirun -np n pdfem run ARGS --out DIR`, which must stop at start with exit code 2;
 /// returns what it printed.
 fn refused_run(n: usize, args: &[&str]) -> String {

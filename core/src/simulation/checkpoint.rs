@@ -395,7 +395,10 @@ pub(super) fn put_tracker(e: &mut crate::io::checkpoint::Encoder, w: &CrackWatch
         None => e.u64(0),
         Some(t) => {
             e.u64(1);
-            e.bools(&t.initial);
+            // The points cracked at the start come from the case, and a resume
+            // recomputes them for its own layout (one process keeps a list per node,
+            // ranks their own): none are stored. Older checkpoints stored the list.
+            e.bools(&[]);
             opt(e, t.initiation);
             opt(e, t.first_cracked);
             e.u64(t.tips.len() as u64);
@@ -425,22 +428,35 @@ pub(super) fn get_tracker(
         })
     };
     if d.u64()? == 1 {
-        let t = w
-            .tracker
-            .as_mut()
-            .ok_or_else(|| CheckpointError("crack tracking differs from the case's".into()))?;
-        t.initial = d.bools()?;
+        // The ranks of a split run read rank 0's tracker and drop it: rank 0 tracks.
+        let mut dropped = None;
+        let spread = w.is_spread();
+        let t = match (w.tracker.as_mut(), spread) {
+            (Some(t), _) => t,
+            (None, true) => {
+                dropped.insert(crate::observe::crack::CrackTracker::new(&[], &[], &[], 1.0))
+            }
+            (None, false) => {
+                return Err(CheckpointError(
+                    "crack tracking differs from the case's".into(),
+                ))
+            }
+        };
+        let _stored_by_older_versions = d.bools()?;
         t.initiation = opt(d)?;
         t.first_cracked = opt(d)?;
         let n = d.u64()? as usize;
-        if n != t.tips.len() {
+        if !(spread && t.tips.is_empty()) && n != t.tips.len() {
             return Err(CheckpointError("crack tips differ from the case's".into()));
         }
-        for tip in t.tips.iter_mut() {
+        for k in 0..n {
             let m = d.u64()?;
-            tip.path = (0..m)
+            let path = (0..m)
                 .map(|_| Ok((d.u64()?, d.f64()?, [d.f64()?, d.f64()?])))
                 .collect::<Result<_, CheckpointError>>()?;
+            if let Some(tip) = t.tips.get_mut(k) {
+                tip.path = path;
+            }
         }
     }
     Ok(())

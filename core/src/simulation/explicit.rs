@@ -341,10 +341,13 @@ pub(super) fn run_explicit<const D: usize>(
     let ck_path = opts.out.join("checkpoint.bin");
     let vtu_every = case.output.vtu_every;
     if opts.resume {
-        let bytes = std::fs::read(&ck_path)
-            .map_err(|e| RunError::Checkpoint(format!("cannot read {}: {e}", ck_path.display())))?;
-        decode_checkpoint(&bytes, (hash, &opts.out), &mut model, &mut r)
-            .map_err(|e| RunError::Checkpoint(e.0))?;
+        let decoded = std::fs::read(&ck_path)
+            .map_err(|e| RunError::Checkpoint(format!("cannot read {}: {e}", ck_path.display())))
+            .and_then(|bytes| {
+                decode_checkpoint(&bytes, (hash, &opts.out), &mut model, &mut r)
+                    .map_err(|e| RunError::Checkpoint(e.0))
+            });
+        ranks::agreed(decoded)?;
         model.reference_bonds(&mut initial_state);
         say(format!("resuming at step {} of {steps}", r.s.step));
     } else {

@@ -128,6 +128,23 @@ pub(super) fn first_error(ranks: usize, mine: Option<&InputError>) -> Option<Inp
     ))
 }
 
+/// `done` on every rank once all ranks have tried (a checkpoint that one rank cannot
+/// read stops every rank with its message, instead of leaving the others waiting in the
+/// next exchange). Collective on several ranks.
+pub(super) fn agreed(done: Result<(), RunError>) -> Result<(), RunError> {
+    let Some((_, ranks)) = crate::distributed::world().filter(|w| w.1 > 1) else {
+        return done;
+    };
+    let mine = done
+        .as_ref()
+        .err()
+        .map(|e| InputError::new("checkpoint", e.to_string(), ""));
+    match first_error(ranks, mine.as_ref()) {
+        None => Ok(()),
+        Some(e) => done.and(Err(RunError::Checkpoint(e.problem))),
+    }
+}
+
 /// Refuses a pre-crack that cut no bond on any rank: each part sees only its slots'.
 /// Collective.
 pub(super) fn check_pre_cracks<const D: usize>(model: &Model<D>) -> Result<(), InputError> {
