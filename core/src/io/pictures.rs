@@ -61,29 +61,6 @@ pub fn fields<const D: usize>(
     u: &[Vec<f64>; D],
     exact: Option<ExactField<'_, D>>,
 ) -> std::io::Result<Vec<String>> {
-    fields_with(dir, name, model, u, &model.damage(), exact)
-}
-
-/// The slots the field pictures read, in slot order: every node in 2D, the middle
-/// layer in 3D. A run split across ranks gathers their values only.
-pub fn plane_slots<const D: usize>(model: &Model<D>) -> Vec<usize> {
-    plane(model).into_iter().map(|p| p.0).collect()
-}
-
-/// [`fields`] with the per-slot `damage` given: `u` and `damage` are read at
-/// [`plane_slots`] only.
-pub fn fields_with<const D: usize>(
-    dir: &Path,
-    name: &str,
-    model: &Model<D>,
-    u: &[Vec<f64>; D],
-    damage: &[f64],
-    exact: Option<ExactField<'_, D>>,
-) -> std::io::Result<Vec<String>> {
-    let pts = plane(model);
-    if pts.is_empty() {
-        return Ok(Vec::new());
-    }
     let filled;
     let u = match &model.graded {
         Some(g) => {
@@ -94,33 +71,66 @@ pub fn fields_with<const D: usize>(
         }
         None => u,
     };
+    let damage = model.damage();
+    let at = |i: usize| -> ([f64; D], f64) { (std::array::from_fn(|d| u[d][i]), damage[i]) };
+    fields_at(dir, name, model, &at, exact)
+}
+
+/// The slots the field pictures read, in slot order: every node in 2D, the middle
+/// layer in 3D. A run split across ranks gathers their values only.
+pub fn plane_slots<const D: usize>(model: &Model<D>) -> Vec<usize> {
+    plane(model).into_iter().map(|p| p.0).collect()
+}
+
+/// The displacement (m) and damage (–) of a slot, for [`fields_at`].
+pub type FieldsAt<'a, const D: usize> = &'a dyn Fn(usize) -> ([f64; D], f64);
+
+/// [`fields`] with the displacement (m) and damage (–) of slot `i` given by `at(i)`,
+/// which is asked for the [`plane_slots`] only (a run split across ranks gathers just
+/// those values on rank 0).
+pub fn fields_at<const D: usize>(
+    dir: &Path,
+    name: &str,
+    model: &Model<D>,
+    at: FieldsAt<'_, D>,
+    exact: Option<ExactField<'_, D>>,
+) -> std::io::Result<Vec<String>> {
+    let pts = plane(model);
+    if pts.is_empty() {
+        return Ok(Vec::new());
+    }
+    let u_of = |i: usize| at(i).0;
     let mut written = Vec::new();
     let slice = if D == 3 { " (mid-plane z slice)" } else { "" };
     let interface = |shift: &dyn Fn(usize) -> [f64; 2]| pd_fem_interface(model, &pts, shift);
     let outline = interface(&|_| [0.0, 0.0]);
     let xy: Vec<[f64; 2]> = pts.iter().map(|p| p.1).collect();
-    let dv: Vec<f64> = pts.iter().map(|p| damage[p.0]).collect();
-    let title = format!("{name}: damage{slice}");
-    let map = FieldMap {
-        title: &title,
-        bar_label: "damage φ",
-        points: &xy,
-        values: &dv,
-        cell: model.grid.spacing,
-        range: Some((0.0, 1.0)),
-        axes: ("x (m)", "y (m)"),
-        outline: &outline,
-    };
-    // A model that cannot break and has no pre-crack has nothing to show here.
-    if model.critical_stretch.is_finite() || dv.iter().any(|&d| d > 0.0) {
-        save(&dir.join("damage.png"), map.draw().to_png())?;
-        written.push("damage.png".into());
+    // Each map's values live only while it is drawn: a large 2D model's pictures are
+    // several arrays per node, and on several ranks rank 0 draws them alone.
+    {
+        let dv: Vec<f64> = pts.iter().map(|p| at(p.0).1).collect();
+        let title = format!("{name}: damage{slice}");
+        let map = FieldMap {
+            title: &title,
+            bar_label: "damage φ",
+            points: &xy,
+            values: &dv,
+            cell: model.grid.spacing,
+            range: Some((0.0, 1.0)),
+            axes: ("x (m)", "y (m)"),
+            outline: &outline,
+        };
+        // A model that cannot break and has no pre-crack has nothing to show here.
+        if model.critical_stretch.is_finite() || dv.iter().any(|&d| d > 0.0) {
+            save(&dir.join("damage.png"), map.draw().to_png())?;
+            written.push("damage.png".into());
+        }
     }
     // Displacement magnitude on the deformed shape, magnified so the largest
     // displacement is 5 % of the body's size.
     let mag: Vec<f64> = pts
         .iter()
-        .map(|p| (0..D).map(|d| u[d][p.0] * u[d][p.0]).sum::<f64>().sqrt())
+        .map(|p| u_of(p.0).iter().map(|v| v * v).sum::<f64>().sqrt())
         .collect();
     // The colour range and the magnification come from the 1st and 99th percentiles:
     // a few flying fragments of a broken body would otherwise set the whole range, and
@@ -130,20 +140,20 @@ pub fn fields_with<const D: usize>(
         .iter()
         .fold(0.0f64, |a, p| a.max(p[0].abs()).max(p[1].abs()));
     let factor = if hi > 0.0 { 0.05 * size / hi } else { 0.0 };
-    let clipped: Vec<[f64; D]> = pts
+    let deformed: Vec<[f64; 2]> = pts
         .iter()
         .zip(&mag)
         .map(|(p, &m)| {
             let k = if m > hi && m > 0.0 { hi / m } else { 1.0 };
-            std::array::from_fn(|d| k * u[d][p.0])
+            let u = u_of(p.0);
+            let c: [f64; 2] = std::array::from_fn(|d| k * u[d]);
+            [p.1[0] + factor * c[0], p.1[1] + factor * c[1]]
         })
         .collect();
-    let deformed: Vec<[f64; 2]> = pts
-        .iter()
-        .zip(&clipped)
-        .map(|(p, c)| [p.1[0] + factor * c[0], p.1[1] + factor * c[1]])
-        .collect();
-    let moved = |i: usize| [factor * u[0][i], factor * u[1][i]];
+    let moved = |i: usize| {
+        let u = u_of(i);
+        [factor * u[0], factor * u[1]]
+    };
     let outline_deformed = interface(&moved);
     let title = format!("{name}: |u| on the deformed shape{slice}, displacements x {factor:.3e}; colours 1st-99th percentile");
     let map = FieldMap {
@@ -176,7 +186,7 @@ pub fn fields_with<const D: usize>(
             .zip(&ue)
             .map(|(p, e)| {
                 (0..D)
-                    .map(|d| (u[d][p.0] - e[d]).powi(2))
+                    .map(|d| (u_of(p.0)[d] - e[d]).powi(2))
                     .sum::<f64>()
                     .sqrt()
                     / emax

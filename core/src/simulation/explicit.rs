@@ -216,23 +216,7 @@ pub(super) fn run_explicit<const D: usize>(
     solver.damping = case.solver.damping.unwrap_or(0.0);
     solver.part = part.cloned();
     if let Some(p) = part {
-        // What each rank holds, as shares of the lattice's slots: its memory follows
-        // them (docs/distributed.md, "Memory per rank").
-        let share = |n: usize| format!("{:.3}", n as f64 / model.slots() as f64);
-        let per_rank = |f: &dyn Fn(usize) -> usize| {
-            (0..p.dec.ranks)
-                .map(|r| share(f(r)))
-                .collect::<Vec<_>>()
-                .join("/")
-        };
-        say(format!(
-            "pdfem: {} ranks, slabs of {} slots; per rank, owned share {} and halo share {} of the slots; rank 0 receives {} halo bytes a step",
-            p.dec.ranks,
-            p.dec.slab,
-            per_rank(&|r| p.dec.owned(r).len()),
-            per_rank(&|r| p.dec.halo_before(r).len() + p.dec.halo_after(r).len()),
-            p.dec.halo_bytes(0, D)
-        ));
+        say(ranks::split_line(p, model.slots(), D));
     }
     // The bonds at the start, of the own slots (whose rows a rank measures).
     let mut initial_state = model.bonds.state.copy_of(own.clone());
@@ -500,10 +484,15 @@ pub(super) fn run_explicit<const D: usize>(
         true => crack,
         false => watch.summary(&model, &history),
     };
-    let fields = match &picture_fields {
-        Some((u, d)) => (&model, u, Some(d.as_slice())),
-        None => (&model, &s.u, None),
-    };
+    let at = picture_fields
+        .as_ref()
+        .map(|f| move |i: usize| f.at::<D>(i));
+    let fields = (
+        &model,
+        &s.u,
+        at.as_ref()
+            .map(|f| f as crate::io::pictures::FieldsAt<'_, D>),
+    );
     let mut summary = Summary {
         steps: s.step,
         time_step_s: Some(dt),

@@ -293,6 +293,11 @@ impl<'a> Measure<'a> {
         if !p.is_root() {
             return Vec::new();
         }
+        // A list in slot order arrives in its order (the ranks own slot ranges in turn):
+        // no second copy.
+        if slots.windows(2).all(|w| w[0] < w[1]) {
+            return all;
+        }
         // Each rank's values in list order: walk the list, taking from each owner's run.
         let mut next: Vec<usize> = counts
             .iter()
@@ -363,28 +368,37 @@ impl<'a> Measure<'a> {
     }
 
     /// The fields the pictures read (crate::io::pictures::plane_slots), on rank 0:
-    /// displacements and damage as per-slot arrays written at those slots only.
+    /// per plane slot in slot order, its displacements and damage (`D + 1` values).
     pub(super) fn picture_fields<const D: usize>(
         &self,
         model: &Model<D>,
         s: &State<D>,
         damage: &[f64],
-    ) -> ([Vec<f64>; D], Vec<f64>) {
+    ) -> PictureFields {
         let slots = crate::io::pictures::plane_slots(model);
-        let vals = self.values_at(model, &slots, D + 1, |i, out| {
+        let values = self.values_at(model, &slots, D + 1, |i, out| {
             out.extend((0..D).map(|d| s.u[d][i]));
             out.push(damage[i]);
         });
-        let n = model.slots();
-        let mut u: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; n]);
-        let mut dmg = vec![0.0; n];
-        for (&i, v) in slots.iter().zip(vals.chunks(D + 1)) {
-            for d in 0..D {
-                u[d][i] = v[d];
-            }
-            dmg[i] = v[D];
-        }
-        (u, dmg)
+        PictureFields { slots, values }
+    }
+}
+
+/// The values the pictures read, gathered on rank 0 ([`Measure::picture_fields`]).
+pub(super) struct PictureFields {
+    slots: Vec<usize>,
+    values: Vec<f64>,
+}
+
+impl PictureFields {
+    /// The displacement (m) and damage of plane slot `i` (crate::io::pictures::fields_at).
+    pub(super) fn at<const D: usize>(&self, i: usize) -> ([f64; D], f64) {
+        let k = self
+            .slots
+            .binary_search(&i)
+            .expect("a slot of the plotted plane");
+        let v = &self.values[k * (D + 1)..(k + 1) * (D + 1)];
+        (std::array::from_fn(|d| v[d]), v[D])
     }
 }
 

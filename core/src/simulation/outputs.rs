@@ -6,6 +6,7 @@ use super::{write, RunError, RunOptions};
 use crate::case::build::Observer;
 use crate::case::CaseSpec;
 use crate::coupling::{Model, NodeKind};
+use crate::io::pictures::FieldsAt;
 use crate::io::Table;
 use crate::observe::reaction_force;
 use crate::solver::State;
@@ -66,20 +67,20 @@ pub(super) fn observer_values<const D: usize>(
     row
 }
 
-/// Writes the run's pictures and returns their names for the summary. `damage`: the
-/// per-slot damage where the caller has it (a run split across ranks gathers the fields
-/// the pictures read); `None`: Model::damage.
+/// Writes the run's pictures and returns their names for the summary. `at`: the
+/// displacement and damage of a slot where the caller gathered them (a run split across
+/// ranks, crate::io::pictures::fields_at); `None`: `u` and Model::damage.
 pub(super) fn pictures<const D: usize>(
     opts: &RunOptions,
     case: &CaseSpec,
-    (model, u, damage): (&Model<D>, &[Vec<f64>; D], Option<&[f64]>),
+    (model, u, at): (&Model<D>, &[Vec<f64>; D], Option<FieldsAt<'_, D>>),
     observers: &[Observer],
     history: &Table,
 ) -> Result<Vec<String>, RunError> {
     let io = |e| RunError::Io(opts.out.clone(), e);
-    let mut names = match damage {
+    let mut names = match at {
         None => crate::io::pictures::fields(&opts.out, &case.name, model, u, None),
-        Some(d) => crate::io::pictures::fields_with(&opts.out, &case.name, model, u, d, None),
+        Some(at) => crate::io::pictures::fields_at(&opts.out, &case.name, model, at, None),
     }
     .map_err(io)?;
     if model.adaptive.is_some() || model.graded.is_some() {

@@ -6,9 +6,9 @@ use super::checkpoint::{
     put_state, put_tracker, read_pieces, write_pieces, Manifest,
 };
 use super::crack_watch::CrackWatch;
+use super::measure::Measure;
 use super::outputs::{
-    history_columns, load_displacement_series, observer_values, pictures, write_summary,
-    write_tables, Snapshots,
+    history_columns, load_displacement_series, pictures, write_summary, write_tables, Snapshots,
 };
 use super::summary::{ObserverSummary, SolverDetails, Summary};
 use super::RunResult;
@@ -48,10 +48,11 @@ pub(super) fn run_quasi_static<const D: usize>(
         ..
     } = setup_checked::<D>(case)?;
     std::fs::create_dir_all(&opts.out).map_err(|e| RunError::Io(opts.out.clone(), e))?;
-    // On several ranks (ADR load steps only): each relaxes its own slabs, rank 0
-    // observes and writes from the gathered state.
+    // On several ranks (ADR load steps only): each holds and relaxes its own slabs, and
+    // the rows and outputs are measured over the ranks (simulation::measure).
     let part = super::ranks::part_for(case, &mut model)?;
     let part = part.as_ref();
+    let m = Measure::new(&model, part, &observers);
     let root = part.is_none_or(|p| p.is_root());
     let quiet = opts.quiet || !root;
     let sv = &case.solver;
@@ -68,9 +69,9 @@ pub(super) fn run_quasi_static<const D: usize>(
             eprintln!("{msg}");
         }
     };
-    let bonds0 = model.bonds.state.count_intact();
+    let bonds0 = m.intact(&model);
     let (pd, fem) = model.counts();
-    say(format!("pdfem: {} — {D}D {}, {pd} PD points, {fem} FEM nodes, {bonds0} bonds, {} elements; quasi-static ({mode}), {steps} steps", case.name, model.setting.name(), model.element_count()));
+    say(format!("pdfem: {} — {D}D {}, {pd} PD points, {fem} FEM nodes, {bonds0} bonds, {} elements; quasi-static ({mode}), {steps} steps", case.name, model.setting.name(), m.element_count));
     let settings = AdrSettings {
         increment_tolerance: sv.tolerance.unwrap_or(1e-10),
         residual_tolerance: sv.residual_tolerance,
@@ -134,10 +135,17 @@ pub(super) fn run_quasi_static<const D: usize>(
     } else {
         let mut adr = Adr::new(&model, &loading, settings);
         adr.part = part.cloned();
+        if let Some(p) = part {
+            say(super::ranks::split_line(p, model.slots(), D));
+        }
         Equilibrium::Adr(Box::new(adr))
     };
     let mut s = State::<D>::at_rest(model.slots());
-    let mut watch = CrackWatch::new(case, &model);
+    // On several ranks the tracker is rank 0's, fed by every rank's cracked points.
+    let mut watch = match part {
+        None => CrackWatch::new(case, &model),
+        Some(p) => CrackWatch::spread(case, &model, p),
+    };
     let adaptive_every = model.adaptive.as_ref().map(|a| a.every);
     let mut columns: Vec<String> = [
         "step",
@@ -164,6 +172,7 @@ pub(super) fn run_quasi_static<const D: usize>(
     let mut capped = 0u64;
     let mut all_converged = true;
     let mut progress = crate::progress::Progress::new(steps, quiet);
+    // One row; on several ranks rank 0's, from every rank's measures (collective).
     let record = |model: &Model<D>,
                   s: &State<D>,
                   step: u64,
@@ -171,34 +180,24 @@ pub(super) fn run_quasi_static<const D: usize>(
                   iters: u64,
                   history: &mut Table,
                   watch: &mut CrackWatch| {
-        let broken = model.broken_bonds(bonds0);
+        let broken = m.broken(model, bonds0);
         let damage = model.damage();
-        let mut row = vec![
-            step as f64,
-            factor,
-            iters as f64,
-            broken as f64,
-            damage.iter().copied().fold(0.0, f64::max),
-        ];
-        row.extend(observer_values(&observers, model, s));
-        row.extend(watch.update(&damage, step, factor, broken));
+        let max_damage = m.max_damage(model, &damage);
+        let observed = m.observer_values(&observers, model, s);
+        let tips = match watch.is_spread() {
+            false => watch.update(&damage, step, factor, broken),
+            true => watch.update_spread(model, &damage, (step, factor, broken)),
+        };
+        if !root {
+            return;
+        }
+        let mut row = vec![step as f64, factor, iters as f64, broken as f64, max_damage];
+        row.extend(observed);
+        row.extend(tips);
         if adaptive_every.is_some() {
             row.push(model.pd_share());
         }
         history.rows.push(row);
-    };
-    // A row on several ranks: rank 0's, from the gathered state.
-    let observe = |model: &mut Model<D>,
-                   s: &mut State<D>,
-                   step: u64,
-                   factor: f64,
-                   iters: u64,
-                   history: &mut Table,
-                   watch: &mut CrackWatch| {
-        super::ranks::gather(part, model, s);
-        if root {
-            record(model, s, step, factor, iters, history, watch);
-        }
     };
     // Checkpoints (and interruption) at the end of a load step or iteration.
     let hash = crate::io::checkpoint::hash(opts.case_text.as_bytes());
@@ -227,8 +226,6 @@ pub(super) fn run_quasi_static<const D: usize>(
     };
     let mut done = 0u64;
     if opts.resume {
-        let bytes = std::fs::read(&ck_path)
-            .map_err(|e| RunError::Checkpoint(format!("cannot read {}: {e}", ck_path.display())))?;
         let restore =
             |d: &mut crate::io::checkpoint::Decoder,
              model: &mut Model<D>,
@@ -257,13 +254,19 @@ pub(super) fn run_quasi_static<const D: usize>(
                 }
                 Ok((done, iters, capped, conv))
             };
-        let mut d = crate::io::checkpoint::Decoder::open(&bytes, hash)
-            .map_err(|e| RunError::Checkpoint(e.0))?;
-        let (dn, it, cp, cv) =
-            restore(&mut d, &mut model, &mut eq, &mut s).map_err(|e| RunError::Checkpoint(e.0))?;
-        get_rows(&mut d, &mut history).map_err(|e| RunError::Checkpoint(e.0))?;
-        get_tracker(&mut d, &mut watch).map_err(|e| RunError::Checkpoint(e.0))?;
-        (done, total_iterations, capped, all_converged) = (dn, it, cp, cv);
+        let mut restored = (0, 0, 0, true);
+        let decoded = std::fs::read(&ck_path)
+            .map_err(|e| format!("cannot read {}: {e}", ck_path.display()))
+            .and_then(|bytes| {
+                let mut d = crate::io::checkpoint::Decoder::open(&bytes, hash).map_err(|e| e.0)?;
+                restored = restore(&mut d, &mut model, &mut eq, &mut s).map_err(|e| e.0)?;
+                get_rows(&mut d, &mut history).map_err(|e| e.0)?;
+                get_tracker(&mut d, &mut watch).map_err(|e| e.0)
+            })
+            .map_err(RunError::Checkpoint);
+        // A checkpoint that one rank cannot read stops every rank.
+        super::ranks::agreed(decoded)?;
+        (done, total_iterations, capped, all_converged) = restored;
         say(format!("resuming after step {done} of {steps}"));
     } else {
         if !opts.case_text.is_empty() && root {
@@ -341,9 +344,9 @@ pub(super) fn run_quasi_static<const D: usize>(
             }
         }
         if k.is_multiple_of(every) || k == steps {
-            observe(
-                &mut model,
-                &mut s,
+            record(
+                &model,
+                &s,
                 k,
                 factor,
                 total_iterations,
@@ -393,17 +396,32 @@ pub(super) fn run_quasi_static<const D: usize>(
             break;
         }
         progress.update(k, || {
+            // A part counts its own bonds only: on several ranks, the last row's count.
+            let broken = match part {
+                None => model.broken_bonds(bonds0),
+                Some(_) => history.rows.last().map_or(0, |row| row[3] as u64),
+            };
             format!(
-                "{total_iterations} {}, broken bonds {}",
+                "{total_iterations} {}, broken bonds {broken}",
                 if implicit { "solves" } else { "ADR iterations" },
-                model.broken_bonds(bonds0)
             )
         });
     }
     progress.finish();
     Snapshots::new(&opts.out)?.write_ranked(&model, &mut s, part)?;
-    super::ranks::gather(part, &mut model, &mut s);
     let wall = t0.elapsed().as_secs_f64();
+    // What the end of the run measures over the ranks, before rank 0 writes alone.
+    let damage = model.damage();
+    let broken = m.broken(&model, bonds0);
+    let max_damage = m.max_damage(&model, &damage);
+    let crack = match watch.is_spread() {
+        true => watch.summary_spread(&model, &history, &damage),
+        false => None,
+    };
+    let picture_fields = part.map(|_| m.picture_fields(&model, &s, &damage));
+    if part.is_some() {
+        m.write_final(&opts.out, &model, &s)?;
+    }
     if !root {
         let ending = match (interrupted, all_converged) {
             (true, _) => super::ranks::Ending::Interrupted(done),
@@ -413,7 +431,26 @@ pub(super) fn run_quasi_static<const D: usize>(
         let whose = (case, &model, bonds0);
         return super::ranks::follower_end(whose, history, &opts.out, ending);
     }
-    let nodes = write_tables(&opts.out, &model, &s, &history)?;
+    let nodes = match part {
+        Some(_) => {
+            write(&opts.out.join("history.csv"), history.to_csv().as_bytes())?;
+            super::NodeFields::default()
+        }
+        None => write_tables(&opts.out, &model, &s, &history)?,
+    };
+    let crack = match watch.is_spread() {
+        true => crack,
+        false => watch.summary(&model, &history),
+    };
+    let at = picture_fields
+        .as_ref()
+        .map(|f| move |i: usize| f.at::<D>(i));
+    let fields = (
+        &model,
+        &s.u,
+        at.as_ref()
+            .map(|f| f as crate::io::pictures::FieldsAt<'_, D>),
+    );
     let mut obs = BTreeMap::new();
     for (name, pts) in load_displacement_series(&observers, &history) {
         let peak = pts.iter().fold(0.0f64, |m, p| m.max(p.1.abs()));
@@ -426,15 +463,15 @@ pub(super) fn run_quasi_static<const D: usize>(
             },
         );
     }
-    let summary = Summary {
+    let mut summary = Summary {
         steps,
         wall_s: wall,
         converged: Some(all_converged),
         completed: !interrupted,
         interrupted,
         observers: Some(obs),
-        crack: watch.summary(&model, &history),
-        pictures: pictures(opts, case, (&model, &s.u, None), &observers, &history)?,
+        crack,
+        pictures: pictures(opts, case, fields, &observers, &history)?,
         details: SolverDetails {
             mode: Some(mode.to_string()),
             adr_iterations: (!implicit).then_some(total_iterations),
@@ -448,6 +485,10 @@ pub(super) fn run_quasi_static<const D: usize>(
         },
         ..Summary::new(case, &model, bonds0)
     };
+    // A part's own counts are not the model's: the measured ones are.
+    summary.broken_bonds = broken;
+    summary.max_damage = max_damage;
+    summary.model.elements = m.element_count;
     write_summary(opts, &summary, wall)?;
     if interrupted {
         return Err(RunError::Interrupted(opts.out.clone(), done));

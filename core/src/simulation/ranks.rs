@@ -87,12 +87,32 @@ pub(super) fn builds_parts(case: &CaseSpec) -> bool {
     plain && (case.solver.kind == "explicit" || relaxes(case))
 }
 
-/// Whether rank 0 builds only its part too: in explicit runs, whose history rows and
-/// outputs are measured over the ranks (simulation::measure). ADR relaxations and load
-/// steps still observe on rank 0 from gathered fields, so rank 0 holds the whole model
-/// there.
+/// What the start of a run on several ranks says of the split: the slab, each rank's
+/// share of the lattice's slots and of its halos (its memory follows them,
+/// docs/distributed.md "Memory per rank"), and rank 0's halo bytes a step.
+pub(super) fn split_line(p: &Part, slots: usize, dim: usize) -> String {
+    let per_rank = |f: &dyn Fn(usize) -> usize| {
+        (0..p.dec.ranks)
+            .map(|r| format!("{:.3}", f(r) as f64 / slots as f64))
+            .collect::<Vec<_>>()
+            .join("/")
+    };
+    format!(
+        "pdfem: {} ranks, slabs of {} slots; per rank, owned share {} and halo share {} of the slots; rank 0 receives {} halo bytes a step",
+        p.dec.ranks,
+        p.dec.slab,
+        per_rank(&|r| p.dec.owned(r).len()),
+        per_rank(&|r| p.dec.halo_before(r).len() + p.dec.halo_after(r).len()),
+        p.dec.halo_bytes(0, dim)
+    )
+}
+
+/// Whether rank 0 builds only its part too: in explicit runs and ADR load steps, whose
+/// history rows and outputs are measured over the ranks (simulation::measure). A single
+/// ADR relaxation still observes on rank 0 from gathered fields, so rank 0 holds the
+/// whole model there.
 pub(super) fn root_builds_part(case: &CaseSpec) -> bool {
-    builds_parts(case) && case.solver.kind == "explicit"
+    builds_parts(case) && matches!(case.solver.kind.as_str(), "explicit" | "quasi-static")
 }
 
 /// `Some((rank, ranks))` where this process builds only its part of the model
