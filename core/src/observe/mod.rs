@@ -357,17 +357,21 @@ pub fn reaction_force<const D: usize>(model: &Model<D>, s: &State<D>, set: &[usi
 /// elements' `½ uᵀKu`. In the shared-node coupling a PD–FEM bond's other half and an
 /// element's PD corners' shares belong to no one's equations, and are left out.
 pub fn owned_energy<const D: usize>(model: &Model<D>, u: &[Vec<f64>; D]) -> f64 {
-    let fem = &model.fem;
-    let corners = fem.corner_delta.len() as f64;
-    let fem_share = |b: usize| {
-        fem.corner_delta
-            .iter()
-            .filter(|&&dd| model.kind[(b as isize + dd) as usize] == NodeKind::Fem)
-            .count() as f64
-            / corners
-    };
+    let fem_share = |b: usize| fem_share(model, b);
     // A graded element's corners are all FEM nodes: the band keeps PD points away.
     model.pd_energy(u) + element_energy(model, u, fem_share) + model.graded_energy(u)
+}
+
+/// The share of element `b` (its lowest-corner slot) that its FEM corners own: their
+/// count over the corners ([`owned_energy`]).
+fn fem_share<const D: usize>(model: &Model<D>, b: usize) -> f64 {
+    let fem = &model.fem;
+    let fem_corners = fem
+        .corner_delta
+        .iter()
+        .filter(|&&dd| model.kind[(b as isize + dd) as usize] == NodeKind::Fem)
+        .count();
+    fem_corners as f64 / fem.corner_delta.len() as f64
 }
 
 /// [`owned_energy`] (J) of a model split across ranks, each holding `part`; `elements`:
@@ -380,15 +384,7 @@ pub fn owned_energy_in<const D: usize>(
     part: &Part,
     elements: bool,
 ) -> f64 {
-    let fem = &model.fem;
-    let corners = fem.corner_delta.len() as f64;
-    let fem_share = |b: usize| {
-        fem.corner_delta
-            .iter()
-            .filter(|&&dd| model.kind[(b as isize + dd) as usize] == NodeKind::Fem)
-            .count() as f64
-            / corners
-    };
+    let fem_share = |b: usize| fem_share(model, b);
     let bonds =
         crate::distributed::row_sum(Some(part), model.slots(), model.grid.row_len(), |rows| {
             model.bonds.energy_rows(u, rows)

@@ -6,9 +6,7 @@ use super::checkpoint::{
 };
 use super::crack_watch::CrackWatch;
 use super::measure::Measure;
-use super::outputs::{
-    history_columns, pictures, reaction_peaks, write_summary, write_tables, Snapshots,
-};
+use super::outputs::{history_columns, reaction_peaks, write_summary, Snapshots};
 use super::ranks;
 use super::summary::{EnergyBalance, SolverDetails, Summary};
 use super::RunResult;
@@ -444,21 +442,7 @@ pub(super) fn run_explicit<const D: usize>(
         s, history, watch, ..
     } = r;
     // What the end of the run measures over the ranks, before rank 0 writes alone.
-    let damage = model.damage();
-    let broken = m.broken(&model, initial_bonds);
-    let max_damage = m.max_damage(&model, &damage);
-    let crack = match watch.is_spread() {
-        true => watch.summary_spread(&model, &history, &damage),
-        false => None,
-    };
-    let picture_fields = part.map(|_| m.picture_fields(&model, &s, &damage));
-    let nodes = match part {
-        None => None,
-        Some(_) => {
-            m.write_final(&opts.out, &model, &s)?;
-            Some(super::NodeFields::default())
-        }
-    };
+    let mut end = m.end((&model, &s, initial_bonds), (&watch, &history), &opts.out)?;
     if !root {
         let ending = match (interrupted, failure) {
             (true, _) => ranks::Ending::Interrupted(s.step),
@@ -468,31 +452,12 @@ pub(super) fn run_explicit<const D: usize>(
         let whose = (case, &model, initial_bonds);
         return ranks::follower_end(whose, history, &opts.out, ending);
     }
-    let nodes = match nodes {
-        Some(n) => {
-            write(&opts.out.join("history.csv"), history.to_csv().as_bytes())?;
-            n
-        }
-        None => write_tables(&opts.out, &model, &s, &history)?,
-    };
+    let nodes = end.write_tables(&opts.out, (&model, &s), &history)?;
     let worst = history
         .column("energy_error")
         .unwrap_or_default()
         .into_iter()
         .fold(0.0f64, f64::max);
-    let crack = match watch.is_spread() {
-        true => crack,
-        false => watch.summary(&model, &history),
-    };
-    let at = picture_fields
-        .as_ref()
-        .map(|f| move |i: usize| f.at::<D>(i));
-    let fields = (
-        &model,
-        &s.u,
-        at.as_ref()
-            .map(|f| f as crate::io::pictures::FieldsAt<'_, D>),
-    );
     let mut summary = Summary {
         steps: s.step,
         time_step_s: Some(dt),
@@ -504,8 +469,8 @@ pub(super) fn run_explicit<const D: usize>(
             max_relative_error: worst,
             tolerance: ENERGY_TOLERANCE,
         }),
-        crack,
-        pictures: pictures(opts, case, fields, &observers, &history)?,
+        crack: end.crack(&watch, &model, &history),
+        pictures: end.pictures((opts, case), (&model, &s.u), &observers, &history)?,
         details: SolverDetails {
             end_time_s: Some(s.time),
             total_load_n: Some(total_load.to_vec()),
@@ -513,10 +478,7 @@ pub(super) fn run_explicit<const D: usize>(
         },
         ..Summary::new(case, &model, initial_bonds)
     };
-    // A part's own counts are not the model's: the measured ones are.
-    summary.broken_bonds = broken;
-    summary.max_damage = max_damage;
-    summary.model.elements = m.element_count;
+    end.count_into(&mut summary, &m);
     write_summary(opts, &summary, wall)?;
     if interrupted {
         return Err(RunError::Interrupted(opts.out.clone(), s.step));

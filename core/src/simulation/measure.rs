@@ -384,6 +384,98 @@ impl<'a> Measure<'a> {
     }
 }
 
+/// What the end of a run measured over the ranks ([`Measure::end`]), from which rank 0
+/// then writes alone.
+pub(super) struct End {
+    broken: u64,
+    max_damage: f64,
+    crack: Option<super::summary::CrackSummary>,
+    pictures: Option<PictureFields>,
+    /// On several ranks.
+    split: bool,
+}
+
+impl<'a> Measure<'a> {
+    /// The end of a run: the broken bonds (of `initial` intact at the start), the
+    /// largest damage, a spread tracker's summary and the pictures' values, and on
+    /// several ranks `final.csv` (written by the ranks in turn). Collective.
+    pub(super) fn end<const D: usize>(
+        &self,
+        (model, s, initial): (&Model<D>, &State<D>, u64),
+        (watch, history): (&super::crack_watch::CrackWatch, &crate::io::Table),
+        out: &std::path::Path,
+    ) -> Result<End, super::RunError> {
+        let damage = model.damage();
+        let end = End {
+            broken: self.broken(model, initial),
+            max_damage: self.max_damage(model, &damage),
+            crack: match watch.is_spread() {
+                true => watch.summary_spread(model, history, &damage),
+                false => None,
+            },
+            pictures: self.part.map(|_| self.picture_fields(model, s, &damage)),
+            split: self.part.is_some(),
+        };
+        if self.part.is_some() {
+            self.write_final(out, model, s)?;
+        }
+        Ok(end)
+    }
+}
+
+impl End {
+    /// On rank 0: `history.csv`, and `final.csv` where one process writes it; returns
+    /// what final.csv holds on one process (empty on several ranks).
+    pub(super) fn write_tables<const D: usize>(
+        &self,
+        out: &std::path::Path,
+        (model, s): (&Model<D>, &State<D>),
+        history: &crate::io::Table,
+    ) -> Result<super::NodeFields, super::RunError> {
+        if !self.split {
+            return super::outputs::write_tables(out, model, s, history);
+        }
+        super::write(&out.join("history.csv"), history.to_csv().as_bytes())?;
+        Ok(super::NodeFields::default())
+    }
+
+    /// On rank 0: the `crack.*` summary.
+    pub(super) fn crack<const D: usize>(
+        &mut self,
+        watch: &super::crack_watch::CrackWatch,
+        model: &Model<D>,
+        history: &crate::io::Table,
+    ) -> Option<super::summary::CrackSummary> {
+        match watch.is_spread() {
+            true => self.crack.take(),
+            false => watch.summary(model, history),
+        }
+    }
+
+    /// On rank 0: writes the pictures (outputs::pictures) and returns their names.
+    pub(super) fn pictures<const D: usize>(
+        &self,
+        (opts, case): (&super::RunOptions, &crate::case::CaseSpec),
+        (model, u): (&Model<D>, &[Vec<f64>; D]),
+        observers: &[Observer],
+        history: &crate::io::Table,
+    ) -> Result<Vec<String>, super::RunError> {
+        let at = self.pictures.as_ref().map(|f| move |i: usize| f.at::<D>(i));
+        let at = at
+            .as_ref()
+            .map(|f| f as crate::io::pictures::FieldsAt<'_, D>);
+        super::outputs::pictures(opts, case, (model, u, at), observers, history)
+    }
+
+    /// On rank 0: the measured counts into `summary`, in place of the model's own
+    /// (a part's counts are not the model's).
+    pub(super) fn count_into(&self, summary: &mut super::Summary, m: &Measure) {
+        summary.broken_bonds = self.broken;
+        summary.max_damage = self.max_damage;
+        summary.model.elements = m.element_count;
+    }
+}
+
 /// The values the pictures read, gathered on rank 0 ([`Measure::picture_fields`]).
 pub(super) struct PictureFields {
     slots: Vec<usize>,

@@ -7,9 +7,7 @@ use super::checkpoint::{
 };
 use super::crack_watch::CrackWatch;
 use super::measure::Measure;
-use super::outputs::{
-    history_columns, load_displacement_series, pictures, write_summary, write_tables, Snapshots,
-};
+use super::outputs::{history_columns, load_displacement_series, write_summary, Snapshots};
 use super::summary::{ObserverSummary, SolverDetails, Summary};
 use super::RunResult;
 use super::{setup_checked, Checked};
@@ -411,17 +409,7 @@ pub(super) fn run_quasi_static<const D: usize>(
     Snapshots::new(&opts.out)?.write_ranked(&model, &mut s, part)?;
     let wall = t0.elapsed().as_secs_f64();
     // What the end of the run measures over the ranks, before rank 0 writes alone.
-    let damage = model.damage();
-    let broken = m.broken(&model, bonds0);
-    let max_damage = m.max_damage(&model, &damage);
-    let crack = match watch.is_spread() {
-        true => watch.summary_spread(&model, &history, &damage),
-        false => None,
-    };
-    let picture_fields = part.map(|_| m.picture_fields(&model, &s, &damage));
-    if part.is_some() {
-        m.write_final(&opts.out, &model, &s)?;
-    }
+    let mut end = m.end((&model, &s, bonds0), (&watch, &history), &opts.out)?;
     if !root {
         let ending = match (interrupted, all_converged) {
             (true, _) => super::ranks::Ending::Interrupted(done),
@@ -431,26 +419,7 @@ pub(super) fn run_quasi_static<const D: usize>(
         let whose = (case, &model, bonds0);
         return super::ranks::follower_end(whose, history, &opts.out, ending);
     }
-    let nodes = match part {
-        Some(_) => {
-            write(&opts.out.join("history.csv"), history.to_csv().as_bytes())?;
-            super::NodeFields::default()
-        }
-        None => write_tables(&opts.out, &model, &s, &history)?,
-    };
-    let crack = match watch.is_spread() {
-        true => crack,
-        false => watch.summary(&model, &history),
-    };
-    let at = picture_fields
-        .as_ref()
-        .map(|f| move |i: usize| f.at::<D>(i));
-    let fields = (
-        &model,
-        &s.u,
-        at.as_ref()
-            .map(|f| f as crate::io::pictures::FieldsAt<'_, D>),
-    );
+    let nodes = end.write_tables(&opts.out, (&model, &s), &history)?;
     let mut obs = BTreeMap::new();
     for (name, pts) in load_displacement_series(&observers, &history) {
         let peak = pts.iter().fold(0.0f64, |m, p| m.max(p.1.abs()));
@@ -470,8 +439,8 @@ pub(super) fn run_quasi_static<const D: usize>(
         completed: !interrupted,
         interrupted,
         observers: Some(obs),
-        crack,
-        pictures: pictures(opts, case, fields, &observers, &history)?,
+        crack: end.crack(&watch, &model, &history),
+        pictures: end.pictures((opts, case), (&model, &s.u), &observers, &history)?,
         details: SolverDetails {
             mode: Some(mode.to_string()),
             adr_iterations: (!implicit).then_some(total_iterations),
@@ -485,10 +454,7 @@ pub(super) fn run_quasi_static<const D: usize>(
         },
         ..Summary::new(case, &model, bonds0)
     };
-    // A part's own counts are not the model's: the measured ones are.
-    summary.broken_bonds = broken;
-    summary.max_damage = max_damage;
-    summary.model.elements = m.element_count;
+    end.count_into(&mut summary, &m);
     write_summary(opts, &summary, wall)?;
     if interrupted {
         return Err(RunError::Interrupted(opts.out.clone(), done));
