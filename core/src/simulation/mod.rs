@@ -349,15 +349,22 @@ fn checked_from<const D: usize>(
 fn check_dim<const D: usize>(case: &CaseSpec) -> Result<CheckReport, crate::InputError> {
     let mut c: Checked<D> = setup_checked(case)?;
     // Under mpirun: what `run` would refuse on this rank count, refused here too.
-    ranks::check_solver(case)
-        .and_then(|_| ranks::part_for(case, &mut c.setup.model).map(|_| ()))
+    let part = ranks::check_solver(case)
+        .and_then(|_| ranks::part_for(case, &mut c.setup.model))
         .map_err(|e| match e {
             RunError::Input(i) => i,
             other => crate::InputError::new("mpirun -np", other.to_string(), ""),
         })?;
     let su = &c.setup;
+    // Where every rank holds a part, a part counts its own bonds and elements only: the
+    // model's are counted over the ranks (rank 0 prints them). Otherwise rank 0 holds
+    // the whole model.
+    let split = part.as_ref().filter(|_| ranks::root_builds_part(case));
+    let m = measure::Measure::new(&su.model, split, &[]);
+    let mut model = ModelSummary::of(case, &su.model, m.intact(&su.model));
+    model.elements = m.element_count;
     Ok(CheckReport {
-        model: ModelSummary::of(case, &su.model, su.model.bonds.state.count_intact()),
+        model,
         solver: c.kind.name().to_string(),
         time_step_s: (c.dt > 0.0).then_some(c.dt),
         steps: c.steps,
