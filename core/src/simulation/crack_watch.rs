@@ -22,25 +22,6 @@ pub(super) struct CrackWatch {
 
 impl CrackWatch {
     pub(super) fn new<const D: usize>(case: &CaseSpec, model: &Model<D>) -> Self {
-        Self::new_with(case, model, |nodes| {
-            let damage = model.damage();
-            nodes.iter().map(|&i| damage[i]).collect()
-        })
-    }
-
-    /// Whether a run of `case` in `D` dimensions tracks crack tips (2D, segment
-    /// pre-cracks): its rows then need the damage of every node.
-    pub(super) fn wanted<const D: usize>(case: &CaseSpec) -> bool {
-        D == 2 && case.cracks.iter().any(|c| c.segment().is_some())
-    }
-
-    /// [`Self::new`], `node_damage(nodes)` giving the damage of the watched nodes in
-    /// their order (on several ranks, gathered from the ranks that own them).
-    fn new_with<const D: usize>(
-        case: &CaseSpec,
-        model: &Model<D>,
-        node_damage: impl FnOnce(&[usize]) -> Vec<f64>,
-    ) -> Self {
         let segs: Vec<([f64; 2], [f64; 2])> =
             case.cracks.iter().filter_map(|c| c.segment()).collect();
         if !Self::wanted::<D>(case) {
@@ -59,7 +40,8 @@ impl CrackWatch {
                 [p[0], p[1]]
             })
             .collect();
-        let d0 = node_damage(&nodes);
+        let damage = model.damage();
+        let d0: Vec<f64> = nodes.iter().map(|&i| damage[i]).collect();
         let (lo, hi) = xy
             .iter()
             .fold(([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]), |(l, h), p| {
@@ -96,7 +78,7 @@ impl CrackWatch {
         let damage = model.damage();
         let own_nodes = || model.nodes().filter(|i| own.contains(i));
         let initial: Vec<usize> = own_nodes()
-            .filter(|&i| damage[i] >= tracker.threshold)
+            .filter(|&i| damage[i] >= crate::observe::crack::THRESHOLD)
             .collect();
         // The body's centre, from the bounds of every rank's nodes.
         let mut bounds = [f64::NEG_INFINITY; 4];
@@ -188,6 +170,12 @@ impl CrackWatch {
         let cracked = self.gather_cracked(model, damage, true);
         let ones = vec![1.0; fresh.len()];
         self.summary_of(model, history, (&fresh, &ones), cracked)
+    }
+
+    /// Whether a run of `case` in `D` dimensions tracks crack tips: 2D, with segment
+    /// pre-cracks.
+    fn wanted<const D: usize>(case: &CaseSpec) -> bool {
+        D == 2 && case.cracks.iter().any(|c| c.segment().is_some())
     }
 
     /// No tracking: the case has nothing to track, or this rank leaves it to rank 0.
