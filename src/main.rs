@@ -116,6 +116,11 @@ enum Command {
         /// Relative residual target of the Krylov and ADR benchmarks.
         #[arg(long, default_value_t = 1e-9)]
         tol: f64,
+        /// Under mpirun, 3D: split in pencils instead of slabs, every plane's rows cut
+        /// into this many pieces and the last axis into ranks / pieces blocks (a
+        /// divisor of the rank count; 1: slabs). Pure PD (--fem-layer 0) only.
+        #[arg(long, default_value_t = 1)]
+        pencils: usize,
     },
 }
 
@@ -366,6 +371,7 @@ fn main() -> ExitCode {
             side,
             tol,
             formulation,
+            pencils,
         } => {
             if let Err(e) = threads(t) {
                 eprintln!("{e}");
@@ -421,6 +427,7 @@ fn main() -> ExitCode {
                 stretch,
                 fem_layer,
                 formulation,
+                pencils,
             });
             let r = match r {
                 Ok(r) => r,
@@ -443,8 +450,12 @@ fn main() -> ExitCode {
                         .join("/")
                 };
                 format!(
-                    " ranks={} halo_bytes_per_step={} exchange_s={:.3} max_rank_rss_mib={:.1} rank_rss_mib={} rank_node_share={} rank_halo_share={}",
+                    " ranks={}{} halo_bytes_per_step={} exchange_s={:.3} max_rank_rss_mib={:.1} rank_rss_mib={} rank_node_share={} rank_halo_share={}",
                     r.ranks,
+                    match r.pencils {
+                        Some((blocks, pieces)) => format!(" pencils={blocks}x{pieces}"),
+                        None => String::new(),
+                    },
                     r.halo_bytes_per_step,
                     r.exchange_s,
                     r.max_rank_rss_mib,

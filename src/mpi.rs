@@ -32,6 +32,7 @@ const UP: i32 = 11;
 const DOWN: i32 = 12;
 const GATHER: i32 = 13;
 const TAIL: i32 = 14;
+const HALO: i32 = 15;
 
 /// Holds MPI open: finalised when dropped, at the end of `main`.
 pub struct Universe(#[allow(dead_code)] mpi::environment::Universe);
@@ -235,6 +236,14 @@ fn exchange(part: &Part, planes: &mut [&mut [f64]]) {
     }
     let t0 = Instant::now();
     let (r, d) = (part.rank, &part.dec);
+    if d.is_pencils() {
+        swap_with_peers(part.peers(), planes);
+        EXCHANGE_NS.fetch_add(
+            t0.elapsed().as_nanos() as u64,
+            std::sync::atomic::Ordering::Relaxed,
+        );
+        return;
+    }
     let to_prev = if r > 0 { d.halo_after(r - 1) } else { 0..0 };
     let to_next = if r + 1 < d.ranks {
         d.halo_before(r + 1)
@@ -340,6 +349,59 @@ fn swap_with_neighbours(
     for (p, plane) in planes.iter_mut().enumerate() {
         plane[before.clone()].copy_from_slice(&from_prev[p * before.len()..(p + 1) * before.len()]);
         plane[after.clone()].copy_from_slice(&from_next[p * after.len()..(p + 1) * after.len()]);
+    }
+}
+
+/// A pencil split's halo exchange: every peer gets the runs of its `send` list from
+/// every plane, in one message, and sends this rank its `recv` runs (non-blocking,
+/// every wait with the deadline). One message per peer and exchange, so the tag need
+/// not tell them apart.
+fn swap_with_peers(peers: &[pdfem_core::distributed::Peer], planes: &mut [&mut [f64]]) {
+    let len = |runs: &[Range<usize>]| runs.iter().map(|r| r.len()).sum::<usize>() * planes.len();
+    let packed: Vec<Vec<f64>> = peers
+        .iter()
+        .map(|p| {
+            let mut v = Vec::with_capacity(len(&p.send));
+            for plane in planes.iter() {
+                for r in &p.send {
+                    v.extend_from_slice(&plane[r.clone()]);
+                }
+            }
+            v
+        })
+        .collect();
+    let mut got: Vec<Vec<f64>> = peers.iter().map(|p| vec![0.0; len(&p.recv)]).collect();
+    let w = comm();
+    mpi::request::scope(|sc| {
+        let mut recvs = Vec::new();
+        for (p, buf) in peers.iter().zip(got.iter_mut()) {
+            recvs.push(
+                w.process_at_rank(p.rank as i32)
+                    .immediate_receive_into_with_tag(sc, &mut buf[..], HALO),
+            );
+        }
+        let mut sends = Vec::new();
+        for (p, v) in peers.iter().zip(&packed) {
+            sends.push(
+                w.process_at_rank(p.rank as i32)
+                    .immediate_send_with_tag(sc, &v[..], HALO),
+            );
+        }
+        for q in recvs {
+            settle(q, "the halo exchange");
+        }
+        for q in sends {
+            settle(q, "the halo exchange");
+        }
+    });
+    for (p, buf) in peers.iter().zip(&got) {
+        let mut at = 0;
+        for plane in planes.iter_mut() {
+            for r in &p.recv {
+                plane[r.clone()].copy_from_slice(&buf[at..at + r.len()]);
+                at += r.len();
+            }
+        }
     }
 }
 

@@ -582,3 +582,59 @@ fn bench_builds_a_part_on_every_rank_and_steps_to_the_same_bits() {
         assert_eq!(f["rank_rss_mib"].split('/').count(), n);
     }
 }
+
+/// The pencil split (every plane's rows cut too, docs/distributed.md): the bench's 3D
+/// block, cracking (a stretch past s0 breaks about a tenth of the bonds), steps to the
+/// one-process bits on 2 pencils of one block (1 × 2), on 3 (1 × 3) and on 4 as 2 × 2,
+/// so that a rank exchanges with neighbours along both cut axes and across the corner.
+#[test]
+fn bench_in_pencils_steps_to_the_same_bits_as_one_process() {
+    let _one = one_job();
+    let args = [
+        "bench",
+        "--dim",
+        "3",
+        "--points",
+        "27000",
+        "--steps",
+        "40",
+        "--repeat",
+        "0",
+        "--stretch",
+        "1.05",
+    ];
+    let one = Command::new(bin()).args(args).output().unwrap();
+    let whole = bench_fields(&one);
+    assert!(
+        whole["broken"].parse::<u64>().unwrap() > 10_000,
+        "the block cracks"
+    );
+    for (n, pieces, grid) in [(2, "2", "1x2"), (3, "3", "1x3"), (4, "2", "2x2")] {
+        let mut c = mpirun(n, &args);
+        c.args(["--pencils", pieces]);
+        let out = c.output().unwrap();
+        let f = bench_fields(&out);
+        assert_eq!(f["pencils"], grid, "{n} ranks");
+        for key in ["u_crc32", "broken", "points", "bonds_per_point"] {
+            assert_eq!(f[key], whole[key], "{n} ranks in {grid} pencils: {key}");
+        }
+        let share: f64 = f["rank_node_share"]
+            .split('/')
+            .map(|x| x.parse::<f64>().unwrap())
+            .sum();
+        assert!(
+            (share - 1.0).abs() < 1e-3,
+            "{grid}: node shares sum to {share}"
+        );
+    }
+    // A pencil split that the ranks do not fit is refused at start, naming the flag.
+    let mut c = mpirun(3, &args);
+    c.args(["--pencils", "2"]);
+    let out = c.output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("--pencils") && err.contains("do not divide 3 ranks"),
+        "{err}"
+    );
+}

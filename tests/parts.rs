@@ -28,6 +28,12 @@ fn rough_field<const D: usize>(slots: usize, amp: f64) -> [Vec<f64>; D] {
 }
 
 fn parts_match_the_whole<const D: usize>(case: &CaseSpec, max_ranks: usize) {
+    let splits: Vec<(usize, usize)> = (2..=max_ranks).map(|r| (r, 1)).collect();
+    splits_match_the_whole::<D>(case, &splits);
+}
+
+/// Every `(ranks, pieces)` split (pieces per plane of a pencil split; 1: slabs).
+fn splits_match_the_whole<const D: usize>(case: &CaseSpec, splits: &[(usize, usize)]) {
     let spec = model_spec(case).unwrap();
     let mut whole = Model::<D>::build(&spec).unwrap();
     let slots = whole.slots();
@@ -38,57 +44,87 @@ fn parts_match_the_whole<const D: usize>(case: &CaseSpec, max_ranks: usize) {
     let broke = whole.internal_force(&u, &mut f_whole);
     assert!(broke > 0, "the field breaks bonds");
     let row_len = whole.grid.row_len();
-    for ranks in 2..=max_ranks {
+    for &(ranks, pieces) in splits {
         let mut fastest = [f64::INFINITY; 2];
-        // What the history rows sum, per row or per slot, in rank order.
+        // What the history rows sum, per row (with its index) or per slot.
         let (mut energy_rows, mut broken_rows, mut intact) = (Vec::new(), Vec::new(), 0);
+        let mut held_slots = 0;
         for rank in 0..ranks {
-            let (mut part, p) = Model::<D>::build_part(&spec, rank, ranks).unwrap();
+            let (mut part, p) = match pieces {
+                1 => Model::<D>::build_part(&spec, rank, ranks).unwrap(),
+                n => Model::<D>::build_pencil_part(&spec, rank, ranks, n).unwrap(),
+            };
             assert_eq!(
                 part.kind, reference.kind,
                 "every rank knows every node's kind"
             );
-            let own = p.owned();
-            let used = p.dec.used(rank);
-            // The part's bond data equals the whole model's where the rank reads it.
-            for i in used.clone() {
-                for k in 0..reference.bonds.stencil.len() {
+            let own = p.owned_runs().to_vec();
+            let own_slots = || own.iter().flat_map(|r| r.clone());
+            let used = p.dec.used_runs(rank);
+            let split = format!("{ranks} ranks ({pieces} per plane), rank {rank}");
+            // The part's bond data equals the whole model's where the rank reads it:
+            // the bonds whose two ends it reads (a bond from the halo's edge to beyond
+            // it adds to no force the rank owns, and a pencil does not build it).
+            let mut reads = vec![false; slots];
+            for i in used.iter().flat_map(|r| r.clone()) {
+                reads[i] = true;
+            }
+            let offsets = &reference.bonds.stencil.offsets;
+            for i in used.iter().flat_map(|r| r.clone()) {
+                for (k, o) in offsets.iter().enumerate() {
+                    let j = i as isize + o.delta;
+                    if !usize::try_from(j).is_ok_and(|j| j < slots && reads[j]) {
+                        continue;
+                    }
                     assert_eq!(
                         part.bonds.state.intact(i, k),
                         reference.bonds.state.intact(i, k),
-                        "{ranks} ranks, rank {rank}: bond ({i}, {k})"
+                        "{split}: bond ({i}, {k})"
                     );
                 }
                 assert_eq!(
                     part.bonds.s_crit[i].to_bits(),
                     reference.bonds.s_crit[i].to_bits(),
-                    "{ranks} ranks, rank {rank}: critical stretch at {i}"
+                    "{split}: critical stretch at {i}"
                 );
             }
             if let (Some(a), Some(b)) = (&part.bonds.bond_scale, &reference.bonds.bond_scale) {
                 for k in 0..reference.bonds.stencil.len() {
-                    for i in used.clone().filter(|&i| reference.bonds.state.intact(i, k)) {
+                    for i in used
+                        .iter()
+                        .flat_map(|r| r.clone())
+                        .filter(|&i| reference.bonds.state.intact(i, k))
+                    {
                         assert_eq!(a[k * slots + i].to_bits(), b[k * slots + i].to_bits());
                     }
                 }
             }
             // What a part cannot know alone: its own nodes' limit, reduced over the ranks.
-            let ts = part.stable_time_step_in(own.clone());
-            fastest = [fastest[0].min(ts.pd), fastest[1].min(ts.fem)];
+            for r in &own {
+                let ts = part.stable_time_step_in(r.clone());
+                fastest = [fastest[0].min(ts.pd), fastest[1].min(ts.fem)];
+            }
             // Its forces and breaks at its own nodes are the whole model's, bit for bit.
             let mut f: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; slots]);
-            let initial = part.bonds.state.copy_of(own.clone());
+            let initial: Vec<_> = own
+                .iter()
+                .map(|r| part.bonds.state.copy_of(r.clone()))
+                .collect();
             part.internal_force(&u, &mut f);
-            let rows = own.start / row_len..own.end.div_ceil(row_len);
-            energy_rows.extend(part.bonds.energy_rows(&u, rows.clone()));
-            broken_rows.extend(part.bonds.broken_energy_rows(&initial, rows));
-            intact += part.bonds.state.count_intact_in(own.clone());
-            for i in own.clone().filter(|&i| part.kind[i] != NodeKind::Absent) {
+            for (r, initial) in own.iter().zip(&initial) {
+                let rows = r.start / row_len..r.end.div_ceil(row_len);
+                let e = part.bonds.energy_rows(&u, rows.clone());
+                let b = part.bonds.broken_energy_rows(initial, rows.clone());
+                energy_rows.extend(rows.clone().zip(e));
+                broken_rows.extend(rows.zip(b));
+                intact += part.bonds.state.count_intact_in(r.clone());
+            }
+            for i in own_slots().filter(|&i| part.kind[i] != NodeKind::Absent) {
                 for d in 0..D {
                     assert_eq!(
                         f[d][i].to_bits(),
                         f_whole[d][i].to_bits(),
-                        "{ranks} ranks, rank {rank}: force {d} at slot {i}"
+                        "{split}: force {d} at slot {i}"
                     );
                 }
                 for k in 0..reference.bonds.stencil.len() {
@@ -99,18 +135,29 @@ fn parts_match_the_whole<const D: usize>(case: &CaseSpec, max_ranks: usize) {
                 }
             }
             // It holds little of the rest: the bonds of at most its part and margins.
-            let held = part.bonds.held.clone();
-            assert!(held.len() < slots || ranks == 1);
-            assert!(held.start <= used.start && held.end >= used.end);
+            let held = &part.bonds.held_runs;
+            held_slots += held.iter().map(|r| r.len()).sum::<usize>();
+            assert!(held.iter().map(|r| r.len()).sum::<usize>() < slots || ranks == 1);
+            for r in &used {
+                assert!(held.iter().any(|h| h.start <= r.start && h.end >= r.end));
+            }
         }
         assert_eq!(fastest, [whole_ts.pd, whole_ts.fem], "{ranks} ranks");
+        // The parts together hold about the lattice once: their halos are thin.
+        assert!(
+            held_slots < 2 * slots,
+            "{ranks} ranks hold {held_slots} of {slots} slots"
+        );
         // The parts' row totals, added in row order, are the whole model's sums to the
         // bit; their own slots' bonds count the whole model's.
-        let sum = |v: &[f64]| v.iter().sum::<f64>().to_bits();
-        assert_eq!(sum(&energy_rows), whole.bonds.energy(&u).to_bits());
+        let sum = |v: &mut Vec<(usize, f64)>| {
+            v.sort_by_key(|x| x.0);
+            v.iter().map(|x| x.1).sum::<f64>().to_bits()
+        };
+        assert_eq!(sum(&mut energy_rows), whole.bonds.energy(&u).to_bits());
         let broken = whole.bonds.broken_energy(&reference.bonds.state);
         assert!(broken > 0.0);
-        assert_eq!(sum(&broken_rows), broken.to_bits());
+        assert_eq!(sum(&mut broken_rows), broken.to_bits());
         assert_eq!(intact, whole.bonds.state.count_intact());
     }
 }
@@ -132,6 +179,40 @@ fn a_coupled_part_sweeps_the_whole_models_bits() {
 #[test]
 fn a_3d_coupled_part_sweeps_the_whole_models_bits() {
     parts_match_the_whole::<3>(&case("examples/notched_bar_3d.toml", &[]), 4);
+}
+
+/// A pencil split (pieces of every plane's rows as well as blocks of slabs): the block
+/// tension case as pure PD, whose rows of 27 slots put up to ten rows in one of the
+/// sweep's groups, so that groups run across pencils and across planes.
+#[test]
+fn a_3d_pencil_part_sweeps_the_whole_models_bits() {
+    let c = case(
+        "examples/block_tension_3d.toml",
+        &["fem.layer=0", "material.critical_stretch=0.02"],
+    );
+    splits_match_the_whole::<3>(&c, &[(2, 2), (3, 3), (4, 2), (6, 3)]);
+}
+
+#[test]
+fn a_pencil_split_refuses_what_it_cannot_hold_yet() {
+    let err = |path: &str, sets: &[&str], ranks: usize, pieces: usize| {
+        let spec = model_spec(&case(path, sets)).unwrap();
+        let Err(e) = Model::<3>::build_pencil_part(&spec, 0, ranks, pieces) else {
+            panic!("{path} {sets:?} split in pencils");
+        };
+        e.to_string()
+    };
+    let block = "examples/block_tension_3d.toml";
+    assert!(err(block, &[], 4, 2).contains("FEM"));
+    assert!(err(
+        block,
+        &["fem.layer=0", "model.surface_correction=true"],
+        4,
+        2
+    )
+    .contains("model.surface_correction"));
+    assert!(err(block, &["fem.layer=0"], 4, 3).contains("do not divide 4 ranks"));
+    assert!(err("examples/notched_bar_3d.toml", &[], 2, 2).contains("FEM"));
 }
 
 #[test]

@@ -27,6 +27,8 @@ pub struct BenchSpec {
     pub fem_layer: f64,
     /// Bond-based or LPS (the latter at ν = 0.3).
     pub formulation: crate::material::Formulation,
+    /// Under mpirun: pieces per plane of a pencil split (3D; 1: slabs).
+    pub pencils: usize,
 }
 
 /// A benchmark result.
@@ -54,6 +56,9 @@ pub struct BenchResult {
     pub fem_nodes: usize,
     /// Ranks the lattice was split across (1: one process).
     pub ranks: usize,
+    /// A pencil split's grid: (blocks along the last axis, pieces per plane); `None`:
+    /// slabs or one process.
+    pub pencils: Option<(usize, usize)>,
     /// Bytes of displacements rank 0 receives from its neighbours per step.
     pub halo_bytes_per_step: usize,
     /// Rank 0's time in the halo exchange (s) in the best repetition, waiting for the
@@ -127,15 +132,21 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> Result<BenchResult, crate::Inp
         adaptive: None,
         coarsen: None,
     };
-    // Under mpirun: each rank builds, sweeps and moves its slabs only
+    // Under mpirun: each rank builds, sweeps and moves its slabs (or pencils) only
     // (crate::distributed); the counts and the stable step are reduced over the ranks.
     let (model, part) = match crate::distributed::world().filter(|w| w.1 > 1) {
         None => (Model::<D>::build(&spec_m)?, None),
         Some((rank, ranks)) => {
-            let (mut m, p) = Model::<D>::build_part(&spec_m, rank, ranks)?;
-            let own = p.owned();
-            let ts = m.stable_time_step_in(own.clone());
-            let mut v = [-ts.pd, -ts.fem];
+            let (mut m, p) = match spec.pencils {
+                0 | 1 => Model::<D>::build_part(&spec_m, rank, ranks)?,
+                n => Model::<D>::build_pencil_part(&spec_m, rank, ranks, n)?,
+            };
+            let mut ts = [f64::INFINITY; 2];
+            for own in p.owned_runs() {
+                let t = m.stable_time_step_in(own.clone());
+                ts = [ts[0].min(t.pd), ts[1].min(t.fem)];
+            }
+            let mut v = [-ts[0], -ts[1]];
             crate::distributed::ops::all_max(&mut v);
             m.stable_step = Some(crate::coupling::TimeStepReport {
                 pd: -v[0],
@@ -144,16 +155,21 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> Result<BenchResult, crate::Inp
             (m, Some(p))
         }
     };
-    let own = part.as_ref().map_or(0..model.slots(), |p| p.owned());
+    let whole = 0..model.slots();
+    let own = part
+        .as_ref()
+        .map_or(std::slice::from_ref(&whole), |p| p.owned_runs());
+    let own_slots = || own.iter().flat_map(|r| r.clone());
     let intact_in = |m: &Model<D>| -> u64 {
         let st = &m.bonds.state;
-        own.clone().map(|i| st.node_intact(i) as u64).sum()
+        own_slots().map(|i| st.node_intact(i) as u64).sum()
     };
     let mut counts = [
-        model.nodes().filter(|i| own.contains(i)).count() as f64,
-        model.kind[own.clone()]
-            .iter()
-            .filter(|k| **k == crate::coupling::NodeKind::Fem)
+        own_slots()
+            .filter(|&i| model.kind[i] != crate::coupling::NodeKind::Absent)
+            .count() as f64,
+        own_slots()
+            .filter(|&i| model.kind[i] == crate::coupling::NodeKind::Fem)
             .count() as f64,
         intact_in(&model) as f64,
     ];
@@ -172,9 +188,8 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> Result<BenchResult, crate::Inp
     let rate = spec.stretch * s0 / (dt * spec.steps as f64);
     let (mut low, mut high) = (Vec::new(), Vec::new());
     // Each rank sets up its own nodes only: the others' pages stay unwritten.
-    for i in model
-        .nodes()
-        .filter(|i| own.contains(i))
+    for i in own_slots()
+        .filter(|&i| model.kind[i] != crate::coupling::NodeKind::Absent)
         .collect::<Vec<_>>()
     {
         let z = model.grid.position(i)[D - 1];
@@ -235,7 +250,7 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> Result<BenchResult, crate::Inp
             walls.push(t.elapsed().as_secs_f64());
             exchange.push(crate::distributed::ops::take_exchange_seconds());
             broken = b;
-            u_crc32 = displacement_crc(part.as_ref(), &st.u, own.clone());
+            u_crc32 = displacement_crc(part.as_ref(), &st.u, own);
             if part.is_some() {
                 // A rank's count includes the boundary bonds it sweeps again: count
                 // the bits of the own slots instead, summed over the ranks.
@@ -265,10 +280,7 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> Result<BenchResult, crate::Inp
     let rank_halo_share = (0..ranks)
         .map(|r| match &part {
             None => 0.0,
-            Some(p) => {
-                let halo = p.dec.used(r).len() - p.dec.owned(r).len();
-                halo as f64 / p.dec.slots as f64
-            }
+            Some(p) => p.dec.halo_slots(r) as f64 / p.dec.slots as f64,
         })
         .collect();
     let rss = [rank_rss_mib.iter().copied().fold(0.0, f64::max)];
@@ -286,6 +298,10 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> Result<BenchResult, crate::Inp
         peak_rss_mib: peak_rss_mib(),
         fem_nodes,
         ranks: part.as_ref().map_or(1, |p| p.dec.ranks),
+        pencils: part.as_ref().and_then(|p| {
+            let pieces = p.dec.pencils.as_ref()?.pieces();
+            Some((p.dec.ranks / pieces, pieces))
+        }),
         halo_bytes_per_step: part.as_ref().map_or(0, |p| p.dec.halo_bytes(0, D)),
         exchange_s,
         max_rank_rss_mib: rss[0],
@@ -297,27 +313,45 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> Result<BenchResult, crate::Inp
 }
 
 /// CRC-32 of `u`'s planes, each in slot order, as if one process hashed them whole:
-/// each rank hashes its own slots `own`, and rank 0 joins the pieces in rank order.
+/// each rank hashes each run of its own slots `own`, and the pieces are joined in slot
+/// order (rank order in a slab split; interleaved by plane in a pencil split).
 fn displacement_crc<const D: usize>(
     part: Option<&crate::distributed::Part>,
     u: &[Vec<f64>; D],
-    own: std::ops::Range<usize>,
+    own: &[std::ops::Range<usize>],
 ) -> u32 {
-    let piece = |d: usize| {
+    let piece = |d: usize, r: &std::ops::Range<usize>| {
         let mut h = crc32fast::Hasher::new();
-        for x in &u[d][own.clone()] {
+        for x in &u[d][r.clone()] {
             h.update(&x.to_le_bytes());
         }
         h.finalize()
     };
-    let mine: Vec<f64> = (0..D).map(|d| piece(d) as f64).collect();
-    let ranks = part.map_or(1, |p| p.dec.ranks);
-    let all = crate::distributed::ops::gather_vec(&mine, &vec![D; ranks]);
+    let mine: Vec<f64> = (0..D)
+        .flat_map(|d| own.iter().map(move |r| (d, r)))
+        .map(|(d, r)| piece(d, r) as f64)
+        .collect();
+    let runs: Vec<Vec<std::ops::Range<usize>>> = match part {
+        None => vec![own.to_vec()],
+        Some(p) => (0..p.dec.ranks).map(|r| p.dec.owned_runs(r)).collect(),
+    };
+    let counts: Vec<usize> = runs.iter().map(|v| D * v.len()).collect();
+    let all = crate::distributed::ops::gather_vec(&mine, &counts);
+    // (first slot, crc, length) of every run of every rank, per plane.
+    let mut pieces: Vec<Vec<(usize, u32, usize)>> = vec![Vec::new(); D];
+    let mut at = 0;
+    for v in &runs {
+        for list in pieces.iter_mut() {
+            for r in v {
+                list.push((r.start, all[at] as u32, r.len()));
+                at += 1;
+            }
+        }
+    }
     let mut whole = crc32fast::Hasher::new();
-    for d in 0..D {
-        for r in 0..ranks {
-            let len = part.map_or(own.len(), |p| p.dec.owned(r).len());
-            let crc = all[r * D + d] as u32;
+    for mut list in pieces {
+        list.sort_unstable_by_key(|p| p.0);
+        for (_, crc, len) in list {
             whole.combine(&crc32fast::Hasher::new_with_initial_len(
                 crc,
                 8 * len as u64,

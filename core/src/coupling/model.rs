@@ -206,13 +206,29 @@ impl<const D: usize> Model<D> {
         rank: usize,
         ranks: usize,
     ) -> Result<(Self, Part), InputError> {
-        let (model, part) = Self::build_with(spec, Some((rank, ranks)))?;
+        let (model, part) = Self::build_with(spec, Some((rank, ranks, 1)))?;
+        Ok((model, part.expect("a split build returns its part")))
+    }
+
+    /// Rank `rank`'s part of the model in a pencil split across `ranks` processes,
+    /// every plane's rows cut into `pieces` (crate::distributed::PencilCuts): as
+    /// [`Self::build_part`], the part holding its own rows of its block's slabs and
+    /// the rows one bond reach around them. A 3D pure-PD lattice without the surface
+    /// correction for now: FEM nodes, the surface correction and pre-cracks are
+    /// refused, naming the fix.
+    pub fn build_pencil_part(
+        spec: &ModelSpec,
+        rank: usize,
+        ranks: usize,
+        pieces: usize,
+    ) -> Result<(Self, Part), InputError> {
+        let (model, part) = Self::build_with(spec, Some((rank, ranks, pieces.max(1))))?;
         Ok((model, part.expect("a split build returns its part")))
     }
 
     fn build_with(
         spec: &ModelSpec,
-        split: Option<(usize, usize)>,
+        split: Option<(usize, usize, usize)>,
     ) -> Result<(Self, Option<Part>), InputError> {
         let dim = spec.setting.dim();
         if dim != D {
@@ -451,7 +467,7 @@ impl<const D: usize> Model<D> {
         // A rank of a split run builds the slots it holds only.
         let split = match split {
             None => None,
-            Some((rank, ranks)) => {
+            Some((rank, ranks, pieces)) => {
                 let refused = |key: &str, what: &str| {
                     Err(InputError::new(
                         key,
@@ -469,7 +485,42 @@ impl<const D: usize> Model<D> {
                     return refused("model.formulation", "the LPS (state-based) formulation");
                 }
                 let layout = crate::pd::force::layout_of(&grid, &stencil);
-                let dec = Decomposition::of_kinds(&grid, &kind, layout, ranks)?;
+                let dec = if pieces > 1 {
+                    let pencil_refused = |key: &str, what: &str| {
+                        Err(InputError::new(
+                            key,
+                            format!("{what} is not available in a pencil split yet"),
+                            "split in slabs (leave out --pencils)",
+                        ))
+                    };
+                    if kind.contains(&NodeKind::Fem) {
+                        return pencil_refused("fem", "an FEM layer or region");
+                    }
+                    if spec.surface_correction {
+                        return pencil_refused(
+                            "model.surface_correction",
+                            "the surface correction",
+                        );
+                    }
+                    if !spec.cracks.is_empty() {
+                        return pencil_refused("cracks", "a pre-crack");
+                    }
+                    let y_reach = stencil
+                        .offsets
+                        .iter()
+                        .map(|o| o.cell[1].unsigned_abs())
+                        .max();
+                    Decomposition::pencils_of_kinds(
+                        &grid,
+                        &kind,
+                        layout,
+                        ranks,
+                        pieces,
+                        y_reach.unwrap_or(0) as usize,
+                    )?
+                } else {
+                    Decomposition::of_kinds(&grid, &kind, layout, ranks)?
+                };
                 // A PD corner's critical stretch reads the elements one cell on; a
                 // bond's surface factor reads its partner's (one reach on), whose
                 // family reaches one further.
@@ -479,19 +530,34 @@ impl<const D: usize> Model<D> {
                     (false, true) => dec.reach,
                     (false, false) => 0,
                 };
-                let held = dec.held(rank, margin);
-                Some((Part { dec, rank }, held))
+                let held = match dec.is_pencils() {
+                    true => dec.used_runs(rank),
+                    false => vec![dec.held(rank, margin)],
+                };
+                Some((Part::new(dec, rank), held))
             }
         };
         let held = split.as_ref().map(|(_, h)| h.clone());
         // Zeros, written in the held slots only.
         let (mut present, mut is_pd, mut is_fem) =
             (vec![false; slots], vec![false; slots], vec![false; slots]);
-        for i in held.clone().unwrap_or(0..slots) {
+        for i in held
+            .clone()
+            .unwrap_or_else(|| std::iter::once(0..slots).collect())
+            .into_iter()
+            .flatten()
+        {
             present[i] = kind[i] != NodeKind::Absent;
             is_pd[i] = kind[i] == NodeKind::Pd;
             is_fem[i] = kind[i] == NodeKind::Fem;
         }
+        // A pencil holds only some rows of the sweep's groups, which the sweep cuts
+        // into blocks by the whole lattice's PD points (crate::pd::force).
+        let sweep_pd = split.as_ref().filter(|(p, _)| p.dec.is_pencils()).map(|_| {
+            kind.iter()
+                .map(|k| *k == NodeKind::Pd)
+                .collect::<Vec<bool>>()
+        });
         let volume = spec.setting.cell_volume(dx);
         let c_table = micromodulus(spec.kernel, spec.setting, m.youngs_modulus, spec.horizon);
         let s0 = match (lps, m.fracture) {
@@ -528,6 +594,7 @@ impl<const D: usize> Model<D> {
             critical_stretch: s0,
             cracks: &[],
             held: held.clone(),
+            sweep_pd: sweep_pd.as_deref(),
         });
         let fem = FemSystem::new(
             &grid,

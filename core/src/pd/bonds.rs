@@ -116,10 +116,14 @@ pub struct BondSystemSpec<'a, const D: usize> {
     pub critical_stretch: f64,
     /// Pre-cracks.
     pub cracks: &'a [PreCrack],
-    /// The slots whose bonds and critical stretches are built (`None`: all). A rank of
-    /// a distributed run builds its part only; the rest of every per-slot array is
-    /// left as allocated (zeros the system never writes, so never resident memory).
-    pub held: Option<std::ops::Range<usize>>,
+    /// The slots whose bonds and critical stretches are built, as ascending disjoint
+    /// ranges (`None`: all). A rank of a distributed run builds its part only; the rest
+    /// of every per-slot array is left as allocated (zeros the system never writes, so
+    /// never resident memory).
+    pub held: Option<Vec<std::ops::Range<usize>>>,
+    /// The whole lattice's PD points, where `is_pd` holds a part's only: the sweep cuts
+    /// its blocks where one process does (`None`: `is_pd`).
+    pub sweep_pd: Option<&'a [bool]>,
 }
 
 /// The bonds of a model: per-offset constants, per-slot critical stretch, bond bits,
@@ -158,8 +162,12 @@ pub struct BondSystem<const D: usize> {
     /// The slots whose bonds, critical stretches and surface factors this system
     /// holds: every slot on one process, a rank's part of the lattice in a run split
     /// across ranks (crate::coupling::Model::build_part). Outside it the arrays are
-    /// zeros that nothing reads.
+    /// zeros that nothing reads. In a pencil split the part is not one run of slots:
+    /// this is its span, and [`Self::held_runs`] the runs.
     pub held: std::ops::Range<usize>,
+    /// The held slots as ascending disjoint ranges (one on one process and in a slab
+    /// split).
+    pub held_runs: Vec<std::ops::Range<usize>>,
 }
 
 impl<const D: usize> BondSystem<D> {
@@ -176,10 +184,18 @@ impl<const D: usize> BondSystem<D> {
             .map(|o| spec.c0 * o.shape * o.volume_factor * vv)
             .collect();
         let inv_len = st.offsets.iter().map(|o| 1.0 / o.length).collect();
-        let held = spec.held.clone().unwrap_or(0..slots);
+        let held_runs = spec
+            .held
+            .clone()
+            .unwrap_or_else(|| std::iter::once(0..slots).collect());
+        let held = match (held_runs.first(), held_runs.last()) {
+            (Some(a), Some(b)) => a.start..b.end,
+            _ => 0..0,
+        };
+        let held_slots = || held_runs.iter().flat_map(|r| r.clone());
         // Zeros first, written in the held slots only: pages never written take no memory.
         let mut s_crit = vec![0.0; slots];
-        for i in held.clone() {
+        for i in held_slots() {
             s_crit[i] = if spec.no_fail[i] || !spec.present[i] {
                 f64::INFINITY
             } else {
@@ -189,7 +205,7 @@ impl<const D: usize> BondSystem<D> {
         let mut state = BondState::empty(slots, st.len());
         let row_len = grid.row_len();
         let runs = super::force::runs_of(spec.is_pd, row_len);
-        for i in held.clone().filter(|&i| spec.is_pd[i]) {
+        for i in held_slots().filter(|&i| spec.is_pd[i]) {
             for (k, o) in st.offsets.iter().enumerate() {
                 let j = (i as isize + o.delta) as usize;
                 if spec.present[j] {
@@ -197,7 +213,13 @@ impl<const D: usize> BondSystem<D> {
                 }
             }
         }
-        let plan = super::force::SweepPlan::new(grid, &st, spec.present, spec.is_pd);
+        let plan = super::force::SweepPlan::new(
+            grid,
+            &st,
+            spec.present,
+            spec.is_pd,
+            spec.sweep_pd.unwrap_or(spec.is_pd),
+        );
         let mut sys = Self {
             plan,
             stencil: st,
@@ -212,6 +234,7 @@ impl<const D: usize> BondSystem<D> {
             symmetric_sums: false,
             window: None,
             held,
+            held_runs,
         };
         sys.cut(grid, spec.cracks);
         sys
@@ -222,7 +245,7 @@ impl<const D: usize> BondSystem<D> {
     /// caller's.
     pub fn relayout(&mut self, grid: &Grid<D>, present: &[bool], is_pd: &[bool]) {
         self.runs = super::force::runs_of(is_pd, self.row_len);
-        self.plan = super::force::SweepPlan::new(grid, &self.stencil, present, is_pd);
+        self.plan = super::force::SweepPlan::new(grid, &self.stencil, present, is_pd, is_pd);
     }
 
     /// Breaks every intact bond that crosses one of `cracks`. Returns how many

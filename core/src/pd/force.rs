@@ -66,6 +66,12 @@ pub(crate) struct SweepPlan {
     /// Per row: the runs of PD points in it that have a bond to an earlier non-PD node
     /// (next to an FEM region), the only ones the backward pass visits.
     pub(crate) behind_runs: Vec<Vec<(usize, usize)>>,
+    /// Per group of rows: the span from its first PD point to one past its last, which
+    /// the sweep cuts into blocks. Taken from the whole lattice's PD points even in a
+    /// rank's part: a block's bounds set the order in which a node adds its bonds, so a
+    /// part that held only some rows of a group must still cut it where one process
+    /// does (a pencil split, crate::distributed).
+    pub(crate) spans: Vec<Option<(usize, usize)>>,
     /// Rows per group, the unit the sweep walks in.
     group: usize,
     /// Slots per slab: whole groups, at least the longest reach into later rows.
@@ -73,12 +79,15 @@ pub(crate) struct SweepPlan {
 }
 
 impl SweepPlan {
-    /// The plan for `stencil` on `grid`, with `present` and `is_pd` per slot.
+    /// The plan for `stencil` on `grid`, with `present` and `is_pd` per slot (a rank's
+    /// part: its held slots only) and `sweep_pd` the whole lattice's PD points, which
+    /// fix the blocks.
     pub(crate) fn new<const D: usize>(
         grid: &Grid<D>,
         stencil: &Stencil<D>,
         present: &[bool],
         is_pd: &[bool],
+        sweep_pd: &[bool],
     ) -> Self {
         let offsets = &stencil.offsets;
         assert!(
@@ -135,6 +144,16 @@ impl SweepPlan {
         let layout = layout_of(grid, stencil);
         let group = layout.group_len / row_len;
         let slab = layout.slab;
+        let spans = sweep_pd
+            .chunks(layout.group_len)
+            .enumerate()
+            .map(|(g, c)| {
+                let first = c.iter().position(|&b| b)?;
+                let last = c.iter().rposition(|&b| b)?;
+                let base = g * layout.group_len;
+                Some((base + first, base + last + 1))
+            })
+            .collect();
         Self {
             along,
             ahead,
@@ -142,6 +161,7 @@ impl SweepPlan {
             opposite,
             pd,
             behind_runs,
+            spans,
             group,
             slab,
         }
@@ -187,6 +207,10 @@ pub struct SweepWindow {
     pub end_slab: usize,
     /// The first slot of the previous slab to sweep again (a group boundary).
     pub from_slot: usize,
+    /// In a pencil split: `(rows per plane, first, end)`, the rows of each plane
+    /// (`row % rows per plane`) whose forces the sweep clears, those the part holds.
+    /// `None`: the whole slabs, as one process.
+    pub clear_rows: Option<(usize, usize, usize)>,
 }
 
 impl SweepPlan {
@@ -426,8 +450,24 @@ impl<const D: usize> BondSystem<D> {
                         }
                     }
                     if phase == 0 && clear {
-                        for plane in fr.iter_mut() {
-                            plane.fill(0.0);
+                        match window.and_then(|w| w.clear_rows) {
+                            None => {
+                                for plane in fr.iter_mut() {
+                                    plane.fill(0.0);
+                                }
+                            }
+                            // A pencil clears its rows only: the other pencils' rows of
+                            // its slabs are pages it never writes.
+                            Some((per_plane, first, end)) => {
+                                let row0 = (off + c * 2 * slab) / self.row_len;
+                                for plane in fr.iter_mut() {
+                                    for (r, row) in plane.chunks_mut(self.row_len).enumerate() {
+                                        if (first..end).contains(&((row0 + r) % per_plane)) {
+                                            row.fill(0.0);
+                                        }
+                                    }
+                                }
+                            }
                         }
                     }
                     let base = off + c * 2 * slab;
@@ -435,10 +475,11 @@ impl<const D: usize> BondSystem<D> {
                     let (mut n, mut rec) = (0, Vec::new());
                     for g in (base.max(from) / group_len)..end.div_ceil(group_len) {
                         let rows = g * group..((g + 1) * group).min(runs.len());
-                        let (Some(a), Some(b)) = (
-                            runs[rows.clone()].iter().flatten().map(|r| r.0).min(),
-                            runs[rows.clone()].iter().flatten().map(|r| r.1).max(),
-                        ) else {
+                        // Rows the part does not hold have no bonds: nothing to sweep.
+                        if runs[rows.clone()].iter().all(|r| r.is_empty()) {
+                            continue;
+                        }
+                        let Some((a, b)) = plan.spans[g] else {
                             continue;
                         };
                         // The group's span, then the backward pass's runs, in blocks.

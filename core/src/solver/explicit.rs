@@ -125,11 +125,15 @@ impl<const D: usize> Explicit<D> {
         let alpha = self.damping;
         let mut finite = true;
         // A distributed run moves only its own nodes; element-wise, so the same bits.
-        let own = self.part.as_ref().map_or(0..model.slots(), |p| p.owned());
+        let whole = 0..model.slots();
+        let runs = self
+            .part
+            .as_ref()
+            .map_or(std::slice::from_ref(&whole), |p| p.owned_runs());
         if let Some(g) = &model.graded {
             return self.kick_graded(s, inv_m, g, drift);
         }
-        for d in 0..D {
+        for (d, own) in (0..D).flat_map(|d| runs.iter().map(move |r| (d, r.clone()))) {
             let fe = &s.f_ext[d];
             let (u, v, fi, fe, cm) = (
                 &mut s.u[d][own.clone()],
