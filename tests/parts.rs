@@ -191,6 +191,17 @@ fn a_3d_pencil_part_sweeps_the_whole_models_bits() {
         &["fem.layer=0", "material.critical_stretch=0.02"],
     );
     splits_match_the_whole::<3>(&c, &[(2, 2), (3, 3), (4, 2), (6, 3)]);
+    // Rows longer than the sweep's block (267 slots): a group is one row, and a ghost
+    // row is swept for the offsets that reach the pencil's own rows only.
+    let c = case(
+        "examples/block_tension_3d.toml",
+        &[
+            "fem.layer=0",
+            "material.critical_stretch=0.02",
+            "geometry.body={type=\"box\", min=[0.0, 0.0, 0.0], max=[0.26, 0.012, 0.03]}",
+        ],
+    );
+    splits_match_the_whole::<3>(&c, &[(2, 2), (4, 2)]);
 }
 
 #[test]

@@ -411,6 +411,10 @@ impl Decomposition {
                 let rows = p.read(r % p.pieces());
                 (p.per_plane, rows.start, rows.end)
             }),
+            own_rows: self.pencils.as_ref().map(|p| {
+                let rows = p.rows(r % p.pieces());
+                (p.per_plane, rows.start, rows.end)
+            }),
         }
     }
 

@@ -211,6 +211,9 @@ pub struct SweepWindow {
     /// (`row % rows per plane`) whose forces the sweep clears, those the part holds.
     /// `None`: the whole slabs, as one process.
     pub clear_rows: Option<(usize, usize, usize)>,
+    /// In a pencil split: `(rows per plane, first, end)`, the rows of each plane it
+    /// owns. A group of rows outside them is swept for the bonds that reach them only.
+    pub own_rows: Option<(usize, usize, usize)>,
 }
 
 impl SweepPlan {
@@ -482,6 +485,18 @@ impl<const D: usize> BondSystem<D> {
                         let Some((a, b)) = plan.spans[g] else {
                             continue;
                         };
+                        // A pencil's rows beyond its own: only the offsets that reach
+                        // back into them.
+                        let mut dy = (i32::MIN, i32::MAX);
+                        if let Some((per_plane, first, end)) = window.and_then(|w| w.own_rows) {
+                            let ys = rows.clone().map(|r| r % per_plane);
+                            if !ys.clone().any(|y| (first..end).contains(&y)) {
+                                let (lo, hi) = (ys.clone().min(), ys.max());
+                                if let (Some(lo), Some(hi)) = (lo, hi) {
+                                    dy = (first as i32 - hi as i32, end as i32 - 1 - lo as i32);
+                                }
+                            }
+                        }
                         // The group's span, then the backward pass's runs, in blocks.
                         // Backward bonds add to their own end only: none of the
                         // previous slab's are needed again.
@@ -502,6 +517,7 @@ impl<const D: usize> BondSystem<D> {
                                     base,
                                     behind,
                                     needed_from,
+                                    dy,
                                 };
                                 n += sweep(&ctx, blk, &mut fr, &mut wr, &mut rec);
                                 lo = hi;
@@ -859,13 +875,19 @@ struct Block {
     /// slot of its own slabs. Only the offsets that reach it from the block matter
     /// there (the others add to no force it owns); 0 everywhere else.
     needed_from: usize,
+    /// In a pencil's rows that it does not own: the offsets' steps along the second
+    /// axis that reach one of its own rows from some row of the block (a superset);
+    /// every step elsewhere.
+    dy: (i32, i32),
 }
 
 impl Block {
-    /// Whether offset `delta` (slots) from this block reaches a slot the sweep needs.
+    /// Whether offset `o` from this block reaches a slot the sweep needs.
     #[inline(always)]
-    fn needs(&self, delta: isize) -> bool {
-        self.needed_from == 0 || (self.hi as isize - 1 + delta) >= self.needed_from as isize
+    fn needs<const D: usize>(&self, o: &Offset<D>) -> bool {
+        let reaches =
+            self.needed_from == 0 || (self.hi as isize - 1 + o.delta) >= self.needed_from as isize;
+        reaches && (D < 2 || (self.dy.0..=self.dy.1).contains(&o.cell[1]))
     }
 }
 
@@ -919,12 +941,12 @@ unsafe fn sweep_avx512<const D: usize>(
         return broken;
     }
     for &k in &plan.along {
-        if b.needs(ctx.offsets[k].delta) {
+        if b.needs(&ctx.offsets[k]) {
             broken += unsafe { offset_avx512::<D, SCATTER_ROW>(ctx, k, b, fp, flen, w, rec) };
         }
     }
     for &k in &plan.ahead {
-        if b.needs(ctx.offsets[k].delta) {
+        if b.needs(&ctx.offsets[k]) {
             broken += unsafe { offset_avx512::<D, SCATTER>(ctx, k, b, fp, flen, w, rec) };
         }
     }
@@ -1295,12 +1317,12 @@ fn sweep_body<const D: usize>(
         return broken;
     }
     for &k in &plan.along {
-        if b.needs(ctx.offsets[k].delta) {
+        if b.needs(&ctx.offsets[k]) {
             broken += offset_portable::<D, SCATTER_ROW>(ctx, k, b, f, w, rec);
         }
     }
     for &k in &plan.ahead {
-        if b.needs(ctx.offsets[k].delta) {
+        if b.needs(&ctx.offsets[k]) {
             broken += offset_portable::<D, SCATTER>(ctx, k, b, f, w, rec);
         }
     }
