@@ -715,7 +715,9 @@ impl<const D: usize> Model<D> {
     pub(super) fn set_critical_stretches(&mut self) {
         let s0 = self.critical_stretch;
         let held = self.bonds.held.clone();
-        for i in held.clone() {
+        // The runs, not their span: a pencil's span is most of its block's slabs.
+        let runs = self.bonds.held_runs.clone();
+        for i in runs.into_iter().flatten() {
             self.bonds.s_crit[i] =
                 if self.kind[i] != NodeKind::Pd || self.no_fail[i] || !s0.is_finite() {
                     f64::INFINITY

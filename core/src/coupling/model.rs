@@ -625,9 +625,10 @@ impl<const D: usize> Model<D> {
         let s0 = match m.fracture {
             crate::material::Fracture::LatticeEnergyReleaseRate(g0) => {
                 let s0 = (g0 / bonds.crack_energy_coefficient_mean(volume)).sqrt();
-                let h = bonds.held.clone();
-                for s in bonds.s_crit[h].iter_mut().filter(|s| s.is_finite()) {
-                    *s = s0;
+                for h in bonds.held_runs.clone() {
+                    for s in bonds.s_crit[h].iter_mut().filter(|s| s.is_finite()) {
+                        *s = s0;
+                    }
                 }
                 s0
             }
