@@ -7,6 +7,8 @@
 //! flipped bit anywhere is refused like a truncated file: a resumed run must be the
 //! run that was interrupted, or nothing.
 
+use std::ops::Range;
+
 /// FNV-1a 64-bit hash of `bytes`: identifies the case a checkpoint belongs to.
 pub fn hash(bytes: &[u8]) -> u64 {
     let mut h = 0xcbf2_9ce4_8422_2325u64;
@@ -174,6 +176,29 @@ impl<'a> Decoder<'a> {
     pub fn f64s_into(&mut self, dst: &mut [f64], differs: &str) -> Result<(), CheckpointError> {
         fill(dst, self.f64s()?, differs)
     }
+    /// A vector of f64 written from the slots `at` of an array, into the same slots of
+    /// `dst` (the whole array) where they lie in `keep`: a rank that resumes keeps the
+    /// slots its part holds and drops the rest. A vector of another length than `at`,
+    /// or an `at` beyond `dst`, is refused with `differs`.
+    pub fn f64s_kept(
+        &mut self,
+        dst: &mut [f64],
+        at: &Range<usize>,
+        keep: &Range<usize>,
+        differs: &str,
+    ) -> Result<(), CheckpointError> {
+        fill_kept(dst, self.f64s()?, at, keep, differs)
+    }
+    /// [`Self::f64s_kept`] for u64.
+    pub fn u64s_kept(
+        &mut self,
+        dst: &mut [u64],
+        at: &Range<usize>,
+        keep: &Range<usize>,
+        differs: &str,
+    ) -> Result<(), CheckpointError> {
+        fill_kept(dst, self.u64s()?, at, keep, differs)
+    }
     /// [`Self::f64s_into`] for u64.
     pub fn u64s_into(&mut self, dst: &mut [u64], differs: &str) -> Result<(), CheckpointError> {
         fill(dst, self.u64s()?, differs)
@@ -188,6 +213,24 @@ impl<'a> Decoder<'a> {
         let n = self.len(1)?;
         Ok(self.take(n)?.iter().map(|&b| b != 0).collect())
     }
+}
+
+/// `got`, written from the slots `at`, into those of them in `keep` of `dst`.
+fn fill_kept<T: Copy>(
+    dst: &mut [T],
+    got: Vec<T>,
+    at: &Range<usize>,
+    keep: &Range<usize>,
+    differs: &str,
+) -> Result<(), CheckpointError> {
+    if got.len() != at.len() || at.end > dst.len() {
+        return Err(CheckpointError(differs.into()));
+    }
+    let (lo, hi) = (at.start.max(keep.start), at.end.min(keep.end));
+    if lo < hi {
+        dst[lo..hi].copy_from_slice(&got[lo - at.start..hi - at.start]);
+    }
+    Ok(())
 }
 
 /// `got` into `dst`, refused with `differs` where the lengths differ.

@@ -8,8 +8,10 @@
 //! rank 0 writes `checkpoint.bin` with everything else and a manifest in place of the
 //! fields: the step, each piece's slot range, length and CRC-32. A piece is written
 //! before the manifest that names it and removed only after a newer manifest is in
-//! place, so a run killed while writing leaves the previous checkpoint whole. Resuming
-//! reads every piece, so any rank count (one process included) continues the run.
+//! place, so a run killed while writing leaves the previous checkpoint whole. Resuming,
+//! a process reads the pieces that overlap the slots its model holds (all of them on
+//! one process, a rank's part and halo on several), so any rank count (one process
+//! included) continues the run and no rank holds more than its part.
 
 use super::crack_watch::CrackWatch;
 use super::RunError;
@@ -138,16 +140,23 @@ pub(super) fn write_pieces(
     })
 }
 
-/// Reads every piece `m` lists, checking each against it, and hands `fields` the
-/// decoder at its fields and its slot range.
+/// Reads the pieces `m` lists that hold slots in `keep` (the slots this process's
+/// model holds: all of them on one process, a rank's part on several), checking each
+/// against the manifest, and hands `fields` the decoder at its fields and its slot
+/// range. A rank of a resumed run reads the pieces its part overlaps only, its own
+/// and its neighbours', whatever the rank count that wrote them.
 pub(super) fn read_pieces(
     dir: &Path,
     hash: u64,
     m: &Manifest,
+    keep: &Range<usize>,
     mut fields: impl FnMut(&mut Decoder, Range<usize>) -> Result<(), CheckpointError>,
 ) -> Result<(), CheckpointError> {
     let ranks = m.pieces.len() as u64;
     for (r, p) in m.pieces.iter().enumerate() {
+        if p.slots.end <= keep.start || p.slots.start >= keep.end {
+            continue;
+        }
         let path = Manifest::path(dir, m.tag, r);
         let bytes = std::fs::read(&path).map_err(|e| {
             CheckpointError(format!("cannot read the piece {}: {e}", path.display()))
@@ -202,7 +211,8 @@ pub(super) fn put_fields<const D: usize>(
     }
 }
 
-/// Reads what [`put_fields`] wrote into the slots `range`.
+/// Reads what [`put_fields`] wrote of the slots `range`, keeping those the model
+/// holds (`model.bonds.held`): a part writes no page beyond its own.
 pub(super) fn get_fields<const D: usize>(
     d: &mut Decoder,
     model: &mut Model<D>,
@@ -211,13 +221,12 @@ pub(super) fn get_fields<const D: usize>(
     range: Range<usize>,
 ) -> Result<(), CheckpointError> {
     const LATTICE: &str = "the checkpoint's lattice differs from the case's";
+    let keep = model.bonds.held.clone();
     // An empty array (f_ext where no load needs it) was written empty.
     let into = |v: &mut Vec<f64>, d: &mut Decoder| -> Result<(), CheckpointError> {
-        let empty = v.is_empty();
-        match v.get_mut(range.clone()) {
-            _ if empty => d.f64s_into(&mut [], LATTICE),
-            Some(dst) => d.f64s_into(dst, LATTICE),
-            None => Err(CheckpointError(LATTICE.into())),
+        match v.is_empty() {
+            true => d.f64s_into(&mut [], LATTICE),
+            false => d.f64s_kept(v, &range, &keep, LATTICE),
         }
     };
     for k in 0..D {
@@ -231,10 +240,7 @@ pub(super) fn get_fields<const D: usize>(
     let slots = model.slots();
     const BONDS: &str = "the checkpoint's bonds differ from the case's";
     for plane in model.bonds.state.words.chunks_mut(slots) {
-        match plane.get_mut(range.clone()) {
-            Some(dst) => d.u64s_into(dst, BONDS)?,
-            None => return Err(CheckpointError(BONDS.into())),
-        }
+        d.u64s_kept(plane, &range, &keep, BONDS)?;
     }
     Ok(())
 }

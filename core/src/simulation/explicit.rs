@@ -120,7 +120,8 @@ pub(super) fn decode_checkpoint<const D: usize>(
     r.s.step = d.u64()?;
     r.s.time = d.f64()?;
     if let Some(m) = get_state(&mut d, model, &mut r.s, true)? {
-        read_pieces(dir, hash, &m, |d, range| {
+        let keep = model.bonds.held.clone();
+        read_pieces(dir, hash, &m, &keep, |d, range| {
             get_fields(d, model, &mut r.s, true, range)
         })?;
         model.note_intact();

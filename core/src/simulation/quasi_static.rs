@@ -238,11 +238,12 @@ pub(super) fn run_quasi_static<const D: usize>(
                 }
                 let (done, iters, capped, conv) = (d.u64()?, d.u64()?, d.u64()?, d.u64()? == 1);
                 match get_state(d, model, s, false)? {
-                    None => eq.restore(d, 0..model.slots())?,
+                    None => eq.restore(d, 0..model.slots(), &(0..model.slots()))?,
                     Some(m) => {
-                        read_pieces(&opts.out, hash, &m, |d, range| {
+                        let keep = model.bonds.held.clone();
+                        read_pieces(&opts.out, hash, &m, &keep, |d, range| {
                             get_fields(d, model, s, false, range.clone())?;
-                            eq.restore(d, range)
+                            eq.restore(d, range, &keep)
                         })?;
                         model.note_intact();
                     }
@@ -496,9 +497,10 @@ impl<const D: usize> Equilibrium<D> {
         &mut self,
         d: &mut crate::io::checkpoint::Decoder,
         range: std::ops::Range<usize>,
+        keep: &std::ops::Range<usize>,
     ) -> Result<(), crate::io::checkpoint::CheckpointError> {
         match self {
-            Equilibrium::Adr(a) => a.restore(d, range),
+            Equilibrium::Adr(a) => a.restore(d, range, keep),
             Equilibrium::Implicit(i) => i.restore(d),
         }
     }

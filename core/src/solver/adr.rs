@@ -541,20 +541,19 @@ impl<const D: usize> Adr<D> {
         e.f64(self.fnorm);
     }
 
-    /// Reads what [`Self::save`] wrote into the slots `range`.
+    /// Reads what [`Self::save`] wrote of the slots `range`, keeping those in `keep`
+    /// (the slots the model holds: a rank that resumes drops the rest).
     pub fn restore(
         &mut self,
         d: &mut crate::io::checkpoint::Decoder,
         range: std::ops::Range<usize>,
+        keep: &std::ops::Range<usize>,
     ) -> Result<(), crate::io::checkpoint::CheckpointError> {
         const LATTICE: &str = "the checkpoint's lattice differs from the case's";
         self.packed = None;
         for k in 0..D {
             for v in [&mut self.lambda[k], &mut self.f_prev[k], &mut self.fext[k]] {
-                match v.get_mut(range.clone()) {
-                    Some(dst) => d.f64s_into(dst, LATTICE)?,
-                    None => return Err(crate::io::checkpoint::CheckpointError(LATTICE.into())),
-                }
+                d.f64s_kept(v, &range, keep, LATTICE)?;
             }
         }
         self.fnorm = d.f64()?;
