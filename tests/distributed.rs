@@ -198,6 +198,43 @@ fn a_static_adr_relaxation_is_the_same_bits_on_two_and_three_ranks() {
     // The paper's example 1 (coupled, linear ADR, no fracture): 517 iterations and the
     // validated error, whatever the rank count.
     bitwise_on_ranks("plate_tension", &["solver={type=\"adr\"}"], &[2, 3]);
+    // Held bodies: every rank holds only its part, rank 0 included, and the row, the
+    // reference's errors, final.csv and the pictures are measured over the ranks. The
+    // plate held along y at its left edge keeps its tractions and its reference.
+    let held = "bc=[{set=\"left\", axis=\"y\", kind=\"displacement\", value=0.0}]";
+    bitwise_on_ranks("plate_tension", &["solver={type=\"adr\"}", held], &[3]);
+    bitwise_on_ranks("hole_plate_stepped", &["solver={type=\"adr\"}"], &[2, 3]);
+}
+
+/// Tractions on the FEM faces of the block's ends: on 3 ranks the middle rank holds no
+/// loaded face, yet every rank lists the whole model's loads (a part takes the faces
+/// from the node kinds), so the per-node reductions line up and the run is the
+/// one-process one. Before, the middle rank refused the case ("the traction reaches no
+/// FEM boundary face").
+#[test]
+fn tractions_on_faces_another_rank_holds_load_every_rank_alike() {
+    let _one = one_job();
+    let case = example("block_tension_3d");
+    let sets = [
+        "solver={type=\"explicit\", end_time=2e-5}",
+        "output.history_every=50",
+        "load=[{set=\"top\", traction=[0.0,0.0,1.0e6], ramp={type=\"linear\", duration=1e-5}}, {set=\"bottom\", traction=[0.0,0.0,-1.0e6], ramp={type=\"linear\", duration=1e-5}}]",
+    ];
+    let base = fresh("traction-plain");
+    plain(&case, &base, &sets);
+    for n in [2, 3] {
+        let dir = fresh(&format!("traction-np{n}"));
+        let mut c = mpirun(
+            n,
+            &["run", &case, "--out", dir.to_str().unwrap(), "--quiet"],
+        );
+        for s in sets {
+            c.args(["--set", s]);
+        }
+        ok(c.output().unwrap(), &format!("tractions on {n} ranks"));
+        common::same_tables(&base, &dir);
+        same_summary_and_pictures(&base, &dir);
+    }
 }
 
 #[test]

@@ -510,11 +510,16 @@ pub fn setup_part<const D: usize>(
             for &i in &slots {
                 in_set[i] = true;
             }
-            forces.extend(
-                model
-                    .fem
-                    .traction_forces(&model.grid, &in_set, t, face_area),
-            );
+            // A rank's part holds only its own elements: it takes the faces from the
+            // whole mesh (the node kinds), so that every rank lists the whole model's
+            // loads, which the runs' per-node reductions line up entry by entry.
+            let fem = &model.fem;
+            forces.extend(match whole {
+                true => fem.traction_forces(&model.grid, &in_set, t, face_area),
+                false => fem.traction_forces_by(&model.grid, &in_set, t, face_area, |b| {
+                    crate::fem::system::element_at(&model.kind, &fem.corner_delta, b)
+                }),
+            });
             // PD points carry a traction as the body force t/Δ on the set's nodes.
             for &i in slots.iter().filter(|&&i| model.kind[i] == NodeKind::Pd) {
                 forces.push((i, std::array::from_fn(|d| t[d] / dx * v)));

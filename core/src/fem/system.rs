@@ -281,10 +281,26 @@ impl<const D: usize> FemSystem<D> {
         t: [f64; D],
         face_area: f64,
     ) -> Vec<(usize, [f64; D])> {
+        self.traction_forces_by(grid, in_set, t, face_area, |b| self.has_element[b])
+    }
+
+    /// [`Self::traction_forces`] of the mesh whose elements are those `base` for which
+    /// `has_element(base)`: a rank's part holds only its own elements, and takes the
+    /// whole mesh's from the node kinds ([`element_at`]) so that its loads are the
+    /// whole model's, entry for entry.
+    pub fn traction_forces_by(
+        &self,
+        grid: &Grid<D>,
+        in_set: &[bool],
+        t: [f64; D],
+        face_area: f64,
+        has_element: impl Fn(usize) -> bool,
+    ) -> Vec<(usize, [f64; D])> {
         let mut out: std::collections::BTreeMap<usize, [f64; D]> = Default::default();
         let nn = self.corner_delta.len();
         let share = 1.0 / (nn / 2) as f64;
-        for base in (0..self.has_element.len()).filter(|&b| self.has_element[b]) {
+        let slots = self.has_element.len();
+        for base in (0..slots).filter(|&b| has_element(b)) {
             for axis in 0..D {
                 for side in 0..2 {
                     let neighbour = base as isize
@@ -294,8 +310,8 @@ impl<const D: usize> FemSystem<D> {
                             grid.strides[axis] as isize
                         };
                     if neighbour >= 0
-                        && (neighbour as usize) < self.has_element.len()
-                        && self.has_element[neighbour as usize]
+                        && (neighbour as usize) < slots
+                        && has_element(neighbour as usize)
                     {
                         continue;
                     }
@@ -408,4 +424,20 @@ fn stencil_runs_body<const D: usize>(
             i += w;
         }
     }
+}
+
+/// Whether an element has its lowest corner at slot `base` of a lattice with node kinds
+/// `kind` and corner offsets `corner_delta` (slots): every corner present, one at least
+/// an FEM node, as [`FemSystem::new`] decides from the whole lattice.
+pub fn element_at(kind: &[crate::coupling::NodeKind], corner_delta: &[isize], base: usize) -> bool {
+    use crate::coupling::NodeKind;
+    let mut any_fem = false;
+    for &d in corner_delta {
+        let j = base as isize + d;
+        if j < 0 || j as usize >= kind.len() || kind[j as usize] == NodeKind::Absent {
+            return false;
+        }
+        any_fem |= kind[j as usize] == NodeKind::Fem;
+    }
+    any_fem
 }

@@ -223,6 +223,49 @@ impl<'a> Measure<'a> {
         row
     }
 
+    /// The errors against the case's analytical reference (outputs::reference_errors),
+    /// on rank 0: every rank scans its own nodes in slot order, and rank 0 joins the
+    /// scans in rank order, which is slot order. Maxima, so the same bits.
+    pub(super) fn reference_errors<const D: usize>(
+        &self,
+        case: &crate::case::CaseSpec,
+        model: &Model<D>,
+        u: &[Vec<f64>; D],
+    ) -> Result<Option<super::summary::ReferenceErrors>, crate::InputError> {
+        use super::outputs::{reference_scale, ReferenceScan};
+        let Some(p) = self.part else {
+            return super::outputs::reference_errors(case, model, u);
+        };
+        let Some(exact) = super::outputs::exact_field::<D>(case, model)? else {
+            return Ok(None);
+        };
+        let own = self.own(model);
+        let nodes = || own.clone().filter(|&i| model.kind[i] != NodeKind::Absent);
+        let mut scale = [reference_scale(model, &exact, nodes())];
+        ops::all_max(&mut scale);
+        let scan = ReferenceScan::of(model, u, (&exact, scale[0]), nodes());
+        // Per rank: the D largest errors, their slots (−1: none), and the two maxima;
+        // slots are integers below 2^53, exact in a double.
+        let mut local: Vec<f64> = scan.max_rel.to_vec();
+        local.extend(scan.at.iter().map(|a| a.map_or(-1.0, |i| i as f64)));
+        local.extend([scan.max_diff, scan.max_exact]);
+        let all = ops::gather_root(&local, &vec![2 * D + 2; p.dec.ranks]);
+        if !p.is_root() {
+            return Ok(None);
+        }
+        let joined = all
+            .chunks(2 * D + 2)
+            .map(|c| ReferenceScan::<D> {
+                max_rel: std::array::from_fn(|d| c[d]),
+                at: std::array::from_fn(|d| (c[D + d] >= 0.0).then_some(c[D + d] as usize)),
+                max_diff: c[2 * D],
+                max_exact: c[2 * D + 1],
+            })
+            .reduce(|a, b| a.then(&b))
+            .expect("one scan a rank");
+        Ok(Some(joined.errors(model)))
+    }
+
     /// The fastest node's slot (the last of equals in slot order, as `max_by` picks),
     /// on rank 0.
     pub(super) fn fastest<const D: usize>(&self, model: &Model<D>, s: &State<D>) -> usize {
@@ -465,6 +508,15 @@ impl End {
             .as_ref()
             .map(|f| f as crate::io::pictures::FieldsAt<'_, D>);
         super::outputs::pictures(opts, case, (model, u, at), observers, history)
+    }
+
+    /// On rank 0: the displacement (m) and damage of plane slot `i`, as gathered for
+    /// the pictures (crate::io::pictures::fields_at); several ranks only.
+    pub(super) fn picture_at<const D: usize>(&self, i: usize) -> ([f64; D], f64) {
+        self.pictures
+            .as_ref()
+            .expect("the pictures' values, gathered on several ranks")
+            .at::<D>(i)
     }
 
     /// On rank 0: the measured counts into `summary`, in place of the model's own

@@ -509,49 +509,105 @@ pub fn reference_errors<const D: usize>(
     let Some(exact) = exact_field::<D>(case, model)? else {
         return Ok(None);
     };
-    let mut max_rel = [0.0f64; D];
-    let mut at: Vec<Option<Vec<f64>>> = vec![None; D];
-    let (mut max_diff, mut max_exact) = (0.0f64, 0.0f64);
-    let scale = model
-        .nodes()
+    let scale = reference_scale(model, &exact, model.nodes());
+    let scan = ReferenceScan::of(model, u, (&exact, scale), model.nodes());
+    Ok(Some(scan.errors(model)))
+}
+
+/// The analytical field's largest component over `nodes` (m): relative errors are
+/// taken where the exact component exceeds 1e-12 of it.
+pub(super) fn reference_scale<const D: usize>(
+    model: &Model<D>,
+    exact: ExactField<'_, D>,
+    nodes: impl Iterator<Item = usize>,
+) -> f64 {
+    nodes
         .map(|i| {
             exact(&model.grid.position(i))
                 .iter()
                 .fold(0.0f64, |a, v| a.max(v.abs()))
         })
-        .fold(0.0, f64::max);
-    for i in model.nodes() {
-        let x = model.grid.position(i);
-        let ue = exact(&x);
-        let mut d2 = 0.0;
-        let mut e2 = 0.0;
-        for d in 0..D {
-            if ue[d].abs() > 1e-12 * scale {
-                let rel = ((u[d][i] - ue[d]) / ue[d]).abs();
-                if rel > max_rel[d] {
-                    max_rel[d] = rel;
-                    at[d] = Some(x.to_vec());
+        .fold(0.0, f64::max)
+}
+
+/// An analytical displacement field: position (m) to displacement (m).
+pub(super) type ExactField<'a, const D: usize> = &'a dyn Fn(&[f64; D]) -> [f64; D];
+
+/// What [`reference_errors`] finds over some nodes, taken in slot order: per axis the
+/// largest relative error and the first slot that has it, and the largest
+/// `|u − u_exact|` and `|u_exact|` (m). Scans of consecutive slot ranges join in
+/// order ([`Self::then`]) to the scan of their union.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct ReferenceScan<const D: usize> {
+    pub(super) max_rel: [f64; D],
+    pub(super) at: [Option<usize>; D],
+    pub(super) max_diff: f64,
+    pub(super) max_exact: f64,
+}
+
+impl<const D: usize> ReferenceScan<D> {
+    pub(super) fn of(
+        model: &Model<D>,
+        u: &[Vec<f64>; D],
+        (exact, scale): (ExactField<'_, D>, f64),
+        nodes: impl Iterator<Item = usize>,
+    ) -> Self {
+        let mut s = Self {
+            max_rel: [0.0; D],
+            at: [None; D],
+            max_diff: 0.0,
+            max_exact: 0.0,
+        };
+        for i in nodes {
+            let x = model.grid.position(i);
+            let ue = exact(&x);
+            let mut d2 = 0.0;
+            let mut e2 = 0.0;
+            for d in 0..D {
+                if ue[d].abs() > 1e-12 * scale {
+                    let rel = ((u[d][i] - ue[d]) / ue[d]).abs();
+                    if rel > s.max_rel[d] {
+                        s.max_rel[d] = rel;
+                        s.at[d] = Some(i);
+                    }
                 }
+                d2 += (u[d][i] - ue[d]).powi(2);
+                e2 += ue[d] * ue[d];
             }
-            d2 += (u[d][i] - ue[d]).powi(2);
-            e2 += ue[d] * ue[d];
+            s.max_diff = s.max_diff.max(d2.sqrt());
+            s.max_exact = s.max_exact.max(e2.sqrt());
         }
-        max_diff = max_diff.max(d2.sqrt());
-        max_exact = max_exact.max(e2.sqrt());
+        s
     }
-    let mut r = ReferenceErrors {
-        kind: "uniaxial-tension".into(),
-        max_norm_error: max_diff / max_exact,
-        ..Default::default()
-    };
-    let slots = [
-        (&mut r.max_rel_error_x, &mut r.max_rel_error_x_at_m),
-        (&mut r.max_rel_error_y, &mut r.max_rel_error_y_at_m),
-        (&mut r.max_rel_error_z, &mut r.max_rel_error_z_at_m),
-    ];
-    for (d, (err, place)) in slots.into_iter().take(D).enumerate() {
-        *err = Some(max_rel[d]);
-        *place = at[d].clone();
+
+    /// This scan followed by `later`'s, whose nodes all come after this one's.
+    pub(super) fn then(mut self, later: &Self) -> Self {
+        for d in 0..D {
+            if later.max_rel[d] > self.max_rel[d] {
+                self.max_rel[d] = later.max_rel[d];
+                self.at[d] = later.at[d];
+            }
+        }
+        self.max_diff = self.max_diff.max(later.max_diff);
+        self.max_exact = self.max_exact.max(later.max_exact);
+        self
     }
-    Ok(Some(r))
+
+    pub(super) fn errors(&self, model: &Model<D>) -> ReferenceErrors {
+        let mut r = ReferenceErrors {
+            kind: "uniaxial-tension".into(),
+            max_norm_error: self.max_diff / self.max_exact,
+            ..Default::default()
+        };
+        let slots = [
+            (&mut r.max_rel_error_x, &mut r.max_rel_error_x_at_m),
+            (&mut r.max_rel_error_y, &mut r.max_rel_error_y_at_m),
+            (&mut r.max_rel_error_z, &mut r.max_rel_error_z_at_m),
+        ];
+        for (d, (err, place)) in slots.into_iter().take(D).enumerate() {
+            *err = Some(self.max_rel[d]);
+            *place = self.at[d].map(|i| model.grid.position(i).to_vec());
+        }
+        r
+    }
 }

@@ -107,12 +107,16 @@ pub(super) fn split_line(p: &Part, slots: usize, dim: usize) -> String {
     )
 }
 
-/// Whether rank 0 builds only its part too: in explicit runs and ADR load steps, whose
-/// history rows and outputs are measured over the ranks (simulation::measure). A single
-/// ADR relaxation still observes on rank 0 from gathered fields, so rank 0 holds the
-/// whole model there.
+/// Whether rank 0 builds only its part too: in explicit runs, ADR load steps and a
+/// single ADR relaxation, whose history rows and outputs are measured over the ranks
+/// (simulation::measure). A relaxation of a free body (no prescribed component) is
+/// the exception: its rigid motion is removed at the end by a least-squares fit summed
+/// over every node in slot order, which rank 0 runs on the gathered field, so rank 0
+/// holds the whole model there.
 pub(super) fn root_builds_part(case: &CaseSpec) -> bool {
-    builds_parts(case) && matches!(case.solver.kind.as_str(), "explicit" | "quasi-static")
+    let kind = case.solver.kind.as_str();
+    builds_parts(case)
+        && (matches!(kind, "explicit" | "quasi-static") || (kind == "adr" && !case.bcs.is_empty()))
 }
 
 /// `Some((rank, ranks))` where this process builds only its part of the model

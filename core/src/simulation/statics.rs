@@ -1,8 +1,9 @@
 //! Linear statics (direct or Krylov) and adaptive dynamic relaxation: one solve.
 
+use super::measure::Measure;
 use super::outputs::{
-    exact_field, history_columns, observer_values, reaction_peaks, reference_errors, write_summary,
-    write_tables, Snapshots,
+    exact_field, history_columns, observer_values, reaction_peaks, write_summary, write_tables,
+    Snapshots,
 };
 use super::ranks::{follower_end, Ending};
 use super::summary::{SolverDetails, Summary};
@@ -39,9 +40,18 @@ pub(super) fn run_static<const D: usize>(
             eprintln!("{msg}");
         }
     };
-    let bonds0 = model.bonds.state.count_intact();
+    // On several ranks: Krylov statics solve for each rank's own unknowns; ADR relaxes
+    // each rank's own slabs.
+    let part = super::ranks::part_for(case, &mut model)?;
+    // Where every rank holds only its part (a relaxation of a held body), the row and
+    // the outputs are measured over the ranks; otherwise rank 0 gathers the state.
+    let split = part
+        .as_ref()
+        .filter(|_| super::ranks::root_builds_part(case));
+    let m = Measure::new(&model, split, &observers);
+    let bonds0 = m.intact(&model);
     let (pd, fem) = model.counts();
-    say(format!("pdfem: {} — {D}D {}, {pd} PD points, {fem} FEM nodes, {bonds0} bonds, {} elements; solver {}", case.name, model.setting.name(), model.fem.count, case.solver.kind));
+    say(format!("pdfem: {} — {D}D {}, {pd} PD points, {fem} FEM nodes, {bonds0} bonds, {} elements; solver {}", case.name, model.setting.name(), m.element_count, case.solver.kind));
     let mut state = State::<D>::at_rest(model.slots());
     let mut summary;
     let mut not_converged = None;
@@ -73,8 +83,6 @@ pub(super) fn run_static<const D: usize>(
         // plate (tests/faults.rs); at 1e-10 it was 3.5e-9 off (the error is about 35
         // times the residual there), for three more iterations.
         let tol = case.solver.tolerance.unwrap_or(1e-12);
-        // On several ranks (Krylov only) each solves for its own slabs' unknowns.
-        let part = super::ranks::part_for(case, &mut model)?;
         let sol = StaticSolver::new_on(&model, &loading, method, tol, part.as_ref())
             .and_then(|mut s| s.solve(&model))
             .map_err(|e| {
@@ -130,9 +138,6 @@ pub(super) fn run_static<const D: usize>(
             linear: case.solver.linear.unwrap_or(true),
             stop_on_signal: true,
         };
-        // On several ranks: each relaxes its own slabs; rank 0 writes from the
-        // gathered state.
-        let part = super::ranks::part_for(case, &mut model)?;
         let mut adr = Adr::new(&model, &loading, settings);
         adr.part = part.clone();
         let every = case.output.history_every.unwrap_or(100).max(1);
@@ -150,13 +155,16 @@ pub(super) fn run_static<const D: usize>(
             // ADR's last forces lag one increment behind its last displacement.
             model.linear_force(&state.u, &mut state.f_int);
         }
-        super::ranks::gather(part.as_ref(), &mut model, &mut state);
-        if part.as_ref().is_some_and(|p| !p.is_root()) {
+        if split.is_none() {
+            super::ranks::gather(part.as_ref(), &mut model, &mut state);
+        }
+        let follower = part.as_ref().is_some_and(|p| !p.is_root());
+        let stopped =
+            !rep.converged && !crate::distributed::ops::agree(!crate::signal::requested());
+        if follower && split.is_none() {
             let ending = match rep.converged {
                 true => Ending::Done,
-                false if !crate::distributed::ops::agree(!crate::signal::requested()) => {
-                    Ending::Stopped
-                }
+                false if stopped => Ending::Stopped,
                 false => Ending::NotConverged,
             };
             let whose = (case, &model, bonds0);
@@ -167,13 +175,13 @@ pub(super) fn run_static<const D: usize>(
             rep.last_increment,
             rep.relative_residual,
         ];
-        row.extend(observer_values(&observers, &model, &state));
+        row.extend(m.observer_values(&observers, &model, &state));
         history.rows.push(row);
-        if !rep.converged && !crate::distributed::ops::agree(!crate::signal::requested()) {
-            return Err(RunError::Stopped(format!(
-                "during ADR iteration {}",
-                rep.iterations
-            )));
+        if stopped {
+            return Err(RunError::Stopped(match follower {
+                true => String::new(),
+                false => format!("during ADR iteration {}", rep.iterations),
+            }));
         }
         not_converged = (!rep.converged).then(|| {
             format!(
@@ -182,6 +190,8 @@ pub(super) fn run_static<const D: usize>(
             )
         });
         let free_body = loading.constraints.is_empty();
+        // A free body's rank 0 holds the whole gathered field (ranks::root_builds_part).
+        debug_assert!(!free_body || split.is_none());
         if free_body {
             remove_rigid_motion(&model, &mut state.u);
         }
@@ -200,12 +210,39 @@ pub(super) fn run_static<const D: usize>(
             ..Summary::new(case, &model, bonds0)
         };
     }
-    summary.reference = reference_errors(case, &model, &state.u)?;
+    // Measured over the ranks where each holds its part; the followers stop here.
+    let reference = m.reference_errors(case, &model, &state.u)?;
+    let end = match split {
+        None => None,
+        Some(p) => {
+            Snapshots::new(&opts.out)?.write_ranked(&model, &mut state, Some(p))?;
+            let watch = super::crack_watch::CrackWatch::spread(case, &model, p);
+            let end = m.end((&model, &state, bonds0), (&watch, &history), &opts.out)?;
+            if !p.is_root() {
+                let ending = match not_converged {
+                    Some(_) => Ending::NotConverged,
+                    None => Ending::Done,
+                };
+                return follower_end((case, &model, bonds0), history, &opts.out, ending);
+            }
+            Some(end)
+        }
+    };
+    summary.reference = reference;
     summary.observers = Some(reaction_peaks(&observers, &history, D));
     let exact = exact_field::<D>(case, &model)?;
-    summary.pictures =
-        crate::io::pictures::fields(&opts.out, &case.name, &model, &state.u, exact.as_deref())
-            .map_err(|e| RunError::Io(opts.out.clone(), e))?;
+    let io = |e| RunError::Io(opts.out.clone(), e);
+    summary.pictures = match &end {
+        None => {
+            crate::io::pictures::fields(&opts.out, &case.name, &model, &state.u, exact.as_deref())
+                .map_err(io)?
+        }
+        Some(end) => {
+            let at = |i: usize| end.picture_at::<D>(i);
+            crate::io::pictures::fields_at(&opts.out, &case.name, &model, &at, exact.as_deref())
+                .map_err(io)?
+        }
+    };
     let total: [f64; D] = std::array::from_fn(|d| {
         loading
             .loads
@@ -217,8 +254,17 @@ pub(super) fn run_static<const D: usize>(
     summary.details.applied_load_positive_n = Some(total.to_vec());
     let wall = t0.elapsed().as_secs_f64();
     summary.wall_s = wall;
-    let nodes = write_tables(&opts.out, &model, &state, &history)?;
-    Snapshots::new(&opts.out)?.write(&model, &state)?;
+    let nodes = match &end {
+        None => {
+            let nodes = write_tables(&opts.out, &model, &state, &history)?;
+            Snapshots::new(&opts.out)?.write(&model, &state)?;
+            nodes
+        }
+        Some(end) => {
+            end.count_into(&mut summary, &m);
+            end.write_tables(&opts.out, (&model, &state), &history)?
+        }
+    };
     write_summary(opts, &summary, wall)?;
     match not_converged {
         Some(m) => Err(RunError::NotConverged(opts.out.clone(), m)),
