@@ -105,6 +105,14 @@ fn bitwise_on_ranks(name: &str, sets: &[&str], ranks: &[usize]) -> PathBuf {
         broken > 0.0 || linear,
         "{name}: the comparison must include fracture"
     );
+    same_on_ranks(name, &base, sets, ranks);
+    base
+}
+
+/// `name` with `sets` on each rank count of `ranks` against the one-process outputs
+/// in `base`: tables, summary (but its wall times) and pictures, byte for byte.
+fn same_on_ranks(name: &str, base: &Path, sets: &[&str], ranks: &[usize]) {
+    let case = example(name);
     for &n in ranks {
         let dir = fresh(&format!("{name}-np{n}"));
         let mut c = mpirun(
@@ -115,10 +123,9 @@ fn bitwise_on_ranks(name: &str, sets: &[&str], ranks: &[usize]) -> PathBuf {
             c.args(["--set", s]);
         }
         ok(c.output().unwrap(), &format!("{name} on {n} ranks"));
-        common::same_tables(&base, &dir);
-        same_summary_and_pictures(&base, &dir);
+        common::same_tables(base, &dir);
+        same_summary_and_pictures(base, &dir);
     }
-    base
 }
 
 /// summary.json equal but for its wall-clock times, and every picture equal to the
@@ -222,19 +229,7 @@ fn tractions_on_faces_another_rank_holds_load_every_rank_alike() {
     ];
     let base = fresh("traction-plain");
     plain(&case, &base, &sets);
-    for n in [2, 3] {
-        let dir = fresh(&format!("traction-np{n}"));
-        let mut c = mpirun(
-            n,
-            &["run", &case, "--out", dir.to_str().unwrap(), "--quiet"],
-        );
-        for s in sets {
-            c.args(["--set", s]);
-        }
-        ok(c.output().unwrap(), &format!("tractions on {n} ranks"));
-        common::same_tables(&base, &dir);
-        same_summary_and_pictures(&base, &dir);
-    }
+    same_on_ranks("block_tension_3d", &base, &sets, &[2, 3]);
 }
 
 #[test]
