@@ -468,21 +468,9 @@ impl<const D: usize> Model<D> {
         let split = match split {
             None => None,
             Some((rank, ranks, pieces)) => {
-                let refused = |key: &str, what: &str| {
-                    Err(InputError::new(
-                        key,
-                        format!("{what} is not available on {ranks} ranks yet"),
-                        "run it on one process (without mpirun)",
-                    ))
-                };
-                if spec.adaptive.is_some() {
-                    return refused("adaptive", "FEM→PD switching");
-                }
-                if spec.coarsen.is_some() {
-                    return refused("fem.coarsen", "graded FEM");
-                }
-                if lps {
-                    return refused("model.formulation", "the LPS (state-based) formulation");
+                let (adaptive, graded) = (spec.adaptive.is_some(), spec.coarsen.is_some());
+                if let Some(e) = crate::distributed::unsupported(adaptive, graded, lps, ranks) {
+                    return Err(e);
                 }
                 let layout = crate::pd::force::layout_of(&grid, &stencil);
                 let dec = if pieces > 1 {

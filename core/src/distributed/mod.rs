@@ -244,7 +244,21 @@ impl Decomposition {
                 format!("use at most {rows} pieces, or a finer lattice"),
             ));
         }
-        let mut dec = Self::of_kinds::<D>(grid, kind, layout, ranks / pieces)?;
+        let blocks = ranks / pieces;
+        let slabs = kind.len().div_ceil(layout.slab);
+        if blocks > slabs {
+            return Err(InputError::new(
+                "mpirun -np",
+                format!(
+                    "{ranks} ranks in pencils of {pieces} per plane need {blocks} blocks of slabs along the last axis, and the lattice has {slabs} slabs"
+                ),
+                format!(
+                    "use at most {} ranks, more pieces per plane (--pencils), or a finer lattice",
+                    slabs * pieces
+                ),
+            ));
+        }
+        let mut dec = Self::of_kinds::<D>(grid, kind, layout, blocks)?;
         let weight: Vec<usize> = weight.iter().map(|&w| w.max(1)).collect();
         dec.ranks = ranks;
         dec.pencils = Some(PencilCuts {
@@ -445,6 +459,42 @@ impl Decomposition {
             }
         }
     }
+}
+
+/// What a split run cannot hold yet, refused at start naming the key and the way out:
+/// FEM→PD switching (`adaptive`), graded FEM (`graded`), the LPS formulation (`lps`).
+/// The one guard of the part build (crate::coupling::Model::build_part) and of the run
+/// driver's check, so the two say the same.
+pub fn unsupported(adaptive: bool, graded: bool, lps: bool, ranks: usize) -> Option<InputError> {
+    let refuse = |key: &str, what: &str, fix: &str| {
+        Some(InputError::new(
+            key,
+            format!("{what} is not available on {ranks} ranks yet"),
+            fix,
+        ))
+    };
+    if adaptive {
+        return refuse(
+            "adaptive",
+            "FEM→PD switching",
+            "run adaptive cases on one process (without mpirun)",
+        );
+    }
+    if lps {
+        return refuse(
+            "model.formulation",
+            "the LPS (state-based) formulation",
+            "run LPS cases on one process, or use formulation = \"bond\"",
+        );
+    }
+    if graded {
+        return refuse(
+            "fem.coarsen",
+            "graded FEM",
+            "leave out coarsen, or run on one process",
+        );
+    }
+    None
 }
 
 /// Cuts `weight.len()` units into `parts` contiguous runs of about equal weight:
@@ -993,6 +1043,11 @@ mod tests {
                 .to_string()
         };
         assert!(refuse(6, 4).contains("do not divide"));
+        assert!(
+            refuse(20, 2).contains("need 10 blocks"),
+            "{}",
+            refuse(20, 2)
+        );
         assert!(refuse(40, 20).contains("at most 17 pieces"));
     }
 

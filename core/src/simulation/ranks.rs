@@ -27,6 +27,14 @@ pub(super) fn part_for<const D: usize>(
     if ranks == 1 {
         return Ok(None);
     }
+    let (adaptive, graded, lps) = (
+        case.adaptive.is_some(),
+        model.graded.is_some(),
+        model.lps.is_some(),
+    );
+    if let Some(e) = crate::distributed::unsupported(adaptive, graded, lps, ranks) {
+        return Err(e.into());
+    }
     let refuse = |key: &str, what: &str, fix: &str| -> Result<Option<Part>, RunError> {
         Err(InputError::new(
             key,
@@ -35,27 +43,6 @@ pub(super) fn part_for<const D: usize>(
         )
         .into())
     };
-    if case.adaptive.is_some() {
-        return refuse(
-            "adaptive",
-            "FEM→PD switching",
-            "run adaptive cases on one process (without mpirun)",
-        );
-    }
-    if model.lps.is_some() {
-        return refuse(
-            "model.formulation",
-            "the LPS (state-based) formulation",
-            "run LPS cases on one process, or use formulation = \"bond\"",
-        );
-    }
-    if model.graded.is_some() {
-        return refuse(
-            "fem.coarsen",
-            "graded FEM",
-            "leave out coarsen, or run on one process",
-        );
-    }
     // A body that fills less than a third of its lattice relaxes over its node list,
     // whose sums run in list order: on several ranks they would be summed in another
     // order, and the relaxation would stop elsewhere.
