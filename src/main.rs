@@ -412,6 +412,9 @@ fn main() -> ExitCode {
                 eprintln!("--dim must be 1, 2 or 3");
                 return ExitCode::from(2);
             }
+            if pencils > 1 && pdfem::distributed::world().is_none_or(|(_, n)| n == 1) {
+                eprintln!("pdfem bench: --pencils splits a run across mpirun ranks; one process sweeps the whole lattice");
+            }
             if pdfem::distributed::world().is_some_and(|(_, n)| n > 1)
                 && (formulation == pdfem::material::Formulation::Lps || dim == 1)
             {
