@@ -215,6 +215,174 @@ impl<'a> Decoder<'a> {
     }
 }
 
+/// What the per-slot fields of a checkpoint are read through: a [`Decoder`] over a
+/// file in memory, or a [`PieceReader`] that streams a distributed checkpoint's piece
+/// from disk.
+pub trait FieldSource {
+    /// An f64.
+    fn f64(&mut self) -> Result<f64, CheckpointError>;
+    /// [`Decoder::f64s_kept`].
+    fn f64s_kept(
+        &mut self,
+        dst: &mut [f64],
+        at: &Range<usize>,
+        keep: &Range<usize>,
+        differs: &str,
+    ) -> Result<(), CheckpointError>;
+    /// [`Decoder::u64s_kept`].
+    fn u64s_kept(
+        &mut self,
+        dst: &mut [u64],
+        at: &Range<usize>,
+        keep: &Range<usize>,
+        differs: &str,
+    ) -> Result<(), CheckpointError>;
+}
+
+impl FieldSource for Decoder<'_> {
+    fn f64(&mut self) -> Result<f64, CheckpointError> {
+        Decoder::f64(self)
+    }
+    fn f64s_kept(
+        &mut self,
+        dst: &mut [f64],
+        at: &Range<usize>,
+        keep: &Range<usize>,
+        differs: &str,
+    ) -> Result<(), CheckpointError> {
+        Decoder::f64s_kept(self, dst, at, keep, differs)
+    }
+    fn u64s_kept(
+        &mut self,
+        dst: &mut [u64],
+        at: &Range<usize>,
+        keep: &Range<usize>,
+        differs: &str,
+    ) -> Result<(), CheckpointError> {
+        Decoder::u64s_kept(self, dst, at, keep, differs)
+    }
+}
+
+/// Reads a checkpoint file from disk in the order it was written, a value at a time
+/// through a buffer, so that a piece of a distributed checkpoint is never held whole:
+/// a resumed rank keeps the slots its part holds and its memory stays its part's. The
+/// caller checks the file's length and CRC-32 first ([`crc_of_file`]): this reader
+/// checks the magic, the program version and the case hash, and nothing else.
+pub struct PieceReader {
+    r: std::io::BufReader<std::fs::File>,
+}
+
+const TRUNCATED: &str = "the checkpoint is truncated";
+
+impl PieceReader {
+    /// Opens `path` and checks its header against the program version and `case_hash`.
+    pub fn open(path: &std::path::Path, case_hash: u64) -> Result<Self, CheckpointError> {
+        let f = std::fs::File::open(path)
+            .map_err(|e| CheckpointError(format!("cannot read {}: {e}", path.display())))?;
+        let mut p = Self {
+            r: std::io::BufReader::with_capacity(1 << 20, f),
+        };
+        let mut magic = [0u8; 8];
+        p.read(&mut magic)?;
+        if &magic != MAGIC {
+            return Err(CheckpointError("not a pdfem checkpoint (bad magic)".into()));
+        }
+        let n = p.u64()? as usize;
+        let mut version = vec![0u8; n.min(256)];
+        p.read(&mut version)?;
+        if n > 256 || version != env!("CARGO_PKG_VERSION").as_bytes() {
+            return Err(CheckpointError(format!(
+                "the checkpoint piece {} was written by another pdfem version",
+                path.display()
+            )));
+        }
+        if p.u64()? != case_hash {
+            return Err(CheckpointError(
+                "the case file changed since the checkpoint was written (hash mismatch): restore it, or start the run again".into(),
+            ));
+        }
+        Ok(p)
+    }
+    fn read(&mut self, buf: &mut [u8]) -> Result<(), CheckpointError> {
+        use std::io::Read;
+        self.r
+            .read_exact(buf)
+            .map_err(|_| CheckpointError(TRUNCATED.into()))
+    }
+    /// A u64.
+    pub fn u64(&mut self) -> Result<u64, CheckpointError> {
+        let mut b = [0u8; 8];
+        self.read(&mut b)?;
+        Ok(u64::from_le_bytes(b))
+    }
+    /// A vector's items, written from the slots `at`, each into `put(slot, bits)`
+    /// where the slot lies in `keep`.
+    fn kept(
+        &mut self,
+        at: &Range<usize>,
+        keep: &Range<usize>,
+        len: usize,
+        differs: &str,
+        mut put: impl FnMut(usize, u64),
+    ) -> Result<(), CheckpointError> {
+        let n = self.u64()? as usize;
+        if n != at.len() || at.end > len {
+            return Err(CheckpointError(differs.into()));
+        }
+        for i in at.clone() {
+            let v = self.u64()?;
+            if keep.contains(&i) {
+                put(i, v);
+            }
+        }
+        Ok(())
+    }
+}
+
+impl FieldSource for PieceReader {
+    fn f64(&mut self) -> Result<f64, CheckpointError> {
+        Ok(f64::from_bits(self.u64()?))
+    }
+    fn f64s_kept(
+        &mut self,
+        dst: &mut [f64],
+        at: &Range<usize>,
+        keep: &Range<usize>,
+        differs: &str,
+    ) -> Result<(), CheckpointError> {
+        let len = dst.len();
+        self.kept(at, keep, len, differs, |i, v| dst[i] = f64::from_bits(v))
+    }
+    fn u64s_kept(
+        &mut self,
+        dst: &mut [u64],
+        at: &Range<usize>,
+        keep: &Range<usize>,
+        differs: &str,
+    ) -> Result<(), CheckpointError> {
+        let len = dst.len();
+        self.kept(at, keep, len, differs, |i, v| dst[i] = v)
+    }
+}
+
+/// The length (bytes) and CRC-32 of the file at `path`, read through a buffer.
+pub fn crc_of_file(path: &std::path::Path) -> std::io::Result<(u64, u32)> {
+    use std::io::Read;
+    let mut f = std::fs::File::open(path)?;
+    let mut h = crc32fast::Hasher::new();
+    let mut buf = vec![0u8; 1 << 20];
+    let mut len = 0u64;
+    loop {
+        let n = f.read(&mut buf)?;
+        if n == 0 {
+            break;
+        }
+        h.update(&buf[..n]);
+        len += n as u64;
+    }
+    Ok((len, h.finalize()))
+}
+
 /// `got`, written from the slots `at`, into those of them in `keep` of `dst`.
 fn fill_kept<T: Copy>(
     dst: &mut [T],

@@ -17,7 +17,9 @@ use super::crack_watch::CrackWatch;
 use super::RunError;
 use crate::coupling::Model;
 use crate::distributed::{ops, Part};
-use crate::io::checkpoint::{CheckpointError, Decoder, Encoder};
+use crate::io::checkpoint::{
+    crc_of_file, CheckpointError, Decoder, Encoder, FieldSource, PieceReader,
+};
 use crate::io::Table;
 use crate::solver::State;
 use std::ops::Range;
@@ -142,15 +144,16 @@ pub(super) fn write_pieces(
 
 /// Reads the pieces `m` lists that hold slots in `keep` (the slots this process's
 /// model holds: all of them on one process, a rank's part on several), checking each
-/// against the manifest, and hands `fields` the decoder at its fields and its slot
+/// against the manifest, and hands `fields` the reader at its fields and its slot
 /// range. A rank of a resumed run reads the pieces its part overlaps only, its own
-/// and its neighbours', whatever the rank count that wrote them.
+/// and its neighbours', whatever the rank count that wrote them, and streams each from
+/// disk (its CRC-32 checked in a first pass), so that no piece is held whole.
 pub(super) fn read_pieces(
     dir: &Path,
     hash: u64,
     m: &Manifest,
     keep: &Range<usize>,
-    mut fields: impl FnMut(&mut Decoder, Range<usize>) -> Result<(), CheckpointError>,
+    mut fields: impl FnMut(&mut PieceReader, Range<usize>) -> Result<(), CheckpointError>,
 ) -> Result<(), CheckpointError> {
     let ranks = m.pieces.len() as u64;
     for (r, p) in m.pieces.iter().enumerate() {
@@ -158,16 +161,16 @@ pub(super) fn read_pieces(
             continue;
         }
         let path = Manifest::path(dir, m.tag, r);
-        let bytes = std::fs::read(&path).map_err(|e| {
+        let (len, crc) = crc_of_file(&path).map_err(|e| {
             CheckpointError(format!("cannot read the piece {}: {e}", path.display()))
         })?;
-        if bytes.len() as u64 != p.len || crc32fast::hash(&bytes) != p.crc {
+        if len != p.len || crc != p.crc {
             return Err(CheckpointError(format!(
                 "the piece {} is not the one checkpoint.bin lists (damaged, or from another checkpoint): start the run again, or resume from a good copy of the folder",
                 path.display()
             )));
         }
-        let mut d = Decoder::open(&bytes, hash)
+        let mut d = PieceReader::open(&path, hash)
             .map_err(|e| CheckpointError(format!("{}: {e}", path.display())))?;
         let head = [d.u64()?, d.u64()?, d.u64()?, d.u64()?, d.u64()?];
         let want = [
@@ -213,8 +216,8 @@ pub(super) fn put_fields<const D: usize>(
 
 /// Reads what [`put_fields`] wrote of the slots `range`, keeping those the model
 /// holds (`model.bonds.held`): a part writes no page beyond its own.
-pub(super) fn get_fields<const D: usize>(
-    d: &mut Decoder,
+pub(super) fn get_fields<const D: usize, F: FieldSource>(
+    d: &mut F,
     model: &mut Model<D>,
     s: &mut State<D>,
     f_ext: bool,
@@ -223,9 +226,9 @@ pub(super) fn get_fields<const D: usize>(
     const LATTICE: &str = "the checkpoint's lattice differs from the case's";
     let keep = model.bonds.held.clone();
     // An empty array (f_ext where no load needs it) was written empty.
-    let into = |v: &mut Vec<f64>, d: &mut Decoder| -> Result<(), CheckpointError> {
+    let into = |v: &mut Vec<f64>, d: &mut F| -> Result<(), CheckpointError> {
         match v.is_empty() {
-            true => d.f64s_into(&mut [], LATTICE),
+            true => d.f64s_kept(&mut [], &(0..0), &(0..0), LATTICE),
             false => d.f64s_kept(v, &range, &keep, LATTICE),
         }
     };

@@ -243,7 +243,15 @@ pub(super) fn run_quasi_static<const D: usize>(
                         let keep = model.bonds.held.clone();
                         read_pieces(&opts.out, hash, &m, &keep, |d, range| {
                             get_fields(d, model, s, false, range.clone())?;
-                            eq.restore(d, range, &keep)
+                            match eq {
+                                Equilibrium::Adr(a) => a.restore(d, range, &keep),
+                                // Implicit load steps run on one process: no pieces.
+                                Equilibrium::Implicit(_) => {
+                                    Err(crate::io::checkpoint::CheckpointError(
+                                        "implicit load steps have no checkpoint pieces".into(),
+                                    ))
+                                }
+                            }
                         })?;
                         model.note_intact();
                     }

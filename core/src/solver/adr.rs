@@ -545,7 +545,7 @@ impl<const D: usize> Adr<D> {
     /// (the slots the model holds: a rank that resumes drops the rest).
     pub fn restore(
         &mut self,
-        d: &mut crate::io::checkpoint::Decoder,
+        d: &mut impl crate::io::checkpoint::FieldSource,
         range: std::ops::Range<usize>,
         keep: &std::ops::Range<usize>,
     ) -> Result<(), crate::io::checkpoint::CheckpointError> {
