@@ -582,6 +582,26 @@ fn bench_fields(out: &Output) -> std::collections::BTreeMap<String, String> {
         .collect()
 }
 
+/// A distributed bench line `f` against the one-process `whole`: the same field and
+/// counts, and node shares that add up to the lattice.
+fn same_bench(
+    f: &std::collections::BTreeMap<String, String>,
+    whole: &std::collections::BTreeMap<String, String>,
+    what: &str,
+) {
+    for key in ["u_crc32", "broken", "points", "bonds_per_point"] {
+        assert_eq!(f[key], whole[key], "{what}: {key}");
+    }
+    let share: f64 = f["rank_node_share"]
+        .split('/')
+        .map(|x| x.parse::<f64>().unwrap())
+        .sum();
+    assert!(
+        (share - 1.0).abs() < 1e-3,
+        "{what}: node shares sum to {share}"
+    );
+}
+
 #[test]
 fn bench_builds_a_part_on_every_rank_and_steps_to_the_same_bits() {
     let _one = one_job();
@@ -600,17 +620,7 @@ fn bench_builds_a_part_on_every_rank_and_steps_to_the_same_bits() {
         assert_eq!(f["ranks"], n.to_string());
         // Every rank built and swept only its part; the field and the counts are the
         // one-process ones.
-        for key in ["u_crc32", "broken", "points", "bonds_per_point"] {
-            assert_eq!(f[key], whole[key], "{n} ranks: {key}");
-        }
-        let share: f64 = f["rank_node_share"]
-            .split('/')
-            .map(|x| x.parse::<f64>().unwrap())
-            .sum();
-        assert!(
-            (share - 1.0).abs() < 1e-3,
-            "{n} ranks: node shares sum to {share}"
-        );
+        same_bench(&f, &whole, &format!("{n} ranks"));
         assert_eq!(f["rank_rss_mib"].split('/').count(), n);
     }
 }
@@ -647,17 +657,7 @@ fn bench_in_pencils_steps_to_the_same_bits_as_one_process() {
         let out = c.output().unwrap();
         let f = bench_fields(&out);
         assert_eq!(f["pencils"], grid, "{n} ranks");
-        for key in ["u_crc32", "broken", "points", "bonds_per_point"] {
-            assert_eq!(f[key], whole[key], "{n} ranks in {grid} pencils: {key}");
-        }
-        let share: f64 = f["rank_node_share"]
-            .split('/')
-            .map(|x| x.parse::<f64>().unwrap())
-            .sum();
-        assert!(
-            (share - 1.0).abs() < 1e-3,
-            "{grid}: node shares sum to {share}"
-        );
+        same_bench(&f, &whole, &format!("{n} ranks in {grid} pencils"));
     }
     // A pencil split that the ranks do not fit is refused at start, naming the flag.
     let mut c = mpirun(3, &args);

@@ -176,29 +176,6 @@ impl<'a> Decoder<'a> {
     pub fn f64s_into(&mut self, dst: &mut [f64], differs: &str) -> Result<(), CheckpointError> {
         fill(dst, self.f64s()?, differs)
     }
-    /// A vector of f64 written from the slots `at` of an array, into the same slots of
-    /// `dst` (the whole array) where they lie in `keep`: a rank that resumes keeps the
-    /// slots its part holds and drops the rest. A vector of another length than `at`,
-    /// or an `at` beyond `dst`, is refused with `differs`.
-    pub fn f64s_kept(
-        &mut self,
-        dst: &mut [f64],
-        at: &Range<usize>,
-        keep: &Range<usize>,
-        differs: &str,
-    ) -> Result<(), CheckpointError> {
-        fill_kept(dst, self.f64s()?, at, keep, differs)
-    }
-    /// [`Self::f64s_kept`] for u64.
-    pub fn u64s_kept(
-        &mut self,
-        dst: &mut [u64],
-        at: &Range<usize>,
-        keep: &Range<usize>,
-        differs: &str,
-    ) -> Result<(), CheckpointError> {
-        fill_kept(dst, self.u64s()?, at, keep, differs)
-    }
     /// [`Self::f64s_into`] for u64.
     pub fn u64s_into(&mut self, dst: &mut [u64], differs: &str) -> Result<(), CheckpointError> {
         fill(dst, self.u64s()?, differs)
@@ -221,7 +198,10 @@ impl<'a> Decoder<'a> {
 pub trait FieldSource {
     /// An f64.
     fn f64(&mut self) -> Result<f64, CheckpointError>;
-    /// [`Decoder::f64s_kept`].
+    /// A vector of f64 written from the slots `at` of an array, into the same slots of
+    /// `dst` (the whole array) where they lie in `keep`: a rank that resumes keeps the
+    /// slots its part holds and drops the rest. A vector of another length than `at`,
+    /// or an `at` beyond `dst`, is refused with `differs`.
     fn f64s_kept(
         &mut self,
         dst: &mut [f64],
@@ -229,7 +209,7 @@ pub trait FieldSource {
         keep: &Range<usize>,
         differs: &str,
     ) -> Result<(), CheckpointError>;
-    /// [`Decoder::u64s_kept`].
+    /// [`Self::f64s_kept`] for u64.
     fn u64s_kept(
         &mut self,
         dst: &mut [u64],
@@ -250,7 +230,7 @@ impl FieldSource for Decoder<'_> {
         keep: &Range<usize>,
         differs: &str,
     ) -> Result<(), CheckpointError> {
-        Decoder::f64s_kept(self, dst, at, keep, differs)
+        fill_kept(dst, self.f64s()?, at, keep, differs)
     }
     fn u64s_kept(
         &mut self,
@@ -259,7 +239,7 @@ impl FieldSource for Decoder<'_> {
         keep: &Range<usize>,
         differs: &str,
     ) -> Result<(), CheckpointError> {
-        Decoder::u64s_kept(self, dst, at, keep, differs)
+        fill_kept(dst, self.u64s()?, at, keep, differs)
     }
 }
 
