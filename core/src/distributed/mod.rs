@@ -421,13 +421,13 @@ impl Decomposition {
             first_slab: self.bounds[b],
             end_slab: self.bounds[b + 1],
             from_slot: self.halo_before(r).start,
-            clear_rows: self.pencils.as_ref().map(|p| {
-                let rows = p.read(r % p.pieces());
-                (p.per_plane, rows.start, rows.end)
-            }),
-            own_rows: self.pencils.as_ref().map(|p| {
-                let rows = p.rows(r % p.pieces());
-                (p.per_plane, rows.start, rows.end)
+            rows: self.pencils.as_ref().map(|p| {
+                let (read, own) = (p.read(r % p.pieces()), p.rows(r % p.pieces()));
+                crate::pd::force::PencilRows {
+                    per_plane: p.per_plane,
+                    read: (read.start, read.end),
+                    own: (own.start, own.end),
+                }
             }),
         }
     }

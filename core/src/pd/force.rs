@@ -207,13 +207,21 @@ pub struct SweepWindow {
     pub end_slab: usize,
     /// The first slot of the previous slab to sweep again (a group boundary).
     pub from_slot: usize,
-    /// In a pencil split: `(rows per plane, first, end)`, the rows of each plane
-    /// (`row % rows per plane`) whose forces the sweep clears, those the part holds.
-    /// `None`: the whole slabs, as one process.
-    pub clear_rows: Option<(usize, usize, usize)>,
-    /// In a pencil split: `(rows per plane, first, end)`, the rows of each plane it
-    /// owns. A group of rows outside them is swept for the bonds that reach them only.
-    pub own_rows: Option<(usize, usize, usize)>,
+    /// In a pencil split, the rows of each plane the part reads and owns; `None`: whole
+    /// slabs, as one process.
+    pub rows: Option<PencilRows>,
+}
+
+/// A pencil's rows in every plane (a row's place in its plane is `row % per_plane`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct PencilRows {
+    /// Rows per plane.
+    pub per_plane: usize,
+    /// The rows it reads, whose forces the sweep clears: its own and one reach around.
+    pub read: (usize, usize),
+    /// The rows it owns. A group of rows outside them is swept for the bonds that
+    /// reach them only.
+    pub own: (usize, usize),
 }
 
 impl SweepPlan {
@@ -453,7 +461,7 @@ impl<const D: usize> BondSystem<D> {
                         }
                     }
                     if phase == 0 && clear {
-                        match window.and_then(|w| w.clear_rows) {
+                        match window.and_then(|w| w.rows) {
                             None => {
                                 for plane in fr.iter_mut() {
                                     plane.fill(0.0);
@@ -461,7 +469,11 @@ impl<const D: usize> BondSystem<D> {
                             }
                             // A pencil clears its rows only: the other pencils' rows of
                             // its slabs are pages it never writes.
-                            Some((per_plane, first, end)) => {
+                            Some(PencilRows {
+                                per_plane,
+                                read: (first, end),
+                                ..
+                            }) => {
                                 let row0 = (off + c * 2 * slab) / self.row_len;
                                 for plane in fr.iter_mut() {
                                     for (r, row) in plane.chunks_mut(self.row_len).enumerate() {
@@ -488,7 +500,12 @@ impl<const D: usize> BondSystem<D> {
                         // A pencil's rows beyond its own: only the offsets that reach
                         // back into them.
                         let mut dy = (i32::MIN, i32::MAX);
-                        if let Some((per_plane, first, end)) = window.and_then(|w| w.own_rows) {
+                        if let Some(PencilRows {
+                            per_plane,
+                            own: (first, end),
+                            ..
+                        }) = window.and_then(|w| w.rows)
+                        {
                             let ys = rows.clone().map(|r| r % per_plane);
                             if !ys.clone().any(|y| (first..end).contains(&y)) {
                                 let (lo, hi) = (ys.clone().min(), ys.max());
