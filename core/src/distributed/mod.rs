@@ -38,6 +38,9 @@ use crate::pd::force::SweepWindow;
 use std::ops::Range;
 use std::sync::OnceLock;
 
+mod exact_sum;
+pub use exact_sum::ExactSum;
+
 /// The sweep's units that a split follows (crate::pd::force).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Layout {
@@ -547,28 +550,87 @@ pub fn square_divisor(n: usize) -> usize {
         .unwrap_or(1)
 }
 
-/// Sums `f(i)` over each slab's slots, `slabs` the slab indices: one partial per slab,
-/// each summed in slot order. The whole sum is the partials added in slab order, on one
-/// process ([`slab_sum`]) or across ranks.
-pub fn slab_partials(
-    slab: usize,
-    slots: usize,
-    slabs: Range<usize>,
-    f: impl Fn(usize) -> f64 + Sync + Send,
-) -> Vec<f64> {
-    use rayon::prelude::*;
-    slabs
-        .into_par_iter()
-        .map(|s| (s * slab..((s + 1) * slab).min(slots)).map(&f).sum())
-        .collect()
+/// The lattice rows (of `row_len` slots) whose terms this process sums: every row on
+/// one process, its own on several ranks (a slab and a pencil own whole rows).
+pub fn own_rows(part: Option<&Part>, slots: usize, row_len: usize) -> Vec<Range<usize>> {
+    let rows_of = |o: &Range<usize>| o.start / row_len..o.end.div_ceil(row_len);
+    match part {
+        None => vec![rows_of(&(0..slots))],
+        Some(p) => p.owned_runs().iter().map(rows_of).collect(),
+    }
 }
 
-/// `Σ f(i)` over every slot, summed per slab and then in slab order: the same bits for
-/// any thread count and any rank count.
-pub fn slab_sum(slab: usize, slots: usize, f: impl Fn(usize) -> f64 + Sync + Send) -> f64 {
-    slab_partials(slab, slots, 0..slots.div_ceil(slab), f)
-        .iter()
-        .sum()
+/// Per quantity `q < nq` (at most 4), the sum over the slots of `rows` of `f(q, i)`:
+/// each lattice row summed in slot order, the row totals added exactly
+/// ([`ExactSum`]). No thread count and no split into slabs or pencils changes the
+/// bits, since the rows are units that no split cuts and exact sums have no order.
+/// Not yet joined across ranks ([`reduce_exact`]).
+pub fn row_exact_sums(
+    rows: &[Range<usize>],
+    row_len: usize,
+    nq: usize,
+    f: impl Fn(usize, usize) -> f64 + Sync + Send,
+) -> Vec<ExactSum> {
+    row_totals_exact(rows, nq, |row, t| {
+        for i in row * row_len..(row + 1) * row_len {
+            for (q, tq) in t.iter_mut().enumerate().take(nq) {
+                *tq += f(q, i);
+            }
+        }
+    })
+}
+
+/// [`row_exact_sums`] with each row's totals from `total(row, &mut t)` (`t` zeroed,
+/// its first `nq` entries the row's totals).
+pub fn row_totals_exact(
+    rows: &[Range<usize>],
+    nq: usize,
+    total: impl Fn(usize, &mut [f64; 4]) + Sync + Send,
+) -> Vec<ExactSum> {
+    use rayon::prelude::*;
+    assert!(nq <= 4, "at most 4 quantities");
+    rows.par_iter()
+        .flat_map_iter(|r| r.clone())
+        .fold(
+            || vec![ExactSum::new(); nq],
+            |mut acc, row| {
+                let mut t = [0.0; 4];
+                total(row, &mut t);
+                for (a, &v) in acc.iter_mut().zip(&t) {
+                    a.add(v);
+                }
+                acc
+            },
+        )
+        .reduce(
+            || vec![ExactSum::new(); nq],
+            |mut a, b| {
+                for (x, y) in a.iter_mut().zip(&b) {
+                    x.merge(y);
+                }
+                a
+            },
+        )
+}
+
+/// Joins every rank's `sums` into the whole run's, on every rank, and sums `extra`
+/// over the ranks in the same message (values that add exactly: each from one rank,
+/// or integers). One collective; nothing on one process.
+pub fn reduce_exact(part: Option<&Part>, sums: &mut [ExactSum], extra: &mut [f64]) {
+    if part.is_none() {
+        return;
+    }
+    let mut words = Vec::with_capacity(sums.len() * ExactSum::WORDS + extra.len());
+    for s in sums.iter() {
+        s.to_words(&mut words);
+    }
+    words.extend_from_slice(extra);
+    ops::all_sum(&mut words);
+    for (s, w) in sums.iter_mut().zip(words.chunks(ExactSum::WORDS)) {
+        *s = ExactSum::from_words(w);
+    }
+    let at = sums.len() * ExactSum::WORDS;
+    extra.copy_from_slice(&words[at..]);
 }
 
 /// `Σ_i f(q, i)` over every slot, for each quantity `q < nq`, with the summation tree of
@@ -653,25 +715,24 @@ pub fn range_chunk_sums(
     ordered.iter().map(|l| l.iter().sum()).collect()
 }
 
-/// `Σ` of per-row totals in row order, for rows of `row_len` slots: `totals(rows)`
-/// gives the totals of the rows in `rows`, each summed on its own. On several ranks each
-/// rank gives its own rows' (slabs are whole rows), and every rank adds all of them in
-/// row order: the one-process sum to the bit.
+/// `Σ` of per-row totals, for rows of `row_len` slots: `totals(rows)` gives the totals
+/// of the rows in `rows`, each summed on its own, and they are added exactly
+/// ([`ExactSum`]). On several ranks each rank gives its own rows' and one reduction
+/// joins them: the one-process sum to the bit, in slabs or pencils. Collective.
 pub fn row_sum(
     part: Option<&Part>,
     slots: usize,
     row_len: usize,
-    totals: impl FnOnce(Range<usize>) -> Vec<f64>,
+    totals: impl Fn(Range<usize>) -> Vec<f64>,
 ) -> f64 {
-    let rows_of = |o: Range<usize>| o.start / row_len..o.end.div_ceil(row_len);
-    let Some(p) = part else {
-        return totals(rows_of(0..slots)).iter().sum();
-    };
-    let local = totals(rows_of(p.owned()));
-    let counts: Vec<usize> = (0..p.dec.ranks)
-        .map(|r| rows_of(p.dec.owned(r)).len())
-        .collect();
-    ops::gather_vec(&local, &counts).iter().sum()
+    let mut acc = [ExactSum::new()];
+    for rows in own_rows(part, slots, row_len) {
+        for t in totals(rows) {
+            acc[0].add(t);
+        }
+    }
+    reduce_exact(part, &mut acc, &mut []);
+    acc[0].value()
 }
 
 /// Whether contiguous ranges `owned` (in rank order) suit [`range_chunk_sums`]: no
@@ -1052,23 +1113,35 @@ mod tests {
     }
 
     #[test]
-    fn slab_sums_do_not_depend_on_the_split() {
-        let x: Vec<f64> = (0..10_007)
+    fn row_sums_do_not_depend_on_the_split() {
+        let row_len = 37;
+        let x: Vec<f64> = (0..row_len * 271)
             .map(|i| ((i * 7919) % 1000) as f64 * 1e-3 + 1e-9)
             .collect();
-        let whole = slab_sum(1000, x.len(), |i| x[i] * x[i]);
-        for ranks in 1..=4 {
-            let slabs = x.len().div_ceil(1000);
-            let mut parts = Vec::new();
-            for r in 0..ranks {
-                parts.extend(slab_partials(
-                    1000,
-                    x.len(),
-                    r * slabs / ranks..(r + 1) * slabs / ranks,
-                    |i| x[i] * x[i],
-                ));
+        let rows = x.len() / row_len;
+        let sum = |runs: &[Range<usize>]| {
+            row_exact_sums(
+                runs,
+                row_len,
+                2,
+                |q, i| if q == 0 { x[i] * x[i] } else { -x[i] },
+            )
+        };
+        let whole = sum(&[0..rows]);
+        // Any rows in any pieces, joined exactly: pencils cut each plane's rows.
+        for parts in 1..=5 {
+            let mut joined = vec![ExactSum::new(); 2];
+            for p in 0..parts {
+                let runs: Vec<Range<usize>> = (p..rows).step_by(parts).map(|r| r..r + 1).collect();
+                for (j, s) in joined.iter_mut().zip(sum(&runs)) {
+                    j.merge(&s);
+                }
             }
-            assert_eq!(parts.iter().sum::<f64>().to_bits(), whole.to_bits());
+            for (j, w) in joined.iter().zip(&whole) {
+                assert_eq!(j.value().to_bits(), w.value().to_bits());
+            }
         }
+        let plain: f64 = x.iter().map(|v| v * v).sum();
+        assert!((whole[0].value() - plain).abs() <= 1e-12 * plain);
     }
 }

@@ -8,26 +8,36 @@ use crate::solver::{Explicit, State};
 
 /// Kinetic energy Σ ½ m |v|² (J).
 pub fn kinetic_energy<const D: usize>(model: &Model<D>, s: &State<D>) -> f64 {
-    let m = model.node_mass();
     if let Some(g) = &model.graded {
-        return 0.5 * m * weighted_speeds(g, s);
+        return 0.5 * model.node_mass() * weighted_speeds(g, s);
     }
-    // Fixed-order sums: the same bits on every run and for any thread count.
-    let sum: f64 = (0..D)
-        .map(|d| crate::solver::linalg::dot(&s.v[d], &s.v[d]))
-        .sum();
-    0.5 * m * sum
+    kinetic_energy_in(model, s, None)
 }
 
-/// [`kinetic_energy`] (J) of a model split across ranks, each holding `part`: the
-/// same summation tree, so the same bits as one process ([`chunk_sums`]). Collective;
-/// uniform masses only (graded FEM runs on one process).
-///
-/// [`chunk_sums`]: crate::distributed::chunk_sums
-pub fn kinetic_energy_in<const D: usize>(model: &Model<D>, s: &State<D>, part: &Part) -> f64 {
-    let per_axis =
-        crate::distributed::chunk_sums(Some(part), model.slots(), D, |d, i| s.v[d][i] * s.v[d][i]);
-    0.5 * model.node_mass() * per_axis.iter().sum::<f64>()
+/// [`kinetic_energy`] (J) of a model on one process (`None`) or split across ranks,
+/// each holding `part`: `Σ |v|²` per lattice row, the rows added exactly
+/// (crate::distributed::row_exact_sums), so the same bits for any thread count, rank
+/// count or split. Collective; uniform masses only (graded FEM runs on one process).
+pub fn kinetic_energy_in<const D: usize>(
+    model: &Model<D>,
+    s: &State<D>,
+    part: Option<&Part>,
+) -> f64 {
+    let mut sum = speed_sums(model, s, part);
+    crate::distributed::reduce_exact(part, std::slice::from_mut(&mut sum), &mut []);
+    0.5 * model.node_mass() * sum.value()
+}
+
+/// `Σ |v|²` over this process's rows (m²/s²), not yet joined across ranks.
+pub fn speed_sums<const D: usize>(
+    model: &Model<D>,
+    s: &State<D>,
+    part: Option<&Part>,
+) -> crate::distributed::ExactSum {
+    let row_len = model.grid.row_len();
+    let rows = crate::distributed::own_rows(part, model.slots(), row_len);
+    let speed = |_, i: usize| (0..D).map(|d| s.v[d][i] * s.v[d][i]).sum::<f64>();
+    crate::distributed::row_exact_sums(&rows, row_len, 1, speed).remove(0)
 }
 
 /// `Σ m_i/m |v_i|²` over a graded mesh's unknowns, in slot order (m²/s²; m the
@@ -402,8 +412,8 @@ pub fn owned_energy_in<const D: usize>(
 
 /// Power (W) the internal forces take out of the motion, `−Σ f_int·v` over every node:
 /// its integral is the energy stored in and dissipated by the body (strain energy plus
-/// fracture), for any coupling, conservative or not. Summed per sweep slab, then in
-/// slab order ([`crate::distributed::slab_sum`]): the same bits on any rank count.
+/// fracture), for any coupling, conservative or not. Summed per lattice row, the rows
+/// added exactly ([`internal_power_sums`]): the same bits on any rank count and split.
 pub fn internal_power<const D: usize>(model: &Model<D>, s: &State<D>) -> f64 {
     if let Some(g) = &model.graded {
         // Over the unknowns only, in slot order (graded FEM runs on one process): the
@@ -415,31 +425,20 @@ pub fn internal_power<const D: usize>(model: &Model<D>, s: &State<D>) -> f64 {
             .sum();
         return -sum;
     }
-    let slabs = 0..model.slots().div_ceil(model.bonds.plan.slab_len());
-    -internal_power_partials(model, s, slabs).iter().sum::<f64>()
+    -internal_power_sums(model, s, None).value()
 }
 
-/// Per slab in `slabs`: `Σ f_int·v` over its slots (the sum [`internal_power`] negates).
-pub fn internal_power_partials<const D: usize>(
+/// `Σ f_int·v` over this process's rows (the sum [`internal_power`] negates), not yet
+/// joined across ranks (crate::distributed::reduce_exact).
+pub fn internal_power_sums<const D: usize>(
     model: &Model<D>,
     s: &State<D>,
-    slabs: std::ops::Range<usize>,
-) -> Vec<f64> {
-    crate::distributed::slab_partials(model.bonds.plan.slab_len(), model.slots(), slabs, |i| {
-        (0..D).map(|d| s.f_int[d][i] * s.v[d][i]).sum()
-    })
-}
-
-/// Per slab in `slabs`: `Σ |v|²` over its slots (the sum [`damping_power`] scales).
-/// Uniform masses only: a graded model (one process) sums over its unknowns instead.
-pub fn speed_partials<const D: usize>(
-    model: &Model<D>,
-    s: &State<D>,
-    slabs: std::ops::Range<usize>,
-) -> Vec<f64> {
-    crate::distributed::slab_partials(model.bonds.plan.slab_len(), model.slots(), slabs, |i| {
-        (0..D).map(|d| s.v[d][i] * s.v[d][i]).sum()
-    })
+    part: Option<&Part>,
+) -> crate::distributed::ExactSum {
+    let row_len = model.grid.row_len();
+    let rows = crate::distributed::own_rows(part, model.slots(), row_len);
+    let power = |_, i: usize| (0..D).map(|d| s.f_int[d][i] * s.v[d][i]).sum::<f64>();
+    crate::distributed::row_exact_sums(&rows, row_len, 1, power).remove(0)
 }
 
 /// Power (W) dissipated by mass-proportional damping, `α m Σ |v|²` over the free
@@ -451,13 +450,7 @@ pub fn damping_power<const D: usize>(solver: &Explicit<D>, model: &Model<D>, s: 
     if let Some(g) = &model.graded {
         return damping_power_of(solver, model, s, weighted_speeds(g, s));
     }
-    let slabs = 0..model.slots().div_ceil(model.bonds.plan.slab_len());
-    damping_power_of(
-        solver,
-        model,
-        s,
-        speed_partials(model, s, slabs).iter().sum(),
-    )
+    damping_power_of(solver, model, s, speed_sums(model, s, None).value())
 }
 
 /// [`damping_power`] from `Σ |v|²` over every node (`all`, m²/s²): the prescribed

@@ -334,13 +334,15 @@ impl<const D: usize> BondSystem<D> {
     /// (node, offset) evaluation carries half of its bond's `½ c s² |ξ| β V_i V_j`,
     /// so a PD–PD bond is counted once in all.
     ///
-    /// Summed per lattice row, then the rows in order: the same bits on any thread count.
+    /// Summed per lattice row, the rows then added exactly: the same bits on any thread
+    /// count, rank count or split.
     pub fn energy(&self, u: &[Vec<f64>; D]) -> f64 {
-        self.energy_rows(u, 0..self.runs.len()).iter().sum()
+        crate::distributed::ExactSum::sum(self.energy_rows(u, 0..self.runs.len()))
     }
 
     /// [`Self::energy`] per lattice row of `rows`, each summed in lattice order: the
-    /// whole sum is these added in row order, on one process or across ranks.
+    /// whole sum is these added exactly (crate::distributed::ExactSum), on one process
+    /// or across ranks.
     pub fn energy_rows(&self, u: &[Vec<f64>; D], rows: std::ops::Range<usize>) -> Vec<f64> {
         self.row_totals(rows, |i, total| {
             for (k, o) in self.stencil.offsets.iter().enumerate() {
@@ -353,7 +355,7 @@ impl<const D: usize> BondSystem<D> {
     }
 
     /// `Σ` over the PD points of what `add(i, &mut row_total)` adds: each lattice row
-    /// summed in lattice order on one thread, the row totals then added in row order, so
+    /// summed in lattice order on one thread (the callers add the row totals exactly), so
     /// that the result does not depend on the thread count (the diagnostics that history
     /// rows carry are serial sweeps otherwise, as costly as several steps).
     fn row_totals(
@@ -380,9 +382,7 @@ impl<const D: usize> BondSystem<D> {
     /// so this is the energy at breaking to within one step's stretch increment): the
     /// fracture energy the run has dissipated, counted like [`Self::energy`].
     pub fn broken_energy(&self, initial: &BondState) -> f64 {
-        self.broken_energy_rows(initial, 0..self.runs.len())
-            .iter()
-            .sum()
+        crate::distributed::ExactSum::sum(self.broken_energy_rows(initial, 0..self.runs.len()))
     }
 
     /// [`Self::broken_energy`] per lattice row of `rows` (as [`Self::energy_rows`]).

@@ -123,7 +123,7 @@ impl<'a> Measure<'a> {
     pub(super) fn kinetic<const D: usize>(&self, model: &Model<D>, s: &State<D>) -> f64 {
         match self.part {
             None => observe::kinetic_energy(model, s),
-            Some(p) => observe::kinetic_energy_in(model, s, p),
+            Some(p) => observe::kinetic_energy_in(model, s, Some(p)),
         }
     }
 

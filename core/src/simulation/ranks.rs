@@ -10,7 +10,7 @@ use crate::distributed::{ops, Part};
 use crate::error::InputError;
 use crate::observe::{
     boundary_values, damping_power, damping_power_of, external_power, external_power_of,
-    internal_power, internal_power_partials, speed_partials,
+    internal_power, internal_power_sums, speed_sums,
 };
 use crate::solver::{Explicit, State};
 
@@ -231,8 +231,9 @@ pub(super) fn check_solver(case: &CaseSpec) -> Result<(), RunError> {
 
 /// The three powers of the explicit energy ledger (W): external, internal, damping,
 /// and whether any rank raised `flags` (0: a stop was asked for, 1: a non-finite
-/// velocity). One collective for the slab partials and flags, one exact sum for the
-/// boundary values; the sums are the one-process ones to the bit.
+/// velocity). One collective for the rows' exact sums, the flags and the boundary
+/// values (each from the rank that owns it); the sums are the one-process ones to the
+/// bit, in slabs or pencils.
 pub(super) fn powers<const D: usize>(
     solver: &Explicit<D>,
     model: &Model<D>,
@@ -248,38 +249,29 @@ pub(super) fn powers<const D: usize>(
         ];
         return (power, flags);
     };
-    let own = p.owned();
-    let mine = p.dec.slabs(p.rank);
-    let mut local = internal_power_partials(model, s, mine.clone());
+    let mut sums = vec![internal_power_sums(model, s, part)];
     if solver.damping != 0.0 {
-        local.extend(speed_partials(model, s, mine));
+        sums.push(speed_sums(model, s, part));
     }
-    local.extend(flags.map(|f| f as u8 as f64));
-    let per_slab = if solver.damping != 0.0 { 2 } else { 1 };
-    let counts: Vec<usize> = (0..p.dec.ranks)
-        .map(|r| per_slab * p.dec.slabs(r).len() + 2)
-        .collect();
-    let all = ops::gather_vec(&local, &counts);
-    let (mut int, mut speed, mut any) = (Vec::new(), Vec::new(), [false; 2]);
-    let mut at = 0;
-    for r in 0..p.dec.ranks {
-        let n = p.dec.slabs(r).len();
-        int.extend_from_slice(&all[at..at + n]);
-        at += n;
-        if solver.damping != 0.0 {
-            speed.extend_from_slice(&all[at..at + n]);
-            at += n;
-        }
-        any[0] |= all[at] != 0.0;
-        any[1] |= all[at + 1] != 0.0;
-        at += 2;
-    }
-    let mut vals = boundary_values(solver, s, |i| own.contains(&i));
-    ops::all_sum(&mut vals);
-    let ext = external_power_of(solver, s, &vals);
-    let int = -int.iter().sum::<f64>();
-    let damp = damping_power_of(solver, model, s, speed.iter().sum());
+    let own = p.owned_runs();
+    let mut extra: Vec<f64> = flags.map(|f| f as u8 as f64).to_vec();
+    extra.extend(boundary_values(solver, s, |i| in_runs(own, i)));
+    crate::distributed::reduce_exact(part, &mut sums, &mut extra);
+    let any = [extra[0] != 0.0, extra[1] != 0.0];
+    let vals = &extra[2..];
+    let ext = external_power_of(solver, s, vals);
+    let int = -sums[0].value();
+    let damp = match solver.damping != 0.0 {
+        true => damping_power_of(solver, model, s, sums[1].value()),
+        false => 0.0,
+    };
     ([ext, int, damp], any)
+}
+
+/// Whether slot `i` lies in one of `runs` (ascending, disjoint).
+pub(super) fn in_runs(runs: &[std::ops::Range<usize>], i: usize) -> bool {
+    let k = runs.partition_point(|r| r.end <= i);
+    k < runs.len() && runs[k].contains(&i)
 }
 
 /// Brings every rank's own nodes (displacements, velocities, internal forces, bond
