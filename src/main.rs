@@ -43,6 +43,11 @@ enum Command {
         /// such a folder is refused).
         #[arg(long)]
         overwrite: bool,
+        /// Under mpirun, 3D explicit runs: split in pencils instead of slabs, every
+        /// plane's rows cut into this many pieces and the last axis into ranks / pieces
+        /// blocks (a divisor of the rank count; 1: slabs). The same bits either way.
+        #[arg(long, default_value_t = 1)]
+        pencils: usize,
     },
     /// Continue an interrupted run from DIR/checkpoint.bin (its case is DIR/case.toml).
     Resume {
@@ -57,6 +62,11 @@ enum Command {
         /// Checkpoint interval for the rest of the run (N steps or Ns seconds).
         #[arg(long, value_name = "N|Ns")]
         checkpoint_every: Option<String>,
+        /// Under mpirun, 3D explicit runs: split in pencils instead of slabs, every
+        /// plane's rows cut into this many pieces and the last axis into ranks / pieces
+        /// blocks (a divisor of the rank count; 1: slabs). The same bits either way.
+        #[arg(long, default_value_t = 1)]
+        pencils: usize,
     },
     /// Check a case and print its size, time step and estimated cost, without running.
     Check {
@@ -257,11 +267,13 @@ fn main() -> ExitCode {
             quiet,
             checkpoint_every,
             overwrite,
+            pencils,
         } => {
             if let Err(e) = threads(t) {
                 eprintln!("{e}");
                 return ExitCode::from(2);
             }
+            split_in_pencils("run", pencils);
             let (c, text, checkpoint) = match prepare(&case, &sets, checkpoint_every.as_deref()) {
                 Ok(p) => p,
                 Err(e) => {
@@ -286,11 +298,13 @@ fn main() -> ExitCode {
             threads: t,
             quiet,
             checkpoint_every,
+            pencils,
         } => {
             if let Err(e) = threads(t) {
                 eprintln!("{e}");
                 return ExitCode::from(2);
             }
+            split_in_pencils("resume", pencils);
             let case_path = dir.join("case.toml");
             let (c, text, checkpoint) = match prepare(&case_path, &[], checkpoint_every.as_deref())
             {
@@ -412,9 +426,7 @@ fn main() -> ExitCode {
                 eprintln!("--dim must be 1, 2 or 3");
                 return ExitCode::from(2);
             }
-            if pencils > 1 && pdfem::distributed::world().is_none_or(|(_, n)| n == 1) {
-                eprintln!("pdfem bench: --pencils splits a run across mpirun ranks; one process sweeps the whole lattice");
-            }
+            split_in_pencils("bench", pencils);
             if pdfem::distributed::world().is_some_and(|(_, n)| n > 1)
                 && (formulation == pdfem::material::Formulation::Lps || dim == 1)
             {
@@ -476,4 +488,12 @@ fn main() -> ExitCode {
             ExitCode::SUCCESS
         }
     }
+}
+
+/// Records `--pencils` for the run; one process has no split to make, and says so.
+fn split_in_pencils(command: &str, pencils: usize) {
+    if pencils > 1 && pdfem::distributed::world().is_none_or(|(_, n)| n == 1) {
+        eprintln!("pdfem {command}: --pencils splits a run across mpirun ranks; one process sweeps the whole lattice");
+    }
+    pdfem::distributed::set_pencils(pencils);
 }

@@ -108,7 +108,7 @@ fn splits_match_the_whole<const D: usize>(case: &CaseSpec, splits: &[(usize, usi
             let mut f: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; slots]);
             let initial: Vec<_> = own
                 .iter()
-                .map(|r| part.bonds.state.copy_of(r.clone()))
+                .map(|r| part.bonds.state.copy_of(std::slice::from_ref(r)))
                 .collect();
             part.internal_force(&u, &mut f);
             for (r, initial) in own.iter().zip(&initial) {

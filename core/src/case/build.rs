@@ -386,17 +386,20 @@ pub fn setup<const D: usize>(case: &CaseSpec) -> Result<Setup<D>, InputError> {
     setup_part(case, None)
 }
 
-/// [`setup`] on one rank of a run split across processes: with `Some((rank, ranks))`
-/// the model is that rank's part (crate::coupling::Model::build_part); the node sets,
-/// loads and observers are the whole case's, the same on every rank.
+/// [`setup`] on one rank of a run split across processes: with
+/// `Some((rank, ranks, pieces))` the model is that rank's part
+/// (crate::coupling::Model::build_part; with `pieces > 1`, of a pencil split,
+/// Model::build_pencil_part); the node sets, loads and observers are the whole
+/// case's, the same on every rank.
 pub fn setup_part<const D: usize>(
     case: &CaseSpec,
-    split: Option<(usize, usize)>,
+    split: Option<(usize, usize, usize)>,
 ) -> Result<Setup<D>, InputError> {
     let spec = model_spec(case)?;
     let mut model = match split {
         None => Model::<D>::build(&spec)?,
-        Some((rank, ranks)) => Model::<D>::build_part(&spec, rank, ranks)?.0,
+        Some((rank, ranks, 0 | 1)) => Model::<D>::build_part(&spec, rank, ranks)?.0,
+        Some((rank, ranks, pieces)) => Model::<D>::build_pencil_part(&spec, rank, ranks, pieces)?.0,
     };
     model.bonds.symmetric_sums = case.model.symmetric_sums;
     let tol = 1e-9 * model.grid.spacing;

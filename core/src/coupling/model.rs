@@ -214,8 +214,8 @@ impl<const D: usize> Model<D> {
     /// every plane's rows cut into `pieces` (crate::distributed::PencilCuts): as
     /// [`Self::build_part`], the part holding its own rows of its block's slabs and
     /// the rows one bond reach around them. A 3D pure-PD lattice without the surface
-    /// correction for now: FEM nodes, the surface correction and pre-cracks are
-    /// refused, naming the fix.
+    /// correction for now: FEM nodes and the surface correction are refused, naming
+    /// the fix.
     pub fn build_pencil_part(
         spec: &ModelSpec,
         rank: usize,
@@ -490,22 +490,8 @@ impl<const D: usize> Model<D> {
                             "the surface correction",
                         );
                     }
-                    if !spec.cracks.is_empty() {
-                        return pencil_refused("cracks", "a pre-crack");
-                    }
-                    let y_reach = stencil
-                        .offsets
-                        .iter()
-                        .map(|o| o.cell[1].unsigned_abs())
-                        .max();
-                    Decomposition::pencils_of_kinds(
-                        &grid,
-                        &kind,
-                        layout,
-                        ranks,
-                        pieces,
-                        y_reach.unwrap_or(0) as usize,
-                    )?
+                    let y_reach = crate::distributed::y_reach(&stencil);
+                    Decomposition::pencils_of_kinds(&grid, &kind, layout, ranks, pieces, y_reach)?
                 } else {
                     Decomposition::of_kinds(&grid, &kind, layout, ranks)?
                 };

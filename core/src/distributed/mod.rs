@@ -128,7 +128,12 @@ pub struct Peer {
 impl Decomposition {
     /// The split of `model` across `ranks`, balancing the present nodes per rank.
     /// Refused (naming the fix) when a rank would get no slab.
-    pub fn new<const D: usize>(model: &Model<D>, ranks: usize) -> Result<Self, InputError> {
+    /// With `pieces > 1`, a pencil split ([`Self::pencils_of_kinds`]).
+    pub fn new<const D: usize>(
+        model: &Model<D>,
+        ranks: usize,
+        pieces: usize,
+    ) -> Result<Self, InputError> {
         let plan = &model.bonds.plan;
         let row_len = model.grid.row_len();
         let layout = Layout {
@@ -137,7 +142,13 @@ impl Decomposition {
             row_len,
             reach: plan.reach(&model.bonds.stencil),
         };
-        Self::of_kinds::<D>(&model.grid, &model.kind, layout, ranks)
+        match pieces {
+            0 | 1 => Self::of_kinds::<D>(&model.grid, &model.kind, layout, ranks),
+            _ => {
+                let y_reach = y_reach(&model.bonds.stencil);
+                Self::pencils_of_kinds(&model.grid, &model.kind, layout, ranks, pieces, y_reach)
+            }
+        }
     }
 
     /// The split of a lattice whose slots hold `kind`, swept in `layout`'s slabs: what
@@ -541,6 +552,16 @@ fn intersect(a: &[Range<usize>], b: &[Range<usize>]) -> Vec<Range<usize>> {
     out
 }
 
+/// The rows (second axis) a bond of `stencil` reaches: a pencil's halo depth.
+pub fn y_reach<const D: usize>(stencil: &crate::lattice::Stencil<D>) -> usize {
+    stencil
+        .offsets
+        .iter()
+        .map(|o| o.cell.get(1).map_or(0, |c| c.unsigned_abs() as usize))
+        .max()
+        .unwrap_or(0)
+}
+
 /// The divisor of `n` nearest its square root from below: the pieces per plane of the
 /// squarest pencil grid.
 pub fn square_divisor(n: usize) -> usize {
@@ -779,8 +800,9 @@ impl Part {
         model: &mut Model<D>,
         rank: usize,
         ranks: usize,
+        pieces: usize,
     ) -> Result<Self, InputError> {
-        let part = Self::new(Decomposition::new(model, ranks)?, rank);
+        let part = Self::new(Decomposition::new(model, ranks, pieces)?, rank);
         part.apply(model);
         Ok(part)
     }
@@ -863,6 +885,21 @@ pub fn install(transport: Box<dyn Transport>) -> bool {
 
 fn transport() -> Option<&'static dyn Transport> {
     TRANSPORT.get().map(|t| t.as_ref())
+}
+
+static PENCILS: OnceLock<usize> = OnceLock::new();
+
+/// Sets, once at start, the pieces every plane's rows are cut into when a 3D explicit
+/// run splits in pencils (`pdfem run --pencils Q`; 1: slabs). A process-wide choice,
+/// like [`world`]: it changes how the ranks share the lattice, never the result.
+/// `false` when it was set already.
+pub fn set_pencils(pieces: usize) -> bool {
+    PENCILS.set(pieces.max(1)).is_ok()
+}
+
+/// The pieces per plane of this process's runs ([`set_pencils`]; 1: slabs).
+pub fn pencils() -> usize {
+    PENCILS.get().copied().unwrap_or(1)
 }
 
 /// The world this process runs in, when it was started under `mpirun` (by a binary
@@ -1127,7 +1164,7 @@ mod tests {
                 |q, i| if q == 0 { x[i] * x[i] } else { -x[i] },
             )
         };
-        let whole = sum(&[0..rows]);
+        let whole = sum(std::slice::from_ref(&(0..rows)));
         // Any rows in any pieces, joined exactly: pencils cut each plane's rows.
         for parts in 1..=5 {
             let mut joined = vec![ExactSum::new(); 2];

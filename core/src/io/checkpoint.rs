@@ -1,7 +1,7 @@
 //! Checkpoints: the whole state of an explicit run in one binary file, written
 //! atomically, so that `pdfem resume DIR` continues it to bitwise the same result.
 //!
-//! Layout (little-endian): the magic `PDFEMCK4`, the program version, a 64-bit hash of
+//! Layout (little-endian): the magic `PDFEMCK5`, the program version, a 64-bit hash of
 //! the case text, then the sections in the order the run writes them (every vector is
 //! its length followed by its items), and last the CRC-32 of everything before it. A
 //! flipped bit anywhere is refused like a truncated file: a resumed run must be the
@@ -20,7 +20,7 @@ pub fn hash(bytes: &[u8]) -> u64 {
 }
 
 /// The file's first bytes.
-pub const MAGIC: &[u8; 8] = b"PDFEMCK4";
+pub const MAGIC: &[u8; 8] = b"PDFEMCK5";
 
 /// Appends values to a checkpoint; [`Encoder::finish`] seals it with its checksum.
 #[derive(Default)]
@@ -206,7 +206,7 @@ pub trait FieldSource {
         &mut self,
         dst: &mut [f64],
         at: &Range<usize>,
-        keep: &Range<usize>,
+        keep: &[Range<usize>],
         differs: &str,
     ) -> Result<(), CheckpointError>;
     /// [`Self::f64s_kept`] for u64.
@@ -214,7 +214,7 @@ pub trait FieldSource {
         &mut self,
         dst: &mut [u64],
         at: &Range<usize>,
-        keep: &Range<usize>,
+        keep: &[Range<usize>],
         differs: &str,
     ) -> Result<(), CheckpointError>;
 }
@@ -227,7 +227,7 @@ impl FieldSource for Decoder<'_> {
         &mut self,
         dst: &mut [f64],
         at: &Range<usize>,
-        keep: &Range<usize>,
+        keep: &[Range<usize>],
         differs: &str,
     ) -> Result<(), CheckpointError> {
         fill_kept(dst, self.f64s()?, at, keep, differs)
@@ -236,7 +236,7 @@ impl FieldSource for Decoder<'_> {
         &mut self,
         dst: &mut [u64],
         at: &Range<usize>,
-        keep: &Range<usize>,
+        keep: &[Range<usize>],
         differs: &str,
     ) -> Result<(), CheckpointError> {
         fill_kept(dst, self.u64s()?, at, keep, differs)
@@ -300,7 +300,7 @@ impl PieceReader {
     fn kept(
         &mut self,
         at: &Range<usize>,
-        keep: &Range<usize>,
+        keep: &[Range<usize>],
         len: usize,
         differs: &str,
         mut put: impl FnMut(usize, u64),
@@ -309,9 +309,14 @@ impl PieceReader {
         if n != at.len() || at.end > len {
             return Err(CheckpointError(differs.into()));
         }
+        // `keep` ascends: walk it beside the values.
+        let mut k = keep.partition_point(|r| r.end <= at.start);
         for i in at.clone() {
             let v = self.u64()?;
-            if keep.contains(&i) {
+            while k < keep.len() && keep[k].end <= i {
+                k += 1;
+            }
+            if k < keep.len() && keep[k].contains(&i) {
                 put(i, v);
             }
         }
@@ -327,7 +332,7 @@ impl FieldSource for PieceReader {
         &mut self,
         dst: &mut [f64],
         at: &Range<usize>,
-        keep: &Range<usize>,
+        keep: &[Range<usize>],
         differs: &str,
     ) -> Result<(), CheckpointError> {
         let len = dst.len();
@@ -337,7 +342,7 @@ impl FieldSource for PieceReader {
         &mut self,
         dst: &mut [u64],
         at: &Range<usize>,
-        keep: &Range<usize>,
+        keep: &[Range<usize>],
         differs: &str,
     ) -> Result<(), CheckpointError> {
         let len = dst.len();
@@ -368,15 +373,17 @@ fn fill_kept<T: Copy>(
     dst: &mut [T],
     got: Vec<T>,
     at: &Range<usize>,
-    keep: &Range<usize>,
+    keep: &[Range<usize>],
     differs: &str,
 ) -> Result<(), CheckpointError> {
     if got.len() != at.len() || at.end > dst.len() {
         return Err(CheckpointError(differs.into()));
     }
-    let (lo, hi) = (at.start.max(keep.start), at.end.min(keep.end));
-    if lo < hi {
-        dst[lo..hi].copy_from_slice(&got[lo - at.start..hi - at.start]);
+    for k in keep {
+        let (lo, hi) = (at.start.max(k.start), at.end.min(k.end));
+        if lo < hi {
+            dst[lo..hi].copy_from_slice(&got[lo - at.start..hi - at.start]);
+        }
     }
     Ok(())
 }

@@ -63,13 +63,15 @@ pub fn vtu_piece<const D: usize>(
     v: &[Vec<f64>; D],
     damage: &[f64],
     stretch: &[f64],
-    own: Option<std::ops::Range<usize>>,
+    own: Option<&[std::ops::Range<usize>]>,
 ) -> String {
     let slots = model.slots();
-    let own = own.unwrap_or(0..slots);
-    let elems: Vec<usize> = own.clone().filter(|&b| model.fem.has_element[b]).collect();
+    let whole = 0..slots;
+    let own = own.unwrap_or(std::slice::from_ref(&whole));
+    let own_slots = || own.iter().flat_map(|r| r.clone());
+    let elems: Vec<usize> = own_slots().filter(|&b| model.fem.has_element[b]).collect();
     let mut keep = vec![false; slots];
-    for i in own.clone() {
+    for i in own_slots() {
         keep[i] = model.kind[i] != NodeKind::Absent;
     }
     for &b in &elems {
@@ -78,19 +80,25 @@ pub fn vtu_piece<const D: usize>(
         }
     }
     // The kept slots lie in `own` and one element reach past it: scan and number
-    // those only, so that a rank's piece touches its part of the lattice alone.
+    // those only, so that a rank's piece touches its part of the lattice alone (the
+    // unwritten `false` pages of `keep` read as the shared zero page).
     let reach: usize = model.grid.strides.iter().sum();
-    let span = own.start.saturating_sub(reach)..(own.end + reach).min(slots);
+    let (lo, hi) = match (own.first(), own.last()) {
+        (Some(a), Some(b)) => (a.start, b.end),
+        _ => (0, 0),
+    };
+    let span = lo.saturating_sub(reach)..(hi + reach).min(slots);
     let nodes: Vec<usize> = span.clone().filter(|&i| keep[i]).collect();
-    let mut id_in_span = vec![u32::MAX; span.len()];
-    for (k, &i) in nodes.iter().enumerate() {
-        id_in_span[i - span.start] = k as u32;
-    }
-    let id = |i: usize| id_in_span[i - span.start];
+    // `nodes` ascends: a node's number is its place there.
+    let id = |i: usize| nodes.binary_search(&i).expect("a kept node") as u32;
+    let in_own = |i: usize| {
+        let k = own.partition_point(|r| r.end <= i);
+        k < own.len() && own[k].contains(&i)
+    };
     let pd: Vec<usize> = nodes
         .iter()
         .copied()
-        .filter(|&i| own.contains(&i) && model.kind[i] == NodeKind::Pd)
+        .filter(|&i| in_own(i) && model.kind[i] == NodeKind::Pd)
         .collect();
     // Graded elements whose corners are all nodes (a corner on a coarser element's
     // edge is not a node: its cell is left out, its nodes still show).

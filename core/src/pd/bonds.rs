@@ -36,10 +36,10 @@ impl BondState {
         }
     }
 
-    /// A copy of the words of the slots in `range` only, the rest all broken and never
+    /// A copy of the words of the slots in `runs` only, the rest all broken and never
     /// written: a part's reference state, which takes the part's memory, not the
     /// lattice's.
-    pub fn copy_of(&self, range: std::ops::Range<usize>) -> Self {
+    pub fn copy_of(&self, runs: &[std::ops::Range<usize>]) -> Self {
         let mut c = Self {
             slots: self.slots,
             words: vec![0; self.words.len()],
@@ -47,8 +47,10 @@ impl BondState {
         };
         for p in 0..self.planes {
             let at = p * self.slots;
-            c.words[at + range.start..at + range.end]
-                .copy_from_slice(&self.words[at + range.start..at + range.end]);
+            for r in runs {
+                c.words[at + r.start..at + r.end]
+                    .copy_from_slice(&self.words[at + r.start..at + r.end]);
+            }
         }
         c
     }

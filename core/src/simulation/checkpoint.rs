@@ -6,7 +6,7 @@
 //! ranks each rank writes the fields of its own slots to its piece,
 //! `checkpoint/step_N_rR.bin` (a checkpoint file of its own: header, CRC-32), and
 //! rank 0 writes `checkpoint.bin` with everything else and a manifest in place of the
-//! fields: the step, each piece's slot range, length and CRC-32. A piece is written
+//! fields: the step, each piece's slot runs, length and CRC-32. A piece is written
 //! before the manifest that names it and removed only after a newer manifest is in
 //! place, so a run killed while writing leaves the previous checkpoint whole. Resuming,
 //! a process reads the pieces that overlap the slots its model holds (all of them on
@@ -31,8 +31,9 @@ pub const PIECES: &str = "checkpoint";
 /// One rank's piece, as the manifest records it.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub(super) struct Piece {
-    /// The slots it holds.
-    pub slots: Range<usize>,
+    /// The slots it holds, as ascending disjoint runs (one in a slab split, one a
+    /// plane in a pencil split).
+    pub runs: Vec<Range<usize>>,
     /// The file's length (bytes) and CRC-32.
     pub len: u64,
     pub crc: u32,
@@ -63,8 +64,7 @@ impl Manifest {
         e.u64(self.tag);
         e.u64(self.pieces.len() as u64);
         for p in &self.pieces {
-            e.u64(p.slots.start as u64);
-            e.u64(p.slots.end as u64);
+            put_runs(e, &p.runs);
             e.u64(p.len);
             e.u64(p.crc as u64);
         }
@@ -74,20 +74,23 @@ impl Manifest {
         let tag = d.u64()?;
         let n = d.u64()? as usize;
         let mut pieces = Vec::new();
-        let mut next = 0;
         for _ in 0..n {
-            let (a, b) = (d.u64()? as usize, d.u64()? as usize);
-            if a != next || b < a || b > slots {
-                return Err(CheckpointError(
-                    "the checkpoint's pieces do not cover the case's lattice".into(),
-                ));
-            }
-            next = b;
+            let runs = get_runs(d, slots)?;
             pieces.push(Piece {
-                slots: a..b,
+                runs,
                 len: d.u64()?,
                 crc: d.u64()? as u32,
             });
+        }
+        // The pieces' runs, in slot order, must tile the lattice.
+        let mut all: Vec<&Range<usize>> = pieces.iter().flat_map(|p| &p.runs).collect();
+        all.sort_by_key(|r| r.start);
+        let mut next = 0;
+        for r in all {
+            if r.start != next {
+                break;
+            }
+            next = r.end;
         }
         if next != slots {
             return Err(CheckpointError(
@@ -98,6 +101,37 @@ impl Manifest {
     }
 }
 
+fn put_runs(e: &mut Encoder, runs: &[Range<usize>]) {
+    e.u64(runs.len() as u64);
+    for r in runs {
+        e.u64(r.start as u64);
+        e.u64(r.end as u64);
+    }
+}
+
+/// Runs as [`put_runs`] wrote them: ascending, disjoint, within `0..slots`.
+fn get_runs(d: &mut Decoder, slots: usize) -> Result<Vec<Range<usize>>, CheckpointError> {
+    let n = d.u64()? as usize;
+    let mut runs = Vec::new();
+    let mut last = 0;
+    for _ in 0..n.min(slots + 1) {
+        let (a, b) = (d.u64()? as usize, d.u64()? as usize);
+        if a < last || b < a || b > slots {
+            return Err(CheckpointError(
+                "the checkpoint's pieces do not cover the case's lattice".into(),
+            ));
+        }
+        last = b;
+        runs.push(a..b);
+    }
+    if runs.len() != n {
+        return Err(CheckpointError(
+            "the checkpoint's pieces do not cover the case's lattice".into(),
+        ));
+    }
+    Ok(runs)
+}
+
 /// Every rank writes its piece at `tag`: a header naming it, then what `fields`
 /// writes of its own slots. Returns the manifest (on every rank), or the first
 /// failure (on every rank: they agree before going on).
@@ -106,16 +140,17 @@ pub(super) fn write_pieces(
     hash: u64,
     part: &Part,
     tag: u64,
-    fields: impl FnOnce(&mut Encoder, Range<usize>),
+    mut fields: impl FnMut(&mut Encoder, Range<usize>),
 ) -> Result<Manifest, RunError> {
-    let own = part.owned();
+    let own = part.owned_runs();
     let mut e = Encoder::new(hash);
     for v in [tag, part.rank as u64, part.dec.ranks as u64] {
         e.u64(v);
     }
-    e.u64(own.start as u64);
-    e.u64(own.end as u64);
-    fields(&mut e, own);
+    put_runs(&mut e, own);
+    for run in own {
+        fields(&mut e, run.clone());
+    }
     let bytes = e.finish();
     let path = Manifest::path(dir, tag, part.rank);
     let written = std::fs::create_dir_all(dir.join(PIECES))
@@ -134,7 +169,7 @@ pub(super) fn write_pieces(
         tag,
         pieces: (0..part.dec.ranks)
             .map(|r| Piece {
-                slots: part.dec.owned(r),
+                runs: part.dec.owned_runs(r),
                 len: all[2 * r] as u64,
                 crc: all[2 * r + 1] as u32,
             })
@@ -152,12 +187,13 @@ pub(super) fn read_pieces(
     dir: &Path,
     hash: u64,
     m: &Manifest,
-    keep: &Range<usize>,
+    keep: &[Range<usize>],
     mut fields: impl FnMut(&mut PieceReader, Range<usize>) -> Result<(), CheckpointError>,
 ) -> Result<(), CheckpointError> {
     let ranks = m.pieces.len() as u64;
+    let overlaps = |a: &Range<usize>| keep.iter().any(|k| a.start < k.end && k.start < a.end);
     for (r, p) in m.pieces.iter().enumerate() {
-        if p.slots.end <= keep.start || p.slots.start >= keep.end {
+        if !p.runs.iter().any(overlaps) {
             continue;
         }
         let path = Manifest::path(dir, m.tag, r);
@@ -172,21 +208,21 @@ pub(super) fn read_pieces(
         }
         let mut d = PieceReader::open(&path, hash)
             .map_err(|e| CheckpointError(format!("{}: {e}", path.display())))?;
-        let head = [d.u64()?, d.u64()?, d.u64()?, d.u64()?, d.u64()?];
-        let want = [
-            m.tag,
-            r as u64,
-            ranks,
-            p.slots.start as u64,
-            p.slots.end as u64,
-        ];
+        let mut head = vec![d.u64()?, d.u64()?, d.u64()?, d.u64()?];
+        for _ in 0..head[3].min(p.runs.len() as u64) {
+            head.extend([d.u64()?, d.u64()?]);
+        }
+        let mut want = vec![m.tag, r as u64, ranks, p.runs.len() as u64];
+        want.extend(p.runs.iter().flat_map(|x| [x.start as u64, x.end as u64]));
         if head != want {
             return Err(CheckpointError(format!(
                 "the piece {} belongs to another checkpoint",
                 path.display()
             )));
         }
-        fields(&mut d, p.slots.clone())?;
+        for run in &p.runs {
+            fields(&mut d, run.clone())?;
+        }
     }
     Ok(())
 }
@@ -224,11 +260,11 @@ pub(super) fn get_fields<const D: usize, F: FieldSource>(
     range: Range<usize>,
 ) -> Result<(), CheckpointError> {
     const LATTICE: &str = "the checkpoint's lattice differs from the case's";
-    let keep = model.bonds.held.clone();
+    let keep = model.bonds.held_runs.clone();
     // An empty array (f_ext where no load needs it) was written empty.
     let into = |v: &mut Vec<f64>, d: &mut F| -> Result<(), CheckpointError> {
         match v.is_empty() {
-            true => d.f64s_kept(&mut [], &(0..0), &(0..0), LATTICE),
+            true => d.f64s_kept(&mut [], &(0..0), &[], LATTICE),
             false => d.f64s_kept(v, &range, &keep, LATTICE),
         }
     };

@@ -120,7 +120,7 @@ pub(super) fn decode_checkpoint<const D: usize>(
     r.s.step = d.u64()?;
     r.s.time = d.f64()?;
     if let Some(m) = get_state(&mut d, model, &mut r.s, true)? {
-        let keep = model.bonds.held.clone();
+        let keep = model.bonds.held_runs.clone();
         read_pieces(dir, hash, &m, &keep, |d, range| {
             get_fields(d, model, &mut r.s, true, range)
         })?;
@@ -205,8 +205,12 @@ pub(super) fn run_explicit<const D: usize>(
     ));
     let mut s = State::<D>::at_rest(model.slots());
     // A rank moves its own nodes only: the rest of its planes stay unwritten.
-    let own = part.map_or(0..model.slots(), |p| p.owned());
-    for (i, v) in initial_velocity.iter().filter(|(i, _)| own.contains(i)) {
+    let whole = 0..model.slots();
+    let own = part.map_or(std::slice::from_ref(&whole), |p| p.owned_runs());
+    for (i, v) in initial_velocity
+        .iter()
+        .filter(|(i, _)| ranks::in_runs(own, *i))
+    {
         for d in 0..D {
             s.v[d][*i] = v[d];
         }
@@ -218,7 +222,7 @@ pub(super) fn run_explicit<const D: usize>(
         say(ranks::split_line(p, model.slots(), D));
     }
     // The bonds at the start, of the own slots (whose rows a rank measures).
-    let mut initial_state = model.bonds.state.copy_of(own.clone());
+    let mut initial_state = model.bonds.state.copy_of(own);
     solver.initialise(&mut model, &mut s);
     let every = case
         .output

@@ -12,6 +12,7 @@
 //! Every method is collective on several ranks: all ranks call it, in the same order.
 //! A value marked "on rank 0" is meaningless elsewhere.
 
+use super::ranks::in_runs;
 use crate::case::build::Observer;
 use crate::coupling::{Model, NodeKind};
 use crate::distributed::{ops, Part};
@@ -40,11 +41,16 @@ impl<'a> Measure<'a> {
         part: Option<&'a Part>,
         observers: &[Observer],
     ) -> Self {
-        let own = own_slots(model, part);
-        let mut counts = [model.fem.has_element[own.clone()]
+        let own = own_runs(model, part);
+        let mut counts = [own
             .iter()
-            .filter(|&&h| h)
-            .count() as f64];
+            .map(|r| {
+                model.fem.has_element[r.clone()]
+                    .iter()
+                    .filter(|&&h| h)
+                    .count()
+            })
+            .sum::<usize>() as f64];
         if part.is_some() {
             // Exact: integers below 2^53.
             ops::all_sum(&mut counts);
@@ -61,7 +67,7 @@ impl<'a> Measure<'a> {
             .iter()
             .map(|o| match o {
                 Observer::Reaction { slots, .. } if elements => {
-                    let at = |i: usize| own.contains(&i);
+                    let at = |i: usize| in_runs(&own, i);
                     observe::borders_pd_through_elements_at(model, slots, at) as u8 as f64
                 }
                 _ => 0.0,
@@ -73,7 +79,10 @@ impl<'a> Measure<'a> {
         let nodes_per_rank = match part {
             None => vec![model.nodes().count()],
             Some(p) => (0..p.dec.ranks)
-                .map(|r| nodes_in(model, p.dec.owned(r)))
+                .map(|r| {
+                    let runs = p.dec.owned_runs(r);
+                    runs.into_iter().map(|o| nodes_in(model, o)).sum()
+                })
                 .collect(),
         };
         Self {
@@ -85,8 +94,13 @@ impl<'a> Measure<'a> {
         }
     }
 
-    fn own<const D: usize>(&self, model: &Model<D>) -> Range<usize> {
-        own_slots(model, self.part)
+    fn own<const D: usize>(&self, model: &Model<D>) -> Vec<Range<usize>> {
+        own_runs(model, self.part)
+    }
+
+    /// This process's slots in order: its own runs' on several ranks.
+    fn own_slots<const D: usize>(&self, model: &Model<D>) -> impl Iterator<Item = usize> {
+        self.own(model).into_iter().flatten()
     }
 
     /// Intact (node, offset) bonds of the whole model.
@@ -94,7 +108,13 @@ impl<'a> Measure<'a> {
         match self.part {
             None => model.bonds.state.count_intact(),
             Some(_) => {
-                let mut v = [model.bonds.state.count_intact_in(self.own(model)) as f64];
+                let state = &model.bonds.state;
+                let n: u64 = self
+                    .own(model)
+                    .into_iter()
+                    .map(|r| state.count_intact_in(r))
+                    .sum();
+                let mut v = [n as f64];
                 ops::all_sum(&mut v);
                 v[0] as u64
             }
@@ -111,8 +131,7 @@ impl<'a> Measure<'a> {
 
     /// The largest damage over the model; `damage` is Model::damage.
     pub(super) fn max_damage<const D: usize>(&self, model: &Model<D>, damage: &[f64]) -> f64 {
-        let own = self.own(model);
-        let mut v = [damage[own].iter().copied().fold(0.0, f64::max)];
+        let mut v = [self.own_slots(model).map(|i| damage[i]).fold(0.0, f64::max)];
         if self.part.is_some() {
             ops::all_max(&mut v);
         }
@@ -239,13 +258,15 @@ impl<'a> Measure<'a> {
         let Some(exact) = super::outputs::exact_field::<D>(case, model)? else {
             return Ok(None);
         };
-        let own = self.own(model);
-        let nodes = || own.clone().filter(|&i| model.kind[i] != NodeKind::Absent);
+        let nodes = || {
+            self.own_slots(model)
+                .filter(|&i| model.kind[i] != NodeKind::Absent)
+        };
         let mut scale = [reference_scale(model, &exact, nodes())];
         ops::all_max(&mut scale);
         let scan = ReferenceScan::of(model, u, (&exact, scale[0]), nodes());
         // Per rank: the D largest errors, their slots (−1: none), and the two maxima;
-        // slots are integers below 2^53, exact in a double.
+        // slots are integers below 2^53, exact in a double. Joined by error, then slot.
         let mut local: Vec<f64> = scan.max_rel.to_vec();
         local.extend(scan.at.iter().map(|a| a.map_or(-1.0, |i| i as f64)));
         local.extend([scan.max_diff, scan.max_exact]);
@@ -273,7 +294,7 @@ impl<'a> Measure<'a> {
         let own = self.own(model);
         let best = model
             .nodes()
-            .filter(|i| own.contains(i))
+            .filter(|&i| in_runs(&own, i))
             .max_by(|&a, &b| speed(a).total_cmp(&speed(b)));
         let Some(p) = self.part else {
             return best.unwrap_or(0);
@@ -283,9 +304,10 @@ impl<'a> Measure<'a> {
             None => [0.0, 0.0, 0.0],
         };
         let all = ops::gather_vec(&mine, &vec![3; p.dec.ranks]);
+        // Equal speeds: the highest slot, whatever the ranks' order.
         all.chunks(3)
             .filter(|c| c[0] != 0.0)
-            .max_by(|a, b| a[1].total_cmp(&b[1]))
+            .max_by(|a, b| a[1].total_cmp(&b[1]).then(a[2].total_cmp(&b[2])))
             .map_or(0, |c| c[2] as usize)
     }
 
@@ -296,11 +318,10 @@ impl<'a> Measure<'a> {
         model: &Model<D>,
         s: &State<D>,
     ) -> Option<usize> {
-        let own = self.own(model);
         // Per axis the smallest bad slot, negated so that a maximum finds it.
         let mut worst: Vec<f64> = (0..D)
             .map(|d| {
-                own.clone()
+                self.own_slots(model)
                     .find(|&i| !s.u[d][i].is_finite() || !s.v[d][i].is_finite())
                     .map_or(f64::NEG_INFINITY, |i| -(i as f64))
             })
@@ -322,7 +343,7 @@ impl<'a> Measure<'a> {
     ) -> Vec<f64> {
         let own = self.own(model);
         let mut local = Vec::new();
-        for &i in slots.iter().filter(|i| own.contains(i)) {
+        for &i in slots.iter().filter(|&&i| in_runs(&own, i)) {
             f(i, &mut local);
         }
         let Some(p) = self.part else {
@@ -336,9 +357,9 @@ impl<'a> Measure<'a> {
         if !p.is_root() {
             return Vec::new();
         }
-        // A list in slot order arrives in its order (the ranks own slot ranges in turn):
-        // no second copy.
-        if slots.windows(2).all(|w| w[0] < w[1]) {
+        // A list in slot order arrives in its order where the ranks own slot ranges in
+        // turn (slabs): no second copy.
+        if !p.dec.is_pencils() && slots.windows(2).all(|w| w[0] < w[1]) {
             return all;
         }
         // Each rank's values in list order: walk the list, taking from each owner's run.
@@ -375,12 +396,15 @@ impl<'a> Measure<'a> {
             return crate::io::write_atomic_with(&path, |w| nodes.write_csv(w))
                 .map_err(|e| super::RunError::Io(path.clone(), e));
         };
+        if p.dec.is_pencils() {
+            return self.write_final_merged(out, model, s, p);
+        }
         let tmp = out.join(".final.csv.parts");
         let first: usize = self.nodes_per_rank[..p.rank].iter().sum();
         let mut result = Ok(());
         for r in 0..p.dec.ranks {
             if r == p.rank {
-                let nodes = super::NodeFields::of_slots(model, s, p.owned());
+                let nodes = super::NodeFields::of_runs(model, s, p.owned_runs());
                 let wrote = (|| -> std::io::Result<()> {
                     let file = match r {
                         0 => std::fs::File::create(&tmp)?,
@@ -406,6 +430,88 @@ impl<'a> Measure<'a> {
         }
         if p.is_root() {
             std::fs::rename(&tmp, &path).map_err(|e| super::RunError::Io(path.clone(), e))?;
+        }
+        Ok(())
+    }
+
+    /// [`Self::write_final`] in a pencil split, whose ranks' nodes interleave plane by
+    /// plane: each rank writes its rows to a file of its own, and rank 0 then copies
+    /// them run by run in slot order into `final.csv`, a line at a time.
+    fn write_final_merged<const D: usize>(
+        &self,
+        out: &std::path::Path,
+        model: &Model<D>,
+        s: &State<D>,
+        p: &Part,
+    ) -> Result<(), super::RunError> {
+        use std::io::{BufRead, Write};
+        let path = out.join("final.csv");
+        let piece = |r: usize| out.join(format!(".final.csv.r{r}"));
+        let own = p.owned_runs();
+        // The id of each own run's first node: the nodes before it in slot order.
+        let mut firsts = Vec::with_capacity(own.len());
+        let (mut before, mut at) = (0, 0);
+        for run in own {
+            before += nodes_in(model, at..run.start);
+            firsts.push(before);
+            at = run.start;
+        }
+        let mine = piece(p.rank);
+        let wrote = (|| -> std::io::Result<()> {
+            let nodes = super::NodeFields::of_runs(model, s, own);
+            let mut w = std::io::BufWriter::new(std::fs::File::create(&mine)?);
+            let mut k = 0;
+            for (run, &first) in own.iter().zip(&firsts) {
+                let n = nodes_in(model, run.clone());
+                nodes.write_rows_of(k..k + n, first, &mut w)?;
+                k += n;
+            }
+            w.flush()?;
+            w.get_ref().sync_all()
+        })();
+        let result = wrote.map_err(|e| super::RunError::Io(mine.clone(), e));
+        if !ops::agree(result.is_ok()) {
+            return result.and(Err(super::RunError::Io(
+                path,
+                std::io::Error::other("another rank could not write its rows"),
+            )));
+        }
+        let mut merged = Ok(());
+        if p.is_root() {
+            merged = (|| -> std::io::Result<()> {
+                let mut runs: Vec<(Range<usize>, usize)> = (0..p.dec.ranks)
+                    .flat_map(|r| p.dec.owned_runs(r).into_iter().map(move |o| (o, r)))
+                    .collect();
+                runs.sort_by_key(|(o, _)| o.start);
+                let mut readers = (0..p.dec.ranks)
+                    .map(|r| std::fs::File::open(piece(r)).map(std::io::BufReader::new))
+                    .collect::<std::io::Result<Vec<_>>>()?;
+                crate::io::write_atomic_with(&path, |w| {
+                    super::NodeFields::write_header(D, w)?;
+                    let mut line = String::new();
+                    for (o, r) in &runs {
+                        for _ in 0..nodes_in(model, o.clone()) {
+                            line.clear();
+                            if readers[*r].read_line(&mut line)? == 0 {
+                                return Err(std::io::Error::other("a rank's rows end early"));
+                            }
+                            w.write_all(line.as_bytes())?;
+                        }
+                    }
+                    Ok(())
+                })?;
+                for r in 0..p.dec.ranks {
+                    std::fs::remove_file(piece(r))?;
+                }
+                Ok(())
+            })()
+            .map_err(|e| super::RunError::Io(path.clone(), e));
+        }
+        if !ops::agree(merged.is_ok()) {
+            return merged.and(Err(super::RunError::Io(
+                path,
+                std::io::Error::other("rank 0 could not join the ranks' rows"),
+            )));
         }
         Ok(())
     }
@@ -546,9 +652,13 @@ impl PictureFields {
     }
 }
 
-/// The slots this process measures: its own on several ranks, all on one.
-fn own_slots<const D: usize>(model: &Model<D>, part: Option<&Part>) -> Range<usize> {
-    part.map_or(0..model.slots(), |p| p.owned())
+/// The slots this process measures, as ascending runs: its own on several ranks, all
+/// on one.
+fn own_runs<const D: usize>(model: &Model<D>, part: Option<&Part>) -> Vec<Range<usize>> {
+    part.map_or_else(
+        || std::iter::once(0..model.slots()).collect(),
+        |p| p.owned_runs().to_vec(),
+    )
 }
 
 fn nodes_in<const D: usize>(model: &Model<D>, slots: Range<usize>) -> usize {

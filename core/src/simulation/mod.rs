@@ -300,7 +300,8 @@ pub(super) fn setup_checked<const D: usize>(
         }
         if let (true, Ok(su)) = (ranks::builds_parts(case), &mut setup) {
             // Where rank 0 holds the whole model, its split is checked here.
-            let split = crate::distributed::Decomposition::new(&su.model, ranks).err();
+            let pieces = crate::distributed::pencils();
+            let split = crate::distributed::Decomposition::new(&su.model, ranks, pieces).err();
             if let Some(e) = ranks::first_error(ranks, split.as_ref()) {
                 return Err(e);
             }

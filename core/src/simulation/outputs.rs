@@ -233,7 +233,7 @@ impl Snapshots {
         let piece = |r: usize| format!("{stem}_r{r}.vtu");
         write(
             &self.dir.join(piece(p.rank)),
-            crate::io::vtu::vtu_piece(model, &s.u, &s.v, &damage, &stretch, Some(p.owned()))
+            crate::io::vtu::vtu_piece(model, &s.u, &s.v, &damage, &stretch, Some(p.owned_runs()))
                 .as_bytes(),
         )?;
         self.list.push((s.time, format!("vtu/{stem}.pvtu")));
@@ -346,18 +346,23 @@ impl NodeFields {
 
     /// The fields of `model` at state `s`.
     pub fn of<const D: usize>(model: &Model<D>, s: &State<D>) -> Self {
-        Self::of_slots(model, s, 0..model.slots())
+        Self::of_runs(model, s, std::slice::from_ref(&(0..model.slots())))
     }
 
-    /// The fields of the nodes in `slots` (a rank's own, whose values its part holds).
-    pub fn of_slots<const D: usize>(
+    /// The fields of the nodes in `runs` (ascending slot ranges: a rank's own, whose
+    /// values its part holds), in slot order.
+    pub fn of_runs<const D: usize>(
         model: &Model<D>,
         s: &State<D>,
-        slots: std::ops::Range<usize>,
+        runs: &[std::ops::Range<usize>],
     ) -> Self {
         let damage = model.damage();
         let stretch = model.bonds.max_stretch(&s.u);
-        let nodes = || model.nodes().filter(|i| slots.contains(i));
+        let nodes = || {
+            runs.iter()
+                .flat_map(|r| r.clone())
+                .filter(|&i| model.kind[i] != NodeKind::Absent)
+        };
         let n = nodes().count();
         let mut f = NodeFields {
             dim: D,
@@ -420,9 +425,19 @@ impl NodeFields {
 
     /// The rows of `final.csv` for these nodes, the first with id `first`.
     pub fn write_rows(&self, first: usize, w: &mut dyn std::io::Write) -> std::io::Result<()> {
+        self.write_rows_of(0..self.len(), first, w)
+    }
+
+    /// The rows of `final.csv` for nodes `nodes` of these, the first with id `first`.
+    pub fn write_rows_of(
+        &self,
+        nodes: std::ops::Range<usize>,
+        first: usize,
+        w: &mut dyn std::io::Write,
+    ) -> std::io::Result<()> {
         let dim = self.dim;
-        for k in 0..self.len() {
-            write!(w, "{}", first + k)?;
+        for (n, k) in nodes.enumerate() {
+            write!(w, "{}", first + n)?;
             for x in &self.position[k * dim..(k + 1) * dim] {
                 write!(w, ",{x:e}")?;
             }
@@ -580,16 +595,24 @@ impl<const D: usize> ReferenceScan<D> {
         s
     }
 
-    /// This scan followed by `later`'s, whose nodes all come after this one's.
-    pub(super) fn then(mut self, later: &Self) -> Self {
+    /// This scan joined with `other`'s, over other nodes: the larger error, and of
+    /// equal errors the one at the lower slot, as one scan in slot order finds it, in
+    /// whatever order the scans come (a pencil's nodes interleave with its
+    /// neighbours').
+    pub(super) fn then(mut self, other: &Self) -> Self {
         for d in 0..D {
-            if later.max_rel[d] > self.max_rel[d] {
-                self.max_rel[d] = later.max_rel[d];
-                self.at[d] = later.at[d];
+            let lower = match (other.at[d], self.at[d]) {
+                (Some(a), Some(b)) => a < b,
+                _ => false,
+            };
+            let tie = other.max_rel[d] == self.max_rel[d] && lower;
+            if other.max_rel[d] > self.max_rel[d] || tie {
+                self.max_rel[d] = other.max_rel[d];
+                self.at[d] = other.at[d];
             }
         }
-        self.max_diff = self.max_diff.max(later.max_diff);
-        self.max_exact = self.max_exact.max(later.max_exact);
+        self.max_diff = self.max_diff.max(other.max_diff);
+        self.max_exact = self.max_exact.max(other.max_exact);
         self
     }
 

@@ -238,9 +238,13 @@ pub(super) fn run_quasi_static<const D: usize>(
                 }
                 let (done, iters, capped, conv) = (d.u64()?, d.u64()?, d.u64()?, d.u64()? == 1);
                 match get_state(d, model, s, false)? {
-                    None => eq.restore(d, 0..model.slots(), &(0..model.slots()))?,
+                    None => eq.restore(
+                        d,
+                        0..model.slots(),
+                        std::slice::from_ref(&(0..model.slots())),
+                    )?,
                     Some(m) => {
-                        let keep = model.bonds.held.clone();
+                        let keep = model.bonds.held_runs.clone();
                         read_pieces(&opts.out, hash, &m, &keep, |d, range| {
                             get_fields(d, model, s, false, range.clone())?;
                             match eq {
@@ -505,7 +509,7 @@ impl<const D: usize> Equilibrium<D> {
         &mut self,
         d: &mut crate::io::checkpoint::Decoder,
         range: std::ops::Range<usize>,
-        keep: &std::ops::Range<usize>,
+        keep: &[std::ops::Range<usize>],
     ) -> Result<(), crate::io::checkpoint::CheckpointError> {
         match self {
             Equilibrium::Adr(a) => a.restore(d, range, keep),

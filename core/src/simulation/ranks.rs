@@ -53,7 +53,38 @@ pub(super) fn part_for<const D: usize>(
             "run it on one process, or use solver.type = \"explicit\" or \"static\" (Krylov) on several ranks",
         );
     }
-    Ok(Some(Part::split(model, rank, ranks)?))
+    Ok(Some(Part::split(
+        model,
+        rank,
+        ranks,
+        crate::distributed::pencils(),
+    )?))
+}
+
+/// What a pencil split (`--pencils`) runs for now: 3D explicit dynamics of pure PD
+/// lattices (crate::coupling::Model::build_pencil_part names the model's limits),
+/// without checkpoints.
+fn check_pencils(case: &CaseSpec, ranks: usize) -> Result<(), RunError> {
+    let dim = case.dim();
+    let refuse = |key: &str, what: String, fix: &str| Err(InputError::new(key, what, fix).into());
+    if dim != 3 {
+        return refuse(
+            "--pencils",
+            format!("a pencil split cuts 3D lattices, and this case is {dim}D"),
+            "leave out --pencils: a 2D lattice splits in slabs",
+        );
+    }
+    if case.solver.kind != "explicit" {
+        return refuse(
+            "--pencils",
+            format!(
+                "solver `{}` does not run in pencils yet on {ranks} ranks",
+                case.solver.kind
+            ),
+            "leave out --pencils (slabs), or use solver.type = \"explicit\"",
+        );
+    }
+    Ok(())
 }
 
 /// Whether the case relaxes by ADR: a single relaxation, or ADR load steps.
@@ -84,12 +115,21 @@ pub(super) fn split_line(p: &Part, slots: usize, dim: usize) -> String {
             .collect::<Vec<_>>()
             .join("/")
     };
+    let layout = match &p.dec.pencils {
+        None => format!("slabs of {} slots", p.dec.slab),
+        Some(c) => format!(
+            "pencils {}x{} (blocks of slabs of {} slots, each plane's rows cut in {})",
+            p.dec.ranks / c.pieces(),
+            c.pieces(),
+            p.dec.slab,
+            c.pieces()
+        ),
+    };
     format!(
-        "pdfem: {} ranks, slabs of {} slots; per rank, owned share {} and halo share {} of the slots; rank 0 receives {} halo bytes a step",
+        "pdfem: {} ranks, {layout}; per rank, owned share {} and halo share {} of the slots; rank 0 receives {} halo bytes a step",
         p.dec.ranks,
-        p.dec.slab,
-        per_rank(&|r| p.dec.owned(r).len()),
-        per_rank(&|r| p.dec.halo_before(r).len() + p.dec.halo_after(r).len()),
+        per_rank(&|r| p.dec.owned_runs(r).iter().map(|o| o.len()).sum()),
+        per_rank(&|r| p.dec.halo_slots(r)),
         p.dec.halo_bytes(0, dim)
     )
 }
@@ -108,10 +148,11 @@ pub(super) fn root_builds_part(case: &CaseSpec) -> bool {
 
 /// `Some((rank, ranks))` where this process builds only its part of the model
 /// ([`builds_parts`]; on rank 0 where [`root_builds_part`]).
-pub(super) fn part_build(case: &CaseSpec) -> Option<(usize, usize)> {
+pub(super) fn part_build(case: &CaseSpec) -> Option<(usize, usize, usize)> {
     let (rank, ranks) = crate::distributed::world()?;
     let mine = rank > 0 || root_builds_part(case);
-    (ranks > 1 && builds_parts(case) && mine).then_some((rank, ranks))
+    let pieces = crate::distributed::pencils();
+    (ranks > 1 && builds_parts(case) && mine).then_some((rank, ranks, pieces))
 }
 
 /// The first error over the ranks (in rank order), on every rank: a rank that builds
@@ -178,9 +219,12 @@ pub(super) fn share_stable_step<const D: usize>(
     model: &mut Model<D>,
     (rank, ranks): (usize, usize),
 ) -> Result<(), InputError> {
-    let dec = crate::distributed::Decomposition::new(model, ranks)?;
-    let ts = model.stable_time_step_in(dec.owned(rank));
-    let mut v = [-ts.pd, -ts.fem];
+    let dec = crate::distributed::Decomposition::new(model, ranks, crate::distributed::pencils())?;
+    let mut v = [f64::NEG_INFINITY; 2];
+    for run in dec.owned_runs(rank) {
+        let ts = model.stable_time_step_in(run);
+        v = [v[0].max(-ts.pd), v[1].max(-ts.fem)];
+    }
     ops::all_max(&mut v);
     model.stable_step = Some(crate::coupling::TimeStepReport {
         pd: -v[0],
@@ -195,6 +239,9 @@ pub(super) fn check_solver(case: &CaseSpec) -> Result<(), RunError> {
     let Some((_, ranks)) = crate::distributed::world() else {
         return Ok(());
     };
+    if ranks > 1 && crate::distributed::pencils() > 1 {
+        check_pencils(case, ranks)?;
+    }
     let kind = case.solver.kind.as_str();
     let implicit = case.solver.mode.as_deref() == Some("implicit");
     if ranks == 1 || matches!(kind, "explicit" | "adr") || (kind == "quasi-static" && !implicit) {

@@ -547,7 +547,7 @@ impl<const D: usize> Adr<D> {
         &mut self,
         d: &mut impl crate::io::checkpoint::FieldSource,
         range: std::ops::Range<usize>,
-        keep: &std::ops::Range<usize>,
+        keep: &[std::ops::Range<usize>],
     ) -> Result<(), crate::io::checkpoint::CheckpointError> {
         const LATTICE: &str = "the checkpoint's lattice differs from the case's";
         self.packed = None;
