@@ -285,14 +285,19 @@ fn pieces_match(name: &str, ranks: usize) {
         "pieces",
     );
     common::same_tables(&base, &dir);
+    same_pieces(&base, &dir, ranks, 400);
+}
+
+/// The ranks' ParaView pieces of step `step` in `dir` against the one-process snapshot
+/// in `base`: every cell once, and each point with the one-process values.
+fn same_pieces(base: &Path, dir: &Path, ranks: usize, step: u64) {
     let pvd = std::fs::read_to_string(dir.join("series.pvd")).unwrap();
-    let one = std::fs::read_to_string(base.join("vtu/step_000000400.vtu")).unwrap();
-    assert!(pvd.contains("vtu/step_000000400.pvtu"), "{pvd}");
-    let pvtu = std::fs::read_to_string(dir.join("vtu/step_000000400.pvtu")).unwrap();
-    // The pieces hold every cell once, and each point with the one-process values.
+    let one = std::fs::read_to_string(base.join(format!("vtu/step_{step:09}.vtu"))).unwrap();
+    assert!(pvd.contains(&format!("vtu/step_{step:09}.pvtu")), "{pvd}");
+    let pvtu = std::fs::read_to_string(dir.join(format!("vtu/step_{step:09}.pvtu"))).unwrap();
     let (mut cells, mut points) = (0.0, std::collections::BTreeMap::new());
     for r in 0..ranks {
-        let name = format!("step_000000400_r{r}.vtu");
+        let name = format!("step_{step:09}_r{r}.vtu");
         assert!(pvtu.contains(&format!("Source=\"{name}\"")), "{pvtu}");
         let piece = std::fs::read_to_string(dir.join("vtu").join(&name)).unwrap();
         cells += common::vtu_array(&piece, "types").len() as f64;
@@ -319,6 +324,74 @@ fn pieces_match(name: &str, ranks: usize) {
     for k in 0..dmg.len() {
         let key: Vec<u64> = xyz[3 * k..3 * k + 3].iter().map(|x| x.to_bits()).collect();
         assert_eq!(points[&key], (u[3 * k..3 * k + 3].to_vec(), dmg[k]));
+    }
+}
+
+/// Pencils in `pdfem run` (3D explicit, pure PD): the notched bar without its FEM grips,
+/// cracking from its notch, on 1x2, 1x3 and 2x2 pencils (4 ranks share the 2 cores)
+/// against one process: tables, summary and pictures byte for byte, and the ParaView
+/// pieces of every rank tile the snapshot. A 2x2 run checkpointed once the crack runs
+/// resumes bitwise on one process, on 1x3 pencils and on 2 slabs: the pieces hold runs
+/// of rows, and a resumed rank keeps those its own split holds.
+#[test]
+fn a_3d_run_in_pencils_is_the_same_bits_as_one_process_and_resumes_in_any_split() {
+    let _one = one_job();
+    let case = example("notched_bar_3d");
+    let sets = [
+        "fem.layer=0",
+        "solver.end_time=1.0e-4",
+        "output.vtu_every=250",
+    ];
+    let base = fresh("pencils-plain");
+    plain(&case, &base, &sets);
+    let summary = std::fs::read_to_string(base.join("summary.json")).unwrap();
+    assert!(
+        !summary.contains("\"broken_bonds\": 0,"),
+        "the comparison must include fracture"
+    );
+    let run = |n: usize, pencils: usize, dir: &Path, more: &[&str]| {
+        let q = pencils.to_string();
+        let mut args = vec!["run", &case, "--out", dir.to_str().unwrap(), "--quiet"];
+        args.extend(["--pencils", &q]);
+        args.extend(more);
+        let mut c = mpirun(n, &args);
+        for s in sets {
+            c.args(["--set", s]);
+        }
+        c.output().unwrap()
+    };
+    for (n, pencils) in [(2, 2), (3, 3), (4, 2)] {
+        let dir = fresh(&format!("pencils-np{n}"));
+        ok(run(n, pencils, &dir, &[]), &format!("{n} ranks in pencils"));
+        common::same_tables(&base, &dir);
+        same_summary_and_pictures(&base, &dir);
+        same_pieces(&base, &dir, n, 250);
+    }
+    let ck = fresh("pencils-ck");
+    ok(
+        run(4, 2, &ck, &["--checkpoint-every", "400"]),
+        "2x2 pencils, checkpointed",
+    );
+    assert!(ck.join("checkpoint/step_000000400_r3.bin").is_file());
+    for (n, pencils) in [(1, 1), (3, 3), (2, 1)] {
+        let dir = fresh(&format!("pencils-resume-np{n}"));
+        let copied = Command::new("cp")
+            .args(["-r", ck.to_str().unwrap(), dir.to_str().unwrap()])
+            .status()
+            .unwrap();
+        assert!(copied.success());
+        for f in ["final.csv", "history.csv"] {
+            std::fs::remove_file(dir.join(f)).unwrap();
+        }
+        let d = dir.to_str().unwrap();
+        let q = pencils.to_string();
+        ok(
+            mpirun(n, &["resume", d, "--quiet", "--pencils", &q])
+                .output()
+                .unwrap(),
+            &format!("resumed on {n} ranks"),
+        );
+        common::same_tables(&base, &dir);
     }
 }
 
@@ -489,6 +562,20 @@ fn too_many_ranks_and_solvers_not_distributed_yet_are_clear_errors() {
         );
         // Exactly one report, from rank 0.
         assert_eq!(err.matches("not available on 2 ranks").count(), 1, "{err}");
+    }
+    // Pencils: 3D explicit runs of pure PD lattices, each limit named with its way out.
+    for (case, want) in [
+        ("quickstart", "a pencil split cuts 3D lattices"),
+        ("block_tension_3d", "does not run in pencils yet"),
+        (
+            "notched_bar_3d",
+            "an FEM layer or region is not available in a pencil split",
+        ),
+    ] {
+        let err = refused_run(2, &[&example(case), "--pencils", "2"]);
+        assert!(err.contains(want), "{case}: {err}");
+        assert!(err.contains("leave out --pencils"), "{case}: {err}");
+        assert_eq!(err.matches(want).count(), 1, "{err}");
     }
 }
 
