@@ -128,7 +128,7 @@ enum Command {
         tol: f64,
         /// Under mpirun, 3D: split in pencils instead of slabs, every plane's rows cut
         /// into this many pieces and the last axis into ranks / pieces blocks (a
-        /// divisor of the rank count; 1: slabs). Pure PD (--fem-layer 0) only.
+        /// divisor of the rank count; 1: slabs).
         #[arg(long, default_value_t = 1)]
         pencils: usize,
     },

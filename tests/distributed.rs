@@ -327,21 +327,18 @@ fn same_pieces(base: &Path, dir: &Path, ranks: usize, step: u64) {
     }
 }
 
-/// Pencils in `pdfem run` (3D explicit, pure PD): the notched bar without its FEM grips,
-/// cracking from its notch, on 1x2, 1x3 and 2x2 pencils (4 ranks share the 2 cores)
-/// against one process: tables, summary and pictures byte for byte, and the ParaView
-/// pieces of every rank tile the snapshot. A 2x2 run checkpointed once the crack runs
-/// resumes bitwise on one process, on 1x3 pencils and on 2 slabs: the pieces hold runs
-/// of rows, and a resumed rank keeps those its own split holds.
+/// Pencils in `pdfem run` (3D explicit): the coupled notched bar, its FEM grips'
+/// elements crossing the pencils' row cuts, cracking from its notch, on 1x2, 1x3 and
+/// 2x2 pencils (4 ranks share the 2 cores) against one process: tables, summary and
+/// pictures byte for byte, and the ParaView pieces of every rank tile the snapshot. A
+/// 2x2 run checkpointed once the crack runs resumes bitwise on one process, on 1x3
+/// pencils and on 2 slabs: the pieces hold runs of rows, and a resumed rank keeps
+/// those its own split holds.
 #[test]
 fn a_3d_run_in_pencils_is_the_same_bits_as_one_process_and_resumes_in_any_split() {
     let _one = one_job();
     let case = example("notched_bar_3d");
-    let sets = [
-        "fem.layer=0",
-        "solver.end_time=1.0e-4",
-        "output.vtu_every=250",
-    ];
+    let sets = ["solver.end_time=1.0e-4", "output.vtu_every=250"];
     let base = fresh("pencils-plain");
     plain(&case, &base, &sets);
     let summary = std::fs::read_to_string(base.join("summary.json")).unwrap();
@@ -563,14 +560,10 @@ fn too_many_ranks_and_solvers_not_distributed_yet_are_clear_errors() {
         // Exactly one report, from rank 0.
         assert_eq!(err.matches("not available on 2 ranks").count(), 1, "{err}");
     }
-    // Pencils: 3D explicit runs of pure PD lattices, each limit named with its way out.
+    // Pencils: 3D explicit runs, each limit named with its way out.
     for (case, want) in [
         ("quickstart", "a pencil split cuts 3D lattices"),
         ("block_tension_3d", "does not run in pencils yet"),
-        (
-            "notched_bar_3d",
-            "an FEM layer or region is not available in a pencil split",
-        ),
     ] {
         let err = refused_run(2, &[&example(case), "--pencils", "2"]);
         assert!(err.contains(want), "{case}: {err}");

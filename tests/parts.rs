@@ -148,11 +148,13 @@ fn splits_match_the_whole<const D: usize>(case: &CaseSpec, splits: &[(usize, usi
             held_slots < 2 * slots,
             "{ranks} ranks hold {held_slots} of {slots} slots"
         );
-        // The parts' row totals, added in row order, are the whole model's sums to the
-        // bit; their own slots' bonds count the whole model's.
+        // The parts' row totals, added exactly, are the whole model's sums to the bit
+        // (each row once, from its owner); their own slots' bonds count the whole
+        // model's.
         let sum = |v: &mut Vec<(usize, f64)>| {
             v.sort_by_key(|x| x.0);
-            v.iter().map(|x| x.1).sum::<f64>().to_bits()
+            assert!(v.windows(2).all(|w| w[0].0 < w[1].0), "a row summed twice");
+            pdfem::distributed::ExactSum::sum(v.iter().map(|x| x.1)).to_bits()
         };
         assert_eq!(sum(&mut energy_rows), whole.bonds.energy(&u).to_bits());
         let broken = whole.bonds.broken_energy(&reference.bonds.state);
@@ -202,10 +204,29 @@ fn a_3d_pencil_part_sweeps_the_whole_models_bits() {
         ],
     );
     splits_match_the_whole::<3>(&c, &[(2, 2), (4, 2)]);
+    // With the surface correction (two reaches of margin along both cut axes).
+    let c = case(
+        "examples/block_tension_3d.toml",
+        &[
+            "fem.layer=0",
+            "material.critical_stretch=0.02",
+            "model.surface_correction=true",
+        ],
+    );
+    splits_match_the_whole::<3>(&c, &[(2, 2), (4, 2)]);
+}
+
+/// The coupled 3D bar in pencils: FEM grips whose elements cross the pencils' row
+/// cuts, a pre-crack, and the PD corners of elements, whose critical stretch reads the
+/// elements one row on.
+#[test]
+fn a_3d_coupled_pencil_part_sweeps_the_whole_models_bits() {
+    let c = case("examples/notched_bar_3d.toml", &[]);
+    splits_match_the_whole::<3>(&c, &[(2, 2), (3, 3), (4, 2)]);
 }
 
 #[test]
-fn a_pencil_split_refuses_what_it_cannot_hold_yet() {
+fn a_pencil_split_refuses_pieces_that_do_not_divide_the_ranks() {
     let err = |path: &str, sets: &[&str], ranks: usize, pieces: usize| {
         let spec = model_spec(&case(path, sets)).unwrap();
         let Err(e) = Model::<3>::build_pencil_part(&spec, 0, ranks, pieces) else {
@@ -214,16 +235,7 @@ fn a_pencil_split_refuses_what_it_cannot_hold_yet() {
         e.to_string()
     };
     let block = "examples/block_tension_3d.toml";
-    assert!(err(block, &[], 4, 2).contains("FEM"));
-    assert!(err(
-        block,
-        &["fem.layer=0", "model.surface_correction=true"],
-        4,
-        2
-    )
-    .contains("model.surface_correction"));
     assert!(err(block, &["fem.layer=0"], 4, 3).contains("do not divide 4 ranks"));
-    assert!(err("examples/notched_bar_3d.toml", &[], 2, 2).contains("FEM"));
 }
 
 #[test]

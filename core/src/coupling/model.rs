@@ -213,9 +213,8 @@ impl<const D: usize> Model<D> {
     /// Rank `rank`'s part of the model in a pencil split across `ranks` processes,
     /// every plane's rows cut into `pieces` (crate::distributed::PencilCuts): as
     /// [`Self::build_part`], the part holding its own rows of its block's slabs and
-    /// the rows one bond reach around them. A 3D pure-PD lattice without the surface
-    /// correction for now: FEM nodes and the surface correction are refused, naming
-    /// the fix.
+    /// the rows one bond reach around them (and the margins their derived data reads,
+    /// along both cut axes).
     pub fn build_pencil_part(
         spec: &ModelSpec,
         rank: usize,
@@ -474,22 +473,6 @@ impl<const D: usize> Model<D> {
                 }
                 let layout = crate::pd::force::layout_of(&grid, &stencil);
                 let dec = if pieces > 1 {
-                    let pencil_refused = |key: &str, what: &str| {
-                        Err(InputError::new(
-                            key,
-                            format!("{what} is not available in a pencil split yet"),
-                            "split in slabs (leave out --pencils)",
-                        ))
-                    };
-                    if kind.contains(&NodeKind::Fem) {
-                        return pencil_refused("fem", "an FEM layer or region");
-                    }
-                    if spec.surface_correction {
-                        return pencil_refused(
-                            "model.surface_correction",
-                            "the surface correction",
-                        );
-                    }
                     let y_reach = crate::distributed::y_reach(&stencil);
                     Decomposition::pencils_of_kinds(&grid, &kind, layout, ranks, pieces, y_reach)?
                 } else {
@@ -497,17 +480,15 @@ impl<const D: usize> Model<D> {
                 };
                 // A PD corner's critical stretch reads the elements one cell on; a
                 // bond's surface factor reads its partner's (one reach on), whose
-                // family reaches one further.
+                // family reaches one further. A pencil widens its rows alike.
                 let fem = kind.contains(&NodeKind::Fem);
-                let margin = match (spec.surface_correction, fem) {
-                    (true, _) => 2 * dec.reach,
-                    (false, true) => dec.reach,
-                    (false, false) => 0,
+                let y_reach = dec.pencils.as_ref().map_or(0, |p| p.reach);
+                let (margin, margin_rows) = match (spec.surface_correction, fem) {
+                    (true, _) => (2 * dec.reach, 2 * y_reach),
+                    (false, true) => (dec.reach, 1),
+                    (false, false) => (0, 0),
                 };
-                let held = match dec.is_pencils() {
-                    true => dec.used_runs(rank),
-                    false => vec![dec.held(rank, margin)],
-                };
+                let held = dec.held_runs(rank, margin, margin_rows);
                 Some((Part::new(dec, rank), held))
             }
         };

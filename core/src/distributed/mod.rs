@@ -20,12 +20,16 @@
 //! A bond on a rank boundary is evaluated by both ranks from the same displacements,
 //! so both break it in the same step without a message.
 //!
-//! Global quantities are reduced in a fixed order: the work meters' powers are summed
-//! per slab and the slab sums added in slab order, on one process or many; the
+//! Global quantities do not depend on the split: the sums over every node (the work
+//! meters' powers, the kinetic, bond and fracture energies) are summed per lattice row
+//! and the row totals added exactly ([`ExactSum`]), on one process or many; the
 //! prescribed and loaded components' values are assembled by an exact sum (each entry
-//! comes from one rank, the others add zeros). History rows, snapshots, checkpoints
-//! and the final outputs gather the owned parts of the fields on rank 0, which then
-//! runs the one-process code on them (docs/distributed.md gives the costs).
+//! comes from one rank, the others add zeros). History rows, `final.csv`, snapshots and
+//! checkpoints are measured or written per rank (crate::simulation::measure); the
+//! single solves that gather do so on rank 0 (docs/distributed.md gives the costs).
+//!
+//! A 3D lattice can also be split in pencils ([`Decomposition::pencils_of_kinds`]):
+//! blocks of slabs along the last axis, each plane's rows cut along the second axis.
 //!
 //! The messages themselves go through a [`Transport`], which the `pdfem` binary built
 //! with its `mpi` cargo feature installs at start when launched by `mpirun`
@@ -379,6 +383,35 @@ impl Decomposition {
     pub fn held(&self, r: usize, margin: usize) -> Range<usize> {
         let u = self.used(r);
         u.start.saturating_sub(margin)..(u.end + margin).min(self.slots)
+    }
+
+    /// [`Self::held`] as runs: in a pencil split, the rows of that span whose place in
+    /// their plane lies within `margin_rows` of the rows the rank reads ([`Self::used_runs`]
+    /// widened along the second axis as [`Self::held`] widens it along the last).
+    pub fn held_runs(&self, r: usize, margin: usize, margin_rows: usize) -> Vec<Range<usize>> {
+        match &self.pencils {
+            None => vec![self.held(r, margin)],
+            Some(p) => {
+                let read = p.read(r % p.pieces());
+                let ys = read.start.saturating_sub(margin_rows)
+                    ..(read.end + margin_rows).min(p.per_plane);
+                self.rows_in(self.held(r, margin), ys)
+            }
+        }
+    }
+
+    /// The lattice rows rank `r` owns, as ascending disjoint ranges of row indices
+    /// (one in a slab split, one a plane in a pencil split).
+    pub fn own_rows(&self, r: usize) -> Vec<Range<usize>> {
+        let mut out: Vec<Range<usize>> = Vec::new();
+        for o in self.owned_runs(r) {
+            let rows = o.start / self.row_len..o.end.div_ceil(self.row_len);
+            match out.last_mut() {
+                Some(last) if last.end == rows.start => last.end = rows.end,
+                _ => out.push(rows),
+            }
+        }
+        out
     }
 
     /// The rank that owns slot `i` (`i` below the slot count).
@@ -810,7 +843,7 @@ impl Part {
     /// Makes `model` sweep only this part's bonds and elements.
     pub fn apply<const D: usize>(&self, model: &mut Model<D>) {
         model.bonds.window = Some(self.dec.window(self.rank));
-        model.fem.row_window = Some(self.dec.rows(self.rank));
+        model.fem.row_window = Some(self.dec.own_rows(self.rank));
     }
 
     /// Whether this is rank 0, the one that writes the outputs.

@@ -37,9 +37,10 @@ pub struct FemSystem<const D: usize> {
     /// The assembled stencils of the element layouts that partial nodes have, one per
     /// layout that occurs (at most 2^(2^D) − 1).
     pub partial_stencils: Vec<Vec<(isize, [[f64; D]; D])>>,
-    /// In a distributed run, the rows `start..end` whose forces this process computes;
-    /// `None`: every row.
-    pub row_window: Option<(usize, usize)>,
+    /// In a distributed run, the rows whose forces this process computes (ascending
+    /// disjoint ranges of row indices: one in a slab split, one a plane in a pencil
+    /// split); `None`: every row.
+    pub row_window: Option<Vec<std::ops::Range<usize>>>,
 }
 
 impl<const D: usize> FemSystem<D> {
@@ -170,11 +171,17 @@ impl<const D: usize> FemSystem<D> {
         }
         let mut fp: Vec<&mut [f64]> = f.iter_mut().map(|v| v.as_mut_slice()).collect();
         let f_rows = row_slices(&mut fp, self.row_len);
-        let (first, end) = self.row_window.unwrap_or((0, self.runs.len()));
+        let in_window = |r: usize| match &self.row_window {
+            None => true,
+            Some(w) => {
+                let k = w.partition_point(|x| x.end <= r);
+                k < w.len() && w[k].contains(&r)
+            }
+        };
         f_rows
             .into_par_iter()
             .enumerate()
-            .filter(|(r, _)| (first..end).contains(r) && !self.runs[*r].is_empty())
+            .filter(|(r, _)| in_window(*r) && !self.runs[*r].is_empty())
             .for_each(|(r, mut fr)| {
                 let base_row = r * self.row_len;
                 // Nodes with every element: the assembled stencil, one vectorised pass

@@ -93,26 +93,26 @@ pub fn elastic_energy<const D: usize>(model: &Model<D>, s: &State<D>) -> f64 {
 fn element_energy<const D: usize>(
     model: &Model<D>,
     u: &[Vec<f64>; D],
-    w: impl Fn(usize) -> f64 + Sync,
+    w: impl Fn(usize) -> f64 + Sync + Send,
 ) -> f64 {
     if model.fem.count == 0 {
         return 0.0;
     }
-    element_energy_by(model, u, w, |n, f| crate::solver::linalg::sum_by(n, f))
+    let term = element_term(model, u, w);
+    crate::solver::linalg::sum_by(model.fem.has_element.len(), term)
 }
 
-/// [`element_energy`] with the sum over the slots left to `sum(n, term)`: the
-/// one-process tree, or its distributed copy.
-fn element_energy_by<const D: usize, W: Fn(usize) -> f64 + Sync>(
-    model: &Model<D>,
-    u: &[Vec<f64>; D],
-    w: W,
-    sum: impl FnOnce(usize, &(dyn Fn(usize) -> f64 + Sync + Send)) -> f64,
-) -> f64 {
+/// `w(b) ½ u_eᵀ K u_e` (J) of element `b` (its lowest-corner slot); 0 where there is
+/// none.
+fn element_term<'a, const D: usize>(
+    model: &'a Model<D>,
+    u: &'a [Vec<f64>; D],
+    w: impl Fn(usize) -> f64 + Sync + Send + 'a,
+) -> impl Fn(usize) -> f64 + Sync + Send + 'a {
     let fem = &model.fem;
     let k = &fem.element.stiffness;
     let n = fem.element.dofs();
-    sum(fem.has_element.len(), &|b| {
+    move |b| {
         if !fem.has_element[b] {
             return 0.0;
         }
@@ -128,7 +128,7 @@ fn element_energy_by<const D: usize, W: Fn(usize) -> f64 + Sync>(
             }
         }
         0.5 * e * w(b)
-    })
+    }
 }
 
 /// Power (W) delivered by the external loads and the supports, less the part that
@@ -367,9 +367,12 @@ pub fn reaction_force<const D: usize>(model: &Model<D>, s: &State<D>, set: &[usi
 /// elements' `½ uᵀKu`. In the shared-node coupling a PD–FEM bond's other half and an
 /// element's PD corners' shares belong to no one's equations, and are left out.
 pub fn owned_energy<const D: usize>(model: &Model<D>, u: &[Vec<f64>; D]) -> f64 {
-    let fem_share = |b: usize| fem_share(model, b);
-    // A graded element's corners are all FEM nodes: the band keeps PD points away.
-    model.pd_energy(u) + element_energy(model, u, fem_share) + model.graded_energy(u)
+    if model.graded.is_some() {
+        let fem_share = |b: usize| fem_share(model, b);
+        // A graded element's corners are all FEM nodes: the band keeps PD points away.
+        return model.pd_energy(u) + element_energy(model, u, fem_share) + model.graded_energy(u);
+    }
+    owned_energy_in(model, u, None, model.fem.count > 0)
 }
 
 /// The share of element `b` (its lowest-corner slot) that its FEM corners own: their
@@ -384,30 +387,35 @@ fn fem_share<const D: usize>(model: &Model<D>, b: usize) -> f64 {
     fem_corners as f64 / fem.corner_delta.len() as f64
 }
 
-/// [`owned_energy`] (J) of a model split across ranks, each holding `part`; `elements`:
-/// whether the whole model has FEM elements (a part may hold none). The same sums in
-/// the same order as one process, so the same bits. Collective; bond-based models
-/// without graded FEM (what runs distributed).
+/// [`owned_energy`] (J) of a model on one process (`None`) or split across ranks, each
+/// holding `part`; `elements`: whether the whole model has FEM elements (a part may
+/// hold none). The bonds' energy and the elements' (each by its lowest-corner slot)
+/// are summed per lattice row and the rows added exactly, so the same bits on any
+/// rank count and split. Collective; bond-based models without graded FEM (what runs
+/// distributed).
 pub fn owned_energy_in<const D: usize>(
     model: &Model<D>,
     u: &[Vec<f64>; D],
-    part: &Part,
+    part: Option<&Part>,
     elements: bool,
 ) -> f64 {
-    let fem_share = |b: usize| fem_share(model, b);
-    let bonds =
-        crate::distributed::row_sum(Some(part), model.slots(), model.grid.row_len(), |rows| {
-            model.bonds.energy_rows(u, rows)
-        });
+    let row_len = model.grid.row_len();
+    let rows = crate::distributed::own_rows(part, model.slots(), row_len);
+    let mut sums = vec![crate::distributed::ExactSum::new(); 2];
+    for r in &rows {
+        for t in model.bonds.energy_rows(u, r.clone()) {
+            sums[0].add(t);
+        }
+    }
+    if elements {
+        let term = element_term(model, u, |b: usize| fem_share(model, b));
+        sums[1] = crate::distributed::row_exact_sums(&rows, row_len, 1, |_, b| term(b)).remove(0);
+    }
+    crate::distributed::reduce_exact(part, &mut sums, &mut []);
     // As Model::pd_energy adds a bond-based model's (zero) dilatation energy.
-    let pd = bonds + 0.0;
-    let el = match elements {
-        false => 0.0,
-        true => element_energy_by(model, u, fem_share, |n, f| {
-            crate::distributed::chunk_sums(Some(part), n, 1, |_, i| f(i))[0]
-        }),
-    };
-    pd + el + model.graded_energy(u)
+    let pd = sums[0].value() + 0.0;
+    let el = if elements { sums[1].value() } else { 0.0 };
+    pd + el
 }
 
 /// Power (W) the internal forces take out of the motion, `−Σ f_int·v` over every node:

@@ -150,7 +150,7 @@ impl<'a> Measure<'a> {
     pub(super) fn owned_energy<const D: usize>(&self, model: &Model<D>, u: &[Vec<f64>; D]) -> f64 {
         match self.part {
             None => observe::owned_energy(model, u),
-            Some(p) => observe::owned_energy_in(model, u, p, self.elements),
+            Some(p) => observe::owned_energy_in(model, u, Some(p), self.elements),
         }
     }
 

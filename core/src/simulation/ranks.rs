@@ -61,9 +61,8 @@ pub(super) fn part_for<const D: usize>(
     )?))
 }
 
-/// What a pencil split (`--pencils`) runs for now: 3D explicit dynamics of pure PD
-/// lattices (crate::coupling::Model::build_pencil_part names the model's limits),
-/// without checkpoints.
+/// What a pencil split (`--pencils`) runs for now: 3D explicit dynamics (the ADR and
+/// Krylov drivers' chunk trees follow contiguous slot ranges).
 fn check_pencils(case: &CaseSpec, ranks: usize) -> Result<(), RunError> {
     let dim = case.dim();
     let refuse = |key: &str, what: String, fix: &str| Err(InputError::new(key, what, fix).into());
