@@ -219,8 +219,7 @@ pub struct PencilRows {
     pub per_plane: usize,
     /// The rows it reads, whose forces the sweep clears: its own and one reach around.
     pub read: (usize, usize),
-    /// The rows it owns. A group of rows outside them is swept for the bonds that
-    /// reach them only.
+    /// The rows it owns. Elsewhere the sweep runs only the bonds that reach them.
     pub own: (usize, usize),
 }
 
@@ -450,14 +449,14 @@ impl<const D: usize> BondSystem<D> {
                 .enumerate()
                 .map(|(c, (mut fr, mut wr))| {
                     let index = 2 * c + phase;
-                    let (mut from, mut needed_from) = (0, 0);
+                    let (mut from, mut previous) = (0, false);
                     if let Some(w) = window {
                         if index + 1 < w.first_slab || index >= w.end_slab {
                             return (0, Vec::new());
                         }
                         if index + 1 == w.first_slab {
                             from = w.from_slot;
-                            needed_from = w.first_slab * slab;
+                            previous = true;
                         }
                     }
                     if phase == 0 && clear {
@@ -487,6 +486,15 @@ impl<const D: usize> BondSystem<D> {
                     }
                     let base = off + c * 2 * slab;
                     let end = (base + slab).min(slots);
+                    // In the previous slab's groups and in a pencil's, a block is cut down,
+                    // offset by offset, to the slots whose bonds reach the part's own.
+                    let own = window.and_then(|w| {
+                        (previous || w.rows.is_some()).then_some(Own {
+                            from: w.first_slab * slab,
+                            to: (w.end_slab * slab).min(slots),
+                            rows: w.rows.map(|r| (self.row_len, r.per_plane, r.own)),
+                        })
+                    });
                     let (mut n, mut rec) = (0, Vec::new());
                     for g in (base.max(from) / group_len)..end.div_ceil(group_len) {
                         let rows = g * group..((g + 1) * group).min(runs.len());
@@ -497,27 +505,10 @@ impl<const D: usize> BondSystem<D> {
                         let Some((a, b)) = plan.spans[g] else {
                             continue;
                         };
-                        // A pencil's rows beyond its own: only the offsets that reach
-                        // back into them.
-                        let mut dy = (i32::MIN, i32::MAX);
-                        if let Some(PencilRows {
-                            per_plane,
-                            own: (first, end),
-                            ..
-                        }) = window.and_then(|w| w.rows)
-                        {
-                            let ys = rows.clone().map(|r| r % per_plane);
-                            if !ys.clone().any(|y| (first..end).contains(&y)) {
-                                let (lo, hi) = (ys.clone().min(), ys.max());
-                                if let (Some(lo), Some(hi)) = (lo, hi) {
-                                    dy = (first as i32 - hi as i32, end as i32 - 1 - lo as i32);
-                                }
-                            }
-                        }
                         // The group's span, then the backward pass's runs, in blocks.
                         // Backward bonds add to their own end only: none of the
                         // previous slab's are needed again.
-                        let behind = if needed_from == 0 {
+                        let behind = if !previous {
                             &plan.behind_runs[rows]
                         } else {
                             &plan.behind_runs[0..0]
@@ -533,8 +524,7 @@ impl<const D: usize> BondSystem<D> {
                                     hi,
                                     base,
                                     behind,
-                                    needed_from,
-                                    dy,
+                                    own,
                                 };
                                 n += sweep(&ctx, blk, &mut fr, &mut wr, &mut rec);
                                 lo = hi;
@@ -888,23 +878,70 @@ struct Block {
     hi: usize,
     base: usize,
     behind: bool,
-    /// In the previous slab's groups that a distributed run sweeps again: the first
-    /// slot of its own slabs. Only the offsets that reach it from the block matter
-    /// there (the others add to no force it owns); 0 everywhere else.
-    needed_from: usize,
-    /// In a pencil's rows that it does not own: the offsets' steps along the second
-    /// axis that reach one of its own rows from some row of the block (a superset);
-    /// every step elsewhere.
-    dy: (i32, i32),
+    /// In a distributed run, where the block holds slots the part does not own: which
+    /// slots it owns. `None`: every slot's bonds are needed.
+    own: Option<Own>,
+}
+
+/// The slots a distributed part owns: those in `[from, to)` and, in a pencil split, in
+/// its own rows of each plane (`(slots per row, rows per plane, (first, end))`).
+#[derive(Clone, Copy)]
+struct Own {
+    from: usize,
+    to: usize,
+    rows: Option<(usize, usize, (usize, usize))>,
+}
+
+/// The vector loops' lanes: a trimmed block starts a whole number of lanes after the
+/// block's start, so that every slot falls in the same lane group, and takes the same
+/// instructions in the same order, as in the whole block.
+const LANES: usize = 8;
+
+impl Own {
+    /// The first own slot in `[s, e)` and one past the last, if there is one.
+    fn hull(&self, s: usize, e: usize) -> Option<(usize, usize)> {
+        let (s, e) = (s.max(self.from), e.min(self.to));
+        if s >= e {
+            return None;
+        }
+        let Some((row_len, per_plane, (first, end))) = self.rows else {
+            return Some((s, e));
+        };
+        let own = |r: &usize| (first..end).contains(&(r % per_plane));
+        let rows = s / row_len..=(e - 1) / row_len;
+        let a = rows.clone().find(own)?;
+        let b = rows.rev().find(own)?;
+        Some((s.max(a * row_len), e.min((b + 1) * row_len)))
+    }
 }
 
 impl Block {
-    /// Whether offset `o` from this block reaches a slot the sweep needs.
+    /// The part of this block an offset has to sweep: the slots that are the part's own
+    /// or, when the offset adds to its later end too (`ahead` = `Some(δ)`, δ > 0 slots),
+    /// whose later end is. Every own slot's bonds are kept and stay in the order they
+    /// have in the whole block, so the part's forces and breaks are the same bits;
+    /// `None` when the offset reaches none of them.
     #[inline(always)]
-    fn needs<const D: usize>(&self, o: &Offset<D>) -> bool {
-        let reaches =
-            self.needed_from == 0 || (self.hi as isize - 1 + o.delta) >= self.needed_from as isize;
-        reaches && (D < 2 || (self.dy.0..=self.dy.1).contains(&o.cell[1]))
+    fn trim(&self, ahead: Option<isize>) -> Option<Block> {
+        let Some(own) = self.own else {
+            return Some(*self);
+        };
+        let here = own.hull(self.lo, self.hi);
+        let there = ahead.and_then(|d| {
+            let d = d as usize;
+            own.hull(self.lo + d, self.hi + d)
+                .map(|(a, b)| (a - d, b - d))
+        });
+        let (a, b) = match (here, there) {
+            (Some((a, b)), Some((c, e))) => (a.min(c), b.max(e)),
+            (Some(h), None) | (None, Some(h)) => h,
+            (None, None) => return None,
+        };
+        Some(Block {
+            lo: self.lo + (a - self.lo) / LANES * LANES,
+            hi: b,
+            ..*self
+        })
     }
 }
 
@@ -952,18 +989,21 @@ unsafe fn sweep_avx512<const D: usize>(
     let plan = ctx.plan;
     // SAFETY (all three loops): see `offset_avx512`.
     if b.behind {
-        for &k in &plan.behind {
-            broken += unsafe { offset_avx512::<D, BEHIND>(ctx, k, b, fp, flen, w, rec) };
+        // Backward bonds add to their own end only.
+        if let Some(b) = b.trim(None) {
+            for &k in &plan.behind {
+                broken += unsafe { offset_avx512::<D, BEHIND>(ctx, k, b, fp, flen, w, rec) };
+            }
         }
         return broken;
     }
     for &k in &plan.along {
-        if b.needs(&ctx.offsets[k]) {
+        if let Some(b) = b.trim(Some(ctx.offsets[k].delta)) {
             broken += unsafe { offset_avx512::<D, SCATTER_ROW>(ctx, k, b, fp, flen, w, rec) };
         }
     }
     for &k in &plan.ahead {
-        if b.needs(&ctx.offsets[k]) {
+        if let Some(b) = b.trim(Some(ctx.offsets[k].delta)) {
             broken += unsafe { offset_avx512::<D, SCATTER>(ctx, k, b, fp, flen, w, rec) };
         }
     }
@@ -1328,18 +1368,21 @@ fn sweep_body<const D: usize>(
     let plan = ctx.plan;
     let mut broken = 0;
     if b.behind {
-        for &k in &plan.behind {
-            broken += offset_portable::<D, BEHIND>(ctx, k, b, f, w, rec);
+        // Backward bonds add to their own end only.
+        if let Some(b) = b.trim(None) {
+            for &k in &plan.behind {
+                broken += offset_portable::<D, BEHIND>(ctx, k, b, f, w, rec);
+            }
         }
         return broken;
     }
     for &k in &plan.along {
-        if b.needs(&ctx.offsets[k]) {
+        if let Some(b) = b.trim(Some(ctx.offsets[k].delta)) {
             broken += offset_portable::<D, SCATTER_ROW>(ctx, k, b, f, w, rec);
         }
     }
     for &k in &plan.ahead {
-        if b.needs(&ctx.offsets[k]) {
+        if let Some(b) = b.trim(Some(ctx.offsets[k].delta)) {
             broken += offset_portable::<D, SCATTER>(ctx, k, b, f, w, rec);
         }
     }
