@@ -1367,23 +1367,26 @@ fn sweep_body<const D: usize>(
 ) -> u64 {
     let plan = ctx.plan;
     let mut broken = 0;
+    // One buffer for the later ends' forces, reused by every offset: each overwrites the
+    // entries it reads (zeroing 6 KiB per offset cost a sixth of the sweep).
+    let mut ce = [[0.0f64; BLOCK]; D];
     if b.behind {
         // Backward bonds add to their own end only.
         if let Some(b) = b.trim(None) {
             for &k in &plan.behind {
-                broken += offset_portable::<D, BEHIND>(ctx, k, b, f, w, rec);
+                broken += offset_portable::<D, BEHIND>(ctx, k, b, f, w, &mut ce, rec);
             }
         }
         return broken;
     }
     for &k in &plan.along {
         if let Some(b) = b.trim(Some(ctx.offsets[k].delta)) {
-            broken += offset_portable::<D, SCATTER_ROW>(ctx, k, b, f, w, rec);
+            broken += offset_portable::<D, SCATTER_ROW>(ctx, k, b, f, w, &mut ce, rec);
         }
     }
     for &k in &plan.ahead {
         if let Some(b) = b.trim(Some(ctx.offsets[k].delta)) {
-            broken += offset_portable::<D, SCATTER>(ctx, k, b, f, w, rec);
+            broken += offset_portable::<D, SCATTER>(ctx, k, b, f, w, &mut ce, rec);
         }
     }
     broken
@@ -1396,6 +1399,7 @@ fn offset_portable<const D: usize, const MODE: u8>(
     b: Block,
     f: &mut [&mut [f64]],
     w: &mut [&mut [u64]],
+    ce: &mut [[f64; BLOCK]; D],
     rec: &mut Breaks,
 ) -> u64 {
     let n = b.hi - b.lo;
@@ -1426,19 +1430,17 @@ fn offset_portable<const D: usize, const MODE: u8>(
             .scale
             .map(|sc| &sc[k * ctx.slots + b.lo..k * ctx.slots + b.hi]),
     });
-    // Forces of the kept bonds, for the scatter to the later ends.
-    let mut ce = [[0.0f64; BLOCK]; D];
     let broken = {
         let mut fi: [&mut [f64]; D] = {
             let mut it = f.iter_mut();
             std::array::from_fn(|_| &mut it.next().expect("one force plane per axis")[li..li + n])
         };
         match (ctx.scale, lps) {
-            (_, Some(ls)) => bond_loop::<D, _, MODE>(&lane, words, &mut fi, &mut ce, ls),
-            (None, None) => bond_loop::<D, _, MODE>(&lane, words, &mut fi, &mut ce, Uniform),
+            (_, Some(ls)) => bond_loop::<D, _, MODE>(&lane, words, &mut fi, ce, ls),
+            (None, None) => bond_loop::<D, _, MODE>(&lane, words, &mut fi, ce, Uniform),
             (Some(sc), None) => {
                 let row = &sc[k * ctx.slots + b.lo..k * ctx.slots + b.hi];
-                bond_loop::<D, _, MODE>(&lane, words, &mut fi, &mut ce, PerBond(row))
+                bond_loop::<D, _, MODE>(&lane, words, &mut fi, ce, PerBond(row))
             }
         }
     };
