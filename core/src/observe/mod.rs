@@ -116,11 +116,21 @@ fn element_term<'a, const D: usize>(
         if !fem.has_element[b] {
             return 0.0;
         }
-        let ue: Vec<f64> = fem
-            .corner_delta
-            .iter()
-            .flat_map(|&dd| (0..D).map(move |d| u[d][(b as isize + dd) as usize]))
-            .collect();
+        // On the stack for the usual elements (a quad4's 8, a hex8's 24 values): this
+        // runs once per element for every history row.
+        let (mut stack, mut heap) = ([0.0f64; 24], Vec::new());
+        let ue: &mut [f64] = if n <= stack.len() {
+            &mut stack[..n]
+        } else {
+            heap.resize(n, 0.0);
+            &mut heap
+        };
+        let corners = fem.corner_delta.iter();
+        for (c, &dd) in ue.chunks_mut(D).zip(corners) {
+            for (d, x) in c.iter_mut().enumerate() {
+                *x = u[d][(b as isize + dd) as usize];
+            }
+        }
         let mut e = 0.0;
         for i in 0..n {
             for j in 0..n {
@@ -367,7 +377,9 @@ pub fn reaction_force<const D: usize>(model: &Model<D>, s: &State<D>, set: &[usi
 /// elements' `½ uᵀKu`. In the shared-node coupling a PD–FEM bond's other half and an
 /// element's PD corners' shares belong to no one's equations, and are left out.
 pub fn owned_energy<const D: usize>(model: &Model<D>, u: &[Vec<f64>; D]) -> f64 {
-    if model.graded.is_some() {
+    // Neither graded FEM nor the LPS (whose dilatation energy Model::pd_energy adds)
+    // runs distributed: their sums need no rows.
+    if model.graded.is_some() || model.lps.is_some() {
         let fem_share = |b: usize| fem_share(model, b);
         // A graded element's corners are all FEM nodes: the band keeps PD points away.
         return model.pd_energy(u) + element_energy(model, u, fem_share) + model.graded_energy(u);

@@ -67,6 +67,31 @@ impl BondState {
         (self.words[(k / 64) * self.slots + i] >> (k % 64)) & 1 == 1
     }
 
+    /// Calls `f(k)` for each offset `k` of slot `i`, in ascending order, whose bit is set
+    /// in `pick(plane, word)` of the slot's word of each plane: a scan of the bonds that
+    /// skips the 64 offsets of a word at once where none is picked.
+    #[inline]
+    pub fn each_picked(
+        &self,
+        i: usize,
+        pick: impl Fn(usize, u64) -> u64,
+        mut f: impl FnMut(usize),
+    ) {
+        for p in 0..self.planes {
+            let mut w = pick(p, self.words[p * self.slots + i]);
+            while w != 0 {
+                f(p * 64 + w.trailing_zeros() as usize);
+                w &= w - 1;
+            }
+        }
+    }
+
+    /// The word of plane `p` of slot `i`: the bits of offsets `64 p ..`.
+    #[inline]
+    pub fn word(&self, p: usize, i: usize) -> u64 {
+        self.words[p * self.slots + i]
+    }
+
     /// Set bond `k` of slot `i` intact or broken.
     #[inline]
     pub fn set(&mut self, i: usize, k: usize, intact: bool) {
@@ -334,7 +359,9 @@ impl<const D: usize> BondSystem<D> {
 
     /// Elastic energy stored in the intact bonds (J) under displacement `u`: each
     /// (node, offset) evaluation carries half of its bond's `½ c s² |ξ| β V_i V_j`,
-    /// so a PD–PD bond is counted once in all.
+    /// so a PD–PD bond is counted once in all (and a bond to an FEM node, which
+    /// evaluates none, half). A PD–PD bond is evaluated once, at its earlier end, for
+    /// both halves: its two ends hold the same bit, coefficient and stretch.
     ///
     /// Summed per lattice row, the rows then added exactly: the same bits on any thread
     /// count, rank count or split.
@@ -346,13 +373,22 @@ impl<const D: usize> BondSystem<D> {
     /// whole sum is these added exactly (crate::distributed::ExactSum), on one process
     /// or across ranks.
     pub fn energy_rows(&self, u: &[Vec<f64>; D], rows: std::ops::Range<usize>) -> Vec<f64> {
+        let pd = &self.plan.pd;
+        let offsets = &self.stencil.offsets;
         self.row_totals(rows, |i, total| {
-            for (k, o) in self.stencil.offsets.iter().enumerate() {
-                if self.state.intact(i, k) {
-                    let s = self.stretch(u, i, k);
-                    *total += 0.25 * self.coef_at(i, k) * s * s * o.length;
-                }
-            }
+            self.state.each_picked(
+                i,
+                |_, w| w,
+                |k| {
+                    let o = &offsets[k];
+                    let other_pd = pd[(i as isize + o.delta) as usize] != 0;
+                    if o.delta > 0 || !other_pd {
+                        let s = self.stretch(u, i, k);
+                        let half = if other_pd { 0.5 } else { 0.25 };
+                        *total += half * self.coef_at(i, k) * s * s * o.length;
+                    }
+                },
+            )
         })
     }
 
@@ -393,16 +429,20 @@ impl<const D: usize> BondSystem<D> {
         initial: &BondState,
         rows: std::ops::Range<usize>,
     ) -> Vec<f64> {
+        let offsets = &self.stencil.offsets;
         self.row_totals(rows, |i, total| {
-            for (k, o) in self.stencil.offsets.iter().enumerate() {
-                if initial.intact(i, k) && !self.state.intact(i, k) {
+            self.state.each_picked(
+                i,
+                |p, w| initial.word(p, i) & !w,
+                |k| {
+                    let o = &offsets[k];
                     let j = (i as isize + o.delta) as usize;
                     let sc = self.s_crit[i].max(self.s_crit[j]);
                     if sc.is_finite() {
                         *total += 0.25 * self.coef_at(i, k) * sc * sc * o.length;
                     }
-                }
-            }
+                },
+            )
         })
     }
 
