@@ -7,8 +7,53 @@
 #   scripts/bench_ranks.sh pencils  3D 50^3 and 100^3, 2 ranks x 1 thread in slabs (2 x 1) against
 #                                   pencils (1 x 2), and one process on one thread; then the peak
 #                                   memory per rank of slabs and pencils on 2 and 4 ranks (--repeat 0)
+#   scripts/bench_ranks.sh run      pdfem run of the 3D notched bar (PD, FEM grips, notch) on 2 ranks x
+#                                   1 thread in slabs and in pencils (1 x 2) at 49,152 nodes, against one
+#                                   process, two rounds: wall time, peak memory per rank, and whether
+#                                   final.csv and history.csv are the one-process bytes; then the memory
+#                                   at 393,216 nodes on 1, 2 and 4 ranks, slabs and pencils
 B=${PDFEM_BIN:-target/release/pdfem}
 M="mpirun --allow-run-as-root --oversubscribe --bind-to none"
+if [ "$1" = run ]; then
+  tmp=$(mktemp -d)
+  # Each rank's peak resident set (KiB) in $tmp/rss.RANK.
+  printf '#!/bin/bash\nexec /usr/bin/time -o %s/rss.$OMPI_COMM_WORLD_RANK -f %%M "$@"\n' "$tmp" > "$tmp/wrap"
+  chmod +x "$tmp/wrap"
+  bar() { # label np spacing end_time extra-args...
+    local label=$1 np=$2 h=$3 t=$4; shift 4
+    rm -rf "$tmp/out" "$tmp"/rss.*
+    local args="run examples/notched_bar_3d.toml --set lattice.spacing=$h --set solver.end_time=$t --threads 1 --quiet --out $tmp/out"
+    if [ "$np" = 0 ]; then
+      /usr/bin/time -o "$tmp/rss.0" -f %M $B $args "$@" >/dev/null 2>&1 || { echo "$label: failed"; return; }
+    else
+      $M -np $np "$tmp/wrap" $B $args "$@" >/dev/null 2>&1 || { echo "$label: failed"; return; }
+    fi
+    local same=""
+    if [ -f "$tmp/one/final.csv" ]; then
+      cmp -s "$tmp/one/final.csv" "$tmp/out/final.csv" && cmp -s "$tmp/one/history.csv" "$tmp/out/history.csv" \
+        && same=" same-bytes-as-one-process" || same=" DIFFERENT-from-one-process"
+    fi
+    local rss=$(for f in $(ls "$tmp"/rss.* | sort -t. -k2 -n); do awk '{printf "%.1f ", $1/1024}' "$f"; done)
+    python3 -c "import json; d=json.load(open('$tmp/out/summary.json')); print('$label', 'nodes=%d' % d['nodes'], 'steps=%d' % d['steps'], 'wall_s=%.2f' % d['wall_s'], end=' ')"
+    echo "peak_rss_mib=[ ${rss}]$same"
+  }
+  for round in 1 2; do
+    rm -rf "$tmp/one"
+    bar "49k 1x1" 0 2.5e-4 6e-5
+    cp -r "$tmp/out" "$tmp/one"
+    bar "49k slabs 2x1" 2 2.5e-4 6e-5
+    bar "49k pencils 1x2" 2 2.5e-4 6e-5 --pencils 2
+  done
+  rm -rf "$tmp/one"
+  bar "393k 1x1" 0 1.25e-4 2e-6
+  cp -r "$tmp/out" "$tmp/one"
+  bar "393k slabs 2" 2 1.25e-4 2e-6
+  bar "393k pencils 1x2" 2 1.25e-4 2e-6 --pencils 2
+  bar "393k slabs 4" 4 1.25e-4 2e-6
+  bar "393k pencils 2x2" 4 1.25e-4 2e-6 --pencils 2
+  rm -rf "$tmp"
+  exit 0
+fi
 if [ "$1" = pencils ]; then
   for round in 1 2; do
     for cfg in "125000 100" "1000000 12"; do
