@@ -327,12 +327,15 @@ impl<const D: usize> BondSystem<D> {
     /// the slots it holds, and zeros (unwritten) elsewhere.
     pub fn damage(&self, present: &[bool], is_pd: &[bool]) -> Vec<f64> {
         let mut out = vec![0.0; self.state.slots];
-        let held = self.held.clone();
-        out[held.clone()]
-            .par_iter_mut()
-            .with_min_len(4096)
-            .enumerate()
-            .for_each(|(k, out)| *out = self.damage_at(held.start + k, present, is_pd));
+        // The held runs, not their span: a pencil's span holds every other pencil's
+        // rows of its planes too.
+        for run in &self.held_runs {
+            out[run.clone()]
+                .par_iter_mut()
+                .with_min_len(4096)
+                .enumerate()
+                .for_each(|(k, out)| *out = self.damage_at(run.start + k, present, is_pd));
+        }
         out
     }
 

@@ -525,6 +525,7 @@ impl<const D: usize> BondSystem<D> {
                                     base,
                                     behind,
                                     own,
+                                    here: own.and_then(|o| o.hull(lo, hi)),
                                 };
                                 n += sweep(&ctx, blk, &mut fr, &mut wr, &mut rec);
                                 lo = hi;
@@ -881,6 +882,8 @@ struct Block {
     /// In a distributed run, where the block holds slots the part does not own: which
     /// slots it owns. `None`: every slot's bonds are needed.
     own: Option<Own>,
+    /// With `own`: the first and one past the last of the block's own slots.
+    here: Option<(usize, usize)>,
 }
 
 /// The slots a distributed part owns: those in `[from, to)` and, in a pencil split, in
@@ -899,6 +902,7 @@ const LANES: usize = 8;
 
 impl Own {
     /// The first own slot in `[s, e)` and one past the last, if there is one.
+    #[inline]
     fn hull(&self, s: usize, e: usize) -> Option<(usize, usize)> {
         let (s, e) = (s.max(self.from), e.min(self.to));
         if s >= e {
@@ -926,7 +930,10 @@ impl Block {
         let Some(own) = self.own else {
             return Some(*self);
         };
-        let here = own.hull(self.lo, self.hi);
+        let here = self.here;
+        if here == Some((self.lo, self.hi)) {
+            return Some(*self);
+        }
         let there = ahead.and_then(|d| {
             let d = d as usize;
             own.hull(self.lo + d, self.hi + d)

@@ -133,34 +133,33 @@ impl<const D: usize> Explicit<D> {
         if let Some(g) = &model.graded {
             return self.kick_graded(s, inv_m, g, drift);
         }
-        for (d, own) in (0..D).flat_map(|d| runs.iter().map(move |r| (d, r.clone()))) {
-            let fe = &s.f_ext[d];
-            let (u, v, fi, fe, cm) = (
-                &mut s.u[d][own.clone()],
-                &mut s.v[d][own.clone()],
-                &s.f_int[d][own.clone()],
-                if fe.is_empty() {
-                    &fe[..]
-                } else {
-                    &fe[own.clone()]
-                },
-                &self.constrained[d][own.clone()],
-            );
-            finite &= u
-                .par_chunks_mut(CHUNK)
-                .zip(v.par_chunks_mut(CHUNK))
-                .enumerate()
-                .map(|(c, (uc, vc))| {
-                    let o = c * CHUNK;
+        let k = Kick {
+            h,
+            dt,
+            inv_m,
+            alpha,
+            drift,
+        };
+        for d in 0..D {
+            let (fi, fe, cm) = (&s.f_int[d], &s.f_ext[d], &self.constrained[d]);
+            // Every run cut in chunks, all in one parallel pass: a pencil owns one short
+            // run per plane, and a pass per run costs a thread wake-up each.
+            let work: Vec<(usize, &mut [f64], &mut [f64])> = runs
+                .iter()
+                .zip(split_runs(&mut s.u[d], runs))
+                .zip(split_runs(&mut s.v[d], runs))
+                .flat_map(|((r, u), v)| {
+                    let chunks = u.chunks_mut(CHUNK).zip(v.chunks_mut(CHUNK));
+                    chunks
+                        .enumerate()
+                        .map(move |(c, (uc, vc))| (r.start + c * CHUNK, uc, vc))
+                })
+                .collect();
+            finite &= work
+                .into_par_iter()
+                .map(|(o, uc, vc)| {
                     let n = vc.len();
                     let fe = (!fe.is_empty()).then(|| &fe[o..o + n]);
-                    let k = Kick {
-                        h,
-                        dt,
-                        inv_m,
-                        alpha,
-                        drift,
-                    };
                     k.chunk(uc, vc, &fi[o..o + n], fe, &cm[o..o + n])
                 })
                 .reduce(|| true, |a, b| a & b);
@@ -290,6 +289,20 @@ impl<const D: usize> Explicit<D> {
             ),
         }
     }
+}
+
+/// The slices of `s` at `runs` (ascending, disjoint).
+fn split_runs<'a>(mut s: &'a mut [f64], runs: &[std::ops::Range<usize>]) -> Vec<&'a mut [f64]> {
+    let mut out = Vec::with_capacity(runs.len());
+    let mut at = 0;
+    for r in runs {
+        let (_, rest) = std::mem::take(&mut s).split_at_mut(r.start - at);
+        let (piece, rest) = rest.split_at_mut(r.len());
+        out.push(piece);
+        s = rest;
+        at = r.end;
+    }
+    out
 }
 
 /// The constants of one half kick (see [`Explicit::kick`]).
