@@ -34,10 +34,21 @@ pub fn speed_sums<const D: usize>(
     s: &State<D>,
     part: Option<&Part>,
 ) -> crate::distributed::ExactSum {
+    own_dot_sum(model, part, &s.v, &s.v)
+}
+
+/// `Σ a·b` over this process's rows, node by node, added exactly so that the split does
+/// not change the bits.
+fn own_dot_sum<const D: usize>(
+    model: &Model<D>,
+    part: Option<&Part>,
+    a: &[Vec<f64>; D],
+    b: &[Vec<f64>; D],
+) -> crate::distributed::ExactSum {
     let row_len = model.grid.row_len();
     let rows = crate::distributed::own_rows(part, model.slots(), row_len);
-    let speed = |_, i: usize| (0..D).map(|d| s.v[d][i] * s.v[d][i]).sum::<f64>();
-    crate::distributed::row_exact_sums(&rows, row_len, 1, speed).remove(0)
+    let dot = |_, i: usize| (0..D).map(|d| a[d][i] * b[d][i]).sum::<f64>();
+    crate::distributed::row_exact_sums(&rows, row_len, 1, dot).remove(0)
 }
 
 /// `Σ m_i/m |v_i|²` over a graded mesh's unknowns, in slot order (m²/s²; m the
@@ -455,10 +466,7 @@ pub fn internal_power_sums<const D: usize>(
     s: &State<D>,
     part: Option<&Part>,
 ) -> crate::distributed::ExactSum {
-    let row_len = model.grid.row_len();
-    let rows = crate::distributed::own_rows(part, model.slots(), row_len);
-    let power = |_, i: usize| (0..D).map(|d| s.f_int[d][i] * s.v[d][i]).sum::<f64>();
-    crate::distributed::row_exact_sums(&rows, row_len, 1, power).remove(0)
+    own_dot_sum(model, part, &s.f_int, &s.v)
 }
 
 /// Power (W) dissipated by mass-proportional damping, `α m Σ |v|²` over the free
