@@ -9,8 +9,9 @@
 //! value"), never a stress-free zero.
 
 use crate::coupling::{Model, NodeKind};
-use base64::Engine;
-use std::fmt::Write;
+use base64::write::EncoderWriter;
+use std::fmt::Write as _;
+use std::io::{self, Write};
 
 /// VTK's node order of a lattice element's corners (our corner `a` has axis-d offset
 /// bit d of `a`; VTK goes round each face).
@@ -22,49 +23,111 @@ fn vtk_order(dim: usize) -> (&'static [usize], u8) {
     }
 }
 
-/// Appends one binary `DataArray`: `bytes` are the values, little-endian, of VTK type
-/// `ty`, `comps` to a tuple.
-fn array(s: &mut String, ty: &str, name: &str, comps: usize, bytes: &[u8]) {
-    let mut block = Vec::with_capacity(8 + bytes.len());
-    block.extend_from_slice(&(bytes.len() as u64).to_le_bytes());
-    block.extend_from_slice(bytes);
-    let _ = writeln!(
-        s,
+/// Writes one binary `DataArray` of `count` values of VTK type `ty` (`size` bytes each,
+/// `comps` to a tuple), streaming `values`' little-endian bytes through the base64
+/// encoder: no array is held in memory, whole or encoded. The text is that of encoding
+/// the byte count and the values in one piece.
+fn array<W: Write + ?Sized, const N: usize>(
+    w: &mut W,
+    (ty, name, comps): (&str, &str, usize),
+    count: usize,
+    values: impl Iterator<Item = [u8; N]>,
+) -> io::Result<()> {
+    writeln!(
+        w,
         "<DataArray type=\"{ty}\" Name=\"{name}\" NumberOfComponents=\"{comps}\" format=\"binary\">"
-    );
-    s.push_str(&base64::engine::general_purpose::STANDARD.encode(&block));
-    s.push_str("\n</DataArray>\n");
+    )?;
+    {
+        let engine = &base64::engine::general_purpose::STANDARD;
+        // The buffer hands the encoder long runs, not one value at a time.
+        let mut b = io::BufWriter::with_capacity(1 << 16, EncoderWriter::new(&mut *w, engine));
+        b.write_all(&((count * N) as u64).to_le_bytes())?;
+        let mut written = 0;
+        for v in values {
+            b.write_all(&v)?;
+            written += 1;
+        }
+        debug_assert_eq!(written, count, "{name}: values against the count written");
+        b.into_inner().map_err(|e| e.into_error())?.finish()?;
+    }
+    w.write_all(b"\n</DataArray>\n")
 }
 
-fn f64s(v: impl Iterator<Item = f64>) -> Vec<u8> {
-    v.flat_map(|x| x.to_le_bytes()).collect()
+fn f64s(v: impl Iterator<Item = f64>) -> impl Iterator<Item = [u8; 8]> {
+    v.map(f64::to_le_bytes)
 }
 
-/// The `.vtu` text of one snapshot.
-pub fn vtu<const D: usize>(model: &Model<D>, u: &[Vec<f64>; D], v: &[Vec<f64>; D]) -> String {
-    vtu_piece(
-        model,
-        u,
-        v,
-        &model.damage(),
-        &model.bonds.max_stretch(u),
-        None,
+fn i32s(v: impl Iterator<Item = i32>) -> impl Iterator<Item = [u8; 4]> {
+    v.map(i32::to_le_bytes)
+}
+
+fn i64s(v: impl Iterator<Item = i64>) -> impl Iterator<Item = [u8; 8]> {
+    v.map(i64::to_le_bytes)
+}
+
+/// A point field's three components per node (zero past `D`), as bytes.
+fn vec3<'a, const D: usize>(
+    nodes: &'a [usize],
+    f: &'a dyn Fn(usize, usize) -> f64,
+) -> impl Iterator<Item = [u8; 8]> + 'a {
+    f64s(
+        nodes
+            .iter()
+            .flat_map(move |&i| (0..3).map(move |d| if d < D { f(d, i) } else { 0.0 })),
     )
 }
 
-/// The `.vtu` text of one snapshot, or with `own` of one rank's piece of it: the PD
-/// points and the elements (by lowest corner) in those slots, and as points the nodes
-/// there and the corners of those elements (a piece's boundary points repeat in the
-/// next piece, as ParaView expects). `damage` and `stretch` are per slot, valid on
-/// every point written.
-pub fn vtu_piece<const D: usize>(
+/// A per-slot scalar at the nodes, as bytes.
+fn scalars<'a>(nodes: &'a [usize], f: &'a [f64]) -> impl Iterator<Item = [u8; 8]> + 'a {
+    f64s(nodes.iter().map(move |&i| f[i]))
+}
+
+/// Writes the `.vtu` of one snapshot to `w`.
+pub fn write_vtu<const D: usize, W: Write + ?Sized>(
+    w: &mut W,
     model: &Model<D>,
     u: &[Vec<f64>; D],
     v: &[Vec<f64>; D],
-    damage: &[f64],
-    stretch: &[f64],
+) -> io::Result<()> {
+    let fields = PointFields {
+        u,
+        v,
+        damage: &model.damage(),
+        stretch: &model.bonds.max_stretch(u),
+    };
+    write_vtu_piece(w, model, fields, None)
+}
+
+/// What a snapshot shows at the points, per slot: displacement and velocity (m, m/s),
+/// damage and the largest bond stretch (1), valid on every point written.
+pub struct PointFields<'a, const D: usize> {
+    /// Displacement planes (m).
+    pub u: &'a [Vec<f64>; D],
+    /// Velocity planes (m/s).
+    pub v: &'a [Vec<f64>; D],
+    /// Damage, the broken share of a point's bonds (1).
+    pub damage: &'a [f64],
+    /// The largest stretch of a point's intact bonds (1).
+    pub stretch: &'a [f64],
+}
+
+/// Writes the `.vtu` of one snapshot to `w`, or with `own` of one rank's piece of it:
+/// the PD points and the elements (by lowest corner) in those slots, and as points the
+/// nodes there and the corners of those elements (a piece's boundary points repeat in
+/// the next piece, as ParaView expects). The arrays are streamed: a rank holds its node
+/// list, not the file.
+pub fn write_vtu_piece<const D: usize, W: Write + ?Sized>(
+    w: &mut W,
+    model: &Model<D>,
+    fields: PointFields<'_, D>,
     own: Option<&[std::ops::Range<usize>]>,
-) -> String {
+) -> io::Result<()> {
+    let PointFields {
+        u,
+        v,
+        damage,
+        stretch,
+    } = fields;
     let slots = model.slots();
     let whole = 0..slots;
     let own = own.unwrap_or(std::slice::from_ref(&whole));
@@ -89,17 +152,16 @@ pub fn vtu_piece<const D: usize>(
     };
     let span = lo.saturating_sub(reach)..(hi + reach).min(slots);
     let nodes: Vec<usize> = span.clone().filter(|&i| keep[i]).collect();
+    drop(keep);
     // `nodes` ascends: a node's number is its place there.
-    let id = |i: usize| nodes.binary_search(&i).expect("a kept node") as u32;
+    let id = |i: usize| nodes.binary_search(&i).expect("a kept node") as i64;
     let in_own = |i: usize| {
         let k = own.partition_point(|r| r.end <= i);
         k < own.len() && own[k].contains(&i)
     };
-    let pd: Vec<usize> = nodes
-        .iter()
-        .copied()
-        .filter(|&i| in_own(i) && model.kind[i] == NodeKind::Pd)
-        .collect();
+    let is_pd = |i: &usize| in_own(*i) && model.kind[*i] == NodeKind::Pd;
+    let pd = nodes.iter().filter(|i| is_pd(i)).count();
+    let pd_nodes = || nodes.iter().copied().filter(is_pd);
     // Graded elements whose corners are all nodes (a corner on a coarser element's
     // edge is not a node: its cell is left out, its nodes still show).
     let graded: Vec<(u8, Vec<usize>)> = model.graded.as_ref().map_or_else(Vec::new, |g| {
@@ -110,135 +172,95 @@ pub fn vtu_piece<const D: usize>(
             .collect()
     });
     let (order, vtk_type) = vtk_order(D);
-    let mut s = String::new();
-    let _ = writeln!(s, "<?xml version=\"1.0\"?>");
-    let _ = writeln!(s, "<VTKFile type=\"UnstructuredGrid\" version=\"1.0\" byte_order=\"LittleEndian\" header_type=\"UInt64\">");
-    let _ = writeln!(s, "<UnstructuredGrid>");
-    let _ = writeln!(
-        s,
-        "<Piece NumberOfPoints=\"{}\" NumberOfCells=\"{}\">",
-        nodes.len(),
-        pd.len() + elems.len() + graded.len()
-    );
-    let vec3 = |f: &dyn Fn(usize, usize) -> f64| {
-        f64s(
-            nodes
-                .iter()
-                .flat_map(|&i| (0..3).map(move |d| if d < D { f(d, i) } else { 0.0 })),
-        )
-    };
-    let _ = writeln!(s, "<PointData Vectors=\"displacement\" Scalars=\"damage\">");
-    array(&mut s, "Float64", "displacement", 3, &vec3(&|d, i| u[d][i]));
-    array(&mut s, "Float64", "velocity", 3, &vec3(&|d, i| v[d][i]));
-    array(
-        &mut s,
-        "Float64",
-        "damage",
-        1,
-        &f64s(nodes.iter().map(|&i| damage[i])),
-    );
-    array(
-        &mut s,
-        "Float64",
-        "max_stretch",
-        1,
-        &f64s(nodes.iter().map(|&i| stretch[i])),
-    );
+    let n = nodes.len();
+    let cells = elems.len() + graded.len();
+    writeln!(w, "<?xml version=\"1.0\"?>")?;
+    writeln!(w, "<VTKFile type=\"UnstructuredGrid\" version=\"1.0\" byte_order=\"LittleEndian\" header_type=\"UInt64\">")?;
+    writeln!(w, "<UnstructuredGrid>")?;
+    writeln!(
+        w,
+        "<Piece NumberOfPoints=\"{n}\" NumberOfCells=\"{}\">",
+        pd + cells
+    )?;
+    let vec3 = |f| vec3::<D>(&nodes, f);
+    let scalars = |f| scalars(&nodes, f);
+    writeln!(w, "<PointData Vectors=\"displacement\" Scalars=\"damage\">")?;
+    let disp = |d: usize, i: usize| u[d][i];
+    let vel = |d: usize, i: usize| v[d][i];
+    array(w, ("Float64", "displacement", 3), 3 * n, vec3(&disp))?;
+    array(w, ("Float64", "velocity", 3), 3 * n, vec3(&vel))?;
+    array(w, ("Float64", "damage", 1), n, scalars(damage))?;
+    array(w, ("Float64", "max_stretch", 1), n, scalars(stretch))?;
     if let Some(dil) = &model.lps {
         // The state-based model's dilatation (trace of the strain), PD points and FEM
         // nodes alike.
         let theta = dil.theta(&model.bonds, &model.fem, u);
-        array(
-            &mut s,
-            "Float64",
-            "dilatation",
-            1,
-            &f64s(nodes.iter().map(|&i| theta[i])),
-        );
+        array(w, ("Float64", "dilatation", 1), n, scalars(&theta))?;
     }
-    let kind: Vec<u8> = nodes
+    let kind = nodes
         .iter()
-        .flat_map(|&i| i32::from(model.kind[i] == NodeKind::Fem).to_le_bytes())
-        .collect();
-    array(&mut s, "Int32", "kind", 1, &kind);
+        .map(|&i| i32::from(model.kind[i] == NodeKind::Fem));
+    array(w, ("Int32", "kind", 1), n, i32s(kind))?;
     // Graded FEM: the coarsest element level a node is a corner of (0: one-cell).
-    let level: Vec<u8> = nodes
+    let level = nodes
         .iter()
-        .flat_map(|&i| i32::from(model.graded.as_ref().map_or(0, |g| g.level[i])).to_le_bytes())
-        .collect();
-    array(&mut s, "Int32", "level", 1, &level);
-    let _ = writeln!(s, "</PointData>");
+        .map(|&i| i32::from(model.graded.as_ref().map_or(0, |g| g.level[i])));
+    array(w, ("Int32", "level", 1), n, i32s(level))?;
+    writeln!(w, "</PointData>")?;
     // Element strain and stress at the centre (Voigt order: normal components, then
-    // engineering shears / shear stresses); NaN on the PD vertex cells.
+    // engineering shears / shear stresses); NaN on the PD vertex cells. Each is
+    // computed where it is written, once for the strains and once for the stresses.
     let nv = crate::fem::element::voigt(D);
     let el = &model.fem.element;
-    let strains: Vec<Vec<f64>> = elems
-        .iter()
-        .map(|&b| model.fem.element_strain(b, u))
-        .collect();
     let stress = |e: &[f64]| -> Vec<f64> {
         (0..nv)
             .map(|r| (0..nv).map(|c| el.elasticity[r * nv + c] * e[c]).sum())
             .collect()
     };
-    let _ = writeln!(s, "<CellData>");
+    writeln!(w, "<CellData>")?;
     for (name, of_stress) in [("strain", false), ("stress_Pa", true)] {
-        let pd_part = std::iter::repeat_n(f64::NAN, pd.len() * nv);
-        let fem_part = strains
-            .iter()
-            .flat_map(|e| if of_stress { stress(e) } else { e.clone() });
+        let pd_part = std::iter::repeat_n(f64::NAN, pd * nv);
+        let fem_part = elems.iter().flat_map(|&b| {
+            let e = model.fem.element_strain(b, u);
+            if of_stress {
+                stress(&e)
+            } else {
+                e
+            }
+        });
         let graded_part = std::iter::repeat_n(f64::NAN, graded.len() * nv);
-        array(
-            &mut s,
-            "Float64",
-            name,
-            nv,
-            &f64s(pd_part.chain(fem_part).chain(graded_part)),
+        let values = f64s(pd_part.chain(fem_part).chain(graded_part));
+        array(w, ("Float64", name, nv), (pd + cells) * nv, values)?;
+    }
+    let cell_level =
+        std::iter::repeat_n(0i32, pd + elems.len()).chain(graded.iter().map(|g| i32::from(g.0)));
+    array(w, ("Int32", "level", 1), pd + cells, i32s(cell_level))?;
+    writeln!(w, "</CellData>")?;
+    writeln!(w, "<Points>")?;
+    let position = |d: usize, i: usize| model.grid.position(i)[d];
+    array(w, ("Float64", "Points", 3), 3 * n, vec3(&position))?;
+    writeln!(w, "</Points>\n<Cells>")?;
+    let corners = |b: usize| {
+        order
+            .iter()
+            .map(move |&a| (b as isize + model.fem.corner_delta[a]) as usize)
+    };
+    let conn = pd_nodes()
+        .map(id)
+        .chain(elems.iter().flat_map(|&b| corners(b).map(id)))
+        .chain(
+            graded
+                .iter()
+                .flat_map(|(_, c)| order.iter().map(|&a| id(c[a]))),
         );
-    }
-    let cell_level: Vec<u8> = std::iter::repeat_n(0i32, pd.len() + elems.len())
-        .chain(graded.iter().map(|g| i32::from(g.0)))
-        .flat_map(|l| l.to_le_bytes())
-        .collect();
-    array(&mut s, "Int32", "level", 1, &cell_level);
-    let _ = writeln!(s, "</CellData>");
-    let _ = writeln!(s, "<Points>");
-    array(
-        &mut s,
-        "Float64",
-        "Points",
-        3,
-        &vec3(&|d, i| model.grid.position(i)[d]),
-    );
-    let _ = writeln!(s, "</Points>\n<Cells>");
-    let mut conn: Vec<u8> = pd
-        .iter()
-        .flat_map(|&i| (id(i) as i64).to_le_bytes())
-        .collect();
-    for &b in &elems {
-        for &a in order {
-            let c = id((b as isize + model.fem.corner_delta[a]) as usize) as i64;
-            conn.extend_from_slice(&c.to_le_bytes());
-        }
-    }
-    for (_, corners) in &graded {
-        for &a in order {
-            conn.extend_from_slice(&(id(corners[a]) as i64).to_le_bytes());
-        }
-    }
-    array(&mut s, "Int64", "connectivity", 1, &conn);
-    let cells = (elems.len() + graded.len()) as i64;
-    let offsets: Vec<u8> = (1..=pd.len() as i64)
-        .chain((1..=cells).map(|k| pd.len() as i64 + k * order.len() as i64))
-        .flat_map(|o| o.to_le_bytes())
-        .collect();
-    array(&mut s, "Int64", "offsets", 1, &offsets);
-    let types: Vec<u8> = std::iter::repeat_n(1u8, pd.len())
-        .chain(std::iter::repeat_n(vtk_type, cells as usize))
-        .collect();
-    array(&mut s, "UInt8", "types", 1, &types);
-    let _ = writeln!(s, "</Cells>\n</Piece>\n</UnstructuredGrid>\n</VTKFile>");
-    s
+    let links = pd + cells * order.len();
+    array(w, ("Int64", "connectivity", 1), links, i64s(conn))?;
+    let offsets =
+        (1..=pd as i64).chain((1..=cells as i64).map(|k| pd as i64 + k * order.len() as i64));
+    array(w, ("Int64", "offsets", 1), pd + cells, i64s(offsets))?;
+    let types = std::iter::repeat_n(1u8, pd).chain(std::iter::repeat_n(vtk_type, cells));
+    array(w, ("UInt8", "types", 1), pd + cells, types.map(|t| [t]))?;
+    writeln!(w, "</Cells>\n</Piece>\n</UnstructuredGrid>\n</VTKFile>")
 }
 
 /// The `.pvtu` text that joins one snapshot's `pieces` (file names beside it), with the

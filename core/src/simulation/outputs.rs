@@ -231,11 +231,17 @@ impl Snapshots {
             crate::distributed::ops::exchange(p, &mut planes);
         }
         let piece = |r: usize| format!("{stem}_r{r}.vtu");
-        write(
-            &self.dir.join(piece(p.rank)),
-            crate::io::vtu::vtu_piece(model, &s.u, &s.v, &damage, &stretch, Some(p.owned_runs()))
-                .as_bytes(),
-        )?;
+        let fields = crate::io::vtu::PointFields {
+            u: &s.u,
+            v: &s.v,
+            damage: &damage,
+            stretch: &stretch,
+        };
+        let path = self.dir.join(piece(p.rank));
+        crate::io::write_atomic_with(&path, |w| {
+            crate::io::vtu::write_vtu_piece(w, model, fields, Some(p.owned_runs()))
+        })
+        .map_err(|e| RunError::Io(path.clone(), e))?;
         self.list.push((s.time, format!("vtu/{stem}.pvtu")));
         if p.is_root() {
             let pieces: Vec<String> = (0..p.dec.ranks).map(piece).collect();
@@ -268,10 +274,9 @@ impl Snapshots {
         {
             return Ok(());
         }
-        write(
-            &self.dir.join(&name),
-            crate::io::vtu::vtu(model, &s.u, &s.v).as_bytes(),
-        )?;
+        let path = self.dir.join(&name);
+        crate::io::write_atomic_with(&path, |w| crate::io::vtu::write_vtu(w, model, &s.u, &s.v))
+            .map_err(|e| RunError::Io(path.clone(), e))?;
         self.list.push((s.time, format!("vtu/{name}")));
         let pvd = self
             .dir
