@@ -257,6 +257,7 @@ fn main() -> ExitCode {
     #[cfg(feature = "mpi")]
     let _mpi = pdfem::mpi::start();
     pdfem::signal::cli_dispositions();
+    pdfem::memory::keep_large_arrays_lazy();
     let cli = Cli::parse();
     match cli.command {
         Command::Run {

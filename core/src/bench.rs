@@ -366,6 +366,7 @@ fn displacement_crc<const D: usize>(
 /// Refused (naming the fix) where the lattice does not fit the machine or, under
 /// `mpirun`, cannot be split across the ranks.
 pub fn explicit(spec: &BenchSpec) -> Result<BenchResult, crate::InputError> {
+    crate::memory::keep_large_arrays_lazy();
     match spec.dim {
         2 => bench_dim::<2>(spec),
         3 => bench_dim::<3>(spec),
@@ -395,6 +396,7 @@ pub struct StaticBench {
 /// Solves example 1 (coupled plate in tension) with `mode` = `direct`, `krylov` or
 /// `adr` on a `side × side` lattice; Krylov and ADR run to relative residual `tol`.
 pub fn statics(mode: &str, side: usize, tol: f64) -> Result<StaticBench, String> {
+    crate::memory::keep_large_arrays_lazy();
     use crate::case::{apply_overrides, CaseSpec};
     use crate::solver::adr::{Adr, AdrSettings};
     use crate::solver::statics::{remove_rigid_motion, solve, Method};

@@ -39,6 +39,7 @@ pub mod fem;
 pub mod geometry;
 pub mod lattice;
 pub mod material;
+pub mod memory;
 pub mod observe;
 pub mod pd;
 pub mod quadrature;

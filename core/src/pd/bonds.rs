@@ -525,8 +525,18 @@ impl<const D: usize> BondSystem<D> {
     }
 
     /// The PD points, in lattice order.
-    fn pd_slots(&self) -> impl Iterator<Item = usize> + '_ {
-        self.runs.iter().flatten().flat_map(|&(a, b)| a..b)
+    /// The PD slots of the held runs, in slot order: a part's own and halo points, whose
+    /// displacements it knows (all of them on one process). Writing a per-slot array
+    /// there only leaves the rest of the lattice's pages unwritten.
+    fn held_pd_slots(&self) -> impl Iterator<Item = usize> + '_ {
+        let row_len = self.row_len;
+        self.held_runs.iter().flat_map(move |h| {
+            let rows = h.start / row_len..h.end.div_ceil(row_len);
+            self.runs[rows]
+                .iter()
+                .flatten()
+                .flat_map(move |&(a, b)| a.max(h.start)..b.min(h.end))
+        })
     }
 
     /// Stretch of bond `k` of slot `i` under `u` (the force loop computes the same
@@ -601,7 +611,7 @@ impl<const D: usize> BondSystem<D> {
     /// that are not PD points): where bonds will break first.
     pub fn max_stretch(&self, u: &[Vec<f64>; D]) -> Vec<f64> {
         let mut out = vec![0.0; self.state.slots];
-        for i in self.pd_slots() {
+        for i in self.held_pd_slots() {
             let m = (0..self.stencil.len())
                 .filter(|&k| self.state.intact(i, k))
                 .map(|k| self.stretch(u, i, k))

@@ -200,6 +200,7 @@ pub struct RunResult {
 
 /// Runs a case and writes its outputs into `opts.out`; returns what they hold.
 pub fn run(case: &CaseSpec, opts: &RunOptions) -> Result<RunResult, RunError> {
+    crate::memory::keep_large_arrays_lazy();
     match opts.threads {
         // On a worker of the pool, so that the solvers' many small parallel loops start
         // without waking a thread and blocking this one each time (a Krylov solve of
