@@ -447,15 +447,18 @@ pub fn setup_part<const D: usize>(
         })
     };
     let mut loading = Loading::<D>::default();
-    // Which bc prescribes each (slot, axis): two that prescribe the same component
-    // differently leave the answer to the order of the list, so that is an error.
-    let mut owner: BTreeMap<(usize, usize), usize> = BTreeMap::new();
+    // Which bc prescribes each (slot, axis), as its index + 1: two that prescribe the
+    // same component differently leave the answer to the order of the list, so that is
+    // an error. Per-slot planes of zeros, written at the prescribed nodes only: a tree
+    // of the entries took about 27 bytes each of heap that stayed resident after setup,
+    // on every rank of a split run (15 MiB a rank for the grips of a 3.1 M-node bar).
+    let mut owner: [Vec<u32>; D] = std::array::from_fn(|_| vec![0; model.slots()]);
     for (n, bc) in case.bcs.iter().enumerate() {
         let key = format!("bc[{n}]");
         let slots = get_set(&bc.set, &format!("{key}.set"))?;
         for axis in axis_of(&bc.axis, D, &format!("{key}.axis"))? {
             for &i in &slots {
-                if let Some(&m) = owner.get(&(i, axis)) {
+                if let Some(m) = owner[axis][i].checked_sub(1).map(|m| m as usize) {
                     let other = &case.bcs[m];
                     if (other.kind, other.value, other.ramp) != (bc.kind, bc.value, bc.ramp) {
                         let x = model.grid.position(i);
@@ -469,7 +472,7 @@ pub fn setup_part<const D: usize>(
                         ));
                     }
                 }
-                owner.insert((i, axis), n);
+                owner[axis][i] = n as u32 + 1;
             }
             loading.constraints.push(Constraint {
                 slots: slots.clone(),
