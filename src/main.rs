@@ -291,6 +291,8 @@ fn main() -> ExitCode {
                 stop_after: None,
                 overwrite,
                 threads: None,
+                // The command line reads the files, not the returned fields.
+                files_only: true,
             };
             execute(&c, &opts, &case.display().to_string())
         }
@@ -324,6 +326,8 @@ fn main() -> ExitCode {
                 stop_after: None,
                 overwrite: false,
                 threads: None,
+                // The command line reads the files, not the returned fields.
+                files_only: true,
             };
             execute(&c, &opts, &case_path.display().to_string())
         }

@@ -457,7 +457,7 @@ pub(super) fn run_explicit<const D: usize>(
         let whose = (case, &model, initial_bonds);
         return ranks::follower_end(whose, history, &opts.out, ending);
     }
-    let nodes = end.write_tables(&opts.out, (&model, &s), &history)?;
+    let nodes = end.write_tables(opts, (&model, &s), &history)?;
     let worst = history
         .column("energy_error")
         .unwrap_or_default()

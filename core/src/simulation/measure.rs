@@ -404,7 +404,7 @@ impl<'a> Measure<'a> {
         let mut result = Ok(());
         for r in 0..p.dec.ranks {
             if r == p.rank {
-                let nodes = super::NodeFields::of_runs(model, s, p.owned_runs());
+                let rows = super::outputs::FinalRows::new(model, s);
                 let wrote = (|| -> std::io::Result<()> {
                     let file = match r {
                         0 => std::fs::File::create(&tmp)?,
@@ -414,7 +414,10 @@ impl<'a> Measure<'a> {
                     if r == 0 {
                         super::NodeFields::write_header(D, &mut w)?;
                     }
-                    nodes.write_rows(first, &mut w)?;
+                    let mut id = first;
+                    for run in p.owned_runs() {
+                        id += rows.write(run.clone(), id, &mut w)?;
+                    }
                     w.flush()?;
                     w.get_ref().sync_all()
                 })();
@@ -458,13 +461,10 @@ impl<'a> Measure<'a> {
         }
         let mine = piece(p.rank);
         let wrote = (|| -> std::io::Result<()> {
-            let nodes = super::NodeFields::of_runs(model, s, own);
+            let rows = super::outputs::FinalRows::new(model, s);
             let mut w = std::io::BufWriter::new(std::fs::File::create(&mine)?);
-            let mut k = 0;
             for (run, &first) in own.iter().zip(&firsts) {
-                let n = nodes_in(model, run.clone());
-                nodes.write_rows_of(k..k + n, first, &mut w)?;
-                k += n;
+                rows.write(run.clone(), first, &mut w)?;
             }
             w.flush()?;
             w.get_ref().sync_all()
@@ -577,14 +577,14 @@ impl End {
     /// what final.csv holds on one process (empty on several ranks).
     pub(super) fn write_tables<const D: usize>(
         &self,
-        out: &std::path::Path,
+        opts: &super::RunOptions,
         (model, s): (&Model<D>, &State<D>),
         history: &crate::io::Table,
     ) -> Result<super::NodeFields, super::RunError> {
         if !self.split {
-            return super::outputs::write_tables(out, model, s, history);
+            return super::outputs::write_tables(opts, model, s, history);
         }
-        super::write(&out.join("history.csv"), history.to_csv().as_bytes())?;
+        super::write(&opts.out.join("history.csv"), history.to_csv().as_bytes())?;
         Ok(super::NodeFields::default())
     }
 

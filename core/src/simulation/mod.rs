@@ -48,6 +48,10 @@ pub struct RunOptions {
     /// Worker threads for this run (a pool of its own); `None`: the global pool (all
     /// cores unless the caller set it). The results are the same bits for any count.
     pub threads: Option<usize>,
+    /// Write `final.csv` straight from the state and return no node fields
+    /// ([`RunResult::nodes`] empty), as on several ranks: the command line's choice,
+    /// which spares a copy of every node's fields (65 bytes a node in 3D) at the end.
+    pub files_only: bool,
 }
 
 /// The files and folders a run writes into its output folder.

@@ -288,18 +288,29 @@ impl Snapshots {
 }
 
 /// Writes `history.csv` and `final.csv`: what every run leaves, whatever its solver.
-/// Returns the node fields final.csv was written from, for the library's result.
+/// Returns the node fields final.csv was written from, for the library's result
+/// (none with [`RunOptions::files_only`]).
 pub(super) fn write_tables<const D: usize>(
-    out: &Path,
+    opts: &RunOptions,
     model: &Model<D>,
     s: &State<D>,
     history: &Table,
 ) -> Result<NodeFields, RunError> {
+    let out = &opts.out;
     write(&out.join("history.csv"), history.to_csv().as_bytes())?;
-    let nodes = NodeFields::of(model, s);
     let path = out.join("final.csv");
-    crate::io::write_atomic_with(&path, |w| nodes.write_csv(w))
-        .map_err(|e| RunError::Io(path.clone(), e))?;
+    let io = |e| RunError::Io(path.clone(), e);
+    if opts.files_only {
+        let rows = FinalRows::new(model, s);
+        crate::io::write_atomic_with(&path, |w| {
+            NodeFields::write_header(D, w)?;
+            rows.write(0..model.slots(), 0, w).map(|_| ())
+        })
+        .map_err(io)?;
+        return Ok(NodeFields::default());
+    }
+    let nodes = NodeFields::of(model, s);
+    crate::io::write_atomic_with(&path, |w| nodes.write_csv(w)).map_err(io)?;
     Ok(nodes)
 }
 
@@ -442,21 +453,85 @@ impl NodeFields {
     ) -> std::io::Result<()> {
         let dim = self.dim;
         for (n, k) in nodes.enumerate() {
-            write!(w, "{}", first + n)?;
-            for x in &self.position[k * dim..(k + 1) * dim] {
-                write!(w, ",{x:e}")?;
-            }
-            w.write_all(if self.kind[k] == Self::FEM {
-                b",fem"
-            } else {
-                b",pd"
-            })?;
-            for u in &self.displacement[k * dim..(k + 1) * dim] {
-                write!(w, ",{u:e}")?;
-            }
-            writeln!(w, ",{:e},{:e}", self.max_stretch[k], self.damage[k])?;
+            let row = FinalRow {
+                position: &self.position[k * dim..(k + 1) * dim],
+                fem: self.kind[k] == Self::FEM,
+                displacement: &self.displacement[k * dim..(k + 1) * dim],
+                max_stretch: self.max_stretch[k],
+                damage: self.damage[k],
+            };
+            row.write(first + n, w)?;
         }
         Ok(())
+    }
+}
+
+/// One node's line of `final.csv`.
+struct FinalRow<'a> {
+    position: &'a [f64],
+    fem: bool,
+    displacement: &'a [f64],
+    max_stretch: f64,
+    damage: f64,
+}
+
+impl FinalRow<'_> {
+    fn write(&self, id: usize, w: &mut dyn std::io::Write) -> std::io::Result<()> {
+        write!(w, "{id}")?;
+        for x in self.position {
+            write!(w, ",{x:e}")?;
+        }
+        w.write_all(if self.fem { b",fem" } else { b",pd" })?;
+        for u in self.displacement {
+            write!(w, ",{u:e}")?;
+        }
+        writeln!(w, ",{:e},{:e}", self.max_stretch, self.damage)
+    }
+}
+
+/// The rows of `final.csv` written straight from a model and its state, a node at a
+/// time: a rank writes its rows without first gathering its nodes' fields (65 bytes
+/// a node in 3D). The text is [`NodeFields::of_runs`]'s.
+pub(super) struct FinalRows<'a, const D: usize> {
+    model: &'a Model<D>,
+    s: &'a State<D>,
+    damage: Vec<f64>,
+    stretch: Vec<f64>,
+}
+
+impl<'a, const D: usize> FinalRows<'a, D> {
+    pub(super) fn new(model: &'a Model<D>, s: &'a State<D>) -> Self {
+        Self {
+            model,
+            s,
+            damage: model.damage(),
+            stretch: model.bonds.max_stretch(&s.u),
+        }
+    }
+
+    /// Writes the rows of the nodes in `run` (a slot range), numbered from `first`;
+    /// returns how many.
+    pub(super) fn write(
+        &self,
+        run: std::ops::Range<usize>,
+        first: usize,
+        w: &mut dyn std::io::Write,
+    ) -> std::io::Result<usize> {
+        let model = self.model;
+        let mut n = 0;
+        for i in run.filter(|&i| model.kind[i] != NodeKind::Absent) {
+            let u: [f64; D] = std::array::from_fn(|d| self.s.u[d][i]);
+            let row = FinalRow {
+                position: &model.grid.position(i),
+                fem: model.kind[i] == NodeKind::Fem,
+                displacement: &u,
+                max_stretch: self.stretch[i],
+                damage: self.damage[i],
+            };
+            row.write(first + n, w)?;
+            n += 1;
+        }
+        Ok(n)
     }
 }
 

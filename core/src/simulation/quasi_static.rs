@@ -432,7 +432,7 @@ pub(super) fn run_quasi_static<const D: usize>(
         let whose = (case, &model, bonds0);
         return super::ranks::follower_end(whose, history, &opts.out, ending);
     }
-    let nodes = end.write_tables(&opts.out, (&model, &s), &history)?;
+    let nodes = end.write_tables(opts, (&model, &s), &history)?;
     let mut obs = BTreeMap::new();
     for (name, pts) in load_displacement_series(&observers, &history) {
         let peak = pts.iter().fold(0.0f64, |m, p| m.max(p.1.abs()));

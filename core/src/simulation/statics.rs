@@ -256,13 +256,13 @@ pub(super) fn run_static<const D: usize>(
     summary.wall_s = wall;
     let nodes = match &end {
         None => {
-            let nodes = write_tables(&opts.out, &model, &state, &history)?;
+            let nodes = write_tables(opts, &model, &state, &history)?;
             Snapshots::new(&opts.out)?.write(&model, &state)?;
             nodes
         }
         Some(end) => {
             end.count_into(&mut summary, &m);
-            end.write_tables(&opts.out, (&model, &state), &history)?
+            end.write_tables(opts, (&model, &state), &history)?
         }
     };
     write_summary(opts, &summary, wall)?;
