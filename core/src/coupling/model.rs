@@ -986,7 +986,11 @@ impl<const D: usize> Model<D> {
 
     /// Damage φ per slot.
     pub fn damage(&self) -> Vec<f64> {
-        self.bonds.damage(&self.present(), &self.is_pd())
+        // The kinds read in place: two per-slot masks built for each call were 2 bytes a
+        // slot of the whole lattice written on every rank at every history row.
+        let kind = &self.kind;
+        self.bonds
+            .damage(|j| kind[j] != NodeKind::Absent, |i| kind[i] == NodeKind::Pd)
     }
 
     /// The lattice's fracture energy against the continuum's, for the same s0: the

@@ -11,10 +11,10 @@ pub type ExactField<'a, const D: usize> = &'a dyn Fn(&[f64; D]) -> [f64; D];
 /// The slots a picture shows: the nodes, and with graded FEM also the lattice nodes
 /// that coarse elements cover (drawn with the coarse field), so that the maps have no
 /// holes where the elements are large.
-fn shown<const D: usize>(model: &Model<D>) -> Vec<usize> {
+fn shown<const D: usize>(model: &Model<D>) -> Box<dyn Iterator<Item = usize> + '_> {
     match &model.graded {
-        Some(g) => (0..model.slots()).filter(|&i| g.in_body[i]).collect(),
-        None => model.nodes().collect(),
+        Some(g) => Box::new((0..model.slots()).filter(|&i| g.in_body[i])),
+        None => Box::new(model.nodes()),
     }
 }
 
@@ -24,22 +24,22 @@ fn plane<const D: usize>(model: &Model<D>) -> Vec<(usize, [f64; 2])> {
     if D < 2 {
         return Vec::new();
     }
-    let slots = shown(model);
+    // Two passes over the shown slots rather than lists of them: on every rank of a
+    // split run that was 16 bytes a node of the whole lattice.
     let zmid = if D == 3 {
-        let zs: Vec<f64> = slots.iter().map(|&i| model.grid.position(i)[2]).collect();
-        let (lo, hi) = zs.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |a, &z| {
-            (a.0.min(z), a.1.max(z))
+        let z = |i: usize| model.grid.position(i)[2];
+        let (lo, hi) = shown(model).fold((f64::INFINITY, f64::NEG_INFINITY), |a, i| {
+            (a.0.min(z(i)), a.1.max(z(i)))
         });
         let mid = 0.5 * (lo + hi);
-        zs.iter()
-            .copied()
+        shown(model)
+            .map(z)
             .min_by(|a, b| (a - mid).abs().total_cmp(&(b - mid).abs()))
             .unwrap_or(mid)
     } else {
         0.0
     };
-    slots
-        .into_iter()
+    shown(model)
         .filter(|&i| D == 2 || (model.grid.position(i)[2] - zmid).abs() < 0.25 * model.grid.spacing)
         .map(|i| {
             let x = model.grid.position(i);

@@ -324,8 +324,13 @@ impl<const D: usize> BondSystem<D> {
 
     /// Damage φ of every slot (docs/model.md §2): the share of the family's partial volume
     /// whose bonds are broken; 0 for nodes that are not PD points. A rank's part gives
-    /// the slots it holds, and zeros (unwritten) elsewhere.
-    pub fn damage(&self, present: &[bool], is_pd: &[bool]) -> Vec<f64> {
+    /// the slots it holds, and zeros (unwritten) elsewhere. `present(j)`: slot `j` is a
+    /// node; `is_pd(i)`: slot `i` is a PD point.
+    pub fn damage(
+        &self,
+        present: impl Fn(usize) -> bool + Sync,
+        is_pd: impl Fn(usize) -> bool + Sync,
+    ) -> Vec<f64> {
         let mut out = vec![0.0; self.state.slots];
         // The held runs, not their span: a pencil's span holds every other pencil's
         // rows of its planes too.
@@ -334,19 +339,24 @@ impl<const D: usize> BondSystem<D> {
                 .par_iter_mut()
                 .with_min_len(4096)
                 .enumerate()
-                .for_each(|(k, out)| *out = self.damage_at(run.start + k, present, is_pd));
+                .for_each(|(k, out)| *out = self.damage_at(run.start + k, &present, &is_pd));
         }
         out
     }
 
-    fn damage_at(&self, i: usize, present: &[bool], is_pd: &[bool]) -> f64 {
-        if !is_pd[i] {
+    fn damage_at(
+        &self,
+        i: usize,
+        present: &impl Fn(usize) -> bool,
+        is_pd: &impl Fn(usize) -> bool,
+    ) -> f64 {
+        if !is_pd(i) {
             return 0.0;
         }
         let (mut fam, mut alive) = (0.0, 0.0);
         for (k, o) in self.stencil.offsets.iter().enumerate() {
             let j = (i as isize + o.delta) as usize;
-            if present[j] {
+            if present(j) {
                 fam += o.volume_factor;
                 if self.state.intact(i, k) {
                     alive += o.volume_factor;
