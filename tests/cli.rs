@@ -605,3 +605,49 @@ fn case_rejects_a_horizon_too_large_and_an_empty_geometry() {
         "{e}"
     );
 }
+
+/// The command line writes `final.csv` a node at a time from the state
+/// (`RunOptions::files_only`); the library first builds the node fields it returns and
+/// writes those. Both must be the same table, to the byte: a 3D coupled bar that cracks
+/// from its notch and a 2D plate with a pre-crack.
+#[test]
+fn final_csv_streamed_from_the_state_is_the_node_table_the_library_returns() {
+    let cases: [(&str, &[&str]); 2] = [
+        ("examples/notched_bar_3d.toml", &["output.vtu_every=0"]),
+        ("examples/quickstart.toml", &["solver.end_time=2e-4"]),
+    ];
+    for (path, sets) in cases {
+        let text = std::fs::read_to_string(path).unwrap();
+        let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+        let (case, text) = pdfem::case::apply_overrides_text(&text, path, &sets).unwrap();
+        let run = |files_only: bool| {
+            let out =
+                std::env::temp_dir().join(format!("pdfem-final-rows-{}-{files_only}", case.name));
+            let _ = std::fs::remove_dir_all(&out);
+            let options = pdfem::simulation::RunOptions {
+                out: out.clone(),
+                quiet: true,
+                case_text: text.clone(),
+                files_only,
+                ..Default::default()
+            };
+            let result = pdfem::simulation::run(&case, &options).unwrap();
+            (
+                result,
+                std::fs::read_to_string(out.join("final.csv")).unwrap(),
+            )
+        };
+        let (fields, table) = run(false);
+        let (none, streamed) = run(true);
+        assert!(
+            fields.summary.broken_bonds > 0,
+            "{path}: a case that cracks"
+        );
+        assert_eq!(streamed, table, "{path}: final.csv");
+        assert_eq!(fields.nodes.to_csv(), table, "{path}: the returned fields");
+        assert!(
+            none.nodes.is_empty(),
+            "{path}: files only returns no fields"
+        );
+    }
+}
