@@ -264,7 +264,7 @@ pub fn write_vtu_piece<const D: usize, W: Write + ?Sized>(
 }
 
 /// The `.pvtu` text that joins one snapshot's `pieces` (file names beside it), with the
-/// arrays [`vtu_piece`] writes for a `dim`-dimensional model.
+/// arrays [`write_vtu_piece`] writes for a `dim`-dimensional model.
 pub fn pvtu(dim: usize, lps: bool, pieces: &[String]) -> String {
     let nv = crate::fem::element::voigt(dim);
     let mut s = String::from("<?xml version=\"1.0\"?>\n<VTKFile type=\"PUnstructuredGrid\" version=\"1.0\" byte_order=\"LittleEndian\" header_type=\"UInt64\">\n<PUnstructuredGrid GhostLevel=\"0\">\n<PPointData Vectors=\"displacement\" Scalars=\"damage\">\n");

@@ -372,14 +372,12 @@ impl NodeFields {
         s: &State<D>,
         runs: &[std::ops::Range<usize>],
     ) -> Self {
-        let damage = model.damage();
-        let stretch = model.bonds.max_stretch(&s.u);
-        let nodes = || {
-            runs.iter()
-                .flat_map(|r| r.clone())
-                .filter(|&i| model.kind[i] != NodeKind::Absent)
-        };
-        let n = nodes().count();
+        let rows = FinalRows::new(model, s);
+        let n = runs
+            .iter()
+            .flat_map(|r| r.clone())
+            .filter(|&i| model.kind[i] != NodeKind::Absent)
+            .count();
         let mut f = NodeFields {
             dim: D,
             position: Vec::with_capacity(n * D),
@@ -388,16 +386,15 @@ impl NodeFields {
             max_stretch: Vec::with_capacity(n),
             damage: Vec::with_capacity(n),
         };
-        for i in nodes() {
-            f.position.extend(model.grid.position(i));
-            f.kind.push(if model.kind[i] == NodeKind::Fem {
-                Self::FEM
-            } else {
-                Self::PD
+        for run in runs {
+            let _ = rows.each(run.clone(), |row| {
+                f.position.extend_from_slice(row.position);
+                f.kind.push(if row.fem { Self::FEM } else { Self::PD });
+                f.displacement.extend_from_slice(row.displacement);
+                f.max_stretch.push(row.max_stretch);
+                f.damage.push(row.damage);
+                Ok(())
             });
-            f.displacement.extend((0..D).map(|d| s.u[d][i]));
-            f.max_stretch.push(stretch[i]);
-            f.damage.push(damage[i]);
         }
         f
     }
@@ -491,7 +488,7 @@ impl FinalRow<'_> {
 
 /// The rows of `final.csv` written straight from a model and its state, a node at a
 /// time: a rank writes its rows without first gathering its nodes' fields (65 bytes
-/// a node in 3D). The text is [`NodeFields::of_runs`]'s.
+/// a node in 3D). [`NodeFields::of_runs`] collects the same rows.
 pub(super) struct FinalRows<'a, const D: usize> {
     model: &'a Model<D>,
     s: &'a State<D>,
@@ -517,18 +514,31 @@ impl<'a, const D: usize> FinalRows<'a, D> {
         first: usize,
         w: &mut dyn std::io::Write,
     ) -> std::io::Result<usize> {
+        let mut n = 0;
+        self.each(run, |row| {
+            row.write(first + n, w)?;
+            n += 1;
+            Ok(())
+        })
+    }
+
+    /// Hands `f` the row of each node in `run`, in slot order; returns how many.
+    fn each(
+        &self,
+        run: std::ops::Range<usize>,
+        mut f: impl FnMut(FinalRow<'_>) -> std::io::Result<()>,
+    ) -> std::io::Result<usize> {
         let model = self.model;
         let mut n = 0;
         for i in run.filter(|&i| model.kind[i] != NodeKind::Absent) {
             let u: [f64; D] = std::array::from_fn(|d| self.s.u[d][i]);
-            let row = FinalRow {
+            f(FinalRow {
                 position: &model.grid.position(i),
                 fem: model.kind[i] == NodeKind::Fem,
                 displacement: &u,
                 max_stretch: self.stretch[i],
                 damage: self.damage[i],
-            };
-            row.write(first + n, w)?;
+            })?;
             n += 1;
         }
         Ok(n)
