@@ -23,9 +23,8 @@ pub fn keep_large_arrays_lazy() {
     static ONCE: Once = Once::new();
     ONCE.call_once(|| {
         #[cfg(all(target_os = "linux", target_env = "gnu"))]
-        // SAFETY: mallopt only sets an allocator parameter; it is called before any
-        // thread of ours allocates concurrently with it (Once), and glibc serialises
-        // it against the arenas in any case.
+        // SAFETY: mallopt takes no pointers and only sets an allocator parameter, under
+        // glibc's own arena locks, so it is sound at any time and on any thread.
         unsafe {
             libc::mallopt(libc::M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES as libc::c_int);
         }

@@ -534,7 +534,6 @@ impl<const D: usize> BondSystem<D> {
         }
     }
 
-    /// The PD points, in lattice order.
     /// The PD slots of the held runs, in slot order: a part's own and halo points, whose
     /// displacements it knows (all of them on one process). Writing a per-slot array
     /// there only leaves the rest of the lattice's pages unwritten.
@@ -622,10 +621,9 @@ impl<const D: usize> BondSystem<D> {
     pub fn max_stretch(&self, u: &[Vec<f64>; D]) -> Vec<f64> {
         let mut out = vec![0.0; self.state.slots];
         for i in self.held_pd_slots() {
-            let m = (0..self.stencil.len())
-                .filter(|&k| self.state.intact(i, k))
-                .map(|k| self.stretch(u, i, k))
-                .fold(f64::NEG_INFINITY, f64::max);
+            let mut m = f64::NEG_INFINITY;
+            self.state
+                .each_picked(i, |_, w| w, |k| m = m.max(self.stretch(u, i, k)));
             out[i] = if m.is_finite() { m } else { 0.0 };
         }
         out
