@@ -11,7 +11,8 @@
 #                                   1 thread in slabs and in pencils (1 x 2) at 49,152 nodes, against one
 #                                   process, two rounds: wall time, peak memory per rank, and whether
 #                                   final.csv and history.csv are the one-process bytes; then the memory
-#                                   at 393,216 nodes on 1, 2 and 4 ranks, slabs and pencils
+#                                   at 393,216 nodes on 1, 2 and 4 ranks, slabs and pencils (M1: 1 rank
+#                                   under mpirun)
 B=${PDFEM_BIN:-target/release/pdfem}
 M="mpirun --allow-run-as-root --oversubscribe --bind-to none"
 if [ "$1" = run ]; then
@@ -45,8 +46,11 @@ if [ "$1" = run ]; then
     bar "49k pencils 1x2" 2 2.5e-4 6e-5 --pencils 2
   done
   rm -rf "$tmp/one"
+  # The memory per rank is compared with one rank under mpirun (M1), which maps what
+  # every rank maps of Open MPI; the plain process maps about 10 MiB less.
   bar "393k 1x1" 0 1.25e-4 2e-6
   cp -r "$tmp/out" "$tmp/one"
+  bar "393k 1 rank" 1 1.25e-4 2e-6
   bar "393k slabs 2" 2 1.25e-4 2e-6
   bar "393k pencils 1x2" 2 1.25e-4 2e-6 --pencils 2
   bar "393k slabs 4" 4 1.25e-4 2e-6

@@ -250,3 +250,69 @@ fn more_ranks_than_slabs_is_refused_by_the_part_build() {
         "{text}"
     );
 }
+
+/// What a rank of an explicit run sums of the supports and loads: it keeps the entries
+/// of its own nodes only (Loading::kept), and the ranks' exact sums are joined. The
+/// external power and the grips' kinetic energy must then be the whole model's bits
+/// for any split, with every entry kept by exactly one rank.
+#[test]
+fn the_supports_and_loads_summed_over_each_parts_own_entries_are_the_whole_models_bits() {
+    use pdfem::distributed::ExactSum;
+    use pdfem::observe::{external_power, external_power_sum, prescribed_kinetic_energy};
+    use pdfem::observe::{prescribed_speed_sum, speed_sums};
+    use pdfem::solver::{Explicit, State};
+    let c = case(
+        "examples/notched_bar_3d.toml",
+        &["load=[{set=\"top\", force=[1.5, -0.5, 2.0]}, {set=\"bottom\", body_force=[3.0e3, 0.0, 0.0]}]"],
+    );
+    let su = pdfem::case::build::setup::<3>(&c).unwrap();
+    let model = &su.model;
+    let slots = model.slots();
+    let mut s = State::<3>::at_rest(slots);
+    s.v = rough_field::<3>(slots, 2.0);
+    s.f_int = rough_field::<3>(slots, 1.0e3);
+    // Halfway up the grips' ramp, so that their velocity is not zero.
+    s.time = 1.0e-5;
+    let whole = Explicit::new(model, 1e-8, su.loading.clone());
+    let power = external_power(&whole, model, &s);
+    let kinetic = prescribed_kinetic_energy(&whole, model, &s);
+    let entries = |l: &pdfem::bc::Loading<3>| {
+        let c: usize = l.constraints.iter().map(|c| c.slots.len()).sum();
+        c + l.loads.iter().map(|l| l.forces.len()).sum::<usize>()
+    };
+    assert!(power != 0.0 && kinetic > 0.0);
+    let spec = model_spec(&c).unwrap();
+    for (ranks, pieces) in [(2, 1), (3, 1), (4, 2)] {
+        let (mut p_sum, mut k_sum, mut speeds) =
+            (ExactSum::new(), ExactSum::new(), ExactSum::new());
+        let mut kept = 0;
+        for rank in 0..ranks {
+            let (_, p) = match pieces {
+                1 => Model::<3>::build_part(&spec, rank, ranks).unwrap(),
+                n => Model::<3>::build_pencil_part(&spec, rank, ranks, n).unwrap(),
+            };
+            let own = p.owned_runs().to_vec();
+            let mine = su
+                .loading
+                .clone()
+                .kept(|i| own.iter().any(|r| r.contains(&i)));
+            kept += entries(&mine);
+            let solver = Explicit::new(model, 1e-8, mine);
+            p_sum.merge(&external_power_sum(&solver, &s));
+            k_sum.merge(&prescribed_speed_sum(&solver, model, &s));
+            speeds.merge(&speed_sums(model, &s, Some(&p)));
+        }
+        assert_eq!(
+            kept,
+            entries(&su.loading),
+            "{ranks} ranks: each entry kept once"
+        );
+        assert_eq!(p_sum.value().to_bits(), power.to_bits(), "{ranks} ranks");
+        let k = 0.5 * model.node_mass() * k_sum.value();
+        assert_eq!(k.to_bits(), kinetic.to_bits(), "{ranks} ranks");
+        assert_eq!(
+            speeds.value().to_bits(),
+            speed_sums(model, &s, None).value().to_bits()
+        );
+    }
+}

@@ -143,10 +143,17 @@ pub struct Loading<const D: usize> {
 }
 
 impl<const D: usize> Loading<D> {
-    /// Writes the external nodal forces at time `t` (N) into `f` (overwritten).
+    /// Writes the external nodal forces at time `t` (N) into `f` at the loaded slots.
+    /// `f` must be zero everywhere else, as it is when this is all that writes it:
+    /// only the loaded entries are cleared, so a rank of a split run writes its own
+    /// loaded nodes, not every page of the lattice's force planes.
     pub fn external_force(&self, t: f64, f: &mut [Vec<f64>; D]) {
-        for fd in f.iter_mut() {
-            fd.iter_mut().for_each(|x| *x = 0.0);
+        for l in &self.loads {
+            for &(i, _) in &l.forces {
+                for fd in f.iter_mut() {
+                    fd[i] = 0.0;
+                }
+            }
         }
         for l in &self.loads {
             let r = l.ramp.value(t);
@@ -172,5 +179,35 @@ impl<const D: usize> Loading<D> {
             }
         }
         m
+    }
+
+    /// Per axis: the prescribed slots, ascending, each once.
+    pub fn constrained_slots(&self) -> [Vec<usize>; D] {
+        std::array::from_fn(|d| {
+            let mut v: Vec<usize> = self
+                .constraints
+                .iter()
+                .filter(|c| c.axis == d)
+                .flat_map(|c| c.slots.iter().copied())
+                .collect();
+            v.sort_unstable();
+            v.dedup();
+            v
+        })
+    }
+
+    /// The constraints and loads of the slots that `keep` accepts, in their order: a
+    /// rank of a split run keeps its own nodes', so that no rank holds the whole
+    /// model's grips (a list entry is 8 bytes, 16 + 8D for a load).
+    pub fn kept(mut self, keep: impl Fn(usize) -> bool) -> Self {
+        for c in &mut self.constraints {
+            c.slots.retain(|&i| keep(i));
+            c.slots.shrink_to_fit();
+        }
+        for l in &mut self.loads {
+            l.forces.retain(|f| keep(f.0));
+            l.forces.shrink_to_fit();
+        }
+        self
     }
 }

@@ -161,53 +161,26 @@ fn element_term<'a, const D: usize>(
 /// first step of a smooth ramp). Costs O(constrained + loaded nodes), not O(N).
 pub fn external_power<const D: usize>(solver: &Explicit<D>, model: &Model<D>, s: &State<D>) -> f64 {
     let _ = model;
-    external_power_of(solver, s, &boundary_values(solver, s, |_| true))
+    external_power_sum(solver, s).value()
 }
 
-/// The per-node values [`external_power`] reads, in the order it reads them: `f_int`
-/// of each moving prescribed component, then `v` of each free loaded one; 0 where
-/// `keep(slot)` is false. A distributed run sums these over the ranks (each value
-/// comes from the rank that owns its node, so the sum is exact).
-pub fn boundary_values<const D: usize>(
+/// The terms of [`external_power`], each rounded as a product and added exactly: the
+/// prescribed components' `−f_int·v` and the free loaded ones' `f_ext·v`, over the
+/// lists the solver holds. A rank of a split run holds its own nodes' entries only
+/// (simulation::explicit), and the ranks' sums join exactly, so the power is the same
+/// bits on any rank count and no rank holds or sends the whole model's lists.
+pub fn external_power_sum<const D: usize>(
     solver: &Explicit<D>,
     s: &State<D>,
-    keep: impl Fn(usize) -> bool,
-) -> Vec<f64> {
-    let mut out = Vec::new();
+) -> crate::distributed::ExactSum {
+    let mut p = crate::distributed::ExactSum::new();
     for c in &solver.loading.constraints {
         let (_, vel, _) = c.at(s.time);
         if vel == 0.0 {
             continue;
         }
-        out.extend(
-            c.slots
-                .iter()
-                .map(|&i| if keep(i) { s.f_int[c.axis][i] } else { 0.0 }),
-        );
-    }
-    for l in &solver.loading.loads {
-        for &(i, _) in &l.forces {
-            for d in 0..D {
-                if !solver.is_constrained(d, i) {
-                    out.push(if keep(i) { s.v[d][i] } else { 0.0 });
-                }
-            }
-        }
-    }
-    out
-}
-
-/// [`external_power`] from the [`boundary_values`] `vals`.
-pub fn external_power_of<const D: usize>(solver: &Explicit<D>, s: &State<D>, vals: &[f64]) -> f64 {
-    let mut p = 0.0;
-    let mut next = vals.iter();
-    for c in &solver.loading.constraints {
-        let (_, vel, _) = c.at(s.time);
-        if vel == 0.0 {
-            continue;
-        }
-        for _ in &c.slots {
-            p -= next.next().expect("one value per prescribed node") * vel;
+        for &i in &c.slots {
+            p.add(-(s.f_int[c.axis][i] * vel));
         }
     }
     for l in &solver.loading.loads {
@@ -215,7 +188,7 @@ pub fn external_power_of<const D: usize>(solver: &Explicit<D>, s: &State<D>, val
         for &(i, f) in &l.forces {
             for d in 0..D {
                 if !solver.is_constrained(d, i) {
-                    p += r * f[d] * next.next().expect("one value per loaded node");
+                    p.add(r * f[d] * s.v[d][i]);
                 }
             }
         }
@@ -229,16 +202,25 @@ pub fn prescribed_kinetic_energy<const D: usize>(
     model: &Model<D>,
     s: &State<D>,
 ) -> f64 {
+    0.5 * model.node_mass() * prescribed_speed_sum(solver, model, s).value()
+}
+
+/// `Σ (m_i/m) v²` over the prescribed components this process holds, axis by axis, added
+/// exactly (m²/s²): the sum [`prescribed_kinetic_energy`] scales, which the ranks of a
+/// split run each take over their own nodes and join exactly.
+pub fn prescribed_speed_sum<const D: usize>(
+    solver: &Explicit<D>,
+    model: &Model<D>,
+    s: &State<D>,
+) -> crate::distributed::ExactSum {
     let w = model.mass_factors();
-    let mut sum = 0.0;
+    let mut sum = crate::distributed::ExactSum::new();
     for d in 0..D {
-        for (i, &c) in solver.constrained()[d].iter().enumerate() {
-            if c {
-                sum += w.map_or(1.0, |w| w[i]) * s.v[d][i] * s.v[d][i];
-            }
+        for &i in &solver.constrained_slots()[d] {
+            sum.add(w.map_or(1.0, |w| w[i]) * s.v[d][i] * s.v[d][i]);
         }
     }
-    0.5 * model.node_mass() * sum
+    sum
 }
 
 /// Reaction force (N) on a node set: the force the supports exert on it, `Σ −f_int`
@@ -476,31 +458,41 @@ pub fn damping_power<const D: usize>(solver: &Explicit<D>, model: &Model<D>, s: 
         return 0.0;
     }
     if let Some(g) = &model.graded {
-        return damping_power_of(solver, model, s, weighted_speeds(g, s));
+        let fixed = prescribed_speed_sum(solver, model, s).value();
+        return damping_power_of(solver, model, weighted_speeds(g, s) - fixed);
     }
-    damping_power_of(solver, model, s, speed_sums(model, s, None).value())
+    damping_power_of(
+        solver,
+        model,
+        free_speed_sums(solver, model, s, None).value(),
+    )
 }
 
-/// [`damping_power`] from `Σ |v|²` over every node (`all`, m²/s²): the prescribed
-/// components' part comes off here. Their velocities are set on every rank alike, so
-/// this needs no communication.
-pub fn damping_power_of<const D: usize>(
+/// `Σ |v|²` over this process's free components (m²/s²), added exactly: every node's
+/// speed less the prescribed components' ([`prescribed_speed_sum`]), whose velocities
+/// the kick does not damp.
+pub fn free_speed_sums<const D: usize>(
     solver: &Explicit<D>,
     model: &Model<D>,
     s: &State<D>,
-    all: f64,
-) -> f64 {
+    part: Option<&Part>,
+) -> crate::distributed::ExactSum {
+    let mut sum = speed_sums(model, s, part);
+    let w = model.mass_factors();
+    for d in 0..D {
+        for &i in &solver.constrained_slots()[d] {
+            sum.add(-(w.map_or(1.0, |w| w[i]) * s.v[d][i] * s.v[d][i]));
+        }
+    }
+    sum
+}
+
+/// [`damping_power`] from `Σ |v|²` over the free components (`free`, m²/s²).
+pub fn damping_power_of<const D: usize>(solver: &Explicit<D>, model: &Model<D>, free: f64) -> f64 {
     if solver.damping == 0.0 {
         return 0.0;
     }
-    let w = model.mass_factors();
-    let mut fixed = 0.0;
-    for d in 0..D {
-        for &i in &solver.constrained_slots()[d] {
-            fixed += w.map_or(1.0, |w| w[i]) * s.v[d][i] * s.v[d][i];
-        }
-    }
-    solver.damping * model.node_mass() * (all - fixed)
+    solver.damping * model.node_mass() * free
 }
 
 /// The energy ledger of an explicit run: external work, the energy the body took in

@@ -215,6 +215,13 @@ pub(super) fn run_explicit<const D: usize>(
             s.v[d][*i] = v[d];
         }
     }
+    // A rank keeps the prescribed and loaded entries of its own nodes only: what it
+    // sums of them is joined exactly across the ranks (ranks::powers, Measure), and
+    // the halo's displacements come from their owners.
+    let loading = match part {
+        None => loading,
+        Some(_) => loading.kept(|i| ranks::in_runs(own, i)),
+    };
     let mut solver = Explicit::new(&model, dt, loading);
     solver.damping = case.solver.damping.unwrap_or(0.0);
     solver.part = part.cloned();

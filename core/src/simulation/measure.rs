@@ -171,25 +171,17 @@ impl<'a> Measure<'a> {
         }
     }
 
-    /// Kinetic energy of the prescribed components (J), on rank 0: the one-process
-    /// loop (axis by axis, slots in order) over the terms gathered there.
+    /// Kinetic energy of the prescribed components (J): each rank's own components,
+    /// added exactly (crate::observe::prescribed_speed_sum), on every rank.
     pub(super) fn prescribed_kinetic<const D: usize>(
         &self,
         solver: &Explicit<D>,
         model: &Model<D>,
         s: &State<D>,
     ) -> f64 {
-        if self.part.is_none() {
-            return observe::prescribed_kinetic_energy(solver, model, s);
-        }
-        let mut sum = 0.0;
-        for d in 0..D {
-            let slots = &solver.constrained_slots()[d];
-            for v in self.values_at(model, slots, 1, |i, out| out.push(s.v[d][i] * s.v[d][i])) {
-                sum += v;
-            }
-        }
-        0.5 * model.node_mass() * sum
+        let mut sum = [observe::prescribed_speed_sum(solver, model, s)];
+        crate::distributed::reduce_exact(self.part, &mut sum, &mut []);
+        0.5 * model.node_mass() * sum[0].value()
     }
 
     /// The observers' columns of a history row (outputs::observer_values), on rank 0.

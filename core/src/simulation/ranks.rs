@@ -9,8 +9,8 @@ use crate::coupling::Model;
 use crate::distributed::{ops, Part};
 use crate::error::InputError;
 use crate::observe::{
-    boundary_values, damping_power, damping_power_of, external_power, external_power_of,
-    internal_power, internal_power_sums, speed_sums,
+    damping_power, damping_power_of, external_power, external_power_sum, free_speed_sums,
+    internal_power, internal_power_sums,
 };
 use crate::solver::{Explicit, State};
 
@@ -277,9 +277,10 @@ pub(super) fn check_solver(case: &CaseSpec) -> Result<(), RunError> {
 
 /// The three powers of the explicit energy ledger (W): external, internal, damping,
 /// and whether any rank raised `flags` (0: a stop was asked for, 1: a non-finite
-/// velocity). One collective for the rows' exact sums, the flags and the boundary
-/// values (each from the rank that owns it); the sums are the one-process ones to the
-/// bit, in slabs or pencils.
+/// velocity). One collective of the exact sums (the rows' powers, the supports' and
+/// loads' power, the free speeds) and the flags, a few hundred doubles whatever the
+/// size of the grips; the sums are the one-process ones to the bit, in slabs or
+/// pencils.
 pub(super) fn powers<const D: usize>(
     solver: &Explicit<D>,
     model: &Model<D>,
@@ -287,7 +288,7 @@ pub(super) fn powers<const D: usize>(
     part: Option<&Part>,
     flags: [bool; 2],
 ) -> ([f64; 3], [bool; 2]) {
-    let Some(p) = part else {
+    if part.is_none() {
         let power = [
             external_power(solver, model, s),
             internal_power(model, s),
@@ -295,20 +296,22 @@ pub(super) fn powers<const D: usize>(
         ];
         return (power, flags);
     };
-    let mut sums = vec![internal_power_sums(model, s, part)];
+    // A rank's lists of prescribed and loaded nodes are its own nodes' (run_explicit),
+    // so every term below is summed by exactly one rank, and exactly.
+    let mut sums = vec![
+        internal_power_sums(model, s, part),
+        external_power_sum(solver, s),
+    ];
     if solver.damping != 0.0 {
-        sums.push(speed_sums(model, s, part));
+        sums.push(free_speed_sums(solver, model, s, part));
     }
-    let own = p.owned_runs();
     let mut extra: Vec<f64> = flags.map(|f| f as u8 as f64).to_vec();
-    extra.extend(boundary_values(solver, s, |i| in_runs(own, i)));
     crate::distributed::reduce_exact(part, &mut sums, &mut extra);
     let any = [extra[0] != 0.0, extra[1] != 0.0];
-    let vals = &extra[2..];
-    let ext = external_power_of(solver, s, vals);
     let int = -sums[0].value();
+    let ext = sums[1].value();
     let damp = match solver.damping != 0.0 {
-        true => damping_power_of(solver, model, s, sums[1].value()),
+        true => damping_power_of(solver, model, sums[2].value()),
         false => 0.0,
     };
     ([ext, int, damp], any)

@@ -55,8 +55,7 @@ impl<const D: usize> Explicit<D> {
     /// A solver with time step `dt` (s) for `model` under `loading`.
     pub fn new(model: &Model<D>, dt: f64, loading: Loading<D>) -> Self {
         let constrained = loading.constrained_mask(model.slots());
-        let constrained_slots =
-            std::array::from_fn(|d| (0..model.slots()).filter(|&i| constrained[d][i]).collect());
+        let constrained_slots = loading.constrained_slots();
         Self {
             dt,
             loading,
