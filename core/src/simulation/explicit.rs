@@ -451,7 +451,10 @@ pub(super) fn run_explicit<const D: usize>(
     }
     let wall = t0.elapsed().as_secs_f64();
     let ExplicitRun {
-        s, history, watch, ..
+        mut s,
+        history,
+        watch,
+        ..
     } = r;
     // What the end of the run measures over the ranks, before rank 0 writes alone.
     let mut end = m.end((&model, &s, initial_bonds), (&watch, &history), &opts.out)?;
@@ -465,6 +468,15 @@ pub(super) fn run_explicit<const D: usize>(
         return ranks::follower_end(whose, history, &opts.out, ending);
     }
     let nodes = end.write_tables(opts, (&model, &s), &history)?;
+    if part.is_some() {
+        // A split run's pictures draw the values gathered for them (Measure::end), not
+        // the state: rank 0 lets its part of the state go first, so that the pictures'
+        // canvases do not add to its peak (1.5 MiB above the other ranks' at 393,216
+        // nodes on 4 ranks). Only the clock is kept.
+        let (step, time) = (s.step, s.time);
+        s = State::at_rest(0);
+        (s.step, s.time) = (step, time);
+    }
     let worst = history
         .column("energy_error")
         .unwrap_or_default()
