@@ -213,14 +213,25 @@ pub fn prescribed_speed_sum<const D: usize>(
     model: &Model<D>,
     s: &State<D>,
 ) -> crate::distributed::ExactSum {
-    let w = model.mass_factors();
     let mut sum = crate::distributed::ExactSum::new();
+    add_prescribed_speeds(solver, model, s, 1.0, &mut sum);
+    sum
+}
+
+/// Adds `sign · (m_i/m) v²` of each prescribed component this process holds to `sum`.
+fn add_prescribed_speeds<const D: usize>(
+    solver: &Explicit<D>,
+    model: &Model<D>,
+    s: &State<D>,
+    sign: f64,
+    sum: &mut crate::distributed::ExactSum,
+) {
+    let w = model.mass_factors();
     for d in 0..D {
         for &i in &solver.constrained_slots()[d] {
-            sum.add(w.map_or(1.0, |w| w[i]) * s.v[d][i] * s.v[d][i]);
+            sum.add(sign * (w.map_or(1.0, |w| w[i]) * s.v[d][i] * s.v[d][i]));
         }
     }
-    sum
 }
 
 /// Reaction force (N) on a node set: the force the supports exert on it, `Σ −f_int`
@@ -478,12 +489,7 @@ pub fn free_speed_sums<const D: usize>(
     part: Option<&Part>,
 ) -> crate::distributed::ExactSum {
     let mut sum = speed_sums(model, s, part);
-    let w = model.mass_factors();
-    for d in 0..D {
-        for &i in &solver.constrained_slots()[d] {
-            sum.add(-(w.map_or(1.0, |w| w[i]) * s.v[d][i] * s.v[d][i]));
-        }
-    }
+    add_prescribed_speeds(solver, model, s, -1.0, &mut sum);
     sum
 }
 
