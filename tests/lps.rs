@@ -100,7 +100,7 @@ fn coupled_plate_is_exact_in_uniform_tension_at_any_poisson_ratio() {
                 // strain at every node, PD points and FEM nodes alike (linear field,
                 // nonlinear extensions: to the strain's square, 1e-3 relative here).
                 let dil = su.model.lps.as_ref().unwrap();
-                let theta = dil.theta(&su.model.bonds, &su.model.fem, &sol.u);
+                let theta = dil.theta(&su.model.bonds, su.model.fem.cells(), &sol.u);
                 let (e, p) = (200e9, 200e6);
                 let trace = match setting {
                     "plane-stress" => p / e * (1.0 - nu),

@@ -113,7 +113,7 @@ fn reference<const D: usize>(
         }
     }
     // q = θ/m of PD points over their intact bonds; FEM nodes' from their elements
-    let mut q = dil.theta(b, &m.fem, u);
+    let mut q = dil.theta(b, m.fem.cells(), u);
     for (qi, im) in q.iter_mut().zip(&dil.inv_m) {
         *qi *= im;
     }

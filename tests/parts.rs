@@ -154,7 +154,7 @@ fn splits_match_the_whole<const D: usize>(case: &CaseSpec, splits: &[(usize, usi
         let sum = |v: &mut Vec<(usize, f64)>| {
             v.sort_by_key(|x| x.0);
             assert!(v.windows(2).all(|w| w[0].0 < w[1].0), "a row summed twice");
-            pdfem::distributed::ExactSum::sum(v.iter().map(|x| x.1)).to_bits()
+            pdfem::numeric::ExactSum::sum(v.iter().map(|x| x.1)).to_bits()
         };
         assert_eq!(sum(&mut energy_rows), whole.bonds.energy(&u).to_bits());
         let broken = whole.bonds.broken_energy(&reference.bonds.state);
@@ -257,7 +257,7 @@ fn more_ranks_than_slabs_is_refused_by_the_part_build() {
 /// for any split, with every entry kept by exactly one rank.
 #[test]
 fn the_supports_and_loads_summed_over_each_parts_own_entries_are_the_whole_models_bits() {
-    use pdfem::distributed::ExactSum;
+    use pdfem::numeric::ExactSum;
     use pdfem::observe::{external_power, external_power_sum, prescribed_kinetic_energy};
     use pdfem::observe::{prescribed_speed_sum, speed_sums};
     use pdfem::solver::{Explicit, State};

@@ -166,10 +166,10 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> Result<BenchResult, crate::Inp
     };
     let mut counts = [
         own_slots()
-            .filter(|&i| model.kind[i] != crate::coupling::NodeKind::Absent)
+            .filter(|&i| model.kind[i] != crate::lattice::NodeKind::Absent)
             .count() as f64,
         own_slots()
-            .filter(|&i| model.kind[i] == crate::coupling::NodeKind::Fem)
+            .filter(|&i| model.kind[i] == crate::lattice::NodeKind::Fem)
             .count() as f64,
         intact_in(&model) as f64,
     ];
@@ -189,7 +189,7 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> Result<BenchResult, crate::Inp
     let (mut low, mut high) = (Vec::new(), Vec::new());
     // Each rank sets up its own nodes only: the others' pages stay unwritten.
     for i in own_slots()
-        .filter(|&i| model.kind[i] != crate::coupling::NodeKind::Absent)
+        .filter(|&i| model.kind[i] != crate::lattice::NodeKind::Absent)
         .collect::<Vec<_>>()
     {
         let z = model.grid.position(i)[D - 1];

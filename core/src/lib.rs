@@ -40,6 +40,7 @@ pub mod geometry;
 pub mod lattice;
 pub mod material;
 pub mod memory;
+pub mod numeric;
 pub mod observe;
 pub mod pd;
 pub mod quadrature;

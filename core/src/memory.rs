@@ -1,4 +1,4 @@
-//! How the engine's large arrays get their memory.
+//! Memory: what the machine can give a run, and how the engine's large arrays get it.
 //!
 //! A rank of a split run allocates its per-slot arrays for the whole lattice and writes
 //! its part of them only (docs/distributed.md, "Memory per rank"): pages it never
@@ -29,4 +29,18 @@ pub fn keep_large_arrays_lazy() {
             libc::mallopt(libc::M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES as libc::c_int);
         }
     });
+}
+
+/// Memory the machine can give this run now (bytes), from /proc/meminfo's MemAvailable;
+/// `None` where it cannot be read.
+pub fn available_memory() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let kb: f64 = s
+        .lines()
+        .find(|l| l.starts_with("MemAvailable:"))?
+        .split_whitespace()
+        .nth(1)?
+        .parse()
+        .ok()?;
+    Some(kb * 1024.0)
 }

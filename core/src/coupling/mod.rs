@@ -3,6 +3,7 @@
 
 pub mod adaptive;
 mod model;
+mod split;
 
 pub use adaptive::{AdaptiveSpec, Adaptivity, SwitchReport};
 pub use model::{

@@ -9,6 +9,7 @@ use crate::distributed::{Decomposition, Part};
 use crate::error::InputError;
 use crate::fem::FemSystem;
 use crate::geometry::{PreCrack, Shape};
+pub use crate::lattice::NodeKind;
 use crate::lattice::{stencil::halo_width, Grid, Stencil};
 use crate::material::state_based::{lps_poisson_range, Formulation};
 use crate::material::{lps_critical_stretch, lps_moduli, micromodulus, Kernel, Material, Setting};
@@ -16,18 +17,6 @@ use crate::pd::{BondSystem, BondSystemSpec, Dilatation};
 
 /// Largest horizon, in lattice spacings, a model may have.
 pub const MAX_HORIZON_SPACINGS: f64 = 20.0;
-
-/// What a lattice slot holds.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-#[repr(u8)]
-pub enum NodeKind {
-    /// No node (halo, hole, outside the body).
-    Absent = 0,
-    /// A peridynamic point.
-    Pd = 1,
-    /// A finite-element node.
-    Fem = 2,
-}
 
 /// A face of the body's bounding box, for the FEM layer.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -352,7 +341,7 @@ impl<const D: usize> Model<D> {
         let slots_f: f64 = (0..D).map(|d| (hi[d] - lo[d]) / dx + 2.0 * pad).product();
         let offsets_f = (2.0 * pad + 1.0).powi(D as i32);
         let need = slots_f * (24.0 + offsets_f / 8.0);
-        let avail = crate::simulation::plan::available_memory().unwrap_or(f64::INFINITY);
+        let avail = crate::memory::available_memory().unwrap_or(f64::INFINITY);
         if !(need <= 0.9 * avail) || slots_f > 1e15 {
             return Err(InputError::new(
                 "lattice.spacing",
@@ -641,7 +630,13 @@ impl<const D: usize> Model<D> {
         }
         if lps {
             let b = lps_moduli(spec.setting, m.youngs_modulus, m.poisson_ratio);
-            let dil = Dilatation::new(&model.bonds, &model.fem, &is_fem, b.dilatation, volume);
+            let dil = Dilatation::new(
+                &model.bonds,
+                model.fem.element.centre_trace(),
+                &is_fem,
+                b.dilatation,
+                volume,
+            );
             // The pair term's 1/m_i + 1/m_j, on the micromodulus's 2/m₀: a point that
             // misses part of its horizon (free surfaces, pre-cracks) has m_i < m₀.
             model.bonds.pair_factor = Some(dil.inv_m.iter().map(|im| 0.5 * dil.m0 * im).collect());
@@ -651,7 +646,7 @@ impl<const D: usize> Model<D> {
             model.lps = Some(dil);
         }
         let part = split.map(|(p, _)| {
-            p.apply(&mut model);
+            model.restrict_to(&p);
             p
         });
         Ok((model, part))
@@ -796,7 +791,7 @@ impl<const D: usize> Model<D> {
                 self.bonds.set_forces_zeroed(u, f)
             }
             (Some(dil), _) => {
-                let broken = dil.dilatations_breaking(&mut self.bonds, &self.fem, u);
+                let broken = dil.dilatations_breaking(&mut self.bonds, self.fem.cells(), u);
                 broken + self.bonds.set_forces_lps(u, f, dil.last(), &dil.force_coef)
             }
         };
@@ -852,7 +847,7 @@ impl<const D: usize> Model<D> {
         let dil = self
             .lps
             .as_ref()
-            .map_or(0.0, |d| d.energy(&self.bonds, &self.fem, u));
+            .map_or(0.0, |d| d.energy(&self.bonds, self.fem.cells(), u));
         self.bonds.energy(u) + dil
     }
 
@@ -883,7 +878,7 @@ impl<const D: usize> Model<D> {
         }
         self.bonds.add_linear_forces(u, f);
         if let Some(dil) = &self.lps {
-            let q = dil.dilatations(&self.bonds, &self.fem, u, true);
+            let q = dil.dilatations(&self.bonds, self.fem.cells(), u, true);
             dil.add_linear_forces(&self.bonds, &q, f);
         }
         self.fem.add_forces(u, f);

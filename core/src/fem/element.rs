@@ -140,6 +140,18 @@ impl<const D: usize> LatticeElement<D> {
     pub fn dofs(&self) -> usize {
         self.corners.len() * D
     }
+
+    /// Per corner and axis, the coefficient (1/m) of that corner's displacement in the
+    /// trace of the element's centre strain: what the LPS dilatation of an FEM node is
+    /// built from (crate::pd::Dilatation::new).
+    pub fn centre_trace(&self) -> Vec<[f64; D]> {
+        let n = self.dofs();
+        (0..self.corners.len())
+            .map(|b| {
+                std::array::from_fn(|e| (0..D).map(|s| self.b_centre[s * n + b * D + e]).sum())
+            })
+            .collect()
+    }
 }
 
 #[cfg(test)]

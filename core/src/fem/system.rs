@@ -1,7 +1,6 @@
 use super::LatticeElement;
-use crate::lattice::Grid;
+use crate::lattice::{row_slices, runs_of, ElementCells, Grid};
 use crate::material::Setting;
-use crate::pd::force::{row_slices, runs_of};
 use rayon::prelude::*;
 
 /// The FEM part of a model: which lattice cells are elements, and the runs of FEM
@@ -44,6 +43,14 @@ pub struct FemSystem<const D: usize> {
 }
 
 impl<const D: usize> FemSystem<D> {
+    /// The cells that hold an element, as a sweep over nodes reads them.
+    pub fn cells(&self) -> ElementCells<'_> {
+        ElementCells {
+            has_element: &self.has_element,
+            corner_delta: &self.corner_delta,
+        }
+    }
+
     /// Elements and FEM-node runs for the node kinds given by `present` and `is_fem`.
     pub fn new(
         grid: &Grid<D>,
@@ -436,8 +443,8 @@ fn stencil_runs_body<const D: usize>(
 /// Whether an element has its lowest corner at slot `base` of a lattice with node kinds
 /// `kind` and corner offsets `corner_delta` (slots): every corner present, one at least
 /// an FEM node, as [`FemSystem::new`] decides from the whole lattice.
-pub fn element_at(kind: &[crate::coupling::NodeKind], corner_delta: &[isize], base: usize) -> bool {
-    use crate::coupling::NodeKind;
+pub fn element_at(kind: &[crate::lattice::NodeKind], corner_delta: &[isize], base: usize) -> bool {
+    use crate::lattice::NodeKind;
     let mut any_fem = false;
     for &d in corner_delta {
         let j = base as isize + d;

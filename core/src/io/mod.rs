@@ -4,7 +4,6 @@
 
 pub mod checkpoint;
 pub mod pictures;
-pub mod png;
 pub mod vtu;
 
 use std::io::Write;

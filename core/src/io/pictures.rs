@@ -231,7 +231,7 @@ pub fn zone<const D: usize>(
     name: &str,
     model: &Model<D>,
 ) -> std::io::Result<Option<String>> {
-    use crate::coupling::NodeKind;
+    use crate::lattice::NodeKind;
     if D != 2 {
         return Ok(None);
     }
@@ -281,7 +281,7 @@ fn pd_fem_interface<const D: usize>(
     pts: &[(usize, [f64; 2])],
     shift: &dyn Fn(usize) -> [f64; 2],
 ) -> Vec<([f64; 2], [f64; 2])> {
-    use crate::coupling::NodeKind;
+    use crate::lattice::NodeKind;
     let h = 0.5 * model.grid.spacing;
     let mut out = Vec::new();
     for &(i, x) in pts {

@@ -8,7 +8,8 @@
 //! element strain, so its strain and stress are NaN (ParaView shows them as "no
 //! value"), never a stress-free zero.
 
-use crate::coupling::{Model, NodeKind};
+use crate::coupling::Model;
+use crate::lattice::NodeKind;
 use base64::write::EncoderWriter;
 use std::fmt::Write as _;
 use std::io::{self, Write};
@@ -194,7 +195,7 @@ pub fn write_vtu_piece<const D: usize, W: Write + ?Sized>(
     if let Some(dil) = &model.lps {
         // The state-based model's dilatation (trace of the strain), PD points and FEM
         // nodes alike.
-        let theta = dil.theta(&model.bonds, &model.fem, u);
+        let theta = dil.theta(&model.bonds, model.fem.cells(), u);
         array(w, ("Float64", "dilatation", 1), n, scalars(&theta))?;
     }
     let kind = nodes

@@ -10,7 +10,9 @@
 //! no neighbour lists. Absent slots (the halo, holes) are masked out by the bond bits.
 
 mod grid;
+mod layout;
 pub mod stencil;
 
 pub use grid::Grid;
+pub use layout::{row_slices, runs_of, ElementCells, Layout, NodeKind, PencilRows, SweepWindow};
 pub use stencil::{Offset, Stencil};

@@ -2,8 +2,9 @@
 
 pub mod crack;
 
-use crate::coupling::{Model, NodeKind};
+use crate::coupling::Model;
 use crate::distributed::Part;
+use crate::lattice::NodeKind;
 use crate::solver::{Explicit, State};
 
 /// Kinetic energy Σ ½ m |v|² (J).
@@ -33,7 +34,7 @@ pub fn speed_sums<const D: usize>(
     model: &Model<D>,
     s: &State<D>,
     part: Option<&Part>,
-) -> crate::distributed::ExactSum {
+) -> crate::numeric::ExactSum {
     own_dot_sum(model, part, &s.v, &s.v)
 }
 
@@ -44,7 +45,7 @@ fn own_dot_sum<const D: usize>(
     part: Option<&Part>,
     a: &[Vec<f64>; D],
     b: &[Vec<f64>; D],
-) -> crate::distributed::ExactSum {
+) -> crate::numeric::ExactSum {
     let row_len = model.grid.row_len();
     let rows = crate::distributed::own_rows(part, model.slots(), row_len);
     let dot = |_, i: usize| (0..D).map(|d| a[d][i] * b[d][i]).sum::<f64>();
@@ -110,7 +111,7 @@ fn element_energy<const D: usize>(
         return 0.0;
     }
     let term = element_term(model, u, w);
-    crate::solver::linalg::sum_by(model.fem.has_element.len(), term)
+    crate::numeric::sum_by(model.fem.has_element.len(), term)
 }
 
 /// `w(b) ½ u_eᵀ K u_e` (J) of element `b` (its lowest-corner slot); 0 where there is
@@ -172,8 +173,8 @@ pub fn external_power<const D: usize>(solver: &Explicit<D>, model: &Model<D>, s:
 pub fn external_power_sum<const D: usize>(
     solver: &Explicit<D>,
     s: &State<D>,
-) -> crate::distributed::ExactSum {
-    let mut p = crate::distributed::ExactSum::new();
+) -> crate::numeric::ExactSum {
+    let mut p = crate::numeric::ExactSum::new();
     for c in &solver.loading.constraints {
         let (_, vel, _) = c.at(s.time);
         if vel == 0.0 {
@@ -212,8 +213,8 @@ pub fn prescribed_speed_sum<const D: usize>(
     solver: &Explicit<D>,
     model: &Model<D>,
     s: &State<D>,
-) -> crate::distributed::ExactSum {
-    let mut sum = crate::distributed::ExactSum::new();
+) -> crate::numeric::ExactSum {
+    let mut sum = crate::numeric::ExactSum::new();
     add_prescribed_speeds(solver, model, s, 1.0, &mut sum);
     sum
 }
@@ -224,7 +225,7 @@ fn add_prescribed_speeds<const D: usize>(
     model: &Model<D>,
     s: &State<D>,
     sign: f64,
-    sum: &mut crate::distributed::ExactSum,
+    sum: &mut crate::numeric::ExactSum,
 ) {
     let w = model.mass_factors();
     for d in 0..D {
@@ -256,7 +257,7 @@ pub fn transmitted_force<const D: usize>(
     let q = model
         .lps
         .as_ref()
-        .map(|d| d.dilatations(&model.bonds, &model.fem, u, false));
+        .map(|d| d.dilatations(&model.bonds, model.fem.cells(), u, false));
     let mut total = [0.0; D];
     for &i in &around {
         let f = pull_of_set(model, u, q.as_deref(), &members, i);
@@ -417,7 +418,7 @@ pub fn owned_energy_in<const D: usize>(
 ) -> f64 {
     let row_len = model.grid.row_len();
     let rows = crate::distributed::own_rows(part, model.slots(), row_len);
-    let mut sums = vec![crate::distributed::ExactSum::new(); 2];
+    let mut sums = vec![crate::numeric::ExactSum::new(); 2];
     for r in &rows {
         for t in model.bonds.energy_rows(u, r.clone()) {
             sums[0].add(t);
@@ -458,7 +459,7 @@ pub fn internal_power_sums<const D: usize>(
     model: &Model<D>,
     s: &State<D>,
     part: Option<&Part>,
-) -> crate::distributed::ExactSum {
+) -> crate::numeric::ExactSum {
     own_dot_sum(model, part, &s.f_int, &s.v)
 }
 
@@ -487,7 +488,7 @@ pub fn free_speed_sums<const D: usize>(
     model: &Model<D>,
     s: &State<D>,
     part: Option<&Part>,
-) -> crate::distributed::ExactSum {
+) -> crate::numeric::ExactSum {
     let mut sum = speed_sums(model, s, part);
     add_prescribed_speeds(solver, model, s, -1.0, &mut sum);
     sum

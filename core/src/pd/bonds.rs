@@ -185,7 +185,7 @@ pub struct BondSystem<const D: usize> {
     /// point-symmetric problem then stays point-symmetric to the last bit.
     pub symmetric_sums: bool,
     /// In a distributed run, the slabs this process sweeps; `None`: all of them.
-    pub window: Option<super::force::SweepWindow>,
+    pub window: Option<crate::lattice::SweepWindow>,
     /// The slots whose bonds, critical stretches and surface factors this system
     /// holds: every slot on one process, a rank's part of the lattice in a run split
     /// across ranks (crate::coupling::Model::build_part). Outside it the arrays are
@@ -231,7 +231,7 @@ impl<const D: usize> BondSystem<D> {
         }
         let mut state = BondState::empty(slots, st.len());
         let row_len = grid.row_len();
-        let runs = super::force::runs_of(spec.is_pd, row_len);
+        let runs = crate::lattice::runs_of(spec.is_pd, row_len);
         for i in held_slots().filter(|&i| spec.is_pd[i]) {
             for (k, o) in st.offsets.iter().enumerate() {
                 let j = (i as isize + o.delta) as usize;
@@ -271,7 +271,7 @@ impl<const D: usize> BondSystem<D> {
     /// PD): the runs of PD points and the force loop's plan. The bond bits are the
     /// caller's.
     pub fn relayout(&mut self, grid: &Grid<D>, present: &[bool], is_pd: &[bool]) {
-        self.runs = super::force::runs_of(is_pd, self.row_len);
+        self.runs = crate::lattice::runs_of(is_pd, self.row_len);
         self.plan = super::force::SweepPlan::new(grid, &self.stencil, present, is_pd, is_pd);
     }
 
@@ -379,11 +379,11 @@ impl<const D: usize> BondSystem<D> {
     /// Summed per lattice row, the rows then added exactly: the same bits on any thread
     /// count, rank count or split.
     pub fn energy(&self, u: &[Vec<f64>; D]) -> f64 {
-        crate::distributed::ExactSum::sum(self.energy_rows(u, 0..self.runs.len()))
+        crate::numeric::ExactSum::sum(self.energy_rows(u, 0..self.runs.len()))
     }
 
     /// [`Self::energy`] per lattice row of `rows`, each summed in lattice order: the
-    /// whole sum is these added exactly (crate::distributed::ExactSum), on one process
+    /// whole sum is these added exactly (crate::numeric::ExactSum), on one process
     /// or across ranks.
     pub fn energy_rows(&self, u: &[Vec<f64>; D], rows: std::ops::Range<usize>) -> Vec<f64> {
         let pd = &self.plan.pd;
@@ -433,7 +433,7 @@ impl<const D: usize> BondSystem<D> {
     /// so this is the energy at breaking to within one step's stretch increment): the
     /// fracture energy the run has dissipated, counted like [`Self::energy`].
     pub fn broken_energy(&self, initial: &BondState) -> f64 {
-        crate::distributed::ExactSum::sum(self.broken_energy_rows(initial, 0..self.runs.len()))
+        crate::numeric::ExactSum::sum(self.broken_energy_rows(initial, 0..self.runs.len()))
     }
 
     /// [`Self::broken_energy`] per lattice row of `rows` (as [`Self::energy_rows`]).

@@ -25,7 +25,7 @@
 //! is compiled for AVX-512 and AVX2 as well as the baseline and picked at run time.
 
 use super::BondSystem;
-use crate::lattice::{Grid, Offset, Stencil};
+use crate::lattice::{row_slices, Grid, Layout, Offset, PencilRows, Stencil};
 use rayon::prelude::*;
 
 /// Set to run the portable loop even where AVX-512 is there, process-wide: the tests
@@ -171,10 +171,7 @@ impl SweepPlan {
 /// The units the sweep of `stencil` on `grid` walks in (groups of rows, slabs), known
 /// from the lattice alone: a distributed run splits the slots by them before any bond
 /// exists.
-pub(crate) fn layout_of<const D: usize>(
-    grid: &Grid<D>,
-    stencil: &Stencil<D>,
-) -> crate::distributed::Layout {
+pub(crate) fn layout_of<const D: usize>(grid: &Grid<D>, stencil: &Stencil<D>) -> Layout {
     let row_len = grid.row_len();
     let along_row = |o: &Offset<D>| o.cell[1..].iter().all(|&c| c == 0);
     let forward = |ahead: bool| {
@@ -186,41 +183,12 @@ pub(crate) fn layout_of<const D: usize>(
     };
     let group_len = BLOCK.div_ceil(row_len).max(1) * row_len;
     let ahead = forward(true).max().unwrap_or(0);
-    crate::distributed::Layout {
+    Layout {
         slab: ahead.max(MIN_SLAB).div_ceil(group_len) * group_len,
         group_len,
         row_len,
         reach: forward(true).chain(forward(false)).max().unwrap_or(0),
     }
-}
-
-/// The part of the lattice one process sweeps in a distributed run (crate::distributed):
-/// its own slabs `first_slab..end_slab`, and from the slab before them only the groups
-/// from slot `from_slot` on, whose bonds reach into the first own slab. Sweeping those
-/// again here, rather than receiving their forces, keeps every node's sum in the order
-/// of the one-process sweep, so the forces are the same bits on any rank count.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct SweepWindow {
-    /// The first slab this process owns.
-    pub first_slab: usize,
-    /// One past the last slab it owns.
-    pub end_slab: usize,
-    /// The first slot of the previous slab to sweep again (a group boundary).
-    pub from_slot: usize,
-    /// In a pencil split, the rows of each plane the part reads and owns; `None`: whole
-    /// slabs, as one process.
-    pub rows: Option<PencilRows>,
-}
-
-/// A pencil's rows in every plane (a row's place in its plane is `row % per_plane`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct PencilRows {
-    /// Rows per plane.
-    pub per_plane: usize,
-    /// The rows it reads, whose forces the sweep clears: its own and one reach around.
-    pub read: (usize, usize),
-    /// The rows it owns. Elsewhere the sweep runs only the bonds that reach them.
-    pub own: (usize, usize),
 }
 
 impl SweepPlan {
@@ -243,47 +211,6 @@ impl SweepPlan {
             .max()
             .unwrap_or(0)
     }
-}
-
-/// Per lattice row of `row_len` slots: the half-open slot ranges where `mask` holds
-/// (the runs of PD points or of FEM nodes that the sweeps visit).
-pub(crate) fn runs_of(mask: &[bool], row_len: usize) -> Vec<Vec<(usize, usize)>> {
-    (0..mask.len() / row_len)
-        .map(|r| {
-            let mut v = Vec::new();
-            let (mut i, end) = (r * row_len, (r + 1) * row_len);
-            while i < end {
-                if mask[i] {
-                    let a = i;
-                    while i < end && mask[i] {
-                        i += 1;
-                    }
-                    v.push((a, i));
-                } else {
-                    i += 1;
-                }
-            }
-            v
-        })
-        .collect()
-}
-
-/// Splits `planes` (each `slots` long) into rows of `row_len`: `out[r][p]`.
-pub(crate) fn row_slices<'a, T>(
-    planes: &mut [&'a mut [T]],
-    row_len: usize,
-) -> Vec<Vec<&'a mut [T]>> {
-    let rows = planes.first().map_or(0, |p| p.len().div_ceil(row_len));
-    let mut out: Vec<Vec<&'a mut [T]>> = (0..rows)
-        .map(|_| Vec::with_capacity(planes.len()))
-        .collect();
-    for plane in planes.iter_mut() {
-        let plane: &'a mut [T] = std::mem::take(plane);
-        for (r, chunk) in plane.chunks_mut(row_len).enumerate() {
-            out[r].push(chunk);
-        }
-    }
-    out
 }
 
 /// What the paired gather ([`BondSystem::set_forces_paired`]) reads, for one row at a

@@ -21,9 +21,9 @@
 //! horizon's: under any linear displacement both equal what a PD point with a complete
 //! horizon would have, so the coupled patch test stays exact.
 
-use super::force::row_slices;
 use super::BondSystem;
-use crate::fem::FemSystem;
+use crate::lattice::row_slices;
+use crate::lattice::ElementCells;
 use rayon::prelude::*;
 
 /// Rows per parallel task of the two passes (enough work to amortise scheduling).
@@ -58,11 +58,13 @@ pub struct Dilatation<const D: usize> {
 }
 
 impl<const D: usize> Dilatation<D> {
-    /// The dilatation part for `bonds` (their state as built, pre-cracks cut) and the
-    /// FEM layer `fem`, with dilatation modulus `modulus` (Pa) and node volume `volume`.
+    /// The dilatation part for `bonds` (their state as built, pre-cracks cut) and an
+    /// FEM layer whose elements' centre-strain trace has corner coefficients `trace`
+    /// (1/m, per corner and axis: crate::fem::LatticeElement::centre_trace), with
+    /// dilatation modulus `modulus` (Pa) and node volume `volume`.
     pub fn new(
         bonds: &BondSystem<D>,
-        fem: &FemSystem<D>,
+        trace: Vec<[f64; D]>,
         is_fem: &[bool],
         modulus: f64,
         volume: f64,
@@ -106,16 +108,6 @@ impl<const D: usize> Dilatation<D> {
             .map(|(o, w)| d * w * o.length)
             .collect::<Vec<_>>();
         let force_coef = theta_coef.iter().map(|t| modulus * t * volume).collect();
-        let n = fem.element.dofs();
-        let trace = (0..fem.corner_delta.len())
-            .map(|b| {
-                std::array::from_fn(|e| {
-                    (0..D)
-                        .map(|s| fem.element.b_centre[s * n + b * D + e])
-                        .sum()
-                })
-            })
-            .collect();
         Self {
             inv_m,
             m0,
@@ -135,7 +127,7 @@ impl<const D: usize> Dilatation<D> {
     pub fn dilatations(
         &self,
         bonds: &BondSystem<D>,
-        fem: &FemSystem<D>,
+        fem: ElementCells<'_>,
         u: &[Vec<f64>; D],
         linear: bool,
     ) -> Vec<f64> {
@@ -154,7 +146,7 @@ impl<const D: usize> Dilatation<D> {
                 }
             });
         for &j in &self.fem_near {
-            q[j] = self.fem_trace(fem, j, u) * self.inv_m[j];
+            q[j] = self.fem_trace(&fem, j, u) * self.inv_m[j];
         }
         q
     }
@@ -167,7 +159,7 @@ impl<const D: usize> Dilatation<D> {
     pub fn dilatations_breaking(
         &mut self,
         bonds: &mut BondSystem<D>,
-        fem: &FemSystem<D>,
+        fem: ElementCells<'_>,
         u: &[Vec<f64>; D],
     ) -> u64 {
         let slots = bonds.state.slots;
@@ -243,7 +235,7 @@ impl<const D: usize> Dilatation<D> {
         let fem_q: Vec<f64> = self
             .fem_near
             .par_iter()
-            .map(|&j| self.fem_trace(fem, j, u) * self.inv_m[j])
+            .map(|&j| self.fem_trace(&fem, j, u) * self.inv_m[j])
             .collect();
         for (&j, v) in self.fem_near.iter().zip(fem_q) {
             q[j] = v;
@@ -255,7 +247,12 @@ impl<const D: usize> Dilatation<D> {
     /// The dilatation θ (–) of every node under `u` (m): the PD points' own (nonlinear
     /// extensions, intact bonds), the FEM nodes' the trace of their FEM strain; 0
     /// elsewhere. For output.
-    pub fn theta(&self, bonds: &BondSystem<D>, fem: &FemSystem<D>, u: &[Vec<f64>; D]) -> Vec<f64> {
+    pub fn theta(
+        &self,
+        bonds: &BondSystem<D>,
+        fem: ElementCells<'_>,
+        u: &[Vec<f64>; D],
+    ) -> Vec<f64> {
         let mut t = self.dilatations(bonds, fem, u, false);
         for (i, x) in t.iter_mut().enumerate() {
             *x = if self.inv_m[i] > 0.0 {
@@ -265,10 +262,10 @@ impl<const D: usize> Dilatation<D> {
             };
         }
         for base in (0..fem.has_element.len()).filter(|&b| fem.has_element[b]) {
-            for &d in &fem.corner_delta {
+            for &d in fem.corner_delta {
                 let j = (base as isize + d) as usize;
                 if bonds.plan.pd[j] == 0 {
-                    t[j] = self.fem_trace(fem, j, u);
+                    t[j] = self.fem_trace(&fem, j, u);
                 }
             }
         }
@@ -282,9 +279,9 @@ impl<const D: usize> Dilatation<D> {
 
     /// The trace of the FEM strain at FEM node `j` (–): the mean over its elements of
     /// the element's centre strain.
-    fn fem_trace(&self, fem: &FemSystem<D>, j: usize, u: &[Vec<f64>; D]) -> f64 {
+    fn fem_trace(&self, fem: &ElementCells<'_>, j: usize, u: &[Vec<f64>; D]) -> f64 {
         let (mut sum, mut n) = (0.0, 0usize);
-        for &da in &fem.corner_delta {
+        for &da in fem.corner_delta {
             let base = j as isize - da;
             if base < 0 || !fem.has_element[base as usize] {
                 continue;
@@ -329,7 +326,7 @@ impl<const D: usize> Dilatation<D> {
 
     /// The dilatation energy `Σ_i (B/2) θ_i² V` (J) of the PD points under `u` (m); the
     /// pair energy is the bonds' own ([`BondSystem::energy`]).
-    pub fn energy(&self, bonds: &BondSystem<D>, fem: &FemSystem<D>, u: &[Vec<f64>; D]) -> f64 {
+    pub fn energy(&self, bonds: &BondSystem<D>, fem: ElementCells<'_>, u: &[Vec<f64>; D]) -> f64 {
         let q = self.dilatations(bonds, fem, u, false);
         bonds
             .runs
@@ -349,7 +346,7 @@ impl<const D: usize> Dilatation<D> {
     pub fn block_row(
         &self,
         bonds: &BondSystem<D>,
-        fem: &FemSystem<D>,
+        fem: ElementCells<'_>,
         is_pd: impl Fn(usize) -> bool,
         i: usize,
     ) -> Vec<(usize, [[f64; D]; D])> {

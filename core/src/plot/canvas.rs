@@ -143,6 +143,6 @@ impl Canvas {
 
     /// The canvas as PNG bytes.
     pub fn to_png(&self) -> Vec<u8> {
-        crate::io::png::encode_rgb(self.width, self.height, &self.rgb)
+        super::png::encode_rgb(self.width, self.height, &self.rgb)
     }
 }

@@ -3,6 +3,7 @@
 //! with the embedded DejaVu Sans (assets/, its licence beside it).
 
 mod canvas;
+pub mod png;
 
 pub use canvas::{Canvas, Rgb};
 

@@ -383,7 +383,7 @@ pub(super) fn get_state<const D: usize>(
         }
         let fresh: Vec<usize> = nodes
             .into_iter()
-            .filter(|&i| model.kind[i] == crate::coupling::NodeKind::Fem)
+            .filter(|&i| model.kind[i] == crate::lattice::NodeKind::Fem)
             .collect();
         model.switch_to_pd(&fresh);
         let counts = [d.u64()?, d.u64()?, d.u64()?, d.u64()?, d.u64()?, d.u64()?];

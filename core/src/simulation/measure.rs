@@ -14,8 +14,9 @@
 
 use super::ranks::in_runs;
 use crate::case::build::Observer;
-use crate::coupling::{Model, NodeKind};
+use crate::coupling::Model;
 use crate::distributed::{ops, Part};
+use crate::lattice::NodeKind;
 use crate::observe;
 use crate::solver::{Explicit, State};
 use std::ops::Range;

@@ -306,7 +306,7 @@ pub(super) fn setup_checked<const D: usize>(
         if let (true, Ok(su)) = (ranks::builds_parts(case), &mut setup) {
             // Where rank 0 holds the whole model, its split is checked here.
             let pieces = crate::distributed::pencils();
-            let split = crate::distributed::Decomposition::new(&su.model, ranks, pieces).err();
+            let split = su.model.decomposition(ranks, pieces).err();
             if let Some(e) = ranks::first_error(ranks, split.as_ref()) {
                 return Err(e);
             }
@@ -377,7 +377,7 @@ fn check_dim<const D: usize>(case: &CaseSpec) -> Result<CheckReport, crate::Inpu
         memory_mib: c.estimate.memory_bytes / 1048576.0,
         estimated_run_s: c.estimate.run_s,
         estimate_basis: c.estimate.basis.clone(),
-        available_memory_mib: plan::available_memory().map(|a| a / 1048576.0),
+        available_memory_mib: crate::memory::available_memory().map(|a| a / 1048576.0),
         node_sets: {
             // A rank's part lists `all` only where a key names it.
             let all = (!su.sets.contains_key("all")).then(|| ("all", su.model.nodes().count()));

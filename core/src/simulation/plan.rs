@@ -543,20 +543,6 @@ const KRYLOV_BYTES: f64 = 420.0;
 /// 980,000 (12–18 iterations at 1e-9).
 const KRYLOV_S: f64 = 1.0e-5;
 
-/// Memory the machine can give this run now (bytes), from /proc/meminfo's MemAvailable;
-/// `None` where it cannot be read.
-pub fn available_memory() -> Option<f64> {
-    let s = std::fs::read_to_string("/proc/meminfo").ok()?;
-    let kb: f64 = s
-        .lines()
-        .find(|l| l.starts_with("MemAvailable:"))?
-        .split_whitespace()
-        .nth(1)?
-        .parse()
-        .ok()?;
-    Some(kb * 1024.0)
-}
-
 /// Refuses a run whose estimated memory exceeds what the machine has, naming the
 /// cheaper option.
 pub fn fits<const D: usize>(
@@ -565,7 +551,7 @@ pub fn fits<const D: usize>(
     kind: SolverKind,
     e: &Estimate,
 ) -> Result<(), InputError> {
-    let Some(avail) = available_memory() else {
+    let Some(avail) = crate::memory::available_memory() else {
         return Ok(());
     };
     if e.memory_bytes <= 0.9 * avail {

@@ -53,8 +53,7 @@ pub(super) fn part_for<const D: usize>(
             "run it on one process, or use solver.type = \"explicit\" or \"static\" (Krylov) on several ranks",
         );
     }
-    Ok(Some(Part::split(
-        model,
+    Ok(Some(model.split(
         rank,
         ranks,
         crate::distributed::pencils(),
@@ -218,7 +217,7 @@ pub(super) fn share_stable_step<const D: usize>(
     model: &mut Model<D>,
     (rank, ranks): (usize, usize),
 ) -> Result<(), InputError> {
-    let dec = crate::distributed::Decomposition::new(model, ranks, crate::distributed::pencils())?;
+    let dec = model.decomposition(ranks, crate::distributed::pencils())?;
     let mut v = [f64::NEG_INFINITY; 2];
     for run in dec.owned_runs(rank) {
         let ts = model.stable_time_step_in(run);

@@ -7,10 +7,11 @@
 //! summation order (never per chunk or per thread: the result does not depend on the
 //! thread count), and `u̇ⁿ⁺½ = ((2 − c) u̇ⁿ⁻½ + 2 Fⁿ/λ)/(2 + c)`.
 
-use super::linalg::{max_by, sum_by, CHUNK};
 use super::State;
 use crate::bc::Loading;
-use crate::coupling::{Model, NodeKind};
+use crate::coupling::Model;
+use crate::lattice::NodeKind;
+use crate::numeric::{max_by, sum_by, CHUNK};
 use rayon::prelude::*;
 use std::time::Instant;
 

@@ -2,7 +2,8 @@
 
 use super::State;
 use crate::bc::Loading;
-use crate::coupling::{Model, NodeKind};
+use crate::coupling::Model;
+use crate::lattice::NodeKind;
 use rayon::prelude::*;
 use std::fmt;
 

@@ -4,7 +4,6 @@
 pub mod adr;
 pub mod explicit;
 pub mod implicit;
-pub mod linalg;
 pub mod multigrid;
 pub mod patch;
 pub mod state;

@@ -324,7 +324,7 @@ pub trait Operator {
 
     /// `Σ a_i b_i` over every process's rows, summed in the one-process order.
     fn dot(&mut self, a: &[f64], b: &[f64]) -> f64 {
-        super::linalg::dot(a, b)
+        crate::numeric::dot(a, b)
     }
 
     /// Fills the entries of `v` in [`RowSplit::readable`] that other processes own.
@@ -516,7 +516,7 @@ impl Multigrid {
         let active: Vec<bool> = (0..slots)
             .map(|i| {
                 (0..D).any(|d| dof[i * D + d] != FREE_NONE)
-                    || model.kind[i] != crate::coupling::NodeKind::Absent
+                    || model.kind[i] != crate::lattice::NodeKind::Absent
             })
             .collect();
         let mut geo = Geometry {

@@ -15,12 +15,13 @@
 //! and sums the inner products in the one-process order, so the iterations and the
 //! solution are those of one process to the bit. The direct method does not.
 
-use super::linalg::{dot, solve_dense};
 use super::multigrid::{Multigrid, Operator, RowSplit};
 use crate::bc::{Loading, Prescribed};
-use crate::coupling::{Model, NodeKind};
+use crate::coupling::Model;
 use crate::distributed::{ops, Part};
 use crate::fem::graded::Incidence;
+use crate::lattice::NodeKind;
+use crate::numeric::{dot, solve_dense};
 use rayon::prelude::*;
 use std::ops::Range;
 use std::time::Instant;
@@ -212,7 +213,7 @@ fn block_row<const D: usize>(
             row.push((i, diag));
             if let Some(dil) = &model.lps {
                 let is_pd = |j: usize| model.kind[j] == NodeKind::Pd;
-                row.extend(dil.block_row(b, &model.fem, is_pd, i));
+                row.extend(dil.block_row(b, model.fem.cells(), is_pd, i));
             }
         }
         NodeKind::Fem => {
@@ -762,7 +763,7 @@ impl<const D: usize> StaticSolver<D> {
 
     /// [`Self::new`] for this process's `part` of a distributed solve (every rank
     /// calls it; `None` on one process). Krylov only: `Auto` picks it, `Direct` is
-    /// refused. The model must sweep that part only (Part::split).
+    /// refused. The model must sweep that part only (crate::coupling::Model::split).
     pub fn new_on(
         model: &Model<D>,
         loading: &Loading<D>,

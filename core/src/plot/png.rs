@@ -1,25 +1,10 @@
 //! A minimal PNG writer (8-bit RGB): zlib with LZ77 matches and the fixed Huffman codes
-//! of RFC 1951, enough for plots (large flat areas compress well) with no dependency.
+//! of RFC 1951, enough for plots (large flat areas compress well); the chunks' CRC-32 is
+//! crc32fast's.
 
 /// CRC-32 (ISO 3309) of `data`, as PNG chunks need.
 fn crc32(data: &[u8]) -> u32 {
-    let mut table = [0u32; 256];
-    for (n, t) in table.iter_mut().enumerate() {
-        let mut c = n as u32;
-        for _ in 0..8 {
-            c = if c & 1 == 1 {
-                0xEDB8_8320 ^ (c >> 1)
-            } else {
-                c >> 1
-            };
-        }
-        *t = c;
-    }
-    let mut c = 0xFFFF_FFFFu32;
-    for &b in data {
-        c = table[((c ^ b as u32) & 0xFF) as usize] ^ (c >> 8);
-    }
-    c ^ 0xFFFF_FFFF
+    crc32fast::hash(data)
 }
 
 fn adler32(data: &[u8]) -> u32 {

@@ -1,11 +1,15 @@
-//! Small deterministic building blocks for the static solvers: reductions whose sum
-//! order does not depend on the thread count, and dense least squares for the tiny
-//! bordered systems.
+//! The numeric ground floor: sums whose bits do not depend on the thread count (a fixed
+//! tree of [`CHUNK`]-element partial sums), exact sums that do not depend on any order
+//! ([`ExactSum`]), and dense elimination for the tiny bordered systems of the static
+//! solvers. Nothing here knows the lattice or the model.
 
 use rayon::prelude::*;
 
+mod exact_sum;
+pub use exact_sum::ExactSum;
+
 /// Elements per partial sum: the summation tree is fixed by this, not by the threads.
-pub(crate) const CHUNK: usize = 4096;
+pub const CHUNK: usize = 4096;
 
 /// `Σ a_i b_i`, the same bits for any number of threads.
 pub fn dot(a: &[f64], b: &[f64]) -> f64 {
