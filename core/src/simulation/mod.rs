@@ -12,6 +12,7 @@ mod outputs;
 pub mod plan;
 mod quasi_static;
 mod ranks;
+mod run_loop;
 mod statics;
 pub mod summary;
 
@@ -406,7 +407,7 @@ fn run_dim<const D: usize>(case: &CaseSpec, opts: &RunOptions) -> Result<RunResu
     }
     match case.solver.kind.as_str() {
         "static" | "adr" => statics::run_static::<D>(case, opts),
-        "quasi-static" => quasi_static::run_quasi_static::<D>(case, opts),
-        _ => explicit::run_explicit::<D>(case, opts),
+        "quasi-static" => run_loop::run::<D, quasi_static::QuasiStaticSteps<D>>(case, opts),
+        _ => run_loop::run::<D, explicit::ExplicitSteps<D>>(case, opts),
     }
 }
