@@ -16,8 +16,7 @@ use common::{material, E};
 use pdfem::coupling::{BoundaryFace, FemLayout, Model, ModelSpec, NodeKind};
 use pdfem::geometry::{PreCrack, Shape};
 use pdfem::material::{Fracture, Kernel, Setting};
-use pdfem::pd::force::PORTABLE_ONLY;
-use std::sync::atomic::Ordering;
+use pdfem::numeric::simd::Isa;
 
 /// A deterministic pseudo-random number in [−1, 1).
 fn noise(i: usize, d: usize) -> f64 {
@@ -68,9 +67,10 @@ fn check<const D: usize>(name: &str, m: &Model<D>, amplitude: f64) {
     broken_ref.sort();
     let scale = f_ref.iter().flatten().fold(0.0f64, |a, x| a.max(x.abs()));
     assert!(scale > 0.0);
-    for portable in [false, true] {
-        PORTABLE_ONLY.store(portable, Ordering::Relaxed);
+    // The widest form this CPU runs, then the portable one.
+    for isa in [Isa::detected(), Isa::Portable] {
         let mut mm = m.clone();
+        mm.bonds.limit_isa(isa);
         let mut f: [Vec<f64>; D] = std::array::from_fn(|_| vec![1.0; slots]);
         let n = mm.bonds.set_forces(&u, &mut f);
         let err = (0..D)
@@ -78,7 +78,8 @@ fn check<const D: usize>(name: &str, m: &Model<D>, amplitude: f64) {
             .map(|(d, i)| (f[d][i] - f_ref[d][i]).abs())
             .fold(0.0f64, f64::max);
         println!(
-            "{name}, portable {portable}: max |F − F_ref| / max |F_ref| = {:.2e}, {n} (node, offset) bonds broken",
+            "{name}, {}: max |F − F_ref| / max |F_ref| = {:.2e}, {n} (node, offset) bonds broken",
+            isa.name(),
             err / scale
         );
         let tol = 50.0 * f64::EPSILON / amplitude;
@@ -108,7 +109,6 @@ fn check<const D: usize>(name: &str, m: &Model<D>, amplitude: f64) {
             );
         }
     }
-    PORTABLE_ONLY.store(false, Ordering::Relaxed);
 }
 
 /// Every PD–PD bond as (i, k, j, opposite k).

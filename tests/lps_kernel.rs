@@ -14,8 +14,7 @@ use pdfem::coupling::{FemLayout, Model, ModelSpec, NodeKind};
 use pdfem::geometry::{PreCrack, Shape};
 use pdfem::material::state_based::Formulation;
 use pdfem::material::{Fracture, Kernel, Material, Setting};
-use pdfem::pd::force::PORTABLE_ONLY;
-use std::sync::atomic::Ordering;
+use pdfem::numeric::simd::Isa;
 
 fn noise(i: usize, d: usize) -> f64 {
     let mut x = (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
@@ -157,9 +156,10 @@ fn check<const D: usize>(name: &str, m: &Model<D>, amplitude: f64) {
         scale > 0.0 && !broken_ref.is_empty(),
         "{name}: nothing breaks"
     );
-    for portable in [false, true] {
-        PORTABLE_ONLY.store(portable, Ordering::Relaxed);
+    // The widest form this CPU runs, then the portable one.
+    for isa in [Isa::detected(), Isa::Portable] {
         let mut mm = m.clone();
+        mm.bonds.limit_isa(isa);
         let mut f: [Vec<f64>; D] = std::array::from_fn(|_| vec![1.0; slots]);
         let n = mm.internal_force(&u, &mut f);
         let err = (0..D)
@@ -168,7 +168,8 @@ fn check<const D: usize>(name: &str, m: &Model<D>, amplitude: f64) {
             .map(|(d, i)| (f[d][i] - f_ref[d][i]).abs())
             .fold(0.0f64, f64::max);
         println!(
-            "{name}, portable {portable}: max |F − F_ref| / max |F_ref| = {:.2e}, {n} (node, offset) bonds broken",
+            "{name}, {}: max |F − F_ref| / max |F_ref| = {:.2e}, {n} (node, offset) bonds broken",
+            isa.name(),
             err / scale
         );
         assert!(
@@ -188,7 +189,6 @@ fn check<const D: usize>(name: &str, m: &Model<D>, amplitude: f64) {
         assert_eq!(cleared, broken_ref, "{name}: other bonds broke");
         assert_eq!(n as usize, broken_ref.len());
     }
-    PORTABLE_ONLY.store(false, Ordering::Relaxed);
 }
 
 #[test]

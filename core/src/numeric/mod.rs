@@ -1,11 +1,13 @@
 //! The numeric ground floor: sums whose bits do not depend on the thread count (a fixed
 //! tree of [`CHUNK`]-element partial sums), exact sums that do not depend on any order
 //! ([`ExactSum`]), and dense elimination for the tiny bordered systems of the static
-//! solvers. Nothing here knows the lattice or the model.
+//! solvers; which compiled form of a hot loop runs ([`simd`]). Nothing here knows the
+//! lattice or the model.
 
 use rayon::prelude::*;
 
 mod exact_sum;
+pub mod simd;
 pub use exact_sum::ExactSum;
 
 /// Elements per partial sum: the summation tree is fixed by this, not by the threads.

@@ -8,6 +8,7 @@
 
 use crate::geometry::PreCrack;
 use crate::lattice::{Grid, Stencil};
+use crate::numeric::simd::Isa;
 use rayon::prelude::*;
 
 /// A bond that can break: its slot, its offset, and the load factor at which it
@@ -195,9 +196,26 @@ pub struct BondSystem<const D: usize> {
     /// The held slots as ascending disjoint ranges (one on one process and in a slab
     /// split).
     pub held_runs: Vec<std::ops::Range<usize>>,
+    /// The compiled form the sweeps run (crate::numeric::simd): the best this CPU has
+    /// unless limited with [`Self::limit_isa`]. Private, so that it never names a set
+    /// the CPU lacks.
+    pub(crate) isa: Isa,
 }
 
 impl<const D: usize> BondSystem<D> {
+    /// The compiled form the bond and LPS sweeps run.
+    pub fn isa(&self) -> Isa {
+        self.isa
+    }
+
+    /// Runs the sweeps in `cap`'s form or a narrower one the CPU has
+    /// ([`Isa::at_most`]): the tests compare the portable loop with the wide ones.
+    /// The AVX-512 bond loop takes `1/r` from an estimate and two Newton steps, so it
+    /// agrees with the others to rounding, not to the bit.
+    pub fn limit_isa(&mut self, cap: Isa) {
+        self.isa = Isa::at_most(cap);
+    }
+
     /// Builds bonds for every PD point to every present neighbour in its stencil, then
     /// breaks those that cross a pre-crack.
     pub fn new(spec: BondSystemSpec<'_, D>) -> Self {
@@ -262,6 +280,7 @@ impl<const D: usize> BondSystem<D> {
             window: None,
             held,
             held_runs,
+            isa: Isa::detected(),
         };
         sys.cut(grid, spec.cracks);
         sys

@@ -22,16 +22,13 @@
 //! slabs are swept in parallel, then the odd ones; a slab's bonds reach no further
 //! than the next slab. Inside a slab the offsets are the outer loop and consecutive
 //! nodes the inner one, so the inner loop streams contiguous memory and vectorises. It
-//! is compiled for AVX-512 and AVX2 as well as the baseline and picked at run time.
+//! is compiled for AVX-512 and AVX2 as well as the baseline; the model carries which
+//! one runs (crate::numeric::simd).
 
 use super::BondSystem;
 use crate::lattice::{row_slices, Grid, Layout, Offset, PencilRows, Stencil};
+use crate::numeric::simd::{by_isa, Isa};
 use rayon::prelude::*;
-
-/// Set to run the portable loop even where AVX-512 is there, process-wide: the tests
-/// compare the two loops with a reference sum.
-#[doc(hidden)]
-pub static PORTABLE_ONLY: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
 
 /// Nodes per block of the inner loop: the block's forces and bond words stay in L1.
 const BLOCK: usize = 256;
@@ -337,6 +334,7 @@ impl<const D: usize> BondSystem<D> {
         let (slab, group) = (plan.slab, plan.group);
         let group_len = group * self.row_len;
         let ctx = Ctx {
+            isa: self.isa,
             sys_coef: &self.coef,
             inv_len: &self.inv_len,
             offsets: &self.stencil.offsets,
@@ -662,22 +660,11 @@ impl<const D: usize> BondSystem<D> {
     /// The linearised forces of all offsets on the run `[a, b)` of PD points, added to
     /// `f` (whose slices start at slot `base`).
     fn linear_run(&self, a: usize, b: usize, base: usize, u: &[Vec<f64>; D], f: &mut [&mut [f64]]) {
-        #[cfg(target_arch = "x86_64")]
-        if !PORTABLE_ONLY.load(std::sync::atomic::Ordering::Relaxed) {
-            if std::arch::is_x86_feature_detected!("avx512f")
-                && std::arch::is_x86_feature_detected!("avx512vl")
-            {
-                // SAFETY: the CPU supports the features the function was compiled for.
-                unsafe { linear_run_avx512(self, a, b, base, u, f) };
-                return;
-            }
-            if std::arch::is_x86_feature_detected!("avx2") {
-                // SAFETY: as above.
-                unsafe { linear_run_avx2(self, a, b, base, u, f) };
-                return;
-            }
-        }
-        linear_run_body(self, a, b, base, u, f);
+        by_isa!(self.isa,
+            avx512: linear_run_avx512(self, a, b, base, u, f),
+            avx2: linear_run_avx2(self, a, b, base, u, f),
+            portable: linear_run_body(self, a, b, base, u, f),
+        )
     }
 }
 
@@ -794,6 +781,7 @@ struct Ctx<'a, const D: usize> {
     /// LPS: per-slot pair factors, per-slot dilatations q, per-offset force coefficients.
     lps: Option<(&'a [f64], &'a [f64], &'a [f64])>,
     slots: usize,
+    isa: Isa,
 }
 
 /// A block `[lo, hi)` of slots within one group of rows; `base` is the first slot of
@@ -890,22 +878,11 @@ fn sweep<const D: usize>(
     w: &mut [&mut [u64]],
     rec: &mut Breaks,
 ) -> u64 {
-    #[cfg(target_arch = "x86_64")]
-    if !PORTABLE_ONLY.load(std::sync::atomic::Ordering::Relaxed) {
-        if std::arch::is_x86_feature_detected!("avx512f")
-            && std::arch::is_x86_feature_detected!("avx512bw")
-            && std::arch::is_x86_feature_detected!("avx512vl")
-            && std::arch::is_x86_feature_detected!("fma")
-        {
-            // SAFETY: the CPU supports the features the function was compiled for.
-            return unsafe { sweep_avx512(ctx, b, f, w, rec) };
-        }
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: as above.
-            return unsafe { sweep_avx2(ctx, b, f, w, rec) };
-        }
-    }
-    sweep_body(ctx, b, f, w, rec)
+    by_isa!(ctx.isa,
+        avx512: sweep_avx512(ctx, b, f, w, rec),
+        avx2: sweep_avx2(ctx, b, f, w, rec),
+        portable: sweep_body(ctx, b, f, w, rec),
+    )
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -926,6 +903,7 @@ unsafe fn sweep_avx512<const D: usize>(
         // Backward bonds add to their own end only.
         if let Some(b) = b.trim(None) {
             for &k in &plan.behind {
+                // SAFETY: this function's target features are the callee's; a trimmed block keeps the bounds `offset_avx512` checks.
                 broken += unsafe { offset_avx512::<D, BEHIND>(ctx, k, b, fp, flen, w, rec) };
             }
         }
@@ -933,11 +911,13 @@ unsafe fn sweep_avx512<const D: usize>(
     }
     for &k in &plan.along {
         if let Some(b) = b.trim(Some(ctx.offsets[k].delta)) {
+            // SAFETY: as for the backward bonds above.
             broken += unsafe { offset_avx512::<D, SCATTER_ROW>(ctx, k, b, fp, flen, w, rec) };
         }
     }
     for &k in &plan.ahead {
         if let Some(b) = b.trim(Some(ctx.offsets[k].delta)) {
+            // SAFETY: as for the backward bonds above.
             broken += unsafe { offset_avx512::<D, SCATTER>(ctx, k, b, fp, flen, w, rec) };
         }
     }
@@ -972,6 +952,7 @@ unsafe fn offset_avx512<const D: usize, const MODE: u8>(
         .map(|sc| sc[k * ctx.slots + b.lo..k * ctx.slots + b.hi].as_ptr());
     let fj: [*mut f64; D] = if MODE != BEHIND {
         assert!(j0 - b.base + n <= flen, "a slab reaches past its neighbour");
+        // SAFETY: `j0 − base + n ≤ flen`, asserted above: the later ends stay in the planes.
         std::array::from_fn(|d| unsafe { fp[d].add(j0 - b.base) })
     } else {
         [std::ptr::null_mut(); D]
@@ -999,6 +980,7 @@ unsafe fn offset_avx512<const D: usize, const MODE: u8>(
         pd: ctx.plan.pd[b.lo..b.hi].as_ptr(),
         scale,
         lps,
+        // SAFETY: `li + n ≤ flen`: the block lies inside the task's planes.
         f: std::array::from_fn(|d| unsafe { fp[d].add(li) }),
         tmp: None,
     };
@@ -1144,6 +1126,7 @@ pub(crate) mod avx512 {
         for d in 0..D {
             // SAFETY: the caller's.
             let a = unsafe { _mm512_maskz_loadu_pd(m, u[d].offset(j)) };
+            // SAFETY: the caller's (lanes past `n` masked off, `i` inside the block).
             let b = unsafe { _mm512_maskz_loadu_pd(m, u[d].add(i)) };
             e[d] = _mm512_add_pd(vxi[d], _mm512_sub_pd(a, b));
             r2 = _mm512_fmadd_pd(e[d], e[d], r2);
@@ -1200,10 +1183,13 @@ pub(crate) mod avx512 {
                 ((1u32 << (n - i)) - 1) as __mmask8
             };
             let j = i as isize + delta;
+            // SAFETY: `i < n = words.len()`.
             let wp = unsafe { words.as_mut_ptr().add(i) } as *mut i64;
+            // SAFETY: lanes past `n` are masked off.
             let wv = unsafe { _mm512_maskz_loadu_epi64(m, wp) };
             let mut alive = _mm512_mask_test_epi64_mask(m, wv, vbit);
             let pj: __mmask8 = {
+                // SAFETY: `pd` holds the later ends' range plus 8 (checked by the caller): 8 bytes at `i + j`.
                 let b = unsafe { _mm_loadl_epi64(pd.offset(j) as *const __m128i) };
                 (_mm_test_epi8_mask(b, b) as u8) & m
             };
@@ -1221,6 +1207,7 @@ pub(crate) mod avx512 {
             let breaks = if LPS {
                 0
             } else {
+                // SAFETY: lanes past `n` are masked off; `i + j` lies in the range the caller checked.
                 let crit = unsafe {
                     _mm512_max_pd(
                         _mm512_maskz_loadu_pd(m, s_crit.add(i)),
@@ -1231,12 +1218,14 @@ pub(crate) mod avx512 {
             };
             if breaks != 0 {
                 let wv = _mm512_mask_andnot_epi64(wv, breaks, vbit, wv);
+                // SAFETY: the same `m`-masked lanes of `wp` as the load above.
                 unsafe { _mm512_mask_storeu_epi64(wp, m, wv) };
                 broken += breaks.count_ones() as u64;
             }
             let keep = alive & !breaks;
             let mut c = if LPS {
                 // (coef s (g_i + g_j) + fc (q_i + q_j)) / r
+                // SAFETY: `keep` lanes only, at `i` and at `i + j`, both inside the checked ranges.
                 let (gs, qs) = unsafe {
                     (
                         _mm512_add_pd(
@@ -1255,9 +1244,11 @@ pub(crate) mod avx512 {
                 _mm512_maskz_mul_pd(keep, _mm512_mul_pd(vcoef, s), y)
             };
             if SCALED {
+                // SAFETY: `keep` lanes of the block's own scale factors.
                 c = _mm512_mul_pd(c, unsafe { _mm512_maskz_loadu_pd(keep, scale.add(i)) });
             }
             for d in 0..D {
+                // SAFETY: `keep` lanes of the block's own forces, inside the task's planes.
                 unsafe {
                     let p = f[d].add(i);
                     let acc = _mm512_fmadd_pd(c, e[d], _mm512_maskz_loadu_pd(keep, p));
@@ -1265,6 +1256,7 @@ pub(crate) mod avx512 {
                 }
                 if MODE == SCATTER || MODE == SCATTER_ROW {
                     let sm = keep & pj;
+                    // SAFETY: the later ends' `sm` lanes: `j0 − base + n ≤ flen` (asserted by the caller), or the row buffer of `BLOCK` entries.
                     unsafe {
                         let p = fj[d].wrapping_offset(j);
                         let acc = _mm512_fnmadd_pd(c, e[d], _mm512_maskz_loadu_pd(sm, p));

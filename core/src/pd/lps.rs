@@ -24,6 +24,7 @@
 use super::BondSystem;
 use crate::lattice::row_slices;
 use crate::lattice::ElementCells;
+use crate::numeric::simd::{by_isa, Isa};
 use rayon::prelude::*;
 
 /// Rows per parallel task of the two passes (enough work to amortise scheduling).
@@ -169,6 +170,7 @@ impl<const D: usize> Dilatation<D> {
         let mut q = std::mem::take(&mut self.scratch);
         q.resize(slots, 0.0);
         let ctx = BreakCtx {
+            isa: bonds.isa,
             offsets: &bonds.stencil.offsets,
             inv_len: &bonds.inv_len,
             s_crit: &bonds.s_crit,
@@ -511,12 +513,10 @@ fn theta_run<const D: usize>(
     linear: bool,
     q: &mut [f64],
 ) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU has AVX2.
-        return unsafe { theta_run_avx2(dil, bonds, a, b, u, linear, q) };
-    }
-    theta_run_body(dil, bonds, a, b, u, linear, q)
+    by_isa!(bonds.isa,
+        avx2: theta_run_avx2(dil, bonds, a, b, u, linear, q),
+        portable: theta_run_body(dil, bonds, a, b, u, linear, q),
+    )
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -597,12 +597,10 @@ fn force_run<const D: usize>(
     q: &[f64],
     f: &mut [&mut [f64]],
 ) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU has AVX2.
-        return unsafe { force_run_avx2(dil, bonds, a, b, base, q, f) };
-    }
-    force_run_body(dil, bonds, a, b, base, q, f)
+    by_isa!(bonds.isa,
+        avx2: force_run_avx2(dil, bonds, a, b, base, q, f),
+        portable: force_run_body(dil, bonds, a, b, base, q, f),
+    )
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -671,6 +669,8 @@ struct BreakCtx<'a, const D: usize> {
     opposite: &'a [usize],
     pd: &'a [u8],
     u: &'a [Vec<f64>; D],
+    /// The bond sweep's choice, so that both compute a stretch to the same bits.
+    isa: Isa,
 }
 
 /// Slots per block of the breaking pass: a block's sums and words stay in L1.
@@ -706,13 +706,9 @@ fn theta_block<const D: usize, const BEHIND: bool>(
         &ctx.pd[j0..j0 + n + 8],
     );
     #[cfg(target_arch = "x86_64")]
-    if !super::force::PORTABLE_ONLY.load(std::sync::atomic::Ordering::Relaxed)
-        && std::arch::is_x86_feature_detected!("avx512f")
-        && std::arch::is_x86_feature_detected!("avx512bw")
-        && std::arch::is_x86_feature_detected!("avx512vl")
-        && std::arch::is_x86_feature_detected!("fma")
-    {
-        // SAFETY: the CPU has the features; the ranges were checked above.
+    if ctx.isa == Isa::Avx512 {
+        // SAFETY: an Isa value never names a set the CPU lacks (Isa::at_most); the
+        // ranges were checked above.
         return unsafe { theta_block_avx512::<D, BEHIND>(ctx, k, lo, hi, base, w, q) };
     }
     let (bit, inv, len, tc) = ((k % 64) as u32, ctx.inv_len[k], o.length, ctx.theta_coef[k]);
@@ -789,7 +785,9 @@ unsafe fn theta_block_avx512<const D: usize, const BEHIND: bool>(
     } else {
         w[kb / 64].as_mut_ptr()
     };
+    // SAFETY: `lo − base + n` lies inside the task's chunk (asserted by the caller).
     let words = unsafe { own_plane.add(lo - base) };
+    // SAFETY: as above, for the dilatation sums.
     let qi = unsafe { q.as_mut_ptr().add(lo - base) };
     // Along the row (|δ| < 8) the later ends' vector overlaps the one just stored, and a
     // load that straddles a pending store stalls; those sums go through `later` first.
@@ -816,10 +814,13 @@ unsafe fn theta_block_avx512<const D: usize, const BEHIND: bool>(
         let j = t as isize + delta;
         // SAFETY (all loads and stores): lanes past `n` are masked off; `j` indexes the
         // neighbours the caller checked.
+        // SAFETY: `t < n`: inside the block's words.
         let wp = unsafe { words.add(t) } as *mut i64;
+        // SAFETY: lanes past `n` are masked off.
         let wv = unsafe { _mm512_maskz_loadu_epi64(m, wp) };
         let mut alive = _mm512_mask_test_epi64_mask(m, wv, vbit);
         let pj: __mmask8 = {
+            // SAFETY: `pd` holds the later ends' range plus 8, which the caller checked.
             let b = unsafe { _mm_loadl_epi64(pd.offset(j) as *const __m128i) };
             (_mm_test_epi8_mask(b, b) as u8) & m
         };
@@ -831,7 +832,9 @@ unsafe fn theta_block_avx512<const D: usize, const BEHIND: bool>(
             continue;
         }
         let (_, _, r, s) =
+            // SAFETY: lanes past `n` masked off; `t + j` lies in the neighbours' range the caller checked.
             unsafe { super::force::avx512::bond_geometry(&vxi, vinv, ui, t, j, m, alive) };
+        // SAFETY: as above.
         let crit = unsafe {
             _mm512_max_pd(
                 _mm512_maskz_loadu_pd(m, si.add(t)),
@@ -841,6 +844,7 @@ unsafe fn theta_block_avx512<const D: usize, const BEHIND: bool>(
         let breaks = _mm512_mask_cmp_pd_mask::<_CMP_GT_OQ>(alive, s, crit);
         if breaks != 0 {
             let wv = _mm512_mask_andnot_epi64(wv, breaks, vbit, wv);
+            // SAFETY: the same `m`-masked lanes of `wp` as the load above.
             unsafe { _mm512_mask_storeu_epi64(wp, m, wv) };
             broken += breaks.count_ones() as u64;
             if !BEHIND {
@@ -849,6 +853,7 @@ unsafe fn theta_block_avx512<const D: usize, const BEHIND: bool>(
                     let lane = later.trailing_zeros() as usize;
                     later &= later - 1;
                     let jj = (lo + t + lane) as isize + delta;
+                    // SAFETY: `jj − base` is a later end inside the task's chunk (forward offsets, asserted by the caller).
                     unsafe { *later_words.add(jj as usize - base) &= !(1u64 << (kb % 64)) };
                     broken += 1;
                 }
@@ -856,12 +861,14 @@ unsafe fn theta_block_avx512<const D: usize, const BEHIND: bool>(
         }
         let keep = alive & !breaks;
         let v = _mm512_mul_pd(vtc, _mm512_sub_pd(r, vlen));
+        // SAFETY: `keep` lanes of the block's own sums.
         unsafe {
             let p = qi.add(t);
             _mm512_mask_storeu_pd(p, keep, _mm512_add_pd(_mm512_maskz_loadu_pd(keep, p), v));
         }
         if !BEHIND {
             let sm = keep & pj;
+            // SAFETY: `sm` lanes of the later ends: inside the chunk, or the `later` buffer of `BLOCK` entries.
             unsafe {
                 let p = qj.add(t);
                 _mm512_mask_storeu_pd(p, sm, _mm512_add_pd(_mm512_maskz_loadu_pd(sm, p), v));

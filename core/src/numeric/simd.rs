@@ -1,0 +1,104 @@
+//! Which compiled form of a hot loop runs: one detection per process, one dispatch
+//! macro for every loop that has wider forms.
+//!
+//! The bond sweeps (crate::pd::force) and the LPS dilatation passes (crate::pd::lps)
+//! are each compiled three times: for the baseline x86-64 (or any other target), for
+//! AVX2 and for AVX-512. An [`Isa`] value names one of them; a model carries the one it
+//! runs (the best this CPU has unless a caller limits it), so that two loops that must
+//! compute a stretch to the same bits (the LPS breaking pass and the bond sweep) read
+//! the same choice, and a test can run the portable form beside the wide ones without
+//! a process-wide switch.
+
+use std::sync::OnceLock;
+
+/// An instruction set a hot loop is compiled for, from the narrowest up.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Isa {
+    /// The target's baseline: plain Rust, auto-vectorised at SSE2 on x86-64.
+    Portable,
+    /// AVX2 (four lanes of f64).
+    Avx2,
+    /// AVX-512 F, DQ, BW and VL with FMA and POPCNT (eight lanes).
+    Avx512,
+}
+
+impl Isa {
+    /// The widest set this CPU runs, detected once per process.
+    pub fn detected() -> Isa {
+        static BEST: OnceLock<Isa> = OnceLock::new();
+        *BEST.get_or_init(detect)
+    }
+
+    /// `cap` or narrower, never more than the CPU has: the only way a caller chooses,
+    /// so a value of this type never names a set the CPU lacks (the dispatch's
+    /// `unsafe` relies on it).
+    pub fn at_most(cap: Isa) -> Isa {
+        cap.min(Isa::detected())
+    }
+
+    /// Lower-case name, as `pdfem bench` prints it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Isa::Portable => "portable",
+            Isa::Avx2 => "avx2",
+            Isa::Avx512 => "avx512",
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+fn detect() -> Isa {
+    use std::arch::is_x86_feature_detected as has;
+    // Every feature the AVX-512 forms are compiled with (`target_feature(enable)`).
+    if has!("avx512f")
+        && has!("avx512dq")
+        && has!("avx512bw")
+        && has!("avx512vl")
+        && has!("avx2")
+        && has!("fma")
+        && has!("popcnt")
+    {
+        Isa::Avx512
+    } else if has!("avx2") {
+        Isa::Avx2
+    } else {
+        Isa::Portable
+    }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn detect() -> Isa {
+    Isa::Portable
+}
+
+/// Runs the form of a loop that `isa` (an [`Isa`]) names:
+/// `by_isa!(isa, avx512: call_a(..), avx2: call_b(..), portable: call_c(..))`, or
+/// without the `avx512:` arm for a loop whose AVX2 form also serves AVX-512 CPUs. The
+/// wide forms are `unsafe fn`s with `#[target_feature]`; an [`Isa`] value never names
+/// a set the CPU lacks ([`Isa::at_most`]), which is what makes the calls sound.
+macro_rules! by_isa {
+    ($isa:expr, avx512: $wide:expr, avx2: $avx2:expr, portable: $portable:expr $(,)?) => {
+        match $isa {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: the value came from Isa::detected or Isa::at_most, so the CPU has
+            // every feature the AVX-512 form is compiled for.
+            $crate::numeric::simd::Isa::Avx512 => unsafe { $wide },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as above, for AVX2.
+            $crate::numeric::simd::Isa::Avx2 => unsafe { $avx2 },
+            _ => $portable,
+        }
+    };
+    ($isa:expr, avx2: $avx2:expr, portable: $portable:expr $(,)?) => {
+        match $isa {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: Isa::Avx512 implies AVX2 (Isa::detected), and the value never
+            // names a set the CPU lacks.
+            $crate::numeric::simd::Isa::Avx512 | $crate::numeric::simd::Isa::Avx2 => unsafe {
+                $avx2
+            },
+            _ => $portable,
+        }
+    };
+}
+pub(crate) use by_isa;
