@@ -91,7 +91,9 @@ pub fn peak_rss_mib() -> f64 {
         .map_or(0.0, |kb| kb / 1024.0)
 }
 
-fn bench_dim<const D: usize>(spec: &BenchSpec) -> Result<BenchResult, crate::InputError> {
+/// LAMMPS's in.pmb_block at `spec`'s size: the model, the block's side (m) and the
+/// spacing (m).
+fn bench_model<const D: usize>(spec: &BenchSpec) -> (ModelSpec, f64, f64) {
     let n = (spec.points as f64).powf(1.0 / D as f64).round().max(4.0) as usize;
     // LAMMPS's in.pmb_block: soda-lime glass, Δ = 0.5 mm, point volume Δ³.
     let dx = 5e-4;
@@ -132,14 +134,22 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> Result<BenchResult, crate::Inp
         adaptive: None,
         coarsen: None,
     };
+    (spec_m, side, dx)
+}
+
+/// The bench model, or under mpirun this rank's part of it.
+fn build<const D: usize>(
+    spec: &BenchSpec,
+    spec_m: &ModelSpec,
+) -> Result<(Model<D>, Option<crate::distributed::Part>), crate::InputError> {
     // Under mpirun: each rank builds, sweeps and moves its slabs (or pencils) only
     // (crate::distributed); the counts and the stable step are reduced over the ranks.
-    let (model, part) = match crate::distributed::world().filter(|w| w.1 > 1) {
-        None => (Model::<D>::build(&spec_m)?, None),
+    Ok(match crate::distributed::world().filter(|w| w.1 > 1) {
+        None => (Model::<D>::build(spec_m)?, None),
         Some((rank, ranks)) => {
             let (mut m, p) = match spec.pencils {
-                0 | 1 => Model::<D>::build_part(&spec_m, rank, ranks)?,
-                n => Model::<D>::build_pencil_part(&spec_m, rank, ranks, n)?,
+                0 | 1 => Model::<D>::build_part(spec_m, rank, ranks)?,
+                n => Model::<D>::build_pencil_part(spec_m, rank, ranks, n)?,
             };
             let mut ts = [f64::INFINITY; 2];
             for own in p.owned_runs() {
@@ -154,7 +164,12 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> Result<BenchResult, crate::Inp
             });
             (m, Some(p))
         }
-    };
+    })
+}
+
+fn bench_dim<const D: usize>(spec: &BenchSpec) -> Result<BenchResult, crate::InputError> {
+    let (spec_m, side, dx) = bench_model::<D>(spec);
+    let (model, part) = build::<D>(spec, &spec_m)?;
     let whole = 0..model.slots();
     let own = part
         .as_ref()

@@ -1,6 +1,6 @@
 //! From a checked case to a model, its loading and its observers.
 
-use super::{CaseSpec, ObserverEntry};
+use super::{CaseSpec, LoadEntry, ObserverEntry};
 use crate::bc::{Constraint, Loading, NodalLoad};
 use crate::coupling::{BoundaryFace, FemLayout, Model, ModelSpec, NodeKind};
 use crate::error::InputError;
@@ -483,7 +483,6 @@ pub fn setup_part<const D: usize>(
             });
         }
     }
-    let v = model.volume;
     let dx = model.grid.spacing;
     let face_area = match model.setting {
         Setting::Bar { area } => area,
@@ -494,67 +493,7 @@ pub fn setup_part<const D: usize>(
     for (n, l) in case.loads.iter().enumerate() {
         let key = format!("load[{n}]");
         let slots = get_set(&l.set, &format!("{key}.set"))?;
-        let mut forces: Vec<(usize, [f64; D])> = Vec::new();
-        let given = [
-            l.traction.is_some(),
-            l.body_force.is_some(),
-            l.force.is_some(),
-        ]
-        .iter()
-        .filter(|b| **b)
-        .count();
-        if given != 1 {
-            return Err(InputError::new(
-                &key,
-                "give exactly one of `traction`, `body_force`, `force`",
-                "",
-            ));
-        }
-        if let Some(t) = &l.traction {
-            let t: [f64; D] = vector(t, &format!("{key}.traction"))?;
-            let mut in_set = vec![false; model.slots()];
-            for &i in &slots {
-                in_set[i] = true;
-            }
-            // A rank's part holds only its own elements: it takes the faces from the
-            // whole mesh (the node kinds), so that every rank lists the whole model's
-            // loads, which the runs' per-node reductions line up entry by entry.
-            let fem = &model.fem;
-            forces.extend(match whole {
-                true => fem.traction_forces(&model.grid, &in_set, t, face_area),
-                false => fem.traction_forces_by(&model.grid, &in_set, t, face_area, |b| {
-                    crate::fem::system::element_at(&model.kind, &fem.corner_delta, b)
-                }),
-            });
-            // PD points carry a traction as the body force t/Δ on the set's nodes.
-            for &i in slots.iter().filter(|&&i| model.kind[i] == NodeKind::Pd) {
-                forces.push((i, std::array::from_fn(|d| t[d] / dx * v)));
-            }
-            if forces.is_empty() {
-                return Err(InputError::new(
-                    format!("{key}.set"),
-                    "the traction reaches no FEM boundary face and no PD point",
-                    "select the nodes of a boundary edge",
-                ));
-            }
-        }
-        if let Some(b) = &l.body_force {
-            let b: [f64; D] = vector(b, &format!("{key}.body_force"))?;
-            forces.extend(
-                slots
-                    .iter()
-                    .map(|&i| (i, std::array::from_fn(|d| b[d] * v))),
-            );
-        }
-        if let Some(f) = &l.force {
-            let f: [f64; D] = vector(f, &format!("{key}.force"))?;
-            let share = 1.0 / slots.len() as f64;
-            forces.extend(
-                slots
-                    .iter()
-                    .map(|&i| (i, std::array::from_fn(|d| f[d] * share))),
-            );
-        }
+        let forces = nodal_forces(&model, (l, &key), &slots, whole, face_area)?;
         for (_, f) in &forces {
             for d in 0..D {
                 total_load[d] += f[d];
@@ -641,4 +580,79 @@ pub fn check_velocities<const D: usize>(case: &CaseSpec, su: &Setup<D>) -> Resul
         }
     }
     Ok(())
+}
+
+/// The nodal forces (N) of one `[[load]]` entry `l` (named `key`) on its node set
+/// `slots`; `whole`: the model is the whole case's, not a rank's part; `face_area`:
+/// the area (m²) of an element face per unit of its length.
+fn nodal_forces<const D: usize>(
+    model: &Model<D>,
+    (l, key): (&LoadEntry, &str),
+    slots: &[usize],
+    whole: bool,
+    face_area: f64,
+) -> Result<Vec<(usize, [f64; D])>, InputError> {
+    let mut forces: Vec<(usize, [f64; D])> = Vec::new();
+    let (v, dx) = (model.volume, model.grid.spacing);
+    let given = [
+        l.traction.is_some(),
+        l.body_force.is_some(),
+        l.force.is_some(),
+    ]
+    .iter()
+    .filter(|b| **b)
+    .count();
+    if given != 1 {
+        return Err(InputError::new(
+            key,
+            "give exactly one of `traction`, `body_force`, `force`",
+            "",
+        ));
+    }
+    if let Some(t) = &l.traction {
+        let t: [f64; D] = vector(t, &format!("{key}.traction"))?;
+        let mut in_set = vec![false; model.slots()];
+        for &i in slots {
+            in_set[i] = true;
+        }
+        // A rank's part holds only its own elements: it takes the faces from the
+        // whole mesh (the node kinds), so that every rank lists the whole model's
+        // loads, which the runs' per-node reductions line up entry by entry.
+        let fem = &model.fem;
+        forces.extend(match whole {
+            true => fem.traction_forces(&model.grid, &in_set, t, face_area),
+            false => fem.traction_forces_by(&model.grid, &in_set, t, face_area, |b| {
+                crate::fem::system::element_at(&model.kind, &fem.corner_delta, b)
+            }),
+        });
+        // PD points carry a traction as the body force t/Δ on the set's nodes.
+        for &i in slots.iter().filter(|&&i| model.kind[i] == NodeKind::Pd) {
+            forces.push((i, std::array::from_fn(|d| t[d] / dx * v)));
+        }
+        if forces.is_empty() {
+            return Err(InputError::new(
+                format!("{key}.set"),
+                "the traction reaches no FEM boundary face and no PD point",
+                "select the nodes of a boundary edge",
+            ));
+        }
+    }
+    if let Some(b) = &l.body_force {
+        let b: [f64; D] = vector(b, &format!("{key}.body_force"))?;
+        forces.extend(
+            slots
+                .iter()
+                .map(|&i| (i, std::array::from_fn(|d| b[d] * v))),
+        );
+    }
+    if let Some(f) = &l.force {
+        let f: [f64; D] = vector(f, &format!("{key}.force"))?;
+        let share = 1.0 / slots.len() as f64;
+        forces.extend(
+            slots
+                .iter()
+                .map(|&i| (i, std::array::from_fn(|d| f[d] * share))),
+        );
+    }
+    Ok(forces)
 }

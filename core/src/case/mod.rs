@@ -9,6 +9,7 @@
 
 pub mod build;
 mod overrides;
+pub mod solver;
 
 pub use overrides::{apply_overrides, apply_overrides_text, merge, override_value, set_value};
 

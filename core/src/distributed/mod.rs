@@ -47,7 +47,7 @@ pub use reductions::{
     chunk_sums, chunk_tree_fits, own_rows, range_chunk_sums, reduce_exact, row_exact_sums, row_sum,
     row_totals_exact,
 };
-pub use transport::{install, ops, pencils, set_pencils, world, Transport};
+pub use transport::{install, ops, world, Transport};
 
 use crate::error::InputError;
 

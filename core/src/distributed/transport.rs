@@ -57,21 +57,6 @@ fn transport() -> Option<&'static dyn Transport> {
     TRANSPORT.get().map(|t| t.as_ref())
 }
 
-static PENCILS: OnceLock<usize> = OnceLock::new();
-
-/// Sets, once at start, the pieces every plane's rows are cut into when a 3D explicit
-/// run splits in pencils (`pdfem run --pencils Q`; 1: slabs). A process-wide choice,
-/// like [`world`]: it changes how the ranks share the lattice, never the result.
-/// `false` when it was set already.
-pub fn set_pencils(pieces: usize) -> bool {
-    PENCILS.set(pieces.max(1)).is_ok()
-}
-
-/// The pieces per plane of this process's runs ([`set_pencils`]; 1: slabs).
-pub fn pencils() -> usize {
-    PENCILS.get().copied().unwrap_or(1)
-}
-
 /// The world this process runs in, when it was started under `mpirun` (by a binary
 /// built with the `mpi` feature): `(rank, ranks)`; `None` for a plain process.
 pub fn world() -> Option<(usize, usize)> {

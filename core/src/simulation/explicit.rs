@@ -10,6 +10,7 @@ use super::ranks;
 use super::run_loop::{Inputs, Run, Step, Stepper};
 use super::summary::{EnergyBalance, SolverDetails, Summary};
 use super::RunError;
+use crate::case::solver::SolverSettings;
 use crate::coupling::Model;
 use crate::io::checkpoint::{CheckpointError, Decoder, Encoder};
 use crate::observe::{EnergyLedger, WorkMeter};
@@ -80,14 +81,7 @@ fn energy_failure<const D: usize>(
 
 impl<const D: usize> Stepper<D> for ExplicitSteps<D> {
     fn new(run: &mut Run<'_, D>, inputs: Inputs<D>) -> Result<Self, RunError> {
-        let Inputs {
-            loading,
-            initial_velocity,
-            total_load,
-            dt,
-            steps,
-            ..
-        } = inputs;
+        let (dt, steps) = (inputs.dt, inputs.steps);
         let (case, part) = (run.case, run.part);
         let model = &mut run.model;
         let limit = model.stable_time_step().limit();
@@ -106,7 +100,8 @@ impl<const D: usize> Stepper<D> for ExplicitSteps<D> {
         // A rank moves its own nodes only: the rest of its planes stay unwritten.
         let whole = 0..model.slots();
         let own = part.map_or(std::slice::from_ref(&whole), |p| p.owned_runs());
-        for (i, v) in initial_velocity
+        for (i, v) in inputs
+            .initial_velocity
             .iter()
             .filter(|(i, _)| ranks::in_runs(own, *i))
         {
@@ -118,11 +113,13 @@ impl<const D: usize> Stepper<D> for ExplicitSteps<D> {
         // sums of them is joined exactly across the ranks (ranks::powers, Measure), and
         // the halo's displacements come from their owners.
         let loading = match part {
-            None => loading,
-            Some(_) => loading.kept(|i| ranks::in_runs(own, i)),
+            None => inputs.loading,
+            Some(_) => inputs.loading.kept(|i| ranks::in_runs(own, i)),
         };
         let mut solver = Explicit::new(model, dt, loading);
-        solver.damping = case.solver.damping.unwrap_or(0.0);
+        if let SolverSettings::Explicit(e) = inputs.settings {
+            solver.damping = e.damping;
+        }
         solver.part = part.cloned();
         let initial_state = model.bonds.state.copy_of(own);
         if let Some(p) = part {
@@ -148,7 +145,7 @@ impl<const D: usize> Stepper<D> for ExplicitSteps<D> {
             steps,
             limit,
             adaptive: model.adaptive.as_ref().map(|a| a.every),
-            total_load: total_load.to_vec(),
+            total_load: inputs.total_load.to_vec(),
         })
     }
 
@@ -158,10 +155,7 @@ impl<const D: usize> Stepper<D> for ExplicitSteps<D> {
         for (k, c) in ENERGY_COLUMNS.iter().enumerate() {
             columns.insert(energy_at + k, c.to_string());
         }
-        columns.extend(run.watch.columns());
-        if self.adaptive.is_some() {
-            columns.push("pd_share".into());
-        }
+        columns.extend(run.tail_columns(self.adaptive.is_some()));
         columns
     }
 
@@ -211,7 +205,8 @@ impl<const D: usize> Stepper<D> for ExplicitSteps<D> {
             let due = s.step.is_multiple_of(every);
             if model.adapt(&mut s.u, &mut s.v, &mut s.f_int, due).is_some() {
                 model.reference_bonds(&mut self.initial_state);
-                let ([p_ext, p_int, _], _) = ranks::powers(&self.solver, model, s, part, [false; 2]);
+                let ([p_ext, p_int, _], _) =
+                    ranks::powers(&self.solver, model, s, part, [false; 2]);
                 self.energy.internal.last_power = p_int;
                 self.energy.external.last_power = p_ext;
             }
@@ -275,7 +270,16 @@ impl<const D: usize> Stepper<D> for ExplicitSteps<D> {
         }
         let external = e.external_work(ke_prescribed);
         let (dt, limit) = (self.dt, self.limit);
-        Some(energy_failure(model, (s, slot), e, ke, external, error, dt, limit))
+        Some(energy_failure(
+            model,
+            (s, slot),
+            e,
+            ke,
+            external,
+            error,
+            dt,
+            limit,
+        ))
     }
 
     fn snapshot_every(&self, run: &Run<'_, D>) -> u64 {

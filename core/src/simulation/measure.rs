@@ -566,6 +566,11 @@ impl<'a> Measure<'a> {
 }
 
 impl End {
+    /// Whether the run was measured over several ranks, each holding its part.
+    pub(super) fn is_split(&self) -> bool {
+        self.split
+    }
+
     /// On rank 0: `history.csv`, and `final.csv` where one process writes it; returns
     /// what final.csv holds on one process (empty on several ranks).
     pub(super) fn write_tables<const D: usize>(

@@ -23,6 +23,7 @@ pub use summary::{
 };
 
 use crate::case::build::Setup;
+use crate::case::solver::SolverSettings;
 use crate::case::CaseSpec;
 use crate::io::write_atomic;
 use std::path::{Path, PathBuf};
@@ -53,6 +54,11 @@ pub struct RunOptions {
     /// ([`RunResult::nodes`] empty), as on several ranks: the command line's choice,
     /// which spares a copy of every node's fields (65 bytes a node in 3D) at the end.
     pub files_only: bool,
+    /// Under mpirun, 3D explicit runs: split in pencils, every plane's rows cut into
+    /// this many pieces and the last axis into ranks / pieces blocks (a divisor of the
+    /// rank count). 0 or 1: slabs. It changes how the ranks share the lattice, never
+    /// the result (`pdfem run --pencils`).
+    pub pencils: usize,
 }
 
 /// The files and folders a run writes into its output folder.
@@ -226,7 +232,7 @@ pub fn run(case: &CaseSpec, opts: &RunOptions) -> Result<RunResult, RunError> {
 }
 
 fn run_here(case: &CaseSpec, opts: &RunOptions) -> Result<RunResult, RunError> {
-    ranks::check_solver(case)?;
+    ranks::check_solver(case, opts.pencils)?;
     // On several ranks only rank 0 touches the output folder; all agree before going on.
     let root = crate::distributed::world().is_none_or(|(r, _)| r == 0);
     let prepared = if !opts.resume && root {
@@ -281,8 +287,8 @@ pub(super) struct Checked<const D: usize> {
     pub dt: f64,
     /// Steps of an explicit run, load steps or iterations of a quasi-static one.
     pub steps: u64,
-    /// A quasi-static run whose loading grows every ADR iteration.
-    pub per_iteration: bool,
+    /// The solver's settings, every default filled in.
+    pub settings: SolverSettings,
     /// The run's cost.
     pub estimate: plan::Estimate,
 }
@@ -292,9 +298,10 @@ pub(super) struct Checked<const D: usize> {
 /// and the memory the solver will need.
 pub(super) fn setup_checked<const D: usize>(
     case: &CaseSpec,
+    pencils: usize,
 ) -> Result<Checked<D>, crate::InputError> {
-    let kind = plan::validate(case)?;
-    let split = ranks::part_build(case);
+    let (kind, settings) = plan::validate(case)?;
+    let split = ranks::part_build(case, pencils);
     let mut setup = crate::case::build::setup_part::<D>(case, split);
     if let Some((rank, ranks)) = crate::distributed::world().filter(|w| w.1 > 1) {
         // A rank that builds only its part misses some errors that another rank, or the
@@ -306,16 +313,15 @@ pub(super) fn setup_checked<const D: usize>(
         }
         if let (true, Ok(su)) = (ranks::builds_parts(case), &mut setup) {
             // Where rank 0 holds the whole model, its split is checked here.
-            let pieces = crate::distributed::pencils();
-            let split = su.model.decomposition(ranks, pieces).err();
+            let split = su.model.decomposition(ranks, pencils.max(1)).err();
             if let Some(e) = ranks::first_error(ranks, split.as_ref()) {
                 return Err(e);
             }
             ranks::check_pre_cracks(&su.model)?;
-            ranks::share_stable_step(&mut su.model, (rank, ranks))?;
+            ranks::share_stable_step(&mut su.model, (rank, ranks), pencils)?;
         }
     }
-    let checked = checked_from(case, kind, setup?);
+    let checked = checked_from(case, (kind, settings), setup?);
     if let Some((_, ranks)) = crate::distributed::world().filter(|w| w.1 > 1) {
         if let Some(e) = ranks::first_error(ranks, checked.as_ref().err()) {
             return Err(e);
@@ -326,19 +332,13 @@ pub(super) fn setup_checked<const D: usize>(
 
 fn checked_from<const D: usize>(
     case: &CaseSpec,
-    kind: plan::SolverKind,
+    (kind, settings): (plan::SolverKind, SolverSettings),
     setup: Setup<D>,
 ) -> Result<Checked<D>, crate::InputError> {
-    let (dt, steps, per_iteration) = match kind {
-        plan::SolverKind::Explicit => {
-            let (dt, n) = plan::time_steps(case, &setup.model)?;
-            (dt, n, false)
-        }
-        plan::SolverKind::QuasiStatic => {
-            let (n, per_iteration) = plan::load_steps(case);
-            (0.0, n, per_iteration)
-        }
-        _ => (0.0, 0, false),
+    let (dt, steps) = match (kind, &settings) {
+        (plan::SolverKind::Explicit, _) => plan::time_steps(case, &setup.model)?,
+        (_, SolverSettings::QuasiStatic(q)) => (0.0, q.steps),
+        _ => (0.0, 0),
     };
     crate::case::build::check_velocities(case, &setup)?;
     let estimate = plan::estimate(case, &setup.model, kind, steps, setup.loading.has_loads());
@@ -346,18 +346,19 @@ fn checked_from<const D: usize>(
     Ok(Checked {
         setup,
         kind,
+        settings,
         dt,
         steps,
-        per_iteration,
         estimate,
     })
 }
 
 fn check_dim<const D: usize>(case: &CaseSpec) -> Result<CheckReport, crate::InputError> {
-    let mut c: Checked<D> = setup_checked(case)?;
+    // `pdfem check` has no --pencils: it checks the slabs a plain run would cut.
+    let mut c: Checked<D> = setup_checked(case, 1)?;
     // Under mpirun: what `run` would refuse on this rank count, refused here too.
-    let part = ranks::check_solver(case)
-        .and_then(|_| ranks::part_for(case, &mut c.setup.model))
+    let part = ranks::check_solver(case, 1)
+        .and_then(|_| ranks::part_for(case, &mut c.setup.model, 1))
         .map_err(|e| match e {
             RunError::Input(i) => i,
             other => crate::InputError::new("mpirun -np", other.to_string(), ""),
@@ -406,7 +407,7 @@ fn run_dim<const D: usize>(case: &CaseSpec, opts: &RunOptions) -> Result<RunResu
         .into());
     }
     match case.solver.kind.as_str() {
-        "static" | "adr" => statics::run_static::<D>(case, opts),
+        "static" | "adr" => run_loop::run::<D, statics::SolveSteps<D>>(case, opts),
         "quasi-static" => run_loop::run::<D, quasi_static::QuasiStaticSteps<D>>(case, opts),
         _ => run_loop::run::<D, explicit::ExplicitSteps<D>>(case, opts),
     }

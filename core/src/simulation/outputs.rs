@@ -201,6 +201,11 @@ impl Snapshots {
         })
     }
 
+    /// Whether the last snapshot listed is `entry` (written already at this step).
+    fn last_is(&self, entry: &str) -> bool {
+        self.list.last().is_some_and(|l| l.1 == entry)
+    }
+
     /// [`Self::write`] on several ranks: each writes its piece
     /// (`vtu/step_N_rR.vtu`, its own nodes and elements) and rank 0 the `.pvtu` that
     /// joins them and the index; no rank gathers the field. The velocities, damage and
@@ -216,11 +221,7 @@ impl Snapshots {
             return self.write(model, s);
         };
         let stem = format!("step_{:09}", s.step);
-        if self
-            .list
-            .last()
-            .is_some_and(|l| l.1 == format!("vtu/{stem}.pvtu"))
-        {
+        if self.last_is(&format!("vtu/{stem}.pvtu")) {
             return Ok(());
         }
         let mut damage = model.damage();
@@ -268,11 +269,7 @@ impl Snapshots {
         s: &State<D>,
     ) -> Result<(), RunError> {
         let name = format!("step_{:09}.vtu", s.step);
-        if self
-            .list
-            .last()
-            .is_some_and(|l| l.1 == format!("vtu/{name}"))
-        {
+        if self.last_is(&format!("vtu/{name}")) {
             return Ok(());
         }
         let path = self.dir.join(&name);

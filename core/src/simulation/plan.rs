@@ -2,6 +2,7 @@
 //! solver's keys and values, the time step and step count, and the memory and time the
 //! run will take. `check` passes exactly the cases that `run` starts.
 
+use crate::case::solver::SolverSettings;
 use crate::case::CaseSpec;
 use crate::coupling::Model;
 use crate::error::InputError;
@@ -92,7 +93,7 @@ fn allowed_keys(kind: SolverKind, mode: Option<&str>) -> &'static [&'static str]
 /// Checks everything about the solver and the loading that needs no model: unknown or
 /// foreign keys, ranges, finite values, velocity conditions where only displacements
 /// make sense.
-pub fn validate(case: &CaseSpec) -> Result<SolverKind, InputError> {
+pub fn validate(case: &CaseSpec) -> Result<(SolverKind, SolverSettings), InputError> {
     let kind = SolverKind::of(case)?;
     let s = &case.solver;
     let given: [(&str, bool); 18] = [
@@ -133,66 +134,8 @@ pub fn validate(case: &CaseSpec) -> Result<SolverKind, InputError> {
             ));
         }
     }
-    let positive = |key: &str, v: Option<f64>, hint: &str| match v {
-        Some(x) if !(x > 0.0 && x.is_finite()) => Err(InputError::new(
-            format!("solver.{key}"),
-            format!("must be a positive finite number, got {x}"),
-            hint.to_string(),
-        )),
-        _ => Ok(()),
-    };
-    let at_least_one = |key: &str, v: Option<u64>| match v {
-        Some(0) => Err(InputError::new(
-            format!("solver.{key}"),
-            "must be at least 1",
-            "",
-        )),
-        _ => Ok(()),
-    };
-    if let Some(m) = s.method.as_deref() {
-        if !matches!(m, "direct" | "krylov" | "auto") {
-            return Err(InputError::new(
-                "solver.method",
-                format!("unknown method `{m}`"),
-                "use \"direct\", \"krylov\" or \"auto\"",
-            ));
-        }
-    }
-    if kind == SolverKind::QuasiStatic {
-        match mode.unwrap_or("stepped") {
-            "stepped" | "implicit" if s.load_steps.is_none() => {
-                return Err(InputError::new(
-                    "solver.load_steps",
-                    "a stepped or implicit quasi-static run needs `load_steps`",
-                    "e.g. load_steps = 100",
-                ))
-            }
-            "per-iteration" if s.iterations.is_none() => {
-                return Err(InputError::new(
-                    "solver.iterations",
-                    "a per-iteration quasi-static run needs `iterations`",
-                    "e.g. iterations = 1500",
-                ))
-            }
-            "stepped" | "per-iteration" | "implicit" => {}
-            m => {
-                return Err(InputError::new(
-                    "solver.mode",
-                    format!("unknown mode `{m}`"),
-                    "use \"stepped\", \"implicit\" or \"per-iteration\"",
-                ))
-            }
-        }
-    }
-    if let Some(r) = s.break_rule.as_deref() {
-        if !matches!(r, "all" | "worst") {
-            return Err(InputError::new(
-                "solver.break_rule",
-                format!("unknown rule `{r}`"),
-                "use \"all\" (every bond past its critical stretch) or \"worst\" (the most overstressed one)",
-            ));
-        }
-    }
+    // The named choices and the defaults, resolved once (case::solver).
+    let settings = SolverSettings::resolve(s)?;
     if case.adaptive.is_some() {
         let can = match kind {
             SolverKind::Explicit => true,
@@ -222,6 +165,29 @@ pub fn validate(case: &CaseSpec) -> Result<SolverKind, InputError> {
             ));
         }
     }
+    check_ranges(s)?;
+    check_loading(case, kind)?;
+    Ok((kind, settings))
+}
+
+/// The solver's numbers: positive, finite, at least one, in range.
+fn check_ranges(s: &crate::case::SolverSection) -> Result<(), InputError> {
+    let positive = |key: &str, v: Option<f64>, hint: &str| match v {
+        Some(x) if !(x > 0.0 && x.is_finite()) => Err(InputError::new(
+            format!("solver.{key}"),
+            format!("must be a positive finite number, got {x}"),
+            hint.to_string(),
+        )),
+        _ => Ok(()),
+    };
+    let at_least_one = |key: &str, v: Option<u64>| match v {
+        Some(0) => Err(InputError::new(
+            format!("solver.{key}"),
+            "must be at least 1",
+            "",
+        )),
+        _ => Ok(()),
+    };
     positive("end_time", s.end_time, "the simulated time in s, e.g. 1e-4")?;
     positive("dt", s.dt, "leave it out to use 0.8 x the stable step")?;
     positive(
@@ -267,6 +233,11 @@ pub fn validate(case: &CaseSpec) -> Result<SolverKind, InputError> {
             ));
         }
     }
+    Ok(())
+}
+
+/// The loading's values, and velocities only where there is time.
+fn check_loading(case: &CaseSpec, kind: SolverKind) -> Result<(), InputError> {
     for (n, bc) in case.bcs.iter().enumerate() {
         if !bc.value.is_finite() {
             return Err(InputError::new(
@@ -321,7 +292,7 @@ pub fn validate(case: &CaseSpec) -> Result<SolverKind, InputError> {
             ));
         }
     }
-    Ok(kind)
+    Ok(())
 }
 
 fn ramp_ok(r: &crate::bc::Ramp, key: &str) -> Result<(), InputError> {
@@ -382,17 +353,6 @@ pub fn time_steps<const D: usize>(
         }
     };
     Ok((dt, steps))
-}
-
-/// The load steps of a quasi-static run and whether the loading grows every ADR
-/// iteration (the paper's scheme) rather than in equilibrium steps. [`validate`] has
-/// already checked that the mode's count is given.
-pub fn load_steps(case: &CaseSpec) -> (u64, bool) {
-    let s = &case.solver;
-    match s.mode.as_deref() {
-        Some("per-iteration") => (s.iterations.unwrap_or(0), true),
-        _ => (s.load_steps.unwrap_or(0), false),
-    }
 }
 
 /// What a run will cost, estimated from the model before the solver allocates.

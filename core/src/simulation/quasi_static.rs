@@ -13,18 +13,16 @@ use super::summary::{ObserverSummary, SolverDetails, Summary};
 use super::RunError;
 use crate::bc::Loading;
 use crate::case::build::Observer;
+use crate::case::solver::{QuasiStaticMode, SolverSettings, CASCADE_PATCH};
 use crate::coupling::Model;
 use crate::io::checkpoint::{CheckpointError, Decoder, Encoder};
 use crate::io::Table;
-use crate::solver::adr::{Adr, AdrSettings};
-use crate::solver::implicit::{BreakRule, ImplicitSteps};
+use crate::solver::adr::Adr;
+use crate::solver::implicit::ImplicitSteps;
 use crate::solver::statics::Method;
 use crate::solver::{State, StepError};
 use std::collections::BTreeMap;
 use std::ops::Range;
-
-/// Default `solver.cascade_patch` (horizons).
-const DEFAULT_PATCH: f64 = 3.5;
 
 /// A quasi-static run by ADR on the nonlinear bond forces: load steps with
 /// re-equilibration until no bond breaks, or the paper's per-iteration loading; or
@@ -34,8 +32,7 @@ pub(super) struct QuasiStaticSteps<const D: usize> {
     eq: Equilibrium<D>,
     loading: Loading<D>,
     steps: u64,
-    per_iteration: bool,
-    implicit: bool,
+    mode: QuasiStaticMode,
     /// Every how many iterations the FEM→PD switching runs; `None`: not adaptive.
     adaptive: Option<u64>,
     /// Re-equilibrations at one load before the run goes on (`solver.max_relaxations`).
@@ -49,28 +46,21 @@ pub(super) struct QuasiStaticSteps<const D: usize> {
 }
 
 impl<const D: usize> QuasiStaticSteps<D> {
-    fn mode(&self) -> &'static str {
-        mode(self.per_iteration, self.implicit)
+    fn per_iteration(&self) -> bool {
+        self.mode == QuasiStaticMode::PerIteration
+    }
+
+    fn implicit(&self) -> bool {
+        self.mode == QuasiStaticMode::Implicit
     }
 
     /// The load factor at step `k`: the step itself per iteration, else its share.
     fn factor(&self, k: u64) -> f64 {
-        if self.per_iteration {
+        if self.per_iteration() {
             k as f64
         } else {
             k as f64 / self.steps as f64
         }
-    }
-}
-
-/// The loading's name in the banner and the summary.
-fn mode(per_iteration: bool, implicit: bool) -> &'static str {
-    if per_iteration {
-        "per-iteration"
-    } else if implicit {
-        "implicit"
-    } else {
-        "stepped"
     }
 }
 
@@ -88,7 +78,12 @@ struct RowInputs<'r> {
 fn parts<'r, const D: usize>(
     run: &'r mut Run<'_, D>,
     adaptive: bool,
-) -> (&'r mut Model<D>, RowInputs<'r>, &'r mut Table, &'r mut CrackWatch) {
+) -> (
+    &'r mut Model<D>,
+    RowInputs<'r>,
+    &'r mut Table,
+    &'r mut CrackWatch,
+) {
     let Run {
         model,
         m,
@@ -110,7 +105,6 @@ fn parts<'r, const D: usize>(
 }
 
 impl RowInputs<'_> {
-
     /// One row; on several ranks rank 0's, from every rank's measures (collective).
     fn record<const D: usize>(
         &self,
@@ -145,63 +139,51 @@ impl<const D: usize> Stepper<D> for QuasiStaticSteps<D> {
         let Inputs {
             loading,
             steps,
-            per_iteration,
+            settings,
             ..
         } = inputs;
+        let SolverSettings::QuasiStatic(q) = settings else {
+            unreachable!("simulation::run_dim runs quasi-static cases only here")
+        };
         let (case, part) = (run.case, run.part);
-        let sv = &case.solver;
-        let implicit = sv.mode.as_deref() == Some("implicit");
         let model = &run.model;
         let (pd, fem) = model.counts();
-        run.say(format!("pdfem: {} — {D}D {}, {pd} PD points, {fem} FEM nodes, {} bonds, {} elements; quasi-static ({}), {steps} steps", case.name, model.setting.name(), run.initial_bonds, run.m.element_count, mode(per_iteration, implicit)));
+        run.say(format!("pdfem: {} — {D}D {}, {pd} PD points, {fem} FEM nodes, {} bonds, {} elements; quasi-static ({}), {steps} steps", case.name, model.setting.name(), run.initial_bonds, run.m.element_count, q.mode.name()));
         let model = &run.model;
-        let eq = if implicit {
-            // Auto is Krylov here: a direct solve refactors after every break, while
-            // Krylov restarts from the last solution (hole plate: 40.6 s direct, 10.1 s
-            // Krylov). On graded FEM only the direct solver applies (the case check
-            // refuses Krylov).
-            let method = match sv.method.as_deref() {
-                Some("direct") => Method::Direct,
+        let eq = if q.mode == QuasiStaticMode::Implicit {
+            let im = &q.implicit;
+            // On graded FEM only the direct solver applies (the case check refuses
+            // Krylov there).
+            let method = match im.method {
+                Method::Direct => Method::Direct,
                 _ if model.graded.is_some() => Method::Direct,
                 _ => Method::Krylov,
             };
-            let rule = match sv.break_rule.as_deref() {
-                Some("worst") => BreakRule::Worst,
-                _ => BreakRule::All,
-            };
+            let tolerances = (im.tolerance, im.cascade_tolerance);
             let mut steps = ImplicitSteps::new(
                 model,
                 &loading,
                 method,
-                // 1e-8: on the hole plate the same bonds break as at 1e-12 and the peak
-                // moves by 1e-6 relative, in half the iterations (docs/performance.md).
-                (
-                    sv.tolerance.unwrap_or(1e-8),
-                    // 1e-5: with whole-model re-solves only, the 200 mm centre-cracked
-                    // plate of docs/validation.md reaches the same peak at 1e-5 as at
-                    // 1e-8 (901.2 N) in 370 against 361 solves, at 40 % of the time.
-                    sv.cascade_tolerance.unwrap_or(1e-5),
-                ),
-                rule,
-                sv.max_relaxations.unwrap_or(1000),
+                tolerances,
+                im.break_rule,
+                q.max_relaxations,
             )
             .map_err(|e| RunError::Input(crate::InputError::new("solver", e.0, "")))?;
-            // Cells, from horizons: 3.5 horizons is 11 cells at δ = 3Δ.
             // An LPS point's force reads its neighbours' dilatations, two horizons out,
             // which the local relaxation (solver::patch) does not hold; its cascades
             // re-solve the whole model.
-            if model.lps.is_some() && sv.cascade_patch.is_some_and(|r| r > 0.0) {
+            if model.lps.is_some() && im.cascade_patch.is_some_and(|r| r > 0.0) {
                 return Err(RunError::Input(crate::InputError::new(
                     "solver.cascade_patch",
                     "the local relaxations are for bond-based models",
                     "leave it out (or 0) with model.formulation = \"lps\": its cascades re-solve the whole model",
                 )));
             }
-            let patch = if model.lps.is_some() {
-                0.0
-            } else {
-                sv.cascade_patch.unwrap_or(DEFAULT_PATCH)
+            let patch = match model.lps {
+                Some(_) => 0.0,
+                None => im.cascade_patch.unwrap_or(CASCADE_PATCH),
             };
+            // Cells, from horizons.
             steps.patch_radius = (patch * model.horizon / model.grid.spacing).ceil() as usize;
             run.say(format!(
                 "implicit load steps: {:?} solves of {} unknowns",
@@ -210,14 +192,7 @@ impl<const D: usize> Stepper<D> for QuasiStaticSteps<D> {
             ));
             Equilibrium::Implicit(Box::new(steps))
         } else {
-            let settings = AdrSettings {
-                increment_tolerance: sv.tolerance.unwrap_or(1e-10),
-                residual_tolerance: sv.residual_tolerance,
-                max_iterations: sv.max_iterations.unwrap_or(100_000),
-                linear: false,
-                stop_on_signal: false,
-            };
-            let mut adr = Adr::new(model, &loading, settings);
+            let mut adr = Adr::new(model, &loading, q.adr);
             adr.part = part.cloned();
             if let Some(p) = part {
                 run.say(super::ranks::split_line(p, model.slots(), D));
@@ -229,10 +204,9 @@ impl<const D: usize> Stepper<D> for QuasiStaticSteps<D> {
             eq,
             loading,
             steps,
-            per_iteration,
-            implicit,
+            mode: q.mode,
             adaptive: model.adaptive.as_ref().map(|a| a.every),
-            cap: sv.max_relaxations.unwrap_or(50),
+            cap: q.max_relaxations,
             done: 0,
             total_iterations: 0,
             capped: 0,
@@ -241,17 +215,18 @@ impl<const D: usize> Stepper<D> for QuasiStaticSteps<D> {
     }
 
     fn columns(&self, run: &Run<'_, D>) -> Vec<String> {
-        let iterations = if self.implicit { "solves" } else { "adr_iterations" };
+        let iterations = if self.implicit() {
+            "solves"
+        } else {
+            "adr_iterations"
+        };
         let mut columns: Vec<String> = ["step", "load_factor", iterations, "broken_bonds"]
             .into_iter()
             .chain(["max_damage"])
             .map(str::to_string)
             .collect();
         columns.extend(history_columns(&run.observers, D).into_iter().skip(7));
-        columns.extend(run.watch.columns());
-        if self.adaptive.is_some() {
-            columns.push("pd_share".into());
-        }
+        columns.extend(run.tail_columns(self.adaptive.is_some()));
         columns
     }
 
@@ -264,7 +239,7 @@ impl<const D: usize> Stepper<D> for QuasiStaticSteps<D> {
     }
 
     fn begin(&mut self, run: &mut Run<'_, D>) -> Result<(), RunError> {
-        if let (true, Equilibrium::Adr(adr)) = (self.per_iteration, &mut self.eq) {
+        if let (true, Equilibrium::Adr(adr)) = (self.per_iteration(), &mut self.eq) {
             adr.set_load(&self.loading, 0.0, &mut self.s);
             adr.begin(&mut run.model, &mut self.s);
         }
@@ -273,11 +248,12 @@ impl<const D: usize> Stepper<D> for QuasiStaticSteps<D> {
 
     fn step(&mut self, run: &mut Run<'_, D>, k: u64) -> Result<Step, RunError> {
         let factor = self.factor(k);
-        let (quiet, max_relaxations) = (run.quiet, run.case.solver.max_relaxations);
+        let quiet = run.quiet;
         let (model, rows, history, watch) = parts(run, self.adaptive.is_some());
+        let per_iteration = self.per_iteration();
         let s = &mut self.s;
         match &mut self.eq {
-            Equilibrium::Adr(adr) if self.per_iteration => {
+            Equilibrium::Adr(adr) if per_iteration => {
                 adr.set_load(&self.loading, factor, s);
                 adr.iterate(model, s);
                 self.total_iterations += 1;
@@ -332,7 +308,7 @@ impl<const D: usize> Stepper<D> for QuasiStaticSteps<D> {
                 if rep.capped {
                     self.capped += 1;
                     if !quiet {
-                        let cap = max_relaxations.unwrap_or(1000);
+                        let cap = self.cap;
                         eprintln!("load step {k}: bonds still past their critical stretch after {cap} re-solves at one load; going on (raise solver.max_relaxations)");
                     }
                 }
@@ -429,7 +405,11 @@ impl<const D: usize> Stepper<D> for QuasiStaticSteps<D> {
             None => run.model.broken_bonds(run.initial_bonds),
             Some(_) => run.history.rows.last().map_or(0, |row| row[3] as u64),
         };
-        let what = if self.implicit { "solves" } else { "ADR iterations" };
+        let what = if self.implicit() {
+            "solves"
+        } else {
+            "ADR iterations"
+        };
         format!("{} {what}, broken bonds {broken}", self.total_iterations)
     }
 
@@ -474,9 +454,9 @@ impl<const D: usize> Stepper<D> for QuasiStaticSteps<D> {
             crack: end.crack(&run.watch, model, history),
             pictures: end.pictures((opts, case), (model, &self.s.u), &run.observers, history)?,
             details: SolverDetails {
-                mode: Some(self.mode().to_string()),
-                adr_iterations: (!self.implicit).then_some(self.total_iterations),
-                solves: self.implicit.then_some(self.total_iterations),
+                mode: Some(self.mode.name().to_string()),
+                adr_iterations: (!self.implicit()).then_some(self.total_iterations),
+                solves: self.implicit().then_some(self.total_iterations),
                 local_relaxations: match &self.eq {
                     Equilibrium::Implicit(imp) => Some(imp.relaxations),
                     _ => None,

@@ -20,6 +20,7 @@ use crate::solver::{Explicit, State};
 pub(super) fn part_for<const D: usize>(
     case: &CaseSpec,
     model: &mut Model<D>,
+    pencils: usize,
 ) -> Result<Option<Part>, RunError> {
     let Some((rank, ranks)) = crate::distributed::world() else {
         return Ok(None);
@@ -53,11 +54,7 @@ pub(super) fn part_for<const D: usize>(
             "run it on one process, or use solver.type = \"explicit\" or \"static\" (Krylov) on several ranks",
         );
     }
-    Ok(Some(model.split(
-        rank,
-        ranks,
-        crate::distributed::pencils(),
-    )?))
+    Ok(Some(model.split(rank, ranks, pencils.max(1))?))
 }
 
 /// What a pencil split (`--pencils`) runs for now: 3D explicit dynamics (the ADR and
@@ -146,10 +143,10 @@ pub(super) fn root_builds_part(case: &CaseSpec) -> bool {
 
 /// `Some((rank, ranks))` where this process builds only its part of the model
 /// ([`builds_parts`]; on rank 0 where [`root_builds_part`]).
-pub(super) fn part_build(case: &CaseSpec) -> Option<(usize, usize, usize)> {
+pub(super) fn part_build(case: &CaseSpec, pencils: usize) -> Option<(usize, usize, usize)> {
     let (rank, ranks) = crate::distributed::world()?;
     let mine = rank > 0 || root_builds_part(case);
-    let pieces = crate::distributed::pencils();
+    let pieces = pencils.max(1);
     (ranks > 1 && builds_parts(case) && mine).then_some((rank, ranks, pieces))
 }
 
@@ -216,8 +213,9 @@ pub(super) fn check_pre_cracks<const D: usize>(model: &Model<D>) -> Result<(), I
 pub(super) fn share_stable_step<const D: usize>(
     model: &mut Model<D>,
     (rank, ranks): (usize, usize),
+    pencils: usize,
 ) -> Result<(), InputError> {
-    let dec = model.decomposition(ranks, crate::distributed::pencils())?;
+    let dec = model.decomposition(ranks, pencils.max(1))?;
     let mut v = [f64::NEG_INFINITY; 2];
     for run in dec.owned_runs(rank) {
         let ts = model.stable_time_step_in(run);
@@ -233,11 +231,11 @@ pub(super) fn share_stable_step<const D: usize>(
 
 /// The solver families that run on several ranks; the others are refused at start
 /// with the way out.
-pub(super) fn check_solver(case: &CaseSpec) -> Result<(), RunError> {
+pub(super) fn check_solver(case: &CaseSpec, pencils: usize) -> Result<(), RunError> {
     let Some((_, ranks)) = crate::distributed::world() else {
         return Ok(());
     };
-    if ranks > 1 && crate::distributed::pencils() > 1 {
+    if ranks > 1 && pencils > 1 {
         check_pencils(case, ranks)?;
     }
     let kind = case.solver.kind.as_str();
@@ -357,8 +355,6 @@ pub(super) enum Ending {
     Done,
     /// Stopped by a signal at this step, checkpoint written.
     Interrupted(u64),
-    /// Stopped by a signal during a solve that keeps no checkpoint.
-    Stopped,
     NotConverged,
     Unstable(crate::solver::StepError),
 }
@@ -379,7 +375,6 @@ pub(super) fn follower_end<const D: usize>(
             nodes: Default::default(),
         }),
         Ending::Interrupted(step) => Err(RunError::Interrupted(out.to_path_buf(), step)),
-        Ending::Stopped => Err(RunError::Stopped(String::new())),
         Ending::NotConverged => Err(RunError::NotConverged(out.to_path_buf(), String::new())),
         Ending::Unstable(e) => Err(RunError::Unstable(e)),
     }

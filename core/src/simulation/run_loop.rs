@@ -1,12 +1,13 @@
-//! The one run loop of the stepping solver families (explicit dynamics, quasi-static
-//! load steps): setup, the part of a split run, the measures, the banner, then
-//! `loop {step, history row, snapshots, checkpoint, signals, progress}`, and the end:
-//! tables, pictures and summary, and the error a stopped run returns.
+//! The one run loop of every solver family (explicit dynamics, quasi-static load
+//! steps, a static or ADR solve): setup, the part of a split run, the measures, the
+//! banner, then `loop {step, history row, snapshots, checkpoint, signals, progress}`,
+//! and the end: tables, pictures and summary, and the error a stopped run returns.
 //!
 //! What differs between the families is a [`Stepper`]: how a step advances the state,
 //! what a history row holds, what a checkpoint adds to the common sections, and what
-//! the summary reports. Adding a solver family is one file that implements it and one
-//! line in the dispatch of `simulation::run_dim` (docs/architecture.md).
+//! the summary reports. A static or ADR solve is one step that keeps no checkpoint.
+//! Adding a solver family is one file that implements it and one line in the dispatch
+//! of `simulation::run_dim` (docs/architecture.md).
 
 use super::checkpoint::{commit_pieces, drop_pieces, write_pieces, Manifest};
 use super::crack_watch::CrackWatch;
@@ -16,6 +17,7 @@ use super::ranks::{self, Ending};
 use super::summary::Summary;
 use super::{setup_checked, write, Checked, Checkpointing, RunError, RunOptions, RunResult};
 use crate::case::build::{Observer, Setup};
+use crate::case::solver::SolverSettings;
 use crate::case::CaseSpec;
 use crate::coupling::Model;
 use crate::distributed::Part;
@@ -30,8 +32,13 @@ pub(super) struct Run<'a, const D: usize> {
     pub case: &'a CaseSpec,
     pub opts: &'a RunOptions,
     pub model: Model<D>,
-    /// This rank's part of a split run; `None` on one process.
+    /// This rank's part where the run is measured and written over the ranks, each
+    /// holding its part; `None` on one process, and where rank 0 gathers the whole
+    /// state ([`Stepper::measured_part`]).
     pub part: Option<&'a Part>,
+    /// This rank's part of a run over several ranks, measured over them or not; `None`
+    /// on one process.
+    pub solve_part: Option<&'a Part>,
     /// The measuring side: on several ranks each rank measures its own nodes.
     pub m: Measure<'a>,
     pub observers: Vec<Observer>,
@@ -50,6 +57,13 @@ pub(super) struct Run<'a, const D: usize> {
 }
 
 impl<const D: usize> Run<'_, D> {
+    /// The history columns every stepping family ends its rows with: the crack
+    /// tracker's, then the PD share of an adaptive model.
+    pub fn tail_columns(&self, adaptive: bool) -> impl Iterator<Item = String> {
+        let share = adaptive.then(|| "pd_share".to_string());
+        self.watch.columns().into_iter().chain(share)
+    }
+
     /// Prints `msg` on stderr unless quiet.
     pub fn say(&self, msg: String) {
         if !self.quiet {
@@ -67,8 +81,8 @@ pub(super) struct Inputs<const D: usize> {
     pub dt: f64,
     /// Steps of an explicit run, load steps or iterations of a quasi-static one.
     pub steps: u64,
-    /// A quasi-static run whose loading grows every ADR iteration.
-    pub per_iteration: bool,
+    /// The solver's settings, every default filled in.
+    pub settings: SolverSettings,
 }
 
 /// What one step reports to the loop.
@@ -83,6 +97,20 @@ pub(super) struct Step {
 /// A solver family run by [`run`]: the state it carries from step to step and what it
 /// adds to the loop's rows, checkpoints and summary.
 pub(super) trait Stepper<const D: usize>: Sized {
+    /// The part the run is measured and written by, of this rank's `part`: all of it
+    /// for the stepping families; a solve where rank 0 gathers the state measures as
+    /// one process does.
+    fn measured_part<'p>(_case: &CaseSpec, part: Option<&'p Part>) -> Option<&'p Part> {
+        part
+    }
+    /// Whether a run measured as one process tracks the crack tips.
+    fn watches_cracks() -> bool {
+        true
+    }
+    /// Whether the family can write a checkpoint and resume from it.
+    fn checkpoints(&self) -> bool {
+        true
+    }
     /// Sets the family up on the run's model (its part already applied) and prints its
     /// banner; the run's history table is still empty and gets [`Self::columns`].
     fn new(run: &mut Run<'_, D>, inputs: Inputs<D>) -> Result<Self, RunError>;
@@ -147,16 +175,17 @@ pub(super) fn run<const D: usize, S: Stepper<D>>(
                 total_load,
                 ..
             },
+        settings,
         dt,
         steps,
-        per_iteration,
         ..
-    } = setup_checked::<D>(case)?;
+    } = setup_checked::<D>(case, opts.pencils)?;
     std::fs::create_dir_all(&opts.out).map_err(|e| RunError::Io(opts.out.clone(), e))?;
     // On several ranks: each holds, moves and measures its own slabs; rank 0 writes.
-    let part = ranks::part_for(case, &mut model)?;
-    let part = part.as_ref();
-    let root = part.is_none_or(|p| p.is_root());
+    let part = ranks::part_for(case, &mut model, opts.pencils)?;
+    let solve_part = part.as_ref();
+    let root = solve_part.is_none_or(|p| p.is_root());
+    let part = S::measured_part(case, solve_part);
     let m = Measure::new(&model, part, &observers);
     let initial_bonds = m.intact(&model);
     let mut run = Run {
@@ -164,6 +193,7 @@ pub(super) fn run<const D: usize, S: Stepper<D>>(
         opts,
         model,
         part,
+        solve_part,
         m,
         observers,
         initial_bonds,
@@ -179,13 +209,14 @@ pub(super) fn run<const D: usize, S: Stepper<D>>(
         loading,
         initial_velocity,
         total_load,
+        settings,
         dt,
         steps,
-        per_iteration,
     };
     let mut stepper = S::new(&mut run, inputs)?;
     run.watch = match part {
-        None => CrackWatch::new(case, &run.model),
+        None if S::watches_cracks() => CrackWatch::new(case, &run.model),
+        None => CrackWatch::none(),
         Some(p) => CrackWatch::spread(case, &run.model, p),
     };
     run.history = Table::new(stepper.columns(&run));
@@ -229,7 +260,8 @@ fn step_loop<const D: usize, S: Stepper<D>>(
         .max(1);
     let snapshot_every = stepper.snapshot_every(run);
     let opts = run.opts;
-    let mut progress = crate::progress::Progress::new(steps, run.quiet);
+    // A one-step solve reports its own progress.
+    let mut progress = crate::progress::Progress::new(steps, run.quiet || steps <= 1);
     let start = stepper.done();
     let mut last_ck = Instant::now();
     let (mut failure, mut interrupted, mut done) = (None, false, start);
@@ -246,7 +278,8 @@ fn step_loop<const D: usize, S: Stepper<D>>(
             }
         }
         if snapshot_every > 0 && k.is_multiple_of(snapshot_every) {
-            run.snaps.write_ranked(&run.model, stepper.state(), run.part)?;
+            run.snaps
+                .write_ranked(&run.model, stepper.state(), run.part)?;
         }
         done = k;
         let due = match opts.checkpoint {
@@ -261,7 +294,7 @@ fn step_loop<const D: usize, S: Stepper<D>>(
             .unwrap_or_else(|| !crate::distributed::ops::agree(!crate::signal::requested()));
         let stop = (asked || opts.stop_after.is_some_and(|n| k - start >= n)) && k < steps;
         let due = ranks::from_root(run.part, due);
-        if due || stop {
+        if (due || stop) && stepper.checkpoints() {
             write_checkpoint(run, stepper, ck_path, k)?;
             last_ck = Instant::now();
         }
@@ -295,7 +328,9 @@ fn write_checkpoint<const D: usize, S: Stepper<D>>(
             drop_pieces(out);
         }
         Some(p) => {
-            let m = write_pieces(out, run.hash, p, k, |e, own| stepper.save_piece(run, e, own))?;
+            let m = write_pieces(out, run.hash, p, k, |e, own| {
+                stepper.save_piece(run, e, own)
+            })?;
             let written = match run.root {
                 true => write(ck_path, &encode(Some(&m))),
                 false => Ok(()),
@@ -314,8 +349,11 @@ fn finish<const D: usize, S: Stepper<D>>(
     t0: Instant,
     (failure, interrupted, step): (Option<StepError>, bool, u64),
 ) -> Result<RunResult, RunError> {
-    if !interrupted || stepper.snapshot_when_interrupted() {
-        run.snaps.write_ranked(&run.model, stepper.state(), run.part)?;
+    // Where rank 0 gathered the state, it alone writes the snapshot.
+    let writes = run.root || run.part.is_some();
+    if writes && (!interrupted || stepper.snapshot_when_interrupted()) {
+        run.snaps
+            .write_ranked(&run.model, stepper.state(), run.part)?;
     }
     let wall = t0.elapsed().as_secs_f64();
     let opts = run.opts;

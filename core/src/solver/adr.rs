@@ -275,24 +275,19 @@ impl<const D: usize> Adr<D> {
         }
     }
 
-    /// [`Self::iterate`] over the nodes `act` with their packed data (`None`: every
-    /// slot, swept in parallel chunks). The reductions run over the list in its order, so with `None` they are
-    /// the sums over `0..slots` and a graded model's are over its nodes alone.
-    fn iterate_on(
-        &mut self,
-        mut act: Option<(&[usize], &mut Packed<D>)>,
-        model: &mut Model<D>,
+    /// Moves the free components by their velocities (over the node list, or over the
+    /// own slots) and returns the largest increment (m) of this process.
+    fn advance_displacements(
+        &self,
+        act: Option<(&[usize], &Packed<D>)>,
         s: &mut State<D>,
-    ) -> AdrStep {
-        let slots = s.u[0].len();
-        // Every slot, or this rank's own in a distributed run (element-wise: the
-        // same bits).
-        let own = self.part.as_ref().map_or(0..slots, |p| p.owned());
-        let mut inc = [match act {
+        own: &std::ops::Range<usize>,
+    ) -> f64 {
+        match act {
             // One pass over the node list (scattered over the lattice: each node's
             // lines are loaded once): the drift and the largest increment, exact in
             // any order.
-            Some((a, ref p)) => {
+            Some((a, p)) => {
                 let mut m = 0.0f64;
                 for (&i, fr) in a.iter().zip(&p.free) {
                     for d in 0..D {
@@ -324,7 +319,23 @@ impl<const D: usize> Adr<D> {
                     .map(|d| max_by(own.len(), |k| s.v[d][own.start + k].abs()))
                     .fold(0.0, f64::max)
             }
-        }];
+        }
+    }
+
+    /// [`Self::iterate`] over the nodes `act` with their packed data (`None`: every
+    /// slot, swept in parallel chunks). The reductions run over the list in its order, so with `None` they are
+    /// the sums over `0..slots` and a graded model's are over its nodes alone.
+    fn iterate_on(
+        &mut self,
+        mut act: Option<(&[usize], &mut Packed<D>)>,
+        model: &mut Model<D>,
+        s: &mut State<D>,
+    ) -> AdrStep {
+        let slots = s.u[0].len();
+        // Every slot, or this rank's own in a distributed run (element-wise: the
+        // same bits).
+        let own = self.part.as_ref().map_or(0..slots, |p| p.owned());
+        let mut inc = [self.advance_displacements(act.as_ref().map(|(a, p)| (*a, &**p)), s, &own)];
         crate::distributed::ops::all_max(&mut inc);
         let inc = inc[0];
         if let Some(p) = &self.part {

@@ -1,0 +1,243 @@
+//! The `[solver]` section resolved once into typed settings, each with one default
+//! (docs/case-format.md lists them): the run reads these, never the raw keys again.
+//!
+//! A key means what its solver makes of it, so the defaults are per family: `tolerance`
+//! is a relative residual for a linear solve (1e-12) and for implicit load steps
+//! (1e-8), and the largest displacement increment (m) that ends an ADR relaxation
+//! (1e-10, the paper's rule).
+
+use super::SolverSection;
+use crate::error::InputError;
+use crate::solver::adr::AdrSettings;
+use crate::solver::implicit::BreakRule;
+use crate::solver::statics::Method;
+
+/// Relative residual of a linear static solve (Krylov): the field then lies within
+/// 1e-10 of the direct solve on the coupled hole plate (tests/faults.rs); at 1e-10 it
+/// was 3.5e-9 off (the error is about 35 times the residual there), for three more
+/// iterations.
+pub const STATIC_TOLERANCE: f64 = 1e-12;
+/// The largest displacement increment (m) that ends an ADR relaxation: the paper's.
+pub const ADR_TOLERANCE: f64 = 1e-10;
+/// Iteration cap of a single ADR relaxation (`solver.type = "adr"`).
+pub const ADR_MAX_ITERATIONS: u64 = 1_000_000;
+/// Iteration cap of one load step's relaxation in quasi-static ADR load steps: a load
+/// step starts from the last one's equilibrium, so it needs far fewer.
+pub const LOAD_STEP_MAX_ITERATIONS: u64 = 100_000;
+/// Re-equilibrations at one load of ADR load steps before the run goes on.
+pub const STEPPED_MAX_RELAXATIONS: u64 = 50;
+/// Re-solves at one load of implicit load steps before the run goes on.
+pub const IMPLICIT_MAX_RELAXATIONS: u64 = 1000;
+/// Relative residual of the solves of implicit load steps: on the hole plate the same
+/// bonds break as at 1e-12 and the peak moves by 1e-6 relative, in half the
+/// iterations (docs/performance.md).
+pub const IMPLICIT_TOLERANCE: f64 = 1e-8;
+/// Relative residual of the re-solves inside a cascade: with whole-model re-solves
+/// only, the 200 mm centre-cracked plate of docs/validation.md reaches the same peak
+/// at 1e-5 as at 1e-8 (901.2 N) in 370 against 361 solves, at 40 % of the time.
+pub const CASCADE_TOLERANCE: f64 = 1e-5;
+/// Half-width of a cascade's local relaxation patches (horizons): 3.5 horizons is 11
+/// cells at δ = 3Δ.
+pub const CASCADE_PATCH: f64 = 3.5;
+
+/// A case's solver and its settings.
+#[derive(Clone, Debug, PartialEq)]
+pub enum SolverSettings {
+    /// `"explicit"`: velocity Verlet.
+    Explicit(ExplicitSettings),
+    /// `"static"`: one linear solve.
+    Static(StaticSettings),
+    /// `"adr"`: one relaxation to equilibrium.
+    Adr(AdrSettings),
+    /// `"quasi-static"`: fracture under slowly growing displacements.
+    QuasiStatic(QuasiStaticSettings),
+}
+
+/// `solver.type = "explicit"` (the time step and step count need the model:
+/// simulation::plan).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ExplicitSettings {
+    /// Mass-proportional damping (1/s); default 0.
+    pub damping: f64,
+}
+
+/// `solver.type = "static"`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StaticSettings {
+    /// The linear solver; default `Auto`.
+    pub method: Method,
+    /// Krylov's relative residual target; default [`STATIC_TOLERANCE`].
+    pub tolerance: f64,
+}
+
+/// `solver.type = "quasi-static"`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct QuasiStaticSettings {
+    /// How each load's equilibrium is reached.
+    pub mode: QuasiStaticMode,
+    /// Load steps (stepped, implicit) or iterations (per-iteration).
+    pub steps: u64,
+    /// Re-equilibrations (stepped; default [`STEPPED_MAX_RELAXATIONS`]) or re-solves
+    /// (implicit; default [`IMPLICIT_MAX_RELAXATIONS`]) at one load before the run
+    /// goes on.
+    pub max_relaxations: u64,
+    /// The relaxation of ADR load steps and per-iteration loading: increment tolerance
+    /// [`ADR_TOLERANCE`], cap [`LOAD_STEP_MAX_ITERATIONS`], nonlinear bond forces.
+    pub adr: AdrSettings,
+    /// Implicit load steps' solves.
+    pub implicit: ImplicitSettings,
+}
+
+/// How a quasi-static run reaches each load's equilibrium (`solver.mode`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum QuasiStaticMode {
+    /// `"stepped"` (default): ADR load steps, re-equilibrated until no bond breaks.
+    Stepped,
+    /// `"implicit"`: each equilibrium one linear solve, from bond break to bond break.
+    Implicit,
+    /// `"per-iteration"`: the paper's loading, grown every relaxation iteration.
+    PerIteration,
+}
+
+impl QuasiStaticMode {
+    /// The name a case gives it.
+    pub fn name(self) -> &'static str {
+        match self {
+            QuasiStaticMode::Stepped => "stepped",
+            QuasiStaticMode::Implicit => "implicit",
+            QuasiStaticMode::PerIteration => "per-iteration",
+        }
+    }
+}
+
+/// The solves of implicit load steps.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ImplicitSettings {
+    /// `Auto` (default) is Krylov, or direct on graded FEM: a direct solve refactors
+    /// after every break, while Krylov restarts from the last solution (hole plate:
+    /// 40.6 s direct, 10.1 s Krylov).
+    pub method: Method,
+    /// Relative residual of every solve that is kept; default [`IMPLICIT_TOLERANCE`].
+    pub tolerance: f64,
+    /// Relative residual of the re-solves inside a cascade; default
+    /// [`CASCADE_TOLERANCE`].
+    pub cascade_tolerance: f64,
+    /// Half-width of the local relaxation patches (horizons); `None`: the default,
+    /// [`CASCADE_PATCH`] for bond-based models and 0 for LPS.
+    pub cascade_patch: Option<f64>,
+    /// Which bonds break at a load where several are past; default `All`.
+    pub break_rule: BreakRule,
+}
+
+impl SolverSettings {
+    /// Resolves `[solver]` of a case whose `type` is `kind` (one of `"explicit"`,
+    /// `"static"`, `"adr"`, `"quasi-static"`): the named choices (method, mode, break
+    /// rule) are parsed and every default filled in. Ranges are checked by the caller
+    /// (simulation::plan), which refuses a case before it runs.
+    pub fn resolve(s: &SolverSection) -> Result<Self, InputError> {
+        let method = match s.method.as_deref() {
+            None | Some("auto") => Method::Auto,
+            Some("direct") => Method::Direct,
+            Some("krylov") => Method::Krylov,
+            Some(m) => {
+                return Err(InputError::new(
+                    "solver.method",
+                    format!("unknown method `{m}`"),
+                    "use \"direct\", \"krylov\" or \"auto\"",
+                ))
+            }
+        };
+        Ok(match s.kind.as_str() {
+            "explicit" => SolverSettings::Explicit(ExplicitSettings {
+                damping: s.damping.unwrap_or(0.0),
+            }),
+            "static" => SolverSettings::Static(StaticSettings {
+                method,
+                tolerance: s.tolerance.unwrap_or(STATIC_TOLERANCE),
+            }),
+            "adr" => SolverSettings::Adr(AdrSettings {
+                increment_tolerance: s.tolerance.unwrap_or(ADR_TOLERANCE),
+                residual_tolerance: s.residual_tolerance,
+                max_iterations: s.max_iterations.unwrap_or(ADR_MAX_ITERATIONS),
+                linear: s.linear.unwrap_or(true),
+                // One relaxation keeps no checkpoint: it ends, unconverged, on a signal.
+                stop_on_signal: true,
+            }),
+            _ => SolverSettings::QuasiStatic(quasi_static(s, method)?),
+        })
+    }
+
+    /// The quasi-static settings, if that is the solver.
+    pub fn quasi_static(&self) -> Option<&QuasiStaticSettings> {
+        match self {
+            SolverSettings::QuasiStatic(q) => Some(q),
+            _ => None,
+        }
+    }
+}
+
+fn quasi_static(s: &SolverSection, method: Method) -> Result<QuasiStaticSettings, InputError> {
+    let mode = match s.mode.as_deref().unwrap_or("stepped") {
+        "stepped" => QuasiStaticMode::Stepped,
+        "implicit" => QuasiStaticMode::Implicit,
+        "per-iteration" => QuasiStaticMode::PerIteration,
+        m => {
+            return Err(InputError::new(
+                "solver.mode",
+                format!("unknown mode `{m}`"),
+                "use \"stepped\", \"implicit\" or \"per-iteration\"",
+            ))
+        }
+    };
+    let steps = match mode {
+        QuasiStaticMode::PerIteration => s.iterations.ok_or_else(|| {
+            InputError::new(
+                "solver.iterations",
+                "a per-iteration quasi-static run needs `iterations`",
+                "e.g. iterations = 1500",
+            )
+        })?,
+        _ => s.load_steps.ok_or_else(|| {
+            InputError::new(
+                "solver.load_steps",
+                "a stepped or implicit quasi-static run needs `load_steps`",
+                "e.g. load_steps = 100",
+            )
+        })?,
+    };
+    let break_rule = match s.break_rule.as_deref() {
+        None | Some("all") => BreakRule::All,
+        Some("worst") => BreakRule::Worst,
+        Some(r) => {
+            return Err(InputError::new(
+                "solver.break_rule",
+                format!("unknown rule `{r}`"),
+                "use \"all\" (every bond past its critical stretch) or \"worst\" (the most overstressed one)",
+            ))
+        }
+    };
+    let implicit = mode == QuasiStaticMode::Implicit;
+    Ok(QuasiStaticSettings {
+        mode,
+        steps,
+        max_relaxations: s.max_relaxations.unwrap_or(match implicit {
+            true => IMPLICIT_MAX_RELAXATIONS,
+            false => STEPPED_MAX_RELAXATIONS,
+        }),
+        adr: AdrSettings {
+            increment_tolerance: s.tolerance.unwrap_or(ADR_TOLERANCE),
+            residual_tolerance: s.residual_tolerance,
+            max_iterations: s.max_iterations.unwrap_or(LOAD_STEP_MAX_ITERATIONS),
+            linear: false,
+            // Load steps stop between steps, at a resumable state.
+            stop_on_signal: false,
+        },
+        implicit: ImplicitSettings {
+            method,
+            tolerance: s.tolerance.unwrap_or(IMPLICIT_TOLERANCE),
+            cascade_tolerance: s.cascade_tolerance.unwrap_or(CASCADE_TOLERANCE),
+            cascade_patch: s.cascade_patch,
+            break_rule,
+        },
+    })
+}
