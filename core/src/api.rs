@@ -131,6 +131,20 @@ impl Case {
         self.set(key, case::override_value(raw))
     }
 
+    /// Sets every `key=value` of a list at once, as the command's `--set` flags do
+    /// (values read as by [`Case::set_str`]); the first bad one is refused with its
+    /// name and the case is left as it was.
+    pub fn set_all(&mut self, sets: &[impl AsRef<str>]) -> Result<&mut Self, CaseError> {
+        if sets.is_empty() {
+            return Ok(self);
+        }
+        let sets: Vec<String> = sets.iter().map(|s| s.as_ref().to_string()).collect();
+        let (spec, text) = case::apply_overrides_text(&self.text, &self.label, &sets)?;
+        self.spec = spec;
+        self.text = text;
+        Ok(self)
+    }
+
     /// The parsed case.
     pub fn spec(&self) -> &CaseSpec {
         &self.spec
