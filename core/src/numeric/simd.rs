@@ -102,3 +102,92 @@ macro_rules! by_isa {
     };
 }
 pub(crate) use by_isa;
+
+/// Defines `fn NAME` from its body, once, and runs the body in the form the [`Isa`]
+/// expression `ISA` names: compiled again with AVX2, and for AVX-512 either compiled
+/// again with the listed features (`avx512: recompiled("…")`) or a hand-written
+/// `unsafe fn` with the same parameters (`avx512: name`); without an `avx512:` the AVX2
+/// form serves AVX-512 CPUs too. The recompiled forms compute the body's bits: it has
+/// no FMA, and Rust never contracts on its own.
+///
+/// ```ignore
+/// isa_forms! {
+///     /// Doc of the function.
+///     fn theta_run<const D: usize>(bonds: &BondSystem<D>, q: &mut [f64]);
+///     isa: bonds.isa, avx512: recompiled("avx512f,avx512vl,avx2");
+///     { /* the body */ }
+/// }
+/// ```
+macro_rules! isa_forms {
+    (
+        $(#[$attr:meta])*
+        fn $name:ident<const D: usize>($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)?;
+        isa: $isa:expr, avx512: recompiled($features:literal);
+        $body:block
+    ) => {
+        $(#[$attr])*
+        fn $name<const D: usize>($($arg: $ty),*) $(-> $ret)? {
+            #[inline(always)]
+            fn body<const D: usize>($($arg: $ty),*) $(-> $ret)? $body
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = $features)]
+            unsafe fn avx512<const D: usize>($($arg: $ty),*) $(-> $ret)? {
+                body($($arg),*)
+            }
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx2")]
+            unsafe fn avx2<const D: usize>($($arg: $ty),*) $(-> $ret)? {
+                body($($arg),*)
+            }
+            $crate::numeric::simd::by_isa!($isa,
+                avx512: avx512($($arg),*),
+                avx2: avx2($($arg),*),
+                portable: body($($arg),*),
+            )
+        }
+    };
+    (
+        $(#[$attr:meta])*
+        fn $name:ident<const D: usize>($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)?;
+        isa: $isa:expr, avx512: $wide:ident;
+        $body:block
+    ) => {
+        $(#[$attr])*
+        fn $name<const D: usize>($($arg: $ty),*) $(-> $ret)? {
+            #[inline(always)]
+            fn body<const D: usize>($($arg: $ty),*) $(-> $ret)? $body
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx2")]
+            unsafe fn avx2<const D: usize>($($arg: $ty),*) $(-> $ret)? {
+                body($($arg),*)
+            }
+            $crate::numeric::simd::by_isa!($isa,
+                avx512: $wide($($arg),*),
+                avx2: avx2($($arg),*),
+                portable: body($($arg),*),
+            )
+        }
+    };
+    (
+        $(#[$attr:meta])*
+        fn $name:ident<const D: usize>($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)?;
+        isa: $isa:expr;
+        $body:block
+    ) => {
+        $(#[$attr])*
+        fn $name<const D: usize>($($arg: $ty),*) $(-> $ret)? {
+            #[inline(always)]
+            fn body<const D: usize>($($arg: $ty),*) $(-> $ret)? $body
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx2")]
+            unsafe fn avx2<const D: usize>($($arg: $ty),*) $(-> $ret)? {
+                body($($arg),*)
+            }
+            $crate::numeric::simd::by_isa!($isa,
+                avx2: avx2($($arg),*),
+                portable: body($($arg),*),
+            )
+        }
+    };
+}
+pub(crate) use isa_forms;

@@ -12,7 +12,7 @@
 //! compute the same stretch to the bit (IEEE arithmetic is symmetric under negation),
 //! so they break it in the same step without talking to each other.
 //!
-//! Layout and loop order are chosen for speed (docs/performance.md). Each PD–PD bond
+//! Layout and loop order are chosen for speed (docs/notes/2026-12-performance.md). Each PD–PD bond
 //! across rows is evaluated once, at its earlier end in lattice order, and its force is
 //! applied to both ends (Newton's third law halves the arithmetic). Bonds along a row
 //! are evaluated from both ends instead: a vector of consecutive nodes would otherwise
@@ -27,7 +27,7 @@
 
 use super::BondSystem;
 use crate::lattice::{row_slices, Grid, Layout, Offset, PencilRows, Stencil};
-use crate::numeric::simd::{by_isa, Isa};
+use crate::numeric::simd::{isa_forms, Isa};
 use rayon::prelude::*;
 
 /// Nodes per block of the inner loop: the block's forces and bond words stay in L1.
@@ -660,79 +660,59 @@ impl<const D: usize> BondSystem<D> {
     /// The linearised forces of all offsets on the run `[a, b)` of PD points, added to
     /// `f` (whose slices start at slot `base`).
     fn linear_run(&self, a: usize, b: usize, base: usize, u: &[Vec<f64>; D], f: &mut [&mut [f64]]) {
-        by_isa!(self.isa,
-            avx512: linear_run_avx512(self, a, b, base, u, f),
-            avx2: linear_run_avx2(self, a, b, base, u, f),
-            portable: linear_run_body(self, a, b, base, u, f),
-        )
+        linear_run_forms(self, a, b, base, u, f)
     }
 }
 
-/// The same loop compiled for a wider instruction set, picked at run time.
-macro_rules! linear_run_with {
-    ($name:ident, $features:literal) => {
-        #[cfg(target_arch = "x86_64")]
-        #[target_feature(enable = $features)]
-        unsafe fn $name<const D: usize>(
-            bs: &BondSystem<D>,
-            a: usize,
-            b: usize,
-            base: usize,
-            u: &[Vec<f64>; D],
-            f: &mut [&mut [f64]],
-        ) {
-            linear_run_body(bs, a, b, base, u, f)
-        }
-    };
-}
-linear_run_with!(linear_run_avx512, "avx512f,avx512vl,avx2");
-linear_run_with!(linear_run_avx2, "avx2");
-
-/// See [`BondSystem::linear_run`]. Multiplication order is the same with and without
-/// AVX2 (no contraction into FMA), so both give the same bits.
-#[inline(always)]
-fn linear_run_body<const D: usize>(
-    bs: &BondSystem<D>,
-    a: usize,
-    b: usize,
-    base: usize,
-    u: &[Vec<f64>; D],
-    f: &mut [&mut [f64]],
-) {
-    let st = &bs.state;
-    let len = b - a;
-    let mut out: [&mut [f64]; D] = {
-        let mut it = f.iter_mut();
-        std::array::from_fn(|_| {
-            let p = it.next().expect("one force plane per axis");
-            &mut p[a - base..b - base]
-        })
-    };
-    let ui: [&[f64]; D] = std::array::from_fn(|d| &u[d][a..b]);
-    for (k, o) in bs.stencil.offsets.iter().enumerate() {
-        let stiff = bs.coef[k] * bs.inv_len[k];
-        let n: [f64; D] = std::array::from_fn(|d| o.xi[d] * bs.inv_len[k]);
-        let (plane, bit) = (k / 64, (k % 64) as u32);
-        let words = &st.words[plane * st.slots + a..plane * st.slots + b];
-        let ja = (a as isize + o.delta) as usize;
-        let uj: [&[f64]; D] = std::array::from_fn(|d| &u[d][ja..ja + len]);
-        let scale = bs
-            .bond_scale
-            .as_ref()
-            .map(|s| &s[k * st.slots + a..k * st.slots + b]);
-        match (scale, &bs.pair_factor) {
-            (Some(g), Some(p)) => {
-                let (gi, gj) = (&p[a..b], &p[ja..ja + len]);
-                offset_run(n, stiff, bit, words, &ui, &uj, &mut out, |t| {
-                    g[t] * (gi[t] + gj[t])
-                })
+isa_forms! {
+    /// [`BondSystem::linear_run`] in the form the bonds' [`Isa`] names.
+    fn linear_run_forms<const D: usize>(
+        bs: &BondSystem<D>,
+        a: usize,
+        b: usize,
+        base: usize,
+        u: &[Vec<f64>; D],
+        f: &mut [&mut [f64]],
+    );
+    isa: bs.isa, avx512: recompiled("avx512f,avx512vl,avx2");
+    // See [`BondSystem::linear_run`]. Multiplication order is the same with and without
+    // AVX2 (no contraction into FMA), so both give the same bits.
+    {
+        let st = &bs.state;
+        let len = b - a;
+        let mut out: [&mut [f64]; D] = {
+            let mut it = f.iter_mut();
+            std::array::from_fn(|_| {
+                let p = it.next().expect("one force plane per axis");
+                &mut p[a - base..b - base]
+            })
+        };
+        let ui: [&[f64]; D] = std::array::from_fn(|d| &u[d][a..b]);
+        for (k, o) in bs.stencil.offsets.iter().enumerate() {
+            let stiff = bs.coef[k] * bs.inv_len[k];
+            let n: [f64; D] = std::array::from_fn(|d| o.xi[d] * bs.inv_len[k]);
+            let (plane, bit) = (k / 64, (k % 64) as u32);
+            let words = &st.words[plane * st.slots + a..plane * st.slots + b];
+            let ja = (a as isize + o.delta) as usize;
+            let uj: [&[f64]; D] = std::array::from_fn(|d| &u[d][ja..ja + len]);
+            let scale = bs
+                .bond_scale
+                .as_ref()
+                .map(|s| &s[k * st.slots + a..k * st.slots + b]);
+            match (scale, &bs.pair_factor) {
+                (Some(g), Some(p)) => {
+                    let (gi, gj) = (&p[a..b], &p[ja..ja + len]);
+                    offset_run(n, stiff, bit, words, &ui, &uj, &mut out, |t| {
+                        g[t] * (gi[t] + gj[t])
+                    })
+                }
+                (Some(g), None) => offset_run(n, stiff, bit, words, &ui, &uj, &mut out, |t| g[t]),
+                (None, Some(p)) => {
+                    let (gi, gj) = (&p[a..b], &p[ja..ja + len]);
+                    offset_run(n, stiff, bit, words, &ui, &uj, &mut out, |t| gi[t] + gj[t])
+                }
+                (None, None) => offset_run(n, stiff, bit, words, &ui, &uj, &mut out, |_| 1.0),
             }
-            (Some(g), None) => offset_run(n, stiff, bit, words, &ui, &uj, &mut out, |t| g[t]),
-            (None, Some(p)) => {
-                let (gi, gj) = (&p[a..b], &p[ja..ja + len]);
-                offset_run(n, stiff, bit, words, &ui, &uj, &mut out, |t| gi[t] + gj[t])
-            }
-            (None, None) => offset_run(n, stiff, bit, words, &ui, &uj, &mut out, |_| 1.0),
         }
     }
 }
@@ -871,18 +851,44 @@ impl Block {
 /// a fragmenting body can break millions in one step.
 type Breaks = Vec<u64>;
 
-fn sweep<const D: usize>(
-    ctx: &Ctx<'_, D>,
-    b: Block,
-    f: &mut [&mut [f64]],
-    w: &mut [&mut [u64]],
-    rec: &mut Breaks,
-) -> u64 {
-    by_isa!(ctx.isa,
-        avx512: sweep_avx512(ctx, b, f, w, rec),
-        avx2: sweep_avx2(ctx, b, f, w, rec),
-        portable: sweep_body(ctx, b, f, w, rec),
-    )
+isa_forms! {
+    /// One block's bonds in the form the model's [`Isa`] names.
+    fn sweep<const D: usize>(
+        ctx: &Ctx<'_, D>,
+        b: Block,
+        f: &mut [&mut [f64]],
+        w: &mut [&mut [u64]],
+        rec: &mut Breaks,
+    ) -> u64;
+    isa: ctx.isa, avx512: sweep_avx512;
+    // The portable sweep of one block: the same three passes as the AVX-512 one.
+    {
+        let plan = ctx.plan;
+        let mut broken = 0;
+        // One buffer for the later ends' forces, reused by every offset: each overwrites the
+        // entries it reads (zeroing 6 KiB per offset cost a sixth of the sweep).
+        let mut ce = [[0.0f64; BLOCK]; D];
+        if b.behind {
+            // Backward bonds add to their own end only.
+            if let Some(b) = b.trim(None) {
+                for &k in &plan.behind {
+                    broken += offset_portable::<D, BEHIND>(ctx, k, b, f, w, &mut ce, rec);
+                }
+            }
+            return broken;
+        }
+        for &k in &plan.along {
+            if let Some(b) = b.trim(Some(ctx.offsets[k].delta)) {
+                broken += offset_portable::<D, SCATTER_ROW>(ctx, k, b, f, w, &mut ce, rec);
+            }
+        }
+        for &k in &plan.ahead {
+            if let Some(b) = b.trim(Some(ctx.offsets[k].delta)) {
+                broken += offset_portable::<D, SCATTER>(ctx, k, b, f, w, &mut ce, rec);
+            }
+        }
+        broken
+    }
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -1268,54 +1274,6 @@ pub(crate) mod avx512 {
         }
         broken
     }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn sweep_avx2<const D: usize>(
-    ctx: &Ctx<'_, D>,
-    b: Block,
-    f: &mut [&mut [f64]],
-    w: &mut [&mut [u64]],
-    rec: &mut Breaks,
-) -> u64 {
-    sweep_body(ctx, b, f, w, rec)
-}
-
-/// The portable sweep of one block: the same three passes as the AVX-512 one.
-#[inline(always)]
-fn sweep_body<const D: usize>(
-    ctx: &Ctx<'_, D>,
-    b: Block,
-    f: &mut [&mut [f64]],
-    w: &mut [&mut [u64]],
-    rec: &mut Breaks,
-) -> u64 {
-    let plan = ctx.plan;
-    let mut broken = 0;
-    // One buffer for the later ends' forces, reused by every offset: each overwrites the
-    // entries it reads (zeroing 6 KiB per offset cost a sixth of the sweep).
-    let mut ce = [[0.0f64; BLOCK]; D];
-    if b.behind {
-        // Backward bonds add to their own end only.
-        if let Some(b) = b.trim(None) {
-            for &k in &plan.behind {
-                broken += offset_portable::<D, BEHIND>(ctx, k, b, f, w, &mut ce, rec);
-            }
-        }
-        return broken;
-    }
-    for &k in &plan.along {
-        if let Some(b) = b.trim(Some(ctx.offsets[k].delta)) {
-            broken += offset_portable::<D, SCATTER_ROW>(ctx, k, b, f, w, &mut ce, rec);
-        }
-    }
-    for &k in &plan.ahead {
-        if let Some(b) = b.trim(Some(ctx.offsets[k].delta)) {
-            broken += offset_portable::<D, SCATTER>(ctx, k, b, f, w, &mut ce, rec);
-        }
-    }
-    broken
 }
 
 #[inline(always)]

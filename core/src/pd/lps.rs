@@ -24,7 +24,7 @@
 use super::BondSystem;
 use crate::lattice::row_slices;
 use crate::lattice::ElementCells;
-use crate::numeric::simd::{by_isa, Isa};
+use crate::numeric::simd::{isa_forms, Isa};
 use rayon::prelude::*;
 
 /// Rows per parallel task of the two passes (enough work to amortise scheduling).
@@ -503,158 +503,106 @@ fn outer_neg<const D: usize>(a: [f64; D], b: [f64; D]) -> [[f64; D]; D] {
     std::array::from_fn(|p| std::array::from_fn(|q| -a[p] * b[q]))
 }
 
-/// The dilatations `q = θ/m` of the PD points `[a, b)` into `q` (one entry per point).
-fn theta_run<const D: usize>(
-    dil: &Dilatation<D>,
-    bonds: &BondSystem<D>,
-    a: usize,
-    b: usize,
-    u: &[Vec<f64>; D],
-    linear: bool,
-    q: &mut [f64],
-) {
-    by_isa!(bonds.isa,
-        avx2: theta_run_avx2(dil, bonds, a, b, u, linear, q),
-        portable: theta_run_body(dil, bonds, a, b, u, linear, q),
-    )
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn theta_run_avx2<const D: usize>(
-    dil: &Dilatation<D>,
-    bonds: &BondSystem<D>,
-    a: usize,
-    b: usize,
-    u: &[Vec<f64>; D],
-    linear: bool,
-    q: &mut [f64],
-) {
-    theta_run_body(dil, bonds, a, b, u, linear, q)
-}
-
-/// See [`theta_run`]: offsets outer, the run's consecutive points inner and free of
-/// branches (a broken bond is multiplied by 0), so it vectorises; no FMA contraction,
-/// so every instruction set gives the same bits.
-#[inline(always)]
-fn theta_run_body<const D: usize>(
-    dil: &Dilatation<D>,
-    bonds: &BondSystem<D>,
-    a: usize,
-    b: usize,
-    u: &[Vec<f64>; D],
-    linear: bool,
-    q: &mut [f64],
-) {
-    let st = &bonds.state;
-    let len = b - a;
-    q.fill(0.0);
-    let ui: [&[f64]; D] = std::array::from_fn(|d| &u[d][a..b]);
-    for (k, o) in bonds.stencil.offsets.iter().enumerate() {
-        let (plane, bit) = (k / 64, (k % 64) as u32);
-        let words = &st.words[plane * st.slots + a..plane * st.slots + b];
-        let ja = (a as isize + o.delta) as usize;
-        let uj: [&[f64]; D] = std::array::from_fn(|d| &u[d][ja..ja + len]);
-        let c = dil.theta_coef[k];
-        let inv = bonds.inv_len[k];
-        let len_k = o.length;
-        if linear {
-            let n: [f64; D] = std::array::from_fn(|d| o.xi[d] * inv);
-            for t in 0..len {
-                let m = ((words[t] >> bit) & 1) as f64;
-                let mut e = 0.0;
-                for d in 0..D {
-                    e += n[d] * (uj[d][t] - ui[d][t]);
+isa_forms! {
+    /// The dilatations `q = θ/m` of the PD points `[a, b)` into `q` (one entry per point).
+    fn theta_run<const D: usize>(
+        dil: &Dilatation<D>,
+        bonds: &BondSystem<D>,
+        a: usize,
+        b: usize,
+        u: &[Vec<f64>; D],
+        linear: bool,
+        q: &mut [f64],
+    );
+    isa: bonds.isa;
+    // See [`theta_run`]: offsets outer, the run's consecutive points inner and free of
+    // branches (a broken bond is multiplied by 0), so it vectorises; no FMA contraction,
+    // so every instruction set gives the same bits.
+    {
+        let st = &bonds.state;
+        let len = b - a;
+        q.fill(0.0);
+        let ui: [&[f64]; D] = std::array::from_fn(|d| &u[d][a..b]);
+        for (k, o) in bonds.stencil.offsets.iter().enumerate() {
+            let (plane, bit) = (k / 64, (k % 64) as u32);
+            let words = &st.words[plane * st.slots + a..plane * st.slots + b];
+            let ja = (a as isize + o.delta) as usize;
+            let uj: [&[f64]; D] = std::array::from_fn(|d| &u[d][ja..ja + len]);
+            let c = dil.theta_coef[k];
+            let inv = bonds.inv_len[k];
+            let len_k = o.length;
+            if linear {
+                let n: [f64; D] = std::array::from_fn(|d| o.xi[d] * inv);
+                for t in 0..len {
+                    let m = ((words[t] >> bit) & 1) as f64;
+                    let mut e = 0.0;
+                    for d in 0..D {
+                        e += n[d] * (uj[d][t] - ui[d][t]);
+                    }
+                    q[t] += m * c * e;
                 }
-                q[t] += m * c * e;
-            }
-        } else {
-            for t in 0..len {
-                let m = ((words[t] >> bit) & 1) as f64;
-                let mut r2 = 0.0;
-                for d in 0..D {
-                    let y = o.xi[d] + (uj[d][t] - ui[d][t]);
-                    r2 += y * y;
+            } else {
+                for t in 0..len {
+                    let m = ((words[t] >> bit) & 1) as f64;
+                    let mut r2 = 0.0;
+                    for d in 0..D {
+                        let y = o.xi[d] + (uj[d][t] - ui[d][t]);
+                        r2 += y * y;
+                    }
+                    q[t] += m * c * (r2.sqrt() - len_k);
                 }
-                q[t] += m * c * (r2.sqrt() - len_k);
             }
         }
+        for (t, qt) in q.iter_mut().enumerate() {
+            let im = dil.inv_m[a + t];
+            *qt *= im * im;
+        }
     }
-    for (t, qt) in q.iter_mut().enumerate() {
-        let im = dil.inv_m[a + t];
-        *qt *= im * im;
-    }
 }
 
-/// The linearised dilatation forces of the PD points `[a, b)`, added to `f` (whose
-/// slices start at slot `base`).
-fn force_run<const D: usize>(
-    dil: &Dilatation<D>,
-    bonds: &BondSystem<D>,
-    a: usize,
-    b: usize,
-    base: usize,
-    q: &[f64],
-    f: &mut [&mut [f64]],
-) {
-    by_isa!(bonds.isa,
-        avx2: force_run_avx2(dil, bonds, a, b, base, q, f),
-        portable: force_run_body(dil, bonds, a, b, base, q, f),
-    )
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn force_run_avx2<const D: usize>(
-    dil: &Dilatation<D>,
-    bonds: &BondSystem<D>,
-    a: usize,
-    b: usize,
-    base: usize,
-    q: &[f64],
-    f: &mut [&mut [f64]],
-) {
-    force_run_body(dil, bonds, a, b, base, q, f)
-}
-
-/// See [`force_run`]; built like [`theta_run_body`].
-#[inline(always)]
-fn force_run_body<const D: usize>(
-    dil: &Dilatation<D>,
-    bonds: &BondSystem<D>,
-    a: usize,
-    b: usize,
-    base: usize,
-    q: &[f64],
-    f: &mut [&mut [f64]],
-) {
-    let st = &bonds.state;
-    let len = b - a;
-    let out: [&mut [f64]; D] = {
-        let mut it = f.iter_mut();
-        std::array::from_fn(|_| {
-            let p = it.next().expect("one force plane per axis");
-            &mut p[a - base..b - base]
-        })
-    };
-    let qi = &q[a..b];
-    for (k, o) in bonds.stencil.offsets.iter().enumerate() {
-        let (plane, bit) = (k / 64, (k % 64) as u32);
-        let words = &st.words[plane * st.slots + a..plane * st.slots + b];
-        let ja = (a as isize + o.delta) as usize;
-        let qj = &q[ja..ja + len];
-        let c = dil.force_coef[k];
-        let n: [f64; D] = std::array::from_fn(|d| o.xi[d] * bonds.inv_len[k]);
-        let scale = bonds
-            .bond_scale
-            .as_ref()
-            .map(|s| &s[k * st.slots + a..k * st.slots + b]);
-        for t in 0..len {
-            let m = ((words[t] >> bit) & 1) as f64;
-            let m = scale.map_or(m, |g| m * g[t]);
-            let s = m * c * (qi[t] + qj[t]);
-            for d in 0..D {
-                out[d][t] += s * n[d];
+isa_forms! {
+    /// The linearised dilatation forces of the PD points `[a, b)`, added to `f` (whose
+    /// slices start at slot `base`).
+    fn force_run<const D: usize>(
+        dil: &Dilatation<D>,
+        bonds: &BondSystem<D>,
+        a: usize,
+        b: usize,
+        base: usize,
+        q: &[f64],
+        f: &mut [&mut [f64]],
+    );
+    isa: bonds.isa;
+    // Built like theta_run's body.
+    {
+        let st = &bonds.state;
+        let len = b - a;
+        let out: [&mut [f64]; D] = {
+            let mut it = f.iter_mut();
+            std::array::from_fn(|_| {
+                let p = it.next().expect("one force plane per axis");
+                &mut p[a - base..b - base]
+            })
+        };
+        let qi = &q[a..b];
+        for (k, o) in bonds.stencil.offsets.iter().enumerate() {
+            let (plane, bit) = (k / 64, (k % 64) as u32);
+            let words = &st.words[plane * st.slots + a..plane * st.slots + b];
+            let ja = (a as isize + o.delta) as usize;
+            let qj = &q[ja..ja + len];
+            let c = dil.force_coef[k];
+            let n: [f64; D] = std::array::from_fn(|d| o.xi[d] * bonds.inv_len[k]);
+            let scale = bonds
+                .bond_scale
+                .as_ref()
+                .map(|s| &s[k * st.slots + a..k * st.slots + b]);
+            for t in 0..len {
+                let m = ((words[t] >> bit) & 1) as f64;
+                let m = scale.map_or(m, |g| m * g[t]);
+                let s = m * c * (qi[t] + qj[t]);
+                for d in 0..D {
+                    out[d][t] += s * n[d];
+                }
             }
         }
     }

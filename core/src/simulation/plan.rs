@@ -367,7 +367,7 @@ pub struct Estimate {
 }
 
 /// Bond evaluations per second assumed for run-time estimates: the 2D two-thread median
-/// of docs/performance.md (7e8) rounded down, since small models and 3D run slower.
+/// of docs/notes/2026-12-performance.md (7e8) rounded down, since small models and 3D run slower.
 const BOND_EVALS_PER_S: f64 = 5.0e8;
 
 /// Memory of the model itself per slot (bytes): kind, no-fail and FEM flags, the
@@ -377,7 +377,7 @@ fn model_bytes<const D: usize>(model: &Model<D>) -> f64 {
 }
 
 /// The run's memory and time, from the model and the solver's measured costs
-/// (docs/performance.md, "Estimates").
+/// (docs/notes/2026-12-performance.md, "Estimates").
 pub fn estimate<const D: usize>(
     case: &CaseSpec,
     model: &Model<D>,
@@ -393,7 +393,7 @@ pub fn estimate<const D: usize>(
     let base = model_bytes(model);
     let vectors = |n: f64| n * D as f64 * 8.0 * slots;
     let longest = model.grid.cells.iter().copied().max().unwrap_or(1) as f64;
-    // An LPS step costs 1.84–1.92 bond-based ones (docs/performance.md), a Krylov
+    // An LPS step costs 1.84–1.92 bond-based ones (docs/notes/2026-12-performance.md), a Krylov
     // iteration about 2 (two more passes in the operator); its assembled rows reach 2δ,
     // ((4m + 1)/(2m + 1))^D times the blocks at m = δ/Δ (the paper's plate: 3.1× the
     // nonzeros, 4.3× the LU time).
@@ -416,7 +416,7 @@ pub fn estimate<const D: usize>(
             // Whole-model solves: the cascades' patches leave a few per arrest and
             // restart, irregularly: 5 at 100 cells along the longest side (the hole
             // plate), 27 at 400 (the 200 mm plate), 16–205 over the hole plate from 160
-            // to 500 cells (docs/performance.md). 0.15 a cell is their middle. Each
+            // to 500 cells (docs/notes/2026-12-performance.md). 0.15 a cell is their middle. Each
             // warm-started solve costs about a quarter of a solve from rest, patches
             // included: hole plate 0.53 s against 0.8 s estimated, 200 mm plate 20 s
             // against 49 s, the hole plate at 500 cells 382 s against 91 s.
