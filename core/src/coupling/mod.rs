@@ -2,12 +2,17 @@
 //! model's mass, internal force and stiffness (docs/model.md §3).
 
 pub mod adaptive;
+mod build;
 mod model;
+mod spec;
 mod split;
 
+pub use crate::pd::calibration::{
+    expansion_calibration, lattice_calibration, lattice_expansion_energy,
+};
 pub use adaptive::{AdaptiveSpec, Adaptivity, SwitchReport};
-pub use model::{
-    expansion_calibration, lattice_calibration, lattice_expansion_energy, BoundaryFace, Coarsening,
-    FemLayout, FractureEnergyRatios, Model, ModelSpec, NodeKind, TimeStepReport,
+pub use model::{Model, NodeKind};
+pub use spec::{
+    BoundaryFace, Coarsening, FemLayout, FractureEnergyRatios, ModelSpec, TimeStepReport,
     MAX_HORIZON_SPACINGS,
 };

@@ -2,9 +2,11 @@
 //! damage and bond energy.
 //!
 //! Where a bond force is computed: [`force`]. How bonds are stored: [`bonds`]. The
-//! state-based (LPS) dilatation and its forces: [`lps`].
+//! state-based (LPS) dilatation and its forces: [`lps`]. The calibrations of c0 over
+//! a stencil: [`calibration`].
 
 pub mod bonds;
+pub mod calibration;
 pub mod force;
 pub mod lps;
 

@@ -1,0 +1,318 @@
+//! The Krylov solve: matrix-free BiCGSTAB on the free components with the multigrid
+//! preconditioner, on one process or split across ranks.
+
+use super::*;
+
+/// A distributed Krylov solve's split of the free unknowns: rank `r` owns those of
+/// its slabs' slots (crate::distributed::Decomposition).
+pub(super) struct FreeSplit {
+    pub(super) part: Part,
+    pub(super) rows: RowSplit,
+}
+
+impl FreeSplit {
+    pub(super) fn new<const D: usize>(part: &Part, free: &[usize]) -> Result<Self, StaticError> {
+        let of = |slots: Range<usize>| {
+            free.partition_point(|&g| g < slots.start * D)
+                ..free.partition_point(|&g| g < slots.end * D)
+        };
+        let dec = &part.dec;
+        let owned: Vec<Range<usize>> = (0..dec.ranks).map(|r| of(dec.owned(r))).collect();
+        if !crate::distributed::chunk_tree_fits(&owned) {
+            let least = owned.iter().map(|o| o.len()).min().unwrap_or(0);
+            return Err(StaticError(format!(
+                "a rank of the {} owns only {least} free unknowns, too few for the inner products' fixed summation order; use fewer ranks",
+                dec.ranks
+            )));
+        }
+        let r = part.rank;
+        Ok(Self {
+            part: part.clone(),
+            rows: RowSplit {
+                rank: r,
+                readable: of(dec.halo_before(r).start..dec.halo_after(r).end),
+                owned,
+            },
+        })
+    }
+}
+
+/// What Krylov solves keep between calls.
+pub(super) struct KrylovState {
+    pub(super) free: Vec<usize>,
+    pub(super) mg: Multigrid,
+    pub(super) x: Vec<f64>,
+    /// The intact-bond count of the multigrid's fine diagonal
+    /// (Multigrid::set_fine_diagonal).
+    pub(super) softened_at: Option<u64>,
+}
+
+/// Diagonal of K per `slot·D + d` (N/m), for the multigrid's fine-level Jacobi sweeps.
+pub(super) fn diagonal<const D: usize>(model: &Model<D>) -> Vec<f64> {
+    let mut out = vec![0.0; model.slots() * D];
+    let inc = incidence(model);
+    out.par_chunks_mut(D).enumerate().for_each(|(i, o)| {
+        for (j, blk) in block_row(model, inc.as_ref(), i) {
+            if j == i {
+                for d in 0..D {
+                    o[d] = blk[d][d];
+                }
+            }
+        }
+    });
+    out
+}
+
+/// The model's linearised operator on the free components, matrix-free.
+pub(super) struct FreeOperator<'a, const D: usize> {
+    pub(super) model: &'a Model<D>,
+    pub(super) free: Vec<usize>,
+    /// The free unknowns this process computes: all of them on one process.
+    pub(super) rows: Range<usize>,
+    pub(super) split: Option<&'a FreeSplit>,
+    pub(super) full: [Vec<f64>; D],
+    pub(super) fint: [Vec<f64>; D],
+    /// Per free unknown: a diagonal stabilisation (StaticSolver::stabilise).
+    pub(super) shift: Option<Vec<f64>>,
+    /// See [`free_chunks`].
+    pub(super) chunks: Vec<(usize, usize)>,
+}
+
+impl<'a, const D: usize> FreeOperator<'a, D> {
+    pub(super) fn new(model: &'a Model<D>, free: Vec<usize>, split: Option<&'a FreeSplit>) -> Self {
+        let slots = model.slots();
+        let rows = split.map_or(0..free.len(), |s| s.rows.owned[s.rows.rank].clone());
+        Self {
+            model,
+            chunks: free_chunks(&free[rows.clone()], D)
+                .into_iter()
+                .map(|(lo, hi)| (lo + rows.start, hi + rows.start))
+                .collect(),
+            free,
+            rows,
+            split,
+            full: std::array::from_fn(|_| vec![0.0; slots]),
+            fint: std::array::from_fn(|_| vec![0.0; slots]),
+            shift: None,
+        }
+    }
+
+    /// Writes this process's entries of `x` into the full planes, then (on several
+    /// processes) receives the halo's from the neighbours.
+    fn scatter(&mut self, x: &[f64]) {
+        // In parallel, by chunks of whole slots: `free` is sorted, so chunks own
+        // disjoint slot ranges of the full arrays.
+        let free = &self.free;
+        let base = free.get(self.rows.start).map_or(0, |&g| g / D);
+        {
+            let mut planes: Vec<&mut [f64]> =
+                self.full.iter_mut().map(|v| &mut v[base..]).collect();
+            let parts = split_planes(&mut planes, &self.chunks, free, base);
+            parts.into_par_iter().for_each(|(lo, hi, slot0, mut pl)| {
+                for k in lo..hi {
+                    let g = free[k];
+                    pl[g % D][g / D - slot0] = x[k];
+                }
+            });
+        }
+        if let Some(s) = self.split {
+            let mut planes: Vec<&mut [f64]> =
+                self.full.iter_mut().map(|v| v.as_mut_slice()).collect();
+            ops::exchange(&s.part, &mut planes);
+        }
+    }
+}
+
+impl<const D: usize> Operator for FreeOperator<'_, D> {
+    fn apply(&mut self, x: &[f64], out: &mut [f64]) {
+        self.scatter(x);
+        self.model.linear_force(&self.full, &mut self.fint);
+        let (free, fint, start) = (&self.free, &self.fint, self.rows.start);
+        out[self.rows.clone()]
+            .par_chunks_mut(CHUNK)
+            .enumerate()
+            .for_each(|(c, o)| {
+                for (t, ok) in o.iter_mut().enumerate() {
+                    let g = free[start + c * CHUNK + t];
+                    *ok = -fint[g % D][g / D];
+                }
+            });
+        if let Some(sh) = &self.shift {
+            let r = self.rows.clone();
+            out[r.clone()]
+                .par_iter_mut()
+                .zip(sh[r.clone()].par_iter().zip(x[r].par_iter()))
+                .for_each(|(o, (s, xk))| *o += s * xk);
+        }
+    }
+
+    fn split(&self) -> Option<&RowSplit> {
+        self.split.map(|s| &s.rows)
+    }
+
+    fn dot(&mut self, a: &[f64], b: &[f64]) -> f64 {
+        match self.split {
+            None => dot(a, b),
+            Some(s) => {
+                let owned = |r: usize| s.rows.owned[r].clone();
+                let f = |_: usize, i: usize| a[i] * b[i];
+                crate::distributed::range_chunk_sums(Some(&s.part), a.len(), owned, 1, f)[0]
+            }
+        }
+    }
+
+    fn share_rows(&mut self, v: &mut [f64], own: &[Range<usize>], readable: &[Range<usize>]) {
+        if let Some(s) = self.split {
+            ops::share_rows(&s.part, v, own, readable);
+        }
+    }
+
+    fn share(&mut self, v: &mut [f64]) {
+        let Some(s) = self.split else { return };
+        self.scatter(v);
+        let readable = s.rows.readable.clone();
+        for k in readable.filter(|k| !self.rows.contains(k)) {
+            let g = self.free[k];
+            v[k] = self.full[g % D][g / D];
+        }
+    }
+}
+
+/// Free unknowns per parallel chunk of [`FreeOperator`]'s scatter and gather.
+pub(super) const CHUNK: usize = 16384;
+
+/// Splits the full planes from slot `base` on into the slot ranges of the free-unknown
+/// chunks `chunks` (`[lo, hi)` ranges of `free`, cut at slot boundaries): `(lo, hi,
+/// first slot, its slices)`.
+pub(super) fn split_planes<'a>(
+    planes: &mut [&'a mut [f64]],
+    chunks: &[(usize, usize)],
+    free: &[usize],
+    base: usize,
+) -> Vec<(usize, usize, usize, Vec<&'a mut [f64]>)> {
+    let d = planes.len();
+    let mut rest: Vec<&'a mut [f64]> = planes.iter_mut().map(std::mem::take).collect();
+    let mut start = base;
+    let mut out = Vec::with_capacity(chunks.len());
+    for &(lo, hi) in chunks {
+        let end = if hi < free.len() {
+            free[hi] / d
+        } else {
+            start + rest[0].len()
+        };
+        let mut mine = Vec::with_capacity(d);
+        for r in rest.iter_mut() {
+            let (a, b) = std::mem::take(r).split_at_mut(end - start);
+            mine.push(a);
+            *r = b;
+        }
+        out.push((lo, hi, start, mine));
+        start = end;
+    }
+    out
+}
+
+/// Chunks of about [`CHUNK`] free unknowns, cut where a new slot begins.
+pub(super) fn free_chunks(free: &[usize], d: usize) -> Vec<(usize, usize)> {
+    let mut out = Vec::new();
+    let mut lo = 0;
+    while lo < free.len() {
+        let mut hi = (lo + CHUNK).min(free.len());
+        while hi < free.len() && free[hi] / d == free[hi - 1] / d {
+            hi += 1;
+        }
+        out.push((lo, hi));
+        lo = hi;
+    }
+    out
+}
+
+/// Matrix-free BiCGSTAB on the free components, preconditioned by a multigrid V-cycle
+/// (solver::multigrid), or by Jacobi where the lattice is too small to coarsen.
+pub(super) fn bicgstab<const D: usize>(
+    model: &Model<D>,
+    dofs: &Dofs,
+    fext: &[f64],
+    tol: f64,
+    (mg, free, shift, split): (&Multigrid, &[usize], Option<&[f64]>, Option<&FreeSplit>),
+    poll_signals: bool,
+    x: &mut [f64],
+) -> Result<usize, StaticError> {
+    let n = dofs.n;
+    let mut op = FreeOperator::new(model, free.to_vec(), split);
+    // The unknowns this process updates: all of them on one process.
+    let rows = op.rows.clone();
+    op.shift = shift.map(|s| s.to_vec());
+    let precond = |op: &mut FreeOperator<'_, D>, x: &[f64], y: &mut [f64]| {
+        mg.apply(op, x, y);
+    };
+    let apply = |op: &mut FreeOperator<'_, D>, x: &[f64], y: &mut [f64]| op.apply(x, y);
+    // b = f_free + F_int(u_prescribed)
+    let fp = prescribed_forces(model, dofs);
+    let b: Vec<f64> = free.iter().map(|&g| fext[g] + fp[g % D][g / D]).collect();
+    let bnorm = op.dot(&b, &b).sqrt();
+    if bnorm == 0.0 {
+        x.iter_mut().for_each(|v| *v = 0.0);
+        return Ok(0);
+    }
+    // Start from the given x (the last solution, when bonds have broken since).
+    let mut r = vec![0.0; n];
+    apply(&mut op, x, &mut r);
+    for k in rows.clone() {
+        r[k] = b[k] - r[k];
+    }
+    if op.dot(&r, &r).sqrt() / bnorm < tol {
+        return Ok(0);
+    }
+    let r0 = r.clone();
+    let (mut rho, mut alpha, mut omega) = (1.0, 1.0, 1.0);
+    let mut v = vec![0.0; n];
+    let mut p = vec![0.0; n];
+    let mut y = vec![0.0; n];
+    let mut s = vec![0.0; n];
+    let mut z = vec![0.0; n];
+    let mut t = vec![0.0; n];
+    let max_iter = 20 * n.max(100);
+    for it in 1..=max_iter {
+        // On several processes they all stop together, whichever got the signal.
+        if poll_signals && !ops::agree(!crate::signal::requested()) {
+            return Err(interrupted("Krylov iterations"));
+        }
+        let rho_new = op.dot(&r0, &r);
+        if rho_new == 0.0 {
+            return Err(StaticError(
+                "BiCGSTAB broke down (rho = 0); try the direct solver".into(),
+            ));
+        }
+        let beta = (rho_new / rho) * (alpha / omega);
+        rho = rho_new;
+        for k in rows.clone() {
+            p[k] = r[k] + beta * (p[k] - omega * v[k]);
+        }
+        precond(&mut op, &p, &mut y);
+        apply(&mut op, &y, &mut v);
+        alpha = rho / op.dot(&r0, &v);
+        for k in rows.clone() {
+            s[k] = r[k] - alpha * v[k];
+        }
+        if op.dot(&s, &s).sqrt() / bnorm < tol {
+            for k in rows.clone() {
+                x[k] += alpha * y[k];
+            }
+            return Ok(it);
+        }
+        precond(&mut op, &s, &mut z);
+        apply(&mut op, &z, &mut t);
+        omega = op.dot(&t, &s) / op.dot(&t, &t);
+        for k in rows.clone() {
+            x[k] += alpha * y[k] + omega * z[k];
+            r[k] = s[k] - omega * t[k];
+        }
+        if op.dot(&r, &r).sqrt() / bnorm < tol {
+            return Ok(it);
+        }
+    }
+    Err(StaticError(format!(
+        "BiCGSTAB did not reach a relative residual of {tol:e} in {max_iter} iterations"
+    )))
+}
