@@ -26,6 +26,8 @@
 //! ([`mpi`]): keeping it out of the engine means that building with and without MPI
 //! compiles the engine once.
 
+#![warn(missing_docs)]
+
 pub use pdfem_core::*;
 
 #[cfg(feature = "mpi")]

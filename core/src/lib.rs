@@ -25,6 +25,8 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
+// Every public item says what it is, with its units.
+#![warn(missing_docs)]
 // Loops over the D components of a vector index several arrays at once; an index is
 // clearer there than zipped iterators.
 #![allow(clippy::needless_range_loop)]

@@ -1,3 +1,5 @@
+//! The Q1 lattice element (bar, quad, hex): its stiffness from 2^D Gauss points.
+
 use crate::material::Setting;
 
 /// The tensor-product (Q1) element on one lattice cell of side Δ, with 2^D Gauss

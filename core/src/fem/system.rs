@@ -1,3 +1,6 @@
+//! The FEM elements of a model and the element sweep: each FEM node gathers its
+//! elements' forces through one assembled stencil.
+
 use super::LatticeElement;
 use crate::lattice::{row_slices, runs_of, ElementCells, Grid};
 use crate::material::Setting;

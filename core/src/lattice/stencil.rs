@@ -1,3 +1,6 @@
+//! The bond stencil: the lattice offsets within a horizon, their partial volumes and
+//! kernel shapes.
+
 use super::Grid;
 use crate::material::Kernel;
 

@@ -1,3 +1,5 @@
+//! The state a solver advances: displacements, velocities, forces, time.
+
 /// The evolving state of a run: everything a checkpoint must hold besides bond bits.
 ///
 /// Accelerations are not stored: `a = (f_int + f_ext)/m` on free components and the
