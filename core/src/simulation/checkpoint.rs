@@ -227,30 +227,97 @@ pub(super) fn read_pieces(
     Ok(())
 }
 
-/// The kinematic state (u, v, f_int and, for explicit runs, f_ext) and the bond words
-/// of the slots `range`.
-pub(super) fn put_fields<const D: usize>(
-    e: &mut Encoder,
-    model: &Model<D>,
-    s: &State<D>,
-    f_ext: bool,
-    range: Range<usize>,
-) {
-    for d in 0..D {
-        e.f64s(&s.u[d][range.clone()]);
-        e.f64s(&s.v[d][range.clone()]);
-        e.f64s(&s.f_int[d][range.clone()]);
-        // Empty where no load needs it.
-        if f_ext {
-            e.f64s(s.f_ext[d].get(range.clone()).unwrap_or_default());
+/// An adaptive model's summary counters, in the order a checkpoint holds them: one
+/// list for writing and (as the target of an assignment) for reading them back.
+macro_rules! adaptive_counts {
+    ($a:expr) => {
+        [
+            $a.switched,
+            $a.events,
+            $a.opened,
+            $a.breaks_at_switch,
+            $a.evaluations,
+            $a.refinements,
+        ]
+    };
+}
+
+/// The same for its summary figures.
+macro_rules! adaptive_figures {
+    ($a:expr) => {
+        [$a.max_force_jump, $a.max_trigger_ratio, $a.min_fem_distance]
+    };
+}
+
+/// What a checkpoint saves of a run's kinematics: the model (its layout and bond words)
+/// and the state (u, v, f_int and, for explicit runs, f_ext).
+pub(super) struct Kinematics<'a, const D: usize> {
+    pub(super) model: &'a Model<D>,
+    pub(super) s: &'a State<D>,
+    /// Whether f_ext is saved (explicit runs).
+    pub(super) f_ext: bool,
+}
+
+impl<const D: usize> Kinematics<'_, D> {
+    /// The fields and the bond words of the slots `range`.
+    pub(super) fn put_fields(&self, e: &mut Encoder, range: Range<usize>) {
+        let (model, s) = (self.model, self.s);
+        for d in 0..D {
+            e.f64s(&s.u[d][range.clone()]);
+            e.f64s(&s.v[d][range.clone()]);
+            e.f64s(&s.f_int[d][range.clone()]);
+            // Empty where no load needs it.
+            if self.f_ext {
+                e.f64s(s.f_ext[d].get(range.clone()).unwrap_or_default());
+            }
+        }
+        for plane in model.bonds.state.words.chunks(model.slots()) {
+            e.u64s(&plane[range.clone()]);
         }
     }
-    for plane in model.bonds.state.words.chunks(model.slots()) {
-        e.u64s(&plane[range.clone()]);
+
+    /// The model's layout (an adaptive model's switched nodes and graded mesh), then the
+    /// fields: inline on one process, a manifest of the ranks' pieces on several.
+    pub(super) fn put_state(&self, e: &mut Encoder, pieces: Option<&Manifest>) {
+        let model = self.model;
+        // An adaptive model's layout before its bond words: restoring must switch the
+        // same nodes first, or their bits would be reopened over the saved ones.
+        if let Some(a) = &model.adaptive {
+            // The slots whose flag is set, as ascending indices.
+            let set = |flags: &[bool]| -> Vec<u64> {
+                (0..model.slots())
+                    .filter(|&i| flags[i])
+                    .map(|i| i as u64)
+                    .collect()
+            };
+            e.u64s(&set(&a.switched_mask));
+            if let Some(g) = &model.graded {
+                e.u64s(&set(&g.keep));
+                e.u64s(&g.built_from.iter().map(|&i| i as u64).collect::<Vec<_>>());
+            }
+            // The summary's counters too: a resumed run reports the whole run's.
+            let onset = a.unknowns_at_onset.map_or(u64::MAX, |n| n as u64);
+            for x in adaptive_counts!(a).into_iter().chain([onset]) {
+                e.u64(x);
+            }
+            for x in adaptive_figures!(a) {
+                e.f64(x);
+            }
+        }
+        match pieces {
+            None => {
+                e.u64(0);
+                self.put_fields(e, 0..model.slots());
+            }
+            Some(m) => {
+                e.u64(1);
+                m.put(e);
+            }
+        }
     }
 }
 
-/// Reads what [`put_fields`] wrote of the slots `range`, keeping those the model
+/// Reads what [`Kinematics::put_fields`] wrote of the slots `range`, keeping those the model
 /// holds (`model.bonds.held`): a part writes no page beyond its own.
 pub(super) fn get_fields<const D: usize, F: FieldSource>(
     d: &mut F,
@@ -284,61 +351,7 @@ pub(super) fn get_fields<const D: usize, F: FieldSource>(
     Ok(())
 }
 
-/// The model's layout (an adaptive model's switched nodes and graded mesh), then the
-/// fields: inline on one process, a manifest of the ranks' pieces on several.
-pub(super) fn put_state<const D: usize>(
-    e: &mut Encoder,
-    model: &Model<D>,
-    s: &State<D>,
-    f_ext: bool,
-    pieces: Option<&Manifest>,
-) {
-    // An adaptive model's layout before its bond words: restoring must switch the
-    // same nodes first, or their bits would be reopened over the saved ones.
-    if let Some(a) = &model.adaptive {
-        let switched: Vec<u64> = (0..model.slots())
-            .filter(|&i| a.switched_mask[i])
-            .map(|i| i as u64)
-            .collect();
-        e.u64s(&switched);
-        if let Some(g) = &model.graded {
-            let keep: Vec<u64> = (0..model.slots())
-                .filter(|&i| g.keep[i])
-                .map(|i| i as u64)
-                .collect();
-            e.u64s(&keep);
-            e.u64s(&g.built_from.iter().map(|&i| i as u64).collect::<Vec<_>>());
-        }
-        // The summary's counters too: a resumed run reports the whole run's.
-        let onset = a.unknowns_at_onset.map_or(u64::MAX, |n| n as u64);
-        for x in [
-            a.switched,
-            a.events,
-            a.opened,
-            a.breaks_at_switch,
-            a.evaluations,
-            a.refinements,
-            onset,
-        ] {
-            e.u64(x);
-        }
-        for x in [a.max_force_jump, a.max_trigger_ratio, a.min_fem_distance] {
-            e.f64(x);
-        }
-    }
-    match pieces {
-        None => {
-            e.u64(0);
-            put_fields(e, model, s, f_ext, 0..model.slots());
-        }
-        Some(m) => {
-            e.u64(1);
-            m.put(e);
-        }
-    }
-}
-
-/// Reads what [`put_state`] wrote, checking it fits the case's lattice and bonds:
+/// Reads what [`Kinematics::put_state`] wrote, checking it fits the case's lattice and bonds:
 /// the fields themselves, or the manifest of the pieces that hold them (the caller
 /// reads those with [`read_pieces`], then calls `Model::note_intact`).
 pub(super) fn get_state<const D: usize>(
@@ -390,16 +403,9 @@ pub(super) fn get_state<const D: usize>(
         let onset = d.u64()?;
         let figures = [d.f64()?, d.f64()?, d.f64()?];
         if let Some(a) = model.adaptive.as_mut() {
-            [
-                a.switched,
-                a.events,
-                a.opened,
-                a.breaks_at_switch,
-                a.evaluations,
-                a.refinements,
-            ] = counts;
+            adaptive_counts!(a) = counts;
             a.unknowns_at_onset = (onset != u64::MAX).then_some(onset as usize);
-            [a.max_force_jump, a.max_trigger_ratio, a.min_fem_distance] = figures;
+            adaptive_figures!(a) = figures;
         }
     }
     if d.u64()? == 1 {

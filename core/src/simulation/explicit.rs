@@ -1,8 +1,8 @@
 //! Explicit dynamics: velocity Verlet steps with observers, snapshots and checkpoints.
 
 use super::checkpoint::{
-    get_fields, get_rows, get_state, get_tracker, put_fields, put_rows, put_state, put_tracker,
-    read_pieces, Manifest,
+    get_fields, get_rows, get_state, get_tracker, put_rows, put_tracker, read_pieces, Kinematics,
+    Manifest,
 };
 use super::measure::End;
 use super::outputs::{history_columns, reaction_peaks};
@@ -298,7 +298,12 @@ impl<const D: usize> Stepper<D> for ExplicitSteps<D> {
         e.u64(D as u64);
         e.u64(self.s.step);
         e.f64(self.s.time);
-        put_state(e, &run.model, &self.s, true, pieces);
+        Kinematics {
+            model: &run.model,
+            s: &self.s,
+            f_ext: true,
+        }
+        .put_state(e, pieces);
         let energy = &self.energy;
         for m in [&energy.external, &energy.internal, &energy.damping] {
             e.f64(m.work);
@@ -317,7 +322,12 @@ impl<const D: usize> Stepper<D> for ExplicitSteps<D> {
     }
 
     fn save_piece(&self, run: &Run<'_, D>, e: &mut Encoder, own: Range<usize>) {
-        put_fields(e, &run.model, &self.s, true, own);
+        Kinematics {
+            model: &run.model,
+            s: &self.s,
+            f_ext: true,
+        }
+        .put_fields(e, own);
     }
 
     fn restore(&mut self, run: &mut Run<'_, D>, d: &mut Decoder) -> Result<(), CheckpointError> {

@@ -2,8 +2,8 @@
 //! per-iteration loading.
 
 use super::checkpoint::{
-    get_fields, get_rows, get_state, get_tracker, put_fields, put_rows, put_state, put_tracker,
-    read_pieces, Manifest,
+    get_fields, get_rows, get_state, get_tracker, put_rows, put_tracker, read_pieces, Kinematics,
+    Manifest,
 };
 use super::crack_watch::CrackWatch;
 use super::measure::{End, Measure};
@@ -346,7 +346,12 @@ impl<const D: usize> Stepper<D> for QuasiStaticSteps<D> {
         e.u64(self.total_iterations);
         e.u64(self.capped);
         e.u64(self.all_converged as u64);
-        put_state(e, &run.model, &self.s, false, pieces);
+        Kinematics {
+            model: &run.model,
+            s: &self.s,
+            f_ext: false,
+        }
+        .put_state(e, pieces);
         if pieces.is_none() {
             self.eq.save(e, 0..run.model.slots());
         }
@@ -355,7 +360,12 @@ impl<const D: usize> Stepper<D> for QuasiStaticSteps<D> {
     }
 
     fn save_piece(&self, run: &Run<'_, D>, e: &mut Encoder, own: Range<usize>) {
-        put_fields(e, &run.model, &self.s, false, own.clone());
+        Kinematics {
+            model: &run.model,
+            s: &self.s,
+            f_ext: false,
+        }
+        .put_fields(e, own.clone());
         self.eq.save(e, own);
     }
 
