@@ -1,5 +1,5 @@
 #!/bin/bash
-# Memory per rank of a distributed run (docs/performance.md, "Memory per rank").
+# Memory per rank of a distributed run (docs/notes/2026-12-performance.md, "Memory per rank").
 # Build first: cargo build --release --features mpi. For each lattice: one process, then
 # 2 and 3 ranks of one thread each; every line gives each rank's peak RSS, node share
 # and halo share. The first two lines are a 1,000-point lattice: the empty process's

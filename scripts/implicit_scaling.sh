@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Cost of implicit quasi-static fracture against the lattice size (docs/performance.md):
+# Cost of implicit quasi-static fracture against the lattice size (docs/notes/2026-12-performance.md):
 # the hole plate of examples/hole_plate_implicit.toml to failure at Δ = 1 mm down to
 # 0.1 mm (2,400 to 240,000 nodes: two decades; its 0.5 mm grips hold no node at 2 mm),
 # Krylov at every size and direct up to 0.2 mm (62,500 nodes; a factorisation per

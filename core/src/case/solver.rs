@@ -30,7 +30,7 @@ pub const STEPPED_MAX_RELAXATIONS: u64 = 50;
 pub const IMPLICIT_MAX_RELAXATIONS: u64 = 1000;
 /// Relative residual of the solves of implicit load steps: on the hole plate the same
 /// bonds break as at 1e-12 and the peak moves by 1e-6 relative, in half the
-/// iterations (docs/performance.md).
+/// iterations (docs/notes/2026-12-performance.md).
 pub const IMPLICIT_TOLERANCE: f64 = 1e-8;
 /// Relative residual of the re-solves inside a cascade: with whole-model re-solves
 /// only, the 200 mm centre-cracked plate of docs/validation.md reaches the same peak

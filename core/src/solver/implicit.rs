@@ -62,7 +62,7 @@ const PATCH_TOL: f64 = 1e-3;
 /// How much wider a cascade's second patch is than its first, tried before a
 /// whole-model solve when the first finds nothing: the crack's recent path has opened
 /// further than one patch sees, and a wider patch still costs a small fraction of a
-/// solve (the 200 mm plate of docs/performance.md: 53 whole-model solves without it, 28 with it).
+/// solve (the 200 mm plate of docs/notes/2026-12-performance.md: 53 whole-model solves without it, 28 with it).
 const WIDEN: usize = 3;
 
 /// The next round's solve in [`ImplicitSteps::advance`].
