@@ -4,6 +4,7 @@
 use super::LatticeElement;
 use crate::lattice::{row_slices, runs_of, ElementCells, Grid};
 use crate::material::Setting;
+use crate::numeric::simd::{isa_forms, Isa};
 use rayon::prelude::*;
 
 /// The FEM part of a model: which lattice cells are elements, and the runs of FEM
@@ -369,76 +370,52 @@ impl<const D: usize> FemSystem<D> {
     }
 }
 
-/// `f −= Σ_δ K_δ u_{·+δ}` over `runs` (slots; `f` holds the row from `base`), one
-/// pass per (offset, component pair). Compiled for AVX2 where the CPU has it (the
-/// baseline's two lanes made it cost as much per node as the bond sweep); no FMA
-/// contraction either way, so both give the same bits.
-fn stencil_runs<const D: usize>(
-    stencil: &[(isize, [[f64; D]; D])],
-    runs: &[(usize, usize)],
-    base: usize,
-    u: &[Vec<f64>; D],
-    f: &mut [&mut [f64]],
-) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU has AVX2.
-        return unsafe { stencil_runs_avx2(stencil, runs, base, u, f) };
-    }
-    stencil_runs_body(stencil, runs, base, u, f)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn stencil_runs_avx2<const D: usize>(
-    stencil: &[(isize, [[f64; D]; D])],
-    runs: &[(usize, usize)],
-    base: usize,
-    u: &[Vec<f64>; D],
-    f: &mut [&mut [f64]],
-) {
-    stencil_runs_body(stencil, runs, base, u, f)
-}
-
-#[inline(always)]
-fn stencil_runs_body<const D: usize>(
-    stencil: &[(isize, [[f64; D]; D])],
-    runs: &[(usize, usize)],
-    base: usize,
-    u: &[Vec<f64>; D],
-    f: &mut [&mut [f64]],
-) {
-    // Eight nodes at a time, the whole stencil summed in registers before one store:
-    // a pass per stencil term through memory cost as much as the bond sweep.
-    const W: usize = 8;
-    for &(a, b) in runs {
-        let mut i = a;
-        while i < b {
-            let w = W.min(b - i);
-            for (p, fp) in f.iter_mut().enumerate().take(D) {
-                let mut acc = [0.0f64; W];
-                for (off, blk) in stencil {
-                    let j = (i as isize + off) as usize;
-                    for (q, uq) in u.iter().enumerate() {
-                        let k = blk[p][q];
-                        if w == W {
-                            let src: &[f64; W] = uq[j..j + W].try_into().expect("eight");
-                            for l in 0..W {
-                                acc[l] += k * src[l];
-                            }
-                        } else {
-                            for l in 0..w {
-                                acc[l] += k * uq[j + l];
+isa_forms! {
+    /// `f −= Σ_δ K_δ u_{·+δ}` over `runs` (slots; `f` holds the row from `base`), one
+    /// pass per (offset, component pair). Compiled for AVX2 where the CPU has it (the
+    /// baseline's two lanes made it cost as much per node as the bond sweep); no FMA
+    /// contraction either way, so both give the same bits.
+    fn stencil_runs<const D: usize>(
+        stencil: &[(isize, [[f64; D]; D])],
+        runs: &[(usize, usize)],
+        base: usize,
+        u: &[Vec<f64>; D],
+        f: &mut [&mut [f64]],
+    );
+    isa: Isa::detected();
+    {
+        // Eight nodes at a time, the whole stencil summed in registers before one store:
+        // a pass per stencil term through memory cost as much as the bond sweep.
+        const W: usize = 8;
+        for &(a, b) in runs {
+            let mut i = a;
+            while i < b {
+                let w = W.min(b - i);
+                for (p, fp) in f.iter_mut().enumerate().take(D) {
+                    let mut acc = [0.0f64; W];
+                    for (off, blk) in stencil {
+                        let j = (i as isize + off) as usize;
+                        for (q, uq) in u.iter().enumerate() {
+                            let k = blk[p][q];
+                            if w == W {
+                                let src: &[f64; W] = uq[j..j + W].try_into().expect("eight");
+                                for l in 0..W {
+                                    acc[l] += k * src[l];
+                                }
+                            } else {
+                                for l in 0..w {
+                                    acc[l] += k * uq[j + l];
+                                }
                             }
                         }
                     }
+                    let out = &mut fp[i - base..i - base + w];
+                    for (o, x) in out.iter_mut().zip(&acc) {
+                        *o -= x;
+                    }
                 }
-                let out = &mut fp[i - base..i - base + w];
-                for (o, x) in out.iter_mut().zip(&acc) {
-                    *o -= x;
-                }
+                i += w;
             }
-            i += w;
         }
     }
 }

@@ -1,10 +1,12 @@
 //! Which compiled form of a hot loop runs: one detection per process, one dispatch
 //! macro for every loop that has wider forms.
 //!
-//! The bond sweeps (crate::pd::force) and the LPS dilatation passes (crate::pd::lps)
-//! are each compiled three times: for the baseline x86-64 (or any other target), for
-//! AVX2 and for AVX-512. An [`Isa`] value names one of them; a model carries the one it
-//! runs (the best this CPU has unless a caller limits it), so that two loops that must
+//! The bond sweeps and the linearised bond forces (crate::pd::force) and the LPS
+//! dilatation passes (crate::pd::lps) are each compiled three times: for the baseline
+//! x86-64 (or any other target), for AVX2 and for AVX-512; the FEM element stencil
+//! (crate::fem) and the explicit kicks (crate::solver::explicit) for the baseline and
+//! AVX2. An [`Isa`] value names one of them; a model's bonds carry the one they
+//! run (the best this CPU has unless a caller limits it), so that two loops that must
 //! compute a stretch to the same bits (the LPS breaking pass and the bond sweep) read
 //! the same choice, and a test can run the portable form beside the wide ones without
 //! a process-wide switch.
@@ -74,8 +76,10 @@ fn detect() -> Isa {
 /// Runs the form of a loop that `isa` (an [`Isa`]) names:
 /// `by_isa!(isa, avx512: call_a(..), avx2: call_b(..), portable: call_c(..))`, or
 /// without the `avx512:` arm for a loop whose AVX2 form also serves AVX-512 CPUs. The
-/// wide forms are `unsafe fn`s with `#[target_feature]`; an [`Isa`] value never names
-/// a set the CPU lacks ([`Isa::at_most`]), which is what makes the calls sound.
+/// wide forms are `#[target_feature]` functions (safe ones where their body is safe
+/// code, `unsafe fn`s where it takes raw pointers); calling either from code compiled
+/// without those features is unsafe, and an [`Isa`] value never names a set the CPU
+/// lacks ([`Isa::at_most`]), which is what makes the calls sound.
 macro_rules! by_isa {
     ($isa:expr, avx512: $wide:expr, avx2: $avx2:expr, portable: $portable:expr $(,)?) => {
         match $isa {
@@ -106,7 +110,7 @@ pub(crate) use by_isa;
 /// Defines `fn NAME` from its body, once, and runs the body in the form the [`Isa`]
 /// expression `ISA` names: compiled again with AVX2, and for AVX-512 either compiled
 /// again with the listed features (`avx512: recompiled("…")`) or a hand-written
-/// `unsafe fn` with the same parameters (`avx512: name`); without an `avx512:` the AVX2
+/// function with the same parameters (`avx512: name`); without an `avx512:` the AVX2
 /// form serves AVX-512 CPUs too. The recompiled forms compute the body's bits: it has
 /// no FMA, and Rust never contracts on its own.
 ///
@@ -131,12 +135,12 @@ macro_rules! isa_forms {
             fn body<const D: usize>($($arg: $ty),*) $(-> $ret)? $body
             #[cfg(target_arch = "x86_64")]
             #[target_feature(enable = $features)]
-            unsafe fn avx512<const D: usize>($($arg: $ty),*) $(-> $ret)? {
+            fn avx512<const D: usize>($($arg: $ty),*) $(-> $ret)? {
                 body($($arg),*)
             }
             #[cfg(target_arch = "x86_64")]
             #[target_feature(enable = "avx2")]
-            unsafe fn avx2<const D: usize>($($arg: $ty),*) $(-> $ret)? {
+            fn avx2<const D: usize>($($arg: $ty),*) $(-> $ret)? {
                 body($($arg),*)
             }
             $crate::numeric::simd::by_isa!($isa,
@@ -158,7 +162,7 @@ macro_rules! isa_forms {
             fn body<const D: usize>($($arg: $ty),*) $(-> $ret)? $body
             #[cfg(target_arch = "x86_64")]
             #[target_feature(enable = "avx2")]
-            unsafe fn avx2<const D: usize>($($arg: $ty),*) $(-> $ret)? {
+            fn avx2<const D: usize>($($arg: $ty),*) $(-> $ret)? {
                 body($($arg),*)
             }
             $crate::numeric::simd::by_isa!($isa,
@@ -180,7 +184,7 @@ macro_rules! isa_forms {
             fn body<const D: usize>($($arg: $ty),*) $(-> $ret)? $body
             #[cfg(target_arch = "x86_64")]
             #[target_feature(enable = "avx2")]
-            unsafe fn avx2<const D: usize>($($arg: $ty),*) $(-> $ret)? {
+            fn avx2<const D: usize>($($arg: $ty),*) $(-> $ret)? {
                 body($($arg),*)
             }
             $crate::numeric::simd::by_isa!($isa,

@@ -4,6 +4,7 @@ use super::State;
 use crate::bc::Loading;
 use crate::coupling::Model;
 use crate::lattice::NodeKind;
+use crate::numeric::simd::{by_isa, Isa};
 use rayon::prelude::*;
 use std::fmt;
 
@@ -327,17 +328,15 @@ impl Kick {
         fe: Option<&[f64]>,
         fixed: &[bool],
     ) -> bool {
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU has AVX2.
-            return unsafe { self.chunk_avx2(u, v, fi, fe, fixed) };
-        }
-        self.chunk_body(u, v, fi, fe, fixed)
+        by_isa!(Isa::detected(),
+            avx2: self.chunk_avx2(u, v, fi, fe, fixed),
+            portable: self.chunk_body(u, v, fi, fe, fixed),
+        )
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    unsafe fn chunk_avx2(
+    fn chunk_avx2(
         self,
         u: &mut [f64],
         v: &mut [f64],
