@@ -347,8 +347,8 @@ fn bench(a: &BenchArgs) -> ExitCode {
         return match pdfem::bench::statics(&a.mode, a.side, a.tol) {
             Ok(r) => {
                 println!(
-                    "pdfem_bench mode={} side={} unknowns={} iterations={} threads={} wall_s={:.3} relative_residual={:.2e} max_rel_error_x={:.2e} peak_rss_mib={:.1}",
-                    a.mode, r.side, r.unknowns, r.iterations, rayon::current_num_threads(), r.wall_s, r.relative_residual, r.max_rel_error_x, r.peak_rss_mib
+                    "pdfem_bench mode={} side={} unknowns={} iterations={} threads={} wall_s={:.3} relative_residual={:.2e} max_rel_error_x={:.2e} peak_rss_mib={:.1} cpu={} kernel={}",
+                    a.mode, r.side, r.unknowns, r.iterations, rayon::current_num_threads(), r.wall_s, r.relative_residual, r.max_rel_error_x, r.peak_rss_mib, pdfem::numeric::simd::cpu(), pdfem::numeric::simd::Isa::detected().name()
                 );
                 ExitCode::SUCCESS
             }
@@ -377,8 +377,8 @@ fn bench(a: &BenchArgs) -> ExitCode {
     };
     if is_root() {
         println!(
-            "pdfem_bench dim={} formulation={} points={} bonds_per_point={:.2} steps={} threads={} wall_s={:.3} bond_evals_per_s={:.4e} median_bond_evals_per_s={:.4e} peak_rss_mib={:.1} broken={} fem_nodes={} u_crc32={:08x}{}",
-            a.dim, spec.formulation.name(), r.points, r.bonds_per_point, r.steps, r.threads, r.wall_s, r.bond_evals_per_s, r.median_bond_evals_per_s, r.peak_rss_mib, r.broken, r.fem_nodes, r.u_crc32, rank_figures(&r)
+            "pdfem_bench dim={} formulation={} points={} bonds_per_point={:.2} steps={} threads={} wall_s={:.3} bond_evals_per_s={:.4e} median_bond_evals_per_s={:.4e} peak_rss_mib={:.1} broken={} fem_nodes={} u_crc32={:08x} cpu={} kernel={}{}",
+            a.dim, spec.formulation.name(), r.points, r.bonds_per_point, r.steps, r.threads, r.wall_s, r.bond_evals_per_s, r.median_bond_evals_per_s, r.peak_rss_mib, r.broken, r.fem_nodes, r.u_crc32, pdfem::numeric::simd::cpu(), r.kernel.name(), rank_figures(&r)
         );
     }
     ExitCode::SUCCESS

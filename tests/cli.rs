@@ -651,3 +651,41 @@ fn final_csv_streamed_from_the_state_is_the_node_table_the_library_returns() {
         );
     }
 }
+
+/// Every `pdfem bench` figure says where it was measured: the CPU's vendor, family and
+/// model (CPUID), and the compiled form of the sweep that ran, which is the widest this
+/// CPU has.
+#[test]
+fn bench_names_the_cpu_and_the_kernel() {
+    let out = pdfem()
+        .args([
+            "bench", "--dim", "2", "--points", "2500", "--steps", "5", "--repeat", "0",
+        ])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let text = String::from_utf8_lossy(&out.stdout);
+    let field = |key: &str| {
+        text.split_whitespace()
+            .find_map(|f| f.strip_prefix(&format!("{key}=")).map(str::to_string))
+            .unwrap_or_else(|| panic!("no {key}= in {text}"))
+    };
+    let cpu = field("cpu");
+    assert_eq!(cpu, pdfem::numeric::simd::cpu());
+    if cfg!(target_arch = "x86_64") {
+        let parts: Vec<&str> = cpu.split(':').collect();
+        assert_eq!(parts.len(), 3, "{cpu}");
+        assert_eq!(
+            parts[0].len(),
+            12,
+            "CPUID's vendor string is 12 bytes: {cpu}"
+        );
+        let family: u32 = parts[1].parse().unwrap();
+        // Every x86-64 CPU reports family 6 (Intel) or 15 plus an extended family.
+        assert!(family == 6 || family >= 15, "{cpu}");
+    }
+    assert_eq!(
+        field("kernel"),
+        pdfem::numeric::simd::Isa::detected().name()
+    );
+}

@@ -77,6 +77,8 @@ pub struct BenchResult {
     /// CRC-32 of the final displacements, every plane in slot order (the lattice's
     /// bytes as one process holds them): equal on any rank and thread count.
     pub u_crc32: u32,
+    /// The compiled form of the bond sweep that ran (crate::numeric::simd).
+    pub kernel: crate::numeric::simd::Isa,
 }
 
 /// Peak resident set size of this process (MiB), 0 where /proc is missing.
@@ -170,6 +172,7 @@ fn build<const D: usize>(
 fn bench_dim<const D: usize>(spec: &BenchSpec) -> Result<BenchResult, crate::InputError> {
     let (spec_m, side, dx) = bench_model::<D>(spec);
     let (model, part) = build::<D>(spec, &spec_m)?;
+    let kernel = model.bonds.isa();
     let whole = 0..model.slots();
     let own = part
         .as_ref()
@@ -324,6 +327,7 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> Result<BenchResult, crate::Inp
         rank_node_share,
         rank_halo_share,
         u_crc32,
+        kernel,
     })
 }
 

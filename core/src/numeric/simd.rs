@@ -48,6 +48,43 @@ impl Isa {
     }
 }
 
+/// The CPU as `vendor:family:model` (CPUID's vendor string and its display family and
+/// model, in decimal: `AuthenticAMD:25:1` is a Zen 3 EPYC), or the target architecture
+/// elsewhere: what a benchmark figure names as its machine.
+pub fn cpu() -> String {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{__cpuid, CpuidResult};
+        // `__cpuid` is a safe function from Rust 1.87 on and `unsafe` before: the block
+        // keeps older compilers (the README's 1.89 and earlier) building.
+        #[allow(unused_unsafe)]
+        // SAFETY: CPUID exists on every x86-64 CPU; leaves 0 and 1 always do.
+        let leaf = |n: u32| -> CpuidResult { unsafe { __cpuid(n) } };
+        let l0 = leaf(0);
+        let vendor: Vec<u8> = [l0.ebx, l0.edx, l0.ecx]
+            .iter()
+            .flat_map(|r| r.to_le_bytes())
+            .collect();
+        let eax = leaf(1).eax;
+        let (base_family, base_model) = ((eax >> 8) & 0xf, (eax >> 4) & 0xf);
+        let family = base_family
+            + if base_family == 0xf {
+                (eax >> 20) & 0xff
+            } else {
+                0
+            };
+        let model = match base_family {
+            0x6 | 0xf => (((eax >> 16) & 0xf) << 4) | base_model,
+            _ => base_model,
+        };
+        format!("{}:{family}:{model}", String::from_utf8_lossy(&vendor))
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        std::env::consts::ARCH.to_string()
+    }
+}
+
 #[cfg(target_arch = "x86_64")]
 fn detect() -> Isa {
     use std::arch::is_x86_feature_detected as has;
@@ -129,18 +166,10 @@ macro_rules! isa_forms {
         isa: $isa:expr, avx512: recompiled($features:literal);
         $body:block
     ) => {
-        $(#[$attr])*
-        fn $name<const D: usize>($($arg: $ty),*) $(-> $ret)? {
-            #[inline(always)]
-            fn body<const D: usize>($($arg: $ty),*) $(-> $ret)? $body
+        $crate::numeric::simd::isa_forms!(@forms [$(#[$attr])*] $name ($($arg: $ty),*) ($($ret)?) $body {
             #[cfg(target_arch = "x86_64")]
             #[target_feature(enable = $features)]
             fn avx512<const D: usize>($($arg: $ty),*) $(-> $ret)? {
-                body($($arg),*)
-            }
-            #[cfg(target_arch = "x86_64")]
-            #[target_feature(enable = "avx2")]
-            fn avx2<const D: usize>($($arg: $ty),*) $(-> $ret)? {
                 body($($arg),*)
             }
             $crate::numeric::simd::by_isa!($isa,
@@ -148,7 +177,7 @@ macro_rules! isa_forms {
                 avx2: avx2($($arg),*),
                 portable: body($($arg),*),
             )
-        }
+        });
     };
     (
         $(#[$attr:meta])*
@@ -156,21 +185,13 @@ macro_rules! isa_forms {
         isa: $isa:expr, avx512: $wide:ident;
         $body:block
     ) => {
-        $(#[$attr])*
-        fn $name<const D: usize>($($arg: $ty),*) $(-> $ret)? {
-            #[inline(always)]
-            fn body<const D: usize>($($arg: $ty),*) $(-> $ret)? $body
-            #[cfg(target_arch = "x86_64")]
-            #[target_feature(enable = "avx2")]
-            fn avx2<const D: usize>($($arg: $ty),*) $(-> $ret)? {
-                body($($arg),*)
-            }
+        $crate::numeric::simd::isa_forms!(@forms [$(#[$attr])*] $name ($($arg: $ty),*) ($($ret)?) $body {
             $crate::numeric::simd::by_isa!($isa,
                 avx512: $wide($($arg),*),
                 avx2: avx2($($arg),*),
                 portable: body($($arg),*),
             )
-        }
+        });
     };
     (
         $(#[$attr:meta])*
@@ -178,7 +199,19 @@ macro_rules! isa_forms {
         isa: $isa:expr;
         $body:block
     ) => {
-        $(#[$attr])*
+        $crate::numeric::simd::isa_forms!(@forms [$(#[$attr])*] $name ($($arg: $ty),*) ($($ret)?) $body {
+            $crate::numeric::simd::by_isa!($isa,
+                avx2: avx2($($arg),*),
+                portable: body($($arg),*),
+            )
+        });
+    };
+    // What every rule makes: the function, its body once, the AVX2 form; then `$dispatch`.
+    (
+        @forms [$($attr:tt)*] $name:ident ($($arg:ident: $ty:ty),*) ($($ret:ty)?) $body:block
+        { $($dispatch:tt)* }
+    ) => {
+        $($attr)*
         fn $name<const D: usize>($($arg: $ty),*) $(-> $ret)? {
             #[inline(always)]
             fn body<const D: usize>($($arg: $ty),*) $(-> $ret)? $body
@@ -187,10 +220,7 @@ macro_rules! isa_forms {
             fn avx2<const D: usize>($($arg: $ty),*) $(-> $ret)? {
                 body($($arg),*)
             }
-            $crate::numeric::simd::by_isa!($isa,
-                avx2: avx2($($arg),*),
-                portable: body($($arg),*),
-            )
+            $($dispatch)*
         }
     };
 }
