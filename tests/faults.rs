@@ -444,3 +444,85 @@ fn sigint_stops_a_direct_and_a_krylov_solve_within_a_second() {
         assert!(!out.join("summary.json").exists(), "{method}: no outputs");
     }
 }
+
+/// Two runs started together into one folder: exactly one runs, the other is refused
+/// at once with the lock's name, and the folder holds the first run's files only (the
+/// two cases differ in `solver.end_time`, which `case.toml` and the history show).
+#[test]
+fn two_runs_into_one_folder_at_once_one_runs_and_the_other_is_refused() {
+    let out = fresh("two-runs");
+    let dir = out.to_str().unwrap();
+    let ends = ["5.0e-4", "4.0e-4"];
+    let jobs: Vec<_> = ends
+        .iter()
+        .map(|t| {
+            pdfem()
+                .args(["run", Q, "--out", dir, "--quiet", "--set"])
+                .arg(format!("solver.end_time={t}"))
+                .stderr(std::process::Stdio::piped())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    let done: Vec<_> = jobs
+        .into_iter()
+        .map(|j| j.wait_with_output().unwrap())
+        .collect();
+    let ok: Vec<usize> = (0..2).filter(|&i| done[i].status.success()).collect();
+    assert_eq!(ok.len(), 1, "exactly one of the two runs ends well");
+    let (won, lost) = (ok[0], 1 - ok[0]);
+    let err = String::from_utf8_lossy(&done[lost].stderr);
+    assert_eq!(done[lost].status.code(), Some(2), "{err}");
+    assert!(
+        err.contains(".pdfem.lock") && err.contains("another pdfem run"),
+        "{err}"
+    );
+    let case = std::fs::read_to_string(out.join("case.toml")).unwrap();
+    let written = ["end_time = 0.0005", "end_time = 0.0004"];
+    assert!(case.contains(written[won]), "{case}");
+    assert!(
+        !case.contains(written[lost]),
+        "the refused run wrote its case:\n{case}"
+    );
+    // The history is the winner's: it ends at its end time (time_s, the second column).
+    let history = std::fs::read_to_string(out.join("history.csv")).unwrap();
+    let last_time: f64 = history
+        .lines()
+        .last()
+        .and_then(|l| l.split(',').nth(1))
+        .and_then(|t| t.parse().ok())
+        .unwrap();
+    let end: f64 = ends[won].parse().unwrap();
+    assert!(
+        (last_time - end).abs() < 0.01 * end,
+        "history ends at {last_time}, not {end}"
+    );
+}
+
+/// The same from the library, as two Python threads do: two `Case::run_with` calls
+/// into one folder at once; one returns the run, the other the lock error.
+#[test]
+fn two_library_runs_into_one_folder_at_once_one_is_refused() {
+    let out = fresh("two-library-runs");
+    let case = pdfem::Case::from_file(Q).unwrap();
+    let barrier = std::sync::Barrier::new(2);
+    let results: Vec<Result<_, String>> = std::thread::scope(|s| {
+        let runs: Vec<_> = (0..2)
+            .map(|_| {
+                s.spawn(|| {
+                    barrier.wait();
+                    let opts = pdfem::RunOptions {
+                        out: out.clone(),
+                        quiet: true,
+                        ..Default::default()
+                    };
+                    case.run_with(opts).map(|_| ()).map_err(|e| e.to_string())
+                })
+            })
+            .collect();
+        runs.into_iter().map(|r| r.join().unwrap()).collect()
+    });
+    let refused: Vec<&String> = results.iter().filter_map(|r| r.as_ref().err()).collect();
+    assert_eq!(refused.len(), 1, "{results:?}");
+    assert!(refused[0].contains(".pdfem.lock"), "{}", refused[0]);
+}

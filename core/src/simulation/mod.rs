@@ -78,6 +78,39 @@ pub const OUTPUT_FILES: &[&str] = &[
     "vtu",
 ];
 
+/// The lock file a run (or a resume) holds in its output folder for as long as it
+/// writes there, so that a second run into the same folder is refused at once instead of
+/// mixing its files with the first's.
+pub const LOCK_FILE: &str = ".pdfem.lock";
+
+/// Creates `out` if missing and takes its lock ([`LOCK_FILE`], an exclusive `flock`),
+/// or says which run holds it. The lock goes with the returned file: when the run ends,
+/// or when its process dies.
+fn lock_output(out: &Path) -> Result<std::fs::File, RunError> {
+    std::fs::create_dir_all(out).map_err(|e| RunError::Io(out.to_path_buf(), e))?;
+    let path = out.join(LOCK_FILE);
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&path)
+        .map_err(|e| RunError::Io(path.clone(), e))?;
+    match file.try_lock() {
+        Ok(()) => Ok(file),
+        Err(std::fs::TryLockError::WouldBlock) => Err(crate::InputError::new(
+            "--out",
+            format!(
+                "another pdfem run is writing into {} (it holds {})",
+                out.display(),
+                path.display()
+            ),
+            "wait for it to end, or choose another folder",
+        )
+        .into()),
+        Err(std::fs::TryLockError::Error(e)) => Err(RunError::Io(path, e)),
+    }
+}
+
 /// Makes `out` ready for a new run: refuses a folder holding an earlier run unless
 /// `overwrite`, which removes that run's files (and only pdfem's own: other files stay).
 fn prepare_output(out: &Path, overwrite: bool) -> Result<(), RunError> {
@@ -235,8 +268,16 @@ fn run_here(case: &CaseSpec, opts: &RunOptions) -> Result<RunResult, RunError> {
     ranks::check_solver(case, opts.pencils)?;
     // On several ranks only rank 0 touches the output folder; all agree before going on.
     let root = crate::distributed::world().is_none_or(|(r, _)| r == 0);
-    let prepared = if !opts.resume && root {
-        prepare_output(&opts.out, opts.overwrite)
+    // Held until this function returns: the kernel lets it go if the process dies.
+    let mut _lock = None;
+    let prepared = if root {
+        lock_output(&opts.out).and_then(|lock| {
+            _lock = Some(lock);
+            match opts.resume {
+                true => Ok(()),
+                false => prepare_output(&opts.out, opts.overwrite),
+            }
+        })
     } else {
         Ok(())
     };
