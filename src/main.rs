@@ -158,13 +158,14 @@ fn checkpointing(s: Option<&str>) -> Result<Option<pdfem::simulation::Checkpoint
 }
 
 /// The exit code of a run's outcome: 0 done, 2 bad input, 3 unstable or unwritable, 4
-/// a relaxation that did not converge, 130 interrupted.
+/// a relaxation that did not converge, 128 + the signal's number interrupted (130 for
+/// Ctrl-C).
 fn exit_code(outcome: &Result<pdfem::RunResult, RunError>) -> ExitCode {
     match outcome {
         Ok(_) => ExitCode::SUCCESS,
         Err(RunError::Input(_) | RunError::Checkpoint(_)) => ExitCode::from(2),
         Err(RunError::Interrupted(..) | RunError::Stopped(_)) => {
-            ExitCode::from(pdfem::signal::INTERRUPTED_EXIT_CODE)
+            ExitCode::from(pdfem::signal::interrupted_exit_code())
         }
         Err(RunError::NotConverged(..)) => ExitCode::from(simulation::NOT_CONVERGED_EXIT_CODE),
         Err(_) => ExitCode::from(3),

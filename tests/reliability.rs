@@ -150,6 +150,58 @@ fn sigint_on_the_binary_checkpoints_and_resume_finishes_identically() {
     same_outputs(&whole, &parts);
 }
 
+/// SIGHUP (a closed terminal or ssh session), SIGQUIT and SIGUSR1 stop a run as
+/// SIGINT does: a checkpoint, exit 128 plus the signal's number, and a resume that ends
+/// in the uninterrupted run's bytes.
+#[cfg(unix)]
+#[test]
+fn hup_quit_and_usr1_checkpoint_and_resume_finishes_identically() {
+    let sets = ["lattice.spacing=5e-4", "solver.end_time=1.5e-3"];
+    let bin = env!("CARGO_BIN_EXE_pdfem");
+    let run = |dir: &std::path::Path, extra: &[&str]| {
+        let mut cmd = Command::new(bin);
+        cmd.args(["run", "examples/quickstart.toml", "--quiet", "--out"])
+            .arg(dir)
+            .args(extra);
+        for s in sets {
+            cmd.args(["--set", s]);
+        }
+        cmd
+    };
+    let whole = fresh("sig3-whole");
+    assert!(run(&whole, &[]).status().unwrap().success());
+    for (sig, code) in [("HUP", 129), ("QUIT", 131), ("USR1", 138)] {
+        let parts = fresh(&format!("sig3-{sig}"));
+        let mut child = run(&parts, &["--checkpoint-every", "1000"])
+            .spawn()
+            .unwrap();
+        let t0 = std::time::Instant::now();
+        while !parts.join("checkpoint.bin").exists() && t0.elapsed().as_secs() < 60 {
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+        let sent = Command::new("kill")
+            .args([&format!("-{sig}"), &child.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(sent.success());
+        let status = child.wait().unwrap();
+        if !status.success() {
+            assert_eq!(status.code(), Some(code), "SIG{sig} exits with {code}");
+            let resumed = Command::new(bin)
+                .args(["resume", "--quiet"])
+                .arg(&parts)
+                .output()
+                .unwrap();
+            assert!(
+                resumed.status.success(),
+                "SIG{sig}: {}",
+                String::from_utf8_lossy(&resumed.stderr)
+            );
+        }
+        same_outputs(&whole, &parts);
+    }
+}
+
 #[test]
 fn resume_refuses_a_changed_case_and_another_version() {
     let (case, text) = case_and_text(QUICK);

@@ -177,9 +177,12 @@ impl Case {
         })
     }
 
-    /// Runs the case with `opts` (its `case_text` is set to this case's text). Ctrl-C
-    /// and SIGTERM stop the run at the end of its step with a checkpoint, as in the
-    /// command ([`RunError::Interrupted`]); the process's own handlers come back after.
+    /// Runs the case with `opts` (its `case_text` is set to this case's text). Ctrl-C,
+    /// SIGTERM, SIGHUP, SIGQUIT and SIGUSR1 stop the run at the end of its step with a
+    /// checkpoint, as in the command ([`RunError::Interrupted`]); the process's own
+    /// handlers come back after. The output folder is locked for the run
+    /// (`DIR/.pdfem.lock`): a second run into it, from another thread or process, is
+    /// refused.
     pub fn run_with(&self, mut opts: RunOptions) -> Result<RunResult, RunError> {
         opts.case_text = self.text.clone();
         let _handlers = crate::signal::ScopedHandlers::install();

@@ -1,33 +1,30 @@
-//! Ctrl-C and SIGTERM: the run finishes its current step, writes a checkpoint and the
-//! outputs so far, says how to resume, and exits with [`INTERRUPTED_EXIT_CODE`].
+//! Ctrl-C, SIGTERM, SIGHUP (a closed terminal or ssh session), SIGQUIT and SIGUSR1:
+//! the run finishes its current step, writes a checkpoint and the outputs so far, says
+//! how to resume, and exits with 128 plus the signal's number ([`interrupted_exit_code`]).
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicI32, Ordering};
 
-/// Exit code of a run stopped by a signal after writing its checkpoint (128 + SIGINT).
+/// Exit code of a run stopped by SIGINT after writing its checkpoint (128 + 2); other
+/// stop signals give 128 plus their own number ([`interrupted_exit_code`]).
 pub const INTERRUPTED_EXIT_CODE: u8 = 130;
 
-static STOP: AtomicBool = AtomicBool::new(false);
+/// The signals that stop a run cleanly: SIGINT, SIGTERM, SIGHUP, SIGQUIT, SIGUSR1.
+#[cfg(unix)]
+pub const STOP_SIGNALS: [i32; 5] = [
+    libc::SIGINT,
+    libc::SIGTERM,
+    libc::SIGHUP,
+    libc::SIGQUIT,
+    libc::SIGUSR1,
+];
+
+/// The signal that asked for a stop (SIGINT's 2 for [`request`]); 0: none.
+static STOP: AtomicI32 = AtomicI32::new(0);
 
 #[cfg(unix)]
-extern "C" fn on_signal(_: i32) {
-    // Only an atomic store: async-signal-safe.
-    STOP.store(true, Ordering::SeqCst);
-}
-
-#[cfg(unix)]
-extern "C" {
-    // The handler as a word: a function address, or SIG_DFL (0).
-    fn signal(signum: i32, handler: usize) -> usize;
-}
-
-/// Installs the handler for SIGINT and SIGTERM.
-pub fn install() {
-    #[cfg(unix)]
-    // SAFETY: `signal` from the C library with a handler that only stores an atomic.
-    unsafe {
-        signal(2, on_signal as extern "C" fn(i32) as usize);
-        signal(15, on_signal as extern "C" fn(i32) as usize);
-    }
+extern "C" fn on_signal(sig: i32) {
+    // Only an atomic store: async-signal-safe. The first signal is the one reported.
+    let _ = STOP.compare_exchange(0, sig, Ordering::SeqCst, Ordering::SeqCst);
 }
 
 /// The signal dispositions a command-line tool wants: SIGPIPE back to its default (end
@@ -36,37 +33,45 @@ pub fn install() {
 /// the run reports and cleans up after, as a full disk does, instead of killing it.
 pub fn cli_dispositions() {
     #[cfg(unix)]
-    // SAFETY: SIG_DFL (0) for SIGPIPE (13), SIG_IGN (1) for SIGXFSZ (25 on Linux).
+    // SAFETY: SIG_DFL for SIGPIPE and SIG_IGN for SIGXFSZ, no handler of ours.
     unsafe {
-        signal(13, 0);
-        #[cfg(target_os = "linux")]
-        signal(25, 1);
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+        libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
     }
 }
 
 /// Whether a stop was asked for.
 pub fn requested() -> bool {
-    STOP.load(Ordering::SeqCst)
+    STOP.load(Ordering::SeqCst) != 0
 }
 
-/// Asks for a stop from inside the process (what a signal does; tests use it).
+/// The exit code of a run stopped by a signal: 128 plus the number of the signal that
+/// asked first (130 for SIGINT and for [`request`]).
+pub fn interrupted_exit_code() -> u8 {
+    match STOP.load(Ordering::SeqCst) {
+        n @ 1..=127 => 128 + n as u8,
+        _ => INTERRUPTED_EXIT_CODE,
+    }
+}
+
+/// Asks for a stop from inside the process (what SIGINT does; tests use it).
 pub fn request() {
-    STOP.store(true, Ordering::SeqCst);
+    let _ = STOP.compare_exchange(0, 2, Ordering::SeqCst, Ordering::SeqCst);
 }
 
 /// Clears a request (before a new run in the same process).
 pub fn clear() {
-    STOP.store(false, Ordering::SeqCst);
+    STOP.store(0, Ordering::SeqCst);
 }
 
-/// SIGINT and SIGTERM routed to pdfem's stop request for as long as this lives; the
+/// The [`STOP_SIGNALS`] routed to pdfem's stop request for as long as this lives; the
 /// dispositions before it (an embedding interpreter's own handlers, say) come back when
 /// it is dropped. A stop request left over from an earlier run is cleared first.
-/// What a library caller uses around a run; the command installs for good ([`install`]).
+/// Every run holds one (`pdfem::Case::run_with`, which the command line goes through too).
 #[must_use = "the handlers are restored when the guard is dropped"]
 pub struct ScopedHandlers {
     #[cfg(unix)]
-    previous: [(i32, libc::sigaction); 2],
+    previous: [(i32, libc::sigaction); 5],
 }
 
 impl ScopedHandlers {
@@ -75,10 +80,7 @@ impl ScopedHandlers {
         clear();
         #[cfg(unix)]
         {
-            let mut previous = [
-                (libc::SIGINT, unsafe_zeroed()),
-                (libc::SIGTERM, unsafe_zeroed()),
-            ];
+            let mut previous = STOP_SIGNALS.map(|sig| (sig, unsafe_zeroed()));
             for (sig, old) in previous.iter_mut() {
                 // SAFETY: sigaction with a handler that only stores an atomic, and a
                 // valid out-pointer for the previous action.
