@@ -181,9 +181,16 @@ fn execute(c: &Case, opts: RunOptions) -> ExitCode {
         return exit_code(&outcome);
     }
     match &outcome {
-        Ok(_) => println!("outputs written to {}", out.display()),
-        Err(e @ RunError::Input(_)) => eprintln!("error in {}: {e}", c.label()),
-        Err(e) => eprintln!("{e}"),
+        Ok(_) => {
+            // A closed stdout (SIGPIPE is ignored during runs) must not turn a finished
+            // run into a panic.
+            use std::io::Write;
+            let _ = writeln!(std::io::stdout(), "outputs written to {}", out.display());
+        }
+        Err(e @ RunError::Input(_)) => {
+            pdfem::progress::line(format_args!("error in {}: {e}", c.label()))
+        }
+        Err(e) => pdfem::progress::line(format_args!("{e}")),
     }
     exit_code(&outcome)
 }
@@ -198,7 +205,7 @@ fn is_root() -> bool {
 fn run_options(out: PathBuf, flags: &RunFlags) -> Result<RunOptions, String> {
     threads(flags.threads)?;
     if flags.pencils > 1 && pdfem::distributed::world().is_none_or(|(_, n)| n == 1) {
-        eprintln!("pdfem: --pencils splits a run across mpirun ranks; one process sweeps the whole lattice");
+        pdfem::progress::line(format_args!("pdfem: --pencils splits a run across mpirun ranks; one process sweeps the whole lattice"));
     }
     Ok(RunOptions {
         out,
@@ -215,7 +222,7 @@ fn run(case: &Path, sets: &[String], out: PathBuf, overwrite: bool, flags: &RunF
     match prepared {
         Ok((c, opts)) => execute(&c, RunOptions { overwrite, ..opts }),
         Err(e) => {
-            eprintln!("{e}");
+            pdfem::progress::line(format_args!("{e}"));
             ExitCode::from(2)
         }
     }
@@ -237,7 +244,7 @@ fn resume(dir: PathBuf, flags: &RunFlags) -> ExitCode {
             },
         ),
         Err(e) => {
-            eprintln!("{e}");
+            pdfem::progress::line(format_args!("{e}"));
             ExitCode::from(2)
         }
     }
@@ -328,8 +335,14 @@ fn main() -> ExitCode {
             sets,
             overwrite,
             flags,
-        } => run(&case, &sets, out, overwrite, &flags),
-        Command::Resume { dir, flags } => resume(dir, &flags),
+        } => {
+            pdfem::signal::ignore_broken_pipes();
+            run(&case, &sets, out, overwrite, &flags)
+        }
+        Command::Resume { dir, flags } => {
+            pdfem::signal::ignore_broken_pipes();
+            resume(dir, &flags)
+        }
         Command::Check { case, sets } => check(&case, &sets),
         Command::Examples { dir } => examples(dir),
         Command::Bench(args) => match threads(args.threads) {

@@ -526,3 +526,38 @@ fn two_library_runs_into_one_folder_at_once_one_is_refused() {
     assert_eq!(refused.len(), 1, "{results:?}");
     assert!(refused[0].contains(".pdfem.lock"), "{}", refused[0]);
 }
+
+/// A run whose stdout and stderr pipes are closed (the reader gone: `pdfem run … | head
+/// -0`, a dead log collector) neither dies of SIGPIPE nor panics on the failed writes:
+/// it runs to the end and writes every file, the same bytes as a run with its streams.
+#[cfg(unix)]
+#[test]
+fn a_run_with_its_output_pipes_closed_finishes_and_writes_its_files() {
+    use std::process::Stdio;
+    let (closed, open) = (fresh("closed-pipes"), fresh("open-pipes"));
+    let args = |dir: &PathBuf| {
+        let mut cmd = pdfem();
+        cmd.args(["run", Q, "--out"])
+            .arg(dir)
+            .args(["--set", "solver.end_time=2e-4"]);
+        cmd
+    };
+    let mut child = args(&closed)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Close the read ends before the run writes anything.
+    drop(child.stdout.take());
+    drop(child.stderr.take());
+    let status = child.wait().unwrap();
+    assert!(status.success(), "exit {status:?}");
+    assert!(args(&open).output().unwrap().status.success());
+    for f in ["final.csv", "history.csv", "damage.png"] {
+        assert_eq!(
+            std::fs::read(closed.join(f)).unwrap(),
+            std::fs::read(open.join(f)).unwrap(),
+            "{f}"
+        );
+    }
+}

@@ -68,12 +68,12 @@ impl Progress {
             } else {
                 f64::NAN
             };
-            eprintln!(
+            line(format_args!(
                 "step {step}/{} ({:.0} %), {}, ETA {eta:.0} s",
                 self.total,
                 100.0 * done,
                 msg()
-            );
+            ));
         }
     }
 
@@ -83,4 +83,12 @@ impl Progress {
             b.finish_and_clear();
         }
     }
+}
+
+/// Writes one line on stderr, ignoring a closed or failing stream: a run whose terminal
+/// or pipe has gone keeps computing and writing its files (the command line ignores
+/// SIGPIPE during runs, so such a write returns an error instead of ending the process).
+pub fn line(args: std::fmt::Arguments<'_>) {
+    use std::io::Write;
+    let _ = writeln!(std::io::stderr(), "{args}");
 }

@@ -40,6 +40,17 @@ pub fn cli_dispositions() {
     }
 }
 
+/// SIGPIPE ignored, for a run: a closed terminal or pipe on stdout or stderr then makes
+/// those writes fail (pdfem's own messages ignore the failure, [`crate::progress::line`])
+/// instead of killing the process before it has written its files.
+pub fn ignore_broken_pipes() {
+    #[cfg(unix)]
+    // SAFETY: SIG_IGN for SIGPIPE, no handler of ours.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_IGN);
+    }
+}
+
 /// Whether a stop was asked for.
 pub fn requested() -> bool {
     STOP.load(Ordering::SeqCst) != 0

@@ -324,7 +324,10 @@ pub(super) fn write_summary(
         summary.to_json_text().as_bytes(),
     )?;
     if !opts.quiet {
-        eprintln!("done in {wall:.2} s; outputs in {}", opts.out.display());
+        crate::progress::line(format_args!(
+            "done in {wall:.2} s; outputs in {}",
+            opts.out.display()
+        ));
     }
     Ok(())
 }

@@ -289,7 +289,7 @@ impl<const D: usize> Stepper<D> for QuasiStaticSteps<D> {
                         self.capped += 1;
                         if !quiet {
                             let cap = self.cap;
-                            eprintln!("load step {k}: bonds still breaking after {cap} re-equilibrations; going on (raise solver.max_relaxations)");
+                            crate::progress::line(format_args!("load step {k}: bonds still breaking after {cap} re-equilibrations; going on (raise solver.max_relaxations)"));
                         }
                         break;
                     }
@@ -309,7 +309,7 @@ impl<const D: usize> Stepper<D> for QuasiStaticSteps<D> {
                     self.capped += 1;
                     if !quiet {
                         let cap = self.cap;
-                        eprintln!("load step {k}: bonds still past their critical stretch after {cap} re-solves at one load; going on (raise solver.max_relaxations)");
+                        crate::progress::line(format_args!("load step {k}: bonds still past their critical stretch after {cap} re-solves at one load; going on (raise solver.max_relaxations)"));
                     }
                 }
             }

@@ -67,7 +67,7 @@ impl<const D: usize> Run<'_, D> {
     /// Prints `msg` on stderr unless quiet.
     pub fn say(&self, msg: String) {
         if !self.quiet {
-            eprintln!("{msg}");
+            crate::progress::line(format_args!("{msg}"));
         }
     }
 }

@@ -276,9 +276,9 @@ impl<const D: usize> SolveSteps<D> {
             rows.push(row);
             if !quiet && last.elapsed().as_secs_f64() > 2.0 {
                 last = Instant::now();
-                eprintln!(
+                crate::progress::line(format_args!(
                     "ADR iteration {it}: max increment {inc:.3e} m, relative residual {res:.3e}"
-                );
+                ));
             }
         });
         if adr.settings.linear {
