@@ -6,7 +6,8 @@
 # Every input below is wrong on purpose (a bad value, a key of another solver, a run
 # that cannot fit, a damaged checkpoint, a signal in the middle of a run), so the only
 # acceptable outcomes are a clear refusal (exit 2), a stopped run (3), a relaxation that
-# did not converge (4) or an interruption (130). Counted as failures: a panic (101) or
+# did not converge (4) or an interruption (128 + the signal: 129 HUP, 130 INT, 131 QUIT,
+# 138 USR1, 143 TERM). Counted as failures: a panic (101) or
 # abort (134, 139), a hang (no answer within the time limit, exit 124), and a silent
 # wrong result (exit 0). Prints one line per input and a closing tally; exits non-zero
 # if any failure was seen. docs/reliability.md has the last campaign's figures.
@@ -22,7 +23,7 @@ classify() { # name, exit code
     total=$((total + 1))
     codes[$2]=$((${codes[$2]:-0} + 1))
     case $2 in
-        2 | 3 | 4 | 130) refused=$((refused + 1)); verdict=ok ;;
+        2 | 3 | 4 | 129 | 130 | 131 | 138 | 143) refused=$((refused + 1)); verdict=ok ;;
         0) silent=$((silent + 1)); verdict="SILENT (exit 0 on a bad input)" ;;
         124) hangs=$((hangs + 1)); verdict="HANG (no answer in ${limit} s)" ;;
         *) panics=$((panics + 1)); verdict="PANIC/ABORT (exit $2)" ;;
@@ -131,6 +132,18 @@ fi
 
 # 3. Misuse of the command line.
 run_case "--threads 0" run examples/quickstart.toml --threads 0 --out "$work/t0"
+run_case "--threads 100000" run examples/quickstart.toml --threads 100000 --out "$work/t100k"
+for v in nan inf -inf; do
+    run_case "fem.layer = $v" run examples/quickstart.toml --set fem.layer=$v --out "$work/layer-$v"
+    run_case "material.density = $v" check examples/quickstart.toml --set material.density=$v
+done
+run_case "solver.end_time = 1e20" check examples/quickstart.toml --set solver.end_time=1e20
+run_case "solver.end_time = 1e300" check examples/quickstart.toml --set solver.end_time=1e300
+for a in "--points 0" "--points 10" "--steps 0" "--stretch nan" "--stretch -1" "--fem-layer nan" \
+    "--mode krylov --side 0" "--mode adr --tol 0" "--mode adr --tol nan"; do
+    # shellcheck disable=SC2086
+    run_case "bench $a" bench $a
+done
 run_case "--out over an earlier run" run examples/quickstart.toml --out "$ck" --quiet
 run_case "missing case file" check "$work/no-such-case.toml"
 run_case "--set without =" check examples/quickstart.toml --set lattice.spacing
@@ -138,8 +151,9 @@ run_case "--set of an unknown key" check examples/quickstart.toml --set lattice.
 run_case "--checkpoint-every 0" run examples/quickstart.toml --checkpoint-every 0 --out "$work/c0"
 run_case "resume without a checkpoint" resume "$work/nothing-here"
 
-# 4. Signals in the middle of runs: each must stop with 130, never hang or exit 0.
-for sig in INT TERM; do
+# 4. Signals in the middle of runs: each must stop with 128 + its number (a checkpoint
+# written), never hang or exit 0.
+for sig in INT TERM HUP QUIT USR1; do
     for ex in examples/quickstart.toml examples/hole_plate_stepped.toml; do
         d="$work/sig-$sig-$(basename "$ex" .toml)"
         rm -rf "$d"

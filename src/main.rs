@@ -302,6 +302,10 @@ fn examples(dir: Option<PathBuf>) -> ExitCode {
 fn threads(n: Option<usize>) -> Result<(), String> {
     match n {
         Some(0) => Err("--threads: must be at least 1 (leave it out to use all cores)".into()),
+        Some(n) if n > pdfem::simulation::max_threads() => Err(format!(
+            "--threads: {n} is more than {} (4 per core of this machine); more threads than cores only slow a run down (leave it out to use all cores)",
+            pdfem::simulation::max_threads()
+        )),
         Some(n) => {
             let _ = rayon::ThreadPoolBuilder::new()
                 .num_threads(n)
@@ -418,6 +422,29 @@ fn bench_spec(a: &BenchArgs) -> Result<pdfem::bench::BenchSpec, String> {
     };
     if !(1..=3).contains(&dim) {
         return Err("--dim must be 1, 2 or 3".into());
+    }
+    // A block needs an interior between its two grips, each a horizon (3 spacings) thick.
+    const MIN_POINTS: usize = 1000;
+    if a.points < MIN_POINTS {
+        return Err(format!(
+            "--points: {} is too few for the benchmark block (its grips alone are 6 layers); give at least {MIN_POINTS}",
+            a.points
+        ));
+    }
+    if a.steps == 0 {
+        return Err("--steps: must be at least 1".into());
+    }
+    if !(a.stretch.is_finite() && a.stretch > 0.0) {
+        return Err(format!(
+            "--stretch: must be a positive number (units of the critical stretch), got {}",
+            a.stretch
+        ));
+    }
+    if !(a.fem_layer.is_finite() && a.fem_layer >= 0.0) {
+        return Err(format!(
+            "--fem-layer: must be 0 or a positive number of spacings, got {}",
+            a.fem_layer
+        ));
     }
     if a.pencils > 1 && pdfem::distributed::world().is_none_or(|(_, n)| n == 1) {
         eprintln!("pdfem bench: --pencils splits a run across mpirun ranks; one process sweeps the whole lattice");

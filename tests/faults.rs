@@ -561,3 +561,76 @@ fn a_run_with_its_output_pipes_closed_finishes_and_writes_its_files() {
         );
     }
 }
+
+/// Numbers that would run another case than the one written, or none: NaN and infinity
+/// in any field (NaN compared as "absent" made `fem.layer = nan` a plate without FEM),
+/// step counts past any run (a float cast saturated to 2^64 − 1 steps), thread counts
+/// far past the cores, and benchmark sizes that build no block.
+#[test]
+fn non_finite_numbers_huge_counts_and_empty_benchmarks_are_refused_naming_the_key() {
+    for (set, key) in [
+        ("fem.layer=nan", "`fem.layer`: NaN is not a number"),
+        (
+            "material.youngs_modulus=inf",
+            "`material.youngs_modulus`: inf is not a number",
+        ),
+        (
+            "crack.0.a=[-inf, 0.0]",
+            "`crack[0].a[0]`: -inf is not a number",
+        ),
+        (
+            "solver.end_time=1e20",
+            "`solver.end_time`: 3.940e26 steps are more than a run can take",
+        ),
+    ] {
+        let out = fresh("nonfinite");
+        let dir = out.to_str().unwrap();
+        expect(&["check", Q, "--set", set], 2, &[key]);
+        expect(&["run", Q, "--out", dir, "--set", set], 2, &[key]);
+    }
+    // `steps` itself past the limit, which `check` used to estimate at 4.3e15 s.
+    let text = std::fs::read_to_string(Q)
+        .unwrap()
+        .replace("end_time = 6.0e-4", "steps = 9223372036854775807");
+    let case = std::env::temp_dir().join("pdfem-fault-huge-steps.toml");
+    std::fs::write(&case, text).unwrap();
+    expect(
+        &["check", case.to_str().unwrap()],
+        2,
+        &["`solver.steps`", "more than a run can take"],
+    );
+    let out = fresh("many-threads");
+    expect(
+        &[
+            "run",
+            Q,
+            "--out",
+            out.to_str().unwrap(),
+            "--threads",
+            "100000",
+        ],
+        2,
+        &["--threads: 100000 is more than", "per core"],
+    );
+    assert!(!out.exists(), "a refused thread count created the folder");
+    for (args, words) in [
+        (&["--points", "0"][..], "--points: 0 is too few"),
+        (&["--steps", "0"][..], "--steps: must be at least 1"),
+        (
+            &["--stretch", "nan"][..],
+            "--stretch: must be a positive number",
+        ),
+        (
+            &["--mode", "krylov", "--side", "3"][..],
+            "--side: 3 nodes a side is too few",
+        ),
+        (
+            &["--mode", "adr", "--tol", "0"][..],
+            "--tol: must be a relative residual",
+        ),
+    ] {
+        let mut a = vec!["bench"];
+        a.extend_from_slice(args);
+        expect(&a, 2, &[words]);
+    }
+}

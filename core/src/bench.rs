@@ -419,6 +419,17 @@ pub fn statics(mode: &str, side: usize, tol: f64) -> Result<StaticBench, String>
     use crate::case::{apply_overrides, CaseSpec};
     use crate::solver::adr::{Adr, AdrSettings};
     use crate::solver::statics::{remove_rigid_motion, solve, Method};
+    // The plate needs a PD core inside its FEM layer (two spacings a side).
+    if side < 10 {
+        return Err(format!(
+            "--side: {side} nodes a side is too few for the plate; give at least 10"
+        ));
+    }
+    if !(tol.is_finite() && tol > 0.0 && tol < 1.0) {
+        return Err(format!(
+            "--tol: must be a relative residual between 0 and 1, got {tol}"
+        ));
+    }
     let text = include_str!("../../examples/plate_tension.toml");
     let dx = 1.0 / side as f64;
     let sets = vec![

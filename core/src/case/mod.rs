@@ -373,9 +373,43 @@ impl std::fmt::Display for CaseError {
 
 impl std::error::Error for CaseError {}
 
+/// The first NaN or infinite float in `v` (depth first, in key order) and its key path
+/// as the other input errors name it (`crack[0].b[1]`).
+fn non_finite(v: &toml::Value, path: String) -> Option<(String, f64)> {
+    match v {
+        toml::Value::Float(x) if !x.is_finite() => Some((path, *x)),
+        toml::Value::Table(t) => t.iter().find_map(|(k, v)| {
+            let key = match path.is_empty() {
+                true => k.clone(),
+                false => format!("{path}.{k}"),
+            };
+            non_finite(v, key)
+        }),
+        toml::Value::Array(a) => a
+            .iter()
+            .enumerate()
+            .find_map(|(i, v)| non_finite(v, format!("{path}[{i}]"))),
+        _ => None,
+    }
+}
+
 impl CaseSpec {
-    /// Parses and schema-checks `text` (from `file`, for messages).
+    /// Parses and schema-checks `text` (from `file`, for messages). A NaN or infinite
+    /// number anywhere (TOML writes them `nan`, `inf`) is refused, naming its key: no
+    /// field of a case has a meaning for one, and a check downstream that compares
+    /// (`layer > 0`) would read NaN as "absent" and run another case.
     pub fn from_toml(text: &str, file: &str) -> Result<Self, CaseError> {
+        if let Ok(tree) = text.parse::<toml::Table>() {
+            if let Some((key, v)) = non_finite(&toml::Value::Table(tree), String::new()) {
+                return Err(CaseError {
+                    file: file.to_string(),
+                    position: None,
+                    key,
+                    message: format!("{v} is not a number a case can use"),
+                    hint: "give a finite number".into(),
+                });
+            }
+        }
         toml::from_str::<CaseSpec>(text).map_err(|e| {
             let position = e.span().map(|s| line_col(text, s.start));
             let message = e.message().to_string();

@@ -78,6 +78,13 @@ pub const OUTPUT_FILES: &[&str] = &[
     "vtu",
 ];
 
+/// The most worker threads a run takes: 4 per core. Past the cores threads only take
+/// turns, and a pool of 100,000 takes longer to start than a run (and ignores signals
+/// meanwhile).
+pub fn max_threads() -> usize {
+    4 * std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
 /// The lock file a run (or a resume) holds in its output folder for as long as it
 /// writes there, so that a second run into the same folder is refused at once instead of
 /// mixing its files with the first's.
@@ -254,6 +261,15 @@ pub fn run(case: &CaseSpec, opts: &RunOptions) -> Result<RunResult, RunError> {
             "threads",
             "0 worker threads cannot run anything",
             "give at least 1, or leave it out to use all cores",
+        )
+        .into()),
+        Some(n) if n > max_threads() => Err(crate::InputError::new(
+            "threads",
+            format!(
+                "{n} worker threads are more than {} (4 per core of this machine)",
+                max_threads()
+            ),
+            "more threads than cores only slow a run down; leave it out to use all cores",
         )
         .into()),
         Some(n) => rayon::ThreadPoolBuilder::new()

@@ -334,8 +334,22 @@ pub fn time_steps<const D: usize>(
             ),
         ));
     }
+    // A count past any run that can finish (28 hours at a microsecond a step, the
+    // smallest model's cost), checked before the float is cast: `as u64` would saturate.
+    const MAX_STEPS: f64 = 1e11;
+    let too_many = |key: &str, n: f64| {
+        InputError::new(
+            key,
+            format!("{n:.3e} steps are more than a run can take (at most {MAX_STEPS:.0e})"),
+            "check the units of `end_time` (s) and `dt` (s), or run a shorter interval",
+        )
+    };
     let steps = match (s.steps, s.end_time) {
+        (Some(n), None) if n as f64 > MAX_STEPS => return Err(too_many("solver.steps", n as f64)),
         (Some(n), None) => n,
+        (None, Some(t)) if (t / dt).ceil() > MAX_STEPS => {
+            return Err(too_many("solver.end_time", (t / dt).ceil()))
+        }
         (None, Some(t)) => (t / dt).ceil() as u64,
         (Some(_), Some(_)) => {
             return Err(InputError::new(
