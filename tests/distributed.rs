@@ -409,7 +409,11 @@ fn interrupt_on_two_ranks(case: &str, sets: &[&str], dir: &Path, ms: u64) {
         .unwrap()
         .success());
     let status = job.wait().unwrap();
-    assert_eq!(status.code(), Some(130), "an interrupted job exits 130");
+    assert_eq!(
+        status.code(),
+        Some(143),
+        "a job interrupted by SIGTERM exits 128 + 15 on every rank"
+    );
 }
 
 #[test]

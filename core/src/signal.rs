@@ -65,6 +65,18 @@ pub fn interrupted_exit_code() -> u8 {
     }
 }
 
+/// The number of the signal that asked for the stop (2 for [`request`]); 0: none.
+pub fn stop_signal() -> i32 {
+    STOP.load(Ordering::SeqCst)
+}
+
+/// Records `sig` as the signal that stopped the run: on a job over several ranks, the
+/// one a rank received, which the ranks share before they exit so that every rank (and
+/// so `mpirun`) exits with the same code.
+pub fn set_stop_signal(sig: i32) {
+    STOP.store(sig, Ordering::SeqCst);
+}
+
 /// Asks for a stop from inside the process (what SIGINT does; tests use it).
 pub fn request() {
     let _ = STOP.compare_exchange(0, 2, Ordering::SeqCst, Ordering::SeqCst);

@@ -306,7 +306,7 @@ fn run_here(case: &CaseSpec, opts: &RunOptions) -> Result<RunResult, RunError> {
         )
         .into());
     }
-    match case.dim() {
+    let result = match case.dim() {
         1 => run_dim::<1>(case, opts),
         2 => run_dim::<2>(case, opts),
         3 => run_dim::<3>(case, opts),
@@ -316,7 +316,16 @@ fn run_here(case: &CaseSpec, opts: &RunOptions) -> Result<RunResult, RunError> {
             "use one of \"1d\", \"plane-stress\", \"plane-strain\", \"3d\"",
         )
         .into()),
+    };
+    // A signal reaches one rank; the others stopped because it did (they agreed to).
+    // Every rank takes its number, so that the whole job exits with 128 + it. All ranks
+    // of an interrupted run get here with the same error, so the reduction matches.
+    if matches!(result, Err(RunError::Interrupted(..))) && crate::distributed::world().is_some() {
+        let mut sig = [crate::signal::stop_signal() as f64];
+        crate::distributed::ops::all_max(&mut sig);
+        crate::signal::set_stop_signal(sig[0] as i32);
     }
+    result
 }
 
 /// What `pdfem check` prints: the model's size and cost, without running it.
