@@ -164,10 +164,15 @@ for sig in INT TERM HUP QUIT USR1; do
         timeout -s KILL "$limit" "$bin" run "$ex" --out "$d" --quiet "${extra[@]}" </dev/null >/dev/null 2>&1 &
         pid=$!
         sleep 1
-        kill -s "$sig" $pid 2>/dev/null
+        # To pdfem itself, the child of `timeout`: timeout forwards only some signals
+        # (not SIGUSR1, which would kill timeout and leave pdfem running).
+        pkill -"$sig" -P $pid 2>/dev/null
         wait $pid
         rc=$?
         [ $rc -eq 137 ] && rc=124
+        # A clean stop leaves a checkpoint; a process the signal killed does not (and
+        # exits with the same 128 + n), so that counts as an abort.
+        [ $rc -gt 128 ] && [ $rc -ne 124 ] && [ ! -f "$d/checkpoint.bin" ] && rc=99
         classify "SIG$sig during $(basename "$ex")" $rc
     done
 done
