@@ -87,67 +87,62 @@ fn interrupted_fracture_run_resumes_to_the_same_bits() {
     same_outputs(&whole, &parts);
 }
 
+/// The quickstart at 0.5 mm as a command: `extra` arguments, into `dir`.
 #[cfg(unix)]
-#[test]
-fn sigint_on_the_binary_checkpoints_and_resume_finishes_identically() {
-    let sets = ["lattice.spacing=5e-4", "solver.end_time=1.5e-3"];
-    let bin = env!("CARGO_BIN_EXE_pdfem");
-    let whole = fresh("sig-whole");
-    let mut cmd = Command::new(bin);
+fn quickstart_command(dir: &std::path::Path, extra: &[&str]) -> Command {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_pdfem"));
     cmd.args(["run", "examples/quickstart.toml", "--quiet", "--out"])
-        .arg(&whole);
-    for s in sets {
+        .arg(dir)
+        .args(extra);
+    for s in ["lattice.spacing=5e-4", "solver.end_time=1.5e-3"] {
         cmd.args(["--set", s]);
     }
-    assert!(cmd.status().unwrap().success());
-    let parts = fresh("sig-parts");
-    let mut cmd = Command::new(bin);
-    cmd.args([
-        "run",
-        "examples/quickstart.toml",
-        "--quiet",
-        "--checkpoint-every",
-        "1000",
-        "--out",
-    ])
-    .arg(&parts);
-    for s in sets {
-        cmd.args(["--set", s]);
-    }
-    let mut child = cmd.spawn().unwrap();
-    // Interrupt once the run is under way (its first checkpoint exists).
+    cmd
+}
+
+/// Runs the quickstart checkpointing, sends `sig` once its first checkpoint exists,
+/// expects exit `code`, resumes, and compares with the uninterrupted run in `whole`.
+#[cfg(unix)]
+fn signal_then_resume(sig: &str, code: i32, whole: &std::path::Path) {
+    let parts = fresh(&format!("sig-{sig}"));
+    let mut child = quickstart_command(&parts, &["--checkpoint-every", "1000"])
+        .spawn()
+        .unwrap();
+    // Signal once the run is under way (its first checkpoint exists).
     let t0 = std::time::Instant::now();
     while !parts.join("checkpoint.bin").exists() && t0.elapsed().as_secs() < 60 {
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
-    let killed = Command::new("kill")
-        .args(["-INT", &child.id().to_string()])
+    let sent = Command::new("kill")
+        .args([&format!("-{sig}"), &child.id().to_string()])
         .status()
         .unwrap();
-    assert!(killed.success());
+    assert!(sent.success());
     let status = child.wait().unwrap();
-    if status.success() {
-        // The run finished before the signal arrived: nothing to resume, but it must
-        // still match.
-        same_outputs(&whole, &parts);
-        return;
+    // A run that finished before the signal arrived has nothing to resume, but it must
+    // still match.
+    if !status.success() {
+        assert_eq!(status.code(), Some(code), "SIG{sig} exits with {code}");
+        let resumed = Command::new(env!("CARGO_BIN_EXE_pdfem"))
+            .args(["resume", "--quiet"])
+            .arg(&parts)
+            .output()
+            .unwrap();
+        assert!(
+            resumed.status.success(),
+            "SIG{sig}: {}",
+            String::from_utf8_lossy(&resumed.stderr)
+        );
     }
-    assert_eq!(
-        status.code(),
-        Some(130),
-        "an interrupted run exits with 130"
-    );
-    let resumed = Command::new(bin)
-        .args(["resume", "--quiet"])
-        .arg(&parts)
-        .output()
-        .unwrap();
-    assert!(
-        resumed.status.success(),
-        "{}",
-        String::from_utf8_lossy(&resumed.stderr)
-    );
-    same_outputs(&whole, &parts);
+    same_outputs(whole, &parts);
+}
+
+#[cfg(unix)]
+#[test]
+fn sigint_on_the_binary_checkpoints_and_resume_finishes_identically() {
+    let whole = fresh("sig-whole");
+    assert!(quickstart_command(&whole, &[]).status().unwrap().success());
+    signal_then_resume("INT", 130, &whole);
 }
 
 /// SIGHUP (a closed terminal or ssh session), SIGQUIT and SIGUSR1 stop a run as
@@ -156,49 +151,10 @@ fn sigint_on_the_binary_checkpoints_and_resume_finishes_identically() {
 #[cfg(unix)]
 #[test]
 fn hup_quit_and_usr1_checkpoint_and_resume_finishes_identically() {
-    let sets = ["lattice.spacing=5e-4", "solver.end_time=1.5e-3"];
-    let bin = env!("CARGO_BIN_EXE_pdfem");
-    let run = |dir: &std::path::Path, extra: &[&str]| {
-        let mut cmd = Command::new(bin);
-        cmd.args(["run", "examples/quickstart.toml", "--quiet", "--out"])
-            .arg(dir)
-            .args(extra);
-        for s in sets {
-            cmd.args(["--set", s]);
-        }
-        cmd
-    };
     let whole = fresh("sig3-whole");
-    assert!(run(&whole, &[]).status().unwrap().success());
+    assert!(quickstart_command(&whole, &[]).status().unwrap().success());
     for (sig, code) in [("HUP", 129), ("QUIT", 131), ("USR1", 138)] {
-        let parts = fresh(&format!("sig3-{sig}"));
-        let mut child = run(&parts, &["--checkpoint-every", "1000"])
-            .spawn()
-            .unwrap();
-        let t0 = std::time::Instant::now();
-        while !parts.join("checkpoint.bin").exists() && t0.elapsed().as_secs() < 60 {
-            std::thread::sleep(std::time::Duration::from_millis(20));
-        }
-        let sent = Command::new("kill")
-            .args([&format!("-{sig}"), &child.id().to_string()])
-            .status()
-            .unwrap();
-        assert!(sent.success());
-        let status = child.wait().unwrap();
-        if !status.success() {
-            assert_eq!(status.code(), Some(code), "SIG{sig} exits with {code}");
-            let resumed = Command::new(bin)
-                .args(["resume", "--quiet"])
-                .arg(&parts)
-                .output()
-                .unwrap();
-            assert!(
-                resumed.status.success(),
-                "SIG{sig}: {}",
-                String::from_utf8_lossy(&resumed.stderr)
-            );
-        }
-        same_outputs(&whole, &parts);
+        signal_then_resume(sig, code, &whole);
     }
 }
 
