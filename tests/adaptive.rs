@@ -32,6 +32,7 @@ fn adaptive_box_graded<const D: usize>(
     let side = n as f64 * dx;
     let centre = vec![0.5 * side; D];
     let spec = ModelSpec {
+        arrangement: pdfem::lattice::Arrangement::Regular,
         body: Shape::cuboid(&vec![0.0; D], &vec![side; D]),
         spacing: dx,
         horizon: 3.0 * dx,

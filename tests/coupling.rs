@@ -159,6 +159,7 @@ fn fem_box<const D: usize>(n: usize, layer: usize, kernel: Kernel, calibrate: bo
     let dx = 0.01;
     let setting = setting_for(D);
     let spec = ModelSpec {
+        arrangement: pdfem::lattice::Arrangement::Regular,
         body: Shape::cuboid(&vec![0.0; D], &vec![n as f64 * dx; D]),
         spacing: dx,
         horizon: 3.0 * dx,
@@ -385,6 +386,7 @@ fn coupled_bar(n: usize, layer: usize, kernel: Kernel, calibrate: bool) -> Model
     let dx = 0.01;
     let setting = Setting::Bar { area: 1e-4 };
     let spec = ModelSpec {
+        arrangement: pdfem::lattice::Arrangement::Regular,
         body: Shape::cuboid(&[0.0], &[n as f64 * dx]),
         spacing: dx,
         horizon: 3.0 * dx,
@@ -518,7 +520,7 @@ fn coupled_block_in_3d_is_exact_under_uniaxial_tension() {
     let (pd, fem) = su.model.counts();
     assert!(pd > 0 && fem > 0);
     let sol = solve(&su.model, &su.loading, Method::Direct, 1e-12).unwrap();
-    let errs = pdfem::simulation::reference_errors(&case, &su.model, &sol.u)
+    let errs = pdfem::simulation::reference_errors(&case, &su.model, &sol.u, true)
         .unwrap()
         .unwrap();
     println!("3D block ({pd} PD points, {fem} FEM nodes): {errs:?}");

@@ -18,6 +18,7 @@ fn coupled_energy(kernel: Kernel, damping: f64, steps: usize, safety: f64) -> (V
     let (n, dx) = (16, 1e-3);
     let setting = setting_for(2);
     let spec = ModelSpec {
+        arrangement: pdfem::lattice::Arrangement::Regular,
         body: Shape::cuboid(&[0.0, 0.0], &[n as f64 * dx, n as f64 * dx]),
         spacing: dx,
         horizon: 3.0 * dx,

@@ -16,6 +16,7 @@ fn ratios<const D: usize>(kernel: Kernel, setting: Setting, m: f64, calibrate: b
     let n = (2.0 * m).ceil() as usize * 2 + 4;
     let max: Vec<f64> = vec![n as f64 * dx; D];
     let spec = ModelSpec {
+        arrangement: pdfem::lattice::Arrangement::Regular,
         body: Shape::cuboid(&vec![0.0; D], &max),
         spacing: dx,
         horizon: delta,

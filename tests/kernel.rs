@@ -138,6 +138,7 @@ fn spec(
     cracks: Vec<PreCrack>,
 ) -> ModelSpec {
     ModelSpec {
+        arrangement: pdfem::lattice::Arrangement::Regular,
         body,
         spacing: dx,
         horizon: 3.0 * dx,

@@ -46,6 +46,7 @@ fn lps_box<const D: usize>(
 ) -> Model<D> {
     let dx = 0.01;
     let spec = ModelSpec {
+        arrangement: pdfem::lattice::Arrangement::Regular,
         body: Shape::cuboid(&vec![0.0; D], &vec![n as f64 * dx; D]),
         spacing: dx,
         horizon: 3.0 * dx,
@@ -92,7 +93,7 @@ fn coupled_plate_is_exact_in_uniform_tension_at_any_poisson_ratio() {
                     Method::Krylov
                 };
                 let sol = solve(&su.model, &su.loading, method, 1e-13).unwrap();
-                let errs = pdfem::simulation::reference_errors(&c, &su.model, &sol.u)
+                let errs = pdfem::simulation::reference_errors(&c, &su.model, &sol.u, true)
                     .unwrap()
                     .unwrap();
                 let (ex, ey) = (errs.max_rel_error_x.unwrap(), errs.max_rel_error_y.unwrap());
@@ -140,7 +141,7 @@ fn coupled_block_in_3d_is_exact_in_uniform_tension() {
     );
     let su = setup::<3>(&c).unwrap();
     let sol = solve(&su.model, &su.loading, Method::Krylov, 1e-13).unwrap();
-    let errs = pdfem::simulation::reference_errors(&c, &su.model, &sol.u)
+    let errs = pdfem::simulation::reference_errors(&c, &su.model, &sol.u, true)
         .unwrap()
         .unwrap();
     println!("3D LPS block, nu = 0.3: {errs:?}");
@@ -442,6 +443,7 @@ fn lps_critical_stretch_matches_the_lattice_crack_energy() {
         for m_ratio in [3.0, 6.0, 12.0] {
             let dx = 0.012 / m_ratio;
             let spec = ModelSpec {
+                arrangement: pdfem::lattice::Arrangement::Regular,
                 body: Shape::cuboid(&[0.0, 0.0], &[0.06, 0.06]),
                 spacing: dx,
                 horizon: 0.012,
@@ -820,7 +822,7 @@ fn the_surface_correction_reduces_the_pure_pd_surface_effect() {
         let su = setup::<2>(&c).unwrap();
         let mut sol = solve(&su.model, &su.loading, Method::Direct, 1e-12).unwrap();
         pdfem::solver::statics::remove_rigid_motion(&su.model, &mut sol.u);
-        let e = pdfem::simulation::reference_errors(&c, &su.model, &sol.u)
+        let e = pdfem::simulation::reference_errors(&c, &su.model, &sol.u, true)
             .unwrap()
             .unwrap();
         [

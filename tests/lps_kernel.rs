@@ -51,6 +51,7 @@ fn model<const D: usize>(
         }
     };
     let spec = ModelSpec {
+        arrangement: pdfem::lattice::Arrangement::Regular,
         body: Shape::cuboid(&vec![0.0; D], &max),
         spacing: dx,
         horizon: 3.0 * dx,

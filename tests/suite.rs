@@ -14,6 +14,7 @@ mod fracture;
 mod fracture_energy;
 mod fuzz;
 mod implicit;
+mod irregular;
 mod kernel;
 mod lps;
 mod lps_kernel;

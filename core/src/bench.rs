@@ -117,6 +117,7 @@ fn bench_model<const D: usize>(spec: &BenchSpec) -> (ModelSpec, f64, f64) {
     };
     let side = n as f64 * dx;
     let spec_m = ModelSpec {
+        arrangement: crate::lattice::Arrangement::Regular,
         body: Shape::cuboid(&vec![0.0; D], &vec![side; D]),
         spacing: dx,
         horizon: 3.0 * dx,

@@ -32,6 +32,7 @@ pub fn pd_box<const D: usize>(
 ) -> Model<D> {
     let max: Vec<f64> = n.iter().map(|&k| k as f64 * dx).collect();
     let spec = ModelSpec {
+        arrangement: pdfem::lattice::Arrangement::Regular,
         body: Shape::cuboid(&vec![0.0; D], &max),
         spacing: dx,
         horizon: 3.0 * dx,

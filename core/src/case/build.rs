@@ -5,6 +5,7 @@ use crate::bc::{Constraint, Loading, NodalLoad};
 use crate::coupling::{BoundaryFace, FemLayout, Model, ModelSpec, NodeKind};
 use crate::error::InputError;
 use crate::geometry::Shape;
+use crate::lattice::arrangement::{Arrangement, DEFAULT_PERTURBATION, MAX_PERTURBATION};
 use crate::material::{Fracture, Material, Setting};
 use std::collections::BTreeMap;
 
@@ -199,9 +200,11 @@ pub fn model_spec(case: &CaseSpec) -> Result<ModelSpec, InputError> {
     }
     let adaptive = adaptive_spec(case, dim, horizon)?;
     let coarsen = coarsening(case)?;
+    let arrangement = arrangement(case, horizon)?;
     Ok(ModelSpec {
         adaptive,
         coarsen,
+        arrangement,
         body,
         spacing: dx,
         horizon,
@@ -219,6 +222,93 @@ pub fn model_spec(case: &CaseSpec) -> Result<ModelSpec, InputError> {
         surface_correction: case.model.surface_correction,
         formulation: case.model.formulation,
     })
+}
+
+/// `lattice.arrangement`, `perturbation` and `seed`, with what a perturbed
+/// arrangement cannot be combined with named.
+fn arrangement(case: &CaseSpec, horizon: f64) -> Result<Arrangement, InputError> {
+    let l = &case.lattice;
+    let name = l.arrangement.as_deref().unwrap_or("regular");
+    match name {
+        "regular" => {
+            for (key, given) in [
+                ("lattice.perturbation", l.perturbation.is_some()),
+                ("lattice.seed", l.seed.is_some()),
+            ] {
+                if given {
+                    return Err(InputError::new(
+                        key,
+                        "applies to a perturbed arrangement only",
+                        "set lattice.arrangement = \"perturbed\", or leave it out",
+                    ));
+                }
+            }
+            Ok(Arrangement::Regular)
+        }
+        "perturbed" => {
+            let amplitude = l.perturbation.unwrap_or(DEFAULT_PERTURBATION);
+            if !(amplitude > 0.0 && amplitude <= MAX_PERTURBATION) {
+                return Err(InputError::new(
+                    "lattice.perturbation",
+                    format!("must lie in (0, {MAX_PERTURBATION}] (a fraction of the spacing), got {amplitude}"),
+                    format!("{DEFAULT_PERTURBATION} (the default) moves each point up to a quarter spacing"),
+                ));
+            }
+            let seed = l.seed.unwrap_or(1);
+            let refuse = |key: &str, what: &str| {
+                Err(InputError::new(
+                    key,
+                    format!("{what} is not available with lattice.arrangement = \"perturbed\" yet"),
+                    format!("leave {key} out, or use lattice.arrangement = \"regular\""),
+                ))
+            };
+            let m = &case.model;
+            if m.formulation == crate::material::state_based::Formulation::Lps {
+                return refuse("model.formulation", "the LPS formulation");
+            }
+            if m.surface_correction {
+                return refuse("model.surface_correction", "the surface correction (the moment correction takes its place inside the body)");
+            }
+            if m.calibrate {
+                return refuse("model.calibrate", "the lattice calibration (the moment correction makes every complete family's stiffness the continuum's)");
+            }
+            if m.symmetric_sums {
+                return refuse("model.symmetric_sums", "the paired gather");
+            }
+            if case.adaptive.is_some() {
+                return refuse("adaptive", "adaptive switching");
+            }
+            if case.fem.coarsen {
+                return refuse("fem.coarsen", "graded FEM");
+            }
+            // The PD points next to the FEM layer are element corners and stay at their
+            // centres; the next row in reaches up to `amplitude` spacings farther than on
+            // the regular lattice: the layer must hold all it reaches, or that point
+            // keeps a ghost force.
+            let dx = case.lattice.spacing;
+            let cutoff = crate::lattice::stencil::bond_cutoff(horizon, dx, case.model.kernel);
+            let need = (cutoff / dx + amplitude - 2.0 - 1e-9).ceil().max(1.0);
+            if case.fem.layer > 0.0 && case.fem.layer < need {
+                return Err(InputError::new(
+                    "fem.layer",
+                    format!(
+                        "a layer of {} spacings is thinner than what a perturbed point next to it reaches ({need} spacings)",
+                        case.fem.layer
+                    ),
+                    format!("set fem.layer = {need} or more, or 0 for pure PD"),
+                ));
+            }
+            Ok(Arrangement::Perturbed {
+                amplitude,
+                seed: seed as u64,
+            })
+        }
+        other => Err(InputError::new(
+            "lattice.arrangement",
+            format!("unknown arrangement `{other}`"),
+            "use \"regular\" (cell centres, the default) or \"perturbed\"",
+        )),
+    }
 }
 
 /// Default coarsest level of graded FEM: elements of 64 cells, where a 1 m plate at

@@ -129,6 +129,15 @@ pub struct LatticeSection {
     pub horizon: Option<f64>,
     /// Horizon in metres (instead of `horizon`).
     pub horizon_m: Option<f64>,
+    /// Where the PD points sit: `"regular"` (the cell centres, the default) or
+    /// `"perturbed"` (moved from them by a seeded random offset).
+    pub arrangement: Option<String>,
+    /// Largest offset of a perturbed point from its cell centre, in spacings (default
+    /// 0.25, at most 0.45).
+    pub perturbation: Option<f64>,
+    /// Seed of the perturbed arrangement (default 1): the same seed gives the same
+    /// points, on any thread or rank count.
+    pub seed: Option<i64>,
 }
 
 /// `[material]`.

@@ -73,7 +73,10 @@ impl<const D: usize> Model<D> {
         let hi: [f64; D] = std::array::from_fn(|d| hi[d]);
         let dx = spec.spacing;
         check_lattice_fits(spec, &lo, &hi)?;
-        let grid = Grid::over_box(lo, hi, dx, halo_width(spec.horizon, dx));
+        let max_offset = spec.arrangement.max_offset(dx);
+        check_one_process(spec, split.is_some())?;
+        // A perturbed arrangement's candidate bonds reach twice its offset farther.
+        let grid = Grid::over_box(lo, hi, dx, halo_width(spec.horizon + 2.0 * max_offset, dx));
         let slots = grid.slots();
         let tol = 1e-9 * dx;
         let (mut kind, no_fail) = classify(spec, &grid, (&lo, &hi), tol);
@@ -93,7 +96,7 @@ impl<const D: usize> Model<D> {
             .coarsen
             .as_ref()
             .map(|c| graded_mesh(spec, c, &grid, &mut kind, tol));
-        let stencil = Stencil::new(&grid, spec.horizon, spec.kernel);
+        let stencil = Stencil::with_margin(&grid, spec.horizon, spec.kernel, max_offset);
         // A rank of a split run builds the slots it holds only.
         let split = match split {
             None => None,
@@ -133,6 +136,15 @@ impl<const D: usize> Model<D> {
             &is_fem,
         );
         let mut bonds = bonds;
+        if spec.arrangement.is_irregular() {
+            perturb(
+                &mut bonds,
+                spec,
+                (&grid, &fem),
+                (&kind, &present),
+                (c0, volume),
+            )?;
+        }
         let s0 = scale_bonds(&mut bonds, spec, calibration, (volume, s0));
         let mut model = Self {
             grid,
@@ -154,6 +166,7 @@ impl<const D: usize> Model<D> {
             graded,
             stable_step: None,
             pre_crack_cuts: Vec::new(),
+            arrangement: spec.arrangement,
         };
         // Bonds at an FEM region never fail: an FEM node, and a PD point that is a
         // corner of an FEM element, keep every bond. A PD corner feels no element force
@@ -653,6 +666,61 @@ fn constants<const D: usize>(
         [1.0, 1.0]
     };
     (c_table, s0, calibration)
+}
+
+/// A perturbed arrangement runs on one process only: its moment correction is one
+/// solve over the whole body.
+fn check_one_process(spec: &ModelSpec, split: bool) -> Result<(), InputError> {
+    if spec.arrangement.is_irregular() && split {
+        return Err(InputError::new(
+            "lattice.arrangement",
+            "a perturbed arrangement runs on one process only (its moment correction is one solve over the whole body)",
+            "run on one rank, or use lattice.arrangement = \"regular\"",
+        ));
+    }
+    Ok(())
+}
+
+/// Moves the PD points of a perturbed arrangement off their cell centres and corrects
+/// their bonds' moments (pd::irregular); FEM nodes stay where their elements need them.
+fn perturb<const D: usize>(
+    bonds: &mut BondSystem<D>,
+    spec: &ModelSpec,
+    (grid, fem): (&Grid<D>, &FemSystem<D>),
+    (kind, present): (&[NodeKind], &[bool]),
+    (c0, volume): (f64, f64),
+) -> Result<(), InputError> {
+    let slots = grid.slots();
+    // A PD point that is an element's corner stays at its centre too: the element
+    // interpolates between cell centres, and a corner moved off one would feel an
+    // affine field as a bent one (its FEM nodes would get a force in a uniform strain).
+    let mut corner = vec![false; slots];
+    for b in (0..slots).filter(|&b| fem.has_element[b]) {
+        for &dd in &fem.corner_delta {
+            corner[(b as isize + dd) as usize] = true;
+        }
+    }
+    let mut shift: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; slots]);
+    for (i, k) in kind.iter().enumerate() {
+        if *k != NodeKind::Pd || corner[i] {
+            continue;
+        }
+        let m = grid.multi_index(i);
+        let cell: [usize; D] = std::array::from_fn(|d| m[d] - grid.pad);
+        let p = spec.arrangement.offset(cell, grid.cells, grid.spacing);
+        for d in 0..D {
+            shift[d][i] = p[d];
+        }
+    }
+    bonds.make_irregular(spec.kernel, (c0, volume, grid.spacing), shift, present);
+    bonds.correct_moments(spec.kernel).map_err(|e| {
+        InputError::new(
+            "lattice.perturbation",
+            e,
+            "use a smaller lattice.perturbation (0.25 is the default), or a larger lattice.horizon",
+        )
+    })?;
+    Ok(())
 }
 
 /// Per slot: present, PD, FEM. Zeros, written in the held slots only (`None`: all).

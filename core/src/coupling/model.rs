@@ -59,9 +59,20 @@ pub struct Model<const D: usize> {
     /// the slots it holds only, so a run split across ranks refuses a crack that cut
     /// none on every rank (the whole model refuses it while building).
     pub pre_crack_cuts: Vec<usize>,
+    /// Where the PD points sit in their cells (crate::lattice::Arrangement).
+    pub arrangement: crate::lattice::Arrangement,
 }
 
 impl<const D: usize> Model<D> {
+    /// Reference position (m) of slot `i`'s node: its cell centre, plus its offset in a
+    /// perturbed arrangement. Outputs and exact solutions use this; node sets and
+    /// regions select by cell centre ([`Grid::position`]), so that a set keeps its
+    /// points whatever the seed.
+    pub fn position(&self, i: usize) -> [f64; D] {
+        let (c, p) = (self.grid.position(i), self.bonds.shift_of(i));
+        std::array::from_fn(|d| c[d] + p[d])
+    }
+
     /// Number of slots (halo included): the length of every per-slot array.
     pub fn slots(&self) -> usize {
         self.kind.len()
@@ -254,9 +265,10 @@ impl<const D: usize> Model<D> {
                     if !self.bonds.state.intact(i, k) {
                         continue;
                     }
-                    let stiff = self.bonds.coef_at(i, k) * self.bonds.inv_len[k];
-                    let n: [f64; D] =
-                        std::array::from_fn(|d| (o.xi[d] * self.bonds.inv_len[k]).abs());
+                    let _ = o;
+                    let (xi, inv) = (self.bonds.xi_at(i, k), self.bonds.inv_len_at(i, k));
+                    let stiff = self.bonds.coef_at(i, k) * inv;
+                    let n: [f64; D] = std::array::from_fn(|d| (xi[d] * inv).abs());
                     let n1: f64 = n.iter().sum();
                     for d in 0..D {
                         // diagonal block and the neighbour's block, each |k n_d n_e|

@@ -91,6 +91,8 @@ pub struct ModelSpec {
     pub adaptive: Option<AdaptiveSpec>,
     /// Graded FEM away from the PD zone (`None`: every element is one cell).
     pub coarsen: Option<Coarsening>,
+    /// Where the PD points sit in their cells: at the centres, or perturbed.
+    pub arrangement: crate::lattice::Arrangement,
 }
 
 /// Graded FEM: how coarse the elements away from the PD zone may get.

@@ -176,7 +176,7 @@ pub fn fields_at<const D: usize>(
     save(&dir.join("displacement.png"), map.draw().to_png())?;
     written.push("displacement.png".into());
     if let Some(ex) = exact {
-        let ue: Vec<[f64; D]> = pts.iter().map(|p| ex(&model.grid.position(p.0))).collect();
+        let ue: Vec<[f64; D]> = pts.iter().map(|p| ex(&model.position(p.0))).collect();
         let emax = ue
             .iter()
             .map(|e| e.iter().map(|v| v * v).sum::<f64>().sqrt())

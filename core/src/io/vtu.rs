@@ -238,7 +238,7 @@ pub fn write_vtu_piece<const D: usize, W: Write + ?Sized>(
     array(w, ("Int32", "level", 1), pd + cells, i32s(cell_level))?;
     writeln!(w, "</CellData>")?;
     writeln!(w, "<Points>")?;
-    let position = |d: usize, i: usize| model.grid.position(i)[d];
+    let position = |d: usize, i: usize| model.position(i)[d];
     array(w, ("Float64", "Points", 3), 3 * n, vec3(&position))?;
     writeln!(w, "</Points>\n<Cells>")?;
     let corners = |b: usize| {

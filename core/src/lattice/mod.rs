@@ -9,10 +9,12 @@
 //! neighbour at stencil offset `k` is always the slot `i + delta[k]`: no bounds checks,
 //! no neighbour lists. Absent slots (the halo, holes) are masked out by the bond bits.
 
+pub mod arrangement;
 mod grid;
 mod layout;
 pub mod stencil;
 
+pub use arrangement::Arrangement;
 pub use grid::Grid;
 pub use layout::{row_slices, runs_of, ElementCells, Layout, NodeKind, PencilRows, SweepWindow};
 pub use stencil::{Offset, Stencil};

@@ -47,6 +47,15 @@ pub fn volume_factor(length: f64, horizon: f64, spacing: f64) -> f64 {
     }
 }
 
+/// The length (m) at and beyond which a bond of `kernel` carries no force: where the
+/// partial volume or the kernel reaches zero, whichever comes first.
+pub fn bond_cutoff(horizon: f64, spacing: f64, kernel: Kernel) -> f64 {
+    match kernel {
+        Kernel::Constant => horizon + 0.5 * spacing,
+        Kernel::LongRange => horizon,
+    }
+}
+
 /// The farthest a bond of `kernel` reaches along one lattice axis, in lattice steps
 /// ([`Stencil::reach`] without building the stencil): the largest r whose axis offset
 /// r·Δ carries force (β > 0 and g > 0). An offset with an axis component r is at least
@@ -81,8 +90,20 @@ impl<const D: usize> Stencil<D> {
 
     /// The stencil of `horizon` on `grid` for `kernel`.
     pub fn new(grid: &Grid<D>, horizon: f64, kernel: Kernel) -> Self {
+        Self::with_margin(grid, horizon, kernel, 0.0)
+    }
+
+    /// The candidate stencil of a perturbed arrangement whose points move up to
+    /// `max_offset` (m) from their cell centres: every offset whose cell-centre length
+    /// is within `2 · max_offset` of a bond that carries force, since two points that
+    /// far apart can be that much closer. Which candidates are bonds is decided per
+    /// point pair by the true distance (crate::pd::BondSystem); an offset's
+    /// `volume_factor` and `shape` are its cell centres' and may be zero here. With
+    /// `max_offset = 0` this is [`Self::new`].
+    pub fn with_margin(grid: &Grid<D>, horizon: f64, kernel: Kernel, max_offset: f64) -> Self {
         let dx = grid.spacing;
-        let reach = ((horizon / dx) + 0.5).floor() as i32;
+        let margin = 2.0 * max_offset;
+        let reach = ((horizon + margin) / dx + 0.5).floor() as i32;
         assert!(
             (reach as usize) < grid.pad || reach == 0,
             "grid halo too thin for the horizon"
@@ -104,7 +125,8 @@ impl<const D: usize> Stencil<D> {
             let length = xi.iter().map(|x| x * x).sum::<f64>().sqrt();
             let volume_factor = volume_factor(length, horizon, dx);
             let shape = kernel.shape(length, horizon);
-            if volume_factor <= 0.0 || shape <= 0.0 {
+            let carries = volume_factor > 0.0 && shape > 0.0;
+            if !carries && (margin == 0.0 || length >= bond_cutoff(horizon, dx, kernel) + margin) {
                 continue;
             }
             offsets.push(Offset {

@@ -200,6 +200,9 @@ pub struct BondSystem<const D: usize> {
     /// unless limited with [`Self::limit_isa`]. Private, so that it never names a set
     /// the CPU lacks.
     pub(crate) isa: Isa,
+    /// The per-bond geometry of points off their cell centres (pd::irregular);
+    /// `None` on the regular lattice, whose bonds are the stencil's.
+    pub irregular: Option<super::irregular::Irregular<D>>,
 }
 
 impl<const D: usize> BondSystem<D> {
@@ -214,6 +217,10 @@ impl<const D: usize> BondSystem<D> {
     /// agrees with the others to rounding, not to the bit.
     pub fn limit_isa(&mut self, cap: Isa) {
         self.isa = Isa::at_most(cap);
+        if self.irregular.is_some() {
+            // The hand-written AVX-512 loop knows one length per offset only.
+            self.isa = self.isa.min(Isa::Avx2);
+        }
     }
 
     /// Builds bonds for every PD point to every present neighbour in its stencil, then
@@ -281,6 +288,7 @@ impl<const D: usize> BondSystem<D> {
             held,
             held_runs,
             isa: Isa::detected(),
+            irregular: None,
         };
         sys.cut(grid, spec.cracks);
         sys
@@ -326,7 +334,11 @@ impl<const D: usize> BondSystem<D> {
                 if j_has_bits && o.delta < 0 {
                     continue;
                 }
-                let (a, b) = (grid.position(i.min(j)), grid.position(i.max(j)));
+                let at = |s: usize| {
+                    let (c, p) = (grid.position(s), self.shift_of(s));
+                    std::array::from_fn::<f64, D, _>(|d| c[d] + p[d])
+                };
+                let (a, b) = (at(i.min(j)), at(i.max(j)));
                 if cracks.iter().any(|c| c.cuts(&a, &b)) {
                     self.state.set(i, k, false);
                     n.push((i, k));
@@ -376,9 +388,14 @@ impl<const D: usize> BondSystem<D> {
         for (k, o) in self.stencil.offsets.iter().enumerate() {
             let j = (i as isize + o.delta) as usize;
             if present(j) {
-                fam += o.volume_factor;
+                let beta = if self.irregular.is_none() {
+                    o.volume_factor
+                } else {
+                    self.volume_factor_at(i, k)
+                };
+                fam += beta;
                 if self.state.intact(i, k) {
-                    alive += o.volume_factor;
+                    alive += beta;
                 }
             }
         }
@@ -417,7 +434,7 @@ impl<const D: usize> BondSystem<D> {
                     if o.delta > 0 || !other_pd {
                         let s = self.stretch(u, i, k);
                         let half = if other_pd { 0.5 } else { 0.25 };
-                        *total += half * self.coef_at(i, k) * s * s * o.length;
+                        *total += half * self.coef_at(i, k) * s * s * self.length_at(i, k);
                     }
                 },
             )
@@ -471,7 +488,7 @@ impl<const D: usize> BondSystem<D> {
                     let j = (i as isize + o.delta) as usize;
                     let sc = self.s_crit[i].max(self.s_crit[j]);
                     if sc.is_finite() {
-                        *total += 0.25 * self.coef_at(i, k) * sc * sc * o.length;
+                        *total += 0.25 * self.coef_at(i, k) * sc * sc * self.length_at(i, k);
                     }
                 },
             )
@@ -525,8 +542,9 @@ impl<const D: usize> BondSystem<D> {
                         if !sc.is_finite() {
                             continue;
                         }
-                        let proj: f64 = (0..D).map(|d| o.xi[d] * (u1[d][j] - u1[d][i])).sum();
-                        let s = proj * self.inv_len[k] * self.inv_len[k];
+                        let (xi, inv) = (self.xi_at(i, k), self.inv_len_at(i, k));
+                        let proj: f64 = (0..D).map(|d| xi[d] * (u1[d][j] - u1[d][i])).sum();
+                        let s = proj * inv * inv;
                         if s > 0.0 {
                             let l = sc / s;
                             min = min.min(l);
@@ -556,7 +574,7 @@ impl<const D: usize> BondSystem<D> {
     /// The PD slots of the held runs, in slot order: a part's own and halo points, whose
     /// displacements it knows (all of them on one process). Writing a per-slot array
     /// there only leaves the rest of the lattice's pages unwritten.
-    fn held_pd_slots(&self) -> impl Iterator<Item = usize> + '_ {
+    pub(crate) fn held_pd_slots(&self) -> impl Iterator<Item = usize> + '_ {
         let row_len = self.row_len;
         self.held_runs.iter().flat_map(move |h| {
             let rows = h.start / row_len..h.end.div_ceil(row_len);
@@ -573,10 +591,9 @@ impl<const D: usize> BondSystem<D> {
     fn stretch(&self, u: &[Vec<f64>; D], i: usize, k: usize) -> f64 {
         let o = &self.stencil.offsets[k];
         let j = (i as isize + o.delta) as usize;
-        let r2: f64 = (0..D)
-            .map(|d| (o.xi[d] + (u[d][j] - u[d][i])).powi(2))
-            .sum();
-        r2.sqrt() * self.inv_len[k] - 1.0
+        let xi = self.xi_at(i, k);
+        let r2: f64 = (0..D).map(|d| (xi[d] + (u[d][j] - u[d][i])).powi(2)).sum();
+        r2.sqrt() * self.inv_len_at(i, k) - 1.0
     }
 
     /// Force (N) on slot `i` from its bond `k` under `u`, whether or not `i`'s
@@ -588,9 +605,10 @@ impl<const D: usize> BondSystem<D> {
         }
         let o = &self.stencil.offsets[k];
         let j = (i as isize + o.delta) as usize;
-        let y: [f64; D] = std::array::from_fn(|d| o.xi[d] + (u[d][j] - u[d][i]));
+        let xi = self.xi_at(i, k);
+        let y: [f64; D] = std::array::from_fn(|d| xi[d] + (u[d][j] - u[d][i]));
         let r = y.iter().map(|v| v * v).sum::<f64>().sqrt();
-        let t = self.coef_at(i, k) * (r * self.inv_len[k] - 1.0) / r;
+        let t = self.coef_at(i, k) * (r * self.inv_len_at(i, k) - 1.0) / r;
         std::array::from_fn(|d| t * y[d])
     }
 
@@ -602,6 +620,13 @@ impl<const D: usize> BondSystem<D> {
     /// area whose bond k crosses it). `volume` is the point volume V (m³). Times s0²
     /// this is what a lattice crack dissipates; docs/model.md §2 compares it with G0.
     pub fn crack_energy_coefficient(&self, normal: [f64; D], volume: f64) -> f64 {
+        if let Some(ir) = &self.irregular {
+            return self.family_mean(&ir.complete, |i, k| {
+                let xi = self.xi_at(i, k);
+                let along: f64 = (0..D).map(|d| xi[d] * normal[d]).sum();
+                along.max(0.0) * 0.5 * self.coef_at(i, k) * self.length_at(i, k) / volume
+            });
+        }
         self.stencil
             .offsets
             .iter()
@@ -626,6 +651,12 @@ impl<const D: usize> BondSystem<D> {
             2 => 1.0 / std::f64::consts::PI,
             _ => 0.25,
         };
+        if let Some(ir) = &self.irregular {
+            return self.family_mean(&ir.complete, |i, k| {
+                let l = self.length_at(i, k);
+                a * l * 0.5 * self.coef_at(i, k) * l / volume
+            });
+        }
         self.stencil
             .offsets
             .iter()
@@ -633,6 +664,21 @@ impl<const D: usize> BondSystem<D> {
             .map(|(o, &c)| a * o.length * 0.5 * c * o.length)
             .sum::<f64>()
             / volume
+    }
+
+    /// The mean over the points `pts` of `Σ_k f(i, k)` over each point's intact bonds
+    /// (0 for no points).
+    fn family_mean(&self, pts: &[usize], f: impl Fn(usize, usize) -> f64) -> f64 {
+        let total: f64 = pts
+            .iter()
+            .map(|&i| {
+                (0..self.stencil.len())
+                    .filter(|&k| self.state.intact(i, k))
+                    .map(|k| f(i, k))
+                    .sum::<f64>()
+            })
+            .sum();
+        total / pts.len().max(1) as f64
     }
 
     /// Per slot: the largest stretch (–) over its intact bonds under `u` (0 for slots
@@ -653,7 +699,7 @@ impl<const D: usize> BondSystem<D> {
     pub fn stiffness_sum(&self, i: usize) -> f64 {
         (0..self.stencil.len())
             .filter(|&k| self.state.intact(i, k))
-            .map(|k| self.coef_at(i, k) * self.inv_len[k])
+            .map(|k| self.coef_at(i, k) * self.inv_len_at(i, k))
             .sum()
     }
 

@@ -108,6 +108,9 @@ impl<const D: usize> BondSystem<D> {
             return self.paired(u, f, lps, clear);
         }
         let slots = self.state.slots;
+        // Points off their cell centres: the loop sweeps u + p (pd::irregular).
+        let shifted = self.shifted(u);
+        let u = shifted.as_ref().unwrap_or(u);
         let plan = &self.plan;
         let (slab, group) = (plan.slab, plan.group);
         let group_len = group * self.row_len;
@@ -120,6 +123,7 @@ impl<const D: usize> BondSystem<D> {
             u,
             plan,
             scale: self.bond_scale.as_deref(),
+            bond_inv_len: self.irregular.as_ref().map(|ir| &ir.inv_len[..]),
             lps: lps.map(|(q, fc)| {
                 let g = self
                     .pair_factor
@@ -243,6 +247,9 @@ impl<const D: usize> BondSystem<D> {
                 ahead_breaks.extend(rec);
             }
         }
+        if let (Some(sh), Some(ir)) = (shifted, self.irregular.as_mut()) {
+            ir.shifted = sh;
+        }
         // A bond broken at its earlier end: clear it at the later end too.
         for code in ahead_breaks {
             let (i, k) = ((code >> 16) as usize, (code & 0xffff) as usize);
@@ -254,6 +261,24 @@ impl<const D: usize> BondSystem<D> {
             }
         }
         broken
+    }
+
+    /// `u + p` for points off their cell centres (p: their offsets), in the system's
+    /// scratch planes, which the caller hands back; `None` on the regular lattice.
+    fn shifted(&mut self, u: &[Vec<f64>; D]) -> Option<[Vec<f64>; D]> {
+        let slots = self.state.slots;
+        let ir = self.irregular.as_mut()?;
+        let mut sh = std::mem::replace(&mut ir.shifted, std::array::from_fn(|_| Vec::new()));
+        for d in 0..D {
+            sh[d].resize(slots, 0.0);
+            sh[d]
+                .par_iter_mut()
+                .zip(&u[d])
+                .zip(&ir.shift[d])
+                .with_min_len(MIN_SLAB)
+                .for_each(|((s, u), p)| *s = u + p);
+        }
+        Some(sh)
     }
 
     /// The slots whose forces this system computes: its own slabs' in a distributed
@@ -274,6 +299,8 @@ struct Ctx<'a, const D: usize> {
     u: &'a [Vec<f64>; D],
     plan: &'a SweepPlan,
     scale: Option<&'a [f64]>,
+    /// Points off their cell centres: per-bond `1/|ξ|`, offset-major (pd::irregular).
+    bond_inv_len: Option<&'a [f64]>,
     /// LPS: per-slot pair factors, per-slot dilatations q, per-offset force coefficients.
     lps: Option<(&'a [f64], &'a [f64], &'a [f64])>,
     slots: usize,
@@ -480,6 +507,15 @@ fn offset_portable<const D: usize, const MODE: u8>(
         };
         match (ctx.scale, lps) {
             (_, Some(ls)) => bond_loop::<D, _, MODE>(&lane, words, &mut fi, ce, ls),
+            (Some(sc), None) if ctx.bond_inv_len.is_some() => {
+                let at = k * ctx.slots + b.lo..k * ctx.slots + b.hi;
+                let inv = ctx.bond_inv_len.expect("checked in the guard");
+                let bonds = IrregularBonds {
+                    scale: &sc[at.clone()],
+                    inv_len: &inv[at],
+                };
+                bond_loop::<D, _, MODE>(&lane, words, &mut fi, ce, bonds)
+            }
             (None, None) => bond_loop::<D, _, MODE>(&lane, words, &mut fi, ce, Uniform),
             (Some(sc), None) => {
                 let row = &sc[k * ctx.slots + b.lo..k * ctx.slots + b.hi];
@@ -525,6 +561,33 @@ trait BondScale: Copy {
     /// A force (N) added to `coef · at(i) · s` before the division by `|ξ + η|`.
     fn extra(&self, _i: usize) -> f64 {
         0.0
+    }
+    /// Whether each bond has its own length ([`Self::inv_len`]; resolved at compile
+    /// time, so the regular lattice's loop is unchanged).
+    const PER_BOND_LENGTH: bool = false;
+    /// `1/|ξ|` (1/m) of bond `i` of the run, where [`Self::PER_BOND_LENGTH`].
+    fn inv_len(&self, _i: usize) -> f64 {
+        0.0
+    }
+}
+
+/// The bonds of one offset between points off their cell centres: a weight and a
+/// length per bond (pd::irregular).
+#[derive(Clone, Copy)]
+struct IrregularBonds<'a> {
+    scale: &'a [f64],
+    inv_len: &'a [f64],
+}
+
+impl BondScale for IrregularBonds<'_> {
+    const PER_BOND_LENGTH: bool = true;
+    #[inline(always)]
+    fn at(&self, i: usize) -> f64 {
+        self.scale[i]
+    }
+    #[inline(always)]
+    fn inv_len(&self, i: usize) -> f64 {
+        self.inv_len[i]
     }
 }
 
@@ -603,7 +666,12 @@ fn bond_loop<const D: usize, S: BondScale, const MODE: u8>(
             r2 += e[d] * e[d];
         }
         let r = r2.sqrt();
-        let s = r * l.inv_len - 1.0;
+        let inv_len = if S::PER_BOND_LENGTH {
+            scale.inv_len(i)
+        } else {
+            l.inv_len
+        };
+        let s = r * inv_len - 1.0;
         let word = words[i];
         let mut alive = (word >> l.bit) & 1 == 1;
         if MODE == BEHIND {

@@ -8,6 +8,7 @@
 pub mod bonds;
 pub mod calibration;
 pub mod force;
+pub mod irregular;
 pub mod lps;
 
 pub use bonds::{BondState, BondSystem, BondSystemSpec};

@@ -36,7 +36,7 @@ impl CrackWatch {
         let xy: Vec<[f64; 2]> = nodes
             .iter()
             .map(|&i| {
-                let p = model.grid.position(i);
+                let p = model.position(i);
                 [p[0], p[1]]
             })
             .collect();
@@ -83,7 +83,7 @@ impl CrackWatch {
         // The body's centre, from the bounds of every rank's nodes.
         let mut bounds = [f64::NEG_INFINITY; 4];
         for i in own_nodes() {
-            let p = model.grid.position(i);
+            let p = model.position(i);
             bounds = [
                 bounds[0].max(-p[0]),
                 bounds[1].max(-p[1]),
@@ -128,7 +128,7 @@ impl CrackWatch {
         let mut local = Vec::new();
         for i in model.nodes().filter(|i| own.contains(i)) {
             if damage[i] >= threshold && (with_initial || initial.binary_search(&i).is_err()) {
-                let p = model.grid.position(i);
+                let p = model.position(i);
                 local.extend([p[0], p[1]]);
             }
         }

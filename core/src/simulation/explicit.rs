@@ -67,7 +67,7 @@ fn energy_failure<const D: usize>(
     StepError {
         step: s.step,
         slot,
-        position: model.grid.position(slot).to_vec(),
+        position: model.position(slot).to_vec(),
         message: format!(
             "energy balance broken by {:.1} % (tolerance {:.0} %): initial kinetic {:.4e} J + external work {external:.4e} J against kinetic {ke:.4e} J + internal work {:.4e} J + damping {:.4e} J (the fastest node is here); likely cause: {cause}",
             100.0 * error,

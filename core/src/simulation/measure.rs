@@ -243,10 +243,11 @@ impl<'a> Measure<'a> {
         case: &crate::case::CaseSpec,
         model: &Model<D>,
         u: &[Vec<f64>; D],
+        rigid_free: bool,
     ) -> Result<Option<super::summary::ReferenceErrors>, crate::InputError> {
         use super::outputs::{reference_scale, ReferenceScan};
         let Some(p) = self.part else {
-            return super::outputs::reference_errors(case, model, u);
+            return super::outputs::reference_errors(case, model, u, rigid_free);
         };
         let Some(exact) = super::outputs::exact_field::<D>(case, model)? else {
             return Ok(None);

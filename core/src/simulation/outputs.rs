@@ -534,7 +534,7 @@ impl<'a, const D: usize> FinalRows<'a, D> {
         for i in run.filter(|&i| model.kind[i] != NodeKind::Absent) {
             let u: [f64; D] = std::array::from_fn(|d| self.s.u[d][i]);
             f(FinalRow {
-                position: &model.grid.position(i),
+                position: &model.position(i),
                 fem: model.kind[i] == NodeKind::Fem,
                 displacement: &u,
                 max_stretch: self.stretch[i],
@@ -611,10 +611,28 @@ pub fn reference_errors<const D: usize>(
     case: &CaseSpec,
     model: &Model<D>,
     u: &[Vec<f64>; D],
+    rigid_free: bool,
 ) -> Result<Option<ReferenceErrors>, crate::InputError> {
     let Some(exact) = exact_field::<D>(case, model)? else {
         return Ok(None);
     };
+    // `u` had its mean rigid motion removed (a pure-traction solve): so has the exact
+    // field compared with it. On the regular lattice the examples' exact fields have
+    // none (their nodes are point-symmetric), so only perturbed points need the fit,
+    // and the regular lattice's figures keep their bits.
+    let fit = (rigid_free && model.arrangement.is_irregular())
+        .then(|| crate::solver::statics::RigidFit::of(model, |i| exact(&model.position(i))));
+    let rigid_free_exact = |x: &[f64; D]| {
+        let mut e = exact(x);
+        if let Some(f) = &fit {
+            let r = f.at(x);
+            for d in 0..D {
+                e[d] -= r[d];
+            }
+        }
+        e
+    };
+    let exact: ExactField<'_, D> = &rigid_free_exact;
     let scale = reference_scale(model, &exact, model.nodes());
     let scan = ReferenceScan::of(model, u, (&exact, scale), model.nodes());
     Ok(Some(scan.errors(model)))
@@ -629,7 +647,7 @@ pub(super) fn reference_scale<const D: usize>(
 ) -> f64 {
     nodes
         .map(|i| {
-            exact(&model.grid.position(i))
+            exact(&model.position(i))
                 .iter()
                 .fold(0.0f64, |a, v| a.max(v.abs()))
         })
@@ -665,7 +683,7 @@ impl<const D: usize> ReferenceScan<D> {
             max_exact: 0.0,
         };
         for i in nodes {
-            let x = model.grid.position(i);
+            let x = model.position(i);
             let ue = exact(&x);
             let mut d2 = 0.0;
             let mut e2 = 0.0;
@@ -720,7 +738,7 @@ impl<const D: usize> ReferenceScan<D> {
         ];
         for (d, (err, place)) in slots.into_iter().take(D).enumerate() {
             *err = Some(self.max_rel[d]);
-            *place = self.at[d].map(|i| model.grid.position(i).to_vec());
+            *place = self.at[d].map(|i| model.position(i).to_vec());
         }
         r
     }

@@ -99,9 +99,10 @@ impl<const D: usize> Stepper<D> for SolveSteps<D> {
         // Measured over the ranks where each holds its part; where rank 0 gathered the
         // state, the others hold no field to measure.
         if run.root || run.part.is_some() {
-            self.reference = run
-                .m
-                .reference_errors(run.case, &run.model, &self.state.u)?;
+            let rigid_free = summary.details.rigid_motion_removed == Some(true);
+            self.reference =
+                run.m
+                    .reference_errors(run.case, &run.model, &self.state.u, rigid_free)?;
         }
         self.summary = Some(summary);
         self.not_converged = not_converged;

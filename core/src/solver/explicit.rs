@@ -284,7 +284,7 @@ impl<const D: usize> Explicit<D> {
         StepError {
             step,
             slot: i,
-            position: model.grid.position(i).to_vec(),
+            position: model.position(i).to_vec(),
             message: format!(
                 "displacement or velocity of this {kind} is not finite; likely cause: {cause}"
             ),

@@ -35,8 +35,8 @@ pub use assembly::assembled_force;
 use assembly::*;
 use direct::lu_solve;
 use krylov::*;
-pub use rigid::remove_rigid_motion;
 use rigid::*;
+pub use rigid::{remove_rigid_motion, RigidFit};
 
 /// Which linear solver.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

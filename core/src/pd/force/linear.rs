@@ -67,13 +67,14 @@ impl<const D: usize> BondSystem<D> {
     /// its intact bonds.
     pub fn linear_diagonal(&self, i: usize) -> [f64; D] {
         let mut out = [0.0; D];
-        for (k, o) in self.stencil.offsets.iter().enumerate() {
+        for k in 0..self.stencil.len() {
             if !self.state.intact(i, k) {
                 continue;
             }
-            let s = self.coef_at(i, k) * self.inv_len[k] * self.inv_len[k] * self.inv_len[k];
+            let (xi, inv) = (self.xi_at(i, k), self.inv_len_at(i, k));
+            let s = self.coef_at(i, k) * inv * inv * inv;
             for d in 0..D {
-                out[d] += s * o.xi[d] * o.xi[d];
+                out[d] += s * xi[d] * xi[d];
             }
         }
         out
@@ -110,6 +111,10 @@ isa_forms! {
             })
         };
         let ui: [&[f64]; D] = std::array::from_fn(|d| &u[d][a..b]);
+        if let Some(ir) = &bs.irregular {
+            irregular_runs(bs, ir, a, b, &ui, u, &mut out);
+            return;
+        }
         for (k, o) in bs.stencil.offsets.iter().enumerate() {
             let stiff = bs.coef[k] * bs.inv_len[k];
             let n: [f64; D] = std::array::from_fn(|d| o.xi[d] * bs.inv_len[k]);
@@ -134,6 +139,53 @@ isa_forms! {
                     offset_run(n, stiff, bit, words, &ui, &uj, &mut out, |t| gi[t] + gj[t])
                 }
                 (None, None) => offset_run(n, stiff, bit, words, &ui, &uj, &mut out, |_| 1.0),
+            }
+        }
+    }
+}
+
+/// [`BondSystem::linear_run`]'s offsets for points off their cell centres: the bond's
+/// direction `n = ξ_ij/|ξ_ij|` and stiffness `coef ω g β/|ξ_ij|` per bond (pd::irregular).
+#[inline(always)]
+fn irregular_runs<const D: usize>(
+    bs: &BondSystem<D>,
+    ir: &crate::pd::irregular::Irregular<D>,
+    a: usize,
+    b: usize,
+    ui: &[&[f64]; D],
+    u: &[Vec<f64>; D],
+    out: &mut [&mut [f64]; D],
+) {
+    let st = &bs.state;
+    let len = b - a;
+    let scale = bs
+        .bond_scale
+        .as_deref()
+        .expect("irregular bonds have weights");
+    let si: [&[f64]; D] = std::array::from_fn(|d| &ir.shift[d][a..b]);
+    for (k, o) in bs.stencil.offsets.iter().enumerate() {
+        let (plane, bit) = (k / 64, (k % 64) as u32);
+        let words = &st.words[plane * st.slots + a..plane * st.slots + b];
+        let ja = (a as isize + o.delta) as usize;
+        let uj: [&[f64]; D] = std::array::from_fn(|d| &u[d][ja..ja + len]);
+        let sj: [&[f64]; D] = std::array::from_fn(|d| &ir.shift[d][ja..ja + len]);
+        let inv = &ir.inv_len[k * st.slots + a..k * st.slots + b];
+        let w = &scale[k * st.slots + a..k * st.slots + b];
+        let coef = bs.coef[k];
+        for t in 0..len {
+            let m = if (words[t] >> bit) & 1 != 0 {
+                w[t]
+            } else {
+                0.0
+            };
+            let n: [f64; D] = std::array::from_fn(|d| (o.xi[d] + (sj[d][t] - si[d][t])) * inv[t]);
+            let mut proj = 0.0;
+            for d in 0..D {
+                proj += n[d] * (uj[d][t] - ui[d][t]);
+            }
+            let f = m * coef * inv[t] * proj;
+            for d in 0..D {
+                out[d][t] += f * n[d];
             }
         }
     }

@@ -79,8 +79,9 @@ pub(super) fn block_row<const D: usize>(
                 if !b.state.intact(i, k) {
                     continue;
                 }
-                let s = b.coef_at(i, k) * b.inv_len[k];
-                let n: [f64; D] = std::array::from_fn(|d| o.xi[d] * b.inv_len[k]);
+                let (xi, inv) = (b.xi_at(i, k), b.inv_len_at(i, k));
+                let s = b.coef_at(i, k) * inv;
+                let n: [f64; D] = std::array::from_fn(|d| xi[d] * inv);
                 let blk: [[f64; D]; D] =
                     std::array::from_fn(|p| std::array::from_fn(|q| s * n[p] * n[q]));
                 for p in 0..D {

@@ -8,7 +8,7 @@ use super::*;
 pub(super) fn rigid_pins<const D: usize>(model: &Model<D>) -> Vec<(usize, usize)> {
     let nodes: Vec<usize> = model.nodes().collect();
     let a = nodes[0];
-    let pa = model.grid.position(a);
+    let pa = model.position(a);
     let mut pins: Vec<(usize, usize)> = (0..D).map(|d| (a, d)).collect();
     // For axis e: the node farthest from a along e with the other coordinates equal.
     for e in 0..D.saturating_sub(1) {
@@ -16,10 +16,10 @@ pub(super) fn rigid_pins<const D: usize>(model: &Model<D>) -> Vec<(usize, usize)
             .iter()
             .copied()
             .filter(|&j| {
-                let p = model.grid.position(j);
+                let p = model.position(j);
                 (0..D).all(|d| d == e || (p[d] - pa[d]).abs() < 1e-9 * model.grid.spacing)
             })
-            .max_by(|&x, &y| model.grid.position(x)[e].total_cmp(&model.grid.position(y)[e]));
+            .max_by(|&x, &y| model.position(x)[e].total_cmp(&model.position(y)[e]));
         if let Some(j) = far {
             for d in e + 1..D {
                 pins.push((j, d));
@@ -41,7 +41,7 @@ pub(super) fn unconstrained_pins<const D: usize>(
     let nm = modes.count();
     let mut g = vec![0.0; nm * nm];
     let add = |g: &mut Vec<f64>, i: usize, d: usize| {
-        let x = model.grid.position(i);
+        let x = model.position(i);
         let row: Vec<f64> = (0..nm).map(|m| modes.eval(&x, m)[d]).collect();
         for a in 0..nm {
             for b in 0..nm {
@@ -119,7 +119,7 @@ impl<const D: usize> RigidModes<D> {
         let nn = nodes.len().max(1) as f64;
         let mut centre = [0.0; D];
         for &i in &nodes {
-            let x = model.grid.position(i);
+            let x = model.position(i);
             for d in 0..D {
                 centre[d] += x[d] / nn;
             }
@@ -127,7 +127,7 @@ impl<const D: usize> RigidModes<D> {
         let size = nodes
             .iter()
             .map(|&i| {
-                let x = model.grid.position(i);
+                let x = model.position(i);
                 (0..D)
                     .map(|d| (x[d] - centre[d]).powi(2))
                     .sum::<f64>()
@@ -167,53 +167,91 @@ impl<const D: usize> RigidModes<D> {
 /// Removes the least-squares rigid motion from `u` (zero mean translation and rotation
 /// about the centroid), by a (D + D(D−1)/2)-unknown normal-equation solve.
 pub fn remove_rigid_motion<const D: usize>(model: &Model<D>, u: &mut [Vec<f64>; D]) {
-    let nodes: Vec<usize> = model.nodes().collect();
-    let nn = nodes.len() as f64;
-    let mut c = [0.0; D];
-    for &i in &nodes {
-        let x = model.grid.position(i);
-        for d in 0..D {
-            c[d] += x[d] / nn;
+    let fit = RigidFit::of(model, |i| std::array::from_fn(|d| u[d][i]));
+    if fit.coef.is_empty() {
+        return;
+    }
+    for i in model.nodes() {
+        let x = model.position(i);
+        // Mode by mode, in this order: the bits of the solutions before RigidFit.
+        for (m, cm) in fit.coef.iter().enumerate() {
+            let v = fit.mode(&x, m);
+            for d in 0..D {
+                u[d][i] -= cm * v[d];
+            }
         }
     }
-    // Modes: translations e_d, rotations in the (p, q) planes: (−r_q, r_p).
-    let planes: Vec<(usize, usize)> = (0..D)
-        .flat_map(|p| (p + 1..D).map(move |q| (p, q)))
-        .collect();
-    let nm = D + planes.len();
-    let mode = |x: &[f64; D], m: usize| -> [f64; D] {
-        let r: [f64; D] = std::array::from_fn(|d| x[d] - c[d]);
+}
+
+/// The least-squares rigid motion of a field over a model's nodes: zero mean
+/// translation and rotation about the centroid is what [`remove_rigid_motion`] leaves.
+pub struct RigidFit<const D: usize> {
+    centre: [f64; D],
+    planes: Vec<(usize, usize)>,
+    coef: Vec<f64>,
+}
+
+impl<const D: usize> RigidFit<D> {
+    /// The fit of `field` (m, per slot) over `model`'s nodes at their true positions.
+    pub fn of(model: &Model<D>, field: impl Fn(usize) -> [f64; D]) -> Self {
+        let nodes: Vec<usize> = model.nodes().collect();
+        let nn = nodes.len() as f64;
+        let mut c = [0.0; D];
+        for &i in &nodes {
+            let x = model.position(i);
+            for d in 0..D {
+                c[d] += x[d] / nn;
+            }
+        }
+        // Modes: translations e_d, rotations in the (p, q) planes: (−r_q, r_p).
+        let planes: Vec<(usize, usize)> = (0..D)
+            .flat_map(|p| (p + 1..D).map(move |q| (p, q)))
+            .collect();
+        let mut fit = Self {
+            centre: c,
+            planes,
+            coef: Vec::new(),
+        };
+        let nm = D + fit.planes.len();
+        let mut g = vec![0.0; nm * nm];
+        let mut b = vec![0.0; nm];
+        for &i in &nodes {
+            let x = model.position(i);
+            let ms: Vec<[f64; D]> = (0..nm).map(|m| fit.mode(&x, m)).collect();
+            let u = field(i);
+            for a in 0..nm {
+                for bb in 0..nm {
+                    g[a * nm + bb] += (0..D).map(|d| ms[a][d] * ms[bb][d]).sum::<f64>();
+                }
+                b[a] += (0..D).map(|d| ms[a][d] * u[d]).sum::<f64>();
+            }
+        }
+        fit.coef = solve_dense(g, b).unwrap_or_default();
+        fit
+    }
+
+    fn mode(&self, x: &[f64; D], m: usize) -> [f64; D] {
+        let r: [f64; D] = std::array::from_fn(|d| x[d] - self.centre[d]);
         let mut v = [0.0; D];
         if m < D {
             v[m] = 1.0;
         } else {
-            let (p, q) = planes[m - D];
+            let (p, q) = self.planes[m - D];
             v[p] = -r[q];
             v[q] = r[p];
         }
         v
-    };
-    let mut g = vec![0.0; nm * nm];
-    let mut b = vec![0.0; nm];
-    for &i in &nodes {
-        let x = model.grid.position(i);
-        let ms: Vec<[f64; D]> = (0..nm).map(|m| mode(&x, m)).collect();
-        for a in 0..nm {
-            for bb in 0..nm {
-                g[a * nm + bb] += (0..D).map(|d| ms[a][d] * ms[bb][d]).sum::<f64>();
-            }
-            b[a] += (0..D).map(|d| ms[a][d] * u[d][i]).sum::<f64>();
-        }
     }
-    if let Some(coef) = solve_dense(g, b) {
-        for &i in &nodes {
-            let x = model.grid.position(i);
-            for (m, cm) in coef.iter().enumerate() {
-                let v = mode(&x, m);
-                for d in 0..D {
-                    u[d][i] -= cm * v[d];
-                }
+
+    /// The fitted rigid motion at `x` (m).
+    pub fn at(&self, x: &[f64; D]) -> [f64; D] {
+        let mut out = [0.0; D];
+        for (m, cm) in self.coef.iter().enumerate() {
+            let v = self.mode(x, m);
+            for d in 0..D {
+                out[d] += cm * v[d];
             }
         }
+        out
     }
 }

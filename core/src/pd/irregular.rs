@@ -1,0 +1,676 @@
+//! Bonds between PD points off their cell centres (crate::lattice::Arrangement): the
+//! per-bond geometry, and the moment correction that keeps a uniform strain free of
+//! ghost forces.
+//!
+//! A perturbed point keeps its slot, so a bond is still "offset `k` of slot `i`"; what
+//! changes is that its reference vector `ξ_ij = ξ_k + (p_j − p_i)` (`p`: the points'
+//! offsets from their cell centres), its length, and its weight `g(|ξ_ij|) β(|ξ_ij|) ω_ij`
+//! are per bond. The force loop gets them by sweeping `u + p` instead of `u` (then
+//! `ξ_k + (u + p)_j − (u + p)_i` is the deformed bond) with a per-bond `1/|ξ_ij|` and
+//! the weight in [`BondSystem::bond_scale`].
+//!
+//! **The correction** (docs/model.md §1.3). In a uniform strain `ε` a bond's stretch is
+//! `n·ε·n`, so point `i` feels `c0 V² Σ_j w_ij (n·ε·n) n`: zero for every `ε` exactly when
+//! the third moment `Σ_j w_ij n⊗n⊗n` vanishes. A regular family is point-symmetric and
+//! has none; a perturbed one does, a ghost force. The weights `ω_ij` (one per bond, the
+//! same at both ends, so Newton's third law holds) are the least change `Σ (ω − 1)²` that
+//! makes, at every PD point whose family is complete, the third moment zero and the
+//! fourth moment `Σ_j w_ij |ξ_ij| n⊗n⊗n⊗n` the continuum's (the stiffness the elastic
+//! constants ask for). That is a sparse least-norm problem `A δω = r`, solved as
+//! `A Aᵀ λ = r`, `δω = Aᵀ λ` by conjugate gradients with each point's own block as
+//! preconditioner.
+
+use super::BondSystem;
+use crate::lattice::stencil::{bond_cutoff, volume_factor};
+use crate::material::Kernel;
+use rayon::prelude::*;
+
+/// The per-bond geometry of a perturbed arrangement.
+#[derive(Clone, Debug)]
+pub struct Irregular<const D: usize> {
+    /// Per slot: the point's offset from its cell centre (m); zero for FEM nodes.
+    pub shift: [Vec<f64>; D],
+    /// Per bond, offset-major (entry `k · slots + i`): `1/|ξ_ij|` (1/m); 0 where the
+    /// candidate offset is no bond.
+    pub inv_len: Vec<f64>,
+    /// Horizon δ (m).
+    pub horizon: f64,
+    /// Lattice spacing Δ (m).
+    pub spacing: f64,
+    /// The PD points whose family is complete (no absent slot within the bond cutoff),
+    /// in slot order: the constrained points of the correction, and those the
+    /// fracture-energy measures average over.
+    pub complete: Vec<usize>,
+    /// What the moment correction did, if it ran.
+    pub correction: Option<MomentReport>,
+    /// `u + shift`, rebuilt before each sweep (scratch).
+    pub(crate) shifted: [Vec<f64>; D],
+}
+
+/// What the moment correction found and did.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MomentReport {
+    /// PD points whose family is complete (the constrained ones).
+    pub constrained: usize,
+    /// Conjugate-gradient iterations.
+    pub iterations: usize,
+    /// Largest moment error left, relative to the fourth moment's size (–).
+    pub residual: f64,
+    /// Largest moment error before the correction, relative likewise (–).
+    pub initial_residual: f64,
+    /// Smallest and largest bond factor ω.
+    pub weight_range: (f64, f64),
+}
+
+/// Largest relative moment error the correction accepts: at 1e-13 the ghost force of a
+/// uniform strain is 1e-13 of a bond force, below what a direct solve resolves.
+const MOMENT_TOLERANCE: f64 = 1e-13;
+
+/// Conjugate-gradient iterations before the correction gives up (it takes 300–600 on
+/// the examples; docs/validation.md).
+const MAX_ITERATIONS: usize = 5000;
+
+/// The constraints of the correction in compressed rows: per constrained point its
+/// bonds ("entries"), each with its moment row times its weight `g β`.
+struct Constraints {
+    /// Rows per point.
+    c: usize,
+    /// Per point: its first entry; one more at the end.
+    start: Vec<usize>,
+    /// Per entry: its bond's index `k · slots + i` in the per-bond arrays.
+    pos: Vec<usize>,
+    /// Per entry: its row (`c` values).
+    rows: Vec<f64>,
+    /// Per entry: the opposite entry where the bond's other end is constrained too,
+    /// and whether this end is the lower slot.
+    partner: Vec<Option<(usize, bool)>>,
+    /// Per entry: the other end's bond index where that end is a PD point that is not
+    /// constrained (it takes this bond's factor without a row of its own).
+    unconstrained_end: Vec<Option<usize>>,
+}
+
+impl Constraints {
+    fn build<const D: usize>(
+        bs: &BondSystem<D>,
+        pts: &[usize],
+        rows: &Rows,
+        scale: &[f64],
+    ) -> Self {
+        let c = rows.len();
+        let slots = bs.state.slots;
+        let horizon = bs.stencil.horizon;
+        let per_point: Vec<(Vec<usize>, Vec<f64>)> = pts
+            .par_iter()
+            .map(|&i| {
+                let (mut pos, mut vals) = (Vec::new(), Vec::new());
+                let mut row = vec![0.0; c];
+                for k in 0..bs.stencil.len() {
+                    if !bs.state.intact(i, k) {
+                        continue;
+                    }
+                    let inv = bs.inv_len_at(i, k);
+                    let xi = bs.xi_at(i, k);
+                    let n: [f64; D] = std::array::from_fn(|d| xi[d] * inv);
+                    rows.fill(&n, 1.0 / (inv * horizon), &mut row);
+                    let w = scale[k * slots + i];
+                    pos.push(k * slots + i);
+                    vals.extend(row.iter().map(|v| v * w));
+                }
+                (pos, vals)
+            })
+            .collect();
+        let mut start = Vec::with_capacity(pts.len() + 1);
+        let (mut pos, mut vals) = (Vec::new(), Vec::new());
+        for (p, v) in per_point {
+            start.push(pos.len());
+            pos.extend(p);
+            vals.extend(v);
+        }
+        start.push(pos.len());
+        let mut entry_of = std::collections::HashMap::with_capacity(pos.len());
+        for (e, &at) in pos.iter().enumerate() {
+            entry_of.insert(at, e);
+        }
+        let (mut partner, mut unconstrained_end) = (Vec::new(), Vec::new());
+        for &at in &pos {
+            let (k, i) = (at / slots, at % slots);
+            let j = (i as isize + bs.stencil.offsets[k].delta) as usize;
+            let kb = bs.stencil.opposite(k);
+            let theirs = kb * slots + j;
+            let j_pd = bs.plan.pd[j] != 0 && bs.state.intact(j, kb);
+            match entry_of.get(&theirs) {
+                Some(&e) => {
+                    partner.push(Some((e, i < j)));
+                    unconstrained_end.push(None);
+                }
+                None => {
+                    partner.push(None);
+                    unconstrained_end.push(j_pd.then_some(theirs));
+                }
+            }
+        }
+        Self {
+            c,
+            start,
+            pos,
+            rows: vals,
+            partner,
+            unconstrained_end,
+        }
+    }
+
+    fn points(&self) -> usize {
+        self.start.len() - 1
+    }
+
+    /// `y = A x`: per point, Σ over its entries of row · x.
+    fn apply_a(&self, x: &[f64], y: &mut [f64]) {
+        let c = self.c;
+        y.par_chunks_mut(c).enumerate().for_each(|(p, yp)| {
+            yp.fill(0.0);
+            for e in self.start[p]..self.start[p + 1] {
+                let row = &self.rows[e * c..e * c + c];
+                for (a, r) in yp.iter_mut().zip(row) {
+                    *a += r * x[e];
+                }
+            }
+        });
+    }
+
+    /// `x = Aᵀ λ`: per entry, its end's row · λ plus the other end's, the lower slot's
+    /// term first, so that both entries of a bond hold the same bits.
+    fn apply_at(&self, lam: &[f64], x: &mut [f64]) {
+        let c = self.c;
+        let mut t = vec![0.0; self.pos.len()];
+        let chunks: Vec<&mut [f64]> = {
+            let mut rest = &mut t[..];
+            let mut out = Vec::with_capacity(self.points());
+            for p in 0..self.points() {
+                let (a, b) = rest.split_at_mut(self.start[p + 1] - self.start[p]);
+                out.push(a);
+                rest = b;
+            }
+            out
+        };
+        chunks.into_par_iter().enumerate().for_each(|(p, tp)| {
+            let lp = &lam[p * c..p * c + c];
+            for (o, e) in tp.iter_mut().zip(self.start[p]..self.start[p + 1]) {
+                *o = self.rows[e * c..e * c + c]
+                    .iter()
+                    .zip(lp)
+                    .map(|(r, l)| r * l)
+                    .sum();
+            }
+        });
+        x.par_iter_mut().enumerate().for_each(|(e, xe)| {
+            *xe = match self.partner[e] {
+                None => t[e],
+                Some((o, true)) => t[e] + t[o],
+                Some((o, false)) => t[o] + t[e],
+            };
+        });
+    }
+
+    /// Each point's own block `Σ row rowᵀ`, Cholesky-factored.
+    fn block_factors(&self) -> Vec<Vec<f64>> {
+        let c = self.c;
+        (0..self.points())
+            .into_par_iter()
+            .map(|p| {
+                let mut b = vec![0.0; c * c];
+                for e in self.start[p]..self.start[p + 1] {
+                    let row = &self.rows[e * c..e * c + c];
+                    for a in 0..c {
+                        for f in 0..c {
+                            b[a * c + f] += row[a] * row[f];
+                        }
+                    }
+                }
+                cholesky(b, c)
+            })
+            .collect()
+    }
+}
+
+/// The components of the third and fourth moments: the non-decreasing index tuples.
+fn tuples(d: usize, order: usize) -> Vec<Vec<usize>> {
+    let mut out = vec![vec![]];
+    for _ in 0..order {
+        out = out
+            .into_iter()
+            .flat_map(|t: Vec<usize>| {
+                let from = t.last().copied().unwrap_or(0);
+                (from..d).map(move |a| {
+                    let mut u = t.clone();
+                    u.push(a);
+                    u
+                })
+            })
+            .collect();
+    }
+    out
+}
+
+/// The moment rows of one bond: `n_a n_b n_c` for the third-moment tuples, then
+/// `(|ξ|/δ) n_a n_b n_c n_d` for the fourth's.
+struct Rows {
+    third: Vec<Vec<usize>>,
+    fourth: Vec<Vec<usize>>,
+}
+
+impl Rows {
+    fn new(d: usize) -> Self {
+        Self {
+            third: tuples(d, 3),
+            fourth: vec![vec![usize::MAX]],
+        }
+    }
+
+    fn len(&self) -> usize {
+        self.third.len() + self.fourth.len()
+    }
+
+    #[inline]
+    fn fill(&self, n: &[f64], rel_len: f64, out: &mut [f64]) {
+        let c3 = self.third.len();
+        for (o, t) in out.iter_mut().zip(&self.third) {
+            *o = n[t[0]] * n[t[1]] * n[t[2]];
+        }
+        for (o, t) in out[c3..].iter_mut().zip(&self.fourth) {
+            *o = if t[0] == usize::MAX {
+                rel_len
+            } else {
+                rel_len * n[t[0]] * n[t[1]] * n[t[2]] * n[t[3]]
+            };
+        }
+    }
+}
+
+/// `∫₀^δ g(r) r^D dr / δ^(D+1)` for the kernel.
+fn radial_moment(kernel: Kernel, d: usize) -> f64 {
+    let p = d as f64 + 1.0;
+    match kernel {
+        Kernel::Constant => 1.0 / p,
+        Kernel::LongRange => 1.0 / p - 1.0 / (p + 4.0),
+    }
+}
+
+/// Surface of the unit sphere in `d` dimensions (2 points in 1D).
+fn sphere(d: usize) -> f64 {
+    match d {
+        1 => 2.0,
+        2 => 2.0 * std::f64::consts::PI,
+        _ => 4.0 * std::f64::consts::PI,
+    }
+}
+
+impl<const D: usize> BondSystem<D> {
+    /// Turns the regular bonds into those of points moved by `shift` (m, per slot) from
+    /// their cell centres: per bond `1/|ξ_ij|` and weight `g β` (the offset's `coef`
+    /// becomes `c0 V²`), and the candidate offsets that are too long for a bond
+    /// ([`crate::lattice::Stencil::with_margin`]) lose their bits. The bonds must be
+    /// those of a candidate stencil and no pre-crack cut yet.
+    pub fn make_irregular(
+        &mut self,
+        kernel: Kernel,
+        (c0, volume, spacing): (f64, f64, f64),
+        shift: [Vec<f64>; D],
+        present: &[bool],
+    ) {
+        let slots = self.state.slots;
+        let horizon = self.stencil.horizon;
+        let kk = self.stencil.len();
+        self.coef = vec![c0 * volume * volume; kk];
+        let mut inv_len = vec![0.0; kk * slots];
+        let mut scale = vec![0.0; kk * slots];
+        let cutoff = bond_cutoff(horizon, spacing, kernel);
+        for i in self.held_pd_slots().collect::<Vec<_>>() {
+            for (k, o) in self.stencil.offsets.iter().enumerate() {
+                if !self.state.intact(i, k) {
+                    continue;
+                }
+                let j = (i as isize + o.delta) as usize;
+                let xi: [f64; D] = std::array::from_fn(|d| o.xi[d] + (shift[d][j] - shift[d][i]));
+                let len = xi.iter().map(|x| x * x).sum::<f64>().sqrt();
+                let w = if len < cutoff {
+                    volume_factor(len, horizon, spacing) * kernel.shape(len, horizon)
+                } else {
+                    0.0
+                };
+                if w > 0.0 {
+                    inv_len[k * slots + i] = 1.0 / len;
+                    scale[k * slots + i] = w;
+                } else {
+                    self.state.set(i, k, false);
+                }
+            }
+        }
+        self.bond_scale = Some(scale);
+        // The hand-written AVX-512 loop knows one length per offset only.
+        self.isa = self.isa.min(crate::numeric::simd::Isa::Avx2);
+        self.irregular = Some(Irregular {
+            shifted: std::array::from_fn(|_| Vec::new()),
+            shift,
+            inv_len,
+            horizon,
+            spacing,
+            complete: Vec::new(),
+            correction: None,
+        });
+        let complete = self.complete_points(kernel, present);
+        if let Some(ir) = self.irregular.as_mut() {
+            ir.complete = complete;
+        }
+    }
+
+    /// The reference bond vector ξ (m) of bond `k` of slot `i`.
+    #[inline]
+    pub fn xi_at(&self, i: usize, k: usize) -> [f64; D] {
+        let o = &self.stencil.offsets[k];
+        match &self.irregular {
+            None => o.xi,
+            Some(ir) => {
+                let j = (i as isize + o.delta) as usize;
+                std::array::from_fn(|d| o.xi[d] + (ir.shift[d][j] - ir.shift[d][i]))
+            }
+        }
+    }
+
+    /// `1/|ξ|` (1/m) of bond `k` of slot `i`.
+    #[inline]
+    pub fn inv_len_at(&self, i: usize, k: usize) -> f64 {
+        match &self.irregular {
+            None => self.inv_len[k],
+            Some(ir) => ir.inv_len[k * self.state.slots + i],
+        }
+    }
+
+    /// `|ξ|` (m) of bond `k` of slot `i` (0 for a perturbed candidate that is no bond).
+    #[inline]
+    pub fn length_at(&self, i: usize, k: usize) -> f64 {
+        match &self.irregular {
+            None => self.stencil.offsets[k].length,
+            Some(ir) => {
+                let v = ir.inv_len[k * self.state.slots + i];
+                if v > 0.0 {
+                    1.0 / v
+                } else {
+                    0.0
+                }
+            }
+        }
+    }
+
+    /// The partial-volume factor β of bond `k` of slot `i`.
+    #[inline]
+    pub fn volume_factor_at(&self, i: usize, k: usize) -> f64 {
+        match &self.irregular {
+            None => self.stencil.offsets[k].volume_factor,
+            Some(ir) => {
+                let v = ir.inv_len[k * self.state.slots + i];
+                if v > 0.0 {
+                    volume_factor(1.0 / v, ir.horizon, ir.spacing)
+                } else {
+                    0.0
+                }
+            }
+        }
+    }
+
+    /// A slot's offset from its cell centre (m): zero on the regular lattice.
+    #[inline]
+    pub fn shift_of(&self, i: usize) -> [f64; D] {
+        match &self.irregular {
+            None => [0.0; D],
+            Some(ir) => std::array::from_fn(|d| ir.shift[d][i]),
+        }
+    }
+
+    /// The PD points whose family is complete: no absent slot within the bond cutoff
+    /// of the point's true position. Only these can be made free of ghost forces; a
+    /// point near a free surface has the surface effect of any PD model.
+    fn complete_points(&self, kernel: Kernel, present: &[bool]) -> Vec<usize> {
+        let ir = self.irregular.as_ref().expect("an irregular system");
+        let cutoff = bond_cutoff(ir.horizon, ir.spacing, kernel);
+        self.held_pd_slots()
+            .filter(|&i| {
+                self.stencil.offsets.iter().all(|o| {
+                    let j = (i as isize + o.delta) as usize;
+                    present[j] || {
+                        let r2: f64 = (0..D).map(|d| (o.xi[d] - ir.shift[d][i]).powi(2)).sum();
+                        r2.sqrt() >= cutoff
+                    }
+                })
+            })
+            .collect()
+    }
+
+    /// Adjusts the bond weights so that every PD point with a complete family has no
+    /// third moment and the continuum's fourth (see the module's documentation).
+    /// Returns what it did, or why it could not: a
+    /// weight that would turn negative (a perturbation too large for the horizon).
+    pub fn correct_moments(&mut self, kernel: Kernel) -> Result<MomentReport, String> {
+        let pts = self
+            .irregular
+            .as_ref()
+            .map_or_else(Vec::new, |ir| ir.complete.clone());
+        let rows = Rows::new(D);
+        let c = rows.len();
+        let (horizon, spacing) = {
+            let ir = self.irregular.as_ref().expect("an irregular system");
+            (ir.horizon, ir.spacing)
+        };
+        // The target: no third moment; the fourth the continuum's isotropic one,
+        // (1/Δ^D) ∫ g r n⊗n⊗n⊗n dξ = δ^(D+1) R |S| / (D (D+2)) (δδ + δδ + δδ) / Δ^D,
+        // over δ as in the rows.
+        let iso = horizon.powi(D as i32 + 1) * radial_moment(kernel, D) * sphere(D)
+            / (D * (D + 2)) as f64
+            / spacing.powi(D as i32)
+            / horizon;
+        let target: Vec<f64> = (0..c)
+            .map(|r| {
+                if r < rows.third.len() {
+                    0.0
+                } else {
+                    let t = &rows.fourth[r - rows.third.len()];
+                    if t[0] == usize::MAX {
+                        return iso * (D * (D + 2)) as f64;
+                    }
+                    let e = |a: usize, b: usize| (t[a] == t[b]) as u8 as f64;
+                    iso * (e(0, 1) * e(2, 3) + e(0, 2) * e(1, 3) + e(0, 3) * e(1, 2))
+                }
+            })
+            .collect();
+        let mut scale = self
+            .bond_scale
+            .take()
+            .expect("an irregular system has bond weights");
+        let system = Constraints::build(self, &pts, &rows, &scale);
+        // The residual of the uncorrected weights (ω = 1).
+        let mut m = vec![0.0; pts.len() * c];
+        system.apply_a(&vec![1.0; system.pos.len()], &mut m);
+        let mut r: Vec<f64> = m
+            .iter()
+            .enumerate()
+            .map(|(e, v)| target[e % c] - v)
+            .collect();
+        let size = target.iter().fold(0.0f64, |a, b| a.max(b.abs()));
+        let norm = |v: &[f64]| v.iter().fold(0.0f64, |a, b| a.max(b.abs())) / size;
+        let initial_residual = norm(&r);
+        let factors = system.block_factors();
+        let precondition = |r: &[f64], z: &mut [f64]| {
+            z.par_chunks_mut(c)
+                .zip(r.par_chunks(c))
+                .zip(&factors)
+                .for_each(|((z, r), l)| {
+                    z.copy_from_slice(r);
+                    cholesky_solve(l, c, z);
+                });
+        };
+        let dot = |a: &[f64], b: &[f64]| crate::numeric::dot(a, b);
+        let mut lam = vec![0.0; pts.len() * c];
+        let mut z = vec![0.0; pts.len() * c];
+        precondition(&r, &mut z);
+        let mut p = z.clone();
+        let mut rz = dot(&r, &z);
+        let mut x = vec![0.0; system.pos.len()];
+        let mut q = vec![0.0; pts.len() * c];
+        let mut iterations = 0;
+        let mut residual = initial_residual;
+        while residual > MOMENT_TOLERANCE && iterations < MAX_ITERATIONS {
+            system.apply_at(&p, &mut x);
+            system.apply_a(&x, &mut q);
+            let pq = dot(&p, &q);
+            if !(pq > 0.0) {
+                break;
+            }
+            let alpha = rz / pq;
+            lam.iter_mut().zip(&p).for_each(|(l, p)| *l += alpha * p);
+            r.iter_mut().zip(&q).for_each(|(r, q)| *r -= alpha * q);
+            residual = norm(&r);
+            iterations += 1;
+            precondition(&r, &mut z);
+            let rz_new = dot(&r, &z);
+            let beta = rz_new / rz;
+            rz = rz_new;
+            p.iter_mut().zip(&z).for_each(|(p, z)| *p = z + beta * *p);
+        }
+        system.apply_at(&lam, &mut x);
+        // Both ends of a bond take its factor: a constrained end from its own entry
+        // (the two entries hold the same bits), an unconstrained PD end from the other's.
+        let mut weight_range = (1.0f64, 1.0f64);
+        for (e, &at) in system.pos.iter().enumerate() {
+            let w = 1.0 + x[e];
+            weight_range = (weight_range.0.min(w), weight_range.1.max(w));
+            scale[at] *= w;
+            if let Some(other) = system.unconstrained_end[e] {
+                scale[other] *= w;
+            }
+        }
+        self.bond_scale = Some(scale);
+        let report = MomentReport {
+            constrained: pts.len(),
+            iterations,
+            residual,
+            initial_residual,
+            weight_range,
+        };
+        if let Some(ir) = self.irregular.as_mut() {
+            ir.correction = Some(report);
+        }
+        if weight_range.0 <= 0.0 {
+            return Err(format!(
+                "the moment correction needs a bond weight of {:.3}, which would make that bond push: the points are perturbed too far for this horizon",
+                weight_range.0
+            ));
+        }
+        if residual > 1e3 * MOMENT_TOLERANCE {
+            return Err(format!(
+                "the moment correction stopped at a relative moment error of {residual:.2e} after {iterations} iterations"
+            ));
+        }
+        Ok(report)
+    }
+
+    /// The largest ghost force of a uniform strain: `max_i |Σ_j w_ij (n·ε·n) n|` over the
+    /// constrained points, relative to `max |w_ij (n·ε·n)|` (the largest single bond's).
+    /// For the tests and `pdfem check`: zero to round-off after [`Self::correct_moments`].
+    pub fn ghost_force(&self, strain: [[f64; D]; D]) -> f64 {
+        let pts = self
+            .irregular
+            .as_ref()
+            .map_or_else(Vec::new, |ir| ir.complete.clone());
+        let (mut worst, mut bond) = (0.0f64, 0.0f64);
+        for i in pts {
+            let mut f = [0.0; D];
+            for k in 0..self.stencil.len() {
+                if !self.state.intact(i, k) {
+                    continue;
+                }
+                let inv = self.inv_len_at(i, k);
+                let xi = self.xi_at(i, k);
+                let n: [f64; D] = std::array::from_fn(|d| xi[d] * inv);
+                let s: f64 = (0..D)
+                    .map(|a| (0..D).map(|b| n[a] * strain[a][b] * n[b]).sum::<f64>())
+                    .sum();
+                let t = self.coef_at(i, k) * s;
+                bond = bond.max(t.abs());
+                for d in 0..D {
+                    f[d] += t * n[d];
+                }
+            }
+            worst = worst.max(f.iter().map(|v| v * v).sum::<f64>().sqrt());
+        }
+        if bond > 0.0 {
+            worst / bond
+        } else {
+            0.0
+        }
+    }
+}
+
+/// Cholesky factor (lower, row-major `c × c`) of the SPD matrix `a`; a block that is
+/// singular (a point with too few bonds to fix all its moments) is regularised by a
+/// millionth of its mean diagonal.
+fn cholesky(mut a: Vec<f64>, c: usize) -> Vec<f64> {
+    let tr = (0..c).map(|i| a[i * c + i]).sum::<f64>() / c as f64;
+    for i in 0..c {
+        a[i * c + i] += 1e-12 * tr;
+    }
+    let orig = a.clone();
+    for attempt in 0..2 {
+        if attempt == 1 {
+            a = orig.clone();
+            for i in 0..c {
+                a[i * c + i] += 1e-6 * tr;
+            }
+        }
+        let mut ok = true;
+        for j in 0..c {
+            let mut d = a[j * c + j];
+            for k in 0..j {
+                d -= a[j * c + k] * a[j * c + k];
+            }
+            if !(d > 0.0) {
+                ok = false;
+                break;
+            }
+            let d = d.sqrt();
+            a[j * c + j] = d;
+            for i in j + 1..c {
+                let mut s = a[i * c + j];
+                for k in 0..j {
+                    s -= a[i * c + k] * a[j * c + k];
+                }
+                a[i * c + j] = s / d;
+            }
+        }
+        if ok {
+            return a;
+        }
+    }
+    // No factor: the identity scaled to the block's size (plain Jacobi).
+    let mut id = vec![0.0; c * c];
+    for i in 0..c {
+        id[i * c + i] = tr.max(f64::MIN_POSITIVE).sqrt();
+    }
+    id
+}
+
+/// Solves `L Lᵀ z = z` in place.
+fn cholesky_solve(l: &[f64], c: usize, z: &mut [f64]) {
+    for i in 0..c {
+        let mut s = z[i];
+        for k in 0..i {
+            s -= l[i * c + k] * z[k];
+        }
+        z[i] = s / l[i * c + i];
+    }
+    for i in (0..c).rev() {
+        let mut s = z[i];
+        for k in i + 1..c {
+            s -= l[k * c + i] * z[k];
+        }
+        z[i] = s / l[i * c + i];
+    }
+}
