@@ -115,6 +115,10 @@ struct BenchArgs {
     /// at ν = 0.3).
     #[arg(long, default_value = "bond-based")]
     formulation: String,
+    /// Point arrangement: regular (cell centres) or perturbed (each point moved by
+    /// up to 0.25 spacings, seed 1, with the moment correction; docs/model.md §1.3).
+    #[arg(long, default_value = "regular")]
+    arrangement: String,
     /// explicit (bond loop), or a static solve of the paper's example 1 with
     /// `--side` nodes per side: direct, krylov, adr.
     #[arg(long, default_value = "explicit")]
@@ -395,8 +399,8 @@ fn bench(a: &BenchArgs) -> ExitCode {
     };
     if is_root() {
         println!(
-            "pdfem_bench dim={} formulation={} points={} bonds_per_point={:.2} steps={} threads={} wall_s={:.3} bond_evals_per_s={:.4e} median_bond_evals_per_s={:.4e} peak_rss_mib={:.1} broken={} fem_nodes={} u_crc32={:08x} cpu={} kernel={}{}",
-            a.dim, spec.formulation.name(), r.points, r.bonds_per_point, r.steps, r.threads, r.wall_s, r.bond_evals_per_s, r.median_bond_evals_per_s, r.peak_rss_mib, r.broken, r.fem_nodes, r.u_crc32, pdfem::numeric::simd::cpu(), r.kernel.name(), rank_figures(&r)
+            "pdfem_bench dim={} formulation={} arrangement={} points={} bonds_per_point={:.2} steps={} threads={} wall_s={:.3} bond_evals_per_s={:.4e} median_bond_evals_per_s={:.4e} peak_rss_mib={:.1} bytes_per_point={:.0} broken={} fem_nodes={} u_crc32={:08x} cpu={} kernel={}{}",
+            a.dim, spec.formulation.name(), spec.arrangement.name(), r.points, r.bonds_per_point, r.steps, r.threads, r.wall_s, r.bond_evals_per_s, r.median_bond_evals_per_s, r.peak_rss_mib, r.peak_rss_mib * 1048576.0 / r.points as f64, r.broken, r.fem_nodes, r.u_crc32, pdfem::numeric::simd::cpu(), r.kernel.name(), rank_figures(&r)
         );
     }
     ExitCode::SUCCESS
@@ -434,6 +438,21 @@ fn bench_spec(a: &BenchArgs) -> Result<pdfem::bench::BenchSpec, String> {
     if a.steps == 0 {
         return Err("--steps: must be at least 1".into());
     }
+    let arrangement = match a.arrangement.as_str() {
+        "regular" => pdfem::lattice::Arrangement::Regular,
+        "perturbed" if formulation == Formulation::BondBased => {
+            pdfem::lattice::Arrangement::Perturbed {
+                amplitude: pdfem::lattice::arrangement::DEFAULT_PERTURBATION,
+                seed: 1,
+            }
+        }
+        "perturbed" => return Err("--arrangement perturbed runs bond-based PD only".into()),
+        other => {
+            return Err(format!(
+                "--arrangement: unknown `{other}`: use regular or perturbed"
+            ))
+        }
+    };
     if !(a.stretch.is_finite() && a.stretch > 0.0) {
         return Err(format!(
             "--stretch: must be a positive number (units of the critical stretch), got {}",
@@ -466,6 +485,7 @@ fn bench_spec(a: &BenchArgs) -> Result<pdfem::bench::BenchSpec, String> {
         fem_layer: a.fem_layer,
         formulation,
         pencils: a.pencils,
+        arrangement,
     })
 }
 

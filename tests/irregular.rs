@@ -91,3 +91,155 @@ fn perturbed_coupled_plate_in_tension_is_exact() {
     );
     assert!(err < 1e-8 * size);
 }
+
+/// Pure PD on perturbed points: the bond forces of a random displacement field sum to
+/// zero (each bond's two ends hold the same weight and length to the bit, so Newton's
+/// third law holds to round-off).
+#[test]
+fn perturbed_bonds_conserve_momentum() {
+    let case = example(
+        "examples/plate_tension_pd.toml",
+        &[
+            "lattice.arrangement=\"perturbed\"",
+            "lattice.seed=11",
+            "model.surface_correction=false",
+            "lattice.spacing=0.02",
+        ],
+    );
+    let mut su = setup::<2>(&case).unwrap();
+    let m = &mut su.model;
+    let slots = m.slots();
+    let mut state = 0x2545_f491_4f6c_dd1du64;
+    let mut next = || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+    };
+    // Random displacements of a thousandth of a spacing: no bond near s0.
+    let mut u = [vec![0.0; slots], vec![0.0; slots]];
+    let nodes: Vec<usize> = m.nodes().collect();
+    for &i in &nodes {
+        for d in 0..2 {
+            u[d][i] = 2.5e-5 * next() * 1e-3;
+        }
+    }
+    let mut f = [vec![0.0; slots], vec![0.0; slots]];
+    let broken = m.bonds.set_forces(&u, &mut f);
+    assert_eq!(broken, 0);
+    let (mut sum, mut largest) = ([0.0f64; 2], 0.0f64);
+    for &i in &nodes {
+        for d in 0..2 {
+            sum[d] += f[d][i];
+        }
+        largest = largest.max(f[0][i].hypot(f[1][i]));
+    }
+    let net = sum[0].hypot(sum[1]);
+    println!(
+        "net force {net:.3e} N, largest {largest:.3e} N: {:.2e}",
+        net / largest
+    );
+    assert!(net <= 1e-12 * largest, "{net:e} against {largest:e}");
+}
+
+/// The same seed gives the same points and weights, bit for bit, on one thread and on
+/// two; another seed gives other points.
+#[test]
+fn perturbed_points_are_the_seeds_on_any_thread_count() {
+    let build = |threads: usize, seed: u32| {
+        let case = example(
+            "examples/plate_tension.toml",
+            &[
+                "lattice.arrangement=\"perturbed\"",
+                &format!("lattice.seed={seed}"),
+                "lattice.spacing=0.02",
+            ],
+        );
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let su = setup::<2>(&case).unwrap();
+            let b = &su.model.bonds;
+            let pos: Vec<[u64; 2]> = su
+                .model
+                .nodes()
+                .map(|i| su.model.position(i).map(f64::to_bits))
+                .collect();
+            let w: Vec<u64> = b
+                .bond_scale
+                .as_ref()
+                .unwrap()
+                .iter()
+                .map(|v| v.to_bits())
+                .collect();
+            (pos, w)
+        })
+    };
+    let (p1, w1) = build(1, 5);
+    let (p2, w2) = build(2, 5);
+    assert!(p1 == p2, "points differ between 1 and 2 threads");
+    assert!(w1 == w2, "bond weights differ between 1 and 2 threads");
+    let (p3, _) = build(2, 6);
+    assert!(p1 != p3, "another seed, the same points");
+}
+
+/// What a perturbed arrangement cannot be combined with is refused, naming the key.
+#[test]
+fn perturbed_arrangement_refuses_what_it_does_not_support() {
+    let cases: &[(&str, &[&str], &str)] = &[
+        (
+            "examples/plate_tension.toml",
+            &["lattice.arrangement=\"jittered\""],
+            "lattice.arrangement",
+        ),
+        (
+            "examples/plate_tension.toml",
+            &[
+                "lattice.arrangement=\"perturbed\"",
+                "lattice.perturbation=0.6",
+            ],
+            "lattice.perturbation",
+        ),
+        (
+            "examples/plate_tension.toml",
+            &[
+                "lattice.arrangement=\"perturbed\"",
+                "lattice.perturbation=0",
+            ],
+            "lattice.perturbation",
+        ),
+        (
+            "examples/plate_tension.toml",
+            &["lattice.seed=3"],
+            "lattice.seed",
+        ),
+        (
+            "examples/plate_tension_lps.toml",
+            &["lattice.arrangement=\"perturbed\""],
+            "model.formulation",
+        ),
+        (
+            "examples/plate_tension_pd.toml",
+            &["lattice.arrangement=\"perturbed\""],
+            "model.surface_correction",
+        ),
+        (
+            "examples/hole_plate_adaptive.toml",
+            &["lattice.arrangement=\"perturbed\""],
+            "adaptive",
+        ),
+    ];
+    for (path, sets, key) in cases {
+        let case = example(path, sets);
+        let err = match setup::<2>(&case) {
+            Ok(_) => panic!("{path} {sets:?} was accepted"),
+            Err(e) => e.to_string(),
+        };
+        assert!(
+            err.contains(key),
+            "{path} {sets:?}: `{err}` does not name {key}"
+        );
+    }
+}

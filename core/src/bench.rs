@@ -29,6 +29,8 @@ pub struct BenchSpec {
     pub formulation: crate::material::Formulation,
     /// Under mpirun: pieces per plane of a pencil split (3D; 1: slabs).
     pub pencils: usize,
+    /// Where the points sit (a perturbed arrangement runs on one process).
+    pub arrangement: crate::lattice::Arrangement,
 }
 
 /// A benchmark result.
@@ -117,7 +119,7 @@ fn bench_model<const D: usize>(spec: &BenchSpec) -> (ModelSpec, f64, f64) {
     };
     let side = n as f64 * dx;
     let spec_m = ModelSpec {
-        arrangement: crate::lattice::Arrangement::Regular,
+        arrangement: spec.arrangement,
         body: Shape::cuboid(&vec![0.0; D], &vec![side; D]),
         spacing: dx,
         horizon: 3.0 * dx,

@@ -55,6 +55,69 @@ pub struct ModelSummary {
     pub stable_time_step_pd_s: Option<f64>,
     /// FEM stable step (s); `null` without elements.
     pub stable_time_step_fem_s: Option<f64>,
+    /// Where the PD points sit (`lattice.arrangement`, `lattice.seed`).
+    #[serde(default)]
+    pub lattice: LatticeSummary,
+}
+
+/// The point arrangement of a run.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct LatticeSummary {
+    /// `"regular"` or `"perturbed"`.
+    pub arrangement: String,
+    /// The seed of a perturbed arrangement.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub seed: Option<u64>,
+    /// Largest offset from the cell centre, in spacings.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub perturbation: Option<f64>,
+    /// What the moment correction of a perturbed arrangement did.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub moment_correction: Option<MomentSummary>,
+}
+
+/// The moment correction's figures (crate::pd::irregular::MomentReport).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MomentSummary {
+    /// PD points with a complete family, made free of ghost forces.
+    pub constrained_points: usize,
+    /// Conjugate-gradient iterations.
+    pub iterations: usize,
+    /// Moment error before and after, relative to the fourth moment's size (–).
+    pub initial_residual: f64,
+    /// See `initial_residual`.
+    pub residual: f64,
+    /// Smallest and largest bond factor ω (–).
+    pub weight_range: [f64; 2],
+}
+
+impl LatticeSummary {
+    /// The arrangement of `model`.
+    pub fn of<const D: usize>(model: &Model<D>) -> Self {
+        use crate::lattice::Arrangement;
+        let (seed, perturbation) = match model.arrangement {
+            Arrangement::Regular => (None, None),
+            Arrangement::Perturbed { amplitude, seed } => (Some(seed), Some(amplitude)),
+        };
+        let moment_correction = model
+            .bonds
+            .irregular
+            .as_ref()
+            .and_then(|ir| ir.correction)
+            .map(|r| MomentSummary {
+                constrained_points: r.constrained,
+                iterations: r.iterations,
+                initial_residual: r.initial_residual,
+                residual: r.residual,
+                weight_range: [r.weight_range.0, r.weight_range.1],
+            });
+        Self {
+            arrangement: model.arrangement.name().to_string(),
+            seed,
+            perturbation,
+            moment_correction,
+        }
+    }
 }
 
 fn bond_based() -> String {
@@ -97,6 +160,7 @@ impl ModelSummary {
             stable_time_step_s: finite(ts.limit()),
             stable_time_step_pd_s: finite(ts.pd),
             stable_time_step_fem_s: finite(ts.fem),
+            lattice: LatticeSummary::of(model),
         }
     }
 }
