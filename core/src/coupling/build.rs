@@ -713,7 +713,7 @@ fn perturb<const D: usize>(
         }
     }
     bonds.make_irregular(spec.kernel, (c0, volume, grid.spacing), shift, present);
-    bonds.correct_moments(spec.kernel).map_err(|e| {
+    bonds.correct_moments(spec.kernel, grid).map_err(|e| {
         InputError::new(
             "lattice.perturbation",
             e,

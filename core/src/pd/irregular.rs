@@ -22,6 +22,7 @@
 
 use super::BondSystem;
 use crate::lattice::stencil::{bond_cutoff, volume_factor};
+use crate::lattice::Grid;
 use crate::material::Kernel;
 use rayon::prelude::*;
 
@@ -449,7 +450,11 @@ impl<const D: usize> BondSystem<D> {
     /// third moment and the continuum's fourth (see the module's documentation).
     /// Returns what it did, or why it could not: a
     /// weight that would turn negative (a perturbation too large for the horizon).
-    pub fn correct_moments(&mut self, kernel: Kernel) -> Result<MomentReport, String> {
+    pub fn correct_moments(
+        &mut self,
+        kernel: Kernel,
+        grid: &Grid<D>,
+    ) -> Result<MomentReport, String> {
         let pts = self
             .irregular
             .as_ref()
@@ -498,6 +503,11 @@ impl<const D: usize> BondSystem<D> {
         let norm = |v: &[f64]| v.iter().fold(0.0f64, |a, b| a.max(b.abs())) / size;
         let initial_residual = norm(&r);
         let factors = system.block_factors();
+        let coarse = Coarse::build(&system, &pts, grid);
+        // Two levels, added: each point's own block, and the aggregates' constant
+        // modes, which carry a residual across the body (the constraints' near-null
+        // space: a third moment summed over a region is a flux through its boundary,
+        // so a correction has to travel, and one level alone needs O(side) iterations).
         let precondition = |r: &[f64], z: &mut [f64]| {
             z.par_chunks_mut(c)
                 .zip(r.par_chunks(c))
@@ -506,6 +516,7 @@ impl<const D: usize> BondSystem<D> {
                     z.copy_from_slice(r);
                     cholesky_solve(l, c, z);
                 });
+            coarse.add_correction(r, z);
         };
         let dot = |a: &[f64], b: &[f64]| crate::numeric::dot(a, b);
         let mut lam = vec![0.0; pts.len() * c];
@@ -605,6 +616,152 @@ impl<const D: usize> BondSystem<D> {
             worst / bond
         } else {
             0.0
+        }
+    }
+}
+
+/// The coarse level of the preconditioner: per aggregate of `H^D` cells and per
+/// component, the constraints' sum; its operator `Pᵀ A Aᵀ P` is banded in the
+/// aggregates' lattice order and factored by band Cholesky.
+struct Coarse {
+    c: usize,
+    /// Per constrained point: its aggregate.
+    agg: Vec<usize>,
+    /// Unknowns (aggregates × c) and half-bandwidth.
+    n: usize,
+    band: usize,
+    /// The band Cholesky factor, row `i` holding columns `i − band ..= i`.
+    l: Vec<f64>,
+}
+
+impl Coarse {
+    fn build<const D: usize>(sys: &Constraints, pts: &[usize], grid: &Grid<D>) -> Self {
+        let c = sys.c;
+        // Aggregates of about 64 points (2D) or 216 (3D): the coarse band stays small
+        // enough to factor in a fraction of the fine iterations' time.
+        let h = match D {
+            1 => 16,
+            2 => 8,
+            _ => 6,
+        };
+        let dims: [usize; D] = std::array::from_fn(|d| grid.dims[d].div_ceil(h));
+        let agg: Vec<usize> = pts
+            .iter()
+            .map(|&i| {
+                let m = grid.multi_index(i);
+                let mut g = 0;
+                for d in (0..D).rev() {
+                    g = g * dims[d] + m[d] / h;
+                }
+                g
+            })
+            .collect();
+        let aggs: usize = dims.iter().product();
+        let n = aggs * c;
+        // Neighbouring aggregates differ by at most one along each axis.
+        let reach: usize = (0..D).map(|d| dims[..d].iter().product::<usize>()).sum();
+        let band = (reach + 1) * c;
+        let w = band + 1;
+        let mut a = vec![0.0; n * w];
+        let mut add = |i: usize, j: usize, v: f64| {
+            let (i, j) = if i >= j { (i, j) } else { (j, i) };
+            a[i * w + (j + band - i)] += v;
+        };
+        // Σ over bonds of v vᵀ, v = the bond's column of Aᵀ P (both ends' rows on their
+        // aggregates); each bond once, at its lower end or its only constrained one.
+        let mut point_of = vec![0usize; sys.pos.len()];
+        for p in 0..sys.points() {
+            point_of[sys.start[p]..sys.start[p + 1]].fill(p);
+        }
+        for e in 0..sys.pos.len() {
+            let mine = (agg[point_of[e]], &sys.rows[e * c..e * c + c]);
+            let other = match sys.partner[e] {
+                Some((_, false)) => continue,
+                Some((o, true)) => Some((agg[point_of[o]], &sys.rows[o * c..o * c + c])),
+                None => None,
+            };
+            let mut v: Vec<(usize, f64)> = (0..c).map(|r| (mine.0 * c + r, mine.1[r])).collect();
+            if let Some((g, row)) = other {
+                for r in 0..c {
+                    let k = g * c + r;
+                    match v.iter_mut().find(|x| x.0 == k) {
+                        Some(x) => x.1 += row[r],
+                        None => v.push((k, row[r])),
+                    }
+                }
+            }
+            for &(i, vi) in &v {
+                for &(j, vj) in &v {
+                    if j <= i {
+                        add(i, j, vi * vj);
+                    }
+                }
+            }
+        }
+        // Aggregates without constrained points (and any mode no bond reaches) get a
+        // unit diagonal: they are never read, and the factor stays defined.
+        let diag_max = (0..n).map(|i| a[i * w + band]).fold(0.0f64, f64::max);
+        for i in 0..n {
+            let d = &mut a[i * w + band];
+            *d = if *d > 1e-14 * diag_max {
+                *d * (1.0 + 1e-12)
+            } else {
+                diag_max.max(1.0)
+            };
+        }
+        // Band Cholesky, in place.
+        for i in 0..n {
+            let j0 = i.saturating_sub(band);
+            for j in j0..=i {
+                let k0 = j0.max(j.saturating_sub(band));
+                let mut s = a[i * w + (j + band - i)];
+                for k in k0..j {
+                    s -= a[i * w + (k + band - i)] * a[j * w + (k + band - j)];
+                }
+                if j == i {
+                    a[i * w + band] = s.max(f64::MIN_POSITIVE).sqrt();
+                } else {
+                    a[i * w + (j + band - i)] = s / a[j * w + band];
+                }
+            }
+        }
+        Self {
+            c,
+            agg,
+            n,
+            band,
+            l: a,
+        }
+    }
+
+    /// `z += P A_c⁻¹ Pᵀ r`.
+    fn add_correction(&self, r: &[f64], z: &mut [f64]) {
+        let (c, band, w) = (self.c, self.band, self.band + 1);
+        let mut y = vec![0.0; self.n];
+        for (p, &g) in self.agg.iter().enumerate() {
+            for k in 0..c {
+                y[g * c + k] += r[p * c + k];
+            }
+        }
+        for i in 0..self.n {
+            let j0 = i.saturating_sub(band);
+            let mut s = y[i];
+            for j in j0..i {
+                s -= self.l[i * w + (j + band - i)] * y[j];
+            }
+            y[i] = s / self.l[i * w + band];
+        }
+        for i in (0..self.n).rev() {
+            let mut s = y[i];
+            for j in i + 1..(i + band + 1).min(self.n) {
+                s -= self.l[j * w + (i + band - j)] * y[j];
+            }
+            y[i] = s / self.l[i * w + band];
+        }
+        for (p, &g) in self.agg.iter().enumerate() {
+            for k in 0..c {
+                z[p * c + k] += y[g * c + k];
+            }
         }
     }
 }

@@ -8,7 +8,9 @@ use super::*;
 pub(super) fn rigid_pins<const D: usize>(model: &Model<D>) -> Vec<(usize, usize)> {
     let nodes: Vec<usize> = model.nodes().collect();
     let a = nodes[0];
-    let pa = model.position(a);
+    // Chosen by cell centre: perturbed points share no coordinate, and any node far
+    // along e stops the rotation as well.
+    let pa = model.grid.position(a);
     let mut pins: Vec<(usize, usize)> = (0..D).map(|d| (a, d)).collect();
     // For axis e: the node farthest from a along e with the other coordinates equal.
     for e in 0..D.saturating_sub(1) {
@@ -16,10 +18,10 @@ pub(super) fn rigid_pins<const D: usize>(model: &Model<D>) -> Vec<(usize, usize)
             .iter()
             .copied()
             .filter(|&j| {
-                let p = model.position(j);
+                let p = model.grid.position(j);
                 (0..D).all(|d| d == e || (p[d] - pa[d]).abs() < 1e-9 * model.grid.spacing)
             })
-            .max_by(|&x, &y| model.position(x)[e].total_cmp(&model.position(y)[e]));
+            .max_by(|&x, &y| model.grid.position(x)[e].total_cmp(&model.grid.position(y)[e]));
         if let Some(j) = far {
             for d in e + 1..D {
                 pins.push((j, d));
