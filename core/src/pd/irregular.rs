@@ -72,92 +72,111 @@ const MOMENT_TOLERANCE: f64 = 1e-13;
 const MAX_ITERATIONS: usize = 5000;
 
 /// The constraints of the correction in compressed rows: per constrained point its
-/// bonds ("entries"), each with its moment row times its weight `g β`.
+/// bonds ("entries"). An entry keeps its bond's direction, relative length and weight
+/// `g β`, from which its moment row is made when needed (four doubles a bond in 2D and
+/// five in 3D, where the rows themselves would take five and eleven).
 struct Constraints {
     /// Rows per point.
     c: usize,
+    /// Slots of the lattice.
+    slots: usize,
     /// Per point: its first entry; one more at the end.
     start: Vec<usize>,
     /// Per entry: its bond's index `k · slots + i` in the per-bond arrays.
     pos: Vec<usize>,
-    /// Per entry: its row (`c` values).
-    rows: Vec<f64>,
-    /// Per entry: the opposite entry where the bond's other end is constrained too,
-    /// and whether this end is the lower slot.
-    partner: Vec<Option<(usize, bool)>>,
-    /// Per entry: the other end's bond index where that end is a PD point that is not
-    /// constrained (it takes this bond's factor without a row of its own).
-    unconstrained_end: Vec<Option<usize>>,
+    /// Per entry: `n` (D values), `|ξ|/δ`, `g β`.
+    geom: Vec<f64>,
+    /// Per entry: the opposite entry where the bond's other end is constrained too
+    /// (`u32::MAX`: it is not).
+    partner: Vec<u32>,
+    /// The moments' components.
+    rows: Rows,
+    dim: usize,
 }
 
 impl Constraints {
-    fn build<const D: usize>(
-        bs: &BondSystem<D>,
-        pts: &[usize],
-        rows: &Rows,
-        scale: &[f64],
-    ) -> Self {
-        let c = rows.len();
+    fn build<const D: usize>(bs: &BondSystem<D>, pts: &[usize], scale: &[f64]) -> Self {
+        let rows = Rows::new(D);
         let slots = bs.state.slots;
         let horizon = bs.stencil.horizon;
         let per_point: Vec<(Vec<usize>, Vec<f64>)> = pts
             .par_iter()
             .map(|&i| {
-                let (mut pos, mut vals) = (Vec::new(), Vec::new());
-                let mut row = vec![0.0; c];
+                let (mut pos, mut geom) = (Vec::new(), Vec::new());
                 for k in 0..bs.stencil.len() {
                     if !bs.state.intact(i, k) {
                         continue;
                     }
                     let inv = bs.inv_len_at(i, k);
                     let xi = bs.xi_at(i, k);
-                    let n: [f64; D] = std::array::from_fn(|d| xi[d] * inv);
-                    rows.fill(&n, 1.0 / (inv * horizon), &mut row);
-                    let w = scale[k * slots + i];
                     pos.push(k * slots + i);
-                    vals.extend(row.iter().map(|v| v * w));
+                    geom.extend((0..D).map(|d| xi[d] * inv));
+                    geom.push(1.0 / (inv * horizon));
+                    geom.push(scale[k * slots + i]);
                 }
-                (pos, vals)
+                (pos, geom)
             })
             .collect();
         let mut start = Vec::with_capacity(pts.len() + 1);
-        let (mut pos, mut vals) = (Vec::new(), Vec::new());
-        for (p, v) in per_point {
+        let (mut pos, mut geom) = (Vec::new(), Vec::new());
+        for (p, g) in per_point {
             start.push(pos.len());
             pos.extend(p);
-            vals.extend(v);
+            geom.extend(g);
         }
         start.push(pos.len());
-        let mut entry_of = std::collections::HashMap::with_capacity(pos.len());
-        for (e, &at) in pos.iter().enumerate() {
-            entry_of.insert(at, e);
+        // A bond's other entry: among its other end's entries, which are in offset order.
+        let mut point_at = vec![u32::MAX; slots];
+        for (p, &i) in pts.iter().enumerate() {
+            point_at[i] = p as u32;
         }
-        let (mut partner, mut unconstrained_end) = (Vec::new(), Vec::new());
-        for &at in &pos {
-            let (k, i) = (at / slots, at % slots);
-            let j = (i as isize + bs.stencil.offsets[k].delta) as usize;
-            let kb = bs.stencil.opposite(k);
-            let theirs = kb * slots + j;
-            let j_pd = bs.plan.pd[j] != 0 && bs.state.intact(j, kb);
-            match entry_of.get(&theirs) {
-                Some(&e) => {
-                    partner.push(Some((e, i < j)));
-                    unconstrained_end.push(None);
+        let partner = pos
+            .par_iter()
+            .map(|&at| {
+                let (k, i) = (at / slots, at % slots);
+                let j = (i as isize + bs.stencil.offsets[k].delta) as usize;
+                let theirs = bs.stencil.opposite(k) * slots + j;
+                let q = point_at[j];
+                if q == u32::MAX {
+                    return u32::MAX;
                 }
-                None => {
-                    partner.push(None);
-                    unconstrained_end.push(j_pd.then_some(theirs));
-                }
-            }
-        }
+                let q = q as usize;
+                pos[start[q]..start[q + 1]]
+                    .binary_search(&theirs)
+                    .map_or(u32::MAX, |e| (start[q] + e) as u32)
+            })
+            .collect();
         Self {
-            c,
+            c: rows.len(),
+            slots,
             start,
             pos,
-            rows: vals,
+            geom,
             partner,
-            unconstrained_end,
+            rows,
+            dim: D,
         }
+    }
+
+    /// Entry `e`'s moment row times its weight.
+    #[inline]
+    fn row(&self, e: usize, out: &mut [f64]) {
+        let g = &self.geom[e * (self.dim + 2)..(e + 1) * (self.dim + 2)];
+        self.rows.fill(&g[..self.dim], g[self.dim], out);
+        let w = g[self.dim + 1];
+        for v in out.iter_mut() {
+            *v *= w;
+        }
+    }
+
+    /// The other entry of entry `e`'s bond, and whether `e` is at the lower slot.
+    #[inline]
+    fn partner_of(&self, e: usize) -> Option<(usize, bool)> {
+        let o = self.partner[e];
+        (o != u32::MAX).then(|| {
+            let o = o as usize;
+            (o, self.pos[e] % self.slots < self.pos[o] % self.slots)
+        })
     }
 
     fn points(&self) -> usize {
@@ -169,9 +188,10 @@ impl Constraints {
         let c = self.c;
         y.par_chunks_mut(c).enumerate().for_each(|(p, yp)| {
             yp.fill(0.0);
+            let mut row = vec![0.0; c];
             for e in self.start[p]..self.start[p + 1] {
-                let row = &self.rows[e * c..e * c + c];
-                for (a, r) in yp.iter_mut().zip(row) {
+                self.row(e, &mut row);
+                for (a, r) in yp.iter_mut().zip(&row) {
                     *a += r * x[e];
                 }
             }
@@ -195,16 +215,14 @@ impl Constraints {
         };
         chunks.into_par_iter().enumerate().for_each(|(p, tp)| {
             let lp = &lam[p * c..p * c + c];
+            let mut row = vec![0.0; c];
             for (o, e) in tp.iter_mut().zip(self.start[p]..self.start[p + 1]) {
-                *o = self.rows[e * c..e * c + c]
-                    .iter()
-                    .zip(lp)
-                    .map(|(r, l)| r * l)
-                    .sum();
+                self.row(e, &mut row);
+                *o = row.iter().zip(lp).map(|(r, l)| r * l).sum();
             }
         });
         x.par_iter_mut().enumerate().for_each(|(e, xe)| {
-            *xe = match self.partner[e] {
+            *xe = match self.partner_of(e) {
                 None => t[e],
                 Some((o, true)) => t[e] + t[o],
                 Some((o, false)) => t[o] + t[e],
@@ -219,8 +237,9 @@ impl Constraints {
             .into_par_iter()
             .map(|p| {
                 let mut b = vec![0.0; c * c];
+                let mut row = vec![0.0; c];
                 for e in self.start[p]..self.start[p + 1] {
-                    let row = &self.rows[e * c..e * c + c];
+                    self.row(e, &mut row);
                     for a in 0..c {
                         for f in 0..c {
                             b[a * c + f] += row[a] * row[f];
@@ -490,7 +509,7 @@ impl<const D: usize> BondSystem<D> {
             .bond_scale
             .take()
             .expect("an irregular system has bond weights");
-        let system = Constraints::build(self, &pts, &rows, &scale);
+        let system = Constraints::build(self, &pts, &scale);
         // The residual of the uncorrected weights (ω = 1).
         let mut m = vec![0.0; pts.len() * c];
         system.apply_a(&vec![1.0; system.pos.len()], &mut m);
@@ -550,12 +569,18 @@ impl<const D: usize> BondSystem<D> {
         // Both ends of a bond take its factor: a constrained end from its own entry
         // (the two entries hold the same bits), an unconstrained PD end from the other's.
         let mut weight_range = (1.0f64, 1.0f64);
+        let slots = self.state.slots;
         for (e, &at) in system.pos.iter().enumerate() {
             let w = 1.0 + x[e];
             weight_range = (weight_range.0.min(w), weight_range.1.max(w));
             scale[at] *= w;
-            if let Some(other) = system.unconstrained_end[e] {
-                scale[other] *= w;
+            if system.partner[e] == u32::MAX {
+                let (k, i) = (at / slots, at % slots);
+                let j = (i as isize + self.stencil.offsets[k].delta) as usize;
+                let kb = self.stencil.opposite(k);
+                if self.plan.pd[j] != 0 && self.state.intact(j, kb) {
+                    scale[kb * slots + j] *= w;
+                }
             }
         }
         self.bond_scale = Some(scale);
@@ -669,15 +694,20 @@ impl Coarse {
         };
         // Σ over bonds of v vᵀ, v = the bond's column of Aᵀ P (both ends' rows on their
         // aggregates); each bond once, at its lower end or its only constrained one.
-        let mut point_of = vec![0usize; sys.pos.len()];
+        let mut point_of = vec![0u32; sys.pos.len()];
         for p in 0..sys.points() {
-            point_of[sys.start[p]..sys.start[p + 1]].fill(p);
+            point_of[sys.start[p]..sys.start[p + 1]].fill(p as u32);
         }
+        let (mut row_e, mut row_o) = (vec![0.0; c], vec![0.0; c]);
         for e in 0..sys.pos.len() {
-            let mine = (agg[point_of[e]], &sys.rows[e * c..e * c + c]);
-            let other = match sys.partner[e] {
+            sys.row(e, &mut row_e);
+            let mine = (agg[point_of[e] as usize], &row_e);
+            let other = match sys.partner_of(e) {
                 Some((_, false)) => continue,
-                Some((o, true)) => Some((agg[point_of[o]], &sys.rows[o * c..o * c + c])),
+                Some((o, true)) => {
+                    sys.row(o, &mut row_o);
+                    Some((agg[point_of[o] as usize], &row_o))
+                }
                 None => None,
             };
             let mut v: Vec<(usize, f64)> = (0..c).map(|r| (mine.0 * c + r, mine.1[r])).collect();
