@@ -40,6 +40,8 @@ E, G0, H_T = 2.94e9, 352.5, 0.001
 B, HALF_H = 0.018, 0.036
 KC = math.sqrt(E * G0)
 REUSE = False
+# Extra `--set`s for every run (`--arrangement perturbed --seed N` adds the point arrangement).
+EXTRA_SETS: list[str] = []
 
 
 def y_factor(geom: str, x: float) -> float:
@@ -94,6 +96,7 @@ def run(out: Path, geom: str, x: float, kernel: str, layout: str, basis: str, dx
     ]
     if calibrate:
         sets.append("model.calibrate=true")
+    sets += EXTRA_SETS
     if layout == "coupled":
         # One horizon thick, so that every PD point has a complete horizon (a thinner
         # layer is refused: docs/case-format.md, [fem]).
@@ -101,6 +104,7 @@ def run(out: Path, geom: str, x: float, kernel: str, layout: str, basis: str, dx
         if geom == "dent":
             sets.append('fem.faces=["y-", "y+"]')
     name = f"{geom}_{x:g}_{kernel}_{layout}_{basis if nu is None else f'lps{nu:g}'}_{dx:g}_{m:g}" + ("_cal" if calibrate else "")
+    name += "".join("_" + e.split("=")[1].strip('"') for e in EXTRA_SETS)
     d = out / name
     args = [str(BIN), "run", str(REPO / "scripts" / "lefm" / "cct.toml"), "--quiet", "--overwrite", "--out", str(d)]
     for s in sets:
@@ -135,6 +139,8 @@ def main() -> None:
     p.add_argument("--m-only", action="store_true", help="only the m study's runs (m = 4, 5), not the refinement at m = 3")
     p.add_argument("--calibrate", action="store_true", help="model.calibrate = true: the PD points' modulus is E (the FEM layer's), as docs/case-format.md advises for coupled layouts")
     p.add_argument("--reuse", action="store_true", help="read runs already in --out instead of rerunning them")
+    p.add_argument("--arrangement", default="regular", help="lattice.arrangement of every run (regular or perturbed)")
+    p.add_argument("--seed", type=int, default=1, help="lattice.seed with --arrangement perturbed")
     p.add_argument("--m5", action="store_true", help="also m = 5 in the m study (slow: minutes per coupled run)")
     p.add_argument("--m6", action="store_true", help="also m = 6 in the m study (slower still)")
     p.add_argument("--coarse-at", default="0.5", help="a/b values run at 1 and 0.5 mm only")
@@ -145,6 +151,8 @@ def main() -> None:
     a.finest = {float(v): 5e-4 for v in a.coarse_at.split(",") if v}
     global REUSE
     REUSE = a.reuse
+    if a.arrangement != "regular":
+        EXTRA_SETS.extend([f'lattice.arrangement="{a.arrangement}"', f"lattice.seed={a.seed}"])
     spacings = [1e-3, 5e-4] if a.quick else [1e-3, 5e-4, 2.5e-4]
     rows = []
     print("| geometry | a/b | kernel | layout | s0 | Δ (mm) | m | nodes | peak (N) | LEFM (N) | peak/LEFM | onset/LEFM | first break/LEFM | broken | wall (s) |")

@@ -243,3 +243,58 @@ fn perturbed_arrangement_refuses_what_it_does_not_support() {
         );
     }
 }
+
+/// A perturbed run stopped by SIGINT after its first checkpoint resumes to the bits of
+/// the run that was not stopped: the points and weights are rebuilt from the case.
+#[cfg(unix)]
+#[test]
+fn an_interrupted_perturbed_run_resumes_to_the_same_bits() {
+    use std::process::Command;
+    let dir = |n: &str| {
+        let d = std::env::temp_dir().join(format!("pdfem-irregular-{n}"));
+        let _ = std::fs::remove_dir_all(&d);
+        d
+    };
+    let run = |out: &std::path::Path, extra: &[&str]| {
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_pdfem"));
+        cmd.args(["run", "examples/quickstart.toml", "--quiet", "--out"])
+            .arg(out)
+            .args(extra);
+        for s in [
+            "lattice.arrangement=\"perturbed\"",
+            "lattice.seed=4",
+            "solver.end_time=1.5e-3",
+        ] {
+            cmd.args(["--set", s]);
+        }
+        cmd
+    };
+    let whole = dir("whole");
+    assert!(run(&whole, &[]).status().unwrap().success());
+    let parts = dir("parts");
+    let mut child = run(&parts, &["--checkpoint-every", "1000"])
+        .spawn()
+        .unwrap();
+    let t0 = std::time::Instant::now();
+    while !parts.join("checkpoint.bin").exists() && t0.elapsed().as_secs() < 60 {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let sent = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(sent.success());
+    if !child.wait().unwrap().success() {
+        let resumed = Command::new(env!("CARGO_BIN_EXE_pdfem"))
+            .args(["resume", "--quiet"])
+            .arg(&parts)
+            .output()
+            .unwrap();
+        assert!(
+            resumed.status.success(),
+            "{}",
+            String::from_utf8_lossy(&resumed.stderr)
+        );
+    }
+    crate::common::same_tables(&whole, &parts);
+}
