@@ -261,11 +261,10 @@ impl<const D: usize> Model<D> {
             }
             NodeKind::Pd => {
                 let mut out = [0.0; D];
-                for (k, o) in self.bonds.stencil.offsets.iter().enumerate() {
+                for k in 0..self.bonds.stencil.len() {
                     if !self.bonds.state.intact(i, k) {
                         continue;
                     }
-                    let _ = o;
                     let (xi, inv) = (self.bonds.xi_at(i, k), self.bonds.inv_len_at(i, k));
                     let stiff = self.bonds.coef_at(i, k) * inv;
                     let n: [f64; D] = std::array::from_fn(|d| (xi[d] * inv).abs());

@@ -15,10 +15,11 @@
 //! has none; a perturbed one does, a ghost force. The weights `ω_ij` (one per bond, the
 //! same at both ends, so Newton's third law holds) are the least change `Σ (ω − 1)²` that
 //! makes, at every PD point whose family is complete, the third moment zero and the
-//! fourth moment `Σ_j w_ij |ξ_ij| n⊗n⊗n⊗n` the continuum's (the stiffness the elastic
-//! constants ask for). That is a sparse least-norm problem `A δω = r`, solved as
-//! `A Aᵀ λ = r`, `δω = Aᵀ λ` by conjugate gradients with each point's own block as
-//! preconditioner.
+//! fourth moment's trace `Σ_j w_ij |ξ_ij|` the continuum's (the expansion stiffness the
+//! elastic constants ask for; the whole fourth moment is more than the ~12 bonds a point
+//! owns at δ = 3Δ can match with positive weights). That is a sparse least-norm problem
+//! `A δω = r`, solved as `A Aᵀ λ = r`, `δω = Aᵀ λ` by conjugate gradients preconditioned
+//! by each point's own block plus a coarse level of aggregates (`Coarse`).
 
 use super::BondSystem;
 use crate::lattice::stencil::{bond_cutoff, volume_factor};
@@ -466,7 +467,8 @@ impl<const D: usize> BondSystem<D> {
     }
 
     /// Adjusts the bond weights so that every PD point with a complete family has no
-    /// third moment and the continuum's fourth (see the module's documentation).
+    /// third moment and the continuum's expansion stiffness (see the module's
+    /// documentation); `grid` gives the aggregates of the coarse level.
     /// Returns what it did, or why it could not: a
     /// weight that would turn negative (a perturbation too large for the horizon).
     pub fn correct_moments(

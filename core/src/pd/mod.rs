@@ -2,7 +2,8 @@
 //! damage and bond energy.
 //!
 //! Where a bond force is computed: [`force`]. How bonds are stored: [`bonds`]. The
-//! state-based (LPS) dilatation and its forces: [`lps`]. The calibrations of c0 over
+//! state-based (LPS) dilatation and its forces: [`lps`]. Bonds between points off their
+//! cell centres and their moment correction: [`irregular`]. The calibrations of c0 over
 //! a stencil: [`calibration`].
 
 pub mod bonds;
