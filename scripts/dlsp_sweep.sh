@@ -6,6 +6,8 @@
 # A third argument `implicit` solves it as the quasi-static problem it is: the loaded
 # corners displaced by ±0.3 mm in implicit load steps (solver.mode = "implicit"), the
 # initiation "time" then being the load factor.
+# Further arguments are `--set` overrides for every run, e.g.
+#   scripts/dlsp_sweep.sh out/dlsp_p dlsp explicit 'lattice.arrangement="perturbed"' lattice.seed=2
 # Prints one table row per alpha: initiation step, time, angle at both tips, the MTS
 # angle for the infinite-plate mode mix K_II/K_I = tan(alpha), and the wall time.
 set -euo pipefail
@@ -18,6 +20,9 @@ if [ "${3:-}" = implicit ]; then
   extra=(--set 'bc=[{set="upper_corner", axis="all", kind="displacement", value=3e-4}, {set="lower_corner", axis="all", kind="displacement", value=-3e-4}]'
          --set 'solver={type="quasi-static", mode="implicit", load_steps=10}')
 fi
+for s in "${@:4}"; do
+  extra+=(--set "$s")
+done
 echo "| alpha (deg) | initiation step | initiation time (ms) | angle tip 0 (deg) | angle tip 1 (deg) | MTS, infinite plate (deg) | symmetry (mm) | wall (s) |"
 echo "|---|---|---|---|---|---|---|---|"
 for a in 0 15 30 45 62.5; do
