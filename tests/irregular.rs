@@ -2,20 +2,10 @@
 //! uniform strain, momentum, the coupled plate's exactness, seeds.
 #![allow(clippy::needless_range_loop)]
 
+use crate::common::example_with as example;
 use pdfem::case::build::setup;
-use pdfem::case::CaseSpec;
 use pdfem::coupling::NodeKind;
 use pdfem::solver::statics::{solve, Method, RigidFit};
-
-fn example(path: &str, sets: &[&str]) -> CaseSpec {
-    let text = std::fs::read_to_string(path).unwrap();
-    pdfem::case::apply_overrides(
-        &text,
-        path,
-        &sets.iter().map(|s| s.to_string()).collect::<Vec<_>>(),
-    )
-    .unwrap()
-}
 
 /// The linearised PD force on every PD point under u = ε X at the points' true
 /// positions: zero where the family is complete, to round-off, after the correction.

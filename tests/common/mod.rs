@@ -51,6 +51,17 @@ pub fn pd_box<const D: usize>(
     Model::<D>::build(&spec).expect("valid model")
 }
 
+/// An example case file with `--set` overrides (each `key=value`) applied.
+pub fn example_with(path: &str, sets: &[&str]) -> pdfem::case::CaseSpec {
+    let text = std::fs::read_to_string(path).unwrap();
+    pdfem::case::apply_overrides(
+        &text,
+        path,
+        &sets.iter().map(|s| s.to_string()).collect::<Vec<_>>(),
+    )
+    .unwrap()
+}
+
 pub fn setting_for(dim: usize) -> Setting {
     match dim {
         1 => Setting::Bar { area: 1e-4 },
