@@ -12,15 +12,7 @@ use std::process::Command;
 
 const HOLE: &str = "examples/hole_plate_implicit.toml";
 
-fn case(path: &str, sets: &[&str]) -> CaseSpec {
-    let text = std::fs::read_to_string(path).unwrap();
-    pdfem::case::apply_overrides(
-        &text,
-        path,
-        &sets.iter().map(|s| s.to_string()).collect::<Vec<_>>(),
-    )
-    .unwrap()
-}
+use crate::common::example_with as case;
 
 fn run_case(c: &CaseSpec, name: &str) -> (PathBuf, Summary) {
     let out = std::env::temp_dir().join(format!("pdfem-implicit-{name}"));

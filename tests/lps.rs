@@ -17,15 +17,7 @@ use pdfem::solver::statics::{solve, Method};
 const E: f64 = 200e9;
 const RHO: f64 = 7850.0;
 
-fn case(path: &str, sets: &[&str]) -> CaseSpec {
-    let text = std::fs::read_to_string(path).unwrap();
-    pdfem::case::apply_overrides(
-        &text,
-        path,
-        &sets.iter().map(|s| s.to_string()).collect::<Vec<_>>(),
-    )
-    .unwrap()
-}
+use crate::common::example_with as case;
 
 fn lame(setting: Setting, nu: f64) -> (f64, f64) {
     let mu = E / (2.0 * (1.0 + nu));
