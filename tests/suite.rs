@@ -18,6 +18,7 @@ mod irregular;
 mod kernel;
 mod lps;
 mod lps_kernel;
+mod mesh;
 mod parts;
 mod reactions;
 mod reliability;

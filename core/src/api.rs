@@ -119,7 +119,8 @@ impl Case {
             hint: String::new(),
         })?;
         case::set_value(&mut root, key, value.into(), &self.label)?;
-        let (spec, text) = case::merge(&root, &self.label)?;
+        let (mut spec, text) = case::merge(&root, &self.label)?;
+        spec.base_dir = self.spec.base_dir.take();
         self.spec = spec;
         self.text = text;
         Ok(self)
@@ -139,7 +140,8 @@ impl Case {
             return Ok(self);
         }
         let sets: Vec<String> = sets.iter().map(|s| s.as_ref().to_string()).collect();
-        let (spec, text) = case::apply_overrides_text(&self.text, &self.label, &sets)?;
+        let (mut spec, text) = case::apply_overrides_text(&self.text, &self.label, &sets)?;
+        spec.base_dir = self.spec.base_dir.take();
         self.spec = spec;
         self.text = text;
         Ok(self)

@@ -42,6 +42,7 @@ pub mod geometry;
 pub mod lattice;
 pub mod material;
 pub mod memory;
+pub mod mesh;
 pub mod numeric;
 pub mod observe;
 pub mod pd;

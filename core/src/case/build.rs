@@ -1,6 +1,6 @@
 //! From a checked case to a model, its loading and its observers.
 
-use super::{CaseSpec, LoadEntry, ObserverEntry};
+use super::{CaseSpec, LoadEntry, ObserverEntry, Selection};
 use crate::bc::{Constraint, Loading, NodalLoad};
 use crate::coupling::{BoundaryFace, FemLayout, Model, ModelSpec, NodeKind};
 use crate::error::InputError;
@@ -77,10 +77,50 @@ pub fn setting(case: &CaseSpec) -> Result<Setting, InputError> {
     })
 }
 
+/// The body of a lattice case, or why there is none.
+fn lattice_body(case: &CaseSpec) -> Result<&Shape, InputError> {
+    if case.geometry.mesh.is_some() {
+        return Err(InputError::new(
+            "geometry.mesh",
+            "a mesh case has no lattice model",
+            "mesh cases are built by case::mesh (pdfem run does so)",
+        ));
+    }
+    let body = case.geometry.body.as_ref().ok_or_else(|| {
+        InputError::new(
+            "geometry.body",
+            "missing: the case gives neither a body nor a mesh",
+            "give geometry.body = { type = \"box\", ... } (a lattice case) or geometry.mesh = \"part.msh\"",
+        )
+    })?;
+    if case.lattice.spacing == 0.0 {
+        return Err(InputError::new(
+            "lattice.spacing",
+            "missing: a lattice case needs the spacing Δ",
+            "add [lattice] with spacing = ... (m)",
+        ));
+    }
+    Ok(body)
+}
+
+/// The shape of a lattice case's node set, or why a physical group cannot be one.
+pub fn set_shape<'a>(case: &'a CaseSpec, name: &str) -> Result<Option<&'a Shape>, InputError> {
+    match case.sets.get(name) {
+        None => Ok(None),
+        Some(Selection::Shape(s)) => Ok(Some(s)),
+        Some(Selection::Physical(g)) => Err(InputError::new(
+            format!("sets.{name}"),
+            format!("selects the physical group \"{g}\", and this case has no mesh"),
+            "physical groups name parts of a mesh (geometry.mesh); on a lattice give a shape",
+        )),
+    }
+}
+
 /// The model spec of a case.
 pub fn model_spec(case: &CaseSpec) -> Result<ModelSpec, InputError> {
     let setting = setting(case)?;
     let dim = setting.dim();
+    let base = lattice_body(case)?;
     let dx = case.lattice.spacing;
     let horizon = match (case.lattice.horizon, case.lattice.horizon_m) {
         (Some(_), Some(_)) => {
@@ -131,14 +171,14 @@ pub fn model_spec(case: &CaseSpec) -> Result<ModelSpec, InputError> {
         fracture,
     };
     let body = if case.geometry.holes.is_empty() {
-        case.geometry.body.clone()
+        base.clone()
     } else {
         for (n, h) in case.geometry.holes.iter().enumerate() {
             h.check(dim)
                 .map_err(|e| InputError::new(format!("geometry.holes[{n}]"), e, ""))?;
         }
         Shape::Difference {
-            base: Box::new(case.geometry.body.clone()),
+            base: Box::new(base.clone()),
             minus: case.geometry.holes.clone(),
         }
     };
@@ -363,10 +403,10 @@ fn coarsening(case: &CaseSpec) -> Result<Option<crate::coupling::Coarsening>, In
             used.push(set.as_str());
         }
     }
-    let keep_fine = used
-        .iter()
-        .filter_map(|name| case.sets.get(*name).cloned())
-        .collect();
+    let mut keep_fine = Vec::new();
+    for name in used {
+        keep_fine.extend(set_shape(case, name)?.cloned());
+    }
     Ok(Some(crate::coupling::Coarsening {
         max_level: levels,
         keep_fine,
@@ -441,7 +481,7 @@ fn adaptive_spec(
     }))
 }
 
-fn axis_of(s: &str, dim: usize, key: &str) -> Result<Vec<usize>, InputError> {
+pub(crate) fn axis_of(s: &str, dim: usize, key: &str) -> Result<Vec<usize>, InputError> {
     let all: Vec<usize> = (0..dim).collect();
     let v = match s {
         "x" => vec![0],
@@ -500,7 +540,10 @@ pub fn setup_part<const D: usize>(
     if whole {
         sets.insert("all".into(), model.nodes().collect());
     }
-    for (name, shape) in &case.sets {
+    for name in case.sets.keys() {
+        let Some(shape) = set_shape(case, name)? else {
+            continue;
+        };
         shape
             .check(D)
             .map_err(|e| InputError::new(format!("sets.{name}"), e, ""))?;

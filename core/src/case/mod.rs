@@ -8,6 +8,7 @@
 //! region) and names the key at fault.
 
 pub mod build;
+pub mod mesh;
 mod overrides;
 pub mod solver;
 
@@ -30,7 +31,8 @@ pub struct CaseSpec {
     pub description: String,
     /// Setting, kernel, calibration.
     pub model: ModelSection,
-    /// Spacing and horizon.
+    /// Spacing and horizon (a mesh case, `geometry.mesh`, leaves it out).
+    #[serde(default)]
     pub lattice: LatticeSection,
     /// Elastic and fracture constants.
     pub material: MaterialSection,
@@ -47,9 +49,9 @@ pub struct CaseSpec {
     /// Regions whose bonds cannot fail.
     #[serde(default)]
     pub no_fail: Vec<Shape>,
-    /// Named node sets: `name = shape`.
+    /// Named node sets: `name = shape`, or `name = { physical = "GROUP" }` on a mesh.
     #[serde(default)]
-    pub sets: BTreeMap<String, Shape>,
+    pub sets: BTreeMap<String, Selection>,
     /// Prescribed components.
     #[serde(default, rename = "bc")]
     pub bcs: Vec<BcEntry>,
@@ -69,6 +71,51 @@ pub struct CaseSpec {
     pub output: OutputSection,
     /// An analytical solution to compare the result with.
     pub reference: Option<ReferenceSection>,
+    /// The folder relative paths in the case (`geometry.mesh`) are read from: the case
+    /// file's own, set by [`CaseSpec::read`]; `None` (text cases): the working folder.
+    #[serde(skip)]
+    pub base_dir: Option<std::path::PathBuf>,
+}
+
+/// What a node set or region selects: a shape of space, or a mesh's physical group.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Selection {
+    /// The nodes inside a shape.
+    Shape(Shape),
+    /// The nodes of a physical group's elements (mesh cases): `{ physical = "NAME" }`.
+    Physical(String),
+}
+
+impl Selection {
+    /// The shape, or None for a physical group.
+    pub fn shape(&self) -> Option<&Shape> {
+        match self {
+            Selection::Shape(s) => Some(s),
+            Selection::Physical(_) => None,
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for Selection {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        use serde::de::Error;
+        let v = toml::Value::deserialize(d)?;
+        match v
+            .as_table()
+            .and_then(|t| t.get("physical").map(|p| (t.len(), p)))
+        {
+            Some((1, toml::Value::String(name))) => Ok(Selection::Physical(name.clone())),
+            Some((1, _)) => Err(D::Error::custom(
+                "`physical` names a physical group: a string in quotes",
+            )),
+            Some(_) => Err(D::Error::custom(
+                "a `physical` selection has no other keys: `{ physical = \"NAME\" }`",
+            )),
+            None => Shape::deserialize(v)
+                .map(Selection::Shape)
+                .map_err(D::Error::custom),
+        }
+    }
 }
 
 /// `[reference]`: an analytical solution written to the summary as errors.
@@ -120,7 +167,7 @@ fn default_kernel() -> Kernel {
 }
 
 /// `[lattice]`.
-#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[derive(Clone, Debug, Default, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct LatticeSection {
     /// Spacing Δ (m).
@@ -164,8 +211,11 @@ pub struct MaterialSection {
 #[derive(Clone, Debug, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct GeometrySection {
-    /// The body.
-    pub body: Shape,
+    /// The body (a lattice case).
+    pub body: Option<Shape>,
+    /// A mesh file instead of `body` (Gmsh MSH 4.1), relative to the case file: its
+    /// elements are the model's.
+    pub mesh: Option<String>,
     /// Holes cut from it.
     #[serde(default)]
     pub holes: Vec<Shape>,
@@ -453,7 +503,19 @@ impl CaseSpec {
             message: format!("cannot read the file: {e}"),
             hint: "check the path".into(),
         })?;
-        Ok((Self::from_toml(&text, &file)?, text))
+        let mut spec = Self::from_toml(&text, &file)?;
+        spec.base_dir = path.parent().map(std::path::Path::to_path_buf);
+        Ok((spec, text))
+    }
+
+    /// Where a path given in the case (`geometry.mesh`) is: relative paths from the
+    /// case file's folder.
+    pub fn resolve(&self, path: &str) -> std::path::PathBuf {
+        let p = std::path::Path::new(path);
+        match &self.base_dir {
+            Some(dir) if p.is_relative() => dir.join(p),
+            _ => p.to_path_buf(),
+        }
     }
 
     /// Spatial dimension from the setting (0 if the setting is unknown).

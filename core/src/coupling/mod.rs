@@ -3,6 +3,7 @@
 
 pub mod adaptive;
 mod build;
+pub mod mesh_model;
 mod model;
 mod spec;
 mod split;

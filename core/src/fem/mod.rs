@@ -8,7 +8,9 @@
 pub mod element;
 pub mod graded;
 pub mod system;
+pub mod unstructured;
 
 pub use element::LatticeElement;
 pub use graded::GradedMesh;
 pub use system::FemSystem;
+pub use unstructured::MeshElements;

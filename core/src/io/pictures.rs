@@ -119,6 +119,7 @@ pub fn fields_at<const D: usize>(
             range: Some((0.0, 1.0)),
             axes: ("x (m)", "y (m)"),
             outline: &outline,
+            triangles: &[],
         };
         // A model that cannot break and has no pre-crack has nothing to show here.
         if model.critical_stretch.is_finite() || dv.iter().any(|&d| d > 0.0) {
@@ -172,6 +173,7 @@ pub fn fields_at<const D: usize>(
         )),
         axes: ("x (m)", "y (m)"),
         outline: &outline_deformed,
+        triangles: &[],
     };
     save(&dir.join("displacement.png"), map.draw().to_png())?;
     written.push("displacement.png".into());
@@ -202,6 +204,7 @@ pub fn fields_at<const D: usize>(
             range: None,
             axes: ("x (m)", "y (m)"),
             outline: &outline,
+            triangles: &[],
         };
         save(&dir.join("error.png"), map.draw().to_png())?;
         written.push("error.png".into());
@@ -271,6 +274,7 @@ pub fn zone<const D: usize>(
         range: Some((-1.0, top.max(1) as f64)),
         axes: ("x (m)", "y (m)"),
         outline: &[],
+        triangles: &[],
     };
     save(&dir.join("zone.png"), map.draw().to_png())?;
     Ok(Some("zone.png".into()))
@@ -357,4 +361,86 @@ fn chart(
         series,
     };
     save(&dir.join(file), c.draw().to_png())
+}
+
+/// Writes `displacement.png` (the magnitude on the deformed mesh, magnified so the
+/// largest displacement is 5 % of the part's size) and `stress.png` (von Mises, Pa) of
+/// a 2D mesh model into `dir`; returns the names written. Each cell is drawn as
+/// triangles shaded between its nodes' values.
+pub fn mesh_fields<const D: usize>(
+    dir: &Path,
+    name: &str,
+    model: &crate::coupling::mesh_model::MeshModel<D>,
+    u: &[Vec<f64>; D],
+    von_mises: &[f64],
+) -> std::io::Result<Vec<String>> {
+    if D != 2 {
+        return Ok(Vec::new());
+    }
+    let el = &model.elements;
+    let mut triangles = Vec::new();
+    for e in 0..el.len() {
+        let n: Vec<usize> = el.element(e).iter().map(|&i| i as usize).collect();
+        triangles.push([n[0], n[1], n[2]]);
+        if n.len() == 4 {
+            triangles.push([n[0], n[2], n[3]]);
+        }
+    }
+    let mag: Vec<f64> = (0..model.nodes())
+        .map(|i| (0..D).map(|d| u[d][i] * u[d][i]).sum::<f64>().sqrt())
+        .collect();
+    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    for (p, _) in model
+        .positions
+        .iter()
+        .zip(&model.used)
+        .filter(|(_, &used)| used)
+    {
+        for d in 0..2 {
+            lo[d] = lo[d].min(p[d]);
+            hi[d] = hi[d].max(p[d]);
+        }
+    }
+    let size = (hi[0] - lo[0]).max(hi[1] - lo[1]);
+    let umax = mag.iter().copied().fold(0.0, f64::max);
+    let k = if umax > 0.0 { 0.05 * size / umax } else { 0.0 };
+    let deformed: Vec<[f64; 2]> = (0..model.nodes())
+        .map(|i| {
+            [
+                model.positions[i][0] + k * u[0][i],
+                model.positions[i][1] + k * u[1][i],
+            ]
+        })
+        .collect();
+    let reference: Vec<[f64; 2]> = model.positions.iter().map(|p| [p[0], p[1]]).collect();
+    let mut written = Vec::new();
+    let title = format!("{name}: |u| (m), shape magnified {k:.3e}×");
+    let map = FieldMap {
+        title: &title,
+        bar_label: "|u| (m)",
+        points: &deformed,
+        values: &mag,
+        cell: 0.0,
+        range: None,
+        axes: ("x (m)", "y (m)"),
+        outline: &[],
+        triangles: &triangles,
+    };
+    save(&dir.join("displacement.png"), map.draw().to_png())?;
+    written.push("displacement.png".to_string());
+    let title = format!("{name}: von Mises stress (Pa)");
+    let map = FieldMap {
+        title: &title,
+        bar_label: "σ_vM (Pa)",
+        points: &reference,
+        values: von_mises,
+        cell: 0.0,
+        range: None,
+        axes: ("x (m)", "y (m)"),
+        outline: &[],
+        triangles: &triangles,
+    };
+    save(&dir.join("stress.png"), map.draw().to_png())?;
+    written.push("stress.png".to_string());
+    Ok(written)
 }

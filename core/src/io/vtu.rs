@@ -315,3 +315,94 @@ pub fn pvd(snapshots: &[(f64, String)]) -> String {
     s.push_str("</Collection>\n</VTKFile>\n");
     s
 }
+
+/// Writes the `.vtu` of a mesh model's solution to `w`: the mesh's own cells
+/// (triangles, quadrilaterals, tetrahedra, hexahedra; their node order is Gmsh's, which
+/// for these types is VTK's), the displacement and the smoothed stress at the points,
+/// and each cell's centroid stress. `stress` is per node, `cell_stress` per element,
+/// both Voigt order.
+pub fn write_mesh_vtu<const D: usize, W: Write + ?Sized>(
+    w: &mut W,
+    model: &crate::coupling::mesh_model::MeshModel<D>,
+    u: &[Vec<f64>; D],
+    stress: &[Vec<f64>],
+    cell_stress: &[Vec<f64>],
+) -> io::Result<()> {
+    let el = &model.elements;
+    let n = model.nodes();
+    let nv = crate::fem::element::voigt(D);
+    writeln!(w, "<?xml version=\"1.0\"?>")?;
+    writeln!(
+        w,
+        "<VTKFile type=\"UnstructuredGrid\" version=\"1.0\" byte_order=\"LittleEndian\" header_type=\"UInt64\">"
+    )?;
+    writeln!(w, "<UnstructuredGrid>")?;
+    writeln!(
+        w,
+        "<Piece NumberOfPoints=\"{n}\" NumberOfCells=\"{}\">",
+        el.len()
+    )?;
+    writeln!(w, "<Points>")?;
+    let nodes: Vec<usize> = (0..n).collect();
+    let pos = |d: usize, i: usize| model.positions[i][d];
+    array(w, ("Float64", "Points", 3), 3 * n, vec3::<D>(&nodes, &pos))?;
+    writeln!(w, "</Points>")?;
+    writeln!(w, "<PointData Vectors=\"displacement\">")?;
+    let disp = |d: usize, i: usize| u[d][i];
+    array(
+        w,
+        ("Float64", "displacement", 3),
+        3 * n,
+        vec3::<D>(&nodes, &disp),
+    )?;
+    array(
+        w,
+        ("Float64", "stress", nv),
+        nv * n,
+        f64s(stress.iter().flat_map(|s| s.iter().copied())),
+    )?;
+    let mises: Vec<f64> = stress
+        .iter()
+        .map(|s| {
+            crate::coupling::mesh_model::von_mises(s, model.setting, model.material.poisson_ratio)
+        })
+        .collect();
+    array(w, ("Float64", "von_mises", 1), n, scalars(&nodes, &mises))?;
+    writeln!(w, "</PointData>")?;
+    writeln!(w, "<CellData>")?;
+    array(
+        w,
+        ("Float64", "stress", nv),
+        nv * el.len(),
+        f64s(cell_stress.iter().flat_map(|s| s.iter().copied())),
+    )?;
+    writeln!(w, "</CellData>")?;
+    writeln!(w, "<Cells>")?;
+    array(
+        w,
+        ("Int64", "connectivity", 1),
+        el.nodes.len(),
+        i64s(el.nodes.iter().map(|&i| i as i64)),
+    )?;
+    array(
+        w,
+        ("Int64", "offsets", 1),
+        el.len(),
+        i64s(el.offsets[1..].iter().map(|&o| o as i64)),
+    )?;
+    writeln!(
+        w,
+        "<DataArray type=\"UInt8\" Name=\"types\" format=\"ascii\">"
+    )?;
+    let mut line = String::new();
+    for k in &el.kinds {
+        let _ = write!(line, "{} ", k.vtk_type());
+    }
+    writeln!(w, "{}", line.trim_end())?;
+    writeln!(w, "</DataArray>")?;
+    writeln!(w, "</Cells>")?;
+    writeln!(w, "</Piece>")?;
+    writeln!(w, "</UnstructuredGrid>")?;
+    writeln!(w, "</VTKFile>")?;
+    Ok(())
+}

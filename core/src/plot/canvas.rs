@@ -55,6 +55,64 @@ impl Canvas {
         }
     }
 
+    /// Fills the triangle with corners `p` (px), each pixel coloured by `colour` of the
+    /// corner values `v` interpolated linearly (barycentric) to the pixel's centre.
+    pub fn fill_triangle(&mut self, p: [(f64, f64); 3], v: [f64; 3], colour: impl Fn(f64) -> Rgb) {
+        let area = (p[1].0 - p[0].0) * (p[2].1 - p[0].1) - (p[2].0 - p[0].0) * (p[1].1 - p[0].1);
+        if area.abs() < 1e-12 {
+            return;
+        }
+        let xa = p
+            .iter()
+            .map(|q| q.0)
+            .fold(f64::INFINITY, f64::min)
+            .floor()
+            .max(0.0) as i64;
+        let xb = p
+            .iter()
+            .map(|q| q.0)
+            .fold(f64::NEG_INFINITY, f64::max)
+            .ceil()
+            .min(self.width as f64) as i64;
+        let ya = p
+            .iter()
+            .map(|q| q.1)
+            .fold(f64::INFINITY, f64::min)
+            .floor()
+            .max(0.0) as i64;
+        let yb = p
+            .iter()
+            .map(|q| q.1)
+            .fold(f64::NEG_INFINITY, f64::max)
+            .ceil()
+            .min(self.height as f64) as i64;
+        // A pixel whose centre is within half a pixel of an edge counts as inside, so
+        // that neighbouring triangles leave no white seams between them.
+        let slack = 0.5
+            * [(0, 1), (1, 2), (2, 0)]
+                .iter()
+                .map(|&(a, b)| ((p[b].0 - p[a].0).powi(2) + (p[b].1 - p[a].1).powi(2)).sqrt())
+                .fold(0.0, f64::max)
+            / area.abs();
+        for y in ya..yb {
+            for x in xa..xb {
+                let (cx, cy) = (x as f64 + 0.5, y as f64 + 0.5);
+                let w1 =
+                    ((cx - p[0].0) * (p[2].1 - p[0].1) - (p[2].0 - p[0].0) * (cy - p[0].1)) / area;
+                let w2 =
+                    ((p[1].0 - p[0].0) * (cy - p[0].1) - (cx - p[0].0) * (p[1].1 - p[0].1)) / area;
+                let w0 = 1.0 - w1 - w2;
+                if w0 >= -slack && w1 >= -slack && w2 >= -slack {
+                    let t = w0.clamp(0.0, 1.0) * v[0]
+                        + w1.clamp(0.0, 1.0) * v[1]
+                        + w2.clamp(0.0, 1.0) * v[2];
+                    let norm = w0.clamp(0.0, 1.0) + w1.clamp(0.0, 1.0) + w2.clamp(0.0, 1.0);
+                    self.blend(x, y, colour(t / norm), 1.0);
+                }
+            }
+        }
+    }
+
     /// A one-pixel line.
     pub fn line(&mut self, x0: f64, y0: f64, x1: f64, y1: f64, c: Rgb) {
         let n = (x1 - x0).abs().max((y1 - y0).abs()).ceil().max(1.0) as usize;

@@ -98,6 +98,9 @@ pub struct FieldMap<'a> {
     pub axes: (&'a str, &'a str),
     /// Line segments drawn over the map (m): the PD/FEM interface.
     pub outline: &'a [([f64; 2], [f64; 2])],
+    /// Triangles over `points` (indices): where given, the map is these triangles
+    /// shaded between their corners' values (a mesh), not squares of side `cell`.
+    pub triangles: &'a [[usize; 3]],
 }
 
 impl FieldMap<'_> {
@@ -149,10 +152,19 @@ impl FieldMap<'_> {
         let to_px = |x: f64, y: f64| (ox + s * (x - x0), oy + s * (y1 - y));
         // Half a pixel of overlap: on a deformed shape the squares must not round apart.
         let half = 0.5 * self.cell * s + 0.5;
-        for (p, v) in self.points.iter().zip(self.values) {
-            let (px, py) = to_px(p[0], p[1]);
-            let col = viridis((v - lo) / (hi - lo));
-            c.fill_rect(px - half, py - half, px + half, py + half, col);
+        if self.triangles.is_empty() {
+            for (p, v) in self.points.iter().zip(self.values) {
+                let (px, py) = to_px(p[0], p[1]);
+                let col = viridis((v - lo) / (hi - lo));
+                c.fill_rect(px - half, py - half, px + half, py + half, col);
+            }
+        }
+        for t in self.triangles {
+            let corner = |k: usize| to_px(self.points[t[k]][0], self.points[t[k]][1]);
+            let v = [0, 1, 2].map(|k| self.values[t[k]]);
+            c.fill_triangle([corner(0), corner(1), corner(2)], v, |x| {
+                viridis((x - lo) / (hi - lo))
+            });
         }
         for (a, b) in self.outline {
             let (ax, ay) = to_px(a[0], a[1]);

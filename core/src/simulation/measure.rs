@@ -256,9 +256,10 @@ impl<'a> Measure<'a> {
             self.own_slots(model)
                 .filter(|&i| model.kind[i] != NodeKind::Absent)
         };
-        let mut scale = [reference_scale(model, &exact, nodes())];
+        let position = |i| model.position(i);
+        let mut scale = [reference_scale(&position, &exact, nodes())];
         ops::all_max(&mut scale);
-        let scan = ReferenceScan::of(model, u, (&exact, scale[0]), nodes());
+        let scan = ReferenceScan::of(&position, u, (&exact, scale[0]), nodes());
         // Per rank: the D largest errors, their slots (−1: none), and the two maxima;
         // slots are integers below 2^53, exact in a double. Joined by error, then slot.
         let mut local: Vec<f64> = scan.max_rel.to_vec();
@@ -278,7 +279,7 @@ impl<'a> Measure<'a> {
             })
             .reduce(|a, b| a.then(&b))
             .expect("one scan a rank");
-        Ok(Some(joined.errors(model)))
+        Ok(Some(joined.errors(&position)))
     }
 
     /// The fastest node's slot (the last of equals in slot order, as `max_by` picks),

@@ -8,6 +8,7 @@ mod checkpoint;
 mod crack_watch;
 mod explicit;
 mod measure;
+mod mesh_static;
 mod outputs;
 pub mod plan;
 mod quasi_static;
@@ -72,6 +73,7 @@ pub const OUTPUT_FILES: &[&str] = &[
     "series.pvd",
     "damage.png",
     "displacement.png",
+    "stress.png",
     "error.png",
     "load_displacement.png",
     "tip_speed.png",
@@ -420,6 +422,9 @@ fn checked_from<const D: usize>(
 }
 
 fn check_dim<const D: usize>(case: &CaseSpec) -> Result<CheckReport, crate::InputError> {
+    if case.geometry.mesh.is_some() {
+        return mesh_static::check::<D>(case);
+    }
     // `pdfem check` has no --pencils: it checks the slabs a plain run would cut.
     let mut c: Checked<D> = setup_checked(case, 1)?;
     // Under mpirun: what `run` would refuse on this rank count, refused here too.
@@ -462,6 +467,9 @@ pub(super) fn write(path: &Path, bytes: &[u8]) -> Result<(), RunError> {
 }
 
 fn run_dim<const D: usize>(case: &CaseSpec, opts: &RunOptions) -> Result<RunResult, RunError> {
+    if case.geometry.mesh.is_some() {
+        return mesh_static::run::<D>(case, opts);
+    }
     if !matches!(case.solver.kind.as_str(), "explicit" | "quasi-static")
         && (opts.checkpoint.is_some() || opts.resume)
     {

@@ -552,6 +552,18 @@ pub fn exact_field<const D: usize>(
     case: &CaseSpec,
     model: &Model<D>,
 ) -> Result<Option<Box<dyn Fn(&[f64; D]) -> [f64; D]>>, crate::InputError> {
+    exact_field_for(case, model.setting, &model.material)
+}
+
+/// An owned analytical displacement field: position (m) to displacement (m).
+pub type BoxedField<const D: usize> = Box<dyn Fn(&[f64; D]) -> [f64; D]>;
+
+/// [`exact_field`] for a model of this setting and material (a lattice's or a mesh's).
+pub fn exact_field_for<const D: usize>(
+    case: &CaseSpec,
+    setting: crate::material::Setting,
+    material: &crate::material::Material,
+) -> Result<Option<BoxedField<D>>, crate::InputError> {
     let Some(r) = &case.reference else {
         return Ok(None);
     };
@@ -583,14 +595,10 @@ pub fn exact_field<const D: usize>(
             "",
         ));
     }
-    let (p, e, nu) = (
-        r.traction,
-        model.material.youngs_modulus,
-        model.material.poisson_ratio,
-    );
+    let (p, e, nu) = (r.traction, material.youngs_modulus, material.poisson_ratio);
     // Plane strain holds ε_zz = 0: the in-plane response is plane stress's with
     // E' = E/(1 − ν²) and ν' = ν/(1 − ν).
-    let (e, nu) = match model.setting {
+    let (e, nu) = match setting {
         crate::material::Setting::PlaneStrain { .. } => (e / (1.0 - nu * nu), nu / (1.0 - nu)),
         _ => (e, nu),
     };
@@ -633,21 +641,22 @@ pub fn reference_errors<const D: usize>(
         e
     };
     let exact: ExactField<'_, D> = &rigid_free_exact;
-    let scale = reference_scale(model, &exact, model.nodes());
-    let scan = ReferenceScan::of(model, u, (&exact, scale), model.nodes());
-    Ok(Some(scan.errors(model)))
+    let position = |i| model.position(i);
+    let scale = reference_scale(&position, &exact, model.nodes());
+    let scan = ReferenceScan::of(&position, u, (&exact, scale), model.nodes());
+    Ok(Some(scan.errors(&position)))
 }
 
 /// The analytical field's largest component over `nodes` (m): relative errors are
 /// taken where the exact component exceeds 1e-12 of it.
 pub(super) fn reference_scale<const D: usize>(
-    model: &Model<D>,
+    position: &dyn Fn(usize) -> [f64; D],
     exact: ExactField<'_, D>,
     nodes: impl Iterator<Item = usize>,
 ) -> f64 {
     nodes
         .map(|i| {
-            exact(&model.position(i))
+            exact(&position(i))
                 .iter()
                 .fold(0.0f64, |a, v| a.max(v.abs()))
         })
@@ -671,7 +680,7 @@ pub(super) struct ReferenceScan<const D: usize> {
 
 impl<const D: usize> ReferenceScan<D> {
     pub(super) fn of(
-        model: &Model<D>,
+        position: &dyn Fn(usize) -> [f64; D],
         u: &[Vec<f64>; D],
         (exact, scale): (ExactField<'_, D>, f64),
         nodes: impl Iterator<Item = usize>,
@@ -683,7 +692,7 @@ impl<const D: usize> ReferenceScan<D> {
             max_exact: 0.0,
         };
         for i in nodes {
-            let x = model.position(i);
+            let x = position(i);
             let ue = exact(&x);
             let mut d2 = 0.0;
             let mut e2 = 0.0;
@@ -725,7 +734,7 @@ impl<const D: usize> ReferenceScan<D> {
         self
     }
 
-    pub(super) fn errors(&self, model: &Model<D>) -> ReferenceErrors {
+    pub(super) fn errors(&self, position: &dyn Fn(usize) -> [f64; D]) -> ReferenceErrors {
         let mut r = ReferenceErrors {
             kind: "uniaxial-tension".into(),
             max_norm_error: self.max_diff / self.max_exact,
@@ -738,7 +747,7 @@ impl<const D: usize> ReferenceScan<D> {
         ];
         for (d, (err, place)) in slots.into_iter().take(D).enumerate() {
             *err = Some(self.max_rel[d]);
-            *place = self.at[d].map(|i| model.position(i).to_vec());
+            *place = self.at[d].map(|i| position(i).to_vec());
         }
         r
     }

@@ -55,9 +55,28 @@ pub struct ModelSummary {
     pub stable_time_step_pd_s: Option<f64>,
     /// FEM stable step (s); `null` without elements.
     pub stable_time_step_fem_s: Option<f64>,
-    /// Where the PD points sit (`lattice.arrangement`, `lattice.seed`).
-    #[serde(default)]
-    pub lattice: LatticeSummary,
+    /// Where the PD points sit (`lattice.arrangement`, `lattice.seed`); a mesh case has
+    /// none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lattice: Option<LatticeSummary>,
+    /// A mesh case: the mesh.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mesh: Option<MeshSummary>,
+}
+
+/// The mesh of a mesh case (`geometry.mesh`).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct MeshSummary {
+    /// The file, as resolved.
+    pub file: String,
+    /// Elements of the body (FEM elements).
+    pub elements: usize,
+    /// Nodes that carry unknowns.
+    pub nodes: usize,
+    /// Element counts by type, e.g. `{"triangle": 1479}`.
+    pub element_types: BTreeMap<String, usize>,
+    /// The physical groups, by name, with their dimension.
+    pub physical_groups: BTreeMap<String, usize>,
 }
 
 /// The point arrangement of a run.
@@ -160,7 +179,8 @@ impl ModelSummary {
             stable_time_step_s: finite(ts.limit()),
             stable_time_step_pd_s: finite(ts.pd),
             stable_time_step_fem_s: finite(ts.fem),
-            lattice: LatticeSummary::of(model),
+            lattice: Some(LatticeSummary::of(model)),
+            mesh: None,
         }
     }
 }

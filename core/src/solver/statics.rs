@@ -29,12 +29,14 @@ use std::time::Instant;
 mod assembly;
 mod direct;
 mod krylov;
+pub mod mesh;
 mod rigid;
 
 pub use assembly::assembled_force;
 use assembly::*;
 use direct::lu_solve;
 use krylov::*;
+pub use mesh::{solve_mesh, MeshSolution};
 use rigid::*;
 pub use rigid::{remove_rigid_motion, RigidFit};
 

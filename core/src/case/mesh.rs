@@ -1,0 +1,400 @@
+//! A mesh case (`geometry.mesh`) built into its model and loading: the mesh read and
+//! checked, sets selected by physical group or by shape, prescribed components,
+//! tractions on boundary facets, and the keys a mesh case cannot use yet refused by name.
+
+use super::{CaseSpec, ObserverEntry, Selection};
+use crate::coupling::mesh_model::MeshModel;
+use crate::error::InputError;
+use crate::material::{Fracture, Material, Setting};
+use crate::mesh::Mesh;
+use std::collections::BTreeMap;
+
+/// A mesh case, ready to solve.
+#[derive(Clone, Debug)]
+pub struct MeshSetup<const D: usize> {
+    /// The model.
+    pub model: MeshModel<D>,
+    /// The mesh file, as resolved.
+    pub file: std::path::PathBuf,
+    /// Named node sets (node indices, ascending), `all` included.
+    pub sets: BTreeMap<String, Vec<usize>>,
+    /// Per node and axis (`i·D + d`): the prescribed displacement (m), if any.
+    pub prescribed: Vec<Option<f64>>,
+    /// Nodal forces (N).
+    pub loads: Vec<[f64; D]>,
+    /// Reaction observers: name and the set's nodes.
+    pub reactions: Vec<(String, Vec<usize>)>,
+    /// Probe observers: name and the node nearest the point.
+    pub probes: Vec<(String, usize)>,
+}
+
+/// A key a mesh case may not set yet, with why.
+fn refuse(key: &str, why: &str) -> InputError {
+    InputError::new(
+        key,
+        format!("{why} on a mesh (geometry.mesh) yet"),
+        "mesh cases are FEM models solved with solver.type = \"static\" today; leave the key out, or use a lattice case (geometry.body)",
+    )
+}
+
+/// Keys that only a lattice case, or a later mesh case, can use.
+fn refuse_lattice_keys(case: &CaseSpec) -> Result<(), InputError> {
+    if case.geometry.body.is_some() {
+        return Err(InputError::new(
+            "geometry.body",
+            "give geometry.body or geometry.mesh, not both",
+            "a mesh is the body: its cells are the model",
+        ));
+    }
+    if !case.geometry.holes.is_empty() {
+        return Err(InputError::new(
+            "geometry.holes",
+            "holes are cut from a lattice body; a mesh has its holes already",
+            "draw the hole in the geometry that is meshed (the .geo file) and remesh",
+        ));
+    }
+    if case.lattice != super::LatticeSection::default() {
+        return Err(InputError::new(
+            "lattice",
+            "a mesh case has no lattice: the mesh's nodes are the model's",
+            "leave [lattice] out of a mesh case",
+        ));
+    }
+    let f = &case.fem;
+    if f.layer != 0.0
+        || f.faces.is_some()
+        || !f.regions.is_empty()
+        || f.coarsen
+        || f.coarsen_levels.is_some()
+    {
+        return Err(refuse(
+            "fem",
+            "the whole mesh is FEM: PD regions, layers and coarsening do not exist",
+        ));
+    }
+    if case.adaptive.is_some() {
+        return Err(refuse("adaptive", "adaptive switching does not run"));
+    }
+    if !case.cracks.is_empty() {
+        return Err(refuse(
+            "crack",
+            "pre-cracks need PD points, which are not placed",
+        ));
+    }
+    if !case.no_fail.is_empty() {
+        return Err(refuse("no_fail", "bonds do not exist"));
+    }
+    if !case.initial_velocity.is_empty() {
+        return Err(refuse("initial_velocity", "dynamics does not run"));
+    }
+    let m = &case.material;
+    if m.energy_release_rate.is_some() || m.critical_stretch.is_some() || m.s0_calibration.is_some()
+    {
+        return Err(refuse(
+            "material.energy_release_rate",
+            "fracture needs the PD region, which does not exist",
+        ));
+    }
+    let md = &case.model;
+    if md.calibrate || md.surface_correction || md.symmetric_sums {
+        return Err(refuse(
+            "model.calibrate",
+            "PD corrections have no bonds to act on",
+        ));
+    }
+    if case.solver.kind != "static" {
+        return Err(InputError::new(
+            "solver.type",
+            format!("`{}` does not run on a mesh yet", case.solver.kind),
+            "mesh cases run solver.type = \"static\" (a direct sparse solve) today",
+        ));
+    }
+    if let Some(method) = case
+        .solver
+        .method
+        .as_deref()
+        .filter(|m| !matches!(*m, "direct" | "auto"))
+    {
+        return Err(InputError::new(
+            "solver.method",
+            format!("`{method}` does not run on a mesh yet"),
+            "use \"direct\" (or \"auto\", which is direct on a mesh)",
+        ));
+    }
+    Ok(())
+}
+
+fn material(case: &CaseSpec) -> Result<Material, InputError> {
+    let m = &case.material;
+    let positive = |key: &str, v: f64, what: &str| {
+        if v > 0.0 && v.is_finite() {
+            Ok(())
+        } else {
+            Err(InputError::new(
+                key,
+                format!("must be a positive number, got {v}"),
+                what,
+            ))
+        }
+    };
+    positive(
+        "material.youngs_modulus",
+        m.youngs_modulus,
+        "Young's modulus in Pa, e.g. 200e9 for steel",
+    )?;
+    positive("material.density", m.density, "the mass density in kg/m^3")?;
+    let nu = m.poisson_ratio.unwrap_or(0.3);
+    if !(nu > -1.0 && nu < 0.5) {
+        return Err(InputError::new(
+            "material.poisson_ratio",
+            format!("{nu} is outside (-1, 0.5), where an isotropic solid is stable"),
+            "give the material's Poisson ratio, e.g. 0.3 for steel",
+        ));
+    }
+    Ok(Material {
+        youngs_modulus: m.youngs_modulus,
+        poisson_ratio: nu,
+        density: m.density,
+        fracture: Fracture::None,
+    })
+}
+
+/// Reads and builds the mesh case `case` in `D` dimensions.
+pub fn mesh_setup<const D: usize>(case: &CaseSpec) -> Result<MeshSetup<D>, InputError> {
+    let name = case.geometry.mesh.as_deref().unwrap_or_default();
+    refuse_lattice_keys(case)?;
+    let setting = super::build::setting(case)?;
+    if let Setting::PlaneStress { thickness } | Setting::PlaneStrain { thickness } = setting {
+        if !(thickness > 0.0 && thickness.is_finite()) {
+            return Err(InputError::new(
+                "model.thickness",
+                format!("must be a positive number, got {thickness}"),
+                "the plate thickness in m",
+            ));
+        }
+    }
+    if D == 1 {
+        return Err(InputError::new(
+            "model.setting",
+            "a mesh case is 2D or 3D",
+            "use a lattice case for a bar",
+        ));
+    }
+    let material = material(case)?;
+    let file = case.resolve(name);
+    let mesh = crate::mesh::msh::read_file(&file).map_err(|e| {
+        InputError::new(
+            "geometry.mesh",
+            format!("{}: {}", file.display(), e.problem),
+            format!("at {}; {}", e.place, e.hint),
+        )
+    })?;
+    let model = MeshModel::<D>::build(mesh, setting, material, name)?;
+    let sets = node_sets(case, &model)?;
+    let get = |set: &str, key: &str| -> Result<&Vec<usize>, InputError> {
+        sets.get(set).ok_or_else(|| {
+            InputError::new(
+                key,
+                format!("unknown node set `{set}`"),
+                format!(
+                    "define it under [sets]; defined: {}",
+                    sets.keys().cloned().collect::<Vec<_>>().join(", ")
+                ),
+            )
+        })
+    };
+    let mut prescribed = vec![None; model.nodes() * D];
+    for (k, bc) in case.bcs.iter().enumerate() {
+        let key = format!("bc[{k}]");
+        if bc.kind != crate::bc::Prescribed::Displacement {
+            return Err(InputError::new(
+                format!("{key}.kind"),
+                "a static solve prescribes displacements",
+                "use kind = \"displacement\"",
+            ));
+        }
+        let axes = super::build::axis_of(&bc.axis, D, &format!("{key}.axis"))?;
+        for &i in get(&bc.set, &format!("{key}.set"))? {
+            for &d in &axes {
+                prescribed[i * D + d] = Some(bc.value);
+            }
+        }
+    }
+    let loads = loads(case, &model, &sets)?;
+    let mut reactions = Vec::new();
+    let mut probes = Vec::new();
+    for (k, o) in case.observers.iter().enumerate() {
+        match o {
+            ObserverEntry::Reaction { name, set } => {
+                reactions.push((
+                    name.clone(),
+                    get(set, &format!("observer[{k}].set"))?.clone(),
+                ));
+            }
+            ObserverEntry::Probe { name, point } => {
+                if point.len() != D {
+                    return Err(InputError::new(
+                        format!("observer[{k}].point"),
+                        format!("needs {D} coordinates"),
+                        "",
+                    ));
+                }
+                let dist = |i: usize| {
+                    (0..D)
+                        .map(|d| (model.positions[i][d] - point[d]).powi(2))
+                        .sum::<f64>()
+                };
+                let nearest = (0..model.nodes())
+                    .filter(|&i| model.used[i])
+                    .min_by(|&a, &b| dist(a).total_cmp(&dist(b)))
+                    .unwrap_or(0);
+                probes.push((name.clone(), nearest));
+            }
+        }
+    }
+    Ok(MeshSetup {
+        model,
+        file,
+        sets,
+        prescribed,
+        loads,
+        reactions,
+        probes,
+    })
+}
+
+fn node_sets<const D: usize>(
+    case: &CaseSpec,
+    model: &MeshModel<D>,
+) -> Result<BTreeMap<String, Vec<usize>>, InputError> {
+    let mesh: &Mesh = &model.mesh;
+    let mut sets = BTreeMap::new();
+    sets.insert(
+        "all".to_string(),
+        (0..model.nodes())
+            .filter(|&i| model.used[i])
+            .collect::<Vec<_>>(),
+    );
+    let size = model
+        .positions
+        .iter()
+        .flatten()
+        .fold(0.0f64, |a, v| a.max(v.abs()));
+    for (name, sel) in &case.sets {
+        let nodes: Vec<usize> = match sel {
+            Selection::Physical(g) => {
+                let group = mesh.group(g).ok_or_else(|| {
+                    InputError::new(
+                        format!("sets.{name}"),
+                        format!("the mesh has no physical group \"{g}\""),
+                        format!("its groups: {}", mesh.group_names().join(", ")),
+                    )
+                })?;
+                mesh.group_nodes(group)
+            }
+            Selection::Shape(shape) => {
+                shape
+                    .check(D)
+                    .map_err(|e| InputError::new(format!("sets.{name}"), e, ""))?;
+                (0..model.nodes())
+                    .filter(|&i| model.used[i] && shape.contains(&model.positions[i], 1e-9 * size))
+                    .collect()
+            }
+        };
+        if nodes.is_empty() {
+            return Err(InputError::new(
+                format!("sets.{name}"),
+                "the node set selects no node",
+                "a physical group with no elements saved, or a shape that misses the mesh's nodes: check the group or widen the shape",
+            ));
+        }
+        sets.insert(name.clone(), nodes);
+    }
+    Ok(sets)
+}
+
+fn loads<const D: usize>(
+    case: &CaseSpec,
+    model: &MeshModel<D>,
+    sets: &BTreeMap<String, Vec<usize>>,
+) -> Result<Vec<[f64; D]>, InputError> {
+    let mesh = &model.mesh;
+    let mut loads = vec![[0.0; D]; model.nodes()];
+    let thickness = match model.setting {
+        Setting::PlaneStress { thickness } | Setting::PlaneStrain { thickness } => thickness,
+        _ => 1.0,
+    };
+    let vector = |v: &Vec<f64>, key: String| -> Result<[f64; D], InputError> {
+        if v.len() != D {
+            return Err(InputError::new(
+                key,
+                format!("needs {D} components, got {}", v.len()),
+                "",
+            ));
+        }
+        Ok(std::array::from_fn(|d| v[d]))
+    };
+    let volume = model.elements.lumped_masses(model.nodes(), 1.0);
+    for (k, l) in case.loads.iter().enumerate() {
+        let key = format!("load[{k}]");
+        let nodes = sets.get(&l.set).ok_or_else(|| {
+            InputError::new(
+                format!("{key}.set"),
+                format!("unknown node set `{}`", l.set),
+                "define it under [sets]",
+            )
+        })?;
+        let given = [
+            l.traction.is_some(),
+            l.force.is_some(),
+            l.body_force.is_some(),
+        ];
+        if given.iter().filter(|&&g| g).count() != 1 {
+            return Err(InputError::new(
+                &key,
+                "give one of traction, force or body_force",
+                "",
+            ));
+        }
+        if let Some(t) = &l.traction {
+            let t = vector(t, format!("{key}.traction"))?;
+            let facets = match case.sets.get(&l.set) {
+                Some(Selection::Physical(g)) => mesh
+                    .group(g)
+                    .filter(|g| g.dim + 1 == D)
+                    .map(|g| mesh.group_elements(g)),
+                _ => None,
+            };
+            let Some(facets) = facets else {
+                return Err(InputError::new(
+                    format!("{key}.set"),
+                    format!("a traction on a mesh acts on boundary facets, and `{}` is not a physical group of {}", l.set, if D == 2 { "curves" } else { "surfaces" }),
+                    format!("give the loaded edge a Physical {} in the .geo file and select it with {{ physical = \"NAME\" }}", if D == 2 { "Curve" } else { "Surface" }),
+                ));
+            };
+            crate::fem::unstructured::add_facet_traction(
+                mesh,
+                &model.positions,
+                &facets,
+                t,
+                thickness,
+                &mut loads,
+            );
+        } else if let Some(f) = &l.force {
+            let f = vector(f, format!("{key}.force"))?;
+            for &i in nodes {
+                for d in 0..D {
+                    loads[i][d] += f[d] / nodes.len() as f64;
+                }
+            }
+        } else if let Some(b) = &l.body_force {
+            let b = vector(b, format!("{key}.body_force"))?;
+            for &i in nodes {
+                for d in 0..D {
+                    loads[i][d] += b[d] * volume[i];
+                }
+            }
+        }
+    }
+    Ok(loads)
+}

@@ -1,0 +1,314 @@
+//! A mesh case's run (`geometry.mesh`, `solver.type = "static"`): build, one sparse
+//! solve, then the outputs a lattice run writes, drawn on the mesh: final.csv per node
+//! (with the smoothed stress), history.csv (one row), summary.json (with its `mesh`
+//! block), `vtu/step_000001.vtu` with the true cells, and the pictures.
+
+use super::summary::{MeshSummary, ModelSummary, ObserverSummary, SolverDetails, Summary};
+use super::{write, NodeFields, RunError, RunOptions, RunResult};
+use crate::case::mesh::{mesh_setup, MeshSetup};
+use crate::case::CaseSpec;
+use crate::coupling::mesh_model::von_mises;
+use crate::io::Table;
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+const AXES: [&str; 3] = ["x", "y", "z"];
+
+/// What `pdfem check` reports of a mesh case.
+pub(super) fn check<const D: usize>(
+    case: &CaseSpec,
+) -> Result<super::CheckReport, crate::InputError> {
+    let su: MeshSetup<D> = mesh_setup(case)?;
+    let unknowns = su
+        .prescribed
+        .iter()
+        .enumerate()
+        .filter(|(k, p)| su.model.used[k / D] && p.is_none())
+        .count();
+    // The LU's fill on these meshes: about 60 (2D) and 400 (3D) factor entries an
+    // unknown, 8 bytes each plus its index, measured on the shipped meshes.
+    let fill = if D == 2 { 60.0 } else { 400.0 };
+    let memory = unknowns as f64 * fill * 16.0 + su.model.elements.stiffness.len() as f64 * 8.0;
+    Ok(super::CheckReport {
+        model: model_summary(case, &su),
+        solver: "static".into(),
+        time_step_s: None,
+        steps: 1,
+        memory_mib: memory / 1048576.0,
+        estimated_run_s: 0.2 + unknowns as f64 * if D == 2 { 2e-6 } else { 2e-5 },
+        estimate_basis: format!("one sparse LU of {unknowns} unknowns"),
+        available_memory_mib: crate::memory::available_memory().map(|a| a / 1048576.0),
+        node_sets: su
+            .sets
+            .iter()
+            .map(|(k, v)| format!("{k} ({} nodes)", v.len()))
+            .collect(),
+    })
+}
+
+fn model_summary<const D: usize>(case: &CaseSpec, su: &MeshSetup<D>) -> ModelSummary {
+    let m = &su.model;
+    let mesh = &m.mesh;
+    ModelSummary {
+        case: case.name.clone(),
+        dimension: D,
+        setting: m.setting.name().to_string(),
+        formulation: "fem".into(),
+        kernel: String::new(),
+        nodes: m.used_nodes(),
+        pd_points: 0,
+        fem_nodes: m.used_nodes(),
+        bonds: 0,
+        elements: m.elements.len(),
+        micromodulus_c0: 0.0,
+        calibration_factors: Vec::new(),
+        critical_stretch: None,
+        lattice_fracture_energy_ratio: None,
+        stable_time_step_s: None,
+        stable_time_step_pd_s: None,
+        stable_time_step_fem_s: None,
+        lattice: None,
+        mesh: Some(MeshSummary {
+            file: su.file.display().to_string(),
+            elements: m.elements.len(),
+            nodes: m.used_nodes(),
+            element_types: m.elements.kinds.iter().fold(BTreeMap::new(), |mut acc, k| {
+                *acc.entry(k.name().to_string()).or_insert(0) += 1;
+                acc
+            }),
+            physical_groups: mesh
+                .physical
+                .iter()
+                .map(|g| (g.name.clone(), g.dim))
+                .collect(),
+        }),
+    }
+}
+
+/// Runs a mesh case into `opts.out` (already locked and cleared by the caller).
+pub(super) fn run<const D: usize>(
+    case: &CaseSpec,
+    opts: &RunOptions,
+) -> Result<RunResult, RunError> {
+    let t0 = Instant::now();
+    if crate::distributed::world().is_some_and(|w| w.1 > 1) {
+        return Err(crate::InputError::new(
+            "mpirun -np",
+            "a mesh case runs on one process",
+            "run it without mpirun",
+        )
+        .into());
+    }
+    if opts.checkpoint.is_some() || opts.resume {
+        return Err(crate::InputError::new(
+            "solver.type",
+            "a static solve of a mesh keeps no checkpoint",
+            "leave out --checkpoint-every",
+        )
+        .into());
+    }
+    let su: MeshSetup<D> = mesh_setup(case)?;
+    if !opts.quiet {
+        eprintln!(
+            "pdfem: {} — mesh {} ({} elements, {} nodes), static direct solve",
+            case.name,
+            su.file.display(),
+            su.model.elements.len(),
+            su.model.used_nodes()
+        );
+    }
+    if !opts.case_text.is_empty() {
+        write(&opts.out.join("case.toml"), opts.case_text.as_bytes())?;
+    }
+    let sol = crate::solver::statics::solve_mesh(&su.model, &su.prescribed, &su.loads).map_err(|e| {
+        if e.0.starts_with(crate::solver::statics::INTERRUPTED) {
+            RunError::Stopped(e.0.clone())
+        } else {
+            RunError::Input(crate::InputError::new(
+                "solver",
+                e.0.clone(),
+                "a mesh model needs displacement constraints ([[bc]]) that hold every rigid motion, e.g. symmetry planes",
+            ))
+        }
+    })?;
+    let model = &su.model;
+    let u = &sol.u;
+    let (history, observers) = history(&su, u);
+    write(&opts.out.join("history.csv"), history.to_csv().as_bytes())?;
+    // final.csv: the columns of a lattice run's, then the node's tag in the mesh file
+    // and its smoothed stress.
+    let stress = model.nodal_stress(u);
+    let nu = model.material.poisson_ratio;
+    let mises: Vec<f64> = stress
+        .iter()
+        .map(|s| von_mises(s, model.setting, nu))
+        .collect();
+    let used: Vec<usize> = (0..model.nodes()).filter(|&i| model.used[i]).collect();
+    let nodes = NodeFields {
+        dim: D,
+        position: used.iter().flat_map(|&i| model.positions[i]).collect(),
+        kind: vec![NodeFields::FEM; used.len()],
+        displacement: used
+            .iter()
+            .flat_map(|&i| (0..D).map(move |d| u[d][i]))
+            .collect(),
+        max_stretch: vec![0.0; used.len()],
+        damage: vec![0.0; used.len()],
+    };
+    write(
+        &opts.out.join("final.csv"),
+        final_csv::<D>(&nodes, model, &used, &stress, &mises).as_bytes(),
+    )?;
+    // The snapshot with the true cells.
+    let cell_stress: Vec<Vec<f64>> = (0..model.elements.len())
+        .map(|e| model.elements.stress(e, u))
+        .collect();
+    let vtu_dir = opts.out.join("vtu");
+    std::fs::create_dir_all(&vtu_dir).map_err(|e| RunError::Io(vtu_dir.clone(), e))?;
+    let mut buf = Vec::new();
+    crate::io::vtu::write_mesh_vtu(&mut buf, model, u, &stress, &cell_stress)
+        .map_err(|e| RunError::Io(vtu_dir.clone(), e))?;
+    write(&vtu_dir.join("step_000001.vtu"), &buf)?;
+    write(
+        &opts.out.join("series.pvd"),
+        crate::io::vtu::pvd(&[(1.0, "vtu/step_000001.vtu".into())]).as_bytes(),
+    )?;
+    let pictures = crate::io::pictures::mesh_fields(&opts.out, &case.name, model, u, &mises)
+        .map_err(|e| RunError::Io(opts.out.clone(), e))?;
+    let exact = super::outputs::exact_field_for::<D>(case, model.setting, &model.material)?;
+    let reference = exact.map(|exact| {
+        let position = |k: usize| model.positions[used[k]];
+        let uu: [Vec<f64>; D] = std::array::from_fn(|d| used.iter().map(|&i| u[d][i]).collect());
+        let exact: super::outputs::ExactField<'_, D> = &*exact;
+        let scale = super::outputs::reference_scale(&position, &exact, 0..used.len());
+        super::outputs::ReferenceScan::of(&position, &uu, (exact, scale), 0..used.len())
+            .errors(&position)
+    });
+    let summary = Summary {
+        model: model_summary(case, &su),
+        solver: "static".into(),
+        steps: 1,
+        time_step_s: None,
+        wall_s: t0.elapsed().as_secs_f64(),
+        broken_bonds: 0,
+        max_damage: 0.0,
+        completed: true,
+        interrupted: false,
+        converged: Some(true),
+        observers: (!observers.is_empty()).then_some(observers),
+        energy_balance: None,
+        crack: None,
+        reference,
+        adaptive: None,
+        graded: None,
+        pictures,
+        details: SolverDetails {
+            method: Some("direct".into()),
+            unknowns: Some(sol.unknowns),
+            nonzeros: Some(sol.nonzeros),
+            relative_residual: Some(sol.relative_residual),
+            solve_wall_s: Some(sol.solve_s),
+            ..Default::default()
+        },
+    };
+    let json = serde_json::to_string_pretty(&summary)
+        .map_err(|e| RunError::Io(opts.out.clone(), std::io::Error::other(e)))?;
+    write(&opts.out.join("summary.json"), json.as_bytes())?;
+    if !opts.quiet {
+        eprintln!(
+            "pdfem: solved {} unknowns in {:.2} s (residual {:.1e}); outputs in {}",
+            sol.unknowns,
+            sol.solve_s,
+            sol.relative_residual,
+            opts.out.display()
+        );
+    }
+    Ok(RunResult {
+        summary,
+        history,
+        nodes: if opts.files_only {
+            NodeFields::default()
+        } else {
+            nodes
+        },
+    })
+}
+
+/// history.csv's one row: the reactions (the force the supports apply, −Σ f_int) and
+/// mean displacements of the reaction sets, and the probes; with the reactions' peaks.
+fn history<const D: usize>(
+    su: &MeshSetup<D>,
+    u: &[Vec<f64>; D],
+) -> (Table, BTreeMap<String, ObserverSummary>) {
+    let forces = su.model.internal_forces(u);
+    let mut columns = vec!["step".to_string()];
+    let mut row = vec![1.0];
+    let mut observers = BTreeMap::new();
+    for (name, nodes) in &su.reactions {
+        let f: [f64; D] =
+            std::array::from_fn(|d| -nodes.iter().map(|&i| forces[i][d]).sum::<f64>());
+        for d in 0..D {
+            columns.push(format!("{name}_f{}_N", AXES[d]));
+            row.push(f[d]);
+        }
+        for d in 0..D {
+            columns.push(format!("{name}_u{}_m", AXES[d]));
+            row.push(nodes.iter().map(|&i| u[d][i]).sum::<f64>() / nodes.len() as f64);
+        }
+        let peak = f.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        observers.insert(
+            name.clone(),
+            ObserverSummary {
+                peak_n: peak,
+                peak_displacement_m: None,
+            },
+        );
+    }
+    for (name, i) in &su.probes {
+        for d in 0..D {
+            columns.push(format!("{name}_u{}_m", AXES[d]));
+            row.push(u[d][*i]);
+        }
+    }
+    let mut history = Table::new(columns);
+    history.rows.push(row);
+    (history, observers)
+}
+
+fn final_csv<const D: usize>(
+    nodes: &NodeFields,
+    model: &crate::coupling::mesh_model::MeshModel<D>,
+    used: &[usize],
+    stress: &[Vec<f64>],
+    mises: &[f64],
+) -> String {
+    let csv = nodes.to_csv();
+    let voigt: Vec<String> = (0..D)
+        .map(|d| format!("s{}{}", AXES[d], AXES[d]))
+        .chain(
+            crate::fem::element::shear_pairs(D)
+                .into_iter()
+                .map(|(p, q)| format!("s{}{}", AXES[p], AXES[q])),
+        )
+        .collect();
+    let mut out = String::with_capacity(csv.len() * 2);
+    for (k, line) in csv.lines().enumerate() {
+        out.push_str(line);
+        if k == 0 {
+            out.push_str(",node_tag");
+            for v in &voigt {
+                out.push_str(&format!(",{v}_Pa"));
+            }
+            out.push_str(",von_mises_Pa");
+        } else {
+            let i = used[k - 1];
+            out.push_str(&format!(",{}", model.mesh.node_tags[i]));
+            for s in &stress[i] {
+                out.push_str(&format!(",{s:e}"));
+            }
+            out.push_str(&format!(",{:e}", mises[i]));
+        }
+        out.push('\n');
+    }
+    out
+}

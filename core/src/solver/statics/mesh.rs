@@ -1,0 +1,263 @@
+//! Linear statics on a mesh model: the element matrices assembled row by row (each
+//! node gathers its own elements, so the matrix is the same bits on any thread count),
+//! prescribed components eliminated into the right-hand side, and faer's sparse LU.
+
+use super::{interruptible, lu_solve, Csr, StaticError};
+use crate::coupling::mesh_model::MeshModel;
+use rayon::prelude::*;
+use std::time::Instant;
+
+/// A static solution on a mesh.
+#[derive(Clone, Debug)]
+pub struct MeshSolution<const D: usize> {
+    /// Displacements (m), per axis, per node.
+    pub u: [Vec<f64>; D],
+    /// Unknowns after the prescribed components are eliminated.
+    pub unknowns: usize,
+    /// Non-zeros of the assembled matrix.
+    pub nonzeros: usize,
+    /// `‖b − K x‖ / ‖b‖` (–).
+    pub relative_residual: f64,
+    /// Wall time of the assembly and solve (s).
+    pub solve_s: f64,
+}
+
+/// Solves `K u = f` on `model`'s used nodes with the components `prescribed[i·D + d]`
+/// (m) held and the nodal forces `loads` (N). A body that is free to move (no
+/// prescribed component holds a rigid motion) is refused by the factorisation.
+pub fn solve_mesh<const D: usize>(
+    model: &MeshModel<D>,
+    prescribed: &[Option<f64>],
+    loads: &[[f64; D]],
+) -> Result<MeshSolution<D>, StaticError> {
+    let t0 = Instant::now();
+    let nodes = model.nodes();
+    let mut index = vec![usize::MAX; nodes * D];
+    let mut n = 0;
+    for i in 0..nodes {
+        for d in 0..D {
+            if model.used[i] && prescribed[i * D + d].is_none() {
+                index[i * D + d] = n;
+                n += 1;
+            }
+        }
+    }
+    if n == 0 {
+        return Err(StaticError(
+            "every component is prescribed: there is nothing to solve".into(),
+        ));
+    }
+    // A singular system with a consistent right-hand side (a pure-traction load in
+    // balance) factorises without complaint and returns one solution plus an arbitrary
+    // rigid motion; so a free body is found here, not left to the pivots.
+    if let Some(mode) = free_rigid_mode(model, prescribed) {
+        return Err(StaticError(format!(
+            "the stiffness matrix is singular: the prescribed displacements leave the body free to move ({mode})"
+        )));
+    }
+    let (start, entries) = &model.incidence;
+    let el = &model.elements;
+    // Per node, its row blocks (column node, D × D block), summed in element order.
+    let rows: Vec<(Vec<usize>, Vec<f64>, [f64; D])> = (0..nodes)
+        .into_par_iter()
+        .map(|i| {
+            let mut blocks: Vec<(u32, [[f64; D]; D])> = Vec::new();
+            for &(e, a) in &entries[start[i]..start[i + 1]] {
+                let e = e as usize;
+                let k = el.element_stiffness(e);
+                let nn = el.element(e).len() * D;
+                for (b, &j) in el.element(e).iter().enumerate() {
+                    blocks.push((
+                        j,
+                        std::array::from_fn(|p| {
+                            std::array::from_fn(|q| k[(a as usize * D + p) * nn + b * D + q])
+                        }),
+                    ));
+                }
+            }
+            blocks.sort_by_key(|b| b.0);
+            let mut merged: Vec<(u32, [[f64; D]; D])> = Vec::with_capacity(blocks.len());
+            for (j, blk) in blocks {
+                match merged.last_mut() {
+                    Some(last) if last.0 == j => {
+                        for p in 0..D {
+                            for q in 0..D {
+                                last.1[p][q] += blk[p][q];
+                            }
+                        }
+                    }
+                    _ => merged.push((j, blk)),
+                }
+            }
+            // The D rows of node i over the free columns, and what the prescribed
+            // columns move to the right-hand side.
+            let mut cols = Vec::new();
+            let mut vals = Vec::new();
+            let mut moved = [0.0; D];
+            for p in 0..D {
+                if index[i * D + p] == usize::MAX {
+                    continue;
+                }
+                for (j, blk) in &merged {
+                    for q in 0..D {
+                        let c = *j as usize * D + q;
+                        match (index[c], prescribed[c]) {
+                            (usize::MAX, Some(v)) => moved[p] += blk[p][q] * v,
+                            (usize::MAX, None) => {}
+                            (col, _) => {
+                                cols.push(col);
+                                vals.push(blk[p][q]);
+                            }
+                        }
+                    }
+                }
+            }
+            (cols, vals, moved)
+        })
+        .collect();
+    let mut row_ptr = Vec::with_capacity(n + 1);
+    row_ptr.push(0);
+    let mut col = Vec::new();
+    let mut val = Vec::new();
+    let mut b = vec![0.0; n];
+    for (i, (cols, vals, moved)) in rows.into_iter().enumerate() {
+        let free: Vec<usize> = (0..D).filter(|&p| index[i * D + p] != usize::MAX).collect();
+        let per_row = if free.is_empty() {
+            0
+        } else {
+            cols.len() / free.len()
+        };
+        for (r, &p) in free.iter().enumerate() {
+            col.extend_from_slice(&cols[r * per_row..(r + 1) * per_row]);
+            val.extend_from_slice(&vals[r * per_row..(r + 1) * per_row]);
+            row_ptr.push(col.len());
+            b[index[i * D + p]] = loads[i][p] - moved[p];
+        }
+    }
+    let nonzeros = val.len();
+    let csr = Csr {
+        row_ptr,
+        col,
+        val,
+        rhs_prescribed: Vec::new(),
+    };
+    let (csr, b, x) = interruptible("sparse LU factorisation", move || {
+        let x = lu_solve(&csr, n, &b)?;
+        Ok((csr, b, x))
+    })?;
+    let mut r2 = 0.0;
+    let mut b2 = 0.0;
+    for k in 0..n {
+        let kx: f64 = (csr.row_ptr[k]..csr.row_ptr[k + 1])
+            .map(|t| csr.val[t] * x[csr.col[t]])
+            .sum();
+        r2 += (b[k] - kx).powi(2);
+        b2 += b[k] * b[k];
+    }
+    let mut u: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; nodes]);
+    for i in 0..nodes {
+        for d in 0..D {
+            u[d][i] = match (index[i * D + d], prescribed[i * D + d]) {
+                (usize::MAX, Some(v)) if model.used[i] => v,
+                (usize::MAX, _) => 0.0,
+                (k, _) => x[k],
+            };
+        }
+    }
+    Ok(MeshSolution {
+        u,
+        unknowns: n,
+        nonzeros,
+        relative_residual: if b2 > 0.0 {
+            (r2 / b2).sqrt()
+        } else {
+            r2.sqrt()
+        },
+        solve_s: t0.elapsed().as_secs_f64(),
+    })
+}
+
+/// The first rigid motion (a translation along an axis, a rotation in a plane, or a
+/// combination) that no prescribed component holds, if any: the Gram matrix of the
+/// rigid modes over the prescribed components must be positive definite.
+fn free_rigid_mode<const D: usize>(
+    model: &MeshModel<D>,
+    prescribed: &[Option<f64>],
+) -> Option<String> {
+    const AXES: [&str; 3] = ["x", "y", "z"];
+    let used = || (0..model.nodes()).filter(|&i| model.used[i]);
+    let count = used().count().max(1) as f64;
+    let centre: [f64; D] =
+        std::array::from_fn(|d| used().map(|i| model.positions[i][d]).sum::<f64>() / count);
+    let size = used()
+        .flat_map(|i| (0..D).map(move |d| (model.positions[i][d] - centre[d]).abs()))
+        .fold(0.0f64, f64::max)
+        .max(1e-300);
+    let pairs = crate::fem::element::shear_pairs(D);
+    let modes = D + pairs.len();
+    // Mode m's displacement component d at node i.
+    let mode = |m: usize, i: usize, d: usize| -> f64 {
+        if m < D {
+            (m == d) as u8 as f64
+        } else {
+            let (p, q) = pairs[m - D];
+            let x = |a: usize| (model.positions[i][a] - centre[a]) / size;
+            if d == p {
+                -x(q)
+            } else if d == q {
+                x(p)
+            } else {
+                0.0
+            }
+        }
+    };
+    let mut g = vec![0.0; modes * modes];
+    for i in used() {
+        for d in 0..D {
+            if prescribed[i * D + d].is_some() {
+                for a in 0..modes {
+                    for b in 0..modes {
+                        g[a * modes + b] += mode(a, i, d) * mode(b, i, d);
+                    }
+                }
+            }
+        }
+    }
+    let name = |m: usize| {
+        if m < D {
+            format!("translation along {}", AXES[m])
+        } else {
+            let (p, q) = pairs[m - D];
+            format!("rotation in the {}-{} plane", AXES[p], AXES[q])
+        }
+    };
+    // Cholesky with a pivot floor: a pivot that falls to round-off is a free mode.
+    let floor = 1e-10
+        * (0..modes)
+            .map(|a| g[a * modes + a])
+            .fold(0.0f64, f64::max)
+            .max(1e-300);
+    for k in 0..modes {
+        if g[k * modes + k] <= floor {
+            return Some(name(k));
+        }
+    }
+    let mut l = vec![0.0; modes * modes];
+    for a in 0..modes {
+        for b in 0..=a {
+            let s = g[a * modes + b]
+                - (0..b)
+                    .map(|k| l[a * modes + k] * l[b * modes + k])
+                    .sum::<f64>();
+            if a == b {
+                if s <= floor {
+                    return Some(format!("a {} combined with the others", name(a)));
+                }
+                l[a * modes + a] = s.sqrt();
+            } else {
+                l[a * modes + b] = s / l[b * modes + b];
+            }
+        }
+    }
+    None
+}

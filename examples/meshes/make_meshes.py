@@ -1,0 +1,16 @@
+import gmsh, sys
+def mk(geo, dim, out, binary=False, order=1):
+    gmsh.initialize(); gmsh.option.setNumber("General.Terminal", 0)
+    gmsh.open(geo); gmsh.model.mesh.generate(dim)
+    if order > 1: gmsh.model.mesh.setOrder(order)
+    gmsh.option.setNumber("Mesh.MshFileVersion", 4.1)
+    gmsh.option.setNumber("Mesh.Binary", 1 if binary else 0)
+    gmsh.write(out); gmsh.finalize()
+mk("plate_tri.geo", 2, "plate_tri.msh")
+mk("plate_tri.geo", 2, "plate_tri_binary.msh", binary=True)
+mk("plate_quad.geo", 2, "plate_quad.msh")
+mk("hole_strip_quarter.geo", 2, "hole_strip_quarter.msh")
+mk("block_tet.geo", 3, "block_tet.msh")
+mk("block_tet.geo", 3, "block_tet_binary.msh", binary=True)
+mk("block_hex.geo", 3, "block_hex.msh")
+mk("plate_tri.geo", 2, "/work/main/tests/data/plate_tri6.msh", order=2)

@@ -1,0 +1,258 @@
+//! Mesh cases (`geometry.mesh`): Gmsh files read in both encodings, the patch test on
+//! every element type, Howland's stress concentration, the same bits on any thread
+//! count, and the errors a user meets.
+
+use pdfem::{Case, RunOptions, RunResult};
+use std::path::PathBuf;
+
+fn out(name: &str) -> PathBuf {
+    std::env::temp_dir().join(format!("pdfem-mesh-{name}-{}", std::process::id()))
+}
+
+fn run(case: &Case, name: &str, threads: Option<usize>) -> RunResult {
+    let dir = out(name);
+    let r = case
+        .run_with(RunOptions {
+            out: dir.clone(),
+            quiet: true,
+            overwrite: true,
+            threads,
+            ..Default::default()
+        })
+        .unwrap_or_else(|e| panic!("{name}: {e}"));
+    let _ = std::fs::remove_dir_all(&dir);
+    r
+}
+
+/// The uniaxial case of examples/plate_tension_mesh.toml on another mesh: rollers on the
+/// low faces, a traction on the high x face.
+fn uniaxial(mesh: &str, dim: usize) -> Case {
+    let (setting, lows, high, t) = match dim {
+        2 => (
+            "setting = \"plane-stress\"\nthickness = 0.01",
+            vec![("left", "x"), ("bottom", "y")],
+            "right",
+            "[200.0e6, 0.0]",
+        ),
+        _ => (
+            "setting = \"3d\"",
+            vec![("x_min", "x"), ("y_min", "y"), ("z_min", "z")],
+            "x_max",
+            "[200.0e6, 0.0, 0.0]",
+        ),
+    };
+    let mut text = format!(
+        "name = \"patch\"\n[model]\n{setting}\n[material]\nyoungs_modulus = 200.0e9\npoisson_ratio = 0.3\ndensity = 7850.0\n[geometry]\nmesh = \"{mesh}\"\n[sets]\n"
+    );
+    for (s, _) in &lows {
+        text += &format!("{s} = {{ physical = \"{s}\" }}\n");
+    }
+    text += &format!("{high} = {{ physical = \"{high}\" }}\n");
+    for (s, a) in &lows {
+        text += &format!("[[bc]]\nset = \"{s}\"\naxis = \"{a}\"\nkind = \"displacement\"\n");
+    }
+    text += &format!("[[load]]\nset = \"{high}\"\ntraction = {t}\n[solver]\ntype = \"static\"\n");
+    text += &format!(
+        "[[observer]]\ntype = \"reaction\"\nname = \"low\"\nset = \"{}\"\n",
+        lows[0].0
+    );
+    let origin = vec!["-0.5"; dim].join(", ");
+    text += &format!("[reference]\ntype = \"uniaxial-tension\"\ntraction = 200.0e6\naxis = \"x\"\norigin = [{origin}]\n");
+    Case::from_toml(&text, mesh).unwrap()
+}
+
+#[test]
+fn every_element_type_passes_the_patch_test_on_gmsh_meshes() {
+    // Linear and bilinear/trilinear isoparametric elements reproduce a linear field
+    // exactly: what is left is round-off of the direct solve (κ ≈ 1e4 here), far below
+    // the 1e-8. The reaction balances the applied traction × area to round-off.
+    for (mesh, dim, area) in [
+        ("examples/meshes/plate_tri.msh", 2, 0.01),
+        ("examples/meshes/plate_tri_binary.msh", 2, 0.01),
+        ("examples/meshes/plate_quad.msh", 2, 0.01),
+        ("examples/meshes/block_tet.msh", 3, 1.0),
+        ("examples/meshes/block_tet_binary.msh", 3, 1.0),
+        ("examples/meshes/block_hex.msh", 3, 1.0),
+    ] {
+        let r = run(&uniaxial(mesh, dim), &format!("patch{dim}"), None);
+        let e = r.summary.reference.as_ref().unwrap();
+        assert!(
+            e.max_norm_error < 1e-8,
+            "{mesh}: norm error {:e}",
+            e.max_norm_error
+        );
+        let m = r.summary.model.mesh.as_ref().unwrap();
+        assert!(
+            m.elements > 0 && m.nodes * dim == r.nodes.displacement.len(),
+            "{mesh}"
+        );
+        let reaction = r.summary.observers.as_ref().unwrap()["low"].peak_n;
+        assert!(
+            (reaction / (200.0e6 * area) - 1.0).abs() < 1e-10,
+            "{mesh}: reaction {reaction}"
+        );
+    }
+}
+
+#[test]
+fn text_and_binary_files_hold_the_same_mesh() {
+    for (a, b) in [
+        (
+            "examples/meshes/plate_tri.msh",
+            "examples/meshes/plate_tri_binary.msh",
+        ),
+        (
+            "examples/meshes/block_tet.msh",
+            "examples/meshes/block_tet_binary.msh",
+        ),
+    ] {
+        let ma = pdfem::mesh::msh::read_file(a.as_ref()).unwrap();
+        let mb = pdfem::mesh::msh::read_file(b.as_ref()).unwrap();
+        // Gmsh writes 16 significant digits in text and every bit in binary.
+        assert_eq!(ma.nodes.len(), mb.nodes.len(), "{a}");
+        let worst = ma
+            .nodes
+            .iter()
+            .flatten()
+            .zip(mb.nodes.iter().flatten())
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f64::max);
+        assert!(worst < 1e-15, "{a}: coordinates differ by {worst:e} m");
+        assert_eq!(ma.connectivity, mb.connectivity, "{a}");
+        assert_eq!(ma.kinds, mb.kinds, "{a}");
+        assert_eq!(ma.physical, mb.physical, "{a}");
+        assert_eq!(ma.entity_physicals, mb.entity_physicals, "{a}");
+    }
+}
+
+/// K_t on the gross section from a run of examples/hole_strip_mesh.toml: the hoop
+/// strain of the hole's edge between the node at x = 0 and its neighbour, times E (on
+/// a free edge σ_tt = E ε_tt in plane stress), over the applied traction.
+fn stress_concentration(r: &RunResult) -> f64 {
+    let n = &r.nodes;
+    let radius = 0.005;
+    let mut hole: Vec<usize> = (0..n.len())
+        .filter(|&k| (n.position[2 * k].hypot(n.position[2 * k + 1]) - radius).abs() < 1e-8)
+        .collect();
+    hole.sort_by(|&a, &b| n.position[2 * a].total_cmp(&n.position[2 * b]));
+    let (a, b) = (hole[0], hole[1]);
+    let dx = [
+        n.position[2 * b] - n.position[2 * a],
+        n.position[2 * b + 1] - n.position[2 * a + 1],
+    ];
+    let du = [
+        n.displacement[2 * b] - n.displacement[2 * a],
+        n.displacement[2 * b + 1] - n.displacement[2 * a + 1],
+    ];
+    let strain = (dx[0] * du[0] + dx[1] * du[1]) / (dx[0] * dx[0] + dx[1] * dx[1]);
+    200.0e9 * strain / 100.0e6
+}
+
+#[test]
+fn the_hole_strip_matches_howlands_stress_concentration() {
+    // Howland (1930), d/W = 0.2, an infinitely long strip: K_t = 3.14 on the gross
+    // section. This mesh (R/60 at the hole) gives 3.152; R/240 gives 3.153
+    // (docs/validation.md): the 0.4 % is not the mesh's.
+    let case = Case::from_file("examples/hole_strip_mesh.toml").unwrap();
+    let kt = stress_concentration(&run(&case, "howland", None));
+    #[allow(clippy::approx_constant)] // Howland's table, not π
+    let howland = 3.14;
+    assert!((kt / howland - 1.0).abs() < 0.01, "K_t = {kt}");
+}
+
+#[test]
+fn a_mesh_run_is_the_same_bits_on_one_and_two_threads() {
+    let case = Case::from_file("examples/hole_strip_mesh.toml").unwrap();
+    let a = run(&case, "bits1", Some(1));
+    let b = run(&case, "bits2", Some(2));
+    assert_eq!(a.nodes.displacement, b.nodes.displacement);
+}
+
+#[test]
+fn mesh_input_errors_name_the_key_and_the_fix() {
+    let base = std::fs::read_to_string("examples/plate_tension_mesh.toml").unwrap();
+    let err = |changes: &[(&str, &str)]| -> String {
+        let mut text = base.clone();
+        for (from, to) in changes {
+            assert!(text.contains(from), "{from}");
+            text = text.replacen(from, to, 1);
+        }
+        let mut case = match Case::from_toml(&text, "case.toml") {
+            Ok(c) => c,
+            Err(e) => return e.to_string(),
+        };
+        case.set_str(
+            "geometry.mesh",
+            &format!("examples/{}", case.spec().geometry.mesh.clone().unwrap()),
+        )
+        .unwrap();
+        match case.check() {
+            Ok(_) => panic!("{changes:?} was accepted"),
+            Err(e) => e.to_string(),
+        }
+    };
+    type Change<'a> = &'a [(&'a str, &'a str)];
+    let cases: [(Change, &[&str]); 8] = [
+        (
+            &[("meshes/plate_tri.msh", "../tests/data/plate_tri6.msh")],
+            &["second-order", "ElementOrder = 1"],
+        ),
+        (
+            &[("meshes/plate_tri.msh", "meshes/block_tet.msh")],
+            &["3D mesh", "model.setting"],
+        ),
+        (
+            &[("{ physical = \"left\" }", "{ physical = \"lft\" }")],
+            &["no physical group \"lft\"", "\"left\" (1D)"],
+        ),
+        (
+            &[(
+                "right = { physical = \"right\" }",
+                "right = { type = \"box\", min = [0.49, -0.5], max = [0.5, 0.5] }",
+            )],
+            &["traction", "boundary facets", "Physical Curve"],
+        ),
+        (
+            &[(
+                "[solver]\ntype = \"static\"",
+                "[solver]\ntype = \"explicit\"\nsteps = 10",
+            )],
+            &["solver.type", "static"],
+        ),
+        (
+            &[(
+                "density = 7850.0",
+                "density = 7850.0\ncritical_stretch = 0.01",
+            )],
+            &["fracture", "mesh"],
+        ),
+        (
+            &[("poisson_ratio = 0.3", "poisson_ratio = 0.5")],
+            &["material.poisson_ratio"],
+        ),
+        (
+            &[("meshes/plate_tri.msh", "meshes/missing.msh")],
+            &["geometry.mesh", "cannot read"],
+        ),
+    ];
+    for (changes, want) in cases {
+        let e = err(changes);
+        for w in want {
+            assert!(e.contains(w), "{changes:?}: {e}");
+        }
+    }
+    // A body free to move is refused by the solve, with what to add.
+    let free = base.replace(
+        "[[bc]]\nset = \"bottom\"\naxis = \"y\"\nkind = \"displacement\"\n",
+        "",
+    );
+    let mut case = Case::from_toml(&free, "case.toml").unwrap();
+    case.set_str("geometry.mesh", "examples/meshes/plate_tri.msh")
+        .unwrap();
+    let e = case.run(out("free")).unwrap_err().to_string();
+    let _ = std::fs::remove_dir_all(out("free"));
+    assert!(
+        e.contains("free to move (translation along y)") && e.contains("[[bc]]"),
+        "{e}"
+    );
+}
