@@ -546,6 +546,8 @@ fn every_shipped_example_runs_in_a_coarse_variant() {
         ("glass_branching", &["solver.end_time=5e-6"]),
         ("notched_bar_3d", &["solver.end_time=2e-5"]),
         ("block_tension_3d", &[]),
+        ("plate_tension_mesh", &[]),
+        ("hole_strip_mesh", &[]),
     ];
     for ex in examples() {
         let stem = ex.file_stem().unwrap().to_str().unwrap().to_string();

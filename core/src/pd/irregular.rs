@@ -76,15 +76,17 @@ const MAX_ITERATIONS: usize = 5000;
 /// bonds ("entries"). An entry keeps its bond's direction, relative length and weight
 /// `g β`, from which its moment row is made when needed (four doubles a bond in 2D and
 /// five in 3D, where the rows themselves would take five and eleven).
-struct Constraints {
+pub(crate) struct Constraints {
     /// Rows per point.
     c: usize,
-    /// Slots of the lattice.
-    slots: usize,
     /// Per point: its first entry; one more at the end.
     start: Vec<usize>,
-    /// Per entry: its bond's index `k · slots + i` in the per-bond arrays.
+    /// Per entry: its bond's index in the per-bond arrays (`k · slots + i` on the
+    /// lattice, the neighbour-list position on a point set).
     pos: Vec<usize>,
+    /// Per entry: the node (slot) it is a bond of; of a bond's two entries the one at
+    /// the lower node sums first.
+    owner: Vec<usize>,
     /// Per entry: `n` (D values), `|ξ|/δ`, `g β`.
     geom: Vec<f64>,
     /// Per entry: the opposite entry where the bond's other end is constrained too
@@ -97,7 +99,6 @@ struct Constraints {
 
 impl Constraints {
     fn build<const D: usize>(bs: &BondSystem<D>, pts: &[usize], scale: &[f64]) -> Self {
-        let rows = Rows::new(D);
         let slots = bs.state.slots;
         let horizon = bs.stencil.horizon;
         let per_point: Vec<(Vec<usize>, Vec<f64>)> = pts
@@ -126,6 +127,7 @@ impl Constraints {
             geom.extend(g);
         }
         start.push(pos.len());
+        let owner: Vec<usize> = pos.iter().map(|&at| at % slots).collect();
         // A bond's other entry: among its other end's entries, which are in offset order.
         let mut point_at = vec![u32::MAX; slots];
         for (p, &i) in pts.iter().enumerate() {
@@ -147,16 +149,46 @@ impl Constraints {
                     .map_or(u32::MAX, |e| (start[q] + e) as u32)
             })
             .collect();
+        Self::from_parts(D, start, (pos, owner), geom, partner)
+    }
+
+    /// The constraints of a point set: per constrained point its entries (`start`),
+    /// each entry's bond index and node (`pos`, `owner`), its `n, |ξ|/δ, weight`
+    /// (`geom`, D + 2 values) and the entry of the same bond at its other end if that
+    /// end is constrained too (`partner`, `u32::MAX` if not).
+    pub(crate) fn from_parts(
+        dim: usize,
+        start: Vec<usize>,
+        (pos, owner): (Vec<usize>, Vec<usize>),
+        geom: Vec<f64>,
+        partner: Vec<u32>,
+    ) -> Self {
+        let rows = Rows::new(dim);
         Self {
             c: rows.len(),
-            slots,
             start,
             pos,
+            owner,
             geom,
             partner,
             rows,
-            dim: D,
+            dim,
         }
+    }
+
+    /// Per entry: its bond index.
+    pub(crate) fn bond_of(&self, e: usize) -> usize {
+        self.pos[e]
+    }
+
+    /// Whether entry `e`'s bond has a constrained other end.
+    pub(crate) fn has_partner(&self, e: usize) -> bool {
+        self.partner[e] != u32::MAX
+    }
+
+    /// Number of entries.
+    pub(crate) fn entries(&self) -> usize {
+        self.pos.len()
     }
 
     /// Entry `e`'s moment row times its weight.
@@ -176,11 +208,11 @@ impl Constraints {
         let o = self.partner[e];
         (o != u32::MAX).then(|| {
             let o = o as usize;
-            (o, self.pos[e] % self.slots < self.pos[o] % self.slots)
+            (o, self.owner[e] < self.owner[o])
         })
     }
 
-    fn points(&self) -> usize {
+    pub(crate) fn points(&self) -> usize {
         self.start.len() - 1
     }
 
@@ -480,94 +512,24 @@ impl<const D: usize> BondSystem<D> {
             .irregular
             .as_ref()
             .map_or_else(Vec::new, |ir| ir.complete.clone());
-        let rows = Rows::new(D);
-        let c = rows.len();
         let (horizon, spacing) = {
             let ir = self.irregular.as_ref().expect("an irregular system");
             (ir.horizon, ir.spacing)
         };
-        // The target: no third moment; the fourth the continuum's isotropic one,
-        // (1/Δ^D) ∫ g r n⊗n⊗n⊗n dξ = δ^(D+1) R |S| / (D (D+2)) (δδ + δδ + δδ) / Δ^D,
-        // over δ as in the rows.
-        let iso = horizon.powi(D as i32 + 1) * radial_moment(kernel, D) * sphere(D)
-            / (D * (D + 2)) as f64
-            / spacing.powi(D as i32)
-            / horizon;
-        let target: Vec<f64> = (0..c)
-            .map(|r| {
-                if r < rows.third.len() {
-                    0.0
-                } else {
-                    let t = &rows.fourth[r - rows.third.len()];
-                    if t[0] == usize::MAX {
-                        return iso * (D * (D + 2)) as f64;
-                    }
-                    let e = |a: usize, b: usize| (t[a] == t[b]) as u8 as f64;
-                    iso * (e(0, 1) * e(2, 3) + e(0, 2) * e(1, 3) + e(0, 3) * e(1, 2))
-                }
-            })
-            .collect();
+        let target = moment_target(kernel, D, horizon, spacing.powi(D as i32));
         let mut scale = self
             .bond_scale
             .take()
             .expect("an irregular system has bond weights");
         let system = Constraints::build(self, &pts, &scale);
-        // The residual of the uncorrected weights (ω = 1).
-        let mut m = vec![0.0; pts.len() * c];
-        system.apply_a(&vec![1.0; system.pos.len()], &mut m);
-        let mut r: Vec<f64> = m
-            .iter()
-            .enumerate()
-            .map(|(e, v)| target[e % c] - v)
-            .collect();
-        let size = target.iter().fold(0.0f64, |a, b| a.max(b.abs()));
-        let norm = |v: &[f64]| v.iter().fold(0.0f64, |a, b| a.max(b.abs())) / size;
-        let initial_residual = norm(&r);
-        let factors = system.block_factors();
-        let coarse = Coarse::build(&system, &pts, grid);
-        // Two levels, added: each point's own block, and the aggregates' constant
-        // modes, which carry a residual across the body (the constraints' near-null
-        // space: a third moment summed over a region is a flux through its boundary,
-        // so a correction has to travel, and one level alone needs O(side) iterations).
-        let precondition = |r: &[f64], z: &mut [f64]| {
-            z.par_chunks_mut(c)
-                .zip(r.par_chunks(c))
-                .zip(&factors)
-                .for_each(|((z, r), l)| {
-                    z.copy_from_slice(r);
-                    cholesky_solve(l, c, z);
-                });
-            coarse.add_correction(r, z);
-        };
-        let dot = |a: &[f64], b: &[f64]| crate::numeric::dot(a, b);
-        let mut lam = vec![0.0; pts.len() * c];
-        let mut z = vec![0.0; pts.len() * c];
-        precondition(&r, &mut z);
-        let mut p = z.clone();
-        let mut rz = dot(&r, &z);
-        let mut x = vec![0.0; system.pos.len()];
-        let mut q = vec![0.0; pts.len() * c];
-        let mut iterations = 0;
-        let mut residual = initial_residual;
-        while residual > MOMENT_TOLERANCE && iterations < MAX_ITERATIONS {
-            system.apply_at(&p, &mut x);
-            system.apply_a(&x, &mut q);
-            let pq = dot(&p, &q);
-            if !(pq > 0.0) {
-                break;
-            }
-            let alpha = rz / pq;
-            lam.iter_mut().zip(&p).for_each(|(l, p)| *l += alpha * p);
-            r.iter_mut().zip(&q).for_each(|(r, q)| *r -= alpha * q);
-            residual = norm(&r);
-            iterations += 1;
-            precondition(&r, &mut z);
-            let rz_new = dot(&r, &z);
-            let beta = rz_new / rz;
-            rz = rz_new;
-            p.iter_mut().zip(&z).for_each(|(p, z)| *p = z + beta * *p);
-        }
-        system.apply_at(&lam, &mut x);
+        let coarse = Coarse::build(&system, grid_aggregates(&pts, grid));
+        let solved = solve_weights(&system, &target, &coarse);
+        let (x, iterations, residual, initial_residual) = (
+            solved.x,
+            solved.iterations,
+            solved.residual,
+            solved.initial_residual,
+        );
         // Both ends of a bond take its factor: a constrained end from its own entry
         // (the two entries hold the same bits), an unconstrained PD end from the other's.
         let mut weight_range = (1.0f64, 1.0f64);
@@ -650,7 +612,146 @@ impl<const D: usize> BondSystem<D> {
 /// The coarse level of the preconditioner: per aggregate of `H^D` cells and per
 /// component, the constraints' sum; its operator `Pᵀ A Aᵀ P` is banded in the
 /// aggregates' lattice order and factored by band Cholesky.
-struct Coarse {
+/// The moment targets of one constrained point: no third moment, and the fourth's
+/// trace the continuum's, `(1/V) ∫ g r dξ` over δ as in the rows, for a point
+/// volume `measure` (m^D: Δ^D on the lattice).
+pub(crate) fn moment_target(kernel: Kernel, d: usize, horizon: f64, measure: f64) -> Vec<f64> {
+    let rows = Rows::new(d);
+    let c = rows.len();
+    // The target: no third moment; the fourth the continuum's isotropic one,
+    // (1/Δ^D) ∫ g r n⊗n⊗n⊗n dξ = δ^(D+1) R |S| / (D (D+2)) (δδ + δδ + δδ) / Δ^D,
+    // over δ as in the rows.
+    let iso = horizon.powi(d as i32 + 1) * radial_moment(kernel, d) * sphere(d)
+        / (d * (d + 2)) as f64
+        / measure
+        / horizon;
+    (0..c)
+        .map(|r| {
+            if r < rows.third.len() {
+                0.0
+            } else {
+                let t = &rows.fourth[r - rows.third.len()];
+                if t[0] == usize::MAX {
+                    return iso * (d * (d + 2)) as f64;
+                }
+                let e = |a: usize, b: usize| (t[a] == t[b]) as u8 as f64;
+                iso * (e(0, 1) * e(2, 3) + e(0, 2) * e(1, 3) + e(0, 3) * e(1, 2))
+            }
+        })
+        .collect()
+}
+
+/// The least-norm weight changes of a correction and how the solve went.
+pub(crate) struct SolvedWeights {
+    /// Per entry: ω − 1 (both entries of a bond hold the same bits).
+    pub x: Vec<f64>,
+    /// Conjugate-gradient iterations.
+    pub iterations: usize,
+    /// Largest moment error left and before, relative to the targets' size.
+    pub residual: f64,
+    /// See `residual`.
+    pub initial_residual: f64,
+}
+
+/// Solves `A Aᵀ λ = target − A 1` by preconditioned conjugate gradients and returns
+/// `Aᵀ λ`, the weights' change.
+pub(crate) fn solve_weights(
+    system: &Constraints,
+    target: &[f64],
+    coarse: &Coarse,
+) -> SolvedWeights {
+    let c = system.c;
+    let npts = system.points();
+    // The residual of the uncorrected weights (ω = 1).
+    let mut m = vec![0.0; npts * c];
+    system.apply_a(&vec![1.0; system.pos.len()], &mut m);
+    let mut r: Vec<f64> = m
+        .iter()
+        .enumerate()
+        .map(|(e, v)| target[e % c] - v)
+        .collect();
+    let size = target.iter().fold(0.0f64, |a, b| a.max(b.abs()));
+    let norm = |v: &[f64]| v.iter().fold(0.0f64, |a, b| a.max(b.abs())) / size;
+    let initial_residual = norm(&r);
+    let factors = system.block_factors();
+    // Two levels, added: each point's own block, and the aggregates' constant
+    // modes, which carry a residual across the body (the constraints' near-null
+    // space: a third moment summed over a region is a flux through its boundary,
+    // so a correction has to travel, and one level alone needs O(side) iterations).
+    let precondition = |r: &[f64], z: &mut [f64]| {
+        z.par_chunks_mut(c)
+            .zip(r.par_chunks(c))
+            .zip(&factors)
+            .for_each(|((z, r), l)| {
+                z.copy_from_slice(r);
+                cholesky_solve(l, c, z);
+            });
+        coarse.add_correction(r, z);
+    };
+    let dot = |a: &[f64], b: &[f64]| crate::numeric::dot(a, b);
+    let mut lam = vec![0.0; npts * c];
+    let mut z = vec![0.0; npts * c];
+    precondition(&r, &mut z);
+    let mut p = z.clone();
+    let mut rz = dot(&r, &z);
+    let mut x = vec![0.0; system.pos.len()];
+    let mut q = vec![0.0; npts * c];
+    let mut iterations = 0;
+    let mut residual = initial_residual;
+    while residual > MOMENT_TOLERANCE && iterations < MAX_ITERATIONS {
+        system.apply_at(&p, &mut x);
+        system.apply_a(&x, &mut q);
+        let pq = dot(&p, &q);
+        if !(pq > 0.0) {
+            break;
+        }
+        let alpha = rz / pq;
+        lam.iter_mut().zip(&p).for_each(|(l, p)| *l += alpha * p);
+        r.iter_mut().zip(&q).for_each(|(r, q)| *r -= alpha * q);
+        residual = norm(&r);
+        iterations += 1;
+        precondition(&r, &mut z);
+        let rz_new = dot(&r, &z);
+        let beta = rz_new / rz;
+        rz = rz_new;
+        p.iter_mut().zip(&z).for_each(|(p, z)| *p = z + beta * *p);
+    }
+    system.apply_at(&lam, &mut x);
+    SolvedWeights {
+        x,
+        iterations,
+        residual,
+        initial_residual,
+    }
+}
+
+/// The lattice's aggregates for the coarse level: blocks of H × H (× H) cells.
+fn grid_aggregates<const D: usize>(pts: &[usize], grid: &Grid<D>) -> (Vec<usize>, Vec<usize>) {
+    // Aggregates of about 64 points (2D) or 216 (3D): the coarse band stays small
+    // enough to factor in a fraction of the fine iterations' time.
+    let h = match D {
+        1 => 16,
+        2 => 8,
+        _ => 6,
+    };
+    let dims: [usize; D] = std::array::from_fn(|d| grid.dims[d].div_ceil(h));
+    let agg: Vec<usize> = pts
+        .iter()
+        .map(|&i| {
+            let m = grid.multi_index(i);
+            let mut g = 0;
+            for d in (0..D).rev() {
+                g = g * dims[d] + m[d] / h;
+            }
+            g
+        })
+        .collect();
+    (agg, dims.to_vec())
+}
+
+/// The coarse level of the correction's preconditioner: each aggregate's constant
+/// modes, factored by band Cholesky.
+pub(crate) struct Coarse {
     c: usize,
     /// Per constrained point: its aggregate.
     agg: Vec<usize>,
@@ -662,31 +763,16 @@ struct Coarse {
 }
 
 impl Coarse {
-    fn build<const D: usize>(sys: &Constraints, pts: &[usize], grid: &Grid<D>) -> Self {
+    /// The level over aggregates `agg` (per constrained point) numbered along a box
+    /// of `dims` aggregates, neighbours differing by at most one along each axis.
+    pub(crate) fn build(sys: &Constraints, (agg, dims): (Vec<usize>, Vec<usize>)) -> Self {
         let c = sys.c;
-        // Aggregates of about 64 points (2D) or 216 (3D): the coarse band stays small
-        // enough to factor in a fraction of the fine iterations' time.
-        let h = match D {
-            1 => 16,
-            2 => 8,
-            _ => 6,
-        };
-        let dims: [usize; D] = std::array::from_fn(|d| grid.dims[d].div_ceil(h));
-        let agg: Vec<usize> = pts
-            .iter()
-            .map(|&i| {
-                let m = grid.multi_index(i);
-                let mut g = 0;
-                for d in (0..D).rev() {
-                    g = g * dims[d] + m[d] / h;
-                }
-                g
-            })
-            .collect();
         let aggs: usize = dims.iter().product();
         let n = aggs * c;
         // Neighbouring aggregates differ by at most one along each axis.
-        let reach: usize = (0..D).map(|d| dims[..d].iter().product::<usize>()).sum();
+        let reach: usize = (0..dims.len())
+            .map(|d| dims[..d].iter().product::<usize>())
+            .sum();
         let band = (reach + 1) * c;
         let w = band + 1;
         let mut a = vec![0.0; n * w];
