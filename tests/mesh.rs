@@ -256,3 +256,53 @@ fn mesh_input_errors_name_the_key_and_the_fix() {
         "{e}"
     );
 }
+
+#[test]
+fn the_coupled_patch_test_holds_on_unstructured_triangles_and_tetrahedra() {
+    // PD points at the mesh's nodes, FEM around them by shared nodes: under a uniform
+    // strain the corrected families feel no ghost force, so the linear field is exact
+    // to the solve's round-off (the issue asks ≤ 1e-8).
+    for (file, pd_min) in [
+        ("examples/plate_tension_mesh_coupled.toml", 1000),
+        ("tests/data/block_coupled_tet.toml", 300),
+    ] {
+        let case = Case::from_file(file).unwrap();
+        let r = run(&case, "coupled", None);
+        let s = &r.summary;
+        assert!(
+            s.model.pd_points >= pd_min && s.model.bonds > 0,
+            "{file}: {} PD points",
+            s.model.pd_points
+        );
+        let m = s
+            .model
+            .mesh
+            .as_ref()
+            .unwrap()
+            .moment_correction
+            .as_ref()
+            .unwrap();
+        assert!(
+            m.residual < 1e-12 && m.constrained_points == s.model.pd_points,
+            "{file}: {m:?}"
+        );
+        let e = s.reference.as_ref().unwrap().max_norm_error;
+        assert!(e < 1e-8, "{file}: norm error {e:e}");
+    }
+}
+
+#[test]
+fn the_moment_correction_is_what_removes_the_ghost_forces_of_mesh_nodes() {
+    let case = Case::from_file("examples/plate_tension_mesh_coupled.toml").unwrap();
+    let su = pdfem::case::mesh::mesh_setup::<2>(case.spec()).unwrap();
+    let mut bonds = su.model.bonds.clone().unwrap();
+    let strain = [[1e-3, 2e-4], [2e-4, -5e-4]];
+    let corrected = bonds.ghost_force(&su.model.complete, strain);
+    bonds.omega.fill(1.0);
+    let raw = bonds.ghost_force(&su.model.complete, strain);
+    // A raw family of an unstructured mesh is far from point-symmetric: its ghost force
+    // is a sizeable share of one bond's; corrected, it is round-off.
+    println!("ghost force: uncorrected {raw:.3e}, corrected {corrected:.3e}");
+    assert!(raw > 1e-2, "uncorrected ghost force {raw:e}");
+    assert!(corrected < 1e-11, "corrected ghost force {corrected:e}");
+}

@@ -93,6 +93,13 @@ fn lattice_body(case: &CaseSpec) -> Result<&Shape, InputError> {
             "give geometry.body = { type = \"box\", ... } (a lattice case) or geometry.mesh = \"part.msh\"",
         )
     })?;
+    if case.pd.is_some() {
+        return Err(InputError::new(
+            "pd",
+            "[pd] chooses a mesh's PD region; this case has no mesh",
+            "on a lattice every node is PD but those [fem] makes FEM: leave [pd] out, or give geometry.mesh",
+        ));
+    }
     if case.lattice.spacing == 0.0 {
         return Err(InputError::new(
             "lattice.spacing",

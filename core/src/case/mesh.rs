@@ -3,7 +3,7 @@
 //! tractions on boundary facets, and the keys a mesh case cannot use yet refused by name.
 
 use super::{CaseSpec, ObserverEntry, Selection};
-use crate::coupling::mesh_model::MeshModel;
+use crate::coupling::mesh_model::{MeshModel, MeshPd};
 use crate::error::InputError;
 use crate::material::{Fracture, Material, Setting};
 use crate::mesh::Mesh;
@@ -189,7 +189,8 @@ pub fn mesh_setup<const D: usize>(case: &CaseSpec) -> Result<MeshSetup<D>, Input
             format!("at {}; {}", e.place, e.hint),
         )
     })?;
-    let model = MeshModel::<D>::build(mesh, setting, material, name)?;
+    let pd = pd_region::<D>(case, &mesh, setting, &material)?;
+    let model = MeshModel::<D>::build(mesh, (setting, material), name, pd)?;
     let sets = node_sets(case, &model)?;
     let get = |set: &str, key: &str| -> Result<&Vec<usize>, InputError> {
         sets.get(set).ok_or_else(|| {
@@ -261,6 +262,112 @@ pub fn mesh_setup<const D: usize>(case: &CaseSpec) -> Result<MeshSetup<D>, Input
         reactions,
         probes,
     })
+}
+
+/// The PD points of a mesh case (`[pd]`), checked.
+fn pd_region<const D: usize>(
+    case: &CaseSpec,
+    mesh: &Mesh,
+    setting: Setting,
+    material: &Material,
+) -> Result<Option<MeshPd>, InputError> {
+    let Some(pd) = &case.pd else {
+        return Ok(None);
+    };
+    if pd.regions.is_empty() {
+        return Err(InputError::new(
+            "pd.regions",
+            "[pd] names no region",
+            "give pd.regions = [{ physical = \"NAME\" }], or leave [pd] out for an FEM model",
+        ));
+    }
+    if case.model.formulation != crate::material::Formulation::default() {
+        return Err(refuse("model.formulation", "LPS does not run"));
+    }
+    if let Some(nu) = setting.poisson_ratio() {
+        if (material.poisson_ratio - nu).abs() > 1e-12 {
+            return Err(InputError::new(
+                "material.poisson_ratio",
+                format!(
+                    "bond-based PD represents only ν = {nu:.4} in this setting, not {}",
+                    material.poisson_ratio
+                ),
+                format!("set poisson_ratio = {nu} (or leave it out) for a model with a PD region"),
+            ));
+        }
+    }
+    let mut is_pd = vec![false; mesh.nodes.len()];
+    let size = mesh
+        .nodes
+        .iter()
+        .flatten()
+        .fold(0.0f64, |a, v| a.max(v.abs()));
+    for (k, sel) in pd.regions.iter().enumerate() {
+        let key = format!("pd.regions[{k}]");
+        let nodes: Vec<usize> = match sel {
+            Selection::Physical(g) => {
+                let group = mesh.group(g).ok_or_else(|| {
+                    InputError::new(
+                        &key,
+                        format!("the mesh has no physical group \"{g}\""),
+                        format!("its groups: {}", mesh.group_names().join(", ")),
+                    )
+                })?;
+                mesh.group_nodes(group)
+            }
+            Selection::Shape(shape) => {
+                shape.check(D).map_err(|e| InputError::new(&key, e, ""))?;
+                (0..mesh.nodes.len())
+                    .filter(|&i| shape.contains(&mesh.nodes[i][..D], 1e-9 * size))
+                    .collect()
+            }
+        };
+        if nodes.is_empty() {
+            return Err(InputError::new(
+                &key,
+                "the region selects no node",
+                "check the group or widen the shape",
+            ));
+        }
+        for i in nodes {
+            is_pd[i] = true;
+        }
+    }
+    // The horizon against the PD points' spacing: a family needs a few points across.
+    let mut spacing = 0.0f64;
+    for c in mesh.cells() {
+        let el = mesh.element(c);
+        if el.iter().all(|&i| is_pd[i as usize]) {
+            for (a, &i) in el.iter().enumerate() {
+                for &j in &el[a + 1..] {
+                    let l: f64 = (0..D)
+                        .map(|d| (mesh.nodes[i as usize][d] - mesh.nodes[j as usize][d]).powi(2))
+                        .sum::<f64>()
+                        .sqrt();
+                    spacing = spacing.max(l);
+                }
+            }
+        }
+    }
+    if !(pd.horizon > 0.0 && pd.horizon.is_finite()) {
+        return Err(InputError::new(
+            "pd.horizon",
+            format!("must be a positive length, got {}", pd.horizon),
+            "the horizon δ in m, about three times the PD region's element size",
+        ));
+    }
+    if pd.horizon < spacing {
+        return Err(InputError::new(
+            "pd.horizon",
+            format!("{:e} m is less than the PD region's longest element edge, {spacing:e} m: a family would hold hardly any points", pd.horizon),
+            "take δ of about three element sizes, or refine the PD region",
+        ));
+    }
+    Ok(Some(MeshPd {
+        is_pd,
+        horizon: pd.horizon,
+        kernel: case.model.kernel,
+    }))
 }
 
 fn node_sets<const D: usize>(

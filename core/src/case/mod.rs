@@ -41,6 +41,8 @@ pub struct CaseSpec {
     /// FEM layer and regions.
     #[serde(default)]
     pub fem: FemSection,
+    /// A mesh case's PD region and horizon.
+    pub pd: Option<PdSection>,
     /// Adaptive coupling: FEM nodes that turn into PD points where a crack is coming.
     pub adaptive: Option<AdaptiveSection>,
     /// Pre-cracks.
@@ -239,6 +241,19 @@ pub struct FemSection {
     pub coarsen: bool,
     /// Coarsest level with `coarsen` (elements of 2^level cells; default 6).
     pub coarsen_levels: Option<u8>,
+}
+
+/// `[pd]` (mesh cases): which nodes are PD points, and their horizon; every other
+/// node is an FEM node.
+#[derive(Clone, Debug, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct PdSection {
+    /// The PD region: physical groups (`{ physical = "NAME" }`, the nodes of its
+    /// elements) or shapes (the nodes inside).
+    #[serde(default)]
+    pub regions: Vec<Selection>,
+    /// Horizon δ (m).
+    pub horizon: f64,
 }
 
 /// `[adaptive]`: start FEM outside `initial_pd` and switch FEM nodes to PD points where

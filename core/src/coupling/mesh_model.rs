@@ -1,11 +1,26 @@
-//! The model of a user's mesh (`geometry.mesh`): its cells as FEM elements, its nodes
-//! as the unknowns. Today every cell is an FEM element; the PD region on mesh nodes,
-//! joined by shared nodes as on the lattice, is the next step (docs/notes).
+//! The model of a user's mesh (`geometry.mesh`): its nodes are the unknowns, each a PD
+//! point or an FEM node, joined by shared nodes as on the lattice (docs/model.md §3):
+//! a cell with an FEM corner is an FEM element and gives force to its FEM corners; a
+//! PD point's bonds reach every node within δ (FEM nodes as virtual PD points) and give
+//! force to it alone. A PD point's volume is its vertex-lumped share of the cells.
 
 use crate::error::InputError;
 use crate::fem::unstructured::MeshElements;
-use crate::material::{Material, Setting};
+use crate::lattice::NodeKind;
+use crate::material::{Kernel, Material, Setting};
 use crate::mesh::Mesh;
+use crate::pd::point_bonds::PointBonds;
+
+/// The PD part of a mesh model.
+#[derive(Clone, Debug)]
+pub struct MeshPd {
+    /// Per node: a PD point.
+    pub is_pd: Vec<bool>,
+    /// Horizon δ (m).
+    pub horizon: f64,
+    /// Micromodulus kernel.
+    pub kernel: Kernel,
+}
 
 /// A mesh and its elements.
 #[derive(Clone, Debug)]
@@ -25,15 +40,25 @@ pub struct MeshModel<const D: usize> {
     pub material: Material,
     /// Per node, its elements and local corner index (for the force gather).
     pub incidence: (Vec<usize>, Vec<(u32, u8)>),
+    /// Per node: PD point, FEM node, or in no cell (absent).
+    pub kind: Vec<NodeKind>,
+    /// Per node: its vertex-lumped volume (m³).
+    pub volume: Vec<f64>,
+    /// The PD points' bonds, if the model has any.
+    pub bonds: Option<PointBonds<D>>,
+    /// The PD points whose family lies whole inside the body (the corrected ones).
+    pub complete: Vec<usize>,
+    /// Micromodulus constant c0 (N/m⁶, thickness folded in); 0 without PD.
+    pub c0: f64,
 }
 
 impl<const D: usize> MeshModel<D> {
     /// The model of `mesh` in `setting` with `material`; `file` names the mesh in errors.
     pub fn build(
         mesh: Mesh,
-        setting: Setting,
-        material: Material,
+        (setting, material): (Setting, Material),
         file: &str,
+        pd: Option<MeshPd>,
     ) -> Result<Self, InputError> {
         let dim = mesh.dim();
         if dim != D {
@@ -78,10 +103,37 @@ impl<const D: usize> MeshModel<D> {
             .map(|p| std::array::from_fn(|d| p[d]))
             .collect();
         let cells = mesh.cells();
+        let n = positions.len();
+        let is_pd = pd
+            .as_ref()
+            .map_or_else(|| vec![false; n], |p| p.is_pd.clone());
+        let mut used = vec![false; n];
+        for &c in &cells {
+            for &i in mesh.element(c) {
+                used[i as usize] = true;
+            }
+        }
+        let kind: Vec<NodeKind> = (0..n)
+            .map(|i| match (used[i], is_pd[i]) {
+                (false, _) => NodeKind::Absent,
+                (true, true) => NodeKind::Pd,
+                (true, false) => NodeKind::Fem,
+            })
+            .collect();
+        // An element wherever a cell has an FEM corner.
+        let element_cells: Vec<usize> = cells
+            .iter()
+            .copied()
+            .filter(|&c| {
+                mesh.element(c)
+                    .iter()
+                    .any(|&i| kind[i as usize] == NodeKind::Fem)
+            })
+            .collect();
         let elements = MeshElements::build(
             &mesh,
             &positions,
-            &cells,
+            &element_cells,
             setting,
             material.youngs_modulus,
             material.poisson_ratio,
@@ -93,12 +145,22 @@ impl<const D: usize> MeshModel<D> {
                 "remesh (Gmsh's optimiser: Mesh.Optimize = 1, or gmsh -optimize) or fix the element's node order",
             )
         })?;
-        let mut used = vec![false; positions.len()];
-        for &i in &elements.nodes {
-            used[i as usize] = true;
+        let factor = match setting {
+            Setting::PlaneStress { thickness } | Setting::PlaneStrain { thickness } => thickness,
+            Setting::Bar { area } => area,
+            Setting::Solid => 1.0,
+        };
+        let mut volume = vec![0.0; n];
+        for &c in &cells {
+            let nodes = mesh.element(c);
+            let x: Vec<[f64; D]> = nodes.iter().map(|&i| positions[i as usize]).collect();
+            let v = crate::fem::unstructured::cell_volume(mesh.kinds[c], &x, factor);
+            for &i in nodes {
+                volume[i as usize] += v / nodes.len() as f64;
+            }
         }
-        let incidence = elements.incidence(positions.len());
-        Ok(Self {
+        let incidence = elements.incidence(n);
+        let mut model = Self {
             mesh,
             positions,
             elements,
@@ -106,7 +168,91 @@ impl<const D: usize> MeshModel<D> {
             setting,
             material,
             incidence,
-        })
+            kind,
+            volume,
+            bonds: None,
+            complete: Vec::new(),
+            c0: 0.0,
+        };
+        if let Some(pd) = pd {
+            model.add_bonds(&pd, factor)?;
+        }
+        Ok(model)
+    }
+
+    /// The PD points' bonds and their moment correction.
+    fn add_bonds(&mut self, pd: &MeshPd, thickness: f64) -> Result<(), InputError> {
+        let c0 = crate::material::micromodulus(
+            pd.kernel,
+            self.setting,
+            self.material.youngs_modulus,
+            pd.horizon,
+        );
+        let present: Vec<bool> = self.kind.iter().map(|k| *k != NodeKind::Absent).collect();
+        let is_pd: Vec<bool> = self.kind.iter().map(|k| *k == NodeKind::Pd).collect();
+        let mut bonds = PointBonds::build(
+            &self.positions,
+            &self.volume,
+            (&is_pd, &present),
+            pd.horizon,
+            pd.kernel,
+            c0,
+        );
+        // A family is whole where no boundary face comes within δ: no boundary node
+        // within δ plus half the longest boundary edge.
+        let mut faces: std::collections::HashMap<Vec<u32>, u32> = std::collections::HashMap::new();
+        for &c in &self.mesh.cells() {
+            for mut f in
+                crate::fem::unstructured::cell_faces(self.mesh.kinds[c], self.mesh.element(c))
+            {
+                f.sort_unstable();
+                *faces.entry(f).or_insert(0) += 1;
+            }
+        }
+        let mut boundary = vec![false; self.nodes()];
+        let mut edge = 0.0f64;
+        for (f, _) in faces.iter().filter(|(_, &k)| k == 1) {
+            for (a, &i) in f.iter().enumerate() {
+                boundary[i as usize] = true;
+                for &j in &f[a + 1..] {
+                    let l: f64 = (0..D)
+                        .map(|d| {
+                            (self.positions[i as usize][d] - self.positions[j as usize][d]).powi(2)
+                        })
+                        .sum::<f64>()
+                        .sqrt();
+                    edge = edge.max(l);
+                }
+            }
+        }
+        let bnodes: Vec<usize> = (0..self.nodes()).filter(|&i| boundary[i]).collect();
+        let reach = pd.horizon + 0.5 * edge;
+        let complete: Vec<usize> = (0..self.nodes())
+            .filter(|&i| is_pd[i])
+            .filter(|&i| {
+                bnodes.iter().all(|&j| {
+                    (0..D)
+                        .map(|d| (self.positions[i][d] - self.positions[j][d]).powi(2))
+                        .sum::<f64>()
+                        > reach * reach
+                })
+            })
+            .collect();
+        if D >= 2 && !complete.is_empty() {
+            bonds
+                .correct_moments(&complete, &self.volume, (&self.positions, thickness))
+                .map_err(|e| {
+                    InputError::new(
+                        "pd.horizon",
+                        e,
+                        "take a horizon of at least three mean node spacings of the PD region",
+                    )
+                })?;
+        }
+        self.bonds = Some(bonds);
+        self.complete = complete;
+        self.c0 = c0;
+        Ok(())
     }
 
     /// Number of nodes (those of the file, used or not).
@@ -121,7 +267,26 @@ impl<const D: usize> MeshModel<D> {
 
     /// The forces `−K u` (N) per node.
     pub fn internal_forces(&self, u: &[Vec<f64>; D]) -> Vec<[f64; D]> {
-        self.elements.forces(u, &self.incidence)
+        let mut f = self.elements.forces(u, &self.incidence);
+        if let Some(b) = &self.bonds {
+            for i in (0..self.nodes()).filter(|&i| self.kind[i] == NodeKind::Pd) {
+                let mut fi = [0.0; D];
+                for k in b.start[i]..b.start[i + 1] {
+                    let j = b.neighbour[k] as usize;
+                    let kb = b.stiffness(k);
+                    for p in 0..D {
+                        fi[p] += (0..D).map(|q| kb[p][q] * (u[q][j] - u[q][i])).sum::<f64>();
+                    }
+                }
+                f[i] = fi;
+            }
+        }
+        f
+    }
+
+    /// PD points.
+    pub fn pd_points(&self) -> usize {
+        self.kind.iter().filter(|k| **k == NodeKind::Pd).count()
     }
 
     /// Per node, the volume-weighted mean of its elements' centroid stresses (Pa, Voigt
@@ -145,6 +310,9 @@ impl<const D: usize> MeshModel<D> {
                 }
                 if w > 0.0 {
                     s.iter_mut().for_each(|a| *a /= w);
+                } else {
+                    // A PD point inside the PD region has no element: no element stress.
+                    s.fill(f64::NAN);
                 }
                 s
             })

@@ -188,6 +188,40 @@ fn strain_matrix<const D: usize>(
     (b, det)
 }
 
+/// The volume (m³, with `factor` the thickness in 2D) of a cell with corners `x`, by
+/// the element's own quadrature; negative or zero for a folded or flat one.
+pub fn cell_volume<const D: usize>(kind: ElementType, x: &[[f64; D]], factor: f64) -> f64 {
+    gauss::<D>(kind)
+        .into_iter()
+        .map(|(xi, w)| strain_matrix(kind, x, xi).1.abs() * w * factor)
+        .sum()
+}
+
+/// The faces of a cell (edges of a 2D cell, triangles or quadrilaterals of a 3D one), as
+/// node lists: a face that belongs to one cell only is on the body's boundary.
+pub fn cell_faces(kind: ElementType, n: &[u32]) -> Vec<Vec<u32>> {
+    let pick = |ix: &[usize]| ix.iter().map(|&k| n[k]).collect::<Vec<u32>>();
+    match kind {
+        ElementType::Tri3 => vec![pick(&[0, 1]), pick(&[1, 2]), pick(&[2, 0])],
+        ElementType::Quad4 => vec![pick(&[0, 1]), pick(&[1, 2]), pick(&[2, 3]), pick(&[3, 0])],
+        ElementType::Tet4 => vec![
+            pick(&[0, 1, 2]),
+            pick(&[0, 1, 3]),
+            pick(&[0, 2, 3]),
+            pick(&[1, 2, 3]),
+        ],
+        ElementType::Hex8 => vec![
+            pick(&[0, 1, 2, 3]),
+            pick(&[4, 5, 6, 7]),
+            pick(&[0, 1, 5, 4]),
+            pick(&[1, 2, 6, 5]),
+            pick(&[2, 3, 7, 6]),
+            pick(&[3, 0, 4, 7]),
+        ],
+        _ => Vec::new(),
+    }
+}
+
 impl<const D: usize> MeshElements<D> {
     /// The elements `cells` of `mesh` (of dimension D) for the setting, Young's modulus
     /// `e` (Pa) and Poisson ratio `nu`; `positions` are the nodes' coordinates (m).

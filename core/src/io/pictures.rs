@@ -377,10 +377,9 @@ pub fn mesh_fields<const D: usize>(
     if D != 2 {
         return Ok(Vec::new());
     }
-    let el = &model.elements;
     let mut triangles = Vec::new();
-    for e in 0..el.len() {
-        let n: Vec<usize> = el.element(e).iter().map(|&i| i as usize).collect();
+    for c in model.mesh.cells() {
+        let n: Vec<usize> = model.mesh.element(c).iter().map(|&i| i as usize).collect();
         triangles.push([n[0], n[1], n[2]]);
         if n.len() == 4 {
             triangles.push([n[0], n[2], n[3]]);
@@ -428,6 +427,14 @@ pub fn mesh_fields<const D: usize>(
     };
     save(&dir.join("displacement.png"), map.draw().to_png())?;
     written.push("displacement.png".to_string());
+    // A uniform field (a patch test) varies by round-off only: drawn over ±1 % of its
+    // value it shows as uniform, not as noise stretched over the whole colour bar.
+    let finite = || von_mises.iter().copied().filter(|v| v.is_finite());
+    let (lo, hi) = (
+        finite().fold(f64::INFINITY, f64::min),
+        finite().fold(f64::NEG_INFINITY, f64::max),
+    );
+    let range = (hi - lo < 1e-9 * hi.abs()).then(|| (lo - 0.01 * hi.abs(), hi + 0.01 * hi.abs()));
     let title = format!("{name}: von Mises stress (Pa)");
     let map = FieldMap {
         title: &title,
@@ -435,7 +442,7 @@ pub fn mesh_fields<const D: usize>(
         points: &reference,
         values: von_mises,
         cell: 0.0,
-        range: None,
+        range,
         axes: ("x (m)", "y (m)"),
         outline: &[],
         triangles: &triangles,

@@ -11,6 +11,7 @@ pub mod calibration;
 pub mod force;
 pub mod irregular;
 pub mod lps;
+pub mod point_bonds;
 
 pub use bonds::{BondState, BondSystem, BondSystemSpec};
 pub use lps::Dilatation;

@@ -162,8 +162,15 @@ impl FieldMap<'_> {
         for t in self.triangles {
             let corner = |k: usize| to_px(self.points[t[k]][0], self.points[t[k]][1]);
             let v = [0, 1, 2].map(|k| self.values[t[k]]);
+            // A corner without a value (a PD point has no element stress) greys the
+            // triangle out rather than leaving a hole.
+            let grey = v.iter().any(|x| !x.is_finite());
             c.fill_triangle([corner(0), corner(1), corner(2)], v, |x| {
-                viridis((x - lo) / (hi - lo))
+                if grey {
+                    Rgb(200, 200, 200)
+                } else {
+                    viridis((x - lo) / (hi - lo))
+                }
             });
         }
         for (a, b) in self.outline {

@@ -49,18 +49,19 @@ pub(super) fn check<const D: usize>(
 fn model_summary<const D: usize>(case: &CaseSpec, su: &MeshSetup<D>) -> ModelSummary {
     let m = &su.model;
     let mesh = &m.mesh;
+    let bonds = m.bonds.as_ref();
     ModelSummary {
         case: case.name.clone(),
         dimension: D,
         setting: m.setting.name().to_string(),
-        formulation: "fem".into(),
-        kernel: String::new(),
+        formulation: if bonds.is_some() { "bond-based" } else { "fem" }.into(),
+        kernel: bonds.map_or(String::new(), |b| b.kernel.name().to_string()),
         nodes: m.used_nodes(),
-        pd_points: 0,
-        fem_nodes: m.used_nodes(),
-        bonds: 0,
+        pd_points: m.pd_points(),
+        fem_nodes: m.used_nodes() - m.pd_points(),
+        bonds: bonds.map_or(0, |b| b.len() as u64),
         elements: m.elements.len(),
-        micromodulus_c0: 0.0,
+        micromodulus_c0: m.c0,
         calibration_factors: Vec::new(),
         critical_stretch: None,
         lattice_fracture_energy_ratio: None,
@@ -81,6 +82,15 @@ fn model_summary<const D: usize>(case: &CaseSpec, su: &MeshSetup<D>) -> ModelSum
                 .iter()
                 .map(|g| (g.name.clone(), g.dim))
                 .collect(),
+            moment_correction: bonds.and_then(|b| b.correction).map(|r| {
+                super::summary::MomentSummary {
+                    constrained_points: r.constrained,
+                    iterations: r.iterations,
+                    initial_residual: r.initial_residual,
+                    residual: r.residual,
+                    weight_range: [r.weight_range.0, r.weight_range.1],
+                }
+            }),
         }),
     }
 }
@@ -147,7 +157,13 @@ pub(super) fn run<const D: usize>(
     let nodes = NodeFields {
         dim: D,
         position: used.iter().flat_map(|&i| model.positions[i]).collect(),
-        kind: vec![NodeFields::FEM; used.len()],
+        kind: used
+            .iter()
+            .map(|&i| match model.kind[i] {
+                crate::lattice::NodeKind::Pd => NodeFields::PD,
+                _ => NodeFields::FEM,
+            })
+            .collect(),
         displacement: used
             .iter()
             .flat_map(|&i| (0..D).map(move |d| u[d][i]))

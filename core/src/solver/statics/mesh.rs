@@ -4,6 +4,7 @@
 
 use super::{interruptible, lu_solve, Csr, StaticError};
 use crate::coupling::mesh_model::MeshModel;
+use crate::lattice::NodeKind;
 use rayon::prelude::*;
 use std::time::Instant;
 
@@ -55,65 +56,9 @@ pub fn solve_mesh<const D: usize>(
             "the stiffness matrix is singular: the prescribed displacements leave the body free to move ({mode})"
         )));
     }
-    let (start, entries) = &model.incidence;
-    let el = &model.elements;
-    // Per node, its row blocks (column node, D × D block), summed in element order.
     let rows: Vec<(Vec<usize>, Vec<f64>, [f64; D])> = (0..nodes)
         .into_par_iter()
-        .map(|i| {
-            let mut blocks: Vec<(u32, [[f64; D]; D])> = Vec::new();
-            for &(e, a) in &entries[start[i]..start[i + 1]] {
-                let e = e as usize;
-                let k = el.element_stiffness(e);
-                let nn = el.element(e).len() * D;
-                for (b, &j) in el.element(e).iter().enumerate() {
-                    blocks.push((
-                        j,
-                        std::array::from_fn(|p| {
-                            std::array::from_fn(|q| k[(a as usize * D + p) * nn + b * D + q])
-                        }),
-                    ));
-                }
-            }
-            blocks.sort_by_key(|b| b.0);
-            let mut merged: Vec<(u32, [[f64; D]; D])> = Vec::with_capacity(blocks.len());
-            for (j, blk) in blocks {
-                match merged.last_mut() {
-                    Some(last) if last.0 == j => {
-                        for p in 0..D {
-                            for q in 0..D {
-                                last.1[p][q] += blk[p][q];
-                            }
-                        }
-                    }
-                    _ => merged.push((j, blk)),
-                }
-            }
-            // The D rows of node i over the free columns, and what the prescribed
-            // columns move to the right-hand side.
-            let mut cols = Vec::new();
-            let mut vals = Vec::new();
-            let mut moved = [0.0; D];
-            for p in 0..D {
-                if index[i * D + p] == usize::MAX {
-                    continue;
-                }
-                for (j, blk) in &merged {
-                    for q in 0..D {
-                        let c = *j as usize * D + q;
-                        match (index[c], prescribed[c]) {
-                            (usize::MAX, Some(v)) => moved[p] += blk[p][q] * v,
-                            (usize::MAX, None) => {}
-                            (col, _) => {
-                                cols.push(col);
-                                vals.push(blk[p][q]);
-                            }
-                        }
-                    }
-                }
-            }
-            (cols, vals, moved)
-        })
+        .map(|i| node_rows(model, i, &index, prescribed))
         .collect();
     let mut row_ptr = Vec::with_capacity(n + 1);
     row_ptr.push(0);
@@ -175,6 +120,92 @@ pub fn solve_mesh<const D: usize>(
         },
         solve_s: t0.elapsed().as_secs_f64(),
     })
+}
+
+/// Node `i`'s D rows over the free columns (their columns and values) and what its
+/// prescribed columns move to the right-hand side: a PD point's from its bonds
+/// (−∂f_i/∂u: Σ K_b on itself, −K_b on the other end), an FEM node's from its elements,
+/// each column's blocks summed in a fixed order.
+fn node_rows<const D: usize>(
+    model: &MeshModel<D>,
+    i: usize,
+    index: &[usize],
+    prescribed: &[Option<f64>],
+) -> (Vec<usize>, Vec<f64>, [f64; D]) {
+    let (start, entries) = &model.incidence;
+    let el = &model.elements;
+    let mut blocks: Vec<(u32, [[f64; D]; D])> = Vec::new();
+    if let (Some(bonds), NodeKind::Pd) = (&model.bonds, model.kind[i]) {
+        let mut own = [[0.0; D]; D];
+        for b in bonds.start[i]..bonds.start[i + 1] {
+            let k = bonds.stiffness(b);
+            for p in 0..D {
+                for q in 0..D {
+                    own[p][q] += k[p][q];
+                }
+            }
+            blocks.push((
+                bonds.neighbour[b],
+                std::array::from_fn(|p| std::array::from_fn(|q| -k[p][q])),
+            ));
+        }
+        blocks.push((i as u32, own));
+    }
+    let element_rows = model.kind[i] != NodeKind::Pd;
+    for &(e, a) in entries[start[i]..start[i + 1]]
+        .iter()
+        .filter(|_| element_rows)
+    {
+        let e = e as usize;
+        let k = el.element_stiffness(e);
+        let nn = el.element(e).len() * D;
+        for (b, &j) in el.element(e).iter().enumerate() {
+            blocks.push((
+                j,
+                std::array::from_fn(|p| {
+                    std::array::from_fn(|q| k[(a as usize * D + p) * nn + b * D + q])
+                }),
+            ));
+        }
+    }
+    blocks.sort_by_key(|b| b.0);
+    let mut merged: Vec<(u32, [[f64; D]; D])> = Vec::with_capacity(blocks.len());
+    for (j, blk) in blocks {
+        match merged.last_mut() {
+            Some(last) if last.0 == j => {
+                for p in 0..D {
+                    for q in 0..D {
+                        last.1[p][q] += blk[p][q];
+                    }
+                }
+            }
+            _ => merged.push((j, blk)),
+        }
+    }
+    // The D rows of node i over the free columns, and what the prescribed
+    // columns move to the right-hand side.
+    let mut cols = Vec::new();
+    let mut vals = Vec::new();
+    let mut moved = [0.0; D];
+    for p in 0..D {
+        if index[i * D + p] == usize::MAX {
+            continue;
+        }
+        for (j, blk) in &merged {
+            for q in 0..D {
+                let c = *j as usize * D + q;
+                match (index[c], prescribed[c]) {
+                    (usize::MAX, Some(v)) => moved[p] += blk[p][q] * v,
+                    (usize::MAX, None) => {}
+                    (col, _) => {
+                        cols.push(col);
+                        vals.push(blk[p][q]);
+                    }
+                }
+            }
+        }
+    }
+    (cols, vals, moved)
 }
 
 /// The first rigid motion (a translation along an axis, a rotation in a plane, or a
