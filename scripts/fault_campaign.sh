@@ -106,6 +106,48 @@ for m in 'solver.method="krylov"' \
     run_case "large_plate_static --set $m" check examples/large_plate_static.toml --set "$m"
 done
 
+# 1d. Damaged mesh files: truncations and flipped bytes of real Gmsh files (text and
+# binary, 2D and 3D), a second-order mesh, a mesh of the wrong dimension, and paths that
+# are no mesh file. Each must be refused with the section and line or byte.
+mesh_case() { # name, mesh path, case
+    run_case "$1" check "$3" --set "geometry.mesh=\"$2\""
+}
+for src in plate_tri.msh plate_tri_binary.msh block_tet.msh block_tet_binary.msh; do
+    case $src in block*) ex=tests/data/block_coupled_tet.toml ;; *) ex=examples/plate_tension_mesh.toml ;; esac
+    size=$(stat -c %s "examples/meshes/$src")
+    for frac in 0 1 7 23 50 77 93 99; do
+        cut=$((size * frac / 100))
+        head -c "$cut" "examples/meshes/$src" >"$work/cut-$frac-$src"
+        mesh_case "$src truncated to $frac %" "$work/cut-$frac-$src" "$ex"
+    done
+    for at in 40 300 1000 5000 12000; do
+        cp "examples/meshes/$src" "$work/flip-$at-$src"
+        printf '\x7f' | dd of="$work/flip-$at-$src" bs=1 seek=$at conv=notrunc status=none
+        # A flipped byte inside a coordinate can leave a valid mesh (a moved node):
+        # a refusal or a finished check are both fine, a panic or a hang are not.
+        timeout -s KILL "$limit" "$bin" check "$ex" --set "geometry.mesh=\"$work/flip-$at-$src\"" >/dev/null 2>&1 </dev/null
+        rc=$?
+        [ $rc -eq 137 ] && rc=124
+        [ $rc -eq 0 ] && rc=2
+        classify "$src with byte $at flipped" $rc
+    done
+done
+mesh_case "second-order triangles" "$PWD/tests/data/plate_tri6.msh" examples/plate_tension_mesh.toml
+mesh_case "a 3D mesh in a plane case" "$PWD/examples/meshes/block_tet.msh" examples/plate_tension_mesh.toml
+mesh_case "a 2D mesh in a 3D case" "$PWD/examples/meshes/plate_tri.msh" tests/data/block_coupled_tet.toml
+mesh_case "a missing mesh file" "$work/none.msh" examples/plate_tension_mesh.toml
+mesh_case "a folder as the mesh" "$work" examples/plate_tension_mesh.toml
+mesh_case "/dev/zero as the mesh" /dev/zero examples/plate_tension_mesh.toml
+mesh_case "a case file as the mesh" "$PWD/examples/plate_tension.toml" examples/plate_tension_mesh.toml
+run_case "mesh and body both" check examples/plate_tension_mesh.toml --set 'geometry.body={type="box", min=[0,0], max=[1,1]}'
+run_case "a physical group unknown" check examples/plate_tension_mesh.toml --set 'sets.left={physical="nowhere"}'
+run_case "a physical set on a lattice" check examples/plate_tension.toml --set 'sets.left={physical="left"}'
+run_case "[pd] on a lattice" check examples/plate_tension.toml --set 'pd.horizon=0.03' --set 'pd.regions=[{physical="core"}]'
+run_case "pd.horizon below the spacing" check examples/plate_tension_mesh_coupled.toml --set pd.horizon=0.001
+run_case "pd.horizon negative" check examples/plate_tension_mesh_coupled.toml --set pd.horizon=-1
+run_case "pd with nu = 0.3" check examples/plate_tension_mesh_coupled.toml --set material.poisson_ratio=0.3
+run_case "a mesh body free to move" run examples/plate_tension_mesh.toml --set 'bc=[]' --out "$work/free-mesh"
+
 # 2. Damaged checkpoints: flipped bits and truncations of a real one.
 ck="$work/ck"
 rm -rf "$ck"

@@ -100,7 +100,7 @@ fn lattice_body(case: &CaseSpec) -> Result<&Shape, InputError> {
             "on a lattice every node is PD but those [fem] makes FEM: leave [pd] out, or give geometry.mesh",
         ));
     }
-    if case.lattice.spacing == 0.0 {
+    if case.lattice().spacing == 0.0 {
         return Err(InputError::new(
             "lattice.spacing",
             "missing: a lattice case needs the spacing Δ",
@@ -128,8 +128,8 @@ pub fn model_spec(case: &CaseSpec) -> Result<ModelSpec, InputError> {
     let setting = setting(case)?;
     let dim = setting.dim();
     let base = lattice_body(case)?;
-    let dx = case.lattice.spacing;
-    let horizon = match (case.lattice.horizon, case.lattice.horizon_m) {
+    let dx = case.lattice().spacing;
+    let horizon = match (case.lattice().horizon, case.lattice().horizon_m) {
         (Some(_), Some(_)) => {
             return Err(InputError::new(
                 "lattice.horizon",
@@ -274,7 +274,7 @@ pub fn model_spec(case: &CaseSpec) -> Result<ModelSpec, InputError> {
 /// `lattice.arrangement`, `perturbation` and `seed`, with what a perturbed
 /// arrangement cannot be combined with named.
 fn arrangement(case: &CaseSpec, horizon: f64) -> Result<Arrangement, InputError> {
-    let l = &case.lattice;
+    let l = case.lattice();
     let name = l.arrangement.as_deref().unwrap_or("regular");
     match name {
         "regular" => {
@@ -332,7 +332,7 @@ fn arrangement(case: &CaseSpec, horizon: f64) -> Result<Arrangement, InputError>
             // centres; the next row in reaches up to `amplitude` spacings farther than on
             // the regular lattice: the layer must hold all it reaches, or that point
             // keeps a ghost force.
-            let dx = case.lattice.spacing;
+            let dx = case.lattice().spacing;
             let cutoff = crate::lattice::stencil::bond_cutoff(horizon, dx, case.model.kernel);
             let need = (cutoff / dx + amplitude - 2.0 - 1e-9).ceil().max(1.0);
             if case.fem.layer > 0.0 && case.fem.layer < need {

@@ -53,7 +53,7 @@ fn refuse_lattice_keys(case: &CaseSpec) -> Result<(), InputError> {
             "draw the hole in the geometry that is meshed (the .geo file) and remesh",
         ));
     }
-    if case.lattice != super::LatticeSection::default() {
+    if case.lattice_section.is_some() {
         return Err(InputError::new(
             "lattice",
             "a mesh case has no lattice: the mesh's nodes are the model's",

@@ -31,9 +31,10 @@ pub struct CaseSpec {
     pub description: String,
     /// Setting, kernel, calibration.
     pub model: ModelSection,
-    /// Spacing and horizon (a mesh case, `geometry.mesh`, leaves it out).
-    #[serde(default)]
-    pub lattice: LatticeSection,
+    /// Spacing and horizon (a mesh case, `geometry.mesh`, leaves it out): read it
+    /// through [`CaseSpec::lattice`].
+    #[serde(rename = "lattice")]
+    pub lattice_section: Option<LatticeSection>,
     /// Elastic and fracture constants.
     pub material: MaterialSection,
     /// Body and holes.
@@ -531,6 +532,19 @@ impl CaseSpec {
             Some(dir) if p.is_relative() => dir.join(p),
             _ => p.to_path_buf(),
         }
+    }
+
+    /// The `[lattice]` section; an empty one (spacing 0) where the case has none.
+    pub fn lattice(&self) -> &LatticeSection {
+        const NONE: LatticeSection = LatticeSection {
+            spacing: 0.0,
+            horizon: None,
+            horizon_m: None,
+            arrangement: None,
+            perturbation: None,
+            seed: None,
+        };
+        self.lattice_section.as_ref().unwrap_or(&NONE)
     }
 
     /// Spatial dimension from the setting (0 if the setting is unknown).

@@ -15,6 +15,14 @@ use std::path::Path;
 
 /// Reads the mesh file at `path`.
 pub fn read_file(path: &Path) -> Result<Mesh, MeshError> {
+    // A FIFO or a device would be read until it ends, which may be never.
+    if std::fs::metadata(path).is_ok_and(|m| !m.is_file()) {
+        return Err(MeshError {
+            place: path.display().to_string(),
+            problem: "is not a regular file".into(),
+            hint: "give the path of a .msh file".into(),
+        });
+    }
     let bytes = std::fs::read(path).map_err(|e| MeshError {
         place: path.display().to_string(),
         problem: format!("cannot read the mesh file: {e}"),

@@ -18,7 +18,7 @@ const AXES: [&str; 3] = ["x", "y", "z"];
 pub(super) fn check<const D: usize>(
     case: &CaseSpec,
 ) -> Result<super::CheckReport, crate::InputError> {
-    let su: MeshSetup<D> = mesh_setup(case)?;
+    let su: MeshSetup<D> = setup(case)?;
     let unknowns = su
         .prescribed
         .iter()
@@ -44,6 +44,20 @@ pub(super) fn check<const D: usize>(
             .map(|(k, v)| format!("{k} ({} nodes)", v.len()))
             .collect(),
     })
+}
+
+/// The solver's keys checked as a lattice run's are (a key another solver reads is an
+/// error), then the mesh case built.
+fn setup<const D: usize>(case: &CaseSpec) -> Result<MeshSetup<D>, crate::InputError> {
+    super::plan::validate(case)?;
+    if case.solver.tolerance.is_some() {
+        return Err(crate::InputError::new(
+            "solver.tolerance",
+            "a mesh case's static solve is direct, which has no tolerance",
+            "remove it",
+        ));
+    }
+    mesh_setup(case)
 }
 
 fn model_summary<const D: usize>(case: &CaseSpec, su: &MeshSetup<D>) -> ModelSummary {
@@ -117,7 +131,7 @@ pub(super) fn run<const D: usize>(
         )
         .into());
     }
-    let su: MeshSetup<D> = mesh_setup(case)?;
+    let su: MeshSetup<D> = setup(case)?;
     if !opts.quiet {
         eprintln!(
             "pdfem: {} — mesh {} ({} elements, {} nodes), static direct solve",
