@@ -548,6 +548,8 @@ fn every_shipped_example_runs_in_a_coarse_variant() {
         ("block_tension_3d", &[]),
         ("plate_tension_mesh", &[]),
         ("hole_strip_mesh", &[]),
+        ("plate_tension_mesh_coupled", &[]),
+        ("hole_strip_coupled", &[]),
     ];
     for ex in examples() {
         let stem = ex.file_stem().unwrap().to_str().unwrap().to_string();

@@ -289,6 +289,19 @@ fn the_coupled_patch_test_holds_on_unstructured_triangles_and_tetrahedra() {
         let e = s.reference.as_ref().unwrap().max_norm_error;
         assert!(e < 1e-8, "{file}: norm error {e:e}");
     }
+    // The paper's own loading: tractions on both edges, nothing prescribed. The free
+    // body is pinned, solved, and its rigid motion taken out (as the exact field's).
+    let mut case = Case::from_file("examples/plate_tension_mesh_coupled.toml").unwrap();
+    case.set_all(&[
+        "bc=[]",
+        "load=[{set=\"right\", traction=[200.0e6, 0.0]}, {set=\"left\", traction=[-200.0e6, 0.0]}]",
+        "reference.origin=[0.0, 0.0]",
+    ])
+    .unwrap();
+    let s = run(&case, "free", None).summary;
+    assert_eq!(s.details.rigid_motion_removed, Some(true));
+    let e = s.reference.as_ref().unwrap().max_norm_error;
+    assert!(e < 1e-8, "free body: norm error {e:e}");
 }
 
 #[test]

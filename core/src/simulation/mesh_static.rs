@@ -206,14 +206,7 @@ pub(super) fn run<const D: usize>(
     let pictures = crate::io::pictures::mesh_fields(&opts.out, &case.name, model, u, &mises)
         .map_err(|e| RunError::Io(opts.out.clone(), e))?;
     let exact = super::outputs::exact_field_for::<D>(case, model.setting, &model.material)?;
-    let reference = exact.map(|exact| {
-        let position = |k: usize| model.positions[used[k]];
-        let uu: [Vec<f64>; D] = std::array::from_fn(|d| used.iter().map(|&i| u[d][i]).collect());
-        let exact: super::outputs::ExactField<'_, D> = &*exact;
-        let scale = super::outputs::reference_scale(&position, &exact, 0..used.len());
-        super::outputs::ReferenceScan::of(&position, &uu, (exact, scale), 0..used.len())
-            .errors(&position)
-    });
+    let reference = reference_errors(model, &used, &sol, exact);
     let summary = Summary {
         model: model_summary(case, &su),
         solver: "static".into(),
@@ -238,6 +231,7 @@ pub(super) fn run<const D: usize>(
             nonzeros: Some(sol.nonzeros),
             relative_residual: Some(sol.relative_residual),
             solve_wall_s: Some(sol.solve_s),
+            rigid_motion_removed: Some(sol.rigid_motion_removed),
             ..Default::default()
         },
     };
@@ -303,6 +297,44 @@ fn history<const D: usize>(
     let mut history = Table::new(columns);
     history.rows.push(row);
     (history, observers)
+}
+
+/// Errors against the case's exact field over the `used` nodes; a free body's against
+/// the field without its rigid motion, as the solution has none.
+fn reference_errors<const D: usize>(
+    model: &crate::coupling::mesh_model::MeshModel<D>,
+    used: &[usize],
+    sol: &crate::solver::statics::MeshSolution<D>,
+    exact: Option<super::outputs::BoxedField<D>>,
+) -> Option<super::ReferenceErrors> {
+    let u = &sol.u;
+    exact.map(|exact| {
+        let position = |k: usize| model.positions[used[k]];
+        let uu: [Vec<f64>; D] = std::array::from_fn(|d| used.iter().map(|&i| u[d][i]).collect());
+        // A free body's solution has no rigid motion: neither has the field it is
+        // compared with.
+        let fit = sol.rigid_motion_removed.then(|| {
+            crate::solver::statics::RigidFit::over(
+                used,
+                |i| model.positions[i],
+                |i| exact(&model.positions[i]),
+            )
+        });
+        let free = |x: &[f64; D]| {
+            let mut e = exact(x);
+            if let Some(f) = &fit {
+                let r = f.at(x);
+                for d in 0..D {
+                    e[d] -= r[d];
+                }
+            }
+            e
+        };
+        let exact: super::outputs::ExactField<'_, D> = &free;
+        let scale = super::outputs::reference_scale(&position, &exact, 0..used.len());
+        super::outputs::ReferenceScan::of(&position, &uu, (exact, scale), 0..used.len())
+            .errors(&position)
+    })
 }
 
 fn final_csv<const D: usize>(

@@ -21,6 +21,10 @@ pub struct MeshSolution<const D: usize> {
     pub relative_residual: f64,
     /// Wall time of the assembly and solve (s).
     pub solve_s: f64,
+    /// A free body (no component prescribed): pinned against rigid motion, and the
+    /// least-squares rigid motion taken out of `u`, as the exact solution of a free
+    /// body has none.
+    pub rigid_motion_removed: bool,
 }
 
 /// Solves `K u = f` on `model`'s used nodes with the components `prescribed[i·D + d]`
@@ -33,6 +37,16 @@ pub fn solve_mesh<const D: usize>(
 ) -> Result<MeshSolution<D>, StaticError> {
     let t0 = Instant::now();
     let nodes = model.nodes();
+    let free_body =
+        (0..nodes).all(|i| !model.used[i] || (0..D).all(|d| prescribed[i * D + d].is_none()));
+    let pinned;
+    let prescribed = if free_body {
+        balanced(model, loads)?;
+        pinned = pins(model, prescribed);
+        &pinned[..]
+    } else {
+        prescribed
+    };
     let mut index = vec![usize::MAX; nodes * D];
     let mut n = 0;
     for i in 0..nodes {
@@ -109,7 +123,22 @@ pub fn solve_mesh<const D: usize>(
             };
         }
     }
+    if free_body {
+        let used: Vec<usize> = (0..nodes).filter(|&i| model.used[i]).collect();
+        let fit = super::RigidFit::over(
+            &used,
+            |i| model.positions[i],
+            |i| std::array::from_fn(|d| u[d][i]),
+        );
+        for &i in &used {
+            let r = fit.at(&model.positions[i]);
+            for d in 0..D {
+                u[d][i] -= r[d];
+            }
+        }
+    }
     Ok(MeshSolution {
+        rigid_motion_removed: free_body,
         u,
         unknowns: n,
         nonzeros,
@@ -291,4 +320,90 @@ fn free_rigid_mode<const D: usize>(
         }
     }
     None
+}
+
+/// A free body's loads must be in balance (no net force or moment), or the static
+/// problem has no solution.
+fn balanced<const D: usize>(model: &MeshModel<D>, loads: &[[f64; D]]) -> Result<(), StaticError> {
+    let used = || (0..model.nodes()).filter(|&i| model.used[i]);
+    let scale: f64 = used()
+        .map(|i| loads[i].iter().map(|v| v.abs()).sum::<f64>())
+        .sum();
+    let size = used()
+        .flat_map(|i| model.positions[i])
+        .fold(0.0f64, |a, v| a.max(v.abs()))
+        .max(1e-300);
+    let net: [f64; D] = std::array::from_fn(|d| used().map(|i| loads[i][d]).sum());
+    let mut moment = 0.0f64;
+    for (p, q) in crate::fem::element::shear_pairs(D) {
+        let m: f64 = used()
+            .map(|i| model.positions[i][p] * loads[i][q] - model.positions[i][q] * loads[i][p])
+            .sum();
+        moment = moment.max(m.abs() / size);
+    }
+    let worst = net.iter().fold(moment, |a, v| a.max(v.abs()));
+    if worst > 1e-9 * scale.max(1e-300) {
+        return Err(StaticError(format!(
+            "the body is free (no displacement is prescribed) and its loads are not in balance (net force {:?} N): a free body has no static solution",
+            net
+        )));
+    }
+    Ok(())
+}
+
+/// D(D+1)/2 components that hold a free body's rigid motions, set to zero: every
+/// component of the node nearest the centroid, the components across the line to the
+/// node farthest from it, and in 3D one more off that line.
+fn pins<const D: usize>(model: &MeshModel<D>, prescribed: &[Option<f64>]) -> Vec<Option<f64>> {
+    let used: Vec<usize> = (0..model.nodes()).filter(|&i| model.used[i]).collect();
+    let x = |i: usize| model.positions[i];
+    let n = used.len().max(1) as f64;
+    let c: [f64; D] = std::array::from_fn(|d| used.iter().map(|&i| x(i)[d]).sum::<f64>() / n);
+    let dist2 = |a: [f64; D], b: [f64; D]| (0..D).map(|d| (a[d] - b[d]).powi(2)).sum::<f64>();
+    let pick = |f: &dyn Fn(usize) -> f64| {
+        used.iter()
+            .copied()
+            .fold((usize::MAX, f64::NEG_INFINITY), |best, i| {
+                let v = f(i);
+                if v > best.1 {
+                    (i, v)
+                } else {
+                    best
+                }
+            })
+            .0
+    };
+    let a = pick(&|i| -dist2(x(i), c));
+    let b = pick(&|i| dist2(x(i), x(a)));
+    let mut out = prescribed.to_vec();
+    for d in 0..D {
+        out[a * D + d] = Some(0.0);
+    }
+    let ab: [f64; D] = std::array::from_fn(|d| x(b)[d] - x(a)[d]);
+    let along = (0..D)
+        .max_by(|&p, &q| ab[p].abs().total_cmp(&ab[q].abs()))
+        .unwrap_or(0);
+    for d in (0..D).filter(|&d| d != along) {
+        out[b * D + d] = Some(0.0);
+    }
+    if D == 3 {
+        // The node farthest from the line a–b holds the rotation about it.
+        let off = |i: usize| {
+            let r: [f64; D] = std::array::from_fn(|d| x(i)[d] - x(a)[d]);
+            let t = (0..D).map(|d| r[d] * ab[d]).sum::<f64>() / dist2(x(b), x(a)).max(1e-300);
+            (0..D).map(|d| (r[d] - t * ab[d]).powi(2)).sum::<f64>()
+        };
+        let k = pick(&off);
+        let r: [f64; D] = std::array::from_fn(|d| x(k)[d] - x(a)[d]);
+        let normal = [
+            ab[1] * r[2] - ab[2] * r[1],
+            ab[2] * r[0] - ab[0] * r[2],
+            ab[0] * r[1] - ab[1] * r[0],
+        ];
+        let axis = (0..3)
+            .max_by(|&p, &q| normal[p].abs().total_cmp(&normal[q].abs()))
+            .unwrap_or(2);
+        out[k * D + axis] = Some(0.0);
+    }
+    out
 }

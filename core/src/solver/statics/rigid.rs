@@ -197,10 +197,20 @@ impl<const D: usize> RigidFit<D> {
     /// The fit of `field` (m, per slot) over `model`'s nodes at their true positions.
     pub fn of(model: &Model<D>, field: impl Fn(usize) -> [f64; D]) -> Self {
         let nodes: Vec<usize> = model.nodes().collect();
+        Self::over(&nodes, |i| model.position(i), field)
+    }
+
+    /// The fit of `field` over the points `nodes` at `position` (m), each weighing the
+    /// same.
+    pub fn over(
+        nodes: &[usize],
+        position: impl Fn(usize) -> [f64; D],
+        field: impl Fn(usize) -> [f64; D],
+    ) -> Self {
         let nn = nodes.len() as f64;
         let mut c = [0.0; D];
-        for &i in &nodes {
-            let x = model.position(i);
+        for &i in nodes {
+            let x = position(i);
             for d in 0..D {
                 c[d] += x[d] / nn;
             }
@@ -217,8 +227,8 @@ impl<const D: usize> RigidFit<D> {
         let nm = D + fit.planes.len();
         let mut g = vec![0.0; nm * nm];
         let mut b = vec![0.0; nm];
-        for &i in &nodes {
-            let x = model.position(i);
+        for &i in nodes {
+            let x = position(i);
             let ms: Vec<[f64; D]> = (0..nm).map(|m| fit.mode(&x, m)).collect();
             let u = field(i);
             for a in 0..nm {
