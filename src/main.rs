@@ -268,7 +268,8 @@ fn check(case: &Path, sets: &[String]) -> ExitCode {
     }
     match outcome {
         Ok(j) => {
-            println!("{}: ok", case.display());
+            // stdout is the report alone, so that it can be piped into a JSON parser.
+            eprintln!("{}: ok", case.display());
             print!("{}", j.to_json_text());
             ExitCode::SUCCESS
         }

@@ -38,21 +38,24 @@ fn every_shipped_example_passes_check() {
             ex.display(),
             String::from_utf8_lossy(&out.stderr)
         );
-        let text = String::from_utf8_lossy(&out.stdout);
+        // stdout is one JSON object, nothing before or after it.
+        let report: serde_json::Value = serde_json::from_slice(&out.stdout)
+            .unwrap_or_else(|e| panic!("{}: check's stdout is not JSON: {e}", ex.display()));
         for key in [
-            "\"nodes\"",
-            "\"pd_points\"",
-            "\"fem_nodes\"",
-            "\"bonds\"",
-            "\"memory_mib\"",
-            "\"estimated_run_s\"",
+            "nodes",
+            "pd_points",
+            "fem_nodes",
+            "bonds",
+            "memory_mib",
+            "estimated_run_s",
         ] {
             assert!(
-                text.contains(key),
+                report.get(key).is_some(),
                 "{}: check output lacks {key}",
                 ex.display()
             );
         }
+        assert!(report["estimated_run_s"].as_f64().is_some_and(|t| t > 0.0));
     }
 }
 

@@ -319,3 +319,40 @@ fn the_moment_correction_is_what_removes_the_ghost_forces_of_mesh_nodes() {
     assert!(raw > 1e-2, "uncorrected ghost force {raw:e}");
     assert!(corrected < 1e-11, "corrected ghost force {corrected:e}");
 }
+
+#[test]
+fn the_iterative_solve_agrees_with_the_direct_one_on_meshes() {
+    // BiCGSTAB with ILU(0): on the FEM strip (symmetric) and on the coupled plate (the
+    // shared-node coupling's matrix is not symmetric), to the relative residual asked.
+    for file in [
+        "examples/hole_strip_mesh.toml",
+        "examples/plate_tension_mesh_coupled.toml",
+    ] {
+        let direct = run(&Case::from_file(file).unwrap(), "direct", None);
+        let mut case = Case::from_file(file).unwrap();
+        case.set_all(&["solver.method=\"krylov\"", "solver.tolerance=1e-12"])
+            .unwrap();
+        let krylov = run(&case, "krylov", None);
+        assert_eq!(krylov.summary.details.method.as_deref(), Some("krylov"));
+        let its = krylov.summary.details.iterations.unwrap();
+        assert!(
+            its > 0 && krylov.summary.details.relative_residual.unwrap() < 1e-11,
+            "{file}: {its}"
+        );
+        let scale = direct
+            .nodes
+            .displacement
+            .iter()
+            .fold(0.0f64, |a, v| a.max(v.abs()));
+        let diff = direct
+            .nodes
+            .displacement
+            .iter()
+            .zip(&krylov.nodes.displacement)
+            .fold(0.0f64, |a, (x, y)| a.max((x - y).abs()));
+        assert!(
+            diff < 1e-9 * scale,
+            "{file}: direct and iterative differ by {diff:e} m of {scale:e}"
+        );
+    }
+}

@@ -106,19 +106,7 @@ fn refuse_lattice_keys(case: &CaseSpec) -> Result<(), InputError> {
         return Err(InputError::new(
             "solver.type",
             format!("`{}` does not run on a mesh yet", case.solver.kind),
-            "mesh cases run solver.type = \"static\" (a direct sparse solve) today",
-        ));
-    }
-    if let Some(method) = case
-        .solver
-        .method
-        .as_deref()
-        .filter(|m| !matches!(*m, "direct" | "auto"))
-    {
-        return Err(InputError::new(
-            "solver.method",
-            format!("`{method}` does not run on a mesh yet"),
-            "use \"direct\" (or \"auto\", which is direct on a mesh)",
+            "mesh cases run solver.type = \"static\" (a direct or iterative sparse solve) today",
         ));
     }
     Ok(())

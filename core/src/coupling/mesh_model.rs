@@ -284,6 +284,30 @@ impl<const D: usize> MeshModel<D> {
         f
     }
 
+    /// Node blocks of the assembled matrix: per used node, itself and the distinct nodes
+    /// its row couples to (its bonds' ends for a PD point, its elements' corners for an
+    /// FEM node). The matrix has about D² times as many non-zeros.
+    pub fn coupled_blocks(&self) -> u64 {
+        let (start, entries) = &self.incidence;
+        let mut seen = vec![usize::MAX; self.nodes()];
+        let mut total = 0u64;
+        for i in (0..self.nodes()).filter(|&i| self.used[i]) {
+            if let (Some(b), NodeKind::Pd) = (&self.bonds, self.kind[i]) {
+                total += 1 + (b.start[i + 1] - b.start[i]) as u64;
+                continue;
+            }
+            for &(e, _) in &entries[start[i]..start[i + 1]] {
+                for &j in self.elements.element(e as usize) {
+                    if seen[j as usize] != i {
+                        seen[j as usize] = i;
+                        total += 1;
+                    }
+                }
+            }
+        }
+        total
+    }
+
     /// PD points.
     pub fn pd_points(&self) -> usize {
         self.kind.iter().filter(|k| **k == NodeKind::Pd).count()

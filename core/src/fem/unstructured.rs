@@ -384,6 +384,18 @@ impl<const D: usize> MeshElements<D> {
             .sum()
     }
 
+    /// The memory these elements hold (bytes): their stiffnesses, centroid B matrices,
+    /// elasticities and indices.
+    pub fn heap_bytes(&self) -> usize {
+        8 * (self.stiffness.len() + self.b_centre.len() + self.volume.len() + self.elasticity.len())
+            + 8 * (self.source.len()
+                + self.offsets.len()
+                + self.k_offsets.len()
+                + self.b_offsets.len())
+            + 4 * self.nodes.len()
+            + self.kinds.len()
+    }
+
     /// Per node, the elements it is a corner of, with its local index: CSR over nodes.
     pub fn incidence(&self, nodes: usize) -> (Vec<usize>, Vec<(u32, u8)>) {
         let mut start = vec![0usize; nodes + 1];

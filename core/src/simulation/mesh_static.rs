@@ -14,29 +14,112 @@ use std::time::Instant;
 
 const AXES: [&str; 3] = ["x", "y", "z"];
 
-/// What `pdfem check` reports of a mesh case.
-pub(super) fn check<const D: usize>(
-    case: &CaseSpec,
-) -> Result<super::CheckReport, crate::InputError> {
-    let su: MeshSetup<D> = setup(case)?;
+/// What a mesh case's solve will cost, and which solve `method` means for it.
+struct Cost {
+    method: crate::solver::statics::Method,
+    memory_bytes: f64,
+    run_s: f64,
+    basis: String,
+}
+
+fn cost<const D: usize>(su: &MeshSetup<D>, method: crate::solver::statics::Method) -> Cost {
+    use crate::solver::statics::{mesh_direct_limit, Method};
     let unknowns = su
         .prescribed
         .iter()
         .enumerate()
         .filter(|(k, p)| su.model.used[k / D] && p.is_none())
         .count();
-    // The LU's fill on these meshes: about 60 (2D) and 400 (3D) factor entries an
-    // unknown, 8 bytes each plus its index, measured on the shipped meshes.
-    let fill = if D == 2 { 60.0 } else { 400.0 };
-    let memory = unknowns as f64 * fill * 16.0 + su.model.elements.stiffness.len() as f64 * 8.0;
+    let direct = match method {
+        Method::Direct => true,
+        Method::Krylov => false,
+        Method::Auto => unknowns <= mesh_direct_limit(D),
+    };
+    // The model itself: its elements, and the mesh's nodes and connectivity (about 40
+    // bytes a node entry of a cell and 30 a node, tags and sets included).
+    let mesh = &su.model.mesh;
+    let model_bytes = su.model.elements.heap_bytes() as f64
+        + 40.0 * mesh.connectivity.len() as f64
+        + 30.0 * mesh.nodes.len() as f64;
+    if direct {
+        let n = unknowns.max(1) as f64;
+        // Peak memory and time of the LU, fitted to measured solves: in 2D the lattice's
+        // fit (it gives 336 MiB and 0.9 s for the coupled hole strip's 21,351 unknowns,
+        // which took 173 MiB and 0.4 s); in 3D the tetrahedral cube of
+        // scripts/mesh_static_bench.sh, 20,717 / 59,201 / 110,325 unknowns: 0.61 / 3.2 /
+        // 9.0 GiB and 1.1 / 11.9 / 78 s (the fill grows as n^1.6).
+        let (bytes, seconds) = if D == 2 {
+            super::plan::direct_cost(n, 2)
+        } else {
+            (77.0 * n.powf(1.6), 1.1e-11 * n.powf(2.55))
+        };
+        Cost {
+            method: Method::Direct,
+            memory_bytes: bytes + model_bytes,
+            run_s: 0.2 + seconds,
+            basis: format!("one sparse LU of {unknowns} unknowns (fill fitted to measured solves)"),
+        }
+    } else {
+        // The matrix and its ILU(0) factor (value and column, 16 bytes a non-zero each),
+        // the assembly's blocks once more, and BiCGSTAB's eight vectors. About 5 ns a
+        // non-zero an iteration (four passes: two products, two triangular solves) and
+        // 300 iterations: 124–398 were measured on the shipped meshes and 255 on a
+        // 10⁶-tetrahedron cube (docs/performance.md).
+        let nonzeros = su.model.coupled_blocks() as f64 * (D * D) as f64;
+        const ITERATIONS: f64 = 300.0;
+        Cost {
+            method: Method::Krylov,
+            memory_bytes: nonzeros * 48.0 + unknowns as f64 * 64.0 + model_bytes,
+            run_s: 0.2 + nonzeros * ITERATIONS * 5e-9,
+            basis: format!(
+                "BiCGSTAB + ILU(0) on {unknowns} unknowns, about {nonzeros:.2e} non-zeros, {ITERATIONS} iterations assumed"
+            ),
+        }
+    }
+}
+
+/// Refuses a solve whose estimated memory exceeds what the machine has; else the
+/// method it will use.
+fn fits(c: &Cost) -> Result<crate::solver::statics::Method, crate::InputError> {
+    let Some(avail) = crate::memory::available_memory() else {
+        return Ok(c.method);
+    };
+    if c.memory_bytes <= 0.9 * avail {
+        return Ok(c.method);
+    }
+    let gib = |b: f64| b / 1073741824.0;
+    let fix = if c.method == crate::solver::statics::Method::Direct {
+        "use solver.method = \"krylov\" (BiCGSTAB + ILU(0) needs far less), or a coarser mesh"
+    } else {
+        "use a coarser mesh"
+    };
+    Err(crate::InputError::new(
+        "solver.method",
+        format!(
+            "the solve needs about {:.1} GiB ({}), but this machine has {:.1} GiB available",
+            gib(c.memory_bytes),
+            c.basis,
+            gib(avail)
+        ),
+        fix,
+    ))
+}
+
+/// What `pdfem check` reports of a mesh case.
+pub(super) fn check<const D: usize>(
+    case: &CaseSpec,
+) -> Result<super::CheckReport, crate::InputError> {
+    let (su, (method, _)): (MeshSetup<D>, _) = setup(case)?;
+    let c = cost(&su, method);
+    fits(&c)?;
     Ok(super::CheckReport {
         model: model_summary(case, &su),
         solver: "static".into(),
         time_step_s: None,
         steps: 1,
-        memory_mib: memory / 1048576.0,
-        estimated_run_s: 0.2 + unknowns as f64 * if D == 2 { 2e-6 } else { 2e-5 },
-        estimate_basis: format!("one sparse LU of {unknowns} unknowns"),
+        memory_mib: c.memory_bytes / 1048576.0,
+        estimated_run_s: c.run_s,
+        estimate_basis: c.basis,
         available_memory_mib: crate::memory::available_memory().map(|a| a / 1048576.0),
         node_sets: su
             .sets
@@ -48,16 +131,15 @@ pub(super) fn check<const D: usize>(
 
 /// The solver's keys checked as a lattice run's are (a key another solver reads is an
 /// error), then the mesh case built.
-fn setup<const D: usize>(case: &CaseSpec) -> Result<MeshSetup<D>, crate::InputError> {
-    super::plan::validate(case)?;
-    if case.solver.tolerance.is_some() {
-        return Err(crate::InputError::new(
-            "solver.tolerance",
-            "a mesh case's static solve is direct, which has no tolerance",
-            "remove it",
-        ));
-    }
-    mesh_setup(case)
+fn setup<const D: usize>(
+    case: &CaseSpec,
+) -> Result<(MeshSetup<D>, (crate::solver::statics::Method, f64)), crate::InputError> {
+    let (_, settings) = super::plan::validate(case)?;
+    let method = match settings {
+        crate::case::solver::SolverSettings::Static(s) => (s.method, s.tolerance),
+        _ => (crate::solver::statics::Method::Direct, 0.0),
+    };
+    Ok((mesh_setup(case)?, method))
 }
 
 fn model_summary<const D: usize>(case: &CaseSpec, su: &MeshSetup<D>) -> ModelSummary {
@@ -131,10 +213,11 @@ pub(super) fn run<const D: usize>(
         )
         .into());
     }
-    let su: MeshSetup<D> = setup(case)?;
+    let (su, (method, tolerance)): (MeshSetup<D>, _) = setup(case)?;
+    let method = fits(&cost(&su, method))?;
     if !opts.quiet {
         eprintln!(
-            "pdfem: {} — mesh {} ({} elements, {} nodes), static direct solve",
+            "pdfem: {} — mesh {} ({} elements, {} nodes), static solve",
             case.name,
             su.file.display(),
             su.model.elements.len(),
@@ -144,7 +227,7 @@ pub(super) fn run<const D: usize>(
     if !opts.case_text.is_empty() {
         write(&opts.out.join("case.toml"), opts.case_text.as_bytes())?;
     }
-    let sol = crate::solver::statics::solve_mesh(&su.model, &su.prescribed, &su.loads).map_err(|e| {
+    let sol = crate::solver::statics::solve_mesh(&su.model, &su.prescribed, &su.loads, (method, tolerance)).map_err(|e| {
         if e.0.starts_with(crate::solver::statics::INTERRUPTED) {
             RunError::Stopped(e.0.clone())
         } else {
@@ -226,7 +309,15 @@ pub(super) fn run<const D: usize>(
         graded: None,
         pictures,
         details: SolverDetails {
-            method: Some("direct".into()),
+            method: Some(
+                if sol.iterations.is_some() {
+                    "krylov"
+                } else {
+                    "direct"
+                }
+                .into(),
+            ),
+            iterations: sol.iterations,
             unknowns: Some(sol.unknowns),
             nonzeros: Some(sol.nonzeros),
             relative_residual: Some(sol.relative_residual),

@@ -28,6 +28,7 @@ use std::time::Instant;
 
 mod assembly;
 mod direct;
+mod ilu;
 mod krylov;
 pub mod mesh;
 mod rigid;
@@ -36,7 +37,7 @@ pub use assembly::assembled_force;
 use assembly::*;
 use direct::lu_solve;
 use krylov::*;
-pub use mesh::{solve_mesh, MeshSolution};
+pub use mesh::{mesh_direct_limit, solve_mesh, MeshSolution};
 use rigid::*;
 pub use rigid::{remove_rigid_motion, RigidFit};
 

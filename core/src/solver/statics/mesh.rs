@@ -17,6 +17,8 @@ pub struct MeshSolution<const D: usize> {
     pub unknowns: usize,
     /// Non-zeros of the assembled matrix.
     pub nonzeros: usize,
+    /// Iterations of the iterative solve; None for the direct one.
+    pub iterations: Option<u64>,
     /// `‖b − K x‖ / ‖b‖` (–).
     pub relative_residual: f64,
     /// Wall time of the assembly and solve (s).
@@ -27,13 +29,30 @@ pub struct MeshSolution<const D: usize> {
     pub rigid_motion_removed: bool,
 }
 
+/// The most unknowns `method = "auto"` solves directly on a mesh: the lattice's limit in
+/// 2D; in 3D, 20,000, because a tetrahedral mesh's LU fills as n^1.6 and already takes
+/// 6× the time of BiCGSTAB + ILU(0) at 59,000 unknowns (11.9 s and 3.2 GiB against 1.9 s
+/// and 0.4 GiB, scripts/mesh_static_bench.sh).
+pub fn mesh_direct_limit(dim: usize) -> usize {
+    if dim == 3 {
+        20_000
+    } else {
+        super::AUTO_DIRECT_LIMIT
+    }
+}
+
 /// Solves `K u = f` on `model`'s used nodes with the components `prescribed[i·D + d]`
-/// (m) held and the nodal forces `loads` (N). A body that is free to move (no
-/// prescribed component holds a rigid motion) is refused by the factorisation.
+/// (m) held and the nodal forces `loads` (N). Constraints that leave some rigid motion
+/// free are refused; a body with none is pinned, solved, and given back without its
+/// rigid motion (its loads must be in balance).
+///
+/// `method`: the direct LU, BiCGSTAB with ILU(0) to the relative residual `tolerance`,
+/// or `Auto` (direct up to [`mesh_direct_limit`] unknowns).
 pub fn solve_mesh<const D: usize>(
     model: &MeshModel<D>,
     prescribed: &[Option<f64>],
     loads: &[[f64; D]],
+    (method, tolerance): (super::Method, f64),
 ) -> Result<MeshSolution<D>, StaticError> {
     let t0 = Instant::now();
     let nodes = model.nodes();
@@ -100,10 +119,20 @@ pub fn solve_mesh<const D: usize>(
         val,
         rhs_prescribed: Vec::new(),
     };
-    let (csr, b, x) = interruptible("sparse LU factorisation", move || {
-        let x = lu_solve(&csr, n, &b)?;
-        Ok((csr, b, x))
-    })?;
+    let direct = match method {
+        super::Method::Direct => true,
+        super::Method::Krylov => false,
+        super::Method::Auto => n <= mesh_direct_limit(D),
+    };
+    let (csr, b, x, iterations) = if direct {
+        interruptible("sparse LU factorisation", move || {
+            let x = lu_solve(&csr, n, &b)?;
+            Ok((csr, b, x, None))
+        })?
+    } else {
+        let it = super::ilu::bicgstab_ilu(&csr, n, &b, tolerance)?;
+        (csr, b, it.x, Some(it.iterations))
+    };
     let mut r2 = 0.0;
     let mut b2 = 0.0;
     for k in 0..n {
@@ -138,6 +167,7 @@ pub fn solve_mesh<const D: usize>(
         }
     }
     Ok(MeshSolution {
+        iterations,
         rigid_motion_removed: free_body,
         u,
         unknowns: n,
