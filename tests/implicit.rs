@@ -313,3 +313,49 @@ fn a_point_symmetric_problem_stays_point_symmetric_through_its_cascades() {
     let off = crack.symmetry_max_distance_m.expect("a symmetry figure");
     assert!(off < 1e-9, "{off} m from point symmetry");
 }
+
+#[test]
+fn the_onset_is_the_first_break_load_and_comes_before_a_stable_crack_s_peak() {
+    // The centre-cracked strip of scripts/lefm/cct.toml pulled to 0.8 mm in 40 implicit
+    // steps: the crack first grows stably (the load rises after the first breaks), so
+    // the onset, where LEFM is compared, lies below the peak.
+    let c = case(
+        "scripts/lefm/cct.toml",
+        &[
+            "bc.0.value=4e-4",
+            "bc.1.value=-4e-4",
+            "solver.load_steps=40",
+        ],
+    );
+    let (out, s) = run_case(&c, "onset");
+    let top = &s.observers.unwrap()["top"];
+    let (onset, at) = (
+        top.onset_n.unwrap().unwrap(),
+        top.onset_step.unwrap().unwrap(),
+    );
+    let peak_step = top.peak_step.unwrap();
+    assert!(onset < 0.97 * top.peak_n && at < peak_step, "{top:?}");
+    // Before the first break the model is linear: the onset load and every earlier row
+    // lie on one line through the origin; the onset's row is the last with no bond
+    // broken, and the next row has some.
+    let text = std::fs::read_to_string(out.join("history.csv")).unwrap();
+    let head: Vec<&str> = text.lines().next().unwrap().split(',').collect();
+    let col = |n: &str| head.iter().position(|h| *h == n).unwrap();
+    let rows: Vec<Vec<f64>> = text
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+        .collect();
+    let (lf, broken, fy) = (col("load_factor"), col("broken_bonds"), col("top_fy_N"));
+    let r = rows.iter().position(|row| row[broken] > 0.0).unwrap() - 1;
+    assert_eq!((rows[r][fy], rows[r][0] as u64), (onset, at));
+    let stiffness = rows[0][fy] / rows[0][lf];
+    assert!((onset / rows[r][lf] - stiffness).abs() < 1e-9 * stiffness);
+    // The onset is not on a load step's grid: it is the exact break load between two.
+    let step = 1.0 / 40.0;
+    assert!(
+        (rows[r][lf] / step).fract() > 1e-6,
+        "onset at load factor {}",
+        rows[r][lf]
+    );
+}

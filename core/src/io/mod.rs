@@ -41,7 +41,13 @@ pub fn write_atomic_with(
 }
 
 /// Columns that count things (steps, iterations, bonds): written as integers.
-pub const INTEGER_COLUMNS: &[&str] = &["step", "iteration", "broken_bonds", "adr_iterations"];
+pub const INTEGER_COLUMNS: &[&str] = &[
+    "step",
+    "iteration",
+    "broken_bonds",
+    "adr_iterations",
+    "solves",
+];
 
 /// The unit of a history column, read off its name's suffix (`time_s`: `"s"`,
 /// `top_fy_N`: `"N"`): `"count"` for the integer columns, `"1"` for a dimensionless one.

@@ -408,7 +408,7 @@ impl<const D: usize> Stepper<D> for ExplicitSteps<D> {
             wall_s: wall,
             completed: !failed && !interrupted,
             interrupted,
-            observers: Some(reaction_peaks(&run.observers, history, D)),
+            observers: Some(reaction_peaks(&run.observers, history, D, true)),
             energy_balance: Some(EnergyBalance {
                 max_relative_error: worst,
                 tolerance: ENERGY_TOLERANCE,

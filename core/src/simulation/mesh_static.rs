@@ -375,7 +375,8 @@ fn history<const D: usize>(
             name.clone(),
             ObserverSummary {
                 peak_n: peak,
-                peak_displacement_m: None,
+                peak_step: Some(1),
+                ..Default::default()
             },
         );
     }

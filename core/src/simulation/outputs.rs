@@ -125,12 +125,54 @@ pub(super) fn pictures<const D: usize>(
     Ok(names)
 }
 
+/// The history row of a stepping run's fracture onset: the last row before the first
+/// one whose `broken_bonds` (counted from the state after the pre-cracks) is above zero,
+/// or the first row if bonds break already there. `None`: no bond broke.
+fn onset_row(history: &Table) -> Option<usize> {
+    let broken = history.column("broken_bonds")?;
+    let first = broken.iter().position(|&b| b > 0.0)?;
+    Some(first.saturating_sub(1))
+}
+
+/// The step column's value in row `r`.
+fn step_of(history: &Table, r: usize) -> Option<u64> {
+    let k = history.columns.iter().position(|c| c == "step")?;
+    Some(history.rows[r][k] as u64)
+}
+
+/// Per-row reaction values → the observer's summary: the peak of `value` (its
+/// magnitude) with its row's step, and, for a stepping run, the onset of fracture.
+pub(super) fn observer_summary(
+    history: &Table,
+    value: &[f64],
+    stepping: bool,
+    displacement: Option<&[f64]>,
+) -> ObserverSummary {
+    let peak_row = (0..value.len()).filter(|&r| value[r].is_finite()).fold(
+        None::<usize>,
+        |best, r| match best {
+            Some(b) if value[b].abs() >= value[r].abs() => Some(b),
+            _ => Some(r),
+        },
+    );
+    let onset = stepping.then(|| onset_row(history));
+    ObserverSummary {
+        peak_n: peak_row.map_or(0.0, |r| value[r].abs()),
+        peak_step: peak_row.and_then(|r| step_of(history, r)),
+        peak_displacement_m: displacement.and_then(|u| peak_row.map(|r| u[r].abs())),
+        onset_n: onset.map(|o| o.map(|r| value[r].abs())),
+        onset_step: onset.map(|o| o.and_then(|r| step_of(history, r))),
+    }
+}
+
 /// Per reaction observer: the largest |reaction| (N, the magnitude over the axes) of
-/// the history's rows; rows without observer values (NaN) are passed over.
+/// the history's rows, with the onset of fracture where `stepping`; rows without
+/// observer values (NaN) are passed over.
 pub(super) fn reaction_peaks(
     observers: &[Observer],
     history: &Table,
     dim: usize,
+    stepping: bool,
 ) -> BTreeMap<String, ObserverSummary> {
     let mut out = BTreeMap::new();
     for o in observers {
@@ -140,15 +182,12 @@ pub(super) fn reaction_peaks(
         let cols: Vec<Vec<f64>> = (0..dim)
             .filter_map(|d| history.column(&format!("{name}_f{}_N", AXES[d])))
             .collect();
-        let peak = (0..history.rows.len())
+        let magnitude: Vec<f64> = (0..history.rows.len())
             .map(|r| cols.iter().map(|c| c[r] * c[r]).sum::<f64>().sqrt())
-            .fold(0.0f64, f64::max);
+            .collect();
         out.insert(
             name.clone(),
-            ObserverSummary {
-                peak_n: peak,
-                peak_displacement_m: None,
-            },
+            observer_summary(history, &magnitude, stepping, None),
         );
     }
     out

@@ -7,9 +7,9 @@ use super::checkpoint::{
 };
 use super::crack_watch::CrackWatch;
 use super::measure::{End, Measure};
-use super::outputs::{history_columns, load_displacement_series};
+use super::outputs::{history_columns, load_displacement_series, observer_summary};
 use super::run_loop::{Inputs, Run, Step, Stepper};
-use super::summary::{ObserverSummary, SolverDetails, Summary};
+use super::summary::{SolverDetails, Summary};
 use super::RunError;
 use crate::bc::Loading;
 use crate::case::build::Observer;
@@ -444,15 +444,8 @@ impl<const D: usize> Stepper<D> for QuasiStaticSteps<D> {
         let (case, opts, model, history) = (run.case, run.opts, &run.model, &run.history);
         let mut obs = BTreeMap::new();
         for (name, pts) in load_displacement_series(&run.observers, history) {
-            let peak = pts.iter().fold(0.0f64, |m, p| m.max(p.1.abs()));
-            let at = pts.iter().find(|p| p.1.abs() == peak).map(|p| p.0.abs());
-            obs.insert(
-                name,
-                ObserverSummary {
-                    peak_n: peak,
-                    peak_displacement_m: at,
-                },
-            );
+            let (u, f): (Vec<f64>, Vec<f64>) = pts.into_iter().unzip();
+            obs.insert(name, observer_summary(history, &f, true, Some(&u)));
         }
         Ok(Summary {
             steps: self.steps,

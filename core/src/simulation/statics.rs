@@ -169,7 +169,7 @@ impl<const D: usize> Stepper<D> for SolveSteps<D> {
             .take()
             .expect("the run loop takes the one step before the summary");
         summary.reference = self.reference.take();
-        summary.observers = Some(reaction_peaks(&run.observers, &run.history, D));
+        summary.observers = Some(reaction_peaks(&run.observers, &run.history, D, false));
         let exact = exact_field::<D>(case, model)?;
         let io = |e| RunError::Io(opts.out.clone(), e);
         summary.pictures = match end.is_split() {

@@ -188,15 +188,29 @@ impl ModelSummary {
     }
 }
 
-/// A reaction observer's peak.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+/// A reaction observer's peak, and the onset of fracture.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
 pub struct ObserverSummary {
     /// Largest reaction over the history (N).
     #[serde(rename = "peak_N")]
     pub peak_n: f64,
+    /// The step (load step of a quasi-static run, time step of an explicit one) of the
+    /// history row that holds the peak; the first such row if several do.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub peak_step: Option<u64>,
     /// Mean displacement of the set at the peak (m), quasi-static runs.
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub peak_displacement_m: Option<f64>,
+    /// The reaction (N) in the last history row before the first bond breaks (the
+    /// pre-cracks not counted): with implicit load steps exactly the load at the first
+    /// break, which is where LEFM's onset is compared; with ADR load steps and explicit
+    /// runs the row before it, at most one load step (or history interval) low.
+    /// `Some(None)` (`null`) where no bond breaks; `None` (left out) in static solves.
+    #[serde(rename = "onset_N", skip_serializing_if = "Option::is_none", default)]
+    pub onset_n: Option<Option<f64>>,
+    /// That row's step, reported as `onset_N` is.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub onset_step: Option<Option<u64>>,
 }
 
 /// How well an explicit run kept its energy balance (observe::EnergyLedger).
