@@ -60,8 +60,23 @@ fn run_error(e: pdfem::RunError) -> PyErr {
     }
 }
 
+/// How deep a case's values may nest. A case file's deepest value sits four levels
+/// down (`[[crack]]` → a point list → a point → a coordinate); a dict or list that
+/// contains itself would otherwise recurse until the interpreter's stack overflows.
+const MAX_DEPTH: usize = 32;
+
 /// A Python value as a TOML value: bool, int, float, str, list/tuple and dict, nested.
 fn to_toml(v: &Bound<'_, PyAny>, key: &str) -> PyResult<toml::Value> {
+    to_toml_at(v, key, 0)
+}
+
+fn to_toml_at(v: &Bound<'_, PyAny>, key: &str, depth: usize) -> PyResult<toml::Value> {
+    if depth > MAX_DEPTH {
+        let at = if key.is_empty() { "the case" } else { key };
+        return Err(CaseError::new_err(format!(
+            "{at}: values nested more than {MAX_DEPTH} deep (a dict or list that contains itself?); a case nests at most a few levels"
+        )));
+    }
     if v.is_instance_of::<PyBool>() {
         return Ok(toml::Value::Boolean(v.extract()?));
     }
@@ -85,7 +100,7 @@ fn to_toml(v: &Bound<'_, PyAny>, key: &str) -> PyResult<toml::Value> {
             } else {
                 format!("{key}.{k}")
             };
-            t.insert(k, to_toml(&x, &sub)?);
+            t.insert(k, to_toml_at(&x, &sub, depth + 1)?);
         }
         return Ok(toml::Value::Table(t));
     }
@@ -97,11 +112,11 @@ fn to_toml(v: &Bound<'_, PyAny>, key: &str) -> PyResult<toml::Value> {
             v.clone()
         };
         if !(items.is_instance_of::<PyList>() || items.is_instance_of::<PyTuple>()) {
-            return to_toml(&items, key);
+            return to_toml_at(&items, key, depth + 1);
         }
         let mut a = Vec::new();
         for (n, x) in items.try_iter()?.enumerate() {
-            a.push(to_toml(&x?, &format!("{key}.{n}"))?);
+            a.push(to_toml_at(&x?, &format!("{key}.{n}"), depth + 1)?);
         }
         return Ok(toml::Value::Array(a));
     }
@@ -196,8 +211,68 @@ impl PyCase {
             ..Default::default()
         };
         let case = self.inner.clone();
-        let outcome = py.detach(move || case.run_with(opts));
+        let outcome = run_watching_signals(py, move || case.run_with(opts))?;
         finish(py, outcome, dir, temporary)
+    }
+}
+
+/// Runs `work` (a run or a resume) on a thread of its own with the GIL released, and
+/// meanwhile, every 50 ms, lets Python run its signal handlers. A handler that raises
+/// (a `KeyboardInterrupt`, or a `TimeoutError` from a SIGALRM handler, say) asks the
+/// run to stop as SIGINT does (at the end of its step, with a checkpoint), and its
+/// exception is what the call raises once the run has stopped, with the run's own
+/// message as its cause. A panic in the run becomes `RunFailed`, never a crash.
+fn run_watching_signals<T: Send>(
+    py: Python<'_>,
+    work: impl FnOnce() -> Result<T, pdfem::RunError> + Send,
+) -> PyResult<Result<T, pdfem::RunError>> {
+    let (outcome, raised) = std::thread::scope(|scope| {
+        let worker = scope.spawn(work);
+        let mut raised: Option<PyErr> = None;
+        loop {
+            let finished = py.detach(|| {
+                let until = std::time::Instant::now() + std::time::Duration::from_millis(50);
+                while !worker.is_finished() && std::time::Instant::now() < until {
+                    std::thread::sleep(std::time::Duration::from_millis(2));
+                }
+                worker.is_finished()
+            });
+            if finished {
+                break;
+            }
+            if raised.is_none() {
+                raised = py.check_signals().err();
+            }
+            if raised.is_some() {
+                // Again each round: a run that had not yet installed its handlers
+                // clears requests left from before it.
+                pdfem::signal::request();
+            }
+        }
+        (worker.join(), raised)
+    });
+    let outcome = outcome.map_err(|panic| {
+        let what = panic
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| panic.downcast_ref::<&str>().copied())
+            .unwrap_or("(no message)");
+        RunFailed::new_err(format!(
+            "internal error (a panic in pdfem: {what}); the outputs so far are in the output folder; please report it"
+        ))
+    });
+    match (raised, outcome) {
+        // A Ctrl-C that Python's handler took: the run's own KeyboardInterrupt, which
+        // says where its checkpoint is.
+        (Some(e), Ok(Err(run))) if e.is_instance_of::<PyKeyboardInterrupt>(py) => {
+            Err(run_error(run))
+        }
+        (Some(e), Ok(Err(run))) => {
+            e.set_cause(py, Some(run_error(run)));
+            Err(e)
+        }
+        (Some(e), _) => Err(e),
+        (None, outcome) => outcome,
     }
 }
 
@@ -287,7 +362,7 @@ fn resume<'py>(
         ..Default::default()
     };
     let d = dir.clone();
-    let outcome = py.detach(move || pdfem::resume(d, opts));
+    let outcome = run_watching_signals(py, move || pdfem::resume(d, opts))?;
     finish(py, outcome, dir, false)
 }
 

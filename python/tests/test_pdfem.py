@@ -161,6 +161,56 @@ def test_from_dict_and_toml_agree():
             assert r[k] == c[k], k
 
 
+def test_self_containing_and_deep_dicts_are_case_errors():
+    """A dict that contains itself, or one nested 100,000 deep, is refused naming the
+    key (it once overflowed the interpreter's stack: SIGSEGV, no message)."""
+    tomllib = pytest.importorskip("tomllib")
+    d = tomllib.loads((EXAMPLES / "plate_tension.toml").read_text())
+    d["solver"]["loop"] = d["solver"]
+    with pytest.raises(pdfem.CaseError, match=r"solver\.loop.*nested more than"):
+        pdfem.Case.from_dict(d)
+    deep = {}
+    inner = deep
+    for _ in range(100_000):
+        inner["a"] = {}
+        inner = inner["a"]
+    with pytest.raises(pdfem.CaseError, match="nested more than"):
+        pdfem.Case.from_dict({"name": "x", "geometry": deep})
+    lst = []
+    lst.append(lst)
+    with pytest.raises(pdfem.CaseError, match="nested more than"):
+        pdfem.Case.from_file(EXAMPLES / "quickstart.toml").set("geometry.holes", lst)
+
+
+def test_an_exception_from_a_python_signal_handler_stops_the_run(cli_quickstart, tmp_path):
+    """A SIGALRM handler that raises: the run stops at the end of its step with a
+    checkpoint, the handler's exception is what run() raises (the run's stop message
+    its cause), and resume gives the uninterrupted run's bits."""
+    out = tmp_path / "alarm"
+
+    class Alarm(Exception):
+        pass
+
+    def on_alarm(signum, frame):
+        raise Alarm("time is up")
+
+    before = signal.signal(signal.SIGALRM, on_alarm)
+    try:
+        sender = signal_once_running(out, signal.SIGALRM)
+        case = pdfem.Case.from_file(EXAMPLES / "quickstart.toml")
+        with pytest.raises(Alarm) as e:
+            case.run(out=out, progress=False)
+    finally:
+        sender.join()
+        signal.signal(signal.SIGALRM, before)
+    assert "resume" in str(e.value.__cause__)
+    assert (out / "checkpoint.bin").is_file()
+    resumed = pdfem.resume(out, progress=False)
+    final = read_final(cli_quickstart / "final.csv")
+    for key in ("displacement", "damage", "max_stretch"):
+        assert same_bits(resumed.nodes[key], final[key]), key
+
+
 def test_threads_give_the_same_bits():
     case = pdfem.Case.from_file(EXAMPLES / "quickstart.toml").set("lattice.spacing", 1e-3)
     one = case.run(threads=1, progress=False)
@@ -171,19 +221,37 @@ def test_threads_give_the_same_bits():
         case.run(threads=0, progress=False)
 
 
+def signal_once_running(out: Path, sig: int) -> threading.Thread:
+    """Sends `sig` to this process as soon as a run into `out` holds its lock (so its
+    handlers are in place and it is stepping): a fixed delay would race a fast machine,
+    where the quickstart's 2,364 steps take 0.4 s."""
+
+    def send():
+        lock = out / ".pdfem.lock"
+        for _ in range(2000):
+            if lock.exists():
+                break
+            threading.Event().wait(0.002)
+        threading.Event().wait(0.02)
+        os.kill(os.getpid(), sig)
+
+    t = threading.Thread(target=send)
+    t.start()
+    return t
+
+
 def test_keyboard_interrupt_leaves_a_resumable_checkpoint(cli_quickstart, tmp_path):
     out = tmp_path / "interrupted"
     case = pdfem.Case.from_file(EXAMPLES / "quickstart.toml")
     # Python's own handler, or SIG_IGN where the interpreter started with SIGINT
     # ignored (a background job of a non-interactive shell).
     before = signal.getsignal(signal.SIGINT)
-    timer = threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGINT))
-    timer.start()
+    sender = signal_once_running(out, signal.SIGINT)
     try:
         with pytest.raises(KeyboardInterrupt, match="resume"):
             case.run(out=out, progress=False)
     finally:
-        timer.cancel()
+        sender.join()
     assert (out / "checkpoint.bin").is_file()
     assert not (out / "history.csv").read_text().count("\n") > 10_000
     # Python's own Ctrl-C handling is back after the run.
