@@ -148,6 +148,48 @@ run_case "pd.horizon negative" check examples/plate_tension_mesh_coupled.toml --
 run_case "pd with nu = 0.3" check examples/plate_tension_mesh_coupled.toml --set material.poisson_ratio=0.3
 run_case "a mesh body free to move" run examples/plate_tension_mesh.toml --set 'bc=[]' --out "$work/free-mesh"
 
+# 1e. STL bodies: truncations and flipped bytes of a binary (Gmsh's) and a text STL,
+# and STL shapes where none can be. The base case is examples/block_tension_3d.toml,
+# whose box tests/data/block.stl is.
+stl_case() { # name, stl path, extra args...
+    local name=$1 file=$2
+    shift 2
+    run_case "$name" check examples/block_tension_3d.toml --set "geometry.body={type=\"stl\", file=\"$file\"}" "$@"
+}
+for src in examples/meshes/ball.stl tests/data/block.stl; do
+    size=$(stat -c %s "$src")
+    base=$(basename "$src")
+    for frac in 0 1 7 23 50 77 93 99; do
+        head -c $((size * frac / 100)) "$src" >"$work/cut-$frac-$base"
+        stl_case "$base truncated to $frac %" "$work/cut-$frac-$base"
+    done
+    for at in 40 83 300 1000 100000; do
+        [ "$at" -lt "$size" ] || continue
+        cp "$src" "$work/flip-$at-$base"
+        printf '\x7f' | dd of="$work/flip-$at-$base" bs=1 seek=$at conv=notrunc status=none
+        # A flipped byte in a header or a coordinate's last digit can leave a valid
+        # surface: a refusal or a finished check are both fine, a panic or a hang not.
+        timeout -s KILL "$limit" "$bin" check examples/block_tension_3d.toml \
+            --set "geometry.body={type=\"stl\", file=\"$work/flip-$at-$base\"}" >/dev/null 2>&1 </dev/null
+        rc=$?
+        [ $rc -eq 137 ] && rc=124
+        [ $rc -eq 0 ] && rc=2
+        classify "$base with byte $at flipped" $rc
+    done
+done
+awk 'NR <= 2 || NR > 9' tests/data/block.stl >"$work/open.stl"
+stl_case "an open STL (a facet missing)" "$work/open.stl"
+sed '3,9{s/vertex 0.0 0.0 0.0/vertex 0.0 0.0 0.001/}' tests/data/block.stl >"$work/moved.stl"
+stl_case "an STL with a vertex moved off its neighbours" "$work/moved.stl"
+stl_case "a missing STL" "$work/none.stl"
+stl_case "a folder as the STL" "$work"
+stl_case "/dev/zero as the STL" /dev/zero
+stl_case "a mesh file as the STL" "$PWD/examples/meshes/block_tet.msh"
+stl_case "a case file as the STL" "$PWD/examples/plate_tension.toml"
+run_case "an STL body in a 2D case" check examples/plate_tension.toml --set "geometry.body={type=\"stl\", file=\"$PWD/tests/data/block.stl\"}"
+run_case "an STL as a node set" check examples/block_tension_3d.toml --set "sets.top={type=\"stl\", file=\"$PWD/tests/data/block.stl\"}"
+run_case "an STL as an FEM region" check examples/block_tension_3d.toml --set "fem.regions=[{type=\"stl\", file=\"$PWD/tests/data/block.stl\"}]"
+
 # 2. Damaged checkpoints: flipped bits and truncations of a real one.
 ck="$work/ck"
 rm -rf "$ck"

@@ -22,3 +22,4 @@ mod mesh;
 mod parts;
 mod reactions;
 mod reliability;
+mod stl;

@@ -196,8 +196,11 @@ impl Case {
 /// `pdfem resume DIR` does; `opts.out` and `opts.resume` are set here.
 pub fn resume(dir: impl Into<PathBuf>, mut opts: RunOptions) -> Result<RunResult, RunError> {
     let dir = dir.into();
-    let case = Case::from_file(dir.join("case.toml"))
+    let mut case = Case::from_file(dir.join("case.toml"))
         .map_err(|e| RunError::Checkpoint(format!("{}: {e}", dir.display())))?;
+    if let Ok(from) = std::fs::read_to_string(dir.join(crate::simulation::CASE_DIR_FILE)) {
+        case.spec.base_dir = Some(PathBuf::from(from));
+    }
     opts.out = dir;
     opts.resume = true;
     case.run_with(opts)

@@ -1,3 +1,5 @@
+"""Remeshes the meshes of examples/meshes from their .geo sources (pip install gmsh):
+python3 make_meshes.py, run in this folder."""
 import gmsh, sys
 def mk(geo, dim, out, binary=False, order=1):
     gmsh.initialize(); gmsh.option.setNumber("General.Terminal", 0)
@@ -13,4 +15,8 @@ mk("hole_strip_quarter.geo", 2, "hole_strip_quarter.msh")
 mk("block_tet.geo", 3, "block_tet.msh")
 mk("block_tet.geo", 3, "block_tet_binary.msh", binary=True)
 mk("block_hex.geo", 3, "block_hex.msh")
-mk("plate_tri.geo", 2, "/work/main/tests/data/plate_tri6.msh", order=2)
+mk("plate_tri.geo", 2, "../../tests/data/plate_tri6.msh", order=2)
+# The STL body of tests/stl.rs: the surface only, binary STL.
+gmsh.initialize(); gmsh.option.setNumber("General.Terminal", 0)
+gmsh.open("ball.geo"); gmsh.model.mesh.generate(2)
+gmsh.option.setNumber("Mesh.Binary", 1); gmsh.write("ball.stl"); gmsh.finalize()

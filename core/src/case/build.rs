@@ -177,16 +177,27 @@ pub fn model_spec(case: &CaseSpec) -> Result<ModelSpec, InputError> {
         density: mat.density,
         fracture,
     };
-    let body = if case.geometry.holes.is_empty() {
-        base.clone()
+    // STL surfaces are read here, where the body is built, so that every other use of
+    // a shape (sets, regions) stays free of files.
+    let resolve = |f: &str| case.resolve(f);
+    let mut base = base.clone();
+    base.read_surfaces(&resolve)
+        .map_err(|e| InputError::new("geometry.body.file", e, ""))?;
+    let mut holes = case.geometry.holes.clone();
+    for (n, h) in holes.iter_mut().enumerate() {
+        h.read_surfaces(&resolve)
+            .map_err(|e| InputError::new(format!("geometry.holes[{n}].file"), e, ""))?;
+    }
+    let body = if holes.is_empty() {
+        base
     } else {
-        for (n, h) in case.geometry.holes.iter().enumerate() {
+        for (n, h) in holes.iter().enumerate() {
             h.check(dim)
                 .map_err(|e| InputError::new(format!("geometry.holes[{n}]"), e, ""))?;
         }
         Shape::Difference {
-            base: Box::new(base.clone()),
-            minus: case.geometry.holes.clone(),
+            base: Box::new(base),
+            minus: holes,
         }
     };
     let faces = match &case.fem.faces {

@@ -6,6 +6,7 @@
 
 mod crack;
 mod shape;
+pub mod stl;
 
 pub use crack::PreCrack;
 pub use shape::Shape;

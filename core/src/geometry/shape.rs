@@ -41,6 +41,15 @@ pub enum Shape {
         /// The parts.
         parts: Vec<Shape>,
     },
+    /// The inside of a closed STL surface (3D), `file` relative to the case file. Read
+    /// where the case is built (the body and its holes), into `surface`.
+    Stl {
+        /// The STL file, text or binary.
+        file: String,
+        /// The surface read from it; `None` until the case's build reads it.
+        #[serde(skip)]
+        surface: Option<std::sync::Arc<super::stl::Surface>>,
+    },
 }
 
 impl Shape {
@@ -73,6 +82,35 @@ impl Shape {
             Shape::Difference { base, minus } => {
                 base.contains(x, tol) && !minus.iter().any(|m| m.contains(x, -tol))
             }
+            // `check` refuses an unread surface, and one outside 3D.
+            Shape::Stl { surface, .. } => surface
+                .as_ref()
+                .is_some_and(|s| x.len() == 3 && s.contains([x[0], x[1], x[2]], tol)),
+        }
+    }
+
+    /// Reads the STL files of this shape and its parts, each path through `resolve`
+    /// (relative paths from the case file's folder).
+    pub fn read_surfaces(
+        &mut self,
+        resolve: &dyn Fn(&str) -> std::path::PathBuf,
+    ) -> Result<(), String> {
+        match self {
+            Shape::Stl { file, surface } => {
+                let path = resolve(file);
+                let s =
+                    super::stl::read_file(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+                *surface = Some(std::sync::Arc::new(s));
+                Ok(())
+            }
+            Shape::Union { parts } | Shape::Intersection { parts } => {
+                parts.iter_mut().try_for_each(|p| p.read_surfaces(resolve))
+            }
+            Shape::Difference { base, minus } => {
+                base.read_surfaces(resolve)?;
+                minus.iter_mut().try_for_each(|p| p.read_surfaces(resolve))
+            }
+            _ => Ok(()),
         }
     }
 
@@ -134,6 +172,10 @@ impl Shape {
                 acc
             }
             Shape::Difference { base, .. } => base.bounds(dim),
+            Shape::Stl { surface, .. } => surface
+                .as_ref()
+                .filter(|_| dim == 3)
+                .map(|s| (s.lo.to_vec(), s.hi.to_vec())),
         }
     }
 
@@ -185,6 +227,18 @@ impl Shape {
             Shape::Difference { base, minus } => {
                 base.check(dim)?;
                 minus.iter().try_for_each(|p| p.check(dim))
+            }
+            Shape::Stl { surface, .. } => {
+                if dim != 3 {
+                    return Err("an STL surface is a 3D body; in 2D use a polygon".into());
+                }
+                if surface.is_none() {
+                    return Err(
+                        "an STL surface can be geometry.body or one of geometry.holes, not a set or region; select with a box, ball or polygon"
+                            .into(),
+                    );
+                }
+                Ok(())
             }
         }
     }

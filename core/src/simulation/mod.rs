@@ -78,7 +78,13 @@ pub const OUTPUT_FILES: &[&str] = &[
     "load_displacement.png",
     "tip_speed.png",
     "vtu",
+    CASE_DIR_FILE,
 ];
+
+/// The file a run leaves beside `case.toml` with the absolute folder of the case file it
+/// ran, so that a resume reads the case's relative file paths (an STL body) from where
+/// the first run did.
+pub const CASE_DIR_FILE: &str = ".pdfem-case-dir";
 
 /// The most worker threads a run takes: 4 per core. Past the cores threads only take
 /// turns, and a pool of 100,000 takes longer to start than a run (and ignores signals

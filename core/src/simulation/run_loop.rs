@@ -236,6 +236,11 @@ pub(super) fn run<const D: usize, S: Stepper<D>>(
     } else {
         if !opts.case_text.is_empty() && root {
             write(&opts.out.join("case.toml"), opts.case_text.as_bytes())?;
+            // The folder relative file paths in the case (an STL body) are read from,
+            // for a resume, which reads DIR/case.toml.
+            if let Some(dir) = case_dir(run.case) {
+                write(&opts.out.join(super::CASE_DIR_FILE), dir.as_bytes())?;
+            }
         }
         stepper.begin(&mut run)?;
     }
@@ -393,4 +398,15 @@ fn finish<const D: usize, S: Stepper<D>>(
         history: run.history,
         nodes,
     })
+}
+
+/// The absolute folder of the case file, where it has one.
+fn case_dir(case: &CaseSpec) -> Option<String> {
+    let dir = case.base_dir.as_ref()?;
+    let dir = if dir.as_os_str().is_empty() {
+        std::path::Path::new(".")
+    } else {
+        dir.as_path()
+    };
+    Some(std::fs::canonicalize(dir).ok()?.to_str()?.to_string())
 }
