@@ -212,6 +212,9 @@ if [ -f "$ck/checkpoint.bin" ]; then
     done
     echo 'garbage' >"$ck/checkpoint.bin"
     run_case "checkpoint replaced by text" resume "$ck" --quiet
+    ln -sf /dev/zero "$ck/checkpoint.bin"
+    run_case "checkpoint a link to /dev/zero" resume "$ck" --quiet
+    cp "$work/good.bin" "$ck/checkpoint.bin"
 fi
 
 # 3. Misuse of the command line.
@@ -234,6 +237,19 @@ run_case "--set without =" check examples/quickstart.toml --set lattice.spacing
 run_case "--set of an unknown key" check examples/quickstart.toml --set lattice.spacingg=1
 run_case "--checkpoint-every 0" run examples/quickstart.toml --checkpoint-every 0 --out "$work/c0"
 run_case "resume without a checkpoint" resume "$work/nothing-here"
+run_case "/dev/zero as the case file" check /dev/zero
+rm -f "$work/fifo.toml" && mkfifo "$work/fifo.toml"
+run_case "a FIFO as the case file" check "$work/fifo.toml"
+head -c 20000000 /dev/zero | tr '\0' '#' >"$work/huge.toml"
+run_case "a 20 MB case file" check "$work/huge.toml"
+printf 'name = "\377"\n' >"$work/latin1.toml"
+run_case "a case file that is not UTF-8" check "$work/latin1.toml"
+run_case "check --json of a bad case" check --json examples/quickstart.toml --set lattice.spacing=-1
+run_case "reference.traction = 0" run examples/plate_tension.toml --set reference.traction=0 --out "$work/ref0"
+run_case "an empty name" check examples/plate_tension.toml --set 'name=" "'
+run_case "fem.regions outside the body" check examples/plate_tension.toml --set 'fem.regions=[{type="box", min=[5,5], max=[6,6]}]'
+run_case "no_fail outside the body" check examples/quickstart.toml --set 'no_fail=[{type="box", min=[1,1], max=[2,2]}]'
+run_case "adaptive.initial_pd outside the body" check examples/hole_plate_adaptive.toml --set 'adaptive.initial_pd=[{type="ball", center=[5,5], radius=0.1}]'
 
 # 4. Signals in the middle of runs: each must stop with 128 + its number (a checkpoint
 # written), never hang or exit 0.

@@ -70,6 +70,10 @@ enum Command {
         /// Override a key (repeatable).
         #[arg(long = "set", value_name = "KEY=VALUE")]
         sets: Vec<String>,
+        /// For scripts: stdout is one JSON object, the report or `{"error": MESSAGE}`,
+        /// and nothing else is printed but the refusal on stderr.
+        #[arg(long)]
+        json: bool,
     },
     /// List the shipped example cases.
     Examples {
@@ -254,13 +258,17 @@ fn resume(dir: PathBuf, flags: &RunFlags) -> ExitCode {
     }
 }
 
-fn check(case: &Path, sets: &[String]) -> ExitCode {
+fn check(case: &Path, sets: &[String], json: bool) -> ExitCode {
+    let refuse = |message: String| {
+        eprintln!("{message}");
+        if json && is_root() {
+            println!("{}", serde_json::json!({ "error": message }));
+        }
+        ExitCode::from(2)
+    };
     let c = match load(case, sets) {
         Ok(c) => c,
-        Err(e) => {
-            eprintln!("{e}");
-            return ExitCode::from(2);
-        }
+        Err(e) => return refuse(e.to_string()),
     };
     let outcome = c.check();
     if !is_root() {
@@ -269,14 +277,13 @@ fn check(case: &Path, sets: &[String]) -> ExitCode {
     match outcome {
         Ok(j) => {
             // stdout is the report alone, so that it can be piped into a JSON parser.
-            eprintln!("{}: ok", case.display());
+            if !json {
+                eprintln!("{}: ok", case.display());
+            }
             print!("{}", j.to_json_text());
             ExitCode::SUCCESS
         }
-        Err(e) => {
-            eprintln!("error in {}: {e}", case.display());
-            ExitCode::from(2)
-        }
+        Err(e) => refuse(format!("error in {}: {e}", case.display())),
     }
 }
 
@@ -352,7 +359,7 @@ fn main() -> ExitCode {
             pdfem::signal::ignore_broken_pipes();
             resume(dir, &flags)
         }
-        Command::Check { case, sets } => check(&case, &sets),
+        Command::Check { case, sets, json } => check(&case, &sets, json),
         Command::Examples { dir } => examples(dir),
         Command::Bench(args) => match threads(args.threads) {
             Ok(()) => bench(&args),

@@ -163,6 +163,25 @@ fn keys_of_another_solver_and_bad_solver_values_are_refused_by_check() {
         ),
         (Q, "bc.0.value=nan", "bc[0].value"),
         (Q, "bc.0.value=1e12", "wave speed"),
+        // Figures that would mean nothing, and regions that select nothing: each once
+        // ran to exit 0 (a zero "error" against a zero reference, FEM nowhere).
+        (PLATE, "reference.traction=0", "reference.traction"),
+        (PLATE, "name=\"  \"", "name"),
+        (
+            PLATE,
+            "fem.regions=[{type=\"box\", min=[5,5], max=[6,6]}]",
+            "fem.regions[0]",
+        ),
+        (
+            "examples/hole_plate_adaptive.toml",
+            "adaptive.initial_pd=[{type=\"ball\", center=[5,5], radius=0.1}]",
+            "adaptive.initial_pd[0]",
+        ),
+        (
+            Q,
+            "no_fail=[{type=\"box\", min=[1,1], max=[2,2]}]",
+            "no_fail[0]",
+        ),
     ];
     for (case, set, key) in cases {
         expect(&["check", case, "--set", set], 2, &[key]);
@@ -633,4 +652,27 @@ fn non_finite_numbers_huge_counts_and_empty_benchmarks_are_refused_naming_the_ke
         a.extend_from_slice(args);
         expect(&a, 2, &[words]);
     }
+}
+
+#[test]
+fn check_json_is_one_json_object_whether_the_case_is_good_or_not() {
+    let out = pdfem().args(["check", "--json", Q]).output().unwrap();
+    assert!(out.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["case"], "quickstart");
+    assert!(
+        out.stderr.is_empty(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = pdfem()
+        .args(["check", "--json", Q, "--set", "lattice.spacing=-1"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(
+        v["error"].as_str().unwrap().contains("lattice.spacing"),
+        "{v}"
+    );
 }

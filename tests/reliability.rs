@@ -158,6 +158,76 @@ fn hup_quit_and_usr1_checkpoint_and_resume_finishes_identically() {
     }
 }
 
+/// The ending a user reads, and what a resume forgives: a completed run says "done"
+/// once, an interrupted one says only that it was interrupted; a comment added to
+/// DIR/case.toml and a temporary left by a killed write do not stop the resume, which
+/// removes the temporary and ends in the uninterrupted run's bytes.
+#[cfg(unix)]
+#[test]
+fn an_interrupted_run_says_so_once_and_its_resume_forgives_comments_and_temporaries() {
+    let cmd = |dir: &Path, extra: &[&str]| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_pdfem"));
+        c.args(["run", "examples/quickstart.toml", "--out"])
+            .arg(dir)
+            .args([
+                "--set",
+                "lattice.spacing=5e-4",
+                "--set",
+                "solver.end_time=1.5e-3",
+            ])
+            .args(extra);
+        c
+    };
+    let whole = fresh("msg-whole");
+    let out = cmd(&whole, &[]).output().unwrap();
+    assert!(out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(err.matches("done in").count(), 1, "{err}");
+    assert!(!err.contains("outputs in"), "{err}");
+    assert!(String::from_utf8_lossy(&out.stdout).contains("outputs written to"));
+    let parts = fresh("msg-parts");
+    let child = cmd(&parts, &["--checkpoint-every", "1000"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let t0 = std::time::Instant::now();
+    while !parts.join("checkpoint.bin").exists() && t0.elapsed().as_secs() < 60 {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    if out.status.success() {
+        // Finished before the signal arrived: nothing to check of an interruption.
+        return;
+    }
+    assert_eq!(out.status.code(), Some(130));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("interrupted at step") && !err.contains("done in"),
+        "{err}"
+    );
+    let mut text = std::fs::read_to_string(parts.join("case.toml")).unwrap();
+    text = format!("# a note on this run\n{text}\n# and one at the end\n");
+    std::fs::write(parts.join("case.toml"), &text).unwrap();
+    std::fs::write(parts.join(".checkpoint.bin.tmp"), b"half a checkpoint").unwrap();
+    let resumed = Command::new(env!("CARGO_BIN_EXE_pdfem"))
+        .args(["resume", "--quiet"])
+        .arg(&parts)
+        .output()
+        .unwrap();
+    assert!(
+        resumed.status.success(),
+        "{}",
+        String::from_utf8_lossy(&resumed.stderr)
+    );
+    assert!(!parts.join(".checkpoint.bin.tmp").exists());
+    same_outputs(&whole, &parts);
+}
+
 #[test]
 fn resume_refuses_a_changed_case_and_another_version() {
     let (case, text) = case_and_text(QUICK);

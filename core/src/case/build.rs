@@ -123,6 +123,51 @@ pub fn set_shape<'a>(case: &'a CaseSpec, name: &str) -> Result<Option<&'a Shape>
     }
 }
 
+/// The body: the shape (its STL surfaces read) less the holes.
+fn body_of(case: &CaseSpec, base: &Shape, dim: usize) -> Result<Shape, InputError> {
+    // STL surfaces are read here, where the body is built, so that every other use of
+    // a shape (sets, regions) stays free of files.
+    let resolve = |f: &str| case.resolve(f);
+    let mut base = base.clone();
+    base.read_surfaces(&resolve)
+        .map_err(|e| InputError::new("geometry.body.file", e, ""))?;
+    let mut holes = case.geometry.holes.clone();
+    for (n, h) in holes.iter_mut().enumerate() {
+        h.read_surfaces(&resolve)
+            .map_err(|e| InputError::new(format!("geometry.holes[{n}].file"), e, ""))?;
+    }
+    Ok(if holes.is_empty() {
+        base
+    } else {
+        for (n, h) in holes.iter().enumerate() {
+            h.check(dim)
+                .map_err(|e| InputError::new(format!("geometry.holes[{n}]"), e, ""))?;
+        }
+        Shape::Difference {
+            base: Box::new(base),
+            minus: holes,
+        }
+    })
+}
+
+/// Refuses a region whose bounding box does not meet the body's: it would select
+/// nothing, and the run would go on as if it had not been given.
+fn meets_body(r: &Shape, body: &Shape, dim: usize, key: &str) -> Result<(), InputError> {
+    let (Some((lo, hi)), Some((blo, bhi))) = (r.bounds(dim), body.bounds(dim)) else {
+        return Ok(());
+    };
+    if (0..dim).all(|d| lo[d] <= bhi[d] && hi[d] >= blo[d]) {
+        return Ok(());
+    }
+    Err(InputError::new(
+        key,
+        format!(
+            "lies wholly outside the body: its box {lo:?}–{hi:?} m does not meet the body's {blo:?}–{bhi:?} m, so it selects nothing"
+        ),
+        "move it into the body (coordinates in m), or leave it out",
+    ))
+}
+
 /// The model spec of a case.
 pub fn model_spec(case: &CaseSpec) -> Result<ModelSpec, InputError> {
     let setting = setting(case)?;
@@ -177,29 +222,7 @@ pub fn model_spec(case: &CaseSpec) -> Result<ModelSpec, InputError> {
         density: mat.density,
         fracture,
     };
-    // STL surfaces are read here, where the body is built, so that every other use of
-    // a shape (sets, regions) stays free of files.
-    let resolve = |f: &str| case.resolve(f);
-    let mut base = base.clone();
-    base.read_surfaces(&resolve)
-        .map_err(|e| InputError::new("geometry.body.file", e, ""))?;
-    let mut holes = case.geometry.holes.clone();
-    for (n, h) in holes.iter_mut().enumerate() {
-        h.read_surfaces(&resolve)
-            .map_err(|e| InputError::new(format!("geometry.holes[{n}].file"), e, ""))?;
-    }
-    let body = if holes.is_empty() {
-        base
-    } else {
-        for (n, h) in holes.iter().enumerate() {
-            h.check(dim)
-                .map_err(|e| InputError::new(format!("geometry.holes[{n}]"), e, ""))?;
-        }
-        Shape::Difference {
-            base: Box::new(base),
-            minus: holes,
-        }
-    };
+    let body = body_of(case, base, dim)?;
     let faces = match &case.fem.faces {
         None => BoundaryFace::all(dim),
         Some(list) => list
@@ -251,12 +274,20 @@ pub fn model_spec(case: &CaseSpec) -> Result<ModelSpec, InputError> {
     for (n, r) in case.fem.regions.iter().enumerate() {
         r.check(dim)
             .map_err(|e| InputError::new(format!("fem.regions[{n}]"), e, ""))?;
+        meets_body(r, &body, dim, &format!("fem.regions[{n}]"))?;
     }
     for (n, r) in case.no_fail.iter().enumerate() {
         r.check(dim)
             .map_err(|e| InputError::new(format!("no_fail[{n}]"), e, ""))?;
+        meets_body(r, &body, dim, &format!("no_fail[{n}]"))?;
     }
     let adaptive = adaptive_spec(case, dim, horizon)?;
+    for (n, r) in adaptive
+        .iter()
+        .flat_map(|a| a.initial_pd.iter().enumerate())
+    {
+        meets_body(r, &body, dim, &format!("adaptive.initial_pd[{n}]"))?;
+    }
     let coarsen = coarsening(case)?;
     let arrangement = arrangement(case, horizon)?;
     Ok(ModelSpec {

@@ -80,6 +80,9 @@ pub struct CaseSpec {
     pub base_dir: Option<std::path::PathBuf>,
 }
 
+/// The largest case file read (bytes): the shipped ones are under 5 KB.
+pub const MAX_CASE_BYTES: u64 = 16 << 20;
+
 /// What a node set or region selects: a shape of space, or a mesh's physical group.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Selection {
@@ -509,15 +512,42 @@ impl CaseSpec {
         })
     }
 
-    /// Reads a case file from disk.
+    /// Reads a case file from disk: a regular file of at most [`MAX_CASE_BYTES`].
     pub fn read(path: &std::path::Path) -> Result<(Self, String), CaseError> {
+        use std::io::Read;
         let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| CaseError {
+        let refuse = |message: String, hint: &str| CaseError {
             file: file.clone(),
             position: None,
             key: String::new(),
-            message: format!("cannot read the file: {e}"),
-            hint: "check the path".into(),
+            message,
+            hint: hint.into(),
+        };
+        // A FIFO or a device (/dev/zero) would be read until memory runs out.
+        if std::fs::metadata(path).is_ok_and(|m| !m.is_file()) {
+            return Err(refuse(
+                "is not a regular file".into(),
+                "give the path of a case file (.toml)",
+            ));
+        }
+        let mut bytes = Vec::new();
+        std::fs::File::open(path)
+            .and_then(|f| f.take(MAX_CASE_BYTES + 1).read_to_end(&mut bytes))
+            .map_err(|e| refuse(format!("cannot read the file: {e}"), "check the path"))?;
+        if bytes.len() as u64 > MAX_CASE_BYTES {
+            return Err(refuse(
+                format!(
+                    "is larger than {} MiB: not a case file",
+                    MAX_CASE_BYTES >> 20
+                ),
+                "a case names its data files (geometry.mesh, an STL body) rather than holding them",
+            ));
+        }
+        let text = String::from_utf8(bytes).map_err(|e| {
+            refuse(
+                format!("is not UTF-8 text (byte {})", e.utf8_error().valid_up_to()),
+                "save the case file as UTF-8",
+            )
         })?;
         let mut spec = Self::from_toml(&text, &file)?;
         spec.base_dir = path.parent().map(std::path::Path::to_path_buf);

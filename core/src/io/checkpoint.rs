@@ -2,7 +2,7 @@
 //! atomically, so that `pdfem resume DIR` continues it to bitwise the same result.
 //!
 //! Layout (little-endian): the magic `PDFEMCK5`, the program version, a 64-bit hash of
-//! the case text, then the sections in the order the run writes them (every vector is
+//! the case ([`case_hash`]), then the sections in the order the run writes them (every vector is
 //! its length followed by its items), and last the CRC-32 of everything before it. A
 //! flipped bit anywhere is refused like a truncated file: a resumed run must be the
 //! run that was interrupted, or nothing.
@@ -17,6 +17,17 @@ pub fn hash(bytes: &[u8]) -> u64 {
         h = h.wrapping_mul(0x0100_0000_01b3);
     }
     h
+}
+
+/// The hash a checkpoint carries of its case: of the case's TOML as parsed and written
+/// back, so that comments, blank lines and the layout of `DIR/case.toml` can change
+/// without making the checkpoint another case's; a changed value (or a key's order)
+/// still does. Text that does not parse (it cannot be resumed anyway) is hashed as is.
+pub fn case_hash(text: &str) -> u64 {
+    match text.parse::<toml::Table>() {
+        Ok(t) => hash(toml::to_string(&t).unwrap_or_default().as_bytes()),
+        Err(_) => hash(text.as_bytes()),
+    }
 }
 
 /// The file's first bytes.
@@ -353,6 +364,10 @@ impl FieldSource for PieceReader {
 /// The length (bytes) and CRC-32 of the file at `path`, read through a buffer.
 pub fn crc_of_file(path: &std::path::Path) -> std::io::Result<(u64, u32)> {
     use std::io::Read;
+    if !std::fs::metadata(path)?.is_file() {
+        // A device (a piece replaced by a link to /dev/zero) never ends.
+        return Err(std::io::Error::other("not a regular file"));
+    }
     let mut f = std::fs::File::open(path)?;
     let mut h = crc32fast::Hasher::new();
     let mut buf = vec![0u8; 1 << 20];

@@ -14,6 +14,15 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     write_atomic_with(path, |w| w.write_all(bytes))
 }
 
+/// Reads a file that must be a regular one: a FIFO or a device (a checkpoint replaced
+/// by a link to /dev/zero) would be read until memory runs out.
+pub fn read_regular(path: &Path) -> std::io::Result<Vec<u8>> {
+    if !std::fs::metadata(path)?.is_file() {
+        return Err(std::io::Error::other("not a regular file"));
+    }
+    std::fs::read(path)
+}
+
 /// [`write_atomic`] of what `fill` writes, through a buffer: a large table (a
 /// `final.csv` of millions of nodes) is never held whole in memory.
 pub fn write_atomic_with(

@@ -288,6 +288,21 @@ pub fn run(case: &CaseSpec, opts: &RunOptions) -> Result<RunResult, RunError> {
     }
 }
 
+/// Removes the `.NAME.tmp` files an atomic write leaves when its process is killed
+/// mid-write (`crate::io::write_atomic_with`), in `out` and its `vtu` folder. Only a run
+/// holding the folder's lock calls it, so no other writer's temporaries are taken.
+fn drop_temporaries(out: &Path) {
+    for dir in [out.to_path_buf(), out.join("vtu")] {
+        for entry in std::fs::read_dir(&dir).into_iter().flatten().flatten() {
+            let name = entry.file_name();
+            let name = name.to_string_lossy();
+            if name.starts_with('.') && name.ends_with(".tmp") && entry.path().is_file() {
+                let _ = std::fs::remove_file(entry.path());
+            }
+        }
+    }
+}
+
 fn run_here(case: &CaseSpec, opts: &RunOptions) -> Result<RunResult, RunError> {
     ranks::check_solver(case, opts.pencils)?;
     // On several ranks only rank 0 touches the output folder; all agree before going on.
@@ -297,6 +312,7 @@ fn run_here(case: &CaseSpec, opts: &RunOptions) -> Result<RunResult, RunError> {
     let prepared = if root {
         lock_output(&opts.out).and_then(|lock| {
             _lock = Some(lock);
+            drop_temporaries(&opts.out);
             match opts.resume {
                 true => Ok(()),
                 false => prepare_output(&opts.out, opts.overwrite),

@@ -352,7 +352,7 @@ pub(super) fn write_tables<const D: usize>(
 }
 
 /// Writes `summary.json`, last of a run's files (a reader that finds it finds the rest
-/// complete), and says where the outputs are.
+/// complete), and says how long a completed run took.
 pub(super) fn write_summary(
     opts: &RunOptions,
     summary: &Summary,
@@ -362,11 +362,10 @@ pub(super) fn write_summary(
         &opts.out.join("summary.json"),
         summary.to_json_text().as_bytes(),
     )?;
-    if !opts.quiet {
-        crate::progress::line(format_args!(
-            "done in {wall:.2} s; outputs in {}",
-            opts.out.display()
-        ));
+    // One ending line: an interrupted or failed run's is its error message, and the
+    // command line says where the outputs are.
+    if !opts.quiet && summary.completed {
+        crate::progress::line(format_args!("done in {wall:.2} s"));
     }
     Ok(())
 }

@@ -94,6 +94,22 @@ fn allowed_keys(kind: SolverKind, mode: Option<&str>) -> &'static [&'static str]
 /// foreign keys, ranges, finite values, velocity conditions where only displacements
 /// make sense.
 pub fn validate(case: &CaseSpec) -> Result<(SolverKind, SolverSettings), InputError> {
+    if case.name.trim().is_empty() {
+        return Err(InputError::new(
+            "name",
+            "is empty: the run's messages, pictures and summary are labelled by it",
+            "give the case a name, e.g. name = \"plate\"",
+        ));
+    }
+    if let Some(r) = &case.reference {
+        if r.traction == 0.0 {
+            return Err(InputError::new(
+                "reference.traction",
+                "is 0 Pa: the exact field is then zero everywhere, and no error relative to it means anything",
+                "give the traction the case applies (Pa), or leave [reference] out",
+            ));
+        }
+    }
     let kind = SolverKind::of(case)?;
     let s = &case.solver;
     let given: [(&str, bool); 18] = [

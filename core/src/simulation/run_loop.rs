@@ -203,7 +203,7 @@ pub(super) fn run<const D: usize, S: Stepper<D>>(
         snaps: Snapshots::new(&opts.out)?,
         root,
         quiet: opts.quiet || !root,
-        hash: crate::io::checkpoint::hash(opts.case_text.as_bytes()),
+        hash: crate::io::checkpoint::case_hash(&opts.case_text),
     };
     let inputs = Inputs {
         loading,
@@ -222,7 +222,7 @@ pub(super) fn run<const D: usize, S: Stepper<D>>(
     run.history = Table::new(stepper.columns(&run));
     let ck_path = opts.out.join("checkpoint.bin");
     if opts.resume {
-        let decoded = std::fs::read(&ck_path)
+        let decoded = crate::io::read_regular(&ck_path)
             .map_err(|e| format!("cannot read {}: {e}", ck_path.display()))
             .and_then(|bytes| {
                 let mut d = Decoder::open(&bytes, run.hash).map_err(|e| e.0)?;
