@@ -756,6 +756,13 @@ fn adaptive_runs_do_not_depend_on_the_thread_count() {
     let (_, one) = run_case("examples/dlsp_coupled.toml", &sets, "t1", Some(1));
     let (r, two) = run_case("examples/dlsp_coupled.toml", &sets, "t2", Some(2));
     assert!(r.summary.broken_bonds > 1000, "the plate must crack");
+    // The broken bonds are counted of the start's and those the switches opened, and
+    // the summary gives both, so that the share broken reads right.
+    let opened = r
+        .summary
+        .bonds_opened
+        .expect("an adaptive run reports bonds_opened");
+    assert!(opened > 0 && r.summary.broken_bonds < r.summary.model.bonds + opened);
     let a = r.summary.adaptive.as_ref().unwrap();
     assert_eq!(a.breaks_at_switch, 0);
     assert!(a.switched_nodes > 0 && a.pd_share_final > a.pd_share_initial);

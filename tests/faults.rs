@@ -182,6 +182,11 @@ fn keys_of_another_solver_and_bad_solver_values_are_refused_by_check() {
             "no_fail=[{type=\"box\", min=[1,1], max=[2,2]}]",
             "no_fail[0]",
         ),
+        (
+            Q,
+            "fem.regions=[{type=\"box\", min=[0.01,0.01], max=[0.04,0.04]}]",
+            "lies in the FEM region",
+        ),
     ];
     for (case, set, key) in cases {
         expect(&["check", case, "--set", set], 2, &[key]);
@@ -437,9 +442,10 @@ fn interrupt(args: &[&str], after: f64) -> (i32, String, f64) {
 
 #[test]
 fn sigint_stops_a_direct_and_a_krylov_solve_within_a_second() {
-    // Example 1 refined until each solve takes several seconds here (direct: 45,000
-    // unknowns, about 5 s; Krylov: 500,000 unknowns, about 5 s), interrupted after 1.5 s.
-    for (method, spacing) in [("direct", "0.006667"), ("krylov", "0.002")] {
+    // Example 1 refined until each solve takes several seconds (direct: 45,000
+    // unknowns, about 4 s; Krylov: 2,000,000 unknowns, about 6 s on the AMD EPYC VMs;
+    // 500,000 once took 5 s and now takes under 1.5 s), interrupted after 1.5 s.
+    for (method, spacing) in [("direct", "0.006667"), ("krylov", "0.001")] {
         let solver = format!("solver={{type=\"static\", method=\"{method}\"}}");
         let spacing = format!("lattice.spacing={spacing}");
         let out = fresh(&format!("sig-{method}"));

@@ -221,6 +221,21 @@ impl<const D: usize> Model<D> {
         Ok((model, part))
     }
 
+    /// Whether the nodes nearest the points of crack `c` are FEM nodes.
+    fn crack_among_fem_nodes(&self, c: &PreCrack) -> bool {
+        let g = &self.grid;
+        let dx = g.spacing;
+        c.sample_points(0.25 * dx).iter().any(|p| {
+            let m: Option<Vec<usize>> = (0..D)
+                .map(|d| {
+                    let v = ((p[d] - g.origin[d]) / dx - 0.5).round() as i64 + g.pad as i64;
+                    (v >= 0 && (v as usize) < g.dims[d]).then_some(v as usize)
+                })
+                .collect();
+            m.is_some_and(|m| self.kind[g.slot(std::array::from_fn(|d| m[d]))] == NodeKind::Fem)
+        })
+    }
+
     /// Cuts the pre-cracks, refusing any that would cut a bond to an FEM node or pass
     /// through an FEM element: FEM elements never fail, so such a crack is a model error.
     /// `whole`: the model holds every slot, so a crack that cuts none of its bonds cuts
@@ -230,6 +245,13 @@ impl<const D: usize> Model<D> {
             let mut cut = self.bonds.cut_listed(&self.grid, std::slice::from_ref(c));
             self.pre_crack_cuts.push(cut.len());
             if cut.is_empty() && whole {
+                if self.crack_among_fem_nodes(c) {
+                    return Err(InputError::new(
+                        format!("crack[{n}]"),
+                        "the pre-crack lies in the FEM region (fem.regions or fem.layer), where there are no bonds to cut",
+                        "a pre-crack must run through PD points: move it, or shrink the FEM region away from it",
+                    ));
+                }
                 return Err(InputError::new(
                     format!("crack[{n}]"),
                     "the pre-crack cuts no bond: it lies outside the body or between no two nodes",

@@ -297,6 +297,7 @@ pub(super) fn run<const D: usize>(
         time_step_s: None,
         wall_s: t0.elapsed().as_secs_f64(),
         broken_bonds: 0,
+        bonds_opened: None,
         max_damage: 0.0,
         completed: true,
         interrupted: false,

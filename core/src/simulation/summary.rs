@@ -484,8 +484,13 @@ pub struct Summary {
     pub time_step_s: Option<f64>,
     /// Wall time of the whole run (s).
     pub wall_s: f64,
-    /// Bonds broken during the run.
+    /// Bonds broken during the run, of `bonds` (the model's at the start) and, in an
+    /// adaptive model, `bonds_opened`.
     pub broken_bonds: u64,
+    /// Bonds that adaptive switching opened during the run (FEM nodes turned PD points);
+    /// absent where the model does not switch.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub bonds_opened: Option<u64>,
     /// Largest damage of any point (–).
     pub max_damage: f64,
     /// The run reached its end (not stopped by a failure or a signal).
@@ -530,6 +535,7 @@ impl Summary {
             time_step_s: None,
             wall_s: 0.0,
             broken_bonds: model.broken_bonds(bonds),
+            bonds_opened: model.adaptive.as_ref().map(|a| a.opened),
             max_damage: model.damage().into_iter().fold(0.0, f64::max),
             completed: true,
             interrupted: false,
