@@ -305,3 +305,53 @@ fn glass_plate_crack_branches_below_the_rayleigh_speed() {
         cracked.len()
     );
 }
+
+#[test]
+fn a_tip_s_speed_falls_once_its_crack_has_stopped() {
+    // The quickstart's central crack runs to the plate's edges in about 30 µs and then
+    // stands; its tips' speeds must fall from then on (they once held their last value
+    // as a flat line to the end of the run) and the summary's largest speed is the
+    // running crack's.
+    let (dir, s) = run_summary(
+        "examples/quickstart.toml",
+        "tip-speed",
+        &["solver.end_time=1.2e-3"],
+    );
+    let text = std::fs::read_to_string(dir.join("history.csv")).unwrap();
+    let head: Vec<&str> = text.lines().next().unwrap().split(',').collect();
+    let rows: Vec<Vec<f64>> = text
+        .lines()
+        .skip(1)
+        .map(|l| {
+            l.split(',')
+                .map(|v| v.parse().unwrap_or(f64::NAN))
+                .collect()
+        })
+        .collect();
+    let col = |n: &str| head.iter().position(|h| *h == n).unwrap();
+    for k in 0..2 {
+        let (x, v) = (
+            col(&format!("tip{k}_x_m")),
+            col(&format!("tip{k}_speed_m_s")),
+        );
+        let last_x = rows.last().unwrap()[x];
+        let stopped = rows.iter().position(|r| r[x] == last_x).unwrap();
+        assert!(
+            stopped < rows.len() / 2,
+            "tip {k} still growing at row {stopped}"
+        );
+        let after: Vec<f64> = rows[stopped + 1..].iter().map(|r| r[v]).collect();
+        assert!(
+            after.windows(2).all(|w| w[1] <= w[0]),
+            "tip {k}: speed rose after the arrest"
+        );
+        let top = rows.iter().map(|r| r[v]).fold(0.0, f64::max);
+        assert!(
+            *after.last().unwrap() < 0.05 * top,
+            "tip {k}: {} of {top}",
+            after.last().unwrap()
+        );
+        let reported = s.crack.as_ref().unwrap().tips[k].max_speed_m_s.unwrap();
+        assert_eq!(reported, top);
+    }
+}

@@ -106,22 +106,25 @@ impl CrackTracker {
         }
     }
 
-    /// Speed (m/s) of tip `k` at its latest record: the growth of its distance from the
-    /// pre-crack end over the last [`Self::speed_window`] of growth; 0 before it grows
-    /// that far.
-    pub fn speed(&self, k: usize) -> f64 {
+    /// Speed (m/s) of tip `k` at time `now` (s): the growth of its distance from the
+    /// pre-crack end over its last [`Self::speed_window`] of growth, over the time from
+    /// where that window began to `now`; 0 before it grows that far. While the crack
+    /// runs this is the window's mean speed; once it arrests, the speed falls as the
+    /// time since grows (it once held its last value as a flat line).
+    pub fn speed(&self, k: usize, now: f64) -> f64 {
         let tip = &self.tips[k];
         let Some(&(_, t, p)) = tip.path.last() else {
             return 0.0;
         };
         let r = dist(tip.origin, p);
+        let now = now.max(t);
         tip.path
             .iter()
             .rev()
             .find(|e| dist(tip.origin, e.2) <= r - self.speed_window)
             .map_or(0.0, |&(_, ta, pa)| {
-                if t > ta {
-                    (r - dist(tip.origin, pa)) / (t - ta)
+                if now > ta {
+                    (r - dist(tip.origin, pa)) / (now - ta)
                 } else {
                     0.0
                 }

@@ -290,18 +290,73 @@ impl LineChart<'_> {
         ];
         for (k, (name, s)) in self.series.iter().enumerate() {
             let col = colours[k % colours.len()];
+            // Every series after the first is dashed (longer dashes for later ones), so
+            // that one lying on another, as two symmetric crack tips do, shows through.
+            let mut dash = Dash::new(k);
             for pair in s.windows(2) {
                 let (a, b) = (to_px(pair[0].0, pair[0].1), to_px(pair[1].0, pair[1].1));
-                c.thick_line(a.0, a.1, b.0, b.1, col);
+                dash.line(&mut c, a, b, col);
             }
             let ly = by0 + 14.0 + 22.0 * k as f64;
-            c.thick_line(bx1 - 200.0, ly, bx1 - 170.0, ly, col);
+            Dash::new(k).line(&mut c, (bx1 - 200.0, ly), (bx1 - 170.0, ly), col);
             c.text(bx1 - 162.0, ly - 9.0, name, 15.0, frame, 0.0);
         }
         c.text(0.5 * (bx0 + bx1), by1 + 36.0, self.axes.0, 17.0, frame, 0.5);
         c.text_vertical(24.0, 0.5 * (by0 + by1), self.axes.1, 17.0, frame);
         c.text(0.5 * w as f64, 16.0, self.title, 20.0, frame, 0.5);
         c
+    }
+}
+
+/// A dash pattern carried along a polyline: series 0 solid; series k > 0 dashes of
+/// 6 + 4k px with gaps of 5 px, so that no two series share a pattern.
+struct Dash {
+    on: f64,
+    off: f64,
+    /// Arc length (px) into the current period.
+    at: f64,
+}
+
+impl Dash {
+    fn new(series: usize) -> Self {
+        let on = if series == 0 {
+            f64::INFINITY
+        } else {
+            6.0 + 4.0 * series as f64
+        };
+        Self {
+            on,
+            off: 5.0,
+            at: 0.0,
+        }
+    }
+
+    fn line(&mut self, c: &mut Canvas, a: (f64, f64), b: (f64, f64), col: Rgb) {
+        let len = ((b.0 - a.0).powi(2) + (b.1 - a.1).powi(2)).sqrt();
+        if !len.is_finite() {
+            return;
+        }
+        if self.on.is_infinite() {
+            c.thick_line(a.0, a.1, b.0, b.1, col);
+            return;
+        }
+        let at = |s: f64| (a.0 + (b.0 - a.0) * s / len, a.1 + (b.1 - a.1) * s / len);
+        let period = self.on + self.off;
+        let mut s = 0.0;
+        while s < len {
+            let left = if self.at < self.on {
+                self.on - self.at
+            } else {
+                period - self.at
+            };
+            let step = left.min(len - s);
+            if self.at < self.on {
+                let (p, q) = (at(s), at(s + step));
+                c.thick_line(p.0, p.1, q.0, q.1, col);
+            }
+            s += step;
+            self.at = (self.at + step) % period;
+        }
     }
 }
 

@@ -155,7 +155,7 @@ impl CrackWatch {
             return Vec::new();
         };
         tr.update(step, t, &xy, &vec![1.0; xy.len()], broken);
-        self.tip_columns()
+        self.tip_columns(t)
     }
 
     /// [`Self::summary`] of a [`Self::spread`] tracker, `damage` per slot. Collective;
@@ -217,11 +217,11 @@ impl CrackWatch {
             return Vec::new();
         };
         tr.update(step, t, &self.xy, d, broken);
-        self.tip_columns()
+        self.tip_columns(t)
     }
 
-    /// The tip columns of a history row, from the tracker's latest state.
-    fn tip_columns(&self) -> Vec<f64> {
+    /// The tip columns of a history row at time `t` (s), from the tracker's latest state.
+    fn tip_columns(&self, t: f64) -> Vec<f64> {
         let Some(tr) = self.tracker.as_ref() else {
             return Vec::new();
         };
@@ -231,7 +231,7 @@ impl CrackWatch {
             .flat_map(|tip| tip.path.last().map_or([f64::NAN, f64::NAN], |p| p.2))
             .collect();
         if self.dynamic {
-            row.extend((0..tr.tips.len()).map(|k| tr.speed(k)));
+            row.extend((0..tr.tips.len()).map(|k| tr.speed(k, t)));
         }
         row
     }
