@@ -338,7 +338,10 @@ pub fn tip_speed(
     name: &str,
     series: Vec<(String, Vec<(f64, f64)>)>,
 ) -> std::io::Result<()> {
-    let axes = ("time (µs)", "mean tip speed over its last 10 spacings of growth (m/s)");
+    let axes = (
+        "time (µs)",
+        "mean tip speed over its last 10 spacings of growth (m/s)",
+    );
     chart(
         dir,
         "tip_speed.png",

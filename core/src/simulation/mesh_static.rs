@@ -35,28 +35,44 @@ fn cost<const D: usize>(su: &MeshSetup<D>, method: crate::solver::statics::Metho
         Method::Krylov => false,
         Method::Auto => unknowns <= mesh_direct_limit(D),
     };
-    // The model itself: its elements, and the mesh's nodes and connectivity (about 40
-    // bytes a node entry of a cell and 30 a node, tags and sets included).
+    // The process (16 MiB), the model: its elements, and the mesh's nodes and
+    // connectivity (about 40 bytes a node entry of a cell and 30 a node, tags and sets
+    // included).
     let mesh = &su.model.mesh;
-    let model_bytes = su.model.elements.heap_bytes() as f64
+    let model_bytes = 16.0 * 1048576.0
+        + su.model.elements.heap_bytes() as f64
         + 40.0 * mesh.connectivity.len() as f64
         + 30.0 * mesh.nodes.len() as f64;
+    // The moment correction of the PD points: about 150 CG iterations over the bonds,
+    // 2e-8 s a bond each (70 over the coupled hole strip's 81,048 bonds took 0.1 s, 139
+    // over the coupled plate's 39,159 most of its 0.26 s).
+    let correction_s = su
+        .model
+        .bonds
+        .as_ref()
+        .map_or(0.0, |b| 150.0 * b.len() as f64 * 2e-8);
+    // Reading the mesh and writing the outputs (pictures, VTU): 0.04 s for the shipped
+    // FEM strip.
+    const FIXED_S: f64 = 0.04;
     if direct {
         let n = unknowns.max(1) as f64;
         // Peak memory and time of the LU, fitted to measured solves: in 2D the lattice's
-        // fit (it gives 336 MiB and 0.9 s for the coupled hole strip's 21,351 unknowns,
-        // which took 173 MiB and 0.4 s); in 3D the tetrahedral cube of
+        // fit, for the rows' node blocks against its 44.5 (the coupled hole strip: 13
+        // blocks, 21,351 unknowns, 173 MiB and 0.22 s); in 3D the tetrahedral cube of
         // scripts/mesh_static_bench.sh, 20,717 / 59,201 / 110,325 unknowns: 0.61 / 3.2 /
         // 9.0 GiB and 1.1 / 11.9 / 78 s (the fill grows as n^1.6).
         let (bytes, seconds) = if D == 2 {
-            super::plan::direct_cost(n, 2)
+            let blocks = su.model.coupled_blocks() as f64 / su.model.used_nodes().max(1) as f64;
+            let (b, t) = super::plan::direct_cost(n, 2);
+            let sparsity = (blocks / 44.5).min(1.0);
+            (b * sparsity, t * sparsity)
         } else {
             (77.0 * n.powf(1.6), 1.1e-11 * n.powf(2.55))
         };
         Cost {
             method: Method::Direct,
             memory_bytes: bytes + model_bytes,
-            run_s: 0.2 + seconds,
+            run_s: FIXED_S + seconds + correction_s,
             basis: format!("one sparse LU of {unknowns} unknowns (fill fitted to measured solves)"),
         }
     } else {
@@ -70,7 +86,7 @@ fn cost<const D: usize>(su: &MeshSetup<D>, method: crate::solver::statics::Metho
         Cost {
             method: Method::Krylov,
             memory_bytes: nonzeros * 48.0 + unknowns as f64 * 64.0 + model_bytes,
-            run_s: 0.2 + nonzeros * ITERATIONS * 5e-9,
+            run_s: FIXED_S + nonzeros * ITERATIONS * 5e-9 + correction_s,
             basis: format!(
                 "BiCGSTAB + ILU(0) on {unknowns} unknowns, about {nonzeros:.2e} non-zeros, {ITERATIONS} iterations assumed"
             ),

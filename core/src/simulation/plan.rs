@@ -396,9 +396,15 @@ pub struct Estimate {
     pub basis: String,
 }
 
-/// Bond evaluations per second assumed for run-time estimates: the 2D two-thread median
-/// of docs/notes/2026-12-performance.md (7e8) rounded down, since small models and 3D run slower.
-const BOND_EVALS_PER_S: f64 = 5.0e8;
+/// The run-time model's rates, measured on the 2-core AMD EPYC reference VM with two
+/// threads (`scripts/check_estimates.sh`, docs/reliability.md): bonds an explicit step
+/// sweeps per second (the quickstart: long-range kernel, 2D), bonds an ADR iteration
+/// sweeps per second (the stepped hole plate), and one FEM element's share of a step
+/// or iteration (s: the adaptive hole plate's quads, the adaptive 3D block's hexes).
+const EXPLICIT_BONDS_PER_S: f64 = 1.35e9;
+const ADR_BONDS_PER_S: f64 = 9.5e8;
+const ELEMENT_S_2D: f64 = 1.4e-8;
+const ELEMENT_S_3D: f64 = 3.8e-8;
 
 /// Memory of the model itself per slot (bytes): kind, no-fail and FEM flags, the
 /// critical stretch, the element flags and the bond bits, plus the process's fixed cost.
@@ -433,13 +439,42 @@ pub fn estimate<const D: usize>(
     } else {
         (1.0, 1.0, 1.0)
     };
-    let evals_per_s = BOND_EVALS_PER_S / step_cost;
+    // Per bond, against the long-range kernel in 2D: the constant kernel's loop is 1.5×
+    // as fast (the glass example), paired sums 3.6× as slow (dlsp), 3D 1.8× as slow
+    // (the notched bar); the rates scale with the cores (the reference has two).
+    let kernel = match case.model.kernel {
+        crate::material::Kernel::Constant => 1.5,
+        _ => 1.0,
+    };
+    let paired = if case.model.symmetric_sums { 3.6 } else { 1.0 };
+    let dim_factor = if D == 3 { 1.8 } else { 1.0 };
+    let cores = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(64) as f64;
+    let per_bond = step_cost * paired * dim_factor / (kernel * cores / 2.0);
+    let element_s = if D == 3 { ELEMENT_S_3D } else { ELEMENT_S_2D } * 2.0 / cores;
+    let elements = model.element_count() as f64;
+    // An adaptive model opens bonds as FEM nodes turn PD: on average over a run, about a
+    // fifth of those a wholly PD model would have (the adaptive hole plate's run ends
+    // with 0.23 of them, the 3D block's with 0.43).
+    let swept = if model.adaptive.is_some() && pd > 0 {
+        let all_pd = nodes * bonds / pd as f64;
+        bonds + 0.2 * (all_pd - bonds).max(0.0)
+    } else {
+        bonds
+    };
+    // Node blocks in an assembled row, on average: one per bond end for a PD point,
+    // nine for an FEM node.
+    let blocks = (2.0 * bonds + 9.0 * fem as f64 + nodes) / nodes.max(1.0);
+    let explicit_step = swept * per_bond / EXPLICIT_BONDS_PER_S + elements * element_s;
+    let adr_iteration = swept * per_bond / ADR_BONDS_PER_S + elements * element_s;
     match kind {
         SolverKind::Explicit => Estimate {
             memory_bytes: base + vectors(if loads { 4.0 } else { 3.0 }),
-            run_s: bonds * steps as f64 / evals_per_s,
+            run_s: steps as f64 * explicit_step,
             basis: format!(
-                "{steps} steps x {bonds:.0} bonds at {evals_per_s:.0e} bond evaluations/s"
+                "{steps} steps of {swept:.0} bonds and {elements:.0} elements, {:.2e} s each",
+                explicit_step
             ),
         },
         SolverKind::QuasiStatic if case.solver.mode.as_deref() == Some("implicit") => {
@@ -448,8 +483,10 @@ pub fn estimate<const D: usize>(
             // plate), 27 at 400 (the 200 mm plate), 16–205 over the hole plate from 160
             // to 500 cells (docs/notes/2026-12-performance.md). 0.15 a cell is their middle. Each
             // warm-started solve costs about a quarter of a solve from rest, patches
-            // included: hole plate 0.53 s against 0.8 s estimated, 200 mm plate 20 s
-            // against 49 s, the hole plate at 500 cells 382 s against 91 s.
+            // included (the hole plate: 0.31 s against 0.23 s estimated, AMD EPYC VM; on
+            // the Intel VM the 200 mm plate took 20 s and the hole plate at 500 cells
+            // 382 s, which this model puts at 15 s and 27 s: the solves there grow
+            // faster than 0.15 a cell).
             let solves = 1.0 + 0.15 * longest;
             let (m, t) = krylov_cost(unknowns);
             Estimate {
@@ -462,18 +499,22 @@ pub fn estimate<const D: usize>(
         }
         SolverKind::Adr | SolverKind::QuasiStatic => {
             // ADR needs about 18 iterations per lattice cell along the longest side to
-            // converge from rest (5,288 at 300 cells), and about a third of that per
-            // later load step (the stepped hole plate: ~570 per step at 100 cells).
+            // converge from rest (5,288 at 300 cells); load steps fewer each, from the
+            // last step's state: 3.4 a cell a step in 2D (the stepped and adaptive hole
+            // plates: 42,705 and 53,442 iterations over 125 steps at 100 cells), 12.5
+            // in 3D (the adaptive block: 11,250 over 13 steps at 60 cells).
+            let steps = case.solver.load_steps.unwrap_or(1) as f64;
             let iterations = match (kind, case.solver.mode.as_deref()) {
                 (SolverKind::Adr, _) => 18.0 * longest,
                 (_, Some("per-iteration")) => case.solver.iterations.unwrap_or(0) as f64,
-                _ => 12.0 * longest + 6.0 * longest * case.solver.load_steps.unwrap_or(1) as f64,
+                _ if D == 3 => (25.0 + 12.5 * steps) * longest,
+                _ => (6.7 + 3.4 * steps) * longest,
             };
             Estimate {
                 memory_bytes: base + vectors(8.0),
-                run_s: iterations * bonds / evals_per_s,
+                run_s: iterations * adr_iteration,
                 basis: format!(
-                    "about {iterations:.0} ADR iterations x {bonds:.0} bonds at {evals_per_s:.0e} bond evaluations/s"
+                    "about {iterations:.0} ADR iterations of {swept:.0} bonds and {elements:.0} elements, {adr_iteration:.2e} s each"
                 ),
             }
         }
@@ -485,18 +526,25 @@ pub fn estimate<const D: usize>(
             };
             if direct {
                 let (m, t) = direct_cost(unknowns, D);
+                // The fit is the coupled plate's, whose rows hold 44.5 node blocks on
+                // average (a PD point's row one per bond end, an FEM node's nine); a
+                // model mostly of FEM fills in proportion less (the graded plate: 15.4
+                // blocks, 0.69 s against 1.96 s for as many unknowns of the fit).
+                let sparsity = (blocks / 44.5).min(1.0);
                 Estimate {
-                    memory_bytes: base + vectors(3.0) + m * fill,
-                    run_s: t * fill.powf(1.3),
+                    memory_bytes: base + vectors(3.0) + m * fill * sparsity,
+                    run_s: t * fill.powf(1.3) * sparsity,
                     basis: format!(
                         "sparse LU of {unknowns:.0} unknowns (fill fitted to measured solves)"
                     ),
                 }
             } else {
                 let (m, t) = krylov_cost(unknowns);
+                // The fit's rows hold about 45 blocks; the operator's cost goes with
+                // them (the 3D block's 96: 0.54 s for 48,000 unknowns).
                 Estimate {
                     memory_bytes: base + vectors(3.0) + m,
-                    run_s: t * krylov_factor,
+                    run_s: t * krylov_factor * (blocks / 44.5).max(1.0),
                     basis: format!(
                         "multigrid BiCGSTAB on {unknowns:.0} unknowns (fitted to measured solves)"
                     ),
@@ -508,15 +556,16 @@ pub fn estimate<const D: usize>(
 
 /// Memory (bytes) and time (s) of the direct solve of `n` unknowns: the assembled
 /// matrix and its LU factors. Fitted to `pdfem bench --mode direct --side 50…200`
-/// (5,000–80,000 unknowns, 2D, 2 threads: 44–1,986 MiB, 0.16–10.4 s), within 10 % of
-/// those figures above 20,000 unknowns. 3D fill grows faster (n^(4/3) against n log n
+/// (5,000–80,000 unknowns, 2D, 2 threads: 44–1,986 MiB, 0.16–10.4 s on the Intel VM),
+/// within 10 % of those figures above 20,000 unknowns; the AMD EPYC VM solves in half
+/// the time (the paper's plate, 20,000 unknowns: 0.43 s). 3D fill grows faster (n^(4/3) against n log n
 /// for nested dissection); the 3D exponents here are that argument's, not a fit.
 pub fn direct_cost(n: f64, dim: usize) -> (f64, f64) {
     let n = n.max(1.0);
     match dim {
         1 => (400.0 * n, 1e-6 * n),
-        2 => (410.0 * n.powf(1.37), 1.56e-8 * n.powf(1.8)),
-        _ => (410.0 * n.powf(1.5), 1.56e-8 * n.powf(2.1)),
+        2 => (410.0 * n.powf(1.37), 0.78e-8 * n.powf(1.8)),
+        _ => (410.0 * n.powf(1.5), 0.78e-8 * n.powf(2.1)),
     }
 }
 
@@ -529,9 +578,9 @@ pub fn krylov_cost(n: f64) -> (f64, f64) {
 /// Bytes per unknown of a Krylov solve: 396 MiB for 980,000 unknowns, 135 MiB for
 /// 320,000 (peak RSS, model included).
 const KRYLOV_BYTES: f64 = 420.0;
-/// Seconds per unknown of a Krylov solve: 0.66 s for 80,000 unknowns, 10.1 s for
-/// 980,000 (12–18 iterations at 1e-9).
-const KRYLOV_S: f64 = 1.0e-5;
+/// Seconds per unknown of a Krylov solve: 5.64 s for 2,000,000 unknowns (2D, 16
+/// iterations at 1e-9, `pdfem bench --mode krylov --side 1000` on the AMD EPYC VM).
+const KRYLOV_S: f64 = 3.0e-6;
 
 /// Refuses a run whose estimated memory exceeds what the machine has, naming the
 /// cheaper option.
