@@ -188,7 +188,7 @@ fn quasi_static_hole_plate_in_adr_load_steps_is_the_same_bits_on_two_ranks_and_r
     // Interrupted on 2 ranks in its elastic steps, resumed on 3 through the cracking:
     // the pieces carry the ADR state (masses, last forces, loads) with the fields.
     let dir = fresh("qs-resume-np2");
-    interrupt_on_two_ranks(&case, &sets, &dir, 2500);
+    interrupt_on_two_ranks(&case, &sets, (&dir, &base), 0.3);
     assert!(dir.join("checkpoint").is_dir());
     ok(
         mpirun(3, &["resume", dir.to_str().unwrap(), "--quiet"])
@@ -392,9 +392,22 @@ fn a_3d_run_in_pencils_is_the_same_bits_as_one_process_and_resumes_in_any_split(
     }
 }
 
+/// The wall time (s) of the run whose outputs are in `dir`.
+fn wall_s(dir: &Path) -> f64 {
+    std::fs::read_to_string(dir.join("summary.json"))
+        .unwrap()
+        .split("\"wall_s\":")
+        .nth(1)
+        .and_then(|t| t.split([',', '}']).next())
+        .and_then(|t| t.trim().parse().ok())
+        .expect("summary.json has wall_s")
+}
+
 /// Runs `case` on 2 ranks into `dir` and stops it by SIGTERM to rank 1 once it has
-/// stepped for `ms` milliseconds.
-fn interrupt_on_two_ranks(case: &str, sets: &[&str], dir: &Path, ms: u64) {
+/// stepped for `share` of the time the same run took in `plain` (a fixed delay was
+/// outrun by a faster machine: the notched bar's whole run took 1.5 s, the delay 1.5 s).
+fn interrupt_on_two_ranks(case: &str, sets: &[&str], (dir, plain): (&Path, &Path), share: f64) {
+    let ms = (1000.0 * share * wall_s(plain)) as u64;
     let mut c = mpirun(2, &["run", case, "--out", dir.to_str().unwrap(), "--quiet"]);
     for s in sets {
         c.args(["--set", s]);
@@ -424,7 +437,7 @@ fn a_signal_to_one_rank_checkpoints_every_rank_piece_and_the_same_rank_count_res
     let base = fresh("resume-plain");
     plain(&case, &base, &sets);
     let dir = fresh("resume-np2");
-    interrupt_on_two_ranks(&case, &sets, &dir, 1500);
+    interrupt_on_two_ranks(&case, &sets, (&dir, &base), 0.4);
     // Rank 0's checkpoint.bin (the manifest) and one piece per rank, the earlier
     // checkpoints' pieces removed.
     assert!(dir.join("checkpoint.bin").is_file());
@@ -477,7 +490,7 @@ fn a_crack_tracked_run_checkpointed_on_two_ranks_resumes_on_one_process_and_on_t
     let base = fresh("tracked-plain");
     plain(&case, &base, &sets);
     let dir = fresh("tracked-np2");
-    interrupt_on_two_ranks(&case, &sets, &dir, 2500);
+    interrupt_on_two_ranks(&case, &sets, (&dir, &base), 0.5);
     let on_three = fresh("tracked-np3");
     let st = Command::new("cp")
         .arg("-r")
