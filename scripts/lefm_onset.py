@@ -120,7 +120,8 @@ def run(out: Path, geom: str, x: float, kernel: str, layout: str, basis: str, dx
     s = json.loads((d / "summary.json").read_text())
     peak = s["observers"]["top"]["peak_N"]
     onset = first_peak(d / "history.csv")
-    first = float((d / "history.csv").read_text().splitlines()[1].split(",")[6])
+    # The load at the first break after the pre-crack (summary.json's onset_N).
+    first = s["observers"]["top"].get("onset_N") or float("nan")
     return {
         "name": name, "geom": geom, "x": x, "kernel": kernel, "layout": layout, "basis": basis,
         "dx": dx, "m": m, "nodes": s["nodes"], "peak": peak, "lefm": f_lefm, "ratio": peak / f_lefm, "onset": onset / f_lefm, "first": first / f_lefm,
