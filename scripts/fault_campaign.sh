@@ -106,6 +106,24 @@ for m in 'solver.method="krylov"' \
     run_case "large_plate_static --set $m" check examples/large_plate_static.toml --set "$m"
 done
 
+# A copy of file $1 with its byte at offset $2 set to 0x7f, as $3.
+flip() {
+    cp "$1" "$3"
+    printf '\x7f' | dd of="$3" bs=1 seek="$2" conv=notrunc status=none
+}
+
+# An input that may be damaged or may still be valid: a refusal or a finished run are
+# both fine, a panic or a hang are not.
+either_case() { # name, args...
+    local name=$1
+    shift
+    timeout -s KILL "$limit" "$bin" "$@" >/dev/null 2>&1 </dev/null
+    local rc=$?
+    [ $rc -eq 137 ] && rc=124
+    [ $rc -eq 0 ] && rc=2
+    classify "$name" $rc
+}
+
 # 1d. Damaged mesh files: truncations and flipped bytes of real Gmsh files (text and
 # binary, 2D and 3D), a second-order mesh, a mesh of the wrong dimension, and paths that
 # are no mesh file. Each must be refused with the section and line or byte.
@@ -121,15 +139,9 @@ for src in plate_tri.msh plate_tri_binary.msh block_tet.msh block_tet_binary.msh
         mesh_case "$src truncated to $frac %" "$work/cut-$frac-$src" "$ex"
     done
     for at in 40 300 1000 5000 12000; do
-        cp "examples/meshes/$src" "$work/flip-$at-$src"
-        printf '\x7f' | dd of="$work/flip-$at-$src" bs=1 seek=$at conv=notrunc status=none
-        # A flipped byte inside a coordinate can leave a valid mesh (a moved node):
-        # a refusal or a finished check are both fine, a panic or a hang are not.
-        timeout -s KILL "$limit" "$bin" check "$ex" --set "geometry.mesh=\"$work/flip-$at-$src\"" >/dev/null 2>&1 </dev/null
-        rc=$?
-        [ $rc -eq 137 ] && rc=124
-        [ $rc -eq 0 ] && rc=2
-        classify "$src with byte $at flipped" $rc
+        flip "examples/meshes/$src" $at "$work/flip-$at-$src"
+        # A flipped byte inside a coordinate can leave a valid mesh (a moved node).
+        either_case "$src with byte $at flipped" check "$ex" --set "geometry.mesh=\"$work/flip-$at-$src\""
     done
 done
 mesh_case "second-order triangles" "$PWD/tests/data/plate_tri6.msh" examples/plate_tension_mesh.toml
@@ -165,16 +177,11 @@ for src in examples/meshes/ball.stl tests/data/block.stl; do
     done
     for at in 40 83 300 1000 100000; do
         [ "$at" -lt "$size" ] || continue
-        cp "$src" "$work/flip-$at-$base"
-        printf '\x7f' | dd of="$work/flip-$at-$base" bs=1 seek=$at conv=notrunc status=none
+        flip "$src" $at "$work/flip-$at-$base"
         # A flipped byte in a header or a coordinate's last digit can leave a valid
-        # surface: a refusal or a finished check are both fine, a panic or a hang not.
-        timeout -s KILL "$limit" "$bin" check examples/block_tension_3d.toml \
-            --set "geometry.body={type=\"stl\", file=\"$work/flip-$at-$base\"}" >/dev/null 2>&1 </dev/null
-        rc=$?
-        [ $rc -eq 137 ] && rc=124
-        [ $rc -eq 0 ] && rc=2
-        classify "$base with byte $at flipped" $rc
+        # surface.
+        either_case "$base with byte $at flipped" check examples/block_tension_3d.toml \
+            --set "geometry.body={type=\"stl\", file=\"$work/flip-$at-$base\"}"
     done
 done
 awk 'NR <= 2 || NR > 9' tests/data/block.stl >"$work/open.stl"
@@ -214,6 +221,9 @@ if [ -f "$ck/checkpoint.bin" ]; then
     run_case "checkpoint replaced by text" resume "$ck" --quiet
     ln -sf /dev/zero "$ck/checkpoint.bin"
     run_case "checkpoint a link to /dev/zero" resume "$ck" --quiet
+    rm -f "$ck/checkpoint.bin" && truncate -s 1T "$ck/checkpoint.bin"
+    run_case "checkpoint of 1 TiB (sparse)" resume "$ck" --quiet
+    rm -f "$ck/checkpoint.bin"
     cp "$work/good.bin" "$ck/checkpoint.bin"
 fi
 

@@ -14,11 +14,22 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     write_atomic_with(path, |w| w.write_all(bytes))
 }
 
-/// Reads a file that must be a regular one: a FIFO or a device (a checkpoint replaced
-/// by a link to /dev/zero) would be read until memory runs out.
+/// Reads a file that must be a regular one, and no larger than the memory this machine
+/// has free: a FIFO or a device (a checkpoint replaced by a link to /dev/zero) would be
+/// read until memory runs out, and so would a file larger than it.
 pub fn read_regular(path: &Path) -> std::io::Result<Vec<u8>> {
-    if !std::fs::metadata(path)?.is_file() {
+    let meta = std::fs::metadata(path)?;
+    if !meta.is_file() {
         return Err(std::io::Error::other("not a regular file"));
+    }
+    if let Some(free) = crate::memory::available_memory() {
+        if meta.len() as f64 > free {
+            return Err(std::io::Error::other(format!(
+                "{} bytes, more than the {:.0} MiB of memory free: not a checkpoint this machine can read",
+                meta.len(),
+                free / 1048576.0
+            )));
+        }
     }
     std::fs::read(path)
 }
