@@ -55,7 +55,8 @@ fn box_stl(lo: [&str; 3], hi: [&str; 3], drop_last: bool) -> String {
 #[test]
 fn a_closed_stl_box_is_the_box_body_to_the_bit() {
     // examples/block_tension_3d.toml (nodes on every face of the box) with its body
-    // given as a 12-triangle STL of the same box: the same nodes, so the same solve.
+    // given as a 12-triangle STL of the same box: the same nodes, so the same solve, on
+    // the regular lattice and on perturbed points.
     let dir = fresh("box");
     let file = dir.join("block.stl");
     std::fs::write(
@@ -63,29 +64,34 @@ fn a_closed_stl_box_is_the_box_body_to_the_bit() {
         box_stl(["0.0", "0.0", "0.0"], ["0.02", "0.02", "0.04"], false),
     )
     .unwrap();
-    let shape = Case::from_file("examples/block_tension_3d.toml").unwrap();
-    let mut from_stl = shape.clone();
-    from_stl
-        .set_all(&[&format!(
-            "geometry.body={{type=\"stl\", file=\"{}\"}}",
-            file.display()
-        )])
-        .unwrap();
-    let opts = |name: &str| RunOptions {
-        out: dir.join(name),
-        quiet: true,
-        ..Default::default()
-    };
-    let a = shape.run_with(opts("shape")).unwrap();
-    let b = from_stl.run_with(opts("stl")).unwrap();
-    assert_eq!(a.nodes.position, b.nodes.position);
-    assert_eq!(a.nodes.displacement, b.nodes.displacement);
-    for f in ["final.csv", "history.csv"] {
-        assert_eq!(
-            std::fs::read(dir.join("shape").join(f)).unwrap(),
-            std::fs::read(dir.join("stl").join(f)).unwrap(),
-            "{f}"
-        );
+    for arrangement in ["regular", "perturbed"] {
+        let mut shape = Case::from_file("examples/block_tension_3d.toml").unwrap();
+        shape
+            .set_all(&[&format!("lattice.arrangement=\"{arrangement}\"")])
+            .unwrap();
+        let mut from_stl = shape.clone();
+        from_stl
+            .set_all(&[&format!(
+                "geometry.body={{type=\"stl\", file=\"{}\"}}",
+                file.display()
+            )])
+            .unwrap();
+        let opts = |name: &str| RunOptions {
+            out: dir.join(format!("{arrangement}-{name}")),
+            quiet: true,
+            ..Default::default()
+        };
+        let a = shape.run_with(opts("shape")).unwrap();
+        let b = from_stl.run_with(opts("stl")).unwrap();
+        assert_eq!(a.nodes.position, b.nodes.position, "{arrangement}");
+        assert_eq!(a.nodes.displacement, b.nodes.displacement, "{arrangement}");
+        for f in ["final.csv", "history.csv"] {
+            assert_eq!(
+                std::fs::read(dir.join(format!("{arrangement}-shape")).join(f)).unwrap(),
+                std::fs::read(dir.join(format!("{arrangement}-stl")).join(f)).unwrap(),
+                "{arrangement}: {f}"
+            );
+        }
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
