@@ -123,21 +123,8 @@ pub(super) fn block_row<const D: usize>(
             }
         }
     }
-    row.sort_by_key(|e| e.0);
     // Merge entries of the same neighbour (FEM nodes shared by several elements).
-    let mut merged: Vec<(usize, [[f64; D]; D])> = Vec::with_capacity(row.len());
-    for (j, blk) in row {
-        match merged.last_mut() {
-            Some(last) if last.0 == j => {
-                for p in 0..D {
-                    for q in 0..D {
-                        last.1[p][q] += blk[p][q];
-                    }
-                }
-            }
-            _ => merged.push((j, blk)),
-        }
-    }
+    let merged = merge_blocks(row);
     merged
 }
 
@@ -275,4 +262,27 @@ pub(super) fn scatter<const D: usize>(model: &Model<D>, dofs: &Dofs, x: &[f64]) 
         }
     }
     u
+}
+
+/// A node's row of `(neighbour, D×D block)` entries sorted by neighbour, the blocks of
+/// one neighbour summed in the order they were listed (a stable sort), so that the sums
+/// are the same bits however the row was gathered.
+pub(super) fn merge_blocks<K: Ord + Copy, const D: usize>(
+    mut row: Vec<(K, [[f64; D]; D])>,
+) -> Vec<(K, [[f64; D]; D])> {
+    row.sort_by_key(|e| e.0);
+    let mut merged: Vec<(K, [[f64; D]; D])> = Vec::with_capacity(row.len());
+    for (j, blk) in row {
+        match merged.last_mut() {
+            Some(last) if last.0 == j => {
+                for p in 0..D {
+                    for q in 0..D {
+                        last.1[p][q] += blk[p][q];
+                    }
+                }
+            }
+            _ => merged.push((j, blk)),
+        }
+    }
+    merged
 }

@@ -227,20 +227,7 @@ fn node_rows<const D: usize>(
             ));
         }
     }
-    blocks.sort_by_key(|b| b.0);
-    let mut merged: Vec<(u32, [[f64; D]; D])> = Vec::with_capacity(blocks.len());
-    for (j, blk) in blocks {
-        match merged.last_mut() {
-            Some(last) if last.0 == j => {
-                for p in 0..D {
-                    for q in 0..D {
-                        last.1[p][q] += blk[p][q];
-                    }
-                }
-            }
-            _ => merged.push((j, blk)),
-        }
-    }
+    let merged = super::assembly::merge_blocks(blocks);
     // The D rows of node i over the free columns, and what the prescribed
     // columns move to the right-hand side.
     let mut cols = Vec::new();
