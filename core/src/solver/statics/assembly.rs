@@ -124,8 +124,7 @@ pub(super) fn block_row<const D: usize>(
         }
     }
     // Merge entries of the same neighbour (FEM nodes shared by several elements).
-    let merged = merge_blocks(row);
-    merged
+    merge_blocks(row)
 }
 
 /// The linearised internal forces (N) from the assembled block rows,
