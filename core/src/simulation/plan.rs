@@ -390,7 +390,9 @@ pub fn time_steps<const D: usize>(
 pub struct Estimate {
     /// Peak memory of the run (bytes).
     pub memory_bytes: f64,
-    /// Wall time on the 2-core reference machine (s); good to a factor of about 3.
+    /// Wall time (s): the 2-core reference VM's rates scaled by this machine's cores;
+    /// within 2× of the measured run on every shipped example there
+    /// (docs/reliability.md).
     pub run_s: f64,
     /// How the estimate was made, for the user.
     pub basis: String,
