@@ -275,16 +275,7 @@ fn an_interrupted_perturbed_run_resumes_to_the_same_bits() {
         .unwrap();
     assert!(sent.success());
     if !child.wait().unwrap().success() {
-        let resumed = Command::new(env!("CARGO_BIN_EXE_pdfem"))
-            .args(["resume", "--quiet"])
-            .arg(&parts)
-            .output()
-            .unwrap();
-        assert!(
-            resumed.status.success(),
-            "{}",
-            String::from_utf8_lossy(&resumed.stderr)
-        );
+        crate::common::resume_ok(&parts, "perturbed run resumed");
     }
     crate::common::same_tables(&whole, &parts);
 }

@@ -123,16 +123,7 @@ fn signal_then_resume(sig: &str, code: i32, whole: &std::path::Path) {
     // still match.
     if !status.success() {
         assert_eq!(status.code(), Some(code), "SIG{sig} exits with {code}");
-        let resumed = Command::new(env!("CARGO_BIN_EXE_pdfem"))
-            .args(["resume", "--quiet"])
-            .arg(&parts)
-            .output()
-            .unwrap();
-        assert!(
-            resumed.status.success(),
-            "SIG{sig}: {}",
-            String::from_utf8_lossy(&resumed.stderr)
-        );
+        common::resume_ok(&parts, &format!("SIG{sig}"));
     }
     same_outputs(whole, &parts);
 }
@@ -214,16 +205,7 @@ fn an_interrupted_run_says_so_once_and_its_resume_forgives_comments_and_temporar
     text = format!("# a note on this run\n{text}\n# and one at the end\n");
     std::fs::write(parts.join("case.toml"), &text).unwrap();
     std::fs::write(parts.join(".checkpoint.bin.tmp"), b"half a checkpoint").unwrap();
-    let resumed = Command::new(env!("CARGO_BIN_EXE_pdfem"))
-        .args(["resume", "--quiet"])
-        .arg(&parts)
-        .output()
-        .unwrap();
-    assert!(
-        resumed.status.success(),
-        "{}",
-        String::from_utf8_lossy(&resumed.stderr)
-    );
+    common::resume_ok(&parts, "resume after a comment and a temporary");
     assert!(!parts.join(".checkpoint.bin.tmp").exists());
     same_outputs(&whole, &parts);
 }

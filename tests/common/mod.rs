@@ -183,3 +183,18 @@ pub fn hole_plate_stepped() -> &'static (pdfem::simulation::RunResult, std::path
         (pdfem::simulation::run(&case, &options).unwrap(), out)
     })
 }
+
+/// `pdfem resume --quiet DIR` with the test's binary; fails the test, with the
+/// command's stderr and `what`, unless it succeeds.
+pub fn resume_ok(dir: &std::path::Path, what: &str) {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_pdfem"))
+        .args(["resume", "--quiet"])
+        .arg(dir)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{what}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
