@@ -114,17 +114,7 @@ fn refuse_lattice_keys(case: &CaseSpec) -> Result<(), InputError> {
 
 fn material(case: &CaseSpec) -> Result<Material, InputError> {
     let m = &case.material;
-    let positive = |key: &str, v: f64, what: &str| {
-        if v > 0.0 && v.is_finite() {
-            Ok(())
-        } else {
-            Err(InputError::new(
-                key,
-                format!("must be a positive number, got {v}"),
-                what,
-            ))
-        }
-    };
+    let positive = crate::coupling::check_positive;
     positive(
         "material.youngs_modulus",
         m.youngs_modulus,

@@ -317,7 +317,7 @@ fn reference_modulus(setting: Setting, e: f64, nu: f64) -> f64 {
     }
 }
 
-fn check_positive(key: &str, v: f64, hint: &str) -> Result<(), InputError> {
+pub(crate) fn check_positive(key: &str, v: f64, hint: &str) -> Result<(), InputError> {
     if v > 0.0 && v.is_finite() {
         Ok(())
     } else {

@@ -12,6 +12,7 @@ pub use crate::pd::calibration::{
     expansion_calibration, lattice_calibration, lattice_expansion_energy,
 };
 pub use adaptive::{AdaptiveSpec, Adaptivity, SwitchReport};
+pub(crate) use build::check_positive;
 pub use model::{Model, NodeKind};
 pub use spec::{
     BoundaryFace, Coarsening, FemLayout, FractureEnergyRatios, ModelSpec, TimeStepReport,
