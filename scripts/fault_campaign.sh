@@ -72,6 +72,8 @@ mutations=(
     'fem.faces=["w+"]'
     'geometry.body.type="blob"'
     'solver.residual_tolerance=0'
+    'solver.stopping="sideways"'
+    'solver.damping_estimate="guess"'
 )
 for ex in examples/*.toml; do
     stem=$(basename "$ex" .toml)

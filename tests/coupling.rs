@@ -536,8 +536,14 @@ fn coupled_block_in_3d_is_exact_under_uniaxial_tension() {
 }
 
 fn run_example(path: &str, sets: &[&str]) -> pdfem::simulation::Summary {
+    run_example_in(path, sets, &sets.len().to_string())
+}
+
+/// [`run_example`] into a folder named by `tag`, for tests that run one example with
+/// as many overrides in several ways.
+fn run_example_in(path: &str, sets: &[&str], tag: &str) -> pdfem::simulation::Summary {
     let case = example(path, sets);
-    let out = std::env::temp_dir().join(format!("pdfem-test-{}-{}", case.name, sets.len()));
+    let out = std::env::temp_dir().join(format!("pdfem-test-{}-{tag}", case.name));
     let _ = std::fs::remove_dir_all(&out);
     pdfem::simulation::run(
         &case,
@@ -565,7 +571,10 @@ fn reference_figure(summary: &pdfem::simulation::Summary, key: &str) -> f64 {
 
 #[test]
 fn plate_tension_coupled_adr_beats_the_papers_figures() {
-    let s = run_example("examples/plate_tension.toml", &["solver={type=\"adr\"}"]);
+    let s = run_example(
+        "examples/plate_tension.toml",
+        &["solver={type=\"adr\", stopping=\"increment\"}"],
+    );
     let (x, y) = (
         reference_figure(&s, "max_rel_error_x"),
         reference_figure(&s, "max_rel_error_y"),
@@ -573,6 +582,57 @@ fn plate_tension_coupled_adr_beats_the_papers_figures() {
     println!("coupled ADR: x {x:.2e}, y {y:.2e}");
     // The paper: 3.7e-5 in x, 1.0e-4 in y with the same stopping rule (1e-10 m).
     assert!(x <= 3.7e-5 && y <= 1.0e-4);
+}
+
+#[test]
+fn a_converged_adr_answer_does_not_hang_on_the_summation_order() {
+    // The coupled plate is exact (the direct solve is within 1e-10), so what ADR leaves
+    // is its own convergence error. Summing each point's bonds in opposite pairs
+    // (model.symmetric_sums) changes the force sums in the last bits only. Under the
+    // default rule (out-of-balance force 1e-8 of the loads and reactions, damping from
+    // the Rayleigh quotient along the increment) the two must stop at the same
+    // iteration with the same error to 1e-3 of itself. The paper's rule (1e-10 m, the
+    // local damping estimate) moved it 1.6x (x: 1.31e-5 against 8.26e-6;
+    // docs/validation.md).
+    let figures = |paired: bool, rule: &str| {
+        let sums = format!("model.symmetric_sums={paired}");
+        let s = run_example_in(
+            "examples/plate_tension.toml",
+            &[rule, &sums],
+            &format!("order-{paired}-{}", rule.len()),
+        );
+        let f: Vec<f64> = ["max_rel_error_x", "max_rel_error_y", "max_norm_error"]
+            .iter()
+            .map(|k| reference_figure(&s, k))
+            .collect();
+        (f, s.steps)
+    };
+    let default = "solver={type=\"adr\"}";
+    let (plain, its) = figures(false, default);
+    let (paired, its_paired) = figures(true, default);
+    let e = |v: &[f64]| {
+        v.iter()
+            .map(|x| format!("{x:.6e}"))
+            .collect::<Vec<_>>()
+            .join(" ")
+    };
+    println!(
+        "default rule: {} in {its} iterations, paired {} in {its_paired}",
+        e(&plain),
+        e(&paired)
+    );
+    let (a, _) = figures(false, "solver={type=\"adr\", stopping=\"increment\"}");
+    let (b, _) = figures(true, "solver={type=\"adr\", stopping=\"increment\"}");
+    println!("paper's rule: {}, paired {}", e(&a), e(&b));
+    assert_eq!(its, its_paired);
+    for (p, q) in plain.iter().zip(&paired) {
+        // Converged: the error is about the tolerance (5e-8 in the norm at 1e-8), and
+        // the same figure both ways.
+        assert!(
+            *p < 1e-6 && (p - q).abs() <= 1e-3 * p,
+            "{p:e} against {q:e}"
+        );
+    }
 }
 
 #[test]

@@ -202,14 +202,19 @@ fn quasi_static_hole_plate_in_adr_load_steps_is_the_same_bits_on_two_ranks_and_r
 #[test]
 fn a_static_adr_relaxation_is_the_same_bits_on_two_and_three_ranks() {
     let _one = one_job();
-    // The paper's example 1 (coupled, linear ADR, no fracture): 517 iterations and the
+    // The paper's example 1 (coupled, linear ADR, no fracture): 706 iterations and the
     // validated error, whatever the rank count.
     bitwise_on_ranks("plate_tension", &["solver={type=\"adr\"}"], &[2, 3]);
     // Held bodies: every rank holds only its part, rank 0 included, and the row, the
     // reference's errors, final.csv and the pictures are measured over the ranks. The
-    // plate held along y at its left edge keeps its tractions and its reference.
+    // plate held along y at its left edge keeps its tractions and its reference. It
+    // is free to translate along x and to turn about its left edge, and ADR lets it
+    // drift at a steady out-of-balance force of 2e-5 of the loads, under either
+    // damping estimate: the relative rule never stops it, the paper's rule stops on
+    // its increments.
     let held = "bc=[{set=\"left\", axis=\"y\", kind=\"displacement\", value=0.0}]";
-    bitwise_on_ranks("plate_tension", &["solver={type=\"adr\"}", held], &[3]);
+    let paper = "solver={type=\"adr\", stopping=\"increment\"}";
+    bitwise_on_ranks("plate_tension", &[paper, held], &[3]);
     bitwise_on_ranks("hole_plate_stepped", &["solver={type=\"adr\"}"], &[2, 3]);
 }
 

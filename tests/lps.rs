@@ -616,8 +616,9 @@ fn explicit_lps_fracture_is_thread_independent_and_keeps_its_energy_balance() {
 
 #[test]
 fn adr_on_the_coupled_lps_plate_matches_the_exact_solution() {
-    // The paper's stopping rule (largest increment 1e-10 m) left the bond-based plate
-    // within 3.7e-5 (x) and 1e-4 (y) of the exact field; the LPS plate must do as well.
+    // The paper's figures for the bond-based plate, 3.7e-5 (x) and 1e-4 (y) of the
+    // exact field: the LPS plate must do as well under the default rule (it is within
+    // 2.2e-7).
     let (s, _) = run_case(
         "examples/plate_tension_lps.toml",
         &["solver={type=\"adr\"}"],

@@ -420,7 +420,7 @@ pub struct StaticBench {
 pub fn statics(mode: &str, side: usize, tol: f64) -> Result<StaticBench, String> {
     crate::memory::keep_large_arrays_lazy();
     use crate::case::{apply_overrides, CaseSpec};
-    use crate::solver::adr::{Adr, AdrSettings};
+    use crate::solver::adr::{Adr, AdrSettings, DampingEstimate, Stopping};
     use crate::solver::statics::{remove_rigid_motion, solve, Method};
     // The plate needs a PD core inside its FEM layer (two spacings a side).
     if side < 10 {
@@ -468,8 +468,9 @@ pub fn statics(mode: &str, side: usize, tol: f64) -> Result<StaticBench, String>
         }
         "adr" => {
             let settings = AdrSettings {
-                increment_tolerance: 0.0,
-                residual_tolerance: Some(tol),
+                stopping: Stopping::Relative(tol),
+                estimate: DampingEstimate::Velocity,
+                residual_tolerance: None,
                 max_iterations: 2_000_000,
                 linear: true,
                 stop_on_signal: false,

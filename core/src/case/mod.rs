@@ -350,10 +350,21 @@ pub struct SolverSection {
     /// Linear solver of `"static"`: `"direct"`, `"krylov"` or `"auto"` (default).
     pub method: Option<String>,
     /// `"static"` with Krylov: relative residual target `‖b − K x‖/‖b‖` (default 1e-12).
-    /// `"adr"`: the largest displacement increment (m) that ends the relaxation
-    /// (default 1e-10, the paper's rule).
+    /// `"adr"`: the out-of-balance force, as a fraction of the loads and reactions, that
+    /// ends the relaxation (default 1e-8), or with `stopping = "increment"` the largest
+    /// displacement increment (m) (default 1e-10, the paper's rule).
     pub tolerance: Option<f64>,
-    /// `"adr"`: also stop when ‖f_ext + f_int‖/‖f_ext‖ falls below this (default: off).
+    /// `"adr"` and stepped quasi-static: `"relative"` (default for `"adr"`: stop when
+    /// the out-of-balance force is `tolerance` times the loads and reactions) or
+    /// `"increment"` (the paper's: stop when the largest increment is below
+    /// `tolerance` m).
+    pub stopping: Option<String>,
+    /// `"adr"` and stepped quasi-static: how the damping is estimated, `"velocity"`
+    /// (default with the relative rule) or `"local"` (the paper's, default with the
+    /// increment rule).
+    pub damping_estimate: Option<String>,
+    /// `"adr"` with `stopping = "increment"`: also stop when ‖f_ext + f_int‖/‖f_ext‖
+    /// falls below this (default: off).
     pub residual_tolerance: Option<f64>,
     /// `"adr"`: iteration cap (default 1,000,000).
     pub max_iterations: Option<u64>,

@@ -2,13 +2,14 @@
 //! (docs/case-format.md lists them): the run reads these, never the raw keys again.
 //!
 //! A key means what its solver makes of it, so the defaults are per family: `tolerance`
-//! is a relative residual for a linear solve (1e-12) and for implicit load steps
-//! (1e-8), and the largest displacement increment (m) that ends an ADR relaxation
-//! (1e-10, the paper's rule).
+//! is a relative residual for a linear solve (1e-12), for implicit load steps (1e-8) and
+//! for a single ADR relaxation (1e-8, against the loads and reactions), and the largest
+//! displacement increment (m) that ends an ADR relaxation under the paper's rule
+//! (`stopping = "increment"`, 1e-10; the default of ADR load steps).
 
 use super::SolverSection;
 use crate::error::InputError;
-use crate::solver::adr::AdrSettings;
+use crate::solver::adr::{AdrSettings, DampingEstimate, Stopping};
 use crate::solver::implicit::BreakRule;
 use crate::solver::statics::Method;
 
@@ -17,8 +18,13 @@ use crate::solver::statics::Method;
 /// was 3.5e-9 off (the error is about 35 times the residual there), for three more
 /// iterations.
 pub const STATIC_TOLERANCE: f64 = 1e-12;
-/// The largest displacement increment (m) that ends an ADR relaxation: the paper's.
+/// The largest displacement increment (m) that ends an ADR relaxation under the paper's
+/// rule (`stopping = "increment"`).
 pub const ADR_TOLERANCE: f64 = 1e-10;
+/// The out-of-balance force, as a fraction of the loads and reactions, that ends an ADR
+/// relaxation under the default rule (`stopping = "relative"`). See
+/// [`Stopping::Relative`] and docs/validation.md ("The paper's example 1").
+pub const ADR_RELATIVE_TOLERANCE: f64 = 1e-8;
 /// Iteration cap of a single ADR relaxation (`solver.type = "adr"`).
 pub const ADR_MAX_ITERATIONS: u64 = 1_000_000;
 /// Iteration cap of one load step's relaxation in quasi-static ADR load steps: a load
@@ -156,7 +162,8 @@ impl SolverSettings {
                 tolerance: s.tolerance.unwrap_or(STATIC_TOLERANCE),
             }),
             "adr" => SolverSettings::Adr(AdrSettings {
-                increment_tolerance: s.tolerance.unwrap_or(ADR_TOLERANCE),
+                stopping: stopping(s, "relative")?,
+                estimate: estimate(s, "relative")?,
                 residual_tolerance: s.residual_tolerance,
                 max_iterations: s.max_iterations.unwrap_or(ADR_MAX_ITERATIONS),
                 linear: s.linear.unwrap_or(true),
@@ -174,6 +181,51 @@ impl SolverSettings {
             _ => None,
         }
     }
+}
+
+/// The stopping rule of an ADR relaxation, `default` where the case names none, with
+/// `tolerance` read in that rule's meaning.
+fn stopping(s: &SolverSection, default: &str) -> Result<Stopping, InputError> {
+    let rule = match s.stopping.as_deref().unwrap_or(default) {
+        "relative" => Stopping::Relative(s.tolerance.unwrap_or(ADR_RELATIVE_TOLERANCE)),
+        "increment" => Stopping::Increment(s.tolerance.unwrap_or(ADR_TOLERANCE)),
+        r => {
+            return Err(InputError::new(
+                "solver.stopping",
+                format!("unknown rule `{r}`"),
+                "use \"relative\" (out-of-balance force against the loads and reactions) or \"increment\" (the paper's largest increment in m)",
+            ))
+        }
+    };
+    if matches!(rule, Stopping::Relative(_)) && s.residual_tolerance.is_some() {
+        return Err(InputError::new(
+            "solver.residual_tolerance",
+            "is a second rule for stopping = \"increment\"; the relative rule already stops on the residual",
+            "give the relative out-of-balance force as solver.tolerance, or set solver.stopping = \"increment\"",
+        ));
+    }
+    Ok(rule)
+}
+
+/// The damping estimate of an ADR relaxation: the case's, or by default the one that
+/// goes with the stopping rule (the paper's local estimate with the paper's increment
+/// rule, the velocity quotient with the relative rule); `default` is the family's
+/// default rule.
+fn estimate(s: &SolverSection, default: &str) -> Result<DampingEstimate, InputError> {
+    let rule = s.stopping.as_deref().unwrap_or(default);
+    Ok(match s.damping_estimate.as_deref() {
+        Some("velocity") => DampingEstimate::Velocity,
+        Some("local") => DampingEstimate::Local,
+        None if rule == "relative" => DampingEstimate::Velocity,
+        None => DampingEstimate::Local,
+        Some(e) => {
+            return Err(InputError::new(
+                "solver.damping_estimate",
+                format!("unknown estimate `{e}`"),
+                "use \"velocity\" (the Rayleigh quotient along the last increment) or \"local\" (the paper's local diagonal stiffness)",
+            ))
+        }
+    })
 }
 
 fn quasi_static(s: &SolverSection, method: Method) -> Result<QuasiStaticSettings, InputError> {
@@ -225,7 +277,14 @@ fn quasi_static(s: &SolverSection, method: Method) -> Result<QuasiStaticSettings
             false => STEPPED_MAX_RELAXATIONS,
         }),
         adr: AdrSettings {
-            increment_tolerance: s.tolerance.unwrap_or(ADR_TOLERANCE),
+            stopping: match mode {
+                QuasiStaticMode::Stepped => stopping(s, "increment")?,
+                _ => Stopping::Increment(ADR_TOLERANCE),
+            },
+            estimate: match mode {
+                QuasiStaticMode::Stepped => estimate(s, "increment")?,
+                _ => DampingEstimate::Local,
+            },
             residual_tolerance: s.residual_tolerance,
             max_iterations: s.max_iterations.unwrap_or(LOAD_STEP_MAX_ITERATIONS),
             linear: false,

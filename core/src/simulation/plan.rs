@@ -63,6 +63,8 @@ fn allowed_keys(kind: SolverKind, mode: Option<&str>) -> &'static [&'static str]
         ],
         (SolverKind::Static, _) => &["method", "tolerance"],
         (SolverKind::Adr, _) => &[
+            "stopping",
+            "damping_estimate",
             "tolerance",
             "residual_tolerance",
             "max_iterations",
@@ -83,6 +85,8 @@ fn allowed_keys(kind: SolverKind, mode: Option<&str>) -> &'static [&'static str]
             "mode",
             "load_steps",
             "max_relaxations",
+            "stopping",
+            "damping_estimate",
             "tolerance",
             "residual_tolerance",
             "max_iterations",
@@ -112,7 +116,7 @@ pub fn validate(case: &CaseSpec) -> Result<(SolverKind, SolverSettings), InputEr
     }
     let kind = SolverKind::of(case)?;
     let s = &case.solver;
-    let given: [(&str, bool); 18] = [
+    let given: [(&str, bool); 20] = [
         ("steps", s.steps.is_some()),
         ("end_time", s.end_time.is_some()),
         ("dt", s.dt.is_some()),
@@ -124,6 +128,8 @@ pub fn validate(case: &CaseSpec) -> Result<(SolverKind, SolverSettings), InputEr
         ),
         ("method", s.method.is_some()),
         ("tolerance", s.tolerance.is_some()),
+        ("stopping", s.stopping.is_some()),
+        ("damping_estimate", s.damping_estimate.is_some()),
         ("residual_tolerance", s.residual_tolerance.is_some()),
         ("max_iterations", s.max_iterations.is_some()),
         ("linear", s.linear.is_some()),
@@ -209,7 +215,7 @@ fn check_ranges(s: &crate::case::SolverSection) -> Result<(), InputError> {
     positive(
         "tolerance",
         s.tolerance,
-        "the default, 1e-10, is the paper's",
+        "a relative residual (static, implicit, ADR's default rule) or an increment in m (ADR's stopping = \"increment\")",
     )?;
     positive("residual_tolerance", s.residual_tolerance, "e.g. 1e-8")?;
     positive(

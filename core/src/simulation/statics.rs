@@ -12,7 +12,7 @@ use crate::case::solver::{SolverSettings, StaticSettings};
 use crate::case::CaseSpec;
 use crate::distributed::Part;
 use crate::io::checkpoint::{CheckpointError, Decoder, Encoder};
-use crate::solver::adr::{Adr, AdrSettings};
+use crate::solver::adr::{Adr, AdrSettings, Stopping};
 use crate::solver::statics::{remove_rigid_motion, StaticSolver};
 use crate::solver::State;
 use std::ops::Range;
@@ -291,11 +291,7 @@ impl<const D: usize> SolveSteps<D> {
         }
         let stopped =
             !rep.converged && !crate::distributed::ops::agree(!crate::signal::requested());
-        let mut row = vec![
-            rep.iterations as f64,
-            rep.last_increment,
-            rep.relative_residual,
-        ];
+        let mut row = vec![rep.iterations as f64, rep.last_increment, rep.balance];
         row.extend(run.m.observer_values(&run.observers, model, state));
         run.history.rows.push(row);
         if stopped {
@@ -305,9 +301,13 @@ impl<const D: usize> SolveSteps<D> {
             }));
         }
         let not_converged = (!rep.converged).then(|| {
+            let reached = match adr.settings.stopping {
+                Stopping::Relative(t) => format!("an out-of-balance force of {:.3e} of the loads and reactions (tolerance {t:.1e})", rep.balance),
+                Stopping::Increment(t) => format!("a largest increment of {:.3e} m (tolerance {t:.1e} m)", rep.last_increment),
+            };
             format!(
-                "ADR stopped at its cap of {} iterations with a largest increment of {:.3e} m (tolerance {:.1e} m); raise solver.max_iterations, or use solver.type = \"static\"",
-                rep.iterations, rep.last_increment, adr.settings.increment_tolerance
+                "ADR stopped at its cap of {} iterations with {reached}; raise solver.max_iterations, or use solver.type = \"static\"",
+                rep.iterations
             )
         });
         let free_body = self.loading.constraints.is_empty();
@@ -316,14 +316,14 @@ impl<const D: usize> SolveSteps<D> {
         if free_body && run.root {
             remove_rigid_motion(model, &mut state.u);
         }
-        run.say(format!("ADR: {} iterations, converged {}, last increment {:.2e} m, relative residual {:.2e}, {:.2} s", rep.iterations, rep.converged, rep.last_increment, rep.relative_residual, rep.wall_s));
+        run.say(format!("ADR: {} iterations, converged {} ({} rule), last increment {:.2e} m, relative residual {:.2e}, {:.2} s", rep.iterations, rep.converged, adr.settings.stopping.name(), rep.last_increment, rep.balance, rep.wall_s));
         let summary = Summary {
             steps: rep.iterations,
             converged: Some(rep.converged),
             details: SolverDetails {
                 iterations: Some(rep.iterations),
                 last_increment_m: Some(rep.last_increment),
-                relative_residual: Some(rep.relative_residual),
+                relative_residual: Some(rep.balance),
                 solve_wall_s: Some(rep.wall_s),
                 rigid_motion_removed: Some(free_body),
                 ..Default::default()

@@ -1,11 +1,10 @@
 //! Adaptive dynamic relaxation (Kilic & Madenci 2010) over the coupled model.
 //!
 //! Fictitious time step 1, diagonal fictitious masses `λ_ii = ¼ Σ_j |K_ij|` from the
-//! row sums of the coupled stiffness (PD and FEM rows alike), damping
-//! `c = 2 √(uᵀ ¹K u / uᵀ u)` from the local diagonal stiffness
-//! `¹K_ii = −(F_iⁿ − F_iⁿ⁻¹)/(λ_ii u̇_iⁿ⁻½)`, reduced over the whole model with a fixed
-//! summation order (never per chunk or per thread: the result does not depend on the
-//! thread count), and `u̇ⁿ⁺½ = ((2 − c) u̇ⁿ⁻½ + 2 Fⁿ/λ)/(2 + c)`.
+//! row sums of the coupled stiffness (PD and FEM rows alike), a damping coefficient `c`
+//! re-estimated every iteration ([`DampingEstimate`]), reduced over the whole model with
+//! a fixed summation order (never per chunk or per thread: the result does not depend
+//! on the thread count), and `u̇ⁿ⁺½ = ((2 − c) u̇ⁿ⁻½ + 2 Fⁿ/λ)/(2 + c)`.
 
 use super::State;
 use crate::bc::Loading;
@@ -15,13 +14,68 @@ use crate::numeric::{max_by, sum_by, CHUNK};
 use rayon::prelude::*;
 use std::time::Instant;
 
+/// The rule that ends a relaxation.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Stopping {
+    /// Stop when the out-of-balance force is this small a fraction of the forces the
+    /// boundary applies: ‖f_ext + f_int‖ over the free components ≤ tol × ‖(f_ext,
+    /// reactions)‖, the reactions being −(f_int + f_ext) on the prescribed components.
+    /// Scale-free, so the converged answer is the same fraction of the result on any
+    /// model, and a reordering of the force sums moves it by round-off only.
+    Relative(f64),
+    /// The paper's rule: stop when the largest displacement increment of an iteration
+    /// is below this (m). How far from equilibrium that is depends on the model's
+    /// size, stiffness and load, and on round-off near the stop.
+    Increment(f64),
+}
+
+impl Stopping {
+    /// The case's name of the rule.
+    pub fn name(self) -> &'static str {
+        match self {
+            Stopping::Relative(_) => "relative",
+            Stopping::Increment(_) => "increment",
+        }
+    }
+}
+
+/// How the damping coefficient `c = 2 ω₀` is estimated from the last increment, `ω₀²`
+/// being the lowest eigenvalue of `Λ⁻¹K` that the motion carries (docs/model.md, "Adaptive
+/// dynamic relaxation").
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DampingEstimate {
+    /// The Rayleigh quotient along the last increment, `ω₀² = vᵀKv / vᵀΛv` with
+    /// `Kv = −(Fⁿ − Fⁿ⁻¹)` (time step 1). It divides by no single component of `v`, so
+    /// round-off in a force difference stays round-off in `c`, and two summation orders
+    /// follow the same path to the same iteration.
+    Velocity,
+    /// Kilic & Madenci's (Underwood's) local diagonal stiffness, `ω₀² = Σ uᵢ² ¹Kᵢᵢ / Σ uᵢ²`
+    /// with `¹Kᵢᵢ = −(Fᵢⁿ − Fᵢⁿ⁻¹)/(λᵢ vᵢ)`: the paper's. Where `vᵢ` is near zero,
+    /// round-off in the force difference is divided by it, and near convergence `c`
+    /// jumps from iteration to iteration: a last-bit change of the force sum then
+    /// moves the path (docs/validation.md, "The paper's example 1").
+    Local,
+}
+
+impl DampingEstimate {
+    /// The case's name of the estimate.
+    pub fn name(self) -> &'static str {
+        match self {
+            DampingEstimate::Velocity => "velocity",
+            DampingEstimate::Local => "local",
+        }
+    }
+}
+
 /// When relaxation stops.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct AdrSettings {
-    /// Stop when the largest displacement increment of an iteration is below this (m);
-    /// the paper's rule, default 1e-10 m.
-    pub increment_tolerance: f64,
-    /// Also stop when ‖f_ext + f_int‖ / ‖f_ext‖ (free components) is below this.
+    /// The stopping rule.
+    pub stopping: Stopping,
+    /// How the damping is estimated.
+    pub estimate: DampingEstimate,
+    /// With [`Stopping::Increment`], also stop when ‖f_ext + f_int‖ / ‖f_ext‖ (free
+    /// components; the absolute norm in N where no load is applied) is below this.
     pub residual_tolerance: Option<f64>,
     /// Iteration cap.
     pub max_iterations: u64,
@@ -36,7 +90,8 @@ pub struct AdrSettings {
 impl Default for AdrSettings {
     fn default() -> Self {
         Self {
-            increment_tolerance: 1e-10,
+            stopping: Stopping::Increment(1e-10),
+            estimate: DampingEstimate::Local,
             residual_tolerance: None,
             max_iterations: 1_000_000,
             linear: true,
@@ -54,8 +109,12 @@ pub struct AdrReport {
     pub converged: bool,
     /// Largest displacement increment of the last iteration (m).
     pub last_increment: f64,
-    /// ‖f_ext + f_int‖ / ‖f_ext‖ at the end.
+    /// ‖f_ext + f_int‖ / ‖f_ext‖ at the end (the absolute norm, N, where no load is
+    /// applied): what `residual_tolerance` compares with.
     pub relative_residual: f64,
+    /// ‖f_ext + f_int‖ / ‖(f_ext, reactions)‖ at the end: what [`Stopping::Relative`]
+    /// compares with.
+    pub balance: f64,
     /// Bonds broken during the relaxation (nonlinear mode).
     pub broken: u64,
     /// Wall time (s).
@@ -94,6 +153,9 @@ pub struct AdrStep {
     /// ‖f_ext + f_int‖ / ‖f_ext‖ over the free components after it (the absolute norm,
     /// N, where there is no external load).
     pub residual: f64,
+    /// ‖f_ext + f_int‖ over the free components against the norm of the loads and the
+    /// reactions together (0 where all three are zero).
+    pub balance: f64,
     /// Bonds broken in it.
     pub broken: u64,
 }
@@ -343,9 +405,11 @@ impl<const D: usize> Adr<D> {
             crate::distributed::ops::exchange(p, &mut planes);
         }
         let broken = self.forces(model, s, act.as_ref().map(|(a, _)| *a));
-        // Per axis: Σ uᵀ¹Ku, Σ uᵀu and the squared residual, over the node list or
+        // Per axis: the damping estimate's two sums, the squared residual and the squared
+        // reactions, over the node list or
         // over every slot in the one-process summation tree (any thread or rank count
         // alike: crate::distributed::chunk_sums).
+        let velocity = self.settings.estimate == DampingEstimate::Velocity;
         let (u, v, fi, fe, fp, lam, fr) = (
             &s.u,
             &s.v,
@@ -356,19 +420,16 @@ impl<const D: usize> Adr<D> {
             &self.free,
         );
         let term = |q: usize, i: usize| -> f64 {
-            let d = q / 3;
-            if !fr[d][i] {
-                return 0.0;
-            }
-            match q % 3 {
-                0 if v[d][i] != 0.0 => {
-                    let k1 = -((fi[d][i] + fe[d][i]) - fp[d][i]) / (lam[d][i] * v[d][i]);
-                    u[d][i] * k1 * u[d][i]
-                }
-                0 => 0.0,
-                1 => u[d][i] * u[d][i],
-                _ => (fi[d][i] + fe[d][i]) * (fi[d][i] + fe[d][i]),
-            }
+            let d = q / TERMS;
+            damping_terms(
+                velocity,
+                fr[d][i],
+                u[d][i],
+                v[d][i],
+                fi[d][i] + fe[d][i],
+                fp[d][i],
+                lam[d][i],
+            )[q % TERMS]
         };
         let sums: Vec<f64> = match act {
             // All 3D sums in one pass, over the list or every slot, in sum_by's chunks
@@ -378,6 +439,7 @@ impl<const D: usize> Adr<D> {
             Some((a, ref p)) => fused_sums::<D>(a.len(), |k, d| {
                 let i = a[k];
                 damping_terms(
+                    velocity,
                     p.free[k][d],
                     u[d][i],
                     v[d][i],
@@ -388,6 +450,7 @@ impl<const D: usize> Adr<D> {
             }),
             None if self.part.is_none() => fused_sums::<D>(slots, |i, d| {
                 damping_terms(
+                    velocity,
                     fr[d][i],
                     u[d][i],
                     v[d][i],
@@ -396,13 +459,14 @@ impl<const D: usize> Adr<D> {
                     lam[d][i],
                 )
             }),
-            None => crate::distributed::chunk_sums(self.part.as_ref(), slots, 3 * D, term),
+            None => crate::distributed::chunk_sums(self.part.as_ref(), slots, TERMS * D, term),
         };
-        let (mut num, mut den, mut r2) = (0.0, 0.0, 0.0);
+        let (mut num, mut den, mut r2, mut reactions) = (0.0, 0.0, 0.0, 0.0);
         for d in 0..D {
-            num += sums[3 * d];
-            den += sums[3 * d + 1];
-            r2 += sums[3 * d + 2];
+            num += sums[TERMS * d];
+            den += sums[TERMS * d + 1];
+            r2 += sums[TERMS * d + 2];
+            reactions += sums[TERMS * d + 3];
         }
         let c_damp = if den > 0.0 && num > 0.0 {
             (2.0 * (num / den).sqrt()).min(1.999)
@@ -454,16 +518,23 @@ impl<const D: usize> Adr<D> {
         } else {
             r2.sqrt()
         };
+        let boundary = (self.fnorm * self.fnorm + reactions).sqrt();
+        let balance = match (boundary > 0.0, r2 > 0.0) {
+            (true, _) => r2.sqrt() / boundary,
+            (false, false) => 0.0,
+            (false, true) => f64::INFINITY,
+        };
         AdrStep {
             increment: inc,
             residual,
+            balance,
             broken,
         }
     }
 
     /// Relaxes `s` to equilibrium under `loading` at load factor `factor` (constraints
-    /// and loads scaled by it), from rest. `progress(iteration, increment, residual)`
-    /// is called every `every` iterations.
+    /// and loads scaled by it), from rest. `progress(iteration, increment, balance)`
+    /// ([`AdrStep::balance`]) is called every `every` iterations.
     pub fn relax(
         &mut self,
         model: &mut Model<D>,
@@ -477,7 +548,7 @@ impl<const D: usize> Adr<D> {
         self.set_load(loading, factor, s);
         let mut broken = self.begin(model, s);
         let mut it = 0u64;
-        let (mut inc, mut res) = (f64::INFINITY, f64::INFINITY);
+        let (mut inc, mut res, mut balance) = (f64::INFINITY, f64::INFINITY, f64::INFINITY);
         let mut converged = false;
         while it < self.settings.max_iterations {
             it += 1;
@@ -495,9 +566,10 @@ impl<const D: usize> Adr<D> {
             }
             inc = st.increment;
             res = st.residual;
+            balance = st.balance;
             broken += st.broken;
             if every > 0 && it.is_multiple_of(every) {
-                progress(it, inc, res);
+                progress(it, inc, balance);
             }
             if self.settings.stop_on_signal
                 && it.is_multiple_of(256)
@@ -505,9 +577,13 @@ impl<const D: usize> Adr<D> {
             {
                 break;
             }
-            let by_increment = inc < self.settings.increment_tolerance && it > 1;
-            let by_residual = self.settings.residual_tolerance.is_some_and(|t| res < t);
-            if by_increment || by_residual {
+            let met = match self.settings.stopping {
+                Stopping::Relative(t) => balance <= t,
+                Stopping::Increment(t) => {
+                    (inc < t && it > 1) || self.settings.residual_tolerance.is_some_and(|t| res < t)
+                }
+            };
+            if met {
                 converged = true;
                 break;
             }
@@ -522,6 +598,7 @@ impl<const D: usize> Adr<D> {
             converged,
             last_increment: inc,
             relative_residual: res,
+            balance,
             broken,
             wall_s: t0.elapsed().as_secs_f64(),
         }
@@ -573,45 +650,63 @@ impl<const D: usize> Adr<D> {
     }
 }
 
-/// ADR's three damping and residual terms of one free component (`uᵀ¹Ku`, `uᵀu`, the
-/// squared residual; zeros for a fixed one), as the term closure of
-/// [`Adr::iterate`] writes them, to the bit.
+/// ADR's terms of one component ([`TERMS`]): the damping estimate's two, the squared
+/// residual of a free one, the squared reaction of a prescribed one.
 #[inline(always)]
-fn damping_terms(free: bool, u: f64, v: f64, f: f64, fp: f64, lam: f64) -> [f64; 3] {
+fn damping_terms(
+    velocity: bool,
+    free: bool,
+    u: f64,
+    v: f64,
+    f: f64,
+    fp: f64,
+    lam: f64,
+) -> [f64; TERMS] {
+    // A component that is not free is prescribed (its force is the reaction) or
+    // belongs to no node (its force is zero).
     if !free {
-        return [0.0; 3];
+        return [0.0, 0.0, 0.0, f * f];
+    }
+    if velocity {
+        return [-v * (f - fp), lam * v * v, f * f, 0.0];
     }
     let k1 = if v != 0.0 {
         u * (-(f - fp) / (lam * v)) * u
     } else {
         0.0
     };
-    [k1, u * u, f * f]
+    [k1, u * u, f * f, 0.0]
 }
 
-/// The 3D sums of `terms(k, d)` (each axis' three [`damping_terms`]) over `0..n` in one
-/// pass, each in the chunks and order of [`sum_by`]: the same bits as one `sum_by` per
-/// term, with each entry's data read once instead of 3D times.
+/// The sums an iteration reduces per axis: the numerator and denominator of the damping
+/// estimate (vᵀKv and vᵀΛv, or uᵀ¹Ku and uᵀu), the
+/// squared residual over the free components, and the squared reactions over the
+/// prescribed ones.
+const TERMS: usize = 4;
+
+/// The `TERMS · D` sums of `terms(k, d)` (each axis' [`damping_terms`]) over `0..n` in
+/// one pass, each in the chunks and order of [`sum_by`]: the same bits as one `sum_by`
+/// per term, with each entry's data read once instead of `TERMS · D` times.
 fn fused_sums<const D: usize>(
     n: usize,
-    terms: impl Fn(usize, usize) -> [f64; 3] + Sync + Send,
+    terms: impl Fn(usize, usize) -> [f64; TERMS] + Sync + Send,
 ) -> Vec<f64> {
-    let parts: Vec<[f64; 9]> = (0..n.div_ceil(CHUNK))
+    let parts: Vec<[f64; 3 * TERMS]> = (0..n.div_ceil(CHUNK))
         .into_par_iter()
         .map(|c| {
-            let mut acc = [-0.0; 9];
+            let mut acc = [-0.0; 3 * TERMS];
             for k in c * CHUNK..((c + 1) * CHUNK).min(n) {
                 for d in 0..D {
                     let t = terms(k, d);
-                    acc[3 * d] += t[0];
-                    acc[3 * d + 1] += t[1];
-                    acc[3 * d + 2] += t[2];
+                    for (q, x) in t.iter().enumerate() {
+                        acc[TERMS * d + q] += x;
+                    }
                 }
             }
             acc
         })
         .collect();
-    (0..3 * D)
+    (0..TERMS * D)
         .map(|q| parts.iter().map(|p| p[q]).sum())
         .collect()
 }

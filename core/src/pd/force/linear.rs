@@ -115,6 +115,10 @@ isa_forms! {
             irregular_runs(bs, ir, a, b, &ui, u, &mut out);
             return;
         }
+        if bs.symmetric_sums {
+            paired_runs(bs, a, &ui, u, &mut out);
+            return;
+        }
         for (k, o) in bs.stencil.offsets.iter().enumerate() {
             let stiff = bs.coef[k] * bs.inv_len[k];
             let n: [f64; D] = std::array::from_fn(|d| o.xi[d] * bs.inv_len[k]);
@@ -186,6 +190,52 @@ fn irregular_runs<const D: usize>(
             let f = m * coef * inv[t] * proj;
             for d in 0..D {
                 out[d][t] += f * n[d];
+            }
+        }
+    }
+}
+
+/// [`BondSystem::linear_run`] with `model.symmetric_sums`: each point adds the two
+/// forces of an opposite pair `(k, −k)` first, then the pair sums in the order of
+/// [`SweepPlan::pairs`], as the paired gather of the nonlinear forces does
+/// (force/paired.rs): the bond forces of a point-symmetric field are point-symmetric to
+/// the bit in the linear operator too. (A solve's reductions and the FEM sweep are not
+/// paired, so a static or ADR solution need not be.) It is also a second summation
+/// order of the same operator, with which tests/coupling.rs checks that a converged ADR
+/// answer does not hang on round-off.
+fn paired_runs<const D: usize>(
+    bs: &BondSystem<D>,
+    a: usize,
+    ui: &[&[f64]; D],
+    u: &[Vec<f64>; D],
+    out: &mut [&mut [f64]; D],
+) {
+    let st = &bs.state;
+    let slots = st.slots;
+    let (scale, pair) = (bs.bond_scale.as_deref(), bs.pair_factor.as_deref());
+    let force = |k: usize, t: usize| -> [f64; D] {
+        let o = &bs.stencil.offsets[k];
+        let i = a + t;
+        let j = (i as isize + o.delta) as usize;
+        let m = if (st.words[(k / 64) * slots + i] >> (k % 64)) & 1 != 0 {
+            let g = scale.map_or(1.0, |s| s[k * slots + i]);
+            pair.map_or(g, |p| g * (p[i] + p[j]))
+        } else {
+            0.0
+        };
+        let stiff = bs.coef[k] * bs.inv_len[k];
+        let n: [f64; D] = std::array::from_fn(|d| o.xi[d] * bs.inv_len[k]);
+        let mut proj = 0.0;
+        for d in 0..D {
+            proj += n[d] * (u[d][j] - ui[d][t]);
+        }
+        std::array::from_fn(|d| m * stiff * proj * n[d])
+    };
+    for (k, kb) in bs.plan.pairs() {
+        for t in 0..ui[0].len() {
+            let (fa, fb) = (force(k, t), force(kb, t));
+            for d in 0..D {
+                out[d][t] += fa[d] + fb[d];
             }
         }
     }

@@ -109,12 +109,7 @@ impl<const D: usize> BondSystem<D> {
         let row_len = self.row_len;
         let slots = self.state.slots;
         let plan = &self.plan;
-        let pairs: Vec<(usize, usize)> = plan
-            .along
-            .iter()
-            .chain(&plan.ahead)
-            .map(|&k| (k, plan.opposite[k]))
-            .collect();
+        let pairs = plan.pairs();
         let mut fp: Vec<&mut [f64]> = f.iter_mut().map(|v| v.as_mut_slice()).collect();
         let f_rows = row_slices(&mut fp, row_len);
         let mut wp: Vec<&mut [u64]> = self.state.words.chunks_mut(slots).collect();

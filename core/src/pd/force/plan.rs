@@ -35,6 +35,16 @@ pub(crate) struct SweepPlan {
 }
 
 impl SweepPlan {
+    /// The stencil as opposite pairs `(k, −k)`, each once, in the order the paired
+    /// gathers add them (forward along the row, then into later rows).
+    pub(crate) fn pairs(&self) -> Vec<(usize, usize)> {
+        self.along
+            .iter()
+            .chain(&self.ahead)
+            .map(|&k| (k, self.opposite[k]))
+            .collect()
+    }
+
     /// The plan for `stencil` on `grid`, with `present` and `is_pd` per slot (a rank's
     /// part: its held slots only) and `sweep_pd` the whole lattice's PD points, which
     /// fix the blocks.
