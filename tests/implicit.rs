@@ -110,9 +110,10 @@ fn the_first_break_is_the_linear_models_exact_critical_load() {
 #[test]
 #[ignore = "validation run, about 80 s: cargo test --release --test suite -- --ignored"]
 fn implicit_steps_agree_with_adr_steps_on_peak_and_crack_path() {
-    // The shipped hole plate (Δ = 0.5 mm) against its ADR-stepped twin (125 steps,
-    // 25–45 s here). At Δ = 1 mm they differ by 11 %: there the static path grows the
-    // cracks stably past the first break, while ADR runs them at once (docs/validation.md).
+    // The shipped hole plate (Δ = 0.5 mm) against its ADR-stepped twin (125 steps of
+    // the paper's ADR, 10 s here). At Δ = 1 mm the paper's ADR differs by 10 %: there
+    // the cracks grow stably past the first break and it runs them at once; the
+    // default ADR does not (adr_load_steps_find_the_arrest_that_implicit_steps_find).
     let dx = 5e-4;
     let imp = case(HOLE, &[]);
     let (out_i, si) = run_case(&imp, "agree-implicit");
@@ -135,6 +136,72 @@ fn implicit_steps_agree_with_adr_steps_on_peak_and_crack_path() {
         d1 <= 2.0 * dx + 1e-9 && d2 <= 2.0 * dx + 1e-9,
         "paths {d1:.2e} / {d2:.2e} m apart"
     );
+}
+
+/// The hole plate's peak (N) and the displacement of the loaded edge there (m).
+fn peak_of(s: &Summary) -> (f64, f64) {
+    let top = &s.observers.as_ref().unwrap()["top"];
+    (top.peak_n, top.peak_displacement_m.unwrap())
+}
+
+#[test]
+fn adr_load_steps_find_the_arrest_that_implicit_steps_find() {
+    // The hole plate at Δ = 1 mm: the first bonds break at 34.56 kN and the cracks
+    // then grow stably to 38.48 kN (implicit steps). ADR steps with the paper's rule
+    // and damping estimate ran the cracks at once (peak 34.56 kN, −10 %). The default
+    // ADR (out-of-balance force 1e-8, damping from the Rayleigh quotient along the
+    // increment) finds the arrest.
+    let sets = ["lattice.spacing=1e-3"];
+    let (_, si) = run_case(&case(HOLE, &sets), "arrest-implicit");
+    let (pi, ui) = peak_of(&si);
+    let stepped = |linear: bool, name: &str| {
+        let solver = format!(
+            "solver={{type=\"quasi-static\", mode=\"stepped\", load_steps=125, linear={linear}}}"
+        );
+        let c = case("examples/hole_plate_stepped.toml", &[sets[0], &solver]);
+        peak_of(&run_case(&c, name).1)
+    };
+    // Linearised ADR steps are the implicit stepper's model: the same broken bonds
+    // give the same secant stiffness, so their peak is the implicit peak scaled to the
+    // load step below it (228 µm against 228.14 µm). ADR's 1e-8 residual leaves the
+    // reaction within about 1e-7.
+    let (pl, ul) = stepped(true, "arrest-linear");
+    println!("implicit {pi:.2} N at {ui:.4e} m; linearised ADR steps {pl:.2} N at {ul:.4e} m");
+    assert!(ul <= ui && ui - ul < 2e-6, "the peak's load step");
+    assert!(
+        (pl - pi * ul / ui).abs() <= 1e-5 * pi,
+        "linearised ADR steps {pl} N against the implicit curve's {} N",
+        pi * ul / ui
+    );
+    // The nonlinear bond forces (the stepped default) break later where the hole has
+    // stretched open: on the shipped plate just below the first break the largest
+    // stretch is 0.56 % below the linearised one (docs/validation.md). Their peak is
+    // 0.65 % below; the paper's ADR was 10 % below.
+    let (pn, _) = stepped(false, "arrest-nonlinear");
+    println!("nonlinear ADR steps {pn:.2} N");
+    assert!((pn - pi).abs() <= 0.01 * pi, "{pn} N against {pi} N");
+}
+
+#[test]
+#[ignore = "validation run, about 160 s: cargo test --release --test suite -- --ignored"]
+fn lps_adr_load_steps_agree_with_implicit_steps() {
+    // The LPS hole plate at ν = 0.3 (Δ = 0.5 mm): 16 bonds break at 35.8 kN, the crack
+    // arrests, and the peak is the second growth at 38.79 kN. With the paper's ADR the
+    // ADR steps ran the first crack through (35.9 kN, −7.5 %). Linearised ADR steps (the
+    // same model) of 0.5 µm: the peak within one load step's force (0.23 %).
+    let lps = ["model.formulation=\"lps\"", "material.poisson_ratio=0.3"];
+    let (_, si) = run_case(&case(HOLE, &lps), "lps-implicit");
+    let solver = "solver={type=\"quasi-static\", mode=\"stepped\", load_steps=500, linear=true}";
+    let c = case(
+        "examples/hole_plate_stepped.toml",
+        &[lps[0], lps[1], solver],
+    );
+    let (_, sa) = run_case(&c, "lps-stepped");
+    let ((pi, ui), (pa, ua)) = (peak_of(&si), peak_of(&sa));
+    println!("LPS: implicit {pi:.1} N at {ui:.4e} m, ADR steps {pa:.1} N at {ua:.4e} m");
+    let step = 2.5e-4 / 500.0;
+    assert!((ua - ui).abs() <= step, "peak at {ua} m against {ui} m");
+    assert!((pa - pi).abs() <= pi * step / ui, "{pa} N against {pi} N");
 }
 
 #[test]

@@ -369,7 +369,9 @@ pub struct SolverSection {
     /// `"adr"`: iteration cap (default 1,000,000).
     pub max_iterations: Option<u64>,
     /// `"adr"`: relax the linearised bond forces (true, default) or the full nonlinear
-    /// ones (false). `"quasi-static"` always relaxes the nonlinear ones.
+    /// ones (false). Stepped quasi-static: the nonlinear ones (false, default), or the
+    /// linearised ones with bonds broken by their linearised stretch after each
+    /// relaxation (true: the small-strain model of implicit load steps).
     pub linear: Option<bool>,
     /// `"quasi-static"`: `"stepped"` (default: load steps, relax, re-equilibrate until
     /// no bond breaks), `"implicit"` (the same load steps, each equilibrium one linear

@@ -3,9 +3,9 @@
 //!
 //! A key means what its solver makes of it, so the defaults are per family: `tolerance`
 //! is a relative residual for a linear solve (1e-12), for implicit load steps (1e-8) and
-//! for a single ADR relaxation (1e-8, against the loads and reactions), and the largest
+//! for an ADR relaxation (1e-8, against the loads and reactions), and the largest
 //! displacement increment (m) that ends an ADR relaxation under the paper's rule
-//! (`stopping = "increment"`, 1e-10; the default of ADR load steps).
+//! (`stopping = "increment"`, 1e-10).
 
 use super::SolverSection;
 use crate::error::InputError;
@@ -277,17 +277,21 @@ fn quasi_static(s: &SolverSection, method: Method) -> Result<QuasiStaticSettings
             false => STEPPED_MAX_RELAXATIONS,
         }),
         adr: AdrSettings {
+            // The paper's per-iteration loading keeps the paper's ADR: it grows the load
+            // every iteration and never stops on a rule.
             stopping: match mode {
-                QuasiStaticMode::Stepped => stopping(s, "increment")?,
+                QuasiStaticMode::Stepped => stopping(s, "relative")?,
                 _ => Stopping::Increment(ADR_TOLERANCE),
             },
             estimate: match mode {
-                QuasiStaticMode::Stepped => estimate(s, "increment")?,
+                QuasiStaticMode::Stepped => estimate(s, "relative")?,
                 _ => DampingEstimate::Local,
             },
             residual_tolerance: s.residual_tolerance,
             max_iterations: s.max_iterations.unwrap_or(LOAD_STEP_MAX_ITERATIONS),
-            linear: false,
+            // Stepped: the nonlinear bond forces unless asked (`linear = true`: the
+            // implicit stepper's small-strain model, relaxed).
+            linear: mode == QuasiStaticMode::Stepped && s.linear == Some(true),
             // Load steps stop between steps, at a resumable state.
             stop_on_signal: false,
         },

@@ -90,6 +90,7 @@ fn allowed_keys(kind: SolverKind, mode: Option<&str>) -> &'static [&'static str]
             "tolerance",
             "residual_tolerance",
             "max_iterations",
+            "linear",
         ],
     }
 }

@@ -24,6 +24,24 @@ use crate::solver::{State, StepError};
 use std::collections::BTreeMap;
 use std::ops::Range;
 
+/// Breaks every intact bond whose linearised stretch under `u` has reached its critical
+/// stretch, all of them at once (the implicit stepper's rule `"all"` at the load
+/// reached), and returns how many: the breaking of linearised ADR load steps, whose
+/// relaxation breaks nothing itself.
+fn break_past_critical<const D: usize>(model: &mut Model<D>, u: &[Vec<f64>; D]) -> u64 {
+    let is_pd = model.is_pd();
+    // A bond's factor is s_c / s(u): at most 1 where the stretch has reached s_c.
+    let (_, bonds) = model.bonds.critical_factors_below(u, 1.0, None);
+    let mut broken = 0;
+    for (i, k, _) in bonds {
+        if model.bonds.state.intact(i, k) {
+            model.bonds.break_bond(i, k, &is_pd);
+            broken += 1;
+        }
+    }
+    broken
+}
+
 /// A quasi-static run by ADR on the nonlinear bond forces: load steps with
 /// re-equilibration until no bond breaks, or the paper's per-iteration loading; or
 /// implicit load steps, one linear solve per break event.
@@ -269,7 +287,10 @@ impl<const D: usize> Stepper<D> for QuasiStaticSteps<D> {
             Equilibrium::Adr(adr) => {
                 let mut rounds = 0;
                 loop {
-                    let rep = adr.relax(model, &self.loading, factor, s, 0, |_, _, _| {});
+                    let mut rep = adr.relax(model, &self.loading, factor, s, 0, |_, _, _| {});
+                    if adr.settings.linear {
+                        rep.broken = break_past_critical(model, &s.u);
+                    }
                     self.total_iterations += rep.iterations;
                     self.all_converged &= rep.converged;
                     rounds += 1;

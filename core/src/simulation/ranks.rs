@@ -240,6 +240,14 @@ pub(super) fn check_solver(case: &CaseSpec, pencils: usize) -> Result<(), RunErr
     }
     let kind = case.solver.kind.as_str();
     let implicit = case.solver.mode.as_deref() == Some("implicit");
+    if ranks > 1 && kind == "quasi-static" && !implicit && case.solver.linear == Some(true) {
+        return Err(InputError::new(
+            "solver.linear",
+            format!("linearised ADR load steps are not available on {ranks} ranks yet: their breaking sweep runs on one process"),
+            "leave `linear` out (ADR on the nonlinear bond forces is distributed), or run on one process",
+        )
+        .into());
+    }
     if ranks == 1 || matches!(kind, "explicit" | "adr") || (kind == "quasi-static" && !implicit) {
         return Ok(());
     }
