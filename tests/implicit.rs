@@ -332,8 +332,8 @@ fn cascade_approximations_leave_the_peak_where_full_solves_put_it() {
     // loads (docs/validation.md), so the peak comes after cascades. Local relaxations
     // and loose re-solves only decide which bonds break at a load already reached; the
     // loads themselves come from full solves. Against full re-solves only (no patches,
-    // the cascade at the full tolerance): the same peak to 1e-5 (measured: 5e-7), and
-    // the cracked points within 2Δ.
+    // the cascade at the full tolerance): the same peak to 1e-5, and the cracked points
+    // within Δ.
     let coarse = [
         "lattice.spacing=1e-3",
         "sets.top={type=\"box\", min=[-0.025, 0.024], max=[0.025, 0.025]}",
@@ -347,13 +347,59 @@ fn cascade_approximations_leave_the_peak_where_full_solves_put_it() {
         sd.observers.unwrap()["top"].peak_n,
         sf.observers.unwrap()["top"].peak_n,
     );
+    println!(
+        "peak {pd} N against {pf} N; {} solves and {} patches against {} solves",
+        sd.details.solves.unwrap(),
+        sd.details.local_relaxations.unwrap(),
+        sf.details.solves.unwrap()
+    );
     assert!((pd - pf).abs() <= 1e-5 * pf, "{pd} N against {pf} N");
     assert!(sd.details.local_relaxations.unwrap() > 0);
     assert_eq!(sf.details.local_relaxations, Some(0));
-    assert!(sd.details.solves.unwrap() < sf.details.solves.unwrap());
+    // Certified patch rounds keep the cracked set within Δ (the measure).
     let (a, b) = (cracked(&out_d), cracked(&out_f));
     let (d1, d2) = (farthest(&a, &b), farthest(&b, &a));
-    assert!(d1 <= 2e-3 + 1e-9 && d2 <= 2e-3 + 1e-9, "{d1:e} / {d2:e} m");
+    println!(
+        "cracked points {} against {}, {d1:e} / {d2:e} m apart",
+        a.len(),
+        b.len()
+    );
+    assert!(d1 <= 1e-3 + 1e-9 && d2 <= 1e-3 + 1e-9, "{d1:e} / {d2:e} m");
+}
+
+#[test]
+fn the_default_cascade_kinks_where_full_re_solves_kink() {
+    // The inclined crack of scripts/mts_kink.py at β = 30°, Δ = 0.5 mm, in implicit steps.
+    // Patch rounds that decided on their own kinked it at −37.2° against the full
+    // re-solves' −31.1°; the default certifies each patch round by the whole model's
+    // residual (docs/model.md §4) and must kink within 1° of full re-solves, both tips.
+    let kink = |cascade: &str, name: &str| {
+        let sets = [
+            "lattice.spacing=5e-4",
+            "crack=[{type=\"centered-segment\", center=[0.025, 0.025], length=0.01, angle_deg=30.0}]",
+            "sets.top.min=[0.0, 0.0485]",
+            "sets.bottom.max=[0.05, 0.0015]",
+            "observer=[]",
+            "bc=[{set=\"top\", axis=\"y\", kind=\"displacement\", value=2e-4}, {set=\"bottom\", axis=\"y\", kind=\"displacement\", value=-2e-4}]",
+            &format!("solver={{type=\"quasi-static\", mode=\"implicit\", load_steps=20{cascade}}}"),
+        ];
+        let (_, s) = run_case(&case("examples/quickstart.toml", &sets), name);
+        let tips: Vec<f64> = s
+            .crack
+            .unwrap()
+            .tips
+            .iter()
+            .map(|t| t.initiation_angle_deg.unwrap())
+            .collect();
+        (tips, s.details.solves.unwrap())
+    };
+    let (full, nf) = kink(", cascade_patch=0.0, cascade_tolerance=1e-8", "kink-full");
+    let (default, nd) = kink("", "kink-default");
+    println!("β = 30°: full re-solves {full:?} ({nf} solves), default {default:?} ({nd} solves)");
+    assert_eq!(full.len(), 2);
+    for (a, b) in full.iter().zip(&default) {
+        assert!((a - b).abs() <= 1.0, "{b}° against {a}°");
+    }
 }
 
 #[test]

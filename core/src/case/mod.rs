@@ -395,6 +395,10 @@ pub struct SolverSection {
     /// around the bonds just broken that a cascade relaxes locally before it solves the
     /// whole model again (default 3.5; 0: whole-model re-solves only).
     pub cascade_patch: Option<f64>,
+    /// `"quasi-static"`, implicit: accept a patch round only when the whole model's
+    /// residual is within `cascade_tolerance`, else solve the whole model from it
+    /// (default true); false lets patch rounds decide alone (faster, another path).
+    pub cascade_certificate: Option<bool>,
     /// `"quasi-static"`, per-iteration: how many iterations.
     pub iterations: Option<u64>,
 }

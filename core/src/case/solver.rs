@@ -133,6 +133,9 @@ pub struct ImplicitSettings {
     pub cascade_patch: Option<f64>,
     /// Which bonds break at a load where several are past; default `All`.
     pub break_rule: BreakRule,
+    /// Whether a cascade's patch round decides only once the whole model's residual is
+    /// within `cascade_tolerance` (default true: the path of whole-model re-solves).
+    pub cascade_certificate: bool,
 }
 
 impl SolverSettings {
@@ -301,6 +304,7 @@ fn quasi_static(s: &SolverSection, method: Method) -> Result<QuasiStaticSettings
             cascade_tolerance: s.cascade_tolerance.unwrap_or(CASCADE_TOLERANCE),
             cascade_patch: s.cascade_patch,
             break_rule,
+            cascade_certificate: s.cascade_certificate.unwrap_or(true),
         },
     })
 }

@@ -80,6 +80,7 @@ fn allowed_keys(kind: SolverKind, mode: Option<&str>) -> &'static [&'static str]
             "break_rule",
             "cascade_tolerance",
             "cascade_patch",
+            "cascade_certificate",
         ],
         (SolverKind::QuasiStatic, _) => &[
             "mode",
@@ -117,7 +118,7 @@ pub fn validate(case: &CaseSpec) -> Result<(SolverKind, SolverSettings), InputEr
     }
     let kind = SolverKind::of(case)?;
     let s = &case.solver;
-    let given: [(&str, bool); 20] = [
+    let given: [(&str, bool); 21] = [
         ("steps", s.steps.is_some()),
         ("end_time", s.end_time.is_some()),
         ("dt", s.dt.is_some()),
@@ -141,6 +142,7 @@ pub fn validate(case: &CaseSpec) -> Result<(SolverKind, SolverSettings), InputEr
         ("break_rule", s.break_rule.is_some()),
         ("cascade_tolerance", s.cascade_tolerance.is_some()),
         ("cascade_patch", s.cascade_patch.is_some()),
+        ("cascade_certificate", s.cascade_certificate.is_some()),
     ];
     let mode = s.mode.as_deref();
     let allowed = allowed_keys(kind, mode);
@@ -496,7 +498,16 @@ pub fn estimate<const D: usize>(
             // the Intel VM the 200 mm plate took 20 s and the hole plate at 500 cells
             // 382 s, which this model puts at 15 s and 27 s: the solves there grow
             // faster than 0.15 a cell).
-            let solves = 1.0 + 0.15 * longest;
+            // With the certificate (the default) most patch rounds are followed by a
+            // whole-model solve from the patch's field: 64 solves on the hole plate,
+            // 143 on the inclined crack of scripts/mts_kink.py (both 100 cells), 370 on
+            // the 200 mm plate (400 cells), each cheaper for its warm start (0.84 s,
+            // 2.0 s, 77 s, AMD EPYC VM): 0.9 a cell.
+            let per_cell = match case.solver.cascade_certificate {
+                Some(false) => 0.15,
+                _ => 0.9,
+            };
+            let solves = 1.0 + per_cell * longest;
             let (m, t) = krylov_cost(unknowns);
             Estimate {
                 memory_bytes: base + vectors(6.0) + m,

@@ -102,6 +102,9 @@ pub struct ImplicitSteps<const D: usize> {
     pub patch_radius: usize,
     /// Local relaxations made so far, over all calls of [`Self::advance`].
     pub relaxations: u64,
+    /// Check each patch round against the whole model's residual before it decides
+    /// (see [`Self::advance`]); `false`: patch rounds decide on their own.
+    pub certify: bool,
     /// The unit-load solution and the intact-bond count it was solved with: while no
     /// bond breaks, the next load step needs no new solve (u scales with the load).
     last: Option<(u64, [Vec<f64>; D])>,
@@ -134,6 +137,7 @@ impl<const D: usize> ImplicitSteps<D> {
             cascade_tol: cascade_tol.max(tol),
             patch_radius: 0,
             relaxations: 0,
+            certify: true,
             last: None,
         })
     }
@@ -221,6 +225,7 @@ impl<const D: usize> ImplicitSteps<D> {
         let mut current: Option<[Vec<f64>; D]> = None;
         loop {
             let intact = model.bonds.state.count_intact();
+            let mut fell_back = false;
             let (u1, scan) = match (self.last.take(), &next) {
                 (Some((n, u1)), _) if n == intact => (u1, None),
                 (_, Next::Patches(ends, widened)) => {
@@ -230,12 +235,26 @@ impl<const D: usize> ImplicitSteps<D> {
                         super::patch::spans_around(&model.grid, ends.iter().copied(), radius);
                     self.solver.relax_patch(model, &mut u1, &spans, PATCH_TOL);
                     self.relaxations += 1;
-                    let scan = super::patch::spans_around(
-                        &model.grid,
-                        ends.iter().copied(),
-                        radius + reach,
-                    );
-                    (u1, Some(scan))
+                    // The certificate: a patch round may decide what breaks only if it
+                    // left the whole model as close to equilibrium as a cascade's
+                    // whole-model solve must come (the same residual, the same
+                    // tolerance). Otherwise the load it shed has gone further than the
+                    // patch reaches: solve the whole model, starting from the patch.
+                    if self.certify && self.solver.relative_residual(model, &u1) > self.cascade_tol
+                    {
+                        self.solver.start_from(&u1);
+                        rep.solves += 1;
+                        fell_back = true;
+                        let sol = self.solver.solve_to(model, self.cascade_tol)?;
+                        (sol.u, None)
+                    } else {
+                        let scan = super::patch::spans_around(
+                            &model.grid,
+                            ends.iter().copied(),
+                            radius + reach,
+                        );
+                        (u1, Some(scan))
+                    }
                 }
                 (_, n) => {
                     if let Some(u) = current.take() {
@@ -251,6 +270,9 @@ impl<const D: usize> ImplicitSteps<D> {
                     (sol.u, None)
                 }
             };
+            if fell_back {
+                next = Next::Loose;
+            }
             // Every bond that can break in this call has λ ≤ max(target, λ reached)·(1 + AT_CRITICAL).
             let cap = target.max(self.factor) * (1.0 + AT_CRITICAL);
             let (lam_min, bonds) = model

@@ -371,6 +371,20 @@ impl<const D: usize> StaticSolver<D> {
         self.solve_to(model, self.tol)
     }
 
+    /// The relative residual `‖b − K u‖/‖b‖` of `u` (m, per axis and slot) over the free
+    /// components, of the system this solver solves (with its stabilisation shift), as
+    /// a solve reports it: two operator applications.
+    pub fn relative_residual(&self, model: &Model<D>, u: &[Vec<f64>; D]) -> f64 {
+        let part = self.split.as_ref().map(|s| &s.part);
+        residual(
+            model,
+            &self.dofs,
+            &self.fext,
+            u,
+            (self.shift.as_deref(), part),
+        )
+    }
+
     /// Starts the next Krylov solve from `u` (m, per axis and slot) rather than from
     /// the last solution: after a local relaxation (solver::patch) it is the better
     /// guess. Nothing to do for the direct method.
