@@ -123,6 +123,11 @@ struct BenchArgs {
     /// up to 0.25 spacings, seed 1, with the moment correction; docs/model.md §1.3).
     #[arg(long, default_value = "regular")]
     arrangement: String,
+    /// Bond sweep: auto (the widest this CPU has), avx512, avx2 or portable; a form
+    /// the CPU lacks falls back to the widest it has (the `kernel=` field says which
+    /// ran), so one machine can time all of its forms.
+    #[arg(long, default_value = "auto")]
+    isa: String,
     /// explicit (bond loop), or a static solve of the paper's example 1 with
     /// `--side` nodes per side: direct, krylov, adr.
     #[arg(long, default_value = "explicit")]
@@ -461,6 +466,17 @@ fn bench_spec(a: &BenchArgs) -> Result<pdfem::bench::BenchSpec, String> {
             ))
         }
     };
+    let isa = match a.isa.as_str() {
+        "auto" => None,
+        "avx512" => Some(pdfem::numeric::simd::Isa::Avx512),
+        "avx2" => Some(pdfem::numeric::simd::Isa::Avx2),
+        "portable" => Some(pdfem::numeric::simd::Isa::Portable),
+        other => {
+            return Err(format!(
+                "--isa: unknown `{other}`: use auto, avx512, avx2 or portable"
+            ))
+        }
+    };
     if !(a.stretch.is_finite() && a.stretch > 0.0) {
         return Err(format!(
             "--stretch: must be a positive number (units of the critical stretch), got {}",
@@ -494,6 +510,7 @@ fn bench_spec(a: &BenchArgs) -> Result<pdfem::bench::BenchSpec, String> {
         formulation,
         pencils: a.pencils,
         arrangement,
+        isa,
     })
 }
 

@@ -696,3 +696,55 @@ fn bench_names_the_cpu_and_the_kernel() {
         pdfem::numeric::simd::Isa::detected().name()
     );
 }
+
+/// `pdfem bench --isa FORM` runs the sweep in that form, or the widest the CPU has
+/// below it, and says which. The AVX2 form is the portable loop compiled for AVX2: the
+/// two must end in the same bits (the CRC of the final displacements), with bonds
+/// breaking (`--stretch 1.05`).
+#[test]
+fn bench_runs_the_form_it_is_asked_for() {
+    use pdfem::numeric::simd::Isa;
+    let run = |isa: &str| {
+        let out = pdfem()
+            .args([
+                "bench",
+                "--dim",
+                "2",
+                "--points",
+                "2500",
+                "--steps",
+                "40",
+                "--repeat",
+                "0",
+                "--stretch",
+                "1.05",
+                "--threads",
+                "2",
+                "--isa",
+                isa,
+            ])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let text = String::from_utf8_lossy(&out.stdout).to_string();
+        let field = |key: &str| {
+            text.split_whitespace()
+                .find_map(|f| f.strip_prefix(&format!("{key}=")).map(str::to_string))
+                .unwrap_or_else(|| panic!("no {key}= in {text}"))
+        };
+        (field("kernel"), field("u_crc32"), field("broken"))
+    };
+    let (k, crc, broken) = run("portable");
+    assert_eq!(k, "portable");
+    assert_ne!(broken, "0", "the block must fracture");
+    let (k2, crc2, broken2) = run("avx2");
+    assert_eq!(k2, Isa::at_most(Isa::Avx2).name());
+    assert_eq!((crc2, broken2), (crc, broken));
+    let out = pdfem().args(["bench", "--isa", "sse9"]).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--isa"));
+}

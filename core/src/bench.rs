@@ -31,6 +31,9 @@ pub struct BenchSpec {
     pub pencils: usize,
     /// Where the points sit (a perturbed arrangement runs on one process).
     pub arrangement: crate::lattice::Arrangement,
+    /// Run the bond sweeps in this form or a narrower one the CPU has
+    /// ([`crate::numeric::simd::Isa::at_most`]); `None`: the widest the CPU has.
+    pub isa: Option<crate::numeric::simd::Isa>,
 }
 
 /// A benchmark result.
@@ -174,7 +177,10 @@ fn build<const D: usize>(
 
 fn bench_dim<const D: usize>(spec: &BenchSpec) -> Result<BenchResult, crate::InputError> {
     let (spec_m, side, dx) = bench_model::<D>(spec);
-    let (model, part) = build::<D>(spec, &spec_m)?;
+    let (mut model, part) = build::<D>(spec, &spec_m)?;
+    if let Some(cap) = spec.isa {
+        model.bonds.limit_isa(cap);
+    }
     let kernel = model.bonds.isa();
     let whole = 0..model.slots();
     let own = part
