@@ -659,6 +659,13 @@ fn final_csv_streamed_from_the_state_is_the_node_table_the_library_returns() {
     }
 }
 
+/// The value of `key=` on a `pdfem bench` line.
+fn bench_field(text: &str, key: &str) -> String {
+    text.split_whitespace()
+        .find_map(|f| f.strip_prefix(&format!("{key}=")).map(str::to_string))
+        .unwrap_or_else(|| panic!("no {key}= in {text}"))
+}
+
 /// Every `pdfem bench` figure says where it was measured: the CPU's vendor, family and
 /// model (CPUID), and the compiled form of the sweep that ran, which is the widest this
 /// CPU has.
@@ -672,11 +679,7 @@ fn bench_names_the_cpu_and_the_kernel() {
         .unwrap();
     assert!(out.status.success());
     let text = String::from_utf8_lossy(&out.stdout);
-    let field = |key: &str| {
-        text.split_whitespace()
-            .find_map(|f| f.strip_prefix(&format!("{key}=")).map(str::to_string))
-            .unwrap_or_else(|| panic!("no {key}= in {text}"))
-    };
+    let field = |key: &str| bench_field(&text, key);
     let cpu = field("cpu");
     assert_eq!(cpu, pdfem::numeric::simd::cpu());
     if cfg!(target_arch = "x86_64") {
@@ -730,12 +733,8 @@ fn bench_runs_the_form_it_is_asked_for() {
             "{}",
             String::from_utf8_lossy(&out.stderr)
         );
-        let text = String::from_utf8_lossy(&out.stdout).to_string();
-        let field = |key: &str| {
-            text.split_whitespace()
-                .find_map(|f| f.strip_prefix(&format!("{key}=")).map(str::to_string))
-                .unwrap_or_else(|| panic!("no {key}= in {text}"))
-        };
+        let text = String::from_utf8_lossy(&out.stdout);
+        let field = |key: &str| bench_field(&text, key);
         (field("kernel"), field("u_crc32"), field("broken"))
     };
     let (k, crc, broken) = run("portable");

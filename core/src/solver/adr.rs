@@ -419,8 +419,7 @@ impl<const D: usize> Adr<D> {
             &self.lambda,
             &self.free,
         );
-        let term = |q: usize, i: usize| -> f64 {
-            let d = q / TERMS;
+        let at_slot = |i: usize, d: usize| {
             damping_terms(
                 velocity,
                 fr[d][i],
@@ -429,8 +428,9 @@ impl<const D: usize> Adr<D> {
                 fi[d][i] + fe[d][i],
                 fp[d][i],
                 lam[d][i],
-            )[q % TERMS]
+            )
         };
+        let term = |q: usize, i: usize| -> f64 { at_slot(i, q / TERMS)[q % TERMS] };
         let sums: Vec<f64> = match act {
             // All 3D sums in one pass, over the list or every slot, in sum_by's chunks
             // and order: the same bits as one sum_by per term, each entry's data read
@@ -448,17 +448,7 @@ impl<const D: usize> Adr<D> {
                     p.lam[k][d],
                 )
             }),
-            None if self.part.is_none() => fused_sums::<D>(slots, |i, d| {
-                damping_terms(
-                    velocity,
-                    fr[d][i],
-                    u[d][i],
-                    v[d][i],
-                    fi[d][i] + fe[d][i],
-                    fp[d][i],
-                    lam[d][i],
-                )
-            }),
+            None if self.part.is_none() => fused_sums::<D>(slots, at_slot),
             None => crate::distributed::chunk_sums(self.part.as_ref(), slots, TERMS * D, term),
         };
         let (mut num, mut den, mut r2, mut reactions) = (0.0, 0.0, 0.0, 0.0);
