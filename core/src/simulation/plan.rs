@@ -523,12 +523,16 @@ pub fn estimate<const D: usize>(
             // last step's state: 3.4 a cell a step in 2D (the stepped and adaptive hole
             // plates: 42,705 and 53,442 iterations over 125 steps at 100 cells), 12.5
             // in 3D (the adaptive block: 11,250 over 13 steps at 60 cells).
+            // Those counts are of the paper's rule (1e-10 m); the default relative rule
+            // (1e-8 of the loads and reactions) takes more: 706 against 517 iterations
+            // on the coupled plate, 71,495 against 42,705 over the stepped hole plate.
             let steps = case.solver.load_steps.unwrap_or(1) as f64;
+            let relative = case.solver.stopping.as_deref() != Some("increment");
             let iterations = match (kind, case.solver.mode.as_deref()) {
-                (SolverKind::Adr, _) => 18.0 * longest,
+                (SolverKind::Adr, _) => 18.0 * longest * if relative { 1.37 } else { 1.0 },
                 (_, Some("per-iteration")) => case.solver.iterations.unwrap_or(0) as f64,
-                _ if D == 3 => (25.0 + 12.5 * steps) * longest,
-                _ => (6.7 + 3.4 * steps) * longest,
+                _ if D == 3 => (25.0 + 12.5 * steps) * longest * if relative { 1.67 } else { 1.0 },
+                _ => (6.7 + 3.4 * steps) * longest * if relative { 1.67 } else { 1.0 },
             };
             Estimate {
                 memory_bytes: base + vectors(8.0),
