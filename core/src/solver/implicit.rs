@@ -204,7 +204,11 @@ impl<const D: usize> ImplicitSteps<D> {
     /// nothing more; bonds within ten times `cascade_tol` of the same load break
     /// together in those rounds. Whenever they all find no bond past at the current
     /// load, a solve to the full tolerance decides: the next break load (so the peak),
-    /// the state returned and every history row come from full solves.
+    /// the state returned and every history row come from full solves. With
+    /// [`Self::certify`] a patch round decides only if the whole model's relative
+    /// residual after it is within `cascade_tol`; otherwise that round is a whole-model
+    /// solve to `cascade_tol` from the patch's field, so that the path is that of
+    /// whole-model re-solves.
     pub fn advance(
         &mut self,
         model: &mut Model<D>,
