@@ -165,8 +165,8 @@ impl SolverSettings {
                 tolerance: s.tolerance.unwrap_or(STATIC_TOLERANCE),
             }),
             "adr" => SolverSettings::Adr(AdrSettings {
-                stopping: stopping(s, "relative")?,
-                estimate: estimate(s, "relative")?,
+                stopping: stopping(s)?,
+                estimate: estimate(s)?,
                 residual_tolerance: s.residual_tolerance,
                 max_iterations: s.max_iterations.unwrap_or(ADR_MAX_ITERATIONS),
                 linear: s.linear.unwrap_or(true),
@@ -186,10 +186,10 @@ impl SolverSettings {
     }
 }
 
-/// The stopping rule of an ADR relaxation, `default` where the case names none, with
-/// `tolerance` read in that rule's meaning.
-fn stopping(s: &SolverSection, default: &str) -> Result<Stopping, InputError> {
-    let rule = match s.stopping.as_deref().unwrap_or(default) {
+/// The stopping rule of an ADR relaxation (`"relative"` where the case names none),
+/// with `tolerance` read in that rule's meaning.
+fn stopping(s: &SolverSection) -> Result<Stopping, InputError> {
+    let rule = match s.stopping.as_deref().unwrap_or("relative") {
         "relative" => Stopping::Relative(s.tolerance.unwrap_or(ADR_RELATIVE_TOLERANCE)),
         "increment" => Stopping::Increment(s.tolerance.unwrap_or(ADR_TOLERANCE)),
         r => {
@@ -212,15 +212,13 @@ fn stopping(s: &SolverSection, default: &str) -> Result<Stopping, InputError> {
 
 /// The damping estimate of an ADR relaxation: the case's, or by default the one that
 /// goes with the stopping rule (the paper's local estimate with the paper's increment
-/// rule, the velocity quotient with the relative rule); `default` is the family's
-/// default rule.
-fn estimate(s: &SolverSection, default: &str) -> Result<DampingEstimate, InputError> {
-    let rule = s.stopping.as_deref().unwrap_or(default);
+/// rule, the velocity quotient otherwise).
+fn estimate(s: &SolverSection) -> Result<DampingEstimate, InputError> {
     Ok(match s.damping_estimate.as_deref() {
         Some("velocity") => DampingEstimate::Velocity,
         Some("local") => DampingEstimate::Local,
-        None if rule == "relative" => DampingEstimate::Velocity,
-        None => DampingEstimate::Local,
+        None if s.stopping.as_deref() == Some("increment") => DampingEstimate::Local,
+        None => DampingEstimate::Velocity,
         Some(e) => {
             return Err(InputError::new(
                 "solver.damping_estimate",
@@ -283,11 +281,11 @@ fn quasi_static(s: &SolverSection, method: Method) -> Result<QuasiStaticSettings
             // The paper's per-iteration loading keeps the paper's ADR: it grows the load
             // every iteration and never stops on a rule.
             stopping: match mode {
-                QuasiStaticMode::Stepped => stopping(s, "relative")?,
+                QuasiStaticMode::Stepped => stopping(s)?,
                 _ => Stopping::Increment(ADR_TOLERANCE),
             },
             estimate: match mode {
-                QuasiStaticMode::Stepped => estimate(s, "relative")?,
+                QuasiStaticMode::Stepped => estimate(s)?,
                 _ => DampingEstimate::Local,
             },
             residual_tolerance: s.residual_tolerance,
