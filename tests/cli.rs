@@ -77,11 +77,7 @@ fn quickstart_runs_and_writes_its_outputs() {
         .arg(&dir)
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    crate::common::assert_succeeded(&out, "pdfem");
     assert!(
         String::from_utf8_lossy(&out.stdout).contains(dir.to_str().unwrap()),
         "the command must say where its outputs went"
@@ -234,11 +230,7 @@ fn case_rejects_an_fem_layer_thinner_than_the_bonds_reach() {
         &quickstart_with(|s| layered(&s, "3.0", "2.0", "long-range")),
     );
     let out = pdfem().arg("check").arg(&p).output().unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    crate::common::assert_succeeded(&out, "pdfem");
 }
 
 #[test]
@@ -372,11 +364,7 @@ fn paraview_series_reads_back() {
         .arg(&dir)
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    crate::common::assert_succeeded(&out, "pdfem");
     let pvd = std::fs::read_to_string(dir.join("series.pvd")).unwrap();
     let file = pvd
         .split("file=\"")
@@ -573,11 +561,7 @@ fn every_shipped_example_runs_in_a_coarse_variant() {
             cmd.arg("--set").arg(s);
         }
         let out = cmd.output().unwrap();
-        assert!(
-            out.status.success(),
-            "{stem}: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        crate::common::assert_succeeded(&out, &stem);
         let summary = std::fs::read_to_string(dir.join("summary.json")).unwrap();
         assert!(summary.contains(&format!("\"case\": \"{stem}\"")));
         assert!(dir.join("displacement.png").exists() && dir.join("series.pvd").exists());
@@ -728,11 +712,7 @@ fn bench_runs_the_form_it_is_asked_for() {
             ])
             .output()
             .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        crate::common::assert_succeeded(&out, "pdfem");
         let text = String::from_utf8_lossy(&out.stdout);
         let field = |key: &str| bench_field(&text, key);
         (field("kernel"), field("u_crc32"), field("broken"))

@@ -184,6 +184,15 @@ pub fn hole_plate_stepped() -> &'static (pdfem::simulation::RunResult, std::path
     })
 }
 
+/// Fails the test, with the command's stderr and `what`, unless the command succeeded.
+pub fn assert_succeeded(out: &std::process::Output, what: &str) {
+    assert!(
+        out.status.success(),
+        "{what}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
 /// `pdfem resume --quiet DIR` with the test's binary; fails the test, with the
 /// command's stderr and `what`, unless it succeeds.
 pub fn resume_ok(dir: &std::path::Path, what: &str) {
@@ -192,9 +201,5 @@ pub fn resume_ok(dir: &std::path::Path, what: &str) {
         .arg(dir)
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{what}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_succeeded(&out, what);
 }
