@@ -1,6 +1,6 @@
 //! Mesh cases (`geometry.mesh`): Gmsh files read in both encodings, the patch test on
 //! every element type, Howland's stress concentration, the same bits on any thread
-//! count, and the errors a user meets.
+//! count, the errors a user meets, and fracture in implicit load steps.
 
 use pdfem::{Case, RunOptions, RunResult};
 use std::path::PathBuf;
@@ -224,7 +224,7 @@ fn mesh_input_errors_name_the_key_and_the_fix() {
                 "density = 7850.0",
                 "density = 7850.0\ncritical_stretch = 0.01",
             )],
-            &["fracture", "mesh"],
+            &["material.critical_stretch", "no PD points", "[pd]"],
         ),
         (
             &[("poisson_ratio = 0.3", "poisson_ratio = 0.5")],
@@ -353,6 +353,155 @@ fn the_iterative_solve_agrees_with_the_direct_one_on_meshes() {
         assert!(
             diff < 1e-9 * scale,
             "{file}: direct and iterative differ by {diff:e} m of {scale:e}"
+        );
+    }
+}
+
+/// The coupled plate of examples/plate_tension_mesh_coupled.toml pulled to the strain
+/// `strain` at its right edge (rollers on the left and bottom), with bonds that break at
+/// the critical stretch `s0`, in `steps` implicit load steps.
+fn pulled_plate(strain: f64, s0: f64, steps: u64) -> Case {
+    let mut case = Case::from_file("examples/plate_tension_mesh_coupled.toml").unwrap();
+    case.set_all(&[
+        format!("material.critical_stretch={s0}"),
+        "load=[]".into(),
+        format!(
+            "bc=[{{set=\"left\", axis=\"x\", kind=\"displacement\"}}, {{set=\"bottom\", axis=\"y\", kind=\"displacement\"}}, {{set=\"right\", axis=\"x\", kind=\"displacement\", value={}}}]",
+            strain * 1.0
+        ),
+        format!("solver={{type=\"quasi-static\", mode=\"implicit\", load_steps={steps}}}"),
+    ])
+    .unwrap();
+    case
+}
+
+#[test]
+fn a_uniform_stress_breaks_the_first_bonds_of_a_mesh_at_e_times_s0() {
+    // Under uniaxial stress σ every bond of a corrected family stretches by
+    // n·ε·n = (σ/E)(cos²θ − ν sin²θ) (the coupled patch test makes the field exact), so
+    // the first bond to break is the one nearest the load's axis, at σ = E s0 / (cos²θ −
+    // ν sin²θ): E s0 for an aligned bond, 1 % above it for one 4.9° off. The 1 m plate
+    // (H = 1 m, t = 0.01 m) reacts σ H t at the onset. Below E s0 by more than the
+    // solve's error (a stretch from displacements of 1e-8 relative error, over bonds 50
+    // times shorter than the plate) would be a bond stretched past the field.
+    let (e, s0, h, t) = (200.0e9, 1.0e-3, 1.0, 0.01);
+    let case = pulled_plate(1.001e-3, s0, 1);
+    let r = run(&case, "onset1", Some(1));
+    let obs = &r.summary.observers.as_ref().unwrap()["left"];
+    let onset = obs.onset_n.flatten().expect("bonds break past s0");
+    let ratio = onset / (e * s0 * h * t);
+    println!("onset {onset:.6e} N: σ / (E s0) = {ratio:.9}");
+    assert!(
+        ratio > 1.0 - 1e-5 && ratio < 1.01,
+        "σ_onset / (E s0) = {ratio}"
+    );
+    // The field was uniform, so the first break is the peak.
+    assert_eq!(obs.peak_n, onset);
+    assert!(r.summary.broken_bonds > 0);
+    // Load steps that straddle the onset find the same load: it is the exact break
+    // factor, not a step's.
+    let r4 = run(&pulled_plate(1.001e-3, s0, 4), "onset4", None);
+    let onset4 = r4.summary.observers.as_ref().unwrap()["left"]
+        .onset_n
+        .flatten()
+        .unwrap();
+    assert!(
+        (onset4 / onset - 1.0).abs() < 1e-9,
+        "onset {onset4:e} in 4 steps, {onset:e} in one"
+    );
+    // The same bits on two threads: the scan of critical bonds and the re-solves are
+    // gathers in a fixed order.
+    let r2 = run(&case, "onset2", Some(2));
+    assert_eq!(r.history.rows, r2.history.rows);
+    assert_eq!(r.nodes.damage, r2.nodes.damage);
+}
+
+#[test]
+fn fracture_on_a_mesh_asks_for_what_it_needs() {
+    let base = Case::from_file("examples/hole_plate_mesh.toml").unwrap();
+    let err = |sets: &[&str]| -> String {
+        let mut case = base.clone();
+        case.set_all(sets).unwrap();
+        match case.check() {
+            Ok(_) => panic!("{sets:?} was accepted"),
+            Err(e) => e.to_string(),
+        }
+    };
+    let cases: [(&[&str], &[&str]); 4] = [
+        (
+            &["solver={type=\"quasi-static\", mode=\"stepped\", load_steps=25}"],
+            &["solver.mode", "`stepped`", "implicit"],
+        ),
+        (
+            &["solver.cascade_patch=3.5"],
+            &["solver.cascade_patch", "whole-model"],
+        ),
+        (
+            &["material.critical_stretch=-0.1"],
+            &["material.critical_stretch", "positive"],
+        ),
+        (
+            &["material.energy_release_rate=100.0"],
+            &["energy_release_rate", "not both"],
+        ),
+    ];
+    for (sets, want) in cases {
+        let e = err(sets);
+        for w in want {
+            assert!(e.contains(w), "{sets:?}: {e}");
+        }
+    }
+    // No fracture criterion: the run says which key to give.
+    let mut case = Case::from_file("examples/plate_tension_mesh_coupled.toml").unwrap();
+    case.set_all(&["solver={type=\"quasi-static\", mode=\"implicit\", load_steps=2}"])
+        .unwrap();
+    let e = case.run(out("nos0")).unwrap_err().to_string();
+    let _ = std::fs::remove_dir_all(out("nos0"));
+    assert!(e.contains("material.critical_stretch"), "{e}");
+}
+
+#[test]
+#[ignore = "about 100 s: the 0.5 mm mesh's 90 re-solves; docs/validation.md, Meshes"]
+fn the_hole_plate_on_a_mesh_peaks_with_the_lattices() {
+    // The paper's example 3 on a triangle mesh of the lattice's spacing against the
+    // lattice: the issue asks the peak within 3 %, and the crack through the same band.
+    let lattice = Case::from_file("examples/hole_plate_implicit.toml").unwrap();
+    let mesh = Case::from_file("examples/hole_plate_mesh.toml").unwrap();
+    let l = run(&lattice, "hp-lattice", None);
+    let m = run(&mesh, "hp-mesh", None);
+    let peak = |r: &RunResult| r.summary.observers.as_ref().unwrap()["top"].peak_n;
+    let (pl, pm) = (peak(&l), peak(&m));
+    println!(
+        "peak: lattice {pl:.2} N, mesh {pm:.2} N ({:+.2} %)",
+        100.0 * (pm / pl - 1.0)
+    );
+    assert!((pm / pl - 1.0).abs() < 0.03, "lattice {pl} N, mesh {pm} N");
+    // The cracked points (damage ≥ 0.3): a band along y = 0 from the hole to the FEM
+    // frame on both sides, as the lattice's.
+    for (name, r) in [("lattice", &l), ("mesh", &m)] {
+        let n = &r.nodes;
+        let cracked: Vec<[f64; 2]> = (0..n.damage.len())
+            .filter(|&k| n.damage[k] >= 0.3)
+            .map(|k| [n.position[2 * k], n.position[2 * k + 1]])
+            .collect();
+        let x_lo = cracked.iter().map(|p| p[0]).fold(f64::INFINITY, f64::min);
+        let x_hi = cracked
+            .iter()
+            .map(|p| p[0])
+            .fold(f64::NEG_INFINITY, f64::max);
+        let y_max = cracked.iter().map(|p| p[1].abs()).fold(0.0, f64::max);
+        println!(
+            "{name}: {} cracked points, x in [{x_lo:.4}, {x_hi:.4}] m, |y| ≤ {y_max:.5} m",
+            cracked.len()
+        );
+        assert!(
+            x_lo < -0.022 && x_hi > 0.022,
+            "{name}: the crack stops short"
+        );
+        // Within 1.5 mm (three spacings) of the load-normal line through the hole.
+        assert!(
+            y_max <= 1.5e-3,
+            "{name}: the crack leaves the band (|y| = {y_max})"
         );
     }
 }

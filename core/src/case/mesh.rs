@@ -26,6 +26,10 @@ pub struct MeshSetup<const D: usize> {
     pub reactions: Vec<(String, Vec<usize>)>,
     /// Probe observers: name and the node nearest the point.
     pub probes: Vec<(String, usize)>,
+    /// The bonds' critical stretch (–), where bonds can break: `material.critical_stretch`,
+    /// or the continuum's s0 of `energy_release_rate` for the kernel, setting and
+    /// horizon (docs/model.md §2).
+    pub critical_stretch: Option<f64>,
 }
 
 /// A key a mesh case may not set yet, with why.
@@ -33,7 +37,7 @@ fn refuse(key: &str, why: &str) -> InputError {
     InputError::new(
         key,
         format!("{why} on a mesh (geometry.mesh) yet"),
-        "mesh cases are FEM models solved with solver.type = \"static\" today; leave the key out, or use a lattice case (geometry.body)",
+        "mesh cases run static solves and implicit quasi-static fracture today; leave the key out, or use a lattice case (geometry.body)",
     )
 }
 
@@ -76,23 +80,30 @@ fn refuse_lattice_keys(case: &CaseSpec) -> Result<(), InputError> {
         return Err(refuse("adaptive", "adaptive switching does not run"));
     }
     if !case.cracks.is_empty() {
-        return Err(refuse(
-            "crack",
-            "pre-cracks need PD points, which are not placed",
-        ));
+        return Err(refuse("crack", "pre-cracks are not cut"));
     }
     if !case.no_fail.is_empty() {
-        return Err(refuse("no_fail", "bonds do not exist"));
+        return Err(refuse("no_fail", "unbreakable sets are not kept"));
     }
     if !case.initial_velocity.is_empty() {
         return Err(refuse("initial_velocity", "dynamics does not run"));
     }
     let m = &case.material;
-    if m.energy_release_rate.is_some() || m.critical_stretch.is_some() || m.s0_calibration.is_some()
-    {
+    if (m.energy_release_rate.is_some() || m.critical_stretch.is_some()) && case.pd.is_none() {
+        return Err(InputError::new(
+            if m.critical_stretch.is_some() {
+                "material.critical_stretch"
+            } else {
+                "material.energy_release_rate"
+            },
+            "bonds break, and this mesh case has no PD points: its whole mesh is FEM",
+            "give the region where the crack may run as PD: [pd] regions = [{ physical = \"NAME\" }] and horizon",
+        ));
+    }
+    if m.s0_calibration.is_some() {
         return Err(refuse(
-            "material.energy_release_rate",
-            "fracture needs the PD region, which does not exist",
+            "material.s0_calibration",
+            "the lattice calibration counts a lattice's bonds; it does not run",
         ));
     }
     let md = &case.model;
@@ -102,11 +113,11 @@ fn refuse_lattice_keys(case: &CaseSpec) -> Result<(), InputError> {
             "PD corrections have no bonds to act on",
         ));
     }
-    if case.solver.kind != "static" {
+    if case.solver.kind != "static" && case.solver.kind != "quasi-static" {
         return Err(InputError::new(
             "solver.type",
             format!("`{}` does not run on a mesh yet", case.solver.kind),
-            "mesh cases run solver.type = \"static\" (a direct or iterative sparse solve) today",
+            "mesh cases run solver.type = \"static\" (a direct or iterative sparse solve) or \"quasi-static\" with mode = \"implicit\" (fracture in implicit load steps) today",
         ));
     }
     Ok(())
@@ -129,11 +140,35 @@ fn material(case: &CaseSpec) -> Result<Material, InputError> {
             "give the material's Poisson ratio, e.g. 0.3 for steel",
         ));
     }
+    let fracture = match (m.energy_release_rate, m.critical_stretch) {
+        (Some(_), Some(_)) => {
+            return Err(InputError::new(
+                "material.critical_stretch",
+                "give `energy_release_rate` or `critical_stretch`, not both",
+                "s0 follows from G0; keep the one you measured",
+            ))
+        }
+        (Some(g), None) => Fracture::EnergyReleaseRate(g),
+        (None, Some(s)) => Fracture::CriticalStretch(s),
+        (None, None) => Fracture::None,
+    };
+    for (key, v) in [
+        ("material.energy_release_rate", m.energy_release_rate),
+        ("material.critical_stretch", m.critical_stretch),
+    ] {
+        if let Some(v) = v {
+            positive(
+                key,
+                v,
+                "a positive number: G0 in J/m², or s0 (–), e.g. 0.01",
+            )?;
+        }
+    }
     Ok(Material {
         youngs_modulus: m.youngs_modulus,
         poisson_ratio: nu,
         density: m.density,
-        fracture: Fracture::None,
+        fracture,
     })
 }
 
@@ -231,6 +266,15 @@ pub fn mesh_setup<const D: usize>(case: &CaseSpec) -> Result<MeshSetup<D>, Input
             }
         }
     }
+    let critical_stretch = model
+        .bonds
+        .as_ref()
+        .map(|b| {
+            model
+                .material
+                .critical_stretch(b.kernel, setting, b.horizon)
+        })
+        .filter(|s| s.is_finite());
     Ok(MeshSetup {
         model,
         file,
@@ -239,6 +283,7 @@ pub fn mesh_setup<const D: usize>(case: &CaseSpec) -> Result<MeshSetup<D>, Input
         loads,
         reactions,
         probes,
+        critical_stretch,
     })
 }
 

@@ -376,6 +376,7 @@ pub fn mesh_fields<const D: usize>(
     model: &crate::coupling::mesh_model::MeshModel<D>,
     u: &[Vec<f64>; D],
     von_mises: &[f64],
+    damage: Option<&[f64]>,
 ) -> std::io::Result<Vec<String>> {
     if D != 2 {
         return Ok(Vec::new());
@@ -452,5 +453,21 @@ pub fn mesh_fields<const D: usize>(
     };
     save(&dir.join("stress.png"), map.draw().to_png())?;
     written.push("stress.png".to_string());
+    if let Some(damage) = damage {
+        let title = format!("{name}: damage (fraction of a point's bonds broken)");
+        let map = FieldMap {
+            title: &title,
+            bar_label: "damage",
+            points: &reference,
+            values: damage,
+            cell: 0.0,
+            range: Some((0.0, 1.0)),
+            axes: ("x (m)", "y (m)"),
+            outline: &[],
+            triangles: &triangles,
+        };
+        save(&dir.join("damage.png"), map.draw().to_png())?;
+        written.push("damage.png".to_string());
+    }
     Ok(written)
 }

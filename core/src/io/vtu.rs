@@ -327,6 +327,7 @@ pub fn write_mesh_vtu<const D: usize, W: Write + ?Sized>(
     u: &[Vec<f64>; D],
     stress: &[Vec<f64>],
     cell_stress: &[Vec<f64>],
+    damage: Option<&[f64]>,
 ) -> io::Result<()> {
     let el = &model.elements;
     let n = model.nodes();
@@ -368,6 +369,9 @@ pub fn write_mesh_vtu<const D: usize, W: Write + ?Sized>(
         })
         .collect();
     array(w, ("Float64", "von_mises", 1), n, scalars(&nodes, &mises))?;
+    if let Some(damage) = damage {
+        array(w, ("Float64", "damage", 1), n, scalars(&nodes, damage))?;
+    }
     writeln!(w, "</PointData>")?;
     writeln!(w, "<CellData>")?;
     array(

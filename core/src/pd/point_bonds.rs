@@ -38,6 +38,9 @@ pub struct PointBonds<const D: usize> {
     pub omega: Vec<f64>,
     /// What the correction did, if it ran.
     pub correction: Option<MomentReport>,
+    /// Per bond: still carrying force (a broken bond keeps its place in the lists, so
+    /// that the assembled matrix keeps its pattern).
+    pub intact: Vec<bool>,
 }
 
 impl<const D: usize> PointBonds<D> {
@@ -154,6 +157,7 @@ impl<const D: usize> PointBonds<D> {
                     * volume[neighbour[b] as usize]
             })
             .collect();
+        let n_bonds = neighbour.len();
         Self {
             horizon,
             kernel,
@@ -164,6 +168,7 @@ impl<const D: usize> PointBonds<D> {
             length,
             coef,
             correction: None,
+            intact: vec![true; n_bonds],
         }
     }
 
@@ -177,14 +182,64 @@ impl<const D: usize> PointBonds<D> {
         self.neighbour.is_empty()
     }
 
-    /// Bond `b`'s linearised stiffness `ω coef / |ξ| n⊗n` (N/m): point `i`'s force is
-    /// `Σ_b K_b (u_j − u_i)`.
+    /// Bond `b`'s linearised stiffness `ω coef / |ξ| n⊗n` (N/m), zero once broken:
+    /// point `i`'s force is `Σ_b K_b (u_j − u_i)`.
     pub fn stiffness(&self, b: usize) -> [[f64; D]; D] {
+        if !self.intact[b] {
+            return [[0.0; D]; D];
+        }
+        self.intact_stiffness(b)
+    }
+
+    /// Bond `b`'s stiffness as if intact (N/m): what [`Self::stiffness`] gives before
+    /// it breaks.
+    pub fn intact_stiffness(&self, b: usize) -> [[f64; D]; D] {
         let l = self.length[b];
         let k = self.omega[b] * self.coef[b] / l;
         std::array::from_fn(|p| {
             std::array::from_fn(|q| k * self.xi[b][p] * self.xi[b][q] / (l * l))
         })
+    }
+
+    /// Bond `b`'s linearised stretch `ξ·(u_j − u_i) / |ξ|²` (–) under the displacements
+    /// `u` (m, per axis, per point). The same bits from either end: the reverse bond's ξ
+    /// is the exact negation.
+    pub fn stretch(&self, b: usize, i: usize, u: &[Vec<f64>; D]) -> f64 {
+        let j = self.neighbour[b] as usize;
+        let l = self.length[b];
+        (0..D)
+            .map(|d| self.xi[b][d] * (u[d][j] - u[d][i]))
+            .sum::<f64>()
+            / (l * l)
+    }
+
+    /// Breaks bond `b` of point `i`, and the same bond stored at its other end if that
+    /// end is a PD point too.
+    pub fn break_bond(&mut self, i: usize, b: usize) {
+        self.intact[b] = false;
+        let j = self.neighbour[b] as usize;
+        if let Some(r) = self.find(j, i) {
+            self.intact[r] = false;
+        }
+    }
+
+    /// Intact (point, neighbour) bonds.
+    pub fn count_intact(&self) -> u64 {
+        self.intact.iter().filter(|&&k| k).count() as u64
+    }
+
+    /// Per point, the fraction of its bonds broken (0 for a point without bonds).
+    pub fn damage(&self) -> Vec<f64> {
+        (0..self.start.len() - 1)
+            .map(|i| {
+                let r = self.start[i]..self.start[i + 1];
+                if r.is_empty() {
+                    return 0.0;
+                }
+                let n = r.len() as f64;
+                self.intact[r].iter().filter(|&&k| !k).count() as f64 / n
+            })
+            .collect()
     }
 
     /// The bond of `i` to `j`, if `i` has one.

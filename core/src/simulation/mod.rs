@@ -8,7 +8,7 @@ mod checkpoint;
 mod crack_watch;
 mod explicit;
 mod measure;
-mod mesh_static;
+mod mesh_run;
 mod outputs;
 pub mod plan;
 mod quasi_static;
@@ -445,7 +445,7 @@ fn checked_from<const D: usize>(
 
 fn check_dim<const D: usize>(case: &CaseSpec) -> Result<CheckReport, crate::InputError> {
     if case.geometry.mesh.is_some() {
-        return mesh_static::check::<D>(case);
+        return mesh_run::check::<D>(case);
     }
     // `pdfem check` has no --pencils: it checks the slabs a plain run would cut.
     let mut c: Checked<D> = setup_checked(case, 1)?;
@@ -490,7 +490,7 @@ pub(super) fn write(path: &Path, bytes: &[u8]) -> Result<(), RunError> {
 
 fn run_dim<const D: usize>(case: &CaseSpec, opts: &RunOptions) -> Result<RunResult, RunError> {
     if case.geometry.mesh.is_some() {
-        return mesh_static::run::<D>(case, opts);
+        return mesh_run::run::<D>(case, opts);
     }
     if !matches!(case.solver.kind.as_str(), "explicit" | "quasi-static")
         && (opts.checkpoint.is_some() || opts.resume)

@@ -29,7 +29,7 @@ pub enum BreakRule {
 /// breaking one before the other lets the two cracks part ways (the DLSP at 2 mm: the
 /// paths 34 mm from point symmetry with 1e-12, exactly symmetric with 1e-5, at α = 0
 /// and 45). A load resolved to 1e-5 is far inside any fracture figure.
-const AT_CRITICAL: f64 = 1e-5;
+pub(crate) const AT_CRITICAL: f64 = 1e-5;
 
 /// The largest load factor that still breaks at `base`: `base (1 + margin)`, carried
 /// on through every chain of factors each within the margin of the last, so that the
@@ -37,7 +37,7 @@ const AT_CRITICAL: f64 = 1e-5;
 /// by less than the margin then never fall on two sides of it, however close to its
 /// edge they lie. (The margin itself must exceed the solution's error: see where it is
 /// chosen in [`ImplicitSteps::advance`].)
-fn tie_limit(base: f64, bonds: &[crate::pd::bonds::CriticalBond], margin: f64) -> f64 {
+pub(crate) fn tie_limit(base: f64, bonds: &[crate::pd::bonds::CriticalBond], margin: f64) -> f64 {
     let mut limit = base * (1.0 + margin);
     let mut above: Vec<f64> = bonds.iter().map(|b| b.2).filter(|&l| l > limit).collect();
     above.sort_by(f64::total_cmp);
@@ -51,7 +51,7 @@ fn tie_limit(base: f64, bonds: &[crate::pd::bonds::CriticalBond], margin: f64) -
 }
 
 /// Stabilisation of PD unknowns against broken-off points (StaticSolver::stabilise).
-const STABILISE: f64 = 1e-9;
+pub(crate) const STABILISE: f64 = 1e-9;
 
 /// Relative fall of a patch's residual at which its relaxation stops: the patch's own
 /// truncation (everything outside held) is the larger error. On the hole plate 1e-3 and

@@ -110,21 +110,34 @@ pub(super) struct Iterated {
     pub(super) iterations: u64,
 }
 
-/// Solves `A x = b` to `‖b − A x‖ ≤ tolerance ‖b‖` by right-preconditioned BiCGSTAB.
+/// Solves `A x = b` to `‖b − A x‖ ≤ tolerance ‖b‖` by right-preconditioned BiCGSTAB,
+/// from `x0` (zero if `None`).
 pub(super) fn bicgstab_ilu(
     a: &Csr,
     n: usize,
     b: &[f64],
     tolerance: f64,
+    x0: Option<Vec<f64>>,
 ) -> Result<Iterated, StaticError> {
     let dot = |u: &[f64], v: &[f64]| crate::numeric::dot(u, v);
     let m = Ilu0::new(a, n)?;
     let bnorm = dot(b, b).sqrt();
-    let mut x = vec![0.0; n];
+    let mut x = x0.unwrap_or_else(|| vec![0.0; n]);
     if bnorm == 0.0 {
-        return Ok(Iterated { x, iterations: 0 });
+        return Ok(Iterated {
+            x: vec![0.0; n],
+            iterations: 0,
+        });
     }
     let mut r = b.to_vec();
+    if x.iter().any(|&v| v != 0.0) {
+        let mut ax = vec![0.0; n];
+        apply(a, &x, &mut ax);
+        r.iter_mut().zip(&ax).for_each(|(r, ax)| *r -= ax);
+        if dot(&r, &r).sqrt() <= tolerance * bnorm {
+            return Ok(Iterated { x, iterations: 0 });
+        }
+    }
     let r0 = r.clone();
     let (mut rho, mut alpha, mut omega) = (1.0, 1.0, 1.0);
     let (mut v, mut p) = (vec![0.0; n], vec![0.0; n]);

@@ -54,6 +54,35 @@ pub fn solve_mesh<const D: usize>(
     loads: &[[f64; D]],
     (method, tolerance): (super::Method, f64),
 ) -> Result<MeshSolution<D>, StaticError> {
+    solve_mesh_with(
+        model,
+        prescribed,
+        loads,
+        (method, tolerance),
+        &MeshSolveExtras::default(),
+    )
+}
+
+/// What a fracture run's re-solves add to [`solve_mesh`].
+#[derive(Clone, Debug, Default)]
+pub struct MeshSolveExtras<'a, const D: usize> {
+    /// Per node and axis (`i·D + d`), a shift (N/m) added to the PD points' diagonal
+    /// entries, so that a point whose bonds all broke, or a fragment cut off from every
+    /// support, leaves the matrix nonsingular (as the lattice's `StaticSolver::stabilise`).
+    pub shift: Option<&'a [f64]>,
+    /// The iterative solve's start (m, per axis, per node): the last solution, which a
+    /// re-solve after a few breaks is close to. Ignored by the direct solve.
+    pub start: Option<&'a [Vec<f64>; D]>,
+}
+
+/// [`solve_mesh`] with a diagonal shift and a warm start ([`MeshSolveExtras`]).
+pub fn solve_mesh_with<const D: usize>(
+    model: &MeshModel<D>,
+    prescribed: &[Option<f64>],
+    loads: &[[f64; D]],
+    (method, tolerance): (super::Method, f64),
+    extras: &MeshSolveExtras<'_, D>,
+) -> Result<MeshSolution<D>, StaticError> {
     let t0 = Instant::now();
     let nodes = model.nodes();
     let free_body =
@@ -91,7 +120,7 @@ pub fn solve_mesh<const D: usize>(
     }
     let rows: Vec<(Vec<usize>, Vec<f64>, [f64; D])> = (0..nodes)
         .into_par_iter()
-        .map(|i| node_rows(model, i, &index, prescribed))
+        .map(|i| node_rows(model, i, &index, prescribed, extras.shift))
         .collect();
     let mut row_ptr = Vec::with_capacity(n + 1);
     row_ptr.push(0);
@@ -130,7 +159,16 @@ pub fn solve_mesh<const D: usize>(
             Ok((csr, b, x, None))
         })?
     } else {
-        let it = super::ilu::bicgstab_ilu(&csr, n, &b, tolerance)?;
+        let x0 = extras.start.map(|u0| {
+            let mut x0 = vec![0.0; n];
+            for (g, &k) in index.iter().enumerate() {
+                if k != usize::MAX {
+                    x0[k] = u0[g % D][g / D];
+                }
+            }
+            x0
+        });
+        let it = super::ilu::bicgstab_ilu(&csr, n, &b, tolerance, x0)?;
         (csr, b, it.x, Some(it.iterations))
     };
     let mut r2 = 0.0;
@@ -190,6 +228,7 @@ fn node_rows<const D: usize>(
     i: usize,
     index: &[usize],
     prescribed: &[Option<f64>],
+    shift: Option<&[f64]>,
 ) -> (Vec<usize>, Vec<f64>, [f64; D]) {
     let (start, entries) = &model.incidence;
     let el = &model.elements;
@@ -207,6 +246,11 @@ fn node_rows<const D: usize>(
                 bonds.neighbour[b],
                 std::array::from_fn(|p| std::array::from_fn(|q| -k[p][q])),
             ));
+        }
+        if let Some(shift) = shift {
+            for p in 0..D {
+                own[p][p] += shift[i * D + p];
+            }
         }
         blocks.push((i as u32, own));
     }

@@ -1,0 +1,937 @@
+//! A mesh case's run (`geometry.mesh`): build, then one sparse solve
+//! (`solver.type = "static"`) or fracture in implicit load steps (`"quasi-static"`,
+//! `mode = "implicit"`: solver::implicit_mesh), then the outputs a lattice run writes,
+//! drawn on the mesh: final.csv per node (with the smoothed stress, and damage),
+//! history.csv, summary.json (with its `mesh` block), `vtu/step_000001.vtu` with the
+//! true cells, and the pictures. It is not a run-loop family: those act on the
+//! lattice's `Model` (docs/architecture.md).
+
+use super::summary::{MeshSummary, ModelSummary, ObserverSummary, SolverDetails, Summary};
+use super::{write, NodeFields, RunError, RunOptions, RunResult};
+use crate::case::mesh::{mesh_setup, MeshSetup};
+use crate::case::solver::QuasiStaticSettings;
+use crate::case::CaseSpec;
+use crate::coupling::mesh_model::{von_mises, MeshModel};
+use crate::io::Table;
+use crate::solver::implicit_mesh::MeshImplicitSteps;
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+const AXES: [&str; 3] = ["x", "y", "z"];
+
+/// What a mesh case's run will cost, and which solve `method` means for it.
+struct Cost {
+    method: crate::solver::statics::Method,
+    memory_bytes: f64,
+    run_s: f64,
+    basis: String,
+}
+
+/// The solves a fracture run is assumed to make beyond its load steps: a crack that
+/// runs re-solves at one load about once per cell it crosses (measured: see the hole plate mesh in docs/validation.md).
+const ASSUMED_RESOLVES: f64 = 100.0;
+
+/// What a mesh case's run, as `plan` says, will cost.
+fn cost<const D: usize>(su: &MeshSetup<D>, plan: &Plan) -> Cost {
+    match plan {
+        Plan::Static(method, _) => {
+            let (c, solve_s) = solve_cost(su, *method);
+            Cost {
+                run_s: c.run_s + solve_s,
+                ..c
+            }
+        }
+        Plan::Steps(q) => {
+            let (c, solve_s) = solve_cost(su, q.implicit.method);
+            Cost {
+                run_s: c.run_s + solve_s * (1.0 + ASSUMED_RESOLVES),
+                basis: format!(
+                    "{}, solved 1 + {ASSUMED_RESOLVES} times (the load steps reuse a solution until a bond breaks; a running crack re-solves about once a cell)",
+                    c.basis
+                ),
+                ..c
+            }
+        }
+    }
+}
+
+/// What one solve costs: the run's cost without the solve (its `run_s`), and the
+/// solve's time (s).
+fn solve_cost<const D: usize>(
+    su: &MeshSetup<D>,
+    method: crate::solver::statics::Method,
+) -> (Cost, f64) {
+    use crate::solver::statics::{mesh_direct_limit, Method};
+    let unknowns = su
+        .prescribed
+        .iter()
+        .enumerate()
+        .filter(|(k, p)| su.model.used[k / D] && p.is_none())
+        .count();
+    let direct = match method {
+        Method::Direct => true,
+        Method::Krylov => false,
+        Method::Auto => unknowns <= mesh_direct_limit(D),
+    };
+    // The process (16 MiB), the model: its elements, and the mesh's nodes and
+    // connectivity (about 40 bytes a node entry of a cell and 30 a node, tags and sets
+    // included).
+    let mesh = &su.model.mesh;
+    let model_bytes = 16.0 * 1048576.0
+        + su.model.elements.heap_bytes() as f64
+        + 40.0 * mesh.connectivity.len() as f64
+        + 30.0 * mesh.nodes.len() as f64;
+    // The moment correction of the PD points: about 150 CG iterations over the bonds,
+    // 2e-8 s a bond each (70 over the coupled hole strip's 81,048 bonds took 0.1 s, 139
+    // over the coupled plate's 39,159 most of its 0.26 s).
+    let correction_s = su
+        .model
+        .bonds
+        .as_ref()
+        .map_or(0.0, |b| 150.0 * b.len() as f64 * 2e-8);
+    // Reading the mesh and writing the outputs (pictures, VTU): 0.04 s for the shipped
+    // FEM strip.
+    const FIXED_S: f64 = 0.04;
+    if direct {
+        let n = unknowns.max(1) as f64;
+        // Peak memory and time of the LU, fitted to measured solves: in 2D the lattice's
+        // fit, for the rows' node blocks against its 44.5 (the coupled hole strip: 13
+        // blocks, 21,351 unknowns, 173 MiB and 0.22 s); in 3D the tetrahedral cube of
+        // scripts/mesh_static_bench.sh, 20,717 / 59,201 / 110,325 unknowns: 0.61 / 3.2 /
+        // 9.0 GiB and 1.1 / 11.9 / 78 s (the fill grows as n^1.6).
+        let (bytes, seconds) = if D == 2 {
+            let blocks = su.model.coupled_blocks() as f64 / su.model.used_nodes().max(1) as f64;
+            let (b, t) = super::plan::direct_cost(n, 2);
+            let sparsity = (blocks / 44.5).min(1.0);
+            (b * sparsity, t * sparsity)
+        } else {
+            (77.0 * n.powf(1.6), 1.1e-11 * n.powf(2.55))
+        };
+        (
+            Cost {
+                method: Method::Direct,
+                memory_bytes: bytes + model_bytes,
+                run_s: FIXED_S + correction_s,
+                basis: format!(
+                    "one sparse LU of {unknowns} unknowns (fill fitted to measured solves)"
+                ),
+            },
+            seconds,
+        )
+    } else {
+        // The matrix and its ILU(0) factor (value and column, 16 bytes a non-zero each),
+        // the assembly's blocks once more, and BiCGSTAB's eight vectors. About 5 ns a
+        // non-zero an iteration (four passes: two products, two triangular solves) and
+        // 300 iterations: 124–398 were measured on the shipped meshes and 255 on a
+        // 10⁶-tetrahedron cube (docs/performance.md).
+        let nonzeros = su.model.coupled_blocks() as f64 * (D * D) as f64;
+        const ITERATIONS: f64 = 300.0;
+        (
+            Cost {
+                method: Method::Krylov,
+                memory_bytes: nonzeros * 48.0 + unknowns as f64 * 64.0 + model_bytes,
+                run_s: FIXED_S + correction_s,
+                basis: format!(
+                    "BiCGSTAB + ILU(0) on {unknowns} unknowns, about {nonzeros:.2e} non-zeros, {ITERATIONS} iterations assumed"
+                ),
+            },
+            nonzeros * ITERATIONS * 5e-9,
+        )
+    }
+}
+
+/// Refuses a solve whose estimated memory exceeds what the machine has; else the
+/// method it will use.
+fn fits(c: &Cost) -> Result<crate::solver::statics::Method, crate::InputError> {
+    let Some(avail) = crate::memory::available_memory() else {
+        return Ok(c.method);
+    };
+    if c.memory_bytes <= 0.9 * avail {
+        return Ok(c.method);
+    }
+    let gib = |b: f64| b / 1073741824.0;
+    let fix = if c.method == crate::solver::statics::Method::Direct {
+        "use solver.method = \"krylov\" (BiCGSTAB + ILU(0) needs far less), or a coarser mesh"
+    } else {
+        "use a coarser mesh"
+    };
+    Err(crate::InputError::new(
+        "solver.method",
+        format!(
+            "the solve needs about {:.1} GiB ({}), but this machine has {:.1} GiB available",
+            gib(c.memory_bytes),
+            c.basis,
+            gib(avail)
+        ),
+        fix,
+    ))
+}
+
+/// What `pdfem check` reports of a mesh case.
+pub(super) fn check<const D: usize>(
+    case: &CaseSpec,
+) -> Result<super::CheckReport, crate::InputError> {
+    let (su, plan): (MeshSetup<D>, Plan) = setup(case)?;
+    let c = cost(&su, &plan);
+    fits(&c)?;
+    let (solver, steps) = match &plan {
+        Plan::Static(..) => ("static", 1),
+        Plan::Steps(q) => ("quasi-static", q.steps),
+    };
+    Ok(super::CheckReport {
+        model: model_summary(case, &su),
+        solver: solver.into(),
+        time_step_s: None,
+        steps,
+        memory_mib: c.memory_bytes / 1048576.0,
+        estimated_run_s: c.run_s,
+        estimate_basis: c.basis,
+        available_memory_mib: crate::memory::available_memory().map(|a| a / 1048576.0),
+        node_sets: su
+            .sets
+            .iter()
+            .map(|(k, v)| format!("{k} ({} nodes)", v.len()))
+            .collect(),
+    })
+}
+
+/// The solver's keys checked as a lattice run's are (a key another solver reads is an
+/// error), then the mesh case built.
+fn setup<const D: usize>(case: &CaseSpec) -> Result<(MeshSetup<D>, Plan), crate::InputError> {
+    use crate::case::solver::{QuasiStaticMode, SolverSettings};
+    let (_, settings) = super::plan::validate(case)?;
+    let su = mesh_setup(case)?;
+    let plan = match settings {
+        SolverSettings::Static(s) => Plan::Static(s.method, s.tolerance),
+        SolverSettings::QuasiStatic(q) => {
+            if q.mode != QuasiStaticMode::Implicit {
+                return Err(crate::InputError::new(
+                    "solver.mode",
+                    format!("`{}` load steps do not run on a mesh yet", q.mode.name()),
+                    "use mode = \"implicit\": each equilibrium is one linear solve, from bond break to bond break",
+                ));
+            }
+            let s = &case.solver;
+            if s.cascade_patch.is_some()
+                || s.cascade_tolerance.is_some()
+                || s.cascade_certificate.is_some()
+            {
+                return Err(crate::InputError::new(
+                    "solver.cascade_patch",
+                    "a mesh's re-solves are whole-model solves to solver.tolerance (the exact path): the lattice's cascade patches, their tolerance and certificate do not apply",
+                    "leave cascade_patch, cascade_tolerance and cascade_certificate out of a mesh case",
+                ));
+            }
+            if su.model.bonds.is_none() {
+                return Err(crate::InputError::new(
+                    "pd.regions",
+                    "a quasi-static fracture run needs bonds, and this mesh case has no PD points",
+                    "give the region where the crack may run as PD: [pd] regions = [{ physical = \"NAME\" }] and horizon",
+                ));
+            }
+            Plan::Steps(q)
+        }
+        _ => {
+            return Err(crate::InputError::new(
+                "solver.type",
+                format!("`{}` does not run on a mesh yet", case.solver.kind),
+                "use \"static\" or \"quasi-static\" (mode = \"implicit\")",
+            ))
+        }
+    };
+    Ok((su, plan))
+}
+
+/// What a mesh run does.
+enum Plan {
+    /// One solve: method and Krylov tolerance.
+    Static(crate::solver::statics::Method, f64),
+    /// Fracture in implicit load steps.
+    Steps(QuasiStaticSettings),
+}
+
+fn model_summary<const D: usize>(case: &CaseSpec, su: &MeshSetup<D>) -> ModelSummary {
+    let m = &su.model;
+    let mesh = &m.mesh;
+    let bonds = m.bonds.as_ref();
+    ModelSummary {
+        case: case.name.clone(),
+        dimension: D,
+        setting: m.setting.name().to_string(),
+        formulation: if bonds.is_some() { "bond-based" } else { "fem" }.into(),
+        kernel: bonds.map_or(String::new(), |b| b.kernel.name().to_string()),
+        nodes: m.used_nodes(),
+        pd_points: m.pd_points(),
+        fem_nodes: m.used_nodes() - m.pd_points(),
+        bonds: bonds.map_or(0, |b| b.len() as u64),
+        elements: m.elements.len(),
+        micromodulus_c0: m.c0,
+        calibration_factors: Vec::new(),
+        critical_stretch: None,
+        lattice_fracture_energy_ratio: None,
+        stable_time_step_s: None,
+        stable_time_step_pd_s: None,
+        stable_time_step_fem_s: None,
+        lattice: None,
+        mesh: Some(MeshSummary {
+            file: su.file.display().to_string(),
+            elements: m.elements.len(),
+            nodes: m.used_nodes(),
+            element_types: m.elements.kinds.iter().fold(BTreeMap::new(), |mut acc, k| {
+                *acc.entry(k.name().to_string()).or_insert(0) += 1;
+                acc
+            }),
+            physical_groups: mesh
+                .physical
+                .iter()
+                .map(|g| (g.name.clone(), g.dim))
+                .collect(),
+            moment_correction: bonds.and_then(|b| b.correction).map(|r| {
+                super::summary::MomentSummary {
+                    constrained_points: r.constrained,
+                    iterations: r.iterations,
+                    initial_residual: r.initial_residual,
+                    residual: r.residual,
+                    weight_range: [r.weight_range.0, r.weight_range.1],
+                }
+            }),
+        }),
+    }
+}
+
+/// Runs a mesh case into `opts.out` (already locked and cleared by the caller): one
+/// static solve, or fracture in implicit load steps.
+pub(super) fn run<const D: usize>(
+    case: &CaseSpec,
+    opts: &RunOptions,
+) -> Result<RunResult, RunError> {
+    let t0 = Instant::now();
+    if crate::distributed::world().is_some_and(|w| w.1 > 1) {
+        return Err(crate::InputError::new(
+            "mpirun -np",
+            "a mesh case runs on one process",
+            "run it without mpirun",
+        )
+        .into());
+    }
+    if opts.checkpoint.is_some() || opts.resume {
+        return Err(crate::InputError::new(
+            "solver.type",
+            "a mesh case keeps no checkpoint",
+            "leave out --checkpoint-every",
+        )
+        .into());
+    }
+    let (su, plan): (MeshSetup<D>, Plan) = setup(case)?;
+    fits(&cost(&su, &plan))?;
+    match plan {
+        Plan::Static(method, tolerance) => run_static(case, opts, su, (method, tolerance), t0),
+        Plan::Steps(q) => run_steps(case, opts, su, q, t0),
+    }
+}
+
+/// A solver error of a mesh run as the run reports it.
+fn solve_error(e: crate::solver::statics::StaticError) -> RunError {
+    if e.0.starts_with(crate::solver::statics::INTERRUPTED) {
+        RunError::Stopped(e.0.clone())
+    } else {
+        RunError::Input(crate::InputError::new(
+            "solver",
+            e.0.clone(),
+            "a mesh model needs displacement constraints ([[bc]]) that hold every rigid motion, e.g. symmetry planes",
+        ))
+    }
+}
+
+fn run_static<const D: usize>(
+    case: &CaseSpec,
+    opts: &RunOptions,
+    su: MeshSetup<D>,
+    (method, tolerance): (crate::solver::statics::Method, f64),
+    t0: Instant,
+) -> Result<RunResult, RunError> {
+    if !opts.quiet {
+        eprintln!(
+            "pdfem: {} — mesh {} ({} elements, {} nodes), static solve",
+            case.name,
+            su.file.display(),
+            su.model.elements.len(),
+            su.model.used_nodes()
+        );
+    }
+    if !opts.case_text.is_empty() {
+        write(&opts.out.join("case.toml"), opts.case_text.as_bytes())?;
+    }
+    let sol = crate::solver::statics::solve_mesh(
+        &su.model,
+        &su.prescribed,
+        &su.loads,
+        (method, tolerance),
+    )
+    .map_err(solve_error)?;
+    let model = &su.model;
+    let u = &sol.u;
+    let (history, observers) = history(&su, u);
+    write(&opts.out.join("history.csv"), history.to_csv().as_bytes())?;
+    let (nodes, pictures) = write_state(case, opts, model, u, false)?;
+    let used: Vec<usize> = (0..model.nodes()).filter(|&i| model.used[i]).collect();
+    let exact = super::outputs::exact_field_for::<D>(case, model.setting, &model.material)?;
+    let reference = reference_errors(model, &used, &sol, exact);
+    let summary = Summary {
+        model: model_summary(case, &su),
+        solver: "static".into(),
+        steps: 1,
+        time_step_s: None,
+        wall_s: t0.elapsed().as_secs_f64(),
+        broken_bonds: 0,
+        bonds_opened: None,
+        max_damage: 0.0,
+        completed: true,
+        interrupted: false,
+        converged: Some(true),
+        observers: (!observers.is_empty()).then_some(observers),
+        energy_balance: None,
+        crack: None,
+        reference,
+        adaptive: None,
+        graded: None,
+        pictures,
+        details: SolverDetails {
+            method: Some(
+                if sol.iterations.is_some() {
+                    "krylov"
+                } else {
+                    "direct"
+                }
+                .into(),
+            ),
+            iterations: sol.iterations,
+            unknowns: Some(sol.unknowns),
+            nonzeros: Some(sol.nonzeros),
+            relative_residual: Some(sol.relative_residual),
+            solve_wall_s: Some(sol.solve_s),
+            rigid_motion_removed: Some(sol.rigid_motion_removed),
+            ..Default::default()
+        },
+    };
+    write_summary(opts, &summary)?;
+    if !opts.quiet {
+        eprintln!(
+            "pdfem: solved {} unknowns in {:.2} s (residual {:.1e}); outputs in {}",
+            sol.unknowns,
+            sol.solve_s,
+            sol.relative_residual,
+            opts.out.display()
+        );
+    }
+    Ok(RunResult {
+        summary,
+        history,
+        nodes: if opts.files_only {
+            NodeFields::default()
+        } else {
+            nodes
+        },
+    })
+}
+
+fn write_summary(opts: &RunOptions, summary: &Summary) -> Result<(), RunError> {
+    let json = serde_json::to_string_pretty(summary)
+        .map_err(|e| RunError::Io(opts.out.clone(), std::io::Error::other(e)))?;
+    write(&opts.out.join("summary.json"), json.as_bytes())
+}
+
+/// final.csv, the VTU of the mesh's cells and the pictures of the state `u`; with
+/// `fracture`, each node's damage and largest bond stretch among them.
+fn write_state<const D: usize>(
+    case: &CaseSpec,
+    opts: &RunOptions,
+    model: &MeshModel<D>,
+    u: &[Vec<f64>; D],
+    fracture: bool,
+) -> Result<(NodeFields, Vec<String>), RunError> {
+    // final.csv: the columns of a lattice run's, then the node's tag in the mesh file
+    // and its smoothed stress.
+    let stress = model.nodal_stress(u);
+    let nu = model.material.poisson_ratio;
+    let mises: Vec<f64> = stress
+        .iter()
+        .map(|s| von_mises(s, model.setting, nu))
+        .collect();
+    let (damage, stretch) = match (&model.bonds, fracture) {
+        (Some(b), true) => (b.damage(), max_stretch(model, u)),
+        _ => (vec![0.0; model.nodes()], vec![0.0; model.nodes()]),
+    };
+    let used: Vec<usize> = (0..model.nodes()).filter(|&i| model.used[i]).collect();
+    let nodes = NodeFields {
+        dim: D,
+        position: used.iter().flat_map(|&i| model.positions[i]).collect(),
+        kind: used
+            .iter()
+            .map(|&i| match model.kind[i] {
+                crate::lattice::NodeKind::Pd => NodeFields::PD,
+                _ => NodeFields::FEM,
+            })
+            .collect(),
+        displacement: used
+            .iter()
+            .flat_map(|&i| (0..D).map(move |d| u[d][i]))
+            .collect(),
+        max_stretch: used.iter().map(|&i| stretch[i]).collect(),
+        damage: used.iter().map(|&i| damage[i]).collect(),
+    };
+    write(
+        &opts.out.join("final.csv"),
+        final_csv::<D>(&nodes, model, &used, &stress, &mises).as_bytes(),
+    )?;
+    // The snapshot with the true cells.
+    let cell_stress: Vec<Vec<f64>> = (0..model.elements.len())
+        .map(|e| model.elements.stress(e, u))
+        .collect();
+    let vtu_dir = opts.out.join("vtu");
+    std::fs::create_dir_all(&vtu_dir).map_err(|e| RunError::Io(vtu_dir.clone(), e))?;
+    let mut buf = Vec::new();
+    let dmg = fracture.then_some(&damage[..]);
+    crate::io::vtu::write_mesh_vtu(&mut buf, model, u, &stress, &cell_stress, dmg)
+        .map_err(|e| RunError::Io(vtu_dir.clone(), e))?;
+    write(&vtu_dir.join("step_000001.vtu"), &buf)?;
+    write(
+        &opts.out.join("series.pvd"),
+        crate::io::vtu::pvd(&[(1.0, "vtu/step_000001.vtu".into())]).as_bytes(),
+    )?;
+    let pictures = crate::io::pictures::mesh_fields(&opts.out, &case.name, model, u, &mises, dmg)
+        .map_err(|e| RunError::Io(opts.out.clone(), e))?;
+    Ok((nodes, pictures))
+}
+
+/// Per node, the largest stretch (–) of its intact bonds under `u` (0 without bonds).
+fn max_stretch<const D: usize>(model: &MeshModel<D>, u: &[Vec<f64>; D]) -> Vec<f64> {
+    let Some(b) = &model.bonds else {
+        return vec![0.0; model.nodes()];
+    };
+    (0..model.nodes())
+        .map(|i| {
+            (b.start[i]..b.start[i + 1])
+                .filter(|&k| b.intact[k])
+                .map(|k| b.stretch(k, i, u))
+                .fold(0.0f64, f64::max)
+        })
+        .collect()
+}
+
+/// The critical stretch of a fracture run on a mesh, refused where it is missing or
+/// where nothing loads the body.
+fn fracture_criterion<const D: usize>(su: &MeshSetup<D>) -> Result<f64, RunError> {
+    let s0 = su.critical_stretch.ok_or_else(|| {
+        crate::InputError::new(
+            "material.critical_stretch",
+            "a quasi-static run breaks bonds, and this case gives no fracture criterion",
+            "give material.critical_stretch (s0, –) or material.energy_release_rate (G0, J/m²)",
+        )
+    })?;
+    let loaded = su.prescribed.iter().flatten().any(|&v| v != 0.0)
+        || su.loads.iter().flatten().any(|&v| v != 0.0);
+    if !loaded {
+        return Err(crate::InputError::new(
+            "bc",
+            "nothing loads the body: every prescribed displacement and load is zero, so no bond ever breaks",
+            "prescribe the grip's displacement at the end of the run ([[bc]] value, m); the load steps reach it in equal parts",
+        )
+        .into());
+    }
+    Ok(s0)
+}
+
+/// summary.json's solver details of a fracture run.
+fn steps_details<const D: usize>(stepper: &MeshImplicitSteps<D>, capped: u64) -> SolverDetails {
+    SolverDetails {
+        mode: Some("implicit".into()),
+        method: Some(
+            if stepper.iterations.is_some() {
+                "krylov"
+            } else {
+                "direct"
+            }
+            .into(),
+        ),
+        unknowns: Some(stepper.unknowns),
+        solves: Some(stepper.solves),
+        solve_wall_s: Some(stepper.solve_s),
+        steps_at_relaxation_cap: Some(capped),
+        ..Default::default()
+    }
+}
+
+/// Fracture on a mesh in implicit load steps (`solver.type = "quasi-static"`,
+/// `mode = "implicit"`): solver::implicit_mesh from break to break, a history row at
+/// each load step and at each new break load, then the outputs of the last state.
+fn run_steps<const D: usize>(
+    case: &CaseSpec,
+    opts: &RunOptions,
+    mut su: MeshSetup<D>,
+    q: QuasiStaticSettings,
+    t0: Instant,
+) -> Result<RunResult, RunError> {
+    let s0 = fracture_criterion(&su)?;
+    let imp = &q.implicit;
+    if !opts.quiet {
+        eprintln!(
+            "pdfem: {} — mesh {} ({} elements, {} nodes, {} PD points), implicit load steps, s0 = {s0:.5}",
+            case.name,
+            su.file.display(),
+            su.model.elements.len(),
+            su.model.used_nodes(),
+            su.model.pd_points(),
+        );
+    }
+    if !opts.case_text.is_empty() {
+        write(&opts.out.join("case.toml"), opts.case_text.as_bytes())?;
+    }
+    let mut stepper = MeshImplicitSteps::new(
+        &su.model,
+        (imp.method, imp.tolerance),
+        imp.break_rule,
+        q.max_relaxations,
+        s0,
+    );
+    let intact = |m: &MeshModel<D>| m.bonds.as_ref().map_or(0, |b| b.count_intact());
+    let initial = intact(&su.model);
+    let mut columns: Vec<String> = [
+        "step",
+        "load_factor",
+        "solves",
+        "broken_bonds",
+        "max_damage",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    columns.extend(observer_columns::<D>(&su));
+    let mut history = Table::new(columns);
+    let mut u: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; su.model.nodes()]);
+    let mut progress = crate::progress::Progress::new(q.steps, opts.quiet);
+    let mut capped = 0u64;
+    for step in 1..=q.steps {
+        if crate::signal::requested() {
+            return Err(RunError::Stopped(format!(
+                "at load step {step} of {} (a mesh run keeps no checkpoint)",
+                q.steps
+            )));
+        }
+        let target = step as f64 / q.steps as f64;
+        let mut rows = Vec::new();
+        let (prescribed, loads) = (&su.prescribed, &su.loads);
+        let adv = {
+            let observed = Observed {
+                reactions: &su.reactions,
+                probes: &su.probes,
+            };
+            stepper
+                .advance(
+                    &mut su.model,
+                    (prescribed, loads),
+                    target,
+                    &mut u,
+                    |m, u, lam, solves| {
+                        let head = [step as f64, lam, solves as f64];
+                        rows.push(row(m, u, head, initial, observed));
+                    },
+                )
+                .map_err(solve_error)?
+        };
+        capped += adv.capped as u64;
+        history.rows.extend(rows);
+        let head = [step as f64, stepper.factor, stepper.solves as f64];
+        history.rows.push(row(
+            &su.model,
+            &u,
+            head,
+            initial,
+            Observed {
+                reactions: &su.reactions,
+                probes: &su.probes,
+            },
+        ));
+        let broken = initial - intact(&su.model);
+        progress.update(step, || {
+            format!(
+                "load {:.3}, {broken} bonds broken, {} solves",
+                stepper.factor, stepper.solves
+            )
+        });
+    }
+    progress.finish();
+    write(&opts.out.join("history.csv"), history.to_csv().as_bytes())?;
+    let model = &su.model;
+    let (nodes, mut pictures) = write_state(case, opts, model, &u, true)?;
+    let (observers, series) = reaction_summaries(&history, &su.reactions, D);
+    if !series.is_empty() {
+        crate::io::pictures::load_displacement(&opts.out, &case.name, series)
+            .map_err(|e| RunError::Io(opts.out.clone(), e))?;
+        pictures.push("load_displacement.png".into());
+    }
+    let broken = initial - intact(model);
+    let max_damage = model
+        .bonds
+        .as_ref()
+        .map_or(0.0, |b| b.damage().into_iter().fold(0.0, f64::max));
+    let summary = Summary {
+        model: model_summary(case, &su),
+        solver: "quasi-static".into(),
+        steps: q.steps,
+        time_step_s: None,
+        wall_s: t0.elapsed().as_secs_f64(),
+        broken_bonds: broken,
+        bonds_opened: None,
+        max_damage,
+        completed: true,
+        interrupted: false,
+        converged: Some(capped == 0),
+        observers: (!observers.is_empty()).then_some(observers),
+        energy_balance: None,
+        crack: None,
+        reference: None,
+        adaptive: None,
+        graded: None,
+        pictures,
+        details: steps_details(&stepper, capped),
+    };
+    write_summary(opts, &summary)?;
+    if !opts.quiet {
+        eprintln!(
+            "pdfem: {} load steps, {} solves ({:.1} s), {broken} bonds broken; outputs in {}",
+            q.steps,
+            stepper.solves,
+            stepper.solve_s,
+            opts.out.display()
+        );
+    }
+    Ok(RunResult {
+        summary,
+        history,
+        nodes: if opts.files_only {
+            NodeFields::default()
+        } else {
+            nodes
+        },
+    })
+}
+
+/// Load–displacement curves: per observer, (displacement m, force N) points.
+type Series = Vec<(String, Vec<(f64, f64)>)>;
+
+/// Per reaction observer of a fracture run: its peak and onset, and its
+/// load–displacement curve along the axis of its largest reaction.
+fn reaction_summaries(
+    history: &Table,
+    reactions: &[(String, Vec<usize>)],
+    dim: usize,
+) -> (BTreeMap<String, ObserverSummary>, Series) {
+    let mut observers = BTreeMap::new();
+    let mut series = Vec::new();
+    for (name, _) in reactions {
+        let cols: Vec<Vec<f64>> = AXES[..dim]
+            .iter()
+            .filter_map(|a| history.column(&format!("{name}_f{a}_N")))
+            .collect();
+        let magnitude: Vec<f64> = (0..history.rows.len())
+            .map(|r| cols.iter().map(|c| c[r] * c[r]).sum::<f64>().sqrt())
+            .collect();
+        // The load–displacement curve along the axis of the largest reaction.
+        let axis = (0..dim)
+            .max_by(|&a, &b| {
+                let peak = |d: usize| cols[d].iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                peak(a).total_cmp(&peak(b))
+            })
+            .unwrap_or(0);
+        let disp = history
+            .column(&format!("{name}_u{}_m", AXES[axis]))
+            .unwrap_or_default();
+        observers.insert(
+            name.clone(),
+            super::outputs::observer_summary(history, &magnitude, true, Some(&disp)),
+        );
+        series.push((
+            name.clone(),
+            disp.iter()
+                .zip(&cols[axis])
+                .map(|(&x, &f)| (x, f))
+                .collect(),
+        ));
+    }
+    (observers, series)
+}
+
+/// The history columns of the reaction and probe observers.
+fn observer_columns<const D: usize>(su: &MeshSetup<D>) -> Vec<String> {
+    let mut columns = Vec::new();
+    for (name, _) in &su.reactions {
+        columns.extend((0..D).map(|d| format!("{name}_f{}_N", AXES[d])));
+        columns.extend((0..D).map(|d| format!("{name}_u{}_m", AXES[d])));
+    }
+    for (name, _) in &su.probes {
+        columns.extend((0..D).map(|d| format!("{name}_u{}_m", AXES[d])));
+    }
+    columns
+}
+
+/// A load step's history row: `head` (step, load factor, solves), the bonds broken
+/// since the start, the largest damage, then the observers' values as
+/// [`observer_columns`] names them.
+fn row<const D: usize>(
+    m: &MeshModel<D>,
+    u: &[Vec<f64>; D],
+    head: [f64; 3],
+    initial: u64,
+    observed: Observed<'_>,
+) -> Vec<f64> {
+    let (broken, damage) = m.bonds.as_ref().map_or((0, 0.0), |b| {
+        (
+            initial - b.count_intact(),
+            b.damage().into_iter().fold(0.0, f64::max),
+        )
+    });
+    let mut row = head.to_vec();
+    row.push(broken as f64);
+    row.push(damage);
+    row.extend(observer_values(m, u, observed));
+    row
+}
+
+/// The observed node sets of a mesh case: reaction sets and probe nodes.
+#[derive(Clone, Copy)]
+struct Observed<'a> {
+    reactions: &'a [(String, Vec<usize>)],
+    probes: &'a [(String, usize)],
+}
+
+/// The reactions (the force the supports apply, −Σ f_int, N) and mean displacements
+/// (m) of the reaction sets, then the probes' displacements.
+fn observer_values<const D: usize>(
+    m: &MeshModel<D>,
+    u: &[Vec<f64>; D],
+    observed: Observed<'_>,
+) -> Vec<f64> {
+    let forces = m.internal_forces(u);
+    let mut out = Vec::new();
+    for (_, nodes) in observed.reactions {
+        out.extend((0..D).map(|d| -nodes.iter().map(|&i| forces[i][d]).sum::<f64>()));
+        out.extend(
+            (0..D).map(|d| nodes.iter().map(|&i| u[d][i]).sum::<f64>() / nodes.len() as f64),
+        );
+    }
+    for (_, i) in observed.probes {
+        out.extend((0..D).map(|d| u[d][*i]));
+    }
+    out
+}
+
+/// history.csv's one row of a static solve, with the reactions' peaks.
+fn history<const D: usize>(
+    su: &MeshSetup<D>,
+    u: &[Vec<f64>; D],
+) -> (Table, BTreeMap<String, ObserverSummary>) {
+    let mut columns = vec!["step".to_string()];
+    columns.extend(observer_columns(su));
+    let mut row = vec![1.0];
+    row.extend(observer_values(
+        &su.model,
+        u,
+        Observed {
+            reactions: &su.reactions,
+            probes: &su.probes,
+        },
+    ));
+    let mut observers = BTreeMap::new();
+    for (k, (name, _)) in su.reactions.iter().enumerate() {
+        let f = &row[1 + k * 2 * D..1 + k * 2 * D + D];
+        let peak = f.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        observers.insert(
+            name.clone(),
+            ObserverSummary {
+                peak_n: peak,
+                peak_step: Some(1),
+                ..Default::default()
+            },
+        );
+    }
+    let mut history = Table::new(columns);
+    history.rows.push(row);
+    (history, observers)
+}
+
+/// Errors against the case's exact field over the `used` nodes; a free body's against
+/// the field without its rigid motion, as the solution has none.
+fn reference_errors<const D: usize>(
+    model: &crate::coupling::mesh_model::MeshModel<D>,
+    used: &[usize],
+    sol: &crate::solver::statics::MeshSolution<D>,
+    exact: Option<super::outputs::BoxedField<D>>,
+) -> Option<super::ReferenceErrors> {
+    let u = &sol.u;
+    exact.map(|exact| {
+        let position = |k: usize| model.positions[used[k]];
+        let uu: [Vec<f64>; D] = std::array::from_fn(|d| used.iter().map(|&i| u[d][i]).collect());
+        // A free body's solution has no rigid motion: neither has the field it is
+        // compared with.
+        let fit = sol.rigid_motion_removed.then(|| {
+            crate::solver::statics::RigidFit::over(
+                used,
+                |i| model.positions[i],
+                |i| exact(&model.positions[i]),
+            )
+        });
+        let free = |x: &[f64; D]| {
+            let mut e = exact(x);
+            if let Some(f) = &fit {
+                let r = f.at(x);
+                for d in 0..D {
+                    e[d] -= r[d];
+                }
+            }
+            e
+        };
+        let exact: super::outputs::ExactField<'_, D> = &free;
+        let scale = super::outputs::reference_scale(&position, &exact, 0..used.len());
+        super::outputs::ReferenceScan::of(&position, &uu, (exact, scale), 0..used.len())
+            .errors(&position)
+    })
+}
+
+fn final_csv<const D: usize>(
+    nodes: &NodeFields,
+    model: &crate::coupling::mesh_model::MeshModel<D>,
+    used: &[usize],
+    stress: &[Vec<f64>],
+    mises: &[f64],
+) -> String {
+    let csv = nodes.to_csv();
+    let voigt: Vec<String> = (0..D)
+        .map(|d| format!("s{}{}", AXES[d], AXES[d]))
+        .chain(
+            crate::fem::element::shear_pairs(D)
+                .into_iter()
+                .map(|(p, q)| format!("s{}{}", AXES[p], AXES[q])),
+        )
+        .collect();
+    let mut out = String::with_capacity(csv.len() * 2);
+    for (k, line) in csv.lines().enumerate() {
+        out.push_str(line);
+        if k == 0 {
+            out.push_str(",node_tag");
+            for v in &voigt {
+                out.push_str(&format!(",{v}_Pa"));
+            }
+            out.push_str(",von_mises_Pa");
+        } else {
+            let i = used[k - 1];
+            out.push_str(&format!(",{}", model.mesh.node_tags[i]));
+            for s in &stress[i] {
+                out.push_str(&format!(",{s:e}"));
+            }
+            out.push_str(&format!(",{:e}", mises[i]));
+        }
+        out.push('\n');
+    }
+    out
+}
