@@ -461,7 +461,7 @@ fn fracture_on_a_mesh_asks_for_what_it_needs() {
 }
 
 #[test]
-#[ignore = "about 100 s: the 0.5 mm mesh's 90 re-solves; docs/validation.md, Meshes"]
+#[ignore = "about 45 s: the 0.5 mm mesh's 90 re-solves; docs/validation.md, Meshes"]
 fn the_hole_plate_on_a_mesh_peaks_with_the_lattices() {
     // The paper's example 3 on a triangle mesh of the lattice's spacing against the
     // lattice: the issue asks the peak within 3 %, and the crack through the same band.
@@ -504,4 +504,34 @@ fn the_hole_plate_on_a_mesh_peaks_with_the_lattices() {
             "{name}: the crack leaves the band (|y| = {y_max})"
         );
     }
+}
+
+#[test]
+fn a_kept_lu_and_bicgstab_break_the_same_bonds_on_a_mesh() {
+    // The direct re-solves iterate on an LU some breaks old before they refactor
+    // (statics::mesh::MeshResolver); BiCGSTAB + ILU(0) restarts from the last solution.
+    // Both stop at the relative residual 1e-8, far inside the tie margin of 1e-5 that
+    // decides which bonds break together: the same bonds break, and the loads agree
+    // to the solves' error. The hole plate at 1 mm (3,090 nodes, about 100 solves).
+    let mut case = Case::from_file("examples/hole_plate_mesh.toml").unwrap();
+    case.set_all(&[
+        "geometry.mesh=\"meshes/hole_plate_coupled_1mm.msh\"",
+        "pd.horizon=3e-3",
+    ])
+    .unwrap();
+    let direct = run(&case, "kept-lu", None);
+    case.set_all(&["solver.method=\"krylov\""]).unwrap();
+    let krylov = run(&case, "bicgstab", None);
+    let d = &direct.summary;
+    assert!(
+        d.details.factorisations.unwrap() < d.details.solves.unwrap() / 4,
+        "{:?} factorisations for {:?} solves",
+        d.details.factorisations,
+        d.details.solves
+    );
+    assert_eq!(d.broken_bonds, krylov.summary.broken_bonds);
+    assert_eq!(direct.nodes.damage, krylov.nodes.damage);
+    let peak = |r: &RunResult| r.summary.observers.as_ref().unwrap()["top"].peak_n;
+    let (a, b) = (peak(&direct), peak(&krylov));
+    assert!((a / b - 1.0).abs() < 1e-6, "peaks {a} and {b}");
 }

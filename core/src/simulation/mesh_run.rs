@@ -28,7 +28,9 @@ struct Cost {
 }
 
 /// The solves a fracture run is assumed to make beyond its load steps: a crack that
-/// runs re-solves at one load about once per cell it crosses (measured: see the hole plate mesh in docs/validation.md).
+/// runs re-solves at one load about once per cell it crosses (the 0.5 mm hole plate
+/// mesh: 90 solves, 16 of them factorisations, in 39 s; the estimate, one full solve's
+/// time for each, gives 42 s).
 const ASSUMED_RESOLVES: f64 = 100.0;
 
 /// What a mesh case's run, as `plan` says, will cost.
@@ -547,13 +549,14 @@ fn steps_details<const D: usize>(stepper: &MeshImplicitSteps<D>, capped: u64) ->
     SolverDetails {
         mode: Some("implicit".into()),
         method: Some(
-            if stepper.iterations.is_some() {
-                "krylov"
-            } else {
+            if stepper.resolver.is_some() {
                 "direct"
+            } else {
+                "krylov"
             }
             .into(),
         ),
+        factorisations: stepper.resolver.as_ref().map(|r| r.factorisations),
         unknowns: Some(stepper.unknowns),
         solves: Some(stepper.solves),
         solve_wall_s: Some(stepper.solve_s),
@@ -589,6 +592,7 @@ fn run_steps<const D: usize>(
     }
     let mut stepper = MeshImplicitSteps::new(
         &su.model,
+        &su.prescribed,
         (imp.method, imp.tolerance),
         imp.break_rule,
         q.max_relaxations,

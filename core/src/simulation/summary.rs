@@ -354,6 +354,10 @@ pub struct SolverDetails {
     /// re-solves of a cascade, solver::patch).
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub local_relaxations: Option<u64>,
+    /// Quasi-static, implicit on a mesh with the direct method: numeric LU
+    /// factorisations (the other solves iterated on an older factor).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub factorisations: Option<u64>,
     /// Quasi-static: load steps whose re-equilibrations hit `max_relaxations`.
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub steps_at_relaxation_cap: Option<u64>,

@@ -9,10 +9,11 @@
 //!
 //! Every re-solve is of the whole model to the full tolerance: the exact path, which
 //! the lattice's cascade certifies its patches against. A mesh has no slot grid for
-//! patches, and its re-solves start from the last solution (Krylov) or refactor (LU).
+//! patches. Direct re-solves keep the LU's analysis and iterate on the last factor
+//! before refactoring ([`MeshResolver`]); Krylov ones start from the last solution.
 
 use super::implicit::{tie_limit, Advance, BreakRule, AT_CRITICAL, STABILISE};
-use super::statics::mesh::{solve_mesh_with, MeshSolveExtras};
+use super::statics::mesh::{mesh_direct_limit, solve_mesh_with, MeshResolver, MeshSolveExtras};
 use super::statics::{Method, StaticError};
 use crate::coupling::mesh_model::MeshModel;
 use crate::lattice::NodeKind;
@@ -34,6 +35,8 @@ pub struct MeshImplicitSteps<const D: usize> {
     pub iterations: Option<u64>,
     method: Method,
     tolerance: f64,
+    /// The kept LU of direct re-solves (`None`: BiCGSTAB + ILU(0)).
+    pub resolver: Option<MeshResolver>,
     rule: BreakRule,
     max_rounds: u64,
     /// Critical stretch of every bond (–).
@@ -51,6 +54,7 @@ impl<const D: usize> MeshImplicitSteps<D> {
     /// `max_rounds` (re-solves at one load) as the lattice's.
     pub fn new(
         model: &MeshModel<D>,
+        prescribed: &[Option<f64>],
         (method, tolerance): (Method, f64),
         rule: BreakRule,
         max_rounds: u64,
@@ -70,7 +74,16 @@ impl<const D: usize> MeshImplicitSteps<D> {
                 }
             }
         }
+        let unknowns = (0..model.nodes() * D)
+            .filter(|&g| model.used[g / D] && prescribed[g].is_none())
+            .count();
+        let direct = match method {
+            Method::Direct => true,
+            Method::Krylov => false,
+            Method::Auto => unknowns <= mesh_direct_limit(D),
+        };
         Self {
+            resolver: direct.then(MeshResolver::default),
             factor: 0.0,
             solves: 0,
             solve_s: 0.0,
@@ -152,16 +165,25 @@ impl<const D: usize> MeshImplicitSteps<D> {
                 Some((n, u1)) if n == intact => u1,
                 last => {
                     let start = current.take().or(last.map(|l| l.1));
-                    let sol = solve_mesh_with(
-                        model,
-                        prescribed,
-                        loads,
-                        (self.method, self.tolerance),
-                        &MeshSolveExtras {
-                            shift: Some(&self.shift),
-                            start: start.as_ref(),
-                        },
-                    )?;
+                    let sol = match &mut self.resolver {
+                        Some(r) => r.solve(
+                            model,
+                            (prescribed, loads),
+                            &self.shift,
+                            start.as_ref(),
+                            self.tolerance,
+                        )?,
+                        None => solve_mesh_with(
+                            model,
+                            prescribed,
+                            loads,
+                            (self.method, self.tolerance),
+                            &MeshSolveExtras {
+                                shift: Some(&self.shift),
+                                start: start.as_ref(),
+                            },
+                        )?,
+                    };
                     self.solves += 1;
                     rep.solves += 1;
                     self.solve_s += sol.solve_s;

@@ -119,8 +119,25 @@ pub(super) fn bicgstab_ilu(
     tolerance: f64,
     x0: Option<Vec<f64>>,
 ) -> Result<Iterated, StaticError> {
-    let dot = |u: &[f64], v: &[f64]| crate::numeric::dot(u, v);
     let m = Ilu0::new(a, n)?;
+    bicgstab_with(a, (b, tolerance), x0, |r, z| m.solve(r, z), MAX_ITERATIONS)
+}
+
+/// Iterations after which BiCGSTAB gives up.
+const MAX_ITERATIONS: u64 = 20_000;
+
+/// Solves `A x = b` to `‖b − A x‖ ≤ tolerance ‖b‖` by BiCGSTAB right-preconditioned with
+/// `precondition(r, z)` (z ≈ A⁻¹ r), from `x0` (zero if `None`), in at most
+/// `max_iterations`.
+pub(super) fn bicgstab_with(
+    a: &Csr,
+    (b, tolerance): (&[f64], f64),
+    x0: Option<Vec<f64>>,
+    mut precondition: impl FnMut(&[f64], &mut [f64]),
+    max_iterations: u64,
+) -> Result<Iterated, StaticError> {
+    let n = b.len();
+    let dot = |u: &[f64], v: &[f64]| crate::numeric::dot(u, v);
     let bnorm = dot(b, b).sqrt();
     let mut x = x0.unwrap_or_else(|| vec![0.0; n]);
     if bnorm == 0.0 {
@@ -142,8 +159,7 @@ pub(super) fn bicgstab_ilu(
     let (mut rho, mut alpha, mut omega) = (1.0, 1.0, 1.0);
     let (mut v, mut p) = (vec![0.0; n], vec![0.0; n]);
     let (mut ph, mut sh, mut t) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
-    const MAX_ITERATIONS: u64 = 20_000;
-    for it in 1..=MAX_ITERATIONS {
+    for it in 1..=max_iterations {
         if crate::signal::requested() {
             return Err(super::interrupted("iterative solve"));
         }
@@ -157,7 +173,7 @@ pub(super) fn bicgstab_ilu(
             .zip(&r)
             .zip(&v)
             .for_each(|((p, r), v)| *p = r + beta * (*p - omega * v));
-        m.solve(&p, &mut ph);
+        precondition(&p, &mut ph);
         apply(a, &ph, &mut v);
         alpha = rho / dot(&r0, &v);
         // s = r − α v, kept in r.
@@ -166,7 +182,7 @@ pub(super) fn bicgstab_ilu(
             x.par_iter_mut().zip(&ph).for_each(|(x, p)| *x += alpha * p);
             return Ok(Iterated { x, iterations: it });
         }
-        m.solve(&r, &mut sh);
+        precondition(&r, &mut sh);
         apply(a, &sh, &mut t);
         omega = dot(&t, &r) / dot(&t, &t);
         x.par_iter_mut()
@@ -179,6 +195,6 @@ pub(super) fn bicgstab_ilu(
         }
     }
     Err(StaticError(format!(
-        "BiCGSTAB with ILU(0) did not reach the relative residual {tolerance:e} in {MAX_ITERATIONS} iterations"
+        "BiCGSTAB did not reach the relative residual {tolerance:e} in {max_iterations} iterations"
     )))
 }

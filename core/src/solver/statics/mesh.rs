@@ -84,139 +84,261 @@ pub fn solve_mesh_with<const D: usize>(
     extras: &MeshSolveExtras<'_, D>,
 ) -> Result<MeshSolution<D>, StaticError> {
     let t0 = Instant::now();
-    let nodes = model.nodes();
-    let free_body =
-        (0..nodes).all(|i| !model.used[i] || (0..D).all(|d| prescribed[i * D + d].is_none()));
-    let pinned;
-    let prescribed = if free_body {
-        balanced(model, loads)?;
-        pinned = pins(model, prescribed);
-        &pinned[..]
-    } else {
-        prescribed
-    };
-    let mut index = vec![usize::MAX; nodes * D];
-    let mut n = 0;
-    for i in 0..nodes {
-        for d in 0..D {
-            if model.used[i] && prescribed[i * D + d].is_none() {
-                index[i * D + d] = n;
-                n += 1;
-            }
-        }
-    }
-    if n == 0 {
-        return Err(StaticError(
-            "every component is prescribed: there is nothing to solve".into(),
-        ));
-    }
-    // A singular system with a consistent right-hand side (a pure-traction load in
-    // balance) factorises without complaint and returns one solution plus an arbitrary
-    // rigid motion; so a free body is found here, not left to the pivots.
-    if let Some(mode) = free_rigid_mode(model, prescribed) {
-        return Err(StaticError(format!(
-            "the stiffness matrix is singular: the prescribed displacements leave the body free to move ({mode})"
-        )));
-    }
-    let rows: Vec<(Vec<usize>, Vec<f64>, [f64; D])> = (0..nodes)
-        .into_par_iter()
-        .map(|i| node_rows(model, i, &index, prescribed, extras.shift))
-        .collect();
-    let mut row_ptr = Vec::with_capacity(n + 1);
-    row_ptr.push(0);
-    let mut col = Vec::new();
-    let mut val = Vec::new();
-    let mut b = vec![0.0; n];
-    for (i, (cols, vals, moved)) in rows.into_iter().enumerate() {
-        let free: Vec<usize> = (0..D).filter(|&p| index[i * D + p] != usize::MAX).collect();
-        let per_row = if free.is_empty() {
-            0
-        } else {
-            cols.len() / free.len()
-        };
-        for (r, &p) in free.iter().enumerate() {
-            col.extend_from_slice(&cols[r * per_row..(r + 1) * per_row]);
-            val.extend_from_slice(&vals[r * per_row..(r + 1) * per_row]);
-            row_ptr.push(col.len());
-            b[index[i * D + p]] = loads[i][p] - moved[p];
-        }
-    }
-    let nonzeros = val.len();
-    let csr = Csr {
-        row_ptr,
-        col,
-        val,
-        rhs_prescribed: Vec::new(),
-    };
+    let sys = MeshSystem::assemble(model, prescribed, loads, extras.shift)?;
+    let n = sys.unknowns();
     let direct = match method {
         super::Method::Direct => true,
         super::Method::Krylov => false,
         super::Method::Auto => n <= mesh_direct_limit(D),
     };
-    let (csr, b, x, iterations) = if direct {
+    let (sys, x, iterations) = if direct {
         interruptible("sparse LU factorisation", move || {
-            let x = lu_solve(&csr, n, &b)?;
-            Ok((csr, b, x, None))
+            let x = lu_solve(&sys.csr, n, &sys.b)?;
+            Ok((sys, x, None))
         })?
     } else {
-        let x0 = extras.start.map(|u0| {
-            let mut x0 = vec![0.0; n];
-            for (g, &k) in index.iter().enumerate() {
-                if k != usize::MAX {
-                    x0[k] = u0[g % D][g / D];
+        let x0 = extras.start.map(|u0| sys.restrict(u0));
+        let it = super::ilu::bicgstab_ilu(&sys.csr, n, &sys.b, tolerance, x0)?;
+        (sys, it.x, Some(it.iterations))
+    };
+    Ok(sys.solution(model, &x, iterations, t0))
+}
+
+/// The assembled free–free system of a mesh model: `K x = b` over the components not
+/// prescribed, with the prescribed ones moved to the right-hand side.
+pub struct MeshSystem {
+    /// Per node and axis (`i·D + d`): the unknown's index, `usize::MAX` where prescribed
+    /// or unused.
+    index: Vec<usize>,
+    /// The prescribed values, with a free body's pins.
+    prescribed: Vec<Option<f64>>,
+    free_body: bool,
+    /// The matrix (rows in unknown order, columns ascending).
+    csr: Csr,
+    /// The right-hand side (N).
+    b: Vec<f64>,
+}
+
+impl MeshSystem {
+    /// Assembles `model`'s system under `prescribed` (m) and `loads` (N), with the
+    /// optional diagonal `shift` of the PD points ([`MeshSolveExtras::shift`]). A free
+    /// body is pinned (its loads must balance); constraints that leave some rigid motion
+    /// free are refused.
+    pub fn assemble<const D: usize>(
+        model: &MeshModel<D>,
+        prescribed: &[Option<f64>],
+        loads: &[[f64; D]],
+        shift: Option<&[f64]>,
+    ) -> Result<Self, StaticError> {
+        let nodes = model.nodes();
+        let free_body =
+            (0..nodes).all(|i| !model.used[i] || (0..D).all(|d| prescribed[i * D + d].is_none()));
+        let prescribed = if free_body {
+            balanced(model, loads)?;
+            pins(model, prescribed)
+        } else {
+            prescribed.to_vec()
+        };
+        let mut index = vec![usize::MAX; nodes * D];
+        let mut n = 0;
+        for i in 0..nodes {
+            for d in 0..D {
+                if model.used[i] && prescribed[i * D + d].is_none() {
+                    index[i * D + d] = n;
+                    n += 1;
                 }
             }
-            x0
-        });
-        let it = super::ilu::bicgstab_ilu(&csr, n, &b, tolerance, x0)?;
-        (csr, b, it.x, Some(it.iterations))
-    };
-    let mut r2 = 0.0;
-    let mut b2 = 0.0;
-    for k in 0..n {
-        let kx: f64 = (csr.row_ptr[k]..csr.row_ptr[k + 1])
-            .map(|t| csr.val[t] * x[csr.col[t]])
-            .sum();
-        r2 += (b[k] - kx).powi(2);
-        b2 += b[k] * b[k];
-    }
-    let mut u: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; nodes]);
-    for i in 0..nodes {
-        for d in 0..D {
-            u[d][i] = match (index[i * D + d], prescribed[i * D + d]) {
-                (usize::MAX, Some(v)) if model.used[i] => v,
-                (usize::MAX, _) => 0.0,
-                (k, _) => x[k],
-            };
         }
-    }
-    if free_body {
-        let used: Vec<usize> = (0..nodes).filter(|&i| model.used[i]).collect();
-        let fit = super::RigidFit::over(
-            &used,
-            |i| model.positions[i],
-            |i| std::array::from_fn(|d| u[d][i]),
-        );
-        for &i in &used {
-            let r = fit.at(&model.positions[i]);
-            for d in 0..D {
-                u[d][i] -= r[d];
+        if n == 0 {
+            return Err(StaticError(
+                "every component is prescribed: there is nothing to solve".into(),
+            ));
+        }
+        // A singular system with a consistent right-hand side (a pure-traction load in
+        // balance) factorises without complaint and returns one solution plus an
+        // arbitrary rigid motion; so a free body is found here, not left to the pivots.
+        if let Some(mode) = free_rigid_mode(model, &prescribed) {
+            return Err(StaticError(format!(
+                "the stiffness matrix is singular: the prescribed displacements leave the body free to move ({mode})"
+            )));
+        }
+        let rows: Vec<(Vec<usize>, Vec<f64>, [f64; D])> = (0..nodes)
+            .into_par_iter()
+            .map(|i| node_rows(model, i, &index, &prescribed, shift))
+            .collect();
+        let mut row_ptr = Vec::with_capacity(n + 1);
+        row_ptr.push(0);
+        let mut col = Vec::new();
+        let mut val = Vec::new();
+        let mut b = vec![0.0; n];
+        for (i, (cols, vals, moved)) in rows.into_iter().enumerate() {
+            let free: Vec<usize> = (0..D).filter(|&p| index[i * D + p] != usize::MAX).collect();
+            let per_row = if free.is_empty() {
+                0
+            } else {
+                cols.len() / free.len()
+            };
+            for (r, &p) in free.iter().enumerate() {
+                col.extend_from_slice(&cols[r * per_row..(r + 1) * per_row]);
+                val.extend_from_slice(&vals[r * per_row..(r + 1) * per_row]);
+                row_ptr.push(col.len());
+                b[index[i * D + p]] = loads[i][p] - moved[p];
             }
         }
+        Ok(Self {
+            index,
+            prescribed,
+            free_body,
+            csr: Csr {
+                row_ptr,
+                col,
+                val,
+                rhs_prescribed: Vec::new(),
+            },
+            b,
+        })
     }
-    Ok(MeshSolution {
-        iterations,
-        rigid_motion_removed: free_body,
-        u,
-        unknowns: n,
-        nonzeros,
-        relative_residual: if b2 > 0.0 {
-            (r2 / b2).sqrt()
-        } else {
-            r2.sqrt()
-        },
-        solve_s: t0.elapsed().as_secs_f64(),
-    })
+
+    /// Number of unknowns.
+    pub fn unknowns(&self) -> usize {
+        self.b.len()
+    }
+
+    /// The unknowns of the displacements `u` (m, per axis, per node).
+    pub fn restrict<const D: usize>(&self, u: &[Vec<f64>; D]) -> Vec<f64> {
+        let mut x = vec![0.0; self.unknowns()];
+        for (g, &k) in self.index.iter().enumerate() {
+            if k != usize::MAX {
+                x[k] = u[g % D][g / D];
+            }
+        }
+        x
+    }
+
+    /// The solution of unknowns `x`: the displacements with the prescribed values (and
+    /// a free body's rigid motion taken out), and the residual.
+    pub fn solution<const D: usize>(
+        &self,
+        model: &MeshModel<D>,
+        x: &[f64],
+        iterations: Option<u64>,
+        t0: Instant,
+    ) -> MeshSolution<D> {
+        let (csr, b, n) = (&self.csr, &self.b, self.unknowns());
+        let nodes = model.nodes();
+        let mut r2 = 0.0;
+        let mut b2 = 0.0;
+        for k in 0..n {
+            let kx: f64 = (csr.row_ptr[k]..csr.row_ptr[k + 1])
+                .map(|t| csr.val[t] * x[csr.col[t]])
+                .sum();
+            r2 += (b[k] - kx).powi(2);
+            b2 += b[k] * b[k];
+        }
+        let mut u: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; nodes]);
+        for i in 0..nodes {
+            for d in 0..D {
+                u[d][i] = match (self.index[i * D + d], self.prescribed[i * D + d]) {
+                    (usize::MAX, Some(v)) if model.used[i] => v,
+                    (usize::MAX, _) => 0.0,
+                    (k, _) => x[k],
+                };
+            }
+        }
+        if self.free_body {
+            let used: Vec<usize> = (0..nodes).filter(|&i| model.used[i]).collect();
+            let fit = super::RigidFit::over(
+                &used,
+                |i| model.positions[i],
+                |i| std::array::from_fn(|d| u[d][i]),
+            );
+            for &i in &used {
+                let r = fit.at(&model.positions[i]);
+                for d in 0..D {
+                    u[d][i] -= r[d];
+                }
+            }
+        }
+        MeshSolution {
+            iterations,
+            rigid_motion_removed: self.free_body,
+            u,
+            unknowns: n,
+            nonzeros: csr.val.len(),
+            relative_residual: if b2 > 0.0 {
+                (r2 / b2).sqrt()
+            } else {
+                r2.sqrt()
+            },
+            solve_s: t0.elapsed().as_secs_f64(),
+        }
+    }
+}
+
+/// Iterations a re-solve preconditioned by an older LU may take before the matrix is
+/// refactored instead: one iteration applies the factor twice (on the 0.5 mm hole plate
+/// mesh 2 × 16 ms, against 0.56 s for a numeric refactorisation), so ten iterations cost
+/// about half a refactorisation.
+const REUSE_ITERATIONS: u64 = 10;
+
+/// Re-solves of one mesh model whose bonds break between them (solver::implicit_mesh):
+/// the matrix keeps its pattern (a broken bond's entries stay, as zeros), so its LU is
+/// analysed once; a re-solve first iterates from the last solution with BiCGSTAB
+/// preconditioned by the last factor, exact but for the bonds broken since, and
+/// refactors only when that takes more than [`REUSE_ITERATIONS`].
+#[derive(Default)]
+pub struct MeshResolver {
+    lu: Option<super::direct::KeptLu>,
+    /// Numeric factorisations made.
+    pub factorisations: u64,
+    /// Re-solves done by iterating on an older factor.
+    pub reused: u64,
+}
+
+impl MeshResolver {
+    /// Solves `model` under `prescribed` and `loads` with the PD points' diagonal
+    /// `shift`, to the relative residual `tolerance` (or exactly, where it refactors),
+    /// starting from `start`.
+    pub fn solve<const D: usize>(
+        &mut self,
+        model: &MeshModel<D>,
+        (prescribed, loads): (&[Option<f64>], &[[f64; D]]),
+        shift: &[f64],
+        start: Option<&[Vec<f64>; D]>,
+        tolerance: f64,
+    ) -> Result<MeshSolution<D>, StaticError> {
+        let t0 = Instant::now();
+        let sys = MeshSystem::assemble(model, prescribed, loads, Some(shift))?;
+        let n = sys.unknowns();
+        if let (Some(lu), Some(u0)) = (self.lu.as_mut().filter(|lu| lu.fits(&sys.csr)), start) {
+            let x0 = sys.restrict(u0);
+            let it = super::ilu::bicgstab_with(
+                &sys.csr,
+                (&sys.b, tolerance),
+                Some(x0),
+                |r, z| lu.apply(r, z),
+                REUSE_ITERATIONS,
+            );
+            if let Ok(it) = it {
+                self.reused += 1;
+                return Ok(sys.solution(model, &it.x, Some(it.iterations), t0));
+            }
+        }
+        match self.lu.as_mut().filter(|lu| lu.fits(&sys.csr)) {
+            Some(lu) => lu.refactor(&sys.csr)?,
+            None => self.lu = Some(super::direct::KeptLu::new(&sys.csr, n)?),
+        }
+        self.factorisations += 1;
+        let lu = self.lu.as_mut().expect("factored above");
+        let mut x = vec![0.0; n];
+        lu.apply(&sys.b, &mut x);
+        if x.iter().any(|v| !v.is_finite()) {
+            return Err(StaticError(
+                "the direct solve produced non-finite values: the stiffness is singular".into(),
+            ));
+        }
+        Ok(sys.solution(model, &x, None, t0))
+    }
 }
 
 /// Node `i`'s D rows over the free columns (their columns and values) and what its
