@@ -213,11 +213,8 @@ fn mesh_input_errors_name_the_key_and_the_fix() {
             &["traction", "boundary facets", "Physical Curve"],
         ),
         (
-            &[(
-                "[solver]\ntype = \"static\"",
-                "[solver]\ntype = \"explicit\"\nsteps = 10",
-            )],
-            &["solver.type", "static"],
+            &[("[solver]\ntype = \"static\"", "[solver]\ntype = \"adr\"")],
+            &["solver.type", "`adr`", "explicit"],
         ),
         (
             &[(
@@ -534,4 +531,82 @@ fn a_kept_lu_and_bicgstab_break_the_same_bonds_on_a_mesh() {
     let peak = |r: &RunResult| r.summary.observers.as_ref().unwrap()["top"].peak_n;
     let (a, b) = (peak(&direct), peak(&krylov));
     assert!((a / b - 1.0).abs() < 1e-6, "peaks {a} and {b}");
+}
+
+#[test]
+fn a_damped_explicit_run_on_a_mesh_settles_on_the_static_answer() {
+    // Velocity Verlet with lumped masses on the coupled plate, the right edge moved by
+    // 10 µm on a smooth 2 ms ramp, then held, with mass-proportional damping of
+    // 8000 /s (about half the lowest mode's critical value): 4 ms later the slowest
+    // mode has decayed by e^-16 and the plate is at rest in the static state. The
+    // explicit forces use the bonds' nonlinear stretch and the static solve their
+    // linearisation, which differ at a strain of 1e-5 by its square: the reactions agree
+    // far inside 1e-6 (measured 6e-8).
+    let mut case = Case::from_file("examples/plate_tension_mesh_coupled.toml").unwrap();
+    case.set_all(&[
+        "load=[]",
+        "bc=[{set=\"left\", axis=\"x\", kind=\"displacement\"}, {set=\"bottom\", axis=\"y\", kind=\"displacement\"}, {set=\"right\", axis=\"x\", kind=\"displacement\", value=1.0e-5, ramp={type=\"smooth\", duration=2.0e-3}}]",
+    ])
+    .unwrap();
+    let mut explicit = case.clone();
+    explicit
+        .set_all(&["solver={type=\"explicit\", end_time=6.0e-3, damping=8000.0}"])
+        .unwrap();
+    let d = run(&explicit, "damped", None);
+    let s = run(&case, "damped-static", None);
+    let reaction = |r: &RunResult| *r.history.column("left_fx_N").unwrap().last().unwrap();
+    let (rd, rs) = (reaction(&d), reaction(&s));
+    println!("reaction: explicit {rd:.9e} N, static {rs:.9e} N");
+    assert!((rd / rs - 1.0).abs() < 1e-6, "explicit {rd}, static {rs}");
+    let ke = *d
+        .history
+        .column("kinetic_energy_J")
+        .unwrap()
+        .last()
+        .unwrap();
+    assert!(ke < 1e-15, "kinetic energy left: {ke:e} J");
+    let dt = d.summary.time_step_s.unwrap();
+    let limit = d.summary.model.stable_time_step_s.unwrap();
+    assert!(
+        (dt / limit - 0.8).abs() < 1e-12,
+        "dt {dt:e} of the limit {limit:e}"
+    );
+}
+
+#[test]
+fn an_explicit_crack_on_a_mesh_runs_from_the_hole_and_is_the_same_bits_on_two_threads() {
+    // The hole plate at 1 mm pulled apart at 2 m/s: bonds break where their nonlinear
+    // stretch passes s0, the crack leaves the hole's sides along the load-normal line
+    // and reaches the FEM frame, and the run (a gather per point, bonds broken in point
+    // order) is the same bits on one and two threads.
+    let mut case = Case::from_file("examples/hole_plate_mesh.toml").unwrap();
+    case.set_all(&[
+        "geometry.mesh=\"meshes/hole_plate_coupled_1mm.msh\"",
+        "pd.horizon=3e-3",
+        "solver={type=\"explicit\", end_time=1.5e-4}",
+        "bc=[{set=\"top\", axis=\"y\", kind=\"velocity\", value=2.0, ramp={type=\"linear\", duration=1e-5}}, {set=\"bottom\", axis=\"y\", kind=\"velocity\", value=-2.0, ramp={type=\"linear\", duration=1e-5}}, {set=\"pin\", axis=\"x\", kind=\"displacement\"}]",
+    ])
+    .unwrap();
+    let one = run(&case, "explicit1", Some(1));
+    let two = run(&case, "explicit2", Some(2));
+    assert_eq!(one.nodes.displacement, two.nodes.displacement);
+    assert_eq!(one.nodes.damage, two.nodes.damage);
+    assert!(one.summary.broken_bonds > 1000);
+    let n = &one.nodes;
+    let cracked: Vec<[f64; 2]> = (0..n.damage.len())
+        .filter(|&k| n.damage[k] >= 0.3)
+        .map(|k| [n.position[2 * k], n.position[2 * k + 1]])
+        .collect();
+    let x_lo = cracked.iter().map(|p| p[0]).fold(f64::INFINITY, f64::min);
+    let x_hi = cracked
+        .iter()
+        .map(|p| p[0])
+        .fold(f64::NEG_INFINITY, f64::max);
+    let y_max = cracked.iter().map(|p| p[1].abs()).fold(0.0, f64::max);
+    println!(
+        "{} cracked points, x in [{x_lo:.4}, {x_hi:.4}] m, |y| ≤ {y_max:.4} m",
+        cracked.len()
+    );
+    assert!(x_lo < -0.02 && x_hi > 0.02, "the crack stops short");
+    assert!(y_max <= 3e-3, "the crack leaves the band: |y| = {y_max}");
 }

@@ -30,7 +30,16 @@ pub struct MeshSetup<const D: usize> {
     /// or the continuum's s0 of `energy_release_rate` for the kernel, setting and
     /// horizon (docs/model.md §2).
     pub critical_stretch: Option<f64>,
+    /// The prescribed components as an explicit run applies them in time (`slots` are
+    /// node indices).
+    pub constraints: Vec<crate::bc::Constraint>,
+    /// Per `[[load]]`: its nodal forces at full amplitude (N) and its time ramp; `loads`
+    /// is their sum.
+    pub load_parts: LoadParts<D>,
 }
+
+/// Per `[[load]]`: its nodal forces at full amplitude (N) and its time ramp.
+pub type LoadParts<const D: usize> = Vec<(Vec<[f64; D]>, crate::bc::Ramp)>;
 
 /// A key a mesh case may not set yet, with why.
 fn refuse(key: &str, why: &str) -> InputError {
@@ -86,7 +95,7 @@ fn refuse_lattice_keys(case: &CaseSpec) -> Result<(), InputError> {
         return Err(refuse("no_fail", "unbreakable sets are not kept"));
     }
     if !case.initial_velocity.is_empty() {
-        return Err(refuse("initial_velocity", "dynamics does not run"));
+        return Err(refuse("initial_velocity", "initial velocities are not set"));
     }
     let m = &case.material;
     if (m.energy_release_rate.is_some() || m.critical_stretch.is_some()) && case.pd.is_none() {
@@ -113,11 +122,14 @@ fn refuse_lattice_keys(case: &CaseSpec) -> Result<(), InputError> {
             "PD corrections have no bonds to act on",
         ));
     }
-    if case.solver.kind != "static" && case.solver.kind != "quasi-static" {
+    if !matches!(
+        case.solver.kind.as_str(),
+        "static" | "quasi-static" | "explicit"
+    ) {
         return Err(InputError::new(
             "solver.type",
             format!("`{}` does not run on a mesh yet", case.solver.kind),
-            "mesh cases run solver.type = \"static\" (a direct or iterative sparse solve) or \"quasi-static\" with mode = \"implicit\" (fracture in implicit load steps) today",
+            "mesh cases run solver.type = \"static\" (a direct or iterative sparse solve), \"quasi-static\" with mode = \"implicit\" (fracture in implicit load steps) or \"explicit\" today",
         ));
     }
     Ok(())
@@ -218,23 +230,42 @@ pub fn mesh_setup<const D: usize>(case: &CaseSpec) -> Result<MeshSetup<D>, Input
         })
     };
     let mut prescribed = vec![None; model.nodes() * D];
+    let mut constraints = Vec::new();
     for (k, bc) in case.bcs.iter().enumerate() {
         let key = format!("bc[{k}]");
-        if bc.kind != crate::bc::Prescribed::Displacement {
+        if bc.kind != crate::bc::Prescribed::Displacement && case.solver.kind != "explicit" {
             return Err(InputError::new(
                 format!("{key}.kind"),
-                "a static solve prescribes displacements",
-                "use kind = \"displacement\"",
+                format!("a {} run prescribes displacements", case.solver.kind),
+                "use kind = \"displacement\" (velocities are for explicit runs)",
             ));
         }
         let axes = super::build::axis_of(&bc.axis, D, &format!("{key}.axis"))?;
-        for &i in get(&bc.set, &format!("{key}.set"))? {
+        let nodes = get(&bc.set, &format!("{key}.set"))?;
+        for &i in nodes {
             for &d in &axes {
                 prescribed[i * D + d] = Some(bc.value);
             }
         }
+        for &d in &axes {
+            constraints.push(crate::bc::Constraint {
+                slots: nodes.clone(),
+                axis: d,
+                kind: bc.kind,
+                value: bc.value,
+                ramp: bc.ramp,
+            });
+        }
     }
-    let loads = loads(case, &model, &sets)?;
+    let load_parts = loads(case, &model, &sets)?;
+    let mut loads = vec![[0.0; D]; model.nodes()];
+    for (part, _) in &load_parts {
+        for (l, p) in loads.iter_mut().zip(part) {
+            for d in 0..D {
+                l[d] += p[d];
+            }
+        }
+    }
     let mut reactions = Vec::new();
     let mut probes = Vec::new();
     for (k, o) in case.observers.iter().enumerate() {
@@ -284,6 +315,8 @@ pub fn mesh_setup<const D: usize>(case: &CaseSpec) -> Result<MeshSetup<D>, Input
         reactions,
         probes,
         critical_stretch,
+        constraints,
+        load_parts,
     })
 }
 
@@ -447,9 +480,9 @@ fn loads<const D: usize>(
     case: &CaseSpec,
     model: &MeshModel<D>,
     sets: &BTreeMap<String, Vec<usize>>,
-) -> Result<Vec<[f64; D]>, InputError> {
+) -> Result<LoadParts<D>, InputError> {
     let mesh = &model.mesh;
-    let mut loads = vec![[0.0; D]; model.nodes()];
+    let mut parts = Vec::new();
     let thickness = match model.setting {
         Setting::PlaneStress { thickness } | Setting::PlaneStrain { thickness } => thickness,
         _ => 1.0,
@@ -467,6 +500,7 @@ fn loads<const D: usize>(
     let volume = model.elements.lumped_masses(model.nodes(), 1.0);
     for (k, l) in case.loads.iter().enumerate() {
         let key = format!("load[{k}]");
+        let mut loads = vec![[0.0; D]; model.nodes()];
         let nodes = sets.get(&l.set).ok_or_else(|| {
             InputError::new(
                 format!("{key}.set"),
@@ -525,6 +559,7 @@ fn loads<const D: usize>(
                 }
             }
         }
+        parts.push((loads, l.ramp));
     }
-    Ok(loads)
+    Ok(parts)
 }

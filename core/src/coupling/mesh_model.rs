@@ -284,6 +284,92 @@ impl<const D: usize> MeshModel<D> {
         f
     }
 
+    /// The forces (N) per node of an explicit run: the FEM elements' linear forces at
+    /// FEM nodes, the PD points' bond forces with the bonds' nonlinear stretch
+    /// ([`PointBonds::force`]); bonds stretched to `s0` or past give none and are
+    /// broken after the sweep, in point order (the same bits on any thread count).
+    /// Returns the forces and the bonds broken.
+    pub fn explicit_forces(&mut self, u: &[Vec<f64>; D], s0: f64) -> (Vec<[f64; D]>, u64) {
+        use rayon::prelude::*;
+        let mut f = self.elements.forces(u, &self.incidence);
+        let Some(b) = &mut self.bonds else {
+            return (f, 0);
+        };
+        let kind = &self.kind;
+        let bonds = &*b;
+        let past: Vec<(usize, Vec<usize>)> = f
+            .par_iter_mut()
+            .enumerate()
+            .filter(|(i, _)| kind[*i] == NodeKind::Pd)
+            .filter_map(|(i, fi)| {
+                let mut past = Vec::new();
+                *fi = bonds.force(i, u, s0, &mut past);
+                (!past.is_empty()).then_some((i, past))
+            })
+            .collect();
+        if past.is_empty() {
+            return (f, 0);
+        }
+        let before = b.count_intact();
+        for (i, list) in past {
+            for k in list {
+                b.break_bond(i, k);
+            }
+        }
+        let broken = before - b.count_intact();
+        (f, broken)
+    }
+
+    /// Lumped masses (kg) per node: the density times the vertex-lumped volume, which
+    /// for an FEM node is its elements' lumped mass (every cell at an FEM node is an
+    /// element) and for a PD point its share of the cells around it.
+    pub fn masses(&self) -> Vec<f64> {
+        self.volume
+            .iter()
+            .map(|v| self.material.density * v)
+            .collect()
+    }
+
+    /// The stable time step of velocity Verlet, as the lattice's: PD points by Silling
+    /// and Askari's `√(2m / Σ ω coef/|ξ|)`, FEM nodes by `2/ω_max` with ω_max² bounded by
+    /// the row sums of |K| over the lumped mass (Gershgorin).
+    pub fn stable_time_step(&self) -> crate::coupling::TimeStepReport {
+        let m = self.masses();
+        let (start, entries) = &self.incidence;
+        let el = &self.elements;
+        let mut pd = f64::INFINITY;
+        let mut fem = f64::INFINITY;
+        for i in 0..self.nodes() {
+            match (self.kind[i], &self.bonds) {
+                (NodeKind::Pd, Some(b)) => {
+                    let s = b.stiffness_sum(i);
+                    if s > 0.0 {
+                        pd = pd.min((2.0 * m[i] / s).sqrt());
+                    }
+                }
+                (NodeKind::Fem, _) => {
+                    let mut row = [0.0f64; D];
+                    for &(e, a) in &entries[start[i]..start[i + 1]] {
+                        let k = el.element_stiffness(e as usize);
+                        let nn = el.element(e as usize).len() * D;
+                        for (p, r) in row.iter_mut().enumerate() {
+                            *r += k[(a as usize * D + p) * nn..][..nn]
+                                .iter()
+                                .map(|v| v.abs())
+                                .sum::<f64>();
+                        }
+                    }
+                    let r = row.into_iter().fold(0.0, f64::max);
+                    if r > 0.0 {
+                        fem = fem.min(2.0 / (r / m[i]).sqrt());
+                    }
+                }
+                _ => {}
+            }
+        }
+        crate::coupling::TimeStepReport { pd, fem }
+    }
+
     /// Node blocks of the assembled matrix: per used node, itself and the distinct nodes
     /// its row couples to (its bonds' ends for a PD point, its elements' corners for an
     /// FEM node). The matrix has about D² times as many non-zeros.

@@ -223,6 +223,42 @@ impl<const D: usize> PointBonds<D> {
         }
     }
 
+    /// Point `i`'s bond force (N) under the displacements `u` (m), with the bonds'
+    /// nonlinear stretch `|ξ + η| / |ξ| − 1` along the deformed direction (the explicit
+    /// runs'; [`Self::stiffness`] is its linearisation). Intact bonds whose stretch is at
+    /// least `s0` give no force and are pushed on `past` for the caller to break: the
+    /// same bond at its other end has the same stretch to the bit (its ξ and η are the
+    /// exact negations), so it is left out there too.
+    pub fn force(&self, i: usize, u: &[Vec<f64>; D], s0: f64, past: &mut Vec<usize>) -> [f64; D] {
+        let mut f = [0.0; D];
+        for b in self.start[i]..self.start[i + 1] {
+            if !self.intact[b] {
+                continue;
+            }
+            let j = self.neighbour[b] as usize;
+            let y: [f64; D] = std::array::from_fn(|d| self.xi[b][d] + u[d][j] - u[d][i]);
+            let ly = y.iter().map(|v| v * v).sum::<f64>().sqrt();
+            let s = ly / self.length[b] - 1.0;
+            if s >= s0 {
+                past.push(b);
+                continue;
+            }
+            let k = self.omega[b] * self.coef[b] * s / ly;
+            for d in 0..D {
+                f[d] += k * y[d];
+            }
+        }
+        f
+    }
+
+    /// Point `i`'s Silling–Askari stiffness sum `Σ ω coef / |ξ|` (N/m) over its bonds,
+    /// intact or not (the stable time step's).
+    pub fn stiffness_sum(&self, i: usize) -> f64 {
+        (self.start[i]..self.start[i + 1])
+            .map(|b| self.omega[b] * self.coef[b] / self.length[b])
+            .sum()
+    }
+
     /// Intact (point, neighbour) bonds.
     pub fn count_intact(&self) -> u64 {
         self.intact.iter().filter(|&&k| k).count() as u64

@@ -43,6 +43,7 @@ fn cost<const D: usize>(su: &MeshSetup<D>, plan: &Plan) -> Cost {
                 ..c
             }
         }
+        Plan::Explicit { steps, .. } => explicit_cost(su, *steps),
         Plan::Steps(q) => {
             let (c, solve_s) = solve_cost(su, q.implicit.method);
             Cost {
@@ -56,6 +57,36 @@ fn cost<const D: usize>(su: &MeshSetup<D>, plan: &Plan) -> Cost {
         }
     }
 }
+
+/// What an explicit run of `steps` steps costs: the bond sweep (about 4 ns a bond on
+/// 2 threads: MESH_EXPLICIT_MEASURED) and the element sweep (each element's forces
+/// gathered at each of its corners), with the model and eight vectors in memory.
+fn explicit_cost<const D: usize>(su: &MeshSetup<D>, steps: u64) -> Cost {
+    let m = &su.model;
+    let bonds = m.bonds.as_ref().map_or(0, |b| b.len()) as f64;
+    let entries = m.mesh.connectivity.len() as f64;
+    let per_step = BOND_S * bonds + ENTRY_S * entries * (2 * D) as f64;
+    let bytes = 16.0 * 1048576.0
+        + m.elements.heap_bytes() as f64
+        + 40.0 * entries
+        + 30.0 * m.nodes() as f64
+        + bonds * (8.0 * (D as f64 + 4.0) + 1.0)
+        + 8.0 * 8.0 * (D * m.nodes()) as f64;
+    Cost {
+        method: crate::solver::statics::Method::Auto,
+        memory_bytes: bytes,
+        run_s: 0.05 + steps as f64 * per_step,
+        basis: format!(
+            "{steps} steps over {bonds:.0} bonds and {} elements, {BOND_S:.0e} s a bond and {ENTRY_S:.0e} s an element entry a step",
+            m.elements.len()
+        ),
+    }
+}
+
+/// Seconds a bond an explicit step on a mesh (MESH_EXPLICIT_MEASURED).
+const BOND_S: f64 = 4e-9;
+/// Seconds an element's node entry (times 2D) an explicit step.
+const ENTRY_S: f64 = 2e-9;
 
 /// What one solve costs: the run's cost without the solve (its `run_s`), and the
 /// solve's time (s).
@@ -176,14 +207,15 @@ pub(super) fn check<const D: usize>(
     let (su, plan): (MeshSetup<D>, Plan) = setup(case)?;
     let c = cost(&su, &plan);
     fits(&c)?;
-    let (solver, steps) = match &plan {
-        Plan::Static(..) => ("static", 1),
-        Plan::Steps(q) => ("quasi-static", q.steps),
+    let (solver, steps, time_step_s) = match &plan {
+        Plan::Static(..) => ("static", 1, None),
+        Plan::Steps(q) => ("quasi-static", q.steps, None),
+        Plan::Explicit { dt, steps, .. } => ("explicit", *steps, Some(*dt)),
     };
     Ok(super::CheckReport {
         model: model_summary(case, &su),
         solver: solver.into(),
-        time_step_s: None,
+        time_step_s,
         steps,
         memory_mib: c.memory_bytes / 1048576.0,
         estimated_run_s: c.run_s,
@@ -233,6 +265,15 @@ fn setup<const D: usize>(case: &CaseSpec) -> Result<(MeshSetup<D>, Plan), crate:
             }
             Plan::Steps(q)
         }
+        SolverSettings::Explicit(e) => {
+            // The step count and time step are checked here, as a lattice case's are.
+            let (dt, steps) = super::plan::time_steps_for(case, su.model.stable_time_step())?;
+            Plan::Explicit {
+                damping: e.damping,
+                dt,
+                steps,
+            }
+        }
         _ => {
             return Err(crate::InputError::new(
                 "solver.type",
@@ -250,9 +291,11 @@ enum Plan {
     Static(crate::solver::statics::Method, f64),
     /// Fracture in implicit load steps.
     Steps(QuasiStaticSettings),
+    /// Explicit dynamics: mass-proportional damping (1/s), time step (s), steps.
+    Explicit { damping: f64, dt: f64, steps: u64 },
 }
 
-fn model_summary<const D: usize>(case: &CaseSpec, su: &MeshSetup<D>) -> ModelSummary {
+pub(super) fn model_summary<const D: usize>(case: &CaseSpec, su: &MeshSetup<D>) -> ModelSummary {
     let m = &su.model;
     let mesh = &m.mesh;
     let bonds = m.bonds.as_ref();
@@ -329,6 +372,7 @@ pub(super) fn run<const D: usize>(
     match plan {
         Plan::Static(method, tolerance) => run_static(case, opts, su, (method, tolerance), t0),
         Plan::Steps(q) => run_steps(case, opts, su, q, t0),
+        Plan::Explicit { damping, .. } => super::mesh_explicit::run(case, opts, su, damping, t0),
     }
 }
 
@@ -437,7 +481,7 @@ fn run_static<const D: usize>(
     })
 }
 
-fn write_summary(opts: &RunOptions, summary: &Summary) -> Result<(), RunError> {
+pub(super) fn write_summary(opts: &RunOptions, summary: &Summary) -> Result<(), RunError> {
     let json = serde_json::to_string_pretty(summary)
         .map_err(|e| RunError::Io(opts.out.clone(), std::io::Error::other(e)))?;
     write(&opts.out.join("summary.json"), json.as_bytes())
@@ -445,7 +489,7 @@ fn write_summary(opts: &RunOptions, summary: &Summary) -> Result<(), RunError> {
 
 /// final.csv, the VTU of the mesh's cells and the pictures of the state `u`; with
 /// `fracture`, each node's damage and largest bond stretch among them.
-fn write_state<const D: usize>(
+pub(super) fn write_state<const D: usize>(
     case: &CaseSpec,
     opts: &RunOptions,
     model: &MeshModel<D>,
@@ -726,7 +770,7 @@ type Series = Vec<(String, Vec<(f64, f64)>)>;
 
 /// Per reaction observer of a fracture run: its peak and onset, and its
 /// load–displacement curve along the axis of its largest reaction.
-fn reaction_summaries(
+pub(super) fn reaction_summaries(
     history: &Table,
     reactions: &[(String, Vec<usize>)],
     dim: usize,
@@ -767,7 +811,7 @@ fn reaction_summaries(
 }
 
 /// The history columns of the reaction and probe observers.
-fn observer_columns<const D: usize>(su: &MeshSetup<D>) -> Vec<String> {
+pub(super) fn observer_columns<const D: usize>(su: &MeshSetup<D>) -> Vec<String> {
     let mut columns = Vec::new();
     for (name, _) in &su.reactions {
         columns.extend((0..D).map(|d| format!("{name}_f{}_N", AXES[d])));
@@ -804,14 +848,14 @@ fn row<const D: usize>(
 
 /// The observed node sets of a mesh case: reaction sets and probe nodes.
 #[derive(Clone, Copy)]
-struct Observed<'a> {
-    reactions: &'a [(String, Vec<usize>)],
-    probes: &'a [(String, usize)],
+pub(super) struct Observed<'a> {
+    pub reactions: &'a [(String, Vec<usize>)],
+    pub probes: &'a [(String, usize)],
 }
 
 /// The reactions (the force the supports apply, −Σ f_int, N) and mean displacements
 /// (m) of the reaction sets, then the probes' displacements.
-fn observer_values<const D: usize>(
+pub(super) fn observer_values<const D: usize>(
     m: &MeshModel<D>,
     u: &[Vec<f64>; D],
     observed: Observed<'_>,

@@ -8,6 +8,7 @@ mod checkpoint;
 mod crack_watch;
 mod explicit;
 mod measure;
+mod mesh_explicit;
 mod mesh_run;
 mod outputs;
 pub mod plan;

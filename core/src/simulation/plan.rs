@@ -341,7 +341,16 @@ pub fn time_steps<const D: usize>(
     case: &CaseSpec,
     model: &Model<D>,
 ) -> Result<(f64, u64), InputError> {
-    let limit = model.stable_time_step().limit();
+    time_steps_for(case, model.stable_time_step())
+}
+
+/// The time step (s) and step count of an explicit run of a model whose stable limits
+/// are `report`.
+pub fn time_steps_for(
+    case: &CaseSpec,
+    report: crate::coupling::TimeStepReport,
+) -> Result<(f64, u64), InputError> {
+    let limit = report.limit();
     let s = &case.solver;
     let safety = s.safety.unwrap_or(0.8);
     let dt = s.dt.unwrap_or(safety * limit);
@@ -350,8 +359,8 @@ pub fn time_steps<const D: usize>(
             "solver.dt",
             format!(
                 "the time step {dt:.4e} s exceeds the stable limit {limit:.4e} s of this model (PD {:.4e} s, FEM {:.4e} s): velocity Verlet would blow up",
-                model.stable_time_step().pd,
-                model.stable_time_step().fem,
+                report.pd,
+                report.fem,
             ),
             format!(
                 "leave `dt` out (0.8 x the limit is {:.4e} s), or set allow_unstable_time_step = true to run it anyway (the energy check will still stop a blow-up)",
