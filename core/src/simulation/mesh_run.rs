@@ -58,9 +58,9 @@ fn cost<const D: usize>(su: &MeshSetup<D>, plan: &Plan) -> Cost {
     }
 }
 
-/// What an explicit run of `steps` steps costs: the bond sweep (about 4 ns a bond on
-/// 2 threads: MESH_EXPLICIT_MEASURED) and the element sweep (each element's forces
-/// gathered at each of its corners), with the model and eight vectors in memory.
+/// What an explicit run of `steps` steps costs: the bond sweep and the element sweep
+/// (each element's forces gathered at each of its corners), with the model and eight
+/// vectors in memory.
 fn explicit_cost<const D: usize>(su: &MeshSetup<D>, steps: u64) -> Cost {
     let m = &su.model;
     let bonds = m.bonds.as_ref().map_or(0, |b| b.len()) as f64;
@@ -83,8 +83,9 @@ fn explicit_cost<const D: usize>(su: &MeshSetup<D>, steps: u64) -> Cost {
     }
 }
 
-/// Seconds a bond an explicit step on a mesh (MESH_EXPLICIT_MEASURED).
-const BOND_S: f64 = 4e-9;
+/// Seconds a bond an explicit step on a mesh, 2 threads: 5.6–6.7 ns on the 0.5 mm hole
+/// plate mesh (docs/performance.md, "Explicit steps on a mesh against the lattice").
+const BOND_S: f64 = 6e-9;
 /// Seconds an element's node entry (times 2D) an explicit step.
 const ENTRY_S: f64 = 2e-9;
 
