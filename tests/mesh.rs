@@ -610,3 +610,54 @@ fn an_explicit_crack_on_a_mesh_runs_from_the_hole_and_is_the_same_bits_on_two_th
     assert!(x_lo < -0.02 && x_hi > 0.02, "the crack stops short");
     assert!(y_max <= 3e-3, "the crack leaves the band: |y| = {y_max}");
 }
+
+#[test]
+fn the_stiffened_panel_cracks_from_its_cutout_towards_the_stiffeners() {
+    // examples/stiffened_panel_3d.toml: tension along x on a plate with a circular
+    // cutout. The hoop stress at a hole in uniaxial tension peaks at the two points on
+    // the diameter normal to the load (Kirsch: 3σ at θ = ±90°) and is compressive on
+    // the load axis (−σ at θ = 0°, 180°): the cracks start at (0, ±R) and run normal to
+    // the load, across the PD rectangle (|y| ≤ 44 mm) towards the stiffeners; none
+    // starts at (±R, 0).
+    let case = Case::from_file("examples/stiffened_panel_3d.toml").unwrap();
+    let r = run(&case, "panel", None);
+    let n = &r.nodes;
+    let cracked: Vec<[f64; 3]> = (0..n.damage.len())
+        .filter(|&k| n.damage[k] >= 0.3)
+        .map(|k| {
+            [
+                n.position[3 * k],
+                n.position[3 * k + 1],
+                n.position[3 * k + 2],
+            ]
+        })
+        .collect();
+    let (r0, h) = (0.02, 0.002);
+    for side in [1.0, -1.0] {
+        let arm: Vec<&[f64; 3]> = cracked.iter().filter(|p| p[1] * side > 0.0).collect();
+        let from_edge = arm
+            .iter()
+            .any(|p| (p[1].abs() - r0).abs() < 2.0 * h && p[0].abs() < 2.0 * h);
+        let reach = arm.iter().map(|p| p[1].abs()).fold(0.0, f64::max);
+        let off = arm.iter().map(|p| p[0].abs()).fold(0.0, f64::max);
+        println!(
+            "side {side}: {} cracked points, reach |y| = {reach:.4} m, |x| ≤ {off:.4} m",
+            arm.len()
+        );
+        assert!(from_edge, "side {side}: no crack at the cutout's edge");
+        assert!(
+            reach > 0.04,
+            "side {side}: the crack stops at |y| = {reach}"
+        );
+        assert!(
+            off < 5.0 * h,
+            "side {side}: the crack leaves the load-normal line: |x| = {off}"
+        );
+    }
+    assert!(
+        !cracked.iter().any(|p| p[1].abs() < 4.0 * h),
+        "a crack at the cutout's compressive points (±R, 0)"
+    );
+    let obs = &r.summary.observers.as_ref().unwrap()["right"];
+    assert!(obs.onset_n.flatten().unwrap() < obs.peak_n);
+}

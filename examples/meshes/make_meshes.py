@@ -21,6 +21,7 @@ mk("plate_coupled_tri.geo", 2, "plate_coupled_tri.msh")
 mk("block_coupled_tet.geo", 3, "block_coupled_tet.msh")
 mk("hole_strip_coupled.geo", 2, "hole_strip_coupled.msh")
 mk("hole_plate_coupled.geo", 2, "hole_plate_coupled.msh")
+mk("stiffened_panel_3d.geo", 3, "stiffened_panel_3d.msh")
 mk("hole_plate_coupled.geo", 2, "hole_plate_coupled_1mm.msh", numbers={"element size (m)": 0.001})
 # The STL body of tests/stl.rs: the surface only, binary STL.
 gmsh.initialize(); gmsh.option.setNumber("General.Terminal", 0)

@@ -289,9 +289,14 @@ impl<const D: usize> MeshModel<D> {
     /// ([`PointBonds::force`]); bonds stretched to `s0` or past give none and are
     /// broken after the sweep, in point order (the same bits on any thread count).
     /// Returns the forces and the bonds broken.
-    pub fn explicit_forces(&mut self, u: &[Vec<f64>; D], s0: f64) -> (Vec<[f64; D]>, u64) {
+    pub fn explicit_forces(
+        &mut self,
+        u: &[Vec<f64>; D],
+        s0: f64,
+        scratch: &mut crate::fem::unstructured::ElementScratch,
+    ) -> (Vec<[f64; D]>, u64) {
         use rayon::prelude::*;
-        let mut f = self.elements.forces(u, &self.incidence);
+        let mut f = self.elements.forces_with(u, &self.incidence, scratch);
         let Some(b) = &mut self.bonds else {
             return (f, 0);
         };

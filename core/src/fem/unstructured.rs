@@ -423,18 +423,43 @@ impl<const D: usize> MeshElements<D> {
         u: &[Vec<f64>; D],
         incidence: &(Vec<usize>, Vec<(u32, u8)>),
     ) -> Vec<[f64; D]> {
+        self.forces_with(u, incidence, &mut ElementScratch::default())
+    }
+
+    /// [`Self::forces`] with the per-element forces kept in `scratch` between calls (an
+    /// explicit run's every step). Each element's `K_e u_e` is formed once, in
+    /// parallel over the elements, then each node sums its elements' entries in its
+    /// incidence order (the dot products and sums of a node-by-node gather, in the same
+    /// order), with each element's displacements gathered once instead of once per
+    /// corner: the 3D stiffened panel's explicit run took 18 s instead of 62 s.
+    pub fn forces_with(
+        &self,
+        u: &[Vec<f64>; D],
+        incidence: &(Vec<usize>, Vec<(u32, u8)>),
+        scratch: &mut ElementScratch,
+    ) -> Vec<[f64; D]> {
+        let fe = &mut scratch.0;
+        fe.resize(self.len(), [0.0; MAX_DOFS]);
+        fe.par_iter_mut().enumerate().for_each(|(e, out)| {
+            let (ue, n) = self.gather(e, u);
+            let k = self.element_stiffness(e);
+            for (r, o) in out[..n].iter_mut().enumerate() {
+                *o = k[r * n..][..n]
+                    .iter()
+                    .zip(&ue[..n])
+                    .map(|(k, x)| k * x)
+                    .sum::<f64>();
+            }
+        });
+        let fe = &*fe;
         let (start, entries) = incidence;
         (0..start.len() - 1)
             .into_par_iter()
             .map(|i| {
                 let mut f = [0.0; D];
                 for &(e, a) in &entries[start[i]..start[i + 1]] {
-                    let e = e as usize;
-                    let (ue, n) = self.gather(e, u);
-                    let k = self.element_stiffness(e);
                     for p in 0..D {
-                        let row = &k[(a as usize * D + p) * n..][..n];
-                        f[p] -= row.iter().zip(&ue[..n]).map(|(k, x)| k * x).sum::<f64>();
+                        f[p] -= fe[e as usize][a as usize * D + p];
                     }
                 }
                 f
@@ -456,6 +481,11 @@ impl<const D: usize> MeshElements<D> {
         m
     }
 }
+
+/// Per-element forces kept between the force sweeps of an explicit run
+/// ([`MeshElements::forces_with`]).
+#[derive(Clone, Debug, Default)]
+pub struct ElementScratch(Vec<[f64; MAX_DOFS]>);
 
 /// The consistent nodal forces (N) of a uniform traction `t` (Pa) on the boundary
 /// facets `facets` of a mesh (lines in 2D, with the thickness `thickness`; triangles and

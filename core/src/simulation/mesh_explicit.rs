@@ -53,13 +53,7 @@ pub(super) fn run<const D: usize>(
     }
     let n = su.model.nodes();
     let mass = su.model.masses();
-    // Per component (i·D + d): the constraint that prescribes it (the last one given).
-    let mut held: Vec<Option<usize>> = vec![None; n * D];
-    for (c, con) in su.constraints.iter().enumerate() {
-        for &i in &con.slots {
-            held[i * D + con.axis] = Some(c);
-        }
-    }
+    let held = held_components(&su.constraints, n * D, D);
     let intact = |su: &MeshSetup<D>| su.model.bonds.as_ref().map_or(0, |b| b.count_intact());
     let initial = intact(&su);
     let mut u: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; n]);
@@ -98,6 +92,7 @@ pub(super) fn run<const D: usize>(
     history.rows.push(row(&su, &u, &v, 0));
     let mut progress = crate::progress::Progress::new(steps, opts.quiet);
     let mut failure = None;
+    let mut scratch = crate::fem::unstructured::ElementScratch::default();
     let mut done = 0;
     for step in 1..=steps {
         if crate::signal::requested() {
@@ -112,16 +107,16 @@ pub(super) fn run<const D: usize>(
             a: &mut a,
         };
         state.drift(&held, &su.constraints, (dt, t));
-        let (f, _) = su.model.explicit_forces(&u, s0.unwrap_or(f64::INFINITY));
+        let (f, _) = su
+            .model
+            .explicit_forces(&u, s0.unwrap_or(f64::INFINITY), &mut scratch);
         let mut state = Verlet {
             u: &mut u,
             v: &mut v,
             a: &mut a,
         };
         state.kick(&f, (&held, &mass), &su.load_parts, (dt, t, damping));
-        if let Some(i) =
-            (0..n).find(|&i| (0..D).any(|d| !(u[d][i].is_finite() && v[d][i].is_finite())))
-        {
+        if let Some(i) = first_non_finite(&u, &v) {
             failure = Some(StepError {
                 step,
                 slot: i,
@@ -297,4 +292,25 @@ impl<const D: usize> Verlet<'_, D> {
                 });
         }
     }
+}
+
+/// Per component (i·D + d of `len`): the constraint that prescribes it (the last one
+/// given), if any.
+fn held_components(
+    constraints: &[crate::bc::Constraint],
+    len: usize,
+    dim: usize,
+) -> Vec<Option<usize>> {
+    let mut held = vec![None; len];
+    for (c, con) in constraints.iter().enumerate() {
+        for &i in &con.slots {
+            held[i * dim + con.axis] = Some(c);
+        }
+    }
+    held
+}
+
+/// The first node with a non-finite displacement or velocity.
+fn first_non_finite<const D: usize>(u: &[Vec<f64>; D], v: &[Vec<f64>; D]) -> Option<usize> {
+    (0..u[0].len()).find(|&i| (0..D).any(|d| !(u[d][i].is_finite() && v[d][i].is_finite())))
 }

@@ -313,7 +313,7 @@ pub(super) fn model_summary<const D: usize>(case: &CaseSpec, su: &MeshSetup<D>) 
         elements: m.elements.len(),
         micromodulus_c0: m.c0,
         calibration_factors: Vec::new(),
-        critical_stretch: None,
+        critical_stretch: su.critical_stretch,
         lattice_fracture_energy_ratio: None,
         stable_time_step_s: None,
         stable_time_step_pd_s: None,
