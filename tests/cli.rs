@@ -541,6 +541,14 @@ fn every_shipped_example_runs_in_a_coarse_variant() {
         ("hole_strip_mesh", &[]),
         ("plate_tension_mesh_coupled", &[]),
         ("hole_strip_coupled", &[]),
+        (
+            "hole_plate_mesh",
+            &[
+                "geometry.mesh=\"meshes/hole_plate_coupled_1mm.msh\"",
+                "pd.horizon=3e-3",
+            ],
+        ),
+        ("stiffened_panel_3d", &["solver.end_time=5e-5"]),
     ];
     for ex in examples() {
         let stem = ex.file_stem().unwrap().to_str().unwrap().to_string();

@@ -366,6 +366,37 @@ fn chart(
     save(&dir.join(file), c.draw().to_png())
 }
 
+/// A 3D mesh seen from +z: its boundary faces as triangles over the nodes' x–y
+/// positions, lowest first, so that a painter's drawing shows the top surfaces (a
+/// plate's top face and its stiffeners') over those below.
+fn top_view<const D: usize>(model: &crate::coupling::mesh_model::MeshModel<D>) -> Vec<[usize; 3]> {
+    let mut count: std::collections::HashMap<Vec<u32>, (u32, Vec<u32>)> =
+        std::collections::HashMap::new();
+    for c in model.mesh.cells() {
+        for f in crate::fem::unstructured::cell_faces(model.mesh.kinds[c], model.mesh.element(c)) {
+            let mut key = f.clone();
+            key.sort_unstable();
+            count.entry(key).or_insert((0, f)).0 += 1;
+        }
+    }
+    let z = |i: u32| model.positions[i as usize][D - 1];
+    let mut faces: Vec<(f64, [usize; 3])> = Vec::new();
+    for (_, (n, f)) in count {
+        if n != 1 {
+            continue;
+        }
+        let mean = f.iter().map(|&i| z(i)).sum::<f64>() / f.len() as f64;
+        let t = |a: usize, b: usize, c: usize| [f[a] as usize, f[b] as usize, f[c] as usize];
+        faces.push((mean, t(0, 1, 2)));
+        if f.len() == 4 {
+            faces.push((mean, t(0, 2, 3)));
+        }
+    }
+    // Sorted by height, then by corners: the drawing does not depend on the map's order.
+    faces.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    faces.into_iter().map(|f| f.1).collect()
+}
+
 /// Writes `displacement.png` (the magnitude on the deformed mesh, magnified so the
 /// largest displacement is 5 % of the part's size) and `stress.png` (von Mises, Pa) of
 /// a 2D mesh model into `dir`; returns the names written. Each cell is drawn as
@@ -378,17 +409,19 @@ pub fn mesh_fields<const D: usize>(
     von_mises: &[f64],
     damage: Option<&[f64]>,
 ) -> std::io::Result<Vec<String>> {
-    if D != 2 {
-        return Ok(Vec::new());
-    }
-    let mut triangles = Vec::new();
-    for c in model.mesh.cells() {
-        let n: Vec<usize> = model.mesh.element(c).iter().map(|&i| i as usize).collect();
-        triangles.push([n[0], n[1], n[2]]);
-        if n.len() == 4 {
-            triangles.push([n[0], n[2], n[3]]);
+    let triangles = if D == 2 {
+        let mut triangles = Vec::new();
+        for c in model.mesh.cells() {
+            let n: Vec<usize> = model.mesh.element(c).iter().map(|&i| i as usize).collect();
+            triangles.push([n[0], n[1], n[2]]);
+            if n.len() == 4 {
+                triangles.push([n[0], n[2], n[3]]);
+            }
         }
-    }
+        triangles
+    } else {
+        top_view(model)
+    };
     let mag: Vec<f64> = (0..model.nodes())
         .map(|i| (0..D).map(|d| u[d][i] * u[d][i]).sum::<f64>().sqrt())
         .collect();
@@ -417,7 +450,8 @@ pub fn mesh_fields<const D: usize>(
         .collect();
     let reference: Vec<[f64; 2]> = model.positions.iter().map(|p| [p[0], p[1]]).collect();
     let mut written = Vec::new();
-    let title = format!("{name}: |u| (m), shape magnified {k:.3e}×");
+    let view = if D == 3 { ", seen from +z" } else { "" };
+    let title = format!("{name}: |u| (m), shape magnified {k:.3e}×{view}");
     let map = FieldMap {
         title: &title,
         bar_label: "|u| (m)",
@@ -439,7 +473,7 @@ pub fn mesh_fields<const D: usize>(
         finite().fold(f64::NEG_INFINITY, f64::max),
     );
     let range = (hi - lo < 1e-9 * hi.abs()).then(|| (lo - 0.01 * hi.abs(), hi + 0.01 * hi.abs()));
-    let title = format!("{name}: von Mises stress (Pa)");
+    let title = format!("{name}: von Mises stress (Pa){view}");
     let map = FieldMap {
         title: &title,
         bar_label: "σ_vM (Pa)",
@@ -454,7 +488,7 @@ pub fn mesh_fields<const D: usize>(
     save(&dir.join("stress.png"), map.draw().to_png())?;
     written.push("stress.png".to_string());
     if let Some(damage) = damage {
-        let title = format!("{name}: damage (fraction of a point's bonds broken)");
+        let title = format!("{name}: damage (fraction of a point's bonds broken){view}");
         let map = FieldMap {
             title: &title,
             bar_label: "damage",
