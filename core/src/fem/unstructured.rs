@@ -429,9 +429,10 @@ impl<const D: usize> MeshElements<D> {
     /// [`Self::forces`] with the per-element forces kept in `scratch` between calls (an
     /// explicit run's every step). Each element's `K_e u_e` is formed once, in
     /// parallel over the elements, then each node sums its elements' entries in its
-    /// incidence order (the dot products and sums of a node-by-node gather, in the same
-    /// order), with each element's displacements gathered once instead of once per
-    /// corner: the 3D stiffened panel's explicit run took 18 s instead of 62 s.
+    /// incidence order: the bits of a node-by-node gather (the same dot products and
+    /// sums, in the same order; a unit test compares them), with each element's
+    /// displacements gathered once instead of once per corner: the 3D stiffened panel's
+    /// explicit run took 18 s instead of 62 s.
     pub fn forces_with(
         &self,
         u: &[Vec<f64>; D],
@@ -618,6 +619,57 @@ mod tests {
         assert!((s[0] - c00 * g).abs() < 1e-9 * c00 * g, "{s:?}");
         let w = el.energy(&stretch);
         assert!((w - 0.5 * c00 * g * g * volume).abs() < 1e-9 * w, "{w}");
+    }
+
+    #[test]
+    fn element_first_forces_are_the_bits_of_a_node_by_node_gather() {
+        // Two tetrahedra and a hexahedron sharing nodes, a displacement with no pattern:
+        // each node's sum over its elements in incidence order, as the gather that
+        // formed `K_e u_e` at each corner did.
+        let x = vec![
+            [0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [1.0, 1.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [0.0, 0.0, 1.0],
+            [1.0, 0.0, 1.0],
+            [1.0, 1.0, 1.0],
+            [0.0, 1.0, 1.0],
+            [0.4, 0.5, 1.8],
+        ];
+        let mesh = Mesh {
+            nodes: x.clone(),
+            node_tags: (1..=x.len() as u64).collect(),
+            kinds: vec![Hex8, Tet4, Tet4],
+            element_tags: vec![1, 2, 3],
+            offsets: vec![0, 8, 12, 16],
+            connectivity: vec![0, 1, 2, 3, 4, 5, 6, 7, 4, 5, 6, 8, 4, 6, 7, 8],
+            entity: vec![(3, 1); 3],
+            ..Default::default()
+        };
+        let pos: Vec<[f64; 3]> = x.clone();
+        let el =
+            MeshElements::<3>::build(&mesh, &pos, &[0, 1, 2], Setting::Solid, 200e9, 0.3).unwrap();
+        let inc = el.incidence(pos.len());
+        let u: [Vec<f64>; 3] = std::array::from_fn(|d| {
+            (0..pos.len())
+                .map(|i| ((i * 7 + d * 3) as f64 * 0.37).sin() * 1e-4)
+                .collect()
+        });
+        let fast = el.forces_with(&u, &inc, &mut ElementScratch::default());
+        let (start, entries) = &inc;
+        for i in 0..pos.len() {
+            let mut f = [0.0; 3];
+            for &(e, a) in &entries[start[i]..start[i + 1]] {
+                let (ue, n) = el.gather(e as usize, &u);
+                let k = el.element_stiffness(e as usize);
+                for p in 0..3 {
+                    let row = &k[(a as usize * 3 + p) * n..][..n];
+                    f[p] -= row.iter().zip(&ue[..n]).map(|(k, x)| k * x).sum::<f64>();
+                }
+            }
+            assert_eq!(f, fast[i], "node {i}");
+        }
     }
 
     #[test]
