@@ -151,13 +151,7 @@ pub(super) fn run<const D: usize>(
         pictures.push("load_displacement.png".into());
     }
     let broken = initial - intact(&su);
-    let summary = explicit_summary(
-        case,
-        &su,
-        (report, dt, done),
-        (broken, pictures, observers),
-        t0,
-    );
+    let summary = explicit_summary(case, &su, (dt, done), (broken, pictures, observers), t0);
     write_summary(opts, &summary)?;
     if !opts.quiet {
         eprintln!(
@@ -181,7 +175,7 @@ pub(super) fn run<const D: usize>(
 fn explicit_summary<const D: usize>(
     case: &CaseSpec,
     su: &MeshSetup<D>,
-    (report, dt, done): (crate::coupling::TimeStepReport, f64, u64),
+    (dt, done): (f64, u64),
     (broken, pictures, observers): (
         u64,
         Vec<String>,
@@ -190,14 +184,8 @@ fn explicit_summary<const D: usize>(
     t0: Instant,
 ) -> Summary {
     let model = &su.model;
-    let s0 = su.critical_stretch;
-    let mut summary_model = model_summary(case, su);
-    summary_model.stable_time_step_s = Some(report.limit());
-    summary_model.stable_time_step_pd_s = report.pd.is_finite().then_some(report.pd);
-    summary_model.stable_time_step_fem_s = report.fem.is_finite().then_some(report.fem);
-    summary_model.critical_stretch = s0;
     Summary {
-        model: summary_model,
+        model: model_summary(case, su),
         solver: "explicit".into(),
         steps: done,
         time_step_s: Some(dt),

@@ -297,6 +297,8 @@ enum Plan {
 }
 
 pub(super) fn model_summary<const D: usize>(case: &CaseSpec, su: &MeshSetup<D>) -> ModelSummary {
+    // The explicit step's limits, as a lattice case reports them for any solver.
+    let step = su.model.stable_time_step();
     let m = &su.model;
     let mesh = &m.mesh;
     let bonds = m.bonds.as_ref();
@@ -315,9 +317,9 @@ pub(super) fn model_summary<const D: usize>(case: &CaseSpec, su: &MeshSetup<D>) 
         calibration_factors: Vec::new(),
         critical_stretch: su.critical_stretch,
         lattice_fracture_energy_ratio: None,
-        stable_time_step_s: None,
-        stable_time_step_pd_s: None,
-        stable_time_step_fem_s: None,
+        stable_time_step_s: Some(step.limit()).filter(|t| t.is_finite()),
+        stable_time_step_pd_s: Some(step.pd).filter(|t| t.is_finite()),
+        stable_time_step_fem_s: Some(step.fem).filter(|t| t.is_finite()),
         lattice: None,
         mesh: Some(MeshSummary {
             file: su.file.display().to_string(),
