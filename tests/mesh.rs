@@ -457,6 +457,23 @@ fn fracture_on_a_mesh_asks_for_what_it_needs() {
     assert!(e.contains("material.critical_stretch"), "{e}");
 }
 
+/// A 2D run's cracked points (damage ≥ 0.3): their count, x range (m) and largest |y|
+/// (m).
+fn cracked_band(r: &RunResult) -> (usize, f64, f64, f64) {
+    let n = &r.nodes;
+    let cracked: Vec<[f64; 2]> = (0..n.damage.len())
+        .filter(|&k| n.damage[k] >= 0.3)
+        .map(|k| [n.position[2 * k], n.position[2 * k + 1]])
+        .collect();
+    let x_lo = cracked.iter().map(|p| p[0]).fold(f64::INFINITY, f64::min);
+    let x_hi = cracked
+        .iter()
+        .map(|p| p[0])
+        .fold(f64::NEG_INFINITY, f64::max);
+    let y_max = cracked.iter().map(|p| p[1].abs()).fold(0.0, f64::max);
+    (cracked.len(), x_lo, x_hi, y_max)
+}
+
 #[test]
 #[ignore = "about 45 s: the 0.5 mm mesh's 90 re-solves; docs/validation.md, Meshes"]
 fn the_hole_plate_on_a_mesh_peaks_with_the_lattices() {
@@ -476,20 +493,9 @@ fn the_hole_plate_on_a_mesh_peaks_with_the_lattices() {
     // The cracked points (damage ≥ 0.3): a band along y = 0 from the hole to the FEM
     // frame on both sides, as the lattice's.
     for (name, r) in [("lattice", &l), ("mesh", &m)] {
-        let n = &r.nodes;
-        let cracked: Vec<[f64; 2]> = (0..n.damage.len())
-            .filter(|&k| n.damage[k] >= 0.3)
-            .map(|k| [n.position[2 * k], n.position[2 * k + 1]])
-            .collect();
-        let x_lo = cracked.iter().map(|p| p[0]).fold(f64::INFINITY, f64::min);
-        let x_hi = cracked
-            .iter()
-            .map(|p| p[0])
-            .fold(f64::NEG_INFINITY, f64::max);
-        let y_max = cracked.iter().map(|p| p[1].abs()).fold(0.0, f64::max);
+        let (count, x_lo, x_hi, y_max) = cracked_band(r);
         println!(
-            "{name}: {} cracked points, x in [{x_lo:.4}, {x_hi:.4}] m, |y| ≤ {y_max:.5} m",
-            cracked.len()
+            "{name}: {count} cracked points, x in [{x_lo:.4}, {x_hi:.4}] m, |y| ≤ {y_max:.5} m"
         );
         assert!(
             x_lo < -0.022 && x_hi > 0.022,
@@ -592,21 +598,8 @@ fn an_explicit_crack_on_a_mesh_runs_from_the_hole_and_is_the_same_bits_on_two_th
     assert_eq!(one.nodes.displacement, two.nodes.displacement);
     assert_eq!(one.nodes.damage, two.nodes.damage);
     assert!(one.summary.broken_bonds > 1000);
-    let n = &one.nodes;
-    let cracked: Vec<[f64; 2]> = (0..n.damage.len())
-        .filter(|&k| n.damage[k] >= 0.3)
-        .map(|k| [n.position[2 * k], n.position[2 * k + 1]])
-        .collect();
-    let x_lo = cracked.iter().map(|p| p[0]).fold(f64::INFINITY, f64::min);
-    let x_hi = cracked
-        .iter()
-        .map(|p| p[0])
-        .fold(f64::NEG_INFINITY, f64::max);
-    let y_max = cracked.iter().map(|p| p[1].abs()).fold(0.0, f64::max);
-    println!(
-        "{} cracked points, x in [{x_lo:.4}, {x_hi:.4}] m, |y| ≤ {y_max:.4} m",
-        cracked.len()
-    );
+    let (count, x_lo, x_hi, y_max) = cracked_band(&one);
+    println!("{count} cracked points, x in [{x_lo:.4}, {x_hi:.4}] m, |y| ≤ {y_max:.4} m");
     assert!(x_lo < -0.02 && x_hi > 0.02, "the crack stops short");
     assert!(y_max <= 3e-3, "the crack leaves the band: |y| = {y_max}");
 }

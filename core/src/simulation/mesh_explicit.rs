@@ -8,7 +8,7 @@
 //! final.csv, the VTU of the mesh's cells, the pictures and summary.json.
 
 use super::mesh_run::{
-    model_summary, observer_columns, observer_values, reaction_summaries, write_state,
+    model_summary, observer_columns, observer_values, reaction_summaries, run_result, write_state,
     write_summary, Observed,
 };
 use super::summary::{SolverDetails, Summary};
@@ -160,15 +160,7 @@ pub(super) fn run<const D: usize>(
             opts.out.display()
         );
     }
-    Ok(RunResult {
-        summary,
-        history,
-        nodes: if opts.files_only {
-            super::NodeFields::default()
-        } else {
-            nodes
-        },
-    })
+    Ok(run_result(opts, summary, history, nodes))
 }
 
 /// summary.json of an explicit mesh run that made `done` steps of `dt` (s).

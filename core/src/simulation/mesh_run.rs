@@ -473,7 +473,18 @@ fn run_static<const D: usize>(
             opts.out.display()
         );
     }
-    Ok(RunResult {
+    Ok(run_result(opts, summary, history, nodes))
+}
+
+/// What a mesh run returns: its summary and history, and its node fields unless only
+/// the files were asked for.
+pub(super) fn run_result(
+    opts: &RunOptions,
+    summary: Summary,
+    history: Table,
+    nodes: NodeFields,
+) -> RunResult {
+    RunResult {
         summary,
         history,
         nodes: if opts.files_only {
@@ -481,7 +492,7 @@ fn run_static<const D: usize>(
         } else {
             nodes
         },
-    })
+    }
 }
 
 pub(super) fn write_summary(opts: &RunOptions, summary: &Summary) -> Result<(), RunError> {
@@ -757,15 +768,7 @@ fn run_steps<const D: usize>(
             opts.out.display()
         );
     }
-    Ok(RunResult {
-        summary,
-        history,
-        nodes: if opts.files_only {
-            NodeFields::default()
-        } else {
-            nodes
-        },
-    })
+    Ok(run_result(opts, summary, history, nodes))
 }
 
 /// Load–displacement curves: per observer, (displacement m, force N) points.
