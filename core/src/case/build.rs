@@ -187,35 +187,7 @@ pub fn model_spec(case: &CaseSpec) -> Result<ModelSpec, InputError> {
         (None, None) => 3.0 * dx,
     };
     let mat = &case.material;
-    let fracture = match (mat.energy_release_rate, mat.critical_stretch) {
-        (Some(_), Some(_)) => {
-            return Err(InputError::new(
-                "material.critical_stretch",
-                "give `energy_release_rate` or `critical_stretch`, not both",
-                "s0 follows from G0; keep the one you measured",
-            ))
-        }
-        (Some(g), None) => match mat.s0_calibration.as_deref() {
-            None | Some("continuum") => Fracture::EnergyReleaseRate(g),
-            Some("lattice") => Fracture::LatticeEnergyReleaseRate(g),
-            Some(other) => {
-                return Err(InputError::new(
-                    "material.s0_calibration",
-                    format!("unknown calibration `{other}`"),
-                    "use \"continuum\" (s0 from the continuum integral) or \"lattice\" (from the lattice's own bond sum)",
-                ))
-            }
-        },
-        (None, Some(s)) => Fracture::CriticalStretch(s),
-        (None, None) => Fracture::None,
-    };
-    if mat.s0_calibration.is_some() && mat.energy_release_rate.is_none() {
-        return Err(InputError::new(
-            "material.s0_calibration",
-            "calibrates the s0 that follows from energy_release_rate, which this case does not give",
-            "give material.energy_release_rate, or leave s0_calibration out",
-        ));
-    }
+    let fracture = fracture_of(mat)?;
     let material = Material {
         youngs_modulus: mat.youngs_modulus,
         poisson_ratio: mat.poisson_ratio.or(setting.poisson_ratio()).unwrap_or(0.0),
@@ -837,4 +809,38 @@ fn nodal_forces<const D: usize>(
         );
     }
     Ok(forces)
+}
+
+/// The fracture criterion `[material]` gives: G0 (with its calibration) or s0, not both.
+pub(super) fn fracture_of(mat: &super::MaterialSection) -> Result<Fracture, InputError> {
+    let fracture = match (mat.energy_release_rate, mat.critical_stretch) {
+        (Some(_), Some(_)) => {
+            return Err(InputError::new(
+                "material.critical_stretch",
+                "give `energy_release_rate` or `critical_stretch`, not both",
+                "s0 follows from G0; keep the one you measured",
+            ))
+        }
+        (Some(g), None) => match mat.s0_calibration.as_deref() {
+            None | Some("continuum") => Fracture::EnergyReleaseRate(g),
+            Some("lattice") => Fracture::LatticeEnergyReleaseRate(g),
+            Some(other) => {
+                return Err(InputError::new(
+                    "material.s0_calibration",
+                    format!("unknown calibration `{other}`"),
+                    "use \"continuum\" (s0 from the continuum integral) or \"lattice\" (from the lattice's own bond sum)",
+                ))
+            }
+        },
+        (None, Some(s)) => Fracture::CriticalStretch(s),
+        (None, None) => Fracture::None,
+    };
+    if mat.s0_calibration.is_some() && mat.energy_release_rate.is_none() {
+        return Err(InputError::new(
+            "material.s0_calibration",
+            "calibrates the s0 that follows from energy_release_rate, which this case does not give",
+            "give material.energy_release_rate, or leave s0_calibration out",
+        ));
+    }
+    Ok(fracture)
 }

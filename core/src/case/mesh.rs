@@ -5,7 +5,7 @@
 use super::{CaseSpec, ObserverEntry, Selection};
 use crate::coupling::mesh_model::{MeshModel, MeshPd};
 use crate::error::InputError;
-use crate::material::{Fracture, Material, Setting};
+use crate::material::{Material, Setting};
 use crate::mesh::Mesh;
 use std::collections::BTreeMap;
 
@@ -152,18 +152,7 @@ fn material(case: &CaseSpec) -> Result<Material, InputError> {
             "give the material's Poisson ratio, e.g. 0.3 for steel",
         ));
     }
-    let fracture = match (m.energy_release_rate, m.critical_stretch) {
-        (Some(_), Some(_)) => {
-            return Err(InputError::new(
-                "material.critical_stretch",
-                "give `energy_release_rate` or `critical_stretch`, not both",
-                "s0 follows from G0; keep the one you measured",
-            ))
-        }
-        (Some(g), None) => Fracture::EnergyReleaseRate(g),
-        (None, Some(s)) => Fracture::CriticalStretch(s),
-        (None, None) => Fracture::None,
-    };
+    let fracture = super::build::fracture_of(m)?;
     for (key, v) in [
         ("material.energy_release_rate", m.energy_release_rate),
         ("material.critical_stretch", m.critical_stretch),

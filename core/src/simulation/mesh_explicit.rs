@@ -8,8 +8,8 @@
 //! final.csv, the VTU of the mesh's cells, the pictures and summary.json.
 
 use super::mesh_run::{
-    model_summary, observer_columns, observer_values, reaction_summaries, run_result, write_state,
-    write_summary, Observed,
+    banner, model_summary, observer_columns, observer_values, reaction_summaries, run_result,
+    write_state, write_summary, Observed,
 };
 use super::summary::{SolverDetails, Summary};
 use super::{write, RunError, RunOptions, RunResult};
@@ -38,12 +38,8 @@ pub(super) fn run<const D: usize>(
         .max(1);
     if !opts.quiet {
         eprintln!(
-            "pdfem: {} — mesh {} ({} elements, {} nodes, {} PD points), explicit, {steps} steps of {dt:.3e} s (stable limit: PD {:.3e} s, FEM {:.3e} s)",
-            case.name,
-            su.file.display(),
-            su.model.elements.len(),
-            su.model.used_nodes(),
-            su.model.pd_points(),
+            "{}, explicit, {steps} steps of {dt:.3e} s (stable limit: PD {:.3e} s, FEM {:.3e} s)",
+            banner(case, &su),
             report.pd,
             report.fem,
         );

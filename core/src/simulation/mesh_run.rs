@@ -400,13 +400,7 @@ fn run_static<const D: usize>(
     t0: Instant,
 ) -> Result<RunResult, RunError> {
     if !opts.quiet {
-        eprintln!(
-            "pdfem: {} — mesh {} ({} elements, {} nodes), static solve",
-            case.name,
-            su.file.display(),
-            su.model.elements.len(),
-            su.model.used_nodes()
-        );
+        eprintln!("{}, static solve", banner(case, &su));
     }
     if !opts.case_text.is_empty() {
         write(&opts.out.join("case.toml"), opts.case_text.as_bytes())?;
@@ -474,6 +468,18 @@ fn run_static<const D: usize>(
         );
     }
     Ok(run_result(opts, summary, history, nodes))
+}
+
+/// The first line a mesh run prints: the case, its mesh and model sizes.
+pub(super) fn banner<const D: usize>(case: &CaseSpec, su: &MeshSetup<D>) -> String {
+    format!(
+        "pdfem: {} — mesh {} ({} elements, {} nodes, {} PD points)",
+        case.name,
+        su.file.display(),
+        su.model.elements.len(),
+        su.model.used_nodes(),
+        su.model.pd_points(),
+    )
 }
 
 /// What a mesh run returns: its summary and history, and its node fields unless only
@@ -636,14 +642,7 @@ fn run_steps<const D: usize>(
     let s0 = fracture_criterion(&su)?;
     let imp = &q.implicit;
     if !opts.quiet {
-        eprintln!(
-            "pdfem: {} — mesh {} ({} elements, {} nodes, {} PD points), implicit load steps, s0 = {s0:.5}",
-            case.name,
-            su.file.display(),
-            su.model.elements.len(),
-            su.model.used_nodes(),
-            su.model.pd_points(),
-        );
+        eprintln!("{}, implicit load steps, s0 = {s0:.5}", banner(case, &su));
     }
     if !opts.case_text.is_empty() {
         write(&opts.out.join("case.toml"), opts.case_text.as_bytes())?;
