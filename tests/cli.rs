@@ -549,6 +549,7 @@ fn every_shipped_example_runs_in_a_coarse_variant() {
             ],
         ),
         ("stiffened_panel_3d", &["solver.end_time=5e-5"]),
+        ("hatch_corner", &["solver.load_steps=2", "bc.2.value=2e-4"]),
     ];
     for ex in examples() {
         let stem = ex.file_stem().unwrap().to_str().unwrap().to_string();

@@ -1,6 +1,7 @@
 //! Mesh cases (`geometry.mesh`): Gmsh files read in both encodings, the patch test on
 //! every element type, Howland's stress concentration, the same bits on any thread
-//! count, the errors a user meets, and fracture in implicit load steps.
+//! count, the errors a user meets, fracture in implicit load steps and explicit
+//! dynamics, and the LPS on a mesh (its patch test, the hole strip, the hatch corner).
 
 use pdfem::{Case, RunOptions, RunResult};
 use std::path::PathBuf;
@@ -547,36 +548,49 @@ fn a_damped_explicit_run_on_a_mesh_settles_on_the_static_answer() {
     // mode has decayed by e^-16 and the plate is at rest in the static state. The
     // explicit forces use the bonds' nonlinear stretch and the static solve their
     // linearisation, which differ at a strain of 1e-5 by its square: the reactions agree
-    // far inside 1e-6 (measured 6e-8).
-    let mut case = Case::from_file("examples/plate_tension_mesh_coupled.toml").unwrap();
-    case.set_all(&[
-        "load=[]",
-        "bc=[{set=\"left\", axis=\"x\", kind=\"displacement\"}, {set=\"bottom\", axis=\"y\", kind=\"displacement\"}, {set=\"right\", axis=\"x\", kind=\"displacement\", value=1.0e-5, ramp={type=\"smooth\", duration=2.0e-3}}]",
-    ])
-    .unwrap();
-    let mut explicit = case.clone();
-    explicit
-        .set_all(&["solver={type=\"explicit\", end_time=6.0e-3, damping=8000.0}"])
+    // far inside 1e-6 (measured 6e-8). Bond-based and the LPS (whose explicit forces
+    // add the dilatation term along the deformed bonds); the LPS run is also the same
+    // bits on one and two threads.
+    for (formulation, nu) in [("bond-based", "0.3333333333333333"), ("lps", "0.3")] {
+        let mut case = Case::from_file("examples/plate_tension_mesh_coupled.toml").unwrap();
+        case.set_all(&[
+            "load=[]",
+            "bc=[{set=\"left\", axis=\"x\", kind=\"displacement\"}, {set=\"bottom\", axis=\"y\", kind=\"displacement\"}, {set=\"right\", axis=\"x\", kind=\"displacement\", value=1.0e-5, ramp={type=\"smooth\", duration=2.0e-3}}]",
+            &format!("model.formulation=\"{formulation}\""),
+            &format!("material.poisson_ratio={nu}"),
+        ])
         .unwrap();
-    let d = run(&explicit, "damped", None);
-    let s = run(&case, "damped-static", None);
-    let reaction = |r: &RunResult| *r.history.column("left_fx_N").unwrap().last().unwrap();
-    let (rd, rs) = (reaction(&d), reaction(&s));
-    println!("reaction: explicit {rd:.9e} N, static {rs:.9e} N");
-    assert!((rd / rs - 1.0).abs() < 1e-6, "explicit {rd}, static {rs}");
-    let ke = *d
-        .history
-        .column("kinetic_energy_J")
-        .unwrap()
-        .last()
-        .unwrap();
-    assert!(ke < 1e-15, "kinetic energy left: {ke:e} J");
-    let dt = d.summary.time_step_s.unwrap();
-    let limit = d.summary.model.stable_time_step_s.unwrap();
-    assert!(
-        (dt / limit - 0.8).abs() < 1e-12,
-        "dt {dt:e} of the limit {limit:e}"
-    );
+        let mut explicit = case.clone();
+        explicit
+            .set_all(&["solver={type=\"explicit\", end_time=6.0e-3, damping=8000.0}"])
+            .unwrap();
+        let d = run(&explicit, "damped", None);
+        let s = run(&case, "damped-static", None);
+        let reaction = |r: &RunResult| *r.history.column("left_fx_N").unwrap().last().unwrap();
+        let (rd, rs) = (reaction(&d), reaction(&s));
+        println!("{formulation}: reaction: explicit {rd:.9e} N, static {rs:.9e} N");
+        assert!(
+            (rd / rs - 1.0).abs() < 1e-6,
+            "{formulation}: explicit {rd}, static {rs}"
+        );
+        let ke = *d
+            .history
+            .column("kinetic_energy_J")
+            .unwrap()
+            .last()
+            .unwrap();
+        assert!(ke < 1e-15, "{formulation}: kinetic energy left: {ke:e} J");
+        let dt = d.summary.time_step_s.unwrap();
+        let limit = d.summary.model.stable_time_step_s.unwrap();
+        assert!(
+            (dt / limit - 0.8).abs() < 1e-12,
+            "dt {dt:e} of the limit {limit:e}"
+        );
+        if formulation == "lps" {
+            let one = run(&explicit, "damped-1", Some(1));
+            assert_eq!(one.nodes.displacement, d.nodes.displacement);
+        }
+    }
 }
 
 #[test]
@@ -653,4 +667,177 @@ fn the_stiffened_panel_cracks_from_its_cutout_towards_the_stiffeners() {
     );
     let obs = &r.summary.observers.as_ref().unwrap()["right"];
     assert!(obs.onset_n.flatten().unwrap() < obs.peak_n);
+}
+
+/// The largest force (N) a uniform strain `eps` puts on the corrected (complete) PD
+/// points of `model`, over the largest pair-bond force there.
+fn lps_ghost_force(model: &pdfem::coupling::mesh_model::MeshModel<2>, eps: [[f64; 2]; 2]) -> f64 {
+    let u: [Vec<f64>; 2] = std::array::from_fn(|d| {
+        model
+            .positions
+            .iter()
+            .map(|p| eps[d][0] * p[0] + eps[d][1] * p[1])
+            .collect()
+    });
+    let f = model.internal_forces(&u);
+    let b = model.bonds.as_ref().unwrap();
+    let mut worst = 0.0f64;
+    let mut bond = 0.0f64;
+    for &i in &model.complete {
+        worst = worst.max(f[i][0].hypot(f[i][1]));
+        for k in b.start[i]..b.start[i + 1] {
+            bond = bond.max((b.omega[k] * b.coef[k] * b.stretch(k, i, &u)).abs());
+        }
+    }
+    worst / bond
+}
+
+#[test]
+fn the_lps_on_a_mesh_passes_the_coupled_patch_test_at_any_poisson_ratio() {
+    // The LPS's two terms each get their own moment correction (docs/model.md §10):
+    // the dilatation's makes every complete family's weighted volume m₀, its second
+    // moment isotropic and its first zero, so θ of a uniform strain is its trace and
+    // the dilatation force vanishes; the pair term's takes its third moment out. The
+    // coupled patch test is then exact to the solve's round-off (the issue asks
+    // ≤ 1e-8) at ν = 0.2 and 0.3 in plane stress and in a 3D block of tetrahedra.
+    for (file, nu) in [
+        ("examples/plate_tension_mesh_coupled.toml", "0.3"),
+        ("examples/plate_tension_mesh_coupled.toml", "0.2"),
+        ("tests/data/block_coupled_tet.toml", "0.3"),
+    ] {
+        let mut case = Case::from_file(file).unwrap();
+        case.set_all(&[
+            "model.formulation=\"lps\"",
+            &format!("material.poisson_ratio={nu}"),
+        ])
+        .unwrap();
+        let s = run(&case, "lps-patch", None).summary;
+        assert_eq!(s.model.formulation, "lps");
+        let e = s.reference.as_ref().unwrap().max_norm_error;
+        println!("{file}, nu = {nu}: norm error {e:e}");
+        assert!(e < 1e-8, "{file}, nu = {nu}: norm error {e:e}");
+    }
+    // Without the corrections a uniform strain pushes the mesh's points; with them the
+    // push is round-off.
+    let mut case = Case::from_file("examples/plate_tension_mesh_coupled.toml").unwrap();
+    case.set_all(&["model.formulation=\"lps\"", "material.poisson_ratio=0.3"])
+        .unwrap();
+    let su = pdfem::case::mesh::mesh_setup::<2>(case.spec()).unwrap();
+    let eps = [[1e-3, 2e-4], [2e-4, -5e-4]];
+    let corrected = lps_ghost_force(&su.model, eps);
+    let mut raw = su.model.clone();
+    let moduli = pdfem::material::lps_moduli(raw.setting, 200.0e9, 0.3);
+    let mut bonds = raw.bonds.take().unwrap();
+    bonds.omega.fill(1.0);
+    let is_pd: Vec<bool> = raw
+        .kind
+        .iter()
+        .map(|k| *k == pdfem::lattice::NodeKind::Pd)
+        .collect();
+    let ones = vec![1.0; bonds.len()];
+    let dil = pdfem::pd::point_lps::PointDilatation::new(
+        (&bonds, &ones),
+        (&raw.volume, &is_pd),
+        (&raw.elements, &raw.incidence),
+        moduli,
+        0.01,
+    );
+    dil.set_pair(&mut bonds, &raw.volume, moduli);
+    raw.bonds = Some(bonds);
+    raw.lps = Some(dil);
+    let uncorrected = lps_ghost_force(&raw, eps);
+    println!("LPS ghost force: uncorrected {uncorrected:.3e}, corrected {corrected:.3e}");
+    assert!(uncorrected > 1e-2, "uncorrected {uncorrected:e}");
+    assert!(corrected < 1e-11, "corrected {corrected:e}");
+}
+
+#[test]
+fn the_lps_reads_the_hole_strips_stress_concentration_through_its_pd_ring() {
+    // examples/hole_strip_coupled.toml: a PD ring around the hole, FEM beyond. The PD
+    // points at the hole's edge miss part of their horizon. Bond-based, they are
+    // softer than the continuum and the edge strains 5 % more than the FEM mesh's
+    // (3.30 against 3.153, docs/validation.md). The LPS normalises each point's
+    // dilatation by its own weighted volume, so a truncated family still expands as
+    // the continuum does: at ν = 0.3 the ring reads within 1 % of the FEM mesh
+    // (measured 3.171 and 3.129 at the hole's top and bottom).
+    let mut case = Case::from_file("examples/hole_strip_coupled.toml").unwrap();
+    case.set_all(&["model.formulation=\"lps\"", "material.poisson_ratio=0.3"])
+        .unwrap();
+    let r = run(&case, "lps-kt", None);
+    let n = &r.nodes;
+    let radius = 0.005;
+    for side in [1.0, -1.0] {
+        let mut hole: Vec<usize> = (0..n.damage.len())
+            .filter(|&k| {
+                let (x, y) = (n.position[2 * k], n.position[2 * k + 1]);
+                (x.hypot(y) - radius).abs() < 1e-8 && y * side > 0.0
+            })
+            .collect();
+        hole.sort_by(|&a, &b| n.position[2 * a].abs().total_cmp(&n.position[2 * b].abs()));
+        let a = hole[0];
+        let dist = |k: usize| {
+            (n.position[2 * k] - n.position[2 * a])
+                .hypot(n.position[2 * k + 1] - n.position[2 * a + 1])
+        };
+        let b = *hole[1..]
+            .iter()
+            .min_by(|&&p, &&q| dist(p).total_cmp(&dist(q)))
+            .unwrap();
+        let dx = [
+            n.position[2 * b] - n.position[2 * a],
+            n.position[2 * b + 1] - n.position[2 * a + 1],
+        ];
+        let du = [
+            n.displacement[2 * b] - n.displacement[2 * a],
+            n.displacement[2 * b + 1] - n.displacement[2 * a + 1],
+        ];
+        let strain = (dx[0] * du[0] + dx[1] * du[1]) / (dx[0] * dx[0] + dx[1] * dx[1]);
+        let kt = 200.0e9 * strain / 100.0e6;
+        println!("side {side}: E eps_tt / sigma = {kt:.4}");
+        assert!((kt / 3.153 - 1.0).abs() < 0.01, "side {side}: {kt}");
+    }
+}
+
+#[test]
+fn the_hatch_corner_cracks_from_its_stress_peak_to_the_deck_edge() {
+    // examples/hatch_corner.toml: the deck beside a hatch pulled along the ship. The
+    // net section above the hatch carries the load, and the rounded corner (R = 10 mm,
+    // centre (50, 30) mm) concentrates it where the arc meets the hatch's long edge.
+    // The crack starts on the arc there and runs across the net section, normal to
+    // the load, to the deck's edge at y = 100 mm; nothing cracks on the far side of the
+    // corner (x > 70 mm) or below the long edge.
+    let case = Case::from_file("examples/hatch_corner.toml").unwrap();
+    let r = run(&case, "hatch", None);
+    let n = &r.nodes;
+    let cracked: Vec<[f64; 2]> = (0..n.damage.len())
+        .filter(|&k| n.damage[k] >= 0.3)
+        .map(|k| [n.position[2 * k], n.position[2 * k + 1]])
+        .collect();
+    let (cx, cy, radius, h) = (0.05, 0.03, 0.01, 0.001);
+    let on_arc = cracked.iter().any(|p| {
+        ((p[0] - cx).hypot(p[1] - cy) - radius).abs() < 2.0 * h && p[0] >= cx && p[1] >= cy
+    });
+    let reach = cracked.iter().map(|p| p[1]).fold(0.0, f64::max);
+    let (x_lo, x_hi) = cracked
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
+            (a.min(p[0]), b.max(p[0]))
+        });
+    let o = &r.summary.observers.as_ref().unwrap()["right"];
+    println!(
+        "{} cracked points, x in [{x_lo:.4}, {x_hi:.4}] m, up to y = {reach:.4} m; onset {:?} N, peak {:?} N",
+        cracked.len(),
+        o.onset_n,
+        o.peak_n
+    );
+    assert!(on_arc, "no crack at the corner's arc");
+    assert!(reach > 0.097, "the crack stops at y = {reach}");
+    assert!(
+        x_lo > 0.04 && x_hi < 0.07,
+        "the crack leaves the corner's band: x in [{x_lo}, {x_hi}]"
+    );
+    assert!(
+        cracked.iter().all(|p| p[1] > cy - h),
+        "a crack below the corner"
+    );
 }

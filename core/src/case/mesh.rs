@@ -289,10 +289,20 @@ pub fn mesh_setup<const D: usize>(case: &CaseSpec) -> Result<MeshSetup<D>, Input
     let critical_stretch = model
         .bonds
         .as_ref()
-        .map(|b| {
-            model
+        .map(|b| match (&model.lps, model.material.fracture) {
+            (Some(_), crate::material::Fracture::EnergyReleaseRate(g0)) => {
+                crate::material::lps_critical_stretch(
+                    b.kernel,
+                    setting,
+                    model.material.youngs_modulus,
+                    model.material.poisson_ratio,
+                    b.horizon,
+                    g0,
+                )
+            }
+            _ => model
                 .material
-                .critical_stretch(b.kernel, setting, b.horizon)
+                .critical_stretch(b.kernel, setting, b.horizon),
         })
         .filter(|s| s.is_finite());
     Ok(MeshSetup {
@@ -326,10 +336,21 @@ fn pd_region<const D: usize>(
             "give pd.regions = [{ physical = \"NAME\" }], or leave [pd] out for an FEM model",
         ));
     }
-    if case.model.formulation != crate::material::Formulation::default() {
-        return Err(refuse("model.formulation", "LPS does not run"));
-    }
-    if let Some(nu) = setting.poisson_ratio() {
+    let lps = case.model.formulation == crate::material::Formulation::Lps;
+    if lps {
+        let (lo, hi) = crate::material::state_based::lps_poisson_range(setting);
+        let nu = material.poisson_ratio;
+        if !(nu > lo && nu < hi) {
+            return Err(InputError::new(
+                "material.poisson_ratio",
+                format!(
+                    "the LPS in {} takes {lo} < nu < {hi}, not {nu}",
+                    setting.name()
+                ),
+                "give the material's Poisson ratio, e.g. 0.3 for steel, 0.2 for concrete",
+            ));
+        }
+    } else if let Some(nu) = setting.poisson_ratio() {
         if (material.poisson_ratio - nu).abs() > 1e-12 {
             return Err(InputError::new(
                 "material.poisson_ratio",
@@ -337,7 +358,7 @@ fn pd_region<const D: usize>(
                     "bond-based PD represents only ν = {nu:.4} in this setting, not {}",
                     material.poisson_ratio
                 ),
-                format!("set poisson_ratio = {nu} (or leave it out) for a model with a PD region"),
+                format!("set poisson_ratio = {nu} (or leave it out), or model.formulation = \"lps\" for any Poisson ratio"),
             ));
         }
     }
@@ -412,6 +433,9 @@ fn pd_region<const D: usize>(
         is_pd,
         horizon: pd.horizon,
         kernel: case.model.kernel,
+        lps: lps.then(|| {
+            crate::material::lps_moduli(setting, material.youngs_modulus, material.poisson_ratio)
+        }),
     }))
 }
 

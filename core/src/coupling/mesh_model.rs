@@ -7,9 +7,11 @@
 use crate::error::InputError;
 use crate::fem::unstructured::MeshElements;
 use crate::lattice::NodeKind;
-use crate::material::{Kernel, Material, Setting};
+use crate::material::{Kernel, LpsModuli, Material, Setting};
 use crate::mesh::Mesh;
+use crate::pd::irregular::MomentSet;
 use crate::pd::point_bonds::PointBonds;
+use crate::pd::point_lps::PointDilatation;
 
 /// The PD part of a mesh model.
 #[derive(Clone, Debug)]
@@ -18,8 +20,10 @@ pub struct MeshPd {
     pub is_pd: Vec<bool>,
     /// Horizon δ (m).
     pub horizon: f64,
-    /// Micromodulus kernel.
+    /// Micromodulus kernel (the LPS's influence function).
     pub kernel: Kernel,
+    /// The LPS constants, for `model.formulation = "lps"`; None for bond-based PD.
+    pub lps: Option<LpsModuli>,
 }
 
 /// A mesh and its elements.
@@ -44,8 +48,10 @@ pub struct MeshModel<const D: usize> {
     pub kind: Vec<NodeKind>,
     /// Per node: its vertex-lumped volume (m³).
     pub volume: Vec<f64>,
-    /// The PD points' bonds, if the model has any.
+    /// The PD points' bonds, if the model has any (with the LPS, their pair term).
     pub bonds: Option<PointBonds<D>>,
+    /// The LPS dilatation of the PD points, for `model.formulation = "lps"`.
+    pub lps: Option<PointDilatation<D>>,
     /// The PD points whose family lies whole inside the body (the corrected ones).
     pub complete: Vec<usize>,
     /// Micromodulus constant c0 (N/m⁶, thickness folded in); 0 without PD.
@@ -171,6 +177,7 @@ impl<const D: usize> MeshModel<D> {
             kind,
             volume,
             bonds: None,
+            lps: None,
             complete: Vec::new(),
             c0: 0.0,
         };
@@ -238,20 +245,51 @@ impl<const D: usize> MeshModel<D> {
                 })
             })
             .collect();
+        // The LPS's two terms are corrected each with its own weights (one set each,
+        // five moments a point in 2D, where one set for both would need seven and
+        // converges ten times slower): the pair term's in the bonds' ω, the
+        // dilatation's in the dilatation.
+        let mut dilatation_omega = None;
         if D >= 2 && !complete.is_empty() {
+            let place = (&self.positions[..], thickness);
+            let horizon_error = |e: String| {
+                InputError::new(
+                    "pd.horizon",
+                    e,
+                    "take a horizon of at least three mean node spacings of the PD region",
+                )
+            };
+            if pd.lps.is_some() {
+                let mut d = bonds.clone();
+                d.correct_moments(MomentSet::LpsDilatation, &complete, &self.volume, place)
+                    .map_err(horizon_error)?;
+                dilatation_omega = Some((d.omega, d.correction));
+            }
+            let set = match pd.lps {
+                Some(_) => MomentSet::LpsPair,
+                None => MomentSet::BondBased,
+            };
             bonds
-                .correct_moments(&complete, &self.volume, (&self.positions, thickness))
-                .map_err(|e| {
-                    InputError::new(
-                        "pd.horizon",
-                        e,
-                        "take a horizon of at least three mean node spacings of the PD region",
-                    )
-                })?;
+                .correct_moments(set, &complete, &self.volume, place)
+                .map_err(horizon_error)?;
+        }
+        if let Some(moduli) = pd.lps {
+            let (omega, report) =
+                dilatation_omega.unwrap_or_else(|| (vec![1.0; bonds.len()], None));
+            let mut dil = PointDilatation::new(
+                (&bonds, &omega),
+                (&self.volume, &is_pd),
+                (&self.elements, &self.incidence),
+                moduli,
+                thickness,
+            );
+            dil.correction = report;
+            dil.set_pair(&mut bonds, &self.volume, moduli);
+            self.lps = Some(dil);
         }
         self.bonds = Some(bonds);
         self.complete = complete;
-        self.c0 = c0;
+        self.c0 = if pd.lps.is_some() { 0.0 } else { c0 };
         Ok(())
     }
 
@@ -280,6 +318,15 @@ impl<const D: usize> MeshModel<D> {
                 }
                 f[i] = fi;
             }
+            if let Some(lps) = &self.lps {
+                let (q, _) = lps.dilatations(b, u, true, None);
+                for i in (0..self.nodes()).filter(|&i| self.kind[i] == NodeKind::Pd) {
+                    let fd = lps.force(b, i, u, &q, true);
+                    for d in 0..D {
+                        f[i][d] += fd[d];
+                    }
+                }
+            }
         }
         f
     }
@@ -301,7 +348,19 @@ impl<const D: usize> MeshModel<D> {
             return (f, 0);
         };
         let kind = &self.kind;
+        let mut broken = 0;
+        // The LPS's dilatations first: they leave out, and this breaks, the bonds past
+        // s0, so that the bond sweep below finds nothing more to break.
+        let q = match &self.lps {
+            Some(lps) => {
+                let (q, past) = lps.dilatations(b, u, false, Some(s0));
+                broken += break_listed(b, past);
+                Some(q)
+            }
+            None => None,
+        };
         let bonds = &*b;
+        let lps = self.lps.as_ref();
         let past: Vec<(usize, Vec<usize>)> = f
             .par_iter_mut()
             .enumerate()
@@ -309,19 +368,16 @@ impl<const D: usize> MeshModel<D> {
             .filter_map(|(i, fi)| {
                 let mut past = Vec::new();
                 *fi = bonds.force(i, u, s0, &mut past);
+                if let (Some(lps), Some(q)) = (lps, &q) {
+                    let fd = lps.force(bonds, i, u, q, false);
+                    for d in 0..D {
+                        fi[d] += fd[d];
+                    }
+                }
                 (!past.is_empty()).then_some((i, past))
             })
             .collect();
-        if past.is_empty() {
-            return (f, 0);
-        }
-        let before = b.count_intact();
-        for (i, list) in past {
-            for k in list {
-                b.break_bond(i, k);
-            }
-        }
-        let broken = before - b.count_intact();
+        broken += break_listed(b, past);
         (f, broken)
     }
 
@@ -336,8 +392,9 @@ impl<const D: usize> MeshModel<D> {
     }
 
     /// The stable time step of velocity Verlet, as the lattice's: PD points by Silling
-    /// and Askari's `√(2m / Σ ω coef/|ξ|)`, FEM nodes by `2/ω_max` with ω_max² bounded by
-    /// the row sums of |K| over the lumped mass (Gershgorin).
+    /// and Askari's `√(2m / Σ ω coef/|ξ|)` (with the LPS, plus a Gershgorin bound of the
+    /// dilatation term's row), FEM nodes by `2/ω_max` with ω_max² bounded by the row sums
+    /// of |K| over the lumped mass (Gershgorin).
     pub fn stable_time_step(&self) -> crate::coupling::TimeStepReport {
         let m = self.masses();
         let (start, entries) = &self.incidence;
@@ -347,7 +404,8 @@ impl<const D: usize> MeshModel<D> {
         for i in 0..self.nodes() {
             match (self.kind[i], &self.bonds) {
                 (NodeKind::Pd, Some(b)) => {
-                    let s = b.stiffness_sum(i);
+                    let s =
+                        b.stiffness_sum(i) + self.lps.as_ref().map_or(0.0, |l| l.row_bound(b, i));
                     if s > 0.0 {
                         pd = pd.min((2.0 * m[i] / s).sqrt());
                     }
@@ -433,6 +491,21 @@ impl<const D: usize> MeshModel<D> {
             })
             .collect()
     }
+}
+
+/// Breaks the bonds listed per point, in point order; returns how many (point,
+/// neighbour) bonds that broke.
+fn break_listed<const D: usize>(b: &mut PointBonds<D>, past: Vec<(usize, Vec<usize>)>) -> u64 {
+    if past.is_empty() {
+        return 0;
+    }
+    let before = b.count_intact();
+    for (i, list) in past {
+        for k in list {
+            b.break_bond(i, k);
+        }
+    }
+    before - b.count_intact()
 }
 
 /// The von Mises stress (Pa) of a Voigt stress in the setting (plane stress: σ_zz = 0;

@@ -16,6 +16,10 @@ use rayon::prelude::*;
 /// Most dofs of an element: 8 corners × 3 axes.
 const MAX_DOFS: usize = 24;
 
+/// Per node its elements and the node's corner index in each, in compressed rows:
+/// node `i`'s are `entries[start[i]..start[i + 1]]` ([`MeshElements::incidence`]).
+pub type Incidence = (Vec<usize>, Vec<(u32, u8)>);
+
 /// The FEM elements of a mesh region, each with its stiffness.
 #[derive(Clone, Debug)]
 pub struct MeshElements<const D: usize> {
@@ -355,6 +359,17 @@ impl<const D: usize> MeshElements<D> {
         let b = &self.b_centre[self.b_offsets[e]..self.b_offsets[e + 1]];
         (0..voigt(D))
             .map(|s| (0..n).map(|j| b[s * n + j] * ue[j]).sum())
+            .collect()
+    }
+
+    /// The coefficients (1/m) of each corner's displacement in the trace of element
+    /// `e`'s centroid strain, `Σ_d ε_dd` (in-plane in 2D), per corner and axis.
+    pub fn centre_trace(&self, e: usize) -> Vec<[f64; D]> {
+        let b = &self.b_centre[self.b_offsets[e]..self.b_offsets[e + 1]];
+        let corners = self.element(e).len();
+        let n = corners * D;
+        (0..corners)
+            .map(|a| std::array::from_fn(|q| (0..D).map(|s| b[s * n + a * D + q]).sum()))
             .collect()
     }
 

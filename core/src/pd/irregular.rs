@@ -149,7 +149,7 @@ impl Constraints {
                     .map_or(u32::MAX, |e| (start[q] + e) as u32)
             })
             .collect();
-        Self::from_parts(D, start, (pos, owner), geom, partner)
+        Self::from_parts(MomentSet::BondBased, D, start, (pos, owner), geom, partner)
     }
 
     /// The constraints of a point set: per constrained point its entries (`start`),
@@ -157,13 +157,14 @@ impl Constraints {
     /// (`geom`, D + 2 values) and the entry of the same bond at its other end if that
     /// end is constrained too (`partner`, `u32::MAX` if not).
     pub(crate) fn from_parts(
+        set: MomentSet,
         dim: usize,
         start: Vec<usize>,
         (pos, owner): (Vec<usize>, Vec<usize>),
         geom: Vec<f64>,
         partner: Vec<u32>,
     ) -> Self {
-        let rows = Rows::new(dim);
+        let rows = Rows::new(set, dim);
         Self {
             c: rows.len(),
             start,
@@ -304,37 +305,52 @@ fn tuples(d: usize, order: usize) -> Vec<Vec<usize>> {
     out
 }
 
-/// The moment rows of one bond: `n_a n_b n_c` for the third-moment tuples, then
-/// `(|ξ|/δ) n_a n_b n_c n_d` for the fourth's.
+/// Which moments a correction fixes, and with which bond weight.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MomentSet {
+    /// Bond-based PD, weight `g V_j`: the third moment zero, the fourth's trace the
+    /// continuum's (docs/model.md §1.3).
+    BondBased,
+    /// The LPS pair term, weight `g |ξ| V_j` (its micromodulus is `∝ ω |ξ|`): the same
+    /// moments as bond-based PD, so its pair force has no ghost force and its energy
+    /// under a uniform expansion is the continuum's (docs/model.md §8).
+    LpsPair,
+    /// The LPS dilatation, weight `g |ξ| V_j`: the first moment zero (no dilatation
+    /// force in a uniform strain) and the second, `Σ ω |ξ|² n⊗n V_j`, the continuum's
+    /// isotropic `(m₀/D) I` (the weighted volume m₀, and θ of a uniform strain its
+    /// trace).
+    LpsDilatation,
+}
+
+/// The moment rows of one bond, each a product of the direction's components
+/// (`n_a n_b n_c` for a third-moment tuple), times `|ξ|/δ` where the row says so; a
+/// row of no components with `|ξ|/δ` is the fourth moment's trace.
 struct Rows {
-    third: Vec<Vec<usize>>,
-    fourth: Vec<Vec<usize>>,
+    rows: Vec<(Vec<usize>, bool)>,
 }
 
 impl Rows {
-    fn new(d: usize) -> Self {
-        Self {
-            third: tuples(d, 3),
-            fourth: vec![vec![usize::MAX]],
-        }
+    fn new(set: MomentSet, d: usize) -> Self {
+        let plain = |order| tuples(d, order).into_iter().map(|t| (t, false));
+        let long = |order| tuples(d, order).into_iter().map(|t| (t, true));
+        let rows = match set {
+            MomentSet::BondBased | MomentSet::LpsPair => {
+                plain(3).chain([(Vec::new(), true)]).collect()
+            }
+            MomentSet::LpsDilatation => plain(1).chain(long(2)).collect(),
+        };
+        Self { rows }
     }
 
     fn len(&self) -> usize {
-        self.third.len() + self.fourth.len()
+        self.rows.len()
     }
 
     #[inline]
     fn fill(&self, n: &[f64], rel_len: f64, out: &mut [f64]) {
-        let c3 = self.third.len();
-        for (o, t) in out.iter_mut().zip(&self.third) {
-            *o = n[t[0]] * n[t[1]] * n[t[2]];
-        }
-        for (o, t) in out[c3..].iter_mut().zip(&self.fourth) {
-            *o = if t[0] == usize::MAX {
-                rel_len
-            } else {
-                rel_len * n[t[0]] * n[t[1]] * n[t[2]] * n[t[3]]
-            };
+        for (o, (t, long)) in out.iter_mut().zip(&self.rows) {
+            let p: f64 = t.iter().map(|&a| n[a]).product();
+            *o = if *long { rel_len * p } else { p };
         }
     }
 }
@@ -616,27 +632,43 @@ impl<const D: usize> BondSystem<D> {
 /// trace the continuum's, `(1/V) ∫ g r dξ` over δ as in the rows, for a point
 /// volume `measure` (m^D: Δ^D on the lattice).
 pub(crate) fn moment_target(kernel: Kernel, d: usize, horizon: f64, measure: f64) -> Vec<f64> {
-    let rows = Rows::new(d);
-    let c = rows.len();
-    // The target: no third moment; the fourth the continuum's isotropic one,
-    // (1/Δ^D) ∫ g r n⊗n⊗n⊗n dξ = δ^(D+1) R |S| / (D (D+2)) (δδ + δδ + δδ) / Δ^D,
-    // over δ as in the rows.
+    // The fourth moment's trace, (1/Δ^D) ∫ g r/δ dξ = δ^D R |S| / Δ^D, as the trace of
+    // the isotropic fourth moment δ^(D+1) R |S| / (D (D+2)) (δδ + δδ + δδ) / Δ^D over δ
+    // (so computed, to keep the bits of the full fourth moment's form).
     let iso = horizon.powi(d as i32 + 1) * radial_moment(kernel, d) * sphere(d)
         / (d * (d + 2)) as f64
         / measure
         / horizon;
-    (0..c)
-        .map(|r| {
-            if r < rows.third.len() {
-                0.0
-            } else {
-                let t = &rows.fourth[r - rows.third.len()];
-                if t[0] == usize::MAX {
-                    return iso * (d * (d + 2)) as f64;
-                }
-                let e = |a: usize, b: usize| (t[a] == t[b]) as u8 as f64;
-                iso * (e(0, 1) * e(2, 3) + e(0, 2) * e(1, 3) + e(0, 3) * e(1, 2))
-            }
+    let trace = iso * (d * (d + 2)) as f64;
+    targets(MomentSet::BondBased, d, trace)
+}
+
+/// The LPS's moment targets ([`MomentSet::LpsPair`], [`MomentSet::LpsDilatation`]) of
+/// one constrained point, for rows weighted `g (|ξ|/δ) V_j / measure`: the trace
+/// `(1/measure) ∫ g (r/δ)² dξ = m₀ / (δ² measure)` (m₀ the continuum's weighted volume
+/// per the measure's thickness, as `measure`: m^D), the second moment a D-th of it on
+/// its diagonal, the odd moments zero.
+pub(crate) fn lps_moment_target(
+    set: MomentSet,
+    kernel: Kernel,
+    d: usize,
+    horizon: f64,
+    measure: f64,
+) -> Vec<f64> {
+    let m0 = crate::material::state_based::continuum_weighted_volume(kernel, d, horizon);
+    targets(set, d, m0 / (horizon * horizon * measure))
+}
+
+/// Per row of `set`: zero for odd moments, `trace` for the trace row, `trace / D` on the
+/// second moment's diagonal.
+fn targets(set: MomentSet, d: usize, trace: f64) -> Vec<f64> {
+    Rows::new(set, d)
+        .rows
+        .iter()
+        .map(|(t, _)| match t.len() {
+            0 => trace,
+            2 if t[0] == t[1] => trace / d as f64,
+            _ => 0.0,
         })
         .collect()
 }
@@ -755,6 +787,10 @@ pub(crate) struct Coarse {
     c: usize,
     /// Per constrained point: its aggregate.
     agg: Vec<usize>,
+    /// Modes per aggregate and component, and per constrained point their values
+    /// (`nb` each): the constant alone, or also the coordinates.
+    nb: usize,
+    basis: Vec<f64>,
     /// Unknowns (aggregates × c) and half-bandwidth.
     n: usize,
     band: usize,
@@ -764,9 +800,28 @@ pub(crate) struct Coarse {
 
 impl Coarse {
     /// The level over aggregates `agg` (per constrained point) numbered along a box
-    /// of `dims` aggregates, neighbours differing by at most one along each axis.
-    pub(crate) fn build(sys: &Constraints, (agg, dims): (Vec<usize>, Vec<usize>)) -> Self {
-        let c = sys.c;
+    /// of `dims` aggregates, neighbours differing by at most one along each axis, with
+    /// each aggregate's constant modes.
+    pub(crate) fn build(sys: &Constraints, aggregates: (Vec<usize>, Vec<usize>)) -> Self {
+        let points = aggregates.0.len();
+        Self::with_basis(sys, aggregates, (1, vec![1.0; points]))
+    }
+
+    /// [`Self::build`] with `nb` modes per aggregate and component, whose values at the
+    /// constrained points are `basis` (`nb` per point, the first the constant 1). Linear
+    /// modes (the point's coordinates about its aggregate's centre) carry what constant
+    /// ones cannot: a first moment's multiplier that grows linearly across a region
+    /// against a constant second-moment one cancels on every interior bond (a discrete
+    /// divergence theorem), a near-null mode of the LPS dilatation's constraints.
+    pub(crate) fn with_basis(
+        sys: &Constraints,
+        (agg, dims): (Vec<usize>, Vec<usize>),
+        (nb, mut basis): (usize, Vec<f64>),
+    ) -> Self {
+        if nb > 1 {
+            orthonormalise(&agg, nb, &mut basis);
+        }
+        let c = sys.c * nb;
         let aggs: usize = dims.iter().product();
         let n = aggs * c;
         // Neighbouring aggregates differ by at most one along each axis.
@@ -786,27 +841,38 @@ impl Coarse {
         for p in 0..sys.points() {
             point_of[sys.start[p]..sys.start[p + 1]].fill(p as u32);
         }
-        let (mut row_e, mut row_o) = (vec![0.0; c], vec![0.0; c]);
+        let cf = sys.c;
+        let (mut row_e, mut row_o) = (vec![0.0; cf], vec![0.0; cf]);
+        // The coarse unknowns a fine row of point p touches: per component r and mode k,
+        // (aggregate · c + r · nb + k, row_r φ_k(p)).
+        let spread = |p: usize, row: &[f64], v: &mut Vec<(usize, f64)>| {
+            let phi = &basis[p * nb..(p + 1) * nb];
+            for r in 0..cf {
+                for (k, f) in phi.iter().enumerate() {
+                    let at = agg[p] * c + r * nb + k;
+                    let add = row[r] * f;
+                    match v.iter_mut().find(|x| x.0 == at) {
+                        Some(x) => x.1 += add,
+                        None => v.push((at, add)),
+                    }
+                }
+            }
+        };
+        let mut v: Vec<(usize, f64)> = Vec::new();
         for e in 0..sys.pos.len() {
             sys.row(e, &mut row_e);
-            let mine = (agg[point_of[e] as usize], &row_e);
             let other = match sys.partner_of(e) {
                 Some((_, false)) => continue,
                 Some((o, true)) => {
                     sys.row(o, &mut row_o);
-                    Some((agg[point_of[o] as usize], &row_o))
+                    Some(point_of[o] as usize)
                 }
                 None => None,
             };
-            let mut v: Vec<(usize, f64)> = (0..c).map(|r| (mine.0 * c + r, mine.1[r])).collect();
-            if let Some((g, row)) = other {
-                for r in 0..c {
-                    let k = g * c + r;
-                    match v.iter_mut().find(|x| x.0 == k) {
-                        Some(x) => x.1 += row[r],
-                        None => v.push((k, row[r])),
-                    }
-                }
+            v.clear();
+            spread(point_of[e] as usize, &row_e, &mut v);
+            if let Some(q) = other {
+                spread(q, &row_o, &mut v);
             }
             for &(i, vi) in &v {
                 for &(j, vj) in &v {
@@ -846,6 +912,8 @@ impl Coarse {
         Self {
             c,
             agg,
+            nb,
+            basis,
             n,
             band,
             l: a,
@@ -854,11 +922,15 @@ impl Coarse {
 
     /// `z += P A_c⁻¹ Pᵀ r`.
     fn add_correction(&self, r: &[f64], z: &mut [f64]) {
-        let (c, band, w) = (self.c, self.band, self.band + 1);
+        let (c, band, w, nb) = (self.c, self.band, self.band + 1, self.nb);
+        let cf = c / nb;
         let mut y = vec![0.0; self.n];
         for (p, &g) in self.agg.iter().enumerate() {
-            for k in 0..c {
-                y[g * c + k] += r[p * c + k];
+            let phi = &self.basis[p * nb..(p + 1) * nb];
+            for k in 0..cf {
+                for (m, f) in phi.iter().enumerate() {
+                    y[g * c + k * nb + m] += r[p * cf + k] * f;
+                }
             }
         }
         for i in 0..self.n {
@@ -877,8 +949,47 @@ impl Coarse {
             y[i] = s / self.l[i * w + band];
         }
         for (p, &g) in self.agg.iter().enumerate() {
-            for k in 0..c {
-                z[p * c + k] += y[g * c + k];
+            let phi = &self.basis[p * nb..(p + 1) * nb];
+            for k in 0..cf {
+                let mut add = 0.0;
+                for (m, f) in phi.iter().enumerate() {
+                    add += y[g * c + k * nb + m] * f;
+                }
+                z[p * cf + k] += add;
+            }
+        }
+    }
+}
+
+/// Makes each aggregate's `nb` modes orthonormal over its points (modified Gram–Schmidt,
+/// in mode order); a mode that depends on the earlier ones there (an aggregate of one
+/// point, or of points on a line) becomes zero, so that the coarse matrix stays
+/// nonsingular (its zero rows get a unit diagonal).
+fn orthonormalise(agg: &[usize], nb: usize, basis: &mut [f64]) {
+    let mut members: std::collections::BTreeMap<usize, Vec<usize>> = Default::default();
+    for (p, &g) in agg.iter().enumerate() {
+        members.entry(g).or_default().push(p);
+    }
+    for pts in members.values() {
+        for k in 0..nb {
+            let size: f64 = pts.iter().map(|&p| basis[p * nb + k].powi(2)).sum::<f64>();
+            for m in 0..k {
+                let dot: f64 = pts
+                    .iter()
+                    .map(|&p| basis[p * nb + k] * basis[p * nb + m])
+                    .sum();
+                for &p in pts {
+                    basis[p * nb + k] -= dot * basis[p * nb + m];
+                }
+            }
+            let norm = pts
+                .iter()
+                .map(|&p| basis[p * nb + k].powi(2))
+                .sum::<f64>()
+                .sqrt();
+            let keep = norm > 1e-6 * size.sqrt();
+            for &p in pts {
+                basis[p * nb + k] = if keep { basis[p * nb + k] / norm } else { 0.0 };
             }
         }
     }

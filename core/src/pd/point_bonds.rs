@@ -10,7 +10,9 @@
 //! family is a virtual PD point of its own volume. There are no partial volumes: the
 //! long-range kernel vanishes at δ, and the correction sets the expansion stiffness.
 
-use super::irregular::{moment_target, solve_weights, Coarse, Constraints, MomentReport};
+use super::irregular::{
+    lps_moment_target, moment_target, solve_weights, Coarse, Constraints, MomentReport, MomentSet,
+};
 use crate::material::Kernel;
 use rayon::prelude::*;
 
@@ -291,9 +293,12 @@ impl<const D: usize> PointBonds<D> {
     /// forces in a uniform strain, with the expansion stiffness of the continuum: the
     /// lattice's correction ([`super::irregular`]) on these lists. `volume` as in
     /// [`Self::build`]; `measure` the volume (m³) the weights are counted in, and
-    /// `thickness` the factor it holds (2D: the plate's, 1 in 3D).
+    /// `thickness` the factor it holds (2D: the plate's, 1 in 3D). `set` names the
+    /// moments and their weight: bond-based PD's, or the LPS pair term's or dilatation's
+    /// (weight `g |ξ|`).
     pub fn correct_moments(
         &mut self,
+        set: MomentSet,
         complete: &[usize],
         volume: &[f64],
         (positions, thickness): (&[[f64; D]], f64),
@@ -314,7 +319,11 @@ impl<const D: usize> PointBonds<D> {
                 owner.push(i);
                 geom.extend((0..D).map(|d| self.xi[b][d] / l));
                 geom.push(l / self.horizon);
-                geom.push(self.kernel.shape(l, self.horizon) * volume[j] / measure);
+                let w = self.kernel.shape(l, self.horizon) * volume[j] / measure;
+                geom.push(match set {
+                    MomentSet::BondBased => w,
+                    MomentSet::LpsPair | MomentSet::LpsDilatation => w * l / self.horizon,
+                });
             }
             start.push(pos.len());
         }
@@ -334,10 +343,20 @@ impl<const D: usize> PointBonds<D> {
             })
             .collect();
         let owners = owner.clone();
-        let system = Constraints::from_parts(D, start, (pos, owner), geom, partner);
-        // Aggregates: boxes of about 8 (2D) or 6 (3D) mean spacings.
+        let system = Constraints::from_parts(set, D, start, (pos, owner), geom, partner);
+        // Aggregates: boxes of about 8 (2D) or 6 (3D) mean spacings; for the LPS
+        // dilatation's constraints, whose near-null space is every smooth field (see
+        // Coarse::with_basis), boxes of 3 spacings in 2D with linear modes (on the
+        // coupled plate 271 iterations, against 1,405 at 8 spacings and 2,492 without the
+        // linear modes).
         let spacing = (measure / thickness).powf(1.0 / D as f64);
-        let side = spacing * if D == 2 { 8.0 } else { 6.0 };
+        let linear = set == MomentSet::LpsDilatation;
+        let side = spacing
+            * match (D, linear) {
+                (2, true) => 3.0,
+                (2, false) => 8.0,
+                _ => 6.0,
+            };
         let mut lo = [f64::INFINITY; D];
         let mut hi = [f64::NEG_INFINITY; D];
         for &i in complete {
@@ -360,8 +379,28 @@ impl<const D: usize> PointBonds<D> {
                 g
             })
             .collect();
-        let coarse = Coarse::build(&system, (agg, dims));
-        let target = moment_target(self.kernel, D, self.horizon, measure / thickness);
+        let coarse = if linear {
+            let dims = &dims;
+            let basis: Vec<f64> = complete
+                .iter()
+                .flat_map(|&i| {
+                    let p = &positions[i];
+                    std::iter::once(1.0).chain((0..D).map(move |d| {
+                        let c = (((p[d] - lo[d]) / side).floor() + 0.5).min(dims[d] as f64 - 0.5);
+                        (p[d] - lo[d]) / side - c
+                    }))
+                })
+                .collect();
+            Coarse::with_basis(&system, (agg, dims.clone()), (D + 1, basis))
+        } else {
+            Coarse::build(&system, (agg, dims))
+        };
+        let target = match set {
+            MomentSet::BondBased => {
+                moment_target(self.kernel, D, self.horizon, measure / thickness)
+            }
+            _ => lps_moment_target(set, self.kernel, D, self.horizon, measure / thickness),
+        };
         let solved = solve_weights(&system, &target, &coarse);
         let mut weight_range = (1.0f64, 1.0f64);
         for e in 0..system.entries() {
@@ -393,7 +432,12 @@ impl<const D: usize> PointBonds<D> {
         }
         if solved.residual > 1e3 * MOMENT_TOLERANCE {
             return Err(format!(
-                "the moment correction stopped at a relative moment error of {:.2e} after {} iterations",
+                "the moment correction{} stopped at a relative moment error of {:.2e} after {} iterations",
+                match set {
+                    MomentSet::BondBased => "",
+                    MomentSet::LpsPair => " of the LPS pair term",
+                    MomentSet::LpsDilatation => " of the LPS dilatation",
+                },
                 solved.residual, solved.iterations
             ));
         }

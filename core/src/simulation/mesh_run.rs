@@ -306,7 +306,12 @@ pub(super) fn model_summary<const D: usize>(case: &CaseSpec, su: &MeshSetup<D>) 
         case: case.name.clone(),
         dimension: D,
         setting: m.setting.name().to_string(),
-        formulation: if bonds.is_some() { "bond-based" } else { "fem" }.into(),
+        formulation: match (bonds.is_some(), m.lps.is_some()) {
+            (true, true) => "lps",
+            (true, false) => "bond-based",
+            _ => "fem",
+        }
+        .into(),
         kernel: bonds.map_or(String::new(), |b| b.kernel.name().to_string()),
         nodes: m.used_nodes(),
         pd_points: m.pd_points(),
@@ -334,16 +339,23 @@ pub(super) fn model_summary<const D: usize>(case: &CaseSpec, su: &MeshSetup<D>) 
                 .iter()
                 .map(|g| (g.name.clone(), g.dim))
                 .collect(),
-            moment_correction: bonds.and_then(|b| b.correction).map(|r| {
-                super::summary::MomentSummary {
-                    constrained_points: r.constrained,
-                    iterations: r.iterations,
-                    initial_residual: r.initial_residual,
-                    residual: r.residual,
-                    weight_range: [r.weight_range.0, r.weight_range.1],
-                }
-            }),
+            moment_correction: bonds.and_then(|b| b.correction).map(moment_summary),
+            dilatation_correction: m
+                .lps
+                .as_ref()
+                .and_then(|l| l.correction)
+                .map(moment_summary),
         }),
+    }
+}
+
+fn moment_summary(r: crate::pd::irregular::MomentReport) -> super::summary::MomentSummary {
+    super::summary::MomentSummary {
+        constrained_points: r.constrained,
+        iterations: r.iterations,
+        initial_residual: r.initial_residual,
+        residual: r.residual,
+        weight_range: [r.weight_range.0, r.weight_range.1],
     }
 }
 

@@ -77,9 +77,13 @@ pub struct MeshSummary {
     pub element_types: BTreeMap<String, usize>,
     /// The physical groups, by name, with their dimension.
     pub physical_groups: BTreeMap<String, usize>,
-    /// What the moment correction of the PD points did, if the model has a PD region.
+    /// What the moment correction of the PD points did, if the model has a PD region
+    /// (with the LPS, the pair term's).
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub moment_correction: Option<MomentSummary>,
+    /// With the LPS, what the dilatation's own moment correction did.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub dilatation_correction: Option<MomentSummary>,
 }
 
 /// The point arrangement of a run.

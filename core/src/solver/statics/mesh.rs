@@ -343,7 +343,8 @@ impl MeshResolver {
 
 /// Node `i`'s D rows over the free columns (their columns and values) and what its
 /// prescribed columns move to the right-hand side: a PD point's from its bonds
-/// (−∂f_i/∂u: Σ K_b on itself, −K_b on the other end), an FEM node's from its elements,
+/// (−∂f_i/∂u: Σ K_b on itself, −K_b on the other end; with the LPS, its dilatation
+/// term's, which reach 2δ), an FEM node's from its elements,
 /// each column's blocks summed in a fixed order.
 fn node_rows<const D: usize>(
     model: &MeshModel<D>,
@@ -375,6 +376,9 @@ fn node_rows<const D: usize>(
             }
         }
         blocks.push((i as u32, own));
+        if let Some(lps) = &model.lps {
+            blocks.extend(lps.block_row(bonds, i));
+        }
     }
     let element_rows = model.kind[i] != NodeKind::Pd;
     for &(e, a) in entries[start[i]..start[i + 1]]
