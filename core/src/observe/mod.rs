@@ -1,6 +1,7 @@
 //! What a run measures: energies, external work, broken bonds, reactions, probes.
 
 pub mod crack;
+pub mod crack_paths;
 
 use crate::coupling::Model;
 use crate::distributed::Part;

@@ -345,6 +345,21 @@ pub(super) fn model_summary<const D: usize>(case: &CaseSpec, su: &MeshSetup<D>) 
                 .as_ref()
                 .and_then(|l| l.correction)
                 .map(moment_summary),
+            crack_paths: bonds.map(|b| {
+                // End directions over four horizons of crack.
+                crate::observe::crack_paths::crack_paths(
+                    &m.positions,
+                    &b.damage(),
+                    |i, out| {
+                        out.extend(
+                            b.neighbour[b.start[i]..b.start[i + 1]]
+                                .iter()
+                                .map(|&j| j as usize),
+                        )
+                    },
+                    4.0 * b.horizon,
+                )
+            }),
         }),
     }
 }

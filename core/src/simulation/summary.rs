@@ -84,6 +84,10 @@ pub struct MeshSummary {
     /// With the LPS, what the dilatation's own moment correction did.
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub dilatation_correction: Option<MomentSummary>,
+    /// With a PD region: the cracks in the final damage, largest first
+    /// (crate::observe::crack_paths).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub crack_paths: Option<Vec<crate::observe::crack_paths::CrackPath>>,
 }
 
 /// The point arrangement of a run.
