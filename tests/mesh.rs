@@ -425,7 +425,23 @@ fn fracture_on_a_mesh_asks_for_what_it_needs() {
             Err(e) => e.to_string(),
         }
     };
-    let cases: [(&[&str], &[&str]); 4] = [
+    let cases: [(&[&str], &[&str]); 8] = [
+        (
+            &["crack=[{type=\"segment\", a=[0.0, 0.0245], b=[0.0, 0.0249]}]"],
+            &["crack[0]", "FEM region", "element"],
+        ),
+        (
+            &["crack=[{type=\"segment\", a=[0.1, 0.1], b=[0.2, 0.1]}]"],
+            &["crack[0]", "cuts no bond"],
+        ),
+        (
+            &["crack=[{type=\"polygon\", vertices=[[0,0,0],[1,0,0],[0,1,0]]}]"],
+            &["crack[0]", "3D pre-crack in a 2D mesh", "segment"],
+        ),
+        (
+            &["model.formulation=\"lps\"", "material.poisson_ratio=1.2"],
+            &["material.poisson_ratio", "outside (-1, 0.5)"],
+        ),
         (
             &["solver={type=\"quasi-static\", mode=\"stepped\", load_steps=25}"],
             &["solver.mode", "`stepped`", "implicit"],
@@ -796,6 +812,49 @@ fn the_lps_reads_the_hole_strips_stress_concentration_through_its_pd_ring() {
         println!("side {side}: E eps_tt / sigma = {kt:.4}");
         assert!((kt / 3.153 - 1.0).abs() < 0.01, "side {side}: {kt}");
     }
+}
+
+#[test]
+fn a_pre_cracked_strip_on_a_mesh_breaks_at_the_lefm_load() {
+    // tests/data/cct_strip_mesh.toml: the centre-cracked PMMA strip of docs/validation.md
+    // ("Onset against LEFM", a/b = 0.3, LEFM load 266.06 N) on 0.5 mm triangles, all PD,
+    // the long-range kernel at δ = 3h, the crack a `[[crack]]` segment. The lattice at
+    // the same Δ and m reaches 1.082 of LEFM, perturbed points 1.10–1.14, and the
+    // discretisation at m = 3 moves the onset by several percent (0.95–1.17 over the
+    // lattice's table): 6 % holds the mesh's 1.039. The crack runs from both tips to
+    // both edges.
+    let case = Case::from_file("tests/data/cct_strip_mesh.toml").unwrap();
+    let r = run(&case, "cct", None);
+    let top = r.history.column("top_fy_N").unwrap();
+    let mut first_peak = 0.0f64;
+    for f in top {
+        if f < 0.9 * first_peak {
+            break;
+        }
+        first_peak = first_peak.max(f);
+    }
+    let lefm = 266.06;
+    let paths = r
+        .summary
+        .model
+        .mesh
+        .as_ref()
+        .unwrap()
+        .crack_paths
+        .clone()
+        .unwrap();
+    println!(
+        "first peak {first_peak:.2} N = {:.4} of LEFM; paths {paths:?}",
+        first_peak / lefm
+    );
+    assert!((first_peak / lefm - 1.0).abs() < 0.06, "{first_peak} N");
+    let reach = |side: f64| {
+        paths
+            .iter()
+            .flat_map(|p| &p.ends)
+            .any(|e| e.position_m[0] * side > 0.0175)
+    };
+    assert!(reach(1.0) && reach(-1.0), "{paths:?}");
 }
 
 #[test]

@@ -88,8 +88,16 @@ fn refuse_lattice_keys(case: &CaseSpec) -> Result<(), InputError> {
     if case.adaptive.is_some() {
         return Err(refuse("adaptive", "adaptive switching does not run"));
     }
-    if !case.cracks.is_empty() {
-        return Err(refuse("crack", "pre-cracks are not cut"));
+    if !case.cracks.is_empty() && case.pd.is_none() {
+        return Err(InputError::new(
+            "crack",
+            "a pre-crack cuts bonds, and this mesh case has no PD points: its whole mesh is FEM",
+            "give the region the crack lies in as PD: [pd] regions = [{ physical = \"NAME\" }] and horizon",
+        ));
+    }
+    for (n, c) in case.cracks.iter().enumerate() {
+        let key = format!("crack[{n}]");
+        c.check().map_err(|e| InputError::new(&key, e, ""))?;
     }
     if !case.no_fail.is_empty() {
         return Err(refuse("no_fail", "unbreakable sets are not kept"));
@@ -135,7 +143,9 @@ fn refuse_lattice_keys(case: &CaseSpec) -> Result<(), InputError> {
     Ok(())
 }
 
-fn material(case: &CaseSpec) -> Result<Material, InputError> {
+/// The material of a mesh case in `setting`. Left out, ν is the setting's bond-based
+/// value with a bond-based PD region (which can represent no other) and 0.3 otherwise.
+fn material(case: &CaseSpec, setting: Setting) -> Result<Material, InputError> {
     let m = &case.material;
     let positive = crate::coupling::check_positive;
     positive(
@@ -144,7 +154,14 @@ fn material(case: &CaseSpec) -> Result<Material, InputError> {
         "Young's modulus in Pa, e.g. 200e9 for steel",
     )?;
     positive("material.density", m.density, "the mass density in kg/m^3")?;
-    let nu = m.poisson_ratio.unwrap_or(0.3);
+    let bond_based =
+        case.pd.is_some() && case.model.formulation == crate::material::Formulation::BondBased;
+    let nu = m
+        .poisson_ratio
+        .unwrap_or(match (bond_based, setting.poisson_ratio()) {
+            (true, Some(nu)) => nu,
+            _ => 0.3,
+        });
     if !(nu > -1.0 && nu < 0.5) {
         return Err(InputError::new(
             "material.poisson_ratio",
@@ -194,7 +211,7 @@ pub fn mesh_setup<const D: usize>(case: &CaseSpec) -> Result<MeshSetup<D>, Input
             "use a lattice case for a bar",
         ));
     }
-    let material = material(case)?;
+    let material = material(case, setting)?;
     let file = case.resolve(name);
     let mesh = crate::mesh::msh::read_file(&file).map_err(|e| {
         InputError::new(
@@ -422,6 +439,18 @@ fn pd_region<const D: usize>(
             "the horizon δ in m, about three times the PD region's element size",
         ));
     }
+    for (n, c) in case.cracks.iter().enumerate() {
+        if c.dim() != D {
+            return Err(InputError::new(
+                format!("crack[{n}]"),
+                format!("a {}D pre-crack in a {D}D mesh case", c.dim()),
+                match D {
+                    2 => "give a plane case's crack as { type = \"segment\", a = [x, y], b = [x, y] } (m)",
+                    _ => "give a 3D case's crack as { type = \"polygon\", vertices = [[x, y, z], ...] } (m)",
+                },
+            ));
+        }
+    }
     if pd.horizon < spacing {
         return Err(InputError::new(
             "pd.horizon",
@@ -436,6 +465,7 @@ fn pd_region<const D: usize>(
         lps: lps.then(|| {
             crate::material::lps_moduli(setting, material.youngs_modulus, material.poisson_ratio)
         }),
+        cracks: case.cracks.clone(),
     }))
 }
 

@@ -6,9 +6,10 @@
 
 use crate::error::InputError;
 use crate::fem::unstructured::MeshElements;
+use crate::geometry::PreCrack;
 use crate::lattice::NodeKind;
 use crate::material::{Kernel, LpsModuli, Material, Setting};
-use crate::mesh::Mesh;
+use crate::mesh::{ElementType, Mesh};
 use crate::pd::irregular::MomentSet;
 use crate::pd::point_bonds::PointBonds;
 use crate::pd::point_lps::PointDilatation;
@@ -24,6 +25,8 @@ pub struct MeshPd {
     pub kernel: Kernel,
     /// The LPS constants, for `model.formulation = "lps"`; None for bond-based PD.
     pub lps: Option<LpsModuli>,
+    /// Pre-cracks (`[[crack]]`): the bonds that cross them start broken.
+    pub cracks: Vec<PreCrack>,
 }
 
 /// A mesh and its elements.
@@ -273,6 +276,9 @@ impl<const D: usize> MeshModel<D> {
                 .correct_moments(set, &complete, &self.volume, place)
                 .map_err(horizon_error)?;
         }
+        // Cut after the corrections, as the lattice does: crack faces are not surfaces
+        // to correct; and before the LPS's weighted volumes, which count the bonds left.
+        self.cut_cracks(&mut bonds, &pd.cracks, pd.horizon)?;
         if let Some(moduli) = pd.lps {
             let (omega, report) =
                 dilatation_omega.unwrap_or_else(|| (vec![1.0; bonds.len()], None));
@@ -291,6 +297,98 @@ impl<const D: usize> MeshModel<D> {
         self.complete = complete;
         self.c0 = if pd.lps.is_some() { 0.0 } else { c0 };
         Ok(())
+    }
+
+    /// Breaks the bonds that cross the pre-cracks `cracks`. A crack that cuts a PD point's
+    /// bond to an FEM node, or runs through a cell of FEM nodes only, is refused (FEM
+    /// elements never fail), as is one that cuts no bond. `horizon` (m) sets the spacing
+    /// of the points along a crack that are checked against the FEM cells.
+    fn cut_cracks(
+        &self,
+        bonds: &mut PointBonds<D>,
+        cracks: &[PreCrack],
+        horizon: f64,
+    ) -> Result<(), InputError> {
+        let fem_cells: Vec<usize> = self
+            .mesh
+            .cells()
+            .into_iter()
+            .filter(|&c| {
+                self.mesh
+                    .element(c)
+                    .iter()
+                    .all(|&i| self.kind[i as usize] == NodeKind::Fem)
+            })
+            .collect();
+        for (n, crack) in cracks.iter().enumerate() {
+            let key = format!("crack[{n}]");
+            let through_fem = |at: String| {
+                InputError::new(
+                    &key,
+                    format!("the pre-crack passes through the FEM region ({at}); FEM elements never fail"),
+                    "shorten the crack, or make that part of the mesh PD ([pd] regions)",
+                )
+            };
+            for p in crack.sample_points(horizon / 12.0) {
+                let p: [f64; D] = std::array::from_fn(|d| p[d]);
+                if let Some(&c) = fem_cells.iter().find(|&&c| self.cell_holds(c, &p)) {
+                    return Err(through_fem(format!(
+                        "element {} at {p:?} m",
+                        self.mesh.element_tags[c]
+                    )));
+                }
+            }
+            let mut cut = 0usize;
+            for i in (0..self.nodes()).filter(|&i| self.kind[i] == NodeKind::Pd) {
+                for b in bonds.start[i]..bonds.start[i + 1] {
+                    let j = bonds.neighbour[b] as usize;
+                    if !crack.cuts(&self.positions[i], &self.positions[j]) {
+                        continue;
+                    }
+                    if self.kind[j] == NodeKind::Fem {
+                        return Err(through_fem(format!(
+                            "it cuts the bond from node {} to FEM node {} at {:?} m",
+                            self.mesh.node_tags[i], self.mesh.node_tags[j], self.positions[j]
+                        )));
+                    }
+                    bonds.intact[b] = false;
+                    cut += 1;
+                }
+            }
+            if cut == 0 {
+                return Err(InputError::new(
+                    &key,
+                    "the pre-crack cuts no bond: it lies outside the PD region or between no two nodes",
+                    "check its coordinates against the mesh (m)",
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Whether mesh cell `c` holds the point `p` (m): simplices by their barycentric
+    /// coordinates, a quadrilateral as two triangles, a hexahedron as six tetrahedra.
+    fn cell_holds(&self, c: usize, p: &[f64; D]) -> bool {
+        let nodes = self.mesh.element(c);
+        let x = |k: usize| self.positions[nodes[k] as usize];
+        let simplices: &[&[usize]] = match self.mesh.kinds[c] {
+            ElementType::Tri3 => &[&[0, 1, 2]],
+            ElementType::Quad4 => &[&[0, 1, 2], &[0, 2, 3]],
+            ElementType::Tet4 => &[&[0, 1, 2, 3]],
+            ElementType::Hex8 => &[
+                &[0, 1, 2, 6],
+                &[0, 2, 3, 6],
+                &[0, 3, 7, 6],
+                &[0, 7, 4, 6],
+                &[0, 4, 5, 6],
+                &[0, 5, 1, 6],
+            ],
+            _ => &[],
+        };
+        simplices.iter().any(|s| {
+            let v: Vec<[f64; D]> = s.iter().map(|&k| x(k)).collect();
+            simplex_holds(&v, p)
+        })
     }
 
     /// Number of nodes (those of the file, used or not).
@@ -491,6 +589,42 @@ impl<const D: usize> MeshModel<D> {
             })
             .collect()
     }
+}
+
+/// Whether the simplex with vertices `v` (D + 1 of them) holds `p`, to a relative
+/// round-off margin: its barycentric coordinates, by Cramer's rule.
+fn simplex_holds<const D: usize>(v: &[[f64; D]], p: &[f64; D]) -> bool {
+    let det = |m: &[[f64; D]]| -> f64 {
+        match D {
+            2 => m[0][0] * m[1][1] - m[0][1] * m[1][0],
+            _ => {
+                m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+                    - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+                    + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+            }
+        }
+    };
+    let rows = |q: &[f64; D], skip: usize| -> Vec<[f64; D]> {
+        (1..=D)
+            .map(|k| {
+                let a = if k == skip { q } else { &v[k] };
+                std::array::from_fn(|d| a[d] - v[0][d])
+            })
+            .collect()
+    };
+    let full = det(&rows(&v[D], usize::MAX));
+    if full == 0.0 {
+        return false;
+    }
+    let mut rest = 1.0;
+    for k in 1..=D {
+        let l = det(&rows(p, k)) / full;
+        if l < -1e-12 {
+            return false;
+        }
+        rest -= l;
+    }
+    rest >= -1e-12
 }
 
 /// Breaks the bonds listed per point, in point order; returns how many (point,

@@ -36,7 +36,7 @@ use rayon::prelude::*;
 #[derive(Clone, Debug)]
 pub struct PointDilatation<const D: usize> {
     /// Per node: 1/m (m⁻⁵ in 3D, with the thickness in 2D): a PD point's own sum over
-    /// its bonds as built, an FEM node's a complete continuum horizon's; 0 elsewhere.
+    /// its bonds as built (pre-cracks cut), an FEM node's a complete continuum horizon's; 0 elsewhere.
     pub inv_m: Vec<f64>,
     /// The weighted volume of a complete continuum horizon, m₀ (m⁵; thickness folded in
     /// in 2D).
@@ -90,7 +90,9 @@ impl<const D: usize> PointDilatation<D> {
             let mut m = 0.0;
             for b in bonds.start[i]..bonds.start[i + 1] {
                 let j = bonds.neighbour[b] as usize;
-                m += theta_coef[b] * bonds.length[b] / d;
+                if bonds.intact[b] {
+                    m += theta_coef[b] * bonds.length[b] / d;
+                }
                 near[j] |= !is_pd[j];
             }
             inv_m[i] = if m > 0.0 { 1.0 / m } else { 0.0 };
