@@ -290,13 +290,13 @@ def test_resume_from_the_command_line_too(tmp_path):
     """A checkpoint written under Python is the command's checkpoint."""
     out = tmp_path / "x"
     case = pdfem.Case.from_file(EXAMPLES / "quickstart.toml")
-    timer = threading.Timer(0.4, os.kill, (os.getpid(), signal.SIGINT))
-    timer.start()
+    # Once the run holds its lock, not after a fixed delay, which a fast machine beat.
+    sender = signal_once_running(out, signal.SIGINT)
     try:
         with pytest.raises(KeyboardInterrupt):
             case.run(out=out, progress=False)
     finally:
-        timer.cancel()
+        sender.join()
     r = cli("resume", str(out), "--quiet")
     assert r.returncode == 0, r.stderr
 

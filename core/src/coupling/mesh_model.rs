@@ -532,15 +532,41 @@ impl<const D: usize> MeshModel<D> {
     }
 
     /// Node blocks of the assembled matrix: per used node, itself and the distinct nodes
-    /// its row couples to (its bonds' ends for a PD point, its elements' corners for an
-    /// FEM node). The matrix has about D² times as many non-zeros.
+    /// its row couples to (its bonds' ends for a PD point, with the LPS also theirs and
+    /// the corners of their elements; its elements' corners for an FEM node). The matrix
+    /// has about D² times as many non-zeros.
     pub fn coupled_blocks(&self) -> u64 {
         let (start, entries) = &self.incidence;
         let mut seen = vec![usize::MAX; self.nodes()];
         let mut total = 0u64;
         for i in (0..self.nodes()).filter(|&i| self.used[i]) {
             if let (Some(b), NodeKind::Pd) = (&self.bonds, self.kind[i]) {
-                total += 1 + (b.start[i + 1] - b.start[i]) as u64;
+                if self.lps.is_none() {
+                    total += 1 + (b.start[i + 1] - b.start[i]) as u64;
+                    continue;
+                }
+                let mut mark = |j: usize, total: &mut u64| {
+                    if seen[j] != i {
+                        seen[j] = i;
+                        *total += 1;
+                    }
+                };
+                mark(i, &mut total);
+                for &j in &b.neighbour[b.start[i]..b.start[i + 1]] {
+                    let j = j as usize;
+                    mark(j, &mut total);
+                    if self.kind[j] == NodeKind::Pd {
+                        for &k in &b.neighbour[b.start[j]..b.start[j + 1]] {
+                            mark(k as usize, &mut total);
+                        }
+                    } else {
+                        for &(e, _) in &entries[start[j]..start[j + 1]] {
+                            for &k in self.elements.element(e as usize) {
+                                mark(k as usize, &mut total);
+                            }
+                        }
+                    }
+                }
                 continue;
             }
             for &(e, _) in &entries[start[i]..start[i + 1]] {

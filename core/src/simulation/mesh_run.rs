@@ -118,11 +118,14 @@ fn solve_cost<const D: usize>(
     // The moment correction of the PD points: about 150 CG iterations over the bonds,
     // 2e-8 s a bond each (70 over the coupled hole strip's 81,048 bonds took 0.1 s, 139
     // over the coupled plate's 39,159 most of its 0.26 s).
+    // With the LPS two corrections, the dilatation's about twice the pair's iterations
+    // (271 and 120 on the coupled plate).
+    let corrections = if su.model.lps.is_some() { 3.0 } else { 1.0 };
     let correction_s = su
         .model
         .bonds
         .as_ref()
-        .map_or(0.0, |b| 150.0 * b.len() as f64 * 2e-8);
+        .map_or(0.0, |b| corrections * 150.0 * b.len() as f64 * 2e-8);
     // Reading the mesh and writing the outputs (pictures, VTU): 0.04 s for the shipped
     // FEM strip.
     const FIXED_S: f64 = 0.04;
@@ -136,7 +139,13 @@ fn solve_cost<const D: usize>(
         let (bytes, seconds) = if D == 2 {
             let blocks = su.model.coupled_blocks() as f64 / su.model.used_nodes().max(1) as f64;
             let (b, t) = super::plan::direct_cost(n, 2);
-            let sparsity = (blocks / 44.5).min(1.0);
+            // Bond-based rows stay below the lattice's blocks; the LPS's reach 2δ and
+            // hold several times as many, and the fit scales with them.
+            let sparsity = if su.model.lps.is_some() {
+                blocks / 44.5
+            } else {
+                (blocks / 44.5).min(1.0)
+            };
             (b * sparsity, t * sparsity)
         } else {
             (77.0 * n.powf(1.6), 1.1e-11 * n.powf(2.55))
