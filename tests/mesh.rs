@@ -126,21 +126,29 @@ fn text_and_binary_files_hold_the_same_mesh() {
     }
 }
 
-/// K_t on the gross section from a run of examples/hole_strip_mesh.toml: the hoop
-/// strain of the hole's edge between the node at x = 0 and its neighbour, times E (on
-/// a free edge σ_tt = E ε_tt in plane stress), over the applied traction.
-fn stress_concentration(r: &RunResult) -> f64 {
+/// K_t on the gross section (100 MPa) of a strip with a hole of R = 5 mm at the origin
+/// (examples/hole_strip_mesh.toml, hole_strip_coupled.toml): the hoop strain of the
+/// hole's edge between its node nearest x = 0 on the `side` of y (±1) and that node's
+/// nearest neighbour on the edge, times E (on a free edge σ_tt = E ε_tt in plane
+/// stress), over the traction.
+fn stress_concentration(r: &RunResult, side: f64) -> f64 {
     let n = &r.nodes;
     let radius = 0.005;
-    let mut hole: Vec<usize> = (0..n.len())
-        .filter(|&k| (n.position[2 * k].hypot(n.position[2 * k + 1]) - radius).abs() < 1e-8)
+    let at = |k: usize| [n.position[2 * k], n.position[2 * k + 1]];
+    let mut hole: Vec<usize> = (0..n.damage.len())
+        .filter(|&k| {
+            let [x, y] = at(k);
+            (x.hypot(y) - radius).abs() < 1e-8 && y * side > 0.0
+        })
         .collect();
-    hole.sort_by(|&a, &b| n.position[2 * a].total_cmp(&n.position[2 * b]));
-    let (a, b) = (hole[0], hole[1]);
-    let dx = [
-        n.position[2 * b] - n.position[2 * a],
-        n.position[2 * b + 1] - n.position[2 * a + 1],
-    ];
+    hole.sort_by(|&a, &b| at(a)[0].abs().total_cmp(&at(b)[0].abs()));
+    let a = hole[0];
+    let dist = |k: usize| (at(k)[0] - at(a)[0]).hypot(at(k)[1] - at(a)[1]);
+    let b = *hole[1..]
+        .iter()
+        .min_by(|&&p, &&q| dist(p).total_cmp(&dist(q)))
+        .unwrap();
+    let dx = [at(b)[0] - at(a)[0], at(b)[1] - at(a)[1]];
     let du = [
         n.displacement[2 * b] - n.displacement[2 * a],
         n.displacement[2 * b + 1] - n.displacement[2 * a + 1],
@@ -155,7 +163,7 @@ fn the_hole_strip_matches_howlands_stress_concentration() {
     // section. This mesh (R/60 at the hole) gives 3.152; R/240 gives 3.153
     // (docs/validation.md): the 0.4 % is not the mesh's.
     let case = Case::from_file("examples/hole_strip_mesh.toml").unwrap();
-    let kt = stress_concentration(&run(&case, "howland", None));
+    let kt = stress_concentration(&run(&case, "howland", None), 1.0);
     #[allow(clippy::approx_constant)] // Howland's table, not π
     let howland = 3.14;
     assert!((kt / howland - 1.0).abs() < 0.01, "K_t = {kt}");
@@ -474,14 +482,19 @@ fn fracture_on_a_mesh_asks_for_what_it_needs() {
     assert!(e.contains("material.critical_stretch"), "{e}");
 }
 
+/// A run's cracked points (damage ≥ 0.3), their positions (m) in `D` dimensions.
+fn cracked_points<const D: usize>(r: &RunResult) -> Vec<[f64; D]> {
+    let n = &r.nodes;
+    (0..n.damage.len())
+        .filter(|&k| n.damage[k] >= 0.3)
+        .map(|k| std::array::from_fn(|d| n.position[D * k + d]))
+        .collect()
+}
+
 /// A 2D run's cracked points (damage ≥ 0.3): their count, x range (m) and largest |y|
 /// (m).
 fn cracked_band(r: &RunResult) -> (usize, f64, f64, f64) {
-    let n = &r.nodes;
-    let cracked: Vec<[f64; 2]> = (0..n.damage.len())
-        .filter(|&k| n.damage[k] >= 0.3)
-        .map(|k| [n.position[2 * k], n.position[2 * k + 1]])
-        .collect();
+    let cracked = cracked_points::<2>(r);
     let x_lo = cracked.iter().map(|p| p[0]).fold(f64::INFINITY, f64::min);
     let x_hi = cracked
         .iter()
@@ -644,17 +657,7 @@ fn the_stiffened_panel_cracks_from_its_cutout_towards_the_stiffeners() {
     // starts at (±R, 0).
     let case = Case::from_file("examples/stiffened_panel_3d.toml").unwrap();
     let r = run(&case, "panel", None);
-    let n = &r.nodes;
-    let cracked: Vec<[f64; 3]> = (0..n.damage.len())
-        .filter(|&k| n.damage[k] >= 0.3)
-        .map(|k| {
-            [
-                n.position[3 * k],
-                n.position[3 * k + 1],
-                n.position[3 * k + 2],
-            ]
-        })
-        .collect();
+    let cracked = cracked_points::<3>(&r);
     let (r0, h) = (0.02, 0.002);
     for side in [1.0, -1.0] {
         let arm: Vec<&[f64; 3]> = cracked.iter().filter(|p| p[1] * side > 0.0).collect();
@@ -780,35 +783,8 @@ fn the_lps_reads_the_hole_strips_stress_concentration_through_its_pd_ring() {
     case.set_all(&["model.formulation=\"lps\"", "material.poisson_ratio=0.3"])
         .unwrap();
     let r = run(&case, "lps-kt", None);
-    let n = &r.nodes;
-    let radius = 0.005;
     for side in [1.0, -1.0] {
-        let mut hole: Vec<usize> = (0..n.damage.len())
-            .filter(|&k| {
-                let (x, y) = (n.position[2 * k], n.position[2 * k + 1]);
-                (x.hypot(y) - radius).abs() < 1e-8 && y * side > 0.0
-            })
-            .collect();
-        hole.sort_by(|&a, &b| n.position[2 * a].abs().total_cmp(&n.position[2 * b].abs()));
-        let a = hole[0];
-        let dist = |k: usize| {
-            (n.position[2 * k] - n.position[2 * a])
-                .hypot(n.position[2 * k + 1] - n.position[2 * a + 1])
-        };
-        let b = *hole[1..]
-            .iter()
-            .min_by(|&&p, &&q| dist(p).total_cmp(&dist(q)))
-            .unwrap();
-        let dx = [
-            n.position[2 * b] - n.position[2 * a],
-            n.position[2 * b + 1] - n.position[2 * a + 1],
-        ];
-        let du = [
-            n.displacement[2 * b] - n.displacement[2 * a],
-            n.displacement[2 * b + 1] - n.displacement[2 * a + 1],
-        ];
-        let strain = (dx[0] * du[0] + dx[1] * du[1]) / (dx[0] * dx[0] + dx[1] * dx[1]);
-        let kt = 200.0e9 * strain / 100.0e6;
+        let kt = stress_concentration(&r, side);
         println!("side {side}: E eps_tt / sigma = {kt:.4}");
         assert!((kt / 3.153 - 1.0).abs() < 0.01, "side {side}: {kt}");
     }
@@ -866,11 +842,7 @@ fn the_hatch_corner_cracks_from_its_stress_peak_to_the_deck_edge() {
     // corner (x > 70 mm) or below the long edge.
     let case = Case::from_file("examples/hatch_corner.toml").unwrap();
     let r = run(&case, "hatch", None);
-    let n = &r.nodes;
-    let cracked: Vec<[f64; 2]> = (0..n.damage.len())
-        .filter(|&k| n.damage[k] >= 0.3)
-        .map(|k| [n.position[2 * k], n.position[2 * k + 1]])
-        .collect();
+    let cracked = cracked_points::<2>(&r);
     let (cx, cy, radius, h) = (0.05, 0.03, 0.01, 0.001);
     let on_arc = cracked.iter().any(|p| {
         ((p[0] - cx).hypot(p[1] - cy) - radius).abs() < 2.0 * h && p[0] >= cx && p[1] >= cy
