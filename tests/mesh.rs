@@ -830,6 +830,21 @@ fn a_pre_cracked_strip_on_a_mesh_breaks_at_the_lefm_load() {
             .any(|e| e.position_m[0] * side > 0.0175)
     };
     assert!(reach(1.0) && reach(-1.0), "{paths:?}");
+    // The pre-crack tip tracker runs on the mesh's nodes too: both tips, both grown to
+    // the edges, with their initiation angles.
+    let crack = r.summary.crack.as_ref().unwrap();
+    assert_eq!(crack.tips.len(), 2);
+    for tip in &crack.tips {
+        let end = tip.final_position_m.as_ref().unwrap();
+        println!(
+            "tip at {:?}: initiation {:?}°, end {end:?}",
+            tip.origin_m, tip.initiation_angle_deg
+        );
+        assert!(
+            end[0].abs() > 0.0175 && tip.initiation_angle_deg.is_some(),
+            "{tip:?}"
+        );
+    }
 }
 
 #[test]

@@ -6,6 +6,16 @@ use crate::case::CaseSpec;
 use crate::coupling::Model;
 use crate::distributed::{ops, Part};
 
+/// The Rayleigh speed (m/s) of `model`'s material in its setting.
+fn rayleigh<const D: usize>(model: &Model<D>) -> f64 {
+    crate::material::rayleigh_speed(
+        model.setting,
+        model.material.youngs_modulus,
+        model.material.poisson_ratio,
+        model.material.density,
+    )
+}
+
 /// Crack tracking for 2D runs with segment pre-cracks (observe::crack).
 pub(super) struct CrackWatch {
     pub(super) tracker: Option<crate::observe::crack::CrackTracker>,
@@ -14,6 +24,10 @@ pub(super) struct CrackWatch {
     centre: [f64; 2],
     /// An explicit run: time is physical, so the tips' speeds are measured.
     dynamic: bool,
+    /// The horizon (m), for the branch test.
+    horizon: f64,
+    /// The material's Rayleigh speed (m/s), reported beside an explicit run's tip speeds.
+    rayleigh_m_s: f64,
     /// On several ranks, each holding its part: the own slots cracked at the start.
     /// Every rank then sends rank 0 only its points cracked since, and rank 0's
     /// tracker holds no per-node list.
@@ -22,8 +36,6 @@ pub(super) struct CrackWatch {
 
 impl CrackWatch {
     pub(super) fn new<const D: usize>(case: &CaseSpec, model: &Model<D>) -> Self {
-        let segs: Vec<([f64; 2], [f64; 2])> =
-            case.cracks.iter().filter_map(|c| c.segment()).collect();
         if !Self::wanted::<D>(case) {
             return Self::none();
         }
@@ -42,6 +54,39 @@ impl CrackWatch {
             .collect();
         let damage = model.damage();
         let d0: Vec<f64> = nodes.iter().map(|&i| damage[i]).collect();
+        Self::over(
+            case,
+            (nodes, xy, &d0),
+            model.grid.spacing,
+            (model.horizon, rayleigh(model)),
+        )
+    }
+
+    /// The tracker of a point set that is no lattice (a mesh's nodes): the points `xy`
+    /// (m) with damage `d0` at the start, indices `0..` into the damage later updates
+    /// pass; `spacing` (m) sets the fit radius, `horizon` (m) the branch test, and
+    /// `rayleigh_m_s` is reported beside an explicit run's tip speeds.
+    pub(super) fn on_points(
+        case: &CaseSpec,
+        (xy, d0): (Vec<[f64; 2]>, &[f64]),
+        spacing: f64,
+        (horizon, rayleigh_m_s): (f64, f64),
+    ) -> Self {
+        if !case.cracks.iter().any(|c| c.segment().is_some()) {
+            return Self::none();
+        }
+        let nodes = (0..xy.len()).collect();
+        Self::over(case, (nodes, xy, d0), spacing, (horizon, rayleigh_m_s))
+    }
+
+    fn over(
+        case: &CaseSpec,
+        (nodes, xy, d0): (Vec<usize>, Vec<[f64; 2]>, &[f64]),
+        spacing: f64,
+        (horizon, rayleigh_m_s): (f64, f64),
+    ) -> Self {
+        let segs: Vec<([f64; 2], [f64; 2])> =
+            case.cracks.iter().filter_map(|c| c.segment()).collect();
         let (lo, hi) = xy
             .iter()
             .fold(([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]), |(l, h), p| {
@@ -51,13 +96,15 @@ impl CrackWatch {
                 )
             });
         let centre = [0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1])];
-        let tracker = crate::observe::crack::CrackTracker::new(&segs, &xy, &d0, model.grid.spacing);
+        let tracker = crate::observe::crack::CrackTracker::new(&segs, &xy, d0, spacing);
         Self {
             tracker: Some(tracker),
             nodes,
             xy,
             centre,
             dynamic: case.solver.kind == "explicit",
+            horizon,
+            rayleigh_m_s,
             spread: None,
         }
     }
@@ -102,6 +149,8 @@ impl CrackWatch {
             xy: Vec::new(),
             centre,
             dynamic: case.solver.kind == "explicit",
+            horizon: model.horizon,
+            rayleigh_m_s: rayleigh(model),
             spread: Some((part.clone(), initial)),
         }
     }
@@ -169,7 +218,7 @@ impl CrackWatch {
         let fresh = self.gather_cracked(model, damage, false);
         let cracked = self.gather_cracked(model, damage, true);
         let ones = vec![1.0; fresh.len()];
-        self.summary_of(model, history, (&fresh, &ones), cracked)
+        self.summary_of(history, (&fresh, &ones), cracked)
     }
 
     /// Whether a run of `case` in `D` dimensions tracks crack tips: 2D, with segment
@@ -186,6 +235,8 @@ impl CrackWatch {
             xy: Vec::new(),
             centre: [0.0; 2],
             dynamic: false,
+            horizon: 0.0,
+            rayleigh_m_s: 0.0,
             spread: None,
         }
     }
@@ -248,16 +299,22 @@ impl CrackWatch {
         self.tracker.as_ref()?;
         let damage = model.damage();
         let d: Vec<f64> = self.nodes.iter().map(|&i| damage[i]).collect();
-        self.summary_nodes(model, history, &d)
+        self.summary_nodes(history, &d)
+    }
+
+    /// [`Self::summary`] of an [`Self::on_points`] tracker from the points' damage now.
+    pub(super) fn summary_points(
+        &self,
+        history: &crate::io::Table,
+        damage: &[f64],
+    ) -> Option<CrackSummary> {
+        self.tracker.as_ref()?;
+        let d: Vec<f64> = self.nodes.iter().map(|&i| damage[i]).collect();
+        self.summary_nodes(history, &d)
     }
 
     /// [`Self::summary`] from the damage `d` of the watched nodes, in their order.
-    fn summary_nodes<const D: usize>(
-        &self,
-        model: &Model<D>,
-        history: &crate::io::Table,
-        d: &[f64],
-    ) -> Option<CrackSummary> {
+    fn summary_nodes(&self, history: &crate::io::Table, d: &[f64]) -> Option<CrackSummary> {
         let tr = self.tracker.as_ref()?;
         let cracked: Vec<[f64; 2]> = self
             .xy
@@ -266,14 +323,13 @@ impl CrackWatch {
             .filter(|(_, &v)| v >= tr.threshold)
             .map(|(p, _)| *p)
             .collect();
-        self.summary_of(model, history, (&self.xy, d), cracked)
+        self.summary_of(history, (&self.xy, d), cracked)
     }
 
     /// The summary from the points `xy` with damage `d` that the tracker reads, and
     /// every cracked point (cracked at the start or since), in node order.
-    fn summary_of<const D: usize>(
+    fn summary_of(
         &self,
-        model: &Model<D>,
         history: &crate::io::Table,
         (xy, d): (&[[f64; 2]], &[f64]),
         cracked: Vec<[f64; 2]>,
@@ -288,7 +344,7 @@ impl CrackWatch {
                 initiation_angle_deg: tr.initiation_angle(k, xy, d),
                 final_position_m: tip.path.last().map(|p| p.2.to_vec()),
                 growth_start_step: tip.path.first().map(|p| p.0),
-                branch_point_m: tr.branch_point(k, xy, d, model.horizon).map(|p| p.to_vec()),
+                branch_point_m: tr.branch_point(k, xy, d, self.horizon).map(|p| p.to_vec()),
                 max_speed_m_s: self.dynamic.then(|| {
                     history
                         .column(&format!("tip{k}_speed_m_s"))
@@ -326,14 +382,7 @@ impl CrackWatch {
             initiation_angle_window_m: [tr.inner, tr.radius],
             branched,
             max_tip_speed_m_s,
-            rayleigh_speed_m_s: self.dynamic.then(|| {
-                crate::material::rayleigh_speed(
-                    model.setting,
-                    model.material.youngs_modulus,
-                    model.material.poisson_ratio,
-                    model.material.density,
-                )
-            }),
+            rayleigh_speed_m_s: self.dynamic.then_some(self.rayleigh_m_s),
         })
     }
 }

@@ -9,7 +9,7 @@
 
 use super::mesh_run::{
     banner, model_summary, observer_columns, observer_values, reaction_summaries, run_result,
-    write_state, write_summary, Observed,
+    tip_values, write_state, write_summary, Observed,
 };
 use super::summary::{SolverDetails, Summary};
 use super::{write, RunError, RunOptions, RunResult};
@@ -66,6 +66,8 @@ pub(super) fn run<const D: usize>(
     .map(|s| s.to_string())
     .collect();
     columns.extend(observer_columns::<D>(&su));
+    let mut watch = super::mesh_run::crack_watch(case, &su.model);
+    columns.extend(watch.columns());
     let mut history = Table::new(columns);
     let row = |su: &MeshSetup<D>, u: &[Vec<f64>; D], v: &[Vec<f64>; D], step: u64| {
         let ke: f64 = (0..n)
@@ -85,7 +87,9 @@ pub(super) fn run<const D: usize>(
         r.extend(observer_values(&su.model, u, observed));
         r
     };
-    history.rows.push(row(&su, &u, &v, 0));
+    let mut first = row(&su, &u, &v, 0);
+    first.extend(tip_values(&mut watch, &su.model, (0, 0.0), initial));
+    history.rows.push(first);
     let mut progress = crate::progress::Progress::new(steps, opts.quiet);
     let mut failure = None;
     let mut scratch = crate::fem::unstructured::ElementScratch::default();
@@ -127,7 +131,9 @@ pub(super) fn run<const D: usize>(
         }
         done = step;
         if step % every == 0 || step == steps {
-            history.rows.push(row(&su, &u, &v, step));
+            let mut r = row(&su, &u, &v, step);
+            r.extend(tip_values(&mut watch, &su.model, (step, t), initial));
+            history.rows.push(r);
         }
         let broken = initial - intact(&su);
         progress.update(step, || format!("t = {t:.3e} s, {broken} bonds broken"));
@@ -147,7 +153,18 @@ pub(super) fn run<const D: usize>(
         pictures.push("load_displacement.png".into());
     }
     let broken = initial - intact(&su);
-    let summary = explicit_summary(case, &su, (dt, done), (broken, pictures, observers), t0);
+    let crack = su
+        .model
+        .bonds
+        .as_ref()
+        .and_then(|b| watch.summary_points(&history, &b.damage()));
+    let summary = explicit_summary(
+        case,
+        &su,
+        (dt, done),
+        (broken, pictures, observers, crack),
+        t0,
+    );
     write_summary(opts, &summary)?;
     if !opts.quiet {
         eprintln!(
@@ -164,10 +181,11 @@ fn explicit_summary<const D: usize>(
     case: &CaseSpec,
     su: &MeshSetup<D>,
     (dt, done): (f64, u64),
-    (broken, pictures, observers): (
+    (broken, pictures, observers, crack): (
         u64,
         Vec<String>,
         std::collections::BTreeMap<String, super::summary::ObserverSummary>,
+        Option<super::summary::CrackSummary>,
     ),
     t0: Instant,
 ) -> Summary {
@@ -189,7 +207,7 @@ fn explicit_summary<const D: usize>(
         converged: None,
         observers: (!observers.is_empty()).then_some(observers),
         energy_balance: None,
-        crack: None,
+        crack,
         reference: None,
         adaptive: None,
         graded: None,

@@ -13,6 +13,8 @@ use crate::case::solver::QuasiStaticSettings;
 use crate::case::CaseSpec;
 use crate::coupling::mesh_model::{von_mises, MeshModel};
 use crate::io::Table;
+use crate::lattice::NodeKind;
+use crate::material::Setting;
 use crate::solver::implicit_mesh::MeshImplicitSteps;
 use std::collections::BTreeMap;
 use std::time::Instant;
@@ -704,6 +706,8 @@ fn run_steps<const D: usize>(
     .map(|s| s.to_string())
     .collect();
     columns.extend(observer_columns::<D>(&su));
+    let mut watch = crack_watch(case, &su.model);
+    columns.extend(watch.columns());
     let mut history = Table::new(columns);
     let mut u: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; su.model.nodes()]);
     let mut progress = crate::progress::Progress::new(q.steps, opts.quiet);
@@ -731,7 +735,9 @@ fn run_steps<const D: usize>(
                     &mut u,
                     |m, u, lam, solves| {
                         let head = [step as f64, lam, solves as f64];
-                        rows.push(row(m, u, head, initial, observed));
+                        let mut r = row(m, u, head, initial, observed);
+                        r.extend(tip_values(&mut watch, m, (step, lam), initial));
+                        rows.push(r);
                     },
                 )
                 .map_err(solve_error)?
@@ -739,7 +745,7 @@ fn run_steps<const D: usize>(
         capped += adv.capped as u64;
         history.rows.extend(rows);
         let head = [step as f64, stepper.factor, stepper.solves as f64];
-        history.rows.push(row(
+        let mut r = row(
             &su.model,
             &u,
             head,
@@ -748,7 +754,14 @@ fn run_steps<const D: usize>(
                 reactions: &su.reactions,
                 probes: &su.probes,
             },
+        );
+        r.extend(tip_values(
+            &mut watch,
+            &su.model,
+            (step, stepper.factor),
+            initial,
         ));
+        history.rows.push(r);
         let broken = initial - intact(&su.model);
         progress.update(step, || {
             format!(
@@ -786,7 +799,10 @@ fn run_steps<const D: usize>(
         converged: Some(capped == 0),
         observers: (!observers.is_empty()).then_some(observers),
         energy_balance: None,
-        crack: None,
+        crack: model
+            .bonds
+            .as_ref()
+            .and_then(|b| watch.summary_points(&history, &b.damage())),
         reference: None,
         adaptive: None,
         graded: None,
@@ -885,6 +901,52 @@ fn row<const D: usize>(
     row.push(damage);
     row.extend(observer_values(m, u, observed));
     row
+}
+
+/// The pre-crack tip tracker of a 2D mesh case with segment pre-cracks
+/// (simulation::crack_watch) over every node; none otherwise. Its fit radius counts in
+/// the PD points' mean spacing, `√(V̄/h)`.
+pub(super) fn crack_watch<const D: usize>(
+    case: &CaseSpec,
+    m: &MeshModel<D>,
+) -> super::crack_watch::CrackWatch {
+    let (Some(b), 2) = (&m.bonds, D) else {
+        return super::crack_watch::CrackWatch::none();
+    };
+    let pd: Vec<usize> = (0..m.nodes())
+        .filter(|&i| m.kind[i] == NodeKind::Pd)
+        .collect();
+    let thickness = match m.setting {
+        Setting::PlaneStress { thickness } | Setting::PlaneStrain { thickness } => thickness,
+        _ => 1.0,
+    };
+    let mean = pd.iter().map(|&i| m.volume[i]).sum::<f64>() / pd.len().max(1) as f64;
+    let xy: Vec<[f64; 2]> = m.positions.iter().map(|p| [p[0], p[1]]).collect();
+    let rayleigh = crate::material::rayleigh_speed(
+        m.setting,
+        m.material.youngs_modulus,
+        m.material.poisson_ratio,
+        m.material.density,
+    );
+    super::crack_watch::CrackWatch::on_points(
+        case,
+        (xy, &b.damage()),
+        (mean / thickness).sqrt(),
+        (b.horizon, rayleigh),
+    )
+}
+
+/// The tip columns of a history row of `m` after `step` at time or load factor `t`.
+pub(super) fn tip_values<const D: usize>(
+    watch: &mut super::crack_watch::CrackWatch,
+    m: &MeshModel<D>,
+    (step, t): (u64, f64),
+    initial: u64,
+) -> Vec<f64> {
+    match (&m.bonds, watch.columns().is_empty()) {
+        (Some(b), false) => watch.update(&b.damage(), step, t, initial - b.count_intact()),
+        _ => Vec::new(),
+    }
 }
 
 /// The observed node sets of a mesh case: reaction sets and probe nodes.
