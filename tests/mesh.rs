@@ -423,6 +423,39 @@ fn a_uniform_stress_breaks_the_first_bonds_of_a_mesh_at_e_times_s0() {
 }
 
 #[test]
+fn no_fail_keeps_a_meshs_bonds_past_s0() {
+    // The pulled plate past its onset (1.001 E s0): bonds break, implicit and explicit.
+    // With the PD core in a no_fail box none does, in either solver (its bonds give
+    // force past s0 as below it), and the implicit reaction is the linear one, σ H t.
+    let no_fail = "no_fail=[{type=\"box\", min=[-0.31, -0.31], max=[0.31, 0.31]}]";
+    let case = pulled_plate(1.001e-3, 1.0e-3, 1);
+    assert!(run(&case, "nofail-ref", None).summary.broken_bonds > 0);
+    let mut kept = case.clone();
+    kept.set_all(&[no_fail]).unwrap();
+    let r = run(&kept, "nofail", None);
+    assert_eq!(r.summary.broken_bonds, 0);
+    let peak = r.summary.observers.as_ref().unwrap()["left"].peak_n;
+    assert!(
+        (peak / (200.0e9 * 1.001e-3 * 0.01) - 1.0).abs() < 1e-6,
+        "{peak}"
+    );
+    let mut explicit = kept.clone();
+    explicit
+        .set_all(&["solver={type=\"explicit\", steps=400}"])
+        .unwrap();
+    assert_eq!(
+        run(&explicit, "nofail-explicit", None).summary.broken_bonds,
+        0
+    );
+    let mut outside = case.clone();
+    outside
+        .set_all(&["no_fail=[{type=\"box\", min=[5.0, 5.0], max=[6.0, 6.0]}]"])
+        .unwrap();
+    let e = outside.check().unwrap_err().to_string();
+    assert!(e.contains("no_fail[0]") && e.contains("no node"), "{e}");
+}
+
+#[test]
 fn fracture_on_a_mesh_asks_for_what_it_needs() {
     let base = Case::from_file("examples/hole_plate_mesh.toml").unwrap();
     let err = |sets: &[&str]| -> String {

@@ -46,7 +46,7 @@ fn refuse(key: &str, why: &str) -> InputError {
     InputError::new(
         key,
         format!("{why} on a mesh (geometry.mesh) yet"),
-        "mesh cases run static solves and implicit quasi-static fracture today; leave the key out, or use a lattice case (geometry.body)",
+        "mesh cases run static solves, implicit quasi-static fracture and explicit dynamics today; leave the key out, or use a lattice case (geometry.body)",
     )
 }
 
@@ -99,8 +99,12 @@ fn refuse_lattice_keys(case: &CaseSpec) -> Result<(), InputError> {
         let key = format!("crack[{n}]");
         c.check().map_err(|e| InputError::new(&key, e, ""))?;
     }
-    if !case.no_fail.is_empty() {
-        return Err(refuse("no_fail", "unbreakable sets are not kept"));
+    if !case.no_fail.is_empty() && case.pd.is_none() {
+        return Err(InputError::new(
+            "no_fail",
+            "keeps bonds from breaking, and this mesh case has no PD points: its whole mesh is FEM",
+            "leave no_fail out, or give a [pd] region",
+        ));
     }
     if !case.initial_velocity.is_empty() {
         return Err(refuse("initial_velocity", "initial velocities are not set"));
@@ -466,7 +470,39 @@ fn pd_region<const D: usize>(
             crate::material::lps_moduli(setting, material.youngs_modulus, material.poisson_ratio)
         }),
         cracks: case.cracks.clone(),
+        no_fail: no_fail_nodes::<D>(case, mesh, size)?,
     }))
+}
+
+/// Per mesh node: inside one of the `no_fail` shapes (empty without any).
+fn no_fail_nodes<const D: usize>(
+    case: &CaseSpec,
+    mesh: &Mesh,
+    size: f64,
+) -> Result<Vec<bool>, InputError> {
+    if case.no_fail.is_empty() {
+        return Ok(Vec::new());
+    }
+    let mut inside = vec![false; mesh.nodes.len()];
+    for (n, shape) in case.no_fail.iter().enumerate() {
+        let key = format!("no_fail[{n}]");
+        shape.check(D).map_err(|e| InputError::new(&key, e, ""))?;
+        let mut any = false;
+        for (i, p) in mesh.nodes.iter().enumerate() {
+            if shape.contains(&p[..D], 1e-9 * size) {
+                inside[i] = true;
+                any = true;
+            }
+        }
+        if !any {
+            return Err(InputError::new(
+                &key,
+                "the region holds no node of the mesh",
+                "check its coordinates against the mesh (m)",
+            ));
+        }
+    }
+    Ok(inside)
 }
 
 fn node_sets<const D: usize>(

@@ -27,6 +27,8 @@ pub struct MeshPd {
     pub lps: Option<LpsModuli>,
     /// Pre-cracks (`[[crack]]`): the bonds that cross them start broken.
     pub cracks: Vec<PreCrack>,
+    /// Per node: inside a `no_fail` region (its bonds never break); empty for none.
+    pub no_fail: Vec<bool>,
 }
 
 /// A mesh and its elements.
@@ -275,6 +277,9 @@ impl<const D: usize> MeshModel<D> {
             bonds
                 .correct_moments(set, &complete, &self.volume, place)
                 .map_err(horizon_error)?;
+        }
+        if !pd.no_fail.is_empty() {
+            bonds.keep_bonds_of(&pd.no_fail);
         }
         // Cut after the corrections, as the lattice does: crack faces are not surfaces
         // to correct; and before the LPS's weighted volumes, which count the bonds left.

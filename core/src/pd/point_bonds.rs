@@ -43,6 +43,8 @@ pub struct PointBonds<const D: usize> {
     /// Per bond: still carrying force (a broken bond keeps its place in the lists, so
     /// that the assembled matrix keeps its pattern).
     pub intact: Vec<bool>,
+    /// Per bond: never breaks (an end in a `no_fail` region).
+    pub unbreakable: Vec<bool>,
 }
 
 impl<const D: usize> PointBonds<D> {
@@ -171,6 +173,7 @@ impl<const D: usize> PointBonds<D> {
             coef,
             correction: None,
             intact: vec![true; n_bonds],
+            unbreakable: vec![false; n_bonds],
         }
     }
 
@@ -228,7 +231,8 @@ impl<const D: usize> PointBonds<D> {
     /// Point `i`'s bond force (N) under the displacements `u` (m), with the bonds'
     /// nonlinear stretch `|ξ + η| / |ξ| − 1` along the deformed direction (the explicit
     /// runs'; [`Self::stiffness`] is its linearisation). Intact bonds whose stretch is at
-    /// least `s0` give no force and are pushed on `past` for the caller to break: the
+    /// least `s0` (and that are not [`Self::unbreakable`]) give no force and are pushed
+    /// on `past` for the caller to break: the
     /// same bond at its other end has the same stretch to the bit (its ξ and η are the
     /// exact negations), so it is left out there too.
     pub fn force(&self, i: usize, u: &[Vec<f64>; D], s0: f64, past: &mut Vec<usize>) -> [f64; D] {
@@ -241,7 +245,7 @@ impl<const D: usize> PointBonds<D> {
             let y: [f64; D] = std::array::from_fn(|d| self.xi[b][d] + u[d][j] - u[d][i]);
             let ly = y.iter().map(|v| v * v).sum::<f64>().sqrt();
             let s = ly / self.length[b] - 1.0;
-            if s >= s0 {
+            if s >= s0 && !self.unbreakable[b] {
                 past.push(b);
                 continue;
             }
@@ -278,6 +282,17 @@ impl<const D: usize> PointBonds<D> {
                 self.intact[r].iter().filter(|&&k| !k).count() as f64 / n
             })
             .collect()
+    }
+
+    /// Makes every bond with an end in `inside` (per point) unbreakable, at both ends.
+    pub fn keep_bonds_of(&mut self, inside: &[bool]) {
+        for i in 0..self.start.len() - 1 {
+            for b in self.start[i]..self.start[i + 1] {
+                if inside[i] || inside[self.neighbour[b] as usize] {
+                    self.unbreakable[b] = true;
+                }
+            }
+        }
     }
 
     /// The bond of `i` to `j`, if `i` has one.

@@ -181,7 +181,7 @@ impl<const D: usize> PointDilatation<D> {
                         continue;
                     }
                     let (e, stretch) = extension(bonds, b, i, u, linear);
-                    if s0.is_some_and(|s0| stretch >= s0) {
+                    if s0.is_some_and(|s0| stretch >= s0) && !bonds.unbreakable[b] {
                         past.push(b);
                         continue;
                     }

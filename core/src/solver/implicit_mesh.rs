@@ -119,7 +119,7 @@ impl<const D: usize> MeshImplicitSteps<D> {
                     return (min, out);
                 }
                 for k in b.start[i]..b.start[i + 1] {
-                    if !b.intact[k] {
+                    if !b.intact[k] || b.unbreakable[k] {
                         continue;
                     }
                     let s = b.stretch(k, i, u1);
