@@ -265,10 +265,14 @@ impl<const D: usize> MeshModel<D> {
                 )
             };
             if pd.lps.is_some() {
-                let mut d = bonds.clone();
-                d.correct_moments(MomentSet::LpsDilatation, &complete, &self.volume, place)
+                // The dilatation's weights first, taken out of the bonds, which then start
+                // the pair term's correction from ω = 1 as built.
+                bonds
+                    .correct_moments(MomentSet::LpsDilatation, &complete, &self.volume, place)
                     .map_err(horizon_error)?;
-                dilatation_omega = Some((d.omega, d.correction));
+                let ones = vec![1.0; bonds.len()];
+                let omega = std::mem::replace(&mut bonds.omega, ones);
+                dilatation_omega = Some((omega, bonds.correction.take()));
             }
             let set = match pd.lps {
                 Some(_) => MomentSet::LpsPair,
@@ -325,6 +329,22 @@ impl<const D: usize> MeshModel<D> {
                     .all(|&i| self.kind[i as usize] == NodeKind::Fem)
             })
             .collect();
+        // Each cell's bounding box, so that a point along a crack is tested against the
+        // few cells around it rather than all of them.
+        let boxes: Vec<([f64; D], [f64; D])> = fem_cells
+            .iter()
+            .map(|&c| {
+                let mut lo = [f64::INFINITY; D];
+                let mut hi = [f64::NEG_INFINITY; D];
+                for &i in self.mesh.element(c) {
+                    for d in 0..D {
+                        lo[d] = lo[d].min(self.positions[i as usize][d]);
+                        hi[d] = hi[d].max(self.positions[i as usize][d]);
+                    }
+                }
+                (lo, hi)
+            })
+            .collect();
         for (n, crack) in cracks.iter().enumerate() {
             let key = format!("crack[{n}]");
             let through_fem = |at: String| {
@@ -336,7 +356,12 @@ impl<const D: usize> MeshModel<D> {
             };
             for p in crack.sample_points(horizon / 12.0) {
                 let p: [f64; D] = std::array::from_fn(|d| p[d]);
-                if let Some(&c) = fem_cells.iter().find(|&&c| self.cell_holds(c, &p)) {
+                let inside = |&(k, &c): &(usize, &usize)| {
+                    let (lo, hi) = &boxes[k];
+                    (0..D).all(|d| p[d] >= lo[d] - 1e-12 && p[d] <= hi[d] + 1e-12)
+                        && self.cell_holds(c, &p)
+                };
+                if let Some((_, &c)) = fem_cells.iter().enumerate().find(inside) {
                     return Err(through_fem(format!(
                         "element {} at {p:?} m",
                         self.mesh.element_tags[c]
