@@ -444,7 +444,8 @@ fn interrupt(args: &[&str], after: f64) -> (i32, String, f64) {
 fn sigint_stops_a_direct_and_a_krylov_solve_within_a_second() {
     // Example 1 refined until each solve takes several seconds (direct: 45,000
     // unknowns, about 4 s; Krylov: 2,000,000 unknowns, about 6 s on the AMD EPYC VMs;
-    // 500,000 once took 5 s and now takes under 1.5 s), interrupted after 1.5 s.
+    // 500,000 once took 5 s and now takes under 1.5 s), interrupted after 1.5 s: in
+    // the multigrid's setup, which polls between its sweeps as the iterations do.
     for (method, spacing) in [("direct", "0.006667"), ("krylov", "0.001")] {
         let solver = format!("solver={{type=\"static\", method=\"{method}\"}}");
         let spacing = format!("lattice.spacing={spacing}");

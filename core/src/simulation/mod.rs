@@ -292,6 +292,15 @@ pub fn run(case: &CaseSpec, opts: &RunOptions) -> Result<RunResult, RunError> {
 /// Removes the `.NAME.tmp` files an atomic write leaves when its process is killed
 /// mid-write (`crate::io::write_atomic_with`), in `out` and its `vtu` folder. Only a run
 /// holding the folder's lock calls it, so no other writer's temporaries are taken.
+/// A static solver's failure as the run's error: a stop signal during the solve or its
+/// setup stops the run (exit 128 + the signal); anything else is the solver's input.
+pub(super) fn static_failure(e: crate::solver::statics::StaticError) -> RunError {
+    match e.0.strip_prefix(crate::solver::statics::INTERRUPTED) {
+        Some(during) => RunError::Stopped(during.trim().to_string()),
+        None => RunError::Input(crate::InputError::new("solver", e.0, "")),
+    }
+}
+
 fn drop_temporaries(out: &Path) {
     for dir in [out.to_path_buf(), out.join("vtu")] {
         for entry in std::fs::read_dir(&dir).into_iter().flatten().flatten() {

@@ -186,7 +186,7 @@ impl<const D: usize> Stepper<D> for QuasiStaticSteps<D> {
                 im.break_rule,
                 q.max_relaxations,
             )
-            .map_err(|e| RunError::Input(crate::InputError::new("solver", e.0, "")))?;
+            .map_err(super::static_failure)?;
             // An LPS point's force reads its neighbours' dilatations, two horizons out,
             // which the local relaxation (solver::patch) does not hold; its cascades
             // re-solve the whole model.

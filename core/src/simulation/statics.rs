@@ -213,17 +213,7 @@ impl<const D: usize> SolveSteps<D> {
         let (model, state) = (&mut run.model, &mut self.state);
         let sol = StaticSolver::new_on(model, &self.loading, method, tol, run.solve_part)
             .and_then(|mut s| s.solve(model))
-            .map_err(|e| {
-                if e.0.starts_with(crate::solver::statics::INTERRUPTED) {
-                    RunError::Stopped(
-                        e.0.trim_start_matches(crate::solver::statics::INTERRUPTED)
-                            .trim()
-                            .to_string(),
-                    )
-                } else {
-                    RunError::Input(crate::InputError::new("solver", e.0, ""))
-                }
-            })?;
+            .map_err(super::static_failure)?;
         state.u = sol.u;
         model.linear_force(&state.u, &mut state.f_int);
         ranks::gather(run.solve_part, model, state);

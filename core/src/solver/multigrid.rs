@@ -50,27 +50,58 @@ struct Sparse {
 }
 
 impl Sparse {
-    /// From per-row (column, value) lists; entries of one column are summed.
-    fn from_rows(mut rows: Vec<Vec<(u32, f64)>>, cols: usize) -> Self {
-        let mut ptr = Vec::with_capacity(rows.len() + 1);
-        ptr.push(0);
-        let (mut idx, mut val) = (Vec::new(), Vec::new());
-        for row in rows.iter_mut() {
-            row.sort_by_key(|e| e.0);
-            let start = idx.len();
-            for &(c, v) in row.iter() {
-                if idx.len() > start && *idx.last().expect("non-empty") == c {
-                    *val.last_mut().expect("non-empty") += v;
-                } else {
-                    idx.push(c);
-                    val.push(v);
+    /// The matrix whose rows the nodes `0..nodes` give in turn: `rows_of(i, out)`
+    /// writes node `i`'s rows (up to three, as (column, value) lists, each empty on
+    /// entry) into `out` and returns how many. Entries of one column are summed in the
+    /// order they came. Chunks of nodes run in parallel, each reusing its row buffers:
+    /// the fine level's rows number in the millions, and a setup that allocated each
+    /// one took seconds.
+    fn from_node_rows<F>(nodes: usize, cols: usize, rows_of: F) -> Self
+    where
+        F: Fn(usize, &mut [Vec<(u32, f64)>]) -> usize + Sync,
+    {
+        const CHUNK: usize = 4096;
+        let chunks: Vec<(Vec<usize>, Vec<u32>, Vec<f64>)> = (0..nodes.div_ceil(CHUNK))
+            .into_par_iter()
+            .map(|c| {
+                let mut out: Vec<Vec<(u32, f64)>> = vec![Vec::new(); 3];
+                let (mut lens, mut idx, mut val) = (Vec::new(), Vec::new(), Vec::new());
+                for i in c * CHUNK..((c + 1) * CHUNK).min(nodes) {
+                    out.iter_mut().for_each(Vec::clear);
+                    let k = rows_of(i, &mut out);
+                    for row in &mut out[..k] {
+                        // Stable: equal columns sum in the order they came.
+                        row.sort_by_key(|e| e.0);
+                        let start = idx.len();
+                        for &(c, v) in row.iter() {
+                            if idx.len() > start && idx[idx.len() - 1] == c {
+                                *val.last_mut().expect("non-empty") += v;
+                            } else {
+                                idx.push(c);
+                                val.push(v);
+                            }
+                        }
+                        lens.push(idx.len() - start);
+                    }
                 }
+                (lens, idx, val)
+            })
+            .collect();
+        let rows = chunks.iter().map(|c| c.0.len()).sum();
+        let nnz = chunks.iter().map(|c| c.1.len()).sum();
+        let mut ptr = Vec::with_capacity(rows + 1);
+        ptr.push(0);
+        let (mut idx, mut val) = (Vec::with_capacity(nnz), Vec::with_capacity(nnz));
+        for (lens, i, v) in chunks {
+            for l in lens {
+                ptr.push(ptr[ptr.len() - 1] + l);
             }
-            ptr.push(idx.len());
+            idx.extend(i);
+            val.extend(v);
         }
         let val32 = val.iter().map(|&v| v as f32).collect();
         Self {
-            rows: rows.len(),
+            rows,
             cols,
             ptr,
             idx,
@@ -107,14 +138,36 @@ impl Sparse {
         });
     }
 
+    /// `Aᵀ`, by counting: each of its rows comes out sorted, and holds each column once
+    /// as `A`'s rows hold each of theirs once.
     fn transpose(&self) -> Self {
-        let mut rows: Vec<Vec<(u32, f64)>> = vec![Vec::new(); self.cols];
+        let nnz = self.idx.len();
+        let mut ptr = vec![0usize; self.cols + 1];
+        for &c in &self.idx {
+            ptr[c as usize + 1] += 1;
+        }
+        for c in 0..self.cols {
+            ptr[c + 1] += ptr[c];
+        }
+        let mut next = ptr[..self.cols].to_vec();
+        let (mut idx, mut val) = (vec![0u32; nnz], vec![0.0; nnz]);
         for r in 0..self.rows {
             for k in self.ptr[r]..self.ptr[r + 1] {
-                rows[self.idx[k] as usize].push((r as u32, self.val[k]));
+                let c = self.idx[k] as usize;
+                idx[next[c]] = r as u32;
+                val[next[c]] = self.val[k];
+                next[c] += 1;
             }
         }
-        Self::from_rows(rows, self.rows)
+        let val32 = val.iter().map(|&v| v as f32).collect();
+        Self {
+            rows: self.cols,
+            cols: self.rows,
+            ptr,
+            idx,
+            val,
+            val32,
+        }
     }
 
     fn diagonal(&self) -> Vec<f64> {
@@ -211,14 +264,15 @@ impl<const D: usize> Geometry<D> {
         }
         let coarse = Geometry::numbered(dims_c, active_c, fixed_c);
         // Interpolation: rows are this level's unknowns.
-        let mut rows: Vec<Vec<(u32, f64)>> = Vec::with_capacity(self.unknowns());
-        for i in 0..self.active.len() {
+        let rows_of = |i: usize, out: &mut [Vec<(u32, f64)>]| {
             let m = index_of(&self.dims, i);
+            let mut k = 0;
             for d in 0..D {
                 if self.dof[i * D + d] == FREE_NONE {
                     continue;
                 }
-                let mut row = Vec::new();
+                let row = &mut out[k];
+                k += 1;
                 for corner in 0..(1usize << D) {
                     let mut w = 1.0;
                     let mut n = [0usize; D];
@@ -242,10 +296,10 @@ impl<const D: usize> Geometry<D> {
                         row.push((k, w));
                     }
                 }
-                rows.push(row);
             }
-        }
-        let p = Sparse::from_rows(rows, coarse.unknowns());
+            k
+        };
+        let p = Sparse::from_node_rows(self.active.len(), coarse.unknowns(), rows_of);
         (coarse, cells, p)
     }
 
@@ -255,31 +309,67 @@ impl<const D: usize> Geometry<D> {
         let el = LatticeElement::<D>::new(setting, e, nu, h);
         let nd = el.dofs();
         let cells_per: [usize; D] = std::array::from_fn(|d| self.dims[d] - 1);
-        let mut rows: Vec<Vec<(u32, f64)>> = vec![Vec::new(); self.unknowns()];
+        let mut cell_on = vec![false; cells_per.iter().product()];
         for &c in cells {
+            cell_on[c] = true;
+        }
+        // A cell's unknowns in the element's order (corner by corner): at most 8 × 3.
+        let cell_dofs = |c: usize, dofs: &mut [u32; 24]| {
             let m = index_of(&cells_per, c);
-            let dofs: Vec<u32> = el
-                .corners
-                .iter()
-                .flat_map(|corner| {
-                    let n: [usize; D] = std::array::from_fn(|d| m[d] + corner[d] as usize);
-                    let node = node_of(&self.dims, n);
-                    (0..D).map(move |d| node * D + d)
-                })
-                .map(|g| self.dof[g])
-                .collect();
-            for (a, &ra) in dofs.iter().enumerate() {
-                if ra == FREE_NONE {
+            for (k, corner) in el.corners.iter().enumerate() {
+                let n: [usize; D] = std::array::from_fn(|d| m[d] + corner[d] as usize);
+                let node = node_of(&self.dims, n);
+                for d in 0..D {
+                    dofs[k * D + d] = self.dof[node * D + d];
+                }
+            }
+        };
+        // Each node gathers its rows from the cells around it, in ascending cell order:
+        // the order a scatter over `cells` pushes them in, so the sums are the same.
+        let rows_of = |i: usize, out: &mut [Vec<(u32, f64)>]| {
+            let m = index_of(&self.dims, i);
+            let mut around = [(0usize, 0usize); 8];
+            let mut count = 0;
+            'corners: for (a, corner) in el.corners.iter().enumerate() {
+                let mut c = [0usize; D];
+                for d in 0..D {
+                    let k = m[d] as i64 - i64::from(corner[d]);
+                    if k < 0 || k as usize >= cells_per[d] {
+                        continue 'corners;
+                    }
+                    c[d] = k as usize;
+                }
+                let c = node_of(&cells_per, c);
+                if cell_on[c] {
+                    around[count] = (c, a);
+                    count += 1;
+                }
+            }
+            let around = &mut around[..count];
+            around.sort_unstable();
+            let mut dofs = [[FREE_NONE; 24]; 8];
+            for (&(c, _), dofs) in around.iter().zip(dofs.iter_mut()) {
+                cell_dofs(c, dofs);
+            }
+            let mut k = 0;
+            for d in 0..D {
+                if self.dof[i * D + d] == FREE_NONE {
                     continue;
                 }
-                for (b, &cb) in dofs.iter().enumerate() {
-                    if cb != FREE_NONE {
-                        rows[ra as usize].push((cb, el.stiffness[a * nd + b]));
+                let row = &mut out[k];
+                k += 1;
+                for (&(_, a), dofs) in around.iter().zip(&dofs) {
+                    let ra = a * D + d;
+                    for (b, &cb) in dofs[..nd].iter().enumerate() {
+                        if cb != FREE_NONE {
+                            row.push((cb, el.stiffness[ra * nd + b]));
+                        }
                     }
                 }
             }
-        }
-        Sparse::from_rows(rows, self.unknowns())
+            k
+        };
+        Sparse::from_node_rows(self.active.len(), self.unknowns(), rows_of)
     }
 }
 
@@ -376,13 +466,23 @@ pub struct Multigrid {
 
 /// Largest eigenvalue of `D⁻¹ A` by power iteration from a fixed start (deterministic),
 /// on the rows `rows` that this process computes.
-fn lambda_max(n: usize, rows: Range<usize>, inv_diag: &[f64], op: &mut dyn Operator) -> f64 {
+/// `None` when a stop signal arrived meanwhile (polled on every rank together, before
+/// each product).
+fn lambda_max(
+    n: usize,
+    rows: Range<usize>,
+    inv_diag: &[f64],
+    op: &mut dyn Operator,
+) -> Option<f64> {
     let mut x: Vec<f64> = (0..n)
         .map(|i| 1.0 + 0.5 * ((i * 7919) % 13) as f64)
         .collect();
     let mut y = vec![0.0; n];
     let mut lam = 1.0;
     for _ in 0..12 {
+        if stop_asked() {
+            return None;
+        }
         let norm = op.dot(&x, &x).sqrt();
         x[rows.clone()].iter_mut().for_each(|v| *v /= norm);
         op.apply(&x, &mut y);
@@ -393,7 +493,14 @@ fn lambda_max(n: usize, rows: Range<usize>, inv_diag: &[f64], op: &mut dyn Opera
         lam = op.dot(&x, &y);
         std::mem::swap(&mut x, &mut y);
     }
-    lam
+    Some(lam)
+}
+
+/// Whether a stop signal arrived, agreed by every rank: the setup of a large hierarchy
+/// takes seconds (a 2,000,000-unknown plate: 1.7 s on 2 cores, most of it the fine
+/// level's power iteration), which a Ctrl-C must not have to wait out.
+fn stop_asked() -> bool {
+    !crate::distributed::ops::agree(!crate::signal::requested())
 }
 
 /// The rows of the restriction `r` (into the next coarser level) each rank computes,
@@ -501,14 +608,15 @@ impl Multigrid {
     /// Builds the hierarchy for `model`, whose free unknowns are numbered by
     /// `dof[slot·D + d]` (`u32::MAX` for fixed or absent), with `fixed[slot·D + d]`
     /// for prescribed and pinned components and the fine diagonal `diag` (per free
-    /// unknown, N/m).
+    /// unknown, N/m). `None` when a stop signal arrived during the setup (every rank
+    /// returns `None` together).
     pub fn new<const D: usize>(
         model: &Model<D>,
         dof: &[u32],
         fixed: &[bool],
         diag: &[f64],
         fine: &mut dyn Operator,
-    ) -> Self {
+    ) -> Option<Self> {
         let grid = &model.grid;
         // The fine level in our node numbering (axis 0 fastest), which is the slot order.
         let dims = grid.dims;
@@ -532,7 +640,7 @@ impl Multigrid {
             .collect();
         let n0 = diag.len();
         let rows = fine.split().map_or(0..n0, |s| s.owned[s.rank].clone());
-        let lam = lambda_max(n0, rows.clone(), &fine_inv_diag, fine);
+        let lam = lambda_max(n0, rows.clone(), &fine_inv_diag, fine)?;
         let fine_omega = 4.0 / (3.0 * lam);
         let (e, nu) = (model.material.youngs_modulus, model.material.poisson_ratio);
         let mut h = grid.spacing;
@@ -543,13 +651,16 @@ impl Multigrid {
         while (n > BOTTOM_DOFS || levels.is_empty()) && geo.dims.iter().all(|&d| d > 4) {
             let (coarse, cells, p) = geo.coarsen();
             h *= 2.0;
+            if stop_asked() {
+                return None;
+            }
             let a = coarse.elasticity(&cells, model.setting, e, nu, h);
             let inv_diag: Vec<f64> = a
                 .diagonal()
                 .iter()
                 .map(|&d| if d > 0.0 { 1.0 / d } else { 0.0 })
                 .collect();
-            let lam = lambda_max(a.rows, 0..a.rows, &inv_diag, &mut Coarse(&a));
+            let lam = lambda_max(a.rows, 0..a.rows, &inv_diag, &mut Coarse(&a))?;
             let r = p.transpose();
             n = a.rows;
             levels.push(Level {
@@ -569,14 +680,14 @@ impl Multigrid {
             (Some(f), Some(_)) => Some(Self::split_levels(&levels, f)),
             _ => None,
         };
-        Self {
+        Some(Self {
             fine_inv_diag,
             fine_omega,
             rows,
             split,
             levels,
             bottom,
-        }
+        })
     }
 
     /// Replaces the fine level's Jacobi diagonal (N/m per free unknown; entries ≤ 0

@@ -283,21 +283,24 @@ impl<const D: usize> StaticSolver<D> {
         let slots = model.slots();
         let free: Vec<usize> = (0..slots * D).filter(|&k| dofs.index[k] != FIXED).collect();
         let split = part.map(|p| FreeSplit::new::<D>(p, &free)).transpose()?;
-        let krylov = (method == Method::Krylov).then(|| {
+        let krylov = if method == Method::Krylov {
             let diag = diagonal(model);
             let diag_free: Vec<f64> = free.iter().map(|&k| diag[k]).collect();
             let fixed: Vec<bool> = (0..slots * D)
                 .map(|k| dofs.index[k] == FIXED && model.kind[k / D] != NodeKind::Absent)
                 .collect();
             let mut op = FreeOperator::new(model, free.clone(), split.as_ref());
-            let mg = Multigrid::new(model, &dofs.index, &fixed, &diag_free, &mut op);
-            KrylovState {
+            let mg = Multigrid::new(model, &dofs.index, &fixed, &diag_free, &mut op)
+                .ok_or_else(|| interrupted("Krylov setup"))?;
+            Some(KrylovState {
                 x: vec![0.0; dofs.n],
                 free,
                 mg,
                 softened_at: None,
-            }
-        });
+            })
+        } else {
+            None
+        };
         Ok(Self {
             pins: pins.len(),
             free_body: loading.constraints.is_empty(),

@@ -249,6 +249,10 @@ pub(super) fn bicgstab<const D: usize>(
     let apply = |op: &mut FreeOperator<'_, D>, x: &[f64], y: &mut [f64]| op.apply(x, y);
     // b = f_free + F_int(u_prescribed)
     let fp = prescribed_forces(model, dofs);
+    // Each of these sweeps of a large model takes a fair part of a second.
+    if poll_signals && !ops::agree(!crate::signal::requested()) {
+        return Err(interrupted("Krylov iterations"));
+    }
     let b: Vec<f64> = free.iter().map(|&g| fext[g] + fp[g % D][g / D]).collect();
     let bnorm = op.dot(&b, &b).sqrt();
     if bnorm == 0.0 {
@@ -300,6 +304,10 @@ pub(super) fn bicgstab<const D: usize>(
                 x[k] += alpha * y[k];
             }
             return Ok(it);
+        }
+        // Half an iteration of a 2,000,000-unknown plate is an eighth of a second.
+        if poll_signals && !ops::agree(!crate::signal::requested()) {
+            return Err(interrupted("Krylov iterations"));
         }
         precond(&mut op, &s, &mut z);
         apply(&mut op, &z, &mut t);
