@@ -178,6 +178,44 @@ fn a_mesh_run_is_the_same_bits_on_one_and_two_threads() {
 }
 
 #[test]
+fn adr_on_a_mesh_relaxes_to_the_exact_field_of_the_coupled_patch_test() {
+    // The lattice's relaxation (solver::adr) over the mesh's forces
+    // (solver::mesh_relax). Its out-of-balance rule at 1e-10 of the loads and
+    // reactions leaves the coupled plate and the tetrahedral block within the issue's
+    // 1e-8 of the exact uniform field (7.3e-10 on the plate): the relaxation converges
+    // to the model's equilibrium, which the patch test shows is exact.
+    for file in [
+        "examples/plate_tension_mesh_coupled.toml",
+        "tests/data/block_coupled_tet.toml",
+    ] {
+        let mut case = Case::from_file(file).unwrap();
+        case.set_all(&["solver={type=\"adr\", tolerance=1e-10}"])
+            .unwrap();
+        let s = run(&case, "adr", None).summary;
+        assert_eq!(
+            (s.solver.as_str(), s.converged),
+            ("adr", Some(true)),
+            "{file}"
+        );
+        let balance = s.details.relative_residual.unwrap();
+        assert!(
+            balance <= 1e-10 && s.steps > 100,
+            "{file}: {balance:e} after {} iterations",
+            s.steps
+        );
+        let e = s.reference.as_ref().unwrap().max_norm_error;
+        assert!(e < 1e-8, "{file}: norm error {e:e}");
+    }
+    // Its sums run in a fixed order: the same bits on one and two threads.
+    let mut case = Case::from_file("examples/plate_tension_mesh_coupled.toml").unwrap();
+    case.set_all(&["solver={type=\"adr\", tolerance=1e-8}"])
+        .unwrap();
+    let a = run(&case, "adr1", Some(1));
+    let b = run(&case, "adr2", Some(2));
+    assert_eq!(a.nodes.displacement, b.nodes.displacement);
+}
+
+#[test]
 fn mesh_input_errors_name_the_key_and_the_fix() {
     let base = std::fs::read_to_string("examples/plate_tension_mesh.toml").unwrap();
     let err = |changes: &[(&str, &str)]| -> String {
@@ -201,7 +239,7 @@ fn mesh_input_errors_name_the_key_and_the_fix() {
         }
     };
     type Change<'a> = &'a [(&'a str, &'a str)];
-    let cases: [(Change, &[&str]); 8] = [
+    let cases: [(Change, &[&str]); 9] = [
         (
             &[("meshes/plate_tri.msh", "../tests/data/plate_tri6.msh")],
             &["second-order", "ElementOrder = 1"],
@@ -222,8 +260,18 @@ fn mesh_input_errors_name_the_key_and_the_fix() {
             &["traction", "boundary facets", "Physical Curve"],
         ),
         (
-            &[("[solver]\ntype = \"static\"", "[solver]\ntype = \"adr\"")],
-            &["solver.type", "`adr`", "explicit"],
+            &[(
+                "[solver]\ntype = \"static\"",
+                "[solver]\ntype = \"adr\"\nlinear = false",
+            )],
+            &["solver.linear", "nonlinear", "leave solver.linear out"],
+        ),
+        (
+            &[(
+                "[solver]\ntype = \"static\"",
+                "[solver]\ntype = \"dynamic\"",
+            )],
+            &["solver.type"],
         ),
         (
             &[(

@@ -136,12 +136,12 @@ fn refuse_lattice_keys(case: &CaseSpec) -> Result<(), InputError> {
     }
     if !matches!(
         case.solver.kind.as_str(),
-        "static" | "quasi-static" | "explicit"
+        "static" | "adr" | "quasi-static" | "explicit"
     ) {
         return Err(InputError::new(
             "solver.type",
             format!("`{}` does not run on a mesh yet", case.solver.kind),
-            "mesh cases run solver.type = \"static\" (a direct or iterative sparse solve), \"quasi-static\" with mode = \"implicit\" (fracture in implicit load steps) or \"explicit\" today",
+            "mesh cases run solver.type = \"static\" (a direct or iterative sparse solve), \"adr\" (linear statics by relaxation), \"quasi-static\" with mode = \"implicit\" (fracture in implicit load steps) or \"explicit\" today",
         ));
     }
     Ok(())

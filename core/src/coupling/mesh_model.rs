@@ -433,27 +433,36 @@ impl<const D: usize> MeshModel<D> {
 
     /// The forces `−K u` (N) per node.
     pub fn internal_forces(&self, u: &[Vec<f64>; D]) -> Vec<[f64; D]> {
+        use rayon::prelude::*;
         let mut f = self.elements.forces(u, &self.incidence);
         if let Some(b) = &self.bonds {
-            for i in (0..self.nodes()).filter(|&i| self.kind[i] == NodeKind::Pd) {
-                let mut fi = [0.0; D];
-                for k in b.start[i]..b.start[i + 1] {
-                    let j = b.neighbour[k] as usize;
-                    let kb = b.stiffness(k);
-                    for p in 0..D {
-                        fi[p] += (0..D).map(|q| kb[p][q] * (u[q][j] - u[q][i])).sum::<f64>();
+            let kind = &self.kind;
+            // Each point sums its own bonds (a relaxation calls this every iteration).
+            f.par_iter_mut()
+                .enumerate()
+                .filter(|(i, _)| kind[*i] == NodeKind::Pd)
+                .for_each(|(i, f)| {
+                    let mut fi = [0.0; D];
+                    for k in b.start[i]..b.start[i + 1] {
+                        let j = b.neighbour[k] as usize;
+                        let kb = b.stiffness(k);
+                        for p in 0..D {
+                            fi[p] += (0..D).map(|q| kb[p][q] * (u[q][j] - u[q][i])).sum::<f64>();
+                        }
                     }
-                }
-                f[i] = fi;
-            }
+                    *f = fi;
+                });
             if let Some(lps) = &self.lps {
                 let (q, _) = lps.dilatations(b, u, true, None);
-                for i in (0..self.nodes()).filter(|&i| self.kind[i] == NodeKind::Pd) {
-                    let fd = lps.force(b, i, u, &q, true);
-                    for d in 0..D {
-                        f[i][d] += fd[d];
-                    }
-                }
+                f.par_iter_mut()
+                    .enumerate()
+                    .filter(|(i, _)| kind[*i] == NodeKind::Pd)
+                    .for_each(|(i, f)| {
+                        let fd = lps.force(b, i, u, &q, true);
+                        for d in 0..D {
+                            f[d] += fd[d];
+                        }
+                    });
             }
         }
         f

@@ -46,6 +46,25 @@ fn cost<const D: usize>(su: &MeshSetup<D>, plan: &Plan) -> Cost {
             }
         }
         Plan::Explicit { steps, .. } => explicit_cost(su, *steps),
+        Plan::Adr(a) => {
+            // ADR takes of the order of the stiffness's condition number's square root
+            // in iterations, up to its cap: 30 iterations a node across the model's
+            // width is what the coupled plate of example 1 takes (docs/validation.md).
+            let across = (su.model.used_nodes() as f64).powf(1.0 / D as f64);
+            let iterations = (30.0 * across).min(a.max_iterations as f64).max(1.0) as u64;
+            let c = explicit_cost(su, iterations);
+            // An iteration's linear forces build each bond's stiffness block: about four
+            // explicit steps' work (1.7 ms an iteration on that plate, 2 threads).
+            const PER_STEP: f64 = 4.0;
+            Cost {
+                run_s: 0.05 + PER_STEP * (c.run_s - 0.05),
+                basis: format!(
+                    "about {iterations} relaxation iterations assumed, each about {PER_STEP} explicit steps: {}",
+                    c.basis
+                ),
+                ..c
+            }
+        }
         Plan::Steps(q) => {
             let (c, solve_s) = solve_cost(su, q.implicit.method);
             Cost {
@@ -223,6 +242,7 @@ pub(super) fn check<const D: usize>(
         Plan::Static(..) => ("static", 1, None),
         Plan::Steps(q) => ("quasi-static", q.steps, None),
         Plan::Explicit { dt, steps, .. } => ("explicit", *steps, Some(*dt)),
+        Plan::Adr(_) => ("adr", 0, None),
     };
     Ok(super::CheckReport {
         model: model_summary(case, &su),
@@ -286,12 +306,24 @@ fn setup<const D: usize>(case: &CaseSpec) -> Result<(MeshSetup<D>, Plan), crate:
                 steps,
             }
         }
-        _ => {
-            return Err(crate::InputError::new(
-                "solver.type",
-                format!("`{}` does not run on a mesh yet", case.solver.kind),
-                "use \"static\" or \"quasi-static\" (mode = \"implicit\")",
-            ))
+        SolverSettings::Adr(a) => {
+            if !a.linear {
+                return Err(crate::InputError::new(
+                    "solver.linear",
+                    "an ADR solve on a mesh relaxes the linear model (the static solvers' K u = f); its nonlinear bond forces do not run yet",
+                    "leave solver.linear out (true)",
+                ));
+            }
+            if (0..su.model.nodes())
+                .all(|i| !su.model.used[i] || (0..D).all(|d| su.prescribed[i * D + d].is_none()))
+            {
+                return Err(crate::InputError::new(
+                    "bc",
+                    "an ADR solve of a body that nothing holds drifts with its rigid motion",
+                    "prescribe displacements ([[bc]]) that hold every rigid motion, e.g. symmetry planes, or use solver.type = \"static\", which pins a free body",
+                ));
+            }
+            Plan::Adr(a)
         }
     };
     Ok((su, plan))
@@ -305,6 +337,8 @@ enum Plan {
     Steps(QuasiStaticSettings),
     /// Explicit dynamics: mass-proportional damping (1/s), time step (s), steps.
     Explicit { damping: f64, dt: f64, steps: u64 },
+    /// Linear statics by adaptive dynamic relaxation.
+    Adr(crate::solver::adr::AdrSettings),
 }
 
 pub(super) fn model_summary<const D: usize>(case: &CaseSpec, su: &MeshSetup<D>) -> ModelSummary {
@@ -414,6 +448,7 @@ pub(super) fn run<const D: usize>(
         Plan::Static(method, tolerance) => run_static(case, opts, su, (method, tolerance), t0),
         Plan::Steps(q) => run_steps(case, opts, su, q, t0),
         Plan::Explicit { damping, .. } => super::mesh_explicit::run(case, opts, su, damping, t0),
+        Plan::Adr(a) => run_adr(case, opts, su, a, t0),
     }
 }
 
@@ -450,18 +485,185 @@ fn run_static<const D: usize>(
         (method, tolerance),
     )
     .map_err(solve_error)?;
+    let method = if sol.iterations.is_some() {
+        "krylov"
+    } else {
+        "direct"
+    };
+    let details = SolverDetails {
+        method: Some(method.into()),
+        iterations: sol.iterations,
+        unknowns: Some(sol.unknowns),
+        nonzeros: Some(sol.nonzeros),
+        relative_residual: Some(sol.relative_residual),
+        solve_wall_s: Some(sol.solve_s),
+        rigid_motion_removed: Some(sol.rigid_motion_removed),
+        ..Default::default()
+    };
+    let said = format!(
+        "pdfem: solved {} unknowns in {:.2} s (residual {:.1e}); outputs in {}",
+        sol.unknowns,
+        sol.solve_s,
+        sol.relative_residual,
+        opts.out.display()
+    );
+    finish_solve(
+        case,
+        opts,
+        &su,
+        &sol,
+        ("static", details, true, 1),
+        t0,
+        said,
+    )
+}
+
+/// Linear statics on a mesh by adaptive dynamic relaxation (solver::adr over
+/// solver::mesh_relax): the lattice's relaxation, its rules and defaults, on the mesh's
+/// forces.
+fn run_adr<const D: usize>(
+    case: &CaseSpec,
+    opts: &RunOptions,
+    su: MeshSetup<D>,
+    settings: crate::solver::adr::AdrSettings,
+    t0: Instant,
+) -> Result<RunResult, RunError> {
+    use crate::solver::adr::{Adr, Stopping};
+    if !opts.quiet {
+        eprintln!("{}, ADR", banner(case, &su));
+    }
+    if !opts.case_text.is_empty() {
+        write(&opts.out.join("case.toml"), opts.case_text.as_bytes())?;
+    }
+    let model = &su.model;
+    let n = model.nodes();
+    let loading = crate::bc::Loading::<D> {
+        constraints: su.constraints.clone(),
+        loads: vec![crate::bc::NodalLoad {
+            forces: (0..n)
+                .filter(|&i| su.loads[i].iter().any(|&f| f != 0.0))
+                .map(|i| (i, su.loads[i]))
+                .collect(),
+            ramp: crate::bc::Ramp::Constant,
+        }],
+    };
+    let mut relaxed = crate::solver::mesh_relax::MeshRelax::new(model);
+    let settings = crate::solver::adr::AdrSettings {
+        stop_on_signal: true,
+        ..settings
+    };
+    let mut adr = Adr::new(&relaxed, &loading, settings);
+    let mut state = crate::solver::State::<D>::at_rest(n);
+    let every = case.output.history_every.unwrap_or(100).max(1);
+    let mut last = Instant::now();
+    let quiet = opts.quiet;
+    let rep = adr.relax(
+        &mut relaxed,
+        &loading,
+        1.0,
+        &mut state,
+        every,
+        |it, inc, res| {
+            if !quiet && last.elapsed().as_secs_f64() > 2.0 {
+                last = Instant::now();
+                crate::progress::line(format_args!(
+                    "ADR iteration {it}: max increment {inc:.3e} m, relative residual {res:.3e}"
+                ));
+            }
+        },
+    );
+    if !rep.converged && crate::signal::requested() {
+        return Err(RunError::Stopped(format!(
+            "during ADR iteration {}",
+            rep.iterations
+        )));
+    }
+    let unknowns = (0..n * D)
+        .filter(|&k| model.used[k / D] && su.prescribed[k].is_none())
+        .count();
+    let sol = crate::solver::statics::MeshSolution {
+        u: state.u,
+        unknowns,
+        nonzeros: 0,
+        iterations: Some(rep.iterations),
+        relative_residual: rep.balance,
+        solve_s: rep.wall_s,
+        rigid_motion_removed: false,
+    };
+    let details = SolverDetails {
+        iterations: Some(rep.iterations),
+        unknowns: Some(unknowns),
+        last_increment_m: Some(rep.last_increment),
+        relative_residual: Some(rep.balance),
+        solve_wall_s: Some(rep.wall_s),
+        rigid_motion_removed: Some(false),
+        ..Default::default()
+    };
+    let said = format!(
+        "pdfem: ADR {} iterations, converged {} ({} rule), relative residual {:.2e}, {:.2} s; outputs in {}",
+        rep.iterations,
+        rep.converged,
+        adr.settings.stopping.name(),
+        rep.balance,
+        rep.wall_s,
+        opts.out.display()
+    );
+    let result = finish_solve(
+        case,
+        opts,
+        &su,
+        &sol,
+        ("adr", details, rep.converged, rep.iterations),
+        t0,
+        said,
+    )?;
+    if !rep.converged {
+        drop(result);
+        let reached = match adr.settings.stopping {
+            Stopping::Relative(t) => format!(
+                "an out-of-balance force of {:.3e} of the loads and reactions (tolerance {t:.1e})",
+                rep.balance
+            ),
+            Stopping::Increment(t) => format!(
+                "a largest increment of {:.3e} m (tolerance {t:.1e} m)",
+                rep.last_increment
+            ),
+        };
+        return Err(RunError::NotConverged(
+            opts.out.clone(),
+            format!(
+                "ADR stopped at its cap of {} iterations with {reached}; raise solver.max_iterations, or use solver.type = \"static\"",
+                rep.iterations
+            ),
+        ));
+    }
+    Ok(result)
+}
+
+/// The outputs of one solve of a mesh model (`sol`), as the static solver and ADR
+/// write them: the history, the state files, the summary (`solver`, its details and
+/// whether it converged), then the line `said`.
+fn finish_solve<const D: usize>(
+    case: &CaseSpec,
+    opts: &RunOptions,
+    su: &MeshSetup<D>,
+    sol: &crate::solver::statics::MeshSolution<D>,
+    (solver, details, converged, steps): (&str, SolverDetails, bool, u64),
+    t0: Instant,
+    said: String,
+) -> Result<RunResult, RunError> {
     let model = &su.model;
     let u = &sol.u;
-    let (history, observers) = history(&su, u);
+    let (history, observers) = history(su, u);
     write(&opts.out.join("history.csv"), history.to_csv().as_bytes())?;
     let (nodes, pictures) = write_state(case, opts, model, u, false)?;
     let used: Vec<usize> = (0..model.nodes()).filter(|&i| model.used[i]).collect();
     let exact = super::outputs::exact_field_for::<D>(case, model.setting, &model.material)?;
-    let reference = reference_errors(model, &used, &sol, exact);
+    let reference = reference_errors(model, &used, sol, exact);
     let summary = Summary {
-        model: model_summary(case, &su),
-        solver: "static".into(),
-        steps: 1,
+        model: model_summary(case, su),
+        solver: solver.into(),
+        steps,
         time_step_s: None,
         wall_s: t0.elapsed().as_secs_f64(),
         broken_bonds: 0,
@@ -469,7 +671,7 @@ fn run_static<const D: usize>(
         max_damage: 0.0,
         completed: true,
         interrupted: false,
-        converged: Some(true),
+        converged: Some(converged),
         observers: (!observers.is_empty()).then_some(observers),
         energy_balance: None,
         crack: None,
@@ -477,33 +679,11 @@ fn run_static<const D: usize>(
         adaptive: None,
         graded: None,
         pictures,
-        details: SolverDetails {
-            method: Some(
-                if sol.iterations.is_some() {
-                    "krylov"
-                } else {
-                    "direct"
-                }
-                .into(),
-            ),
-            iterations: sol.iterations,
-            unknowns: Some(sol.unknowns),
-            nonzeros: Some(sol.nonzeros),
-            relative_residual: Some(sol.relative_residual),
-            solve_wall_s: Some(sol.solve_s),
-            rigid_motion_removed: Some(sol.rigid_motion_removed),
-            ..Default::default()
-        },
+        details,
     };
     write_summary(opts, &summary)?;
     if !opts.quiet {
-        eprintln!(
-            "pdfem: solved {} unknowns in {:.2} s (residual {:.1e}); outputs in {}",
-            sol.unknowns,
-            sol.solve_s,
-            sol.relative_residual,
-            opts.out.display()
-        );
+        eprintln!("{said}");
     }
     Ok(run_result(opts, summary, history, nodes))
 }

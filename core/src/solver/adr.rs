@@ -14,6 +14,78 @@ use crate::numeric::{max_by, sum_by, CHUNK};
 use rayon::prelude::*;
 use std::time::Instant;
 
+/// What ADR relaxes: a model of nodes in slots, with the forces of a displacement
+/// field and the row sums of its stiffness. The lattice's coupled model and a mesh's
+/// (crate::coupling::MeshModel, through solver::mesh_relax) both are one.
+pub trait Relaxed<const D: usize>: Sync {
+    /// Slots (the length of every plane).
+    fn slots(&self) -> usize;
+    /// The slots this process holds (all of them on one process).
+    fn held(&self) -> std::ops::Range<usize>;
+    /// Whether slot `i` holds a node.
+    fn is_node(&self, i: usize) -> bool;
+    /// `Σ_j |K_ij|` of node `i`'s rows (N/m), the fictitious masses' basis.
+    fn row_abs_sum(&self, i: usize) -> [f64; D];
+    /// The nodes, when they are so few of the slots that a sweep should visit them
+    /// alone; `None`: sweep every slot.
+    fn node_list(&self) -> Option<Vec<usize>>;
+    /// Writes the internal forces at `u` (N) to `f`, the linearised ones with
+    /// `linear`; `act`: the node list, where only those slots need writing. Returns the
+    /// bonds broken.
+    fn forces(
+        &mut self,
+        u: &[Vec<f64>; D],
+        f: &mut [Vec<f64>; D],
+        linear: bool,
+        act: Option<&[usize]>,
+    ) -> u64;
+    /// After an iteration: whether the model changed its layout (an adaptive model's FEM
+    /// nodes turned PD), at `s.u`, with `s.f_int` recomputed.
+    fn adapt(&mut self, _s: &mut State<D>) -> bool {
+        false
+    }
+}
+
+impl<const D: usize> Relaxed<D> for Model<D> {
+    fn slots(&self) -> usize {
+        Model::slots(self)
+    }
+    fn held(&self) -> std::ops::Range<usize> {
+        self.bonds.held.clone()
+    }
+    fn is_node(&self, i: usize) -> bool {
+        self.kind[i] != NodeKind::Absent
+    }
+    fn row_abs_sum(&self, i: usize) -> [f64; D] {
+        Model::row_abs_sum(self, i)
+    }
+    fn node_list(&self) -> Option<Vec<usize>> {
+        sparse_nodes(self)
+    }
+    fn forces(
+        &mut self,
+        u: &[Vec<f64>; D],
+        f: &mut [Vec<f64>; D],
+        linear: bool,
+        act: Option<&[usize]>,
+    ) -> u64 {
+        if linear {
+            self.linear_force_on(u, f, act);
+            0
+        } else {
+            self.internal_force_on(u, f, act)
+        }
+    }
+    // An adaptive model's PD zone must keep ahead of a crack that runs within one
+    // relaxation: the margin rule after every iteration that broke a bond. The stretch
+    // rule waits for equilibrium (the caller's, between relaxations): an unconverged
+    // field's stretches say little, and it costs a sweep.
+    fn adapt(&mut self, s: &mut State<D>) -> bool {
+        self.adaptive.is_some()
+            && Model::adapt(self, &mut s.u, &mut s.v, &mut s.f_int, false).is_some()
+    }
+}
+
 /// The rule that ends a relaxation.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Stopping {
@@ -162,12 +234,12 @@ pub struct AdrStep {
 
 impl<const D: usize> Adr<D> {
     /// Fictitious masses for the model's current bonds and the loading's constraints.
-    pub fn new(model: &Model<D>, loading: &Loading<D>, settings: AdrSettings) -> Self {
+    pub fn new(model: &impl Relaxed<D>, loading: &Loading<D>, settings: AdrSettings) -> Self {
         let slots = model.slots();
         let constrained = loading.constrained_mask(slots);
         // The slots the model holds (all of them, or a rank's part of a distributed
         // run); the rest of each array stays unwritten.
-        let held = model.bonds.held.clone();
+        let held = model.held();
         let mut lambda: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; slots]);
         let rows = row_sums(model, held.clone());
         for (i, r) in held.clone().zip(&rows) {
@@ -178,12 +250,12 @@ impl<const D: usize> Adr<D> {
         let mut free: [Vec<bool>; D] = std::array::from_fn(|_| vec![false; slots]);
         for d in 0..D {
             for i in held.clone() {
-                free[d][i] = model.kind[i] != NodeKind::Absent && !constrained[d][i];
+                free[d][i] = model.is_node(i) && !constrained[d][i];
             }
         }
         let z = || std::array::from_fn(|_| vec![0.0; slots]);
         Self {
-            active: sparse_nodes(model),
+            active: model.node_list(),
             packed: None,
             settings,
             lambda,
@@ -197,13 +269,8 @@ impl<const D: usize> Adr<D> {
     }
 
     /// Forces at `s.u`; `act`: the node list, where only those slots need zeroing.
-    fn forces(&self, model: &mut Model<D>, s: &mut State<D>, act: Option<&[usize]>) -> u64 {
-        if self.settings.linear {
-            model.linear_force_on(&s.u, &mut s.f_int, act);
-            0
-        } else {
-            model.internal_force_on(&s.u, &mut s.f_int, act)
-        }
+    fn forces(&self, model: &mut impl Relaxed<D>, s: &mut State<D>, act: Option<&[usize]>) -> u64 {
+        model.forces(&s.u, &mut s.f_int, self.settings.linear, act)
     }
 
     /// Sets the prescribed displacements and external loads for load factor `factor`.
@@ -256,7 +323,7 @@ impl<const D: usize> Adr<D> {
     /// masses of rows that lost bonds or elements stay those the run started with, as
     /// for broken bonds), and the last forces become the new ones, so the next damping
     /// estimate sees no jump.
-    pub fn after_switch(&mut self, model: &Model<D>, s: &State<D>) {
+    pub fn after_switch(&mut self, model: &impl Relaxed<D>, s: &State<D>) {
         self.unpack();
         let rows = row_sums(model, 0..model.slots());
         for (i, r) in rows.iter().enumerate() {
@@ -270,19 +337,19 @@ impl<const D: usize> Adr<D> {
 
     /// The free components for the model's current nodes: graded FEM brings nodes in
     /// and takes them out.
-    pub fn refresh_free(&mut self, model: &Model<D>) {
+    pub fn refresh_free(&mut self, model: &impl Relaxed<D>) {
         self.unpack();
-        self.active = sparse_nodes(model);
+        self.active = model.node_list();
         for d in 0..D {
             for i in 0..model.slots() {
-                self.free[d][i] = model.kind[i] != NodeKind::Absent && !self.constrained[d][i];
+                self.free[d][i] = model.is_node(i) && !self.constrained[d][i];
             }
         }
     }
 
     /// Starts a relaxation from rest at the current displacements: forces, and the
     /// first half-step velocity `F⁰/(2λ)`. Returns the bonds broken.
-    pub fn begin(&mut self, model: &mut Model<D>, s: &mut State<D>) -> u64 {
+    pub fn begin(&mut self, model: &mut impl Relaxed<D>, s: &mut State<D>) -> u64 {
         self.packed = None;
         let slots = s.u[0].len();
         let broken = self.forces(model, s, None);
@@ -304,7 +371,7 @@ impl<const D: usize> Adr<D> {
 
     /// One ADR iteration: drift, forces, damping from the local stiffness (one global
     /// reduction, fixed order), velocity update.
-    pub fn iterate(&mut self, model: &mut Model<D>, s: &mut State<D>) -> AdrStep {
+    pub fn iterate(&mut self, model: &mut impl Relaxed<D>, s: &mut State<D>) -> AdrStep {
         if let (None, Some(a)) = (&self.packed, &self.active) {
             self.packed = Some(Packed {
                 lam: pick(a, &self.lambda),
@@ -390,7 +457,7 @@ impl<const D: usize> Adr<D> {
     fn iterate_on(
         &mut self,
         mut act: Option<(&[usize], &mut Packed<D>)>,
-        model: &mut Model<D>,
+        model: &mut impl Relaxed<D>,
         s: &mut State<D>,
     ) -> AdrStep {
         let slots = s.u[0].len();
@@ -527,7 +594,7 @@ impl<const D: usize> Adr<D> {
     /// ([`AdrStep::balance`]) is called every `every` iterations.
     pub fn relax(
         &mut self,
-        model: &mut Model<D>,
+        model: &mut impl Relaxed<D>,
         loading: &Loading<D>,
         factor: f64,
         s: &mut State<D>,
@@ -543,15 +610,7 @@ impl<const D: usize> Adr<D> {
         while it < self.settings.max_iterations {
             it += 1;
             let st = self.iterate(model, s);
-            // An adaptive model's PD zone must keep ahead of a crack that runs within
-            // one relaxation: the margin rule after every iteration that broke a bond.
-            // The stretch rule waits for equilibrium (the caller's, between relaxations):
-            // an unconverged field's stretches say little, and it costs a sweep.
-            if model.adaptive.is_some()
-                && model
-                    .adapt(&mut s.u, &mut s.v, &mut s.f_int, false)
-                    .is_some()
-            {
+            if model.adapt(s) {
                 self.after_switch(model, s);
             }
             inc = st.increment;
@@ -730,7 +789,10 @@ pub(crate) fn is_sparse<const D: usize>(model: &Model<D>) -> bool {
 
 /// For the slots `range`: the coupled stiffness's row sums `Σ_j |K_ij|` (N/m), the
 /// fictitious masses' basis.
-fn row_sums<const D: usize>(model: &Model<D>, range: std::ops::Range<usize>) -> Vec<[f64; D]> {
+fn row_sums<const D: usize>(
+    model: &impl Relaxed<D>,
+    range: std::ops::Range<usize>,
+) -> Vec<[f64; D]> {
     range
         .into_par_iter()
         .map(|i| model.row_abs_sum(i))

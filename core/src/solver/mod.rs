@@ -5,6 +5,7 @@ pub mod adr;
 pub mod explicit;
 pub mod implicit;
 pub mod implicit_mesh;
+pub mod mesh_relax;
 pub mod multigrid;
 pub mod patch;
 pub mod state;

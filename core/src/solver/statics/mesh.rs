@@ -341,6 +341,30 @@ impl MeshResolver {
     }
 }
 
+/// Per node: `Σ_j |K_ij|` of each of its D rows over every column (N/m), the fictitious
+/// masses of a relaxation (solver::adr); zero at the nodes no element or bond holds.
+pub fn row_abs_sums<const D: usize>(model: &MeshModel<D>) -> Vec<[f64; D]> {
+    let n = model.nodes();
+    let index: Vec<usize> = (0..n * D).collect();
+    let free = vec![None; n * D];
+    (0..n)
+        .into_par_iter()
+        .map(|i| {
+            if !model.used[i] {
+                return [0.0; D];
+            }
+            let (_, vals, _) = node_rows(model, i, &index, &free, None);
+            let per_row = vals.len() / D;
+            std::array::from_fn(|p| {
+                vals[p * per_row..(p + 1) * per_row]
+                    .iter()
+                    .map(|v| v.abs())
+                    .sum()
+            })
+        })
+        .collect()
+}
+
 /// Node `i`'s D rows over the free columns (their columns and values) and what its
 /// prescribed columns move to the right-hand side: a PD point's from its bonds
 /// (−∂f_i/∂u: Σ K_b on itself, −K_b on the other end; with the LPS, its dilatation
