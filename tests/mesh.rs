@@ -184,14 +184,18 @@ fn adr_on_a_mesh_relaxes_to_the_exact_field_of_the_coupled_patch_test() {
     // reactions leaves the coupled plate and the tetrahedral block within the issue's
     // 1e-8 of the exact uniform field (7.3e-10 on the plate): the relaxation converges
     // to the model's equilibrium, which the patch test shows is exact.
-    for file in [
-        "examples/plate_tension_mesh_coupled.toml",
-        "tests/data/block_coupled_tet.toml",
+    // Its sums run in a fixed order: the plate is the same bits on one and two threads.
+    let mut first = None;
+    for (file, threads) in [
+        ("examples/plate_tension_mesh_coupled.toml", Some(1)),
+        ("examples/plate_tension_mesh_coupled.toml", Some(2)),
+        ("tests/data/block_coupled_tet.toml", None),
     ] {
         let mut case = Case::from_file(file).unwrap();
         case.set_all(&["solver={type=\"adr\", tolerance=1e-10}"])
             .unwrap();
-        let s = run(&case, "adr", None).summary;
+        let r = run(&case, "adr", threads);
+        let s = &r.summary;
         assert_eq!(
             (s.solver.as_str(), s.converged),
             ("adr", Some(true)),
@@ -205,14 +209,12 @@ fn adr_on_a_mesh_relaxes_to_the_exact_field_of_the_coupled_patch_test() {
         );
         let e = s.reference.as_ref().unwrap().max_norm_error;
         assert!(e < 1e-8, "{file}: norm error {e:e}");
+        match (threads, &first) {
+            (Some(1), _) => first = Some(r.nodes.displacement.clone()),
+            (Some(_), Some(u)) => assert_eq!(&r.nodes.displacement, u, "{file}: threads"),
+            _ => {}
+        }
     }
-    // Its sums run in a fixed order: the same bits on one and two threads.
-    let mut case = Case::from_file("examples/plate_tension_mesh_coupled.toml").unwrap();
-    case.set_all(&["solver={type=\"adr\", tolerance=1e-8}"])
-        .unwrap();
-    let a = run(&case, "adr1", Some(1));
-    let b = run(&case, "adr2", Some(2));
-    assert_eq!(a.nodes.displacement, b.nodes.displacement);
 }
 
 #[test]

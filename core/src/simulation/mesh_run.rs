@@ -472,12 +472,7 @@ fn run_static<const D: usize>(
     (method, tolerance): (crate::solver::statics::Method, f64),
     t0: Instant,
 ) -> Result<RunResult, RunError> {
-    if !opts.quiet {
-        eprintln!("{}, static solve", banner(case, &su));
-    }
-    if !opts.case_text.is_empty() {
-        write(&opts.out.join("case.toml"), opts.case_text.as_bytes())?;
-    }
+    announce(case, opts, &su, "static solve")?;
     let sol = crate::solver::statics::solve_mesh(
         &su.model,
         &su.prescribed,
@@ -518,6 +513,23 @@ fn run_static<const D: usize>(
     )
 }
 
+/// The start of a one-solve mesh run: its banner with `what` (unless quiet), and the
+/// case's text as case.toml.
+fn announce<const D: usize>(
+    case: &CaseSpec,
+    opts: &RunOptions,
+    su: &MeshSetup<D>,
+    what: &str,
+) -> Result<(), RunError> {
+    if !opts.quiet {
+        eprintln!("{}, {what}", banner(case, su));
+    }
+    if !opts.case_text.is_empty() {
+        write(&opts.out.join("case.toml"), opts.case_text.as_bytes())?;
+    }
+    Ok(())
+}
+
 /// Linear statics on a mesh by adaptive dynamic relaxation (solver::adr over
 /// solver::mesh_relax): the lattice's relaxation, its rules and defaults, on the mesh's
 /// forces.
@@ -528,13 +540,7 @@ fn run_adr<const D: usize>(
     settings: crate::solver::adr::AdrSettings,
     t0: Instant,
 ) -> Result<RunResult, RunError> {
-    use crate::solver::adr::{Adr, Stopping};
-    if !opts.quiet {
-        eprintln!("{}, ADR", banner(case, &su));
-    }
-    if !opts.case_text.is_empty() {
-        write(&opts.out.join("case.toml"), opts.case_text.as_bytes())?;
-    }
+    announce(case, opts, &su, "ADR")?;
     let model = &su.model;
     let n = model.nodes();
     let loading = crate::bc::Loading::<D> {
@@ -552,7 +558,7 @@ fn run_adr<const D: usize>(
         stop_on_signal: true,
         ..settings
     };
-    let mut adr = Adr::new(&relaxed, &loading, settings);
+    let mut adr = crate::solver::adr::Adr::new(&relaxed, &loading, settings);
     let mut state = crate::solver::State::<D>::at_rest(n);
     let every = case.output.history_every.unwrap_or(100).max(1);
     let mut last = Instant::now();
@@ -618,24 +624,8 @@ fn run_adr<const D: usize>(
         said,
     )?;
     if !rep.converged {
-        drop(result);
-        let reached = match adr.settings.stopping {
-            Stopping::Relative(t) => format!(
-                "an out-of-balance force of {:.3e} of the loads and reactions (tolerance {t:.1e})",
-                rep.balance
-            ),
-            Stopping::Increment(t) => format!(
-                "a largest increment of {:.3e} m (tolerance {t:.1e} m)",
-                rep.last_increment
-            ),
-        };
-        return Err(RunError::NotConverged(
-            opts.out.clone(),
-            format!(
-                "ADR stopped at its cap of {} iterations with {reached}; raise solver.max_iterations, or use solver.type = \"static\"",
-                rep.iterations
-            ),
-        ));
+        let why = super::statics::unconverged(adr.settings.stopping, &rep);
+        return Err(RunError::NotConverged(opts.out.clone(), why));
     }
     Ok(result)
 }

@@ -290,16 +290,7 @@ impl<const D: usize> SolveSteps<D> {
                 true => format!("during ADR iteration {}", rep.iterations),
             }));
         }
-        let not_converged = (!rep.converged).then(|| {
-            let reached = match adr.settings.stopping {
-                Stopping::Relative(t) => format!("an out-of-balance force of {:.3e} of the loads and reactions (tolerance {t:.1e})", rep.balance),
-                Stopping::Increment(t) => format!("a largest increment of {:.3e} m (tolerance {t:.1e} m)", rep.last_increment),
-            };
-            format!(
-                "ADR stopped at its cap of {} iterations with {reached}; raise solver.max_iterations, or use solver.type = \"static\"",
-                rep.iterations
-            )
-        });
+        let not_converged = (!rep.converged).then(|| unconverged(adr.settings.stopping, &rep));
         let free_body = self.loading.constraints.is_empty();
         // A free body's rank 0 holds the whole gathered field (ranks::root_builds_part).
         debug_assert!(!free_body || run.part.is_none());
@@ -322,4 +313,22 @@ impl<const D: usize> SolveSteps<D> {
         };
         Ok((summary, not_converged))
     }
+}
+
+/// What a relaxation that hit its iteration cap says: where it got to, and the fix.
+pub(super) fn unconverged(stopping: Stopping, rep: &crate::solver::adr::AdrReport) -> String {
+    let reached = match stopping {
+        Stopping::Relative(t) => format!(
+            "an out-of-balance force of {:.3e} of the loads and reactions (tolerance {t:.1e})",
+            rep.balance
+        ),
+        Stopping::Increment(t) => format!(
+            "a largest increment of {:.3e} m (tolerance {t:.1e} m)",
+            rep.last_increment
+        ),
+    };
+    format!(
+        "ADR stopped at its cap of {} iterations with {reached}; raise solver.max_iterations, or use solver.type = \"static\"",
+        rep.iterations
+    )
 }
