@@ -279,3 +279,62 @@ fn an_interrupted_perturbed_run_resumes_to_the_same_bits() {
     }
     crate::common::same_tables(&whole, &parts);
 }
+
+/// The bond sweep on perturbed points (per-bond lengths and weights, FEM nodes, bonds
+/// breaking, bonds squeezed past the near range of pd::force::stretch) in every
+/// compiled form this CPU runs: the same forces and broken bonds to the bit.
+#[test]
+fn perturbed_bond_forces_are_the_same_bits_in_every_compiled_form() {
+    use pdfem::numeric::simd::Isa;
+    let case = example(
+        "examples/plate_tension.toml",
+        &["lattice.arrangement=\"perturbed\"", "lattice.spacing=0.01"],
+    );
+    let su = setup::<2>(&case).unwrap();
+    let slots = su.model.slots();
+    let dx = su.model.grid.spacing;
+    let mut state = 0x9e37_79b9_7f4a_7c15u64;
+    let mut next = || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+    };
+    let nodes: Vec<usize> = su.model.nodes().collect();
+    for amplitude in [1e-4, 3e-2] {
+        let mut u = [vec![0.0; slots], vec![0.0; slots]];
+        for &i in &nodes {
+            for d in 0..2 {
+                u[d][i] = amplitude * dx * next();
+            }
+        }
+        let mut first: Option<([Vec<f64>; 2], Vec<u64>, u64)> = None;
+        for isa in [Isa::Avx512, Isa::Avx2, Isa::Portable] {
+            if Isa::at_most(isa) != isa {
+                continue;
+            }
+            let mut m = su.model.clone();
+            m.bonds.limit_isa(isa);
+            let mut f = [vec![0.0; slots], vec![0.0; slots]];
+            let broken = m.bonds.set_forces(&u, &mut f);
+            println!("amplitude {amplitude}: {} breaks {broken}", isa.name());
+            match &first {
+                None => first = Some((f, m.bonds.state.words.clone(), broken)),
+                Some((fw, ww, bw)) => {
+                    assert_eq!(broken, *bw, "{}: other breaks", isa.name());
+                    assert!(&m.bonds.state.words == ww, "{}: other bonds", isa.name());
+                    for d in 0..2 {
+                        for &i in &nodes {
+                            assert_eq!(
+                                f[d][i].to_bits(),
+                                fw[d][i].to_bits(),
+                                "{}: slot {i}",
+                                isa.name()
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
+}

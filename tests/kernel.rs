@@ -67,12 +67,40 @@ fn check<const D: usize>(name: &str, m: &Model<D>, amplitude: f64) {
     broken_ref.sort();
     let scale = f_ref.iter().flatten().fold(0.0f64, |a, x| a.max(x.abs()));
     assert!(scale > 0.0);
-    // The widest form this CPU runs, then the portable one.
-    for isa in [Isa::detected(), Isa::Portable] {
+    // Every form this CPU runs, widest first; all must give the same bits.
+    let mut first: Option<(Isa, [Vec<f64>; D], Vec<u64>)> = None;
+    for isa in [Isa::Avx512, Isa::Avx2, Isa::Portable] {
+        if Isa::at_most(isa) != isa {
+            continue;
+        }
         let mut mm = m.clone();
         mm.bonds.limit_isa(isa);
         let mut f: [Vec<f64>; D] = std::array::from_fn(|_| vec![1.0; slots]);
         let n = mm.bonds.set_forces(&u, &mut f);
+        match &first {
+            None => first = Some((isa, f.clone(), mm.bonds.state.words.clone())),
+            Some((wide, fw, ww)) => {
+                for d in 0..D {
+                    for i in 0..slots {
+                        assert_eq!(
+                            f[d][i].to_bits(),
+                            fw[d][i].to_bits(),
+                            "{name}: {} and {} differ at slot {i}, axis {d}: {:e} against {:e}",
+                            isa.name(),
+                            wide.name(),
+                            f[d][i],
+                            fw[d][i]
+                        );
+                    }
+                }
+                assert!(
+                    &mm.bonds.state.words == ww,
+                    "{name}: {} breaks other bonds than {}",
+                    isa.name(),
+                    wide.name()
+                );
+            }
+        }
         let err = (0..D)
             .flat_map(|d| (0..slots).map(move |i| (d, i)))
             .map(|(d, i)| (f[d][i] - f_ref[d][i]).abs())
@@ -215,6 +243,9 @@ fn force_loop_matches_a_per_bond_sum() {
     ))
     .unwrap();
     check("3D coupled, breaking", &m, 3e-3);
+    // Displacements of 3 % of the spacing squeeze bonds by more than the near range of
+    // force/stretch.rs (|t| < 1/32): the intact ones there take the square root.
+    check("3D coupled, far from the reference length", &m, 3e-2);
     // 1D: every bond lies along the row.
     let m = Model::<1>::build(&spec(
         Shape::cuboid(&[0.0], &[0.05]),

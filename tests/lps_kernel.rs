@@ -157,12 +157,38 @@ fn check<const D: usize>(name: &str, m: &Model<D>, amplitude: f64) {
         scale > 0.0 && !broken_ref.is_empty(),
         "{name}: nothing breaks"
     );
-    // The widest form this CPU runs, then the portable one.
-    for isa in [Isa::detected(), Isa::Portable] {
+    // Every form this CPU runs, widest first; all must give the same bits.
+    let mut first: Option<(Isa, [Vec<f64>; D], Vec<u64>)> = None;
+    for isa in [Isa::Avx512, Isa::Avx2, Isa::Portable] {
+        if Isa::at_most(isa) != isa {
+            continue;
+        }
         let mut mm = m.clone();
         mm.bonds.limit_isa(isa);
         let mut f: [Vec<f64>; D] = std::array::from_fn(|_| vec![1.0; slots]);
         let n = mm.internal_force(&u, &mut f);
+        match &first {
+            None => first = Some((isa, f.clone(), mm.bonds.state.words.clone())),
+            Some((wide, fw, ww)) => {
+                for d in 0..D {
+                    for i in (0..slots).filter(|&i| m.kind[i] != NodeKind::Absent) {
+                        assert_eq!(
+                            f[d][i].to_bits(),
+                            fw[d][i].to_bits(),
+                            "{name}: {} and {} differ at slot {i}, axis {d}",
+                            isa.name(),
+                            wide.name()
+                        );
+                    }
+                }
+                assert!(
+                    &mm.bonds.state.words == ww,
+                    "{name}: {} breaks other bonds than {}",
+                    isa.name(),
+                    wide.name()
+                );
+            }
+        }
         let err = (0..D)
             .flat_map(|d| (0..slots).map(move |i| (d, i)))
             .filter(|&(_, i)| m.kind[i] != NodeKind::Absent)

@@ -1,15 +1,15 @@
 //! Which compiled form of a hot loop runs: one detection per process, one dispatch
 //! macro for every loop that has wider forms.
 //!
-//! The bond sweeps and the linearised bond forces (crate::pd::force) and the LPS
-//! dilatation passes (crate::pd::lps) are each compiled three times: for the baseline
-//! x86-64 (or any other target), for AVX2 and for AVX-512; the FEM element stencil
-//! (crate::fem) and the explicit kicks (crate::solver::explicit) for the baseline and
-//! AVX2. An [`Isa`] value names one of them; a model's bonds carry the one they
-//! run (the best this CPU has unless a caller limits it), so that two loops that must
-//! compute a stretch to the same bits (the LPS breaking pass and the bond sweep) read
-//! the same choice, and a test can run the portable form beside the wide ones without
-//! a process-wide switch.
+//! The bond sweep and the LPS breaking pass (crate::pd::force, crate::pd::lps) have a
+//! hand-written kernel for AVX2 with FMA and one for AVX-512 beside the portable one,
+//! all computing the same bits (crate::pd::force::stretch); the linearised bond forces
+//! and the other LPS passes are one body compiled for the baseline, AVX2 + FMA and
+//! AVX-512; the FEM element stencil (crate::fem) and the explicit kicks
+//! (crate::solver::explicit) for the baseline and AVX2. An [`Isa`] value names one of
+//! them; a model's bonds carry the one they run (the best this CPU has unless a caller
+//! limits it), so that a test can run the portable form beside the wide ones without a
+//! process-wide switch.
 
 use std::sync::OnceLock;
 
@@ -18,7 +18,7 @@ use std::sync::OnceLock;
 pub enum Isa {
     /// The target's baseline: plain Rust, auto-vectorised at SSE2 on x86-64.
     Portable,
-    /// AVX2 (four lanes of f64).
+    /// AVX2 with FMA (four lanes of f64).
     Avx2,
     /// AVX-512 F, DQ, BW and VL with FMA and POPCNT (eight lanes).
     Avx512,
@@ -98,7 +98,7 @@ fn detect() -> Isa {
         && has!("popcnt")
     {
         Isa::Avx512
-    } else if has!("avx2") {
+    } else if has!("avx2") && has!("fma") {
         Isa::Avx2
     } else {
         Isa::Portable
@@ -216,7 +216,7 @@ macro_rules! isa_forms {
             #[inline(always)]
             fn body<const D: usize>($($arg: $ty),*) $(-> $ret)? $body
             #[cfg(target_arch = "x86_64")]
-            #[target_feature(enable = "avx2")]
+            #[target_feature(enable = "avx2,fma")]
             fn avx2<const D: usize>($($arg: $ty),*) $(-> $ret)? {
                 body($($arg),*)
             }

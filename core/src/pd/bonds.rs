@@ -213,14 +213,9 @@ impl<const D: usize> BondSystem<D> {
 
     /// Runs the sweeps in `cap`'s form or a narrower one the CPU has
     /// ([`Isa::at_most`]): the tests compare the portable loop with the wide ones.
-    /// The AVX-512 bond loop takes `1/r` from an estimate and two Newton steps, so it
-    /// agrees with the others to rounding, not to the bit.
+    /// Every form computes the same bits (pd::force::stretch).
     pub fn limit_isa(&mut self, cap: Isa) {
         self.isa = Isa::at_most(cap);
-        if self.irregular.is_some() {
-            // The hand-written AVX-512 loop knows one length per offset only.
-            self.isa = self.isa.min(Isa::Avx2);
-        }
     }
 
     /// Builds bonds for every PD point to every present neighbour in its stencil, then

@@ -21,14 +21,17 @@
 //! count: the lattice is cut into slabs of rows at least one horizon thick, the even
 //! slabs are swept in parallel, then the odd ones; a slab's bonds reach no further
 //! than the next slab. Inside a slab the offsets are the outer loop and consecutive
-//! nodes the inner one, so the inner loop streams contiguous memory and vectorises. It
-//! is compiled for AVX-512 and AVX2 as well as the baseline; the model carries which
-//! one runs (crate::numeric::simd).
+//! nodes the inner one, so the inner loop streams contiguous memory and vectorises.
+//! Three kernels run it: the portable one (`scalar.rs`), AVX2 with FMA (`avx2.rs`) and
+//! AVX-512 (`avx512.rs`); the model carries which one runs (crate::numeric::simd). All
+//! three take a bond's length, its inverse and its stretch from the same arithmetic
+//! (`stretch.rs`) and sum the forces in the same order (`scalar.rs`), so they give the
+//! same bits: a run's answer does not depend on the CPU it ran on.
 //!
-//! Here: the bond loop of a run (`set_forces*`), its blocks and the portable kernel.
-//! Beside it, in `force/`: the sweep plan (`plan.rs`), the paired gather for exactly
-//! symmetric sums (`paired.rs`), the linearised forces of the static solvers
-//! (`linear.rs`) and the hand-written AVX-512 kernel (`avx512.rs`).
+//! Here: the bond loop of a run (`set_forces*`), its blocks and the driver of the
+//! kernels. Beside it, in `force/`: the kernels, the sweep plan (`plan.rs`), the paired
+//! gather for exactly symmetric sums (`paired.rs`) and the linearised forces of the
+//! static solvers (`linear.rs`).
 
 use super::BondSystem;
 use crate::lattice::{row_slices, Grid, Layout, Offset, PencilRows, Stencil};
@@ -36,13 +39,15 @@ use crate::numeric::simd::{isa_forms, Isa};
 use rayon::prelude::*;
 
 #[cfg(target_arch = "x86_64")]
+pub(crate) mod avx2;
+#[cfg(target_arch = "x86_64")]
 pub(crate) mod avx512;
 mod linear;
 mod paired;
 mod plan;
+mod scalar;
+pub(crate) mod stretch;
 
-#[cfg(target_arch = "x86_64")]
-use avx512::sweep_avx512;
 pub(crate) use plan::{layout_of, SweepPlan};
 
 /// Nodes per block of the inner loop: the block's forces and bond words stay in L1.
@@ -52,10 +57,12 @@ const BLOCK: usize = 256;
 const MIN_SLAB: usize = 4096;
 
 /// What the inner loop does with one offset: evaluate at the earlier end of each bond
-/// and apply to both ends, the later end written as the loop goes.
+/// and apply to both ends, the later end written as the loop goes (offsets of at least
+/// `LANES` slots).
 const SCATTER: u8 = 1;
-/// The same, for an offset along the row: the later ends are written after the loop,
-/// because a vector of them overlaps the vector of earlier ends that the loop reads.
+/// The same, for an offset along the row (or any shorter than `LANES`): the later ends
+/// are written after the loop, because a vector of them overlaps the vector of earlier
+/// ends that the loop reads.
 const SCATTER_ROW: u8 = 3;
 /// Evaluate only the bonds whose other end is not a PD point.
 const BEHIND: u8 = 2;
@@ -333,9 +340,11 @@ struct Own {
     rows: Option<(usize, usize, (usize, usize))>,
 }
 
-/// The vector loops' lanes: a trimmed block starts a whole number of lanes after the
-/// block's start, so that every slot falls in the same lane group, and takes the same
-/// instructions in the same order, as in the whole block.
+/// The widest kernel's lanes. An offset at least this long updates its later ends as
+/// the loop goes (each is reached as a later end before it is reached as an earlier
+/// end, in every kernel); a shorter one after the loop. A trimmed block starts a whole
+/// number of lanes after the block's start, so that it runs the same vectors as the
+/// whole block.
 const LANES: usize = 8;
 
 impl Own {
@@ -394,44 +403,203 @@ impl Block {
 /// a fragmenting body can break millions in one step.
 type Breaks = Vec<u64>;
 
-isa_forms! {
-    /// One block's bonds in the form the model's [`Isa`] names.
-    fn sweep<const D: usize>(
-        ctx: &Ctx<'_, D>,
-        b: Block,
-        f: &mut [&mut [f64]],
-        w: &mut [&mut [u64]],
-        rec: &mut Breaks,
-    ) -> u64;
-    isa: ctx.isa, avx512: sweep_avx512;
-    // The portable sweep of one block: the same three passes as the AVX-512 one.
-    {
-        let plan = ctx.plan;
-        let mut broken = 0;
-        // One buffer for the later ends' forces, reused by every offset: each overwrites the
-        // entries it reads (zeroing 6 KiB per offset cost a sixth of the sweep).
-        let mut ce = [[0.0f64; BLOCK]; D];
-        if b.behind {
-            // Backward bonds add to their own end only.
-            if let Some(b) = b.trim(None) {
-                for &k in &plan.behind {
-                    broken += offset_portable::<D, BEHIND>(ctx, k, b, f, w, &mut ce, rec);
-                }
-            }
-            return broken;
-        }
-        for &k in &plan.along {
-            if let Some(b) = b.trim(Some(ctx.offsets[k].delta)) {
-                broken += offset_portable::<D, SCATTER_ROW>(ctx, k, b, f, w, &mut ce, rec);
-            }
-        }
-        for &k in &plan.ahead {
-            if let Some(b) = b.trim(Some(ctx.offsets[k].delta)) {
-                broken += offset_portable::<D, SCATTER>(ctx, k, b, f, w, &mut ce, rec);
-            }
-        }
-        broken
+/// One block's bonds in the form the model's [`Isa`] names: every form runs the same
+/// passes over the same offsets and the same arithmetic (force/stretch.rs), so all
+/// give the same bits.
+fn sweep<const D: usize>(
+    ctx: &Ctx<'_, D>,
+    b: Block,
+    f: &mut [&mut [f64]],
+    w: &mut [&mut [u64]],
+    rec: &mut Breaks,
+) -> u64 {
+    match ctx.isa {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: an Isa value never names a set the CPU lacks (Isa::at_most).
+        Isa::Avx512 => unsafe { sweep_with::<D, avx512::Avx512>(ctx, b, f, w, rec) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
+        Isa::Avx2 => unsafe { sweep_with::<D, avx2::Avx2>(ctx, b, f, w, rec) },
+        // SAFETY: the portable kernel needs no instruction set beyond the target's.
+        _ => unsafe { sweep_with::<D, scalar::Portable>(ctx, b, f, w, rec) },
     }
+}
+
+/// A compiled form of the loop over one offset's bonds in a block.
+pub(super) trait Kernel {
+    /// Runs the bonds of `lane` whose words are `words` (one per block entry), in the
+    /// way `MODE` names, and returns how many broke.
+    ///
+    /// # Safety
+    /// The CPU has the kernel's instruction set. Every pointer of `lane` is valid for
+    /// `words.len()` entries at the block's earlier ends and at `delta` past them (`pd`
+    /// for 8 more); `later`'s buffers for `words.len()` entries.
+    unsafe fn run<const D: usize, const MODE: u8>(lane: &Lane<D>, words: &mut [u64]) -> u64;
+}
+
+/// One offset's constants and the block's pointers: entry `i` of the block's earlier
+/// ends at `p + i`, of their later ends at `p + delta + i`.
+pub(super) struct Lane<const D: usize> {
+    pub xi: [f64; D],
+    pub coef: f64,
+    pub inv_len: f64,
+    /// `inv_len²`, rounded once.
+    pub inv2: f64,
+    pub bit: u32,
+    pub delta: isize,
+    pub u: [*const f64; D],
+    pub s: *const f64,
+    pub pd: *const u8,
+    pub scale: Option<*const f64>,
+    /// Points off their cell centres: each bond's own `1/|ξ|` (pd::irregular).
+    pub bond_inv: Option<*const f64>,
+    /// LPS: the pair factors and dilatations at the block's first slot, and the
+    /// offset's dilatation force coefficient.
+    pub lps: Option<(*const f64, *const f64, f64)>,
+    pub f: [*mut f64; D],
+    /// Offsets shorter than a vector (`delta < LANES`): the bonds' `e` and force
+    /// factors `c` per block entry, applied to the later ends after the loop
+    /// ([`scalar::apply_later`]); `None`: applied as the loop goes.
+    pub later: Option<([*mut f64; D], *mut f64)>,
+}
+
+/// Per-block buffers of the offsets whose later ends are applied after the loop.
+struct LaterBuf<const D: usize> {
+    e: [[f64; BLOCK]; D],
+    c: [f64; BLOCK],
+}
+
+/// The three passes of one block (backward, along the row, ahead) in kernel `K`.
+///
+/// # Safety
+/// The CPU has `K`'s instruction set.
+#[inline(always)]
+unsafe fn sweep_with<const D: usize, K: Kernel>(
+    ctx: &Ctx<'_, D>,
+    b: Block,
+    f: &mut [&mut [f64]],
+    w: &mut [&mut [u64]],
+    rec: &mut Breaks,
+) -> u64 {
+    let fp: [*mut f64; D] = std::array::from_fn(|d| f[d].as_mut_ptr());
+    let flen = f.iter().map(|p| p.len()).min().unwrap_or(0);
+    let mut broken = 0;
+    let plan = ctx.plan;
+    // Every kernel writes each entry's `c` before the loop after it reads it; the
+    // buffer is zeroed once a block so that no entry is ever read unwritten.
+    let mut buf = LaterBuf::<D> {
+        e: [[0.0; BLOCK]; D],
+        c: [0.0; BLOCK],
+    };
+    if b.behind {
+        // Backward bonds add to their own end only.
+        if let Some(b) = b.trim(None) {
+            for &k in &plan.behind {
+                // SAFETY: the caller's for `K`; a trimmed block keeps the bounds
+                // `offset_with` checks.
+                broken +=
+                    unsafe { offset_with::<D, BEHIND, K>(ctx, k, b, fp, flen, w, rec, &mut buf) };
+            }
+        }
+        return broken;
+    }
+    for &k in &plan.along {
+        if let Some(b) = b.trim(Some(ctx.offsets[k].delta)) {
+            // SAFETY: as for the backward bonds above.
+            broken +=
+                unsafe { offset_with::<D, SCATTER_ROW, K>(ctx, k, b, fp, flen, w, rec, &mut buf) };
+        }
+    }
+    for &k in &plan.ahead {
+        let delta = ctx.offsets[k].delta;
+        if let Some(b) = b.trim(Some(delta)) {
+            // An offset shorter than a vector (a lattice a few points wide) applies its
+            // later ends after the loop, as a row offset does.
+            // SAFETY: as for the backward bonds above.
+            broken += unsafe {
+                if delta < LANES as isize {
+                    offset_with::<D, SCATTER_ROW, K>(ctx, k, b, fp, flen, w, rec, &mut buf)
+                } else {
+                    offset_with::<D, SCATTER, K>(ctx, k, b, fp, flen, w, rec, &mut buf)
+                }
+            };
+        }
+    }
+    broken
+}
+
+/// One offset `k` over block `b` in kernel `K`.
+///
+/// # Safety
+/// The CPU has `K`'s instruction set. `fp[d]` points at `flen` forces starting at slot
+/// `b.base`; the block and, for a scatter, its neighbours `b.lo + δ_k .. b.hi + δ_k`
+/// lie inside them (a slab is at least as thick as the longest reach, and a task owns
+/// two slabs). The neighbours of every block slot lie inside the padded grid.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+unsafe fn offset_with<const D: usize, const MODE: u8, K: Kernel>(
+    ctx: &Ctx<'_, D>,
+    k: usize,
+    b: Block,
+    fp: [*mut f64; D],
+    flen: usize,
+    w: &mut [&mut [u64]],
+    rec: &mut Breaks,
+    buf: &mut LaterBuf<D>,
+) -> u64 {
+    let n = b.hi - b.lo;
+    let o = &ctx.offsets[k];
+    let j0 = (b.lo as isize + o.delta) as usize;
+    let li = b.lo - b.base;
+    if MODE != BEHIND {
+        assert!(j0 - b.base + n <= flen, "a slab reaches past its neighbour");
+    }
+    // Both ends through one base pointer per array and the offset `delta`: fewer live
+    // pointers, fewer spills in the loop. The later ends' ranges are bounds-checked
+    // here, once, since the loop reaches them only by that offset.
+    let _ = (
+        &ctx.u[0][j0..j0 + n],
+        &ctx.s_crit[j0..j0 + n],
+        &ctx.plan.pd[j0..j0 + n + 8],
+    );
+    let at = k * ctx.slots + b.lo..k * ctx.slots + b.hi;
+    let lps = ctx.lps.map(|(g, q, fc)| {
+        let _ = (&g[j0..j0 + n], &q[j0..j0 + n]);
+        (g[b.lo..b.hi].as_ptr(), q[b.lo..b.hi].as_ptr(), fc[k])
+    });
+    let inv_len = ctx.inv_len[k];
+    debug_assert!(MODE != SCATTER || o.delta >= LANES as isize);
+    let later = (MODE == SCATTER_ROW).then(|| {
+        (
+            std::array::from_fn(|d| buf.e[d].as_mut_ptr()),
+            buf.c.as_mut_ptr(),
+        )
+    });
+    let lane = Lane {
+        xi: o.xi,
+        coef: ctx.sys_coef[k],
+        inv_len,
+        inv2: inv_len * inv_len,
+        bit: (k % 64) as u32,
+        delta: o.delta,
+        u: std::array::from_fn(|d| ctx.u[d][b.lo..b.hi].as_ptr()),
+        s: ctx.s_crit[b.lo..b.hi].as_ptr(),
+        pd: ctx.plan.pd[b.lo..b.hi].as_ptr(),
+        scale: ctx.scale.map(|sc| sc[at.clone()].as_ptr()),
+        bond_inv: ctx.bond_inv_len.map(|inv| inv[at.clone()].as_ptr()),
+        lps,
+        // SAFETY: `li + n ≤ flen`: the block lies inside the task's planes.
+        f: std::array::from_fn(|d| unsafe { fp[d].add(li) }),
+        later,
+    };
+    let words = &mut w[k / 64][li..li + n];
+    // SAFETY: every pointer above covers `n` entries (`pd` n + 8), the later ends'
+    // checked above; the caller's for `K`.
+    let broken = unsafe { K::run::<D, MODE>(&lane, words) };
+    if MODE != BEHIND && broken > 0 {
+        record_breaks(ctx, k, b, w, rec);
+    }
+    broken
 }
 
 /// Records the bonds of offset `k` in block `b` that the loop has just broken at their
@@ -460,243 +628,4 @@ fn record_breaks<const D: usize>(
             rec.push(((i as u64) << 16) | k as u64);
         }
     }
-}
-
-#[inline(always)]
-fn offset_portable<const D: usize, const MODE: u8>(
-    ctx: &Ctx<'_, D>,
-    k: usize,
-    b: Block,
-    f: &mut [&mut [f64]],
-    w: &mut [&mut [u64]],
-    ce: &mut [[f64; BLOCK]; D],
-    rec: &mut Breaks,
-) -> u64 {
-    let n = b.hi - b.lo;
-    let o = &ctx.offsets[k];
-    let j0 = (b.lo as isize + o.delta) as usize;
-    let li = b.lo - b.base;
-    let words = &mut w[k / 64][li..li + n];
-    let ui: [&[f64]; D] = std::array::from_fn(|d| &ctx.u[d][b.lo..b.hi]);
-    let uj: [&[f64]; D] = std::array::from_fn(|d| &ctx.u[d][j0..j0 + n]);
-    let lane = Portable {
-        xi: &o.xi,
-        coef: ctx.sys_coef[k],
-        inv_len: ctx.inv_len[k],
-        bit: (k % 64) as u32,
-        ui: &ui,
-        uj: &uj,
-        si: &ctx.s_crit[b.lo..b.hi],
-        sj: &ctx.s_crit[j0..j0 + n],
-        pdj: &ctx.plan.pd[j0..j0 + n],
-    };
-    let lps = ctx.lps.map(|(g, q, fc)| LpsScale {
-        gi: &g[b.lo..b.hi],
-        gj: &g[j0..j0 + n],
-        qi: &q[b.lo..b.hi],
-        qj: &q[j0..j0 + n],
-        fc: fc[k],
-        sc: ctx
-            .scale
-            .map(|sc| &sc[k * ctx.slots + b.lo..k * ctx.slots + b.hi]),
-    });
-    let broken = {
-        let mut fi: [&mut [f64]; D] = {
-            let mut it = f.iter_mut();
-            std::array::from_fn(|_| &mut it.next().expect("one force plane per axis")[li..li + n])
-        };
-        match (ctx.scale, lps) {
-            (_, Some(ls)) => bond_loop::<D, _, MODE>(&lane, words, &mut fi, ce, ls),
-            (Some(sc), None) if ctx.bond_inv_len.is_some() => {
-                let at = k * ctx.slots + b.lo..k * ctx.slots + b.hi;
-                let inv = ctx.bond_inv_len.expect("checked in the guard");
-                let bonds = IrregularBonds {
-                    scale: &sc[at.clone()],
-                    inv_len: &inv[at],
-                };
-                bond_loop::<D, _, MODE>(&lane, words, &mut fi, ce, bonds)
-            }
-            (None, None) => bond_loop::<D, _, MODE>(&lane, words, &mut fi, ce, Uniform),
-            (Some(sc), None) => {
-                let row = &sc[k * ctx.slots + b.lo..k * ctx.slots + b.hi];
-                bond_loop::<D, _, MODE>(&lane, words, &mut fi, ce, PerBond(row))
-            }
-        }
-    };
-    if MODE != BEHIND && broken > 0 {
-        record_breaks(ctx, k, b, w, rec);
-    }
-    if MODE != BEHIND {
-        let lj = j0 - b.base;
-        for (d, fd) in f.iter_mut().enumerate().take(D) {
-            for ((x, &c), &p) in fd[lj..lj + n].iter_mut().zip(&ce[d][..n]).zip(lane.pdj) {
-                if p != 0 {
-                    *x -= c;
-                }
-            }
-        }
-    }
-    broken
-}
-
-/// One offset's constants and the block's slices (each `n` long).
-struct Portable<'a, const D: usize> {
-    xi: &'a [f64; D],
-    coef: f64,
-    inv_len: f64,
-    bit: u32,
-    ui: &'a [&'a [f64]; D],
-    uj: &'a [&'a [f64]; D],
-    si: &'a [f64],
-    sj: &'a [f64],
-    pdj: &'a [u8],
-}
-
-/// Per-bond factor on the micromodulus, resolved at compile time so the uniform case
-/// costs nothing.
-trait BondScale: Copy {
-    /// Whether [`Self::extra`] is there at all (resolved at compile time).
-    const EXTRA: bool = false;
-    fn at(&self, i: usize) -> f64;
-    /// A force (N) added to `coef · at(i) · s` before the division by `|ξ + η|`.
-    fn extra(&self, _i: usize) -> f64 {
-        0.0
-    }
-    /// Whether each bond has its own length ([`Self::inv_len`]; resolved at compile
-    /// time, so the regular lattice's loop is unchanged).
-    const PER_BOND_LENGTH: bool = false;
-    /// `1/|ξ|` (1/m) of bond `i` of the run, where [`Self::PER_BOND_LENGTH`].
-    fn inv_len(&self, _i: usize) -> f64 {
-        0.0
-    }
-}
-
-/// The bonds of one offset between points off their cell centres: a weight and a
-/// length per bond (pd::irregular).
-#[derive(Clone, Copy)]
-struct IrregularBonds<'a> {
-    scale: &'a [f64],
-    inv_len: &'a [f64],
-}
-
-impl BondScale for IrregularBonds<'_> {
-    const PER_BOND_LENGTH: bool = true;
-    #[inline(always)]
-    fn at(&self, i: usize) -> f64 {
-        self.scale[i]
-    }
-    #[inline(always)]
-    fn inv_len(&self, i: usize) -> f64 {
-        self.inv_len[i]
-    }
-}
-
-/// The LPS terms of the bonds of one offset over a block (see
-/// [`BondSystem::set_forces_lps`]).
-#[derive(Clone, Copy)]
-struct LpsScale<'a> {
-    gi: &'a [f64],
-    gj: &'a [f64],
-    qi: &'a [f64],
-    qj: &'a [f64],
-    fc: f64,
-    /// The surface correction's per-bond factors, on both terms.
-    sc: Option<&'a [f64]>,
-}
-
-impl BondScale for LpsScale<'_> {
-    const EXTRA: bool = true;
-    #[inline(always)]
-    fn at(&self, i: usize) -> f64 {
-        let g = self.gi[i] + self.gj[i];
-        self.sc.map_or(g, |s| g * s[i])
-    }
-    #[inline(always)]
-    fn extra(&self, i: usize) -> f64 {
-        let x = self.fc * (self.qi[i] + self.qj[i]);
-        self.sc.map_or(x, |s| x * s[i])
-    }
-}
-
-#[derive(Clone, Copy)]
-struct Uniform;
-
-impl BondScale for Uniform {
-    #[inline(always)]
-    fn at(&self, _: usize) -> f64 {
-        1.0
-    }
-}
-
-#[derive(Clone, Copy)]
-struct PerBond<'a>(&'a [f64]);
-
-impl BondScale for PerBond<'_> {
-    #[inline(always)]
-    fn at(&self, i: usize) -> f64 {
-        self.0[i]
-    }
-}
-
-/// The portable innermost loop: one offset, `n` consecutive nodes; adds the kept
-/// bonds' forces to `f` and, for a scatter, leaves them in `ce` for the later ends.
-#[inline(always)]
-fn bond_loop<const D: usize, S: BondScale, const MODE: u8>(
-    l: &Portable<'_, D>,
-    words: &mut [u64],
-    f: &mut [&mut [f64]; D],
-    ce: &mut [[f64; BLOCK]; D],
-    scale: S,
-) -> u64 {
-    let n = words.len();
-    let si = &l.si[..n];
-    let sj = &l.sj[..n];
-    let pdj = &l.pdj[..n];
-    let ui: [&[f64]; D] = std::array::from_fn(|d| &l.ui[d][..n]);
-    let uj: [&[f64]; D] = std::array::from_fn(|d| &l.uj[d][..n]);
-    let mut broken = 0u64;
-    for d in 0..D {
-        assert!(f[d].len() >= n && ce[d].len() >= n);
-    }
-    for i in 0..n {
-        let mut e = [0.0f64; D];
-        let mut r2 = 0.0;
-        for d in 0..D {
-            e[d] = l.xi[d] + (uj[d][i] - ui[d][i]);
-            r2 += e[d] * e[d];
-        }
-        let r = r2.sqrt();
-        let inv_len = if S::PER_BOND_LENGTH {
-            scale.inv_len(i)
-        } else {
-            l.inv_len
-        };
-        let s = r * inv_len - 1.0;
-        let word = words[i];
-        let mut alive = (word >> l.bit) & 1 == 1;
-        if MODE == BEHIND {
-            alive &= pdj[i] == 0;
-        }
-        let crit = if si[i] > sj[i] { si[i] } else { sj[i] };
-        let breaks = alive & (s > crit);
-        words[i] = word & !((breaks as u64) << l.bit);
-        broken += breaks as u64;
-        let c = if alive & !breaks {
-            if S::EXTRA {
-                (l.coef * scale.at(i) * s + scale.extra(i)) / r
-            } else {
-                l.coef * scale.at(i) * s / r
-            }
-        } else {
-            0.0
-        };
-        for d in 0..D {
-            let x = c * e[d];
-            f[d][i] += x;
-            if MODE != BEHIND {
-                ce[d][i] = x;
-            }
-        }
-    }
-    broken
 }

@@ -415,8 +415,6 @@ impl<const D: usize> BondSystem<D> {
             }
         }
         self.bond_scale = Some(scale);
-        // The hand-written AVX-512 loop knows one length per offset only.
-        self.isa = self.isa.min(crate::numeric::simd::Isa::Avx2);
         self.irregular = Some(Irregular {
             shifted: std::array::from_fn(|_| Vec::new()),
             shift,

@@ -21,6 +21,7 @@
 //! horizon's: under any linear displacement both equal what a PD point with a complete
 //! horizon would have, so the coupled patch test stays exact.
 
+use super::force::stretch::{crit, length2, stretch};
 use super::BondSystem;
 use crate::lattice::row_slices;
 use crate::lattice::ElementCells;
@@ -653,29 +654,181 @@ fn theta_block<const D: usize, const BEHIND: bool>(
         &ctx.s_crit[j0..j0 + n],
         &ctx.pd[j0..j0 + n + 8],
     );
-    #[cfg(target_arch = "x86_64")]
-    if ctx.isa == Isa::Avx512 {
+    match ctx.isa {
+        #[cfg(target_arch = "x86_64")]
         // SAFETY: an Isa value never names a set the CPU lacks (Isa::at_most); the
         // ranges were checked above.
-        return unsafe { theta_block_avx512::<D, BEHIND>(ctx, k, lo, hi, base, w, q) };
+        Isa::Avx512 => unsafe { theta_block_avx512::<D, BEHIND>(ctx, k, lo, hi, base, w, q) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above, for AVX2 and FMA.
+        Isa::Avx2 => unsafe { theta_block_avx2::<D, BEHIND>(ctx, k, lo, hi, base, w, q) },
+        _ => theta_scalar::<D, BEHIND>(ctx, k, lo, hi, base, w, q),
     }
-    let (bit, inv, len, tc) = ((k % 64) as u32, ctx.inv_len[k], o.length, ctx.theta_coef[k]);
+}
+
+/// [`theta_block`] with AVX2 and FMA, four bonds a vector: the bond loop's geometry
+/// (pd::force::avx2), whole vectors with the lanes that add nothing zeroed (a sum here
+/// is never −0, so adding +0 keeps its bits), the block's last `n mod 4` bonds one at
+/// a time with the same arithmetic.
+///
+/// # Safety
+/// AVX2 and FMA; the ranges [`theta_block`] checks.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn theta_block_avx2<const D: usize, const BEHIND: bool>(
+    ctx: &BreakCtx<'_, D>,
+    k: usize,
+    lo: usize,
+    hi: usize,
+    base: usize,
+    w: &mut [&mut [u64]],
+    q: &mut [f64],
+) -> u64 {
+    use super::force::avx2::{bond_geometry, pd_lanes};
+    use std::arch::x86_64::*;
+    let o = &ctx.offsets[k];
+    let n = hi - lo;
+    let n4 = n / 4 * 4;
+    let delta = o.delta;
+    let ui: [*const f64; D] = std::array::from_fn(|d| ctx.u[d][lo..hi].as_ptr());
+    let si = ctx.s_crit[lo..hi].as_ptr();
+    let pd = ctx.pd[lo..hi].as_ptr();
     let kb = ctx.opposite[k];
+    let (inv, len, tc) = (ctx.inv_len[k], o.length, ctx.theta_coef[k]);
+    let inv2 = inv * inv;
+    let vxi: [__m256d; D] = std::array::from_fn(|d| _mm256_set1_pd(o.xi[d]));
+    let (vinv, vinv2) = (_mm256_set1_pd(inv), _mm256_set1_pd(inv2));
+    let (vlen, vtc) = (_mm256_set1_pd(len), _mm256_set1_pd(tc));
+    let bit = (k % 64) as u32;
+    let vbit = _mm256_set1_epi64x((1u64 << bit) as i64);
+    // Raw pointers from the whole chunks, as in the AVX-512 form.
+    let own_plane = w[k / 64].as_mut_ptr();
+    let later_words = if kb / 64 == k / 64 {
+        own_plane
+    } else {
+        w[kb / 64].as_mut_ptr()
+    };
+    // SAFETY: `lo − base + n` lies inside the task's chunk (asserted by the caller).
+    let words = unsafe { own_plane.add(lo - base) };
+    // SAFETY: as above, for the dilatation sums.
+    let qi = unsafe { q.as_mut_ptr().add(lo - base) };
+    let along = delta.unsigned_abs() < 8;
+    let mut later = [0.0f64; BLOCK];
+    let qj = if along {
+        later.as_mut_ptr()
+    } else {
+        qi.wrapping_offset(delta)
+    };
+    let mut broken = 0u64;
+    // SAFETY: every access: entries `t < n` of the block and their later ends, inside
+    // the ranges the caller checked (`pd` 8 past them), or the `later` buffer.
+    unsafe {
+        let mut t = 0;
+        while t < n4 {
+            let j = t as isize + delta;
+            let wp = words.add(t);
+            let wv = _mm256_loadu_si256(wp as *const __m256i);
+            let mut alive =
+                _mm256_castsi256_pd(_mm256_cmpeq_epi64(_mm256_and_si256(wv, vbit), vbit));
+            let pj = pd_lanes(pd.offset(j));
+            if BEHIND {
+                alive = _mm256_andnot_pd(pj, alive);
+            }
+            if _mm256_movemask_pd(alive) == 0 {
+                t += 4;
+                continue;
+            }
+            let (_, _, r, s) = bond_geometry(&vxi, vinv, vinv2, ui, t, j, alive);
+            let crit = _mm256_max_pd(_mm256_loadu_pd(si.add(t)), _mm256_loadu_pd(si.offset(j)));
+            let breaks = _mm256_and_pd(_mm256_cmp_pd::<_CMP_GT_OQ>(s, crit), alive);
+            let bm = _mm256_movemask_pd(breaks);
+            if bm != 0 {
+                let cleared =
+                    _mm256_andnot_si256(_mm256_and_si256(_mm256_castpd_si256(breaks), vbit), wv);
+                _mm256_storeu_si256(wp as *mut __m256i, cleared);
+                broken += bm.count_ones() as u64;
+                if !BEHIND {
+                    let mut ends = bm & _mm256_movemask_pd(pj);
+                    while ends != 0 {
+                        let lane = ends.trailing_zeros() as usize;
+                        ends &= ends - 1;
+                        let jj = (lo + t + lane) as isize + delta;
+                        *later_words.add(jj as usize - base) &= !(1u64 << (kb % 64));
+                        broken += 1;
+                    }
+                }
+            }
+            let keep = _mm256_andnot_pd(breaks, alive);
+            let v = _mm256_and_pd(_mm256_mul_pd(vtc, _mm256_sub_pd(r, vlen)), keep);
+            let p = qi.add(t);
+            _mm256_storeu_pd(p, _mm256_add_pd(_mm256_loadu_pd(p), v));
+            if !BEHIND && _mm256_movemask_pd(_mm256_and_pd(keep, pj)) != 0 {
+                let p = qj.add(t);
+                _mm256_storeu_pd(p, _mm256_add_pd(_mm256_loadu_pd(p), _mm256_and_pd(v, pj)));
+            }
+            t += 4;
+        }
+        for t in n4..n {
+            let j = t as isize + delta;
+            let e: [f64; D] = std::array::from_fn(|d| o.xi[d] + (*ui[d].offset(j) - *ui[d].add(t)));
+            let (r, _, s) = stretch(length2(&e), inv, inv2);
+            let word = *words.add(t);
+            let pdj = *pd.offset(j) != 0;
+            let alive = (word >> bit) & 1 == 1 && !(BEHIND && pdj);
+            let breaks = alive & (s > crit(*si.add(t), *si.offset(j)));
+            if breaks {
+                *words.add(t) = word & !(1u64 << bit);
+                broken += 1;
+                if !BEHIND && pdj {
+                    let jj = (lo + t) as isize + delta;
+                    *later_words.add(jj as usize - base) &= !(1u64 << (kb % 64));
+                    broken += 1;
+                }
+            } else if alive {
+                let v = tc * (r - len);
+                *qi.add(t) += v;
+                if !BEHIND && pdj {
+                    *qj.add(t) += v;
+                }
+            }
+        }
+        if !BEHIND && along {
+            for (t, v) in later[..n].iter().enumerate() {
+                *qi.offset(t as isize + delta) += v;
+            }
+        }
+    }
+    broken
+}
+
+/// [`theta_block`] one bond at a time, in the order of the AVX-512 form: an offset
+/// shorter than a vector (|δ| < 8) adds to its later ends after the loop.
+#[inline(always)]
+fn theta_scalar<const D: usize, const BEHIND: bool>(
+    ctx: &BreakCtx<'_, D>,
+    k: usize,
+    lo: usize,
+    hi: usize,
+    base: usize,
+    w: &mut [&mut [u64]],
+    q: &mut [f64],
+) -> u64 {
+    let o = &ctx.offsets[k];
+    let n = hi - lo;
+    let (bit, inv, len, tc) = ((k % 64) as u32, ctx.inv_len[k], o.length, ctx.theta_coef[k]);
+    let inv2 = inv * inv;
+    let kb = ctx.opposite[k];
+    let along = o.delta.unsigned_abs() < 8;
+    let mut later = [0.0f64; BLOCK];
     let mut broken = 0;
     for i in lo..hi {
         let j = (i as isize + o.delta) as usize;
-        let mut r2 = 0.0;
-        for d in 0..D {
-            let e = o.xi[d] + (ctx.u[d][j] - ctx.u[d][i]);
-            r2 += e * e;
-        }
-        let r = r2.sqrt();
-        let s = r * inv - 1.0;
+        let e: [f64; D] = std::array::from_fn(|d| o.xi[d] + (ctx.u[d][j] - ctx.u[d][i]));
+        let (r, _, s) = stretch(length2(&e), inv, inv2);
         let word = w[k / 64][i - base];
         let pdj = ctx.pd[j] != 0;
         let alive = (word >> bit) & 1 == 1 && !(BEHIND && pdj);
-        let crit = ctx.s_crit[i].max(ctx.s_crit[j]);
-        let breaks = alive & (s > crit);
+        let breaks = alive & (s > crit(ctx.s_crit[i], ctx.s_crit[j]));
         if breaks {
             w[k / 64][i - base] = word & !(1u64 << bit);
             broken += 1;
@@ -687,8 +840,18 @@ fn theta_block<const D: usize, const BEHIND: bool>(
             let v = tc * (r - len);
             q[i - base] += v;
             if !BEHIND && pdj {
-                q[j - base] += v;
+                if along {
+                    later[i - lo] += v;
+                } else {
+                    q[j - base] += v;
+                }
             }
+        }
+    }
+    if !BEHIND && along {
+        let j0 = (lo as isize + o.delta) as usize - base;
+        for (x, v) in q[j0..j0 + n].iter_mut().zip(&later[..n]) {
+            *x += v;
         }
     }
     broken
@@ -720,6 +883,7 @@ unsafe fn theta_block_avx512<const D: usize, const BEHIND: bool>(
     let kb = ctx.opposite[k];
     let vxi: [__m512d; D] = std::array::from_fn(|d| _mm512_set1_pd(o.xi[d]));
     let vinv = _mm512_set1_pd(ctx.inv_len[k]);
+    let vinv2 = _mm512_set1_pd(ctx.inv_len[k] * ctx.inv_len[k]);
     let vlen = _mm512_set1_pd(o.length);
     let vtc = _mm512_set1_pd(ctx.theta_coef[k]);
     let vbit = _mm512_set1_epi64((1u64 << (k % 64)) as i64);
@@ -781,7 +945,7 @@ unsafe fn theta_block_avx512<const D: usize, const BEHIND: bool>(
         }
         let (_, _, r, s) =
             // SAFETY: lanes past `n` masked off; `t + j` lies in the neighbours' range the caller checked.
-            unsafe { super::force::avx512::bond_geometry(&vxi, vinv, ui, t, j, m, alive) };
+            unsafe { super::force::avx512::bond_geometry(&vxi, vinv, vinv2, ui, t, j, m, alive) };
         // SAFETY: as above.
         let crit = unsafe {
             _mm512_max_pd(
