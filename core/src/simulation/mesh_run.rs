@@ -453,16 +453,18 @@ pub(super) fn run<const D: usize>(
 }
 
 /// A solver error of a mesh run as the run reports it.
+/// A failed mesh solve: stopped by a signal as the lattice's ([`super::static_failure`]:
+/// exit 130, "stopped by a signal during …"), otherwise a singular system, which on a
+/// mesh means the constraints leave a rigid motion free.
 fn solve_error(e: crate::solver::statics::StaticError) -> RunError {
     if e.0.starts_with(crate::solver::statics::INTERRUPTED) {
-        RunError::Stopped(e.0.clone())
-    } else {
-        RunError::Input(crate::InputError::new(
-            "solver",
-            e.0.clone(),
-            "a mesh model needs displacement constraints ([[bc]]) that hold every rigid motion, e.g. symmetry planes",
-        ))
+        return super::static_failure(e);
     }
+    RunError::Input(crate::InputError::new(
+        "solver",
+        e.0,
+        "a mesh model needs displacement constraints ([[bc]]) that hold every rigid motion, e.g. symmetry planes",
+    ))
 }
 
 fn run_static<const D: usize>(
