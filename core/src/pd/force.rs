@@ -428,13 +428,45 @@ fn sweep<const D: usize>(
 /// A compiled form of the loop over one offset's bonds in a block.
 pub(super) trait Kernel {
     /// Runs the bonds of `lane` whose words are `words` (one per block entry), in the
-    /// way `MODE` names, and returns how many broke.
+    /// way `MODE` names, and returns how many broke: [`Kernel::variant`] compiled for
+    /// what the lane carries, so that the common uniform case tests none of it per bond.
     ///
     /// # Safety
     /// The CPU has the kernel's instruction set. Every pointer of `lane` is valid for
     /// `words.len()` entries at the block's earlier ends and at `delta` past them (`pd`
     /// for 8 more); `later`'s buffers for `words.len()` entries.
-    unsafe fn run<const D: usize, const MODE: u8>(lane: &Lane<D>, words: &mut [u64]) -> u64;
+    unsafe fn run<const D: usize, const MODE: u8>(lane: &Lane<D>, words: &mut [u64]) -> u64 {
+        // SAFETY: the caller's.
+        unsafe {
+            match (
+                lane.scale.is_some(),
+                lane.lps.is_some(),
+                lane.bond_inv.is_some(),
+            ) {
+                (_, _, true) => Self::variant::<D, MODE, true, false, true>(lane, words),
+                (false, false, _) => Self::variant::<D, MODE, false, false, false>(lane, words),
+                (true, false, _) => Self::variant::<D, MODE, true, false, false>(lane, words),
+                (false, true, _) => Self::variant::<D, MODE, false, true, false>(lane, words),
+                (true, true, _) => Self::variant::<D, MODE, true, true, false>(lane, words),
+            }
+        }
+    }
+
+    /// The loop with per-bond factors (`SCALED`), the LPS terms (`LPS`) and per-bond
+    /// lengths (`PER_BOND`, perturbed points, which have factors too) or without.
+    ///
+    /// # Safety
+    /// As [`Kernel::run`].
+    unsafe fn variant<
+        const D: usize,
+        const MODE: u8,
+        const SCALED: bool,
+        const LPS: bool,
+        const PER_BOND: bool,
+    >(
+        lane: &Lane<D>,
+        words: &mut [u64],
+    ) -> u64;
 }
 
 /// One offset's constants and the block's pointers: entry `i` of the block's earlier

@@ -668,8 +668,8 @@ fn theta_block<const D: usize, const BEHIND: bool>(
 
 /// [`theta_block`] with AVX2 and FMA, four bonds a vector: the bond loop's geometry
 /// (pd::force::avx2), whole vectors with the lanes that add nothing zeroed (a sum here
-/// is never −0, so adding +0 keeps its bits), the block's last `n mod 4` bonds one at
-/// a time with the same arithmetic.
+/// is never −0, so adding +0 keeps its bits), the block's last `n mod 4` bonds by
+/// [`theta_scalar`].
 ///
 /// # Safety
 /// AVX2 and FMA; the ranges [`theta_block`] checks.
@@ -768,34 +768,15 @@ unsafe fn theta_block_avx2<const D: usize, const BEHIND: bool>(
             }
             t += 4;
         }
-        for t in n4..n {
-            let j = t as isize + delta;
-            let e: [f64; D] = std::array::from_fn(|d| o.xi[d] + (*ui[d].offset(j) - *ui[d].add(t)));
-            let (r, _, s) = stretch(length2(&e), inv, inv2);
-            let word = *words.add(t);
-            let pdj = *pd.offset(j) != 0;
-            let alive = (word >> bit) & 1 == 1 && !(BEHIND && pdj);
-            let breaks = alive & (s > crit(*si.add(t), *si.offset(j)));
-            if breaks {
-                *words.add(t) = word & !(1u64 << bit);
-                broken += 1;
-                if !BEHIND && pdj {
-                    let jj = (lo + t) as isize + delta;
-                    *later_words.add(jj as usize - base) &= !(1u64 << (kb % 64));
-                    broken += 1;
-                }
-            } else if alive {
-                let v = tc * (r - len);
-                *qi.add(t) += v;
-                if !BEHIND && pdj {
-                    *qj.add(t) += v;
-                }
-            }
-        }
-        if !BEHIND && along {
-            for (t, v) in later[..n].iter().enumerate() {
-                *qi.offset(t as isize + delta) += v;
-            }
+    }
+    // The last `n mod 4` bonds one at a time, then the vectors' buffered later ends:
+    // every earlier end before any buffered later end, as in the portable form.
+    broken += theta_scalar::<D, BEHIND>(ctx, k, lo + n4, hi, base, w, q);
+    if !BEHIND && along {
+        for (t, v) in later[..n4].iter().enumerate() {
+            // SAFETY: the later ends `lo + δ .. hi + δ` lie in the task's chunk
+            // (asserted by the caller).
+            unsafe { *qi.offset(t as isize + delta) += v };
         }
     }
     broken

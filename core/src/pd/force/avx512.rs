@@ -13,9 +13,18 @@ use std::arch::x86_64::*;
 pub(super) struct Avx512;
 
 impl Kernel for Avx512 {
-    unsafe fn run<const D: usize, const MODE: u8>(lane: &Lane<D>, words: &mut [u64]) -> u64 {
-        // SAFETY: the caller's (Kernel::run), AVX-512 F/DQ/BW/VL and FMA included.
-        unsafe { dispatch_scaled::<D, MODE>(lane, words) }
+    unsafe fn variant<
+        const D: usize,
+        const MODE: u8,
+        const SCALED: bool,
+        const LPS: bool,
+        const PER_BOND: bool,
+    >(
+        lane: &Lane<D>,
+        words: &mut [u64],
+    ) -> u64 {
+        // SAFETY: the caller's (Kernel::run).
+        unsafe { bond_loop::<D, MODE, SCALED, LPS, PER_BOND>(lane, words) }
     }
 }
 
@@ -226,30 +235,4 @@ unsafe fn bond_loop<
         }
     }
     broken
-}
-
-/// The loop compiled with or without per-bond factors, so that the common uniform
-/// case carries no test of them in its body.
-///
-/// # Safety
-/// As [`bond_loop`].
-#[target_feature(enable = "avx512f,avx512dq,avx512bw,avx512vl,avx2,fma,popcnt")]
-unsafe fn dispatch_scaled<const D: usize, const MODE: u8>(
-    lane: &Lane<D>,
-    words: &mut [u64],
-) -> u64 {
-    // SAFETY: forwarded.
-    unsafe {
-        match (
-            lane.scale.is_some(),
-            lane.lps.is_some(),
-            lane.bond_inv.is_some(),
-        ) {
-            (_, _, true) => bond_loop::<D, MODE, true, false, true>(lane, words),
-            (false, false, _) => bond_loop::<D, MODE, false, false, false>(lane, words),
-            (true, false, _) => bond_loop::<D, MODE, true, false, false>(lane, words),
-            (false, true, _) => bond_loop::<D, MODE, false, true, false>(lane, words),
-            (true, true, _) => bond_loop::<D, MODE, true, true, false>(lane, words),
-        }
-    }
 }

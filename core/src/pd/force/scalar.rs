@@ -24,21 +24,18 @@ use crate::pd::force::stretch::{crit, length2, stretch};
 pub(super) struct Portable;
 
 impl Kernel for Portable {
-    unsafe fn run<const D: usize, const MODE: u8>(lane: &Lane<D>, words: &mut [u64]) -> u64 {
+    unsafe fn variant<
+        const D: usize,
+        const MODE: u8,
+        const SCALED: bool,
+        const LPS: bool,
+        const PER_BOND: bool,
+    >(
+        lane: &Lane<D>,
+        words: &mut [u64],
+    ) -> u64 {
         // SAFETY: the caller's (Kernel::run).
-        unsafe {
-            match (
-                lane.scale.is_some(),
-                lane.lps.is_some(),
-                lane.bond_inv.is_some(),
-            ) {
-                (_, _, true) => run::<D, MODE, true, false, true>(lane, words),
-                (false, false, _) => run::<D, MODE, false, false, false>(lane, words),
-                (true, false, _) => run::<D, MODE, true, false, false>(lane, words),
-                (false, true, _) => run::<D, MODE, false, true, false>(lane, words),
-                (true, true, _) => run::<D, MODE, true, true, false>(lane, words),
-            }
-        }
+        unsafe { run::<D, MODE, SCALED, LPS, PER_BOND>(lane, words) }
     }
 }
 
