@@ -838,8 +838,8 @@ fn theta_scalar<const D: usize, const BEHIND: bool>(
     broken
 }
 
-/// [`theta_block`] with AVX-512: `1/r` from `vrsqrt14pd` and the bond loop's two
-/// Newton steps.
+/// [`theta_block`] with AVX-512, eight bonds a vector: the bond loop's geometry
+/// (pd::force::avx512), so its stretches are the other forms' bits.
 ///
 /// # Safety
 /// AVX-512 F/DQ/BW/VL and FMA; the ranges [`theta_block`] checks.
