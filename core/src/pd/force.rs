@@ -210,6 +210,7 @@ impl<const D: usize> BondSystem<D> {
                         })
                     });
                     let (mut n, mut rec) = (0, Vec::new());
+                    let mut buf = LaterBuf::<D>::new();
                     for g in (base.max(from) / group_len)..end.div_ceil(group_len) {
                         let rows = g * group..((g + 1) * group).min(runs.len());
                         // Rows the part does not hold have no bonds: nothing to sweep.
@@ -241,7 +242,7 @@ impl<const D: usize> BondSystem<D> {
                                     own,
                                     here: own.and_then(|o| o.hull(lo, hi)),
                                 };
-                                n += sweep(&ctx, blk, &mut fr, &mut wr, &mut rec);
+                                n += sweep(&ctx, blk, &mut fr, &mut wr, &mut rec, &mut buf);
                                 lo = hi;
                             }
                         }
@@ -412,16 +413,17 @@ fn sweep<const D: usize>(
     f: &mut [&mut [f64]],
     w: &mut [&mut [u64]],
     rec: &mut Breaks,
+    buf: &mut LaterBuf<D>,
 ) -> u64 {
     match ctx.isa {
         #[cfg(target_arch = "x86_64")]
         // SAFETY: an Isa value never names a set the CPU lacks (Isa::at_most).
-        Isa::Avx512 => unsafe { sweep_with::<D, avx512::Avx512>(ctx, b, f, w, rec) },
+        Isa::Avx512 => unsafe { sweep_with::<D, avx512::Avx512>(ctx, b, f, w, rec, buf) },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: as above.
-        Isa::Avx2 => unsafe { sweep_with::<D, avx2::Avx2>(ctx, b, f, w, rec) },
+        Isa::Avx2 => unsafe { sweep_with::<D, avx2::Avx2>(ctx, b, f, w, rec, buf) },
         // SAFETY: the portable kernel needs no instruction set beyond the target's.
-        _ => unsafe { sweep_with::<D, scalar::Portable>(ctx, b, f, w, rec) },
+        _ => unsafe { sweep_with::<D, scalar::Portable>(ctx, b, f, w, rec, buf) },
     }
 }
 
@@ -495,10 +497,23 @@ pub(super) struct Lane<const D: usize> {
     pub later: Option<([*mut f64; D], *mut f64)>,
 }
 
-/// Per-block buffers of the offsets whose later ends are applied after the loop.
+/// The buffers of the offsets whose later ends are applied after the loop, one per
+/// task and reused by all its blocks: every kernel writes each entry's `c` (0 for a
+/// bond that carries no force) before the pass after the loop reads it, and reads `e`
+/// only where `c ≠ 0`, so an entry is never read before its offset wrote it. Zeroed
+/// once, when made (a zeroing per block was about 1 % of the sweep).
 struct LaterBuf<const D: usize> {
     e: [[f64; BLOCK]; D],
     c: [f64; BLOCK],
+}
+
+impl<const D: usize> LaterBuf<D> {
+    fn new() -> Self {
+        LaterBuf {
+            e: [[0.0; BLOCK]; D],
+            c: [0.0; BLOCK],
+        }
+    }
 }
 
 /// The three passes of one block (backward, along the row, ahead) in kernel `K`.
@@ -512,25 +527,19 @@ unsafe fn sweep_with<const D: usize, K: Kernel>(
     f: &mut [&mut [f64]],
     w: &mut [&mut [u64]],
     rec: &mut Breaks,
+    buf: &mut LaterBuf<D>,
 ) -> u64 {
     let fp: [*mut f64; D] = std::array::from_fn(|d| f[d].as_mut_ptr());
     let flen = f.iter().map(|p| p.len()).min().unwrap_or(0);
     let mut broken = 0;
     let plan = ctx.plan;
-    // Every kernel writes each entry's `c` before the loop after it reads it; the
-    // buffer is zeroed once a block so that no entry is ever read unwritten.
-    let mut buf = LaterBuf::<D> {
-        e: [[0.0; BLOCK]; D],
-        c: [0.0; BLOCK],
-    };
     if b.behind {
         // Backward bonds add to their own end only.
         if let Some(b) = b.trim(None) {
             for &k in &plan.behind {
                 // SAFETY: the caller's for `K`; a trimmed block keeps the bounds
                 // `offset_with` checks.
-                broken +=
-                    unsafe { offset_with::<D, BEHIND, K>(ctx, k, b, fp, flen, w, rec, &mut buf) };
+                broken += unsafe { offset_with::<D, BEHIND, K>(ctx, k, b, fp, flen, w, rec, buf) };
             }
         }
         return broken;
@@ -538,8 +547,7 @@ unsafe fn sweep_with<const D: usize, K: Kernel>(
     for &k in &plan.along {
         if let Some(b) = b.trim(Some(ctx.offsets[k].delta)) {
             // SAFETY: as for the backward bonds above.
-            broken +=
-                unsafe { offset_with::<D, SCATTER_ROW, K>(ctx, k, b, fp, flen, w, rec, &mut buf) };
+            broken += unsafe { offset_with::<D, SCATTER_ROW, K>(ctx, k, b, fp, flen, w, rec, buf) };
         }
     }
     for &k in &plan.ahead {
@@ -550,9 +558,9 @@ unsafe fn sweep_with<const D: usize, K: Kernel>(
             // SAFETY: as for the backward bonds above.
             broken += unsafe {
                 if delta < LANES as isize {
-                    offset_with::<D, SCATTER_ROW, K>(ctx, k, b, fp, flen, w, rec, &mut buf)
+                    offset_with::<D, SCATTER_ROW, K>(ctx, k, b, fp, flen, w, rec, buf)
                 } else {
-                    offset_with::<D, SCATTER, K>(ctx, k, b, fp, flen, w, rec, &mut buf)
+                    offset_with::<D, SCATTER, K>(ctx, k, b, fp, flen, w, rec, buf)
                 }
             };
         }

@@ -666,6 +666,59 @@ fn theta_block<const D: usize, const BEHIND: bool>(
     }
 }
 
+/// The block's pointers for the vector forms of [`theta_block`].
+#[cfg(target_arch = "x86_64")]
+struct ThetaPtrs<const D: usize> {
+    /// Displacements, critical stretches and PD flags at the block's first slot.
+    ui: [*const f64; D],
+    si: *const f64,
+    pd: *const u8,
+    /// The opposite offset, whose bit a broken bond clears at its later end.
+    kb: usize,
+    /// The block's own bond words, and the word plane of the later ends' bits (from
+    /// the task's first slot).
+    words: *mut u64,
+    later_words: *mut u64,
+    /// The block's dilatation sums.
+    qi: *mut f64,
+}
+
+/// Raw pointers from the whole chunks, since a bond's two ends are written through the
+/// same planes: entry t of the block at `lo − base + t`, its later end at
+/// `lo − base + delta + t`, inside the task's chunk for forward offsets.
+///
+/// # Safety
+/// The ranges [`theta_block`] checks: `lo − base + n` lies inside the task's chunk.
+#[cfg(target_arch = "x86_64")]
+unsafe fn theta_ptrs<const D: usize>(
+    ctx: &BreakCtx<'_, D>,
+    k: usize,
+    lo: usize,
+    hi: usize,
+    base: usize,
+    w: &mut [&mut [u64]],
+    q: &mut [f64],
+) -> ThetaPtrs<D> {
+    let kb = ctx.opposite[k];
+    let own_plane = w[k / 64].as_mut_ptr();
+    let later_words = if kb / 64 == k / 64 {
+        own_plane
+    } else {
+        w[kb / 64].as_mut_ptr()
+    };
+    ThetaPtrs {
+        ui: std::array::from_fn(|d| ctx.u[d][lo..hi].as_ptr()),
+        si: ctx.s_crit[lo..hi].as_ptr(),
+        pd: ctx.pd[lo..hi].as_ptr(),
+        kb,
+        // SAFETY: the caller's: `lo − base + n` lies inside the task's chunk.
+        words: unsafe { own_plane.add(lo - base) },
+        later_words,
+        // SAFETY: as above, for the dilatation sums.
+        qi: unsafe { q.as_mut_ptr().add(lo - base) },
+    }
+}
+
 /// [`theta_block`] with AVX2 and FMA, four bonds a vector: the bond loop's geometry
 /// (pd::force::avx2), whole vectors with the lanes that add nothing zeroed (a sum here
 /// is never −0, so adding +0 keeps its bits), the block's last `n mod 4` bonds by
@@ -690,10 +743,16 @@ unsafe fn theta_block_avx2<const D: usize, const BEHIND: bool>(
     let n = hi - lo;
     let n4 = n / 4 * 4;
     let delta = o.delta;
-    let ui: [*const f64; D] = std::array::from_fn(|d| ctx.u[d][lo..hi].as_ptr());
-    let si = ctx.s_crit[lo..hi].as_ptr();
-    let pd = ctx.pd[lo..hi].as_ptr();
-    let kb = ctx.opposite[k];
+    // SAFETY: the caller's ranges.
+    let ThetaPtrs {
+        ui,
+        si,
+        pd,
+        kb,
+        words,
+        later_words,
+        qi,
+    } = unsafe { theta_ptrs(ctx, k, lo, hi, base, w, q) };
     let (inv, len, tc) = (ctx.inv_len[k], o.length, ctx.theta_coef[k]);
     let inv2 = inv * inv;
     let vxi: [__m256d; D] = std::array::from_fn(|d| _mm256_set1_pd(o.xi[d]));
@@ -701,17 +760,6 @@ unsafe fn theta_block_avx2<const D: usize, const BEHIND: bool>(
     let (vlen, vtc) = (_mm256_set1_pd(len), _mm256_set1_pd(tc));
     let bit = (k % 64) as u32;
     let vbit = _mm256_set1_epi64x((1u64 << bit) as i64);
-    // Raw pointers from the whole chunks, as in the AVX-512 form.
-    let own_plane = w[k / 64].as_mut_ptr();
-    let later_words = if kb / 64 == k / 64 {
-        own_plane
-    } else {
-        w[kb / 64].as_mut_ptr()
-    };
-    // SAFETY: `lo − base + n` lies inside the task's chunk (asserted by the caller).
-    let words = unsafe { own_plane.add(lo - base) };
-    // SAFETY: as above, for the dilatation sums.
-    let qi = unsafe { q.as_mut_ptr().add(lo - base) };
     let along = delta.unsigned_abs() < 8;
     let mut later = [0.0f64; BLOCK];
     let qj = if along {
@@ -858,30 +906,22 @@ unsafe fn theta_block_avx512<const D: usize, const BEHIND: bool>(
     let o = &ctx.offsets[k];
     let n = hi - lo;
     let delta = o.delta;
-    let ui: [*const f64; D] = std::array::from_fn(|d| ctx.u[d][lo..hi].as_ptr());
-    let si = ctx.s_crit[lo..hi].as_ptr();
-    let pd = ctx.pd[lo..hi].as_ptr();
-    let kb = ctx.opposite[k];
+    // SAFETY: the caller's ranges.
+    let ThetaPtrs {
+        ui,
+        si,
+        pd,
+        kb,
+        words,
+        later_words,
+        qi,
+    } = unsafe { theta_ptrs(ctx, k, lo, hi, base, w, q) };
     let vxi: [__m512d; D] = std::array::from_fn(|d| _mm512_set1_pd(o.xi[d]));
     let vinv = _mm512_set1_pd(ctx.inv_len[k]);
     let vinv2 = _mm512_set1_pd(ctx.inv_len[k] * ctx.inv_len[k]);
     let vlen = _mm512_set1_pd(o.length);
     let vtc = _mm512_set1_pd(ctx.theta_coef[k]);
     let vbit = _mm512_set1_epi64((1u64 << (k % 64)) as i64);
-    // Raw pointers from the whole chunks, since a bond's two ends are written through
-    // the same planes: entry t of the block at `lo − base + t`, its later end at
-    // `lo − base + delta + t`, inside the task's chunk for forward offsets (asserted by
-    // the caller).
-    let own_plane = w[k / 64].as_mut_ptr();
-    let later_words = if kb / 64 == k / 64 {
-        own_plane
-    } else {
-        w[kb / 64].as_mut_ptr()
-    };
-    // SAFETY: `lo − base + n` lies inside the task's chunk (asserted by the caller).
-    let words = unsafe { own_plane.add(lo - base) };
-    // SAFETY: as above, for the dilatation sums.
-    let qi = unsafe { q.as_mut_ptr().add(lo - base) };
     // Along the row (|δ| < 8) the later ends' vector overlaps the one just stored, and a
     // load that straddles a pending store stalls; those sums go through `later` first.
     let along = delta.unsigned_abs() < 8;
