@@ -969,3 +969,151 @@ fn the_hatch_corner_cracks_from_its_stress_peak_to_the_deck_edge() {
         "a crack below the corner"
     );
 }
+
+/// A key for a point's position (m), to 1 nm: the structured meshes' nodes are the
+/// lattice's points to a few ulps.
+fn key<const D: usize>(x: &[f64]) -> [i64; D] {
+    std::array::from_fn(|d| (x[d] * 1e9).round() as i64)
+}
+
+/// The largest difference (relative to the largest force) between the lattice's and the
+/// mesh's internal forces, both at the same displacements: a seeded field of up to
+/// 0.1 mm (bond stretches up to 1e-2: a stretch `|ξ + η|/|ξ| − 1` is good to an ulp of
+/// 1, so a smaller field would compare the two codes' round-off of it, 2e-12 of a
+/// stretch of 1e-4; the cases have no fracture, so nothing breaks). The lattice's
+/// nonlinear bond forces and FEM forces against the mesh's explicit forces, node by
+/// node.
+fn force_difference<const D: usize>(lattice: &str, mesh: &str) -> f64 {
+    let lat = Case::from_file(lattice).unwrap();
+    let mut su = pdfem::case::build::setup::<D>(lat.spec()).unwrap();
+    let msh = Case::from_file(mesh).unwrap();
+    let mut ms = pdfem::case::mesh::mesh_setup::<D>(msh.spec()).unwrap();
+    let m = &mut su.model;
+    let mm = &mut ms.model;
+    let present = m.present();
+    let mut seed = 0x2545_f491_4f6c_dd1du64;
+    let mut next = move || {
+        seed ^= seed << 13;
+        seed ^= seed >> 7;
+        seed ^= seed << 17;
+        (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+    };
+    let slot_of: std::collections::HashMap<[i64; D], usize> = (0..m.slots())
+        .filter(|&s| present[s])
+        .map(|s| (key::<D>(&m.grid.position(s)), s))
+        .collect();
+    let mut u: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; m.slots()]);
+    let mut um: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; mm.nodes()]);
+    let mut pairs = Vec::new();
+    for (i, p) in mm.positions.iter().enumerate() {
+        let s = *slot_of
+            .get(&key::<D>(p))
+            .unwrap_or_else(|| panic!("{mesh}: node {i} at {p:?} is no lattice point"));
+        for d in 0..D {
+            let v = 2e-4 * next();
+            u[d][s] = v;
+            um[d][i] = v;
+        }
+        pairs.push((s, i));
+    }
+    assert_eq!(
+        pairs.len(),
+        slot_of.len(),
+        "{mesh}: a lattice point has no node"
+    );
+    let mut f: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; m.slots()]);
+    assert_eq!(m.internal_force(&u, &mut f), 0);
+    let (fm, broken) = mm.explicit_forces(&um, f64::INFINITY, &mut Default::default());
+    assert_eq!(broken, 0);
+    let (mut largest, mut diff) = (0.0f64, 0.0f64);
+    for &(s, i) in &pairs {
+        for d in 0..D {
+            largest = largest.max(f[d][s].abs());
+            diff = diff.max((f[d][s] - fm[i][d]).abs());
+        }
+    }
+    diff / largest
+}
+
+#[test]
+fn a_structured_mesh_with_partial_volumes_is_the_lattices_model() {
+    // The check: a structured quad/hex mesh of a box through the lattice's
+    // points, with the lattice's partial volumes and without the moment correction,
+    // is the lattice's coupled model: the same forces for the same displacements, and
+    // the same static answer.
+    for (lattice, mesh, dim) in [
+        (
+            "tests/data/structured_plate_lattice.toml",
+            "tests/data/structured_plate_mesh.toml",
+            2,
+        ),
+        (
+            "tests/data/structured_block_lattice.toml",
+            "tests/data/structured_block_mesh.toml",
+            3,
+        ),
+    ] {
+        let df = match dim {
+            2 => force_difference::<2>(lattice, mesh),
+            _ => force_difference::<3>(lattice, mesh),
+        };
+        let a = run(
+            &Case::from_file(lattice).unwrap(),
+            "structured-lattice",
+            None,
+        );
+        let b = run(&Case::from_file(mesh).unwrap(), "structured-mesh", None);
+        assert_eq!(
+            a.summary.model.pd_points, b.summary.model.pd_points,
+            "{mesh}"
+        );
+        assert_eq!(
+            a.summary.model.fem_nodes, b.summary.model.fem_nodes,
+            "{mesh}"
+        );
+        let at: std::collections::HashMap<Vec<i64>, usize> = (0..a.nodes.damage.len())
+            .map(|k| {
+                let p = &a.nodes.position[dim * k..dim * (k + 1)];
+                (p.iter().map(|x| (x * 1e9).round() as i64).collect(), k)
+            })
+            .collect();
+        let (mut largest, mut du) = (0.0f64, 0.0f64);
+        for k in 0..b.nodes.damage.len() {
+            let p = &b.nodes.position[dim * k..dim * (k + 1)];
+            let key: Vec<i64> = p.iter().map(|x| (x * 1e9).round() as i64).collect();
+            let j = at[&key];
+            for d in 0..dim {
+                largest = largest.max(a.nodes.displacement[dim * j + d].abs());
+                du = du.max(
+                    (a.nodes.displacement[dim * j + d] - b.nodes.displacement[dim * k + d]).abs(),
+                );
+            }
+        }
+        let residual = |r: &RunResult| r.summary.details.relative_residual.unwrap();
+        let floor = residual(&a) + residual(&b);
+        println!(
+            "{mesh}: forces {df:.2e}, displacements {:.2e} (relative residuals {:.1e} and {:.1e})",
+            du / largest,
+            residual(&a),
+            residual(&b)
+        );
+        // The models: their forces differ by round-off (the bonds' summation order, and
+        // Gmsh's coordinates, a few ulps off the lattice's, which give the bonds at
+        // exactly δ a force of 1e-16 of a whole bond's).
+        assert!(df < 1e-12, "{mesh}: forces differ by {df:e} of the largest");
+        // The solutions: a direct solve's error is its residual times the condition
+        // number, so each answer is the model's to about 1e-13 here; the two agree to
+        // 1e-12 (the figure) and to within ten times the solves' residuals.
+        assert!(
+            du / largest < 1e-12 && du / largest < 10.0 * floor,
+            "{mesh}: displacements differ by {:e}",
+            du / largest
+        );
+    }
+    // The LPS's two terms take whole volumes: partial volumes with it are refused.
+    let mut lps = Case::from_file("tests/data/structured_plate_mesh.toml").unwrap();
+    lps.set_all(&["model.formulation=\"lps\"", "material.poisson_ratio=0.3"])
+        .unwrap();
+    let e = lps.check().unwrap_err().to_string();
+    assert!(e.contains("pd.partial_volumes"), "{e}");
+}

@@ -24,6 +24,8 @@ mk("hole_plate_coupled.geo", 2, "hole_plate_coupled.msh")
 mk("stiffened_panel_3d.geo", 3, "stiffened_panel_3d.msh")
 mk("hole_plate_coupled.geo", 2, "hole_plate_coupled_1mm.msh", numbers={"element size (m)": 0.001})
 mk("hatch_corner.geo", 2, "hatch_corner.msh")
+mk("plate_structured_quad.geo", 2, "../../tests/data/plate_structured_quad.msh")
+mk("block_structured_hex.geo", 3, "../../tests/data/block_structured_hex.msh")
 # The STL body of tests/stl.rs: the surface only, binary STL.
 gmsh.initialize(); gmsh.option.setNumber("General.Terminal", 0)
 gmsh.open("ball.geo"); gmsh.model.mesh.generate(2)

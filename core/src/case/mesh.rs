@@ -358,6 +358,13 @@ fn pd_region<const D: usize>(
         ));
     }
     let lps = case.model.formulation == crate::material::Formulation::Lps;
+    if lps && pd.partial_volumes {
+        return Err(InputError::new(
+            "pd.partial_volumes",
+            "partial volumes on a mesh are for bond-based PD: the LPS's dilatation and pair terms take whole volumes",
+            "leave pd.partial_volumes out with model.formulation = \"lps\" (the moment correction sets both terms' moments)",
+        ));
+    }
     if lps {
         let (lo, hi) = crate::material::state_based::lps_poisson_range(setting);
         let nu = material.poisson_ratio;
@@ -471,6 +478,8 @@ fn pd_region<const D: usize>(
         }),
         cracks: case.cracks.clone(),
         no_fail: no_fail_nodes::<D>(case, mesh, size)?,
+        partial_volumes: pd.partial_volumes,
+        moment_correction: pd.moment_correction.unwrap_or(true),
     }))
 }
 

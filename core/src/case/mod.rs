@@ -258,6 +258,16 @@ pub struct PdSection {
     pub regions: Vec<Selection>,
     /// Horizon δ (m).
     pub horizon: f64,
+    /// Partial volumes (default false): each bond counts the share of its neighbour's
+    /// volume inside the horizon by the lattice's rule (docs/model.md §1), the node's
+    /// cell taken as a square or cube of its volume, of side `(V/t)^(1/D)` (`t` the
+    /// thickness or area). On a structured mesh of side Δ this is the lattice's factor.
+    #[serde(default)]
+    pub partial_volumes: bool,
+    /// The moment correction of whole families (docs/model.md §1.3; default true).
+    /// Without it an unstructured mesh's families feel ghost forces in a uniform
+    /// strain; a structured mesh's whole families are point-symmetric and need none.
+    pub moment_correction: Option<bool>,
 }
 
 /// `[adaptive]`: start FEM outside `initial_pd` and switch FEM nodes to PD points where

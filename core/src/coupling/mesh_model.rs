@@ -29,6 +29,10 @@ pub struct MeshPd {
     pub cracks: Vec<PreCrack>,
     /// Per node: inside a `no_fail` region (its bonds never break); empty for none.
     pub no_fail: Vec<bool>,
+    /// Partial volumes by the lattice's rule (`pd.partial_volumes`).
+    pub partial_volumes: bool,
+    /// Correct the moments of whole families (`pd.moment_correction`).
+    pub moment_correction: bool,
 }
 
 /// A mesh and its elements.
@@ -209,6 +213,7 @@ impl<const D: usize> MeshModel<D> {
             pd.horizon,
             pd.kernel,
             c0,
+            pd.partial_volumes.then_some(thickness),
         );
         // A family is whole where no boundary face comes within δ: no boundary node
         // within δ plus half the longest boundary edge.
@@ -255,7 +260,7 @@ impl<const D: usize> MeshModel<D> {
         // converges ten times slower): the pair term's in the bonds' ω, the
         // dilatation's in the dilatation.
         let mut dilatation_omega = None;
-        if D >= 2 && !complete.is_empty() {
+        if D >= 2 && pd.moment_correction && !complete.is_empty() {
             let place = (&self.positions[..], thickness);
             let horizon_error = |e: String| {
                 InputError::new(

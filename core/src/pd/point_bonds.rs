@@ -7,8 +7,10 @@
 //! `V` the points' volumes (for a mesh, the vertex-lumped share of each element's
 //! volume). A bond exists where `|ξ| ≤ δ` and one end at least is a PD point; it gives
 //! force to its PD ends only (the shared-node coupling, §3): an FEM node in a PD point's
-//! family is a virtual PD point of its own volume. There are no partial volumes: the
-//! long-range kernel vanishes at δ, and the correction sets the expansion stiffness.
+//! family is a virtual PD point of its own volume. Partial volumes are optional
+//! (`pd.partial_volumes`): the long-range kernel vanishes at δ and the correction sets
+//! the expansion stiffness, so an unstructured mesh needs none; a structured mesh takes
+//! them to be the lattice's model.
 
 use super::irregular::{
     lps_moment_target, moment_target, solve_weights, Coarse, Constraints, MomentReport, MomentSet,
@@ -51,6 +53,12 @@ impl<const D: usize> PointBonds<D> {
     /// The bonds of the PD points (`is_pd`) among the `present` points at `positions`
     /// (m) with volumes `volume` (m³), for horizon `horizon` (m), `kernel` and
     /// micromodulus `c0` (N/m⁶, thickness folded in as on the lattice).
+    ///
+    /// `partial`: with partial volumes, the thickness (m) or area (m², 1D) that turns a
+    /// volume into a cell of side `h = (V/t)^(1/D)`; a bond then carries the lattice's
+    /// factor ([`crate::lattice::stencil::volume_factor`]) with the mean of its ends'
+    /// sides, so that it stays symmetric, and reaches to where that factor or the kernel
+    /// vanishes. `None`: every bond within δ counts whole.
     pub fn build(
         positions: &[[f64; D]],
         volume: &[f64],
@@ -58,7 +66,28 @@ impl<const D: usize> PointBonds<D> {
         horizon: f64,
         kernel: Kernel,
         c0: f64,
+        partial: Option<f64>,
     ) -> Self {
+        let side: Vec<f64> = match partial {
+            Some(t) => volume
+                .iter()
+                .map(|v| (v / t).powf(1.0 / D as f64))
+                .collect(),
+            None => Vec::new(),
+        };
+        let widest = side.iter().fold(0.0f64, |a, &h| a.max(h));
+        let cutoff = match partial {
+            Some(_) => crate::lattice::stencil::bond_cutoff(horizon, widest, kernel),
+            None => horizon,
+        };
+        let factor = |i: usize, j: usize, len: f64| -> f64 {
+            match partial {
+                Some(_) => {
+                    crate::lattice::stencil::volume_factor(len, horizon, 0.5 * (side[i] + side[j]))
+                }
+                None => 1.0,
+            }
+        };
         let n = positions.len();
         // A cell list of side δ: a point's neighbours are in its own cell and the 3^D
         // around it.
@@ -71,9 +100,9 @@ impl<const D: usize> PointBonds<D> {
             }
         }
         let dims: [usize; D] =
-            std::array::from_fn(|d| (((hi[d] - lo[d]) / horizon).floor() as usize + 1).max(1));
+            std::array::from_fn(|d| (((hi[d] - lo[d]) / cutoff).floor() as usize + 1).max(1));
         let cell_of = |p: &[f64; D]| -> [usize; D] {
-            std::array::from_fn(|d| (((p[d] - lo[d]) / horizon) as usize).min(dims[d] - 1))
+            std::array::from_fn(|d| (((p[d] - lo[d]) / cutoff) as usize).min(dims[d] - 1))
         };
         let flat = |c: [usize; D]| -> usize {
             let mut g = 0;
@@ -97,7 +126,7 @@ impl<const D: usize> PointBonds<D> {
             members[next[c]] = i as u32;
             next[c] += 1;
         }
-        let reach = horizon * (1.0 + 1e-12);
+        let reach = cutoff * (1.0 + 1e-12);
         let lists: Vec<Vec<u32>> = (0..n)
             .into_par_iter()
             .map(|i| {
@@ -126,7 +155,12 @@ impl<const D: usize> PointBonds<D> {
                         let r2: f64 = (0..D)
                             .map(|d| (positions[j][d] - positions[i][d]).powi(2))
                             .sum();
-                        if j != i && r2.sqrt() <= reach {
+                        let len = r2.sqrt();
+                        // With partial volumes, only the bonds that carry force (the
+                        // lattice's stencil holds no others).
+                        let carries = partial.is_none()
+                            || (factor(i, j, len) > 0.0 && kernel.shape(len, horizon) > 0.0);
+                        if j != i && len <= reach && carries {
                             out.push(j as u32);
                         }
                     }
@@ -156,9 +190,11 @@ impl<const D: usize> PointBonds<D> {
             .collect();
         let coef: Vec<f64> = (0..neighbour.len())
             .map(|b| {
+                let (i, j) = (owner[b], neighbour[b] as usize);
                 c0 * kernel.shape(length[b], horizon)
-                    * volume[owner[b]]
-                    * volume[neighbour[b] as usize]
+                    * factor(i, j, length[b])
+                    * volume[i]
+                    * volume[j]
             })
             .collect();
         let n_bonds = neighbour.len();
