@@ -473,6 +473,44 @@ fn a_uniform_stress_breaks_the_first_bonds_of_a_mesh_at_e_times_s0() {
 }
 
 #[test]
+fn adr_load_steps_on_a_mesh_hold_the_elastic_field_until_the_step_past_e_times_s0() {
+    // ADR load steps (`mode = "stepped"`) on the coupled plate in uniaxial tension:
+    // each relaxation starts from the last equilibrium scaled to the new load, so the
+    // uniform field's bonds reach their static stretch without a transient, and none
+    // breaks before the load passes E s0. Twenty steps to 1.05 s0: step 19 (0.9975 s0)
+    // holds, with the reaction of the exact field σ H t; step 20 breaks. (Relaxed from
+    // the grips alone, the first bonds broke at step 18, 0.945 E s0.)
+    let (e, s0, h, t) = (200.0e9, 1.0e-3, 1.0, 0.01);
+    let mut case = pulled_plate(1.05e-3, s0, 20);
+    case.set_all(&["solver.mode=\"stepped\""]).unwrap();
+    let r = run(&case, "stepped1", Some(1));
+    let obs = &r.summary.observers.as_ref().unwrap()["left"];
+    let exact = e * 0.9975e-3 * h * t;
+    println!(
+        "peak {:.6e} N at step {:?}: {:.7} of the exact field's",
+        obs.peak_n,
+        obs.peak_step,
+        obs.peak_n / exact
+    );
+    assert_eq!(obs.peak_step, Some(19));
+    // The relaxation stops at the default rule's residual, 1e-6 of the loads here
+    // (measured: the reaction within 6e-6 of σ H t).
+    assert!(
+        (obs.peak_n / exact - 1.0).abs() < 1e-4,
+        "peak {} N against {exact} N",
+        obs.peak_n
+    );
+    let broken = r.history.column("broken_bonds").unwrap();
+    assert_eq!(broken[18], 0.0, "bonds broke below E s0");
+    assert!(r.summary.broken_bonds > 0 && r.summary.details.mode.as_deref() == Some("stepped"));
+    // The same bits on two threads: the sweep gathers, the bonds past s0 break in
+    // point order.
+    let r2 = run(&case, "stepped2", Some(2));
+    assert_eq!(r.history.rows, r2.history.rows);
+    assert_eq!(r.nodes.damage, r2.nodes.damage);
+}
+
+#[test]
 fn no_fail_keeps_a_meshs_bonds_past_s0() {
     // The pulled plate past its onset (1.001 E s0): bonds break, implicit and explicit.
     // With the PD core in a no_fail box none does, in either solver (its bonds give
@@ -534,8 +572,8 @@ fn fracture_on_a_mesh_asks_for_what_it_needs() {
             &["material.poisson_ratio", "outside (-1, 0.5)"],
         ),
         (
-            &["solver={type=\"quasi-static\", mode=\"stepped\", load_steps=25}"],
-            &["solver.mode", "`stepped`", "implicit"],
+            &["solver={type=\"quasi-static\", mode=\"per-iteration\", iterations=2000}"],
+            &["solver.mode", "`per-iteration`", "implicit", "stepped"],
         ),
         (
             &["solver.cascade_patch=3.5"],

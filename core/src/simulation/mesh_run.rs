@@ -16,6 +16,7 @@ use crate::io::Table;
 use crate::lattice::NodeKind;
 use crate::material::Setting;
 use crate::solver::implicit_mesh::MeshImplicitSteps;
+use crate::solver::mesh_relax::MeshAdrSteps;
 use std::collections::BTreeMap;
 use std::time::Instant;
 
@@ -60,6 +61,22 @@ fn cost<const D: usize>(su: &MeshSetup<D>, plan: &Plan) -> Cost {
                 run_s: 0.05 + PER_STEP * (c.run_s - 0.05),
                 basis: format!(
                     "about {iterations} relaxation iterations assumed, each about {PER_STEP} explicit steps: {}",
+                    c.basis
+                ),
+                ..c
+            }
+        }
+        Plan::Steps(q) if q.mode == crate::case::solver::QuasiStaticMode::Stepped => {
+            // Each ADR iteration is one explicit step's sweep (the nonlinear forces);
+            // iterations a relaxation as for a linear ADR solve, a relaxation a load step
+            // and as many again as a running crack re-relaxes.
+            let across = (su.model.used_nodes() as f64).powf(1.0 / D as f64);
+            let per = (30.0 * across).min(q.adr.max_iterations as f64).max(1.0);
+            let relaxations = q.steps as f64 + ASSUMED_RESOLVES;
+            let c = explicit_cost(su, (per * relaxations) as u64);
+            Cost {
+                basis: format!(
+                    "about {per:.0} iterations a relaxation and {relaxations:.0} relaxations assumed: {}",
                     c.basis
                 ),
                 ..c
@@ -270,11 +287,11 @@ fn setup<const D: usize>(case: &CaseSpec) -> Result<(MeshSetup<D>, Plan), crate:
     let plan = match settings {
         SolverSettings::Static(s) => Plan::Static(s.method, s.tolerance),
         SolverSettings::QuasiStatic(q) => {
-            if q.mode != QuasiStaticMode::Implicit {
+            if q.mode == QuasiStaticMode::PerIteration {
                 return Err(crate::InputError::new(
                     "solver.mode",
-                    format!("`{}` load steps do not run on a mesh yet", q.mode.name()),
-                    "use mode = \"implicit\": each equilibrium is one linear solve, from bond break to bond break",
+                    "`per-iteration` loading does not run on a mesh",
+                    "use mode = \"implicit\" (each equilibrium one linear solve, from bond break to bond break) or \"stepped\" (ADR load steps)",
                 ));
             }
             let s = &case.solver;
@@ -538,24 +555,16 @@ fn announce<const D: usize>(
 fn run_adr<const D: usize>(
     case: &CaseSpec,
     opts: &RunOptions,
-    su: MeshSetup<D>,
+    mut su: MeshSetup<D>,
     settings: crate::solver::adr::AdrSettings,
     t0: Instant,
 ) -> Result<RunResult, RunError> {
     announce(case, opts, &su, "ADR")?;
-    let model = &su.model;
-    let n = model.nodes();
-    let loading = crate::bc::Loading::<D> {
-        constraints: su.constraints.clone(),
-        loads: vec![crate::bc::NodalLoad {
-            forces: (0..n)
-                .filter(|&i| su.loads[i].iter().any(|&f| f != 0.0))
-                .map(|i| (i, su.loads[i]))
-                .collect(),
-            ramp: crate::bc::Ramp::Constant,
-        }],
-    };
-    let mut relaxed = crate::solver::mesh_relax::MeshRelax::new(model);
+    let n = su.model.nodes();
+    let loading = adr_loading(&su);
+    let rows = crate::solver::mesh_relax::row_sums(&su.model);
+    let mut relaxed =
+        crate::solver::mesh_relax::MeshRelax::new(&mut su.model, &rows, f64::INFINITY);
     let settings = crate::solver::adr::AdrSettings {
         stop_on_signal: true,
         ..settings
@@ -587,7 +596,7 @@ fn run_adr<const D: usize>(
         )));
     }
     let unknowns = (0..n * D)
-        .filter(|&k| model.used[k / D] && su.prescribed[k].is_none())
+        .filter(|&k| su.model.used[k / D] && su.prescribed[k].is_none())
         .count();
     let sol = crate::solver::statics::MeshSolution {
         u: state.u,
@@ -630,6 +639,21 @@ fn run_adr<const D: usize>(
         return Err(RunError::NotConverged(opts.out.clone(), why));
     }
     Ok(result)
+}
+
+/// The loads and prescribed displacements of a mesh case as ADR applies them (scaled
+/// by the load factor of a relaxation).
+fn adr_loading<const D: usize>(su: &MeshSetup<D>) -> crate::bc::Loading<D> {
+    crate::bc::Loading::<D> {
+        constraints: su.constraints.clone(),
+        loads: vec![crate::bc::NodalLoad {
+            forces: (0..su.model.nodes())
+                .filter(|&i| su.loads[i].iter().any(|&f| f != 0.0))
+                .map(|i| (i, su.loads[i]))
+                .collect(),
+            ramp: crate::bc::Ramp::Constant,
+        }],
+    }
 }
 
 /// The outputs of one solve of a mesh model (`sol`), as the static solver and ADR
@@ -818,8 +842,79 @@ fn fracture_criterion<const D: usize>(su: &MeshSetup<D>) -> Result<f64, RunError
     Ok(s0)
 }
 
+/// The load steps of a fracture run on a mesh.
+enum Stepper<const D: usize> {
+    /// Implicit: from break load to break load, each a whole-model solve.
+    Implicit(MeshImplicitSteps<D>),
+    /// ADR load steps, relaxed again while bonds break.
+    Adr(MeshAdrSteps<D>),
+}
+
+impl<const D: usize> Stepper<D> {
+    /// The stepper `q.mode` names for the model of `su`, bonds breaking at `s0` (–).
+    fn new(su: &mut MeshSetup<D>, q: &QuasiStaticSettings, s0: f64) -> Self {
+        if q.mode == crate::case::solver::QuasiStaticMode::Stepped {
+            let loading = adr_loading(su);
+            let settings = crate::solver::adr::AdrSettings {
+                stop_on_signal: true,
+                ..q.adr
+            };
+            return Stepper::Adr(MeshAdrSteps::new(
+                &mut su.model,
+                loading,
+                settings,
+                s0,
+                q.max_relaxations,
+            ));
+        }
+        let imp = &q.implicit;
+        Stepper::Implicit(MeshImplicitSteps::new(
+            &su.model,
+            &su.prescribed,
+            (imp.method, imp.tolerance),
+            imp.break_rule,
+            q.max_relaxations,
+            s0,
+        ))
+    }
+
+    /// The load factor reached (–).
+    fn factor(&self) -> f64 {
+        match self {
+            Stepper::Implicit(st) => st.factor,
+            Stepper::Adr(st) => st.factor,
+        }
+    }
+    /// Solves (implicit) or relaxations (ADR) so far: history.csv's `solves`.
+    fn solves(&self) -> u64 {
+        match self {
+            Stepper::Implicit(st) => st.solves,
+            Stepper::Adr(st) => st.relaxations,
+        }
+    }
+    /// Wall time in the solves or relaxations (s).
+    fn solve_s(&self) -> f64 {
+        match self {
+            Stepper::Implicit(st) => st.solve_s,
+            Stepper::Adr(st) => st.solve_s,
+        }
+    }
+}
+
 /// summary.json's solver details of a fracture run.
-fn steps_details<const D: usize>(stepper: &MeshImplicitSteps<D>, capped: u64) -> SolverDetails {
+fn steps_details<const D: usize>(stepper: &Stepper<D>, capped: u64) -> SolverDetails {
+    let stepper = match stepper {
+        Stepper::Implicit(st) => st,
+        Stepper::Adr(st) => {
+            return SolverDetails {
+                mode: Some("stepped".into()),
+                adr_iterations: Some(st.iterations),
+                solve_wall_s: Some(st.solve_s),
+                steps_at_relaxation_cap: Some(capped),
+                ..Default::default()
+            }
+        }
+    };
     SolverDetails {
         mode: Some("implicit".into()),
         method: Some(
@@ -839,9 +934,10 @@ fn steps_details<const D: usize>(stepper: &MeshImplicitSteps<D>, capped: u64) ->
     }
 }
 
-/// Fracture on a mesh in implicit load steps (`solver.type = "quasi-static"`,
-/// `mode = "implicit"`): solver::implicit_mesh from break to break, a history row at
-/// each load step and at each new break load, then the outputs of the last state.
+/// Fracture on a mesh in load steps (`solver.type = "quasi-static"`): implicit
+/// (`mode = "implicit"`, solver::implicit_mesh from break to break, a history row at
+/// each load step and at each new break load) or ADR (`mode = "stepped"`,
+/// solver::mesh_relax, a row at each load step); then the outputs of the last state.
 fn run_steps<const D: usize>(
     case: &CaseSpec,
     opts: &RunOptions,
@@ -850,21 +946,15 @@ fn run_steps<const D: usize>(
     t0: Instant,
 ) -> Result<RunResult, RunError> {
     let s0 = fracture_criterion(&su)?;
-    let imp = &q.implicit;
+    let stepped = q.mode == crate::case::solver::QuasiStaticMode::Stepped;
     if !opts.quiet {
-        eprintln!("{}, implicit load steps, s0 = {s0:.5}", banner(case, &su));
+        let how = if stepped { "ADR" } else { "implicit" };
+        eprintln!("{}, {how} load steps, s0 = {s0:.5}", banner(case, &su));
     }
     if !opts.case_text.is_empty() {
         write(&opts.out.join("case.toml"), opts.case_text.as_bytes())?;
     }
-    let mut stepper = MeshImplicitSteps::new(
-        &su.model,
-        &su.prescribed,
-        (imp.method, imp.tolerance),
-        imp.break_rule,
-        q.max_relaxations,
-        s0,
-    );
+    let mut stepper = Stepper::new(&mut su, &q, s0);
     let intact = |m: &MeshModel<D>| m.bonds.as_ref().map_or(0, |b| b.count_intact());
     let initial = intact(&su.model);
     let mut columns: Vec<String> = [
@@ -894,13 +984,13 @@ fn run_steps<const D: usize>(
         let target = step as f64 / q.steps as f64;
         let mut rows = Vec::new();
         let (prescribed, loads) = (&su.prescribed, &su.loads);
-        let adv = {
-            let observed = Observed {
-                reactions: &su.reactions,
-                probes: &su.probes,
-            };
-            stepper
-                .advance(
+        let hit_cap = match &mut stepper {
+            Stepper::Implicit(st) => {
+                let observed = Observed {
+                    reactions: &su.reactions,
+                    probes: &su.probes,
+                };
+                st.advance(
                     &mut su.model,
                     (prescribed, loads),
                     target,
@@ -913,10 +1003,13 @@ fn run_steps<const D: usize>(
                     },
                 )
                 .map_err(solve_error)?
+                .capped
+            }
+            Stepper::Adr(st) => st.advance(&mut su.model, target, &mut u),
         };
-        capped += adv.capped as u64;
+        capped += hit_cap as u64;
         history.rows.extend(rows);
-        let head = [step as f64, stepper.factor, stepper.solves as f64];
+        let head = [step as f64, stepper.factor(), stepper.solves() as f64];
         let mut r = row(
             &su.model,
             &u,
@@ -930,7 +1023,7 @@ fn run_steps<const D: usize>(
         r.extend(tip_values(
             &mut watch,
             &su.model,
-            (step, stepper.factor),
+            (step, stepper.factor()),
             initial,
         ));
         history.rows.push(r);
@@ -938,7 +1031,8 @@ fn run_steps<const D: usize>(
         progress.update(step, || {
             format!(
                 "load {:.3}, {broken} bonds broken, {} solves",
-                stepper.factor, stepper.solves
+                stepper.factor(),
+                stepper.solves()
             )
         });
     }
@@ -968,7 +1062,7 @@ fn run_steps<const D: usize>(
         max_damage,
         completed: true,
         interrupted: false,
-        converged: Some(capped == 0),
+        converged: Some(capped == 0 && !matches!(&stepper, Stepper::Adr(st) if !st.all_converged)),
         observers: (!observers.is_empty()).then_some(observers),
         energy_balance: None,
         crack: model
@@ -984,10 +1078,11 @@ fn run_steps<const D: usize>(
     write_summary(opts, &summary)?;
     if !opts.quiet {
         eprintln!(
-            "pdfem: {} load steps, {} solves ({:.1} s), {broken} bonds broken; outputs in {}",
+            "pdfem: {} load steps, {} {} ({:.1} s), {broken} bonds broken; outputs in {}",
             q.steps,
-            stepper.solves,
-            stepper.solve_s,
+            stepper.solves(),
+            if stepped { "relaxations" } else { "solves" },
+            stepper.solve_s(),
             opts.out.display()
         );
     }
