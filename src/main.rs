@@ -177,7 +177,7 @@ fn exit_code(outcome: &Result<pdfem::RunResult, RunError>) -> ExitCode {
     match outcome {
         Ok(_) => ExitCode::SUCCESS,
         Err(RunError::Input(_) | RunError::Checkpoint(_)) => ExitCode::from(2),
-        Err(RunError::Interrupted(..) | RunError::Stopped(_)) => {
+        Err(RunError::Interrupted(..) | RunError::Stopped(_) | RunError::StoppedKept(..)) => {
             ExitCode::from(pdfem::signal::interrupted_exit_code())
         }
         Err(RunError::NotConverged(..)) => ExitCode::from(simulation::NOT_CONVERGED_EXIT_CODE),

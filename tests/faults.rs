@@ -471,6 +471,38 @@ fn sigint_stops_a_direct_and_a_krylov_solve_within_a_second() {
     }
 }
 
+#[test]
+fn sigint_keeps_what_a_mesh_fracture_run_has_written() {
+    // A mesh case keeps no checkpoint, but a stopped run of load steps writes its
+    // history and the state of the last step it finished, and says so (exit 130).
+    let out = fresh("sig-mesh");
+    let (code, err, took) = interrupt(
+        &[
+            "run",
+            "examples/hole_plate_mesh.toml",
+            "--quiet",
+            "--out",
+            out.to_str().unwrap(),
+            "--set",
+            "geometry.mesh=\"meshes/hole_plate_coupled_1mm.msh\"",
+            "--set",
+            "pd.horizon=3e-3",
+            "--set",
+            "solver={type=\"quasi-static\", mode=\"stepped\", load_steps=50}",
+        ],
+        4.0,
+    );
+    assert_eq!(code, 130, "{err}");
+    assert!(
+        err.contains("stopped by a signal at load step") && err.contains("outputs so far in"),
+        "{err}"
+    );
+    assert!(took < 2.0, "stopped {took:.2} s after the signal");
+    let history = std::fs::read_to_string(out.join("history.csv")).unwrap();
+    assert!(history.starts_with("step,load_factor"), "{history}");
+    assert!(out.join("final.csv").exists() && !out.join("summary.json").exists());
+}
+
 /// Two runs started together into one folder: exactly one runs, the other is refused
 /// at once with the lock's name, and the folder holds the first run's files only (the
 /// two cases differ in `solver.end_time`, which `case.toml` and the history show).

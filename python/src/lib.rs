@@ -52,7 +52,7 @@ fn run_error(e: pdfem::RunError) -> PyErr {
     let m = e.to_string();
     match e {
         E::Input(_) => CaseError::new_err(m),
-        E::Interrupted(..) | E::Stopped(_) => PyKeyboardInterrupt::new_err(m),
+        E::Interrupted(..) | E::Stopped(_) | E::StoppedKept(..) => PyKeyboardInterrupt::new_err(m),
         E::Unstable(_) => UnstableError::new_err(m),
         E::NotConverged(..) => NotConvergedError::new_err(m),
         E::Checkpoint(_) => CheckpointError::new_err(m),

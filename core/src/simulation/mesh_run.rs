@@ -974,13 +974,28 @@ fn run_steps<const D: usize>(
     let mut u: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; su.model.nodes()]);
     let mut progress = crate::progress::Progress::new(q.steps, opts.quiet);
     let mut capped = 0u64;
+    // What a run stopped by a signal keeps: the history so far and the state of the
+    // last load step it finished (the bonds as broken by then).
+    let stopped = |step: u64, history: &Table, model: &MeshModel<D>, u: &[Vec<f64>; D]| {
+        let kept = write(&opts.out.join("history.csv"), history.to_csv().as_bytes())
+            .and_then(|_| write_state(case, opts, model, u, true).map(|_| ()));
+        match kept {
+            Ok(()) => RunError::StoppedKept(
+                opts.out.clone(),
+                format!(
+                    "at load step {step} of {}: history.csv and the state after load step {} (the bonds as broken by then); a mesh run keeps no checkpoint",
+                    q.steps,
+                    step - 1
+                ),
+            ),
+            Err(e) => e,
+        }
+    };
     for step in 1..=q.steps {
         if crate::signal::requested() {
-            return Err(RunError::Stopped(format!(
-                "at load step {step} of {} (a mesh run keeps no checkpoint)",
-                q.steps
-            )));
+            return Err(stopped(step, &history, &su.model, &u));
         }
+        let done = u.clone();
         let target = step as f64 / q.steps as f64;
         let mut rows = Vec::new();
         let (prescribed, loads) = (&su.prescribed, &su.loads);
@@ -1002,11 +1017,18 @@ fn run_steps<const D: usize>(
                         rows.push(r);
                     },
                 )
-                .map_err(solve_error)?
+                .map_err(|e| match solve_error(e) {
+                    RunError::Stopped(_) => stopped(step, &history, &su.model, &done),
+                    e => e,
+                })?
                 .capped
             }
             Stepper::Adr(st) => st.advance(&mut su.model, target, &mut u),
         };
+        if crate::signal::requested() {
+            // The step's relaxation stopped part way: keep the last finished step's.
+            return Err(stopped(step, &history, &su.model, &done));
+        }
         capped += hit_cap as u64;
         history.rows.extend(rows);
         let head = [step as f64, stepper.factor(), stepper.solves() as f64];

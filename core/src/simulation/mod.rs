@@ -210,6 +210,9 @@ pub enum RunError {
     /// Stopped by a signal during a solve that keeps no checkpoint (static, ADR);
     /// nothing was written.
     Stopped(String),
+    /// Stopped by a signal during a run that keeps no checkpoint but wrote what it had
+    /// into the folder (a mesh case's load steps): where, and what it kept.
+    StoppedKept(PathBuf, String),
 }
 
 /// Exit code of a relaxation that did not converge (its outputs are written).
@@ -234,6 +237,9 @@ impl std::fmt::Display for RunError {
                 p.display()
             ),
             RunError::Stopped(m) => write!(f, "stopped by a signal {m}; no outputs written"),
+            RunError::StoppedKept(p, m) => {
+                write!(f, "stopped by a signal {m}; outputs so far in {}", p.display())
+            }
         }
     }
 }
