@@ -974,22 +974,8 @@ fn run_steps<const D: usize>(
     let mut u: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; su.model.nodes()]);
     let mut progress = crate::progress::Progress::new(q.steps, opts.quiet);
     let mut capped = 0u64;
-    // What a run stopped by a signal keeps: the history so far and the state of the
-    // last load step it finished (the bonds as broken by then).
     let stopped = |step: u64, history: &Table, model: &MeshModel<D>, u: &[Vec<f64>; D]| {
-        let kept = write(&opts.out.join("history.csv"), history.to_csv().as_bytes())
-            .and_then(|_| write_state(case, opts, model, u, true).map(|_| ()));
-        match kept {
-            Ok(()) => RunError::StoppedKept(
-                opts.out.clone(),
-                format!(
-                    "at load step {step} of {}: history.csv and the state after load step {} (the bonds as broken by then); a mesh run keeps no checkpoint",
-                    q.steps,
-                    step - 1
-                ),
-            ),
-            Err(e) => e,
-        }
+        stopped_at(case, opts, (step, q.steps), history, (model, u))
     };
     for step in 1..=q.steps {
         if crate::signal::requested() {
@@ -1109,6 +1095,30 @@ fn run_steps<const D: usize>(
         );
     }
     Ok(run_result(opts, summary, history, nodes))
+}
+
+/// What a run of load steps stopped by a signal at `step` (of `steps`) keeps: the
+/// history so far and the state `u` of the last load step it finished (the bonds of
+/// `model` as broken by then).
+fn stopped_at<const D: usize>(
+    case: &CaseSpec,
+    opts: &RunOptions,
+    (step, steps): (u64, u64),
+    history: &Table,
+    (model, u): (&MeshModel<D>, &[Vec<f64>; D]),
+) -> RunError {
+    let kept = write(&opts.out.join("history.csv"), history.to_csv().as_bytes())
+        .and_then(|_| write_state(case, opts, model, u, true).map(|_| ()));
+    match kept {
+        Ok(()) => RunError::StoppedKept(
+            opts.out.clone(),
+            format!(
+                "at load step {step} of {steps}: history.csv and the state after load step {} (the bonds as broken by then); a mesh run keeps no checkpoint",
+                step - 1
+            ),
+        ),
+        Err(e) => e,
+    }
 }
 
 /// Load–displacement curves: per observer, (displacement m, force N) points.
