@@ -267,6 +267,7 @@ impl<const D: usize> Stepper<D> for QuasiStaticSteps<D> {
 
     fn step(&mut self, run: &mut Run<'_, D>, k: u64) -> Result<Step, RunError> {
         let factor = self.factor(k);
+        let last = if k > 1 { self.factor(k - 1) } else { 0.0 };
         let quiet = run.quiet;
         let (model, rows, history, watch) = parts(run, self.adaptive.is_some());
         let per_iteration = self.per_iteration();
@@ -286,6 +287,19 @@ impl<const D: usize> Stepper<D> for QuasiStaticSteps<D> {
                 }
             }
             Equilibrium::Adr(adr) => {
+                // Relax from the last equilibrium scaled to the new load, the new one
+                // while nothing breaks (the loading is proportional), not from the last
+                // state with only its grips moved: that start's transient overshoots
+                // the static stretch and broke bonds early (the LPS hole plate's crack
+                // ran at its first break, 35.9 kN against 38.6 kN), and took ten times
+                // the iterations. The scaling is per slot, the same on every rank.
+                if last > 0.0 && factor != last {
+                    let r = factor / last;
+                    for d in 0..D {
+                        s.u[d].iter_mut().for_each(|x| *x *= r);
+                        s.v[d].fill(0.0);
+                    }
+                }
                 let mut rounds = 0;
                 loop {
                     let mut rep = adr.relax(model, &self.loading, factor, s, 0, |_, _, _| {});
