@@ -89,8 +89,8 @@ impl<const D: usize> PointBonds<D> {
             }
         };
         let n = positions.len();
-        // A cell list of side δ: a point's neighbours are in its own cell and the 3^D
-        // around it.
+        // A cell list of side the bonds' reach (δ, or more with partial volumes): a
+        // point's neighbours are in its own cell and the 3^D around it.
         let mut lo = [f64::INFINITY; D];
         let mut hi = [f64::NEG_INFINITY; D];
         for (p, _) in positions.iter().zip(present).filter(|(_, &ok)| ok) {
