@@ -45,12 +45,13 @@ def polygon(x0: float, y0: float, x1: float, y1: float, angle: float) -> str:
     return "{type=\"polygon\", vertices=[" + ", ".join(f"[{x!r}, {y!r}]" for x, y in pts) + "]}"
 
 
-def pd_only_in(shapes: str) -> list[str]:
-    """Overrides that make everything but `shapes` graded FEM, calibrated to match."""
+def pd_only_in(shapes: str, calibrate: bool = True) -> list[str]:
+    """Overrides that make everything but `shapes` graded FEM, calibrated to match on
+    the regular lattice (perturbed points have the continuum's stiffness already)."""
     return [
         f'fem.regions=[{{type="difference", base={{type="box", min=[-1.0, -1.0], max=[1.0, 1.0]}}, minus=[{shapes}]}}]',
         "fem.coarsen=true",
-        "model.calibrate=true",
+        *(["model.calibrate=true"] if calibrate else []),
     ]
 
 
@@ -68,96 +69,118 @@ def main() -> None:
     p.add_argument("--tip-zones", type=float, metavar="R", help="PD only in discs of R spacings about the two tips, graded FEM elsewhere; the crack behind them is a notch δ + 2Δ wide cut from the body, ending 3δ behind each tip, whose last 3δ are the pre-crack (so a/δ can be large at the cost of the tips' neighbourhoods)")
     p.add_argument("--threads", type=int, help="threads per run (default: all cores)")
     p.add_argument("--cascade", choices=["full", "default"], default="full", help="implicit: full re-solves in every cascade (as the tables were measured) or the default local patches")
+    p.add_argument("--arrangement", choices=["regular", "perturbed"], default="regular", help="lattice.arrangement of the PD points")
+    p.add_argument("--seeds", default="1", help="perturbed: lattice.seed of each run; with several, a row of the mean over seeds and both tips follows")
     a = p.parse_args()
-    print("| beta (deg) | kernel | Δ (mm) | m | nodes | tip 0 (deg) | tip 1 (deg) | MTS (deg) | tip 0 − MTS | wall (s) |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    perturbed = a.arrangement == "perturbed"
+    seeds = [int(x) for x in a.seeds.split(",")] if perturbed else [None]
+    print("| beta (deg) | kernel | Δ (mm) | m | seed | nodes | tip 0 (deg) | tip 1 (deg) | MTS (deg) | tip 0 − MTS | wall (s) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for m in [float(x) for x in a.m.split(",")]:
         for dx in [float(x) for x in a.spacings.split(",")]:
             for beta in [float(x) for x in a.angles.split(",")]:
-                name = f"beta_{beta:g}_{a.kernel}_{dx:g}_{m:g}"
-                sets = [
-                    f"lattice.spacing={dx}",
-                    f"lattice.horizon={m}",
-                    f'model.kernel="{a.kernel}"',
-                    f'crack=[{{type="centered-segment", center=[0.025, 0.025], length=0.01, angle_deg={beta}}}]',
-                    f"sets.top.min=[0.0, {0.05 - 3 * dx}]",
-                    f"sets.bottom.max=[0.05, {3 * dx}]",
-                    "observer=[]",
-                    *a.extra,
-                ]
-                phi = math.radians(a.rotate or 0.0)
+                angles = []
+                for seed in seeds:
+                    angles += run_one(a, m, dx, beta, seed)
+                if len(seeds) > 1:
+                    got = [t for t in angles if t is not None]
+                    if got:
+                        mean = sum(got) / len(got)
+                        print(f"| {beta:g} | {a.kernel} | {dx * 1e3:g} | {m:g} | mean of {len(seeds)} seeds, both tips ({len(got)} tips; {min(got):.1f} to {max(got):.1f}) | | {mean:.1f} | | {mts(beta):.1f} | {mean - mts(beta):+.1f} | |")
+                    sys.stdout.flush()
 
-                def turned(x0: float, y0: float, x1: float, y1: float) -> str:
-                    return polygon(x0, y0, x1, y1, phi)
 
-                if a.rotate is not None:
-                    h = 0.025
-                    sets += [
-                        f"geometry.body={turned(-h, -h, h, h)}",
-                        f"crack.0.reference_angle_deg={a.rotate}",
-                        # One spacing past the edge: the turned edge is a staircase.
-                        f"sets={{top={turned(-h - dx, h - 3 * dx, h + dx, h + dx)}, bottom={turned(-h - dx, -h - dx, h + dx, -h + 3 * dx)}}}",
-                    ]
-                    name += f"_turned_{a.rotate:g}"
-                if a.tip_zones:
-                    # The notch: wider than the horizon, so no bond crosses it and the
-                    # FEM around it needs no crack; it stops 3δ short of each tip, where
-                    # the pre-crack carries on sharp inside the tip's PD disc.
-                    delta = m * dx
-                    half_crack, tail = 0.005, 3 * delta
-                    w = delta + 2 * dx
-                    r_pd = a.tip_zones * dx
-                    if r_pd < tail + 2 * delta or r_pd < 10 * dx + 2 * delta:
-                        sys.exit(f"--tip-zones {a.tip_zones}: the discs must reach 2δ past the notch's end and 10Δ + 2δ ahead of the tips")
-                    g = math.radians(beta) + phi
-                    notch = polygon(-(half_crack - tail), -w / 2, half_crack - tail, w / 2, g)
-                    body = turned(-0.025, -0.025, 0.025, 0.025) if a.rotate is not None else '{type="box", min=[0.0, 0.0], max=[0.05, 0.05]}'
-                    discs = ", ".join(
-                        f'{{type="ball", center=[{0.025 + sgn * half_crack * math.cos(g)!r}, {0.025 + sgn * half_crack * math.sin(g)!r}], radius={r_pd!r}}}'
-                        for sgn in (1.0, -1.0)
-                    )
-                    sets += [f'geometry.body={{type="difference", base={body}, minus=[{notch}]}}', *pd_only_in(discs)]
-                    name += f"_tips_{a.tip_zones:g}"
-                if a.graded:
-                    hx, hy = (float(v) for v in a.graded.split(","))
-                    sets += pd_only_in(turned(-hx, -hy, hx, hy))
-                    name += "_graded"
-                if a.implicit:
-                    # Full re-solves in every cascade, as when docs/validation.md's
-                    # table was measured, or the default local patches.
-                    cascade = ", cascade_patch=0.0, cascade_tolerance=1e-8" if a.cascade == "full" else ""
-                    grip = 'bc=[{set="top", axis="y", kind="displacement", value=2e-4}, {set="bottom", axis="y", kind="displacement", value=-2e-4}]'
-                    if a.rotate is not None:
-                        ux, uy = -2e-4 * math.sin(phi), 2e-4 * math.cos(phi)
-                        grip = "bc=[" + ", ".join(
-                            f'{{set="{g}", axis="{ax}", kind="displacement", value={sign * v!r}}}'
-                            for g, sign in [("top", 1.0), ("bottom", -1.0)]
-                            for ax, v in [("x", ux), ("y", uy)]
-                        ) + "]"
-                    sets += [
-                        grip,
-                        f'solver={{type="quasi-static", mode="implicit", load_steps=20{cascade}}}',
-                        "output.history_every=1",
-                    ]
-                    name += "_implicit" + ("" if a.cascade == "full" else "_patch")
-                d = a.out / name
-                args = [str(BIN), "run", str(REPO / "examples" / "quickstart.toml"), "--quiet", "--overwrite", "--out", str(d)]
-                if a.threads:
-                    args += ["--threads", str(a.threads)]
-                for s in sets:
-                    args += ["--set", s]
-                t0 = time.perf_counter()
-                r = subprocess.run(args, capture_output=True, text=True)
-                wall = time.perf_counter() - t0
-                if r.returncode != 0:
-                    print(f"| {beta:g} | {a.kernel} | {dx * 1e3:g} | {m:g} | error: {r.stderr.strip().splitlines()[-1]} |")
-                    continue
-                s = json.loads((d / "summary.json").read_text())
-                tips = [t["initiation_angle_deg"] for t in s["crack"]["tips"]]
-                f = lambda v: "–" if v is None else f"{v:.1f}"
-                diff = "–" if tips[0] is None else f"{tips[0] - mts(beta):+.1f}"
-                print(f"| {beta:g} | {a.kernel} | {dx * 1e3:g} | {m:g} | {s['nodes']} | {f(tips[0])} | {f(tips[1])} | {mts(beta):.1f} | {diff} | {wall:.1f} |")
-                sys.stdout.flush()
+def run_one(a: argparse.Namespace, m: float, dx: float, beta: float, seed: int | None) -> list:
+    """Runs one specimen and prints its row; returns its two tips' angles."""
+    name = f"beta_{beta:g}_{a.kernel}_{dx:g}_{m:g}"
+    sets = [
+        f"lattice.spacing={dx}",
+        f"lattice.horizon={m}",
+        f'model.kernel="{a.kernel}"',
+        f'crack=[{{type="centered-segment", center=[0.025, 0.025], length=0.01, angle_deg={beta}}}]',
+        f"sets.top.min=[0.0, {0.05 - 3 * dx}]",
+        f"sets.bottom.max=[0.05, {3 * dx}]",
+        "observer=[]",
+        *a.extra,
+    ]
+    if seed is not None:
+        sets += ['lattice.arrangement="perturbed"', f"lattice.seed={seed}"]
+        name += f"_perturbed_{seed}"
+    phi = math.radians(a.rotate or 0.0)
+
+    def turned(x0: float, y0: float, x1: float, y1: float) -> str:
+        return polygon(x0, y0, x1, y1, phi)
+
+    if a.rotate is not None:
+        h = 0.025
+        sets += [
+            f"geometry.body={turned(-h, -h, h, h)}",
+            f"crack.0.reference_angle_deg={a.rotate}",
+            # One spacing past the edge: the turned edge is a staircase.
+            f"sets={{top={turned(-h - dx, h - 3 * dx, h + dx, h + dx)}, bottom={turned(-h - dx, -h - dx, h + dx, -h + 3 * dx)}}}",
+        ]
+        name += f"_turned_{a.rotate:g}"
+    if a.tip_zones:
+        # The notch: wider than the horizon, so no bond crosses it and the
+        # FEM around it needs no crack; it stops 3δ short of each tip, where
+        # the pre-crack carries on sharp inside the tip's PD disc.
+        delta = m * dx
+        half_crack, tail = 0.005, 3 * delta
+        w = delta + 2 * dx
+        r_pd = a.tip_zones * dx
+        if r_pd < tail + 2 * delta or r_pd < 10 * dx + 2 * delta:
+            sys.exit(f"--tip-zones {a.tip_zones}: the discs must reach 2δ past the notch's end and 10Δ + 2δ ahead of the tips")
+        g = math.radians(beta) + phi
+        notch = polygon(-(half_crack - tail), -w / 2, half_crack - tail, w / 2, g)
+        body = turned(-0.025, -0.025, 0.025, 0.025) if a.rotate is not None else '{type="box", min=[0.0, 0.0], max=[0.05, 0.05]}'
+        discs = ", ".join(
+            f'{{type="ball", center=[{0.025 + sgn * half_crack * math.cos(g)!r}, {0.025 + sgn * half_crack * math.sin(g)!r}], radius={r_pd!r}}}'
+            for sgn in (1.0, -1.0)
+        )
+        sets += [f'geometry.body={{type="difference", base={body}, minus=[{notch}]}}', *pd_only_in(discs, seed is None)]
+        name += f"_tips_{a.tip_zones:g}"
+    if a.graded:
+        hx, hy = (float(v) for v in a.graded.split(","))
+        sets += pd_only_in(turned(-hx, -hy, hx, hy), seed is None)
+        name += "_graded"
+    if a.implicit:
+        # Full re-solves in every cascade, as when docs/validation.md's
+        # table was measured, or the default local patches.
+        cascade = ", cascade_patch=0.0, cascade_tolerance=1e-8" if a.cascade == "full" else ""
+        grip = 'bc=[{set="top", axis="y", kind="displacement", value=2e-4}, {set="bottom", axis="y", kind="displacement", value=-2e-4}]'
+        if a.rotate is not None:
+            ux, uy = -2e-4 * math.sin(phi), 2e-4 * math.cos(phi)
+            grip = "bc=[" + ", ".join(
+                f'{{set="{g}", axis="{ax}", kind="displacement", value={sign * v!r}}}'
+                for g, sign in [("top", 1.0), ("bottom", -1.0)]
+                for ax, v in [("x", ux), ("y", uy)]
+            ) + "]"
+        sets += [
+            grip,
+            f'solver={{type="quasi-static", mode="implicit", load_steps=20{cascade}}}',
+            "output.history_every=1",
+        ]
+        name += "_implicit" + ("" if a.cascade == "full" else "_patch")
+    d = a.out / name
+    args = [str(BIN), "run", str(REPO / "examples" / "quickstart.toml"), "--quiet", "--overwrite", "--out", str(d)]
+    if a.threads:
+        args += ["--threads", str(a.threads)]
+    for s in sets:
+        args += ["--set", s]
+    t0 = time.perf_counter()
+    r = subprocess.run(args, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    sd = "–" if seed is None else str(seed)
+    if r.returncode != 0:
+        print(f"| {beta:g} | {a.kernel} | {dx * 1e3:g} | {m:g} | {sd} | error: {r.stderr.strip().splitlines()[-1]} |")
+        return []
+    s = json.loads((d / "summary.json").read_text())
+    tips = [t["initiation_angle_deg"] for t in s["crack"]["tips"]]
+    f = lambda v: "–" if v is None else f"{v:.1f}"
+    diff = "–" if tips[0] is None else f"{tips[0] - mts(beta):+.1f}"
+    print(f"| {beta:g} | {a.kernel} | {dx * 1e3:g} | {m:g} | {sd} | {s['nodes']} | {f(tips[0])} | {f(tips[1])} | {mts(beta):.1f} | {diff} | {wall:.1f} |")
+    sys.stdout.flush()
+    return tips
 
 
 if __name__ == "__main__":

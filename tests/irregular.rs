@@ -82,6 +82,50 @@ fn perturbed_coupled_plate_in_tension_is_exact() {
     assert!(err < 1e-8 * size);
 }
 
+/// The same plate with PD in a 0.4 m square only and graded FEM around it (elements of
+/// 2 and 4 spacings): the perturbed points keep the patch test exact. Graded elements
+/// reproduce a linear field exactly, the perturbed families reach fine FEM nodes only
+/// (the fine band is widened by the points' offsets), and the corrected bonds carry no
+/// force in a uniform strain.
+#[test]
+fn perturbed_points_beside_graded_fem_keep_the_patch_test_exact() {
+    let case = example(
+        "examples/plate_tension.toml",
+        &[
+            "lattice.arrangement=\"perturbed\"",
+            "fem={coarsen=true, coarsen_levels=3, regions=[\
+             {type=\"box\", min=[-0.5, 0.2], max=[0.5, 0.5]},\
+             {type=\"box\", min=[-0.5, -0.5], max=[0.5, -0.2]},\
+             {type=\"box\", min=[-0.5, -0.2], max=[-0.2, 0.2]},\
+             {type=\"box\", min=[0.2, -0.2], max=[0.5, 0.2]}]}",
+        ],
+    );
+    let su = setup::<2>(&case).unwrap();
+    let g = su.model.graded.as_ref().expect("graded FEM");
+    assert!(g.leaves_per_level[2] > 0, "{:?}", g.leaves_per_level);
+    let (pd, fem) = su.model.counts();
+    // Coarse elements cover over a third of the lattice nodes.
+    assert!(3 * (pd + fem) < 2 * su.model.lattice_nodes());
+    let sol = solve(&su.model, &su.loading, Method::Direct, 1e-12).unwrap();
+    let (p, e, nu) = (200e6, 200e9, 1.0 / 3.0);
+    let exact = |x: [f64; 2]| [p * x[0] / e, -nu * p * x[1] / e];
+    let fit = RigidFit::of(&su.model, |i| exact(su.model.position(i)));
+    let (mut err, mut size) = (0.0f64, 0.0f64);
+    for i in su.model.nodes() {
+        let x = su.model.position(i);
+        let r = fit.at(&x);
+        let [ux, uy] = exact(x);
+        let (ux, uy) = (ux - r[0], uy - r[1]);
+        err = err.max((sol.u[0][i] - ux).hypot(sol.u[1][i] - uy));
+        size = size.max(ux.hypot(uy));
+    }
+    println!(
+        "perturbed PD in graded FEM: {pd} PD points, {fem} FEM nodes; max |u - u_exact| / max |u_exact| = {:.2e}",
+        err / size
+    );
+    assert!(err < 1e-8 * size);
+}
+
 /// Pure PD on perturbed points: the bond forces of a random displacement field sum to
 /// zero (each bond's two ends hold the same weight and length to the bit, so Newton's
 /// third law holds to round-off).

@@ -339,9 +339,6 @@ fn arrangement(case: &CaseSpec, horizon: f64) -> Result<Arrangement, InputError>
             if case.adaptive.is_some() {
                 return refuse("adaptive", "adaptive switching");
             }
-            if case.fem.coarsen {
-                return refuse("fem.coarsen", "graded FEM");
-            }
             // The PD points next to the FEM layer are element corners and stay at their
             // centres; the next row in reaches up to `amplitude` spacings farther than on
             // the regular lattice: the layer must hold all it reaches, or that point

@@ -588,7 +588,8 @@ fn graded_mesh<const D: usize>(
     tol: f64,
 ) -> crate::fem::GradedMesh<D> {
     let (dx, slots, m) = (spec.spacing, grid.slots(), &spec.material);
-    let reach = halo_width(spec.horizon, dx);
+    // A perturbed point's bonds reach its neighbours' offsets farther.
+    let reach = halo_width(spec.horizon + 2.0 * spec.arrangement.max_offset(dx), dx);
     let margin = spec.adaptive.as_ref().map_or(0.0, |a| a.margin);
     // Fine around every PD point: its horizon, the margin that may switch,
     // and two cells more.

@@ -663,10 +663,11 @@ pub fn reference_errors<const D: usize>(
         return Ok(None);
     };
     // `u` had its mean rigid motion removed (a pure-traction solve): so has the exact
-    // field compared with it. On the regular lattice the examples' exact fields have
-    // none (their nodes are point-symmetric), so only perturbed points need the fit,
-    // and the regular lattice's figures keep their bits.
-    let fit = (rigid_free && model.arrangement.is_irregular())
+    // field compared with it. On the uniform regular lattice the examples' exact fields
+    // have none (their nodes are point-symmetric), so only perturbed points and graded
+    // FEM (whose nodes thin out away from the PD zone) need the fit, and the uniform
+    // lattice's figures keep their bits.
+    let fit = (rigid_free && (model.arrangement.is_irregular() || model.graded.is_some()))
         .then(|| crate::solver::statics::RigidFit::of(model, |i| exact(&model.position(i))));
     let rigid_free_exact = |x: &[f64; D]| {
         let mut e = exact(x);
