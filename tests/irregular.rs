@@ -131,12 +131,19 @@ fn perturbed_points_beside_graded_fem_keep_the_patch_test_exact() {
 /// third law holds to round-off).
 #[test]
 fn perturbed_bonds_conserve_momentum() {
+    // With the surface correction too: its factor is symmetric in the bond's two ends.
+    for surface in [false, true] {
+        perturbed_bonds_conserve_momentum_with(surface);
+    }
+}
+
+fn perturbed_bonds_conserve_momentum_with(surface: bool) {
     let case = example(
         "examples/plate_tension_pd.toml",
         &[
             "lattice.arrangement=\"perturbed\"",
             "lattice.seed=11",
-            "model.surface_correction=false",
+            &format!("model.surface_correction={surface}"),
             "lattice.spacing=0.02",
         ],
     );
@@ -170,10 +177,58 @@ fn perturbed_bonds_conserve_momentum() {
     }
     let net = sum[0].hypot(sum[1]);
     println!(
-        "net force {net:.3e} N, largest {largest:.3e} N: {:.2e}",
+        "surface correction {surface}: net force {net:.3e} N, largest {largest:.3e} N: {:.2e}",
         net / largest
     );
     assert!(net <= 1e-12 * largest, "{net:e} against {largest:e}");
+}
+
+/// Pure PD (the paper's example 1 with no FEM layer) on perturbed points with the
+/// energy method's surface correction: the points near the edges get the stiffness of a
+/// whole family back, the interior keeps the moment correction's exactness (no ghost
+/// force after both corrections), and the solve's error against the exact field falls
+/// well below the uncorrected model's, where the surface effect dominates.
+#[test]
+fn the_surface_correction_on_perturbed_points_removes_most_of_the_surface_effect() {
+    let run = |surface: bool| {
+        let case = example(
+            "examples/plate_tension_pd.toml",
+            &[
+                "lattice.arrangement=\"perturbed\"",
+                &format!("model.surface_correction={surface}"),
+            ],
+        );
+        let su = setup::<2>(&case).unwrap();
+        let ghost = su.model.bonds.ghost_force([[1e-3, 4e-4], [4e-4, -7e-4]]);
+        let sol = solve(&su.model, &su.loading, Method::Direct, 1e-12).unwrap();
+        let (p, e, nu) = (200e6, 200e9, 1.0 / 3.0);
+        let exact = |x: [f64; 2]| [p * x[0] / e, -nu * p * x[1] / e];
+        let fit = RigidFit::of(&su.model, |i| exact(su.model.position(i)));
+        let (mut err, mut size) = (0.0f64, 0.0f64);
+        for i in su.model.nodes() {
+            let x = su.model.position(i);
+            let r = fit.at(&x);
+            let [ux, uy] = exact(x);
+            let (ux, uy) = (ux - r[0], uy - r[1]);
+            err = err.max((sol.u[0][i] - ux).hypot(sol.u[1][i] - uy));
+            size = size.max(ux.hypot(uy));
+        }
+        println!(
+            "pure PD, perturbed, surface correction {surface}: norm error {:.2e}, ghost force ratio {ghost:.1e}",
+            err / size
+        );
+        (err / size, ghost)
+    };
+    let (plain, _) = run(false);
+    let (corrected, ghost) = run(true);
+    assert!(
+        ghost < 1e-11,
+        "ghost force ratio {ghost:e} after both corrections"
+    );
+    assert!(
+        corrected < 0.5 * plain,
+        "surface-corrected error {corrected:.3e} against {plain:.3e} without"
+    );
 }
 
 /// The same seed gives the same points and weights, bit for bit, on one thread and on
@@ -253,11 +308,6 @@ fn perturbed_arrangement_refuses_what_it_does_not_support() {
             "examples/plate_tension_lps.toml",
             &["lattice.arrangement=\"perturbed\""],
             "model.formulation",
-        ),
-        (
-            "examples/plate_tension_pd.toml",
-            &["lattice.arrangement=\"perturbed\""],
-            "model.surface_correction",
         ),
         (
             "examples/hole_plate_adaptive.toml",

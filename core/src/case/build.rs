@@ -327,9 +327,6 @@ fn arrangement(case: &CaseSpec, horizon: f64) -> Result<Arrangement, InputError>
             if m.formulation == crate::material::state_based::Formulation::Lps {
                 return refuse("model.formulation", "the LPS formulation");
             }
-            if m.surface_correction {
-                return refuse("model.surface_correction", "the surface correction (the moment correction takes its place inside the body)");
-            }
             if m.calibrate {
                 return refuse("model.calibrate", "the lattice calibration (the moment correction makes every complete family's stiffness the continuum's)");
             }

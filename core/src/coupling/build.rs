@@ -182,7 +182,8 @@ impl<const D: usize> Model<D> {
             let modulus = reference_modulus(spec.setting, m.youngs_modulus, m.poisson_ratio);
             crate::pd::lps::surface_factors(&model.bonds, b, modulus, volume)
         });
-        if spec.surface_correction && !lps {
+        // (Perturbed points take theirs before their moment correction: `perturb`.)
+        if spec.surface_correction && !lps && !spec.arrangement.is_irregular() {
             let modulus = reference_modulus(spec.setting, m.youngs_modulus, m.poisson_ratio);
             model.bonds.apply_surface_correction(model.volume, modulus);
         }
@@ -736,6 +737,9 @@ fn perturb<const D: usize>(
         }
     }
     bonds.make_irregular(spec.kernel, (c0, volume, grid.spacing), shift, present);
+    if spec.surface_correction {
+        bonds.correct_surface(spec.kernel);
+    }
     bonds.correct_moments(spec.kernel, grid).map_err(|e| {
         InputError::new(
             "lattice.perturbation",

@@ -769,10 +769,12 @@ impl<const D: usize> BondSystem<D> {
                     continue;
                 }
                 let j = (i as isize + o.delta) as usize;
+                // The bond's own direction: the offset's on the regular lattice.
+                let (xi, inv) = (self.xi_at(i, k), self.inv_len_at(i, k));
                 let mut acc = 0.0;
                 for d in 0..D {
                     let gbar = 0.5 * (g[i][d] + g[j][d]);
-                    let n = o.xi[d] * self.inv_len[k];
+                    let n = xi[d] * inv;
                     acc += (n / gbar) * (n / gbar);
                 }
                 scale[k * slots + i] = 1.0 / acc.sqrt();

@@ -430,6 +430,67 @@ impl<const D: usize> BondSystem<D> {
         }
     }
 
+    /// The energy method's surface correction on perturbed points (docs/model.md §1.3),
+    /// before the moment correction: each PD point's per-axis factor is
+    /// `g_d(i) = W_d(whole family) / W_d(i)`, the strain energy density of the uniaxial
+    /// strain along axis `d` with every candidate within the cutoff over that with the
+    /// bonds the point has. A complete family gets exactly 1, so the correction touches
+    /// the surface only and leaves the interior to the moment correction, which then
+    /// starts from the surface-scaled weights. An absent partner is taken at its cell
+    /// centre. Bonds get `G = [Σ_d (n_d / Ḡ_d)²]^(−½)` as on the lattice
+    /// ([`BondSystem::surface_bond_factors`]), the same bits at both ends.
+    pub fn correct_surface(&mut self, kernel: Kernel) {
+        let slots = self.state.slots;
+        let (horizon, spacing) = {
+            let ir = self.irregular.as_ref().expect("an irregular system");
+            (ir.horizon, ir.spacing)
+        };
+        let cutoff = bond_cutoff(horizon, spacing, kernel);
+        let mut g = vec![[1.0; D]; slots];
+        let scale = self
+            .bond_scale
+            .as_ref()
+            .expect("an irregular system has bond weights");
+        for i in self.held_pd_slots().collect::<Vec<_>>() {
+            let (mut whole, mut have) = ([0.0f64; D], [0.0f64; D]);
+            let own = self.shift_of(i);
+            for (k, o) in self.stencil.offsets.iter().enumerate() {
+                let j = (i as isize + o.delta) as usize;
+                let other = self.shift_of(j);
+                let xi: [f64; D] = std::array::from_fn(|d| o.xi[d] + (other[d] - own[d]));
+                let len = xi.iter().map(|x| x * x).sum::<f64>().sqrt();
+                if len >= cutoff {
+                    continue;
+                }
+                let w = volume_factor(len, horizon, spacing) * kernel.shape(len, horizon);
+                let kept = if self.state.intact(i, k) {
+                    scale[k * slots + i]
+                } else {
+                    0.0
+                };
+                for d in 0..D {
+                    let n = xi[d] / len;
+                    let e = n * n * n * n * len;
+                    whole[d] += w * e;
+                    have[d] += kept * e;
+                }
+            }
+            g[i] = std::array::from_fn(|d| {
+                if have[d] > 0.0 {
+                    whole[d] / have[d]
+                } else {
+                    1.0
+                }
+            });
+        }
+        let factors = self.surface_bond_factors(&g);
+        if let Some(scale) = self.bond_scale.as_mut() {
+            for (w, f) in scale.iter_mut().zip(&factors) {
+                *w *= f;
+            }
+        }
+    }
+
     /// The reference bond vector ξ (m) of bond `k` of slot `i`.
     #[inline]
     pub fn xi_at(&self, i: usize, k: usize) -> [f64; D] {
