@@ -404,16 +404,18 @@ fn the_default_cascade_kinks_where_full_re_solves_kink() {
 
 #[test]
 fn a_point_symmetric_problem_stays_point_symmetric_through_its_cascades() {
-    // The DLSP at 1 mm and α = 45° (pure PD, implicit; 10 s): mirror-image bonds reach
-    // s0 at loads that differ by the approximate solutions' error, and the tie margins
-    // must keep them together (with the full solves' margin in the loose rounds too, it
-    // ended one diagonal cell, 1.4 mm, from point symmetry).
+    // The DLSP at 1 mm and α = 45° (pure PD, implicit): mirror-image bonds reach s0 at
+    // loads that differ by the approximate solutions' error, and the tie margins must
+    // keep them together (with the full solves' margin in the loose rounds too, it
+    // ended one diagonal cell, 1.4 mm, from point symmetry). Pulled to 0.135 mm, just
+    // past the cracks' start (600 bonds, 68 solves, 16 s): to 0.3 mm, as before the
+    // cascade was certified, its 471 solves took 150 s for the same check.
     let c = case(
         "examples/dlsp.toml",
         &[
             "crack.0.angle_deg=45.0",
-            "bc=[{set=\"upper_corner\", axis=\"all\", kind=\"displacement\", value=3e-4}, {set=\"lower_corner\", axis=\"all\", kind=\"displacement\", value=-3e-4}]",
-            "solver={type=\"quasi-static\", mode=\"implicit\", load_steps=10}",
+            "bc=[{set=\"upper_corner\", axis=\"all\", kind=\"displacement\", value=1.35e-4}, {set=\"lower_corner\", axis=\"all\", kind=\"displacement\", value=-1.35e-4}]",
+            "solver={type=\"quasi-static\", mode=\"implicit\", load_steps=4}",
         ],
     );
     let (_, s) = run_case(&c, "dlsp-symmetry");
