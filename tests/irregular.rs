@@ -82,6 +82,26 @@ fn perturbed_coupled_plate_in_tension_is_exact() {
     assert!(err < 1e-8 * size);
 }
 
+/// Example 1's direct solve on `su` against the exact uniaxial field (200 MPa, E = 200
+/// GPa, ν = ⅓) at the true positions: the largest |u − u_exact| over the largest
+/// |u_exact|, the rigid motion the solve leaves taken out of the exact field.
+fn direct_solve_error(su: &pdfem::case::build::Setup<2>) -> f64 {
+    let sol = solve(&su.model, &su.loading, Method::Direct, 1e-12).unwrap();
+    let (p, e, nu) = (200e6, 200e9, 1.0 / 3.0);
+    let exact = |x: [f64; 2]| [p * x[0] / e, -nu * p * x[1] / e];
+    let fit = RigidFit::of(&su.model, |i| exact(su.model.position(i)));
+    let (mut err, mut size) = (0.0f64, 0.0f64);
+    for i in su.model.nodes() {
+        let x = su.model.position(i);
+        let r = fit.at(&x);
+        let [ux, uy] = exact(x);
+        let (ux, uy) = (ux - r[0], uy - r[1]);
+        err = err.max((sol.u[0][i] - ux).hypot(sol.u[1][i] - uy));
+        size = size.max(ux.hypot(uy));
+    }
+    err / size
+}
+
 /// The same plate with PD in a 0.4 m square only and graded FEM around it (elements of
 /// 2 and 4 spacings): the perturbed points keep the patch test exact. Graded elements
 /// reproduce a linear field exactly, the perturbed families reach fine FEM nodes only
@@ -106,24 +126,11 @@ fn perturbed_points_beside_graded_fem_keep_the_patch_test_exact() {
     let (pd, fem) = su.model.counts();
     // Coarse elements cover over a third of the lattice nodes.
     assert!(3 * (pd + fem) < 2 * su.model.lattice_nodes());
-    let sol = solve(&su.model, &su.loading, Method::Direct, 1e-12).unwrap();
-    let (p, e, nu) = (200e6, 200e9, 1.0 / 3.0);
-    let exact = |x: [f64; 2]| [p * x[0] / e, -nu * p * x[1] / e];
-    let fit = RigidFit::of(&su.model, |i| exact(su.model.position(i)));
-    let (mut err, mut size) = (0.0f64, 0.0f64);
-    for i in su.model.nodes() {
-        let x = su.model.position(i);
-        let r = fit.at(&x);
-        let [ux, uy] = exact(x);
-        let (ux, uy) = (ux - r[0], uy - r[1]);
-        err = err.max((sol.u[0][i] - ux).hypot(sol.u[1][i] - uy));
-        size = size.max(ux.hypot(uy));
-    }
+    let err = direct_solve_error(&su);
     println!(
-        "perturbed PD in graded FEM: {pd} PD points, {fem} FEM nodes; max |u - u_exact| / max |u_exact| = {:.2e}",
-        err / size
+        "perturbed PD in graded FEM: {pd} PD points, {fem} FEM nodes; max |u - u_exact| / max |u_exact| = {err:.2e}"
     );
-    assert!(err < 1e-8 * size);
+    assert!(err < 1e-8);
 }
 
 /// Pure PD on perturbed points: the bond forces of a random displacement field sum to
@@ -200,24 +207,11 @@ fn the_surface_correction_on_perturbed_points_removes_most_of_the_surface_effect
         );
         let su = setup::<2>(&case).unwrap();
         let ghost = su.model.bonds.ghost_force([[1e-3, 4e-4], [4e-4, -7e-4]]);
-        let sol = solve(&su.model, &su.loading, Method::Direct, 1e-12).unwrap();
-        let (p, e, nu) = (200e6, 200e9, 1.0 / 3.0);
-        let exact = |x: [f64; 2]| [p * x[0] / e, -nu * p * x[1] / e];
-        let fit = RigidFit::of(&su.model, |i| exact(su.model.position(i)));
-        let (mut err, mut size) = (0.0f64, 0.0f64);
-        for i in su.model.nodes() {
-            let x = su.model.position(i);
-            let r = fit.at(&x);
-            let [ux, uy] = exact(x);
-            let (ux, uy) = (ux - r[0], uy - r[1]);
-            err = err.max((sol.u[0][i] - ux).hypot(sol.u[1][i] - uy));
-            size = size.max(ux.hypot(uy));
-        }
+        let err = direct_solve_error(&su);
         println!(
-            "pure PD, perturbed, surface correction {surface}: norm error {:.2e}, ghost force ratio {ghost:.1e}",
-            err / size
+            "pure PD, perturbed, surface correction {surface}: norm error {err:.2e}, ghost force ratio {ghost:.1e}"
         );
-        (err / size, ghost)
+        (err, ghost)
     };
     let (plain, _) = run(false);
     let (corrected, ghost) = run(true);
