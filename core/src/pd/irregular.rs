@@ -373,6 +373,25 @@ fn sphere(d: usize) -> f64 {
     }
 }
 
+/// A candidate bond from a point offset by `pi` to one offset by `pj` along the lattice
+/// offset `xi0`: its vector ξ (m), length (m) and weight β(|ξ|) g(|ξ|), 0 at or past the
+/// cutoff. One arithmetic for the bonds and for the surface factors.
+fn candidate<const D: usize>(
+    xi0: &[f64; D],
+    (pi, pj): ([f64; D], [f64; D]),
+    kernel: Kernel,
+    (horizon, spacing, cutoff): (f64, f64, f64),
+) -> ([f64; D], f64, f64) {
+    let xi: [f64; D] = std::array::from_fn(|d| xi0[d] + (pj[d] - pi[d]));
+    let len = xi.iter().map(|x| x * x).sum::<f64>().sqrt();
+    let w = if len < cutoff {
+        volume_factor(len, horizon, spacing) * kernel.shape(len, horizon)
+    } else {
+        0.0
+    };
+    (xi, len, w)
+}
+
 impl<const D: usize> BondSystem<D> {
     /// Turns the regular bonds into those of points moved by `shift` (m, per slot) from
     /// their cell centres: per bond `1/|ξ_ij|` and weight `g β` (the offset's `coef`
@@ -399,13 +418,9 @@ impl<const D: usize> BondSystem<D> {
                     continue;
                 }
                 let j = (i as isize + o.delta) as usize;
-                let xi: [f64; D] = std::array::from_fn(|d| o.xi[d] + (shift[d][j] - shift[d][i]));
-                let len = xi.iter().map(|x| x * x).sum::<f64>().sqrt();
-                let w = if len < cutoff {
-                    volume_factor(len, horizon, spacing) * kernel.shape(len, horizon)
-                } else {
-                    0.0
-                };
+                let p = |s: usize| std::array::from_fn(|d| shift[d][s]);
+                let (_, len, w) =
+                    candidate(&o.xi, (p(i), p(j)), kernel, (horizon, spacing, cutoff));
                 if w > 0.0 {
                     inv_len[k * slots + i] = 1.0 / len;
                     scale[k * slots + i] = w;
@@ -451,18 +466,16 @@ impl<const D: usize> BondSystem<D> {
             .bond_scale
             .as_ref()
             .expect("an irregular system has bond weights");
-        for i in self.held_pd_slots().collect::<Vec<_>>() {
+        for i in self.held_pd_slots() {
             let (mut whole, mut have) = ([0.0f64; D], [0.0f64; D]);
             let own = self.shift_of(i);
             for (k, o) in self.stencil.offsets.iter().enumerate() {
                 let j = (i as isize + o.delta) as usize;
-                let other = self.shift_of(j);
-                let xi: [f64; D] = std::array::from_fn(|d| o.xi[d] + (other[d] - own[d]));
-                let len = xi.iter().map(|x| x * x).sum::<f64>().sqrt();
+                let ends = (own, self.shift_of(j));
+                let (xi, len, w) = candidate(&o.xi, ends, kernel, (horizon, spacing, cutoff));
                 if len >= cutoff {
                     continue;
                 }
-                let w = volume_factor(len, horizon, spacing) * kernel.shape(len, horizon);
                 let kept = if self.state.intact(i, k) {
                     scale[k * slots + i]
                 } else {
