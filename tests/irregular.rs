@@ -86,8 +86,13 @@ fn perturbed_coupled_plate_in_tension_is_exact() {
 /// GPa, ν = ⅓) at the true positions: the largest |u − u_exact| over the largest
 /// |u_exact|, the rigid motion the solve leaves taken out of the exact field.
 fn direct_solve_error(su: &pdfem::case::build::Setup<2>) -> f64 {
+    direct_solve_error_nu(su, 1.0 / 3.0)
+}
+
+/// [`direct_solve_error`] for Poisson ratio `nu`.
+fn direct_solve_error_nu(su: &pdfem::case::build::Setup<2>, nu: f64) -> f64 {
     let sol = solve(&su.model, &su.loading, Method::Direct, 1e-12).unwrap();
-    let (p, e, nu) = (200e6, 200e9, 1.0 / 3.0);
+    let (p, e) = (200e6, 200e9);
     let exact = |x: [f64; 2]| [p * x[0] / e, -nu * p * x[1] / e];
     let fit = RigidFit::of(&su.model, |i| exact(su.model.position(i)));
     let (mut err, mut size) = (0.0f64, 0.0f64);
@@ -300,8 +305,11 @@ fn perturbed_arrangement_refuses_what_it_does_not_support() {
         ),
         (
             "examples/plate_tension_lps.toml",
-            &["lattice.arrangement=\"perturbed\""],
-            "model.formulation",
+            &[
+                "lattice.arrangement=\"perturbed\"",
+                "model.surface_correction=true",
+            ],
+            "model.surface_correction",
         ),
         (
             "examples/hole_plate_adaptive.toml",
@@ -373,11 +381,28 @@ fn an_interrupted_perturbed_run_resumes_to_the_same_bits() {
 /// compiled form this CPU runs: the same forces and broken bonds to the bit.
 #[test]
 fn perturbed_bond_forces_are_the_same_bits_in_every_compiled_form() {
-    use pdfem::numeric::simd::Isa;
-    let case = example(
+    perturbed_forces_in_every_compiled_form(
         "examples/plate_tension.toml",
-        &["lattice.arrangement=\"perturbed\"", "lattice.spacing=0.01"],
+        &["lattice.spacing=0.01", "material.critical_stretch=0.01"],
     );
+}
+
+/// The same for the LPS (the dilatation pass that breaks the bonds, the bond loop's
+/// pair term, the dilatation forces' own pass).
+#[test]
+fn perturbed_lps_forces_are_the_same_bits_in_every_compiled_form() {
+    perturbed_forces_in_every_compiled_form(
+        "examples/plate_tension_lps.toml",
+        &["lattice.spacing=0.02", "material.critical_stretch=0.01"],
+    );
+}
+
+fn perturbed_forces_in_every_compiled_form(path: &str, sets: &[&str]) {
+    use pdfem::numeric::simd::Isa;
+    let sets: Vec<&str> = std::iter::once("lattice.arrangement=\"perturbed\"")
+        .chain(sets.iter().copied())
+        .collect();
+    let case = example(path, &sets);
     let su = setup::<2>(&case).unwrap();
     let slots = su.model.slots();
     let dx = su.model.grid.spacing;
@@ -404,7 +429,7 @@ fn perturbed_bond_forces_are_the_same_bits_in_every_compiled_form() {
             let mut m = su.model.clone();
             m.bonds.limit_isa(isa);
             let mut f = [vec![0.0; slots], vec![0.0; slots]];
-            let broken = m.bonds.set_forces(&u, &mut f);
+            let broken = m.internal_force_on(&u, &mut f, None);
             println!("amplitude {amplitude}: {} breaks {broken}", isa.name());
             match &first {
                 None => first = Some((f, m.bonds.state.words.clone(), broken)),
@@ -425,4 +450,69 @@ fn perturbed_bond_forces_are_the_same_bits_in_every_compiled_form() {
             }
         }
     }
+}
+
+/// The paper's example 1 with the LPS at ν = 0.3 on perturbed points, coupled, solved
+/// directly: exact to round-off, as bond-based. The dilatation's corrected weights give
+/// every complete family the continuum's weighted volume and an isotropic second
+/// moment with no first moment, so a uniform strain has θ = tr ε at every point and no
+/// dilatation force; the pair's have no third moment (docs/model.md §1.3).
+#[test]
+fn perturbed_lps_coupled_plate_in_tension_is_exact() {
+    let case = example(
+        "examples/plate_tension_lps.toml",
+        &["lattice.arrangement=\"perturbed\"", "lattice.spacing=0.02"],
+    );
+    let su = setup::<2>(&case).unwrap();
+    let err = direct_solve_error_nu(&su, 0.3);
+    let ir = su.model.bonds.irregular.as_ref().unwrap();
+    println!(
+        "perturbed LPS coupled plate: error {err:.2e}; pair {:?}; dilatation {:?}",
+        ir.correction, ir.dilatation_correction
+    );
+    assert!(err < 1e-8, "{err:e}");
+}
+
+/// Pure PD with the LPS on perturbed points: the internal forces of a random
+/// displacement field (pair and dilatation terms) sum to zero.
+#[test]
+fn perturbed_lps_forces_conserve_momentum() {
+    let case = example(
+        "examples/plate_tension_lps.toml",
+        &[
+            "lattice.arrangement=\"perturbed\"",
+            "lattice.seed=11",
+            "lattice.spacing=0.02",
+            "fem.layer=0",
+        ],
+    );
+    let mut su = setup::<2>(&case).unwrap();
+    let m = &mut su.model;
+    let slots = m.slots();
+    let mut state = 0x2545_f491_4f6c_dd1du64;
+    let mut next = || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+    };
+    let nodes: Vec<usize> = m.nodes().collect();
+    let mut u = [vec![0.0; slots], vec![0.0; slots]];
+    for &i in &nodes {
+        for d in 0..2 {
+            u[d][i] = 2.5e-5 * next() * 1e-3;
+        }
+    }
+    let mut f = [vec![0.0; slots], vec![0.0; slots]];
+    assert_eq!(m.internal_force_on(&u, &mut f, None), 0);
+    let (mut sum, mut largest) = ([0.0f64; 2], 0.0f64);
+    for &i in &nodes {
+        for d in 0..2 {
+            sum[d] += f[d][i];
+        }
+        largest = largest.max(f[0][i].hypot(f[1][i]));
+    }
+    let net = sum[0].hypot(sum[1]);
+    println!("perturbed LPS: net force {net:.3e} N, largest {largest:.3e} N");
+    assert!(net <= 1e-12 * largest, "{net:e} against {largest:e}");
 }

@@ -324,8 +324,13 @@ fn arrangement(case: &CaseSpec, horizon: f64) -> Result<Arrangement, InputError>
                 ))
             };
             let m = &case.model;
-            if m.formulation == crate::material::state_based::Formulation::Lps {
-                return refuse("model.formulation", "the LPS formulation");
+            if m.formulation == crate::material::state_based::Formulation::Lps
+                && m.surface_correction
+            {
+                return refuse(
+                    "model.surface_correction",
+                    "the LPS surface correction (bond-based PD has one on perturbed points)",
+                );
             }
             if m.calibrate {
                 return refuse("model.calibrate", "the lattice calibration (the moment correction makes every complete family's stiffness the continuum's)");

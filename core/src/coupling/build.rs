@@ -14,6 +14,7 @@ use crate::material::{lps_critical_stretch, lps_moduli, micromodulus, Setting};
 use crate::pd::calibration::{
     is_axis_offset, lattice_calibration, lps_calibration, weighted_volume,
 };
+use crate::pd::irregular::MomentSet;
 use crate::pd::{BondSystem, BondSystemSpec, Dilatation};
 
 impl<const D: usize> Model<D> {
@@ -736,17 +737,31 @@ fn perturb<const D: usize>(
             shift[d][i] = p[d];
         }
     }
-    bonds.make_irregular(spec.kernel, (c0, volume, grid.spacing), shift, present);
+    let lps = spec.formulation == Formulation::Lps;
+    bonds.make_irregular(
+        spec.kernel,
+        (c0, volume, grid.spacing),
+        shift,
+        (present, lps),
+    );
     if spec.surface_correction {
         bonds.correct_surface(spec.kernel);
     }
-    bonds.correct_moments(spec.kernel, grid).map_err(|e| {
-        InputError::new(
-            "lattice.perturbation",
-            e,
-            "use a smaller lattice.perturbation (0.25 is the default), or a larger lattice.horizon",
-        )
-    })?;
+    // The LPS dilatation's weights first, from the uncorrected ones; then the pair's.
+    let sets: &[MomentSet] = if lps {
+        &[MomentSet::LpsDilatation, MomentSet::LpsPair]
+    } else {
+        &[MomentSet::BondBased]
+    };
+    for &set in sets {
+        bonds.correct_moments(spec.kernel, grid, set).map_err(|e| {
+            InputError::new(
+                "lattice.perturbation",
+                e,
+                "use a smaller lattice.perturbation (0.25 is the default), or a larger lattice.horizon",
+            )
+        })?;
+    }
     Ok(())
 }
 
@@ -787,9 +802,15 @@ fn scale_bonds<const D: usize>(
     if lps {
         // The LPS pair term as a bond-based bond: micromodulus 4bω|ξ|/m₀ (pd::lps).
         let b = lps_moduli(spec.setting, m.youngs_modulus, m.poisson_ratio).pair;
-        let m0 = weighted_volume(&bonds.stencil, volume);
-        for (c, o) in bonds.coef.iter_mut().zip(&bonds.stencil.offsets) {
-            *c = 4.0 * b * o.shape * o.volume_factor * volume * volume * o.length / m0;
+        match bonds.irregular.as_ref().and_then(|ir| ir.weighted_volume) {
+            // Perturbed points: each bond's own `g β |ξ|` is its weight (pd::irregular).
+            Some(m0) => bonds.coef.fill(4.0 * b * volume * volume / m0),
+            None => {
+                let m0 = weighted_volume(&bonds.stencil, volume);
+                for (c, o) in bonds.coef.iter_mut().zip(&bonds.stencil.offsets) {
+                    *c = 4.0 * b * o.shape * o.volume_factor * volume * volume * o.length / m0;
+                }
+            }
         }
     }
     for (k, o) in bonds.stencil.offsets.iter().enumerate() {

@@ -151,7 +151,12 @@ impl<const D: usize> Model<D> {
             }
             (Some(dil), _) => {
                 let broken = dil.dilatations_breaking(&mut self.bonds, self.fem.cells(), u);
-                broken + self.bonds.set_forces_lps(u, f, dil.last(), &dil.force_coef)
+                let broken = broken
+                    + self
+                        .bonds
+                        .set_forces_lps(u, f, dil.last(), dil.bond_loop_coef());
+                dil.add_irregular_forces(&self.bonds, f);
+                broken
             }
         };
         self.fem.add_forces(u, f);
@@ -184,13 +189,10 @@ impl<const D: usize> Model<D> {
             if self.bonds.state.intact(i, k) {
                 let o = &self.bonds.stencil.offsets[k];
                 let j = (i as isize + o.delta) as usize;
-                let y: [f64; D] = std::array::from_fn(|d| o.xi[d] + (u[d][j] - u[d][i]));
+                let xi = self.bonds.xi_at(i, k);
+                let y: [f64; D] = std::array::from_fn(|d| xi[d] + (u[d][j] - u[d][i]));
                 let r = y.iter().map(|v| v * v).sum::<f64>().sqrt();
-                let g = self
-                    .bonds
-                    .bond_scale
-                    .as_ref()
-                    .map_or(1.0, |s| s[k * self.slots() + i]);
+                let g = crate::pd::lps::force_weight(&self.bonds, i, k);
                 let t = g * dil.force_coef[k] * (q[i] + q[j]) / r;
                 for d in 0..D {
                     f[d] += t * y[d];
@@ -408,7 +410,26 @@ impl<const D: usize> Model<D> {
                 .collect();
             let top = level.iter().copied().max().unwrap_or(0);
             let mut g = 0.0;
+            let b = &self.bonds;
             for p in 0..top {
+                // Perturbed points: each complete family's own bonds and weights (its
+                // crossing set by the slots' planes), averaged over the families.
+                if let Some(ir) = &b.irregular {
+                    let mut sum = 0.0;
+                    for &i in &ir.complete {
+                        let (mut mc, mut pair) = (0.0, 0.0);
+                        for k in (0..st.len()).filter(|&k| level[k] > p && b.state.intact(i, k)) {
+                            let len = b.length_at(i, k);
+                            mc +=
+                                dil.theta_coef[k] * crate::pd::lps::force_weight(b, i, k) * len / d;
+                            pair += 0.25 * b.coef_at(i, k) * len / self.volume;
+                        }
+                        let q = mc / dil.m0;
+                        sum += 0.5 * dil.modulus * d * d * q * q + pair;
+                    }
+                    g += sum / ir.complete.len().max(1) as f64;
+                    continue;
+                }
                 let (mut mc, mut pair) = (0.0, 0.0);
                 for (k, o) in st.offsets.iter().enumerate() {
                     if level[k] > p {

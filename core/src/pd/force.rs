@@ -445,7 +445,8 @@ pub(super) trait Kernel {
                 lane.lps.is_some(),
                 lane.bond_inv.is_some(),
             ) {
-                (_, _, true) => Self::variant::<D, MODE, true, false, true>(lane, words),
+                (_, false, true) => Self::variant::<D, MODE, true, false, true>(lane, words),
+                (_, true, true) => Self::variant::<D, MODE, true, true, true>(lane, words),
                 (false, false, _) => Self::variant::<D, MODE, false, false, false>(lane, words),
                 (true, false, _) => Self::variant::<D, MODE, true, false, false>(lane, words),
                 (false, true, _) => Self::variant::<D, MODE, false, true, false>(lane, words),

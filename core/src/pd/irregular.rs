@@ -45,6 +45,16 @@ pub struct Irregular<const D: usize> {
     pub complete: Vec<usize>,
     /// What the moment correction did, if it ran.
     pub correction: Option<MomentReport>,
+    /// An LPS model's weighted volume of a complete family, `m₀` (m⁵ in 3D; with the
+    /// thickness in 2D, as the points' volumes): the continuum's, which the moment
+    /// correction gives every complete family. `None` for bond-based PD.
+    pub weighted_volume: Option<f64>,
+    /// An LPS model's dilatation weights per bond (offset-major, as `bond_scale`):
+    /// `g β |ξ| Ω` (m) with Ω the dilatation's own correction; the pair term's weights
+    /// are `bond_scale`. `None` for bond-based PD.
+    pub dilatation_weight: Option<Vec<f64>>,
+    /// What the dilatation's moment correction did, if it ran.
+    pub dilatation_correction: Option<MomentReport>,
     /// `u + shift`, rebuilt before each sweep (scratch).
     pub(crate) shifted: [Vec<f64>; D],
 }
@@ -98,7 +108,14 @@ pub(crate) struct Constraints {
 }
 
 impl Constraints {
-    fn build<const D: usize>(bs: &BondSystem<D>, pts: &[usize], scale: &[f64]) -> Self {
+    /// `weight` multiplies every bond's `scale` in its rows (1/δ for the LPS sets, whose
+    /// `scale` carries `|ξ|`).
+    fn build<const D: usize>(
+        bs: &BondSystem<D>,
+        set: MomentSet,
+        pts: &[usize],
+        (scale, weight): (&[f64], f64),
+    ) -> Self {
         let slots = bs.state.slots;
         let horizon = bs.stencil.horizon;
         let per_point: Vec<(Vec<usize>, Vec<f64>)> = pts
@@ -114,7 +131,7 @@ impl Constraints {
                     pos.push(k * slots + i);
                     geom.extend((0..D).map(|d| xi[d] * inv));
                     geom.push(1.0 / (inv * horizon));
-                    geom.push(scale[k * slots + i]);
+                    geom.push(scale[k * slots + i] * weight);
                 }
                 (pos, geom)
             })
@@ -149,7 +166,7 @@ impl Constraints {
                     .map_or(u32::MAX, |e| (start[q] + e) as u32)
             })
             .collect();
-        Self::from_parts(MomentSet::BondBased, D, start, (pos, owner), geom, partner)
+        Self::from_parts(set, D, start, (pos, owner), geom, partner)
     }
 
     /// The constraints of a point set: per constrained point its entries (`start`),
@@ -396,14 +413,16 @@ impl<const D: usize> BondSystem<D> {
     /// Turns the regular bonds into those of points moved by `shift` (m, per slot) from
     /// their cell centres: per bond `1/|ξ_ij|` and weight `g β` (the offset's `coef`
     /// becomes `c0 V²`), and the candidate offsets that are too long for a bond
-    /// ([`crate::lattice::Stencil::with_margin`]) lose their bits. The bonds must be
-    /// those of a candidate stencil and no pre-crack cut yet.
+    /// ([`crate::lattice::Stencil::with_margin`]) lose their bits. With `lps` the
+    /// weight is `g β |ξ_ij|` (m), the LPS's pair and dilatation weight alike
+    /// (crate::pd::lps), and the system records the continuum's weighted volume. The
+    /// bonds must be those of a candidate stencil and no pre-crack cut yet.
     pub fn make_irregular(
         &mut self,
         kernel: Kernel,
         (c0, volume, spacing): (f64, f64, f64),
         shift: [Vec<f64>; D],
-        present: &[bool],
+        (present, lps): (&[bool], bool),
     ) {
         let slots = self.state.slots;
         let horizon = self.stencil.horizon;
@@ -423,7 +442,7 @@ impl<const D: usize> BondSystem<D> {
                     candidate(&o.xi, (p(i), p(j)), kernel, (horizon, spacing, cutoff));
                 if w > 0.0 {
                     inv_len[k * slots + i] = 1.0 / len;
-                    scale[k * slots + i] = w;
+                    scale[k * slots + i] = if lps { w * len } else { w };
                 } else {
                     self.state.set(i, k, false);
                 }
@@ -438,6 +457,12 @@ impl<const D: usize> BondSystem<D> {
             spacing,
             complete: Vec::new(),
             correction: None,
+            dilatation_weight: None,
+            dilatation_correction: None,
+            weighted_volume: lps.then(|| {
+                crate::material::state_based::continuum_weighted_volume(kernel, D, horizon) * volume
+                    / spacing.powi(D as i32)
+            }),
         });
         let complete = self.complete_points(kernel, present);
         if let Some(ir) = self.irregular.as_mut() {
@@ -588,13 +613,18 @@ impl<const D: usize> BondSystem<D> {
 
     /// Adjusts the bond weights so that every PD point with a complete family has no
     /// third moment and the continuum's expansion stiffness (see the module's
-    /// documentation); `grid` gives the aggregates of the coarse level.
+    /// documentation); with [`MomentSet::LpsPair`] the same for the LPS pair term, and
+    /// with [`MomentSet::LpsDilatation`] the dilatation's moments, into
+    /// [`Irregular::dilatation_weight`] from the bonds' weights as they are (call it
+    /// first). The LPS sets need the weights of [`Self::make_irregular`]'s `lps`, which
+    /// carry `|ξ|`. `grid` gives the aggregates of the coarse level.
     /// Returns what it did, or why it could not: a
     /// weight that would turn negative (a perturbation too large for the horizon).
     pub fn correct_moments(
         &mut self,
         kernel: Kernel,
         grid: &Grid<D>,
+        set: MomentSet,
     ) -> Result<MomentReport, String> {
         let pts = self
             .irregular
@@ -604,13 +634,46 @@ impl<const D: usize> BondSystem<D> {
             let ir = self.irregular.as_ref().expect("an irregular system");
             (ir.horizon, ir.spacing)
         };
-        let target = moment_target(kernel, D, horizon, spacing.powi(D as i32));
-        let mut scale = self
-            .bond_scale
-            .take()
-            .expect("an irregular system has bond weights");
-        let system = Constraints::build(self, &pts, &scale);
-        let coarse = Coarse::build(&system, grid_aggregates(&pts, grid));
+        let measure = spacing.powi(D as i32);
+        let (target, weight) = match set {
+            MomentSet::BondBased => (moment_target(kernel, D, horizon, measure), 1.0),
+            _ => (
+                lps_moment_target(set, kernel, D, horizon, measure),
+                1.0 / horizon,
+            ),
+        };
+        let dilatation = set == MomentSet::LpsDilatation;
+        let mut scale = if dilatation {
+            self.bond_scale.clone()
+        } else {
+            self.bond_scale.take()
+        }
+        .expect("an irregular system has bond weights");
+        let system = Constraints::build(self, set, &pts, (&scale, weight));
+        let coarse = match set {
+            MomentSet::BondBased => Coarse::build(&system, grid_aggregates(&pts, grid, None)),
+            MomentSet::LpsPair => Coarse::build(&system, grid_aggregates(&pts, grid, None)),
+            // The dilatation's first-moment rows have every smooth field near their null
+            // space (Coarse::with_basis): smaller aggregates with linear modes, as on
+            // meshes.
+            MomentSet::LpsDilatation => {
+                let h = match D {
+                    1 => 16,
+                    2 => 3,
+                    _ => 6,
+                };
+                let aggregates = grid_aggregates(&pts, grid, Some(h));
+                let basis = pts
+                    .iter()
+                    .flat_map(|&i| {
+                        let m = grid.multi_index(i);
+                        std::iter::once(1.0)
+                            .chain((0..D).map(move |d| ((m[d] % h) as f64 + 0.5) / h as f64 - 0.5))
+                    })
+                    .collect();
+                Coarse::with_basis(&system, aggregates, (D + 1, basis))
+            }
+        };
         let solved = solve_weights(&system, &target, &coarse);
         let (x, iterations, residual, initial_residual) = (
             solved.x,
@@ -635,7 +698,6 @@ impl<const D: usize> BondSystem<D> {
                 }
             }
         }
-        self.bond_scale = Some(scale);
         let report = MomentReport {
             constrained: pts.len(),
             iterations,
@@ -643,10 +705,21 @@ impl<const D: usize> BondSystem<D> {
             initial_residual,
             weight_range,
         };
-        if let Some(ir) = self.irregular.as_mut() {
-            ir.correction = Some(report);
+        if dilatation {
+            if let Some(ir) = self.irregular.as_mut() {
+                ir.dilatation_weight = Some(scale);
+                ir.dilatation_correction = Some(report);
+            }
+        } else {
+            self.bond_scale = Some(scale);
+            if let Some(ir) = self.irregular.as_mut() {
+                ir.correction = Some(report);
+            }
         }
-        if weight_range.0 <= 0.0 {
+        // A dilatation weight may be negative: the dilatation energy `(B/2) θ² V` is a
+        // square whatever the weights, so no bond pushes; a pair or bond-based weight
+        // may not.
+        if weight_range.0 <= 0.0 && !dilatation {
             return Err(format!(
                 "the moment correction needs a bond weight of {:.3}, which would make that bond push: the points are perturbed too far for this horizon",
                 weight_range.0
@@ -829,15 +902,20 @@ pub(crate) fn solve_weights(
     }
 }
 
-/// The lattice's aggregates for the coarse level: blocks of H × H (× H) cells.
-fn grid_aggregates<const D: usize>(pts: &[usize], grid: &Grid<D>) -> (Vec<usize>, Vec<usize>) {
+/// The lattice's aggregates for the coarse level: blocks of H × H (× H) cells (`h`,
+/// or the default).
+fn grid_aggregates<const D: usize>(
+    pts: &[usize],
+    grid: &Grid<D>,
+    h: Option<usize>,
+) -> (Vec<usize>, Vec<usize>) {
     // Aggregates of about 64 points (2D) or 216 (3D): the coarse band stays small
     // enough to factor in a fraction of the fine iterations' time.
-    let h = match D {
+    let h = h.unwrap_or(match D {
         1 => 16,
         2 => 8,
         _ => 6,
-    };
+    });
     let dims: [usize; D] = std::array::from_fn(|d| grid.dims[d].div_ceil(h));
     let agg: Vec<usize> = pts
         .iter()

@@ -40,10 +40,15 @@ pub struct Dilatation<const D: usize> {
     pub inv_m: Vec<f64>,
     /// The weighted volume of a complete horizon, m₀.
     pub m0: f64,
-    /// Per offset: `D ω |ξ| β V`, so that `θ_i = (1/m_i) Σ_k theta_coef_k e_k`.
+    /// Per offset: `D ω |ξ| β V`, so that `θ_i = (1/m_i) Σ_k theta_coef_k e_k`; on
+    /// perturbed points `D V`, the bond's dilatation weight holding the rest.
     pub theta_coef: Vec<f64>,
-    /// Per offset: `D B ω |ξ| β V V` (N m⁵ in 3D), the dilatation force per unit `q`.
+    /// Per offset: `D B ω |ξ| β V V` (N m⁵ in 3D), the dilatation force per unit `q`;
+    /// on perturbed points `D B V V`, likewise.
     pub force_coef: Vec<f64>,
+    /// What the bond loop takes as `force_coef` ([`Self::bond_loop_coef`]): zeros on
+    /// perturbed points, whose dilatation forces have their own pass.
+    loop_coef: Vec<f64>,
     /// The dilatation modulus B (Pa).
     pub modulus: f64,
     /// Node volume V (m³).
@@ -54,9 +59,14 @@ pub struct Dilatation<const D: usize> {
     /// Per element corner: the coefficients of its displacement in the trace of the
     /// element's centre strain (1/m).
     trace: Vec<[f64; D]>,
+    /// A bound on any point's `Σ_k |theta_coef_k|` (with the bond factors of perturbed
+    /// points), for [`Self::row_bound`].
+    theta_bound: f64,
     /// The last step's `q`, kept so that each step reuses its memory (a fresh vector
     /// every step costs a page fault per 4 KiB).
     scratch: Vec<f64>,
+    /// Perturbed points: the last step's `u + p` (pd::irregular), likewise.
+    shifted: [Vec<f64>; D],
 }
 
 impl<const D: usize> Dilatation<D> {
@@ -73,30 +83,54 @@ impl<const D: usize> Dilatation<D> {
     ) -> Self {
         let st = &bonds.stencil;
         let d = D as f64;
+        let slots = bonds.state.slots;
+        // Perturbed points (pd::irregular): a bond's dilatation weight `g β |ξ| Ω` is
+        // per bond, so the per-offset coefficients hold the rest, `D V` and `D B V V`,
+        // and `m₀` is the continuum's, which the moment correction gives a complete family.
+        let irregular = bonds.irregular.as_ref().map(|ir| {
+            let m0 = ir
+                .weighted_volume
+                .expect("perturbed LPS bonds carry the weighted volume");
+            (m0, dilatation_weights(bonds))
+        });
         let w: Vec<f64> = st
             .offsets
             .iter()
-            .map(|o| o.shape * o.volume_factor * volume)
+            .map(|o| match irregular {
+                Some(_) => volume,
+                None => o.shape * o.volume_factor * volume,
+            })
             .collect();
-        let m0: f64 = st
-            .offsets
-            .iter()
-            .zip(&w)
-            .map(|(o, w)| w * o.length * o.length)
-            .sum();
-        let slots = bonds.state.slots;
+        let m0: f64 = match irregular {
+            Some((m0, _)) => m0,
+            None => st
+                .offsets
+                .iter()
+                .zip(&w)
+                .map(|(o, w)| w * o.length * o.length)
+                .sum(),
+        };
         let mut inv_m = vec![0.0; slots];
         let mut near = vec![false; slots];
+        let mut theta_bound = 0.0f64;
         for i in bonds.runs.iter().flatten().flat_map(|&(a, b)| a..b) {
-            let mut m = 0.0;
+            let (mut m, mut t) = (0.0, 0.0);
             for (k, o) in st.offsets.iter().enumerate() {
                 if bonds.state.intact(i, k) {
-                    m += w[k] * o.length * o.length;
+                    match irregular {
+                        Some((_, scale)) => {
+                            let g = scale[k * slots + i];
+                            m += w[k] * g * bonds.length_at(i, k);
+                            t += d * w[k] * g;
+                        }
+                        None => m += w[k] * o.length * o.length,
+                    }
                     let j = (i as isize + o.delta) as usize;
                     near[j] |= is_fem[j];
                 }
             }
             inv_m[i] = if m > 0.0 { 1.0 / m } else { 0.0 };
+            theta_bound = theta_bound.max(t);
         }
         for (i, &f) in is_fem.iter().enumerate() {
             if f {
@@ -107,19 +141,32 @@ impl<const D: usize> Dilatation<D> {
             .offsets
             .iter()
             .zip(&w)
-            .map(|(o, w)| d * w * o.length)
+            .map(|(o, w)| match irregular {
+                Some(_) => d * w,
+                None => d * w * o.length,
+            })
             .collect::<Vec<_>>();
-        let force_coef = theta_coef.iter().map(|t| modulus * t * volume).collect();
+        if irregular.is_none() {
+            theta_bound = theta_coef.iter().map(|c| c.abs()).sum();
+        }
+        let force_coef: Vec<f64> = theta_coef.iter().map(|t| modulus * t * volume).collect();
+        let loop_coef = match irregular {
+            Some(_) => vec![0.0; force_coef.len()],
+            None => force_coef.clone(),
+        };
         Self {
             inv_m,
             m0,
             theta_coef,
             force_coef,
+            loop_coef,
             modulus,
             volume,
             fem_near: (0..slots).filter(|&j| near[j]).collect(),
             trace,
+            theta_bound,
             scratch: Vec::new(),
+            shifted: std::array::from_fn(|_| Vec::new()),
         }
     }
 
@@ -143,7 +190,11 @@ impl<const D: usize> Dilatation<D> {
                 let rows = t * rows_per_task..((t + 1) * rows_per_task).min(bonds.runs.len());
                 for r in rows {
                     for &(a, b) in &bonds.runs[r] {
-                        theta_run(self, bonds, a, b, u, linear, &mut qt[a - base..b - base]);
+                        let qr = &mut qt[a - base..b - base];
+                        match &bonds.irregular {
+                            Some(ir) => theta_run_irregular(self, bonds, ir, (a, b), u, linear, qr),
+                            None => theta_run(self, bonds, a, b, u, linear, qr),
+                        }
                     }
                 }
             });
@@ -170,6 +221,19 @@ impl<const D: usize> Dilatation<D> {
         let row_len = bonds.row_len;
         let mut q = std::mem::take(&mut self.scratch);
         q.resize(slots, 0.0);
+        // Perturbed points: the pass sweeps `u + p` with each bond's own length and
+        // factor, as the bond loop does (pd::force), so both get the same stretches.
+        if let Some(ir) = &bonds.irregular {
+            for d in 0..D {
+                self.shifted[d].resize(slots, 0.0);
+                self.shifted[d]
+                    .par_iter_mut()
+                    .zip(&u[d])
+                    .zip(&ir.shift[d])
+                    .with_min_len(TASK_SLOTS)
+                    .for_each(|((s, u), p)| *s = u + p);
+            }
+        }
         let ctx = BreakCtx {
             isa: bonds.isa,
             offsets: &bonds.stencil.offsets,
@@ -178,7 +242,19 @@ impl<const D: usize> Dilatation<D> {
             theta_coef: &self.theta_coef,
             opposite: &plan.opposite,
             pd: &plan.pd,
-            u,
+            u: if bonds.irregular.is_some() {
+                &self.shifted
+            } else {
+                u
+            },
+            per_bond: bonds.irregular.as_ref().map(|ir| {
+                let w = ir
+                    .dilatation_weight
+                    .as_deref()
+                    .expect("perturbed LPS bonds carry dilatation weights");
+                (&ir.inv_len[..], w)
+            }),
+            slots,
         };
         let runs = &bonds.runs;
         let mut broken = 0;
@@ -280,6 +356,57 @@ impl<const D: usize> Dilatation<D> {
         &self.scratch
     }
 
+    /// The per-offset coefficients of the dilatation term that the bond loop adds
+    /// ([`BondSystem::set_forces_lps`]): `force_coef` on the lattice. Perturbed points
+    /// weight the term with their dilatation weights, not the pair's that the loop
+    /// carries: zeros here, and [`Self::add_irregular_forces`] after the loop.
+    pub fn bond_loop_coef(&self) -> &[f64] {
+        &self.loop_coef
+    }
+
+    /// Perturbed points: adds each PD point's dilatation forces `w_b force_coef_k (q_i +
+    /// q_j) M` (N) to `f`, M the deformed bond direction, for the `q` of the last
+    /// [`Self::dilatations_breaking`] (whose `u + p` it reuses) and the bonds it left
+    /// intact. A gather: each end sums its own bonds, whose vectors are opposite to the
+    /// bit, so the two forces of a bond cancel exactly. Nothing on the lattice.
+    pub fn add_irregular_forces(&self, bonds: &BondSystem<D>, f: &mut [Vec<f64>; D]) {
+        if bonds.irregular.is_none() {
+            return;
+        }
+        let (q, sh) = (&self.scratch, &self.shifted);
+        let slots = bonds.state.slots;
+        let w = dilatation_weights(bonds);
+        let row_len = bonds.row_len;
+        let rows_per_task = TASK_SLOTS.div_ceil(row_len).max(1);
+        let task_len = rows_per_task * row_len;
+        let mut fp: Vec<&mut [f64]> = f.iter_mut().map(|v| v.as_mut_slice()).collect();
+        row_slices(&mut fp, task_len)
+            .into_par_iter()
+            .enumerate()
+            .for_each(|(t, mut ft)| {
+                let base = t * task_len;
+                let rows = t * rows_per_task..((t + 1) * rows_per_task).min(bonds.runs.len());
+                for i in rows.flat_map(|r| bonds.runs[r].iter().flat_map(|&(a, b)| a..b)) {
+                    let mut fi = [0.0; D];
+                    for (k, o) in bonds.stencil.offsets.iter().enumerate() {
+                        if !bonds.state.intact(i, k) {
+                            continue;
+                        }
+                        let j = (i as isize + o.delta) as usize;
+                        let y: [f64; D] = std::array::from_fn(|d| o.xi[d] + (sh[d][j] - sh[d][i]));
+                        let r = length2(&y).sqrt();
+                        let c = w[k * slots + i] * self.force_coef[k] * (q[i] + q[j]) / r;
+                        for d in 0..D {
+                            fi[d] = c.mul_add(y[d], fi[d]);
+                        }
+                    }
+                    for d in 0..D {
+                        ft[d][i - base] += fi[d];
+                    }
+                }
+            });
+    }
+
     /// The trace of the FEM strain at FEM node `j` (–): the mean over its elements of
     /// the element's centre strain.
     fn fem_trace(&self, fem: &ElementCells<'_>, j: usize, u: &[Vec<f64>; D]) -> f64 {
@@ -321,7 +448,11 @@ impl<const D: usize> Dilatation<D> {
                 let rows = t * rows_per_task..((t + 1) * rows_per_task).min(bonds.runs.len());
                 for r in rows {
                     for &(a, b) in &bonds.runs[r] {
-                        force_run(self, bonds, a, b, base, q, &mut ft);
+                        if bonds.irregular.is_some() {
+                            force_run_irregular(self, bonds, (a, b), base, q, &mut ft);
+                        } else {
+                            force_run(self, bonds, a, b, base, q, &mut ft);
+                        }
                     }
                 }
             });
@@ -361,8 +492,18 @@ impl<const D: usize> Dilatation<D> {
                 if !bonds.state.intact(p, l) {
                     continue;
                 }
-                let c = self.inv_m[p] * self.inv_m[p] * self.theta_coef[l] * bonds.inv_len[l];
-                let v: [f64; D] = std::array::from_fn(|d| c * o.xi[d]);
+                let c = self.inv_m[p] * self.inv_m[p] * self.theta_coef[l];
+                let v: [f64; D] = match &bonds.irregular {
+                    Some(_) => {
+                        let (xi, inv) = (bonds.xi_at(p, l), bonds.inv_len_at(p, l));
+                        let c = c * dilatation_weights(bonds)[l * bonds.state.slots + p];
+                        std::array::from_fn(|d| c * (xi[d] * inv))
+                    }
+                    _ => {
+                        let c = c * bonds.inv_len[l];
+                        std::array::from_fn(|d| c * o.xi[d])
+                    }
+                };
                 out.push(((p as isize + o.delta) as usize, v));
                 for d in 0..D {
                     own[d] -= v[d];
@@ -392,12 +533,16 @@ impl<const D: usize> Dilatation<D> {
             if !bonds.state.intact(i, k) {
                 continue;
             }
-            let g = bonds
-                .bond_scale
-                .as_ref()
-                .map_or(1.0, |s| s[k * bonds.state.slots + i]);
-            let fcn: [f64; D] =
-                std::array::from_fn(|d| g * self.force_coef[k] * o.xi[d] * bonds.inv_len[k]);
+            let g = force_weight(bonds, i, k);
+            let fcn: [f64; D] = match &bonds.irregular {
+                Some(_) => {
+                    let (xi, inv) = (bonds.xi_at(i, k), bonds.inv_len_at(i, k));
+                    std::array::from_fn(|d| g * self.force_coef[k] * (xi[d] * inv))
+                }
+                None => {
+                    std::array::from_fn(|d| g * self.force_coef[k] * o.xi[d] * bonds.inv_len[k])
+                }
+            };
             for d in 0..D {
                 own_dir[d] += fcn[d];
             }
@@ -425,15 +570,11 @@ impl<const D: usize> Dilatation<D> {
     pub fn row_bound(&self, bonds: &BondSystem<D>, i: usize) -> f64 {
         // |dq/du| summed over a point's bonds is at most 2 inv_m Σ|theta_coef|; the force
         // sums |force_coef| over i's bonds, each reading q_i and q_j
-        let tsum: f64 = self.theta_coef.iter().map(|c| c.abs()).sum();
+        let tsum = self.theta_bound;
         let mut fsum = 0.0;
         for k in 0..bonds.stencil.len() {
             if bonds.state.intact(i, k) {
-                let g = bonds
-                    .bond_scale
-                    .as_ref()
-                    .map_or(1.0, |s| s[k * bonds.state.slots + i]);
-                fsum += g * self.force_coef[k].abs();
+                fsum += force_weight(bonds, i, k) * self.force_coef[k].abs();
             }
         }
         let inv_m = self.inv_m[i].max(1.0 / self.m0);
@@ -618,6 +759,10 @@ struct BreakCtx<'a, const D: usize> {
     opposite: &'a [usize],
     pd: &'a [u8],
     u: &'a [Vec<f64>; D],
+    /// Perturbed points: per bond (offset-major) `1/|ξ|` and the factor in
+    /// `theta_coef`; `u` is then `u + p`.
+    per_bond: Option<(&'a [f64], &'a [f64])>,
+    slots: usize,
     /// The bond sweep's choice, so that both compute a stretch to the same bits.
     isa: Isa,
 }
@@ -654,6 +799,9 @@ fn theta_block<const D: usize, const BEHIND: bool>(
         &ctx.s_crit[j0..j0 + n],
         &ctx.pd[j0..j0 + n + 8],
     );
+    if ctx.per_bond.is_some() {
+        return theta_scalar::<D, BEHIND>(ctx, k, lo, hi, base, w, q);
+    }
     match ctx.isa {
         #[cfg(target_arch = "x86_64")]
         // SAFETY: an Isa value never names a set the CPU lacks (Isa::at_most); the
@@ -850,9 +998,17 @@ fn theta_scalar<const D: usize, const BEHIND: bool>(
     let along = o.delta.unsigned_abs() < 8;
     let mut later = [0.0f64; BLOCK];
     let mut broken = 0;
+    let per_bond = ctx
+        .per_bond
+        .map(|(iv, sc)| (&iv[k * ctx.slots..], &sc[k * ctx.slots..]));
     for i in lo..hi {
         let j = (i as isize + o.delta) as usize;
         let e: [f64; D] = std::array::from_fn(|d| o.xi[d] + (ctx.u[d][j] - ctx.u[d][i]));
+        let (inv, inv2, len, tc) = match per_bond {
+            // A candidate that is no bond (1/|ξ| = 0) has no bit: never alive below.
+            Some((iv, sc)) if iv[i] > 0.0 => (iv[i], iv[i] * iv[i], 1.0 / iv[i], tc * sc[i]),
+            _ => (inv, inv2, len, tc),
+        };
         let (r, _, s) = stretch(length2(&e), inv, inv2);
         let word = w[k / 64][i - base];
         let pdj = ctx.pd[j] != 0;
@@ -1019,4 +1175,97 @@ unsafe fn theta_block_avx512<const D: usize, const BEHIND: bool>(
         }
     }
     broken
+}
+
+/// [`theta_run`] on perturbed points (pd::irregular): each bond's own vector
+/// `ξ_k + p_j − p_i`, length and factor; the nonlinear extension from `u + p` as the
+/// bond loop computes it.
+fn theta_run_irregular<const D: usize>(
+    dil: &Dilatation<D>,
+    bonds: &BondSystem<D>,
+    ir: &super::irregular::Irregular<D>,
+    (a, b): (usize, usize),
+    u: &[Vec<f64>; D],
+    linear: bool,
+    q: &mut [f64],
+) {
+    let slots = bonds.state.slots;
+    let scale = dilatation_weights(bonds);
+    let p = &ir.shift;
+    for (i, qi) in (a..b).zip(q.iter_mut()) {
+        let mut sum = 0.0;
+        for (k, o) in bonds.stencil.offsets.iter().enumerate() {
+            if !bonds.state.intact(i, k) {
+                continue;
+            }
+            let at = k * slots + i;
+            let j = (i as isize + o.delta) as usize;
+            let inv = ir.inv_len[at];
+            let e = if linear {
+                let mut e = 0.0;
+                for d in 0..D {
+                    e += (o.xi[d] + (p[d][j] - p[d][i])) * inv * (u[d][j] - u[d][i]);
+                }
+                e
+            } else {
+                let y: [f64; D] =
+                    std::array::from_fn(|d| o.xi[d] + ((u[d][j] + p[d][j]) - (u[d][i] + p[d][i])));
+                let (r, _, _) = stretch(length2(&y), inv, inv * inv);
+                r - 1.0 / inv
+            };
+            sum += dil.theta_coef[k] * scale[at] * e;
+        }
+        let im = dil.inv_m[i];
+        *qi = sum * im * im;
+    }
+}
+
+/// [`force_run`] on perturbed points: each bond's own reference direction.
+fn force_run_irregular<const D: usize>(
+    dil: &Dilatation<D>,
+    bonds: &BondSystem<D>,
+    (a, b): (usize, usize),
+    base: usize,
+    q: &[f64],
+    f: &mut [&mut [f64]],
+) {
+    let slots = bonds.state.slots;
+    let scale = dilatation_weights(bonds);
+    for i in a..b {
+        let mut fi = [0.0; D];
+        for k in 0..bonds.stencil.len() {
+            if !bonds.state.intact(i, k) {
+                continue;
+            }
+            let j = (i as isize + bonds.stencil.offsets[k].delta) as usize;
+            let (xi, inv) = (bonds.xi_at(i, k), bonds.inv_len_at(i, k));
+            let s = scale[k * slots + i] * dil.force_coef[k] * (q[i] + q[j]);
+            for d in 0..D {
+                fi[d] += s * (xi[d] * inv);
+            }
+        }
+        for d in 0..D {
+            f[d][i - base] += fi[d];
+        }
+    }
+}
+
+/// Perturbed points: the dilatation's weights per bond (pd::irregular).
+fn dilatation_weights<const D: usize>(bonds: &BondSystem<D>) -> &[f64] {
+    bonds
+        .irregular
+        .as_ref()
+        .and_then(|ir| ir.dilatation_weight.as_deref())
+        .expect("perturbed LPS bonds carry dilatation weights")
+}
+
+/// The factor of bond `k` of point `i` on its dilatation force `force_coef_k (q_i +
+/// q_j)`: its dilatation weight on perturbed points, its surface-correction factor (or
+/// 1) on the lattice.
+pub fn force_weight<const D: usize>(bonds: &BondSystem<D>, i: usize, k: usize) -> f64 {
+    let at = k * bonds.state.slots + i;
+    match &bonds.irregular {
+        Some(_) => dilatation_weights(bonds)[at],
+        None => bonds.bond_scale.as_ref().map_or(1.0, |s| s[at]),
+    }
 }

@@ -101,9 +101,14 @@ pub struct LatticeSummary {
     /// Largest offset from the cell centre, in spacings.
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub perturbation: Option<f64>,
-    /// What the moment correction of a perturbed arrangement did.
+    /// What the moment correction of a perturbed arrangement did (with the LPS, the
+    /// pair term's).
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub moment_correction: Option<MomentSummary>,
+    /// With the LPS, what the dilatation's own moment correction did (its weights may
+    /// be negative: docs/model.md §1.3).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub dilatation_correction: Option<MomentSummary>,
 }
 
 /// The moment correction's figures (crate::pd::irregular::MomentReport).
@@ -129,23 +134,20 @@ impl LatticeSummary {
             Arrangement::Regular => (None, None),
             Arrangement::Perturbed { amplitude, seed } => (Some(seed), Some(amplitude)),
         };
-        let moment_correction = model
-            .bonds
-            .irregular
-            .as_ref()
-            .and_then(|ir| ir.correction)
-            .map(|r| MomentSummary {
-                constrained_points: r.constrained,
-                iterations: r.iterations,
-                initial_residual: r.initial_residual,
-                residual: r.residual,
-                weight_range: [r.weight_range.0, r.weight_range.1],
-            });
+        let summary = |r: crate::pd::irregular::MomentReport| MomentSummary {
+            constrained_points: r.constrained,
+            iterations: r.iterations,
+            initial_residual: r.initial_residual,
+            residual: r.residual,
+            weight_range: [r.weight_range.0, r.weight_range.1],
+        };
+        let ir = model.bonds.irregular.as_ref();
         Self {
             arrangement: model.arrangement.name().to_string(),
             seed,
             perturbation,
-            moment_correction,
+            moment_correction: ir.and_then(|ir| ir.correction).map(summary),
+            dilatation_correction: ir.and_then(|ir| ir.dilatation_correction).map(summary),
         }
     }
 }

@@ -176,9 +176,17 @@ fn irregular_runs<const D: usize>(
         let inv = &ir.inv_len[k * st.slots + a..k * st.slots + b];
         let w = &scale[k * st.slots + a..k * st.slots + b];
         let coef = bs.coef[k];
+        // The LPS pair term's `g_i + g_j` (pd::lps), after the weight.
+        let pair = bs
+            .pair_factor
+            .as_deref()
+            .map(|p| (&p[a..b], &p[ja..ja + len]));
         for t in 0..len {
             let m = if (words[t] >> bit) & 1 != 0 {
-                w[t]
+                match pair {
+                    Some((gi, gj)) => w[t] * (gi[t] + gj[t]),
+                    None => w[t],
+                }
             } else {
                 0.0
             };
