@@ -453,13 +453,10 @@ fn bench_spec(a: &BenchArgs) -> Result<pdfem::bench::BenchSpec, String> {
     }
     let arrangement = match a.arrangement.as_str() {
         "regular" => pdfem::lattice::Arrangement::Regular,
-        "perturbed" if formulation == Formulation::BondBased => {
-            pdfem::lattice::Arrangement::Perturbed {
-                amplitude: pdfem::lattice::arrangement::DEFAULT_PERTURBATION,
-                seed: 1,
-            }
-        }
-        "perturbed" => return Err("--arrangement perturbed runs bond-based PD only".into()),
+        "perturbed" => pdfem::lattice::Arrangement::Perturbed {
+            amplitude: pdfem::lattice::arrangement::DEFAULT_PERTURBATION,
+            seed: 1,
+        },
         other => {
             return Err(format!(
                 "--arrangement: unknown `{other}`: use regular or perturbed"
