@@ -386,22 +386,29 @@ impl<const D: usize> Dilatation<D> {
             .for_each(|(t, mut ft)| {
                 let base = t * task_len;
                 let rows = t * rows_per_task..((t + 1) * rows_per_task).min(bonds.runs.len());
-                for i in rows.flat_map(|r| bonds.runs[r].iter().flat_map(|&(a, b)| a..b)) {
-                    let mut fi = [0.0; D];
+                // Offsets outer, a run's points inner: the per-bond tables are read
+                // in slot order. Each point still sums its own bonds in offset order.
+                for &(a, b) in rows.flat_map(|r| bonds.runs[r].iter()) {
+                    let len = b - a;
                     for (k, o) in bonds.stencil.offsets.iter().enumerate() {
-                        if !bonds.state.intact(i, k) {
-                            continue;
+                        let (plane, bit) = (k / 64, (k % 64) as u32);
+                        let words = &bonds.state.words[plane * slots + a..plane * slots + b];
+                        let ja = (a as isize + o.delta) as usize;
+                        let wk = &w[k * slots + a..k * slots + b];
+                        let fc = self.force_coef[k];
+                        for t in 0..len {
+                            if (words[t] >> bit) & 1 == 0 {
+                                continue;
+                            }
+                            let (i, j) = (a + t, ja + t);
+                            let y: [f64; D] =
+                                std::array::from_fn(|d| o.xi[d] + (sh[d][j] - sh[d][i]));
+                            let c = wk[t] * fc * (q[i] + q[j]) / length2(&y).sqrt();
+                            for d in 0..D {
+                                let p = &mut ft[d][i - base];
+                                *p = c.mul_add(y[d], *p);
+                            }
                         }
-                        let j = (i as isize + o.delta) as usize;
-                        let y: [f64; D] = std::array::from_fn(|d| o.xi[d] + (sh[d][j] - sh[d][i]));
-                        let r = length2(&y).sqrt();
-                        let c = w[k * slots + i] * self.force_coef[k] * (q[i] + q[j]) / r;
-                        for d in 0..D {
-                            fi[d] = c.mul_add(y[d], fi[d]);
-                        }
-                    }
-                    for d in 0..D {
-                        ft[d][i - base] += fi[d];
                     }
                 }
             });
@@ -1192,31 +1199,37 @@ fn theta_run_irregular<const D: usize>(
     let slots = bonds.state.slots;
     let scale = dilatation_weights(bonds);
     let p = &ir.shift;
-    for (i, qi) in (a..b).zip(q.iter_mut()) {
-        let mut sum = 0.0;
-        for (k, o) in bonds.stencil.offsets.iter().enumerate() {
-            if !bonds.state.intact(i, k) {
+    // Offsets outer, the run's points inner: the per-bond tables in slot order.
+    q.fill(0.0);
+    for (k, o) in bonds.stencil.offsets.iter().enumerate() {
+        let (plane, bit) = (k / 64, (k % 64) as u32);
+        let words = &bonds.state.words[plane * slots + a..plane * slots + b];
+        let ja = (a as isize + o.delta) as usize;
+        let (inv, wk) = (&ir.inv_len[k * slots + a..], &scale[k * slots + a..]);
+        let c = dil.theta_coef[k];
+        for (t, qt) in q.iter_mut().enumerate() {
+            if (words[t] >> bit) & 1 == 0 {
                 continue;
             }
-            let at = k * slots + i;
-            let j = (i as isize + o.delta) as usize;
-            let inv = ir.inv_len[at];
+            let (i, j) = (a + t, ja + t);
             let e = if linear {
                 let mut e = 0.0;
                 for d in 0..D {
-                    e += (o.xi[d] + (p[d][j] - p[d][i])) * inv * (u[d][j] - u[d][i]);
+                    e += (o.xi[d] + (p[d][j] - p[d][i])) * inv[t] * (u[d][j] - u[d][i]);
                 }
                 e
             } else {
                 let y: [f64; D] =
                     std::array::from_fn(|d| o.xi[d] + ((u[d][j] + p[d][j]) - (u[d][i] + p[d][i])));
-                let (r, _, _) = stretch(length2(&y), inv, inv * inv);
-                r - 1.0 / inv
+                let (r, _, _) = stretch(length2(&y), inv[t], inv[t] * inv[t]);
+                r - 1.0 / inv[t]
             };
-            sum += dil.theta_coef[k] * scale[at] * e;
+            *qt += c * wk[t] * e;
         }
-        let im = dil.inv_m[i];
-        *qi = sum * im * im;
+    }
+    for (t, qt) in q.iter_mut().enumerate() {
+        let im = dil.inv_m[a + t];
+        *qt *= im * im;
     }
 }
 
@@ -1231,21 +1244,23 @@ fn force_run_irregular<const D: usize>(
 ) {
     let slots = bonds.state.slots;
     let scale = dilatation_weights(bonds);
-    for i in a..b {
-        let mut fi = [0.0; D];
-        for k in 0..bonds.stencil.len() {
-            if !bonds.state.intact(i, k) {
+    // Offsets outer, the run's points inner, as [`theta_run_irregular`].
+    for (k, o) in bonds.stencil.offsets.iter().enumerate() {
+        let (plane, bit) = (k / 64, (k % 64) as u32);
+        let words = &bonds.state.words[plane * slots + a..plane * slots + b];
+        let ja = (a as isize + o.delta) as usize;
+        let inv = &bonds.irregular.as_ref().expect("perturbed bonds").inv_len[k * slots + a..];
+        let sh = &bonds.irregular.as_ref().expect("perturbed bonds").shift;
+        let wk = &scale[k * slots + a..];
+        for t in 0..b - a {
+            if (words[t] >> bit) & 1 == 0 {
                 continue;
             }
-            let j = (i as isize + bonds.stencil.offsets[k].delta) as usize;
-            let (xi, inv) = (bonds.xi_at(i, k), bonds.inv_len_at(i, k));
-            let s = scale[k * slots + i] * dil.force_coef[k] * (q[i] + q[j]);
+            let (i, j) = (a + t, ja + t);
+            let s = wk[t] * dil.force_coef[k] * (q[i] + q[j]);
             for d in 0..D {
-                fi[d] += s * (xi[d] * inv);
+                f[d][i - base] += s * ((o.xi[d] + (sh[d][j] - sh[d][i])) * inv[t]);
             }
-        }
-        for d in 0..D {
-            f[d][i - base] += fi[d];
         }
     }
 }
