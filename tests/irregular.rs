@@ -150,15 +150,21 @@ fn perturbed_bonds_conserve_momentum() {
 }
 
 fn perturbed_bonds_conserve_momentum_with(surface: bool) {
-    let case = example(
-        "examples/plate_tension_pd.toml",
-        &[
-            "lattice.arrangement=\"perturbed\"",
-            "lattice.seed=11",
-            &format!("model.surface_correction={surface}"),
-            "lattice.spacing=0.02",
-        ],
-    );
+    let sc = format!("model.surface_correction={surface}");
+    perturbed_forces_conserve_momentum("examples/plate_tension_pd.toml", &[&sc]);
+}
+
+/// The internal forces of `path` (pure PD, perturbed, seed 11, Δ = 0.02 m, and `sets`)
+/// under random displacements of a thousandth of a spacing (no bond near s0) sum to
+/// zero.
+fn perturbed_forces_conserve_momentum(path: &str, sets: &[&str]) {
+    let mut all = vec![
+        "lattice.arrangement=\"perturbed\"",
+        "lattice.seed=11",
+        "lattice.spacing=0.02",
+    ];
+    all.extend_from_slice(sets);
+    let case = example(path, &all);
     let mut su = setup::<2>(&case).unwrap();
     let m = &mut su.model;
     let slots = m.slots();
@@ -169,7 +175,6 @@ fn perturbed_bonds_conserve_momentum_with(surface: bool) {
         state ^= state << 17;
         (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
     };
-    // Random displacements of a thousandth of a spacing: no bond near s0.
     let mut u = [vec![0.0; slots], vec![0.0; slots]];
     let nodes: Vec<usize> = m.nodes().collect();
     for &i in &nodes {
@@ -178,8 +183,7 @@ fn perturbed_bonds_conserve_momentum_with(surface: bool) {
         }
     }
     let mut f = [vec![0.0; slots], vec![0.0; slots]];
-    let broken = m.bonds.set_forces(&u, &mut f);
-    assert_eq!(broken, 0);
+    assert_eq!(m.internal_force_on(&u, &mut f, None), 0);
     let (mut sum, mut largest) = ([0.0f64; 2], 0.0f64);
     for &i in &nodes {
         for d in 0..2 {
@@ -189,7 +193,7 @@ fn perturbed_bonds_conserve_momentum_with(surface: bool) {
     }
     let net = sum[0].hypot(sum[1]);
     println!(
-        "surface correction {surface}: net force {net:.3e} N, largest {largest:.3e} N: {:.2e}",
+        "{path} {sets:?}: net force {net:.3e} N, largest {largest:.3e} N: {:.2e}",
         net / largest
     );
     assert!(net <= 1e-12 * largest, "{net:e} against {largest:e}");
@@ -477,42 +481,5 @@ fn perturbed_lps_coupled_plate_in_tension_is_exact() {
 /// displacement field (pair and dilatation terms) sum to zero.
 #[test]
 fn perturbed_lps_forces_conserve_momentum() {
-    let case = example(
-        "examples/plate_tension_lps.toml",
-        &[
-            "lattice.arrangement=\"perturbed\"",
-            "lattice.seed=11",
-            "lattice.spacing=0.02",
-            "fem.layer=0",
-        ],
-    );
-    let mut su = setup::<2>(&case).unwrap();
-    let m = &mut su.model;
-    let slots = m.slots();
-    let mut state = 0x2545_f491_4f6c_dd1du64;
-    let mut next = || {
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-    };
-    let nodes: Vec<usize> = m.nodes().collect();
-    let mut u = [vec![0.0; slots], vec![0.0; slots]];
-    for &i in &nodes {
-        for d in 0..2 {
-            u[d][i] = 2.5e-5 * next() * 1e-3;
-        }
-    }
-    let mut f = [vec![0.0; slots], vec![0.0; slots]];
-    assert_eq!(m.internal_force_on(&u, &mut f, None), 0);
-    let (mut sum, mut largest) = ([0.0f64; 2], 0.0f64);
-    for &i in &nodes {
-        for d in 0..2 {
-            sum[d] += f[d][i];
-        }
-        largest = largest.max(f[0][i].hypot(f[1][i]));
-    }
-    let net = sum[0].hypot(sum[1]);
-    println!("perturbed LPS: net force {net:.3e} N, largest {largest:.3e} N");
-    assert!(net <= 1e-12 * largest, "{net:e} against {largest:e}");
+    perturbed_forces_conserve_momentum("examples/plate_tension_lps.toml", &["fem.layer=0"]);
 }

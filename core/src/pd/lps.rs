@@ -376,42 +376,30 @@ impl<const D: usize> Dilatation<D> {
         let (q, sh) = (&self.scratch, &self.shifted);
         let slots = bonds.state.slots;
         let w = dilatation_weights(bonds);
-        let row_len = bonds.row_len;
-        let rows_per_task = TASK_SLOTS.div_ceil(row_len).max(1);
-        let task_len = rows_per_task * row_len;
-        let mut fp: Vec<&mut [f64]> = f.iter_mut().map(|v| v.as_mut_slice()).collect();
-        row_slices(&mut fp, task_len)
-            .into_par_iter()
-            .enumerate()
-            .for_each(|(t, mut ft)| {
-                let base = t * task_len;
-                let rows = t * rows_per_task..((t + 1) * rows_per_task).min(bonds.runs.len());
-                // Offsets outer, a run's points inner: the per-bond tables are read
-                // in slot order. Each point still sums its own bonds in offset order.
-                for &(a, b) in rows.flat_map(|r| bonds.runs[r].iter()) {
-                    let len = b - a;
-                    for (k, o) in bonds.stencil.offsets.iter().enumerate() {
-                        let (plane, bit) = (k / 64, (k % 64) as u32);
-                        let words = &bonds.state.words[plane * slots + a..plane * slots + b];
-                        let ja = (a as isize + o.delta) as usize;
-                        let wk = &w[k * slots + a..k * slots + b];
-                        let fc = self.force_coef[k];
-                        for t in 0..len {
-                            if (words[t] >> bit) & 1 == 0 {
-                                continue;
-                            }
-                            let (i, j) = (a + t, ja + t);
-                            let y: [f64; D] =
-                                std::array::from_fn(|d| o.xi[d] + (sh[d][j] - sh[d][i]));
-                            let c = wk[t] * fc * (q[i] + q[j]) / length2(&y).sqrt();
-                            for d in 0..D {
-                                let p = &mut ft[d][i - base];
-                                *p = c.mul_add(y[d], *p);
-                            }
-                        }
+        // Offsets outer, a run's points inner: the per-bond tables are read in slot
+        // order. Each point still sums its own bonds in offset order.
+        for_each_run(bonds, f, |(a, b), base, ft| {
+            let len = b - a;
+            for (k, o) in bonds.stencil.offsets.iter().enumerate() {
+                let (plane, bit) = (k / 64, (k % 64) as u32);
+                let words = &bonds.state.words[plane * slots + a..plane * slots + b];
+                let ja = (a as isize + o.delta) as usize;
+                let wk = &w[k * slots + a..k * slots + b];
+                let fc = self.force_coef[k];
+                for t in 0..len {
+                    if (words[t] >> bit) & 1 == 0 {
+                        continue;
+                    }
+                    let (i, j) = (a + t, ja + t);
+                    let y: [f64; D] = std::array::from_fn(|d| o.xi[d] + (sh[d][j] - sh[d][i]));
+                    let c = wk[t] * fc * (q[i] + q[j]) / length2(&y).sqrt();
+                    for d in 0..D {
+                        let p = &mut ft[d][i - base];
+                        *p = c.mul_add(y[d], *p);
                     }
                 }
-            });
+            }
+        });
     }
 
     /// The trace of the FEM strain at FEM node `j` (–): the mean over its elements of
@@ -443,26 +431,13 @@ impl<const D: usize> Dilatation<D> {
     /// reference directions in place of the deformed ones. (The nonlinear forces are
     /// the bond loop's, [`BondSystem::set_forces_lps`].)
     pub fn add_linear_forces(&self, bonds: &BondSystem<D>, q: &[f64], f: &mut [Vec<f64>; D]) {
-        let row_len = bonds.row_len;
-        let rows_per_task = TASK_SLOTS.div_ceil(row_len).max(1);
-        let task_len = rows_per_task * row_len;
-        let mut fp: Vec<&mut [f64]> = f.iter_mut().map(|v| v.as_mut_slice()).collect();
-        row_slices(&mut fp, task_len)
-            .into_par_iter()
-            .enumerate()
-            .for_each(|(t, mut ft)| {
-                let base = t * task_len;
-                let rows = t * rows_per_task..((t + 1) * rows_per_task).min(bonds.runs.len());
-                for r in rows {
-                    for &(a, b) in &bonds.runs[r] {
-                        if bonds.irregular.is_some() {
-                            force_run_irregular(self, bonds, (a, b), base, q, &mut ft);
-                        } else {
-                            force_run(self, bonds, a, b, base, q, &mut ft);
-                        }
-                    }
-                }
-            });
+        for_each_run(bonds, f, |(a, b), base, ft| {
+            if bonds.irregular.is_some() {
+                force_run_irregular(self, bonds, (a, b), base, q, ft);
+            } else {
+                force_run(self, bonds, a, b, base, q, ft);
+            }
+        });
     }
 
     /// The dilatation energy `Σ_i (B/2) θ_i² V` (J) of the PD points under `u` (m); the
@@ -1283,4 +1258,27 @@ pub fn force_weight<const D: usize>(bonds: &BondSystem<D>, i: usize, k: usize) -
         Some(_) => dilatation_weights(bonds)[at],
         None => bonds.bond_scale.as_ref().map_or(1.0, |s| s[at]),
     }
+}
+
+/// Calls `body` on every run `(a, b)` of PD points with the force planes' chunk that
+/// holds it (its first slot `base`), tasks of whole rows in parallel: each point's
+/// force is written by its own task only.
+fn for_each_run<const D: usize>(
+    bonds: &BondSystem<D>,
+    f: &mut [Vec<f64>; D],
+    body: impl Fn((usize, usize), usize, &mut [&mut [f64]]) + Sync,
+) {
+    let row_len = bonds.row_len;
+    let rows_per_task = TASK_SLOTS.div_ceil(row_len).max(1);
+    let task_len = rows_per_task * row_len;
+    let mut fp: Vec<&mut [f64]> = f.iter_mut().map(|v| v.as_mut_slice()).collect();
+    row_slices(&mut fp, task_len)
+        .into_par_iter()
+        .enumerate()
+        .for_each(|(t, mut ft)| {
+            let rows = t * rows_per_task..((t + 1) * rows_per_task).min(bonds.runs.len());
+            for &run in rows.flat_map(|r| bonds.runs[r].iter()) {
+                body(run, t * task_len, &mut ft);
+            }
+        });
 }
