@@ -397,7 +397,14 @@ fn perturbed_bond_forces_are_the_same_bits_in_every_compiled_form() {
 fn perturbed_lps_forces_are_the_same_bits_in_every_compiled_form() {
     perturbed_forces_in_every_compiled_form(
         "examples/plate_tension_lps.toml",
-        &["lattice.spacing=0.02", "material.critical_stretch=0.01"],
+        // A 0.5 m plate (25 × 25 points): the dilatation's correction costs 1 s, not 6.
+        &[
+            "lattice.spacing=0.02",
+            "material.critical_stretch=0.01",
+            "geometry.body={type=\"box\", min=[-0.25, -0.25], max=[0.25, 0.25]}",
+            "sets.left={type=\"box\", min=[-0.25, -0.25], max=[-0.24, 0.25]}",
+            "sets.right={type=\"box\", min=[0.24, -0.25], max=[0.25, 0.25]}",
+        ],
     );
 }
 
@@ -481,5 +488,13 @@ fn perturbed_lps_coupled_plate_in_tension_is_exact() {
 /// displacement field (pair and dilatation terms) sum to zero.
 #[test]
 fn perturbed_lps_forces_conserve_momentum() {
-    perturbed_forces_conserve_momentum("examples/plate_tension_lps.toml", &["fem.layer=0"]);
+    perturbed_forces_conserve_momentum(
+        "examples/plate_tension_lps.toml",
+        &[
+            "fem.layer=0",
+            "geometry.body={type=\"box\", min=[-0.25, -0.25], max=[0.25, 0.25]}",
+            "sets.left={type=\"box\", min=[-0.25, -0.25], max=[-0.24, 0.25]}",
+            "sets.right={type=\"box\", min=[0.24, -0.25], max=[0.25, 0.25]}",
+        ],
+    );
 }
