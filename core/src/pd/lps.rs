@@ -121,7 +121,7 @@ impl<const D: usize> Dilatation<D> {
                         Some((_, scale)) => {
                             let g = scale[k * slots + i];
                             m += w[k] * g * bonds.length_at(i, k);
-                            t += d * w[k] * g;
+                            t += d * w[k] * g.abs();
                         }
                         None => m += w[k] * o.length * o.length,
                     }
@@ -556,7 +556,7 @@ impl<const D: usize> Dilatation<D> {
         let mut fsum = 0.0;
         for k in 0..bonds.stencil.len() {
             if bonds.state.intact(i, k) {
-                fsum += force_weight(bonds, i, k) * self.force_coef[k].abs();
+                fsum += (force_weight(bonds, i, k) * self.force_coef[k]).abs();
             }
         }
         let inv_m = self.inv_m[i].max(1.0 / self.m0);
