@@ -128,6 +128,10 @@ struct BenchArgs {
     /// ran), so one machine can time all of its forms.
     #[arg(long, default_value = "auto")]
     isa: String,
+    /// The bond loop's arithmetic: f64, or f32 (bond stretch and force in single
+    /// precision, sums and time integration in f64; bond-based, regular lattice).
+    #[arg(long, default_value = "f64")]
+    precision: String,
     /// explicit (bond loop), or a static solve of the paper's example 1 with
     /// `--side` nodes per side: direct, krylov, adr.
     #[arg(long, default_value = "explicit")]
@@ -412,8 +416,8 @@ fn bench(a: &BenchArgs) -> ExitCode {
     };
     if is_root() {
         println!(
-            "pdfem_bench dim={} formulation={} arrangement={} points={} bonds_per_point={:.2} steps={} threads={} wall_s={:.3} bond_evals_per_s={:.4e} median_bond_evals_per_s={:.4e} peak_rss_mib={:.1} bytes_per_point={:.0} broken={} fem_nodes={} u_crc32={:08x} cpu={} kernel={}{}",
-            a.dim, spec.formulation.name(), spec.arrangement.name(), r.points, r.bonds_per_point, r.steps, r.threads, r.wall_s, r.bond_evals_per_s, r.median_bond_evals_per_s, r.peak_rss_mib, r.peak_rss_mib * 1048576.0 / r.points as f64, r.broken, r.fem_nodes, r.u_crc32, pdfem::numeric::simd::cpu(), r.kernel.name(), rank_figures(&r)
+            "pdfem_bench dim={} formulation={} arrangement={} precision={} points={} bonds_per_point={:.2} steps={} threads={} wall_s={:.3} bond_evals_per_s={:.4e} median_bond_evals_per_s={:.4e} peak_rss_mib={:.1} bytes_per_point={:.0} broken={} fem_nodes={} u_crc32={:08x} cpu={} kernel={}{}",
+            a.dim, spec.formulation.name(), spec.arrangement.name(), spec.precision.name(), r.points, r.bonds_per_point, r.steps, r.threads, r.wall_s, r.bond_evals_per_s, r.median_bond_evals_per_s, r.peak_rss_mib, r.peak_rss_mib * 1048576.0 / r.points as f64, r.broken, r.fem_nodes, r.u_crc32, pdfem::numeric::simd::cpu(), r.kernel.name(), rank_figures(&r)
         );
     }
     ExitCode::SUCCESS
@@ -474,6 +478,11 @@ fn bench_spec(a: &BenchArgs) -> Result<pdfem::bench::BenchSpec, String> {
             ))
         }
     };
+    let precision = match a.precision.as_str() {
+        "f64" => pdfem::pd::force::Precision::F64,
+        "f32" => pdfem::pd::force::Precision::F32,
+        other => return Err(format!("--precision: unknown `{other}`: use f64 or f32")),
+    };
     if !(a.stretch.is_finite() && a.stretch > 0.0) {
         return Err(format!(
             "--stretch: must be a positive number (units of the critical stretch), got {}",
@@ -508,6 +517,7 @@ fn bench_spec(a: &BenchArgs) -> Result<pdfem::bench::BenchSpec, String> {
         pencils: a.pencils,
         arrangement,
         isa,
+        precision,
     })
 }
 

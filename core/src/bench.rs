@@ -34,6 +34,8 @@ pub struct BenchSpec {
     /// Run the bond sweeps in this form or a narrower one the CPU has
     /// ([`crate::numeric::simd::Isa::at_most`]); `None`: the widest the CPU has.
     pub isa: Option<crate::numeric::simd::Isa>,
+    /// The bond loop's arithmetic (f32: bond-based on the regular lattice).
+    pub precision: crate::pd::force::Precision,
 }
 
 /// A benchmark result.
@@ -181,7 +183,20 @@ fn bench_dim<const D: usize>(spec: &BenchSpec) -> Result<BenchResult, crate::Inp
     if let Some(cap) = spec.isa {
         model.bonds.limit_isa(cap);
     }
-    let kernel = model.bonds.isa();
+    model.bonds.set_precision(spec.precision).map_err(|what| {
+        crate::InputError::new(
+            "--precision",
+            format!("f32 does not run {what}"),
+            "use --formulation bond-based --arrangement regular with f32",
+        )
+    })?;
+    // The single-precision loop's widest form is AVX2's (pd::force::single).
+    let kernel = match (spec.precision, model.bonds.isa()) {
+        (crate::pd::force::Precision::F32, crate::numeric::simd::Isa::Avx512) => {
+            crate::numeric::simd::Isa::Avx2
+        }
+        (_, isa) => isa,
+    };
     let whole = 0..model.slots();
     let own = part
         .as_ref()

@@ -537,6 +537,50 @@ pub fn setup<const D: usize>(case: &CaseSpec) -> Result<Setup<D>, InputError> {
 }
 
 /// [`setup`] on one rank of a run split across processes: with
+/// `model.precision = "f32"` runs the bond loop of explicit dynamics of bond-based PD
+/// on the regular lattice (pd::force::single): refuse everything else, naming it.
+fn check_precision(case: &CaseSpec) -> Result<(), InputError> {
+    if case.model.precision == crate::pd::force::Precision::F64 {
+        return Ok(());
+    }
+    let refuse = |what: &str, fix: &str| {
+        Err(InputError::new(
+            "model.precision",
+            format!("\"f32\" {what}"),
+            format!("{fix}, or leave model.precision out (f64)"),
+        ))
+    };
+    if case.solver.kind != "explicit" {
+        return refuse(
+            &format!("runs explicit dynamics only, and solver.type is \"{}\": a relaxation or a linear solve converges to f64's tolerances, which f32 forces cannot meet", case.solver.kind),
+            "use solver.type = \"explicit\"",
+        );
+    }
+    let m = &case.model;
+    if m.formulation == crate::material::Formulation::Lps {
+        return refuse(
+            "runs bond-based PD only",
+            "use model.formulation = \"bond-based\"",
+        );
+    }
+    if m.symmetric_sums {
+        return refuse(
+            "does not run the paired gather",
+            "leave model.symmetric_sums out",
+        );
+    }
+    if case.lattice().arrangement.as_deref().unwrap_or("regular") != "regular" {
+        return refuse(
+            "runs on the regular lattice only",
+            "use lattice.arrangement = \"regular\"",
+        );
+    }
+    if case.adaptive.is_some() {
+        return refuse("does not run adaptive switching", "remove [adaptive]");
+    }
+    Ok(())
+}
+
 /// `Some((rank, ranks, pieces))` the model is that rank's part
 /// (crate::coupling::Model::build_part; with `pieces > 1`, of a pencil split,
 /// Model::build_pencil_part); the node sets, loads and observers are the whole
@@ -552,6 +596,17 @@ pub fn setup_part<const D: usize>(
         Some((rank, ranks, pieces)) => Model::<D>::build_pencil_part(&spec, rank, ranks, pieces)?.0,
     };
     model.bonds.symmetric_sums = case.model.symmetric_sums;
+    check_precision(case)?;
+    model
+        .bonds
+        .set_precision(case.model.precision)
+        .map_err(|what| {
+            InputError::new(
+                "model.precision",
+                format!("\"f32\" does not run {what}"),
+                "leave model.precision out (f64)",
+            )
+        })?;
     let tol = 1e-9 * model.grid.spacing;
     let mut sets: BTreeMap<String, Vec<usize>> = BTreeMap::new();
     // A part lists `all` only where a key names it: 8 bytes a node of the whole

@@ -121,6 +121,13 @@ fn refuse_lattice_keys(case: &CaseSpec) -> Result<(), InputError> {
             "give the region where the crack may run as PD: [pd] regions = [{ physical = \"NAME\" }] and horizon",
         ));
     }
+    if case.model.precision != crate::pd::force::Precision::F64 {
+        return Err(InputError::new(
+            "model.precision",
+            "\"f32\" runs the lattice's bond loop only; a mesh's bonds are neighbour lists in f64",
+            "leave model.precision out (f64), or give the part as a lattice body",
+        ));
+    }
     if m.s0_calibration.is_some() {
         return Err(refuse(
             "material.s0_calibration",

@@ -166,6 +166,11 @@ pub struct ModelSection {
     /// stays point-symmetric to the last bit (default false: half the speed).
     #[serde(default)]
     pub symmetric_sums: bool,
+    /// The bond loop's arithmetic: `"f64"` (default) or `"f32"` (bond stretch and force
+    /// in single precision, their sums and the time integration in f64; explicit
+    /// dynamics of bond-based PD on the regular lattice).
+    #[serde(default)]
+    pub precision: crate::pd::force::Precision,
 }
 
 fn default_kernel() -> Kernel {

@@ -203,6 +203,12 @@ pub struct BondSystem<const D: usize> {
     /// The per-bond geometry of points off their cell centres (pd::irregular);
     /// `None` on the regular lattice, whose bonds are the stencil's.
     pub irregular: Option<super::irregular::Irregular<D>>,
+    /// The arithmetic of the bond loop: f64, or stretch and force in f32
+    /// (force/single.rs). Set with [`Self::set_precision`], which refuses what f32 does
+    /// not run.
+    pub(crate) precision: super::force::Precision,
+    /// The single-precision loop's f32 copies (scratch, refilled at every sweep).
+    pub(crate) single: super::force::Single<D>,
 }
 
 impl<const D: usize> BondSystem<D> {
@@ -216,6 +222,30 @@ impl<const D: usize> BondSystem<D> {
     /// Every form computes the same bits (pd::force::stretch).
     pub fn limit_isa(&mut self, cap: Isa) {
         self.isa = Isa::at_most(cap);
+    }
+
+    /// The arithmetic of the bond loop.
+    pub fn precision(&self) -> super::force::Precision {
+        self.precision
+    }
+
+    /// Runs the bond loop in `precision`. f32 runs bond-based PD on the regular
+    /// lattice with per-bond sums in any order (not [`Self::symmetric_sums`]); the
+    /// error names what else the system holds.
+    pub fn set_precision(&mut self, precision: super::force::Precision) -> Result<(), String> {
+        if precision == super::force::Precision::F32 {
+            if self.pair_factor.is_some() {
+                return Err("the LPS".into());
+            }
+            if self.irregular.is_some() {
+                return Err("points off their cell centres".into());
+            }
+            if self.symmetric_sums {
+                return Err("the paired gather (symmetric sums)".into());
+            }
+        }
+        self.precision = precision;
+        Ok(())
     }
 
     /// Builds bonds for every PD point to every present neighbour in its stencil, then
@@ -284,6 +314,8 @@ impl<const D: usize> BondSystem<D> {
             held_runs,
             isa: Isa::detected(),
             irregular: None,
+            precision: super::force::Precision::F64,
+            single: Default::default(),
         };
         sys.cut(grid, spec.cracks);
         sys

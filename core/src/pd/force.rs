@@ -46,9 +46,11 @@ mod linear;
 mod paired;
 mod plan;
 mod scalar;
+pub(crate) mod single;
 pub(crate) mod stretch;
 
 pub(crate) use plan::{layout_of, SweepPlan};
+pub use single::Precision;
 
 /// Nodes per block of the inner loop: the block's forces and bond words stay in L1.
 const BLOCK: usize = 256;
@@ -118,6 +120,11 @@ impl<const D: usize> BondSystem<D> {
         // Points off their cell centres: the loop sweeps u + p (pd::irregular).
         let shifted = self.shifted(u);
         let u = shifted.as_ref().unwrap_or(u);
+        let single = (self.precision == Precision::F32).then(|| {
+            debug_assert!(lps.is_none() && self.irregular.is_none());
+            self.single.fill(u, &self.s_crit);
+            &self.single
+        });
         let plan = &self.plan;
         let (slab, group) = (plan.slab, plan.group);
         let group_len = group * self.row_len;
@@ -139,6 +146,7 @@ impl<const D: usize> BondSystem<D> {
                 (g, q, fc)
             }),
             slots,
+            single,
         };
         let runs = &self.runs;
         let window = self.window;
@@ -313,6 +321,43 @@ struct Ctx<'a, const D: usize> {
     lps: Option<(&'a [f64], &'a [f64], &'a [f64])>,
     slots: usize,
     isa: Isa,
+    /// `model.precision = "f32"`: the f32 copies the single-precision loop reads.
+    single: Option<&'a Single<D>>,
+}
+
+/// The f32 copies of the displacements (m) and critical stretches that the
+/// single-precision loop reads (force/single.rs), refilled at every sweep: the state
+/// stays f64.
+#[derive(Clone, Debug)]
+pub struct Single<const D: usize> {
+    u: [Vec<f32>; D],
+    s: Vec<f32>,
+}
+
+impl<const D: usize> Default for Single<D> {
+    fn default() -> Self {
+        Single {
+            u: std::array::from_fn(|_| Vec::new()),
+            s: Vec::new(),
+        }
+    }
+}
+
+impl<const D: usize> Single<D> {
+    /// Rounds `u` (m) and `s_crit` to f32 (an infinite critical stretch stays infinite).
+    fn fill(&mut self, u: &[Vec<f64>; D], s_crit: &[f64]) {
+        let round = |dst: &mut Vec<f32>, src: &[f64]| {
+            dst.resize(src.len(), 0.0);
+            dst.par_iter_mut()
+                .zip(src)
+                .with_min_len(MIN_SLAB)
+                .for_each(|(a, b)| *a = *b as f32);
+        };
+        for d in 0..D {
+            round(&mut self.u[d], &u[d]);
+        }
+        round(&mut self.s, s_crit);
+    }
 }
 
 /// A block `[lo, hi)` of slots within one group of rows; `base` is the first slot of
@@ -440,6 +485,12 @@ pub(super) trait Kernel {
     unsafe fn run<const D: usize, const MODE: u8>(lane: &Lane<D>, words: &mut [u64]) -> u64 {
         // SAFETY: the caller's.
         unsafe {
+            if lane.single.is_some() {
+                return match lane.scale.is_some() {
+                    true => Self::single::<D, MODE, true>(lane, words),
+                    false => Self::single::<D, MODE, false>(lane, words),
+                };
+            }
             match (
                 lane.scale.is_some(),
                 lane.lps.is_some(),
@@ -470,6 +521,16 @@ pub(super) trait Kernel {
         lane: &Lane<D>,
         words: &mut [u64],
     ) -> u64;
+
+    /// The single-precision loop (force/single.rs), with per-bond factors (`SCALED`)
+    /// or without.
+    ///
+    /// # Safety
+    /// As [`Kernel::run`], with `lane.single` set.
+    unsafe fn single<const D: usize, const MODE: u8, const SCALED: bool>(
+        lane: &Lane<D>,
+        words: &mut [u64],
+    ) -> u64;
 }
 
 /// One offset's constants and the block's pointers: entry `i` of the block's earlier
@@ -496,6 +557,8 @@ pub(super) struct Lane<const D: usize> {
     /// factors `c` per block entry, applied to the later ends after the loop
     /// ([`scalar::apply_later`]); `None`: applied as the loop goes.
     pub later: Option<([*mut f64; D], *mut f64)>,
+    /// `model.precision = "f32"`: the offset's constants and the block's planes in f32.
+    pub single: Option<single::Lane32<D>>,
 }
 
 /// The buffers of the offsets whose later ends are applied after the loop, one per
@@ -632,6 +695,18 @@ unsafe fn offset_with<const D: usize, const MODE: u8, K: Kernel>(
         // SAFETY: `li + n ≤ flen`: the block lies inside the task's planes.
         f: std::array::from_fn(|d| unsafe { fp[d].add(li) }),
         later,
+        single: ctx.single.map(|sg| {
+            let _ = (&sg.u[0][j0..j0 + n], &sg.s[j0..j0 + n]);
+            let inv = inv_len as f32;
+            single::Lane32 {
+                xi: std::array::from_fn(|d| o.xi[d] as f32),
+                coef: ctx.sys_coef[k] as f32,
+                inv,
+                inv2: inv * inv,
+                u: std::array::from_fn(|d| sg.u[d][b.lo..b.hi].as_ptr()),
+                s: sg.s[b.lo..b.hi].as_ptr(),
+            }
+        }),
     };
     let words = &mut w[k / 64][li..li + n];
     // SAFETY: every pointer above covers `n` entries (`pd` n + 8), the later ends'

@@ -8,6 +8,7 @@
 //! and hands the block's last `n mod 4` bonds to the scalar kernel.
 
 use super::scalar::{apply_later, bond};
+use super::single;
 use super::{Kernel, Lane, BEHIND, SCATTER, SCATTER_ROW};
 use crate::pd::force::stretch::{NEAR, P1, P2, P3, P4};
 use std::arch::x86_64::*;
@@ -28,6 +29,14 @@ impl Kernel for Avx2 {
     ) -> u64 {
         // SAFETY: the caller's (Kernel::run).
         unsafe { run::<D, MODE, SCALED, LPS, PER_BOND>(lane, words) }
+    }
+
+    unsafe fn single<const D: usize, const MODE: u8, const SCALED: bool>(
+        lane: &Lane<D>,
+        words: &mut [u64],
+    ) -> u64 {
+        // SAFETY: the caller's (Kernel::run).
+        unsafe { run_single::<D, MODE, SCALED>(lane, words) }
     }
 }
 
@@ -221,28 +230,238 @@ unsafe fn run<
         for t in n4..n {
             broken += bond::<D, MODE, SCALED, LPS, PER_BOND>(l, wp, t);
         }
-        if let (SCATTER_ROW, Some((eb, cb))) = (MODE, l.later) {
-            // Each entry's later end is another slot: any order gives the same sums.
-            let mut i = 0;
-            while i < n4 {
-                let c = _mm256_loadu_pd(cb.add(i));
-                let j = i as isize + delta;
-                let on = _mm256_and_pd(
-                    pd_lanes(l.pd.offset(j)),
-                    _mm256_cmp_pd::<_CMP_NEQ_UQ>(c, _mm256_setzero_pd()),
+        if let (SCATTER_ROW, Some(later)) = (MODE, l.later) {
+            apply_later_vec(l, later, n);
+        }
+    }
+    broken
+}
+
+/// The later ends of an offset shorter than a vector, four entries a vector, from the
+/// buffers the loop filled for all `n` entries (as [`apply_later`]).
+///
+/// # Safety
+/// As [`Kernel::run`], with AVX2 and FMA; `later` holds `n` entries.
+#[target_feature(enable = "avx2,fma")]
+unsafe fn apply_later_vec<const D: usize>(
+    l: &Lane<D>,
+    (eb, cb): ([*mut f64; D], *mut f64),
+    n: usize,
+) {
+    let n4 = n / 4 * 4;
+    // SAFETY: entries `i .. i + 4 ≤ n4` and their later ends: the caller's ranges.
+    unsafe {
+        // Each entry's later end is another slot: any order gives the same sums.
+        let mut i = 0;
+        while i < n4 {
+            let c = _mm256_loadu_pd(cb.add(i));
+            let j = i as isize + l.delta;
+            let on = _mm256_and_pd(
+                pd_lanes(l.pd.offset(j)),
+                _mm256_cmp_pd::<_CMP_NEQ_UQ>(c, _mm256_setzero_pd()),
+            );
+            if _mm256_movemask_pd(on) != 0 {
+                let c = _mm256_and_pd(c, on);
+                for d in 0..D {
+                    let e = _mm256_and_pd(_mm256_loadu_pd(eb[d].add(i)), on);
+                    let p = l.f[d].offset(j);
+                    // fma(−0, 0, F) = F: the lanes that are off keep their bits.
+                    _mm256_storeu_pd(p, _mm256_fnmadd_pd(c, e, _mm256_loadu_pd(p)));
+                }
+            }
+            i += 4;
+        }
+        apply_later(l, (eb, cb), n4, n);
+    }
+}
+
+/// The eight-lane pd flags of the later ends at `p`: all ones where the slot is a PD
+/// point.
+///
+/// # Safety
+/// AVX2; eight bytes at `p`.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn pd_lanes8(p: *const u8) -> __m256 {
+    // SAFETY: the caller's.
+    let b = unsafe { _mm_loadl_epi64(p as *const __m128i) };
+    let fem = _mm256_cmpeq_epi32(_mm256_cvtepu8_epi32(b), _mm256_setzero_si256());
+    _mm256_castsi256_ps(_mm256_xor_si256(fem, _mm256_set1_epi32(-1)))
+}
+
+/// The two halves of eight f32 lanes as four-lane f64 vectors (exact).
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn widen(x: __m256) -> (__m256d, __m256d) {
+    (
+        _mm256_cvtps_pd(_mm256_castps256_ps128(x)),
+        _mm256_cvtps_pd(_mm256_extractf128_ps::<1>(x)),
+    )
+}
+
+/// Eight 32-bit lane masks as two four-lane 64-bit masks.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn widen_mask(m: __m256) -> (__m256i, __m256i) {
+    let m = _mm256_castps_si256(m);
+    (
+        _mm256_cvtepi32_epi64(_mm256_castsi256_si128(m)),
+        _mm256_cvtepi32_epi64(_mm256_extracti128_si256::<1>(m)),
+    )
+}
+
+/// The single-precision loop (force/single.rs), eight bonds a vector, forces summed in
+/// f64: the bits of [`single::bond`], which takes the block's last `n mod 8` entries.
+///
+/// # Safety
+/// As [`Kernel::run`], with AVX2 and FMA and `l.single` set.
+#[target_feature(enable = "avx2,fma")]
+pub(super) unsafe fn run_single<const D: usize, const MODE: u8, const SCALED: bool>(
+    l: &Lane<D>,
+    words: &mut [u64],
+) -> u64 {
+    let Some(sg) = l.single.as_ref() else {
+        return 0;
+    };
+    let n = words.len();
+    let n8 = n / 8 * 8;
+    let vxi: [__m256; D] = std::array::from_fn(|d| _mm256_set1_ps(sg.xi[d]));
+    let vcoef = _mm256_set1_ps(sg.coef);
+    let (vinv, vinv2) = (_mm256_set1_ps(sg.inv), _mm256_set1_ps(sg.inv2));
+    let high = l.bit >= 32;
+    let vbit32 = _mm256_set1_epi32((1u32 << (l.bit % 32)) as i32);
+    let vbit = _mm256_set1_epi64x((1u64 << l.bit) as i64);
+    let scale = l.scale.unwrap_or(std::ptr::null());
+    let one = _mm256_set1_ps(1.0);
+    let wp = words.as_mut_ptr();
+    let mut broken = 0u64;
+    let mut i = 0;
+    // SAFETY: every load and store: entries `i .. i + 8 ≤ n8 ≤ n` and their later
+    // ends, inside the ranges the caller guarantees.
+    unsafe {
+        while i < n8 {
+            let j = i as isize + l.delta;
+            let w0 = _mm256_loadu_si256(wp.add(i) as *const __m256i);
+            let w1 = _mm256_loadu_si256(wp.add(i + 4) as *const __m256i);
+            // The 32-bit half of each word that holds the bit, in entry order: the
+            // shuffle takes it per 128-bit lane, the permute puts the lanes in order.
+            let (a, b) = (_mm256_castsi256_ps(w0), _mm256_castsi256_ps(w1));
+            let halves = if high {
+                _mm256_shuffle_ps::<0b11_01_11_01>(a, b)
+            } else {
+                _mm256_shuffle_ps::<0b10_00_10_00>(a, b)
+            };
+            let dw = _mm256_permute4x64_epi64::<0b11_01_10_00>(_mm256_castps_si256(halves));
+            let mut alive =
+                _mm256_castsi256_ps(_mm256_cmpeq_epi32(_mm256_and_si256(dw, vbit32), vbit32));
+            let pj = pd_lanes8(l.pd.offset(j));
+            if MODE == BEHIND {
+                alive = _mm256_andnot_ps(pj, alive);
+            }
+            if _mm256_movemask_ps(alive) == 0 {
+                if let (SCATTER_ROW, Some((_, c))) = (MODE, l.later) {
+                    _mm256_storeu_pd(c.add(i), _mm256_setzero_pd());
+                    _mm256_storeu_pd(c.add(i + 4), _mm256_setzero_pd());
+                }
+                i += 8;
+                continue;
+            }
+            let mut e = [_mm256_setzero_ps(); D];
+            let mut du = [_mm256_setzero_ps(); D];
+            for d in 0..D {
+                du[d] = _mm256_sub_ps(
+                    _mm256_loadu_ps(sg.u[d].offset(j)),
+                    _mm256_loadu_ps(sg.u[d].add(i)),
                 );
-                if _mm256_movemask_pd(on) != 0 {
-                    let c = _mm256_and_pd(c, on);
+                e[d] = _mm256_add_ps(vxi[d], du[d]);
+            }
+            let mut acc = _mm256_mul_ps(_mm256_add_ps(vxi[0], e[0]), du[0]);
+            for d in 1..D {
+                acc = _mm256_fmadd_ps(_mm256_add_ps(vxi[d], e[d]), du[d], acc);
+            }
+            let q = _mm256_mul_ps(acc, vinv2);
+            let near = _mm256_cmp_ps::<_CMP_LT_OQ>(
+                _mm256_andnot_ps(_mm256_set1_ps(-0.0), q),
+                _mm256_set1_ps(single::NEAR),
+            );
+            let mut p = _mm256_fmadd_ps(_mm256_set1_ps(single::Q5), q, _mm256_set1_ps(single::Q4));
+            p = _mm256_fmadd_ps(p, q, _mm256_set1_ps(single::Q3));
+            p = _mm256_fmadd_ps(p, q, _mm256_set1_ps(single::Q2));
+            p = _mm256_fmadd_ps(p, q, _mm256_set1_ps(single::Q1));
+            let v = _mm256_mul_ps(q, p);
+            let mut s = _mm256_fmadd_ps(q, v, _mm256_add_ps(q, v));
+            let mut y = _mm256_fmadd_ps(vinv, v, vinv);
+            let far = _mm256_andnot_ps(near, alive);
+            if _mm256_movemask_ps(far) != 0 {
+                let mut r2 = _mm256_mul_ps(e[0], e[0]);
+                for ed in &e[1..] {
+                    r2 = _mm256_fmadd_ps(*ed, *ed, r2);
+                }
+                let r = _mm256_sqrt_ps(r2);
+                s = _mm256_blendv_ps(s, _mm256_fmsub_ps(r, vinv, one), far);
+                y = _mm256_blendv_ps(y, _mm256_div_ps(one, r), far);
+            }
+            let crit = _mm256_max_ps(
+                _mm256_loadu_ps(sg.s.add(i)),
+                _mm256_loadu_ps(sg.s.offset(j)),
+            );
+            let breaks = _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(s, crit), alive);
+            let bm = _mm256_movemask_ps(breaks);
+            if bm != 0 {
+                let (b0, b1) = widen_mask(breaks);
+                let c0 = _mm256_andnot_si256(_mm256_and_si256(b0, vbit), w0);
+                let c1 = _mm256_andnot_si256(_mm256_and_si256(b1, vbit), w1);
+                _mm256_storeu_si256(wp.add(i) as *mut __m256i, c0);
+                _mm256_storeu_si256(wp.add(i + 4) as *mut __m256i, c1);
+                broken += bm.count_ones() as u64;
+            }
+            let keep = _mm256_andnot_ps(breaks, alive);
+            // As in the f64 kernel: the lanes that carry no force add `0 · 0`.
+            let c = _mm256_and_ps(_mm256_mul_ps(_mm256_mul_ps(vcoef, s), y), keep);
+            let (mut c0, mut c1) = widen(c);
+            if SCALED {
+                c0 = _mm256_mul_pd(c0, _mm256_loadu_pd(scale.add(i)));
+                c1 = _mm256_mul_pd(c1, _mm256_loadu_pd(scale.add(i + 4)));
+            }
+            let em: [(__m256d, __m256d); D] =
+                std::array::from_fn(|d| widen(_mm256_and_ps(e[d], keep)));
+            for (d, &(e0, e1)) in em.iter().enumerate() {
+                let p = l.f[d].add(i);
+                _mm256_storeu_pd(p, _mm256_fmadd_pd(c0, e0, _mm256_loadu_pd(p)));
+                _mm256_storeu_pd(p.add(4), _mm256_fmadd_pd(c1, e1, _mm256_loadu_pd(p.add(4))));
+            }
+            match (MODE, l.later) {
+                (SCATTER_ROW, Some((eb, cb))) => {
                     for d in 0..D {
-                        let e = _mm256_and_pd(_mm256_loadu_pd(eb[d].add(i)), on);
+                        let (e0, e1) = widen(e[d]);
+                        _mm256_storeu_pd(eb[d].add(i), e0);
+                        _mm256_storeu_pd(eb[d].add(i + 4), e1);
+                    }
+                    _mm256_storeu_pd(cb.add(i), c0);
+                    _mm256_storeu_pd(cb.add(i + 4), c1);
+                }
+                (SCATTER, _) if _mm256_movemask_ps(_mm256_and_ps(keep, pj)) != 0 => {
+                    let (p0, p1) = widen_mask(pj);
+                    let cj0 = _mm256_and_pd(c0, _mm256_castsi256_pd(p0));
+                    let cj1 = _mm256_and_pd(c1, _mm256_castsi256_pd(p1));
+                    for (d, &(e0, e1)) in em.iter().enumerate() {
                         let p = l.f[d].offset(j);
-                        // fma(−0, 0, F) = F: the lanes that are off keep their bits.
-                        _mm256_storeu_pd(p, _mm256_fnmadd_pd(c, e, _mm256_loadu_pd(p)));
+                        _mm256_storeu_pd(p, _mm256_fnmadd_pd(cj0, e0, _mm256_loadu_pd(p)));
+                        _mm256_storeu_pd(
+                            p.add(4),
+                            _mm256_fnmadd_pd(cj1, e1, _mm256_loadu_pd(p.add(4))),
+                        );
                     }
                 }
-                i += 4;
+                _ => {}
             }
-            apply_later(l, (eb, cb), n4, n);
+            i += 8;
+        }
+        for t in n8..n {
+            broken += single::bond::<D, MODE, SCALED>(l, wp, t);
+        }
+        if let (SCATTER_ROW, Some(later)) = (MODE, l.later) {
+            apply_later_vec(l, later, n);
         }
     }
     broken

@@ -26,6 +26,16 @@ impl Kernel for Avx512 {
         // SAFETY: the caller's (Kernel::run).
         unsafe { bond_loop::<D, MODE, SCALED, LPS, PER_BOND>(lane, words) }
     }
+
+    /// The AVX2 form: a CPU with AVX-512 has AVX2 and FMA, and the single-precision
+    /// loop's eight lanes fill a 256-bit register.
+    unsafe fn single<const D: usize, const MODE: u8, const SCALED: bool>(
+        lane: &Lane<D>,
+        words: &mut [u64],
+    ) -> u64 {
+        // SAFETY: the caller's (Kernel::run); AVX-512 F implies AVX2 and FMA here.
+        unsafe { super::avx2::run_single::<D, MODE, SCALED>(lane, words) }
+    }
 }
 
 /// The geometry of eight bonds of one offset: `e = ξ + u_j − u_i` (lanes in `m`),

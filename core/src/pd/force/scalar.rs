@@ -37,6 +37,14 @@ impl Kernel for Portable {
         // SAFETY: the caller's (Kernel::run).
         unsafe { run::<D, MODE, SCALED, LPS, PER_BOND>(lane, words) }
     }
+
+    unsafe fn single<const D: usize, const MODE: u8, const SCALED: bool>(
+        lane: &Lane<D>,
+        words: &mut [u64],
+    ) -> u64 {
+        // SAFETY: the caller's (Kernel::run).
+        unsafe { super::single::run::<D, MODE, SCALED>(lane, words) }
+    }
 }
 
 /// # Safety
