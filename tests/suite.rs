@@ -20,6 +20,7 @@ mod lps;
 mod lps_kernel;
 mod mesh;
 mod parts;
+mod precision;
 mod reactions;
 mod reliability;
 mod stl;

@@ -177,26 +177,33 @@ fn build<const D: usize>(
     })
 }
 
-fn bench_dim<const D: usize>(spec: &BenchSpec) -> Result<BenchResult, crate::InputError> {
-    let (spec_m, side, dx) = bench_model::<D>(spec);
-    let (mut model, part) = build::<D>(spec, &spec_m)?;
+/// Sets the bond sweep's form and arithmetic from `--isa` and `--precision`; returns
+/// the form that runs (the single-precision loop's widest is AVX2's, pd::force::single).
+fn sweep_form<const D: usize>(
+    bonds: &mut crate::pd::BondSystem<D>,
+    spec: &BenchSpec,
+) -> Result<crate::numeric::simd::Isa, crate::InputError> {
+    use crate::numeric::simd::Isa;
     if let Some(cap) = spec.isa {
-        model.bonds.limit_isa(cap);
+        bonds.limit_isa(cap);
     }
-    model.bonds.set_precision(spec.precision).map_err(|what| {
+    bonds.set_precision(spec.precision).map_err(|what| {
         crate::InputError::new(
             "--precision",
             format!("f32 does not run {what}"),
             "use --formulation bond-based --arrangement regular with f32",
         )
     })?;
-    // The single-precision loop's widest form is AVX2's (pd::force::single).
-    let kernel = match (spec.precision, model.bonds.isa()) {
-        (crate::pd::force::Precision::F32, crate::numeric::simd::Isa::Avx512) => {
-            crate::numeric::simd::Isa::Avx2
-        }
+    Ok(match (spec.precision, bonds.isa()) {
+        (crate::pd::force::Precision::F32, Isa::Avx512) => Isa::Avx2,
         (_, isa) => isa,
-    };
+    })
+}
+
+fn bench_dim<const D: usize>(spec: &BenchSpec) -> Result<BenchResult, crate::InputError> {
+    let (spec_m, side, dx) = bench_model::<D>(spec);
+    let (mut model, part) = build::<D>(spec, &spec_m)?;
+    let kernel = sweep_form(&mut model.bonds, spec)?;
     let whole = 0..model.slots();
     let own = part
         .as_ref()

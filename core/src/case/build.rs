@@ -537,6 +537,21 @@ pub fn setup<const D: usize>(case: &CaseSpec) -> Result<Setup<D>, InputError> {
 }
 
 /// [`setup`] on one rank of a run split across processes: with
+/// The bond loop's options of `[model]`: paired sums and precision.
+fn bond_loop_options<const D: usize>(
+    case: &CaseSpec,
+    bonds: &mut crate::pd::BondSystem<D>,
+) -> Result<(), InputError> {
+    bonds.symmetric_sums = case.model.symmetric_sums;
+    bonds.set_precision(case.model.precision).map_err(|what| {
+        InputError::new(
+            "model.precision",
+            format!("\"f32\" does not run {what}"),
+            "leave model.precision out (f64)",
+        )
+    })
+}
+
 /// `model.precision = "f32"` runs the bond loop of explicit dynamics of bond-based PD
 /// on the regular lattice (pd::force::single): refuse everything else, naming it.
 fn check_precision(case: &CaseSpec) -> Result<(), InputError> {
@@ -589,24 +604,14 @@ pub fn setup_part<const D: usize>(
     case: &CaseSpec,
     split: Option<(usize, usize, usize)>,
 ) -> Result<Setup<D>, InputError> {
+    check_precision(case)?;
     let spec = model_spec(case)?;
     let mut model = match split {
         None => Model::<D>::build(&spec)?,
         Some((rank, ranks, 0 | 1)) => Model::<D>::build_part(&spec, rank, ranks)?.0,
         Some((rank, ranks, pieces)) => Model::<D>::build_pencil_part(&spec, rank, ranks, pieces)?.0,
     };
-    model.bonds.symmetric_sums = case.model.symmetric_sums;
-    check_precision(case)?;
-    model
-        .bonds
-        .set_precision(case.model.precision)
-        .map_err(|what| {
-            InputError::new(
-                "model.precision",
-                format!("\"f32\" does not run {what}"),
-                "leave model.precision out (f64)",
-            )
-        })?;
+    bond_loop_options(case, &mut model.bonds)?;
     let tol = 1e-9 * model.grid.spacing;
     let mut sets: BTreeMap<String, Vec<usize>> = BTreeMap::new();
     // A part lists `all` only where a key names it: 8 bytes a node of the whole

@@ -116,15 +116,56 @@ impl<const D: usize> BondSystem<D> {
         if self.symmetric_sums {
             return self.paired(u, f, lps, clear);
         }
+        if self.precision == Precision::F32 {
+            debug_assert!(lps.is_none() && self.irregular.is_none());
+            // The f32 loop sums into f32 planes of its own (force/single.rs), cleared
+            // at every node by the sweep; the caller's planes get them in f64.
+            let mut single = std::mem::take(&mut self.single);
+            single.fill(&self.s_crit);
+            let mut fs = std::mem::replace(&mut single.f, std::array::from_fn(|_| Vec::new()));
+            let broken = self.sweep_planes(u, &mut fs, None, true, Some(&single));
+            // The slots the sweep writes: its window's slabs and the one before (whose
+            // task reaches into the first); elsewhere both planes stay untouched.
+            let slots = self.state.slots;
+            let slab = self.plan.slab;
+            let swept = self.window.map_or(0..slots, |w| {
+                (w.first_slab.saturating_sub(1) * slab).min(slots)
+                    ..((w.end_slab + 1) * slab).min(slots)
+            });
+            for d in 0..D {
+                f[d][swept.clone()]
+                    .par_iter_mut()
+                    .zip(&fs[d][swept.clone()])
+                    .with_min_len(MIN_SLAB)
+                    .for_each(|(a, &b)| {
+                        if clear {
+                            *a = b as f64;
+                        } else {
+                            *a += b as f64;
+                        }
+                    });
+            }
+            single.f = fs;
+            self.single = single;
+            return broken;
+        }
+        self.sweep_planes(u, f, lps, clear, None)
+    }
+
+    /// The sweep into planes of `T` (f64, or f32 for the single-precision loop, whose
+    /// copies `single` holds).
+    fn sweep_planes<T: Plane>(
+        &mut self,
+        u: &[Vec<f64>; D],
+        f: &mut [Vec<T>; D],
+        lps: Option<(&[f64], &[f64])>,
+        clear: bool,
+        single: Option<&Single<D>>,
+    ) -> u64 {
         let slots = self.state.slots;
         // Points off their cell centres: the loop sweeps u + p (pd::irregular).
         let shifted = self.shifted(u);
         let u = shifted.as_ref().unwrap_or(u);
-        let single = (self.precision == Precision::F32).then(|| {
-            debug_assert!(lps.is_none() && self.irregular.is_none());
-            self.single.fill(u, &self.s_crit);
-            &self.single
-        });
         let plan = &self.plan;
         let (slab, group) = (plan.slab, plan.group);
         let group_len = group * self.row_len;
@@ -156,7 +197,7 @@ impl<const D: usize> BondSystem<D> {
         // the next one, which is all its bonds reach.
         for phase in 0..2 {
             let off = (phase * slab).min(slots);
-            let mut fp: Vec<&mut [f64]> = f.iter_mut().map(|v| &mut v[off..]).collect();
+            let mut fp: Vec<&mut [T]> = f.iter_mut().map(|v| &mut v[off..]).collect();
             let f_pairs = row_slices(&mut fp, 2 * slab);
             let mut wp: Vec<&mut [u64]> = self
                 .state
@@ -185,7 +226,7 @@ impl<const D: usize> BondSystem<D> {
                         match window.and_then(|w| w.rows) {
                             None => {
                                 for plane in fr.iter_mut() {
-                                    plane.fill(0.0);
+                                    plane.fill(T::ZERO);
                                 }
                             }
                             // A pencil clears its rows only: the other pencils' rows of
@@ -199,7 +240,7 @@ impl<const D: usize> BondSystem<D> {
                                 for plane in fr.iter_mut() {
                                     for (r, row) in plane.chunks_mut(self.row_len).enumerate() {
                                         if (first..end).contains(&((row0 + r) % per_plane)) {
-                                            row.fill(0.0);
+                                            row.fill(T::ZERO);
                                         }
                                     }
                                 }
@@ -325,27 +366,28 @@ struct Ctx<'a, const D: usize> {
     single: Option<&'a Single<D>>,
 }
 
-/// The f32 copies of the displacements (m) and critical stretches that the
-/// single-precision loop reads (force/single.rs), refilled at every sweep: the state
-/// stays f64.
+/// The f32 critical stretches that the single-precision loop reads (force/single.rs),
+/// refilled at every sweep, and the f32 planes it sums its forces into.
 #[derive(Clone, Debug)]
 pub struct Single<const D: usize> {
-    u: [Vec<f32>; D],
     s: Vec<f32>,
+    /// The loop's force planes (N).
+    f: [Vec<f32>; D],
 }
 
 impl<const D: usize> Default for Single<D> {
     fn default() -> Self {
         Single {
-            u: std::array::from_fn(|_| Vec::new()),
             s: Vec::new(),
+            f: std::array::from_fn(|_| Vec::new()),
         }
     }
 }
 
 impl<const D: usize> Single<D> {
-    /// Rounds `u` (m) and `s_crit` to f32 (an infinite critical stretch stays infinite).
-    fn fill(&mut self, u: &[Vec<f64>; D], s_crit: &[f64]) {
+    /// Rounds `s_crit` to f32 (an infinite critical stretch stays infinite) and sizes
+    /// the force planes.
+    fn fill(&mut self, s_crit: &[f64]) {
         let round = |dst: &mut Vec<f32>, src: &[f64]| {
             dst.resize(src.len(), 0.0);
             dst.par_iter_mut()
@@ -354,7 +396,7 @@ impl<const D: usize> Single<D> {
                 .for_each(|(a, b)| *a = *b as f32);
         };
         for d in 0..D {
-            round(&mut self.u[d], &u[d]);
+            self.f[d].resize(s_crit.len(), 0.0);
         }
         round(&mut self.s, s_crit);
     }
@@ -452,10 +494,10 @@ type Breaks = Vec<u64>;
 /// One block's bonds in the form the model's [`Isa`] names: every form runs the same
 /// passes over the same offsets and the same arithmetic (force/stretch.rs), so all
 /// give the same bits.
-fn sweep<const D: usize>(
+fn sweep<const D: usize, T: Plane>(
     ctx: &Ctx<'_, D>,
     b: Block,
-    f: &mut [&mut [f64]],
+    f: &mut [&mut [T]],
     w: &mut [&mut [u64]],
     rec: &mut Breaks,
     buf: &mut LaterBuf<D>,
@@ -463,12 +505,12 @@ fn sweep<const D: usize>(
     match ctx.isa {
         #[cfg(target_arch = "x86_64")]
         // SAFETY: an Isa value never names a set the CPU lacks (Isa::at_most).
-        Isa::Avx512 => unsafe { sweep_with::<D, avx512::Avx512>(ctx, b, f, w, rec, buf) },
+        Isa::Avx512 => unsafe { sweep_with::<D, avx512::Avx512, T>(ctx, b, f, w, rec, buf) },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: as above.
-        Isa::Avx2 => unsafe { sweep_with::<D, avx2::Avx2>(ctx, b, f, w, rec, buf) },
+        Isa::Avx2 => unsafe { sweep_with::<D, avx2::Avx2, T>(ctx, b, f, w, rec, buf) },
         // SAFETY: the portable kernel needs no instruction set beyond the target's.
-        _ => unsafe { sweep_with::<D, scalar::Portable>(ctx, b, f, w, rec, buf) },
+        _ => unsafe { sweep_with::<D, scalar::Portable, T>(ctx, b, f, w, rec, buf) },
     }
 }
 
@@ -569,6 +611,9 @@ pub(super) struct Lane<const D: usize> {
 struct LaterBuf<const D: usize> {
     e: [[f64; BLOCK]; D],
     c: [f64; BLOCK],
+    /// The same for the single-precision loop.
+    e32: [[f32; BLOCK]; D],
+    c32: [f32; BLOCK],
 }
 
 impl<const D: usize> LaterBuf<D> {
@@ -576,7 +621,32 @@ impl<const D: usize> LaterBuf<D> {
         LaterBuf {
             e: [[0.0; BLOCK]; D],
             c: [0.0; BLOCK],
+            e32: [[0.0; BLOCK]; D],
+            c32: [0.0; BLOCK],
         }
+    }
+}
+
+/// The number type of the force planes a sweep sums into: f64, or f32 for the
+/// single-precision loop (force/single.rs).
+pub(crate) trait Plane: Copy + Send + Sync + 'static {
+    /// Zero.
+    const ZERO: Self;
+    /// The planes as the lane's f64 pointers and its f32 ones, the other kind null.
+    fn split<const D: usize>(p: [*mut Self; D]) -> ([*mut f64; D], [*mut f32; D]);
+}
+
+impl Plane for f64 {
+    const ZERO: Self = 0.0;
+    fn split<const D: usize>(p: [*mut f64; D]) -> ([*mut f64; D], [*mut f32; D]) {
+        (p, [std::ptr::null_mut(); D])
+    }
+}
+
+impl Plane for f32 {
+    const ZERO: Self = 0.0;
+    fn split<const D: usize>(p: [*mut f32; D]) -> ([*mut f64; D], [*mut f32; D]) {
+        ([std::ptr::null_mut(); D], p)
     }
 }
 
@@ -585,15 +655,15 @@ impl<const D: usize> LaterBuf<D> {
 /// # Safety
 /// The CPU has `K`'s instruction set.
 #[inline(always)]
-unsafe fn sweep_with<const D: usize, K: Kernel>(
+unsafe fn sweep_with<const D: usize, K: Kernel, T: Plane>(
     ctx: &Ctx<'_, D>,
     b: Block,
-    f: &mut [&mut [f64]],
+    f: &mut [&mut [T]],
     w: &mut [&mut [u64]],
     rec: &mut Breaks,
     buf: &mut LaterBuf<D>,
 ) -> u64 {
-    let fp: [*mut f64; D] = std::array::from_fn(|d| f[d].as_mut_ptr());
+    let fp: [*mut T; D] = std::array::from_fn(|d| f[d].as_mut_ptr());
     let flen = f.iter().map(|p| p.len()).min().unwrap_or(0);
     let mut broken = 0;
     let plan = ctx.plan;
@@ -603,7 +673,8 @@ unsafe fn sweep_with<const D: usize, K: Kernel>(
             for &k in &plan.behind {
                 // SAFETY: the caller's for `K`; a trimmed block keeps the bounds
                 // `offset_with` checks.
-                broken += unsafe { offset_with::<D, BEHIND, K>(ctx, k, b, fp, flen, w, rec, buf) };
+                broken +=
+                    unsafe { offset_with::<D, BEHIND, K, T>(ctx, k, b, fp, flen, w, rec, buf) };
             }
         }
         return broken;
@@ -611,7 +682,8 @@ unsafe fn sweep_with<const D: usize, K: Kernel>(
     for &k in &plan.along {
         if let Some(b) = b.trim(Some(ctx.offsets[k].delta)) {
             // SAFETY: as for the backward bonds above.
-            broken += unsafe { offset_with::<D, SCATTER_ROW, K>(ctx, k, b, fp, flen, w, rec, buf) };
+            broken +=
+                unsafe { offset_with::<D, SCATTER_ROW, K, T>(ctx, k, b, fp, flen, w, rec, buf) };
         }
     }
     for &k in &plan.ahead {
@@ -622,9 +694,9 @@ unsafe fn sweep_with<const D: usize, K: Kernel>(
             // SAFETY: as for the backward bonds above.
             broken += unsafe {
                 if delta < LANES as isize {
-                    offset_with::<D, SCATTER_ROW, K>(ctx, k, b, fp, flen, w, rec, buf)
+                    offset_with::<D, SCATTER_ROW, K, T>(ctx, k, b, fp, flen, w, rec, buf)
                 } else {
-                    offset_with::<D, SCATTER, K>(ctx, k, b, fp, flen, w, rec, buf)
+                    offset_with::<D, SCATTER, K, T>(ctx, k, b, fp, flen, w, rec, buf)
                 }
             };
         }
@@ -641,11 +713,11 @@ unsafe fn sweep_with<const D: usize, K: Kernel>(
 /// two slabs). The neighbours of every block slot lie inside the padded grid.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-unsafe fn offset_with<const D: usize, const MODE: u8, K: Kernel>(
+unsafe fn offset_with<const D: usize, const MODE: u8, K: Kernel, T: Plane>(
     ctx: &Ctx<'_, D>,
     k: usize,
     b: Block,
-    fp: [*mut f64; D],
+    fp: [*mut T; D],
     flen: usize,
     w: &mut [&mut [u64]],
     rec: &mut Breaks,
@@ -679,6 +751,7 @@ unsafe fn offset_with<const D: usize, const MODE: u8, K: Kernel>(
             buf.c.as_mut_ptr(),
         )
     });
+    let (f64p, f32p) = T::split(fp);
     let lane = Lane {
         xi: o.xi,
         coef: ctx.sys_coef[k],
@@ -692,19 +765,26 @@ unsafe fn offset_with<const D: usize, const MODE: u8, K: Kernel>(
         scale: ctx.scale.map(|sc| sc[at.clone()].as_ptr()),
         bond_inv: ctx.bond_inv_len.map(|inv| inv[at.clone()].as_ptr()),
         lps,
-        // SAFETY: `li + n ≤ flen`: the block lies inside the task's planes.
-        f: std::array::from_fn(|d| unsafe { fp[d].add(li) }),
+        // `li + n ≤ flen`: the block lies inside the task's planes (the planes of the
+        // other number type are null, and stay unread).
+        f: std::array::from_fn(|d| f64p[d].wrapping_add(li)),
         later,
         single: ctx.single.map(|sg| {
-            let _ = (&sg.u[0][j0..j0 + n], &sg.s[j0..j0 + n]);
+            let _ = &sg.s[j0..j0 + n];
             let inv = inv_len as f32;
             single::Lane32 {
                 xi: std::array::from_fn(|d| o.xi[d] as f32),
                 coef: ctx.sys_coef[k] as f32,
                 inv,
                 inv2: inv * inv,
-                u: std::array::from_fn(|d| sg.u[d][b.lo..b.hi].as_ptr()),
                 s: sg.s[b.lo..b.hi].as_ptr(),
+                f: std::array::from_fn(|d| f32p[d].wrapping_add(li)),
+                later: (MODE == SCATTER_ROW).then(|| {
+                    (
+                        std::array::from_fn(|d| buf.e32[d].as_mut_ptr()),
+                        buf.c32.as_mut_ptr(),
+                    )
+                }),
             }
         }),
     };

@@ -375,6 +375,7 @@ pub(super) fn model_summary<const D: usize>(case: &CaseSpec, su: &MeshSetup<D>) 
         }
         .into(),
         kernel: bonds.map_or(String::new(), |b| b.kernel.name().to_string()),
+        precision: "f64".into(),
         nodes: m.used_nodes(),
         pd_points: m.pd_points(),
         fem_nodes: m.used_nodes() - m.pd_points(),

@@ -28,6 +28,9 @@ pub struct ModelSummary {
     pub formulation: String,
     /// `"constant"` or `"long-range"` (for LPS: the influence function).
     pub kernel: String,
+    /// The bond loop's arithmetic: `"f64"` or `"f32"` (`model.precision`).
+    #[serde(default = "f64_name")]
+    pub precision: String,
     /// Nodes, PD points and FEM nodes together.
     pub nodes: usize,
     /// PD points.
@@ -152,6 +155,10 @@ impl LatticeSummary {
     }
 }
 
+fn f64_name() -> String {
+    "f64".into()
+}
+
 fn bond_based() -> String {
     "bond-based".to_string()
 }
@@ -166,6 +173,7 @@ impl ModelSummary {
             dimension: D,
             setting: model.setting.name().to_string(),
             formulation: model.formulation.name().to_string(),
+            precision: model.bonds.precision().name().to_string(),
             kernel: model.kernel.name().to_string(),
             nodes: pd + fem,
             pd_points: pd,

@@ -289,16 +289,6 @@ unsafe fn pd_lanes8(p: *const u8) -> __m256 {
     _mm256_castsi256_ps(_mm256_xor_si256(fem, _mm256_set1_epi32(-1)))
 }
 
-/// The two halves of eight f32 lanes as four-lane f64 vectors (exact).
-#[inline]
-#[target_feature(enable = "avx2,fma")]
-fn widen(x: __m256) -> (__m256d, __m256d) {
-    (
-        _mm256_cvtps_pd(_mm256_castps256_ps128(x)),
-        _mm256_cvtps_pd(_mm256_extractf128_ps::<1>(x)),
-    )
-}
-
 /// Eight 32-bit lane masks as two four-lane 64-bit masks.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
@@ -310,8 +300,8 @@ fn widen_mask(m: __m256) -> (__m256i, __m256i) {
     )
 }
 
-/// The single-precision loop (force/single.rs), eight bonds a vector, forces summed in
-/// f64: the bits of [`single::bond`], which takes the block's last `n mod 8` entries.
+/// The single-precision loop (force/single.rs), eight bonds a vector: the bits of
+/// [`single::bond`], which takes the block's last `n mod 8` entries.
 ///
 /// # Safety
 /// As [`Kernel::run`], with AVX2 and FMA and `l.single` set.
@@ -359,9 +349,8 @@ pub(super) unsafe fn run_single<const D: usize, const MODE: u8, const SCALED: bo
                 alive = _mm256_andnot_ps(pj, alive);
             }
             if _mm256_movemask_ps(alive) == 0 {
-                if let (SCATTER_ROW, Some((_, c))) = (MODE, l.later) {
-                    _mm256_storeu_pd(c.add(i), _mm256_setzero_pd());
-                    _mm256_storeu_pd(c.add(i + 4), _mm256_setzero_pd());
+                if let (SCATTER_ROW, Some((_, c))) = (MODE, sg.later) {
+                    _mm256_storeu_ps(c.add(i), _mm256_setzero_ps());
                 }
                 i += 8;
                 continue;
@@ -369,10 +358,10 @@ pub(super) unsafe fn run_single<const D: usize, const MODE: u8, const SCALED: bo
             let mut e = [_mm256_setzero_ps(); D];
             let mut du = [_mm256_setzero_ps(); D];
             for d in 0..D {
-                du[d] = _mm256_sub_ps(
-                    _mm256_loadu_ps(sg.u[d].offset(j)),
-                    _mm256_loadu_ps(sg.u[d].add(i)),
-                );
+                let (uj, ui) = (l.u[d].offset(j), l.u[d].add(i));
+                let lo = _mm256_sub_pd(_mm256_loadu_pd(uj), _mm256_loadu_pd(ui));
+                let hi = _mm256_sub_pd(_mm256_loadu_pd(uj.add(4)), _mm256_loadu_pd(ui.add(4)));
+                du[d] = _mm256_set_m128(_mm256_cvtpd_ps(hi), _mm256_cvtpd_ps(lo));
                 e[d] = _mm256_add_ps(vxi[d], du[d]);
             }
             let mut acc = _mm256_mul_ps(_mm256_add_ps(vxi[0], e[0]), du[0]);
@@ -417,40 +406,29 @@ pub(super) unsafe fn run_single<const D: usize, const MODE: u8, const SCALED: bo
             }
             let keep = _mm256_andnot_ps(breaks, alive);
             // As in the f64 kernel: the lanes that carry no force add `0 · 0`.
-            let c = _mm256_and_ps(_mm256_mul_ps(_mm256_mul_ps(vcoef, s), y), keep);
-            let (mut c0, mut c1) = widen(c);
+            let mut c = _mm256_and_ps(_mm256_mul_ps(_mm256_mul_ps(vcoef, s), y), keep);
             if SCALED {
-                c0 = _mm256_mul_pd(c0, _mm256_loadu_pd(scale.add(i)));
-                c1 = _mm256_mul_pd(c1, _mm256_loadu_pd(scale.add(i + 4)));
+                let lo = _mm256_cvtpd_ps(_mm256_loadu_pd(scale.add(i)));
+                let hi = _mm256_cvtpd_ps(_mm256_loadu_pd(scale.add(i + 4)));
+                c = _mm256_mul_ps(c, _mm256_set_m128(hi, lo));
             }
-            let em: [(__m256d, __m256d); D] =
-                std::array::from_fn(|d| widen(_mm256_and_ps(e[d], keep)));
-            for (d, &(e0, e1)) in em.iter().enumerate() {
-                let p = l.f[d].add(i);
-                _mm256_storeu_pd(p, _mm256_fmadd_pd(c0, e0, _mm256_loadu_pd(p)));
-                _mm256_storeu_pd(p.add(4), _mm256_fmadd_pd(c1, e1, _mm256_loadu_pd(p.add(4))));
+            let em: [__m256; D] = std::array::from_fn(|d| _mm256_and_ps(e[d], keep));
+            for d in 0..D {
+                let p = sg.f[d].add(i);
+                _mm256_storeu_ps(p, _mm256_fmadd_ps(c, em[d], _mm256_loadu_ps(p)));
             }
-            match (MODE, l.later) {
+            match (MODE, sg.later) {
                 (SCATTER_ROW, Some((eb, cb))) => {
                     for d in 0..D {
-                        let (e0, e1) = widen(e[d]);
-                        _mm256_storeu_pd(eb[d].add(i), e0);
-                        _mm256_storeu_pd(eb[d].add(i + 4), e1);
+                        _mm256_storeu_ps(eb[d].add(i), e[d]);
                     }
-                    _mm256_storeu_pd(cb.add(i), c0);
-                    _mm256_storeu_pd(cb.add(i + 4), c1);
+                    _mm256_storeu_ps(cb.add(i), c);
                 }
                 (SCATTER, _) if _mm256_movemask_ps(_mm256_and_ps(keep, pj)) != 0 => {
-                    let (p0, p1) = widen_mask(pj);
-                    let cj0 = _mm256_and_pd(c0, _mm256_castsi256_pd(p0));
-                    let cj1 = _mm256_and_pd(c1, _mm256_castsi256_pd(p1));
-                    for (d, &(e0, e1)) in em.iter().enumerate() {
-                        let p = l.f[d].offset(j);
-                        _mm256_storeu_pd(p, _mm256_fnmadd_pd(cj0, e0, _mm256_loadu_pd(p)));
-                        _mm256_storeu_pd(
-                            p.add(4),
-                            _mm256_fnmadd_pd(cj1, e1, _mm256_loadu_pd(p.add(4))),
-                        );
+                    let cj = _mm256_and_ps(c, pj);
+                    for d in 0..D {
+                        let p = sg.f[d].offset(j);
+                        _mm256_storeu_ps(p, _mm256_fnmadd_ps(cj, em[d], _mm256_loadu_ps(p)));
                     }
                 }
                 _ => {}
@@ -460,8 +438,27 @@ pub(super) unsafe fn run_single<const D: usize, const MODE: u8, const SCALED: bo
         for t in n8..n {
             broken += single::bond::<D, MODE, SCALED>(l, wp, t);
         }
-        if let (SCATTER_ROW, Some(later)) = (MODE, l.later) {
-            apply_later_vec(l, later, n);
+        if let (SCATTER_ROW, Some((eb, cb))) = (MODE, sg.later) {
+            // Each entry's later end is another slot: any order gives the same sums.
+            let mut i = 0;
+            while i < n8 {
+                let c = _mm256_loadu_ps(cb.add(i));
+                let j = i as isize + l.delta;
+                let on = _mm256_and_ps(
+                    pd_lanes8(l.pd.offset(j)),
+                    _mm256_cmp_ps::<_CMP_NEQ_UQ>(c, _mm256_setzero_ps()),
+                );
+                if _mm256_movemask_ps(on) != 0 {
+                    let c = _mm256_and_ps(c, on);
+                    for d in 0..D {
+                        let e = _mm256_and_ps(_mm256_loadu_ps(eb[d].add(i)), on);
+                        let p = sg.f[d].offset(j);
+                        _mm256_storeu_ps(p, _mm256_fnmadd_ps(c, e, _mm256_loadu_ps(p)));
+                    }
+                }
+                i += 8;
+            }
+            single::apply_later(l, sg, n8, n);
         }
     }
     broken

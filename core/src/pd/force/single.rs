@@ -2,9 +2,11 @@
 //! its arithmetic, defined once for the portable and the AVX2 forms, and the portable
 //! kernel.
 //!
-//! A bond's stretch and force are computed in f32 from f32 copies of the displacements
-//! and the per-offset constants; the forces are summed, and time is integrated, in f64.
-//! On a vector unit that halves the cost of a bond: twice the lanes a register.
+//! A bond's displacement difference `Δu = u_j − u_i` is taken in f64 from the f64
+//! state and rounded to f32; the bond's stretch and force are computed in f32 and
+//! summed into f32 force planes, which the sweep hands to the caller as f64; time is
+//! integrated in f64. On a vector unit a bond then costs about half: eight lanes a
+//! 256-bit register, and half the bytes of force traffic.
 //!
 //! **Why the stretch keeps f32's relative precision.** The f64 loop forms `e = ξ + Δu`
 //! and `s = |e|/|ξ| − 1`: in f32 the rounding of `|e|` alone (2⁻²⁴ of the bond length)
@@ -25,20 +27,24 @@
 //! at `|q| = 1/32`. Elsewhere (a bond stretched or squeezed further) `r = √|e|²`,
 //! `y = 1/r`, `s = r/|ξ| − 1`, correctly rounded: absolute precision is enough there.
 //!
-//! **What is not f32.** The displacements themselves carry `2⁻²⁴ |u|`: for a body
-//! whose points move by `|u|` the stretch of a bond of length `|ξ|` is off by up to
-//! about `2⁻²³ |u|/|ξ|` (3e-9 for 5e-5 m on a 1.5 mm bond). The forces are summed in
-//! f64: a bond's `c e` is exact as a product of two f32 values, so the sums, and
-//! everything after them, are the f64 loop's arithmetic on slightly different bond
-//! forces. Breaking compares the f32 stretch with the critical stretch rounded to
-//! f32: a bond within about 1e-7 relative of its critical stretch may break a step
-//! earlier or later than in f64.
+//! **Why `Δu` comes from f64.** Rounding the displacements themselves to f32 would put
+//! `2⁻²⁴ |u|` on each end: for a body whose points move by `|u|` the stretch of a bond
+//! of length `|ξ|` would be off by up to `2⁻²³ |u|/|ξ|`, which grows with the body, and
+//! which on the quickstart moved the grip's reaction history by 1.9e-5 of its peak.
+//! The difference taken in f64 and rounded once is relative to `Δu`: 4.8e-6 there.
+//!
+//! **The sums.** A point's force is the sum of its bonds' in f32, in the f64 loop's
+//! order. Its rounding error, a few ulps of the largest partial sum, is of the order
+//! of the bond forces' own errors summed, so f64 sums would not make the result more
+//! accurate by more than a small factor, and they would cost half the speed-up (the
+//! force traffic is most of a bond's loads and stores). Breaking compares the f32
+//! stretch with the critical stretch rounded to f32: a bond within about 1e-7 relative
+//! of its critical stretch may break a step earlier or later than in f64.
 //!
 //! The portable kernel and the AVX2 one take these operations in this order, fused
 //! where written `fma`, so they give the same bits (a CPU with AVX-512 runs the AVX2
 //! form).
 
-use super::scalar::apply_later;
 use super::{Lane, BEHIND, SCATTER, SCATTER_ROW};
 
 /// The arithmetic a bond loop takes: the f64 loop of force/stretch.rs, or this module's.
@@ -82,10 +88,12 @@ pub(crate) struct Lane32<const D: usize> {
     pub inv: f32,
     /// `inv²` in f32.
     pub inv2: f32,
-    /// The displacements at the block's earlier ends (m).
-    pub u: [*const f32; D],
     /// The critical stretches at the block's earlier ends.
     pub s: *const f32,
+    /// The force planes at the block's earlier ends (N).
+    pub f: [*mut f32; D],
+    /// As [`Lane::later`], in f32.
+    pub later: Option<([*mut f32; D], *mut f32)>,
 }
 
 /// `(e, y, s)` of a bond from its displacement difference `du` (m): the deformed bond
@@ -148,15 +156,41 @@ pub(super) unsafe fn run<const D: usize, const MODE: u8, const SCALED: bool>(
         // SAFETY: `i < n`; the caller's for the rest.
         broken += unsafe { bond::<D, MODE, SCALED>(l, wp, i) };
     }
-    if let (SCATTER_ROW, Some(later)) = (MODE, l.later) {
+    if let (SCATTER_ROW, Some(s32)) = (MODE, l.single.as_ref()) {
         // SAFETY: the caller's.
-        unsafe { apply_later(l, later, 0, n) };
+        unsafe { apply_later(l, s32, 0, n) };
     }
     broken
 }
 
-/// Bond `i` of the block in single precision: breaks it (returns 1) or adds its force
-/// in f64; writes its `e` and `c` (as f64) to `later` where the offset has it.
+/// The later ends of entries `[a, b)` of an offset shorter than a vector, as
+/// [`super::scalar::apply_later`] in f32.
+///
+/// # Safety
+/// As [`super::Kernel::run`]; `s32.later` holds entries `[a, b)`.
+#[inline(always)]
+pub(super) unsafe fn apply_later<const D: usize>(l: &Lane<D>, s32: &Lane32<D>, a: usize, b: usize) {
+    let Some((eb, cb)) = s32.later else {
+        return;
+    };
+    for i in a..b {
+        let j = i as isize + l.delta;
+        // SAFETY: the caller's ranges.
+        unsafe {
+            let c = *cb.add(i);
+            if c != 0.0 && *l.pd.offset(j) != 0 {
+                for d in 0..D {
+                    let p = s32.f[d].offset(j);
+                    *p = (-c).mul_add(*eb[d].add(i), *p);
+                }
+            }
+        }
+    }
+}
+
+/// Bond `i` of the block in single precision: breaks it (returns 1) or adds its force;
+/// writes its `e` and `c` to `later` where the offset has it (`c = 0` for a bond that
+/// carries no force).
 ///
 /// # Safety
 /// As [`super::Kernel::run`], for entry `i`, with `lane.single` set.
@@ -179,41 +213,41 @@ pub(super) unsafe fn bond<const D: usize, const MODE: u8, const SCALED: bool>(
             alive &= !pj;
         }
         if !alive {
-            if let (SCATTER_ROW, Some((_, c))) = (MODE, l.later) {
+            if let (SCATTER_ROW, Some((_, c))) = (MODE, s32.later) {
                 *c.add(i) = 0.0;
             }
             return 0;
         }
-        let du: [f32; D] = std::array::from_fn(|d| *s32.u[d].offset(j) - *s32.u[d].add(i));
+        let du: [f32; D] = std::array::from_fn(|d| (*l.u[d].offset(j) - *l.u[d].add(i)) as f32);
         let (e, y, s) = geometry(&s32.xi, &du, s32.inv, s32.inv2);
         if s > crit32(*s32.s.add(i), *s32.s.offset(j)) {
             *words.add(i) = w & !(1u64 << l.bit);
-            if let (SCATTER_ROW, Some((_, c))) = (MODE, l.later) {
+            if let (SCATTER_ROW, Some((_, c))) = (MODE, s32.later) {
                 *c.add(i) = 0.0;
             }
             return 1;
         }
-        let mut c = ((s32.coef * s) * y) as f64;
+        let mut c = (s32.coef * s) * y;
         if SCALED {
             if let Some(sc) = l.scale {
-                c *= *sc.add(i);
+                c *= *sc.add(i) as f32;
             }
         }
         for (d, &ed) in e.iter().enumerate() {
-            let p = l.f[d].add(i);
-            *p = c.mul_add(ed as f64, *p);
+            let p = s32.f[d].add(i);
+            *p = c.mul_add(ed, *p);
         }
-        match (MODE, l.later) {
+        match (MODE, s32.later) {
             (SCATTER_ROW, Some((eb, cb))) => {
                 for (d, &ed) in e.iter().enumerate() {
-                    *eb[d].add(i) = ed as f64;
+                    *eb[d].add(i) = ed;
                 }
                 *cb.add(i) = c;
             }
             (SCATTER, _) if pj => {
                 for (d, &ed) in e.iter().enumerate() {
-                    let p = l.f[d].offset(j);
-                    *p = (-c).mul_add(ed as f64, *p);
+                    let p = s32.f[d].offset(j);
+                    *p = (-c).mul_add(ed, *p);
                 }
             }
             _ => {}
