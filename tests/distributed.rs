@@ -172,6 +172,14 @@ fn coupled_3d_fracture_is_the_same_bits_on_one_two_and_three_ranks() {
     bitwise_on_ranks("notched_bar_3d", &[], &[1, 2, 3]);
 }
 
+/// The single-precision bond loop (model.precision = "f32") sums in the same order on
+/// every rank count, as the f64 one.
+#[test]
+fn f32_coupled_3d_fracture_is_the_same_bits_on_one_and_two_ranks() {
+    let _one = one_job();
+    bitwise_on_ranks("notched_bar_3d", &["model.precision=\"f32\""], &[1, 2]);
+}
+
 #[test]
 fn coupled_dlsp_with_paired_sums_is_the_same_bits_on_two_ranks() {
     let _one = one_job();
