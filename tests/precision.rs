@@ -110,7 +110,7 @@ fn histories_agree(a: &Path, b: &Path, tol: f64) -> f64 {
 
 /// The quickstart (a 2D plate with a pre-crack pulled apart, the crack runs) in f32:
 /// its energy and reaction histories within 1e-5 of their peaks of the f64 run's
-/// (measured 4.8e-6: the bonds' stretch has the relative precision of f32, 2e-7, and
+/// (measured 4.9e-6: the bonds' stretch has the relative precision of f32, 2e-7, and
 /// the errors of many bonds add up in a reaction), the same bonds broken at every
 /// output step and the same damage at every node; and the same bits on one thread and
 /// on two.
@@ -232,7 +232,7 @@ fn forces_in_every_compiled_form<const D: usize>(path: &str) {
             // Each bond force is within a few ulps of f32 (its stretch's relative
             // error, force/single.rs), and a point's sum of them in f32 adds a few ulps
             // of its partial sums: 16 ulps of the largest force bounds that with room
-            // (measured: 2.3 ulps in 2D, 2.6 in 3D).
+            // (measured: 2.5 ulps in 2D, 2.7 in 3D).
             let fmax = pd
                 .iter()
                 .map(|&i| (0..D).map(|d| f[d][i] * f[d][i]).sum::<f64>().sqrt())

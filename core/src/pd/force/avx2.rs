@@ -316,6 +316,7 @@ pub(super) unsafe fn run_single<const D: usize, const MODE: u8, const SCALED: bo
     let n = words.len();
     let n8 = n / 8 * 8;
     let vxi: [__m256; D] = std::array::from_fn(|d| _mm256_set1_ps(sg.xi[d]));
+    let vxi2: [__m256; D] = std::array::from_fn(|d| _mm256_set1_ps(2.0 * sg.xi[d]));
     let vcoef = _mm256_set1_ps(sg.coef);
     let (vinv, vinv2) = (_mm256_set1_ps(sg.inv), _mm256_set1_ps(sg.inv2));
     let high = l.bit >= 32;
@@ -364,20 +365,23 @@ pub(super) unsafe fn run_single<const D: usize, const MODE: u8, const SCALED: bo
                 du[d] = _mm256_set_m128(_mm256_cvtpd_ps(hi), _mm256_cvtpd_ps(lo));
                 e[d] = _mm256_add_ps(vxi[d], du[d]);
             }
-            let mut acc = _mm256_mul_ps(_mm256_add_ps(vxi[0], e[0]), du[0]);
+            let mut acc = _mm256_mul_ps(_mm256_add_ps(vxi2[0], du[0]), du[0]);
             for d in 1..D {
-                acc = _mm256_fmadd_ps(_mm256_add_ps(vxi[d], e[d]), du[d], acc);
+                acc = _mm256_fmadd_ps(_mm256_add_ps(vxi2[d], du[d]), du[d], acc);
             }
             let q = _mm256_mul_ps(acc, vinv2);
             let near = _mm256_cmp_ps::<_CMP_LT_OQ>(
                 _mm256_andnot_ps(_mm256_set1_ps(-0.0), q),
                 _mm256_set1_ps(single::NEAR),
             );
-            let mut p = _mm256_fmadd_ps(_mm256_set1_ps(single::Q5), q, _mm256_set1_ps(single::Q4));
-            p = _mm256_fmadd_ps(p, q, _mm256_set1_ps(single::Q3));
-            p = _mm256_fmadd_ps(p, q, _mm256_set1_ps(single::Q2));
-            p = _mm256_fmadd_ps(p, q, _mm256_set1_ps(single::Q1));
-            let v = _mm256_mul_ps(q, p);
+            let q2 = _mm256_mul_ps(q, q);
+            let lo = _mm256_fmadd_ps(_mm256_set1_ps(single::Q2), q, _mm256_set1_ps(single::Q1));
+            let hi = _mm256_fmadd_ps(
+                _mm256_set1_ps(single::Q5),
+                q2,
+                _mm256_fmadd_ps(_mm256_set1_ps(single::Q4), q, _mm256_set1_ps(single::Q3)),
+            );
+            let v = _mm256_mul_ps(q, _mm256_fmadd_ps(hi, q2, lo));
             let mut s = _mm256_fmadd_ps(q, v, _mm256_add_ps(q, v));
             let mut y = _mm256_fmadd_ps(vinv, v, vinv);
             let far = _mm256_andnot_ps(near, alive);

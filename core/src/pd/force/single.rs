@@ -14,8 +14,8 @@
 //! the f32 loop never forms `|e|/|ξ|` near 1. It takes
 //!
 //! ```text
-//! q = (|e|² − |ξ|²)/|ξ|² = ((ξ + e)·Δu) / |ξ|²            (exact in real numbers)
-//! v = (1 + q)^(−1/2) − 1 = q (−1/2 + q (3/8 + q (−5/16 + q (35/128 − q 63/256))))
+//! q = (|e|² − |ξ|²)/|ξ|² = ((2ξ + Δu)·Δu) / |ξ|²          (exact in real numbers)
+//! v = (1 + q)^(−1/2) − 1 = q p(q),  p = (−1/2 + 3/8 q) + q² ((−5/16 + 35/128 q) − 63/256 q²)
 //! s = √(1 + q) − 1 = (1 + q)(1 + v) − 1 = q + v + q v
 //! y = 1/|e| = (1/|ξ|)(1 + v)
 //! ```
@@ -31,7 +31,7 @@
 //! `2⁻²⁴ |u|` on each end: for a body whose points move by `|u|` the stretch of a bond
 //! of length `|ξ|` would be off by up to `2⁻²³ |u|/|ξ|`, which grows with the body, and
 //! which on the quickstart moved the grip's reaction history by 1.9e-5 of its peak.
-//! The difference taken in f64 and rounded once is relative to `Δu`: 4.8e-6 there.
+//! The difference taken in f64 and rounded once is relative to `Δu`: 4.9e-6 there.
 //!
 //! **The sums.** A point's force is the sum of its bonds' in f32, in the f64 loop's
 //! order. Its rounding error, a few ulps of the largest partial sum, is of the order
@@ -106,17 +106,18 @@ pub(crate) fn geometry<const D: usize>(
     inv2: f32,
 ) -> ([f32; D], f32, f32) {
     let e: [f32; D] = std::array::from_fn(|d| xi[d] + du[d]);
-    let mut a = (xi[0] + e[0]) * du[0];
+    // `2ξ` is exact in f32: `2ξ + Δu` is rounded once, and does not wait for `e`.
+    let mut a = (2.0 * xi[0] + du[0]) * du[0];
     for d in 1..D {
-        a = (xi[d] + e[d]).mul_add(du[d], a);
+        a = (2.0 * xi[d] + du[d]).mul_add(du[d], a);
     }
     let q = a * inv2;
     if q.abs() < NEAR {
-        let p = Q5
-            .mul_add(q, Q4)
-            .mul_add(q, Q3)
-            .mul_add(q, Q2)
-            .mul_add(q, Q1);
+        // Estrin's scheme: one multiply-add fewer on the dependent chain than Horner's.
+        let q2 = q * q;
+        let lo = Q2.mul_add(q, Q1);
+        let hi = Q5.mul_add(q2, Q4.mul_add(q, Q3));
+        let p = hi.mul_add(q2, lo);
         let v = q * p;
         let s = q.mul_add(v, q + v);
         (e, inv.mul_add(v, inv), s)
