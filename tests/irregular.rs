@@ -409,57 +409,14 @@ fn perturbed_lps_forces_are_the_same_bits_in_every_compiled_form() {
 }
 
 fn perturbed_forces_in_every_compiled_form(path: &str, sets: &[&str]) {
-    use pdfem::numeric::simd::Isa;
     let sets: Vec<&str> = std::iter::once("lattice.arrangement=\"perturbed\"")
         .chain(sets.iter().copied())
         .collect();
-    let case = example(path, &sets);
-    let su = setup::<2>(&case).unwrap();
-    let slots = su.model.slots();
-    let dx = su.model.grid.spacing;
+    let su = setup::<2>(&example(path, &sets)).unwrap();
     let mut state = 0x9e37_79b9_7f4a_7c15u64;
-    let mut next = || {
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-    };
-    let nodes: Vec<usize> = su.model.nodes().collect();
     for amplitude in [1e-4, 3e-2] {
-        let mut u = [vec![0.0; slots], vec![0.0; slots]];
-        for &i in &nodes {
-            for d in 0..2 {
-                u[d][i] = amplitude * dx * next();
-            }
-        }
-        let mut first: Option<([Vec<f64>; 2], Vec<u64>, u64)> = None;
-        for isa in [Isa::Avx512, Isa::Avx2, Isa::Portable] {
-            if Isa::at_most(isa) != isa {
-                continue;
-            }
-            let mut m = su.model.clone();
-            m.bonds.limit_isa(isa);
-            let mut f = [vec![0.0; slots], vec![0.0; slots]];
-            let broken = m.internal_force_on(&u, &mut f, None);
-            println!("amplitude {amplitude}: {} breaks {broken}", isa.name());
-            match &first {
-                None => first = Some((f, m.bonds.state.words.clone(), broken)),
-                Some((fw, ww, bw)) => {
-                    assert_eq!(broken, *bw, "{}: other breaks", isa.name());
-                    assert!(&m.bonds.state.words == ww, "{}: other bonds", isa.name());
-                    for d in 0..2 {
-                        for &i in &nodes {
-                            assert_eq!(
-                                f[d][i].to_bits(),
-                                fw[d][i].to_bits(),
-                                "{}: slot {i}",
-                                isa.name()
-                            );
-                        }
-                    }
-                }
-            }
-        }
+        let u = crate::common::random_field(&su.model, amplitude, &mut state);
+        crate::common::forces_in_every_form(&su.model, &u, &format!("amplitude {amplitude}"));
     }
 }
 

@@ -164,59 +164,18 @@ fn glass_branching_in_f32_follows_f64() {
 /// the bond forces that meet at a point (the small field) and, with bonds breaking
 /// (the large one), the same bonds broken.
 fn forces_in_every_compiled_form<const D: usize>(path: &str) {
-    use pdfem::numeric::simd::Isa;
     let su = setup::<D>(&example(path, &["model.precision=\"f32\""])).unwrap();
     let slots = su.model.slots();
-    let dx = su.model.grid.spacing;
-    let mut state = 0x2545_f491_4f6c_dd1du64;
-    let mut next = || {
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-    };
-    let nodes: Vec<usize> = su.model.nodes().collect();
-    let pd: Vec<usize> = nodes
-        .iter()
-        .copied()
+    let pd: Vec<usize> = su
+        .model
+        .nodes()
         .filter(|&i| su.model.kind[i] == pdfem::lattice::NodeKind::Pd)
         .collect();
+    let mut state = 0x2545_f491_4f6c_dd1du64;
     for amplitude in [1e-4, 3e-2] {
-        let mut u: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; slots]);
-        for &i in &nodes {
-            for ud in u.iter_mut() {
-                ud[i] = amplitude * dx * next();
-            }
-        }
-        let mut first: Option<([Vec<f64>; D], Vec<u64>, u64)> = None;
-        for isa in [Isa::Avx512, Isa::Avx2, Isa::Portable] {
-            if Isa::at_most(isa) != isa {
-                continue;
-            }
-            let mut m = su.model.clone();
-            m.bonds.limit_isa(isa);
-            let mut f: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; slots]);
-            let broken = m.internal_force_on(&u, &mut f, None);
-            println!("{D}D amplitude {amplitude}: {} breaks {broken}", isa.name());
-            match &first {
-                None => first = Some((f, m.bonds.state.words.clone(), broken)),
-                Some((fw, ww, bw)) => {
-                    assert_eq!(broken, *bw, "{}: other breaks", isa.name());
-                    assert!(&m.bonds.state.words == ww, "{}: other bonds", isa.name());
-                    for d in 0..D {
-                        for &i in &nodes {
-                            assert_eq!(
-                                f[d][i].to_bits(),
-                                fw[d][i].to_bits(),
-                                "{}: slot {i}",
-                                isa.name()
-                            );
-                        }
-                    }
-                }
-            }
-        }
-        let (f32f, words32, broken32) = first.unwrap();
+        let u = crate::common::random_field(&su.model, amplitude, &mut state);
+        let what = format!("{D}D amplitude {amplitude}");
+        let (f32f, words32, broken32) = crate::common::forces_in_every_form(&su.model, &u, &what);
         let mut m = su.model.clone();
         m.bonds
             .set_precision(pdfem::pd::force::Precision::F64)

@@ -203,3 +203,69 @@ pub fn resume_ok(dir: &std::path::Path, what: &str) {
         .unwrap();
     assert_succeeded(&out, what);
 }
+
+/// A seeded random displacement field: every node's components uniform in
+/// `±amplitude/2` spacings, drawn node by node from the xorshift stream `state` (a
+/// seed, then the stream's position: the same seed gives the same fields).
+pub fn random_field<const D: usize>(
+    m: &Model<D>,
+    amplitude: f64,
+    state: &mut u64,
+) -> [Vec<f64>; D] {
+    let mut next = || {
+        *state ^= *state << 13;
+        *state ^= *state >> 7;
+        *state ^= *state << 17;
+        (*state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+    };
+    let mut u: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; m.slots()]);
+    for i in m.nodes() {
+        for ud in u.iter_mut() {
+            ud[i] = amplitude * m.grid.spacing * next();
+        }
+    }
+    u
+}
+
+/// The model's internal forces for `u` in every compiled form of the sweeps this CPU
+/// has, asserted to be the same bits, with the same bonds broken: returns the forces,
+/// the bond bits after the sweep and the number broken.
+pub fn forces_in_every_form<const D: usize>(
+    m: &Model<D>,
+    u: &[Vec<f64>; D],
+    what: &str,
+) -> ([Vec<f64>; D], Vec<u64>, u64) {
+    use pdfem::numeric::simd::Isa;
+    let mut first: Option<([Vec<f64>; D], Vec<u64>, u64)> = None;
+    for isa in [Isa::Avx512, Isa::Avx2, Isa::Portable] {
+        if Isa::at_most(isa) != isa {
+            continue;
+        }
+        let mut m = m.clone();
+        m.bonds.limit_isa(isa);
+        let mut f: [Vec<f64>; D] = std::array::from_fn(|_| vec![0.0; m.slots()]);
+        let broken = m.internal_force_on(u, &mut f, None);
+        println!("{what}: {} breaks {broken}", isa.name());
+        let Some((fw, ww, bw)) = &first else {
+            first = Some((f, m.bonds.state.words.clone(), broken));
+            continue;
+        };
+        assert_eq!(broken, *bw, "{what}, {}: other breaks", isa.name());
+        assert!(
+            &m.bonds.state.words == ww,
+            "{what}, {}: other bonds",
+            isa.name()
+        );
+        for d in 0..D {
+            for i in m.nodes() {
+                assert_eq!(
+                    f[d][i].to_bits(),
+                    fw[d][i].to_bits(),
+                    "{what}, {}: slot {i}",
+                    isa.name()
+                );
+            }
+        }
+    }
+    first.expect("the portable form runs everywhere")
+}
