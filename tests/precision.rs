@@ -131,11 +131,9 @@ fn quickstart_in_f32_follows_f64_and_is_the_same_bits_on_any_thread_count() {
     }
 }
 
-/// The 3D notched bar, coupled to FEM at its grips, in f32: as the quickstart.
-#[test]
-fn notched_bar_in_f32_follows_f64() {
-    let case = "examples/notched_bar_3d.toml";
-    let (a, b) = (fresh("nb64"), fresh("nb32"));
+/// `case` run in f64 and in f32 (2 threads): [`histories_agree`] within 1e-5.
+fn f32_follows_f64(case: &str, tag: &str) {
+    let (a, b) = (fresh(&format!("{tag}64")), fresh(&format!("{tag}32")));
     run(case, &a, &[], "2");
     run(case, &b, &["model.precision=\"f32\""], "2");
     histories_agree(&a, &b, 1e-5);
@@ -144,19 +142,18 @@ fn notched_bar_in_f32_follows_f64() {
     }
 }
 
+/// The 3D notched bar, coupled to FEM at its grips, in f32: as the quickstart.
+#[test]
+fn notched_bar_in_f32_follows_f64() {
+    f32_follows_f64("examples/notched_bar_3d.toml", "nb");
+}
+
 /// The glass branching example (64,000 points, a crack that branches twice) in f32:
 /// as the quickstart. 20 s: run by `cargo test --release -- --ignored`.
 #[test]
 #[ignore]
 fn glass_branching_in_f32_follows_f64() {
-    let case = "examples/glass_branching.toml";
-    let (a, b) = (fresh("gb64"), fresh("gb32"));
-    run(case, &a, &[], "2");
-    run(case, &b, &["model.precision=\"f32\""], "2");
-    histories_agree(&a, &b, 1e-5);
-    for d in [a, b] {
-        let _ = std::fs::remove_dir_all(d);
-    }
+    f32_follows_f64("examples/glass_branching.toml", "gb");
 }
 
 /// Forces of a random displacement field in f32, in every compiled form this CPU has:
