@@ -255,6 +255,15 @@ fn implicit_keys_are_checked() {
         (&["bc.0.kind=\"velocity\""][..], "bc[0].kind"),
         (&["solver.cascade_patch=-1.0"][..], "solver.cascade_patch"),
         (
+            &["solver.cascade_recycle=1000"][..],
+            "solver.cascade_recycle",
+        ),
+        (
+            &["solver={type=\"quasi-static\", mode=\"stepped\", load_steps=5, cascade_recycle=4}"]
+                [..],
+            "solver.cascade_recycle",
+        ),
+        (
             &["solver.cascade_tolerance=0.0"][..],
             "solver.cascade_tolerance",
         ),
@@ -343,6 +352,11 @@ fn cascade_approximations_leave_the_peak_where_full_solves_put_it() {
     let mut full = coarse.to_vec();
     full.extend(["solver.cascade_patch=0.0", "solver.cascade_tolerance=1e-8"]);
     let (out_f, sf) = run_case(&case(HOLE, &full), "cascade-full");
+    // Recycled starts (the default) change where each Krylov solve starts, never where
+    // it ends: the run without them is held to the same measures.
+    let mut plain = coarse.to_vec();
+    plain.push("solver.cascade_recycle=0");
+    let (out_p, sp) = run_case(&case(HOLE, &plain), "cascade-plain");
     let (pd, pf) = (
         sd.observers.unwrap()["top"].peak_n,
         sf.observers.unwrap()["top"].peak_n,
@@ -354,6 +368,11 @@ fn cascade_approximations_leave_the_peak_where_full_solves_put_it() {
         sf.details.solves.unwrap()
     );
     assert!((pd - pf).abs() <= 1e-5 * pf, "{pd} N against {pf} N");
+    let pp = sp.observers.unwrap()["top"].peak_n;
+    assert!(
+        (pp - pf).abs() <= 1e-5 * pf,
+        "without recycling {pp} N against {pf} N"
+    );
     assert!(sd.details.local_relaxations.unwrap() > 0);
     assert_eq!(sf.details.local_relaxations, Some(0));
     // Certified patch rounds keep the cracked set within Δ (the measure).
@@ -365,6 +384,12 @@ fn cascade_approximations_leave_the_peak_where_full_solves_put_it() {
         b.len()
     );
     assert!(d1 <= 1e-3 + 1e-9 && d2 <= 1e-3 + 1e-9, "{d1:e} / {d2:e} m");
+    let c = cracked(&out_p);
+    let (d1, d2) = (farthest(&c, &b), farthest(&b, &c));
+    assert!(
+        d1 <= 1e-3 + 1e-9 && d2 <= 1e-3 + 1e-9,
+        "without recycling: {d1:e} / {d2:e} m"
+    );
 }
 
 #[test]

@@ -414,6 +414,9 @@ pub struct SolverSection {
     /// residual is within `cascade_tolerance`, else solve the whole model from it
     /// (default true); false lets patch rounds decide alone (faster, another path).
     pub cascade_certificate: Option<bool>,
+    /// `"quasi-static"`, implicit: how many of the latest Krylov solves' corrections
+    /// start the next one (default 8; 0: none).
+    pub cascade_recycle: Option<u64>,
     /// `"quasi-static"`, per-iteration: how many iterations.
     pub iterations: Option<u64>,
 }

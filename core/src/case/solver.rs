@@ -11,6 +11,7 @@ use super::SolverSection;
 use crate::error::InputError;
 use crate::solver::adr::{AdrSettings, DampingEstimate, Stopping};
 use crate::solver::implicit::BreakRule;
+pub use crate::solver::implicit::CASCADE_RECYCLE;
 use crate::solver::statics::Method;
 
 /// Relative residual of a linear static solve (Krylov): the field then lies within
@@ -136,6 +137,9 @@ pub struct ImplicitSettings {
     /// Whether a cascade's patch round decides only once the whole model's residual is
     /// within `cascade_tolerance` (default true: the path of whole-model re-solves).
     pub cascade_certificate: bool,
+    /// How many of the latest Krylov solves' corrections start the next one
+    /// (StaticSolver::recycle); default [`CASCADE_RECYCLE`], 0: none.
+    pub cascade_recycle: usize,
 }
 
 impl SolverSettings {
@@ -303,6 +307,9 @@ fn quasi_static(s: &SolverSection, method: Method) -> Result<QuasiStaticSettings
             cascade_patch: s.cascade_patch,
             break_rule,
             cascade_certificate: s.cascade_certificate.unwrap_or(true),
+            cascade_recycle: s.cascade_recycle.map_or(CASCADE_RECYCLE, |k| {
+                usize::try_from(k).unwrap_or(usize::MAX)
+            }),
         },
     })
 }

@@ -298,11 +298,12 @@ fn setup<const D: usize>(case: &CaseSpec) -> Result<(MeshSetup<D>, Plan), crate:
             if s.cascade_patch.is_some()
                 || s.cascade_tolerance.is_some()
                 || s.cascade_certificate.is_some()
+                || s.cascade_recycle.is_some()
             {
                 return Err(crate::InputError::new(
                     "solver.cascade_patch",
                     "a mesh's re-solves are whole-model solves to solver.tolerance (the exact path): the lattice's cascade patches, their tolerance and certificate do not apply",
-                    "leave cascade_patch, cascade_tolerance and cascade_certificate out of a mesh case",
+                    "leave cascade_patch, cascade_tolerance, cascade_certificate and cascade_recycle out of a mesh case",
                 ));
             }
             if su.model.bonds.is_none() {

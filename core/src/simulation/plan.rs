@@ -81,6 +81,7 @@ fn allowed_keys(kind: SolverKind, mode: Option<&str>) -> &'static [&'static str]
             "cascade_tolerance",
             "cascade_patch",
             "cascade_certificate",
+            "cascade_recycle",
         ],
         (SolverKind::QuasiStatic, _) => &[
             "mode",
@@ -118,7 +119,7 @@ pub fn validate(case: &CaseSpec) -> Result<(SolverKind, SolverSettings), InputEr
     }
     let kind = SolverKind::of(case)?;
     let s = &case.solver;
-    let given: [(&str, bool); 21] = [
+    let given: [(&str, bool); 22] = [
         ("steps", s.steps.is_some()),
         ("end_time", s.end_time.is_some()),
         ("dt", s.dt.is_some()),
@@ -143,6 +144,7 @@ pub fn validate(case: &CaseSpec) -> Result<(SolverKind, SolverSettings), InputEr
         ("cascade_tolerance", s.cascade_tolerance.is_some()),
         ("cascade_patch", s.cascade_patch.is_some()),
         ("cascade_certificate", s.cascade_certificate.is_some()),
+        ("cascade_recycle", s.cascade_recycle.is_some()),
     ];
     let mode = s.mode.as_deref();
     let allowed = allowed_keys(kind, mode);
@@ -196,6 +198,10 @@ pub fn validate(case: &CaseSpec) -> Result<(SolverKind, SolverSettings), InputEr
 }
 
 /// The solver's numbers: positive, finite, at least one, in range.
+/// The most corrections `solver.cascade_recycle` may keep: past a few dozen each start
+/// costs more inner products than the iterations it saves.
+const MAX_RECYCLE: u64 = 64;
+
 fn check_ranges(s: &crate::case::SolverSection) -> Result<(), InputError> {
     let positive = |key: &str, v: Option<f64>, hint: &str| match v {
         Some(x) if !(x > 0.0 && x.is_finite()) => Err(InputError::new(
@@ -232,6 +238,15 @@ fn check_ranges(s: &crate::case::SolverSection) -> Result<(), InputError> {
                 "solver.cascade_patch",
                 format!("must be a finite number of horizons ≥ 0, got {r}"),
                 "the default is 3.5; 0 turns the local relaxations off",
+            ));
+        }
+    }
+    if let Some(k) = s.cascade_recycle {
+        if k > MAX_RECYCLE {
+            return Err(InputError::new(
+                "solver.cascade_recycle",
+                format!("must be at most {MAX_RECYCLE} kept corrections, got {k}"),
+                "the default is 8; each kept correction costs two vectors of the unknowns",
             ));
         }
     }

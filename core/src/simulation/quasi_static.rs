@@ -204,6 +204,7 @@ impl<const D: usize> Stepper<D> for QuasiStaticSteps<D> {
             // Cells, from horizons.
             steps.patch_radius = (patch * model.horizon / model.grid.spacing).ceil() as usize;
             steps.certify = im.cascade_certificate;
+            steps.recycle(im.cascade_recycle);
             run.say(format!(
                 "implicit load steps: {:?} solves of {} unknowns",
                 steps.solver().method(),

@@ -59,6 +59,11 @@ pub(crate) const STABILISE: f64 = 1e-9;
 /// reaches the same peak; 1e-3 takes 40 % less time.
 const PATCH_TOL: f64 = 1e-3;
 
+/// How many of the latest Krylov solves' corrections start the next solve
+/// (StaticSolver::recycle): on the 200 mm plate of docs/validation.md 8 halve the
+/// iterations of a cascade's whole-model solves.
+pub const CASCADE_RECYCLE: usize = 8;
+
 /// How much wider a cascade's second patch is than its first, tried before a
 /// whole-model solve when the first finds nothing: the crack's recent path has opened
 /// further than one patch sees, and a wider patch still costs a small fraction of a
@@ -129,6 +134,7 @@ impl<const D: usize> ImplicitSteps<D> {
         // Signals stop the run between load steps, where it checkpoints.
         solver.poll_signals = false;
         solver.damage_aware = true;
+        solver.recycle(CASCADE_RECYCLE);
         Ok(Self {
             solver,
             factor: 0.0,
@@ -140,6 +146,13 @@ impl<const D: usize> ImplicitSteps<D> {
             certify: true,
             last: None,
         })
+    }
+
+    /// Starts each Krylov solve from the least-residual combination of the latest
+    /// `keep` solves' corrections (StaticSolver::recycle; 0: from the last solution
+    /// only). Default [`CASCADE_RECYCLE`].
+    pub fn recycle(&mut self, keep: usize) {
+        self.solver.recycle(keep);
     }
 
     /// The linear solver's method and unknowns.
@@ -217,6 +230,8 @@ impl<const D: usize> ImplicitSteps<D> {
         mut at_break: impl FnMut(&Model<D>, &State<D>, f64),
     ) -> Result<Advance, StaticError> {
         let mut rep = Advance::default();
+        // A resumed run starts a load step without them.
+        self.solver.forget_recycled();
         let is_pd = model.is_pd();
         let intact0 = model.bonds.state.count_intact();
         let mut rounds_here = 0u64;

@@ -297,6 +297,7 @@ impl<const D: usize> StaticSolver<D> {
                 free,
                 mg,
                 softened_at: None,
+                recycle: None,
             })
         } else {
             None
@@ -396,6 +397,24 @@ impl<const D: usize> StaticSolver<D> {
             for (x, &g) in k.x.iter_mut().zip(&k.free) {
                 *x = u[g % D][g / D];
             }
+        }
+    }
+
+    /// Keeps the corrections of the latest `keep` Krylov solves (or cascade rounds, see
+    /// [`Self::begin_round`]) and starts each solve from the least-residual combination
+    /// of them (krylov::Recycle): for a sequence of solves of a model whose bonds break
+    /// a few at a time. One process only (the products are of the whole model); 0 or a
+    /// distributed solve: off.
+    pub fn recycle(&mut self, keep: usize) {
+        if let Some(k) = &mut self.krylov {
+            k.recycle = (keep > 0 && self.split.is_none()).then(|| Recycle::new(keep));
+        }
+    }
+
+    /// Forgets the kept corrections (see [`Self::recycle`]).
+    pub fn forget_recycled(&mut self) {
+        if let Some(rc) = self.krylov.as_mut().and_then(|k| k.recycle.as_mut()) {
+            rc.clear();
         }
     }
 
@@ -555,7 +574,7 @@ impl<const D: usize> StaticSolver<D> {
                     tol,
                     (&k.mg, &k.free, shift, self.split.as_ref()),
                     self.poll_signals,
-                    &mut k.x,
+                    (&mut k.x, k.recycle.as_mut()),
                 )?;
                 (k.x.clone(), 0, it)
             }

@@ -45,6 +45,7 @@ pub(super) struct KrylovState {
     /// The intact-bond count of the multigrid's fine diagonal
     /// (Multigrid::set_fine_diagonal).
     pub(super) softened_at: Option<u64>,
+    pub(super) recycle: Option<Recycle>,
 }
 
 /// Diagonal of K per `slot·D + d` (N/m), for the multigrid's fine-level Jacobi sweeps.
@@ -236,17 +237,13 @@ pub(super) fn bicgstab<const D: usize>(
     tol: f64,
     (mg, free, shift, split): (&Multigrid, &[usize], Option<&[f64]>, Option<&FreeSplit>),
     poll_signals: bool,
-    x: &mut [f64],
+    (x, mut recycle): (&mut [f64], Option<&mut Recycle>),
 ) -> Result<usize, StaticError> {
     let n = dofs.n;
     let mut op = FreeOperator::new(model, free.to_vec(), split);
     // The unknowns this process updates: all of them on one process.
     let rows = op.rows.clone();
     op.shift = shift.map(|s| s.to_vec());
-    let precond = |op: &mut FreeOperator<'_, D>, x: &[f64], y: &mut [f64]| {
-        mg.apply(op, x, y);
-    };
-    let apply = |op: &mut FreeOperator<'_, D>, x: &[f64], y: &mut [f64]| op.apply(x, y);
     // b = f_free + F_int(u_prescribed)
     let fp = prescribed_forces(model, dofs);
     // Each of these sweeps of a large model takes a fair part of a second.
@@ -261,13 +258,48 @@ pub(super) fn bicgstab<const D: usize>(
     }
     // Start from the given x (the last solution, when bonds have broken since).
     let mut r = vec![0.0; n];
-    apply(&mut op, x, &mut r);
-    for k in rows.clone() {
+    op.apply(x, &mut r);
+    for k in rows {
         r[k] = b[k] - r[k];
     }
-    if op.dot(&r, &r).sqrt() / bnorm < tol {
-        return Ok(0);
+    let mut done = op.dot(&r, &r).sqrt() / bnorm < tol;
+    if let Some(rc) = recycle.as_deref_mut().filter(|_| !done) {
+        if rc.begin(&mut op, x, &r) {
+            op.apply(x, &mut r);
+            for k in op.rows.clone() {
+                r[k] = b[k] - r[k];
+            }
+            done = op.dot(&r, &r).sqrt() / bnorm < tol;
+        }
     }
+    let it = if done {
+        Ok(0)
+    } else {
+        iterate(&mut op, (&b, bnorm, tol), (mg, poll_signals), x, r)
+    };
+    if let Some(rc) = recycle {
+        match it {
+            Ok(_) => rc.record(&mut op, x),
+            Err(_) => rc.clear(),
+        }
+    }
+    it
+}
+
+/// BiCGSTAB's iterations from `x`, whose residual is `r`, until `‖r‖ < tol·‖b‖`.
+fn iterate<const D: usize>(
+    op: &mut FreeOperator<'_, D>,
+    (b, bnorm, tol): (&[f64], f64, f64),
+    (mg, poll_signals): (&Multigrid, bool),
+    x: &mut [f64],
+    mut r: Vec<f64>,
+) -> Result<usize, StaticError> {
+    let n = b.len();
+    let rows = op.rows.clone();
+    let precond = |op: &mut FreeOperator<'_, D>, x: &[f64], y: &mut [f64]| {
+        mg.apply(op, x, y);
+    };
+    let apply = |op: &mut FreeOperator<'_, D>, x: &[f64], y: &mut [f64]| op.apply(x, y);
     let r0 = r.clone();
     let (mut rho, mut alpha, mut omega) = (1.0, 1.0, 1.0);
     let mut v = vec![0.0; n];
@@ -293,8 +325,8 @@ pub(super) fn bicgstab<const D: usize>(
         for k in rows.clone() {
             p[k] = r[k] + beta * (p[k] - omega * v[k]);
         }
-        precond(&mut op, &p, &mut y);
-        apply(&mut op, &y, &mut v);
+        precond(op, &p, &mut y);
+        apply(op, &y, &mut v);
         alpha = rho / op.dot(&r0, &v);
         for k in rows.clone() {
             s[k] = r[k] - alpha * v[k];
@@ -309,8 +341,8 @@ pub(super) fn bicgstab<const D: usize>(
         if poll_signals && !ops::agree(!crate::signal::requested()) {
             return Err(interrupted("Krylov iterations"));
         }
-        precond(&mut op, &s, &mut z);
-        apply(&mut op, &z, &mut t);
+        precond(op, &s, &mut z);
+        apply(op, &z, &mut t);
         omega = op.dot(&t, &s) / op.dot(&t, &t);
         for k in rows.clone() {
             x[k] += alpha * y[k] + omega * z[k];
@@ -323,4 +355,96 @@ pub(super) fn bicgstab<const D: usize>(
     Err(StaticError(format!(
         "BiCGSTAB did not reach a relative residual of {tol:e} in {max_iter} iterations"
     )))
+}
+
+/// The corrections of the latest solves of a slowly changing system, kept to start the
+/// next one better. A quasi-static cascade breaks a few bonds between solves, and the
+/// load they shed spreads over the whole model in much the same shape each time, which
+/// the multigrid's coarse levels (of the uncracked body) correct slowly. A start `x` is
+/// moved to `x + V c` with `c` the least-squares coefficients of its residual on
+/// `Q = K V` (Fischer's projection for a sequence of right-hand sides). Only the start
+/// changes: the solve still ends at its tolerance.
+///
+/// The pairs `(v, q = K v)` are kept with the `q` orthonormal, each `q` with `K` as it
+/// was when it was added: breaking bonds since changes `K v` only at their ends, so an
+/// old `q` gives a slightly worse start, never a wrong answer, and a start costs a few
+/// inner products instead of one product with `K` per kept correction. Dropping the
+/// oldest pair leaves the others orthonormal.
+pub(super) struct Recycle {
+    keep: usize,
+    /// `(v, q)`, oldest first (free unknowns; m and N).
+    basis: std::collections::VecDeque<(Vec<f64>, Vec<f64>)>,
+    /// The field the current solve began from; empty between solves.
+    start: Vec<f64>,
+}
+
+impl Recycle {
+    pub(super) fn new(keep: usize) -> Self {
+        Self {
+            keep,
+            basis: std::collections::VecDeque::with_capacity(keep),
+            start: Vec::new(),
+        }
+    }
+
+    /// Forgets every correction (the start of a load step, so that a resumed run,
+    /// which does not keep them, repeats the uninterrupted one to the bit).
+    pub(super) fn clear(&mut self) {
+        self.basis.clear();
+        self.start.clear();
+    }
+
+    /// Begins a solve at `x`, whose residual is `r = b − K x`, and moves `x` by the
+    /// kept corrections' least-squares combination. Returns whether `x` moved (then
+    /// `r` is stale).
+    pub(super) fn begin<const D: usize>(
+        &mut self,
+        op: &mut FreeOperator<'_, D>,
+        x: &mut [f64],
+        r: &[f64],
+    ) -> bool {
+        self.start = x.to_vec();
+        for (v, q) in &self.basis {
+            let c = op.dot(q, r);
+            axpy(c, v, x);
+        }
+        !self.basis.is_empty()
+    }
+
+    /// Ends the solve at `x`: its whole correction `d` (from the start before
+    /// [`Self::begin`] moved it) joins the kept ones, with
+    /// `K d` by one product and Gram–Schmidt against the others (twice, for
+    /// orthogonality to round-off); a correction in their span adds nothing.
+    pub(super) fn record<const D: usize>(&mut self, op: &mut FreeOperator<'_, D>, x: &[f64]) {
+        if self.start.len() == x.len() {
+            let mut v: Vec<f64> = x.iter().zip(&self.start).map(|(a, b)| a - b).collect();
+            let mut q = vec![0.0; v.len()];
+            op.apply(&v, &mut q);
+            let before = op.dot(&q, &q).sqrt();
+            for _ in 0..2 {
+                for (vi, qi) in &self.basis {
+                    let c = op.dot(qi, &q);
+                    axpy(-c, qi, &mut q);
+                    axpy(-c, vi, &mut v);
+                }
+            }
+            let norm = op.dot(&q, &q).sqrt();
+            if norm > 1e-6 * before {
+                q.iter_mut().for_each(|a| *a /= norm);
+                v.iter_mut().for_each(|a| *a /= norm);
+                if self.basis.len() == self.keep {
+                    self.basis.pop_front();
+                }
+                self.basis.push_back((v, q));
+            }
+        }
+        self.start.clear();
+    }
+}
+
+/// `y += a x`, in parallel (elementwise, so the same bits on any thread count).
+fn axpy(a: f64, x: &[f64], y: &mut [f64]) {
+    y.par_iter_mut()
+        .zip(x.par_iter())
+        .for_each(|(yi, xi)| *yi += a * xi);
 }
