@@ -400,9 +400,8 @@ impl<const D: usize> StaticSolver<D> {
         }
     }
 
-    /// Keeps the corrections of the latest `keep` Krylov solves (or cascade rounds, see
-    /// [`Self::begin_round`]) and starts each solve from the least-residual combination
-    /// of them (krylov::Recycle): for a sequence of solves of a model whose bonds break
+    /// Keeps the corrections of the latest `keep` Krylov solves and starts each solve
+    /// from the least-residual combination of them (krylov::Recycle): for a sequence of solves of a model whose bonds break
     /// a few at a time. One process only (the products are of the whole model); 0 or a
     /// distributed solve: off.
     pub fn recycle(&mut self, keep: usize) {
