@@ -197,11 +197,11 @@ pub fn validate(case: &CaseSpec) -> Result<(SolverKind, SolverSettings), InputEr
     Ok((kind, settings))
 }
 
-/// The solver's numbers: positive, finite, at least one, in range.
 /// The most corrections `solver.cascade_recycle` may keep: past a few dozen each start
 /// costs more inner products than the iterations it saves.
 const MAX_RECYCLE: u64 = 64;
 
+/// The solver's numbers: positive, finite, at least one, in range.
 fn check_ranges(s: &crate::case::SolverSection) -> Result<(), InputError> {
     let positive = |key: &str, v: Option<f64>, hint: &str| match v {
         Some(x) if !(x > 0.0 && x.is_finite()) => Err(InputError::new(
