@@ -554,7 +554,7 @@ fn fracture_on_a_mesh_asks_for_what_it_needs() {
             Err(e) => e.to_string(),
         }
     };
-    let cases: [(&[&str], &[&str]); 8] = [
+    let cases: [(&[&str], &[&str]); 9] = [
         (
             &["crack=[{type=\"segment\", a=[0.0, 0.0245], b=[0.0, 0.0249]}]"],
             &["crack[0]", "FEM region", "element"],
@@ -578,6 +578,10 @@ fn fracture_on_a_mesh_asks_for_what_it_needs() {
         (
             &["solver.cascade_patch=3.5"],
             &["solver.cascade_patch", "whole-model"],
+        ),
+        (
+            &["solver.cascade_recycle=4"],
+            &["solver.cascade_recycle", "whole-model"],
         ),
         (
             &["material.critical_stretch=-0.1"],

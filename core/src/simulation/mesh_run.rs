@@ -283,29 +283,39 @@ pub(super) fn check<const D: usize>(
 fn setup<const D: usize>(case: &CaseSpec) -> Result<(MeshSetup<D>, Plan), crate::InputError> {
     use crate::case::solver::{QuasiStaticMode, SolverSettings};
     let (_, settings) = super::plan::validate(case)?;
-    let su = mesh_setup(case)?;
-    let plan = match settings {
-        SolverSettings::Static(s) => Plan::Static(s.method, s.tolerance),
-        SolverSettings::QuasiStatic(q) => {
-            if q.mode == QuasiStaticMode::PerIteration {
-                return Err(crate::InputError::new(
+    // The keys a mesh does not read are refused before the mesh is read and its
+    // moments corrected (seconds on a large part).
+    if let SolverSettings::QuasiStatic(q) = &settings {
+        if q.mode == QuasiStaticMode::PerIteration {
+            return Err(crate::InputError::new(
                     "solver.mode",
                     "`per-iteration` loading does not run on a mesh",
                     "use mode = \"implicit\" (each equilibrium one linear solve, from bond break to bond break) or \"stepped\" (ADR load steps)",
                 ));
-            }
-            let s = &case.solver;
-            if s.cascade_patch.is_some()
-                || s.cascade_tolerance.is_some()
-                || s.cascade_certificate.is_some()
-                || s.cascade_recycle.is_some()
-            {
-                return Err(crate::InputError::new(
-                    "solver.cascade_patch",
+        }
+        let s = &case.solver;
+        // Name the key the case gave, so the error points at its own line.
+        let given = [
+            ("solver.cascade_patch", s.cascade_patch.is_some()),
+            ("solver.cascade_tolerance", s.cascade_tolerance.is_some()),
+            (
+                "solver.cascade_certificate",
+                s.cascade_certificate.is_some(),
+            ),
+            ("solver.cascade_recycle", s.cascade_recycle.is_some()),
+        ];
+        if let Some(&(key, _)) = given.iter().find(|(_, set)| *set) {
+            return Err(crate::InputError::new(
+                    key,
                     "a mesh's re-solves are whole-model solves to solver.tolerance (the exact path): the lattice's cascade patches, their tolerance and certificate do not apply",
                     "leave cascade_patch, cascade_tolerance, cascade_certificate and cascade_recycle out of a mesh case",
                 ));
-            }
+        }
+    }
+    let su = mesh_setup(case)?;
+    let plan = match settings {
+        SolverSettings::Static(s) => Plan::Static(s.method, s.tolerance),
+        SolverSettings::QuasiStatic(q) => {
             if su.model.bonds.is_none() {
                 return Err(crate::InputError::new(
                     "pd.regions",
