@@ -479,6 +479,18 @@ impl<const D: usize> Stepper<D> for QuasiStaticSteps<D> {
         (wall, interrupted, _): (f64, bool, bool),
     ) -> Result<Summary, RunError> {
         let (case, opts, model, history) = (run.case, run.opts, &run.model, &run.history);
+        if let Equilibrium::Implicit(imp) = &self.eq {
+            // The work of the cascade's solves, which does not depend on the machine.
+            let iterations = if imp.iterations > 0 {
+                format!(" ({} Krylov iterations in all)", imp.iterations)
+            } else {
+                String::new()
+            };
+            crate::progress::line(format_args!(
+                "implicit load steps: {} whole-model solves{iterations}, {} local relaxations",
+                self.total_iterations, imp.relaxations
+            ));
+        }
         let mut obs = BTreeMap::new();
         for (name, pts) in load_displacement_series(&run.observers, history) {
             let (u, f): (Vec<f64>, Vec<f64>) = pts.into_iter().unzip();

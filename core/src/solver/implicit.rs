@@ -107,6 +107,9 @@ pub struct ImplicitSteps<const D: usize> {
     pub patch_radius: usize,
     /// Local relaxations made so far, over all calls of [`Self::advance`].
     pub relaxations: u64,
+    /// Krylov iterations of the whole-model solves this process made (a resumed run
+    /// counts from its resume: checkpoints do not keep it).
+    pub iterations: u64,
     /// Check each patch round against the whole model's residual before it decides
     /// (see [`Self::advance`]); `false`: patch rounds decide on their own.
     pub certify: bool,
@@ -143,6 +146,7 @@ impl<const D: usize> ImplicitSteps<D> {
             cascade_tol: cascade_tol.max(tol),
             patch_radius: 0,
             relaxations: 0,
+            iterations: 0,
             certify: true,
             last: None,
         })
@@ -265,6 +269,7 @@ impl<const D: usize> ImplicitSteps<D> {
                         rep.solves += 1;
                         fell_back = true;
                         let sol = self.solver.solve_to(model, self.cascade_tol)?;
+                        self.iterations += sol.iterations as u64;
                         (sol.u, None)
                     } else {
                         let scan = super::patch::spans_around(
@@ -286,6 +291,7 @@ impl<const D: usize> ImplicitSteps<D> {
                         full_tol
                     };
                     let sol = self.solver.solve_to(model, tol)?;
+                    self.iterations += sol.iterations as u64;
                     (sol.u, None)
                 }
             };
