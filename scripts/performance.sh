@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Reruns the figures of docs/performance.md that one machine gives in a quarter of an
-# hour: the explicit bond loop (pdfem and, with --lammps, LAMMPS's PERI package on the
-# same lattice, alternating), the LPS step, linear statics, implicit against ADR load
+# hour: the explicit bond loop in f64 and in f32 (`model.precision`; pdfem and, with
+# --lammps, LAMMPS's PERI package on the same lattice, alternating), the LPS step, linear statics, implicit against ADR load
 # steps and the memory of a 10-million-point lattice. Nothing else should run meanwhile.
 #
 #   scripts/performance.sh [BIN] [--lammps]      # BIN: a pdfem binary (default target/release/pdfem)
@@ -27,12 +27,14 @@ for round in 1 2; do
   for t in 1 2; do
     say "round $round: 2D 400 x 400, 200 steps, $t thread(s)"
     "$bin" bench --dim 2 --points 160000 --steps 200 --threads "$t" --repeat 3
+    "$bin" bench --dim 2 --points 160000 --steps 200 --threads "$t" --repeat 3 --precision f32
     if [ $lammps = 1 ]; then
       say "round $round: LAMMPS 2D, $t rank(s)"
       scripts/lammps/lammps_pmb.sh 400 --dim 2 --steps 200 --contact 0 --np "$t" | tail -3
     fi
     say "round $round: 3D 50^3, 100 steps, $t thread(s)"
     "$bin" bench --dim 3 --points 125000 --steps 100 --threads "$t" --repeat 3
+    "$bin" bench --dim 3 --points 125000 --steps 100 --threads "$t" --repeat 3 --precision f32
     if [ $lammps = 1 ]; then
       say "round $round: LAMMPS 3D, $t rank(s)"
       scripts/lammps/lammps_pmb.sh 50 --dim 3 --steps 100 --contact 0 --np "$t" | tail -3
