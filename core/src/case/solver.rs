@@ -39,10 +39,13 @@ pub const IMPLICIT_MAX_RELAXATIONS: u64 = 1000;
 /// bonds break as at 1e-12 and the peak moves by 1e-6 relative, in half the
 /// iterations (docs/notes/2026-12-performance.md).
 pub const IMPLICIT_TOLERANCE: f64 = 1e-8;
-/// Relative residual of the re-solves inside a cascade: with whole-model re-solves
-/// only, the 200 mm centre-cracked plate of docs/validation.md reaches the same peak
-/// at 1e-5 as at 1e-8 (901.2 N) in 370 against 361 solves, at 40 % of the time.
-pub const CASCADE_TOLERANCE: f64 = 1e-5;
+/// Relative residual of the re-solves inside a cascade (and of the patches'
+/// certificate): with certified patches and recycled starts, the 200 mm centre-cracked
+/// plate of docs/validation.md and the hole plate at 0.5 mm break the very bonds of
+/// full re-solves at 1e-6 (the same cracked points, the peak to 1e-7). At 1e-5 the
+/// 200 mm plate's unstable run after the peak strayed 3Δ from them near its edges, in
+/// 0.75 of the CPU time.
+pub const CASCADE_TOLERANCE: f64 = 1e-6;
 /// Half-width of a cascade's local relaxation patches (horizons): 3.5 horizons is 11
 /// cells at δ = 3Δ.
 pub const CASCADE_PATCH: f64 = 3.5;

@@ -534,15 +534,16 @@ pub fn estimate<const D: usize>(
             let solves = 1.0 + per_cell * longest;
             let (m, t) = krylov_cost(unknowns);
             // Recycled starts (solver.cascade_recycle, default 8) keep two vectors per
-            // correction, and took the 200 mm plate from 433 s to 267 s (0.62) on the
-            // Zen 1 VM.
+            // correction; with them and the default cascade tolerance (1e-6) the 200 mm
+            // plate took 541 s of CPU on the Zen 1 VM, against 695 s without them at
+            // the 1e-5 the counts above were measured at (0.78).
             let recycled = case
                 .solver
                 .cascade_recycle
                 .map_or(crate::solver::implicit::CASCADE_RECYCLE as f64, |k| {
                     k as f64
                 });
-            let recycling = if recycled > 0.0 { 0.62 } else { 1.0 };
+            let recycling = if recycled > 0.0 { 0.78 } else { 1.0 };
             Estimate {
                 memory_bytes: base + vectors(6.0 + 2.0 * recycled) + m,
                 run_s: solves * t * krylov_factor / 4.0 * recycling,
