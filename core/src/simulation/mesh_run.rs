@@ -288,10 +288,10 @@ fn setup<const D: usize>(case: &CaseSpec) -> Result<(MeshSetup<D>, Plan), crate:
     if let SolverSettings::QuasiStatic(q) = &settings {
         if q.mode == QuasiStaticMode::PerIteration {
             return Err(crate::InputError::new(
-                    "solver.mode",
-                    "`per-iteration` loading does not run on a mesh",
-                    "use mode = \"implicit\" (each equilibrium one linear solve, from bond break to bond break) or \"stepped\" (ADR load steps)",
-                ));
+                "solver.mode",
+                "`per-iteration` loading does not run on a mesh",
+                "use mode = \"implicit\" (each equilibrium one linear solve, from bond break to bond break) or \"stepped\" (ADR load steps)",
+            ));
         }
         let s = &case.solver;
         // Name the key the case gave, so the error points at its own line.
@@ -306,10 +306,10 @@ fn setup<const D: usize>(case: &CaseSpec) -> Result<(MeshSetup<D>, Plan), crate:
         ];
         if let Some(&(key, _)) = given.iter().find(|(_, set)| *set) {
             return Err(crate::InputError::new(
-                    key,
-                    "a mesh's re-solves are whole-model solves to solver.tolerance (the exact path): the lattice's cascade patches, their tolerance and certificate do not apply",
-                    "leave cascade_patch, cascade_tolerance, cascade_certificate and cascade_recycle out of a mesh case",
-                ));
+                key,
+                "a mesh's re-solves are whole-model solves to solver.tolerance (the exact path): the lattice's cascade patches, their tolerance, certificate and recycled starts do not apply",
+                "leave cascade_patch, cascade_tolerance, cascade_certificate and cascade_recycle out of a mesh case",
+            ));
         }
     }
     let su = mesh_setup(case)?;
